@@ -1,0 +1,1 @@
+"""Ground-station side of stlfleet: CLI, flight loop, monitor, replanning, bus, log, analysis."""

@@ -1,0 +1,4 @@
+"""Mission model, STL specification, task assignment, motion primitives, optimiser, plan files.
+
+Imports neither :mod:`vehicles` nor :mod:`executor`.
+"""
