@@ -1,0 +1,282 @@
+"""``executor watch``: the live status bus as a table of vehicles and recent events.
+
+Reads exactly what the monitor and the replanner read (:class:`executor.bus.StatusCache`).
+It connects as a Zenoh *client* to ``--bus`` (default the local rendezvous
+``tcp/127.0.0.1:7447``, held by the first ``executor fly`` or by ``executor bus``), so it works
+through a router on another machine too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import os
+import sys
+import threading
+import time
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from rich.console import RenderableType
+
+    from executor.bus import Bus, CachedStatus, EventLog, StatusCache
+
+NAME = "watch"
+HELP = "Show the live status bus: vehicles, link, progress, plan version, rates, events."
+
+log = logging.getLogger(__name__)
+
+STALE_S = 1.0          # a status older than this is shown as stale
+PROMISED_RATE_HZ = 5.0  # the bus promises >= 5 Hz per vehicle
+ONCE_DEFAULT_S = 1.5    # collection window of --once without --duration
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value > 0 or not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a positive number of seconds")
+    return value
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--bus", action="append", metavar="ENDPOINT", default=None,
+                        help="Zenoh endpoint to connect to, repeatable "
+                             "(default tcp/127.0.0.1:7447)")
+    parser.add_argument("--mission", default="*", metavar="NAME",
+                        help="mission to watch (default: all)")
+    parser.add_argument("--once", action="store_true",
+                        help=f"collect for --duration (default {ONCE_DEFAULT_S} s), print one "
+                             "snapshot and exit (exit 1 if no vehicle was seen)")
+    parser.add_argument("--duration", type=_positive, default=None, metavar="S",
+                        help="stop after S seconds")
+    parser.add_argument("--json", action="store_true",
+                        help="print raw bus messages, one JSON object per line")
+    parser.add_argument("--events", type=int, default=8, metavar="N",
+                        help="recent events to show (default 8)")
+
+
+# --------------------------------------------------------------------------- rendering
+
+
+def _fmt(x: float | None, spec: str = ".1f", unit: str = "") -> str:
+    if x is None or not math.isfinite(x):
+        return "–"
+    return f"{x:{spec}}{unit}"
+
+
+def _link_cell(c: CachedStatus) -> tuple[str, str]:
+    link = c.status.link
+    latency_ms = None if link.latency_s is None else link.latency_s * 1e3
+    text = (f"{_fmt(link.heartbeat_age_s, '.1f', 's')}/{_fmt(link.loss_pct, '.0f', '%')}/"
+            f"{_fmt(latency_ms, '.0f', 'ms')}")
+    bad = (link.heartbeat_age_s is not None and link.heartbeat_age_s > 2.0) or (
+        link.loss_pct is not None and link.loss_pct > 10.0)
+    return text, "red" if bad else ""
+
+
+def _progress_cell(c: CachedStatus) -> str:
+    p = c.status.progress
+    text = f"{p.tasks_done}/{p.tasks_total}"
+    if p.current_task or p.next_task:
+        text += f" {p.current_task or '–'}→{p.next_task or '–'}"
+    return text
+
+
+def render(cache: StatusCache, events: EventLog | None = None, *, title: str = "stlfleet bus",
+           n_events: int = 8, now_mono: float | None = None) -> RenderableType:
+    """The watch screen: one row per vehicle, then the last ``n_events`` events."""
+    from rich.console import Group
+    from rich.table import Table
+    from rich.text import Text
+
+    now = time.monotonic() if now_mono is None else now_mono
+    rows = cache.snapshot()
+    missions = {c.mission for c in rows}
+    table = Table(title=f"{title} — {len(rows)} vehicle(s)", title_justify="left",
+                  expand=False, pad_edge=False)
+    if len(missions) > 1:
+        table.add_column(Text("mission"))
+    for name, justify in (("vehicle", "left"), ("mode", "left"), ("armed", "left"),
+                          ("E N U [m]", "right"), ("|v| [m/s]", "right"),
+                          ("battery", "right"), ("link hb/loss/lat", "left"),
+                          ("progress", "left"), ("plan", "right"), ("rate [Hz]", "right"),
+                          ("age [s]", "right")):
+        table.add_column(Text(name), justify=justify, no_wrap=True)  # type: ignore[arg-type]
+    for c in rows:
+        s = c.status
+        age = c.age(now)
+        stale = age > STALE_S
+        pos = " ".join(_fmt(x, ".2f") for x in s.position)
+        b = s.battery
+        batt = _fmt(b.remaining_pct, ".0f", "%")
+        if b.voltage_v is not None:
+            batt += f" {_fmt(b.voltage_v, '.1f', 'V')}"
+        batt_style = "red" if b.remaining_pct is not None and b.remaining_pct < 20 else ""
+        link_text, link_style = _link_cell(c)
+        cells: list[Any] = [c.mission] if len(missions) > 1 else []
+        cells += [
+            Text(s.vehicle, style="bold"),
+            s.mode or "–",
+            Text("yes", style="green") if s.armed else Text("no", style="dim"),
+            pos,
+            _fmt(s.speed, ".2f"),
+            Text(batt, style=batt_style),
+            Text(link_text, style=link_style),
+            _progress_cell(c),
+            f"v{s.plan_version}",
+            Text(_fmt(c.rate_hz, ".1f"),
+                 style="yellow" if c.rate_hz < PROMISED_RATE_HZ else ""),
+            Text(_fmt(age, ".1f"), style="red" if stale else ""),
+        ]
+        table.add_row(*cells, style="dim" if stale else None)
+    parts: list[Any] = [table]
+    if events is not None and n_events > 0:
+        recent = events.recent(n_events)
+        ev = Table(title=f"recent events ({events.total} total)", title_justify="left",
+                   pad_edge=False)
+        for name in ("t [s]", "vehicle", "kind", "severity", "message"):
+            ev.add_column(Text(name))
+        colours = {"warning": "yellow", "error": "red", "critical": "bold red"}
+        for r in recent:
+            e = r.event
+            ev.add_row(_fmt(e.t_mission, ".1f"), e.vehicle, e.kind,
+                       Text(e.severity, style=colours.get(e.severity, "")), e.message)
+        parts.append(ev)
+    return Group(*parts)
+
+
+def snapshot_json(cache: StatusCache, events: EventLog | None) -> list[str]:
+    """``--once --json``: the latest status per vehicle, then the events seen, as JSON lines."""
+    lines = [c.status.to_json() for c in cache.snapshot()]
+    if events is not None:
+        lines += [r.event.to_json() for r in events.recent()]
+    return lines
+
+
+# --------------------------------------------------------------------------- running
+
+
+def _open_client(mission: str, endpoints: list[str], deadline: float | None) -> Bus:
+    """Connect as a client, retrying while nothing answers (until ``deadline``)."""
+    from executor.bus import Bus, BusError
+
+    warned = False
+    while True:
+        try:
+            return Bus.open(mission, connect=endpoints, mode="client")
+        except BusError as exc:
+            if deadline is not None and time.monotonic() >= deadline:
+                raise
+            if not warned:
+                print(f"executor watch: waiting for the bus at {', '.join(endpoints)} "
+                      f"({exc})", file=sys.stderr)
+                warned = True
+            time.sleep(0.5)
+
+
+def run(args: argparse.Namespace) -> int:
+    from executor.bus import DEFAULT_ENDPOINT, BusError, validate_endpoint, validate_name
+
+    endpoints = args.bus or [DEFAULT_ENDPOINT]
+    try:
+        for ep in endpoints:
+            validate_endpoint(ep)
+        validate_name(args.mission, "--mission", wildcard=True)
+        if args.events < 0:
+            raise ValueError(f"--events {args.events}: must be >= 0")
+    except ValueError as exc:
+        print(f"executor watch: {exc}", file=sys.stderr)
+        return 2
+
+    duration = args.duration if args.duration is not None else (
+        ONCE_DEFAULT_S if args.once else None)
+    start = time.monotonic()
+    deadline = None if duration is None else start + duration
+    try:
+        bus = _open_client(args.mission, endpoints, deadline)
+    except BusError as exc:
+        print(f"executor watch: {exc}", file=sys.stderr)
+        return 1
+    try:
+        cache = bus.status_cache()
+        events = bus.event_log(max(args.events, 100))
+        if args.json and not args.once:
+            return _stream_json(bus, deadline)
+        if args.once:
+            _sleep_until(deadline)
+            if args.json:
+                for line in snapshot_json(cache, events):
+                    print(line)
+            else:
+                from rich.console import Console
+
+                console = Console(width=None if sys.stdout.isatty() else 160)
+                console.print(render(cache, events, title=_title(args, endpoints),
+                                     n_events=args.events))
+            if not len(cache):
+                print(f"executor watch: no vehicle status within {duration:g} s",
+                      file=sys.stderr)
+                return 1
+            return 0
+        return _live(cache, events, args, endpoints, deadline)
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        bus.close()
+
+
+def _title(args: argparse.Namespace, endpoints: list[str]) -> str:
+    mission = "all missions" if args.mission == "*" else f"mission {args.mission}"
+    return f"stlfleet bus — {mission} — {', '.join(endpoints)}"
+
+
+def _sleep_until(deadline: float | None, stop: threading.Event | None = None) -> None:
+    stop = stop or threading.Event()
+    while deadline is None or time.monotonic() < deadline:
+        remaining = 0.05 if deadline is None else max(0.0, deadline - time.monotonic())
+        if stop.wait(min(0.05, remaining)):
+            return
+
+
+def _stream_json(bus: Bus, deadline: float | None) -> int:
+    lock = threading.Lock()
+    closed = threading.Event()  # stdout went away (e.g. piped into `head`)
+
+    def emit(_key: str, payload: str) -> None:
+        if closed.is_set():
+            return
+        # one message per line: payloads are compact JSON, re-encode only if one is not
+        line = payload if "\n" not in payload else json.dumps(json.loads(payload))
+        with lock:
+            try:
+                sys.stdout.write(line + "\n")
+                sys.stdout.flush()
+            except (BrokenPipeError, ValueError):
+                closed.set()
+
+    bus.subscribe_raw(emit)
+    _sleep_until(deadline, closed)
+    if closed.is_set():  # keep Python from complaining about the closed pipe at exit
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except OSError:
+            pass
+    return 0
+
+
+def _live(cache: StatusCache, events: EventLog, args: argparse.Namespace,
+          endpoints: list[str], deadline: float | None) -> int:
+    from rich.live import Live
+
+    title = _title(args, endpoints)
+    with Live(render(cache, events, title=title, n_events=args.events),
+              refresh_per_second=4, transient=False) as live:
+        while deadline is None or time.monotonic() < deadline:
+            time.sleep(0.25)
+            live.update(render(cache, events, title=title, n_events=args.events))
+    return 0
