@@ -1,0 +1,142 @@
+"""Setpoint-stream benchmark of ``executor fly``: jitter and ground-station CPU vs fleet size.
+
+For N in (3, 10, 30) mock vehicles (sitl_mock, speedup 1, loopback), fly a whole mission (each
+drone hovers, moves 1 m and back at Ts = 0.05 s) and report, over the mission phase:
+
+* jitter: |Δt − Ts| between consecutive setpoints as received by each mock (its
+  ``--setpoint-log``, wall clock), p50 / p99 / max over all vehicles, and the mean period;
+* CPU of the ground station (this process: streamer, receivers, flight log, hooks) in cores,
+  from ``time.process_time`` over the mission's wall time;
+* late / skipped streamer ticks.
+
+Goal: 30 vehicles at 20 Hz with p99 jitter < 10 ms and under one core. The mocks share the same
+machine, so on a small machine their CPU (physics at 250 Hz each) competes with the executor.
+
+    /work/venv/bin/python bench/fly_bench.py [--sizes 3 10 30] [--horizon 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from executor.commands.dry_run import MockFleetProcesses, mock_specs
+from executor.flight import Flight, FlightOptions
+from planning.mission import Mission, mission_from_dict
+from planning.trajectory import Plan, VehicleTrajectory
+
+BASE_PORT = 17000
+TS = 0.05
+
+
+def grid_mission(n: int, base_port: int, horizon: float) -> Mission:
+    """``n`` vehicles on a 2 m grid, each in its own home box."""
+    cols = int(np.ceil(np.sqrt(n)))
+    vehicles = []
+    for i in range(n):
+        x, y = 2.0 * (i % cols), 2.0 * (i // cols)
+        vehicles.append({
+            "id": f"uav{i + 1}", "url": f"udpin://127.0.0.1:{base_port + i}", "sysid": i + 1,
+            "autopilot": "px4", "start": [x, y, 1.0],
+            "home": {"min": [x - 0.6, y - 0.6, 0.0], "max": [x + 0.6, y + 0.6, 2.0]},
+            "limits": {"velocity": [1.0, 1.0, 1.0], "acceleration": [1.0, 1.0, 1.0]}})
+    size = 2.0 * cols + 4.0
+    return mission_from_dict({
+        "name": f"bench{n}",
+        "world": {"origin": {"lat": 50.0764, "lon": 14.4180, "alt": 250.0},
+                  "workspace": {"min": [-3.0, -3.0, 0.0], "max": [size, size, 5.0]}},
+        "vehicles": vehicles,
+        "timing": {"ts": TS, "horizon": horizon, "home_hold": 1.0},
+    }, f"<bench {n}>")
+
+
+def hover_plan(mission: Mission) -> Plan:
+    """Hover, 1 m east in 4 s (minimum jerk), hover, back, hover."""
+    trajs = {}
+    n = mission.timing.steps
+    t = np.arange(n + 1) * TS
+    for v in mission.vehicles:
+        p = np.repeat(np.asarray(v.start, float)[None, :], n + 1, axis=0)
+        vel = np.zeros_like(p)
+        acc = np.zeros_like(p)
+        for t0, sign in ((2.0, 1.0), (10.0, -1.0)):
+            tau = np.clip((t - t0) / 4.0, 0.0, 1.0)
+            s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+            inside = (tau > 0) & (tau < 1)
+            p[:, 0] += sign * s
+            vel[:, 0] += sign * inside * (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / 4.0
+            acc[:, 0] += sign * inside * (60 * tau - 180 * tau**2 + 120 * tau**3) / 16.0
+        trajs[v.id] = VehicleTrajectory(v.id, t, p, vel, acc, np.zeros(n + 1))
+    return Plan(mission=mission, trajectories=trajs, feasible=True)
+
+
+def run_size(n: int, horizon: float, base_port: int) -> dict[str, float]:
+    plan = hover_plan(grid_mission(n, base_port, horizon))
+    with tempfile.TemporaryDirectory() as tmp:
+        tmpdir = Path(tmp)
+        specs = mock_specs(plan, 1.0)
+        for s in specs:
+            s.setpoint_log = str(tmpdir / f"sp-{s.vehicle_id}.txt")
+        marks: dict[str, float] = {}
+
+        def on_event(ev) -> None:
+            if ev.kind in ("mission_start", "mission_end"):
+                marks[ev.kind] = time.monotonic()
+                marks[ev.kind + "_cpu"] = time.process_time()
+
+        with MockFleetProcesses(specs, ready_timeout=60.0):
+            flight = Flight(plan, options=FlightOptions(speedup=1.0, connect_timeout=30.0,
+                                                        arrive_timeout=60.0),
+                            log_path=tmpdir / "flight.mcap")
+            flight.add_event_callback(on_event)
+            result = flight.run()
+        if not result.ok or "mission_end" not in marks:
+            raise RuntimeError(f"{n} vehicles: flight failed: {result.problems}")
+        w0, w1 = marks["mission_start"], marks["mission_end"]
+        cpu = (marks["mission_end_cpu"] - marks["mission_start_cpu"]) / (w1 - w0)
+        jitter = []
+        means = []
+        for s in specs:
+            rows = [line.split() for line in Path(s.setpoint_log).read_text().splitlines()
+                    if not line.startswith("#")]
+            times = np.array([float(r[0]) for r in rows if r[3] == "1"])
+            times = times[(times >= w0) & (times <= w1)]
+            dt = np.diff(times)
+            jitter.append(np.abs(dt - TS))
+            means.append(float(dt.mean()))
+        j = np.concatenate(jitter) * 1000.0
+        return {"vehicles": n, "jitter_p50_ms": float(np.percentile(j, 50)),
+                "jitter_p99_ms": float(np.percentile(j, 99)), "jitter_max_ms": float(j.max()),
+                "period_mean_ms": 1000.0 * float(np.mean(means)),
+                "gcs_cpu_cores": cpu, "late_ticks": flight.streamer.late,
+                "skipped_ticks": flight.streamer.skipped}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--sizes", type=int, nargs="+", default=[3, 10, 30])
+    p.add_argument("--horizon", type=float, default=20.0)
+    p.add_argument("--json", metavar="PATH", help="also write the results as JSON")
+    args = p.parse_args()
+    logging.basicConfig(level=logging.WARNING)
+    rows = []
+    for i, n in enumerate(args.sizes):
+        row = run_size(n, args.horizon, BASE_PORT + 100 * i)
+        rows.append(row)
+        print(f"{n:3d} vehicles: jitter p50 {row['jitter_p50_ms']:5.2f} ms, p99 "
+              f"{row['jitter_p99_ms']:5.2f} ms, max {row['jitter_max_ms']:6.2f} ms, "
+              f"mean period {row['period_mean_ms']:6.3f} ms, GCS CPU "
+              f"{row['gcs_cpu_cores']:.2f} cores, late {row['late_ticks']}, "
+              f"skipped {row['skipped_ticks']}", flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=2))
+
+
+if __name__ == "__main__":
+    main()

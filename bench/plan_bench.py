@@ -1,0 +1,168 @@
+"""Planning benchmark (speed goals live here, not in tests).
+
+    python bench/plan_bench.py            # medians on the wind turbine + scaling table
+    python bench/plan_bench.py --quick    # fewer repetitions, a smaller scaling table
+    python bench/plan_bench.py --no-scaling --runs 5
+
+Prints, for ``scenarios/wind_turbine.yaml``:
+
+* fresh process (subprocess per run): whole plan MILP + NLP build + solve, median, plus the
+  process wall time including imports;
+* solver reused (one process, the NLP built once per mission shape): MILP, solve, total medians,
+  iterations, exact robustness;
+* peak memory (ru_maxrss);
+* a scaling table over drones (2..6), targets (5..30) and horizon (T_N, Ts) on synthetic
+  missions made from the turbine scenario (targets on a grid behind the tower, drones in a row).
+
+Goals on the 2-core machine: fresh whole plan <= 5 s, reused <= 2 s, MILP <= 0.3 s, exact
+robustness >= ζ = 0.2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+FRESH = r"""
+import json, time, sys
+t0 = time.perf_counter()
+from planning.mission import builtin_scenario, load_mission
+from planning.optimizer import plan_mission
+plan = plan_mission(load_mission(builtin_scenario(sys.argv[1])))
+out = dict(plan.stats["times_s"]); out["process"] = time.perf_counter() - t0
+out["robustness"] = plan.robustness; out["iterations"] = plan.stats["iterations"]
+print(json.dumps(out))
+"""
+
+
+def fresh_runs(name: str, runs: int) -> list[dict[str, Any]]:
+    out = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        res = subprocess.run([sys.executable, "-c", FRESH, name], capture_output=True, text=True,
+                             cwd=ROOT, check=True)
+        data = json.loads(res.stdout.strip().splitlines()[-1])
+        data["wall"] = time.perf_counter() - t0
+        out.append(data)
+    return out
+
+
+def reused_runs(mission: Any, runs: int) -> list[dict[str, Any]]:
+    from planning.optimizer import plan_mission
+
+    plan_mission(mission)  # builds and caches the NLP for this shape
+    out = []
+    for _ in range(runs):
+        plan = plan_mission(mission)
+        row = dict(plan.stats["times_s"])
+        row.update(robustness=plan.robustness, iterations=plan.stats["iterations"],
+                   feasible=plan.feasible)
+        out.append(row)
+    return out
+
+
+def med(rows: list[dict[str, Any]], key: str) -> float:
+    return statistics.median(float(r[key]) for r in rows)
+
+
+def synthetic(base: Any, drones: int, targets: int, horizon: float, ts: float) -> Any:
+    """The turbine scenario with ``targets`` 2 m boxes on a grid and ``drones`` in a row."""
+    from planning.mission import mission_from_dict, mission_to_dict
+
+    data = mission_to_dict(base)
+    cols = 5
+    data["targets"] = []
+    for q in range(targets):
+        x = -2.0 + (q % cols) * 1.0
+        z = 1.4 + (q // cols) * 0.8
+        y = 1.0 + 0.8 * ((q // cols) % 2)
+        data["targets"].append({"id": f"T{q + 1}", "min": [x - 1, y - 1, z - 1],
+                                "max": [x + 1, y + 1, z + 1], "dwell": 1.0})
+    top = max(t["max"][2] for t in data["targets"]) + 0.5
+    data["world"]["workspace"]["max"][2] = max(data["world"]["workspace"]["max"][2], top)
+    template = data["vehicles"][0]
+    data["vehicles"] = []
+    for d in range(drones):
+        x = -3.0 + 6.0 * d / max(drones - 1, 1)
+        y = 2.9 if d % 2 == 0 else -2.9
+        v = dict(template, id=f"uav{d + 1}", url=f"udpin://127.0.0.1:{14540 + d}",
+                 start=[x, y, 1.0], home={"min": [x - 0.5, y - 0.5, 0.0],
+                                          "max": [x + 0.5, y + 0.5, 2.0]},
+                 capabilities=["zoom", "lidar"])
+        data["vehicles"].append(v)
+    data["timing"] = {"ts": ts, "horizon": horizon, "home_hold": 1.0}
+    return mission_from_dict(data, f"synthetic-{drones}d-{targets}t")
+
+
+def scaling(base: Any, quick: bool) -> list[dict[str, Any]]:
+    from planning.assignment import assign_tasks
+    from planning.optimizer import OptimizerOptions, TrajectoryOptimizer, warm_start
+
+    cases = [(2, 5, 13.0, 0.05), (3, 9, 13.0, 0.05), (4, 9, 13.0, 0.05), (6, 9, 13.0, 0.05),
+             (3, 15, 20.0, 0.05), (3, 30, 40.0, 0.1), (3, 9, 26.0, 0.05), (3, 9, 13.0, 0.1)]
+    if quick:
+        cases = [(2, 5, 13.0, 0.05), (3, 9, 13.0, 0.05), (4, 9, 13.0, 0.05), (3, 15, 20.0, 0.1)]
+    rows = []
+    for drones, targets, horizon, ts in cases:
+        mission = synthetic(base, drones, targets, horizon, ts)
+        t0 = time.perf_counter()
+        a = assign_tasks(mission)
+        t_milp = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        opt = TrajectoryOptimizer(mission, options=OptimizerOptions(max_cpu_time=60))
+        t_build = time.perf_counter() - t0
+        sol = opt.solve(warm_start(mission, a))
+        rho = opt.spec.robustness(sol.p)
+        rows.append({"drones": drones, "targets": targets, "T_N": horizon, "Ts": ts,
+                     "vars": opt.n_x, "milp": t_milp, "build": t_build,
+                     "solve": sol.solve_time, "iterations": sol.iterations, "robustness": rho})
+        print(f"  {drones} drones {targets:2d} targets T_N {horizon:4.0f} Ts {ts:.2f}: "
+              f"{opt.n_x:6d} vars, MILP {t_milp:5.2f} s, build {t_build:5.2f} s, solve "
+              f"{sol.solve_time:6.2f} s ({sol.iterations} it.), exact ρ {rho:+.3f}", flush=True)
+    return rows
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=5)
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--no-scaling", action="store_true")
+    parser.add_argument("--scenario", default="wind_turbine")
+    args = parser.parse_args()
+    runs = 2 if args.quick else args.runs
+    from planning.mission import builtin_scenario, load_mission
+
+    mission = load_mission(builtin_scenario(args.scenario))
+    print(f"scenario {args.scenario}: {len(mission.vehicles)} drones, "
+          f"{len(mission.targets)} targets, {len(mission.blades)} blades, "
+          f"N = {mission.timing.steps}")
+    fresh = fresh_runs(args.scenario, runs)
+    print(f"fresh process ({runs} runs, medians): MILP {med(fresh, 'milp'):.3f} s, build "
+          f"{med(fresh, 'build'):.2f} s, solve {med(fresh, 'solve'):.2f} s, plan total "
+          f"{med(fresh, 'total'):.2f} s, process incl. imports {med(fresh, 'process'):.2f} s,"
+          f" iterations {med(fresh, 'iterations'):.0f}, exact ρ {med(fresh, 'robustness'):+.3f}")
+    reused = reused_runs(mission, runs)
+    print(f"solver reused ({runs} runs, medians): MILP {med(reused, 'milp'):.3f} s, solve "
+          f"{med(reused, 'solve'):.2f} s, total {med(reused, 'total'):.2f} s, iterations "
+          f"{med(reused, 'iterations'):.0f}, exact ρ {med(reused, 'robustness'):+.3f}, feasible "
+          f"{all(r['feasible'] for r in reused)}")
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"peak memory (this process) {peak:.0f} MB")
+    if not args.no_scaling:
+        print("scaling (synthetic missions, one run each):")
+        scaling(mission, args.quick)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,77 @@
+"""``executor demo``: the whole product on the built-in wind-turbine scenario, in one command.
+
+1. ``executor plan``  the built-in ``scenarios/wind_turbine.yaml`` → ``DIR/plan.mcap``;
+2. ``executor dry-run`` the plan against three mock PX4 vehicles at a speedup, with one gust
+   on one drone (``scenarios/faults/demo_gust.yaml``) so the monitor replans it
+   → ``DIR/flight.mcap``;
+3. ``executor analyze`` the flight → ``DIR/plots/*.png`` and ``DIR/report.html``.
+
+Each stage is the same code path as its own command; the demo only chains them.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+NAME = "demo"
+HELP = "plan, dry-run (with a gust) and analyse the built-in wind-turbine mission"
+
+GUST_VEHICLE = "uav2"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", type=Path, default=Path("stlfleet-demo"),
+                        help="output directory (default: ./stlfleet-demo)")
+    parser.add_argument("--speedup", type=float, default=4.0,
+                        help="simulated time per wall second for the dry run (default 4)")
+    parser.add_argument("--scenario", default="wind_turbine",
+                        help="built-in scenario name (default wind_turbine)")
+    parser.add_argument("--no-gust", action="store_true", help="fly without the gust")
+
+
+def run(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    from executor.cli import main
+    from planning.mission import MissionError, builtin_scenario
+
+    console = Console(highlight=False)
+    try:
+        scenario = builtin_scenario(args.scenario)
+    except MissionError as exc:
+        Console(stderr=True).print(f"[red]error:[/] {exc}", soft_wrap=True)
+        return 2
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    plan_path, log_path = out / "plan.mcap", out / "flight.mcap"
+    plots_dir, html_path = out / "plots", out / "report.html"
+
+    console.rule("[bold]1/3 plan")
+    rc = main(["plan", str(scenario), "-o", str(plan_path)])
+    if rc != 0:
+        console.print(f"[red]planning failed (exit {rc})[/]")
+        return rc
+
+    console.rule("[bold]2/3 dry run against sitl_mock")
+    fly_args = ["dry-run", str(plan_path), "--speedup", f"{args.speedup:g}",
+                "--log", str(log_path), "--no-tui"]
+    gust = scenario.parent / "faults" / "demo_gust.yaml"
+    if not args.no_gust and gust.exists():
+        fly_args += ["--faults", f"{GUST_VEHICLE}={gust}"]
+        console.print(f"a gust will hit {GUST_VEHICLE} ({gust.name})")
+    rc_fly = main(fly_args)
+
+    console.rule("[bold]3/3 analyse the flight")
+    if not log_path.exists():
+        console.print("[red]no flight log was written[/]")
+        return rc_fly or 1
+    rc_analyze = main(["analyze", str(log_path), "--plots", str(plots_dir),
+                       "--html", str(html_path)])
+
+    console.rule("[bold]results")
+    console.print(f"plan:       {plan_path}")
+    console.print(f"flight log: {log_path}  (open in Foxglove)")
+    console.print(f"plots:      {plots_dir}/")
+    console.print(f"report:     {html_path}")
+    return rc_fly or rc_analyze

@@ -1,0 +1,526 @@
+"""The flight log: ``flight-<time>.mcap``, written while flying, readable even if cut short.
+
+Format version 1
+================
+An MCAP file (profile ``stlfleet-flight``), chunked (64 KiB chunks, zstd), the chunk in progress
+finished and the file flushed and fsync'ed at least every ``flush_period`` (0.5 s), so a log cut
+by SIGKILL or power loss is readable up to its last flushed chunk with a non-seeking reader.
+``log_time`` of every message is the wall clock (ns since the epoch); the payloads carry ``t``,
+the executor clock in seconds (since the executor started; at a speedup K it runs K times faster
+than the wall clock, like the mocks' simulated time). The ``mission_start`` event carries
+``clock_offset``, the executor clock at mission time 0: mission time = t − clock_offset.
+:func:`read_flight_log` returns mission times (``t`` as recorded when the mission never began).
+
+==================================  ==========  ================================================
+topic                               encoding    content
+==================================  ==========  ================================================
+``/flight/meta``                    json        once: version, mission, vehicle ids, Ts, speedup,
+                                                plan file, start time
+``/stlfleet/...`` (plan_io)         json        the plan flown: plan_io's mission, plan and
+                                                trajectory channels (``/plan`` JSON without
+                                                plan_io); the reader returns a ``Plan``
+``/vehicles/<id>/mavlink/<MSG>``    json        every MAVLink message received from the vehicle,
+                                                decoded (``to_dict()``) plus ``t``
+``/vehicles/<id>/state``            json        the vehicle state in mission ENU (each
+                                                LOCAL_POSITION_NED): t, position, velocity, yaw,
+                                                mode, armed, landed, battery, link
+``/vehicles/<id>/pose``             protobuf    ``foxglove.PoseInFrame`` (frame ``mission``, ENU)
+``/vehicles/<id>/fix``              protobuf    ``foxglove.LocationFix`` (GLOBAL_POSITION_INT)
+``/vehicles/<id>/setpoint``         json        every setpoint sent: tick, t, phase, p, v, a, yaw
+                                                (mission ENU) and ``ned`` [x y z vx vy vz ax ay
+                                                az yaw] as sent in SET_POSITION_TARGET_LOCAL_NED
+``/vehicles/<id>/command``          json        every command: name, params, result, attempts,
+                                                statustext
+``/vehicles/<id>/link``             json        link statistics at 1 Hz (heartbeat age, loss,
+                                                round-trip latency)
+``/flight/events``                  json        events: t, kind, level, vehicle, text (mode and
+                                                arming changes, failsafes, phases, refusals)
+``/events``                         protobuf    the same events as ``foxglove.Log``
+``/operator``                       json        operator actions (interrupts, --connect, ...)
+==================================  ==========  ================================================
+
+:func:`read_flight_log` returns a :class:`FlightLog` with typed per-vehicle arrays.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import queue
+import threading
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+FORMAT_VERSION = 1
+PROFILE = "stlfleet-flight"
+MISSION_FRAME = "mission"
+
+_STOP = object()
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def default_log_path(directory: str | Path = ".") -> Path:
+    """``flight-YYYYmmdd-HHMMSS.mcap`` in ``directory``."""
+    return Path(directory) / time.strftime("flight-%Y%m%d-%H%M%S.mcap")
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, bytes | bytearray):
+        return value.decode("latin-1")
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.floating | np.integer):
+        return value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    return value
+
+
+class FlightLogWriter:
+    """Thread-safe, non-blocking writer: callers enqueue, one thread encodes and writes.
+
+    ``mission_time()`` gives the ``t`` stamped on telemetry (set by the flight loop).
+    """
+
+    def __init__(self, path: str | Path, *, flush_period: float = 0.5,
+                 chunk_size: int = 64 * 1024, compression: str = "zstd") -> None:
+        from mcap.writer import CompressionType, Writer
+
+        self.path = Path(path)
+        self.flush_period = flush_period
+        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
+                "none": CompressionType.NONE}[compression]
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=comp)
+        self._writer.start(profile=PROFILE, library="stlfleet")
+        self._channels: dict[str, int] = {}
+        self._schemas: dict[str, int] = {}
+        self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._closed = False
+        self.mission_time = lambda: math.nan
+        self.written = 0
+        self._thread = threading.Thread(target=self._run, name="flightlog", daemon=True)
+        self._thread.start()
+
+    # ---- channels (writer thread only, or before the thread runs anything) ---------------
+    def _json_channel(self, topic: str, schema_name: str) -> int:
+        channel = self._channels.get(topic)
+        if channel is None:
+            schema = self._schemas.get(schema_name)
+            if schema is None:
+                schema = self._writer.register_schema(
+                    name=schema_name, encoding="jsonschema",
+                    data=json.dumps({"type": "object", "title": schema_name}).encode())
+                self._schemas[schema_name] = schema
+            channel = self._writer.register_channel(topic=topic, message_encoding="json",
+                                                    schema_id=schema)
+            self._channels[topic] = channel
+        return channel
+
+    def _proto_channel(self, topic: str, message: Any) -> int:
+        channel = self._channels.get(topic)
+        if channel is None:
+            from mcap_protobuf.schema import register_schema
+
+            name = type(message).DESCRIPTOR.full_name
+            schema = self._schemas.get(name)
+            if schema is None:
+                schema = register_schema(self._writer, type(message))
+                self._schemas[name] = schema
+            channel = self._writer.register_channel(topic=topic, message_encoding="protobuf",
+                                                    schema_id=schema)
+            self._channels[topic] = channel
+        return channel
+
+    # ---- public API (any thread) -----------------------------------------------------------
+    def write_json(self, topic: str, schema: str, payload: dict[str, Any],
+                   log_time_ns: int | None = None) -> None:
+        self._put(("json", topic, schema, payload, log_time_ns or time.time_ns()))
+
+    def meta(self, **fields: Any) -> None:
+        self.write_json("/flight/meta", "stlfleet.FlightMeta",
+                        {"version": FORMAT_VERSION, **fields})
+
+    def plan(self, plan: Any) -> None:
+        """Embed the plan (plan_io's channels when available, else ``/plan`` JSON)."""
+        self._put(("plan", plan, time.time_ns()))
+
+    def telemetry(self, vehicle_id: str, msg: Any, t_mission: float) -> None:
+        self._put(("mavlink", vehicle_id, msg, t_mission, time.time_ns()))
+
+    def state(self, vehicle_id: str, state: Any, t_mission: float) -> None:
+        self._put(("state", vehicle_id, state, t_mission, time.time_ns()))
+
+    def setpoint(self, vehicle_id: str, tick: int, t_mission: float, phase: str,
+                 enu: np.ndarray, ned: np.ndarray) -> None:
+        """``enu`` = [p(3), v(3), a(3), yaw] mission ENU; ``ned`` = the same as sent."""
+        self._put(("setpoint", vehicle_id, tick, t_mission, phase, enu, ned, time.time_ns()))
+
+    def command(self, vehicle_id: str, result: Any, t_mission: float) -> None:
+        self.write_json(f"/vehicles/{vehicle_id}/command", "stlfleet.Command",
+                        {"t": t_mission, **result.as_dict()})
+
+    def link(self, vehicle_id: str, health: Any, t_mission: float) -> None:
+        self.write_json(f"/vehicles/{vehicle_id}/link", "stlfleet.LinkHealth",
+                        {"t": t_mission, **health.as_dict()})
+
+    def event(self, kind: str, text: str, *, level: str = "info", vehicle: str | None = None,
+              t_mission: float | None = None, **fields: Any) -> None:
+        self._put(("event", kind, text, level, vehicle,
+                   self.mission_time() if t_mission is None else t_mission, fields,
+                   time.time_ns()))
+
+    def operator(self, action: str, t_mission: float | None = None, **fields: Any) -> None:
+        t = self.mission_time() if t_mission is None else t_mission
+        self.write_json("/operator", "stlfleet.OperatorAction",
+                        {"t": t, "action": action, **fields})
+
+    def close(self) -> None:
+        """Write everything queued, the summary and the footer; close the file."""
+        if self._closed:
+            return
+        self._closed = True
+        self._queue.put(_STOP)
+        self._thread.join(timeout=30)
+        try:
+            self._writer.finish()
+        finally:
+            self._file.close()
+
+    def __enter__(self) -> FlightLogWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _put(self, item: Any) -> None:
+        if not self._closed:
+            self._queue.put(item)
+
+    # ---- the writer thread -------------------------------------------------------------------
+    def _run(self) -> None:
+        next_flush = time.monotonic() + self.flush_period
+        while True:
+            timeout = max(0.0, next_flush - time.monotonic())
+            try:
+                item = self._queue.get(timeout=timeout)
+            except queue.Empty:
+                item = None
+            if item is _STOP:
+                self._drain()
+                self._flush()
+                return
+            if item is not None:
+                self._write(item)
+            if time.monotonic() >= next_flush:
+                self._flush()
+                next_flush = time.monotonic() + self.flush_period
+
+    def _drain(self) -> None:
+        while True:
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
+                return
+            if item is not _STOP:
+                self._write(item)
+
+    def _flush(self) -> None:
+        try:
+            self._writer.flush()
+            os.fsync(self._file.fileno())
+        except (OSError, ValueError):
+            log.exception("flight log: flush failed")
+
+    def _write(self, item: tuple[Any, ...]) -> None:
+        try:
+            getattr(self, f"_write_{item[0]}")(*item[1:])
+            self.written += 1
+        except Exception:  # noqa: BLE001 - a bad message must not stop the log
+            log.exception("flight log: cannot write %s", item[0])
+
+    def _add(self, channel: int, payload: bytes, log_time_ns: int) -> None:
+        self._writer.add_message(channel_id=channel, log_time=log_time_ns, data=payload,
+                                 publish_time=log_time_ns)
+
+    def _write_json(self, topic: str, schema: str, payload: dict[str, Any], ns: int) -> None:
+        self._add(self._json_channel(topic, schema),
+                  json.dumps(_jsonable(payload), allow_nan=False).encode(), ns)
+
+    def _write_plan(self, plan: Any, ns: int) -> None:
+        try:
+            from planning import plan_io
+        except ImportError:
+            plan_io = None
+        embed = getattr(plan_io, "write_plan_channels", None) if plan_io else None
+        if embed is not None:
+            # the plan's pose channels are stamped in mission time from 0: left out here,
+            # the trajectories are in /stlfleet/trajectory/<id>
+            embed(self._writer, plan, poses=False)
+            return
+        self._write_json("/plan", "stlfleet.Plan", plan_to_dict(plan), ns)
+
+    def _write_mavlink(self, vehicle_id: str, msg: Any, t: float, ns: int) -> None:
+        kind = msg.get_type()
+        payload = msg.to_dict()
+        payload["t"] = t
+        self._write_json(f"/vehicles/{vehicle_id}/mavlink/{kind}", f"mavlink.{kind}",
+                         payload, ns)
+        if kind == "GLOBAL_POSITION_INT":
+            from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
+
+            fix = LocationFix(latitude=msg.lat * 1e-7, longitude=msg.lon * 1e-7,
+                              altitude=msg.alt * 1e-3, frame_id=vehicle_id)
+            fix.timestamp.FromNanoseconds(ns)
+            self._add(self._proto_channel(f"/vehicles/{vehicle_id}/fix", fix),
+                      fix.SerializeToString(), ns)
+
+    def _write_state(self, vehicle_id: str, state: Any, t: float, ns: int) -> None:
+        payload = state.as_dict()
+        payload["t"] = t
+        self._write_json(f"/vehicles/{vehicle_id}/state", "stlfleet.VehicleState", payload, ns)
+        if state.position is None:
+            return
+        from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+
+        pose = PoseInFrame(frame_id=MISSION_FRAME)
+        pose.timestamp.FromNanoseconds(ns)
+        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = (
+            float(c) for c in state.position)
+        yaw = state.attitude.yaw
+        pose.pose.orientation.z = math.sin(yaw / 2)
+        pose.pose.orientation.w = math.cos(yaw / 2)
+        self._add(self._proto_channel(f"/vehicles/{vehicle_id}/pose", pose),
+                  pose.SerializeToString(), ns)
+
+    def _write_setpoint(self, vehicle_id: str, tick: int, t: float, phase: str,
+                        enu: np.ndarray, ned: np.ndarray, ns: int) -> None:
+        e = [float(x) for x in enu]
+        self._write_json(f"/vehicles/{vehicle_id}/setpoint", "stlfleet.Setpoint",
+                         {"tick": tick, "t": t, "phase": phase, "p": e[0:3], "v": e[3:6],
+                          "a": e[6:9], "yaw": e[9], "ned": [float(x) for x in ned]}, ns)
+
+    def _write_event(self, kind: str, text: str, level: str, vehicle: str | None, t: float,
+                     fields: dict[str, Any], ns: int) -> None:
+        from foxglove_schemas_protobuf.Log_pb2 import Log
+
+        self._write_json("/flight/events", "stlfleet.Event",
+                         {"t": t, "kind": kind, "level": level, "vehicle": vehicle,
+                          "text": text, **fields}, ns)
+        levels = {"debug": Log.DEBUG, "info": Log.INFO, "warning": Log.WARNING,
+                  "error": Log.ERROR, "fatal": Log.FATAL}
+        entry = Log(level=levels.get(level, Log.INFO), message=text,
+                    name=vehicle or "executor")
+        entry.timestamp.FromNanoseconds(ns)
+        self._add(self._proto_channel("/events", entry), entry.SerializeToString(), ns)
+
+
+def plan_to_dict(plan: Any) -> dict[str, Any]:
+    """A JSON form of a :class:`planning.trajectory.Plan` (fallback when plan_io is absent)."""
+    from planning.mission import mission_to_dict
+
+    return {
+        "version": getattr(plan, "version", 1),
+        "mission": mission_to_dict(plan.mission),
+        "feasible": plan.feasible, "robustness": plan.robustness,
+        "trajectories": {vid: {"t": tr.t, "p": tr.p, "v": tr.v, "a": tr.a, "yaw": tr.yaw}
+                         for vid, tr in plan.trajectories.items()},
+        "assignment": {vid: [vars(v) for v in visits]
+                       for vid, visits in plan.assignment.items()},
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# Reading
+# --------------------------------------------------------------------------------------------
+
+@dataclass
+class FlightEvent:
+    t: float
+    kind: str
+    level: str
+    vehicle: str | None
+    text: str
+    fields: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class VehicleLog:
+    """One vehicle's recorded flight; times are mission seconds, positions mission ENU.
+
+    ``setpoint_tick`` is the streamer tick; a setpoint's mission tick is round(t / Ts).
+    """
+
+    vehicle_id: str
+    t: np.ndarray  # (K,) times of state samples
+    position: np.ndarray  # (K, 3)
+    velocity: np.ndarray  # (K, 3)
+    yaw: np.ndarray  # (K,)
+    mode: list[str]
+    armed: np.ndarray  # (K,) bool
+    setpoint_tick: np.ndarray  # (S,)
+    setpoint_t: np.ndarray  # (S,)
+    setpoint_phase: list[str]
+    setpoint_p: np.ndarray  # (S, 3)
+    setpoint_v: np.ndarray  # (S, 3)
+    setpoint_a: np.ndarray  # (S, 3)
+    setpoint_yaw: np.ndarray  # (S,)
+    setpoint_ned: np.ndarray  # (S, 10)
+    commands: list[dict[str, Any]]
+    link: list[dict[str, Any]]
+    telemetry_counts: dict[str, int]
+    telemetry_span: dict[str, tuple[float, float]]  # first and last t per MAVLink message
+
+
+@dataclass
+class FlightLog:
+    path: Path
+    version: int | None
+    meta: dict[str, Any]
+    vehicles: dict[str, VehicleLog]
+    events: list[FlightEvent]
+    operator: list[dict[str, Any]]
+    plan: Any  # planning.trajectory.Plan (plan_io's channels), a dict (/plan) or None
+    truncated: bool
+    messages: int
+    mission_start: float | None  # executor clock at mission time 0 (None: never started)
+
+    def events_of(self, kind: str, vehicle: str | None = None) -> list[FlightEvent]:
+        return [e for e in self.events
+                if e.kind == kind and (vehicle is None or e.vehicle == vehicle)]
+
+
+def _arr(rows: list[Any], width: int | None = None) -> np.ndarray:
+    if width is None:
+        return np.asarray(rows, dtype=float).reshape(-1)
+    return np.asarray([[math.nan if c is None else c for c in r] for r in rows],
+                      dtype=float).reshape(-1, width)
+
+
+def read_flight_log(path: str | Path) -> FlightLog:
+    """Read a flight log with a non-seeking reader (works on a truncated file)."""
+    from mcap.reader import NonSeekingReader
+
+    path = Path(path)
+    raw: dict[str, dict[str, list[Any]]] = defaultdict(lambda: defaultdict(list))
+    counts: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
+    spans: dict[str, dict[str, list[float]]] = defaultdict(dict)
+    events: list[FlightEvent] = []
+    operator: list[dict[str, Any]] = []
+    meta: dict[str, Any] = {}
+    plan: Any = None
+    plan_messages: dict[str, Any] = {}
+    truncated = False
+    n = 0
+    with open(path, "rb") as f:
+        reader = NonSeekingReader(f, validate_crcs=True)
+        it = reader.iter_messages(log_time_order=False)  # in file order, to the cut
+        while True:
+            try:
+                _schema, channel, message = next(it)
+            except StopIteration:
+                break
+            except Exception as exc:  # noqa: BLE001 - EndOfFile, struct.error, CRC on a cut file
+                log.info("%s: truncated (%s)", path, type(exc).__name__)
+                truncated = True
+                break
+            n += 1
+            topic = channel.topic
+            if channel.message_encoding != "json":
+                continue
+            data = json.loads(message.data)
+            if topic == "/flight/meta":
+                meta = data
+            elif topic == "/plan":
+                plan = data
+            elif topic.startswith("/stlfleet/"):
+                plan_messages[topic] = data
+            elif topic == "/flight/events":
+                events.append(FlightEvent(
+                    data.get("t") if data.get("t") is not None else math.nan,
+                    data["kind"], data["level"], data.get("vehicle"), data["text"],
+                    {k: v for k, v in data.items()
+                     if k not in ("t", "kind", "level", "vehicle", "text")}))
+            elif topic == "/operator":
+                operator.append(data)
+            elif topic.startswith("/vehicles/"):
+                parts = topic.split("/")
+                vid, kind = parts[2], parts[3]
+                if kind == "mavlink":
+                    name = parts[4]
+                    counts[vid][name] += 1
+                    t = data.get("t")
+                    if t is not None:
+                        span = spans[vid].setdefault(name, [t, t])
+                        span[1] = t
+                else:
+                    raw[vid][kind].append(data)
+    if plan_messages:
+        try:
+            from planning.plan_io import plan_from_messages
+
+            plan = plan_from_messages(plan_messages, str(path))
+        except (ImportError, ValueError) as exc:
+            log.info("%s: embedded plan not readable: %s", path, exc)
+    if not truncated:
+        # a complete file ends with its footer and the magic; a cut one at some chunk
+        with open(path, "rb") as f:
+            f.seek(max(0, path.stat().st_size - len(MCAP_MAGIC)))
+            truncated = f.read() != MCAP_MAGIC
+    starts = [e for e in events if e.kind == "mission_start"]
+    offset = float(starts[0].fields.get("clock_offset", 0.0)) if starts else 0.0
+    for e in events:
+        e.t -= offset
+    for entries in raw.values():
+        for rows in entries.values():
+            for row in rows:
+                if isinstance(row.get("t"), int | float):
+                    row["t"] -= offset
+    for vspans in spans.values():
+        for span in vspans.values():
+            span[0] -= offset
+            span[1] -= offset
+    for row in operator:
+        if isinstance(row.get("t"), int | float):
+            row["t"] -= offset
+    vehicles = {}
+    for vid in sorted(set(raw) | set(counts)):
+        states = [s for s in raw[vid]["state"] if s.get("position") is not None]
+        sps = raw[vid]["setpoint"]
+        vehicles[vid] = VehicleLog(
+            vehicle_id=vid,
+            t=_arr([s["t"] for s in states]),
+            position=_arr([s["position"] for s in states], 3),
+            velocity=_arr([s["velocity"] or [math.nan] * 3 for s in states], 3),
+            yaw=_arr([s["yaw"] for s in states]),
+            mode=[s["mode"] for s in states],
+            armed=np.asarray([bool(s["armed"]) for s in states], dtype=bool),
+            setpoint_tick=np.asarray([s["tick"] for s in sps], dtype=int),
+            setpoint_t=_arr([s["t"] for s in sps]),
+            setpoint_phase=[s["phase"] for s in sps],
+            setpoint_p=_arr([s["p"] for s in sps], 3),
+            setpoint_v=_arr([s["v"] for s in sps], 3),
+            setpoint_a=_arr([s["a"] for s in sps], 3),
+            setpoint_yaw=_arr([s["yaw"] for s in sps]),
+            setpoint_ned=_arr([s["ned"] for s in sps], 10),
+            commands=raw[vid]["command"],
+            link=raw[vid]["link"],
+            telemetry_counts=dict(counts[vid]),
+            telemetry_span={k: (v[0], v[1]) for k, v in spans[vid].items()},
+        )
+    return FlightLog(path=path, version=meta.get("version"), meta=meta, vehicles=vehicles,
+                     events=events, operator=operator, plan=plan, truncated=truncated,
+                     messages=n, mission_start=offset if starts else None)

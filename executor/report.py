@@ -1,0 +1,215 @@
+"""Rendering of an :class:`executor.analysis.Analysis`: terminal (rich), PNG figures, HTML page."""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from executor import plots
+from executor.analysis import Analysis
+from planning.specs import MissionSpec
+
+
+def _fmt(value: float | None, digits: int = 3) -> str:
+    if value is None or not np.isfinite(value):
+        return "–"
+    return f"{value:.{digits}f}"
+
+
+def _verdict(analysis: Analysis) -> str:
+    if analysis.truncated:
+        return (f"TRUNCATED after {analysis.horizon_flown:.2f} s of "
+                f"{analysis.mission.horizon:.2f} s: verdict on the part flown")
+    return "SATISFIED" if analysis.satisfied else "VIOLATED"
+
+
+def tables(analysis: Analysis) -> list[Table]:
+    """The report as rich tables (also used for the HTML page)."""
+    out: list[Table] = []
+    specs = Table(title="STL robustness per sub-specification (exact, metres)")
+    for col in ("spec", "flown" if analysis.kind == "flight" else "plan", "worst at [s]",
+                "drone", "planned"):
+        specs.add_column(col, justify="right" if col != "spec" else "left")
+    for s in analysis.specs:
+        style = "green" if s.flown > 0 else "red"
+        specs.add_row(s.name, f"[{style}]{_fmt(s.flown)}[/]", _fmt(s.worst_time, 2),
+                      s.vehicle or "–", _fmt(s.planned))
+    out.append(specs)
+
+    tasks = Table(title="Task service (from the flown positions)")
+    for col in ("task", "side", "drone", "start [s]", "duration [s]", "required [s]", "done"):
+        tasks.add_column(col)
+    for t in analysis.tasks:
+        tasks.add_row(t.task_id, t.side_id or "–", t.vehicle or "–", _fmt(t.start, 2),
+                      _fmt(t.duration, 2), _fmt(t.required, 2),
+                      "[green]yes[/]" if t.done else "[red]no[/]")
+    out.append(tasks)
+
+    safety = Table(title="Safety")
+    for col in ("check", "what", "min", "at [s]", "bound", "ok"):
+        safety.add_column(col)
+    for p in analysis.safety.pairs:
+        safety.add_row("mutual distance", "–".join(p.vehicles), _fmt(p.minimum), _fmt(p.time, 2),
+                       f"≥ {p.threshold}", _ok(p.ok))
+    worst: dict[str, tuple[float, str, float]] = {}
+    for c in analysis.safety.clearances:
+        if c.vehicle_id not in worst or c.minimum < worst[c.vehicle_id][0]:
+            worst[c.vehicle_id] = (c.minimum, c.obstacle_id, c.time)
+    for vid, (minimum, obstacle, time) in sorted(worst.items()):
+        safety.add_row("obstacle clearance", f"{vid} / {obstacle}", _fmt(minimum), _fmt(time, 2),
+                       "> 0", _ok(minimum > 0))
+    for s in analysis.safety.sweeps:
+        safety.add_row("blade stand-off", f"{s.vehicle_id} {s.side_id}",
+                       f"{_fmt(s.minimum)}…{_fmt(s.maximum)}", f"{s.start:.2f}–{s.end:.2f}",
+                       f"({s.band[0]}, {s.band[1]})", _ok(s.ok))
+    out.append(safety)
+
+    limits = Table(title="Limits and tracking")
+    for col in ("drone", "max |v| x,y,z", "v limit", "max |a| x,y,z", "a limit",
+                "track RMS", "track max", "ok"):
+        limits.add_column(col)
+    tracking = {t.vehicle_id: t for t in analysis.safety.tracking}
+    for u in analysis.safety.limits:
+        tr = tracking.get(u.vehicle_id)
+        limits.add_row(u.vehicle_id, _triple(u.max_speed), _triple(u.speed_limit),
+                       _triple(u.max_accel), _triple(u.accel_limit),
+                       _fmt(tr.rms if tr else None), _fmt(tr.maximum if tr else None),
+                       _ok(u.ok))
+    out.append(limits)
+
+    if analysis.kind == "flight":
+        events = Table(title="Replans, losses, failsafes, links")
+        for col in ("t [s]", "drone", "what", "details"):
+            events.add_column(col)
+        for r in analysis.replans:
+            events.add_row(_fmt(r.t, 2), r.vehicle or "–", "replan",
+                           f"deviation {_fmt(r.trigger_deviation, 2)} m, latency "
+                           f"{_fmt(None if r.latency is None else 1000 * r.latency, 0)} ms, "
+                           f"{r.result}, ρ {_fmt(r.robustness)}")
+        for loss in analysis.losses:
+            events.add_row(_fmt(loss.get("t"), 2), str(loss.get("vehicle")), "lost",
+                           str(loss.get("text", "")))
+        for f in analysis.failsafes:
+            events.add_row(_fmt(f.get("t"), 2), str(f.get("vehicle")), str(f.get("kind")),
+                           str(f.get("text", "")))
+        for link in analysis.links:
+            events.add_row("–", link.vehicle_id, "link",
+                           f"loss {_fmt(link.loss_pct, 1)} %, latency "
+                           f"{_fmt(link.latency_ms, 1)} ms, worst heartbeat age "
+                           f"{_fmt(link.max_heartbeat_age, 2)} s")
+        out.append(events)
+    return out
+
+
+def _ok(flag: bool) -> str:
+    return "[green]ok[/]" if flag else "[red]VIOLATED[/]"
+
+
+def _triple(values: tuple[float, float, float]) -> str:
+    return ", ".join(f"{v:.2f}" for v in values)
+
+
+def print_report(analysis: Analysis, console: Console | None = None) -> None:
+    console = console or Console()
+    verdict = _verdict(analysis)
+    color = "yellow" if analysis.truncated else ("green" if analysis.satisfied else "red")
+    console.print(f"[bold]{analysis.kind} {analysis.source}[/] — mission "
+                  f"[bold]{analysis.mission.name}[/]: [bold {color}]{verdict}[/]")
+    line = f"robustness ρ = {_fmt(analysis.robustness)} m"
+    if analysis.planned_robustness is not None and analysis.kind == "flight":
+        line += f" (planned {_fmt(analysis.planned_robustness)})"
+    if analysis.weighted_robustness is not None:
+        line += f", weighted ^wρ = {_fmt(analysis.weighted_robustness)}"
+    console.print(line)
+    for table in tables(analysis):
+        console.print(table)
+
+
+def write_plots(analysis: Analysis, directory: Path) -> list[Path]:
+    """Every figure of :mod:`executor.plots` for this analysis."""
+    mission = analysis.mission
+    directory.mkdir(parents=True, exist_ok=True)
+    written = [plots.plot_scene(mission, analysis.flown, analysis.planned,
+                                directory / "scene.png")]
+    for vid in mission.vehicle_ids:
+        if vid in analysis.flown or vid in analysis.planned:
+            written.append(plots.plot_kinematics(
+                mission, vid, analysis.flown.get(vid), analysis.planned.get(vid),
+                directory / f"kinematics_{vid}.png"))
+    written.append(plots.plot_mutual_distances(mission, analysis.flown,
+                                               directory / "mutual_distance.png"))
+    if mission.blades:
+        written.append(plots.plot_blade_distance(mission, analysis.flown, analysis.assignment,
+                                                 directory / "blade_distance.png"))
+    times, profiles = robustness_profiles(analysis)
+    if profiles:
+        written.append(plots.plot_robustness_profiles(
+            times, profiles, directory / "robustness.png",
+            "robustness of the obstacle and distance specifications over time"))
+    return written
+
+
+def robustness_profiles(analysis: Analysis) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """ρ(t_k) of the obstacle and mutual-distance specs (inside their □), per category; with
+    mission weights, the weighted signals too (the paper's Fig. 9 basic vs weighted)."""
+    from planning.stl.exact import ExactEvaluator
+
+    mission = analysis.mission
+    n = min((len(tr.t) for tr in analysis.flown.values()), default=0)
+    if n < 2:
+        return np.zeros(0), {}
+    vehicles = [v for v in mission.vehicle_ids if v in analysis.flown]
+    spec = MissionSpec.build(mission, vehicles=vehicles, horizon=(n - 1) * mission.ts)
+    positions = {vid: analysis.flown[vid].p[:n] for vid in vehicles}
+    signals = spec.signals(positions)
+    profiles: dict[str, np.ndarray] = {}
+    weight_sets = [(False, "")]
+    if mission.weights is not None:
+        weight_sets.append((True, " (weighted)"))
+    for weighted, suffix in weight_sets:
+        evaluator = ExactEvaluator(signals, weighted)
+        for category in ("obs", "dis"):
+            members = spec.category(category)
+            if not members:
+                continue
+            inner = [getattr(s.formula, "child", s.formula) for s in members]
+            values = np.min([evaluator.values(f, 0, n - 1) for f in inner], axis=0)
+            if weighted:
+                values = values * getattr(mission.weights, category)
+            profiles[f"{category}{suffix}"] = values
+    return np.arange(n) * mission.ts, profiles
+
+
+def write_html(analysis: Analysis, path: Path, figures: list[Path]) -> Path:
+    """One self-contained page: verdict, tables (as text), and the figures inlined."""
+    console = Console(record=True, width=140, file=io.StringIO())
+    print_report(analysis, console)
+    body = console.export_html(inline_styles=True, code_format="<pre>{code}</pre>")
+    images = []
+    for fig in figures:
+        data = base64.b64encode(fig.read_bytes()).decode()
+        images.append(f'<figure><img alt="{html.escape(fig.stem)}" '
+                      f'src="data:image/png;base64,{data}"><figcaption>{html.escape(fig.stem)}'
+                      f"</figcaption></figure>")
+    page = (
+        "<!DOCTYPE html><html><head><meta charset='utf-8'>"
+        f"<title>stlfleet report — {html.escape(analysis.mission.name)}</title>"
+        "<style>body{font-family:sans-serif;margin:2em}img{max-width:100%}"
+        "figure{display:inline-block;width:48%;margin:0.5%}</style></head><body>"
+        f"<h1>{html.escape(analysis.mission.name)}: {html.escape(_verdict(analysis))}</h1>"
+        f"{body}{''.join(images)}</body></html>"
+    )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(page)
+    tmp.replace(path)
+    return path
+
+
+__all__ = ["print_report", "write_plots", "write_html", "tables", "robustness_profiles"]

@@ -1,0 +1,109 @@
+"""The live terminal view of a flight (rich ``Live``), refreshed at ~4 Hz in its own thread.
+
+Per vehicle: mode, armed, position (mission ENU), deviation from the setpoint being flown, battery,
+link quality and the next task of its route; plus the mission time and the last events. Reading
+the state is a snapshot per vehicle, so the view never holds a lock the streamer needs.
+When stdout is not a terminal (or ``--no-tui``) :class:`PlainReporter` prints events as lines.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import deque
+from typing import Any
+
+import numpy as np
+from rich.console import Console, Group
+from rich.live import Live
+from rich.table import Table
+from rich.text import Text
+
+LEVEL_STYLE = {"info": "", "warning": "yellow", "error": "bold red"}
+
+
+def next_task(plan: Any, vid: str, t: float) -> str:
+    """The first task of ``vid``'s route that is not finished at mission time ``t``."""
+    visits = plan.assignment.get(vid, []) if plan is not None else []
+    for v in visits:
+        if math.isnan(t) or v.end >= t:
+            side = f"/{v.side_id}" if v.side_id else ""
+            return f"{v.task_id}{side} @{v.start:.1f}s"
+    return "home" if visits else "-"
+
+
+class PlainReporter:
+    """Events as one line each (non-TTY output)."""
+
+    def __init__(self, console: Console | None = None) -> None:
+        self.console = console or Console(highlight=False)
+
+    def __call__(self, event: Any) -> None:
+        style = LEVEL_STYLE.get(event.level, "")
+        self.console.print(Text(f"[{event.t:8.2f}] {event.text}", style=style))
+
+
+class FlightView:
+    """``with FlightView(flight): flight.run()``; events go to the view's log pane."""
+
+    def __init__(self, flight: Any, console: Console | None = None, refresh_hz: float = 4.0,
+                 events_shown: int = 6) -> None:
+        self.flight = flight
+        self.console = console or Console()
+        self.period = 1.0 / refresh_hz
+        self.events: deque[Any] = deque(maxlen=events_shown)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="tui", daemon=True)
+        self._live: Live | None = None
+
+    def __call__(self, event: Any) -> None:
+        """Use as the flight's ``notify``: keeps the last events for the pane."""
+        self.events.append(event)
+
+    def __enter__(self) -> FlightView:
+        self._live = Live(self.render(), console=self.console, auto_refresh=False,
+                          transient=False)
+        self._live.start()
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        if self._live is not None:
+            self._live.update(self.render(), refresh=True)
+            self._live.stop()
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period):
+            try:
+                self._live.update(self.render(), refresh=True)  # type: ignore[union-attr]
+            except Exception:  # noqa: BLE001 - the view must never take the flight down
+                pass
+
+    def render(self) -> Group:
+        f = self.flight
+        t = f.mission_time()
+        head = Text(f"{f.mission.name}  phase {f.phase}  mission t = "
+                    + ("—" if math.isnan(t) else f"{t:6.2f} s"), style="bold")
+        table = Table(expand=False, pad_edge=False)
+        for col in ("vehicle", "mode", "armed", "position [m]", "dev [m]", "battery", "link",
+                    "next task"):
+            table.add_column(col)
+        streamer = f.streamer
+        for vid, drv in f.drivers.items():
+            s = drv.state()
+            pos = "—" if s.position is None else "{:6.2f} {:6.2f} {:6.2f}".format(*s.position)
+            dev = "—"
+            seg = streamer.segments.get(vid) if streamer is not None else None
+            if seg is not None and s.position is not None and streamer.j >= 0:
+                enu, _ = seg.row(streamer.j)
+                dev = f"{float(np.linalg.norm(s.position - enu[0:3])):.2f}"
+            bat = "—" if s.battery_remaining is None else f"{100 * s.battery_remaining:.0f} %"
+            link = s.link.describe() if s.link is not None else "—"
+            mode_style = "bold red" if vid in f.lost else ""
+            table.add_row(vid, Text(s.mode, style=mode_style), "yes" if s.armed else "no", pos,
+                          dev, bat, link, next_task(f.plan, vid, t))
+        log_lines = [Text(f"[{e.t:8.2f}] {e.text}", style=LEVEL_STYLE.get(e.level, ""))
+                     for e in list(self.events)]
+        return Group(head, table, *log_lines)

@@ -1,0 +1,184 @@
+"""Command-line options of one mock vehicle (``python -m sitl_mock``) and their parsing."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import sys
+from collections.abc import Sequence
+
+from sitl_mock.faults import FaultError, FaultSchedule, events_from_cli
+from sitl_mock.geo import MapProjection
+
+DEFAULT_HOME = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home (Zurich)
+DEFAULT_BASE_PORT = 14540
+HOME_SPACING_M = 5.0  # default homes of instances are this far apart, eastwards
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """Bad input: one line naming the field, exit code 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def parse_home(text: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"--home: expected LAT,LON,ALT, not {text!r}")
+    try:
+        lat, lon, alt = (float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--home: not numbers: {text!r}") from None
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180 and math.isfinite(alt)):
+        raise argparse.ArgumentTypeError(f"--home: out of range: {text!r}")
+    return lat, lon, alt
+
+
+def default_home(instance: int, base: tuple[float, float, float] = DEFAULT_HOME,
+                 spacing: float = HOME_SPACING_M) -> tuple[float, float, float]:
+    """Instance i's home: ``spacing * i`` metres east of ``base`` (distinct homes)."""
+    lat, lon = MapProjection(*base).reproject(0.0, spacing * instance)
+    return lat, lon, base[2]
+
+
+def positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (v > 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"must be > 0: {text!r}")
+    return v
+
+
+def nonneg_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (v >= 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"must be >= 0: {text!r}")
+    return v
+
+
+def add_fleet_arguments(p: argparse.ArgumentParser) -> None:
+    """Options shared by ``python -m sitl_mock`` and ``executor sitl``."""
+    p.add_argument("--base-port", type=int, default=DEFAULT_BASE_PORT,
+                   help="PX4 multi-instance base: vehicle i binds base+40+i, sends to base+i")
+    p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
+    p.add_argument("--speedup", type=positive_float, default=1.0,
+                   help="simulated time runs K times faster than wall time")
+    p.add_argument("--faults", metavar="FILE", help="faults YAML (see sitl_mock/README.md)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--ready-delay", type=nonneg_float, default=3.0, metavar="SECONDS",
+                   help="simulated seconds without a position estimate after boot")
+    add_fault_flags(p)
+
+
+def add_fault_flags(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("quick faults (times in simulated s since arming)")
+    g.add_argument("--wind", metavar="N,E,D", help="steady wind from boot (m/s, NED, towards)")
+    g.add_argument("--gust", action="append", metavar="AT,BEARING_DEG,MAG,DUR",
+                   help="1-cosine gust towards BEARING (repeatable)")
+    g.add_argument("--push", action="append", metavar="AT,DN,DE,DD",
+                   help="position push (m, NED) (repeatable)")
+    g.add_argument("--packet-loss", metavar="PCT[,up|down|both[,AT[,DUR]]]",
+                   help="packet loss percent (from boot unless AT is given)")
+    g.add_argument("--latency", metavar="MS[,AT[,DUR]]",
+                   help="added one-way latency (from boot unless AT is given)")
+    g.add_argument("--link-cut", action="append", metavar="AT,DUR|forever",
+                   help="cut the link (repeatable)")
+    g.add_argument("--crash-at", type=nonneg_float, metavar="AT", help="vehicle stops responding")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = OneLineParser(prog="python -m sitl_mock",
+                      description="One PX4-like / ArduPilot-like mock vehicle on loopback UDP.")
+    p.add_argument("--instance", type=int, default=0, help="0-based instance index")
+    p.add_argument("--sysid", type=int, help="MAVLink system id (default instance+1)")
+    p.add_argument("--home", type=parse_home, metavar="LAT,LON,ALT",
+                   help="boot position = home = local NED origin (default: PX4's, "
+                        f"{HOME_SPACING_M:g} m east per instance)")
+    p.add_argument("--gcs-port", type=int, help="ground-station port (default base+instance)")
+    p.add_argument("--local-port", type=int, help="port to bind (default base+40+instance)")
+    add_fleet_arguments(p)
+    p.add_argument("--setpoint-log", metavar="PATH",
+                   help="write one line per received SET_POSITION_TARGET_*")
+    p.add_argument("--rate", action="append", default=[], metavar="MSG=HZ",
+                   help="default stream rate, e.g. LOCAL_POSITION_NED=50 (repeatable)")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="autopilot parameter, e.g. COM_OF_LOSS_T=1.0 (repeatable)")
+    p.add_argument("--offboard-loss-action", choices=("hold", "land", "hold_then_land", "rtl"),
+                   help="PX4 offboard-loss failsafe (default hold_then_land: Hold "
+                        "COM_FAIL_ACT_T = 5 s, then Land)")
+    p.add_argument("--battery-percent", type=nonneg_float, default=100.0)
+    p.add_argument("--parent-pid", type=int, help="exit when this parent process dies")
+    p.add_argument("--duration", type=positive_float, help="exit after this much sim time")
+    p.add_argument("-v", "--verbose", action="count", default=0)
+    return p
+
+
+def _key_values(p: argparse.ArgumentParser, items: Sequence[str], flag: str) -> dict:
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            if not sep:
+                raise ValueError
+            out[name.strip()] = float(value)
+        except ValueError:
+            p.error(f"{flag}: expected NAME=NUMBER, not {item!r}")
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from sitl_mock.autopilot import STREAMABLE, AutopilotConfig
+    from sitl_mock.runner import Runner, RunnerConfig, announce_ready, install_signal_handlers
+
+    p = build_parser()
+    a = p.parse_args(argv)
+    level = logging.WARNING - 10 * min(a.verbose, 2)
+    logging.basicConfig(level=level, stream=sys.stderr,
+                        format="%(asctime)s %(name)s %(levelname)s: %(message)s")
+    if a.instance < 0:
+        p.error("--instance: must be >= 0")
+    sysid = a.sysid if a.sysid is not None else a.instance + 1
+    if not 1 <= sysid <= 255:
+        p.error(f"--sysid: must be in 1..255, not {sysid}")
+    gcs_port = a.gcs_port if a.gcs_port is not None else a.base_port + a.instance
+    local_port = a.local_port if a.local_port is not None else a.base_port + 40 + a.instance
+    for flag, port in (("--gcs-port", gcs_port), ("--local-port", local_port)):
+        if not 1 <= port <= 65535:
+            p.error(f"{flag}: port {port} out of range")
+    rates = _key_values(p, a.rate, "--rate")
+    for name in rates:
+        if name not in STREAMABLE:
+            p.error(f"--rate: {name} cannot be streamed (one of {', '.join(STREAMABLE)})")
+    params = _key_values(p, a.param, "--param")
+    try:
+        schedule = FaultSchedule.load(a.faults) if a.faults else FaultSchedule()
+        schedule = schedule.extend(events_from_cli(a))
+    except FaultError as exc:
+        print(f"{p.prog}: error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        acfg = AutopilotConfig(
+            sysid=sysid, autopilot=a.autopilot,
+            home=a.home if a.home is not None else default_home(a.instance),
+            seed=a.seed, ready_delay=a.ready_delay, faults=schedule, rates=rates,
+            params=params, offboard_loss_action=a.offboard_loss_action,
+            battery_percent=a.battery_percent)
+        runner = Runner(RunnerConfig(acfg, local_port, gcs_port, a.speedup, a.setpoint_log,
+                                     a.parent_pid, a.duration))
+    except ValueError as exc:
+        print(f"{p.prog}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"{p.prog}: error: cannot bind 127.0.0.1:{local_port}: {exc.strerror}",
+              file=sys.stderr)
+        return 1
+    install_signal_handlers(runner)
+    announce_ready(runner)
+    return runner.run()

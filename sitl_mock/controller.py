@@ -1,0 +1,252 @@
+"""Cascaded multicopter position controller, after PX4's ``PositionControl`` (mc_pos_control).
+
+Per axis, with NaN meaning "not set" (as PX4's setpoints do):
+
+    v_sp = K_p (p_sp - p) + v_ff                       (position P, velocity feed-forward;
+                                                        |v_sp,xy| <= v_max,xy, prioritising the
+                                                        position term; -v_up <= v_sp,z <= v_dn)
+    a_sp = a_ff + K_v (v_sp - v) + K_i int(v_sp - v) - K_d dv/dt   (velocity PID, acc feed-fwd)
+
+Acceleration to attitude and thrust (PX4 ``_accelerationControl`` / ``thrustToAttitude``):
+
+    b3_d = normalise(-a_sp,x, -a_sp,y, g)               (desired body z axis, tilt <= tilt_max)
+    u_z  = a_sp,z u_hover / g - u_hover                 (vertical normalised thrust, NED)
+    u    = min(u_z / (e3 . b3_d), -u_min) b3_d          (collective thrust vector)
+
+then vertical priority with a horizontal margin, thrust saturation, tracking anti-windup on the
+horizontal integrator (gain 2 / K_v) and conditional integration vertically. Roll and pitch
+come from b3_d expressed in the yaw-aligned frame: phi = asin(-b3'_y), theta = atan2(b3'_x,
+b3'_z). Gains default to PX4's (MPC_XY_P 0.95, MPC_XY_VEL_P/I/D_ACC 1.8/0.4/0.2, MPC_Z_P 1,
+MPC_Z_VEL_P/I_ACC 4/2, MPC_TILTMAX_AIR 45 deg, MPC_THR_HOVER 0.5, MPC_THR_MIN 0.12).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from sitl_mock.physics import GRAVITY, QuadState, wrap_pi
+
+NAN = float("nan")
+
+
+def _finite(v: float) -> bool:
+    return v == v and v not in (math.inf, -math.inf)
+
+
+@dataclass(slots=True)
+class Setpoint:
+    """A local-NED trajectory setpoint; NaN components are not controlled (PX4 semantics)."""
+
+    x: float = NAN
+    y: float = NAN
+    z: float = NAN
+    vx: float = NAN
+    vy: float = NAN
+    vz: float = NAN
+    afx: float = NAN
+    afy: float = NAN
+    afz: float = NAN
+    yaw: float = NAN
+    yaw_rate: float = NAN
+
+    def has_position(self) -> bool:
+        return _finite(self.x) or _finite(self.y) or _finite(self.z)
+
+    def copy(self) -> Setpoint:
+        return Setpoint(
+            self.x, self.y, self.z, self.vx, self.vy, self.vz,
+            self.afx, self.afy, self.afz, self.yaw, self.yaw_rate,
+        )
+
+
+@dataclass(slots=True)
+class ControllerParams:
+    """PX4 multicopter position-control parameters (names in comments)."""
+
+    xy_p: float = 0.95  # MPC_XY_P
+    z_p: float = 1.0  # MPC_Z_P
+    xy_vel_p: float = 1.8  # MPC_XY_VEL_P_ACC
+    xy_vel_i: float = 0.4  # MPC_XY_VEL_I_ACC
+    xy_vel_d: float = 0.2  # MPC_XY_VEL_D_ACC
+    z_vel_p: float = 4.0  # MPC_Z_VEL_P_ACC
+    z_vel_i: float = 2.0  # MPC_Z_VEL_I_ACC
+    z_vel_d: float = 0.0  # MPC_Z_VEL_D_ACC
+    xy_vel_max: float = 12.0  # MPC_XY_VEL_MAX
+    z_vel_max_up: float = 3.0  # MPC_Z_VEL_MAX_UP
+    z_vel_max_dn: float = 1.5  # MPC_Z_VEL_MAX_DN
+    tilt_max: float = math.radians(45.0)  # MPC_TILTMAX_AIR
+    thr_hover: float = 0.5  # MPC_THR_HOVER
+    thr_min: float = 0.12  # MPC_THR_MIN
+    thr_max: float = 1.0  # MPC_THR_MAX
+    thr_xy_margin: float = 0.3  # MPC_THR_XY_MARG
+
+
+@dataclass(slots=True)
+class AttitudeCommand:
+    roll: float = 0.0
+    pitch: float = 0.0
+    yaw: float = 0.0
+    thrust: float = 0.0
+
+
+@dataclass
+class PositionController:
+    """Tracks a :class:`Setpoint`; ``update`` returns the attitude and thrust command."""
+
+    params: ControllerParams = field(default_factory=ControllerParams)
+    int_x: float = 0.0
+    int_y: float = 0.0
+    int_z: float = 0.0
+    yaw_sp: float = NAN
+    # last computed velocity setpoint (for telemetry / tests)
+    vel_sp: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def reset(self) -> None:
+        """Reset the integrators (PX4 does so while landed)."""
+        self.int_x = self.int_y = self.int_z = 0.0
+
+    def update(self, sp: Setpoint, s: QuadState, dt: float) -> AttitudeCommand:
+        p = self.params
+        # --- position P + velocity feed-forward -------------------------------------------
+        vpx = p.xy_p * (sp.x - s.x) if _finite(sp.x) else NAN
+        vpy = p.xy_p * (sp.y - s.y) if _finite(sp.y) else NAN
+        vpz = p.z_p * (sp.z - s.z) if _finite(sp.z) else NAN
+        vsx = _add_nan(vpx, sp.vx)
+        vsy = _add_nan(vpy, sp.vy)
+        vsz = _add_nan(vpz, sp.vz)
+        # horizontal limit, prioritising the position term over the feed-forward
+        if _finite(vsx) and _finite(vsy):
+            vsx, vsy = _constrain_xy(
+                vpx if _finite(vpx) else 0.0,
+                vpy if _finite(vpy) else 0.0,
+                vsx - (vpx if _finite(vpx) else 0.0),
+                vsy - (vpy if _finite(vpy) else 0.0),
+                p.xy_vel_max,
+            )
+        if _finite(vsz):
+            vsz = min(max(vsz, -p.z_vel_max_up), p.z_vel_max_dn)
+        self.vel_sp = (vsx, vsy, vsz)
+
+        # --- velocity PID + acceleration feed-forward ---------------------------------------
+        self.int_z = min(max(self.int_z, -GRAVITY), GRAVITY)
+        ex = vsx - s.vx if _finite(vsx) else NAN
+        ey = vsy - s.vy if _finite(vsy) else NAN
+        ez = vsz - s.vz if _finite(vsz) else NAN
+        asx = sp.afx if _finite(sp.afx) else NAN
+        asy = sp.afy if _finite(sp.afy) else NAN
+        asz = sp.afz if _finite(sp.afz) else NAN
+        if _finite(ex):
+            asx = (asx if _finite(asx) else 0.0) + p.xy_vel_p * ex + self.int_x - p.xy_vel_d * s.ax
+        if _finite(ey):
+            asy = (asy if _finite(asy) else 0.0) + p.xy_vel_p * ey + self.int_y - p.xy_vel_d * s.ay
+        if _finite(ez):
+            asz = (asz if _finite(asz) else 0.0) + p.z_vel_p * ez + self.int_z - p.z_vel_d * s.az
+        asx = asx if _finite(asx) else 0.0
+        asy = asy if _finite(asy) else 0.0
+        asz = asz if _finite(asz) else 0.0
+
+        # --- acceleration -> thrust vector ---------------------------------------------------
+        bx, by, bz = -asx, -asy, GRAVITY
+        n = math.sqrt(bx * bx + by * by + bz * bz)
+        bx, by, bz = bx / n, by / n, bz / n
+        bx, by, bz = _limit_tilt(bx, by, bz, p.tilt_max)
+        coll = asz * (p.thr_hover / GRAVITY) - p.thr_hover
+        coll /= bz
+        coll = min(coll, -p.thr_min)
+        tx, ty, tz = bx * coll, by * coll, bz * coll
+
+        # vertical anti-windup
+        if ez == ez and ((tz >= -p.thr_min and ez >= 0.0) or (tz <= -p.thr_max and ez <= 0.0)):
+            ez = 0.0
+        # vertical priority with a horizontal margin
+        txy = math.hypot(tx, ty)
+        tmax2 = p.thr_max * p.thr_max
+        alloc_xy = min(txy, p.thr_xy_margin)
+        tz = max(tz, -math.sqrt(tmax2 - alloc_xy * alloc_xy))
+        txy_max2 = tmax2 - tz * tz
+        txy_max = math.sqrt(txy_max2) if txy_max2 > 0.0 else 0.0
+        if txy > txy_max:
+            tx, ty = tx / txy * txy_max, ty / txy * txy_max
+        # tracking anti-windup horizontally
+        g_h = GRAVITY / p.thr_hover
+        prod_x, prod_y = tx * g_h, ty * g_h
+        if asx * asx + asy * asy > prod_x * prod_x + prod_y * prod_y:
+            lim_x, lim_y = prod_x, prod_y
+        else:
+            lim_x, lim_y = asx, asy
+        arw = 2.0 / p.xy_vel_p
+        if ex == ex:
+            ex -= arw * (asx - lim_x)
+            self.int_x += ex * p.xy_vel_i * dt
+        if ey == ey:
+            ey -= arw * (asy - lim_y)
+            self.int_y += ey * p.xy_vel_i * dt
+        if ez == ez:
+            self.int_z += ez * p.z_vel_i * dt
+
+        # --- yaw --------------------------------------------------------------------------
+        if _finite(sp.yaw):
+            self.yaw_sp = sp.yaw
+        elif _finite(sp.yaw_rate):
+            base = self.yaw_sp if _finite(self.yaw_sp) else s.yaw
+            self.yaw_sp = wrap_pi(base + sp.yaw_rate * dt)
+        elif not _finite(self.yaw_sp):
+            self.yaw_sp = s.yaw
+        return thrust_to_attitude(tx, ty, tz, self.yaw_sp)
+
+
+def thrust_to_attitude(tx: float, ty: float, tz: float, yaw: float) -> AttitudeCommand:
+    """Collective thrust vector (normalised, NED) and yaw -> roll, pitch, yaw, |thrust|."""
+    mag = math.sqrt(tx * tx + ty * ty + tz * tz)
+    if mag < 1e-6:
+        return AttitudeCommand(0.0, 0.0, yaw, 0.0)
+    bx, by, bz = -tx / mag, -ty / mag, -tz / mag  # body z axis
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    bxp = cy * bx + sy * by
+    byp = -sy * bx + cy * by
+    roll = math.asin(max(-1.0, min(1.0, -byp)))
+    pitch = math.atan2(bxp, bz)
+    return AttitudeCommand(roll, pitch, yaw, mag)
+
+
+def _add_nan(a: float, b: float) -> float:
+    """PX4 ``addIfNotNan``: NaN + x = x, x + NaN = x."""
+    if a != a:
+        return b if _finite(b) else NAN
+    if _finite(b):
+        return a + b
+    return a
+
+
+def _constrain_xy(px: float, py: float, fx: float, fy: float, vmax: float) -> tuple:
+    """PX4 ``ControlMath::constrainXY``: |v| <= vmax, keeping v_pos and as much of v_ff."""
+    sx, sy = px + fx, py + fy
+    if math.hypot(sx, sy) <= vmax:
+        return sx, sy
+    if math.hypot(px, py) >= vmax:
+        n = math.hypot(px, py)
+        return px / n * vmax, py / n * vmax
+    if math.hypot(fx, fy) < 1e-3:
+        return px, py
+    # find s >= 0 such that |p + s f_unit| = vmax
+    fn = math.hypot(fx, fy)
+    ux, uy = fx / fn, fy / fn
+    b = px * ux + py * uy
+    c = px * px + py * py - vmax * vmax
+    s = -b + math.sqrt(max(b * b - c, 0.0))
+    return px + s * ux, py + s * uy
+
+
+def _limit_tilt(bx: float, by: float, bz: float, max_angle: float) -> tuple:
+    """PX4 ``ControlMath::limitTilt`` of the unit body z axis against world down."""
+    dot = max(-1.0, min(1.0, bz))
+    angle = math.acos(dot)
+    if angle <= max_angle:
+        return bx, by, bz
+    rx, ry = bx, by
+    rn = math.hypot(rx, ry)
+    if rn < 1e-9:
+        rx, ry, rn = 1.0, 0.0, 1.0
+    s = math.sin(max_angle)
+    return s * rx / rn, s * ry / rn, math.cos(max_angle)

@@ -1,0 +1,167 @@
+"""Quadrotor translational dynamics in the local NED frame (x north, y east, z down).
+
+State: position p, velocity v, Euler angles (roll phi, pitch theta, yaw psi; ZYX, R = Rz Ry Rx)
+and normalised collective thrust u in [0, 1] (u = ``hover_thrust`` holds the weight).
+
+    b3     = R e3 = [c_psi s_theta c_phi + s_psi s_phi,
+                     s_psi s_theta c_phi - c_psi s_phi,
+                     c_theta c_phi]                      (body z axis, pointing down)
+    T      = u g / u_hover                               (specific thrust, m/s^2)
+    dv/dt  = g e3 - T b3 - D (v - w)                     (gravity, thrust along -b3, linear drag
+                                                         against the air velocity w = wind)
+    dp/dt  = v
+
+Actuation is a first-order response to the commands (time constants ``tau_att`` for roll and
+pitch, ``tau_yaw`` with a yaw-rate limit, ``tau_thrust`` for the motors), each discretised
+exactly: x <- x + (1 - exp(-dt / tau)) (x_cmd - x). Commanded tilt is limited to ``tilt_max``
+and thrust to [0, ``thrust_max``]. Ground contact at z = 0 (flat ground at the origin's
+altitude): the ground bears the weight (z, v_z clamped, no sliding, attitude levelled).
+
+Integration is semi-implicit Euler (v first, then p) at a fixed dt; with the same inputs the
+trajectory is bit-for-bit deterministic.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+GRAVITY = 9.80665  # m/s^2, PX4 CONSTANTS_ONE_G
+
+
+def wrap_pi(a: float) -> float:
+    """Wrap an angle to (-pi, pi]."""
+    a = math.fmod(a + math.pi, 2.0 * math.pi)
+    if a <= 0.0:
+        a += 2.0 * math.pi
+    return a - math.pi
+
+
+@dataclass(slots=True)
+class QuadParams:
+    """Airframe constants (a 1.5 kg, thrust-to-weight 2 quadrotor, PX4 x500-like)."""
+
+    hover_thrust: float = 0.5  # normalised thrust at hover (PX4 MPC_THR_HOVER)
+    thrust_max: float = 1.0
+    tau_thrust: float = 0.03  # s, motor/ESC response
+    tau_att: float = 0.08  # s, closed attitude loop, roll and pitch
+    tau_yaw: float = 0.25  # s
+    yaw_rate_max: float = math.radians(150.0)  # rad/s
+    tilt_max: float = math.radians(50.0)  # rad, physical limit of the attitude loop
+    drag_xy: float = 0.30  # 1/s, linear drag per unit mass, horizontal
+    drag_z: float = 0.45  # 1/s, vertical
+    battery_mah: float = 5000.0
+    current_hover_a: float = 14.0  # A at hover; I = I_avionics + I_hover (u / u_hover)^1.5
+    current_avionics_a: float = 0.6
+
+
+@dataclass(slots=True)
+class QuadState:
+    """Physical state in local NED; angles in radians, thrust normalised."""
+
+    x: float = 0.0
+    y: float = 0.0
+    z: float = 0.0
+    vx: float = 0.0
+    vy: float = 0.0
+    vz: float = 0.0
+    ax: float = 0.0
+    ay: float = 0.0
+    az: float = 0.0
+    roll: float = 0.0
+    pitch: float = 0.0
+    yaw: float = 0.0
+    roll_rate: float = 0.0
+    pitch_rate: float = 0.0
+    yaw_rate: float = 0.0
+    thrust: float = 0.0
+    on_ground: bool = True
+
+
+class Quadrotor:
+    """The airframe: ``step(dt, ...)`` advances the state by one fixed step."""
+
+    def __init__(self, params: QuadParams | None = None, dt: float = 1.0 / 250.0) -> None:
+        self.params = params or QuadParams()
+        self.state = QuadState()
+        self.dt = dt
+        p = self.params
+        self._a_thr = 1.0 - math.exp(-dt / p.tau_thrust)
+        self._a_att = 1.0 - math.exp(-dt / p.tau_att)
+        self._a_yaw = 1.0 - math.exp(-dt / p.tau_yaw)
+        self._thrust_gain = GRAVITY / p.hover_thrust
+
+    def step(
+        self,
+        roll_cmd: float,
+        pitch_cmd: float,
+        yaw_cmd: float,
+        thrust_cmd: float,
+        wind_n: float = 0.0,
+        wind_e: float = 0.0,
+        wind_d: float = 0.0,
+    ) -> None:
+        """Advance one step of ``self.dt`` with attitude/thrust commands and the wind (NED)."""
+        s = self.state
+        p = self.params
+        dt = self.dt
+        tilt = p.tilt_max
+        roll_cmd = -tilt if roll_cmd < -tilt else (tilt if roll_cmd > tilt else roll_cmd)
+        pitch_cmd = -tilt if pitch_cmd < -tilt else (tilt if pitch_cmd > tilt else pitch_cmd)
+        if thrust_cmd < 0.0 or thrust_cmd != thrust_cmd:
+            thrust_cmd = 0.0
+        elif thrust_cmd > p.thrust_max:
+            thrust_cmd = p.thrust_max
+
+        # first-order actuation
+        d_roll = self._a_att * (roll_cmd - s.roll)
+        d_pitch = self._a_att * (pitch_cmd - s.pitch)
+        d_yaw = self._a_yaw * wrap_pi(yaw_cmd - s.yaw)
+        lim = p.yaw_rate_max * dt
+        d_yaw = -lim if d_yaw < -lim else (lim if d_yaw > lim else d_yaw)
+        s.roll += d_roll
+        s.pitch += d_pitch
+        s.yaw = wrap_pi(s.yaw + d_yaw)
+        s.roll_rate = d_roll / dt
+        s.pitch_rate = d_pitch / dt
+        s.yaw_rate = d_yaw / dt
+        s.thrust += self._a_thr * (thrust_cmd - s.thrust)
+
+        cr, sr = math.cos(s.roll), math.sin(s.roll)
+        cp, sp = math.cos(s.pitch), math.sin(s.pitch)
+        cy, sy = math.cos(s.yaw), math.sin(s.yaw)
+        b3x = cy * sp * cr + sy * sr
+        b3y = sy * sp * cr - cy * sr
+        b3z = cp * cr
+        t = s.thrust * self._thrust_gain
+        ax = -t * b3x - p.drag_xy * (s.vx - wind_n)
+        ay = -t * b3y - p.drag_xy * (s.vy - wind_e)
+        az = GRAVITY - t * b3z - p.drag_z * (s.vz - wind_d)
+
+        vx = s.vx + ax * dt
+        vy = s.vy + ay * dt
+        vz = s.vz + az * dt
+        z = s.z + vz * dt
+        if z >= 0.0:
+            # ground contact bears the weight: no penetration, no sliding, levelled
+            z = 0.0
+            vx = vy = vz = 0.0
+            ax = ay = az = 0.0
+            s.on_ground = True
+            s.roll = s.pitch = 0.0
+            s.roll_rate = s.pitch_rate = 0.0
+        else:
+            s.on_ground = False
+            s.x += vx * dt
+            s.y += vy * dt
+        s.z = z
+        s.vx, s.vy, s.vz = vx, vy, vz
+        s.ax, s.ay, s.az = ax, ay, az
+
+    def current_a(self, armed: bool) -> float:
+        """Battery current (A): avionics plus rotor power ~ thrust^1.5 (momentum theory)."""
+        p = self.params
+        if not armed:
+            return p.current_avionics_a
+        ratio = max(self.state.thrust, 0.05) / p.hover_thrust
+        return p.current_avionics_a + p.current_hover_a * ratio**1.5

@@ -1,0 +1,134 @@
+"""Helpers for the fly tests: simple plans within the limits, mocks on distinct ports."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from executor.commands.dry_run import MockFleetProcesses, MockSpec, mock_specs
+from planning.mission import Mission, load_mission
+from planning.trajectory import Plan, TaskVisit, VehicleTrajectory
+
+SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "wind_turbine.yaml"
+
+
+def quintic(s0: float, s1: float, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rest-to-rest minimum-jerk blend s(τ), τ ∈ [0, 1] → (s, ds/dτ, d²s/dτ²)."""
+    tau = np.clip(tau, 0.0, 1.0)
+    d = s1 - s0
+    s = s0 + d * (10 * tau**3 - 15 * tau**4 + 6 * tau**5)
+    ds = d * (30 * tau**2 - 60 * tau**3 + 30 * tau**4)
+    dds = d * (60 * tau - 180 * tau**2 + 120 * tau**3)
+    return s, ds, dds
+
+
+def out_and_back(vehicle_id: str, start: np.ndarray, ts: float, horizon: float,
+                 offset: np.ndarray, yaw: float = 0.3, hover: float = 2.0,
+                 move: float = 3.0) -> VehicleTrajectory:
+    """Hover at ``start``, move by ``offset`` in ``move`` s (minimum jerk), hover, come back,
+    hover until ``horizon``."""
+    n = int(round(horizon / ts))
+    t = np.arange(n + 1) * ts
+    p = np.repeat(np.asarray(start, float)[None, :], n + 1, axis=0)
+    v = np.zeros_like(p)
+    a = np.zeros_like(p)
+    for t0, sign in ((hover, 1.0), (2 * hover + move, -1.0)):
+        mask = t >= t0
+        tau = (t[mask] - t0) / move
+        s, ds, dds = quintic(0.0, 1.0, tau)
+        if sign > 0:
+            p[mask] = start + np.outer(s, offset)
+        else:
+            p[mask] = start + offset - np.outer(s, offset)
+        v[mask] += sign * np.outer(ds / move, offset) * (tau[:, None] < 1.0)
+        a[mask] += sign * np.outer(dds / move**2, offset) * (tau[:, None] < 1.0)
+    return VehicleTrajectory(vehicle_id, t, p, v, a, np.full(n + 1, yaw))
+
+
+def out_and_back_plan(mission: Mission, dx: float = 1.0) -> Plan:
+    """Every vehicle: hover at its start, 1 m along +x, back, hover (within the limits)."""
+    trajectories = {}
+    assignment = {}
+    for i, veh in enumerate(mission.vehicles):
+        start = np.asarray(veh.start, float)
+        trajectories[veh.id] = out_and_back(veh.id, start, mission.ts, mission.horizon,
+                                            np.array([dx, 0.0, 0.0]), yaw=0.3 + 0.4 * i)
+        assignment[veh.id] = [TaskVisit("out", "target", 2.0, 5.0, 7.0)]
+    return Plan(mission=mission, trajectories=trajectories, assignment=assignment,
+                feasible=True)
+
+
+def mission_on_ports(base_port: int, autopilot: str | list[str] = "px4",
+                     starts: list[tuple[float, float, float]] | None = None) -> Mission:
+    """The wind-turbine mission with vehicle URLs udpin://127.0.0.1:base+i."""
+    m = load_mission(SCENARIO)
+    vehicles = []
+    for i, v in enumerate(m.vehicles):
+        ap = autopilot if isinstance(autopilot, str) else autopilot[i]
+        changes: dict = {"url": f"udpin://127.0.0.1:{base_port + i}", "autopilot": ap,
+                         "sysid": i + 1}
+        if starts is not None:
+            changes["start"] = starts[i]
+        vehicles.append(v.model_copy(update=changes))
+    return m.model_copy(update={"vehicles": tuple(vehicles)})
+
+
+def start_mocks(plan: Plan, speedup: float, tmp: Path | None = None,
+                extra: dict[str, list[str]] | None = None,
+                homes: dict[str, tuple[float, float, float]] | None = None,
+                setpoint_logs: bool = False) -> tuple[MockFleetProcesses, list[MockSpec]]:
+    specs = mock_specs(plan, speedup)
+    for s in specs:
+        if extra:
+            s.extra = list(extra.get(s.vehicle_id, [])) + list(extra.get("*", []))
+        if homes and s.vehicle_id in homes:
+            s.home = homes[s.vehicle_id]
+        if setpoint_logs and tmp is not None:
+            s.setpoint_log = str(tmp / f"setpoints-{s.vehicle_id}.txt")
+    fleet = MockFleetProcesses([replace(s) for s in specs]).start()
+    return fleet, specs
+
+
+def deviation(log_vehicle, traj: VehicleTrajectory, t0: float = 0.0,
+              t1: float | None = None) -> float:
+    """Largest distance between the flown positions and the plan over mission times [t0, t1]."""
+    t1 = traj.t[-1] if t1 is None else t1
+    mask = (log_vehicle.t >= t0) & (log_vehicle.t <= t1)
+    tt = log_vehicle.t[mask]
+    planned = np.column_stack([np.interp(tt, traj.t, traj.p[:, j]) for j in range(3)])
+    err = np.linalg.norm(log_vehicle.position[mask] - planned, axis=1)
+    return float(err.max()) if len(err) else math.inf
+
+
+def fly_with_mocks(plan: Plan, speedup: float, tmp: Path, *, options=None,
+                   extra: dict[str, list[str]] | None = None,
+                   homes: dict[str, tuple[float, float, float]] | None = None,
+                   setpoint_logs: bool = False, setup=None):
+    """Start one mock per vehicle, fly ``plan`` in-process, stop the mocks.
+
+    ``setup(flight)`` runs before the flight (to add hooks). Returns (result, flight, log).
+    """
+    from executor.flight import Flight, FlightOptions
+    from executor.flightlog import read_flight_log
+
+    opts = options or FlightOptions()
+    opts.speedup = speedup
+    fleet, _specs = start_mocks(plan, speedup, tmp, extra=extra, homes=homes,
+                                setpoint_logs=setpoint_logs)
+    try:
+        flight = Flight(plan, options=opts, log_path=tmp / "flight.mcap")
+        if setup is not None:
+            setup(flight)
+        result = flight.run()
+    finally:
+        fleet.stop()
+    return result, flight, read_flight_log(tmp / "flight.mcap")
+
+
+def read_setpoint_log(path: Path) -> np.ndarray:
+    """Wall receive times (s) of the accepted setpoints in a mock's --setpoint-log."""
+    rows = [line.split() for line in path.read_text().splitlines() if not line.startswith("#")]
+    return np.array([float(r[0]) for r in rows if len(r) >= 4 and r[3] == "1"])

@@ -1,0 +1,117 @@
+"""Safety and task-service metrics on hand-made tracks with known answers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from executor.analysis import task_service
+from executor.analysis_metrics import (
+    acceleration_from_velocity,
+    box_signed_distance,
+    limit_use,
+    mutual_distances,
+    obstacle_clearances,
+    sweep_standoffs,
+    tracking_errors,
+)
+from planning.mission import Box, builtin_scenario, load_mission
+from planning.trajectory import TaskVisit, VehicleTrajectory
+
+
+@pytest.fixture(scope="module")
+def mission():
+    return load_mission(builtin_scenario("wind_turbine"))
+
+
+def _track(vid: str, p: np.ndarray, ts: float = 0.05) -> VehicleTrajectory:
+    t = np.arange(len(p)) * ts
+    v = np.gradient(p, ts, axis=0)
+    a = np.gradient(v, ts, axis=0)
+    return VehicleTrajectory(vid, t, p, v, a, np.zeros(len(p)))
+
+
+def test_box_signed_distance_inside_outside() -> None:
+    box = Box(min=(0, 0, 0), max=(2, 2, 2))
+    pts = np.array([[1, 1, 1], [3, 1, 1], [3, 3, 1], [0.2, 1, 1]], dtype=float)
+    np.testing.assert_allclose(box_signed_distance(pts, box), [-1.0, 1.0, np.sqrt(2), -0.2])
+
+
+def test_mutual_distance_minimum_and_time(mission) -> None:
+    n = 41
+    s = np.linspace(0, 1, n)
+    a = np.column_stack([-2 + 2 * s, np.full(n, -3.0), np.ones(n)])
+    b = np.column_stack([2 - 1.5 * s, np.full(n, -3.0), np.ones(n)])  # closest at the end
+    tracks = {"uav1": _track("uav1", a), "uav3": _track("uav3", b)}
+    (pair,) = mutual_distances(mission, tracks)
+    assert pair.vehicles == ("uav1", "uav3")
+    assert pair.minimum == pytest.approx(0.5)
+    assert pair.time == pytest.approx(2.0)
+    assert not pair.ok
+
+
+def test_obstacle_clearance_negative_inside(mission) -> None:
+    tower = next(o for o in mission.obstacles if o.id == "tower")
+    c = tower.center
+    p = np.vstack([c + [3.0, 0, 0], c])  # outside, then at the centre
+    clear = [x for x in obstacle_clearances(mission, {"uav1": _track("uav1", p)})
+             if x.obstacle_id == "tower"][0]
+    assert clear.minimum == pytest.approx(-float(np.min(tower.size)) / 2)
+    assert clear.time == pytest.approx(0.05)
+    assert not clear.ok
+
+
+def test_sweep_standoff_band(mission) -> None:
+    blade = mission.blades[0]
+    side = blade.sides[0]
+    n = np.asarray(side.normal)
+    base = np.asarray(side.surface_point)
+    p = np.array([base + n * d for d in (2.0, 2.5, 3.0, 4.0)])
+    visit = TaskVisit(blade.id, "blade", 0.0, 0.0, 0.1, side_id=side.id)
+    (sweep,) = sweep_standoffs(mission, {"uav2": _track("uav2", p)}, {"uav2": [visit]})
+    assert (sweep.minimum, sweep.maximum) == pytest.approx((2.0, 3.0))
+    assert sweep.ok
+    visit_long = TaskVisit(blade.id, "blade", 0.0, 0.0, 0.15, side_id=side.id)
+    (sweep,) = sweep_standoffs(mission, {"uav2": _track("uav2", p)}, {"uav2": [visit_long]})
+    assert sweep.maximum == pytest.approx(4.0) and not sweep.ok
+
+
+def test_limits_and_tracking(mission) -> None:
+    ts = 0.05
+    t = np.arange(21) * ts
+    p = np.column_stack([0.9 * t, np.zeros_like(t), np.ones_like(t)])  # 0.9 m/s along x
+    tr = VehicleTrajectory("uav1", t, p, np.tile([0.9, 0.0, 0.0], (21, 1)), np.zeros((21, 3)),
+                           np.zeros(21))
+    (use,) = limit_use(mission, {"uav1": tr})
+    assert use.max_speed == pytest.approx((0.9, 0.0, 0.0))
+    assert use.ok
+    fast = VehicleTrajectory("uav1", t, p, np.tile([0.0, 0.8, 0.0], (21, 1)), np.zeros((21, 3)),
+                             np.zeros(21))
+    assert not limit_use(mission, {"uav1": fast})[0].ok  # 0.8 > 0.7 m/s on y
+    shifted = VehicleTrajectory("uav1", t, p + [0.0, 0.3, 0.4], tr.v, tr.a, tr.yaw)
+    (err,) = tracking_errors({"uav1": shifted}, {"uav1": tr})
+    assert err.rms == pytest.approx(0.5) and err.maximum == pytest.approx(0.5)
+
+
+def test_acceleration_from_velocity_constant() -> None:
+    t = np.linspace(0, 2, 61)
+    v = np.column_stack([1.5 * t, -0.5 * t, np.zeros_like(t)])
+    a = acceleration_from_velocity(t, v)
+    np.testing.assert_allclose(a[5:-5], np.tile([1.5, -0.5, 0.0], (51, 1)), atol=1e-9)
+
+
+def test_task_service_longest_run(mission) -> None:
+    target = mission.targets[0]
+    vid = mission.capable_vehicles(target.requires)[0]
+    inside = target.center
+    outside = target.hi + 1.0
+    # 10 samples inside, 3 outside, 25 inside (1.2 s with 25 samples at 0.05 s)
+    p = np.vstack([np.tile(inside, (10, 1)), np.tile(outside, (3, 1)), np.tile(inside, (25, 1))])
+    services = task_service(mission, {vid: _track(vid, p)})
+    svc = next(s for s in services if s.task_id == target.id)
+    assert svc.vehicle == vid
+    assert svc.start == pytest.approx(13 * 0.05)
+    assert svc.duration == pytest.approx(24 * 0.05)
+    assert svc.done
+    sides = [s for s in services if s.side_id is not None]
+    assert sides and not any(s.done for s in sides)  # never near the blade

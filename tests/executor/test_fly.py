@@ -1,0 +1,323 @@
+"""``executor fly`` against sitl_mock on loopback: whole flights, refusals, failsafes, timing.
+
+Ports: 16200–16299, a block of ten per test. Speedups where they do not weaken the check
+(never for the stream-timing test).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fly_support import (
+    deviation,
+    fly_with_mocks,
+    mission_on_ports,
+    out_and_back,
+    out_and_back_plan,
+    read_setpoint_log,
+    start_mocks,
+)
+
+from executor.flight import FlightOptions
+from executor.flightlog import read_flight_log
+from vehicles.frames import LocalFrame, enu_to_geodetic
+from vehicles.link import MavLink
+
+pytestmark = pytest.mark.slow
+TOL = 0.5  # m, flown vs planned without disturbances
+
+
+def _check_complete_flight(result, flight, log, plan) -> None:
+    assert result.ok, result.problems
+    assert result.stage == "done" and not result.lost
+    assert not log.truncated
+    horizon = plan.mission.horizon
+    ts = plan.mission.ts
+    for vid, traj in plan.trajectories.items():
+        v = log.vehicles[vid]
+        # flown within TOL of the plan over the whole mission
+        assert deviation(v, traj, 0.0, horizon) < TOL, vid
+        # telemetry for the whole flight: from before the start until after the landing
+        span = v.telemetry_span["LOCAL_POSITION_NED"]
+        assert span[0] < 0.0 and span[1] > horizon, (vid, span)
+        gaps = np.diff(v.t)
+        assert gaps.max() < 0.5, (vid, gaps.max())
+        assert v.telemetry_counts["HEARTBEAT"] > 0 and v.telemetry_counts["ATTITUDE"] > 0
+        # every mission tick sent exactly once, on one clock for all vehicles
+        mission = np.array([p == "mission" for p in v.setpoint_phase]) & (v.setpoint_t > -1e-6)
+        k = np.round(v.setpoint_t[mission] / ts).astype(int)
+        assert k[0] == 0 and np.array_equal(k[: int(round(horizon / ts)) + 1],
+                                            np.arange(int(round(horizon / ts)) + 1))
+        assert np.allclose(v.setpoint_t[mission], k * ts, atol=1e-6)
+        # the setpoint sent is the plan's sample p_d(t_k)
+        first = mission.nonzero()[0][0]
+        n = int(round(horizon / ts)) + 1
+        assert np.allclose(v.setpoint_p[first:first + n], traj.p[:n], atol=1e-9)
+        # and its NED form is the vehicle-frame image of the ENU one
+        frame = flight.drivers[vid].frame
+        assert np.allclose(v.setpoint_ned[first:first + n, 0:3],
+                           frame.position_to_vehicle(traj.p[:n]), atol=1e-6)
+        assert np.allclose(v.setpoint_ned[first:first + n, 3:6],
+                           frame.vector_to_vehicle(traj.v[:n]), atol=1e-6)
+        # landed and disarmed at the end
+        assert not v.armed[-1]
+    kinds = [e.kind for e in log.events]
+    assert kinds.index("armed") < kinds.index("mission_start") < kinds.index("landed")
+
+
+def test_px4_fleet_flies_the_plan(tmp_path: Path) -> None:
+    plan = out_and_back_plan(mission_on_ports(16200, "px4"))
+    result, flight, log = fly_with_mocks(plan, 5.0, tmp_path)
+    _check_complete_flight(result, flight, log, plan)
+    # offboard entry is not attempted before the stream has run for >= 1 s
+    for vid, v in log.vehicles.items():
+        offboard = [c for c in v.commands if c["command"] == "MAV_CMD_DO_SET_MODE"
+                    and c["params"][1] == 6.0]
+        assert offboard and offboard[0]["result"] == "MAV_RESULT_ACCEPTED"
+        sent_at = offboard[0]["t"] - offboard[0]["elapsed"]
+        assert sent_at - v.setpoint_t[0] >= 1.0, vid
+        arm = [c for c in v.commands if c["command"] == "MAV_CMD_COMPONENT_ARM_DISARM"]
+        assert arm[0]["t"] - arm[0]["elapsed"] > offboard[0]["t"]
+
+
+def test_ardupilot_fleet_with_different_homes(tmp_path: Path) -> None:
+    mission = mission_on_ports(16210, "ardupilot")
+    plan = out_and_back_plan(mission)
+    origin = mission.world.origin
+    # homes away from the starts' ground projections, on different ground heights
+    shifts = {"uav1": (0.3, -0.2, 0.0), "uav2": (-0.4, 0.3, 0.6), "uav3": (0.2, 0.4, -0.5)}
+    homes = {}
+    for v in mission.vehicles:
+        dx, dy, dz = shifts[v.id]
+        g = enu_to_geodetic(origin, (v.start[0] + dx, v.start[1] + dy, dz))
+        homes[v.id] = (g.lat, g.lon, g.alt)
+    result, flight, log = fly_with_mocks(plan, 5.0, tmp_path, homes=homes)
+    _check_complete_flight(result, flight, log, plan)
+    for vid, (dx, dy, dz) in shifts.items():
+        frame = flight.drivers[vid].frame
+        start = np.asarray(mission.vehicle(vid).start)
+        # GPS_GLOBAL_ORIGIN carries 1e-7 degrees: ~1 cm resolution
+        assert np.allclose(frame.offset, start + [dx, dy, 0.0] + [0, 0, dz - start[2]],
+                           atol=0.01)
+        v = log.vehicles[vid]
+        assert abs(v.position[0, 2] - dz) < 0.1  # it stood on its own ground
+        takeoff = [c for c in v.commands if c["command"] == "MAV_CMD_NAV_TAKEOFF"]
+        assert takeoff and takeoff[0]["params"][6] == pytest.approx(start[2] - dz, abs=0.1)
+
+
+def test_refuses_a_vehicle_outside_its_home_box(tmp_path: Path) -> None:
+    mission = mission_on_ports(16220, "px4")
+    plan = out_and_back_plan(mission)
+    box = mission.vehicle("uav2").home
+    # uav2 boots 0.8 m east of its home box (on the ground: the box's z range does not count)
+    g = enu_to_geodetic(mission.world.origin, (box.max[0] + 0.8, box.center[1], 0.0))
+    result, _flight, log = fly_with_mocks(plan, 5.0, tmp_path,
+                                          homes={"uav2": (g.lat, g.lon, g.alt)})
+    assert not result.ok and result.stage == "preflight"
+    (problem,) = result.problems
+    assert problem.startswith("uav2: 0.80 m outside its home box"), problem
+    assert "horizontal footprint" in problem
+    assert not any(c["command"] == "MAV_CMD_COMPONENT_ARM_DISARM"
+                   for v in log.vehicles.values() for c in v.commands)
+
+
+def test_a_vehicle_refusing_to_arm_is_reported_and_nothing_takes_off(tmp_path: Path) -> None:
+    plan = out_and_back_plan(mission_on_ports(16230, "px4"))
+    opts = FlightOptions(min_battery=0.0)  # let it reach arming; the autopilot refuses
+    result, _flight, log = fly_with_mocks(plan, 5.0, tmp_path, options=opts,
+                                          extra={"uav3": ["--battery-percent", "4"]})
+    assert not result.ok and result.stage == "arming"
+    text = " ".join(result.problems)
+    assert "uav3: arming refused" in text and "Battery too low" in text
+    assert "MAV_RESULT_TEMPORARILY_REJECTED" in text
+    assert log.events_of("arm_refused", "uav3")
+    for vid, v in log.vehicles.items():
+        assert not any(c["command"] == "MAV_CMD_NAV_TAKEOFF" for c in v.commands)
+        assert np.all(v.position[:, 2] < 0.05), vid  # never left the ground
+        assert not v.armed[-1], vid
+        assert not any(p == "transit" for p in v.setpoint_phase)
+
+
+def test_interrupt_holds_then_lands(tmp_path: Path) -> None:
+    plan = out_and_back_plan(mission_on_ports(16240, "px4"))
+
+    def setup(flight) -> None:
+        def tick(t) -> None:
+            if t.k == 60 and flight.interrupt_level == 0:  # mission t = 3 s
+                flight.interrupt()
+        flight.add_tick_callback(tick)
+
+    result, _flight, log = fly_with_mocks(plan, 5.0, tmp_path, setup=setup)
+    assert result.interrupted == 1 and not result.ok
+    assert not log.truncated  # closed cleanly
+    kinds = [e.kind for e in log.events]
+    assert kinds.index("interrupt") < kinds.index("hold") < kinds.index("land") \
+        < kinds.index("landed")
+    for vid, v in log.vehicles.items():
+        modes = [c["params"][1:3] for c in v.commands if c["command"] == "MAV_CMD_DO_SET_MODE"]
+        assert modes[-2:] == [[4.0, 3.0], [4.0, 6.0]], vid  # AUTO.LOITER, then AUTO.LAND
+        assert not v.armed[-1] and v.position[-1, 2] < 0.1
+        assert v.t[-1] < plan.mission.horizon  # it did not fly the rest of the plan
+
+
+def test_takeover_is_noticed_the_others_continue_and_splice(tmp_path: Path) -> None:
+    """uav1's pilot switches to Hold mid-mission; uav3 is re-routed by a splice."""
+    mission = mission_on_ports(16250, "px4")
+    plan = out_and_back_plan(mission)
+    ts = mission.ts
+    sent: dict[str, float] = {}
+    ticks: list = []
+    at7 = plan.trajectories["uav3"].sample(7.0)[0]
+    new3 = out_and_back("uav3", at7, ts, mission.horizon - 7.0,
+                        np.array([0.0, 0.8, 0.5]), yaw=1.1, hover=0.0, move=3.0)
+    new3.t = new3.t + 7.0  # from t = 7 s: 0.8 m north and 0.5 m up from where it is
+
+    def setup(flight) -> None:
+        def tick(t) -> None:
+            ticks.append(t)
+            if t.k == 80 and "takeover" not in sent:  # t = 4 s
+                drv = flight.drivers["uav1"]
+                link = drv.link
+                sent["takeover"] = flight.clock.now()
+                link.send(link.mav.command_long_encode(
+                    link.target_system, 1, 176, 0, 1, 4, 3, 0, 0, 0, 0))  # AUTO.LOITER
+            if t.k == 100 and "splice" not in sent:  # t = 5 s
+                sent["splice"] = flight.splice("uav3", new3, 7.0)
+
+        def event(ev) -> None:
+            if ev.kind == "offboard_lost":
+                sent["noticed"] = flight.clock.now()
+
+        flight.add_tick_callback(tick)
+        flight.add_event_callback(event)
+
+    result, flight, log = fly_with_mocks(plan, 2.0, tmp_path, setup=setup)
+    assert result.lost == ["uav1"] and not result.ok and result.stage == "done"
+    assert sent["noticed"] - sent["takeover"] <= ts
+    lost = log.events_of("offboard_lost", "uav1")
+    assert len(lost) == 1 and lost[0].t == pytest.approx(4.0, abs=0.2)
+    v1 = log.vehicles["uav1"]
+    assert np.all(v1.setpoint_t <= lost[0].t + ts)  # streaming to it stopped at once
+    assert v1.mode[-1] == "AUTO.LOITER" and v1.armed[-1]  # left alone, with its pilot
+    # the others flew on and landed
+    v2 = log.vehicles["uav2"]
+    assert deviation(v2, plan.trajectories["uav2"], 0.0, mission.horizon) < TOL
+    assert not v2.armed[-1]
+    # uav3 flew the plan until 7 s, then the spliced trajectory
+    assert sent["splice"] == 140
+    v3 = log.vehicles["uav3"]
+    assert deviation(v3, plan.trajectories["uav3"], 0.0, 7.0) < TOL
+    assert deviation(v3, new3, 7.0, mission.horizon) < TOL
+    m3 = np.array([p == "mission" for p in v3.setpoint_phase]) & (v3.setpoint_t > -1e-6)
+    k3 = np.round(v3.setpoint_t[m3] / ts).astype(int)
+    p3 = v3.setpoint_p[m3]
+    assert np.allclose(p3[k3 == 139][0], plan.trajectories["uav3"].p[139])
+    assert np.allclose(p3[k3 == 200][0], new3.sample(10.0)[0])
+    # the tick callback saw states of every vehicle on (nearly) every tick
+    mission_ticks = [t for t in ticks if t.k is not None and 0 <= t.k <= 260]
+    assert len(mission_ticks) > 0.9 * 261
+    assert all(set(t.states) == {"uav1", "uav2", "uav3"} for t in mission_ticks)
+    assert "uav1" not in mission_ticks[-1].active
+
+
+def test_setpoint_stream_timing(tmp_path: Path) -> None:
+    """At speedup 1: period mean within 1 % of Ts, p99 jitter < 10 ms (mock receive times)."""
+    plan = out_and_back_plan(mission_on_ports(16260, "px4"))
+    result, _flight, _log = fly_with_mocks(plan, 1.0, tmp_path, setpoint_logs=True)
+    assert result.ok, result.problems
+    ts = plan.mission.ts
+    for vid in plan.trajectories:
+        times = read_setpoint_log(tmp_path / f"setpoints-{vid}.txt")
+        dt = np.diff(times)
+        assert len(dt) > 13.0 / ts  # at least the whole mission
+        assert dt.max() < 0.5  # one continuous stream
+        mean = (times[-1] - times[0]) / len(dt)
+        assert abs(mean - ts) / ts < 0.01, (vid, mean)
+        jitter = np.abs(dt - ts)
+        assert np.percentile(jitter, 99) < 0.010, (vid, np.percentile(jitter, 99))
+
+
+KILL_SCRIPT = textwrap.dedent("""
+    import sys
+    sys.path.insert(0, {support!r})
+    from fly_support import mission_on_ports, out_and_back_plan
+    from executor.flight import Flight, FlightOptions
+    plan = out_and_back_plan(mission_on_ports({port}, "px4"))
+    Flight(plan, options=FlightOptions(speedup={k}), log_path={log!r}).run()
+""")
+
+
+def test_sigkill_mid_flight_log_readable_and_failsafe(tmp_path: Path) -> None:
+    port, k = 16270, 5.0
+    plan = out_and_back_plan(mission_on_ports(port, "px4"))
+    log_path = tmp_path / "killed.mcap"
+    fleet, _ = start_mocks(plan, k, tmp_path)
+    try:
+        script = KILL_SCRIPT.format(support=str(Path(__file__).parent), port=port, k=k,
+                                    log=str(log_path))
+        proc = subprocess.Popen([sys.executable, "-c", script], cwd=str(tmp_path),
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            deadline = time.monotonic() + 30
+            started = None
+            while time.monotonic() < deadline and proc.poll() is None:
+                time.sleep(0.2)
+                if log_path.exists():
+                    partial = read_flight_log(log_path)
+                    if partial.mission_start is not None:
+                        started = partial
+                        break
+            assert started is not None, "the mission never started"
+            time.sleep(1.0)  # 5 s of mission
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(5)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+        log = read_flight_log(log_path)
+        assert log.truncated
+        assert log.mission_start is not None
+        for vid, v in log.vehicles.items():
+            assert v.t.max() > 2.0, vid  # telemetry of the mission up to the last chunk
+            assert v.setpoint_t.max() > 2.0
+        # the mocks' offboard-loss failsafe takes over (PX4: Hold, then Land)
+        for vid in plan.mission.vehicle_ids:
+            url = plan.mission.vehicle(vid).url
+            modes: list[str] = []
+            from vehicles.autopilots import PX4
+
+            link = MavLink(url)
+            link.add_listener(lambda m, t: modes.append(
+                PX4().decode_mode(m.base_mode, m.custom_mode)[0])
+                if m.get_type() == "HEARTBEAT" else None)
+            link.open()
+            try:
+                assert link.wait_heartbeat(5.0)
+                time.sleep(0.3)
+            finally:
+                link.close()
+            assert modes and modes[-1] in ("AUTO.LOITER", "AUTO.LAND"), (vid, modes)
+    finally:
+        fleet.stop()
+
+
+def test_frames_of_mock_vehicles_match_their_homes(tmp_path: Path) -> None:
+    """The origin each mock reports is its home: the frame offset is the home in ENU."""
+    mission = mission_on_ports(16280, "px4")
+    plan = out_and_back_plan(mission)
+    result, flight, _log = fly_with_mocks(plan, 5.0, tmp_path,
+                                          options=FlightOptions(preflight_only=True))
+    assert result.ok and result.stage == "preflight"
+    for v in mission.vehicles:
+        frame: LocalFrame = flight.drivers[v.id].frame
+        assert np.allclose(frame.offset, [v.start[0], v.start[1], 0.0], atol=0.01)
+        assert math.isclose(frame.heading_offset, 0.0, abs_tol=1e-5)

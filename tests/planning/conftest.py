@@ -1,0 +1,19 @@
+"""Shared fixtures: the wind-turbine plan is computed once per session (it takes seconds)."""
+
+from __future__ import annotations
+
+import pytest
+
+from planning.mission import builtin_scenario, load_mission
+
+
+@pytest.fixture(scope="session")
+def turbine():
+    return load_mission(builtin_scenario("wind_turbine"))
+
+
+@pytest.fixture(scope="session")
+def turbine_plan(turbine):
+    from planning.optimizer import plan_mission
+
+    return plan_mission(turbine)

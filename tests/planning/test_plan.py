@@ -1,0 +1,94 @@
+"""The wind-turbine plan satisfies its formula and every physical requirement (eq. 2, eq. 5)."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from planning.mission import mission_from_dict, mission_to_dict
+from planning.specs import MissionSpec
+
+
+def test_plan_satisfies_the_formula(turbine, turbine_plan):
+    plan = turbine_plan
+    assert plan.feasible
+    assert plan.robustness > 0
+    assert set(plan.specs) == set(MissionSpec.build(turbine).names)
+    failing = {k: v for k, v in plan.specs.items() if not v > 0}
+    assert not failing
+    # re-evaluate independently of the optimiser's report
+    spec = MissionSpec.build(turbine)
+    positions = {vid: tr.p for vid, tr in plan.trajectories.items()}
+    assert spec.robustness(positions) == pytest.approx(plan.robustness)
+
+
+def test_limits_at_every_sample(turbine, turbine_plan):
+    for vid, tr in turbine_plan.trajectories.items():
+        lim = turbine.vehicle(vid).limits
+        tol = 1e-6
+        assert np.all(tr.v <= lim.velocity.hi + tol) and np.all(tr.v >= lim.velocity.lo - tol)
+        assert np.all(tr.a <= lim.acceleration.hi + tol)
+        assert np.all(tr.a >= lim.acceleration.lo - tol)
+        assert len(tr.t) == turbine.timing.steps + 1
+        assert tr.p[0] == pytest.approx(np.asarray(turbine.vehicle(vid).start))
+        # the samples obey the discrete dynamics of eq. 5
+        ts = turbine.ts
+        assert np.allclose(tr.p[1:], tr.p[:-1] + ts * tr.v[:-1] + 0.5 * ts**2 * tr.a[:-1],
+                           atol=1e-9)
+        assert np.allclose(tr.v[1:], tr.v[:-1] + ts * tr.a[:-1], atol=1e-9)
+        assert np.all(np.isfinite(tr.yaw))
+        assert np.max(np.abs(np.diff(tr.yaw))) <= np.pi / 2 * ts + 1e-9
+
+
+def test_separation_and_blade_band(turbine, turbine_plan):
+    trajs = turbine_plan.trajectories
+    gamma = turbine.safety.separation
+    for a, b in itertools.combinations(trajs, 2):
+        gap = np.linalg.norm(trajs[a].p - trajs[b].p, axis=1)
+        assert gap.min() > gamma, (a, b, gap.min())
+    sides = {s.id: (blade, s) for blade in turbine.blades for s in blade.sides}
+    swept = set()
+    for vid, visits in turbine_plan.assignment.items():
+        tr = trajs[vid]
+        for visit in visits:
+            if visit.kind != "blade":
+                continue
+            blade, side = sides[visit.side_id]
+            mask = (tr.t >= visit.start - 1e-9) & (tr.t <= visit.end + 1e-9)
+            assert mask.sum() >= round(blade.sweep_time / turbine.ts) + 1
+            lo, hi = blade.band
+            for p in tr.p[mask]:
+                assert lo < side.distance(p) < hi
+                assert side.coverage.contains(p)
+            swept.add(side.id)
+    assert swept == set(sides)
+
+
+def test_every_task_has_a_visit_by_a_capable_drone(turbine, turbine_plan):
+    seen = {}
+    for vid, visits in turbine_plan.assignment.items():
+        for v in visits:
+            seen[v.side_id or v.task_id] = vid
+    targets = {t.id: t for t in turbine.targets}
+    assert set(seen) == set(targets) | {s.id for b in turbine.blades for s in b.sides}
+    for tid, t in targets.items():
+        assert turbine.vehicle(seen[tid]).can_serve(t.requires)
+
+
+def test_unreachable_target_is_reported(turbine):
+    """A deadline too short to reach a target: infeasible, and that target is named."""
+    from planning.optimizer import plan_mission
+
+    data = mission_to_dict(turbine)
+    near = next(t for t in data["targets"] if t["id"] == "T2")
+    far = {"id": "T_far", "min": [2.6, 2.4, 4.4], "max": [3.8, 3.4, 5.6], "dwell": 1.0}
+    data["targets"] = [near, far]
+    data["blades"] = []
+    data["timing"] = {"ts": 0.05, "horizon": 6.0, "home_hold": 1.0}
+    mission = mission_from_dict(data, "unreachable")
+    plan = plan_mission(mission)
+    assert not plan.feasible
+    assert plan.specs["tr.T_far"] <= 0
+    assert "tr.T_far" in plan.stats["failing_specs"]

@@ -1,0 +1,241 @@
+"""Conformance on the wire: real UDP on loopback, one process per vehicle, pymavlink client."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+from conftest import free_base_port
+from sitl_gcs import Gcs, M, px4_mode
+
+from sitl_mock.geo import MapProjection
+
+ARM = M.MAV_CMD_COMPONENT_ARM_DISARM
+NAN = float("nan")
+
+
+@pytest.fixture
+def gcs_list():
+    made: list[Gcs] = []
+    yield made
+    for g in made:
+        g.close()
+
+
+def connect(fleet, gcs_list, index=0, **kw) -> Gcs:
+    g = Gcs(fleet.gcs_port(fleet.specs[index]), **kw)
+    gcs_list.append(g)
+    g.wait_connected(10)
+    return g
+
+
+def test_ports_sysids_and_reply_to_sender(fleet_factory, gcs_list):
+    fleet = fleet_factory(2)
+    base = fleet.base_port
+    assert fleet.urls == [f"udpin://127.0.0.1:{base}", f"udpin://127.0.0.1:{base + 1}"]
+    for i in range(2):
+        g = connect(fleet, gcs_list, i)
+        hb = g.heartbeat()
+        assert hb.get_srcSystem() == i + 1 and hb.get_srcComponent() == 1
+        assert hb.type == M.MAV_TYPE_QUADROTOR and hb.autopilot == M.MAV_AUTOPILOT_PX4
+    # vehicle 0 listens on base+40; whoever talks to it gets the replies
+    other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    other.bind(("127.0.0.1", 0))
+    other.settimeout(0.5)
+    mav = M.MAVLink(None, srcSystem=250, srcComponent=190)
+    parser = M.MAVLink(None)
+    other.sendto(mav.command_long_encode(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
+                                         M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
+                 .pack(mav), ("127.0.0.1", base + 40))
+    got = set()
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline and not {"COMMAND_ACK", "AUTOPILOT_VERSION",
+                                                "HEARTBEAT"} <= got:
+        try:
+            data, addr = other.recvfrom(65536)
+        except TimeoutError:
+            continue
+        assert addr == ("127.0.0.1", base + 40)
+        got |= {m.get_type() for m in parser.parse_buffer(data) or []}
+    other.close()
+    assert {"COMMAND_ACK", "AUTOPILOT_VERSION", "HEARTBEAT"} <= got
+
+
+def test_each_vehicle_has_its_own_home_and_origin(fleet_factory, gcs_list):
+    fleet = fleet_factory(2)
+    origins = []
+    for i in range(2):
+        g = connect(fleet, gcs_list, i)
+        o = g.wait_msg("GPS_GLOBAL_ORIGIN", 10)
+        h = g.wait_msg("HOME_POSITION", 10)
+        lp = g.wait_msg("LOCAL_POSITION_NED", 5)
+        assert (lp.x, lp.y, lp.z) == (0.0, 0.0, 0.0)  # each at its own local origin
+        assert (o.latitude, o.longitude) == (h.latitude, h.longitude)
+        origins.append((o.latitude * 1e-7, o.longitude * 1e-7, o.altitude * 1e-3))
+    north, east = MapProjection(*origins[0]).project(*origins[1][:2])
+    assert north == pytest.approx(0.0, abs=0.02) and east == pytest.approx(5.0, abs=0.02)
+
+
+def test_speedup_scales_time_and_telemetry(fleet_factory, gcs_list):
+    fleet = fleet_factory(1, speedup=4.0)
+    g = connect(fleet, gcs_list)
+    first = g.wait_msg("LOCAL_POSITION_NED", 10)
+    n0, w0 = g.count("LOCAL_POSITION_NED"), time.monotonic()
+    time.sleep(2.0)
+    last = g.local_position()
+    n1, w1 = g.count("LOCAL_POSITION_NED"), time.monotonic()
+    ratio = (last.time_boot_ms - first.time_boot_ms) / 1000.0 / (w1 - w0)
+    assert ratio == pytest.approx(4.0, rel=0.15)
+    # 30 Hz of simulated time is 120 messages per wall second at x4
+    assert (n1 - n0) / (w1 - w0) == pytest.approx(120, rel=0.15)
+
+
+def test_fly_offboard_over_udp_and_setpoint_log(fleet_factory, gcs_list, tmp_path):
+    fleet = fleet_factory(1, speedup=4.0, setpoint_log_dir=tmp_path)
+    g = connect(fleet, gcs_list)
+    g.wait_msg("LOCAL_POSITION_NED", 10)
+    assert g.command(1, ARM, 1) == M.MAV_RESULT_ACCEPTED
+    assert g.command(1, M.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, NAN, NAN, NAN) == 0
+    g.wait(lambda: px4_mode(g.heartbeat()) == (4, 3) and g.local_position().z < -2.3, 15,
+           "takeoff into Hold")
+    assert g.set_mode_px4(1, 6) == M.MAV_RESULT_TEMPORARILY_REJECTED
+    g.stream_hz = 40.0  # 10 Hz of simulated time at x4
+    g.stream = lambda: g.position_setpoint(1, 2.0, 1.0, -4.0)
+    time.sleep(0.5)  # 2 s of simulated time
+    assert g.set_mode_px4(1, 6) == M.MAV_RESULT_ACCEPTED
+    g.wait(lambda: abs(g.local_position().x - 2.0) < 0.05 and abs(g.local_position().z + 4) <
+           0.05, 10, "reach the setpoint")
+    g.stream = None
+    g.wait(lambda: px4_mode(g.heartbeat()) == (4, 3), 3, "offboard loss -> Hold")
+    fleet.stop()
+    lines = (tmp_path / "setpoints_sys1.log").read_text().splitlines()
+    assert lines[0].startswith("#")
+    rows = [tuple(float(v) for v in ln.split()) for ln in lines[1:]]
+    assert len(rows) > 40
+    assert all(r[2] == M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED and r[3] == 1
+               for r in rows)
+    walls = [r[0] for r in rows]
+    sims = [r[1] for r in rows]
+    assert walls == sorted(walls) and sims == sorted(sims)
+    # sim-time period ~ 4 x wall period, both measured from the receive stamps
+    wall_period = (walls[-1] - walls[0]) / (len(walls) - 1)
+    sim_period = (sims[-1] - sims[0]) / (len(sims) - 1)
+    assert wall_period == pytest.approx(1 / 40, rel=0.2)
+    assert sim_period / wall_period == pytest.approx(4.0, rel=0.15)
+
+
+def test_downlink_packet_loss(fleet_factory, gcs_list):
+    fleet = fleet_factory(1, speedup=4.0, extra_args=("--packet-loss", "50,down"))
+    g = connect(fleet, gcs_list)
+    g.wait_msg("LOCAL_POSITION_NED", 10)
+    n0, w0 = g.count("LOCAL_POSITION_NED"), time.monotonic()
+    time.sleep(2.0)
+    rate = (g.count("LOCAL_POSITION_NED") - n0) / (time.monotonic() - w0)
+    assert rate == pytest.approx(60, rel=0.25)  # half of 120 per wall second
+
+
+def test_uplink_loss_cut_and_crash(fleet_factory, gcs_list, tmp_path):
+    faults = tmp_path / "faults.yaml"
+    faults.write_text(textwrap.dedent("""
+        clock: boot
+        events:
+          - {at: 4, kind: link_cut, duration: 4}
+          - {at: 12, kind: crash}
+    """))
+    fleet = fleet_factory(1, speedup=4.0, faults=faults,
+                          extra_args=("--packet-loss", "100,up"))
+    g = connect(fleet, gcs_list)
+    # uplink fully lost: the vehicle talks but never hears us
+    g.send(g.mav.command_long_encode(1, 1, ARM, 0, 1, 0, 0, 0, 0, 0, 0))
+    time.sleep(0.3)
+    assert g.count("COMMAND_ACK") == 0
+    # link cut from 4 s to 8 s of simulated time: a gap in time_boot_ms of ~4 s
+    g.wait(lambda: g.local_position() is not None and g.local_position().time_boot_ms > 9000,
+           10, "link back")
+    stamps = [m.time_boot_ms for _, m in g.history["LOCAL_POSITION_NED"]]
+    gaps = [b - a for a, b in zip(stamps, stamps[1:], strict=False)]
+    assert max(gaps) == pytest.approx(4000, abs=150)
+    # crash at 12 s: silence, while the process is still alive
+    g.wait(lambda: g.local_position().time_boot_ms > 11500, 5, "near crash")
+    time.sleep(1.0)
+    n = sum(len(v) for v in g.history.values())
+    time.sleep(1.0)
+    assert sum(len(v) for v in g.history.values()) == n
+    assert fleet.alive() == [True]
+
+
+def test_latency(fleet_factory, gcs_list):
+    # 400 ms of simulated one-way latency is 100 ms of wall time at x4
+    fleet = fleet_factory(1, speedup=4.0, extra_args=("--latency", "400"))
+    g = connect(fleet, gcs_list)
+    t0 = time.monotonic()
+    assert g.command(1, M.MAV_CMD_REQUEST_MESSAGE,
+                     M.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == M.MAV_RESULT_ACCEPTED
+    assert time.monotonic() - t0 >= 0.19
+
+
+def test_ardupilot_flavour_on_the_wire(fleet_factory, gcs_list):
+    fleet = fleet_factory(1, autopilot="ardupilot")
+    g = connect(fleet, gcs_list)
+    assert g.heartbeat().autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA
+    time.sleep(0.6)
+    assert g.count("LOCAL_POSITION_NED") == 0 and g.count("ATTITUDE") == 0
+    assert g.command(1, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                     50_000) == M.MAV_RESULT_ACCEPTED
+    g.wait_msg("LOCAL_POSITION_NED", 5)
+
+
+def test_sigterm_and_parent_death_stop_vehicles(tmp_path):
+    base = free_base_port(2)
+    script = tmp_path / "parent.py"
+    script.write_text(textwrap.dedent(f"""
+        import os, sys
+        from sitl_mock.launcher import MockFleet, VehicleSpec, default_home
+        f = MockFleet([VehicleSpec(i, i + 1, default_home(i)) for i in range(2)],
+                      base_port={base}).start()
+        print(" ".join(str(p.pid) for p in f.procs), flush=True)
+        os._exit(0)  # dies without stopping its fleet
+    """))
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                         timeout=30)
+    pids = [int(p) for p in out.stdout.split()]
+    assert len(pids) == 2
+
+    def alive(pid: int) -> bool:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        return True
+
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline and any(alive(p) for p in pids):
+        time.sleep(0.05)
+    assert not any(alive(p) for p in pids)
+    # SIGTERM: clean, prompt exit with status 0
+    proc = subprocess.Popen([sys.executable, "-m", "sitl_mock", "--base-port", str(base)],
+                            stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().startswith("READY sysid=1 url=udpin://127.0.0.1:")
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=3) == 0
+    proc.stdout.close()
+
+
+def test_bad_input_is_one_line_and_exit_2(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("- {at: 1, kind: packet_loss, percent: 300}\n")
+    for args in (["--faults", str(bad)], ["--home", "91,0,0"], ["--rate", "FOO=3"]):
+        r = subprocess.run([sys.executable, "-m", "sitl_mock", "--base-port", "15990", *args],
+                           capture_output=True, text=True, timeout=20)
+        assert r.returncode == 2, (args, r.stderr)
+        assert len(r.stderr.strip().splitlines()) == 1 and r.stdout == ""
+    r = subprocess.run([sys.executable, "-m", "sitl_mock", "--faults", str(bad)],
+                       capture_output=True, text=True, timeout=20)
+    assert str(bad) in r.stderr and "percent" in r.stderr

@@ -1,0 +1,118 @@
+"""The MAVLink link: URLs, system id discovery, GCS heartbeat, loss, latency, non-blocking."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+from fake_vehicle import FakeVehicle
+
+from vehicles.link import LinkAddress, LinkError, MavLink, mavlink, parse_url
+
+
+class FastClock:
+    """Vehicle time at a speedup (like executor.flight.Clock)."""
+
+    def __init__(self, speedup: float) -> None:
+        self.speedup = speedup
+        self._t0 = time.monotonic()
+
+    def now(self) -> float:
+        return (time.monotonic() - self._t0) * self.speedup
+
+
+@pytest.mark.parametrize(("url", "expected"), [
+    ("udpin://127.0.0.1:14540", LinkAddress("udpin", "127.0.0.1", 14540)),
+    ("udp://:14550", LinkAddress("udpin", "0.0.0.0", 14550)),
+    ("udpout://127.0.0.1:14580", LinkAddress("udpout", "127.0.0.1", 14580)),
+    ("tcp://127.0.0.1:5760", LinkAddress("tcp", "127.0.0.1", 5760)),
+    ("serial:///dev/ttyUSB0:921600", LinkAddress("serial", device="/dev/ttyUSB0", baud=921600)),
+    ("serial:///dev/ttyACM0?baud=115200", LinkAddress("serial", device="/dev/ttyACM0",
+                                                       baud=115200)),
+])
+def test_parse_url(url: str, expected: LinkAddress) -> None:
+    assert parse_url(url) == expected
+
+
+@pytest.mark.parametrize(("url", "words"), [
+    ("http://127.0.0.1:1", "unknown scheme"), ("udpin://127.0.0.1", "no port"),
+    ("udpin://127.0.0.1:99999", "port"), ("serial://", "no serial device"),
+    ("serial:///dev/ttyUSB0:fast", "baud"),
+])
+def test_parse_url_errors(url: str, words: str) -> None:
+    with pytest.raises(LinkError, match=words):
+        parse_url(url)
+
+
+def test_sysid_discovered_and_gcs_heartbeat() -> None:
+    port = 16100
+    with FakeVehicle(port, sysid=7) as fake:
+        link = MavLink(f"udpin://127.0.0.1:{port}", clock=FastClock(10.0)).open()
+        try:
+            assert link.wait_heartbeat(20.0)
+            assert link.target_system == 7
+            time.sleep(1.0)  # 10 clock seconds: ~10 GCS heartbeats at 1 Hz vehicle time
+        finally:
+            link.close()
+        hbs = [m for m in fake.received if m.get_type() == "HEARTBEAT"]
+        assert 7 <= len(hbs) <= 13
+        assert all(m.type == mavlink.MAV_TYPE_GCS and m.get_srcSystem() == 255 for m in hbs)
+        assert all(m.autopilot == mavlink.MAV_AUTOPILOT_INVALID for m in hbs)
+
+
+def test_given_sysid_ignores_others() -> None:
+    port = 16102
+    with FakeVehicle(port, sysid=3):
+        link = MavLink(f"udpin://127.0.0.1:{port}", sysid=4).open()
+        try:
+            assert not link.wait_heartbeat(0.5)
+            assert link.health().received == 0
+        finally:
+            link.close()
+
+
+def test_loss_from_sequence_numbers_and_latency() -> None:
+    port = 16104
+    with FakeVehicle(port, heartbeat_hz=200.0, skip_every=5):
+        link = MavLink(f"udpin://127.0.0.1:{port}", clock=FastClock(5.0)).open()
+        try:
+            assert link.wait_heartbeat(10.0)
+            time.sleep(1.0)
+            h = link.health()
+        finally:
+            link.close()
+    assert h.received > 100
+    # one number skipped before every 5th message: 1 missing per 5 received, loss = 1/6
+    assert h.loss == pytest.approx(1 / 6, abs=0.02)
+    assert h.latency_ms is not None and 0 <= h.latency_ms < 50
+    assert h.heartbeat_age < 0.5 and h.healthy(max_loss=0.2) and not h.healthy(max_loss=0.1)
+
+
+def test_receiver_never_blocks_the_sender() -> None:
+    port = 16106
+    slow = threading.Event()
+    with FakeVehicle(port, heartbeat_hz=50.0) as fake:
+        link = MavLink(f"udpin://127.0.0.1:{port}").open()
+        try:
+            assert link.wait_heartbeat(5.0)
+
+            def busy(msg: object, t: float) -> None:
+                slow.set()
+                time.sleep(0.3)  # a slow listener in the receiver thread
+
+            link.add_listener(busy)
+            assert slow.wait(2.0)
+            t0 = time.perf_counter()
+            for i in range(100):
+                link.send(link.mav.named_value_int_encode(i, b"probe", i))
+            elapsed = time.perf_counter() - t0
+            link.remove_listener(busy)
+            time.sleep(0.5)
+        finally:
+            link.close()
+        assert elapsed < 0.1
+        probes = [m for m in fake.received if m.get_type() == "NAMED_VALUE_INT"]
+        assert len(probes) == 100
+        seqs = [m.get_seq() for m in probes]
+        assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:], strict=False))

@@ -1,0 +1,291 @@
+"""What every autopilot flavour shares: the command protocol and the flavour interface.
+
+Command protocol (MAVLink "command protocol"): a ``COMMAND_LONG`` is sent and its
+``COMMAND_ACK`` awaited for ``timeout`` s; without an ack it is re-sent with ``confirmation``
+incremented, up to ``retries`` times. ``MAV_RESULT_IN_PROGRESS`` extends the wait. Anything but
+``ACCEPTED`` raises :class:`CommandError` whose message names the command, the ``MAV_RESULT``
+and the autopilot's ``STATUSTEXT`` sent meanwhile (e.g. "Arming denied: battery low").
+
+Flavours (:mod:`.px4`, :mod:`.ardupilot`) encode modes and implement the entry into offboard
+control, arming, takeoff, land, RTL, hold and telemetry requests (``SET_MESSAGE_INTERVAL``).
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import threading
+import time
+from abc import ABC, abstractmethod
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+from vehicles.link import MavLink, mavlink
+
+log = logging.getLogger(__name__)
+
+MAV_RESULT_ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+MAV_RESULT_IN_PROGRESS = mavlink.MAV_RESULT_IN_PROGRESS
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+FORCE_DISARM_MAGIC = 21196
+OFFBOARD_MARGIN = 0.2  # s of stream beyond the autopilot's minimum, for the one in flight
+_MODE_TEXT = re.compile(r"^(?:Mode|Flight mode)\s*(?:change)?\s*:\s*([A-Za-z_.]+)", re.I)
+
+
+def command_name(command: int) -> str:
+    entry = mavlink.enums["MAV_CMD"].get(command)
+    return entry.name if entry is not None else f"MAV_CMD {command}"
+
+
+def result_name(result: int | None) -> str:
+    if result is None:
+        return "no COMMAND_ACK"
+    entry = mavlink.enums["MAV_RESULT"].get(result)
+    return entry.name if entry is not None else f"MAV_RESULT {result}"
+
+
+@dataclass
+class CommandResult:
+    """The outcome of one command: ``result`` None means no ack came."""
+
+    command: int
+    params: tuple[float, ...]
+    result: int | None
+    attempts: int
+    elapsed: float  # link-clock seconds
+    statustext: list[str] = field(default_factory=list)
+
+    @property
+    def accepted(self) -> bool:
+        return self.result == MAV_RESULT_ACCEPTED
+
+    def describe(self) -> str:
+        text = f"{command_name(self.command)}: {result_name(self.result)}"
+        if self.result is None:
+            text += f" after {self.attempts} attempts"
+        if self.statustext:
+            text += " — " + "; ".join(dict.fromkeys(self.statustext))
+        return text
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"command": command_name(self.command), "command_id": self.command,
+                "params": list(self.params), "result": result_name(self.result),
+                "result_id": self.result, "attempts": self.attempts, "elapsed": self.elapsed,
+                "statustext": list(self.statustext)}
+
+
+class CommandError(RuntimeError):
+    """The autopilot refused a command or did not answer; ``str()`` says so in words."""
+
+    def __init__(self, vehicle: str, result: CommandResult, what: str = "") -> None:
+        self.vehicle = vehicle
+        self.result = result
+        prefix = f"{vehicle}: {what} refused" if what else f"{vehicle}: command refused"
+        super().__init__(f"{prefix} ({result.describe()})")
+
+
+class Commander:
+    """Sends commands to one vehicle and waits for their acks (thread-safe).
+
+    ``on_result(result)`` is called after every command (for the flight log).
+    """
+
+    def __init__(self, link: MavLink, name: str = "",
+                 on_result: Callable[[CommandResult], None] | None = None) -> None:
+        self.link = link
+        self.name = name or link.name
+        self.on_result = on_result
+        self._cond = threading.Condition()
+        self._acks: deque[Any] = deque(maxlen=64)
+        self._texts: deque[tuple[float, int, str]] = deque(maxlen=64)
+        self._lock = threading.Lock()  # one command at a time per vehicle
+        link.add_listener(self._on_message)
+
+    def _on_message(self, msg: Any, now: float) -> None:
+        kind = msg.get_type()
+        if kind == "COMMAND_ACK":
+            target = getattr(msg, "target_system", 0)
+            if target not in (0, self.link.source[0]):
+                return
+            with self._cond:
+                self._acks.append(msg)
+                self._cond.notify_all()
+        elif kind == "STATUSTEXT":
+            text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
+            with self._cond:
+                self._texts.append((time.monotonic(), msg.severity, text.rstrip("\x00")))
+
+    def statustext_since(self, since: float, max_severity: int = 5) -> list[str]:
+        """STATUSTEXTs (severity ≤ NOTICE by default) received since ``since`` (monotonic)."""
+        with self._cond:
+            return [t for (at, sev, t) in self._texts if at >= since and sev <= max_severity]
+
+    def command_long(self, command: int, params: Sequence[float] = (), *,
+                     timeout: float = 1.0, retries: int = 3,
+                     in_progress_timeout: float = 10.0) -> CommandResult:
+        """Send ``command`` with up to 7 ``params``; wait for its ack (link-clock seconds)."""
+        p = tuple(float(x) for x in params) + (0.0,) * (7 - len(params))
+        link = self.link
+        speed = link.clock.speedup
+        with self._lock:
+            t_start = time.monotonic()
+            started = link.clock.now()
+            result: int | None = None
+            attempts = 0
+            with self._cond:
+                self._acks.clear()
+            for confirmation in range(max(1, retries)):
+                attempts += 1
+                if link.target_system is None:
+                    break
+                link.send(link.mav.command_long_encode(
+                    link.target_system, link.target_component, command, confirmation, *p))
+                result = self._wait_ack(command, timeout / speed, in_progress_timeout / speed)
+                if result is not None:
+                    break
+                log.info("%s: no ack for %s (attempt %d)", self.name, command_name(command),
+                         attempts)
+            if result is not None and result != MAV_RESULT_ACCEPTED:
+                # PX4 often sends its reason just after the ack
+                end = time.monotonic() + 0.3 / speed
+                while time.monotonic() < end and not self.statustext_since(t_start):
+                    time.sleep(0.01)
+            texts = self.statustext_since(t_start) if result != MAV_RESULT_ACCEPTED else []
+            out = CommandResult(command, p, result, attempts, link.clock.now() - started, texts)
+        if self.on_result is not None:
+            self.on_result(out)
+        return out
+
+    def _wait_ack(self, command: int, timeout: float, in_progress_timeout: float) -> int | None:
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                while self._acks:
+                    ack = self._acks.popleft()
+                    if ack.command != command:
+                        continue
+                    if ack.result == MAV_RESULT_IN_PROGRESS:
+                        deadline = time.monotonic() + in_progress_timeout
+                        continue
+                    return int(ack.result)
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return None
+                self._cond.wait(remaining)
+
+    def require(self, command: int, params: Sequence[float] = (), what: str = "",
+                **kwargs: Any) -> CommandResult:
+        """:meth:`command_long`, raising :class:`CommandError` unless accepted."""
+        result = self.command_long(command, params, **kwargs)
+        if not result.accepted:
+            raise CommandError(self.name, result, what or command_name(command))
+        return result
+
+
+class Autopilot(ABC):
+    """One autopilot flavour's quirks. Stateless: every method takes the vehicle's commander.
+
+    ``stream_before_offboard``: seconds of setpoint stream the autopilot needs before it accepts
+    offboard control (PX4: > 0.5 s, we use 1 s). ``takeoff_by_setpoints``: a landed vehicle
+    climbs by following setpoints once armed in offboard (PX4) or needs ``NAV_TAKEOFF`` (ArduPilot).
+    """
+
+    name: ClassVar[str]
+    dialect: ClassVar[str]
+    offboard_mode: ClassVar[str]
+    hold_mode: ClassVar[str]
+    land_mode: ClassVar[str]
+    rtl_mode: ClassVar[str]
+    stream_before_offboard: ClassVar[float] = 0.0
+    takeoff_by_setpoints: ClassVar[bool] = False
+
+    @abstractmethod
+    def decode_mode(self, base_mode: int, custom_mode: int) -> tuple[str, bool]:
+        """(mode name, is the offboard/guided mode) from a HEARTBEAT."""
+
+    @abstractmethod
+    def mode_params(self, mode: str) -> tuple[float, ...]:
+        """``MAV_CMD_DO_SET_MODE`` params for ``mode`` (raises KeyError on an unknown name)."""
+
+    @abstractmethod
+    def takeoff(self, cmd: Commander, altitude_above_home: float, home_amsl: float) -> None:
+        """Command a takeoff to ``altitude_above_home`` metres."""
+
+    #: short mode names some firmwares announce in STATUSTEXT ("Mode: HOLD") -> our names
+    text_mode_aliases: ClassVar[dict[str, str]] = {}
+
+    def mode_hint(self, text: str) -> str | None:
+        """The mode a STATUSTEXT announces ("Mode: X"), "FAILSAFE" for a failsafe report,
+        else None. Heartbeats come at 1 Hz on many autopilots; these texts come at once, so a
+        takeover or failsafe is noticed within a setpoint period."""
+        m = _MODE_TEXT.match(text.strip())
+        if m:
+            name = m.group(1).upper()
+            return self.text_mode_aliases.get(name, name)
+        if "failsafe" in text.lower():
+            return "FAILSAFE"
+        return None
+
+    # ---- shared implementations ----------------------------------------------------------
+    def set_mode(self, cmd: Commander, mode: str, timeout: float = 1.0,
+                 attempts: int = 3) -> CommandResult:
+        """``MAV_CMD_DO_SET_MODE``; a TEMPORARILY_REJECTED is tried again (0.3 s later)."""
+        params = self.mode_params(mode)
+        for _ in range(attempts - 1):
+            res = cmd.command_long(mavlink.MAV_CMD_DO_SET_MODE, params, timeout=timeout)
+            if res.result != mavlink.MAV_RESULT_TEMPORARILY_REJECTED:
+                break
+            time.sleep(0.3 / cmd.link.clock.speedup)
+        else:
+            res = cmd.command_long(mavlink.MAV_CMD_DO_SET_MODE, params, timeout=timeout)
+        if not res.accepted:
+            raise CommandError(cmd.name, res, f"mode {mode}")
+        return res
+
+    def enter_offboard(self, cmd: Commander, stream_age: Callable[[], float],
+                       sleep: Callable[[float], None]) -> CommandResult:
+        """Switch to offboard control once the setpoint stream has run long enough.
+
+        ``stream_age()`` is how long (link-clock s) setpoints have been streamed to the
+        vehicle; ``sleep(s)`` sleeps link-clock seconds.
+        """
+        if self.stream_before_offboard > 0:
+            while stream_age() < self.stream_before_offboard + OFFBOARD_MARGIN:
+                sleep(0.05)
+        return self.set_mode(cmd, self.offboard_mode)
+
+    def arm(self, cmd: Commander, timeout: float = 2.0) -> CommandResult:
+        return cmd.require(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1,), what="arming",
+                           timeout=timeout)
+
+    def disarm(self, cmd: Commander, force: bool = False) -> CommandResult:
+        return cmd.require(mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                           (0, FORCE_DISARM_MAGIC if force else 0), what="disarming")
+
+    def land(self, cmd: Commander) -> CommandResult:
+        return self.set_mode(cmd, self.land_mode)
+
+    def rtl(self, cmd: Commander) -> CommandResult:
+        return self.set_mode(cmd, self.rtl_mode)
+
+    def hold(self, cmd: Commander) -> CommandResult:
+        return self.set_mode(cmd, self.hold_mode)
+
+    def request_message(self, cmd: Commander, msg_id: int) -> CommandResult:
+        """``MAV_CMD_REQUEST_MESSAGE`` (one message now, e.g. GPS_GLOBAL_ORIGIN)."""
+        return cmd.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, (msg_id,), retries=2)
+
+    def request_telemetry(self, cmd: Commander, rates_hz: dict[int, float]) -> list[str]:
+        """``MAV_CMD_SET_MESSAGE_INTERVAL`` for each message id; returns the refusals."""
+        refused = []
+        for msg_id, hz in rates_hz.items():
+            interval_us = 1e6 / hz if hz > 0 else -1
+            res = cmd.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us),
+                                   retries=2, timeout=0.5)
+            if not res.accepted:
+                name = mavlink.mavlink_map[msg_id].msgname if msg_id in mavlink.mavlink_map \
+                    else str(msg_id)
+                refused.append(f"{name}: {res.describe()}")
+        return refused

@@ -1,0 +1,67 @@
+"""PX4 quirks: custom-mode encoding, offboard entry, takeoff.
+
+PX4 packs its mode into ``custom_mode`` as bytes: main mode in bits 16–23, sub mode in 24–31
+(``px4_custom_mode``). ``MAV_CMD_DO_SET_MODE`` takes (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main,
+sub). Offboard (main 6) is accepted only while setpoints stream (PX4 wants > 2 Hz for > 0.5 s;
+we stream at 1/Ts for ≥ 1 s first) and is left by PX4's offboard-loss failsafe when they stop.
+Hold is AUTO.LOITER (main 4, sub 3). ``MAV_CMD_NAV_TAKEOFF`` takes an AMSL altitude (param 7),
+but in offboard a landed, armed PX4 simply climbs along the setpoints.
+"""
+
+from __future__ import annotations
+
+import math
+
+from vehicles.autopilots.base import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, Autopilot, Commander
+from vehicles.link import mavlink
+
+MAIN_MODES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
+              7: "STABILIZED", 8: "RATTITUDE", 9: "SIMPLE", 10: "TERMINATION"}
+AUTO_SUB_MODES = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND",
+                  8: "FOLLOW_TARGET", 9: "PRECLAND", 10: "VTOL_TAKEOFF"}
+MAIN_OFFBOARD = 6
+MAIN_AUTO = 4
+
+MODES: dict[str, tuple[int, int]] = {name: (main, 0) for main, name in MAIN_MODES.items()}
+MODES.update({f"AUTO.{name}": (MAIN_AUTO, sub) for sub, name in AUTO_SUB_MODES.items()})
+
+
+def encode_custom_mode(main: int, sub: int = 0) -> int:
+    """custom_mode = main << 16 | sub << 24."""
+    return (main & 0xFF) << 16 | (sub & 0xFF) << 24
+
+
+def decode_custom_mode(custom_mode: int) -> tuple[int, int]:
+    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+
+
+class PX4(Autopilot):
+    name = "px4"
+    dialect = "common"
+    offboard_mode = "OFFBOARD"
+    hold_mode = "AUTO.LOITER"
+    land_mode = "AUTO.LAND"
+    rtl_mode = "AUTO.RTL"
+    stream_before_offboard = 1.0
+    takeoff_by_setpoints = True
+    text_mode_aliases = {"HOLD": "AUTO.LOITER", "LOITER": "AUTO.LOITER", "LAND": "AUTO.LAND",
+                         "RTL": "AUTO.RTL", "TAKEOFF": "AUTO.TAKEOFF", "MISSION": "AUTO.MISSION",
+                         "OFFBOARD": "OFFBOARD"}
+
+    def decode_mode(self, base_mode: int, custom_mode: int) -> tuple[str, bool]:
+        if not base_mode & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return "UNKNOWN", False
+        main, sub = decode_custom_mode(custom_mode)
+        name = MAIN_MODES.get(main, f"MAIN{main}")
+        if main == MAIN_AUTO:
+            name = f"AUTO.{AUTO_SUB_MODES.get(sub, f'SUB{sub}')}"
+        return name, main == MAIN_OFFBOARD
+
+    def mode_params(self, mode: str) -> tuple[float, ...]:
+        main, sub = MODES[mode]
+        return (float(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main), float(sub))
+
+    def takeoff(self, cmd: Commander, altitude_above_home: float, home_amsl: float) -> None:
+        cmd.require(mavlink.MAV_CMD_NAV_TAKEOFF,
+                    (-1, 0, 0, math.nan, math.nan, math.nan, home_amsl + altitude_above_home),
+                    what="takeoff")
