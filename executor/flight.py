@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import signal
 import sys
 import threading
@@ -47,7 +48,7 @@ from planning.trajectory import Plan, VehicleTrajectory
 from vehicles.autopilots import CommandError, CommandResult
 from vehicles.driver import VehicleDriver
 from vehicles.frames import wrap_pi
-from vehicles.link import LinkError
+from vehicles.link import LinkError, LinkHub
 from vehicles.state import VehicleState
 
 log = logging.getLogger(__name__)
@@ -222,6 +223,7 @@ class FlightOptions:
     preflight_only: bool = False
     install_signal_handlers: bool = True
     switch_interval: float = 0.001  # GIL switch interval while streaming
+    realtime: bool = True  # ask for SCHED_FIFO for the streamer thread (if permitted)
 
 
 @dataclass
@@ -250,6 +252,7 @@ class Streamer:
         self.mission_start: int | None = None  # streamer tick of mission tick 0
         self.late = 0
         self.skipped = 0
+        self.realtime = False
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="setpoint-streamer",
                                         daemon=True)
@@ -286,6 +289,8 @@ class Streamer:
 
     def _run(self) -> None:
         flight = self.flight
+        if flight.options.realtime:
+            self.realtime = _realtime_priority()
         period = self.ts / flight.clock.speedup
         drivers = flight.drivers
         logw = flight.log
@@ -357,11 +362,12 @@ class Flight:
         self._tick_callbacks: list[Callable[[Tick], None]] = []
         self.events: list[FlightEvent] = []
         self.drivers: dict[str, VehicleDriver] = {}
+        self.hub = LinkHub(self.clock)  # one receiver thread for every link
         for v in self.mission.vehicles:
             self.drivers[v.id] = VehicleDriver(
                 v.id, urls.get(v.id, v.url), v.autopilot, self.mission.world.origin,
                 sysid=v.sysid, clock=self.clock, on_message=self._on_message,
-                on_command=self._on_command, on_change=self._on_change)
+                on_command=self._on_command, on_change=self._on_change, hub=self.hub)
         self.mission_segments: dict[str, Segment] = {}
         self.controlled: set[str] = set()  # we armed it / it is in our offboard mode
         self.expect_offboard: set[str] = set()
@@ -780,7 +786,8 @@ class Flight:
                     s.set_segment(vid, seg)
             s.mission_start = j0
         self._event("mission_start", f"mission clock started: T = {horizon_k * self.ts:.2f} s",
-                    clock_offset=s.clock_of(j0), ts=self.ts, start_tick=j0)
+                    clock_offset=s.clock_of(j0), ts=self.ts, start_tick=j0,
+                    realtime=s.realtime)
         self._wait(lambda: s.j >= j0 + self.mission_end_k or not self.controlled,
                    (self.mission_end_k + 2) * self.ts * 3 + 10.0, "the end of the mission")
         self._event("mission_end", "trajectories done" + (
@@ -984,6 +991,7 @@ class Flight:
         self._pool.shutdown(wait=False, cancel_futures=True)
         for drv in self.drivers.values():
             drv.close()
+        self.hub.close()
         if self.log is not None:
             if self.streamer is not None:
                 self.log.write_json("/flight/stats", "stlfleet.StreamStats",
@@ -1008,6 +1016,16 @@ class Flight:
     def _restore_signals(old: list[tuple[int, Any]]) -> None:
         for sig, h in old:
             signal.signal(sig, h)
+
+
+def _realtime_priority(priority: int = 10) -> bool:
+    """Put the calling thread under SCHED_FIFO (Linux, needs CAP_SYS_NICE); False if refused.
+    The streamer sleeps between deadlines, so this only makes its wake-ups prompt."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, OSError):
+        return False
+    return True
 
 
 def _to_ned(frame: Any, enu: np.ndarray) -> np.ndarray:

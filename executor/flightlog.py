@@ -290,6 +290,7 @@ class FlightLogWriter:
 
     def _write_state(self, vehicle_id: str, state: Any, t: float, ns: int) -> None:
         payload = state.as_dict()
+        payload.pop("link", None)  # on /vehicles/<id>/link at 1 Hz
         payload["t"] = t
         self._write_json(f"/vehicles/{vehicle_id}/state", "stlfleet.VehicleState", payload, ns)
         if state.position is None:

@@ -33,7 +33,7 @@ flight time break ties, so the fleet's mission time is balanced as the paper int
 Speed: min-max objectives have weak LP bounds, so HiGHS alone needs seconds. A greedy insertion +
 relocate/2-opt heuristic gives a MIP start (pinned once through cvxpy parameters, then passed to
 HiGHS by ``warm_start=True``); HiGHS then improves/certifies it to ``mip_rel_gap`` (5 %) within
-``time_limit`` (0.3 s). At the limit the incumbent is used and its gap reported
+``time_limit`` (0.2 s). At the limit the incumbent is used and its gap reported
 (:attr:`Assignment.mip_gap`, :attr:`Assignment.status`).
 """
 
@@ -186,7 +186,7 @@ def assign_tasks(
     origins: Mapping[str, Sequence[float]] | None = None,
     t_start: float = 0.0,
     total_weight: float = 0.1,
-    time_limit: float = 0.3,
+    time_limit: float = 0.2,
     mip_rel_gap: float = 0.05,
 ) -> Assignment:
     """Solve the MILP (eq. 4, balanced, subtour-free) for ``vehicle_ids`` and ``task_ids``.

@@ -110,6 +110,59 @@ def _waypoint_segments(
     return legs
 
 
+def _segment_hits_box(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
+    """Does the segment a → b pass through the box [lo, hi] (slab test)?"""
+    d = b - a
+    t0, t1 = 0.0, 1.0
+    for j in range(3):
+        if abs(d[j]) < 1e-12:
+            if a[j] < lo[j] or a[j] > hi[j]:
+                return False
+            continue
+        u, w = (lo[j] - a[j]) / d[j], (hi[j] - a[j]) / d[j]
+        t0, t1 = max(t0, min(u, w)), min(t1, max(u, w))
+        if t0 > t1:
+            return False
+    return True
+
+
+def _detour(mission: Mission, a: np.ndarray, b: np.ndarray, clearance: float = 0.5
+            ) -> list[np.ndarray]:
+    """Via points that take a straight leg a → b around the obstacles it crosses (warm start
+    only; the NLP enforces eq. 3b): one corner beside, below or above the first obstacle hit, or
+    a U (out along an axis, across, back), the shortest whose legs are all free; none if the
+    leg is free or nothing helps."""
+    boxes = [(o.lo - clearance, o.hi + clearance) for o in mission.obstacles]
+    ws = mission.world.workspace
+    if not any(_segment_hits_box(a, b, lo, hi) for lo, hi in boxes):
+        return []
+    lo, hi = next((lo, hi) for lo, hi in boxes if _segment_hits_box(a, b, lo, hi))
+    mid = 0.5 * (a + b)
+    candidates: list[list[np.ndarray]] = []
+    for j in range(3):
+        for edge in (lo[j] - 0.01, hi[j] + 0.01):
+            via = mid.copy()
+            via[j] = edge
+            candidates.append([via])  # one corner
+            out, back = a.copy(), b.copy()
+            out[j] = back[j] = edge
+            candidates.append([out, back])  # out along axis j, across, back in
+    best: tuple[float, list[np.ndarray]] | None = None
+    for vias in candidates:
+        points = [a, *vias, b]
+        if not all(ws.contains(v, margin=0.1) for v in vias):
+            continue
+        if any(_segment_hits_box(p, q, l2, h2) for p, q in zip(points[:-1], points[1:],
+                                                               strict=True)
+               for l2, h2 in boxes):
+            continue
+        length = float(sum(np.linalg.norm(q - p) for p, q in zip(points[:-1], points[1:],
+                                                                 strict=True)))
+        if best is None or length < best[0]:
+            best = (length, vias)
+    return best[1] if best is not None else []
+
+
 def route_guess(
     mission: Mission,
     vehicle: Vehicle,
@@ -137,6 +190,12 @@ def route_guess(
     legs: list[tuple[float, Any]] = []
     t = t_offset
     for goal, min_duration, hold in _waypoint_segments(mission, vehicle, visits, pos):
+        via = [] if min_duration else _detour(mission, pos, np.asarray(goal, float))
+        for point in via:
+            prim = plan_motion(pos, point, lim, v_start=vel)
+            legs.append((t, prim))
+            t += prim.duration
+            pos, vel = point, np.zeros(3)
         prim = plan_motion(pos, goal, lim, duration=min_duration or None, v_start=vel)
         legs.append((t, prim))
         t += prim.duration + hold
@@ -292,6 +351,7 @@ class TrajectoryOptimizer:
             horizon=n * self.ts, fixed_positions=dummy, safety=safety, home=home,
         )
         self.task_ids = self.spec.tasks
+        self._safety, self._home = safety, home
 
         # decision vector: per drone [p (K×3), v (K×3), a (K×3)], column-major per block
         self._block = 9 * k_len
@@ -432,6 +492,23 @@ class TrajectoryOptimizer:
                 lbx[blk] = lo.reshape(-1, order="F")
                 ubx[blk] = hi.reshape(-1, order="F")
         return lbx, ubx
+
+    def exact_spec(
+        self, fixed_positions: Mapping[str, np.ndarray] | None = None, fixed_start_step: int = 0
+    ) -> MissionSpec:
+        """The spec with the fixed drones' real positions, for exact evaluation of a result.
+
+        ``self.spec`` holds zero dummies for fixed drones (their positions are NLP parameters),
+        so evaluate solutions with fixed drones through this spec, not ``self.spec``.
+        """
+        if not self.fixed_ids:
+            return self.spec
+        fixed = {vid: np.asarray(fixed_positions[vid], float)  # type: ignore[index]
+                 for vid in self.fixed_ids}
+        return MissionSpec.build(
+            self.mission, vehicles=self.vehicle_ids, tasks=self.task_ids,
+            horizon=self.steps * self.ts, fixed_positions=fixed, start_step=fixed_start_step,
+            safety=self._safety, home=self._home)
 
     def smooth_robustness(self, x: np.ndarray, params: np.ndarray | None = None) -> float:
         return float(self._rho_fn(x, params if params is not None else np.zeros(self.n_p)))

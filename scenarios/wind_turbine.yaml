@@ -66,10 +66,13 @@ blades:
         rotor_shaft: [-1.9, -0.85, 2.4]
 vehicles:
   # PX4 multi-instance SITL ports 14540+i. Start hovering at 1 m inside 1.2 m home boxes;
-  # uav1/uav2 behind the targets, uav3 in front of the blade between its two sides.
+  # uav1/uav2 behind the targets, uav3 in front of the blade between its two sides. The MILP
+  # gives the whole blade to one lidar drone (paper §4.2); the STL optimiser may split the two
+  # sides between uav2 and uav3 (it usually does: §5.2, the STL may reassign tasks).
   # Capabilities: uav1 zoom camera (the only one for the top row), uav2 and uav3 lidar (the
-  # only ones for the blade): every drone lacks something, so the tasks must be shared. Paper limits
-  # {1, 0.7, 1} m/s and m/s² (y is the slow axis), relaxed 2 m/s and 5 m/s² for replanning.
+  # only ones for the blade): every drone lacks something, so the tasks must be shared.
+  # Paper limits {1, 0.7, 1} m/s and m/s² (y is the slow axis), relaxed 2 m/s and 5 m/s²
+  # for replanning (event-triggered replanner, §4.3).
   - id: uav1
     url: udpin://127.0.0.1:14540
     autopilot: px4

@@ -56,7 +56,7 @@ DEFAULT_RATES_PX4: dict[str, float] = {
     "ESTIMATOR_STATUS": 1.0,
     "HEARTBEAT": 1.0,
 }
-STREAMABLE = tuple(DEFAULT_RATES_PX4)
+STREAMABLE = tuple(DEFAULT_RATES_PX4) + ("EKF_STATUS_REPORT",)  # the last: ardupilotmega only
 
 
 def px4_params(sysid: int) -> dict[str, tuple[str, float]]:
@@ -184,14 +184,18 @@ class Autopilot:
         defaults = DEFAULT_RATES_PX4 if self.px4 else dict.fromkeys(DEFAULT_RATES_PX4, 0.0)
         self.default_rates = dict(defaults)
         self.default_rates["HEARTBEAT"] = 1.0  # both flavours, always
+        if not self.px4:
+            self.default_rates["EKF_STATUS_REPORT"] = 0.0
         for name, hz in cfg.rates.items():
             if name not in self.default_rates:
-                raise ValueError(f"cannot stream {name}")
+                raise ValueError(f"{cfg.autopilot} cannot stream {name}")
+            if not (hz >= 0 and math.isfinite(hz)):
+                raise ValueError(f"rate of {name} must be >= 0 Hz, not {hz}")
             self.default_rates[name] = hz
         self.streams: dict[str, list[float]] = {}
         for name, hz in self.default_rates.items():
             self.streams[name] = [1.0 / hz if hz > 0 else 0.0, 0.0]
-        self._msg_ids = {name: getattr(d, f"MAVLINK_MSG_ID_{name}") for name in STREAMABLE}
+        self._msg_ids = {name: getattr(d, f"MAVLINK_MSG_ID_{name}") for name in self.streams}
         self._names_by_id = {v: k for k, v in self._msg_ids.items()}
         self._next_tel_due = 0.0
 
@@ -738,7 +742,7 @@ class Autopilot:
         if not self._for_me(msg.target_system, msg.target_component):
             return
         hz = float(msg.req_message_rate) if msg.start_stop else 0.0
-        for name in STREAMABLE:
+        for name in self.streams:
             if name in ("ALTITUDE", "SYSTEM_TIME", "ATTITUDE_QUATERNION", "HEARTBEAT"):
                 continue
             self._set_interval(name, 1.0 / hz if hz > 0 else 0.0)
@@ -940,12 +944,13 @@ class Autopilot:
         d = self.dialect
         name = self._names_by_id.get(int(p[0]))
         if name is None:
+            log.info("sys %d cannot stream message id %d", self.cfg.sysid, int(p[0]))
             return d.MAV_RESULT_UNSUPPORTED, None
         interval_us = p[1]
         if interval_us < 0:
             interval = 0.0
         elif interval_us == 0:
-            hz = self.default_rates[name] or DEFAULT_RATES_PX4[name]
+            hz = self.default_rates[name] or DEFAULT_RATES_PX4.get(name, 1.0)
             interval = 1.0 / hz if hz > 0 else 0.0
         else:
             interval = interval_us * 1e-6
@@ -1165,6 +1170,11 @@ class Autopilot:
             self._send(m.system_time_encode(0, tb))
         elif name == "HEARTBEAT":
             self._send_heartbeat()
+        elif name == "EKF_STATUS_REPORT":
+            flags = 1 | 4 | 32 | 128 | (0 if self.ready else 1024)
+            if self.ready:
+                flags = 1 | 2 | 4 | 8 | 16 | 32 | 64 | 256 | 512
+            self._send(m.ekf_status_report_encode(flags, 0.1, 0.1, 0.1, 0.1, 0.0, 0.0))
         elif name == "ESTIMATOR_STATUS":
             flags = 1 | 4 | 32 | 128  # attitude, vertical velocity and position, const pos
             if self.ready:

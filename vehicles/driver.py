@@ -19,7 +19,7 @@ import numpy as np
 
 from vehicles.autopilots import Autopilot, Commander, CommandResult, autopilot_for
 from vehicles.frames import LocalFrame
-from vehicles.link import LinkError, MavLink, mavlink
+from vehicles.link import LinkError, LinkHub, MavLink, mavlink
 from vehicles.state import StateTracker, VehicleState
 
 log = logging.getLogger(__name__)
@@ -29,17 +29,19 @@ TYPE_MASK_PVA_YAW = mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 MSG = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in (
     "HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT", "SYS_STATUS",
     "BATTERY_STATUS", "EXTENDED_SYS_STATE", "ESTIMATOR_STATUS", "GPS_GLOBAL_ORIGIN",
-    "HOME_POSITION", "POSITION_TARGET_LOCAL_NED")}
+    "HOME_POSITION", "POSITION_TARGET_LOCAL_NED", "GPS_RAW_INT", "VFR_HUD")}
 
 
 def telemetry_rates(ts: float) -> dict[int, float]:
-    """Message rates (Hz, vehicle time) for a flight at setpoint period ``ts``: position and
-    heartbeat (mode changes are noticed within one period) at 1/Ts, the rest slower."""
+    """Message rates (Hz, vehicle time; 0 = off) for a flight at setpoint period ``ts``:
+    position and heartbeat (mode changes are noticed within one period) at 1/Ts, the rest
+    slower, and what the flight does not use off (30 vehicles share one ground station)."""
     fast = 1.0 / ts
     return {MSG["HEARTBEAT"]: fast, MSG["LOCAL_POSITION_NED"]: fast, MSG["ATTITUDE"]: fast / 2,
             MSG["EXTENDED_SYS_STATE"]: 5.0, MSG["GLOBAL_POSITION_INT"]: 5.0,
             MSG["SYS_STATUS"]: 2.0, MSG["BATTERY_STATUS"]: 1.0, MSG["HOME_POSITION"]: 0.5,
-            MSG["ESTIMATOR_STATUS"]: 2.0}
+            MSG["ESTIMATOR_STATUS"]: 2.0, MSG["POSITION_TARGET_LOCAL_NED"]: 2.0,
+            MSG["GPS_RAW_INT"]: 1.0, MSG["VFR_HUD"]: 0.0}
 
 
 class VehicleDriver:
@@ -49,12 +51,12 @@ class VehicleDriver:
                  mission_origin: Any, *, sysid: int | None = None, clock: Any = None,
                  on_message: Callable[[str, Any, float], None] | None = None,
                  on_command: Callable[[str, CommandResult], None] | None = None,
-                 on_change: Callable[[str, VehicleState, VehicleState], None] | None = None
-                 ) -> None:
+                 on_change: Callable[[str, VehicleState, VehicleState], None] | None = None,
+                 hub: LinkHub | None = None) -> None:
         self.vehicle_id = vehicle_id
         self.autopilot = autopilot_for(autopilot) if isinstance(autopilot, str) else autopilot
         self.link = MavLink(url, sysid=sysid, dialect=self.autopilot.dialect, clock=clock,
-                            name=vehicle_id)
+                            name=vehicle_id, hub=hub)
         self.clock = self.link.clock
         self.tracker = StateTracker(
             vehicle_id, mission_origin, self.autopilot.decode_mode,

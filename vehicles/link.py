@@ -25,6 +25,8 @@ from __future__ import annotations
 import logging
 import os
 import select
+import selectors
+import socket
 import threading
 import time
 from collections.abc import Callable
@@ -172,7 +174,7 @@ class MavLink:
     def __init__(self, url: str, *, sysid: int | None = None, dialect: str = "common",
                  clock: Any = None, name: str = "", source_system: int = GCS_SYSID,
                  source_component: int = GCS_COMPID, heartbeat_period: float = 1.0,
-                 timesync_period: float = 1.0) -> None:
+                 timesync_period: float = 1.0, hub: LinkHub | None = None) -> None:
         self.url = url
         self.address = parse_url(url)
         self.name = name or url
@@ -200,6 +202,9 @@ class MavLink:
         self._last_heartbeat: float | None = None
         self._rtt_ms: float | None = None
         self.last_heartbeat: Any = None
+        self.hub = hub
+        self._next_hb = 0.0
+        self._next_ts = 0.0
 
     # ---- lifecycle ---------------------------------------------------------------------------
     def open(self) -> MavLink:
@@ -225,13 +230,20 @@ class MavLink:
         self._conn = conn
         self.mav = conn.mav
         self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name=f"mavlink-rx-{self.name}",
-                                        daemon=True)
-        self._thread.start()
+        self._next_hb = self.clock.now()
+        self._next_ts = self._next_hb + 0.5 * self.timesync_period
+        if self.hub is not None:
+            self.hub.add(self)
+        else:
+            self._thread = threading.Thread(target=self._run, name=f"mavlink-rx-{self.name}",
+                                            daemon=True)
+            self._thread.start()
         return self
 
     def close(self) -> None:
         self._stop.set()
+        if self.hub is not None and self._conn is not None:
+            self.hub.remove(self)
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=2.0)
         if self._conn is not None:
@@ -312,42 +324,50 @@ class MavLink:
                 latency_ms=self._rtt_ms, bad_data=self._bad, sent=self._sent)
 
     # ---- receiver ----------------------------------------------------------------------------
-    def _run(self) -> None:
+    def fileno(self) -> int:
         conn = self._conn
-        fd = conn.fd if getattr(conn, "fd", None) is not None else conn.port.fileno()
-        next_hb = self.clock.now()
-        next_ts = next_hb + 0.5 * self.timesync_period
+        return conn.fd if getattr(conn, "fd", None) is not None else conn.port.fileno()
+
+    def timers(self, now: float) -> float:
+        """Send the heartbeat / timesync when due; returns the clock time of the next one."""
+        if now >= self._next_hb:
+            self._send_heartbeat()
+            self._next_hb = max(self._next_hb + self.heartbeat_period, now)
+        if now >= self._next_ts and self.target_system is not None:
+            self._send_timesync()
+            self._next_ts = max(self._next_ts + self.timesync_period, now)
+        return min(self._next_hb, self._next_ts)
+
+    def read_available(self) -> None:
+        """Read and handle every datagram waiting on the socket (never blocks)."""
+        conn = self._conn
+        for _ in range(256):  # drain what is there, then look at the timers again
+            try:
+                data = conn.recv()
+            except OSError as exc:
+                if not self._stop.is_set():
+                    log.debug("%s: recv failed: %s", self.name, exc)
+                return
+            if not data:
+                return
+            self._handle_bytes(data if isinstance(data, bytes | bytearray)
+                               else bytes(data, "latin-1"))
+            if not self.address.scheme.startswith("udp"):
+                return
+
+    def _run(self) -> None:
+        fd = self.fileno()
         while not self._stop.is_set():
             now = self.clock.now()
-            if now >= next_hb:
-                self._send_heartbeat()
-                next_hb = max(next_hb + self.heartbeat_period, now)
-            if now >= next_ts and self.target_system is not None:
-                self._send_timesync()
-                next_ts = max(next_ts + self.timesync_period, now)
-            wait = max(0.0, min(next_hb, next_ts) - now) / self.clock.speedup
+            wait = max(0.0, self.timers(now) - now) / self.clock.speedup
             try:
                 readable, _, _ = select.select([fd], [], [], min(wait, 0.1))
             except (OSError, ValueError):
                 if self._stop.is_set():
                     return
                 raise
-            if not readable:
-                continue
-            for _ in range(256):  # drain what is there, then look at the timers again
-                try:
-                    data = conn.recv()
-                except OSError as exc:
-                    if self._stop.is_set():
-                        return
-                    log.debug("%s: recv failed: %s", self.name, exc)
-                    break
-                if not data:
-                    break
-                self._handle_bytes(data if isinstance(data, bytes | bytearray)
-                                   else bytes(data, "latin-1"))
-                if not self.address.scheme.startswith("udp"):
-                    break
+            if readable:
+                self.read_available()
 
     def _handle_bytes(self, data: bytes) -> None:
         try:
@@ -410,6 +430,88 @@ class MavLink:
 
     def _send_timesync(self) -> None:
         self.send(self.mav.timesync_encode(0, time.monotonic_ns()))
+
+
+class LinkHub:
+    """One receiver thread for many links: a selector over their sockets, and their timers.
+
+    With 30 vehicles this replaces 30 threads (and their GIL hand-overs) by one that wakes
+    once per burst of datagrams. Links join with ``MavLink(url, hub=hub)``.
+    """
+
+    def __init__(self, clock: Any = None, name: str = "mavlink-hub") -> None:
+        self.clock = clock or SystemClock()
+        self._selector = selectors.DefaultSelector()
+        self._links: list[MavLink] = []
+        self._pending: list[tuple[str, MavLink]] = []
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._wake_r.setblocking(False)
+        self._wake_w.setblocking(False)
+        self._selector.register(self._wake_r, selectors.EVENT_READ, None)
+        self._thread.start()
+
+    def add(self, link: MavLink) -> None:
+        with self._lock:
+            self._pending.append(("add", link))
+        self._wake()
+
+    def remove(self, link: MavLink) -> None:
+        with self._lock:
+            self._pending.append(("remove", link))
+        self._wake()
+        if threading.current_thread() is not self._thread:
+            deadline = time.monotonic() + 1.0
+            while link in self._links and time.monotonic() < deadline:
+                time.sleep(0.005)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._wake()
+        self._thread.join(timeout=2.0)
+        self._selector.close()
+        self._wake_r.close()
+        self._wake_w.close()
+
+    def _wake(self) -> None:
+        try:
+            self._wake_w.send(b"x")
+        except OSError:
+            pass
+
+    def _apply_pending(self) -> None:
+        with self._lock:
+            pending, self._pending = self._pending, []
+        for op, link in pending:
+            if op == "add" and link not in self._links:
+                self._selector.register(link.fileno(), selectors.EVENT_READ, link)
+                self._links.append(link)
+            elif op == "remove" and link in self._links:
+                try:
+                    self._selector.unregister(link.fileno())
+                except (KeyError, ValueError, OSError):
+                    pass
+                self._links.remove(link)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self._apply_pending()
+            now = self.clock.now()
+            due = min((link.timers(now) for link in self._links), default=now + 0.1)
+            wait = min(max(0.0, due - now) / self.clock.speedup, 0.1)
+            for key, _ in self._selector.select(wait):
+                if key.data is None:
+                    try:
+                        self._wake_r.recv(4096)
+                    except OSError:
+                        pass
+                    continue
+                try:
+                    key.data.read_available()
+                except Exception:  # noqa: BLE001 - one bad link must not stop the others
+                    log.exception("%s: receive failed", key.data.name)
 
 
 def _is_vehicle(msg: Any) -> bool:

@@ -7,6 +7,7 @@ all from one background thread; tests read what arrived and wait on conditions.
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import socket
@@ -24,6 +25,32 @@ M = mavlink
 # 512 force, 1024 yaw, 2048 yaw rate
 TYPE_MASK_POS = 8 | 16 | 32 | 64 | 128 | 256 | 2048  # position + yaw
 TYPE_MASK_VEL = 1 | 2 | 4 | 64 | 128 | 256 | 2048  # velocity + yaw
+
+
+_counter = itertools.count()
+
+
+def _free(port: int) -> bool:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.bind(("127.0.0.1", port))
+        return True
+    except OSError:
+        return False
+    finally:
+        s.close()
+
+
+def free_base_port(count: int = 1) -> int:
+    """A base port >= 15000 whose ground-station and vehicle ports for ``count`` vehicles are
+    free; spread by pid so parallel pytest processes do not race for the same range."""
+    offset = (os.getpid() % 40) * 100
+    for _ in range(400):
+        base = 15000 + (offset + 100 * next(_counter)) % 40000
+        ports = [base + i for i in range(count)] + [base + 40 + i for i in range(count)]
+        if all(_free(p) for p in ports):
+            return base
+    raise RuntimeError("no free port range")
 
 
 class Gcs:

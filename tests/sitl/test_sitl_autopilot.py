@@ -411,3 +411,20 @@ def test_ardupilot_arming_refused_without_estimate():
     assert sim.command(ARM, 1) == FAILED
     assert sim.command(ARM, 1, 21196) == ACCEPTED  # forced
     assert math.isfinite(sim.t)
+
+
+def test_whole_vehicle_is_deterministic_for_a_seed():
+    def flight(seed: int):
+        faults = FaultSchedule([
+            FaultEvent(0.0, "wind", "boot", vector_ned=(1.0, 2.0, 0.0), turbulence=1.5),
+            FaultEvent(4.0, "gust", bearing_deg=200.0, magnitude=5.0, duration=2.0),
+        ])
+        sim = InProcessSim(faults=faults, seed=seed)
+        sim.takeoff_px4()
+        sim.offboard_px4(2.0, 1.0, -3.0)
+        sim.run(10.0)
+        return sim.pos(), sim.latest["LOCAL_POSITION_NED"].time_boot_ms
+
+    a, b, c = flight(7), flight(7), flight(8)
+    assert a == b
+    assert a[0] != c[0]

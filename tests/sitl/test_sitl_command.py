@@ -8,8 +8,7 @@ import subprocess
 import sys
 import time
 
-from conftest import free_base_port
-from sitl_gcs import Gcs
+from sitl_gcs import Gcs, free_base_port
 
 
 def test_executor_sitl_starts_prints_and_stops():

@@ -102,3 +102,35 @@ def test_mavsdk_discovers_flies_and_holds_offboard(fleet_factory, sdk):
     # the other vehicle never moved
     p2 = tels[2].position_velocity_ned().position
     assert (p2.north_m, p2.east_m, p2.down_m) == (0.0, 0.0, 0.0)
+
+
+def test_mavsdk_with_the_ardupilot_flavour(fleet_factory, sdk):
+    fleet = fleet_factory(1, autopilot="ardupilot", speedup=SPEEDUP, ready_delay=1.0)
+    assert sdk.add_any_connection(fleet.urls[0]) == mavsdk.ConnectionResult.SUCCESS
+    wait_until(lambda: sdk.system_count() == 1, 10, "the system")
+    system = sdk.get_systems()[0]
+    tel, action, offboard = Telemetry(system), Action(system), Offboard(system)
+    # ArduPilot streams nothing until asked: MAVSDK asks with SET_MESSAGE_INTERVAL
+    for set_rate in (tel.set_rate_position, tel.set_rate_home, tel.set_rate_in_air,
+                     tel.set_rate_landed_state, tel.set_rate_position_velocity_ned,
+                     tel.set_rate_health):  # SYS_STATUS and EKF_STATUS_REPORT
+        assert set_rate(5.0).name == "SUCCESS"
+    wait_until(lambda: tel.health().is_global_position_ok and tel.health().is_armable, 15,
+               "health")
+    assert tel.flight_mode() == FlightMode.STABILIZED
+    assert action.arm() == ActionResult.SUCCESS
+    assert action.takeoff() == ActionResult.SUCCESS  # MAVSDK: GUIDED, then NAV_TAKEOFF
+    wait_until(lambda: tel.position().relative_altitude_m > 1.8, 20, "takeoff")
+    offboard.set_position_ned(PositionNedYaw(3.0, 2.0, -4.0, 0.0))
+    time.sleep(0.5)
+    assert offboard.start() == OffboardResult.SUCCESS
+
+    def near(n, e, d, tol=0.1) -> bool:
+        p = tel.position_velocity_ned().position
+        return math.dist((p.north_m, p.east_m, p.down_m), (n, e, d)) < tol
+
+    wait_until(lambda: near(3.0, 2.0, -4.0), 15, "reach the guided target")
+    assert offboard.stop() == OffboardResult.SUCCESS
+    assert action.return_to_launch() == ActionResult.SUCCESS
+    wait_until(lambda: not tel.armed(), 40, "RTL, land and disarm")
+    assert near(0.0, 0.0, 0.0, 0.3) and tel.landed_state() == LandedState.ON_GROUND

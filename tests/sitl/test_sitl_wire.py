@@ -11,8 +11,7 @@ import textwrap
 import time
 
 import pytest
-from conftest import free_base_port
-from sitl_gcs import Gcs, M, px4_mode
+from sitl_gcs import Gcs, M, free_base_port, px4_mode
 
 from sitl_mock.geo import MapProjection
 

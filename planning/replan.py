@@ -1,0 +1,945 @@
+"""Event-triggered replanning (paper §4.3) and attrition-aware reassignment (beyond the paper).
+
+Single drone (paper §4.3)
+-------------------------
+Drone d flies its current reference p*_d (the plan with every splice so far). At the event time
+t̄_k the monitor measured ‖p̃_d(t̄_k) − p*_d(t̄_k)‖ > η. The new trajectory starts at the splice
+time t_s = t̄_k + expected latency (k_s = ⌈t_s/Ts⌉) from the predicted state (p₀, v₀, a₀) and
+rejoins the reference at t̂_k, the start of d's next task in the reference (k̂ = round(t̂_k/Ts)):
+
+    maximise_{p,v,a}  ρ̃_ψ(p)              (eq. 5; ^wρ̃ of eq. 6 when the mission has weights)
+    ψ = □_[0,N] (φ_ws ∧ φ_obs ∧ ⋀_m φ_dis(d, m))  ∧  ⋀_{q ∈ W} φ_q
+    s.t.  p_{k+1} = p_k + Ts v_k + Ts²/2 a_k,  v_{k+1} = v_k + Ts a_k                     (ᵈS)
+          ᵈv̌ <= v_k <= ᵈv̂,  ᵈǎ <= a_k <= ᵈâ     (relaxed limits ``Vehicle.replan_limits``)
+          (p_0, v_0, a_0) = (p₀, v₀, a₀)                                   (no jump at t_s)
+          (p_N, v_N) = (p*(t̂), v*(t̂)),  a from t̂ on = a*(t̂)               (rejoin at t̂)
+
+with N = k̂ − k_s, m ranging over the other drones (their current references, numeric: moving
+obstacles, eq. 3d) and the lost drones (their last known positions, held), and W the tasks still
+to be satisfied inside the window (a dwell or sweep that was under way or missed; normally W = ∅:
+the reference after t̂ serves every later task unchanged, so the whole of φ, eq. 2, is restored
+and the lost time is made up by t̂). If the window to the next task is shorter than
+``min_window`` the following task is the anchor (its predecessor joins W). If no rejoin is
+possible the rest of d's mission is replanned over [t_s, T_N] with its remaining tasks and home
+(eq. 3c); if nothing passes the safety check d holds (brakes to rest at â and hovers).
+
+Speed: building a CasADi nlpsol per replan is too slow for transit windows, so window lengths
+are padded up to a few bucket lengths N_b >= N whose one-drone solvers are built ahead
+(:meth:`Replanner.prepare`): the first P = N_b − N samples are pinned at rest at
+p₀ − Ts·v₀/2 with a_{P−1} = v₀/Ts, which the dynamics take exactly to (p₀, v₀) at sample P.
+These virtual samples only repeat the (fixed) robustness of the initial state, so ψ over the
+real samples is unchanged; the others' positions are held at their k_s values there. Windows
+with tasks are solved at their exact length (built on first use, then cached).
+
+Safety check (before anything is flown): the EXACT robustness of every ws/obs/dis
+sub-specification of the new samples against the others' references and the lost drones
+(:class:`planning.specs.MissionSpec`, exact semantics) must be > 0.
+
+Attrition
+---------
+When drones are lost, the tasks (targets, blade sides) not yet done are reassigned: the MILP
+(eq. 4, :func:`planning.assignment.assign_tasks`) for the survivors from their states at t_s with
+the remaining tasks at the relaxed limits, then eq. 5 (eq. 6 with weights) for the survivors over
+[t_s, T_N] with home, the lost drones as static obstacles. Tasks no survivor may serve, and tasks
+that do not fit in the remaining time (MILP route times, dropped lowest weight first, then the
+one whose removal shortens the longest route most), are dropped with the reason; tasks the
+optimised trajectories still violate (exact ρ <= 0) are reported too.
+
+Task units are targets and blade sides (a blade is done when all its sides are). The optimiser's
+task ids are target and blade ids, so a blade with any side left enters a spec with all its sides.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Collection, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from planning.assignment import AssignmentError, assign_tasks, task_nodes, time_route
+from planning.mission import Blade, Limits, Mission, Target
+from planning.optimizer import (
+    NLPSolution,
+    OptimizerOptions,
+    StateGuess,
+    TrajectoryOptimizer,
+    get_optimizer,
+    route_guess,
+)
+from planning.specs import MissionSpec
+from planning.stl.signals import steps as to_steps
+from planning.trajectory import TaskVisit, VehicleTrajectory
+
+log = logging.getLogger(__name__)
+
+SAFETY_CATEGORIES = ("ws", "obs", "dis")
+TASK_CATEGORIES = ("tr", "bla")
+
+
+# ---- task units ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TaskUnit:
+    """A target (eq. 3e) or one blade side (eq. 3f): a region to stay in for ``duration`` s.
+
+    ``id`` is the target id or the side id; ``task`` the target or blade id (the optimiser's
+    task id). Inside: lo < p < hi (strictly) and, for a side, Γ_bla − ε < n·(p − s) < Γ_bla + ε.
+    """
+
+    id: str
+    task: str
+    kind: str  # "target" | "side"
+    duration: float
+    lo: np.ndarray
+    hi: np.ndarray
+    requires: tuple[str, ...]
+    surface_point: np.ndarray | None = None
+    normal: np.ndarray | None = None
+    band: tuple[float, float] | None = None
+
+    def inside(self, p: np.ndarray) -> np.ndarray:
+        """Boolean mask over (K, 3) positions (or a bool for one (3,) position)."""
+        p = np.asarray(p, dtype=float)
+        one = p.ndim == 1
+        q = p.reshape(-1, 3)
+        mask = np.all((q > self.lo) & (q < self.hi), axis=1)
+        if self.normal is not None and self.band is not None and self.surface_point is not None:
+            dist = (q - self.surface_point) @ self.normal
+            mask &= (dist > self.band[0]) & (dist < self.band[1])
+        return bool(mask[0]) if one else mask
+
+
+def task_units(mission: Mission) -> dict[str, TaskUnit]:
+    """Every target and blade side of the mission by unit id."""
+    out: dict[str, TaskUnit] = {}
+    for t in mission.targets:
+        out[t.id] = TaskUnit(t.id, t.id, "target", t.dwell, t.lo, t.hi, t.requires)
+    for b in mission.blades:
+        for s in b.sides:
+            out[s.id] = TaskUnit(s.id, b.id, "side", b.sweep_time, s.coverage.lo,
+                                 s.coverage.hi, b.requires,
+                                 np.asarray(s.surface_point, float),
+                                 np.asarray(s.normal, float), b.band)
+    return out
+
+
+def route_units(visits: Sequence[TaskVisit]) -> list[str]:
+    """Unit ids of a route in order (a target visit → its id, a blade visit → its side id)."""
+    out: list[str] = []
+    for v in visits:
+        uid = v.side_id if v.kind == "blade" and v.side_id else v.task_id
+        if uid not in out:
+            out.append(uid)
+    return out
+
+
+def unit_tasks(units: Sequence[TaskUnit]) -> tuple[str, ...]:
+    """Optimiser task ids (target / blade ids) of ``units``, in order, without repeats."""
+    out: list[str] = []
+    for u in units:
+        if u.task not in out:
+            out.append(u.task)
+    return tuple(out)
+
+
+def _longest_run(mask: np.ndarray) -> tuple[int, int]:
+    """(start, length) of the longest run of True in ``mask`` (first one on ties)."""
+    best = (0, 0)
+    start = -1
+    for i, flag in enumerate(np.append(np.asarray(mask, bool), False)):
+        if flag and start < 0:
+            start = i
+        elif not flag and start >= 0:
+            if i - start > best[1]:
+                best = (start, i - start)
+            start = -1
+    return best
+
+
+def service_window(unit: TaskUnit, p: np.ndarray, ts: float) -> tuple[int, int] | None:
+    """[k_start, k_end] of the longest run of samples of ``p`` inside ``unit`` if it lasts the
+    unit's duration (at least round(T/Ts) + 1 samples, as □_[0, n] in :mod:`planning.specs`)."""
+    start, length = _longest_run(unit.inside(p))
+    if length >= to_steps(unit.duration, ts) + 1:
+        return start, start + length - 1
+    return None
+
+
+def relaxed_mission(mission: Mission) -> Mission:
+    """The mission with every vehicle's nominal limits replaced by its ``replan_limits``."""
+    vehicles = tuple(v.model_copy(update={"limits": v.replan_limits}) for v in mission.vehicles)
+    return mission.model_copy(update={"vehicles": vehicles})
+
+
+# ---- states and requests ------------------------------------------------------------------------
+
+
+@dataclass
+class DroneState:
+    """Position (m), velocity (m/s), acceleration (m/s²) in mission ENU at mission time ``t``."""
+
+    p: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    t: float = math.nan
+
+    def __post_init__(self) -> None:
+        self.p = np.asarray(self.p, dtype=float).reshape(3)
+        self.v = np.asarray(self.v, dtype=float).reshape(3)
+        self.a = np.asarray(self.a, dtype=float).reshape(3)
+
+    def predict(self, t: float) -> DroneState:
+        """Constant-acceleration extrapolation to ``t``: p + v·Δ + a·Δ²/2, v + a·Δ."""
+        dt = max(0.0, t - self.t) if math.isfinite(self.t) else 0.0
+        return DroneState(self.p + self.v * dt + 0.5 * self.a * dt * dt, self.v + self.a * dt,
+                          self.a, t)
+
+    def clipped(self, limits: Limits, ts: float) -> DroneState:
+        """v within the limits; a within the limits and so that v + Ts·a stays within them."""
+        v = np.clip(self.v, limits.velocity.lo, limits.velocity.hi)
+        a = np.clip(self.a, limits.acceleration.lo, limits.acceleration.hi)
+        a = np.clip(a, (limits.velocity.lo - v) / ts, (limits.velocity.hi - v) / ts)
+        return DroneState(self.p, v, a, self.t)
+
+
+def reference_state(traj: VehicleTrajectory, k: int) -> DroneState:
+    """The reference's sample k (held at its end)."""
+    i = min(max(k, 0), len(traj.t) - 1)
+    return DroneState(traj.p[i], traj.v[i], traj.a[i], float(traj.t[0] + k * traj.ts))
+
+
+@dataclass
+class ReplanSettings:
+    """Replanner knobs. ``buckets``: pre-built one-drone window lengths (steps)."""
+
+    buckets: tuple[int, ...] = (10, 20, 30, 40, 60, 80, 120, 160)
+    min_window: float = 0.5  # s: the shortest [t_s, t̂] tried
+    max_anchors: int = 3  # rejoin candidates before the rest of the mission is replanned
+    rest_of_mission: bool = True
+    rejoin_tolerance: float = 1e-3  # m, m/s: |p_N − p*(t̂)|, |v_N − v*(t̂)|
+    options: OptimizerOptions = field(default_factory=lambda: OptimizerOptions(
+        max_iter=150, max_cpu_time=1.0))
+    mission_options: OptimizerOptions = field(default_factory=lambda: OptimizerOptions(
+        max_iter=300, max_cpu_time=2.5))
+    milp_time_limit: float = 2.0  # s
+    fit_slack: float = 0.0  # s of MILP route time allowed past T_N − T_hm before dropping
+
+
+@dataclass
+class ReplanRequest:
+    """Replan ``vehicle_id`` from ``state`` (predicted, at mission step ``splice_step``).
+
+    ``references``: every drone's current trajectory on the mission grid from t = 0;
+    ``others``: the drones to keep clear of (default: every other drone in ``references``);
+    ``obstacles``: lost drones' last positions; ``route``: the drone's unit ids in order;
+    ``done``: the units already done (flown).
+    """
+
+    vehicle_id: str
+    state: DroneState
+    splice_step: int
+    references: Mapping[str, VehicleTrajectory]
+    route: Sequence[str]
+    done: Collection[str] = ()
+    others: Sequence[str] | None = None
+    obstacles: Mapping[str, np.ndarray] = field(default_factory=dict)
+
+
+@dataclass
+class ReplanResult:
+    """Outcome of :meth:`Replanner.replan`.
+
+    ``result``: ``"rejoined"`` (flown window [t_s, t̂] then the reference), ``"rest_of_mission"``
+    (rejoining impossible), ``"hold"`` (nothing passed the check: brake and hover). ``trajectory``
+    is the new reference from t = 0 (equal to the old one before t_s). ``robustness`` is the
+    exact ρ of the window's spec ψ on the new samples; ``safety`` its ws/obs/dis sub-specs.
+    """
+
+    vehicle_id: str
+    result: str
+    trajectory: VehicleTrajectory
+    splice_step: int
+    splice_time: float
+    rejoin_time: float | None
+    tasks: tuple[str, ...]
+    robustness: float
+    safety: dict[str, float]
+    specs: dict[str, float]
+    solve_time: float
+    total_time: float
+    status: str
+    message: str
+    attempts: list[str] = field(default_factory=list)
+
+    @property
+    def accepted(self) -> bool:
+        """Flown as planned (rejoin or rest of mission), not a hold."""
+        return self.result != "hold"
+
+    @property
+    def safe(self) -> bool:
+        return bool(self.safety) and min(self.safety.values()) > 0
+
+
+@dataclass
+class AttritionRequest:
+    """Reassign the tasks left after losing ``lost`` (id → last known position).
+
+    ``survivors`` start at ``states`` (at ``splice_step``; normally their references there).
+    """
+
+    lost: Mapping[str, np.ndarray]
+    survivors: Sequence[str]
+    states: Mapping[str, DroneState]
+    splice_step: int
+    references: Mapping[str, VehicleTrajectory]
+    done: Collection[str] = ()
+
+
+@dataclass
+class AttritionResult:
+    """Outcome of :meth:`Replanner.reassign`.
+
+    ``accepted``: the new trajectories passed the safety check and may be flown.
+    ``dropped``: task unit id → reason; ``at_risk``: kept tasks the plan does not satisfy.
+    """
+
+    accepted: bool
+    trajectories: dict[str, VehicleTrajectory]
+    routes: dict[str, list[str]]
+    remaining: list[str]
+    dropped: dict[str, str]
+    at_risk: dict[str, float]
+    robustness: float
+    safety: dict[str, float]
+    specs: dict[str, float]
+    splice_step: int
+    milp_time: float
+    build_time: float
+    solve_time: float
+    total_time: float
+    status: str
+    message: str
+
+
+# ---- the replanner ------------------------------------------------------------------------------
+
+
+@dataclass
+class _Window:
+    k_end: int
+    units: tuple[str, ...]  # units to serve inside the window
+    note: str
+
+
+class _Solver:
+    """A cached optimiser and the lock that serialises its use."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.opt: TrajectoryOptimizer | None = None
+        self.build_time = 0.0
+
+
+class Replanner:
+    """Single-drone event-triggered replanning and attrition reassignment for one mission.
+
+    Thread-safe: different drones may be replanned from different threads; one drone's solvers
+    are used by one call at a time.
+    """
+
+    def __init__(self, mission: Mission, settings: ReplanSettings | None = None) -> None:
+        self.mission = mission
+        self.settings = settings or ReplanSettings()
+        self.relaxed = relaxed_mission(mission)
+        self.units = task_units(mission)
+        self.weighted = mission.weights is not None
+        self._lock = threading.Lock()
+        self._solvers: dict[tuple[Any, ...], _Solver] = {}
+        self.n_home = min(to_steps(mission.timing.home_hold, mission.ts), mission.timing.steps)
+
+    # ---- solvers -----------------------------------------------------------------------------
+    def solver(self, vehicle_ids: Sequence[str], steps: int, fixed_ids: Sequence[str],
+               tasks: Sequence[str] = (), home: bool = False,
+               options: OptimizerOptions | None = None) -> _Solver:
+        """The optimiser for this shape (built on first use, via ``get_optimizer``'s cache)."""
+        opts = options or self.settings.options
+        key = (tuple(vehicle_ids), int(steps), tuple(sorted(fixed_ids)), tuple(tasks), home,
+               id(opts))
+        with self._lock:
+            entry = self._solvers.get(key)
+            if entry is None:
+                entry = self._solvers[key] = _Solver()
+        if entry.opt is None:
+            with entry.lock:
+                if entry.opt is None:
+                    t0 = time.perf_counter()
+                    entry.opt = get_optimizer(
+                        self.mission, vehicle_ids=tuple(vehicle_ids), task_ids=tuple(tasks),
+                        steps=int(steps), fixed_ids=tuple(sorted(fixed_ids)),
+                        weighted=self.weighted, safety=True, home=home, options=opts)
+                    entry.build_time = time.perf_counter() - t0
+        return entry
+
+    def bucket(self, steps: int) -> int | None:
+        """The smallest bucket length >= ``steps`` (None beyond the largest)."""
+        for b in sorted(self.settings.buckets):
+            if b >= steps:
+                return b
+        return None
+
+    def prepare(self, vehicle_ids: Sequence[str], fixed: Mapping[str, Sequence[str]] | None = None,
+                warm: bool = True) -> float:
+        """Build every bucket's one-drone solver for ``vehicle_ids`` (others: ``fixed[vid]``,
+        default the other vehicles) and solve one of each drone once (loads IPOPT); seconds."""
+        t0 = time.perf_counter()
+        for vid in vehicle_ids:
+            others = list(fixed[vid]) if fixed and vid in fixed else [
+                v for v in vehicle_ids if v != vid]
+            for n in sorted(self.settings.buckets):
+                self.solver([vid], n, others)
+            if warm:
+                n = min(self.settings.buckets)
+                entry = self.solver([vid], n, others)
+                start = np.asarray(self.mission.vehicle(vid).start, float)
+                g = StateGuess(np.repeat(start[None], n + 1, 0), np.zeros((n + 1, 3)),
+                               np.zeros((n + 1, 3)))
+                with entry.lock:
+                    assert entry.opt is not None
+                    entry.opt.solve({vid: g}, fixed_positions={
+                        o: np.asarray(self.mission.vehicle(o).start, float)[None]
+                        for o in others})
+        return time.perf_counter() - t0
+
+    def _solve(self, entry: _Solver, guess: Mapping[str, StateGuess],
+               initial: Mapping[str, tuple[np.ndarray, np.ndarray]],
+               limits: Mapping[str, Limits], fixed: Mapping[str, np.ndarray],
+               final: Mapping[str, tuple[Any, Any]] | None,
+               pins: Mapping[str, list[tuple[int, Any, Any, Any]]]) -> NLPSolution:
+        """``TrajectoryOptimizer.solve`` with some samples pinned (k, p, v, a; None = free).
+
+        OPTIMIZER_REQUESTS.md asks for this in the optimiser; until then its bounds are
+        extended here for the duration of the call (the solver is locked meanwhile).
+        """
+        opt = entry.opt
+        assert opt is not None
+        original = opt._bounds
+
+        def bounds(initial_: Any, limits_: Any, final_: Any) -> tuple[np.ndarray, np.ndarray]:
+            lbx, ubx = original(initial_, limits_, final_)
+            k_len = opt.steps + 1
+            for vid, items in pins.items():
+                blocks = opt._slices[vid]
+                for k, *values in items:
+                    for blk, value in zip(blocks, values, strict=True):
+                        if value is None:
+                            continue
+                        idx = blk.start + np.arange(3) * k_len + k
+                        lbx[idx] = ubx[idx] = np.asarray(value, float)
+            return lbx, ubx
+
+        with entry.lock:
+            opt._bounds = bounds  # type: ignore[method-assign]
+            try:
+                return opt.solve(guess, initial=initial, limits=limits,
+                                 fixed_positions=fixed, fixed_start_step=0, final=final)
+            finally:
+                del opt._bounds
+
+    # ---- checks ------------------------------------------------------------------------------
+    def window_spec(self, vehicle_ids: Sequence[str], start_step: int, steps: int,
+                    fixed: Mapping[str, np.ndarray], tasks: Sequence[str] = (),
+                    home: bool = False) -> MissionSpec:
+        """ψ over [start_step, start_step + steps] with the real fixed drones (exact checks)."""
+        return MissionSpec.build(self.mission, vehicles=tuple(vehicle_ids), tasks=tuple(tasks),
+                                 horizon=steps * self.mission.ts, fixed_positions=dict(fixed),
+                                 start_step=start_step, safety=True, home=home)
+
+    @staticmethod
+    def split(by_spec: Mapping[str, float]) -> tuple[dict[str, float], dict[str, float]]:
+        """(safety sub-specs ws/obs/dis, task sub-specs tr/bla) of a robustness breakdown."""
+        safety = {k: v for k, v in by_spec.items() if k.split(".")[0] in SAFETY_CATEGORIES}
+        tasks = {k: v for k, v in by_spec.items() if k.split(".")[0] in TASK_CATEGORIES}
+        return safety, tasks
+
+    def check_safety(self, vehicle_id: str, p: np.ndarray, start_step: int,
+                     fixed: Mapping[str, np.ndarray]) -> tuple[bool, dict[str, float]]:
+        """EXACT ρ of ws/obs/dis of positions ``p`` (samples start_step..) against ``fixed``
+        (full (K, 3) arrays from t = 0, or (1, 3) held positions); ok iff all > 0."""
+        p = np.asarray(p, float)
+        spec = self.window_spec([vehicle_id], start_step, len(p) - 1, fixed)
+        safety, _ = self.split(spec.robustness_by_spec({vehicle_id: p}))
+        return bool(safety) and min(safety.values()) > 0, safety
+
+    # ---- single drone ------------------------------------------------------------------------
+    def _others(self, req: ReplanRequest) -> dict[str, np.ndarray]:
+        names = req.others if req.others is not None else [
+            v for v in req.references if v != req.vehicle_id]
+        out = {v: np.asarray(req.references[v].p, float) for v in names if v != req.vehicle_id}
+        for vid, pos in req.obstacles.items():
+            if vid != req.vehicle_id and vid not in out:
+                out[vid] = np.asarray(pos, float).reshape(1, 3)
+        return out
+
+    def windows(self, req: ReplanRequest) -> list[_Window]:
+        """Rejoin candidates k_e and W, the units the window itself must serve.
+
+        The reference serves unit u in [s_u, e_u] (its longest run inside, >= n_u + 1 samples,
+        n_u = round(T_u/Ts)). Rejoining at k_e leaves u to the reference iff
+        e_u − max(k_e, s_u) >= n_u, i.e. k_e <= L_u = e_u − n_u. Every k_e in [k_min, L],
+        L = min(min_u L_u, home-hold start), therefore rejoins with W = ∅: the first candidate is
+        t̂ = the next task's start clamped into [k_min, L] (paper §4.3), the second L (more time
+        to catch up). Past L the window must serve the units with L_u < k_e itself: the third
+        candidate is the next task start (or the home-hold start) after L.
+        """
+        m = self.mission
+        ts = m.ts
+        ref = req.references[req.vehicle_id]
+        k_s = int(req.splice_step)
+        k_min = k_s + max(1, to_steps(self.settings.min_window, ts))
+        n_max = max(self.settings.buckets)
+        served: list[tuple[int, int, int, str]] = []
+        for uid in req.route:
+            if uid in req.done or uid not in self.units:
+                continue
+            w = service_window(self.units[uid], ref.p, ts)
+            if w is None:
+                continue  # the reference does not serve it: not this replan's business
+            served.append((w[0], w[1], to_steps(self.units[uid].duration, ts), uid))
+        served.sort()
+        home_k = min(m.timing.steps - self.n_home, len(ref.t) - 1)
+        limit = min([e - n for _s, e, n, _u in served] + [home_k])
+
+        def inside(k_e: int) -> tuple[str, ...]:
+            return tuple(u for s, e, n, u in served if e - max(k_e, s) < n)
+
+        out: list[_Window] = []
+        if limit >= k_min:
+            starts = [s for s, _e, _n, _u in served if s >= k_min]
+            first = min(max(min(starts + [limit]), k_min), limit, k_s + n_max)
+            out.append(_Window(first, (), "next task" if starts and first == starts[0]
+                               else f"rejoin at t={first * ts:.2f} s"))
+            latest = min(limit, k_s + n_max)
+            if latest != first:
+                out.append(_Window(latest, (), "latest rejoin without a task in the window"))
+        later = sorted({s for s, _e, _n, _u in served if s > limit and s >= k_min}
+                       | ({home_k} if home_k >= k_min else set()))
+        for k_e in later:
+            units = inside(k_e)
+            if not units:
+                continue
+            # a blade enters the spec with all its sides: none may be left to the reference
+            blades = {self.units[u].task for u in units if self.units[u].kind == "side"}
+            if any(self.units[u].task in blades for *_x, u in served if u not in units):
+                continue
+            out.append(_Window(k_e, units, f"serving {', '.join(units)} on the way"))
+            break
+        return out[: self.settings.max_anchors]
+
+    def replan(self, req: ReplanRequest) -> ReplanResult:
+        """Replan one drone (see the module docstring); never raises for an infeasible case."""
+        t0 = time.perf_counter()
+        m = self.mission
+        vid = req.vehicle_id
+        k_s = int(req.splice_step)
+        lim = m.vehicle(vid).replan_limits
+        state = req.state.clipped(lim, m.ts)
+        others = self._others(req)
+        attempts: list[str] = []
+        solve_time = 0.0
+        if k_s >= m.timing.steps - 1:
+            return self._hold(req, state, others, t0, 0.0, ["too late in the mission"],
+                              "the mission is over")
+        for w in self.windows(req):
+            res = self._rejoin(req, w, state, others, lim)
+            solve_time += res[1]
+            attempts.append(res[2])
+            if res[0] is not None:
+                out = res[0]
+                out.solve_time, out.total_time, out.attempts = solve_time, \
+                    time.perf_counter() - t0, attempts
+                return out
+        if self.settings.rest_of_mission and k_s < m.timing.steps - self.n_home:
+            res = self._rest(req, state, others, lim)
+            solve_time += res[1]
+            attempts.append(res[2])
+            if res[0] is not None:
+                out = res[0]
+                out.solve_time, out.total_time, out.attempts = solve_time, \
+                    time.perf_counter() - t0, attempts
+                return out
+        return self._hold(req, state, others, t0, solve_time, attempts,
+                          "no replanned trajectory passed the checks")
+
+    def _guess_window(self, ref: VehicleTrajectory, k_s: int, n: int,
+                      state: DroneState) -> StateGuess:
+        """The reference's samples k_s..k_s+n blended from the initial offset to zero."""
+        idx = np.minimum(np.arange(k_s, k_s + n + 1), len(ref.t) - 1)
+        tau = np.linspace(0.0, 1.0, n + 1)
+        blend = 1.0 - (10 * tau**3 - 15 * tau**4 + 6 * tau**5)
+        dp = state.p - ref.p[idx[0]]
+        p = ref.p[idx] + np.outer(blend, dp)
+        v = np.gradient(p, self.mission.ts, axis=0)
+        v[0] = state.v
+        a = np.zeros_like(p)
+        a[:-1] = np.diff(v, axis=0) / self.mission.ts
+        return StateGuess(p, v, a)
+
+    def _rejoin(self, req: ReplanRequest, w: _Window, state: DroneState,
+                others: Mapping[str, np.ndarray], lim: Limits
+                ) -> tuple[ReplanResult | None, float, str]:
+        m = self.mission
+        ts = m.ts
+        vid = req.vehicle_id
+        ref = req.references[vid]
+        k_s, k_e = int(req.splice_step), int(w.k_end)
+        n = k_e - k_s
+        units = [self.units[u] for u in w.units]
+        tasks = unit_tasks(units)
+        if tasks:
+            n_b, pad = n, 0
+        else:
+            b = self.bucket(n)
+            if b is None:
+                return None, 0.0, f"{w.note}: window of {n} steps beyond the buckets"
+            n_b, pad = b, b - n
+        try:
+            entry = self.solver([vid], n_b, list(others), tasks)
+        except ValueError as exc:  # e.g. no capable drone in scope
+            return None, 0.0, f"{w.note}: {exc}"
+        g = self._guess_window(ref, k_s, n, state)
+        p_pad = state.p - 0.5 * ts * state.v
+        pins: list[tuple[int, Any, Any, Any]] = []
+        if pad:
+            rest = np.zeros(3)
+            for k in range(pad):
+                pins.append((k, p_pad, rest, state.v / ts if k == pad - 1 else rest))
+            pins.append((pad, state.p, state.v, state.a))
+            g = StateGuess(np.vstack([np.repeat(p_pad[None], pad, 0), g.p]),
+                           np.vstack([np.zeros((pad, 3)), g.v]),
+                           np.vstack([np.zeros((pad - 1, 3)), (state.v / ts)[None], g.a]))
+            initial = (p_pad, np.zeros(3))
+        else:
+            pins.append((0, None, None, state.a))
+            initial = (state.p, state.v)
+        fixed = {o: _window_positions(arr, k_s, n, pad) for o, arr in others.items()}
+        target = reference_state(ref, k_e)
+        try:
+            sol = self._solve(entry, {vid: g}, {vid: initial}, {vid: lim}, fixed,
+                              {vid: (target.p, target.v)}, {vid: pins})
+        except Exception as exc:  # noqa: BLE001 - a solver failure is an infeasible window
+            log.warning("replan %s: solver failed: %s", vid, exc)
+            return None, 0.0, f"{w.note}: solver error {exc}"
+        p, v, a = sol.p[vid][pad:], sol.v[vid][pad:], sol.a[vid][pad:]
+        gap_p = float(np.abs(p[-1] - target.p).max())
+        gap_v = float(np.abs(v[-1] - target.v).max())
+        tol = self.settings.rejoin_tolerance
+        note = (f"{w.note}: rejoin at t={k_e * ts:.2f} s, {n} steps, {sol.status}, "
+                f"{sol.solve_time * 1000:.0f} ms")
+        if not (np.all(np.isfinite(p)) and gap_p <= tol and gap_v <= tol):
+            return None, sol.solve_time, note + f", no rejoin (gap {gap_p:.3f} m)"
+        spec = self.window_spec([vid], k_s, n, others, tasks)
+        by_spec = spec.robustness_by_spec({vid: p})
+        safety, task_rho = self.split(by_spec)
+        if task_rho and min(task_rho.values()) <= 0:
+            return None, sol.solve_time, note + f", tasks not met {_worst(task_rho)}"
+        if not safety or min(safety.values()) <= 0:
+            return None, sol.solve_time, note + f", unsafe {_worst(safety)}"
+        traj = _splice_samples(ref, k_s, p[:-1], v[:-1], a[:-1])
+        rho = spec.robustness({vid: p})
+        return ReplanResult(
+            vid, "rejoined", traj, k_s, k_s * ts, k_e * ts, tuple(w.units), rho, safety,
+            by_spec, sol.solve_time, 0.0, sol.status,
+            f"{vid}: rejoins its plan at t={k_e * ts:.2f} s ({w.note})"), sol.solve_time, note
+
+    def _rest(self, req: ReplanRequest, state: DroneState, others: Mapping[str, np.ndarray],
+              lim: Limits) -> tuple[ReplanResult | None, float, str]:
+        """Replan the rest of the drone's mission over [t_s, T_N] with its remaining tasks."""
+        m = self.mission
+        ts = m.ts
+        vid = req.vehicle_id
+        ref = req.references[vid]
+        k_s = int(req.splice_step)
+        n = m.timing.steps - k_s
+        left = [self.units[u] for u in req.route if u in self.units and u not in req.done]
+        tasks = unit_tasks(left)
+        try:
+            entry = self.solver([vid], n, list(others), tasks, home=True,
+                                options=self.settings.mission_options)
+        except ValueError as exc:
+            return None, 0.0, f"rest of mission: {exc}"
+        visits = _unit_visits(m, tasks)
+        g = route_guess(self.relaxed, self.relaxed.vehicle(vid), visits, n, origin=state.p,
+                        v_origin=state.v, limits=lim)
+        fixed = {o: _window_positions(arr, k_s, n, 0) for o, arr in others.items()}
+        try:
+            sol = self._solve(entry, {vid: g}, {vid: (state.p, state.v)}, {vid: lim}, fixed,
+                              None, {vid: [(0, None, None, state.a)]})
+        except Exception as exc:  # noqa: BLE001
+            log.warning("replan %s (rest of mission): solver failed: %s", vid, exc)
+            return None, 0.0, f"rest of mission: solver error {exc}"
+        p, v, a = sol.p[vid], sol.v[vid], sol.a[vid]
+        note = (f"rest of mission: {n} steps, tasks {list(tasks)}, {sol.status}, "
+                f"{sol.solve_time * 1000:.0f} ms (build {entry.build_time * 1000:.0f} ms)")
+        if not np.all(np.isfinite(p)):
+            return None, sol.solve_time, note + ", no solution"
+        spec = self.window_spec([vid], k_s, n, others, tasks, home=True)
+        by_spec = spec.robustness_by_spec({vid: p})
+        safety, task_rho = self.split(by_spec)
+        if not safety or min(safety.values()) <= 0:
+            return None, sol.solve_time, note + f", unsafe {_worst(safety)}"
+        traj = _splice_samples(ref, k_s, p, v, a, hold_after=True)
+        rho = spec.robustness({vid: p})
+        missing = sorted(k for k, r in task_rho.items() if r <= 0)
+        msg = (f"{vid}: cannot rejoin its plan; replanned the rest of its mission "
+               f"({', '.join(tasks) or 'home only'})")
+        if missing:
+            msg += f"; not satisfied: {', '.join(missing)}"
+        return ReplanResult(vid, "rest_of_mission", traj, k_s, k_s * ts, None, tasks, rho,
+                            safety, by_spec, sol.solve_time, 0.0, sol.status, msg), \
+            sol.solve_time, note
+
+    def hold_trajectory(self, ref: VehicleTrajectory, k_s: int, state: DroneState,
+                        limits: Limits) -> VehicleTrajectory:
+        """Brake each axis at the relaxed limit to rest from ``state`` at k_s, then hover."""
+        ts = self.mission.ts
+        k_end = max(len(ref.t) - 1, k_s + 1)
+        n = k_end - k_s
+        p = np.empty((n + 1, 3))
+        v = np.empty((n + 1, 3))
+        a = np.zeros((n + 1, 3))
+        p[0], v[0] = state.p, state.v
+        decel = np.minimum(-limits.acceleration.lo, limits.acceleration.hi)
+        for k in range(n):
+            a[k] = -np.sign(v[k]) * np.minimum(decel, np.abs(v[k]) / ts)
+            p[k + 1] = p[k] + ts * v[k] + 0.5 * ts * ts * a[k]
+            v[k + 1] = v[k] + ts * a[k]
+        return _splice_samples(_extend(ref, k_end), k_s, p, v, a, hold_after=True)
+
+    def _hold(self, req: ReplanRequest, state: DroneState, others: Mapping[str, np.ndarray],
+              t0: float, solve_time: float, attempts: list[str], why: str) -> ReplanResult:
+        m = self.mission
+        vid = req.vehicle_id
+        lim = m.vehicle(vid).replan_limits
+        k_s = int(req.splice_step)
+        traj = self.hold_trajectory(req.references[vid], k_s, state, lim)
+        n = len(traj.t) - 1 - k_s
+        _ok, safety = self.check_safety(vid, traj.p[k_s:], k_s, others) if n >= 1 else (False,
+                                                                                          {})
+        return ReplanResult(vid, "hold", traj, k_s, k_s * m.ts, None, (), math.nan, safety,
+                            dict(safety), solve_time, time.perf_counter() - t0, "hold",
+                            f"{vid}: holds position ({why})", attempts)
+
+    # ---- attrition ---------------------------------------------------------------------------
+    def remaining_units(self, done: Collection[str]) -> list[str]:
+        """Units not done, in mission order."""
+        return [u for u in self.units if u not in done]
+
+    def reassign(self, req: AttritionRequest) -> AttritionResult:
+        """Reassign the tasks left to the survivors (see the module docstring)."""
+        t0 = time.perf_counter()
+        m = self.mission
+        ts = m.ts
+        k_s = int(req.splice_step)
+        n = m.timing.steps - k_s
+        survivors = [v for v in req.survivors if v not in req.lost]
+        remaining = self.remaining_units(req.done)
+        dropped: dict[str, str] = {}
+        lost_fixed = {vid: np.asarray(p, float).reshape(1, 3) for vid, p in req.lost.items()}
+
+        def fail(status: str, message: str, milp: float = 0.0) -> AttritionResult:
+            for u in remaining:
+                dropped.setdefault(u, message)
+            return AttritionResult(False, {}, {}, remaining, dropped, {}, math.nan, {}, {},
+                                   k_s, milp, 0.0, 0.0, time.perf_counter() - t0, status,
+                                   message)
+
+        if not survivors:
+            return fail("no_survivors", "no drone left")
+        if n <= self.n_home + 1:
+            return fail("too_late", "too little mission time left")
+        # capabilities
+        kept: list[str] = []
+        for u in remaining:
+            unit = self.units[u]
+            if not any(m.vehicle(s).can_serve(unit.requires) for s in survivors):
+                dropped[u] = (f"no surviving drone has the capabilities {list(unit.requires)} "
+                              f"({', '.join(survivors)})")
+            else:
+                kept.append(u)
+        states = {s: req.states[s] for s in survivors}
+        t_start = k_s * ts
+        t_home = m.horizon - m.timing.home_hold + self.settings.fit_slack
+        milp_time = 0.0
+        assignment = None
+        while kept:
+            tasks = unit_tasks([self.units[u] for u in kept])
+            t1 = time.perf_counter()
+            try:
+                assignment = assign_tasks(
+                    self.relaxed, vehicle_ids=survivors, task_ids=list(tasks),
+                    origins={s: states[s].p for s in survivors}, t_start=t_start,
+                    time_limit=self.settings.milp_time_limit)
+            except AssignmentError as exc:
+                milp_time += time.perf_counter() - t1
+                return fail("milp_failed", f"reassignment MILP failed: {exc}", milp_time)
+            milp_time += time.perf_counter() - t1
+            longest = max(assignment.return_times, key=lambda s: assignment.return_times[s])
+            if assignment.return_times[longest] <= t_home:
+                break
+            try:
+                victim = self._drop_candidate(assignment, longest, states[longest].p, kept)
+            except AssignmentError:
+                break  # nothing of that route can go: fly it and let the NLP decide
+            for u in [u for u in kept if self.units[u].task == victim]:
+                kept.remove(u)
+                dropped[u] = (f"does not fit in the time left: the survivors' routes end at "
+                              f"{assignment.return_times[longest]:.1f} s > T_N − T_hm = "
+                              f"{m.horizon - m.timing.home_hold:.1f} s")
+            assignment = None
+        tasks = unit_tasks([self.units[u] for u in kept])
+        routes: dict[str, list[str]] = {s: [] for s in survivors}
+        visits: dict[str, list[TaskVisit]] = {s: [] for s in survivors}
+        if assignment is not None:
+            for s, vs in assignment.routes.items():
+                visits[s] = list(vs)
+                routes[s] = [u for u in route_units(vs) if u in kept]
+        t2 = time.perf_counter()
+        try:
+            entry = self.solver(survivors, n, list(lost_fixed), tasks, home=True,
+                                options=self.settings.mission_options)
+        except ValueError as exc:
+            return fail("spec_failed", f"cannot build the reassignment problem: {exc}",
+                        milp_time)
+        build_time = time.perf_counter() - t2
+        guess = {s: route_guess(self.relaxed, self.relaxed.vehicle(s), visits[s], n,
+                                origin=states[s].p, v_origin=states[s].v,
+                                limits=m.vehicle(s).replan_limits) for s in survivors}
+        lims = {s: m.vehicle(s).replan_limits for s in survivors}
+        initial = {s: (states[s].clipped(lims[s], ts).p, states[s].clipped(lims[s], ts).v)
+                   for s in survivors}
+        pins = {s: [(0, None, None, states[s].clipped(lims[s], ts).a)] for s in survivors}
+        try:
+            sol = self._solve(entry, guess, initial, lims, lost_fixed, None, pins)
+        except Exception as exc:  # noqa: BLE001
+            return fail("solver_failed", f"reassignment NLP failed: {exc}", milp_time)
+        spec = self.window_spec(survivors, k_s, n, lost_fixed, tasks, home=True)
+        positions = {s: sol.p[s] for s in survivors}
+        by_spec = spec.robustness_by_spec(positions)
+        safety, task_rho = self.split(by_spec)
+        rho = spec.robustness(positions)
+        at_risk: dict[str, float] = {}
+        for name, r in task_rho.items():
+            if r <= 0:
+                at_risk[name.split(".", 1)[1]] = r
+        trajectories = {s: _splice_samples(_extend(req.references[s], m.timing.steps), k_s,
+                                           sol.p[s], sol.v[s], sol.a[s], hold_after=True)
+                        for s in survivors}
+        ok = bool(safety) and min(safety.values()) > 0 and all(
+            np.all(np.isfinite(sol.p[s])) for s in survivors)
+        status = sol.status if ok else "unsafe"
+        message = (f"reassigned {', '.join(kept) or 'nothing'} to {', '.join(survivors)}"
+                   if ok else f"reassignment is unsafe ({_worst(safety)})")
+        if not ok:
+            for u in kept:
+                dropped.setdefault(u, "the reassigned trajectories failed the safety check")
+        total = time.perf_counter() - t0
+        log.info("reassign: %s; MILP %.2f s, build %.2f s, NLP %.2f s, total %.2f s", message,
+                 milp_time, build_time, sol.solve_time, total)
+        return AttritionResult(ok, trajectories if ok else {}, routes, kept, dropped, at_risk,
+                               rho, safety, by_spec, k_s, milp_time, build_time,
+                               sol.solve_time, total, status, message)
+
+    def _drop_candidate(self, assignment: Any, vehicle_id: str, origin: np.ndarray,
+                        kept: Sequence[str]) -> str:
+        """The task of ``vehicle_id``'s route to drop: lowest category weight first, then the
+        one whose removal shortens the route most (route times at the relaxed limits)."""
+        m = self.mission
+        order = assignment.task_order()[vehicle_id]
+        if not order:
+            raise AssignmentError(f"{vehicle_id} cannot even fly home in the time left")
+        veh = self.relaxed.vehicle(vehicle_id)
+        nodes = {n.id: n for n in task_nodes(m)}
+        _, full = time_route(veh, [nodes[t] for t in order], origin)
+        weights = m.weights
+
+        def key(task: str) -> tuple[float, float]:
+            kind = "bla" if any(b.id == task for b in m.blades) else "tr"
+            w = getattr(weights, kind) if weights is not None else 1.0
+            _, without = time_route(veh, [nodes[t] for t in order if t != task], origin)
+            return (w, -(full - without))
+
+        return min(order, key=key)
+
+
+# ---- helpers ------------------------------------------------------------------------------------
+
+
+def _worst(values: Mapping[str, float]) -> str:
+    if not values:
+        return "no specs"
+    name = min(values, key=lambda k: values[k])
+    return f"{name} ρ={values[name]:.3f}"
+
+
+def _window_positions(arr: np.ndarray, k_s: int, n: int, pad: int) -> np.ndarray:
+    """A fixed drone's positions for a window of n steps from k_s, preceded by ``pad`` copies
+    of its k_s position (the padded samples), held at its last sample."""
+    arr = np.asarray(arr, float).reshape(-1, 3)
+    idx = np.minimum(np.arange(k_s, k_s + n + 1), len(arr) - 1)
+    out = arr[idx]
+    if pad:
+        out = np.vstack([np.repeat(out[:1], pad, 0), out])
+    return out
+
+
+def _extend(ref: VehicleTrajectory, k_end: int) -> VehicleTrajectory:
+    """The reference on 0..k_end (held at rest at its last sample if shorter)."""
+    k_len = len(ref.t)
+    if k_end + 1 <= k_len:
+        return ref
+    extra = k_end + 1 - k_len
+    ts = ref.ts
+    t = np.concatenate([ref.t, ref.t[-1] + ts * np.arange(1, extra + 1)])
+    return VehicleTrajectory(ref.vehicle_id, t,
+                             np.vstack([ref.p, np.repeat(ref.p[-1:], extra, 0)]),
+                             np.vstack([ref.v, np.zeros((extra, 3))]),
+                             np.vstack([ref.a, np.zeros((extra, 3))]),
+                             np.concatenate([ref.yaw, np.repeat(ref.yaw[-1:], extra)]))
+
+
+def _splice_samples(ref: VehicleTrajectory, k_s: int, p: np.ndarray, v: np.ndarray,
+                    a: np.ndarray, hold_after: bool = False) -> VehicleTrajectory:
+    """``ref`` with samples k_s.. replaced by (p, v, a); after them the reference again, or
+    (``hold_after``) the last new sample at rest. Yaw stays the reference's."""
+    n = len(p)
+    k_len = max(len(ref.t), k_s + n)
+    ref = _extend(ref, k_len - 1)
+    out_p, out_v, out_a = ref.p.copy(), ref.v.copy(), ref.a.copy()
+    out_p[k_s:k_s + n], out_v[k_s:k_s + n], out_a[k_s:k_s + n] = p, v, a
+    if hold_after and k_s + n < k_len:
+        out_p[k_s + n:] = p[-1]
+        out_v[k_s + n:] = 0.0
+        out_a[k_s + n:] = 0.0
+    return VehicleTrajectory(ref.vehicle_id, ref.t.copy(), out_p, out_v, out_a, ref.yaw.copy())
+
+
+def _unit_visits(mission: Mission, tasks: Sequence[str]) -> list[TaskVisit]:
+    """Visits for ``route_guess``: targets in order, a blade as all its sides."""
+    out: list[TaskVisit] = []
+    for tid in tasks:
+        task: Target | Blade | None = next((t for t in mission.targets if t.id == tid), None)
+        if task is not None:
+            out.append(TaskVisit(tid, "target", 0.0, 0.0, 0.0))
+            continue
+        blade = next(b for b in mission.blades if b.id == tid)
+        for side in blade.sides:
+            out.append(TaskVisit(tid, "blade", 0.0, 0.0, 0.0, side_id=side.id))
+    return out
+
