@@ -14,6 +14,7 @@ that run lasts at least its dwell / sweep time.
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -347,28 +348,54 @@ def _link_summary(log: Any) -> list[LinkSummary]:
     return out
 
 
+def _plan_in_log(path: Path) -> Plan | None:
+    """The plan embedded in a flight log (plan_io's channels), read with a non-seeking reader
+    so a truncated log still yields it (it is written first)."""
+    from mcap.reader import NonSeekingReader
+
+    from planning import plan_io
+
+    messages: dict[str, Any] = {}
+    with path.open("rb") as stream:
+        try:
+            for _schema, channel, message in NonSeekingReader(stream).iter_messages():
+                topic = channel.topic
+                if topic in (plan_io.MISSION_TOPIC, plan_io.PLAN_TOPIC) or topic.startswith(
+                        plan_io.TRAJECTORY_PREFIX):
+                    messages[topic] = json.loads(message.data)
+        except Exception:  # noqa: BLE001 - a cut file ends the stream; keep what was read
+            pass
+    if plan_io.MISSION_TOPIC not in messages:
+        return None
+    return plan_io.plan_from_messages(messages, str(path))
+
+
 def analyze_file(path: str | Path) -> Analysis:
     """Analyse a flight log or a plan file (``executor analyze``)."""
-    from planning.plan_io import PlanFileError, plan_from_dict, read_plan
-
     from executor.flightlog import read_flight_log
+    from planning.plan_io import PlanFileError, read_plan
 
     path = Path(path)
     if not path.exists():
         raise AnalysisError(f"{path}: no such file")
-    try:
-        plan = read_plan(path)
-    except PlanFileError:
-        plan = None
-    if plan is not None:
-        return analyze_plan(plan, str(path))
+    with path.open("rb") as stream:
+        if stream.read(8) != b"\x89MCAP0\r\n":
+            raise AnalysisError(f"{path}: not a flight log or plan file (not MCAP)")
     try:
         log = read_flight_log(path)
     except Exception as exc:  # noqa: BLE001 - any reader failure means "not a flight log"
         raise AnalysisError(f"{path}: not a flight log or plan file ({exc})") from None
-    if log.plan is None or not log.meta:
-        raise AnalysisError(f"{path}: not a flight log (no plan or flight metadata recorded)")
-    plan = plan_from_dict(log.plan)
+    if not log.meta:
+        try:
+            return analyze_plan(read_plan(path), str(path))
+        except PlanFileError as exc:
+            raise AnalysisError(f"{path}: not a flight log, and not a plan: {exc}") from None
+    try:
+        plan = _plan_in_log(path)
+    except PlanFileError as exc:
+        raise AnalysisError(f"{path}: the flight log's plan is unreadable: {exc}") from None
+    if plan is None:
+        raise AnalysisError(f"{path}: not a flight log (no plan recorded)")
     flown = flown_tracks(plan.mission, log)
     if not flown:
         raise AnalysisError(f"{path}: the mission was never flown (no samples after t = 0)")

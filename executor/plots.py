@@ -47,6 +47,7 @@ def plot_scene(
     flown: Mapping[str, VehicleTrajectory],
     planned: Mapping[str, VehicleTrajectory],
     path: Path,
+    flown_label: str = "flown",
 ) -> Path:
     fig = plt.figure(figsize=(8, 8))
     ax = fig.add_subplot(projection="3d")
@@ -72,7 +73,7 @@ def plot_scene(
         if vid in flown:
             p = flown[vid].p
             ax.plot(p[:, 0], p[:, 1], p[:, 2], "-", color=color, linewidth=1.6,
-                    label=f"{vid} flown")
+                    label=f"{vid} {flown_label}")
     ws = mission.world.workspace
     ax.set_xlim(ws.min[0], ws.max[0])
     ax.set_ylim(ws.min[1], ws.max[1])
@@ -81,7 +82,7 @@ def plot_scene(
     ax.set_xlabel("x east [m]")
     ax.set_ylabel("y north [m]")
     ax.set_zlabel("z up [m]")
-    ax.set_title(f"{mission.name}: planned and flown paths")
+    ax.set_title(f"{mission.name}: {'planned and ' if planned else ''}{flown_label} paths")
     ax.legend(loc="upper left", fontsize=7)
     return _save(fig, path)
 

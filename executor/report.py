@@ -135,12 +135,14 @@ def write_plots(analysis: Analysis, directory: Path) -> list[Path]:
     """Every figure of :mod:`executor.plots` for this analysis."""
     mission = analysis.mission
     directory.mkdir(parents=True, exist_ok=True)
-    written = [plots.plot_scene(mission, analysis.flown, analysis.planned,
-                                directory / "scene.png")]
+    is_plan = analysis.kind == "plan"
+    planned = {} if is_plan else analysis.planned
+    written = [plots.plot_scene(mission, analysis.flown, planned, directory / "scene.png",
+                                flown_label="planned" if is_plan else "flown")]
     for vid in mission.vehicle_ids:
         if vid in analysis.flown or vid in analysis.planned:
             written.append(plots.plot_kinematics(
-                mission, vid, analysis.flown.get(vid), analysis.planned.get(vid),
+                mission, vid, analysis.flown.get(vid), planned.get(vid),
                 directory / f"kinematics_{vid}.png"))
     written.append(plots.plot_mutual_distances(mission, analysis.flown,
                                                directory / "mutual_distance.png"))

@@ -105,7 +105,9 @@ def test_mavsdk_discovers_flies_and_holds_offboard(fleet_factory, sdk):
 
 
 def test_mavsdk_with_the_ardupilot_flavour(fleet_factory, sdk):
-    fleet = fleet_factory(1, autopilot="ardupilot", speedup=SPEEDUP, ready_delay=1.0)
+    # no offboard stream is needed in GUIDED (position targets do not time out): x4 is fine
+    fleet = fleet_factory(1, autopilot="ardupilot", speedup=4.0, ready_delay=1.0,
+                          extra_args=("--param", "RTL_ALT=600"))
     assert sdk.add_any_connection(fleet.urls[0]) == mavsdk.ConnectionResult.SUCCESS
     wait_until(lambda: sdk.system_count() == 1, 10, "the system")
     system = sdk.get_systems()[0]

@@ -1,4 +1,4 @@
-"""Shared fixtures: the wind-turbine plan is computed once per session (it takes seconds)."""
+"""Shared fixtures: the wind-turbine mission, and its plan computed once per test session."""
 
 from __future__ import annotations
 

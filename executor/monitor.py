@@ -1,0 +1,884 @@
+"""The mission monitor: vehicle status on the bus, event-triggered replanning, attrition (#6).
+
+Wiring (``executor fly`` / ``executor dry-run``)::
+
+    add_monitor_arguments(parser)                  # --bus, --no-replan, --lost-timeout
+    monitor = attach_from_args(flight, plan, args)  # before flight.run()
+    try:
+        result = flight.run()
+    finally:
+        monitor.close()
+
+or, with a bus of your own, ``attach(flight, plan, bus, MonitorOptions(...))``.
+
+What it does
+------------
+* **Publishes** (flight tick callback, every tick: 1/Ts in vehicle time, >= 5 Hz) each
+  vehicle's status (:func:`executor.bus.status_from_state`, ``t_mission`` = the time of the
+  position sample, progress from the route and the flown positions, plan version), every flight
+  event (mode changes, failsafes, link, replans, losses, task completions) and every new
+  trajectory (``publish_plan``; the initial ones at attach).
+* **Reads vehicle states from the bus** (:class:`executor.bus.StatusCache` and a status
+  subscription), never from in-process objects, like any other ground station would.
+* **Tasks done** are decided from the flown positions (:class:`TaskTracker`): a target when the
+  drone stayed strictly inside its box for the dwell T_ins (eq. 3e), a blade side when it stayed
+  in the coverage box at stand-off Γ_bla ± ε for T_bla (eq. 3f).
+* **Trigger** (paper §4.3): ‖p̃_d(t_k) − p*_d(t_k)‖ > η (``mission.safety.replan_threshold``),
+  p̃ the bus position at its sample time t_k, p* the drone's current reference. A replan of d
+  runs on a worker thread (never on the tick thread, never two for one drone) from d's state
+  predicted at t_s = now + K·(expected latency) + 2 Ts (K the speedup; latency: running mean of
+  the measured ones), is spliced at t_s (:meth:`executor.flight.Flight.splice`), published and
+  logged (flight-log event ``replan`` with ``deviation``, ``latency``, ``result``,
+  ``robustness``, ``trigger``, ...). While the condition holds it replans again once the splice
+  has taken effect. A result that fails the exact safety check is never flown: the drone holds
+  (brakes and hovers) and retries every ``hold_retry`` s.
+* **Attrition**: a vehicle is lost when its position on the bus is older than
+  ``lost_timeout`` (link cut, crash), its heartbeat is, its status stops, or it leaves offboard
+  control / disarms (failsafe, pilot) during the mission. It is marked lost (event
+  ``vehicle_lost``; the flight stops streaming to it) and the survivors get the remaining tasks
+  (:meth:`planning.replan.Replanner.reassign`), spliced at one t_s without stopping; dropped tasks
+  are reported (event ``tasks_dropped`` with ``tasks`` and ``reasons``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import logging
+import math
+import queue
+import threading
+import time
+from collections.abc import Callable, Mapping
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from executor.bus import Bus, BusError, status_from_state, validate_endpoint
+from executor.bus_messages import BusEvent, Progress, TrajectoryMessage, VehicleStatus
+from planning.mission import Mission
+from planning.replan import (
+    AttritionRequest,
+    AttritionResult,
+    DroneState,
+    Replanner,
+    ReplanRequest,
+    ReplanResult,
+    ReplanSettings,
+    TaskUnit,
+    reference_state,
+    route_units,
+    service_window,
+    task_units,
+)
+from planning.trajectory import Plan, VehicleTrajectory
+
+log = logging.getLogger(__name__)
+
+# flight-event kind -> bus event kind (others keep their kind: the set is open)
+_BUS_KIND = {
+    "mode": "mode_change",
+    "offboard_lost": "failsafe",
+    "link_ok": "link_restored",
+    "mission_start": "mission_started",
+    "mission_end": "mission_done",
+}
+_SEVERITY = {"debug": "info", "info": "info", "warning": "warning", "error": "error",
+             "critical": "critical", "fatal": "critical"}
+
+
+class MonitorArgumentError(ValueError):
+    """A bad monitor option; ``str()`` is one line naming the option."""
+
+
+@dataclass
+class MonitorOptions:
+    """Knobs of the monitor (times in mission / vehicle seconds unless said otherwise)."""
+
+    replan: bool = True  # False: publish, track and mark losses, but never replan
+    lost_timeout: float = 1.5  # s without a position / heartbeat / status -> lost
+    threshold: float | None = None  # η (m), default mission.safety.replan_threshold
+    status_every: int = 1  # publish every n-th streamer tick
+    replan_latency: float = 0.15  # first guess of a single-drone replan (wall s)
+    attrition_latency: float = 3.0  # first guess of a reassignment (wall s)
+    latency_margin: float = 0.1  # s added to the expected latency
+    settle: float = 0.1  # s after a splice before the trigger is evaluated again
+    hold_retry: float = 1.0  # s between replans of a holding drone
+    prebuild: bool = True  # build the one-drone solvers in the background at attach
+    settings: ReplanSettings = field(default_factory=ReplanSettings)
+
+
+# ---- tasks done from the flown positions ------------------------------------------------------
+
+
+class TaskTracker:
+    """Which task units (targets, blade sides) the fleet has done, from flown positions.
+
+    Fed with (vehicle, t, p) samples in time order per vehicle. For each capable vehicle and
+    unit a run starts at the first sample inside the unit's region and ends at the first one
+    outside (or after a gap longer than ``max_gap`` s without samples); the unit is done when a
+    run spans at least its duration (T_ins or T_bla, less ``tolerance``). Thread-safe.
+    """
+
+    def __init__(self, mission: Mission, max_gap: float = 0.5, tolerance: float | None = None,
+                 on_done: Callable[[str, str, float], None] | None = None) -> None:
+        self.units: dict[str, TaskUnit] = task_units(mission)
+        self.max_gap = max_gap
+        self.tolerance = 0.5 * mission.ts if tolerance is None else tolerance
+        self._capable = {u.id: set(mission.capable_vehicles(u.requires))
+                         for u in self.units.values()}
+        self._runs: dict[tuple[str, str], float] = {}  # (vehicle, unit) -> run start
+        self._last: dict[str, float] = {}
+        self._done: dict[str, tuple[str, float]] = {}  # unit -> (vehicle, time done)
+        self._lock = threading.Lock()
+        self._on_done = on_done
+
+    def update(self, vehicle: str, t: float, p: Any) -> list[str]:
+        """Add a sample; returns the units that became done with it."""
+        p = np.asarray(p, dtype=float)
+        if not (math.isfinite(t) and p.shape == (3,) and np.all(np.isfinite(p))):
+            return []
+        newly: list[str] = []
+        with self._lock:
+            last = self._last.get(vehicle)
+            if last is not None and t <= last:
+                return []
+            gap = last is not None and t - last > self.max_gap
+            self._last[vehicle] = t
+            for uid, unit in self.units.items():
+                if vehicle not in self._capable[uid]:
+                    continue
+                key = (vehicle, uid)
+                if unit.inside(p):
+                    start = self._runs.get(key)
+                    if start is None or gap:
+                        self._runs[key] = start = t
+                    if uid not in self._done and t - start >= unit.duration - self.tolerance:
+                        self._done[uid] = (vehicle, t)
+                        newly.append(uid)
+                else:
+                    self._runs.pop(key, None)
+        if self._on_done is not None:
+            for uid in newly:
+                self._on_done(vehicle, uid, t)
+        return newly
+
+    def done(self) -> dict[str, tuple[str, float]]:
+        """unit id -> (vehicle that did it, mission time it was done)."""
+        with self._lock:
+            return dict(self._done)
+
+    def is_done(self, unit: str) -> bool:
+        with self._lock:
+            return unit in self._done
+
+    def in_progress(self, vehicle: str) -> str | None:
+        """A unit whose region ``vehicle`` is in now (not done yet), if any."""
+        with self._lock:
+            for (vid, uid), _start in self._runs.items():
+                if vid == vehicle and uid not in self._done:
+                    return uid
+        return None
+
+
+# ---- records ------------------------------------------------------------------------------------
+
+
+@dataclass
+class ReplanRecord:
+    """One replan as the monitor saw it (also logged as a ``replan`` event)."""
+
+    vehicle: str
+    trigger: str
+    deviation: float | None
+    t_trigger: float  # mission time
+    result: str  # rejoined | rest_of_mission | hold | reassigned | late | superseded | ...
+    latency: float  # wall s from the trigger to the splice (or to the decision)
+    splice_time: float | None
+    robustness: float | None
+    plan_version: int | None
+    message: str = ""
+
+
+@dataclass
+class _Trigger:
+    vehicle: str
+    deviation: float
+    t_mission: float
+    wall: float
+    reason: str
+    resume: bool = False
+
+
+# ---- the monitor --------------------------------------------------------------------------------
+
+
+class Monitor:
+    """Publishes, watches and replans one flight (see the module docstring)."""
+
+    def __init__(self, flight: Any, plan: Plan, bus: Bus | None,
+                 options: MonitorOptions | None = None, owns_bus: bool = False) -> None:
+        self.flight = flight
+        self.plan = plan
+        self.mission: Mission = plan.mission
+        self.bus = bus
+        self.options = options or MonitorOptions()
+        self._owns_bus = owns_bus
+        m = self.mission
+        self.ts = m.ts
+        self.speedup = float(getattr(getattr(flight, "clock", None), "speedup", 1.0))
+        self.threshold = (self.options.threshold if self.options.threshold is not None
+                          else m.safety.replan_threshold)
+        self.replanner = Replanner(m, self.options.settings)
+        self.tracker = TaskTracker(m, on_done=self._task_done)
+        k_end = m.timing.steps
+        self.references: dict[str, VehicleTrajectory] = {
+            vid: _on_grid(plan.trajectories[vid], self.ts, k_end) for vid in m.vehicle_ids}
+        self.routes: dict[str, list[str]] = {
+            vid: route_units(plan.assignment.get(vid, [])) for vid in m.vehicle_ids}
+        self.plan_version = int(plan.version)
+        self.versions: dict[str, int] = dict.fromkeys(m.vehicle_ids, self.plan_version)
+        self.lost: dict[str, str] = {}
+        self.lost_positions: dict[str, np.ndarray] = {}
+        self.records: list[ReplanRecord] = []
+        self.cache = bus.status_cache() if bus is not None else None
+        self._history: dict[str, collections.deque[tuple[float, np.ndarray]]] = {
+            vid: collections.deque(maxlen=32) for vid in m.vehicle_ids}
+        self._lock = threading.RLock()
+        self._busy: set[str] = set()
+        self._quiet_until: dict[str, float] = dict.fromkeys(m.vehicle_ids, -math.inf)
+        self._resume: dict[str, VehicleTrajectory] = {}  # holding drones: the plan to rejoin
+        self._fleet_pending = 0
+        self._lat_single = self.options.replan_latency
+        self._lat_attrition = self.options.attrition_latency
+        self._windows: dict[tuple[str, int], list[tuple[int, int, str]]] = {}
+        self._out: queue.SimpleQueue[Callable[[], None] | None] = queue.SimpleQueue()
+        self._stop = threading.Event()
+        self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="replan")
+        self._fleet = ThreadPoolExecutor(max_workers=1, thread_name_prefix="reassign")
+        self._threads: list[threading.Thread] = []
+        self._tick_count = 0
+        self._warned_publish = False
+        self._offboard = {vid: getattr(getattr(d, "autopilot", None), "offboard_mode", None)
+                          for vid, d in getattr(flight, "drivers", {}).items()}
+        self.prepared = threading.Event()
+        self._started = False
+
+    # ---- life cycle ----------------------------------------------------------------------------
+    def start(self) -> Monitor:
+        """Register the flight hooks, subscribe, start the threads (idempotent)."""
+        if self._started:
+            return self
+        self._started = True
+        self.flight.add_tick_callback(self._on_tick)
+        self.flight.add_event_callback(self._on_flight_event)
+        if self.bus is not None:
+            self.bus.subscribe_status(self._on_status)
+        for name, target in (("bus-writer", self._writer), ("monitor", self._loop)):
+            th = threading.Thread(target=target, name=name, daemon=True)
+            th.start()
+            self._threads.append(th)
+        if self.options.replan and self.options.prebuild:
+            th = threading.Thread(target=self._prepare, name="replan-prebuild", daemon=True)
+            th.start()
+            self._threads.append(th)
+        else:
+            self.prepared.set()
+        for vid in self.mission.vehicle_ids:
+            self._publish_plan(vid, self.references[vid], self.plan_version, "initial")
+        return self
+
+    def close(self) -> None:
+        """Stop the threads (running replans are waited for) and close an owned bus."""
+        if self._stop.is_set():
+            return
+        self._stop.set()
+        self._pool.shutdown(wait=True, cancel_futures=True)
+        self._fleet.shutdown(wait=True, cancel_futures=True)
+        self._out.put(None)
+        for th in self._threads:
+            if th.name != "replan-prebuild":
+                th.join(timeout=5.0)
+        if self._owns_bus and self.bus is not None:
+            self.bus.close()
+
+    def __enter__(self) -> Monitor:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _prepare(self) -> None:
+        try:
+            t = self.replanner.prepare(self.mission.vehicle_ids)
+            log.info("monitor: one-drone replanning solvers ready in %.2f s", t)
+        except Exception:  # noqa: BLE001 - replanning still works, solvers build on demand
+            log.exception("monitor: pre-building the replanning solvers failed")
+        finally:
+            self.prepared.set()
+
+    # ---- bus output ----------------------------------------------------------------------------
+    def _writer(self) -> None:
+        while True:
+            job = self._out.get()
+            if job is None:
+                return
+            try:
+                job()
+            except BusError as exc:
+                log.warning("monitor: bus publish failed: %s", exc)
+            except Exception:  # noqa: BLE001
+                log.exception("monitor: bus writer job failed")
+
+    def _publish_plan(self, vid: str, traj: VehicleTrajectory, version: int, reason: str) -> None:
+        if self.bus is None:
+            return
+        msg = TrajectoryMessage.from_trajectory(traj, plan_version=version, reason=reason,
+                                                t_mission=self._now_or_none())
+        bus = self.bus
+        self._out.put(lambda: bus.publish_plan(msg))
+
+    def _now(self) -> float:
+        return float(self.flight.mission_time())
+
+    def _now_or_none(self) -> float | None:
+        t = self._now()
+        return t if math.isfinite(t) else None
+
+    def _event(self, kind: str, text: str, level: str = "info", vehicle: str | None = None,
+               **fields: Any) -> None:
+        """A flight-log event (and, through the event callback, a bus event)."""
+        emit = getattr(self.flight, "event", None) or self.flight._event
+        emit(kind, text, level=level, vehicle=vehicle, **fields)
+
+    def _on_flight_event(self, ev: Any) -> None:
+        """Forward every flight event to the bus; note losses the flight itself decided."""
+        # a vehicle the flight released itself (takeover, failsafe) is in flight.lost: the
+        # watch loop marks it lost and reassigns
+        if self.bus is None:
+            return
+        kind = _BUS_KIND.get(ev.kind, ev.kind)
+        data = dict(ev.fields)
+        if ev.kind == "mode":
+            data = {"from": ev.fields.get("previous"), "to": ev.fields.get("mode"),
+                    "armed": ev.fields.get("armed")}
+        vehicles = [ev.vehicle] if ev.vehicle else list(self.mission.vehicle_ids)
+        severity = _SEVERITY.get(ev.level, "info")
+        t = self._now_or_none()
+        bus = self.bus
+        for vid in vehicles:
+            msg = BusEvent(vid, kind, ev.text, severity, t_mission=t, data=data)
+            self._out.put(lambda msg=msg: bus.publish_event(msg))
+
+    # ---- statuses ------------------------------------------------------------------------------
+    def _on_tick(self, tick: Any) -> None:
+        """Flight hook thread: publish every vehicle's status."""
+        self._tick_count += 1
+        if self.bus is None or self._tick_count % max(1, self.options.status_every):
+            return
+        offset = tick.clock - tick.t if math.isfinite(tick.t) else math.nan
+        for vid, state in tick.states.items():
+            t_sample: float | None = None
+            if math.isfinite(offset):
+                pt = getattr(state, "position_time", math.nan)
+                t_sample = (pt - offset) if math.isfinite(pt) else None
+            with self._lock:
+                version = self.versions.get(vid, 0)
+            status = status_from_state(state, t_mission=t_sample,
+                                       progress=self.progress(vid, t_sample),
+                                       plan_version=version)
+            try:
+                self.bus.publish_status(status)
+            except (BusError, ValueError) as exc:
+                if not self._warned_publish:
+                    self._warned_publish = True
+                    log.warning("monitor: cannot publish status: %s", exc)
+
+    def _on_status(self, status: VehicleStatus) -> None:
+        """Bus callback: task tracking and the velocity history (for a)."""
+        if status.mission and status.mission != self.mission.name:
+            return
+        t = status.t_mission
+        if t is None or status.vehicle not in self._history:
+            return
+        p = np.asarray(status.position, dtype=float)
+        v = np.asarray(status.velocity, dtype=float)
+        if not np.all(np.isfinite(p)):
+            return
+        hist = self._history[status.vehicle]
+        if hist and t <= hist[-1][0]:
+            return
+        hist.append((t, np.where(np.isfinite(v), v, 0.0)))
+        if t >= 0.0:
+            self.tracker.update(status.vehicle, t, p)
+
+    def _task_done(self, vehicle: str, unit: str, t: float) -> None:
+        task = self.tracker.units[unit].task
+        self._event("task_done", f"{vehicle}: {unit} done at t={t:.2f} s", vehicle=vehicle,
+                    task=unit, parent=task, t_done=t)
+
+    def progress(self, vid: str, t: float | None) -> Progress:
+        """Tasks done / total of ``vid``'s route, the one under way and the next."""
+        with self._lock:
+            route = list(self.routes.get(vid, []))
+            version = self.versions.get(vid, 0)
+            ref = self.references.get(vid)
+        done = self.tracker.done()
+        n_done = sum(1 for u in route if u in done)
+        current = self.tracker.in_progress(vid)
+        if current is None and t is not None and ref is not None:
+            k = int(round(t / self.ts))
+            for s, e, uid in self._route_windows(vid, version, ref, route):
+                if s <= k <= e and uid not in done:
+                    current = uid
+                    break
+        nxt = next((u for u in route if u not in done and u != current), None)
+        return Progress(n_done, len(route), current, nxt)
+
+    def _route_windows(self, vid: str, version: int, ref: VehicleTrajectory,
+                       route: list[str]) -> list[tuple[int, int, str]]:
+        key = (vid, version)
+        out = self._windows.get(key)
+        if out is None:
+            out = []
+            for uid in route:
+                w = service_window(self.tracker.units[uid], ref.p, self.ts)
+                if w is not None:
+                    out.append((w[0], w[1], uid))
+            out.sort()
+            self._windows[key] = out
+        return out
+
+    def _measured(self, vid: str) -> tuple[DroneState, float] | None:
+        """The latest bus state of ``vid`` (a from the bus velocities over ~0.15 s)."""
+        if self.cache is None:
+            return None
+        c = self.cache.get(vid, self.mission.name)
+        if c is None or c.status.t_mission is None:
+            return None
+        st = c.status
+        p = np.asarray(st.position, float)
+        v = np.asarray(st.velocity, float)
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
+            return None
+        a = np.zeros(3)
+        hist = list(self._history[vid])
+        if len(hist) >= 2:
+            t1, v1 = hist[-1]
+            older = [(t0, v0) for t0, v0 in hist if t1 - t0 >= 0.15]
+            if older:
+                t0, v0 = older[-1]
+                a = (v1 - v0) / (t1 - t0)
+        return DroneState(p, v, a, float(st.t_mission)), c.age() * self.speedup
+
+    # ---- the watch loop ------------------------------------------------------------------------
+    def _loop(self) -> None:
+        period = max(0.005, self.ts / self.speedup)
+        end = self.mission.horizon
+        while not self._stop.wait(period):
+            try:
+                now = self._now()
+                if not math.isfinite(now) or now < 0.0 or now > end:
+                    continue
+                self._watch(now)
+            except Exception:  # noqa: BLE001 - the loop must survive anything
+                log.exception("monitor loop failed")
+
+    def _watch(self, now: float) -> None:
+        opts = self.options
+        for vid in self.mission.vehicle_ids:
+            with self._lock:
+                if vid in self.lost:
+                    continue
+            flight_lost = getattr(self.flight, "lost", {})
+            if vid in flight_lost:
+                self._lose(vid, str(flight_lost[vid]))
+                continue
+            c = self.cache.get(vid, self.mission.name) if self.cache is not None else None
+            if c is None:
+                if now > opts.lost_timeout:
+                    self._lose(vid, f"no status on the bus for {now:.1f} s")
+                continue
+            st = c.status
+            age = c.age() * self.speedup
+            sample_age = now - st.t_mission if st.t_mission is not None else math.inf
+            hb = st.link.heartbeat_age_s
+            if age > opts.lost_timeout:
+                self._lose(vid, f"no status on the bus for {age:.1f} s")
+                continue
+            if sample_age > opts.lost_timeout:
+                self._lose(vid, f"no position from the vehicle for {sample_age:.1f} s "
+                                f"(link lost or crashed)")
+                continue
+            if hb is not None and hb > opts.lost_timeout:
+                self._lose(vid, f"no heartbeat for {hb:.1f} s")
+                continue
+            expected = self._offboard.get(vid)
+            if (expected and st.mode and st.mode != expected) or not st.armed:
+                self._lose(vid, f"out of offboard control: {st.mode}"
+                                f"{'' if st.armed else ' (disarmed)'}")
+                continue
+            if opts.replan:
+                self._check_deviation(vid, st, now)
+
+    def _check_deviation(self, vid: str, st: VehicleStatus, now: float) -> None:
+        t = float(st.t_mission)  # type: ignore[arg-type]
+        with self._lock:
+            if vid in self._busy or self._fleet_pending or t < self._quiet_until[vid]:
+                return
+            resume = self._resume.get(vid)
+            ref = self.references[vid]
+        if t > self.mission.horizon - self.mission.timing.home_hold:
+            return
+        p = np.asarray(st.position, float)
+        target = resume if resume is not None else ref
+        dev = float(np.linalg.norm(p - target.sample(t)[0]))
+        if resume is not None:
+            reason = f"holding {dev:.2f} m off its plan: retry"
+        elif dev > self.threshold:
+            reason = f"deviation {dev:.2f} m > η = {self.threshold:.2f} m"
+        else:
+            return
+        trigger = _Trigger(vid, dev, t, time.perf_counter(), reason, resume is not None)
+        with self._lock:
+            if vid in self._busy:
+                return
+            self._busy.add(vid)
+        try:
+            self._pool.submit(self._single, trigger)
+        except RuntimeError:  # shutting down
+            with self._lock:
+                self._busy.discard(vid)
+
+    # ---- single-drone replans ------------------------------------------------------------------
+    def _single(self, trig: _Trigger) -> None:
+        vid = trig.vehicle
+        result = "failed"
+        try:
+            result = self._single_inner(trig)
+        except Exception:  # noqa: BLE001
+            log.exception("replan of %s failed", vid)
+            with self._lock:
+                self._quiet_until[vid] = self._now() + self.options.hold_retry
+        finally:
+            with self._lock:
+                self._busy.discard(vid)
+            log.debug("replan %s: %s", vid, result)
+
+    def _single_inner(self, trig: _Trigger) -> str:
+        vid = trig.vehicle
+        ts = self.ts
+        now = self._now()
+        lat = self.speedup * self._lat_single + self.options.latency_margin + 2 * ts
+        k_s = int(math.ceil((now + lat) / ts - 1e-9))
+        meas = self._measured(vid)
+        if meas is None:
+            return "no_state"
+        state = meas[0].predict(k_s * ts)
+        with self._lock:
+            refs = dict(self.references)
+            if trig.resume and vid in self._resume:
+                refs[vid] = self._resume[vid]
+            versions = dict(self.versions)
+            route = list(self.routes[vid])
+            others = [v for v in self.mission.vehicle_ids if v != vid and v not in self.lost]
+            obstacles = dict(self.lost_positions)
+        done = set(self.tracker.done())
+        req = ReplanRequest(vid, state, k_s, refs, route, done, others=others,
+                            obstacles=obstacles)
+        res = self.replanner.replan(req)
+        elapsed = time.perf_counter() - trig.wall
+        self._lat_single = 0.7 * self._lat_single + 0.3 * elapsed
+        return self._commit_single(trig, res, versions)
+
+    def _commit_single(self, trig: _Trigger, res: ReplanResult,
+                       versions: Mapping[str, int]) -> str:
+        vid = trig.vehicle
+        ts = self.ts
+        with self._lock:
+            if vid in self.lost or self._fleet_pending:
+                self._record(trig, "superseded", None, res, None, "a reassignment is under way")
+                return "superseded"
+            changed = [o for o, ver in versions.items()
+                       if o != vid and self.versions.get(o) != ver]
+            if changed and res.accepted:
+                others = {o: self.references[o].p for o in self.mission.vehicle_ids
+                          if o != vid and o not in self.lost}
+                others.update({o: p[None] for o, p in self.lost_positions.items()})
+                k_e = int(round(res.rejoin_time / ts)) if res.rejoin_time else \
+                    len(res.trajectory.t) - 1
+                ok, _ = self.replanner.check_safety(vid, res.trajectory.p[res.splice_step:k_e + 1],
+                                                    res.splice_step, others)
+                if not ok:
+                    self._quiet_until[vid] = -math.inf
+                    self._record(trig, "conflict", None, res, None,
+                                 f"{', '.join(changed)} replanned meanwhile")
+                    return "conflict"
+            try:
+                self.flight.splice(vid, res.trajectory, res.splice_time)
+            except ValueError as exc:
+                self._quiet_until[vid] = -math.inf
+                self._record(trig, "late", None, res, None, str(exc))
+                log.info("replan %s too late: %s", vid, exc)
+                return "late"
+            if res.result == "hold":
+                self._resume.setdefault(vid, self.references[vid])
+                self._quiet_until[vid] = res.splice_time + self.options.hold_retry
+            else:
+                self._resume.pop(vid, None)
+                self._quiet_until[vid] = res.splice_time + self.options.settle
+            self.references[vid] = res.trajectory
+            self.plan_version += 1
+            version = self.versions[vid] = self.plan_version
+        latency = time.perf_counter() - trig.wall
+        self._publish_plan(vid, res.trajectory, version, f"replan: {trig.reason}")
+        self._record(trig, res.result, latency, res, version, res.message)
+        return res.result
+
+    def _record(self, trig: _Trigger, result: str, latency: float | None,
+                res: ReplanResult | None, version: int | None, message: str) -> None:
+        lat = latency if latency is not None else time.perf_counter() - trig.wall
+        rho = res.robustness if res is not None and math.isfinite(res.robustness) else None
+        rec = ReplanRecord(trig.vehicle, trig.reason, trig.deviation, trig.t_mission, result,
+                           lat, res.splice_time if res is not None else None, rho, version,
+                           message)
+        with self._lock:
+            self.records.append(rec)
+        level = "warning" if result in ("hold", "rest_of_mission", "late", "conflict") else "info"
+        fields: dict[str, Any] = {
+            "deviation": trig.deviation, "latency": lat, "result": result, "robustness": rho,
+            "trigger": trig.reason, "t_trigger": trig.t_mission, "plan_version": version,
+        }
+        if res is not None:
+            fields.update(solve_time=res.solve_time, replan_time=res.total_time,
+                          splice_time=res.splice_time, rejoin_time=res.rejoin_time,
+                          window_tasks=list(res.tasks), attempts=list(res.attempts),
+                          safety_min=min(res.safety.values()) if res.safety else None)
+        text = f"{trig.vehicle}: replan ({trig.reason}): {result}" + (
+            f" — {message}" if message else "")
+        self._event("replan", text, level=level, vehicle=trig.vehicle, **fields)
+
+    # ---- attrition -----------------------------------------------------------------------------
+    def _lose(self, vid: str, reason: str) -> None:
+        """Mark ``vid`` lost (once): bus + flight log, stop streaming to it, reassign."""
+        with self._lock:
+            if vid in self.lost:
+                return
+            self.lost[vid] = reason
+            meas = self._measured(vid)
+            if meas is not None:
+                self.lost_positions[vid] = meas[0].p
+            self._resume.pop(vid, None)
+        now = self._now()
+        flight_lost = getattr(self.flight, "lost", {})
+        mark = getattr(self.flight, "mark_lost", None)
+        if mark is not None:
+            mark(vid, reason)
+        elif vid not in flight_lost and hasattr(self.flight, "_release"):
+            self.flight._release(vid, reason, kind="vehicle_lost")
+        else:
+            self._event("vehicle_lost", f"{vid}: {reason}", level="error", vehicle=vid,
+                        reason=reason)
+        log.warning("monitor: %s lost at t=%.2f s: %s", vid, now, reason)
+        if self.options.replan and math.isfinite(now) and now < self.mission.horizon:
+            with self._lock:
+                self._fleet_pending += 1
+            try:
+                self._fleet.submit(self._reassign, vid, reason, time.perf_counter(), now)
+            except RuntimeError:
+                with self._lock:
+                    self._fleet_pending -= 1
+        else:
+            self._report_unserved(vid, "replanning is off" if not self.options.replan
+                                  else "the mission is over")
+
+    def _report_unserved(self, vid: str, reason: str) -> None:
+        done = self.tracker.done()
+        left = [u for u in self.routes.get(vid, []) if u not in done]
+        if left:
+            self._event("tasks_dropped", f"{vid}: dropped {', '.join(left)}: {reason}",
+                        level="warning", vehicle=vid, tasks=left,
+                        reasons=dict.fromkeys(left, reason))
+
+    def _reassign(self, vid: str, reason: str, wall0: float, t_lost: float) -> None:
+        try:
+            self._reassign_inner(vid, reason, wall0, t_lost)
+        except Exception:  # noqa: BLE001
+            log.exception("reassignment after losing %s failed", vid)
+            self._report_unserved(vid, "the reassignment failed")
+        finally:
+            with self._lock:
+                self._fleet_pending -= 1
+
+    def _reassign_inner(self, vid: str, reason: str, wall0: float, t_lost: float) -> None:
+        ts = self.ts
+        deadline = time.perf_counter() + 2.0
+        while time.perf_counter() < deadline:  # let running single-drone replans finish
+            with self._lock:
+                if not self._busy:
+                    break
+            time.sleep(0.005)
+        trig = _Trigger(vid, math.nan, t_lost, wall0, f"vehicle_lost {vid}: {reason}")
+        for _attempt in range(2):
+            now = self._now()
+            lat = self.speedup * self._lat_attrition + self.options.latency_margin + 2 * ts
+            k_s = int(math.ceil((now + lat) / ts - 1e-9))
+            with self._lock:
+                survivors = [v for v in self.mission.vehicle_ids if v not in self.lost]
+                refs = {v: self.references[v] for v in survivors}
+                lost = dict(self.lost_positions)
+                for lv in self.lost:
+                    lost.setdefault(lv, np.full(3, np.nan))
+            lost = {k: p for k, p in lost.items() if np.all(np.isfinite(p))}
+            if not survivors or k_s >= self.mission.timing.steps - self.replanner.n_home:
+                self._report_unserved(vid, "no drone or no time left to take over its tasks")
+                return
+            states = {s: reference_state(refs[s], k_s) for s in survivors}
+            done = set(self.tracker.done())
+            t1 = time.perf_counter()
+            res = self.replanner.reassign(AttritionRequest(lost, survivors, states, k_s, refs,
+                                                           done))
+            self._lat_attrition = 0.5 * self._lat_attrition + 0.5 * (time.perf_counter() - t1)
+            if not res.accepted:
+                self._record_attrition(trig, res, None, "failed")
+                self._report_dropped(vid, res, accepted=False)
+                return
+            if self._commit_attrition(trig, res):
+                self._report_dropped(vid, res, accepted=True)
+                return
+        self._report_unserved(vid, "the reassignment was too slow for the mission clock")
+
+    def _commit_attrition(self, trig: _Trigger, res: AttritionResult) -> bool:
+        ts = self.ts
+        with self._lock:
+            if self._now() > res.splice_step * ts - 0.5 * ts:
+                self._record_attrition(trig, res, None, "late")
+                return False
+            versions: dict[str, int] = {}
+            for s, traj in res.trajectories.items():
+                if s in self.lost:
+                    continue
+                try:
+                    self.flight.splice(s, traj, res.splice_step * ts)
+                except ValueError as exc:
+                    log.warning("reassignment splice of %s failed: %s", s, exc)
+                    continue
+                self.references[s] = traj
+                self.routes[s] = list(res.routes.get(s, []))
+                self._resume.pop(s, None)
+                self._quiet_until[s] = res.splice_step * ts + self.options.settle
+                self.plan_version += 1
+                versions[s] = self.versions[s] = self.plan_version
+            self.routes[trig.vehicle] = []
+        for s, version in versions.items():
+            self._publish_plan(s, res.trajectories[s], version, f"replan: {trig.reason}")
+        self._record_attrition(trig, res, versions, "reassigned")
+        return True
+
+    def _record_attrition(self, trig: _Trigger, res: AttritionResult,
+                          versions: Mapping[str, int] | None, result: str) -> None:
+        lat = time.perf_counter() - trig.wall
+        rho = res.robustness if math.isfinite(res.robustness) else None
+        for s in (versions or {None: None}):
+            vehicle = s or trig.vehicle
+            version = versions.get(s) if versions and s else None
+            rec = ReplanRecord(vehicle, trig.reason, None, trig.t_mission, result, lat,
+                               res.splice_step * self.ts, rho, version, res.message)
+            with self._lock:
+                self.records.append(rec)
+            self._event(
+                "replan", f"{vehicle}: replan ({trig.reason}): {result} — {res.message}",
+                level="info" if result == "reassigned" else "warning", vehicle=vehicle,
+                deviation=None, latency=lat, result=result, robustness=rho,
+                trigger=trig.reason, t_trigger=trig.t_mission, plan_version=version,
+                splice_time=res.splice_step * self.ts, milp_time=res.milp_time,
+                build_time=res.build_time, solve_time=res.solve_time,
+                replan_time=res.total_time, tasks=sorted(res.remaining),
+                route=list(res.routes.get(vehicle, [])) if s else None,
+                at_risk=res.at_risk)
+
+    def _report_dropped(self, vid: str, res: AttritionResult, accepted: bool) -> None:
+        if accepted:
+            dropped = dict(res.dropped)
+        else:
+            done = self.tracker.done()
+            left = [u for u in self.routes.get(vid, []) if u not in done] or list(res.dropped)
+            dropped = {u: res.dropped.get(u, res.message) for u in left}
+        if dropped:
+            self._event("tasks_dropped",
+                        f"{vid} lost: dropped " + "; ".join(f"{u} ({r})"
+                                                            for u, r in dropped.items()),
+                        level="warning", vehicle=vid, tasks=sorted(dropped), reasons=dropped)
+        if res.at_risk:
+            log.warning("reassignment: not satisfied by the new plan: %s", res.at_risk)
+
+
+# ---- helpers ------------------------------------------------------------------------------------
+
+
+def _on_grid(traj: VehicleTrajectory, ts: float, k_end: int) -> VehicleTrajectory:
+    """``traj`` sampled on t_k = k·Ts, k = 0..max(k_end, its own end) (held at its end)."""
+    k_last = max(k_end, int(math.ceil(traj.t[-1] / ts - 1e-9)))
+    t = np.arange(k_last + 1) * ts
+    if len(traj.t) == len(t) and np.allclose(traj.t, t, atol=1e-9):
+        return traj
+    tt = np.clip(t, traj.t[0], traj.t[-1])
+    cols = [np.column_stack([np.interp(tt, traj.t, arr[:, j]) for j in range(3)])
+            for arr in (traj.p, traj.v, traj.a)]
+    past = t > traj.t[-1]
+    cols[1][past] = 0.0
+    cols[2][past] = 0.0
+    yaw = np.interp(tt, traj.t, np.unwrap(traj.yaw))
+    return VehicleTrajectory(traj.vehicle_id, t, cols[0], cols[1], cols[2], yaw)
+
+
+def attach(flight: Any, plan: Plan, bus: Bus | None,
+           options: MonitorOptions | None = None, owns_bus: bool = False) -> Monitor:
+    """Start monitoring ``flight`` (call before ``flight.run()``); ``monitor.close()`` after."""
+    return Monitor(flight, plan, bus, options, owns_bus=owns_bus).start()
+
+
+def add_monitor_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--bus ENDPOINT``, ``--no-replan``, ``--lost-timeout S``."""
+    g = parser.add_argument_group("status bus and replanning")
+    g.add_argument("--bus", metavar="ENDPOINT",
+                   help="publish on the zenoh router at ENDPOINT (e.g. tcp/192.168.1.10:7447, "
+                        "as a client); default: the loopback peer rendezvous")
+    g.add_argument("--no-replan", action="store_true",
+                   help="publish and monitor, but never replan (deviations, lost vehicles)")
+    g.add_argument("--lost-timeout", type=float, default=MonitorOptions.lost_timeout,
+                   metavar="S", help="a vehicle silent this long (vehicle seconds) is lost "
+                                     f"(default {MonitorOptions.lost_timeout:g})")
+
+
+def options_from_args(args: argparse.Namespace) -> MonitorOptions:
+    """:class:`MonitorOptions` from the flags; :class:`MonitorArgumentError` on bad values."""
+    timeout = float(getattr(args, "lost_timeout", MonitorOptions.lost_timeout))
+    if not (math.isfinite(timeout) and timeout > 0):
+        raise MonitorArgumentError(f"--lost-timeout: must be a positive number of seconds, "
+                                   f"not {timeout:g}")
+    return MonitorOptions(replan=not getattr(args, "no_replan", False), lost_timeout=timeout)
+
+
+def open_bus(mission_name: str, endpoint: str | None) -> Bus:
+    """``--bus ENDPOINT``: a client of that router; none: the default loopback peer setup."""
+    if endpoint:
+        try:
+            validate_endpoint(endpoint)
+        except ValueError as exc:
+            raise MonitorArgumentError(f"--bus: {exc}") from None
+        try:
+            return Bus.open(mission_name, connect=[endpoint], mode="client")
+        except BusError as exc:
+            raise MonitorArgumentError(f"--bus {endpoint}: {exc}") from None
+    return Bus.open(mission_name)
+
+
+def attach_from_args(flight: Any, plan: Plan, args: argparse.Namespace) -> Monitor:
+    """Open the bus as the flags say and attach a monitor that owns (and closes) it."""
+    options = options_from_args(args)
+    bus = open_bus(plan.mission.name, getattr(args, "bus", None))
+    return attach(flight, plan, bus, options, owns_bus=True)
+

@@ -1,0 +1,102 @@
+"""``executor analyze`` on plans and files: numbers equal the STL engine's, figures are real."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from executor.analysis import AnalysisError, analyze_file, analyze_plan, analyze_tracks
+from executor.report import write_html, write_plots
+from planning.plan_io import write_plan
+from planning.specs import MissionSpec
+from planning.trajectory import VehicleTrajectory
+
+
+@pytest.fixture(scope="module")
+def plan_file(tmp_path_factory, turbine_plan) -> Path:
+    path = tmp_path_factory.mktemp("analyze") / "plan.mcap"
+    write_plan(turbine_plan, path)
+    return path
+
+
+def test_plan_analysis_equals_stl_engine(turbine_plan) -> None:
+    analysis = analyze_plan(turbine_plan, "plan")
+    spec = MissionSpec.build(turbine_plan.mission)
+    positions = {vid: tr.p for vid, tr in turbine_plan.trajectories.items()}
+    assert analysis.robustness == pytest.approx(spec.robustness(positions), abs=1e-12)
+    by_spec = spec.robustness_by_spec(positions)
+    assert {s.name: s.flown for s in analysis.specs} == pytest.approx(by_spec, abs=1e-12)
+    assert analysis.weighted_robustness == pytest.approx(
+        spec.robustness(positions, weighted=True), abs=1e-12)
+    assert not analysis.truncated and analysis.satisfied
+    assert all(t.done for t in analysis.tasks)
+
+
+def test_truncated_tracks_are_reported(turbine_plan) -> None:
+    mission = turbine_plan.mission
+    half = {vid: VehicleTrajectory(vid, tr.t[:120], tr.p[:120], tr.v[:120], tr.a[:120],
+                                   tr.yaw[:120]) for vid, tr in turbine_plan.trajectories.items()}
+    analysis = analyze_tracks(mission, half, dict(turbine_plan.trajectories),
+                              turbine_plan.assignment, source="half", kind="flight")
+    assert analysis.truncated
+    assert analysis.horizon_flown == pytest.approx(119 * mission.ts)
+    assert not analysis.satisfied
+    # the home specs cannot hold: nobody is home half way through
+    assert any(s.category == "hm" and s.flown < 0 for s in analysis.specs)
+
+
+def test_perturbed_flight_loses_margin(turbine_plan) -> None:
+    """A drone pushed 3 m sideways at one instant violates its specs; the time is found."""
+    mission = turbine_plan.mission
+    flown = {vid: VehicleTrajectory(vid, tr.t, tr.p.copy(), tr.v, tr.a, tr.yaw)
+             for vid, tr in turbine_plan.trajectories.items()}
+    vid = mission.vehicle_ids[0]
+    flown[vid].p[100:110] += np.array([0.0, 0.0, 30.0])  # out of the workspace
+    analysis = analyze_tracks(mission, flown, dict(turbine_plan.trajectories),
+                              turbine_plan.assignment, source="pushed", kind="flight")
+    ws = next(s for s in analysis.specs if s.name == f"ws.{vid}")
+    assert ws.flown < -20
+    assert 100 * mission.ts <= ws.worst_time <= 109 * mission.ts
+    assert ws.planned > 0
+    track = next(t for t in analysis.safety.tracking if t.vehicle_id == vid)
+    assert track.maximum == pytest.approx(30.0)
+
+
+def test_figures_and_html_written(tmp_path: Path, turbine_plan) -> None:
+    analysis = analyze_plan(turbine_plan, "plan")
+    figures = write_plots(analysis, tmp_path / "plots")
+    names = {p.name for p in figures}
+    assert {"scene.png", "mutual_distance.png", "blade_distance.png", "robustness.png"} <= names
+    for vid in turbine_plan.mission.vehicle_ids:
+        assert f"kinematics_{vid}.png" in names
+    for fig in figures:
+        assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and fig.stat().st_size > 10_000
+    page = write_html(analysis, tmp_path / "report.html", figures).read_text()
+    assert page.count("data:image/png;base64,") == len(figures)
+    assert "tr.T1" in page
+
+
+def test_cli_json_on_plan(plan_file: Path) -> None:
+    proc = subprocess.run([sys.executable, "-m", "executor", "analyze", str(plan_file), "--json"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stdout)
+    assert report["kind"] == "plan" and report["satisfied"] is True
+    assert report["robustness"] > 0
+    assert set(report["specs"]) >= {"ws.uav1", "tr.T1", "bla.B1_east", "hm.uav3"}
+
+
+def test_not_a_flight_log(tmp_path: Path) -> None:
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"definitely not mcap")
+    with pytest.raises(AnalysisError, match="junk.mcap: not a flight log"):
+        analyze_file(junk)
+    proc = subprocess.run([sys.executable, "-m", "executor", "analyze", str(junk)],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert "junk.mcap" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
