@@ -5,6 +5,8 @@ drone hovers, moves 1 m and back at Ts = 0.05 s) and report, over the mission ph
 
 * jitter: |Δt − Ts| between consecutive setpoints as received by each mock (its
   ``--setpoint-log``, wall clock), p50 / p99 / max over all vehicles, and the mean period;
+* the ground station's own timing: lateness of each tick's first send after its deadline
+  (wake-up, p50/p99) and the time one tick takes to send to every vehicle (p99);
 * CPU of the ground station (this process: streamer, receivers, flight log, hooks) in cores,
   from ``time.process_time`` over the mission's wall time;
 * late / skipped streamer ticks.
@@ -92,12 +94,14 @@ def run_size(n: int, horizon: float, base_port: int) -> dict[str, float]:
 
         with MockFleetProcesses(specs, ready_timeout=60.0):
             flight = Flight(plan, options=FlightOptions(speedup=1.0, connect_timeout=30.0,
-                                                        arrive_timeout=60.0),
+                                                        arrive_timeout=60.0,
+                                                        record_timing=True),
                             log_path=tmpdir / "flight.mcap")
             flight.add_event_callback(on_event)
             result = flight.run()
         if not result.ok or "mission_end" not in marks:
-            raise RuntimeError(f"{n} vehicles: flight failed: {result.problems}")
+            raise RuntimeError(f"{n} vehicles: flight failed ({result.stage}): {result.problems} "
+                               f"{flight.lost}")
         w0, w1 = marks["mission_start"], marks["mission_end"]
         cpu = (marks["mission_end_cpu"] - marks["mission_start_cpu"]) / (w1 - w0)
         jitter = []
@@ -111,9 +115,15 @@ def run_size(n: int, horizon: float, base_port: int) -> dict[str, float]:
             jitter.append(np.abs(dt - TS))
             means.append(float(dt.mean()))
         j = np.concatenate(jitter) * 1000.0
+        timing = np.array(flight.streamer.timing) * 1000.0  # (start, end) of each tick
+        wake = timing[:, 0]
+        span = timing[:, 1] - timing[:, 0]
         return {"vehicles": n, "jitter_p50_ms": float(np.percentile(j, 50)),
                 "jitter_p99_ms": float(np.percentile(j, 99)), "jitter_max_ms": float(j.max()),
                 "period_mean_ms": 1000.0 * float(np.mean(means)),
+                "gcs_wake_p50_ms": float(np.percentile(wake, 50)),
+                "gcs_wake_p99_ms": float(np.percentile(wake, 99)),
+                "gcs_tick_p99_ms": float(np.percentile(span, 99)),
                 "gcs_cpu_cores": cpu, "late_ticks": flight.streamer.late,
                 "skipped_ticks": flight.streamer.skipped}
 
@@ -131,7 +141,9 @@ def main() -> None:
         rows.append(row)
         print(f"{n:3d} vehicles: jitter p50 {row['jitter_p50_ms']:5.2f} ms, p99 "
               f"{row['jitter_p99_ms']:5.2f} ms, max {row['jitter_max_ms']:6.2f} ms, "
-              f"mean period {row['period_mean_ms']:6.3f} ms, GCS CPU "
+              f"mean period {row['period_mean_ms']:6.3f} ms | GCS wake-up p50 "
+              f"{row['gcs_wake_p50_ms']:.2f} p99 {row['gcs_wake_p99_ms']:.2f} ms, tick p99 "
+              f"{row['gcs_tick_p99_ms']:.2f} ms, CPU "
               f"{row['gcs_cpu_cores']:.2f} cores, late {row['late_ticks']}, "
               f"skipped {row['skipped_ticks']}", flush=True)
     if args.json:

@@ -119,8 +119,25 @@ class Watcher:
             s.close()
 
 
+def free_base(n: int, start: int) -> int:
+    """First base port from ``start`` (steps of 100) whose 2 n ports are all free."""
+    for base in range(start, 60000, 100):
+        ok = True
+        for p in [base + i for i in range(n)] + [base + 40 + i for i in range(n)]:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                try:
+                    s.bind(("127.0.0.1", p))
+                except OSError:
+                    ok = False
+                    break
+        if ok:
+            return base
+    raise RuntimeError("no free port range")
+
+
 def fleet_run(n: int, speedup: float, base: int, window: float, repeats: int):
     """Fly n vehicles at ``speedup``; per window: sim/wall ratio and LPN rate per vehicle."""
+    base = free_base(n, base)
     specs = [VehicleSpec(i, i + 1, default_home(i)) for i in range(n)]
     import tempfile
 

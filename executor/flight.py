@@ -20,6 +20,8 @@ Hooks for the monitor (replanning)
 * :meth:`Flight.add_event_callback` — ``cb(event: FlightEvent)`` for mode/arming changes,
   ``offboard_lost`` (pilot takeover, failsafe), link loss, phases.
 * :meth:`Flight.splice` — replace a vehicle's trajectory from a future mission time.
+* :meth:`Flight.release` — give a vehicle up (the others fly on); :meth:`Flight.event` — record
+  an event in the log and tell the operator; :meth:`Flight.mission_time`.
 
 Interrupts: the first SIGINT/SIGTERM makes every controlled vehicle hold (PX4 AUTO.LOITER,
 ArduPilot BRAKE), then land and disarm; a second one lands them at once.
@@ -224,6 +226,7 @@ class FlightOptions:
     install_signal_handlers: bool = True
     switch_interval: float = 0.001  # GIL switch interval while streaming
     realtime: bool = True  # ask for SCHED_FIFO for the streamer thread (if permitted)
+    record_timing: bool = False  # keep each tick's send times (Streamer.timing), for bench/
 
 
 @dataclass
@@ -253,6 +256,8 @@ class Streamer:
         self.late = 0
         self.skipped = 0
         self.realtime = False
+        self.record_timing = flight.options.record_timing
+        self.timing: list[tuple[float, float]] = []  # per tick: (start, end) − deadline, s
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="setpoint-streamer",
                                         daemon=True)
@@ -307,6 +312,7 @@ class Streamer:
                 continue
             if self._stop.is_set():
                 break
+            started = time.monotonic()
             self.j = j
             c = self.clock_of(j)
             boot_ms = int((c - self._boot) * 1000.0)
@@ -325,8 +331,11 @@ class Streamer:
                 sent[vid] = enu
                 if logw is not None:
                     logw.setpoint(vid, j, c, seg.phase, enu, ned)
-            if time.monotonic() - deadline > 0.5 * period:
+            done = time.monotonic()
+            if done - deadline > 0.5 * period:
                 self.late += 1
+            if self.record_timing:
+                self.timing.append((started - deadline, done - deadline))
             for listener in self.tick_listeners:
                 listener(j, t_mission, sent)
             j += 1
@@ -445,6 +454,16 @@ class Flight:
         self._event("interrupt", "operator interrupt: " + (
             "holding, then landing" if self.interrupt_level == 1 else "landing now"),
             level="warning")
+
+    def event(self, kind: str, text: str, *, level: str = "info", vehicle: str | None = None,
+              **fields: Any) -> FlightEvent:
+        """Record an event (flight log, operator, event callbacks), e.g. from the monitor."""
+        return self._event(kind, text, level=level, vehicle=vehicle, **fields)
+
+    def release(self, vehicle_id: str, why: str, kind: str = "vehicle_lost") -> None:
+        """Stop streaming to ``vehicle_id`` and leave it alone (it is not landed at the end);
+        the others continue. The flight does this itself on a takeover or failsafe."""
+        self._release(vehicle_id, why, kind)
 
     # ---- events ------------------------------------------------------------------------------
     def _event(self, kind: str, text: str, *, level: str = "info", vehicle: str | None = None,
@@ -570,11 +589,11 @@ class Flight:
         problems = [str(r) for r in results.values() if isinstance(r, Exception)]
         if problems:
             raise FlightAborted("; ".join(problems))
-        # wait for a first position of everybody (telemetry is streaming now)
+        # wait for a valid position of everybody (telemetry is streaming now)
         try:
-            self._wait(lambda: all(d.state().position is not None
+            self._wait(lambda: all(d.state().position_valid(self.clock.now())
                                    for d in self.drivers.values()),
-                       timeout, "a local position from every vehicle")
+                       timeout, "a valid position from every vehicle")
         except FlightAborted:
             pass  # preflight names the vehicles
         # wait for the heartbeat that says landed / in air
@@ -678,16 +697,21 @@ class Flight:
         self._event("armed", "all vehicles armed")
 
     def _disarm_all(self, reason: str) -> None:
+        """Disarm every vehicle on the ground that we armed (or that reports armed)."""
         assert self.streamer is not None
         for vid in list(self.drivers):
             self.streamer.set_segment(vid, None)
             self.expect_offboard.discard(vid)
+        targets = sorted(set(self.controlled) | {vid for vid, d in self.drivers.items()
+                                                 if d.state().armed})
 
         def disarm(vid: str) -> None:
-            if self.drivers[vid].state().armed:
-                self.drivers[vid].disarm()
+            drv = self.drivers[vid]
+            drv.disarm()
+            self._wait(lambda: not drv.state().armed, 3.0, f"{vid} to report disarmed",
+                       interruptible=3)
 
-        for vid, r in self._parallel(disarm, self.drivers).items():
+        for vid, r in self._parallel(disarm, targets).items():
             if isinstance(r, Exception):
                 self._event("disarm_failed", str(r), level="error", vehicle=vid)
         self.controlled.clear()

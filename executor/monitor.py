@@ -101,8 +101,9 @@ class MonitorOptions:
     lost_timeout: float = 1.5  # s without a position / heartbeat / status -> lost
     threshold: float | None = None  # η (m), default mission.safety.replan_threshold
     status_every: int = 1  # publish every n-th streamer tick
-    replan_latency: float = 0.15  # first guess of a single-drone replan (wall s)
-    attrition_latency: float = 3.0  # first guess of a reassignment (wall s)
+    replan_latency: float = 0.25  # first guess of a single-drone replan (wall s)
+    attrition_latency: float = 2.0  # first guess of a reassignment (wall s)
+    late_tolerance: float = 0.2  # m: a late reassignment is spliced later if it is this close
     latency_margin: float = 0.1  # s added to the expected latency
     settle: float = 0.1  # s after a splice before the trigger is evaluated again
     hold_retry: float = 1.0  # s between replans of a holding drone
@@ -630,6 +631,8 @@ class Monitor:
                 self._resume.pop(vid, None)
                 self._quiet_until[vid] = res.splice_time + self.options.settle
             self.references[vid] = res.trajectory
+            if res.visits is not None:
+                self.routes[vid] = route_units(res.visits)
             self.plan_version += 1
             version = self.versions[vid] = self.plan_version
         latency = time.perf_counter() - trig.wall
@@ -753,22 +756,34 @@ class Monitor:
     def _commit_attrition(self, trig: _Trigger, res: AttritionResult) -> bool:
         ts = self.ts
         with self._lock:
-            if self._now() > res.splice_step * ts - 0.5 * ts:
-                self._record_attrition(trig, res, None, "late")
-                return False
+            k_splice = res.splice_step
+            now = self._now()
+            if now > k_splice * ts - 0.5 * ts:
+                # late: splice later if the new plans are still next to the old references
+                k_late = int(math.ceil(now / ts)) + 2
+                gap = max((float(np.linalg.norm(traj.p[k_late] - self.references[s].p[k_late]))
+                           for s, traj in res.trajectories.items()
+                           if k_late < len(traj.t) and k_late < len(self.references[s].t)),
+                          default=math.inf)
+                if gap > self.options.late_tolerance:
+                    self._record_attrition(trig, res, None, "late")
+                    return False
+                log.info("reassignment %.2f s late: spliced at t=%.2f s (gap %.3f m)",
+                         now - k_splice * ts, k_late * ts, gap)
+                k_splice = k_late
             versions: dict[str, int] = {}
             for s, traj in res.trajectories.items():
                 if s in self.lost:
                     continue
                 try:
-                    self.flight.splice(s, traj, res.splice_step * ts)
+                    self.flight.splice(s, traj, k_splice * ts)
                 except ValueError as exc:
                     log.warning("reassignment splice of %s failed: %s", s, exc)
                     continue
                 self.references[s] = traj
                 self.routes[s] = list(res.routes.get(s, []))
                 self._resume.pop(s, None)
-                self._quiet_until[s] = res.splice_step * ts + self.options.settle
+                self._quiet_until[s] = k_splice * ts + self.options.settle
                 self.plan_version += 1
                 versions[s] = self.versions[s] = self.plan_version
             self.routes[trig.vehicle] = []

@@ -46,7 +46,8 @@ one whose removal shortens the longest route most), are dropped with the reason;
 optimised trajectories still violate (exact ρ <= 0) are reported too.
 
 Task units are targets and blade sides (a blade is done when all its sides are). The optimiser's
-task ids are target and blade ids, so a blade with any side left enters a spec with all its sides.
+task ids are target and blade ids; a blade with sides already swept enters a spec through a copy
+of the mission whose blade keeps only the sides left (:meth:`Replanner.scoped`).
 """
 
 from __future__ import annotations
@@ -62,6 +63,7 @@ from typing import Any
 import numpy as np
 
 from planning.assignment import AssignmentError, assign_tasks, task_nodes, time_route
+from planning.heading import plan_heading
 from planning.mission import Blade, Limits, Mission, Target
 from planning.optimizer import (
     NLPSolution,
@@ -70,6 +72,7 @@ from planning.optimizer import (
     TrajectoryOptimizer,
     get_optimizer,
     route_guess,
+    visits_from_solution,
 )
 from planning.specs import MissionSpec
 from planning.stl.signals import steps as to_steps
@@ -219,16 +222,18 @@ class ReplanSettings:
     """Replanner knobs. ``buckets``: pre-built one-drone window lengths (steps)."""
 
     buckets: tuple[int, ...] = (10, 20, 30, 40, 60, 80, 120, 160)
-    min_window: float = 0.5  # s: the shortest [t_s, t̂] tried
+    min_window: float = 1.0  # s: the shortest [t_s, t̂] tried
     max_anchors: int = 3  # rejoin candidates before the rest of the mission is replanned
     rest_of_mission: bool = True
     rejoin_tolerance: float = 1e-3  # m, m/s: |p_N − p*(t̂)|, |v_N − v*(t̂)|
     options: OptimizerOptions = field(default_factory=lambda: OptimizerOptions(
         max_iter=150, max_cpu_time=1.0))
     mission_options: OptimizerOptions = field(default_factory=lambda: OptimizerOptions(
-        max_iter=300, max_cpu_time=2.5))
+        max_iter=300, max_cpu_time=1.5, tol=1e-3, acceptable_tol=1e-2))
     milp_time_limit: float = 2.0  # s
-    fit_slack: float = 0.0  # s of MILP route time allowed past T_N − T_hm before dropping
+    drop_budget: float = 2.5  # wall s after which violated tasks are no longer dropped
+    fit_slack: float = 0.15  # MILP routes may overrun T_N − T_hm by this fraction of the
+    #                          time left (rest-to-rest primitives are slower than the NLP)
 
 
 @dataclass
@@ -276,6 +281,7 @@ class ReplanResult:
     status: str
     message: str
     attempts: list[str] = field(default_factory=list)
+    visits: list[TaskVisit] | None = None  # the new route's timing (rest of mission)
 
     @property
     def accepted(self) -> bool:
@@ -312,7 +318,7 @@ class AttritionResult:
 
     accepted: bool
     trajectories: dict[str, VehicleTrajectory]
-    routes: dict[str, list[str]]
+    routes: dict[str, list[str]]  # survivor -> unit ids in the order the new plan serves them
     remaining: list[str]
     dropped: dict[str, str]
     at_risk: dict[str, float]
@@ -362,16 +368,41 @@ class Replanner:
         self.weighted = mission.weights is not None
         self._lock = threading.Lock()
         self._solvers: dict[tuple[Any, ...], _Solver] = {}
+        self._scopes: dict[tuple[str, ...], tuple[Mission, Mission]] = {(): (mission,
+                                                                             self.relaxed)}
         self.n_home = min(to_steps(mission.timing.home_hold, mission.ts), mission.timing.steps)
 
     # ---- solvers -----------------------------------------------------------------------------
+    def scoped(self, sides: Sequence[str] = ()) -> tuple[Mission, Mission]:
+        """(mission, relaxed mission) whose blades that have a side in ``sides`` keep only
+        those sides: the optimiser's task ids are blade ids, so this is how a blade with a side
+        already swept enters a spec with the sides left only (OPTIMIZER_REQUESTS.md)."""
+        key = tuple(sorted(sides))
+        with self._lock:
+            out = self._scopes.get(key)
+        if out is not None:
+            return out
+        wanted = set(key)
+        blades = []
+        for b in self.mission.blades:
+            keep = tuple(s for s in b.sides if s.id in wanted)
+            blades.append(b.model_copy(update={"sides": keep}) if keep else b)
+        m = self.mission.model_copy(update={"blades": tuple(blades)})
+        out = (m, relaxed_mission(m))
+        with self._lock:
+            self._scopes[key] = out
+        return out
+
     def solver(self, vehicle_ids: Sequence[str], steps: int, fixed_ids: Sequence[str],
                tasks: Sequence[str] = (), home: bool = False,
-               options: OptimizerOptions | None = None) -> _Solver:
-        """The optimiser for this shape (built on first use, via ``get_optimizer``'s cache)."""
+               options: OptimizerOptions | None = None, sides: Sequence[str] = ()) -> _Solver:
+        """The optimiser for this shape (built on first use, via ``get_optimizer``'s cache);
+        ``sides``: see :meth:`scoped`."""
         opts = options or self.settings.options
+        scope = tuple(sorted(sides))
+        mission = self.scoped(scope)[0]
         key = (tuple(vehicle_ids), int(steps), tuple(sorted(fixed_ids)), tuple(tasks), home,
-               id(opts))
+               id(opts), scope)
         with self._lock:
             entry = self._solvers.get(key)
             if entry is None:
@@ -381,7 +412,7 @@ class Replanner:
                 if entry.opt is None:
                     t0 = time.perf_counter()
                     entry.opt = get_optimizer(
-                        self.mission, vehicle_ids=tuple(vehicle_ids), task_ids=tuple(tasks),
+                        mission, vehicle_ids=tuple(vehicle_ids), task_ids=tuple(tasks),
                         steps=int(steps), fixed_ids=tuple(sorted(fixed_ids)),
                         weighted=self.weighted, safety=True, home=home, options=opts)
                     entry.build_time = time.perf_counter() - t0
@@ -397,17 +428,17 @@ class Replanner:
     def prepare(self, vehicle_ids: Sequence[str], fixed: Mapping[str, Sequence[str]] | None = None,
                 warm: bool = True) -> float:
         """Build every bucket's one-drone solver for ``vehicle_ids`` (others: ``fixed[vid]``,
-        default the other vehicles) and solve one of each drone once (loads IPOPT); seconds."""
+        default the other vehicles), solve each once (IPOPT's first call allocates) and run a
+        one-task MILP (loads cvxpy/HiGHS); returns the seconds spent."""
         t0 = time.perf_counter()
         for vid in vehicle_ids:
             others = list(fixed[vid]) if fixed and vid in fixed else [
                 v for v in vehicle_ids if v != vid]
+            start = np.asarray(self.mission.vehicle(vid).start, float)
             for n in sorted(self.settings.buckets):
-                self.solver([vid], n, others)
-            if warm:
-                n = min(self.settings.buckets)
                 entry = self.solver([vid], n, others)
-                start = np.asarray(self.mission.vehicle(vid).start, float)
+                if not warm:
+                    continue
                 g = StateGuess(np.repeat(start[None], n + 1, 0), np.zeros((n + 1, 3)),
                                np.zeros((n + 1, 3)))
                 with entry.lock:
@@ -415,6 +446,15 @@ class Replanner:
                     entry.opt.solve({vid: g}, fixed_positions={
                         o: np.asarray(self.mission.vehicle(o).start, float)[None]
                         for o in others})
+        if warm and self.units and vehicle_ids:
+            unit = next(iter(self.units.values()))
+            capable = [v for v in vehicle_ids if self.mission.vehicle(v).can_serve(unit.requires)]
+            if capable:
+                try:
+                    assign_tasks(self.relaxed, vehicle_ids=capable[:1], task_ids=[unit.task],
+                                 time_limit=self.settings.milp_time_limit)
+                except AssignmentError as exc:
+                    log.debug("MILP warm-up: %s", exc)
         return time.perf_counter() - t0
 
     def _solve(self, entry: _Solver, guess: Mapping[str, StateGuess],
@@ -455,9 +495,10 @@ class Replanner:
     # ---- checks ------------------------------------------------------------------------------
     def window_spec(self, vehicle_ids: Sequence[str], start_step: int, steps: int,
                     fixed: Mapping[str, np.ndarray], tasks: Sequence[str] = (),
-                    home: bool = False) -> MissionSpec:
+                    home: bool = False, sides: Sequence[str] = ()) -> MissionSpec:
         """ψ over [start_step, start_step + steps] with the real fixed drones (exact checks)."""
-        return MissionSpec.build(self.mission, vehicles=tuple(vehicle_ids), tasks=tuple(tasks),
+        return MissionSpec.build(self.scoped(sides)[0], vehicles=tuple(vehicle_ids),
+                                 tasks=tuple(tasks),
                                  horizon=steps * self.mission.ts, fixed_positions=dict(fixed),
                                  start_step=start_step, safety=True, home=home)
 
@@ -532,14 +573,9 @@ class Replanner:
                        | ({home_k} if home_k >= k_min else set()))
         for k_e in later:
             units = inside(k_e)
-            if not units:
-                continue
-            # a blade enters the spec with all its sides: none may be left to the reference
-            blades = {self.units[u].task for u in units if self.units[u].kind == "side"}
-            if any(self.units[u].task in blades for *_x, u in served if u not in units):
-                continue
-            out.append(_Window(k_e, units, f"serving {', '.join(units)} on the way"))
-            break
+            if units:
+                out.append(_Window(k_e, units, f"serving {', '.join(units)} on the way"))
+                break
         return out[: self.settings.max_anchors]
 
     def replan(self, req: ReplanRequest) -> ReplanResult:
@@ -602,6 +638,7 @@ class Replanner:
         n = k_e - k_s
         units = [self.units[u] for u in w.units]
         tasks = unit_tasks(units)
+        sides = _sides(units)
         if tasks:
             n_b, pad = n, 0
         else:
@@ -610,7 +647,7 @@ class Replanner:
                 return None, 0.0, f"{w.note}: window of {n} steps beyond the buckets"
             n_b, pad = b, b - n
         try:
-            entry = self.solver([vid], n_b, list(others), tasks)
+            entry = self.solver([vid], n_b, list(others), tasks, sides=sides)
         except ValueError as exc:  # e.g. no capable drone in scope
             return None, 0.0, f"{w.note}: {exc}"
         g = self._guess_window(ref, k_s, n, state)
@@ -644,7 +681,7 @@ class Replanner:
                 f"{sol.solve_time * 1000:.0f} ms")
         if not (np.all(np.isfinite(p)) and gap_p <= tol and gap_v <= tol):
             return None, sol.solve_time, note + f", no rejoin (gap {gap_p:.3f} m)"
-        spec = self.window_spec([vid], k_s, n, others, tasks)
+        spec = self.window_spec([vid], k_s, n, others, tasks, sides=sides)
         by_spec = spec.robustness_by_spec({vid: p})
         safety, task_rho = self.split(by_spec)
         if task_rho and min(task_rho.values()) <= 0:
@@ -669,13 +706,15 @@ class Replanner:
         n = m.timing.steps - k_s
         left = [self.units[u] for u in req.route if u in self.units and u not in req.done]
         tasks = unit_tasks(left)
+        sides = _sides(left)
+        scoped, relaxed = self.scoped(sides)
         try:
             entry = self.solver([vid], n, list(others), tasks, home=True,
-                                options=self.settings.mission_options)
+                                options=self.settings.mission_options, sides=sides)
         except ValueError as exc:
             return None, 0.0, f"rest of mission: {exc}"
-        visits = _unit_visits(m, tasks)
-        g = route_guess(self.relaxed, self.relaxed.vehicle(vid), visits, n, origin=state.p,
+        visits = _unit_visits(scoped, tasks)
+        g = route_guess(relaxed, relaxed.vehicle(vid), visits, n, origin=state.p,
                         v_origin=state.v, limits=lim)
         fixed = {o: _window_positions(arr, k_s, n, 0) for o, arr in others.items()}
         try:
@@ -689,12 +728,14 @@ class Replanner:
                 f"{sol.solve_time * 1000:.0f} ms (build {entry.build_time * 1000:.0f} ms)")
         if not np.all(np.isfinite(p)):
             return None, sol.solve_time, note + ", no solution"
-        spec = self.window_spec([vid], k_s, n, others, tasks, home=True)
+        spec = self.window_spec([vid], k_s, n, others, tasks, home=True, sides=sides)
         by_spec = spec.robustness_by_spec({vid: p})
         safety, task_rho = self.split(by_spec)
         if not safety or min(safety.values()) <= 0:
             return None, sol.solve_time, note + f", unsafe {_worst(safety)}"
-        traj = _splice_samples(ref, k_s, p, v, a, hold_after=True)
+        visits = visits_from_solution(scoped, spec, {vid: p}, k_s * ts)[vid]
+        yaw = self._heading(ref, k_s, v, visits)
+        traj = _splice_samples(ref, k_s, p, v, a, hold_after=True, yaw=yaw)
         rho = spec.robustness({vid: p})
         missing = sorted(k for k, r in task_rho.items() if r <= 0)
         msg = (f"{vid}: cannot rejoin its plan; replanned the rest of its mission "
@@ -702,8 +743,20 @@ class Replanner:
         if missing:
             msg += f"; not satisfied: {', '.join(missing)}"
         return ReplanResult(vid, "rest_of_mission", traj, k_s, k_s * ts, None, tasks, rho,
-                            safety, by_spec, sol.solve_time, 0.0, sol.status, msg), \
-            sol.solve_time, note
+                            safety, by_spec, sol.solve_time, 0.0, sol.status, msg,
+                            visits=visits), sol.solve_time, note
+
+    def _heading(self, ref: VehicleTrajectory, k_s: int, v: np.ndarray,
+                 visits: Sequence[TaskVisit], blend: float = 1.0) -> np.ndarray:
+        """ψ of a new segment from k_s (:func:`planning.heading.plan_heading`), blended over
+        ``blend`` s from the reference's ψ at k_s so the heading does not jump."""
+        ts = self.mission.ts
+        t = (k_s + np.arange(len(v))) * ts
+        psi0 = float(ref.yaw[min(k_s, len(ref.yaw) - 1)])
+        psi = plan_heading(self.mission, t, v, visits, initial=psi0)
+        gap = float(np.arctan2(np.sin(psi0 - psi[0]), np.cos(psi0 - psi[0])))
+        w = np.clip(1.0 - np.arange(len(v)) * ts / blend, 0.0, 1.0)
+        return np.arctan2(np.sin(psi + gap * w), np.cos(psi + gap * w))
 
     def hold_trajectory(self, ref: VehicleTrajectory, k_s: int, state: DroneState,
                         limits: Limits) -> VehicleTrajectory:
@@ -742,29 +795,33 @@ class Replanner:
         return [u for u in self.units if u not in done]
 
     def reassign(self, req: AttritionRequest) -> AttritionResult:
-        """Reassign the tasks left to the survivors (see the module docstring)."""
+        """Reassign the tasks left to the survivors (see the module docstring).
+
+        Rounds: MILP (dropping what does not fit) → NLP → exact check; while a kept task is
+        still violated (exact ρ <= 0) and ``drop_budget`` wall seconds are not spent, the worst
+        one (lowest category weight, then lowest ρ) is dropped and the round repeated.
+        """
         t0 = time.perf_counter()
         m = self.mission
-        ts = m.ts
         k_s = int(req.splice_step)
         n = m.timing.steps - k_s
         survivors = [v for v in req.survivors if v not in req.lost]
         remaining = self.remaining_units(req.done)
         dropped: dict[str, str] = {}
         lost_fixed = {vid: np.asarray(p, float).reshape(1, 3) for vid, p in req.lost.items()}
+        times = {"milp": 0.0, "build": 0.0, "solve": 0.0}
 
-        def fail(status: str, message: str, milp: float = 0.0) -> AttritionResult:
+        def fail(status: str, message: str) -> AttritionResult:
             for u in remaining:
                 dropped.setdefault(u, message)
             return AttritionResult(False, {}, {}, remaining, dropped, {}, math.nan, {}, {},
-                                   k_s, milp, 0.0, 0.0, time.perf_counter() - t0, status,
-                                   message)
+                                   k_s, times["milp"], times["build"], times["solve"],
+                                   time.perf_counter() - t0, status, message)
 
         if not survivors:
             return fail("no_survivors", "no drone left")
         if n <= self.n_home + 1:
             return fail("too_late", "too little mission time left")
-        # capabilities
         kept: list[str] = []
         for u in remaining:
             unit = self.units[u]
@@ -774,76 +831,30 @@ class Replanner:
             else:
                 kept.append(u)
         states = {s: req.states[s] for s in survivors}
-        t_start = k_s * ts
-        t_home = m.horizon - m.timing.home_hold + self.settings.fit_slack
-        milp_time = 0.0
-        assignment = None
-        while kept:
-            tasks = unit_tasks([self.units[u] for u in kept])
-            t1 = time.perf_counter()
+        while True:
             try:
-                assignment = assign_tasks(
-                    self.relaxed, vehicle_ids=survivors, task_ids=list(tasks),
-                    origins={s: states[s].p for s in survivors}, t_start=t_start,
-                    time_limit=self.settings.milp_time_limit)
+                visits = self._fit(kept, survivors, states, k_s, dropped, times)
             except AssignmentError as exc:
-                milp_time += time.perf_counter() - t1
-                return fail("milp_failed", f"reassignment MILP failed: {exc}", milp_time)
-            milp_time += time.perf_counter() - t1
-            longest = max(assignment.return_times, key=lambda s: assignment.return_times[s])
-            if assignment.return_times[longest] <= t_home:
-                break
+                return fail("milp_failed", f"reassignment MILP failed: {exc}")
             try:
-                victim = self._drop_candidate(assignment, longest, states[longest].p, kept)
-            except AssignmentError:
-                break  # nothing of that route can go: fly it and let the NLP decide
-            for u in [u for u in kept if self.units[u].task == victim]:
-                kept.remove(u)
-                dropped[u] = (f"does not fit in the time left: the survivors' routes end at "
-                              f"{assignment.return_times[longest]:.1f} s > T_N − T_hm = "
-                              f"{m.horizon - m.timing.home_hold:.1f} s")
-            assignment = None
-        tasks = unit_tasks([self.units[u] for u in kept])
-        routes: dict[str, list[str]] = {s: [] for s in survivors}
-        visits: dict[str, list[TaskVisit]] = {s: [] for s in survivors}
-        if assignment is not None:
-            for s, vs in assignment.routes.items():
-                visits[s] = list(vs)
-                routes[s] = [u for u in route_units(vs) if u in kept]
-        t2 = time.perf_counter()
-        try:
-            entry = self.solver(survivors, n, list(lost_fixed), tasks, home=True,
-                                options=self.settings.mission_options)
-        except ValueError as exc:
-            return fail("spec_failed", f"cannot build the reassignment problem: {exc}",
-                        milp_time)
-        build_time = time.perf_counter() - t2
-        guess = {s: route_guess(self.relaxed, self.relaxed.vehicle(s), visits[s], n,
-                                origin=states[s].p, v_origin=states[s].v,
-                                limits=m.vehicle(s).replan_limits) for s in survivors}
-        lims = {s: m.vehicle(s).replan_limits for s in survivors}
-        initial = {s: (states[s].clipped(lims[s], ts).p, states[s].clipped(lims[s], ts).v)
-                   for s in survivors}
-        pins = {s: [(0, None, None, states[s].clipped(lims[s], ts).a)] for s in survivors}
-        try:
-            sol = self._solve(entry, guess, initial, lims, lost_fixed, None, pins)
-        except Exception as exc:  # noqa: BLE001
-            return fail("solver_failed", f"reassignment NLP failed: {exc}", milp_time)
-        spec = self.window_spec(survivors, k_s, n, lost_fixed, tasks, home=True)
-        positions = {s: sol.p[s] for s in survivors}
-        by_spec = spec.robustness_by_spec(positions)
-        safety, task_rho = self.split(by_spec)
-        rho = spec.robustness(positions)
-        at_risk: dict[str, float] = {}
-        for name, r in task_rho.items():
-            if r <= 0:
-                at_risk[name.split(".", 1)[1]] = r
-        trajectories = {s: _splice_samples(_extend(req.references[s], m.timing.steps), k_s,
-                                           sol.p[s], sol.v[s], sol.a[s], hold_after=True)
-                        for s in survivors}
+                out = self._optimise(kept, survivors, states, visits, req, lost_fixed, times)
+            except ValueError as exc:
+                return fail("spec_failed", f"cannot build the reassignment problem: {exc}")
+            except Exception as exc:  # noqa: BLE001 - a solver failure
+                return fail("solver_failed", f"reassignment NLP failed: {exc}")
+            trajectories, routes, spec_rho, by_spec, status = out
+            safety, task_rho = self.split(by_spec)
+            violated = {u: r for u, r in _unit_rho(task_rho).items() if r <= 0 and u in kept}
+            if not violated or time.perf_counter() - t0 > self.settings.drop_budget:
+                break
+            worst = min(violated, key=lambda u, v=violated: (self._weight(u), v[u]))
+            kept.remove(worst)
+            dropped[worst] = (f"the replanned trajectories could not satisfy it in the time "
+                              f"left (ρ = {violated[worst]:.2f})")
+            log.info("reassign: dropping %s (ρ %.3f) and solving again", worst, violated[worst])
+        at_risk = {u: r for u, r in _unit_rho(task_rho).items() if r <= 0}
         ok = bool(safety) and min(safety.values()) > 0 and all(
-            np.all(np.isfinite(sol.p[s])) for s in survivors)
-        status = sol.status if ok else "unsafe"
+            np.all(np.isfinite(t.p)) for t in trajectories.values())
         message = (f"reassigned {', '.join(kept) or 'nothing'} to {', '.join(survivors)}"
                    if ok else f"reassignment is unsafe ({_worst(safety)})")
         if not ok:
@@ -851,21 +862,101 @@ class Replanner:
                 dropped.setdefault(u, "the reassigned trajectories failed the safety check")
         total = time.perf_counter() - t0
         log.info("reassign: %s; MILP %.2f s, build %.2f s, NLP %.2f s, total %.2f s", message,
-                 milp_time, build_time, sol.solve_time, total)
+                 times["milp"], times["build"], times["solve"], total)
         return AttritionResult(ok, trajectories if ok else {}, routes, kept, dropped, at_risk,
-                               rho, safety, by_spec, k_s, milp_time, build_time,
-                               sol.solve_time, total, status, message)
+                               spec_rho, safety, by_spec, k_s, times["milp"], times["build"],
+                               times["solve"], total, status if ok else "unsafe", message)
 
-    def _drop_candidate(self, assignment: Any, vehicle_id: str, origin: np.ndarray,
-                        kept: Sequence[str]) -> str:
+    def _weight(self, unit: str) -> float:
+        """The wSTL category weight of a unit (tr or bla; 1 without weights)."""
+        w = self.mission.weights
+        kind = "bla" if self.units[unit].kind == "side" else "tr"
+        return float(getattr(w, kind)) if w is not None else 1.0
+
+    def _fit(self, kept: list[str], survivors: Sequence[str], states: Mapping[str, DroneState],
+             k_s: int, dropped: dict[str, str], times: dict[str, float]
+             ) -> dict[str, list[TaskVisit]]:
+        """MILP routes for ``kept`` (modified: what does not fit in T_N − T_hm is dropped)."""
+        m = self.mission
+        t_start = k_s * m.ts
+        t_home = m.horizon - m.timing.home_hold
+        t_fit = t_home + self.settings.fit_slack * max(0.0, t_home - t_start)
+        while kept:
+            tasks = unit_tasks([self.units[u] for u in kept])
+            relaxed = self.scoped(_sides([self.units[u] for u in kept]))[1]
+            t1 = time.perf_counter()
+            try:
+                assignment = assign_tasks(
+                    relaxed, vehicle_ids=list(survivors), task_ids=list(tasks),
+                    origins={s: states[s].p for s in survivors}, t_start=t_start,
+                    time_limit=self.settings.milp_time_limit)
+            finally:
+                times["milp"] += time.perf_counter() - t1
+            longest = max(assignment.return_times, key=lambda s: assignment.return_times[s])
+            if assignment.return_times[longest] <= t_fit:
+                return {s: list(vs) for s, vs in assignment.routes.items()}
+            try:
+                victim = self._drop_candidate(relaxed, assignment, longest, states[longest].p)
+            except AssignmentError:
+                return {s: list(vs) for s, vs in assignment.routes.items()}
+            for u in [u for u in kept if self.units[u].task == victim]:
+                kept.remove(u)
+                dropped[u] = (f"does not fit in the time left: {longest}'s route would end "
+                              f"at {assignment.return_times[longest]:.1f} s, T_N − T_hm = "
+                              f"{t_home:.1f} s")
+        return {s: [] for s in survivors}
+
+    def _optimise(self, kept: Sequence[str], survivors: Sequence[str],
+                  states: Mapping[str, DroneState], visits: Mapping[str, list[TaskVisit]],
+                  req: AttritionRequest, lost_fixed: Mapping[str, np.ndarray],
+                  times: dict[str, float]) -> tuple[dict[str, VehicleTrajectory],
+                                                    dict[str, list[str]], float,
+                                                    dict[str, float], str]:
+        """Eq. 5/6 for the survivors over [t_s, T_N] with ``kept``; exact report."""
+        m = self.mission
+        ts = m.ts
+        k_s = int(req.splice_step)
+        n = m.timing.steps - k_s
+        units = [self.units[u] for u in kept]
+        tasks = unit_tasks(units)
+        sides = _sides(units)
+        scoped, relaxed = self.scoped(sides)
+        t2 = time.perf_counter()
+        entry = self.solver(survivors, n, list(lost_fixed), tasks, home=True,
+                            options=self.settings.mission_options, sides=sides)
+        times["build"] += time.perf_counter() - t2
+        lims = {s: m.vehicle(s).replan_limits for s in survivors}
+        start = {s: states[s].clipped(lims[s], ts) for s in survivors}
+        guess = {s: route_guess(relaxed, relaxed.vehicle(s), visits.get(s, []), n,
+                                origin=start[s].p, v_origin=start[s].v, limits=lims[s])
+                 for s in survivors}
+        sol = self._solve(entry, guess, {s: (start[s].p, start[s].v) for s in survivors}, lims,
+                          lost_fixed, None, {s: [(0, None, None, start[s].a)] for s in survivors})
+        times["solve"] += sol.solve_time
+        spec = self.window_spec(survivors, k_s, n, lost_fixed, tasks, home=True, sides=sides)
+        positions = {s: sol.p[s] for s in survivors}
+        by_spec = spec.robustness_by_spec(positions)
+        visits_new = visits_from_solution(scoped, spec, positions, k_s * ts)
+        trajectories: dict[str, VehicleTrajectory] = {}
+        routes: dict[str, list[str]] = {}
+        for s in survivors:
+            ref_s = _extend(req.references[s], m.timing.steps)
+            yaw = self._heading(ref_s, k_s, sol.v[s], visits_new.get(s, []))
+            trajectories[s] = _splice_samples(ref_s, k_s, sol.p[s], sol.v[s], sol.a[s],
+                                              hold_after=True, yaw=yaw)
+            routes[s] = [u for u in route_units(visits_new.get(s, [])) if u in kept]
+        return trajectories, routes, spec.robustness(positions), by_spec, sol.status
+
+    def _drop_candidate(self, relaxed: Mission, assignment: Any, vehicle_id: str,
+                        origin: np.ndarray) -> str:
         """The task of ``vehicle_id``'s route to drop: lowest category weight first, then the
         one whose removal shortens the route most (route times at the relaxed limits)."""
         m = self.mission
         order = assignment.task_order()[vehicle_id]
         if not order:
             raise AssignmentError(f"{vehicle_id} cannot even fly home in the time left")
-        veh = self.relaxed.vehicle(vehicle_id)
-        nodes = {n.id: n for n in task_nodes(m)}
+        veh = relaxed.vehicle(vehicle_id)
+        nodes = {n.id: n for n in task_nodes(relaxed)}
         _, full = time_route(veh, [nodes[t] for t in order], origin)
         weights = m.weights
 
@@ -915,19 +1006,34 @@ def _extend(ref: VehicleTrajectory, k_end: int) -> VehicleTrajectory:
 
 
 def _splice_samples(ref: VehicleTrajectory, k_s: int, p: np.ndarray, v: np.ndarray,
-                    a: np.ndarray, hold_after: bool = False) -> VehicleTrajectory:
-    """``ref`` with samples k_s.. replaced by (p, v, a); after them the reference again, or
-    (``hold_after``) the last new sample at rest. Yaw stays the reference's."""
+                    a: np.ndarray, hold_after: bool = False,
+                    yaw: np.ndarray | None = None) -> VehicleTrajectory:
+    """``ref`` with samples k_s.. replaced by (p, v, a) (and ``yaw``, else the reference's);
+    after them the reference again, or (``hold_after``) the last new sample at rest."""
     n = len(p)
     k_len = max(len(ref.t), k_s + n)
     ref = _extend(ref, k_len - 1)
     out_p, out_v, out_a = ref.p.copy(), ref.v.copy(), ref.a.copy()
+    out_yaw = ref.yaw.copy()
     out_p[k_s:k_s + n], out_v[k_s:k_s + n], out_a[k_s:k_s + n] = p, v, a
+    if yaw is not None:
+        out_yaw[k_s:k_s + n] = yaw
     if hold_after and k_s + n < k_len:
         out_p[k_s + n:] = p[-1]
         out_v[k_s + n:] = 0.0
         out_a[k_s + n:] = 0.0
-    return VehicleTrajectory(ref.vehicle_id, ref.t.copy(), out_p, out_v, out_a, ref.yaw.copy())
+        out_yaw[k_s + n:] = out_yaw[k_s + n - 1]
+    return VehicleTrajectory(ref.vehicle_id, ref.t.copy(), out_p, out_v, out_a, out_yaw)
+
+
+def _unit_rho(task_rho: Mapping[str, float]) -> dict[str, float]:
+    """{unit id: ρ} from task sub-spec names ``tr.<target>`` / ``bla.<side>``."""
+    return {name.split(".", 1)[1]: r for name, r in task_rho.items()}
+
+
+def _sides(units: Sequence[TaskUnit]) -> tuple[str, ...]:
+    """Side ids among ``units`` (sorted)."""
+    return tuple(sorted(u.id for u in units if u.kind == "side"))
 
 
 def _unit_visits(mission: Mission, tasks: Sequence[str]) -> list[TaskVisit]:

@@ -78,9 +78,7 @@ def px4_params(sysid: int) -> dict[str, tuple[str, float]]:
         "COM_DISARM_PRFLT": ("f", 10.0),
         "RTL_RETURN_ALT": ("f", 15.0),
         "BAT_LOW_THR": ("f", 0.15),
-        "BAT_EMERGEN_THR": ("f", 0.05),
-        "COM_LOW_BAT_ACT": ("i", 3),  # 3: RTL at low, land at emergency
-        "MPC_THR_HOVER": ("f", 0.5),
+        "BAT_EMERGEN_THR": ("f", 0.05),  # RTL at BAT_LOW_THR, Land at BAT_EMERGEN_THR
     }
 
 
@@ -96,10 +94,6 @@ def ap_params(sysid: int) -> dict[str, tuple[str, float]]:
         "FS_GCS_ENABLE": ("i", 1),  # 1: RTL on GCS heartbeat loss
         "FS_GCS_TIMEOUT": ("f", 10.0),
         "DISARM_DELAY": ("i", 10),
-        "BATT_LOW_MAH": ("i", 0),
-        "BATT_FS_LOW_ACT": ("i", 2),  # 2: RTL
-        "FS_OFFBOARD_T": ("f", 1.0),  # mock-only: no ArduPilot equivalent; unused
-        "MOT_THST_HOVER": ("f", 0.5),
     }
 
 
@@ -313,8 +307,6 @@ class Autopilot:
         self.landed_since = t
         self.ctrl.reset()
         log.info("sys %d landed at %.2f", self.cfg.sysid, t)
-        if self.mode == "TAKEOFF" or self.ap_guided_takeoff:
-            return
 
     # ------------------------------------------------------------------ behaviours
     def _behaviour_setpoint(self, t: float) -> Setpoint | None:
@@ -629,7 +621,8 @@ class Autopilot:
             self._send(self.mav.timesync_encode(int(self.sim_time * 1e9), msg.ts1))
 
     def _on_set_position_target_local_ned(self, msg) -> None:
-        if not self._for_me(msg.target_system):
+        # PX4 and ArduPilot take setpoints addressed to their own system id only
+        if msg.target_system != self.cfg.sysid or msg.target_component not in (0, 1):
             return
         ok = msg.coordinate_frame == self.dialect.MAV_FRAME_LOCAL_NED
         m = msg.type_mask
@@ -641,7 +634,7 @@ class Autopilot:
         self._accept_setpoint(msg, sp, m, ok)
 
     def _on_set_position_target_global_int(self, msg) -> None:
-        if not self._for_me(msg.target_system):
+        if msg.target_system != self.cfg.sysid or msg.target_component not in (0, 1):
             return
         d = self.dialect
         frame = msg.coordinate_frame

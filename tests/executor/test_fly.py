@@ -296,9 +296,11 @@ def test_sigkill_mid_flight_log_readable_and_failsafe(tmp_path: Path) -> None:
             from vehicles.autopilots import PX4
 
             link = MavLink(url)
-            link.add_listener(lambda m, t: modes.append(
-                PX4().decode_mode(m.base_mode, m.custom_mode)[0])
-                if m.get_type() == "HEARTBEAT" else None)
+            def on_heartbeat(m, t, modes=modes) -> None:
+                if m.get_type() == "HEARTBEAT":
+                    modes.append(PX4().decode_mode(m.base_mode, m.custom_mode)[0])
+
+            link.add_listener(on_heartbeat)
             link.open()
             try:
                 assert link.wait_heartbeat(5.0)
@@ -321,3 +323,38 @@ def test_frames_of_mock_vehicles_match_their_homes(tmp_path: Path) -> None:
         frame: LocalFrame = flight.drivers[v.id].frame
         assert np.allclose(frame.offset, [v.start[0], v.start[1], 0.0], atol=0.01)
         assert math.isclose(frame.heading_offset, 0.0, abs_tol=1e-5)
+
+
+def test_sigterm_holds_lands_and_closes_the_log(tmp_path: Path) -> None:
+    """The real signal path: SIGTERM to the executor mid-mission."""
+    port, k = 16285, 5.0
+    plan = out_and_back_plan(mission_on_ports(port, "px4"))
+    log_path = tmp_path / "term.mcap"
+    fleet, _ = start_mocks(plan, k, tmp_path)
+    try:
+        script = KILL_SCRIPT.format(support=str(Path(__file__).parent), port=port, k=k,
+                                    log=str(log_path))
+        proc = subprocess.Popen([sys.executable, "-c", script], cwd=str(tmp_path),
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline and proc.poll() is None:
+                time.sleep(0.2)
+                if log_path.exists() and read_flight_log(log_path).mission_start is not None:
+                    break
+            time.sleep(0.4)  # ~2 s into the mission
+            proc.send_signal(signal.SIGTERM)
+            assert proc.wait(30) == 0
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    finally:
+        fleet.stop()
+    log = read_flight_log(log_path)
+    assert not log.truncated
+    kinds = [e.kind for e in log.events]
+    assert kinds.index("mission_start") < kinds.index("interrupt") < kinds.index("hold") \
+        < kinds.index("landed")
+    for vid, v in log.vehicles.items():
+        assert not v.armed[-1] and v.position[-1, 2] < 0.1, vid
+        assert v.t[-1] < plan.mission.horizon

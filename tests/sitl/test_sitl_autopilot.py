@@ -183,7 +183,13 @@ def test_px4_offboard_needs_a_setpoint_stream():
     assert sim.set_mode_px4(6) == ACCEPTED
     sim.run(1.1)
     assert sim.latest["HEARTBEAT"].custom_mode == PX4_OFFBOARD
-    # other frames are rejected and do not keep offboard alive
+    # setpoints for another system are not ours, other frames are rejected: neither keeps
+    # offboard alive
+    sim.stream = lambda: sim.setpoint(0, 0, -2.5, target=2)
+    assert sim.run(3, lambda: sim.mode() == "HOLD")
+    sim.stream = lambda: sim.setpoint(0, 0, -2.5)
+    sim.run(1.2)
+    assert sim.set_mode_px4(6) == ACCEPTED
     sim.stream = lambda: sim.setpoint(5, 0, -2.5, frame=M.MAV_FRAME_BODY_NED)
     assert sim.run(3, lambda: sim.mode() == "HOLD")
     assert abs(sim.pos()[0]) < 0.2

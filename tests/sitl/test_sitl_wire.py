@@ -238,3 +238,21 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path):
     r = subprocess.run([sys.executable, "-m", "sitl_mock", "--faults", str(bad)],
                        capture_output=True, text=True, timeout=20)
     assert str(bad) in r.stderr and "percent" in r.stderr
+
+
+def test_launcher_reports_a_vehicle_that_cannot_start():
+    from sitl_mock.launcher import MockFleet, VehicleSpec, default_home
+
+    base = free_base_port(2)
+    blocker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    blocker.bind(("127.0.0.1", base + 41))  # vehicle 1's port is taken
+    try:
+        fleet = MockFleet([VehicleSpec(i, i + 1, default_home(i)) for i in range(2)],
+                          base_port=base)
+        with pytest.raises(RuntimeError, match="sysid 2 exited with code 1"):
+            fleet.start()
+        assert fleet.procs == []  # the one that did start was stopped again
+    finally:
+        blocker.close()
+    with pytest.raises(ValueError, match="duplicate"):
+        MockFleet([VehicleSpec(0, 1, default_home(0)), VehicleSpec(1, 1, default_home(1))])

@@ -8,7 +8,7 @@ import time
 import pytest
 from fake_vehicle import FakeVehicle, Reply
 
-from vehicles.autopilots import ArduPilot, Commander, CommandError, PX4, autopilot_for
+from vehicles.autopilots import PX4, ArduPilot, Commander, CommandError, autopilot_for
 from vehicles.autopilots.px4 import decode_custom_mode, encode_custom_mode
 from vehicles.link import MavLink, mavlink
 
