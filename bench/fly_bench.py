@@ -78,14 +78,14 @@ def hover_plan(mission: Mission) -> Plan:
     return Plan(mission=mission, trajectories=trajs, feasible=True)
 
 
-def run_size(n: int, horizon: float, base_port: int) -> dict[str, float]:
+def run_size(n: int, horizon: float, base_port: int, log: bool = True) -> dict[str, float]:
     plan = hover_plan(grid_mission(n, base_port, horizon))
     with tempfile.TemporaryDirectory() as tmp:
         tmpdir = Path(tmp)
         specs = mock_specs(plan, 1.0)
         for s in specs:
             s.setpoint_log = str(tmpdir / f"sp-{s.vehicle_id}.txt")
-        marks: dict[str, float] = {}
+        marks: dict[str, float] = {"start": time.monotonic()}
 
         def on_event(ev) -> None:
             if ev.kind in ("mission_start", "mission_end"):
@@ -96,7 +96,7 @@ def run_size(n: int, horizon: float, base_port: int) -> dict[str, float]:
             flight = Flight(plan, options=FlightOptions(speedup=1.0, connect_timeout=30.0,
                                                         arrive_timeout=60.0,
                                                         record_timing=True),
-                            log_path=tmpdir / "flight.mcap")
+                            log_path=tmpdir / "flight.mcap" if log else None)
             flight.add_event_callback(on_event)
             result = flight.run()
         if not result.ok or "mission_end" not in marks:
@@ -124,7 +124,11 @@ def run_size(n: int, horizon: float, base_port: int) -> dict[str, float]:
                 "gcs_wake_p50_ms": float(np.percentile(wake, 50)),
                 "gcs_wake_p99_ms": float(np.percentile(wake, 99)),
                 "gcs_tick_p99_ms": float(np.percentile(span, 99)),
-                "gcs_cpu_cores": cpu, "late_ticks": flight.streamer.late,
+                "gcs_cpu_cores": cpu,
+                "cpu_s_streamer": flight.streamer.cpu, "cpu_s_receiver": flight.hub.cpu,
+                "cpu_s_log": flight.log.cpu if flight.log is not None else 0.0,
+                "flight_wall_s": time.monotonic() - marks["start"],
+                "late_ticks": flight.streamer.late,
                 "skipped_ticks": flight.streamer.skipped}
 
 
@@ -133,11 +137,12 @@ def main() -> None:
     p.add_argument("--sizes", type=int, nargs="+", default=[3, 10, 30])
     p.add_argument("--horizon", type=float, default=20.0)
     p.add_argument("--json", metavar="PATH", help="also write the results as JSON")
+    p.add_argument("--no-log", action="store_true", help="fly without the flight log")
     args = p.parse_args()
     logging.basicConfig(level=logging.WARNING)
     rows = []
     for i, n in enumerate(args.sizes):
-        row = run_size(n, args.horizon, BASE_PORT + 100 * i)
+        row = run_size(n, args.horizon, BASE_PORT + 100 * i, log=not args.no_log)
         rows.append(row)
         print(f"{n:3d} vehicles: jitter p50 {row['jitter_p50_ms']:5.2f} ms, p99 "
               f"{row['jitter_p99_ms']:5.2f} ms, max {row['jitter_max_ms']:6.2f} ms, "
@@ -145,7 +150,9 @@ def main() -> None:
               f"{row['gcs_wake_p50_ms']:.2f} p99 {row['gcs_wake_p99_ms']:.2f} ms, tick p99 "
               f"{row['gcs_tick_p99_ms']:.2f} ms, CPU "
               f"{row['gcs_cpu_cores']:.2f} cores, late {row['late_ticks']}, "
-              f"skipped {row['skipped_ticks']}", flush=True)
+              f"skipped {row['skipped_ticks']} | CPU s over {row['flight_wall_s']:.0f} s: "
+              f"streamer {row['cpu_s_streamer']:.1f}, receiver {row['cpu_s_receiver']:.1f}, "
+              f"log {row['cpu_s_log']:.1f}", flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2))
 

@@ -29,9 +29,10 @@ ArduPilot BRAKE), then land and disarm; a second one lands them at once.
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
-import os
+import queue
 import signal
 import sys
 import threading
@@ -50,7 +51,7 @@ from planning.trajectory import Plan, VehicleTrajectory
 from vehicles.autopilots import CommandError, CommandResult
 from vehicles.driver import VehicleDriver
 from vehicles.frames import wrap_pi
-from vehicles.link import LinkError, LinkHub
+from vehicles.link import LinkError, LinkHub, realtime_thread
 from vehicles.state import VehicleState
 
 log = logging.getLogger(__name__)
@@ -224,8 +225,10 @@ class FlightOptions:
     transit_speed: float = 0.6  # fraction of each vehicle's limits used off-plan
     preflight_only: bool = False
     install_signal_handlers: bool = True
-    switch_interval: float = 0.001  # GIL switch interval while streaming
-    realtime: bool = True  # ask for SCHED_FIFO for the streamer thread (if permitted)
+    switch_interval: float = 0.001  # GIL switch interval while streaming (s)
+    # SCHED_FIFO (if permitted) for the streamer (10), the receiver (9) and the log writer (1):
+    # the threads that hold the GIL the streamer needs must not wait behind other processes
+    realtime: bool = True
     record_timing: bool = False  # keep each tick's send times (Streamer.timing), for bench/
 
 
@@ -257,6 +260,7 @@ class Streamer:
         self.skipped = 0
         self.realtime = False
         self.record_timing = flight.options.record_timing
+        self.cpu = 0.0  # s of CPU this thread used (set when it ends)
         self.timing: list[tuple[float, float]] = []  # per tick: (start, end) − deadline, s
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="setpoint-streamer",
@@ -267,6 +271,9 @@ class Streamer:
 
     def start(self) -> None:
         clock = self.flight.clock
+        if self.flight.log is not None:
+            # the log writer works in the 60 % of each period after a tick's sends
+            self.flight.log.pace(0.6 * self.ts / clock.speedup)
         self.w0 = time.monotonic() + 0.01
         self._c0 = clock.now() + 0.01 * clock.speedup
         self._thread.start()
@@ -275,6 +282,8 @@ class Streamer:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=2.0)
+        if self.flight.log is not None:
+            self.flight.log.pace(None)
 
     def clock_of(self, j: int) -> float:
         """Executor clock time of streamer tick j."""
@@ -295,10 +304,11 @@ class Streamer:
     def _run(self) -> None:
         flight = self.flight
         if flight.options.realtime:
-            self.realtime = _realtime_priority()
+            self.realtime = realtime_thread(10)
         period = self.ts / flight.clock.speedup
         drivers = flight.drivers
         logw = flight.log
+        gate = flight.hub.gate
         j = 0
         while not self._stop.is_set():
             deadline = self.w0 + j * period
@@ -320,6 +330,8 @@ class Streamer:
             k = None if ms is None else j - ms
             t_mission = math.nan if k is None else k * self.ts
             sent: dict[str, np.ndarray] = {}
+            # the receiver waits until this tick is out (but never holds a tick up > 2 ms)
+            gated = gate.acquire(timeout=0.002)
             for vid, seg in self.segments.items():
                 if seg is None:
                     continue
@@ -331,14 +343,19 @@ class Streamer:
                 sent[vid] = enu
                 if logw is not None:
                     logw.setpoint(vid, j, c, seg.phase, enu, ned)
+            if gated:
+                gate.release()
             done = time.monotonic()
             if done - deadline > 0.5 * period:
                 self.late += 1
             if self.record_timing:
                 self.timing.append((started - deadline, done - deadline))
+            if logw is not None:
+                logw.open_window()
             for listener in self.tick_listeners:
                 listener(j, t_mission, sent)
             j += 1
+        self.cpu = time.thread_time()
 
 
 # --------------------------------------------------------------------------------------------
@@ -363,15 +380,22 @@ class Flight:
         missing = [vid for vid in self.mission.vehicle_ids if vid not in plan.trajectories]
         if missing:
             raise FlightAborted(f"plan has no trajectory for vehicle {missing[0]!r}")
-        self.log: FlightLogWriter | None = FlightLogWriter(log_path) if log_path else None
+        self.log: FlightLogWriter | None = (
+            FlightLogWriter(log_path, realtime_priority=1 if self.options.realtime else None)
+            if log_path else None)
         if self.log is not None:
             self.log.mission_time = self.clock.now
         self._notify = notify
         self._event_callbacks: list[Callable[[FlightEvent], None]] = []
+        self._event_queue: queue.SimpleQueue[FlightEvent | None] = queue.SimpleQueue()
+        self._event_thread = threading.Thread(target=self._run_events, name="flight-events",
+                                              daemon=True)
+        self._event_thread.start()
         self._tick_callbacks: list[Callable[[Tick], None]] = []
         self.events: list[FlightEvent] = []
         self.drivers: dict[str, VehicleDriver] = {}
-        self.hub = LinkHub(self.clock)  # one receiver thread for every link
+        # one receiver thread for every link
+        self.hub = LinkHub(self.clock, realtime_priority=9 if self.options.realtime else None)
         for v in self.mission.vehicles:
             self.drivers[v.id] = VehicleDriver(
                 v.id, urls.get(v.id, v.url), v.autopilot, self.mission.world.origin,
@@ -473,17 +497,25 @@ class Flight:
         getattr(log, "warning" if level in ("warning", "error") else "info")("%s", text)
         if self.log is not None:
             self.log.event(kind, text, level=level, vehicle=vehicle, t_mission=ev.t, **fields)
-        if self._notify is not None:
-            try:
-                self._notify(ev)
-            except Exception:  # noqa: BLE001
-                log.exception("notify failed")
-        for cb in self._event_callbacks:
-            try:
-                cb(ev)
-            except Exception:  # noqa: BLE001
-                log.exception("event callback failed")
+        self._event_queue.put(ev)  # the operator and the callbacks hear it on their thread
         return ev
+
+    def _run_events(self) -> None:
+        """Event dispatch thread: a slow callback delays neither the receiver nor a tick."""
+        while True:
+            ev = self._event_queue.get()
+            if ev is None:
+                return
+            if self._notify is not None:
+                try:
+                    self._notify(ev)
+                except Exception:  # noqa: BLE001
+                    log.exception("notify failed")
+            for cb in self._event_callbacks:
+                try:
+                    cb(ev)
+                except Exception:  # noqa: BLE001
+                    log.exception("event callback failed")
 
     def _on_message(self, vid: str, msg: Any, t: float) -> None:
         kind = msg.get_type()
@@ -925,6 +957,7 @@ class Flight:
         """Connect, preflight, fly, land; never raises for a flight problem (see result)."""
         old_handlers = self._install_signals()
         old_switch = sys.getswitchinterval()
+        old_gc = gc.get_threshold()
         result = FlightResult(ok=False, stage="connect",
                               log_path=self.log.path if self.log else None)
         link_timer = threading.Thread(target=self._link_stats, name="link-stats", daemon=True)
@@ -948,6 +981,10 @@ class Flight:
                 self._event("dry_run", "preflight only: stopping before arming")
                 return result
             sys.setswitchinterval(self.options.switch_interval)
+            # the cyclic GC stops every thread: move what exists now out of its way and make
+            # the young-generation collections rarer (telemetry makes few cycles)
+            gc.freeze()
+            gc.set_threshold(20000, 50, 50)
             self.start_streamer()
             result.stage = "arming"
             self.take_control()
@@ -975,6 +1012,8 @@ class Flight:
             result.interrupted = self.interrupt_level
             self.close()
             sys.setswitchinterval(old_switch)
+            gc.set_threshold(*old_gc)
+            gc.unfreeze()
             self._restore_signals(old_handlers)
         return result
 
@@ -1012,6 +1051,8 @@ class Flight:
             self.streamer.stop()
         with self._hook_cond:
             self._hook_cond.notify_all()
+        self._event_queue.put(None)
+        self._event_thread.join(timeout=5.0)
         self._pool.shutdown(wait=False, cancel_futures=True)
         for drv in self.drivers.values():
             drv.close()
@@ -1040,16 +1081,6 @@ class Flight:
     def _restore_signals(old: list[tuple[int, Any]]) -> None:
         for sig, h in old:
             signal.signal(sig, h)
-
-
-def _realtime_priority(priority: int = 10) -> bool:
-    """Put the calling thread under SCHED_FIFO (Linux, needs CAP_SYS_NICE); False if refused.
-    The streamer sleeps between deadlines, so this only makes its wake-ups prompt."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (AttributeError, OSError):
-        return False
-    return True
 
 
 def _to_ned(frame: Any, enu: np.ndarray) -> np.ndarray:

@@ -15,15 +15,17 @@ than the wall clock, like the mocks' simulated time). The ``mission_start`` even
 topic                               encoding    content
 ==================================  ==========  ================================================
 ``/flight/meta``                    json        once: version, mission, vehicle ids, Ts, speedup,
-                                                plan file, start time
+                                                autopilots, URLs, start time (ns)
 ``/stlfleet/...`` (plan_io)         json        the plan flown: plan_io's mission, plan and
                                                 trajectory channels (``/plan`` JSON without
                                                 plan_io); the reader returns a ``Plan``
 ``/vehicles/<id>/mavlink/<MSG>``    json        every MAVLink message received from the vehicle,
                                                 decoded (``to_dict()``) plus ``t``
 ``/vehicles/<id>/state``            json        the vehicle state in mission ENU (each
-                                                LOCAL_POSITION_NED): t, position, velocity, yaw,
-                                                mode, armed, landed, battery, link
+                                                LOCAL_POSITION_NED): t, position, velocity,
+                                                position_ned, velocity_ned, roll, pitch, yaw,
+                                                mode, armed, offboard, landed, battery_voltage,
+                                                battery_remaining, estimator_ok
 ``/vehicles/<id>/pose``             protobuf    ``foxglove.PoseInFrame`` (frame ``mission``, ENU)
 ``/vehicles/<id>/fix``              protobuf    ``foxglove.LocationFix`` (GLOBAL_POSITION_INT)
 ``/vehicles/<id>/setpoint``         json        every setpoint sent: tick, t, phase, p, v, a, yaw
@@ -36,8 +38,14 @@ topic                               encoding    content
 ``/flight/events``                  json        events: t, kind, level, vehicle, text (mode and
                                                 arming changes, failsafes, phases, refusals)
 ``/events``                         protobuf    the same events as ``foxglove.Log``
-``/operator``                       json        operator actions (interrupts, --connect, ...)
+``/operator``                       json        operator actions (interrupts)
+``/flight/stats``                   json        at the end: streamer ticks, late, skipped
 ==================================  ==========  ================================================
+
+Event kinds: connect, preflight, dry_run, arm_refused, armed, disarmed, takeoff, transit,
+mission_start (clock_offset, ts, start_tick), mission_end, splice, mode, landed_state,
+statustext, offboard_lost, vehicle_lost, link_lost, link_ok, interrupt, hold, land, landed,
+abort and the *_failed / land_timeout errors.
 
 :func:`read_flight_log` returns a :class:`FlightLog` with typed per-vehicle arrays.
 """
@@ -73,6 +81,16 @@ def default_log_path(directory: str | Path = ".") -> Path:
     return Path(directory) / time.strftime("flight-%Y%m%d-%H%M%S.mcap")
 
 
+def _json_default(value: Any) -> Any:
+    if isinstance(value, bytes | bytearray):
+        return value.decode("latin-1")
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, np.floating | np.integer | np.bool_):
+        return _jsonable(value.item())
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
 def _jsonable(value: Any) -> Any:
     if isinstance(value, bytes | bytearray):
         return value.decode("latin-1")
@@ -96,7 +114,8 @@ class FlightLogWriter:
     """
 
     def __init__(self, path: str | Path, *, flush_period: float = 0.5,
-                 chunk_size: int = 64 * 1024, compression: str = "zstd") -> None:
+                 chunk_size: int = 64 * 1024, compression: str = "zstd",
+                 realtime_priority: int | None = None) -> None:
         from mcap.writer import CompressionType, Writer
 
         self.path = Path(path)
@@ -112,6 +131,10 @@ class FlightLogWriter:
         self._closed = False
         self.mission_time = lambda: math.nan
         self.written = 0
+        self.cpu = 0.0  # s of CPU the writer thread used (set when it ends)
+        self._realtime_priority = realtime_priority
+        self._window: float | None = None
+        self._gate = threading.Event()
         self._thread = threading.Thread(target=self._run, name="flightlog", daemon=True)
         self._thread.start()
 
@@ -211,10 +234,32 @@ class FlightLogWriter:
             self._queue.put(item)
 
     # ---- the writer thread -------------------------------------------------------------------
+    def pace(self, window: float | None) -> None:
+        """Work only in windows opened by :meth:`open_window` (the streamer opens one after
+        each tick, for ``window`` s), so encoding never competes with a tick's sends for the
+        GIL; None: work whenever there is something to write."""
+        self._window = window
+
+    def open_window(self) -> None:
+        self._gate.set()
+
     def _run(self) -> None:
+        if self._realtime_priority is not None:
+            from vehicles.link import realtime_thread
+
+            realtime_thread(self._realtime_priority)
         next_flush = time.monotonic() + self.flush_period
+        window_end = math.inf
         while True:
-            timeout = max(0.0, next_flush - time.monotonic())
+            window = self._window
+            if window is not None and time.monotonic() >= window_end:
+                # wait for the next window (at most 0.1 s: the streamer may have stopped)
+                self._gate.wait(0.1)
+                self._gate.clear()
+                window_end = time.monotonic() + window
+            elif window is None:
+                window_end = math.inf
+            timeout = max(0.0, min(next_flush, window_end) - time.monotonic())
             try:
                 item = self._queue.get(timeout=timeout)
             except queue.Empty:
@@ -222,6 +267,7 @@ class FlightLogWriter:
             if item is _STOP:
                 self._drain()
                 self._flush()
+                self.cpu = time.thread_time()
                 return
             if item is not None:
                 self._write(item)
@@ -257,8 +303,11 @@ class FlightLogWriter:
                                  publish_time=log_time_ns)
 
     def _write_json(self, topic: str, schema: str, payload: dict[str, Any], ns: int) -> None:
-        self._add(self._json_channel(topic, schema),
-                  json.dumps(_jsonable(payload), allow_nan=False).encode(), ns)
+        try:  # fast path: plain data without NaN
+            data = json.dumps(payload, allow_nan=False, default=_json_default)
+        except ValueError:  # NaN or inf somewhere: null
+            data = json.dumps(_jsonable(payload), allow_nan=False, default=_json_default)
+        self._add(self._json_channel(topic, schema), data.encode(), ns)
 
     def _write_plan(self, plan: Any, ns: int) -> None:
         try:
@@ -309,10 +358,10 @@ class FlightLogWriter:
 
     def _write_setpoint(self, vehicle_id: str, tick: int, t: float, phase: str,
                         enu: np.ndarray, ned: np.ndarray, ns: int) -> None:
-        e = [float(x) for x in enu]
+        e = enu.tolist()
         self._write_json(f"/vehicles/{vehicle_id}/setpoint", "stlfleet.Setpoint",
                          {"tick": tick, "t": t, "phase": phase, "p": e[0:3], "v": e[3:6],
-                          "a": e[6:9], "yaw": e[9], "ned": [float(x) for x in ned]}, ns)
+                          "a": e[6:9], "yaw": e[9], "ned": ned.tolist()}, ns)
 
     def _write_event(self, kind: str, text: str, level: str, vehicle: str | None, t: float,
                      fields: dict[str, Any], ns: int) -> None:

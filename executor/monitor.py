@@ -26,18 +26,21 @@ What it does
 * **Trigger** (paper §4.3): ‖p̃_d(t_k) − p*_d(t_k)‖ > η (``mission.safety.replan_threshold``),
   p̃ the bus position at its sample time t_k, p* the drone's current reference. A replan of d
   runs on a worker thread (never on the tick thread, never two for one drone) from d's state
-  predicted at t_s = now + K·(expected latency) + 2 Ts (K the speedup; latency: running mean of
-  the measured ones), is spliced at t_s (:meth:`executor.flight.Flight.splice`), published and
-  logged (flight-log event ``replan`` with ``deviation``, ``latency``, ``result``,
-  ``robustness``, ``trigger``, ...). While the condition holds it replans again once the splice
-  has taken effect. A result that fails the exact safety check is never flown: the drone holds
-  (brakes and hovers) and retries every ``hold_retry`` s.
+  predicted at t_s = now + K·(expected latency) + margin + 2 Ts (K the speedup; the expected
+  latency jumps to a slower measurement at once and decays slowly), is spliced at t_s
+  (:meth:`executor.flight.Flight.splice`), published and logged (flight-log event ``replan``
+  with ``deviation``, ``latency``, ``result``, ``robustness``, ``trigger``, ...). While the
+  condition holds it replans again once the splice has taken effect. A result that fails the
+  exact safety check is never flown: the drone holds (brakes and hovers) and retries every
+  ``hold_retry`` s.
 * **Attrition**: a vehicle is lost when its position on the bus is older than
   ``lost_timeout`` (link cut, crash), its heartbeat is, its status stops, or it leaves offboard
   control / disarms (failsafe, pilot) during the mission. It is marked lost (event
   ``vehicle_lost``; the flight stops streaming to it) and the survivors get the remaining tasks
-  (:meth:`planning.replan.Replanner.reassign`), spliced at one t_s without stopping; dropped tasks
-  are reported (event ``tasks_dropped`` with ``tasks`` and ``reasons``).
+  (:meth:`planning.replan.Replanner.reassign`) from their references' states at one t_s, so
+  they switch without stopping or jumping; dropped tasks are reported (event ``tasks_dropped``
+  with ``tasks`` and ``reasons``). A reassignment that comes back late is still spliced later if
+  the new plans are within ``late_tolerance`` of the old references there, else redone once.
 """
 
 from __future__ import annotations
@@ -101,7 +104,7 @@ class MonitorOptions:
     lost_timeout: float = 1.5  # s without a position / heartbeat / status -> lost
     threshold: float | None = None  # η (m), default mission.safety.replan_threshold
     status_every: int = 1  # publish every n-th streamer tick
-    replan_latency: float = 0.25  # first guess of a single-drone replan (wall s)
+    replan_latency: float = 0.3  # first guess of a single-drone replan (wall s)
     attrition_latency: float = 2.0  # first guess of a reassignment (wall s)
     late_tolerance: float = 0.2  # m: a late reassignment is spliced later if it is this close
     latency_margin: float = 0.1  # s added to the expected latency
@@ -219,8 +222,10 @@ class _Trigger:
 class Monitor:
     """Publishes, watches and replans one flight (see the module docstring)."""
 
-    def __init__(self, flight: Any, plan: Plan, bus: Bus | None,
+    def __init__(self, flight: Any, plan: Plan, bus: Bus,
                  options: MonitorOptions | None = None, owns_bus: bool = False) -> None:
+        if bus is None:
+            raise ValueError("the monitor reads vehicle states from the bus: it needs one")
         self.flight = flight
         self.plan = plan
         self.mission: Mission = plan.mission
@@ -244,7 +249,7 @@ class Monitor:
         self.lost: dict[str, str] = {}
         self.lost_positions: dict[str, np.ndarray] = {}
         self.records: list[ReplanRecord] = []
-        self.cache = bus.status_cache() if bus is not None else None
+        self.cache = bus.status_cache()
         self._history: dict[str, collections.deque[tuple[float, np.ndarray]]] = {
             vid: collections.deque(maxlen=32) for vid in m.vehicle_ids}
         self._lock = threading.RLock()
@@ -275,8 +280,7 @@ class Monitor:
         self._started = True
         self.flight.add_tick_callback(self._on_tick)
         self.flight.add_event_callback(self._on_flight_event)
-        if self.bus is not None:
-            self.bus.subscribe_status(self._on_status)
+        self.bus.subscribe_status(self._on_status)
         for name, target in (("bus-writer", self._writer), ("monitor", self._loop)):
             th = threading.Thread(target=target, name=name, daemon=True)
             th.start()
@@ -334,8 +338,6 @@ class Monitor:
                 log.exception("monitor: bus writer job failed")
 
     def _publish_plan(self, vid: str, traj: VehicleTrajectory, version: int, reason: str) -> None:
-        if self.bus is None:
-            return
         msg = TrajectoryMessage.from_trajectory(traj, plan_version=version, reason=reason,
                                                 t_mission=self._now_or_none())
         bus = self.bus
@@ -358,7 +360,7 @@ class Monitor:
         """Forward every flight event to the bus; note losses the flight itself decided."""
         # a vehicle the flight released itself (takeover, failsafe) is in flight.lost: the
         # watch loop marks it lost and reassigns
-        if self.bus is None:
+        if self._stop.is_set():
             return
         kind = _BUS_KIND.get(ev.kind, ev.kind)
         data = dict(ev.fields)
@@ -377,7 +379,7 @@ class Monitor:
     def _on_tick(self, tick: Any) -> None:
         """Flight hook thread: publish every vehicle's status."""
         self._tick_count += 1
-        if self.bus is None or self._tick_count % max(1, self.options.status_every):
+        if self._stop.is_set() or self._tick_count % max(1, self.options.status_every):
             return
         offset = tick.clock - tick.t if math.isfinite(tick.t) else math.nan
         for vid, state in tick.states.items():
@@ -454,8 +456,6 @@ class Monitor:
 
     def _measured(self, vid: str) -> tuple[DroneState, float] | None:
         """The latest bus state of ``vid`` (a from the bus velocities over ~0.15 s)."""
-        if self.cache is None:
-            return None
         c = self.cache.get(vid, self.mission.name)
         if c is None or c.status.t_mission is None:
             return None
@@ -497,14 +497,15 @@ class Monitor:
             if vid in flight_lost:
                 self._lose(vid, str(flight_lost[vid]))
                 continue
-            c = self.cache.get(vid, self.mission.name) if self.cache is not None else None
+            c = self.cache.get(vid, self.mission.name)
             if c is None:
                 if now > opts.lost_timeout:
                     self._lose(vid, f"no status on the bus for {now:.1f} s")
                 continue
             st = c.status
             age = c.age() * self.speedup
-            sample_age = now - st.t_mission if st.t_mission is not None else math.inf
+            # (a status from just before t = 0 has no mission time: its age says enough)
+            sample_age = now - st.t_mission if st.t_mission is not None else 0.0
             hb = st.link.heartbeat_age_s
             if age > opts.lost_timeout:
                 self._lose(vid, f"no status on the bus for {age:.1f} s")
@@ -590,8 +591,7 @@ class Monitor:
         req = ReplanRequest(vid, state, k_s, refs, route, done, others=others,
                             obstacles=obstacles)
         res = self.replanner.replan(req)
-        elapsed = time.perf_counter() - trig.wall
-        self._lat_single = 0.7 * self._lat_single + 0.3 * elapsed
+        self._lat_single = _latency_estimate(self._lat_single, time.perf_counter() - trig.wall)
         return self._commit_single(trig, res, versions)
 
     def _commit_single(self, trig: _Trigger, res: ReplanResult,
@@ -675,13 +675,14 @@ class Monitor:
                 self.lost_positions[vid] = meas[0].p
             self._resume.pop(vid, None)
         now = self._now()
-        flight_lost = getattr(self.flight, "lost", {})
-        mark = getattr(self.flight, "mark_lost", None)
-        if mark is not None:
-            mark(vid, reason)
-        elif vid not in flight_lost and hasattr(self.flight, "_release"):
-            self.flight._release(vid, reason, kind="vehicle_lost")
-        else:
+        if vid not in getattr(self.flight, "lost", {}):
+            # stop streaming to it (it is not landed with the others); event vehicle_lost
+            release = getattr(self.flight, "release", None)
+            if release is not None:
+                release(vid, reason, kind="vehicle_lost")
+            else:
+                self.flight._release(vid, reason, kind="vehicle_lost")
+        else:  # the flight released it already (failsafe, takeover): say it is lost
             self._event("vehicle_lost", f"{vid}: {reason}", level="error", vehicle=vid,
                         reason=reason)
         log.warning("monitor: %s lost at t=%.2f s: %s", vid, now, reason)
@@ -743,7 +744,8 @@ class Monitor:
             t1 = time.perf_counter()
             res = self.replanner.reassign(AttritionRequest(lost, survivors, states, k_s, refs,
                                                            done))
-            self._lat_attrition = 0.5 * self._lat_attrition + 0.5 * (time.perf_counter() - t1)
+            self._lat_attrition = _latency_estimate(self._lat_attrition,
+                                                    time.perf_counter() - t1)
             if not res.accepted:
                 self._record_attrition(trig, res, None, "failed")
                 self._report_dropped(vid, res, accepted=False)
@@ -833,6 +835,11 @@ class Monitor:
 # ---- helpers ------------------------------------------------------------------------------------
 
 
+def _latency_estimate(previous: float, measured: float) -> float:
+    """Expected latency (wall s): up at once to a slower measurement, down slowly (0.8/0.2)."""
+    return measured if measured > previous else 0.8 * previous + 0.2 * measured
+
+
 def _on_grid(traj: VehicleTrajectory, ts: float, k_end: int) -> VehicleTrajectory:
     """``traj`` sampled on t_k = k·Ts, k = 0..max(k_end, its own end) (held at its end)."""
     k_last = max(k_end, int(math.ceil(traj.t[-1] / ts - 1e-9)))
@@ -849,7 +856,7 @@ def _on_grid(traj: VehicleTrajectory, ts: float, k_end: int) -> VehicleTrajector
     return VehicleTrajectory(traj.vehicle_id, t, cols[0], cols[1], cols[2], yaw)
 
 
-def attach(flight: Any, plan: Plan, bus: Bus | None,
+def attach(flight: Any, plan: Plan, bus: Bus,
            options: MonitorOptions | None = None, owns_bus: bool = False) -> Monitor:
     """Start monitoring ``flight`` (call before ``flight.run()``); ``monitor.close()`` after."""
     return Monitor(flight, plan, bus, options, owns_bus=owns_bus).start()

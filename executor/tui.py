@@ -87,20 +87,22 @@ class FlightView:
         head = Text(f"{f.mission.name}  phase {f.phase}  mission t = "
                     + ("—" if math.isnan(t) else f"{t:6.2f} s"), style="bold")
         table = Table(expand=False, pad_edge=False)
-        for col in ("vehicle", "mode", "armed", "position [m]", "dev [m]", "battery", "link",
-                    "next task"):
-            table.add_column(col)
+        for col in ("vehicle", "mode", "armed", "position [m]", "dev [m]", "battery",
+                    "link hb/loss/rtt", "next task"):
+            table.add_column(col, no_wrap=True)
         streamer = f.streamer
         for vid, drv in f.drivers.items():
             s = drv.state()
-            pos = "—" if s.position is None else "{:6.2f} {:6.2f} {:6.2f}".format(*s.position)
+            pos = "—" if s.position is None else "{:.2f},{:.2f},{:.2f}".format(*s.position)
             dev = "—"
             seg = streamer.segments.get(vid) if streamer is not None else None
             if seg is not None and s.position is not None and streamer.j >= 0:
                 enu, _ = seg.row(streamer.j)
                 dev = f"{float(np.linalg.norm(s.position - enu[0:3])):.2f}"
             bat = "—" if s.battery_remaining is None else f"{100 * s.battery_remaining:.0f} %"
-            link = s.link.describe() if s.link is not None else "—"
+            link = "—" if s.link is None else (
+                f"{s.link.heartbeat_age:.1f}s {100 * s.link.loss:.0f}% "
+                + ("?" if s.link.latency_ms is None else f"{s.link.latency_ms:.0f}ms"))
             mode_style = "bold red" if vid in f.lost else ""
             table.add_row(vid, Text(s.mode, style=mode_style), "yes" if s.armed else "no", pos,
                           dev, bat, link, next_task(f.plan, vid, t))

@@ -5,7 +5,7 @@ Single drone (paper §4.3)
 Drone d flies its current reference p*_d (the plan with every splice so far). At the event time
 t̄_k the monitor measured ‖p̃_d(t̄_k) − p*_d(t̄_k)‖ > η. The new trajectory starts at the splice
 time t_s = t̄_k + expected latency (k_s = ⌈t_s/Ts⌉) from the predicted state (p₀, v₀, a₀) and
-rejoins the reference at t̂_k, the start of d's next task in the reference (k̂ = round(t̂_k/Ts)):
+rejoins the reference at t̂_k (k̂ = round(t̂_k/Ts)):
 
     maximise_{p,v,a}  ρ̃_ψ(p)              (eq. 5; ^wρ̃ of eq. 6 when the mission has weights)
     ψ = □_[0,N] (φ_ws ∧ φ_obs ∧ ⋀_m φ_dis(d, m))  ∧  ⋀_{q ∈ W} φ_q
@@ -15,13 +15,20 @@ rejoins the reference at t̂_k, the start of d's next task in the reference (k̂
           (p_N, v_N) = (p*(t̂), v*(t̂)),  a from t̂ on = a*(t̂)               (rejoin at t̂)
 
 with N = k̂ − k_s, m ranging over the other drones (their current references, numeric: moving
-obstacles, eq. 3d) and the lost drones (their last known positions, held), and W the tasks still
-to be satisfied inside the window (a dwell or sweep that was under way or missed; normally W = ∅:
-the reference after t̂ serves every later task unchanged, so the whole of φ, eq. 2, is restored
-and the lost time is made up by t̂). If the window to the next task is shorter than
-``min_window`` the following task is the anchor (its predecessor joins W). If no rejoin is
-possible the rest of d's mission is replanned over [t_s, T_N] with its remaining tasks and home
-(eq. 3c); if nothing passes the safety check d holds (brakes to rest at â and hovers).
+obstacles, eq. 3d) and the lost drones (their last known positions, held), and W the tasks the
+window itself must serve. t̂ is the start of d's next task in the reference (paper §4.3); since
+the reference serves task u in [s_u, e_u] for n_u = T_u/Ts samples at least, any rejoin
+k̂ <= L = min_u (e_u − n_u) leaves every task to the reference (W = ∅): φ (eq. 2) holds again
+and the lost time is made up by t̂. The candidates are t̂ clamped into [k_s + min_window, L],
+then L itself, then a later task start with W = the tasks passed on the way (a dwell or sweep
+under way or missed). If none rejoins, the rest of d's mission is replanned over [t_s, T_N]
+with its remaining tasks and home (eq. 3c); if nothing passes the safety check d holds (brakes
+to rest at â and hovers).
+
+The solver starts from the reference plus the minimum-jerk correction of the offset
+(:func:`correction`, exact for the dynamics) and stops as soon as the exact ρ of ψ reaches the
+margin ζ of eq. 5 (``ReplanSettings.stop_at_margin``): maximising ρ further only makes the
+accelerations bang-bang at the relaxed limits, which the vehicles track badly.
 
 Speed: building a CasADi nlpsol per replan is too slow for transit windows, so window lengths
 are padded up to a few bucket lengths N_b >= N whose one-drone solvers are built ahead
@@ -40,10 +47,12 @@ Attrition
 When drones are lost, the tasks (targets, blade sides) not yet done are reassigned: the MILP
 (eq. 4, :func:`planning.assignment.assign_tasks`) for the survivors from their states at t_s with
 the remaining tasks at the relaxed limits, then eq. 5 (eq. 6 with weights) for the survivors over
-[t_s, T_N] with home, the lost drones as static obstacles. Tasks no survivor may serve, and tasks
-that do not fit in the remaining time (MILP route times, dropped lowest weight first, then the
-one whose removal shortens the longest route most), are dropped with the reason; tasks the
-optimised trajectories still violate (exact ρ <= 0) are reported too.
+[t_s, T_N] with home, the lost drones as static obstacles. Dropped, each with its reason: tasks
+no survivor may serve; tasks that do not fit in the remaining time (MILP route times at the
+relaxed limits past T_N − T_hm by more than ``fit_slack``; the lowest weight first, then the one
+whose removal shortens the longest route most); and, while ``drop_budget`` allows another round,
+the task the optimised trajectories violate most (exact ρ <= 0). What is still violated after
+that is reported as at risk.
 
 Task units are targets and blade sides (a blade is done when all its sides are). The optimiser's
 task ids are target and blade ids; a blade with sides already swept enters a spec through a copy
@@ -57,7 +66,7 @@ import math
 import threading
 import time
 from collections.abc import Collection, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -231,6 +240,7 @@ class ReplanSettings:
     mission_options: OptimizerOptions = field(default_factory=lambda: OptimizerOptions(
         max_iter=300, max_cpu_time=1.5, tol=1e-3, acceptable_tol=1e-2))
     milp_time_limit: float = 2.0  # s
+    stop_at_margin: bool = True  # stop IPOPT once the exact ρ of ψ reaches ζ (see Replanner)
     drop_budget: float = 2.5  # wall s after which violated tasks are no longer dropped
     fit_slack: float = 0.15  # MILP routes may overrun T_N − T_hm by this fraction of the
     #                          time left (rest-to-rest primitives are slower than the NLP)
@@ -363,6 +373,14 @@ class Replanner:
     def __init__(self, mission: Mission, settings: ReplanSettings | None = None) -> None:
         self.mission = mission
         self.settings = settings or ReplanSettings()
+        if self.settings.stop_at_margin:
+            # eq. 5 asks ρ̃ >= ζ; maximising ρ past the margin ζ only makes the trajectory
+            # bang-bang (harder to track). The solver starts from the smooth correction of the
+            # plan (or the primitives' route) and stops as soon as the exact ρ reaches ζ.
+            zeta = mission.planner.margin
+            self.settings = replace(self.settings, options=_with_stop(self.settings.options, zeta),
+                                    mission_options=_with_stop(self.settings.mission_options,
+                                                               zeta))
         self.relaxed = relaxed_mission(mission)
         self.units = task_units(mission)
         self.weighted = mission.weights is not None
@@ -615,17 +633,14 @@ class Replanner:
 
     def _guess_window(self, ref: VehicleTrajectory, k_s: int, n: int,
                       state: DroneState) -> StateGuess:
-        """The reference's samples k_s..k_s+n blended from the initial offset to zero."""
+        """The reference's samples k_s..k_s+n plus the smoothest correction that takes the
+        offset (p₀ − p*, v₀ − v*, a₀ − a*) at k_s to zero at k_s + n (:func:`correction`):
+        exactly the dynamics of eq. 5, so the solver starts feasible and trackable."""
         idx = np.minimum(np.arange(k_s, k_s + n + 1), len(ref.t) - 1)
-        tau = np.linspace(0.0, 1.0, n + 1)
-        blend = 1.0 - (10 * tau**3 - 15 * tau**4 + 6 * tau**5)
-        dp = state.p - ref.p[idx[0]]
-        p = ref.p[idx] + np.outer(blend, dp)
-        v = np.gradient(p, self.mission.ts, axis=0)
-        v[0] = state.v
-        a = np.zeros_like(p)
-        a[:-1] = np.diff(v, axis=0) / self.mission.ts
-        return StateGuess(p, v, a)
+        i0 = idx[0]
+        dp, dv, da = correction(self.mission.ts, n, state.p - ref.p[i0], state.v - ref.v[i0],
+                                state.a - ref.a[i0])
+        return StateGuess(ref.p[idx] + dp, ref.v[idx] + dv, ref.a[idx] + da)
 
     def _rejoin(self, req: ReplanRequest, w: _Window, state: DroneState,
                 others: Mapping[str, np.ndarray], lim: Limits
@@ -970,6 +985,60 @@ class Replanner:
 
 
 # ---- helpers ------------------------------------------------------------------------------------
+
+
+def _with_stop(options: OptimizerOptions, target: float) -> OptimizerOptions:
+    """``options`` stopping at exact ρ >= ``target`` (unless they already stop somewhere)."""
+    if not hasattr(options, "stop_at_exact") or options.stop_at_exact is not None:
+        return options
+    return replace(options, stop_at_exact=target)
+
+
+def correction(ts: float, n: int, dp0: np.ndarray, dv0: np.ndarray,
+               da0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The minimum-jerk discrete correction δ of an offset, per axis (eq. 5 dynamics).
+
+    δp_{k+1} = δp_k + Ts δv_k + Ts²/2 u_k,  δv_{k+1} = δv_k + Ts u_k,  from (δp₀, δv₀), u₀ = δa₀,
+    to δp_n = δv_n = 0, minimising Σ_{k=0}^{n-1} (u_{k+1} − u_k)² with u_n = 0 (the reference's
+    acceleration from the rejoin on). With A^j B = (Ts²(j + ½), Ts) the end condition is
+    Σ_k A^{n−1−k} B u_k = −A^n (δp₀, δv₀): a small equality-constrained least-squares problem
+    in u_1..u_{n−1}, solved through its KKT system. Returns (δp, δv, δa), each (n + 1, 3).
+    """
+    dp0, dv0, da0 = (np.asarray(x, float).reshape(3) for x in (dp0, dv0, da0))
+    m = n - 1  # free u_1..u_{n-1}
+    dp = np.zeros((n + 1, 3))
+    dv = np.zeros((n + 1, 3))
+    du = np.zeros((n + 1, 3))
+    if n < 2:
+        u = np.vstack([da0[None], np.zeros((max(n - 1, 0), 3))])[:max(n, 1)]
+    else:
+        j = n - 1 - np.arange(n)  # A^{n-1-k} B for k = 0..n-1
+        c = np.vstack([ts * ts * (j + 0.5), np.full(n, ts)])  # (2, n)
+        # D: differences u_{k+1} − u_k, k = 0..n-1 with u_n = 0, acting on u_1..u_{n-1}
+        d = np.zeros((n, m))
+        for k in range(n):
+            if 1 <= k <= m:
+                d[k, k - 1] -= 1.0
+            if k + 1 <= m:
+                d[k, k] += 1.0
+        kkt = np.zeros((m + 2, m + 2))
+        kkt[:m, :m] = 2.0 * d.T @ d
+        kkt[:m, m:] = c[:, 1:].T
+        kkt[m:, :m] = c[:, 1:]
+        u = np.zeros((n, 3))
+        for axis in range(3):
+            e = np.zeros(n)
+            e[0] = -da0[axis]  # the fixed u_0 enters the first difference as −u_0
+            rhs_end = -np.array([dp0[axis] + n * ts * dv0[axis], dv0[axis]]) - c[:, 0] * da0[axis]
+            rhs = np.concatenate([-2.0 * d.T @ e, rhs_end])
+            sol = np.linalg.lstsq(kkt, rhs, rcond=None)[0]
+            u[:, axis] = np.concatenate([[da0[axis]], sol[:m]])
+    dp[0], dv[0] = dp0, dv0
+    for k in range(n):
+        dp[k + 1] = dp[k] + ts * dv[k] + 0.5 * ts * ts * u[k]
+        dv[k + 1] = dv[k] + ts * u[k]
+        du[k] = u[k]
+    return dp, dv, du
 
 
 def _worst(values: Mapping[str, float]) -> str:

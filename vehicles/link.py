@@ -333,8 +333,9 @@ class MavLink:
         if now >= self._next_hb:
             self._send_heartbeat()
             self._next_hb = max(self._next_hb + self.heartbeat_period, now)
-        if now >= self._next_ts and self.target_system is not None:
-            self._send_timesync()
+        if now >= self._next_ts:
+            if self.target_system is not None:
+                self._send_timesync()
             self._next_ts = max(self._next_ts + self.timesync_period, now)
         return min(self._next_hb, self._next_ts)
 
@@ -439,8 +440,15 @@ class LinkHub:
     once per burst of datagrams. Links join with ``MavLink(url, hub=hub)``.
     """
 
-    def __init__(self, clock: Any = None, name: str = "mavlink-hub") -> None:
+    def __init__(self, clock: Any = None, name: str = "mavlink-hub",
+                 realtime_priority: int | None = None) -> None:
         self.clock = clock or SystemClock()
+        self.realtime_priority = realtime_priority
+        self.realtime = False
+        self.cpu = 0.0  # s of CPU the receiver thread used (set when it ends)
+        #: held while reading one link; a sender that holds it (the setpoint streamer during
+        #: a tick) is not interrupted by receive work competing for the GIL
+        self.gate = threading.Lock()
         self._selector = selectors.DefaultSelector()
         self._links: list[MavLink] = []
         self._pending: list[tuple[str, MavLink]] = []
@@ -496,6 +504,8 @@ class LinkHub:
                 self._links.remove(link)
 
     def _run(self) -> None:
+        if self.realtime_priority is not None:
+            self.realtime = realtime_thread(self.realtime_priority)
         while not self._stop.is_set():
             self._apply_pending()
             now = self.clock.now()
@@ -509,9 +519,21 @@ class LinkHub:
                         pass
                     continue
                 try:
-                    key.data.read_available()
+                    with self.gate:
+                        key.data.read_available()
                 except Exception:  # noqa: BLE001 - one bad link must not stop the others
                     log.exception("%s: receive failed", key.data.name)
+        self.cpu = time.thread_time()
+
+
+def realtime_thread(priority: int) -> bool:
+    """Put the calling thread under SCHED_FIFO ``priority`` (Linux, needs CAP_SYS_NICE);
+    False when refused. For threads that sleep between short bursts of work."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, OSError):
+        return False
+    return True
 
 
 def _is_vehicle(msg: Any) -> bool:

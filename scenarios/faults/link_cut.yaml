@@ -1,8 +1,9 @@
-# The vehicle's link is cut for good 9 s after arming: nothing in either direction any more.
-# With the replanning test mission of tests/executor/test_monitor.py (arming ~2.7 s before
-# mission time 0) that is t ~ 6.3 s, while uav1 dwells in T1, its last target. The monitor marks
-# it lost after --lost-timeout and reassigns T1 to a survivor.
-# `executor dry-run --faults uav1=scenarios/faults/link_cut.yaml`.
+# The vehicle's link is cut for good 5.7 s after arming (mission time ~3 s with the wind-turbine
+# plan; arming is ~2.7 s before t = 0): nothing in either direction any more (the mock then
+# holds and lands as PX4 does on offboard loss). The monitor marks it lost after --lost-timeout
+# (event vehicle_lost) and reassigns its remaining tasks to the others; on the 13 s mission
+# some do not fit in the time left and are reported (event tasks_dropped, with the reasons).
+#   executor dry-run plan.mcap --faults uav1=scenarios/faults/link_cut.yaml
 clock: arming
 events:
-  - {at: 9.0, kind: link_cut, duration: forever}
+  - {at: 5.7, kind: link_cut, duration: forever}

@@ -195,7 +195,7 @@ def test_takeover_is_noticed_the_others_continue_and_splice(tmp_path: Path) -> N
 
         def event(ev) -> None:
             if ev.kind == "offboard_lost":
-                sent["noticed"] = flight.clock.now()
+                sent["noticed"] = ev.t  # the executor clock when it was noticed
 
         flight.add_tick_callback(tick)
         flight.add_event_callback(event)

@@ -1,0 +1,387 @@
+"""The monitor against sitl_mock with injected faults: gust → replan, link cut → attrition,
+packet loss; plus its task tracking and options without MAVLink.
+
+Ports: mocks 18000–18099 (ten per test), the test's bus at base + 50. The disturbances are placed
+from the plan itself (which drone, when, which way), so the tests do not depend on the details of
+the optimiser's current plan; their times are converted to the mocks' arming clock with
+ARMING_TO_MISSION (PX4 mock: arm, climb 1 m, settle at the first sample).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import math
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from fly_support import fly_with_mocks
+
+from executor.analysis import analyze_file
+from executor.bus import Bus
+from executor.flight import FlightOptions
+from executor.monitor import (
+    MonitorArgumentError,
+    MonitorOptions,
+    TaskTracker,
+    add_monitor_arguments,
+    attach,
+    options_from_args,
+)
+from planning.mission import Mission
+from planning.replan import route_units, service_window, task_units
+from planning.trajectory import Plan
+
+ARMING_TO_MISSION = 2.7  # s of vehicle time from arming to mission time 0 (PX4 mock)
+BUS_OFFSET = 50
+
+
+# ---- without MAVLink --------------------------------------------------------------------------
+
+
+def test_task_tracker_needs_the_whole_dwell_inside(turbine):
+    m = turbine
+    target = m.targets[0]
+    vid = m.capable_vehicles(target.requires)[0]
+    c = target.center
+    tr = TaskTracker(m)
+    ts = m.ts
+    # in for 0.9 s, out, in again for the full dwell
+    t = 0.0
+    for _ in range(int(round(0.9 / ts))):
+        tr.update(vid, t, c)
+        t += ts
+    tr.update(vid, t, c + np.array([0.0, 0.0, 10.0]))
+    assert not tr.is_done(target.id)
+    t += ts
+    newly: list[str] = []
+    for _ in range(int(round(target.dwell / ts)) + 1):
+        newly += tr.update(vid, t, c)
+        t += ts
+    assert target.id in newly and tr.done()[target.id][0] == vid
+    # a drone that may not serve a target never does it
+    zoom = next((tg for tg in m.targets if tg.requires), None)
+    if zoom is not None:
+        other = next(v for v in m.vehicle_ids if v not in m.capable_vehicles(zoom.requires))
+        tr2 = TaskTracker(m)
+        for i in range(100):
+            tr2.update(other, i * ts, zoom.center)
+        assert not tr2.is_done(zoom.id)
+
+
+def test_task_tracker_blade_side_needs_the_standoff_band(turbine):
+    """A sweep counts only inside the coverage box AND at Γ_bla ± ε from the surface (eq. 3f)."""
+    blade = turbine.blades[0]
+    # a narrow band Γ ± 0.2 m through the side's leading edge, so part of the box is outside it
+    d_le = blade.sides[0].distance(blade.sides[0].leading_edge)
+    narrow = blade.model_copy(update={"standoff": d_le, "margin": 0.2})
+    m = turbine.model_copy(update={"blades": (narrow,) + turbine.blades[1:]})
+    side = narrow.sides[0]
+    vid = m.capable_vehicles(narrow.requires)[0]
+    n = np.asarray(side.normal)
+    ts = m.ts
+    steps = int(round(narrow.sweep_time / ts)) + 2
+    le, rs = np.asarray(side.leading_edge), np.asarray(side.rotor_shaft)
+    path = [le + (rs - le) * i / steps for i in range(steps + 1)]
+    off = [p + 0.5 * n for p in path]  # 0.5 m further out: out of the narrow band
+    assert all(side.coverage.contains(q) for q in off)  # ...but still in the coverage box
+    assert all(abs(side.distance(p) - narrow.standoff) < 0.2 for p in path)
+    outside = TaskTracker(m)
+    for i, q in enumerate(off):
+        outside.update(vid, i * ts, q)
+    assert not outside.is_done(side.id)
+    inside = TaskTracker(m)
+    for i, p in enumerate(path):
+        inside.update(vid, i * ts, p)
+    assert inside.is_done(side.id)
+
+
+def test_monitor_arguments():
+    p = argparse.ArgumentParser()
+    add_monitor_arguments(p)
+    args = p.parse_args(["--bus", "tcp/127.0.0.1:7447", "--no-replan", "--lost-timeout", "2.5"])
+    opts = options_from_args(args)
+    assert args.bus == "tcp/127.0.0.1:7447" and not opts.replan and opts.lost_timeout == 2.5
+    defaults = options_from_args(p.parse_args([]))
+    assert defaults.replan and defaults.lost_timeout == MonitorOptions.lost_timeout
+    with pytest.raises(MonitorArgumentError, match="--lost-timeout"):
+        options_from_args(p.parse_args(["--lost-timeout", "0"]))
+
+
+# ---- plans and placing the faults -------------------------------------------------------------
+
+
+def _on_ports(plan: Plan, base: int) -> Plan:
+    vehicles = tuple(v.model_copy(update={"url": f"udpin://127.0.0.1:{base + i}",
+                                          "autopilot": "px4", "sysid": i + 1})
+                     for i, v in enumerate(plan.mission.vehicles))
+    return replace(plan, mission=plan.mission.model_copy(update={"vehicles": vehicles}))
+
+
+def _windows(plan: Plan, vid: str) -> list[tuple[int, int, str]]:
+    units = task_units(plan.mission)
+    traj = plan.trajectories[vid]
+    return sorted((w[0], w[1], u) for u in route_units(plan.assignment[vid])
+                  if (w := service_window(units[u], traj.p, plan.mission.ts)) is not None)
+
+
+def _clearance(m: Mission, p: np.ndarray) -> float:
+    """Distance of p to the nearest obstacle box or workspace face (m)."""
+    ws = m.world.workspace
+    out = float(np.min(np.minimum(p - ws.lo, ws.hi - p)))
+    for o in m.obstacles:
+        out = min(out, -o.signed_distance(p))
+    return out
+
+
+def pick_gust(plan: Plan, duration: float, push: float = 1.5) -> tuple[str, float, float]:
+    """(drone, mission time, bearing °) of a horizontal gust in a transit of one drone, away
+    from its tasks, across or along its motion, the way with the most room for a ``push``."""
+    m = plan.mission
+    ts = m.ts
+    n_g = int(round((duration + 0.5) / ts))
+    best: tuple[float, str, float, float] | None = None
+    for vid, traj in plan.trajectories.items():
+        busy = np.zeros(len(traj.t), bool)
+        for s, e, _u in _windows(plan, vid):
+            busy[max(0, s - 10):e + 11] = True
+        for k0 in range(int(2.0 / ts), len(traj.t) - int(5.0 / ts), 5):
+            seg = slice(k0, k0 + n_g)
+            if busy[seg].any():
+                continue
+            v = traj.v[k0 + n_g // 2, :2]
+            if np.linalg.norm(v) < 0.2:
+                continue
+            along = v / np.linalg.norm(v)
+            perp = np.array([-along[1], along[0]])
+            for d in (perp, -perp, along, -along):
+                d3 = np.array([d[0], d[1], 0.0])
+                room = min(_clearance(m, p + push * d3) for p in traj.p[seg])
+                for o, tr in plan.trajectories.items():
+                    if o != vid:
+                        room = min(room, float(np.min(np.linalg.norm(
+                            tr.p[seg] - (traj.p[seg] + push * d3), axis=1)))
+                            - m.safety.separation)
+                if best is None or room > best[0]:
+                    bearing = math.degrees(math.atan2(d[0], d[1]))  # towards, cw from north
+                    best = (room, vid, k0 * ts, bearing)
+    assert best is not None and best[0] > 0.3, f"no room for a gust in this plan ({best})"
+    return best[1], best[2], best[3]
+
+
+def pick_cut(plan: Plan, timeout: float) -> tuple[str, float]:
+    """(drone, mission time) to cut a drone's link: after it finished one task, before it
+    finished its last, leaving the most time to the others."""
+    m = plan.mission
+    ts = m.ts
+    units = task_units(m)
+    best: tuple[float, str, float] | None = None
+    for vid in m.vehicle_ids:
+        w = _windows(plan, vid)
+        if len(w) < 2:
+            continue
+        first_done = (w[0][0] + round(units[w[0][2]].duration / ts)) * ts + 0.4
+        last_done = (w[-1][0] + round(units[w[-1][2]].duration / ts)) * ts
+        t_cut = max(first_done, 3.0)
+        if t_cut > last_done - 0.5:
+            continue
+        left = m.horizon - (t_cut + timeout)
+        if best is None or left > best[0]:
+            best = (left, vid, t_cut)
+    assert best is not None and best[0] > 8.0, f"no drone to cut in this plan ({best})"
+    return best[1], best[2]
+
+
+def _faults(tmp: Path, name: str, events: list[str]) -> str:
+    path = tmp / f"{name}.yaml"
+    path.write_text("clock: arming\nevents:\n" + "".join(f"  - {e}\n" for e in events))
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def spare_plan(turbine) -> Plan:
+    """The turbine without its zoom targets and T_N = 20 s: room to take over a lost drone's
+    tasks (the 13 s mission is planned to the second)."""
+    from planning.optimizer import plan_mission
+
+    m = turbine.model_copy(update={
+        "targets": tuple(t for t in turbine.targets if not t.requires),
+        "timing": turbine.timing.model_copy(update={"horizon": 20.0})})
+    plan = plan_mission(m)
+    assert plan.feasible, plan.stats.get("failing_specs")
+    return plan
+
+
+# ---- flying ----------------------------------------------------------------------------------
+
+
+@dataclass
+class Flown:
+    result: Any
+    flight: Any
+    log: Any
+    monitor: Any
+    analysis: Any
+    statuses: dict[str, list[tuple[float | None, float, int]]]
+    events: Any
+    plans: Any
+
+
+def fly_monitored(plan: Plan, speedup: float, tmp: Path, base: int,
+                  faults: dict[str, str] | None = None, options: MonitorOptions | None = None,
+                  flight_options: FlightOptions | None = None) -> Flown:
+    """Fly ``plan`` on mocks at ports base.. with a monitor on a bus at base + 50, and a second
+    node on that bus recording what it sees."""
+    plan = _on_ports(plan, base)
+    endpoint = f"tcp/127.0.0.1:{base + BUS_OFFSET}"
+    bus = Bus.open(plan.mission.name, listen=[endpoint])
+    watcher = Bus.open(plan.mission.name, connect=[endpoint])
+    statuses: dict[str, list[tuple[float | None, float, int]]] = collections.defaultdict(list)
+    watcher.subscribe_status(lambda s: statuses[s.vehicle].append(
+        (s.t_mission, time.monotonic(), s.plan_version)))
+    events = watcher.event_log(2000)
+    plans = watcher.plan_cache()
+    monitors = []
+    extra = {vid: ["--faults", path] for vid, path in (faults or {}).items()}
+    try:
+        result, flight, log = fly_with_mocks(
+            plan, speedup, tmp, options=flight_options, extra=extra,
+            setup=lambda f: monitors.append(attach(f, plan, bus, options)))
+    finally:
+        for mon in monitors:
+            mon.close()
+        time.sleep(0.2)
+        watcher.close()
+        bus.close()
+    return Flown(result, flight, log, monitors[0], analyze_file(tmp / "flight.mcap"), statuses,
+                 events, plans)
+
+
+def _status_rate(samples: list[tuple[float | None, float, int]], t0: float, t1: float) -> float:
+    """Arrival rate (Hz, wall clock) of the statuses of mission times [t0, t1]."""
+    wall = [w for t, w, _ in samples if t is not None and t0 <= t <= t1]
+    return (len(wall) - 1) / (wall[-1] - wall[0]) if len(wall) > 1 else 0.0
+
+
+def _check_offset(log) -> None:
+    """The faults were placed with ARMING_TO_MISSION: check the flight kept to it."""
+    armed = log.events_of("armed")
+    assert armed, "no armed event"
+    offset = -armed[0].t
+    assert abs(offset - ARMING_TO_MISSION) < 0.6, (
+        f"arming is now {offset:.2f} s before mission time 0: update ARMING_TO_MISSION")
+
+
+def _safety_ok(analysis) -> None:
+    bad = {s.name: s.flown for s in analysis.specs if s.category in ("ws", "obs", "dis")
+           and not s.flown > 0}
+    assert not bad, f"safety violated in flight: {bad}"
+    assert all(p.ok for p in analysis.safety.pairs), analysis.safety.pairs
+
+
+@pytest.mark.slow
+def test_gust_replans_that_drone_only_and_the_mission_holds(tmp_path, turbine_plan):
+    plan = turbine_plan
+    m = plan.mission
+    duration = 1.5
+    vid, t_gust, bearing = pick_gust(plan, duration)
+    faults = {vid: _faults(tmp_path, "gust", [
+        f"{{at: {ARMING_TO_MISSION + t_gust:.2f}, kind: gust, bearing_deg: {bearing:.1f}, "
+        f"magnitude: 22.0, duration: {duration}}}"])}
+    f = fly_monitored(plan, 2.0, tmp_path, 18000, faults)
+    assert f.result.stage == "done" and f.result.ok, (f.result.problems, f.result.lost)
+    _check_offset(f.log)
+    replans = f.log.events_of("replan")
+    assert replans, f"no replan ({vid} gust at t={t_gust:.2f} s)"
+    # exactly that drone replanned, because it was pushed beyond η
+    assert {e.vehicle for e in replans} == {vid}
+    eta = m.safety.replan_threshold
+    assert replans[0].fields["deviation"] > eta
+    assert t_gust < replans[0].t < t_gust + duration + 2.0
+    for e in replans:  # the fields `executor analyze` reads
+        assert {"deviation", "latency", "result", "robustness"} <= set(e.fields)
+    results = [e.fields["result"] for e in replans]
+    assert "rejoined" in results and not {"hold", "rest_of_mission"} & set(results), \
+        [e.fields for e in replans]
+    assert [r.vehicle for r in f.analysis.replans] == [e.vehicle for e in replans]
+    # it rejoined the plan: after the last rejoin it flies the plan again
+    last = [e for e in replans if e.fields["result"] == "rejoined"][-1]
+    t_back = last.fields["rejoin_time"] + 1.0  # settled
+    flown = f.analysis.flown[vid]
+    after = flown.t >= t_back
+    assert after.any()
+    gap = np.linalg.norm(flown.p[after] - plan.trajectories[vid].p[:len(flown.t)][after], axis=1)
+    assert gap.max() < 0.5, gap.max()
+    # the others kept their plans
+    assert all(f.monitor.versions[o] == plan.version for o in m.vehicle_ids if o != vid)
+    # every target and blade sweep is still satisfied, and nothing unsafe happened
+    tasks = {s.name: s.flown for s in f.analysis.specs if s.category in ("tr", "bla")}
+    assert tasks and min(tasks.values()) > 0, tasks
+    assert all(t.done for t in f.analysis.tasks), [t for t in f.analysis.tasks if not t.done]
+    _safety_ok(f.analysis)
+    # a second node on the bus saw it all: statuses >= 5 Hz, the new plan, the replan event
+    for o in m.vehicle_ids:
+        assert _status_rate(f.statuses[o], 0.5, m.horizon - 0.5) >= 5.0, o
+    assert f.plans.get(vid).plan_version > plan.version
+    assert any(r.event.kind == "replan" and r.event.vehicle == vid for r in f.events.recent())
+
+
+@pytest.mark.slow
+def test_link_cut_for_good_the_others_take_over(tmp_path, spare_plan):
+    plan = spare_plan
+    m = plan.mission
+    timeout = 1.5
+    vid, t_cut = pick_cut(plan, timeout)
+    faults = {vid: _faults(tmp_path, "cut", [
+        f"{{at: {ARMING_TO_MISSION + t_cut:.2f}, kind: link_cut, duration: forever}}"])}
+    f = fly_monitored(plan, 1.0, tmp_path, 18010, faults,
+                      MonitorOptions(lost_timeout=timeout))
+    assert f.result.stage == "done" and f.result.lost == [vid], (f.result.problems,
+                                                                  f.result.lost)
+    _check_offset(f.log)
+    lost = f.log.events_of("vehicle_lost")
+    assert [e.vehicle for e in lost] == [vid]
+    # marked lost within the timeout of its last position
+    last_seen = float(f.log.vehicles[vid].t[-1])
+    assert 0.0 < lost[0].t - last_seen <= timeout + 0.5, (lost[0].t, last_seen)
+    assert [x["vehicle"] for x in f.analysis.losses] == [vid]
+    assert any(r.event.kind == "vehicle_lost" and r.event.vehicle == vid
+               for r in f.events.recent())
+    # its tasks left were reassigned, nothing was dropped, and the others flew them
+    assert not f.log.events_of("tasks_dropped")
+    reassigned = [e for e in f.log.events_of("replan") if e.fields["result"] == "reassigned"]
+    assert reassigned and {e.vehicle for e in reassigned} == set(m.vehicle_ids) - {vid}
+    done_by_lost = {t.side_id or t.task_id for t in f.analysis.tasks if t.vehicle == vid
+                    and t.done and t.start is not None and t.start + t.required <= last_seen}
+    route = route_units(plan.assignment[vid])
+    taken_over = [u for u in route if u not in done_by_lost]
+    assert taken_over, "the cut left the drone nothing to hand over"
+    for t in f.analysis.tasks:
+        assert t.done, t
+        if (t.side_id or t.task_id) in taken_over:
+            assert t.vehicle != vid, t
+    _safety_ok(f.analysis)
+
+
+@pytest.mark.slow
+def test_twenty_percent_packet_loss_on_every_link(tmp_path, turbine_plan):
+    plan = turbine_plan
+    m = plan.mission
+    path = tmp_path / "loss.yaml"
+    path.write_text("clock: boot\nevents:\n  - {at: 0, kind: packet_loss, percent: 20, "
+                    "direction: both}\n")
+    f = fly_monitored(plan, 2.0, tmp_path, 18020, dict.fromkeys(m.vehicle_ids, str(path)),
+                      flight_options=FlightOptions(max_loss=0.35))
+    assert f.result.stage == "done" and f.result.ok, (f.result.problems, f.result.lost)
+    assert not f.log.events_of("vehicle_lost")
+    losses = [link.loss_pct for link in f.analysis.links]
+    assert all(x is not None and x > 10.0 for x in losses), losses  # the loss was real
+    assert all(t.done for t in f.analysis.tasks), [t for t in f.analysis.tasks if not t.done]
+    assert f.analysis.robustness > 0, {s.name: s.flown for s in f.analysis.specs}
+    _safety_ok(f.analysis)
+    for o in m.vehicle_ids:
+        assert _status_rate(f.statuses[o], 0.5, m.horizon - 0.5) >= 5.0, o
