@@ -225,7 +225,7 @@ class FlightOptions:
     transit_speed: float = 0.6  # fraction of each vehicle's limits used off-plan
     preflight_only: bool = False
     install_signal_handlers: bool = True
-    switch_interval: float = 0.001  # GIL switch interval while streaming (s)
+    switch_interval: float = 0.005  # GIL switch interval while streaming (s)
     # SCHED_FIFO (if permitted) for the streamer (10), the receiver (9) and the log writer (1):
     # the threads that hold the GIL the streamer needs must not wait behind other processes
     realtime: bool = True

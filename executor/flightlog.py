@@ -74,6 +74,7 @@ MISSION_FRAME = "mission"
 
 _STOP = object()
 MCAP_MAGIC = b"\x89MCAP0\r\n"
+BATCH = 0.02  # s between batches when not paced by the streamer
 
 
 def default_log_path(directory: str | Path = ".") -> Path:
@@ -135,6 +136,7 @@ class FlightLogWriter:
         self._realtime_priority = realtime_priority
         self._window: float | None = None
         self._gate = threading.Event()
+        self._stop_event = threading.Event()
         self._thread = threading.Thread(target=self._run, name="flightlog", daemon=True)
         self._thread.start()
 
@@ -217,6 +219,8 @@ class FlightLogWriter:
             return
         self._closed = True
         self._queue.put(_STOP)
+        self._window = None
+        self._stop_event.set()
         self._thread.join(timeout=30)
         try:
             self._writer.finish()
@@ -244,32 +248,32 @@ class FlightLogWriter:
         self._gate.set()
 
     def _run(self) -> None:
+        """Batches: wait for a window (paced) or ``BATCH`` s, write everything queued, repeat.
+        Never woken per message, so the receiver does not hand the GIL over per datagram."""
         if self._realtime_priority is not None:
             from vehicles.link import realtime_thread
 
             realtime_thread(self._realtime_priority)
         next_flush = time.monotonic() + self.flush_period
-        window_end = math.inf
         while True:
             window = self._window
-            if window is not None and time.monotonic() >= window_end:
-                # wait for the next window (at most 0.1 s: the streamer may have stopped)
-                self._gate.wait(0.1)
+            if window is not None:
+                self._gate.wait(0.1)  # at most 0.1 s: the streamer may have stopped
                 self._gate.clear()
                 window_end = time.monotonic() + window
-            elif window is None:
+            else:
+                self._stop_event.wait(BATCH)
                 window_end = math.inf
-            timeout = max(0.0, min(next_flush, window_end) - time.monotonic())
-            try:
-                item = self._queue.get(timeout=timeout)
-            except queue.Empty:
-                item = None
-            if item is _STOP:
-                self._drain()
-                self._flush()
-                self.cpu = time.thread_time()
-                return
-            if item is not None:
+            while time.monotonic() < window_end:
+                try:
+                    item = self._queue.get_nowait()
+                except queue.Empty:
+                    break
+                if item is _STOP:
+                    self._drain()
+                    self._flush()
+                    self.cpu = time.thread_time()
+                    return
                 self._write(item)
             if time.monotonic() >= next_flush:
                 self._flush()

@@ -69,16 +69,19 @@ def wrap_pi(angle: float | np.ndarray) -> float | np.ndarray:
     return float(wrapped) if np.ndim(wrapped) == 0 else wrapped
 
 
+_SWAP = np.array([1.0, 1.0, -1.0])
+
+
 def enu_to_ned(vec: np.ndarray | tuple[float, float, float]) -> np.ndarray:
     """(e, n, u) -> (n, e, −u); works on (3,) or (K, 3) arrays (positions, velocities, accels)."""
     v = np.asarray(vec, dtype=float)
-    return np.stack([v[..., 1], v[..., 0], -v[..., 2]], axis=-1)
+    return v[..., [1, 0, 2]] * _SWAP
 
 
 def ned_to_enu(vec: np.ndarray | tuple[float, float, float]) -> np.ndarray:
     """(n, e, d) -> (e, n, −d); the same swap as :func:`enu_to_ned` (it is an involution)."""
     v = np.asarray(vec, dtype=float)
-    return np.stack([v[..., 1], v[..., 0], -v[..., 2]], axis=-1)
+    return v[..., [1, 0, 2]] * _SWAP
 
 
 def yaw_enu_to_ned(yaw_enu: float | np.ndarray) -> float | np.ndarray:

@@ -17,7 +17,7 @@ import enum
 import math
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -106,6 +106,15 @@ class VehicleState:
         }
 
 
+def _updated(state: VehicleState, changes: dict[str, Any]) -> VehicleState:
+    """``dataclasses.replace`` without re-running ``__init__`` (the receiver does this ~60
+    times a second per vehicle; the fields are validated by the handlers)."""
+    new = object.__new__(VehicleState)
+    new.__dict__.update(state.__dict__)
+    new.__dict__.update(changes)
+    return new
+
+
 class StateTracker:
     """Builds a :class:`VehicleState` from MAVLink messages (a link listener).
 
@@ -153,7 +162,7 @@ class StateTracker:
             changes = handler(msg, now)
             if not changes:
                 return
-            self._state = new = replace(old, **changes)
+            self._state = new = _updated(old, changes)
         if self._on_change is not None and (old.mode != new.mode or old.armed != new.armed
                                             or old.offboard != new.offboard
                                             or old.landed != new.landed):
@@ -245,4 +254,4 @@ class StateTracker:
 
     def set_link(self, health: LinkHealth) -> None:
         with self._lock:
-            self._state = replace(self._state, link=health)
+            self._state = _updated(self._state, {"link": health})

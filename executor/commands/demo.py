@@ -2,7 +2,7 @@
 
 1. ``executor plan``  the built-in ``scenarios/wind_turbine.yaml`` → ``DIR/plan.mcap``;
 2. ``executor dry-run`` the plan against three mock PX4 vehicles at a speedup, with one gust
-   on one drone (``scenarios/faults/demo_gust.yaml``) so the monitor replans it
+   on one drone (``scenarios/faults/gust.yaml``) so the monitor replans it
    → ``DIR/flight.mcap``;
 3. ``executor analyze`` the flight → ``DIR/plots/*.png`` and ``DIR/report.html``.
 
@@ -17,14 +17,14 @@ from pathlib import Path
 NAME = "demo"
 HELP = "plan, dry-run (with a gust) and analyse the built-in wind-turbine mission"
 
-GUST_VEHICLE = "uav2"
+GUST_VEHICLE = "uav3"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=Path("stlfleet-demo"),
                         help="output directory (default: ./stlfleet-demo)")
-    parser.add_argument("--speedup", type=float, default=4.0,
-                        help="simulated time per wall second for the dry run (default 4)")
+    parser.add_argument("--speedup", type=float, default=2.0,
+                        help="simulated time per wall second for the dry run (default 2)")
     parser.add_argument("--scenario", default="wind_turbine",
                         help="built-in scenario name (default wind_turbine)")
     parser.add_argument("--no-gust", action="store_true", help="fly without the gust")
@@ -56,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     console.rule("[bold]2/3 dry run against sitl_mock")
     fly_args = ["dry-run", str(plan_path), "--speedup", f"{args.speedup:g}",
                 "--log", str(log_path), "--no-tui"]
-    gust = scenario.parent / "faults" / "demo_gust.yaml"
+    gust = scenario.parent / "faults" / "gust.yaml"
     if not args.no_gust and gust.exists():
         fly_args += ["--faults", f"{GUST_VEHICLE}={gust}"]
         console.print(f"a gust will hit {GUST_VEHICLE} ({gust.name})")
