@@ -324,7 +324,8 @@ def _events_summary(log: Any) -> tuple[list[Replan], list[dict[str, Any]], list[
                                   str(f.get("result", "")), f.get("robustness")))
         elif e.kind in ("vehicle_lost", "lost"):
             losses.append({"t": e.t, "vehicle": e.vehicle, "text": e.text, **e.fields})
-        elif e.kind in ("failsafe", "left_offboard") or e.level in ("error", "critical"):
+        elif e.kind in ("failsafe", "offboard_lost", "tasks_dropped") or e.level in (
+                "error", "critical"):
             failsafes.append({"t": e.t, "vehicle": e.vehicle, "kind": e.kind, "text": e.text})
     return replans, losses, failsafes
 

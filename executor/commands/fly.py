@@ -42,6 +42,13 @@ def add_flight_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--min-battery", type=float, default=30.0, metavar="PERCENT",
                    help="refuse to start below this remaining charge (default 30)")
     p.add_argument("--connect-timeout", type=float, default=15.0, metavar="S")
+    p.add_argument("--max-loss", type=float, default=10.0, metavar="PERCENT",
+                   help="refuse to start on a link losing more packets (default 10)")
+    p.add_argument("--no-monitor", action="store_true",
+                   help="fly the plan as planned: no status bus, no monitor, no replanning")
+    from executor.monitor import add_monitor_arguments
+
+    add_monitor_arguments(p)
 
 
 def load_plan(path: str) -> Any:
@@ -111,6 +118,7 @@ def fly(plan: Any, args: argparse.Namespace, urls: dict[str, str] | None = None,
         raise BadInput(f"--speedup: must be positive, not {args.speedup}")
     options = FlightOptions(speedup=args.speedup, min_battery=args.min_battery / 100.0,
                             connect_timeout=args.connect_timeout,
+                            max_loss=getattr(args, "max_loss", 10.0) / 100.0,
                             preflight_only=preflight_only)
     log_path = Path(args.log) if args.log else default_log_path()
     try:
@@ -126,12 +134,25 @@ def fly(plan: Any, args: argparse.Namespace, urls: dict[str, str] | None = None,
         flight = Flight(plan, urls=urls, options=options, log_path=log_path, notify=notify)
     except FlightAborted as exc:
         raise BadInput(str(exc)) from None
-    if use_tui:
-        view = FlightView(flight, console=console)
-        with view:
+    monitor = None
+    if not preflight_only and not getattr(args, "no_monitor", False):
+        from executor.monitor import MonitorArgumentError, attach_from_args
+
+        try:
+            monitor = attach_from_args(flight, plan, args)
+        except MonitorArgumentError as exc:
+            flight.close()
+            raise BadInput(str(exc)) from None
+    try:
+        if use_tui:
+            view = FlightView(flight, console=console)
+            with view:
+                result = flight.run()
+        else:
             result = flight.run()
-    else:
-        result = flight.run()
+    finally:
+        if monitor is not None:
+            monitor.close()
     for p in result.problems:
         console.print(f"[bold red]✗[/] {p}")
     for vid in result.lost:
