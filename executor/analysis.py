@@ -359,7 +359,8 @@ def _plan_in_log(path: Path) -> Plan | None:
     messages: dict[str, Any] = {}
     with path.open("rb") as stream:
         try:
-            for _schema, channel, message in NonSeekingReader(stream).iter_messages():
+            for _schema, channel, message in NonSeekingReader(stream).iter_messages(
+                    log_time_order=False):
                 topic = channel.topic
                 if topic in (plan_io.MISSION_TOPIC, plan_io.PLAN_TOPIC) or topic.startswith(
                         plan_io.TRAJECTORY_PREFIX):
