@@ -545,6 +545,8 @@ class Flight:
         if old.mode != new.mode or old.armed != new.armed:
             self._event("mode", f"{vid}: {new.mode}{' armed' if new.armed else ' disarmed'}",
                         vehicle=vid, mode=new.mode, armed=new.armed, previous=old.mode)
+            if self.log is not None:  # the state topic shows every change, not only at 30 Hz
+                self.log.state(vid, new, self.clock.now())
         if old.landed != new.landed:
             self._event("landed_state", f"{vid}: {new.landed.name}", vehicle=vid,
                         landed=new.landed.name)

@@ -242,8 +242,10 @@ class Monitor:
         k_end = m.timing.steps
         self.references: dict[str, VehicleTrajectory] = {
             vid: _on_grid(plan.trajectories[vid], self.ts, k_end) for vid in m.vehicle_ids}
+        # only tasks of the mission can be tracked (a hand-made plan may name others)
         self.routes: dict[str, list[str]] = {
-            vid: route_units(plan.assignment.get(vid, [])) for vid in m.vehicle_ids}
+            vid: [u for u in route_units(plan.assignment.get(vid, [])) if u in self.tracker.units]
+            for vid in m.vehicle_ids}
         self.plan_version = int(plan.version)
         self.versions: dict[str, int] = dict.fromkeys(m.vehicle_ids, self.plan_version)
         self.lost: dict[str, str] = {}
@@ -389,8 +391,12 @@ class Monitor:
                 t_sample = (pt - offset) if math.isfinite(pt) else None
             with self._lock:
                 version = self.versions.get(vid, 0)
-            status = status_from_state(state, t_mission=t_sample,
-                                       progress=self.progress(vid, t_sample),
+            try:
+                progress = self.progress(vid, t_sample)
+            except Exception:  # noqa: BLE001 - a progress bug must never silence the status
+                log.exception("monitor: progress of %s", vid)
+                progress = None
+            status = status_from_state(state, t_mission=t_sample, progress=progress,
                                        plan_version=version)
             try:
                 self.bus.publish_status(status)
@@ -526,7 +532,9 @@ class Monitor:
                 self._check_deviation(vid, st, now)
 
     def _check_deviation(self, vid: str, st: VehicleStatus, now: float) -> None:
-        t = float(st.t_mission)  # type: ignore[arg-type]
+        if st.t_mission is None or st.position is None:
+            return  # no position sample in mission time yet (before the clock starts)
+        t = float(st.t_mission)
         with self._lock:
             if vid in self._busy or self._fleet_pending or t < self._quiet_until[vid]:
                 return

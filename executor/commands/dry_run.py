@@ -10,12 +10,7 @@ both run K times faster than the wall clock: the same flight, K times faster, sa
 from __future__ import annotations
 
 import argparse
-import os
-import select
-import signal
-import subprocess
 import sys
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -59,18 +54,6 @@ class MockSpec:
     setpoint_log: str | None = None
     extra: list[str] = field(default_factory=list)
 
-    def argv(self) -> list[str]:
-        cmd = [sys.executable, "-m", "sitl_mock", "--instance", str(self.instance),
-               "--sysid", str(self.sysid), "--autopilot", self.autopilot,
-               "--home", ",".join(f"{c:.9f}" for c in self.home),
-               "--gcs-port", str(self.gcs_port), "--local-port", str(self.local_port),
-               "--speedup", f"{self.speedup:g}", "--parent-pid", str(os.getpid())]
-        if self.faults:
-            cmd += ["--faults", self.faults]
-        if self.setpoint_log:
-            cmd += ["--setpoint-log", self.setpoint_log]
-        return cmd + list(self.extra)
-
 
 def mock_specs(plan: Any, speedup: float = 1.0, urls: dict[str, str] | None = None,
                faults: dict[str, str] | None = None, ground_z: float = 0.0) -> list[MockSpec]:
@@ -97,49 +80,36 @@ def mock_specs(plan: Any, speedup: float = 1.0, urls: dict[str, str] | None = No
 
 
 class MockFleetProcesses:
-    """Starts the mocks, waits for their READY line, and stops them (SIGTERM, then SIGKILL)."""
+    """The plan's mocks, started, awaited (READY) and stopped by
+    :class:`sitl_mock.launcher.MockFleet` — one process per :class:`MockSpec`."""
 
     def __init__(self, specs: list[MockSpec], ready_timeout: float = 15.0,
                  stderr: Any = None) -> None:
+        from sitl_mock.launcher import MockFleet, VehicleSpec
+
+        speedups = {s.speedup for s in specs}
+        if len(speedups) != 1:
+            raise ValueError(f"one speedup for every mock, not {sorted(speedups)}")
         self.specs = specs
-        self.ready_timeout = ready_timeout
-        self.procs: list[subprocess.Popen[bytes]] = []
-        self._stderr = stderr
+        vehicles = [
+            VehicleSpec(instance=s.instance, sysid=s.sysid, home=s.home, autopilot=s.autopilot,
+                        faults=s.faults, gcs_port=s.gcs_port, local_port=s.local_port,
+                        extra_args=tuple(s.extra) + (("--setpoint-log", s.setpoint_log)
+                                                     if s.setpoint_log else ()))
+            for s in specs
+        ]
+        self.fleet = MockFleet(vehicles, speedup=speedups.pop(), startup_timeout=ready_timeout)
 
     def start(self) -> MockFleetProcesses:
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
-        for spec in self.specs:
-            self.procs.append(subprocess.Popen(
-                spec.argv(), stdout=subprocess.PIPE, stderr=self._stderr or subprocess.DEVNULL,
-                stdin=subprocess.DEVNULL, env=env))
-        deadline = time.monotonic() + self.ready_timeout
-        for spec, proc in zip(self.specs, self.procs, strict=True):
-            line = b""
-            while not line.startswith(b"READY"):
-                remaining = deadline - time.monotonic()
-                if remaining <= 0 or proc.poll() is not None:
-                    self.stop()
-                    raise RuntimeError(f"mock for {spec.vehicle_id} did not start "
-                                       f"(exit {proc.poll()}; ports {spec.gcs_port}/"
-                                       f"{spec.local_port})")
-                ready, _, _ = select.select([proc.stdout], [], [], min(remaining, 0.5))
-                if ready:
-                    line = proc.stdout.readline()  # type: ignore[union-attr]
+        try:
+            self.fleet.start()
+        except (TimeoutError, RuntimeError) as exc:
+            ports = ", ".join(f"{s.vehicle_id} {s.gcs_port}/{s.local_port}" for s in self.specs)
+            raise RuntimeError(f"mock vehicles did not start ({exc}; ports {ports})") from None
         return self
 
     def stop(self, timeout: float = 5.0) -> None:
-        for proc in self.procs:
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + timeout
-        for proc in self.procs:
-            try:
-                proc.wait(max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-            if proc.stdout is not None:
-                proc.stdout.close()
+        self.fleet.stop(timeout)
 
     def __enter__(self) -> MockFleetProcesses:
         return self.start()
