@@ -14,7 +14,6 @@ that run lasts at least its dwell / sweep time.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -31,6 +30,8 @@ from executor.analysis_metrics import (
 from planning.mission import Mission
 from planning.specs import MissionSpec, SubSpecRobustness
 from planning.trajectory import Plan, TaskVisit, VehicleTrajectory
+
+LOST_AFTER_S = 1.0  # a track ending this much before the longest is a lost drone's
 
 
 class AnalysisError(ValueError):
@@ -108,7 +109,7 @@ class Analysis:
 
     @property
     def satisfied(self) -> bool:
-        return (not self.truncated) and self.robustness > 0
+        return (not self.truncated) and self.robustness > 0 and all(t.done for t in self.tasks)
 
     def to_json(self) -> dict[str, Any]:
         """Machine-readable report (``executor analyze --json``)."""
@@ -235,16 +236,24 @@ def analyze_tracks(
     if n_flown < 2:
         raise AnalysisError(f"{source}: fewer than two mission samples were flown")
     n_full = mission.timing.steps + 1
-    n = min(n_flown, n_full)
+    # A drone whose track ends more than LOST_AFTER before the others (lost, crashed) is judged
+    # on what it flew, outside φ: the survivors must still satisfy every task of φ. The others
+    # are evaluated on their common prefix.
+    lost_after = int(round(LOST_AFTER_S / mission.ts))
+    dropped = [vid for vid, tr in flown.items() if len(tr.t) < n_flown - lost_after]
+    kept = {vid: tr for vid, tr in flown.items() if vid not in dropped}
+    n = min(min(len(tr.t) for tr in kept.values()), n_full)
+    if n < 2:
+        raise AnalysisError(f"{source}: fewer than two mission samples were flown")
     horizon = (n - 1) * mission.ts
     truncated = truncated or n < n_full
-    # A drone whose track ends early (lost, crashed) is judged on what it flew, outside φ:
-    # the survivors must still satisfy every task of φ.
-    dropped = [vid for vid, tr in flown.items() if len(tr.t) < n]
     flown_all = dict(flown)
-    flown = {vid: _head(tr, n) for vid, tr in flown.items() if vid not in dropped}
+    flown = {vid: _head(tr, n) for vid, tr in kept.items()}
     vehicles = [v for v in mission.vehicle_ids if v in flown]
-    spec = MissionSpec.build(mission, vehicles=vehicles, horizon=horizon,
+    # tasks no kept drone may serve cannot be part of φ: they show as not done in ``tasks``
+    tasks = [t.id for t in (*mission.targets, *mission.blades)
+             if any(v in vehicles for v in mission.capable_vehicles(t.requires))]
+    spec = MissionSpec.build(mission, vehicles=vehicles, tasks=tasks, horizon=horizon,
                              fixed_positions=None)
     flown_p = {vid: flown[vid].p for vid in vehicles}
     planned_p = None
@@ -349,29 +358,6 @@ def _link_summary(log: Any) -> list[LinkSummary]:
     return out
 
 
-def _plan_in_log(path: Path) -> Plan | None:
-    """The plan embedded in a flight log (plan_io's channels), read with a non-seeking reader
-    so a truncated log still yields it (it is written first)."""
-    from mcap.reader import NonSeekingReader
-
-    from planning import plan_io
-
-    messages: dict[str, Any] = {}
-    with path.open("rb") as stream:
-        try:
-            for _schema, channel, message in NonSeekingReader(stream).iter_messages(
-                    log_time_order=False):
-                topic = channel.topic
-                if topic in (plan_io.MISSION_TOPIC, plan_io.PLAN_TOPIC) or topic.startswith(
-                        plan_io.TRAJECTORY_PREFIX):
-                    messages[topic] = json.loads(message.data)
-        except Exception:  # noqa: BLE001 - a cut file ends the stream; keep what was read
-            pass
-    if plan_io.MISSION_TOPIC not in messages:
-        return None
-    return plan_io.plan_from_messages(messages, str(path))
-
-
 def analyze_file(path: str | Path) -> Analysis:
     """Analyse a flight log or a plan file (``executor analyze``)."""
     from executor.flightlog import read_flight_log
@@ -392,12 +378,9 @@ def analyze_file(path: str | Path) -> Analysis:
             return analyze_plan(read_plan(path), str(path))
         except PlanFileError as exc:
             raise AnalysisError(f"{path}: not a flight log, and not a plan: {exc}") from None
-    try:
-        plan = _plan_in_log(path)
-    except PlanFileError as exc:
-        raise AnalysisError(f"{path}: the flight log's plan is unreadable: {exc}") from None
-    if plan is None:
-        raise AnalysisError(f"{path}: not a flight log (no plan recorded)")
+    plan = log.plan
+    if not isinstance(plan, Plan):
+        raise AnalysisError(f"{path}: not a flight log (no readable plan recorded)")
     flown = flown_tracks(plan.mission, log)
     if not flown:
         raise AnalysisError(f"{path}: the mission was never flown (no samples after t = 0)")
