@@ -221,7 +221,16 @@ class FlightLogWriter:
         self._queue.put(_STOP)
         self._window = None
         self._stop_event.set()
-        self._thread.join(timeout=30)
+        # wait for the writer thread to drain the queue, however long, while it makes progress;
+        # never finish or close the file under a live writer thread
+        written = -1
+        while self._thread.is_alive() and self.written != written:
+            written = self.written
+            self._thread.join(timeout=5.0)
+        if self._thread.is_alive():
+            log.error("flight log %s: the writer thread is stuck; the file is left readable up "
+                      "to its last flushed chunk", self.path)
+            return
         try:
             self._writer.finish()
         finally:
@@ -472,6 +481,7 @@ def read_flight_log(path: str | Path) -> FlightLog:
     raw: dict[str, dict[str, list[Any]]] = defaultdict(lambda: defaultdict(list))
     counts: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
     spans: dict[str, dict[str, list[float]]] = defaultdict(dict)
+    mavlink_ends: dict[str, dict[str, list[bytes]]] = defaultdict(dict)
     events: list[FlightEvent] = []
     operator: list[dict[str, Any]] = []
     meta: dict[str, Any] = {}
@@ -495,6 +505,17 @@ def read_flight_log(path: str | Path) -> FlightLog:
             topic = channel.topic
             if channel.message_encoding != "json":
                 continue
+            if topic.startswith("/vehicles/") and "/mavlink/" in topic:
+                # most of a log: count them, decode only the first and the last of each kind
+                parts = topic.split("/")
+                vid, name = parts[2], parts[4]
+                counts[vid][name] += 1
+                first_last = mavlink_ends[vid].get(name)
+                if first_last is None:
+                    mavlink_ends[vid][name] = [message.data, message.data]
+                else:
+                    first_last[1] = message.data
+                continue
             data = json.loads(message.data)
             if topic == "/flight/meta":
                 meta = data
@@ -513,15 +534,12 @@ def read_flight_log(path: str | Path) -> FlightLog:
             elif topic.startswith("/vehicles/"):
                 parts = topic.split("/")
                 vid, kind = parts[2], parts[3]
-                if kind == "mavlink":
-                    name = parts[4]
-                    counts[vid][name] += 1
-                    t = data.get("t")
-                    if t is not None:
-                        span = spans[vid].setdefault(name, [t, t])
-                        span[1] = t
-                else:
-                    raw[vid][kind].append(data)
+                raw[vid][kind].append(data)
+    for vid, ends in mavlink_ends.items():
+        for name, (first, last) in ends.items():
+            t0, t1 = json.loads(first).get("t"), json.loads(last).get("t")
+            if t0 is not None and t1 is not None:
+                spans[vid][name] = [t0, t1]
     if plan_messages:
         try:
             from planning.plan_io import plan_from_messages
