@@ -57,9 +57,11 @@ import logging
 import math
 import os
 import queue
+import struct
 import threading
 import time
 from collections import defaultdict
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -473,10 +475,98 @@ def _arr(rows: list[Any], width: int | None = None) -> np.ndarray:
                       dtype=float).reshape(-1, width)
 
 
+_MESSAGE_HEADER = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_RECORD_HEADER = struct.Struct("<BQ")  # opcode, length
+_CHUNK_HEADER = struct.Struct("<QQQI")  # start time, end time, uncompressed size, crc
+_OPCODE_CHANNEL, _OPCODE_MESSAGE, _OPCODE_CHUNK = 0x04, 0x05, 0x06
+MCAP_MAGIC_START = b"\x89MCAP0\r\n"
+
+
+class TruncatedLog(EOFError):
+    """The file ends inside a record (a log cut by SIGKILL or power loss)."""
+
+
+def _channel_of(body: bytes) -> tuple[int, str, str]:
+    """(id, topic, message encoding) of a Channel record body (MCAP spec: id u16, schema id u16,
+    topic string, message encoding string, metadata map)."""
+    (channel_id, _schema_id, topic_len) = struct.unpack_from("<HHI", body, 0)
+    topic = body[8:8 + topic_len].decode()
+    (enc_len,) = struct.unpack_from("<I", body, 8 + topic_len)
+    start = 12 + topic_len
+    return channel_id, topic, body[start:start + enc_len].decode()
+
+
+def _messages_in_file_order(stream: Any) -> Iterator[tuple[str, str, bytes]]:
+    """(topic, message encoding, payload) of every message, in file order, CRCs checked.
+
+    A minimal MCAP record walker (channels, messages, chunks; everything else skipped unparsed)
+    with ``struct``: mcap's per-field reader, which also parses every message index, dominated
+    the reading of a long log. Raises :class:`TruncatedLog` where a cut file ends.
+    """
+    import zlib
+
+    def read_exact(n: int) -> bytes:
+        data = stream.read(n)
+        if len(data) != n:
+            raise TruncatedLog(f"{n - len(data)} bytes missing")
+        return data
+
+    if read_exact(8) != MCAP_MAGIC_START:
+        raise ValueError("not an MCAP file")
+    channels: dict[int, tuple[str, str]] = {}
+
+    def records(data: bytes) -> Iterator[tuple[str, str, bytes]]:
+        pos, size = 0, len(data)
+        while pos < size:
+            opcode, length = _RECORD_HEADER.unpack_from(data, pos)
+            body = pos + _RECORD_HEADER.size
+            if opcode == _OPCODE_MESSAGE:
+                channel_id = _MESSAGE_HEADER.unpack_from(data, body)[0]
+                yield (*channels[channel_id], data[body + _MESSAGE_HEADER.size: body + length])
+            elif opcode == _OPCODE_CHANNEL:
+                cid, topic, encoding = _channel_of(data[body:body + length])
+                channels[cid] = (topic, encoding)
+            pos = body + length
+
+    while True:
+        head = stream.read(_RECORD_HEADER.size)
+        if not head:
+            raise TruncatedLog("no footer")
+        if len(head) != _RECORD_HEADER.size:
+            raise TruncatedLog("cut in a record header")
+        opcode, length = _RECORD_HEADER.unpack(head)
+        if opcode == 0x02:  # footer: the end of a complete file
+            return
+        body = read_exact(length)
+        if opcode == _OPCODE_CHUNK:
+            _t0, _t1, size, crc = _CHUNK_HEADER.unpack_from(body, 0)
+            pos = _CHUNK_HEADER.size
+            (comp_len,) = struct.unpack_from("<I", body, pos)
+            compression = body[pos + 4:pos + 4 + comp_len].decode()
+            pos += 4 + comp_len
+            (data_len,) = struct.unpack_from("<Q", body, pos)
+            raw = body[pos + 8:pos + 8 + data_len]
+            if compression == "zstd":
+                import zstandard
+
+                data = zstandard.ZstdDecompressor().decompress(raw, max_output_size=size)
+            elif compression == "lz4":
+                import lz4.frame
+
+                data = lz4.frame.decompress(raw)
+            elif compression == "":
+                data = raw
+            else:
+                raise ValueError(f"unsupported chunk compression {compression!r}")
+            if crc != 0 and zlib.crc32(data) != crc:
+                raise ValueError("chunk CRC mismatch")
+            yield from records(data)
+        elif opcode in (_OPCODE_CHANNEL, _OPCODE_MESSAGE):
+            yield from records(head + body)
+
+
 def read_flight_log(path: str | Path) -> FlightLog:
     """Read a flight log with a non-seeking reader (works on a truncated file)."""
-    from mcap.reader import NonSeekingReader
-
     path = Path(path)
     raw: dict[str, dict[str, list[Any]]] = defaultdict(lambda: defaultdict(list))
     counts: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
@@ -490,11 +580,10 @@ def read_flight_log(path: str | Path) -> FlightLog:
     truncated = False
     n = 0
     with open(path, "rb") as f:
-        reader = NonSeekingReader(f, validate_crcs=True)
-        it = reader.iter_messages(log_time_order=False)  # in file order, to the cut
+        it = _messages_in_file_order(f)  # to the cut, if the file was cut
         while True:
             try:
-                _schema, channel, message = next(it)
+                topic, encoding, payload = next(it)
             except StopIteration:
                 break
             except Exception as exc:  # noqa: BLE001 - EndOfFile, struct.error, CRC on a cut file
@@ -502,8 +591,7 @@ def read_flight_log(path: str | Path) -> FlightLog:
                 truncated = True
                 break
             n += 1
-            topic = channel.topic
-            if channel.message_encoding != "json":
+            if encoding != "json":
                 continue
             if topic.startswith("/vehicles/") and "/mavlink/" in topic:
                 # most of a log: count them, decode only the first and the last of each kind
@@ -512,11 +600,11 @@ def read_flight_log(path: str | Path) -> FlightLog:
                 counts[vid][name] += 1
                 first_last = mavlink_ends[vid].get(name)
                 if first_last is None:
-                    mavlink_ends[vid][name] = [message.data, message.data]
+                    mavlink_ends[vid][name] = [payload, payload]
                 else:
-                    first_last[1] = message.data
+                    first_last[1] = payload
                 continue
-            data = json.loads(message.data)
+            data = json.loads(payload)
             if topic == "/flight/meta":
                 meta = data
             elif topic == "/plan":
