@@ -273,7 +273,13 @@ def on_status(s):
 bus = Bus.open(sys.argv[1], connect=[sys.argv[2]], listen=[])
 bus.subscribe_status(on_status)
 print("READY", flush=True)
-sys.stdin.readline()
+expected = int(sys.stdin.readline().split()[1])  # "stop N": N messages per vehicle were sent
+deadline = time.monotonic() + 5.0  # what is still in flight on a loaded machine may arrive
+while time.monotonic() < deadline:
+    with lock:
+        if len(times) == 3 and all(len(t) >= expected for t in times.values()):
+            break
+    time.sleep(0.02)
 bus.close()
 with lock:
     lat = sorted(latency)
@@ -305,8 +311,7 @@ def test_separate_process_sees_every_vehicle_at_rate() -> None:
                 for k, v in enumerate(VEHICLES):
                     bus.publish_status(_status(v, i * period, k))
                 time.sleep(max(0.0, start + (i + 1) * period - time.monotonic()))
-            time.sleep(0.3)
-            out, _ = proc.communicate("stop\n", timeout=20)
+            out, _ = proc.communicate(f"stop {rounds}\n", timeout=20)
         finally:
             if proc.poll() is None:
                 proc.kill()
