@@ -28,6 +28,7 @@ from executor.analysis_metrics import (
     safety_metrics,
 )
 from planning.mission import Mission
+from planning.replan import longest_run, task_units
 from planning.specs import MissionSpec, SubSpecRobustness
 from planning.trajectory import Plan, TaskVisit, VehicleTrajectory
 
@@ -151,59 +152,26 @@ def _finite(value: float | None) -> float | None:
     return float(value)
 
 
-def _longest_run(mask: np.ndarray) -> tuple[int, int]:
-    """(start index, length) of the longest run of True in ``mask``."""
-    best = (0, 0)
-    start = None
-    for i, flag in enumerate(np.append(mask, False)):
-        if flag and start is None:
-            start = i
-        elif not flag and start is not None:
-            if i - start > best[1]:
-                best = (start, i - start)
-            start = None
-    return best
-
-
 def task_service(mission: Mission, tracks: dict[str, VehicleTrajectory]) -> list[TaskService]:
     """Which drone served each target and blade side, when and for how long (see module doc).
 
-    A run of n samples inside spans (n − 1)·Ts seconds, matching □_[0, n_ins] over n_ins + 1
-    samples in :mod:`planning.specs`.
+    "Inside" is :meth:`planning.replan.TaskUnit.inside`, the same test the monitor uses in
+    flight. A run of n samples inside spans (n − 1)·Ts seconds, matching □_[0, n_ins] over
+    n_ins + 1 samples in :mod:`planning.specs`.
     """
     out: list[TaskService] = []
-    ts = mission.ts
-
-    def best(mask_of: Any, vehicles: list[str]) -> tuple[str | None, float | None, float]:
+    for unit in task_units(mission).values():
         chosen: tuple[str | None, float | None, float] = (None, None, 0.0)
-        for vid in vehicles:
+        for vid in mission.capable_vehicles(unit.requires):
             track = tracks.get(vid)
             if track is None or len(track.t) == 0:
                 continue
-            start, length = _longest_run(mask_of(track.p))
-            duration = (length - 1) * ts if length > 0 else 0.0
+            start, length = longest_run(unit.inside(track.p))
+            duration = (length - 1) * mission.ts if length > 0 else 0.0
             if length > 0 and duration > chosen[2] - 1e-12:
                 chosen = (vid, float(track.t[start]), duration)
-        return chosen
-
-    for target in mission.targets:
-        vehicles = mission.capable_vehicles(target.requires)
-        vid, start, duration = best(
-            lambda p, b=target: np.all((p > b.lo) & (p < b.hi), axis=1), vehicles
-        )
-        out.append(TaskService(target.id, None, target.dwell, vid, start, duration))
-    for blade in mission.blades:
-        vehicles = mission.capable_vehicles(blade.requires)
-        lo, hi = blade.band
-        for side in blade.sides:
-            def in_sweep(p: np.ndarray, s: Any = side, lo: float = lo,
-                         hi: float = hi) -> np.ndarray:
-                box = s.coverage
-                dist = (p - np.asarray(s.surface_point)) @ np.asarray(s.normal)
-                return np.all((p > box.lo) & (p < box.hi), axis=1) & (dist > lo) & (dist < hi)
-
-            vid, start, duration = best(in_sweep, vehicles)
-            out.append(TaskService(blade.id, side.id, blade.sweep_time, vid, start, duration))
+        side = unit.id if unit.kind == "side" else None
+        out.append(TaskService(unit.task, side, unit.duration, *chosen))
     return out
 
 

@@ -160,7 +160,7 @@ def unit_tasks(units: Sequence[TaskUnit]) -> tuple[str, ...]:
     return tuple(out)
 
 
-def _longest_run(mask: np.ndarray) -> tuple[int, int]:
+def longest_run(mask: np.ndarray) -> tuple[int, int]:
     """(start, length) of the longest run of True in ``mask`` (first one on ties)."""
     best = (0, 0)
     start = -1
@@ -177,7 +177,7 @@ def _longest_run(mask: np.ndarray) -> tuple[int, int]:
 def service_window(unit: TaskUnit, p: np.ndarray, ts: float) -> tuple[int, int] | None:
     """[k_start, k_end] of the longest run of samples of ``p`` inside ``unit`` if it lasts the
     unit's duration (at least round(T/Ts) + 1 samples, as □_[0, n] in :mod:`planning.specs`)."""
-    start, length = _longest_run(unit.inside(p))
+    start, length = longest_run(unit.inside(p))
     if length >= to_steps(unit.duration, ts) + 1:
         return start, start + length - 1
     return None

@@ -147,13 +147,12 @@ class Predicate(Formula):
 
 
 @dataclass(frozen=True, eq=False)
-class InBox(Predicate):
-    """p_vehicle ∈ [lo, hi] (eq. 3a, 3c, 3e): μ = min_j min(p_j − lo_j, hi_j − p_j)."""
+class _BoxPredicate(Predicate):
+    """A predicate on one vehicle's position against the box [lo, hi]."""
 
     vehicle: str
     lo: Vec3
     hi: Vec3
-    combine = "min"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "lo", _vec3(self.lo))
@@ -165,21 +164,17 @@ class InBox(Predicate):
 
 
 @dataclass(frozen=True, eq=False)
-class OutsideBox(Predicate):
+class InBox(_BoxPredicate):
+    """p_vehicle ∈ [lo, hi] (eq. 3a, 3c, 3e): μ = min_j min(p_j − lo_j, hi_j − p_j)."""
+
+    combine = "min"
+
+
+@dataclass(frozen=True, eq=False)
+class OutsideBox(_BoxPredicate):
     """p_vehicle ∉ [lo, hi] (eq. 3b): μ = max_j max(lo_j − p_j, p_j − hi_j)."""
 
-    vehicle: str
-    lo: Vec3
-    hi: Vec3
     combine = "max"
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "lo", _vec3(self.lo))
-        object.__setattr__(self, "hi", _vec3(self.hi))
-
-    @property
-    def vehicle_ids(self) -> tuple[str, ...]:
-        return (self.vehicle,)
 
 
 @dataclass(frozen=True, eq=False)
