@@ -1,11 +1,18 @@
 """The vehicle driver: one link, one autopilot flavour, one state tracker, per vehicle.
 
 It connects (first heartbeat, system id), asks for telemetry at the rates the flight needs
-(``SET_MESSAGE_INTERVAL``) and for the local origin (``REQUEST_MESSAGE`` GPS_GLOBAL_ORIGIN and
-HOME_POSITION), and wraps the flavour's commands. Setpoints go out as
-``SET_POSITION_TARGET_LOCAL_NED`` in ``MAV_FRAME_LOCAL_NED`` with position, velocity,
-acceleration feed-forward and yaw (yaw rate ignored): :meth:`VehicleDriver.encode_setpoint`
-packs one into bytes so the streamer only does a non-blocking ``sendto`` per vehicle and tick.
+(``SET_MESSAGE_INTERVAL``; the flavour adjusts the list: ArduPilot's estimator report is
+EKF_STATUS_REPORT), for the local origin (``REQUEST_MESSAGE`` GPS_GLOBAL_ORIGIN and
+HOME_POSITION) and for AUTOPILOT_VERSION (its capabilities choose the parameter encoding), and
+wraps the flavour's commands, the parameter protocol (:mod:`vehicles.params`, the vehicle's
+limits :mod:`vehicles.limits`) and the fence upload (:mod:`vehicles.fence`).
+
+Setpoints go out as ``SET_POSITION_TARGET_LOCAL_NED`` in ``MAV_FRAME_LOCAL_NED``: position,
+velocity, acceleration feed-forward, yaw and — with an 11th column — yaw rate (type mask 0:
+nothing ignored; PX4 and ArduCopter both use the rate as feed-forward next to the yaw). A
+10-column row leaves the yaw rate out (``YAW_RATE_IGNORE``). :meth:`VehicleDriver.encode_setpoint`
+packs one into bytes (signed when the link signs) so the streamer only does a non-blocking
+``sendto`` per vehicle and tick.
 """
 
 from __future__ import annotations
@@ -18,18 +25,25 @@ from typing import Any
 import numpy as np
 
 from vehicles.autopilots import Autopilot, Commander, CommandResult, autopilot_for
-from vehicles.frames import LocalFrame
-from vehicles.link import LinkError, LinkHub, MavLink, mavlink
+from vehicles.fence import FenceError, FenceReport, FenceSpec, MissionClient, compare
+from vehicles.frames import GeodeticLike, LocalFrame
+from vehicles.limits import VehicleLimits
+from vehicles.link import LinkError, LinkEvent, LinkHub, MavLink, mavlink
+from vehicles.params import ParamClient, ParamError, encoding_from_capabilities
+from vehicles.signing import SigningConfig
 from vehicles.state import StateTracker, VehicleState
 
 log = logging.getLogger(__name__)
 
 # ignore yaw rate only: position + velocity + acceleration feed-forward + yaw
 TYPE_MASK_PVA_YAW = mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+# nothing ignored: position + velocity + acceleration feed-forward + yaw + yaw rate
+TYPE_MASK_PVA_YAW_RATE = 0
 MSG = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in (
     "HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT", "SYS_STATUS",
     "BATTERY_STATUS", "EXTENDED_SYS_STATE", "ESTIMATOR_STATUS", "GPS_GLOBAL_ORIGIN",
-    "HOME_POSITION", "POSITION_TARGET_LOCAL_NED", "GPS_RAW_INT", "VFR_HUD")}
+    "HOME_POSITION", "POSITION_TARGET_LOCAL_NED", "GPS_RAW_INT", "VFR_HUD",
+    "AUTOPILOT_VERSION")}
 
 
 def telemetry_rates(ts: float) -> dict[int, float]:
@@ -52,11 +66,21 @@ class VehicleDriver:
                  on_message: Callable[[str, Any, float], None] | None = None,
                  on_command: Callable[[str, CommandResult], None] | None = None,
                  on_change: Callable[[str, VehicleState, VehicleState], None] | None = None,
-                 hub: LinkHub | None = None) -> None:
+                 hub: LinkHub | None = None, signing: SigningConfig | None = None,
+                 on_link_event: Callable[[str, LinkEvent], None] | None = None,
+                 link_options: dict[str, Any] | None = None) -> None:
+        """``signing``: sign this vehicle's link (None: unsigned, pinned by address);
+        ``on_link_event(vehicle_id, event)``: spoofing / signing / pinning events, once per
+        source (receiver thread, must be quick); ``link_options``: extra
+        :class:`~vehicles.link.MavLink` keywords (``min_loss_timeout``, ``repin_after``...)."""
         self.vehicle_id = vehicle_id
         self.autopilot = autopilot_for(autopilot) if isinstance(autopilot, str) else autopilot
         self.link = MavLink(url, sysid=sysid, dialect=self.autopilot.dialect, clock=clock,
-                            name=vehicle_id, hub=hub)
+                            name=vehicle_id, hub=hub, signing=signing,
+                            **(link_options or {}))
+        if on_link_event is not None:
+            self.link.add_event_listener(lambda ev: on_link_event(vehicle_id, ev))
+        self._params: ParamClient | None = None
         self.clock = self.link.clock
         self.tracker = StateTracker(
             vehicle_id, mission_origin, self.autopilot.decode_mode,
@@ -78,12 +102,28 @@ class VehicleDriver:
         if self.link.mav is None:
             self.open()
         if not self.link.wait_heartbeat(timeout):
+            problem = self.link.signing_problem()
+            if problem:
+                raise LinkError(problem)
             raise LinkError(f"{self.vehicle_id}: no heartbeat on {self.link.url} within "
                             f"{timeout:.0f} s")
-        refused = self.autopilot.request_telemetry(self.commander, telemetry_rates(ts))
+        rates = self.autopilot.telemetry_rates(telemetry_rates(ts))
+        refused = self.autopilot.request_telemetry(self.commander, rates)
         for text in refused:
             log.info("%s: telemetry request refused: %s", self.vehicle_id, text)
+        self.autopilot.request_message(self.commander, MSG["AUTOPILOT_VERSION"])
         self.request_origin()
+
+    def signing_problem(self) -> str | None:
+        """One line when this vehicle is meant to be signed but answers unsigned or with
+        another key (refuse to fly it); None when signing works or is not configured."""
+        return self.link.signing_problem()
+
+    @property
+    def signed(self) -> bool:
+        """The link signs, and the vehicle's messages verify with its key."""
+        seen = self.link.observed_signing()
+        return seen.configured and seen.verified > 0
 
     def request_origin(self) -> None:
         for name in ("GPS_GLOBAL_ORIGIN", "HOME_POSITION"):
@@ -115,19 +155,105 @@ class VehicleDriver:
         return self.tracker.frame
 
     # ---- setpoints -----------------------------------------------------------------------
-    def encode_setpoint(self, time_boot_ms: int, ned: np.ndarray) -> bytes:
-        """Pack one setpoint; ``ned`` = [x, y, z, vx, vy, vz, ax, ay, az, yaw] (local NED)."""
+    def encode_setpoint(self, time_boot_ms: int, ned: np.ndarray | Any) -> bytes:
+        """Pack one setpoint (local NED, see :meth:`LocalFrame.rows_to_vehicle`):
+        ``[x, y, z, vx, vy, vz, ax, ay, az, yaw]`` (yaw rate not sent) or the same with
+        ``yaw_rate`` (rad/s, NED: clockwise positive) as an 11th value (a NaN rate is not
+        sent)."""
+        values = [float(x) for x in ned]
+        if len(values) == 11 and values[10] == values[10]:
+            mask, rate = TYPE_MASK_PVA_YAW_RATE, values[10]
+        elif len(values) in (10, 11):
+            mask, rate = TYPE_MASK_PVA_YAW, 0.0
+        else:
+            raise ValueError(f"a setpoint row has 10 or 11 values, not {len(values)}")
         link = self.link
         msg = link.mav.set_position_target_local_ned_encode(
             time_boot_ms & 0xFFFFFFFF, link.target_system or 1, link.target_component,
-            mavlink.MAV_FRAME_LOCAL_NED, TYPE_MASK_PVA_YAW, *(float(x) for x in ned), 0.0)
-        with link._send_lock:
-            buf = msg.pack(link.mav)
-            link.mav.seq = (link.mav.seq + 1) % 256
-        return buf
+            mavlink.MAV_FRAME_LOCAL_NED, mask, *values[:10], rate)
+        return link.pack(msg)
 
     def send_bytes(self, buf: bytes) -> bool:
         return self.link.send_bytes(buf)
+
+    # ---- parameters, limits, fence --------------------------------------------------------
+    def param_encoding(self, timeout: float = 1.0) -> str:
+        """The parameter encoding AUTOPILOT_VERSION announces (the flavour's when it does not
+        come within ``timeout``)."""
+        deadline = self.clock.now() + timeout
+        while self.tracker.snapshot().capabilities is None and self.clock.now() < deadline:
+            time.sleep(0.02 / self.clock.speedup)
+        caps = self.tracker.snapshot().capabilities
+        if caps is None:
+            log.info("%s: no AUTOPILOT_VERSION; assuming %s parameter encoding",
+                     self.vehicle_id, self.autopilot.param_encoding)
+        return encoding_from_capabilities(caps, self.autopilot.param_encoding)
+
+    @property
+    def params(self) -> ParamClient:
+        """The parameter client (created on first use, encoding from AUTOPILOT_VERSION)."""
+        if self._params is None:
+            self._params = ParamClient(self.link, self.vehicle_id, self.param_encoding())
+        return self._params
+
+    def read_params(self, names: Any, *, timeout: float = 1.0,
+                    retries: int = 3) -> dict[str, float | int]:
+        """``PARAM_REQUEST_READ`` each name; raises :class:`~vehicles.params.ParamError`."""
+        return self.params.read(names, timeout=timeout, retries=retries)
+
+    def set_param(self, name: str, value: float, *, timeout: float = 1.0,
+                  retries: int = 3) -> float | int:
+        """``PARAM_SET`` confirmed by ``PARAM_VALUE``; raises ParamError."""
+        return self.params.set(name, value, timeout=timeout, retries=retries)
+
+    def read_limits(self, *, timeout: float = 1.0, retries: int = 3) -> VehicleLimits:
+        """The vehicle's own limits (:class:`~vehicles.limits.VehicleLimits`), read from its
+        parameters; raises ParamError naming a parameter that is missing or not positive."""
+        values = self.read_params(self.autopilot.limit_parameters, timeout=timeout,
+                                  retries=retries)
+        try:
+            return self.autopilot.limits_from_parameters({k: float(v) for k, v in
+                                                          values.items()})
+        except ValueError as exc:
+            raise ParamError(f"{self.vehicle_id}: {exc}") from None
+
+    def workspace_fence(self, mission_origin: GeodeticLike, ws_min: Any, ws_max: Any
+                        ) -> FenceSpec:
+        """K3 fence for this vehicle: the workspace box, its top measured above this
+        vehicle's home (HOME_POSITION; its local origin when no home came)."""
+        s = self.state()
+        home = s.home or s.origin
+        if home is None:
+            raise FenceError(f"{self.vehicle_id}: no home position: cannot place the fence "
+                             f"ceiling")
+        try:
+            return FenceSpec.from_workspace(mission_origin, ws_min, ws_max, home)
+        except FenceError as exc:
+            raise FenceError(f"{self.vehicle_id}: {exc}") from None
+
+    def upload_fence(self, fence: FenceSpec, *, action: str = "hold", timeout: float = 1.5,
+                     retries: int = 4) -> FenceReport:
+        """Upload ``fence`` (mission protocol, MAV_MISSION_TYPE_FENCE), read it back and
+        compare, then set and verify the flavour's fence parameters (ceiling, breach
+        ``action``: hold, land, rtl or report). Raises FenceError / ParamError, one line."""
+        try:
+            wanted = self.autopilot.fence_parameters(fence.max_altitude, action)
+        except ValueError as exc:
+            raise FenceError(f"{self.vehicle_id}: {exc}") from None
+        items = fence.items()
+        client = MissionClient(self.link, self.vehicle_id, timeout=timeout, retries=retries)
+        client.upload(items)
+        compare(items, client.download(), self.vehicle_id)
+        for name, value in wanted.items():
+            self.set_param(name, value, timeout=timeout, retries=retries)
+        # read back what the vehicle holds now (a later PARAM_SET may have reset an earlier)
+        held = self.read_params(list(wanted), timeout=timeout, retries=retries)
+        for name, value in wanted.items():
+            if abs(float(held[name]) - value) > 1e-3 * max(1.0, abs(value)):
+                raise FenceError(f"{self.vehicle_id}: {name} reads {held[name]:g} after "
+                                 f"setting {value:g}")
+        return FenceReport(len(items), fence.max_altitude,
+                           {k: float(v) for k, v in held.items()}, action)
 
     # ---- commands (raise CommandError on refusal) ----------------------------------------
     def set_mode(self, mode: str) -> CommandResult:

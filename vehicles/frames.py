@@ -9,7 +9,9 @@ Conventions
   home); NED yaw ψ_ned = 0 along north, clockwise positive.
 
 ENU <-> NED swaps the horizontal axes and flips z: (e, n, u) = (y_ned, x_ned, −z_ned), for
-positions, velocities and accelerations alike; yaw: ψ_ned = π/2 − ψ_enu (and back the same way).
+positions, velocities and accelerations alike; yaw: ψ_ned = π/2 − ψ_enu (and back the same way),
+so yaw *rates* change sign: ψ̇_ned = −ψ̇_enu (a constant heading offset between two frames does
+not change a rate).
 
 Two tangent planes at different geodetic points differ by a translation *and* a small rotation.
 :class:`LocalFrame` maps a vehicle's local frame to the mission frame exactly, through ECEF:
@@ -92,6 +94,15 @@ def yaw_enu_to_ned(yaw_enu: float | np.ndarray) -> float | np.ndarray:
 def yaw_ned_to_enu(yaw_ned: float | np.ndarray) -> float | np.ndarray:
     """ψ_enu = π/2 − ψ_ned, wrapped to [−π, π)."""
     return wrap_pi(np.pi / 2.0 - np.asarray(yaw_ned, dtype=float))
+
+
+def yaw_rate_enu_to_ned(rate_enu: float | np.ndarray) -> float | np.ndarray:
+    """ψ̇_ned = −ψ̇_enu (counter-clockwise positive -> clockwise positive)."""
+    out = -np.asarray(rate_enu, dtype=float)
+    return float(out) if out.ndim == 0 else out
+
+
+yaw_rate_ned_to_enu = yaw_rate_enu_to_ned
 
 
 # --------------------------------------------------------------------------------------------
@@ -215,6 +226,32 @@ class LocalFrame:
     def yaw_to_vehicle(self, yaw_enu: float | np.ndarray) -> float | np.ndarray:
         return yaw_enu_to_ned(np.asarray(yaw_enu, dtype=float) - self.heading_offset)
 
+    def yaw_rate_to_vehicle(self, rate_enu: float | np.ndarray) -> float | np.ndarray:
+        """ψ̇_ned = −ψ̇_m (the heading offset is constant)."""
+        return yaw_rate_enu_to_ned(rate_enu)
+
+    def yaw_rate_to_mission(self, rate_ned: float | np.ndarray) -> float | np.ndarray:
+        return yaw_rate_ned_to_enu(rate_ned)
+
+    def rows_to_vehicle(self, enu: np.ndarray) -> np.ndarray:
+        """Setpoint rows in the mission frame -> the vehicle's local NED rows.
+
+        ``enu`` is (K, 10) ``[p(3) v(3) a(3) ψ]`` or (K, 11) ``[p(3) v(3) a(3) ψ ψ̇]``; the
+        result has the same shape (positions through :meth:`position_to_vehicle`, velocities
+        and accelerations through :meth:`vector_to_vehicle`, ψ and ψ̇ as above).
+        """
+        rows = np.asarray(enu, dtype=float)
+        if rows.ndim != 2 or rows.shape[1] not in (10, 11):
+            raise ValueError(f"setpoint rows must be (K, 10) or (K, 11), not {rows.shape}")
+        ned = np.empty_like(rows)
+        ned[:, 0:3] = self.position_to_vehicle(rows[:, 0:3])
+        ned[:, 3:6] = self.vector_to_vehicle(rows[:, 3:6])
+        ned[:, 6:9] = self.vector_to_vehicle(rows[:, 6:9])
+        ned[:, 9] = self.yaw_to_vehicle(rows[:, 9])
+        if rows.shape[1] == 11:
+            ned[:, 10] = self.yaw_rate_to_vehicle(rows[:, 10])
+        return ned
+
 
 def origin_from_home(home: GeodeticLike, home_local_ned: np.ndarray) -> Geodetic:
     """Local origin from ``HOME_POSITION`` (home geodetic and home in local NED) when the
@@ -225,3 +262,29 @@ def origin_from_home(home: GeodeticLike, home_local_ned: np.ndarray) -> Geodetic
     r = ecef_to_enu_rotation(h.lat, h.lon)
     ecef = geodetic_to_ecef(h.lat, h.lon, h.alt) - r.T @ ned_to_enu(home_local_ned)
     return ecef_to_geodetic(ecef)
+
+
+# --------------------------------------------------------------------------------------------
+# The mission workspace as a geofence (contract K3)
+# --------------------------------------------------------------------------------------------
+
+def box_corners_geodetic(origin: GeodeticLike, lo: np.ndarray | tuple[float, float, float],
+                         hi: np.ndarray | tuple[float, float, float]) -> list[Geodetic]:
+    """The four horizontal corners of the ENU box ``[lo, hi]`` (metres from ``origin``) as
+    geodetic points, counter-clockwise from (lo.x, lo.y), at the origin's height (a polygon
+    fence is horizontal: the autopilots ignore the vertices' altitude)."""
+    lo_a = np.asarray(lo, dtype=float)
+    hi_a = np.asarray(hi, dtype=float)
+    if lo_a.shape != (3,) or hi_a.shape != (3,) or not (np.all(np.isfinite(lo_a))
+                                                        and np.all(np.isfinite(hi_a))):
+        raise ValueError("the box needs finite 3-D corners")
+    if not (hi_a[0] > lo_a[0] and hi_a[1] > lo_a[1]):
+        raise ValueError(f"the box {list(lo_a)}..{list(hi_a)} has no horizontal extent")
+    corners = [(lo_a[0], lo_a[1]), (hi_a[0], lo_a[1]), (hi_a[0], hi_a[1]), (lo_a[0], hi_a[1])]
+    return [enu_to_geodetic(origin, (x, y, 0.0)) for x, y in corners]
+
+
+def height_above(origin: GeodeticLike, z_enu: float, point: GeodeticLike) -> float:
+    """How far the mission-frame height ``z_enu`` (m above ``origin``'s tangent plane) is
+    above the geodetic ``point`` (e.g. a vehicle's home), measured along the mission's up."""
+    return float(z_enu - geodetic_to_enu(origin, point)[2])

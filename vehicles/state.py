@@ -8,7 +8,13 @@ arrived); until then only the raw local values are kept.
 
 Position estimate valid ⇔ the origin is known, ``LOCAL_POSITION_NED`` arrived within
 ``stale_after`` s, and — where the autopilot reports its estimator (PX4 ``ESTIMATOR_STATUS``,
-ArduPilot ``EKF_STATUS_REPORT``) — absolute horizontal and vertical position are flagged good.
+ArduPilot ``EKF_STATUS_REPORT``) — the estimate is good (:class:`EstimatorStatus`).
+
+The two reports share the low flag bits (attitude 1, horizontal velocity 2, vertical velocity 4,
+relative horizontal position 8, absolute horizontal position 16, absolute vertical position 32,
+…, constant-position mode 128) but not the high ones: bit 1024 is PX4's ``ESTIMATOR_GPS_GLITCH``
+and ArduPilot's ``EKF_UNINITIALIZED``; ArduPilot's GPS glitch is 32768, PX4's accelerometer
+error 2048. Good ⇔ the six "needed" bits are set and no "bad" bit is.
 """
 
 from __future__ import annotations
@@ -29,6 +35,55 @@ from vehicles.link import LinkHealth
 POS_HORIZ_ABS = 16
 POS_VERT_ABS = 32
 MAV_MODE_FLAG_SAFETY_ARMED = 128
+
+_NEEDED = ((1, "ATTITUDE"), (2, "VELOCITY_HORIZ"), (4, "VELOCITY_VERT"), (8, "POS_HORIZ_REL"),
+           (16, "POS_HORIZ_ABS"), (32, "POS_VERT_ABS"))
+#: message -> (flag name prefix, bad bits)
+_ESTIMATOR_REPORTS = {
+    "ESTIMATOR_STATUS": ("ESTIMATOR_", ((128, "CONST_POS_MODE"), (1024, "GPS_GLITCH"),
+                                        (2048, "ACCEL_ERROR"))),
+    "EKF_STATUS_REPORT": ("EKF_", ((128, "CONST_POS_MODE"), (1024, "UNINITIALIZED"),
+                                   (32768, "GPS_GLITCHING"))),
+}
+
+
+@dataclass(frozen=True)
+class EstimatorStatus:
+    """A decoded estimator report: ``missing`` needed flags, ``bad`` flags set (full names,
+    e.g. ``EKF_POS_HORIZ_ABS``, ``EKF_GPS_GLITCHING``)."""
+
+    source: str  # ESTIMATOR_STATUS | EKF_STATUS_REPORT
+    flags: int
+    missing: tuple[str, ...]
+    bad: tuple[str, ...]
+
+    @property
+    def ok(self) -> bool:
+        """Fit to fly on: every needed flag set, no bad flag (the preflight check)."""
+        return not self.missing and not self.bad
+
+    @property
+    def position_ok(self) -> bool:
+        """The absolute position is usable (horizontal and vertical absolute flags set)."""
+        return bool(self.flags & POS_HORIZ_ABS) and bool(self.flags & POS_VERT_ABS)
+
+    @classmethod
+    def decode(cls, source: str, flags: int) -> EstimatorStatus:
+        prefix, bad_bits = _ESTIMATOR_REPORTS[source]
+        missing = tuple(prefix + n for bit, n in _NEEDED if not flags & bit)
+        bad = tuple(prefix + n for bit, n in bad_bits if flags & bit)
+        return cls(source, int(flags), missing, bad)
+
+    def describe(self) -> str:
+        """``"EKF_STATUS_REPORT: EKF_POS_HORIZ_ABS not set; EKF_GPS_GLITCHING set"``."""
+        if self.ok:
+            return f"{self.source}: ok (flags {self.flags:#x})"
+        parts = []
+        if self.missing:
+            parts.append(", ".join(self.missing) + " not set")
+        if self.bad:
+            parts.append(", ".join(self.bad) + " set")
+        return f"{self.source}: " + "; ".join(parts)
 
 
 class LandedState(enum.IntEnum):
@@ -77,13 +132,17 @@ class VehicleState:
     home: Geodetic | None = None
     home_ned: np.ndarray | None = None
     estimator_ok: bool | None = None  # None: the autopilot does not report it
+    estimator: EstimatorStatus | None = None  # the last report, decoded
+    estimator_time: float = math.nan
+    capabilities: int | None = None  # AUTOPILOT_VERSION.capabilities
     statustext: str = ""
     statustext_time: float = math.nan
     link: LinkHealth | None = None
 
     def position_valid(self, now: float, stale_after: float = 1.0) -> bool:
+        """A recent position in the mission frame that the estimator calls absolute."""
         return (self.position is not None and now - self.position_time <= stale_after
-                and self.estimator_ok is not False)
+                and (self.estimator is None or self.estimator.position_ok))
 
     @property
     def on_ground(self) -> bool:
@@ -102,6 +161,7 @@ class VehicleState:
             "mode": self.mode, "armed": self.armed, "offboard": self.offboard,
             "landed": self.landed.name, "battery_voltage": self.battery_voltage,
             "battery_remaining": self.battery_remaining, "estimator_ok": self.estimator_ok,
+            "estimator": None if self.estimator is None else self.estimator.describe(),
             "link": None if self.link is None else self.link.as_dict(),
         }
 
@@ -147,6 +207,7 @@ class StateTracker:
             "ESTIMATOR_STATUS": self._estimator,
             "EKF_STATUS_REPORT": self._estimator,
             "STATUSTEXT": self._statustext,
+            "AUTOPILOT_VERSION": self._autopilot_version,
         }
 
     def snapshot(self) -> VehicleState:
@@ -245,8 +306,11 @@ class StateTracker:
         return out
 
     def _estimator(self, msg: Any, now: float) -> dict[str, Any]:
-        ok = (msg.flags & POS_HORIZ_ABS) != 0 and (msg.flags & POS_VERT_ABS) != 0
-        return {"estimator_ok": ok}
+        status = EstimatorStatus.decode(msg.get_type(), int(msg.flags))
+        return {"estimator_ok": status.ok, "estimator": status, "estimator_time": now}
+
+    def _autopilot_version(self, msg: Any, now: float) -> dict[str, Any]:
+        return {"capabilities": int(msg.capabilities)}
 
     def _statustext(self, msg: Any, now: float) -> dict[str, Any]:
         text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")

@@ -116,3 +116,114 @@ def test_receiver_never_blocks_the_sender() -> None:
         assert len(probes) == 100
         seqs = [m.get_seq() for m in probes]
         assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:], strict=False))
+
+
+# ---- URLs and open errors: one-line LinkError, nothing else ---------------------------------
+
+@pytest.mark.parametrize(("url", "words"), [
+    ("udpin://[::1:1", "Invalid IPv6 URL"), ("http://127.0.0.1:80", "unknown scheme 'http'"),
+    ("udpout://256.0.0.1:14550", "'256.0.0.1' is not an IPv4 address"),
+    ("udpin://1.2.3:14550", "not an IPv4"), ("udpin://[1::2::3]:1", "IPv6"),
+    ("udpout://127.0.0.1:0", "port 0"), ("udpin://127.0.0.1:-1", "port"),
+    ("udpin://ho st:1", "spaces"), ("udpin://a_b!:1", "not a host name"),
+    ("127.0.0.1:14540", "not a URL"), ("udpin://127.0.0.1:1/x", "path"),
+    ("serial:///dev/ttyUSB0:0", "baud rate 0"), ("udpin://127.0.0.1:14540\n", "control"),
+])
+def test_bad_urls_are_one_line_link_errors(url: str, words: str) -> None:
+    with pytest.raises(LinkError, match=words) as err:
+        parse_url(url)
+    assert "\n" not in str(err.value)
+
+
+def test_parse_url_raises_only_link_error() -> None:
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    prefixes = st.sampled_from(["udpin://", "udpout://", "udp://", "tcp://", "tcpin://",
+                                "serial://", "http://", "", "udpin://[", "serial:///dev/"])
+
+    @settings(max_examples=400, deadline=None)
+    @given(prefixes, st.text(max_size=40))
+    def check(prefix: str, rest: str) -> None:
+        try:
+            parse_url(prefix + rest)
+        except LinkError as exc:
+            assert "\n" not in str(exc)
+
+    check()
+    for junk in (None, 12, b"udpin://x:1"):
+        with pytest.raises(LinkError):
+            parse_url(junk)  # type: ignore[arg-type]
+
+
+def test_ipv6_and_hostnames_parse() -> None:
+    assert parse_url("udpin://[::1]:14540") == LinkAddress("udpin", "::1", 14540)
+    assert str(parse_url("udpout://[::1]:14550")) == "udpout://[::1]:14550"
+    assert parse_url("tcp://localhost:5760").host == "localhost"
+
+
+def test_open_errors_are_one_line_link_errors() -> None:
+    import socket as socket_mod
+
+    holder = socket_mod.socket(socket_mod.AF_INET, socket_mod.SOCK_DGRAM)
+    holder.bind(("127.0.0.1", 16150))
+    try:
+        with pytest.raises(LinkError, match="Address already in use") as err:
+            MavLink("udpin://127.0.0.1:16150").open()
+        assert "16150" in str(err.value) and "\n" not in str(err.value)
+    finally:
+        holder.close()
+    with pytest.raises(LinkError, match="cannot resolve host 'no-such-host.invalid'"):
+        MavLink("udpout://no-such-host.invalid:14550").open()
+    with pytest.raises(LinkError, match="pyserial|cannot open"):
+        MavLink("serial:///dev/ttyNOPE0:57600").open()
+    with pytest.raises(LinkError, match="cannot connect"):
+        MavLink("tcp://127.0.0.1:16151").open()  # nobody listens
+    with pytest.raises(LinkError, match="cannot bind"):
+        MavLink("udpin://192.0.2.1:16152").open()  # not one of this machine's addresses
+
+
+def test_tcp_links_both_ways() -> None:
+    """tcp:// connects to a vehicle's server (ArduPilot SITL's 5760); tcpin:// accepts one
+    vehicle and refuses a second client."""
+    import socket as socket_mod
+
+    vehicle = mavlink.MAVLink(None, srcSystem=4, srcComponent=1)
+    hb = vehicle.heartbeat_encode(2, 3, 1, 0, 3).pack(vehicle)
+    server = socket_mod.socket(socket_mod.AF_INET, socket_mod.SOCK_STREAM)
+    server.bind(("127.0.0.1", 16160))
+    server.listen(1)
+    link = MavLink("tcp://127.0.0.1:16160").open()
+    try:
+        conn, _ = server.accept()
+        conn.sendall(b"\x00junk" + hb[:5])  # junk, then a frame split over two writes
+        time.sleep(0.05)
+        conn.sendall(hb[5:] + hb)
+        assert link.wait_heartbeat(3.0) and link.target_system == 4
+        assert link.send(link.mav.named_value_int_encode(0, b"x", 1))
+        conn.settimeout(2.0)
+        got = mavlink.MAVLink(None)
+        got.robust_parsing = True
+        deadline = time.monotonic() + 3
+        kinds: set[str] = set()
+        while "NAMED_VALUE_INT" not in kinds and time.monotonic() < deadline:
+            kinds |= {m.get_type() for m in got.parse_buffer(conn.recv(4096)) or []}
+        assert "NAMED_VALUE_INT" in kinds
+        conn.close()
+    finally:
+        link.close()
+        server.close()
+    link = MavLink("tcpin://127.0.0.1:16161").open()
+    try:
+        c1 = socket_mod.create_connection(("127.0.0.1", 16161))
+        c1.sendall(hb)
+        assert link.wait_heartbeat(3.0)
+        c2 = socket_mod.create_connection(("127.0.0.1", 16161))
+        time.sleep(0.3)
+        assert [e.kind for e in link.events()].count("extra_client") == 1
+        c1.close()
+        c2.close()
+        time.sleep(0.2)
+        assert "closed" in [e.kind for e in link.events()]
+    finally:
+        link.close()

@@ -22,7 +22,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-from vehicles.link import MavLink, mavlink
+from vehicles.limits import VehicleLimits
+from vehicles.link import MavLink, dialect_module, mavlink
 
 log = logging.getLogger(__name__)
 
@@ -200,6 +201,12 @@ class Autopilot(ABC):
     rtl_mode: ClassVar[str]
     stream_before_offboard: ClassVar[float] = 0.0
     takeoff_by_setpoints: ClassVar[bool] = False
+    #: parameter value encoding when AUTOPILOT_VERSION does not say (see vehicles.params)
+    param_encoding: ClassVar[str] = "bytewise"
+    #: the parameters :meth:`limits_from_parameters` needs
+    limit_parameters: ClassVar[tuple[str, ...]] = ()
+    #: fence breach action name -> the flavour's parameter value (see :meth:`fence_parameters`)
+    fence_actions: ClassVar[dict[str, int]] = {}
 
     @abstractmethod
     def decode_mode(self, base_mode: int, custom_mode: int) -> tuple[str, bool]:
@@ -212,6 +219,30 @@ class Autopilot(ABC):
     @abstractmethod
     def takeoff(self, cmd: Commander, altitude_above_home: float, home_amsl: float) -> None:
         """Command a takeoff to ``altitude_above_home`` metres."""
+
+    @abstractmethod
+    def limits_from_parameters(self, params: dict[str, float]) -> VehicleLimits:
+        """The vehicle's limits in SI from the values of :attr:`limit_parameters`."""
+
+    @abstractmethod
+    def fence_parameters(self, max_altitude: float, action: str) -> dict[str, float]:
+        """Parameters (in the order to set them) that enable the uploaded inclusion polygon
+        and an altitude ceiling ``max_altitude`` m above home, with breach ``action``."""
+
+    def estimator_message(self) -> str:
+        """The estimator report this flavour sends (ESTIMATOR_STATUS / EKF_STATUS_REPORT)."""
+        return "ESTIMATOR_STATUS"
+
+    def telemetry_rates(self, rates_hz: dict[int, float]) -> dict[int, float]:
+        """The flavour's version of the generic telemetry request (message id -> Hz)."""
+        return dict(rates_hz)
+
+    def _fence_action(self, action: str) -> int:
+        try:
+            return self.fence_actions[action]
+        except KeyError:
+            raise ValueError(f"fence action {action!r}: use one of "
+                             f"{', '.join(sorted(self.fence_actions))}") from None
 
     #: short mode names some firmwares announce in STATUSTEXT ("Mode: HOLD") -> our names
     text_mode_aliases: ClassVar[dict[str, str]] = {}
@@ -285,7 +316,7 @@ class Autopilot(ABC):
             res = cmd.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us),
                                    retries=2, timeout=0.5)
             if not res.accepted:
-                name = mavlink.mavlink_map[msg_id].msgname if msg_id in mavlink.mavlink_map \
-                    else str(msg_id)
+                known = dialect_module(cmd.link.dialect).mavlink_map
+                name = known[msg_id].msgname if msg_id in known else str(msg_id)
                 refused.append(f"{name}: {res.describe()}")
         return refused

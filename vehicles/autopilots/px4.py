@@ -6,6 +6,12 @@ sub). Offboard (main 6) is accepted only while setpoints stream (PX4 wants > 2 H
 we stream at 1/Ts for ≥ 1 s first) and is left by PX4's offboard-loss failsafe when they stop.
 Hold is AUTO.LOITER (main 4, sub 3). ``MAV_CMD_NAV_TAKEOFF`` takes an AMSL altitude (param 7),
 but in offboard a landed, armed PX4 simply climbs along the setpoints.
+
+Parameters are encoded byte-wise (``MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE``). Limits:
+``MPC_*`` (m/s, m/s²) and ``COM_OF_LOSS_T`` (s), see :mod:`vehicles.limits`. Geofence
+(navigator/geofence_params.c): the uploaded polygon is used as it is, ``GF_MAX_VER_DIST`` (m
+above home, 0 = off) caps the altitude and ``GF_ACTION`` says what a breach does (0 none,
+1 warning, 2 Hold mode — the default, 3 Return, 4 Terminate, 5 Land).
 """
 
 from __future__ import annotations
@@ -13,7 +19,13 @@ from __future__ import annotations
 import math
 
 from vehicles.autopilots.base import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, Autopilot, Commander
+from vehicles.limits import VehicleLimits
 from vehicles.link import mavlink
+
+LIMIT_SOURCES = {"horizontal_speed": "MPC_XY_VEL_MAX", "climb_speed": "MPC_Z_VEL_MAX_UP",
+                 "descent_speed": "MPC_Z_VEL_MAX_DN", "horizontal_acceleration": "MPC_ACC_HOR_MAX",
+                 "up_acceleration": "MPC_ACC_UP_MAX", "down_acceleration": "MPC_ACC_DOWN_MAX",
+                 "offboard_timeout": "COM_OF_LOSS_T"}
 
 MAIN_MODES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
               7: "STABILIZED", 8: "RATTITUDE", 9: "SIMPLE", 10: "TERMINATION"}
@@ -44,6 +56,9 @@ class PX4(Autopilot):
     rtl_mode = "AUTO.RTL"
     stream_before_offboard = 1.0
     takeoff_by_setpoints = True
+    param_encoding = "bytewise"
+    limit_parameters = tuple(LIMIT_SOURCES.values())
+    fence_actions = {"report": 1, "hold": 2, "rtl": 3, "land": 5}
     text_mode_aliases = {"HOLD": "AUTO.LOITER", "LOITER": "AUTO.LOITER", "LAND": "AUTO.LAND",
                          "RTL": "AUTO.RTL", "TAKEOFF": "AUTO.TAKEOFF", "MISSION": "AUTO.MISSION",
                          "OFFBOARD": "OFFBOARD"}
@@ -65,3 +80,14 @@ class PX4(Autopilot):
         cmd.require(mavlink.MAV_CMD_NAV_TAKEOFF,
                     (-1, 0, 0, math.nan, math.nan, math.nan, home_amsl + altitude_above_home),
                     what="takeoff")
+
+    def limits_from_parameters(self, params: dict[str, float]) -> VehicleLimits:
+        """All PX4 limits are already SI (m/s, m/s², s)."""
+        values = {f: float(params[p]) for f, p in LIMIT_SOURCES.items()}
+        return VehicleLimits(**values, autopilot=self.name,
+                             parameters={p: float(params[p]) for p in LIMIT_SOURCES.values()},
+                             sources=dict(LIMIT_SOURCES))
+
+    def fence_parameters(self, max_altitude: float, action: str) -> dict[str, float]:
+        return {"GF_MAX_VER_DIST": float(max_altitude),
+                "GF_ACTION": float(self._fence_action(action))}

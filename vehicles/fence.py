@@ -1,0 +1,246 @@
+"""The geofence on the autopilot: upload with the mission protocol, read back, compare.
+
+Contract K3: the mission workspace box is the fence — an inclusion polygon of its four
+horizontal corners (``MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION`` items, ``MAV_FRAME_GLOBAL``,
+param1 = vertex count, x/y = latitude/longitude × 1e7) plus the workspace's top as the
+autopilot's altitude ceiling, a parameter in metres above the vehicle's home (PX4
+``GF_MAX_VER_DIST``, ArduPilot ``FENCE_ALT_MAX``; the per-flavour parameters are in
+:mod:`vehicles.autopilots`).
+
+Mission protocol (mavlink.io/en/services/mission.html), ``mission_type = MAV_MISSION_TYPE_FENCE``:
+
+* upload: ``MISSION_COUNT`` → the vehicle asks for each item (``MISSION_REQUEST_INT``, or the
+  deprecated ``MISSION_REQUEST``) → ``MISSION_ITEM_INT`` → … → ``MISSION_ACK`` (result);
+  a missing request is answered by re-sending the count (before the first) or the last item;
+* download: ``MISSION_REQUEST_LIST`` → ``MISSION_COUNT`` → ``MISSION_REQUEST_INT(seq)`` →
+  ``MISSION_ITEM_INT`` for each → our ``MISSION_ACK``.
+
+Every step waits ``timeout`` s (link clock) and is tried ``retries`` times; failures raise
+:class:`FenceError` with one line naming the vehicle and the step.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from vehicles.frames import Geodetic, GeodeticLike, box_corners_geodetic, height_above
+from vehicles.link import MavLink, Subscription, mavlink
+
+log = logging.getLogger(__name__)
+
+FENCE = mavlink.MAV_MISSION_TYPE_FENCE
+VERTEX_INCLUSION = mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+FRAME_GLOBAL = mavlink.MAV_FRAME_GLOBAL
+_GLOBAL_FRAMES = (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT)
+
+
+class FenceError(RuntimeError):
+    """The fence could not be uploaded, read back or enabled; one line."""
+
+
+@dataclass(frozen=True)
+class FenceItem:
+    """One fence mission item as it travels (MISSION_ITEM_INT fields that matter)."""
+
+    command: int
+    param1: float
+    lat_e7: int
+    lon_e7: int
+    frame: int = FRAME_GLOBAL
+
+    def matches(self, other: FenceItem) -> bool:
+        """Same command, vertex count and position (±1e-7°: MISSION_ITEM float rounding)."""
+        return (self.command == other.command and abs(self.param1 - other.param1) < 1e-3
+                and abs(self.lat_e7 - other.lat_e7) <= 1 and abs(self.lon_e7 - other.lon_e7) <= 1
+                and other.frame in _GLOBAL_FRAMES)
+
+    def describe(self) -> str:
+        return (f"vertex {self.lat_e7 / 1e7:.7f}, {self.lon_e7 / 1e7:.7f} "
+                f"(command {self.command}, param1 {self.param1:g})")
+
+
+@dataclass(frozen=True)
+class FenceSpec:
+    """An inclusion polygon (geodetic vertices) and an altitude ceiling above home (m)."""
+
+    vertices: tuple[Geodetic, ...]
+    max_altitude: float
+
+    def __post_init__(self) -> None:
+        if len(self.vertices) < 3:
+            raise FenceError(f"a fence polygon needs at least 3 vertices, not "
+                             f"{len(self.vertices)}")
+        for v in self.vertices:
+            if not (math.isfinite(v.lat) and math.isfinite(v.lon) and -90 <= v.lat <= 90
+                    and -180 <= v.lon <= 180):
+                raise FenceError(f"fence vertex {v} is not a position on Earth")
+        if not (math.isfinite(self.max_altitude) and self.max_altitude > 0):
+            raise FenceError(f"the fence ceiling {self.max_altitude:g} m is not above home")
+
+    @classmethod
+    def from_workspace(cls, origin: GeodeticLike, ws_min: Any, ws_max: Any,
+                       home: GeodeticLike) -> FenceSpec:
+        """K3: the workspace ``[ws_min, ws_max]`` (ENU m from ``origin``) for a vehicle whose
+        home is ``home``: its four corners, and ``ws_max.z`` as height above that home."""
+        try:
+            vertices = box_corners_geodetic(origin, np.asarray(ws_min, float),
+                                            np.asarray(ws_max, float))
+        except ValueError as exc:
+            raise FenceError(f"workspace: {exc}") from None
+        ceiling = height_above(origin, float(np.asarray(ws_max, float)[2]), home)
+        return cls(tuple(vertices), ceiling)
+
+    def items(self) -> list[FenceItem]:
+        n = len(self.vertices)
+        return [FenceItem(VERTEX_INCLUSION, float(n), int(round(v.lat * 1e7)),
+                          int(round(v.lon * 1e7))) for v in self.vertices]
+
+
+@dataclass(frozen=True)
+class FenceReport:
+    """What :func:`upload_fence` did: items uploaded and read back, parameters set."""
+
+    vertices: int
+    max_altitude: float
+    parameters: dict[str, float]
+    action: str
+
+    def describe(self) -> str:
+        params = ", ".join(f"{k} {v:g}" for k, v in self.parameters.items())
+        return (f"fence: {self.vertices}-vertex inclusion polygon, ceiling "
+                f"{self.max_altitude:.1f} m above home, breach action {self.action} ({params})")
+
+
+def _result_name(result: int) -> str:
+    entry = mavlink.enums["MAV_MISSION_RESULT"].get(result)
+    return entry.name if entry is not None else f"MAV_MISSION_RESULT {result}"
+
+
+def _mission_type(msg: Any) -> int:
+    return int(getattr(msg, "mission_type", 0) or 0)
+
+
+class MissionClient:
+    """The mission protocol for one ``mission_type`` on one link (one transfer at a time)."""
+
+    def __init__(self, link: MavLink, name: str = "", mission_type: int = FENCE,
+                 timeout: float = 1.5, retries: int = 4) -> None:
+        self.link = link
+        self.name = name or link.name
+        self.mission_type = mission_type
+        self.timeout = timeout
+        self.retries = retries
+
+    def _ids(self) -> tuple[int, int]:
+        return self.link.target_system or 1, self.link.target_component
+
+    def upload(self, items: Sequence[FenceItem]) -> None:
+        link = self.link
+        ts, tc = self._ids()
+        mt = self.mission_type
+        kinds = {"MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"}
+        with Subscription(link, kinds) as sub:
+            def send_count() -> None:
+                link.send(link.mav.mission_count_encode(ts, tc, len(items), mt))
+
+            def send_item(seq: int) -> None:
+                it = items[seq]
+                link.send(link.mav.mission_item_int_encode(
+                    ts, tc, seq, it.frame, it.command, 0, 0, it.param1, 0.0, 0.0, 0.0,
+                    it.lat_e7, it.lon_e7, 0.0, mt))
+
+            send_count()
+            last_sent: int | None = None
+            misses = 0
+            while True:
+                msg = sub.get_until(link.clock.now() + self.timeout,
+                                    lambda m: _mission_type(m) == mt)
+                if msg is None:
+                    misses += 1
+                    if misses >= self.retries:
+                        step = "the first item request" if last_sent is None else (
+                            f"the request after item {last_sent}")
+                        raise FenceError(f"{self.name}: fence upload: no answer ({step}) after "
+                                         f"{self.retries} tries")
+                    if last_sent is None:
+                        send_count()
+                    else:
+                        send_item(last_sent)
+                    continue
+                misses = 0
+                if msg.get_type() == "MISSION_ACK":
+                    if msg.type != mavlink.MAV_MISSION_ACCEPTED:
+                        raise FenceError(f"{self.name}: fence upload refused: "
+                                         f"{_result_name(msg.type)}")
+                    if len(items) and last_sent != len(items) - 1:
+                        raise FenceError(f"{self.name}: fence upload acknowledged before all "
+                                         f"{len(items)} items were sent")
+                    return
+                seq = int(msg.seq)
+                if not 0 <= seq < len(items):
+                    raise FenceError(f"{self.name}: fence upload: the vehicle asked for item "
+                                     f"{seq} of {len(items)}")
+                send_item(seq)
+                last_sent = seq
+
+    def download(self) -> list[FenceItem]:
+        link = self.link
+        ts, tc = self._ids()
+        mt = self.mission_type
+        kinds = {"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_ACK"}
+        with Subscription(link, kinds) as sub:
+            count = None
+            for _ in range(self.retries):
+                link.send(link.mav.mission_request_list_encode(ts, tc, mt))
+                msg = sub.get_until(link.clock.now() + self.timeout,
+                                    lambda m: m.get_type() in ("MISSION_COUNT", "MISSION_ACK")
+                                    and _mission_type(m) == mt)
+                if msg is None:
+                    continue
+                if msg.get_type() == "MISSION_ACK":
+                    raise FenceError(f"{self.name}: fence download refused: "
+                                     f"{_result_name(msg.type)}")
+                count = int(msg.count)
+                break
+            if count is None:
+                raise FenceError(f"{self.name}: fence download: no MISSION_COUNT after "
+                                 f"{self.retries} requests")
+            out: list[FenceItem] = []
+            for seq in range(count):
+                item = None
+                for _ in range(self.retries):
+                    link.send(link.mav.mission_request_int_encode(ts, tc, seq, mt))
+                    item = sub.get_until(
+                        link.clock.now() + self.timeout,
+                        lambda m, s=seq: m.get_type() in ("MISSION_ITEM_INT", "MISSION_ITEM")
+                        and _mission_type(m) == mt and int(m.seq) == s)
+                    if item is not None:
+                        break
+                if item is None:
+                    raise FenceError(f"{self.name}: fence download: no item {seq} of {count} "
+                                     f"after {self.retries} requests")
+                if item.get_type() == "MISSION_ITEM":  # float degrees
+                    lat, lon = int(round(item.x * 1e7)), int(round(item.y * 1e7))
+                else:
+                    lat, lon = int(item.x), int(item.y)
+                out.append(FenceItem(int(item.command), float(item.param1), lat, lon,
+                                     int(item.frame)))
+            link.send(link.mav.mission_ack_encode(ts, tc, mavlink.MAV_MISSION_ACCEPTED, mt))
+            return out
+
+
+def compare(uploaded: Sequence[FenceItem], downloaded: Sequence[FenceItem], name: str) -> None:
+    """Raise :class:`FenceError` naming the first difference."""
+    if len(uploaded) != len(downloaded):
+        raise FenceError(f"{name}: fence read back {len(downloaded)} items, uploaded "
+                         f"{len(uploaded)}")
+    for i, (a, b) in enumerate(zip(uploaded, downloaded, strict=True)):
+        if not a.matches(b):
+            raise FenceError(f"{name}: fence item {i} read back as {b.describe()}, uploaded "
+                             f"{a.describe()}")

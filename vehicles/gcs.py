@@ -1,0 +1,402 @@
+"""Forward every vehicle's MAVLink stream to ground control stations (QGroundControl, MAVProxy).
+
+``GcsForwarder(["udpout://127.0.0.1:14550"]).attach("uav1", link)`` sends each datagram the
+link accepted from its vehicle — the frames exactly as they arrived: the vehicle's own system
+id, sequence numbers and signatures intact — to every GCS URL, from the hub's receiver thread,
+with one non-blocking ``sendto`` per datagram and GCS (a full socket buffer drops the datagram,
+counted; it never delays the link). Frames the link refused (spoofed, unsigned) are not
+forwarded. Each vehicle keeps its system id, so vehicles must have distinct ids for the GCS to
+tell them apart (a clash is reported when they are attached).
+
+What the GCS sends back:
+
+* **read-only** (default): everything but its heartbeat is dropped and counted per message
+  type; the first of each type is reported (``GcsEvent(kind="dropped")``) so the operator
+  learns that a click did nothing.
+* **control** (``control=True``): a message addressed to a vehicle's system id is passed to
+  that vehicle's link unchanged (``routed``), and reported; commands that take the vehicle
+  away from the executor — mode changes (``SET_MODE``, ``MAV_CMD_DO_SET_MODE``), land, RTL,
+  takeoff, arm/disarm, reposition, mission start, manual control, setpoints — carry
+  ``takeover=True`` so the flight treats them as a pilot takeover, as it does for the RC.
+  Never routed: ``SETUP_SIGNING`` (the spec forbids forwarding it) and telemetry-rate requests
+  (``MAV_CMD_SET_MESSAGE_INTERVAL``, ``REQUEST_DATA_STREAM``) that would starve the
+  executor's own telemetry; both ``refused``. When a vehicle's link signs, the GCS's frames
+  must carry a signature that verifies with that vehicle's key (QGroundControl and MAVProxy can
+  sign): unsigned or wrongly signed ones are ``refused`` — forwarding never becomes a way
+  around signing.
+
+URLs: ``udpout://HOST:PORT`` (send to a GCS listening there, as QGroundControl does on 14550;
+its replies must come from that address) or ``udpin://HOST:PORT`` (the GCS connects to us; the
+link is pinned to the first address that sends a GCS heartbeat).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from vehicles import wire
+from vehicles.link import (
+    LinkError,
+    LinkHub,
+    MavLink,
+    SystemClock,
+    _UdpTransport,
+    dialect_module,
+    format_address,
+    mavlink,
+    parse_url,
+)
+from vehicles.signing import MSG_ID_SETUP_SIGNING, SIGNATURE_OK, SignatureVerifier
+
+log = logging.getLogger(__name__)
+
+_C = mavlink
+#: COMMAND_LONG / COMMAND_INT commands that take the vehicle out of the executor's hands
+TAKEOVER_COMMANDS = frozenset({
+    _C.MAV_CMD_DO_SET_MODE, _C.MAV_CMD_NAV_LAND, _C.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+    _C.MAV_CMD_NAV_TAKEOFF, _C.MAV_CMD_COMPONENT_ARM_DISARM, _C.MAV_CMD_DO_REPOSITION,
+    _C.MAV_CMD_MISSION_START, _C.MAV_CMD_DO_PAUSE_CONTINUE, _C.MAV_CMD_NAV_LOITER_UNLIM,
+    _C.MAV_CMD_DO_FLIGHTTERMINATION, _C.MAV_CMD_NAV_GUIDED_ENABLE, _C.MAV_CMD_DO_CHANGE_SPEED,
+    _C.MAV_CMD_DO_SET_HOME, _C.MAV_CMD_NAV_VTOL_LAND,
+})
+#: messages that steer the vehicle directly
+TAKEOVER_MESSAGES = frozenset({
+    "SET_MODE", "MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE", "SET_POSITION_TARGET_LOCAL_NED",
+    "SET_POSITION_TARGET_GLOBAL_INT", "SET_ATTITUDE_TARGET", "MISSION_SET_CURRENT",
+})
+#: commands never routed (they would change the executor's telemetry)
+REFUSED_COMMANDS = frozenset({_C.MAV_CMD_SET_MESSAGE_INTERVAL})
+REFUSED_MESSAGES = frozenset({"SETUP_SIGNING", "REQUEST_DATA_STREAM"})
+#: streaming messages: report the first of a burst only (at most once a second per vehicle)
+STREAMING = frozenset({"MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE", "SET_POSITION_TARGET_LOCAL_NED",
+                       "SET_POSITION_TARGET_GLOBAL_INT", "SET_ATTITUDE_TARGET"})
+
+
+@dataclass(frozen=True)
+class GcsEvent:
+    """Something a GCS did. ``kind``: ``connected`` (its first heartbeat), ``dropped``
+    (read-only: first message of a type), ``routed`` (control: passed to ``vehicle_id``),
+    ``refused`` (control: not passed, ``text`` says why), ``ambiguous`` (two vehicles share a
+    system id). ``takeover``: a routed mode change or flight command — the pilot took over."""
+
+    kind: str
+    gcs: str
+    text: str
+    time: float
+    vehicle_id: str | None = None
+    message: str = ""
+    command: int | None = None
+    takeover: bool = False
+    mode: tuple[float, ...] | None = None  # (base_mode, custom_mode[, sub]) of a mode change
+
+
+@dataclass
+class GcsStats:
+    """Counters of one GCS endpoint."""
+
+    url: str
+    peer: str | None = None
+    forwarded: int = 0  # datagrams sent to the GCS
+    forwarded_bytes: int = 0
+    send_failed: int = 0
+    heartbeats: int = 0
+    last_heartbeat: float | None = None  # link clock
+    routed: int = 0
+    dropped: dict[str, int] = field(default_factory=dict)
+    refused: dict[str, int] = field(default_factory=dict)
+    foreign: int = 0  # datagrams from another address than the GCS's
+
+
+def _command_name(command: int) -> str:
+    entry = _C.enums["MAV_CMD"].get(command)
+    return entry.name if entry is not None else f"MAV_CMD {command}"
+
+
+class _GcsEndpoint:
+    """One GCS URL: a UDP socket, pinned to the GCS's address, served by the hub."""
+
+    def __init__(self, forwarder: GcsForwarder, url: str) -> None:
+        a = parse_url(url)
+        if a.scheme not in ("udpout", "udpin"):
+            raise LinkError(f"{url!r}: GCS forwarding takes udpout://HOST:PORT or "
+                            f"udpin://HOST:PORT, not {a.scheme}://")
+        self.forwarder = forwarder
+        self.url = url
+        self.name = f"gcs {url}"
+        self.transport = _UdpTransport(a, url)
+        self.stats = GcsStats(url, format_address(self.transport.peer) or None)
+        self._reported: set[Any] = set()
+        self._last_report: dict[tuple[str, str], float] = {}
+        self._verifiers: dict[str, SignatureVerifier] = {}
+
+    # hub endpoint
+    def fds(self) -> tuple[int, ...]:
+        return self.transport.fds()
+
+    def on_readable(self, fd: int) -> None:
+        self.transport.read(fd, self)  # type: ignore[arg-type]
+
+    def timers(self, now: float) -> float:
+        return now + 1.0
+
+    def close(self) -> None:
+        self.transport.close()
+
+    # what _UdpTransport.read calls
+    def _from_elsewhere(self, addr: Any) -> bool:
+        self.stats.foreign += 1
+        return False
+
+    def _report(self, *args: Any, **kwargs: Any) -> None:  # pragma: no cover - TCP only
+        pass
+
+    def forward(self, data: bytes) -> None:
+        if self.transport.peer is None:
+            return
+        if self.transport.write(data):
+            self.stats.forwarded += 1
+            self.stats.forwarded_bytes += len(data)
+        else:
+            self.stats.send_failed += 1
+
+    def _on_bytes(self, data: bytes, addr: Any) -> None:
+        fw = self.forwarder
+        for frame in wire.split_datagram(data):
+            h = wire.header(frame)
+            try:
+                msg = fw._decoder.decode(bytearray(frame))
+            except Exception:  # noqa: BLE001 - junk from the GCS port
+                continue
+            kind = msg.get_type()
+            if kind == "HEARTBEAT":
+                if msg.type != mavlink.MAV_TYPE_GCS:
+                    continue
+                if not self.transport.pinned:
+                    self.transport.pin(addr)
+                    self.stats.peer = format_address(addr)
+                self.stats.heartbeats += 1
+                self.stats.last_heartbeat = fw.clock.now()
+                if "connected" not in self._reported:
+                    self._reported.add("connected")
+                    fw._emit(GcsEvent("connected", self.url, f"GCS at {format_address(addr)} "
+                                      f"(system {h.sysid}) connected to {self.url}",
+                                      fw.clock.now()))
+                continue
+            if not self.transport.pinned:
+                self.stats.foreign += 1  # nothing before the GCS's heartbeat pinned it
+                continue
+            if not fw.control:
+                self.stats.dropped[kind] = self.stats.dropped.get(kind, 0) + 1
+                if ("dropped", kind) not in self._reported:
+                    self._reported.add(("dropped", kind))
+                    what = kind
+                    if kind in ("COMMAND_LONG", "COMMAND_INT"):
+                        what += f" {_command_name(msg.command)}"
+                    fw._emit(GcsEvent("dropped", self.url, f"GCS {self.url}: {what} dropped "
+                                      f"(forwarding is read-only; --gcs-control passes "
+                                      f"commands)", fw.clock.now(), message=kind,
+                                      command=getattr(msg, "command", None)))
+                continue
+            self._route(frame, h, msg, kind)
+
+    def _refuse(self, kind: str, why: str, vehicle_id: str | None, msg: Any) -> None:
+        fw = self.forwarder
+        self.stats.refused[kind] = self.stats.refused.get(kind, 0) + 1
+        key = ("refused", kind, vehicle_id, why)
+        if key in self._reported:
+            return
+        self._reported.add(key)
+        fw._emit(GcsEvent("refused", self.url, f"GCS {self.url}: {kind} not passed: {why}",
+                          fw.clock.now(), vehicle_id=vehicle_id, message=kind,
+                          command=getattr(msg, "command", None)))
+
+    def _route(self, frame: bytes, h: wire.FrameHeader, msg: Any, kind: str) -> None:
+        fw = self.forwarder
+        command = getattr(msg, "command", None) if kind in ("COMMAND_LONG", "COMMAND_INT") \
+            else None
+        if kind in REFUSED_MESSAGES or h.msgid == MSG_ID_SETUP_SIGNING or \
+                command in REFUSED_COMMANDS:
+            what = kind if command is None else _command_name(command)
+            self._refuse(kind, f"{what} is never forwarded", None, msg)
+            return
+        target = getattr(msg, "target_system", None)
+        if not target:
+            self._refuse(kind, "not addressed to one vehicle", None, msg)
+            return
+        matches = fw._vehicles_with_sysid(int(target))
+        if not matches:
+            self._refuse(kind, f"no vehicle has system id {target}", None, msg)
+            return
+        if len(matches) > 1:
+            self._refuse(kind, f"system id {target} is shared by "
+                         f"{', '.join(v for v, _ in matches)}", None, msg)
+            return
+        vehicle_id, link = matches[0]
+        config = link.signing
+        if config is not None:
+            if not h.signed:
+                self._refuse(kind, f"{vehicle_id} is signed and the GCS's message is not "
+                             f"(give the GCS the vehicle's key)", vehicle_id, msg)
+                return
+            verifier = self._verifiers.get(vehicle_id)
+            if verifier is None:
+                verifier = self._verifiers[vehicle_id] = SignatureVerifier(config.secret_key)
+            if verifier.check(frame, h.sysid, h.compid) != SIGNATURE_OK:
+                self._refuse(kind, f"its signature does not verify with {vehicle_id}'s key",
+                             vehicle_id, msg)
+                return
+        if not link.send_bytes(frame):
+            self._refuse(kind, f"{vehicle_id}'s link could not send it", vehicle_id, msg)
+            return
+        self.stats.routed += 1
+        takeover = kind in TAKEOVER_MESSAGES or command in TAKEOVER_COMMANDS
+        now = fw.clock.now()
+        if kind in STREAMING:
+            key = (vehicle_id, kind)
+            if now - self._last_report.get(key, -1e9) < 1.0:
+                return
+            self._last_report[key] = now
+        mode: tuple[float, ...] | None = None
+        if kind == "SET_MODE":
+            mode = (float(msg.base_mode), float(msg.custom_mode))
+        elif command == _C.MAV_CMD_DO_SET_MODE:
+            mode = (msg.param1, msg.param2, msg.param3)
+        what = kind if command is None else f"{kind} {_command_name(command)}"
+        fw._emit(GcsEvent("routed", self.url, f"GCS {self.url}: {what} passed to {vehicle_id}"
+                          + (" (pilot takeover)" if takeover else ""), now,
+                          vehicle_id=vehicle_id, message=kind, command=command,
+                          takeover=takeover, mode=mode))
+
+
+class GcsForwarder:
+    """Forwards every attached vehicle's stream to each GCS URL (see the module docstring).
+
+    ``on_event(event)`` receives :class:`GcsEvent` (in the hub's receiver thread: quick, must
+    not raise). ``hub``: the flight's :class:`LinkHub` (a private one when None). Opening
+    raises :class:`LinkError` (bad URL, port in use) before anything is forwarded.
+    """
+
+    def __init__(self, urls: Sequence[str], *, control: bool = False,
+                 hub: LinkHub | None = None, clock: Any = None,
+                 on_event: Callable[[GcsEvent], None] | None = None,
+                 dialect: str = "ardupilotmega") -> None:
+        if not urls:
+            raise LinkError("GCS forwarding needs at least one URL")
+        self.urls = list(urls)
+        self.control = control
+        self.clock = clock or (hub.clock if hub is not None else SystemClock())
+        self.hub = hub
+        self._own_hub = False
+        self.on_event = on_event
+        self._decoder = dialect_module(dialect).MAVLink(None)
+        self._endpoints: list[_GcsEndpoint] = []
+        self._links: dict[str, MavLink] = {}
+        self._raw: dict[str, Callable[[bytes], None]] = {}
+        self._lock = threading.Lock()
+        self.events: list[GcsEvent] = []
+
+    def open(self) -> GcsForwarder:
+        endpoints: list[_GcsEndpoint] = []
+        try:
+            for url in self.urls:
+                endpoints.append(_GcsEndpoint(self, url))
+        except LinkError:
+            for e in endpoints:
+                e.close()
+            raise
+        self._endpoints = endpoints
+        if self.hub is None:
+            self.hub = LinkHub(self.clock, name="gcs-forwarder")
+            self._own_hub = True
+        for e in endpoints:
+            self.hub.add(e)
+        return self
+
+    def close(self) -> None:
+        for vid in list(self._links):
+            self.detach(vid)
+        if self.hub is not None:
+            for e in self._endpoints:
+                self.hub.remove(e)
+            if self._own_hub:
+                self.hub.close()
+        for e in self._endpoints:
+            e.close()
+        self._endpoints = []
+
+    def __enter__(self) -> GcsForwarder:
+        return self.open() if not self._endpoints else self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def attach(self, vehicle_id: str, link: MavLink) -> None:
+        """Forward ``link``'s vehicle stream from now on."""
+        def forward(data: bytes) -> None:
+            for e in self._endpoints:
+                e.forward(data)
+
+        with self._lock:
+            if vehicle_id in self._links:
+                return
+            self._links[vehicle_id] = link
+            self._raw[vehicle_id] = forward
+        link.add_raw_listener(forward)
+        self._check_ids()
+
+    def detach(self, vehicle_id: str) -> None:
+        with self._lock:
+            link = self._links.pop(vehicle_id, None)
+            forward = self._raw.pop(vehicle_id, None)
+        if link is not None and forward is not None:
+            link.remove_raw_listener(forward)
+
+    def _check_ids(self) -> None:
+        by_id: dict[int, list[str]] = {}
+        for vid, link in self._links.items():
+            if link.target_system is not None:
+                by_id.setdefault(link.target_system, []).append(vid)
+        for sysid, vids in by_id.items():
+            if len(vids) > 1:
+                self._emit(GcsEvent("ambiguous", ", ".join(self.urls),
+                                    f"{', '.join(vids)} share system id {sysid}: a GCS cannot "
+                                    f"tell them apart", self.clock.now()))
+
+    def _vehicles_with_sysid(self, sysid: int) -> list[tuple[str, MavLink]]:
+        return [(vid, link) for vid, link in list(self._links.items())
+                if link.target_system == sysid]
+
+    def _emit(self, event: GcsEvent) -> None:
+        self.events.append(event)
+        if len(self.events) > 1000:
+            del self.events[:500]
+        log.info("%s", event.text)
+        if self.on_event is not None:
+            try:
+                self.on_event(event)
+            except Exception:  # noqa: BLE001 - never kill the receiver thread
+                log.exception("GCS event listener failed")
+
+    def stats(self) -> list[GcsStats]:
+        """Counters per GCS URL (a snapshot)."""
+        out = []
+        for e in self._endpoints:
+            s = e.stats
+            out.append(GcsStats(s.url, s.peer, s.forwarded, s.forwarded_bytes, s.send_failed,
+                                s.heartbeats, s.last_heartbeat, s.routed, dict(s.dropped),
+                                dict(s.refused), s.foreign))
+        return out
+
+    def wait_connected(self, timeout: float) -> bool:
+        """Wait until every GCS sent a heartbeat (wall seconds)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if all(e.stats.heartbeats for e in self._endpoints):
+                return True
+            time.sleep(0.02)
+        return False
