@@ -441,6 +441,9 @@ class _UdpTransport(_Transport):
                 sock.bind(sockaddr)
                 self.peer = None
             else:
+                # an ephemeral local port now (not at the first send): replies have a fixed
+                # place to come to, and logs can name it
+                sock.bind(("::", 0) if family == socket.AF_INET6 else ("0.0.0.0", 0))
                 self.peer = sockaddr
                 self.pinned = True
             sock.setblocking(False)
@@ -479,8 +482,11 @@ class _UdpTransport(_Transport):
         peer = self.peer
         if peer is None:
             return False
+        return self.write_to(buf, peer)
+
+    def write_to(self, buf: bytes, addr: Any) -> bool:
         try:
-            self.sock.sendto(buf, peer)
+            self.sock.sendto(buf, addr)
         except OSError:  # EAGAIN on a full buffer, unreachable, ...
             return False
         return True
@@ -761,6 +767,10 @@ class MavLink:
         self._last_heartbeat: float | None = None
         self._last_message: float | None = None
         self._hb_intervals: deque[float] = deque(maxlen=9)
+        #: addresses whose frames verify but carry an old timestamp (a vehicle whose signing
+        #: clock restarted from its stored value): our heartbeat goes there too until the pin,
+        #: so that the vehicle hears a current timestamp and moves its own clock up to it
+        self._probe: dict[Any, None] = {}
         self._rtt_ms: float | None = None
         self.last_heartbeat: Any = None
         self.hub = hub
@@ -1169,14 +1179,24 @@ class MavLink:
         what = {"bad_signature": "wrongly signed message(s)",
                 "replay": "replayed message(s) (old signing timestamp)",
                 "stale": "message(s) with a signing timestamp over a minute old"}[verdict]
+        t = self._transport
+        if verdict == "stale" and t is not None and t.datagram and not t.pinned and \
+                len(self._probe) < 4:
+            self._probe[addr] = None
         where = format_address(addr)
         self._report(verdict, addr, h.sysid, h.compid,
                      f"{self.name}: {what} from system {h.sysid} component {h.compid}"
                      + (f" at {where}" if where else "") + " dropped")
 
     def _send_heartbeat(self) -> None:
-        self.send(self.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
-                                            0, 0, mavlink.MAV_STATE_ACTIVE))
+        msg = self.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
+                                        0, 0, mavlink.MAV_STATE_ACTIVE)
+        t = self._transport
+        if self._probe and isinstance(t, _UdpTransport) and not t.pinned:
+            for addr in list(self._probe):
+                t.write_to(self.pack(msg), addr)
+            return
+        self.send(msg)
 
     def _send_timesync(self) -> None:
         self.send(self.mav.timesync_encode(0, time.monotonic_ns()))

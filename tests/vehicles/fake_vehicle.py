@@ -77,6 +77,9 @@ class FakeVehicle:
     position: tuple[float, float, float] = (0.0, 0.0, -1.0)
     dialect: Any = None
     bind_port: int | None = None
+    #: signing clock restarted this many seconds in the past (PX4 after a reboot keeps the
+    #: timestamp of its last provisioning) and moved up only by signed frames it receives
+    stale_clock_s: float = 0.0
 
     def __post_init__(self) -> None:
         d = self.dialect or mavlink
@@ -97,7 +100,7 @@ class FakeVehicle:
         self._dropped_fence: set[int] = set()
         self.armed = bool(self.base_mode & 128)
         if self.key is not None:
-            self._set_key(self.key, signing_now())
+            self._set_key(self.key, signing_now() - int(self.stale_clock_s * 100_000))
 
     def _set_key(self, key: bytes, ts: int) -> None:
         self.key = key
@@ -123,7 +126,8 @@ class FakeVehicle:
             if self.skip_every and self._n % self.skip_every == 0:
                 self.mav.seq = (self.mav.seq + 1) % 256  # a "lost" packet
             if self.key is not None:
-                self.mav.signing.timestamp = max(self.mav.signing.timestamp, signing_now())
+                ts = self.parser.signing.timestamp if self.stale_clock_s else signing_now()
+                self.mav.signing.timestamp = max(self.mav.signing.timestamp, ts)
             buf = msg.pack(self.mav)
             self.mav.seq = (self.mav.seq + 1) % 256
         try:

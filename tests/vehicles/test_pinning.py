@@ -98,22 +98,18 @@ def test_nothing_is_accepted_from_an_unpinned_address_before_the_first_heartbeat
 
 def test_udpout_is_pinned_to_its_destination() -> None:
     port = 16304
-    with FakeVehicle(port, heartbeat_hz=20.0, bind_port=port + 40):
-        # the fake sends to gcs_port; an udpout link sends to the fake and listens on its own
-        # ephemeral port, so here the fake's datagrams count as "from elsewhere" unless they
-        # come from the destination: point the link at the fake, and the fake at nobody
-        link = MavLink(f"udpout://127.0.0.1:{port + 40}").open()
-        try:
-            assert link.pinned_address == f"127.0.0.1:{port + 40}"
-            sock, mav = _spoofer(port + 62, port)
-            local = link._transport.sock.getsockname()  # type: ignore[union-attr]
-            for _ in range(5):
-                sock.sendto(mav.heartbeat_encode(2, 12, 1, 0, 3).pack(mav), local)
-            time.sleep(0.2)
-            assert not link.connected and link.health().spoofed_dropped == 5
-            sock.close()
-        finally:
-            link.close()
+    link = MavLink(f"udpout://127.0.0.1:{port}").open()
+    try:
+        assert link.pinned_address == f"127.0.0.1:{port}"
+        sock, mav = _spoofer(port + 62, port)
+        local = ("127.0.0.1", link._transport.sock.getsockname()[1])  # type: ignore[union-attr]
+        for _ in range(5):
+            sock.sendto(mav.heartbeat_encode(2, 12, 1, 0, 3).pack(mav), local)
+        assert _wait(lambda: link.health().spoofed_dropped == 5)
+        assert not link.connected
+        sock.close()
+    finally:
+        link.close()
 
 
 _FLOOD = textwrap.dedent("""

@@ -169,6 +169,22 @@ def test_signed_link_talks_to_a_signing_vehicle() -> None:
     assert {m._link_id for m in ours} == {SigningConfig(KEY).link_id}
 
 
+def test_vehicle_with_an_old_signing_clock_catches_up() -> None:
+    """A vehicle whose signing timestamp restarted an hour back (PX4 reboots with the stored
+    one): its first frames are a stale new stream; our heartbeat, sent to the address they
+    came from, moves its clock up (the receiver adopts a newer verified timestamp) and the
+    link then pins it."""
+    port = 16218
+    with FakeVehicle(port, key=KEY, heartbeat_hz=20.0, stale_clock_s=3600.0):
+        link = MavLink(f"udpin://127.0.0.1:{port}", signing=SigningConfig(KEY)).open()
+        try:
+            assert link.wait_heartbeat(5.0)
+            kinds = [e.kind for e in link.events()]
+        finally:
+            link.close()
+    assert kinds.count("stale") == 1 and "pinned" in kinds
+
+
 def test_unsigned_vehicle_is_refused_once_per_source_and_named() -> None:
     port = 16202
     with FakeVehicle(port, heartbeat_hz=50.0, position_hz=20.0):
@@ -338,3 +354,35 @@ def test_signing_timestamp_epoch() -> None:
     assert signing_timestamp(1420070401.0) == 100_000
     # the 6-byte field holds it for centuries
     assert signing_timestamp() < 2**48 and struct.pack("<Q", signing_timestamp())[6:] == b"\0\0"
+
+
+def test_keys_bus_calls_create_bus_credentials(tmp_path: Path, monkeypatch,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    """``executor keys bus DIR`` is a thin call of contract K4 (written by the bus helper);
+    here a stand-in module records the call."""
+    import sys
+    import types
+
+    calls = []
+
+    def create_bus_credentials(directory, stations=("station",), clients=("watch",), *,
+                               days=365):
+        calls.append((directory, tuple(stations), tuple(clients), days))
+        if (directory / "ca.crt").exists():
+            raise ValueError(f"{directory / 'ca.crt'}: already exists")
+        out = [directory / "ca.crt", directory / "station.crt"]
+        for p in out:
+            p.write_text("x")
+        return out
+
+    fake = types.ModuleType("executor.bus_auth")
+    fake.create_bus_credentials = create_bus_credentials  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "executor.bus_auth", fake)
+    target = tmp_path / "creds"
+    assert executor_main(["keys", "bus", str(target), "--station", "gs1", "--client", "w",
+                          "--days", "30"]) == 0
+    out = capsys.readouterr().out
+    assert str(target / "ca.crt") in out and calls == [(target, ("gs1",), ("w",), 30)]
+    assert executor_main(["keys", "bus", str(target)]) == 2
+    assert "already exists" in capsys.readouterr().err
+    assert executor_main(["keys", "bus", str(tmp_path / "no" / "such")]) == 2
