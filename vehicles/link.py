@@ -50,6 +50,7 @@ import ipaddress
 import logging
 import math
 import os
+import queue
 import re
 import selectors
 import socket
@@ -1038,7 +1039,7 @@ class MavLink:
         if self._framer is not None:
             frames = self._framer.feed(data)
         else:
-            if data[0] != wire.MAGIC_V2 and data[0] != wire.MAGIC_V1:
+            if not data or (data[0] != wire.MAGIC_V2 and data[0] != wire.MAGIC_V1):
                 with self._stats_lock:
                     self._bad += 1
                 return
@@ -1210,12 +1211,9 @@ class Subscription:
     """
 
     def __init__(self, link: MavLink, types: set[str] | frozenset[str]) -> None:
-        import queue  # noqa: PLC0415
-
         self.link = link
         self.types = frozenset(types)
-        self._queue: Any = queue.SimpleQueue()
-        self._empty = queue.Empty
+        self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
 
     def _on(self, msg: Any, now: float) -> None:
         if msg.get_type() in self.types:
@@ -1231,7 +1229,7 @@ class Subscription:
     def get(self, timeout: float) -> Any:
         try:
             return self._queue.get(timeout=max(0.0, timeout) / self.link.clock.speedup)
-        except self._empty:
+        except queue.Empty:
             return None
 
     def get_until(self, deadline: float, accept: Callable[[Any], bool]) -> Any:

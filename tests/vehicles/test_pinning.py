@@ -175,3 +175,21 @@ def test_a_flood_of_junk_does_not_starve_a_pinned_vehicle() -> None:
     assert not lost and worst < h.loss_timeout
     assert h.received - received0 > 30  # telemetry kept arriving (~90 expected in ~3 s)
     assert [e.kind for e in link.events()].count("spoof_suspected") == 1
+
+
+def test_empty_and_junk_datagrams_before_the_pin_are_counted_not_raised(caplog) -> None:
+    """Regression: a zero-length datagram made the receiver raise IndexError (logged with a
+    traceback, the rest of that read batch lost)."""
+    port = 16308
+    link = MavLink(f"udpin://127.0.0.1:{port}").open()
+    try:
+        sock, _ = _spoofer(port + 60, port)
+        for payload in (b"", b"\xfd", b"\xfd\x09\x00", b"\xfe\xff" + b"x" * 300, b"junk"):
+            sock.sendto(payload, ("127.0.0.1", port))
+        assert _wait(lambda: link.health().bad_data >= 3)
+        with FakeVehicle(port, heartbeat_hz=20.0):
+            assert link.wait_heartbeat(5.0)
+        sock.close()
+    finally:
+        link.close()
+    assert not [r for r in caplog.records if r.exc_info]
