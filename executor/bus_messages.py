@@ -15,13 +15,20 @@ Frames and units follow the project conventions: the mission ENU frame (x east, 
 metres, origin the mission's geodetic origin), seconds, radians, ENU yaw (0 along +x,
 counter-clockwise). Non-finite floats are written as ``null`` so that any JSON parser reads them.
 
+Payloads are checked before they are decoded (:func:`check_payload`): at most
+:data:`MAX_PAYLOAD_BYTES` per kind, valid UTF-8, nested at most :data:`MAX_JSON_DEPTH` deep;
+``NaN``/``Infinity`` tokens and integers beyond 2^63 are refused. Every failure is a
+:class:`BusMessageError` (one line), never another exception.
+
 This module is pure Python (no zenoh, no numpy at import) so other programs can reuse it.
 """
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
+import re
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -86,6 +93,15 @@ def _out_vec3(v: Iterable[float]) -> list[float | None]:
     return [_out_float(c) for c in v]
 
 
+_INT_LIMIT = 2**63
+
+
+def _short(value: Any, limit: int = 60) -> str:
+    """``repr(value)`` cut to ``limit`` characters (error messages stay one short line)."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 class _Reader:
     """Typed, field-naming access to a decoded JSON object."""
 
@@ -110,7 +126,7 @@ class _Reader:
         if value is None:
             return default
         if not isinstance(value, str):
-            raise self._fail(key, f"expected a string, got {value!r}")
+            raise self._fail(key, f"expected a string, got {_short(value)}")
         return value
 
     def integer(self, key: str, *, required: bool = True, default: int | None = None) -> Any:
@@ -119,8 +135,11 @@ class _Reader:
             return default
         if isinstance(value, bool) or not isinstance(value, int):
             if isinstance(value, float) and value.is_integer():
-                return int(value)
-            raise self._fail(key, f"expected an integer, got {value!r}")
+                value = int(value)
+            else:
+                raise self._fail(key, f"expected an integer, got {_short(value)}")
+        if not -_INT_LIMIT <= value <= _INT_LIMIT:
+            raise self._fail(key, "integer out of range (|x| > 2^63)")
         return value
 
     def boolean(self, key: str, *, required: bool = True, default: bool = False) -> bool:
@@ -128,7 +147,7 @@ class _Reader:
         if value is None:
             return default
         if not isinstance(value, bool):
-            raise self._fail(key, f"expected true/false, got {value!r}")
+            raise self._fail(key, f"expected true/false, got {_short(value)}")
         return value
 
     def number(self, key: str, *, required: bool = False) -> float | None:
@@ -139,21 +158,26 @@ class _Reader:
         if value is None:
             return None
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise self._fail(key, f"expected a number, got {value!r}")
-        return float(value)
+            raise self._fail(key, f"expected a number, got {_short(value)}")
+        try:
+            x = float(value)
+        except OverflowError:  # an integer beyond float range
+            return None
+        return x if math.isfinite(x) else None
 
     def vec3(self, key: str) -> Vec3:
         value = self._get(key, True)
         if not isinstance(value, list | tuple) or len(value) != 3:
-            raise self._fail(key, f"expected [x, y, z], got {value!r}")
+            raise self._fail(key, f"expected [x, y, z], got {_short(value)}")
         out = []
         for c in value:
             if c is None:
                 out.append(math.nan)
             elif isinstance(c, bool) or not isinstance(c, int | float):
-                raise self._fail(key, f"expected numbers, got {value!r}")
+                raise self._fail(key, f"expected numbers, got {_short(value)}")
             else:
-                out.append(float(c))
+                f = _finite(c)
+                out.append(math.nan if f is None else f)
         return (out[0], out[1], out[2])
 
     def child(self, key: str) -> _Reader:
@@ -161,7 +185,7 @@ class _Reader:
         if value is None:
             value = {}
         if not isinstance(value, Mapping):
-            raise self._fail(key, f"expected an object, got {value!r}")
+            raise self._fail(key, f"expected an object, got {_short(value)}")
         return _Reader(value, f"{self.where}: {key}")
 
     def mapping(self, key: str) -> dict[str, Any]:
@@ -169,7 +193,7 @@ class _Reader:
         if value is None:
             return {}
         if not isinstance(value, Mapping):
-            raise self._fail(key, f"expected an object, got {value!r}")
+            raise self._fail(key, f"expected an object, got {_short(value)}")
         return dict(value)
 
     def floats(self, key: str) -> list[float]:
@@ -188,10 +212,10 @@ class _Reader:
         out: list[Vec3] = []
         for row in value:
             if not isinstance(row, list) or len(row) != 3:
-                raise self._fail(key, f"expected an array of [x, y, z], got element {row!r}")
+                raise self._fail(key, f"expected an array of [x, y, z], got element {_short(row)}")
             x, y, z = (_finite(c) for c in row)
             if x is None or y is None or z is None:
-                raise self._fail(key, f"expected finite numbers, got element {row!r}")
+                raise self._fail(key, f"expected finite numbers, got element {_short(row)}")
             out.append((x, y, z))
         return out
 
@@ -200,17 +224,96 @@ def _finite(c: Any) -> float | None:
     """``float(c)`` if ``c`` is a finite JSON number, else ``None``."""
     if isinstance(c, bool) or not isinstance(c, int | float):
         return None
-    c = float(c)
+    try:
+        c = float(c)
+    except OverflowError:
+        return None
     return c if math.isfinite(c) else None
 
 
-def _parse_payload(payload: str | bytes | bytearray | Mapping[str, Any]) -> Mapping[str, Any]:
+class PayloadRejected(BusMessageError):
+    """A payload refused before it was decoded; ``reason`` is ``size``, ``depth``, ``utf8``
+    or ``json`` (the names :attr:`executor.bus.Bus.dropped` counts under)."""
+
+    def __init__(self, reason: str, text: str) -> None:
+        super().__init__(text)
+        self.reason = reason
+
+
+# Limits applied to every payload BEFORE it is decoded (issue #11 §2). A status is ~0.5 kB and
+# a 261-sample plan ~45 kB; the plan limit allows ~45 000 samples (37 min at Ts = 0.05 s).
+MAX_PAYLOAD_BYTES: dict[str, int] = {
+    "status": 64 * 1024,
+    "events": 64 * 1024,
+    "plan": 8 * 1024 * 1024,
+}
+MAX_ANY_PAYLOAD_BYTES = max(MAX_PAYLOAD_BYTES.values())
+# Deepest nesting of arrays/objects accepted; our schemas need 3 (plan rows), events' free-form
+# ``data`` gets the rest. json.loads recurses once per level: 200 000 levels raise RecursionError.
+MAX_JSON_DEPTH = 32
+
+_JSON_STRING_RE = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*"')
+_NOT_BRACKET_RE = re.compile(r"[^\[\]{}]+")
+_BRACKET_STEP = {"[": 1, "{": 1, "]": -1, "}": -1}
+
+
+def json_depth_exceeds(text: str, limit: int = MAX_JSON_DEPTH) -> bool:
+    """Whether JSON ``text`` nests arrays/objects deeper than ``limit`` (without parsing it).
+
+    Brackets inside strings do not count. Linear time, no recursion: a cheap count first (no
+    more opening brackets than ``limit``: cannot be deeper), else strings are cut out and the
+    running sum of +1 per ``[``/``{`` and -1 per ``]``/``}`` is compared with ``limit``.
+    """
+    if text.count("[") + text.count("{") <= limit:
+        return False
+    if '"' in text:
+        text = _JSON_STRING_RE.sub("", text)
+    brackets = _NOT_BRACKET_RE.sub("", text)
+    if len(brackets) <= limit:
+        return False
+    return max(itertools.accumulate(map(_BRACKET_STEP.__getitem__, brackets))) > limit
+
+
+def _refuse_constant(name: str) -> None:
+    raise ValueError(f"{name} is not JSON")
+
+
+def check_payload(payload: str | bytes | bytearray | memoryview, *,
+                  max_bytes: int = MAX_ANY_PAYLOAD_BYTES,
+                  max_depth: int = MAX_JSON_DEPTH) -> str:
+    """The payload as text if it may be decoded: at most ``max_bytes`` (UTF-8), valid UTF-8,
+    nested at most ``max_depth`` deep; else :class:`PayloadRejected` naming the reason."""
+    size = len(payload.encode("utf-8", "surrogatepass")) if isinstance(payload, str) \
+        else len(payload)
+    if size > max_bytes:
+        raise PayloadRejected("size", f"bus message: {size} bytes, more than the {max_bytes} "
+                                      "allowed")
+    if isinstance(payload, str):
+        text = payload
+    else:
+        try:
+            text = bytes(payload).decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise PayloadRejected("utf8", f"bus message: not UTF-8 ({exc.reason} at byte "
+                                          f"{exc.start})") from None
+    if json_depth_exceeds(text, max_depth):
+        raise PayloadRejected("depth", f"bus message: JSON nested deeper than {max_depth} "
+                                       "levels")
+    return text
+
+
+def _parse_payload(payload: str | bytes | bytearray | Mapping[str, Any], *,
+                   max_bytes: int = MAX_ANY_PAYLOAD_BYTES) -> Mapping[str, Any]:
     if isinstance(payload, Mapping):
         return payload
+    text = check_payload(payload, max_bytes=max_bytes)
     try:
-        data = json.loads(payload)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise BusMessageError(f"bus message: not JSON ({exc})") from exc
+        data = json.loads(text, parse_constant=_refuse_constant)
+    except RecursionError:  # pragma: no cover - check_payload bounds the depth
+        raise PayloadRejected("depth", "bus message: JSON nested too deep") from None
+    except ValueError as exc:  # JSONDecodeError, NaN/Infinity, integers of > 4300 digits
+        text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise PayloadRejected("json", f"bus message: not JSON ({text})") from None
     if not isinstance(data, dict):
         raise BusMessageError(f"bus message: expected a JSON object, got {type(data).__name__}")
     return data
@@ -220,11 +323,11 @@ def schema_major(schema: str) -> tuple[str, int]:
     """Split ``"stlfleet.status/1"`` into ``("stlfleet.status", 1)``; minor suffixes are ignored."""
     name, sep, version = schema.partition("/")
     if not sep or not name:
-        raise BusMessageError(f"bus message: field 'schema': malformed {schema!r}")
+        raise BusMessageError(f"bus message: field 'schema': malformed {_short(schema)}")
     try:
         major = int(version.split(".")[0])
     except ValueError as exc:
-        raise BusMessageError(f"bus message: field 'schema': malformed {schema!r}") from exc
+        raise BusMessageError(f"bus message: field 'schema': malformed {_short(schema)}") from exc
     return name, major
 
 
@@ -235,10 +338,10 @@ def _check_schema(data: Mapping[str, Any], expected: str) -> None:
     name, major = schema_major(schema)
     want_name, want_major = schema_major(expected)
     if name != want_name:
-        raise BusMessageError(f"bus message: field 'schema': {schema!r} is not {want_name!r}")
+        raise BusMessageError(f"bus message: field 'schema': {_short(schema)} is not {want_name!r}")
     if major != want_major:
         raise BusMessageError(
-            f"bus message: field 'schema': unsupported version {schema!r} (this reader knows "
+            f"bus message: field 'schema': unsupported version {_short(schema)} (this reader knows "
             f"{expected!r})"
         )
 
@@ -266,6 +369,7 @@ class _Message:
     """Shared JSON plumbing: subclasses define ``SCHEMA``, ``to_dict`` and ``from_dict``."""
 
     SCHEMA: ClassVar[str]
+    STREAM: ClassVar[str]  # key-expression stream: "status", "events" or "plan"
 
     def to_dict(self) -> dict[str, Any]:  # pragma: no cover - overridden
         raise NotImplementedError
@@ -280,8 +384,10 @@ class _Message:
 
     @classmethod
     def from_json(cls, payload: str | bytes | bytearray | Mapping[str, Any]) -> Self:
-        """Parse and validate; raises :class:`BusMessageError` naming the bad field."""
-        data = _parse_payload(payload)
+        """Parse and validate; raises :class:`BusMessageError` naming the bad field.
+
+        Text or bytes are checked first (:func:`check_payload`, the limit of this kind)."""
+        data = _parse_payload(payload, max_bytes=MAX_PAYLOAD_BYTES[cls.STREAM])
         _check_schema(data, cls.SCHEMA)
         return cls.from_dict(data)
 
@@ -335,7 +441,7 @@ class LinkHealth:
     def _read(cls, r: _Reader) -> LinkHealth:
         connected = r.data.get("connected")
         if connected is not None and not isinstance(connected, bool):
-            raise r._fail("connected", f"expected true/false/null, got {connected!r}")
+            raise r._fail("connected", f"expected true/false/null, got {_short(connected)}")
         return cls(r.number("heartbeat_age_s"), r.number("loss_pct"), r.number("latency_s"),
                    connected)
 
@@ -376,11 +482,13 @@ class VehicleStatus(_Message):
     [m/s] are in the mission ENU frame, ``yaw`` [rad] ENU. ``mode`` is the autopilot's flight
     mode name. ``plan_version`` is the version of the trajectory being flown (0: none).
     ``landed`` is the MAVLink landed state name (``ON_GROUND``, ``IN_AIR``, ``TAKEOFF``,
-    ``LANDING``, ``UNDEFINED``) or ``None``. ``mission`` and ``seq`` (per-stream counter from
-    0) are stamped by :class:`executor.bus.Bus`.
+    ``LANDING``, ``UNDEFINED``) or ``None``. ``mission``, ``seq`` (per-stream counter from
+    0), ``station`` (the publishing ground station's id) and ``session`` (its per-flight
+    session id) are stamped by :class:`executor.bus.Bus`.
     """
 
     SCHEMA: ClassVar[str] = STATUS_SCHEMA
+    STREAM: ClassVar[str] = "status"
 
     vehicle: str
     t_mission: float | None
@@ -397,6 +505,8 @@ class VehicleStatus(_Message):
     wall_time: float | None = None
     mission: str = ""
     seq: int = 0
+    station: str = ""
+    session: str = ""
 
     @property
     def speed(self) -> float:
@@ -409,6 +519,8 @@ class VehicleStatus(_Message):
             "mission": self.mission,
             "vehicle": self.vehicle,
             "seq": int(self.seq),
+            "station": self.station,
+            "session": self.session,
             "t_mission": _out_float(self.t_mission),
             "wall_time": _out_float(self.wall_time),
             "position": _out_vec3(self.position),
@@ -442,6 +554,8 @@ class VehicleStatus(_Message):
             wall_time=r.number("wall_time"),
             mission=r.text("mission", required=False, default=""),
             seq=r.integer("seq", required=False, default=0),
+            station=r.text("station", required=False, default=""),
+            session=r.text("session", required=False, default=""),
         )
 
 
@@ -455,10 +569,11 @@ class BusEvent(_Message):
     ``kind`` is one of :class:`EventKind` (open set), ``severity`` one of :class:`Severity`,
     ``message`` a human-readable line, ``data`` kind-specific details (JSON object), e.g.
     ``{"from": "HOLD", "to": "OFFBOARD"}`` for ``mode_change`` or ``{"plan_version": 3}``
-    for ``replan``.
+    for ``replan``. ``mission``, ``seq``, ``station`` and ``session`` are stamped by the bus.
     """
 
     SCHEMA: ClassVar[str] = EVENT_SCHEMA
+    STREAM: ClassVar[str] = "events"
 
     vehicle: str
     kind: str
@@ -469,13 +584,15 @@ class BusEvent(_Message):
     wall_time: float | None = None
     mission: str = ""
     seq: int = 0
+    station: str = ""
+    session: str = ""
 
     def __post_init__(self) -> None:
         self.kind = str(self.kind)
         self.severity = str(self.severity)
         if self.severity not in {s.value for s in Severity}:
             raise BusMessageError(
-                f"{EVENT_SCHEMA}: field 'severity': {self.severity!r} is not one of "
+                f"{EVENT_SCHEMA}: field 'severity': {_short(self.severity)} is not one of "
                 f"{[s.value for s in Severity]}"
             )
 
@@ -485,6 +602,8 @@ class BusEvent(_Message):
             "mission": self.mission,
             "vehicle": self.vehicle,
             "seq": int(self.seq),
+            "station": self.station,
+            "session": self.session,
             "t_mission": _out_float(self.t_mission),
             "wall_time": _out_float(self.wall_time),
             "kind": self.kind,
@@ -506,6 +625,8 @@ class BusEvent(_Message):
             wall_time=r.number("wall_time"),
             mission=r.text("mission", required=False, default=""),
             seq=r.integer("seq", required=False, default=0),
+            station=r.text("station", required=False, default=""),
+            session=r.text("session", required=False, default=""),
         )
 
 
@@ -519,9 +640,11 @@ class TrajectoryMessage(_Message):
     Samples k = 0..K-1: ``t`` [s, mission time], ``p`` [m], ``v`` [m/s], ``a`` [m/s²] as
     [x, y, z] rows in mission ENU, ``yaw`` [rad] ENU (paper §3.1). ``plan_version`` increases
     by one per accepted plan; ``reason`` says why it was made (``"initial"``, ``"replan: ..."``).
+    ``mission``, ``seq``, ``station`` and ``session`` are stamped by the bus.
     """
 
     SCHEMA: ClassVar[str] = PLAN_SCHEMA
+    STREAM: ClassVar[str] = "plan"
 
     vehicle: str
     plan_version: int
@@ -535,6 +658,8 @@ class TrajectoryMessage(_Message):
     wall_time: float | None = None
     mission: str = ""
     seq: int = 0
+    station: str = ""
+    session: str = ""
 
     def __post_init__(self) -> None:
         k = len(self.t)
@@ -566,6 +691,8 @@ class TrajectoryMessage(_Message):
             "mission": self.mission,
             "vehicle": self.vehicle,
             "seq": int(self.seq),
+            "station": self.station,
+            "session": self.session,
             "t_mission": _out_float(self.t_mission),
             "wall_time": _out_float(self.wall_time),
             "plan_version": int(self.plan_version),
@@ -593,6 +720,8 @@ class TrajectoryMessage(_Message):
             wall_time=r.number("wall_time"),
             mission=r.text("mission", required=False, default=""),
             seq=r.integer("seq", required=False, default=0),
+            station=r.text("station", required=False, default=""),
+            session=r.text("session", required=False, default=""),
         )
 
     @classmethod
@@ -635,5 +764,5 @@ def decode(payload: str | bytes | bytearray | Mapping[str, Any]) -> BusMessage:
         raise BusMessageError("bus message: field 'schema': missing")
     cls = _BY_SCHEMA_NAME.get(schema_major(schema)[0])
     if cls is None:
-        raise BusMessageError(f"bus message: field 'schema': unknown schema {schema!r}")
+        raise BusMessageError(f"bus message: field 'schema': unknown schema {_short(schema)}")
     return cls.from_json(data)

@@ -4,6 +4,11 @@ For fleets whose vehicles and ground stations sit on different machines: start i
 machine, then point ``executor fly --bus`` and ``executor watch --bus`` at it. No ``zenohd`` is
 packaged, so this is a Python zenoh session in ``router`` mode. It listens on loopback only
 unless told otherwise, and runs until Ctrl-C or SIGTERM.
+
+With ``--bus-credentials DIR`` (``executor keys bus DIR``) it runs the authenticated bus: TLS
+only, every node must present a certificate of the fleet's CA, and its access-control list lets
+only station certificates publish (the router itself needs a station certificate: the nodes
+accept what it forwards because of it).
 """
 
 from __future__ import annotations
@@ -22,45 +27,64 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from executor.bus_auth import add_bus_security_arguments
+
     parser.add_argument(
         "--listen", action="append", metavar="ENDPOINT", default=None,
-        help="endpoint to listen on, repeatable (default tcp/127.0.0.1:7447; "
-             "use e.g. tcp/0.0.0.0:7447 to accept other machines)",
+        help="endpoint to listen on, repeatable (default tcp/127.0.0.1:7447, or "
+             "tls/127.0.0.1:7447 with --bus-credentials; use e.g. tls/0.0.0.0:7447 to "
+             "accept other machines)",
     )
     parser.add_argument(
         "--connect", action="append", metavar="ENDPOINT", default=None,
         help="another router to connect to, repeatable",
     )
+    add_bus_security_arguments(parser, default_name="station")
 
 
 def run(args: argparse.Namespace) -> int:
     from executor.bus import (
-        DEFAULT_ENDPOINT,
         BusError,
+        check_endpoints,
+        default_endpoint,
         endpoint_port,
         is_loopback_endpoint,
         open_session,
-        validate_endpoint,
     )
+    from executor.bus_auth import bus_security_from_args
+    from executor.options import EXIT_BAD_INPUT, InputError
 
-    listen = args.listen or [DEFAULT_ENDPOINT]
+    try:
+        security = bus_security_from_args(args, default_name="station")
+    except InputError as exc:
+        print(f"executor bus: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    if security is not None and not security.is_station:
+        print(f"executor bus: --bus-name {security.name}: the router needs a station "
+              f"certificate ({', '.join(security.stations)}): nodes refuse what a client "
+              "forwards", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    listen = args.listen or [default_endpoint(security)]
     connect = args.connect or []
     try:
-        for ep in (*listen, *connect):
-            validate_endpoint(ep)
+        check_endpoints((*listen, *connect), security)
     except ValueError as exc:
         print(f"executor bus: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     for ep in listen:
         if endpoint_port(ep) == 0:
             print(f"executor bus: --listen {ep}: give an explicit port so others can connect",
                   file=sys.stderr)
-            return 2
+            return EXIT_BAD_INPUT
         if not is_loopback_endpoint(ep):
-            log.warning("listening on non-loopback %s: reachable from the network", ep)
+            if security is None:
+                log.warning("listening on non-loopback %s WITHOUT authentication: anyone who "
+                            "reaches it can publish statuses (use --bus-credentials)", ep)
+            else:
+                log.warning("listening on non-loopback %s: reachable from the network", ep)
 
     try:
-        session = open_session("router", listen, connect)
+        session = open_session("router", listen, connect, security=security)
     except BusError as exc:
         print(f"executor bus: {exc}", file=sys.stderr)
         return 1
@@ -91,7 +115,11 @@ def run(args: argparse.Namespace) -> int:
 
     where = ", ".join(listen)
     extra = f"; connecting to {', '.join(connect)}" if connect else ""
-    print(f"stlfleet bus router {session.zid()} listening on {where}{extra} "
+    auth = (f"; TLS as {security.name!r}, client certificates required, publishing: "
+            f"{', '.join(security.stations)}; subscribing also: "
+            f"{', '.join(security.clients) or '-'}") if security is not None else \
+        "; unauthenticated"
+    print(f"stlfleet bus router {session.zid()} listening on {where}{extra}{auth} "
           "(Ctrl-C to stop)", flush=True)
     try:
         while not stop.wait(0.5):

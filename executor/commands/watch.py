@@ -3,7 +3,11 @@
 Reads exactly what the monitor and the replanner read (:class:`executor.bus.StatusCache`).
 It connects as a Zenoh *client* to ``--bus`` (default the local rendezvous
 ``tcp/127.0.0.1:7447``, held by the first ``executor fly`` or by ``executor bus``), so it works
-through a router on another machine too.
+through a router on another machine too. With ``--bus-credentials DIR`` it joins the
+authenticated TLS bus (default ``tls/127.0.0.1:7447``) with the ``watch`` certificate (or
+``--bus-name``). Each row shows the publishing station and session; ``--session`` and
+``--station`` keep only one. Strings from the bus are shown with control characters replaced
+(no terminal escapes from a forged message).
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ import json
 import logging
 import math
 import os
+import re
 import sys
 import threading
 import time
@@ -22,6 +27,7 @@ if TYPE_CHECKING:
     from rich.console import RenderableType
 
     from executor.bus import Bus, CachedStatus, EventLog, StatusCache
+    from executor.bus_auth import BusSecurity
 
 NAME = "watch"
 HELP = "Show the live status bus: vehicles, link, progress, plan version, rates, events."
@@ -31,6 +37,14 @@ log = logging.getLogger(__name__)
 STALE_S = 1.0          # a status older than this is shown as stale
 PROMISED_RATE_HZ = 5.0  # the bus promises >= 5 Hz per vehicle
 ONCE_DEFAULT_S = 1.5    # collection window of --once without --duration
+SESSION_SHOWN = 8       # characters of the session id shown in the table
+_CONTROL_RE = re.compile(r"[\x00-\x1f\x7f-\x9f\u2028\u2029]")
+
+
+def _safe(text: object, limit: int = 48) -> str:
+    """A bus string fit for the terminal: control characters (ESC...) as U+FFFD, cut."""
+    out = _CONTROL_RE.sub("\ufffd", str(text))
+    return out if len(out) <= limit else out[: limit - 1] + "…"
 
 
 def _positive(text: str) -> float:
@@ -44,11 +58,19 @@ def _positive(text: str) -> float:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from executor.bus_auth import add_bus_security_arguments
+
     parser.add_argument("--bus", action="append", metavar="ENDPOINT", default=None,
                         help="Zenoh endpoint to connect to, repeatable "
-                             "(default tcp/127.0.0.1:7447)")
+                             "(default tcp/127.0.0.1:7447; tls/127.0.0.1:7447 with "
+                             "--bus-credentials)")
     parser.add_argument("--mission", default="*", metavar="NAME",
                         help="mission to watch (default: all)")
+    parser.add_argument("--session", default=None, metavar="ID",
+                        help="show only messages of this flight session id")
+    parser.add_argument("--station", default=None, metavar="NAME",
+                        help="show only messages published by this ground station")
+    add_bus_security_arguments(parser, default_name="watch")
     parser.add_argument("--once", action="store_true",
                         help=f"collect for --duration (default {ONCE_DEFAULT_S} s), print one "
                              "snapshot and exit (exit 1 if no vehicle was seen)")
@@ -101,7 +123,8 @@ def render(cache: StatusCache, events: EventLog | None = None, *, title: str = "
                   expand=False, pad_edge=False)
     if len(missions) > 1:
         table.add_column(Text("mission"))
-    for name, justify in (("vehicle", "left"), ("mode", "left"), ("armed", "left"),
+    for name, justify in (("vehicle", "left"), ("station/session", "left"),
+                          ("mode", "left"), ("armed", "left"),
                           ("E N U [m]", "right"), ("|v| [m/s]", "right"),
                           ("battery", "right"), ("link hb/loss/lat", "left"),
                           ("progress", "left"), ("plan", "right"), ("rate [Hz]", "right"),
@@ -118,16 +141,18 @@ def render(cache: StatusCache, events: EventLog | None = None, *, title: str = "
             batt += f" {_fmt(b.voltage_v, '.1f', 'V')}"
         batt_style = "red" if b.remaining_pct is not None and b.remaining_pct < 20 else ""
         link_text, link_style = _link_cell(c)
-        cells: list[Any] = [c.mission] if len(missions) > 1 else []
+        cells: list[Any] = [Text(_safe(c.mission))] if len(missions) > 1 else []
+        origin = f"{_safe(s.station or '–', 24)}/{_safe(s.session[:SESSION_SHOWN] or '–')}"
         cells += [
-            Text(s.vehicle, style="bold"),
-            s.mode or "–",
+            Text(_safe(s.vehicle), style="bold"),
+            Text(origin, style="dim"),
+            Text(_safe(s.mode or "–", 24)),
             Text("yes", style="green") if s.armed else Text("no", style="dim"),
             pos,
             _fmt(s.speed, ".2f"),
             Text(batt, style=batt_style),
             Text(link_text, style=link_style),
-            _progress_cell(c),
+            Text(_safe(_progress_cell(c), 40)),
             f"v{s.plan_version}",
             Text(_fmt(c.rate_hz, ".1f"),
                  style="yellow" if c.rate_hz < PROMISED_RATE_HZ else ""),
@@ -139,13 +164,15 @@ def render(cache: StatusCache, events: EventLog | None = None, *, title: str = "
         recent = events.recent(n_events)
         ev = Table(title=f"recent events ({events.total} total)", title_justify="left",
                    pad_edge=False)
-        for name in ("t [s]", "vehicle", "kind", "severity", "message"):
+        for name in ("t [s]", "vehicle", "station", "kind", "severity", "message"):
             ev.add_column(Text(name))
         colours = {"warning": "yellow", "error": "red", "critical": "bold red"}
         for r in recent:
             e = r.event
-            ev.add_row(_fmt(e.t_mission, ".1f"), e.vehicle, e.kind,
-                       Text(e.severity, style=colours.get(e.severity, "")), e.message)
+            ev.add_row(_fmt(e.t_mission, ".1f"), Text(_safe(e.vehicle)),
+                       Text(_safe(e.station or "–", 24)), Text(_safe(e.kind, 24)),
+                       Text(e.severity, style=colours.get(e.severity, "")),
+                       Text(_safe(e.message, 120)))
         parts.append(ev)
     return Group(*parts)
 
@@ -161,14 +188,15 @@ def snapshot_json(cache: StatusCache, events: EventLog | None) -> list[str]:
 # --------------------------------------------------------------------------- running
 
 
-def _open_client(mission: str, endpoints: list[str], deadline: float | None) -> Bus:
+def _open_client(mission: str, endpoints: list[str], deadline: float | None,
+                 security: BusSecurity | None = None) -> Bus:
     """Connect as a client, retrying while nothing answers (until ``deadline``)."""
     from executor.bus import Bus, BusError
 
     warned = False
     while True:
         try:
-            return Bus.open(mission, connect=endpoints, mode="client")
+            return Bus.open(mission, connect=endpoints, mode="client", security=security)
         except BusError as exc:
             if deadline is not None and time.monotonic() >= deadline:
                 raise
@@ -180,13 +208,23 @@ def _open_client(mission: str, endpoints: list[str], deadline: float | None) -> 
 
 
 def run(args: argparse.Namespace) -> int:
-    from executor.bus import DEFAULT_ENDPOINT, BusError, validate_endpoint, validate_name
+    from executor.bus import BusError, check_endpoints, default_endpoint, validate_name
+    from executor.bus_auth import bus_security_from_args
 
-    endpoints = args.bus or [DEFAULT_ENDPOINT]
-    try:
-        for ep in endpoints:
-            validate_endpoint(ep)
+    try:  # InputError is a ValueError
+        security = bus_security_from_args(args, default_name="watch")
+        endpoints = args.bus or [default_endpoint(security)]
+        try:
+            check_endpoints(endpoints, security)
+        except ValueError as exc:
+            raise ValueError(f"--bus: {exc}") from None
         validate_name(args.mission, "--mission", wildcard=True)
+        session = getattr(args, "session", None)
+        station = getattr(args, "station", None)
+        if session is not None:
+            validate_name(session, "--session")
+        if station is not None:
+            validate_name(station, "--station")
         if args.events < 0:
             raise ValueError(f"--events {args.events}: must be >= 0")
     except ValueError as exc:
@@ -198,15 +236,15 @@ def run(args: argparse.Namespace) -> int:
     start = time.monotonic()
     deadline = None if duration is None else start + duration
     try:
-        bus = _open_client(args.mission, endpoints, deadline)
+        bus = _open_client(args.mission, endpoints, deadline, security)
     except BusError as exc:
         print(f"executor watch: {exc}", file=sys.stderr)
         return 1
     try:
-        cache = bus.status_cache()
-        events = bus.event_log(max(args.events, 100))
+        cache = bus.status_cache(session=session, station=station)
+        events = bus.event_log(max(args.events, 100), session=session, station=station)
         if args.json and not args.once:
-            return _stream_json(bus, deadline)
+            return _stream_json(bus, deadline, session=session, station=station)
         if args.once:
             _sleep_until(deadline)
             if args.json:
@@ -232,7 +270,11 @@ def run(args: argparse.Namespace) -> int:
 
 def _title(args: argparse.Namespace, endpoints: list[str]) -> str:
     mission = "all missions" if args.mission == "*" else f"mission {args.mission}"
-    return f"stlfleet bus — {mission} — {', '.join(endpoints)}"
+    only = "".join(f" — {what} {value}" for what, value in (
+        ("session", getattr(args, "session", None)), ("station", getattr(args, "station", None)))
+        if value)
+    auth = " (TLS)" if getattr(args, "bus_credentials", None) else ""
+    return f"stlfleet bus — {mission}{only} — {', '.join(endpoints)}{auth}"
 
 
 def _sleep_until(deadline: float | None, stop: threading.Event | None = None) -> None:
@@ -243,15 +285,33 @@ def _sleep_until(deadline: float | None, stop: threading.Event | None = None) ->
             return
 
 
-def _stream_json(bus: Bus, deadline: float | None) -> int:
+def _no_constant(name: str) -> None:
+    raise ValueError(f"{name} is not JSON")
+
+
+def _stream_json(bus: Bus, deadline: float | None, *, session: str | None = None,
+                 station: str | None = None) -> int:
     lock = threading.Lock()
     closed = threading.Event()  # stdout went away (e.g. piped into `head`)
 
     def emit(_key: str, payload: str) -> None:
         if closed.is_set():
             return
-        # one message per line: payloads are compact JSON, re-encode only if one is not
-        line = payload if "\n" not in payload else json.dumps(json.loads(payload))
+        # payloads passed the bus's size/UTF-8/depth checks: parsing them is safe
+        needs_parse = "\n" in payload or "\r" in payload or session or station
+        if needs_parse:
+            try:
+                data = json.loads(payload, parse_constant=_no_constant)
+            except ValueError:
+                return  # not JSON (or NaN tokens): skipped
+            if not isinstance(data, dict) or (session and data.get("session") != session) \
+                    or (station and data.get("station") != station):
+                return
+            # one message per line: re-encode only if the payload is not compact JSON
+            line = json.dumps(data, separators=(",", ":")) if "\n" in payload or \
+                "\r" in payload else payload
+        else:
+            line = payload
         with lock:
             try:
                 sys.stdout.write(line + "\n")
