@@ -569,6 +569,9 @@ class Bus:
         self._lock = threading.Lock()
         self._publishers: dict[tuple[str, str], Any] = {}
         self._seq: dict[tuple[str, str], int] = {}
+        # one lock per (vehicle, stream): seq is stamped and put in order, so the own filter's
+        # "seq must increase" never drops a genuine message published from two threads
+        self._put_locks: dict[tuple[str, str], threading.Lock] = {}
         self._subscriptions: list[Subscription] = []
         self._reported: set[tuple[str, str]] = set()
         self._reject_listeners: list[Callable[[str, str, str], None]] = []
@@ -720,6 +723,9 @@ class Bus:
 
         if self.mission == WILDCARD:
             raise ValueError("a bus opened on mission '*' cannot publish")
+        if self.security is not None and not self.security.is_station:
+            raise BusError(f"certificate {self.security.name!r} is a client's: only stations "
+                           f"({', '.join(self.security.stations)}) may publish")
         validate_name(vehicle, "vehicle")
         key = (vehicle, stream)
         pub = self._publishers.get(key)
@@ -756,9 +762,8 @@ class Bus:
         data["mission"] = self.mission
         data["station"] = self.station
         data["session"] = self.session_id
-        with self._lock:
-            seq = self._seq.get((msg.vehicle, stream), 0)
-            self._seq[(msg.vehicle, stream)] = seq + 1
+        seq = self._seq.get((msg.vehicle, stream), 0)  # under the (vehicle, stream) put lock
+        self._seq[(msg.vehicle, stream)] = seq + 1
         data["seq"] = seq
         if data.get("wall_time") is None:
             data["wall_time"] = time.time()
@@ -782,11 +787,18 @@ class Bus:
 
     def _put(self, msg: VehicleStatus | BusEvent | TrajectoryMessage, stream: Stream) -> None:
         pub = self._publisher(msg.vehicle, stream)
-        payload = self._stamp(msg, stream)
-        try:
-            pub.put(payload)
-        except Exception as exc:
-            raise BusError(f"publish {stream} of {msg.vehicle}: {_short_zerror(exc)}") from exc
+        key = (msg.vehicle, stream)
+        lock = self._put_locks.get(key)
+        if lock is None:
+            with self._lock:
+                lock = self._put_locks.setdefault(key, threading.Lock())
+        with lock:
+            payload = self._stamp(msg, stream)
+            try:
+                pub.put(payload)
+            except Exception as exc:
+                raise BusError(f"publish {stream} of {msg.vehicle}: "
+                               f"{_short_zerror(exc)}") from exc
 
     def publish_status(self, status: VehicleStatus) -> None:
         """Publish on ``stlfleet/<mission>/<vehicle>/status`` (drop under congestion).
@@ -935,7 +947,8 @@ class Bus:
                     last_seq[msg.vehicle] = msg.seq
             except Exception:  # never let a payload raise into zenoh
                 log.exception("bus: unexpected error reading %s", stream)
-                self.dropped["invalid"] += 1
+                with self._lock:
+                    self.dropped["invalid"] += 1
                 return
             try:
                 callback(msg)

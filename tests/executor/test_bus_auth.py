@@ -232,6 +232,13 @@ class _Inbox:
         return mode in self.modes()
 
 
+def _forged(mission: str, x: float) -> bytes:
+    """A status saying d1 is disarmed and ``x`` m off, as a forger would put it."""
+    s = VehicleStatus("d1", 1.0, (x, 0.0, 2.0), (0, 0, 0), "FORGED", False, mission=mission,
+                      station="gs2", session="copied")
+    return s.to_json().encode()
+
+
 def _forge_then_mark(forger: Bus | None, station: Bus, inboxes: list[_Inbox],
                      forge: callable) -> None:
     """Forge 20 statuses, then a station's MARK; wait until every inbox has the MARK."""
@@ -263,8 +270,16 @@ def test_tls_router_stations_publish_clients_only_subscribe(creds: Path) -> None
         station.subscribe_status(at_station)
         assert station.wait_for_subscribers(["d1"], timeout=20.0)
 
+        with pytest.raises(BusError, match="only stations"):  # our own code refuses at once
+            forger.publish_status(_status("d1", 5.0, "FORGED"))
+
+        # a forger with the watch certificate and its own code; it does see the subscribers
+        # (so its puts are really sent), as in the ACL-off control below
+        raw = forger.session.declare_publisher(key_expr("acl", "d1", "status"))
+        assert _wait(lambda: raw.matching_status.matching, 20.0)
+
         def forge(i: int) -> None:
-            forger.publish_status(_status("d1", 5.0 + i, "FORGED"))
+            raw.put(_forged("acl", 5.0 + i))
 
         _forge_then_mark(forger, station, [at_watch], forge)
         assert "FORGED" not in at_watch.modes() and "FORGED" not in at_station.modes()
@@ -287,8 +302,9 @@ def test_acl_is_what_stops_a_client_certificate_from_publishing(creds: Path) -> 
         inbox = _Inbox()
         w.subscribe_status(inbox)
         assert station.wait_for_subscribers(["d1"], timeout=20.0)
-        assert forger.wait_for_subscribers(["d1"], timeout=20.0)
-        forger.publish_status(_status("d1", 5.0, "FORGED"))
+        raw = forger.session.declare_publisher(key_expr("acl", "d1", "status"))
+        assert _wait(lambda: raw.matching_status.matching, 20.0)
+        raw.put(_forged("acl", 5.0))
         station.publish_status(_status("d1", 0.0, "MARK"))
         assert _wait(lambda: inbox.has("FORGED") and inbox.has("MARK"), 20.0), inbox.modes()
 
@@ -309,8 +325,11 @@ def test_secure_peer_rendezvous_drops_client_publications(creds: Path) -> None:
         second.subscribe_status(at_second)
         assert second.wait_for_subscribers(["d1"], timeout=20.0)
 
+        raw = forger.session.declare_publisher(key_expr("peer", "d1", "status"))
+        assert _wait(lambda: raw.matching_status.matching, 20.0)
+
         def forge(i: int) -> None:
-            forger.publish_status(_status("d1", 5.0 + i, "FORGED"))
+            raw.put(_forged("peer", 5.0 + i))
 
         _forge_then_mark(forger, second, [at_fly], forge)
         assert "FORGED" not in at_fly.modes()
