@@ -257,21 +257,60 @@ _NOT_BRACKET_RE = re.compile(r"[^\[\]{}]+")
 _BRACKET_STEP = {"[": 1, "{": 1, "]": -1, "}": -1}
 
 
-def json_depth_exceeds(text: str, limit: int = MAX_JSON_DEPTH) -> bool:
+def json_depth_exceeds(text: str | bytes, limit: int = MAX_JSON_DEPTH) -> bool:
     """Whether JSON ``text`` nests arrays/objects deeper than ``limit`` (without parsing it).
 
     Brackets inside strings do not count. Linear time, no recursion: a cheap count first (no
     more opening brackets than ``limit``: cannot be deeper), else strings are cut out and the
-    running sum of +1 per ``[``/``{`` and -1 per ``]``/``}`` is compared with ``limit``.
+    running sum of +1 per ``[``/``{`` and -1 per ``]``/``}`` is compared with ``limit``. For
+    any text ``json.loads`` accepts this is its exact nesting depth; for text it refuses, it is
+    at least the depth ``json.loads`` reaches before it fails.
     """
-    if text.count("[") + text.count("{") <= limit:
-        return False
+    if isinstance(text, str):
+        if text.count("[") + text.count("{") <= limit:
+            return False
+        if len(text) > _NUMPY_DEPTH_BYTES:
+            depth = _depth_numpy(text.encode("utf-8", "surrogatepass"))
+            if depth is not None:
+                return depth > limit
+    else:
+        if text.count(b"[") + text.count(b"{") <= limit:
+            return False
+        if len(text) > _NUMPY_DEPTH_BYTES:
+            depth = _depth_numpy(bytes(text))
+            if depth is not None:
+                return depth > limit
+        text = bytes(text).decode("utf-8", "replace")
     if '"' in text:
         text = _JSON_STRING_RE.sub("", text)
     brackets = _NOT_BRACKET_RE.sub("", text)
     if len(brackets) <= limit:
         return False
     return max(itertools.accumulate(map(_BRACKET_STEP.__getitem__, brackets))) > limit
+
+
+_NUMPY_DEPTH_BYTES = 256 * 1024  # above this, the vectorised scan (numpy, imported lazily)
+_STEP_TABLE = bytes(1 if c in b"[{" else 255 if c in b"]}" else 0 for c in range(256))
+
+
+def _depth_numpy(raw: bytes) -> int | None:
+    """Maximum bracket nesting of UTF-8 JSON ``raw`` outside strings, vectorised (None if
+    numpy is missing). Escaped backslashes and quotes are removed first, so the quote parity
+    says exactly which bytes lie inside strings (UTF-8 never encodes ``"[]{}\\`` inside a
+    multi-byte character)."""
+    try:
+        import numpy as np
+    except ImportError:  # pragma: no cover - numpy is a project dependency
+        return None
+    raw = raw.replace(b"\\\\", b"").replace(b'\\"', b"")
+    if not raw:
+        return 0
+    steps = np.frombuffer(raw.translate(_STEP_TABLE), dtype=np.int8)
+    if b'"' in raw:  # zero the steps inside strings (odd running count of quotes)
+        quotes = (np.frombuffer(raw, dtype=np.uint8) == ord('"')).view(np.uint8)
+        inside = np.bitwise_xor.accumulate(quotes)
+        steps = steps * (1 - inside).view(np.int8)
+    return int(np.cumsum(steps, dtype=np.int32).max())
 
 
 def _refuse_constant(name: str) -> None:
@@ -296,7 +335,8 @@ def check_payload(payload: str | bytes | bytearray | memoryview, *,
         except UnicodeDecodeError as exc:
             raise PayloadRejected("utf8", f"bus message: not UTF-8 ({exc.reason} at byte "
                                           f"{exc.start})") from None
-    if json_depth_exceeds(text, max_depth):
+    big = not isinstance(payload, str) and size > _NUMPY_DEPTH_BYTES
+    if json_depth_exceeds(bytes(payload) if big else text, max_depth):
         raise PayloadRejected("depth", f"bus message: JSON nested deeper than {max_depth} "
                                        "levels")
     return text

@@ -239,19 +239,26 @@ def _forged(mission: str, x: float) -> bytes:
     return s.to_json().encode()
 
 
+def _mark(station: Bus, inboxes: list[_Inbox], mode: str) -> None:
+    """Publish a station's ``mode`` status until every inbox has it (subscriptions may still
+    be propagating)."""
+    def seen() -> bool:
+        station.publish_status(_status("d1", 0.0, mode))
+        return all(box.has(mode) for box in inboxes)
+
+    assert _wait(seen, 30.0), [box.modes() for box in inboxes]
+
+
 def _forge_then_mark(forger: Bus | None, station: Bus, inboxes: list[_Inbox],
                      forge: callable) -> None:
-    """Forge 20 statuses, then a station's MARK; wait until every inbox has the MARK."""
+    """Forge 20 statuses, then a station's MARK until every inbox has it; 5 more forgeries,
+    then MARK2 likewise. A forgery that got through would be in the inboxes by then."""
     for i in range(20):
         forge(i)
-    for _ in range(2):
-        station.publish_status(_status("d1", 0.0, "MARK"))
-    assert _wait(lambda: all(box.has("MARK") for box in inboxes), 20.0), \
-        [box.modes() for box in inboxes]
-    for i in range(5):  # and some after the marker, then a second marker
+    _mark(station, inboxes, "MARK")
+    for i in range(5):
         forge(100 + i)
-    station.publish_status(_status("d1", 0.0, "MARK2"))
-    assert _wait(lambda: all(box.has("MARK2") for box in inboxes), 20.0)
+    _mark(station, inboxes, "MARK2")
 
 
 @pytest.mark.timeout(120)
@@ -304,9 +311,9 @@ def test_acl_is_what_stops_a_client_certificate_from_publishing(creds: Path) -> 
         assert station.wait_for_subscribers(["d1"], timeout=20.0)
         raw = forger.session.declare_publisher(key_expr("acl", "d1", "status"))
         assert _wait(lambda: raw.matching_status.matching, 20.0)
-        raw.put(_forged("acl", 5.0))
-        station.publish_status(_status("d1", 0.0, "MARK"))
-        assert _wait(lambda: inbox.has("FORGED") and inbox.has("MARK"), 20.0), inbox.modes()
+        _mark(station, [inbox], "MARK")  # the route to the watcher is up
+        raw.put(_forged("acl", 5.0))  # exactly as in the test above
+        assert _wait(lambda: inbox.has("FORGED"), 20.0), inbox.modes()
 
 
 @pytest.mark.timeout(120)
@@ -378,12 +385,10 @@ def test_client_without_certificate_cannot_join_or_publish(creds: Path, other_ca
             forged.mission = "nocert"
             for _ in range(10):
                 lurker.put(key, forged.to_json())
-            station.publish_status(_status("d1", 0.0, "MARK"))
-            assert _wait(lambda: inbox.has("MARK"), 20.0)
+            _mark(station, [inbox], "MARK")
             for _ in range(10):
                 lurker.put(key, forged.to_json())
-            station.publish_status(_status("d1", 0.0, "MARK2"))
-            assert _wait(lambda: inbox.has("MARK2"), 20.0)
+            _mark(station, [inbox], "MARK2")
             assert "FORGED" not in inbox.modes()
             assert str(lurker.zid()) not in {str(z) for z in router.session.info.peers_zid()}
             assert list(lurker.info.routers_zid()) == []

@@ -115,6 +115,28 @@ def test_depth_check_counts_brackets_outside_strings_only() -> None:
     assert TrajectoryMessage.from_json(plan.to_json()) == plan
 
 
+def test_depth_check_of_large_payloads_is_vectorised_and_agrees() -> None:
+    """Above 256 KiB the scan runs vectorised (numpy); it must agree with the plain one."""
+    from executor.bus_messages import _depth_numpy
+
+    n = 5000
+    plan = TrajectoryMessage("d1", 1, 'a "quoted" [reason] \\', [0.05 * k for k in range(n)],
+                             [(1.234567, 2.345678, 3.456789)] * n, [(0.0, 0.0, 0.0)] * n,
+                             [(0.0, 0.0, 0.0)] * n, [0.0] * n).to_json()
+    assert len(plan) > 256 * 1024 and _depth_numpy(plan.encode()) == 3
+    assert not json_depth_exceeds(plan.encode()) and not json_depth_exceeds(plan)
+    hidden = plan[:-1] + ',"x":"' + r'\\\"' + "[" * 100 + '"}'  # brackets inside a string
+    assert json.loads(hidden)["x"].startswith('\\"[')  # escaped backslash, escaped quote
+    assert _depth_numpy(hidden.encode()) == 3 and not json_depth_exceeds(hidden.encode())
+    deep = plan[:-1] + ',"x":' + "[" * 40 + "]" * 40 + "}"
+    assert _depth_numpy(deep.encode()) == 41 and json_depth_exceeds(deep.encode())
+    # closing brackets inside a string cannot mask real nesting
+    masked = plan[:-1] + ',"x":"' + "]" * 100 + '","y":' + "[" * 40 + "]" * 40 + "}"
+    assert json_depth_exceeds(masked.encode()) and json_depth_exceeds(masked)
+    with pytest.raises(PayloadRejected, match="deeper"):
+        TrajectoryMessage.from_json(masked.encode())
+
+
 def test_non_finite_and_huge_numbers_become_unknown_not_errors() -> None:
     text = _valid_status_json(yaw=111.0, position=[111.0, 222.0, 2.0],
                               battery={"voltage_v": 10**400})  # 1e999 is not JSON-writable
@@ -256,37 +278,44 @@ def test_forged_status_from_another_session_is_ignored_by_the_filters() -> None:
         assert forger.wait_for_subscribers(["d1"], timeout=20.0)
         assert ground.wait_for_subscribers(["d1"], timeout=20.0)
 
-        ground.publish_status(_status("d1", 0.0, "GENUINE"))
-        assert _wait(lambda: captured and by_own)
-        genuine = captured[0]
-        assert json.loads(genuine)["session"] == "flight1" and ground.is_own(genuine)
-        assert not forger.is_own(genuine)
+        sent = []
+
+        def genuine() -> bool:  # until the forger's subscription has reached the ground
+            ground.publish_status(_status("d1", 0.0, "GENUINE"))
+            sent.append(1)
+            return bool(captured)
+
+        assert _wait(genuine, 20.0)
+        k = len(sent)
+        genuine_payload = captured[0]
+        assert json.loads(genuine_payload)["session"] == "flight1"
+        assert ground.is_own(genuine_payload) and not forger.is_own(genuine_payload)
 
         lost = VehicleStatus("d1", 1.0, (5.0, 0.0, 2.0), (0, 0, 0), "FORGED", False)
         forger.publish_status(lost)  # its own session
         copied = json.loads(lost.to_json())  # copies the victim's session and station
         copied.update(mission="sess", session="flight1", station="gs1", seq=999)
         forger.session.put(key_expr("sess", "d1", "status"), json.dumps(copied))
-        tagged = json.loads(genuine)  # a genuine tag on altered content
+        tagged = json.loads(genuine_payload)  # a genuine tag on altered content
         tagged.update(mode="FORGED", armed=False)
         forger.session.put(key_expr("sess", "d1", "status"),
                            json.dumps(tagged, separators=(",", ":")))
-        forger.session.put(key_expr("sess", "d1", "status"), genuine)  # replay, same seq
+        forger.session.put(key_expr("sess", "d1", "status"), genuine_payload)  # a replay
         ground.publish_status(_status("d1", 0.0, "MARK"))
         assert _wait(lambda: any(s.mode == "MARK" for s in by_own)
                      and sum(s.mode == "FORGED" for s in everything) == 3
-                     and sum(s.mode == "GENUINE" for s in everything) == 2
-                     and len(by_session) == 5
+                     and sum(s.mode == "GENUINE" for s in everything) == k + 1
+                     and len(by_session) == k + 4
                      and ground.drop_counts().get("foreign") == 6
                      and ground.drop_counts().get("replay") == 2, 20.0), \
             (ground.drop_counts(), [s.mode for s in everything])
         # the session filter separates flights but does not authenticate: a forger who copies
         # the session id passes it (the monitor must use own=True)
-        assert sorted(s.mode for s in by_session) == ["FORGED", "FORGED", "GENUINE",
-                                                      "GENUINE", "MARK"]
+        assert sorted(s.mode for s in by_session) == ["FORGED", "FORGED"] + \
+            ["GENUINE"] * (k + 1) + ["MARK"]
         # own=True: only what this bus published, once, in order
-        assert [s.mode for s in by_own] == ["GENUINE", "MARK"]
-        assert own_cache.get("d1").status.mode == "MARK" and own_cache.get("d1").count == 2
+        assert [s.mode for s in by_own] == ["GENUINE"] * k + ["MARK"]
+        assert own_cache.get("d1").status.mode == "MARK" and own_cache.get("d1").count == k + 1
         # forged (own session), copied session, re-tagged: x2 (own subscription + own cache)
         assert ground.drop_counts() == {"foreign": 6, "replay": 2, "session": 1}
 
