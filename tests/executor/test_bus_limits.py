@@ -339,6 +339,18 @@ def test_status_contradicts_own_telemetry() -> None:
     assert status_contradicts(hold, link, check_mode=True).startswith("mode")
     unknown = SimpleNamespace(vehicle_id="d1", armed=None, position=None)
     assert status_contradicts(_status("d1", 99.0), unknown) is None
+    # the real telemetry type of the vehicle layer
+    import numpy as np
+
+    from vehicles.state import LandedState, VehicleState
+
+    state = VehicleState("d1", position=np.array([0.2, 0.0, 2.0]), velocity=np.zeros(3),
+                         armed=True, landed=LandedState.IN_AIR, mode="OFFBOARD")
+    assert status_contradicts(_status("d1", 0.0), state) is None
+    import dataclasses
+
+    disarmed_link = dataclasses.replace(state, armed=False)
+    assert status_contradicts(_status("d1", 0.0), disarmed_link) == "armed: bus True, link False"
 
 
 # --------------------------------------------------------------------------- defaults
