@@ -79,6 +79,7 @@ WILDCARD = "*"
 # zenoh drops (reassembled) messages larger than this before they reach Python at all
 ZENOH_MAX_MESSAGE_BYTES = MAX_ANY_PAYLOAD_BYTES + 64 * 1024
 # bounded bookkeeping, whatever keys a flood invents
+STATUS_QUEUE_BATCHES = 16  # zenoh tx queue batches of the DATA priority (statuses), max 16
 MAX_CACHE_ENTRIES = 1024
 MAX_REPORTED_KEYS = 1024
 
@@ -205,7 +206,15 @@ def zenoh_config_dict(
     check_endpoints((*listen, *connect), security)
     if mode not in ("peer", "client", "router"):
         raise ValueError(f"mode {mode!r}: expected peer, client or router")
-    link: dict[str, Any] = {"rx": {"max_message_size": ZENOH_MAX_MESSAGE_BYTES}}
+    link: dict[str, Any] = {
+        "rx": {"max_message_size": ZENOH_MAX_MESSAGE_BYTES},
+        # statuses are DROP-on-congestion: zenoh drops one when no batch of its priority is
+        # free within 1 ms. The default 2 DATA batches are used up by a single fleet tick when
+        # the TX thread is starved of CPU (measured: 1-3 statuses of 60 lost in half the runs at
+        # load 5-7 on 2 cores; 0 in 6 runs with 16);
+        # 16 batches (lazily allocated) absorb that without ever blocking the flight loop
+        "tx": {"queue": {"size": {"data": STATUS_QUEUE_BATCHES}}},
+    }
     config: dict[str, Any] = {
         "mode": mode,
         "listen": {"endpoints": list(listen)},

@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import threading
 import time
 from types import SimpleNamespace
 
@@ -367,11 +366,13 @@ def test_loopback_default_needs_no_configuration() -> None:
             Bus.open("*", connect=[rendezvous], mode="client") as watch:
         assert not fly.secure and fly.station == default_station_id()
         cache = watch.status_cache()
-        got = threading.Event()
-        watch.subscribe_status(lambda s: got.set())
         assert fly.wait_for_subscribers(["d1"], timeout=20.0)
-        fly.publish_status(_status())
-        assert got.wait(20.0)
+
+        def seen() -> bool:
+            fly.publish_status(_status())
+            return cache.get("d1", "plain") is not None
+
+        assert _wait(seen, 20.0)
         c = cache.get("d1", "plain")
         assert (c.station, c.session) == (fly.station, fly.session_id)
 
