@@ -54,6 +54,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="client (watch) certificate name, repeatable (default: watch)")
     p.add_argument("--days", type=_days, default=365, metavar="N",
                    help="validity of the certificates in days (default 365)")
+    p.add_argument("--host", action="append", default=[], metavar="HOST",
+                   help="extra host name or IP address for the certificates' SANs (a router "
+                        "on another machine), repeatable; loopback is always included")
 
 
 def _sysid(text: str) -> int:
@@ -159,7 +162,7 @@ def run(args: argparse.Namespace) -> int:
             paths = create_bus_credentials(directory, stations=tuple(args.station or
                                                                      ("station",)),
                                            clients=tuple(args.client or ("watch",)),
-                                           days=args.days)
+                                           days=args.days, hosts=tuple(args.host))
         except ValueError as exc:
             return _error(str(exc))
         for path in paths:
