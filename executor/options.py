@@ -10,11 +10,13 @@ which a command turns into ``stderr`` + exit 2 (:data:`EXIT_BAD_INPUT`).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import stat
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -71,6 +73,29 @@ def port(text: str) -> int:
     return value
 
 
+def _path_errors(check: Callable[..., Any]) -> Callable[..., Any]:
+    """Turn what the OS says about a strange path (a NUL byte, a name too long, a loop of
+    symlinks) into :class:`InputError` naming it, instead of a traceback."""
+    import functools
+
+    @functools.wraps(check)
+    def wrapper(path: Any, what: str = "input", *args: Any, **kwargs: Any) -> Any:
+        text = os.fspath(path) if isinstance(path, str | os.PathLike) else str(path)
+        shown = repr(text) if any(ord(c) < 32 for c in str(text)) else str(text)
+        if "\0" in str(text):
+            raise InputError(f"{shown}: {what}: a path cannot contain a NUL byte")
+        try:
+            return check(path, what, *args, **kwargs)
+        except InputError:
+            raise
+        except (OSError, ValueError) as exc:
+            problem = getattr(exc, "strerror", None) or one_line(exc)
+            raise InputError(f"{shown}: {what}: {problem}") from None
+
+    return wrapper
+
+
+@_path_errors
 def input_file(path: str | os.PathLike[str], what: str = "input",
                max_bytes: int | None = None) -> Path:
     """``path`` as a readable *regular* file (not a directory, FIFO or device), at most
@@ -93,6 +118,7 @@ def input_file(path: str | os.PathLike[str], what: str = "input",
     return p
 
 
+@_path_errors
 def output_file(path: str | os.PathLike[str], what: str = "output",
                 overwrite: bool = True) -> Path:
     """Check, before any work, that ``path`` can be written as a file: its folder exists and is
@@ -102,12 +128,16 @@ def output_file(path: str | os.PathLike[str], what: str = "output",
     if p.is_dir():
         raise InputError(f"{p}: {what}: is a directory, give a file name")
     if p.exists():
+        if not p.is_file():
+            raise InputError(f"{p}: {what}: exists and is not a regular file")
         if not overwrite:
             raise InputError(f"{p}: {what}: already exists")
         if not os.access(p, os.W_OK):
             raise InputError(f"{p}: {what}: not writable")
         return p
     parent = p.parent if str(p.parent) else Path(".")
+    if parent.exists() and not parent.is_dir():
+        raise InputError(f"{p}: {what}: {parent} is not a folder")
     if not parent.is_dir():
         raise InputError(f"{p}: {what}: folder {parent} does not exist")
     if not os.access(parent, os.W_OK | os.X_OK):
@@ -115,6 +145,7 @@ def output_file(path: str | os.PathLike[str], what: str = "output",
     return p
 
 
+@_path_errors
 def output_dir(path: str | os.PathLike[str], what: str = "output folder") -> Path:
     """Check that ``path`` is a writable directory or can be created as one (its parent exists
     and is writable). Creates nothing; raises :class:`InputError`."""
@@ -126,8 +157,332 @@ def output_dir(path: str | os.PathLike[str], what: str = "output folder") -> Pat
             raise InputError(f"{p}: {what}: not writable")
         return p
     parent = p.parent if str(p.parent) else Path(".")
+    if parent.exists() and not parent.is_dir():
+        raise InputError(f"{p}: {what}: {parent} is not a folder")
     if not parent.is_dir():
         raise InputError(f"{p}: {what}: folder {parent} does not exist")
     if not os.access(parent, os.W_OK | os.X_OK):
         raise InputError(f"{p}: {what}: folder {parent} is not writable")
     return p
+
+
+# ---- one line per message -----------------------------------------------------------------------
+
+
+def one_line(text: object) -> str:
+    """``text`` (an exception, a message) on one line: whitespace runs become one space."""
+    return " ".join(str(text).split()) or type(text).__name__
+
+
+def report_bad_input(message: object, prog: str | None = None) -> int:
+    """Print ``message`` as one line on stderr (``PROG: message`` when ``prog`` is given) and
+    return :data:`EXIT_BAD_INPUT`: ``return report_bad_input(exc, "executor fly")``."""
+    import sys
+
+    text = one_line(message)
+    print(f"{prog}: {text}" if prog else text, file=sys.stderr, flush=True)
+    return EXIT_BAD_INPUT
+
+
+def verbosity(args: argparse.Namespace) -> int:
+    """How many ``-v``/``--verbose`` were given (before or after the subcommand): 0 quiet
+    (no solver banners), 1 solver output and info logging, 2 debug."""
+    return int(getattr(args, "verbose", 0) or 0)
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """An ``argparse`` parser whose errors are one line on stderr and exit 2, without the usage
+    block: ``executor plan: --stop-at: 'x' is not a number``. Subparsers made with
+    ``add_subparsers`` are of this class too."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        text = one_line(message)
+        if text.startswith("argument "):  # "argument -o/--output: ..." -> "-o/--output: ..."
+            text = text[len("argument "):]
+        if text.endswith("expected one argument"):
+            text += " (for a value that starts with '-', write OPTION=VALUE)"
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: {text}\n")
+
+
+# ---- numbers ------------------------------------------------------------------------------------
+
+
+def int_in(lo: int | None = None, hi: int | None = None) -> Callable[[str], int]:
+    """An argparse type: a decimal integer in [lo, hi]."""
+
+    def check(text: str) -> int:
+        try:
+            value = int(str(text).strip(), 10)
+        except (TypeError, ValueError):
+            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+        if lo is not None and value < lo:
+            raise argparse.ArgumentTypeError(f"{text} must be >= {lo}")
+        if hi is not None and value > hi:
+            raise argparse.ArgumentTypeError(f"{text} must be <= {hi}")
+        return value
+
+    check.__name__ = "integer"
+    return check
+
+
+positive_int = int_in(1)
+nonnegative_int = int_in(0)
+MAX_SPEEDUP = 100.0
+speedup = float_in(0.0, MAX_SPEEDUP, lo_open=True)
+"""Simulation speed-up K: 0 < K <= 100 (1e308 would overflow the mocks' clocks)."""
+
+
+def check_port_block(base: int, span: int, option: str = "--base-port") -> None:
+    """Ports ``base`` … ``base + span - 1`` must all be valid (1024–65535: no privileged ports);
+    raises :class:`InputError` ``--base-port: 65530 + 48 ports passes 65535``."""
+    if base < 1024:
+        raise InputError(f"{option}: {base} is a privileged port (below 1024)")
+    if base + span - 1 > 65535:
+        raise InputError(f"{option}: {base} + {span} ports goes past 65535")
+
+
+# ---- KEY=VALUE, vehicles ---------------------------------------------------------------------
+
+VEHICLE_ID_RE = r"[A-Za-z0-9_-]{1,32}"  # planning.mission.VEHICLE_ID_PATTERN
+
+
+def key_value(text: str) -> tuple[str, str]:
+    """An argparse type: ``KEY=VALUE`` (KEY not empty, VALUE may be empty and contain '=')."""
+    key, sep, value = str(text).partition("=")
+    if not sep or not key.strip():
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, not {text!r}")
+    return key.strip(), value
+
+
+def key_values(items: list[str] | list[tuple[str, str]], option: str, *,
+               keys: list[str] | tuple[str, ...] | None = None,
+               value: Callable[[str], Any] | None = None) -> dict[str, Any]:
+    """``KEY=VALUE`` items (strings or :func:`key_value` pairs) as a dict; ``keys`` the allowed
+    keys, ``value`` a converter (e.g. :data:`finite_float`). Raises :class:`InputError`
+    ``--param: MPC_XY_P=x: 'x' is not a number`` / ``unknown key`` / ``given twice``."""
+    out: dict[str, Any] = {}
+    for item in items:
+        try:
+            key, raw = item if isinstance(item, tuple) else key_value(item)
+        except argparse.ArgumentTypeError as exc:
+            raise InputError(f"{option}: {exc}") from None
+        shown = f"{key}={raw}"
+        if keys is not None and key not in keys:
+            raise InputError(f"{option}: {shown}: unknown {key!r} (known: {', '.join(keys)})")
+        if key in out:
+            raise InputError(f"{option}: {key} given twice")
+        if value is not None:
+            try:
+                out[key] = value(raw)
+            except (argparse.ArgumentTypeError, ValueError, TypeError) as exc:
+                raise InputError(f"{option}: {shown}: {one_line(exc)}") from None
+        else:
+            out[key] = raw
+    return out
+
+
+def vehicle_id(text: str) -> str:
+    """An argparse type: a vehicle id (1–32 letters, digits, ``_``, ``-``: a bus key chunk)."""
+    import re
+
+    if not re.fullmatch(VEHICLE_ID_RE, str(text)):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a vehicle id (1-32 letters, digits, "
+                                         "'_' or '-')")
+    return str(text)
+
+
+def vehicle_url(text: str) -> str:
+    """An argparse type: a vehicle link URL, checked as a mission's ``url`` is
+    (:func:`planning.mission.validate_vehicle_url`: scheme, host, port) without opening it."""
+    from planning.mission import validate_vehicle_url
+
+    try:
+        return validate_vehicle_url(str(text))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(one_line(exc)) from None
+
+
+def vehicle_link(text: str) -> tuple[str, str]:
+    """An argparse type for ``--connect ID=URL``: (vehicle id, checked URL)."""
+    vid, sep, url = str(text).partition("=")
+    if not sep or not vid or not url:
+        raise argparse.ArgumentTypeError(f"expected ID=URL, not {text!r}")
+    return vehicle_id(vid.strip()), vehicle_url(url.strip())
+
+
+def per_vehicle(text: str) -> tuple[str | None, str]:
+    """An argparse type for ``[ID=]VALUE`` options (``--faults uav3=gust.yaml``,
+    ``--signing-key uav1=uav1.key``): (vehicle id or None for every vehicle, value). The part
+    before the first ``=`` is an id only if it looks like one; write ``./a=b.yaml`` for a file
+    whose name has a ``=``."""
+    import re
+
+    head, sep, tail = str(text).partition("=")
+    if sep and re.fullmatch(VEHICLE_ID_RE, head):
+        if not tail:
+            raise argparse.ArgumentTypeError(f"{text!r}: nothing after {head}=")
+        return head, tail
+    if not text:
+        raise argparse.ArgumentTypeError("empty value")
+    return None, str(text)
+
+
+def vehicle_options(items: list[tuple[str | None, Any]], known: list[str] | tuple[str, ...],
+                    option: str) -> dict[str, Any]:
+    """Pairs from :func:`vehicle_link` / :func:`per_vehicle` as {vehicle id: value} (``"*"``
+    for a value without id), checked against the ``known`` vehicle ids; raises
+    :class:`InputError` ``--connect: unknown vehicle 'uav9' (the plan has uav1, uav2)`` or
+    ``--connect: uav1 given twice``."""
+    out: dict[str, Any] = {}
+    for vid, value in items:
+        key = "*" if vid is None else vid
+        if vid is not None and vid not in known:
+            raise InputError(f"{option}: unknown vehicle {vid!r} (the plan has "
+                             f"{', '.join(known)})")
+        if key in out:
+            raise InputError(f"{option}: {'a value for every vehicle' if key == '*' else key} "
+                             "given twice")
+        out[key] = value
+    return out
+
+
+# ---- files -----------------------------------------------------------------------------------
+
+
+def read_input_file(path: str | os.PathLike[str], what: str = "input",
+                    max_bytes: int | None = None) -> bytes:
+    """The bytes of a regular file, checked as :func:`input_file` does *before* opening it, then
+    opened non-blocking and checked again on the descriptor (so a FIFO or device swapped in
+    meanwhile never blocks), at most ``max_bytes``; raises :class:`InputError`."""
+    p = input_file(path, what, max_bytes)
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0)
+    try:
+        fd = os.open(p, flags | getattr(os, "O_CLOEXEC", 0))
+    except OSError as exc:
+        raise InputError(f"{p}: {what}: {exc.strerror or exc}") from None
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise InputError(f"{p}: {what}: not a regular file")
+        chunks: list[bytes] = []
+        size = 0
+        while True:
+            chunk = os.read(fd, 1 << 20)
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+            if max_bytes is not None and size > max_bytes:
+                raise InputError(f"{p}: {what}: more than the {max_bytes} bytes allowed")
+    except OSError as exc:
+        raise InputError(f"{p}: {what}: {exc.strerror or exc}") from None
+    finally:
+        os.close(fd)
+    return b"".join(chunks)
+
+
+def _as_type(check: Callable[..., Path], *extra: Any) -> Callable[[str], Path]:
+    def convert(text: str) -> Path:
+        try:
+            return check(text, *extra)
+        except InputError as exc:
+            # argparse names the option; keep "PATH: problem" without the repeated name
+            raise argparse.ArgumentTypeError(str(exc).replace(": option: ", ": ", 1)) from None
+
+    convert.__name__ = "path"
+    return convert
+
+
+def readable_file(max_bytes: int | None = None) -> Callable[[str], Path]:
+    """An argparse type factory: ``type=readable_file()`` checks :func:`input_file` at parse
+    time (``executor analyze: file: x.mcap: is a directory, not a file``)."""
+    return _as_type(lambda text: input_file(text, "option", max_bytes))
+
+
+writable_file = _as_type(lambda text: output_file(text, "option"))
+"""An argparse type: :func:`output_file` (overwrite allowed) checked at parse time."""
+new_file = _as_type(lambda text: output_file(text, "option", overwrite=False))
+"""An argparse type: :func:`output_file` that must not exist yet."""
+writable_dir = _as_type(lambda text: output_dir(text, "option"))
+"""An argparse type: :func:`output_dir` checked at parse time."""
+
+
+def check_free_space(path: str | os.PathLike[str], needed_bytes: int, what: str = "output",
+                     factor: float = 2.0) -> int:
+    """Refuse to start writing ``path`` (a file, or a folder to write into) when its file
+    system has less than ``factor`` × ``needed_bytes`` free; returns the free bytes. Raises
+    :class:`InputError` ``flight.mcap: --log: 12.0 MiB free, less than 2 × the 40.0 MiB this
+    needs``."""
+    p = Path(path)
+    folder = p if p.is_dir() else (p.parent if str(p.parent) else Path("."))
+    try:
+        st = os.statvfs(folder)
+    except OSError as exc:
+        raise InputError(f"{p}: {what}: cannot check free space: {exc.strerror or exc}") from None
+    free = st.f_bavail * st.f_frsize
+    if free < factor * needed_bytes:
+        raise InputError(f"{p}: {what}: {_size(free)} free on its file system, less than "
+                         f"{factor:g} × the {_size(needed_bytes)} this needs")
+    return free
+
+
+def _size(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
+        if n < 1024 or unit == "TiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return f"{n:.1f} TiB"
+
+
+@contextlib.contextmanager
+def atomic_output(path: str | os.PathLike[str], what: str = "output") -> Iterator[Path]:
+    """``with atomic_output(path) as tmp: write(tmp)``: write a temporary file in the same
+    folder, renamed over ``path`` only when the block succeeds; on any error (or Ctrl-C) the
+    temporary file is removed and ``path`` is untouched: nothing half-written. Checks
+    :func:`output_file` first."""
+    import tempfile
+
+    target = output_file(path, what)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp",
+                               dir=target.parent if str(target.parent) else ".")
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, target)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+@contextlib.contextmanager
+def native_stdout_silenced(enabled: bool = True) -> Iterator[None]:
+    """Send what native libraries write to file descriptor 1 (the HiGHS banner, IPOPT's
+    header) to /dev/null while Python's own ``sys.stdout`` (rich included) keeps printing to
+    the real standard output. ``enabled=False`` (e.g. ``--verbose``) changes nothing."""
+    import sys
+
+    if not enabled:
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(1)
+    python_out = open(os.dup(saved), "w", buffering=1,  # noqa: SIM115 - closed below
+                      encoding=getattr(sys.stdout, "encoding", None) or "utf-8",
+                      errors="replace")
+    previous = sys.stdout
+    sys.stdout = python_out
+    null = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(null, 1)
+    os.close(null)
+    try:
+        yield
+    finally:
+        with contextlib.suppress(Exception):
+            python_out.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+        sys.stdout = previous
+        python_out.close()
