@@ -199,10 +199,6 @@ class Box(_Model):
     def contains_box(self, other: Box) -> bool:
         return bool(np.all(other.lo >= self.lo) and np.all(other.hi <= self.hi))
 
-    def overlaps(self, other: Box) -> bool:
-        """True when the interiors intersect."""
-        return bool(np.all(other.lo < self.hi) and np.all(other.hi > self.lo))
-
     def signed_distance(self, point: Iterable[float]) -> float:
         """Positive inside (distance to the nearest face), negative outside (Euclidean gap)."""
         p = np.asarray(tuple(point), dtype=float)
@@ -321,6 +317,8 @@ class AxisLimits(_Model):
             for v in data:
                 if isinstance(v, bool) or not isinstance(v, int | float):
                     raise ValueError(f"{v!r} is not a number")
+                if not math.isfinite(v):
+                    raise ValueError(f"{v!r} is not a finite number")
                 values.append(float(v))
             return {"min": [-v for v in values], "max": values}
         return data
@@ -659,8 +657,6 @@ def _geometry_errors(m: Mission) -> Iterable[tuple[str, str]]:
         problem = _start_problem(v, ws)
         if problem:
             yield f"vehicles[{i}].start", problem
-        if not ws.overlaps(v.home):
-            yield f"vehicles[{i}].home", "the home box does not overlap the workspace"
         for obstacle in m.obstacles:
             if obstacle.contains(v.start):
                 yield f"vehicles[{i}].start", f"home position is inside obstacle {obstacle.id!r}"
