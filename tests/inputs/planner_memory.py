@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
 import subprocess
 import sys
 
@@ -23,7 +22,8 @@ import json, resource, sys, time
 import yaml
 from planning.mission import builtin_scenario, mission_from_dict
 from planning.optimizer import OptimizerOptions, plan_mission
-scenario, ts, horizon, max_iter = sys.argv[1], float(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4])
+scenario, ts, horizon = sys.argv[1], float(sys.argv[2]), float(sys.argv[3])
+max_iter = int(sys.argv[4])
 data = yaml.safe_load(builtin_scenario(scenario).read_text())
 data["timing"]["ts"] = ts
 data["timing"]["horizon"] = horizon
