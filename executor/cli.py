@@ -60,15 +60,30 @@ def _command_modules() -> list:
 VERBOSE_HELP = "more output: solver banners and info logging (twice: debug)"
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _chosen_command(argv: Sequence[str], names: set[str]) -> str | None:
+    """The subcommand named in ``argv`` (the first word that is not a top-level option)."""
+    for word in argv:
+        if word in ("-v", "--verbose") or (word.startswith("-v") and set(word[1:]) == {"v"}):
+            continue
+        return word if word in names else None
+    return None
+
+
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The whole command line; given ``argv``, only the chosen subcommand's arguments are built
+    (the others' ``add_arguments`` may import heavy modules: not for a command not run)."""
     parser = ArgumentParser(
         prog="executor",
         description="stlfleet: plan, fly, monitor and replan multi-drone inspection missions.",
     )
     parser.add_argument("-v", "--verbose", action="count", default=0, help=VERBOSE_HELP)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for module in _command_modules():
+    modules = _command_modules()
+    chosen = None if argv is None else _chosen_command(argv, {m.NAME for m in modules})
+    for module in modules:
         p = sub.add_parser(module.NAME, help=module.HELP, description=module.HELP)
+        if argv is not None and module.NAME != chosen:
+            continue  # listed in `executor --help`; its options are built when it is chosen
         module.add_arguments(p)
         try:  # a command that defines its own -v/--verbose keeps it
             p.add_argument("-v", "--verbose", action="count", default=0, dest="_sub_verbose",
@@ -148,7 +163,8 @@ def setup_logging(verbose: int = 0) -> logging.Handler:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(argv)
     args, extra = parser.parse_known_args(argv)  # bad arguments: one line, SystemExit(2)
     if extra:  # name the subcommand whose arguments they were meant to be
         prog = f"{parser.prog} {args.command}" if getattr(args, "command", None) else parser.prog

@@ -402,3 +402,413 @@ def build_inputs(root: Path) -> Inputs:
     (root / "bus-keys" / "ca.pem").write_text("existing\n")
     files["bus-keys"] = root / "bus-keys"
     return Inputs(root=root, mission=mission, plan=plan_path, flight=flight, files=files)
+
+
+# ---- the cases, by command ----------------------------------------------------------------
+
+
+def mission_cases(inp: Inputs, command: list[str], output_option: str | None = None,
+                  extra: list[str] | None = None) -> list[Case]:
+    """The mission-file cases of issue 12, for a command that reads a mission file (each case
+    with its own output path after ``output_option``, which must not appear)."""
+    extra = extra or []
+
+    def case(name: str, file: str | Path, *names: str) -> Case:
+        path = inp[file] if isinstance(file, str) else file
+        argv = [*command, str(path), *extra]
+        outputs = []
+        if output_option:
+            out = inp.out(f"{command[0]}-mission-{name}.mcap")
+            argv += [output_option, str(out)]
+            outputs.append(out)
+        return Case(f"mission-{name}", argv, [str(path), *names], outputs)
+
+    return [
+        case("horizon-inf", "horizon-inf.yaml", "timing.horizon", "finite"),
+        case("horizon-1e308", "horizon-1e308.yaml", "timing", "samples"),
+        case("horizon-100000", "horizon-100000.yaml", "timing", "2,000,001"),
+        case("horizon-3000-memory", "horizon-3000.yaml", "timing", "memory", "GiB"),
+        case("ts-1e-6", "ts-1e-6.yaml", "timing.ts"),
+        case("deep-nesting", "deep.yaml", "line", "nest"),
+        case("deep-mapping", "deep-map.yaml", "nest"),
+        case("random-bytes", "random.yaml", "UTF-8"),
+        case("invalid-utf8", "latin1.yaml", "UTF-8"),
+        case("utf16", "utf16.yaml", "UTF-16"),
+        case("utf16-no-bom", "utf16-nobom.yaml", "UTF-8"),
+        case("nul-byte", "nul.yaml", "character"),
+        case("fifo", "fifo.yaml", "not a regular file"),
+        case("directory", "a-dir", "directory"),
+        case("size-50MB", "big.yaml", "bytes", "1 MiB"),
+        case("duplicate-key", "dup-key.yaml", "timing.ts", "duplicate key"),
+        case("duplicate-top-key", "dup-key-top.yaml", "name", "duplicate key"),
+        case("workspace-inf", "ws-inf.yaml", "world.workspace.max[0]", "finite"),
+        case("nan", "nan.yaml", "safety.separation", "finite"),
+        case("vehicle-id", "bad-id.yaml", "vehicles[0].id", "uav/1*"),
+        case("http-url", "http-url.yaml", "vehicles[0].url", "http"),
+        case("broken-ipv6-url", "ipv6-url.yaml", "vehicles[0].url"),
+        case("heading-degrees", "heading-90.yaml", "targets[0].heading", "radians"),
+        case("start-on-floor", "floor-start.yaml", "vehicles[0].start", "floor", "z"),
+        case("secret-in-mission", "secret-in-mission.yaml", "vehicles[0].signing_key"),
+        case("alias-bomb", "bomb.yaml", "aliases"),
+        case("not-a-mapping", "not-a-mapping.yaml", "mapping"),
+        case("empty", "empty.yaml", "empty"),
+        case("missing", inp.root / "nope.yaml", "no such file"),
+    ]
+
+
+# ---- plan ---------------------------------------------------------------------------------------
+
+
+def plan_cases(inp: Inputs) -> list[Case]:
+    m = str(inp.mission)
+
+    def case(name: str, args: list[str], *names: str) -> Case:
+        out = inp.out(f"plan-{name}.mcap")
+        return Case(name, ["plan", m, "-o", str(out), *args], list(names), [out])
+
+    return mission_cases(inp, ["plan"], "-o") + [
+        Case("output-missing-folder", ["plan", m, "-o", "/proc/nope/plan.mcap"],
+             ["/proc/nope/plan.mcap"]),
+        Case("output-is-directory", ["plan", m, "-o", str(inp["a-dir"])],
+             [str(inp["a-dir"]), "directory"], [inp["a-dir"]]),
+        Case("output-device", ["plan", m, "-o", str(inp["full"])], [str(inp["full"])],
+             [inp["full"]]),
+        case("stop-at-nan", ["--stop-at", "nan"], "--stop-at"),
+        case("stop-at-inf", ["--stop-at", "inf"], "--stop-at"),
+        case("init-choice", ["--init", "bogus"], "--init"),
+        case("weighted-and-unweighted", ["--weighted", "--unweighted"], "--unweighted",
+             "--weighted"),
+        case("unknown-option", ["--bogus"], "executor plan", "--bogus"),
+        Case("bad-mission-keeps-existing-output",
+             ["plan", str(inp["nan.yaml"]), "-o", str(inp["existing.txt"])],
+             [str(inp["nan.yaml"]), "safety.separation"], [inp["existing.txt"]]),
+        Case("verbose-after-command",
+             ["plan", str(inp["nan.yaml"]), "-v", "-o", str(inp.out("plan-verbose.mcap"))],
+             ["safety.separation"], [inp.out("plan-verbose.mcap")]),
+    ]
+
+
+# ---- analyze ------------------------------------------------------------------------------------
+
+
+def analyze_cases(inp: Inputs) -> list[Case]:
+    plots, html = inp.out("plots"), inp.out("report.html")
+    f = str(inp.flight)
+    return [
+        Case("directory", ["analyze", str(inp["a-dir"])], [str(inp["a-dir"]), "directory"]),
+        Case("fifo", ["analyze", str(inp["fifo.yaml"])],
+             [str(inp["fifo.yaml"]), "not a regular file"]),
+        Case("missing", ["analyze", str(inp.root / "nope.mcap")], ["nope.mcap", "no such file"]),
+        Case("random-bytes", ["analyze", str(inp["random.yaml"]), "--plots", str(plots),
+                              "--html", str(html)],
+             [str(inp["random.yaml"]), "MCAP"], [plots, html, inp.out("report_figures")]),
+        Case("mcap-garbage", ["analyze", str(inp["mcap-garbage.mcap"])],
+             [str(inp["mcap-garbage.mcap"])]),
+        Case("empty-file", ["analyze", str(inp["empty.yaml"])], [str(inp["empty.yaml"])]),
+        Case("plots-is-a-file", ["analyze", f, "--plots", str(inp["existing.txt"])],
+             ["--plots", str(inp["existing.txt"])], [inp["existing.txt"]]),
+        Case("html-missing-folder", ["analyze", f, "--html", "/proc/nope/report.html"],
+             ["--html", "/proc/nope/report.html"]),
+        Case("html-is-directory", ["analyze", f, "--html", str(inp["a-dir"])],
+             ["--html", str(inp["a-dir"])], [inp["a-dir"]]),
+        Case("time-runs-backwards", ["analyze", str(inp["flight-backwards.mcap"])],
+             [str(inp["flight-backwards.mcap"]), "time"]),
+        Case("nan-position", ["analyze", str(inp["flight-nan.mcap"])],
+             [str(inp["flight-nan.mcap"]), "position"]),
+        Case("plan-invalid-mission", ["analyze", str(inp["plan-http-url.mcap"])],
+             [str(inp["plan-http-url.mcap"]), "vehicles[0].url"]),
+        Case("plan-deep-json", ["analyze", str(inp["plan-deep-json.mcap"])],
+             [str(inp["plan-deep-json.mcap"])]),
+        Case("unknown-option", ["analyze", f, "--bogus"], ["executor analyze", "--bogus"]),
+    ]
+
+
+def analyze_controls(inp: Inputs) -> list[Case]:
+    """Valid files: analysed (exit 0 or 1), never refused as bad input."""
+    return [Case("control-flight", ["analyze", str(inp.flight)], [], control=True),
+            Case("control-plan", ["analyze", str(inp.plan), "--json"], [], control=True)]
+
+
+# ---- fly and dry-run ----------------------------------------------------------------------------
+
+
+def flight_option_cases(inp: Inputs, command: str) -> list[Case]:
+    """Options shared by fly and dry-run (executor/commands/fly.py add_flight_arguments)."""
+    p = str(inp.plan)
+
+    # a case accepted by mistake must not fly for long: fly gives up connecting after 1 s,
+    # dry-run's mocks exit after 0.5 s of simulated time (neither changes what is checked)
+    net = (["--connect-timeout", "1"] if command == "fly"
+           else ["--mock-arg=--duration=0.5", "--connect-timeout", "1"])
+
+    def case(name: str, args: list[str], *names: str) -> Case:
+        log = inp.out(f"{command}-{name}.mcap")
+        return Case(name, [command, p, "--log", str(log), *net, *args], list(names), [log])
+
+    def plan_case(name: str, plan: Path | str, *names: str) -> Case:
+        log = inp.out(f"{command}-{name}.mcap")
+        return Case(name, [command, str(plan), "--log", str(log), *net], [*names], [log])
+
+    return [
+        case("min-battery-negative", ["--min-battery", "-5"], "--min-battery"),
+        case("min-battery-500", ["--min-battery", "500"], "--min-battery"),
+        case("max-loss-nan", ["--max-loss", "nan"], "--max-loss"),
+        case("connect-timeout-negative", ["--connect-timeout", "-1"], "--connect-timeout"),
+        case("connect-timeout-nan", ["--connect-timeout", "nan"], "--connect-timeout"),
+        case("speedup-inf", ["--speedup", "inf"], "--speedup"),
+        case("speedup-1e308", ["--speedup", "1e308"], "--speedup"),
+        case("speedup-zero", ["--speedup", "0"], "--speedup"),
+        case("lost-timeout-nan", ["--lost-timeout", "nan"], "--lost-timeout"),
+        case("signing-key-missing", ["--signing-key", str(inp.root / "nope.key")],
+             "--signing-key", "nope.key", "no such file"),
+        case("signing-key-short", ["--signing-key", str(inp["short.key"])],
+             str(inp["short.key"]), "64"),
+        case("signing-key-not-hex", ["--signing-key", str(inp["nothex.key"])],
+             str(inp["nothex.key"]), "hex"),
+        case("unknown-option", ["--bogus"], f"executor {command}", "--bogus"),
+        Case("log-is-directory", [command, p, "--log", str(inp["a-dir"])],
+             ["--log", str(inp["a-dir"])], [inp["a-dir"]]),
+        Case("log-missing-folder", [command, p, "--log", "/proc/nope/flight.mcap"],
+             ["--log", "/proc/nope/flight.mcap"]),
+        Case("log-device-full", [command, p, "--log", str(inp["full"])],
+             ["--log", str(inp["full"])], [inp["full"]]),
+        plan_case("plan-missing", inp.root / "nope.mcap", "nope.mcap", "no such file"),
+        plan_case("plan-directory", inp["a-dir"], str(inp["a-dir"]), "directory"),
+        plan_case("plan-fifo", inp["fifo.yaml"], str(inp["fifo.yaml"]), "not a regular file"),
+        plan_case("plan-random-bytes", inp["random.yaml"], str(inp["random.yaml"]), "MCAP"),
+        plan_case("plan-cut", inp["plan-cut.mcap"], str(inp["plan-cut.mcap"])),
+        plan_case("plan-invalid-mission-url", inp["plan-http-url.mcap"],
+                  str(inp["plan-http-url.mcap"]), "vehicles[0].url", "http"),
+        plan_case("plan-deep-json", inp["plan-deep-json.mcap"], str(inp["plan-deep-json.mcap"])),
+        plan_case("plan-infeasible", inp["plan-infeasible.mcap"],
+                  str(inp["plan-infeasible.mcap"]), "feasible"),
+        plan_case("plan-time-backwards", inp["plan-backwards.mcap"],
+                  str(inp["plan-backwards.mcap"]), "uav1"),
+        plan_case("plan-outside-workspace", inp["plan-outside.mcap"],
+                  str(inp["plan-outside.mcap"]), "uav1", "workspace"),
+        plan_case("plan-1e300", inp["plan-1e300.mcap"], str(inp["plan-1e300.mcap"]), "uav1"),
+    ]
+
+
+def fly_cases(inp: Inputs) -> list[Case]:
+    p = str(inp.plan)
+
+    def connect(name: str, value: str, *names: str) -> Case:
+        log = inp.out(f"fly-connect-{name}.mcap")
+        return Case(f"connect-{name}", ["fly", p, "--log", str(log), "--connect-timeout", "1",
+                                          "--connect", value],
+                    ["--connect", *names], [log])
+
+    return flight_option_cases(inp, "fly") + [
+        connect("broken-ipv6", "uav1=udpin://[::1:1", "uav1"),
+        connect("http", "uav1=http://127.0.0.1:80", "http"),
+        connect("unknown-vehicle", "uav9=udpin://127.0.0.1:14540", "uav9"),
+        connect("no-equals", "udpin://127.0.0.1:14540", "ID=URL"),
+        connect("bad-ipv4", "uav1=udpout://256.0.0.1:14550", "256.0.0.1"),
+        connect("port-range", "uav1=udpin://127.0.0.1:70000", "uav1", "port"),
+    ]
+
+
+def dry_run_cases(inp: Inputs) -> list[Case]:
+    log = inp.out("dry-run-mocks.mcap")
+    p = str(inp.plan)
+
+    net = ["--connect-timeout", "1"]
+
+    def case(name: str, args: list[str], *names: str) -> Case:
+        mocks = [] if name == "mock-arg-bogus" else ["--mock-arg=--duration=0.5"]
+        return Case(name, ["dry-run", p, "--log", str(log), *net, *mocks, *args], list(names),
+                    [log])
+
+    # the plan-file reading cases go through fly's load_plan in both commands: once is enough
+    same_as_fly = {"plan-missing", "plan-random-bytes", "plan-cut", "plan-deep-json",
+                   "plan-invalid-mission-url", "signing-key-not-hex"}
+    shared = [c for c in flight_option_cases(inp, "dry-run") if c.id not in same_as_fly]
+    return shared + [
+        case("faults-missing", ["--faults", str(inp.root / "nope.yaml")], "--faults",
+             "nope.yaml"),
+        case("faults-directory", ["--faults", str(inp["a-dir"])], "--faults",
+             str(inp["a-dir"])),
+        case("faults-fifo", ["--faults", str(inp["fifo.yaml"])], "--faults",
+             str(inp["fifo.yaml"])),
+        case("faults-garbage", ["--faults", str(inp["faults-garbage.yaml"])],
+             str(inp["faults-garbage.yaml"])),
+        case("faults-unknown-kind", ["--faults", f"uav1={inp['faults-unknown.yaml']}"],
+             str(inp["faults-unknown.yaml"]), "meteor"),
+        case("faults-unknown-vehicle", ["--faults", f"uav9={inp['faults-unknown.yaml']}"],
+             "--faults", "uav9"),
+        case("base-port-too-high", ["--base-port", "70000"], "--base-port"),
+        case("base-port-privileged", ["--base-port", "80"], "--base-port"),
+        case("mock-arg-bogus", ["--mock-arg=--bogus"], "--mock-arg", "--bogus"),
+    ]
+
+
+# ---- demo, sitl, bus, watch, keys ---------------------------------------------------------------
+
+
+def demo_cases(inp: Inputs) -> list[Case]:
+    def case(name: str, args: list[str], *names: str) -> Case:
+        out = inp.out(f"demo-{name}")
+        return Case(name, ["demo", "--out", str(out), *args], list(names), [out])
+
+    return [
+        Case("out-missing-folder", ["demo", "--out", "/proc/nope/demo"],
+             ["--out", "/proc/nope/demo"]),
+        Case("out-is-a-file", ["demo", "--out", str(inp["existing.txt"])],
+             ["--out", str(inp["existing.txt"])], [inp["existing.txt"]]),
+        case("speedup-inf", ["--speedup", "inf"], "--speedup"),
+        case("speedup-zero", ["--speedup", "0"], "--speedup"),
+        case("speedup-1e308", ["--speedup", "1e308"], "--speedup"),
+        case("scenario-unknown", ["--scenario", "nope"], "nope", "scenario"),
+        case("base-port-too-high", ["--base-port", "70000"], "--base-port"),
+        Case("unknown-option", ["demo", "--bogus"], ["executor demo", "--bogus"]),
+    ]
+
+
+def sitl_cases(inp: Inputs) -> list[Case]:
+    def case(name: str, args: list[str], *names: str) -> Case:
+        return Case(name, ["sitl", *args], list(names))
+
+    return [
+        case("count-zero", ["--count", "0"], "--count"),
+        case("count-huge", ["--count", "100000"], "--count"),
+        case("count-text", ["--count", "three"], "--count"),
+        case("speedup-1e308", ["--speedup", "1e308"], "--speedup"),
+        case("speedup-inf", ["--speedup", "inf"], "--speedup"),
+        case("speedup-zero", ["--speedup", "0"], "--speedup"),
+        case("home-latitude", ["--home", "91,0,0"], "--home"),
+        case("home-two-values", ["--home=-35.36,149.16"], "--home"),
+        case("home-nan", ["--home", "nan,0,0"], "--home"),
+        case("spacing-nan", ["--spacing", "nan"], "--spacing"),
+        case("spacing-inf", ["--spacing", "inf"], "--spacing"),
+        case("base-port-too-high", ["--base-port", "70000"], "--base-port"),
+        case("base-port-no-room", ["--base-port", "65530", "--count", "3"], "--base-port"),
+        case("faults-missing", ["--faults", str(inp.root / "nope.yaml")], "nope.yaml"),
+        case("faults-garbage", ["--faults", str(inp["faults-garbage.yaml"])],
+             str(inp["faults-garbage.yaml"])),
+        case("faults-fifo", ["--faults", str(inp["fifo.yaml"])], str(inp["fifo.yaml"])),
+        case("mission-invalid", ["--mission", str(inp["http-url.yaml"])],
+             str(inp["http-url.yaml"]), "vehicles[0].url"),
+        case("mission-fifo", ["--mission", str(inp["fifo.yaml"])], str(inp["fifo.yaml"]),
+             "not a regular file"),
+        case("signing-key-short", ["--signing-key", str(inp["short.key"])],
+             str(inp["short.key"]), "64"),
+        case("unknown-option", ["--bogus"], "executor sitl", "--bogus"),
+    ]
+
+
+def bus_cases(inp: Inputs) -> list[Case]:
+    return [
+        Case("listen-garbage", ["bus", "--listen", "garbage"], ["garbage"]),
+        Case("listen-port-zero", ["bus", "--listen", "tcp/127.0.0.1:0"], ["--listen"]),
+        Case("listen-port-range", ["bus", "--listen", "tcp/127.0.0.1:99999"], ["99999"]),
+        Case("listen-broken-ipv6", ["bus", "--listen", "tcp/[::1:7447"], ["[::1:7447"]),
+        Case("connect-garbage", ["bus", "--connect", "http://x"], ["http://x"]),
+        Case("unknown-option", ["bus", "--bogus"], ["executor bus", "--bogus"]),
+    ]
+
+
+def watch_cases(inp: Inputs) -> list[Case]:
+    quick = ["--once", "--duration", "1"]  # a case accepted by mistake ends by itself
+    return [
+        Case("duration-nan", ["watch", "--duration", "nan"], ["--duration"]),
+        Case("duration-negative", ["watch", "--duration", "-1"], ["--duration"]),
+        Case("duration-inf", ["watch", "--duration", "inf"], ["--duration"]),
+        Case("events-negative", ["watch", *quick, "--events", "-1"], ["--events"]),
+        Case("events-text", ["watch", *quick, "--events", "many"], ["--events"]),
+        Case("bus-garbage", ["watch", *quick, "--bus", "garbage"], ["garbage"]),
+        Case("mission-not-a-key", ["watch", *quick, "--mission", "a/b c"], ["--mission"]),
+        Case("unknown-option", ["watch", "--bogus"], ["executor watch", "--bogus"]),
+    ]
+
+
+def keys_cases(inp: Inputs) -> list[Case]:
+    existing = inp["existing.key"]
+    return [
+        Case("new-existing-file", ["keys", "new", str(existing)], [str(existing), "exists"],
+             [existing]),
+        Case("new-missing-folder", ["keys", "new", "/proc/nope/k.key"], ["/proc/nope/k.key"]),
+        Case("new-directory", ["keys", "new", str(inp["a-dir"])], [str(inp["a-dir"])],
+             [inp["a-dir"]]),
+        Case("provision-http", ["keys", "provision", "--connect", "http://127.0.0.1:80",
+                                "--key", str(existing)], ["--connect", "http"]),
+        Case("provision-short-key", ["keys", "provision", "--connect",
+                                     "udpin://127.0.0.1:14550", "--key", str(inp["short.key"])],
+             [str(inp["short.key"]), "64"]),
+        Case("provision-missing-key", ["keys", "provision", "--connect",
+                                       "udpin://127.0.0.1:14550", "--key",
+                                       str(inp.root / "nope.key")],
+             ["nope.key", "no such file"]),
+        Case("bus-existing-files", ["keys", "bus", str(inp["bus-keys"])],
+             [str(inp["bus-keys"])], [inp["bus-keys"]]),
+        Case("bus-missing-folder", ["keys", "bus", "/proc/nope/keys"], ["/proc/nope/keys"]),
+    ]
+
+
+def toplevel_cases(inp: Inputs) -> list[Case]:
+    return [
+        Case("unknown-command", ["nope"], ["executor", "nope"]),
+        Case("unknown-option", ["--bogus"], ["executor", "--bogus"]),
+        Case("verbose-then-unknown", ["-v", "nope"], ["nope"]),
+    ]
+
+
+GROUPS = {
+    "toplevel": toplevel_cases, "plan": plan_cases, "analyze": analyze_cases,
+    "analyze-controls": analyze_controls, "fly": fly_cases, "dry-run": dry_run_cases,
+    "demo": demo_cases, "sitl": sitl_cases, "bus": bus_cases, "watch": watch_cases,
+    "keys": keys_cases,
+}
+
+
+def case_ids(group: str) -> list[str]:
+    """Case ids without building inputs (the builders only format paths)."""
+    dummy = Inputs(root=Path("/corpus"), mission=Path("/corpus/mission.yaml"),
+                   plan=Path("/corpus/plan.mcap"), flight=Path("/corpus/flight.mcap"),
+                   files=_AnyPath(Path("/corpus")))
+    return [c.id for c in GROUPS[group](dummy)]
+
+
+class _AnyPath(dict):
+    def __init__(self, root: Path) -> None:
+        super().__init__()
+        self.root = root
+
+    def __missing__(self, key: str) -> Path:
+        return self.root / key
+
+
+
+
+def main() -> int:
+    """``python tests/inputs/inputs_corpus.py [GROUP ...]``: run the corpus and print one line
+    per case (PASS/FAIL, seconds, what breaks the contract), then the totals."""
+    import argparse
+    import tempfile
+
+    parser = argparse.ArgumentParser(description=main.__doc__)
+    parser.add_argument("groups", nargs="*", metavar="GROUP", help=", ".join(GROUPS))
+    args = parser.parse_args()
+    unknown = [g for g in args.groups if g not in GROUPS]
+    if unknown:
+        parser.error(f"unknown group(s) {unknown}; choose from {', '.join(GROUPS)}")
+    groups = args.groups or list(GROUPS)
+    failed = total = 0
+    start = time.monotonic()
+    with tempfile.TemporaryDirectory(prefix="stlfleet-corpus-") as tmp:
+        inputs = build_inputs(Path(tmp))
+        for group in groups:
+            for case_id, result in run_cases(GROUPS[group](inputs), inputs.root).items():
+                problems = result.problems()
+                total += 1
+                failed += bool(problems)
+                verdict = "FAIL" if problems else "pass"
+                print(f"{verdict} {group:16s} {case_id:34s} {result.seconds:5.1f} s  "
+                      f"{'; '.join(problems)[:160]}", flush=True)
+    print(f"{total - failed}/{total} cases pass, {time.monotonic() - start:.1f} s")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+    sys.exit(main())

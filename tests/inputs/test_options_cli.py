@@ -196,7 +196,7 @@ def test_verbose_before_and_after_the_command(monkeypatch) -> None:
     seen: list[int] = []
     parser = cli.build_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    monkeypatch.setattr(cli, "build_parser", lambda: parser)
+    monkeypatch.setattr(cli, "build_parser", lambda argv=None: parser)
     sub.choices["plan"].set_defaults(_run=lambda args: seen.append(options.verbosity(args)) or 0)
     for argv, expected in ((["plan", "m.yaml"], 0), (["-v", "plan", "m.yaml"], 1),
                            (["plan", "m.yaml", "-v"], 1), (["-v", "plan", "-vv", "m.yaml"], 3)):
@@ -207,7 +207,7 @@ def test_verbose_before_and_after_the_command(monkeypatch) -> None:
 def test_input_error_from_a_command_is_one_line(monkeypatch, capsys) -> None:
     parser = cli.build_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    monkeypatch.setattr(cli, "build_parser", lambda: parser)
+    monkeypatch.setattr(cli, "build_parser", lambda argv=None: parser)
 
     def run(args):
         options.output_file("/proc/nope/plan.mcap", "-o")
@@ -277,3 +277,20 @@ def test_the_handler_follows_sys_stderr(clean_root_logger, monkeypatch) -> None:
     logging.getLogger("t").warning("two")
     assert "one" in first.getvalue() and "two" in second.getvalue()
     assert "two" not in first.getvalue()
+
+
+def test_only_the_chosen_command_builds_its_arguments(monkeypatch, capsys) -> None:
+    built: list[str] = []
+    for module in cli._command_modules():
+        original = module.add_arguments
+        monkeypatch.setattr(module, "add_arguments",
+                            lambda p, _o=original, _n=module.NAME: (built.append(_n), _o(p)))
+    with pytest.raises(SystemExit) as info:
+        cli.main(["-v", "plan", "--help"])
+    assert info.value.code == 0 and built == ["plan"]
+    assert "--stop-at" in capsys.readouterr().out
+    built.clear()
+    with pytest.raises(SystemExit):
+        cli.main(["--help"])
+    listing = capsys.readouterr().out
+    assert built == [] and all(name in listing for name in ("plan", "fly", "analyze", "sitl"))
