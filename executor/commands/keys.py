@@ -124,13 +124,13 @@ def run(args: argparse.Namespace) -> int:
         from vehicles.signing import KeyFileError, fingerprint, provision, read_key
 
         try:
-            secret = read_key(args.key)
-        except KeyFileError as exc:
-            return _error(str(exc))
-        try:
             parse_url(args.connect)
         except LinkError as exc:
             return _error(f"--connect: {exc}")
+        try:
+            secret = read_key(args.key)
+        except KeyFileError as exc:
+            return _error(str(exc))
         try:
             with console.status(f"provisioning key {fingerprint(secret)}") as status:
                 result = provision(args.connect, secret, dialect="ardupilotmega",
