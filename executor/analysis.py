@@ -6,14 +6,28 @@ mission's formula φ (eq. 2, :mod:`planning.specs`) is evaluated on them with th
 semantics, overall and per sub-specification, next to the plan's values. Acceleration, which
 telemetry does not carry, is dv/dt by central differences.
 
-Task service is read from the flown tracks: drone d served target q during the longest run of
-samples with p_d ∈ box_q (eq. 3e), and blade side s during the longest run with p_d in the
-coverage box and n_s·(p_d − s_s) ∈ (Γ_bla − ε, Γ_bla + ε) (eq. 3f); a task counts as done when
-that run lasts at least its dwell / sweep time.
+Task service is :mod:`planning.task_service` (the one definition the monitor uses too): a unit
+is served by the first drone whose run of samples inside it reaches its dwell / sweep time on
+the grid, as the STL formula judges it.
+
+Next to the exact robustness ρ the smooth robustness ρ̃ (eq. 5, the optimiser's objective, with
+the mission's smoothing) is reported, flown and planned.
+
+Tracking is measured against the reference actually streamed (the mission-phase setpoints of the
+log: the plan and any splices), or the plan when the log has none: error ||p̃ − p*|| (median,
+max), the best-fit time lag of the flown path behind it and the heading error. Velocity and
+acceleration are compared per axis with the drone's asymmetric bounds, within a tolerance
+derived from the tracking error (:func:`executor.analysis_metrics.limit_use`).
+
+A log whose executor clock runs backwards (a state or setpoint ``t`` more than
+``BACKWARDS_TOLERANCE_S`` before the previous one of the same vehicle, in file order) is refused
+(:class:`AnalysisError`): the executor's clock is monotonic, so such a file was not written by one
+flight as recorded (edited, concatenated or corrupted) and no honest verdict can be given on it.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -28,11 +42,21 @@ from executor.analysis_metrics import (
     safety_metrics,
 )
 from planning.mission import Mission
-from planning.replan import longest_run, task_units
 from planning.specs import MissionSpec, SubSpecRobustness
+from planning.task_service import TaskService, task_service
 from planning.trajectory import Plan, TaskVisit, VehicleTrajectory
 
+_log = logging.getLogger(__name__)
+
 LOST_AFTER_S = 1.0  # a track ending this much before the longest is a lost drone's
+# executor-clock seconds a vehicle's state / setpoint time may step back in file order: records
+# of one vehicle are queued by two threads (receiver, event dispatch), so their order may differ
+# from their times by a few milliseconds of wall time, times the speedup (<= ~20)
+BACKWARDS_TOLERANCE_S = 0.25
+
+__all__ = ["Analysis", "AnalysisError", "SpecResult", "TaskService", "analyze_file",
+           "analyze_plan", "analyze_tracks", "flown_tracks", "reference_tracks", "task_service",
+           "smooth_robustness"]
 
 
 class AnalysisError(ValueError):
@@ -51,20 +75,6 @@ class SpecResult:
     @property
     def satisfied(self) -> bool:
         return self.flown > 0
-
-
-@dataclass
-class TaskService:
-    task_id: str
-    side_id: str | None
-    required: float
-    vehicle: str | None
-    start: float | None
-    duration: float
-
-    @property
-    def done(self) -> bool:
-        return self.vehicle is not None and self.duration + 1e-9 >= self.required
 
 
 @dataclass
@@ -107,6 +117,9 @@ class Analysis:
     flown: dict[str, VehicleTrajectory] = field(default_factory=dict)
     planned: dict[str, VehicleTrajectory] = field(default_factory=dict)
     assignment: dict[str, list[TaskVisit]] = field(default_factory=dict)
+    smooth_robustness: float | None = None  # ρ̃ of the flown tracks (eq. 5, mission's λ)
+    planned_smooth_robustness: float | None = None
+    reference: str = "plan"  # what tracking is measured against: "setpoints" | "plan"
 
     @property
     def satisfied(self) -> bool:
@@ -124,6 +137,8 @@ class Analysis:
             "robustness": _finite(self.robustness),
             "planned_robustness": _finite(self.planned_robustness),
             "weighted_robustness": _finite(self.weighted_robustness),
+            "smooth_robustness": _finite(self.smooth_robustness),
+            "planned_smooth_robustness": _finite(self.planned_smooth_robustness),
             "specs": {s.name: {"flown": _finite(s.flown), "planned": _finite(s.planned),
                                "worst_time_s": s.worst_time, "vehicle": s.vehicle,
                                "category": s.category} for s in self.specs},
@@ -136,7 +151,10 @@ class Analysis:
                                         "min": c.minimum, "time_s": c.time, "ok": c.ok}
                                        for c in self.safety.clearances],
                 "blade_standoff": [{**asdict(s), "ok": s.ok} for s in self.safety.sweeps],
-                "limits": [{**asdict(u), "ok": u.ok} for u in self.safety.limits],
+                "limits": [{**asdict(u), "speed_use": u.speed_use, "accel_use": u.accel_use,
+                            "within_bounds": u.within_bounds, "ok": u.ok}
+                           for u in self.safety.limits],
+                "tracking_reference": self.reference,
                 "tracking": [asdict(t) for t in self.safety.tracking],
             },
             "replans": [asdict(r) for r in self.replans],
@@ -150,29 +168,6 @@ def _finite(value: float | None) -> float | None:
     if value is None or not math.isfinite(value):
         return None
     return float(value)
-
-
-def task_service(mission: Mission, tracks: dict[str, VehicleTrajectory]) -> list[TaskService]:
-    """Which drone served each target and blade side, when and for how long (see module doc).
-
-    "Inside" is :meth:`planning.replan.TaskUnit.inside`, the same test the monitor uses in
-    flight. A run of n samples inside spans (n − 1)·Ts seconds, matching □_[0, n_ins] over
-    n_ins + 1 samples in :mod:`planning.specs`.
-    """
-    out: list[TaskService] = []
-    for unit in task_units(mission).values():
-        chosen: tuple[str | None, float | None, float] = (None, None, 0.0)
-        for vid in mission.capable_vehicles(unit.requires):
-            track = tracks.get(vid)
-            if track is None or len(track.t) == 0:
-                continue
-            start, length = longest_run(unit.inside(track.p))
-            duration = (length - 1) * mission.ts if length > 0 else 0.0
-            if length > 0 and duration > chosen[2] - 1e-12:
-                chosen = (vid, float(track.t[start]), duration)
-        side = unit.id if unit.kind == "side" else None
-        out.append(TaskService(unit.task, side, unit.duration, *chosen))
-    return out
 
 
 def _spec_results(
@@ -198,8 +193,10 @@ def analyze_tracks(
     source: str,
     kind: str,
     truncated: bool = False,
+    reference: dict[str, VehicleTrajectory] | None = None,
 ) -> Analysis:
-    """Evaluate φ on tracks already on (a prefix of) the mission grid."""
+    """Evaluate φ on tracks already on (a prefix of) the mission grid; tracking is measured
+    against ``reference`` (default: the plan)."""
     n_flown = max(len(tr.t) for tr in flown.values()) if flown else 0
     if n_flown < 2:
         raise AnalysisError(f"{source}: fewer than two mission samples were flown")
@@ -229,6 +226,7 @@ def analyze_tracks(
         planned_p = {vid: planned[vid].p[:n] for vid in vehicles}
     robustness = spec.robustness(flown_p)
     weighted = spec.robustness(flown_p, weighted=True) if mission.weights else None
+    tracking_reference = reference if reference else (planned or None)
     return Analysis(
         source=source,
         kind=kind,
@@ -240,11 +238,27 @@ def analyze_tracks(
         weighted_robustness=weighted,
         specs=_spec_results(spec, flown_p, planned_p),
         tasks=task_service(mission, flown_all),
-        safety=safety_metrics(mission, flown_all, assignment, planned or None),
+        safety=safety_metrics(mission, flown_all, assignment, tracking_reference),
         flown=flown_all,
         planned=planned,
         assignment=assignment,
+        smooth_robustness=smooth_robustness(spec, flown_p),
+        planned_smooth_robustness=(smooth_robustness(spec, planned_p)
+                                   if planned_p is not None else None),
+        reference="setpoints" if reference else "plan",
     )
+
+
+def smooth_robustness(spec: MissionSpec, positions: dict[str, np.ndarray]) -> float | None:
+    """ρ̃_φ at t_0 (eq. 5) with the smoothing the planner uses for this mission (the spec's own
+    default: ``mission.planner``), or None if it cannot be evaluated. The one place analysis
+    calls the smooth semantics: adapt here when the planner's smoothing parameters change."""
+    try:
+        value = float(spec.smooth_robustness(positions))
+    except Exception:  # noqa: BLE001 - a report line, never a reason to fail the analysis
+        _log.debug("smooth robustness not evaluated", exc_info=True)
+        return None
+    return value if math.isfinite(value) else None
 
 
 def _head(track: VehicleTrajectory, n: int) -> VehicleTrajectory:
@@ -258,15 +272,36 @@ def analyze_plan(plan: Plan, source: str) -> Analysis:
                           plan.assignment, source=source, kind="plan")
 
 
+def check_time_order(source: str, topic: str, t: np.ndarray) -> None:
+    """:class:`AnalysisError` if ``t`` (in file order) steps back more than
+    ``BACKWARDS_TOLERANCE_S`` (see the module docstring)."""
+    t = np.asarray(t, dtype=float)
+    if len(t) < 2:
+        return
+    finite = np.isfinite(t)
+    tt = t[finite]
+    if len(tt) < 2:
+        return
+    running = np.maximum.accumulate(tt)
+    back = running[:-1] - tt[1:]
+    i = int(np.argmax(back))
+    if back[i] > BACKWARDS_TOLERANCE_S:
+        raise AnalysisError(
+            f"{source}: time runs backwards in {topic}: t = {tt[i + 1]:.3f} s after "
+            f"{running[i]:.3f} s (record {i + 2} of {len(tt)}); not a flight log as written")
+
+
 def flown_tracks(mission: Mission, log: Any) -> dict[str, VehicleTrajectory]:
     """Each vehicle's state samples from mission time 0 on, resampled onto the grid."""
     tracks: dict[str, VehicleTrajectory] = {}
     ts = mission.ts
+    source = str(getattr(log, "path", "flight log"))
     for vid in mission.vehicle_ids:
         vlog = log.vehicles.get(vid)
         if vlog is None or len(vlog.t) < 2:
             continue
         t = np.asarray(vlog.t, dtype=float)
+        check_time_order(source, f"/vehicles/{vid}/state", t)
         order = np.argsort(t, kind="stable")
         t = t[order]
         p = np.asarray(vlog.position, dtype=float)[order]
@@ -288,6 +323,36 @@ def flown_tracks(mission: Mission, log: Any) -> dict[str, VehicleTrajectory]:
         grid = np.arange(steps + 1) * ts
         tracks[vid] = resample(raw, grid)
     return tracks
+
+
+def reference_tracks(mission: Mission, log: Any) -> dict[str, VehicleTrajectory]:
+    """The reference each vehicle was streamed during the mission (its mission-phase setpoints:
+    the plan and the splices of any replan), on the mission grid k = round(t/Ts)."""
+    out: dict[str, VehicleTrajectory] = {}
+    source = str(getattr(log, "path", "flight log"))
+    for vid in mission.vehicle_ids:
+        vlog = log.vehicles.get(vid)
+        if vlog is None or len(vlog.setpoint_t) == 0:
+            continue
+        check_time_order(source, f"/vehicles/{vid}/setpoint", vlog.setpoint_t)
+        mask = np.array([ph == "mission" for ph in vlog.setpoint_phase], dtype=bool)
+        mask &= np.isfinite(vlog.setpoint_t) & np.all(np.isfinite(vlog.setpoint_p), axis=1)
+        if mask.sum() < 2:
+            continue
+        ticks = np.round(np.asarray(vlog.setpoint_t)[mask] / mission.ts).astype(int)
+        p, v, a = vlog.setpoint_p[mask], vlog.setpoint_v[mask], vlog.setpoint_a[mask]
+        yaw = np.where(np.isfinite(vlog.setpoint_yaw[mask]), vlog.setpoint_yaw[mask], 0.0)
+        last: dict[int, int] = {}  # mission tick -> the last row sent for it
+        for i, tick in enumerate(ticks.tolist()):
+            if 0 <= tick <= mission.timing.steps:
+                last[tick] = i
+        if len(last) < 2:
+            continue
+        k = np.array(sorted(last))
+        idx = np.array([last[x] for x in k])
+        out[vid] = VehicleTrajectory(vid, k * mission.ts, p[idx], np.nan_to_num(v[idx]),
+                                     np.nan_to_num(a[idx]), yaw[idx])
+    return out
 
 
 def _events_summary(log: Any) -> tuple[list[Replan], list[dict[str, Any]], list[dict[str, Any]]]:
@@ -329,11 +394,13 @@ def _link_summary(log: Any) -> list[LinkSummary]:
 def analyze_file(path: str | Path) -> Analysis:
     """Analyse a flight log or a plan file (``executor analyze``)."""
     from executor.flightlog import read_flight_log
+    from executor.options import InputError, input_file
     from planning.plan_io import PlanFileError, read_plan
 
-    path = Path(path)
-    if not path.exists():
-        raise AnalysisError(f"{path}: no such file")
+    try:
+        path = input_file(path, "flight log or plan")
+    except InputError as exc:
+        raise AnalysisError(str(exc)) from None
     with path.open("rb") as stream:
         if stream.read(8) != b"\x89MCAP0\r\n":
             raise AnalysisError(f"{path}: not a flight log or plan file (not MCAP)")
@@ -352,8 +419,10 @@ def analyze_file(path: str | Path) -> Analysis:
     flown = flown_tracks(plan.mission, log)
     if not flown:
         raise AnalysisError(f"{path}: the mission was never flown (no samples after t = 0)")
+    reference = reference_tracks(plan.mission, log)
     analysis = analyze_tracks(plan.mission, flown, dict(plan.trajectories), plan.assignment,
-                              source=str(path), kind="flight", truncated=log.truncated)
+                              source=str(path), kind="flight", truncated=log.truncated,
+                              reference=reference or None)
     analysis.replans, analysis.losses, analysis.failsafes = _events_summary(log)
     analysis.links = _link_summary(log)
     return analysis

@@ -6,13 +6,16 @@ in the mission ENU frame, so a plan and a resampled flight are measured the same
 - mutual distance  min_k ||p_d(t_k) − p_m(t_k)||  per pair, against Γ_dis (eq. 3d);
 - obstacle clearance  min_k dist(p_d(t_k), box)  (negative inside: eq. 3b violated);
 - blade stand-off during each sweep window  n·(p − s)  against Γ_bla ± ε (eq. 3f);
-- max |v_j| and |a_j| per axis and drone against the drone's limits (eq. 5 constraints);
-- tracking error ||p̃_d(t_k) − p*_d(t_k)|| (the replanning trigger of §4.3 uses the same norm).
+- v_j and a_j per axis and drone against the drone's asymmetric bounds lo_j ≤ · ≤ hi_j (eq. 5
+  constraints), within a tolerance derived from the tracking error (:func:`limit_use`);
+- tracking error ||p̃_d(t_k) − p*_d(t_k)|| (the replanning trigger of §4.3 uses the same norm),
+  the best-fit time lag of the flown path behind its reference and the heading error.
 """
 
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -96,32 +99,110 @@ class SweepStandoff:
         return self.band[0] < self.minimum and self.maximum < self.band[1]
 
 
+# Tolerance of the limit check (see :func:`limit_use`).
+NUMERIC_TOLERANCE = 1e-4  # IPOPT's default constr_viol_tol: a plan within it meets its bounds
+# position-loop gain (1/s) of the autopilots' cascades: PX4 MPC_XY_P 0.95, MPC_Z_P 1.0;
+# ArduCopter PSC_POSXY_P 1.0, PSC_POSZ_P 1.0 (parameter references, defaults)
+POSITION_GAIN = 1.0
+# velocity-loop gains (1/s), x y z: PX4 MPC_XY_VEL_P_ACC 1.8, MPC_Z_VEL_P_ACC 4.0; ArduCopter
+# PSC_VELXY_P 2.0, PSC_VELZ_P 5.0 (the larger of the two)
+VELOCITY_GAIN = (2.0, 2.0, 5.0)
+
+
+Triple = tuple[float, float, float]
+
+
 @dataclass
 class LimitUse:
+    """Flown (or planned) velocity and acceleration per axis against the drone's bounds.
+
+    Each axis is compared with its own bounds, ``lo ≤ v_j ≤ hi`` (vertical: climb against
+    hi_z, descent against lo_z; the bounds are asymmetric), within ``*_tolerance`` (see
+    :func:`limit_use`).
+    """
+
     vehicle_id: str
-    max_speed: tuple[float, float, float]
-    max_accel: tuple[float, float, float]
-    speed_limit: tuple[float, float, float]
-    accel_limit: tuple[float, float, float]
-    tolerance: float = 1e-6
+    speed_min: Triple
+    speed_max: Triple
+    accel_min: Triple
+    accel_max: Triple
+    speed_lo: Triple
+    speed_hi: Triple
+    accel_lo: Triple
+    accel_hi: Triple
+    speed_tolerance: Triple = (NUMERIC_TOLERANCE,) * 3
+    accel_tolerance: Triple = (NUMERIC_TOLERANCE,) * 3
+
+    @property
+    def max_speed(self) -> Triple:
+        """max |v_j| per axis."""
+        return tuple(max(abs(a), abs(b)) for a, b in zip(self.speed_min, self.speed_max,
+                                                          strict=True))  # type: ignore[return-value]
+
+    @property
+    def max_accel(self) -> Triple:
+        return tuple(max(abs(a), abs(b)) for a, b in zip(self.accel_min, self.accel_max,
+                                                          strict=True))  # type: ignore[return-value]
+
+    @staticmethod
+    def _use(lo_v: Triple, hi_v: Triple, lo: Triple, hi: Triple) -> float:
+        use = 0.0
+        for vmin, vmax, b_lo, b_hi in zip(lo_v, hi_v, lo, hi, strict=True):
+            if b_hi > 0:
+                use = max(use, vmax / b_hi)
+            if b_lo < 0:
+                use = max(use, vmin / b_lo)
+        return use
+
+    @property
+    def speed_use(self) -> float:
+        """The largest fraction of a velocity bound reached (1.0: at the bound)."""
+        return self._use(self.speed_min, self.speed_max, self.speed_lo, self.speed_hi)
+
+    @property
+    def accel_use(self) -> float:
+        return self._use(self.accel_min, self.accel_max, self.accel_lo, self.accel_hi)
+
+    @staticmethod
+    def _within(lo_v: Triple, hi_v: Triple, lo: Triple, hi: Triple, tol: Triple) -> bool:
+        return all(vmin >= b_lo - e and vmax <= b_hi + e
+                   for vmin, vmax, b_lo, b_hi, e in zip(lo_v, hi_v, lo, hi, tol, strict=True))
+
+    @property
+    def within_bounds(self) -> bool:
+        """Every axis within its bounds, with no tolerance at all."""
+        zero = (0.0, 0.0, 0.0)
+        return (self._within(self.speed_min, self.speed_max, self.speed_lo, self.speed_hi, zero)
+                and self._within(self.accel_min, self.accel_max, self.accel_lo, self.accel_hi,
+                                 zero))
 
     @property
     def ok(self) -> bool:
-        return all(
-            m <= lim * (1 + self.tolerance) + self.tolerance
-            for m, lim in zip(
-                (*self.max_speed, *self.max_accel), (*self.speed_limit, *self.accel_limit),
-                strict=True,
-            )
-        )
+        return (self._within(self.speed_min, self.speed_max, self.speed_lo, self.speed_hi,
+                             self.speed_tolerance)
+                and self._within(self.accel_min, self.accel_max, self.accel_lo, self.accel_hi,
+                                 self.accel_tolerance))
 
 
 @dataclass
 class Tracking:
+    """How the flown track followed its reference (the setpoints streamed, or the plan).
+
+    Errors are ||p̃_d(t_k) − p*_d(t_k)|| on the grid; ``lag`` is the least-squares time shift
+    of the reference that best explains the flown path (> 0: the drone is behind); heading
+    error |wrap(ψ̃ − ψ*)| in degrees.
+    """
+
     vehicle_id: str
     rms: float
     maximum: float
     time_of_max: float
+    median: float = float("nan")
+    lag: float | None = None
+    heading_median_deg: float | None = None
+    heading_max_deg: float | None = None
+    heading_time_of_max: float | None = None
+    axis_max: Triple = (0.0, 0.0, 0.0)  # max |p̃_j − p*_j| per axis
 
 
 @dataclass
@@ -187,35 +268,129 @@ def sweep_standoffs(
     return out
 
 
-def limit_use(mission: Mission, tracks: dict[str, VehicleTrajectory]) -> list[LimitUse]:
+def limit_use(
+    mission: Mission,
+    tracks: dict[str, VehicleTrajectory],
+    tracking: dict[str, Tracking] | None = None,
+) -> list[LimitUse]:
+    """Velocity and acceleration per axis against each drone's asymmetric bounds.
+
+    Tolerance, per axis j: ``NUMERIC_TOLERANCE`` (1e-4, IPOPT's constraint tolerance: a plan's
+    own samples may overshoot its bounds by that much and are still feasible) plus, for a
+    flight, what the autopilot's cascade adds to the feed-forward to correct the largest
+    tracking error e_j seen on that axis: the position loop asks for K_P·e_j more speed
+    (K_P = ``POSITION_GAIN``) and the velocity loop K_V,j·K_P·e_j more acceleration
+    (K_V = ``VELOCITY_GAIN``). A flown speed beyond bound + K_P·e_max is not explained by
+    catching up and is reported as a violation.
+    """
     out = []
+    tracking = tracking or {}
     for vid, track in sorted(tracks.items()):
         vehicle = mission.vehicle(vid)
         vel, acc = vehicle.limits.velocity, vehicle.limits.acceleration
-        speed = np.max(np.abs(track.v), axis=0) if len(track.t) else np.zeros(3)
-        accel = np.max(np.abs(track.a), axis=0) if len(track.t) else np.zeros(3)
-        speed_limit = np.maximum(np.abs(vel.lo), vel.hi)
-        accel_limit = np.maximum(np.abs(acc.lo), acc.hi)
-        out.append(LimitUse(vid, tuple(map(float, speed)), tuple(map(float, accel)),
-                            tuple(map(float, speed_limit)), tuple(map(float, accel_limit))))
+        if len(track.t):
+            v_lo, v_hi = np.min(track.v, axis=0), np.max(track.v, axis=0)
+            a_lo, a_hi = np.min(track.a, axis=0), np.max(track.a, axis=0)
+        else:
+            v_lo = v_hi = a_lo = a_hi = np.zeros(3)
+        tr = tracking.get(vid)
+        err = np.asarray(tr.axis_max if tr is not None else (0.0, 0.0, 0.0), dtype=float)
+        speed_tol = NUMERIC_TOLERANCE + POSITION_GAIN * err
+        accel_tol = NUMERIC_TOLERANCE + np.asarray(VELOCITY_GAIN) * POSITION_GAIN * err
+
+        def t3(x: np.ndarray) -> Triple:
+            return tuple(float(c) for c in x)  # type: ignore[return-value]
+
+        out.append(LimitUse(vid, t3(v_lo), t3(v_hi), t3(a_lo), t3(a_hi),
+                            t3(np.asarray(vel.lo)), t3(np.asarray(vel.hi)),
+                            t3(np.asarray(acc.lo)), t3(np.asarray(acc.hi)),
+                            t3(speed_tol), t3(accel_tol)))
     return out
+
+
+def _interp_rows(t: np.ndarray, tp: np.ndarray, fp: np.ndarray) -> np.ndarray:
+    return np.column_stack([np.interp(t, tp, fp[:, j]) for j in range(fp.shape[1])])
+
+
+def best_fit_lag(
+    flown: VehicleTrajectory, reference: VehicleTrajectory,
+    lo: float = -1.0, hi: float = 3.0,
+) -> float | None:
+    """τ* = argmin_τ mean_k ||p̃(t_k) − p*(t_k − τ)||² (least-squares shift of the reference,
+    > 0: the flown path is behind it), over the samples where t_k − τ lies in the reference.
+
+    A coarse scan (0.05 s) over [lo, hi], a fine one (2 ms) around its minimum, then the vertex
+    of the parabola through the three best points. None when the reference does not move (a
+    shift is then not observable) or too few samples overlap.
+    """
+    t, p = np.asarray(flown.t, float), np.asarray(flown.p, float)
+    rt, rp = np.asarray(reference.t, float), np.asarray(reference.p, float)
+    if len(t) < 3 or len(rt) < 3:
+        return None
+    if float(np.max(np.ptp(rp, axis=0))) < 1e-3:
+        return None
+
+    def cost(tau: float) -> float:
+        s = t - tau
+        mask = (s >= rt[0]) & (s <= rt[-1])
+        if mask.sum() < max(3, len(t) // 2):
+            return math.inf
+        d = p[mask] - _interp_rows(s[mask], rt, rp)
+        return float(np.mean(np.sum(d * d, axis=1)))
+
+    coarse = np.arange(lo, hi + 1e-9, 0.05)
+    costs = np.array([cost(x) for x in coarse])
+    if not np.any(np.isfinite(costs)):
+        return None
+    c0 = float(coarse[int(np.argmin(costs))])
+    fine = np.arange(c0 - 0.05, c0 + 0.05 + 1e-9, 0.002)
+    fcost = np.array([cost(x) for x in fine])
+    i = int(np.argmin(fcost))
+    best = float(fine[i])
+    if 0 < i < len(fine) - 1 and np.all(np.isfinite(fcost[i - 1:i + 2])):
+        y0, y1, y2 = fcost[i - 1:i + 2]
+        denom = y0 - 2 * y1 + y2
+        if denom > 0:
+            best += 0.002 * 0.5 * (y0 - y2) / denom
+    return best
 
 
 def tracking_errors(
     flown: dict[str, VehicleTrajectory], planned: dict[str, VehicleTrajectory]
 ) -> list[Tracking]:
-    """||p̃_d(t_k) − p*_d(t_k)|| on the flown samples (the plan interpolated at each t)."""
+    """Tracking of each flown track against its reference (``planned``: the setpoints streamed,
+    or the plan), interpolated at the flown sample times: ||p̃ − p*|| (median, RMS, max), the
+    per-axis maxima, the best-fit lag and the heading error |wrap(ψ̃ − ψ*)|."""
     out = []
     for vid, track in sorted(flown.items()):
         plan = planned.get(vid)
-        if plan is None or len(track.t) == 0:
+        if plan is None or len(track.t) == 0 or len(plan.t) == 0:
             continue
-        ref = np.column_stack([np.interp(track.t, plan.t, plan.p[:, j]) for j in range(3)])
-        err = np.linalg.norm(track.p - ref, axis=1)
+        sel = (track.t >= plan.t[0] - 1e-9) & (track.t <= plan.t[-1] + 1e-9)
+        if not np.any(sel):
+            continue
+        tt, pp = track.t[sel], track.p[sel]
+        ref = _interp_rows(tt, plan.t, plan.p)
+        diff = pp - ref
+        err = np.linalg.norm(diff, axis=1)
         k = int(np.argmax(err))
-        out.append(Tracking(vid, float(np.sqrt(np.mean(err**2))), float(err[k]),
-                            float(track.t[k])))
+        heading = np.abs(_wrap(np.asarray(track.yaw, float)[sel]
+                               - np.interp(tt, plan.t, np.unwrap(plan.yaw))))
+        h = int(np.argmax(heading))
+        head_track = VehicleTrajectory(vid, tt, pp, track.v[sel], track.a[sel], track.yaw[sel])
+        out.append(Tracking(
+            vid, float(np.sqrt(np.mean(err**2))), float(err[k]), float(tt[k]),
+            median=float(np.median(err)), lag=best_fit_lag(head_track, plan),
+            heading_median_deg=float(np.degrees(np.median(heading))),
+            heading_max_deg=float(np.degrees(heading[h])),
+            heading_time_of_max=float(tt[h]),
+            axis_max=tuple(float(c) for c in np.max(np.abs(diff), axis=0))))  # type: ignore[arg-type]
     return out
+
+
+def _wrap(angle: np.ndarray) -> np.ndarray:
+    """Angles wrapped to [−π, π)."""
+    return (angle + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def safety_metrics(
@@ -224,10 +399,13 @@ def safety_metrics(
     assignment: dict[str, list[TaskVisit]],
     planned: dict[str, VehicleTrajectory] | None = None,
 ) -> SafetyMetrics:
+    """Every metric of this module; ``planned`` is the reference the tracking is measured
+    against (and whose tracking errors set the limit tolerance)."""
+    tracking = tracking_errors(tracks, planned) if planned else []
     return SafetyMetrics(
         pairs=mutual_distances(mission, tracks),
         clearances=obstacle_clearances(mission, tracks),
         sweeps=sweep_standoffs(mission, tracks, assignment),
-        limits=limit_use(mission, tracks),
-        tracking=tracking_errors(tracks, planned) if planned else [],
+        limits=limit_use(mission, tracks, {t.vehicle_id: t for t in tracking}),
+        tracking=tracking,
     )

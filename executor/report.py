@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from executor import plots
@@ -22,6 +23,11 @@ def _fmt(value: float | None, digits: int = 3) -> str:
     return f"{value:.{digits}f}"
 
 
+def _title(text: str) -> str:
+    """A table title or column name shown as written (units in brackets are not markup)."""
+    return escape(text)
+
+
 def _verdict(analysis: Analysis) -> str:
     if analysis.truncated:
         return (f"TRUNCATED after {analysis.horizon_flown:.2f} s of "
@@ -32,28 +38,30 @@ def _verdict(analysis: Analysis) -> str:
 def tables(analysis: Analysis) -> list[Table]:
     """The report as rich tables (also used for the HTML page)."""
     out: list[Table] = []
-    specs = Table(title="STL robustness per sub-specification (exact, metres)")
+    specs = Table(title=_title("STL robustness per sub-specification (exact, metres)"))
     for col in ("spec", "flown" if analysis.kind == "flight" else "plan", "worst at [s]",
                 "drone", "planned"):
-        specs.add_column(col, justify="right" if col != "spec" else "left")
+        specs.add_column(escape(col), justify="right" if col != "spec" else "left")
     for s in analysis.specs:
         style = "green" if s.flown > 0 else "red"
         specs.add_row(s.name, f"[{style}]{_fmt(s.flown)}[/]", _fmt(s.worst_time, 2),
                       s.vehicle or "–", _fmt(s.planned))
     out.append(specs)
 
-    tasks = Table(title="Task service (from the flown positions)")
-    for col in ("task", "side", "drone", "start [s]", "duration [s]", "required [s]", "done"):
-        tasks.add_column(col)
+    tasks = Table(title=_title("Task service (the first drone to stay its dwell / sweep time "
+                               "on the grid: planning.task_service)"))
+    for col in ("task", "side", "drone", "start [s]", "served at [s]", "stay [s]",
+                "required [s]", "done"):
+        tasks.add_column(escape(col))
     for t in analysis.tasks:
         tasks.add_row(t.task_id, t.side_id or "–", t.vehicle or "–", _fmt(t.start, 2),
-                      _fmt(t.duration, 2), _fmt(t.required, 2),
+                      _fmt(t.done_at, 2), _fmt(t.duration, 2), _fmt(t.required, 2),
                       "[green]yes[/]" if t.done else "[red]no[/]")
     out.append(tasks)
 
-    safety = Table(title="Safety")
+    safety = Table(title=_title("Safety"))
     for col in ("check", "what", "min", "at [s]", "bound", "ok"):
-        safety.add_column(col)
+        safety.add_column(escape(col))
     for p in analysis.safety.pairs:
         safety.add_row("mutual distance", "–".join(p.vehicles), _fmt(p.minimum), _fmt(p.time, 2),
                        f"≥ {p.threshold}", _ok(p.ok))
@@ -70,23 +78,43 @@ def tables(analysis: Analysis) -> list[Table]:
                        f"({s.band[0]}, {s.band[1]})", _ok(s.ok))
     out.append(safety)
 
-    limits = Table(title="Limits and tracking")
-    for col in ("drone", "max |v| x,y,z", "v limit", "max |a| x,y,z", "a limit",
-                "track RMS", "track max", "ok"):
-        limits.add_column(col)
-    tracking = {t.vehicle_id: t for t in analysis.safety.tracking}
+    if analysis.kind == "flight" and analysis.safety.tracking:
+        what = ("the setpoints streamed (plan and splices)" if analysis.reference == "setpoints"
+                else "the plan")
+        tracking = Table(title=_title(f"Tracking: flown against {what} — error [m], best-fit lag "
+                               "[s], heading error ψ [°], times [s]"))
+        for col in ("drone", "median", "max", "at", "RMS", "lag", "ψ median", "ψ max", "at"):
+            tracking.add_column(escape(col), justify="right" if col != "drone" else "left")
+        for tr in analysis.safety.tracking:
+            tracking.add_row(tr.vehicle_id, _fmt(tr.median, 2), _fmt(tr.maximum, 2),
+                             _fmt(tr.time_of_max, 2), _fmt(tr.rms, 2), _fmt(tr.lag, 2),
+                             _fmt(tr.heading_median_deg, 1), _fmt(tr.heading_max_deg, 1),
+                             _fmt(tr.heading_time_of_max, 2))
+        out.append(tracking)
+
+    limits = Table(title=_title("Limits per axis: min..max against the bounds (v [m/s], a [m/s²]; "
+                         "ok within a tolerance for catching up the tracking error, see --json)"))
+    for col in ("drone", "", "x", "y", "z", "bounds x / y / z", "use", "ok"):
+        limits.add_column(escape(col), justify="left" if col in ("drone", "") else "right")
     for u in analysis.safety.limits:
-        tr = tracking.get(u.vehicle_id)
-        limits.add_row(u.vehicle_id, _triple(u.max_speed), _triple(u.speed_limit),
-                       _triple(u.max_accel), _triple(u.accel_limit),
-                       _fmt(tr.rms if tr else None), _fmt(tr.maximum if tr else None),
-                       _ok(u.ok))
+        for name, lo_v, hi_v, lo, hi, tol, use in (
+                ("v", u.speed_min, u.speed_max, u.speed_lo, u.speed_hi, u.speed_tolerance,
+                 u.speed_use),
+                ("a", u.accel_min, u.accel_max, u.accel_lo, u.accel_hi, u.accel_tolerance,
+                 u.accel_use)):
+            axes = [f"{a:.2f}..{b:.2f}" for a, b in zip(lo_v, hi_v, strict=True)]
+            bounds = " / ".join(f"±{d:g}" if c == -d else f"{c:g}..{d:g}"
+                                for c, d in zip(lo, hi, strict=True))
+            ok_axes = all(a >= c - e and b <= d + e
+                          for a, b, c, d, e in zip(lo_v, hi_v, lo, hi, tol, strict=True))
+            limits.add_row(u.vehicle_id if name == "v" else "", name, *axes, bounds,
+                           f"{100 * use:.0f} %", _ok(ok_axes))
     out.append(limits)
 
     if analysis.kind == "flight":
-        events = Table(title="Replans, losses, failsafes, links")
+        events = Table(title=_title("Replans, losses, failsafes, links"))
         for col in ("t [s]", "drone", "what", "details"):
-            events.add_column(col)
+            events.add_column(escape(col))
         for r in analysis.replans:
             events.add_row(_fmt(r.t, 2), r.vehicle or "–", "replan",
                            f"deviation {_fmt(r.trigger_deviation, 2)} m, latency "
@@ -111,10 +139,6 @@ def _ok(flag: bool) -> str:
     return "[green]ok[/]" if flag else "[red]VIOLATED[/]"
 
 
-def _triple(values: tuple[float, float, float]) -> str:
-    return ", ".join(f"{v:.2f}" for v in values)
-
-
 def print_report(analysis: Analysis, console: Console | None = None) -> None:
     console = console or Console()
     verdict = _verdict(analysis)
@@ -124,6 +148,9 @@ def print_report(analysis: Analysis, console: Console | None = None) -> None:
     line = f"robustness ρ = {_fmt(analysis.robustness)} m"
     if analysis.planned_robustness is not None and analysis.kind == "flight":
         line += f" (planned {_fmt(analysis.planned_robustness)})"
+    line += f", smooth ρ̃ = {_fmt(analysis.smooth_robustness)}"
+    if analysis.planned_smooth_robustness is not None and analysis.kind == "flight":
+        line += f" (planned {_fmt(analysis.planned_smooth_robustness)})"
     if analysis.weighted_robustness is not None:
         line += f", weighted ^wρ = {_fmt(analysis.weighted_robustness)}"
     console.print(line)

@@ -1,10 +1,17 @@
-"""``executor analyze FLIGHT.mcap``: the STL verdict of a flown (or planned) mission."""
+"""``executor analyze FLIGHT.mcap``: the STL verdict of a flown (or planned) mission.
+
+Exit codes (README): 0 satisfied, 1 not satisfied (or truncated), 2 bad input — a file that is
+not a flight log or plan, a log whose time runs backwards, or an output path that cannot be
+written (checked before any work: ``--plots`` must be a folder that exists or can be created,
+``--html`` a file in an existing folder).
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
 import sys
+import tempfile
 from pathlib import Path
 
 NAME = "analyze"
@@ -14,7 +21,8 @@ HELP = "report how well a flight log (or a plan) satisfied the mission's specifi
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("file", type=Path, help="flight log (flight-*.mcap) or plan.mcap")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead")
-    parser.add_argument("--plots", type=Path, metavar="DIR", help="write PNG figures to DIR")
+    parser.add_argument("--plots", type=Path, metavar="DIR",
+                        help="write PNG figures to DIR (created if missing)")
     parser.add_argument("--html", type=Path, metavar="FILE",
                         help="write a self-contained HTML report (figures inlined)")
 
@@ -23,21 +31,40 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
     from executor.analysis import AnalysisError, analyze_file
+    from executor.options import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, InputError, output_dir
+    from executor.options import output_file as check_output_file
     from executor.report import print_report, write_html, write_plots
 
     err = Console(stderr=True)
+
+    def fail(message: str) -> int:
+        err.print(f"error: {message}", soft_wrap=True, highlight=False, markup=False)
+        return EXIT_BAD_INPUT
+
+    try:  # every output path before any work
+        if args.plots is not None:
+            output_dir(args.plots, "--plots")
+        if args.html is not None:
+            check_output_file(args.html, "--html")
+    except InputError as exc:
+        return fail(str(exc))
     try:
         analysis = analyze_file(args.file)
     except AnalysisError as exc:
-        err.print(f"[red]error:[/] {exc}", soft_wrap=True, highlight=False)
-        return 2
+        return fail(str(exc))
     figures: list[Path] = []
-    if args.plots or args.html:
-        directory = args.plots or args.html.with_suffix("").with_name(
-            args.html.stem + "_figures")
-        figures = write_plots(analysis, directory)
-    if args.html:
-        write_html(analysis, args.html, figures)
+    try:
+        if args.plots:
+            figures = write_plots(analysis, args.plots)
+        if args.html:
+            if figures:
+                write_html(analysis, args.html, figures)
+            else:  # figures only inlined: nothing but the page is left next to it
+                with tempfile.TemporaryDirectory(prefix="stlfleet-report-") as tmp:
+                    write_html(analysis, args.html, write_plots(analysis, Path(tmp)))
+    except OSError as exc:  # the disk filled up, the folder vanished...
+        return fail(f"{exc.filename or args.plots or args.html}: cannot write: "
+                    f"{exc.strerror or exc}")
     if args.json:
         payload = analysis.to_json()
         payload["plots"] = [str(p) for p in figures]
@@ -52,4 +79,4 @@ def run(args: argparse.Namespace) -> int:
             console.print(f"figures: {figures[0].parent}/ ({len(figures)} PNG)")
         if args.html:
             console.print(f"report: {args.html}")
-    return 0 if analysis.satisfied else 1
+    return EXIT_OK if analysis.satisfied else EXIT_FAILED
