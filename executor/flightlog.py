@@ -52,6 +52,7 @@ abort and the *_failed / land_timeout errors.
 
 from __future__ import annotations
 
+import errno
 import json
 import logging
 import math
@@ -61,7 +62,7 @@ import struct
 import threading
 import time
 from collections import defaultdict
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -72,16 +73,97 @@ log = logging.getLogger(__name__)
 
 FORMAT_VERSION = 1
 PROFILE = "stlfleet-flight"
-MISSION_FRAME = "mission"
+# the frame of every pose and scene entity: mission ENU metres from world.origin, the same frame
+# id as the plan's scene (planning.plan_io.FRAME_ID), so Foxglove's 3D panel shows both at once
+MISSION_FRAME = "world"
 
 _STOP = object()
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 BATCH = 0.02  # s between batches when not paced by the streamer
 
+# JSON schema name of each JSON topic (``<id>``: a vehicle id); the live view uses the same
+JSON_SCHEMAS = {
+    "/flight/meta": "stlfleet.FlightMeta",
+    "/vehicles/<id>/state": "stlfleet.VehicleState",
+    "/vehicles/<id>/setpoint": "stlfleet.Setpoint",
+    "/vehicles/<id>/command": "stlfleet.Command",
+    "/vehicles/<id>/link": "stlfleet.LinkHealth",
+    "/flight/events": "stlfleet.Event",
+    "/operator": "stlfleet.OperatorAction",
+    "/flight/stats": "stlfleet.StreamStats",
+}
+
 
 def default_log_path(directory: str | Path = ".") -> Path:
     """``flight-YYYYmmdd-HHMMSS.mcap`` in ``directory``."""
     return Path(directory) / time.strftime("flight-%Y%m%d-%H%M%S.mcap")
+
+
+def json_schema(name: str) -> bytes:
+    """The (permissive) JSON schema written for a JSON channel named ``name``."""
+    return json.dumps({"type": "object", "title": name}).encode()
+
+
+# ---- message bodies shared by the flight log and the live view --------------------------------
+
+def state_payload(state: Any, t: float) -> dict[str, Any]:
+    """``/vehicles/<id>/state`` body: the vehicle state (mission ENU) at executor time ``t``."""
+    payload = state.as_dict()
+    payload.pop("link", None)  # on /vehicles/<id>/link at 1 Hz
+    payload["t"] = t
+    return payload
+
+
+def setpoint_payload(tick: int, t: float, phase: str, enu: np.ndarray,
+                     ned: np.ndarray | None) -> dict[str, Any]:
+    """``/vehicles/<id>/setpoint`` body; ``enu`` = [p(3), v(3), a(3), yaw], ``ned`` as sent."""
+    e = np.asarray(enu, dtype=float).tolist()
+    return {"tick": tick, "t": t, "phase": phase, "p": e[0:3], "v": e[3:6], "a": e[6:9],
+            "yaw": e[9], "ned": None if ned is None else np.asarray(ned, float).tolist()}
+
+
+def event_payload(kind: str, text: str, level: str, vehicle: str | None, t: float,
+                  fields: dict[str, Any]) -> dict[str, Any]:
+    """``/flight/events`` body."""
+    return {"t": t, "kind": kind, "level": level, "vehicle": vehicle, "text": text, **fields}
+
+
+def pose_message(position: Any, yaw: float, ns: int) -> Any:
+    """``/vehicles/<id>/pose``: foxglove.PoseInFrame (frame :data:`MISSION_FRAME`, ENU)."""
+    from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+
+    pose = PoseInFrame(frame_id=MISSION_FRAME)
+    pose.timestamp.FromNanoseconds(ns)
+    pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = (
+        float(c) for c in position)
+    yaw = float(yaw) if math.isfinite(yaw) else 0.0
+    pose.pose.orientation.z = math.sin(yaw / 2)
+    pose.pose.orientation.w = math.cos(yaw / 2)
+    return pose
+
+
+def fix_message(latitude: float, longitude: float, altitude: float, vehicle_id: str,
+                ns: int) -> Any:
+    """``/vehicles/<id>/fix``: foxglove.LocationFix (degrees, metres AMSL)."""
+    from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
+
+    fix = LocationFix(latitude=latitude, longitude=longitude, altitude=altitude,
+                      frame_id=vehicle_id)
+    fix.timestamp.FromNanoseconds(ns)
+    return fix
+
+
+_LOG_LEVELS = {"debug": 1, "info": 2, "warning": 3, "error": 4, "critical": 5, "fatal": 5}
+
+
+def event_log_message(text: str, level: str, vehicle: str | None, ns: int) -> Any:
+    """``/events``: the event as foxglove.Log (name = the vehicle, or ``executor``)."""
+    from foxglove_schemas_protobuf.Log_pb2 import Log
+
+    entry = Log(level=_LOG_LEVELS.get(level, Log.INFO), message=text,
+                name=vehicle or "executor")
+    entry.timestamp.FromNanoseconds(ns)
+    return entry
 
 
 def _json_default(value: Any) -> Any:
@@ -110,35 +192,164 @@ def _jsonable(value: Any) -> Any:
     return value
 
 
+def json_bytes(payload: Any) -> bytes:
+    """Compact JSON, NaN/inf written as null (numpy values accepted)."""
+    try:  # fast path: plain data without NaN
+        data = json.dumps(payload, allow_nan=False, default=_json_default)
+    except ValueError:  # NaN or inf somewhere: null
+        data = json.dumps(_jsonable(payload), allow_nan=False, default=_json_default)
+    return data.encode()
+
+
+# ---- how big a flight's log will be ------------------------------------------------------------
+
+# Mean encoded size (bytes, uncompressed) of each record, measured on dry-run logs of the
+# wind-turbine mission (3 vehicles, sitl_mock PX4 and ArduPilot flavours, Ts = 0.05 s): the JSON
+# of each MAVLink message as logged, the state / setpoint JSON and the protobuf pose / fix.
+RECORD_BYTES = {
+    "state": 561, "pose": 74, "setpoint": 474, "fix": 70,
+    "HEARTBEAT": 166, "LOCAL_POSITION_NED": 227, "ATTITUDE": 239, "EXTENDED_SYS_STATE": 100,
+    "GLOBAL_POSITION_INT": 202, "SYS_STATUS": 541, "BATTERY_STATUS": 410,
+    "HOME_POSITION": 262, "ESTIMATOR_STATUS": 366, "POSITION_TARGET_LOCAL_NED": 400,
+    "GPS_RAW_INT": 308, "VFR_HUD": 150, "EKF_STATUS_REPORT": 250,
+}
+# messages the autopilots send unasked (ack, text, timesync, ...) and the 1 Hz link record, per
+# vehicle and second (measured: 0.4-0.5 kB/s), and the derived live-view topics (tracking,
+# trail, robustness: executor.live) per vehicle and second
+OTHER_BYTES_PER_S = 600
+VIEW_BYTES_PER_S = 3000
+# zstd output / input on those logs: 0.39 (PX4 flavour) and 0.39 (ArduPilot); rounded up so
+# that the estimate does not undershoot on other traffic
+COMPRESSION = 0.5
+# vehicle seconds a flight logs beyond its horizon: connect, preflight, takeoff and transit to
+# the first samples, the home hold, the landing and the disarm (measured 10-13 s on the mocks;
+# real vehicles land slower)
+LOG_OVERHEAD_S = 60.0
+
+
+@dataclass(frozen=True)
+class LogSizeEstimate:
+    """Bytes a flight's log is expected to take (see :func:`estimate_log_bytes`)."""
+
+    vehicles: int
+    seconds: float  # vehicle seconds logged (horizon + LOG_OVERHEAD_S)
+    bytes_per_vehicle_second: float  # on disk (compressed)
+    plan_bytes: int  # the embedded plan (compressed)
+
+    @property
+    def total(self) -> int:
+        return int(self.plan_bytes + self.vehicles * self.seconds
+                   * self.bytes_per_vehicle_second)
+
+    def describe(self) -> str:
+        return (f"{_mb(self.total)} ({self.vehicles} vehicles x {self.seconds:.0f} s x "
+                f"{self.bytes_per_vehicle_second / 1e3:.1f} kB/s + plan "
+                f"{_mb(self.plan_bytes)})")
+
+
+def _mb(n: float) -> str:
+    return f"{n / 1e6:.1f} MB" if n >= 1e5 else f"{n / 1e3:.0f} kB"
+
+
+def estimate_log_bytes(mission: Any, overhead_s: float = LOG_OVERHEAD_S) -> LogSizeEstimate:
+    """The log size of a flight of ``mission``: vehicles × (horizon + overhead) × the bytes per
+    vehicle-second of the records logged at the rates the driver asks for at this Ts
+    (:func:`vehicles.driver.telemetry_rates`: position, heartbeat and setpoints at 1/Ts, ...)
+    × :data:`COMPRESSION`, plus the embedded plan (its samples as JSON, compressed)."""
+    from vehicles.driver import MSG, telemetry_rates
+
+    ts = float(mission.ts)
+    names = {msg_id: name for name, msg_id in MSG.items()}
+    per_s = 0.0
+    for msg_id, hz in telemetry_rates(ts).items():
+        name = names.get(msg_id)
+        if name is not None and hz > 0:
+            per_s += hz * RECORD_BYTES.get(name, 300)
+    position_hz = telemetry_rates(ts).get(MSG["LOCAL_POSITION_NED"], 1.0 / ts)
+    global_hz = telemetry_rates(ts).get(MSG["GLOBAL_POSITION_INT"], 0.0)
+    per_s += position_hz * (RECORD_BYTES["state"] + RECORD_BYTES["pose"])
+    per_s += global_hz * RECORD_BYTES["fix"]
+    per_s += (1.0 / ts) * RECORD_BYTES["setpoint"]
+    per_s += OTHER_BYTES_PER_S + VIEW_BYTES_PER_S
+    samples = int(round(mission.horizon / ts)) + 1
+    # ~40 bytes of JSON per number: t, p, v, a, yaw (11 numbers) per sample and vehicle
+    plan_raw = 30_000 + len(mission.vehicles) * samples * 11 * 20
+    return LogSizeEstimate(len(mission.vehicles), float(mission.horizon) + overhead_s,
+                           per_s * COMPRESSION, int(plan_raw * COMPRESSION))
+
+
+def free_bytes(path: str | Path) -> int | None:
+    """Bytes available to this user on the file system that holds ``path`` (its folder if it
+    does not exist yet); None if that cannot be asked."""
+    p = Path(path)
+    for candidate in (p, p.parent if str(p.parent) else Path(".")):
+        try:
+            st = os.statvfs(candidate)
+        except OSError:
+            continue
+        return int(st.f_bavail) * int(st.f_frsize)
+    return None
+
+
+def log_space_problem(path: str | Path, mission: Any, factor: float = 2.0,
+                      already_written: int = 0) -> str | None:
+    """One line if the file system of ``path`` has less than ``factor`` × the estimated log
+    size of a flight of ``mission`` free (less what is already written), else None."""
+    estimate = estimate_log_bytes(mission)
+    free = free_bytes(path)
+    if free is None:
+        return None
+    need = factor * max(0, estimate.total - already_written)
+    if free < need:
+        return (f"flight log {path}: {_mb(free)} free, less than {factor:g} x the "
+                f"{estimate.describe()} this flight's log is estimated at")
+    return None
+
+
 class FlightLogWriter:
     """Thread-safe, non-blocking writer: callers enqueue, one thread encodes and writes.
 
     ``mission_time()`` gives the ``t`` stamped on telemetry (set by the flight loop).
+
+    A write error (ENOSPC, EIO, a device that refuses) stops the log, never the flight: the
+    first one is logged once, stored in :attr:`error` and passed to ``on_error(text)`` (once,
+    from the writer thread; the flight turns it into one error event), everything queued after
+    it is dropped (:attr:`dropped`), and :meth:`close` never raises. The file stays readable up
+    to its last complete chunk.
     """
 
     def __init__(self, path: str | Path, *, flush_period: float = 0.5,
                  chunk_size: int = 64 * 1024, compression: str = "zstd",
-                 realtime_priority: int | None = None) -> None:
+                 realtime_priority: int | None = None, stream: Any = None,
+                 on_error: Callable[[str], None] | None = None) -> None:
         from mcap.writer import CompressionType, Writer
 
         self.path = Path(path)
         self.flush_period = flush_period
-        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        # ``stream``: an open binary file object to write instead of ``path`` (tests)
+        self._file = stream if stream is not None else open(self.path, "wb")  # noqa: SIM115
         comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE}[compression]
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=comp)
-        self._writer.start(profile=PROFILE, library="stlfleet")
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
         self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self._closed = False
         self.mission_time = lambda: math.nan
         self.written = 0
+        self.dropped = 0
+        self.error: str | None = None
+        self.on_error = on_error
         self.cpu = 0.0  # s of CPU the writer thread used (set when it ends)
         self._realtime_priority = realtime_priority
         self._window: float | None = None
         self._gate = threading.Event()
         self._stop_event = threading.Event()
+        self._bad_kinds: set[str] = set()
+        try:
+            self._writer.start(profile=PROFILE, library="stlfleet")
+        except OSError as exc:
+            self._fail(exc)
         self._thread = threading.Thread(target=self._run, name="flightlog", daemon=True)
         self._thread.start()
 
@@ -149,8 +360,7 @@ class FlightLogWriter:
             schema = self._schemas.get(schema_name)
             if schema is None:
                 schema = self._writer.register_schema(
-                    name=schema_name, encoding="jsonschema",
-                    data=json.dumps({"type": "object", "title": schema_name}).encode())
+                    name=schema_name, encoding="jsonschema", data=json_schema(schema_name))
                 self._schemas[schema_name] = schema
             channel = self._writer.register_channel(topic=topic, message_encoding="json",
                                                     schema_id=schema)
@@ -177,12 +387,17 @@ class FlightLogWriter:
                    log_time_ns: int | None = None) -> None:
         self._put(("json", topic, schema, payload, log_time_ns or time.time_ns()))
 
+    def write_proto(self, topic: str, message: Any, log_time_ns: int | None = None) -> None:
+        """A protobuf message (a ``foxglove_schemas_protobuf`` class) on ``topic``."""
+        self._put(("proto", topic, message, log_time_ns or time.time_ns()))
+
     def meta(self, **fields: Any) -> None:
         self.write_json("/flight/meta", "stlfleet.FlightMeta",
                         {"version": FORMAT_VERSION, **fields})
 
     def plan(self, plan: Any) -> None:
-        """Embed the plan (plan_io's channels when available, else ``/plan`` JSON)."""
+        """Embed the plan (plan_io's channels when available, else ``/plan`` JSON), at the log
+        time of this call (the flight's start), so the plan lies inside the flight's timeline."""
         self._put(("plan", plan, time.time_ns()))
 
     def telemetry(self, vehicle_id: str, msg: Any, t_mission: float) -> None:
@@ -215,28 +430,65 @@ class FlightLogWriter:
         self.write_json("/operator", "stlfleet.OperatorAction",
                         {"t": t, "action": action, **fields})
 
+    def sync(self, timeout: float = 5.0) -> bool:
+        """Wait until everything queued so far is written and flushed to disk (fsync); False
+        on timeout. A write error shows in :attr:`error` afterwards."""
+        if self._closed:
+            return False
+        done = threading.Event()
+        self._queue.put(("sync", done))
+        self._gate.set()
+        return done.wait(timeout)
+
+    def preflight_problems(self, plan: Any, factor: float = 2.0,
+                           timeout: float = 5.0) -> list[str]:
+        """What stops a takeoff on the log's side, in words (empty: go): a log that cannot be
+        written (what is queued — the meta and the plan — is written and fsync'ed first, so a
+        full disk or ``/dev/full`` shows here), or a file system with less than ``factor`` × the
+        estimated log size free (:func:`estimate_log_bytes`)."""
+        if not self.sync(timeout):
+            return [f"flight log {self.path}: not written within {timeout:.0f} s "
+                    f"(a stalled disk?)"]
+        if self.error is not None:
+            return [self.error]
+        problem = log_space_problem(self.path, plan.mission, factor, self._size())
+        return [problem] if problem else []
+
+    def _size(self) -> int:
+        try:
+            return int(self._file.tell())
+        except (OSError, ValueError, AttributeError):
+            return 0
+
     def close(self) -> None:
-        """Write everything queued, the summary and the footer; close the file."""
+        """Write everything queued, the summary and the footer; close the file. Never raises
+        (a write error is in :attr:`error`)."""
         if self._closed:
             return
         self._closed = True
         self._queue.put(_STOP)
         self._window = None
         self._stop_event.set()
+        self._gate.set()
         # wait for the writer thread to drain the queue, however long, while it makes progress;
         # never finish or close the file under a live writer thread
         written = -1
-        while self._thread.is_alive() and self.written != written:
-            written = self.written
+        while self._thread.is_alive() and self.written + self.dropped != written:
+            written = self.written + self.dropped
             self._thread.join(timeout=5.0)
         if self._thread.is_alive():
             log.error("flight log %s: the writer thread is stuck; the file is left readable up "
                       "to its last flushed chunk", self.path)
             return
+        if self.error is None:
+            try:
+                self._writer.finish()
+            except Exception as exc:  # noqa: BLE001 - OSError mostly; close() never raises
+                self._fail(exc)
         try:
-            self._writer.finish()
-        finally:
             self._file.close()
+        except Exception as exc:  # noqa: BLE001 - the last buffered bytes may not fit either
+            self._fail(exc)
 
     def __enter__(self) -> FlightLogWriter:
         return self
@@ -247,6 +499,21 @@ class FlightLogWriter:
     def _put(self, item: Any) -> None:
         if not self._closed:
             self._queue.put(item)
+
+    def _fail(self, exc: BaseException) -> None:
+        """The first write error: remember it, say it once, stop writing."""
+        if self.error is not None:
+            return
+        why = getattr(exc, "strerror", None) or str(exc) or type(exc).__name__
+        self.error = (f"flight log {self.path}: cannot write ({why}); the flight goes on "
+                      f"without it, the file is readable up to its last flushed chunk")
+        log.error("%s", self.error)
+        callback = self.on_error
+        if callback is not None:
+            try:
+                callback(self.error)
+            except Exception:  # noqa: BLE001 - the operator hook must not stop the writer
+                log.exception("flight log error callback failed")
 
     # ---- the writer thread -------------------------------------------------------------------
     def pace(self, window: float | None) -> None:
@@ -300,29 +567,55 @@ class FlightLogWriter:
                 self._write(item)
 
     def _flush(self) -> None:
+        if self.error is not None:
+            return
         try:
             self._writer.flush()
-            os.fsync(self._file.fileno())
-        except (OSError, ValueError):
-            log.exception("flight log: flush failed")
+            self._file.flush()
+        except (OSError, ValueError) as exc:
+            self._fail(exc)
+            return
+        try:
+            fd = self._file.fileno()
+        except (OSError, ValueError, AttributeError):
+            return  # an in-memory stream (tests): flushed as far as it goes
+        try:
+            os.fsync(fd)
+        except OSError as exc:
+            if exc.errno not in (errno.EINVAL, errno.EROFS):  # a device or pipe: no fsync
+                self._fail(exc)
 
     def _write(self, item: tuple[Any, ...]) -> None:
+        kind = item[0]
+        if kind == "sync":
+            self._flush()
+            item[1].set()
+            return
+        if self.error is not None:
+            self.dropped += 1
+            return
         try:
-            getattr(self, f"_write_{item[0]}")(*item[1:])
+            getattr(self, f"_write_{kind}")(*item[1:])
             self.written += 1
+        except OSError as exc:  # the disk: the log stops, the flight goes on
+            self.dropped += 1
+            self._fail(exc)
         except Exception:  # noqa: BLE001 - a bad message must not stop the log
-            log.exception("flight log: cannot write %s", item[0])
+            self.dropped += 1
+            if kind not in self._bad_kinds:  # once per kind, not once per message
+                self._bad_kinds.add(kind)
+                log.exception("flight log: cannot write a %s record (further ones dropped "
+                              "silently)", kind)
 
     def _add(self, channel: int, payload: bytes, log_time_ns: int) -> None:
         self._writer.add_message(channel_id=channel, log_time=log_time_ns, data=payload,
                                  publish_time=log_time_ns)
 
     def _write_json(self, topic: str, schema: str, payload: dict[str, Any], ns: int) -> None:
-        try:  # fast path: plain data without NaN
-            data = json.dumps(payload, allow_nan=False, default=_json_default)
-        except ValueError:  # NaN or inf somewhere: null
-            data = json.dumps(_jsonable(payload), allow_nan=False, default=_json_default)
-        self._add(self._json_channel(topic, schema), data.encode(), ns)
+        self._add(self._json_channel(topic, schema), json_bytes(payload), ns)
+
+    def _write_proto(self, topic: str, message: Any, ns: int) -> None:
+        self._add(self._proto_channel(topic, message), message.SerializeToString(), ns)
 
     def _write_plan(self, plan: Any, ns: int) -> None:
         try:
@@ -331,9 +624,10 @@ class FlightLogWriter:
             plan_io = None
         embed = getattr(plan_io, "write_plan_channels", None) if plan_io else None
         if embed is not None:
-            # the plan's pose channels are stamped in mission time from 0: left out here,
-            # the trajectories are in /stlfleet/trajectory/<id>
-            embed(self._writer, plan, poses=False)
+            # at the flight's start time (contract K5); the plan's per-sample pose channels are
+            # left out (the trajectories are in /stlfleet/trajectory/<id>, the paths in the
+            # scene): their mission times have no wall time before the mission starts
+            embed(self._writer, plan, poses=False, log_time_offset_ns=ns)
             return
         self._write_json("/plan", "stlfleet.Plan", plan_to_dict(plan), ns)
 
@@ -344,53 +638,28 @@ class FlightLogWriter:
         self._write_json(f"/vehicles/{vehicle_id}/mavlink/{kind}", f"mavlink.{kind}",
                          payload, ns)
         if kind == "GLOBAL_POSITION_INT":
-            from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
-
-            fix = LocationFix(latitude=msg.lat * 1e-7, longitude=msg.lon * 1e-7,
-                              altitude=msg.alt * 1e-3, frame_id=vehicle_id)
-            fix.timestamp.FromNanoseconds(ns)
-            self._add(self._proto_channel(f"/vehicles/{vehicle_id}/fix", fix),
-                      fix.SerializeToString(), ns)
+            self._write_proto(f"/vehicles/{vehicle_id}/fix",
+                              fix_message(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3,
+                                          vehicle_id, ns), ns)
 
     def _write_state(self, vehicle_id: str, state: Any, t: float, ns: int) -> None:
-        payload = state.as_dict()
-        payload.pop("link", None)  # on /vehicles/<id>/link at 1 Hz
-        payload["t"] = t
-        self._write_json(f"/vehicles/{vehicle_id}/state", "stlfleet.VehicleState", payload, ns)
+        self._write_json(f"/vehicles/{vehicle_id}/state", "stlfleet.VehicleState",
+                         state_payload(state, t), ns)
         if state.position is None:
             return
-        from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
-
-        pose = PoseInFrame(frame_id=MISSION_FRAME)
-        pose.timestamp.FromNanoseconds(ns)
-        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = (
-            float(c) for c in state.position)
-        yaw = state.attitude.yaw
-        pose.pose.orientation.z = math.sin(yaw / 2)
-        pose.pose.orientation.w = math.cos(yaw / 2)
-        self._add(self._proto_channel(f"/vehicles/{vehicle_id}/pose", pose),
-                  pose.SerializeToString(), ns)
+        self._write_proto(f"/vehicles/{vehicle_id}/pose",
+                          pose_message(state.position, state.attitude.yaw, ns), ns)
 
     def _write_setpoint(self, vehicle_id: str, tick: int, t: float, phase: str,
                         enu: np.ndarray, ned: np.ndarray, ns: int) -> None:
-        e = enu.tolist()
         self._write_json(f"/vehicles/{vehicle_id}/setpoint", "stlfleet.Setpoint",
-                         {"tick": tick, "t": t, "phase": phase, "p": e[0:3], "v": e[3:6],
-                          "a": e[6:9], "yaw": e[9], "ned": ned.tolist()}, ns)
+                         setpoint_payload(tick, t, phase, enu, ned), ns)
 
     def _write_event(self, kind: str, text: str, level: str, vehicle: str | None, t: float,
                      fields: dict[str, Any], ns: int) -> None:
-        from foxglove_schemas_protobuf.Log_pb2 import Log
-
         self._write_json("/flight/events", "stlfleet.Event",
-                         {"t": t, "kind": kind, "level": level, "vehicle": vehicle,
-                          "text": text, **fields}, ns)
-        levels = {"debug": Log.DEBUG, "info": Log.INFO, "warning": Log.WARNING,
-                  "error": Log.ERROR, "fatal": Log.FATAL}
-        entry = Log(level=levels.get(level, Log.INFO), message=text,
-                    name=vehicle or "executor")
-        entry.timestamp.FromNanoseconds(ns)
-        self._add(self._proto_channel("/events", entry), entry.SerializeToString(), ns)
+                         event_payload(kind, text, level, vehicle, t, fields), ns)
+        self._write_proto("/events", event_log_message(text, level, vehicle, ns), ns)
 
 
 def plan_to_dict(plan: Any) -> dict[str, Any]:

@@ -146,8 +146,10 @@ def _cube(box: Any, color: Any) -> Any:
         size=Vector3(x=s[0], y=s[1], z=s[2]), color=color)
 
 
-def scene_update(plan: Plan) -> Any:
-    """foxglove.SceneUpdate with the mission geometry and each drone's planned path."""
+def scene_update(plan: Plan, stamp_ns: int = 0) -> Any:
+    """foxglove.SceneUpdate with the mission geometry and each drone's planned path (frame
+    ``world``: mission ENU metres). Entities are stamped ``stamp_ns`` (the log time they are
+    written at) and never expire (lifetime 0)."""
     from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
     from foxglove_schemas_protobuf.Point3_pb2 import Point3
     from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
@@ -158,7 +160,7 @@ def scene_update(plan: Plan) -> Any:
 
     def entity(eid: str, **kw: Any) -> SceneEntity:
         ent = SceneEntity(frame_id=FRAME_ID, id=eid, **kw)
-        ent.timestamp.FromNanoseconds(0)
+        ent.timestamp.FromNanoseconds(max(0, int(stamp_ns)))
         return ent
 
     entities.append(entity("workspace", cubes=[_cube(m.world.workspace,
@@ -173,10 +175,8 @@ def scene_update(plan: Plan) -> Any:
                                    cubes=[_cube(side.coverage, _color(0.1, 0.8, 0.2, 0.15))]))
     for v in m.vehicles:
         entities.append(entity(f"home/{v.id}", cubes=[_cube(v.home, _color(0.9, 0.1, 0.9, 0.2))]))
-    palette = [(1.0, 0.3, 0.1), (0.1, 0.7, 1.0), (1.0, 0.85, 0.1), (0.6, 0.2, 1.0),
-               (0.2, 1.0, 0.5), (1.0, 0.4, 0.7)]
     for i, (vid, traj) in enumerate(plan.trajectories.items()):
-        r, g, b = palette[i % len(palette)]
+        r, g, b = PATH_PALETTE[i % len(PATH_PALETTE)]
         line = LinePrimitive(type=LinePrimitive.LINE_STRIP, thickness=0.04, scale_invariant=False,
                              points=[Point3(x=p[0], y=p[1], z=p[2]) for p in traj.p],
                              color=_color(r, g, b, 1.0))
@@ -185,48 +185,67 @@ def scene_update(plan: Plan) -> Any:
     return SceneUpdate(entities=entities)
 
 
-def _pose(p: np.ndarray, yaw: float, t: float) -> Any:
+# colour of each drone's path (and, in the flight's live view, of its trail), in plan order
+PATH_PALETTE = [(1.0, 0.3, 0.1), (0.1, 0.7, 1.0), (1.0, 0.85, 0.1), (0.6, 0.2, 1.0),
+                (0.2, 1.0, 0.5), (1.0, 0.4, 0.7)]
+
+
+def _pose(p: np.ndarray, yaw: float, t: float, log_time_offset_ns: int = 0) -> Any:
+    """foxglove.PoseInFrame of a planned sample at mission time ``t``, stamped t + offset."""
     from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 
     msg = PoseInFrame(frame_id=FRAME_ID)
-    msg.timestamp.FromNanoseconds(_ns(t))
+    msg.timestamp.FromNanoseconds(_ns(t) + int(log_time_offset_ns))
     msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(c) for c in p)
     msg.pose.orientation.z = math.sin(yaw / 2)
     msg.pose.orientation.w = math.cos(yaw / 2)
     return msg
 
 
-def write_plan_channels(writer: Any, plan: Plan, poses: bool = True) -> None:
-    """Write the plan's channels (see module docstring) into an open ``mcap.writer.Writer``."""
+def write_plan_channels(writer: Any, plan: Plan, poses: bool = True,
+                        log_time_offset_ns: int = 0) -> None:
+    """Write the plan's channels (see module docstring) into an open ``mcap.writer.Writer``.
+
+    Every log_time / publish_time (and header stamp) is shifted by ``log_time_offset_ns``: 0 in
+    a plan file (mission time from 0), the flight's start wall time in a flight log, so that the
+    plan lies inside the flight's timeline (contract K5).
+    """
     from mcap_protobuf.schema import register_schema
 
+    offset = max(0, int(log_time_offset_ns))
     js = _JsonChannels(writer)
-    js.write(MISSION_TOPIC, mission_to_dict(plan.mission))
-    js.write(PLAN_TOPIC, plan_report(plan))
+
+    def write_json(topic: str, body: Any) -> None:
+        writer.add_message(channel_id=js.channel(topic), log_time=offset, publish_time=offset,
+                           data=json.dumps(body, separators=(",", ":")).encode())
+
+    write_json(MISSION_TOPIC, mission_to_dict(plan.mission))
+    write_json(PLAN_TOPIC, plan_report(plan))
     for vid, traj in plan.trajectories.items():
-        js.write(TRAJECTORY_PREFIX + vid, {
+        write_json(TRAJECTORY_PREFIX + vid, {
             "vehicle_id": vid, "t": traj.t.tolist(), "p": traj.p.tolist(),
             "v": traj.v.tolist(), "a": traj.a.tolist(), "yaw": traj.yaw.tolist()})
-    scene = scene_update(plan)
+    scene = scene_update(plan, stamp_ns=offset)
     scene_schema = register_schema(writer, type(scene))
     scene_channel = writer.register_channel(topic=SCENE_TOPIC, message_encoding="protobuf",
                                             schema_id=scene_schema)
-    writer.add_message(channel_id=scene_channel, log_time=0, publish_time=0,
+    writer.add_message(channel_id=scene_channel, log_time=offset, publish_time=offset,
                        data=scene.SerializeToString())
     if not poses:
         return
     pose_schema: int | None = None
     for vid, traj in plan.trajectories.items():
         for k in range(len(traj.t)):
-            msg = _pose(traj.p[k], float(traj.yaw[k]), float(traj.t[k]))
+            msg = _pose(traj.p[k], float(traj.yaw[k]), float(traj.t[k]), offset)
             if pose_schema is None:
                 pose_schema = register_schema(writer, type(msg))
             if k == 0:
                 channel = writer.register_channel(topic=POSE_PREFIX + vid,
                                                   message_encoding="protobuf",
                                                   schema_id=pose_schema)
-            writer.add_message(channel_id=channel, log_time=_ns(traj.t[k]),
-                               publish_time=_ns(traj.t[k]), data=msg.SerializeToString())
+            stamp = _ns(traj.t[k]) + offset
+            writer.add_message(channel_id=channel, log_time=stamp, publish_time=stamp,
+                               data=msg.SerializeToString())
 
 
 def write_plan(plan: Plan, path: str | Path) -> Path:

@@ -1,0 +1,162 @@
+"""The mission's robustness so far, sample by sample: "ρ if the mission ended now".
+
+At grid sample k (t_k = k·Ts) each sub-specification of φ (:mod:`planning.specs`) is evaluated
+as the spec built for the horizon t_k would be (``MissionSpec.build(horizon=t_k)``), with the
+exact semantics, incrementally (each sample is looked at a bounded number of times):
+
+- □_[0,N] μ (ws, obs, dis): min_{i ≤ k} μ(t_i);
+- □_[N−h,N] μ (hm): min over the last h + 1 samples, i ∈ [k − min(h, k), k];
+- ◇_[0,N−n] ⋁_d □_[0,n] μ_d (tr, bla): the best complete window, max_{j ≤ k−n} max_d
+  min_{i ∈ [j, j+n]} μ_d(t_i); before the first window is complete (k < n) the windows are
+  clipped at k, as the finite-trace semantics do: max_d min_{i ≤ k} μ_d(t_i).
+
+So a task reads negative until a drone has stayed its dwell, the home specs until the drones
+have been home for T_hm, and at k = N every value is exactly the flight's robustness
+(``MissionSpec.robustness_by_spec`` on the same samples). μ of the non-temporal parts is computed
+by :class:`planning.stl.exact.ExactEvaluator` on blocks of new samples, so the predicates have
+one definition. Sub-specifications of another shape are reported as None.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+
+from planning.specs import CATEGORIES, MissionSpec
+from planning.stl.exact import ExactEvaluator
+from planning.stl.formula import Always, Eventually, Formula, Next, Or, Until
+
+
+def _static(f: Formula) -> bool:
+    """No temporal operator below ``f``."""
+    if isinstance(f, Always | Eventually | Next | Until):
+        return False
+    return all(_static(c) for c in getattr(f, "children", ()))
+
+
+@dataclass
+class _Spec:
+    name: str
+    category: str
+    kind: str  # "prefix" | "trailing" | "eventually" | "unknown"
+    children: list[Formula]  # μ formulas (one; or one per disjunct for "eventually")
+    window: int = 0  # h (trailing) or n (eventually)
+    mu: list[np.ndarray] = field(default_factory=list)  # μ history per child (K,)
+    value: float = math.nan  # prefix min / best complete window
+    next_window: int = 0  # eventually: first window start not evaluated yet
+
+
+def _classify(name: str, category: str, f: Formula, n: int) -> _Spec:
+    if isinstance(f, Always) and _static(f.child) and f.interval.b == n:
+        if f.interval.a == 0:
+            return _Spec(name, category, "prefix", [f.child])
+        return _Spec(name, category, "trailing", [f.child], window=f.interval.b - f.interval.a)
+    if isinstance(f, Eventually) and f.interval.a == 0:
+        inner = f.child.args if isinstance(f.child, Or) and f.child.weights is None else (
+            f.child,)
+        if all(isinstance(c, Always) and c.interval.a == 0 and _static(c.child)
+               for c in inner):
+            widths = {c.interval.b for c in inner}
+            if len(widths) == 1:
+                return _Spec(name, category, "eventually", [c.child for c in inner],
+                             window=widths.pop())
+    return _Spec(name, category, "unknown", [])
+
+
+class PrefixRobustness:
+    """Incremental prefix robustness of every sub-specification of ``spec`` (module doc).
+
+    Feed grid samples with :meth:`add` (k = 0, 1, 2, … with every vehicle of the spec), then
+    :meth:`update` evaluates what was added; :meth:`values` and :meth:`summary` read it.
+    """
+
+    def __init__(self, spec: MissionSpec) -> None:
+        if spec.fixed:
+            raise ValueError("prefix robustness: a spec with fixed drones is not supported")
+        self.spec = spec
+        self.n = spec.steps
+        self.vehicles = tuple(spec.vehicles)
+        size = self.n + 1
+        self._p = {vid: np.full((size, 3), np.nan) for vid in self.vehicles}
+        self.count = 0  # samples added (k = 0..count-1)
+        self.evaluated = 0  # samples whose μ is computed
+        self.specs = [_classify(s.name, s.category, s.formula, self.n) for s in spec.subspecs]
+        for s in self.specs:
+            s.mu = [np.full(size, np.nan) for _ in s.children]
+
+    def add(self, k: int, positions: Mapping[str, Any]) -> None:
+        """Grid sample k (must be ``count``; beyond N is ignored) of every vehicle."""
+        if k != self.count:
+            raise ValueError(f"sample {k} added after {self.count - 1}")
+        if k > self.n:
+            return
+        for vid in self.vehicles:
+            self._p[vid][k] = np.asarray(positions[vid], dtype=float)
+        self.count += 1
+
+    def update(self) -> bool:
+        """Evaluate the samples added since the last call; True if anything changed."""
+        lo, hi = self.evaluated, self.count - 1
+        if hi < lo:
+            return False
+        signals = {vid: p[lo:hi + 1] for vid, p in self._p.items()}
+        ev = ExactEvaluator(signals)
+        m = hi - lo
+        for s in self.specs:
+            for child, mu in zip(s.children, s.mu, strict=True):
+                mu[lo:hi + 1] = ev.values(child, 0, m)
+            if s.kind == "prefix":
+                block = float(np.min(s.mu[0][lo:hi + 1]))
+                s.value = block if math.isnan(s.value) else min(s.value, block)
+            elif s.kind == "eventually":
+                n = s.window
+                last_start = min(hi - n, self.n - n)
+                if last_start >= s.next_window:
+                    j0, j1 = s.next_window, last_start
+                    best = max(float(np.max(sliding_window_view(mu[j0:j1 + n + 1], n + 1)
+                                            .min(axis=1))) for mu in s.mu)
+                    s.value = best if math.isnan(s.value) else max(s.value, best)
+                    s.next_window = j1 + 1
+        self.evaluated = self.count
+        return True
+
+    def values(self) -> dict[str, float | None]:
+        """{sub-spec name: ρ of the prefix flown so far} (None: nothing yet / unknown shape)."""
+        k = self.evaluated - 1
+        out: dict[str, float | None] = {}
+        for s in self.specs:
+            if k < 0 or s.kind == "unknown":
+                out[s.name] = None
+            elif s.kind == "prefix":
+                out[s.name] = s.value
+            elif s.kind == "trailing":
+                h = min(s.window, k)
+                out[s.name] = float(np.min(s.mu[0][k - h:k + 1]))
+            elif math.isnan(s.value):  # eventually, no complete window yet: clipped at k
+                out[s.name] = max(float(np.min(mu[:k + 1])) for mu in s.mu)
+            else:
+                out[s.name] = s.value
+        return out
+
+    def summary(self) -> dict[str, Any]:
+        """The ``/flight/robustness`` body: k, t, overall (min of all), one value per category
+        (min of its specs; None if it has none) and every spec."""
+        values = self.values()
+        cats: dict[str, float | None] = {}
+        for cat in CATEGORIES:
+            members = [values[s.name] for s in self.specs if s.category == cat]
+            known = [v for v in members if v is not None]
+            cats[cat] = min(known) if known else None
+        known_all = [v for v in values.values() if v is not None]
+        k = self.evaluated - 1
+        return {"k": k, "t": k * self.spec.mission.ts if k >= 0 else None,
+                "overall": min(known_all) if known_all else None, **cats,
+                "specs": [{"name": name, "value": v} for name, v in values.items()]}
+
+
+__all__ = ["PrefixRobustness"]
