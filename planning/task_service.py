@@ -168,8 +168,15 @@ class ServiceTracker:
 
     def add_grid(self, vehicle: str, k: int, p: Any) -> list[str]:
         """Add the grid sample p_vehicle(t_k) directly (k consecutive per vehicle)."""
+        return self.add_block(vehicle, k, np.asarray(p, dtype=float).reshape(1, 3))
+
+    def add_block(self, vehicle: str, k0: int, p: Any) -> list[str]:
+        """Add the grid samples p_vehicle(t_k), k = k0, k0 + 1, … (consecutive with what came
+        before; one region test per unit for the whole block); returns the units that became
+        served."""
+        p = np.asarray(p, dtype=float).reshape(-1, 3)
         with self._lock:
-            newly = self._grid_locked(vehicle, int(k), np.asarray(p, dtype=float))
+            newly = self._block_locked(vehicle, int(k0), p)
         self._notify(vehicle, newly)
         return newly
 
@@ -198,24 +205,36 @@ class ServiceTracker:
                 self._on_done(vehicle, uid, self._served[uid][0] * self.ts)
 
     def _grid_locked(self, vehicle: str, k: int, p: np.ndarray) -> list[str]:
-        if k < 0 or k > self.last_k or not np.all(np.isfinite(p)):
+        return self._block_locked(vehicle, k, np.asarray(p, dtype=float).reshape(1, 3))
+
+    def _block_locked(self, vehicle: str, k0: int, p: np.ndarray) -> list[str]:
+        ks = k0 + np.arange(len(p))
+        keep = (ks >= 0) & (ks <= self.last_k) & np.all(np.isfinite(p), axis=1)
+        if not np.any(keep):
             return []
+        ks, p = ks[keep], p[keep]
         newly: list[str] = []
         for uid in self._by_vehicle.get(vehicle, []):
+            inside = self.units[uid].inside(p)
             key = (vehicle, uid)
             run = self._open.get(key)
-            if self.units[uid].inside(p):
-                if run is None or k != run.last + 1:
-                    if run is not None:
-                        self._close_run(vehicle, uid, run)
-                    run = self._open[key] = _Run(k, k)
-                else:
-                    run.last = k
-                if self._progress(vehicle, uid, run):
-                    newly.append(uid)
-            elif run is not None:
-                self._close_run(vehicle, uid, run)
-                del self._open[key]
+            for k, flag in zip(ks.tolist(), inside.tolist(), strict=True):
+                if flag:
+                    if run is None or k != run.last + 1:
+                        if run is not None:
+                            self._close_run(vehicle, uid, run)
+                        run = _Run(k, k)
+                    else:
+                        run.last = k
+                    if self._progress(vehicle, uid, run):
+                        newly.append(uid)
+                elif run is not None:
+                    self._close_run(vehicle, uid, run)
+                    run = None
+            if run is None:
+                self._open.pop(key, None)
+            else:
+                self._open[key] = run
         return newly
 
     def _progress(self, vehicle: str, uid: str, run: _Run) -> bool:

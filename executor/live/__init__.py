@@ -170,7 +170,7 @@ def attach(flight: Any, plan: Any, *, server: Any | None = None,
             writer.on_error = lambda text: flight.event("log_error", text, level="error")
     segments = getattr(flight, "mission_segments", None)
     view = FlightView(plan, sinks,
-                      wants=server.wants if server is not None else (lambda _topic: False),
+                      wants=server.wants if server is not None else None,
                       segment_of=(lambda vid: segments.get(vid)) if segments is not None
                       else None)
     if server is not None:

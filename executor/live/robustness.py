@@ -49,6 +49,7 @@ class _Spec:
     mu: list[np.ndarray] = field(default_factory=list)  # μ history per child (K,)
     value: float = math.nan  # prefix min / best complete window
     next_window: int = 0  # eventually: first window start not evaluated yet
+    evaluated: int = 0  # samples whose μ is computed (k = 0..evaluated-1)
 
 
 def _classify(name: str, category: str, f: Formula, n: int) -> _Spec:
@@ -72,7 +73,8 @@ class PrefixRobustness:
     """Incremental prefix robustness of every sub-specification of ``spec`` (module doc).
 
     Feed grid samples with :meth:`add` (k = 0, 1, 2, … with every vehicle of the spec), then
-    :meth:`update` evaluates what was added; :meth:`values` and :meth:`summary` read it.
+    :meth:`update` evaluates what was added (all of it, or a few sub-specifications per call);
+    :meth:`values` and :meth:`summary` read it.
     """
 
     def __init__(self, spec: MissionSpec) -> None:
@@ -84,7 +86,6 @@ class PrefixRobustness:
         size = self.n + 1
         self._p = {vid: np.full((size, 3), np.nan) for vid in self.vehicles}
         self.count = 0  # samples added (k = 0..count-1)
-        self.evaluated = 0  # samples whose μ is computed
         self.specs = [_classify(s.name, s.category, s.formula, self.n) for s in spec.subspecs]
         for s in self.specs:
             s.mu = [np.full(size, np.nan) for _ in s.children]
@@ -99,37 +100,55 @@ class PrefixRobustness:
             self._p[vid][k] = np.asarray(positions[vid], dtype=float)
         self.count += 1
 
-    def update(self) -> bool:
-        """Evaluate the samples added since the last call; True if anything changed."""
-        lo, hi = self.evaluated, self.count - 1
-        if hi < lo:
-            return False
-        signals = {vid: p[lo:hi + 1] for vid, p in self._p.items()}
-        ev = ExactEvaluator(signals)
-        m = hi - lo
-        for s in self.specs:
+    @property
+    def evaluated(self) -> int:
+        """Samples every sub-specification has been evaluated on."""
+        return min((s.evaluated for s in self.specs), default=self.count)
+
+    def update(self, max_specs: int | None = None, min_block: int = 1) -> bool:
+        """Evaluate the samples added since each sub-specification's last evaluation; with
+        ``max_specs``, only that many (those furthest behind), and only those at least
+        ``min_block`` samples behind (the last samples of the horizon always), so the work of
+        one call stays small and a caller on a busy thread can spread it over several calls
+        (a call costs about the same for 1 or 20 new samples). True if anything was
+        evaluated."""
+        complete = self.count >= self.n + 1
+        behind = sorted((s for s in self.specs if s.evaluated < self.count
+                         and (complete or self.count - s.evaluated >= min_block)),
+                        key=lambda s: s.evaluated)
+        if max_specs is not None:
+            behind = behind[:max_specs]
+        for s in behind:
+            self._update_spec(s)
+        return bool(behind)
+
+    def _update_spec(self, s: _Spec) -> None:
+        lo, hi = s.evaluated, self.count - 1
+        if s.kind != "unknown":
+            signals = {vid: p[lo:hi + 1] for vid, p in self._p.items()}
+            ev = ExactEvaluator(signals)
             for child, mu in zip(s.children, s.mu, strict=True):
-                mu[lo:hi + 1] = ev.values(child, 0, m)
-            if s.kind == "prefix":
-                block = float(np.min(s.mu[0][lo:hi + 1]))
-                s.value = block if math.isnan(s.value) else min(s.value, block)
-            elif s.kind == "eventually":
-                n = s.window
-                last_start = min(hi - n, self.n - n)
-                if last_start >= s.next_window:
-                    j0, j1 = s.next_window, last_start
-                    best = max(float(np.max(sliding_window_view(mu[j0:j1 + n + 1], n + 1)
-                                            .min(axis=1))) for mu in s.mu)
-                    s.value = best if math.isnan(s.value) else max(s.value, best)
-                    s.next_window = j1 + 1
-        self.evaluated = self.count
-        return True
+                mu[lo:hi + 1] = ev.values(child, 0, hi - lo)
+        if s.kind == "prefix":
+            block = float(np.min(s.mu[0][lo:hi + 1]))
+            s.value = block if math.isnan(s.value) else min(s.value, block)
+        elif s.kind == "eventually":
+            n = s.window
+            last_start = min(hi - n, self.n - n)
+            if last_start >= s.next_window:
+                j0, j1 = s.next_window, last_start
+                best = max(float(np.max(sliding_window_view(mu[j0:j1 + n + 1], n + 1)
+                                        .min(axis=1))) for mu in s.mu)
+                s.value = best if math.isnan(s.value) else max(s.value, best)
+                s.next_window = j1 + 1
+        s.evaluated = hi + 1
 
     def values(self) -> dict[str, float | None]:
-        """{sub-spec name: ρ of the prefix flown so far} (None: nothing yet / unknown shape)."""
-        k = self.evaluated - 1
+        """{sub-spec name: ρ of the prefix flown so far} (None: nothing yet / unknown shape);
+        each value is at its own last evaluated sample (all the same after a full update)."""
         out: dict[str, float | None] = {}
         for s in self.specs:
+            k = s.evaluated - 1
             if k < 0 or s.kind == "unknown":
                 out[s.name] = None
             elif s.kind == "prefix":

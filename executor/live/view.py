@@ -80,7 +80,10 @@ TRAIL_KEYFRAME = 30.0  # s between re-sends of the whole trail
 STATE_PERIOD = 0.1  # s between live state records
 FIX_PERIOD = 0.5
 LINK_PERIOD = 1.0
-ROBUSTNESS_PERIOD = 0.5
+ROBUSTNESS_PERIOD = 0.5  # s between /flight/robustness records
+ROBUSTNESS_SPECS_PER_TICK = 3  # sub-specifications advanced per tick at most (bounded work)
+ROBUSTNESS_BLOCK = 1.0  # s of new samples a sub-specification is advanced by (at least)
+TASKS_PERIOD = 0.5  # s between task-region tests of the new grid samples
 TRACKING_PERIOD = 0.1
 
 
@@ -116,9 +119,12 @@ class _Trail:
 
 class FlightView:
     """Derived live-view records of one flight (module doc). ``sinks`` get every record;
-    ``wants(topic)`` (optional) says whether any sink will use a mirror record (skipped, with
-    its encoding, when nobody listens); ``segment_of(vid)`` gives the vehicle's current mission
-    segment (ENU rows per mission tick) for the replanned path after a splice."""
+    ``wants(topic)`` says whether any sink will use a mirror record (none without it: mirrors
+    are skipped, with their encoding, when nobody listens); ``segment_of(vid)`` gives the
+    vehicle's current mission segment (ENU rows per mission tick) for the replanned path after
+    a splice. The work per tick is bounded: task regions are tested on blocks of grid samples
+    every ``TASKS_PERIOD``, and the robustness so far advances a few sub-specifications per
+    tick."""
 
     def __init__(self, plan: Plan, sinks: list[Sink] | None = None,
                  wants: Callable[[str], bool] | None = None,
@@ -141,11 +147,19 @@ class FlightView:
         self._last_keyframe = -math.inf
         self._robustness = PrefixRobustnessFeed(self.mission)
         self._tasks = ServiceTracker(self.mission)
+        self._pending: dict[str, list[tuple[int, np.ndarray]]] = {
+            vid: [] for vid in self.vehicle_ids}  # grid samples not yet given to _tasks
         self._tasks_body: dict[str, Any] | None = None
         self._robustness_body: dict[str, Any] | None = None
+        self._robustness_final = False  # the whole horizon's values published
         self._latched_plan: list[Record] = []
         self.tick_seconds: list[float] = []  # CPU time of each on_tick (bench)
         self.record_timing = False
+        # import what the ticks use now, not on the hook thread during the flight
+        pose_message((0.0, 0.0, 0.0), 0.0, 0)
+        event_log_message("", "info", None, 0)
+        fix_message(0.0, 0.0, 0.0, "", 0)
+        _line("warm-up", [(0.0, 0.0, 0.0), (1.0, 0.0, 0.0)], (1.0, 1.0, 1.0), 0.1, 0)
 
     # ---- plumbing ----------------------------------------------------------------------------
     def _send(self, records: list[Record]) -> None:
@@ -160,7 +174,7 @@ class FlightView:
                 log.exception("live view sink failed on %s", rec.topic)
 
     def _want(self, topic: str) -> bool:
-        return self._wants is None or self._wants(topic)
+        return self._wants is not None and self._wants(topic)
 
     def _due(self, key: tuple[str, str], now: float, period: float) -> bool:
         last = self._last.get(key, -math.inf)
@@ -303,22 +317,33 @@ class FlightView:
         if not math.isfinite(offset):
             return
         feed = self._robustness
-        newly: list[str] = []
         for vid in self.vehicle_ids:
             state = tick.states.get(vid)
             if state is None or state.position is None:
                 continue
             t_pos = float(state.position_time) - offset
-            for k, pk in feed.resample(vid, t_pos, state.position):
-                newly += self._tasks.add_grid(vid, k, pk)
+            self._pending[vid].extend(feed.resample(vid, t_pos, state.position))
         feed.align(tick.active)
-        if newly or self._tasks_body is None and feed.count > 0:
-            self._tasks_body = self._tasks_summary(tick.t)
-            out.append(Record(TASKS_TOPIC, self._tasks_body, ns, TASKS_SCHEMA))
-        if self._due(("*", "robustness"), clock, ROBUSTNESS_PERIOD) and feed.update():
+        if self._due(("*", "tasks"), clock, TASKS_PERIOD):
+            newly: list[str] = []
+            for vid, items in self._pending.items():
+                if items:
+                    newly += self._tasks.add_block(vid, items[0][0],
+                                                   np.array([pk for _k, pk in items]))
+                    items.clear()
+            if newly or (self._tasks_body is None and feed.count > 0):
+                self._tasks_body = self._tasks_summary(tick.t)
+                out.append(Record(TASKS_TOPIC, self._tasks_body, ns, TASKS_SCHEMA))
+        feed.update(max_specs=ROBUSTNESS_SPECS_PER_TICK,
+                    min_block=max(1, int(round(ROBUSTNESS_BLOCK / self.ts))))
+        final = feed.prefix.evaluated == self.mission.timing.steps + 1
+        if feed.count > 0 and ((final and not self._robustness_final)
+                               or self._due(("*", "robustness"), clock, ROBUSTNESS_PERIOD)):
+            self._robustness_final = final
             body = feed.summary()
-            self._robustness_body = body
-            out.append(Record(ROBUSTNESS_TOPIC, body, ns, ROBUSTNESS_SCHEMA))
+            if body != self._robustness_body:
+                self._robustness_body = body
+                out.append(Record(ROBUSTNESS_TOPIC, body, ns, ROBUSTNESS_SCHEMA))
 
     def _tasks_summary(self, t: float) -> dict[str, Any]:
         rows = self._tasks.results()
@@ -421,8 +446,8 @@ class PrefixRobustnessFeed:
                 sample[vid] = g[min(k, len(g) - 1)]
             self.prefix.add(k, sample)
 
-    def update(self) -> bool:
-        return self.prefix.update()
+    def update(self, max_specs: int | None = None, min_block: int = 1) -> bool:
+        return self.prefix.update(max_specs, min_block)
 
     def summary(self) -> dict[str, Any]:
         return self.prefix.summary()

@@ -8,6 +8,7 @@ import pytest
 from executor.analysis import task_service
 from executor.analysis_metrics import (
     acceleration_from_velocity,
+    best_fit_lag,
     box_signed_distance,
     limit_use,
     mutual_distances,
@@ -84,13 +85,73 @@ def test_limits_and_tracking(mission) -> None:
                            np.zeros(21))
     (use,) = limit_use(mission, {"uav1": tr})
     assert use.max_speed == pytest.approx((0.9, 0.0, 0.0))
-    assert use.ok
+    assert use.ok and use.within_bounds
     fast = VehicleTrajectory("uav1", t, p, np.tile([0.0, 0.8, 0.0], (21, 1)), np.zeros((21, 3)),
                              np.zeros(21))
     assert not limit_use(mission, {"uav1": fast})[0].ok  # 0.8 > 0.7 m/s on y
     shifted = VehicleTrajectory("uav1", t, p + [0.0, 0.3, 0.4], tr.v, tr.a, tr.yaw)
     (err,) = tracking_errors({"uav1": shifted}, {"uav1": tr})
     assert err.rms == pytest.approx(0.5) and err.maximum == pytest.approx(0.5)
+    assert err.median == pytest.approx(0.5) and err.axis_max == pytest.approx((0.0, 0.3, 0.4))
+
+
+def _vertical(vz: float, n: int = 41, ts: float = 0.05) -> VehicleTrajectory:
+    t = np.arange(n) * ts
+    p = np.column_stack([np.zeros(n), np.zeros(n), 5.0 + vz * t])
+    return VehicleTrajectory("uav1", t, p, np.tile([0.0, 0.0, vz], (n, 1)), np.zeros((n, 3)),
+                             np.zeros(n))
+
+
+def test_vertical_speed_against_asymmetric_bounds(mission) -> None:
+    """Climb is checked against hi_z and descent against lo_z, not max|v| vs max(|lo|, hi)."""
+    vehicle = mission.vehicle("uav1")
+    limits = vehicle.limits.model_copy(update={"velocity": vehicle.limits.velocity.model_copy(
+        update={"min": (-1.0, -0.7, -0.5), "max": (1.0, 0.7, 1.5)})})
+    asym = mission.model_copy(update={"vehicles": (
+        vehicle.model_copy(update={"limits": limits}), *mission.vehicles[1:])})
+    down = limit_use(asym, {"uav1": _vertical(-0.8)})[0]  # descending 0.8 > 0.5 allowed
+    assert down.speed_min[2] == pytest.approx(-0.8) and not down.ok
+    assert down.speed_use == pytest.approx(0.8 / 0.5)
+    up = limit_use(asym, {"uav1": _vertical(1.2)})[0]  # climbing 1.2 < 1.5
+    assert up.ok and up.within_bounds
+
+
+def test_limit_tolerance_comes_from_the_tracking_error(mission) -> None:
+    """A 1e-6 overshoot of a plan is not a violation (IPOPT's tolerance); a flight may exceed a
+    bound by what the position loop asks to catch up its largest tracking error, no more."""
+    plan_overshoot = _vertical(1.0 + 1e-6)
+    assert limit_use(mission, {"uav1": plan_overshoot})[0].ok  # bound hi_z = 1.0
+    flown = _vertical(1.08)
+    assert not limit_use(mission, {"uav1": flown})[0].ok  # no tracking error: violated
+    ref = _vertical(1.0)
+    (track,) = tracking_errors({"uav1": flown}, {"uav1": ref})
+    assert track.axis_max[2] == pytest.approx(0.08 * 2.0)  # 0.08 m/s over 2 s
+    use = limit_use(mission, {"uav1": flown}, {"uav1": track})[0]
+    assert use.ok and not use.within_bounds
+    assert use.speed_tolerance[2] == pytest.approx(1e-4 + 1.0 * 0.16)
+    assert not limit_use(mission, {"uav1": _vertical(1.3)}, {"uav1": track})[0].ok
+
+
+def test_best_fit_lag_and_heading(mission) -> None:
+    ts = 0.05
+    t = np.arange(201) * ts
+    ref_p = np.column_stack([np.sin(0.6 * t) * 3, np.cos(0.4 * t) * 2, 5 + 0.1 * t])
+    ref_yaw = 0.5 * np.sin(0.3 * t)
+    ref = VehicleTrajectory("uav1", t, ref_p, np.gradient(ref_p, ts, axis=0),
+                            np.zeros_like(ref_p), ref_yaw)
+    lag = 0.37
+    lagged = np.column_stack([np.interp(t - lag, t, ref_p[:, j]) for j in range(3)])
+    yaw = ref_yaw + np.radians(np.where(t > 2.5, 20.0, 5.0))
+    flown = VehicleTrajectory("uav1", t, lagged, ref.v, ref.a, yaw)
+    assert best_fit_lag(flown, ref) == pytest.approx(lag, abs=0.005)
+    assert best_fit_lag(ref, ref) == pytest.approx(0.0, abs=0.002)
+    (track,) = tracking_errors({"uav1": flown}, {"uav1": ref})
+    assert track.lag == pytest.approx(lag, abs=0.005)
+    assert track.heading_max_deg == pytest.approx(20.0, abs=1e-6)
+    assert track.heading_median_deg == pytest.approx(20.0, abs=1e-6)  # 3/4 of the time at 20°
+    hover = VehicleTrajectory("uav1", t, np.tile([1.0, 2.0, 3.0], (201, 1)), np.zeros((201, 3)),
+                              np.zeros((201, 3)), np.zeros(201))
+    assert best_fit_lag(hover, hover) is None  # a shift of a still reference is not observable
 
 
 def test_acceleration_from_velocity_constant() -> None:

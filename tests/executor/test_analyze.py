@@ -100,3 +100,86 @@ def test_not_a_flight_log(tmp_path: Path) -> None:
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert "junk.mcap" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+def _analyze(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "executor", "analyze", *args],
+                          capture_output=True, text=True, timeout=120)
+
+
+def _one_line_error(proc: subprocess.CompletedProcess, *needles: str) -> None:
+    assert proc.returncode == 2, (proc.stdout, proc.stderr)
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert "Traceback" not in proc.stderr
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+
+
+def test_output_paths_are_checked_before_any_work(tmp_path: Path, plan_file: Path) -> None:
+    _one_line_error(_analyze(str(tmp_path)), str(tmp_path), "directory")
+    existing = tmp_path / "figures"
+    existing.write_text("not a folder")
+    _one_line_error(_analyze(str(plan_file), "--plots", str(existing)), "--plots",
+                    "not a directory")
+    missing = tmp_path / "nope" / "report.html"
+    _one_line_error(_analyze(str(plan_file), "--html", str(missing)), "--html",
+                    "does not exist")
+    assert not (tmp_path / "nope").exists()
+
+
+def test_html_alone_writes_only_the_page(tmp_path: Path, plan_file: Path) -> None:
+    page = tmp_path / "report.html"
+    proc = _analyze(str(plan_file), "--html", str(page), "--json")
+    assert proc.returncode == 0, proc.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["report.html"]
+    assert page.read_text().count("data:image/png;base64,") >= 5
+    report = json.loads(proc.stdout)
+    assert report["plots"] == [] and report["html"] == str(page)
+
+
+def test_smooth_robustness_next_to_exact(turbine_plan) -> None:
+    analysis = analyze_plan(turbine_plan, "plan")
+    spec = MissionSpec.build(turbine_plan.mission)
+    positions = {vid: tr.p for vid, tr in turbine_plan.trajectories.items()}
+    assert analysis.smooth_robustness == pytest.approx(
+        spec.smooth_robustness(positions), abs=1e-12)
+    assert analysis.smooth_robustness <= analysis.robustness + 1e-9  # ρ̃ ≤ ρ (sound)
+    assert analysis.to_json()["smooth_robustness"] == pytest.approx(analysis.smooth_robustness)
+
+
+def _log_with_states(path: Path, plan, times: list[float]) -> Path:
+    from executor.flightlog import FlightLogWriter
+    from vehicles.state import VehicleState
+
+    with FlightLogWriter(path) as w:
+        w.meta(mission=plan.mission.name, vehicles=plan.mission.vehicle_ids)
+        w.plan(plan)
+        w.event("mission_start", "go", t_mission=0.0, clock_offset=0.0)
+        for t in times:
+            for vid, tr in plan.trajectories.items():
+                k = min(max(int(round(t / plan.mission.ts)), 0), len(tr.t) - 1)
+                w.state(vid, VehicleState(vid, position=tr.p[k], velocity=tr.v[k],
+                                          mode="OFFBOARD", armed=True), t)
+    return path
+
+
+def test_time_running_backwards_is_refused(tmp_path: Path, turbine_plan) -> None:
+    """A log whose executor clock steps back is not a log as written: exit 2, one line."""
+    ts = turbine_plan.mission.ts
+    n = turbine_plan.mission.timing.steps
+    forward = [k * ts for k in range(n + 1)]
+    backwards = forward[:100] + [t - 2.0 for t in forward[100:]]
+    good = _log_with_states(tmp_path / "good.mcap", turbine_plan, forward)
+    assert analyze_file(good).satisfied
+    bad = _log_with_states(tmp_path / "bad.mcap", turbine_plan, backwards)
+    with pytest.raises(AnalysisError, match="time runs backwards"):
+        analyze_file(bad)
+    _one_line_error(_analyze(str(bad)), "bad.mcap", "time runs backwards",
+                    "/vehicles/uav1/state")
+    # records of two threads a few milliseconds out of order are not "backwards"
+    jitter = list(forward)
+    for i in range(10, len(jitter) - 1, 17):
+        jitter[i], jitter[i + 1] = jitter[i + 1], jitter[i]
+    assert analyze_file(_log_with_states(tmp_path / "jitter.mcap", turbine_plan,
+                                         jitter)).satisfied

@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import errno
+import io
+import os
 import shutil
+import stat
 import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 from fly_support import mission_on_ports, out_and_back_plan
 
 from executor.flightlog import FlightLogWriter, read_flight_log
@@ -66,3 +71,123 @@ def test_log_cut_short_is_readable_to_its_last_flushed_chunk(tmp_path: Path) -> 
     log2 = read_flight_log(half)
     assert log2.truncated and 0 < len(log2.vehicles["uav1"].t) < 200
     assert not read_flight_log(path).truncated
+
+
+class _FillingDisk(io.RawIOBase):
+    """A file that takes ``capacity`` bytes, then fails every write with ENOSPC (a full disk)."""
+
+    def __init__(self, capacity: int) -> None:
+        self.data = bytearray()
+        self.capacity = capacity
+        self.failures = 0
+
+    def writable(self) -> bool:
+        return True
+
+    def write(self, b) -> int:  # noqa: ANN001 - io signature
+        if len(self.data) + len(b) > self.capacity:
+            self.failures += 1
+            raise OSError(errno.ENOSPC, "No space left on device")
+        self.data += bytes(b)
+        return len(b)
+
+    def tell(self) -> int:
+        return len(self.data)
+
+
+def test_write_error_is_one_event_and_close_never_raises(tmp_path: Path, caplog) -> None:
+    """--log on a nearly full disk: one error (not one traceback per message), the writer keeps
+    accepting (the flight goes on), close() does not raise, the file reads up to the cut."""
+    disk = _FillingDisk(capacity=40_000)
+    errors: list[str] = []
+    w = FlightLogWriter(tmp_path / "f.mcap", stream=disk, on_error=errors.append,
+                        chunk_size=4096, flush_period=0.05)
+    w.event("mission_start", "go", clock_offset=0.0)
+    _fill(w, 2000)
+    time.sleep(0.3)
+    _fill(w, 500, t0=100.0)  # still accepted, dropped
+    w.close()  # must not raise
+    w.close()
+    assert len(errors) == 1 and "No space left on device" in errors[0]
+    assert w.error == errors[0] and w.dropped > 0
+    assert disk.failures >= 1
+    assert sum("No space left" in r.getMessage() for r in caplog.records) == 1
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(bytes(disk.data))
+    log = read_flight_log(cut)
+    assert log.truncated and 0 < len(log.vehicles["uav1"].t) < 2000
+
+
+@pytest.mark.parametrize("target", ["full disk", "/dev/full"])
+def test_unwritable_log_is_refused_at_preflight(target: str, tmp_path: Path) -> None:
+    """What is queued at preflight (meta, plan) is written and fsync'ed first: a log that
+    cannot be written stops the takeoff with one line naming the file."""
+    plan = out_and_back_plan(mission_on_ports(16291))
+    if target == "/dev/full":
+        if not (os.path.exists("/dev/full") and stat.S_ISCHR(os.stat("/dev/full").st_mode)):
+            pytest.skip("no /dev/full device here (the full-disk case covers the same path)")
+        w = FlightLogWriter("/dev/full")
+    else:
+        w = FlightLogWriter(tmp_path / "f.mcap", stream=_FillingDisk(capacity=2000))
+    try:
+        w.meta(mission="wind_turbine")
+        w.plan(plan)
+        problems = w.preflight_problems(plan)
+    finally:
+        w.close()  # never raises
+    assert len(problems) == 1 and "No space left on device" in problems[0]
+    assert str(w.path) in problems[0]
+
+
+def test_free_space_check_gives_the_figures(tmp_path: Path, monkeypatch) -> None:
+    from executor import flightlog
+
+    plan = out_and_back_plan(mission_on_ports(16292))
+    estimate = flightlog.estimate_log_bytes(plan.mission)
+    monkeypatch.setattr(flightlog, "free_bytes", lambda path: int(1.5 * estimate.total))
+    problem = flightlog.log_space_problem(tmp_path / "f.mcap", plan.mission)
+    assert problem is not None and "less than 2 x" in problem
+    assert f"{len(plan.mission.vehicles)} vehicles" in problem and "MB free" in problem
+    monkeypatch.setattr(flightlog, "free_bytes", lambda path: int(2.1 * estimate.total))
+    assert flightlog.log_space_problem(tmp_path / "f.mcap", plan.mission) is None
+    with FlightLogWriter(tmp_path / "g.mcap") as w:  # a normal disk: no problem
+        w.plan(plan)
+        monkeypatch.undo()
+        assert w.preflight_problems(plan) == []
+
+
+def test_estimate_covers_a_measured_log(tmp_path: Path) -> None:
+    """The estimate (rates x measured record sizes) is not below what a flight writes: a log
+    synthesised at the driver's rates for the mission's whole horizon, plus the overhead."""
+    from executor import flightlog
+    from vehicles.driver import MSG, telemetry_rates
+
+    plan = out_and_back_plan(mission_on_ports(16293))
+    mission = plan.mission
+    estimate = flightlog.estimate_log_bytes(mission)
+    path = tmp_path / "f.mcap"
+    ts = mission.ts
+    rates = telemetry_rates(ts)
+    with FlightLogWriter(path) as w:
+        w.meta(mission=mission.name)
+        w.plan(plan)
+        for vid in mission.vehicle_ids:
+            n = int(estimate.seconds / ts)
+            for i in range(n):
+                t = i * ts
+                state = VehicleState(vid, position=np.array([t, 1.0, 2.0]) + 1e-3 * i,
+                                     velocity=np.array([0.5, 0.1, 0.0]), mode="OFFBOARD",
+                                     armed=True)
+                w.state(vid, state, t)
+                enu = np.array([t, 1.0, 2.0, 0.5, 0.1, 0, 0, 0, 0, 0.5 + 1e-3 * i])
+                w.setpoint(vid, i, t, "mission", enu, enu)
+                # the two biggest MAVLink records at their rates
+                if i % max(1, int(round(1 / (ts * rates[MSG["ATTITUDE"]])))) == 0:
+                    w.write_json(f"/vehicles/{vid}/mavlink/ATTITUDE", "mavlink.ATTITUDE",
+                                 {"mavpackettype": "ATTITUDE", "time_boot_ms": i * 50,
+                                  "roll": 0.01 * i, "pitch": -0.002 * i, "yaw": 0.5,
+                                  "rollspeed": 0.001, "pitchspeed": 0.0, "yawspeed": 0.0,
+                                  "t": t})
+    size = path.stat().st_size
+    assert size < estimate.total, (size, estimate.describe())
+    assert size > 0.1 * estimate.total  # and not absurdly above it
