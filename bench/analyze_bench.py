@@ -1,15 +1,24 @@
-"""Speed of ``executor analyze`` (issue #7 goals): median wall time of ``analyze_file`` (plots
-excluded) on flight logs of
+"""Speed of ``executor analyze`` and cost of the live view.
+
+Analyze (issue #7 goals): median wall time of ``analyze_file`` (plots excluded) on flight logs of
 
 - the wind-turbine mission: 3 drones, 13 s  (goal: well under 2 s);
 - a long mission: 10 drones, 30 minutes    (goal: under 30 s).
 
 The logs are synthesised with the real :class:`executor.flightlog.FlightLogWriter` at the
 rates the mock autopilot streams (LOCAL_POSITION_NED + state at 30 Hz, ATTITUDE at 30 Hz,
-HEARTBEAT at 1 Hz per vehicle), from the real plan file format, so the reader, the resampling and
-the exact STL evaluation do the same work as on a flown log.
+HEARTBEAT at 1 Hz per vehicle) plus the setpoints at 1/Ts, from the real plan file format, so
+the reader, the resampling, the exact and smooth STL evaluation, the tracking / lag / heading
+metrics do the same work as on a flown log.
 
-    python bench/analyze_bench.py [--runs 3] [--quick]
+Live view (``--live``): the CPU time of :meth:`executor.live.view.FlightView.on_tick` per tick
+(the work on the flight's hook thread: tracking, trails, tasks, robustness so far, the mirrors
+encoded for a connected client) on synthetic ticks of both missions; and a real flight of the
+wind-turbine plan on three mocks (speedup 1), without and with the live view and a Foxglove
+client subscribed to everything, comparing the streamer's wake-up lateness after each tick's
+deadline (p50 / p99 / max, ms) and its late ticks.
+
+    python bench/analyze_bench.py [--runs 3] [--quick] [--live]
 """
 
 from __future__ import annotations
@@ -101,6 +110,12 @@ def write_log(plan: Plan, path: Path, seed: int = 0) -> int:
                                  position_time=t, mode="OFFBOARD", armed=True, offboard=True)
             writer.state(vid, state, t)
             count += 3
+            if k % 3 == 0:  # setpoints at 1/Ts = 20 Hz (telemetry at 30 Hz)
+                tk = round(t / mission.ts) * mission.ts
+                j = min(int(round(tk / mission.ts)), len(traj.t) - 1)
+                enu = np.concatenate([traj.p[j], traj.v[j], traj.a[j], [traj.yaw[j]]])
+                writer.setpoint(vid, j, tk, "mission", enu, enu)
+                count += 1
             if k % int(TELEMETRY_HZ) == 0:
                 writer.telemetry(vid, mav.heartbeat_encode(2, 12, 157, 6 << 16, 4), t)
                 count += 1
@@ -127,14 +142,163 @@ def bench(name: str, mission, runs: int) -> None:
               f"ρ = {analysis.robustness:+.3f}, truncated={analysis.truncated}")
 
 
+def synthetic_ticks(plan: Plan, noise: float = 0.05, seed: int = 1):
+    """Ticks of a flight of ``plan`` (states 0.1 s behind the setpoints, 5 cm noise)."""
+    from executor.flight import Tick
+    from vehicles.state import Attitude
+
+    rng = np.random.default_rng(seed)
+    ts = plan.mission.ts
+    n = plan.mission.timing.steps
+    active = frozenset(plan.trajectories)
+    for k in range(n + 40):
+        t = k * ts
+        states, setpoints = {}, {}
+        for vid, tr in plan.trajectories.items():
+            kk, ks = min(k, n), min(max(k - 2, 0), n)
+            states[vid] = VehicleState(vid, position=tr.p[ks] + rng.normal(0, noise, 3),
+                                       velocity=tr.v[ks], position_time=100.0 + t,
+                                       attitude=Attitude(yaw=float(tr.yaw[ks])),
+                                       mode="OFFBOARD", armed=True)
+            setpoints[vid] = np.concatenate([tr.p[kk], tr.v[kk], tr.a[kk], [tr.yaw[kk]]])
+        yield Tick(j=k, k=k, t=t, clock=100.0 + t, states=states, setpoints=setpoints,
+                   active=active)
+
+
+def bench_view(name: str, plan: Plan) -> None:
+    """Per-tick CPU of the live view on synthetic ticks (log sink + a client for every mirror)."""
+    from executor.live import LogSink
+    from executor.live.view import FlightView
+
+    class Discard:
+        def write_json(self, *a: object) -> None: ...
+
+        def write_proto(self, *a: object) -> None: ...
+
+    def encode(rec) -> None:  # what the server does for a subscribed channel
+        from executor.flightlog import json_bytes
+
+        json_bytes(rec.payload) if rec.is_json else rec.payload.SerializeToString()
+
+    view = FlightView(plan, [LogSink(Discard()), encode], wants=lambda topic: True)
+    view.record_timing = True
+    for tick in synthetic_ticks(plan):
+        view.on_tick(tick)
+    us = np.array(view.tick_seconds) * 1e6
+    print(f"live view, {name}: {len(plan.trajectories)} drones, {len(us)} ticks: per-tick CPU "
+          f"median {np.median(us):.0f} µs, p99 {np.percentile(us, 99):.0f} µs, max "
+          f"{us.max():.0f} µs (Ts = {plan.mission.ts * 1e3:.0f} ms)")
+
+
+def bench_live_flight(base_port: int = 17400) -> None:
+    """The streamer's wake-up lateness on a real mock flight, without and with the live view."""
+    import dataclasses
+
+    from executor.commands.dry_run import MockFleetProcesses, mock_specs
+    from executor.flight import Flight, FlightOptions
+    from executor.live import attach
+    from executor.live.server import FoxgloveServer
+    from planning.optimizer import plan_mission
+
+    turbine = load_mission(builtin_scenario("wind_turbine"))
+    base = plan_mission(turbine)
+    for with_live in (False, True):
+        port = base_port + (10 if with_live else 0)
+        vehicles = tuple(v.model_copy(update={"url": f"udpin://127.0.0.1:{port + i}"})
+                         for i, v in enumerate(turbine.vehicles))
+        plan = dataclasses.replace(base, mission=turbine.model_copy(
+            update={"vehicles": vehicles}))
+        with tempfile.TemporaryDirectory() as tmp, MockFleetProcesses(mock_specs(plan, 1.0)):
+            flight = Flight(plan, options=FlightOptions(record_timing=True),
+                            log_path=Path(tmp) / "flight.mcap")
+            live = client = None
+            if with_live:
+                server = FoxgloveServer("127.0.0.1", 0)
+                live = attach(flight, plan, server=server)
+                live.view.record_timing = True
+                client = _Subscriber(server.url)
+            try:
+                result = flight.run()
+            finally:
+                if client is not None:
+                    client.stop()
+                if live is not None:
+                    live.close()
+        wake = np.array(flight.streamer.timing)[:, 0] * 1e3
+        extra = ""
+        if live is not None:
+            us = np.array(live.view.tick_seconds) * 1e6
+            extra = (f"; view per tick median {np.median(us):.0f} µs, p99 "
+                     f"{np.percentile(us, 99):.0f} µs; client got {client.count} messages")
+        print(f"flight {'with' if with_live else 'without'} live view ({result.stage}): "
+              f"streamer wake-up p50 {np.percentile(wake, 50):.2f} ms, p99 "
+              f"{np.percentile(wake, 99):.2f} ms, max {wake.max():.2f} ms, late ticks "
+              f"{flight.streamer.late} of {len(wake)}{extra}", flush=True)
+
+
+class _Subscriber:
+    """A Foxglove WebSocket client subscribed to every channel (counts what it receives)."""
+
+    def __init__(self, url: str) -> None:
+        import threading
+
+        self.url, self.count = url, 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        import asyncio
+        import json
+
+        import websockets
+
+        async def main() -> None:
+            async with websockets.connect(self.url, subprotocols=["foxglove.sdk.v1"],
+                                          max_size=None) as ws:
+                sub = 0
+                while not self._stop.is_set():
+                    try:
+                        frame = await asyncio.wait_for(ws.recv(), 0.1)
+                    except TimeoutError:
+                        continue
+                    if isinstance(frame, str):
+                        msg = json.loads(frame)
+                        if msg.get("op") == "advertise":
+                            subs = []
+                            for ch in msg["channels"]:
+                                sub += 1
+                                subs.append({"id": sub, "channelId": ch["id"]})
+                            await ws.send(json.dumps({"op": "subscribe",
+                                                      "subscriptions": subs}))
+                    else:
+                        self.count += 1
+
+        asyncio.run(main())
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=3)
     parser.add_argument("--quick", action="store_true", help="10 drones x 3 minutes, not 30")
+    parser.add_argument("--live", action="store_true",
+                        help="only the live view: per-tick cost and a mock flight with/without")
     args = parser.parse_args()
     turbine = load_mission(builtin_scenario("wind_turbine"))
+    long = long_mission(10, 180.0 if args.quick else 1800.0)
+    if args.live:
+        from planning.optimizer import plan_mission
+
+        bench_view("wind turbine", plan_mission(turbine))
+        bench_view("long (3 min)", circling_plan(long_mission(10, 180.0)))
+        bench_live_flight()
+        return
     bench("wind turbine", turbine, args.runs)
-    bench("long", long_mission(10, 180.0 if args.quick else 1800.0), args.runs)
+    bench("long", long, args.runs)
 
 
 if __name__ == "__main__":

@@ -319,9 +319,10 @@ def best_fit_lag(
     """τ* = argmin_τ mean_k ||p̃(t_k) − p*(t_k − τ)||² (least-squares shift of the reference,
     > 0: the flown path is behind it), over the samples where t_k − τ lies in the reference.
 
-    A coarse scan (0.05 s) over [lo, hi], a fine one (2 ms) around its minimum, then the vertex
-    of the parabola through the three best points. None when the reference does not move (a
-    shift is then not observable) or too few samples overlap.
+    A coarse scan (0.05 s steps, on every 4th sample) over [lo, hi], a fine one (10 ms steps,
+    every sample) around its minimum, then the vertex of the parabola through the three best
+    points. None when the reference does not move (a shift is then not observable) or too few
+    samples overlap.
     """
     t, p = np.asarray(flown.t, float), np.asarray(flown.p, float)
     rt, rp = np.asarray(reference.t, float), np.asarray(reference.p, float)
@@ -330,20 +331,21 @@ def best_fit_lag(
     if float(np.max(np.ptp(rp, axis=0))) < 1e-3:
         return None
 
-    def cost(tau: float) -> float:
-        s = t - tau
+    def cost(tau: float, step: int = 1) -> float:
+        s = t[::step] - tau
         mask = (s >= rt[0]) & (s <= rt[-1])
-        if mask.sum() < max(3, len(t) // 2):
+        if mask.sum() < max(3, len(s) // 2):
             return math.inf
-        d = p[mask] - _interp_rows(s[mask], rt, rp)
+        d = p[::step][mask] - _interp_rows(s[mask], rt, rp)
         return float(np.mean(np.sum(d * d, axis=1)))
 
     coarse = np.arange(lo, hi + 1e-9, 0.05)
-    costs = np.array([cost(x) for x in coarse])
+    costs = np.array([cost(x, 4 if len(t) > 400 else 1) for x in coarse])
     if not np.any(np.isfinite(costs)):
         return None
     c0 = float(coarse[int(np.argmin(costs))])
-    fine = np.arange(c0 - 0.05, c0 + 0.05 + 1e-9, 0.002)
+    h = 0.01
+    fine = np.arange(c0 - 0.06, c0 + 0.06 + 1e-9, h)
     fcost = np.array([cost(x) for x in fine])
     i = int(np.argmin(fcost))
     best = float(fine[i])
@@ -351,7 +353,7 @@ def best_fit_lag(
         y0, y1, y2 = fcost[i - 1:i + 2]
         denom = y0 - 2 * y1 + y2
         if denom > 0:
-            best += 0.002 * 0.5 * (y0 - y2) / denom
+            best += h * 0.5 * (y0 - y2) / denom
     return best
 
 

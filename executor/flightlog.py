@@ -5,7 +5,8 @@ Format version 1
 An MCAP file (profile ``stlfleet-flight``), chunked (64 KiB chunks, zstd), the chunk in progress
 finished and the file flushed and fsync'ed at least every ``flush_period`` (0.5 s), so a log cut
 by SIGKILL or power loss is readable up to its last flushed chunk with a non-seeking reader.
-``log_time`` of every message is the wall clock (ns since the epoch); the payloads carry ``t``,
+``log_time`` of every message is the wall clock (ns since the epoch) — the embedded plan too, at
+the flight's start (so the log's timeline is the flight's) — and the payloads carry ``t``,
 the executor clock in seconds (since the executor started; at a speedup K it runs K times faster
 than the wall clock, like the mocks' simulated time). The ``mission_start`` event carries
 ``clock_offset``, the executor clock at mission time 0: mission time = t − clock_offset.
@@ -17,8 +18,9 @@ topic                               encoding    content
 ``/flight/meta``                    json        once: version, mission, vehicle ids, Ts, speedup,
                                                 autopilots, URLs, start time (ns)
 ``/stlfleet/...`` (plan_io)         json        the plan flown: plan_io's mission, plan and
-                                                trajectory channels (``/plan`` JSON without
-                                                plan_io); the reader returns a ``Plan``
+                                                trajectory channels and its scene (protobuf),
+                                                at the flight's start time (``/plan`` JSON
+                                                without plan_io); the reader returns a ``Plan``
 ``/vehicles/<id>/mavlink/<MSG>``    json        every MAVLink message received from the vehicle,
                                                 decoded (``to_dict()``) plus ``t``
 ``/vehicles/<id>/state``            json        the vehicle state in mission ENU (each
@@ -26,7 +28,8 @@ topic                               encoding    content
                                                 position_ned, velocity_ned, roll, pitch, yaw,
                                                 mode, armed, offboard, landed, battery_voltage,
                                                 battery_remaining, estimator_ok
-``/vehicles/<id>/pose``             protobuf    ``foxglove.PoseInFrame`` (frame ``mission``, ENU)
+``/vehicles/<id>/pose``             protobuf    ``foxglove.PoseInFrame`` (frame ``world``: mission
+                                                ENU, the frame of the plan's scene)
 ``/vehicles/<id>/fix``              protobuf    ``foxglove.LocationFix`` (GLOBAL_POSITION_INT)
 ``/vehicles/<id>/setpoint``         json        every setpoint sent: tick, t, phase, p, v, a, yaw
                                                 (mission ENU) and ``ned`` [x y z vx vy vz ax ay
@@ -40,7 +43,17 @@ topic                               encoding    content
 ``/events``                         protobuf    the same events as ``foxglove.Log``
 ``/operator``                       json        operator actions (interrupts)
 ``/flight/stats``                   json        at the end: streamer ticks, late, skipped
+``/vehicles/<id>/tracking``,        json /      the live view's derived topics
+``/flight/robustness``,             protobuf    (:mod:`executor.live.view`), written by it into
+``/flight/tasks``, ``/flight/scene``            the log: tracking error, robustness so far,
+                                                tasks served, trails and replanned segments
 ==================================  ==========  ================================================
+
+Disk: :meth:`FlightLogWriter.preflight_problems` (called by the preflight) writes and fsyncs what
+is queued (a log that cannot be written is refused there) and refuses a file system with less
+than twice :func:`estimate_log_bytes` free. A write error during the flight stops the log, not the
+flight: one error (``on_error``, an event), the rest dropped, :meth:`FlightLogWriter.close` never
+raises; the file is readable up to its last complete chunk.
 
 Event kinds: connect, preflight, dry_run, arm_refused, armed, disarmed, takeoff, transit,
 mission_start (clock_offset, ts, start_tick), mission_end, splice, mode, landed_state,
