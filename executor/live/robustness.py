@@ -46,7 +46,11 @@ class _Spec:
     kind: str  # "prefix" | "trailing" | "eventually" | "unknown"
     children: list[Formula]  # μ formulas (one; or one per disjunct for "eventually")
     window: int = 0  # h (trailing) or n (eventually)
-    mu: list[np.ndarray] = field(default_factory=list)  # μ history per child (K,)
+    # μ of each child from sample ``base`` on (only what later windows still need: memory is
+    # bounded by the window, not the horizon)
+    mu: list[np.ndarray] = field(default_factory=list)
+    base: int = 0
+    child_min: list[float] = field(default_factory=list)  # min μ so far per child
     value: float = math.nan  # prefix min / best complete window
     next_window: int = 0  # eventually: first window start not evaluated yet
     evaluated: int = 0  # samples whose μ is computed (k = 0..evaluated-1)
@@ -83,12 +87,12 @@ class PrefixRobustness:
         self.spec = spec
         self.n = spec.steps
         self.vehicles = tuple(spec.vehicles)
-        size = self.n + 1
-        self._p = {vid: np.full((size, 3), np.nan) for vid in self.vehicles}
+        self._p = {vid: np.full((self.n + 1, 3), np.nan) for vid in self.vehicles}
         self.count = 0  # samples added (k = 0..count-1)
         self.specs = [_classify(s.name, s.category, s.formula, self.n) for s in spec.subspecs]
         for s in self.specs:
-            s.mu = [np.full(size, np.nan) for _ in s.children]
+            s.mu = [np.zeros(0) for _ in s.children]
+            s.child_min = [math.inf for _ in s.children]
 
     def add(self, k: int, positions: Mapping[str, Any]) -> None:
         """Grid sample k (must be ``count``; beyond N is ignored) of every vehicle."""
@@ -124,24 +128,33 @@ class PrefixRobustness:
 
     def _update_spec(self, s: _Spec) -> None:
         lo, hi = s.evaluated, self.count - 1
-        if s.kind != "unknown":
-            signals = {vid: p[lo:hi + 1] for vid, p in self._p.items()}
-            ev = ExactEvaluator(signals)
-            for child, mu in zip(s.children, s.mu, strict=True):
-                mu[lo:hi + 1] = ev.values(child, 0, hi - lo)
+        s.evaluated = hi + 1
+        if s.kind == "unknown":
+            return
+        signals = {vid: p[lo:hi + 1] for vid, p in self._p.items()}
+        ev = ExactEvaluator(signals)
+        block = [np.asarray(ev.values(child, 0, hi - lo), dtype=float) for child in s.children]
+        for i, vals in enumerate(block):
+            s.child_min[i] = min(s.child_min[i], float(np.min(vals)))
         if s.kind == "prefix":
-            block = float(np.min(s.mu[0][lo:hi + 1]))
-            s.value = block if math.isnan(s.value) else min(s.value, block)
-        elif s.kind == "eventually":
+            s.value = s.child_min[0]
+        elif s.kind == "trailing":  # keep the last h + 1 values
+            keep = s.window + 1
+            s.mu = [np.concatenate([s.mu[0], block[0]])[-keep:]]
+            s.base = hi + 1 - len(s.mu[0])
+        else:  # eventually: windows [j, j + n] for j = next_window .. min(hi, N) - n
+            s.mu = [np.concatenate([mu, vals]) for mu, vals in zip(s.mu, block, strict=True)]
             n = s.window
             last_start = min(hi - n, self.n - n)
             if last_start >= s.next_window:
-                j0, j1 = s.next_window, last_start
-                best = max(float(np.max(sliding_window_view(mu[j0:j1 + n + 1], n + 1)
+                a, b = s.next_window - s.base, last_start - s.base
+                best = max(float(np.max(sliding_window_view(mu[a:b + n + 1], n + 1)
                                         .min(axis=1))) for mu in s.mu)
                 s.value = best if math.isnan(s.value) else max(s.value, best)
-                s.next_window = j1 + 1
-        s.evaluated = hi + 1
+                s.next_window = last_start + 1
+                cut = s.next_window - s.base  # samples no window will use again
+                s.mu = [mu[cut:] for mu in s.mu]
+                s.base = s.next_window
 
     def values(self) -> dict[str, float | None]:
         """{sub-spec name: ρ of the prefix flown so far} (None: nothing yet / unknown shape);
@@ -155,9 +168,9 @@ class PrefixRobustness:
                 out[s.name] = s.value
             elif s.kind == "trailing":
                 h = min(s.window, k)
-                out[s.name] = float(np.min(s.mu[0][k - h:k + 1]))
+                out[s.name] = float(np.min(s.mu[0][len(s.mu[0]) - (h + 1):]))
             elif math.isnan(s.value):  # eventually, no complete window yet: clipped at k
-                out[s.name] = max(float(np.min(mu[:k + 1])) for mu in s.mu)
+                out[s.name] = max(s.child_min)
             else:
                 out[s.name] = s.value
         return out

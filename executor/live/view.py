@@ -145,7 +145,12 @@ class FlightView:
         self._last: dict[tuple[str, str], float] = {}
         self._last_trail_send = -math.inf
         self._last_keyframe = -math.inf
-        self._robustness = PrefixRobustnessFeed(self.mission)
+        try:
+            self._robustness: PrefixRobustnessFeed | None = PrefixRobustnessFeed(self.mission)
+        except ValueError as exc:  # a mission whose formula cannot be built: no live ρ
+            log.warning("live view: no robustness so far (%s)", exc)
+            self._robustness = None
+        self._failed: set[str] = set()  # callbacks that raised once (logged once)
         self._tasks = ServiceTracker(self.mission)
         self._pending: dict[str, list[tuple[int, np.ndarray]]] = {
             vid: [] for vid in self.vehicle_ids}  # grid samples not yet given to _tasks
@@ -227,6 +232,25 @@ class FlightView:
 
     # ---- ticks (hook thread) -----------------------------------------------------------------
     def on_tick(self, tick: Any) -> None:
+        """The flight's tick callback (hook thread); never raises (a failure is logged once)."""
+        try:
+            self._on_tick(tick)
+        except Exception:  # noqa: BLE001 - a viewer problem never stops the flight's hooks
+            self._log_once("tick")
+
+    def on_event(self, ev: Any) -> None:
+        """The flight's event callback (event thread); never raises."""
+        try:
+            self._on_event(ev)
+        except Exception:  # noqa: BLE001
+            self._log_once("event")
+
+    def _log_once(self, what: str) -> None:
+        if what not in self._failed:
+            self._failed.add(what)
+            log.exception("live view: %s callback failed (further failures not logged)", what)
+
+    def _on_tick(self, tick: Any) -> None:
         started = time.thread_time() if self.record_timing else 0.0
         ns = time.time_ns()
         clock = float(tick.clock)
@@ -314,9 +338,9 @@ class FlightView:
 
     def _grid_and_robustness(self, out: list[Record], tick: Any, clock: float, offset: float,
                              ns: int) -> None:
-        if not math.isfinite(offset):
-            return
         feed = self._robustness
+        if not math.isfinite(offset) or feed is None:
+            return
         for vid in self.vehicle_ids:
             state = tick.states.get(vid)
             if state is None or state.position is None:
@@ -385,7 +409,7 @@ class FlightView:
         return SceneUpdate(entities=entities)
 
     # ---- events (event thread) ---------------------------------------------------------------
-    def on_event(self, ev: Any) -> None:
+    def _on_event(self, ev: Any) -> None:
         ns = time.time_ns()
         out: list[Record] = []
         if self._want("/flight/events"):

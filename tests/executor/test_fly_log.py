@@ -191,3 +191,25 @@ def test_estimate_covers_a_measured_log(tmp_path: Path) -> None:
     size = path.stat().st_size
     assert size < estimate.total, (size, estimate.describe())
     assert size > 0.1 * estimate.total  # and not absurdly above it
+
+
+def test_plan_channels_are_stamped_at_the_flights_start(tmp_path: Path) -> None:
+    """Plan channels used to be written at log time 0: a log spanning 1970 to now."""
+    from mcap.reader import make_reader
+
+    plan = out_and_back_plan(mission_on_ports(16294))
+    path = tmp_path / "f.mcap"
+    before = time.time_ns()
+    with FlightLogWriter(path) as w:
+        w.meta(mission="wind_turbine", start_time_ns=before)
+        w.plan(plan)
+        _fill(w, 20)
+    after = time.time_ns()
+    with open(path, "rb") as f:
+        stamps = [(ch.topic, m.log_time, m.publish_time)
+                  for _s, ch, m in make_reader(f).iter_messages(log_time_order=False)]
+    plan_topics = {t for t, _l, _p in stamps if t.startswith("/stlfleet/")}
+    assert {"/stlfleet/mission", "/stlfleet/plan", "/stlfleet/scene"} <= plan_topics
+    assert all(before <= lt <= after and before <= pt <= after for _t, lt, pt in stamps)
+    # and the plan still reads back from the log
+    assert read_flight_log(path).plan.trajectories.keys() == plan.trajectories.keys()
