@@ -13,9 +13,10 @@ the grid, as the STL formula judges it.
 Next to the exact robustness ρ the smooth robustness ρ̃ (eq. 5, the optimiser's objective, with
 the mission's smoothing) is reported, flown and planned.
 
-Tracking is measured against the reference actually streamed (the mission-phase setpoints of the
-log: the plan and any splices), or the plan when the log has none: error ||p̃ − p*|| (median,
-max), the best-fit time lag of the flown path behind it and the heading error. Velocity and
+Tracking is measured against the plan (what the formula was planned on): error ||p̃ − p*||
+(median, max), the best-fit time lag of the flown path behind it and the heading error; and
+against the reference actually streamed (the mission-phase setpoints of the log: the plan with
+any splices or time lead), shown when it left the plan. Velocity and
 acceleration are compared per axis with the drone's asymmetric bounds, within a tolerance
 derived from the tracking error (:func:`executor.analysis_metrics.limit_use`).
 
@@ -119,7 +120,7 @@ class Analysis:
     assignment: dict[str, list[TaskVisit]] = field(default_factory=dict)
     smooth_robustness: float | None = None  # ρ̃ of the flown tracks (eq. 5, mission's λ)
     planned_smooth_robustness: float | None = None
-    reference: str = "plan"  # what tracking is measured against: "setpoints" | "plan"
+    setpoints_differ: bool = False  # the setpoints streamed left the plan (splices, lead)
 
     @property
     def satisfied(self) -> bool:
@@ -154,8 +155,9 @@ class Analysis:
                 "limits": [{**asdict(u), "speed_use": u.speed_use, "accel_use": u.accel_use,
                             "within_bounds": u.within_bounds, "ok": u.ok}
                            for u in self.safety.limits],
-                "tracking_reference": self.reference,
                 "tracking": [asdict(t) for t in self.safety.tracking],
+                "tracking_setpoints": [asdict(t) for t in self.safety.tracking_setpoints],
+                "setpoints_differ_from_plan": self.setpoints_differ,
             },
             "replans": [asdict(r) for r in self.replans],
             "losses": self.losses,
@@ -226,7 +228,6 @@ def analyze_tracks(
         planned_p = {vid: planned[vid].p[:n] for vid in vehicles}
     robustness = spec.robustness(flown_p)
     weighted = spec.robustness(flown_p, weighted=True) if mission.weights else None
-    tracking_reference = reference if reference else (planned or None)
     return Analysis(
         source=source,
         kind=kind,
@@ -238,15 +239,31 @@ def analyze_tracks(
         weighted_robustness=weighted,
         specs=_spec_results(spec, flown_p, planned_p),
         tasks=task_service(mission, flown_all),
-        safety=safety_metrics(mission, flown_all, assignment, tracking_reference),
+        safety=safety_metrics(mission, flown_all, assignment, planned or None, reference or None),
         flown=flown_all,
         planned=planned,
         assignment=assignment,
         smooth_robustness=smooth_robustness(spec, flown_p),
         planned_smooth_robustness=(smooth_robustness(spec, planned_p)
                                    if planned_p is not None else None),
-        reference="setpoints" if reference else "plan",
+        setpoints_differ=_differs(planned, reference),
     )
+
+
+def _differs(planned: dict[str, VehicleTrajectory] | None,
+             reference: dict[str, VehicleTrajectory] | None, tolerance: float = 0.01) -> bool:
+    """Whether the setpoints streamed left the plan anywhere by more than ``tolerance`` m (a
+    splice, a time lead): then tracking against them is reported as well."""
+    if not planned or not reference:
+        return False
+    for vid, ref in reference.items():
+        plan = planned.get(vid)
+        if plan is None or len(ref.t) == 0:
+            continue
+        p = np.column_stack([np.interp(ref.t, plan.t, plan.p[:, j]) for j in range(3)])
+        if float(np.max(np.linalg.norm(ref.p - p, axis=1))) > tolerance:
+            return True
+    return False
 
 
 def smooth_robustness(spec: MissionSpec, positions: dict[str, np.ndarray]) -> float | None:

@@ -211,7 +211,8 @@ class SafetyMetrics:
     clearances: list[Clearance] = field(default_factory=list)
     sweeps: list[SweepStandoff] = field(default_factory=list)
     limits: list[LimitUse] = field(default_factory=list)
-    tracking: list[Tracking] = field(default_factory=list)
+    tracking: list[Tracking] = field(default_factory=list)  # against the plan
+    tracking_setpoints: list[Tracking] = field(default_factory=list)  # against what was sent
 
 
 def mutual_distances(
@@ -400,14 +401,21 @@ def safety_metrics(
     tracks: dict[str, VehicleTrajectory],
     assignment: dict[str, list[TaskVisit]],
     planned: dict[str, VehicleTrajectory] | None = None,
+    setpoints: dict[str, VehicleTrajectory] | None = None,
 ) -> SafetyMetrics:
-    """Every metric of this module; ``planned`` is the reference the tracking is measured
-    against (and whose tracking errors set the limit tolerance)."""
+    """Every metric of this module. Tracking is measured against ``planned`` (the plan: what
+    the formula was planned on) and, when given, against ``setpoints`` (the reference streamed:
+    the plan with any splices, time lead or feed-forward the flight applied); the limit
+    tolerance comes from the tracking of what the autopilot was chasing (the setpoints if
+    given, else the plan)."""
     tracking = tracking_errors(tracks, planned) if planned else []
+    streamed = tracking_errors(tracks, setpoints) if setpoints else []
+    chased = streamed or tracking
     return SafetyMetrics(
         pairs=mutual_distances(mission, tracks),
         clearances=obstacle_clearances(mission, tracks),
         sweeps=sweep_standoffs(mission, tracks, assignment),
-        limits=limit_use(mission, tracks, {t.vehicle_id: t for t in tracking}),
+        limits=limit_use(mission, tracks, {t.vehicle_id: t for t in chased}),
         tracking=tracking,
+        tracking_setpoints=streamed,
     )

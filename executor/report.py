@@ -78,19 +78,25 @@ def tables(analysis: Analysis) -> list[Table]:
                        f"({s.band[0]}, {s.band[1]})", _ok(s.ok))
     out.append(safety)
 
-    if analysis.kind == "flight" and analysis.safety.tracking:
-        what = ("the setpoints streamed (plan and splices)" if analysis.reference == "setpoints"
-                else "the plan")
-        tracking = Table(title=_title(f"Tracking: flown against {what} — error [m], best-fit lag "
-                               "[s], heading error ψ [°], times [s]"))
-        for col in ("drone", "median", "max", "at", "RMS", "lag", "ψ median", "ψ max", "at"):
-            tracking.add_column(escape(col), justify="right" if col != "drone" else "left")
-        for tr in analysis.safety.tracking:
-            tracking.add_row(tr.vehicle_id, _fmt(tr.median, 2), _fmt(tr.maximum, 2),
-                             _fmt(tr.time_of_max, 2), _fmt(tr.rms, 2), _fmt(tr.lag, 2),
-                             _fmt(tr.heading_median_deg, 1), _fmt(tr.heading_max_deg, 1),
-                             _fmt(tr.heading_time_of_max, 2))
-        out.append(tracking)
+    if analysis.kind == "flight":
+        sets = [("the plan", analysis.safety.tracking)]
+        if analysis.setpoints_differ and analysis.safety.tracking_setpoints:
+            sets.append(("the setpoints streamed (splices, lead)",
+                         analysis.safety.tracking_setpoints))
+        for what, rows in sets:
+            if not rows:
+                continue
+            tracking = Table(title=_title(f"Tracking: flown against {what} — error [m], "
+                                          "best-fit lag [s], heading error ψ [°], times [s]"))
+            for col in ("drone", "median", "max", "at", "RMS", "lag", "ψ median", "ψ max",
+                        "at"):
+                tracking.add_column(escape(col), justify="right" if col != "drone" else "left")
+            for tr in rows:
+                tracking.add_row(tr.vehicle_id, _fmt(tr.median, 2), _fmt(tr.maximum, 2),
+                                 _fmt(tr.time_of_max, 2), _fmt(tr.rms, 2), _fmt(tr.lag, 2),
+                                 _fmt(tr.heading_median_deg, 1), _fmt(tr.heading_max_deg, 1),
+                                 _fmt(tr.heading_time_of_max, 2))
+            out.append(tracking)
 
     limits = Table(title=_title("Limits per axis: min..max against the bounds (v [m/s], a [m/s²]; "
                          "ok within a tolerance for catching up the tracking error, see --json)"))

@@ -202,7 +202,7 @@ class ServiceTracker:
     def _notify(self, vehicle: str, newly: list[str]) -> None:
         if self._on_done is not None:
             for uid in newly:
-                self._on_done(vehicle, uid, self._served[uid][0] * self.ts)
+                self._on_done(vehicle, uid, self._t(self._served[uid][0]))
 
     def _grid_locked(self, vehicle: str, k: int, p: np.ndarray) -> list[str]:
         return self._block_locked(vehicle, k, np.asarray(p, dtype=float).reshape(1, 3))
@@ -264,10 +264,14 @@ class ServiceTracker:
         self._progress(vehicle, uid, run)
 
     # ---- results -------------------------------------------------------------------------
+    def _t(self, steps: int) -> float:
+        """``steps``·Ts in seconds, rounded to the nanosecond (1.9, not 1.9000000000000001)."""
+        return round(steps * self.ts, 9)
+
     def done(self) -> dict[str, tuple[str, float]]:
         """unit id -> (vehicle that served it, mission time it counted as served)."""
         with self._lock:
-            return {uid: (s[2], s[0] * self.ts) for uid, s in self._served.items()}
+            return {uid: (s[2], self._t(s[0])) for uid, s in self._served.items()}
 
     def is_done(self, unit: str) -> bool:
         with self._lock:
@@ -292,8 +296,8 @@ class ServiceTracker:
                     k_done, _order, vid, start = served
                     length = self._served_len.get(uid, self._need[uid])
                     out.append(TaskService(unit.task, side, unit.duration, vid,
-                                           start * self.ts, (length - 1) * self.ts,
-                                           k_done * self.ts))
+                                           self._t(start), self._t(length - 1),
+                                           self._t(k_done)))
                     continue
                 best = self._best.get(uid)
                 if best is None:
@@ -301,8 +305,8 @@ class ServiceTracker:
                 else:
                     samples, _neg_start, vid = best
                     out.append(TaskService(unit.task, side, unit.duration, vid,
-                                           self._best_start[uid] * self.ts,
-                                           (samples - 1) * self.ts))
+                                           self._t(self._best_start[uid]),
+                                           self._t(samples - 1)))
         return out
 
 

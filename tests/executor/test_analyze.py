@@ -183,3 +183,36 @@ def test_time_running_backwards_is_refused(tmp_path: Path, turbine_plan) -> None
         jitter[i], jitter[i + 1] = jitter[i + 1], jitter[i]
     assert analyze_file(_log_with_states(tmp_path / "jitter.mcap", turbine_plan,
                                          jitter)).satisfied
+
+
+def test_tracking_against_plan_and_setpoints_when_they_differ(tmp_path: Path,
+                                                              turbine_plan) -> None:
+    """A flight streamed 0.3 s ahead of the plan (a time lead) and flown exactly as streamed:
+    against the plan it is 0.3 s ahead (lag -0.3 s), against the setpoints it has no lag."""
+    from executor.flightlog import FlightLogWriter
+    from vehicles.state import VehicleState
+
+    mission = turbine_plan.mission
+    ts, n = mission.ts, mission.timing.steps
+    lead = 0.3
+    path = tmp_path / "lead.mcap"
+    with FlightLogWriter(path) as w:
+        w.meta(mission=mission.name, vehicles=mission.vehicle_ids)
+        w.plan(turbine_plan)
+        w.event("mission_start", "go", t_mission=0.0, clock_offset=0.0)
+        for k in range(n + 1):
+            t = k * ts
+            for vid, tr in turbine_plan.trajectories.items():
+                p = np.array([np.interp(t + lead, tr.t, tr.p[:, j]) for j in range(3)])
+                enu = np.concatenate([p, np.zeros(6), [np.interp(t + lead, tr.t, tr.yaw)]])
+                w.setpoint(vid, k, t, "mission", enu, enu)
+                w.state(vid, VehicleState(vid, position=p, velocity=tr.v[k], mode="OFFBOARD",
+                                          armed=True), t)
+    analysis = analyze_file(path)
+    assert analysis.setpoints_differ
+    for plan_tr, sp_tr in zip(analysis.safety.tracking, analysis.safety.tracking_setpoints,
+                              strict=True):
+        assert plan_tr.lag == pytest.approx(-lead, abs=0.02)
+        assert sp_tr.lag == pytest.approx(0.0, abs=0.02) and sp_tr.maximum < 1e-6
+    proc = _analyze(str(path))
+    assert "against the plan" in proc.stdout and "against the setpoints" in proc.stdout

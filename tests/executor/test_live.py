@@ -337,8 +337,12 @@ def test_port_in_use_is_one_line_bad_input(turbine_plan) -> None:
 
 def test_analysis_reports_lag_and_heading(live_flight) -> None:
     analysis = analyze_file(Path(live_flight["path"]))
-    assert analysis.reference == "setpoints"
-    for tr in analysis.safety.tracking:
+    assert not analysis.setpoints_differ  # no replan, no lead: the setpoints are the plan
+    vids = set(analysis.mission.vehicle_ids)
+    assert {t.vehicle_id for t in analysis.safety.tracking} == vids
+    assert {t.vehicle_id for t in analysis.safety.tracking_setpoints} == vids
+    for tr, sp in zip(analysis.safety.tracking, analysis.safety.tracking_setpoints, strict=True):
         assert tr.lag is not None and -0.5 < tr.lag < 1.0
         assert 0 <= tr.heading_median_deg <= tr.heading_max_deg < 180
         assert tr.median <= tr.maximum
+        assert sp.median == pytest.approx(tr.median, abs=0.01)
