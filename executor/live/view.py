@@ -115,7 +115,8 @@ class _Trail:
     color: tuple[float, float, float]
     points: list[tuple[float, float, float]] = field(default_factory=list)
     last_clock: float = -math.inf
-
+    pieces: list[Any] = field(default_factory=list)  # SceneEntity of each complete piece
+    sent: int = 0  # complete pieces already sent in an update
 
 class FlightView:
     """Derived live-view records of one flight (module doc). ``sinks`` get every record;
@@ -388,21 +389,26 @@ class FlightView:
         out.append(Record(SCENE_TOPIC, self._scene(ns, pieces=None if full else "current"), ns))
 
     def _scene(self, ns: int, pieces: str | None) -> Any:
-        """SceneUpdate with every trail piece (``pieces`` None) or only the pieces in progress,
-        and the replanned segments."""
+        """SceneUpdate with every trail piece (``pieces`` None) or only the pieces completed
+        since the last update and those in progress, and the replanned segments. A complete
+        piece's entity is built once."""
         from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
         entities = []
         for vid, trail in self._trails.items():
             pts = trail.points
-            if len(pts) < 2:
-                continue
-            n_pieces = (len(pts) - 2) // TRAIL_PIECE + 1
-            first = 0 if pieces is None else n_pieces - 1
-            for i in range(first, n_pieces):
-                chunk = pts[i * TRAIL_PIECE: (i + 1) * TRAIL_PIECE + 1]
-                if len(chunk) >= 2:
-                    entities.append(_line(f"trail/{vid}/{i}", chunk, trail.color, 0.05, ns))
+            complete = max(0, (len(pts) - 1) // TRAIL_PIECE)  # pieces with all their points
+            while len(trail.pieces) < complete:
+                i = len(trail.pieces)
+                trail.pieces.append(_line(f"trail/{vid}/{i}",
+                                          pts[i * TRAIL_PIECE: (i + 1) * TRAIL_PIECE + 1],
+                                          trail.color, 0.05, ns))
+            entities += trail.pieces if pieces is None else trail.pieces[trail.sent:]
+            if pieces is not None:
+                trail.sent = complete
+            tail = pts[complete * TRAIL_PIECE:]
+            if len(tail) >= 2:
+                entities.append(_line(f"trail/{vid}/{complete}", tail, trail.color, 0.05, ns))
         for vid, pts in self._replans.items():
             if len(pts) >= 2:
                 entities.append(_line(f"replan/{vid}", pts, (1.0, 1.0, 1.0), 0.06, ns))
