@@ -356,33 +356,21 @@ def test_signing_timestamp_epoch() -> None:
     assert signing_timestamp() < 2**48 and struct.pack("<Q", signing_timestamp())[6:] == b"\0\0"
 
 
-def test_keys_bus_calls_create_bus_credentials(tmp_path: Path, monkeypatch,
-                                               capsys: pytest.CaptureFixture[str]) -> None:
-    """``executor keys bus DIR`` is a thin call of contract K4 (written by the bus helper);
-    here a stand-in module records the call."""
-    import sys
-    import types
+def test_keys_bus_writes_the_bus_credentials(tmp_path: Path,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    """``executor keys bus DIR`` writes contract K4's CA and certificates (executor.bus_auth),
+    with --host as an extra SAN, and never overwrites."""
+    from cryptography import x509
 
-    calls = []
-
-    def create_bus_credentials(directory, stations=("station",), clients=("watch",), *,
-                               days=365):
-        calls.append((directory, tuple(stations), tuple(clients), days))
-        if (directory / "ca.crt").exists():
-            raise ValueError(f"{directory / 'ca.crt'}: already exists")
-        out = [directory / "ca.crt", directory / "station.crt"]
-        for p in out:
-            p.write_text("x")
-        return out
-
-    fake = types.ModuleType("executor.bus_auth")
-    fake.create_bus_credentials = create_bus_credentials  # type: ignore[attr-defined]
-    monkeypatch.setitem(sys.modules, "executor.bus_auth", fake)
     target = tmp_path / "creds"
     assert executor_main(["keys", "bus", str(target), "--station", "gs1", "--client", "w",
-                          "--days", "30"]) == 0
+                          "--days", "30", "--host", "10.1.2.3"]) == 0
     out = capsys.readouterr().out
-    assert str(target / "ca.crt") in out and calls == [(target, ("gs1",), ("w",), 30)]
+    assert str(target / "ca.pem") in out and str(target / "gs1.pem") in out
+    cert = x509.load_pem_x509_certificate((target / "gs1.pem").read_bytes())
+    sans = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert "10.1.2.3" in {str(ip) for ip in sans.get_values_for_type(x509.IPAddress)}
+    assert (target / "w.key").stat().st_mode & 0o077 == 0
     assert executor_main(["keys", "bus", str(target)]) == 2
-    assert "already exists" in capsys.readouterr().err
+    assert "refusing to overwrite" in capsys.readouterr().err
     assert executor_main(["keys", "bus", str(tmp_path / "no" / "such")]) == 2
