@@ -23,8 +23,26 @@ Hooks for the monitor (replanning)
 * :meth:`Flight.release` — give a vehicle up (the others fly on); :meth:`Flight.event` — record
   an event in the log and tell the operator; :meth:`Flight.mission_time`.
 
-Interrupts: the first SIGINT/SIGTERM makes every controlled vehicle hold (PX4 AUTO.LOITER,
-ArduPilot BRAKE), then land and disarm; a second one lands them at once.
+* :meth:`Flight.expectation` / :meth:`Flight.expected_mode` — what the executor expects of a
+  vehicle now (:mod:`executor.control`: offboard, hold, land, ...), the one source of truth the
+  monitor and the flight's own mode watch both read; :attr:`Flight.aborting`.
+
+Gates (:mod:`executor.gates`): the transit ends when every drone's position *averaged over a
+window* is at its first sample and its heading at the first sample's yaw; the final LAND waits
+until every drone has settled in its home box; the preflight accepts a drone on the ground up to
+its mission ``home_tolerance`` outside its home box (estimate drift).
+
+Interrupts (SIGINT/SIGTERM, or :meth:`Flight.interrupt`), in every phase
+-----------------------------------------------------------------------
+1st: every vehicle the executor armed that is in the air holds (PX4 AUTO.LOITER, ArduPilot
+BRAKE) for ``interrupt_hold``, then lands; one still on the ground is disarmed; then each is
+confirmed disarmed on the ground from its own telemetry (HEARTBEAT armed flag, EXTENDED_SYS_STATE
+landed state), with its height reported every ``progress_period`` (events ``landing_progress``,
+``touchdown``, ``disarmed``). During the final landing it simply goes on landing. 2nd: land at
+once, no hold. 3rd: stop waiting and return, naming the vehicles still airborne (event
+``exit``): their own modes (LAND goes on) and failsafes act. A vehicle refusing LAND is retried
+``land_attempts`` times, then reported by name. The executor's own hold or land is never "lost
+offboard control" (:mod:`executor.control`).
 """
 
 from __future__ import annotations
@@ -38,21 +56,22 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from executor.control import ControlTable, Expectation
 from executor.flightlog import FlightLogWriter
+from executor.gates import ArrivalGate, SettleGate, home_gap
 from planning.mission import Mission
 from planning.trajectory import Plan, VehicleTrajectory
 from vehicles.autopilots import CommandError, CommandResult
 from vehicles.driver import VehicleDriver
 from vehicles.frames import wrap_pi
 from vehicles.link import LinkError, LinkHub, realtime_thread
-from vehicles.state import VehicleState
+from vehicles.state import LandedState, VehicleState
 
 log = logging.getLogger(__name__)
 
@@ -198,6 +217,7 @@ class Tick:
     setpoints: dict[str, np.ndarray]  # ENU rows sent this tick
     active: frozenset[str]  # vehicles under control
     dropped: int = 0
+    mission_offset: float = math.nan  # executor clock at mission time 0 (nan before the start)
 
 
 class FlightAborted(RuntimeError):
@@ -205,7 +225,7 @@ class FlightAborted(RuntimeError):
 
 
 class Interrupted(RuntimeError):
-    """The operator interrupted (level 1: hold then land; 2: land now)."""
+    """The operator interrupted (level 1: hold then land; 2: land now; 3: exit)."""
 
 
 @dataclass
@@ -217,11 +237,22 @@ class FlightOptions:
     min_battery: float = 0.3  # remaining fraction needed to start
     max_heartbeat_age: float = 2.0
     max_loss: float = 0.1
-    arrive_tolerance: float = 0.3  # m, to call a drone "at its first sample"
+    arrive_tolerance: float = 0.3  # m: mean position within this of the first sample
+    arrive_yaw_tolerance: float = math.radians(10.0)  # rad: mean heading within this of ψ(0)
+    arrive_window: float = 1.0  # s: the transit gate averages position and heading over this
+    arrive_max_speed: float = 0.3  # m/s: mean speed over the window
     arrive_timeout: float = 30.0  # beyond the transit's own duration
-    home_hold: float = 1.0  # hold at the last sample before landing
+    home_hold: float = 1.0  # least hold at the last sample before landing
+    settle_window: float = 1.0  # s: the final landing waits for a settled mean position
+    settle_max_speed: float = 0.25  # m/s
+    settle_timeout: float = 10.0  # s: then LAND anyway (with a warning naming the drone)
     interrupt_hold: float = 2.0  # hold before landing after Ctrl-C
     land_timeout: float = 60.0
+    land_attempts: int = 3  # LAND commands before a vehicle is reported as refusing
+    land_retry: float = 1.0  # s between LAND attempts
+    land_confirm: float = 2.5  # s for the heartbeat to show the land mode after an ack
+    disarm_wait: float = 4.0  # s on the ground before a disarm is commanded (auto-disarm)
+    progress_period: float = 1.0  # s between landing progress events
     transit_speed: float = 0.6  # fraction of each vehicle's limits used off-plan
     preflight_only: bool = False
     install_signal_handlers: bool = True
@@ -234,12 +265,19 @@ class FlightOptions:
 
 @dataclass
 class FlightResult:
+    """``ok``: flown to the end, nobody lost, not interrupted. ``bad_input``: the problems are
+    bad input (a link that cannot be opened, a plan the gate refuses): exit 2. ``airborne``:
+    vehicles not confirmed disarmed on the ground at the end (ours and released ones)."""
+
     ok: bool
     stage: str
     problems: list[str] = field(default_factory=list)
     lost: list[str] = field(default_factory=list)
     interrupted: int = 0
     log_path: Path | None = None
+    bad_input: bool = False
+    airborne: list[str] = field(default_factory=list)
+    mission_started: bool = False
 
 
 # --------------------------------------------------------------------------------------------
@@ -403,19 +441,23 @@ class Flight:
                 on_command=self._on_command, on_change=self._on_change, hub=self.hub)
         self.mission_segments: dict[str, Segment] = {}
         self.controlled: set[str] = set()  # we armed it / it is in our offboard mode
-        self.expect_offboard: set[str] = set()
+        self.control = ControlTable(self.mission.vehicle_ids)
         self.lost: dict[str, str] = {}
         self.phase = "init"
         self.interrupt_level = 0
         self.streamer: Streamer | None = None
         self.mission_end_k = 0
+        self.vehicle_limits: dict[str, Any] = {}  # autopilot limits read at preflight
+        self._ground_z: dict[str, float] = {}
+        self._arm_sent: set[str] = set()
+        self._aborting = False
+        self._brought_down = False
+        self._airborne_at_end: list[str] = []
         self._splice_lock = threading.Lock()
         self._hook_cond = threading.Condition()
         self._hook_latest: tuple[int, float, dict[str, np.ndarray]] | None = None
         self._hook_dropped = 0
         self._hook_thread: threading.Thread | None = None
-        self._pool = ThreadPoolExecutor(max_workers=max(1, len(self.drivers)),
-                                        thread_name_prefix="vehicle-cmd")
         self._closed = False
 
     # ---- public hooks --------------------------------------------------------------------
@@ -433,12 +475,46 @@ class Flight:
             return math.nan
         return self.clock.now() - s.clock_of(s.mission_start)
 
+    def expectation(self, vehicle_id: str) -> Expectation:
+        """What the executor expects of ``vehicle_id`` now (:mod:`executor.control`)."""
+        return self.control.get(vehicle_id)
+
+    def expected_mode(self, vehicle_id: str) -> str | None:
+        """The flight mode the executor expects ``vehicle_id`` in now: its offboard mode
+        during the flight, its hold or land mode once the executor commanded them, None when
+        the executor does not command it (not yet, released, disarmed)."""
+        return self.control.get(vehicle_id).mode
+
+    @property
+    def expect_offboard(self) -> set[str]:
+        """The vehicles expected in their offboard mode (read-only view of :attr:`control`)."""
+        return set(self.control.with_intent("offboard"))
+
+    @property
+    def aborting(self) -> bool:
+        """True once the executor brings the vehicles down (interrupt, abort or the final
+        landing): no replanning, no attrition, no splices."""
+        return self._aborting
+
+    def open_links(self) -> None:
+        """Open every vehicle's port now; raises :class:`LinkError` (one line naming the
+        vehicle and URL) for a port in use, an unresolvable host, a missing serial driver."""
+        for vid, drv in self.drivers.items():
+            if drv.link.mav is not None:
+                continue
+            try:
+                drv.open()
+            except LinkError as exc:
+                raise LinkError(f"{vid}: {exc}") from None
+
     def splice(self, vehicle_id: str, trajectory: VehicleTrajectory, from_time: float) -> int:
         """Fly ``trajectory`` instead of the plan's from mission time ``from_time`` on.
 
         Samples t_k = k·Ts with t_k ≥ from_time come from ``trajectory`` (sampled at t_k; held
         at its end), earlier ones stay. ``from_time`` must not be before the next tick not yet
-        sent (ValueError). Returns the first mission tick k that uses the new trajectory.
+        sent, and the vehicle must be under offboard control (ValueError otherwise: a replan
+        never resumes the stream to a vehicle the executor holds or lands). Returns the first
+        mission tick k that uses the new trajectory.
         """
         s = self.streamer
         if s is None or s.mission_start is None:
@@ -449,6 +525,10 @@ class Flight:
         frame = drv.frame
         assert frame is not None
         with self._splice_lock:
+            exp = self.control.get(vehicle_id)
+            if self._aborting or not exp.offboard:
+                raise ValueError(f"{vehicle_id} is not under offboard control "
+                                 f"({exp.intent}{': ' + exp.reason if exp.reason else ''})")
             k_s = int(math.ceil(from_time / self.ts - 1e-9))
             next_k = s.next_tick() + 1 - s.mission_start
             if k_s < next_k:
@@ -471,13 +551,18 @@ class Flight:
         return k_s
 
     def interrupt(self, level: int | None = None) -> None:
-        """As SIGINT: the first makes everything hold then land, the second land at once."""
-        self.interrupt_level = min(2, level if level is not None else self.interrupt_level + 1)
+        """As SIGINT: the 1st holds then lands everything, the 2nd lands at once, the 3rd
+        stops waiting for the landing (see the module docstring). Safe in a signal handler."""
+        new = min(3, level if level is not None else self.interrupt_level + 1)
+        if new <= self.interrupt_level:
+            return
+        what = {1: "holding, then landing" if not self._aborting else "landing",
+                2: "landing now", 3: "exiting: the vehicles' own modes and failsafes take over"}
         if self.log is not None:
-            self.log.operator("interrupt", level=self.interrupt_level)
-        self._event("interrupt", "operator interrupt: " + (
-            "holding, then landing" if self.interrupt_level == 1 else "landing now"),
-            level="warning")
+            self.log.operator("interrupt", level=new)
+        self._event("interrupt", f"operator interrupt {new}: {what[new]}", level="warning",
+                    interrupt=new)
+        self.interrupt_level = new  # after the event: the main thread reacts to the level
 
     def event(self, kind: str, text: str, *, level: str = "info", vehicle: str | None = None,
               **fields: Any) -> FlightEvent:
@@ -486,7 +571,14 @@ class Flight:
 
     def release(self, vehicle_id: str, why: str, kind: str = "vehicle_lost") -> None:
         """Stop streaming to ``vehicle_id`` and leave it alone (it is not landed at the end);
-        the others continue. The flight does this itself on a takeover or failsafe."""
+        the others continue. The flight does this itself on a takeover or failsafe. Refused
+        while the executor holds or lands that vehicle (it goes on bringing it down)."""
+        exp = self.control.get(vehicle_id)
+        if self._aborting and exp.intent in ("hold", "land", "disarm"):
+            self._event("release_refused", f"{vehicle_id}: not released ({why}): the executor "
+                                           f"is bringing it down ({exp.intent})",
+                        level="warning", vehicle=vehicle_id, reason=why)
+            return
         self._release(vehicle_id, why, kind)
 
     # ---- events ------------------------------------------------------------------------------
@@ -494,7 +586,12 @@ class Flight:
                **fields: Any) -> FlightEvent:
         ev = FlightEvent(self.clock.now(), kind, text, level, vehicle, fields)
         self.events.append(ev)
-        getattr(log, "warning" if level in ("warning", "error") else "info")("%s", text)
+        # the operator sees events through ``notify``; logging repeats them only without it
+        # (else --no-tui prints every warning twice)
+        if self._notify is None and level in ("warning", "error"):
+            log.warning("%s", text)
+        else:
+            log.info("%s", text)
         if self.log is not None:
             self.log.event(kind, text, level=level, vehicle=vehicle, t_mission=ev.t, **fields)
         self._event_queue.put(ev)  # the operator and the callbacks hear it on their thread
@@ -531,7 +628,7 @@ class Flight:
         text = text.rstrip("\x00")
         if msg.severity <= 4:
             self._event("statustext", f"{vid}: {text}", level="warning", vehicle=vid)
-        if vid in self.expect_offboard:
+        if self.control.get(vid).offboard:
             drv = self.drivers[vid]
             hint = drv.autopilot.mode_hint(text)
             if hint is not None and hint != drv.autopilot.offboard_mode:
@@ -550,13 +647,24 @@ class Flight:
         if old.landed != new.landed:
             self._event("landed_state", f"{vid}: {new.landed.name}", vehicle=vid,
                         landed=new.landed.name)
-        if old.offboard and not new.offboard and vid in self.expect_offboard:
-            self._release(vid, f"left offboard control: now {new.mode}"
-                               f"{'' if new.armed else ' (disarmed)'}", kind="offboard_lost")
+        exp = self.control.get(vid)
+        ap = self.drivers[vid].autopilot
+        if exp.offboard:
+            if old.offboard and not new.offboard:
+                self._release(vid, f"left offboard control: now {new.mode}"
+                                   f"{'' if new.armed else ' (disarmed)'}", kind="offboard_lost")
+        elif exp.intent in ("hold", "land") and old.mode != new.mode and new.armed \
+                and new.mode != "UNKNOWN":
+            allowed = {ap.hold_mode, ap.land_mode, ap.rtl_mode} if exp.intent == "hold" \
+                else {ap.land_mode, ap.rtl_mode}
+            if new.mode not in allowed:
+                # somebody else (a pilot, a ground station) took the vehicle over
+                self._release(vid, f"taken over while the executor commanded {exp.mode}: "
+                                   f"now {new.mode}", kind="offboard_lost")
 
     def _release(self, vid: str, why: str, kind: str) -> None:
         """Stop controlling ``vid`` (pilot takeover, failsafe); the others continue."""
-        self.expect_offboard.discard(vid)
+        self.control.set(vid, "none", None, self.clock.now(), why)
         self.controlled.discard(vid)
         if vid in self.lost:
             return
@@ -564,6 +672,12 @@ class Flight:
         if self.streamer is not None:
             self.streamer.set_segment(vid, None)
         self._event(kind, f"{vid}: {why}", level="error", vehicle=vid, reason=why)
+
+    def _expect(self, vid: str, intent: str, reason: str = "") -> None:
+        ap = self.drivers[vid].autopilot
+        mode = {"offboard": ap.offboard_mode, "hold": ap.hold_mode,
+                "land": ap.land_mode}.get(intent)
+        self.control.set(vid, intent, mode, self.clock.now(), reason)
 
     # ---- helpers -------------------------------------------------------------------------------
     def _check_interrupt(self, at_least: int = 1) -> None:
@@ -580,16 +694,39 @@ class Flight:
                 raise FlightAborted(f"timed out after {timeout:.0f} s waiting for {what}")
             time.sleep(0.01)
 
-    def _parallel(self, fn: Callable[[str], Any], vids: Iterable[str]) -> dict[str, Any]:
-        """Run ``fn(vid)`` for every vehicle at once; results or exceptions per vehicle."""
-        futures = {vid: self._pool.submit(fn, vid) for vid in vids}
+    def _parallel(self, fn: Callable[[str], Any], vids: Iterable[str],
+                  abandon_on_interrupt: bool = False) -> dict[str, Any]:
+        """Run ``fn(vid)`` for every vehicle at once (daemon threads); results or exceptions
+        per vehicle. An :class:`Interrupted` raised by any is raised again here. With
+        ``abandon_on_interrupt`` (waits that change nothing on the vehicle: connecting) an
+        interrupt stops waiting for them at once."""
+        vids = list(vids)
         out: dict[str, Any] = {}
-        for vid, fut in futures.items():
-            while not fut.done():
-                time.sleep(0.005)
-            exc = fut.exception()
-            out[vid] = exc if exc is not None else fut.result()
-        return out
+        done = threading.Event()
+        lock = threading.Lock()
+
+        def worker(vid: str) -> None:
+            try:
+                value: Any = fn(vid)
+            except BaseException as exc:  # noqa: BLE001 - handed to the caller
+                value = exc
+            with lock:
+                out[vid] = value
+                if len(out) == len(vids):
+                    done.set()
+
+        if not vids:
+            return out
+        for vid in vids:
+            threading.Thread(target=worker, args=(vid,), name=f"vehicle-cmd-{vid}",
+                             daemon=True).start()
+        while not done.wait(0.005):
+            if abandon_on_interrupt:
+                self._check_interrupt()
+        for r in out.values():
+            if isinstance(r, Interrupted):
+                raise Interrupted(str(r))
+        return dict(out)
 
     def _segment(self, vid: str, start: int, enu: np.ndarray, phase: str) -> Segment:
         frame = self.drivers[vid].frame
@@ -602,24 +739,48 @@ class Flight:
         row[0, 9] = state.attitude.yaw
         return row
 
+    def _height(self, vid: str, s: VehicleState | None = None) -> float:
+        """Height (m) above the ground the vehicle stood on (or its local origin)."""
+        s = s or self.drivers[vid].state()
+        if s.position is None:
+            return math.nan
+        ground = self._ground_z.get(vid)
+        if ground is None:
+            frame = self.drivers[vid].frame
+            ground = float(frame.offset[2]) if frame is not None else 0.0
+        return float(s.position[2] - ground)
+
+    def _down(self, vid: str, s: VehicleState) -> bool:
+        """On the ground by its landed state (or, without one, by its height)."""
+        if s.landed == LandedState.ON_GROUND:
+            return True
+        if s.landed == LandedState.UNDEFINED:
+            h = self._height(vid, s)
+            return math.isfinite(h) and h < 0.3
+        return False
+
     # ---- phases ----------------------------------------------------------------------------------
     def connect(self) -> None:
         """Open every link; heartbeat, telemetry rates and local origin from each vehicle."""
         self.phase = "connect"
-        for drv in self.drivers.values():
-            drv.open()
+        self.open_links()
         self._event("connect", "connecting to " + ", ".join(
             f"{vid} ({d.link.url})" for vid, d in self.drivers.items()))
         timeout = self.options.connect_timeout
 
         def one(vid: str) -> None:
             drv = self.drivers[vid]
-            drv.connect(timeout, self.ts)
-            if not drv.wait_origin(timeout):
-                raise LinkError(f"{vid}: no GPS_GLOBAL_ORIGIN or HOME_POSITION within "
-                                f"{timeout:.0f} s (no position estimate?)")
+            try:
+                drv.connect(timeout, self.ts)
+                if not drv.wait_origin(timeout):
+                    raise LinkError(f"{vid}: no GPS_GLOBAL_ORIGIN or HOME_POSITION within "
+                                    f"{timeout:.0f} s (no position estimate?)")
+            except Exception:
+                if self._closed:  # abandoned after an interrupt: the link is gone
+                    return
+                raise
 
-        results = self._parallel(one, self.drivers)
+        results = self._parallel(one, self.drivers, abandon_on_interrupt=True)
         problems = [str(r) for r in results.values() if isinstance(r, Exception)]
         if problems:
             raise FlightAborted("; ".join(problems))
@@ -631,52 +792,118 @@ class Flight:
         except FlightAborted:
             pass  # preflight names the vehicles
         # wait for the heartbeat that says landed / in air
-        self.clock.sleep(0.3)
+        deadline = self.clock.now() + 0.3
+        while self.clock.now() < deadline:
+            self._check_interrupt()
+            time.sleep(0.01)
+
+    # preflight checks: (vehicle, driver, state, now) -> problems; the list is open (next:
+    # estimator flags, fence read-back, signing)
+    def preflight_checks(self) -> list[Callable[[Any, VehicleDriver, VehicleState, float],
+                                                list[str]]]:
+        return [self._check_link, self._check_position, self._check_battery,
+                self._check_armed]
+
+    def _check_link(self, v: Any, drv: VehicleDriver, s: VehicleState, now: float) -> list[str]:
+        link = s.link
+        o = self.options
+        out = []
+        if link.heartbeat_age > o.max_heartbeat_age:
+            out.append(f"{v.id}: last heartbeat {link.heartbeat_age:.1f} s ago")
+        if link.loss > o.max_loss:
+            out.append(f"{v.id}: link loses {100 * link.loss:.0f} % of packets "
+                       f"(limit {100 * o.max_loss:.0f} %)")
+        return out
+
+    def _check_position(self, v: Any, drv: VehicleDriver, s: VehicleState,
+                        now: float) -> list[str]:
+        if not s.position_valid(now, stale_after=1.0):
+            why = "no local origin" if s.origin is None else (
+                "estimator reports no absolute position" if s.estimator_ok is False
+                else "no recent LOCAL_POSITION_NED")
+            return [f"{v.id}: position estimate not valid ({why})"]
+        gap = home_gap(v.home.lo, v.home.hi, s.position, footprint=s.on_ground)
+        tol = float(getattr(v, "home_tolerance", 0.5))
+        where = "horizontal footprint" if s.on_ground else "position"
+        text = (f"{v.id}: {gap:.2f} m outside its home box ({where} "
+                f"[{s.position[0]:.2f}, {s.position[1]:.2f}, {s.position[2]:.2f}], "
+                f"box {list(v.home.min)}..{list(v.home.max)}")
+        if gap > tol:
+            return [text + f"; home_tolerance {tol:g} m)"]
+        if gap > 0:
+            self._event("preflight", text + f", within home_tolerance {tol:g} m)",
+                        vehicle=v.id, home_gap=gap)
+        return []
+
+    def _check_battery(self, v: Any, drv: VehicleDriver, s: VehicleState,
+                       now: float) -> list[str]:
+        if s.battery_remaining is None:
+            return [f"{v.id}: battery level unknown"]
+        if s.battery_remaining < self.options.min_battery:
+            return [f"{v.id}: battery {100 * s.battery_remaining:.0f} % below "
+                    f"{100 * self.options.min_battery:.0f} %"]
+        return []
+
+    def _check_armed(self, v: Any, drv: VehicleDriver, s: VehicleState,
+                     now: float) -> list[str]:
+        return [f"{v.id}: already armed on the ground"] if s.armed and s.on_ground else []
+
+    def read_autopilot_limits(self) -> dict[str, Any]:
+        """Each vehicle's own limits (:class:`executor.plan_gate.AutopilotLimits`), read with
+        the driver's parameter reads where it has them (``read_parameters(names, timeout)``);
+        vehicles without are left out."""
+        from executor.plan_gate import LIMIT_PARAMETERS, limits_from_parameters
+
+        def one(vid: str) -> Any:
+            drv = self.drivers[vid]
+            read = getattr(drv, "read_parameters", None)
+            if read is None:
+                return None
+            names = LIMIT_PARAMETERS.get(drv.autopilot.name, ())
+            values = read(names, timeout=min(5.0, self.options.connect_timeout))
+            return limits_from_parameters(drv.autopilot.name, values)
+
+        out: dict[str, Any] = {}
+        for vid, r in self._parallel(one, self.drivers).items():
+            if isinstance(r, Exception):
+                self._event("preflight", f"{vid}: cannot read its limits: {r}",
+                            level="warning", vehicle=vid)
+            elif r is not None:
+                out[vid] = r
+        return out
 
     def preflight(self) -> list[str]:
         """Everything that stops a takeoff, in words (empty: go)."""
         self.phase = "preflight"
         problems: list[str] = []
         now = self.clock.now()
-        o = self.options
         for v in self.mission.vehicles:
             drv = self.drivers[v.id]
             s = drv.state()
-            link = s.link
-            if link is None or not link.connected:
+            if s.link is None or not s.link.connected:
                 problems.append(f"{v.id}: no heartbeat")
                 continue
-            if link.heartbeat_age > o.max_heartbeat_age:
-                problems.append(f"{v.id}: last heartbeat {link.heartbeat_age:.1f} s ago")
-            if link.loss > o.max_loss:
-                problems.append(f"{v.id}: link loses {100 * link.loss:.0f} % of packets "
-                                f"(limit {100 * o.max_loss:.0f} %)")
-            if not s.position_valid(now, stale_after=1.0):
-                why = "no local origin" if s.origin is None else (
-                    "estimator reports no absolute position" if s.estimator_ok is False
-                    else "no recent LOCAL_POSITION_NED")
-                problems.append(f"{v.id}: position estimate not valid ({why})")
-            else:
-                gap = _home_gap(v.home, s.position, footprint=s.on_ground)
-                if gap > 0:
-                    where = "horizontal footprint" if s.on_ground else "position"
-                    problems.append(
-                        f"{v.id}: {gap:.2f} m outside its home box ({where} "
-                        f"[{s.position[0]:.2f}, {s.position[1]:.2f}, {s.position[2]:.2f}], "
-                        f"box {list(v.home.min)}..{list(v.home.max)})")
-            if s.battery_remaining is None:
-                problems.append(f"{v.id}: battery level unknown")
-            elif s.battery_remaining < o.min_battery:
-                problems.append(f"{v.id}: battery {100 * s.battery_remaining:.0f} % below "
-                                f"{100 * o.min_battery:.0f} %")
-            if s.armed and s.on_ground:
-                problems.append(f"{v.id}: already armed on the ground")
+            if s.position is not None and s.on_ground:
+                self._ground_z[v.id] = float(s.position[2])
+            for check in self.preflight_checks():
+                problems += check(v, drv, s, now)
         for p in problems:
             self._event("preflight", p, level="error")
-        if not problems:
-            self._event("preflight", "preflight passed: " + ", ".join(
-                f"{vid} {d.state().mode}" for vid, d in self.drivers.items()))
-        return problems
+        if problems:
+            return problems
+        self.vehicle_limits = self.read_autopilot_limits()
+        if self.vehicle_limits:
+            from executor.plan_gate import check_vehicle_limits
+
+            refused = [str(p) for p in check_vehicle_limits(self.plan, self.vehicle_limits)]
+            for p in refused:
+                self._event("plan_gate", p, level="error")
+            if refused:
+                self._gate_refused = True
+                return refused
+        self._event("preflight", "preflight passed: " + ", ".join(
+            f"{vid} {d.state().mode}" for vid, d in self.drivers.items()))
+        return []
 
     def start_streamer(self) -> None:
         self.streamer = Streamer(self, self.ts)
@@ -699,9 +926,8 @@ class Flight:
 
         def enter(vid: str) -> CommandResult:
             drv = self.drivers[vid]
-            res = drv.enter_offboard(lambda: self.streamer.stream_age(vid))
-            self.expect_offboard.add(vid)
-            return res
+            self._expect(vid, "offboard", "offboard entry")
+            return drv.enter_offboard(lambda: self.streamer.stream_age(vid))
 
         problems = [f"{r}" for r in self._parallel(enter, self.drivers).values()
                     if isinstance(r, Exception)]
@@ -713,6 +939,7 @@ class Flight:
             drv = self.drivers[vid]
             if drv.state().armed:
                 return None
+            self._arm_sent.add(vid)
             res = drv.arm()
             self.controlled.add(vid)
             return res
@@ -725,34 +952,13 @@ class Flight:
         if refused:
             for vid, exc in refused.items():
                 self._event("arm_refused", str(exc), level="error", vehicle=vid)
-            self._disarm_all(reason="a vehicle refused to arm")
             raise FlightAborted("nothing took off: " + "; ".join(str(e)
                                                                for e in refused.values()))
         self._event("armed", "all vehicles armed")
 
-    def _disarm_all(self, reason: str) -> None:
-        """Disarm every vehicle on the ground that we armed (or that reports armed)."""
-        assert self.streamer is not None
-        for vid in list(self.drivers):
-            self.streamer.set_segment(vid, None)
-            self.expect_offboard.discard(vid)
-        targets = sorted(set(self.controlled) | {vid for vid, d in self.drivers.items()
-                                                 if d.state().armed})
-
-        def disarm(vid: str) -> None:
-            drv = self.drivers[vid]
-            drv.disarm()
-            self._wait(lambda: not drv.state().armed, 3.0, f"{vid} to report disarmed",
-                       interruptible=3)
-
-        for vid, r in self._parallel(disarm, targets).items():
-            if isinstance(r, Exception):
-                self._event("disarm_failed", str(r), level="error", vehicle=vid)
-        self.controlled.clear()
-        self._event("disarmed", f"disarmed everything: {reason}", level="warning")
-
     def takeoff_and_transit(self) -> None:
-        """Take every drone (taking off if landed) to its plan's first sample; wait for all."""
+        """Take every drone (taking off if landed) to its plan's first sample; wait until each
+        one's mean position and heading over ``arrive_window`` are there."""
         self.phase = "takeoff"
         assert self.streamer is not None
         targets = {vid: sample_rows(self.plan.trajectories[vid], np.array([0.0]))[0]
@@ -776,6 +982,7 @@ class Flight:
                 if isinstance(r, Exception):
                     raise FlightAborted(str(r))
         self._check_interrupt()
+        self.phase = "transit"
         start = self.streamer.next_tick() + 2
         longest = 0.0
         for vid, drv in self.drivers.items():
@@ -785,23 +992,31 @@ class Flight:
             rows = self._transit_rows(vid, s, targets[vid])
             longest = max(longest, len(rows) * self.ts)
             self.streamer.set_segment(vid, self._segment(vid, start, rows, "transit"))
-        self.expect_offboard.update(v for v in self.drivers if v not in self.lost)
         self._event("transit", f"going to the first samples ({longest:.1f} s)")
-        tol = self.options.arrive_tolerance
-
-        def arrived() -> bool:
-            for vid, drv in self.drivers.items():
-                if vid in self.lost:
-                    continue
-                s = drv.state()
-                if s.position is None or np.linalg.norm(s.position - targets[vid][0:3]) > tol:
-                    return False
-                if s.velocity is not None and np.linalg.norm(s.velocity) > 0.3:
-                    return False
-            return True
-
-        self._wait(arrived, longest + self.options.arrive_timeout,
-                   "every vehicle at its first sample")
+        o = self.options
+        gate = ArrivalGate({vid: (targets[vid][0:3], float(targets[vid][9]))
+                            for vid in self.drivers},
+                           window=o.arrive_window, tolerance=o.arrive_tolerance,
+                           yaw_tolerance=o.arrive_yaw_tolerance, max_speed=o.arrive_max_speed)
+        deadline = self.clock.now() + longest + o.arrive_timeout
+        while True:
+            self._check_interrupt()
+            active = [v for v in self.drivers if v not in self.lost]
+            if not active:
+                raise FlightAborted("no vehicle left under control")
+            for vid in active:
+                s = self.drivers[vid].state()
+                gate.add(vid, s.position_time, s.position, s.attitude.yaw)
+            if gate.all_arrived(active):
+                break
+            if self.clock.now() > deadline:
+                late = [gate.describe(v) for v in active if not gate.arrived(v)]
+                raise FlightAborted(f"transit: not at the first sample after "
+                                    f"{longest + o.arrive_timeout:.0f} s: " + "; ".join(late))
+            time.sleep(0.01)
+        self._event("arrived", "at the first samples: " + ", ".join(
+            f"{v} {gate.miss(v)[0]:.2f} m {math.degrees(gate.miss(v)[1]):.0f}°"
+            for v in self.drivers if v not in self.lost))
         if not self.controlled:
             raise FlightAborted("no vehicle left under control")
 
@@ -852,77 +1067,257 @@ class Flight:
             f" ({len(self.lost)} vehicle(s) lost: {', '.join(self.lost)})" if self.lost else ""))
 
     def finish(self) -> None:
-        """Hold at the last sample (home) for ``home_hold``, then land and disarm."""
-        self.phase = "landing"
-        self.clock.sleep(self.options.home_hold)
-        self._land_all("mission complete")
+        """Hold at the last sample (home) until every drone has settled in its home box (at
+        least ``home_hold``, at most ``settle_timeout``), then land and disarm."""
+        self.phase = "settle"
+        o = self.options
+        vids = [v for v in sorted(self.controlled) if v not in self.lost]
+        boxes = {v: (self.mission.vehicle(v).home.lo, self.mission.vehicle(v).home.hi)
+                 for v in vids}
+        gate = SettleGate(boxes, window=o.settle_window, max_speed=o.settle_max_speed)
+        t0 = self.clock.now()
+        while True:
+            self._check_interrupt()
+            vids = [v for v in vids if v not in self.lost]
+            for vid in vids:
+                s = self.drivers[vid].state()
+                gate.add(vid, s.position_time, s.position)
+            elapsed = self.clock.now() - t0
+            if elapsed >= o.home_hold and all(gate.settled(v) for v in vids):
+                break
+            if elapsed > max(o.settle_timeout, o.home_hold):
+                late = [gate.describe(v) for v in vids if not gate.settled(v)]
+                self._event("settle_timeout", "landing without a settled home hold after "
+                            f"{elapsed:.1f} s: " + "; ".join(late), level="warning")
+                break
+            time.sleep(0.01)
+        self._bring_down("mission complete", hold_first=False)
 
-    def _land_all(self, reason: str) -> None:
-        vids = sorted(self.controlled)
-        if not vids:
+    # ---- bringing the vehicles down --------------------------------------------------------
+    def _targets(self) -> list[str]:
+        """The vehicles the executor must bring down: armed (or being armed) by it, not
+        released to a pilot or failsafe."""
+        return sorted(v for v in (self.controlled | self._arm_sent) if v not in self.lost)
+
+    def _bring_down(self, reason: str, *, hold_first: bool) -> None:
+        """Disarm the vehicles still on the ground; hold (``hold_first`` and interrupt level
+        < 2) then land the others; confirm every one disarmed on the ground. Never raises:
+        a 3rd interrupt stops the wait (event ``exit``)."""
+        if self._brought_down:
             return
-        self.phase = "landing"
-        self._event("land", f"landing {', '.join(vids)}: {reason}")
-
-        def land(vid: str) -> None:
-            drv = self.drivers[vid]
-            self.expect_offboard.discard(vid)
-            drv.land()
-            if self.streamer is not None:
-                self.streamer.set_segment(vid, None)
-
-        for vid, r in self._parallel(land, vids).items():
-            if isinstance(r, Exception):
-                self._event("land_failed", str(r), level="error", vehicle=vid)
-        self._wait_landed(vids)
-
-    def _wait_landed(self, vids: list[str]) -> None:
-        def landed(vid: str) -> bool:
-            s = self.drivers[vid].state()
-            return (not s.armed) or (s.landed.name == "ON_GROUND")
-
+        self._brought_down = True
+        self._aborting = True
+        with self._splice_lock:  # no splice is half-done from here on
+            pass
+        vids = self._targets()
+        if not vids:
+            self._report_end([], reason)
+            return
         try:
-            self._wait(lambda: all(landed(v) for v in vids), self.options.land_timeout,
-                       "every vehicle to land", interruptible=3)
-        except FlightAborted as exc:
-            self._event("land_timeout", str(exc), level="error")
+            ground, air = self._split_ground(vids)
+            for vid, r in self._parallel(self._disarm_on_ground, ground).items():
+                if r is False:
+                    air.append(vid)  # refused: it is not down after all, land it
+            if air and hold_first and self.interrupt_level < 2 and self.phase != "landing":
+                air = self._hold(air, reason)
+            if air:
+                self._land(air, reason if self.interrupt_level < 2 else "landing now")
+            self._wait_down(vids)
+        except Interrupted:
+            pass  # level 3: stop waiting
+        self._report_end(vids, reason)
 
-        def disarm(vid: str) -> None:
-            drv = self.drivers[vid]
-            self._wait(lambda: not drv.state().armed, 3.0, "auto-disarm", interruptible=3)
-
-        for vid, r in self._parallel(disarm, vids).items():
-            if isinstance(r, Exception):
-                try:
-                    self.drivers[vid].disarm()
-                except CommandError as exc:
-                    self._event("disarm_failed", str(exc), level="error", vehicle=vid)
+    def _split_ground(self, vids: list[str]) -> tuple[list[str], list[str]]:
+        ground, air = [], []
         for vid in vids:
-            self.controlled.discard(vid)
-        self._event("landed", f"landed and disarmed: {', '.join(vids)}")
+            s = self.drivers[vid].state()
+            h = self._height(vid, s)
+            if s.on_ground and (not math.isfinite(h) or h < 0.3):
+                ground.append(vid)
+            else:
+                air.append(vid)
+        return ground, air
 
-    def abort(self, level: int, reason: str) -> None:
-        """Level 1: hold every controlled vehicle, then land; level 2: land now."""
-        vids = sorted(self.controlled)
-        if not vids:
-            return
-        if level < 2:
-            self.phase = "hold"
-            self._event("hold", f"holding {', '.join(vids)}: {reason}", level="warning")
+    def _disarm_on_ground(self, vid: str) -> bool:
+        """Disarm a vehicle that never left the ground; False if refused (then it is landed)."""
+        drv = self.drivers[vid]
+        self.control.set(vid, "disarm", None, self.clock.now(), "on the ground")
+        if self.streamer is not None:
+            self.streamer.set_segment(vid, None)
+        if not drv.state().armed and vid not in self.controlled:
+            return True
+        try:
+            drv.disarm()
+        except CommandError as exc:
+            self._event("disarm_refused", f"{vid}: {exc}: landing it instead", level="warning",
+                        vehicle=vid)
+            return False
+        return True
 
-            def hold(vid: str) -> None:
-                self.expect_offboard.discard(vid)
-                self.drivers[vid].hold()
+    def _hold(self, vids: list[str], reason: str) -> list[str]:
+        """Hold mode for each (offboard brakes first); waits ``interrupt_hold`` unless a 2nd
+        interrupt comes. Returns the vehicles to land."""
+        self.phase = "hold"
+        self._event("hold", f"holding {', '.join(vids)}: {reason}", level="warning")
+
+        def hold(vid: str) -> None:
+            drv = self.drivers[vid]
+            s = drv.state()
+            if self.streamer is not None and s.position is not None:
+                # brake under offboard control until the hold mode takes over
+                self.streamer.set_segment(vid, self._segment(
+                    vid, self.streamer.next_tick(), self._hold_rows(s), "hold"))
+            self._expect(vid, "hold", reason)
+            try:
+                drv.hold()
+            finally:
                 if self.streamer is not None:
                     self.streamer.set_segment(vid, None)
 
-            for vid, r in self._parallel(hold, vids).items():
-                if isinstance(r, Exception):
-                    self._event("hold_failed", str(r), level="error", vehicle=vid)
-            deadline = self.clock.now() + self.options.interrupt_hold
-            while self.clock.now() < deadline and self.interrupt_level < 2:
-                time.sleep(0.01)
-        self._land_all(reason if level < 2 else "landing now")
+        for vid, r in self._parallel(hold, vids).items():
+            if isinstance(r, Exception):
+                self._event("hold_failed", f"{vid}: {r}: landing it at once", level="error",
+                            vehicle=vid)
+        deadline = self.clock.now() + self.options.interrupt_hold
+        while self.clock.now() < deadline and self.interrupt_level < 2:
+            time.sleep(0.01)
+        self._check_interrupt(3)
+        return [v for v in vids if v not in self.lost]
+
+    def _land(self, vids: list[str], reason: str) -> None:
+        self.phase = "landing"
+        self._event("land", f"landing {', '.join(vids)}: {reason}")
+        refused: dict[str, str] = {}
+
+        def land(vid: str) -> None:
+            drv = self.drivers[vid]
+            ap = drv.autopilot
+            last = ""
+            for attempt in range(1, max(1, self.options.land_attempts) + 1):
+                self._check_interrupt(3)
+                self._expect(vid, "land", reason)
+                try:
+                    drv.land()
+                except CommandError as exc:
+                    last = str(exc)
+                    self._event("land_retry", f"{vid}: LAND refused (attempt {attempt}): "
+                                f"{exc}", level="warning", vehicle=vid)
+                else:
+                    deadline = self.clock.now() + self.options.land_confirm
+                    while self.clock.now() < deadline:
+                        s = drv.state()
+                        if s.mode in (ap.land_mode, ap.rtl_mode) or not s.armed \
+                                or vid in self.lost:
+                            if self.streamer is not None:
+                                self.streamer.set_segment(vid, None)
+                            return
+                        time.sleep(0.01)
+                    last = f"accepted, but the vehicle still reports {drv.state().mode}"
+                    self._event("land_retry", f"{vid}: LAND {last} (attempt {attempt})",
+                                level="warning", vehicle=vid)
+                t_next = self.clock.now() + self.options.land_retry
+                while self.clock.now() < t_next:
+                    self._check_interrupt(3)
+                    time.sleep(0.01)
+            refused[vid] = last
+            if self.streamer is not None:
+                self.streamer.set_segment(vid, None)
+            s = drv.state()
+            self._event("land_refused", f"{vid}: refused LAND {self.options.land_attempts} "
+                        f"times ({last}); still {s.mode}{' armed' if s.armed else ''} at "
+                        f"{self._height(vid, s):.1f} m: its own failsafe or its pilot must "
+                        "bring it down", level="error", vehicle=vid)
+
+        self._parallel(land, vids)
+
+    def _wait_down(self, vids: list[str]) -> None:
+        """Wait until every one of ``vids`` is disarmed on the ground (its own telemetry),
+        disarming one that stays armed on the ground; progress every ``progress_period``."""
+        o = self.options
+        pending = [v for v in vids if v not in self.lost]
+        touched: dict[str, float] = {}
+        disarm_sent: set[str] = set()
+        deadline = self.clock.now() + o.land_timeout
+        next_progress = self.clock.now()
+        while pending:
+            self._check_interrupt(3)
+            now = self.clock.now()
+            for vid in list(pending):
+                if vid in self.lost:  # taken over meanwhile: not ours any more
+                    pending.remove(vid)
+                    continue
+                drv = self.drivers[vid]
+                s = drv.state()
+                down = self._down(vid, s)
+                if down and vid not in touched:
+                    touched[vid] = now
+                    self._event("touchdown", f"{vid}: on the ground", vehicle=vid,
+                                landed=s.landed.name, height=self._height(vid, s))
+                if not s.armed and (down or s.on_ground):
+                    pending.remove(vid)
+                    self.controlled.discard(vid)
+                    self.control.set(vid, "none", None, now, "disarmed on the ground")
+                    self._event("disarmed", f"{vid}: disarmed on the ground", vehicle=vid,
+                                landed=s.landed.name, height=self._height(vid, s))
+                elif down and s.armed and vid not in disarm_sent \
+                        and now - touched[vid] > o.disarm_wait:
+                    disarm_sent.add(vid)
+                    self.control.set(vid, "disarm", None, now, "on the ground")
+                    try:
+                        drv.disarm()
+                    except CommandError as exc:
+                        self._event("disarm_failed", str(exc), level="error", vehicle=vid)
+            if not pending:
+                break
+            if now >= next_progress:
+                next_progress = now + o.progress_period
+                heights = {v: self._height(v) for v in pending}
+                self._event("landing_progress", "landing: " + ", ".join(
+                    f"{v} {h:.1f} m" if math.isfinite(h) else f"{v} ?" for v, h in
+                    heights.items()), heights={v: (h if math.isfinite(h) else None)
+                                               for v, h in heights.items()})
+            if now > deadline:
+                self._event("land_timeout", "not confirmed disarmed on the ground after "
+                            f"{o.land_timeout:.0f} s: " + ", ".join(pending), level="error")
+                break
+            time.sleep(0.02)
+
+    def _airborne(self) -> list[str]:
+        """Every vehicle not known to be disarmed on the ground, with what it reports."""
+        out = []
+        for vid, drv in self.drivers.items():
+            s = drv.state()
+            if s.link is None or not s.link.connected:
+                continue  # never heard of: never armed by us
+            if s.armed or not self._down(vid, s) and not s.on_ground:
+                out.append(vid)
+        return out
+
+    def _report_end(self, vids: list[str], reason: str) -> None:
+        airborne = self._airborne()
+        self._airborne_at_end = airborne
+        self.phase = "done"
+        down = [v for v in vids if v not in airborne]
+        if down:
+            self._event("landed", f"landed and disarmed: {', '.join(down)}")
+        if not airborne:
+            if not vids:
+                self._event("safe", "no vehicle was armed: nothing to land")
+            return
+        parts = []
+        for vid in airborne:
+            s = self.drivers[vid].state()
+            h = self._height(vid, s)
+            whose = f" (released: {self.lost[vid]})" if vid in self.lost else ""
+            parts.append(f"{vid} ({s.mode}{' armed' if s.armed else ''}, "
+                         f"{h:.1f} m{whose})" if math.isfinite(h) else f"{vid} ({s.mode})")
+        if self.interrupt_level >= 3:
+            self._event("exit", "exiting with " + ", ".join(parts) + " still airborne: "
+                        "their own modes (LAND goes on landing) and failsafes (offboard and "
+                        "data-link loss) take over", level="error", vehicles=airborne)
+        else:
+            self._event("not_landed", "still airborne: " + ", ".join(parts), level="error",
+                        vehicles=airborne)
 
     # ---- hooks thread ----------------------------------------------------------------------
     def _on_stream_tick(self, j: int, t: float, sent: dict[str, np.ndarray]) -> None:
@@ -945,9 +1340,11 @@ class Flight:
                 dropped, self._hook_latest, self._hook_dropped = self._hook_dropped, None, 0
             s = self.streamer
             k = None if s is None or s.mission_start is None else j - s.mission_start
+            offset = s.clock_of(s.mission_start) if s is not None and \
+                s.mission_start is not None else math.nan
             tick = Tick(j, k, t, s.clock_of(j) if s else math.nan,
                         {vid: d.state() for vid, d in self.drivers.items()}, sent,
-                        frozenset(self.controlled), dropped)
+                        frozenset(self.controlled), dropped, offset)
             for cb in self._tick_callbacks:
                 try:
                     cb(tick)
@@ -960,6 +1357,7 @@ class Flight:
         old_handlers = self._install_signals()
         old_switch = sys.getswitchinterval()
         old_gc = gc.get_threshold()
+        self._gate_refused = False
         result = FlightResult(ok=False, stage="connect",
                               log_path=self.log.path if self.log else None)
         link_timer = threading.Thread(target=self._link_stats, name="link-stats", daemon=True)
@@ -972,11 +1370,19 @@ class Flight:
                               urls={vid: d.link.url for vid, d in self.drivers.items()})
                 self.log.plan(self.plan)
             link_timer.start()
+            try:
+                self.open_links()
+            except LinkError:
+                result.bad_input = True
+                raise
             self.connect()
             result.stage = "preflight"
             problems = self.preflight()
             if problems:
                 result.problems = problems
+                if self._gate_refused:
+                    result.stage = "plan gate"
+                    result.bad_input = True
                 return result
             if self.options.preflight_only:
                 result.ok = True
@@ -988,30 +1394,36 @@ class Flight:
             gc.freeze()
             gc.set_threshold(20000, 50, 50)
             self.start_streamer()
+            self._check_interrupt()
             result.stage = "arming"
             self.take_control()
             result.stage = "takeoff"
             self.takeoff_and_transit()
             result.stage = "mission"
+            result.mission_started = True
             self.fly_mission()
             result.stage = "landing"
             self.finish()
-            result.ok = not self.lost and self.interrupt_level == 0
+            result.ok = not self.lost and self.interrupt_level == 0 \
+                and not self._airborne_at_end
             result.stage = "done"
         except Interrupted:
-            result.interrupted = self.interrupt_level
-            self._safe_abort("operator interrupt")
-        except FlightAborted as exc:
+            self._safe_bring_down("operator interrupt")
+        except (FlightAborted, LinkError, CommandError) as exc:
             result.problems.append(str(exc))
             self._event("abort", f"flight aborted: {exc}", level="error")
-            self._safe_abort(str(exc))
-        except (LinkError, CommandError) as exc:
-            result.problems.append(str(exc))
-            self._event("abort", f"flight aborted: {exc}", level="error")
-            self._safe_abort(str(exc))
+            self._safe_bring_down(str(exc))
+        except Exception as exc:  # noqa: BLE001 - a bug must still land everything
+            log.exception("flight failed")
+            result.problems.append(f"internal error: {type(exc).__name__}: {exc}")
+            self._event("abort", f"flight aborted by an internal error: {exc}", level="error")
+            self._safe_bring_down("internal error")
         finally:
             result.lost = sorted(self.lost)
             result.interrupted = self.interrupt_level
+            result.airborne = list(self._airborne_at_end)
+            result.mission_started = self.streamer is not None and \
+                self.streamer.mission_start is not None
             self.close()
             sys.setswitchinterval(old_switch)
             gc.set_threshold(*old_gc)
@@ -1019,16 +1431,12 @@ class Flight:
             self._restore_signals(old_handlers)
         return result
 
-    def _safe_abort(self, reason: str) -> None:
-        while True:
-            try:
-                self.abort(max(1, self.interrupt_level), reason)
-                return
-            except Interrupted:
-                continue  # a second Ctrl-C during the hold: land now
-            except Exception:  # noqa: BLE001 - landing must still be tried
-                log.exception("abort failed")
-                return
+    def _safe_bring_down(self, reason: str) -> None:
+        try:
+            self._bring_down(reason, hold_first=True)
+        except Exception:  # noqa: BLE001 - landing must still be tried
+            log.exception("bringing the vehicles down failed")
+            self._brought_down = True
 
     def _link_stats(self) -> None:
         last_warned: dict[str, bool] = {}
@@ -1055,7 +1463,6 @@ class Flight:
             self._hook_cond.notify_all()
         self._event_queue.put(None)
         self._event_thread.join(timeout=5.0)
-        self._pool.shutdown(wait=False, cancel_futures=True)
         for drv in self.drivers.values():
             drv.close()
         self.hub.close()
@@ -1093,14 +1500,3 @@ def _to_ned(frame: Any, enu: np.ndarray) -> np.ndarray:
     ned[:, 6:9] = frame.vector_to_vehicle(enu[:, 6:9])
     ned[:, 9] = frame.yaw_to_vehicle(enu[:, 9])
     return ned
-
-
-def _home_gap(home: Any, position: np.ndarray, footprint: bool) -> float:
-    """Distance (m) of ``position`` outside the home box (0 inside); on the ground only the
-    horizontal footprint counts (the box may start in the air)."""
-    lo, hi = home.lo, home.hi
-    p = np.asarray(position, float)
-    gap = np.maximum(np.maximum(lo - p, p - hi), 0.0)
-    if footprint:
-        gap = gap[:2]
-    return float(np.linalg.norm(gap))

@@ -33,6 +33,20 @@ What it does
   condition holds it replans again once the splice has taken effect. A result that fails the
   exact safety check is never flown: the drone holds (brakes and hovers) and retries every
   ``hold_retry`` s.
+* **Forecast trigger** (issue 15 §3): besides ‖p̃ − p*‖ > η, every ``forecast_every`` s the
+  drone's best-fit lag behind its reference is measured and its remaining sub-specifications
+  (tasks of its route not done yet, its home hold) are evaluated on the flown samples followed
+  by the reference delayed by that lag (:mod:`executor.prediction`); one predicted to fall to
+  ρ <= 0 while the reference satisfies it triggers a single-drone replan now (trigger text
+  ``forecast: …``, event fields ``predicted`` and ``lag``), at most once per sub-specification
+  per ``forecast_cooldown`` s.
+* **Splice time** t_s = now + K·L + margin + 2 Ts with L a high quantile (``latency_quantile``)
+  of the measured replan latencies (:class:`executor.prediction.LatencyModel`), not the median,
+  so that a splice is not late.
+* **Only while the executor flies the mission**: the flight's own expectation of each vehicle
+  (:meth:`executor.flight.Flight.expectation`) is the source of truth. A vehicle the executor
+  holds or lands (Ctrl-C, abort, the final landing) is never "out of offboard control", never
+  lost, never replanned; once the flight is ``aborting`` nothing is replanned or reassigned.
 * **Attrition**: a vehicle is lost when its position on the bus is older than
   ``lost_timeout`` (link cut, crash), its heartbeat is, its status stops, or it leaves offboard
   control / disarms (failsafe, pilot) during the mission. It is marked lost (event
@@ -61,6 +75,7 @@ import numpy as np
 
 from executor.bus import Bus, BusError, status_from_state, validate_endpoint
 from executor.bus_messages import BusEvent, Progress, TrajectoryMessage, VehicleStatus
+from executor.prediction import LatencyModel, best_lag, forecast_specs
 from planning.mission import Mission
 from planning.replan import (
     AttritionRequest,
@@ -111,6 +126,12 @@ class MonitorOptions:
     settle: float = 0.1  # s after a splice before the trigger is evaluated again
     hold_retry: float = 1.0  # s between replans of a holding drone
     prebuild: bool = True  # build the one-drone solvers in the background at attach
+    latency_quantile: float = 0.95  # of the measured latencies, for the splice time
+    forecast: bool = True  # replan when a sub-specification is forecast to fail
+    forecast_every: float = 0.25  # s of mission time between forecasts of one drone
+    forecast_window: float = 2.0  # s of flown samples the lag is fitted on
+    forecast_cooldown: float = 2.0  # s before the same sub-specification triggers again
+    forecast_max_lag: float = 2.0  # s
     settings: ReplanSettings = field(default_factory=ReplanSettings)
 
 
@@ -214,6 +235,7 @@ class _Trigger:
     wall: float
     reason: str
     resume: bool = False
+    fields: dict[str, Any] = field(default_factory=dict)
 
 
 # ---- the monitor --------------------------------------------------------------------------------
@@ -259,8 +281,16 @@ class Monitor:
         self._quiet_until: dict[str, float] = dict.fromkeys(m.vehicle_ids, -math.inf)
         self._resume: dict[str, VehicleTrajectory] = {}  # holding drones: the plan to rejoin
         self._fleet_pending = 0
-        self._lat_single = self.options.replan_latency
-        self._lat_attrition = self.options.attrition_latency
+        q = self.options.latency_quantile
+        self._lat_single = LatencyModel(self.options.replan_latency, quantile=q)
+        self._lat_attrition = LatencyModel(self.options.attrition_latency, quantile=q)
+        n_grid = k_end + 1
+        self._flown: dict[str, np.ndarray] = {vid: np.full((n_grid, 3), np.nan)
+                                              for vid in m.vehicle_ids}
+        self._flown_last: dict[str, int] = dict.fromkeys(m.vehicle_ids, -1)
+        self._next_forecast: dict[str, float] = dict.fromkeys(m.vehicle_ids, -math.inf)
+        self._forecast_quiet: dict[tuple[str, str], float] = {}
+        self._limits_applied = False
         self._windows: dict[tuple[str, int], list[tuple[int, int, str]]] = {}
         self._out: queue.SimpleQueue[Callable[[], None] | None] = queue.SimpleQueue()
         self._stop = threading.Event()
@@ -269,6 +299,7 @@ class Monitor:
         self._threads: list[threading.Thread] = []
         self._tick_count = 0
         self._warned_publish = False
+        # for flights without Flight.expectation(): the offboard mode of each vehicle
         self._offboard = {vid: getattr(getattr(d, "autopilot", None), "offboard_mode", None)
                           for vid, d in getattr(flight, "drivers", {}).items()}
         self.prepared = threading.Event()
@@ -364,6 +395,8 @@ class Monitor:
         # watch loop marks it lost and reassigns
         if self._stop.is_set():
             return
+        if ev.kind == "preflight" and ev.text.startswith("preflight passed"):
+            self._apply_vehicle_limits()
         kind = _BUS_KIND.get(ev.kind, ev.kind)
         data = dict(ev.fields)
         if ev.kind == "mode":
@@ -422,6 +455,11 @@ class Monitor:
         hist.append((t, np.where(np.isfinite(v), v, 0.0)))
         if t >= 0.0:
             self.tracker.update(status.vehicle, t, p)
+            k = int(round(t / self.ts))
+            flown = self._flown[status.vehicle]
+            if k < len(flown):
+                flown[k] = p
+                self._flown_last[status.vehicle] = max(self._flown_last[status.vehicle], k)
 
     def _task_done(self, vehicle: str, unit: str, t: float) -> None:
         task = self.tracker.units[unit].task
@@ -493,12 +531,28 @@ class Monitor:
             except Exception:  # noqa: BLE001 - the loop must survive anything
                 log.exception("monitor loop failed")
 
+    def _flying_mission(self, vid: str) -> bool:
+        """The executor flies the mission with ``vid`` now (its expectation is offboard)."""
+        if getattr(self.flight, "aborting", False):
+            return False
+        expectation = getattr(self.flight, "expectation", None)
+        if expectation is None:
+            return True
+        exp = expectation(vid)
+        return exp.offboard or vid in getattr(self.flight, "lost", {})
+
+    def _expected_mode(self, vid: str) -> str | None:
+        expected_mode = getattr(self.flight, "expected_mode", None)
+        return expected_mode(vid) if expected_mode is not None else self._offboard.get(vid)
+
     def _watch(self, now: float) -> None:
         opts = self.options
         for vid in self.mission.vehicle_ids:
             with self._lock:
                 if vid in self.lost:
                     continue
+            if not self._flying_mission(vid):
+                continue  # held, landing or not ours: nothing to watch for the mission
             flight_lost = getattr(self.flight, "lost", {})
             if vid in flight_lost:
                 self._lose(vid, str(flight_lost[vid]))
@@ -523,7 +577,11 @@ class Monitor:
             if hb is not None and hb > opts.lost_timeout:
                 self._lose(vid, f"no heartbeat for {hb:.1f} s")
                 continue
-            expected = self._offboard.get(vid)
+            # the expectation is read after the status: a hold or land the executor commands
+            # is expected before the vehicle can report it
+            expected = self._expected_mode(vid)
+            if not self._flying_mission(vid):
+                continue
             if (expected and st.mode and st.mode != expected) or not st.armed:
                 self._lose(vid, f"out of offboard control: {st.mode}"
                                 f"{'' if st.armed else ' (disarmed)'}")
@@ -545,13 +603,17 @@ class Monitor:
         p = np.asarray(st.position, float)
         target = resume if resume is not None else ref
         dev = float(np.linalg.norm(p - target.sample(t)[0]))
+        extra: dict[str, Any] = {}
         if resume is not None:
             reason = f"holding {dev:.2f} m off its plan: retry"
         elif dev > self.threshold:
             reason = f"deviation {dev:.2f} m > η = {self.threshold:.2f} m"
         else:
-            return
-        trigger = _Trigger(vid, dev, t, time.perf_counter(), reason, resume is not None)
+            risk = self._forecast(vid, t)
+            if risk is None:
+                return
+            reason, extra = risk
+        trigger = _Trigger(vid, dev, t, time.perf_counter(), reason, resume is not None, extra)
         with self._lock:
             if vid in self._busy:
                 return
@@ -561,6 +623,67 @@ class Monitor:
         except RuntimeError:  # shutting down
             with self._lock:
                 self._busy.discard(vid)
+
+    def _forecast(self, vid: str, t: float) -> tuple[str, dict[str, Any]] | None:
+        """A sub-specification of ``vid`` forecast to fail at its current lag, as (trigger
+        text, event fields); None if none (or not time to look again)."""
+        opts = self.options
+        if not (opts.forecast and math.isfinite(t)) or t < self._next_forecast[vid]:
+            return None
+        self._next_forecast[vid] = t + opts.forecast_every
+        ts = self.ts
+        k_now = self._flown_last[vid]
+        n_win = int(round(opts.forecast_window / ts))
+        if k_now < max(n_win // 2, 4):
+            return None
+        with self._lock:
+            ref = self.references[vid]
+            route = list(self.routes.get(vid, []))
+        flown = self._flown[vid]
+        k0 = max(0, k_now - n_win)
+        ks = np.arange(k0, k_now + 1)
+        good = np.all(np.isfinite(flown[ks]), axis=1)
+        if good.sum() < max(4, n_win // 3):
+            return None
+        lag, _rms = best_lag(ks[good] * ts, flown[ks][good], ref, max_lag=opts.forecast_max_lag)
+        done = self.tracker.done()
+        units = [self.tracker.units[u] for u in route if u not in done]
+        v = self.mission.vehicle(vid)
+        home_steps = int(round(self.mission.timing.home_hold / ts))
+        specs = forecast_specs(ref, flown, k_now, lag, units, (v.home.lo, v.home.hi),
+                               home_steps, ts, vid)
+        risky = [f for f in specs if f.at_risk
+                 and t >= self._forecast_quiet.get((vid, f.name), -math.inf)]
+        if not risky:
+            return None
+        for f in risky:
+            self._forecast_quiet[(vid, f.name)] = t + opts.forecast_cooldown
+        worst = min(risky, key=lambda f: f.predicted)
+        text = (f"forecast: {worst.name} ρ {worst.predicted:+.2f} m at lag {lag:.2f} s "
+                f"(planned {worst.planned:+.2f} m)")
+        if len(risky) > 1:
+            text += f", also {', '.join(f.name for f in risky if f is not worst)}"
+        return text, {"lag": lag, "predicted": {f.name: f.predicted for f in risky},
+                      "planned": {f.name: f.planned for f in risky}}
+
+    def _apply_vehicle_limits(self) -> None:
+        """Cap the replanner's relaxed limits at the autopilots' own (read at preflight)."""
+        limits = getattr(self.flight, "vehicle_limits", None)
+        if not limits or self._limits_applied:
+            return
+        from executor.plan_gate import cap_limits
+
+        self._limits_applied = True
+        capped = cap_limits(self.mission, limits)
+        with self._lock:
+            self.replanner = Replanner(capped, self.options.settings)
+        log.info("monitor: replanning limits capped at the autopilots' for %s",
+                 ", ".join(sorted(limits)))
+        if self.options.replan and self.options.prebuild:
+            self.prepared.clear()
+            th = threading.Thread(target=self._prepare, name="replan-prebuild", daemon=True)
+            th.start()
+            self._threads.append(th)
 
     # ---- single-drone replans ------------------------------------------------------------------
     def _single(self, trig: _Trigger) -> None:
@@ -581,7 +704,7 @@ class Monitor:
         vid = trig.vehicle
         ts = self.ts
         now = self._now()
-        lat = self.speedup * self._lat_single + self.options.latency_margin + 2 * ts
+        lat = self.speedup * self._lat_single.expected() + self.options.latency_margin + 2 * ts
         k_s = int(math.ceil((now + lat) / ts - 1e-9))
         meas = self._measured(vid)
         if meas is None:
@@ -599,7 +722,7 @@ class Monitor:
         req = ReplanRequest(vid, state, k_s, refs, route, done, others=others,
                             obstacles=obstacles)
         res = self.replanner.replan(req)
-        self._lat_single = _latency_estimate(self._lat_single, time.perf_counter() - trig.wall)
+        self._lat_single.add(time.perf_counter() - trig.wall)
         return self._commit_single(trig, res, versions)
 
     def _commit_single(self, trig: _Trigger, res: ReplanResult,
@@ -625,9 +748,16 @@ class Monitor:
                     self._record(trig, "conflict", None, res, None,
                                  f"{', '.join(changed)} replanned meanwhile")
                     return "conflict"
+            if not self._flying_mission(vid):
+                self._record(trig, "aborted", None, res, None,
+                             "the executor is holding or landing the vehicle")
+                return "aborted"
             try:
                 self.flight.splice(vid, res.trajectory, res.splice_time)
             except ValueError as exc:
+                if not self._flying_mission(vid):
+                    self._record(trig, "aborted", None, res, None, str(exc))
+                    return "aborted"
                 self._quiet_until[vid] = -math.inf
                 self._record(trig, "late", None, res, None, str(exc))
                 log.info("replan %s too late: %s", vid, exc)
@@ -661,6 +791,7 @@ class Monitor:
         fields: dict[str, Any] = {
             "deviation": trig.deviation, "latency": lat, "result": result, "robustness": rho,
             "trigger": trig.reason, "t_trigger": trig.t_mission, "plan_version": version,
+            "expected_latency": self._lat_single.expected(), **trig.fields,
         }
         if res is not None:
             fields.update(solve_time=res.solve_time, replan_time=res.total_time,
@@ -693,7 +824,9 @@ class Monitor:
         else:  # the flight released it already (failsafe, takeover): say it is lost
             self._event("vehicle_lost", f"{vid}: {reason}", level="error", vehicle=vid,
                         reason=reason)
-        log.warning("monitor: %s lost at t=%.2f s: %s", vid, now, reason)
+        log.info("monitor: %s lost at t=%.2f s: %s", vid, now, reason)
+        if getattr(self.flight, "aborting", False):
+            return  # everything is being brought down: nothing to reassign
         if self.options.replan and math.isfinite(now) and now < self.mission.horizon:
             with self._lock:
                 self._fleet_pending += 1
@@ -735,7 +868,8 @@ class Monitor:
         trig = _Trigger(vid, math.nan, t_lost, wall0, f"vehicle_lost {vid}: {reason}")
         for _attempt in range(2):
             now = self._now()
-            lat = self.speedup * self._lat_attrition + self.options.latency_margin + 2 * ts
+            lat = (self.speedup * self._lat_attrition.expected() + self.options.latency_margin
+                   + 2 * ts)
             k_s = int(math.ceil((now + lat) / ts - 1e-9))
             with self._lock:
                 survivors = [v for v in self.mission.vehicle_ids if v not in self.lost]
@@ -752,8 +886,7 @@ class Monitor:
             t1 = time.perf_counter()
             res = self.replanner.reassign(AttritionRequest(lost, survivors, states, k_s, refs,
                                                            done))
-            self._lat_attrition = _latency_estimate(self._lat_attrition,
-                                                    time.perf_counter() - t1)
+            self._lat_attrition.add(time.perf_counter() - t1)
             if not res.accepted:
                 self._record_attrition(trig, res, None, "failed")
                 self._report_dropped(vid, res, accepted=False)
@@ -788,7 +921,7 @@ class Monitor:
                 try:
                     self.flight.splice(s, traj, k_splice * ts)
                 except ValueError as exc:
-                    log.warning("reassignment splice of %s failed: %s", s, exc)
+                    log.info("reassignment splice of %s failed: %s", s, exc)
                     continue
                 self.references[s] = traj
                 self.routes[s] = list(res.routes.get(s, []))
@@ -841,11 +974,6 @@ class Monitor:
 
 
 # ---- helpers ------------------------------------------------------------------------------------
-
-
-def _latency_estimate(previous: float, measured: float) -> float:
-    """Expected latency (wall s): up at once to a slower measurement, down slowly (0.8/0.2)."""
-    return measured if measured > previous else 0.8 * previous + 0.2 * measured
 
 
 def _on_grid(traj: VehicleTrajectory, ts: float, k_end: int) -> VehicleTrajectory:

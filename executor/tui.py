@@ -1,8 +1,10 @@
 """The live terminal view of a flight (rich ``Live``), refreshed at ~4 Hz in its own thread.
 
-Per vehicle: mode, armed, position (mission ENU), deviation from the setpoint being flown, battery,
-link quality and the next task of its route; plus the mission time and the last events. Reading
-the state is a snapshot per vehicle, so the view never holds a lock the streamer needs.
+Per vehicle: mode, armed, height above its ground, what the executor commands it to do (offboard,
+hold, land), position (mission ENU), deviation from the setpoint being flown, battery, link
+quality and the next task of its route; plus the phase, the mission time, an interrupt level and
+the last events (while landing after Ctrl-C the height column shows each vehicle coming down).
+Reading the state is a snapshot per vehicle, so the view never holds a lock the streamer needs.
 When stdout is not a terminal (or ``--no-tui``) :class:`PlainReporter` prints events as lines.
 """
 
@@ -84,11 +86,15 @@ class FlightView:
     def render(self) -> Group:
         f = self.flight
         t = f.mission_time()
+        level = getattr(f, "interrupt_level", 0)
         head = Text(f"{f.mission.name}  phase {f.phase}  mission t = "
-                    + ("—" if math.isnan(t) else f"{t:6.2f} s"), style="bold")
+                    + ("—" if math.isnan(t) else f"{t:6.2f} s")
+                    + (f"  interrupt {level} (Ctrl-C again: "
+                       + ("land now" if level == 1 else "exit") + ")" if 0 < level < 3 else ""),
+                    style="bold yellow" if level else "bold")
         table = Table(expand=False, pad_edge=False)
-        for col in ("vehicle", "mode", "armed", "position [m]", "dev [m]", "battery",
-                    "link hb/loss/rtt", "next task"):
+        for col in ("vehicle", "mode", "armed", "height", "control", "position [m]", "dev [m]",
+                    "battery", "link hb/loss/rtt", "next task"):
             table.add_column(col, no_wrap=True)
         streamer = f.streamer
         for vid, drv in f.drivers.items():
@@ -104,8 +110,17 @@ class FlightView:
                 f"{s.link.heartbeat_age:.1f}s {100 * s.link.loss:.0f}% "
                 + ("?" if s.link.latency_ms is None else f"{s.link.latency_ms:.0f}ms"))
             mode_style = "bold red" if vid in f.lost else ""
-            table.add_row(vid, Text(s.mode, style=mode_style), "yes" if s.armed else "no", pos,
-                          dev, bat, link, next_task(f.plan, vid, t))
+            height = "—"
+            height_of = getattr(f, "_height", None)
+            if height_of is not None and s.position is not None:
+                h = height_of(vid, s)
+                height = "—" if not math.isfinite(h) else f"{h:.1f} m"
+            exp = getattr(f, "expectation", None)
+            control = exp(vid).intent if exp is not None else "—"
+            if vid in f.lost:
+                control = "released"
+            table.add_row(vid, Text(s.mode, style=mode_style), "yes" if s.armed else "no",
+                          height, control, pos, dev, bat, link, next_task(f.plan, vid, t))
         log_lines = [Text(f"[{e.t:8.2f}] {e.text}", style=LEVEL_STYLE.get(e.level, ""))
                      for e in list(self.events)]
         return Group(head, table, *log_lines)

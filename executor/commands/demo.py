@@ -3,7 +3,8 @@
 1. ``executor plan``  the built-in ``scenarios/wind_turbine.yaml`` → ``DIR/plan.mcap``;
 2. ``executor dry-run`` the plan against three mock PX4 vehicles at a speedup, with one gust
    on one drone (``scenarios/faults/gust.yaml``) so the monitor replans it
-   → ``DIR/flight.mcap``;
+   → ``DIR/flight.mcap`` (its verdict and exit code; Ctrl-C lands the mocks and ends the demo
+   with 130; ``--base-port`` chooses the mocks' ports);
 3. ``executor analyze`` the flight → ``DIR/plots/*.png`` and ``DIR/report.html``.
 
 Each stage is the same code path as its own command; the demo only chains them.
@@ -12,6 +13,7 @@ Each stage is the same code path as its own command; the demo only chains them.
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 NAME = "demo"
@@ -21,13 +23,22 @@ GUST_VEHICLE = "uav3"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from executor.commands.fly import MAX_SPEEDUP, speedup_type
+    from executor.options import port
+
     parser.add_argument("--out", type=Path, default=Path("stlfleet-demo"),
                         help="output directory (default: ./stlfleet-demo)")
-    parser.add_argument("--speedup", type=float, default=2.0,
-                        help="simulated time per wall second for the dry run (default 2)")
+    parser.add_argument("--speedup", type=speedup_type, default=2.0,
+                        help="simulated time per wall second for the dry run (default 2, at "
+                             f"most {MAX_SPEEDUP:g})")
     parser.add_argument("--scenario", default="wind_turbine",
                         help="built-in scenario name (default wind_turbine)")
     parser.add_argument("--no-gust", action="store_true", help="fly without the gust")
+    parser.add_argument("--base-port", type=port, metavar="PORT",
+                        help="mock ports PORT+i / PORT+40+i (default 14540.., free ones if "
+                             "those are taken)")
+    parser.add_argument("--no-tui", action="store_true",
+                        help="events as lines (the default when stdout is not a terminal)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -42,7 +53,14 @@ def run(args: argparse.Namespace) -> int:
     except MissionError as exc:
         Console(stderr=True).print(f"[red]error:[/] {exc}", soft_wrap=True)
         return 2
+    from executor.options import InputError, output_dir
+
     out: Path = args.out
+    try:
+        output_dir(out, "--out")
+    except InputError as exc:
+        print(f"executor demo: error: {exc}", file=sys.stderr)
+        return 2
     out.mkdir(parents=True, exist_ok=True)
     plan_path, log_path = out / "plan.mcap", out / "flight.mcap"
     plots_dir, html_path = out / "plots", out / "report.html"
@@ -55,12 +73,20 @@ def run(args: argparse.Namespace) -> int:
 
     console.rule("[bold]2/3 dry run against sitl_mock")
     fly_args = ["dry-run", str(plan_path), "--speedup", f"{args.speedup:g}",
-                "--log", str(log_path), "--no-tui"]
+                "--log", str(log_path)]
+    if args.no_tui:
+        fly_args.append("--no-tui")
+    if args.base_port is not None:
+        fly_args += ["--base-port", str(args.base_port)]
     gust = scenario.parent / "faults" / "gust.yaml"
     if not args.no_gust and gust.exists():
         fly_args += ["--faults", f"{GUST_VEHICLE}={gust}"]
         console.print(f"a gust will hit {GUST_VEHICLE} ({gust.name})")
     rc_fly = main(fly_args)
+    if rc_fly in (2, 130):
+        console.print("[red]the dry run was refused[/]" if rc_fly == 2
+                      else "[yellow]the dry run was interrupted[/]")
+        return rc_fly
 
     console.rule("[bold]3/3 analyse the flight")
     if not log_path.exists():

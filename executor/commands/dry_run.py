@@ -2,40 +2,66 @@
 
 Each vehicle i of the plan gets a mock of its flavour (``autopilot``) whose home is its mission
 start projected to the ground, as a geodetic point: home = enu_to_geodetic(origin, (x, y, 0)).
-The mock sends to the vehicle URL's port (``udpin://127.0.0.1:P``) and binds P + 40 (PX4's
-multi-instance layout). At ``--speedup K`` the mocks' simulated time and the executor's clock
-both run K times faster than the wall clock: the same flight, K times faster, same verdict.
+The mock sends to a ground-station port P on 127.0.0.1 and binds P + 40 (PX4's multi-instance
+layout). P is, in order: ``--base-port B`` + i; the port of the vehicle's ``udpin://`` URL;
+14540 + i for any other URL (``tcp://`` as ArduPilot SITL uses, ``udpout://``, serial): the
+mission's URLs are mapped onto the mocks' UDP ports, so one mission file serves both. When those
+ports are taken (another program, another dry run) and no ``--base-port`` was given, free ports
+are picked and named.
+
+Before any mock starts, the plan gate, the options, ``--log`` and every ``--faults`` file
+(:meth:`sitl_mock.faults.FaultSchedule.load`) are checked: a bad input is one line, exit 2.
+At ``--speedup K`` the mocks' simulated time and the executor's clock both run K times faster
+than the wall clock: the same flight, K times faster, same verdict. The mocks do not receive
+the terminal's Ctrl-C (SIGINT is blocked in them): it is the executor's, which lands them. After
+the flight every mock is asked for its end state (:mod:`executor.endstate`) before it is
+stopped: one still armed or in the air fails the dry run.
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
+import socket
 import sys
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 from executor.commands.fly import (
     EXIT_BAD_INPUT,
     BadInput,
+    GateRefused,
     add_flight_arguments,
     check_plan,
     fly,
+    gate_plan,
     load_plan,
+    resolve_log_path,
 )
+from executor.options import port as port_type
 
 NAME = "dry-run"
 HELP = "fly a plan against simulated vehicles (one sitl_mock per vehicle)"
 LOCAL_PORT_OFFSET = 40
+DEFAULT_BASE_PORT = 14540
+LOOPBACK = "127.0.0.1"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("plan", help="plan file (plan.mcap)")
     add_flight_arguments(p)
+    add_mock_arguments(p)
+
+
+def add_mock_arguments(p: argparse.ArgumentParser) -> None:
+    """Options shared with ``executor demo``."""
     p.add_argument("--faults", action="append", default=[], metavar="[ID=]FILE",
                    help="sitl_mock faults YAML for every vehicle, or ID=FILE for one")
     p.add_argument("--mock-arg", action="append", default=[], metavar="ARG",
                    help="extra argument for every mock (e.g. --mock-arg=--wind=0,1,0)")
+    p.add_argument("--base-port", type=port_type, metavar="PORT",
+                   help="mock i talks to 127.0.0.1:PORT+i and binds PORT+40+i (default: the "
+                        "mission's udpin ports, else 14540+i; free ports if those are taken)")
 
 
 @dataclass
@@ -54,34 +80,117 @@ class MockSpec:
     setpoint_log: str | None = None
     extra: list[str] = field(default_factory=list)
 
+    @property
+    def url(self) -> str:
+        """The ground station's URL for this mock."""
+        return f"udpin://{LOOPBACK}:{self.gcs_port}"
 
-def mock_specs(plan: Any, speedup: float = 1.0, urls: dict[str, str] | None = None,
-               faults: dict[str, str] | None = None, ground_z: float = 0.0) -> list[MockSpec]:
-    """One :class:`MockSpec` per vehicle of ``plan`` (see the module docstring)."""
-    from vehicles.frames import enu_to_geodetic
-    from vehicles.link import parse_url
+
+def mission_ports(plan: Any, urls: dict[str, str] | None = None,
+                  base_port: int | None = None) -> dict[str, int]:
+    """Ground-station port of each vehicle's mock (see the module docstring)."""
+    from vehicles.link import LinkError, parse_url
 
     urls = urls or {}
+    out: dict[str, int] = {}
+    for i, v in enumerate(plan.mission.vehicles):
+        if base_port is not None:
+            out[v.id] = base_port + i
+            continue
+        try:
+            a = parse_url(urls.get(v.id, v.url))
+        except (LinkError, ValueError):
+            a = None
+        if a is not None and a.scheme == "udpin" and a.port:
+            out[v.id] = a.port
+        else:
+            out[v.id] = DEFAULT_BASE_PORT + i
+    return out
+
+
+def mock_specs(plan: Any, speedup: float = 1.0, urls: dict[str, str] | None = None,
+               faults: dict[str, str] | None = None, ground_z: float = 0.0, *,
+               ports: dict[str, int] | None = None) -> list[MockSpec]:
+    """One :class:`MockSpec` per vehicle of ``plan`` (see the module docstring); ``ports``
+    (vehicle → ground-station port) overrides :func:`mission_ports`."""
+    from vehicles.frames import enu_to_geodetic
+
     faults = faults or {}
     m = plan.mission
+    ports = ports or mission_ports(plan, urls)
     specs = []
     for i, v in enumerate(m.vehicles):
-        url = urls.get(v.id, v.url)
-        a = parse_url(url)
-        if a.scheme != "udpin" or a.host not in ("127.0.0.1", "localhost", "0.0.0.0"):
-            raise BadInput(f"mission.vehicles[{i}].url: {url!r}: a dry run needs "
-                           "udpin://127.0.0.1:PORT")
+        p = ports[v.id]
+        if not 1 <= p <= 65535 - LOCAL_PORT_OFFSET:
+            raise BadInput(f"mission.vehicles[{i}].url: port {p} leaves no room for the mock's "
+                           f"own port {p}+{LOCAL_PORT_OFFSET}")
         home = enu_to_geodetic(m.world.origin, (v.start[0], v.start[1], ground_z))
         specs.append(MockSpec(v.id, i, v.sysid or i + 1, v.autopilot,
-                              (home.lat, home.lon, home.alt), a.port,
-                              a.port + LOCAL_PORT_OFFSET, speedup,
-                              faults.get(v.id, faults.get("*"))))
+                              (home.lat, home.lon, home.alt), p, p + LOCAL_PORT_OFFSET,
+                              speedup, faults.get(v.id, faults.get("*"))))
     return specs
+
+
+def port_free(port: int) -> bool:
+    """Whether a UDP socket can bind 127.0.0.1:``port`` now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind((LOOPBACK, port))
+        except OSError:
+            return False
+    return True
+
+
+def free_ports(n: int) -> list[int]:
+    """``n`` distinct UDP ports free on loopback (the OS's choice), each with +40 free too."""
+    out: list[int] = []
+    held: list[socket.socket] = []
+    try:
+        while len(out) < n:
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind((LOOPBACK, 0))
+            held.append(s)
+            p = s.getsockname()[1]
+            if p + LOCAL_PORT_OFFSET <= 65535 and p not in out \
+                    and p + LOCAL_PORT_OFFSET not in out and port_free(p + LOCAL_PORT_OFFSET):
+                out.append(p)
+    finally:
+        for s in held:
+            s.close()
+    return out
+
+
+def choose_ports(plan: Any, base_port: int | None) -> tuple[dict[str, int], str | None]:
+    """The mocks' ground-station ports, and a note when taken ones were replaced; raises
+    :class:`BadInput` when ``--base-port``'s ports are taken or overlap."""
+    ports = mission_ports(plan, base_port=base_port)
+    used = [q for p in ports.values() for q in (p, p + LOCAL_PORT_OFFSET)]
+    dup = sorted({q for q in used if used.count(q) > 1})
+    taken = sorted(q for q in set(used) if not port_free(q))
+    if base_port is not None:
+        if dup:
+            raise BadInput(f"--base-port {base_port}: port {dup[0]} would be used twice")
+        if taken:
+            raise BadInput(f"--base-port {base_port}: port {taken[0]} is in use on {LOOPBACK}")
+        return ports, None
+    if not dup and not taken:
+        return ports, None
+    fresh = free_ports(len(ports))
+    new = dict(zip(ports, fresh, strict=True))
+    why = (f"ports {', '.join(map(str, taken))} are in use" if taken
+           else f"port {dup[0]} is used by two vehicles")
+    note = (f"{why}: the mocks use " + ", ".join(f"{vid} {p}/{p + LOCAL_PORT_OFFSET}"
+                                                for vid, p in new.items())
+            + " instead (--base-port chooses)")
+    return new, note
 
 
 class MockFleetProcesses:
     """The plan's mocks, started, awaited (READY) and stopped by
-    :class:`sitl_mock.launcher.MockFleet` — one process per :class:`MockSpec`."""
+    :class:`sitl_mock.launcher.MockFleet` — one process per :class:`MockSpec`.
+
+    SIGINT is blocked while they are spawned, so they inherit it blocked: a Ctrl-C in the
+    terminal reaches the executor (which lands them), not the simulated vehicles."""
 
     def __init__(self, specs: list[MockSpec], ready_timeout: float = 15.0,
                  stderr: Any = None) -> None:
@@ -101,15 +210,25 @@ class MockFleetProcesses:
         self.fleet = MockFleet(vehicles, speedup=speedups.pop(), startup_timeout=ready_timeout)
 
     def start(self) -> MockFleetProcesses:
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         try:
             self.fleet.start()
         except (TimeoutError, RuntimeError) as exc:
             ports = ", ".join(f"{s.vehicle_id} {s.gcs_port}/{s.local_port}" for s in self.specs)
             raise RuntimeError(f"mock vehicles did not start ({exc}; ports {ports})") from None
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
         return self
 
     def stop(self, timeout: float = 5.0) -> None:
         self.fleet.stop(timeout)
+
+    def end_states(self, timeout: float = 5.0) -> dict[str, Any]:
+        """Ask every mock how it is now (:func:`executor.endstate.probe_all`)."""
+        from executor.endstate import probe_all
+
+        return probe_all([(s.vehicle_id, s.url, s.autopilot, s.sysid) for s in self.specs],
+                         timeout=timeout)
 
     def __enter__(self) -> MockFleetProcesses:
         return self.start()
@@ -118,7 +237,11 @@ class MockFleetProcesses:
         self.stop()
 
 
-def _faults(items: list[str], plan: Any) -> dict[str, str]:
+def check_faults(items: list[str], plan: Any) -> dict[str, str]:
+    """``--faults [ID=]FILE``: each file read and validated now (one line, the file and field)."""
+    from executor.options import InputError, input_file
+    from sitl_mock.faults import FaultError, FaultSchedule
+
     out: dict[str, str] = {}
     for item in items:
         vid, sep, path = item.partition("=")
@@ -127,8 +250,11 @@ def _faults(items: list[str], plan: Any) -> dict[str, str]:
         elif vid not in plan.mission.vehicle_ids:
             raise BadInput(f"--faults: unknown vehicle {vid!r} (the plan has "
                            f"{', '.join(plan.mission.vehicle_ids)})")
-        if not Path(path).is_file():
-            raise BadInput(f"--faults: {path}: cannot read: no such file")
+        try:
+            input_file(path, "--faults", max_bytes=1_000_000)
+            FaultSchedule.load(path)
+        except (InputError, FaultError) as exc:
+            raise BadInput(f"--faults: {exc}") from None
         out[vid] = path
     return out
 
@@ -139,25 +265,47 @@ def run(args: argparse.Namespace) -> int:
     console = Console(highlight=False)
     try:
         plan = load_plan(args.plan)
-        check_plan(plan, args.plan, {})
-        if not args.speedup > 0:
-            raise BadInput(f"--speedup: must be positive, not {args.speedup}")
-        specs = mock_specs(plan, args.speedup, faults=_faults(args.faults, plan))
+        # every URL is mapped onto a mock port: only the trajectories are checked here
+        check_plan(plan, args.plan, dict.fromkeys(plan.mission.vehicle_ids, ""))
+        warnings = gate_plan(plan, args.plan, args.allow_infeasible)
+        log_path = resolve_log_path(args.log)
+        faults = check_faults(args.faults, plan)
+        ports, note = choose_ports(plan, args.base_port)
+        specs = mock_specs(plan, args.speedup, faults=faults, ports=ports)
         for s in specs:
             s.extra = list(args.mock_arg)
+    except GateRefused as exc:
+        for line in exc.lines:
+            print(f"executor dry-run: refused: {line}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except BadInput as exc:
         print(f"executor dry-run: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    if note:
+        console.print(f"[yellow]{note}[/]")
     console.print(f"starting {len(specs)} mock vehicle(s) at x{args.speedup:g}: " + ", ".join(
-        f"{s.vehicle_id} ({s.autopilot}, udpin://127.0.0.1:{s.gcs_port})" for s in specs))
+        f"{s.vehicle_id} ({s.autopilot}, {s.url})" for s in specs))
     fleet = MockFleetProcesses(specs)
     try:
         fleet.start()
     except RuntimeError as exc:
-        console.print(f"[bold red]✗[/] {exc}")
+        print(f"executor dry-run: error: {exc}", file=sys.stderr)
         return 1
+    urls = {s.vehicle_id: s.url for s in specs}
+
+    def after(result: Any, flight: Any) -> str | None:
+        if result.interrupted >= 3:
+            return None  # the operator wants out: the mocks are stopped as they are
+        states = fleet.end_states()
+        for s in states.values():
+            style = "green" if s.safe else "bold red"
+            console.print(f"[{style}]mock end state: {s.describe()}[/]")
+        bad = [vid for vid, s in states.items() if not s.safe]
+        return f"mocks not disarmed on the ground: {', '.join(bad)}" if bad else None
+
     try:
-        return fly(plan, args, None)
+        return fly(plan, args, urls, log_path=log_path, warnings=warnings,
+                   url_source="mock port", after=after)
     except BadInput as exc:
         print(f"executor dry-run: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

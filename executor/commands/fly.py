@@ -1,9 +1,17 @@
 """``executor fly plan.mcap``: fly a plan with real (or simulated) PX4/ArduPilot vehicles.
 
-Connects to every vehicle of the plan (URLs from the mission, ``--connect ID=URL`` overrides),
-checks them (heartbeat, position estimate, inside the home box, battery, link), takes them to
-the plan's first samples, flies every trajectory on one mission clock, holds at home, lands and
-disarms. ``--dry-run`` stops after the checks. Ctrl-C: hold then land; twice: land now.
+Before anything is opened: the plan file, ``--connect`` overrides, every option's range and the
+``--log`` path are checked, and the plan gate (:mod:`executor.plan_gate`) refuses a plan that is
+not feasible, not finite, not increasing in time, outside the workspace or faster than the
+mission's limits (one line per reason, exit 2). Then every vehicle's link is opened (a port in
+use, an unresolvable host: one line, exit 2), every vehicle checked (heartbeat, position
+estimate, inside its home box up to ``home_tolerance``, battery, link; its own limits where the
+driver reads them), taken to the plan's first samples, flown on one mission clock, settled at
+home, landed and confirmed disarmed. ``--dry-run`` stops after the checks.
+
+Ctrl-C: hold then land; twice: land now; three times: exit, naming what is still airborne.
+The flight ends with the analysis verdict of the log just written; the exit code is the README's
+(0 satisfied, 1 violated / lost / dropped, 2 bad input, 130 interrupted).
 """
 
 from __future__ import annotations
@@ -13,10 +21,26 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from executor.options import (
+    EXIT_BAD_INPUT,
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    InputError,
+    float_in,
+    output_file,
+    percent,
+    positive_float,
+)
+
 NAME = "fly"
 HELP = "fly a plan (plan.mcap) with the mission's vehicles"
 
-EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+__all__ = ["EXIT_BAD_INPUT", "EXIT_FAILED", "EXIT_INTERRUPTED", "EXIT_OK", "BadInput",
+           "add_flight_arguments", "check_plan", "fly", "load_plan", "resolve_log_path"]
+
+MAX_SPEEDUP = 100.0
+speedup_type = float_in(0.0, MAX_SPEEDUP, lo_open=True)
 
 
 class BadInput(ValueError):
@@ -34,16 +58,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def add_flight_arguments(p: argparse.ArgumentParser) -> None:
     """Options shared with ``executor dry-run``."""
-    p.add_argument("--log", metavar="PATH", help="flight log (default flight-<time>.mcap)")
+    p.add_argument("--log", metavar="PATH",
+                   help="flight log file, or a folder for flight-<time>.mcap "
+                        "(default ./flight-<time>.mcap)")
     p.add_argument("--no-tui", action="store_true", help="no live view, events as lines")
-    p.add_argument("--speedup", type=float, default=1.0, metavar="K",
+    p.add_argument("--speedup", type=speedup_type, default=1.0, metavar="K",
                    help="simulation only: run the executor's clock K times faster (the "
-                        "vehicles' simulated time must run at the same K)")
-    p.add_argument("--min-battery", type=float, default=30.0, metavar="PERCENT",
-                   help="refuse to start below this remaining charge (default 30)")
-    p.add_argument("--connect-timeout", type=float, default=15.0, metavar="S")
-    p.add_argument("--max-loss", type=float, default=10.0, metavar="PERCENT",
-                   help="refuse to start on a link losing more packets (default 10)")
+                        f"vehicles' simulated time must run at the same K; 0 < K <= "
+                        f"{MAX_SPEEDUP:g})")
+    p.add_argument("--min-battery", type=percent, default=30.0, metavar="PERCENT",
+                   help="refuse to start below this remaining charge, 0-100 (default 30)")
+    p.add_argument("--connect-timeout", type=positive_float, default=15.0, metavar="S",
+                   help="seconds to wait for each vehicle's heartbeat and position origin "
+                        "(default 15)")
+    p.add_argument("--max-loss", type=percent, default=10.0, metavar="PERCENT",
+                   help="refuse to start on a link losing more packets, 0-100 (default 10)")
+    p.add_argument("--allow-infeasible", action="store_true",
+                   help="fly a plan the planner did not mark feasible (logged as a warning)")
     p.add_argument("--no-monitor", action="store_true",
                    help="fly the plan as planned: no status bus, no monitor, no replanning")
     from executor.monitor import add_monitor_arguments
@@ -53,8 +84,12 @@ def add_flight_arguments(p: argparse.ArgumentParser) -> None:
 
 def load_plan(path: str) -> Any:
     """Read and validate a plan file; raises :class:`BadInput` (one line) on bad input."""
-    if not Path(path).is_file():
-        raise BadInput(f"{path}: cannot read: no such file")
+    from executor.options import input_file
+
+    try:
+        input_file(path, "cannot read")
+    except InputError as exc:
+        raise BadInput(str(exc)) from None
     try:
         from planning import plan_io
     except ImportError as exc:
@@ -81,7 +116,7 @@ def parse_connect(items: list[str], plan: Any) -> dict[str, str]:
                            f"{', '.join(known)})")
         try:
             parse_url(url)
-        except LinkError as exc:
+        except (LinkError, ValueError) as exc:
             raise BadInput(f"--connect {vid}: {exc}") from None
         urls[vid] = url
     return urls
@@ -100,40 +135,98 @@ def check_plan(plan: Any, source: str, urls: dict[str, str]) -> None:
         if v.id not in urls:
             try:
                 parse_url(v.url)
-            except LinkError as exc:
+            except (LinkError, ValueError) as exc:
                 raise BadInput(f"{source}: mission.vehicles[{i}].url: {exc}") from None
 
 
+def gate_plan(plan: Any, source: str, allow_infeasible: bool) -> list[str]:
+    """The plan gate; raises :class:`GateRefused` with one line per reason."""
+    from executor.plan_gate import check_plan as gate
+
+    result = gate(plan, allow_infeasible=allow_infeasible)
+    if result.problems:
+        raise GateRefused([f"{source}: {p}" for p in result.lines()])
+    return result.warnings
+
+
+class GateRefused(ValueError):
+    """The plan gate refused the plan: ``lines`` one per reason."""
+
+    def __init__(self, lines: list[str]) -> None:
+        self.lines = lines
+        super().__init__("; ".join(lines))
+
+
+def resolve_log_path(option: str | None) -> Path:
+    """``--log``: a file to write (checked, not created), or an existing folder for the default
+    name inside it; raises :class:`BadInput` before anything is connected."""
+    from executor.flightlog import default_log_path
+
+    if option is None:
+        path = default_log_path()
+    else:
+        path = Path(option)
+        if path.is_dir():
+            path = default_log_path(path)
+    if path.exists() and not path.is_file():
+        raise BadInput(f"--log: {path}: not a regular file")
+    try:
+        return output_file(path, "--log")
+    except InputError as exc:
+        raise BadInput(str(exc)) from None
+
+
+def _url_source(plan: Any, urls: dict[str, str], vid: str) -> str:
+    if vid in urls:
+        return f"--connect {vid}"
+    index = plan.mission.vehicle_ids.index(vid)
+    return f"mission.vehicles[{index}].url"
+
+
 def fly(plan: Any, args: argparse.Namespace, urls: dict[str, str] | None = None,
-        preflight_only: bool = False) -> int:
-    """Fly ``plan`` with the options of ``args``; returns the exit code."""
+        preflight_only: bool = False, *, log_path: Path | None = None,
+        warnings: list[str] | None = None, url_source: str | None = None,
+        after: Any = None) -> int:
+    """Fly ``plan`` with the options of ``args``; prints the verdict; returns the exit code.
+
+    ``after(result, flight)`` runs after the flight, before the verdict (the dry run asks its
+    mocks for their end state there) and may return an extra problem line.
+    """
     from rich.console import Console
 
     from executor.flight import Flight, FlightAborted, FlightOptions
-    from executor.flightlog import default_log_path
     from executor.tui import FlightView, PlainReporter
+    from executor.verdict import dropped_tasks, exit_code, flight_verdict
+    from vehicles.link import LinkError
 
+    urls = dict(urls or {})
     console = Console(highlight=False)
-    if not args.speedup > 0:
-        raise BadInput(f"--speedup: must be positive, not {args.speedup}")
     options = FlightOptions(speedup=args.speedup, min_battery=args.min_battery / 100.0,
                             connect_timeout=args.connect_timeout,
                             max_loss=getattr(args, "max_loss", 10.0) / 100.0,
                             preflight_only=preflight_only)
-    log_path = Path(args.log) if args.log else default_log_path()
-    try:
-        log_path.parent.mkdir(parents=True, exist_ok=True)
-        log_path.touch()
-    except OSError as exc:
-        raise BadInput(f"--log: {log_path}: cannot write: {exc.strerror or exc}") from None
+    if log_path is None:
+        log_path = resolve_log_path(getattr(args, "log", None))
     use_tui = not args.no_tui and sys.stdout.isatty()
     reporter: Any = None if use_tui else PlainReporter(console)
     view: FlightView | None = None
-    notify = (lambda ev: view(ev)) if use_tui else reporter
+    notify = (lambda ev: view(ev) if view is not None else None) if use_tui else reporter
     try:
         flight = Flight(plan, urls=urls, options=options, log_path=log_path, notify=notify)
     except FlightAborted as exc:
         raise BadInput(str(exc)) from None
+    except OSError as exc:
+        raise BadInput(f"--log: {log_path}: cannot write: {exc.strerror or exc}") from None
+    for w in warnings or []:
+        flight.event("plan_gate", w, level="warning")
+    try:
+        flight.open_links()
+    except LinkError as exc:
+        flight.close()
+        vid = str(exc).split(":", 1)[0]
+        where = url_source or (_url_source(plan, urls, vid) if vid in plan.mission.vehicle_ids
+                               else "url")
+        raise BadInput(f"{where}: {exc}") from None
     monitor = None
     if not preflight_only and not getattr(args, "no_monitor", False):
         from executor.monitor import MonitorArgumentError, attach_from_args
@@ -153,15 +246,38 @@ def fly(plan: Any, args: argparse.Namespace, urls: dict[str, str] | None = None,
     finally:
         if monitor is not None:
             monitor.close()
+    if result.bad_input:
+        for p in result.problems:
+            print(f"executor {NAME}: refused: {p}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     for p in result.problems:
         console.print(f"[bold red]✗[/] {p}")
     for vid in result.lost:
         console.print(f"[bold red]✗[/] {vid}: {flight.lost[vid]}")
-    verdict = "[green]OK[/]" if result.ok else "[red]FAILED[/]"
-    console.print(f"{verdict} ({result.stage}); log: {log_path}")
-    if result.interrupted:
-        return EXIT_INTERRUPTED
-    return EXIT_OK if result.ok else EXIT_FAILED
+    extra = after(result, flight) if after is not None else None
+    if extra:
+        console.print(f"[bold red]✗[/] {extra}")
+    if result.airborne:
+        console.print(f"[bold red]✗[/] not confirmed disarmed on the ground: "
+                      f"{', '.join(result.airborne)}")
+    dropped = dropped_tasks(flight.events)
+    if dropped:
+        console.print(f"[bold red]✗[/] tasks dropped: {', '.join(dropped)}")
+    status = "[green]OK[/]" if result.ok else (
+        "[yellow]INTERRUPTED[/]" if result.interrupted else "[red]FAILED[/]")
+    console.print(f"{status} ({result.stage}); log: {log_path}")
+    verdict = None
+    if not preflight_only:
+        if result.mission_started:
+            verdict = flight_verdict(log_path)
+            style = {True: "green", False: "red", None: "yellow"}[verdict.satisfied]
+            console.print(f"[{style}]{verdict.line}[/]")
+        else:
+            console.print("[yellow]verdict: none (the mission was not flown)[/]")
+    code = exit_code(result, verdict, preflight_only=preflight_only, dropped=dropped)
+    if extra and code == EXIT_OK:
+        code = EXIT_FAILED
+    return code
 
 
 def run(args: argparse.Namespace) -> int:
@@ -169,7 +285,14 @@ def run(args: argparse.Namespace) -> int:
         plan = load_plan(args.plan)
         urls = parse_connect(args.connect, plan)
         check_plan(plan, args.plan, urls)
-        return fly(plan, args, urls, preflight_only=args.dry_run)
+        warnings = gate_plan(plan, args.plan, args.allow_infeasible)
+        log_path = resolve_log_path(args.log)
+        return fly(plan, args, urls, preflight_only=args.dry_run, log_path=log_path,
+                   warnings=warnings)
+    except GateRefused as exc:
+        for line in exc.lines:
+            print(f"executor fly: refused: {line}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except BadInput as exc:
         print(f"executor fly: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -76,6 +76,20 @@ def mission_on_ports(base_port: int, autopilot: str | list[str] = "px4",
     return m.model_copy(update={"vehicles": tuple(vehicles)})
 
 
+def taskless(mission: Mission) -> Mission:
+    """The mission without targets and blades: hover plans satisfy it (ws, obs, dis, hm)."""
+    return mission.model_copy(update={"targets": (), "blades": ()})
+
+
+def end_states(plan: Plan, urls: dict[str, str] | None = None) -> dict:
+    """Ask every mock of ``plan`` how it is now (armed? on the ground?), on a fresh link."""
+    from executor.endstate import probe_all
+
+    urls = urls or {}
+    return probe_all([(v.id, urls.get(v.id, v.url), v.autopilot, v.sysid)
+                      for v in plan.mission.vehicles])
+
+
 def start_mocks(plan: Plan, speedup: float, tmp: Path | None = None,
                 extra: dict[str, list[str]] | None = None,
                 homes: dict[str, tuple[float, float, float]] | None = None,
@@ -106,10 +120,14 @@ def deviation(log_vehicle, traj: VehicleTrajectory, t0: float = 0.0,
 def fly_with_mocks(plan: Plan, speedup: float, tmp: Path, *, options=None,
                    extra: dict[str, list[str]] | None = None,
                    homes: dict[str, tuple[float, float, float]] | None = None,
-                   setpoint_logs: bool = False, setup=None):
+                   setpoint_logs: bool = False, setup=None, flight_class=None,
+                   probe: dict | None = None, before_probe=None):
     """Start one mock per vehicle, fly ``plan`` in-process, stop the mocks.
 
-    ``setup(flight)`` runs before the flight (to add hooks). Returns (result, flight, log).
+    ``setup(flight)`` runs before the flight (to add hooks); ``flight_class`` replaces
+    :class:`executor.flight.Flight` (a subclass that interrupts in a phase). With ``probe`` (a
+    dict) every mock is asked for its end state before it is stopped (``probe`` gets them by
+    vehicle id; ``before_probe()`` runs first). Returns (result, flight, log).
     """
     from executor.flight import Flight, FlightOptions
     from executor.flightlog import read_flight_log
@@ -119,10 +137,14 @@ def fly_with_mocks(plan: Plan, speedup: float, tmp: Path, *, options=None,
     fleet, _specs = start_mocks(plan, speedup, tmp, extra=extra, homes=homes,
                                 setpoint_logs=setpoint_logs)
     try:
-        flight = Flight(plan, options=opts, log_path=tmp / "flight.mcap")
+        flight = (flight_class or Flight)(plan, options=opts, log_path=tmp / "flight.mcap")
         if setup is not None:
             setup(flight)
         result = flight.run()
+        if probe is not None:
+            if before_probe is not None:
+                before_probe()
+            probe.update(end_states(plan))
     finally:
         fleet.stop()
     return result, flight, read_flight_log(tmp / "flight.mcap")

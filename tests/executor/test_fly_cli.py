@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from fly_support import mission_on_ports, out_and_back_plan
+from fly_support import mission_on_ports, out_and_back_plan, taskless
 
 from executor.cli import main
 from planning.plan_io import write_plan
@@ -48,12 +48,29 @@ def test_dry_run_faults_file_missing(plan_file: Path, capsys) -> None:
     assert "--faults" in _err(capsys)
 
 
-def test_dry_run_flies_the_plan_file(tmp_path: Path, capsys) -> None:
-    """The zero-setup path: mocks from the plan, fly, stop them; same verdict at x5."""
-    plan = out_and_back_plan(mission_on_ports(16296))
+def test_dry_run_flies_the_plan_file_and_exits_0_when_satisfied(tmp_path: Path,
+                                                                 capsys) -> None:
+    """The zero-setup path: mocks from the plan, fly, stop them; a flight that satisfies its
+    specification (a mission without tasks, flown by hover plans) ends SATISFIED, exit 0."""
+    plan = out_and_back_plan(taskless(mission_on_ports(16296)))
     path = write_plan(plan, tmp_path / "plan.mcap")
     log = tmp_path / "flight.mcap"
     code = main(["dry-run", str(path), "--speedup", "5", "--no-tui", "--log", str(log)])
     out = capsys.readouterr().out
     assert code == 0, out
     assert "OK (done)" in out and log.exists()
+    assert "verdict: SATISFIED" in out
+    assert out.count("mock end state:") == 3 and "armed," not in out.replace("disarmed,", "")
+
+
+def test_dry_run_of_a_violated_flight_exits_1(tmp_path: Path, capsys) -> None:
+    """The same hover plans on the wind-turbine mission do not serve a single task: the flight
+    is flown and landed fine, but VIOLATES its specification: exit 1 (README, K6)."""
+    plan = out_and_back_plan(mission_on_ports(16296))
+    path = write_plan(plan, tmp_path / "plan.mcap")
+    log = tmp_path / "flight.mcap"
+    code = main(["dry-run", str(path), "--speedup", "5", "--no-tui", "--log", str(log)])
+    out = capsys.readouterr().out
+    assert code == 1, out
+    assert "OK (done)" in out  # the flight itself went fine
+    assert "verdict: VIOLATED" in out and "0/11 tasks done" in out

@@ -1,0 +1,364 @@
+"""The plan gate: what a plan must be before any vehicle is armed (issue 10 §2, §3).
+
+:func:`check_plan` refuses, with one line per reason naming the vehicle, the sample time and the
+figure, a plan that
+
+* is not marked feasible (unless ``allow_infeasible``: then a warning),
+* embeds a mission that does not validate (:func:`planning.mission.mission_from_dict`), or has
+  no trajectory (or an unknown one) for a vehicle of the mission,
+* holds non-finite values, time that does not increase, or does not start at t = 0,
+* leaves the mission workspace (the closed box world.workspace, eq. 3a), or starts outside the
+  vehicle's home box by more than its ``home_tolerance``,
+* is faster than the mission's own limits (eq. 5 constraints, per ENU axis, asymmetric bounds):
+  the feed-forward v and a the executor sends, and the motion its positions imply,
+  Δp/Δt ∈ [v̌ − Ts/2·â, v̂ + Ts/2·â] (the planner's dynamics p_{k+1} = p_k + Ts v_k + Ts²/2 a_k
+  give Δp/Ts = v_k + Ts/2·a_k) and Δv/Δt ∈ [ǎ, â],
+
+each with a relative tolerance :data:`REL_TOL` and an absolute one :data:`ABS_TOL` (the solver
+meets its bounds to ~1e-8, not exactly).
+
+:func:`check_vehicle_limits` compares the plan with each vehicle's own autopilot limits (PX4
+``MPC_*``, ArduPilot ``WPNAV_*``, read from the vehicle at preflight): horizontal speed
+‖(v_x, v_y)‖ and acceleration ‖(a_x, a_y)‖ (the autopilots bound the horizontal norm), climb and
+descent separately. :func:`limits_from_parameters` turns the parameter values into
+:class:`AutopilotLimits`; :func:`cap_limits` caps a mission's relaxed (replanning) limits at them.
+
+Units and defaults (parameter references): PX4 MPC_XY_VEL_MAX 12 m/s, MPC_Z_VEL_MAX_UP 3 m/s,
+MPC_Z_VEL_MAX_DN 1.5 m/s, MPC_ACC_HOR_MAX 5 m/s², MPC_ACC_UP_MAX 4 m/s², MPC_ACC_DOWN_MAX 3 m/s²;
+ArduCopter (AC_WPNav) WPNAV_SPEED 1000 cm/s, WPNAV_SPEED_UP 250 cm/s, WPNAV_SPEED_DN 150 cm/s,
+WPNAV_ACCEL 250 cm/s², WPNAV_ACCEL_Z 100 cm/s² (one vertical acceleration both ways).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from planning.mission import (
+    AxisLimits,
+    Limits,
+    Mission,
+    MissionError,
+    mission_from_dict,
+    mission_to_dict,
+)
+from planning.trajectory import Plan, VehicleTrajectory
+
+REL_TOL = 1e-3  # relative tolerance on the limits
+ABS_TOL = 1e-4  # m, m/s, m/s²
+TIME_TOL = 1e-9  # s
+AXES = "xyz"
+
+
+@dataclass(frozen=True)
+class GateProblem:
+    """One reason to refuse: ``text`` is the line shown (vehicle, time, figure)."""
+
+    vehicle: str | None
+    check: str
+    text: str
+    t: float | None = None
+
+    def __str__(self) -> str:
+        return self.text
+
+
+@dataclass
+class GateResult:
+    problems: list[GateProblem] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+    def lines(self) -> list[str]:
+        return [p.text for p in self.problems]
+
+
+@dataclass(frozen=True)
+class AutopilotLimits:
+    """What one vehicle's autopilot will fly (m/s, m/s²; None: unknown). ``names`` maps each
+    field to the parameter it came from (for the messages)."""
+
+    horizontal_speed: float | None = None
+    up_speed: float | None = None
+    down_speed: float | None = None
+    horizontal_accel: float | None = None
+    up_accel: float | None = None
+    down_accel: float | None = None
+    names: Mapping[str, str] = field(default_factory=dict)
+
+
+# parameter -> (field, scale to SI)
+_PX4_PARAMS = {
+    "MPC_XY_VEL_MAX": ("horizontal_speed", 1.0),
+    "MPC_Z_VEL_MAX_UP": ("up_speed", 1.0),
+    "MPC_Z_VEL_MAX_DN": ("down_speed", 1.0),
+    "MPC_ACC_HOR_MAX": ("horizontal_accel", 1.0),
+    "MPC_ACC_UP_MAX": ("up_accel", 1.0),
+    "MPC_ACC_DOWN_MAX": ("down_accel", 1.0),
+}
+_ARDUPILOT_PARAMS = {
+    "WPNAV_SPEED": ("horizontal_speed", 0.01),
+    "WPNAV_SPEED_UP": ("up_speed", 0.01),
+    "WPNAV_SPEED_DN": ("down_speed", 0.01),
+    "WPNAV_ACCEL": ("horizontal_accel", 0.01),
+    "WPNAV_ACCEL_Z": (("up_accel", "down_accel"), 0.01),
+}
+LIMIT_PARAMETERS = {"px4": tuple(_PX4_PARAMS), "ardupilot": tuple(_ARDUPILOT_PARAMS)}
+
+
+def limits_from_parameters(autopilot: str, values: Mapping[str, float]) -> AutopilotLimits:
+    """:class:`AutopilotLimits` from parameter values as the autopilot reports them (its own
+    units); parameters missing (or non-finite, ≤ 0) are unknown."""
+    table = _PX4_PARAMS if autopilot == "px4" else _ARDUPILOT_PARAMS
+    fields: dict[str, float] = {}
+    names: dict[str, str] = {}
+    for name, (targets, scale) in table.items():
+        value = values.get(name)
+        if value is None or not math.isfinite(float(value)) or float(value) <= 0:
+            continue
+        for target in (targets,) if isinstance(targets, str) else targets:
+            fields[target] = float(value) * scale
+            names[target] = name
+    return AutopilotLimits(**fields, names=names)
+
+
+def _tol(bound: float) -> float:
+    return ABS_TOL + REL_TOL * abs(bound)
+
+
+def _fmt_t(traj: VehicleTrajectory, k: int) -> str:
+    return f"t={float(traj.t[k]):.2f} s"
+
+
+def _finite_problems(vid: str, traj: VehicleTrajectory) -> list[GateProblem]:
+    out = []
+    for name in ("t", "p", "v", "a", "yaw"):
+        arr = np.asarray(getattr(traj, name), float)
+        bad = ~np.isfinite(arr)
+        if bad.ndim > 1:
+            bad = bad.any(axis=1)
+        if bad.any():
+            k = int(np.argmax(bad))
+            value = arr[k]
+            out.append(GateProblem(vid, "finite",
+                                   f"{vid}: {name}[{k}] is not finite ({value})",
+                                   None))
+    return out
+
+
+def _time_problems(vid: str, traj: VehicleTrajectory) -> list[GateProblem]:
+    t = traj.t
+    out = []
+    if len(t) == 0:
+        return [GateProblem(vid, "time", f"{vid}: the trajectory has no samples")]
+    if abs(float(t[0])) > 1e-6:
+        out.append(GateProblem(vid, "time", f"{vid}: starts at t={float(t[0]):.3f} s, not at "
+                                            "mission time 0", float(t[0])))
+    dt = np.diff(t)
+    bad = dt <= TIME_TOL
+    if bad.any():
+        k = int(np.argmax(bad))
+        out.append(GateProblem(vid, "time",
+                               f"{vid}: time does not increase at sample {k + 1} "
+                               f"(t={float(t[k + 1]):.3f} s after {float(t[k]):.3f} s)",
+                               float(t[k + 1])))
+    return out
+
+
+def _box_problems(vid: str, traj: VehicleTrajectory, lo: np.ndarray, hi: np.ndarray,
+                  what: str) -> list[GateProblem]:
+    gap = np.maximum(np.maximum(lo - traj.p, traj.p - hi), 0.0)
+    dist = np.linalg.norm(gap, axis=1)
+    if not (dist > ABS_TOL).any():
+        return []
+    k = int(np.argmax(dist))
+    p = traj.p[k]
+    n_out = int((dist > ABS_TOL).sum())
+    return [GateProblem(vid, "workspace",
+                        f"{vid}: {n_out} sample(s) outside the {what}, the worst {dist[k]:.2f} m "
+                        f"outside at {_fmt_t(traj, k)} (p = [{p[0]:.2f}, {p[1]:.2f}, "
+                        f"{p[2]:.2f}], {what} {list(lo)}..{list(hi)})", float(traj.t[k]))]
+
+
+def _axis_problems(vid: str, traj: VehicleTrajectory, values: np.ndarray, times: np.ndarray,
+                   bounds: AxisLimits, what: str, unit: str, field_path: str,
+                   slack: np.ndarray | None = None) -> list[GateProblem]:
+    out = []
+    lo, hi = bounds.lo, bounds.hi
+    extra = np.zeros(3) if slack is None else slack
+    for axis in range(3):
+        col = values[:, axis]
+        if len(col) == 0:
+            continue
+        over = col - (hi[axis] + extra[axis] + _tol(hi[axis]))
+        under = (lo[axis] - extra[axis] - _tol(lo[axis])) - col
+        for excess, bound, side in ((over, hi[axis], "max"), (under, lo[axis], "min")):
+            if (excess > 0).any():
+                k = int(np.argmax(excess))
+                out.append(GateProblem(
+                    vid, what,
+                    f"{vid}: {what} {AXES[axis]} {col[k]:+.3f} {unit} at t={times[k]:.2f} s "
+                    f"beyond the mission's limit {bound:+.3f} {unit} "
+                    f"({field_path}.{side}[{axis}])", float(times[k])))
+    return out
+
+
+def _limit_problems(vid: str, index: int, traj: VehicleTrajectory,
+                    limits: Limits) -> list[GateProblem]:
+    where = f"vehicles[{index}].limits"
+    out = _axis_problems(vid, traj, traj.v, traj.t, limits.velocity, "velocity", "m/s",
+                         f"{where}.velocity")
+    out += _axis_problems(vid, traj, traj.a, traj.t, limits.acceleration, "acceleration",
+                          "m/s²", f"{where}.acceleration")
+    if len(traj.t) >= 2:
+        dt = np.diff(traj.t)[:, None]
+        mid = 0.5 * (traj.t[1:] + traj.t[:-1])
+        a_max = np.maximum(np.abs(limits.acceleration.lo), np.abs(limits.acceleration.hi))
+        slack = 0.5 * float(np.max(dt)) * a_max
+        implied_v = np.diff(traj.p, axis=0) / dt
+        out += _axis_problems(vid, traj, implied_v, mid, limits.velocity,
+                              "velocity implied by the positions", "m/s", f"{where}.velocity",
+                              slack)
+        implied_a = np.diff(traj.v, axis=0) / dt
+        out += _axis_problems(vid, traj, implied_a, mid, limits.acceleration,
+                              "acceleration implied by the velocities", "m/s²",
+                              f"{where}.acceleration")
+    return out
+
+
+def check_plan(plan: Plan, *, allow_infeasible: bool = False,
+               vehicle_limits: Mapping[str, AutopilotLimits] | None = None) -> GateResult:
+    """Everything that stops this plan from being flown, one :class:`GateProblem` per reason
+    (see the module docstring); ``vehicle_limits`` optionally adds
+    :func:`check_vehicle_limits`."""
+    result = GateResult()
+    mission: Mission = plan.mission
+    try:
+        mission = mission_from_dict(mission_to_dict(plan.mission), "mission")
+    except MissionError as exc:
+        result.problems.append(GateProblem(None, "mission", f"embedded {exc}"))
+    except Exception as exc:  # noqa: BLE001 - anything that does not round-trip is invalid
+        result.problems.append(GateProblem(None, "mission",
+                                           f"embedded mission does not validate: {exc}"))
+    if not plan.feasible:
+        failing = plan.stats.get("failing_specs") if isinstance(plan.stats, dict) else None
+        why = f" (failing: {', '.join(map(str, failing))})" if failing else ""
+        rho = f"robustness {plan.robustness:+.3f} m" if math.isfinite(plan.robustness) \
+            else "no robustness"
+        if allow_infeasible:
+            result.warnings.append(f"flying a plan that is not marked feasible ({rho}{why}): "
+                                   "--allow-infeasible")
+        else:
+            result.problems.append(GateProblem(
+                None, "feasible", f"the plan is not marked feasible ({rho}{why}); "
+                                  "--allow-infeasible flies it anyway"))
+    unknown = sorted(set(plan.trajectories) - set(mission.vehicle_ids))
+    for vid in unknown:
+        result.problems.append(GateProblem(vid, "vehicles", f"{vid}: a trajectory for a "
+                                                            "vehicle the mission does not have"))
+    ws = mission.world.workspace
+    for i, v in enumerate(mission.vehicles):
+        traj = plan.trajectories.get(v.id)
+        if traj is None:
+            result.problems.append(GateProblem(v.id, "vehicles",
+                                               f"{v.id}: no trajectory for this vehicle"))
+            continue
+        bad = _finite_problems(v.id, traj) + _time_problems(v.id, traj)
+        result.problems += bad
+        if bad:
+            continue  # the figures below would be meaningless
+        result.problems += _box_problems(v.id, traj, ws.lo, ws.hi, "workspace")
+        tol = float(getattr(v, "home_tolerance", 0.5))
+        gap = np.maximum(np.maximum(v.home.lo - traj.p[0], traj.p[0] - v.home.hi), 0.0)
+        if float(np.linalg.norm(gap)) > tol + ABS_TOL:
+            p = traj.p[0]
+            result.problems.append(GateProblem(
+                v.id, "home", f"{v.id}: the first sample [{p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}] "
+                              f"is {float(np.linalg.norm(gap)):.2f} m outside its home box "
+                              f"(home_tolerance {tol:g} m)", 0.0))
+        result.problems += _limit_problems(v.id, i, traj, v.limits)
+    if vehicle_limits:
+        result.problems += check_vehicle_limits(plan, vehicle_limits)
+    return result
+
+
+def _norm_problem(vid: str, traj: VehicleTrajectory, values: np.ndarray, bound: float | None,
+                  name: str | None, what: str, unit: str) -> list[GateProblem]:
+    if bound is None or len(values) == 0:
+        return []
+    excess = values - (bound + _tol(bound))
+    if not (excess > 0).any():
+        return []
+    k = int(np.argmax(excess))
+    return [GateProblem(vid, "autopilot",
+                        f"{vid}: {name or what} = {bound:g} {unit}: the plan's {what} is "
+                        f"{values[k]:.2f} {unit} at {_fmt_t(traj, k)}", float(traj.t[k]))]
+
+
+def check_vehicle_limits(plan: Plan,
+                         vehicle_limits: Mapping[str, AutopilotLimits]) -> list[GateProblem]:
+    """The plan against each vehicle's autopilot limits: vehicle, parameter, its value, the
+    plan's figure and when."""
+    out: list[GateProblem] = []
+    for vid, lim in vehicle_limits.items():
+        traj = plan.trajectories.get(vid)
+        if traj is None or len(traj.t) == 0:
+            continue
+        n = lim.names
+        h_speed = np.linalg.norm(traj.v[:, :2], axis=1)
+        h_acc = np.linalg.norm(traj.a[:, :2], axis=1)
+        out += _norm_problem(vid, traj, h_speed, lim.horizontal_speed,
+                             n.get("horizontal_speed"), "horizontal speed", "m/s")
+        out += _norm_problem(vid, traj, traj.v[:, 2], lim.up_speed, n.get("up_speed"),
+                             "climb rate", "m/s")
+        out += _norm_problem(vid, traj, -traj.v[:, 2], lim.down_speed, n.get("down_speed"),
+                             "descent rate", "m/s")
+        out += _norm_problem(vid, traj, h_acc, lim.horizontal_accel, n.get("horizontal_accel"),
+                             "horizontal acceleration", "m/s²")
+        out += _norm_problem(vid, traj, traj.a[:, 2], lim.up_accel, n.get("up_accel"),
+                             "upward acceleration", "m/s²")
+        out += _norm_problem(vid, traj, -traj.a[:, 2], lim.down_accel, n.get("down_accel"),
+                             "downward acceleration", "m/s²")
+    return out
+
+
+def _cap_axis(limits: AxisLimits, horizontal: float | None, up: float | None,
+              down: float | None) -> AxisLimits:
+    lo, hi = limits.lo.copy(), limits.hi.copy()
+    if horizontal is not None:
+        # a per-axis box inside the disc of radius `horizontal`: |x|, |y| <= horizontal/√2
+        per_axis = horizontal / math.sqrt(2.0)
+        hi[:2] = np.minimum(hi[:2], per_axis)
+        lo[:2] = np.maximum(lo[:2], -per_axis)
+    if up is not None:
+        hi[2] = min(hi[2], up)
+    if down is not None:
+        lo[2] = max(lo[2], -down)
+    return AxisLimits(min=tuple(float(x) for x in lo), max=tuple(float(x) for x in hi))
+
+
+def cap_limits(mission: Mission, vehicle_limits: Mapping[str, AutopilotLimits],
+               vehicles: Iterable[str] | None = None) -> Mission:
+    """The mission with each vehicle's relaxed (replanning) limits capped at its autopilot's
+    limits, so the replanner never asks for more than the vehicle flies (issue 10 §3)."""
+    wanted = set(vehicles) if vehicles is not None else set(vehicle_limits)
+    out = []
+    for v in mission.vehicles:
+        lim = vehicle_limits.get(v.id)
+        if lim is None or v.id not in wanted:
+            out.append(v)
+            continue
+        relaxed = v.replan_limits
+        capped = Limits(
+            velocity=_cap_axis(relaxed.velocity, lim.horizontal_speed, lim.up_speed,
+                               lim.down_speed),
+            acceleration=_cap_axis(relaxed.acceleration, lim.horizontal_accel, lim.up_accel,
+                                   lim.down_accel))
+        out.append(v.model_copy(update={"relaxed_limits": capped}))
+    return mission.model_copy(update={"vehicles": tuple(out)})
