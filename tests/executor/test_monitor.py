@@ -36,7 +36,9 @@ from planning.mission import Mission
 from planning.replan import route_units, service_window, task_units
 from planning.trajectory import Plan
 
-ARMING_TO_MISSION = 2.7  # s of vehicle time from arming to mission time 0 (PX4 mock)
+# s of vehicle time from arming to mission time 0 (PX4 mock): arm, the whole transit (climb
+# 1 m at 0.6 of the limits), then the averaged arrival gate (position and heading over 1 s)
+ARMING_TO_MISSION = 3.5
 BUS_OFFSET = 50
 
 

@@ -1,0 +1,401 @@
+"""Ctrl-C in every phase, with the monitor ON: every vehicle ends disarmed on the ground, as the
+mocks themselves report it (issue 10 §1).
+
+Each test flies the hover plans of ``fly_support`` on three mocks with a monitor on a bus,
+interrupts in one phase, then asks every mock on a fresh link (HEARTBEAT armed flag,
+EXTENDED_SYS_STATE landed state) and reads the flight log: each vehicle the executor armed was
+landed (or disarmed on the ground) and reported ``disarmed``, nothing was declared lost, no
+attrition or replan was started by the executor's own hold or land.
+
+Ports: mocks 16300–16499, ten per test; the test's bus at base + 50.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fly_support import fly_with_mocks, mission_on_ports, out_and_back_plan, taskless
+
+from executor.bus import Bus
+from executor.flight import Flight, FlightOptions
+from executor.monitor import MonitorOptions, attach
+from planning.plan_io import write_plan
+from vehicles.autopilots import CommandError, CommandResult
+
+pytestmark = pytest.mark.slow
+BUS_OFFSET = 50
+SPEEDUP = 5.0
+
+
+def _fly(tmp: Path, base: int, *, autopilot: str = "px4", flight_class=None, setup=None,
+         options: FlightOptions | None = None, monitor_options: MonitorOptions | None = None,
+         extra=None, before_probe=None, mission=None):
+    """Fly the hover plans on mocks at base.. with a monitor; returns (result, flight, log,
+    monitor, end states asked of the mocks)."""
+    mission = mission or mission_on_ports(base, autopilot)
+    plan = out_and_back_plan(mission)
+    endpoint = f"tcp/127.0.0.1:{base + BUS_OFFSET}"
+    bus = Bus.open(plan.mission.name, listen=[endpoint])
+    monitors = []
+    states: dict = {}
+    mopts = monitor_options or MonitorOptions(prebuild=False)
+
+    def prepare(flight) -> None:
+        monitors.append(attach(flight, plan, bus, mopts))
+        if setup is not None:
+            setup(flight, monitors[0])
+
+    try:
+        result, flight, log = fly_with_mocks(plan, SPEEDUP, tmp, options=options, extra=extra,
+                                             setup=prepare, flight_class=flight_class,
+                                             probe=states, before_probe=before_probe)
+    finally:
+        for m in monitors:
+            m.close()
+        bus.close()
+    return result, flight, log, monitors[0], states
+
+
+def _check_down(result, flight, log, states, armed: list[str], level: int = 1) -> None:
+    """Every mock disarmed on the ground (asked), the log shows each armed vehicle's land (or
+    disarm on the ground) and its ``disarmed`` event; nothing lost or replanned by our own
+    hold/land."""
+    assert result.interrupted == level, result
+    assert not result.lost, result.lost
+    assert not result.airborne, result.airborne
+    for s in states.values():
+        assert s.safe, s.describe()
+    t_int = min(e.t for e in log.events_of("interrupt"))
+    for kind in ("vehicle_lost", "offboard_lost", "tasks_dropped"):
+        assert not log.events_of(kind), [e.text for e in log.events_of(kind)]
+    for e in log.events_of("replan"):
+        assert e.t < t_int or e.fields.get("result") == "aborted", e.fields
+    assert not [e for e in log.events_of("splice") if e.t > t_int]
+    for vid in armed:
+        v = log.vehicles[vid]
+        ap = flight.drivers[vid].autopilot
+        land = list(ap.mode_params(ap.land_mode))
+        landed = [c for c in v.commands if c["command"] == "MAV_CMD_DO_SET_MODE"
+                  and c["result"] == "MAV_RESULT_ACCEPTED" and c["params"][:len(land)] == land]
+        disarm = [c for c in v.commands if c["command"] == "MAV_CMD_COMPONENT_ARM_DISARM"
+                  and c["params"][0] == 0.0 and c["result"] == "MAV_RESULT_ACCEPTED"]
+        assert landed or disarm, (vid, v.commands)
+        assert log.events_of("disarmed", vid), vid
+        assert not v.armed[-1], vid
+    kinds = [e.kind for e in log.events]
+    assert "landed" in kinds or not armed
+
+
+def _modes_after(log, vid: str, t0: float) -> list[list[float]]:
+    return [c["params"][1:3] for c in log.vehicles[vid].commands
+            if c["command"] == "MAV_CMD_DO_SET_MODE" and c["t"] >= t0]
+
+
+PX4_LOITER, PX4_LAND = [4.0, 3.0], [4.0, 6.0]
+
+
+# ---- one test per phase -------------------------------------------------------------------------
+
+
+class InterruptInConnect(Flight):
+    def connect(self) -> None:
+        self.interrupt()
+        super().connect()
+
+
+class InterruptInPreflight(Flight):
+    def preflight(self) -> list[str]:
+        self.interrupt()
+        return super().preflight()
+
+
+class InterruptAfterArming(Flight):
+    def take_control(self) -> None:
+        super().take_control()
+        self.interrupt()
+
+
+@pytest.mark.parametrize("phase, flight_class, base", [
+    ("connect", InterruptInConnect, 16300),
+    ("preflight", InterruptInPreflight, 16310),
+])
+def test_interrupt_before_arming_arms_nothing(tmp_path, phase, flight_class, base) -> None:
+    result, _flight, log, _monitor, states = _fly(tmp_path, base, flight_class=flight_class)
+    _check_down(result, _flight, log, states, armed=[])
+    assert result.stage in ("connect", "preflight"), result.stage
+    for vid, v in log.vehicles.items():
+        assert not any(c["command"] == "MAV_CMD_COMPONENT_ARM_DISARM" for c in v.commands), vid
+        assert len(v.position) == 0 or np.all(v.position[:, 2] < 0.05), vid
+
+
+def test_interrupt_when_armed_on_the_ground_disarms(tmp_path) -> None:
+    result, flight, log, _monitor, states = _fly(tmp_path, 16320,
+                                                 flight_class=InterruptAfterArming)
+    vids = flight.mission.vehicle_ids
+    _check_down(result, flight, log, states, armed=vids)
+    for vid in vids:
+        v = log.vehicles[vid]
+        assert np.all(v.position[:, 2] < 0.1), vid  # never left the ground
+        assert not _modes_after(log, vid, min(e.t for e in log.events_of("interrupt"))), vid
+        assert any(c["command"] == "MAV_CMD_COMPONENT_ARM_DISARM" and c["params"][0] == 0.0
+                   for c in v.commands), vid
+
+
+def _interrupt_when(cond):
+    """A setup that interrupts once ``cond(flight, tick)`` holds (on the hook thread)."""
+    def setup(flight, monitor) -> None:
+        def tick(t) -> None:
+            if flight.interrupt_level == 0 and cond(flight, t):
+                flight.interrupt()
+        flight.add_tick_callback(tick)
+    return setup
+
+
+def _height(flight, tick) -> float:
+    return max((flight._height(v, s) for v, s in tick.states.items()
+                if s.position is not None), default=math.nan)
+
+
+def test_interrupt_during_ardupilot_takeoff_brakes_and_lands(tmp_path) -> None:
+    setup = _interrupt_when(lambda f, t: f.phase == "takeoff" and _height(f, t) > 0.4)
+    result, flight, log, _m, states = _fly(tmp_path, 16330, autopilot="ardupilot",
+                                           setup=setup)
+    assert result.stage == "takeoff", result.stage
+    _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids)
+    t_int = log.events_of("interrupt")[0].t
+    for vid in flight.mission.vehicle_ids:
+        assert _modes_after(log, vid, t_int) == [[17.0, 0.0], [9.0, 0.0]], vid  # BRAKE, LAND
+        assert log.vehicles[vid].position[:, 2].max() > 0.3, vid  # it was in the air
+
+
+def test_interrupt_during_transit_holds_and_lands(tmp_path) -> None:
+    setup = _interrupt_when(lambda f, t: f.phase == "transit" and _height(f, t) > 0.5)
+    result, flight, log, _m, states = _fly(tmp_path, 16340, setup=setup)
+    assert result.stage == "takeoff", result.stage
+    _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids)
+    t_int = log.events_of("interrupt")[0].t
+    for vid in flight.mission.vehicle_ids:
+        assert _modes_after(log, vid, t_int) == [PX4_LOITER, PX4_LAND], vid
+    assert log.mission_start is None
+
+
+def test_interrupt_mid_mission_holds_lands_and_reports_heights(tmp_path) -> None:
+    setup = _interrupt_when(lambda f, t: t.k is not None and t.k >= 60)  # t = 3 s
+    result, flight, log, monitor, states = _fly(tmp_path, 16350, setup=setup)
+    assert result.stage == "mission"
+    _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids)
+    kinds = [e.kind for e in log.events]
+    assert kinds.index("interrupt") < kinds.index("hold") < kinds.index("land") \
+        < kinds.index("landed")
+    t_int = log.events_of("interrupt")[0].t
+    for vid in flight.mission.vehicle_ids:
+        assert _modes_after(log, vid, t_int) == [PX4_LOITER, PX4_LAND], vid
+        assert log.vehicles[vid].t[-1] < flight.mission.horizon
+    # the monitor saw the executor's hold and land and did nothing about them
+    assert not monitor.lost and not monitor.records
+    # per-vehicle landing progress: heights going down, in the log
+    progress = log.events_of("landing_progress")
+    assert len(progress) >= 2
+    for vid in flight.mission.vehicle_ids:
+        heights = [e.fields["heights"][vid] for e in progress if vid in e.fields["heights"]]
+        assert heights[0] > 0.5 and heights[-1] < heights[0], (vid, heights)
+
+
+def test_interrupt_during_a_replan_is_not_spliced(tmp_path) -> None:
+    """A push of 1.6 m makes the monitor replan uav2; the operator interrupts while the
+    replanner computes: the result is not spliced, uav2 holds and lands with the others."""
+    push = "--push=3.9,0,1.6,0"  # arming clock (s), NED m: 1.6 m east ~0.5 s into the mission
+    started: dict[str, float] = {}
+
+    def setup(flight, monitor) -> None:
+        real = monitor.replanner.replan
+
+        def replan(req):
+            if "t" not in started:
+                started["t"] = flight.clock.now()
+                flight.interrupt()
+                deadline = time.monotonic() + 10.0
+                while flight.phase not in ("hold", "landing", "done") and \
+                        time.monotonic() < deadline:
+                    time.sleep(0.01)
+            return real(req)
+
+        monitor.replanner.replan = replan
+
+    result, flight, log, monitor, states = _fly(
+        tmp_path, 16360, setup=setup, extra={"uav2": [push]},
+        mission=taskless(mission_on_ports(16360)))
+    assert "t" in started, "no replan was triggered"
+    _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids)
+    assert [r.result for r in monitor.records] in ([], ["aborted"]), monitor.records
+
+
+def test_interrupt_during_the_final_landing_goes_on_landing(tmp_path) -> None:
+    setup = _interrupt_when(lambda f, t: f.phase == "landing" and _height(f, t) < 0.8)
+    result, flight, log, _m, states = _fly(tmp_path, 16370, setup=setup)
+    _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids)
+    t_int = log.events_of("interrupt")[0].t
+    for vid in flight.mission.vehicle_ids:
+        assert _modes_after(log, vid, t_int) == [], vid  # no hold in the middle of a landing
+    assert not log.events_of("hold")
+
+
+# ---- second and third interrupts, refusals -------------------------------------------------------
+
+
+def test_second_interrupt_at_once_lands_without_holding(tmp_path) -> None:
+    def setup(flight, monitor) -> None:
+        def tick(t) -> None:
+            if t.k is not None and t.k >= 60 and flight.interrupt_level == 0:
+                flight.interrupt()
+                flight.interrupt()
+        flight.add_tick_callback(tick)
+
+    result, flight, log, _m, states = _fly(tmp_path, 16380, setup=setup)
+    _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids, level=2)
+    t_int = log.events_of("interrupt")[0].t
+    assert not log.events_of("hold")
+    for vid in flight.mission.vehicle_ids:
+        assert _modes_after(log, vid, t_int) == [PX4_LAND], vid
+
+
+def test_second_interrupt_during_the_hold_lands_now(tmp_path) -> None:
+    opts = FlightOptions(interrupt_hold=6.0)
+
+    def setup(flight, monitor) -> None:
+        def tick(t) -> None:
+            if t.k is not None and t.k >= 60 and flight.interrupt_level == 0:
+                flight.interrupt()
+
+        def event(ev) -> None:
+            if ev.kind == "hold":
+                flight.interrupt()
+        flight.add_tick_callback(tick)
+        flight.add_event_callback(event)
+
+    result, flight, log, _m, states = _fly(tmp_path, 16390, setup=setup, options=opts)
+    _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids, level=2)
+    t_hold = log.events_of("hold")[0].t
+    t_land = log.events_of("land")[0].t
+    assert t_land - t_hold < 0.5 * opts.interrupt_hold, (t_hold, t_land)
+
+
+def test_third_interrupt_exits_naming_the_airborne_and_their_own_land_goes_on(tmp_path) -> None:
+    def setup(flight, monitor) -> None:
+        def tick(t) -> None:
+            if t.k is not None and t.k >= 60 and flight.interrupt_level == 0:
+                flight.interrupt(2)  # land now
+            elif flight.interrupt_level == 2 and flight.phase == "landing" \
+                    and _height(flight, t) > 0.5 and all(
+                        s.mode == "AUTO.LAND" for s in t.states.values()):
+                flight.interrupt()  # the 3rd: exit
+
+        flight.add_tick_callback(tick)
+
+    def wait_for_their_landing() -> None:
+        time.sleep(8.0 / SPEEDUP + 4.0 / SPEEDUP)  # 1 m at 0.7 m/s, then COM_DISARM_LAND
+
+    result, flight, log, _m, states = _fly(tmp_path, 16400, setup=setup,
+                                           before_probe=wait_for_their_landing)
+    assert result.interrupted == 3
+    assert sorted(result.airborne) == flight.mission.vehicle_ids
+    (ex,) = log.events_of("exit")
+    assert all(vid in ex.text for vid in flight.mission.vehicle_ids)
+    assert "failsafe" in ex.text
+    # the executor left them in AUTO.LAND: their own landing went on to the ground
+    for s in states.values():
+        assert s.safe, s.describe()
+
+
+def _refusing(times: int | None):
+    """A setup making uav2's LAND command fail ``times`` times (None: always)."""
+    def setup(flight, monitor) -> None:
+        drv = flight.drivers["uav2"]
+        real = drv.land
+        count = {"n": 0}
+
+        def land():
+            count["n"] += 1
+            if times is None or count["n"] <= times:
+                raise CommandError("uav2", CommandResult(176, (), 4, 1, 0.0,
+                                                         ["test: LAND denied"]), "mode AUTO.LAND")
+            return real()
+
+        drv.land = land
+
+        def tick(t) -> None:
+            if t.k is not None and t.k >= 60 and flight.interrupt_level == 0:
+                flight.interrupt()
+        flight.add_tick_callback(tick)
+    return setup
+
+
+def test_a_vehicle_refusing_land_is_retried(tmp_path) -> None:
+    opts = FlightOptions(land_retry=0.5)
+    result, flight, log, _m, states = _fly(tmp_path, 16410, setup=_refusing(2), options=opts)
+    _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids)
+    retries = log.events_of("land_retry", "uav2")
+    assert len(retries) == 2 and "LAND denied" in retries[0].text
+    assert not log.events_of("land_refused")
+
+
+def test_a_vehicle_that_never_lands_is_reported_by_name(tmp_path) -> None:
+    opts = FlightOptions(land_retry=0.5, land_timeout=10.0)
+    result, flight, log, _m, states = _fly(tmp_path, 16420, setup=_refusing(None),
+                                           options=opts)
+    assert result.interrupted == 1
+    assert result.airborne == ["uav2"]
+    (refused,) = log.events_of("land_refused", "uav2")
+    assert "uav2: refused LAND 3 times" in refused.text and "AUTO.LOITER" in refused.text
+    assert any("uav2" in e.text for e in log.events_of("not_landed"))
+    assert states["uav2"].armed and not states["uav2"].on_ground  # the mock says so too
+    for vid in ("uav1", "uav3"):
+        assert states[vid].safe, states[vid].describe()
+
+
+# ---- the real signal path ---------------------------------------------------------------------
+
+
+def test_ctrl_c_in_a_dry_run_lands_every_mock(tmp_path) -> None:
+    """``executor dry-run`` in its own session, SIGINT to the whole process group (as a
+    terminal's Ctrl-C) mid-mission: exit 130, every mock disarmed on the ground."""
+    plan = out_and_back_plan(mission_on_ports(16430))
+    path = write_plan(plan, tmp_path / "plan.mcap")
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "executor", "dry-run", str(path), "--no-tui", "--speedup",
+         str(SPEEDUP), "--log", str(tmp_path / "flight.mcap")],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
+        start_new_session=True, cwd=str(tmp_path))
+    lines: list[str] = []
+    try:
+        assert proc.stdout is not None
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            lines.append(line)
+            if "mission clock started" in line:
+                time.sleep(2.0 / SPEEDUP)
+                os.killpg(proc.pid, signal.SIGINT)
+                break
+        out, _ = proc.communicate(timeout=60)
+        lines.append(out)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    text = "".join(lines)
+    assert proc.returncode == 130, text
+    assert "operator interrupt 1" in text
+    ends = [line for line in text.splitlines() if line.startswith("mock end state:")]
+    assert len(ends) == 3 and all("disarmed, on ground" in e for e in ends), ends
+    assert "Traceback" not in text
