@@ -52,6 +52,7 @@ import logging
 import math
 import queue
 import signal
+import socket
 import sys
 import threading
 import time
@@ -237,10 +238,12 @@ class FlightOptions:
     min_battery: float = 0.3  # remaining fraction needed to start
     max_heartbeat_age: float = 2.0
     max_loss: float = 0.1
-    arrive_tolerance: float = 0.3  # m: mean position within this of the first sample
+    # the transit gate averages position and heading over ``arrive_window`` (real PX4 wanders
+    # 0.3–0.4 m at 0.25–0.33 m/s in hover: an instantaneous 0.3 m / 0.3 m/s gate waits for luck)
+    arrive_tolerance: float = 0.4  # m: mean position within this of the first sample
     arrive_yaw_tolerance: float = math.radians(10.0)  # rad: mean heading within this of ψ(0)
-    arrive_window: float = 1.0  # s: the transit gate averages position and heading over this
-    arrive_max_speed: float = 0.3  # m/s: mean speed over the window
+    arrive_window: float = 1.0  # s
+    arrive_max_speed: float = 0.4  # m/s: mean speed over the window
     arrive_timeout: float = 30.0  # beyond the transit's own duration
     home_hold: float = 1.0  # least hold at the last sample before landing
     settle_window: float = 1.0  # s: the final landing waits for a settled mean position
@@ -502,6 +505,7 @@ class Flight:
         for vid, drv in self.drivers.items():
             if drv.link.mav is not None:
                 continue
+            _resolve(vid, drv.link.url, drv.link.address)
             try:
                 drv.open()
             except LinkError as exc:
@@ -1490,6 +1494,19 @@ class Flight:
     def _restore_signals(old: list[tuple[int, Any]]) -> None:
         for sig, h in old:
             signal.signal(sig, h)
+
+
+def _resolve(vid: str, url: str, address: Any) -> None:
+    """A ``udpout``/``tcp`` host must resolve now: mavutil defers that to the first send, where
+    an unresolvable host only looks like a silent vehicle."""
+    if address.scheme not in ("udpout", "tcp"):
+        return
+    kind = socket.SOCK_DGRAM if address.scheme == "udpout" else socket.SOCK_STREAM
+    try:
+        socket.getaddrinfo(address.host, address.port, socket.AF_INET, kind)
+    except (OSError, UnicodeError) as exc:
+        why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        raise LinkError(f"{vid}: {url!r}: cannot open (host {address.host!r}: {why})") from None
 
 
 def _to_ned(frame: Any, enu: np.ndarray) -> np.ndarray:

@@ -171,19 +171,31 @@ def _time_problems(vid: str, traj: VehicleTrajectory) -> list[GateProblem]:
     return out
 
 
+def _num(x: float) -> str:
+    """A figure for a message: fixed point, or 3 significant digits when it is huge."""
+    return f"{x:.2f}" if abs(x) < 1e6 else f"{x:.3g}"
+
+
+def _signed(x: float) -> str:
+    return f"{x:+.3f}" if abs(x) < 1e6 else f"{x:+.3g}"
+
+
 def _box_problems(vid: str, traj: VehicleTrajectory, lo: np.ndarray, hi: np.ndarray,
                   what: str) -> list[GateProblem]:
     gap = np.maximum(np.maximum(lo - traj.p, traj.p - hi), 0.0)
-    dist = np.linalg.norm(gap, axis=1)
+    with np.errstate(over="ignore"):
+        dist = np.linalg.norm(gap, axis=1)
+    dist = np.where(np.isfinite(dist), dist, gap.max(axis=1))
     if not (dist > ABS_TOL).any():
         return []
     k = int(np.argmax(dist))
     p = traj.p[k]
     n_out = int((dist > ABS_TOL).sum())
     return [GateProblem(vid, "workspace",
-                        f"{vid}: {n_out} sample(s) outside the {what}, the worst {dist[k]:.2f} m "
-                        f"outside at {_fmt_t(traj, k)} (p = [{p[0]:.2f}, {p[1]:.2f}, "
-                        f"{p[2]:.2f}], {what} {list(lo)}..{list(hi)})", float(traj.t[k]))]
+                        f"{vid}: {n_out} sample(s) outside the {what}, the worst "
+                        f"{_num(dist[k])} m outside at {_fmt_t(traj, k)} (p = [{_num(p[0])}, "
+                        f"{_num(p[1])}, {_num(p[2])}], {what} {list(lo)}..{list(hi)})",
+                        float(traj.t[k]))]
 
 
 def _axis_problems(vid: str, traj: VehicleTrajectory, values: np.ndarray, times: np.ndarray,
@@ -203,7 +215,7 @@ def _axis_problems(vid: str, traj: VehicleTrajectory, values: np.ndarray, times:
                 k = int(np.argmax(excess))
                 out.append(GateProblem(
                     vid, what,
-                    f"{vid}: {what} {AXES[axis]} {col[k]:+.3f} {unit} at t={times[k]:.2f} s "
+                    f"{vid}: {what} {AXES[axis]} {_signed(col[k])} {unit} at t={times[k]:.2f} s "
                     f"beyond the mission's limit {bound:+.3f} {unit} "
                     f"({field_path}.{side}[{axis}])", float(times[k])))
     return out
@@ -282,7 +294,8 @@ def check_plan(plan: Plan, *, allow_infeasible: bool = False,
                 v.id, "home", f"{v.id}: the first sample [{p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}] "
                               f"is {float(np.linalg.norm(gap)):.2f} m outside its home box "
                               f"(home_tolerance {tol:g} m)", 0.0))
-        result.problems += _limit_problems(v.id, i, traj, v.limits)
+        with np.errstate(over="ignore", invalid="ignore"):
+            result.problems += _limit_problems(v.id, i, traj, v.limits)
     if vehicle_limits:
         result.problems += check_vehicle_limits(plan, vehicle_limits)
     return result

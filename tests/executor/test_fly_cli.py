@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import socket
 from pathlib import Path
 
 import pytest
@@ -74,3 +75,163 @@ def test_dry_run_of_a_violated_flight_exits_1(tmp_path: Path, capsys) -> None:
     assert code == 1, out
     assert "OK (done)" in out  # the flight itself went fine
     assert "verdict: VIOLATED" in out and "0/11 tasks done" in out
+
+
+# ---- options, paths and links: one line, exit 2, before anything starts ------------------------
+
+
+@pytest.mark.parametrize("argv, option", [
+    (["--min-battery", "-5"], "--min-battery"),
+    (["--min-battery", "500"], "--min-battery"),
+    (["--max-loss", "nan"], "--max-loss"),
+    (["--connect-timeout", "-1"], "--connect-timeout"),
+    (["--connect-timeout", "nan"], "--connect-timeout"),
+    (["--speedup", "1e308"], "--speedup"),
+    (["--speedup", "inf"], "--speedup"),
+    (["--speedup", "0"], "--speedup"),
+])
+@pytest.mark.parametrize("command", ["fly", "dry-run"])
+def test_option_ranges(plan_file: Path, capsys, command, argv, option) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main([command, str(plan_file), *argv])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert option in err[-1] and "error" in err[-1], err
+    assert "Traceback" not in "\n".join(err)
+
+
+def test_connect_timeout_has_help(capsys) -> None:
+    with pytest.raises(SystemExit):
+        main(["fly", "--help"])
+    out = capsys.readouterr().out
+    assert "--connect-timeout S" in out and "heartbeat" in out
+
+
+@pytest.mark.parametrize("log, problem", [
+    ("/proc/nope/flight.mcap", "does not exist"),
+    ("/dev/null", "not a regular file"),
+])
+def test_unwritable_log_is_refused_before_connecting(plan_file: Path, capsys, log,
+                                                     problem) -> None:
+    for command in ("fly", "dry-run"):
+        assert main([command, str(plan_file), "--log", log]) == 2
+        captured = capsys.readouterr()
+        line = _err_of(captured)
+        assert line.startswith(f"executor {command}: error: ") and "--log" in line \
+            and problem in line, line
+        assert "starting" not in captured.out and "connecting" not in captured.out
+
+
+def _err_of(captured) -> str:
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1, err
+    return err[0]
+
+
+def test_log_folder_gets_a_file_inside(plan_file: Path, tmp_path: Path, capsys) -> None:
+    folder = tmp_path / "logs"
+    folder.mkdir()
+    # nobody answers on the plan's ports: the checks fail, but the log was written in folder
+    code = main(["fly", str(plan_file), "--dry-run", "--no-tui", "--connect-timeout", "0.3",
+                 "--log", str(folder)])
+    assert code == 1
+    logs = list(folder.glob("flight-*.mcap"))
+    assert len(logs) == 1, logs
+
+
+def test_bad_faults_file_is_reported_once_before_any_mock(plan_file: Path, tmp_path: Path,
+                                                          capsys) -> None:
+    bad = tmp_path / "faults.yaml"
+    bad.write_text("events:\n  - {at: 1, kind: gust, bearing_deg: 90, magnitude: lots}\n")
+    assert main(["dry-run", str(plan_file), "--faults", f"uav2={bad}"]) == 2
+    captured = capsys.readouterr()
+    line = _err_of(captured)
+    assert str(bad) in line and "events[0]" in line and "magnitude" in line, line
+    assert "starting" not in captured.out
+
+
+def test_bad_ipv6_url_in_connect(plan_file: Path, capsys) -> None:
+    assert main(["fly", str(plan_file), "--connect", "uav1=udpin://[::1:1"]) == 2
+    line = _err(capsys)
+    assert "--connect uav1" in line
+
+
+def test_a_port_in_use_is_bad_input(tmp_path: Path, capsys) -> None:
+    plan = out_and_back_plan(mission_on_ports(16700))
+    path = write_plan(plan, tmp_path / "plan.mcap")
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 16701))
+        code = main(["fly", str(path), "--no-tui", "--log", str(tmp_path / "f.mcap")])
+    assert code == 2
+    line = _err(capsys)
+    assert line.startswith("executor fly: error: mission.vehicles[1].url: uav2: ") \
+        and "16701" in line and "in use" in line.lower(), line
+
+
+@pytest.mark.parametrize("url", ["udpout://nonexistent.invalid:14550", "udpout://256.0.0.1:14550"])
+def test_an_unresolvable_host_is_bad_input(plan_file: Path, tmp_path: Path, capsys,
+                                           url) -> None:
+    code = main(["fly", str(plan_file), "--no-tui", "--connect", f"uav3={url}",
+                 "--log", str(tmp_path / "f.mcap")])
+    assert code == 2
+    line = _err(capsys)
+    assert line.startswith("executor fly: error: --connect uav3: uav3: "), line
+
+
+def test_dry_run_base_port_in_use_is_bad_input(plan_file: Path, capsys) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 16742))  # base + 40 + 2: the third mock's own port
+        assert main(["dry-run", str(plan_file), "--base-port", "16700"]) == 2
+    captured = capsys.readouterr()
+    line = _err_of(captured)
+    assert line == "executor dry-run: error: --base-port 16700: port 16742 is in use on " \
+                   "127.0.0.1", line
+    assert "starting" not in captured.out
+
+
+def test_mock_ports_for_tcp_missions_and_taken_ports() -> None:
+    from executor.commands.dry_run import choose_ports, mission_ports, mock_specs
+
+    m = mission_on_ports(16710, "ardupilot")
+    vehicles = tuple(v.model_copy(update={"url": f"tcp://127.0.0.1:{5760 + 10 * i}"})
+                     for i, v in enumerate(m.vehicles))
+    plan = out_and_back_plan(m.model_copy(update={"vehicles": vehicles}))
+    assert mission_ports(plan) == {"uav1": 14540, "uav2": 14541, "uav3": 14542}
+    specs = mock_specs(plan, 1.0, ports={"uav1": 20000, "uav2": 20001, "uav3": 20002})
+    assert [(s.gcs_port, s.local_port, s.autopilot) for s in specs] == [
+        (20000, 20040, "ardupilot"), (20001, 20041, "ardupilot"), (20002, 20042, "ardupilot")]
+    assert specs[0].url == "udpin://127.0.0.1:20000"
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 14581))
+        ports, note = choose_ports(plan, None)
+    assert note is not None and note.startswith("ports 14581 are in use: the mocks use")
+    assert len(set(ports.values())) == 3 and 14541 not in ports.values()
+    assert choose_ports(plan, 16720) == ({"uav1": 16720, "uav2": 16721, "uav3": 16722}, None)
+
+
+@pytest.mark.slow
+def test_dry_run_of_an_ardupilot_tcp_mission_on_taken_ports(tmp_path: Path, capsys) -> None:
+    """ArduPilot SITL missions use tcp:// URLs: the dry run maps them onto mock UDP ports, picks
+    free ones when the default ones are taken, says so; --allow-infeasible flies a plan not
+    marked feasible with one warning (printed once, logged as an event)."""
+    from executor.flightlog import read_flight_log
+
+    m = taskless(mission_on_ports(16730, "ardupilot"))
+    vehicles = tuple(v.model_copy(update={"url": f"tcp://127.0.0.1:{5760 + 10 * i}"})
+                     for i, v in enumerate(m.vehicles))
+    plan = out_and_back_plan(m.model_copy(update={"vehicles": vehicles}))
+    plan.feasible = False
+    path = write_plan(plan, tmp_path / "plan.mcap")
+    log = tmp_path / "flight.mcap"
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 14541))
+        code = main(["dry-run", str(path), "--speedup", "5", "--no-tui", "--allow-infeasible",
+                     "--log", str(log)])
+    captured = capsys.readouterr()
+    out = captured.out + captured.err
+    assert code == 0, out
+    assert "ports 14541 are in use: the mocks use" in out
+    assert out.count("not marked feasible") == 1, out
+    assert "verdict: SATISFIED" in out
+    warnings = read_flight_log(log).events_of("plan_gate")
+    assert len(warnings) == 1 and warnings[0].level == "warning"

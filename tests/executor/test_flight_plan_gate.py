@@ -1,0 +1,233 @@
+"""The plan gate on hand-made bad plans: one line per reason naming vehicle, time and figure;
+``fly`` / ``dry-run`` refuse them with exit 2 before connecting or starting a mock."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fly_support import mission_on_ports, out_and_back, out_and_back_plan
+
+from executor.cli import main
+from executor.plan_gate import (
+    AutopilotLimits,
+    cap_limits,
+    check_plan,
+    check_vehicle_limits,
+    limits_from_parameters,
+)
+from planning.mission import Limits
+from planning.plan_io import write_plan
+from planning.trajectory import Plan, VehicleTrajectory
+
+
+@pytest.fixture
+def plan() -> Plan:
+    return out_and_back_plan(mission_on_ports(16500))
+
+
+def _with(plan: Plan, vid: str, **arrays) -> Plan:
+    traj = plan.trajectories[vid]
+    fields = {name: np.array(getattr(traj, name), copy=True)
+              for name in ("t", "p", "v", "a", "yaw")}
+    fields.update(arrays)
+    new = VehicleTrajectory(vid, fields["t"], fields["p"], fields["v"], fields["a"],
+                            fields["yaw"])
+    return replace(plan, trajectories={**plan.trajectories, vid: new})
+
+
+def _lines(result) -> list[str]:
+    return [p.text for p in result.problems]
+
+
+def test_a_good_plan_passes(plan) -> None:
+    result = check_plan(plan)
+    assert result.ok, _lines(result)
+    assert not result.warnings
+
+
+def test_not_feasible_is_refused_unless_allowed(plan) -> None:
+    bad = replace(plan, feasible=False, robustness=-0.25,
+                  stats={"failing_specs": ["hm.uav2"]})
+    result = check_plan(bad)
+    (line,) = _lines(result)
+    assert "not marked feasible" in line and "-0.250" in line and "hm.uav2" in line
+    assert "--allow-infeasible" in line
+    allowed = check_plan(bad, allow_infeasible=True)
+    assert allowed.ok and len(allowed.warnings) == 1 and "--allow-infeasible" in \
+        allowed.warnings[0]
+
+
+def test_non_finite_values_name_the_vehicle_and_sample(plan) -> None:
+    p = np.array(plan.trajectories["uav2"].p)
+    p[37, 1] = math.nan
+    v = np.array(plan.trajectories["uav2"].v)
+    v[12, 0] = math.inf
+    (l1, l2) = _lines(check_plan(_with(plan, "uav2", p=p, v=v)))
+    assert l1 == "uav2: p[37] is not finite ([1.2 nan 1. ])" or l1.startswith("uav2: p[37]")
+    assert l2.startswith("uav2: v[12] is not finite")
+
+
+def test_time_running_backwards_is_refused(plan) -> None:
+    t = np.array(plan.trajectories["uav1"].t)
+    t[100] = t[98]
+    (line,) = _lines(check_plan(_with(plan, "uav1", t=t)))
+    assert line == "uav1: time does not increase at sample 99 (t=4.950 s after 4.900 s)" \
+        or ("uav1: time does not increase at sample" in line and "4.9" in line), line
+    late = np.array(plan.trajectories["uav1"].t) + 0.5
+    (line,) = _lines(check_plan(_with(plan, "uav1", t=late)))
+    assert "starts at t=0.500 s" in line
+
+
+def test_a_plan_moved_500_m_and_huge_values(plan) -> None:
+    moved = np.array(plan.trajectories["uav3"].p) + np.array([500.0, 0.0, 0.0])
+    lines = _lines(check_plan(_with(plan, "uav3", p=moved)))
+    ws = [x for x in lines if "outside the workspace" in x]
+    assert len(ws) == 1 and ws[0].startswith("uav3: 261 sample(s) outside the workspace")
+    assert "496.00 m outside" in ws[0] or "m outside at t=" in ws[0]
+    assert any("outside its home box" in x for x in lines)
+    huge = np.array(plan.trajectories["uav3"].p)
+    huge[50] = [1e300, 0.0, 1.0]
+    lines = _lines(check_plan(_with(plan, "uav3", p=huge)))
+    assert any(x.startswith("uav3: 1 sample(s) outside the workspace") and "t=2.50 s" in x
+               for x in lines), lines
+    assert any("velocity implied by the positions" in x for x in lines), lines
+
+
+def test_speeds_and_accelerations_above_the_mission_limits_asymmetric(plan) -> None:
+    m = plan.mission
+    # descent limited to 0.5 m/s, climb 1.0 m/s (asymmetric vertical bounds)
+    v2 = m.vehicles[1]
+    lim = Limits.model_validate({"velocity": {"min": [-1.0, -0.7, -0.5],
+                                              "max": [1.0, 0.7, 1.0]},
+                                 "acceleration": {"min": [-1.0, -0.7, -1.0],
+                                                  "max": [1.0, 0.7, 1.0]}})
+    m2 = m.model_copy(update={"vehicles": (m.vehicles[0], v2.model_copy(
+        update={"limits": lim, "relaxed_limits": None}), m.vehicles[2])})
+    base = replace(plan, mission=m2)
+    traj = base.trajectories["uav2"]
+    n = len(traj.t)
+    ts = m.ts
+    # a 1 m descent and climb back at 0.8 m/s: fine going up, too fast going down
+    k0, k1 = 40, 40 + int(round(1.0 / 0.8 / ts))
+    vz = np.zeros(n)
+    vz[k0:k1] = -0.8
+    vz[k1:2 * k1 - k0] = 0.8
+    z = np.array(traj.p[:, 2]) + np.concatenate([[0.0], np.cumsum(vz[:-1] * ts)])
+    p = np.array(traj.p)
+    p[:, 2] = z
+    v = np.array(traj.v)
+    v[:, 2] = vz
+    a = np.array(traj.a)
+    a[k0, 2] = -3.0  # one spike, beyond max(|a|) = 1 m/s²
+    lines = _lines(check_plan(_with(base, "uav2", p=p, v=v, a=a)))
+    vel = [x for x in lines if x.startswith("uav2: velocity z")]
+    assert len(vel) == 1 and "-0.800 m/s" in vel[0] and "-0.500 m/s" in vel[0], lines
+    assert "vehicles[1].limits.velocity.min[2]" in vel[0] and f"t={k0 * ts:.2f} s" in vel[0]
+    acc = [x for x in lines if x.startswith("uav2: acceleration z")]
+    assert len(acc) == 1 and "-3.000 m/s²" in acc[0], lines
+
+
+
+def test_an_overshoot_within_the_numeric_tolerance_passes(plan) -> None:
+    """A 1e-6 overshoot of the 1 m/s limit (solvers meet bounds to ~1e-8, not exactly) passes;
+    1 % does not."""
+    m = plan.mission
+    start = np.asarray(m.vehicle("uav1").start, float)
+    for excess, ok in ((1e-6, True), (1e-2, False)):
+        # minimum-jerk move of dx in 4 s: peak speed 1.875·dx/4 = 1 + excess
+        dx = 4.0 * (1.0 + excess) / 1.875
+        traj = out_and_back("uav1", start, m.ts, m.horizon, np.array([dx, 0.0, 0.0]),
+                            hover=1.0, move=4.0)
+        assert abs(traj.v[:, 0].max() - (1.0 + excess)) < 1e-3 * excess + 1e-9
+        result = check_plan(replace(plan, trajectories={**plan.trajectories, "uav1": traj}))
+        assert result.ok is ok, _lines(result)
+
+
+def test_positions_that_jump_although_v_says_rest(plan) -> None:
+    p = np.array(plan.trajectories["uav1"].p)
+    p[80:, 0] += 0.3  # 0.3 m in one 0.05 s step: 6 m/s
+    lines = _lines(check_plan(_with(plan, "uav1", p=p)))
+    assert any(x.startswith("uav1: velocity implied by the positions x +6.5") for x in lines), \
+        lines
+
+
+def test_an_embedded_mission_that_does_not_validate(plan) -> None:
+    m = plan.mission
+    bad_vehicle = m.vehicles[0].model_copy(update={"start": (3.9, 3.4, 1.0)})  # not in home
+    bad = replace(plan, mission=m.model_copy(update={"vehicles": (bad_vehicle,
+                                                                  *m.vehicles[1:])}))
+    lines = _lines(check_plan(bad))
+    assert lines[0].startswith("embedded mission: vehicles[0].start:"), lines
+
+
+def test_trajectories_missing_or_unknown(plan) -> None:
+    trajs = dict(plan.trajectories)
+    trajs["uav9"] = trajs.pop("uav3")
+    lines = _lines(check_plan(replace(plan, trajectories=trajs)))
+    assert "uav9: a trajectory for a vehicle the mission does not have" in lines
+    assert "uav3: no trajectory for this vehicle" in lines
+
+
+def test_the_vehicles_own_limits(plan) -> None:
+    """PX4 MPC_Z_VEL_MAX_DN 1.5 m/s against a plan descending at 2.0 m/s (issue 10)."""
+    px4 = limits_from_parameters("px4", {"MPC_XY_VEL_MAX": 12.0, "MPC_Z_VEL_MAX_UP": 3.0,
+                                         "MPC_Z_VEL_MAX_DN": 1.5, "MPC_ACC_HOR_MAX": 5.0,
+                                         "MPC_ACC_UP_MAX": 4.0, "MPC_ACC_DOWN_MAX": 3.0})
+    assert px4.down_speed == 1.5 and px4.names["down_speed"] == "MPC_Z_VEL_MAX_DN"
+    v = np.array(plan.trajectories["uav1"].v)
+    v[60, 2] = -2.0
+    fast = _with(plan, "uav1", v=v)
+    (line,) = [str(p) for p in check_vehicle_limits(fast, {"uav1": px4})]
+    assert line == "uav1: MPC_Z_VEL_MAX_DN = 1.5 m/s: the plan's descent rate is 2.00 m/s " \
+                   "at t=3.00 s"
+    assert not check_vehicle_limits(plan, {"uav1": px4})
+    # ArduPilot reports cm/s and cm/s²; WPNAV_ACCEL_Z bounds both ways
+    ap = limits_from_parameters("ardupilot", {"WPNAV_SPEED": 500, "WPNAV_SPEED_UP": 250,
+                                              "WPNAV_SPEED_DN": 150, "WPNAV_ACCEL": 250,
+                                              "WPNAV_ACCEL_Z": 100, "GUID_TIMEOUT": 3})
+    assert (ap.horizontal_speed, ap.up_speed, ap.down_speed) == (5.0, 2.5, 1.5)
+    assert ap.up_accel == ap.down_accel == 1.0 and ap.names["up_accel"] == "WPNAV_ACCEL_Z"
+    a = np.array(plan.trajectories["uav2"].a)
+    a[30, :2] = [2.0, 1.8]  # ‖(a_x, a_y)‖ = 2.69 > WPNAV_ACCEL 2.5 m/s²
+    (line,) = [str(p) for p in check_vehicle_limits(_with(plan, "uav2", a=a), {"uav2": ap})]
+    assert line.startswith("uav2: WPNAV_ACCEL = 2.5 m/s²: the plan's horizontal acceleration "
+                           "is 2.69 m/s²")
+    # through check_plan as its optional input
+    assert any("MPC_Z_VEL_MAX_DN" in p.text
+               for p in check_plan(fast, vehicle_limits={"uav1": px4}).problems)
+
+
+def test_relaxed_limits_capped_at_the_autopilots() -> None:
+    m = mission_on_ports(16510)
+    capped = cap_limits(m, {"uav2": AutopilotLimits(horizontal_speed=2.0, down_speed=1.5,
+                                                    up_accel=1.5, down_accel=3.0)})
+    r = capped.vehicle("uav2").relaxed_limits
+    assert r is not None
+    assert r.velocity.max[0] == pytest.approx(2.0 / math.sqrt(2))
+    assert r.velocity.min[2] == -1.5 and r.velocity.max[2] == 2.0
+    assert r.acceleration.max[2] == 1.5 and r.acceleration.min[2] == -3.0
+    assert capped.vehicle("uav1").relaxed_limits == m.vehicle("uav1").relaxed_limits
+
+
+# ---- through the command line: exit 2 before connecting ------------------------------------------
+
+
+def test_fly_and_dry_run_refuse_a_bad_plan_with_one_line_per_reason(tmp_path: Path, plan,
+                                                                    capsys) -> None:
+    p = np.array(plan.trajectories["uav3"].p) + np.array([500.0, 0.0, 0.0])
+    bad = replace(_with(plan, "uav3", p=p), feasible=False)
+    path = write_plan(bad, tmp_path / "bad.mcap")
+    for command in ("fly", "dry-run"):
+        assert main([command, str(path), "--log", str(tmp_path / "x.mcap")]) == 2
+        captured = capsys.readouterr()
+        err = captured.err.strip().splitlines()
+        assert len(err) >= 3, err
+        assert all(line.startswith(f"executor {command}: refused: {path}: ") for line in err)
+        assert any("not marked feasible" in line for line in err)
+        assert any("uav3:" in line and "outside the workspace" in line for line in err)
+        assert "starting" not in captured.out  # no mock was started
+        assert not (tmp_path / "x.mcap").exists()  # nothing half-written
