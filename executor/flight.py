@@ -944,7 +944,17 @@ class Flight:
             if drv.state().armed:
                 return None
             self._arm_sent.add(vid)
-            res = drv.arm()
+            try:
+                res: CommandResult | None = drv.arm()
+            except CommandError as exc:
+                if exc.result.result is not None:
+                    raise  # refused, with the autopilot's reason
+                # no ack at all (a lossy link): its heartbeat says whether it armed; if not,
+                # one more try
+                deadline = self.clock.now() + 1.0
+                while self.clock.now() < deadline and not drv.state().armed:
+                    time.sleep(0.01)
+                res = None if drv.state().armed else drv.arm()
             self.controlled.add(vid)
             return res
 

@@ -1,5 +1,5 @@
 """Replanning before a specification fails (issue 15 §3) and splice times from a high quantile
-of the measured latencies (issue 13 §3, monitor side). Ports 16600–16699."""
+of the measured latencies (issue 13 §3, monitor side). Ports 21100–21150 (16600: no mocks)."""
 
 from __future__ import annotations
 
@@ -113,7 +113,7 @@ def test_a_drone_lagging_its_home_hold_is_replanned_before_it_fails(tmp_path) ->
     """400 ms of latency each way on uav2's link: it flies (and is seen) ~0.9 s behind its
     plan, within η the whole time, but would reach its home box after the home hold starts.
     The monitor replans it from a forecast, saying so in the event."""
-    base = 16610
+    base = 21100
     mission = taskless(mission_on_ports(base))
     plan = _late_return_plan(mission)
     endpoint = f"tcp/127.0.0.1:{base + 50}"

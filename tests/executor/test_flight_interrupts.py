@@ -7,7 +7,7 @@ EXTENDED_SYS_STATE landed state) and reads the flight log: each vehicle the exec
 landed (or disarmed on the ground) and reported ``disarmed``, nothing was declared lost, no
 attrition or replan was started by the executor's own hold or land.
 
-Ports: mocks 16300–16499, ten per test; the test's bus at base + 50.
+Ports: mocks 20000–16499, ten per test; the test's bus at base + 50.
 """
 
 from __future__ import annotations
@@ -124,8 +124,8 @@ class InterruptAfterArming(Flight):
 
 
 @pytest.mark.parametrize("phase, flight_class, base", [
-    ("connect", InterruptInConnect, 16300),
-    ("preflight", InterruptInPreflight, 16310),
+    ("connect", InterruptInConnect, 20000),
+    ("preflight", InterruptInPreflight, 20050),
 ])
 def test_interrupt_before_arming_arms_nothing(tmp_path, phase, flight_class, base) -> None:
     result, _flight, log, _monitor, states = _fly(tmp_path, base, flight_class=flight_class)
@@ -137,7 +137,7 @@ def test_interrupt_before_arming_arms_nothing(tmp_path, phase, flight_class, bas
 
 
 def test_interrupt_when_armed_on_the_ground_disarms(tmp_path) -> None:
-    result, flight, log, _monitor, states = _fly(tmp_path, 16320,
+    result, flight, log, _monitor, states = _fly(tmp_path, 20100,
                                                  flight_class=InterruptAfterArming)
     vids = flight.mission.vehicle_ids
     _check_down(result, flight, log, states, armed=vids)
@@ -166,7 +166,7 @@ def _height(flight, tick) -> float:
 
 def test_interrupt_during_ardupilot_takeoff_brakes_and_lands(tmp_path) -> None:
     setup = _interrupt_when(lambda f, t: f.phase == "takeoff" and _height(f, t) > 0.4)
-    result, flight, log, _m, states = _fly(tmp_path, 16330, autopilot="ardupilot",
+    result, flight, log, _m, states = _fly(tmp_path, 20150, autopilot="ardupilot",
                                            setup=setup)
     assert result.stage == "takeoff", result.stage
     _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids)
@@ -178,7 +178,7 @@ def test_interrupt_during_ardupilot_takeoff_brakes_and_lands(tmp_path) -> None:
 
 def test_interrupt_during_transit_holds_and_lands(tmp_path) -> None:
     setup = _interrupt_when(lambda f, t: f.phase == "transit" and _height(f, t) > 0.5)
-    result, flight, log, _m, states = _fly(tmp_path, 16340, setup=setup)
+    result, flight, log, _m, states = _fly(tmp_path, 20200, setup=setup)
     assert result.stage == "takeoff", result.stage
     _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids)
     t_int = log.events_of("interrupt")[0].t
@@ -189,7 +189,7 @@ def test_interrupt_during_transit_holds_and_lands(tmp_path) -> None:
 
 def test_interrupt_mid_mission_holds_lands_and_reports_heights(tmp_path) -> None:
     setup = _interrupt_when(lambda f, t: t.k is not None and t.k >= 60)  # t = 3 s
-    result, flight, log, monitor, states = _fly(tmp_path, 16350, setup=setup)
+    result, flight, log, monitor, states = _fly(tmp_path, 20250, setup=setup)
     assert result.stage == "mission"
     _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids)
     kinds = [e.kind for e in log.events]
@@ -231,8 +231,8 @@ def test_interrupt_during_a_replan_is_not_spliced(tmp_path) -> None:
         monitor.replanner.replan = replan
 
     result, flight, log, monitor, states = _fly(
-        tmp_path, 16360, setup=setup, extra={"uav2": [push]},
-        mission=taskless(mission_on_ports(16360)))
+        tmp_path, 20300, setup=setup, extra={"uav2": [push]},
+        mission=taskless(mission_on_ports(20300)))
     assert "t" in started, "no replan was triggered"
     _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids)
     assert [r.result for r in monitor.records] in ([], ["aborted"]), monitor.records
@@ -240,7 +240,7 @@ def test_interrupt_during_a_replan_is_not_spliced(tmp_path) -> None:
 
 def test_interrupt_during_the_final_landing_goes_on_landing(tmp_path) -> None:
     setup = _interrupt_when(lambda f, t: f.phase == "landing" and _height(f, t) < 0.8)
-    result, flight, log, _m, states = _fly(tmp_path, 16370, setup=setup)
+    result, flight, log, _m, states = _fly(tmp_path, 20350, setup=setup)
     _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids)
     t_int = log.events_of("interrupt")[0].t
     for vid in flight.mission.vehicle_ids:
@@ -251,15 +251,15 @@ def test_interrupt_during_the_final_landing_goes_on_landing(tmp_path) -> None:
 # ---- second and third interrupts, refusals -------------------------------------------------------
 
 
-def test_second_interrupt_at_once_lands_without_holding(tmp_path) -> None:
+def test_second_interrupt_before_the_hold_lands_without_holding(tmp_path) -> None:
+    """Two signals before the executor acted on the first (level 2 at once): LAND, no hold."""
     def setup(flight, monitor) -> None:
         def tick(t) -> None:
             if t.k is not None and t.k >= 60 and flight.interrupt_level == 0:
-                flight.interrupt()
-                flight.interrupt()
+                flight.interrupt(2)
         flight.add_tick_callback(tick)
 
-    result, flight, log, _m, states = _fly(tmp_path, 16380, setup=setup)
+    result, flight, log, _m, states = _fly(tmp_path, 20400, setup=setup)
     _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids, level=2)
     t_int = log.events_of("interrupt")[0].t
     assert not log.events_of("hold")
@@ -281,7 +281,7 @@ def test_second_interrupt_during_the_hold_lands_now(tmp_path) -> None:
         flight.add_tick_callback(tick)
         flight.add_event_callback(event)
 
-    result, flight, log, _m, states = _fly(tmp_path, 16390, setup=setup, options=opts)
+    result, flight, log, _m, states = _fly(tmp_path, 20450, setup=setup, options=opts)
     _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids, level=2)
     t_hold = log.events_of("hold")[0].t
     t_land = log.events_of("land")[0].t
@@ -303,7 +303,7 @@ def test_third_interrupt_exits_naming_the_airborne_and_their_own_land_goes_on(tm
     def wait_for_their_landing() -> None:
         time.sleep(8.0 / SPEEDUP + 4.0 / SPEEDUP)  # 1 m at 0.7 m/s, then COM_DISARM_LAND
 
-    result, flight, log, _m, states = _fly(tmp_path, 16400, setup=setup,
+    result, flight, log, _m, states = _fly(tmp_path, 20500, setup=setup,
                                            before_probe=wait_for_their_landing)
     assert result.interrupted == 3
     assert sorted(result.airborne) == flight.mission.vehicle_ids
@@ -340,7 +340,7 @@ def _refusing(times: int | None):
 
 def test_a_vehicle_refusing_land_is_retried(tmp_path) -> None:
     opts = FlightOptions(land_retry=0.5)
-    result, flight, log, _m, states = _fly(tmp_path, 16410, setup=_refusing(2), options=opts)
+    result, flight, log, _m, states = _fly(tmp_path, 20550, setup=_refusing(2), options=opts)
     _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids)
     retries = log.events_of("land_retry", "uav2")
     assert len(retries) == 2 and "LAND denied" in retries[0].text
@@ -349,7 +349,7 @@ def test_a_vehicle_refusing_land_is_retried(tmp_path) -> None:
 
 def test_a_vehicle_that_never_lands_is_reported_by_name(tmp_path) -> None:
     opts = FlightOptions(land_retry=0.5, land_timeout=10.0)
-    result, flight, log, _m, states = _fly(tmp_path, 16420, setup=_refusing(None),
+    result, flight, log, _m, states = _fly(tmp_path, 20600, setup=_refusing(None),
                                            options=opts)
     assert result.interrupted == 1
     assert result.airborne == ["uav2"]
@@ -367,7 +367,7 @@ def test_a_vehicle_that_never_lands_is_reported_by_name(tmp_path) -> None:
 def test_ctrl_c_in_a_dry_run_lands_every_mock(tmp_path) -> None:
     """``executor dry-run`` in its own session, SIGINT to the whole process group (as a
     terminal's Ctrl-C) mid-mission: exit 130, every mock disarmed on the ground."""
-    plan = out_and_back_plan(mission_on_ports(16430))
+    plan = out_and_back_plan(mission_on_ports(20650))
     path = write_plan(plan, tmp_path / "plan.mcap")
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(
