@@ -269,7 +269,8 @@ def fly(plan: Any, args: argparse.Namespace, urls: dict[str, str] | None = None,
     verdict = None
     if not preflight_only:
         if result.mission_started:
-            verdict = flight_verdict(log_path)
+            with console.status("analysing the flight log…"):
+                verdict = flight_verdict(log_path)
             style = {True: "green", False: "red", None: "yellow"}[verdict.satisfied]
             line = verdict.line
             t_int = _interrupt_mission_time(flight)

@@ -21,7 +21,8 @@ def test_view_renders_without_vehicles_connected() -> None:
         view(FlightEvent(0.0, "x", "uav1: hello", "warning", "uav1"))
         console.print(view.render())
         text = out.getvalue()
-        for word in ("uav1", "uav2", "uav3", "mode", "battery", "link", "next task",
+        for word in ("uav1", "uav2", "uav3", "mode", "height", "control", "battery", "link",
+                     "next task",
                      "uav1: hello", "mission t"):
             assert word in text
     finally:
