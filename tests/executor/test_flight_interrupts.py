@@ -187,9 +187,17 @@ def test_interrupt_during_transit_holds_and_lands(tmp_path) -> None:
     assert log.mission_start is None
 
 
-def test_interrupt_mid_mission_holds_lands_and_reports_heights(tmp_path) -> None:
+@pytest.mark.parametrize("autopilot, base, modes", [
+    ("px4", 20250, [PX4_LOITER, PX4_LAND]),
+    ("ardupilot", 20700, [[17.0, 0.0], [9.0, 0.0]]),  # BRAKE, LAND
+])
+def test_interrupt_mid_mission_holds_lands_and_reports_heights(tmp_path, autopilot, base,
+                                                               modes) -> None:
+    """The issue's case: the monitor watched the mission; the executor's own hold (PX4
+    AUTO.LOITER, ArduPilot BRAKE) is not "out of offboard control"."""
     setup = _interrupt_when(lambda f, t: t.k is not None and t.k >= 60)  # t = 3 s
-    result, flight, log, monitor, states = _fly(tmp_path, 20250, setup=setup)
+    result, flight, log, monitor, states = _fly(tmp_path, base, setup=setup,
+                                                autopilot=autopilot)
     assert result.stage == "mission"
     _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids)
     kinds = [e.kind for e in log.events]
@@ -197,7 +205,7 @@ def test_interrupt_mid_mission_holds_lands_and_reports_heights(tmp_path) -> None
         < kinds.index("landed")
     t_int = log.events_of("interrupt")[0].t
     for vid in flight.mission.vehicle_ids:
-        assert _modes_after(log, vid, t_int) == [PX4_LOITER, PX4_LAND], vid
+        assert _modes_after(log, vid, t_int) == modes, vid
         assert log.vehicles[vid].t[-1] < flight.mission.horizon
     # the monitor saw the executor's hold and land and did nothing about them
     assert not monitor.lost and not monitor.records
