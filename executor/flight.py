@@ -743,6 +743,11 @@ class Flight:
         row[0, 9] = state.attitude.yaw
         return row
 
+    def height(self, vid: str, state: VehicleState | None = None) -> float:
+        """Height (m) of ``vid`` above the ground it stood on at preflight (or its local
+        origin); nan without a position. For the live views (landing progress)."""
+        return self._height(vid, state)
+
     def _height(self, vid: str, s: VehicleState | None = None) -> float:
         """Height (m) above the ground the vehicle stood on (or its local origin)."""
         s = s or self.drivers[vid].state()

@@ -111,7 +111,7 @@ class FlightView:
                 + ("?" if s.link.latency_ms is None else f"{s.link.latency_ms:.0f}ms"))
             mode_style = "bold red" if vid in f.lost else ""
             height = "—"
-            height_of = getattr(f, "_height", None)
+            height_of = getattr(f, "height", None)
             if height_of is not None and s.position is not None:
                 h = height_of(vid, s)
                 height = "—" if not math.isfinite(h) else f"{h:.1f} m"

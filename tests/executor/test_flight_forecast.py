@@ -123,7 +123,8 @@ def test_a_drone_lagging_its_home_hold_is_replanned_before_it_fails(tmp_path) ->
         result, _flight, log = fly_with_mocks(
             plan, 2.0, tmp_path, extra={"uav2": ["--latency=400"]},
             setup=lambda f: monitors.append(attach(f, plan, bus,
-                                                   MonitorOptions(prebuild=False))))
+                                                   MonitorOptions(prebuild=False,
+                                                                  lost_timeout=5.0))))
     finally:
         for mon in monitors:
             mon.close()

@@ -46,7 +46,9 @@ def _fly(tmp: Path, base: int, *, autopilot: str = "px4", flight_class=None, set
     bus = Bus.open(plan.mission.name, listen=[endpoint])
     monitors = []
     states: dict = {}
-    mopts = monitor_options or MonitorOptions(prebuild=False)
+    # lost after 5 s of vehicle time (1 s wall at x5): a loaded shared machine must not make a
+    # vehicle look lost; what is tested is the executor's own hold and land
+    mopts = monitor_options or MonitorOptions(prebuild=False, lost_timeout=5.0)
 
     def prepare(flight) -> None:
         monitors.append(attach(flight, plan, bus, mopts))

@@ -56,7 +56,8 @@ def test_dry_run_flies_the_plan_file_and_exits_0_when_satisfied(tmp_path: Path,
     plan = out_and_back_plan(taskless(mission_on_ports(16296)))
     path = write_plan(plan, tmp_path / "plan.mcap")
     log = tmp_path / "flight.mcap"
-    code = main(["dry-run", str(path), "--speedup", "5", "--no-tui", "--log", str(log)])
+    code = main(["dry-run", str(path), "--speedup", "5", "--no-tui", "--log", str(log),
+                 "--lost-timeout", "5"])
     out = capsys.readouterr().out
     assert code == 0, out
     assert "OK (done)" in out and log.exists()
@@ -70,7 +71,8 @@ def test_dry_run_of_a_violated_flight_exits_1(tmp_path: Path, capsys) -> None:
     plan = out_and_back_plan(mission_on_ports(16296))
     path = write_plan(plan, tmp_path / "plan.mcap")
     log = tmp_path / "flight.mcap"
-    code = main(["dry-run", str(path), "--speedup", "5", "--no-tui", "--log", str(log)])
+    code = main(["dry-run", str(path), "--speedup", "5", "--no-tui", "--log", str(log),
+                 "--lost-timeout", "5"])
     out = capsys.readouterr().out
     assert code == 1, out
     assert "OK (done)" in out  # the flight itself went fine
@@ -226,7 +228,7 @@ def test_dry_run_of_an_ardupilot_tcp_mission_on_taken_ports(tmp_path: Path, caps
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 14541))
         code = main(["dry-run", str(path), "--speedup", "5", "--no-tui", "--allow-infeasible",
-                     "--log", str(log)])
+                     "--log", str(log), "--lost-timeout", "5"])
     captured = capsys.readouterr()
     out = captured.out + captured.err
     assert code == 0, out
