@@ -748,6 +748,17 @@ class Flight:
         origin); nan without a position. For the live views (landing progress)."""
         return self._height(vid, state)
 
+    def _wait_state(self, vid: str, cond: Callable[[VehicleState], bool],
+                    timeout: float) -> bool:
+        """Wait up to ``timeout`` clock seconds for ``cond(state)`` of ``vid``."""
+        deadline = self.clock.now() + timeout
+        while True:
+            if cond(self.drivers[vid].state()):
+                return True
+            if self.clock.now() >= deadline:
+                return False
+            time.sleep(0.01)
+
     def _height(self, vid: str, s: VehicleState | None = None) -> float:
         """Height (m) above the ground the vehicle stood on (or its local origin)."""
         s = s or self.drivers[vid].state()
@@ -933,10 +944,19 @@ class Flight:
                 self.streamer.set_segment(vid, self._segment(vid, start, self._hold_rows(s),
                                                              "hold"))
 
-        def enter(vid: str) -> CommandResult:
+        def enter(vid: str) -> CommandResult | None:
             drv = self.drivers[vid]
             self._expect(vid, "offboard", "offboard entry")
-            return drv.enter_offboard(lambda: self.streamer.stream_age(vid))
+            try:
+                return drv.enter_offboard(lambda: self.streamer.stream_age(vid))
+            except CommandError as exc:
+                if exc.result.result is not None:
+                    raise  # refused, with the autopilot's reason
+                # no ack at all (a lossy link): the heartbeat says whether it switched; if
+                # not, one more try
+                if self._wait_state(vid, lambda s: s.offboard, 1.0):
+                    return None
+                return drv.enter_offboard(lambda: self.streamer.stream_age(vid))
 
         problems = [f"{r}" for r in self._parallel(enter, self.drivers).values()
                     if isinstance(r, Exception)]
@@ -956,10 +976,7 @@ class Flight:
                     raise  # refused, with the autopilot's reason
                 # no ack at all (a lossy link): its heartbeat says whether it armed; if not,
                 # one more try
-                deadline = self.clock.now() + 1.0
-                while self.clock.now() < deadline and not drv.state().armed:
-                    time.sleep(0.01)
-                res = None if drv.state().armed else drv.arm()
+                res = None if self._wait_state(vid, lambda s: s.armed, 1.0) else drv.arm()
             self.controlled.add(vid)
             return res
 
