@@ -36,7 +36,7 @@ NAN = float("nan")
 
 def in_process_ratio(sim_seconds: float) -> float:
     """Wall-clock capacity of one flying vehicle, transport excluded (bytes still packed)."""
-    from sitl_mock.autopilot import Autopilot, AutopilotConfig
+    from sitl_mock.autopilot import AutopilotConfig, create_autopilot
     from sitl_mock.controller import Setpoint
 
     sent = [0]
@@ -44,11 +44,11 @@ def in_process_ratio(sim_seconds: float) -> float:
     def sink(buf: bytes) -> None:
         sent[0] += 1
 
-    ap = Autopilot(AutopilotConfig(ready_delay=0.5), sink)
+    ap = create_autopilot(AutopilotConfig(ready_delay=0.5, state_file=None), sink)
     while ap.sim_time < 0.6:
         ap.step()
-    ap._arm()
-    ap._start_takeoff(5.0)
+    ap.arm()
+    ap.start_takeoff(5.0)
     while ap.mode != "HOLD" and ap.sim_time < 20:
         ap.step()
     ap.mode = "OFFBOARD"

@@ -7,6 +7,7 @@ import logging
 import math
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from sitl_mock.faults import FaultError, FaultSchedule, events_from_cli
 from sitl_mock.geo import MapProjection
@@ -14,6 +15,7 @@ from sitl_mock.geo import MapProjection
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home (Zurich)
 DEFAULT_BASE_PORT = 14540
 HOME_SPACING_M = 5.0  # default homes of instances are this far apart, eastwards
+MAX_SPEEDUP = 1000.0
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -31,7 +33,8 @@ def parse_home(text: str) -> tuple[float, float, float]:
         lat, lon, alt = (float(p) for p in parts)
     except ValueError:
         raise argparse.ArgumentTypeError(f"--home: not numbers: {text!r}") from None
-    if not (-90 <= lat <= 90 and -180 <= lon <= 180 and math.isfinite(alt)):
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180 and math.isfinite(alt)
+            and -1000.0 <= alt <= 20000.0):
         raise argparse.ArgumentTypeError(f"--home: out of range: {text!r}")
     return lat, lon, alt
 
@@ -63,17 +66,69 @@ def nonneg_float(text: str) -> float:
     return v
 
 
+def speedup(text: str) -> float:
+    """A speed-up factor: finite, > 0 and at most MAX_SPEEDUP."""
+    v = positive_float(text)
+    if v > MAX_SPEEDUP:
+        raise argparse.ArgumentTypeError(f"must be at most {MAX_SPEEDUP:g}: {text!r}")
+    return v
+
+
+def port_number(text: str) -> int:
+    try:
+        v = int(text, 10)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a port number: {text!r}") from None
+    if not 1 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"not a port number (1-65535): {text!r}")
+    return v
+
+
+def realism_list(text: str) -> frozenset[str]:
+    from sitl_mock.config import REALISM_FEATURES
+
+    items = {t.strip() for t in text.split(",") if t.strip()}
+    if items == {"all"}:
+        return frozenset(REALISM_FEATURES)
+    bad = items - set(REALISM_FEATURES)
+    if bad or not items:
+        raise argparse.ArgumentTypeError(
+            f"expected 'all' or some of {','.join(REALISM_FEATURES)}, not {text!r}")
+    return frozenset(items)
+
+
 def add_fleet_arguments(p: argparse.ArgumentParser) -> None:
     """Options shared by ``python -m sitl_mock`` and ``executor sitl``."""
-    p.add_argument("--base-port", type=int, default=DEFAULT_BASE_PORT,
+    from sitl_mock.config import OFFBOARD_LOSS_ACTIONS
+
+    p.add_argument("--base-port", type=port_number, default=DEFAULT_BASE_PORT,
                    help="PX4 multi-instance base: vehicle i binds base+40+i, sends to base+i")
     p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
-    p.add_argument("--speedup", type=positive_float, default=1.0,
-                   help="simulated time runs K times faster than wall time")
+    p.add_argument("--speedup", type=speedup, default=1.0,
+                   help=f"simulated time runs K times faster than wall time (0 < K <= "
+                        f"{MAX_SPEEDUP:g})")
     p.add_argument("--faults", metavar="FILE", help="faults YAML (see sitl_mock/README.md)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--ready-delay", type=nonneg_float, default=3.0, metavar="SECONDS",
-                   help="simulated seconds without a position estimate after boot")
+    p.add_argument("--ready-delay", type=nonneg_float, default=None, metavar="SECONDS",
+                   help="simulated seconds without a position estimate after boot "
+                        "(default: PX4 7, ArduPilot 3)")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="autopilot parameter at start, e.g. MPC_Z_VEL_MAX_DN=1.0 (repeatable)")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing key file (64 hex characters): accept only signed "
+                        "packets and sign everything sent")
+    p.add_argument("--offboard-loss-action", choices=tuple(OFFBOARD_LOSS_ACTIONS),
+                   help="PX4 COM_OBL_RC_ACT after COM_OF_LOSS_T without setpoints (default "
+                        "position: PX4's fallback, a slow descent without RC)")
+    p.add_argument("--realism-off", type=realism_list, default=frozenset(),
+                   metavar="FEATURES",
+                   help="turn off PX4 realism: 'all' or a comma list of wander, "
+                        "landing_drift, fixed_heartbeat, mode_after_disarm")
+    p.add_argument("--drag", type=nonneg_float, metavar="PER_S",
+                   help="airframe linear drag per unit mass, all axes (default: PX4 SIH 1.0, "
+                        "ArduPilot 0.3)")
+    p.add_argument("--bad-estimate", action="store_true",
+                   help="the estimator reports a bad position solution from boot")
     add_fault_flags(p)
 
 
@@ -91,28 +146,35 @@ def add_fault_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--link-cut", action="append", metavar="AT,DUR|forever",
                    help="cut the link (repeatable)")
     g.add_argument("--crash-at", type=nonneg_float, metavar="AT", help="vehicle stops responding")
+    g.add_argument("--estimator-fail", metavar="AT[,DUR]",
+                   help="position estimate bad from AT s after boot (for DUR s)")
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = OneLineParser(prog="python -m sitl_mock",
-                      description="One PX4-like / ArduPilot-like mock vehicle on loopback UDP.")
+                      description="One PX4-like / ArduPilot-like mock vehicle on loopback.")
     p.add_argument("--instance", type=int, default=0, help="0-based instance index")
     p.add_argument("--sysid", type=int, help="MAVLink system id (default instance+1)")
     p.add_argument("--home", type=parse_home, metavar="LAT,LON,ALT",
                    help="boot position = home = local NED origin (default: PX4's, "
-                        f"{HOME_SPACING_M:g} m east per instance)")
-    p.add_argument("--gcs-port", type=int, help="ground-station port (default base+instance)")
-    p.add_argument("--local-port", type=int, help="port to bind (default base+40+instance)")
+                        f"{HOME_SPACING_M:g} m east per instance); write --home=LAT,LON,ALT "
+                        "for a negative latitude")
+    p.add_argument("--gcs-port", type=int,
+                   help="ground-station port (default base+instance; 0: send nothing until a "
+                        "ground station talks)")
+    p.add_argument("--local-port", type=port_number, help="own UDP port (default base+40+i)")
+    p.add_argument("--tcp", type=port_number, metavar="PORT",
+                   help="serve MAVLink as a TCP server on 127.0.0.1:PORT instead of UDP")
     add_fleet_arguments(p)
     p.add_argument("--setpoint-log", metavar="PATH",
                    help="write one line per received SET_POSITION_TARGET_*")
     p.add_argument("--rate", action="append", default=[], metavar="MSG=HZ",
                    help="default stream rate, e.g. LOCAL_POSITION_NED=50 (repeatable)")
-    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
-                   help="autopilot parameter, e.g. COM_OF_LOSS_T=1.0 (repeatable)")
-    p.add_argument("--offboard-loss-action", choices=("hold", "land", "hold_then_land", "rtl"),
-                   help="PX4 offboard-loss failsafe (default hold_then_land: Hold "
-                        "COM_FAIL_ACT_T = 5 s, then Land)")
+    p.add_argument("--state-file", metavar="PATH",
+                   help="where the vehicle keeps its signing key and timestamp (default a "
+                        "per-user temp dir; 'none': not kept)")
+    p.add_argument("--pin-timeout", type=positive_float, default=3.0, metavar="S",
+                   help="silence of the pinned ground station before another may take over")
     p.add_argument("--battery-percent", type=nonneg_float, default=100.0)
     p.add_argument("--parent-pid", type=int, help="exit when this parent process dies")
     p.add_argument("--duration", type=positive_float, help="exit after this much sim time")
@@ -127,15 +189,21 @@ def _key_values(p: argparse.ArgumentParser, items: Sequence[str], flag: str) -> 
         try:
             if not sep:
                 raise ValueError
-            out[name.strip()] = float(value)
+            v = float(value)
+            if not math.isfinite(v):
+                raise ValueError
+            out[name.strip()] = v
         except ValueError:
             p.error(f"{flag}: expected NAME=NUMBER, not {item!r}")
     return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from sitl_mock.autopilot import STREAMABLE, AutopilotConfig
+    from sitl_mock.autopilot import streamable
+    from sitl_mock.config import REALISM_FEATURES, AutopilotConfig, default_quad
+    from sitl_mock.params import ParamError, check_assignments
     from sitl_mock.runner import Runner, RunnerConfig, announce_ready, install_signal_handlers
+    from sitl_mock.signing import SigningError, default_state_file, read_key_file
 
     p = build_parser()
     a = p.parse_args(argv)
@@ -149,36 +217,61 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.error(f"--sysid: must be in 1..255, not {sysid}")
     gcs_port = a.gcs_port if a.gcs_port is not None else a.base_port + a.instance
     local_port = a.local_port if a.local_port is not None else a.base_port + 40 + a.instance
-    for flag, port in (("--gcs-port", gcs_port), ("--local-port", local_port)):
-        if not 1 <= port <= 65535:
-            p.error(f"{flag}: port {port} out of range")
+    if gcs_port != 0 and not 1 <= gcs_port <= 65535:
+        p.error(f"--gcs-port: port {gcs_port} out of range")
+    if not 1 <= local_port <= 65535:
+        p.error(f"--local-port: port {local_port} out of range")
     rates = _key_values(p, a.rate, "--rate")
     for name in rates:
-        if name not in STREAMABLE:
-            p.error(f"--rate: {name} cannot be streamed (one of {', '.join(STREAMABLE)})")
+        if name not in streamable(a.autopilot):
+            p.error(f"--rate: {a.autopilot} cannot stream {name} (one of "
+                    f"{', '.join(streamable(a.autopilot))})")
     params = _key_values(p, a.param, "--param")
+    try:
+        check_assignments(a.autopilot, params)
+    except ParamError as exc:
+        p.error(str(exc))
     try:
         schedule = FaultSchedule.load(a.faults) if a.faults else FaultSchedule()
         schedule = schedule.extend(events_from_cli(a))
-    except FaultError as exc:
+        key = read_key_file(a.signing_key) if a.signing_key else None
+    except (FaultError, SigningError) as exc:
         print(f"{p.prog}: error: {exc}", file=sys.stderr)
         return 2
+    state = None if a.state_file == "none" else (
+        Path(a.state_file) if a.state_file else default_state_file(
+            sysid, a.tcp if a.tcp is not None else local_port))
+    quad = default_quad(a.autopilot)
+    if a.drag is not None:
+        quad.drag_xy = quad.drag_z = a.drag
+    from sitl_mock.config import DEFAULT_REALISM
+
+    realism = DEFAULT_REALISM[a.autopilot] - a.realism_off
+    assert realism <= set(REALISM_FEATURES)
     try:
         acfg = AutopilotConfig(
             sysid=sysid, autopilot=a.autopilot,
             home=a.home if a.home is not None else default_home(a.instance),
             seed=a.seed, ready_delay=a.ready_delay, faults=schedule, rates=rates,
             params=params, offboard_loss_action=a.offboard_loss_action,
-            battery_percent=a.battery_percent)
-        runner = Runner(RunnerConfig(acfg, local_port, gcs_port, a.speedup, a.setpoint_log,
-                                     a.parent_pid, a.duration))
-    except ValueError as exc:
+            battery_percent=a.battery_percent, quad=quad, realism=frozenset(realism),
+            bad_estimate=a.bad_estimate, signing_key=key, state_file=state)
+        runner = Runner(RunnerConfig(acfg, local_port, gcs_port or None, a.speedup,
+                                     a.setpoint_log, a.parent_pid, a.duration, a.tcp,
+                                     a.pin_timeout))
+    except (ValueError, SigningError) as exc:
         print(f"{p.prog}: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:
-        print(f"{p.prog}: error: cannot bind 127.0.0.1:{local_port}: {exc.strerror}",
+        port = a.tcp if a.tcp is not None else local_port
+        print(f"{p.prog}: error: cannot bind 127.0.0.1:{port}: {exc.strerror}",
               file=sys.stderr)
         return 1
+    if key is not None:
+        from sitl_mock.signing import fingerprint
+
+        logging.getLogger("sitl_mock").info("sys %d signing with key %s", sysid,
+                                            fingerprint(key))
     install_signal_handlers(runner)
     announce_ready(runner)
     return runner.run()

@@ -18,6 +18,18 @@ horizontal integrator (gain 2 / K_v) and conditional integration vertically. Rol
 come from b3_d expressed in the yaw-aligned frame: phi = asin(-b3'_y), theta = atan2(b3'_x,
 b3'_z). Gains default to PX4's (MPC_XY_P 0.95, MPC_XY_VEL_P/I/D_ACC 1.8/0.4/0.2, MPC_Z_P 1,
 MPC_Z_VEL_P/I_ACC 4/2, MPC_TILTMAX_AIR 45 deg, MPC_THR_HOVER 0.5, MPC_THR_MIN 0.12).
+Structure and anti-windup follow PX4 ``PositionControl.cpp`` (``_positionControl``,
+``_velocityControl``, ``_accelerationControl``); in OFFBOARD the trajectory setpoint reaches
+it unshaped and only the velocity setpoint is limited (MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP/DN,
+``MulticopterPositionControl::Run``): PX4 does not limit offboard accelerations to MPC_ACC_*
+(those shape its automatic modes), only tilt and thrust bound them.
+
+Yaw (PX4 ``mc_att_control`` ``AttitudeControl``): the yaw error enters the attitude loop
+weighted by MC_YAW_WEIGHT, and the yaw-rate setpoint of the trajectory is fed forward:
+
+    r_sp = MC_YAW_P * MC_YAW_WEIGHT * wrap(psi_sp - psi) + r_ff,   |r_sp| <= MC_YAWRATE_MAX
+
+With yaw only (r_ff = 0) the heading lags a turning plan by r / (2.8 * 0.4) = r / 1.12 s.
 """
 
 from __future__ import annotations
@@ -76,6 +88,8 @@ class ControllerParams:
     z_vel_max_up: float = 3.0  # MPC_Z_VEL_MAX_UP
     z_vel_max_dn: float = 1.5  # MPC_Z_VEL_MAX_DN
     tilt_max: float = math.radians(45.0)  # MPC_TILTMAX_AIR
+    yaw_gain: float = 2.8 * 0.4  # MC_YAW_P * MC_YAW_WEIGHT
+    yaw_rate_max: float = math.radians(200.0)  # MC_YAWRATE_MAX
     thr_hover: float = 0.5  # MPC_THR_HOVER
     thr_min: float = 0.12  # MPC_THR_MIN
     thr_max: float = 1.0  # MPC_THR_MAX
@@ -84,9 +98,11 @@ class ControllerParams:
 
 @dataclass(slots=True)
 class AttitudeCommand:
+    """Roll and pitch angles, yaw-rate command (rad/s) and normalised collective thrust."""
+
     roll: float = 0.0
     pitch: float = 0.0
-    yaw: float = 0.0
+    yaw_rate: float = 0.0
     thrust: float = 0.0
 
 
@@ -105,6 +121,23 @@ class PositionController:
     def reset(self) -> None:
         """Reset the integrators (PX4 does so while landed)."""
         self.int_x = self.int_y = self.int_z = 0.0
+
+    def apply_px4_params(self, get) -> None:
+        """Take the gains and limits from PX4 parameters (``get(name) -> value``)."""
+        p = self.params
+        p.xy_p, p.z_p = get("MPC_XY_P"), get("MPC_Z_P")
+        p.xy_vel_p, p.xy_vel_i = get("MPC_XY_VEL_P_ACC"), get("MPC_XY_VEL_I_ACC")
+        p.xy_vel_d = get("MPC_XY_VEL_D_ACC")
+        p.z_vel_p, p.z_vel_i, p.z_vel_d = (get("MPC_Z_VEL_P_ACC"), get("MPC_Z_VEL_I_ACC"),
+                                           get("MPC_Z_VEL_D_ACC"))
+        p.xy_vel_max = get("MPC_XY_VEL_MAX")
+        p.z_vel_max_up, p.z_vel_max_dn = get("MPC_Z_VEL_MAX_UP"), get("MPC_Z_VEL_MAX_DN")
+        p.tilt_max = math.radians(get("MPC_TILTMAX_AIR"))
+        p.thr_hover = get("MPC_THR_HOVER")
+        p.thr_min, p.thr_max = get("MPC_THR_MIN"), get("MPC_THR_MAX")
+        p.thr_xy_margin = get("MPC_THR_XY_MARG")
+        p.yaw_gain = get("MC_YAW_P") * get("MC_YAW_WEIGHT")
+        p.yaw_rate_max = math.radians(get("MC_YAWRATE_MAX"))
 
     def update(self, sp: Setpoint, s: QuadState, dt: float) -> AttitudeCommand:
         p = self.params
@@ -185,29 +218,34 @@ class PositionController:
         if ez == ez:
             self.int_z += ez * p.z_vel_i * dt
 
-        # --- yaw --------------------------------------------------------------------------
+        # --- yaw (PositionControl::update: NaN yaw -> current heading, NaN rate -> 0) --------
         if _finite(sp.yaw):
             self.yaw_sp = sp.yaw
         elif _finite(sp.yaw_rate):
-            base = self.yaw_sp if _finite(self.yaw_sp) else s.yaw
-            self.yaw_sp = wrap_pi(base + sp.yaw_rate * dt)
+            self.yaw_sp = s.yaw  # rate control only: no heading error
         elif not _finite(self.yaw_sp):
             self.yaw_sp = s.yaw
-        return thrust_to_attitude(tx, ty, tz, self.yaw_sp)
+        ff = sp.yaw_rate if _finite(sp.yaw_rate) else 0.0
+        rate = p.yaw_gain * wrap_pi(self.yaw_sp - s.yaw) + ff
+        rate = max(-p.yaw_rate_max, min(p.yaw_rate_max, rate))
+        att = thrust_to_attitude(tx, ty, tz, self.yaw_sp)
+        att.yaw_rate = rate
+        return att
 
 
 def thrust_to_attitude(tx: float, ty: float, tz: float, yaw: float) -> AttitudeCommand:
-    """Collective thrust vector (normalised, NED) and yaw -> roll, pitch, yaw, |thrust|."""
+    """Collective thrust vector (normalised, NED) and yaw -> roll, pitch, |thrust| (the yaw
+    rate is left 0 for the caller)."""
     mag = math.sqrt(tx * tx + ty * ty + tz * tz)
     if mag < 1e-6:
-        return AttitudeCommand(0.0, 0.0, yaw, 0.0)
+        return AttitudeCommand(0.0, 0.0, 0.0, 0.0)
     bx, by, bz = -tx / mag, -ty / mag, -tz / mag  # body z axis
     cy, sy = math.cos(yaw), math.sin(yaw)
     bxp = cy * bx + sy * by
     byp = -sy * bx + cy * by
     roll = math.asin(max(-1.0, min(1.0, -byp)))
     pitch = math.atan2(bxp, bz)
-    return AttitudeCommand(roll, pitch, yaw, mag)
+    return AttitudeCommand(roll, pitch, 0.0, mag)
 
 
 def _add_nan(a: float, b: float) -> float:

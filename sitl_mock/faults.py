@@ -18,6 +18,9 @@ latency        ``ms`` added one-way delay in both directions (simulated time), `
 link_cut       nothing in either direction for ``duration`` (s or ``forever``)
 crash          the vehicle stops responding (silent, motors off, falls)
 battery        remaining charge set to ``percent`` (to exercise the low-battery failsafe)
+estimator_fail the position estimate goes bad for ``duration`` (default forever): ESTIMATOR_STATUS
+               / EKF_STATUS_REPORT lose their position flags, arming and position modes are
+               refused, ArduPilot's EKF failsafe lands a flying vehicle
 =============  ==============================================================================
 """
 
@@ -29,8 +32,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-KINDS = ("wind", "gust", "push", "packet_loss", "latency", "link_cut", "crash", "battery")
+KINDS = ("wind", "gust", "push", "packet_loss", "latency", "link_cut", "crash", "battery",
+         "estimator_fail")
 FOREVER = math.inf
+MAX_FILE_BYTES = 1 << 20
 
 
 class FaultError(ValueError):
@@ -77,17 +82,29 @@ class FaultSchedule:
 
     @classmethod
     def load(cls, path: str | Path) -> FaultSchedule:
+        import stat
+
         import yaml
 
         name = str(path)
         try:
-            text = Path(path).read_text()
+            st = Path(path).stat()
+            if not stat.S_ISREG(st.st_mode):
+                raise FaultError(f"{name}: cannot read: not a regular file")
+            if st.st_size > MAX_FILE_BYTES:
+                raise FaultError(f"{name}: {st.st_size} bytes, more than the "
+                                 f"{MAX_FILE_BYTES} a faults file may have")
+            text = Path(path).read_text(encoding="utf-8")
         except OSError as exc:
             raise FaultError(f"{name}: cannot read: {exc.strerror}") from None
+        except UnicodeDecodeError:
+            raise FaultError(f"{name}: cannot read: not UTF-8 text") from None
         try:
             doc = yaml.safe_load(text)
         except yaml.YAMLError as exc:
             raise FaultError(f"{name}: not YAML: {str(exc).splitlines()[0]}") from None
+        except RecursionError:
+            raise FaultError(f"{name}: not YAML: nested too deeply") from None
         return cls.from_document(doc, name)
 
     @classmethod
@@ -199,6 +216,8 @@ def _parse_event(e: Any, where: str, clock: str) -> FaultEvent:
         kw.update(duration=_duration(e, where))
     elif kind == "battery":
         kw.update(percent=_num(e, "percent", where, lo=0.0, hi=100.0))
+    elif kind == "estimator_fail":
+        kw.update(duration=_duration(e, where))
     return FaultEvent(**kw)
 
 
@@ -256,6 +275,13 @@ def events_from_cli(args: Any) -> list[FaultEvent]:
         out.append(FaultEvent(f("link-cut", p[0]), "link_cut", duration=dur))
     if getattr(args, "crash_at", None) is not None:
         out.append(FaultEvent(float(args.crash_at), "crash"))
+    if getattr(args, "estimator_fail", None):
+        p = nums("estimator-fail", args.estimator_fail, 1, 2)
+        at = f("estimator-fail", p[0])
+        dur = f("estimator-fail", p[1]) if len(p) > 1 else FOREVER
+        if at < 0 or dur < 0:
+            raise FaultError("--estimator-fail: times must be >= 0")
+        out.append(FaultEvent(at, "estimator_fail", "boot", duration=dur))
     return out
 
 

@@ -11,10 +11,15 @@ and normalised collective thrust u in [0, 1] (u = ``hover_thrust`` holds the wei
                                                          against the air velocity w = wind)
     dp/dt  = v
 
-Actuation is a first-order response to the commands (time constants ``tau_att`` for roll and
-pitch, ``tau_yaw`` with a yaw-rate limit, ``tau_thrust`` for the motors), each discretised
-exactly: x <- x + (1 - exp(-dt / tau)) (x_cmd - x). Commanded tilt is limited to ``tilt_max``
-and thrust to [0, ``thrust_max``]. Ground contact at z = 0 (flat ground at the origin's
+Actuation is a first-order response to the commands (time constants ``tau_att`` for the roll
+and pitch angles, ``tau_yaw_rate`` for the yaw *rate*, limited to ``yaw_rate_max``,
+``tau_thrust`` for the motors), each discretised exactly: x <- x + (1 - exp(-dt / tau))
+(x_cmd - x). Commanded tilt is limited to ``tilt_max`` and thrust to [0, ``thrust_max``].
+
+Drag is linear in the air-relative velocity, per unit mass (1/s). The PX4 preset is PX4's
+simulator-in-hardware quadrotor SIH: mass 1 kg, first-order drag SIH_KDV = 1.0 N/(m/s) on all
+three axes (``F_a = -K_DV v``, PX4 ``sih.cpp``), so D = 1.0 /s; that drag is what makes real PX4
+lag a plan that does not pay for it (issue 15). Ground contact at z = 0 (flat ground at the origin's
 altitude): the ground bears the weight (z, v_z clamped, no sliding, attitude levelled).
 
 Integration is semi-implicit Euler (v first, then p) at a fixed dt; with the same inputs the
@@ -39,17 +44,18 @@ def wrap_pi(a: float) -> float:
 
 @dataclass(slots=True)
 class QuadParams:
-    """Airframe constants (a 1.5 kg, thrust-to-weight 2 quadrotor, PX4 x500-like)."""
+    """Airframe constants; the defaults are PX4 SIH's quadrotor (1 kg, SIH_KDV 1.0,
+    thrust-to-weight 2)."""
 
     hover_thrust: float = 0.5  # normalised thrust at hover (PX4 MPC_THR_HOVER)
     thrust_max: float = 1.0
     tau_thrust: float = 0.03  # s, motor/ESC response
     tau_att: float = 0.08  # s, closed attitude loop, roll and pitch
-    tau_yaw: float = 0.25  # s
-    yaw_rate_max: float = math.radians(150.0)  # rad/s
+    tau_yaw_rate: float = 0.06  # s, closed yaw-rate loop
+    yaw_rate_max: float = math.radians(200.0)  # rad/s (PX4 MC_YAWRATE_MAX)
     tilt_max: float = math.radians(50.0)  # rad, physical limit of the attitude loop
-    drag_xy: float = 0.30  # 1/s, linear drag per unit mass, horizontal
-    drag_z: float = 0.45  # 1/s, vertical
+    drag_xy: float = 1.0  # 1/s, linear drag per unit mass, horizontal (SIH_KDV / mass)
+    drag_z: float = 1.0  # 1/s, vertical
     battery_mah: float = 5000.0
     current_hover_a: float = 14.0  # A at hover; I = I_avionics + I_hover (u / u_hover)^1.5
     current_avionics_a: float = 0.6
@@ -88,20 +94,21 @@ class Quadrotor:
         p = self.params
         self._a_thr = 1.0 - math.exp(-dt / p.tau_thrust)
         self._a_att = 1.0 - math.exp(-dt / p.tau_att)
-        self._a_yaw = 1.0 - math.exp(-dt / p.tau_yaw)
+        self._a_yaw = 1.0 - math.exp(-dt / p.tau_yaw_rate)
         self._thrust_gain = GRAVITY / p.hover_thrust
 
     def step(
         self,
         roll_cmd: float,
         pitch_cmd: float,
-        yaw_cmd: float,
+        yaw_rate_cmd: float,
         thrust_cmd: float,
         wind_n: float = 0.0,
         wind_e: float = 0.0,
         wind_d: float = 0.0,
     ) -> None:
-        """Advance one step of ``self.dt`` with attitude/thrust commands and the wind (NED)."""
+        """Advance one step of ``self.dt`` with roll/pitch angle, yaw-rate and thrust commands
+        and the wind (NED, m/s)."""
         s = self.state
         p = self.params
         dt = self.dt
@@ -116,15 +123,16 @@ class Quadrotor:
         # first-order actuation
         d_roll = self._a_att * (roll_cmd - s.roll)
         d_pitch = self._a_att * (pitch_cmd - s.pitch)
-        d_yaw = self._a_yaw * wrap_pi(yaw_cmd - s.yaw)
-        lim = p.yaw_rate_max * dt
-        d_yaw = -lim if d_yaw < -lim else (lim if d_yaw > lim else d_yaw)
+        lim = p.yaw_rate_max
+        yr_cmd = -lim if yaw_rate_cmd < -lim else (lim if yaw_rate_cmd > lim else yaw_rate_cmd)
+        if yr_cmd != yr_cmd:
+            yr_cmd = 0.0
+        s.yaw_rate += self._a_yaw * (yr_cmd - s.yaw_rate)
         s.roll += d_roll
         s.pitch += d_pitch
-        s.yaw = wrap_pi(s.yaw + d_yaw)
+        s.yaw = wrap_pi(s.yaw + s.yaw_rate * dt)
         s.roll_rate = d_roll / dt
         s.pitch_rate = d_pitch / dt
-        s.yaw_rate = d_yaw / dt
         s.thrust += self._a_thr * (thrust_cmd - s.thrust)
 
         cr, sr = math.cos(s.roll), math.sin(s.roll)
@@ -149,7 +157,7 @@ class Quadrotor:
             ax = ay = az = 0.0
             s.on_ground = True
             s.roll = s.pitch = 0.0
-            s.roll_rate = s.pitch_rate = 0.0
+            s.roll_rate = s.pitch_rate = s.yaw_rate = 0.0
         else:
             s.on_ground = False
             s.x += vx * dt

@@ -1,122 +1,51 @@
-"""Real-time runner: one vehicle on a non-blocking loopback UDP socket, paced by a select loop.
+"""Real-time runner: one vehicle on a non-blocking loopback socket (UDP, or a TCP server),
+paced by a select loop.
 
 Simulated time advances at ``speedup`` x wall time in physics steps of 1/250 s, stepped in
 batches of at most ``BATCH_STEPS`` between socket polls. If the process cannot keep up, the
 backlog beyond ``MAX_LAG_WALL_S`` is dropped (simulated time slips, it never jumps), so a
 starved vehicle runs slower than asked but stays continuous. Link faults (loss, latency, cut,
-crash) are applied here, in simulated time.
+crash) are applied in the transport, in simulated time; the ground station's address is pinned
+(:class:`sitl_mock.transport.PeerGate`) unless the link is signed.
 """
 
 from __future__ import annotations
 
-import collections
 import logging
 import math
 import os
-import random
 import select
 import signal
-import socket
 import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TextIO
 
-from sitl_mock.autopilot import Autopilot, AutopilotConfig
+from sitl_mock.autopilot import create_autopilot
+from sitl_mock.config import AutopilotConfig
+from sitl_mock.core import Autopilot
 from sitl_mock.faults import LinkConditions
+from sitl_mock.transport import LOOPBACK, PeerGate, TcpLink, UdpLink
 
 log = logging.getLogger("sitl_mock.runner")
 
 BATCH_STEPS = 5
 MAX_LAG_WALL_S = 0.25
-LOOPBACK = "127.0.0.1"
+MAX_SPEEDUP = 1000.0
 
 
 @dataclass
 class RunnerConfig:
     autopilot: AutopilotConfig
     local_port: int
-    gcs_port: int
+    gcs_port: int | None
     speedup: float = 1.0
     setpoint_log: str | None = None
     parent_pid: int | None = None
     duration: float | None = None  # simulated seconds, then exit (benchmarks)
-
-
-class UdpLink:
-    """The vehicle's MAVLink UDP endpoint with packet loss, latency, cut and crash."""
-
-    def __init__(self, local_port: int, gcs_port: int, conditions: LinkConditions,
-                 clock: Callable[[], float], seed: int) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-        self.sock.bind((LOOPBACK, local_port))
-        self.sock.setblocking(False)
-        self.remote: tuple[str, int] = (LOOPBACK, gcs_port)
-        self.conditions = conditions
-        self.clock = clock
-        self.rng = random.Random(f"link-{seed}")
-        self.out_q: collections.deque[tuple[float, bytes]] = collections.deque()
-        self.in_q: collections.deque[tuple[float, bytes]] = collections.deque()
-        self.sent = self.dropped_out = self.received = self.dropped_in = 0
-
-    def transmit(self, buf: bytes) -> None:
-        c = self.conditions
-        if c.crashed or c.cut or (c.loss_down > 0.0 and self.rng.random() < c.loss_down):
-            self.dropped_out += 1
-            return
-        if c.latency_s > 0.0:
-            self.out_q.append((self.clock() + c.latency_s, buf))
-            return
-        self._sendto(buf)
-
-    def _sendto(self, buf: bytes) -> None:
-        try:
-            self.sock.sendto(buf, self.remote)
-            self.sent += 1
-        except OSError as exc:  # nobody listening yet, buffer full: a radio would lose it too
-            self.dropped_out += 1
-            log.debug("send failed: %s", exc)
-
-    def receive(self) -> list[bytes]:
-        """Datagrams now deliverable to the autopilot (after loss and latency)."""
-        out: list[bytes] = []
-        c = self.conditions
-        while True:
-            try:
-                data, addr = self.sock.recvfrom(65536)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError as exc:
-                log.debug("recv failed: %s", exc)
-                break
-            if c.crashed or c.cut or (c.loss_up > 0.0 and self.rng.random() < c.loss_up):
-                self.dropped_in += 1
-                continue
-            self.received += 1
-            if addr[0] == LOOPBACK:
-                self.remote = addr  # reply to whoever talks to us, as PX4 does
-            if c.latency_s > 0.0:
-                self.in_q.append((self.clock() + c.latency_s, data))
-            else:
-                out.append(data)
-        if self.in_q:
-            now = self.clock()
-            while self.in_q and self.in_q[0][0] <= now:
-                out.append(self.in_q.popleft()[1])
-        return out
-
-    def flush(self) -> None:
-        if self.out_q:
-            now = self.clock()
-            while self.out_q and self.out_q[0][0] <= now:
-                buf = self.out_q.popleft()[1]
-                if not (self.conditions.crashed or self.conditions.cut):
-                    self._sendto(buf)
-
-    def close(self) -> None:
-        self.sock.close()
+    tcp_port: int | None = None  # serve MAVLink on TCP (ArduPilot SITL style) instead of UDP
+    pin_timeout: float = 3.0  # s of silence before another ground station may take over
 
 
 class SetpointLog:
@@ -143,6 +72,16 @@ class SetpointLog:
         self.f.close()
 
 
+def parse_stream(parser, data: bytes) -> list:
+    """Decode a chunk of a byte stream (TCP): a frame may continue in the next chunk."""
+    try:
+        msgs = parser.parse_buffer(data) or []
+    except Exception as exc:
+        log.debug("unparseable bytes: %s", exc)
+        msgs = []
+    return [m for m in msgs if m.get_type() != "BAD_DATA"]
+
+
 def parse_datagram(parser, data: bytes) -> list:
     """Decode one UDP datagram; malformed bytes are skipped and a truncated frame at the end
     does not leak into the next datagram (MAVLink frames never span UDP datagrams)."""
@@ -162,18 +101,30 @@ class Runner:
     """Owns the link, the autopilot and the loop."""
 
     def __init__(self, cfg: RunnerConfig) -> None:
-        if not (cfg.speedup > 0.0 and math.isfinite(cfg.speedup)):
-            raise ValueError("speedup must be a positive number")
+        if not (cfg.speedup > 0.0 and math.isfinite(cfg.speedup)) or cfg.speedup > MAX_SPEEDUP:
+            raise ValueError(f"speedup must be a number in (0, {MAX_SPEEDUP:g}]")
         self.cfg = cfg
         self.conditions = LinkConditions()
         self._stop = False
         self.ap: Autopilot | None = None
-        self.link = UdpLink(cfg.local_port, cfg.gcs_port, self.conditions, self._sim_now,
-                            cfg.autopilot.seed * 1000 + cfg.autopilot.sysid)
+        seed = cfg.autopilot.seed * 1000 + cfg.autopilot.sysid
+        self.gate = PeerGate(self._sim_now, cfg.pin_timeout)
+        if cfg.tcp_port is not None:
+            self.link: UdpLink | TcpLink = TcpLink(cfg.tcp_port, self.conditions, self._sim_now,
+                                                   seed, self.gate)
+        else:
+            self.link = UdpLink(cfg.local_port, cfg.gcs_port, self.conditions, self._sim_now,
+                                seed)
         self.splog = SetpointLog(cfg.setpoint_log, self._sim_now) if cfg.setpoint_log else None
-        self.ap = Autopilot(cfg.autopilot, self.link.transmit, self.conditions, self.splog)
+        try:
+            self.ap = create_autopilot(cfg.autopilot, self.link.transmit, self.conditions,
+                                       self.splog)
+        except BaseException:
+            self.link.close()
+            raise
         self.parser = self.ap.dialect.MAVLink(None)
         self.parser.robust_parsing = True
+        self._parser_generation = 0
         self.slipped_wall = 0.0
 
     def _sim_now(self) -> float:
@@ -182,21 +133,57 @@ class Runner:
     def stop(self, *_: object) -> None:
         self._stop = True
 
-    def _deliver(self, datagrams: list[bytes]) -> None:
+    @property
+    def url(self) -> str:
+        if self.cfg.tcp_port is not None:
+            return f"tcp://{LOOPBACK}:{self.cfg.tcp_port}"
+        return f"udpin://{LOOPBACK}:{self.cfg.gcs_port or self.cfg.local_port}"
+
+    def _deliver(self, datagrams: list[tuple[bytes, object]]) -> None:
         ap = self.ap
-        for data in datagrams:
-            for msg in parse_datagram(self.parser, data):
+        assert ap is not None
+        link = self.link
+        gate = self.gate
+        stream = link.stream
+        if stream and isinstance(link, TcpLink) and link.generation != self._parser_generation:
+            self._parser_generation = link.generation
+            self.parser = ap.dialect.MAVLink(None)
+            self.parser.robust_parsing = True
+        for data, addr in datagrams:
+            pinning = not ap.signing.active
+            decision = gate.admit(addr) if pinning else "open"
+            if decision == "drop":
+                gate.drop(addr)
+                continue
+            msgs = parse_stream(self.parser, data) if stream else \
+                parse_datagram(self.parser, data)
+            for msg in msgs:
+                heartbeat = msg.get_type() == "HEARTBEAT" and \
+                    msg.get_srcSystem() != ap.cfg.sysid
+                if decision == "probe" and not heartbeat:
+                    gate.drop(addr)
+                    continue
+                if not ap.accept(msg):
+                    continue
+                if pinning:
+                    if heartbeat and decision in ("open", "probe"):
+                        gate.pin(addr)
+                        decision = "pinned"
+                    gate.heard(addr)
+                    link.remote = gate.pinned if gate.pinned is not None else addr
+                else:
+                    link.remote = addr  # signed and accepted: reply there
                 try:
-                    ap.handle(msg)
+                    ap.dispatch(msg)
                 except Exception:
                     log.exception("error handling %s", msg.get_type())
 
     def run(self) -> int:
         cfg = self.cfg
         ap = self.ap
+        assert ap is not None
         k = cfg.speedup
         dt = ap.dt
-        sock = self.link.sock
         wall0 = time.monotonic()
         next_housekeeping = wall0
         last_lag_warn = -math.inf
@@ -225,22 +212,28 @@ class Runner:
             else:
                 timeout = max(0.0, (ap.sim_time + dt - target) / k)
                 try:
-                    readable, _, _ = select.select([sock], [], [], timeout)
+                    readable, _, _ = select.select(self.link.fileno_list(), [], [], timeout)
                 except InterruptedError:
                     readable = []
                 if readable or self.link.in_q:
                     self._deliver(self.link.receive())
             if now >= next_housekeeping:
                 next_housekeeping = now + 0.25
+                ap.housekeeping(now)
                 if self.splog is not None:
                     self.splog.maybe_flush(now)
                 if cfg.parent_pid is not None and os.getppid() != cfg.parent_pid:
                     log.warning("parent %d died; exiting", cfg.parent_pid)
                     break
         wall = time.monotonic() - wall0 + self.slipped_wall
-        log.info("sys %d stopped: sim %.1f s in wall %.1f s (x%.1f), sent %d, dropped %d/%d",
-                 ap.cfg.sysid, ap.sim_time, wall, ap.sim_time / max(wall, 1e-9),
-                 self.link.sent, self.link.dropped_out, self.link.dropped_in)
+        sg = ap.signing.counters
+        log.info("sys %d stopped: sim %.1f s in wall %.1f s (x%.1f), sent %d, dropped %d/%d; "
+                 "refused: %d from other addresses, %d by signing (unsigned %d, bad signature "
+                 "%d, replay %d, old %d)", ap.cfg.sysid, ap.sim_time, wall,
+                 ap.sim_time / max(wall, 1e-9), self.link.sent, self.link.dropped_out,
+                 self.link.dropped_in, self.gate.dropped_total, sg.refused,
+                 sg.refused_unsigned, sg.refused_bad_signature, sg.refused_replay,
+                 sg.refused_old_stream)
         self.close()
         return 0
 
@@ -248,6 +241,8 @@ class Runner:
         if self.splog is not None:
             self.splog.close()
             self.splog = None
+        if self.ap is not None:
+            self.ap.close()
         self.link.close()
 
 
@@ -261,8 +256,9 @@ def install_signal_handlers(runner: Runner) -> None:
 def announce_ready(runner: Runner) -> None:
     """Print the one READY line on stdout, then detach stdout (the launcher reads it)."""
     cfg = runner.cfg
-    print(f"READY sysid={cfg.autopilot.sysid} url=udpin://{LOOPBACK}:{cfg.gcs_port} "
-          f"local={LOOPBACK}:{cfg.local_port}", flush=True)
+    local = cfg.tcp_port if cfg.tcp_port is not None else cfg.local_port
+    print(f"READY sysid={cfg.autopilot.sysid} url={runner.url} local={LOOPBACK}:{local}",
+          flush=True)
     try:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())

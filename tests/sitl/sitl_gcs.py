@@ -224,14 +224,16 @@ class InProcessSim:
     """
 
     def __init__(self, autopilot: str = "px4", ready_delay: float = 1.0, heartbeat=True,
-                 **cfg) -> None:
-        from sitl_mock.autopilot import Autopilot, AutopilotConfig
+                 ideal: bool = True, **cfg) -> None:
+        from sitl_mock.autopilot import AutopilotConfig, create_autopilot
 
+        if ideal:
+            cfg.setdefault("realism", frozenset())
         self.cfg = AutopilotConfig(autopilot=autopilot, ready_delay=ready_delay, **cfg)
         self.out: list = []
         self.rx = M.MAVLink(None)
         self.rx.robust_parsing = True
-        self.ap = Autopilot(self.cfg, self._transmit)
+        self.ap = create_autopilot(self.cfg, self._transmit)
         self.tx = M.MAVLink(None, srcSystem=255, srcComponent=190)
         self.ap_parser = self.ap.dialect.MAVLink(None)
         self.ap_parser.robust_parsing = True

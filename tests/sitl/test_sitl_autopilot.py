@@ -184,47 +184,57 @@ def test_px4_offboard_needs_a_setpoint_stream():
     sim.run(1.1)
     assert sim.latest["HEARTBEAT"].custom_mode == PX4_OFFBOARD
     # setpoints for another system are not ours, other frames are rejected: neither keeps
-    # offboard alive
+    # offboard alive (PX4 falls back to COM_OBL_RC_ACT = 0, Position)
     sim.stream = lambda: sim.setpoint(0, 0, -2.5, target=2)
-    assert sim.run(3, lambda: sim.mode() == "HOLD")
+    assert sim.run(3, lambda: sim.mode() == "POSCTL")
     sim.stream = lambda: sim.setpoint(0, 0, -2.5)
     sim.run(1.2)
     assert sim.set_mode_px4(6) == ACCEPTED
     sim.stream = lambda: sim.setpoint(5, 0, -2.5, frame=M.MAV_FRAME_BODY_NED)
-    assert sim.run(3, lambda: sim.mode() == "HOLD")
+    assert sim.run(3, lambda: sim.mode() == "POSCTL")
     assert abs(sim.pos()[0]) < 0.2
 
 
-def test_px4_offboard_tracks_and_loss_goes_hold_then_land():
+def test_px4_offboard_tracks_and_loss_falls_back_to_position_and_descends():
+    """Real PX4 (COM_OBL_RC_ACT 0): after COM_OF_LOSS_T (+ ~0.3 s of commander latency) the
+    fallback is Position mode; without RC it descends slowly, lands and disarms."""
     sim = InProcessSim()
     sim.takeoff_px4()
     sim.offboard_px4(3.0, -2.0, -6.0)
-    sim.run(10.0)
+    sim.run(15.0)
     assert sim.pos() == pytest.approx((3.0, -2.0, -6.0), abs=0.05)
     tgt = sim.latest["POSITION_TARGET_LOCAL_NED"]
     assert (tgt.x, tgt.y, tgt.z) == (3.0, -2.0, -6.0)
     assert tgt.type_mask == TYPE_MASK_POS
     sim.stream = None
     t_last = sim.ap.sp_last
-    assert sim.run(3, lambda: sim.mode() == "HOLD")
-    assert sim.t - t_last == pytest.approx(1.0, abs=0.05)  # COM_OF_LOSS_T
-    t_hold = sim.t
-    assert sim.run(7, lambda: sim.mode() == "LAND")
-    assert sim.t - t_hold == pytest.approx(5.0, abs=0.05)  # COM_FAIL_ACT_T, then Land
+    assert sim.run(3, lambda: sim.mode() != "OFFBOARD")
+    assert sim.mode() == "POSCTL"
+    assert sim.t - t_last == pytest.approx(1.3, abs=0.05)  # COM_OF_LOSS_T 1.0 + latency
+    sim.run(1.05)
+    assert sim.latest["HEARTBEAT"].custom_mode == 3 << 16
+    assert any(s == "Failsafe activated" for s in sim.statustexts)
+    z0 = sim.pos()[2]
+    sim.run(2.0)
+    assert sim.pos()[2] > z0 + 0.8  # descending at MPC_LAND_SPEED (0.7 m/s)
     assert sim.pos()[:2] == pytest.approx((3.0, -2.0), abs=0.3)  # held in place
-    assert any("offboard" in s.lower() for s in sim.statustexts)
     assert sim.run(30, lambda: not sim.ap.armed)
     assert sim.pos()[2] == 0.0
 
 
-def test_px4_offboard_loss_action_hold_is_configurable():
-    sim = InProcessSim(offboard_loss_action="hold")
+@pytest.mark.parametrize("action, mode", [("hold", "HOLD"), ("land", "LAND"), ("rtl", "RTL")])
+def test_px4_offboard_loss_action_is_configurable(action, mode):
+    sim = InProcessSim(offboard_loss_action=action)
+    assert sim.ap.p("COM_OBL_RC_ACT") == {"hold": 5, "land": 4, "rtl": 3}[action]
     sim.takeoff_px4()
     sim.offboard_px4(0.0, 0.0, -3.0)
+    sim.run(3.0)
     sim.stream = None
-    assert sim.run(3, lambda: sim.mode() == "HOLD")
-    sim.run(15)
-    assert sim.mode() == "HOLD" and not sim.ap.landed
+    assert sim.run(3, lambda: sim.mode() != "OFFBOARD")
+    assert sim.mode() == mode
+    if mode == "HOLD":
+        sim.run(15)
+        assert sim.mode() == "HOLD" and not sim.ap.landed
 
 
 def test_px4_velocity_acceleration_yaw_setpoints():
@@ -233,7 +243,7 @@ def test_px4_velocity_acceleration_yaw_setpoints():
     sim.stream = lambda: sim.setpoint(vx=1.0, vy=0.5, vz=0.0, yaw=1.0, mask=TYPE_MASK_VEL)
     sim.run(1.2)
     assert sim.set_mode_px4(6) == ACCEPTED
-    sim.run(6.0)
+    sim.run(20.0)  # against SIH's drag the velocity integrator needs a while (tau 4.5 s)
     lp = sim.latest["LOCAL_POSITION_NED"]
     assert (lp.vx, lp.vy) == pytest.approx((1.0, 0.5), abs=0.05)
     assert sim.latest["ATTITUDE"].yaw == pytest.approx(1.0, abs=0.02)
@@ -256,36 +266,50 @@ def test_px4_global_setpoint():
     sim.stream = sp
     sim.run(1.2)
     assert sim.set_mode_px4(6) == ACCEPTED
-    sim.run(10)
+    sim.run(20)
     assert sim.pos() == pytest.approx((4.0, 3.0, -5.0), abs=0.05)
 
 
-def test_px4_gcs_heartbeat_loss_rtl_returns_home_and_lands():
+def test_px4_gcs_heartbeat_loss_is_off_by_default():
     sim = InProcessSim()
+    assert sim.ap.p("NAV_DLL_ACT") == 0  # PX4's default: disabled
+    sim.takeoff_px4()
+    sim.heartbeat = False
+    sim.run(20)
+    assert sim.mode() == "HOLD" and not sim.ap.landed
+
+
+def test_px4_gcs_heartbeat_loss_holds_then_returns_home_and_lands():
+    sim = InProcessSim(params={"NAV_DLL_ACT": 2, "RTL_RETURN_ALT": 15.0})
     sim.takeoff_px4()
     sim.offboard_px4(12.0, 5.0, -4.0)
-    sim.run(12)
+    sim.run(15)
     sim.heartbeat = False
     t_last = sim.ap.gcs_last_heartbeat
-    assert sim.run(12, lambda: sim.mode() == "RTL")
-    assert sim.t - t_last == pytest.approx(10.0, abs=0.05)
+    # the GCS heartbeat stops, so does the offboard stream in this test: keep it alive
+    assert sim.run(12, lambda: sim.mode() == "HOLD")
+    assert sim.t - t_last == pytest.approx(10.0, abs=0.05)  # COM_DL_LOSS_T
+    assert any("entering Hold for 5 seconds" in s for s in sim.statustexts)
+    t_hold = sim.t
+    assert sim.run(7, lambda: sim.mode() == "RTL")
+    assert sim.t - t_hold == pytest.approx(5.0, abs=0.05)  # COM_FAIL_ACT_T
     sim.run(1.05)
     assert sim.latest["HEARTBEAT"].custom_mode == (4 << 16) | (5 << 24)
-    assert sim.run(10, lambda: sim.pos()[2] < -14.5)  # climbs to RTL_RETURN_ALT = 15 m
-    assert sim.run(60, lambda: not sim.ap.armed)
+    assert sim.run(20, lambda: sim.pos()[2] < -14.5)  # climbs to RTL_RETURN_ALT
+    assert sim.run(90, lambda: not sim.ap.armed)
     assert sim.pos() == pytest.approx((0.0, 0.0, 0.0), abs=0.3)
 
 
 def test_px4_low_battery_rtl():
-    sim = InProcessSim(battery_percent=16.0)
+    sim = InProcessSim(battery_percent=8.0, params={"COM_LOW_BAT_ACT": 3})
     sim.takeoff_px4()
     sim.offboard_px4(5.0, 0.0, -3.0)
     assert sim.run(120, lambda: sim.mode() == "RTL")
-    assert sim.ap.battery <= 0.15 + 1e-6
+    assert sim.ap.battery <= 0.07 + 1e-6  # BAT_CRIT_THR
     assert any("battery" in s.lower() for s in sim.statustexts)
     sim.run(1.05)
     bs = sim.latest["BATTERY_STATUS"]
-    assert bs.charge_state == M.MAV_BATTERY_CHARGE_STATE_LOW and bs.battery_remaining <= 16
+    assert bs.charge_state == M.MAV_BATTERY_CHARGE_STATE_LOW and bs.battery_remaining <= 8
     assert bs.current_battery > 1000  # > 10 A while flying
 
 
@@ -303,28 +327,31 @@ def test_battery_drains_with_thrust():
 
 def test_disturbances_push_and_gust_move_the_vehicle_and_it_recovers():
     faults = FaultSchedule([
-        FaultEvent(8.0, "push", vector_ned=(2.0, 0.0, 0.0)),
-        FaultEvent(20.0, "gust", bearing_deg=90.0, magnitude=8.0, duration=3.0),
+        FaultEvent(14.0, "push", vector_ned=(2.0, 0.0, 0.0)),
+        FaultEvent(26.0, "gust", bearing_deg=90.0, magnitude=8.0, duration=3.0),
     ])
     sim = InProcessSim(faults=faults)
     sim.takeoff_px4()
     sim.offboard_px4(0.0, 0.0, -5.0)
     t_arm = sim.ap.ever_armed_at
-    sim.run(t_arm + 8.0 - sim.t + 0.01)
-    assert sim.pos()[0] == pytest.approx(2.0, abs=0.1)  # pushed north
-    sim.run(8.0)
+    sim.run(t_arm + 14.0 - sim.t - 0.01)
+    x0 = sim.pos()[0]
+    assert abs(x0) < 0.05
+    sim.run(0.02)
+    assert sim.pos()[0] == pytest.approx(x0 + 2.0, abs=0.02)  # pushed north
+    sim.run(11.0)
     assert abs(sim.pos()[0]) < 0.1  # back
     dev = []
-    sim.run(t_arm + 26.0 - sim.t, lambda: dev.append(sim.pos()[1]) and False)
+    sim.run(t_arm + 32.0 - sim.t, lambda: dev.append(sim.pos()[1]) and False)
     assert max(dev) > 0.3  # the gust blew it east
-    sim.run(8.0)
+    sim.run(11.0)
     assert abs(sim.pos()[1]) < 0.1
 
 
 def test_crash_goes_silent():
-    sim = InProcessSim(faults=FaultSchedule([FaultEvent(5.0, "crash")]))
+    sim = InProcessSim(faults=FaultSchedule([FaultEvent(12.0, "crash")]))
     sim.takeoff_px4()
-    sim.run(sim.ap.ever_armed_at + 5.1 - sim.t)
+    sim.run(sim.ap.ever_armed_at + 12.1 - sim.t)
     n = sum(len(v) for v in sim.history.values())
     sim.run(3.0)
     assert sum(len(v) for v in sim.history.values()) == n
@@ -386,7 +413,7 @@ def test_ardupilot_guided_takeoff_setpoints_and_guid_timeout():
     assert sim.ap.landed and sim.pos()[2] == 0.0
     sim.stream = None
     assert sim.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0) == ACCEPTED
-    assert sim.run(15, lambda: not sim.ap.ap_guided_takeoff)
+    assert sim.run(15, lambda: not sim.ap.guided_takeoff)
     assert sim.pos()[2] == pytest.approx(-5.0, abs=0.2)
     assert sim.latest["HEARTBEAT"].custom_mode == 4
     sim.send(sim.setpoint(4, 1, -5))

@@ -41,7 +41,10 @@ def sdk():
 
 
 def test_mavsdk_discovers_flies_and_holds_offboard(fleet_factory, sdk):
-    fleet = fleet_factory(2, speedup=SPEEDUP, ready_delay=1.0)
+    # the estimator wander of real PX4 (0.3 m) is off: this checks the protocol with MAVSDK,
+    # and holds the offboard target to 0.1 m (the wander has its own tests)
+    fleet = fleet_factory(2, speedup=SPEEDUP, ready_delay=1.0,
+                          extra_args=("--realism-off", "wander,landing_drift"))
     for url in fleet.urls:
         assert sdk.add_any_connection(url) == mavsdk.ConnectionResult.SUCCESS
     wait_until(lambda: sdk.system_count() == 2, 10, "two systems")
@@ -88,7 +91,12 @@ def test_mavsdk_discovers_flies_and_holds_offboard(fleet_factory, sdk):
         p = tel.position_velocity_ned().position
         return math.dist((p.north_m, p.east_m, p.down_m), (2.0, -1.5, -4.0)) < 0.1
 
-    wait_until(near_target, 15, "reach offboard target")
+    def settled() -> bool:
+        v = tel.position_velocity_ned().velocity
+        return near_target() and math.hypot(v.north_m_s, v.east_m_s, v.down_m_s) < 0.05
+
+    # PX4 on SIH's drag overshoots a step a little and its integrator pulls it back
+    wait_until(settled, 25, "settle on the offboard target")
     time.sleep(2.0)  # hold it
     assert near_target()
     assert tel.attitude_euler().yaw_deg == pytest.approx(90.0, abs=2.0)

@@ -25,7 +25,7 @@ def fly(quad, ctrl, sp_of_t, seconds, wind=(0.0, 0.0, 0.0), record=None):
     for i in range(n):
         sp = sp_of_t(i * DT)
         c = ctrl.update(sp, quad.state, DT)
-        quad.step(c.roll, c.pitch, c.yaw, c.thrust, *wind)
+        quad.step(c.roll, c.pitch, c.yaw_rate, c.thrust, *wind)
         if record is not None:
             record.append((i * DT, sp, quad.state.x, quad.state.y, quad.state.z))
 
@@ -52,28 +52,32 @@ def test_free_fall_accelerates_at_g_and_stops_on_the_ground():
     quad.state.z, quad.state.on_ground = -10.0, False
     for _ in range(25):  # 0.1 s, no thrust
         quad.step(0, 0, 0, 0)
-    # v = g t minus a little drag
-    assert quad.state.vz == pytest.approx(GRAVITY * 0.1, rel=0.03)
+    # dv/dt = g - D v with SIH's linear drag D = 1 /s: v = g (1 - exp(-D t)) / D
+    drag = quad.params.drag_z
+    assert quad.state.vz == pytest.approx(GRAVITY * (1 - math.exp(-drag * 0.1)) / drag,
+                                          rel=0.01)
     for _ in range(2000):
         quad.step(0, 0, 0, 0)
     assert quad.state.on_ground and quad.state.z == 0.0 and quad.state.vz == 0.0
 
 
-def test_2m_step_settles_like_a_tuned_px4_quad():
+def test_2m_step_settles_like_px4_on_sih():
+    """PX4's gains on SIH's airframe (linear drag 1 /s): a slower rise than a drag-free
+    airframe, the velocity integrator then pulls it in with a small overshoot."""
     quad, ctrl = hovering()
     xs: list[float] = []
     fly(quad, ctrl, lambda t: Setpoint(x=0, y=0, z=-5, yaw=0), 3.0)
-    for _ in range(int(12 / DT)):
+    for _ in range(int(14 / DT)):
         c = ctrl.update(Setpoint(x=2.0, y=0.0, z=-5.0, yaw=0.0), quad.state, DT)
-        quad.step(c.roll, c.pitch, c.yaw, c.thrust)
+        quad.step(c.roll, c.pitch, c.yaw_rate, c.thrust)
         xs.append(quad.state.x)
         assert abs(quad.state.z + 5.0) < 0.15  # altitude held through the manoeuvre
     m = step_metrics(xs, 2.0)
-    # documented in sitl_mock/README.md: rise ~1.5 s, overshoot ~8 %, 5 % settling ~4.2 s
-    assert 0.8 <= m["rise"] <= 2.5, m
-    assert 0.0 < m["overshoot"] <= 0.15, m
-    assert m["settle"] <= 6.0, m
-    assert abs(xs[-1] - 2.0) < 0.02
+    # documented in sitl_mock/README.md: rise ~2.0 s, overshoot ~6 %, 5 % settling ~6.3 s
+    assert 1.5 <= m["rise"] <= 2.5, m
+    assert 0.0 < m["overshoot"] <= 0.12, m
+    assert m["settle"] <= 8.0, m
+    assert abs(xs[-1] - 2.0) < 0.03
 
 
 def smooth_trajectory(t: float) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
@@ -112,10 +116,27 @@ def test_smooth_trajectory_tracking(feedforward: bool):
     assert max(speeds) <= 1.0
     err = max(math.dist((x, y, z), (s.x, s.y, s.z)) for _, s, x, y, z in rec)
     if feedforward:
-        assert err < 0.3, err
+        # p/v/a feed-forward does not pay for SIH's drag (1 /s): PX4 lags by about
+        # v / (K_v K_p) = 0.9 / 1.71 = 0.53 m, as real PX4 on SIH did (issue 15)
+        assert 0.35 < err < 0.65, err
     else:
-        # position-only tracking lags by about v / K_p: the feed-forward is what buys accuracy
-        assert err > 0.3, err
+        # position-only tracking lags by about v / K_p and more: worse still
+        assert err > 0.8, err
+
+
+def test_drag_feed_forward_removes_the_lag():
+    """Acceleration setpoint a + D v (D = SIH's drag) pays for the drag: tracking to a few cm."""
+    quad, ctrl = hovering()
+    drag = quad.params.drag_xy
+
+    def sp(t):
+        p, v, a = smooth_trajectory(t)
+        return Setpoint(*p, *v, *(a[i] + drag * v[i] for i in range(3)), yaw=0.0)
+
+    rec: list = []
+    fly(quad, ctrl, sp, 30.0, record=rec)
+    err = max(math.dist((x, y, z), (s.x, s.y, s.z)) for t, s, x, y, z in rec if t > 2.0)
+    assert err < 0.08, err
 
 
 def test_tilt_and_thrust_limits_hold_for_a_huge_step():
@@ -124,7 +145,7 @@ def test_tilt_and_thrust_limits_hold_for_a_huge_step():
     for _ in range(int(4 / DT)):
         c = ctrl.update(Setpoint(x=500.0, y=0, z=-20.0, yaw=0.0), quad.state, DT)
         assert 0.0 <= c.thrust <= 1.0 + 1e-9
-        quad.step(c.roll, c.pitch, c.yaw, c.thrust)
+        quad.step(c.roll, c.pitch, c.yaw_rate, c.thrust)
         tilt = math.acos(math.cos(quad.state.roll) * math.cos(quad.state.pitch))
         max_tilt = max(max_tilt, tilt)
     assert max_tilt <= math.radians(45.0) + 1e-3
@@ -134,7 +155,8 @@ def test_tilt_and_thrust_limits_hold_for_a_huge_step():
 
 def test_velocity_setpoint_and_yaw_rate():
     quad, ctrl = hovering()
-    fly(quad, ctrl, lambda t: Setpoint(z=-5, vx=1.0, vy=-0.5, yaw_rate=0.5), 8.0)
+    # against drag the velocity loop converges through its integrator (tau = P / I = 4.5 s)
+    fly(quad, ctrl, lambda t: Setpoint(z=-5, vx=1.0, vy=-0.5, yaw_rate=0.5), 25.0)
     s = quad.state
     assert s.vx == pytest.approx(1.0, abs=0.05) and s.vy == pytest.approx(-0.5, abs=0.05)
     assert s.yaw_rate == pytest.approx(0.5, abs=0.05)

@@ -34,7 +34,37 @@ def connect(fleet, gcs_list, index=0, **kw) -> Gcs:
     return g
 
 
-def test_ports_sysids_and_reply_to_sender(fleet_factory, gcs_list):
+def _talk(port: int, *msgs, seconds: float = 2.0, sysid: int = 250) -> set[str]:
+    """Send ``msgs`` (built by a function of a MAVLink packer) from a fresh socket to the
+    vehicle's port; the message types that come back within ``seconds``."""
+    other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    other.bind(("127.0.0.1", 0))
+    other.settimeout(0.2)
+    mav = M.MAVLink(None, srcSystem=sysid, srcComponent=190)
+    parser = M.MAVLink(None)
+    got: set[str] = set()
+    try:
+        for make in msgs:
+            other.sendto(make(mav).pack(mav), ("127.0.0.1", port))
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            try:
+                data, addr = other.recvfrom(65536)
+            except TimeoutError:
+                continue
+            assert addr == ("127.0.0.1", port)
+            got |= {m.get_type() for m in parser.parse_buffer(data) or []}
+    finally:
+        other.close()
+    return got
+
+
+def _request_version(mav):
+    return mav.command_long_encode(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
+                                   M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
+
+
+def test_ports_and_sysids(fleet_factory, gcs_list):
     fleet = fleet_factory(2)
     base = fleet.base_port
     assert fleet.urls == [f"udpin://127.0.0.1:{base}", f"udpin://127.0.0.1:{base + 1}"]
@@ -43,26 +73,49 @@ def test_ports_sysids_and_reply_to_sender(fleet_factory, gcs_list):
         hb = g.heartbeat()
         assert hb.get_srcSystem() == i + 1 and hb.get_srcComponent() == 1
         assert hb.type == M.MAV_TYPE_QUADROTOR and hb.autopilot == M.MAV_AUTOPILOT_PX4
-    # vehicle 0 listens on base+40; whoever talks to it gets the replies
-    other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    other.bind(("127.0.0.1", 0))
-    other.settimeout(0.5)
-    mav = M.MAVLink(None, srcSystem=250, srcComponent=190)
-    parser = M.MAVLink(None)
-    other.sendto(mav.command_long_encode(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
-                                         M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
-                 .pack(mav), ("127.0.0.1", base + 40))
-    got = set()
-    deadline = time.monotonic() + 5
-    while time.monotonic() < deadline and not {"COMMAND_ACK", "AUTOPILOT_VERSION",
-                                                "HEARTBEAT"} <= got:
-        try:
-            data, addr = other.recvfrom(65536)
-        except TimeoutError:
-            continue
-        assert addr == ("127.0.0.1", base + 40)
-        got |= {m.get_type() for m in parser.parse_buffer(data) or []}
-    other.close()
+
+
+def test_an_unpinned_vehicle_replies_to_whoever_talks(fleet_factory, gcs_list):
+    fleet = fleet_factory(1)
+    # vehicle 0 listens on base+40; nobody has sent a heartbeat yet: it answers the sender
+    got = _talk(fleet.base_port + 40, _request_version)
+    assert {"COMMAND_ACK", "AUTOPILOT_VERSION", "HEARTBEAT"} <= got
+
+
+def test_a_pinned_vehicle_ignores_other_addresses(fleet_factory, gcs_list):
+    """Issue 11 §2: once a ground station's heartbeat pinned the vehicle, another address gets
+    no answer, no telemetry, and its commands (even a forced arm) are not obeyed."""
+    fleet = fleet_factory(1, ready_delay=0.5)
+    g = connect(fleet, gcs_list)  # sends GCS heartbeats: pins the vehicle to its port
+    g.wait_msg("LOCAL_POSITION_NED", 10)
+
+    def force_arm(mav):
+        return mav.command_long_encode(1, 1, ARM, 0, 1, 21196, 0, 0, 0, 0, 0)
+
+    def heartbeat(mav):
+        return mav.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
+    got = _talk(fleet.base_port + 40, heartbeat, force_arm, _request_version, seconds=1.5)
+    assert got == set()
+    time.sleep(0.5)
+    hb = g.heartbeat()
+    assert not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+    assert g.count("COMMAND_ACK") == 0
+    # the pinned ground station is still served
+    assert g.command(1, M.MAV_CMD_REQUEST_MESSAGE,
+                     M.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == M.MAV_RESULT_ACCEPTED
+
+
+def test_a_new_ground_station_takes_over_after_silence(fleet_factory, gcs_list):
+    fleet = fleet_factory(1, speedup=4.0, extra_args=("--pin-timeout", "2"))
+    g = connect(fleet, gcs_list)
+    g.close()  # the pinned station goes silent; 2 s sim = 0.5 s wall at x4
+    time.sleep(1.0)
+
+    def heartbeat(mav):
+        return mav.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
+    got = _talk(fleet.base_port + 40, heartbeat, _request_version, seconds=1.5)
     assert {"COMMAND_ACK", "AUTOPILOT_VERSION", "HEARTBEAT"} <= got
 
 
@@ -111,7 +164,8 @@ def test_fly_offboard_over_udp_and_setpoint_log(fleet_factory, gcs_list, tmp_pat
     g.wait(lambda: abs(g.local_position().x - 2.0) < 0.05 and abs(g.local_position().z + 4) <
            0.05, 10, "reach the setpoint")
     g.stream = None
-    g.wait(lambda: px4_mode(g.heartbeat()) == (4, 3), 3, "offboard loss -> Hold")
+    # PX4's offboard-loss fallback (COM_OBL_RC_ACT 0): Position mode
+    g.wait(lambda: px4_mode(g.heartbeat()) == (3, 0), 3, "offboard loss -> Position")
     fleet.stop()
     lines = (tmp_path / "setpoints_sys1.log").read_text().splitlines()
     assert lines[0].startswith("#")

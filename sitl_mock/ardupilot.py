@@ -1,0 +1,501 @@
+"""The ArduPilot (ArduCopter) flavour: Copter modes, GUIDED, EKF_STATUS_REPORT, AC_Fence.
+
+Modes are Copter's numbers (STABILIZE 0, ALT_HOLD 2, GUIDED 4, LOITER 5, RTL 6, LAND 9,
+POSHOLD 16, BRAKE 17); it boots in STABILIZE and streams only HEARTBEAT until asked with
+SET_MESSAGE_INTERVAL or REQUEST_DATA_STREAM (ArduPilot's stream groups). Position control in
+every mode is :class:`sitl_mock.ac_control.ACPosControl`: GUIDED targets are shaped to
+WPNAV_SPEED / WPNAV_ACCEL / PSC_JERK_XY (vertically WPNAV_SPEED_UP / _DN, WPNAV_ACCEL_Z),
+velocity and acceleration targets stop after GUID_TIMEOUT; a landed Copter ignores targets and
+takes off only on MAV_CMD_NAV_TAKEOFF in GUIDED.
+
+Estimator (AP_NavEKF3 via ``send_ekf_status_report``): EKF_STATUS_REPORT (id 193) with a
+healthy GPS solution carries flags 0x033F (attitude, velocity horiz/vert, position horiz
+rel/abs, vert abs, predicted horiz rel/abs) and before GPS / when the estimate is bad 0x00A7
+(constant-position mode). ESTIMATOR_STATUS is not an ArduPilot message: asking for it is
+refused with FAILED and the STATUSTEXT "No ap_message for mavlink id (230)"
+(``GCS_MAVLINK::set_mavlink_message_id_interval``).
+
+Geofence (``AC_Fence``, ``ArduCopter/fence.cpp``): FENCE_ENABLE (default 0) turns the
+FENCE_TYPE fences on (bit 0 max altitude FENCE_ALT_MAX above home, bit 1 circle FENCE_RADIUS
+about home, bit 2 the uploaded polygons). A GUIDED position target outside the fence is
+rejected (``ModeGuided::set_destination`` → ``check_destination_within_fence``). A new breach
+sends "<fences> breached" (e.g. "Polygon fence breached", MAV_SEVERITY_NOTICE) and takes
+FENCE_ACTION: 0 report only, 1 RTL (or Land if RTL is refused), 2 Land, 3 SmartRTL → RTL → Land
+(no SmartRTL path here: RTL), 4 Brake (or Land), 5 SmartRTL → Land (Land); more than 100 m
+outside always lands (AC_FENCE_GIVE_UP_DISTANCE). RTL's altitude is kept below the altitude
+fence.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+
+from sitl_mock.ac_control import ACParams, ACPosControl
+from sitl_mock.controller import AttitudeCommand, Setpoint
+from sitl_mock.core import Autopilot
+from sitl_mock.estimator import EstimatedState
+from sitl_mock.fence import ARDUPILOT_TIMING
+from sitl_mock.modes import AP_MODES
+from sitl_mock.params import ParamSpec, ardupilot_specs
+
+log = logging.getLogger("sitl_mock.ardupilot")
+
+#: what the ArduPilot flavour can stream (all off until asked, HEARTBEAT at 1 Hz)
+DEFAULT_RATES_AP: dict[str, float] = {name: 0.0 for name in (
+    "LOCAL_POSITION_NED", "ATTITUDE", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT",
+    "GPS_RAW_INT", "HOME_POSITION", "GPS_GLOBAL_ORIGIN", "SYS_STATUS", "BATTERY_STATUS",
+    "EXTENDED_SYS_STATE", "POSITION_TARGET_LOCAL_NED", "VFR_HUD", "SYSTEM_TIME",
+    "EKF_STATUS_REPORT", "FENCE_STATUS")}
+DEFAULT_RATES_AP["HEARTBEAT"] = 1.0
+#: REQUEST_DATA_STREAM groups (ArduCopter GCS_Mavlink.cpp STREAM_*_msgs)
+STREAM_GROUPS: dict[int, tuple[str, ...]] = {
+    2: ("SYS_STATUS", "GPS_RAW_INT", "FENCE_STATUS"),  # EXTENDED_STATUS
+    6: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),  # POSITION
+    10: ("ATTITUDE",),  # EXTRA1
+    11: ("VFR_HUD",),  # EXTRA2
+    12: ("SYSTEM_TIME", "BATTERY_STATUS", "EKF_STATUS_REPORT"),  # EXTRA3
+}
+EKF_HEALTHY = 0x033F
+EKF_NO_POSITION = 0x00A7
+EKF_UNINITIALIZED = 0x0400
+BRAKE_DECEL = 7.5  # m/s^2, BRAKE_MODE_DECEL_RATE 750 cm/s/s
+FENCE_GIVE_UP_M = 100.0
+_ACCEPTED_MODES = ("STABILIZE", "ALT_HOLD", "GUIDED", "LOITER", "RTL", "LAND", "POSHOLD",
+                   "BRAKE")
+
+
+class ArduPilotAutopilot(Autopilot):
+    """An ArduCopter-like multicopter."""
+
+    flavour = "ardupilot"
+    mission_timing = ARDUPILOT_TIMING
+    initial_mode = "STABILIZE"
+    bytewise_params = False
+    default_rates = DEFAULT_RATES_AP
+
+    def __init__(self, cfg, transmit, conditions=None, setpoint_hook=None) -> None:
+        self.ac = ACPosControl(ACParams())
+        self.guided_takeoff = False
+        self._fence_enabled_cmd: bool | None = None
+        self._ekf_bad_since: float | None = None
+        self._ekf_fs_done = False
+        self._bat_low_done = self._bat_crit_done = False
+        self._refused_targets_warned = False
+        super().__init__(cfg, transmit, conditions, setpoint_hook)
+
+    @classmethod
+    def param_specs(cls, sysid: int) -> list[ParamSpec]:
+        return ardupilot_specs(sysid)
+
+    def apply_params(self) -> None:
+        p, a = self.p, self.ac.p
+        a.speed_xy = p("WPNAV_SPEED") / 100.0
+        a.speed_up = p("WPNAV_SPEED_UP") / 100.0
+        a.speed_dn = p("WPNAV_SPEED_DN") / 100.0
+        a.accel_xy = p("WPNAV_ACCEL") / 100.0
+        a.accel_z = p("WPNAV_ACCEL_Z") / 100.0
+        a.jerk_xy, a.jerk_z = p("PSC_JERK_XY"), p("PSC_JERK_Z")
+        a.pos_xy_p, a.vel_xy_p = p("PSC_POSXY_P"), p("PSC_VELXY_P")
+        a.vel_xy_i, a.vel_xy_d = p("PSC_VELXY_I"), p("PSC_VELXY_D")
+        a.pos_z_p, a.vel_z_p, a.vel_z_i = p("PSC_POSZ_P"), p("PSC_VELZ_P"), p("PSC_VELZ_I")
+        a.angle_max = math.radians(p("ANGLE_MAX") / 100.0)
+        a.yaw_p = p("ATC_ANG_YAW_P")
+        rmax = p("ATC_RATE_Y_MAX")
+        a.yaw_rate_max = math.radians(rmax) if rmax > 0 else math.radians(360.0)
+        assert self.cfg.quad is not None
+        a.hover_thrust = self.cfg.quad.hover_thrust
+        self._set_limits(self.mode)
+
+    def _set_limits(self, mode: str) -> None:
+        a = self.ac.p
+        if mode == "BRAKE":
+            self.ac.limits = (a.speed_xy, BRAKE_DECEL, a.speed_up, a.speed_dn, a.accel_z)
+        elif mode == "RTL":
+            rtl = self.p("RTL_SPEED") / 100.0
+            self.ac.limits = (rtl if rtl > 0 else a.speed_xy, a.accel_xy, a.speed_up,
+                              a.speed_dn, a.accel_z)
+        elif mode == "LAND":
+            high = self.p("LAND_SPEED_HIGH") / 100.0
+            self.ac.limits = (a.speed_xy, a.accel_xy, a.speed_up,
+                              max(high if high > 0 else a.speed_dn, self._land_speed()),
+                              a.accel_z)
+        else:
+            self.ac.limits = (a.speed_xy, a.accel_xy, a.speed_up, a.speed_dn, a.accel_z)
+
+    # ------------------------------------------------------------------ wire
+    def heartbeat_custom_mode(self) -> int:
+        return AP_MODES[self.mode]
+
+    def capabilities(self) -> int:
+        return super().capabilities() | self.dialect.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+
+    def version(self) -> int:
+        return (4 << 24) | (5 << 16) | (0 << 8) | 255
+
+    def interval_refusal(self, name: str | None, msg_id: int) -> int | None:
+        if name is None:
+            self.statustext(6, f"No ap_message for mavlink id ({msg_id})")
+            return self.dialect.MAV_RESULT_FAILED
+        return None
+
+    def cmd_request_message(self, p: tuple, frame):
+        d = self.dialect
+        msg_id = int(p[0])
+        if msg_id != d.MAVLINK_MSG_ID_AUTOPILOT_VERSION and msg_id not in self._names_by_id:
+            self.statustext(6, f"No ap_message for mavlink id ({msg_id})")
+            return d.MAV_RESULT_FAILED, None
+        return super().cmd_request_message(p, frame)
+
+    def on_ready(self) -> None:
+        self.statustext(6, "EKF3 IMU0 is using GPS")
+
+    def estimator_flags(self) -> int:
+        if self.sim_time < 1.0:
+            return EKF_UNINITIALIZED
+        if not self.ready or self.estimate_bad:
+            return EKF_NO_POSITION
+        return EKF_HEALTHY
+
+    def send_flavour_message(self, name: str, tb: int, tus: int) -> None:
+        if name == "EKF_STATUS_REPORT":
+            bad = self.estimate_bad or not self.ready
+            v = 1.2 if bad else 0.05
+            self.send(self.mav.ekf_status_report_encode(
+                self.estimator_flags(), 0.05 if not bad else 0.9, v, 0.05, 0.02, 0.0, 0.0))
+        elif name == "FENCE_STATUS":
+            if self.fence_limits()[0]:
+                kinds = self.fence_breaches
+                btype = 0
+                if "alt" in kinds:
+                    btype = self.dialect.FENCE_BREACH_MAXALT
+                if "polygon" in kinds or "circle" in kinds:
+                    btype = self.dialect.FENCE_BREACH_BOUNDARY
+                self.send(self.mav.fence_status_encode(
+                    1 if kinds else 0, self.fence_breach_count, btype,
+                    int(self.fence_breach_time * 1000) & 0xFFFFFFFF, 0))
+
+    def _on_request_data_stream(self, msg) -> None:
+        """Legacy stream request (GCS_MAVLINK::handle_request_data_stream): a group or all."""
+        if not self.for_me(msg.target_system, msg.target_component):
+            return
+        hz = float(msg.req_message_rate) if msg.start_stop else 0.0
+        sid = msg.req_stream_id
+        names = [n for g in STREAM_GROUPS.values() for n in g] if sid == 0 \
+            else list(STREAM_GROUPS.get(sid, ()))
+        for name in names:
+            self.set_interval(name, 1.0 / hz if hz > 0 else 0.0)
+
+    # ------------------------------------------------------------------ modes
+    def request_mode(self, params: tuple, custom_mode: int | None) -> tuple[int, int]:
+        d = self.dialect
+        number = custom_mode if custom_mode is not None else int(params[1])
+        command = d.MAVLINK_MSG_ID_SET_MODE if custom_mode is not None else d.MAV_CMD_DO_SET_MODE
+        name = next((k for k, v in AP_MODES.items() if v == number), None)
+        if name is None or name not in _ACCEPTED_MODES:
+            return d.MAV_RESULT_FAILED, command
+        needs_pos = name in ("GUIDED", "LOITER", "RTL", "POSHOLD", "BRAKE")
+        if needs_pos and (not self.ready or self.estimate_bad):
+            self.statustext(4, f"Flight mode change failed: {name} needs position")
+            return d.MAV_RESULT_FAILED, command
+        self.set_mode(name)
+        return d.MAV_RESULT_ACCEPTED, command
+
+    def on_mode_change(self, old: str, new: str, reason: str) -> None:
+        if new != "GUIDED":
+            self.guided_takeoff = False
+        if new == "GUIDED" and old != "GUIDED":
+            self.ext_sp = None
+        self._set_limits(new)
+        if not self.landed:
+            self.ac.reset(self.est)  # the desired trajectory starts where the vehicle is
+
+    def behaviour_setpoint(self, t: float) -> Setpoint | None:
+        mode = self.mode
+        e = self.est
+        x, y, z, yaw = self.hold_point
+        if mode == "GUIDED":
+            if self.guided_takeoff:
+                return self._takeoff_sp(e)
+            if self.ext_sp is None:
+                return Setpoint(vx=0.0, vy=0.0, vz=0.0, yaw=e.yaw)
+            self._guided_timeout(t)
+            return self.ext_sp
+        if mode == "LAND":
+            return Setpoint(x=x, y=y, vz=self._land_speed(), yaw=yaw)
+        if mode == "RTL":
+            return self._rtl_sp(e)
+        # LOITER, BRAKE, POSHOLD, ALT_HOLD, STABILIZE: stop and hold (no pilot input)
+        return Setpoint(vx=0.0, vy=0.0, vz=0.0, yaw=yaw)
+
+    def _takeoff_sp(self, e) -> Setpoint:
+        x, y, _z, yaw = self.hold_point
+        zt = self.takeoff_target_z
+        if e.z <= zt + 0.15 and abs(e.vz) < 0.3 and not self.landed:
+            # reached: ArduPilot stays in GUIDED holding the takeoff position
+            self.guided_takeoff = False
+            self.ext_sp = Setpoint(x=x, y=y, z=zt, yaw=yaw)
+            self.ext_sp_type_mask = 0
+            self.sp_last = self.sim_time
+        return Setpoint(x=x, y=y, z=zt, yaw=yaw)
+
+    def _land_speed(self) -> float:
+        alt = -self.est.z
+        if alt > self.p("LAND_ALT_LOW") / 100.0:
+            high = self.p("LAND_SPEED_HIGH") / 100.0
+            return high if high > 0 else self.p("WPNAV_SPEED_DN") / 100.0
+        return self.p("LAND_SPEED") / 100.0
+
+    def _rtl_alt(self) -> float:
+        alt = self.p("RTL_ALT") / 100.0
+        on, alt_max, _ = self.fence_limits()
+        if on and alt_max is not None:
+            alt = min(alt, alt_max - self.p("FENCE_MARGIN"))
+        return alt
+
+    def _rtl_sp(self, e) -> Setpoint:
+        x, y, z, yaw = self.hold_point
+        if self.rtl_stage == "climb":
+            zt = min(z, -self._rtl_alt())
+            if e.z <= zt + 0.3:
+                self.rtl_stage = "return"
+                self.hold_point = (x, y, zt, yaw)
+            return Setpoint(x=x, y=y, z=zt, yaw=yaw)
+        if self.rtl_stage == "return":
+            if math.hypot(e.x, e.y) < 0.5 and math.hypot(e.vx, e.vy) < 0.3:
+                self.rtl_stage = "descend"
+                self.hold_point = (0.0, 0.0, z, yaw)
+                self._set_limits("LAND")
+            return Setpoint(x=0.0, y=0.0, z=z, yaw=yaw)
+        return Setpoint(x=0.0, y=0.0, vz=self._land_speed(), yaw=yaw)
+
+    def _guided_timeout(self, t: float) -> None:
+        """GUID_TIMEOUT: velocity/acceleration targets expire -> zero velocity (stop, hold)."""
+        sp = self.ext_sp
+        if sp is None or (sp.vx != sp.vx and sp.afx != sp.afx and sp.vz != sp.vz):
+            return
+        if t - self.sp_last > self.p("GUID_TIMEOUT"):
+            log.info("sys %d guided timeout: stopping", self.cfg.sysid)
+            stop = Setpoint(vx=0.0, vy=0.0, vz=0.0, yaw=self.est.yaw)
+            cur = self.ac.input
+            if sp.has_position() and cur is not None:
+                stop = Setpoint(x=cur.x, y=cur.y, z=cur.z, yaw=sp.yaw)
+            self.ext_sp = stop
+            self.ac.set_target(stop)
+
+    def control(self, sp: Setpoint, s: EstimatedState) -> AttitudeCommand:
+        if sp is not self.ac._last_given:
+            self.ac.set_target(sp)
+            self.ac._last_given = sp
+        return self.ac.update(s, self.dt)
+
+    def reset_control(self) -> None:
+        self.ac.initialised = False
+        self.ac._last_given = None
+
+    def wants_up(self, sp: Setpoint) -> bool:
+        return self.guided_takeoff  # ArduPilot does not take off without NAV_TAKEOFF
+
+    def takeoff_pending(self) -> bool:
+        return self.guided_takeoff
+
+    def accept_setpoint_mode(self) -> bool:
+        return self.mode == "GUIDED"  # ArduPilot ignores position targets outside GUIDED
+
+    def setpoint_allowed(self, sp: Setpoint) -> bool:
+        if self.guided_takeoff:
+            return False  # the takeoff completes first
+        if self.landed:
+            return False  # a landed Copter ignores targets (NAV_TAKEOFF first)
+        if sp.has_position():
+            x = sp.x if sp.x == sp.x else self.est.x
+            y = sp.y if sp.y == sp.y else self.est.y
+            z = sp.z if sp.z == sp.z else self.est.z
+            if self.fence_breached_at(x, y, z):
+                self.setpoints_refused += 1
+                if not self._refused_targets_warned:
+                    self._refused_targets_warned = True
+                    log.warning("sys %d GUIDED target outside the fence rejected",
+                                self.cfg.sysid)
+                return False
+        return True
+
+    # ------------------------------------------------------------------ commands
+    def extra_commands(self) -> dict[int, Callable]:
+        return {self.dialect.MAV_CMD_DO_FENCE_ENABLE: self._cmd_fence_enable}
+
+    def _cmd_fence_enable(self, p: tuple, frame):
+        v = int(round(p[0]))
+        if v not in (0, 1, 2):
+            return self.dialect.MAV_RESULT_DENIED, None
+        if v != 2:
+            self._fence_enabled_cmd = bool(v)
+        return self.dialect.MAV_RESULT_ACCEPTED, None
+
+    def arm_refusal(self) -> str | None:
+        if not self.ready or self.estimate_bad:
+            return "Need Position Estimate"
+        if not self.landed:
+            return "Vehicle not landed"
+        if self.battery <= 0.05:
+            return "Battery too low"
+        if self.mode in ("RTL", "LAND", "AUTO"):
+            return "Mode not armable"
+        if self.fence_limits()[0] and self.fence_breaches:
+            return "vehicle outside fence"
+        return None
+
+    def arm_text(self, reason: str) -> str:
+        return "PreArm: " + reason
+
+    def on_arm(self) -> None:
+        self._bat_low_done = self._bat_crit_done = False
+        self._ekf_fs_done = False
+
+    def on_disarm_hook(self, reason: str) -> None:
+        self.guided_takeoff = False
+
+    def cmd_takeoff(self, p: tuple, frame: int | None) -> tuple[int, Callable | None]:
+        d = self.dialect
+        alt = p[6]
+        # ArduPilot: GUIDED, armed, on the ground; param7 is the altitude above home
+        if self.mode != "GUIDED" or not self.armed or not self.landed:
+            self.statustext(4, "Takeoff failed: needs armed, landed, GUIDED")
+            return d.MAV_RESULT_FAILED, None
+        rel = alt if math.isfinite(alt) and alt > 0 else 1.0
+
+        def go() -> None:
+            self.guided_takeoff = True
+            self.capture_hold()
+            self.takeoff_target_z = self.ground_z() - rel
+            x, y, _, yaw = self.hold_point
+            self.hold_point = (x, y, self.takeoff_target_z, yaw)
+            self.ac.initialised = False
+
+        return d.MAV_RESULT_ACCEPTED, go
+
+    def cmd_reposition(self, p: tuple, frame):
+        """DO_REPOSITION: fly to lat/lon/alt in GUIDED."""
+        d = self.dialect
+        if not self.ready or not self.armed or self.landed:
+            return self.reject(), None
+        lat, lon, alt = p[4], p[5], p[6]
+        if frame is not None:
+            lat, lon = lat * 1e-7, lon * 1e-7
+        e = self.est
+        x, y = (e.x, e.y) if not (math.isfinite(lat) and math.isfinite(lon)) \
+            else self.proj.project(lat, lon)
+        if math.isfinite(alt):
+            rel = frame in (d.MAV_FRAME_GLOBAL_RELATIVE_ALT, d.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+            z = -alt if rel else self.proj.alt0_m - alt
+        else:
+            z = e.z
+
+        def go() -> None:
+            yaw = math.radians(p[3]) if math.isfinite(p[3]) else e.yaw
+            self.set_mode("GUIDED")
+            self.ext_sp = Setpoint(x=x, y=y, z=z, yaw=yaw)
+            self.sp_last = self.sim_time
+
+        return d.MAV_RESULT_ACCEPTED, go
+
+    def cmd_change_speed(self, p: tuple, frame):
+        if p[1] > 0:
+            self.params.set("WPNAV_SPEED", max(20.0, min(2000.0, float(p[1]) * 100.0)))
+        return self.dialect.MAV_RESULT_ACCEPTED, None
+
+    # ------------------------------------------------------------------ failsafes
+    def _failsafe(self, reason: str, mode: str, text: str) -> None:
+        self.failsafe = reason
+        log.warning("sys %d failsafe: %s -> %s", self.cfg.sysid, reason, mode)
+        self.statustext(2, text)
+        self.set_mode(mode, reason)
+
+    def failsafes(self, t: float) -> None:
+        if self.landed:
+            limit = 1.0 if self.mode in ("LAND", "RTL") and self.flew_since_arming \
+                else float(self.p("DISARM_DELAY"))
+            since = max(self.landed_since, self.armed_at)
+            if limit > 0 and t - since >= limit and not self.takeoff_pending():
+                self.disarm("auto disarm: landed")
+                return
+        # GCS failsafe (FS_GCS_ENABLE, FS_GCS_TIMEOUT)
+        if self.gcs_last_heartbeat is not None and not self._gcs_loss_done and not self.landed:
+            enabled = int(self.p("FS_GCS_ENABLE"))
+            if enabled and t - self.gcs_last_heartbeat > self.p("FS_GCS_TIMEOUT"):
+                self._gcs_loss_done = True
+                if self.mode not in ("LAND", "RTL"):
+                    mode = "LAND" if enabled == 5 else "RTL"
+                    self._failsafe("no connection to ground station", mode, "GCS Failsafe")
+        # EKF failsafe (FS_EKF_ACTION 1: Land) after a second of bad estimate in the air
+        if self.estimate_bad and not self.landed and not self._ekf_fs_done:
+            if self._ekf_bad_since is None:
+                self._ekf_bad_since = t
+            elif t - self._ekf_bad_since >= 1.0 and int(self.p("FS_EKF_ACTION")) != 0:
+                self._ekf_fs_done = True
+                self._failsafe("EKF failure", "LAND", "EKF Failsafe: changed to LAND Mode")
+        elif not self.estimate_bad:
+            self._ekf_bad_since = None
+        # battery failsafe on remaining capacity (BATT_LOW_MAH / BATT_CRT_MAH)
+        if not self.landed:
+            remaining = self.battery * self.p("BATT_CAPACITY")
+            crt, low = self.p("BATT_CRT_MAH"), self.p("BATT_LOW_MAH")
+            acts = {1: "LAND", 2: "RTL", 3: "RTL", 4: "RTL", 5: "LAND"}
+            if not self._bat_crit_done and crt > 0 and remaining <= crt:
+                self._bat_crit_done = self._bat_low_done = True
+                act = acts.get(int(self.p("BATT_FS_CRT_ACT")))
+                if act and self.mode != "LAND":
+                    self._failsafe("battery critical", act, "Battery 1 is critical")
+            elif not self._bat_low_done and low > 0 and remaining <= low:
+                self._bat_low_done = True
+                act = acts.get(int(self.p("BATT_FS_LOW_ACT")))
+                if act and self.mode not in ("LAND", "RTL"):
+                    self._failsafe("low battery", act, "Battery 1 is low")
+
+    # ------------------------------------------------------------------ geofence
+    def fence_limits(self) -> tuple[bool, float | None, float | None]:
+        enabled = bool(int(self.p("FENCE_ENABLE")))
+        if self._fence_enabled_cmd is not None:
+            enabled = self._fence_enabled_cmd
+        if not enabled:
+            return False, None, None
+        types = int(self.p("FENCE_TYPE"))
+        alt = self.p("FENCE_ALT_MAX") if types & 1 else None
+        hor = self.p("FENCE_RADIUS") if types & 2 else None
+        return True, alt, hor
+
+    def fence_breached_at(self, n: float, e: float, z: float) -> set[str]:
+        on, alt_max, radius = self.fence_limits()
+        out: set[str] = set()
+        if not on:
+            return out
+        if int(self.p("FENCE_TYPE")) & 4 and not self.fence.empty and self.fence.breached(n, e):
+            out.add("polygon")
+        if alt_max is not None and -z > alt_max:
+            out.add("alt")
+        if radius is not None and math.hypot(n, e) > radius:
+            out.add("circle")
+        return out
+
+    def on_fence_breach(self, new: set[str]) -> None:
+        names = [n for k, n in (("alt", "Max Alt"), ("circle", "Circle"),
+                                ("polygon", "Polygon")) if k in new]
+        text = names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
+        self.statustext(5, f"{text} fence{'s' if len(names) > 1 else ''} breached")
+        act = int(self.p("FENCE_ACTION"))
+        if act == 0:
+            return
+        self.failsafe = "fence breach"
+        e = self.est
+        far = self.fence.distance_outside(e.x, e.y) > FENCE_GIVE_UP_M
+        if far or act in (2, 5):
+            self.set_mode("LAND", "fence breach")
+        elif act == 4:
+            self.set_mode("BRAKE", "fence breach")
+        else:
+            self.set_mode("RTL", "fence breach")
+
+
+ArduPilotAutopilot._HANDLERS = dict(Autopilot._HANDLERS)
+ArduPilotAutopilot._HANDLERS["REQUEST_DATA_STREAM"] = ArduPilotAutopilot._on_request_data_stream

@@ -1,0 +1,147 @@
+"""The position estimate the autopilot flies on: truth plus estimator error.
+
+Real PX4 (EKF2 on GPS) does not know where it is to better than a few decimetres: hovering at
+a fixed setpoint, its reported LOCAL_POSITION_NED wanders 0.3–0.4 m (median) from the setpoint
+at 0.25–0.33 m/s (measured on PX4 SIH, issue 15), and the controller follows the *estimate*,
+so the airframe wanders too. After touchdown the estimate drifts up to 1.2 m vertically and
+0.3 m sideways while the vehicle sits still.
+
+Model (per horizontal axis, vertical scaled by ``vertical_scale``), a second-order
+Gauss–Markov error: the velocity error ``e_v`` is an Ornstein–Uhlenbeck process
+(standard deviation ``sigma_v``, correlation time ``tau_v``) and the position error integrates
+it with a leak ``tau_p``:
+
+    de_v = -e_v / tau_v dt + sigma_v sqrt(2 / tau_v) dW
+    de_p = (e_v - e_p / tau_p) dt
+
+so the estimate is consistent (its velocity is the derivative of its position) and bounded.
+The heading estimate carries a small error of its own (Ornstein–Uhlenbeck, ``sigma_yaw``,
+``tau_yaw``): real PX4 tracked a turning plan with yaw-rate feed-forward to 0.4° (median), not
+to zero.
+The estimate reported and used by the controller is p + e_p, v + e_v. The landing drift is a
+bias that, once landed, moves towards a random offset (|vertical| in [0.4, 1.2] m, |horizontal|
+<= 0.3 m) with time constant ``drift_tau`` and decays again in the air.
+Deterministic for a given seed.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class WanderParams:
+    sigma_v: float = 0.33  # m/s, velocity error standard deviation (horizontal)
+    tau_v: float = 1.5  # s
+    tau_p: float = 4.0  # s
+    vertical_scale: float = 0.35
+    drift_tau: float = 6.0  # s, landing drift time constant
+    drift_z_max: float = 1.2  # m
+    drift_z_min: float = 0.4  # m
+    drift_xy_max: float = 0.3  # m
+    sigma_yaw: float = 0.01  # rad, heading estimate error (Ornstein-Uhlenbeck)
+    tau_yaw: float = 0.3  # s
+
+
+class EstimatorError:
+    """Error of the estimate relative to the truth (NED), advanced by ``step``."""
+
+    def __init__(self, seed: int, params: WanderParams | None = None, wander: bool = True,
+                 landing_drift: bool = True) -> None:
+        self.p = params or WanderParams()
+        self.rng = random.Random(f"estimator-{seed}")
+        self.wander = wander
+        self.landing_drift = landing_drift
+        self.ep = [0.0, 0.0, 0.0]
+        self.ev = [0.0, 0.0, 0.0]
+        self.bias = [0.0, 0.0, 0.0]
+        self.eyaw = 0.0
+        self._bias_target: list[float] | None = None
+
+    @property
+    def active(self) -> bool:
+        return self.wander or self.landing_drift
+
+    def on_landed(self) -> None:
+        """Choose the offset the estimate drifts to while the vehicle sits on the ground."""
+        if not self.landing_drift:
+            return
+        p = self.p
+        r = self.rng
+        z = r.uniform(p.drift_z_min, p.drift_z_max) * (1 if r.random() < 0.5 else -1)
+        a = r.uniform(0.0, 2.0 * math.pi)
+        h = r.uniform(0.3 * p.drift_xy_max, p.drift_xy_max)
+        self._bias_target = [self.bias[0] + h * math.cos(a), self.bias[1] + h * math.sin(a),
+                             z]
+
+    def on_takeoff(self) -> None:
+        self._bias_target = None
+
+    def step(self, dt: float, airborne: bool) -> None:
+        p = self.p
+        if self.wander and airborne:
+            a = math.exp(-dt / p.tau_v)
+            k = p.sigma_v * math.sqrt(1.0 - a * a)
+            for i in range(3):
+                scale = p.vertical_scale if i == 2 else 1.0
+                self.ev[i] = a * self.ev[i] + k * scale * self.rng.gauss(0.0, 1.0)
+                self.ep[i] += (self.ev[i] - self.ep[i] / p.tau_p) * dt
+            ay = math.exp(-dt / p.tau_yaw)
+            self.eyaw = ay * self.eyaw + p.sigma_yaw * math.sqrt(1.0 - ay * ay) * \
+                self.rng.gauss(0.0, 1.0)
+        elif self.wander:
+            # on the ground the velocity error settles (the EKF sees the vehicle at rest)
+            for i in range(3):
+                self.ev[i] *= math.exp(-dt / 0.5)
+                self.ep[i] += (self.ev[i] - self.ep[i] / p.tau_p) * dt
+        if self.landing_drift:
+            g = 1.0 - math.exp(-dt / p.drift_tau)
+            target = self._bias_target if (self._bias_target is not None and not airborne) \
+                else [0.0, 0.0, 0.0]
+            for i in range(3):
+                self.bias[i] += g * (target[i] - self.bias[i])
+
+    def position(self) -> tuple[float, float, float]:
+        return (self.ep[0] + self.bias[0], self.ep[1] + self.bias[1], self.ep[2] + self.bias[2])
+
+    def velocity(self) -> tuple[float, float, float]:
+        return (self.ev[0], self.ev[1], self.ev[2])
+
+    def yaw(self) -> float:
+        return self.eyaw
+
+
+class EstimatedState:
+    """What the autopilot believes: the true state with the estimator error added to position
+    and velocity (a light view passed to the controllers instead of the truth)."""
+
+    __slots__ = ("x", "y", "z", "vx", "vy", "vz", "ax", "ay", "az", "roll", "pitch", "yaw",
+                 "roll_rate", "pitch_rate", "yaw_rate", "thrust", "on_ground")
+
+    def __init__(self) -> None:
+        for name in self.__slots__:
+            setattr(self, name, 0.0)
+        self.on_ground = True
+
+    def update(self, truth, err: EstimatorError | None) -> EstimatedState:
+        t = truth
+        if err is None:
+            ex = ey = ez = evx = evy = evz = eyaw = 0.0
+        else:
+            ex, ey, ez = err.position()
+            evx, evy, evz = err.velocity()
+            eyaw = err.yaw()
+        self.x, self.y, self.z = t.x + ex, t.y + ey, t.z + ez
+        self.vx, self.vy, self.vz = t.vx + evx, t.vy + evy, t.vz + evz
+        self.ax, self.ay, self.az = t.ax, t.ay, t.az
+        yaw = t.yaw + eyaw
+        if yaw > math.pi:
+            yaw -= 2.0 * math.pi
+        elif yaw <= -math.pi:
+            yaw += 2.0 * math.pi
+        self.roll, self.pitch, self.yaw = t.roll, t.pitch, yaw
+        self.roll_rate, self.pitch_rate, self.yaw_rate = t.roll_rate, t.pitch_rate, t.yaw_rate
+        self.thrust, self.on_ground = t.thrust, t.on_ground
+        return self

@@ -1,0 +1,389 @@
+"""The MAVLink mission protocol (upload, download, clear) and the geofence it carries.
+
+Upload (https://mavlink.io/en/services/mission.html): the ground station sends MISSION_COUNT,
+the vehicle asks for each item with MISSION_REQUEST_INT (seq 0..count-1), the ground station
+answers MISSION_ITEM_INT, and the vehicle closes with MISSION_ACK (MAV_MISSION_ACCEPTED or an
+error). A missing item is re-requested after a retry interval; the transfer is abandoned after
+a timeout. Download: MISSION_REQUEST_LIST → MISSION_COUNT, then MISSION_REQUEST_INT →
+MISSION_ITEM_INT per item, closed by the ground station's MISSION_ACK. MISSION_CLEAR_ALL
+empties a list (ack ACCEPTED). Each ``mission_type`` (MISSION, FENCE, RALLY) is its own list.
+
+Per flavour (what each autopilot does):
+
+* PX4 ``mavlink_mission.cpp``: item re-requested after 250 ms (MAVLINK_MISSION_RETRY_TIMEOUT),
+  transfer dropped after 5 s without progress (MAVLINK_MISSION_PROTOCOL_TIMEOUT) with the
+  STATUSTEXT "Operation timeout" and no ack; a repeated previous item is ignored, any other
+  wrong ``seq`` is answered MAV_MISSION_INVALID_SEQUENCE.
+* ArduPilot ``MissionItemProtocol.cpp``: re-request after 1 s, upload abandoned after 8 s with
+  MISSION_ACK MAV_MISSION_OPERATION_CANCELLED; a wrong ``seq`` is MAV_MISSION_INVALID_SEQUENCE,
+  an upload from another system while one is running is MAV_MISSION_DENIED, as is a download
+  during an upload.
+
+Fence items (MAV_MISSION_TYPE_FENCE): MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION/EXCLUSION
+(param1 = vertex count of its polygon, consecutive items), MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION/
+EXCLUSION (param1 = radius), MAV_CMD_NAV_FENCE_RETURN_POINT; x/y are lat/lon in 1e-7 deg in
+MAV_FRAME_GLOBAL(_INT) or GLOBAL_RELATIVE_ALT(_INT). A polygon whose vertex count does not match
+its items is refused (PX4: MAV_MISSION_INVALID_PARAM1; ArduPilot: MAV_MISSION_INVALID).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+log = logging.getLogger("sitl_mock.fence")
+
+# MAV_MISSION_TYPE
+MISSION, FENCE, RALLY = 0, 1, 2
+# MAV_CMD
+CMD_FENCE_RETURN_POINT = 5000
+CMD_POLY_INCLUSION = 5001
+CMD_POLY_EXCLUSION = 5002
+CMD_CIRCLE_INCLUSION = 5003
+CMD_CIRCLE_EXCLUSION = 5004
+FENCE_COMMANDS = (CMD_FENCE_RETURN_POINT, CMD_POLY_INCLUSION, CMD_POLY_EXCLUSION,
+                  CMD_CIRCLE_INCLUSION, CMD_CIRCLE_EXCLUSION)
+# MAV_FRAME
+FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT = 0, 3
+FRAME_GLOBAL_INT, FRAME_GLOBAL_RELATIVE_ALT_INT = 5, 6
+FENCE_FRAMES = (FRAME_GLOBAL, FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_INT,
+                FRAME_GLOBAL_RELATIVE_ALT_INT)
+# MAV_MISSION_RESULT
+ACCEPTED, ERROR, UNSUPPORTED_FRAME, UNSUPPORTED, NO_SPACE = 0, 1, 2, 3, 4
+INVALID, INVALID_PARAM1, INVALID_SEQUENCE, DENIED, OPERATION_CANCELLED = 5, 6, 13, 14, 15
+
+
+@dataclass(frozen=True)
+class MissionItem:
+    """One stored item, as MISSION_ITEM_INT carries it (x, y in 1e-7 deg for global frames)."""
+
+    seq: int
+    frame: int
+    command: int
+    current: int
+    autocontinue: int
+    param1: float
+    param2: float
+    param3: float
+    param4: float
+    x: int
+    y: int
+    z: float
+    mission_type: int
+
+
+@dataclass(frozen=True)
+class ProtocolTiming:
+    """Retry interval and transfer timeout of a flavour's mission protocol (simulated s)."""
+
+    retry_s: float
+    timeout_s: float
+    ack_on_timeout: bool  # ArduPilot: MISSION_ACK OPERATION_CANCELLED; PX4: a STATUSTEXT only
+    bad_polygon_result: int
+    max_items: int = 500
+
+
+PX4_TIMING = ProtocolTiming(retry_s=0.25, timeout_s=5.0, ack_on_timeout=False,
+                            bad_polygon_result=INVALID_PARAM1)
+ARDUPILOT_TIMING = ProtocolTiming(retry_s=1.0, timeout_s=8.0, ack_on_timeout=True,
+                                  bad_polygon_result=INVALID, max_items=255)
+
+
+@dataclass
+class _Upload:
+    sysid: int
+    compid: int
+    mission_type: int
+    count: int
+    items: list[MissionItem] = field(default_factory=list)
+    last_progress: float = 0.0
+    last_request: float = 0.0
+
+
+class MissionProtocol:
+    """Vehicle side of the mission protocol for all three lists.
+
+    ``send(kind, **fields)`` emits MISSION_REQUEST_INT / MISSION_ITEM_INT / MISSION_ITEM /
+    MISSION_COUNT / MISSION_ACK / STATUSTEXT (the autopilot encodes them); ``on_change(type)``
+    is called after a list was replaced or cleared.
+    """
+
+    def __init__(self, timing: ProtocolTiming, send: Callable[..., None],
+                 on_change: Callable[[int], None]) -> None:
+        self.timing = timing
+        self.send = send
+        self.on_change = on_change
+        self.lists: dict[int, list[MissionItem]] = {MISSION: [], FENCE: [], RALLY: []}
+        self.upload: _Upload | None = None
+        self.uploads_completed = 0
+
+    # ------------------------------------------------------------------ incoming
+    def handle_count(self, src: tuple[int, int], count: int, mission_type: int,
+                     now: float) -> None:
+        if mission_type not in self.lists:
+            self.send("ack", target=src, result=UNSUPPORTED, mission_type=mission_type)
+            return
+        up = self.upload
+        if up is not None and (up.sysid, up.compid) != src:
+            self.send("ack", target=src, result=DENIED, mission_type=mission_type)
+            return
+        if count > self.timing.max_items:
+            self.upload = None
+            self.send("ack", target=src, result=NO_SPACE, mission_type=mission_type)
+            self.send("text", severity=4,
+                      text=f"Only {self.timing.max_items} items are supported")
+            return
+        if count == 0:
+            self.upload = None
+            self._replace(mission_type, [])
+            self.send("ack", target=src, result=ACCEPTED, mission_type=mission_type)
+            return
+        self.upload = _Upload(src[0], src[1], mission_type, count, [], now, now)
+        self._request(0)
+
+    def handle_item(self, src: tuple[int, int], item: MissionItem, now: float) -> None:
+        up = self.upload
+        if up is None:
+            return  # nothing being uploaded: PX4 and ArduPilot ignore stray items
+        if (up.sysid, up.compid) != src:
+            self.send("ack", target=src, result=DENIED, mission_type=item.mission_type)
+            return
+        if item.mission_type != up.mission_type:
+            self.send("ack", target=src, result=INVALID, mission_type=item.mission_type)
+            return
+        expected = len(up.items)
+        if item.seq != expected:
+            if item.seq == expected - 1:
+                return  # a duplicate of the item just stored (our request crossed it)
+            self.send("ack", target=src, result=INVALID_SEQUENCE, mission_type=up.mission_type)
+            return
+        result = self._check_item(item)
+        if result != ACCEPTED:
+            self.upload = None
+            self.send("ack", target=src, result=result, mission_type=up.mission_type)
+            return
+        up.items.append(item)
+        up.last_progress = now
+        if len(up.items) < up.count:
+            up.last_request = now
+            self._request(len(up.items))
+            return
+        self.upload = None
+        result = self._check_list(up.mission_type, up.items)
+        if result == ACCEPTED:
+            self._replace(up.mission_type, up.items)
+            self.uploads_completed += 1
+        self.send("ack", target=src, result=result, mission_type=up.mission_type)
+
+    def handle_request_list(self, src: tuple[int, int], mission_type: int) -> None:
+        if mission_type not in self.lists:
+            self.send("ack", target=src, result=UNSUPPORTED, mission_type=mission_type)
+            return
+        if self.upload is not None:
+            self.send("ack", target=src, result=DENIED, mission_type=mission_type)
+            return
+        self.send("count", target=src, count=len(self.lists[mission_type]),
+                  mission_type=mission_type)
+
+    def handle_request(self, src: tuple[int, int], seq: int, mission_type: int,
+                       as_int: bool) -> None:
+        if mission_type not in self.lists:
+            self.send("ack", target=src, result=UNSUPPORTED, mission_type=mission_type)
+            return
+        if self.upload is not None:
+            self.send("ack", target=src, result=DENIED, mission_type=mission_type)
+            return
+        items = self.lists[mission_type]
+        if not 0 <= seq < len(items):
+            self.send("ack", target=src, result=INVALID_SEQUENCE, mission_type=mission_type)
+            return
+        self.send("item_int" if as_int else "item", target=src, item=items[seq])
+
+    def handle_clear_all(self, src: tuple[int, int], mission_type: int) -> None:
+        types = list(self.lists) if mission_type == 255 else [mission_type]  # 255: ALL
+        if any(t not in self.lists for t in types):
+            self.send("ack", target=src, result=UNSUPPORTED, mission_type=mission_type)
+            return
+        if self.upload is not None:
+            self.send("ack", target=src, result=ERROR, mission_type=mission_type)
+            return
+        for t in types:
+            self._replace(t, [])
+        self.send("ack", target=src, result=ACCEPTED, mission_type=mission_type)
+
+    # ------------------------------------------------------------------ time
+    def update(self, now: float) -> None:
+        """Re-request a missing item after the retry interval; give up after the timeout."""
+        up = self.upload
+        if up is None:
+            return
+        if now - up.last_progress > self.timing.timeout_s:
+            self.upload = None
+            log.info("mission upload (type %d) timed out after %d/%d items", up.mission_type,
+                     len(up.items), up.count)
+            if self.timing.ack_on_timeout:
+                self.send("ack", target=(up.sysid, up.compid), result=OPERATION_CANCELLED,
+                          mission_type=up.mission_type)
+            else:
+                self.send("text", severity=2, text="Operation timeout")
+            return
+        if now - up.last_request >= self.timing.retry_s:
+            up.last_request = now
+            self._request(len(up.items))
+
+    # ------------------------------------------------------------------ internals
+    def _request(self, seq: int) -> None:
+        up = self.upload
+        assert up is not None
+        self.send("request_int", target=(up.sysid, up.compid), seq=seq,
+                  mission_type=up.mission_type)
+
+    def _replace(self, mission_type: int, items: list[MissionItem]) -> None:
+        self.lists[mission_type] = list(items)
+        self.on_change(mission_type)
+
+    @staticmethod
+    def _check_item(item: MissionItem) -> int:
+        if item.mission_type != FENCE:
+            return ACCEPTED
+        if item.command not in FENCE_COMMANDS:
+            return UNSUPPORTED
+        if item.frame not in FENCE_FRAMES:
+            return UNSUPPORTED_FRAME
+        if not (-900_000_000 <= item.x <= 900_000_000 and -1_800_000_000 <= item.y
+                <= 1_800_000_000):
+            return INVALID
+        if item.command in (CMD_POLY_INCLUSION, CMD_POLY_EXCLUSION) and not (
+                math.isfinite(item.param1) and item.param1 >= 3):
+            return INVALID_PARAM1
+        if item.command in (CMD_CIRCLE_INCLUSION, CMD_CIRCLE_EXCLUSION) and not (
+                math.isfinite(item.param1) and item.param1 > 0):
+            return INVALID_PARAM1
+        return ACCEPTED
+
+    def _check_list(self, mission_type: int, items: list[MissionItem]) -> int:
+        if mission_type != FENCE:
+            return ACCEPTED
+        try:
+            polygons_from_items(items)
+        except ValueError as exc:
+            log.info("fence refused: %s", exc)
+            return self.timing.bad_polygon_result
+        return ACCEPTED
+
+
+@dataclass(frozen=True)
+class FenceShape:
+    """A geofence area in geodetic degrees: a polygon (vertices) or a circle (centre, radius)."""
+
+    inclusion: bool
+    vertices: tuple[tuple[float, float], ...] = ()  # (lat, lon) deg
+    centre: tuple[float, float] | None = None
+    radius: float = 0.0
+
+
+def polygons_from_items(items: list[MissionItem]) -> list[FenceShape]:
+    """Group fence items into shapes; raises ValueError for an inconsistent vertex count."""
+    shapes: list[FenceShape] = []
+    i = 0
+    while i < len(items):
+        it = items[i]
+        if it.command in (CMD_POLY_INCLUSION, CMD_POLY_EXCLUSION):
+            n = int(round(it.param1))
+            group = items[i:i + n]
+            if n < 3 or len(group) < n or any(
+                    g.command != it.command or int(round(g.param1)) != n for g in group):
+                raise ValueError(f"polygon at item {i}: {n} vertices announced, "
+                                 f"items {i}..{i + n - 1} do not match")
+            shapes.append(FenceShape(it.command == CMD_POLY_INCLUSION,
+                                     tuple((g.x * 1e-7, g.y * 1e-7) for g in group)))
+            i += n
+        elif it.command in (CMD_CIRCLE_INCLUSION, CMD_CIRCLE_EXCLUSION):
+            shapes.append(FenceShape(it.command == CMD_CIRCLE_INCLUSION, (),
+                                     (it.x * 1e-7, it.y * 1e-7), float(it.param1)))
+            i += 1
+        else:
+            i += 1  # return point
+    return shapes
+
+
+@dataclass
+class LocalFence:
+    """Fence shapes projected to the vehicle's local NED frame (north, east in metres)."""
+
+    polygons: list[tuple[bool, list[tuple[float, float]]]] = field(default_factory=list)
+    circles: list[tuple[bool, tuple[float, float], float]] = field(default_factory=list)
+
+    @classmethod
+    def from_shapes(cls, shapes: list[FenceShape], project: Callable[[float, float], tuple]
+                    ) -> LocalFence:
+        fence = cls()
+        for s in shapes:
+            if s.vertices:
+                fence.polygons.append((s.inclusion, [project(la, lo) for la, lo in s.vertices]))
+            elif s.centre is not None:
+                fence.circles.append((s.inclusion, project(*s.centre), s.radius))
+        return fence
+
+    @property
+    def empty(self) -> bool:
+        return not self.polygons and not self.circles
+
+    def breached(self, n: float, e: float) -> bool:
+        """Outside every inclusion area (if any) or inside an exclusion area."""
+        incl = [inside_polygon(n, e, poly) for inc, poly in self.polygons if inc]
+        incl += [math.hypot(n - c[0], e - c[1]) <= r for inc, c, r in self.circles if inc]
+        if incl and not all(incl):
+            return True  # PX4 and ArduPilot intersect inclusion areas by default
+        for inc, poly in self.polygons:
+            if not inc and inside_polygon(n, e, poly):
+                return True
+        for inc, c, r in self.circles:
+            if not inc and math.hypot(n - c[0], e - c[1]) < r:
+                return True
+        return False
+
+    def distance_outside(self, n: float, e: float) -> float:
+        """How far (m) the point is outside the inclusion polygons (0 inside)."""
+        worst = 0.0
+        for inc, poly in self.polygons:
+            if inc and not inside_polygon(n, e, poly):
+                worst = max(worst, distance_to_polygon(n, e, poly))
+        for inc, c, r in self.circles:
+            if inc:
+                worst = max(worst, math.hypot(n - c[0], e - c[1]) - r)
+        return worst
+
+
+def inside_polygon(x: float, y: float, poly: list[tuple[float, float]]) -> bool:
+    """Even-odd ray casting (a point on an edge counts as inside)."""
+    inside = False
+    n = len(poly)
+    for i in range(n):
+        x1, y1 = poly[i]
+        x2, y2 = poly[(i + 1) % n]
+        if _on_segment(x, y, x1, y1, x2, y2):
+            return True
+        if (y1 > y) != (y2 > y):
+            xc = x1 + (y - y1) * (x2 - x1) / (y2 - y1)
+            if xc > x:
+                inside = not inside
+    return inside
+
+
+def _on_segment(x: float, y: float, x1: float, y1: float, x2: float, y2: float) -> bool:
+    return _segment_distance(x, y, x1, y1, x2, y2) < 1e-6
+
+
+def _segment_distance(x: float, y: float, x1: float, y1: float, x2: float, y2: float) -> float:
+    dx, dy = x2 - x1, y2 - y1
+    L2 = dx * dx + dy * dy
+    t = 0.0 if L2 == 0 else max(0.0, min(1.0, ((x - x1) * dx + (y - y1) * dy) / L2))
+    return math.hypot(x - (x1 + t * dx), y - (y1 + t * dy))
+
+
+def distance_to_polygon(x: float, y: float, poly: list[tuple[float, float]]) -> float:
+    n = len(poly)
+    return min(_segment_distance(x, y, *poly[i], *poly[(i + 1) % n]) for i in range(n))
