@@ -90,13 +90,15 @@ class ArduPilotAutopilot(Autopilot):
         return ardupilot_specs(sysid)
 
     def apply_params(self) -> None:
+        # the floors are ArduCopter's own (WPNAV_WP_SPEED_MIN 20 cm/s, WPNAV_ACCELERATION_MIN
+        # 50 cm/s^2); below them the controller would not move
         p, a = self.p, self.ac.p
-        a.speed_xy = p("WPNAV_SPEED") / 100.0
-        a.speed_up = p("WPNAV_SPEED_UP") / 100.0
-        a.speed_dn = p("WPNAV_SPEED_DN") / 100.0
-        a.accel_xy = p("WPNAV_ACCEL") / 100.0
-        a.accel_z = p("WPNAV_ACCEL_Z") / 100.0
-        a.jerk_xy, a.jerk_z = p("PSC_JERK_XY"), p("PSC_JERK_Z")
+        a.speed_xy = max(p("WPNAV_SPEED"), 20.0) / 100.0
+        a.speed_up = max(p("WPNAV_SPEED_UP"), 10.0) / 100.0
+        a.speed_dn = max(p("WPNAV_SPEED_DN"), 10.0) / 100.0
+        a.accel_xy = max(p("WPNAV_ACCEL"), 50.0) / 100.0
+        a.accel_z = max(p("WPNAV_ACCEL_Z"), 50.0) / 100.0
+        a.jerk_xy, a.jerk_z = max(p("PSC_JERK_XY"), 1.0), max(p("PSC_JERK_Z"), 1.0)
         a.pos_xy_p, a.vel_xy_p = p("PSC_POSXY_P"), p("PSC_VELXY_P")
         a.vel_xy_i, a.vel_xy_d = p("PSC_VELXY_I"), p("PSC_VELXY_D")
         a.pos_z_p, a.vel_z_p, a.vel_z_i = p("PSC_POSZ_P"), p("PSC_VELZ_P"), p("PSC_VELZ_I")

@@ -49,6 +49,9 @@ class ParamSpec:
         return self.ptype != REAL32
 
     def check(self, value: float) -> float:
+        """The value as stored. Like the autopilots, only the type is enforced (finite, an
+        integer of the type's range); ``lo``/``hi`` are the documented range, advisory as
+        ArduPilot's @Range and PX4's min/max (neither refuses a PARAM_SET outside them)."""
         if not math.isfinite(value):
             raise ParamError(f"{self.name}: {value!r} is not a finite number")
         if self.is_int:
@@ -58,10 +61,6 @@ class ParamSpec:
             if not lo <= value <= hi:
                 raise ParamError(f"{self.name}: {value:g} out of the type's range {lo}..{hi}")
             value = int(value)
-        if self.lo is not None and value < self.lo:
-            raise ParamError(f"{self.name}: {value:g} below its minimum {self.lo:g}")
-        if self.hi is not None and value > self.hi:
-            raise ParamError(f"{self.name}: {value:g} above its maximum {self.hi:g}")
         return value
 
 

@@ -1,56 +1,67 @@
-"""``executor sitl``: start N mock vehicles on loopback UDP and print their ground-station URLs.
+"""``executor sitl``: start mock vehicles on loopback and print their ground-station URLs.
 
-Vehicle i (0-based) is system id i + 1, binds 127.0.0.1:(base+40+i) and talks to the ground
-station on 127.0.0.1:(base+i), as PX4's multi-instance SITL does. Homes are ``--spacing``
-metres apart eastwards from ``--home``. Runs until Ctrl-C or SIGTERM, then stops them all.
+Without ``--mission``: N vehicles; vehicle i (0-based) is system id i + 1, binds
+127.0.0.1:(base+40+i) and talks to the ground station on 127.0.0.1:(base+i), as PX4's
+multi-instance SITL does; homes are ``--spacing`` metres apart eastwards from ``--home``.
+
+With ``--mission FILE`` (a mission YAML or a plan.mcap): one vehicle per mission vehicle, with
+its flavour and system id, booting at its start point projected to the ground (geodetic from
+``world.origin``, as ``executor dry-run`` places its mocks) and reachable at the vehicle's own
+URL, so that ``executor fly`` connects unchanged: ``udpin://127.0.0.1:P`` (the mock sends to P,
+binds P+40), ``udpout://127.0.0.1:P`` (the mock binds P and answers whoever talks), ``tcp://``
+``127.0.0.1:P`` (the mock serves TCP on P, as ArduPilot SITL serves 5760). Other URLs
+(``tcpin``, ``serial``, hosts other than loopback) are refused in one line naming the vehicle.
+Signing: a vehicle's ``signing_key`` in the mission, else ``--signing-key`` for all.
+
+Every input is checked before any vehicle starts (one line on stderr, exit 2). Runs until
+Ctrl-C or SIGTERM, then stops them all.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
+from typing import Any
 
 NAME = "sitl"
-HELP = "start N mock PX4/ArduPilot vehicles (sitl_mock) and print their URLs"
+HELP = "start mock PX4/ArduPilot vehicles (sitl_mock) and print their URLs"
+LOCAL_PORT_OFFSET = 40
+_LOOPBACK = ("127.0.0.1", "localhost")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from sitl_mock.cli import DEFAULT_HOME, HOME_SPACING_M, add_fleet_arguments, parse_home
 
-    parser.add_argument("--count", type=int, default=1, help="number of vehicles")
+    parser.add_argument("--count", type=int, default=None,
+                        help="number of vehicles (default 1, or the mission's)")
+    parser.add_argument("--mission", metavar="FILE",
+                        help="a mission YAML or a plan.mcap: one vehicle per mission vehicle "
+                             "at its start point, flavour and URL")
     parser.add_argument("--home", type=parse_home, default=DEFAULT_HOME, metavar="LAT,LON,ALT",
-                        help="home of vehicle 0 (default PX4's SITL home)")
+                        help="home of vehicle 0 (default PX4's SITL home); write "
+                             "--home=LAT,LON,ALT for a negative latitude")
     parser.add_argument("--spacing", type=float, default=HOME_SPACING_M, metavar="M",
                         help="distance between consecutive homes, eastwards (m)")
     add_fleet_arguments(parser)
+    parser.add_argument("--state-dir", metavar="DIR",
+                        help="where the vehicles keep their signing keys across restarts "
+                             "(default a per-user temporary directory)")
+    parser.add_argument("--mock-arg", action="append", default=[], metavar="ARG",
+                        help="extra argument for every mock (e.g. --mock-arg=--realism-off=all)")
     parser.add_argument("--setpoint-log-dir", metavar="DIR",
                         help="write setpoints_sys<N>.log per vehicle into DIR")
     parser.add_argument("--log-dir", metavar="DIR", help="per-vehicle stderr logs")
 
 
-def run(args: argparse.Namespace) -> int:
-    import signal
-    import sys
-    import threading
+class SitlInputError(ValueError):
+    """Bad input for ``executor sitl`` (one line)."""
 
-    from sitl_mock.cli import default_home
-    from sitl_mock.faults import FaultError, FaultSchedule
-    from sitl_mock.launcher import MockFleet, VehicleSpec
 
-    if not 1 <= args.count <= 200:
-        print(f"executor sitl: --count: must be in 1..200, not {args.count}", file=sys.stderr)
-        return 2
-    if not 1024 <= args.base_port <= 65535 - 40 - args.count:
-        print(f"executor sitl: --base-port: {args.base_port} out of range", file=sys.stderr)
-        return 2
-    if args.faults:
-        try:
-            FaultSchedule.load(args.faults)  # validate once, before spawning anything
-        except FaultError as exc:
-            print(f"executor sitl: {exc}", file=sys.stderr)
-            return 2
+def _quick_fault_args(args: argparse.Namespace) -> list[str]:
     extra: list[str] = []
-    for flag in ("wind", "packet_loss", "latency"):
-        value = getattr(args, flag)
+    for flag in ("wind", "packet_loss", "latency", "estimator_fail"):
+        value = getattr(args, flag, None)
         if value:
             extra += [f"--{flag.replace('_', '-')}", value]
     for flag in ("gust", "push", "link_cut"):
@@ -58,13 +69,134 @@ def run(args: argparse.Namespace) -> int:
             extra += [f"--{flag.replace('_', '-')}", value]
     if args.crash_at is not None:
         extra += ["--crash-at", repr(args.crash_at)]
-    specs = [VehicleSpec(i, i + 1, default_home(i, args.home, args.spacing),
-                         autopilot=args.autopilot, faults=args.faults)
-             for i in range(args.count)]
-    fleet = MockFleet(specs, speedup=args.speedup, seed=args.seed,
-                      ready_delay=args.ready_delay, base_port=args.base_port,
-                      setpoint_log_dir=args.setpoint_log_dir, log_dir=args.log_dir,
-                      extra_args=extra)
+    if args.offboard_loss_action:
+        extra += ["--offboard-loss-action", args.offboard_loss_action]
+    if args.realism_off:
+        extra += ["--realism-off", ",".join(sorted(args.realism_off))]
+    if args.drag is not None:
+        extra += ["--drag", repr(args.drag)]
+    if args.bad_estimate:
+        extra.append("--bad-estimate")
+    return extra
+
+
+def load_mission_of(path: str) -> Any:
+    """The mission of a mission YAML or a plan.mcap; raises SitlInputError (one line)."""
+    p = Path(path)
+    if not p.is_file():
+        raise SitlInputError(f"{path}: --mission: no such file")
+    try:
+        with p.open("rb") as f:
+            head = f.read(8)
+    except OSError as exc:
+        raise SitlInputError(f"{path}: --mission: cannot read ({exc.strerror})") from None
+    try:
+        if head == b"\x89MCAP0\r\n":
+            from planning.plan_io import read_plan
+
+            return read_plan(p).mission
+        from planning.mission import load_mission
+
+        return load_mission(p)
+    except (ValueError, OSError, KeyError, RecursionError) as exc:
+        text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise SitlInputError(text if text.startswith(str(path)) else f"{path}: {text}") \
+            from None
+
+
+def mission_vehicle_specs(mission: Any, default_key: str | None = None,
+                          source: str = "mission") -> list:
+    """One :class:`sitl_mock.launcher.VehicleSpec` per mission vehicle (start on the ground,
+    geodetic from world.origin; ports from its URL); raises SitlInputError naming it."""
+    from urllib.parse import urlsplit
+
+    from sitl_mock.launcher import VehicleSpec
+    from vehicles.frames import enu_to_geodetic
+
+    specs = []
+    for i, v in enumerate(mission.vehicles):
+        where = f"{source}: vehicles[{i}] ({v.id})"
+        parts = urlsplit(v.url)
+        scheme = parts.scheme.lower()
+        try:
+            port = parts.port
+        except ValueError:
+            port = None
+        host = parts.hostname or "127.0.0.1"
+        if scheme not in ("udpin", "udp", "udpout", "tcp") or port is None:
+            raise SitlInputError(f"{where}.url: {v.url!r}: a mock can serve udpin://, udp://, "
+                                 "udpout:// or tcp://127.0.0.1:PORT")
+        if host not in _LOOPBACK:
+            raise SitlInputError(f"{where}.url: {v.url!r}: mocks run on loopback only "
+                                 "(127.0.0.1)")
+        home = enu_to_geodetic(mission.world.origin, (v.start[0], v.start[1], 0.0))
+        kw: dict[str, Any] = {}
+        if scheme in ("udpin", "udp"):
+            kw.update(gcs_port=port, local_port=port + LOCAL_PORT_OFFSET)
+            if port + LOCAL_PORT_OFFSET > 65535:
+                raise SitlInputError(f"{where}.url: port {port} + {LOCAL_PORT_OFFSET} for the "
+                                     "vehicle's own port is above 65535")
+        elif scheme == "udpout":
+            kw.update(gcs_port=0, local_port=port)
+        else:
+            kw.update(tcp_port=port)
+        key = getattr(v, "signing_key", None) or default_key
+        specs.append(VehicleSpec(instance=i, sysid=v.sysid or i + 1,
+                                 home=(home.lat, home.lon, home.alt), autopilot=v.autopilot,
+                                 signing_key=key, name=v.id, **kw))
+    return specs
+
+
+def build_specs(args: argparse.Namespace) -> list:
+    """The fleet to start; raises SitlInputError (one line) for bad input."""
+    from sitl_mock.cli import default_home
+    from sitl_mock.launcher import VehicleSpec
+
+    if args.mission:
+        mission = load_mission_of(args.mission)
+        specs = mission_vehicle_specs(mission, args.signing_key, args.mission)
+        if args.count is not None and args.count != len(specs):
+            raise SitlInputError(f"--count: {args.count}, but {args.mission} has "
+                                 f"{len(specs)} vehicle(s)")
+        return specs
+    count = 1 if args.count is None else args.count
+    if not 1 <= count <= 200:
+        raise SitlInputError(f"--count: must be in 1..200, not {count}")
+    if not 1024 <= args.base_port <= 65535 - LOCAL_PORT_OFFSET - count:
+        raise SitlInputError(f"--base-port: {args.base_port} out of range (1024.."
+                             f"{65535 - LOCAL_PORT_OFFSET - count} for {count} vehicle(s))")
+    if not (args.spacing == args.spacing and abs(args.spacing) < 1e5):
+        raise SitlInputError(f"--spacing: {args.spacing} is not a distance in metres")
+    return [VehicleSpec(i, i + 1, default_home(i, args.home, args.spacing),
+                        autopilot=args.autopilot, faults=args.faults,
+                        signing_key=args.signing_key)
+            for i in range(count)]
+
+
+def run(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+    from dataclasses import replace
+
+    from sitl_mock.launcher import FleetConfigError, MockFleet
+    from sitl_mock.params import ParamError, parse_assignments
+    from sitl_mock.signing import default_state_file
+
+    try:
+        specs = build_specs(args)
+        params = parse_assignments(args.param)
+        if args.mission and args.faults:
+            specs = [replace(s, faults=args.faults) for s in specs]
+        state_dir = args.state_dir or str(default_state_file(1, 1).parent)
+        fleet = MockFleet(specs, speedup=args.speedup, seed=args.seed,
+                          ready_delay=args.ready_delay, base_port=args.base_port,
+                          setpoint_log_dir=args.setpoint_log_dir, log_dir=args.log_dir,
+                          extra_args=_quick_fault_args(args) + list(args.mock_arg),
+                          state_dir=state_dir, params=params)
+        fleet.validate()
+    except (SitlInputError, FleetConfigError, ParamError) as exc:
+        print(f"executor sitl: error: {exc}", file=sys.stderr)
+        return 2
     stop = threading.Event()
 
     def on_signal(*_: object) -> None:
@@ -80,9 +212,11 @@ def run(args: argparse.Namespace) -> int:
     try:
         for spec, url in zip(specs, fleet.urls, strict=True):
             lat, lon, alt = spec.home
+            signed = " signed" if fleet.key_of(spec) is not None else ""
+            name = f" {spec.name}" if spec.name else ""
             print(f"sysid {spec.sysid} {spec.autopilot} {url} home {lat:.7f},{lon:.7f},"
-                  f"{alt:.1f}", flush=True)
-        print(f"{args.count} vehicle(s) up at x{args.speedup:g}; Ctrl-C to stop", flush=True)
+                  f"{alt:.1f}{signed}{name}", flush=True)
+        print(f"{len(specs)} vehicle(s) up at x{args.speedup:g}; Ctrl-C to stop", flush=True)
         while not stop.wait(0.5):
             if not any(fleet.alive()):
                 print("executor sitl: every vehicle exited", file=sys.stderr)

@@ -1,0 +1,297 @@
+"""Geofence on the vehicle (issue 10 §4, contract K3): the mission protocol for
+MAV_MISSION_TYPE_FENCE (upload, download, clear, retries, timeouts, errors), the fence
+parameters of each flavour and each flavour's breach action."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from sitl_gcs import InProcessSim, M
+
+from sitl_mock.geo import MapProjection
+
+HOME = (47.397742, 8.545594, 488.0)
+FENCE = M.MAV_MISSION_TYPE_FENCE
+INCL = M.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+ACCEPTED = M.MAV_MISSION_ACCEPTED
+
+
+def box_items(sim: InProcessSim, half: float = 10.0, frame=M.MAV_FRAME_GLOBAL,
+              count: int | None = None, command: int = INCL) -> list:
+    """An inclusion polygon of the square |north|, |east| <= half around home (K3)."""
+    proj = MapProjection(*HOME)
+    corners = [(-half, -half), (half, -half), (half, half), (-half, half)]
+    n = len(corners) if count is None else count
+    items = []
+    for seq, (x, y) in enumerate(corners):
+        lat, lon = proj.reproject(x, y)
+        items.append(sim.tx.mission_item_int_encode(
+            1, 1, seq, frame, command, 0, 1, float(n), 0, 0, 0, int(round(lat * 1e7)),
+            int(round(lon * 1e7)), 0.0, FENCE))
+    return items
+
+
+def upload(sim: InProcessSim, items: list, mission_type: int = FENCE) -> int | None:
+    """Run the upload handshake; the MISSION_ACK result (None: no ack)."""
+    acks = len(sim.history["MISSION_ACK"])
+    reqs = len(sim.history["MISSION_REQUEST_INT"])
+    sim.send(sim.tx.mission_count_encode(1, 1, len(items), mission_type))
+    for _ in range(len(items) + 2):
+        new = sim.history["MISSION_REQUEST_INT"][reqs:]
+        if not new:
+            break
+        reqs += len(new)
+        sim.send(items[new[-1][1].seq])
+    got = sim.history["MISSION_ACK"][acks:]
+    return got[-1][1].type if got else None
+
+
+def download(sim: InProcessSim, mission_type: int = FENCE) -> list:
+    n = len(sim.history["MISSION_COUNT"])
+    sim.send(sim.tx.mission_request_list_encode(1, 1, mission_type))
+    count = sim.history["MISSION_COUNT"][n:][-1][1].count
+    items = []
+    for seq in range(count):
+        k = len(sim.history["MISSION_ITEM_INT"])
+        sim.send(sim.tx.mission_request_int_encode(1, 1, seq, mission_type))
+        items.append(sim.history["MISSION_ITEM_INT"][k:][-1][1])
+    sim.send(sim.tx.mission_ack_encode(1, 1, ACCEPTED, mission_type))
+    return items
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_fence_upload_download_clear(autopilot):
+    sim = InProcessSim(autopilot)
+    sim.run(1.2)
+    items = box_items(sim)
+    assert upload(sim, items) == ACCEPTED
+    back = download(sim)
+    assert [(b.seq, b.command, b.x, b.y, b.param1, b.mission_type) for b in back] == \
+        [(i.seq, i.command, i.x, i.y, i.param1, i.mission_type) for i in items]
+    assert len(sim.ap.fence.polygons) == 1
+    n = len(sim.history["MISSION_ACK"])
+    sim.send(sim.tx.mission_clear_all_encode(1, 1, FENCE))
+    assert sim.history["MISSION_ACK"][n:][-1][1].type == ACCEPTED
+    assert download(sim) == [] and sim.ap.fence.empty
+    # the other lists are separate
+    assert upload(sim, items) == ACCEPTED
+    n = len(sim.history["MISSION_COUNT"])
+    sim.send(sim.tx.mission_request_list_encode(1, 1, M.MAV_MISSION_TYPE_MISSION))
+    assert sim.history["MISSION_COUNT"][n:][-1][1].count == 0
+
+
+@pytest.mark.parametrize("autopilot, bad_polygon", [
+    ("px4", M.MAV_MISSION_INVALID_PARAM1), ("ardupilot", M.MAV_MISSION_INVALID)])
+def test_fence_upload_errors(autopilot, bad_polygon):
+    sim = InProcessSim(autopilot)
+    sim.run(1.2)
+    # a polygon announcing 5 vertices but carrying 4
+    assert upload(sim, box_items(sim, count=5)[:4]) == bad_polygon
+    assert sim.ap.fence.empty
+    # an unsupported command and an unsupported frame
+    assert upload(sim, box_items(sim, command=M.MAV_CMD_NAV_WAYPOINT)) == \
+        M.MAV_MISSION_UNSUPPORTED
+    assert upload(sim, box_items(sim, frame=M.MAV_FRAME_LOCAL_NED)) == \
+        M.MAV_MISSION_UNSUPPORTED_FRAME
+    # a wrong sequence number is refused, the right one continues
+    items = box_items(sim)
+    n = len(sim.history["MISSION_ACK"])
+    sim.send(sim.tx.mission_count_encode(1, 1, 4, FENCE))
+    sim.send(items[2])
+    assert sim.history["MISSION_ACK"][n:][-1][1].type == M.MAV_MISSION_INVALID_SEQUENCE
+    # another system may not upload meanwhile
+    other = M.MAVLink(None, srcSystem=77, srcComponent=190)
+    n = len(sim.history["MISSION_ACK"])
+    sim.send_raw(other.mission_count_encode(1, 1, 4, FENCE).pack(other))
+    ack = sim.history["MISSION_ACK"][n:][-1][1]
+    assert ack.type == M.MAV_MISSION_DENIED and ack.target_system == 77
+    for it in items:
+        sim.send(it)
+    assert sim.history["MISSION_ACK"][-1][1].type == ACCEPTED
+
+
+@pytest.mark.parametrize("autopilot, retry, timeout", [("px4", 0.25, 5.0),
+                                                      ("ardupilot", 1.0, 8.0)])
+def test_fence_upload_retries_and_times_out(autopilot, retry, timeout):
+    sim = InProcessSim(autopilot)
+    sim.run(1.2)
+    n_req = len(sim.history["MISSION_REQUEST_INT"])
+    n_ack = len(sim.history["MISSION_ACK"])
+    sim.send(sim.tx.mission_count_encode(1, 1, 4, FENCE))
+    t0 = sim.t
+    sim.run(retry * 3 + 0.01)
+    reqs = sim.history["MISSION_REQUEST_INT"][n_req:]
+    assert len(reqs) == 4 and all(m.seq == 0 for _, m in reqs)  # first + 3 retries
+    assert reqs[1][0] - t0 == pytest.approx(retry, abs=0.01)
+    sim.run(timeout)
+    if autopilot == "px4":
+        assert "Operation timeout" in sim.statustexts
+        assert len(sim.history["MISSION_ACK"]) == n_ack
+    else:
+        ack = sim.history["MISSION_ACK"][-1]
+        assert ack[1].type == M.MAV_MISSION_OPERATION_CANCELLED
+        assert ack[0] - t0 == pytest.approx(timeout, abs=0.05)
+    assert sim.ap.mission.upload is None
+
+
+def _fly_px4_out(sim: InProcessSim, setpoint, seconds: float = 25.0):
+    """Hover at 5 m in offboard, then stream ``setpoint(t)`` (t from its start)."""
+    sim.takeoff_px4(alt=5.0)
+    sim.offboard_px4(0.0, 0.0, -5.0)
+    sim.run(3.0)
+    t0 = sim.t
+    sim.stream = lambda: setpoint(sim.t - t0)
+    track = []
+    sim.run(seconds, lambda: track.append((sim.mode(), sim.ap.estimated_position_ned()))
+            and False)
+    return track
+
+
+def test_px4_breach_holds_at_the_fence():
+    """GF_ACTION 2 (PX4's default): crossing the inclusion polygon switches to Hold; the
+    vehicle brakes to a stop just beyond the fence, in every mode (Offboard included)."""
+    sim = InProcessSim()
+    sim.run(1.2)
+    assert upload(sim, box_items(sim, 10.0)) == ACCEPTED
+    # a wrong plan leaving the workspace at 2 m/s
+    track = _fly_px4_out(sim, lambda t: sim.setpoint(min(2.0 * t, 30.0), 0.0, -5.0))
+    modes = [m for m, _ in track]
+    assert "HOLD" in modes
+    first_hold = modes.index("HOLD")
+    x_at_breach = track[first_hold][1][0]
+    assert 10.0 <= x_at_breach <= 10.6
+    assert sim.mode() == "HOLD" and not sim.ap.landed
+    x_end = sim.ap.estimated_position_ned()[0]
+    assert 10.0 < x_end < 12.0  # stopped at the fence, not at the 30 m setpoint
+    assert max(p[0] for _, p in track) < 12.5
+    assert "Failsafe activated" in sim.statustexts
+    sim.run(1.05)
+    assert sim.latest["HEARTBEAT"].custom_mode == (4 << 16) | (3 << 24)
+    assert sim.latest["SYS_STATUS"].onboard_control_sensors_health & \
+        M.MAV_SYS_STATUS_GEOFENCE == 0
+
+
+@pytest.mark.parametrize("action, mode", [(5, "LAND"), (3, "RTL")])
+def test_px4_breach_action_land_or_return(action, mode):
+    sim = InProcessSim(params={"GF_ACTION": action, "RTL_RETURN_ALT": 8.0})
+    sim.run(1.2)
+    assert upload(sim, box_items(sim, 10.0)) == ACCEPTED
+    track = _fly_px4_out(sim, lambda t: sim.setpoint(min(2.0 * t, 30.0), 0.0, -5.0),
+                         seconds=40.0)
+    assert mode in [m for m, _ in track]
+    assert max(p[0] for _, p in track) < 12.5
+    if mode == "RTL":
+        assert not sim.ap.armed and math.hypot(*sim.pos()[:2]) < 0.5
+
+
+def test_px4_altitude_fence_gf_max_ver_dist():
+    sim = InProcessSim(params={"GF_MAX_VER_DIST": 8.0})
+    sim.run(1.2)
+    track = _fly_px4_out(sim, lambda t: sim.setpoint(0.0, 0.0, -5.0 - min(1.0 * t, 15.0)))
+    assert "HOLD" in [m for m, _ in track]
+    assert sim.mode() == "HOLD"
+    assert 8.0 < -sim.ap.estimated_position_ned()[2] < 9.5
+
+
+def test_px4_refuses_to_arm_outside_the_fence():
+    sim = InProcessSim()
+    sim.run(1.2)
+    proj = MapProjection(*HOME)
+    items = []
+    for seq, (x, y) in enumerate([(5, 5), (15, 5), (15, 15), (5, 15)]):  # home is outside
+        lat, lon = proj.reproject(x, y)
+        items.append(sim.tx.mission_item_int_encode(
+            1, 1, seq, M.MAV_FRAME_GLOBAL, INCL, 0, 1, 4.0, 0, 0, 0, int(round(lat * 1e7)),
+            int(round(lon * 1e7)), 0.0, FENCE))
+    assert upload(sim, items) == ACCEPTED
+    sim.run(0.2)
+    assert sim.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == \
+        M.MAV_RESULT_TEMPORARILY_REJECTED
+    assert any("outside geofence" in s for s in sim.statustexts)
+
+
+def ap_guided_hover(sim: InProcessSim, alt: float = 5.0) -> None:
+    sim.run(1.2)
+    assert sim.command(M.MAV_CMD_DO_SET_MODE, 1, 4) == M.MAV_RESULT_ACCEPTED
+    assert sim.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    assert sim.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt) == M.MAV_RESULT_ACCEPTED
+    assert sim.run(20, lambda: not sim.ap.guided_takeoff)
+    sim.run(2.0)
+
+
+AP_FENCE = {"FENCE_ENABLE": 1, "FENCE_TYPE": 5, "FENCE_ALT_MAX": 8.0}  # alt max + polygon
+
+
+def test_ardupilot_rejects_a_guided_target_outside_the_fence():
+    sim = InProcessSim("ardupilot", params=AP_FENCE)
+    sim.run(1.0)
+    assert upload(sim, box_items(sim, 10.0)) == ACCEPTED
+    ap_guided_hover(sim)
+    sim.send(sim.setpoint(4.0, 0.0, -5.0))  # inside: flown
+    sim.run(6.0)
+    assert sim.pos()[0] == pytest.approx(4.0, abs=0.1)
+    sim.stream = lambda: sim.setpoint(30.0, 0.0, -5.0)  # outside: rejected
+    sim.run(8.0)
+    assert sim.pos()[0] == pytest.approx(4.0, abs=0.1)
+    assert sim.ap.setpoints_refused > 0 and sim.mode() == "GUIDED"
+    sim.stream = lambda: sim.setpoint(0.0, 0.0, -12.0)  # above FENCE_ALT_MAX: rejected
+    sim.run(4.0)
+    assert sim.pos()[2] == pytest.approx(-5.0, abs=0.1)
+
+
+@pytest.mark.parametrize("action, mode", [(1, "RTL"), (2, "LAND"), (4, "BRAKE")])
+def test_ardupilot_breach_action(action, mode):
+    """A velocity target carries the vehicle across the polygon: "Polygon fence breached"
+    (MAV_SEVERITY_NOTICE) and FENCE_ACTION: 1 RTL, 2 Land, 4 Brake."""
+    sim = InProcessSim("ardupilot", params={**AP_FENCE, "FENCE_ACTION": action,
+                                            "RTL_ALT": 600})
+    sim.run(1.0)
+    assert upload(sim, box_items(sim, 10.0)) == ACCEPTED
+    ap_guided_hover(sim)
+    sim.stream = lambda: sim.setpoint(vx=3.0, vy=0.0, vz=0.0, mask=1 | 2 | 4 | 64 | 128 | 256
+                                      | 1024 | 2048)
+    assert sim.run(20.0, lambda: sim.mode() != "GUIDED")
+    assert sim.mode() == mode
+    assert "Polygon fence breached" in sim.statustexts
+    text = next(m for _, m in sim.history["STATUSTEXT"] if m.text == "Polygon fence breached")
+    assert text.severity == M.MAV_SEVERITY_NOTICE
+    sim.stream = None
+    sim.run(30.0)
+    x = sim.pos()[0]
+    if mode == "RTL":
+        assert not sim.ap.armed and math.hypot(*sim.pos()[:2]) < 0.5
+    elif mode == "LAND":
+        assert not sim.ap.armed and 10.0 < x < 13.0
+    else:
+        # BRAKE decelerates within BRAKE_MODE_DECEL_RATE (7.5 m/s^2) and PSC_JERK_XY
+        assert sim.ap.armed and 10.0 < x < 16.0 and abs(sim.ap.quad.state.vx) < 0.05
+
+
+def test_ardupilot_max_altitude_fence_and_rtl_below_it():
+    sim = InProcessSim("ardupilot", params={**AP_FENCE, "RTL_ALT": 1500})
+    sim.run(1.0)
+    ap_guided_hover(sim)
+    sim.stream = lambda: sim.setpoint(vx=0.0, vy=0.0, vz=-2.0, mask=1 | 2 | 4 | 64 | 128
+                                      | 256 | 1024 | 2048)
+    assert sim.run(20.0, lambda: sim.mode() != "GUIDED")
+    assert sim.mode() == "RTL" and "Max Alt fence breached" in sim.statustexts
+    sim.stream = None
+    tops = []
+    sim.run(40.0, lambda: tops.append(-sim.pos()[2]) and False)
+    # RTL_ALT 15 m is capped below FENCE_ALT_MAX - FENCE_MARGIN: RTL does not climb on
+    # (the 2 m of overshoot is the 2 m/s climb braked at WPNAV_ACCEL_Z 1 m/s^2)
+    assert max(tops) < 10.5
+    assert not sim.ap.armed
+
+
+def test_ardupilot_fence_off_by_default_and_do_fence_enable():
+    sim = InProcessSim("ardupilot")
+    sim.run(1.0)
+    assert upload(sim, box_items(sim, 3.0)) == ACCEPTED
+    ap_guided_hover(sim)
+    sim.send(sim.setpoint(8.0, 0.0, -5.0))  # outside, but FENCE_ENABLE is 0
+    sim.run(8.0)
+    assert sim.pos()[0] == pytest.approx(8.0, abs=0.15) and sim.mode() == "GUIDED"
+    assert sim.command(M.MAV_CMD_DO_FENCE_ENABLE, 1) == M.MAV_RESULT_ACCEPTED
+    assert sim.run(1.0, lambda: sim.mode() == "RTL")
