@@ -1,6 +1,12 @@
-"""Benchmark of sitl_mock: simulated-time / wall-time ratio and sustained telemetry rate.
+"""Benchmark of sitl_mock: its flight figures next to the real autopilots', then the
+simulated-time / wall-time ratio and sustained telemetry rate.
 
-    python bench/sitl_bench.py [--quick]
+    python bench/sitl_bench.py [--quick] [--figures-only | --speed-only] [--seeds N]
+
+0. figures (sitl_mock.figures, in process, medians over seeds for PX4 with its realism on):
+   3 m step and 3 m climb, the "Why PX4 lags" table (8 m line at 1 m/s, per kind of setpoint),
+   circle tracking, hover wander, timings; for ArduPilot the 3 m step and tracking. Each line
+   shows the reference measured on real PX4 SIH / ArduCopter SITL (issue 15).
 
 1. in-process: one flying vehicle (physics 250 Hz, controller, default telemetry encoded)
    on one core, no sockets: the ratio is the per-vehicle capacity.
@@ -149,7 +155,7 @@ def fleet_run(n: int, speedup: float, base: int, window: float, repeats: int):
     try:
         fleet.start()
         deadline = time.monotonic() + 10
-        while any(r is None for r in w.remote) or min(w.boot_ms) < 700:
+        while any(r is None for r in w.remote) or min(w.boot_ms) < 1200:
             if time.monotonic() > deadline:
                 raise RuntimeError("vehicles did not come up")
             time.sleep(0.05)
@@ -180,13 +186,76 @@ def fleet_run(n: int, speedup: float, base: int, window: float, repeats: int):
     return statistics.median(ratios), statistics.median(rates_sim), min(ratios)
 
 
+def _median(fn, seeds: int) -> dict[str, float]:
+    runs = [fn(s) for s in range(seeds)]
+    return {k: statistics.median(getattr(r, k) for r in runs)
+            for k in runs[0].__dataclass_fields__ if isinstance(getattr(runs[0], k), float)}
+
+
+def print_figures(seeds: int) -> None:
+    import logging
+
+    from sitl_mock import figures as F
+
+    logging.getLogger("sitl_mock").setLevel(logging.ERROR)
+    print(f"figures (PX4: medians over {seeds} seeds, realism on; reference = real PX4 SIH / "
+          "ArduCopter SITL, issue 15)")
+    st = _median(lambda s: F.step_response("px4", "x", seed=s), max(seeds, 5))
+    print(f"  PX4 3 m step:   first within 0.3 m {st['first_within']:.2f} s (real 2.4-3.4), "
+          f"overshoot {st['overshoot']:.2f} m (0.28-0.48), peak {st['peak_speed']:.2f} m/s "
+          "(1.7-1.85)")
+    cl = _median(lambda s: F.climb_from_ground("px4", seed=s), seeds)
+    print(f"  PX4 3 m climb:  first within 0.3 m {cl['first_within']:.2f} s (real 4.2-5.4), "
+          f"peak {cl['peak_speed']:.2f} m/s (1.4-1.7)")
+    ref = {"position+yaw": (1.12, 1.26, 2.1), "+velocity": (0.39, 0.51, 2.1),
+           "+acceleration": (0.40, 0.56, 2.2), "+yaw rate": (0.29, 0.31, 0.4),
+           "+drag 1.0": (0.19, -0.02, 0.4), "all 0.4 s ahead": (0.21, 0.02, 0.3)}
+    print("  PX4 8 m line at 1 m/s      along-track   best-fit lag   heading   "
+          "(real PX4 SIH)")
+    for variant in F.LINE_VARIANTS:
+        f = _median(lambda s, v=variant: F.line_lag("px4", v, seed=s), seeds)
+        r = ref[variant]
+        print(f"    {variant:<22} {f['along_track_median']:6.2f} m   {f['lag']:+6.2f} s   "
+              f"{f['heading_median_deg']:5.1f} deg   ({r[0]:.2f} m, {r[1]:+.2f} s, "
+              f"{r[2]:.1f} deg)")
+    c = _median(lambda s: F.circle_tracking("px4", seed=s), seeds)
+    print(f"  PX4 circle 0.9 m/s, p/v/a: median {c['median']:.2f} m, max {c['max']:.2f} m, "
+          f"lag {c['lag']:.2f} s (real PX4 on the paper plan: 0.39-0.68 / 0.75-0.96 m, lag "
+          "0.5-0.95 s)")
+    w = _median(lambda s: F.hover_wander("px4", seed=s), seeds)
+    print(f"  PX4 hover wander: median {w['median_distance']:.2f} m at "
+          f"{w['median_speed']:.2f} m/s, max {w['max_distance']:.2f} m (real 0.3-0.4 m at "
+          "0.25-0.33 m/s)")
+    t = F.timings("px4")
+    print(f"  PX4 timings: armable {t.ready_to_arm:.1f} s after boot (real ~7), offboard loss "
+          f"-> {t.failsafe_mode} after {t.offboard_loss:.2f} s (1.2-1.5), heartbeat every "
+          f"{t.heartbeat_period:.2f} s (1.0)")
+    a = F.step_response("ardupilot", "x")
+    print(f"  ArduPilot 3 m step: first within 0.3 m {a.first_within:.2f} s (ArduCopter 2.5), "
+          f"settled {a.settled:.2f} s (3.0), overshoot {a.overshoot:.2f} m (0.17), peak "
+          f"{a.peak_speed:.2f} m/s (1.8)")
+    ac = F.circle_tracking("ardupilot")
+    al = F.line_lag("ardupilot", "+acceleration")
+    print(f"  ArduPilot tracking: circle median {ac.median:.3f} m, lag {ac.lag:+.2f} s; line "
+          f"p/v/a {al.along_track_median:.3f} m, lag {al.lag:+.2f} s (ArduCopter on the paper "
+          "plan: 0.05-0.07 m median)")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="shorter windows")
     ap.add_argument("--base-port", type=int, default=17000)
+    ap.add_argument("--seeds", type=int, default=3, help="seeds per PX4 figure")
+    g = ap.add_mutually_exclusive_group()
+    g.add_argument("--figures-only", action="store_true")
+    g.add_argument("--speed-only", action="store_true")
     a = ap.parse_args()
     window, repeats = (1.5, 2) if a.quick else (3.0, 3)
     print(f"sitl_mock benchmark on {os.cpu_count()} cores (python {sys.version.split()[0]})")
+    if not a.speed_only:
+        print_figures(a.seeds)
+    if a.figures_only:
+        return 0
     r = [in_process_ratio(60.0 if a.quick else 120.0) for _ in range(3)]
     print(f"in-process, 1 flying vehicle, 1 core:      sim/wall x{statistics.median(r):7.1f}")
     med, rate, _ = fleet_run(1, 1000.0, a.base_port, window, repeats)
