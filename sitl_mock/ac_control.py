@@ -195,7 +195,9 @@ class ACPosControl:
         # vertical part holding (g - a_z); its length grows with tilt (cos tilt compensation)
         thr = p.hover_thrust / GRAVITY
         tz = min(-p.thr_min, (atz - GRAVITY) * thr)
-        att = thrust_to_attitude(atx * thr, aty * thr, tz, 0.0)
+        # roll/pitch in the frame of the current heading: the attitude controller achieves the
+        # thrust direction first (reduced attitude), whatever the heading error
+        att = thrust_to_attitude(atx * thr, aty * thr, tz, s.yaw)
         # --- yaw ------------------------------------------------------------------------------
         yt = self.yaw_target if _fin(self.yaw_target) else s.yaw
         ff = sp.yaw_rate if sp is not None and _fin(sp.yaw_rate) else 0.0

@@ -228,7 +228,9 @@ class PositionController:
         ff = sp.yaw_rate if _finite(sp.yaw_rate) else 0.0
         rate = p.yaw_gain * wrap_pi(self.yaw_sp - s.yaw) + ff
         rate = max(-p.yaw_rate_max, min(p.yaw_rate_max, rate))
-        att = thrust_to_attitude(tx, ty, tz, self.yaw_sp)
+        # roll and pitch in the frame of the current heading: PX4's attitude controller gives
+        # the thrust direction priority over the heading (reduced attitude, MC_YAW_WEIGHT)
+        att = thrust_to_attitude(tx, ty, tz, s.yaw)
         att.yaw_rate = rate
         return att
 

@@ -369,14 +369,14 @@ class CircleFigures:
 
 
 def circle_tracking(autopilot: str = "px4", ideal: bool = False, seed: int = 0,
-                    duration: float = 30.0, **cfg) -> CircleFigures:
+                    duration: float = 30.0, yaw: float = 0.0, **cfg) -> CircleFigures:
     d = Driver(autopilot, ideal=ideal, seed=seed, **cfg)
     d.hover(-5.0)
     t_start = d.t + 0.5
 
     def sp(t: float):
         p, v, a = circle_plan(t - t_start)
-        return d.setpoint(t, p, v, a, yaw=0.0, mask=MASK_PVA_YAW)
+        return d.setpoint(t, p, v, a, yaw=yaw, mask=MASK_PVA_YAW)
 
     d.stream = sp
     tr = d.start_recording()

@@ -100,3 +100,13 @@ def test_ardupilot_tracks_like_arducopter():
     # without the yaw rate ArduCopter holds the yaw rate at 0 and lags the heading
     assert F.line_lag("ardupilot", "+yaw rate").heading_median_deg < \
         line.heading_median_deg
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_tracking_does_not_depend_on_the_heading(autopilot):
+    """Regression: the tilt was computed for heading 0 in the ArduPilot controller, so a
+    vehicle facing elsewhere flew its acceleration in a rotated direction (0.7 m off)."""
+    facing = F.circle_tracking(autopilot, ideal=True, duration=20.0, yaw=1.2)
+    north = F.circle_tracking(autopilot, ideal=True, duration=20.0, yaw=0.0)
+    assert facing.median == pytest.approx(north.median, abs=0.02)
+    assert facing.lag == pytest.approx(north.lag, abs=0.03)
