@@ -112,6 +112,7 @@ class MockFleet:
         self.state_dir = Path(state_dir) if state_dir else None
         self.params = dict(params or {})
         self.procs: list[subprocess.Popen] = []
+        self.ready_lines: list[str] = []  # each vehicle's READY line (url, signing key)
         self._logs: list = []
         self._tmp_state: str | None = None
         self._validated = False
@@ -264,16 +265,25 @@ class MockFleet:
                     stdin=subprocess.DEVNULL, text=True, close_fds=True)
                 self.procs.append(proc)
             deadline = time.monotonic() + self.startup_timeout
-            for spec, proc in zip(self.specs, self.procs, strict=True):
-                self._wait_ready(spec, proc, deadline)
+            self.ready_lines = [self._wait_ready(spec, proc, deadline)
+                                for spec, proc in zip(self.specs, self.procs, strict=True)]
         except BaseException:
             self.stop()
             raise
         log.info("fleet up: %s", ", ".join(self.urls))
         return self
 
+    def signing_fingerprint(self, index: int) -> str | None:
+        """The fingerprint of the key vehicle ``index`` signs with (given or stored), or None."""
+        if index >= len(self.ready_lines):
+            return None
+        for word in self.ready_lines[index].split():
+            if word.startswith("signing="):
+                return word.split("=", 1)[1]
+        return None
+
     @staticmethod
-    def _wait_ready(spec: VehicleSpec, proc: subprocess.Popen, deadline: float) -> None:
+    def _wait_ready(spec: VehicleSpec, proc: subprocess.Popen, deadline: float) -> str:
         assert proc.stdout is not None
         while True:
             left = deadline - time.monotonic()
@@ -284,7 +294,7 @@ class MockFleet:
                 line = proc.stdout.readline()
                 if line.startswith("READY"):
                     proc.stdout.close()
-                    return
+                    return line.strip()
                 if line == "":
                     code = proc.wait(timeout=5)
                     raise RuntimeError(f"vehicle {spec.label} exited with code {code}")

@@ -257,8 +257,14 @@ def announce_ready(runner: Runner) -> None:
     """Print the one READY line on stdout, then detach stdout (the launcher reads it)."""
     cfg = runner.cfg
     local = cfg.tcp_port if cfg.tcp_port is not None else cfg.local_port
-    print(f"READY sysid={cfg.autopilot.sysid} url={runner.url} local={LOOPBACK}:{local}",
-          flush=True)
+    sg = runner.ap.signing if runner.ap is not None else None
+    signing = ""
+    if sg is not None and sg.active and sg.secret is not None:
+        from sitl_mock.signing import fingerprint
+
+        signing = f" signing={fingerprint(sg.secret)}"
+    print(f"READY sysid={cfg.autopilot.sysid} url={runner.url} local={LOOPBACK}:{local}"
+          f"{signing}", flush=True)
     try:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())

@@ -11,7 +11,10 @@ URL, so that ``executor fly`` connects unchanged: ``udpin://127.0.0.1:P`` (the m
 binds P+40), ``udpout://127.0.0.1:P`` (the mock binds P and answers whoever talks), ``tcp://``
 ``127.0.0.1:P`` (the mock serves TCP on P, as ArduPilot SITL serves 5760). Other URLs
 (``tcpin``, ``serial``, hosts other than loopback) are refused in one line naming the vehicle.
-Signing: a vehicle's ``signing_key`` in the mission, else ``--signing-key`` for all.
+Signing: a vehicle's ``signing_key`` in the mission, else ``--signing-key`` for all. As
+ArduPilot keeps its key in storage, a vehicle keeps a key it was given (or provisioned with
+SETUP_SIGNING) in its state file under ``--state-dir``: the listing says ``signed
+<fingerprint>`` for every vehicle that signs, whichever way it got its key.
 
 Every input is checked before any vehicle starts (one line on stderr, exit 2). Runs until
 Ctrl-C or SIGTERM, then stops them all.
@@ -210,9 +213,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"executor sitl: {exc}", file=sys.stderr)
         return 1
     try:
-        for spec, url in zip(specs, fleet.urls, strict=True):
+        for i, (spec, url) in enumerate(zip(specs, fleet.urls, strict=True)):
             lat, lon, alt = spec.home
-            signed = " signed" if fleet.key_of(spec) is not None else ""
+            fp = fleet.signing_fingerprint(i)
+            signed = f" signed {fp}" if fp else ""
             name = f" {spec.name}" if spec.name else ""
             print(f"sysid {spec.sysid} {spec.autopilot} {url} home {lat:.7f},{lon:.7f},"
                   f"{alt:.1f}{signed}{name}", flush=True)
