@@ -42,8 +42,7 @@ from sitl_mock.physics import GRAVITY, QuadState, wrap_pi
 NAN = float("nan")
 
 
-def _finite(v: float) -> bool:
-    return v == v and v not in (math.inf, -math.inf)
+_finite = math.isfinite  # NaN (not set) and infinities are not controlled
 
 
 @dataclass(slots=True)
