@@ -54,10 +54,17 @@ class EndState:
 
 
 def probe(vehicle_id: str, url: str, autopilot: str, *, sysid: int | None = None,
-          timeout: float = 5.0) -> EndState:
+          timeout: float = 5.0, signing_key: str | None = None) -> EndState:
     """Connect to ``url``, wait for heartbeat, landed state and position (≤ ``timeout`` wall
-    seconds), disconnect."""
-    drv = VehicleDriver(vehicle_id, url, autopilot, Geodetic(0.0, 0.0, 0.0), sysid=sysid)
+    seconds), disconnect. ``signing_key``: the vehicle's K1 key file (a signed vehicle
+    ignores unsigned requests)."""
+    signing = None
+    if signing_key:
+        from vehicles.signing import SigningConfig
+
+        signing = SigningConfig.from_file(signing_key)
+    drv = VehicleDriver(vehicle_id, url, autopilot, Geodetic(0.0, 0.0, 0.0), sysid=sysid,
+                        signing=signing)
     try:
         drv.open()
         deadline = time.monotonic() + timeout
@@ -83,13 +90,17 @@ def probe(vehicle_id: str, url: str, autopilot: str, *, sysid: int | None = None
 
 
 def probe_all(vehicles: Iterable[tuple[str, str, str, int | None]],
-              timeout: float = 5.0) -> dict[str, EndState]:
-    """:func:`probe` each (id, url, autopilot, sysid) at once."""
+              timeout: float = 5.0,
+              signing_keys: Mapping[str, str | None] | None = None) -> dict[str, EndState]:
+    """:func:`probe` each (id, url, autopilot, sysid) at once (``signing_keys``: key file
+    per vehicle id)."""
     items = list(vehicles)
     if not items:
         return {}
+    keys = signing_keys or {}
     with ThreadPoolExecutor(max_workers=len(items)) as pool:
-        futures = {vid: pool.submit(probe, vid, url, ap, sysid=sysid, timeout=timeout)
+        futures = {vid: pool.submit(probe, vid, url, ap, sysid=sysid, timeout=timeout,
+                                    signing_key=keys.get(vid))
                    for vid, url, ap, sysid in items}
         return {vid: f.result() for vid, f in futures.items()}
 

@@ -51,12 +51,13 @@ import gc
 import logging
 import math
 import queue
+import secrets
 import signal
 import socket
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -69,12 +70,28 @@ from executor.gates import ArrivalGate, SettleGate, home_gap
 from planning.mission import Mission
 from planning.trajectory import Plan, VehicleTrajectory
 from vehicles.autopilots import CommandError, CommandResult
+from vehicles.drag import DragEstimator
 from vehicles.driver import VehicleDriver
 from vehicles.frames import wrap_pi
-from vehicles.link import LinkError, LinkHub, realtime_thread
+from vehicles.gcs import GcsEvent, GcsForwarder
+from vehicles.link import LinkError, LinkEvent, LinkHub, realtime_thread
+from vehicles.params import ParamError
+from vehicles.signing import SigningConfig
 from vehicles.state import LandedState, VehicleState
 
 log = logging.getLogger(__name__)
+
+#: The ground-station-loss failsafe per flavour: (parameter, action -> value, its timeout
+#: parameter). PX4 ``NAV_DLL_ACT`` (commander: 0 disabled — the default —, 1 Hold, 2 Return,
+#: 3 Land, 5 Terminate, 6 Disarm) after ``COM_DL_LOSS_T`` s (default 10) without a GCS
+#: heartbeat; ArduCopter ``FS_GCS_ENABLE`` (0 disabled — the default —, 1 always RTL,
+#: 3 SmartRTL or RTL, 4 SmartRTL or Land, 5 always Land) after ``FS_GCS_TIMEOUT`` s (default 5).
+GCS_FAILSAFE: dict[str, tuple[str, dict[str, float], str]] = {
+    "px4": ("NAV_DLL_ACT", {"hold": 1.0, "rtl": 2.0, "land": 3.0}, "COM_DL_LOSS_T"),
+    "ardupilot": ("FS_GCS_ENABLE", {"rtl": 1.0, "land": 5.0}, "FS_GCS_TIMEOUT"),
+}
+GCS_LOSS_ACTIONS = ("land", "rtl")  # what both flavours offer
+
 
 # --------------------------------------------------------------------------------------------
 # Clock
@@ -110,21 +127,37 @@ class Clock:
 # Setpoint segments
 # --------------------------------------------------------------------------------------------
 
+ROW = 11  # setpoint row: p(3), v(3), a(3), ψ, ψ̇
+
+
+def yaw_rates(t: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """ψ̇ (rad/s) of the samples ``yaw`` at times ``t``: central differences of the unwrapped
+    heading (one-sided at the ends), the feed-forward the autopilots take next to ψ."""
+    if len(t) < 2:
+        return np.zeros(len(t))
+    return np.gradient(np.unwrap(np.asarray(yaw, float)), np.asarray(t, float))
+
+
 def sample_rows(traj: VehicleTrajectory, times: np.ndarray) -> np.ndarray:
-    """ENU rows [p(3), v(3), a(3), ψ] of ``traj`` at ``times`` (linear, held at the ends)."""
+    """ENU rows [p(3), v(3), a(3), ψ, ψ̇] of ``traj`` at ``times`` (linear, held at the ends:
+    v, a and ψ̇ are the plan's own there, the plan ends at rest)."""
     tt = np.clip(times, traj.t[0], traj.t[-1])
     cols = [np.interp(tt, traj.t, traj.p[:, j]) for j in range(3)]
     cols += [np.interp(tt, traj.t, traj.v[:, j]) for j in range(3)]
     cols += [np.interp(tt, traj.t, traj.a[:, j]) for j in range(3)]
     yaw = np.interp(tt, traj.t, np.unwrap(traj.yaw))
     cols.append(np.asarray(wrap_pi(yaw)).reshape(-1))
+    rate = np.interp(tt, traj.t, yaw_rates(traj.t, traj.yaw))
+    outside = (np.asarray(times) < traj.t[0]) | (np.asarray(times) > traj.t[-1])
+    cols.append(np.where(outside, 0.0, rate))
     return np.column_stack(cols)
 
 
 def line_rows(p0: np.ndarray, p1: np.ndarray, yaw0: float, yaw1: float, vmax: float,
               amax: float, ts: float) -> np.ndarray:
     """A rest-to-rest straight line p0 → p1 with a trapezoidal speed profile (|v| ≤ vmax,
-    |a| ≤ amax), sampled every ``ts``; yaw turns linearly (shortest way) over the same time.
+    |a| ≤ amax), sampled every ``ts``; yaw turns linearly (shortest way) over the same time,
+    at the constant rate Δψ/T (sent as ψ̇).
 
     s(t) = ½ a t² (t < t₁), v (t − t₁/2) (cruise), d − ½ a (T − t)² (t > T − t₁);
     triangular when d < v²/a: t₁ = √(d/a), T = 2 t₁.
@@ -162,13 +195,15 @@ def line_rows(p0: np.ndarray, p1: np.ndarray, yaw0: float, yaw1: float, vmax: fl
             else:
                 s[i], v[i], a[i] = d, 0.0, 0.0
     frac = np.clip(t / total, 0.0, 1.0) if total > 0 else np.ones_like(t)
-    rows = np.zeros((len(t), 10))
+    rows = np.zeros((len(t), ROW))
     rows[:, 0:3] = np.asarray(p0, float) + np.outer(s, u)
     rows[:, 3:6] = np.outer(v, u)
     rows[:, 6:9] = np.outer(a, u)
     rows[:, 9] = np.asarray(wrap_pi(yaw0 + dyaw * frac))
+    rows[:, 10] = np.where(t < total, dyaw / total if total > 0 else 0.0, 0.0)
     rows[-1, 0:3] = p1
     rows[-1, 3:9] = 0.0
+    rows[-1, 10] = 0.0
     return rows
 
 
@@ -177,8 +212,8 @@ class Segment:
     """Setpoints from tick ``start`` on: ENU rows and the NED rows sent (held after the end)."""
 
     start: int
-    enu: np.ndarray  # (K, 10)
-    ned: np.ndarray  # (K, 10)
+    enu: np.ndarray  # (K, 11): p, v, a, ψ, ψ̇ in the mission ENU frame
+    ned: np.ndarray  # (K, 11): the same in the vehicle's local NED (before drag feed-forward)
     phase: str
 
     def row(self, j: int) -> tuple[np.ndarray, np.ndarray]:
@@ -264,6 +299,20 @@ class FlightOptions:
     # the threads that hold the GIL the streamer needs must not wait behind other processes
     realtime: bool = True
     record_timing: bool = False  # keep each tick's send times (Streamer.timing), for bench/
+    # drag feed-forward (issue 15 §2): a + k·v with k per vehicle from the mission's
+    # ``drag_feedforward`` (0 when unset), estimated online from the mission's motion
+    drag_feedforward: bool = True
+    drag_adapt: bool = True
+    drag_gain: float = 1.0  # 1/s² per s of residual lag (vehicles.drag.DragEstimator)
+    drag_max_rate: float = 0.5  # 1/s per s
+    drag_window: float = 2.0  # s
+    # the geofence (issue 10 §4): uploaded before arming, read back; breach action
+    fence: bool = True
+    fence_action: str = "hold"
+    # GCS-loss failsafe for the flight when the vehicle has none (docs/safety.md): land, rtl,
+    # hold, or None to leave the vehicle's own setting alone
+    gcs_loss_action: str | None = "land"
+    param_timeout: float = 1.0  # s per parameter / fence step (x retries)
 
 
 @dataclass
@@ -350,6 +399,7 @@ class Streamer:
         drivers = flight.drivers
         logw = flight.log
         gate = flight.hub.gate
+        drag = flight.drag
         j = 0
         while not self._stop.is_set():
             deadline = self.w0 + j * period
@@ -377,13 +427,18 @@ class Streamer:
                 if seg is None:
                     continue
                 enu, ned = seg.row(j)
+                est = drag.get(vid)
+                if est is not None and est.k != 0.0:
+                    ned = est.apply_row(ned)  # a + k·v: pays for the airframe's drag
                 drv = drivers[vid]
                 drv.send_bytes(drv.encode_setpoint(boot_ms, ned))
                 if vid not in self.first_sent:
                     self.first_sent[vid] = c
                 sent[vid] = enu
                 if logw is not None:
-                    logw.setpoint(vid, j, c, seg.phase, enu, ned)
+                    # ENU: the reference (plan); NED: as sent (drag term included), without ψ̇
+                    # (the log's setpoint record has ten NED values)
+                    logw.setpoint(vid, j, c, seg.phase, enu, ned[:10])
             if gated:
                 gate.release()
             done = time.monotonic()
@@ -408,9 +463,17 @@ class Flight:
 
     def __init__(self, plan: Plan, *, urls: dict[str, str] | None = None,
                  options: FlightOptions | None = None, log_path: str | Path | None = None,
-                 notify: Callable[[FlightEvent], None] | None = None) -> None:
+                 notify: Callable[[FlightEvent], None] | None = None,
+                 signing: Mapping[str, SigningConfig | None] | None = None,
+                 gcs_urls: Sequence[str] = (), gcs_control: bool = False) -> None:
+        """``signing``: each vehicle's link key (None: its mission ``signing_key`` if any, see
+        :func:`signing_configs`); ``gcs_urls``: forward every vehicle's MAVLink stream to these
+        ground control stations (:class:`vehicles.gcs.GcsForwarder`), read-only unless
+        ``gcs_control`` (then a GCS's mode change or flight command is a pilot takeover)."""
         self.plan = plan
         self.mission: Mission = plan.mission
+        #: this flight's id (16 hex characters): the bus session id, in the log's meta
+        self.flight_id = secrets.token_hex(8)
         self.options = options or FlightOptions()
         self.clock = Clock(self.options.speedup)
         self.ts = self.mission.ts
@@ -426,6 +489,8 @@ class Flight:
             if log_path else None)
         if self.log is not None:
             self.log.mission_time = self.clock.now
+            # a write error (ENOSPC...) becomes one error event; the flight goes on
+            self.log.on_error = lambda text: self._event("log_error", text, level="error")
         self._notify = notify
         self._event_callbacks: list[Callable[[FlightEvent], None]] = []
         self._event_queue: queue.SimpleQueue[FlightEvent | None] = queue.SimpleQueue()
@@ -435,13 +500,33 @@ class Flight:
         self._tick_callbacks: list[Callable[[Tick], None]] = []
         self.events: list[FlightEvent] = []
         self.drivers: dict[str, VehicleDriver] = {}
+        if signing is None:
+            signing = signing_configs(self.mission)
+        self.signing: dict[str, SigningConfig | None] = {
+            vid: signing.get(vid) for vid in self.mission.vehicle_ids}
         # one receiver thread for every link
         self.hub = LinkHub(self.clock, realtime_priority=9 if self.options.realtime else None)
         for v in self.mission.vehicles:
             self.drivers[v.id] = VehicleDriver(
                 v.id, urls.get(v.id, v.url), v.autopilot, self.mission.world.origin,
                 sysid=v.sysid, clock=self.clock, on_message=self._on_message,
-                on_command=self._on_command, on_change=self._on_change, hub=self.hub)
+                on_command=self._on_command, on_change=self._on_change, hub=self.hub,
+                signing=self.signing[v.id], on_link_event=self._on_link_event)
+        o = self.options
+        self.drag: dict[str, DragEstimator] = {}
+        if o.drag_feedforward:
+            for v in self.mission.vehicles:
+                self.drag[v.id] = DragEstimator(
+                    getattr(v, "drag_feedforward", None), gain=o.drag_gain,
+                    max_rate=o.drag_max_rate, window=o.drag_window, adapt=o.drag_adapt)
+        self.gcs: GcsForwarder | None = None
+        if gcs_urls:
+            self.gcs = GcsForwarder(list(gcs_urls), control=gcs_control, hub=self.hub,
+                                    clock=self.clock, on_event=self._on_gcs_event,
+                                    dialect="ardupilotmega")
+        self._gcs_open = False
+        self.fence_reports: dict[str, Any] = {}
+        self.gcs_failsafe: dict[str, tuple[str, float, float]] = {}  # vid -> (param, old, new)
         self.mission_segments: dict[str, Segment] = {}
         self.controlled: set[str] = set()  # we armed it / it is in our offboard mode
         self.control = ControlTable(self.mission.vehicle_ids)
@@ -510,6 +595,12 @@ class Flight:
                 drv.open()
             except LinkError as exc:
                 raise LinkError(f"{vid}: {exc}") from None
+        if self.gcs is not None and not self._gcs_open:
+            try:
+                self.gcs.open()
+            except LinkError as exc:
+                raise LinkError(f"--gcs: {exc}") from None
+            self._gcs_open = True
 
     def splice(self, vehicle_id: str, trajectory: VehicleTrajectory, from_time: float) -> int:
         """Fly ``trajectory`` instead of the plan's from mission time ``from_time`` on.
@@ -590,12 +681,13 @@ class Flight:
                **fields: Any) -> FlightEvent:
         ev = FlightEvent(self.clock.now(), kind, text, level, vehicle, fields)
         self.events.append(ev)
-        # the operator sees events through ``notify``; logging repeats them only without it
-        # (else --no-tui prints every warning twice)
-        if self._notify is None and level in ("warning", "error"):
-            log.warning("%s", text)
-        else:
-            log.info("%s", text)
+        # the operator sees events through ``notify``; the log record mirrors it, marked so
+        # that the CLI's handler does not print it a second time (executor.cli)
+        py_level = logging.WARNING if level == "warning" else (
+            logging.ERROR if level in ("error", "critical") else logging.INFO)
+        if self._notify is not None:
+            py_level = min(py_level, logging.INFO)
+        log.log(py_level, "%s", text, extra={"stlfleet_event": self._notify is not None})
         if self.log is not None:
             self.log.event(kind, text, level=level, vehicle=vehicle, t_mission=ev.t, **fields)
         self._event_queue.put(ev)  # the operator and the callbacks hear it on their thread
@@ -620,12 +712,63 @@ class Flight:
 
     def _on_message(self, vid: str, msg: Any, t: float) -> None:
         kind = msg.get_type()
+        if kind == "LOCAL_POSITION_NED":
+            state = self.drivers[vid].tracker.snapshot()
+            if self.log is not None:
+                self.log.state(vid, state, t)
+            est = self.drag.get(vid)
+            if est is not None and state.position is not None:
+                self._drag_sample(vid, est, state.position, t)
         if self.log is not None:
             self.log.telemetry(vid, msg, t)
-            if kind == "LOCAL_POSITION_NED":
-                self.log.state(vid, self.drivers[vid].tracker.snapshot(), t)
         if kind == "STATUSTEXT":
             self._on_statustext(vid, msg)
+
+    def _drag_sample(self, vid: str, est: DragEstimator, p: np.ndarray, t: float) -> None:
+        """Feed the drag estimator one position sample (receiver thread, ~10 µs): the
+        mission reference p*, v* streamed for the sample's time t (streamer tick
+        (t − c₀)/Ts, interpolated) against the flown p; only while the mission is flown
+        under offboard control."""
+        s = self.streamer
+        if s is None or s.mission_start is None:
+            return
+        seg = s.segments.get(vid)
+        if seg is None or seg.phase != "mission" or not self.control.get(vid).offboard:
+            return
+        x = (t - s.clock_of(seg.start)) / self.ts
+        n = len(seg.enu)
+        if not (0.0 <= x <= n - 1):
+            return
+        i = min(int(x), n - 2) if n > 1 else 0
+        f = x - i
+        row = seg.enu[i] if n == 1 else (1.0 - f) * seg.enu[i] + f * seg.enu[i + 1]
+        est.update(t, row[0:3], row[3:6], p)
+
+    def drag_estimates(self) -> dict[str, Any]:
+        """Each vehicle's drag feed-forward now (:class:`vehicles.drag.DragEstimate`: k 1/s,
+        residual lag s, samples)."""
+        return {vid: est.estimate() for vid, est in self.drag.items()}
+
+    def _on_link_event(self, vid: str, ev: LinkEvent) -> None:
+        """A link's spoofing / signing / pinning report (once per source, receiver thread):
+        attacks are warning events, the rest info."""
+        level = "warning" if ev.is_attack else "info"
+        self._event(f"link_{ev.kind}", f"{vid}: {ev.message}", level=level, vehicle=vid,
+                    source=ev.source, link_event=ev.kind, sysid=ev.sysid)
+
+    def _on_gcs_event(self, ev: GcsEvent) -> None:
+        """A ground control station's action (receiver thread). A command routed to a vehicle
+        that takes it away from the executor (mode change, land, RTL, arm...) is a pilot
+        takeover, as a mode change the executor did not command is from the RC."""
+        level = "warning" if ev.kind in ("refused", "ambiguous") or ev.takeover else "info"
+        self._event(f"gcs_{ev.kind}", ev.text, level=level, vehicle=ev.vehicle_id,
+                    gcs=ev.gcs, message=ev.message, command=ev.command)
+        vid = ev.vehicle_id
+        if ev.takeover and vid in self.drivers and vid not in self.lost:
+            if self.control.get(vid).commanded:
+                self._release(vid, f"pilot takeover from the GCS ({ev.message}"
+                                   f"{'' if ev.command is None else f' {ev.command}'})",
+                              kind="offboard_lost")
 
     def _on_statustext(self, vid: str, msg: Any) -> None:
         text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
@@ -738,7 +881,7 @@ class Flight:
         return Segment(start, enu, _to_ned(frame, enu), phase)
 
     def _hold_rows(self, state: VehicleState) -> np.ndarray:
-        row = np.zeros((1, 10))
+        row = np.zeros((1, ROW))
         row[0, 0:3] = state.position
         row[0, 9] = state.attitude.yaw
         return row
@@ -792,6 +935,8 @@ class Flight:
             drv = self.drivers[vid]
             try:
                 drv.connect(timeout, self.ts)
+                if self.gcs is not None:
+                    self.gcs.attach(vid, drv.link)  # the GCS sees it from now on
                 if not drv.wait_origin(timeout):
                     raise LinkError(f"{vid}: no GPS_GLOBAL_ORIGIN or HOME_POSITION within "
                                     f"{timeout:.0f} s (no position estimate?)")
@@ -817,23 +962,44 @@ class Flight:
             self._check_interrupt()
             time.sleep(0.01)
 
-    # preflight checks: (vehicle, driver, state, now) -> problems; the list is open (next:
-    # estimator flags, fence read-back, signing)
+    # preflight checks: (vehicle, driver, state, now) -> problems; the list is open
     def preflight_checks(self) -> list[Callable[[Any, VehicleDriver, VehicleState, float],
                                                 list[str]]]:
-        return [self._check_link, self._check_position, self._check_battery,
-                self._check_armed]
+        return [self._check_link, self._check_signing, self._check_estimator,
+                self._check_position, self._check_battery, self._check_armed]
 
     def _check_link(self, v: Any, drv: VehicleDriver, s: VehicleState, now: float) -> list[str]:
+        """Heard from recently (any message, within the loss timeout the vehicle's own
+        heartbeat rate sets: PX4 grants no faster than 1 Hz) and not losing too much."""
         link = s.link
         o = self.options
         out = []
-        if link.heartbeat_age > o.max_heartbeat_age:
-            out.append(f"{v.id}: last heartbeat {link.heartbeat_age:.1f} s ago")
+        if link.vehicle_lost or link.message_age > link.loss_timeout:
+            out.append(f"{v.id}: nothing received for {link.message_age:.1f} s (loss timeout "
+                       f"{link.loss_timeout:.1f} s)")
         if link.loss > o.max_loss:
             out.append(f"{v.id}: link loses {100 * link.loss:.0f} % of packets "
                        f"(limit {100 * o.max_loss:.0f} %)")
         return out
+
+    def _check_signing(self, v: Any, drv: VehicleDriver, s: VehicleState,
+                       now: float) -> list[str]:
+        """A vehicle meant to be signed must answer signed, with its key (issue 11)."""
+        problem = drv.signing_problem()
+        if problem:
+            return [problem]
+        if drv.link.signing is not None and not drv.signed:
+            return [f"{v.id}: meant to be signed ({drv.link.signing.describe()}) but no "
+                    "message from it verified"]
+        return []
+
+    def _check_estimator(self, v: Any, drv: VehicleDriver, s: VehicleState,
+                         now: float) -> list[str]:
+        """Refuse a bad estimate, naming the flags (PX4 ESTIMATOR_STATUS, ArduPilot
+        EKF_STATUS_REPORT)."""
+        if s.estimator is not None and not s.estimator.ok:
+            return [f"{v.id}: estimator not healthy ({s.estimator.describe()})"]
+        return []
 
     def _check_position(self, v: Any, drv: VehicleDriver, s: VehicleState,
                         now: float) -> list[str]:
@@ -868,29 +1034,119 @@ class Flight:
                      now: float) -> list[str]:
         return [f"{v.id}: already armed on the ground"] if s.armed and s.on_ground else []
 
-    def read_autopilot_limits(self) -> dict[str, Any]:
+    def read_autopilot_limits(self) -> tuple[dict[str, Any], list[str]]:
         """Each vehicle's own limits (:class:`executor.plan_gate.AutopilotLimits`), read with
-        the driver's parameter reads where it has them (``read_parameters(names, timeout)``);
-        vehicles without are left out."""
-        from executor.plan_gate import LIMIT_PARAMETERS, limits_from_parameters
+        ``PARAM_REQUEST_READ`` (:meth:`vehicles.driver.VehicleDriver.read_limits`), and the
+        vehicles whose limits could not be read (one line each: refused)."""
+        from executor.plan_gate import autopilot_limits
+
+        timeout = self.options.param_timeout
+
+        def one(vid: str) -> Any:
+            return autopilot_limits(self.drivers[vid].read_limits(timeout=timeout))
+
+        out: dict[str, Any] = {}
+        problems: list[str] = []
+        for vid, r in self._parallel(one, self.drivers).items():
+            if isinstance(r, Interrupted):
+                raise r
+            if isinstance(r, Exception):
+                text = str(r) if str(r).startswith(vid) else f"{vid}: {r}"
+                problems.append(f"{text} (cannot read its limits)")
+            else:
+                out[vid] = r
+                self._event("limits", f"{vid}: autopilot limits {r.describe()}", vehicle=vid,
+                            limits=r.as_dict())
+        return out, problems
+
+    def upload_fences(self) -> list[str]:
+        """K3: the workspace as each vehicle's geofence, uploaded, read back and compared,
+        the breach action and ceiling set (issue 10 §4); the problems (one line each)."""
+        ws = self.mission.world.workspace
+        origin = self.mission.world.origin
+        o = self.options
+        if not o.fence:
+            self._event("fence", "--no-fence: no geofence uploaded: nothing on the vehicles "
+                        "stops them at the workspace if the ground station fails or sends a "
+                        "wrong setpoint", level="warning")
+            return []
 
         def one(vid: str) -> Any:
             drv = self.drivers[vid]
-            read = getattr(drv, "read_parameters", None)
-            if read is None:
-                return None
-            names = LIMIT_PARAMETERS.get(drv.autopilot.name, ())
-            values = read(names, timeout=min(5.0, self.options.connect_timeout))
-            return limits_from_parameters(drv.autopilot.name, values)
+            fence = drv.workspace_fence(origin, ws.lo, ws.hi)
+            return drv.upload_fence(fence, action=o.fence_action, timeout=max(1.5,
+                                    o.param_timeout))
 
-        out: dict[str, Any] = {}
+        problems = []
         for vid, r in self._parallel(one, self.drivers).items():
+            if isinstance(r, Interrupted):
+                raise r
             if isinstance(r, Exception):
-                self._event("preflight", f"{vid}: cannot read its limits: {r}",
-                            level="warning", vehicle=vid)
-            elif r is not None:
-                out[vid] = r
-        return out
+                text = str(r) if str(r).startswith(vid) else f"{vid}: {r}"
+                problems.append(f"{text} (geofence not set; --no-fence flies without)")
+            else:
+                self.fence_reports[vid] = r
+                self._event("fence", f"{vid}: {r.describe()}", vehicle=vid,
+                            vertices=r.vertices, max_altitude=r.max_altitude,
+                            parameters=r.parameters, action=r.action)
+        return problems
+
+    def set_gcs_failsafes(self) -> list[str]:
+        """The GCS-loss failsafe for the flight (docs/safety.md): where the vehicle has none
+        (PX4 ``NAV_DLL_ACT`` 0, ArduPilot ``FS_GCS_ENABLE`` 0), set it to
+        ``options.gcs_loss_action`` until the vehicle is disarmed again; a vehicle's own
+        setting is kept and reported. Problems (one line each) refuse the flight."""
+        action = self.options.gcs_loss_action
+        if action is None:
+            self._event("gcs_failsafe", "GCS-loss failsafe left as configured on the "
+                        "vehicles (--gcs-loss-action none)", level="warning")
+            return []
+        timeout = self.options.param_timeout
+
+        def one(vid: str) -> str:
+            drv = self.drivers[vid]
+            name, values, timeout_param = GCS_FAILSAFE[drv.autopilot.name]
+            wanted = values[action]
+            held = drv.read_params([name, timeout_param], timeout=timeout)
+            current, after = float(held[name]), float(held[timeout_param])
+            if current != 0:
+                return (f"{vid}: GCS-loss failsafe {name} = {current:g} as configured on the "
+                        f"vehicle (after {timeout_param} = {after:g} s)")
+            got = float(drv.set_param(name, wanted, timeout=timeout))
+            if got != wanted:
+                raise ParamError(f"{vid}: {name} reads {got:g} after setting {wanted:g}")
+            self.gcs_failsafe[vid] = (name, current, wanted)
+            return (f"{vid}: GCS-loss failsafe was off ({name} 0): set to {wanted:g} "
+                    f"({action}) for this flight, after {timeout_param} = {after:g} s without "
+                    "the ground station; restored once disarmed")
+
+        problems = []
+        for vid, r in self._parallel(one, self.drivers).items():
+            if isinstance(r, Interrupted):
+                raise r
+            if isinstance(r, Exception):
+                text = str(r) if str(r).startswith(vid) else f"{vid}: {r}"
+                problems.append(f"{text} (GCS-loss failsafe not set; --gcs-loss-action none "
+                                "flies without)")
+            else:
+                self._event("gcs_failsafe", r, vehicle=vid)
+        return problems
+
+    def restore_gcs_failsafes(self) -> None:
+        """Put back the GCS-loss failsafe parameters changed for the flight (vehicles that are
+        disarmed; an armed one keeps the flight's failsafe)."""
+        for vid, (name, old, _new) in list(self.gcs_failsafe.items()):
+            drv = self.drivers[vid]
+            if drv.state().armed or drv.link.mav is None:
+                continue
+            try:
+                drv.set_param(name, old, timeout=self.options.param_timeout)
+            except (ParamError, LinkError) as exc:
+                self._event("gcs_failsafe", f"{vid}: could not restore {name} = {old:g}: "
+                            f"{exc}", level="warning", vehicle=vid)
+                continue
+            del self.gcs_failsafe[vid]
+            self._event("gcs_failsafe", f"{vid}: {name} restored to {old:g}", vehicle=vid)
 
     def preflight(self) -> list[str]:
         """Everything that stops a takeoff, in words (empty: go)."""
@@ -907,12 +1163,12 @@ class Flight:
                 self._ground_z[v.id] = float(s.position[2])
             for check in self.preflight_checks():
                 problems += check(v, drv, s, now)
-        for p in problems:
-            self._event("preflight", p, level="error")
-        if problems:
-            return problems
-        self.vehicle_limits = self.read_autopilot_limits()
-        if self.vehicle_limits:
+        if self.log is not None and not problems:
+            problems += self.log.preflight_problems(self.plan)
+        if not problems:
+            self._check_interrupt()
+            self.vehicle_limits, problems = self.read_autopilot_limits()
+        if not problems and self.vehicle_limits:
             from executor.plan_gate import check_vehicle_limits
 
             refused = [str(p) for p in check_vehicle_limits(self.plan, self.vehicle_limits)]
@@ -921,6 +1177,16 @@ class Flight:
             if refused:
                 self._gate_refused = True
                 return refused
+        if not problems:
+            self._check_interrupt()
+            problems = self.upload_fences()
+        if not problems:
+            self._check_interrupt()
+            problems = self.set_gcs_failsafes()
+        for p in problems:
+            self._event("preflight", p, level="error")
+        if problems:
+            return problems
         self._event("preflight", "preflight passed: " + ", ".join(
             f"{vid} {d.state().mode}" for vid, d in self.drivers.items()))
         return []
@@ -946,6 +1212,7 @@ class Flight:
 
         def enter(vid: str) -> CommandResult | None:
             drv = self.drivers[vid]
+            self._hold_first(vid)
             self._expect(vid, "offboard", "offboard entry")
             try:
                 return drv.enter_offboard(lambda: self.streamer.stream_age(vid))
@@ -991,6 +1258,29 @@ class Flight:
             raise FlightAborted("nothing took off: " + "; ".join(str(e)
                                                                for e in refused.values()))
         self._event("armed", "all vehicles armed")
+
+    def _hold_first(self, vid: str) -> None:
+        """A PX4 that auto-disarmed after an offboard flight reports OFFBOARD again while it
+        stands disarmed (its user-intended mode): switch it to its hold mode first, so that
+        OFFBOARD is entered — and confirmed by its heartbeat — as a commanded transition with
+        our setpoint stream running, never found already set from the last flight."""
+        drv = self.drivers[vid]
+        ap = drv.autopilot
+        s = drv.state()
+        if ap.stream_before_offboard <= 0 or not s.offboard or s.armed:
+            return
+        self._event("hold_first", f"{vid}: reports {s.mode} while disarmed (left from its last "
+                    f"flight): {ap.hold_mode} first", vehicle=vid)
+        try:
+            drv.hold()
+        except CommandError as exc:
+            if exc.result.result is not None:
+                raise
+        interval = s.link.heartbeat_interval if s.link is not None else None
+        wait = 2.5 * (interval or 1.0) + 0.5
+        if not self._wait_state(vid, lambda st: not st.offboard, wait):
+            raise FlightAborted(f"{vid}: still {drv.state().mode} {wait:.1f} s after "
+                                f"commanding {ap.hold_mode}")
 
     def takeoff_and_transit(self) -> None:
         """Take every drone (taking off if landed) to its plan's first sample; wait until each
@@ -1162,13 +1452,23 @@ class Flight:
         except Interrupted:
             pass  # level 3: stop waiting
         self._report_end(vids, reason)
+        try:
+            self.restore_gcs_failsafes()
+        except Exception:  # noqa: BLE001 - a parameter must never hide the end of a flight
+            log.exception("restoring the GCS-loss failsafes failed")
 
     def _split_ground(self, vids: list[str]) -> tuple[list[str], list[str]]:
+        """On the ground by the autopilot's landed state (EXTENDED_SYS_STATE ON_GROUND: the
+        estimate drifts after touchdown), by height only when it reports none."""
         ground, air = [], []
         for vid in vids:
             s = self.drivers[vid].state()
+            if s.landed == LandedState.ON_GROUND:
+                ground.append(vid)
+                continue
             h = self._height(vid, s)
-            if s.on_ground and (not math.isfinite(h) or h < 0.3):
+            if s.landed == LandedState.UNDEFINED and not s.armed and \
+                    (not math.isfinite(h) or h < 0.3):
                 ground.append(vid)
             else:
                 air.append(vid)
@@ -1400,6 +1700,7 @@ class Flight:
         try:
             if self.log is not None:
                 self.log.meta(mission=self.mission.name, vehicles=self.mission.vehicle_ids,
+                              flight_id=self.flight_id,
                               ts=self.ts, speedup=self.clock.speedup,
                               start_time_ns=time.time_ns(),
                               autopilots={v.id: v.autopilot for v in self.mission.vehicles},
@@ -1477,11 +1778,21 @@ class Flight:
     def _link_stats(self) -> None:
         last_warned: dict[str, bool] = {}
         while not self._closed:
+            now = self.clock.now()
             for vid, drv in self.drivers.items():
                 h = drv.link.health()
                 if self.log is not None:
-                    self.log.link(vid, h, self.clock.now())
-                bad = h.connected and h.heartbeat_age > self.options.max_heartbeat_age
+                    self.log.link(vid, h, now)
+                    est = self.drag.get(vid)
+                    if est is not None:
+                        e = est.estimate()
+                        self.log.write_json(
+                            f"/vehicles/{vid}/drag", "stlfleet.DragEstimate",
+                            {"t": now, "k": e.k, "lag": e.lag if math.isfinite(e.lag) else None,
+                             "samples": e.samples})
+                # lost: nothing at all (any message) for longer than the loss timeout the
+                # vehicle's own heartbeat rate sets (vehicles.link: 2.5 intervals, >= 1.5 s)
+                bad = h.vehicle_lost
                 if bad != last_warned.get(vid, False):
                     last_warned[vid] = bad
                     self._event("link_lost" if bad else "link_ok",
@@ -1499,6 +1810,11 @@ class Flight:
             self._hook_cond.notify_all()
         self._event_queue.put(None)
         self._event_thread.join(timeout=5.0)
+        if self.gcs is not None and self._gcs_open:
+            try:
+                self.gcs.close()
+            except OSError:
+                log.debug("closing the GCS forwarder", exc_info=True)
         for drv in self.drivers.values():
             drv.close()
         self.hub.close()
@@ -1528,6 +1844,29 @@ class Flight:
             signal.signal(sig, h)
 
 
+def signing_configs(mission: Mission, fleet_key: str | Path | None = None,
+                    per_vehicle: Mapping[str, str | Path] | None = None
+                    ) -> dict[str, SigningConfig | None]:
+    """Each vehicle's MAVLink 2 signing key (contract K1 files): ``per_vehicle[id]``
+    (``--signing-key ID=FILE``), else the mission vehicle's ``signing_key``, else
+    ``fleet_key`` (``--signing-key FILE``), else none (unsigned, pinned by address). Raises
+    :class:`vehicles.signing.KeyFileError` (one line naming the file) for a bad key file; each
+    file is read once."""
+    per_vehicle = per_vehicle or {}
+    read: dict[str, SigningConfig] = {}
+    out: dict[str, SigningConfig | None] = {}
+    for v in mission.vehicles:
+        path = per_vehicle.get(v.id) or getattr(v, "signing_key", None) or fleet_key
+        if path is None:
+            out[v.id] = None
+            continue
+        key = str(path)
+        if key not in read:
+            read[key] = SigningConfig.from_file(key)
+        out[v.id] = read[key]
+    return out
+
+
 def _resolve(vid: str, url: str, address: Any) -> None:
     """A ``udpout``/``tcp`` host must resolve now: mavutil defers that to the first send, where
     an unresolvable host only looks like a silent vehicle."""
@@ -1542,10 +1881,6 @@ def _resolve(vid: str, url: str, address: Any) -> None:
 
 
 def _to_ned(frame: Any, enu: np.ndarray) -> np.ndarray:
-    """ENU rows [p, v, a, ψ] -> the vehicle's local NED rows (frames.py does the maths)."""
-    ned = np.empty_like(enu)
-    ned[:, 0:3] = frame.position_to_vehicle(enu[:, 0:3])
-    ned[:, 3:6] = frame.vector_to_vehicle(enu[:, 3:6])
-    ned[:, 6:9] = frame.vector_to_vehicle(enu[:, 6:9])
-    ned[:, 9] = frame.yaw_to_vehicle(enu[:, 9])
-    return ned
+    """ENU rows [p, v, a, ψ, ψ̇] -> the vehicle's local NED rows (vehicles.frames does the
+    maths: :meth:`~vehicles.frames.LocalFrame.rows_to_vehicle`)."""
+    return frame.rows_to_vehicle(enu)

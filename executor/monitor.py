@@ -20,9 +20,16 @@ What it does
   trajectory (``publish_plan``; the initial ones at attach).
 * **Reads vehicle states from the bus** (:class:`executor.bus.StatusCache` and a status
   subscription), never from in-process objects, like any other ground station would.
-* **Tasks done** are decided from the flown positions (:class:`TaskTracker`): a target when the
-  drone stayed strictly inside its box for the dwell T_ins (eq. 3e), a blade side when it stayed
-  in the coverage box at stand-off Γ_bla ± ε for T_bla (eq. 3f).
+* **Tasks done** are decided from the flown positions with the definition ``executor analyze``
+  uses (:class:`planning.task_service.ServiceTracker`): a target when the first drone stayed
+  strictly inside its box for the dwell T_ins on the mission grid (eq. 3e), a blade side when it
+  stayed in the coverage box at stand-off Γ_bla ± ε for T_bla (eq. 3f); so the monitor and the
+  analysis agree on who served what.
+* **Only its own statuses, checked against MAVLink** (issue 11): the monitor reads the statuses
+  its own bus published (``own=True``: the bus's HMAC tag, which no other process can forge or
+  replay), and before acting on one cross-checks it against the flight's own MAVLink state of
+  that vehicle (:func:`executor.bus.status_contradicts`); a status that contradicts the link is
+  logged (event ``bus_status_rejected``, once per vehicle until they agree again) and ignored.
 * **Trigger** (paper §4.3): ‖p̃_d(t_k) − p*_d(t_k)‖ > η (``mission.safety.replan_threshold``),
   p̃ the bus position at its sample time t_k, p* the drone's current reference. A replan of d
   runs on a worker thread (never on the tick thread, never two for one drone) from d's state
@@ -48,8 +55,10 @@ What it does
   holds or lands (Ctrl-C, abort, the final landing) is never "out of offboard control", never
   lost, never replanned; once the flight is ``aborting`` nothing is replanned or reassigned.
 * **Attrition**: a vehicle is lost when its position on the bus is older than
-  ``lost_timeout`` (link cut, crash), its heartbeat is, its status stops, or it leaves offboard
-  control / disarms (failsafe, pilot) during the mission. It is marked lost (event
+  ``lost_timeout`` (nothing arrives from it: link cut, crash), its heartbeat is older than the
+  loss timeout its own heartbeat rate sets (PX4 sends 1 Hz whatever is asked: 2.5 intervals,
+  :meth:`vehicles.link.MavLink.loss_timeout`), its status stops, or it leaves offboard control
+  / disarms (failsafe, pilot) during the mission. It is marked lost (event
   ``vehicle_lost``; the flight stops streaming to it) and the survivors get the remaining tasks
   (:meth:`planning.replan.Replanner.reassign`) from their references' states at one t_s, so
   they switch without stopping or jumping; dropped tasks are reported (event ``tasks_dropped``
@@ -73,7 +82,7 @@ from typing import Any
 
 import numpy as np
 
-from executor.bus import Bus, BusError, status_from_state, validate_endpoint
+from executor.bus import Bus, BusError, status_contradicts, status_from_state, validate_endpoint
 from executor.bus_messages import BusEvent, Progress, TrajectoryMessage, VehicleStatus
 from executor.prediction import LatencyModel, best_lag, forecast_specs
 from planning.mission import Mission
@@ -85,12 +94,11 @@ from planning.replan import (
     ReplanRequest,
     ReplanResult,
     ReplanSettings,
-    TaskUnit,
     reference_state,
     route_units,
     service_window,
-    task_units,
 )
+from planning.task_service import ServiceTracker
 from planning.trajectory import Plan, VehicleTrajectory
 
 log = logging.getLogger(__name__)
@@ -137,75 +145,11 @@ class MonitorOptions:
 
 # ---- tasks done from the flown positions ------------------------------------------------------
 
-
-class TaskTracker:
-    """Which task units (targets, blade sides) the fleet has done, from flown positions.
-
-    Fed with (vehicle, t, p) samples in time order per vehicle. For each capable vehicle and
-    unit a run starts at the first sample inside the unit's region and ends at the first one
-    outside (or after a gap longer than ``max_gap`` s without samples); the unit is done when a
-    run spans at least its duration (T_ins or T_bla, less ``tolerance``). Thread-safe.
-    """
-
-    def __init__(self, mission: Mission, max_gap: float = 0.5, tolerance: float | None = None,
-                 on_done: Callable[[str, str, float], None] | None = None) -> None:
-        self.units: dict[str, TaskUnit] = task_units(mission)
-        self.max_gap = max_gap
-        self.tolerance = 0.5 * mission.ts if tolerance is None else tolerance
-        self._capable = {u.id: set(mission.capable_vehicles(u.requires))
-                         for u in self.units.values()}
-        self._runs: dict[tuple[str, str], float] = {}  # (vehicle, unit) -> run start
-        self._last: dict[str, float] = {}
-        self._done: dict[str, tuple[str, float]] = {}  # unit -> (vehicle, time done)
-        self._lock = threading.Lock()
-        self._on_done = on_done
-
-    def update(self, vehicle: str, t: float, p: Any) -> list[str]:
-        """Add a sample; returns the units that became done with it."""
-        p = np.asarray(p, dtype=float)
-        if not (math.isfinite(t) and p.shape == (3,) and np.all(np.isfinite(p))):
-            return []
-        newly: list[str] = []
-        with self._lock:
-            last = self._last.get(vehicle)
-            if last is not None and t <= last:
-                return []
-            gap = last is not None and t - last > self.max_gap
-            self._last[vehicle] = t
-            for uid, unit in self.units.items():
-                if vehicle not in self._capable[uid]:
-                    continue
-                key = (vehicle, uid)
-                if unit.inside(p):
-                    start = self._runs.get(key)
-                    if start is None or gap:
-                        self._runs[key] = start = t
-                    if uid not in self._done and t - start >= unit.duration - self.tolerance:
-                        self._done[uid] = (vehicle, t)
-                        newly.append(uid)
-                else:
-                    self._runs.pop(key, None)
-        if self._on_done is not None:
-            for uid in newly:
-                self._on_done(vehicle, uid, t)
-        return newly
-
-    def done(self) -> dict[str, tuple[str, float]]:
-        """unit id -> (vehicle that did it, mission time it was done)."""
-        with self._lock:
-            return dict(self._done)
-
-    def is_done(self, unit: str) -> bool:
-        with self._lock:
-            return unit in self._done
-
-    def in_progress(self, vehicle: str) -> str | None:
-        """A unit whose region ``vehicle`` is in now (not done yet), if any."""
-        with self._lock:
-            for (vid, uid), _start in self._runs.items():
-                if vid == vehicle and uid not in self._done:
-                    return uid
-        return None
+#: Which task units the fleet has served, from the flown positions: the one definition
+#: ``executor analyze`` uses too (:class:`planning.task_service.ServiceTracker`: a unit is
+#: served by the first drone whose run of grid samples inside it reaches its dwell / sweep
+#: time, eq. 3e/3f), fed with (vehicle, t, p) samples in time order per vehicle.
+TaskTracker = ServiceTracker
 
 
 # ---- records ------------------------------------------------------------------------------------
@@ -260,7 +204,7 @@ class Monitor:
         self.threshold = (self.options.threshold if self.options.threshold is not None
                           else m.safety.replan_threshold)
         self.replanner = Replanner(m, self.options.settings)
-        self.tracker = TaskTracker(m, on_done=self._task_done)
+        self.tracker = ServiceTracker(m, on_done=self._task_done)
         k_end = m.timing.steps
         self.references: dict[str, VehicleTrajectory] = {
             vid: _on_grid(plan.trajectories[vid], self.ts, k_end) for vid in m.vehicle_ids}
@@ -273,7 +217,9 @@ class Monitor:
         self.lost: dict[str, str] = {}
         self.lost_positions: dict[str, np.ndarray] = {}
         self.records: list[ReplanRecord] = []
-        self.cache = bus.status_cache()
+        # only what this very bus published (HMAC-tagged): a forged status is never read
+        self.cache = bus.status_cache(own=True)
+        self._rejected: dict[str, str] = {}  # vehicle -> why its bus status was ignored
         self._history: dict[str, collections.deque[tuple[float, np.ndarray]]] = {
             vid: collections.deque(maxlen=32) for vid in m.vehicle_ids}
         self._lock = threading.RLock()
@@ -313,7 +259,7 @@ class Monitor:
         self._started = True
         self.flight.add_tick_callback(self._on_tick)
         self.flight.add_event_callback(self._on_flight_event)
-        self.bus.subscribe_status(self._on_status)
+        self.bus.subscribe_status(self._on_status, own=True)
         for name, target in (("bus-writer", self._writer), ("monitor", self._loop)):
             th = threading.Thread(target=target, name=name, daemon=True)
             th.start()
@@ -570,12 +516,15 @@ class Monitor:
             if age > opts.lost_timeout:
                 self._lose(vid, f"no status on the bus for {age:.1f} s")
                 continue
+            if self._contradicted(vid, st, now):
+                continue
             if sample_age > opts.lost_timeout:
                 self._lose(vid, f"no position from the vehicle for {sample_age:.1f} s "
                                 f"(link lost or crashed)")
                 continue
-            if hb is not None and hb > opts.lost_timeout:
-                self._lose(vid, f"no heartbeat for {hb:.1f} s")
+            hb_limit = max(opts.lost_timeout, self._link_loss_timeout(vid))
+            if hb is not None and hb > hb_limit:
+                self._lose(vid, f"no heartbeat for {hb:.1f} s (loss timeout {hb_limit:.1f} s)")
                 continue
             # the expectation is read after the status: a hold or land the executor commands
             # is expected before the vehicle can report it
@@ -588,6 +537,46 @@ class Monitor:
                 continue
             if opts.replan:
                 self._check_deviation(vid, st, now)
+
+    def _link_loss_timeout(self, vid: str) -> float:
+        """The silence after which the flight's own link counts ``vid`` as lost (2.5 of its
+        measured heartbeat intervals, at least 1.5 s: vehicles.link), 0 when unknown."""
+        drv = getattr(self.flight, "drivers", {}).get(vid)
+        link = getattr(drv, "link", None)
+        timeout = getattr(link, "loss_timeout", None)
+        try:
+            return float(timeout()) if callable(timeout) else 0.0
+        except Exception:  # noqa: BLE001 - a flight stand-in without a link
+            return 0.0
+
+    def _contradicted(self, vid: str, st: VehicleStatus, now: float) -> bool:
+        """Whether the bus status ``st`` contradicts the flight's own MAVLink telemetry of
+        ``vid`` (:func:`executor.bus.status_contradicts`: armed, landed, position within
+        max(1 m, η/2) + speed × the sample times' difference); then it is logged and ignored
+        (event ``bus_status_rejected``, once until they agree again)."""
+        drv = getattr(self.flight, "drivers", {}).get(vid)
+        if drv is None:
+            return False
+        state = drv.state()
+        dt = 0.0
+        clock = getattr(self.flight, "clock", None)
+        if st.t_mission is not None and clock is not None and math.isfinite(now):
+            offset = clock.now() - now  # executor clock at mission time 0
+            pt = getattr(state, "position_time", math.nan)
+            if math.isfinite(pt):
+                dt = float(st.t_mission) - (pt - offset)
+        reason = status_contradicts(st, state, tolerance_m=max(1.0, 0.5 * self.threshold),
+                                    dt_s=dt)
+        if reason is None:
+            if self._rejected.pop(vid, None) is not None:
+                log.info("monitor: %s: bus status agrees with the link again", vid)
+            return False
+        if vid not in self._rejected:
+            self._rejected[vid] = reason
+            self._event("bus_status_rejected", f"{vid}: bus status ignored: it contradicts "
+                        f"the vehicle's own MAVLink telemetry ({reason})", level="warning",
+                        vehicle=vid, reason=reason, station=st.station, session=st.session)
+        return True
 
     def _check_deviation(self, vid: str, st: VehicleStatus, now: float) -> None:
         if st.t_mission is None or st.position is None:
@@ -999,16 +988,11 @@ def attach(flight: Any, plan: Plan, bus: Bus,
 
 
 def add_monitor_arguments(parser: argparse.ArgumentParser) -> None:
-    """``--bus ENDPOINT``, ``--no-replan``, ``--lost-timeout S``."""
-    g = parser.add_argument_group("status bus and replanning")
-    g.add_argument("--bus", metavar="ENDPOINT",
-                   help="publish on the zenoh router at ENDPOINT (e.g. tcp/192.168.1.10:7447, "
-                        "as a client); default: the loopback peer rendezvous")
-    g.add_argument("--no-replan", action="store_true",
-                   help="publish and monitor, but never replan (deviations, lost vehicles)")
-    g.add_argument("--lost-timeout", type=float, default=MonitorOptions.lost_timeout,
-                   metavar="S", help="a vehicle silent this long (vehicle seconds) is lost "
-                                     f"(default {MonitorOptions.lost_timeout:g})")
+    """``--bus ENDPOINT``, ``--no-replan``, ``--lost-timeout S``, ``--bus-credentials DIR``,
+    ``--bus-name NAME`` (defined in the light :mod:`executor.commands.fly`)."""
+    from executor.commands.fly import add_monitor_arguments as add
+
+    add(parser)
 
 
 def options_from_args(args: argparse.Namespace) -> MonitorOptions:
@@ -1020,23 +1004,42 @@ def options_from_args(args: argparse.Namespace) -> MonitorOptions:
     return MonitorOptions(replan=not getattr(args, "no_replan", False), lost_timeout=timeout)
 
 
-def open_bus(mission_name: str, endpoint: str | None) -> Bus:
-    """``--bus ENDPOINT``: a client of that router; none: the default loopback peer setup."""
+def open_bus(mission_name: str, endpoint: str | None, security: Any = None,
+             session_id: str | None = None) -> Bus:
+    """``--bus ENDPOINT``: a client of that router; none: the default loopback peer setup.
+    ``security`` (:class:`executor.bus_auth.BusSecurity`): the authenticated bus;
+    ``session_id``: the flight's id (stamped on every message)."""
     if endpoint:
         try:
             validate_endpoint(endpoint)
         except ValueError as exc:
             raise MonitorArgumentError(f"--bus: {exc}") from None
         try:
-            return Bus.open(mission_name, connect=[endpoint], mode="client")
-        except BusError as exc:
+            return Bus.open(mission_name, connect=[endpoint], mode="client",
+                            security=security, session_id=session_id)
+        except (BusError, ValueError) as exc:
             raise MonitorArgumentError(f"--bus {endpoint}: {exc}") from None
-    return Bus.open(mission_name)
+    try:
+        return Bus.open(mission_name, security=security, session_id=session_id)
+    except (BusError, ValueError) as exc:
+        raise MonitorArgumentError(f"--bus: {exc}") from None
 
 
 def attach_from_args(flight: Any, plan: Plan, args: argparse.Namespace) -> Monitor:
-    """Open the bus as the flags say and attach a monitor that owns (and closes) it."""
-    options = options_from_args(args)
-    bus = open_bus(plan.mission.name, getattr(args, "bus", None))
-    return attach(flight, plan, bus, options, owns_bus=True)
+    """Open the bus as the flags say (``--bus``, ``--bus-credentials``: an
+    :class:`executor.options.InputError` for bad credentials) with the flight's id as its
+    session id, record station and session in the flight log, and attach a monitor that owns
+    (and closes) the bus."""
+    from executor.bus_auth import bus_security_from_args
 
+    options = options_from_args(args)
+    security = bus_security_from_args(args)
+    session_id = getattr(flight, "flight_id", None)
+    bus = open_bus(plan.mission.name, getattr(args, "bus", None), security, session_id)
+    emit = getattr(flight, "event", None)
+    if emit is not None:
+        emit("bus", f"status bus: station {bus.station}, session {bus.session_id}"
+             + (f", TLS as {security.name!r}" if security is not None else
+                " (unauthenticated loopback)" if not getattr(args, "bus", None) else ""),
+             station=bus.station, session_id=bus.session_id, secure=security is not None)
+    return attach(flight, plan, bus, options, owns_bus=True)

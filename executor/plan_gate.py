@@ -82,7 +82,8 @@ class GateResult:
 @dataclass(frozen=True)
 class AutopilotLimits:
     """What one vehicle's autopilot will fly (m/s, m/s²; None: unknown). ``names`` maps each
-    field to the parameter it came from (for the messages)."""
+    field to the parameter it came from and ``raw`` each parameter to its value in the
+    autopilot's own units (for the messages: ``WPNAV_SPEED_DN = 150 (1.50 m/s)``)."""
 
     horizontal_speed: float | None = None
     up_speed: float | None = None
@@ -91,6 +92,52 @@ class AutopilotLimits:
     up_accel: float | None = None
     down_accel: float | None = None
     names: Mapping[str, str] = field(default_factory=dict)
+    raw: Mapping[str, float] = field(default_factory=dict)
+    offboard_timeout: float | None = None
+
+    def describe(self) -> str:
+        """``MPC_XY_VEL_MAX 12 (12.00 m/s), ...`` — every limit known."""
+        parts = []
+        for f, unit in _FIELD_UNITS.items():
+            value = getattr(self, f)
+            if value is None:
+                continue
+            name = self.names.get(f, f)
+            raw = self.raw.get(name)
+            parts.append(f"{name} {raw:g} ({value:.2f} {unit})" if raw is not None
+                         else f"{name} {value:.2f} {unit}")
+        return ", ".join(dict.fromkeys(parts)) or "none"
+
+    def as_dict(self) -> dict[str, object]:
+        return {**{f: getattr(self, f) for f in _FIELD_UNITS}, "names": dict(self.names),
+                "raw": dict(self.raw)}
+
+
+_FIELD_UNITS = {"horizontal_speed": "m/s", "up_speed": "m/s", "down_speed": "m/s",
+                "horizontal_accel": "m/s²", "up_accel": "m/s²", "down_accel": "m/s²",
+                "offboard_timeout": "s"}
+# vehicles.limits.VehicleLimits field -> AutopilotLimits field
+_VEHICLE_FIELDS = {"horizontal_speed": "horizontal_speed", "climb_speed": "up_speed",
+                   "descent_speed": "down_speed", "horizontal_acceleration": "horizontal_accel",
+                   "up_acceleration": "up_accel", "down_acceleration": "down_accel",
+                   "offboard_timeout": "offboard_timeout"}
+
+
+def autopilot_limits(limits: object) -> AutopilotLimits:
+    """:class:`AutopilotLimits` from a :class:`vehicles.limits.VehicleLimits` (duck-typed:
+    what :meth:`vehicles.driver.VehicleDriver.read_limits` returns, SI units, the parameters
+    read and which one bounds each field)."""
+    fields: dict[str, float] = {}
+    names: dict[str, str] = {}
+    for src, dst in _VEHICLE_FIELDS.items():
+        value = getattr(limits, src, None)
+        if value is None or not math.isfinite(float(value)) or float(value) <= 0:
+            continue
+        fields[dst] = float(value)
+        source_of = getattr(limits, "source_of", None)
+        names[dst] = source_of(src) if source_of is not None else src
+    raw = {str(k): float(v) for k, v in (getattr(limits, "parameters", None) or {}).items()}
+    return AutopilotLimits(**fields, names=names, raw=raw)
 
 
 # parameter -> (field, scale to SI)
@@ -118,14 +165,16 @@ def limits_from_parameters(autopilot: str, values: Mapping[str, float]) -> Autop
     table = _PX4_PARAMS if autopilot == "px4" else _ARDUPILOT_PARAMS
     fields: dict[str, float] = {}
     names: dict[str, str] = {}
+    raw: dict[str, float] = {}
     for name, (targets, scale) in table.items():
         value = values.get(name)
         if value is None or not math.isfinite(float(value)) or float(value) <= 0:
             continue
+        raw[name] = float(value)
         for target in (targets,) if isinstance(targets, str) else targets:
             fields[target] = float(value) * scale
             names[target] = name
-    return AutopilotLimits(**fields, names=names)
+    return AutopilotLimits(**fields, names=names, raw=raw)
 
 
 def _tol(bound: float) -> float:
@@ -176,6 +225,10 @@ def _num(x: float) -> str:
     return f"{x:.2f}" if abs(x) < 1e6 else f"{x:.3g}"
 
 
+def _vec(v: np.ndarray) -> str:
+    return "[" + ", ".join(f"{float(x):g}" for x in v) + "]"
+
+
 def _signed(x: float) -> str:
     return f"{x:+.3f}" if abs(x) < 1e6 else f"{x:+.3g}"
 
@@ -194,7 +247,7 @@ def _box_problems(vid: str, traj: VehicleTrajectory, lo: np.ndarray, hi: np.ndar
     return [GateProblem(vid, "workspace",
                         f"{vid}: {n_out} sample(s) outside the {what}, the worst "
                         f"{_num(dist[k])} m outside at {_fmt_t(traj, k)} (p = [{_num(p[0])}, "
-                        f"{_num(p[1])}, {_num(p[2])}], {what} {list(lo)}..{list(hi)})",
+                        f"{_num(p[1])}, {_num(p[2])}], {what} {_vec(lo)}..{_vec(hi)})",
                         float(traj.t[k]))]
 
 
@@ -288,11 +341,15 @@ def check_plan(plan: Plan, *, allow_infeasible: bool = False,
         result.problems += _box_problems(v.id, traj, ws.lo, ws.hi, "workspace")
         tol = float(getattr(v, "home_tolerance", 0.5))
         gap = np.maximum(np.maximum(v.home.lo - traj.p[0], traj.p[0] - v.home.hi), 0.0)
-        if float(np.linalg.norm(gap)) > tol + ABS_TOL:
+        with np.errstate(over="ignore"):
+            dist = float(np.linalg.norm(gap))
+        if not math.isfinite(dist):
+            dist = float(gap.max())
+        if dist > tol + ABS_TOL:
             p = traj.p[0]
             result.problems.append(GateProblem(
-                v.id, "home", f"{v.id}: the first sample [{p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}] "
-                              f"is {float(np.linalg.norm(gap)):.2f} m outside its home box "
+                v.id, "home", f"{v.id}: the first sample [{_num(p[0])}, {_num(p[1])}, "
+                              f"{_num(p[2])}] is {_num(dist)} m outside its home box "
                               f"(home_tolerance {tol:g} m)", 0.0))
         with np.errstate(over="ignore", invalid="ignore"):
             result.problems += _limit_problems(v.id, i, traj, v.limits)
@@ -302,15 +359,19 @@ def check_plan(plan: Plan, *, allow_infeasible: bool = False,
 
 
 def _norm_problem(vid: str, traj: VehicleTrajectory, values: np.ndarray, bound: float | None,
-                  name: str | None, what: str, unit: str) -> list[GateProblem]:
+                  name: str | None, what: str, unit: str,
+                  raw: Mapping[str, float] | None = None) -> list[GateProblem]:
     if bound is None or len(values) == 0:
         return []
     excess = values - (bound + _tol(bound))
     if not (excess > 0).any():
         return []
     k = int(np.argmax(excess))
+    value = (raw or {}).get(name or "")
+    limit = f"{name} = {value:g} ({bound:.2f} {unit})" if name and value is not None and \
+        not math.isclose(value, bound) else f"{name or what} = {bound:g} {unit}"
     return [GateProblem(vid, "autopilot",
-                        f"{vid}: {name or what} = {bound:g} {unit}: the plan's {what} is "
+                        f"{vid}: {limit}: the plan's {what} is "
                         f"{values[k]:.2f} {unit} at {_fmt_t(traj, k)}", float(traj.t[k]))]
 
 
@@ -324,20 +385,21 @@ def check_vehicle_limits(plan: Plan,
         if traj is None or len(traj.t) == 0:
             continue
         n = lim.names
+        r = lim.raw
         h_speed = np.linalg.norm(traj.v[:, :2], axis=1)
         h_acc = np.linalg.norm(traj.a[:, :2], axis=1)
         out += _norm_problem(vid, traj, h_speed, lim.horizontal_speed,
-                             n.get("horizontal_speed"), "horizontal speed", "m/s")
+                             n.get("horizontal_speed"), "horizontal speed", "m/s", r)
         out += _norm_problem(vid, traj, traj.v[:, 2], lim.up_speed, n.get("up_speed"),
-                             "climb rate", "m/s")
+                             "climb rate", "m/s", r)
         out += _norm_problem(vid, traj, -traj.v[:, 2], lim.down_speed, n.get("down_speed"),
-                             "descent rate", "m/s")
+                             "descent rate", "m/s", r)
         out += _norm_problem(vid, traj, h_acc, lim.horizontal_accel, n.get("horizontal_accel"),
-                             "horizontal acceleration", "m/s²")
+                             "horizontal acceleration", "m/s²", r)
         out += _norm_problem(vid, traj, traj.a[:, 2], lim.up_accel, n.get("up_accel"),
-                             "upward acceleration", "m/s²")
+                             "upward acceleration", "m/s²", r)
         out += _norm_problem(vid, traj, -traj.a[:, 2], lim.down_accel, n.get("down_accel"),
-                             "downward acceleration", "m/s²")
+                             "downward acceleration", "m/s²", r)
     return out
 
 

@@ -39,6 +39,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "those are taken)")
     parser.add_argument("--no-tui", action="store_true",
                         help="events as lines (the default when stdout is not a terminal)")
+    from executor.commands.fly import _foxglove_type, _gcs_url
+
+    parser.add_argument("--foxglove", metavar="[HOST:]PORT", type=_foxglove_type,
+                        default=None,
+                        help="watch the dry run live in Foxglove (WebSocket on HOST:PORT, "
+                             "port 0: a free one, printed)")
+    parser.add_argument("--gcs", action="append", default=[], metavar="URL", type=_gcs_url,
+                        help="forward the mocks' MAVLink to a ground control station, e.g. "
+                             "udpout://127.0.0.1:14550 (read-only)")
+    parser.add_argument("--signing-key", metavar="FILE",
+                        help="fly with MAVLink 2 signing: the mocks and the executor share "
+                             "this key (`executor keys new FILE`)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -48,11 +60,21 @@ def run(args: argparse.Namespace) -> int:
     from planning.mission import MissionError, builtin_scenario
 
     console = Console(highlight=False)
+    verbose = ["-v"] * int(getattr(args, "verbose", 0) or 0)
     try:
         scenario = builtin_scenario(args.scenario)
     except MissionError as exc:
-        Console(stderr=True).print(f"[red]error:[/] {exc}", soft_wrap=True)
+        print(f"executor demo: error: --scenario: {' '.join(str(exc).split())}",
+              file=sys.stderr)
         return 2
+    if args.signing_key:
+        from vehicles.signing import KeyFileError, read_key
+
+        try:
+            read_key(args.signing_key)
+        except KeyFileError as exc:
+            print(f"executor demo: error: --signing-key: {exc}", file=sys.stderr)
+            return 2
     from executor.options import InputError, output_dir
 
     out: Path = args.out
@@ -66,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
     plots_dir, html_path = out / "plots", out / "report.html"
 
     console.rule("[bold]1/3 plan")
-    rc = main(["plan", str(scenario), "-o", str(plan_path)])
+    rc = main([*verbose, "plan", str(scenario), "-o", str(plan_path)])
     if rc != 0:
         console.print(f"[red]planning failed (exit {rc})[/]")
         return rc
@@ -76,13 +98,20 @@ def run(args: argparse.Namespace) -> int:
                 "--log", str(log_path)]
     if args.no_tui:
         fly_args.append("--no-tui")
+    if args.foxglove is not None:
+        host, port = args.foxglove
+        fly_args += ["--foxglove", f"[{host}]:{port}" if ":" in host else f"{host}:{port}"]
+    for url in args.gcs:
+        fly_args += ["--gcs", url]
+    if args.signing_key:
+        fly_args += ["--signing-key", args.signing_key]
     if args.base_port is not None:
         fly_args += ["--base-port", str(args.base_port)]
     gust = scenario.parent / "faults" / "gust.yaml"
     if not args.no_gust and gust.exists():
         fly_args += ["--faults", f"{GUST_VEHICLE}={gust}"]
         console.print(f"a gust will hit {GUST_VEHICLE} ({gust.name})")
-    rc_fly = main(fly_args)
+    rc_fly = main([*verbose, *fly_args])
     if rc_fly in (2, 130):
         console.print("[red]the dry run was refused[/]" if rc_fly == 2
                       else "[yellow]the dry run was interrupted[/]")
@@ -92,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
     if not log_path.exists():
         console.print("[red]no flight log was written[/]")
         return rc_fly or 1
-    rc_analyze = main(["analyze", str(log_path), "--plots", str(plots_dir),
+    rc_analyze = main([*verbose, "analyze", str(log_path), "--plots", str(plots_dir),
                        "--html", str(html_path)])
 
     console.rule("[bold]results")

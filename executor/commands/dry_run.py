@@ -32,11 +32,13 @@ from executor.commands.fly import (
     BadInput,
     GateRefused,
     add_flight_arguments,
+    check_monitor_options,
     check_plan,
     fly,
     gate_plan,
     load_plan,
     resolve_log_path,
+    signing_from_args,
 )
 from executor.options import port as port_type
 
@@ -79,6 +81,7 @@ class MockSpec:
     faults: str | None = None
     setpoint_log: str | None = None
     extra: list[str] = field(default_factory=list)
+    signing_key: str | None = None  # K1 key file: the mock signs and accepts only signed
 
     @property
     def url(self) -> str:
@@ -163,6 +166,13 @@ def free_ports(n: int) -> list[int]:
 def choose_ports(plan: Any, base_port: int | None) -> tuple[dict[str, int], str | None]:
     """The mocks' ground-station ports, and a note when taken ones were replaced; raises
     :class:`BadInput` when ``--base-port``'s ports are taken or overlap."""
+    if base_port is not None:
+        from executor.options import InputError, check_port_block
+
+        try:
+            check_port_block(base_port, len(plan.mission.vehicles) + LOCAL_PORT_OFFSET)
+        except InputError as exc:
+            raise BadInput(str(exc)) from None
     ports = mission_ports(plan, base_port=base_port)
     used = [q for p in ports.values() for q in (p, p + LOCAL_PORT_OFFSET)]
     dup = sorted({q for q in used if used.count(q) > 1})
@@ -204,10 +214,16 @@ class MockFleetProcesses:
             VehicleSpec(instance=s.instance, sysid=s.sysid, home=s.home, autopilot=s.autopilot,
                         faults=s.faults, gcs_port=s.gcs_port, local_port=s.local_port,
                         extra_args=tuple(s.extra) + (("--setpoint-log", s.setpoint_log)
-                                                     if s.setpoint_log else ()))
+                                                     if s.setpoint_log else ()),
+                        signing_key=s.signing_key, name=s.vehicle_id)
             for s in specs
         ]
         self.fleet = MockFleet(vehicles, speedup=speedups.pop(), startup_timeout=ready_timeout)
+
+    def validate(self) -> None:
+        """Every mock's inputs (speed-up, faults, keys, parameters, ports), before any starts:
+        :class:`sitl_mock.launcher.FleetConfigError`, one line."""
+        self.fleet.validate()
 
     def start(self) -> MockFleetProcesses:
         old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
@@ -227,8 +243,9 @@ class MockFleetProcesses:
         """Ask every mock how it is now (:func:`executor.endstate.probe_all`)."""
         from executor.endstate import probe_all
 
+        keys = {s.vehicle_id: s.signing_key for s in self.specs}
         return probe_all([(s.vehicle_id, s.url, s.autopilot, s.sysid) for s in self.specs],
-                         timeout=timeout)
+                         timeout=timeout, signing_keys=keys)
 
     def __enter__(self) -> MockFleetProcesses:
         return self.start()
@@ -259,8 +276,27 @@ def check_faults(items: list[str], plan: Any) -> dict[str, str]:
     return out
 
 
+def check_mock_args(items: list[str]) -> None:
+    """``--mock-arg`` values parsed with the mock's own parser now (one line naming
+    ``--mock-arg``), not reported once per mock after they started."""
+    from executor.options import one_line
+    from sitl_mock.cli import build_parser
+
+    parser = build_parser()
+
+    def error(message: str) -> None:
+        raise BadInput(f"--mock-arg: {one_line(message)}")
+
+    parser.error = error  # type: ignore[method-assign]
+    _ns, extra = parser.parse_known_args(list(items))
+    if extra:
+        raise BadInput(f"--mock-arg: {' '.join(extra)}: not a sitl_mock option")
+
+
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
+
+    from sitl_mock.launcher import FleetConfigError
 
     console = Console(highlight=False)
     try:
@@ -268,15 +304,23 @@ def run(args: argparse.Namespace) -> int:
         # every URL is mapped onto a mock port: only the trajectories are checked here
         check_plan(plan, args.plan, dict.fromkeys(plan.mission.vehicle_ids, ""))
         warnings = gate_plan(plan, args.plan, args.allow_infeasible)
-        log_path = resolve_log_path(args.log)
+        signing, key_paths = signing_from_args(args.signing_key, plan, args.plan)
+        check_monitor_options(args)
+        log_path = resolve_log_path(args.log, plan)
         faults = check_faults(args.faults, plan)
+        check_mock_args(args.mock_arg)
         ports, note = choose_ports(plan, args.base_port)
         specs = mock_specs(plan, args.speedup, faults=faults, ports=ports)
         for s in specs:
             s.extra = list(args.mock_arg)
+            s.signing_key = key_paths.get(s.vehicle_id)
+        fleet = MockFleetProcesses(specs)
+        fleet.validate()
+    except FleetConfigError as exc:
+        print(f"executor dry-run: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except GateRefused as exc:
-        for line in exc.lines:
-            print(f"executor dry-run: refused: {line}", file=sys.stderr)
+        print(f"executor dry-run: refused: {exc.one_line()}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except BadInput as exc:
         print(f"executor dry-run: error: {exc}", file=sys.stderr)
@@ -284,13 +328,14 @@ def run(args: argparse.Namespace) -> int:
     if note:
         console.print(f"[yellow]{note}[/]")
     console.print(f"starting {len(specs)} mock vehicle(s) at x{args.speedup:g}: " + ", ".join(
-        f"{s.vehicle_id} ({s.autopilot}, {s.url})" for s in specs))
-    fleet = MockFleetProcesses(specs)
+        f"{s.vehicle_id} ({s.autopilot}, {s.url}{', signed' if s.signing_key else ''})"
+        for s in specs))
     try:
         fleet.start()
     except RuntimeError as exc:
         print(f"executor dry-run: error: {exc}", file=sys.stderr)
-        return 1
+        # a mock that refused its own arguments is bad input, not a failed flight
+        return EXIT_BAD_INPUT if "exited with code 2" in str(exc) else 1
     urls = {s.vehicle_id: s.url for s in specs}
 
     def after(result: Any, flight: Any) -> str | None:
@@ -305,7 +350,7 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         return fly(plan, args, urls, log_path=log_path, warnings=warnings,
-                   url_source="mock port", after=after)
+                   url_source="mock port", after=after, signing=signing)
     except BadInput as exc:
         print(f"executor dry-run: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
