@@ -531,6 +531,10 @@ class Flight:
         self.controlled: set[str] = set()  # we armed it / it is in our offboard mode
         self.control = ControlTable(self.mission.vehicle_ids)
         self.lost: dict[str, str] = {}
+        # released vehicles the executor lands after all (left hovering in the autopilot's
+        # hold mode by a failsafe, nobody flying them), and the ones a pilot took (never)
+        self._recovered: set[str] = set()
+        self._pilot: set[str] = set()
         self.phase = "init"
         self.interrupt_level = 0
         self.streamer: Streamer | None = None
@@ -765,6 +769,7 @@ class Flight:
                     gcs=ev.gcs, message=ev.message, command=ev.command)
         vid = ev.vehicle_id
         if ev.takeover and vid in self.drivers and vid not in self.lost:
+            self._pilot.add(vid)
             if self.control.get(vid).commanded:
                 self._release(vid, f"pilot takeover from the GCS ({ev.message}"
                                    f"{'' if ev.command is None else f' {ev.command}'})",
@@ -814,6 +819,10 @@ class Flight:
         self.control.set(vid, "none", None, self.clock.now(), why)
         self.controlled.discard(vid)
         if vid in self.lost:
+            if vid in self._recovered:  # taken over again while the executor landed it
+                self._recovered.discard(vid)
+                self._pilot.add(vid)
+                self._event(kind, f"{vid}: {why}", level="error", vehicle=vid, reason=why)
             return
         self.lost[vid] = why
         if self.streamer is not None:
@@ -1436,16 +1445,24 @@ class Flight:
         with self._splice_lock:  # no splice is half-done from here on
             pass
         vids = self._targets()
-        if not vids:
+        orphans = self._orphans()
+        if not vids and not orphans:
             self._report_end([], reason)
             return
+        for vid in orphans:
+            self._recovered.add(vid)
+            self._event("recover", f"{vid}: left in {self.drivers[vid].state().mode} by its "
+                        f"autopilot ({self.lost[vid]}), nobody flying it: landing it too",
+                        level="warning", vehicle=vid)
+        vids = sorted(set(vids) | set(orphans))
         try:
-            ground, air = self._split_ground(vids)
+            ground, air = self._split_ground([v for v in vids if v not in orphans])
             for vid, r in self._parallel(self._disarm_on_ground, ground).items():
                 if r is False:
                     air.append(vid)  # refused: it is not down after all, land it
             if air and hold_first and self.interrupt_level < 2 and self.phase != "landing":
                 air = self._hold(air, reason)
+            air = sorted(set(air) | set(orphans))
             if air:
                 self._land(air, reason if self.interrupt_level < 2 else "landing now")
             self._wait_down(vids)
@@ -1456,6 +1473,27 @@ class Flight:
             self.restore_gcs_failsafes()
         except Exception:  # noqa: BLE001 - a parameter must never hide the end of a flight
             log.exception("restoring the GCS-loss failsafes failed")
+
+    def _ours(self, vid: str) -> bool:
+        """The executor brings ``vid`` down: not released, or released and recovered."""
+        return vid not in self.lost or vid in self._recovered
+
+    def _orphans(self) -> list[str]:
+        """Released vehicles the autopilot left hovering in its hold mode (a geofence breach,
+        an offboard-loss failsafe to Hold), armed, still heard, not taken by a pilot (a GCS
+        command, a mode of the pilot's): at the end of the flight the executor lands them,
+        as their operator would, rather than leave them hovering."""
+        out = []
+        for vid in sorted(self.lost):
+            if vid in self._pilot or vid in self._recovered:
+                continue
+            drv = self.drivers[vid]
+            s = drv.state()
+            if s.link is None or not s.link.connected or s.link.vehicle_lost:
+                continue
+            if s.armed and s.mode == drv.autopilot.hold_mode and not self._down(vid, s):
+                out.append(vid)
+        return out
 
     def _split_ground(self, vids: list[str]) -> tuple[list[str], list[str]]:
         """On the ground by the autopilot's landed state (EXTENDED_SYS_STATE ON_GROUND: the
@@ -1543,7 +1581,7 @@ class Flight:
                     while self.clock.now() < deadline:
                         s = drv.state()
                         if s.mode in (ap.land_mode, ap.rtl_mode) or not s.armed \
-                                or vid in self.lost:
+                                or not self._ours(vid):
                             if self.streamer is not None:
                                 self.streamer.set_segment(vid, None)
                             return
@@ -1570,7 +1608,7 @@ class Flight:
         """Wait until every one of ``vids`` is disarmed on the ground (its own telemetry),
         disarming one that stays armed on the ground; progress every ``progress_period``."""
         o = self.options
-        pending = [v for v in vids if v not in self.lost]
+        pending = [v for v in vids if self._ours(v)]
         touched: dict[str, float] = {}
         disarm_sent: set[str] = set()
         deadline = self.clock.now() + o.land_timeout
@@ -1579,7 +1617,7 @@ class Flight:
             self._check_interrupt(3)
             now = self.clock.now()
             for vid in list(pending):
-                if vid in self.lost:  # taken over meanwhile: not ours any more
+                if not self._ours(vid):  # taken over meanwhile: not ours any more
                     pending.remove(vid)
                     continue
                 drv = self.drivers[vid]
