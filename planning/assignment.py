@@ -41,9 +41,9 @@ from __future__ import annotations
 
 import logging
 import time
-import warnings as warnings_mod
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -140,9 +140,25 @@ class Assignment:
     build_time: float  # graph + weights + cvxpy model, s
     status: str
     warnings: list[str] = field(default_factory=list)
-    rounds: int = 1  # HiGHS solves (the pinned MIP start, then the MILP)
+    rounds: int = 1  # HiGHS solves
     mip_gap: float = float("nan")  # HiGHS' final relative gap (<= mip_rel_gap when optimal)
     heuristic_objective: float = float("nan")  # objective of the MIP start
+    bound: float = float("nan")  # HiGHS' dual bound on the objective
+    nodes: int = 0  # branch-and-bound nodes explored
+    lp_iterations: int = 0  # simplex iterations
+    limits: MilpLimits | None = None
+
+    def report(self) -> dict[str, object]:
+        """Status, objective, bound, gap and work of the solve (for the plan file / CLI)."""
+        return {"status": self.status, "objective": self.objective, "bound": self.bound,
+                "gap": self.mip_gap, "nodes": self.nodes, "solve_time": self.solve_time,
+                "build_time": self.build_time, "heuristic_objective": self.heuristic_objective,
+                "makespan": self.makespan, "total_time": self.total_time,
+                "gap_target": self.limits.mip_rel_gap if self.limits else None,
+                "node_limit": self.limits.max_nodes if self.limits else None,
+                "max_binaries": self.limits.max_binaries if self.limits else None,
+                "lp_iterations": self.lp_iterations,
+                "time_limit": self.limits.time_limit if self.limits else None}
 
     def task_order(self) -> dict[str, list[str]]:
         """Vehicle id → ordered task ids (a blade once, although it has a visit per side)."""
@@ -179,6 +195,38 @@ def _edge_time(vehicle: Vehicle, a: TaskNode | np.ndarray, b: TaskNode | np.ndar
     return min(flight_time(p, q, vehicle.limits) for p in starts for q in ends)
 
 
+@dataclass(frozen=True)
+class MilpLimits:
+    """When HiGHS stops (eq. 4). The answer must not depend on the machine's load, so the
+    limits are a relative gap target and a work limit (branch-and-bound nodes), both counted
+    by HiGHS itself (single thread, fixed seed: the same model gives the same incumbent on
+    any machine); the wall-clock ``time_limit`` is only a last resort, and an assignment it
+    cuts short says so loudly (:attr:`Assignment.status` ``time_limit``, a warning).
+
+    HiGHS has no work limit for its root node (cut separation), which takes seconds beyond a
+    few hundred edge binaries on 2 cores (measured: 202 binaries 0.03 s, 732 binaries 1.3–2.3 s
+    for the root alone, 4 000 binaries > 30 s). Models with more than ``max_binaries`` edges
+    therefore keep the local-search incumbent (status ``heuristic``) and report its gap to the
+    LP relaxation's bound — deterministic too."""
+
+    mip_rel_gap: float = 0.10  # (incumbent − bound) / incumbent at which the MILP is done
+    max_nodes: int = 1000  # branch-and-bound nodes (deterministic work limit)
+    max_binaries: int = 400  # larger models: the local-search incumbent and the LP bound
+    time_limit: float = 30.0  # s, last resort only
+
+
+def _highs() -> Any:
+    """A silent HiGHS instance (``output_flag`` off before its first method call, so the
+    banner is not printed: ERGO-Code/HiGHS#1702)."""
+    try:
+        from highspy.highs import _Highs  # the bare solver, without highspy's callbacks
+    except ImportError:  # pragma: no cover - older highspy
+        from highspy import Highs as _Highs
+    h = _Highs()
+    h.setOptionValue("output_flag", False)
+    return h
+
+
 def assign_tasks(
     mission: Mission,
     vehicle_ids: Sequence[str] | None = None,
@@ -186,18 +234,24 @@ def assign_tasks(
     origins: Mapping[str, Sequence[float]] | None = None,
     t_start: float = 0.0,
     total_weight: float = 0.1,
-    time_limit: float = 0.2,
-    mip_rel_gap: float = 0.05,
+    limits: MilpLimits | None = None,
+    time_limit: float | None = None,
+    mip_rel_gap: float | None = None,
 ) -> Assignment:
     """Solve the MILP (eq. 4, balanced, subtour-free) for ``vehicle_ids`` and ``task_ids``.
 
     ``origins`` gives each drone's position at ``t_start`` (default: its mission ``start``); the
     route ends at the mission ``start`` (home). Defaults plan every drone and every task.
+    ``limits`` (or the ``time_limit`` / ``mip_rel_gap`` shorthands) say when HiGHS stops.
     Raises :class:`AssignmentError` if a task has no capable drone or HiGHS finds no solution.
     """
-    import cvxpy as cp
+    import highspy
     import scipy.sparse as sp
 
+    lim = limits or MilpLimits()
+    if time_limit is not None or mip_rel_gap is not None:
+        lim = replace(lim, mip_rel_gap=lim.mip_rel_gap if mip_rel_gap is None else mip_rel_gap,
+                      time_limit=lim.time_limit if time_limit is None else time_limit)
     t0 = time.perf_counter()
     vehicles = [mission.vehicle(v) for v in (vehicle_ids or mission.vehicle_ids)]
     nodes = task_nodes(mission, task_ids)
@@ -235,18 +289,7 @@ def assign_tasks(
     n_drones = len(vehicles)
     w = np.asarray(weights)
     index = {edge: e for e, edge in enumerate(edges)}
-
-    def rows(select) -> tuple[list[int], list[int]]:
-        r, c = [], []
-        for e, edge in enumerate(edges):
-            key = select(edge)
-            if key is not None:
-                r.append(key)
-                c.append(e)
-        return r, c
-
-    # x_j|d index: (d, q) pairs
-    x_index: dict[tuple[int, int], int] = {}
+    x_index: dict[tuple[int, int], int] = {}  # x_j|d: (d, q) pairs
     for d, mine in enumerate(local_tasks):
         for q in mine:
             x_index[(d, q)] = len(x_index)
@@ -255,14 +298,19 @@ def assign_tasks(
     def glob(d: int, local: int) -> int:
         return local_tasks[d][local - 2]
 
-    in_r, in_c = rows(lambda e: x_index[(e[0], glob(e[0], e[2]))] if e[2] >= 2 else None)
-    out_r, out_c = rows(lambda e: x_index[(e[0], glob(e[0], e[1]))] if e[1] >= 2 else None)
-    a_in = sp.csr_matrix((np.ones(len(in_r)), (in_r, in_c)), shape=(n_x, n_edges))
-    a_out = sp.csr_matrix((np.ones(len(out_r)), (out_r, out_c)), shape=(n_x, n_edges))
-    src_r, src_c = rows(lambda e: e[0] if e[1] == 0 else None)
-    snk_r, snk_c = rows(lambda e: e[0] if e[2] == 1 else None)
-    a_src = sp.csr_matrix((np.ones(len(src_r)), (src_r, src_c)), shape=(n_drones, n_edges))
-    a_snk = sp.csr_matrix((np.ones(len(snk_r)), (snk_r, snk_c)), shape=(n_drones, n_edges))
+    def incidence(select: Callable[[tuple[int, int, int]], int | None], n_rows: int) -> Any:
+        r, c = [], []
+        for e, edge in enumerate(edges):
+            key = select(edge)
+            if key is not None:
+                r.append(key)
+                c.append(e)
+        return sp.csr_matrix((np.ones(len(r)), (r, c)), shape=(n_rows, n_edges))
+
+    a_in = incidence(lambda e: x_index[(e[0], glob(e[0], e[2]))] if e[2] >= 2 else None, n_x)
+    a_out = incidence(lambda e: x_index[(e[0], glob(e[0], e[1]))] if e[1] >= 2 else None, n_x)
+    a_src = incidence(lambda e: e[0] if e[1] == 0 else None, n_drones)
+    a_snk = incidence(lambda e: e[0] if e[2] == 1 else None, n_drones)
     a_route = sp.csr_matrix((w, ([e[0] for e in edges], range(n_edges))),
                             shape=(n_drones, n_edges))
     x_drone = sp.csr_matrix((np.ones(n_x), ([d for d, _ in x_index], range(n_x))),
@@ -275,14 +323,6 @@ def assign_tasks(
     cap = np.asarray([0.0 if e[2] == 1 else len(local_tasks[e[0]]) - (1 if e[1] >= 2 else 0)
                       for e in edges], dtype=float)
     floor = np.asarray([1.0 if e[2] >= 2 else 0.0 for e in edges])
-
-    z = cp.Variable(n_edges, boolean=True)
-    f = cp.Variable(n_edges, nonneg=True)
-    x = cp.Variable(n_x)
-    makespan = cp.Variable(nonneg=True)
-    z_lo = cp.Parameter(n_edges)  # pins z to the heuristic tour for the MIP start, then 0
-    z_hi = cp.Parameter(n_edges)  # ... and 1
-    route = a_route @ z + x_drone @ cp.multiply(s_vec, x)
     # constant lower bound on the makespan: every task costs its cheapest capable drone at
     # least a round trip origin → task → home plus its service (tightens the weak LP bound)
     round_trip = [
@@ -291,70 +331,145 @@ def assign_tasks(
             for d in range(n_drones) if q in service[d])
         for q in range(n_tasks)
     ]
-    cons = [
-        a_in @ z == x,
-        a_out @ z == x,
-        x <= 1,
-        x_task @ x >= 1,
-        a_src @ z == 1,
-        a_snk @ z == 1,
-        route <= makespan,
-        makespan >= max(round_trip, default=0.0),
-        a_src @ f == x_drone @ x,
-        a_in @ f - a_out @ f == x,
-        f <= cp.multiply(cap, z),
-        f >= cp.multiply(floor, z),
-        z >= z_lo,
-        z <= z_hi,
-    ]
-    problem = cp.Problem(cp.Minimize(makespan + total_weight * cp.sum(route)), cons)
 
-    # MIP start: greedy insertion + local search, pinned and solved once (instant), then the
-    # real MILP warm-starts from it (cvxpy passes the previous solution to HiGHS)
+    # columns [z (n_edges, binary), f (n_edges), x (n_x), M]; rows as in the module docstring
+    zero_ex, zero_ee, zero_xx = (sp.csr_matrix((n_x, n_edges)), sp.csr_matrix((n_edges, n_edges)),
+                                 sp.csr_matrix((n_x, n_x)))
+    eye_e, eye_x = sp.identity(n_edges, format="csr"), sp.identity(n_x, format="csr")
+    col_d = sp.csr_matrix(np.ones((n_drones, 1)))
+    blocks = [
+        # rows                     z                  f           x                          M
+        (a_in, zero_ex, -eye_x, None, 0.0, 0.0),                                     # (4b) in
+        (a_out, zero_ex, -eye_x, None, 0.0, 0.0),                                    # (4b) out
+        (sp.csr_matrix((n_tasks, n_edges)), sp.csr_matrix((n_tasks, n_edges)), x_task, None,
+         1.0, np.inf),                                                               # (4c)
+        (a_src, sp.csr_matrix((n_drones, n_edges)), sp.csr_matrix((n_drones, n_x)), None,
+         1.0, 1.0),                                                                  # (4d)
+        (a_snk, sp.csr_matrix((n_drones, n_edges)), sp.csr_matrix((n_drones, n_x)), None,
+         1.0, 1.0),                                                                  # (4e)
+        (a_route, sp.csr_matrix((n_drones, n_edges)), x_drone @ sp.diags(s_vec), -col_d,
+         -np.inf, 0.0),                                                              # R_d <= M
+        (sp.csr_matrix((n_drones, n_edges)), a_src, -x_drone, None, 0.0, 0.0),       # flow out
+        (sp.csr_matrix((n_x, n_edges)), a_in - a_out, -eye_x, None, 0.0, 0.0),       # flow kept
+        (-sp.diags(cap), eye_e, sp.csr_matrix((n_edges, n_x)), None, -np.inf, 0.0),  # f <= cap z
+        (sp.diags(floor), -eye_e, sp.csr_matrix((n_edges, n_x)), None, -np.inf, 0.0),  # f >= z
+    ]
+    del zero_ee, zero_xx
+    rows, lo, hi = [], [], []
+    for bz, bf, bx, bm, rlo, rhi in blocks:
+        n_r = bz.shape[0]
+        rows.append(sp.hstack([bz, bf, bx, bm if bm is not None else sp.csr_matrix((n_r, 1))]))
+        lo.append(np.full(n_r, rlo))
+        hi.append(np.full(n_r, rhi))
+    a_mat = sp.vstack(rows).tocsc()
+    n_col = 2 * n_edges + n_x + 1
+    inf = highspy.kHighsInf
+    lp = highspy.HighsLp()
+    lp.num_col_, lp.num_row_ = n_col, a_mat.shape[0]
+    # minimise M + γ Σ_d R_d, R_d = Σ w z + Σ s x
+    lp.col_cost_ = np.concatenate([total_weight * w, np.zeros(n_edges), total_weight * s_vec,
+                                   [1.0]])
+    lp.col_lower_ = np.concatenate([np.zeros(2 * n_edges + n_x), [max(round_trip, default=0.0)]])
+    lp.col_upper_ = np.concatenate([np.ones(n_edges), np.full(n_edges, inf), np.ones(n_x),
+                                    [inf]])
+    lp.row_lower_ = np.maximum(np.concatenate(lo), -inf)
+    lp.row_upper_ = np.minimum(np.concatenate(hi), inf)
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+    lp.a_matrix_.start_ = a_mat.indptr.astype(np.int32)
+    lp.a_matrix_.index_ = a_mat.indices.astype(np.int32)
+    lp.a_matrix_.value_ = a_mat.data
+    lp.integrality_ = ([highspy.HighsVarType.kInteger] * n_edges
+                       + [highspy.HighsVarType.kContinuous] * (n_edges + n_x + 1))
+
+    # MIP start: greedy insertion + local search (a feasible, usually near-optimal tour)
     heuristic = _heuristic_routes(matrices, [[service[d][q] for q in local_tasks[d]]
                                              for d in range(n_drones)], local_tasks,
                                   n_tasks, total_weight)
-    pinned = np.zeros(n_edges)
+    start = np.zeros(n_col)
     for d, tour in enumerate(heuristic):
+        remaining = len(tour)
         for i, k in zip([0] + tour, tour + [1], strict=True):
-            pinned[index[(d, i, k)]] = 1.0
+            e = index[(d, i, k)]
+            start[e] = 1.0
+            start[n_edges + e] = remaining
+            if k >= 2:
+                start[2 * n_edges + x_index[(d, glob(d, k))]] = 1.0
+                remaining -= 1
+    routes_start = a_route @ start[:n_edges] + x_drone @ (s_vec * start[2 * n_edges:-1])
+    start[-1] = max(float(routes_start.max(initial=0.0)), max(round_trip, default=0.0))
+    heuristic_value = float(lp.col_cost_ @ start)
     t_build = time.perf_counter() - t0
+
+    h = _highs()
+    for name, value in (("mip_rel_gap", float(lim.mip_rel_gap)),
+                        ("mip_max_nodes", int(lim.max_nodes)),
+                        ("time_limit", float(lim.time_limit)),
+                        ("threads", 1), ("random_seed", 0),
+                        ("mip_heuristic_effort", 0.0),
+                        # the sub-MIP heuristics mostly re-find the MIP start here
+                        ("mip_heuristic_run_rins", False), ("mip_heuristic_run_rens", False),
+                        ("mip_heuristic_run_root_reduced_cost", False),
+                        ("mip_heuristic_run_feasibility_jump", False)):
+        h.setOptionValue(name, value)
     t1 = time.perf_counter()
-    z_lo.value, z_hi.value = pinned, pinned
-    problem.solve(solver=cp.HIGHS, warm_start=True, output_flag=False)
-    heuristic_value = float(problem.value) if problem.value is not None else float("inf")
-    z_lo.value, z_hi.value = np.zeros(n_edges), np.ones(n_edges)
-    try:
-        # with a near-optimal MIP start HiGHS' own primal heuristics only cost time; at the
-        # time limit the incumbent (at least the MIP start) is used and the gap reported
-        warnings_mod.filterwarnings("ignore", message="Solution may be inaccurate")
-        problem.solve(solver=cp.HIGHS, warm_start=True, time_limit=time_limit,
-                      mip_rel_gap=mip_rel_gap, mip_heuristic_effort=0.0, output_flag=False)
-    except cp.error.SolverError as exc:
-        raise AssignmentError(f"HiGHS failed on the assignment MILP: {exc}") from None
+    if n_edges > lim.max_binaries:
+        return _heuristic_assignment(
+            mission, h, lp, start, heuristic, heuristic_value, vehicles, nodes, local_tasks,
+            origins, t_start, lim, t_build, t1)
+    h.passModel(lp)
+    sol = highspy.HighsSolution()
+    sol.col_value = start
+    sol.value_valid = True
+    h.setSolution(sol)
+    h.run()
     t_solve = time.perf_counter() - t1
-    info = getattr(problem.solver_stats, "extra_stats", None)  # highspy HighsInfo
-    gap = float(getattr(info, "mip_gap", float("nan")))
-    if z.value is None:
-        raise AssignmentError(f"assignment MILP is {problem.status}")
-    if problem.status not in ("optimal", "optimal_inaccurate"):
-        log.info("assignment MILP stopped with status %s (time limit %.1f s): using the best "
-                    "tour found", problem.status, time_limit)
-    zv = np.round(z.value).astype(int)
+    model_status = h.getModelStatus()
+    info = h.getInfo()
+    status = {
+        highspy.HighsModelStatus.kOptimal: "optimal",
+        highspy.HighsModelStatus.kSolutionLimit: "node_limit",
+        highspy.HighsModelStatus.kTimeLimit: "time_limit",
+        highspy.HighsModelStatus.kInfeasible: "infeasible",
+        highspy.HighsModelStatus.kIterationLimit: "iteration_limit",
+    }.get(model_status, h.modelStatusToString(model_status).lower().replace(" ", "_"))
+    solution = h.getSolution()
+    if not solution.value_valid or info.primal_solution_status == 0:
+        raise AssignmentError(f"assignment MILP is {status}")
+    zv = np.round(np.asarray(solution.col_value)[:n_edges]).astype(int)
+    gap = float(info.mip_gap)
+    bound = float(info.mip_dual_bound)
+    objective = float(info.objective_function_value)
+    nodes_explored = int(info.mip_node_count)
     tours, cycles = _extract_tours(edges, zv, n_drones)
     if cycles:  # cannot happen with the flow constraints; say so rather than fly a subtour
         raise AssignmentError(
             f"subtour elimination failed: cycles {[[glob(d, i) for i in c] for d, c in cycles]}")
-    iterations = 2
-    log.debug("MILP: heuristic %.3f, optimum %.3f", heuristic_value, float(problem.value))
 
+    warnings: list[str] = []
+    if status == "time_limit":
+        warnings.append(f"MILP stopped at its {lim.time_limit:g} s wall-clock limit (gap "
+                        f"{gap:.1%}): this assignment depends on the machine's speed")
+        log.warning("assignment MILP hit the %.1f s wall-clock limit (gap %.1f%%): the result "
+                    "depends on the machine's load", lim.time_limit, 100 * gap)
+    orders = [[glob(d, i) for i in tours[d]] for d in range(n_drones)]
+    return _make_assignment(mission, vehicles, nodes, orders, origins, t_start, objective, bound,
+                            gap, status, nodes_explored, lim, heuristic_value, t_build, t_solve,
+                            warnings, int(getattr(info, "simplex_iteration_count", 0)))
+
+
+def _make_assignment(
+    mission: Mission, vehicles: Sequence[Vehicle], nodes: Sequence[TaskNode],
+    orders: Sequence[Sequence[int]], origins: Mapping[str, Sequence[float]], t_start: float,
+    objective: float, bound: float, gap: float, status: str, nodes_explored: int,
+    lim: MilpLimits, heuristic_value: float, t_build: float, t_solve: float,
+    warnings: list[str], lp_iterations: int,
+) -> Assignment:
+    """Timed routes of the chosen tours and the solver's figures."""
     routes: dict[str, list[TaskVisit]] = {}
     returns: dict[str, float] = {}
-    warnings: list[str] = []
     for d, veh in enumerate(vehicles):
-        order = [glob(d, i) for i in tours[d]]
         src = np.asarray(origins.get(veh.id, veh.start), dtype=float)
-        visits, back = time_route(veh, [nodes[q] for q in order], src, t_start)
+        visits, back = time_route(veh, [nodes[q] for q in orders[d]], src, t_start)
         routes[veh.id] = visits
         returns[veh.id] = back
     for node in nodes:
@@ -367,14 +482,46 @@ def assign_tasks(
                             f"{horizon:.2f} s at nominal limits")
     makespan_val = max(returns.values()) - t_start if returns else 0.0
     total_val = sum(b - t_start for b in returns.values())
-    log.info("MILP %s: makespan %.2f s, total %.2f s, %d edges, build %.3f s, solve %.3f s",
-             problem.status, makespan_val, total_val, n_edges, t_build, t_solve)
+    log.info("MILP %s: makespan %.2f s, total %.2f s, gap %.2g, %d nodes, build %.3f s, "
+             "solve %.3f s", status, makespan_val, total_val, gap, nodes_explored, t_build,
+             t_solve)
     return Assignment(
-        routes=routes, return_times=returns, objective=float(problem.value),
+        routes=routes, return_times=returns, objective=objective,
         makespan=makespan_val, total_time=total_val, solve_time=t_solve, build_time=t_build,
-        status=str(problem.status), warnings=warnings, rounds=iterations, mip_gap=gap,
-        heuristic_objective=heuristic_value,
+        status=status, warnings=warnings, rounds=1, mip_gap=gap,
+        heuristic_objective=heuristic_value, bound=bound, nodes=nodes_explored,
+        lp_iterations=lp_iterations, limits=lim,
     )
+
+
+def _heuristic_assignment(
+    mission: Mission, h: Any, lp: Any, start: np.ndarray, heuristic: Sequence[Sequence[int]],
+    heuristic_value: float, vehicles: Sequence[Vehicle], nodes: Sequence[TaskNode],
+    local_tasks: Sequence[Sequence[int]], origins: Mapping[str, Sequence[float]],
+    t_start: float, lim: MilpLimits, t_build: float, t1: float,
+) -> Assignment:
+    """A model too large for HiGHS' root node: the local-search tours, certified by the bound
+    of the LP relaxation (``status`` ``heuristic``, gap to that bound)."""
+    import highspy
+
+    lp.integrality_ = [highspy.HighsVarType.kContinuous] * lp.num_col_
+    h.setOptionValue("solver", "ipm")  # measured 3–4x faster than simplex on this LP
+    h.setOptionValue("run_crossover", "off")  # the bound is all that is needed
+    h.passModel(lp)
+    h.run()
+    info = h.getInfo()
+    bound = float(info.objective_function_value) if h.getModelStatus() == \
+        highspy.HighsModelStatus.kOptimal else float("nan")
+    gap = (heuristic_value - bound) / heuristic_value if heuristic_value > 0 and \
+        np.isfinite(bound) else float("nan")
+    orders = [[local_tasks[d][i - 2] for i in heuristic[d]] for d in range(len(vehicles))]
+    log.info("assignment model has %d edge binaries (> %d): local-search tours, gap %.1f%% to "
+             "the LP bound", int(sum(1 for t in lp.integrality_)), lim.max_binaries,
+             100 * gap if np.isfinite(gap) else float("nan"))
+    return _make_assignment(mission, vehicles, nodes, orders, origins, t_start, heuristic_value,
+                            bound, gap, "heuristic", 0, lim, heuristic_value, t_build,
+                            time.perf_counter() - t1, [],
+                            int(getattr(info, "simplex_iteration_count", 0)))
 
 
 def _extract_tours(
@@ -465,47 +612,74 @@ def _heuristic_routes(
     n_tasks: int,
     total_weight: float,
 ) -> list[list[int]]:
-    """Greedy cheapest insertion of tasks (fewest capable drones first), then relocate and
-    2-opt moves while J = max_d R_d + γ Σ_d R_d decreases. Tours in local vertex indices."""
+    """A MIP start: greedy regret insertion of the tasks (fewest capable drones first), then
+    local search while J = max_d R_d + γ Σ_d R_d decreases: relocate a task (any drone, any
+    place), swap two tasks of different drones, move a segment of 2–3 tasks within a tour
+    (or-opt) and 2-opt. Deterministic; tours in local vertex indices."""
     n_drones = len(matrices)
     local_of = [{q: 2 + i for i, q in enumerate(tasks)} for tasks in local_tasks]
     tours: list[list[int]] = [[] for _ in range(n_drones)]
+    costs = [_route_cost(matrices[d], [], services[d]) for d in range(n_drones)]
 
-    def objective(candidate: list[list[int]]) -> float:
-        costs = [_route_cost(matrices[d], candidate[d], services[d]) for d in range(n_drones)]
-        return max(costs) + total_weight * sum(costs)
+    def total(cs: Sequence[float]) -> float:
+        return max(cs) + total_weight * sum(cs)
 
-    order = sorted(range(n_tasks), key=lambda q: sum(q in lo for lo in local_of))
+    def cost(d: int, tour: Sequence[int]) -> float:
+        return _route_cost(matrices[d], tour, services[d])
+
+    order = sorted(range(n_tasks), key=lambda q: (sum(q in lo for lo in local_of), q))
     for q in order:
-        best: tuple[float, int, int] | None = None
+        best: tuple[float, int, int, float] | None = None
         for d in range(n_drones):
             if q not in local_of[d]:
                 continue
             for pos in range(len(tours[d]) + 1):
-                trial = [list(t) for t in tours]
-                trial[d].insert(pos, local_of[d][q])
-                value = objective(trial)
+                trial = tours[d][:pos] + [local_of[d][q]] + tours[d][pos:]
+                c = cost(d, trial)
+                value = total([c if e == d else costs[e] for e in range(n_drones)])
                 if best is None or value < best[0] - 1e-12:
-                    best = (value, d, pos)
+                    best = (value, d, pos, c)
         assert best is not None
-        tours[best[1]].insert(best[2], local_of[best[1]][q])
-    current = objective(tours)
+        _, d, pos, c = best
+        tours[d].insert(pos, local_of[d][q])
+        costs[d] = c
+    current = total(costs)
+
+    def try_pair(d: int, td: list[int], e: int, te: list[int]) -> bool:
+        nonlocal current
+        cd = cost(d, td)
+        ce = cost(e, te) if e != d else cd
+        new = [cd if k == d else ce if k == e else costs[k] for k in range(n_drones)]
+        value = total(new)
+        if value < current - 1e-9:
+            tours[d], costs[d] = td, cd
+            if e != d:
+                tours[e], costs[e] = te, ce
+            current = value
+            return True
+        return False
+
+    def task_of(d: int, vertex: int) -> int:
+        return local_tasks[d][vertex - 2]
+
     improved = True
     while improved:
         improved = False
-        for d in range(n_drones):  # relocate one task anywhere
+        # relocate: one task anywhere (the drone of the longest route first)
+        for d in sorted(range(n_drones), key=lambda k: -costs[k]):
             for i in range(len(tours[d])):
-                q = local_tasks[d][tours[d][i] - 2]
+                q = task_of(d, tours[d][i])
+                rest = tours[d][:i] + tours[d][i + 1:]
                 for e in range(n_drones):
                     if q not in local_of[e]:
                         continue
-                    for pos in range(len(tours[e]) + (0 if e == d else 1)):
-                        trial = [list(t) for t in tours]
-                        trial[d].pop(i)
-                        trial[e].insert(pos, local_of[e][q])
-                        value = objective(trial)
-                        if value < current - 1e-9:
-                            tours, current, improved = trial, value, True
+                    base = rest if e == d else tours[e]
+                    for pos in range(len(base) + 1):
+                        if e == d and pos == i:
+                            continue
+                        te = base[:pos] + [local_of[e][q]] + base[pos:]
+                        if try_pair(d, te if e == d else rest, e, te):
+                            improved = True
                             break
                     if improved:
                         break
@@ -515,15 +689,56 @@ def _heuristic_routes(
                 break
         if improved:
             continue
-        for d in range(n_drones):  # 2-opt within a tour
-            n = len(tours[d])
+        # swap: a task of d with a task of e, each into the other's place
+        for d in range(n_drones):
+            for e in range(d + 1, n_drones):
+                for i in range(len(tours[d])):
+                    qi = task_of(d, tours[d][i])
+                    if qi not in local_of[e]:
+                        continue
+                    for j in range(len(tours[e])):
+                        qj = task_of(e, tours[e][j])
+                        if qj not in local_of[d]:
+                            continue
+                        td = tours[d][:i] + [local_of[d][qj]] + tours[d][i + 1:]
+                        te = tours[e][:j] + [local_of[e][qi]] + tours[e][j + 1:]
+                        if try_pair(d, td, e, te):
+                            improved = True
+                            break
+                    if improved:
+                        break
+                if improved:
+                    break
+            if improved:
+                break
+        if improved:
+            continue
+        # or-opt (segments of 2–3 moved within the tour) and 2-opt
+        for d in range(n_drones):
+            tour = tours[d]
+            n = len(tour)
+            for length in (2, 3):
+                for i in range(n - length + 1):
+                    seg, rest = tour[i:i + length], tour[:i] + tour[i + length:]
+                    for pos in range(len(rest) + 1):
+                        if pos == i:
+                            continue
+                        for piece in (seg, seg[::-1]):
+                            if try_pair(d, rest[:pos] + piece + rest[pos:], d, []):
+                                improved = True
+                                break
+                        if improved:
+                            break
+                    if improved:
+                        break
+                if improved:
+                    break
+            if improved:
+                break
             for i in range(n - 1):
                 for k in range(i + 1, n):
-                    trial = [list(t) for t in tours]
-                    trial[d][i:k + 1] = reversed(trial[d][i:k + 1])
-                    value = objective(trial)
-                    if value < current - 1e-9:
-                        tours, current, improved = trial, value, True
+                    if try_pair(d, tour[:i] + tour[i:k + 1][::-1] + tour[k + 1:], d, []):
+                        improved = True
                         break
                 if improved:
                     break

@@ -263,8 +263,42 @@ class Safety(_Model):
 
 
 class PlannerSettings(_Model):
-    smoothing: PositiveFloat = 10.0  # λ
-    margin: float = Field(default=0.2, ge=0)  # ζ
+    """Smooth robustness λ per level and the margin ζ of eq. 5 (see planning/stl/smooth.py).
+
+    The paper (Table 2) uses one λ = 10 everywhere. At λ = 10 the log-sum-exp of a □ over a
+    window in which the drone hovers (n samples equally close to a face) lies log(n)/λ below
+    the exact minimum (0.30 m for a 1 s dwell, 0.55 m for 13 s of hovering), and the ⋀ over the
+    ~23 sub-specifications another ~0.17 m: the optimum of ρ̃ is then below ζ = 0.2 although the
+    exact ρ is 0.42, and eq. 5 (ρ̃ >= ζ) has no solution. So the windows and the top
+    conjunction get their own, larger λ (defaults below, measured in bench/plan_bench.py); the
+    predicates (box faces, bands, ⋀ of obstacles) and the other ⋀/⋁ keep the paper's λ.
+    Every choice is sound (ρ̃ <= ρ). ``None`` for a level means "the same as ``smoothing``".
+    """
+
+    smoothing: PositiveFloat = 10.0  # λ of predicates and ⋀/⋁ inside a sub-spec (Table 2)
+    temporal_smoothing: PositiveFloat | None = 40.0  # λ of □/◇ windows
+    top_smoothing: PositiveFloat | None = 30.0  # λ of the ⋀ over the sub-specifications
+    margin: float = Field(default=0.2, ge=0)  # ζ: eq. 5 asks ρ̃ >= ζ
+
+    @field_validator("smoothing", "temporal_smoothing", "top_smoothing")
+    @classmethod
+    def _finite(cls, value: float | None) -> float | None:
+        if value is not None and not np.isfinite(value):
+            raise ValueError("must be a finite number")
+        return value
+
+    @property
+    def lambdas(self) -> Any:
+        """The λ of every level as a :class:`planning.stl.smooth.Smoothing`."""
+        from planning.stl.smooth import Smoothing
+
+        base = float(self.smoothing)
+        return Smoothing(
+            predicate=base,
+            boolean=base,
+            temporal=float(self.temporal_smoothing or base),
+            top=float(self.top_smoothing or base),
+        )
 
 
 class Weights(_Model):

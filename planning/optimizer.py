@@ -36,8 +36,9 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -277,16 +278,23 @@ def warm_start(
 
 @dataclass
 class OptimizerOptions:
-    """IPOPT and formulation settings (see the module docstring for why these defaults)."""
+    """IPOPT and formulation settings (see the module docstring for why these defaults).
+
+    Termination is by IPOPT's tolerances and iteration count (the same answer on a loaded
+    machine); ``max_cpu_time`` is only a last resort, and a solve stopped by it says so in its
+    status (``Maximum_CpuTime_Exceeded``).
+    """
 
     max_iter: int = 300
     tol: float = 1e-4
     acceptable_tol: float = 1e-3
+    acceptable_iter: int = 5  # stop after this many consecutive "acceptable" iterations
     max_cpu_time: float = 120.0
     hessian: str = "limited-memory"
-    mu_strategy: str = "adaptive"
+    mu_strategy: str = "monotone"  # measured: fewer iterations than "adaptive" on eq. 5
     end_at_rest: bool = True
-    margin_constraint: bool = False  # impose ρ̃ >= ζ as in eq. 5 (slower; off by default)
+    margin_constraint: bool = False  # pass ρ̃ >= ζ to IPOPT as a constraint (see module doc)
+    accel_change_weight: float = 0.0  # μ (s⁴/m): objective ρ̃ − μ Σ_k ‖a_{k+1} − a_k‖²
     stop_at_smooth: float | None = None  # stop IPOPT once ρ̃ reaches this value
     stop_at_exact: float | None = None  # stop IPOPT once the exact ρ of the iterate reaches it
     print_level: int = 0
@@ -295,7 +303,10 @@ class OptimizerOptions:
 
 @dataclass
 class NLPSolution:
-    """Result of one :meth:`TrajectoryOptimizer.solve`: per-drone p, v, a (K, 3) and figures."""
+    """Result of one :meth:`TrajectoryOptimizer.solve`: per-drone p, v, a (K, 3) and figures.
+
+    ``smooth_robustness`` is ρ̃ (eq. 5, or ^wρ̃ of eq. 6) of the returned samples, ``objective``
+    what IPOPT maximised (ρ̃ minus the smoothness term, if any)."""
 
     p: dict[str, np.ndarray]
     v: dict[str, np.ndarray]
@@ -305,20 +316,36 @@ class NLPSolution:
     solve_time: float
     status: str
     success: bool
-    history: list[tuple[int, float]] = field(default_factory=list)  # (iteration, ρ̃)
+    history: list[tuple[int, float]] = field(default_factory=list)  # (iteration, objective)
+    objective: float = float("nan")
 
 
 IterationCallback = Callable[[int, float, float], None]  # (iteration, ρ̃, primal infeasibility)
+Pin = tuple[int, Any, Any, Any]  # (sample k, p_k | None, v_k | None, a_k | None)
+
+ACTIVATION_OFFSET = 1e3  # m: ρ̃_q + (1 − active_q)·1e3 drops task q out of every soft-min
+
+
+def _stable_windows(mission: Mission) -> bool:
+    """Exact per-window shifts when λ_temporal × (the largest robustness spread the workspace
+    allows) could underflow the shared window sums (see planning/stl/smooth.py)."""
+    ws = mission.world.workspace
+    spread = float(np.linalg.norm(ws.size)) + 1.0
+    return mission.planner.lambdas.temporal * spread > 600.0
 
 
 class TrajectoryOptimizer:
     """The NLP of eq. 5 / eq. 6 for one mission shape, built once and solved many times.
 
     Shape = mission geometry, planned drones, tasks, number of steps N, which other drones are
-    fixed (their positions are parameters), ``start_step`` (where sample 0 is on the mission
-    grid: it shifts the fixed drones only), weighted or not and the spec parts (safety, home).
+    fixed (their positions are parameters), weighted or not and the spec parts (safety, home).
     Everything that varies per solve is an argument of :meth:`solve`: initial states, limits,
-    fixed drones' positions, final state, initial guess.
+    pinned samples, fixed drones' positions, which tasks are active, final state, initial guess.
+
+    ``task_ids``: target ids, blade ids (every side) or blade side ids. Each task sub-spec
+    (tr.q, bla.s) has an activation parameter: ``solve(active=...)`` switches tasks off without
+    rebuilding (ρ̃_q + (1 − a_q)·10³ leaves every soft-min above it), so one solver serves any
+    subset of its tasks (attrition solvers are built at flight start).
     """
 
     def __init__(
@@ -335,6 +362,8 @@ class TrajectoryOptimizer:
     ) -> None:
         import casadi as ca
 
+        from planning.stl.smooth import SmoothEvaluator
+
         t0 = time.perf_counter()
         self.mission = mission
         self.options = options or OptimizerOptions()
@@ -344,6 +373,7 @@ class TrajectoryOptimizer:
         self.steps = mission.timing.steps if steps is None else int(steps)
         self.weighted = weighted
         self.ts = mission.ts
+        self._lock = threading.Lock()
         n, k_len = self.steps, self.steps + 1
         dummy = {vid: np.zeros((k_len, 3)) for vid in self.fixed_ids}
         self.spec = MissionSpec.build(
@@ -352,12 +382,16 @@ class TrajectoryOptimizer:
         )
         self.task_ids = self.spec.tasks
         self._safety, self._home = safety, home
+        # the task sub-specs and their units (target id or side id), one activation each
+        self._task_subs = [s for s in self.spec.subspecs if s.category in ("tr", "bla")]
+        self.task_units = tuple(s.side or s.task for s in self._task_subs)  # type: ignore[misc]
 
         # decision vector: per drone [p (K×3), v (K×3), a (K×3)], column-major per block
         self._block = 9 * k_len
-        x = ca.SX.sym("x", self._block * len(self.vehicle_ids))
+        x = ca.MX.sym("x", self._block * len(self.vehicle_ids))
         positions: dict[str, Any] = {}
         constraints = []
+        smooth_acc = 0
         ts = self.ts
         self._slices: dict[str, tuple[slice, slice, slice]] = {}
         for i, vid in enumerate(self.vehicle_ids):
@@ -371,33 +405,37 @@ class TrajectoryOptimizer:
             constraints.append(ca.vec(p[1:, :] - p[:-1, :] - ts * v[:-1, :]
                                       - 0.5 * ts * ts * a[:-1, :]))
             constraints.append(ca.vec(v[1:, :] - v[:-1, :] - ts * a[:-1, :]))
+            if self.options.accel_change_weight > 0:
+                smooth_acc = smooth_acc + ca.sumsqr(a[1:, :] - a[:-1, :])
         params = []
         for vid in self.fixed_ids:
-            sym = ca.SX.sym(f"fixed_{vid}", k_len, 3)
+            sym = ca.MX.sym(f"fixed_{vid}", k_len, 3)
             positions[vid] = sym
             params.append(ca.vec(sym))
-        from planning.stl.smooth import SmoothEvaluator
-
-        # REQUESTS.md: MissionSpec.smooth_robustness cannot take symbolic fixed positions yet,
-        # so the spec's formula is evaluated here on {planned: SX, fixed: SX parameters}.
-        evaluator = SmoothEvaluator(positions, mission.planner.smoothing, weighted)
-        rho = evaluator.values(self.spec.formula, 0, 0)[0]
+        active = ca.MX.sym("active", len(self._task_subs))
+        params.append(active)
+        offsets = {s.formula: (1 - active[i]) * ACTIVATION_OFFSET
+                   for i, s in enumerate(self._task_subs)}
+        # one MX graph of whole-vector operations (a few thousand nodes whatever N is): built
+        # in ~0.1 s, and its gradient costs ~1.5 ms (an expanded SX graph: 1.4 s, 6.7 ms)
+        evaluator = SmoothEvaluator(positions, mission.planner.lambdas, weighted,
+                                    stable_windows=_stable_windows(mission), offsets=offsets)
+        rho = evaluator.evaluate(self.spec.formula, 0, 0)[0]
         self._n_dyn = sum(c.shape[0] for c in constraints)
         g = ca.vertcat(*constraints)
         if self.options.margin_constraint:
             g = ca.vertcat(g, rho)
-        p_sym = ca.vertcat(*params) if params else ca.SX(0, 1)
+        p_sym = ca.vertcat(*params)
+        objective = rho - self.options.accel_change_weight * smooth_acc
         t_graph = time.perf_counter() - t0
-        # SX functions wrapped in one MX call each: nlpsol then derives the objective's gradient
-        # once by SX reverse mode (~3x faster set-up than nlpsol on the raw SX expressions)
         self._rho_fn = ca.Function("rho", [x, p_sym], [rho])
-        g_fn = ca.Function("dynamics", [x, p_sym], [g])
         opts = self.options
         ipopt = {
             "hessian_approximation": opts.hessian,
             "mu_strategy": opts.mu_strategy,
             "tol": opts.tol,
             "acceptable_tol": opts.acceptable_tol,
+            "acceptable_iter": opts.acceptable_iter,
             "max_iter": opts.max_iter,
             "max_cpu_time": opts.max_cpu_time,
             "print_level": opts.print_level,
@@ -406,12 +444,10 @@ class TrajectoryOptimizer:
         }
         ipopt.update(opts.extra)
         self._callback = _IterationRecorder(x.shape[0], g.shape[0], p_sym.shape[0])
-        xm = ca.MX.sym("x", x.shape[0])
-        pm = ca.MX.sym("p", p_sym.shape[0])
-        nlp = {"x": xm, "f": -self._rho_fn(xm, pm), "g": g_fn(xm, pm), "p": pm}
+        nlp = {"x": x, "f": -objective, "g": g, "p": p_sym}
         self.solver = ca.nlpsol(
             "stl_nlp", "ipopt", nlp,
-            {"ipopt": ipopt, "print_time": False, "expand": False,
+            {"ipopt": ipopt, "print_time": False,
              "iteration_callback": self._callback, "error_on_fail": False},
         )
         self.last_solution_x: np.ndarray | None = None
@@ -420,6 +456,7 @@ class TrajectoryOptimizer:
         self.n_p = int(p_sym.shape[0])
         self.graph_time = t_graph
         self.build_time = time.perf_counter() - t0
+        self._exact_specs: dict[tuple[str, ...], MissionSpec] = {}
         log.info("NLP built: %d variables, %d constraints, graph %.2f s, nlpsol %.2f s",
                  self.n_x, self.n_g, t_graph, self.build_time - t_graph)
 
@@ -446,22 +483,36 @@ class TrajectoryOptimizer:
             )
         return out
 
-    def _params(self, fixed_positions: Mapping[str, np.ndarray] | None, start_step: int) -> Any:
+    def active_units(self, active: Collection[str] | Mapping[str, bool] | None) -> set[str]:
+        """The task units (targets, sides) switched on by ``active``: None = all; a collection
+        of target / blade / side ids (a blade id means all its sides); or {id: bool}."""
+        if active is None:
+            return set(self.task_units)
+        if isinstance(active, Mapping):
+            active = [k for k, on in active.items() if on]
+        wanted = set(active)
+        return {u for u, s in zip(self.task_units, self._task_subs, strict=True)
+                if u in wanted or s.task in wanted}
+
+    def _params(self, fixed_positions: Mapping[str, np.ndarray] | None, start_step: int,
+                active: set[str]) -> np.ndarray:
         k_len = self.steps + 1
         parts = []
         for vid in self.fixed_ids:
             if not fixed_positions or vid not in fixed_positions:
                 raise ValueError(f"fixed drone {vid!r} needs its positions")
-            arr = np.asarray(fixed_positions[vid], float)
+            arr = np.asarray(fixed_positions[vid], float).reshape(-1, 3)
             idx = np.minimum(np.arange(start_step, start_step + k_len), len(arr) - 1)
             parts.append(arr[idx].reshape(-1, order="F"))
-        return np.concatenate(parts) if parts else np.zeros(0)
+        parts.append(np.array([1.0 if u in active else 0.0 for u in self.task_units]))
+        return np.concatenate(parts)
 
     def _bounds(
         self,
         initial: Mapping[str, tuple[Sequence[float], Sequence[float]]],
         limits: Mapping[str, Limits],
-        final: Mapping[str, tuple[Sequence[float], Sequence[float]]] | None,
+        final: Mapping[str, tuple[Any, Any]] | None,
+        pins: Mapping[str, Sequence[Pin]] | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         k_len = self.steps + 1
         lbx = np.full(self.n_x, -np.inf)
@@ -488,30 +539,39 @@ class TrajectoryOptimizer:
                     lo_v[-1] = hi_v[-1] = np.asarray(vf, float)
             elif self.options.end_at_rest:
                 lo_v[-1] = hi_v[-1] = 0.0
+            for k, pk, vk, ak in (pins or {}).get(vid, ()):
+                if not 0 <= k < k_len:
+                    raise ValueError(f"pin of {vid} at sample {k} outside 0..{k_len - 1}")
+                for lo, hi, value in ((lo_p, hi_p, pk), (lo_v, hi_v, vk), (lo_a, hi_a, ak)):
+                    if value is not None:
+                        lo[k] = hi[k] = np.asarray(value, float)
             for blk, lo, hi in ((sl[0], lo_p, hi_p), (sl[1], lo_v, hi_v), (sl[2], lo_a, hi_a)):
                 lbx[blk] = lo.reshape(-1, order="F")
                 ubx[blk] = hi.reshape(-1, order="F")
         return lbx, ubx
 
     def exact_spec(
-        self, fixed_positions: Mapping[str, np.ndarray] | None = None, fixed_start_step: int = 0
+        self, fixed_positions: Mapping[str, np.ndarray] | None = None, fixed_start_step: int = 0,
+        active: Collection[str] | Mapping[str, bool] | None = None,
     ) -> MissionSpec:
-        """The spec with the fixed drones' real positions, for exact evaluation of a result.
-
-        ``self.spec`` holds zero dummies for fixed drones (their positions are NLP parameters),
-        so evaluate solutions with fixed drones through this spec, not ``self.spec``.
-        """
-        if not self.fixed_ids:
+        """The spec with the fixed drones' real positions and only the ``active`` tasks, for
+        exact evaluation of a result (``self.spec`` holds zero dummies for fixed drones)."""
+        units = self.active_units(active)
+        tasks = tuple(u for u in self.task_units if u in units)
+        if not self.fixed_ids and len(tasks) == len(self.task_units):
             return self.spec
         fixed = {vid: np.asarray(fixed_positions[vid], float)  # type: ignore[index]
                  for vid in self.fixed_ids}
         return MissionSpec.build(
-            self.mission, vehicles=self.vehicle_ids, tasks=self.task_ids,
+            self.mission, vehicles=self.vehicle_ids, tasks=tasks,
             horizon=self.steps * self.ts, fixed_positions=fixed, start_step=fixed_start_step,
             safety=self._safety, home=self._home)
 
     def smooth_robustness(self, x: np.ndarray, params: np.ndarray | None = None) -> float:
-        return float(self._rho_fn(x, params if params is not None else np.zeros(self.n_p)))
+        """ρ̃ of a decision vector (``params`` default: no fixed drones, every task active)."""
+        if params is None:
+            params = self._params({}, 0, set(self.task_units))
+        return float(self._rho_fn(x, params))
 
     # ---- solve -------------------------------------------------------------------------------
     def solve(
@@ -524,13 +584,20 @@ class TrajectoryOptimizer:
         final: Mapping[str, tuple[Sequence[float] | None, Sequence[float] | None]] | None = None,
         on_iteration: IterationCallback | None = None,
         stop_at_smooth: float | None = None,
+        pins: Mapping[str, Sequence[Pin]] | None = None,
+        active: Collection[str] | Mapping[str, bool] | None = None,
+        stop_at_exact: float | None = None,
     ) -> NLPSolution:
         """Solve from ``guess`` (per drone p, v, a on the K samples).
 
         ``initial``: (p_0, v_0) per drone (default: the guess's first sample). ``limits``: per
         drone (default: nominal). ``fixed_positions``: the fixed drones' (K', 3) positions on
         the mission grid, used from ``fixed_start_step``. ``final``: optional (p_N, v_N) per drone
-        (``None`` entries leave it free). ``stop_at_smooth`` ends IPOPT early at that ρ̃.
+        (``None`` entries leave it free). ``pins``: per drone (k, p_k, v_k, a_k) samples fixed
+        through their bounds (``None`` leaves that part free), e.g. a₀ for acceleration
+        continuity at a splice or a pinned prefix. ``active``: the tasks on (see
+        :meth:`active_units`). ``stop_at_smooth`` / ``stop_at_exact`` end IPOPT early once the
+        iterate's ρ̃ / exact ρ (of the active spec) reaches that value.
         """
         initial = dict(initial or {})
         for vid in self.vehicle_ids:
@@ -538,31 +605,37 @@ class TrajectoryOptimizer:
                 initial[vid] = (guess[vid].p[0], guess[vid].v[0])
         limits = {vid: (limits or {}).get(vid, self.mission.vehicle(vid).limits)
                   for vid in self.vehicle_ids}
-        lbx, ubx = self._bounds(initial, limits, final)
+        lbx, ubx = self._bounds(initial, limits, final, pins)
         x0 = np.clip(self.pack(guess), lbx, ubx)
-        params = self._params(fixed_positions, fixed_start_step)
+        units = self.active_units(active)
+        params = self._params(fixed_positions, fixed_start_step, units)
         lbg = np.zeros(self.n_g)
         ubg = np.zeros(self.n_g)
         if self.options.margin_constraint:
             lbg[-1], ubg[-1] = self.mission.planner.margin, np.inf
-        exact_target = self.options.stop_at_exact
+        exact_target = stop_at_exact if stop_at_exact is not None else self.options.stop_at_exact
         exact_fn = None
         if exact_target is not None:
-            fixed_now = {vid: np.asarray(fixed_positions[vid], float)[
-                np.minimum(np.arange(fixed_start_step, fixed_start_step + self.steps + 1),
-                           len(fixed_positions[vid]) - 1)] for vid in self.fixed_ids}
+            k_len = self.steps + 1
+            fixed_now = {vid: np.asarray(fixed_positions[vid], float).reshape(-1, 3)[  # type: ignore[index]
+                np.minimum(np.arange(fixed_start_step, fixed_start_step + k_len),
+                           len(np.asarray(fixed_positions[vid]).reshape(-1, 3)) - 1)]  # type: ignore[index]
+                for vid in self.fixed_ids}
+            spec = self.exact_spec({v: p for v, p in fixed_now.items()}, 0, units)
 
             def exact_fn(xk: np.ndarray) -> float:
                 st = self.unpack(xk)
-                signals = {vid: g.p for vid, g in st.items()} | fixed_now
-                return float(ExactEvaluator(signals).values(self.spec.formula, 0, 0)[0])
+                return spec.robustness({vid: g.p for vid, g in st.items()})
 
-        self._callback.reset(on_iteration, stop_at_smooth if stop_at_smooth is not None
-                             else self.options.stop_at_smooth, exact_fn, exact_target)
-        t0 = time.perf_counter()
-        res = self.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=params)
-        solve_time = time.perf_counter() - t0
-        stats = self.solver.stats()
+        with self._lock:
+            self._callback.reset(on_iteration, stop_at_smooth if stop_at_smooth is not None
+                                 else self.options.stop_at_smooth, exact_fn, exact_target)
+            t0 = time.perf_counter()
+            res = self.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=params)
+            solve_time = time.perf_counter() - t0
+            stats = self.solver.stats()
+            stopped = self._callback.stopped
+            history = list(self._callback.history)
         x = np.asarray(res["x"], float).reshape(-1)
         x = np.clip(x, lbx, ubx)
         states = self.unpack(x)
@@ -572,17 +645,21 @@ class TrajectoryOptimizer:
             p, v = _rollout(st.p[0], st.v[0], st.a[:-1], self.ts)
             p_out[vid], v_out[vid], a_out[vid] = p, v, st.a
         status = str(stats.get("return_status", "unknown"))
-        if self._callback.stopped:
+        if stopped:
             status = "Stopped_At_Target_Robustness"
         self.last_solution_x = x
+        packed = self.pack({vid: StateGuess(p_out[vid], v_out[vid], a_out[vid])
+                            for vid in self.vehicle_ids})
+        rho = float(self._rho_fn(packed, params))
         return NLPSolution(
             p=p_out, v=v_out, a=a_out,
-            smooth_robustness=-float(res["f"]),
-            iterations=int(stats.get("iter_count", len(self._callback.history))),
+            smooth_robustness=rho,
+            iterations=int(stats.get("iter_count", len(history))),
             solve_time=solve_time,
             status=status,
-            success=bool(stats.get("success", False)) or self._callback.stopped,
-            history=list(self._callback.history),
+            success=bool(stats.get("success", False)) or stopped,
+            history=history,
+            objective=-float(res["f"]),
         )
 
 
@@ -856,12 +933,8 @@ def plan_mission(
             raise AssignmentError(f"task assignment failed: {exc}") from None
         t_milp = time.perf_counter() - t
         guess = warm_start(mission, assignment)
-        stats["milp"] = {
-            "objective": assignment.objective, "makespan": assignment.makespan,
-            "total_time": assignment.total_time, "solve_time": assignment.solve_time,
-            "status": assignment.status, "mip_gap": assignment.mip_gap,
-            "routes": assignment.task_order(), "warnings": assignment.warnings,
-        }
+        stats["milp"] = dict(assignment.report(), mip_gap=assignment.mip_gap,
+                             routes=assignment.task_order(), warnings=assignment.warnings)
         emit("milp_done", {"time": t_milp, "assignment": assignment})
     elif init == "hover":
         guess = {v.id: hover_guess(v.start, mission.timing.steps) for v in mission.vehicles}
@@ -894,12 +967,20 @@ def plan_mission(
             runs.append(True)
     plan, t_build, sol = max(results, key=lambda r: r[0].robustness)
     total = time.perf_counter() - t_start
+    zeta = mission.planner.margin
     stats.update({
         "times_s": {"milp": t_milp, "build": t_build, "solve": sol.solve_time, "total": total},
         "iterations": sol.iterations,
         "ipopt_status": sol.status,
         "smooth_robustness": sol.smooth_robustness,
-        "margin": mission.planner.margin,
+        "smoothing": mission.planner.lambdas.as_dict(),
+        "margin": zeta,
+        # eq. 5: ρ̃ >= ζ (checked on the optimum; imposed in IPOPT with margin_constraint)
+        "eq5": {"smooth_robustness": sol.smooth_robustness, "margin": zeta,
+                "met": bool(sol.smooth_robustness >= zeta),
+                "weighted": plan.weighted,
+                "constraint": "ipopt" if (options or OptimizerOptions()).margin_constraint
+                else "checked"},
         "n_variables": opt.n_x, "n_constraints": opt.n_g,
         "attempts": len(results),
     })

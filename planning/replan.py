@@ -480,35 +480,12 @@ class Replanner:
                limits: Mapping[str, Limits], fixed: Mapping[str, np.ndarray],
                final: Mapping[str, tuple[Any, Any]] | None,
                pins: Mapping[str, list[tuple[int, Any, Any, Any]]]) -> NLPSolution:
-        """``TrajectoryOptimizer.solve`` with some samples pinned (k, p, v, a; None = free).
-
-        OPTIMIZER_REQUESTS.md asks for this in the optimiser; until then its bounds are
-        extended here for the duration of the call (the solver is locked meanwhile).
-        """
+        """``TrajectoryOptimizer.solve`` with some samples pinned (k, p, v, a; None = free)."""
         opt = entry.opt
         assert opt is not None
-        original = opt._bounds
-
-        def bounds(initial_: Any, limits_: Any, final_: Any) -> tuple[np.ndarray, np.ndarray]:
-            lbx, ubx = original(initial_, limits_, final_)
-            k_len = opt.steps + 1
-            for vid, items in pins.items():
-                blocks = opt._slices[vid]
-                for k, *values in items:
-                    for blk, value in zip(blocks, values, strict=True):
-                        if value is None:
-                            continue
-                        idx = blk.start + np.arange(3) * k_len + k
-                        lbx[idx] = ubx[idx] = np.asarray(value, float)
-            return lbx, ubx
-
         with entry.lock:
-            opt._bounds = bounds  # type: ignore[method-assign]
-            try:
-                return opt.solve(guess, initial=initial, limits=limits,
-                                 fixed_positions=fixed, fixed_start_step=0, final=final)
-            finally:
-                del opt._bounds
+            return opt.solve(guess, initial=initial, limits=limits, fixed_positions=fixed,
+                             fixed_start_step=0, final=final, pins=pins)
 
     # ---- checks ------------------------------------------------------------------------------
     def window_spec(self, vehicle_ids: Sequence[str], start_step: int, steps: int,

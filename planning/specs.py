@@ -141,9 +141,10 @@ class MissionSpec:
         home: bool = True,
         weights: Weights | None = None,
     ) -> MissionSpec:
-        """The spec for ``vehicles`` (default all not fixed), ``tasks`` (target / blade ids,
-        default all), over ``horizon`` seconds (default T_N); ``fixed_positions`` are the other
-        drones' (K', 3) positions, used from ``start_step`` on (held at their last sample)."""
+        """The spec for ``vehicles`` (default all not fixed), ``tasks`` (target ids, blade ids
+        meaning every side of the blade, or blade side ids meaning that side alone; default
+        all), over ``horizon`` seconds (default T_N); ``fixed_positions`` are the other drones'
+        (K', 3) positions, used from ``start_step`` on (held at their last sample)."""
         fixed_in = dict(fixed_positions or {})
         known = set(mission.vehicle_ids)
         for vid in fixed_in:
@@ -160,8 +161,9 @@ class MissionSpec:
         if not scope:
             raise ValueError("vehicles: a spec needs at least one planned drone")
         task_ids = tuple(mission.task_ids() if tasks is None else tasks)
+        known_tasks = set(mission.task_ids()) | {s.id for b in mission.blades for s in b.sides}
         for tid in task_ids:
-            if tid not in mission.task_ids():
+            if tid not in known_tasks:
                 raise ValueError(f"tasks: unknown task {tid!r}")
         ts = mission.ts
         n = mission.timing.steps if horizon is None else steps(horizon, ts)
@@ -271,7 +273,7 @@ class MissionSpec:
     def smooth_robustness(
         self,
         positions: Mapping[str, Any],
-        smoothing: float | None = None,
+        smoothing: Any = None,
         weighted: bool = False,
         tanh_gain: float | None = None,
         stable_windows: bool | None = None,
@@ -280,12 +282,12 @@ class MissionSpec:
         numpy positions, a CasADi scalar for SX/MX positions (the optimiser's objective).
         ``stable_windows``: see :mod:`planning.stl.smooth` (default: numpy yes, CasADi no)."""
         ev = self._smooth_evaluator(positions, smoothing, weighted, tanh_gain, stable_windows)
-        return _scalar(ev, ev.values(self.formula, 0, 0))
+        return _scalar(ev, ev.evaluate(self.formula, 0, 0))
 
     def weighted_smooth_robustness(
         self,
         positions: Mapping[str, Any],
-        smoothing: float | None = None,
+        smoothing: Any = None,
         tanh_gain: float | None = None,
         stable_windows: bool | None = None,
     ) -> Any:
@@ -295,12 +297,12 @@ class MissionSpec:
     def smooth_by_spec(
         self,
         positions: Mapping[str, Any],
-        smoothing: float | None = None,
+        smoothing: Any = None,
         stable_windows: bool | None = None,
     ) -> dict[str, Any]:
         """{sub-spec name: ρ̃ at t_0} sharing one evaluator (floats or CasADi scalars)."""
         ev = self._smooth_evaluator(positions, smoothing, False, None, stable_windows)
-        return {s.name: _scalar(ev, ev.values(s.formula, 0, 0)) for s in self.subspecs}
+        return {s.name: _scalar(ev, ev.evaluate(s.formula, 0, 0)) for s in self.subspecs}
 
     def approximation_gap(
         self, positions: Mapping[str, Any], smoothing: float | None = None
@@ -319,7 +321,7 @@ class MissionSpec:
         tanh_gain: float | None,
         stable_windows: bool | None,
     ) -> SmoothEvaluator:
-        lam = self.mission.planner.smoothing if smoothing is None else smoothing
+        lam = self.mission.planner.lambdas if smoothing is None else smoothing
         return SmoothEvaluator(
             self.signals(positions), lam, weighted, tanh_gain, stable_windows=stable_windows
         )
@@ -388,12 +390,13 @@ def _task_specs(
                          label=f"tr.{target.id}")
         out.append(SubSpec(f"tr.{target.id}", "tr", phi, tuple(drones), task=target.id))
     for blade in mission.blades:
-        if blade.id not in wanted:
+        sides = [s for s in blade.sides if blade.id in wanted or s.id in wanted]
+        if not sides:
             continue
         drones = _capable(mission, scope, blade.requires, f"blade {blade.id!r}")
         sweep = steps(blade.sweep_time, ts)
         lower, upper = blade.band
-        for side in blade.sides:
+        for side in sides:
             sweeps = [
                 Always(
                     conjunction(
@@ -424,3 +427,16 @@ def _home_specs(mission: Mission, scope: Sequence[str], n: int) -> list[SubSpec]
 def mission_spec(mission: Mission, **kwargs: Any) -> MissionSpec:
     """Shorthand for :meth:`MissionSpec.build`."""
     return MissionSpec.build(mission, **kwargs)
+
+
+def smooth_robustness_of(
+    mission: Mission, positions: Mapping[str, Any], weighted: bool = False
+) -> float:
+    """ρ̃_φ(x, t_0) of the whole mission (eq. 2) on numeric (K, 3) positions (or trajectories)
+    of every drone, K = N + 1, with the mission's λ per level (``mission.planner.lambdas``),
+    evaluated with exact per-window shifts: the value eq. 5 constrains (ρ̃ >= ζ), to report next
+    to the exact ρ. ``weighted``: ^wρ̃ of eq. 6 with ``mission.weights``."""
+    spec = MissionSpec.build(mission)
+    numeric = {k: np.asarray(_positions_array(v), float) for k, v in positions.items()}
+    return float(spec.smooth_robustness(numeric, weighted=weighted and mission.weights is not None,
+                                        stable_windows=True))

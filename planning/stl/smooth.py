@@ -37,7 +37,9 @@ Distances use √(‖Δ‖² + δ²) − δ, δ = 1e-6 m (see :mod:`planning.stl
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -67,38 +69,136 @@ def _add(left: tuple, right: tuple) -> tuple:
     return tuple(x + y for x, y in zip(left, right, strict=True))
 
 
+LEVELS = ("predicate", "boolean", "temporal", "top")
+
+
+@dataclass(frozen=True)
+class Smoothing:
+    """λ per level of a formula (the paper's §4.3 uses one λ for every soft-min / soft-max).
+
+    * ``predicate`` — inside a predicate and ⋀/⋁ of predicates: the faces of a box
+      (p ∈ box = ⋀ of 6 half-spaces), p ∉ box (⋁ of 6), a band, ⋀ of the obstacles;
+    * ``boolean``  — the other ⋀/⋁ (e.g. ⋁ over the drones that may serve a target);
+    * ``temporal`` — □/◇ (and U) over their windows;
+    * ``top``      — the root conjunction of the evaluated formula and the conjunctions nested
+      directly in it (for a mission: the ⋀ over categories and sub-specifications, eq. 2).
+
+    Every level's soft-min (LSE) and soft-max (weighted average) is at most the exact min / max
+    whatever its λ, so ρ̃ <= ρ holds for any choice (for formulas without ¬); a larger λ brings
+    that level closer to exact (LSE within log(n)/λ). Equal levels reproduce the single-λ
+    semantics (and the flattening of nested soft-mins into one LSE).
+    """
+
+    predicate: float
+    boolean: float
+    temporal: float
+    top: float
+
+    def __post_init__(self) -> None:
+        for name in LEVELS:
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"smoothing λ must be positive, got {name}={value}")
+
+    @classmethod
+    def uniform(cls, lam: float) -> Smoothing:
+        return cls(lam, lam, lam, lam)
+
+    @classmethod
+    def of(cls, value: float | Smoothing | Mapping[str, float]) -> Smoothing:
+        """A :class:`Smoothing` from one λ, a mapping of levels, or a Smoothing."""
+        if isinstance(value, Smoothing):
+            return value
+        if isinstance(value, Mapping):
+            return cls(**{k: float(v) for k, v in value.items()})
+        try:
+            lam = float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"smoothing λ must be positive, got {value!r}") from None
+        if not (math.isfinite(lam) and lam > 0):
+            raise ValueError(f"smoothing λ must be positive, got {value}")
+        return cls.uniform(lam)
+
+    @property
+    def is_uniform(self) -> bool:
+        return self.predicate == self.boolean == self.temporal == self.top
+
+    def as_dict(self) -> dict[str, float]:
+        return {name: float(getattr(self, name)) for name in LEVELS}
+
+
 class SmoothEvaluator:
     """Smooth (optionally weighted) robustness of formulas over one set of signals."""
 
     def __init__(
         self,
         signals: Signals,
-        smoothing: float,
+        smoothing: float | Smoothing | Mapping[str, float],
         weighted: bool = False,
         tanh_gain: float | None = None,
         ops: NumpyOps | CasadiOps | None = None,
         stable_windows: bool | None = None,
+        offsets: Mapping[Formula, Any] | None = None,
     ) -> None:
-        if not smoothing > 0:
-            raise ValueError(f"smoothing λ must be positive, got {smoothing}")
+        self.smoothing = Smoothing.of(smoothing)
+        # ρ̃ of these nodes gets the (possibly symbolic) offset added: a task's activation
+        # parameter, ρ̃_q + (1 − active_q)·BIG, switches it out of every soft-min above it
+        self.offsets = dict(offsets or {})
         self.ops = ops or ops_for(signals)
         self.positions = self.ops.positions(signals)
         self.length = signal_length(self.positions)
-        self.lam = float(smoothing)
+        self.lam = float(self.smoothing.predicate)  # default λ of the soft-min/max helpers
         self.weighted = weighted
-        self.gain = float(tanh_gain) if tanh_gain is not None else self.lam
+        self._tanh_gain = float(tanh_gain) if tanh_gain is not None else None
+        self._top: set[int] = set()
         # default: exact per-window shifts for numpy (cheap), shared sums for CasADi (fast graph)
         self.stable_windows = (not self.ops.symbolic) if stable_windows is None else stable_windows
         self._values: dict[tuple[int, int, int], Vector] = {}
-        self._terms: dict[tuple[int, int, int], list[Vector]] = {}
+        self._terms: dict[tuple[int, int, int, float], list[Vector]] = {}
         self._keep: list[Formula] = []
 
+    # ---- levels ------------------------------------------------------------------------------
+    def mark_top(self, formula: Formula) -> None:
+        """Make ``formula`` the root: it (if a ⋀) and the ⋀ nested directly in it get λ_top."""
+        stack = [formula]
+        while stack:
+            node = stack.pop()
+            if isinstance(node, And):
+                self._top.add(id(node))
+                self._keep.append(node)
+                stack.extend(node.args)
+
+    def level_lambda(self, node: Formula) -> float:
+        """λ of the soft-min / soft-max that ``node`` itself applies (see :class:`Smoothing`)."""
+        sm = self.smoothing
+        if isinstance(node, Predicate):
+            return sm.predicate
+        if isinstance(node, And | Or):
+            if id(node) in self._top:
+                return sm.top
+            if all(isinstance(a, Predicate) for a in node.args):
+                return sm.predicate
+            return sm.boolean
+        if isinstance(node, Implies):
+            return sm.boolean
+        return sm.temporal
+
+    def gain(self, node: Formula) -> float:
+        """wSTL tanh gain k of ``node`` (default: its λ)."""
+        return self._tanh_gain if self._tanh_gain is not None else self.level_lambda(node)
+
+    def evaluate(self, formula: Formula, lo: int, hi: int) -> Vector:
+        """ρ̃ of ``formula`` as the root (its top conjunction at λ_top) on samples lo..hi."""
+        self.mark_top(formula)
+        return self.values(formula, lo, hi)
+
     # ---- soft min / max ----------------------------------------------------------------------
-    def softmin_elementwise(self, terms: list[Vector]) -> Vector:
+    def softmin_elementwise(self, terms: list[Vector], lam: float | None = None) -> Vector:
         """Per sample: −1/λ log Σ_i e^{−λ t_i}, shifted by the per-sample min (exact)."""
         if len(terms) == 1:
             return terms[0]
-        ops, lam = self.ops, self.lam
+        ops = self.ops
+        lam = self.lam if lam is None else lam
         m = terms[0]
         for t in terms[1:]:
             m = ops.fmin(m, t)
@@ -107,11 +207,12 @@ class SmoothEvaluator:
             total = total + ops.exp(-lam * (t - m))
         return m - ops.log(total) / lam
 
-    def softmax_elementwise(self, values: list[Vector]) -> Vector:
+    def softmax_elementwise(self, values: list[Vector], lam: float | None = None) -> Vector:
         """Per sample: Σ_i v_i e^{λ v_i} / Σ_i e^{λ v_i}, shifted by the per-sample max."""
         if len(values) == 1:
             return values[0]
-        ops, lam = self.ops, self.lam
+        ops = self.ops
+        lam = self.lam if lam is None else lam
         m = values[0]
         for v in values[1:]:
             m = ops.fmax(m, v)
@@ -122,17 +223,19 @@ class SmoothEvaluator:
             den = den + w
         return num / den
 
-    def softmin_reduce(self, x: Vector) -> Any:
+    def softmin_reduce(self, x: Vector, lam: float | None = None) -> Any:
         """Scalar −1/λ log Σ_k e^{−λ x_k} over a vector."""
-        ops, lam = self.ops, self.lam
+        ops = self.ops
+        lam = self.lam if lam is None else lam
         if ops.length(x) == 1:
             return x
         m = ops.reduce_min(x)
         return m - ops.log(ops.reduce_sum(ops.exp(-lam * (x - m)))) / lam
 
-    def softmax_reduce(self, x: Vector) -> Any:
+    def softmax_reduce(self, x: Vector, lam: float | None = None) -> Any:
         """Scalar Σ x e^{λx} / Σ e^{λx} over a vector."""
-        ops, lam = self.ops, self.lam
+        ops = self.ops
+        lam = self.lam if lam is None else lam
         if ops.length(x) == 1:
             return x
         m = ops.reduce_max(x)
@@ -146,22 +249,29 @@ class SmoothEvaluator:
         cached = self._values.get(key)
         if cached is None:
             cached = self._compute(node, lo, hi)
+            if node in self.offsets:
+                cached = cached + self.offsets[node]
             self._values[key] = cached
             self._keep.append(node)
         return cached
 
-    def min_terms(self, node: Formula, lo: int, hi: int) -> list[Vector]:
-        """Vectors whose per-sample soft-min is ρ̃_node (flattening of nested conjunctions)."""
-        key = (id(node), lo, hi)
+    def min_terms(self, node: Formula, lo: int, hi: int, lam: float | None = None
+                  ) -> list[Vector]:
+        """Vectors whose per-sample soft-min at ``lam`` (default: the node's own λ) is ρ̃_node:
+        nested conjunctions at the same λ flatten exactly into one LSE."""
+        own = self.level_lambda(node)
+        lam = own if lam is None else lam
+        key = (id(node), lo, hi, lam)
         cached = self._terms.get(key)
         if cached is not None:
             return cached
-        if isinstance(node, Predicate) and node.combine == "min":
+        flat = own == lam and node not in self.offsets
+        if isinstance(node, Predicate) and node.combine == "min" and flat:
             terms = predicate_terms(
                 node, self.positions, self.ops, lo, hi, norm_offset=SMOOTH_NORM_OFFSET
             )
-        elif isinstance(node, And) and not self._weighted_node(node):
-            terms = [t for arg in node.args for t in self.min_terms(arg, lo, hi)]
+        elif isinstance(node, And) and not self._weighted_node(node) and flat:
+            terms = [t for arg in node.args for t in self.min_terms(arg, lo, hi, lam)]
         else:
             terms = [self.values(node, lo, hi)]
         self._terms[key] = terms
@@ -172,23 +282,24 @@ class SmoothEvaluator:
         return self.weighted and not wstl.is_uniform(node.weights)
 
     def _compute(self, node: Formula, lo: int, hi: int) -> Vector:
+        lam = self.level_lambda(node)
         if isinstance(node, Predicate):
             if node.combine == "min":
-                return self.softmin_elementwise(self.min_terms(node, lo, hi))
+                return self.softmin_elementwise(self.min_terms(node, lo, hi, lam), lam)
             terms = predicate_terms(
                 node, self.positions, self.ops, lo, hi, norm_offset=SMOOTH_NORM_OFFSET
             )
-            return self.softmax_elementwise(terms)
+            return self.softmax_elementwise(terms, lam)
         if isinstance(node, Not):
             return -self.values(node.child, lo, hi)
         if isinstance(node, And):
             if self._weighted_node(node):
-                return self.softmin_elementwise(self._scaled_arguments(node, lo, hi))
-            return self.softmin_elementwise(self.min_terms(node, lo, hi))
+                return self.softmin_elementwise(self._scaled_arguments(node, lo, hi), lam)
+            return self.softmin_elementwise(self.min_terms(node, lo, hi, lam), lam)
         if isinstance(node, Or):
             if self._weighted_node(node):
-                return self.softmax_elementwise(self._scaled_arguments(node, lo, hi))
-            return self.softmax_elementwise([self.values(a, lo, hi) for a in node.args])
+                return self.softmax_elementwise(self._scaled_arguments(node, lo, hi), lam)
+            return self.softmax_elementwise([self.values(a, lo, hi) for a in node.args], lam)
         if isinstance(node, Implies):
             return self.values(node.as_disjunction, lo, hi)
         if isinstance(node, Always | Eventually):
@@ -207,8 +318,9 @@ class SmoothEvaluator:
         pos, neg = wstl.conjunction_scales(node.weights)  # type: ignore[arg-type]
         if isinstance(node, Or):
             pos, neg = neg, pos
+        gain = self.gain(node)
         return [
-            wstl.smooth_scaled(self.values(a, lo, hi), float(p), float(q), self.gain, self.ops.tanh)
+            wstl.smooth_scaled(self.values(a, lo, hi), float(p), float(q), gain, self.ops.tanh)
             for a, p, q in zip(node.args, pos, neg, strict=True)
         ]
 
@@ -218,13 +330,13 @@ class SmoothEvaluator:
         return min(lo + node.interval.a, last), min(hi + node.interval.b, last)
 
     def _always(self, node: Always, lo: int, hi: int) -> Vector:
-        ops, lam = self.ops, self.lam
+        ops, lam = self.ops, self.smoothing.temporal
         clo, chi = self._child_range(node, lo, hi)
-        terms = self.min_terms(node.child, clo, chi)
+        terms = self.min_terms(node.child, clo, chi, lam)
         if lo == hi:
             s0, s1 = clipped_window(lo, node.interval, self.length)
             flat = ops.concat([t[s0 - clo : s1 - clo + 1] for t in terms])
-            return self._as_vector(self.softmin_reduce(flat))
+            return self._as_vector(self.softmin_reduce(flat, lam))
         if self.stable_windows:
             # leaves (m_k, s_k) with ρ̃(t_k) = m_k − log(s_k)/λ, m_k the per-sample min
             m = terms[0]
@@ -243,12 +355,12 @@ class SmoothEvaluator:
         return g - ops.log(sums + UNDERFLOW_GUARD) / lam
 
     def _eventually(self, node: Eventually, lo: int, hi: int) -> Vector:
-        ops, lam = self.ops, self.lam
+        ops, lam = self.ops, self.smoothing.temporal
         clo, chi = self._child_range(node, lo, hi)
         x = self.values(node.child, clo, chi)
         if lo == hi:
             s0, s1 = clipped_window(lo, node.interval, self.length)
-            return self._as_vector(self.softmax_reduce(x[s0 - clo : s1 - clo + 1]))
+            return self._as_vector(self.softmax_reduce(x[s0 - clo : s1 - clo + 1], lam))
         if self.stable_windows:
             ones = ops.full(1.0, ops.length(x))
             _, num, den = self._sliding(
@@ -262,14 +374,14 @@ class SmoothEvaluator:
 
     def _combine_softmin(self, left: tuple, right: tuple) -> tuple:
         """(m, s) of a soft-min block pair: m = min(m1, m2), s = Σ s_i e^{−λ(m_i − m)}."""
-        ops, lam = self.ops, self.lam
+        ops, lam = self.ops, self.smoothing.temporal
         m = ops.fmin(left[0], right[0])
         s = left[1] * ops.exp(-lam * (left[0] - m)) + right[1] * ops.exp(-lam * (right[0] - m))
         return m, s
 
     def _combine_softmax(self, left: tuple, right: tuple) -> tuple:
         """(m, num, den) of a soft-max block pair, shifted by m = max(m1, m2)."""
-        ops, lam = self.ops, self.lam
+        ops, lam = self.ops, self.smoothing.temporal
         m = ops.fmax(left[0], right[0])
         a1 = ops.exp(lam * (left[0] - m))
         a2 = ops.exp(lam * (right[0] - m))
@@ -351,12 +463,13 @@ class SmoothEvaluator:
             n = s1 - s0 + 1
             seg = x[s0 - clo : s1 - clo + 1]
             scaled = wstl.smooth_scaled_vector(
-                seg, pos[:n], neg[:n], self.gain, self.ops
+                seg, pos[:n], neg[:n], self.gain(node), self.ops
             )
+            lam = self.smoothing.temporal
             if isinstance(node, Always):
-                outputs.append(self.softmin_reduce(scaled))
+                outputs.append(self.softmin_reduce(scaled, lam))
             else:
-                outputs.append(self.softmax_reduce(scaled))
+                outputs.append(self.softmax_reduce(scaled, lam))
         return self.ops.concat(outputs)
 
     def _next(self, node: Next, lo: int, hi: int) -> Vector:
@@ -386,22 +499,24 @@ class SmoothEvaluator:
             right_p = ops.concat([right, ops.full(-_BIG, pad)])
         else:
             left_p, right_p = left, right
+        lam = self.smoothing.temporal
         running = left_p[0:n_out]
         candidates = []
         for i in range(b + 1):
             if i > 0:
-                running = self.softmin_elementwise([running, left_p[i : i + n_out]])
+                running = self.softmin_elementwise([running, left_p[i : i + n_out]], lam)
             if i >= a:
-                candidates.append(self.softmin_elementwise([right_p[i : i + n_out], running]))
-        out = self.softmax_elementwise(candidates)
+                candidates.append(self.softmin_elementwise([right_p[i : i + n_out], running],
+                                                           lam))
+        out = self.softmax_elementwise(candidates, lam)
         n_normal = min(hi, last - a) - lo + 1
         if n_normal == n_out:
             return out
         tail = []  # windows starting past the end: ρ̃_2(t_last) against ρ̃_1 over [k, last]
         for k in range(max(lo, last - a + 1), hi + 1):
-            through = self.softmin_reduce(left[k - lo : last - lo + 1])
+            through = self.softmin_reduce(left[k - lo : last - lo + 1], lam)
             tail.append(self.softmin_reduce(ops.concat([right[last - lo : last - lo + 1],
-                                                        through])))
+                                                        through]), lam))
         parts = ([out[0:n_normal]] if n_normal > 0 else []) + tail
         return ops.concat(parts)
 
@@ -412,7 +527,7 @@ class SmoothEvaluator:
 def smooth_robustness(
     formula: Formula,
     signals: Signals,
-    smoothing: float,
+    smoothing: float | Smoothing | Mapping[str, float],
     t: int = 0,
     weighted: bool = False,
     tanh_gain: float | None = None,
@@ -422,7 +537,7 @@ def smooth_robustness(
     ev = SmoothEvaluator(signals, smoothing, weighted, tanh_gain, stable_windows=stable_windows)
     if not 0 <= t < ev.length:
         raise ValueError(f"step {t} outside the signal 0..{ev.length - 1}")
-    value = ev.values(formula, t, t)
+    value = ev.evaluate(formula, t, t)
     if ev.ops.symbolic:
         return value[0]
     return float(np.asarray(value).reshape(-1)[0])
@@ -431,12 +546,12 @@ def smooth_robustness(
 def smooth_robustness_signal(
     formula: Formula,
     signals: Signals,
-    smoothing: float,
+    smoothing: float | Smoothing | Mapping[str, float],
     weighted: bool = False,
     tanh_gain: float | None = None,
     stable_windows: bool | None = None,
 ) -> Any:
     """ρ̃_φ(x, t_k) for k = 0..K-1: numpy (K,) or CasADi K x 1."""
     ev = SmoothEvaluator(signals, smoothing, weighted, tanh_gain, stable_windows=stable_windows)
-    value = ev.values(formula, 0, ev.length - 1)
+    value = ev.evaluate(formula, 0, ev.length - 1)
     return value if ev.ops.symbolic else np.asarray(value, dtype=float).reshape(-1)
