@@ -1,24 +1,28 @@
 """Replanning latency (speed goals live here, not in tests).
 
-    /work/venv/bin/python bench/replan_bench.py             # wind turbine, default sampling
-    /work/venv/bin/python bench/replan_bench.py --quick     # fewer cases
-    /work/venv/bin/python bench/replan_bench.py --mission scenarios/wind_turbine.yaml --seed 3
+    python bench/replan_bench.py             # wind turbine, default sampling
+    python bench/replan_bench.py --quick     # fewer cases
+    python bench/replan_bench.py --mission scenarios/wind_turbine.yaml --seed 3
 
-On the plan of the mission (``plan_mission``), measures :class:`planning.replan.Replanner`:
+On the plan of the mission (``plan_mission``), measures :class:`planning.replan.Replanner` the
+way the monitor drives it in flight (solvers pre-built and warmed by ``prepare`` at flight
+start, the splice step and the deadline from the latency model, its quantile fed with every
+measured latency):
 
 * single-drone replans (paper §4.3): every drone, every ``--every`` s of the mission, pushed
   ``--offset`` m off its plan in ``--directions`` random directions with a velocity error of
-  ``--dv`` m/s, replanned from there with the solvers pre-built as at flight start
-  (:meth:`Replanner.prepare`); wall time of the whole ``replan`` call (windows, solve, exact
-  checks), median and p95, per result (rejoined / rest_of_mission / hold) and overall; plus the
-  same without pre-built solvers (a first replan that builds its own);
+  ``--dv`` m/s. Wall time of the whole ``replan`` call (windows, minimum-jerk fallback, solve,
+  exact checks): median and p95 per result (rejoined / rest_of_mission / hold), per method
+  (optimised / min_jerk / hold) and overall; how many splices would have been late (the result
+  after the tick before the splice, mission clock at real time); plus a first replan without
+  pre-built solvers;
 * attrition replans: each drone lost at ``--loss-times``; the survivors get the remaining tasks
-  (MILP + NLP + exact checks) from their plan states, in a fresh optimiser cache each time (the
-  shape of such a problem is new in flight too) after one MILP warm-up (as ``prepare`` does);
-  median and p95 of the total, and of its MILP / NLP build / NLP solve parts.
+  (MILP + NLP on the pre-built reassignment solver + exact checks) from their plan states;
+  median and p95 of the total and its parts, the tasks dropped (a loss at t = 2 s should drop
+  nothing the others can serve).
 
-Goals on the 2-core machine: single-drone replan <= 100 ms median (the paper: under 1 s),
-attrition replan <= 3 s.
+Goals on the 2-core machine: single-drone p95 <= 100 ms with no late splice; attrition median
+<= 0.5 s, p95 <= 1 s. The machine is shared: quote medians.
 """
 
 from __future__ import annotations
@@ -30,7 +34,6 @@ import time
 
 import numpy as np
 
-from planning.assignment import assign_tasks
 from planning.mission import builtin_scenario, load_mission
 from planning.optimizer import clear_cache, plan_mission
 from planning.replan import (
@@ -67,67 +70,94 @@ def _done_at(plan, k: int) -> list[str]:
 
 
 def single_cases(plan, every: float, offset: float, dv: float, directions: int,
-                 seed: int) -> list[tuple[str, int, DroneState, list[str]]]:
+                 seed: int) -> list[tuple[str, float, np.ndarray, np.ndarray, list[str]]]:
+    """(drone, trigger time, position offset, velocity offset, route) per case."""
     m = plan.mission
     rng = np.random.default_rng(seed)
-    ts = m.ts
     cases = []
-    for vid, traj in plan.trajectories.items():
+    for vid in plan.trajectories:
         route = route_units(plan.assignment[vid])
         for t in np.arange(every, m.horizon - m.timing.home_hold - 1.0, every):
-            k = int(round(t / ts))
             for _ in range(directions):
                 d = rng.normal(size=3)
                 d /= np.linalg.norm(d)
-                state = DroneState(traj.p[k] + offset * d, traj.v[k] + dv * d, np.zeros(3), t)
-                cases.append((vid, k, state, route))
+                cases.append((vid, float(t), offset * d, dv * d, route))
     return cases
 
 
 def bench_single(plan, cases, prepared: bool) -> dict[str, list[float]]:
     m = plan.mission
+    ts = m.ts
     rp = Replanner(m)
     if prepared:
         t0 = time.perf_counter()
         rp.prepare(m.vehicle_ids)
-        print(f"  prepare (build + warm {len(rp.settings.buckets)} buckets x "
-              f"{len(m.vehicle_ids)} drones, MILP warm-up): {time.perf_counter() - t0:.2f} s")
+        print(f"  prepare (build + warm: {len(rp.settings.buckets)} window buckets, rest-of-"
+              f"mission and reassignment solvers, {len(m.vehicle_ids)} drones): "
+              f"{time.perf_counter() - t0:.2f} s")
     refs = dict(plan.trajectories)
-    by_result: dict[str, list[float]] = {}
-    for vid, k, state, route in cases:
-        res = rp.replan(ReplanRequest(vid, state, k, refs, route, _done_at(plan, k)))
-        by_result.setdefault(res.result, []).append(res.total_time)
-        by_result.setdefault("all", []).append(res.total_time)
-    return by_result
+    out: dict[str, list[float]] = {"all": []}
+    late = 0
+    for vid, t, dp, dv, route in cases:
+        wall0 = time.perf_counter()
+        timing = rp.latency.splice("single", t, ts, wall_now=wall0)
+        ref = reference_state(refs[vid], timing.splice_step)
+        state = DroneState(ref.p + dp, ref.v + dv, np.zeros(3), timing.splice_time)
+        res = rp.replan(ReplanRequest(vid, state, timing.splice_step, refs, route,
+                                      _done_at(plan, timing.splice_step),
+                                      deadline=timing.deadline))
+        elapsed = time.perf_counter() - wall0
+        rp.latency.observe("single", elapsed, res.hit_deadline)
+        if t + elapsed > timing.splice_time - ts:  # the tick before the splice has passed
+            late += 1
+        out["all"].append(elapsed)
+        out.setdefault(res.result, []).append(elapsed)
+        out.setdefault(f"method {res.method}", []).append(elapsed)
+        out.setdefault("lead", []).append(timing.lead)
+    out["late"] = [float(late)]
+    return out
 
 
 def bench_attrition(plan, loss_times: list[float]) -> dict[str, list[float]]:
     m = plan.mission
     ts = m.ts
     out: dict[str, list[float]] = {"total": [], "milp": [], "build": [], "solve": []}
-    dropped = 0
-    first = m.targets[0]
-    assign_tasks(m, vehicle_ids=m.capable_vehicles(first.requires)[:1], task_ids=[first.id])
+    rp = Replanner(m)
+    t0 = time.perf_counter()
+    rp.prepare(m.vehicle_ids)
+    print(f"  prepare (as at flight start): {time.perf_counter() - t0:.2f} s")
     refs = dict(plan.trajectories)
+    late = 0
+    dropped_early: list[str] = []
     for lost in m.vehicle_ids:
         for t in loss_times:
-            clear_cache()
-            rp = Replanner(m)
-            k = int(round(t / ts))
+            wall0 = time.perf_counter()
+            timing = rp.latency.splice("attrition", t, ts, wall_now=wall0)
+            k = timing.splice_step
             survivors = [v for v in m.vehicle_ids if v != lost]
             states = {s: reference_state(refs[s], k) for s in survivors}
-            req = AttritionRequest({lost: refs[lost].p[k]}, survivors, states, k, refs,
-                                   _done_at(plan, k))
+            k_lost = int(round(t / ts))
+            req = AttritionRequest({lost: refs[lost].p[k_lost]}, survivors, states, k, refs,
+                                   _done_at(plan, k_lost), deadline=timing.deadline)
             res = rp.reassign(req)
-            out["total"].append(res.total_time)
+            elapsed = time.perf_counter() - wall0
+            rp.latency.observe("attrition", elapsed, res.hit_deadline)
+            if t + elapsed > timing.splice_time - ts:
+                late += 1
+            out["total"].append(elapsed)
             out["milp"].append(res.milp_time)
             out["build"].append(res.build_time)
             out["solve"].append(res.solve_time)
-            dropped += len(res.dropped)
+            capable_drop = sorted(u for u, why in res.dropped.items()
+                                  if "capabilities" not in why)
+            if t <= 2.0:
+                dropped_early += capable_drop
             print(f"  {lost} lost at t={t:4.1f} s: {'ok' if res.accepted else 'REFUSED'} "
-                  f"{res.total_time:5.2f} s (MILP {res.milp_time:.2f}, build "
+                  f"{elapsed:5.2f} s (lead {timing.lead:.2f} s; MILP {res.milp_time:.2f}, build "
                   f"{res.build_time:.2f}, solve {res.solve_time:.2f}), ρ {res.robustness:+.3f}, "
                   f"dropped {sorted(res.dropped) or '-'}")
+    out["late"] = [float(late)]
+    out["dropped_early"] = [float(len(dropped_early))]
     return out
 
 
@@ -144,7 +174,7 @@ def main() -> int:
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     if args.quick:
-        args.every, args.directions, args.loss_times = 2.0, 2, [3.0]
+        args.every, args.directions, args.loss_times = 2.0, 2, [2.0]
     mission = load_mission(args.mission)
     t0 = time.perf_counter()
     plan = plan_mission(mission)
@@ -154,21 +184,29 @@ def main() -> int:
     print(f"\nsingle-drone replans ({len(cases)} cases: {args.offset} m and {args.dv} m/s off "
           f"the plan, every {args.every} s, {args.directions} directions)")
     warm = bench_single(plan, cases, prepared=True)
-    for result, times in sorted(warm.items()):
-        print(f"  {result:16s} {_stats(times)}")
+    for key in sorted(k for k in warm if k not in ("late", "lead")):
+        print(f"  {key:22s} {_stats(warm[key])}")
+    print(f"  splice lead (mission s)  median {statistics.median(warm['lead']):.3f} s, "
+          f"late splices {int(warm['late'][0])}")
     clear_cache()
     print("\n  without pre-built solvers (fresh optimiser cache, first replans build them):")
     cold = bench_single(plan, cases[: max(3, len(cases) // 4)], prepared=False)
-    print(f"  {'all':16s} {_stats(cold['all'])}")
+    print(f"  {'all':22s} {_stats(cold['all'])}, late splices {int(cold['late'][0])}")
+    clear_cache()
     print(f"\nattrition replans (each drone lost at t = {args.loss_times} s)")
     att = bench_attrition(plan, args.loss_times)
     for part in ("total", "milp", "build", "solve"):
-        print(f"  {part:16s} {_stats(att[part])}")
-    med = statistics.median(warm["all"]) * 1000.0
+        print(f"  {part:22s} {_stats(att[part])}")
+    p95 = float(np.percentile(warm["all"], 95)) * 1000.0
     att_med = statistics.median(att["total"])
-    print(f"\ngoals: single-drone median {med:.0f} ms (<= 100 ms: "
-          f"{'met' if med <= 100 else 'NOT met'}), attrition median {att_med:.2f} s (<= 3 s: "
-          f"{'met' if att_med <= 3 else 'NOT met'})")
+    att_p95 = float(np.percentile(att["total"], 95))
+    print(f"\ngoals: single-drone p95 {p95:.0f} ms (<= 100 ms: "
+          f"{'met' if p95 <= 100 else 'NOT met'}), late splices {int(warm['late'][0])} "
+          f"(0: {'met' if warm['late'][0] == 0 else 'NOT met'}); attrition median "
+          f"{att_med:.2f} s (<= 0.5 s: {'met' if att_med <= 0.5 else 'NOT met'}), p95 "
+          f"{att_p95:.2f} s (<= 1 s: {'met' if att_p95 <= 1 else 'NOT met'}), late "
+          f"{int(att['late'][0])}, tasks a survivor could serve dropped after a loss at "
+          f"t <= 2 s: {int(att['dropped_early'][0])}")
     return 0
 
 

@@ -237,12 +237,14 @@ def assign_tasks(
     limits: MilpLimits | None = None,
     time_limit: float | None = None,
     mip_rel_gap: float | None = None,
+    verbose: bool = False,
 ) -> Assignment:
     """Solve the MILP (eq. 4, balanced, subtour-free) for ``vehicle_ids`` and ``task_ids``.
 
     ``origins`` gives each drone's position at ``t_start`` (default: its mission ``start``); the
     route ends at the mission ``start`` (home). Defaults plan every drone and every task.
-    ``limits`` (or the ``time_limit`` / ``mip_rel_gap`` shorthands) say when HiGHS stops.
+    ``limits`` (or the ``time_limit`` / ``mip_rel_gap`` shorthands) say when HiGHS stops;
+    ``verbose`` shows HiGHS' log (otherwise HiGHS is silent, banner included).
     Raises :class:`AssignmentError` if a task has no capable drone or HiGHS finds no solution.
     """
     import highspy
@@ -401,6 +403,8 @@ def assign_tasks(
     t_build = time.perf_counter() - t0
 
     h = _highs()
+    if verbose:
+        h.setOptionValue("output_flag", True)
     for name, value in (("mip_rel_gap", float(lim.mip_rel_gap)),
                         ("mip_max_nodes", int(lim.max_nodes)),
                         ("time_limit", float(lim.time_limit)),

@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from planning.assignment import Assignment, AssignmentError, assign_tasks
+from planning.assignment import Assignment, AssignmentError, MilpLimits, assign_tasks
 from planning.heading import plan_heading
 from planning.mission import Limits, Mission, Target, Vehicle
 from planning.primitives import plan_motion
@@ -414,8 +414,16 @@ class TrajectoryOptimizer:
             params.append(ca.vec(sym))
         active = ca.MX.sym("active", len(self._task_subs))
         params.append(active)
-        offsets = {s.formula: (1 - active[i]) * ACTIVATION_OFFSET
-                   for i, s in enumerate(self._task_subs)}
+        # 1 where a task window (◇ of tr / bla) may start: 0 on a pinned prefix of virtual
+        # samples, whose dwell in a box is not real
+        may_start = ca.MX.sym("may_start", k_len)
+        params.append(may_start)
+        offsets: dict[Any, Any] = {}
+        for i, s in enumerate(self._task_subs):
+            offsets[s.formula] = (1 - active[i]) * ACTIVATION_OFFSET
+            child = s.formula.child  # type: ignore[attr-defined]
+            offsets[child] = (lambda lo, hi, m=may_start:
+                              (m[lo:hi + 1] - 1) * ACTIVATION_OFFSET)
         # one MX graph of whole-vector operations (a few thousand nodes whatever N is): built
         # in ~0.1 s, and its gradient costs ~1.5 ms (an expanded SX graph: 1.4 s, 6.7 ms)
         evaluator = SmoothEvaluator(positions, mission.planner.lambdas, weighted,
@@ -495,7 +503,7 @@ class TrajectoryOptimizer:
                 if u in wanted or s.task in wanted}
 
     def _params(self, fixed_positions: Mapping[str, np.ndarray] | None, start_step: int,
-                active: set[str]) -> np.ndarray:
+                active: set[str], first_start: int = 0) -> np.ndarray:
         k_len = self.steps + 1
         parts = []
         for vid in self.fixed_ids:
@@ -505,6 +513,7 @@ class TrajectoryOptimizer:
             idx = np.minimum(np.arange(start_step, start_step + k_len), len(arr) - 1)
             parts.append(arr[idx].reshape(-1, order="F"))
         parts.append(np.array([1.0 if u in active else 0.0 for u in self.task_units]))
+        parts.append((np.arange(k_len) >= first_start).astype(float))
         return np.concatenate(parts)
 
     def _bounds(
@@ -570,7 +579,7 @@ class TrajectoryOptimizer:
     def smooth_robustness(self, x: np.ndarray, params: np.ndarray | None = None) -> float:
         """ρ̃ of a decision vector (``params`` default: no fixed drones, every task active)."""
         if params is None:
-            params = self._params({}, 0, set(self.task_units))
+            params = self._params({}, 0, set(self.task_units), 0)
         return float(self._rho_fn(x, params))
 
     # ---- solve -------------------------------------------------------------------------------
@@ -587,6 +596,8 @@ class TrajectoryOptimizer:
         pins: Mapping[str, Sequence[Pin]] | None = None,
         active: Collection[str] | Mapping[str, bool] | None = None,
         stop_at_exact: float | None = None,
+        deadline: float | None = None,
+        first_start: int = 0,
     ) -> NLPSolution:
         """Solve from ``guess`` (per drone p, v, a on the K samples).
 
@@ -597,7 +608,11 @@ class TrajectoryOptimizer:
         through their bounds (``None`` leaves that part free), e.g. a₀ for acceleration
         continuity at a splice or a pinned prefix. ``active``: the tasks on (see
         :meth:`active_units`). ``stop_at_smooth`` / ``stop_at_exact`` end IPOPT early once the
-        iterate's ρ̃ / exact ρ (of the active spec) reaches that value.
+        iterate's ρ̃ / exact ρ (of the active spec) reaches that value. ``deadline``
+        (``time.perf_counter()`` seconds): IPOPT is stopped at the first iteration after it and
+        the best dynamically feasible iterate is returned (status ``Stopped_At_Deadline``).
+        ``first_start``: task windows (◇ of tr / bla) may only start at samples >= it (a pinned
+        prefix of virtual samples must not count as dwell or sweep time).
         """
         initial = dict(initial or {})
         for vid in self.vehicle_ids:
@@ -608,7 +623,7 @@ class TrajectoryOptimizer:
         lbx, ubx = self._bounds(initial, limits, final, pins)
         x0 = np.clip(self.pack(guess), lbx, ubx)
         units = self.active_units(active)
-        params = self._params(fixed_positions, fixed_start_step, units)
+        params = self._params(fixed_positions, fixed_start_step, units, first_start)
         lbg = np.zeros(self.n_g)
         ubg = np.zeros(self.n_g)
         if self.options.margin_constraint:
@@ -629,14 +644,19 @@ class TrajectoryOptimizer:
 
         with self._lock:
             self._callback.reset(on_iteration, stop_at_smooth if stop_at_smooth is not None
-                                 else self.options.stop_at_smooth, exact_fn, exact_target)
+                                 else self.options.stop_at_smooth, exact_fn, exact_target,
+                                 deadline)
             t0 = time.perf_counter()
             res = self.solver(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=params)
             solve_time = time.perf_counter() - t0
             stats = self.solver.stats()
             stopped = self._callback.stopped
+            reason = self._callback.reason
+            best_x = self._callback.best_x
             history = list(self._callback.history)
         x = np.asarray(res["x"], float).reshape(-1)
+        if reason == "deadline" and best_x is not None:
+            x = best_x
         x = np.clip(x, lbx, ubx)
         states = self.unpack(x)
         p_out, v_out, a_out = {}, {}, {}
@@ -646,7 +666,8 @@ class TrajectoryOptimizer:
             p_out[vid], v_out[vid], a_out[vid] = p, v, st.a
         status = str(stats.get("return_status", "unknown"))
         if stopped:
-            status = "Stopped_At_Target_Robustness"
+            status = "Stopped_At_Deadline" if reason == "deadline" else \
+                "Stopped_At_Target_Robustness"
         self.last_solution_x = x
         packed = self.pack({vid: StateGuess(p_out[vid], v_out[vid], a_out[vid])
                             for vid in self.vehicle_ids})
@@ -657,7 +678,7 @@ class TrajectoryOptimizer:
             iterations=int(stats.get("iter_count", len(history))),
             solve_time=solve_time,
             status=status,
-            success=bool(stats.get("success", False)) or stopped,
+            success=bool(stats.get("success", False)) or (stopped and reason == "target"),
             history=history,
             objective=-float(res["f"]),
         )
@@ -677,7 +698,11 @@ def _iteration_recorder_class() -> type:
             self.target: float | None = None
             self.exact_fn: Callable[[np.ndarray], float] | None = None
             self.exact_target: float | None = None
+            self.deadline: float | None = None
             self.stopped = False
+            self.reason: str | None = None  # "target" | "deadline"
+            self.best_x: np.ndarray | None = None  # best dynamically feasible iterate
+            self.best_value = -np.inf
             self.construct("iteration_recorder", {})
 
         def reset(
@@ -686,13 +711,18 @@ def _iteration_recorder_class() -> type:
             target: float | None,
             exact_fn: Callable[[np.ndarray], float] | None = None,
             exact_target: float | None = None,
+            deadline: float | None = None,
         ) -> None:
             self.history = []
             self.on_iteration = on_iteration
             self.target = target
             self.exact_fn = exact_fn
             self.exact_target = exact_target
+            self.deadline = deadline
             self.stopped = False
+            self.reason = None
+            self.best_x = None
+            self.best_value = -np.inf
 
         def get_n_in(self) -> int:
             return ca.nlpsol_n_out()
@@ -727,11 +757,18 @@ def _iteration_recorder_class() -> type:
             if self.on_iteration is not None:
                 self.on_iteration(it, rho, infeas)
             if infeas < 1e-6:
+                if rho > self.best_value:
+                    self.best_value = rho
+                    self.best_x = np.asarray(arg[ca.nlpsol_out().index("x")]).reshape(-1).copy()
                 if self.target is not None and rho >= self.target:
-                    self.stopped = True
+                    self.stopped, self.reason = True, "target"
                 elif self.exact_fn is not None and self.exact_target is not None:
                     x = np.asarray(arg[ca.nlpsol_out().index("x")]).reshape(-1)
-                    self.stopped = self.exact_fn(x) >= self.exact_target
+                    if self.exact_fn(x) >= self.exact_target:
+                        self.stopped, self.reason = True, "target"
+            if not self.stopped and self.deadline is not None and \
+                    time.perf_counter() >= self.deadline:
+                self.stopped, self.reason = True, "deadline"
             return [1 if self.stopped else 0]
 
     return Recorder
@@ -870,14 +907,15 @@ def visits_from_solution(
         out[vid].append(TaskVisit(target.id, "target", t0 + arrival, t0 + k * ts,
                                   t0 + (k + n) * ts))
     for blade in mission.blades:
-        if blade.id not in wanted:
+        sides = [s for s in blade.sides if blade.id in wanted or s.id in wanted]
+        if not sides:
             continue
         n = int(round(blade.sweep_time / ts))
         lower, upper = blade.band
         capable = [d for d in spec.vehicles if mission.vehicle(d).can_serve(blade.requires)]
         if not capable:
             continue
-        for side in blade.sides:
+        for side in sides:
             inside = {d: conjunction(InBox(d, side.coverage.min, side.coverage.max),
                                      PlaneBand(d, side.surface_point, side.normal, lower, upper))
                       for d in capable}
@@ -907,6 +945,8 @@ def plan_mission(
     options: OptimizerOptions | None = None,
     progress: ProgressCallback | None = None,
     reuse: bool = True,
+    milp_limits: MilpLimits | None = None,
+    verbose: bool = False,
 ) -> Plan:
     """MILP (eq. 4) → warm start → NLP (eq. 5 / 6) → exact robustness and limits → :class:`Plan`.
 
@@ -914,8 +954,9 @@ def plan_mission(
     warm start). ``weighted``: True solves eq. 6 with ``mission.weights``; False eq. 5; None
     ("auto") solves eq. 5 and, if that plan fails and the mission has non-uniform weights,
     eq. 6 too, keeping the plan with the larger exact (unweighted) robustness. ``reuse`` takes
-    the built NLP from the per-shape cache. The plan's ``feasible`` is exact ρ > 0 and every
-    limit kept — never the solver's say-so.
+    the built NLP from the per-shape cache. ``milp_limits``: when the MILP stops (default
+    :class:`planning.assignment.MilpLimits`); ``verbose``: the solvers' own logs. The plan's
+    ``feasible`` is exact ρ > 0 and every limit kept — never the solver's say-so.
     """
     if init not in INIT_MODES:
         raise ValueError(f"init must be one of {INIT_MODES}, not {init!r}")
@@ -928,7 +969,7 @@ def plan_mission(
         emit("milp", {})
         t = time.perf_counter()
         try:
-            assignment = assign_tasks(mission)
+            assignment = assign_tasks(mission, limits=milp_limits, verbose=verbose)
         except AssignmentError as exc:
             raise AssignmentError(f"task assignment failed: {exc}") from None
         t_milp = time.perf_counter() - t

@@ -71,7 +71,7 @@ from typing import Any
 
 import numpy as np
 
-from planning.assignment import AssignmentError, assign_tasks, task_nodes, time_route
+from planning.assignment import AssignmentError, MilpLimits, assign_tasks
 from planning.heading import plan_heading
 from planning.mission import Blade, Limits, Mission, Target
 from planning.optimizer import (
@@ -83,6 +83,7 @@ from planning.optimizer import (
     route_guess,
     visits_from_solution,
 )
+from planning.primitives import flight_time
 from planning.specs import MissionSpec
 from planning.stl.signals import steps as to_steps
 from planning.trajectory import TaskVisit, VehicleTrajectory
@@ -226,24 +227,140 @@ def reference_state(traj: VehicleTrajectory, k: int) -> DroneState:
     return DroneState(traj.p[i], traj.v[i], traj.a[i], float(traj.t[0] + k * traj.ts))
 
 
+@dataclass(frozen=True)
+class AutopilotLimits:
+    """What the vehicle's own autopilot flies: caps on speed and acceleration (m/s, m/s²).
+
+    Read by the flight side from the autopilot's parameters (PX4: MPC_XY_VEL_MAX,
+    MPC_Z_VEL_MAX_UP, MPC_Z_VEL_MAX_DN, MPC_ACC_HOR_MAX, MPC_ACC_UP_MAX, MPC_ACC_DOWN_MAX;
+    ArduCopter: WPNAV_SPEED, WPNAV_SPEED_UP, WPNAV_SPEED_DN, WPNAV_ACCEL, WPNAV_ACCEL_Z, in
+    cm/s and cm/s² there). A setpoint beyond them is clipped by the autopilot's own trajectory
+    generator, so the replanner never plans past them: every limit it plans with is
+    min(relaxed limit, cap). The horizontal caps bound ‖(x, y)‖ while the optimiser's limits
+    are per axis, so each horizontal axis gets cap/√2 (then ‖v_xy‖ <= cap whatever the
+    direction); up / down are the ENU +z / −z bounds.
+    """
+
+    horizontal_speed: float
+    up_speed: float
+    down_speed: float
+    horizontal_accel: float
+    up_accel: float
+    down_accel: float
+
+    def __post_init__(self) -> None:
+        for name in ("horizontal_speed", "up_speed", "down_speed", "horizontal_accel",
+                     "up_accel", "down_accel"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"autopilot limit {name} must be a positive number, got {value}")
+
+    def cap(self, limits: Limits) -> Limits:
+        """``limits`` with every bound brought within the autopilot's."""
+        h_v = self.horizontal_speed / math.sqrt(2.0)
+        h_a = self.horizontal_accel / math.sqrt(2.0)
+        vel_hi = np.minimum(limits.velocity.hi, [h_v, h_v, self.up_speed])
+        vel_lo = np.maximum(limits.velocity.lo, [-h_v, -h_v, -self.down_speed])
+        acc_hi = np.minimum(limits.acceleration.hi, [h_a, h_a, self.up_accel])
+        acc_lo = np.maximum(limits.acceleration.lo, [-h_a, -h_a, -self.down_accel])
+        return Limits.model_validate({
+            "velocity": {"min": vel_lo.tolist(), "max": vel_hi.tolist()},
+            "acceleration": {"min": acc_lo.tolist(), "max": acc_hi.tolist()}})
+
+
+@dataclass(frozen=True)
+class SpliceTiming:
+    """When a replan's result is spliced in (mission step / time) and by when (wall clock,
+    ``time.perf_counter()``) the replanner must hand it over so that the splice is not late."""
+
+    splice_step: int
+    splice_time: float
+    deadline: float
+    lead: float  # mission seconds between now and the splice
+
+
+class LatencyModel:
+    """The measured distribution of replan latencies (wall s) per kind ("single", "attrition"),
+    and the splice time it implies.
+
+    The monitor records every replan's latency (trigger → result in hand) with
+    :meth:`observe`; :meth:`splice` puts the splice at now + speedup · (the ``quantile`` of the
+    last ``window`` latencies + ``margin``) + 2 Ts (not the median: a p95 splice is late one
+    time in twenty at most, and never when the replanner honours the deadline it returns).
+    Until ``min_samples`` are measured the prior is used. A latency that ended at its deadline
+    is censored (the replanner had more to do): it is recorded 1.5x so the lead grows.
+    """
+
+    def __init__(self, prior: Mapping[str, float] | None = None, window: int = 50,
+                 min_samples: int = 5) -> None:
+        self.prior = {"single": 0.15, "attrition": 1.0, **(prior or {})}
+        self.window = int(window)
+        self.min_samples = int(min_samples)
+        self._samples: dict[str, list[float]] = {}
+        self._lock = threading.Lock()
+
+    def observe(self, kind: str, seconds: float, hit_deadline: bool = False) -> None:
+        if not math.isfinite(seconds) or seconds < 0:
+            return
+        with self._lock:
+            values = self._samples.setdefault(kind, [])
+            values.append(seconds * (1.5 if hit_deadline else 1.0))
+            del values[:-self.window]
+
+    def samples(self, kind: str) -> list[float]:
+        with self._lock:
+            return list(self._samples.get(kind, []))
+
+    def quantile(self, kind: str, q: float = 0.95) -> float:
+        """The q-quantile of the recorded latencies of ``kind`` (the prior until enough)."""
+        values = self.samples(kind)
+        prior = self.prior.get(kind, self.prior["single"])
+        if len(values) < self.min_samples:
+            return max(prior, max(values, default=0.0))
+        return float(np.quantile(values, q))
+
+    def splice(self, kind: str, now: float, ts: float, speedup: float = 1.0,
+               q: float = 0.95, margin: float = 0.05,
+               wall_now: float | None = None) -> SpliceTiming:
+        """Splice step / time for a replan triggered at mission time ``now`` (wall time
+        ``wall_now``, default now) and the hand-over deadline: 1.5 Ts of mission time before
+        the splice, so the result is in the flight loop before its tick."""
+        wall_now = time.perf_counter() if wall_now is None else wall_now
+        lead = speedup * (self.quantile(kind, q) + margin) + 2 * ts
+        k_s = int(math.ceil((now + lead) / ts - 1e-9))
+        t_s = k_s * ts
+        deadline = wall_now + max(0.0, (t_s - 1.5 * ts - now)) / max(speedup, 1e-9)
+        return SpliceTiming(k_s, t_s, deadline, t_s - now)
+
+
 @dataclass
 class ReplanSettings:
-    """Replanner knobs. ``buckets``: pre-built one-drone window lengths (steps)."""
+    """Replanner knobs. ``buckets``: pre-built one-drone window lengths (steps);
+    ``mission_buckets``: pre-built rest-of-mission / reassignment horizons (fractions of N)."""
 
     buckets: tuple[int, ...] = (10, 20, 30, 40, 60, 80, 120, 160)
+    mission_buckets: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0)
     min_window: float = 1.0  # s: the shortest [t_s, t̂] tried
     max_anchors: int = 3  # rejoin candidates before the rest of the mission is replanned
     rest_of_mission: bool = True
     rejoin_tolerance: float = 1e-3  # m, m/s: |p_N − p*(t̂)|, |v_N − v*(t̂)|
+    # a smoothness term (μ Σ‖a_{k+1} − a_k‖²) keeps the corrections trackable: without it the
+    # optimum of a short window is bang-bang at the relaxed limits (0.5–0.8 m lag in the mock)
     options: OptimizerOptions = field(default_factory=lambda: OptimizerOptions(
-        max_iter=150, max_cpu_time=1.0))
+        max_iter=150, max_cpu_time=1.0, accel_change_weight=1e-3))
     mission_options: OptimizerOptions = field(default_factory=lambda: OptimizerOptions(
-        max_iter=300, max_cpu_time=1.5, tol=1e-3, acceptable_tol=1e-2))
-    milp_time_limit: float = 2.0  # s
+        max_iter=300, max_cpu_time=3.0, tol=1e-3, acceptable_tol=1e-2,
+        accel_change_weight=1e-3))
+    milp_limits: MilpLimits = field(default_factory=MilpLimits)
+    milp_time_limit: float = 2.0  # s: the MILP's last-resort wall limit in flight
     stop_at_margin: bool = True  # stop IPOPT once the exact ρ of ψ reaches ζ (see Replanner)
-    drop_budget: float = 2.5  # wall s after which violated tasks are no longer dropped
-    fit_slack: float = 0.15  # MILP routes may overrun T_N − T_hm by this fraction of the
-    #                          time left (rest-to-rest primitives are slower than the NLP)
+    single_budget: float = 0.5  # wall s of a single-drone replan given no deadline
+    attrition_budget: float = 2.0  # wall s of a reassignment given no deadline
+    guard: float = 0.005  # wall s kept before a deadline to check and hand the result over
+    fallback_windows: int = 8  # rejoin times tried for the minimum-jerk fallback
+    prebuild_attrition: bool = True  # prepare(): reassignment solvers for every single loss
+    drop_budget: float = 2.5  # (kept for compatibility; the deadline now bounds the drops)
+    fit_slack: float = 0.15  # (kept for compatibility; tasks are dropped by the NLP's result)
 
 
 @dataclass
@@ -253,7 +370,10 @@ class ReplanRequest:
     ``references``: every drone's current trajectory on the mission grid from t = 0;
     ``others``: the drones to keep clear of (default: every other drone in ``references``);
     ``obstacles``: lost drones' last positions; ``route``: the drone's unit ids in order;
-    ``done``: the units already done (flown).
+    ``done``: the units already done (flown); ``deadline``: ``time.perf_counter()`` by which
+    the result must be returned (see :class:`SpliceTiming`; default now + single_budget);
+    ``caps``: the vehicle's autopilot limits (default: those given to
+    :meth:`Replanner.set_caps`, if any).
     """
 
     vehicle_id: str
@@ -264,6 +384,8 @@ class ReplanRequest:
     done: Collection[str] = ()
     others: Sequence[str] | None = None
     obstacles: Mapping[str, np.ndarray] = field(default_factory=dict)
+    deadline: float | None = None
+    caps: AutopilotLimits | None = None
 
 
 @dataclass
@@ -274,6 +396,9 @@ class ReplanResult:
     (rejoining impossible), ``"hold"`` (nothing passed the check: brake and hover). ``trajectory``
     is the new reference from t = 0 (equal to the old one before t_s). ``robustness`` is the
     exact ρ of the window's spec ψ on the new samples; ``safety`` its ws/obs/dis sub-specs.
+    ``method``: ``"optimised"`` (eq. 5 over the window), ``"min_jerk"`` (the minimum-jerk
+    correction, checked: the solver missed its deadline or found nothing better) or ``"hold"``.
+    ``hit_deadline``: the solver was stopped by the deadline (for the latency model).
     """
 
     vehicle_id: str
@@ -292,6 +417,9 @@ class ReplanResult:
     message: str
     attempts: list[str] = field(default_factory=list)
     visits: list[TaskVisit] | None = None  # the new route's timing (rest of mission)
+    method: str = "optimised"
+    hit_deadline: bool = False
+    limits: Limits | None = None  # the limits the new samples keep (relaxed ∩ autopilot)
 
     @property
     def accepted(self) -> bool:
@@ -308,6 +436,8 @@ class AttritionRequest:
     """Reassign the tasks left after losing ``lost`` (id → last known position).
 
     ``survivors`` start at ``states`` (at ``splice_step``; normally their references there).
+    ``deadline``: ``time.perf_counter()`` by which the result must be returned (default
+    now + attrition_budget); ``caps``: autopilot limits per survivor (default: set_caps).
     """
 
     lost: Mapping[str, np.ndarray]
@@ -316,6 +446,8 @@ class AttritionRequest:
     splice_step: int
     references: Mapping[str, VehicleTrajectory]
     done: Collection[str] = ()
+    deadline: float | None = None
+    caps: Mapping[str, AutopilotLimits] | None = None
 
 
 @dataclass
@@ -342,6 +474,7 @@ class AttritionResult:
     total_time: float
     status: str
     message: str
+    hit_deadline: bool = False
 
 
 # ---- the replanner ------------------------------------------------------------------------------
@@ -361,16 +494,25 @@ class _Solver:
         self.lock = threading.Lock()
         self.opt: TrajectoryOptimizer | None = None
         self.build_time = 0.0
+        self.warm = False
 
 
 class Replanner:
     """Single-drone event-triggered replanning and attrition reassignment for one mission.
 
-    Thread-safe: different drones may be replanned from different threads; one drone's solvers
-    are used by one call at a time.
+    Thread-safe: different drones may be replanned from different threads; one solver is used
+    by one call at a time (a call that cannot get it before its deadline does without it).
+
+    Flight side, in order (see the report in the README): at flight start ``set_caps`` per
+    vehicle (its autopilot's limits) and ``prepare`` (pre-builds and warms every solver a
+    replan or a reassignment needs); on a deviation ``latency.splice("single", ...)`` → a
+    :class:`ReplanRequest` with that splice step and deadline → :meth:`replan` →
+    ``latency.observe("single", seconds, result.hit_deadline)``; on a loss the same with
+    ``"attrition"``, :class:`AttritionRequest` and :meth:`reassign`.
     """
 
-    def __init__(self, mission: Mission, settings: ReplanSettings | None = None) -> None:
+    def __init__(self, mission: Mission, settings: ReplanSettings | None = None,
+                 latency: LatencyModel | None = None) -> None:
         self.mission = mission
         self.settings = settings or ReplanSettings()
         if self.settings.stop_at_margin:
@@ -381,6 +523,7 @@ class Replanner:
             self.settings = replace(self.settings, options=_with_stop(self.settings.options, zeta),
                                     mission_options=_with_stop(self.settings.mission_options,
                                                                zeta))
+        self.latency = latency or LatencyModel()
         self.relaxed = relaxed_mission(mission)
         self.units = task_units(mission)
         self.weighted = mission.weights is not None
@@ -388,13 +531,30 @@ class Replanner:
         self._solvers: dict[tuple[Any, ...], _Solver] = {}
         self._scopes: dict[tuple[str, ...], tuple[Mission, Mission]] = {(): (mission,
                                                                              self.relaxed)}
+        self._caps: dict[str, AutopilotLimits] = {}
         self.n_home = min(to_steps(mission.timing.home_hold, mission.ts), mission.timing.steps)
+
+    # ---- limits ------------------------------------------------------------------------------
+    def set_caps(self, vehicle_id: str, caps: AutopilotLimits | None) -> None:
+        """The autopilot limits of ``vehicle_id`` (None: forget them)."""
+        self.mission.vehicle(vehicle_id)  # KeyError for an unknown vehicle
+        with self._lock:
+            if caps is None:
+                self._caps.pop(vehicle_id, None)
+            else:
+                self._caps[vehicle_id] = caps
+
+    def limits(self, vehicle_id: str, caps: AutopilotLimits | None = None) -> Limits:
+        """The limits a replan of ``vehicle_id`` keeps: its relaxed limits (paper §4.3: v^, a^)
+        within its autopilot's (``caps``, else those of :meth:`set_caps`)."""
+        lim = self.mission.vehicle(vehicle_id).replan_limits
+        caps = caps or self._caps.get(vehicle_id)
+        return caps.cap(lim) if caps is not None else lim
 
     # ---- solvers -----------------------------------------------------------------------------
     def scoped(self, sides: Sequence[str] = ()) -> tuple[Mission, Mission]:
         """(mission, relaxed mission) whose blades that have a side in ``sides`` keep only
-        those sides: the optimiser's task ids are blade ids, so this is how a blade with a side
-        already swept enters a spec with the sides left only (OPTIMIZER_REQUESTS.md)."""
+        those sides (for the MILP, whose blade node is one task, and the route guesses)."""
         key = tuple(sorted(sides))
         with self._lock:
             out = self._scopes.get(key)
@@ -414,13 +574,13 @@ class Replanner:
     def solver(self, vehicle_ids: Sequence[str], steps: int, fixed_ids: Sequence[str],
                tasks: Sequence[str] = (), home: bool = False,
                options: OptimizerOptions | None = None, sides: Sequence[str] = ()) -> _Solver:
-        """The optimiser for this shape (built on first use, via ``get_optimizer``'s cache);
-        ``sides``: see :meth:`scoped`."""
+        """The optimiser for this shape (built on first use, via ``get_optimizer``'s cache).
+        ``tasks``: unit ids (targets, blade sides); every one has an activation parameter, so
+        a solver built with all of a drone's units serves any subset of them. ``sides`` is
+        accepted for compatibility (side ids may be given in ``tasks``)."""
         opts = options or self.settings.options
-        scope = tuple(sorted(sides))
-        mission = self.scoped(scope)[0]
-        key = (tuple(vehicle_ids), int(steps), tuple(sorted(fixed_ids)), tuple(tasks), home,
-               id(opts), scope)
+        task_ids = tuple(tasks) + tuple(s for s in sides if s not in tasks)
+        key = (tuple(vehicle_ids), int(steps), tuple(sorted(fixed_ids)), task_ids, home, id(opts))
         with self._lock:
             entry = self._solvers.get(key)
             if entry is None:
@@ -430,7 +590,7 @@ class Replanner:
                 if entry.opt is None:
                     t0 = time.perf_counter()
                     entry.opt = get_optimizer(
-                        mission, vehicle_ids=tuple(vehicle_ids), task_ids=tuple(tasks),
+                        self.mission, vehicle_ids=tuple(vehicle_ids), task_ids=task_ids,
                         steps=int(steps), fixed_ids=tuple(sorted(fixed_ids)),
                         weighted=self.weighted, safety=True, home=home, options=opts)
                     entry.build_time = time.perf_counter() - t0
@@ -443,57 +603,116 @@ class Replanner:
                 return b
         return None
 
+    def mission_bucket(self, steps: int) -> int:
+        """The smallest rest-of-mission horizon bucket >= ``steps`` (at most N)."""
+        n = self.mission.timing.steps
+        for f in sorted(self.settings.mission_buckets):
+            b = max(int(math.ceil(f * n)), self.n_home + 2)
+            if b >= steps:
+                return min(b, n)
+        return n
+
+    def servable(self, vehicle_ids: Sequence[str]) -> tuple[str, ...]:
+        """Unit ids (mission order) that at least one of ``vehicle_ids`` may serve."""
+        m = self.mission
+        return tuple(u for u, unit in self.units.items()
+                     if any(m.vehicle(v).can_serve(unit.requires) for v in vehicle_ids))
+
     def prepare(self, vehicle_ids: Sequence[str], fixed: Mapping[str, Sequence[str]] | None = None,
-                warm: bool = True) -> float:
-        """Build every bucket's one-drone solver for ``vehicle_ids`` (others: ``fixed[vid]``,
-        default the other vehicles), solve each once (IPOPT's first call allocates) and run a
-        one-task MILP (loads cvxpy/HiGHS); returns the seconds spent."""
+                warm: bool = True, attrition: bool | None = None) -> float:
+        """Build (and, with ``warm``, solve once: IPOPT's first call allocates) every solver a
+        replan needs, at flight start: each drone's window buckets and rest-of-mission
+        buckets (others: ``fixed[vid]``, default the other vehicles), and — unless
+        ``attrition`` is False — the reassignment solvers for the loss of any one drone
+        (survivors, all their units with activation parameters, each horizon bucket); then a
+        one-task MILP. Returns the seconds spent."""
         t0 = time.perf_counter()
+        m = self.mission
+        attrition = self.settings.prebuild_attrition if attrition is None else attrition
         for vid in vehicle_ids:
             others = list(fixed[vid]) if fixed and vid in fixed else [
                 v for v in vehicle_ids if v != vid]
-            start = np.asarray(self.mission.vehicle(vid).start, float)
+            start = np.asarray(m.vehicle(vid).start, float)
+            held = {o: np.asarray(m.vehicle(o).start, float)[None] for o in others}
             for n in sorted(self.settings.buckets):
-                entry = self.solver([vid], n, others)
-                if not warm:
-                    continue
-                g = StateGuess(np.repeat(start[None], n + 1, 0), np.zeros((n + 1, 3)),
-                               np.zeros((n + 1, 3)))
-                with entry.lock:
-                    assert entry.opt is not None
-                    entry.opt.solve({vid: g}, fixed_positions={
-                        o: np.asarray(self.mission.vehicle(o).start, float)[None]
-                        for o in others})
+                self._warm(self.solver([vid], n, others), {vid: start}, held, warm)
+            if self.settings.rest_of_mission:
+                mine = self.servable([vid])
+                for n in sorted({self.mission_bucket(int(math.ceil(f * m.timing.steps)))
+                                 for f in self.settings.mission_buckets}):
+                    entry = self.solver([vid], n, others, mine, home=True,
+                                        options=self.settings.mission_options)
+                    self._warm(entry, {vid: start}, held, warm)
+        if attrition and len(vehicle_ids) > 1:
+            for lost in vehicle_ids:
+                survivors = [v for v in vehicle_ids if v != lost]
+                tasks = self.servable(survivors)
+                starts = {s: np.asarray(m.vehicle(s).start, float) for s in survivors}
+                for n in sorted({self.mission_bucket(int(math.ceil(f * m.timing.steps)))
+                                 for f in self.settings.mission_buckets}):
+                    entry = self.solver(survivors, n, [lost], tasks, home=True,
+                                        options=self.settings.mission_options)
+                    self._warm(entry, starts, {lost: np.asarray(m.vehicle(lost).start,
+                                                                float)[None]}, warm)
         if warm and self.units and vehicle_ids:
             unit = next(iter(self.units.values()))
-            capable = [v for v in vehicle_ids if self.mission.vehicle(v).can_serve(unit.requires)]
+            capable = [v for v in vehicle_ids if m.vehicle(v).can_serve(unit.requires)]
             if capable:
                 try:
                     assign_tasks(self.relaxed, vehicle_ids=capable[:1], task_ids=[unit.task],
-                                 time_limit=self.settings.milp_time_limit)
+                                 limits=self.settings.milp_limits)
                 except AssignmentError as exc:
                     log.debug("MILP warm-up: %s", exc)
         return time.perf_counter() - t0
+
+    def _warm(self, entry: _Solver, starts: Mapping[str, np.ndarray],
+              fixed: Mapping[str, np.ndarray], warm: bool) -> None:
+        """Solve ``entry`` once from hovering at ``starts`` (a few iterations)."""
+        if not warm or entry.warm:
+            return
+        with entry.lock:
+            opt = entry.opt
+            assert opt is not None
+            k_len = opt.steps + 1
+            guess = {v: StateGuess(np.repeat(np.asarray(p, float)[None], k_len, 0),
+                                   np.zeros((k_len, 3)), np.zeros((k_len, 3)))
+                     for v, p in starts.items() if v in opt.vehicle_ids}
+            try:
+                opt.solve(guess, fixed_positions={o: fixed[o] for o in opt.fixed_ids},
+                          deadline=time.perf_counter() + 0.2)
+            except Exception as exc:  # noqa: BLE001 - a warm-up failure only costs latency
+                log.debug("warm-up solve failed: %s", exc)
+            entry.warm = True
 
     def _solve(self, entry: _Solver, guess: Mapping[str, StateGuess],
                initial: Mapping[str, tuple[np.ndarray, np.ndarray]],
                limits: Mapping[str, Limits], fixed: Mapping[str, np.ndarray],
                final: Mapping[str, tuple[Any, Any]] | None,
-               pins: Mapping[str, list[tuple[int, Any, Any, Any]]]) -> NLPSolution:
-        """``TrajectoryOptimizer.solve`` with some samples pinned (k, p, v, a; None = free)."""
+               pins: Mapping[str, list[tuple[int, Any, Any, Any]]],
+               deadline: float | None = None, active: Collection[str] | None = None,
+               first_start: int = 0) -> NLPSolution | None:
+        """``TrajectoryOptimizer.solve`` with pinned samples (k, p, v, a; None = free), the
+        ``active`` units and the ``deadline``; None if the solver is not free before it."""
         opt = entry.opt
         assert opt is not None
-        with entry.lock:
+        timeout = -1.0 if deadline is None else max(0.0, deadline - time.perf_counter())
+        if not entry.lock.acquire(timeout=timeout):
+            return None
+        try:
             return opt.solve(guess, initial=initial, limits=limits, fixed_positions=fixed,
-                             fixed_start_step=0, final=final, pins=pins)
+                             fixed_start_step=0, final=final, pins=pins, deadline=deadline,
+                             active=active, first_start=first_start)
+        finally:
+            entry.lock.release()
 
     # ---- checks ------------------------------------------------------------------------------
     def window_spec(self, vehicle_ids: Sequence[str], start_step: int, steps: int,
                     fixed: Mapping[str, np.ndarray], tasks: Sequence[str] = (),
                     home: bool = False, sides: Sequence[str] = ()) -> MissionSpec:
-        """ψ over [start_step, start_step + steps] with the real fixed drones (exact checks)."""
-        return MissionSpec.build(self.scoped(sides)[0], vehicles=tuple(vehicle_ids),
-                                 tasks=tuple(tasks),
+        """ψ over [start_step, start_step + steps] with the real fixed drones (exact checks);
+        ``tasks``: unit ids (targets, blade sides) or blade ids."""
+        task_ids = tuple(tasks) + tuple(s for s in sides if s not in tasks)
+        return MissionSpec.build(self.mission, vehicles=tuple(vehicle_ids), tasks=task_ids,
                                  horizon=steps * self.mission.ts, fixed_positions=dict(fixed),
                                  start_step=start_step, safety=True, home=home)
 
@@ -513,6 +732,15 @@ class Replanner:
         safety, _ = self.split(spec.robustness_by_spec({vehicle_id: p}))
         return bool(safety) and min(safety.values()) > 0, safety
 
+    @staticmethod
+    def within(v: np.ndarray, a: np.ndarray, limits: Limits, tol: float = 1e-6) -> bool:
+        """Every velocity sample and every acceleration but the last (it does not act) within
+        ``limits``."""
+        a = np.asarray(a)[:-1] if len(a) > 1 else np.asarray(a)
+        return bool(np.all(v >= limits.velocity.lo - tol) and np.all(v <= limits.velocity.hi + tol)
+                    and np.all(a >= limits.acceleration.lo - tol)
+                    and np.all(a <= limits.acceleration.hi + tol))
+
     # ---- single drone ------------------------------------------------------------------------
     def _others(self, req: ReplanRequest) -> dict[str, np.ndarray]:
         names = req.others if req.others is not None else [
@@ -522,6 +750,24 @@ class Replanner:
             if vid != req.vehicle_id and vid not in out:
                 out[vid] = np.asarray(pos, float).reshape(1, 3)
         return out
+
+    def _served(self, req: ReplanRequest) -> tuple[list[tuple[int, int, int, str]], int]:
+        """The reference's service windows (s_u, e_u, n_u, u) of the drone's units not done,
+        sorted, and the home-hold start."""
+        m = self.mission
+        ts = m.ts
+        ref = req.references[req.vehicle_id]
+        served: list[tuple[int, int, int, str]] = []
+        for uid in req.route:
+            if uid in req.done or uid not in self.units:
+                continue
+            w = service_window(self.units[uid], ref.p, ts)
+            if w is None:
+                continue  # the reference does not serve it: not this replan's business
+            served.append((w[0], w[1], to_steps(self.units[uid].duration, ts), uid))
+        served.sort()
+        home_k = min(m.timing.steps - self.n_home, len(ref.t) - 1)
+        return served, home_k
 
     def windows(self, req: ReplanRequest) -> list[_Window]:
         """Rejoin candidates k_e and W, the units the window itself must serve.
@@ -534,22 +780,11 @@ class Replanner:
         to catch up). Past L the window must serve the units with L_u < k_e itself: the third
         candidate is the next task start (or the home-hold start) after L.
         """
-        m = self.mission
-        ts = m.ts
-        ref = req.references[req.vehicle_id]
+        ts = self.mission.ts
         k_s = int(req.splice_step)
         k_min = k_s + max(1, to_steps(self.settings.min_window, ts))
         n_max = max(self.settings.buckets)
-        served: list[tuple[int, int, int, str]] = []
-        for uid in req.route:
-            if uid in req.done or uid not in self.units:
-                continue
-            w = service_window(self.units[uid], ref.p, ts)
-            if w is None:
-                continue  # the reference does not serve it: not this replan's business
-            served.append((w[0], w[1], to_steps(self.units[uid].duration, ts), uid))
-        served.sort()
-        home_k = min(m.timing.steps - self.n_home, len(ref.t) - 1)
+        served, home_k = self._served(req)
         limit = min([e - n for _s, e, n, _u in served] + [home_k])
 
         def inside(k_e: int) -> tuple[str, ...]:
@@ -574,39 +809,62 @@ class Replanner:
         return out[: self.settings.max_anchors]
 
     def replan(self, req: ReplanRequest) -> ReplanResult:
-        """Replan one drone (see the module docstring); never raises for an infeasible case."""
+        """Replan one drone (see the module docstring); never raises for an infeasible case,
+        returns before ``req.deadline`` and, when the optimiser misses it or finds nothing,
+        falls back to the checked minimum-jerk rejoin before holding."""
         t0 = time.perf_counter()
         m = self.mission
         vid = req.vehicle_id
         k_s = int(req.splice_step)
-        lim = m.vehicle(vid).replan_limits
+        lim = self.limits(vid, req.caps)
+        deadline = (req.deadline if req.deadline is not None
+                    else t0 + self.settings.single_budget) - self.settings.guard
         state = req.state.clipped(lim, m.ts)
         others = self._others(req)
         attempts: list[str] = []
         solve_time = 0.0
+        hit = False
+
+        def done(out: ReplanResult) -> ReplanResult:
+            out.solve_time, out.total_time = solve_time, time.perf_counter() - t0
+            out.attempts, out.hit_deadline, out.limits = attempts, hit or out.hit_deadline, lim
+            return out
+
         if k_s >= m.timing.steps - 1:
-            return self._hold(req, state, others, t0, 0.0, ["too late in the mission"],
-                              "the mission is over")
-        for w in self.windows(req):
-            res = self._rejoin(req, w, state, others, lim)
-            solve_time += res[1]
-            attempts.append(res[2])
-            if res[0] is not None:
-                out = res[0]
-                out.solve_time, out.total_time, out.attempts = solve_time, \
-                    time.perf_counter() - t0, attempts
-                return out
+            return done(self._hold(req, state, others, t0, 0.0, ["too late in the mission"],
+                                   "the mission is over", lim))
+        windows = self.windows(req)
+        fallback = (self._min_jerk(req, state, others, lim, attempts)
+                    if self.settings.max_anchors > 0 else None)
+        if fallback is not None and fallback.robustness >= m.planner.margin:
+            # the optimiser starts from this very correction and stops at exact ρ >= ζ
+            return done(fallback)
+        for w in windows:
+            if time.perf_counter() >= deadline:
+                hit = True
+                attempts.append(f"{w.note}: skipped, deadline")
+                break
+            res, t_solve, note, stopped = self._rejoin(req, w, state, others, lim, deadline)
+            solve_time += t_solve
+            hit = hit or stopped
+            attempts.append(note)
+            if res is not None:
+                return done(res)
+        if fallback is not None:
+            return done(fallback)
         if self.settings.rest_of_mission and k_s < m.timing.steps - self.n_home:
-            res = self._rest(req, state, others, lim)
-            solve_time += res[1]
-            attempts.append(res[2])
-            if res[0] is not None:
-                out = res[0]
-                out.solve_time, out.total_time, out.attempts = solve_time, \
-                    time.perf_counter() - t0, attempts
-                return out
-        return self._hold(req, state, others, t0, solve_time, attempts,
-                          "no replanned trajectory passed the checks")
+            if time.perf_counter() < deadline:
+                res, t_solve, note, stopped = self._rest(req, state, others, lim, deadline)
+                solve_time += t_solve
+                hit = hit or stopped
+                attempts.append(note)
+                if res is not None:
+                    return done(res)
+            else:
+                hit = True
+                attempts.append("rest of mission: skipped, deadline")
+        return done(self._hold(req, state, others, t0, solve_time, attempts,
+                               "no replanned trajectory passed the checks", lim))
 
     def _guess_window(self, ref: VehicleTrajectory, k_s: int, n: int,
                       state: DroneState) -> StateGuess:
@@ -619,52 +877,86 @@ class Replanner:
                                 state.a - ref.a[i0])
         return StateGuess(ref.p[idx] + dp, ref.v[idx] + dv, ref.a[idx] + da)
 
+    def _min_jerk(self, req: ReplanRequest, state: DroneState,
+                  others: Mapping[str, np.ndarray], lim: Limits,
+                  attempts: list[str]) -> ReplanResult | None:
+        """The minimum-jerk rejoin (:func:`correction`) at the earliest rejoin time that keeps
+        ``lim`` and the exact ws/obs/dis specs, trying up to ``fallback_windows`` rejoin times
+        from the first candidate to the latest that leaves every task to the reference; None
+        if there is none (e.g. the drone is in the middle of a task)."""
+        m = self.mission
+        ts = m.ts
+        vid = req.vehicle_id
+        ref = req.references[vid]
+        k_s = int(req.splice_step)
+        k_min = k_s + max(1, to_steps(self.settings.min_window, ts))
+        served, home_k = self._served(req)
+        limit = min([e - n for _s, e, n, _u in served] + [home_k, len(ref.t) - 1])
+        if limit < k_min:
+            attempts.append("minimum-jerk rejoin: none leaves the tasks to the plan")
+            return None
+        starts = [s for s, _e, _n, _u in served if s >= k_min]
+        first = min(max(min(starts + [limit]), k_min), limit)
+        count = max(1, self.settings.fallback_windows)
+        candidates = sorted({int(round(x)) for x in np.linspace(first, limit, count)})
+        # earliest first, but a rejoin before the first candidate only if it is the limit
+        for k_e in candidates:
+            n = k_e - k_s
+            g = self._guess_window(ref, k_s, n, state)
+            p, v, a = g.p, g.v, g.a
+            if not self.within(v, a, lim):
+                continue
+            by_spec = self.window_spec([vid], k_s, n, others).robustness_by_spec({vid: p})
+            safety, _ = self.split(by_spec)
+            if not safety or min(safety.values()) <= 0:
+                attempts.append(f"minimum-jerk rejoin at t={k_e * ts:.2f} s: unsafe "
+                                f"{_worst(safety)}")
+                continue
+            traj = _splice_samples(ref, k_s, p[:-1], v[:-1], a[:-1])
+            rho = min(safety.values())
+            attempts.append(f"minimum-jerk rejoin at t={k_e * ts:.2f} s: ok (ρ {rho:+.3f})")
+            return ReplanResult(
+                vid, "rejoined", traj, k_s, k_s * ts, k_e * ts, (), rho, safety, by_spec, 0.0,
+                0.0, "min_jerk",
+                f"{vid}: rejoins its plan at t={k_e * ts:.2f} s (minimum-jerk correction)",
+                method="min_jerk")
+        attempts.append(f"minimum-jerk rejoin: none of {len(candidates)} rejoin times within "
+                        f"the limits and safe")
+        return None
+
     def _rejoin(self, req: ReplanRequest, w: _Window, state: DroneState,
-                others: Mapping[str, np.ndarray], lim: Limits
-                ) -> tuple[ReplanResult | None, float, str]:
+                others: Mapping[str, np.ndarray], lim: Limits, deadline: float
+                ) -> tuple[ReplanResult | None, float, str, bool]:
         m = self.mission
         ts = m.ts
         vid = req.vehicle_id
         ref = req.references[vid]
         k_s, k_e = int(req.splice_step), int(w.k_end)
         n = k_e - k_s
-        units = [self.units[u] for u in w.units]
-        tasks = unit_tasks(units)
-        sides = _sides(units)
+        tasks = tuple(w.units)
         if tasks:
             n_b, pad = n, 0
         else:
             b = self.bucket(n)
             if b is None:
-                return None, 0.0, f"{w.note}: window of {n} steps beyond the buckets"
+                return None, 0.0, f"{w.note}: window of {n} steps beyond the buckets", False
             n_b, pad = b, b - n
         try:
-            entry = self.solver([vid], n_b, list(others), tasks, sides=sides)
+            entry = self.solver([vid], n_b, list(others), tasks)
         except ValueError as exc:  # e.g. no capable drone in scope
-            return None, 0.0, f"{w.note}: {exc}"
-        g = self._guess_window(ref, k_s, n, state)
-        p_pad = state.p - 0.5 * ts * state.v
-        pins: list[tuple[int, Any, Any, Any]] = []
-        if pad:
-            rest = np.zeros(3)
-            for k in range(pad):
-                pins.append((k, p_pad, rest, state.v / ts if k == pad - 1 else rest))
-            pins.append((pad, state.p, state.v, state.a))
-            g = StateGuess(np.vstack([np.repeat(p_pad[None], pad, 0), g.p]),
-                           np.vstack([np.zeros((pad, 3)), g.v]),
-                           np.vstack([np.zeros((pad - 1, 3)), (state.v / ts)[None], g.a]))
-            initial = (p_pad, np.zeros(3))
-        else:
-            pins.append((0, None, None, state.a))
-            initial = (state.p, state.v)
+            return None, 0.0, f"{w.note}: {exc}", False
+        initial, pins, g = _pad_prefix(state, self._guess_window(ref, k_s, n, state), pad, ts)
         fixed = {o: _window_positions(arr, k_s, n, pad) for o, arr in others.items()}
         target = reference_state(ref, k_e)
         try:
             sol = self._solve(entry, {vid: g}, {vid: initial}, {vid: lim}, fixed,
-                              {vid: (target.p, target.v)}, {vid: pins})
+                              {vid: (target.p, target.v)}, {vid: pins}, deadline)
         except Exception as exc:  # noqa: BLE001 - a solver failure is an infeasible window
             log.warning("replan %s: solver failed: %s", vid, exc)
-            return None, 0.0, f"{w.note}: solver error {exc}"
+            return None, 0.0, f"{w.note}: solver error {exc}", False
+        if sol is None:
+            return None, 0.0, f"{w.note}: solver busy until the deadline", True
+        stopped = sol.status == "Stopped_At_Deadline"
         p, v, a = sol.p[vid][pad:], sol.v[vid][pad:], sol.a[vid][pad:]
         gap_p = float(np.abs(p[-1] - target.p).max())
         gap_v = float(np.abs(v[-1] - target.v).max())
@@ -672,23 +964,26 @@ class Replanner:
         note = (f"{w.note}: rejoin at t={k_e * ts:.2f} s, {n} steps, {sol.status}, "
                 f"{sol.solve_time * 1000:.0f} ms")
         if not (np.all(np.isfinite(p)) and gap_p <= tol and gap_v <= tol):
-            return None, sol.solve_time, note + f", no rejoin (gap {gap_p:.3f} m)"
-        spec = self.window_spec([vid], k_s, n, others, tasks, sides=sides)
+            return None, sol.solve_time, note + f", no rejoin (gap {gap_p:.3f} m)", stopped
+        if not self.within(v, a, lim):
+            return None, sol.solve_time, note + ", outside the limits", stopped
+        spec = self.window_spec([vid], k_s, n, others, tasks)
         by_spec = spec.robustness_by_spec({vid: p})
         safety, task_rho = self.split(by_spec)
         if task_rho and min(task_rho.values()) <= 0:
-            return None, sol.solve_time, note + f", tasks not met {_worst(task_rho)}"
+            return None, sol.solve_time, note + f", tasks not met {_worst(task_rho)}", stopped
         if not safety or min(safety.values()) <= 0:
-            return None, sol.solve_time, note + f", unsafe {_worst(safety)}"
+            return None, sol.solve_time, note + f", unsafe {_worst(safety)}", stopped
         traj = _splice_samples(ref, k_s, p[:-1], v[:-1], a[:-1])
         rho = spec.robustness({vid: p})
         return ReplanResult(
             vid, "rejoined", traj, k_s, k_s * ts, k_e * ts, tuple(w.units), rho, safety,
             by_spec, sol.solve_time, 0.0, sol.status,
-            f"{vid}: rejoins its plan at t={k_e * ts:.2f} s ({w.note})"), sol.solve_time, note
+            f"{vid}: rejoins its plan at t={k_e * ts:.2f} s ({w.note})",
+            hit_deadline=stopped), sol.solve_time, note, stopped
 
     def _rest(self, req: ReplanRequest, state: DroneState, others: Mapping[str, np.ndarray],
-              lim: Limits) -> tuple[ReplanResult | None, float, str]:
+              lim: Limits, deadline: float) -> tuple[ReplanResult | None, float, str, bool]:
         """Replan the rest of the drone's mission over [t_s, T_N] with its remaining tasks."""
         m = self.mission
         ts = m.ts
@@ -697,46 +992,53 @@ class Replanner:
         k_s = int(req.splice_step)
         n = m.timing.steps - k_s
         left = [self.units[u] for u in req.route if u in self.units and u not in req.done]
-        tasks = unit_tasks(left)
-        sides = _sides(left)
-        scoped, relaxed = self.scoped(sides)
+        units = tuple(u.id for u in left)
+        n_b = self.mission_bucket(n)
+        pad = n_b - n
         try:
-            entry = self.solver([vid], n, list(others), tasks, home=True,
-                                options=self.settings.mission_options, sides=sides)
+            entry = self.solver([vid], n_b, list(others), self.servable([vid]), home=True,
+                                options=self.settings.mission_options)
         except ValueError as exc:
-            return None, 0.0, f"rest of mission: {exc}"
-        visits = _unit_visits(scoped, tasks)
+            return None, 0.0, f"rest of mission: {exc}", False
+        scoped, relaxed = self.scoped(_sides(left))
+        visits = _unit_visits(scoped, unit_tasks(left))
         g = route_guess(relaxed, relaxed.vehicle(vid), visits, n, origin=state.p,
                         v_origin=state.v, limits=lim)
-        fixed = {o: _window_positions(arr, k_s, n, 0) for o, arr in others.items()}
+        initial, pins, g = _pad_prefix(state, g, pad, ts)
+        fixed = {o: _window_positions(arr, k_s, n, pad) for o, arr in others.items()}
         try:
-            sol = self._solve(entry, {vid: g}, {vid: (state.p, state.v)}, {vid: lim}, fixed,
-                              None, {vid: [(0, None, None, state.a)]})
+            sol = self._solve(entry, {vid: g}, {vid: initial}, {vid: lim}, fixed, None,
+                              {vid: pins}, deadline, active=units, first_start=pad)
         except Exception as exc:  # noqa: BLE001
             log.warning("replan %s (rest of mission): solver failed: %s", vid, exc)
-            return None, 0.0, f"rest of mission: solver error {exc}"
-        p, v, a = sol.p[vid], sol.v[vid], sol.a[vid]
-        note = (f"rest of mission: {n} steps, tasks {list(tasks)}, {sol.status}, "
+            return None, 0.0, f"rest of mission: solver error {exc}", False
+        if sol is None:
+            return None, 0.0, "rest of mission: solver busy until the deadline", True
+        stopped = sol.status == "Stopped_At_Deadline"
+        p, v, a = sol.p[vid][pad:], sol.v[vid][pad:], sol.a[vid][pad:]
+        note = (f"rest of mission: {n} steps, tasks {list(units)}, {sol.status}, "
                 f"{sol.solve_time * 1000:.0f} ms (build {entry.build_time * 1000:.0f} ms)")
         if not np.all(np.isfinite(p)):
-            return None, sol.solve_time, note + ", no solution"
-        spec = self.window_spec([vid], k_s, n, others, tasks, home=True, sides=sides)
+            return None, sol.solve_time, note + ", no solution", stopped
+        if not self.within(v, a, lim):
+            return None, sol.solve_time, note + ", outside the limits", stopped
+        spec = self.window_spec([vid], k_s, n, others, units, home=True)
         by_spec = spec.robustness_by_spec({vid: p})
         safety, task_rho = self.split(by_spec)
         if not safety or min(safety.values()) <= 0:
-            return None, sol.solve_time, note + f", unsafe {_worst(safety)}"
-        visits = visits_from_solution(scoped, spec, {vid: p}, k_s * ts)[vid]
+            return None, sol.solve_time, note + f", unsafe {_worst(safety)}", stopped
+        visits = visits_from_solution(m, spec, {vid: p}, k_s * ts)[vid]
         yaw = self._heading(ref, k_s, v, visits)
         traj = _splice_samples(ref, k_s, p, v, a, hold_after=True, yaw=yaw)
         rho = spec.robustness({vid: p})
         missing = sorted(k for k, r in task_rho.items() if r <= 0)
         msg = (f"{vid}: cannot rejoin its plan; replanned the rest of its mission "
-               f"({', '.join(tasks) or 'home only'})")
+               f"({', '.join(units) or 'home only'})")
         if missing:
             msg += f"; not satisfied: {', '.join(missing)}"
-        return ReplanResult(vid, "rest_of_mission", traj, k_s, k_s * ts, None, tasks, rho,
+        return ReplanResult(vid, "rest_of_mission", traj, k_s, k_s * ts, None, units, rho,
                             safety, by_spec, sol.solve_time, 0.0, sol.status, msg,
-                            visits=visits), sol.solve_time, note
+                            visits=visits, hit_deadline=stopped), sol.solve_time, note, stopped
 
     def _heading(self, ref: VehicleTrajectory, k_s: int, v: np.ndarray,
                  visits: Sequence[TaskVisit], blend: float = 1.0) -> np.ndarray:
@@ -752,7 +1054,7 @@ class Replanner:
 
     def hold_trajectory(self, ref: VehicleTrajectory, k_s: int, state: DroneState,
                         limits: Limits) -> VehicleTrajectory:
-        """Brake each axis at the relaxed limit to rest from ``state`` at k_s, then hover."""
+        """Brake each axis within ``limits`` to rest from ``state`` at k_s, then hover."""
         ts = self.mission.ts
         k_end = max(len(ref.t) - 1, k_s + 1)
         n = k_end - k_s
@@ -760,18 +1062,19 @@ class Replanner:
         v = np.empty((n + 1, 3))
         a = np.zeros((n + 1, 3))
         p[0], v[0] = state.p, state.v
-        decel = np.minimum(-limits.acceleration.lo, limits.acceleration.hi)
         for k in range(n):
-            a[k] = -np.sign(v[k]) * np.minimum(decel, np.abs(v[k]) / ts)
+            # decelerate towards rest: −v/Ts, within the axis's bounds (asymmetric allowed)
+            a[k] = np.clip(-v[k] / ts, limits.acceleration.lo, limits.acceleration.hi)
             p[k + 1] = p[k] + ts * v[k] + 0.5 * ts * ts * a[k]
             v[k + 1] = v[k] + ts * a[k]
         return _splice_samples(_extend(ref, k_end), k_s, p, v, a, hold_after=True)
 
     def _hold(self, req: ReplanRequest, state: DroneState, others: Mapping[str, np.ndarray],
-              t0: float, solve_time: float, attempts: list[str], why: str) -> ReplanResult:
+              t0: float, solve_time: float, attempts: list[str], why: str,
+              lim: Limits | None = None) -> ReplanResult:
         m = self.mission
         vid = req.vehicle_id
-        lim = m.vehicle(vid).replan_limits
+        lim = lim or self.limits(vid, req.caps)
         k_s = int(req.splice_step)
         traj = self.hold_trajectory(req.references[vid], k_s, state, lim)
         n = len(traj.t) - 1 - k_s
@@ -779,7 +1082,7 @@ class Replanner:
                                                                                           {})
         return ReplanResult(vid, "hold", traj, k_s, k_s * m.ts, None, (), math.nan, safety,
                             dict(safety), solve_time, time.perf_counter() - t0, "hold",
-                            f"{vid}: holds position ({why})", attempts)
+                            f"{vid}: holds position ({why})", attempts, method="hold")
 
     # ---- attrition ---------------------------------------------------------------------------
     def remaining_units(self, done: Collection[str]) -> list[str]:
@@ -789,64 +1092,119 @@ class Replanner:
     def reassign(self, req: AttritionRequest) -> AttritionResult:
         """Reassign the tasks left to the survivors (see the module docstring).
 
-        Rounds: MILP (dropping what does not fit) → NLP → exact check; while a kept task is
-        still violated (exact ρ <= 0) and ``drop_budget`` wall seconds are not spent, the worst
-        one (lowest category weight, then lowest ρ) is dropped and the round repeated.
+        MILP (eq. 4) for the warm start → eq. 5/6 for the survivors over [t_s, T_N] on the
+        pre-built solver (every unit has an activation parameter) → exact check; while a kept
+        unit is still violated (exact ρ <= 0) and the deadline allows another solve, the worst
+        one (lowest category weight, then lowest ρ) is switched off and the solve repeated from
+        the last solution. Returns before ``req.deadline``.
         """
         t0 = time.perf_counter()
         m = self.mission
+        ts = m.ts
         k_s = int(req.splice_step)
         n = m.timing.steps - k_s
+        deadline = (req.deadline if req.deadline is not None
+                    else t0 + self.settings.attrition_budget) - self.settings.guard
         survivors = [v for v in req.survivors if v not in req.lost]
         remaining = self.remaining_units(req.done)
         dropped: dict[str, str] = {}
         lost_fixed = {vid: np.asarray(p, float).reshape(1, 3) for vid, p in req.lost.items()}
         times = {"milp": 0.0, "build": 0.0, "solve": 0.0}
+        caps = dict(req.caps or {})
 
-        def fail(status: str, message: str) -> AttritionResult:
+        def fail(status: str, message: str, hit: bool = False) -> AttritionResult:
             for u in remaining:
                 dropped.setdefault(u, message)
             return AttritionResult(False, {}, {}, remaining, dropped, {}, math.nan, {}, {},
                                    k_s, times["milp"], times["build"], times["solve"],
-                                   time.perf_counter() - t0, status, message)
+                                   time.perf_counter() - t0, status, message, hit)
 
         if not survivors:
             return fail("no_survivors", "no drone left")
         if n <= self.n_home + 1:
             return fail("too_late", "too little mission time left")
+        lims = {s: self.limits(s, caps.get(s)) for s in survivors}
         kept: list[str] = []
         for u in remaining:
             unit = self.units[u]
             if not any(m.vehicle(s).can_serve(unit.requires) for s in survivors):
                 dropped[u] = (f"no surviving drone has the capabilities {list(unit.requires)} "
                               f"({', '.join(survivors)})")
+            elif (why := self._unreachable(unit, survivors, req.states, k_s, lims)):
+                dropped[u] = why
             else:
                 kept.append(u)
-        states = {s: req.states[s] for s in survivors}
+        states = {s: req.states[s].clipped(lims[s], ts) for s in survivors}
+        try:
+            visits = self._routes(kept, survivors, states, k_s, times)
+        except AssignmentError as exc:
+            return fail("milp_failed", f"reassignment MILP failed: {exc}")
+        n_b = self.mission_bucket(n)
+        pad = n_b - n
+        t2 = time.perf_counter()
+        try:
+            entry = self.solver(survivors, n_b, list(lost_fixed), self.servable(survivors),
+                                home=True, options=self.settings.mission_options)
+        except ValueError as exc:
+            return fail("spec_failed", f"cannot build the reassignment problem: {exc}")
+        times["build"] += time.perf_counter() - t2
+        scoped, relaxed = self.scoped(_sides([self.units[u] for u in kept]))
+        guess: dict[str, StateGuess] = {}
+        initial: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        pins: dict[str, list[tuple[int, Any, Any, Any]]] = {}
+        for s in survivors:
+            g = route_guess(relaxed, relaxed.vehicle(s), visits.get(s, []), n,
+                            origin=states[s].p, v_origin=states[s].v, limits=lims[s],
+                            fit_within=n * ts - m.timing.home_hold)
+            initial[s], pins[s], guess[s] = _pad_prefix(states[s], g, pad, ts)
+        fixed = {o: _window_positions(arr, k_s, n, pad) for o, arr in lost_fixed.items()}
+        best: tuple[Any, ...] | None = None
+        hit = False
         while True:
             try:
-                visits = self._fit(kept, survivors, states, k_s, dropped, times)
-            except AssignmentError as exc:
-                return fail("milp_failed", f"reassignment MILP failed: {exc}")
-            try:
-                out = self._optimise(kept, survivors, states, visits, req, lost_fixed, times)
-            except ValueError as exc:
-                return fail("spec_failed", f"cannot build the reassignment problem: {exc}")
+                sol = self._solve(entry, guess, initial, lims, fixed, None, pins, deadline,
+                                  active=kept, first_start=pad)
             except Exception as exc:  # noqa: BLE001 - a solver failure
                 return fail("solver_failed", f"reassignment NLP failed: {exc}")
-            trajectories, routes, spec_rho, by_spec, status = out
+            if sol is None:
+                hit = True
+                break
+            times["solve"] += sol.solve_time
+            hit = hit or sol.status == "Stopped_At_Deadline"
+            positions = {s: sol.p[s][pad:] for s in survivors}
+            spec = self.window_spec(survivors, k_s, n, lost_fixed, kept, home=True)
+            by_spec = spec.robustness_by_spec(positions)
             safety, task_rho = self.split(by_spec)
+            ok = (bool(safety) and min(safety.values()) > 0
+                  and all(np.all(np.isfinite(sol.p[s])) for s in survivors)
+                  and all(self.within(sol.v[s][pad:], sol.a[s][pad:], lims[s])
+                          for s in survivors))
             violated = {u: r for u, r in _unit_rho(task_rho).items() if r <= 0 and u in kept}
-            if not violated or time.perf_counter() - t0 > self.settings.drop_budget:
+            if ok or best is None:
+                best = (sol, list(kept), spec, by_spec, safety, task_rho, ok)
+            if not ok or not violated or time.perf_counter() >= deadline:
                 break
             worst = min(violated, key=lambda u, v=violated: (self._weight(u), v[u]))
             kept.remove(worst)
             dropped[worst] = (f"the replanned trajectories could not satisfy it in the time "
                               f"left (ρ = {violated[worst]:.2f})")
             log.info("reassign: dropping %s (ρ %.3f) and solving again", worst, violated[worst])
+            guess = {s: StateGuess(sol.p[s], sol.v[s], sol.a[s]) for s in survivors}
+        if best is None:
+            return fail("deadline", "the reassignment solver was busy until the deadline", hit)
+        sol, kept, spec, by_spec, safety, task_rho, ok = best
+        positions = {s: sol.p[s][pad:] for s in survivors}
+        visits_new = visits_from_solution(m, spec, positions, k_s * ts)
+        trajectories: dict[str, VehicleTrajectory] = {}
+        routes: dict[str, list[str]] = {}
+        for s in survivors:
+            ref_s = _extend(req.references[s], m.timing.steps)
+            v_s, a_s = sol.v[s][pad:], sol.a[s][pad:]
+            yaw = self._heading(ref_s, k_s, v_s, visits_new.get(s, []))
+            trajectories[s] = _splice_samples(ref_s, k_s, positions[s], v_s, a_s,
+                                              hold_after=True, yaw=yaw)
+            routes[s] = [u for u in route_units(visits_new.get(s, [])) if u in kept]
         at_risk = {u: r for u, r in _unit_rho(task_rho).items() if r <= 0}
-        ok = bool(safety) and min(safety.values()) > 0 and all(
-            np.all(np.isfinite(t.p)) for t in trajectories.values())
         message = (f"reassigned {', '.join(kept) or 'nothing'} to {', '.join(survivors)}"
                    if ok else f"reassignment is unsafe ({_worst(safety)})")
         if not ok:
@@ -856,8 +1214,9 @@ class Replanner:
         log.info("reassign: %s; MILP %.2f s, build %.2f s, NLP %.2f s, total %.2f s", message,
                  times["milp"], times["build"], times["solve"], total)
         return AttritionResult(ok, trajectories if ok else {}, routes, kept, dropped, at_risk,
-                               spec_rho, safety, by_spec, k_s, times["milp"], times["build"],
-                               times["solve"], total, status if ok else "unsafe", message)
+                               spec.robustness(positions), safety, by_spec, k_s, times["milp"],
+                               times["build"], times["solve"], total,
+                               sol.status if ok else "unsafe", message, hit)
 
     def _weight(self, unit: str) -> float:
         """The wSTL category weight of a unit (tr or bla; 1 without weights)."""
@@ -865,100 +1224,52 @@ class Replanner:
         kind = "bla" if self.units[unit].kind == "side" else "tr"
         return float(getattr(w, kind)) if w is not None else 1.0
 
-    def _fit(self, kept: list[str], survivors: Sequence[str], states: Mapping[str, DroneState],
-             k_s: int, dropped: dict[str, str], times: dict[str, float]
-             ) -> dict[str, list[TaskVisit]]:
-        """MILP routes for ``kept`` (modified: what does not fit in T_N − T_hm is dropped)."""
+    def _unreachable(self, unit: TaskUnit, survivors: Sequence[str],
+                     states: Mapping[str, DroneState], k_s: int,
+                     lims: Mapping[str, Limits]) -> str | None:
+        """Why no survivor can serve ``unit`` in the time left even flying there and home
+        directly at its limits (a lower bound on any route through it), or None."""
         m = self.mission
-        t_start = k_s * m.ts
-        t_home = m.horizon - m.timing.home_hold
-        t_fit = t_home + self.settings.fit_slack * max(0.0, t_home - t_start)
-        while kept:
-            tasks = unit_tasks([self.units[u] for u in kept])
-            relaxed = self.scoped(_sides([self.units[u] for u in kept]))[1]
-            t1 = time.perf_counter()
-            try:
-                assignment = assign_tasks(
-                    relaxed, vehicle_ids=list(survivors), task_ids=list(tasks),
-                    origins={s: states[s].p for s in survivors}, t_start=t_start,
-                    time_limit=self.settings.milp_time_limit)
-            finally:
-                times["milp"] += time.perf_counter() - t1
-            longest = max(assignment.return_times, key=lambda s: assignment.return_times[s])
-            if assignment.return_times[longest] <= t_fit:
-                return {s: list(vs) for s, vs in assignment.routes.items()}
-            try:
-                victim = self._drop_candidate(relaxed, assignment, longest, states[longest].p)
-            except AssignmentError:
-                return {s: list(vs) for s, vs in assignment.routes.items()}
-            for u in [u for u in kept if self.units[u].task == victim]:
-                kept.remove(u)
-                dropped[u] = (f"does not fit in the time left: {longest}'s route would end "
-                              f"at {assignment.return_times[longest]:.1f} s, T_N − T_hm = "
-                              f"{t_home:.1f} s")
-        return {s: [] for s in survivors}
+        t_left = m.horizon - m.timing.home_hold - k_s * m.ts
+        if unit.kind == "side":
+            blade = next(b for b in m.blades if any(s.id == unit.id for s in b.sides))
+            side = next(s for s in blade.sides if s.id == unit.id)
+            entry = np.asarray(side.leading_edge, float)
+        else:
+            entry = 0.5 * (unit.lo + unit.hi)
+        best = math.inf
+        for s in survivors:
+            veh = m.vehicle(s)
+            if not veh.can_serve(unit.requires):
+                continue
+            state = states[s]
+            t = (flight_time(state.p, entry, lims[s]) + unit.duration
+                 + flight_time(entry, np.asarray(veh.start, float), lims[s]))
+            best = min(best, t)
+        if best > t_left:
+            return (f"cannot be reached, served and left for home in the {t_left:.1f} s left "
+                    f"(at least {best:.1f} s at the relaxed limits)")
+        return None
 
-    def _optimise(self, kept: Sequence[str], survivors: Sequence[str],
-                  states: Mapping[str, DroneState], visits: Mapping[str, list[TaskVisit]],
-                  req: AttritionRequest, lost_fixed: Mapping[str, np.ndarray],
-                  times: dict[str, float]) -> tuple[dict[str, VehicleTrajectory],
-                                                    dict[str, list[str]], float,
-                                                    dict[str, float], str]:
-        """Eq. 5/6 for the survivors over [t_s, T_N] with ``kept``; exact report."""
-        m = self.mission
-        ts = m.ts
-        k_s = int(req.splice_step)
-        n = m.timing.steps - k_s
+    def _routes(self, kept: Sequence[str], survivors: Sequence[str],
+                states: Mapping[str, DroneState], k_s: int, times: dict[str, float]
+                ) -> dict[str, list[TaskVisit]]:
+        """MILP (eq. 4) routes of the kept units from the survivors' states (the warm start)."""
+        if not kept:
+            return {s: [] for s in survivors}
         units = [self.units[u] for u in kept]
         tasks = unit_tasks(units)
-        sides = _sides(units)
-        scoped, relaxed = self.scoped(sides)
-        t2 = time.perf_counter()
-        entry = self.solver(survivors, n, list(lost_fixed), tasks, home=True,
-                            options=self.settings.mission_options, sides=sides)
-        times["build"] += time.perf_counter() - t2
-        lims = {s: m.vehicle(s).replan_limits for s in survivors}
-        start = {s: states[s].clipped(lims[s], ts) for s in survivors}
-        guess = {s: route_guess(relaxed, relaxed.vehicle(s), visits.get(s, []), n,
-                                origin=start[s].p, v_origin=start[s].v, limits=lims[s])
-                 for s in survivors}
-        sol = self._solve(entry, guess, {s: (start[s].p, start[s].v) for s in survivors}, lims,
-                          lost_fixed, None, {s: [(0, None, None, start[s].a)] for s in survivors})
-        times["solve"] += sol.solve_time
-        spec = self.window_spec(survivors, k_s, n, lost_fixed, tasks, home=True, sides=sides)
-        positions = {s: sol.p[s] for s in survivors}
-        by_spec = spec.robustness_by_spec(positions)
-        visits_new = visits_from_solution(scoped, spec, positions, k_s * ts)
-        trajectories: dict[str, VehicleTrajectory] = {}
-        routes: dict[str, list[str]] = {}
-        for s in survivors:
-            ref_s = _extend(req.references[s], m.timing.steps)
-            yaw = self._heading(ref_s, k_s, sol.v[s], visits_new.get(s, []))
-            trajectories[s] = _splice_samples(ref_s, k_s, sol.p[s], sol.v[s], sol.a[s],
-                                              hold_after=True, yaw=yaw)
-            routes[s] = [u for u in route_units(visits_new.get(s, [])) if u in kept]
-        return trajectories, routes, spec.robustness(positions), by_spec, sol.status
-
-    def _drop_candidate(self, relaxed: Mission, assignment: Any, vehicle_id: str,
-                        origin: np.ndarray) -> str:
-        """The task of ``vehicle_id``'s route to drop: lowest category weight first, then the
-        one whose removal shortens the route most (route times at the relaxed limits)."""
-        m = self.mission
-        order = assignment.task_order()[vehicle_id]
-        if not order:
-            raise AssignmentError(f"{vehicle_id} cannot even fly home in the time left")
-        veh = relaxed.vehicle(vehicle_id)
-        nodes = {n.id: n for n in task_nodes(relaxed)}
-        _, full = time_route(veh, [nodes[t] for t in order], origin)
-        weights = m.weights
-
-        def key(task: str) -> tuple[float, float]:
-            kind = "bla" if any(b.id == task for b in m.blades) else "tr"
-            w = getattr(weights, kind) if weights is not None else 1.0
-            _, without = time_route(veh, [nodes[t] for t in order if t != task], origin)
-            return (w, -(full - without))
-
-        return min(order, key=key)
+        relaxed = self.scoped(_sides(units))[1]
+        t1 = time.perf_counter()
+        try:
+            limits = replace(self.settings.milp_limits, time_limit=self.settings.milp_time_limit)
+            assignment = assign_tasks(
+                relaxed, vehicle_ids=list(survivors), task_ids=list(tasks),
+                origins={s: states[s].p for s in survivors}, t_start=k_s * self.mission.ts,
+                limits=limits)
+        finally:
+            times["milp"] += time.perf_counter() - t1
+        return {s: list(vs) for s, vs in assignment.routes.items()}
 
 
 # ---- helpers ------------------------------------------------------------------------------------
@@ -1016,6 +1327,25 @@ def correction(ts: float, n: int, dp0: np.ndarray, dv0: np.ndarray,
         dv[k + 1] = dv[k] + ts * u[k]
         du[k] = u[k]
     return dp, dv, du
+
+
+def _pad_prefix(state: DroneState, guess: StateGuess, pad: int, ts: float
+                ) -> tuple[tuple[np.ndarray, np.ndarray], list[tuple[int, Any, Any, Any]],
+                           StateGuess]:
+    """Pins, initial state and guess for a window padded with ``pad`` virtual samples at rest
+    at p₀ − Ts·v₀/2 (a_{P−1} = v₀/Ts takes the dynamics exactly to (p₀, v₀) at sample P);
+    without padding a₀ is pinned (acceleration continuity at the splice)."""
+    if not pad:
+        return (state.p, state.v), [(0, None, None, state.a)], guess
+    p_pad = state.p - 0.5 * ts * state.v
+    rest = np.zeros(3)
+    pins: list[tuple[int, Any, Any, Any]] = [
+        (k, p_pad, rest, state.v / ts if k == pad - 1 else rest) for k in range(pad)]
+    pins.append((pad, state.p, state.v, state.a))
+    g = StateGuess(np.vstack([np.repeat(p_pad[None], pad, 0), guess.p]),
+                   np.vstack([np.zeros((pad, 3)), guess.v]),
+                   np.vstack([np.zeros((pad - 1, 3)), (state.v / ts)[None], guess.a]))
+    return (p_pad, np.zeros(3)), pins, g
 
 
 def _worst(values: Mapping[str, float]) -> str:

@@ -141,8 +141,9 @@ class SmoothEvaluator:
         offsets: Mapping[Formula, Any] | None = None,
     ) -> None:
         self.smoothing = Smoothing.of(smoothing)
-        # ρ̃ of these nodes gets the (possibly symbolic) offset added: a task's activation
-        # parameter, ρ̃_q + (1 − active_q)·BIG, switches it out of every soft-min above it
+        # ρ̃ of these nodes gets the (possibly symbolic) offset added — a value, or a function
+        # (lo, hi) -> vector over samples lo..hi: a task's activation parameter,
+        # ρ̃_q + (1 − active_q)·BIG, switches it out of every soft-min above it
         self.offsets = dict(offsets or {})
         self.ops = ops or ops_for(signals)
         self.positions = self.ops.positions(signals)
@@ -250,7 +251,8 @@ class SmoothEvaluator:
         if cached is None:
             cached = self._compute(node, lo, hi)
             if node in self.offsets:
-                cached = cached + self.offsets[node]
+                offset = self.offsets[node]
+                cached = cached + (offset(lo, hi) if callable(offset) else offset)
             self._values[key] = cached
             self._keep.append(node)
         return cached

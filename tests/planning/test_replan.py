@@ -148,8 +148,11 @@ def test_a_replan_that_would_endanger_another_drone_is_refused(turbine_plan):
     strict = Replanner(m, ReplanSettings(rest_of_mission=False))
     res = strict.replan(_request(plan, vid, k_s, state, refs))
     assert res.result == "hold" and not res.accepted
-    # a rejoin the optimiser did find (the final state met) was refused by the exact dis check
-    assert any("Solve_Succeeded" in a and f"unsafe dis.{vid}.{other}" in a
+    # a rejoin the optimiser did find (converged, the final state met) was refused by the exact
+    # dis check, and so was the minimum-jerk fallback
+    assert any(("Solve_Succeeded" in a or "Solved_To_Acceptable_Level" in a)
+               and f"unsafe dis.{vid}.{other}" in a for a in res.attempts), res.attempts
+    assert any(a.startswith("minimum-jerk rejoin at") and f"unsafe dis.{vid}.{other}" in a
                for a in res.attempts), res.attempts
     traj = res.trajectory
     lim = m.vehicle(vid).replan_limits
