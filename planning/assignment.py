@@ -437,12 +437,16 @@ def assign_tasks(
         highspy.HighsModelStatus.kIterationLimit: "iteration_limit",
     }.get(model_status, h.modelStatusToString(model_status).lower().replace(" ", "_"))
     solution = h.getSolution()
-    if not solution.value_valid or info.primal_solution_status == 0:
-        raise AssignmentError(f"assignment MILP is {status}")
-    zv = np.round(np.asarray(solution.col_value)[:n_edges]).astype(int)
     gap = float(info.mip_gap)
     bound = float(info.mip_dual_bound)
     objective = float(info.objective_function_value)
+    if solution.value_valid and info.primal_solution_status != 0:
+        zv = np.round(np.asarray(solution.col_value)[:n_edges]).astype(int)
+    elif status in ("infeasible",):
+        raise AssignmentError(f"assignment MILP is {status}")
+    else:  # stopped before HiGHS took the MIP start on: the start is a feasible assignment
+        zv = np.round(start[:n_edges]).astype(int)
+        objective, gap = heuristic_value, float("nan")
     nodes_explored = int(info.mip_node_count)
     tours, cycles = _extract_tours(edges, zv, n_drones)
     if cycles:  # cannot happen with the flow constraints; say so rather than fly a subtour
@@ -453,7 +457,7 @@ def assign_tasks(
     if status == "time_limit":
         warnings.append(f"MILP stopped at its {lim.time_limit:g} s wall-clock limit (gap "
                         f"{gap:.1%}): this assignment depends on the machine's speed")
-        log.warning("assignment MILP hit the %.1f s wall-clock limit (gap %.1f%%): the result "
+        log.warning("assignment MILP hit the %g s wall-clock limit (gap %.1f%%): the result "
                     "depends on the machine's load", lim.time_limit, 100 * gap)
     orders = [[glob(d, i) for i in tours[d]] for d in range(n_drones)]
     return _make_assignment(mission, vehicles, nodes, orders, origins, t_start, objective, bound,

@@ -367,3 +367,92 @@ def test_shipped_scenario_builds_the_full_formula():
         assert got[f"ws.{v.id}"].satisfied
     assert all(not got[f"tr.{t.id}"].satisfied or any(
         t.contains(v.start) for v in mission.vehicles) for t in mission.targets)
+
+
+# ---- λ per level, whole specs, task activation, blade sides as tasks (issue 13) -------------
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from planning.specs import smooth_robustness_of  # noqa: E402
+from planning.stl.smooth import SmoothEvaluator, Smoothing  # noqa: E402
+
+TURBINE = load_mission(builtin_scenario("wind_turbine"))
+TURBINE_SPEC = MissionSpec.build(TURBINE)
+
+
+@st.composite
+def wandering_fleets(draw):
+    """Random smooth-ish paths of the turbine's drones (sums of a few sinusoids around the
+    workspace centre), from their starts: some satisfy sub-specs, most violate some."""
+    seed = draw(st.integers(0, 2**31 - 1))
+    rng = np.random.default_rng(seed)
+    k = TURBINE_SPEC.length
+    t = np.linspace(0.0, 1.0, k)[:, None]
+    out = {}
+    for vid in TURBINE_SPEC.vehicles:
+        start = np.asarray(TURBINE.vehicle(vid).start)
+        amp = rng.uniform(0, 3, (3, 3))
+        freq = rng.uniform(0.5, 4, (3, 3))
+        phase = rng.uniform(0, 2 * np.pi, (3, 3))
+        wave = sum(amp[i] * (np.sin(2 * np.pi * freq[i] * t + phase[i]) - np.sin(phase[i]))
+                   for i in range(3))
+        out[vid] = start + wave
+    return out
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(wandering_fleets(), st.sampled_from([None, Smoothing(10, 10, 40, 30),
+                                            Smoothing(3, 20, 100, 5), Smoothing.uniform(10)]))
+def test_whole_mission_smooth_robustness_is_sound(fleet, levels):
+    """ρ̃ <= ρ for the whole eq. 2 formula and every sub-spec, with the mission's levels
+    (default) and others, exact per-window shifts and shared sums alike."""
+    exact = TURBINE_SPEC.robustness(fleet)
+    by_exact = TURBINE_SPEC.robustness_by_spec(fleet)
+    for stable in (True, False):
+        smooth = TURBINE_SPEC.smooth_robustness(fleet, smoothing=levels, stable_windows=stable)
+        assert smooth <= exact + 1e-9
+        by_smooth = TURBINE_SPEC.smooth_by_spec(fleet, smoothing=levels, stable_windows=stable)
+        assert all(by_smooth[n] <= by_exact[n] + 1e-9 for n in TURBINE_SPEC.names)
+
+
+def test_mission_levels_and_the_report_function():
+    lam = TURBINE.planner.lambdas
+    assert (lam.predicate, lam.boolean) == (TURBINE.planner.smoothing,) * 2
+    assert lam.temporal > lam.predicate and lam.top > lam.predicate
+    positions = plan()
+    assert smooth_robustness_of(MISSION, positions) == pytest.approx(
+        MissionSpec.build(MISSION).smooth_robustness(positions, stable_windows=True))
+
+
+def test_planner_levels_validate():
+    data = yaml.safe_load(builtin_scenario("wind_turbine").read_text())
+    data["planner"] = {"smoothing": 10.0, "temporal_smoothing": None, "top_smoothing": 20.0}
+    m = mission_from_dict(data)
+    assert m.planner.lambdas.as_dict() == {"predicate": 10.0, "boolean": 10.0,
+                                           "temporal": 10.0, "top": 20.0}
+    for bad in (0.0, -1.0, float("inf")):
+        data["planner"] = {"temporal_smoothing": bad}
+        with pytest.raises(ValueError, match="temporal_smoothing"):
+            mission_from_dict(data, "m.yaml")
+
+
+def test_activation_offset_switches_a_task_out_of_the_top_conjunction(spec):
+    """ρ̃ with task q's offset at 10³ equals ρ̃ of the spec without q (to e^{−λ·10³} = 0)."""
+    positions = plan()
+    tr = spec.subspec("tr.T4").formula
+    ev = SmoothEvaluator(spec.signals(positions), spec.mission.planner.lambdas,
+                         stable_windows=True, offsets={tr: 1e3})
+    off = float(np.asarray(ev.evaluate(spec.formula, 0, 0)).reshape(-1)[0])
+    without = MissionSpec.build(MISSION, tasks=[t for t in MISSION.task_ids() if t != "T4"])
+    assert off == pytest.approx(without.smooth_robustness(positions, stable_windows=True),
+                                abs=1e-12)
+
+
+def test_blade_sides_are_tasks_of_their_own(spec):
+    side = MISSION.blades[0].sides[1].id
+    one = MissionSpec.build(MISSION, tasks=["T1", side])
+    assert [s.name for s in one.subspecs if s.category == "bla"] == [f"bla.{side}"]
+    assert one.subspec(f"bla.{side}").task == MISSION.blades[0].id
+    with pytest.raises(ValueError, match="unknown task"):
+        MissionSpec.build(MISSION, tasks=["nope"])

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from planning.assignment import AssignmentError, assign_tasks
+from planning.assignment import AssignmentError, MilpLimits, assign_tasks
+from planning.mission import load_mission
 
 
 def test_every_task_exactly_once_by_a_capable_drone(turbine):
@@ -23,7 +24,7 @@ def test_every_task_exactly_once_by_a_capable_drone(turbine):
         assert len(owners) == 1
         visits = [v for v in a.routes[owners.pop()] if v.task_id == blade.id]
         assert sorted(v.side_id for v in visits) == sorted(s.id for s in blade.sides)
-    assert a.status in ("optimal", "optimal_inaccurate", "user_limit")
+    assert a.status == "optimal"
     assert a.objective > 0 and a.solve_time >= 0
 
 
@@ -45,3 +46,50 @@ def test_subset_and_missing_capability(turbine):
     assert "B1" in a.task_order()["uav2"]
     with pytest.raises(AssignmentError, match="B1"):
         assign_tasks(turbine, vehicle_ids=["uav1"], task_ids=["T1", "B1"])
+
+
+def _answer(a):
+    return a.task_order(), round(a.objective, 9), a.status, a.nodes, round(a.bound, 9)
+
+
+@pytest.mark.parametrize("vehicles", [None, ["uav1", "uav2"], ["uav1", "uav3"]])
+def test_answer_does_not_depend_on_the_time_budget(turbine, vehicles):
+    """Regression (issue 13 §2): a 0.2 s wall-clock limit cut the MILP short under load (12 %
+    gap, another route). The gap target and the node limit stop it now, counted by HiGHS: a
+    budget 100x smaller gives the same assignment, bound and work as a generous one."""
+    tight = assign_tasks(turbine, vehicle_ids=vehicles, limits=MilpLimits(time_limit=0.3))
+    loose = assign_tasks(turbine, vehicle_ids=vehicles, limits=MilpLimits(time_limit=30.0))
+    assert _answer(tight) == _answer(loose)
+    assert tight.status == "optimal" and tight.mip_gap <= MilpLimits().mip_rel_gap
+    assert not any("wall-clock" in w for w in tight.warnings)
+
+
+def test_status_gap_and_bound_are_reported(turbine):
+    a = assign_tasks(turbine)
+    report = a.report()
+    assert report["status"] == "optimal"
+    assert report["bound"] <= report["objective"] + 1e-9
+    assert report["gap"] == pytest.approx((a.objective - a.bound) / a.objective, abs=1e-6)
+    assert report["gap_target"] == MilpLimits().mip_rel_gap and report["nodes"] >= 1
+
+
+def test_wall_clock_limit_is_a_loud_last_resort(turbine):
+    """Stopped by the wall clock, the assignment is still a complete one (the MIP start) and
+    says that it depends on the machine."""
+    a = assign_tasks(turbine, limits=MilpLimits(time_limit=1e-5))
+    assert a.status == "time_limit"
+    assert any("wall-clock" in w and "depends on the machine" in w for w in a.warnings)
+    assert sorted(t for ids in a.task_order().values() for t in ids) == sorted(
+        turbine.task_ids())
+
+
+def test_large_model_keeps_the_local_search_and_reports_the_lp_bound():
+    """Beyond max_binaries the root node alone takes seconds: the local-search tours are kept,
+    deterministically, with their gap to the LP bound."""
+    m = load_mission("scenarios/wind_turbine_6.yaml")
+    first = assign_tasks(m)
+    again = assign_tasks(m)
+    assert first.status == "heuristic"
+    assert _answer(first) == _answer(again)
+    assert 0 < first.bound <= first.objective and 0 <= first.mip_gap < 1
+    assert sorted(t for ids in first.task_order().values() for t in ids) == sorted(m.task_ids())

@@ -92,3 +92,31 @@ def test_unreachable_target_is_reported(turbine):
     assert not plan.feasible
     assert plan.specs["tr.T_far"] <= 0
     assert "tr.T_far" in plan.stats["failing_specs"]
+
+
+def test_eq5_margin_met_with_the_smooth_robustness_reported(turbine, turbine_plan):
+    """Issue 13 §1: the default scenario meets eq. 5 (ρ̃ >= ζ) on the plan's own samples, with
+    ρ̃ <= ρ (sound), and the report's ρ̃ is the mission's ρ̃ recomputed independently."""
+    from planning.specs import smooth_robustness_of
+
+    stats = turbine_plan.stats
+    zeta = turbine.planner.margin
+    positions = {vid: tr.p for vid, tr in turbine_plan.trajectories.items()}
+    smooth = smooth_robustness_of(turbine, positions)
+    assert stats["smooth_robustness"] == pytest.approx(smooth, abs=1e-9)
+    assert zeta <= smooth <= turbine_plan.robustness
+    assert stats["eq5"]["met"] is True and stats["eq5"]["margin"] == zeta
+    assert stats["smoothing"] == turbine.planner.lambdas.as_dict()
+    assert stats["milp"]["status"] == "optimal"
+    assert stats["milp"]["bound"] <= stats["milp"]["objective"] + 1e-9
+
+
+def test_margin_constraint_in_ipopt_reaches_a_plan_meeting_eq5(turbine):
+    """With ρ̃ >= ζ passed to IPOPT as a constraint the optimum meets it too (the default
+    checks it on the optimum of ρ̃, where the constraint is inactive)."""
+    from planning.optimizer import OptimizerOptions, plan_mission
+
+    plan = plan_mission(turbine, options=OptimizerOptions(margin_constraint=True), reuse=False)
+    assert plan.feasible
+    assert plan.stats["eq5"]["constraint"] == "ipopt" and plan.stats["eq5"]["met"]
+    assert plan.stats["smooth_robustness"] >= turbine.planner.margin - 1e-6

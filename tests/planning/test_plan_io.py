@@ -25,6 +25,12 @@ def test_round_trip(tmp_path, turbine_plan):
             assert np.array_equal(getattr(other, name), getattr(tr, name)), (vid, name)
     assert back.assignment == turbine_plan.assignment
     assert back.stats["times_s"] == pytest.approx(turbine_plan.stats["times_s"])
+    # ρ̃ next to ρ, and the MILP's status / gap / bound, in the plan file
+    assert back.stats["smooth_robustness"] == pytest.approx(
+        turbine_plan.stats["smooth_robustness"])
+    assert back.stats["eq5"] == turbine_plan.stats["eq5"]
+    for key in ("status", "objective", "bound", "gap", "nodes"):
+        assert back.stats["milp"][key] == pytest.approx(turbine_plan.stats["milp"][key])
 
 
 def test_foxglove_channels(tmp_path, turbine_plan):

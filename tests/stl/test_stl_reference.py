@@ -33,7 +33,7 @@ from planning.stl import (
     weighted_robustness_signal,
 )
 from planning.stl.predicates import SMOOTH_NORM_OFFSET
-from planning.stl.smooth import SmoothEvaluator
+from planning.stl.smooth import SmoothEvaluator, Smoothing
 from planning.stl.weighted import conjunction_scales
 
 VEHICLES = ("a", "b")
@@ -302,3 +302,119 @@ def test_binding_sample_carries_the_robustness(phi, x, t):
     assert abs(rho) == pytest.approx(abs(w.value), abs=1e-12)
     assert 0 <= w.step < len(x["a"])
     assert robustness_signal(w.predicate, x)[w.step] == pytest.approx(w.value, abs=1e-12)
+
+
+# ---- λ per level (issue 13 §1) --------------------------------------------------------------
+
+LEVEL_LAMBDAS = st.sampled_from([0.5, 3.0, 10.0, 40.0, 100.0])
+smoothings = st.builds(Smoothing, LEVEL_LAMBDAS, LEVEL_LAMBDAS, LEVEL_LAMBDAS, LEVEL_LAMBDAS)
+
+
+def _top_nodes(f: Formula) -> set[int]:
+    out: set[int] = set()
+    stack = [f]
+    while stack:
+        node = stack.pop()
+        if isinstance(node, And):
+            out.add(id(node))
+            stack.extend(node.args)
+    return out
+
+
+def ref_smooth_levels(f: Formula, x, k: int, length: int, sm: Smoothing,
+                      top: set[int] | None = None) -> float:
+    """Plain recursion of §4.3 with the λ of each level (planning.stl.smooth.Smoothing)."""
+    top = _top_nodes(f) if top is None else top
+    r = lambda g, t: ref_smooth_levels(g, x, t, length, sm, top)  # noqa: E731
+    lam_t = sm.temporal
+    if isinstance(f, MinDistance):
+        return ref_smooth(f, x, k, length, sm.predicate)
+    if isinstance(f, InBox | OutsideBox | PlaneBand | HalfSpace):
+        return ref_smooth(f, x, k, length, sm.predicate)
+    if isinstance(f, Not):
+        return -r(f.child, k)
+    if isinstance(f, Implies):
+        return softmax([-r(f.left, k), r(f.right, k)], sm.boolean)
+    if isinstance(f, And | Or):
+        if id(f) in top:
+            lam = sm.top
+        elif all(isinstance(a, InBox | OutsideBox | PlaneBand | HalfSpace | MinDistance)
+                 for a in f.args):
+            lam = sm.predicate
+        else:
+            lam = sm.boolean
+        vals = [r(a, k) for a in f.args]
+        return softmin(vals, lam) if isinstance(f, And) else softmax(vals, lam)
+    if isinstance(f, Always):
+        return softmin([r(f.child, j) for j in _window(k, f.interval, length)], lam_t)
+    if isinstance(f, Eventually):
+        return softmax([r(f.child, j) for j in _window(k, f.interval, length)], lam_t)
+    if isinstance(f, Next):
+        return r(f.child, min(k + f.steps, length - 1))
+    if isinstance(f, Until):
+        return softmax(
+            [softmin([r(f.right, j), softmin([r(f.left, i) for i in range(k, j + 1)], lam_t)],
+                     lam_t)
+             for j in _window(k, f.interval, length)],
+            lam_t,
+        )
+    raise TypeError(f)
+
+
+@SETTINGS
+@given(formulas(), signals(), smoothings, st.booleans())
+def test_smooth_with_levels_matches_recursive_definition(phi, x, sm, stable):
+    """Each level's soft-min / soft-max with its own λ, flattening only where λ agree."""
+    length = len(x["a"])
+    expected = [ref_smooth_levels(phi, x, k, length, sm) for k in range(length)]
+    got = smooth_robustness_signal(phi, x, sm, stable_windows=True)
+    np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-9)
+    if not stable and max(sm.as_dict().values()) <= 10.0:  # shared sums: same function
+        got = smooth_robustness_signal(phi, x, sm, stable_windows=False)
+        np.testing.assert_allclose(got, expected, rtol=1e-7, atol=1e-7)
+
+
+@SETTINGS
+@given(formulas(negation=False), signals(), smoothings)
+def test_smooth_with_any_levels_never_exceeds_exact(phi, x, sm):
+    """Soundness per operator, whatever λ each level has: ρ̃ <= ρ at every t_k."""
+    exact = robustness_signal(phi, x)
+    for stable in (False, True):
+        smooth = smooth_robustness_signal(phi, x, sm, stable_windows=stable)
+        assert np.all(smooth <= exact + 1e-9)
+
+
+@settings(max_examples=15, deadline=None)
+@given(formulas(), signals(), smoothings, st.booleans())
+def test_casadi_mx_with_levels_matches_numpy(phi, x, sm, stable):
+    """The optimiser's MX graph computes the same function as the numpy evaluator."""
+    length = len(x["a"])
+    syms = {v: ca.MX.sym(v, length, 3) for v in VEHICLES}
+    ev = SmoothEvaluator(syms, sm, stable_windows=stable)
+    expr = ev.evaluate(phi, 0, length - 1)
+    fn = ca.Function("rho", [syms["a"], syms["b"]], [expr])
+    got = np.asarray(fn(x["a"], x["b"])).reshape(-1)
+    want = SmoothEvaluator(x, sm, stable_windows=stable).evaluate(phi, 0, length - 1)
+    np.testing.assert_allclose(got, np.asarray(want).reshape(-1), rtol=1e-9, atol=1e-9)
+
+
+def test_uniform_levels_are_the_single_lambda_semantics():
+    rng = np.random.default_rng(11)
+    x = {v: rng.uniform(-3, 3, (30, 3)) for v in VEHICLES}
+    box = InBox("a", (-1, -1, -1), (1, 1, 1))
+    phi = And((box.always(0, 4).eventually(0, 20), MinDistance("a", "b", 0.5).always(0, 29),
+               OutsideBox("b", (0, 0, 0), (1, 1, 1)).always(0, 29)))
+    for lam in (0.5, 10.0, 40.0):
+        np.testing.assert_allclose(smooth_robustness_signal(phi, x, Smoothing.uniform(lam)),
+                                   smooth_robustness_signal(phi, x, lam), rtol=0, atol=0)
+
+
+def test_a_larger_level_lambda_brings_that_level_closer_to_exact():
+    """Asymptotic completeness per level: a hovering drone (a plateau of n equal samples) is
+    log(n)/λ_temporal below the exact □ — raising λ_temporal alone closes that gap."""
+    x = {"a": np.zeros((41, 3)), "b": np.full((41, 3), 5.0)}
+    phi = InBox("a", (-1, -1, -1), (1, 1, 1)).always(0, 40)
+    exact = robustness_signal(phi, x)[0]
+    gaps = [exact - smooth_robustness_signal(phi, x, Smoothing(10, 10, lt, 10))[0]
+            for lt in (10.0, 40.0, 200.0)]
+    assert gaps[0] > gaps[1] > gaps[2] > 0
