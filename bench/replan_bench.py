@@ -74,13 +74,22 @@ def single_cases(plan, every: float, offset: float, dv: float, directions: int,
     """(drone, trigger time, position offset, velocity offset, route) per case."""
     m = plan.mission
     rng = np.random.default_rng(seed)
+    ws = m.world.workspace
     cases = []
-    for vid in plan.trajectories:
+    for vid, traj in plan.trajectories.items():
         route = route_units(plan.assignment[vid])
         for t in np.arange(every, m.horizon - m.timing.home_hold - 1.0, every):
+            p = traj.p[int(round(t / m.ts))]
             for _ in range(directions):
-                d = rng.normal(size=3)
-                d /= np.linalg.norm(d)
+                # a push a drone can really get: it stays in the air, inside the workspace and
+                # out of the obstacles (another direction is drawn otherwise)
+                for _try in range(100):
+                    d = rng.normal(size=3)
+                    d /= np.linalg.norm(d)
+                    q = p + offset * d
+                    if ws.contains(q, margin=0.1) and not any(o.contains(q)
+                                                              for o in m.obstacles):
+                        break
                 cases.append((vid, float(t), offset * d, dv * d, route))
     return cases
 

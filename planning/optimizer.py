@@ -631,16 +631,23 @@ class TrajectoryOptimizer:
         exact_target = stop_at_exact if stop_at_exact is not None else self.options.stop_at_exact
         exact_fn = None
         if exact_target is not None:
+            # the exact ρ of the real samples (from first_start: a pinned prefix is virtual)
             k_len = self.steps + 1
-            fixed_now = {vid: np.asarray(fixed_positions[vid], float).reshape(-1, 3)[  # type: ignore[index]
-                np.minimum(np.arange(fixed_start_step, fixed_start_step + k_len),
-                           len(np.asarray(fixed_positions[vid]).reshape(-1, 3)) - 1)]  # type: ignore[index]
-                for vid in self.fixed_ids}
-            spec = self.exact_spec({v: p for v, p in fixed_now.items()}, 0, units)
+            fixed_now = {}
+            for vid in self.fixed_ids:
+                arr = np.asarray(fixed_positions[vid], float).reshape(-1, 3)  # type: ignore[index]
+                idx = np.minimum(np.arange(fixed_start_step, fixed_start_step + k_len),
+                                 len(arr) - 1)
+                fixed_now[vid] = arr[idx][first_start:]
+            tasks = tuple(u for u in self.task_units if u in units)
+            spec = MissionSpec.build(
+                self.mission, vehicles=self.vehicle_ids, tasks=tasks,
+                horizon=(self.steps - first_start) * self.ts, fixed_positions=fixed_now,
+                safety=self._safety, home=self._home)
 
             def exact_fn(xk: np.ndarray) -> float:
                 st = self.unpack(xk)
-                return spec.robustness({vid: g.p for vid, g in st.items()})
+                return spec.robustness({vid: g.p[first_start:] for vid, g in st.items()})
 
         with self._lock:
             self._callback.reset(on_iteration, stop_at_smooth if stop_at_smooth is not None

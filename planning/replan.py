@@ -339,7 +339,7 @@ class ReplanSettings:
     ``mission_buckets``: pre-built rest-of-mission / reassignment horizons (fractions of N)."""
 
     buckets: tuple[int, ...] = (10, 20, 30, 40, 60, 80, 120, 160)
-    mission_buckets: tuple[float, ...] = (0.25, 0.5, 0.75, 1.0)
+    mission_buckets: tuple[float, ...] = (1 / 6, 2 / 6, 3 / 6, 4 / 6, 5 / 6, 1.0)
     min_window: float = 1.0  # s: the shortest [t_s, t̂] tried
     max_anchors: int = 3  # rejoin candidates before the rest of the mission is replanned
     rest_of_mission: bool = True
@@ -359,6 +359,9 @@ class ReplanSettings:
     guard: float = 0.005  # wall s kept before a deadline to check and hand the result over
     fallback_windows: int = 8  # rejoin times tried for the minimum-jerk fallback
     prebuild_attrition: bool = True  # prepare(): reassignment solvers for every single loss
+    # a reassignment stops at this exact ρ (not ζ): after a loss a satisfying plan now beats a
+    # better one later; deviations from it are replanned drone by drone with the margin ζ
+    attrition_target: float = 0.05
     drop_budget: float = 2.5  # (kept for compatibility; the deadline now bounds the drops)
     fit_slack: float = 0.15  # (kept for compatibility; tasks are dropped by the NLP's result)
 
@@ -690,7 +693,8 @@ class Replanner:
                final: Mapping[str, tuple[Any, Any]] | None,
                pins: Mapping[str, list[tuple[int, Any, Any, Any]]],
                deadline: float | None = None, active: Collection[str] | None = None,
-               first_start: int = 0) -> NLPSolution | None:
+               first_start: int = 0, stop_at_exact: float | None = None
+               ) -> NLPSolution | None:
         """``TrajectoryOptimizer.solve`` with pinned samples (k, p, v, a; None = free), the
         ``active`` units and the ``deadline``; None if the solver is not free before it."""
         opt = entry.opt
@@ -701,7 +705,8 @@ class Replanner:
         try:
             return opt.solve(guess, initial=initial, limits=limits, fixed_positions=fixed,
                              fixed_start_step=0, final=final, pins=pins, deadline=deadline,
-                             active=active, first_start=first_start)
+                             active=active, first_start=first_start,
+                             stop_at_exact=stop_at_exact)
         finally:
             entry.lock.release()
 
@@ -1160,10 +1165,12 @@ class Replanner:
         fixed = {o: _window_positions(arr, k_s, n, pad) for o, arr in lost_fixed.items()}
         best: tuple[Any, ...] | None = None
         hit = False
+        target = min(m.planner.margin, self.settings.attrition_target) \
+            if self.settings.stop_at_margin else None
         while True:
             try:
                 sol = self._solve(entry, guess, initial, lims, fixed, None, pins, deadline,
-                                  active=kept, first_start=pad)
+                                  active=kept, first_start=pad, stop_at_exact=target)
             except Exception as exc:  # noqa: BLE001 - a solver failure
                 return fail("solver_failed", f"reassignment NLP failed: {exc}")
             if sol is None:
@@ -1313,14 +1320,18 @@ def correction(ts: float, n: int, dp0: np.ndarray, dv0: np.ndarray,
         kkt[:m, :m] = 2.0 * d.T @ d
         kkt[:m, m:] = c[:, 1:].T
         kkt[m:, :m] = c[:, 1:]
-        u = np.zeros((n, 3))
+        # one KKT matrix for the three axes: one solve with three right-hand sides
+        rhs = np.zeros((m + 2, 3))
         for axis in range(3):
             e = np.zeros(n)
             e[0] = -da0[axis]  # the fixed u_0 enters the first difference as −u_0
             rhs_end = -np.array([dp0[axis] + n * ts * dv0[axis], dv0[axis]]) - c[:, 0] * da0[axis]
-            rhs = np.concatenate([-2.0 * d.T @ e, rhs_end])
+            rhs[:, axis] = np.concatenate([-2.0 * d.T @ e, rhs_end])
+        if m >= 2:  # two end conditions, at least two free accelerations: a regular KKT
+            sol = np.linalg.solve(kkt, rhs)
+        else:  # n = 2: the best the one free acceleration can do
             sol = np.linalg.lstsq(kkt, rhs, rcond=None)[0]
-            u[:, axis] = np.concatenate([[da0[axis]], sol[:m]])
+        u = np.vstack([da0[None, :], sol[:m]])
     dp[0], dv[0] = dp0, dv0
     for k in range(n):
         dp[k + 1] = dp[k] + ts * dv[k] + 0.5 * ts * ts * u[k]
