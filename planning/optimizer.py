@@ -288,7 +288,7 @@ class OptimizerOptions:
     max_iter: int = 300
     tol: float = 1e-4
     acceptable_tol: float = 1e-3
-    acceptable_iter: int = 5  # stop after this many consecutive "acceptable" iterations
+    acceptable_iter: int = 3  # stop after this many consecutive "acceptable" iterations
     max_cpu_time: float = 120.0
     hessian: str = "limited-memory"
     mu_strategy: str = "monotone"  # measured: fewer iterations than "adaptive" on eq. 5
@@ -937,6 +937,36 @@ def visits_from_solution(
 
 # ---- the whole pipeline -------------------------------------------------------------------------
 
+
+def unreachable_specs(mission: Mission) -> dict[str, str]:
+    """Task sub-specs that no plan can meet, with the reason: every capable drone needs longer
+    than T_N − T_hm to fly from its start to the task, serve it (T_ins / the sweep) and fly
+    home, even directly at its limits (rest-to-rest primitives, a lower bound on any route
+    through the task). Empty when this bound proves nothing."""
+    from planning.primitives import flight_time
+
+    t_max = mission.horizon - mission.timing.home_hold
+    out: dict[str, str] = {}
+    units: list[tuple[str, Sequence[str], np.ndarray, np.ndarray, float]] = [
+        (f"tr.{t.id}", t.requires, t.center, t.center, t.dwell) for t in mission.targets]
+    for b in mission.blades:
+        for side in b.sides:
+            units.append((f"bla.{side.id}", b.requires, np.asarray(side.leading_edge, float),
+                          np.asarray(side.rotor_shaft, float), b.sweep_time))
+    for name, requires, entry, exit_point, duration in units:
+        best = np.inf
+        for v in mission.vehicles:
+            if not v.can_serve(requires):
+                continue
+            start = np.asarray(v.start, float)
+            serve = max(duration, flight_time(entry, exit_point, v.limits))
+            best = min(best, flight_time(start, entry, v.limits) + serve
+                       + flight_time(exit_point, start, v.limits))
+        if best > t_max:
+            out[name] = (f"needs at least {best:.1f} s (from a start, served and home again at "
+                         f"the drones' limits), T_N − T_hm = {t_max:.1f} s")
+    return out
+
 ProgressCallback = Callable[[str, dict[str, Any]], None]
 
 
@@ -1062,6 +1092,8 @@ def _make_plan(
     feasible = bool(overall > 0 and limits_ok)
     failing = sorted(name for name, r in specs.items() if not r > 0)
     stats: dict[str, Any] = {
+        "unreachable_specs": {name: why for name, why in unreachable_specs(mission).items()
+                              if name in specs},
         "weighted": weighted,
         "limits": {vid: {"max_speed": list(c.max_speed), "max_accel": list(c.max_accel),
                          "velocity_ok": c.velocity_ok, "acceleration_ok": c.acceleration_ok}

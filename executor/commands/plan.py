@@ -98,6 +98,7 @@ def _summary(plan: Any) -> dict[str, Any]:
         "weighted": plan.weighted,
         "specs": plan.specs,
         "failing_specs": stats.get("failing_specs", []),
+        "unreachable_specs": stats.get("unreachable_specs", {}),
         # who the optimised trajectories give each task to (the closest drone, even when the
         # task is not met), and what is really served (its sub-spec's exact ρ > 0)
         "assignment": order,
@@ -179,6 +180,8 @@ def _print_tables(console: Any, plan: Any, summary: dict[str, Any], output: Path
     if summary["unserved"]:
         console.print("not served: " + ", ".join(
             f"{u} (ρ {r:+.2f})" for u, r in summary["unserved"].items()))
+    for name, why in summary.get("unreachable_specs", {}).items():
+        console.print(f"[bold red]{name} cannot be met by any plan[/]: {why}")
     if output is not None:
         console.print(f"wrote {output}" + ("" if plan.feasible else " (marked infeasible)"))
 

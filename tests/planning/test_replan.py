@@ -264,3 +264,152 @@ def test_reassignment_drops_what_no_survivor_may_do(turbine_plan, replanner):
     for side in sides:
         assert "capabilities ['lidar']" in res.dropped[side]
     assert not set(sides) & set(res.remaining)
+
+
+# ---- deadlines, fallback, autopilot caps, latency model, solver API (issue 13 §3) -----------
+
+import time  # noqa: E402
+
+from planning.optimizer import StateGuess, TrajectoryOptimizer  # noqa: E402
+from planning.replan import AutopilotLimits, LatencyModel  # noqa: E402
+
+
+def _pushed(plan, offset=1.2, dv=0.5):
+    m = plan.mission
+    vid, k_s = _transit(plan)
+    ref = plan.trajectories[vid]
+    out = _outward(ref.p[k_s])
+    return vid, k_s, DroneState(ref.p[k_s] + offset * out, ref.v[k_s] + dv * out, np.zeros(3),
+                                k_s * m.ts)
+
+
+def test_a_missed_deadline_still_returns_the_checked_minimum_jerk_rejoin(turbine_plan,
+                                                                        replanner):
+    """A deadline already past: no solver runs, and the correction is the minimum-jerk rejoin,
+    continuous at the splice, within the limits, rejoining the plan, safe (exact)."""
+    plan = turbine_plan
+    m = plan.mission
+    ts = m.ts
+    vid, k_s, state = _pushed(plan)
+    req = _request(plan, vid, k_s, state)
+    req.deadline = time.perf_counter() - 1.0
+    res = replanner.replan(req)
+    assert res.accepted and res.result == "rejoined" and res.method == "min_jerk"
+    assert res.solve_time == 0.0
+    traj, ref = res.trajectory, plan.trajectories[vid]
+    k_e = int(round(res.rejoin_time / ts))
+    assert traj.p[k_s] == pytest.approx(state.p) and traj.v[k_s] == pytest.approx(state.v)
+    assert _dynamics_ok(traj, k_s, k_e, ts)
+    assert _within(traj, k_s, k_e, m.vehicle(vid).replan_limits)
+    assert np.allclose(traj.p[k_e:], ref.p[k_e:], atol=1e-6)
+    others = {o: tr.p for o, tr in plan.trajectories.items() if o != vid}
+    safety = _safety(m, vid, traj.p[k_s:k_e + 1], k_s, others)
+    assert min(safety.values()) > 0 and res.safety == pytest.approx(safety, abs=1e-9)
+
+
+def test_the_solver_is_stopped_at_its_deadline_and_the_best_feasible_iterate_kept(turbine):
+    """TrajectoryOptimizer.solve(deadline=...): IPOPT stops at the first iteration past it and
+    returns the best dynamically feasible iterate it saw."""
+    opt = TrajectoryOptimizer(turbine)
+    from planning.assignment import assign_tasks
+    from planning.optimizer import warm_start
+
+    sol = opt.solve(warm_start(turbine, assign_tasks(turbine)), deadline=time.perf_counter())
+    assert sol.status == "Stopped_At_Deadline" and not sol.success
+    assert sol.iterations <= 1
+    for vid in opt.vehicle_ids:
+        assert np.allclose(sol.p[vid][1:], sol.p[vid][:-1] + turbine.ts * sol.v[vid][:-1]
+                           + 0.5 * turbine.ts ** 2 * sol.a[vid][:-1], atol=1e-9)
+
+
+def test_replans_keep_the_autopilot_caps(turbine_plan, replanner):
+    """Relaxed limits capped by the vehicle's autopilot (e.g. MPC_Z_VEL_MAX_DN): no sample of
+    the correction exceeds min(relaxed, cap), the horizontal caps on ‖(x, y)‖."""
+    plan = turbine_plan
+    m = plan.mission
+    vid, k_s, state = _pushed(plan)
+    caps = AutopilotLimits(horizontal_speed=2.0, up_speed=1.5, down_speed=0.6,
+                           horizontal_accel=3.0, up_accel=2.0, down_accel=1.5)
+    req = _request(plan, vid, k_s, state)
+    req.caps = caps
+    res = replanner.replan(req)
+    assert res.accepted
+    capped = caps.cap(m.vehicle(vid).replan_limits)
+    assert res.limits == capped
+    assert capped.velocity.lo[2] == -0.6 and capped.velocity.hi[0] == pytest.approx(2 / np.sqrt(2))
+    end = int(round(res.rejoin_time / m.ts)) if res.rejoin_time else len(res.trajectory.t) - 1
+    assert _within(res.trajectory, k_s, end, capped)
+    v = res.trajectory.v[k_s:end + 1]
+    assert np.all(np.linalg.norm(v[:, :2], axis=1) <= caps.horizontal_speed + 1e-6)
+
+
+def test_hold_brakes_within_asymmetric_limits(turbine_plan, replanner):
+    plan = turbine_plan
+    m = plan.mission
+    vid, k_s, _state = _pushed(plan)
+    lim = AutopilotLimits(2.0, 2.0, 1.0, 3.0, 2.0, 0.5).cap(m.vehicle(vid).replan_limits)
+    state = DroneState(plan.trajectories[vid].p[k_s], np.array([0.8, -0.5, -0.9]), np.zeros(3))
+    traj = replanner.hold_trajectory(plan.trajectories[vid], k_s, state, lim)
+    assert _dynamics_ok(traj, k_s, len(traj.t) - 1, m.ts)
+    assert _within(traj, k_s, len(traj.t) - 1, lim)
+    assert np.allclose(traj.v[-1], 0.0)
+
+
+def test_latency_model_puts_the_splice_at_the_quantile_and_gives_a_deadline():
+    lat = LatencyModel(prior={"single": 0.2}, window=20, min_samples=5)
+    t = lat.splice("single", now=3.0, ts=0.05, wall_now=100.0)
+    assert t.splice_time == pytest.approx(3.0 + 0.2 + 0.05 + 0.1) and t.splice_step == 67
+    assert t.deadline == pytest.approx(100.0 + t.splice_time - 1.5 * 0.05 - 3.0)
+    for x in [0.01] * 18 + [0.3, 0.4]:
+        lat.observe("single", x)
+    assert lat.quantile("single", 0.5) == pytest.approx(0.01)
+    assert lat.quantile("single", 0.95) > 0.25  # the tail, not the median, sets the lead
+    lat.observe("single", 0.2, hit_deadline=True)  # censored: recorded longer
+    assert max(lat.samples("single")) == pytest.approx(0.4)
+    assert lat.samples("single")[-1] == pytest.approx(0.3)
+    fast = lat.splice("single", now=3.0, ts=0.05, speedup=4.0, wall_now=0.0)
+    assert fast.lead > lat.splice("single", now=3.0, ts=0.05, wall_now=0.0).lead
+
+
+def test_pins_fix_samples_and_activation_switches_tasks_without_rebuilding(turbine):
+    """solve(pins=...) holds a₀ and a prefix exactly; solve(active=...) drops a task from the
+    objective (one built solver serves any subset of its tasks)."""
+    opt = TrajectoryOptimizer(turbine, vehicle_ids=["uav2"], task_ids=["T2", "B1_east"],
+                              steps=60, fixed_ids=["uav1", "uav3"], home=False)
+    assert opt.task_units == ("T2", "B1_east")
+    start = np.asarray(turbine.vehicle("uav2").start)
+    guess = {"uav2": StateGuess(np.repeat(start[None], 61, 0), np.zeros((61, 3)),
+                                np.zeros((61, 3)))}
+    fixed = {o: np.asarray(turbine.vehicle(o).start)[None] for o in ("uav1", "uav3")}
+    a3 = np.array([0.3, -0.2, 0.1])
+    # a prefix pinned at rest (k = 0..2) and the acceleration after it (continuity at a splice)
+    pins = {"uav2": [(k, start, np.zeros(3), np.zeros(3)) for k in range(3)]
+            + [(3, start, np.zeros(3), a3)]}
+    sol = opt.solve(guess, fixed_positions=fixed, pins=pins, active=["T2"])
+    assert np.allclose(sol.p["uav2"][:4], start) and np.allclose(sol.v["uav2"][:4], 0.0)
+    assert sol.a["uav2"][3] == pytest.approx(a3)
+    assert opt.active_units(["T2"]) == {"T2"} and opt.active_units(None) == {"T2", "B1_east"}
+    x = opt.last_solution_x
+    on = opt.smooth_robustness(x, opt._params(fixed, 0, {"T2", "B1_east"}))
+    off = opt.smooth_robustness(x, opt._params(fixed, 0, {"T2"}))
+    assert off >= on  # the inactive side no longer pulls the soft-min down
+
+
+def test_a_loss_at_two_seconds_drops_nothing_the_others_can_serve(turbine_plan, replanner):
+    """Issue 13 §3: losing a drone at t = 2 s, the survivors keep every task one of them may
+    serve (only capability drops), and satisfy them (exact ρ > 0)."""
+    plan = turbine_plan
+    m = plan.mission
+    ts = m.ts
+    refs = _refs(plan)
+    for lost in m.vehicle_ids:
+        k_s = int(round(2.3 / ts))
+        survivors = [v for v in m.vehicle_ids if v != lost]
+        states = {s: reference_state(refs[s], k_s) for s in survivors}
+        res = replanner.reassign(AttritionRequest({lost: refs[lost].p[40]}, survivors, states,
+                                                  k_s, refs, (), deadline=time.perf_counter()
+                                                  + 30.0))
+        assert res.accepted, res.message
+        for unit, why in res.dropped.items():
+            assert "capabilities" in why, (lost, unit, why)
+        assert not res.at_risk, (lost, res.at_risk)
