@@ -9,13 +9,16 @@ Prints, for ``scenarios/wind_turbine.yaml``:
 * fresh process (subprocess per run): whole plan MILP + NLP build + solve, median, plus the
   process wall time including imports;
 * solver reused (one process, the NLP built once per mission shape): MILP, solve, total medians,
-  iterations, exact robustness;
+  iterations, exact robustness ρ and smooth robustness ρ̃ (eq. 5 asks ρ̃ >= ζ);
 * peak memory (ru_maxrss);
+* the shipped larger scenarios (6 drones / 24 targets / 2 blades / T_N 30 s, and the paper's
+  full-scale turbine), each planned in a fresh process;
 * a scaling table over drones (2..6), targets (5..30) and horizon (T_N, Ts) on synthetic
   missions made from the turbine scenario (targets on a grid behind the tower, drones in a row).
 
-Goals on the 2-core machine: fresh whole plan <= 5 s, reused <= 2 s, MILP <= 0.3 s, exact
-robustness >= ζ = 0.2.
+Goals on the 2-core machine (shared: quote medians): the paper scenario <= 2 s from a fresh
+process and <= 0.5 s with the solver reused, its MILP <= 0.3 s, ρ̃ >= ζ = 0.2; the 6-drone,
+24-target, 2-blade, T_N = 30 s mission <= 20 s from a fresh process.
 """
 
 from __future__ import annotations
@@ -41,6 +44,8 @@ from planning.optimizer import plan_mission
 plan = plan_mission(load_mission(builtin_scenario(sys.argv[1])))
 out = dict(plan.stats["times_s"]); out["process"] = time.perf_counter() - t0
 out["robustness"] = plan.robustness; out["iterations"] = plan.stats["iterations"]
+out["smooth"] = plan.stats["smooth_robustness"]; out["feasible"] = plan.feasible
+out["milp_status"] = plan.stats["milp"]["status"]; out["milp_gap"] = plan.stats["milp"]["gap"]
 print(json.dumps(out))
 """
 
@@ -66,7 +71,7 @@ def reused_runs(mission: Any, runs: int) -> list[dict[str, Any]]:
         plan = plan_mission(mission)
         row = dict(plan.stats["times_s"])
         row.update(robustness=plan.robustness, iterations=plan.stats["iterations"],
-                   feasible=plan.feasible)
+                   feasible=plan.feasible, smooth=plan.stats["smooth_robustness"])
         out.append(row)
     return out
 
@@ -109,9 +114,11 @@ def scaling(base: Any, quick: bool) -> list[dict[str, Any]]:
     from planning.optimizer import OptimizerOptions, TrajectoryOptimizer, warm_start
 
     cases = [(2, 5, 13.0, 0.05), (3, 9, 13.0, 0.05), (4, 9, 13.0, 0.05), (6, 9, 13.0, 0.05),
-             (3, 15, 20.0, 0.05), (3, 30, 40.0, 0.1), (3, 9, 26.0, 0.05), (3, 9, 13.0, 0.1)]
+             (3, 15, 20.0, 0.05), (3, 30, 40.0, 0.1), (3, 9, 26.0, 0.05), (3, 9, 13.0, 0.1),
+             (4, 12, 20.0, 0.05), (6, 24, 30.0, 0.05)]
     if quick:
-        cases = [(2, 5, 13.0, 0.05), (3, 9, 13.0, 0.05), (4, 9, 13.0, 0.05), (3, 15, 20.0, 0.1)]
+        cases = [(2, 5, 13.0, 0.05), (3, 9, 13.0, 0.05), (4, 9, 13.0, 0.05), (3, 15, 20.0, 0.1),
+                 (6, 24, 30.0, 0.05)]
     rows = []
     for drones, targets, horizon, ts in cases:
         mission = synthetic(base, drones, targets, horizon, ts)
@@ -125,10 +132,12 @@ def scaling(base: Any, quick: bool) -> list[dict[str, Any]]:
         rho = opt.spec.robustness(sol.p)
         rows.append({"drones": drones, "targets": targets, "T_N": horizon, "Ts": ts,
                      "vars": opt.n_x, "milp": t_milp, "build": t_build,
-                     "solve": sol.solve_time, "iterations": sol.iterations, "robustness": rho})
+                     "solve": sol.solve_time, "iterations": sol.iterations, "robustness": rho,
+                     "smooth": sol.smooth_robustness})
         print(f"  {drones} drones {targets:2d} targets T_N {horizon:4.0f} Ts {ts:.2f}: "
-              f"{opt.n_x:6d} vars, MILP {t_milp:5.2f} s, build {t_build:5.2f} s, solve "
-              f"{sol.solve_time:6.2f} s ({sol.iterations} it.), exact ρ {rho:+.3f}", flush=True)
+              f"{opt.n_x:6d} vars, MILP {t_milp:5.2f} s ({a.status}), build {t_build:5.2f} s, "
+              f"solve {sol.solve_time:6.2f} s ({sol.iterations} it.), exact ρ {rho:+.3f}, "
+              f"ρ̃ {sol.smooth_robustness:+.3f}", flush=True)
     return rows
 
 
@@ -147,17 +156,31 @@ def main() -> int:
           f"{len(mission.targets)} targets, {len(mission.blades)} blades, "
           f"N = {mission.timing.steps}")
     fresh = fresh_runs(args.scenario, runs)
-    print(f"fresh process ({runs} runs, medians): MILP {med(fresh, 'milp'):.3f} s, build "
+    print(f"fresh process ({runs} runs, medians): MILP {med(fresh, 'milp'):.3f} s "
+          f"({fresh[0]['milp_status']}, gap {100 * fresh[0]['milp_gap']:.1f} %), build "
           f"{med(fresh, 'build'):.2f} s, solve {med(fresh, 'solve'):.2f} s, plan total "
           f"{med(fresh, 'total'):.2f} s, process incl. imports {med(fresh, 'process'):.2f} s,"
-          f" iterations {med(fresh, 'iterations'):.0f}, exact ρ {med(fresh, 'robustness'):+.3f}")
+          f" iterations {med(fresh, 'iterations'):.0f}, exact ρ {med(fresh, 'robustness'):+.3f}"
+          f", ρ̃ {med(fresh, 'smooth'):+.3f}")
     reused = reused_runs(mission, runs)
     print(f"solver reused ({runs} runs, medians): MILP {med(reused, 'milp'):.3f} s, solve "
           f"{med(reused, 'solve'):.2f} s, total {med(reused, 'total'):.2f} s, iterations "
-          f"{med(reused, 'iterations'):.0f}, exact ρ {med(reused, 'robustness'):+.3f}, feasible "
+          f"{med(reused, 'iterations'):.0f}, exact ρ {med(reused, 'robustness'):+.3f}, ρ̃ "
+          f"{med(reused, 'smooth'):+.3f} (ζ = {mission.planner.margin}), feasible "
           f"{all(r['feasible'] for r in reused)}")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak memory (this process) {peak:.0f} MB")
+    for name in ("wind_turbine_6", "wind_turbine_full"):
+        other = load_mission(builtin_scenario(name))
+        rows = fresh_runs(name, 1 if args.quick else 2)
+        print(f"scenario {name} ({len(other.vehicles)} drones, {len(other.targets)} targets, "
+              f"{len(other.blades)} blades, T_N {other.horizon:g} s, Ts {other.ts:g} s), fresh "
+              f"process ({len(rows)} runs, medians): process {med(rows, 'process'):.2f} s "
+              f"(MILP {med(rows, 'milp'):.2f} s {rows[0]['milp_status']}, build "
+              f"{med(rows, 'build'):.2f} s, solve {med(rows, 'solve'):.2f} s, "
+              f"{med(rows, 'iterations'):.0f} it.), exact ρ {med(rows, 'robustness'):+.3f}, ρ̃ "
+              f"{med(rows, 'smooth'):+.3f}, feasible {all(r['feasible'] for r in rows)}",
+              flush=True)
     if not args.no_scaling:
         print("scaling (synthetic missions, one run each):")
         scaling(mission, args.quick)

@@ -39,7 +39,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable, Collection, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -48,7 +48,7 @@ from planning.assignment import Assignment, AssignmentError, MilpLimits, assign_
 from planning.heading import plan_heading
 from planning.mission import Limits, Mission, Target, Vehicle
 from planning.primitives import plan_motion
-from planning.specs import MissionSpec
+from planning.specs import MissionSpec, smooth_robustness_of
 from planning.stl.exact import ExactEvaluator
 from planning.stl.formula import Always, InBox, PlaneBand, conjunction
 from planning.stl.signals import Interval
@@ -1020,16 +1020,21 @@ def plan_mission(
         guess = {v.id: straight_guess(mission, v, mission.timing.steps)
                  for v in mission.vehicles}
 
-    runs = [bool(weighted)] if weighted is not None else [False]
+    base = options or OptimizerOptions()
+    zeta = mission.planner.margin
+    runs: list[tuple[bool, OptimizerOptions]] = [(bool(weighted) if weighted is not None
+                                                  else False, base)]
     results = []
+    retried = False
     while runs:
-        use_weights = runs.pop(0) and mission.weights is not None
+        use_weights, opts = runs.pop(0)
+        use_weights = use_weights and mission.weights is not None
         emit("build", {"weighted": use_weights})
         t = time.perf_counter()
         if reuse:
-            opt = get_optimizer(mission, weighted=use_weights, options=options)
+            opt = get_optimizer(mission, weighted=use_weights, options=opts)
         else:
-            opt = TrajectoryOptimizer(mission, weighted=use_weights, options=options)
+            opt = TrajectoryOptimizer(mission, weighted=use_weights, options=opts)
         t_build = time.perf_counter() - t
         emit("solve", {"n_x": opt.n_x, "n_g": opt.n_g, "build_time": t_build})
 
@@ -1038,27 +1043,40 @@ def plan_mission(
 
         sol = opt.solve(guess, on_iteration=on_iter)
         plan = _make_plan(mission, opt, sol, assignment, use_weights)
-        results.append((plan, t_build, sol))
-        if weighted is None and not plan.feasible and _weights_differ(mission) \
-                and not use_weights and len(results) == 1:
+        results.append((plan, t_build, sol, opt, opts))
+        met = plan.feasible and sol.smooth_robustness >= zeta
+        if not met and not retried and opts.mu_strategy == "monotone":
+            # the monotone barrier is the faster strategy (21 vs 31 iterations on the paper's
+            # scenario) but lands in a worse local optimum on some missions (measured: a 2-drone
+            # mission infeasible at ρ −0.14 that the adaptive strategy solves at ρ +0.41)
+            retried = True
+            log.info("plan does not meet eq. 5 (ρ %.3f, ρ̃ %.3f); solving again with the "
+                     "adaptive barrier strategy", plan.robustness, sol.smooth_robustness)
+            runs.append((use_weights, replace(opts, mu_strategy="adaptive")))
+        elif weighted is None and not plan.feasible and _weights_differ(mission) \
+                and not use_weights and not runs:
             log.info("eq. 5 plan infeasible; trying the weighted problem (eq. 6)")
-            runs.append(True)
-    plan, t_build, sol = max(results, key=lambda r: r[0].robustness)
+            runs.append((True, base))
+    plan, t_build, sol, opt, opts = max(
+        results, key=lambda r: (r[0].feasible, r[2].smooth_robustness >= zeta, r[0].robustness))
     total = time.perf_counter() - t_start
-    zeta = mission.planner.margin
+    positions = {vid: tr.p for vid, tr in plan.trajectories.items()}
+    smooth = smooth_robustness_of(mission, positions)
     stats.update({
-        "times_s": {"milp": t_milp, "build": t_build, "solve": sol.solve_time, "total": total},
+        "times_s": {"milp": t_milp, "build": t_build, "solve": sol.solve_time,
+                    "solve_all": sum(r[2].solve_time for r in results), "total": total},
         "iterations": sol.iterations,
         "ipopt_status": sol.status,
-        "smooth_robustness": sol.smooth_robustness,
+        "mu_strategy": opts.mu_strategy,
+        "smooth_robustness": smooth,  # ρ̃ of eq. 5 (unweighted), next to the exact ρ
         "smoothing": mission.planner.lambdas.as_dict(),
         "margin": zeta,
-        # eq. 5: ρ̃ >= ζ (checked on the optimum; imposed in IPOPT with margin_constraint)
+        # eq. 5 (eq. 6 for a weighted plan: ^wρ̃ >= ζ), checked on the optimum; passed to
+        # IPOPT as a constraint with OptimizerOptions.margin_constraint
         "eq5": {"smooth_robustness": sol.smooth_robustness, "margin": zeta,
                 "met": bool(sol.smooth_robustness >= zeta),
                 "weighted": plan.weighted,
-                "constraint": "ipopt" if (options or OptimizerOptions()).margin_constraint
-                else "checked"},
+                "constraint": "ipopt" if opts.margin_constraint else "checked"},
         "n_variables": opt.n_x, "n_constraints": opt.n_g,
         "attempts": len(results),
     })
