@@ -9,7 +9,8 @@
 # longer mission time). Everything else is the paper's Table 2.
 #
 # Checked with `executor plan scenarios/wind_turbine.yaml`: exact robustness > ζ = 0.2 for
-# every sub-specification (see the planning tests and bench/plan_bench.py).
+# every sub-specification and the smooth robustness of eq. 5 above ζ too (ρ̃ ≈ 0.33 with the
+# λ per level below; see the planning tests and bench/plan_bench.py).
 name: wind_turbine
 description: >
   Compact mock-up of the paper's wind-turbine inspection: 3 drones, 9 pylon targets,
@@ -72,14 +73,20 @@ vehicles:
   # Capabilities: uav1 zoom camera (the only one for the top row), uav2 and uav3 lidar (the
   # only ones for the blade): every drone lacks something, so the tasks must be shared.
   # Paper limits {1, 0.7, 1} m/s and m/s² (y is the slow axis), relaxed 2 m/s and 5 m/s²
-  # for replanning (event-triggered replanner, §4.3).
+  # for replanning (event-triggered replanner, §4.3) — except descending: PX4 descends at
+  # most MPC_Z_VEL_MAX_DN = 1.5 m/s and MPC_ACC_DOWN_MAX = 3 m/s² by default, so the relaxed
+  # descent is 1.5 m/s and 3 m/s² (climb 2 m/s < MPC_Z_VEL_MAX_UP 3). In flight the
+  # replanner also caps every relaxed limit at the vehicle's own parameters
+  # (planning.replan.AutopilotLimits).
   - id: uav1
     url: udpin://127.0.0.1:14540
     autopilot: px4
     start: [-1.2, 2.2, 1.0]
     home: {min: [-1.8, 1.6, 0.0], max: [-0.6, 2.8, 2.0]}
     limits: {velocity: [1.0, 0.7, 1.0], acceleration: [1.0, 0.7, 1.0]}
-    relaxed_limits: {velocity: [2.0, 2.0, 2.0], acceleration: [5.0, 5.0, 5.0]}
+    relaxed_limits:
+      velocity: {min: [-2.0, -2.0, -1.5], max: [2.0, 2.0, 2.0]}
+      acceleration: {min: [-5.0, -5.0, -3.0], max: [5.0, 5.0, 5.0]}
     capabilities: [zoom]
   - id: uav2
     url: udpin://127.0.0.1:14541
@@ -87,7 +94,9 @@ vehicles:
     start: [1.2, 2.2, 1.0]
     home: {min: [0.6, 1.6, 0.0], max: [1.8, 2.8, 2.0]}
     limits: {velocity: [1.0, 0.7, 1.0], acceleration: [1.0, 0.7, 1.0]}
-    relaxed_limits: {velocity: [2.0, 2.0, 2.0], acceleration: [5.0, 5.0, 5.0]}
+    relaxed_limits:
+      velocity: {min: [-2.0, -2.0, -1.5], max: [2.0, 2.0, 2.0]}
+      acceleration: {min: [-5.0, -5.0, -3.0], max: [5.0, 5.0, 5.0]}
     capabilities: [lidar]
   - id: uav3
     url: udpin://127.0.0.1:14542
@@ -95,10 +104,14 @@ vehicles:
     start: [0.0, -2.0, 1.0]
     home: {min: [-0.6, -2.6, 0.0], max: [0.6, -1.4, 2.0]}
     limits: {velocity: [1.0, 0.7, 1.0], acceleration: [1.0, 0.7, 1.0]}
-    relaxed_limits: {velocity: [2.0, 2.0, 2.0], acceleration: [5.0, 5.0, 5.0]}
+    relaxed_limits:
+      velocity: {min: [-2.0, -2.0, -1.5], max: [2.0, 2.0, 2.0]}
+      acceleration: {min: [-5.0, -5.0, -3.0], max: [5.0, 5.0, 5.0]}
     capabilities: [lidar]
 timing: {ts: 0.05, horizon: 13.0, home_hold: 1.0}   # Ts, T_N, T_hm (last second at home)
 safety: {separation: 1.0, replan_threshold: 1.0}      # Γ_dis, η
-planner: {smoothing: 10.0, margin: 0.2}               # λ, ζ
+# λ of Table 2 for the predicates; the □/◇ windows and the top conjunction get their own
+# (planning/mission.py PlannerSettings: at λ = 10 everywhere eq. 5's ρ̃ >= ζ has no solution)
+planner: {smoothing: 10.0, temporal_smoothing: 40.0, top_smoothing: 30.0, margin: 0.2}
 # wSTL weights of Table 2, used by `executor plan --weighted` (eq. 6)
 weights: {tr: 1.0, bla: 1.0, ws: 2.0, hm: 1.0, obs: 4.0, dis: 3.0}

@@ -6,8 +6,10 @@
 # Mission time: the paper's T_N = 13 s cannot be flown at this size at 1 m/s (climbing to
 # the nacelle targets alone takes ~10 s each way, a 7 m sweep ~6 s per side), so T_N = 40 s.
 # Ts = 0.1 s (not 0.05) keeps the NLP at 401 samples per drone; T_ins, T_bla, Γ_dis, Γ_bla,
-# ε, λ, ζ and the weights are Table 2's. Planned feasible with exact robustness ≈ 0.59
-# (`executor plan scenarios/wind_turbine_full.yaml`, ~7 s).
+# ε, ζ and the weights are Table 2's, λ too for the predicates (the windows and the top
+# conjunction have their own, see planning/mission.py PlannerSettings). Planned feasible
+# with exact robustness ≈ 0.58 and ρ̃ ≈ 0.36 >= ζ (`executor plan
+# scenarios/wind_turbine_full.yaml`, ~2–4 s).
 name: wind_turbine_full
 description: >
   The paper's turbine at full scale: 12 m turbine, 7 m blade, 8 x 20 x 14 m area,
@@ -58,13 +60,17 @@ blades:
 vehicles:
   # PX4 multi-instance ports 14540+i; start hovering at 1 m inside 1.2 m home boxes.
   # uav1 zoom (nacelle row), uav2 and uav3 lidar (blade); uav3 waits in front of the blade.
+  # Relaxed limits (replanning): Table 2's 2 m/s and 5 m/s², descending at PX4's default
+  # MPC_Z_VEL_MAX_DN 1.5 m/s and MPC_ACC_DOWN_MAX 3 m/s².
   - id: uav1
     url: udpin://127.0.0.1:14540
     autopilot: px4
     start: [-2.5, 4.5, 1.0]
     home: {min: [-3.1, 3.9, 0.0], max: [-1.9, 5.1, 2.0]}
     limits: {velocity: [1.0, 0.7, 1.0], acceleration: [1.0, 0.7, 1.0]}
-    relaxed_limits: {velocity: [2.0, 2.0, 2.0], acceleration: [5.0, 5.0, 5.0]}
+    relaxed_limits:
+      velocity: {min: [-2.0, -2.0, -1.5], max: [2.0, 2.0, 2.0]}
+      acceleration: {min: [-5.0, -5.0, -3.0], max: [5.0, 5.0, 5.0]}
     capabilities: [zoom]
   - id: uav2
     url: udpin://127.0.0.1:14541
@@ -72,7 +78,9 @@ vehicles:
     start: [2.5, 4.5, 1.0]
     home: {min: [1.9, 3.9, 0.0], max: [3.1, 5.1, 2.0]}
     limits: {velocity: [1.0, 0.7, 1.0], acceleration: [1.0, 0.7, 1.0]}
-    relaxed_limits: {velocity: [2.0, 2.0, 2.0], acceleration: [5.0, 5.0, 5.0]}
+    relaxed_limits:
+      velocity: {min: [-2.0, -2.0, -1.5], max: [2.0, 2.0, 2.0]}
+      acceleration: {min: [-5.0, -5.0, -3.0], max: [5.0, 5.0, 5.0]}
     capabilities: [lidar]
   - id: uav3
     url: udpin://127.0.0.1:14542
@@ -80,9 +88,13 @@ vehicles:
     start: [0.0, -6.0, 1.0]
     home: {min: [-0.6, -6.6, 0.0], max: [0.6, -5.4, 2.0]}
     limits: {velocity: [1.0, 0.7, 1.0], acceleration: [1.0, 0.7, 1.0]}
-    relaxed_limits: {velocity: [2.0, 2.0, 2.0], acceleration: [5.0, 5.0, 5.0]}
+    relaxed_limits:
+      velocity: {min: [-2.0, -2.0, -1.5], max: [2.0, 2.0, 2.0]}
+      acceleration: {min: [-5.0, -5.0, -3.0], max: [5.0, 5.0, 5.0]}
     capabilities: [lidar]
 timing: {ts: 0.1, horizon: 40.0, home_hold: 1.0}   # Ts, T_N, T_hm
 safety: {separation: 1.0, replan_threshold: 1.0}     # Γ_dis, η
-planner: {smoothing: 10.0, margin: 0.2}              # λ, ζ
+# λ of Table 2 for the predicates; the □/◇ windows and the top conjunction get their own
+# (planning/mission.py PlannerSettings: at λ = 10 everywhere eq. 5's ρ̃ >= ζ has no solution)
+planner: {smoothing: 10.0, temporal_smoothing: 40.0, top_smoothing: 30.0, margin: 0.2}
 weights: {tr: 1.0, bla: 1.0, ws: 2.0, hm: 1.0, obs: 4.0, dis: 3.0}   # Table 2 (eq. 6)
