@@ -4,13 +4,15 @@ Single drone (paper §4.3)
 -------------------------
 Drone d flies its current reference p*_d (the plan with every splice so far). At the event time
 t̄_k the monitor measured ‖p̃_d(t̄_k) − p*_d(t̄_k)‖ > η. The new trajectory starts at the splice
-time t_s = t̄_k + expected latency (k_s = ⌈t_s/Ts⌉) from the predicted state (p₀, v₀, a₀) and
-rejoins the reference at t̂_k (k̂ = round(t̂_k/Ts)):
+time t_s (k_s = ⌈t_s/Ts⌉, chosen from the measured latency distribution:
+:meth:`LatencyModel.splice`) from the predicted state (p₀, v₀, a₀) and rejoins the reference at
+t̂_k (k̂ = round(t̂_k/Ts)):
 
-    maximise_{p,v,a}  ρ̃_ψ(p)              (eq. 5; ^wρ̃ of eq. 6 when the mission has weights)
+    maximise_{p,v,a}  ρ̃_ψ(p) − μ Σ‖a_{k+1} − a_k‖²   (eq. 5; ^wρ̃ of eq. 6 with weights)
     ψ = □_[0,N] (φ_ws ∧ φ_obs ∧ ⋀_m φ_dis(d, m))  ∧  ⋀_{q ∈ W} φ_q
     s.t.  p_{k+1} = p_k + Ts v_k + Ts²/2 a_k,  v_{k+1} = v_k + Ts a_k                     (ᵈS)
-          ᵈv̌ <= v_k <= ᵈv̂,  ᵈǎ <= a_k <= ᵈâ     (relaxed limits ``Vehicle.replan_limits``)
+          ᵈv̌ <= v_k <= ᵈv̂,  ᵈǎ <= a_k <= ᵈâ     (relaxed limits ``Vehicle.replan_limits``,
+                                               within the autopilot's :class:`AutopilotLimits`)
           (p_0, v_0, a_0) = (p₀, v₀, a₀)                                   (no jump at t_s)
           (p_N, v_N) = (p*(t̂), v*(t̂)),  a from t̂ on = a*(t̂)               (rejoin at t̂)
 
@@ -22,41 +24,61 @@ k̂ <= L = min_u (e_u − n_u) leaves every task to the reference (W = ∅): φ 
 and the lost time is made up by t̂. The candidates are t̂ clamped into [k_s + min_window, L],
 then L itself, then a later task start with W = the tasks passed on the way (a dwell or sweep
 under way or missed). If none rejoins, the rest of d's mission is replanned over [t_s, T_N]
-with its remaining tasks and home (eq. 3c); if nothing passes the safety check d holds (brakes
-to rest at â and hovers).
+with its remaining tasks and home (eq. 3c); if nothing passes the checks d holds (brakes to
+rest within its limits and hovers).
 
-The solver starts from the reference plus the minimum-jerk correction of the offset
-(:func:`correction`, exact for the dynamics) and stops as soon as the exact ρ of ψ reaches the
-margin ζ of eq. 5 (``ReplanSettings.stop_at_margin``): maximising ρ further only makes the
-accelerations bang-bang at the relaxed limits, which the vehicles track badly.
+Never late, never giving up (issue 13): every call returns before its deadline (the wall time
+by which the splice needs the result). First the minimum-jerk correction of the offset
+(:func:`correction`, exact for the dynamics) is tried at up to ``fallback_windows`` rejoin
+times that leave the tasks to the reference — it costs ~1 ms and is kept if it stays within
+the limits and passes the exact safety check; if its ψ already reaches ζ it is the answer (the
+optimiser would start from it and stop there). Otherwise IPOPT improves on it, from it, until
+the exact ρ of ψ reaches ζ (``stop_at_margin``) or the deadline (the best feasible iterate is
+kept); a solver result that misses a check is discarded and the checked minimum-jerk rejoin is
+returned; only when there is none either the rest of the mission, then hold.
 
-Speed: building a CasADi nlpsol per replan is too slow for transit windows, so window lengths
-are padded up to a few bucket lengths N_b >= N whose one-drone solvers are built ahead
-(:meth:`Replanner.prepare`): the first P = N_b − N samples are pinned at rest at
-p₀ − Ts·v₀/2 with a_{P−1} = v₀/Ts, which the dynamics take exactly to (p₀, v₀) at sample P.
-These virtual samples only repeat the (fixed) robustness of the initial state, so ψ over the
-real samples is unchanged; the others' positions are held at their k_s values there. Windows
-with tasks are solved at their exact length (built on first use, then cached).
+Speed: window lengths are padded up to a few bucket lengths N_b >= N whose one-drone solvers
+are built ahead (:meth:`Replanner.prepare`): the first P = N_b − N samples are pinned at rest
+at p₀ − Ts·v₀/2 with a_{P−1} = v₀/Ts, which the dynamics take exactly to (p₀, v₀) at sample P
+(:func:`_pad_prefix`). These virtual samples only repeat the (fixed) robustness of the initial
+state, and task windows may not start in them (the optimiser's "may start" mask), so ψ over
+the real samples is unchanged. Rest-of-mission and reassignment horizons use the same padding
+with ``mission_buckets``; their solvers carry every unit of the drone(s) with an activation
+parameter, so one solver per (drones, bucket) serves any subset of tasks left.
 
 Safety check (before anything is flown): the EXACT robustness of every ws/obs/dis
 sub-specification of the new samples against the others' references and the lost drones
-(:class:`planning.specs.MissionSpec`, exact semantics) must be > 0.
+(:class:`planning.specs.MissionSpec`, exact semantics) must be > 0, and every sample within the
+limits the replan was allowed.
 
 Attrition
 ---------
 When drones are lost, the tasks (targets, blade sides) not yet done are reassigned: the MILP
 (eq. 4, :func:`planning.assignment.assign_tasks`) for the survivors from their states at t_s with
-the remaining tasks at the relaxed limits, then eq. 5 (eq. 6 with weights) for the survivors over
-[t_s, T_N] with home, the lost drones as static obstacles. Dropped, each with its reason: tasks
-no survivor may serve; tasks that do not fit in the remaining time (MILP route times at the
-relaxed limits past T_N − T_hm by more than ``fit_slack``; the lowest weight first, then the one
-whose removal shortens the longest route most); and, while ``drop_budget`` allows another round,
-the task the optimised trajectories violate most (exact ρ <= 0). What is still violated after
-that is reported as at risk.
+the remaining tasks at the relaxed limits gives the warm start; then eq. 5 (eq. 6 with weights)
+for the survivors over [t_s, T_N] with home, the lost drones as static obstacles, on the solver
+pre-built for that loss at flight start. Dropped, each with its reason: tasks no survivor may
+serve; tasks no survivor can reach, serve and leave for home in the time left even directly (a
+lower bound); and, while the deadline allows another solve, the task the optimised
+trajectories violate most (exact ρ <= 0; lowest category weight first) — switched off by its
+activation parameter and solved again from the last solution. The solve stops at a satisfying
+plan (exact ρ >= ``attrition_target``), not at ζ: after a loss a correct plan now beats a
+better one later. What is still violated is reported as at risk.
 
-Task units are targets and blade sides (a blade is done when all its sides are). The optimiser's
-task ids are target and blade ids; a blade with sides already swept enters a spec through a copy
-of the mission whose blade keeps only the sides left (:meth:`Replanner.scoped`).
+Task units are targets and blade sides (a blade is done when all its sides are); the optimiser
+and the specs take side ids as tasks directly.
+
+Flight side (the monitor), in order:
+
+1. at flight start: ``Replanner(mission, settings)``; ``set_caps(vid, AutopilotLimits(...))``
+   per vehicle from its autopilot parameters; ``prepare(vehicle_ids)`` in a thread (every
+   window, rest-of-mission and reassignment solver built and warmed once);
+2. on a deviation: ``timing = replanner.latency.splice("single", now, Ts, speedup)``;
+   predict the state to ``timing.splice_step``; ``res = replanner.replan(ReplanRequest(...,
+   splice_step=timing.splice_step, deadline=timing.deadline))``; splice ``res.trajectory`` at
+   ``res.splice_time``; ``replanner.latency.observe("single", latency, res.hit_deadline)``;
+3. on a loss: the same with ``"attrition"``, :class:`AttritionRequest` (``deadline=``) and
+   :meth:`Replanner.reassign`.
 """
 
 from __future__ import annotations

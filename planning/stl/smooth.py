@@ -8,6 +8,12 @@ the soft-min/max in its definition). Both approximations never exceed the true m
 for formulas without ¬ (or ⇒) ρ̃_φ <= ρ_φ (sound: ρ̃ > 0 implies satisfaction); both tend to
 the exact value as λ → ∞ (LSE within log(n)/λ of the min).
 
+λ may differ per level (:class:`Smoothing`: predicates, Boolean operators, temporal windows,
+the top conjunction). Soundness holds for any choice: every node's soft value is at most the
+exact min / max of its (already under-approximated) arguments. The bias is dominated by
+plateaus — a drone hovering for n samples at the same distance from a face puts the LSE of a □
+log(n)/λ below the min — so the windows and the top conjunction are where a larger λ pays.
+
 Structure used for speed (the result is the same function as the plain recursion):
 
 * Nested soft-mins flatten exactly: softmin(softmin(x_1..), softmin(y_1..)) = −1/λ log(Σe^{−λx} +
