@@ -729,6 +729,7 @@ def _iteration_recorder_class() -> type:
             self.reason: str | None = None  # "target" | "deadline"
             self.best_x: np.ndarray | None = None  # best dynamically feasible iterate
             self.best_value = -np.inf
+            self.last_time: float | None = None
             self.construct("iteration_recorder", {})
 
         def reset(
@@ -749,6 +750,7 @@ def _iteration_recorder_class() -> type:
             self.reason = None
             self.best_x = None
             self.best_value = -np.inf
+            self.last_time = time.perf_counter()
 
         def get_n_in(self) -> int:
             return ca.nlpsol_n_out()
@@ -792,8 +794,12 @@ def _iteration_recorder_class() -> type:
                     x = np.asarray(arg[ca.nlpsol_out().index("x")]).reshape(-1)
                     if self.exact_fn(x) >= self.exact_target:
                         self.stopped, self.reason = True, "target"
-            if not self.stopped and self.deadline is not None and \
-                    time.perf_counter() >= self.deadline:
+            now = time.perf_counter()
+            # stop before an iteration that would end past the deadline (the last one's length
+            # is the estimate), not only after one that did
+            step = now - self.last_time if self.last_time is not None else 0.0
+            self.last_time = now
+            if not self.stopped and self.deadline is not None and now + step >= self.deadline:
                 self.stopped, self.reason = True, "deadline"
             return [1 if self.stopped else 0]
 

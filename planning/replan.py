@@ -361,7 +361,7 @@ class ReplanSettings:
     ``mission_buckets``: pre-built rest-of-mission / reassignment horizons (fractions of N)."""
 
     buckets: tuple[int, ...] = (10, 20, 30, 40, 60, 80, 120, 160)
-    mission_buckets: tuple[float, ...] = (1 / 6, 2 / 6, 3 / 6, 4 / 6, 5 / 6, 1.0)
+    mission_buckets: tuple[float, ...] = (1 / 3, 2 / 3, 1.0)
     min_window: float = 1.0  # s: the shortest [t_s, t̂] tried
     max_anchors: int = 3  # rejoin candidates before the rest of the mission is replanned
     rest_of_mission: bool = True
@@ -378,8 +378,12 @@ class ReplanSettings:
     stop_at_margin: bool = True  # stop IPOPT once the exact ρ of ψ reaches ζ (see Replanner)
     single_budget: float = 0.5  # wall s of a single-drone replan given no deadline
     attrition_budget: float = 2.0  # wall s of a reassignment given no deadline
-    guard: float = 0.005  # wall s kept before a deadline to check and hand the result over
+    guard: float = 0.01  # wall s kept before a deadline to check and hand the result over
     fallback_windows: int = 8  # rejoin times tried for the minimum-jerk fallback
+    # a state that already violates a safety spec at the splice (pushed too close to another
+    # drone, a face or an obstacle) cannot pass "ρ > 0 over the window": a correction is
+    # accepted if it is never worse than at the splice and safe from this many seconds on
+    recovery_time: float = 1.0
     prebuild_attrition: bool = True  # prepare(): reassignment solvers for every single loss
     # a reassignment stops at this exact ρ (not ζ): after a loss a satisfying plan now beats a
     # better one later; deviations from it are replanned drone by drone with the margin ζ
@@ -445,6 +449,9 @@ class ReplanResult:
     method: str = "optimised"
     hit_deadline: bool = False
     limits: Limits | None = None  # the limits the new samples keep (relaxed ∩ autopilot)
+    # safety specs the state at the splice already violated, that the new samples restore
+    # (never worse than at the splice, safe after ReplanSettings.recovery_time): their ρ then
+    recovering: dict[str, float] = field(default_factory=dict)
 
     @property
     def accepted(self) -> bool:
@@ -453,7 +460,8 @@ class ReplanResult:
 
     @property
     def safe(self) -> bool:
-        return bool(self.safety) and min(self.safety.values()) > 0
+        return bool(self.safety) and all(r > 0 or k in self.recovering
+                                         for k, r in self.safety.items())
 
 
 @dataclass
@@ -672,13 +680,12 @@ class Replanner:
             for lost in vehicle_ids:
                 survivors = [v for v in vehicle_ids if v != lost]
                 tasks = self.servable(survivors)
-                starts = {s: np.asarray(m.vehicle(s).start, float) for s in survivors}
                 for n in sorted({self.mission_bucket(int(math.ceil(f * m.timing.steps)))
                                  for f in self.settings.mission_buckets}):
-                    entry = self.solver(survivors, n, [lost], tasks, home=True,
-                                        options=self.settings.mission_options)
-                    self._warm(entry, starts, {lost: np.asarray(m.vehicle(lost).start,
-                                                                float)[None]}, warm)
+                    # built, not warmed: a first solve costs ~0.07 s more, the warm-up
+                    # of every loss x bucket more than that at flight start
+                    self.solver(survivors, n, [lost], tasks, home=True,
+                                options=self.settings.mission_options)
         if warm and self.units and vehicle_ids:
             unit = next(iter(self.units.values()))
             capable = [v for v in vehicle_ids if m.vehicle(v).can_serve(unit.requires)]
@@ -753,11 +760,45 @@ class Replanner:
     def check_safety(self, vehicle_id: str, p: np.ndarray, start_step: int,
                      fixed: Mapping[str, np.ndarray]) -> tuple[bool, dict[str, float]]:
         """EXACT ρ of ws/obs/dis of positions ``p`` (samples start_step..) against ``fixed``
-        (full (K, 3) arrays from t = 0, or (1, 3) held positions); ok iff all > 0."""
+        (full (K, 3) arrays from t = 0, or (1, 3) held positions); ok iff all > 0, or the
+        violated ones are recovered from (see :meth:`recovery`)."""
         p = np.asarray(p, float)
         spec = self.window_spec([vehicle_id], start_step, len(p) - 1, fixed)
         safety, _ = self.split(spec.robustness_by_spec({vehicle_id: p}))
-        return bool(safety) and min(safety.values()) > 0, safety
+        ok, _recovering = self.recovery(vehicle_id, p, spec, safety)
+        return ok, safety
+
+    def recovery(self, vehicle_id: str, p: np.ndarray, spec: MissionSpec,
+                 safety: Mapping[str, float]) -> tuple[bool, dict[str, float]]:
+        """(ok, {spec: ρ after the recovery}) for the safety sub-specs of ``spec`` on ``p``.
+
+        ok iff every ws/obs/dis sub-spec is > 0 over the samples, or, for each that is not, the
+        state at the splice (sample 0) already violated it, no sample of the first
+        ``recovery_time`` seconds is worse than sample 0, and every sample after is > 0: the
+        correction moves away from a violation it could not avoid (exact semantics)."""
+        bad = [name for name, r in safety.items() if r <= 0]
+        if not safety:
+            return False, {}
+        if not bad:
+            return True, {}
+        n = len(p) - 1
+        r = to_steps(self.settings.recovery_time, self.mission.ts)
+        if n <= r:
+            return False, {}
+        from planning.stl.exact import ExactEvaluator
+
+        ev = ExactEvaluator(spec.signals({vehicle_id: p}))
+        out: dict[str, float] = {}
+        for name in bad:
+            phi = spec.subspec(name).formula
+            child = getattr(phi, "child", None)
+            if child is None:
+                return False, {}
+            vals = ev.values(child, 0, n)
+            if vals[0] > 0 or vals[:r + 1].min() < vals[0] - 1e-9 or vals[r:].min() <= 0:
+                return False, {}
+            out[name] = float(vals[r:].min())
+        return True, out
 
     @staticmethod
     def within(v: np.ndarray, a: np.ndarray, limits: Limits, tol: float = 1e-6) -> bool:
@@ -933,20 +974,25 @@ class Replanner:
             p, v, a = g.p, g.v, g.a
             if not self.within(v, a, lim):
                 continue
-            by_spec = self.window_spec([vid], k_s, n, others).robustness_by_spec({vid: p})
+            spec = self.window_spec([vid], k_s, n, others)
+            by_spec = spec.robustness_by_spec({vid: p})
             safety, _ = self.split(by_spec)
-            if not safety or min(safety.values()) <= 0:
+            ok, recovering = self.recovery(vid, p, spec, safety)
+            if not ok:
                 attempts.append(f"minimum-jerk rejoin at t={k_e * ts:.2f} s: unsafe "
                                 f"{_worst(safety)}")
                 continue
             traj = _splice_samples(ref, k_s, p[:-1], v[:-1], a[:-1])
-            rho = min(safety.values())
-            attempts.append(f"minimum-jerk rejoin at t={k_e * ts:.2f} s: ok (ρ {rho:+.3f})")
+            rho = min(recovering.get(k, r) for k, r in safety.items())
+            attempts.append(f"minimum-jerk rejoin at t={k_e * ts:.2f} s: ok (ρ {rho:+.3f}"
+                            + (f", recovering {', '.join(recovering)}" if recovering else "")
+                            + ")")
             return ReplanResult(
                 vid, "rejoined", traj, k_s, k_s * ts, k_e * ts, (), rho, safety, by_spec, 0.0,
                 0.0, "min_jerk",
-                f"{vid}: rejoins its plan at t={k_e * ts:.2f} s (minimum-jerk correction)",
-                method="min_jerk")
+                f"{vid}: rejoins its plan at t={k_e * ts:.2f} s (minimum-jerk correction"
+                + (f", restoring {', '.join(recovering)}" if recovering else "") + ")",
+                method="min_jerk", recovering=recovering)
         attempts.append(f"minimum-jerk rejoin: none of {len(candidates)} rejoin times within "
                         f"the limits and safe")
         return None
@@ -999,7 +1045,8 @@ class Replanner:
         safety, task_rho = self.split(by_spec)
         if task_rho and min(task_rho.values()) <= 0:
             return None, sol.solve_time, note + f", tasks not met {_worst(task_rho)}", stopped
-        if not safety or min(safety.values()) <= 0:
+        ok, recovering = self.recovery(vid, p, spec, safety)
+        if not ok:
             return None, sol.solve_time, note + f", unsafe {_worst(safety)}", stopped
         traj = _splice_samples(ref, k_s, p[:-1], v[:-1], a[:-1])
         rho = spec.robustness({vid: p})
@@ -1007,7 +1054,7 @@ class Replanner:
             vid, "rejoined", traj, k_s, k_s * ts, k_e * ts, tuple(w.units), rho, safety,
             by_spec, sol.solve_time, 0.0, sol.status,
             f"{vid}: rejoins its plan at t={k_e * ts:.2f} s ({w.note})",
-            hit_deadline=stopped), sol.solve_time, note, stopped
+            hit_deadline=stopped, recovering=recovering), sol.solve_time, note, stopped
 
     def _rest(self, req: ReplanRequest, state: DroneState, others: Mapping[str, np.ndarray],
               lim: Limits, deadline: float) -> tuple[ReplanResult | None, float, str, bool]:
@@ -1052,7 +1099,8 @@ class Replanner:
         spec = self.window_spec([vid], k_s, n, others, units, home=True)
         by_spec = spec.robustness_by_spec({vid: p})
         safety, task_rho = self.split(by_spec)
-        if not safety or min(safety.values()) <= 0:
+        ok, recovering = self.recovery(vid, p, spec, safety)
+        if not ok:
             return None, sol.solve_time, note + f", unsafe {_worst(safety)}", stopped
         visits = visits_from_solution(m, spec, {vid: p}, k_s * ts)[vid]
         yaw = self._heading(ref, k_s, v, visits)
@@ -1065,7 +1113,8 @@ class Replanner:
             msg += f"; not satisfied: {', '.join(missing)}"
         return ReplanResult(vid, "rest_of_mission", traj, k_s, k_s * ts, None, units, rho,
                             safety, by_spec, sol.solve_time, 0.0, sol.status, msg,
-                            visits=visits, hit_deadline=stopped), sol.solve_time, note, stopped
+                            visits=visits, hit_deadline=stopped, recovering=recovering
+                            ), sol.solve_time, note, stopped
 
     def _heading(self, ref: VehicleTrajectory, k_s: int, v: np.ndarray,
                  visits: Sequence[TaskVisit], blend: float = 1.0) -> np.ndarray:

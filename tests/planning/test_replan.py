@@ -413,3 +413,35 @@ def test_a_loss_at_two_seconds_drops_nothing_the_others_can_serve(turbine_plan, 
         for unit, why in res.dropped.items():
             assert "capabilities" in why, (lost, unit, why)
         assert not res.at_risk, (lost, res.at_risk)
+
+
+def test_a_drone_pushed_too_close_to_another_is_moved_away_not_held(turbine_plan, replanner):
+    """The state at the splice already violates the separation (pushed within Γ of another
+    drone): no trajectory can have ρ_dis > 0 from there, but holding next to the other drone is
+    worse than moving away. The correction is accepted as recovering: the distance never
+    shrinks below its value at the splice and exceeds Γ after ReplanSettings.recovery_time."""
+    plan = turbine_plan
+    m = plan.mission
+    ts = m.ts
+    vid, k_s = _transit(plan)
+    refs = _refs(plan)
+    ref = refs[vid]
+    other = min((o for o in m.vehicle_ids if o != vid),
+                key=lambda o: np.linalg.norm(refs[o].p[k_s] - ref.p[k_s]))
+    gamma = m.safety.separation
+    q = refs[other].p[k_s]
+    away = (ref.p[k_s] - q) / np.linalg.norm(ref.p[k_s] - q)
+    state = DroneState(q + 0.8 * gamma * away, ref.v[k_s], np.zeros(3), k_s * ts)
+    res = replanner.replan(_request(plan, vid, k_s, state, refs))
+    assert res.accepted, res.attempts
+    assert f"dis.{vid}.{other}" in res.recovering and res.safe
+    end = int(round(res.rejoin_time / ts)) if res.rejoin_time else len(res.trajectory.t) - 1
+    d = np.linalg.norm(res.trajectory.p[k_s:end + 1] - _window(refs[other].p, k_s, end), axis=1)
+    r = int(round(replanner.settings.recovery_time / ts))
+    assert d[0] == pytest.approx(0.8 * gamma, abs=1e-6)
+    assert np.all(d[:r + 1] >= d[0] - 1e-9) and np.all(d[r:] > gamma)
+
+
+def _window(p: np.ndarray, k0: int, k1: int) -> np.ndarray:
+    idx = np.minimum(np.arange(k0, k1 + 1), len(p) - 1)
+    return p[idx]
