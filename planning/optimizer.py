@@ -443,6 +443,17 @@ class TrajectoryOptimizer:
             child = s.formula.child  # type: ignore[attr-defined]
             offsets[child] = (lambda lo, hi, m=may_start:
                               (m[lo:hi + 1] - 1) * ACTIVATION_OFFSET)
+        # recovery from a violation the initial state already has: on the first samples
+        # (grace_k = 1) the predicate of safety sub-spec i is lifted by excuse_i = slack − ρ_i(0),
+        # so "never worse than now by more than slack" counts as satisfied there and the
+        # other specs keep their weight in the soft-min (0 everywhere by default)
+        self._safety_subs = [s for s in self.spec.subspecs if s.category in ("ws", "obs", "dis")]
+        grace = ca.MX.sym("grace", k_len)
+        excuse = ca.MX.sym("excuse", len(self._safety_subs))
+        params += [grace, excuse]
+        for i, s in enumerate(self._safety_subs):
+            child = s.formula.child  # type: ignore[attr-defined]
+            offsets[child] = (lambda lo, hi, g=grace, e=excuse[i]: g[lo:hi + 1] * e)
         # one MX graph of whole-vector operations (a few thousand nodes whatever N is): built
         # in ~0.1 s, and its gradient costs ~1.5 ms (an expanded SX graph: 1.4 s, 6.7 ms)
         evaluator = SmoothEvaluator(positions, mission.planner.lambdas, weighted,
@@ -522,7 +533,9 @@ class TrajectoryOptimizer:
                 if u in wanted or s.task in wanted}
 
     def _params(self, fixed_positions: Mapping[str, np.ndarray] | None, start_step: int,
-                active: set[str], first_start: int = 0) -> np.ndarray:
+                active: set[str], first_start: int = 0,
+                recover: Mapping[str, float] | None = None, grace_steps: int = 0
+                ) -> np.ndarray:
         k_len = self.steps + 1
         parts = []
         for vid in self.fixed_ids:
@@ -533,6 +546,10 @@ class TrajectoryOptimizer:
             parts.append(arr[idx].reshape(-1, order="F"))
         parts.append(np.array([1.0 if u in active else 0.0 for u in self.task_units]))
         parts.append((np.arange(k_len) >= first_start).astype(float))
+        recover = recover or {}
+        parts.append((np.arange(k_len) < grace_steps).astype(float) if recover
+                     else np.zeros(k_len))
+        parts.append(np.array([float(recover.get(s.name, 0.0)) for s in self._safety_subs]))
         return np.concatenate(parts)
 
     def _bounds(
@@ -617,6 +634,8 @@ class TrajectoryOptimizer:
         stop_at_exact: float | None = None,
         deadline: float | None = None,
         first_start: int = 0,
+        recover: Mapping[str, float] | None = None,
+        grace_steps: int = 0,
     ) -> NLPSolution:
         """Solve from ``guess`` (per drone p, v, a on the K samples).
 
@@ -631,7 +650,9 @@ class TrajectoryOptimizer:
         (``time.perf_counter()`` seconds): IPOPT is stopped at the first iteration after it and
         the best dynamically feasible iterate is returned (status ``Stopped_At_Deadline``).
         ``first_start``: task windows (◇ of tr / bla) may only start at samples >= it (a pinned
-        prefix of virtual samples must not count as dwell or sweep time).
+        prefix of virtual samples must not count as dwell or sweep time). ``recover``:
+        {safety sub-spec name: lift} applied on samples < ``grace_steps`` (a state that already
+        violates it: the lift is slack − its ρ at the start, see planning/replan.py).
         """
         initial = dict(initial or {})
         for vid in self.vehicle_ids:
@@ -642,7 +663,8 @@ class TrajectoryOptimizer:
         lbx, ubx = self._bounds(initial, limits, final, pins)
         x0 = np.clip(self.pack(guess), lbx, ubx)
         units = self.active_units(active)
-        params = self._params(fixed_positions, fixed_start_step, units, first_start)
+        params = self._params(fixed_positions, fixed_start_step, units, first_start, recover,
+                              grace_steps)
         lbg = np.zeros(self.n_g)
         ubg = np.zeros(self.n_g)
         if self.options.margin_constraint:

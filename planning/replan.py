@@ -368,22 +368,26 @@ class ReplanSettings:
     rejoin_tolerance: float = 1e-3  # m, m/s: |p_N − p*(t̂)|, |v_N − v*(t̂)|
     # a smoothness term (μ Σ‖a_{k+1} − a_k‖²) keeps the corrections trackable: without it the
     # optimum of a short window is bang-bang at the relaxed limits (0.5–0.8 m lag in the mock)
+    # (IPOPT's "acceptable" stop needs 15 iterations in a row here: these solves end at the
+    # exact target or the deadline, and a loose acceptable level would end them before either)
     options: OptimizerOptions = field(default_factory=lambda: OptimizerOptions(
-        max_iter=150, max_cpu_time=1.0, accel_change_weight=1e-3))
+        max_iter=150, max_cpu_time=1.0, accel_change_weight=1e-3, acceptable_iter=15))
     mission_options: OptimizerOptions = field(default_factory=lambda: OptimizerOptions(
-        max_iter=300, max_cpu_time=3.0, tol=1e-3, acceptable_tol=1e-2,
+        max_iter=300, max_cpu_time=3.0, tol=1e-3, acceptable_tol=1e-2, acceptable_iter=15,
         accel_change_weight=1e-3))
     milp_limits: MilpLimits = field(default_factory=MilpLimits)
     milp_time_limit: float = 2.0  # s: the MILP's last-resort wall limit in flight
     stop_at_margin: bool = True  # stop IPOPT once the exact ρ of ψ reaches ζ (see Replanner)
     single_budget: float = 0.5  # wall s of a single-drone replan given no deadline
+    search_budget: float | None = 0.08  # wall s of the rejoin search given a deadline
     attrition_budget: float = 2.0  # wall s of a reassignment given no deadline
-    guard: float = 0.01  # wall s kept before a deadline to check and hand the result over
+    guard: float = 0.015  # wall s kept before a deadline to check and hand the result over
     fallback_windows: int = 8  # rejoin times tried for the minimum-jerk fallback
     # a state that already violates a safety spec at the splice (pushed too close to another
     # drone, a face or an obstacle) cannot pass "ρ > 0 over the window": a correction is
     # accepted if it is never worse than at the splice and safe from this many seconds on
     recovery_time: float = 1.0
+    recovery_slack: float = 0.1  # m the violation may deepen while the correction takes hold
     prebuild_attrition: bool = True  # prepare(): reassignment solvers for every single loss
     # a reassignment stops at this exact ρ (not ζ): after a loss a satisfying plan now beats a
     # better one later; deviations from it are replanned drone by drone with the margin ζ
@@ -722,7 +726,8 @@ class Replanner:
                final: Mapping[str, tuple[Any, Any]] | None,
                pins: Mapping[str, list[tuple[int, Any, Any, Any]]],
                deadline: float | None = None, active: Collection[str] | None = None,
-               first_start: int = 0, stop_at_exact: float | None = None
+               first_start: int = 0, stop_at_exact: float | None = None,
+               recover: Mapping[str, float] | None = None, grace_steps: int = 0
                ) -> NLPSolution | None:
         """``TrajectoryOptimizer.solve`` with pinned samples (k, p, v, a; None = free), the
         ``active`` units and the ``deadline``; None if the solver is not free before it."""
@@ -735,7 +740,8 @@ class Replanner:
             return opt.solve(guess, initial=initial, limits=limits, fixed_positions=fixed,
                              fixed_start_step=0, final=final, pins=pins, deadline=deadline,
                              active=active, first_start=first_start,
-                             stop_at_exact=stop_at_exact)
+                             stop_at_exact=stop_at_exact, recover=recover,
+                             grace_steps=grace_steps)
         finally:
             entry.lock.release()
 
@@ -774,8 +780,10 @@ class Replanner:
 
         ok iff every ws/obs/dis sub-spec is > 0 over the samples, or, for each that is not, the
         state at the splice (sample 0) already violated it, no sample of the first
-        ``recovery_time`` seconds is worse than sample 0, and every sample after is > 0: the
-        correction moves away from a violation it could not avoid (exact semantics)."""
+        ``recovery_time`` seconds is worse than sample 0 by more than ``recovery_slack`` (the
+        other drone keeps moving while the correction takes hold), and every sample after is
+        > 0: the correction moves away from a violation it could not avoid (exact
+        semantics). Holding there instead would stay in the violation."""
         bad = [name for name, r in safety.items() if r <= 0]
         if not safety:
             return False, {}
@@ -795,10 +803,29 @@ class Replanner:
             if child is None:
                 return False, {}
             vals = ev.values(child, 0, n)
-            if vals[0] > 0 or vals[:r + 1].min() < vals[0] - 1e-9 or vals[r:].min() <= 0:
+            slack = self.settings.recovery_slack
+            if vals[0] > 0 or vals[:r + 1].min() < vals[0] - slack or vals[r:].min() <= 0:
                 return False, {}
             out[name] = float(vals[r:].min())
         return True, out
+
+    def violated_at_start(self, vehicle_id: str, p0: np.ndarray, start_step: int,
+                          fixed: Mapping[str, np.ndarray]) -> dict[str, float]:
+        """{safety sub-spec: ρ <= 0 of its predicate at ``p0``} the state at the splice
+        already violates (the optimiser lifts those by slack − ρ during the recovery)."""
+        spec = self.window_spec([vehicle_id], start_step, 1, fixed)
+        from planning.stl.exact import ExactEvaluator
+
+        p = np.repeat(np.asarray(p0, float).reshape(1, 3), 2, 0)
+        ev = ExactEvaluator(spec.signals({vehicle_id: p}))
+        out = {}
+        for sub in spec.subspecs:
+            child = getattr(sub.formula, "child", None)
+            if sub.category in SAFETY_CATEGORIES and child is not None:
+                value = float(ev.values(child, 0, 0)[0])
+                if value <= 0:
+                    out[sub.name] = value
+        return out
 
     @staticmethod
     def within(v: np.ndarray, a: np.ndarray, limits: Limits, tol: float = 1e-6) -> bool:
@@ -887,6 +914,10 @@ class Replanner:
         lim = self.limits(vid, req.caps)
         deadline = (req.deadline if req.deadline is not None
                     else t0 + self.settings.single_budget) - self.settings.guard
+        # in flight (a deadline given) the rejoin search is capped: past ~0.1 s the checked
+        # minimum-jerk rejoin (or a hold, replanned again from rest) beats a later optimum
+        search = deadline if req.deadline is None or self.settings.search_budget is None \
+            else min(deadline, t0 + self.settings.search_budget)
         state = req.state.clipped(lim, m.ts)
         others = self._others(req)
         attempts: list[str] = []
@@ -902,17 +933,22 @@ class Replanner:
             return done(self._hold(req, state, others, t0, 0.0, ["too late in the mission"],
                                    "the mission is over", lim))
         windows = self.windows(req)
+        violated = self.violated_at_start(vid, state.p, k_s, others)
+        if violated:
+            attempts.append("the state at the splice violates " + ", ".join(
+                f"{k} (ρ {r:+.2f})" for k, r in violated.items()) + ": recovering")
         fallback = (self._min_jerk(req, state, others, lim, attempts)
                     if self.settings.max_anchors > 0 else None)
         if fallback is not None and fallback.robustness >= m.planner.margin:
             # the optimiser starts from this very correction and stops at exact ρ >= ζ
             return done(fallback)
         for w in windows:
-            if time.perf_counter() >= deadline:
+            if time.perf_counter() >= search:
                 hit = True
                 attempts.append(f"{w.note}: skipped, deadline")
                 break
-            res, t_solve, note, stopped = self._rejoin(req, w, state, others, lim, deadline)
+            res, t_solve, note, stopped = self._rejoin(req, w, state, others, lim, search,
+                                                       violated)
             solve_time += t_solve
             hit = hit or stopped
             attempts.append(note)
@@ -921,8 +957,13 @@ class Replanner:
         if fallback is not None:
             return done(fallback)
         if self.settings.rest_of_mission and k_s < m.timing.steps - self.n_home:
-            if time.perf_counter() < deadline:
-                res, t_solve, note, stopped = self._rest(req, state, others, lim, deadline)
+            # mid-task (no rejoin can leave the tasks to the plan) the rest of the mission is
+            # the correction, and gets the whole time to the deadline
+            mid_task = not any(not w.units for w in windows)
+            until = deadline if mid_task else search
+            if time.perf_counter() < until:
+                res, t_solve, note, stopped = self._rest(req, state, others, lim, until,
+                                                         violated)
                 solve_time += t_solve
                 hit = hit or stopped
                 attempts.append(note)
@@ -998,7 +1039,8 @@ class Replanner:
         return None
 
     def _rejoin(self, req: ReplanRequest, w: _Window, state: DroneState,
-                others: Mapping[str, np.ndarray], lim: Limits, deadline: float
+                others: Mapping[str, np.ndarray], lim: Limits, deadline: float,
+                violated: Mapping[str, float] | None = None
                 ) -> tuple[ReplanResult | None, float, str, bool]:
         m = self.mission
         ts = m.ts
@@ -1022,8 +1064,10 @@ class Replanner:
         fixed = {o: _window_positions(arr, k_s, n, pad) for o, arr in others.items()}
         target = reference_state(ref, k_e)
         try:
+            recover, grace = self._recover_params(violated, pad)
             sol = self._solve(entry, {vid: g}, {vid: initial}, {vid: lim}, fixed,
-                              {vid: (target.p, target.v)}, {vid: pins}, deadline)
+                              {vid: (target.p, target.v)}, {vid: pins}, deadline,
+                              recover=recover, grace_steps=grace)
         except Exception as exc:  # noqa: BLE001 - a solver failure is an infeasible window
             log.warning("replan %s: solver failed: %s", vid, exc)
             return None, 0.0, f"{w.note}: solver error {exc}", False
@@ -1056,8 +1100,19 @@ class Replanner:
             f"{vid}: rejoins its plan at t={k_e * ts:.2f} s ({w.note})",
             hit_deadline=stopped, recovering=recovering), sol.solve_time, note, stopped
 
+    def _recover_params(self, violated: Mapping[str, float] | None, pad: int
+                        ) -> tuple[dict[str, float], int]:
+        """Optimiser lifts (slack − ρ(0)) of the violated safety specs and the grace samples
+        (the pinned prefix and the recovery time)."""
+        if not violated:
+            return {}, 0
+        slack = self.settings.recovery_slack
+        r = to_steps(self.settings.recovery_time, self.mission.ts)
+        return {k: slack - v for k, v in violated.items()}, pad + r + 1
+
     def _rest(self, req: ReplanRequest, state: DroneState, others: Mapping[str, np.ndarray],
-              lim: Limits, deadline: float) -> tuple[ReplanResult | None, float, str, bool]:
+              lim: Limits, deadline: float, violated: Mapping[str, float] | None = None
+              ) -> tuple[ReplanResult | None, float, str, bool]:
         """Replan the rest of the drone's mission over [t_s, T_N] with its remaining tasks."""
         m = self.mission
         ts = m.ts
@@ -1081,8 +1136,10 @@ class Replanner:
         initial, pins, g = _pad_prefix(state, g, pad, ts)
         fixed = {o: _window_positions(arr, k_s, n, pad) for o, arr in others.items()}
         try:
+            recover, grace = self._recover_params(violated, pad)
             sol = self._solve(entry, {vid: g}, {vid: initial}, {vid: lim}, fixed, None,
-                              {vid: pins}, deadline, active=units, first_start=pad)
+                              {vid: pins}, deadline, active=units, first_start=pad,
+                              recover=recover, grace_steps=grace)
         except Exception as exc:  # noqa: BLE001
             log.warning("replan %s (rest of mission): solver failed: %s", vid, exc)
             return None, 0.0, f"rest of mission: solver error {exc}", False
@@ -1421,9 +1478,12 @@ def _pad_prefix(state: DroneState, guess: StateGuess, pad: int, ts: float
         return (state.p, state.v), [(0, None, None, state.a)], guess
     p_pad = state.p - 0.5 * ts * state.v
     rest = np.zeros(3)
+    # only the accelerations are pinned: from (p_pad, 0) the dynamics give every virtual
+    # sample and (p₀, v₀) at sample P exactly (pinning p and v as well would count each
+    # virtual sample's equalities twice: CasADi then warns "NLP is overconstrained")
     pins: list[tuple[int, Any, Any, Any]] = [
-        (k, p_pad, rest, state.v / ts if k == pad - 1 else rest) for k in range(pad)]
-    pins.append((pad, state.p, state.v, state.a))
+        (k, None, None, state.v / ts if k == pad - 1 else rest) for k in range(pad)]
+    pins.append((pad, None, None, state.a))
     g = StateGuess(np.vstack([np.repeat(p_pad[None], pad, 0), guess.p]),
                    np.vstack([np.zeros((pad, 3)), guess.v]),
                    np.vstack([np.zeros((pad - 1, 3)), (state.v / ts)[None], guess.a]))

@@ -161,7 +161,7 @@ class SmoothEvaluator:
         # default: exact per-window shifts for numpy (cheap), shared sums for CasADi (fast graph)
         self.stable_windows = (not self.ops.symbolic) if stable_windows is None else stable_windows
         self._values: dict[tuple[int, int, int], Vector] = {}
-        self._terms: dict[tuple[int, int, int, float], list[Vector]] = {}
+        self._terms: dict[tuple[int, int, int, float, bool], list[Vector]] = {}
         self._keep: list[Formula] = []
 
     # ---- levels ------------------------------------------------------------------------------
@@ -263,17 +263,19 @@ class SmoothEvaluator:
             self._keep.append(node)
         return cached
 
-    def min_terms(self, node: Formula, lo: int, hi: int, lam: float | None = None
-                  ) -> list[Vector]:
+    def min_terms(self, node: Formula, lo: int, hi: int, lam: float | None = None,
+                  inner: bool = False) -> list[Vector]:
         """Vectors whose per-sample soft-min at ``lam`` (default: the node's own λ) is ρ̃_node:
-        nested conjunctions at the same λ flatten exactly into one LSE."""
+        nested conjunctions at the same λ flatten exactly into one LSE. A node with an offset
+        is one term (its value, offset included) — except for its own evaluation
+        (``inner``), whose terms are those of the node without its offset."""
         own = self.level_lambda(node)
         lam = own if lam is None else lam
-        key = (id(node), lo, hi, lam)
+        key = (id(node), lo, hi, lam, inner)
         cached = self._terms.get(key)
         if cached is not None:
             return cached
-        flat = own == lam and node not in self.offsets
+        flat = own == lam and (inner or node not in self.offsets)
         if isinstance(node, Predicate) and node.combine == "min" and flat:
             terms = predicate_terms(
                 node, self.positions, self.ops, lo, hi, norm_offset=SMOOTH_NORM_OFFSET
@@ -293,7 +295,7 @@ class SmoothEvaluator:
         lam = self.level_lambda(node)
         if isinstance(node, Predicate):
             if node.combine == "min":
-                return self.softmin_elementwise(self.min_terms(node, lo, hi, lam), lam)
+                return self.softmin_elementwise(self.min_terms(node, lo, hi, lam, True), lam)
             terms = predicate_terms(
                 node, self.positions, self.ops, lo, hi, norm_offset=SMOOTH_NORM_OFFSET
             )
@@ -303,7 +305,7 @@ class SmoothEvaluator:
         if isinstance(node, And):
             if self._weighted_node(node):
                 return self.softmin_elementwise(self._scaled_arguments(node, lo, hi), lam)
-            return self.softmin_elementwise(self.min_terms(node, lo, hi, lam), lam)
+            return self.softmin_elementwise(self.min_terms(node, lo, hi, lam, True), lam)
         if isinstance(node, Or):
             if self._weighted_node(node):
                 return self.softmax_elementwise(self._scaled_arguments(node, lo, hi), lam)

@@ -419,7 +419,8 @@ def test_a_drone_pushed_too_close_to_another_is_moved_away_not_held(turbine_plan
     """The state at the splice already violates the separation (pushed within Γ of another
     drone): no trajectory can have ρ_dis > 0 from there, but holding next to the other drone is
     worse than moving away. The correction is accepted as recovering: the distance never
-    shrinks below its value at the splice and exceeds Γ after ReplanSettings.recovery_time."""
+    shrinks by more than ReplanSettings.recovery_slack below its value at the splice and exceeds
+    Γ after ReplanSettings.recovery_time."""
     plan = turbine_plan
     m = plan.mission
     ts = m.ts
@@ -439,7 +440,8 @@ def test_a_drone_pushed_too_close_to_another_is_moved_away_not_held(turbine_plan
     d = np.linalg.norm(res.trajectory.p[k_s:end + 1] - _window(refs[other].p, k_s, end), axis=1)
     r = int(round(replanner.settings.recovery_time / ts))
     assert d[0] == pytest.approx(0.8 * gamma, abs=1e-6)
-    assert np.all(d[:r + 1] >= d[0] - 1e-9) and np.all(d[r:] > gamma)
+    slack = replanner.settings.recovery_slack
+    assert np.all(d[:r + 1] >= d[0] - slack - 1e-9) and np.all(d[r:] > gamma)
 
 
 def _window(p: np.ndarray, k0: int, k1: int) -> np.ndarray:
