@@ -110,8 +110,7 @@ def synthetic(base: Any, drones: int, targets: int, horizon: float, ts: float) -
 
 
 def scaling(base: Any, quick: bool) -> list[dict[str, Any]]:
-    from planning.assignment import assign_tasks
-    from planning.optimizer import OptimizerOptions, TrajectoryOptimizer, warm_start
+    from planning.optimizer import plan_mission
 
     cases = [(2, 5, 13.0, 0.05), (3, 9, 13.0, 0.05), (4, 9, 13.0, 0.05), (6, 9, 13.0, 0.05),
              (3, 15, 20.0, 0.05), (3, 30, 40.0, 0.1), (3, 9, 26.0, 0.05), (3, 9, 13.0, 0.1),
@@ -122,22 +121,18 @@ def scaling(base: Any, quick: bool) -> list[dict[str, Any]]:
     rows = []
     for drones, targets, horizon, ts in cases:
         mission = synthetic(base, drones, targets, horizon, ts)
-        t0 = time.perf_counter()
-        a = assign_tasks(mission)
-        t_milp = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        opt = TrajectoryOptimizer(mission, options=OptimizerOptions(max_cpu_time=60))
-        t_build = time.perf_counter() - t0
-        sol = opt.solve(warm_start(mission, a))
-        rho = opt.spec.robustness(sol.p)
+        plan = plan_mission(mission, reuse=False)  # the whole pipeline, a new NLP each time
+        st = plan.stats
+        times = st["times_s"]
         rows.append({"drones": drones, "targets": targets, "T_N": horizon, "Ts": ts,
-                     "vars": opt.n_x, "milp": t_milp, "build": t_build,
-                     "solve": sol.solve_time, "iterations": sol.iterations, "robustness": rho,
-                     "smooth": sol.smooth_robustness})
+                     "vars": st["n_variables"], "milp": times["milp"], "build": times["build"],
+                     "solve": times["solve_all"], "iterations": st["iterations"],
+                     "robustness": plan.robustness, "smooth": st["smooth_robustness"]})
         print(f"  {drones} drones {targets:2d} targets T_N {horizon:4.0f} Ts {ts:.2f}: "
-              f"{opt.n_x:6d} vars, MILP {t_milp:5.2f} s ({a.status}), build {t_build:5.2f} s, "
-              f"solve {sol.solve_time:6.2f} s ({sol.iterations} it.), exact ρ {rho:+.3f}, "
-              f"ρ̃ {sol.smooth_robustness:+.3f}", flush=True)
+              f"{st['n_variables']:6d} vars, MILP {times['milp']:5.2f} s ({st['milp']['status']}"
+              f"), build {times['build']:5.2f} s, solve {times['solve_all']:6.2f} s "
+              f"({st['iterations']} it., {st['mu_strategy']}), exact ρ {plan.robustness:+.3f}, "
+              f"ρ̃ {st['smooth_robustness']:+.3f}, feasible {plan.feasible}", flush=True)
     return rows
 
 

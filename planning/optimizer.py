@@ -311,6 +311,7 @@ class OptimizerOptions:
     max_cpu_time: float = 120.0
     hessian: str = "limited-memory"
     mu_strategy: str = "monotone"  # measured: fewer iterations than "adaptive" on eq. 5
+    mu_linear_decrease: float = 0.1  # monotone barrier: μ ← 0.1 μ (IPOPT's 0.2: 21 → 19 it.)
     end_at_rest: bool = True
     margin_constraint: bool = False  # pass ρ̃ >= ζ to IPOPT as a constraint (see module doc)
     accel_change_weight: float = 0.0  # μ (s⁴/m): objective ρ̃ − μ Σ_k ‖a_{k+1} − a_k‖²
@@ -471,6 +472,7 @@ class TrajectoryOptimizer:
         ipopt = {
             "hessian_approximation": opts.hessian,
             "mu_strategy": opts.mu_strategy,
+            "mu_linear_decrease_factor": opts.mu_linear_decrease,
             "tol": opts.tol,
             "acceptable_tol": opts.acceptable_tol,
             "acceptable_iter": opts.acceptable_iter,

@@ -120,3 +120,20 @@ def test_margin_constraint_in_ipopt_reaches_a_plan_meeting_eq5(turbine):
     assert plan.feasible
     assert plan.stats["eq5"]["constraint"] == "ipopt" and plan.stats["eq5"]["met"]
     assert plan.stats["smooth_robustness"] >= turbine.planner.margin - 1e-6
+
+
+def test_progress_reports_ipopt_iterations_with_the_smooth_robustness(turbine):
+    """The plan CLI's progress line is fed by this callback (planning never imports rich):
+    stages in order, and one event per IPOPT iteration with its ρ̃."""
+    from planning.optimizer import plan_mission
+
+    events: list[tuple[str, dict]] = []
+    plan = plan_mission(turbine, progress=lambda stage, info: events.append((stage, info)))
+    stages = [s for s, _ in events]
+    assert stages[0] == "milp" and stages[-1] == "done"
+    assert stages.index("milp_done") < stages.index("build") < stages.index("solve")
+    iterations = [info for s, info in events if s == "iteration"]
+    assert len(iterations) >= plan.stats["iterations"]
+    assert all({"iteration", "smooth", "infeasibility"} <= set(i) for i in iterations)
+    assert iterations[-1]["smooth"] == pytest.approx(plan.stats["eq5"]["smooth_robustness"],
+                                                     abs=0.05)
