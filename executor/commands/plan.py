@@ -161,7 +161,9 @@ def _print_tables(console: Any, plan: Any, summary: dict[str, Any], output: Path
             f"MILP {milp.get('status')}: objective {_fmt(milp.get('objective'), '.2f')}, bound "
             f"{_fmt(milp.get('bound'), '.2f')}, gap {_fmt(100 * (milp.get('gap') or 0), '.1f')} %"
             f" (target {_fmt(100 * (milp.get('gap_target') or 0), '.0f')} %), "
-            f"{milp.get('nodes')} nodes, {_fmt(milp.get('solve_time'), '.3f')} s")
+            f"{milp.get('nodes')} nodes, {_fmt(milp.get('solve_time'), '.3f')} s"
+            + (" (model too large for branch and bound: local-search tours, gap to the LP "
+               "bound)" if milp.get("status") == "heuristic" else ""))
         if not plan.feasible:  # the rest-to-rest route times explain a missed deadline
             for warning in milp.get("warnings") or []:
                 console.print(f"[yellow]MILP: {warning}[/]")
