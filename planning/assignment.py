@@ -30,11 +30,16 @@ paper's integer is no loss: the graph is complete and flight times obey the tria
 so passing a node twice never pays. γ (default 0.1) makes the makespan dominate and the total
 flight time break ties, so the fleet's mission time is balanced as the paper intends.
 
-Speed: min-max objectives have weak LP bounds, so HiGHS alone needs seconds. A greedy insertion +
-relocate/2-opt heuristic gives a MIP start (pinned once through cvxpy parameters, then passed to
-HiGHS by ``warm_start=True``); HiGHS then improves/certifies it to ``mip_rel_gap`` (5 %) within
-``time_limit`` (0.2 s). At the limit the incumbent is used and its gap reported
-(:attr:`Assignment.mip_gap`, :attr:`Assignment.status`).
+Speed and determinism: min-max objectives have weak LP bounds, so HiGHS alone needs seconds. A
+greedy insertion + local search (relocate, swap, or-opt, 2-opt) gives a MIP start, handed to
+HiGHS (called directly through highspy: cvxpy's import alone took 0.8 s) with
+``setSolution``; HiGHS then improves / certifies it until the relative gap target or the node
+limit of :class:`MilpLimits` — limits HiGHS counts itself, single-threaded with a fixed seed,
+so the answer is the same on a loaded machine. The wall-clock ``time_limit`` is a last resort
+that says so in :attr:`Assignment.status` (``time_limit``) and its warnings. Models with more
+edge binaries than ``max_binaries`` (where HiGHS' root node alone takes seconds) keep the
+local-search tours and report their gap to the LP relaxation (status ``heuristic``).
+Status, objective, bound, gap and work: :meth:`Assignment.report`.
 """
 
 from __future__ import annotations
@@ -137,7 +142,7 @@ class Assignment:
     makespan: float
     total_time: float
     solve_time: float  # HiGHS, s
-    build_time: float  # graph + weights + cvxpy model, s
+    build_time: float  # graph + weights + model + MIP start, s
     status: str
     warnings: list[str] = field(default_factory=list)
     rounds: int = 1  # HiGHS solves
