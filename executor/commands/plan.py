@@ -14,7 +14,7 @@ conflicting tasks).
 Output: a transient progress line while planning (MILP, NLP build, IPOPT iteration with the
 current ρ̃ and the elapsed time; none with ``--quiet``), then the assignment, the exact ρ of
 every sub-specification, the MILP's status / gap / bound and the verdict with ρ̃ next to ρ.
-The solvers' own output (HiGHS log, IPOPT iterations) only with ``--verbose``.
+The solvers' own output (HiGHS log, IPOPT iterations) only with ``-v``/``--verbose``.
 """
 
 from __future__ import annotations
@@ -55,8 +55,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.add_argument("-q", "--quiet", action="store_true",
                         help="no progress line while planning")
-    parser.add_argument("--verbose", dest="solver_verbose", action="store_true",
-                        help="show the solvers' own output (HiGHS log, IPOPT iterations)")
 
 
 def _served(plan: Any) -> tuple[dict[str, list[str]], dict[str, float]]:
@@ -259,11 +257,12 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     if weighted is None and mission.weights is None:
         weighted = False
+    from executor.options import verbosity
     from planning.assignment import MilpLimits
     from planning.optimizer import OptimizerOptions, plan_mission
     from planning.plan_io import write_plan
 
-    verbose = bool(getattr(args, "solver_verbose", False))
+    verbose = verbosity(args) > 0  # -v/--verbose (executor/cli.py): the solvers' own output
     options = OptimizerOptions(stop_at_exact=args.stop_at, print_level=5 if verbose else 0)
     console = Console(stderr=True) if args.json else Console()
     quiet = bool(getattr(args, "quiet", False))
