@@ -645,6 +645,9 @@ class Flight:
             self.mission_end_k = max(self.mission_end_k, len(enu) - 1)
             if vehicle_id in self.controlled and vehicle_id not in self.lost:
                 s.set_segment(vehicle_id, seg)
+        est = self.drag.get(vehicle_id)
+        if est is not None:
+            est.reset()  # what pushed it off its plan (a gust) is not drag: a fresh window
         self._event("splice", f"{vehicle_id}: trajectory replaced from t={k_s * self.ts:.2f} s",
                     vehicle=vehicle_id, from_k=k_s)
         return k_s

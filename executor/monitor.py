@@ -98,6 +98,7 @@ from planning.replan import (
     route_units,
     service_window,
 )
+from planning.replan import AutopilotLimits as AutopilotCaps
 from planning.task_service import ServiceTracker
 from planning.trajectory import Plan, VehicleTrajectory
 
@@ -140,6 +141,7 @@ class MonitorOptions:
     forecast_window: float = 2.0  # s of flown samples the lag is fitted on
     forecast_cooldown: float = 2.0  # s before the same sub-specification triggers again
     forecast_max_lag: float = 2.0  # s
+    predict_omega: float = 1.3  # rad/s: closed-loop tracking of the streamed reference
     settings: ReplanSettings = field(default_factory=ReplanSettings)
 
 
@@ -656,23 +658,23 @@ class Monitor:
                       "planned": {f.name: f.planned for f in risky}}
 
     def _apply_vehicle_limits(self) -> None:
-        """Cap the replanner's relaxed limits at the autopilots' own (read at preflight)."""
+        """Cap the replanner's relaxed limits at the autopilots' own (read at preflight):
+        :meth:`planning.replan.Replanner.set_caps` per vehicle, so a replan never asks for
+        more than the vehicle flies (issue 10 §3)."""
         limits = getattr(self.flight, "vehicle_limits", None)
         if not limits or self._limits_applied:
             return
-        from executor.plan_gate import cap_limits
-
         self._limits_applied = True
-        capped = cap_limits(self.mission, limits)
-        with self._lock:
-            self.replanner = Replanner(capped, self.options.settings)
-        log.info("monitor: replanning limits capped at the autopilots' for %s",
-                 ", ".join(sorted(limits)))
-        if self.options.replan and self.options.prebuild:
-            self.prepared.clear()
-            th = threading.Thread(target=self._prepare, name="replan-prebuild", daemon=True)
-            th.start()
-            self._threads.append(th)
+        applied = []
+        for vid, lim in limits.items():
+            caps = replan_caps(lim)
+            if caps is None or vid not in self.mission.vehicle_ids:
+                continue
+            self.replanner.set_caps(vid, caps)
+            applied.append(vid)
+        if applied:
+            log.info("monitor: replanning limits capped at the autopilots' for %s",
+                     ", ".join(sorted(applied)))
 
     # ---- single-drone replans ------------------------------------------------------------------
     def _single(self, trig: _Trigger) -> None:
@@ -698,7 +700,9 @@ class Monitor:
         meas = self._measured(vid)
         if meas is None:
             return "no_state"
-        state = meas[0].predict(k_s * ts)
+        with self._lock:
+            flown_ref = self.references[vid]
+        state = self._predict(meas[0], flown_ref, k_s * ts)
         with self._lock:
             refs = dict(self.references)
             if trig.resume and vid in self._resume:
@@ -713,6 +717,32 @@ class Monitor:
         res = self.replanner.replan(req)
         self._lat_single.add(time.perf_counter() - trig.wall)
         return self._commit_single(trig, res, versions)
+
+    def _predict(self, st: DroneState, ref: VehicleTrajectory, t_s: float) -> DroneState:
+        """The drone's state at the splice time ``t_s``. Until then the flight still streams
+        ``ref``, which the autopilot tracks: the tracking error e = p − p* (and ė) decays as a
+        critically damped closed loop of natural frequency ω (``predict_omega``; PX4's
+        position P 0.95 × velocity P 1.8 give ω ≈ 1.3 rad/s):
+
+            e(t) = (e₀ + (ė₀ + ω e₀) τ) e^(−ωτ),   τ = t − t₀,
+
+        and p(t_s) = p*(t_s) + e, v = v* + ė, a = a* + ë. A straight extrapolation
+        p + v τ + a τ²/2 of a drone a gust is pushing would put the replan's start metres
+        beyond where the controller brings it back (``predict_omega`` 0: that extrapolation)."""
+        omega = self.options.predict_omega
+        if omega <= 0 or not math.isfinite(st.t):
+            return st.predict(t_s)
+        p0, v0, a0, _ = ref.sample(st.t)
+        p1, v1, a1, _ = ref.sample(t_s)
+        e0 = st.p - p0
+        de0 = st.v - v0
+        tau = max(0.0, t_s - st.t)
+        b = de0 + omega * e0
+        decay = math.exp(-omega * tau)
+        e = (e0 + b * tau) * decay
+        de = (de0 - omega * b * tau) * decay
+        dde = (-omega * (b + de0) + omega * omega * b * tau) * decay
+        return DroneState(p1 + e, v1 + de, a1 + dde, t_s)
 
     def _commit_single(self, trig: _Trigger, res: ReplanResult,
                        versions: Mapping[str, int]) -> str:
@@ -963,6 +993,22 @@ class Monitor:
 
 
 # ---- helpers ------------------------------------------------------------------------------------
+
+
+def replan_caps(limits: Any) -> AutopilotCaps | None:
+    """:class:`planning.replan.AutopilotLimits` from the flight's
+    :class:`executor.plan_gate.AutopilotLimits` (a limit the vehicle did not report does not
+    cap anything); None when none is known."""
+    fields = ("horizontal_speed", "up_speed", "down_speed", "horizontal_accel", "up_accel",
+              "down_accel")
+    values = {f: getattr(limits, f, None) for f in fields}
+    if all(v is None for v in values.values()):
+        return None
+    return AutopilotCaps(**{f: float(v) if v is not None else UNCAPPED
+                            for f, v in values.items()})
+
+
+UNCAPPED = 1e6  # m/s, m/s²: a bound nothing reaches
 
 
 def _on_grid(traj: VehicleTrajectory, ts: float, k_end: int) -> VehicleTrajectory:

@@ -2,7 +2,8 @@
 
 1. ``executor plan``  the built-in ``scenarios/wind_turbine.yaml`` → ``DIR/plan.mcap``;
 2. ``executor dry-run`` the plan against three mock PX4 vehicles at a speedup, with one gust
-   on one drone (``scenarios/faults/gust.yaml``) so the monitor replans it
+   on one drone (``DIR/gust.yaml``, placed from the plan between two of its tasks) so the
+   monitor replans it
    → ``DIR/flight.mcap`` (its verdict and exit code; Ctrl-C lands the mocks and ends the demo
    with 130; ``--base-port`` chooses the mocks' ports);
 3. ``executor analyze`` the flight → ``DIR/plots/*.png`` and ``DIR/report.html``.
@@ -20,6 +21,51 @@ NAME = "demo"
 HELP = "plan, dry-run (with a gust) and analyse the built-in wind-turbine mission"
 
 GUST_VEHICLE = "uav3"
+# s of simulated time from arming to mission time 0 on the PX4 mock (offboard entry, the
+# PX4 takeoff ramp, the transit, the averaged arrival gate): where the gust's arming clock
+# puts mission time 0
+ARMING_TO_MISSION = 6.6
+GUST_MAGNITUDE = 7.0  # m/s: pushes a PX4-like airframe (drag 1 /s) > η = 1 m off its plan
+GUST_DURATION = 1.5  # s
+
+
+def gust_time(plan: object, vehicle: str = GUST_VEHICLE) -> tuple[float, float] | None:
+    """(mission time, bearing ° clockwise from north) of a gust on ``vehicle``: in the middle
+    of the longest flight between two of its tasks, pushing it along its path (the monitor
+    replans it alone and it rejoins its plan for the next task); None without two tasks."""
+    import math
+
+    import numpy as np
+
+    visits = sorted(plan.assignment.get(vehicle, []), key=lambda v: v.start)  # type: ignore
+    gaps = [(b.start - a.end, a.end, b.start) for a, b in zip(visits, visits[1:], strict=False)]
+    if not gaps:
+        return None
+    _length, t0, t1 = max(gaps)
+    mid = 0.5 * (t0 + t1)
+    traj = plan.trajectories[vehicle]  # type: ignore
+    v = np.array([np.interp(mid, traj.t, traj.v[:, j]) for j in range(2)])
+    bearing = math.degrees(math.atan2(v[0], v[1])) % 360.0 if np.linalg.norm(v) > 1e-3 \
+        else 270.0
+    return max(0.0, mid - 0.5 * GUST_DURATION), bearing
+
+
+def write_gust(plan_path: Path, path: Path) -> tuple[Path, float] | None:
+    """A sitl_mock faults file with one 1-cosine gust on :data:`GUST_VEHICLE` placed from the
+    plan (:func:`gust_time`), on the mock's arming clock; (path, mission time) or None."""
+    from planning.plan_io import read_plan
+
+    placed = gust_time(read_plan(plan_path))
+    if placed is None:
+        return None
+    t, bearing = placed
+    path.write_text(
+        "# executor demo: one 1-cosine gust on " + GUST_VEHICLE + f" at mission time {t:.2f} s"
+        f" (arming + {ARMING_TO_MISSION:g} s), along its path between two tasks\n"
+        "clock: arming\nevents:\n"
+        f"  - {{at: {ARMING_TO_MISSION + t:.2f}, kind: gust, bearing_deg: {bearing:.1f}, "
+        f"magnitude: {GUST_MAGNITUDE:g}, duration: {GUST_DURATION:g}}}\n")
+    return path, t
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -107,10 +153,12 @@ def run(args: argparse.Namespace) -> int:
         fly_args += ["--signing-key", args.signing_key]
     if args.base_port is not None:
         fly_args += ["--base-port", str(args.base_port)]
-    gust = scenario.parent / "faults" / "gust.yaml"
-    if not args.no_gust and gust.exists():
-        fly_args += ["--faults", f"{GUST_VEHICLE}={gust}"]
-        console.print(f"a gust will hit {GUST_VEHICLE} ({gust.name})")
+    if not args.no_gust:
+        gust = write_gust(plan_path, out / "gust.yaml")
+        if gust is not None:
+            fly_args += ["--faults", f"{GUST_VEHICLE}={gust[0]}"]
+            console.print(f"a gust will hit {GUST_VEHICLE} at t ≈ {gust[1]:.2f} s "
+                          f"({gust[0].name})")
     rc_fly = main([*verbose, *fly_args])
     if rc_fly in (2, 130):
         console.print("[red]the dry run was refused[/]" if rc_fly == 2
