@@ -280,6 +280,9 @@ class FlightOptions:
     arrive_window: float = 1.0  # s
     arrive_max_speed: float = 0.4  # m/s: mean speed over the window
     arrive_timeout: float = 30.0  # beyond the transit's own duration
+    # the gate also takes the means over this long window once the transit has lasted its
+    # own duration plus this long (wind, turbulence: a windy hover averages out over seconds)
+    arrive_long_window: float = 3.0  # s
     home_hold: float = 1.0  # least hold at the last sample before landing
     settle_window: float = 1.0  # s: the final landing waits for a settled mean position
     settle_max_speed: float = 0.25  # m/s
@@ -535,6 +538,10 @@ class Flight:
         # hold mode by a failsafe, nobody flying them), and the ones a pilot took (never)
         self._recovered: set[str] = set()
         self._pilot: set[str] = set()
+        self._failsafe_text: dict[str, float] = {}  # vehicle -> clock of its last failsafe
+        self._failsafed: set[str] = set()  # released by an autopilot failsafe
+        self._held: set[str] = set()  # the executor commanded their hold mode
+        self._land_seen: set[str] = set()  # reported their land mode since it was commanded
         self.phase = "init"
         self.interrupt_level = 0
         self.streamer: Streamer | None = None
@@ -783,6 +790,9 @@ class Flight:
         text = text.rstrip("\x00")
         if msg.severity <= 4:
             self._event("statustext", f"{vid}: {text}", level="warning", vehicle=vid)
+        low = text.lower()
+        if "failsafe" in low or "fence" in low:  # PX4 "Failsafe activated", ArduPilot
+            self._failsafe_text[vid] = self.clock.now()  # "Polygon fence breached"
         if self.control.get(vid).offboard:
             drv = self.drivers[vid]
             hint = drv.autopilot.mode_hint(text)
@@ -812,6 +822,12 @@ class Flight:
                 and new.mode != "UNKNOWN":
             allowed = {ap.hold_mode, ap.land_mode, ap.rtl_mode} if exp.intent == "hold" \
                 else {ap.land_mode, ap.rtl_mode}
+            if exp.intent == "land" and vid in self._held and not self._landing_seen(vid):
+                # its own hold, commanded just before the LAND (a 2nd Ctrl-C), may show
+                # first: the executor's command, not a takeover
+                allowed.add(ap.hold_mode)
+            if new.mode == ap.land_mode:
+                self._land_seen.add(vid)
             if new.mode not in allowed:
                 # somebody else (a pilot, a ground station) took the vehicle over
                 self._release(vid, f"taken over while the executor commanded {exp.mode}: "
@@ -821,6 +837,9 @@ class Flight:
         """Stop controlling ``vid`` (pilot takeover, failsafe); the others continue."""
         self.control.set(vid, "none", None, self.clock.now(), why)
         self.controlled.discard(vid)
+        t_fs = self._failsafe_text.get(vid)
+        if kind == "offboard_lost" and t_fs is not None and self.clock.now() - t_fs < 3.0:
+            self._failsafed.add(vid)  # its autopilot, not a pilot, took it
         if vid in self.lost:
             if vid in self._recovered:  # taken over again while the executor landed it
                 self._recovered.discard(vid)
@@ -1335,9 +1354,13 @@ class Flight:
         gate = ArrivalGate({vid: (targets[vid][0:3], float(targets[vid][9]))
                             for vid in self.drivers},
                            window=o.arrive_window, tolerance=o.arrive_tolerance,
-                           yaw_tolerance=o.arrive_yaw_tolerance, max_speed=o.arrive_max_speed)
-        deadline = self.clock.now() + longest + o.arrive_timeout
+                           yaw_tolerance=o.arrive_yaw_tolerance, max_speed=o.arrive_max_speed,
+                           long_window=o.arrive_long_window)
+        started = self.clock.now()
+        deadline = started + longest + o.arrive_timeout
         while True:
+            if self.clock.now() > started + longest + o.arrive_long_window:
+                gate.lengthen()  # a windy hover: its mean over a few seconds
             self._check_interrupt()
             active = [v for v in self.drivers if v not in self.lost]
             if not active:
@@ -1477,18 +1500,23 @@ class Flight:
         except Exception:  # noqa: BLE001 - a parameter must never hide the end of a flight
             log.exception("restoring the GCS-loss failsafes failed")
 
+    def _landing_seen(self, vid: str) -> bool:
+        return vid in self._land_seen
+
     def _ours(self, vid: str) -> bool:
         """The executor brings ``vid`` down: not released, or released and recovered."""
         return vid not in self.lost or vid in self._recovered
 
     def _orphans(self) -> list[str]:
-        """Released vehicles the autopilot left hovering in its hold mode (a geofence breach,
-        an offboard-loss failsafe to Hold), armed, still heard, not taken by a pilot (a GCS
-        command, a mode of the pilot's): at the end of the flight the executor lands them,
-        as their operator would, rather than leave them hovering."""
+        """Released vehicles a failsafe of their own autopilot left hovering in its hold mode
+        (a geofence breach, an offboard-loss failsafe to Hold: the release came with a
+        "failsafe"/"fence" STATUSTEXT), armed, still heard, not taken by a pilot since (a GCS
+        command, a mode of the pilot's): at the end of the flight the executor lands them, as
+        their operator would, rather than leave them hovering. A mode change without a
+        failsafe report is a pilot's: left alone."""
         out = []
         for vid in sorted(self.lost):
-            if vid in self._pilot or vid in self._recovered:
+            if vid in self._pilot or vid in self._recovered or vid not in self._failsafed:
                 continue
             drv = self.drivers[vid]
             s = drv.state()
@@ -1545,6 +1573,7 @@ class Flight:
                 self.streamer.set_segment(vid, self._segment(
                     vid, self.streamer.next_tick(), self._hold_rows(s), "hold"))
             self._expect(vid, "hold", reason)
+            self._held.add(vid)
             try:
                 drv.hold()
             finally:

@@ -40,23 +40,29 @@ class WindowMean:
 
 
 class _Window:
-    def __init__(self, window: float) -> None:
+    """The samples of the last ``keep`` seconds; means over any window up to that."""
+
+    def __init__(self, window: float, keep: float | None = None) -> None:
         self.window = window
+        self.keep = max(window, keep or window)
         self.samples: deque[tuple[float, np.ndarray, float]] = deque()
 
     def add(self, t: float, p: np.ndarray, yaw: float) -> None:
         if self.samples and t <= self.samples[-1][0]:
             return  # the same sample again (polled faster than it arrives)
         self.samples.append((t, np.asarray(p, float).copy(), float(yaw)))
-        while self.samples and self.samples[0][0] < t - self.window:
+        while self.samples and self.samples[0][0] < t - self.keep:
             self.samples.popleft()
 
-    def mean(self) -> WindowMean:
+    def mean(self, window: float | None = None) -> WindowMean:
         if not self.samples:
             return WindowMean(None, math.inf, None, 0.0)
-        t = np.array([s[0] for s in self.samples])
-        p = np.array([s[1] for s in self.samples])
-        yaw = np.array([s[2] for s in self.samples])
+        w = self.window if window is None else window
+        t_last = self.samples[-1][0]
+        recent = [x for x in self.samples if x[0] >= t_last - w]
+        t = np.array([s[0] for s in recent])
+        p = np.array([s[1] for s in recent])
+        yaw = np.array([s[2] for s in recent])
         span = float(t[-1] - t[0])
         speed = float(np.linalg.norm(p[-1] - p[0]) / span) if span > 0 else math.inf
         finite = np.isfinite(yaw)
@@ -66,26 +72,38 @@ class _Window:
 
 
 class ArrivalGate:
-    """Every drone at its goal (position and heading), averaged over ``window`` s."""
+    """Every drone at its goal (position and heading), averaged over ``window`` s.
+
+    ``long_window`` (optional, > ``window``): once :meth:`lengthen` was called (the transit
+    took longer than planned: wind, turbulence), a drone also passes when its means over the
+    longer window do — a turbulent hover averages out over a few seconds, over one second it
+    is luck."""
 
     def __init__(self, goals: Mapping[str, tuple[np.ndarray, float]], *, window: float = 1.0,
                  tolerance: float = 0.3, yaw_tolerance: float = math.radians(10.0),
-                 max_speed: float = 0.3) -> None:
+                 max_speed: float = 0.3, long_window: float | None = None) -> None:
         self.goals = {vid: (np.asarray(p, float), float(y)) for vid, (p, y) in goals.items()}
         self.window = window
         self.tolerance = tolerance
         self.yaw_tolerance = yaw_tolerance
         self.max_speed = max_speed
-        self._windows = {vid: _Window(window) for vid in self.goals}
+        self.long_window = long_window if long_window and long_window > window else None
+        self._long = False
+        self._windows = {vid: _Window(window, self.long_window) for vid in self.goals}
+
+    def lengthen(self) -> None:
+        """From now on also accept the means over ``long_window``."""
+        self._long = self.long_window is not None
 
     def add(self, vid: str, t: float, position: np.ndarray | None, yaw: float | None) -> None:
         if position is None or vid not in self._windows or not math.isfinite(t):
             return
         self._windows[vid].add(t, position, math.nan if yaw is None else yaw)
 
-    def miss(self, vid: str) -> tuple[float, float, float, float]:
-        """(distance m, heading error rad, speed m/s, window coverage s) of ``vid``."""
-        m = self._windows[vid].mean()
+    def miss(self, vid: str, window: float | None = None) -> tuple[float, float, float, float]:
+        """(distance m, heading error rad, speed m/s, window coverage s) of ``vid`` over the
+        last ``window`` s (default :attr:`window`)."""
+        m = self._windows[vid].mean(window)
         goal, goal_yaw = self.goals[vid]
         if m.position is None:
             return math.inf, math.inf, math.inf, 0.0
@@ -93,17 +111,24 @@ class ArrivalGate:
         dyaw = abs(wrap(m.yaw - goal_yaw)) if m.yaw is not None else math.inf
         return dist, dyaw, m.speed, m.span
 
-    def arrived(self, vid: str) -> bool:
-        dist, dyaw, speed, span = self.miss(vid)
-        return (span >= COVERAGE * self.window and dist <= self.tolerance
+    def _passes(self, vid: str, window: float) -> bool:
+        dist, dyaw, speed, span = self.miss(vid, window)
+        return (span >= COVERAGE * window and dist <= self.tolerance
                 and dyaw <= self.yaw_tolerance and speed <= self.max_speed)
+
+    def arrived(self, vid: str) -> bool:
+        if self._passes(vid, self.window):
+            return True
+        return self._long and self.long_window is not None and \
+            self._passes(vid, self.long_window)
 
     def all_arrived(self, vids: Iterable[str]) -> bool:
         return all(self.arrived(v) for v in vids)
 
     def describe(self, vid: str) -> str:
         """How far ``vid`` is from passing, in words (for a timeout)."""
-        dist, dyaw, speed, span = self.miss(vid)
+        window = self.long_window if self._long and self.long_window else self.window
+        dist, dyaw, speed, span = self.miss(vid, window)
         if span == 0.0 and not math.isfinite(dist):
             return f"{vid}: no position"
         parts = [f"{dist:.2f} m away (tolerance {self.tolerance:.2f} m)",
@@ -111,7 +136,7 @@ class ArrivalGate:
                  f"{math.degrees(self.yaw_tolerance):.0f}°)" if math.isfinite(dyaw)
                  else "heading unknown",
                  f"moving {speed:.2f} m/s (limit {self.max_speed:.2f})"]
-        return f"{vid}: " + ", ".join(parts) + f", mean over {self.window:.1f} s"
+        return f"{vid}: " + ", ".join(parts) + f", mean over {window:.1f} s"
 
 
 class SettleGate:

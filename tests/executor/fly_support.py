@@ -13,6 +13,20 @@ from planning.mission import Mission, load_mission
 from planning.trajectory import Plan, TaskVisit, VehicleTrajectory
 
 SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "wind_turbine.yaml"
+# s of vehicle time from arming to mission time 0 on the PX4 mock (offboard entry, PX4's
+# takeoff ramp MPC_TKO_RAMP_T, the transit to the first sample, the 1 s averaged arrival gate):
+# where a faults file on the mock's arming clock finds mission time 0 (checked by
+# check_arming_offset in the tests that rely on it)
+ARMING_TO_MISSION = 6.65
+
+
+def check_arming_offset(log, tolerance: float = 0.6) -> None:
+    """The faults were placed with ARMING_TO_MISSION: check the flight kept to it."""
+    armed = log.events_of("armed")
+    assert armed, "no armed event"
+    offset = -armed[0].t
+    assert abs(offset - ARMING_TO_MISSION) < tolerance, (
+        f"arming is now {offset:.2f} s before mission time 0: update ARMING_TO_MISSION")
 
 
 def quintic(s0: float, s1: float, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -9,10 +9,16 @@ import re
 
 import numpy as np
 import pytest
-from fly_support import fly_with_mocks, mission_on_ports, out_and_back_plan
+from fly_support import (
+    ARMING_TO_MISSION,
+    check_arming_offset,
+    fly_with_mocks,
+    mission_on_ports,
+    out_and_back_plan,
+)
 
 from executor.flight import FlightOptions
-from executor.gates import ArrivalGate, SettleGate, wrap
+from executor.gates import ArrivalGate, SettleGate, home_gap, wrap
 from vehicles.frames import enu_to_geodetic
 
 # ---- the gates alone ---------------------------------------------------------------------------
@@ -116,18 +122,25 @@ def test_mission_starts_at_the_first_samples_heading_after_the_whole_transit(tmp
 
 @pytestmark_slow
 def test_transit_with_turbulence_completes(tmp_path) -> None:
-    """A 1.5 m/s wind with 1 m/s turbulence from boot: the drones wander at their first
-    samples, the averaged gate still lets the mission start and the flight end."""
+    """Wind with turbulence from boot, on top of the PX4 estimator's own hover wander: the
+    drones wander at their first samples, the averaged gate still lets the mission start and
+    the flight end. The disturbance is the one this test had on the earlier mock (1.5 m/s
+    wind, 1 m/s turbulence on a drag of 0.3 /s: 0.45 m/s² steady, 0.3 m/s² turbulent), scaled
+    to the PX4 SIH-like airframe's drag of 1 /s, where the same wind pushes 3.3 times harder."""
     faults = tmp_path / "turbulence.yaml"
-    faults.write_text("clock: boot\nevents:\n  - {at: 0, kind: wind, speed: 1.5, "
-                      "bearing_deg: 45, turbulence: 1.0}\n")
+    faults.write_text("clock: boot\nevents:\n  - {at: 0, kind: wind, speed: 0.45, "
+                      "bearing_deg: 45, turbulence: 0.3}\n")
     plan = out_and_back_plan(mission_on_ports(20850))
     result, _flight, log = fly_with_mocks(plan, 5.0, tmp_path,
                                           extra={"*": ["--faults", str(faults)]})
     assert result.stage == "done" and not result.lost, result.problems
     (transit,) = log.events_of("transit")
     duration = float(re.search(r"\(([\d.]+) s\)", transit.text).group(1))
-    assert -transit.t < duration + 10.0  # the gate did not wait for luck
+    # the gate did not wait for luck: 10 s beyond the transit and PX4's own takeoff (spool-up
+    # COM_SPOOLUP_TIME 1 s and the takeoff ramp MPC_TKO_RAMP_T 3 s before it climbs at the
+    # setpoints' pace; the earlier mock climbed at once)
+    px4_takeoff = 4.0
+    assert -transit.t < duration + px4_takeoff + 10.0
     for vid, v in log.vehicles.items():
         assert not v.armed[-1], vid
 
@@ -153,12 +166,13 @@ def test_final_landing_waits_until_settled_in_the_home_box(tmp_path) -> None:
     """A push of 1.5 m at the very end of the mission: LAND waits until uav1 is back inside its
     home box (mean position), then lands it there."""
     plan = out_and_back_plan(mission_on_ports(20950))
-    # arming clock: mission time 0 is ~3.5 s after arming; push 0.2 s before the end
-    push = f"--push={3.5 + plan.mission.horizon - 0.2:.2f},0,-1.5,0"  # 1.5 m west
+    # arming clock: mission time 0 is ARMING_TO_MISSION after arming; push 0.2 s before the end
+    push = f"--push={ARMING_TO_MISSION + plan.mission.horizon - 0.2:.2f},0,-1.5,0"  # 1.5 m W
     states: dict = {}
     result, _flight, log = fly_with_mocks(plan, 5.0, tmp_path, extra={"uav1": [push]},
                                           probe=states)
     assert result.ok, result.problems
+    check_arming_offset(log, tolerance=0.15)
     v = log.vehicles["uav1"]
     box = plan.mission.vehicle("uav1").home
     land = [c for c in v.commands if c["command"] == "MAV_CMD_DO_SET_MODE"
@@ -169,8 +183,11 @@ def test_final_landing_waits_until_settled_in_the_home_box(tmp_path) -> None:
     assert out.any(), "the push did not take uav1 out of its home box"
     t_back = v.t[out].max()
     assert t_land > t_back, (t_land, t_back)  # landed only once back in the box
+    # landed in its home box, up to the estimate's drift on the ground (home_tolerance: what
+    # the next flight's preflight accepts)
     last = v.position[-1]
-    assert box.min[0] <= last[0] <= box.max[0] and box.min[1] <= last[1] <= box.max[1]
+    gap = home_gap(box.lo, box.hi, last, footprint=True)
+    assert gap <= plan.mission.vehicle("uav1").home_tolerance, (last, gap)
     assert all(s.safe for s in states.values())
 
 

@@ -22,7 +22,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fly_support import fly_with_mocks, mission_on_ports, out_and_back_plan, taskless
+from fly_support import (
+    ARMING_TO_MISSION,
+    fly_with_mocks,
+    mission_on_ports,
+    out_and_back_plan,
+    taskless,
+)
 
 from executor.bus import Bus
 from executor.flight import Flight, FlightOptions
@@ -208,7 +214,9 @@ def test_interrupt_mid_mission_holds_lands_and_reports_heights(tmp_path, autopil
     t_int = log.events_of("interrupt")[0].t
     for vid in flight.mission.vehicle_ids:
         assert _modes_after(log, vid, t_int) == modes, vid
-        assert log.vehicles[vid].t[-1] < flight.mission.horizon
+        v = log.vehicles[vid]  # it did not fly the rest of the plan
+        mission = np.array([p == "mission" for p in v.setpoint_phase])
+        assert not np.any(v.setpoint_t[mission] > t_int + 0.5), vid  # it reacts within ticks
     # the monitor saw the executor's hold and land and did nothing about them
     assert not monitor.lost and not monitor.records
     # per-vehicle landing progress: heights going down, in the log
@@ -222,7 +230,8 @@ def test_interrupt_mid_mission_holds_lands_and_reports_heights(tmp_path, autopil
 def test_interrupt_during_a_replan_is_not_spliced(tmp_path) -> None:
     """A push of 1.6 m makes the monitor replan uav2; the operator interrupts while the
     replanner computes: the result is not spliced, uav2 holds and lands with the others."""
-    push = "--push=3.9,0,1.6,0"  # arming clock (s), NED m: 1.6 m east ~0.5 s into the mission
+    push = f"--push={ARMING_TO_MISSION + 0.5:.2f},0,1.6,0"  # arming clock (s), NED m: 1.6 m
+    # east 0.5 s into the mission
     started: dict[str, float] = {}
 
     def setup(flight, monitor) -> None:

@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 from fly_support import (
     deviation,
+    end_states,
     fly_with_mocks,
     mission_on_ports,
     out_and_back,
@@ -30,10 +31,13 @@ from fly_support import (
 from executor.flight import FlightOptions
 from executor.flightlog import read_flight_log
 from vehicles.frames import LocalFrame, enu_to_geodetic
-from vehicles.link import MavLink
 
 pytestmark = pytest.mark.slow
-TOL = 0.5  # m, flown vs planned without disturbances
+TOL = 0.5  # m, flown vs planned without disturbances, with a wander-free estimate
+# the tests that check tracking to TOL turn the PX4 mock's estimator wander off (real PX4's
+# estimate wanders 0.3-0.4 m in hover: that floor is what test_flight_tracking.py measures);
+# its 1 Hz heartbeat, landing drift and mode-after-disarm stay on
+NO_WANDER = {"*": ["--realism-off=wander"]}
 
 
 def _check_complete_flight(result, flight, log, plan) -> None:
@@ -68,16 +72,43 @@ def _check_complete_flight(result, flight, log, plan) -> None:
                            frame.position_to_vehicle(traj.p[:n]), atol=1e-6)
         assert np.allclose(v.setpoint_ned[first:first + n, 3:6],
                            frame.vector_to_vehicle(traj.v[:n]), atol=1e-6)
+        # the acceleration sent is a + k·v (drag feed-forward, k >= 0 per tick)
+        a_ned = v.setpoint_ned[first:first + n, 6:9]
+        ra = frame.vector_to_vehicle(traj.a[:n])
+        rv = frame.vector_to_vehicle(traj.v[:n])
+        moving = np.linalg.norm(rv, axis=1) > 0.05
+        k = np.sum((a_ned - ra) * rv, axis=1)[moving] / np.sum(rv * rv, axis=1)[moving]
+        assert np.all(k >= -1e-9) and np.all(k <= 3.0), (vid, k.min(), k.max())
+        assert np.allclose(a_ned[moving], ra[moving] + k[:, None] * rv[moving], atol=1e-6)
         # landed and disarmed at the end
         assert not v.armed[-1]
     kinds = [e.kind for e in log.events]
     assert kinds.index("armed") < kinds.index("mission_start") < kinds.index("landed")
 
 
+def _drag_records(path: Path) -> dict[str, list[dict]]:
+    """The /vehicles/<id>/drag records of a flight log (k, residual lag, samples)."""
+    import json
+
+    from mcap.reader import make_reader
+
+    out: dict[str, list[dict]] = {}
+    with open(path, "rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages():
+            if channel.topic.endswith("/drag"):
+                out.setdefault(channel.topic.split("/")[2], []).append(json.loads(message.data))
+    return out
+
+
 def test_px4_fleet_flies_the_plan(tmp_path: Path) -> None:
     plan = out_and_back_plan(mission_on_ports(16200, "px4"))
-    result, flight, log = fly_with_mocks(plan, 5.0, tmp_path)
+    result, flight, log = fly_with_mocks(plan, 5.0, tmp_path, extra=NO_WANDER)
     _check_complete_flight(result, flight, log, plan)
+    # the drag estimate of every vehicle is in the log (1 Hz), and it moved off its start
+    drag = _drag_records(tmp_path / "flight.mcap")
+    assert set(drag) == set(plan.mission.vehicle_ids)
+    for vid, rows in drag.items():
+        assert rows[-1]["samples"] > 0 and rows[-1]["k"] > 0.0, (vid, rows[-1])
     # offboard entry is not attempted before the stream has run for >= 1 s
     for vid, v in log.vehicles.items():
         offboard = [c for c in v.commands if c["command"] == "MAV_CMD_DO_SET_MODE"
@@ -100,7 +131,7 @@ def test_ardupilot_fleet_with_different_homes(tmp_path: Path) -> None:
         dx, dy, dz = shifts[v.id]
         g = enu_to_geodetic(origin, (v.start[0] + dx, v.start[1] + dy, dz))
         homes[v.id] = (g.lat, g.lon, g.alt)
-    result, flight, log = fly_with_mocks(plan, 5.0, tmp_path, homes=homes)
+    result, flight, log = fly_with_mocks(plan, 5.0, tmp_path, homes=homes, extra=NO_WANDER)
     _check_complete_flight(result, flight, log, plan)
     for vid, (dx, dy, dz) in shifts.items():
         frame = flight.drivers[vid].frame
@@ -156,17 +187,24 @@ def test_interrupt_holds_then_lands(tmp_path: Path) -> None:
                 flight.interrupt()
         flight.add_tick_callback(tick)
 
-    result, _flight, log = fly_with_mocks(plan, 5.0, tmp_path, setup=setup)
+    states: dict = {}
+    result, _flight, log = fly_with_mocks(plan, 5.0, tmp_path, setup=setup, probe=states)
     assert result.interrupted == 1 and not result.ok
     assert not log.truncated  # closed cleanly
     kinds = [e.kind for e in log.events]
     assert kinds.index("interrupt") < kinds.index("hold") < kinds.index("land") \
         < kinds.index("landed")
+    t_int = log.events_of("interrupt")[0].t
     for vid, v in log.vehicles.items():
         modes = [c["params"][1:3] for c in v.commands if c["command"] == "MAV_CMD_DO_SET_MODE"]
         assert modes[-2:] == [[4.0, 3.0], [4.0, 6.0]], vid  # AUTO.LOITER, then AUTO.LAND
-        assert not v.armed[-1] and v.position[-1, 2] < 0.1
-        assert v.t[-1] < plan.mission.horizon  # it did not fly the rest of the plan
+        assert not v.armed[-1]
+        # on the ground by its own landed state (the estimate drifts after touchdown: the
+        # height is no proof), asked on a fresh link
+        assert states[vid].safe, states[vid].describe()
+        # it did not fly the rest of the plan: no mission setpoint after the interrupt
+        mission = np.array([p == "mission" for p in v.setpoint_phase])
+        assert not np.any(v.setpoint_t[mission] > t_int + 0.5), vid  # it reacts within ticks
 
 
 def test_takeover_is_noticed_the_others_continue_and_splice(tmp_path: Path) -> None:
@@ -200,11 +238,15 @@ def test_takeover_is_noticed_the_others_continue_and_splice(tmp_path: Path) -> N
         flight.add_tick_callback(tick)
         flight.add_event_callback(event)
 
-    result, flight, log = fly_with_mocks(plan, 2.0, tmp_path, setup=setup)
+    result, flight, log = fly_with_mocks(plan, 2.0, tmp_path, setup=setup, extra=NO_WANDER)
     assert result.lost == ["uav1"] and not result.ok and result.stage == "done"
-    assert sent["noticed"] - sent["takeover"] <= ts
+    # noticed from the next heartbeat: PX4 sends them at 1 Hz whatever is asked (the test
+    # written for a 20 Hz mock expected < Ts), so within one heartbeat interval (+ 2 ticks)
+    interval = flight.drivers["uav1"].link.heartbeat_interval()
+    assert interval is not None and 0.5 < interval < 1.5, interval
+    assert sent["noticed"] - sent["takeover"] <= interval + 2 * ts, (sent, interval)
     lost = log.events_of("offboard_lost", "uav1")
-    assert len(lost) == 1 and lost[0].t == pytest.approx(4.0, abs=0.2)
+    assert len(lost) == 1 and 4.0 - 0.2 <= lost[0].t <= 4.0 + interval + 2 * ts
     v1 = log.vehicles["uav1"]
     assert np.all(v1.setpoint_t <= lost[0].t + ts)  # streaming to it stopped at once
     assert v1.mode[-1] == "AUTO.LOITER" and v1.armed[-1]  # left alone, with its pilot
@@ -289,25 +331,41 @@ def test_sigkill_mid_flight_log_readable_and_failsafe(tmp_path: Path) -> None:
         for vid, v in log.vehicles.items():
             assert v.t.max() > 2.0, vid  # telemetry of the mission up to the last chunk
             assert v.setpoint_t.max() > 2.0
-        # the mocks' offboard-loss failsafe takes over (PX4: Hold, then Land)
-        for vid in plan.mission.vehicle_ids:
-            url = plan.mission.vehicle(vid).url
-            modes: list[str] = []
-            from vehicles.autopilots import PX4
+        # the ground station died: the vehicles' own failsafes take over. PX4's offboard
+        # loss (COM_OF_LOSS_T) goes to COM_OBL_RC_ACT 0 — Position mode, which without RC
+        # holds and descends —, and the data-link-loss failsafe the executor set for the
+        # flight (NAV_DLL_ACT was 0: set to 3, Land) stays set, as nobody restored it
+        from vehicles.autopilots import PX4
+        from vehicles.driver import VehicleDriver
 
-            link = MavLink(url)
-            def on_heartbeat(m, t, modes=modes) -> None:
-                if m.get_type() == "HEARTBEAT":
-                    modes.append(PX4().decode_mode(m.base_mode, m.custom_mode)[0])
+        deadline = time.monotonic() + 40.0 / k  # 40 s of simulated time at most
+        modes: dict[str, list[str]] = {vid: [] for vid in plan.mission.vehicle_ids}
+        drivers = {}
+        for vid in plan.mission.vehicle_ids:  # all at once: each lands on its own clock
+            drv = drivers[vid] = VehicleDriver(vid, plan.mission.vehicle(vid).url, "px4",
+                                               plan.mission.world.origin)
 
-            link.add_listener(on_heartbeat)
-            link.open()
-            try:
-                assert link.wait_heartbeat(5.0)
-                time.sleep(0.3)
-            finally:
-                link.close()
-            assert modes and modes[-1] in ("AUTO.LOITER", "AUTO.LAND"), (vid, modes)
+            def on_heartbeat(m, t, seen=modes[vid]) -> None:
+                if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1:
+                    seen.append(PX4().decode_mode(m.base_mode, m.custom_mode)[0])
+
+            drv.link.add_listener(on_heartbeat)
+            drv.open()
+        try:
+            for vid, drv in drivers.items():
+                assert drv.link.wait_heartbeat(5.0), vid
+                assert drv.read_params(["NAV_DLL_ACT"])["NAV_DLL_ACT"] == 3, vid
+            while time.monotonic() < deadline and any(d.state().armed
+                                                      for d in drivers.values()):
+                time.sleep(0.05)
+        finally:
+            for drv in drivers.values():
+                drv.close()
+        for vid, seen in modes.items():
+            flown = [m for m in seen if m != "OFFBOARD"]
+            assert flown and flown[0] in ("POSCTL", "AUTO.LOITER", "AUTO.LAND"), (vid, seen)
+        states = end_states(plan)
+        assert all(st.safe for st in states.values()), [st.describe() for st in states.values()]
     finally:
         fleet.stop()
 
@@ -348,6 +406,7 @@ def test_sigterm_holds_lands_and_closes_the_log(tmp_path: Path) -> None:
         finally:
             if proc.poll() is None:
                 proc.kill()
+        states = end_states(plan)
     finally:
         fleet.stop()
     log = read_flight_log(log_path)
@@ -355,6 +414,10 @@ def test_sigterm_holds_lands_and_closes_the_log(tmp_path: Path) -> None:
     kinds = [e.kind for e in log.events]
     assert kinds.index("mission_start") < kinds.index("interrupt") < kinds.index("hold") \
         < kinds.index("landed")
+    t_int = log.events_of("interrupt")[0].t
     for vid, v in log.vehicles.items():
-        assert not v.armed[-1] and v.position[-1, 2] < 0.1, vid
-        assert v.t[-1] < plan.mission.horizon
+        assert not v.armed[-1] and states[vid].safe, (vid, states[vid].describe())
+        mission = np.array([p == "mission" for p in v.setpoint_phase])
+        assert not np.any(v.setpoint_t[mission] > t_int + 0.5), vid  # it reacts within ticks
+    # the GCS-loss failsafe set for the flight was put back once they were disarmed
+    assert len(log.events_of("gcs_failsafe")) >= 2 * len(plan.mission.vehicle_ids)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import socket
 from pathlib import Path
 
@@ -25,7 +26,7 @@ def _err(capsys) -> str:
 
 def test_unreadable_plan(tmp_path: Path, capsys) -> None:
     assert main(["fly", str(tmp_path / "nope.mcap")]) == 2
-    assert f"{tmp_path / 'nope.mcap'}: cannot read" in _err(capsys)
+    assert f"{tmp_path / 'nope.mcap'}: plan: no such file" in _err(capsys)
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"not an mcap")
     assert main(["fly", str(bad)]) == 2
@@ -39,9 +40,11 @@ def test_unknown_vehicle_in_connect(plan_file: Path, capsys) -> None:
 
 
 def test_bad_url_in_connect(plan_file: Path, capsys) -> None:
-    assert main(["fly", str(plan_file), "--connect", "uav1=http://x:1"]) == 2
+    with pytest.raises(SystemExit) as exc:
+        main(["fly", str(plan_file), "--connect", "uav1=http://x:1"])
+    assert exc.value.code == 2
     line = _err(capsys)
-    assert "--connect uav1" in line and "unknown scheme" in line
+    assert line.startswith("executor fly: --connect: uav1: 'http://x:1': scheme 'http' "), line
 
 
 def test_dry_run_faults_file_missing(plan_file: Path, capsys) -> None:
@@ -66,17 +69,20 @@ def test_dry_run_flies_the_plan_file_and_exits_0_when_satisfied(tmp_path: Path,
 
 
 def test_dry_run_of_a_violated_flight_exits_1(tmp_path: Path, capsys) -> None:
-    """The same hover plans on the wind-turbine mission do not serve a single task: the flight
-    is flown and landed fine, but VIOLATES its specification: exit 1 (README, K6)."""
+    """The same hover plans on the wind-turbine mission serve almost none of its tasks (a
+    start next to a target may count): the flight is flown and landed fine, but VIOLATES its
+    specification: exit 1 (README, K6)."""
     plan = out_and_back_plan(mission_on_ports(16296))
     path = write_plan(plan, tmp_path / "plan.mcap")
     log = tmp_path / "flight.mcap"
     code = main(["dry-run", str(path), "--speedup", "5", "--no-tui", "--log", str(log),
                  "--lost-timeout", "5"])
-    out = capsys.readouterr().out
+    out = " ".join(capsys.readouterr().out.split())  # rich wraps long lines
     assert code == 1, out
     assert "OK (done)" in out  # the flight itself went fine
-    assert "verdict: VIOLATED" in out and "0/11 tasks done" in out
+    assert "verdict: VIOLATED" in out
+    done = re.search(r"(\d+)/11 tasks done", out)
+    assert done and int(done.group(1)) < 11, out
 
 
 # ---- options, paths and links: one line, exit 2, before anything starts ------------------------
@@ -98,8 +104,8 @@ def test_option_ranges(plan_file: Path, capsys, command, argv, option) -> None:
         main([command, str(plan_file), *argv])
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert option in err[-1] and "error" in err[-1], err
-    assert "Traceback" not in "\n".join(err)
+    # the contract (executor.options.ArgumentParser): one line `executor fly: OPTION: why`
+    assert len(err) == 1 and err[0].startswith(f"executor {command}: {option}: "), err
 
 
 def test_connect_timeout_has_help(capsys) -> None:
@@ -130,15 +136,18 @@ def _err_of(captured) -> str:
     return err[0]
 
 
-def test_log_folder_gets_a_file_inside(plan_file: Path, tmp_path: Path, capsys) -> None:
+def test_log_folder_is_refused(plan_file: Path, tmp_path: Path, capsys) -> None:
+    """``--log DIR`` is a mistake (the corpus' log-is-directory case): one line, exit 2,
+    nothing written into the folder."""
     folder = tmp_path / "logs"
     folder.mkdir()
-    # nobody answers on the plan's ports: the checks fail, but the log was written in folder
-    code = main(["fly", str(plan_file), "--dry-run", "--no-tui", "--connect-timeout", "0.3",
-                 "--log", str(folder)])
-    assert code == 1
-    logs = list(folder.glob("flight-*.mcap"))
-    assert len(logs) == 1, logs
+    for command in ("fly", "dry-run"):
+        assert main([command, str(plan_file), "--no-tui", "--log", str(folder)]) == 2
+        captured = capsys.readouterr()
+        line = _err_of(captured)
+        assert line == f"executor {command}: error: {folder}: --log: is a directory, give a " \
+                       "file name", line
+        assert not list(folder.iterdir())
 
 
 def test_bad_faults_file_is_reported_once_before_any_mock(plan_file: Path, tmp_path: Path,
@@ -153,9 +162,11 @@ def test_bad_faults_file_is_reported_once_before_any_mock(plan_file: Path, tmp_p
 
 
 def test_bad_ipv6_url_in_connect(plan_file: Path, capsys) -> None:
-    assert main(["fly", str(plan_file), "--connect", "uav1=udpin://[::1:1"]) == 2
+    with pytest.raises(SystemExit) as exc:
+        main(["fly", str(plan_file), "--connect", "uav1=udpin://[::1:1"])
+    assert exc.value.code == 2
     line = _err(capsys)
-    assert "--connect uav1" in line
+    assert line.startswith("executor fly: --connect: uav1: 'udpin://[::1:1': not a URL"), line
 
 
 def test_a_port_in_use_is_bad_input(tmp_path: Path, capsys) -> None:
@@ -170,14 +181,21 @@ def test_a_port_in_use_is_bad_input(tmp_path: Path, capsys) -> None:
         and "16701" in line and "in use" in line.lower(), line
 
 
-@pytest.mark.parametrize("url", ["udpout://nonexistent.invalid:14550", "udpout://256.0.0.1:14550"])
-def test_an_unresolvable_host_is_bad_input(plan_file: Path, tmp_path: Path, capsys,
-                                           url) -> None:
-    code = main(["fly", str(plan_file), "--no-tui", "--connect", f"uav3={url}",
-                 "--log", str(tmp_path / "f.mcap")])
+def test_an_unresolvable_host_is_bad_input(plan_file: Path, tmp_path: Path, capsys) -> None:
+    code = main(["fly", str(plan_file), "--no-tui", "--connect",
+                 "uav3=udpout://nonexistent.invalid:14550", "--log", str(tmp_path / "f.mcap")])
     assert code == 2
     line = _err(capsys)
     assert line.startswith("executor fly: error: --connect uav3: uav3: "), line
+
+
+def test_an_address_that_cannot_be_is_refused_when_parsed(plan_file: Path, capsys) -> None:
+    """256.0.0.1 is not an address at all: refused by the option's own check (no lookup)."""
+    with pytest.raises(SystemExit) as exc:
+        main(["fly", str(plan_file), "--connect", "uav3=udpout://256.0.0.1:14550"])
+    assert exc.value.code == 2
+    line = _err(capsys)
+    assert line.startswith("executor fly: --connect: uav3: ") and "256.0.0.1" in line, line
 
 
 def test_dry_run_base_port_in_use_is_bad_input(plan_file: Path, capsys) -> None:
