@@ -316,6 +316,9 @@ class FlightOptions:
     # hold, or None to leave the vehicle's own setting alone
     gcs_loss_action: str | None = "land"
     param_timeout: float = 1.0  # s per parameter / fence step (x retries)
+    # requests per parameter / fence step: on a link losing 20 % each way a request and its
+    # answer both arrive with p = 0.64; 8 tries fail with p = 0.36⁸ ≈ 3e-4
+    param_retries: int = 8
 
 
 @dataclass
@@ -1072,9 +1075,11 @@ class Flight:
         from executor.plan_gate import autopilot_limits
 
         timeout = self.options.param_timeout
+        retries = self.options.param_retries
 
         def one(vid: str) -> Any:
-            return autopilot_limits(self.drivers[vid].read_limits(timeout=timeout))
+            return autopilot_limits(self.drivers[vid].read_limits(timeout=timeout,
+                                                                  retries=retries))
 
         out: dict[str, Any] = {}
         problems: list[str] = []
@@ -1105,8 +1110,8 @@ class Flight:
         def one(vid: str) -> Any:
             drv = self.drivers[vid]
             fence = drv.workspace_fence(origin, ws.lo, ws.hi)
-            return drv.upload_fence(fence, action=o.fence_action, timeout=max(1.5,
-                                    o.param_timeout))
+            return drv.upload_fence(fence, action=o.fence_action,
+                                    timeout=max(1.5, o.param_timeout), retries=o.param_retries)
 
         problems = []
         for vid, r in self._parallel(one, self.drivers).items():
@@ -1133,17 +1138,21 @@ class Flight:
                         "vehicles (--gcs-loss-action none)", level="warning")
             return []
         timeout = self.options.param_timeout
+        retries = self.options.param_retries
 
         def one(vid: str) -> str:
             drv = self.drivers[vid]
             name, values, timeout_param = GCS_FAILSAFE[drv.autopilot.name]
+            if action not in values:
+                raise ValueError(f"{vid}: {drv.autopilot.name} has no {action} GCS-loss "
+                                 f"failsafe ({name}: {', '.join(values)})")
             wanted = values[action]
-            held = drv.read_params([name, timeout_param], timeout=timeout)
+            held = drv.read_params([name, timeout_param], timeout=timeout, retries=retries)
             current, after = float(held[name]), float(held[timeout_param])
             if current != 0:
                 return (f"{vid}: GCS-loss failsafe {name} = {current:g} as configured on the "
                         f"vehicle (after {timeout_param} = {after:g} s)")
-            got = float(drv.set_param(name, wanted, timeout=timeout))
+            got = float(drv.set_param(name, wanted, timeout=timeout, retries=retries))
             if got != wanted:
                 raise ParamError(f"{vid}: {name} reads {got:g} after setting {wanted:g}")
             self.gcs_failsafe[vid] = (name, current, wanted)
@@ -1171,7 +1180,8 @@ class Flight:
             if drv.state().armed or drv.link.mav is None:
                 continue
             try:
-                drv.set_param(name, old, timeout=self.options.param_timeout)
+                drv.set_param(name, old, timeout=self.options.param_timeout,
+                              retries=self.options.param_retries)
             except (ParamError, LinkError) as exc:
                 self._event("gcs_failsafe", f"{vid}: could not restore {name} = {old:g}: "
                             f"{exc}", level="warning", vehicle=vid)

@@ -194,8 +194,9 @@ def test_the_vehicles_own_limits(plan) -> None:
     a = np.array(plan.trajectories["uav2"].a)
     a[30, :2] = [2.0, 1.8]  # ‖(a_x, a_y)‖ = 2.69 > WPNAV_ACCEL 2.5 m/s²
     (line,) = [str(p) for p in check_vehicle_limits(_with(plan, "uav2", a=a), {"uav2": ap})]
-    assert line.startswith("uav2: WPNAV_ACCEL = 2.5 m/s²: the plan's horizontal acceleration "
-                           "is 2.69 m/s²")
+    # the parameter's value as the autopilot holds it (cm/s²), then in SI
+    assert line.startswith("uav2: WPNAV_ACCEL = 250 (2.50 m/s²): the plan's horizontal "
+                           "acceleration is 2.69 m/s²"), line
     # through check_plan as its optional input
     assert any("MPC_Z_VEL_MAX_DN" in p.text
                for p in check_plan(fast, vehicle_limits={"uav1": px4}).problems)
@@ -216,8 +217,10 @@ def test_relaxed_limits_capped_at_the_autopilots() -> None:
 # ---- through the command line: exit 2 before connecting ------------------------------------------
 
 
-def test_fly_and_dry_run_refuse_a_bad_plan_with_one_line_per_reason(tmp_path: Path, plan,
-                                                                    capsys) -> None:
+def test_fly_and_dry_run_refuse_a_bad_plan_with_every_reason_on_one_line(tmp_path: Path, plan,
+                                                                         capsys) -> None:
+    """The bad-input contract is one line on stderr (the corpus checks it): the file once,
+    then every reason, separated by '; '."""
     p = np.array(plan.trajectories["uav3"].p) + np.array([500.0, 0.0, 0.0])
     bad = replace(_with(plan, "uav3", p=p), feasible=False)
     path = write_plan(bad, tmp_path / "bad.mcap")
@@ -225,9 +228,12 @@ def test_fly_and_dry_run_refuse_a_bad_plan_with_one_line_per_reason(tmp_path: Pa
         assert main([command, str(path), "--log", str(tmp_path / "x.mcap")]) == 2
         captured = capsys.readouterr()
         err = captured.err.strip().splitlines()
-        assert len(err) >= 3, err
-        assert all(line.startswith(f"executor {command}: refused: {path}: ") for line in err)
-        assert any("not marked feasible" in line for line in err)
-        assert any("uav3:" in line and "outside the workspace" in line for line in err)
+        assert len(err) == 1, err
+        line = err[0]
+        assert line.startswith(f"executor {command}: refused: {path}: "), line
+        reasons = line[len(f"executor {command}: refused: {path}: "):].split("; ")
+        assert len(reasons) >= 3, reasons
+        assert any("not marked feasible" in r for r in reasons)
+        assert any(r.startswith("uav3:") and "outside the workspace" in r for r in reasons)
         assert "starting" not in captured.out  # no mock was started
         assert not (tmp_path / "x.mcap").exists()  # nothing half-written

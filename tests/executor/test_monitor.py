@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from fly_support import fly_with_mocks
+from fly_support import ARMING_TO_MISSION, check_arming_offset, fly_with_mocks
 
 from executor.analysis import analyze_file
 from executor.bus import Bus
@@ -36,10 +36,10 @@ from planning.mission import Mission
 from planning.replan import route_units, service_window, task_units
 from planning.trajectory import Plan
 
-# s of vehicle time from arming to mission time 0 (PX4 mock): arm, the whole transit (climb
-# 1 m at 0.6 of the limits), then the averaged arrival gate (position and heading over 1 s)
-ARMING_TO_MISSION = 3.5
 BUS_OFFSET = 50
+# a gust of 22 m/s on the earlier mock's drag of 0.3 /s pushed as 6.6 m/s does on the PX4
+# SIH-like airframe's 1 /s (the force is drag × wind): the same push, > η off the plan
+GUST_MAGNITUDE = 6.6
 
 
 # ---- without MAVLink --------------------------------------------------------------------------
@@ -110,8 +110,12 @@ def test_monitor_arguments():
     assert args.bus == "tcp/127.0.0.1:7447" and not opts.replan and opts.lost_timeout == 2.5
     defaults = options_from_args(p.parse_args([]))
     assert defaults.replan and defaults.lost_timeout == MonitorOptions.lost_timeout
+    # the option's type refuses it when parsed (one line, exit 2); options_from_args still
+    # refuses a namespace built another way
+    with pytest.raises(SystemExit):
+        p.parse_args(["--lost-timeout", "0"])
     with pytest.raises(MonitorArgumentError, match="--lost-timeout"):
-        options_from_args(p.parse_args(["--lost-timeout", "0"]))
+        options_from_args(argparse.Namespace(lost_timeout=0.0))
 
 
 # ---- plans and placing the faults -------------------------------------------------------------
@@ -176,25 +180,33 @@ def pick_gust(plan: Plan, duration: float, push: float = 1.5) -> tuple[str, floa
 
 
 def pick_cut(plan: Plan, timeout: float) -> tuple[str, float]:
-    """(drone, mission time) to cut a drone's link: after it finished one task, before it
-    finished its last, leaving the most time to the others."""
+    """(drone, mission time) to cut a drone's link: after it served one task, as long before
+    it serves its last as possible (flown tracks wander into neighbouring target boxes and may
+    serve a unit earlier than planned: the margin keeps a task to hand over), with time left
+    for the others. "Served" as the monitor and the analysis decide it (planning.task_service
+    on the planned tracks)."""
+    from planning.task_service import task_service
+
     m = plan.mission
-    ts = m.ts
-    units = task_units(m)
+    served: dict[str, list[float]] = {}
+    for row in task_service(m, plan.trajectories):
+        if row.done_at is not None and row.vehicle is not None:
+            served.setdefault(row.vehicle, []).append(row.done_at)
     best: tuple[float, str, float] | None = None
-    for vid in m.vehicle_ids:
-        w = _windows(plan, vid)
-        if len(w) < 2:
+    for vid, times in served.items():
+        times.sort()
+        if len(times) < 2:
             continue
-        first_done = (w[0][0] + round(units[w[0][2]].duration / ts)) * ts + 0.4
-        last_done = (w[-1][0] + round(units[w[-1][2]].duration / ts)) * ts
-        t_cut = max(first_done, 3.0)
-        if t_cut > last_done - 0.5:
+        t_cut = max(times[0] + 0.4, 3.0)
+        if t_cut > times[-1] - 0.5:
             continue
         left = m.horizon - (t_cut + timeout)
-        if best is None or left > best[0]:
-            best = (left, vid, t_cut)
-    assert best is not None and best[0] > 8.0, f"no drone to cut in this plan ({best})"
+        if left < 8.0:
+            continue
+        margin = times[-1] - t_cut
+        if best is None or margin > best[0]:
+            best = (margin, vid, t_cut)
+    assert best is not None, "no drone to cut in this plan"
     return best[1], best[2]
 
 
@@ -271,11 +283,7 @@ def _status_rate(samples: list[tuple[float | None, float, int]], t0: float, t1: 
 
 def _check_offset(log) -> None:
     """The faults were placed with ARMING_TO_MISSION: check the flight kept to it."""
-    armed = log.events_of("armed")
-    assert armed, "no armed event"
-    offset = -armed[0].t
-    assert abs(offset - ARMING_TO_MISSION) < 0.6, (
-        f"arming is now {offset:.2f} s before mission time 0: update ARMING_TO_MISSION")
+    check_arming_offset(log)
 
 
 def _safety_ok(analysis) -> None:
@@ -293,7 +301,7 @@ def test_gust_replans_that_drone_only_and_the_mission_holds(tmp_path, turbine_pl
     vid, t_gust, bearing = pick_gust(plan, duration)
     faults = {vid: _faults(tmp_path, "gust", [
         f"{{at: {ARMING_TO_MISSION + t_gust:.2f}, kind: gust, bearing_deg: {bearing:.1f}, "
-        f"magnitude: 22.0, duration: {duration}}}"])}
+        f"magnitude: {GUST_MAGNITUDE}, duration: {duration}}}"])}
     f = fly_monitored(plan, 2.0, tmp_path, 18000, faults)
     assert f.result.stage == "done" and f.result.ok, (f.result.problems, f.result.lost)
     _check_offset(f.log)
