@@ -121,6 +121,10 @@ class Analysis:
     smooth_robustness: float | None = None  # ρ̃ of the flown tracks (eq. 5, mission's λ)
     planned_smooth_robustness: float | None = None
     setpoints_differ: bool = False  # the setpoints streamed left the plan (splices, lead)
+    # mission time of the operator's interrupt (Ctrl-C) when the flight was interrupted during
+    # the mission: the mission is evaluated up to it (what came after is the landing the
+    # interrupt asked for, not the plan): INTERRUPTED, neither SATISFIED nor VIOLATED
+    interrupted_at: float | None = None
 
     @property
     def satisfied(self) -> bool:
@@ -133,6 +137,7 @@ class Analysis:
             "kind": self.kind,
             "mission": self.mission.name,
             "truncated": self.truncated,
+            "interrupted_at_s": self.interrupted_at,
             "horizon_flown_s": self.horizon_flown,
             "satisfied": self.satisfied,
             "robustness": _finite(self.robustness),
@@ -324,6 +329,14 @@ def flown_tracks(mission: Mission, log: Any) -> dict[str, VehicleTrajectory]:
         p = np.asarray(vlog.position, dtype=float)[order]
         v = np.asarray(vlog.velocity, dtype=float)[order]
         yaw = np.asarray(vlog.yaw, dtype=float)[order]
+        bad = np.isfinite(t) & ~np.all(np.isfinite(p), axis=1)
+        if bad.any():
+            # the flight writes a state only with a whole position: a non-finite one is not a
+            # flight log as recorded (edited, corrupted); no honest verdict can be given
+            i = int(np.argmax(bad))
+            raise AnalysisError(
+                f"{source}: /vehicles/{vid}/state: position {_vec_text(p[i])} is not finite "
+                f"at t = {t[i]:.3f} s; not a flight log as written")
         good = np.isfinite(t) & np.all(np.isfinite(p), axis=1)
         t, p, v, yaw = t[good], p[good], v[good], yaw[good]
         keep = np.concatenate([[True], np.diff(t) > 1e-9])
@@ -340,6 +353,26 @@ def flown_tracks(mission: Mission, log: Any) -> dict[str, VehicleTrajectory]:
         grid = np.arange(steps + 1) * ts
         tracks[vid] = resample(raw, grid)
     return tracks
+
+
+def _vec_text(p: np.ndarray) -> str:
+    return "[" + ", ".join(f"{float(x):g}" for x in p) + "]"
+
+
+def interrupt_time(log: Any, horizon: float) -> float | None:
+    """Mission time of the first operator interrupt during the mission (0 <= t < T_N), None
+    when the mission was not interrupted (or only before it started)."""
+    times = [e.t for e in getattr(log, "events", []) if e.kind == "interrupt"
+             and isinstance(e.t, int | float) and math.isfinite(e.t)]
+    t = min(times) if times else None
+    return t if t is not None and 0.0 <= t < horizon else None
+
+
+def _cut(tracks: dict[str, VehicleTrajectory], t_end: float,
+         ts: float) -> dict[str, VehicleTrajectory]:
+    """The grid tracks up to mission time ``t_end`` (its grid sample included)."""
+    n = int(math.floor(t_end / ts + 1e-9)) + 1
+    return {vid: _head(tr, min(n, len(tr.t))) for vid, tr in tracks.items()}
 
 
 def reference_tracks(mission: Mission, log: Any) -> dict[str, VehicleTrajectory]:
@@ -437,9 +470,15 @@ def analyze_file(path: str | Path) -> Analysis:
     if not flown:
         raise AnalysisError(f"{path}: the mission was never flown (no samples after t = 0)")
     reference = reference_tracks(plan.mission, log)
+    t_int = interrupt_time(log, plan.mission.horizon)
+    if t_int is not None:  # evaluated up to the interrupt: the rest is the landing
+        flown = _cut(flown, t_int, plan.mission.ts)
+        reference = _cut(reference, t_int, plan.mission.ts)
     analysis = analyze_tracks(plan.mission, flown, dict(plan.trajectories), plan.assignment,
-                              source=str(path), kind="flight", truncated=log.truncated,
+                              source=str(path), kind="flight",
+                              truncated=log.truncated or t_int is not None,
                               reference=reference or None)
+    analysis.interrupted_at = t_int
     analysis.replans, analysis.losses, analysis.failsafes = _events_summary(log)
     analysis.links = _link_summary(log)
     return analysis

@@ -1836,6 +1836,11 @@ class Flight:
             self._event("abort", f"flight aborted by an internal error: {exc}", level="error")
             self._safe_bring_down("internal error")
         finally:
+            if self.gcs_failsafe:  # a preflight-only run, an abort before arming
+                try:
+                    self.restore_gcs_failsafes()
+                except Exception:  # noqa: BLE001 - closing must go on
+                    log.exception("restoring the GCS-loss failsafes failed")
             result.lost = sorted(self.lost)
             result.interrupted = self.interrupt_level
             result.airborne = list(self._airborne_at_end)

@@ -50,17 +50,23 @@ def flight_verdict(log_path: str | Path | None) -> Verdict:
                      if not t.done})
     done = sum(1 for t in a.tasks if t.done)
     head = "SATISFIED" if a.satisfied else "VIOLATED"
-    if a.truncated:
+    interrupted = getattr(a, "interrupted_at", None)
+    if interrupted is not None:
+        head = (f"INTERRUPTED at t = {interrupted:.2f} s of {a.mission.horizon:.2f} s "
+                f"(evaluated up to it)")
+    elif a.truncated:
         head = f"TRUNCATED after {a.horizon_flown:.2f} s of {a.mission.horizon:.2f} s"
-    text = (f"verdict: {head}, ρ = {_rho(a.robustness)} (planned {_rho(a.planned_robustness)}),"
-            f" {done}/{len(a.tasks)} tasks done")
+    so_far = " so far" if interrupted is not None else ""
+    text = (f"verdict: {head}, ρ{so_far} = {_rho(a.robustness)} (planned "
+            f"{_rho(a.planned_robustness)}), {done}/{len(a.tasks)} tasks done")
     if failing:
         shown = ", ".join(failing[:6]) + (f" and {len(failing) - 6} more"
                                           if len(failing) > 6 else "")
         text += f"; failing: {shown}"
     if undone:
         text += f"; not done: {', '.join(undone)}"
-    return Verdict(text, bool(a.satisfied), a, failing)
+    satisfied = None if interrupted is not None else bool(a.satisfied)
+    return Verdict(text, satisfied, a, failing)
 
 
 def dropped_tasks(events: list[Any]) -> list[str]:

@@ -450,10 +450,6 @@ def fly(plan: Any, args: argparse.Namespace, urls: dict[str, str] | None = None,
                 verdict = flight_verdict(log_path)
             style = {True: "green", False: "red", None: "yellow"}[verdict.satisfied]
             line = verdict.line
-            t_int = _interrupt_mission_time(flight)
-            if t_int is not None:  # the part after it is the landing, not the plan
-                line = line.replace("verdict:", f"verdict (interrupted at t = {t_int:.2f} s):",
-                                    1)
             if log_error:
                 line += f" — the flight log could not be written completely ({log_error})"
             console.print(f"[{style}]{line}[/]")
@@ -463,16 +459,6 @@ def fly(plan: Any, args: argparse.Namespace, urls: dict[str, str] | None = None,
     if extra and code == EXIT_OK:
         code = EXIT_FAILED
     return code
-
-
-def _interrupt_mission_time(flight: Any) -> float | None:
-    """Mission time of the first operator interrupt (None: not interrupted, or before t=0)."""
-    s = flight.streamer
-    first = next((e for e in flight.events if e.kind == "interrupt"), None)
-    if first is None or s is None or s.mission_start is None:
-        return None
-    t = first.t - s.clock_of(s.mission_start)
-    return t if t >= 0 else None
 
 
 def check_monitor_options(args: argparse.Namespace) -> None:

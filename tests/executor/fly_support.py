@@ -95,21 +95,25 @@ def taskless(mission: Mission) -> Mission:
     return mission.model_copy(update={"targets": (), "blades": ()})
 
 
-def end_states(plan: Plan, urls: dict[str, str] | None = None) -> dict:
+def end_states(plan: Plan, urls: dict[str, str] | None = None,
+               signing_keys: dict | None = None) -> dict:
     """Ask every mock of ``plan`` how it is now (armed? on the ground?), on a fresh link."""
     from executor.endstate import probe_all
 
     urls = urls or {}
     return probe_all([(v.id, urls.get(v.id, v.url), v.autopilot, v.sysid)
-                      for v in plan.mission.vehicles])
+                      for v in plan.mission.vehicles], signing_keys=signing_keys)
 
 
 def start_mocks(plan: Plan, speedup: float, tmp: Path | None = None,
                 extra: dict[str, list[str]] | None = None,
                 homes: dict[str, tuple[float, float, float]] | None = None,
-                setpoint_logs: bool = False) -> tuple[MockFleetProcesses, list[MockSpec]]:
+                setpoint_logs: bool = False, signing_keys: dict | None = None
+                ) -> tuple[MockFleetProcesses, list[MockSpec]]:
     specs = mock_specs(plan, speedup)
     for s in specs:
+        if signing_keys:
+            s.signing_key = signing_keys.get(s.vehicle_id)
         if extra:
             s.extra = list(extra.get(s.vehicle_id, [])) + list(extra.get("*", []))
         if homes and s.vehicle_id in homes:
@@ -135,13 +139,16 @@ def fly_with_mocks(plan: Plan, speedup: float, tmp: Path, *, options=None,
                    extra: dict[str, list[str]] | None = None,
                    homes: dict[str, tuple[float, float, float]] | None = None,
                    setpoint_logs: bool = False, setup=None, flight_class=None,
-                   probe: dict | None = None, before_probe=None):
+                   probe: dict | None = None, before_probe=None,
+                   flight_kwargs: dict | None = None, signing_keys: dict | None = None):
     """Start one mock per vehicle, fly ``plan`` in-process, stop the mocks.
 
     ``setup(flight)`` runs before the flight (to add hooks); ``flight_class`` replaces
     :class:`executor.flight.Flight` (a subclass that interrupts in a phase). With ``probe`` (a
     dict) every mock is asked for its end state before it is stopped (``probe`` gets them by
-    vehicle id; ``before_probe()`` runs first). Returns (result, flight, log).
+    vehicle id; ``before_probe()`` runs first). ``flight_kwargs``: more keywords for the
+    flight (``signing``, ``gcs_urls``...); ``signing_keys``: K1 key file per vehicle id for the
+    mocks (and the probe). Returns (result, flight, log).
     """
     from executor.flight import Flight, FlightOptions
     from executor.flightlog import read_flight_log
@@ -149,16 +156,17 @@ def fly_with_mocks(plan: Plan, speedup: float, tmp: Path, *, options=None,
     opts = options or FlightOptions()
     opts.speedup = speedup
     fleet, _specs = start_mocks(plan, speedup, tmp, extra=extra, homes=homes,
-                                setpoint_logs=setpoint_logs)
+                                setpoint_logs=setpoint_logs, signing_keys=signing_keys)
     try:
-        flight = (flight_class or Flight)(plan, options=opts, log_path=tmp / "flight.mcap")
+        flight = (flight_class or Flight)(plan, options=opts, log_path=tmp / "flight.mcap",
+                                          **(flight_kwargs or {}))
         if setup is not None:
             setup(flight)
         result = flight.run()
         if probe is not None:
             if before_probe is not None:
                 before_probe()
-            probe.update(end_states(plan))
+            probe.update(end_states(plan, signing_keys=signing_keys))
     finally:
         fleet.stop()
     return result, flight, read_flight_log(tmp / "flight.mcap")
