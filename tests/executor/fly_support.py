@@ -176,3 +176,35 @@ def read_setpoint_log(path: Path) -> np.ndarray:
     """Wall receive times (s) of the accepted setpoints in a mock's --setpoint-log."""
     rows = [line.split() for line in path.read_text().splitlines() if not line.startswith("#")]
     return np.array([float(r[0]) for r in rows if len(r) >= 4 and r[3] == "1"])
+
+
+def fly_watched(plan: Plan, speedup: float, tmp: Path, bus_port: int, *,
+                monitor_options=None, **kwargs):
+    """:func:`fly_with_mocks` with the monitor ON (on a bus listening on loopback
+    ``bus_port``) and every mock asked for its end state afterwards; returns (result, flight,
+    log, monitor, end states). ``kwargs`` go to :func:`fly_with_mocks` (its ``setup`` gets
+    (flight, monitor))."""
+    from executor.bus import Bus
+    from executor.monitor import MonitorOptions, attach
+
+    bus = Bus.open(plan.mission.name, listen=[f"tcp/127.0.0.1:{bus_port}"])
+    monitors = []
+    states: dict = {}
+    user_setup = kwargs.pop("setup", None)
+    # lost after 5 s of vehicle time (1 s wall at x5): a loaded shared machine must not make a
+    # vehicle look lost
+    mopts = monitor_options or MonitorOptions(prebuild=False, lost_timeout=5.0)
+
+    def setup(flight) -> None:
+        monitors.append(attach(flight, plan, bus, mopts))
+        if user_setup is not None:
+            user_setup(flight, monitors[0])
+
+    try:
+        result, flight, log = fly_with_mocks(plan, speedup, tmp, setup=setup, probe=states,
+                                             **kwargs)
+    finally:
+        for m in monitors:
+            m.close()
+        bus.close()
+    return result, flight, log, monitors[0], states
