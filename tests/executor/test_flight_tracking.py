@@ -1,0 +1,129 @@
+"""Streaming that pays for drag (issue 15 §2): the plan's yaw rate reaches the autopilot as the
+11th setpoint value, the acceleration sent is a + k·v with k per vehicle, and on the PX4-like
+mock (its airframe has SIH's linear drag of 1 /s) the drag feed-forward removes the best-fit
+lag the cascade otherwise leaves (≈ 0.5 s). Also: the monitor ignores a bus status that
+contradicts the flight's own MAVLink telemetry (issue 11 §3).
+
+Ports: 21600-21699.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import types
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import numpy as np
+import pytest
+from fly_support import fly_watched, mission_on_ports, out_and_back_plan, taskless
+from pymavlink.dialects.v20 import common as mavlink
+
+from executor.analysis import analyze_file
+from executor.bus import Bus
+from executor.bus_messages import VehicleStatus
+from executor.flight import FlightOptions, line_rows, sample_rows
+from executor.monitor import Monitor, MonitorOptions
+from planning.trajectory import VehicleTrajectory
+from vehicles.driver import VehicleDriver
+from vehicles.frames import Geodetic, LocalFrame
+from vehicles.state import VehicleState
+
+SPEEDUP = 5.0
+NO_WANDER = {"*": ["--realism-off=wander"]}
+
+
+def test_setpoints_carry_the_plans_yaw_rate_to_the_autopilot() -> None:
+    t = np.arange(0, 41) * 0.05
+    yaw = 0.5 * t - 1.0  # ψ̇ = 0.5 rad/s (ENU, counter-clockwise)
+    traj = VehicleTrajectory("d", t, np.zeros((41, 3)), np.zeros((41, 3)), np.zeros((41, 3)),
+                             yaw)
+    rows = sample_rows(traj, np.array([-0.1, 0.0, 1.0, 2.0, 2.5]))
+    assert rows.shape == (5, 11)
+    assert np.allclose(rows[1:4, 10], 0.5) and rows[0, 10] == 0.0 and rows[4, 10] == 0.0
+    turn = line_rows(np.zeros(3), np.array([1.0, 0, 0]), 0.0, 1.0, 1.0, 1.0, 0.05)
+    assert np.allclose(turn[:-1, 10], 1.0 / (len(turn) - 1) / 0.05, rtol=0.05)
+    assert turn[-1, 10] == 0.0
+    origin = Geodetic(47.0, 8.0, 400.0)
+    frame = LocalFrame.between(origin, origin)
+    ned = frame.rows_to_vehicle(rows)
+    assert np.allclose(ned[1:4, 10], -0.5)  # NED: clockwise positive
+    drv = VehicleDriver("d", "udpin://127.0.0.1:21600", "px4", origin, sysid=1)
+    drv.open()
+    try:
+        buf = drv.encode_setpoint(1000, ned[2])
+    finally:
+        drv.close()
+    msg = mavlink.MAVLink(None).parse_char(buf)
+    assert msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+    assert msg.type_mask == 0  # nothing ignored: p, v, a, ψ and ψ̇ all used
+    assert msg.yaw_rate == pytest.approx(-0.5)
+
+
+@pytest.mark.slow
+def test_drag_feedforward_removes_the_lag(tmp_path) -> None:
+    """Legs of 1.5 m at up to 0.94 m/s. Without the feed-forward the PX4-like mock lags its
+    plan by the cascade's k_d/(K_p·K_v) ≈ 0.3–0.6 s; with a + k·v (k from the mission's
+    drag_feedforward 1.0, estimated on) the best-fit lag is within ±0.1 s, k stays near the
+    airframe's 1 /s, and its estimate is in the log."""
+    lags: dict[str, list[float]] = {}
+    for case, base, options, k0 in (("off", 21610, FlightOptions(drag_feedforward=False), None),
+                                    ("on", 21620, FlightOptions(), 1.0)):
+        mission = taskless(mission_on_ports(base))
+        if k0 is not None:
+            mission = mission.model_copy(update={"vehicles": tuple(
+                v.model_copy(update={"drag_feedforward": k0}) for v in mission.vehicles)})
+        plan = out_and_back_plan(mission, dx=1.5)
+        tmp = tmp_path / case
+        tmp.mkdir()
+        result, flight, _log, _m, states = fly_watched(plan, SPEEDUP, tmp, base + 50,
+                                                       options=options, extra=NO_WANDER)
+        assert result.ok, (case, result.problems)
+        assert all(s.safe for s in states.values())
+        analysis = analyze_file(tmp / "flight.mcap")
+        lags[case] = [t.lag for t in analysis.safety.tracking]
+        if case == "on":
+            for vid, est in flight.drag_estimates().items():
+                assert 0.6 <= est.k <= 1.4, (vid, est)
+    assert min(lags["off"]) > 0.25, lags
+    assert max(abs(x) for x in lags["on"]) <= 0.1, lags
+
+
+def test_the_monitor_ignores_a_status_that_contradicts_the_link(turbine) -> None:
+    """A status on the bus 5 m from where the flight's own MAVLink puts the vehicle (or
+    disarmed while it is armed) is ignored, with one warning event until they agree again."""
+    events: list[tuple[str, str]] = []
+    state = VehicleState("uav1", position=np.array([0.0, 0.0, 2.0]),
+                         velocity=np.zeros(3), position_time=10.0, armed=True)
+    drv = types.SimpleNamespace(state=lambda: state, link=None)
+    flight = types.SimpleNamespace(
+        drivers={"uav1": drv}, clock=types.SimpleNamespace(now=lambda: 10.0, speedup=1.0),
+        mission_time=lambda: 2.0,
+        event=lambda kind, text, **kw: events.append((kind, text)))
+    from planning.trajectory import Plan
+
+    plan = Plan(mission=turbine, trajectories={
+        v.id: VehicleTrajectory(v.id, np.array([0.0, 13.0]), np.zeros((2, 3)),
+                                np.zeros((2, 3)), np.zeros((2, 3)), np.zeros(2))
+        for v in turbine.vehicles}, assignment={}, feasible=True)
+    bus = Bus.open(turbine.name, listen=["tcp/127.0.0.1:21690"])
+    try:
+        monitor = Monitor(flight, plan, bus, MonitorOptions(prebuild=False, replan=False))
+
+        def status(p, armed=True) -> VehicleStatus:
+            return VehicleStatus(vehicle="uav1", t_mission=2.0, position=p, velocity=(0, 0, 0),
+                                 mode="OFFBOARD", armed=armed)
+
+        assert monitor._contradicted("uav1", status((5.0, 0.0, 2.0)), 2.0)
+        assert monitor._contradicted("uav1", status((5.0, 0.0, 2.0)), 2.0)
+        assert monitor._contradicted("uav1", status((0.0, 0.0, 2.0), armed=False), 2.0)
+        assert [k for k, _ in events] == ["bus_status_rejected"]
+        assert "position" in events[0][1] and "uav1" in events[0][1]
+        assert not monitor._contradicted("uav1", status((0.3, 0.0, 2.0)), 2.0)
+        assert monitor._contradicted("uav1", status((0.0, 4.0, 2.0)), 2.0)
+        assert [k for k, _ in events] == ["bus_status_rejected"] * 2
+        monitor.close()
+    finally:
+        bus.close()
+    assert math.isfinite(monitor.threshold)
