@@ -11,18 +11,25 @@ drone hovers, moves 1 m and back at Ts = 0.05 s) and report, over the mission ph
   from ``time.process_time`` over the mission's wall time;
 * late / skipped streamer ticks.
 
+Variants (``--variants``, each flown for every size): ``plain``; ``foxglove`` — the live view
+attached (``--foxglove``: the foxglove-sdk WebSocket server, with one client subscribed to every
+channel), to show that publishing never delays the stream; ``signed`` — every link signed
+(MAVLink 2 signing, the mocks keyed too).
+
 Goal: 30 vehicles at 20 Hz with p99 jitter < 10 ms and under one core. The mocks share the same
 machine, so on a small machine their CPU (physics at 250 Hz each) competes with the executor.
 
-    /work/venv/bin/python bench/fly_bench.py [--sizes 3 10 30] [--horizon 20]
+    python bench/fly_bench.py [--sizes 3 10 30] [--horizon 20] [--variants plain foxglove signed]
 """
 
 from __future__ import annotations
 
 import argparse
+import asyncio
 import json
 import logging
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -78,13 +85,64 @@ def hover_plan(mission: Mission) -> Plan:
     return Plan(mission=mission, trajectories=trajs, feasible=True)
 
 
-def run_size(n: int, horizon: float, base_port: int, log: bool = True) -> dict[str, float]:
+class LiveClient:
+    """A Foxglove WebSocket client subscribed to every channel (counts what arrives)."""
+
+    def __init__(self, url: str) -> None:
+        self.url = url
+        self.messages = 0
+        self._stop = threading.Event()
+        self._ready = threading.Event()
+        self._thread = threading.Thread(target=lambda: asyncio.run(self._main()), daemon=True)
+        self._thread.start()
+        self._ready.wait(10.0)
+
+    async def _main(self) -> None:
+        import websockets
+
+        async with websockets.connect(self.url, max_size=None, subprotocols=[
+                "foxglove.sdk.v1", "foxglove.websocket.v1"]) as ws:
+            self._ready.set()
+            next_id = 1
+            while not self._stop.is_set():
+                try:
+                    frame = await asyncio.wait_for(ws.recv(), 0.1)
+                except TimeoutError:
+                    continue
+                if isinstance(frame, str):
+                    msg = json.loads(frame)
+                    if msg.get("op") == "advertise":
+                        subs = []
+                        for ch in msg["channels"]:
+                            subs.append({"id": next_id, "channelId": ch["id"]})
+                            next_id += 1
+                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                else:
+                    self.messages += 1
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
+
+
+def run_size(n: int, horizon: float, base_port: int, log: bool = True,
+             variant: str = "plain") -> dict[str, float]:
     plan = hover_plan(grid_mission(n, base_port, horizon))
     with tempfile.TemporaryDirectory() as tmp:
         tmpdir = Path(tmp)
         specs = mock_specs(plan, 1.0)
+        signing = None
+        if variant == "signed":
+            from executor.flight import signing_configs
+            from vehicles.signing import write_key
+
+            key = tmpdir / "fleet.key"
+            write_key(key)
+            signing = signing_configs(plan.mission, fleet_key=key)
         for s in specs:
             s.setpoint_log = str(tmpdir / f"sp-{s.vehicle_id}.txt")
+            if variant == "signed":
+                s.signing_key = str(key)
         marks: dict[str, float] = {"start": time.monotonic()}
 
         def on_event(ev) -> None:
@@ -92,13 +150,27 @@ def run_size(n: int, horizon: float, base_port: int, log: bool = True) -> dict[s
                 marks[ev.kind] = time.monotonic()
                 marks[ev.kind + "_cpu"] = time.process_time()
 
+        client = live = None
         with MockFleetProcesses(specs, ready_timeout=60.0):
             flight = Flight(plan, options=FlightOptions(speedup=1.0, connect_timeout=30.0,
                                                         arrive_timeout=60.0,
                                                         record_timing=True),
-                            log_path=tmpdir / "flight.mcap" if log else None)
+                            log_path=tmpdir / "flight.mcap" if log else None, signing=signing)
             flight.add_event_callback(on_event)
-            result = flight.run()
+            if variant == "foxglove":
+                from executor.live import attach
+                from executor.live.server import FoxgloveServer
+
+                server = FoxgloveServer("127.0.0.1", 0, name="fly_bench")
+                live = attach(flight, plan, server=server)
+                client = LiveClient(server.url)
+            try:
+                result = flight.run()
+            finally:
+                if client is not None:
+                    client.close()
+                if live is not None:
+                    live.close()
         if not result.ok or "mission_end" not in marks:
             raise RuntimeError(f"{n} vehicles: flight failed ({result.stage}): {result.problems} "
                                f"{flight.lost}")
@@ -118,7 +190,9 @@ def run_size(n: int, horizon: float, base_port: int, log: bool = True) -> dict[s
         timing = np.array(flight.streamer.timing) * 1000.0  # (start, end) of each tick
         wake = timing[:, 0]
         span = timing[:, 1] - timing[:, 0]
-        return {"vehicles": n, "jitter_p50_ms": float(np.percentile(j, 50)),
+        return {"vehicles": n, "variant": variant,
+                "live_messages": client.messages if client is not None else 0,
+                "jitter_p50_ms": float(np.percentile(j, 50)),
                 "jitter_p99_ms": float(np.percentile(j, 99)), "jitter_max_ms": float(j.max()),
                 "period_mean_ms": 1000.0 * float(np.mean(means)),
                 "gcs_wake_p50_ms": float(np.percentile(wake, 50)),
@@ -138,13 +212,20 @@ def main() -> None:
     p.add_argument("--horizon", type=float, default=20.0)
     p.add_argument("--json", metavar="PATH", help="also write the results as JSON")
     p.add_argument("--no-log", action="store_true", help="fly without the flight log")
+    p.add_argument("--variants", nargs="+", default=["plain"],
+                   choices=("plain", "foxglove", "signed"),
+                   help="plain, with the Foxglove live view (and a client), signed links")
     args = p.parse_args()
     logging.basicConfig(level=logging.WARNING)
     rows = []
-    for i, n in enumerate(args.sizes):
-        row = run_size(n, args.horizon, BASE_PORT + 100 * i, log=not args.no_log)
+    runs = [(n, v) for n in args.sizes for v in args.variants]
+    for i, (n, variant) in enumerate(runs):
+        row = run_size(n, args.horizon, BASE_PORT + 100 * i, log=not args.no_log,
+                       variant=variant)
         rows.append(row)
-        print(f"{n:3d} vehicles: jitter p50 {row['jitter_p50_ms']:5.2f} ms, p99 "
+        extra = f" ({row['live_messages']} live messages)" if variant == "foxglove" else ""
+        print(f"{n:3d} vehicles, {variant:8s}{extra}: jitter p50 "
+              f"{row['jitter_p50_ms']:5.2f} ms, p99 "
               f"{row['jitter_p99_ms']:5.2f} ms, max {row['jitter_max_ms']:6.2f} ms, "
               f"mean period {row['period_mean_ms']:6.3f} ms | GCS wake-up p50 "
               f"{row['gcs_wake_p50_ms']:.2f} p99 {row['gcs_wake_p99_ms']:.2f} ms, tick p99 "

@@ -285,7 +285,7 @@ class FlightOptions:
     arrive_long_window: float = 3.0  # s
     home_hold: float = 1.0  # least hold at the last sample before landing
     settle_window: float = 1.0  # s: the final landing waits for a settled mean position
-    settle_max_speed: float = 0.25  # m/s
+    settle_max_speed: float = 0.4  # m/s (PX4 wanders at 0.25–0.33 m/s in hover)
     settle_timeout: float = 10.0  # s: then LAND anyway (with a warning naming the drone)
     interrupt_hold: float = 2.0  # hold before landing after Ctrl-C
     land_timeout: float = 60.0
