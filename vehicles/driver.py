@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from vehicles.autopilots import Autopilot, Commander, CommandResult, autopilot_for
+from vehicles.autopilots.base import message_name
 from vehicles.fence import FenceError, FenceReport, FenceSpec, MissionClient, compare
 from vehicles.frames import GeodeticLike, LocalFrame
 from vehicles.limits import VehicleLimits
@@ -39,6 +40,12 @@ log = logging.getLogger(__name__)
 TYPE_MASK_PVA_YAW = mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 # nothing ignored: position + velocity + acceleration feed-forward + yaw + yaw rate
 TYPE_MASK_PVA_YAW_RATE = 0
+#: rounds of telemetry requests at connect (each request sent up to 3 times without an ack)
+TELEMETRY_REQUEST_ROUNDS = 3
+#: tries of each parameter and mission-protocol step: QGroundControl re-sends a parameter
+#: read/write 5 times (ParameterManager::_maxReadWriteRetry), its mission manager 5 times; at
+#: 20 % loss each way one exchange fails 36 % of the time, six in a row 0.2 %
+PROTOCOL_RETRIES = 6
 MSG = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in (
     "HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT", "SYS_STATUS",
     "BATTERY_STATUS", "EXTENDED_SYS_STATE", "ESTIMATOR_STATUS", "GPS_GLOBAL_ORIGIN",
@@ -85,10 +92,13 @@ class VehicleDriver:
         self.tracker = StateTracker(
             vehicle_id, mission_origin, self.autopilot.decode_mode,
             on_change=(lambda old, new: on_change(vehicle_id, old, new)) if on_change else None)
+        # the tracker listens first: a heartbeat is in the state before the commander, which
+        # confirms commands from it, looks
+        self.link.add_listener(self.tracker)
         self.commander = Commander(
             self.link, vehicle_id,
-            on_result=(lambda r: on_command(vehicle_id, r)) if on_command else None)
-        self.link.add_listener(self.tracker)
+            on_result=(lambda r: on_command(vehicle_id, r)) if on_command else None,
+            state=self.tracker.snapshot)
         if on_message is not None:
             self.link.add_listener(lambda msg, t: on_message(vehicle_id, msg, t))
         self._boot = time.monotonic()
@@ -98,7 +108,11 @@ class VehicleDriver:
         self.link.open()
 
     def connect(self, timeout: float, ts: float = 0.05) -> None:
-        """Wait for the heartbeat, request telemetry and the origin (link-clock seconds)."""
+        """Wait for the heartbeat, request telemetry and the origin (link-clock seconds).
+
+        Raises :class:`LinkError` when no heartbeat comes (naming a signing problem when that
+        is why). A vehicle that signs while this link has no key is connected without
+        requests (it would drop them): :meth:`signing_problem` names it."""
         if self.link.mav is None:
             self.open()
         if not self.link.wait_heartbeat(timeout):
@@ -107,16 +121,36 @@ class VehicleDriver:
                 raise LinkError(problem)
             raise LinkError(f"{self.vehicle_id}: no heartbeat on {self.link.url} within "
                             f"{timeout:.0f} s")
+        problem = self.link.signing_problem()
+        if problem:
+            # the vehicle signs and this link has no key (or the key is wrong): it drops every
+            # request; say so instead of asking in vain (preflight refuses the vehicle)
+            log.warning("%s", problem)
+            return
         rates = self.autopilot.telemetry_rates(telemetry_rates(ts))
-        refused = self.autopilot.request_telemetry(self.commander, rates)
+        unanswered: list[int] = []
+        refused = self.autopilot.request_telemetry(self.commander, rates, unanswered)
+        # a lossy link: a request without any ack is asked again (an ack, accepting or not,
+        # proves it arrived); ArduPilot streams nothing it was not asked for
+        for _ in range(TELEMETRY_REQUEST_ROUNDS - 1):
+            if not unanswered:
+                break
+            again: list[int] = []
+            refused += self.autopilot.request_telemetry(
+                self.commander, {i: rates[i] for i in unanswered}, again)
+            unanswered = again
         for text in refused:
             log.info("%s: telemetry request refused: %s", self.vehicle_id, text)
+        for msg_id in unanswered:
+            log.warning("%s: no answer to the telemetry request for %s", self.vehicle_id,
+                        message_name(self.link.dialect, msg_id))
         self.autopilot.request_message(self.commander, MSG["AUTOPILOT_VERSION"])
         self.request_origin()
 
     def signing_problem(self) -> str | None:
         """One line when this vehicle is meant to be signed but answers unsigned or with
-        another key (refuse to fly it); None when signing works or is not configured."""
+        another key, or signs while this link has no key (its commands are dropped): refuse
+        to fly it. None when signing works, or is used on neither side."""
         return self.link.signing_problem()
 
     @property
@@ -197,16 +231,17 @@ class VehicleDriver:
         return self._params
 
     def read_params(self, names: Any, *, timeout: float = 1.0,
-                    retries: int = 3) -> dict[str, float | int]:
+                    retries: int = PROTOCOL_RETRIES) -> dict[str, float | int]:
         """``PARAM_REQUEST_READ`` each name; raises :class:`~vehicles.params.ParamError`."""
         return self.params.read(names, timeout=timeout, retries=retries)
 
     def set_param(self, name: str, value: float, *, timeout: float = 1.0,
-                  retries: int = 3) -> float | int:
+                  retries: int = PROTOCOL_RETRIES) -> float | int:
         """``PARAM_SET`` confirmed by ``PARAM_VALUE``; raises ParamError."""
         return self.params.set(name, value, timeout=timeout, retries=retries)
 
-    def read_limits(self, *, timeout: float = 1.0, retries: int = 3) -> VehicleLimits:
+    def read_limits(self, *, timeout: float = 1.0,
+                    retries: int = PROTOCOL_RETRIES) -> VehicleLimits:
         """The vehicle's own limits (:class:`~vehicles.limits.VehicleLimits`), read from its
         parameters; raises ParamError naming a parameter that is missing or not positive."""
         values = self.read_params(self.autopilot.limit_parameters, timeout=timeout,
@@ -232,7 +267,7 @@ class VehicleDriver:
             raise FenceError(f"{self.vehicle_id}: {exc}") from None
 
     def upload_fence(self, fence: FenceSpec, *, action: str = "hold", timeout: float = 1.5,
-                     retries: int = 4) -> FenceReport:
+                     retries: int = PROTOCOL_RETRIES) -> FenceReport:
         """Upload ``fence`` (mission protocol, MAV_MISSION_TYPE_FENCE), read it back and
         compare, then set and verify the flavour's fence parameters (ceiling, breach
         ``action``: hold, land, rtl or report). Raises FenceError / ParamError, one line."""

@@ -130,7 +130,7 @@ class MissionClient:
     """The mission protocol for one ``mission_type`` on one link (one transfer at a time)."""
 
     def __init__(self, link: MavLink, name: str = "", mission_type: int = FENCE,
-                 timeout: float = 1.5, retries: int = 4) -> None:
+                 timeout: float = 1.5, retries: int = 6) -> None:
         self.link = link
         self.name = name or link.name
         self.mission_type = mission_type

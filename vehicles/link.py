@@ -274,8 +274,16 @@ class SigningObservation:
 
     def problem(self, name: str) -> str | None:
         """One line when a link meant to be signed hears the vehicle only unsigned (or
-        wrongly signed); None when signing works, is off, or nothing arrived yet."""
-        if not self.configured or self.verified:
+        wrongly signed), or when a link without a key hears a vehicle that signs everything
+        (it will drop every command of that link, as PX4 and ArduPilot do once keyed); None
+        when signing works, is off on both sides, or nothing arrived yet."""
+        if not self.configured:
+            if self.signed and not self.unsigned:
+                return (f"{name}: the vehicle signs its messages but this link has no signing "
+                        f"key, so the vehicle drops its commands; give it the vehicle's key "
+                        f"(--signing-key or the mission's signing_key)")
+            return None
+        if self.verified:
             return None
         if self.unsigned_dropped:
             where = f" from {', '.join(self.unsigned_sources)}" if self.unsigned_sources else ""
@@ -845,7 +853,8 @@ class MavLink:
 
     def signing_problem(self) -> str | None:
         """One line when the link is meant to be signed but the vehicle answers unsigned or
-        with another key (for preflight); None otherwise."""
+        with another key, or has no key while the vehicle signs (for preflight: do not fly
+        it); None otherwise (see :meth:`SigningObservation.problem`)."""
         return self.observed_signing().problem(self.name)
 
     # ---- listeners ---------------------------------------------------------------------------

@@ -31,6 +31,8 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from vehicles.link import MavLink, mavlink
 
 log = logging.getLogger(__name__)
@@ -75,13 +77,21 @@ def decode_value(wire_value: float, param_type: int, encoding: str) -> float | i
     """The parameter's value from ``PARAM_VALUE.param_value`` and ``param_type``."""
     fmt = _INT_FORMATS.get(param_type)
     if fmt is None:
-        return float(wire_value)  # REAL32 (and the 64-bit types, which do not fit anyway)
+        # REAL32 (and the 64-bit types, which do not fit anyway): the shortest decimal that is
+        # the same float32, as a GCS shows it (0.8, not 0.800000011920929)
+        return real32(wire_value)
     if encoding == BYTEWISE:
         raw = struct.pack("<f", wire_value)
         return int(struct.unpack_from(fmt, raw)[0])
     if not math.isfinite(wire_value):
         raise ParamError(f"integer parameter arrived as {wire_value}")
     return int(round(wire_value))
+
+
+def real32(value: float) -> float:
+    """``value`` as the shortest decimal with the same float32 (what a REAL32 parameter set to
+    0.8 reads back as: 0.8, not 0.800000011920929)."""
+    return float(str(np.float32(value)))
 
 
 def encode_value(value: float, param_type: int, encoding: str) -> float:

@@ -334,13 +334,21 @@ def provision(url: str, secret: bytes, *, dialect: str = "common", timeout: floa
                 + (f", attempt {attempt + 1}" if attempt else ""))
             msg = link.mav.setup_signing_encode(target, link.target_component, secret,
                                                 signing_timestamp())
+            before = link.observed_signing().signed
             link.send(msg)
-            link.clock_sleep(0.3)
+            # wait until the vehicle's frames come signed (our link checks nothing yet): one
+            # SETUP_SIGNING that arrived is enough, and a second one sent unsigned to a
+            # vehicle that now signs would only be refused by it
+            deadline = time.monotonic() + 1.0 / link.clock.speedup
+            while time.monotonic() < deadline and link.observed_signing().signed <= before:
+                time.sleep(0.02)
             refusal = next((t for t in texts if "signing" in t.lower()
                             and ("won't" in t.lower() or "fail" in t.lower())), None)
             if refusal:
                 return ProvisionResult(False, f"system {target} refused the key: {refusal}",
                                        target)
+            if link.observed_signing().signed > before:
+                break
         say("checking that the vehicle now signs")
         link.set_signing(config)
         if _verifies(link, config, timeout=timeout):

@@ -125,6 +125,7 @@ class VehicleState:
     system_status: int = 0
     heartbeat_time: float = math.nan
     landed: LandedState = LandedState.UNDEFINED
+    landed_time: float = math.nan  # when EXTENDED_SYS_STATE last came
     battery_voltage: float | None = None  # V
     battery_remaining: float | None = None  # 0..1
     global_position: Geodetic | None = None
@@ -284,7 +285,7 @@ class StateTracker:
 
     def _extended(self, msg: Any, now: float) -> dict[str, Any]:
         try:
-            return {"landed": LandedState(msg.landed_state)}
+            return {"landed": LandedState(msg.landed_state), "landed_time": now}
         except ValueError:
             return {}
 

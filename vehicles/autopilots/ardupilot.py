@@ -64,8 +64,12 @@ class ArduPilot(Autopilot):
         return (float(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(MODES[mode]))
 
     def takeoff(self, cmd: Commander, altitude_above_home: float, home_amsl: float) -> None:
+        # a lost ack and a re-sent NAV_TAKEOFF is FAILED ("already flying"): the landed state
+        # (EXTENDED_SYS_STATE TAKEOFF / IN_AIR) says whether the first one worked
         cmd.require(mavlink.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, altitude_above_home),
-                    what="takeoff", timeout=2.0)
+                    what="takeoff", timeout=2.0,
+                    confirm=cmd.confirm_state(lambda st: int(st.landed) in (2, 3),
+                                              stamp="landed_time"))
 
     def limits_from_parameters(self, params: dict[str, float]) -> VehicleLimits:
         """cm/s and cm/s² -> m/s and m/s²; ``WPNAV_ACCEL_Z`` bounds both up and down."""

@@ -13,6 +13,7 @@ control, arming, takeoff, land, RTL, hold and telemetry requests (``SET_MESSAGE_
 from __future__ import annotations
 
 import logging
+import math
 import re
 import threading
 import time
@@ -32,7 +33,17 @@ MAV_RESULT_IN_PROGRESS = mavlink.MAV_RESULT_IN_PROGRESS
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 FORCE_DISARM_MAGIC = 21196
 OFFBOARD_MARGIN = 0.2  # s of stream beyond the autopilot's minimum, for the one in flight
+#: sends of a mode change, arming or disarming without an ack before giving up: with 20 %
+#: loss each way one exchange fails 36 % of the time, three in a row 4.7 %; the vehicle's own
+#: state confirms a command whose ack was lost, so what fails is five lost uplinks (0.03 %)
+STATE_CONFIRMED_RETRIES = 5
+_CONFIRMED = -1  # _wait_ack: the vehicle's state showed the effect before any ack
 _MODE_TEXT = re.compile(r"^(?:Mode|Flight mode)\s*(?:change)?\s*:\s*([A-Za-z_.]+)", re.I)
+
+
+def message_name(dialect: str, msg_id: int) -> str:
+    known = dialect_module(dialect).mavlink_map
+    return known[msg_id].msgname if msg_id in known else str(msg_id)
 
 
 def command_name(command: int) -> str:
@@ -57,6 +68,12 @@ class CommandResult:
     attempts: int
     elapsed: float  # link-clock seconds
     statustext: list[str] = field(default_factory=list)
+    #: "ack": the COMMAND_ACK said so; "state": no ack came (or a re-sent command was refused
+    #: because the first one had already worked) but the vehicle's own state — its heartbeat's
+    #: mode and armed flag, its landed state — shows the command took effect
+    confirmed_by: str = "ack"
+    #: why no ack may have come (the link's signing problem), for the error message
+    note: str = ""
 
     @property
     def accepted(self) -> bool:
@@ -66,15 +83,20 @@ class CommandResult:
         text = f"{command_name(self.command)}: {result_name(self.result)}"
         if self.result is None:
             text += f" after {self.attempts} attempts"
+        elif self.confirmed_by == "state":
+            text += " (confirmed by the vehicle's state; the ack was lost)"
         if self.statustext:
             text += " — " + "; ".join(dict.fromkeys(self.statustext))
+        if self.note:
+            text += f" — {self.note}"
         return text
 
     def as_dict(self) -> dict[str, Any]:
         return {"command": command_name(self.command), "command_id": self.command,
                 "params": list(self.params), "result": result_name(self.result),
                 "result_id": self.result, "attempts": self.attempts, "elapsed": self.elapsed,
-                "statustext": list(self.statustext)}
+                "statustext": list(self.statustext), "confirmed_by": self.confirmed_by,
+                "note": self.note}
 
 
 class CommandError(RuntimeError):
@@ -94,10 +116,14 @@ class Commander:
     """
 
     def __init__(self, link: MavLink, name: str = "",
-                 on_result: Callable[[CommandResult], None] | None = None) -> None:
+                 on_result: Callable[[CommandResult], None] | None = None,
+                 state: Callable[[], Any] | None = None) -> None:
+        """``state()``: the vehicle's current :class:`~vehicles.state.VehicleState` (the
+        driver's tracker), used to confirm commands whose ack was lost."""
         self.link = link
         self.name = name or link.name
         self.on_result = on_result
+        self.state = state
         self._cond = threading.Condition()
         self._acks: deque[Any] = deque(maxlen=64)
         self._texts: deque[tuple[float, int, str]] = deque(maxlen=64)
@@ -125,8 +151,18 @@ class Commander:
 
     def command_long(self, command: int, params: Sequence[float] = (), *,
                      timeout: float = 1.0, retries: int = 3,
-                     in_progress_timeout: float = 10.0) -> CommandResult:
-        """Send ``command`` with up to 7 ``params``; wait for its ack (link-clock seconds)."""
+                     in_progress_timeout: float = 10.0,
+                     confirm: Callable[[], bool] | None = None) -> CommandResult:
+        """Send ``command`` with up to 7 ``params``; wait for its ack (link-clock seconds).
+
+        Without an ack within ``timeout`` the command is sent again (``confirmation`` + 1), up
+        to ``retries`` times. ``confirm()`` — "the vehicle's state shows the command took
+        effect", e.g. its heartbeat reports the new mode — ends the wait as an acceptance when
+        the ack is lost, and turns the refusal of a re-sent command into one when the first
+        send had in fact worked (QGroundControl validates mode changes against the heartbeat
+        the same way: FirmwarePlugin::_setFlightModeAndValidate). A last ``timeout`` is given
+        to ``confirm`` after the final attempt.
+        """
         p = tuple(float(x) for x in params) + (0.0,) * (7 - len(params))
         link = self.link
         speed = link.clock.speedup
@@ -135,6 +171,7 @@ class Commander:
             started = link.clock.now()
             result: int | None = None
             attempts = 0
+            by = "ack"
             with self._cond:
                 self._acks.clear()
             for confirmation in range(max(1, retries)):
@@ -143,23 +180,39 @@ class Commander:
                     break
                 link.send(link.mav.command_long_encode(
                     link.target_system, link.target_component, command, confirmation, *p))
-                result = self._wait_ack(command, timeout / speed, in_progress_timeout / speed)
+                result = self._wait_ack(command, timeout / speed, in_progress_timeout / speed,
+                                        confirm)
+                if result == _CONFIRMED:
+                    result, by = MAV_RESULT_ACCEPTED, "state"
+                    break
                 if result is not None:
                     break
                 log.info("%s: no ack for %s (attempt %d)", self.name, command_name(command),
                          attempts)
+            if confirm is not None and result != MAV_RESULT_ACCEPTED and \
+                    (result is None or attempts > 1) and \
+                    self._wait_confirmed(confirm, timeout / speed):
+                log.info("%s: %s confirmed by the vehicle's state (%s)", self.name,
+                         command_name(command),
+                         "no ack" if result is None else f"re-sent: {result_name(result)}")
+                result, by = MAV_RESULT_ACCEPTED, "state"
             if result is not None and result != MAV_RESULT_ACCEPTED:
                 # PX4 often sends its reason just after the ack
                 end = time.monotonic() + 0.3 / speed
                 while time.monotonic() < end and not self.statustext_since(t_start):
                     time.sleep(0.01)
             texts = self.statustext_since(t_start) if result != MAV_RESULT_ACCEPTED else []
-            out = CommandResult(command, p, result, attempts, link.clock.now() - started, texts)
+            note = (link.signing_problem() or "") if result is None else ""
+            out = CommandResult(command, p, result, attempts, link.clock.now() - started, texts,
+                                by, note)
         if self.on_result is not None:
             self.on_result(out)
         return out
 
-    def _wait_ack(self, command: int, timeout: float, in_progress_timeout: float) -> int | None:
+    def _wait_ack(self, command: int, timeout: float, in_progress_timeout: float,
+                  confirm: Callable[[], bool] | None = None) -> int | None:
+        """The ack's result, :data:`_CONFIRMED` when ``confirm()`` came true first, None on
+        time-out (wall seconds)."""
         deadline = time.monotonic() + timeout
         with self._cond:
             while True:
@@ -171,10 +224,39 @@ class Commander:
                         deadline = time.monotonic() + in_progress_timeout
                         continue
                     return int(ack.result)
+                if confirm is not None and confirm():
+                    return _CONFIRMED
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     return None
-                self._cond.wait(remaining)
+                self._cond.wait(remaining if confirm is None else min(remaining, 0.02))
+
+    @staticmethod
+    def _wait_confirmed(confirm: Callable[[], bool], timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while True:
+            if confirm():
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.02)
+
+    def confirm_state(self, check: Callable[[Any], bool],
+                      stamp: str = "heartbeat_time") -> Callable[[], bool] | None:
+        """A ``confirm`` for :meth:`command_long`: ``check(state)`` on a state whose
+        ``stamp`` (link-clock time of the message it comes from) is not older than now, i.e.
+        on news from the vehicle after the command was sent. None without a state source."""
+        source = self.state
+        if source is None:
+            return None
+        since = self.link.clock.now()
+
+        def confirmed() -> bool:
+            st = source()
+            t = getattr(st, stamp, math.nan)
+            return bool(t >= since and check(st))  # nan >= since is False
+
+        return confirmed
 
     def require(self, command: int, params: Sequence[float] = (), what: str = "",
                 **kwargs: Any) -> CommandResult:
@@ -262,15 +344,23 @@ class Autopilot(ABC):
     # ---- shared implementations ----------------------------------------------------------
     def set_mode(self, cmd: Commander, mode: str, timeout: float = 1.0,
                  attempts: int = 3) -> CommandResult:
-        """``MAV_CMD_DO_SET_MODE``; a TEMPORARILY_REJECTED is tried again (0.3 s later)."""
+        """``MAV_CMD_DO_SET_MODE``, confirmed by the ack or by a heartbeat reporting ``mode``
+        (an ack lost on a lossy link; up to :data:`STATE_CONFIRMED_RETRIES` sends); a
+        TEMPORARILY_REJECTED is tried again (0.3 s later), ``attempts`` times in all."""
         params = self.mode_params(mode)
+
+        def send() -> CommandResult:
+            return cmd.command_long(mavlink.MAV_CMD_DO_SET_MODE, params, timeout=timeout,
+                                    retries=STATE_CONFIRMED_RETRIES,
+                                    confirm=cmd.confirm_state(lambda st: st.mode == mode))
+
         for _ in range(attempts - 1):
-            res = cmd.command_long(mavlink.MAV_CMD_DO_SET_MODE, params, timeout=timeout)
+            res = send()
             if res.result != mavlink.MAV_RESULT_TEMPORARILY_REJECTED:
                 break
             time.sleep(0.3 / cmd.link.clock.speedup)
         else:
-            res = cmd.command_long(mavlink.MAV_CMD_DO_SET_MODE, params, timeout=timeout)
+            res = send()
         if not res.accepted:
             raise CommandError(cmd.name, res, f"mode {mode}")
         return res
@@ -288,12 +378,18 @@ class Autopilot(ABC):
         return self.set_mode(cmd, self.offboard_mode)
 
     def arm(self, cmd: Commander, timeout: float = 2.0) -> CommandResult:
+        """Arm, confirmed by the ack or by a heartbeat with the armed flag (the same command
+        re-sent with a new ``confirmation``, as the command protocol does; arming an armed
+        vehicle is accepted by PX4 and ArduPilot)."""
         return cmd.require(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1,), what="arming",
-                           timeout=timeout)
+                           timeout=timeout, retries=STATE_CONFIRMED_RETRIES,
+                           confirm=cmd.confirm_state(lambda st: st.armed))
 
     def disarm(self, cmd: Commander, force: bool = False) -> CommandResult:
         return cmd.require(mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
-                           (0, FORCE_DISARM_MAGIC if force else 0), what="disarming")
+                           (0, FORCE_DISARM_MAGIC if force else 0), what="disarming",
+                           retries=STATE_CONFIRMED_RETRIES,
+                           confirm=cmd.confirm_state(lambda st: not st.armed))
 
     def land(self, cmd: Commander) -> CommandResult:
         return self.set_mode(cmd, self.land_mode)
@@ -308,15 +404,20 @@ class Autopilot(ABC):
         """``MAV_CMD_REQUEST_MESSAGE`` (one message now, e.g. GPS_GLOBAL_ORIGIN)."""
         return cmd.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, (msg_id,), retries=2)
 
-    def request_telemetry(self, cmd: Commander, rates_hz: dict[int, float]) -> list[str]:
-        """``MAV_CMD_SET_MESSAGE_INTERVAL`` for each message id; returns the refusals."""
+    def request_telemetry(self, cmd: Commander, rates_hz: dict[int, float],
+                          unanswered: list[int] | None = None) -> list[str]:
+        """``MAV_CMD_SET_MESSAGE_INTERVAL`` for each message id; returns the refusals (the
+        vehicle answered with a refusal). Ids that got no ack at all are appended to
+        ``unanswered`` (the request may or may not have arrived: the driver asks again)."""
         refused = []
         for msg_id, hz in rates_hz.items():
             interval_us = 1e6 / hz if hz > 0 else -1
             res = cmd.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us),
-                                   retries=2, timeout=0.5)
+                                   retries=3, timeout=0.5)
+            if res.result is None:
+                if unanswered is not None:
+                    unanswered.append(msg_id)
+                continue
             if not res.accepted:
-                known = dialect_module(cmd.link.dialect).mavlink_map
-                name = known[msg_id].msgname if msg_id in known else str(msg_id)
-                refused.append(f"{name}: {res.describe()}")
+                refused.append(f"{message_name(cmd.link.dialect, msg_id)}: {res.describe()}")
         return refused

@@ -79,7 +79,8 @@ class PX4(Autopilot):
     def takeoff(self, cmd: Commander, altitude_above_home: float, home_amsl: float) -> None:
         cmd.require(mavlink.MAV_CMD_NAV_TAKEOFF,
                     (-1, 0, 0, math.nan, math.nan, math.nan, home_amsl + altitude_above_home),
-                    what="takeoff")
+                    what="takeoff",
+                    confirm=cmd.confirm_state(lambda st: st.mode == "AUTO.TAKEOFF"))
 
     def limits_from_parameters(self, params: dict[str, float]) -> VehicleLimits:
         """All PX4 limits are already SI (m/s, m/s², s)."""
