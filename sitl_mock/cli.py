@@ -66,12 +66,21 @@ def nonneg_float(text: str) -> float:
     return v
 
 
-def speedup(text: str) -> float:
-    """A speed-up factor: finite, > 0 and at most MAX_SPEEDUP."""
+def speedup(text: str, limit: float = MAX_SPEEDUP) -> float:
+    """A speed-up factor: finite, > 0 and at most ``limit`` (MAX_SPEEDUP)."""
     v = positive_float(text)
-    if v > MAX_SPEEDUP:
-        raise argparse.ArgumentTypeError(f"must be at most {MAX_SPEEDUP:g}: {text!r}")
+    if v > limit:
+        raise argparse.ArgumentTypeError(f"must be at most {limit:g}: {text!r}")
     return v
+
+
+def speedup_up_to(limit: float):
+    """An argparse type: :func:`speedup` with another upper bound."""
+    def check(text: str) -> float:
+        return speedup(text, limit)
+
+    check.__name__ = "speedup"
+    return check
 
 
 def port_number(text: str) -> int:
@@ -97,16 +106,17 @@ def realism_list(text: str) -> frozenset[str]:
     return frozenset(items)
 
 
-def add_fleet_arguments(p: argparse.ArgumentParser) -> None:
-    """Options shared by ``python -m sitl_mock`` and ``executor sitl``."""
+def add_fleet_arguments(p: argparse.ArgumentParser, max_speedup: float = MAX_SPEEDUP) -> None:
+    """Options shared by ``python -m sitl_mock`` and ``executor sitl`` (whose speed-up is
+    bounded as ``executor fly``'s: ``max_speedup``)."""
     from sitl_mock.config import OFFBOARD_LOSS_ACTIONS
 
     p.add_argument("--base-port", type=port_number, default=DEFAULT_BASE_PORT,
                    help="PX4 multi-instance base: vehicle i binds base+40+i, sends to base+i")
     p.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4")
-    p.add_argument("--speedup", type=speedup, default=1.0,
+    p.add_argument("--speedup", type=speedup_up_to(max_speedup), default=1.0,
                    help=f"simulated time runs K times faster than wall time (0 < K <= "
-                        f"{MAX_SPEEDUP:g})")
+                        f"{max_speedup:g})")
     p.add_argument("--faults", metavar="FILE", help="faults YAML (see sitl_mock/README.md)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--ready-delay", type=nonneg_float, default=None, metavar="SECONDS",

@@ -6,9 +6,10 @@
 
 Ports follow PX4's multi-instance SITL convention: instance i binds ``base_port + 40 + i`` and
 talks to the ground station on ``base_port + i``; a spec with ``tcp_port`` serves MAVLink as a
-TCP server there instead (``tcp://127.0.0.1:PORT``, as ArduPilot SITL's 5760). Children exit
-when the parent dies (they poll ``os.getppid()`` against ``--parent-pid``), so a crashed test
-never leaks vehicles.
+TCP server there instead (``tcp://127.0.0.1:PORT``, as ArduPilot SITL's 5760). Each vehicle runs
+in its own session (``start_new_session``): a terminal's Ctrl-C goes to the ground station, which
+lands them, not to the simulated vehicles. Children exit when the parent dies (they poll
+``os.getppid()`` against ``--parent-pid``), so a crashed test never leaks vehicles.
 
 Everything that can be wrong with the inputs (speed-up, fault files, signing keys, parameter
 names and values, homes, ports) is checked once by :meth:`MockFleet.validate` before any
@@ -260,9 +261,13 @@ class MockFleet:
                     f = open(self.log_dir / f"sitl_sys{spec.sysid}.log", "w")  # noqa: SIM115
                     self._logs.append(f)
                     stderr = f
+                # its own session: a terminal's Ctrl-C (SIGINT to the foreground process
+                # group) reaches the ground station, which lands the vehicles, and never the
+                # simulated vehicles themselves; they stop on stop() or when we die
                 proc = subprocess.Popen(
                     self.command_line(spec), stdout=subprocess.PIPE, stderr=stderr,
-                    stdin=subprocess.DEVNULL, text=True, close_fds=True)
+                    stdin=subprocess.DEVNULL, text=True, close_fds=True,
+                    start_new_session=True)
                 self.procs.append(proc)
             deadline = time.monotonic() + self.startup_timeout
             self.ready_lines = [self._wait_ready(spec, proc, deadline)

@@ -24,16 +24,17 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 from typing import Any
 
 NAME = "sitl"
 HELP = "start mock PX4/ArduPilot vehicles (sitl_mock) and print their URLs"
 LOCAL_PORT_OFFSET = 40
+MAX_SPACING_M = 10_000.0
 _LOOPBACK = ("127.0.0.1", "localhost")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from executor import options
     from sitl_mock.cli import DEFAULT_HOME, HOME_SPACING_M, add_fleet_arguments, parse_home
 
     parser.add_argument("--count", type=int, default=None,
@@ -44,9 +45,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--home", type=parse_home, default=DEFAULT_HOME, metavar="LAT,LON,ALT",
                         help="home of vehicle 0 (default PX4's SITL home); write "
                              "--home=LAT,LON,ALT for a negative latitude")
-    parser.add_argument("--spacing", type=float, default=HOME_SPACING_M, metavar="M",
-                        help="distance between consecutive homes, eastwards (m)")
-    add_fleet_arguments(parser)
+    parser.add_argument("--spacing", type=options.float_in(0.0, MAX_SPACING_M),
+                        default=HOME_SPACING_M, metavar="M",
+                        help="distance between consecutive homes, eastwards (m, 0.."
+                             f"{MAX_SPACING_M:g})")
+    # the speed-up executor fly/dry-run accept (a mock alone, python -m sitl_mock, takes more)
+    add_fleet_arguments(parser, max_speedup=options.MAX_SPEEDUP)
     parser.add_argument("--state-dir", metavar="DIR",
                         help="where the vehicles keep their signing keys across restarts "
                              "(default a per-user temporary directory)")
@@ -85,9 +89,12 @@ def _quick_fault_args(args: argparse.Namespace) -> list[str]:
 
 def load_mission_of(path: str) -> Any:
     """The mission of a mission YAML or a plan.mcap; raises SitlInputError (one line)."""
-    p = Path(path)
-    if not p.is_file():
-        raise SitlInputError(f"{path}: --mission: no such file")
+    from executor.options import InputError, input_file
+
+    try:
+        p = input_file(path, "--mission")  # a FIFO would block, a directory is no mission
+    except InputError as exc:
+        raise SitlInputError(str(exc)) from None
     try:
         with p.open("rb") as f:
             head = f.read(8)
@@ -100,7 +107,8 @@ def load_mission_of(path: str) -> Any:
             return read_plan(p).mission
         from planning.mission import load_mission
 
-        return load_mission(p)
+        # only the vehicles matter here: a mission too big to plan still names its vehicles
+        return load_mission(p, plannable=False)
     except (ValueError, OSError, KeyError, RecursionError) as exc:
         text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise SitlInputError(text if text.startswith(str(path)) else f"{path}: {text}") \
@@ -168,8 +176,6 @@ def build_specs(args: argparse.Namespace) -> list:
     if not 1024 <= args.base_port <= 65535 - LOCAL_PORT_OFFSET - count:
         raise SitlInputError(f"--base-port: {args.base_port} out of range (1024.."
                              f"{65535 - LOCAL_PORT_OFFSET - count} for {count} vehicle(s))")
-    if not (args.spacing == args.spacing and abs(args.spacing) < 1e5):
-        raise SitlInputError(f"--spacing: {args.spacing} is not a distance in metres")
     return [VehicleSpec(i, i + 1, default_home(i, args.home, args.spacing),
                         autopilot=args.autopilot, faults=args.faults,
                         signing_key=args.signing_key)

@@ -5,6 +5,7 @@ UDP and TCP vehicle URLs)."""
 from __future__ import annotations
 
 import math
+import os
 import signal
 import socket
 import subprocess
@@ -74,15 +75,24 @@ def test_a_bad_faults_file_is_reported_once(tmp_path):
         assert fleet.procs == []
 
 
-def test_executor_sitl_speedup_and_base_port_checked_in_one_line():
+def test_executor_sitl_speedup_and_base_port_checked_in_one_line(tmp_path):
+    fifo = tmp_path / "mission.yaml"
+    os.mkfifo(fifo)
     for args, needle in ((["--speedup", "1e308"], "--speedup"),
                          (["--speedup", "inf"], "--speedup"),
+                         # executor fly's bound (python -m sitl_mock alone takes up to 1000)
+                         (["--speedup", "500"], "at most 100"),
                          (["--base-port", "70000"], "--base-port"),
-                         (["--count", "0"], "--count")):
+                         (["--count", "0"], "--count"),
+                         (["--spacing", "-5"], "--spacing"),
+                         (["--spacing", "nan"], "--spacing"),
+                         (["--mission", str(fifo)], "not a regular file"),
+                         (["--mission", str(tmp_path)], "is a directory")):
         r = subprocess.run([sys.executable, "-m", "executor", "sitl", *args],
                            capture_output=True, text=True, timeout=30)
         assert r.returncode == 2, (args, r.stderr)
         assert needle in r.stderr and "Traceback" not in r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1, r.stderr
 
 
 def _mission_yaml(tmp_path: Path, base: int) -> tuple[Path, dict]:
@@ -228,3 +238,54 @@ def test_executor_sitl_mission_refuses_urls_it_cannot_serve(tmp_path):
                               str(tmp_path / "nope.yaml")], capture_output=True, text=True,
                              timeout=30)
     assert missing.returncode == 2 and "nope.yaml" in missing.stderr
+
+
+CTRL_C_PARENT = """
+import os, signal, sys, time
+from sitl_mock.launcher import MockFleet, VehicleSpec, default_home
+signal.signal(signal.SIGINT, lambda *a: print("ground station: SIGINT", flush=True))
+base = int(sys.argv[1])
+with MockFleet([VehicleSpec(i, i + 1, default_home(i)) for i in range(2)], speedup=2.0,
+               ready_delay=0.5, base_port=base) as fleet:
+    print("pids", *[p.pid for p in fleet.procs], flush=True)
+    sys.stdin.readline()
+    print("alive", *fleet.alive(), flush=True)
+"""
+
+
+def test_a_terminal_ctrl_c_reaches_the_ground_station_not_the_vehicles():
+    """MockFleet children run in their own session (round-1 request of the flight helper):
+    SIGINT to the ground station's process group, as a terminal's Ctrl-C, leaves them flying
+    so that the ground station can land them; they stop with the fleet."""
+    base = free_base_port(2)
+    proc = subprocess.Popen([sys.executable, "-c", CTRL_C_PARENT, str(base)],
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        pids = [int(p) for p in proc.stdout.readline().split()[1:]]
+        assert len(pids) == 2
+        for pid in pids:
+            assert os.getsid(pid) == pid != os.getsid(proc.pid)
+        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C in the ground station's terminal
+        assert proc.stdout.readline().strip() == "ground station: SIGINT"
+        proc.stdin.write("\n")
+        proc.stdin.flush()
+        assert proc.stdout.readline().split() == ["alive", "True", "True"]
+        assert proc.wait(timeout=20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.stdout.close()
+        proc.stdin.close()
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and any(_running(p) for p in pids):
+        time.sleep(0.05)
+    assert not any(_running(p) for p in pids)
+
+
+def _running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
