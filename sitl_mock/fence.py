@@ -13,11 +13,13 @@ Per flavour (what each autopilot does):
 * PX4 ``mavlink_mission.cpp``: item re-requested after 250 ms (MAVLINK_MISSION_RETRY_TIMEOUT),
   transfer dropped after 5 s without progress (MAVLINK_MISSION_PROTOCOL_TIMEOUT) with the
   STATUSTEXT "Operation timeout" and no ack; a repeated previous item is ignored, any other
-  wrong ``seq`` is answered MAV_MISSION_INVALID_SEQUENCE.
+  wrong ``seq`` is answered MAV_MISSION_INVALID_SEQUENCE; after the upload completed, its last
+  item sent again (the ground station lost the ack) is acknowledged again.
 * ArduPilot ``MissionItemProtocol.cpp``: re-request after 1 s, upload abandoned after 8 s with
   MISSION_ACK MAV_MISSION_OPERATION_CANCELLED; a wrong ``seq`` is MAV_MISSION_INVALID_SEQUENCE,
   an upload from another system while one is running is MAV_MISSION_DENIED, as is a download
-  during an upload.
+  during an upload; an item after the upload completed is ignored (no ack: a ground station
+  that lost the final ack must read the list back to know).
 
 Fence items (MAV_MISSION_TYPE_FENCE): MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION/EXCLUSION
 (param1 = vertex count of its polygon, consecutive items), MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION/
@@ -83,10 +85,14 @@ class ProtocolTiming:
     ack_on_timeout: bool  # ArduPilot: MISSION_ACK OPERATION_CANCELLED; PX4: a STATUSTEXT only
     bad_polygon_result: int
     max_items: int = 500
+    #: after a completed upload, the last item sent again (its MISSION_ACK was lost): PX4
+    #: answers MISSION_ACK ACCEPTED again (and any other item MAV_MISSION_ERROR, "IGN
+    #: MISSION_ITEM: No transfer"); ArduPilot ignores it (its protocol has no link any more)
+    reack_last_item: bool = False
 
 
 PX4_TIMING = ProtocolTiming(retry_s=0.25, timeout_s=5.0, ack_on_timeout=False,
-                            bad_polygon_result=INVALID_PARAM1)
+                            bad_polygon_result=INVALID_PARAM1, reack_last_item=True)
 ARDUPILOT_TIMING = ProtocolTiming(retry_s=1.0, timeout_s=8.0, ack_on_timeout=True,
                                   bad_polygon_result=INVALID, max_items=255)
 
@@ -118,6 +124,8 @@ class MissionProtocol:
         self.lists: dict[int, list[MissionItem]] = {MISSION: [], FENCE: [], RALLY: []}
         self.upload: _Upload | None = None
         self.uploads_completed = 0
+        #: the last completed upload: (partner, mission_type, count, result) for a lost ack
+        self._last_upload: tuple[tuple[int, int], int, int, int] | None = None
 
     # ------------------------------------------------------------------ incoming
     def handle_count(self, src: tuple[int, int], count: int, mission_type: int,
@@ -146,7 +154,8 @@ class MissionProtocol:
     def handle_item(self, src: tuple[int, int], item: MissionItem, now: float) -> None:
         up = self.upload
         if up is None:
-            return  # nothing being uploaded: PX4 and ArduPilot ignore stray items
+            self._stray_item(src, item)
+            return
         if (up.sysid, up.compid) != src:
             self.send("ack", target=src, result=DENIED, mission_type=item.mission_type)
             return
@@ -175,7 +184,22 @@ class MissionProtocol:
         if result == ACCEPTED:
             self._replace(up.mission_type, up.items)
             self.uploads_completed += 1
+        self._last_upload = (src, up.mission_type, up.count, result)
         self.send("ack", target=src, result=result, mission_type=up.mission_type)
+
+    def _stray_item(self, src: tuple[int, int], item: MissionItem) -> None:
+        """An item while no upload runs (PX4 ``handle_mission_item_both`` in IDLE: the last
+        item of the transfer just completed is a GCS that lost the ack, which is sent again;
+        anything else is MAV_MISSION_ERROR). ArduPilot ignores it."""
+        if not self.timing.reack_last_item:
+            return
+        last = self._last_upload
+        if last is not None and last[0] == src and last[1] == item.mission_type and \
+                item.seq == last[2] - 1:
+            self.send("ack", target=src, result=last[3], mission_type=item.mission_type)
+            return
+        self.send("text", severity=2, text="IGN MISSION_ITEM: No transfer")
+        self.send("ack", target=src, result=ERROR, mission_type=item.mission_type)
 
     def handle_request_list(self, src: tuple[int, int], mission_type: int) -> None:
         if mission_type not in self.lists:

@@ -42,10 +42,12 @@ TYPE_MASK_PVA_YAW = mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 TYPE_MASK_PVA_YAW_RATE = 0
 #: rounds of telemetry requests at connect (each request sent up to 3 times without an ack)
 TELEMETRY_REQUEST_ROUNDS = 3
-#: tries of each parameter and mission-protocol step: QGroundControl re-sends a parameter
-#: read/write 5 times (ParameterManager::_maxReadWriteRetry), its mission manager 5 times; at
-#: 20 % loss each way one exchange fails 36 % of the time, six in a row 0.2 %
-PROTOCOL_RETRIES = 6
+#: tries of each parameter and mission-protocol step (a try costs its time-out only when the
+#: answer is lost). QGroundControl re-sends a parameter read/write 5 times
+#: (ParameterManager::_maxReadWriteRetry); on a radio link losing 20 % each way one exchange
+#: fails 36 % of the time, so 6 tries lose one of 7 limit parameters in 1.5 % of the reads and
+#: 10 tries in 0.03 %
+PROTOCOL_RETRIES = 10
 MSG = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in (
     "HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT", "SYS_STATUS",
     "BATTERY_STATUS", "EXTENDED_SYS_STATE", "ESTIMATOR_STATUS", "GPS_GLOBAL_ORIGIN",
@@ -277,8 +279,11 @@ class VehicleDriver:
             raise FenceError(f"{self.vehicle_id}: {exc}") from None
         items = fence.items()
         client = MissionClient(self.link, self.vehicle_id, timeout=timeout, retries=retries)
-        client.upload(items)
-        compare(items, client.download(), self.vehicle_id)
+        acknowledged = client.upload(items)
+        compare(items, client.download(), self.vehicle_id)  # the read-back decides
+        if not acknowledged:
+            log.info("%s: fence upload confirmed by its read-back (the MISSION_ACK was lost)",
+                     self.vehicle_id)
         for name, value in wanted.items():
             self.set_param(name, value, timeout=timeout, retries=retries)
         # read back what the vehicle holds now (a later PARAM_SET may have reset an earlier)

@@ -12,6 +12,8 @@ Mission protocol (mavlink.io/en/services/mission.html), ``mission_type = MAV_MIS
 * upload: ``MISSION_COUNT`` → the vehicle asks for each item (``MISSION_REQUEST_INT``, or the
   deprecated ``MISSION_REQUEST``) → ``MISSION_ITEM_INT`` → … → ``MISSION_ACK`` (result);
   a missing request is answered by re-sending the count (before the first) or the last item;
+  a final ack that never comes (ArduPilot does not answer a re-sent last item) leaves the
+  read-back to decide;
 * download: ``MISSION_REQUEST_LIST`` → ``MISSION_COUNT`` → ``MISSION_REQUEST_INT(seq)`` →
   ``MISSION_ITEM_INT`` for each → our ``MISSION_ACK``.
 
@@ -38,6 +40,8 @@ FENCE = mavlink.MAV_MISSION_TYPE_FENCE
 VERTEX_INCLUSION = mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
 FRAME_GLOBAL = mavlink.MAV_FRAME_GLOBAL
 _GLOBAL_FRAMES = (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT)
+#: waits for the final MISSION_ACK (the last item re-sent after each) before reading back
+FINAL_ACK_TRIES = 3
 
 
 class FenceError(RuntimeError):
@@ -130,7 +134,7 @@ class MissionClient:
     """The mission protocol for one ``mission_type`` on one link (one transfer at a time)."""
 
     def __init__(self, link: MavLink, name: str = "", mission_type: int = FENCE,
-                 timeout: float = 1.5, retries: int = 6) -> None:
+                 timeout: float = 1.5, retries: int = 10) -> None:
         self.link = link
         self.name = name or link.name
         self.mission_type = mission_type
@@ -140,7 +144,12 @@ class MissionClient:
     def _ids(self) -> tuple[int, int]:
         return self.link.target_system or 1, self.link.target_component
 
-    def upload(self, items: Sequence[FenceItem]) -> None:
+    def upload(self, items: Sequence[FenceItem]) -> bool:
+        """Upload ``items``; True when the vehicle acknowledged it, False when every item was
+        sent and asked for but the final MISSION_ACK never came (lost on the way back:
+        PX4 acknowledges a re-sent last item again, ArduPilot does not answer it at all), so
+        the caller must read the list back to know (:func:`compare`). Raises
+        :class:`FenceError` for a refusal or a vehicle that stops asking."""
         link = self.link
         ts, tc = self._ids()
         mt = self.mission_type
@@ -163,6 +172,11 @@ class MissionClient:
                                     lambda m: _mission_type(m) == mt)
                 if msg is None:
                     misses += 1
+                    if len(items) and last_sent == len(items) - 1 and \
+                            misses >= FINAL_ACK_TRIES:
+                        log.info("%s: no MISSION_ACK after the last fence item; reading it "
+                                 "back", self.name)
+                        return False
                     if misses >= self.retries:
                         step = "the first item request" if last_sent is None else (
                             f"the request after item {last_sent}")
@@ -181,7 +195,7 @@ class MissionClient:
                     if len(items) and last_sent != len(items) - 1:
                         raise FenceError(f"{self.name}: fence upload acknowledged before all "
                                          f"{len(items)} items were sent")
-                    return
+                    return True
                 seq = int(msg.seq)
                 if not 0 <= seq < len(items):
                     raise FenceError(f"{self.name}: fence upload: the vehicle asked for item "

@@ -189,6 +189,8 @@ class Commander:
                     break
                 log.info("%s: no ack for %s (attempt %d)", self.name, command_name(command),
                          attempts)
+                if link.signing_problem():
+                    break  # the vehicle drops our frames (its key, not loss): say so now
             if confirm is not None and result != MAV_RESULT_ACCEPTED and \
                     (result is None or attempts > 1) and \
                     self._wait_confirmed(confirm, timeout / speed):
