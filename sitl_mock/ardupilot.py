@@ -62,6 +62,11 @@ EKF_NO_POSITION = 0x00A7
 EKF_UNINITIALIZED = 0x0400
 BRAKE_DECEL = 7.5  # m/s^2, BRAKE_MODE_DECEL_RATE 750 cm/s/s
 FENCE_GIVE_UP_M = 100.0
+#: FS_OPTIONS bits the GCS failsafe looks at (ArduCopter Copter::FailsafeOption)
+FS_OPTION_CONTINUE_LANDING = 8
+FS_OPTION_PILOT_CONTROL = 16
+#: modes whose is_autopilot() is false: "pilot controlled" for FS_OPTIONS bit 4 (mode.h)
+PILOT_CONTROLLED_MODES = ("STABILIZE", "ALT_HOLD", "LOITER", "POSHOLD", "BRAKE")
 _ACCEPTED_MODES = ("STABILIZE", "ALT_HOLD", "GUIDED", "LOITER", "RTL", "LAND", "POSHOLD",
                    "BRAKE")
 
@@ -422,14 +427,7 @@ class ArduPilotAutopilot(Autopilot):
             if limit > 0 and t - since >= limit and not self.takeoff_pending():
                 self.disarm("auto disarm: landed")
                 return
-        # GCS failsafe (FS_GCS_ENABLE, FS_GCS_TIMEOUT)
-        if self.gcs_last_heartbeat is not None and not self._gcs_loss_done and not self.landed:
-            enabled = int(self.p("FS_GCS_ENABLE"))
-            if enabled and t - self.gcs_last_heartbeat > self.p("FS_GCS_TIMEOUT"):
-                self._gcs_loss_done = True
-                if self.mode not in ("LAND", "RTL"):
-                    mode = "LAND" if enabled == 5 else "RTL"
-                    self._failsafe("no connection to ground station", mode, "GCS Failsafe")
+        self._gcs_failsafe_check(t)
         # EKF failsafe (FS_EKF_ACTION 1: Land) after a second of bad estimate in the air
         if self.estimate_bad and not self.landed and not self._ekf_fs_done:
             if self._ekf_bad_since is None:
@@ -454,6 +452,48 @@ class ArduPilotAutopilot(Autopilot):
                 act = acts.get(int(self.p("BATT_FS_LOW_ACT")))
                 if act and self.mode not in ("LAND", "RTL"):
                     self._failsafe("low battery", act, "Battery 1 is low")
+
+    def _gcs_failsafe_check(self, t: float) -> None:
+        """``Copter::failsafe_gcs_check``: FS_GCS_TIMEOUT without a heartbeat from the GCS
+        (SYSID_MYGCS) starts the failsafe once; a heartbeat again clears it."""
+        if not int(self.p("FS_GCS_ENABLE")) or self.gcs_last_heartbeat is None:
+            return
+        lost = t - self.gcs_last_heartbeat > self.p("FS_GCS_TIMEOUT")
+        if lost and not self._gcs_loss_done:
+            self._gcs_loss_done = True
+            self._gcs_failsafe_on()
+        elif not lost and self._gcs_loss_done:
+            self._gcs_loss_done = False
+            self.statustext(4, "GCS Failsafe Cleared")
+
+    def _gcs_failsafe_on(self) -> None:
+        """``Copter::failsafe_gcs_on_event``: the FS_GCS_ENABLE action, unless landed (disarm)
+        or FS_OPTIONS says to continue (bit 3 landing, bit 4 pilot controlled modes)."""
+        enable = int(self.p("FS_GCS_ENABLE"))
+        options = int(self.p("FS_OPTIONS"))
+        reason = "no connection to ground station"
+        if self.landed:
+            self.statustext(4, "GCS Failsafe - Disarming")
+            self.disarm("failsafe: " + reason)
+            return
+        landing = self.mode == "LAND" or (self.mode == "RTL" and self.rtl_stage == "descend")
+        if landing and options & FS_OPTION_CONTINUE_LANDING:
+            self.statustext(4, "GCS Failsafe - Continuing Landing")
+            return
+        if options & FS_OPTION_PILOT_CONTROL and self.mode in PILOT_CONTROLLED_MODES:
+            self.statustext(4, "GCS Failsafe - Continuing Pilot Control")
+            return
+        # 1, 2 RTL; 3 SmartRTL or RTL; 4 SmartRTL or Land; 5 Land; 6 DO_LAND_START or RTL;
+        # 7 Brake or Land; anything else RTL (no SmartRTL path or mission here)
+        mode = {4: "LAND", 5: "LAND", 7: "BRAKE"}.get(enable, "RTL")
+        if mode == self.mode:
+            return
+        self._failsafe(reason, mode, "GCS Failsafe")
+
+    def accepts_gcs_heartbeat(self, sysid: int) -> bool:
+        # the GCS failsafe follows the heartbeat of SYSID_MYGCS only (GCS_MAVLINK
+        # sysid_myggcs_seen)
+        return sysid == int(self.p("SYSID_MYGCS"))
 
     # ------------------------------------------------------------------ geofence
     def fence_limits(self) -> tuple[bool, float | None, float | None]:

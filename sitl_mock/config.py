@@ -21,8 +21,8 @@ DEFAULT_REALISM = {"px4": frozenset(REALISM_FEATURES), "ardupilot": frozenset()}
 #: seconds from boot until the position estimate is valid and the vehicle can arm
 DEFAULT_READY_DELAY = {"px4": 7.0, "ardupilot": 3.0}
 #: the offboard-loss choices of ``--offboard-loss-action`` -> PX4 COM_OBL_RC_ACT
-OFFBOARD_LOSS_ACTIONS = {"position": 0, "altitude": 1, "manual": 2, "rtl": 3, "land": 4,
-                         "hold": 5, "terminate": 6, "disarm": 7}
+OFFBOARD_LOSS_ACTIONS = {"position": 0, "altitude": 1, "manual": 2, "stabilized": 2, "rtl": 3,
+                         "land": 4, "hold": 5, "terminate": 6, "disarm": 7}
 
 
 def default_quad(autopilot: str) -> QuadParams:

@@ -492,8 +492,13 @@ class Autopilot(ABC):
         return target_component is None or target_component in (0, self.cfg.compid)
 
     def _on_heartbeat(self, msg) -> None:
-        if msg.type == self.dialect.MAV_TYPE_GCS and msg.get_srcSystem() != self.cfg.sysid:
+        if msg.type == self.dialect.MAV_TYPE_GCS and msg.get_srcSystem() != self.cfg.sysid \
+                and self.accepts_gcs_heartbeat(msg.get_srcSystem()):
             self.gcs_last_heartbeat = self.sim_time
+
+    def accepts_gcs_heartbeat(self, sysid: int) -> bool:
+        """Whether a GCS heartbeat from ``sysid`` feeds the GCS-loss failsafe (PX4: any)."""
+        return True
 
     def _on_command_long(self, msg) -> None:
         if not self.for_me(msg.target_system, msg.target_component):

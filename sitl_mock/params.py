@@ -179,8 +179,15 @@ def ardupilot_specs(sysid: int) -> list[ParamSpec]:
         _i("PILOT_SPEED_UP", 250, INT16, "cm/s", 50, 500),
         _f("PILOT_TKOFF_ALT", 0.0, "cm"),
         # failsafes
-        _i("FS_GCS_ENABLE", 0, INT8, lo=0, hi=7),  # 0 disabled (ArduCopter's default), 1 RTL
+        # GCS failsafe (Parameters.cpp): 0 disabled (ArduCopter's default), 1 RTL, 2 RTL,
+        # 3 SmartRTL or RTL, 4 SmartRTL or Land, 5 Land, 6 DO_LAND_START or RTL, 7 Brake or Land
+        _i("FS_GCS_ENABLE", 0, INT8, lo=0, hi=7),
         _f("FS_GCS_TIMEOUT", 5.0, "s", 2.0, 120.0),
+        # bits: 0 continue in Auto on RC failsafe, 1 Auto on GCS failsafe, 2 Guided on RC
+        # failsafe, 3 landing on any failsafe, 4 pilot controlled modes on GCS failsafe (the
+        # default since 4.1: GCS_CONTINUE_IF_PILOT_CONTROL), 5 release gripper
+        _i("FS_OPTIONS", 16, INT32, lo=0, hi=63),
+        _i("SYSID_MYGCS", 255, INT16, lo=1, hi=255),  # the GCS whose heartbeat counts
         _i("FS_EKF_ACTION", 1, INT8, lo=0, hi=3),  # 1 Land
         _f("FS_EKF_THRESH", 0.8, "", 0.0, 1.0),
         _i("DISARM_DELAY", 10, INT8, "s", 0, 127),

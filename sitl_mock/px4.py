@@ -10,8 +10,8 @@ Failsafes, as PX4's commander (``commander/failsafe/failsafe.cpp``):
 
 * offboard loss: no setpoint for COM_OF_LOSS_T → the mode fallback COM_OBL_RC_ACT at once
   (it cannot be deferred): 0 Position (default; without RC sticks the mock holds position and
-  descends at MPC_LAND_SPEED, the "slow descent" real PX4 showed), 1 Altitude (same), 2 Manual
-  (same), 3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm;
+  descends at MPC_LAND_SPEED, the "slow descent" real PX4 showed), 1 Altitude (same),
+  2 Stabilized (same), 3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm;
 * GCS link loss (NAV_DLL_ACT, default 0 = disabled) after COM_DL_LOSS_T: Hold for
   COM_FAIL_ACT_T, then Hold / Return / Land / Terminate / Disarm; not while landing;
 * battery (COM_LOW_BAT_ACT, default 0 = warn only): at BAT_CRIT_THR Return (3) or Land (2), at
@@ -470,7 +470,8 @@ class PX4Autopilot(Autopilot):
         # loss flag and the failsafe state machine add ~0.3 s (OFFBOARD_LOSS_LATENCY).
         if self.mode == "OFFBOARD" and \
                 t - self.sp_last > self.p("COM_OF_LOSS_T") + OFFBOARD_LOSS_LATENCY:
-            action = {0: "POSCTL", 1: "ALTCTL", 2: "MANUAL", 3: "RTL", 4: "LAND", 5: "HOLD",
+            # failsafe.cpp fromOffboardLossActParam: 2 is Stabilized
+            action = {0: "POSCTL", 1: "ALTCTL", 2: "STABILIZED", 3: "RTL", 4: "LAND", 5: "HOLD",
                       6: "TERMINATE", 7: "DISARM"}.get(int(self.p("COM_OBL_RC_ACT")), "POSCTL")
             self._failsafe("offboard signal lost", action)
         # GCS link loss: deferred by COM_FAIL_ACT_T (Hold meanwhile)

@@ -5,7 +5,8 @@ It connects (first heartbeat, system id), asks for telemetry at the rates the fl
 EKF_STATUS_REPORT), for the local origin (``REQUEST_MESSAGE`` GPS_GLOBAL_ORIGIN and
 HOME_POSITION) and for AUTOPILOT_VERSION (its capabilities choose the parameter encoding), and
 wraps the flavour's commands, the parameter protocol (:mod:`vehicles.params`, the vehicle's
-limits :mod:`vehicles.limits`) and the fence upload (:mod:`vehicles.fence`).
+limits :mod:`vehicles.limits`, its link-loss failsafe :mod:`vehicles.failsafe`) and the fence
+upload (:mod:`vehicles.fence`).
 
 Setpoints go out as ``SET_POSITION_TARGET_LOCAL_NED`` in ``MAV_FRAME_LOCAL_NED``: position,
 velocity, acceleration feed-forward, yaw and — with an 11th column — yaw rate (type mask 0:
@@ -26,6 +27,7 @@ import numpy as np
 
 from vehicles.autopilots import Autopilot, Commander, CommandResult, autopilot_for
 from vehicles.autopilots.base import message_name
+from vehicles.failsafe import FailsafeChange, LinkLossFailsafe
 from vehicles.fence import FenceError, FenceReport, FenceSpec, MissionClient, compare
 from vehicles.frames import GeodeticLike, LocalFrame
 from vehicles.limits import VehicleLimits
@@ -294,6 +296,50 @@ class VehicleDriver:
                                  f"setting {value:g}")
         return FenceReport(len(items), fence.max_altitude,
                            {k: float(v) for k, v in held.items()}, action)
+
+    # ---- link-loss failsafe (vehicles.failsafe) -------------------------------------------
+    def read_link_failsafe(self, *, timeout: float = 1.0,
+                           retries: int = PROTOCOL_RETRIES) -> LinkLossFailsafe:
+        """What the autopilot does by itself when the ground station falls silent (PX4
+        NAV_DLL_ACT / COM_DL_LOSS_T, COM_OBL_RC_ACT / COM_OF_LOSS_T; ArduPilot FS_GCS_ENABLE /
+        FS_GCS_TIMEOUT, FS_OPTIONS, GUID_TIMEOUT), read now; raises ParamError."""
+        values = self.read_params(self.autopilot.failsafe_parameters, timeout=timeout,
+                                  retries=retries)
+        return self.autopilot.failsafe_from_parameters({k: float(v) for k, v in values.items()})
+
+    def set_link_failsafe(self, action: str = "land", *, gcs_timeout: float | None = None,
+                          timeout: float = 1.0,
+                          retries: int = PROTOCOL_RETRIES) -> FailsafeChange:
+        """Make the autopilot ``action`` ("hold", "rtl" or "land") on its own when the ground
+        station is lost — after ``gcs_timeout`` s without its heartbeat (None: the vehicle's
+        setting), and on PX4 also when the setpoints stop (COM_OBL_RC_ACT). Each parameter is
+        set and confirmed, then the whole failsafe read back. Returns the previous values (for
+        :meth:`restore_parameters` after the flight) and the new failsafe. Raises ParamError
+        (one line naming the vehicle) for a refused value or an action the flavour lacks."""
+        before = self.read_params(self.autopilot.failsafe_parameters, timeout=timeout,
+                                  retries=retries)
+        current = {k: float(v) for k, v in before.items()}
+        try:
+            wanted = self.autopilot.failsafe_settings(action, gcs_timeout, current)
+        except ValueError as exc:
+            raise ParamError(f"{self.vehicle_id}: {exc}") from None
+        previous = {name: current[name] for name in wanted}
+        for name, value in wanted.items():
+            if current[name] != value:
+                self.set_param(name, value, timeout=timeout, retries=retries)
+        now = self.read_link_failsafe(timeout=timeout, retries=retries)
+        for name, value in wanted.items():
+            if now.parameters[name] != value:
+                raise ParamError(f"{self.vehicle_id}: {name} reads {now.parameters[name]:g} "
+                                 f"after setting {value:g}")
+        return FailsafeChange(previous, now)
+
+    def restore_parameters(self, values: dict[str, float], *, timeout: float = 1.0,
+                           retries: int = PROTOCOL_RETRIES) -> None:
+        """Set each parameter back (e.g. :attr:`FailsafeChange.previous` after the flight),
+        each confirmed; raises ParamError naming the first that could not be set."""
+        for name, value in values.items():
+            self.set_param(name, value, timeout=timeout, retries=retries)
 
     # ---- commands (raise CommandError on refusal) ----------------------------------------
     def set_mode(self, mode: str) -> CommandResult:

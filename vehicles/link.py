@@ -787,6 +787,9 @@ class MavLink:
         self._next_hb = 0.0
         self._next_ts = 0.0
         self._closed = False
+        #: the GCS heartbeat (1 Hz). False: a listen-only link whose vehicle's GCS-loss
+        #: failsafe (PX4 NAV_DLL_ACT, ArduPilot FS_GCS_ENABLE) sees no ground station
+        self.send_heartbeats = True
 
     # ---- lifecycle ---------------------------------------------------------------------------
     def open(self) -> MavLink:
@@ -1002,7 +1005,8 @@ class MavLink:
         if self._transport is not None:
             self._transport.flush()
         if now >= self._next_hb:
-            self._send_heartbeat()
+            if self.send_heartbeats:
+                self._send_heartbeat()
             self._next_hb = max(self._next_hb + self.heartbeat_period, now)
         if now >= self._next_ts:
             if self.target_system is not None:

@@ -12,12 +12,16 @@ report is ``EKF_STATUS_REPORT`` (ArduPilot refuses ESTIMATOR_STATUS: "No ap_mess
 id (230)"). Geofence (AC_Fence): ``FENCE_TYPE`` bitmask (1 max altitude, 2 circle, 4 polygon,
 8 min altitude), ``FENCE_ALT_MAX`` (m above home), ``FENCE_ACTION`` (Copter: 0 report only,
 1 RTL or land, 2 always land, 3 SmartRTL or RTL or land, 4 brake or land, 5 SmartRTL or land),
-and ``FENCE_ENABLE`` set last.
+and ``FENCE_ENABLE`` set last. Link-loss failsafe (:mod:`vehicles.failsafe`): ``FS_GCS_ENABLE``
+after ``FS_GCS_TIMEOUT``, with the exceptions of ``FS_OPTIONS``.
 """
 
 from __future__ import annotations
 
+import math
+
 from vehicles.autopilots.base import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, Autopilot, Commander
+from vehicles.failsafe import LinkLossFailsafe
 from vehicles.limits import VehicleLimits
 from vehicles.link import mavlink
 
@@ -32,6 +36,36 @@ FENCE_TYPE_ALT_MAX = 1
 FENCE_TYPE_POLYGON = 4
 MSG_ID_ESTIMATOR_STATUS = 230
 MSG_ID_EKF_STATUS_REPORT = 193
+
+# ---- link-loss failsafe (ArduCopter Parameters.cpp FS_GCS_ENABLE / FS_GCS_TIMEOUT /
+# FS_OPTIONS, events.cpp Copter::failsafe_gcs_on_event and do_failsafe_action) -------------
+#: FS_GCS_ENABLE (after FS_GCS_TIMEOUT without a heartbeat from MAV_GCS_SYSID): value -> action
+FS_GCS_ENABLE = {
+    0: ("none", "disabled: ArduCopter does nothing when the ground station falls silent (the "
+                "default)"),
+    1: ("rtl", "RTL: it climbs to RTL_ALT, returns home and lands (Land if RTL is refused)"),
+    2: ("rtl", "RTL (its old 'continue the mission in Auto' is FS_OPTIONS bit 1 since 4.0)"),
+    3: ("smart_rtl", "SmartRTL back along its path, else RTL, else Land"),
+    4: ("smart_rtl", "SmartRTL back along its path, else Land"),
+    5: ("land", "Land where it is"),
+    6: ("rtl", "Auto from the mission's DO_LAND_START, else RTL"),
+    7: ("hold", "Brake: it stops and hovers where it is (Land if Brake is refused)"),
+}
+#: FS_OPTIONS bits (ParametersG2): bit -> what it does
+FS_OPTIONS_BITS = {
+    1: "continue in Auto on RC failsafe", 2: "continue in Auto on GCS failsafe",
+    4: "continue in Guided on RC failsafe", 8: "continue a landing on any failsafe",
+    16: "continue in pilot controlled modes (Stabilize, AltHold, Loiter, PosHold, Brake...) on "
+        "GCS failsafe", 32: "release the gripper",
+}
+FS_OPTION_CONTINUE_LANDING = 8
+FS_OPTION_GCS_CONTINUE_PILOT_CONTROL = 16
+#: modes that are not ``is_autopilot()`` (ArduCopter mode.h): "pilot controlled" for FS_OPTIONS
+PILOT_CONTROLLED_MODES = ("STABILIZE", "ACRO", "ALT_HOLD", "LOITER", "POSHOLD", "BRAKE", "SPORT",
+                          "DRIFT", "FLOWHOLD", "ZIGZAG", "AUTOTUNE", "THROW")
+#: LINK_LOSS_ACTIONS -> FS_GCS_ENABLE
+FAILSAFE_SETTINGS = {"hold": 7, "rtl": 1, "land": 5}
+FS_GCS_TIMEOUT_RANGE = (2.0, 120.0)  # s
 
 COPTER_MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER",
                 6: "RTL", 7: "CIRCLE", 9: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP",
@@ -83,6 +117,53 @@ class ArduPilot(Autopilot):
                 "FENCE_ALT_MAX": float(max_altitude),
                 "FENCE_ACTION": float(self._fence_action(action)),
                 "FENCE_ENABLE": 1.0}
+
+    failsafe_parameters = ("FS_GCS_ENABLE", "FS_GCS_TIMEOUT", "FS_OPTIONS", "GUID_TIMEOUT")
+
+    def failsafe_from_parameters(self, params: dict[str, float]) -> LinkLossFailsafe:
+        enable = int(params["FS_GCS_ENABLE"])
+        options = int(params["FS_OPTIONS"])
+        gcs, gcs_text = FS_GCS_ENABLE.get(enable, ("rtl", f"value {enable} is not documented "
+                                                          f"(ArduCopter falls back to RTL)"))
+        bits = [text for bit, text in FS_OPTIONS_BITS.items() if options & bit]
+        ignored: tuple[str, ...] = ()
+        if options & FS_OPTION_CONTINUE_LANDING:
+            ignored += ("LAND",)
+        if options & FS_OPTION_GCS_CONTINUE_PILOT_CONTROL:
+            ignored += PILOT_CONTROLLED_MODES
+        guid = float(params["GUID_TIMEOUT"])
+        return LinkLossFailsafe(
+            self.name, gcs, float(params["FS_GCS_TIMEOUT"]), "hold", guid,
+            {k: float(params[k]) for k in self.failsafe_parameters},
+            {"FS_GCS_ENABLE": gcs_text,
+             "FS_GCS_TIMEOUT": "seconds without a ground-station heartbeat before FS_GCS_ENABLE",
+             "FS_OPTIONS": "; ".join(bits) if bits else "no exceptions",
+             "GUID_TIMEOUT": f"GUIDED stops velocity/acceleration targets {guid:g} s after the "
+                             f"last one and holds position (no other action)"},
+            ignored_in=ignored)
+
+    def failsafe_settings(self, action: str, gcs_timeout: float | None,
+                          current: dict[str, float]) -> dict[str, float]:
+        """FS_GCS_ENABLE for ``action``, and FS_OPTIONS with bit 3 set (a landing in progress —
+        the flight's own, or its interrupt's — is not turned into an RTL) and bit 4 cleared
+        (no pilot: the default 16 would keep a vehicle the executor holds in BRAKE hovering
+        for good when the ground station dies)."""
+        try:
+            enable = FAILSAFE_SETTINGS[action]
+        except KeyError:
+            raise ValueError(f"link-loss action {action!r}: use one of "
+                             f"{', '.join(FAILSAFE_SETTINGS)}") from None
+        options = int(current.get("FS_OPTIONS", 0))
+        options = (options | FS_OPTION_CONTINUE_LANDING) & ~FS_OPTION_GCS_CONTINUE_PILOT_CONTROL
+        out = {"FS_OPTIONS": float(options)}
+        if gcs_timeout is not None:
+            lo, hi = FS_GCS_TIMEOUT_RANGE
+            if not (math.isfinite(gcs_timeout) and lo <= gcs_timeout <= hi):
+                raise ValueError(f"FS_GCS_TIMEOUT: {gcs_timeout:g} s is outside ArduCopter's "
+                                 f"{lo:g}..{hi:g} s")
+            out["FS_GCS_TIMEOUT"] = float(gcs_timeout)
+        out["FS_GCS_ENABLE"] = float(enable)  # last: the options are in place when it acts
+        return out
 
     def estimator_message(self) -> str:
         return "EKF_STATUS_REPORT"

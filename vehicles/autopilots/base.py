@@ -23,6 +23,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
+from vehicles.failsafe import LinkLossFailsafe
 from vehicles.limits import VehicleLimits
 from vehicles.link import MavLink, dialect_module, mavlink
 
@@ -312,6 +313,21 @@ class Autopilot(ABC):
     def fence_parameters(self, max_altitude: float, action: str) -> dict[str, float]:
         """Parameters (in the order to set them) that enable the uploaded inclusion polygon
         and an altitude ceiling ``max_altitude`` m above home, with breach ``action``."""
+
+    #: the parameters of the link-loss failsafe (:mod:`vehicles.failsafe`), in reading order
+    failsafe_parameters: ClassVar[tuple[str, ...]] = ()
+
+    def failsafe_from_parameters(self, params: dict[str, float]) -> LinkLossFailsafe:
+        """The link-loss failsafe the values of :attr:`failsafe_parameters` describe."""
+        raise NotImplementedError(f"{self.name}: no link-loss failsafe model")
+
+    def failsafe_settings(self, action: str, gcs_timeout: float | None,
+                          current: dict[str, float]) -> dict[str, float]:
+        """The parameter values (in the order to set them) for the GCS-loss failsafe
+        ``action`` (one of :data:`vehicles.failsafe.LINK_LOSS_ACTIONS`) after ``gcs_timeout``
+        s (None: keep the vehicle's), given the ``current`` values; ValueError for an action
+        or time-out the autopilot cannot take."""
+        raise NotImplementedError(f"{self.name}: no link-loss failsafe model")
 
     def estimator_message(self) -> str:
         """The estimator report this flavour sends (ESTIMATOR_STATUS / EKF_STATUS_REPORT)."""

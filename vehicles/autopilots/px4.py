@@ -11,7 +11,9 @@ Parameters are encoded byte-wise (``MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWIS
 ``MPC_*`` (m/s, m/s²) and ``COM_OF_LOSS_T`` (s), see :mod:`vehicles.limits`. Geofence
 (navigator/geofence_params.c): the uploaded polygon is used as it is, ``GF_MAX_VER_DIST`` (m
 above home, 0 = off) caps the altitude and ``GF_ACTION`` says what a breach does (0 none,
-1 warning, 2 Hold mode — the default, 3 Return, 4 Terminate, 5 Land).
+1 warning, 2 Hold mode — the default, 3 Return, 4 Terminate, 5 Land). Link-loss failsafe
+(:mod:`vehicles.failsafe`): ``NAV_DLL_ACT`` after ``COM_DL_LOSS_T`` without a GCS heartbeat,
+``COM_OBL_RC_ACT`` after ``COM_OF_LOSS_T`` without setpoints.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from __future__ import annotations
 import math
 
 from vehicles.autopilots.base import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, Autopilot, Commander
+from vehicles.failsafe import LinkLossFailsafe
 from vehicles.limits import VehicleLimits
 from vehicles.link import mavlink
 
@@ -26,6 +29,33 @@ LIMIT_SOURCES = {"horizontal_speed": "MPC_XY_VEL_MAX", "climb_speed": "MPC_Z_VEL
                  "descent_speed": "MPC_Z_VEL_MAX_DN", "horizontal_acceleration": "MPC_ACC_HOR_MAX",
                  "up_acceleration": "MPC_ACC_UP_MAX", "down_acceleration": "MPC_ACC_DOWN_MAX",
                  "offboard_timeout": "COM_OF_LOSS_T"}
+
+# ---- link-loss failsafe (PX4 commander: Failsafe::fromNavDllOrRclActParam and
+# fromOffboardLossActParam in failsafe.cpp, parameter definitions in commander_params) ----
+#: NAV_DLL_ACT ("GCS connection loss failsafe mode", after COM_DL_LOSS_T): value -> action
+NAV_DLL_ACT = {
+    0: ("none", "disabled: PX4 does nothing when the ground station falls silent (the default)"),
+    1: ("hold", "Hold mode: it stops and hovers where it is"),
+    2: ("rtl", "Return mode: it climbs to RTL_RETURN_ALT, flies home and lands"),
+    3: ("land", "Land mode: it lands where it is"),
+    5: ("terminate", "Terminate: motors off, it falls (a parachute, if any, opens)"),
+    6: ("disarm", "Disarm (lockdown): motors off at once, in the air too"),
+}
+#: COM_OBL_RC_ACT ("offboard loss failsafe mode", after COM_OF_LOSS_T without setpoints)
+COM_OBL_RC_ACT = {
+    0: ("position", "Position mode (the default); without RC sticks real PX4 was seen to hover "
+                    "and slowly descend"),
+    1: ("altitude", "Altitude mode (holds altitude, not position; meant for RC sticks)"),
+    2: ("stabilized", "Stabilized mode (attitude only; meant for RC sticks)"),
+    3: ("rtl", "Return mode: climbs to RTL_RETURN_ALT, flies home, lands"),
+    4: ("land", "Land mode: lands where it is"),
+    5: ("hold", "Hold mode: stops and hovers where it is"),
+    6: ("terminate", "Terminate: motors off, it falls"),
+    7: ("disarm", "Disarm: motors off at once"),
+}
+#: LINK_LOSS_ACTIONS -> (NAV_DLL_ACT, COM_OBL_RC_ACT)
+FAILSAFE_SETTINGS = {"hold": (1, 5), "rtl": (2, 3), "land": (3, 4)}
+COM_DL_LOSS_T_RANGE = (5, 300)  # s, integer (commander_params)
 
 MAIN_MODES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
               7: "STABILIZED", 8: "RATTITUDE", 9: "SIMPLE", 10: "TERMINATION"}
@@ -92,3 +122,39 @@ class PX4(Autopilot):
     def fence_parameters(self, max_altitude: float, action: str) -> dict[str, float]:
         return {"GF_MAX_VER_DIST": float(max_altitude),
                 "GF_ACTION": float(self._fence_action(action))}
+
+    failsafe_parameters = ("NAV_DLL_ACT", "COM_DL_LOSS_T", "COM_FAIL_ACT_T", "COM_OBL_RC_ACT",
+                           "COM_OF_LOSS_T")
+
+    def failsafe_from_parameters(self, params: dict[str, float]) -> LinkLossFailsafe:
+        dll = int(params["NAV_DLL_ACT"])
+        obl = int(params["COM_OBL_RC_ACT"])
+        gcs, gcs_text = NAV_DLL_ACT.get(dll, ("unknown", f"value {dll} is not documented"))
+        off, off_text = COM_OBL_RC_ACT.get(obl, ("unknown", f"value {obl} is not documented"))
+        delay = float(params["COM_FAIL_ACT_T"])
+        return LinkLossFailsafe(
+            self.name, gcs, float(params["COM_DL_LOSS_T"]), off, float(params["COM_OF_LOSS_T"]),
+            {k: float(params[k]) for k in self.failsafe_parameters},
+            {"NAV_DLL_ACT": gcs_text,
+             "COM_DL_LOSS_T": "seconds without a ground-station heartbeat before NAV_DLL_ACT",
+             "COM_FAIL_ACT_T": f"the vehicle holds {delay:g} s before a failsafe action "
+                               f"(a pilot could take over meanwhile)",
+             "COM_OBL_RC_ACT": off_text,
+             "COM_OF_LOSS_T": "seconds without offboard setpoints before COM_OBL_RC_ACT"},
+            ignored_in=("AUTO.LAND", "AUTO.PRECLAND"))
+
+    def failsafe_settings(self, action: str, gcs_timeout: float | None,
+                          current: dict[str, float]) -> dict[str, float]:
+        try:
+            dll, obl = FAILSAFE_SETTINGS[action]
+        except KeyError:
+            raise ValueError(f"link-loss action {action!r}: use one of "
+                             f"{', '.join(FAILSAFE_SETTINGS)}") from None
+        out = {"NAV_DLL_ACT": float(dll), "COM_OBL_RC_ACT": float(obl)}
+        if gcs_timeout is not None:
+            lo, hi = COM_DL_LOSS_T_RANGE
+            if not (math.isfinite(gcs_timeout) and lo <= round(gcs_timeout) <= hi):
+                raise ValueError(f"COM_DL_LOSS_T: {gcs_timeout:g} s is outside PX4's "
+                                 f"{lo}..{hi} s")
+            out["COM_DL_LOSS_T"] = float(round(gcs_timeout))
+        return out
