@@ -175,6 +175,8 @@ def test_open_errors_are_one_line_link_errors() -> None:
         holder.close()
     with pytest.raises(LinkError, match="cannot resolve host 'no-such-host.invalid'"):
         MavLink("udpout://no-such-host.invalid:14550").open()
+    with pytest.raises(LinkError, match="cannot resolve host 'no-such-host.invalid'"):
+        MavLink("tcp://no-such-host.invalid:5760").open()  # at open, not at the first send
     with pytest.raises(LinkError, match="pyserial|cannot open"):
         MavLink("serial:///dev/ttyNOPE0:57600").open()
     with pytest.raises(LinkError, match="cannot connect"):

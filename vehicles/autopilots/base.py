@@ -134,8 +134,11 @@ class Commander:
     def _on_message(self, msg: Any, now: float) -> None:
         kind = msg.get_type()
         if kind == "COMMAND_ACK":
-            target = getattr(msg, "target_system", 0)
-            if target not in (0, self.link.source[0]):
+            # ours only: the vehicle addresses the ack to the sender (a GCS whose commands
+            # GcsForwarder passes on gets its acks through our link too)
+            sysid, compid = self.link.source
+            if getattr(msg, "target_system", 0) not in (0, sysid) or \
+                    getattr(msg, "target_component", 0) not in (0, compid):
                 return
             with self._cond:
                 self._acks.append(msg)
