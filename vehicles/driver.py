@@ -96,8 +96,8 @@ class VehicleDriver:
         self.tracker = StateTracker(
             vehicle_id, mission_origin, self.autopilot.decode_mode,
             on_change=(lambda old, new: on_change(vehicle_id, old, new)) if on_change else None)
-        # the tracker listens first: a heartbeat is in the state before the commander, which
-        # confirms commands from it, looks
+        # the tracker listens first, so a heartbeat is already in the state when the
+        # commander (which confirms commands whose ack was lost from the state) sees it
         self.link.add_listener(self.tracker)
         self.commander = Commander(
             self.link, vehicle_id,

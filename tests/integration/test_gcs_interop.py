@@ -70,9 +70,11 @@ class FakeQgc:
 def test_gcs_sees_every_vehicle_and_commands_need_control():
     clock = ScaledClock()
     hub = LinkHub(clock)
-    with fleet(specs(2, "px4")) as f:
-        drivers = [connect(url, "px4", vehicle_id=f"uav{i + 1}", clock=clock, hub=hub)
-                   for i, url in enumerate(f.urls)]
+    flavours = ("px4", "ardupilot")
+    vs = [specs(2, ap)[i] for i, ap in enumerate(flavours)]
+    with fleet(vs) as f:
+        drivers = [connect(url, ap, vehicle_id=f"uav{i + 1}", clock=clock, hub=hub)
+                   for i, (url, ap) in enumerate(zip(f.urls, flavours, strict=True))]
         try:
             _session(drivers, hub, clock, control=False)
             _session(drivers, hub, clock, control=True)
@@ -116,7 +118,7 @@ def _session(drivers, hub, clock, control: bool) -> None:
             # and the vehicle's ack reaches the GCS
             wait_for(lambda: any(a.command == mavlink.MAV_CMD_DO_SET_MODE for a in qgc.acks),
                      "the ack at the GCS")
-            assert drivers[1].state().mode == "AUTO.LOITER"
+            assert drivers[1].state().mode == "STABILIZE"
     finally:
         qgc.close()
         fw.close()
