@@ -14,6 +14,11 @@ simulated-time / wall-time ratio and sustained telemetry rate.
 3. 10 processes over UDP at x10 (the goal: each keeps up, telemetry at its nominal rates)
    and free running (capacity of this machine shared by 10 vehicles).
 
+4. (``--lossy-only``) the ground station's mode changes over a link losing 20 % each way
+   (``--packet-loss 20,both``), alternating the round-1 command (three sends, the ack the only
+   proof) and ``VehicleDriver.set_mode`` (five sends, a heartbeat showing the mode proves it
+   too): the share that succeeds and the time it takes (link-clock seconds, medians, p95).
+
 Vehicles fly during the measurement (takeoff, then DO_REPOSITION legs of 40 m), so the
 position controller runs. The ground station here decodes only LOCAL_POSITION_NED headers
 (time_boot_ms), so that the client does not eat the CPU it measures. Figures are medians.
@@ -241,6 +246,61 @@ def print_figures(seeds: int) -> None:
           "plan: 0.05-0.07 m median)")
 
 
+class _ScaledClock:
+    """The link clock of a flight at ``speedup`` (link-clock s = the mock's simulated s)."""
+
+    def __init__(self, speedup: float) -> None:
+        self.speedup = speedup
+        self._t0 = time.monotonic()
+
+    def now(self) -> float:
+        return (time.monotonic() - self._t0) * self.speedup
+
+
+def lossy_commands(base: int, n: int, speedup: float = 5.0, loss: int = 20) -> None:
+    """Mode changes over a lossy link: round-1 (ack only, 3 sends) against set_mode."""
+    from vehicles.driver import VehicleDriver
+    from vehicles.frames import Geodetic
+
+    spec = VehicleSpec(0, 1, default_home(0), extra_args=("--packet-loss", f"{loss},both"))
+    with MockFleet([spec], speedup=speedup, ready_delay=1.0, base_port=free_base(1, base)) \
+            as fleet:
+        clock = _ScaledClock(speedup)
+        drv = VehicleDriver("uav1", fleet.urls[0], "px4", Geodetic(*default_home(0)),
+                            clock=clock)
+        drv.connect(30 * speedup)
+        out: dict[str, list[tuple[bool, float, str]]] = {"round-1": [], "state-confirmed": []}
+        try:
+            for i in range(2 * n):
+                mode = ("AUTO.LAND", "AUTO.LOITER")[(i // 2) % 2]
+                style = ("round-1", "state-confirmed")[i % 2]
+                t0 = clock.now()
+                if style == "round-1":
+                    res = drv.commander.command_long(mavlink.MAV_CMD_DO_SET_MODE,
+                                                     drv.autopilot.mode_params(mode), retries=3)
+                    out[style].append((res.accepted, clock.now() - t0, "ack"))
+                else:
+                    try:
+                        res = drv.set_mode(mode)
+                        out[style].append((True, clock.now() - t0, res.confirmed_by))
+                    except Exception:  # noqa: BLE001 - a failure is what is counted
+                        out[style].append((False, clock.now() - t0, "-"))
+                deadline = time.monotonic() + 10.0
+                while drv.state().mode != mode and time.monotonic() < deadline:
+                    time.sleep(0.01)  # same start state for the next command
+        finally:
+            drv.close()
+    print(f"mode changes over a link losing {loss} % each way ({n} each, x{speedup:g}):")
+    for style, rows in out.items():
+        ok = [t for good, t, _ in rows if good]
+        by_state = sum(1 for good, _, by in rows if good and by == "state")
+        times = sorted(ok) or [float("nan")]
+        p95 = times[min(len(times) - 1, int(0.95 * len(times)))]
+        print(f"  {style:16s} succeeded {len(ok):3d}/{len(rows)} "
+              f"({100 * len(ok) / len(rows):5.1f} %), {by_state} confirmed by the heartbeat; "
+              f"time median {statistics.median(times):.3f} s, p95 {p95:.2f} s (link clock)")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="shorter windows")
@@ -249,7 +309,13 @@ def main() -> int:
     g = ap.add_mutually_exclusive_group()
     g.add_argument("--figures-only", action="store_true")
     g.add_argument("--speed-only", action="store_true")
+    g.add_argument("--lossy-only", action="store_true",
+                   help="only the mode changes over a 20 %% lossy link")
+    ap.add_argument("--commands", type=int, default=100, help="mode changes per style (lossy)")
     a = ap.parse_args()
+    if a.lossy_only:
+        lossy_commands(a.base_port + 300, a.commands)
+        return 0
     window, repeats = (1.5, 2) if a.quick else (3.0, 3)
     print(f"sitl_mock benchmark on {os.cpu_count()} cores (python {sys.version.split()[0]})")
     if not a.speed_only:
@@ -267,6 +333,7 @@ def main() -> int:
     med, rate, worst = fleet_run(10, 1000.0, a.base_port + 200, window, repeats)
     print(f"UDP, 10 vehicles, free running:           sim/wall x{med:7.1f} each "
           f"(worst x{worst:.1f}, total x{10 * med:.0f})   LOCAL_POSITION_NED {rate:5.1f} Hz")
+    lossy_commands(a.base_port + 300, 30 if a.quick else a.commands)
     return 0
 
 
