@@ -3,7 +3,10 @@
 # `executor plan scenarios/wind_turbine.yaml` (arming is ~2.7 s before mission time 0) that is
 # t ~ 5.25 s, while uav3 crosses in front of the blade from its east side to its west side: it is
 # pushed along its path > 1 m (η) off its plan, replans alone and rejoins it for the west sweep.
-# The times depend on the plan; tests/executor/test_monitor.py places its gust from the plan.
+# The times depend on the plan and on how long before t = 0 the vehicles arm (the flight's
+# transit gate: the time between "all vehicles armed" and "mission clock started" that a dry
+# run prints, in simulated seconds); `at` = that interval + the mission time of the crossing.
+# tests/executor/test_monitor.py places its gust from the plan.
 #   executor dry-run plan.mcap --faults uav3=scenarios/faults/gust.yaml --speedup 2
 clock: arming
 events:
