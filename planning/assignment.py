@@ -46,8 +46,9 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from itertools import chain
 from typing import Any
 
 import numpy as np
@@ -675,10 +676,10 @@ def _heuristic_routes(
     def task_of(d: int, vertex: int) -> int:
         return local_tasks[d][vertex - 2]
 
-    improved = True
-    while improved:
-        improved = False
-        # relocate: one task anywhere (the drone of the longest route first)
+    Move = tuple[int, list[int], int, list[int]]  # (d, new tour of d, e, new tour of e)
+
+    def relocations() -> Iterator[Move]:
+        """One task anywhere (the drone of the longest route first)."""
         for d in sorted(range(n_drones), key=lambda k: -costs[k]):
             for i in range(len(tours[d])):
                 q = task_of(d, tours[d][i])
@@ -691,18 +692,10 @@ def _heuristic_routes(
                         if e == d and pos == i:
                             continue
                         te = base[:pos] + [local_of[e][q]] + base[pos:]
-                        if try_pair(d, te if e == d else rest, e, te):
-                            improved = True
-                            break
-                    if improved:
-                        break
-                if improved:
-                    break
-            if improved:
-                break
-        if improved:
-            continue
-        # swap: a task of d with a task of e, each into the other's place
+                        yield d, te if e == d else rest, e, te
+
+    def swaps() -> Iterator[Move]:
+        """A task of d with a task of e, each into the other's place."""
         for d in range(n_drones):
             for e in range(d + 1, n_drones):
                 for i in range(len(tours[d])):
@@ -711,22 +704,12 @@ def _heuristic_routes(
                         continue
                     for j in range(len(tours[e])):
                         qj = task_of(e, tours[e][j])
-                        if qj not in local_of[d]:
-                            continue
-                        td = tours[d][:i] + [local_of[d][qj]] + tours[d][i + 1:]
-                        te = tours[e][:j] + [local_of[e][qi]] + tours[e][j + 1:]
-                        if try_pair(d, td, e, te):
-                            improved = True
-                            break
-                    if improved:
-                        break
-                if improved:
-                    break
-            if improved:
-                break
-        if improved:
-            continue
-        # or-opt (segments of 2–3 moved within the tour) and 2-opt
+                        if qj in local_of[d]:
+                            yield (d, tours[d][:i] + [local_of[d][qj]] + tours[d][i + 1:],
+                                   e, tours[e][:j] + [local_of[e][qi]] + tours[e][j + 1:])
+
+    def reorders() -> Iterator[Move]:
+        """Or-opt (segments of 2–3 moved within the tour, either way round), then 2-opt."""
         for d in range(n_drones):
             tour = tours[d]
             n = len(tour)
@@ -734,27 +717,14 @@ def _heuristic_routes(
                 for i in range(n - length + 1):
                     seg, rest = tour[i:i + length], tour[:i] + tour[i + length:]
                     for pos in range(len(rest) + 1):
-                        if pos == i:
-                            continue
-                        for piece in (seg, seg[::-1]):
-                            if try_pair(d, rest[:pos] + piece + rest[pos:], d, []):
-                                improved = True
-                                break
-                        if improved:
-                            break
-                    if improved:
-                        break
-                if improved:
-                    break
-            if improved:
-                break
+                        if pos != i:
+                            for piece in (seg, seg[::-1]):
+                                yield d, rest[:pos] + piece + rest[pos:], d, []
             for i in range(n - 1):
                 for k in range(i + 1, n):
-                    if try_pair(d, tour[:i] + tour[i:k + 1][::-1] + tour[k + 1:], d, []):
-                        improved = True
-                        break
-                if improved:
-                    break
-            if improved:
-                break
+                    yield d, tour[:i] + tour[i:k + 1][::-1] + tour[k + 1:], d, []
+
+    # first improvement; after every accepted move the neighbourhoods restart from relocations
+    while any(try_pair(*move) for move in chain(relocations(), swaps(), reorders())):
+        pass
     return tours
