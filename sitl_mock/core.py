@@ -790,6 +790,24 @@ class Autopilot(ABC):
         if after is not None:
             after()
 
+    def reposition_target(self, p: tuple, frame: int | None) -> tuple[float, float, float]:
+        """Local NED target of MAV_CMD_DO_REPOSITION (params 5–7: lat, lon, alt; a NaN keeps the
+        current estimate's value; COMMAND_INT carries degE7 and its frame says whether the
+        altitude is relative to home or AMSL)."""
+        d = self.dialect
+        lat, lon, alt = p[4], p[5], p[6]
+        if frame is not None:
+            lat, lon = lat * 1e-7, lon * 1e-7
+        e = self.est
+        x, y = (e.x, e.y) if not (math.isfinite(lat) and math.isfinite(lon)) \
+            else self.proj.project(lat, lon)
+        if math.isfinite(alt):
+            rel = frame in (d.MAV_FRAME_GLOBAL_RELATIVE_ALT, d.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+            z = -alt if rel else self.proj.alt0_m - alt
+        else:
+            z = e.z
+        return x, y, z
+
     def reject(self) -> int:
         """A refusal for a state that may pass: PX4 TEMPORARILY_REJECTED, ArduPilot FAILED."""
         d = self.dialect

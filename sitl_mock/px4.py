@@ -418,17 +418,8 @@ class PX4Autopilot(Autopilot):
         d = self.dialect
         if not self.ready or not self.armed or self.landed:
             return self.reject(), None
-        lat, lon, alt = p[4], p[5], p[6]
-        if frame is not None:
-            lat, lon = lat * 1e-7, lon * 1e-7
+        x, y, z = self.reposition_target(p, frame)
         e = self.est
-        x, y = (e.x, e.y) if not (math.isfinite(lat) and math.isfinite(lon)) \
-            else self.proj.project(lat, lon)
-        if math.isfinite(alt):
-            rel = frame in (d.MAV_FRAME_GLOBAL_RELATIVE_ALT, d.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
-            z = -alt if rel else self.proj.alt0_m - alt
-        else:
-            z = e.z
 
         def go() -> None:
             yaw = math.radians(p[3]) if math.isfinite(p[3]) else e.yaw

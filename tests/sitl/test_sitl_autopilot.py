@@ -461,3 +461,30 @@ def test_whole_vehicle_is_deterministic_for_a_seed():
     a, b, c = flight(7), flight(7), flight(8)
     assert a == b
     assert a[0] != c[0]
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_do_reposition_flies_to_the_geodetic_target(autopilot):
+    """MAV_CMD_DO_REPOSITION (COMMAND_INT, degE7, relative altitude): PX4 holds there (Hold),
+    ArduPilot flies there in GUIDED; a NaN altitude keeps the current one (COMMAND_LONG)."""
+    sim = InProcessSim(autopilot)
+    if autopilot == "px4":
+        sim.takeoff_px4(3.0)
+    else:
+        sim.run(1.2)
+        ap_stream_all(sim)
+        assert sim.command(M.MAV_CMD_DO_SET_MODE, 1, 4) == ACCEPTED
+        assert sim.command(ARM, 1) == ACCEPTED
+        assert sim.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3.0) == ACCEPTED
+        assert sim.run(15, lambda: not sim.ap.guided_takeoff)
+    lat, lon = sim.ap.proj.reproject(4.0, -2.0)[:2]  # 4 m north, 2 m west of the origin
+    assert sim.command(M.MAV_CMD_DO_REPOSITION, -1, 0, 0, NAN, lat * 1e7, lon * 1e7, 5.0,
+                       use_int=True, frame=M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT) == ACCEPTED
+    assert sim.mode() == ("HOLD" if autopilot == "px4" else "GUIDED")
+    sim.run(12)
+    x, y, z = sim.pos()
+    assert (x, y, z) == (pytest.approx(4.0, abs=0.3), pytest.approx(-2.0, abs=0.3),
+                         pytest.approx(-5.0, abs=0.3))
+    assert sim.command(M.MAV_CMD_DO_REPOSITION, -1, 0, 0, NAN, NAN, NAN, NAN) == ACCEPTED
+    sim.run(3)
+    assert sim.pos()[2] == pytest.approx(-5.0, abs=0.3)
