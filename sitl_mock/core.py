@@ -492,8 +492,13 @@ class Autopilot(ABC):
         return target_component is None or target_component in (0, self.cfg.compid)
 
     def _on_heartbeat(self, msg) -> None:
-        if msg.type == self.dialect.MAV_TYPE_GCS and msg.get_srcSystem() != self.cfg.sysid:
+        if msg.type == self.dialect.MAV_TYPE_GCS and msg.get_srcSystem() != self.cfg.sysid \
+                and self.accepts_gcs_heartbeat(msg.get_srcSystem()):
             self.gcs_last_heartbeat = self.sim_time
+
+    def accepts_gcs_heartbeat(self, sysid: int) -> bool:
+        """Whether a GCS heartbeat from ``sysid`` feeds the GCS-loss failsafe (PX4: any)."""
+        return True
 
     def _on_command_long(self, msg) -> None:
         if not self.for_me(msg.target_system, msg.target_component):
@@ -784,6 +789,24 @@ class Autopilot(ABC):
         self.ack(msg, command, result)
         if after is not None:
             after()
+
+    def reposition_target(self, p: tuple, frame: int | None) -> tuple[float, float, float]:
+        """Local NED target of MAV_CMD_DO_REPOSITION (params 5–7: lat, lon, alt; a NaN keeps the
+        current estimate's value; COMMAND_INT carries degE7 and its frame says whether the
+        altitude is relative to home or AMSL)."""
+        d = self.dialect
+        lat, lon, alt = p[4], p[5], p[6]
+        if frame is not None:
+            lat, lon = lat * 1e-7, lon * 1e-7
+        e = self.est
+        x, y = (e.x, e.y) if not (math.isfinite(lat) and math.isfinite(lon)) \
+            else self.proj.project(lat, lon)
+        if math.isfinite(alt):
+            rel = frame in (d.MAV_FRAME_GLOBAL_RELATIVE_ALT, d.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+            z = -alt if rel else self.proj.alt0_m - alt
+        else:
+            z = e.z
+        return x, y, z
 
     def reject(self) -> int:
         """A refusal for a state that may pass: PX4 TEMPORARILY_REJECTED, ArduPilot FAILED."""
