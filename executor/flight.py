@@ -72,6 +72,7 @@ from planning.trajectory import Plan, VehicleTrajectory
 from vehicles.autopilots import CommandError, CommandResult
 from vehicles.drag import DragEstimator
 from vehicles.driver import VehicleDriver
+from vehicles.fence import FenceError
 from vehicles.frames import wrap_pi
 from vehicles.gcs import GcsEvent, GcsForwarder
 from vehicles.link import LinkError, LinkEvent, LinkHub, realtime_thread
@@ -80,18 +81,6 @@ from vehicles.signing import SigningConfig
 from vehicles.state import LandedState, VehicleState
 
 log = logging.getLogger(__name__)
-
-#: The ground-station-loss failsafe per flavour: (parameter, action -> value, its timeout
-#: parameter). PX4 ``NAV_DLL_ACT`` (commander: 0 disabled — the default —, 1 Hold, 2 Return,
-#: 3 Land, 5 Terminate, 6 Disarm) after ``COM_DL_LOSS_T`` s (default 10) without a GCS
-#: heartbeat; ArduCopter ``FS_GCS_ENABLE`` (0 disabled — the default —, 1 always RTL,
-#: 3 SmartRTL or RTL, 4 SmartRTL or Land, 5 always Land) after ``FS_GCS_TIMEOUT`` s (default 5).
-GCS_FAILSAFE: dict[str, tuple[str, dict[str, float], str]] = {
-    "px4": ("NAV_DLL_ACT", {"hold": 1.0, "rtl": 2.0, "land": 3.0}, "COM_DL_LOSS_T"),
-    "ardupilot": ("FS_GCS_ENABLE", {"rtl": 1.0, "land": 5.0}, "FS_GCS_TIMEOUT"),
-}
-GCS_LOSS_ACTIONS = ("land", "rtl")  # what both flavours offer
-
 
 # --------------------------------------------------------------------------------------------
 # Clock
@@ -532,7 +521,7 @@ class Flight:
                                     dialect="ardupilotmega")
         self._gcs_open = False
         self.fence_reports: dict[str, Any] = {}
-        self.gcs_failsafe: dict[str, tuple[str, float, float]] = {}  # vid -> (param, old, new)
+        self.gcs_failsafe: dict[str, dict[str, float]] = {}  # vid -> parameters to put back
         self.mission_segments: dict[str, Segment] = {}
         self.controlled: set[str] = set()  # we armed it / it is in our offboard mode
         self.control = ControlTable(self.mission.vehicle_ids)
@@ -1110,8 +1099,22 @@ class Flight:
         def one(vid: str) -> Any:
             drv = self.drivers[vid]
             fence = drv.workspace_fence(origin, ws.lo, ws.hi)
-            return drv.upload_fence(fence, action=o.fence_action,
-                                    timeout=max(1.5, o.param_timeout), retries=o.param_retries)
+            for attempt in (1, 2, 3):  # a transfer that went wrong half-way is done again
+                try:
+                    return drv.upload_fence(fence, action=o.fence_action,
+                                            timeout=max(1.5, o.param_timeout),
+                                            retries=o.param_retries)
+                except FenceError as exc:
+                    if "download refused: MAV_MISSION_ACCEPTED" in str(exc):
+                        # the upload went through; a late repeat of its MISSION_ACK (a slow
+                        # link: PX4 re-acknowledges re-sent items) was read as the answer to
+                        # the read-back: read it back again once those are gone
+                        return self._fence_read_back(drv, fence)
+                    if attempt == 3:
+                        raise
+                    log.info("%s: fence upload failed (%s): again", vid, exc)
+                    self.clock.sleep(1.0)  # the last transfer's late answers die out
+            raise AssertionError("unreachable")
 
         problems = []
         for vid, r in self._parallel(one, self.drivers).items():
@@ -1127,11 +1130,37 @@ class Flight:
                             parameters=r.parameters, action=r.action)
         return problems
 
+    def _fence_read_back(self, drv: VehicleDriver, fence: Any) -> Any:
+        """The tail of :meth:`vehicles.driver.VehicleDriver.upload_fence` after an upload whose
+        read-back met a stale MISSION_ACK: wait 2 s for the late answers, download and compare,
+        set and read back the breach parameters. (Until vehicles.fence.MissionClient.download
+        ignores an ACCEPTED ack — a request to the vehicles engineer.)"""
+        from vehicles.fence import FenceReport, MissionClient, compare
+
+        o = self.options
+        self.clock.sleep(2.0)
+        items = fence.items()
+        client = MissionClient(drv.link, drv.vehicle_id, timeout=max(1.5, o.param_timeout),
+                               retries=o.param_retries)
+        compare(items, client.download(), drv.vehicle_id)
+        wanted = drv.autopilot.fence_parameters(fence.max_altitude, o.fence_action)
+        for name, value in wanted.items():
+            drv.set_param(name, value, timeout=o.param_timeout, retries=o.param_retries)
+        held = drv.read_params(list(wanted), timeout=o.param_timeout, retries=o.param_retries)
+        for name, value in wanted.items():
+            if abs(float(held[name]) - value) > 1e-3 * max(1.0, abs(value)):
+                raise FenceError(f"{drv.vehicle_id}: {name} reads {held[name]:g} after "
+                                 f"setting {value:g}")
+        return FenceReport(len(items), fence.max_altitude,
+                           {k: float(v) for k, v in held.items()}, o.fence_action)
+
     def set_gcs_failsafes(self) -> list[str]:
-        """The GCS-loss failsafe for the flight (docs/safety.md): where the vehicle has none
-        (PX4 ``NAV_DLL_ACT`` 0, ArduPilot ``FS_GCS_ENABLE`` 0), set it to
-        ``options.gcs_loss_action`` until the vehicle is disarmed again; a vehicle's own
-        setting is kept and reported. Problems (one line each) refuse the flight."""
+        """The GCS-loss failsafe for the flight (docs/safety.md), with the vehicles' own API
+        (:meth:`vehicles.driver.VehicleDriver.read_link_failsafe` / ``set_link_failsafe``):
+        a vehicle that has one configured (PX4 ``NAV_DLL_ACT``, ArduPilot ``FS_GCS_ENABLE``
+        non-zero) keeps it, and the flight says which; one that has none (their defaults) gets
+        ``options.gcs_loss_action`` until it is disarmed again (the previous values are put
+        back by :meth:`restore_gcs_failsafes`). Problems (one line each) refuse the flight."""
         action = self.options.gcs_loss_action
         if action is None:
             self._event("gcs_failsafe", "GCS-loss failsafe left as configured on the "
@@ -1142,23 +1171,14 @@ class Flight:
 
         def one(vid: str) -> str:
             drv = self.drivers[vid]
-            name, values, timeout_param = GCS_FAILSAFE[drv.autopilot.name]
-            if action not in values:
-                raise ValueError(f"{vid}: {drv.autopilot.name} has no {action} GCS-loss "
-                                 f"failsafe ({name}: {', '.join(values)})")
-            wanted = values[action]
-            held = drv.read_params([name, timeout_param], timeout=timeout, retries=retries)
-            current, after = float(held[name]), float(held[timeout_param])
-            if current != 0:
-                return (f"{vid}: GCS-loss failsafe {name} = {current:g} as configured on the "
-                        f"vehicle (after {timeout_param} = {after:g} s)")
-            got = float(drv.set_param(name, wanted, timeout=timeout, retries=retries))
-            if got != wanted:
-                raise ParamError(f"{vid}: {name} reads {got:g} after setting {wanted:g}")
-            self.gcs_failsafe[vid] = (name, current, wanted)
-            return (f"{vid}: GCS-loss failsafe was off ({name} 0): set to {wanted:g} "
-                    f"({action}) for this flight, after {timeout_param} = {after:g} s without "
-                    "the ground station; restored once disarmed")
+            current = drv.read_link_failsafe(timeout=timeout, retries=retries)
+            if current.gcs_loss_enabled:
+                return (f"{vid}: GCS-loss failsafe as configured on the vehicle: "
+                        f"{current.describe()}")
+            change = drv.set_link_failsafe(action, timeout=timeout, retries=retries)
+            self.gcs_failsafe[vid] = dict(change.previous)
+            return (f"{vid}: no GCS-loss failsafe was configured: set for this flight, "
+                    f"restored once disarmed — {change.now.describe()}")
 
         problems = []
         for vid, r in self._parallel(one, self.drivers).items():
@@ -1173,21 +1193,22 @@ class Flight:
         return problems
 
     def restore_gcs_failsafes(self) -> None:
-        """Put back the GCS-loss failsafe parameters changed for the flight (vehicles that are
+        """Put back the failsafe parameters changed for the flight (vehicles that are
         disarmed; an armed one keeps the flight's failsafe)."""
-        for vid, (name, old, _new) in list(self.gcs_failsafe.items()):
+        for vid, previous in list(self.gcs_failsafe.items()):
             drv = self.drivers[vid]
             if drv.state().armed or drv.link.mav is None:
                 continue
             try:
-                drv.set_param(name, old, timeout=self.options.param_timeout,
-                              retries=self.options.param_retries)
+                drv.restore_parameters(previous, timeout=self.options.param_timeout,
+                                       retries=self.options.param_retries)
             except (ParamError, LinkError) as exc:
-                self._event("gcs_failsafe", f"{vid}: could not restore {name} = {old:g}: "
-                            f"{exc}", level="warning", vehicle=vid)
+                self._event("gcs_failsafe", f"{vid}: could not restore "
+                            f"{_params_text(previous)}: {exc}", level="warning", vehicle=vid)
                 continue
             del self.gcs_failsafe[vid]
-            self._event("gcs_failsafe", f"{vid}: {name} restored to {old:g}", vehicle=vid)
+            self._event("gcs_failsafe", f"{vid}: restored {_params_text(previous)}",
+                        vehicle=vid)
 
     def preflight(self) -> list[str]:
         """Everything that stops a takeoff, in words (empty: go)."""
@@ -1927,6 +1948,11 @@ class Flight:
     def _restore_signals(old: list[tuple[int, Any]]) -> None:
         for sig, h in old:
             signal.signal(sig, h)
+
+
+def _params_text(values: Mapping[str, float]) -> str:
+    """``NAV_DLL_ACT 0, COM_OBL_RC_ACT 0``."""
+    return ", ".join(f"{k} {float(v):g}" for k, v in values.items())
 
 
 def signing_configs(mission: Mission, fleet_key: str | Path | None = None,

@@ -524,9 +524,13 @@ class Monitor:
                 self._lose(vid, f"no position from the vehicle for {sample_age:.1f} s "
                                 f"(link lost or crashed)")
                 continue
-            hb_limit = max(opts.lost_timeout, self._link_loss_timeout(vid))
-            if hb is not None and hb > hb_limit:
-                self._lose(vid, f"no heartbeat for {hb:.1f} s (loss timeout {hb_limit:.1f} s)")
+            # nothing at all from it (any message, the flight's own link), for longer than
+            # the loss timeout its heartbeat rate sets: a heartbeat lost on a lossy link
+            # (PX4 sends them at 1 Hz) is not a lost vehicle
+            silent, limit = self._link_silence(vid, hb)
+            if silent is not None and silent > limit:
+                self._lose(vid, f"nothing received for {silent:.1f} s (loss timeout "
+                                f"{limit:.1f} s)")
                 continue
             # the expectation is read after the status: a hold or land the executor commands
             # is expected before the vehicle can report it
@@ -540,16 +544,22 @@ class Monitor:
             if opts.replan:
                 self._check_deviation(vid, st, now)
 
-    def _link_loss_timeout(self, vid: str) -> float:
-        """The silence after which the flight's own link counts ``vid`` as lost (2.5 of its
-        measured heartbeat intervals, at least 1.5 s: vehicles.link), 0 when unknown."""
+    def _link_silence(self, vid: str, heartbeat_age: float | None) -> tuple[float | None,
+                                                                           float]:
+        """(seconds since anything arrived from ``vid`` on the flight's own link, the loss
+        timeout: max(``lost_timeout``, 2.5 of its heartbeat intervals, vehicles.link)).
+        Without a link (a stand-in flight) the bus status's heartbeat age stands in for it."""
+        limit = self.options.lost_timeout
         drv = getattr(self.flight, "drivers", {}).get(vid)
         link = getattr(drv, "link", None)
-        timeout = getattr(link, "loss_timeout", None)
-        try:
-            return float(timeout()) if callable(timeout) else 0.0
-        except Exception:  # noqa: BLE001 - a flight stand-in without a link
-            return 0.0
+        health = getattr(link, "health", None)
+        if callable(health):
+            try:
+                h = health()
+                return float(h.message_age), max(limit, float(h.loss_timeout))
+            except Exception:  # noqa: BLE001 - fall back to the bus status
+                log.debug("monitor: no link health of %s", vid, exc_info=True)
+        return heartbeat_age, max(limit, 2.5)
 
     def _contradicted(self, vid: str, st: VehicleStatus, now: float) -> bool:
         """Whether the bus status ``st`` contradicts the flight's own MAVLink telemetry of

@@ -18,14 +18,18 @@ SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "wind_turbine.yam
 # where a faults file on the mock's arming clock finds mission time 0 (checked by
 # check_arming_offset in the tests that rely on it)
 ARMING_TO_MISSION = 6.65
+#: the same with the estimator's hover wander off (--realism-off=wander): the averaged arrival
+#: gate passes sooner
+ARMING_TO_MISSION_NO_WANDER = 5.55
 
 
-def check_arming_offset(log, tolerance: float = 0.6) -> None:
-    """The faults were placed with ARMING_TO_MISSION: check the flight kept to it."""
+def check_arming_offset(log, tolerance: float = 0.6, expected: float = ARMING_TO_MISSION) -> None:
+    """The faults were placed with ``expected`` (ARMING_TO_MISSION): check the flight kept to
+    it."""
     armed = log.events_of("armed")
     assert armed, "no armed event"
     offset = -armed[0].t
-    assert abs(offset - ARMING_TO_MISSION) < tolerance, (
+    assert abs(offset - expected) < tolerance, (
         f"arming is now {offset:.2f} s before mission time 0: update ARMING_TO_MISSION")
 
 

@@ -171,12 +171,15 @@ def test_the_gcs_loss_failsafe_is_set_for_the_flight_and_put_back(tmp_path) -> N
     assert result.ok, result.problems
     texts = {vid: [e.text for e in log.events_of("gcs_failsafe", vid)]
              for vid in mission.vehicle_ids}
-    assert "set to 3 (land)" in texts["uav1"][0] and "COM_DL_LOSS_T = 10" in texts["uav1"][0]
-    assert "FS_GCS_ENABLE 0): set to 5 (land)" in texts["uav2"][0]
-    assert "FS_GCS_TIMEOUT = 5" in texts["uav2"][0]
-    assert texts["uav3"] == ["uav3: GCS-loss failsafe NAV_DLL_ACT = 2 as configured on the "
-                             "vehicle (after COM_DL_LOSS_T = 10 s)"]
-    assert any("restored to 0" in t for t in texts["uav1"])
+    assert texts["uav1"][0].startswith("uav1: no GCS-loss failsafe was configured: set for "
+                                       "this flight"), texts["uav1"]
+    assert "GCS loss: land after 10 s" in texts["uav1"][0]  # NAV_DLL_ACT 3, COM_DL_LOSS_T
+    assert "GCS loss: land after 5 s" in texts["uav2"][0]  # FS_GCS_ENABLE 5, FS_GCS_TIMEOUT
+    assert len(texts["uav3"]) == 1 and "as configured on the vehicle: GCS loss: rtl after " \
+        "10 s" in texts["uav3"][0], texts["uav3"]
+    assert any(t.startswith("uav1: restored NAV_DLL_ACT 0") for t in texts["uav1"]), texts
+    assert any(t.startswith("uav2: restored") and "FS_GCS_ENABLE 0" in t
+               for t in texts["uav2"]), texts
     assert after == {"uav1": 0, "uav2": 0, "uav3": 2}, after
 
 

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from fly_support import ARMING_TO_MISSION, check_arming_offset, fly_with_mocks
+from fly_support import ARMING_TO_MISSION_NO_WANDER, check_arming_offset, fly_with_mocks
 
 from executor.analysis import analyze_file
 from executor.bus import Bus
@@ -260,7 +260,12 @@ def fly_monitored(plan: Plan, speedup: float, tmp: Path, base: int,
     events = watcher.event_log(2000)
     plans = watcher.plan_cache()
     monitors = []
-    extra = {vid: ["--faults", path] for vid, path in (faults or {}).items()}
+    # the estimator's hover wander off (its 1 Hz heartbeat and the rest stay on): these tests
+    # judge the monitor's decisions on the flown result's safety margins (dis, obs), which the
+    # planner keeps at ζ = 0.2 m — less than PX4's 0.3-0.4 m wander would take
+    extra = {vid: ["--realism-off=wander"] for vid in plan.mission.vehicle_ids}
+    for vid, path in (faults or {}).items():
+        extra[vid] += ["--faults", path]
     try:
         result, flight, log = fly_with_mocks(
             plan, speedup, tmp, options=flight_options, extra=extra,
@@ -283,7 +288,7 @@ def _status_rate(samples: list[tuple[float | None, float, int]], t0: float, t1: 
 
 def _check_offset(log) -> None:
     """The faults were placed with ARMING_TO_MISSION: check the flight kept to it."""
-    check_arming_offset(log)
+    check_arming_offset(log, expected=ARMING_TO_MISSION_NO_WANDER)
 
 
 def _safety_ok(analysis) -> None:
@@ -300,7 +305,8 @@ def test_gust_replans_that_drone_only_and_the_mission_holds(tmp_path, turbine_pl
     duration = 1.5
     vid, t_gust, bearing = pick_gust(plan, duration)
     faults = {vid: _faults(tmp_path, "gust", [
-        f"{{at: {ARMING_TO_MISSION + t_gust:.2f}, kind: gust, bearing_deg: {bearing:.1f}, "
+        f"{{at: {ARMING_TO_MISSION_NO_WANDER + t_gust:.2f}, kind: gust, "
+        f"bearing_deg: {bearing:.1f}, "
         f"magnitude: {GUST_MAGNITUDE}, duration: {duration}}}"])}
     f = fly_monitored(plan, 2.0, tmp_path, 18000, faults)
     assert f.result.stage == "done" and f.result.ok, (f.result.problems, f.result.lost)
@@ -347,7 +353,7 @@ def test_link_cut_for_good_the_others_take_over(tmp_path, spare_plan):
     timeout = 1.5
     vid, t_cut = pick_cut(plan, timeout)
     faults = {vid: _faults(tmp_path, "cut", [
-        f"{{at: {ARMING_TO_MISSION + t_cut:.2f}, kind: link_cut, duration: forever}}"])}
+        f"{{at: {ARMING_TO_MISSION_NO_WANDER + t_cut:.2f}, kind: link_cut, duration: forever}}"])}
     f = fly_monitored(plan, 1.0, tmp_path, 18010, faults,
                       MonitorOptions(lost_timeout=timeout))
     assert f.result.stage == "done" and f.result.lost == [vid], (f.result.problems,
