@@ -295,8 +295,8 @@ class FlightOptions:
     # ``drag_feedforward`` (0 when unset), estimated online from the mission's motion
     drag_feedforward: bool = True
     drag_adapt: bool = True
-    drag_gain: float = 1.0  # 1/s² per s of residual lag (vehicles.drag.DragEstimator)
-    drag_max_rate: float = 0.5  # 1/s per s
+    drag_gain: float = 0.25  # 1/s² per s of residual lag (vehicles.drag.DragEstimator)
+    drag_max_rate: float = 0.25  # 1/s per s (slow: hover wander is not drag)
     drag_window: float = 2.0  # s
     # the geofence (issue 10 §4): uploaded before arming, read back; breach action
     fence: bool = True

@@ -26,6 +26,9 @@ GUST_VEHICLE = "uav3"
 # puts mission time 0
 ARMING_TO_MISSION = 6.6
 GUST_MAGNITUDE = 7.0  # m/s: pushes a PX4-like airframe (drag 1 /s) > η = 1 m off its plan
+# the mocks fly PX4 SIH's quadrotor (linear drag SIH_KDV 1.0 /s): the drag feed-forward's
+# starting value for a vehicle whose mission entry gives none (estimated on in flight)
+MOCK_DRAG = 1.0
 GUST_DURATION = 1.5  # s
 
 
@@ -151,6 +154,7 @@ def run(args: argparse.Namespace) -> int:
         fly_args += ["--gcs", url]
     if args.signing_key:
         fly_args += ["--signing-key", args.signing_key]
+    fly_args += ["--drag-feedforward", f"{MOCK_DRAG:g}"]  # only where the mission has none
     if args.base_port is not None:
         fly_args += ["--base-port", str(args.base_port)]
     if not args.no_gust:

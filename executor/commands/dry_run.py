@@ -34,6 +34,7 @@ from executor.commands.fly import (
     add_flight_arguments,
     check_monitor_options,
     check_plan,
+    drag_from_args,
     fly,
     gate_plan,
     load_plan,
@@ -300,7 +301,7 @@ def run(args: argparse.Namespace) -> int:
 
     console = Console(highlight=False)
     try:
-        plan = load_plan(args.plan)
+        plan = drag_from_args(args.drag_feedforward, load_plan(args.plan))
         # every URL is mapped onto a mock port: only the trajectories are checked here
         check_plan(plan, args.plan, dict.fromkeys(plan.mission.vehicle_ids, ""))
         warnings = gate_plan(plan, args.plan, args.allow_infeasible)

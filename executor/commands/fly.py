@@ -131,6 +131,12 @@ def add_flight_arguments(p: argparse.ArgumentParser) -> None:
                              "NAV_DLL_ACT 0, ArduPilot FS_GCS_ENABLE 0, their defaults), set "
                              "this one for the flight and restore it after landing; none: "
                              "leave the vehicles' own (default land)")
+    p.add_argument("--drag-feedforward", action="append", default=[], type=per_vehicle,
+                   metavar="[ID=]K",
+                   help="starting drag coefficient k (1/s, the acceleration sent is a + k·v, "
+                        "estimated on in flight) for every vehicle whose mission entry has "
+                        "none, or ID=K for one (over its mission value); PX4 SIH's airframe: "
+                        "1.0")
     sec = p.add_argument_group("authenticated MAVLink links")
     sec.add_argument("--signing-key", action="append", default=[], type=per_vehicle,
                      metavar="[ID=]FILE",
@@ -246,6 +252,39 @@ def signing_from_args(items: list[Any], plan: Any, source: str) -> tuple[
         configs[v.id] = read[path]
         paths[v.id] = str(path)
     return configs, paths
+
+
+def drag_from_args(items: list[Any], plan: Any) -> Any:
+    """``--drag-feedforward [ID=]K``: the plan with each vehicle's starting drag coefficient
+    (``ID=K`` over the mission's value, ``K`` where the mission has none); raises
+    :class:`BadInput` for an unknown vehicle or a value outside 0..the mission's maximum."""
+    if not items:
+        return plan
+    from dataclasses import replace
+
+    from planning.mission import MAX_DRAG_FEEDFORWARD
+
+    pairs = [per_vehicle(i) if isinstance(i, str) else i for i in items]
+    try:
+        values = vehicle_options(pairs, plan.mission.vehicle_ids, "--drag-feedforward")
+    except InputError as exc:
+        raise BadInput(str(exc)) from None
+    ks: dict[str, float] = {}
+    for key, text in values.items():
+        try:
+            k = float(text)
+        except ValueError:
+            raise BadInput(f"--drag-feedforward: {text!r} is not a number") from None
+        if not (0.0 <= k <= MAX_DRAG_FEEDFORWARD):
+            raise BadInput(f"--drag-feedforward: {text} must be in 0..{MAX_DRAG_FEEDFORWARD:g}")
+        ks[key] = k
+    vehicles = []
+    for v in plan.mission.vehicles:
+        k = ks.get(v.id)
+        if k is None and getattr(v, "drag_feedforward", None) is None:
+            k = ks.get("*")
+        vehicles.append(v if k is None else v.model_copy(update={"drag_feedforward": k}))
+    return replace(plan, mission=plan.mission.model_copy(update={"vehicles": tuple(vehicles)}))
 
 
 def check_plan(plan: Any, source: str, urls: dict[str, str]) -> None:
@@ -483,7 +522,7 @@ def check_monitor_options(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace) -> int:
     try:
-        plan = load_plan(args.plan)
+        plan = drag_from_args(args.drag_feedforward, load_plan(args.plan))
         urls = parse_connect(args.connect, plan)
         check_plan(plan, args.plan, urls)
         warnings = gate_plan(plan, args.plan, args.allow_infeasible)
