@@ -383,15 +383,23 @@ def test_a_vehicle_that_never_lands_is_reported_by_name(tmp_path) -> None:
 # ---- the real signal path ---------------------------------------------------------------------
 
 
-def test_ctrl_c_in_a_dry_run_lands_every_mock(tmp_path) -> None:
+@pytest.mark.parametrize("signed, base", [(False, 20650), (True, 20660)])
+def test_ctrl_c_in_a_dry_run_lands_every_mock(tmp_path, signed, base) -> None:
     """``executor dry-run`` in its own session, SIGINT to the whole process group (as a
-    terminal's Ctrl-C) mid-mission: exit 130, every mock disarmed on the ground."""
-    plan = out_and_back_plan(mission_on_ports(20650))
+    terminal's Ctrl-C) mid-mission: exit 130, every mock disarmed on the ground; unsigned and
+    with every link signed (the mocks keyed too)."""
+    plan = out_and_back_plan(mission_on_ports(base))
     path = write_plan(plan, tmp_path / "plan.mcap")
     env = dict(os.environ, PYTHONUNBUFFERED="1")
+    key_args: list[str] = []
+    if signed:
+        from vehicles.signing import write_key
+
+        write_key(tmp_path / "fleet.key")
+        key_args = ["--signing-key", str(tmp_path / "fleet.key")]
     proc = subprocess.Popen(
         [sys.executable, "-m", "executor", "dry-run", str(path), "--no-tui", "--speedup",
-         str(SPEEDUP), "--log", str(tmp_path / "flight.mcap")],
+         str(SPEEDUP), "--log", str(tmp_path / "flight.mcap"), *key_args],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
         start_new_session=True, cwd=str(tmp_path))
     lines: list[str] = []
@@ -418,3 +426,6 @@ def test_ctrl_c_in_a_dry_run_lands_every_mock(tmp_path) -> None:
     ends = [line for line in text.splitlines() if line.startswith("mock end state:")]
     assert len(ends) == 3 and all("disarmed, on ground" in e for e in ends), ends
     assert "Traceback" not in text
+    assert "verdict: INTERRUPTED at t = " in " ".join(text.split())  # evaluated up to it
+    if signed:
+        assert "signed" in text
