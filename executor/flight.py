@@ -1523,6 +1523,18 @@ class Flight:
             if air:
                 self._land(air, reason if self.interrupt_level < 2 else "landing now")
             self._wait_down(vids)
+            for _round in range(2):  # one a failsafe took while it came down: land it again
+                more = self._orphans()
+                if not more:
+                    break
+                for vid in more:
+                    self._recovered.add(vid)
+                    self._event("recover", f"{vid}: left in {self.drivers[vid].state().mode} "
+                                f"by its autopilot while landing ({self.lost[vid]}): landing "
+                                "it again", level="warning", vehicle=vid)
+                self._land(more, "again, after its autopilot's failsafe")
+                self._wait_down(more)
+                vids = sorted(set(vids) | set(more))
         except Interrupted:
             pass  # level 3: stop waiting
         self._report_end(vids, reason)

@@ -122,8 +122,11 @@ def test_monitor_arguments():
 
 
 def _on_ports(plan: Plan, base: int) -> Plan:
+    """The plan on mocks at base..; the drag feed-forward starts at the mock airframe's drag
+    (PX4 SIH's 1 /s, as ``executor demo`` starts it), so the drones fly their plans on time."""
     vehicles = tuple(v.model_copy(update={"url": f"udpin://127.0.0.1:{base + i}",
-                                          "autopilot": "px4", "sysid": i + 1})
+                                          "autopilot": "px4", "sysid": i + 1,
+                                          "drag_feedforward": 1.0})
                      for i, v in enumerate(plan.mission.vehicles))
     return replace(plan, mission=plan.mission.model_copy(update={"vehicles": vehicles}))
 
