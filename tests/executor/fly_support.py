@@ -13,6 +13,24 @@ from planning.mission import Mission, load_mission
 from planning.trajectory import Plan, TaskVisit, VehicleTrajectory
 
 SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "wind_turbine.yaml"
+# s of vehicle time from arming to mission time 0 on the PX4 mock (offboard entry, PX4's
+# takeoff ramp MPC_TKO_RAMP_T, the transit to the first sample, the 1 s averaged arrival gate):
+# where a faults file on the mock's arming clock finds mission time 0 (checked by
+# check_arming_offset in the tests that rely on it)
+ARMING_TO_MISSION = 6.65
+#: the same with the estimator's hover wander off (--realism-off=wander): the averaged arrival
+#: gate passes sooner
+ARMING_TO_MISSION_NO_WANDER = 5.55
+
+
+def check_arming_offset(log, tolerance: float = 0.6, expected: float = ARMING_TO_MISSION) -> None:
+    """The faults were placed with ``expected`` (ARMING_TO_MISSION): check the flight kept to
+    it."""
+    armed = log.events_of("armed")
+    assert armed, "no armed event"
+    offset = -armed[0].t
+    assert abs(offset - expected) < tolerance, (
+        f"arming is now {offset:.2f} s before mission time 0: update ARMING_TO_MISSION")
 
 
 def quintic(s0: float, s1: float, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -81,21 +99,25 @@ def taskless(mission: Mission) -> Mission:
     return mission.model_copy(update={"targets": (), "blades": ()})
 
 
-def end_states(plan: Plan, urls: dict[str, str] | None = None) -> dict:
+def end_states(plan: Plan, urls: dict[str, str] | None = None,
+               signing_keys: dict | None = None) -> dict:
     """Ask every mock of ``plan`` how it is now (armed? on the ground?), on a fresh link."""
     from executor.endstate import probe_all
 
     urls = urls or {}
     return probe_all([(v.id, urls.get(v.id, v.url), v.autopilot, v.sysid)
-                      for v in plan.mission.vehicles])
+                      for v in plan.mission.vehicles], signing_keys=signing_keys)
 
 
 def start_mocks(plan: Plan, speedup: float, tmp: Path | None = None,
                 extra: dict[str, list[str]] | None = None,
                 homes: dict[str, tuple[float, float, float]] | None = None,
-                setpoint_logs: bool = False) -> tuple[MockFleetProcesses, list[MockSpec]]:
+                setpoint_logs: bool = False, signing_keys: dict | None = None
+                ) -> tuple[MockFleetProcesses, list[MockSpec]]:
     specs = mock_specs(plan, speedup)
     for s in specs:
+        if signing_keys:
+            s.signing_key = signing_keys.get(s.vehicle_id)
         if extra:
             s.extra = list(extra.get(s.vehicle_id, [])) + list(extra.get("*", []))
         if homes and s.vehicle_id in homes:
@@ -121,13 +143,16 @@ def fly_with_mocks(plan: Plan, speedup: float, tmp: Path, *, options=None,
                    extra: dict[str, list[str]] | None = None,
                    homes: dict[str, tuple[float, float, float]] | None = None,
                    setpoint_logs: bool = False, setup=None, flight_class=None,
-                   probe: dict | None = None, before_probe=None):
+                   probe: dict | None = None, before_probe=None,
+                   flight_kwargs: dict | None = None, signing_keys: dict | None = None):
     """Start one mock per vehicle, fly ``plan`` in-process, stop the mocks.
 
     ``setup(flight)`` runs before the flight (to add hooks); ``flight_class`` replaces
     :class:`executor.flight.Flight` (a subclass that interrupts in a phase). With ``probe`` (a
     dict) every mock is asked for its end state before it is stopped (``probe`` gets them by
-    vehicle id; ``before_probe()`` runs first). Returns (result, flight, log).
+    vehicle id; ``before_probe()`` runs first). ``flight_kwargs``: more keywords for the
+    flight (``signing``, ``gcs_urls``...); ``signing_keys``: K1 key file per vehicle id for the
+    mocks (and the probe). Returns (result, flight, log).
     """
     from executor.flight import Flight, FlightOptions
     from executor.flightlog import read_flight_log
@@ -135,16 +160,17 @@ def fly_with_mocks(plan: Plan, speedup: float, tmp: Path, *, options=None,
     opts = options or FlightOptions()
     opts.speedup = speedup
     fleet, _specs = start_mocks(plan, speedup, tmp, extra=extra, homes=homes,
-                                setpoint_logs=setpoint_logs)
+                                setpoint_logs=setpoint_logs, signing_keys=signing_keys)
     try:
-        flight = (flight_class or Flight)(plan, options=opts, log_path=tmp / "flight.mcap")
+        flight = (flight_class or Flight)(plan, options=opts, log_path=tmp / "flight.mcap",
+                                          **(flight_kwargs or {}))
         if setup is not None:
             setup(flight)
         result = flight.run()
         if probe is not None:
             if before_probe is not None:
                 before_probe()
-            probe.update(end_states(plan))
+            probe.update(end_states(plan, signing_keys=signing_keys))
     finally:
         fleet.stop()
     return result, flight, read_flight_log(tmp / "flight.mcap")
@@ -154,3 +180,35 @@ def read_setpoint_log(path: Path) -> np.ndarray:
     """Wall receive times (s) of the accepted setpoints in a mock's --setpoint-log."""
     rows = [line.split() for line in path.read_text().splitlines() if not line.startswith("#")]
     return np.array([float(r[0]) for r in rows if len(r) >= 4 and r[3] == "1"])
+
+
+def fly_watched(plan: Plan, speedup: float, tmp: Path, bus_port: int, *,
+                monitor_options=None, **kwargs):
+    """:func:`fly_with_mocks` with the monitor ON (on a bus listening on loopback
+    ``bus_port``) and every mock asked for its end state afterwards; returns (result, flight,
+    log, monitor, end states). ``kwargs`` go to :func:`fly_with_mocks` (its ``setup`` gets
+    (flight, monitor))."""
+    from executor.bus import Bus
+    from executor.monitor import MonitorOptions, attach
+
+    bus = Bus.open(plan.mission.name, listen=[f"tcp/127.0.0.1:{bus_port}"])
+    monitors = []
+    states: dict = {}
+    user_setup = kwargs.pop("setup", None)
+    # lost after 5 s of vehicle time (1 s wall at x5): a loaded shared machine must not make a
+    # vehicle look lost
+    mopts = monitor_options or MonitorOptions(prebuild=False, lost_timeout=5.0)
+
+    def setup(flight) -> None:
+        monitors.append(attach(flight, plan, bus, mopts))
+        if user_setup is not None:
+            user_setup(flight, monitors[0])
+
+    try:
+        result, flight, log = fly_with_mocks(plan, speedup, tmp, setup=setup, probe=states,
+                                             **kwargs)
+    finally:
+        for m in monitors:
+            m.close()
+        bus.close()
+    return result, flight, log, monitors[0], states
