@@ -81,6 +81,9 @@ vehicles:
   - id: uav1
     url: udpin://127.0.0.1:14540
     autopilot: px4
+    # drag feed-forward k (1/s), the online estimator's start: a + k·v is sent so the
+    # autopilot need not pay drag from tracking error (PX4 SIH: SIH_KDV 1.0 on 1 kg)
+    drag_feedforward: 1.0
     start: [-1.2, 2.2, 1.0]
     home: {min: [-1.8, 1.6, 0.0], max: [-0.6, 2.8, 2.0]}
     limits: {velocity: [1.0, 0.7, 1.0], acceleration: [1.0, 0.7, 1.0]}
@@ -91,6 +94,7 @@ vehicles:
   - id: uav2
     url: udpin://127.0.0.1:14541
     autopilot: px4
+    drag_feedforward: 1.0
     start: [1.2, 2.2, 1.0]
     home: {min: [0.6, 1.6, 0.0], max: [1.8, 2.8, 2.0]}
     limits: {velocity: [1.0, 0.7, 1.0], acceleration: [1.0, 0.7, 1.0]}
@@ -101,6 +105,7 @@ vehicles:
   - id: uav3
     url: udpin://127.0.0.1:14542
     autopilot: px4
+    drag_feedforward: 1.0
     start: [0.0, -2.0, 1.0]
     home: {min: [-0.6, -2.6, 0.0], max: [0.6, -1.4, 2.0]}
     limits: {velocity: [1.0, 0.7, 1.0], acceleration: [1.0, 0.7, 1.0]}

@@ -98,6 +98,9 @@ vehicles:
   - id: uav1
     url: udpin://127.0.0.1:14540
     autopilot: px4
+    # drag feed-forward k (1/s), the online estimator's start: a + k·v is sent so the
+    # autopilot need not pay drag from tracking error (PX4 SIH: SIH_KDV 1.0 on 1 kg)
+    drag_feedforward: 1.0
     start: [-3.0, 3.6, 1.0]
     home: {min: [-3.5, 3.1, 0.0], max: [-2.5, 4.1, 2.0]}
     limits:
@@ -110,6 +113,7 @@ vehicles:
   - id: uav2
     url: udpin://127.0.0.1:14541
     autopilot: px4
+    drag_feedforward: 1.0
     start: [3.0, 3.6, 1.0]
     home: {min: [2.5, 3.1, 0.0], max: [3.5, 4.1, 2.0]}
     limits:
@@ -122,6 +126,7 @@ vehicles:
   - id: uav3
     url: udpin://127.0.0.1:14542
     autopilot: px4
+    drag_feedforward: 1.0
     start: [-1.0, 3.6, 1.0]
     home: {min: [-1.5, 3.1, 0.0], max: [-0.5, 4.1, 2.0]}
     limits:
@@ -134,6 +139,7 @@ vehicles:
   - id: uav4
     url: udpin://127.0.0.1:14543
     autopilot: px4
+    drag_feedforward: 1.0
     start: [1.0, 3.6, 1.0]
     home: {min: [0.5, 3.1, 0.0], max: [1.5, 4.1, 2.0]}
     limits:
@@ -146,6 +152,7 @@ vehicles:
   - id: uav5
     url: udpin://127.0.0.1:14544
     autopilot: px4
+    drag_feedforward: 1.0
     start: [-2.5, -3.2, 1.0]
     home: {min: [-3.0, -3.7, 0.0], max: [-2.0, -2.7, 2.0]}
     limits:
@@ -158,6 +165,7 @@ vehicles:
   - id: uav6
     url: udpin://127.0.0.1:14545
     autopilot: px4
+    drag_feedforward: 1.0
     start: [2.5, -3.2, 1.0]
     home: {min: [2.0, -3.7, 0.0], max: [3.0, -2.7, 2.0]}
     limits:

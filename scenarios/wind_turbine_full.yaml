@@ -65,6 +65,9 @@ vehicles:
   - id: uav1
     url: udpin://127.0.0.1:14540
     autopilot: px4
+    # drag feed-forward k (1/s), the online estimator's start: a + k·v is sent so the
+    # autopilot need not pay drag from tracking error (PX4 SIH: SIH_KDV 1.0 on 1 kg)
+    drag_feedforward: 1.0
     start: [-2.5, 4.5, 1.0]
     home: {min: [-3.1, 3.9, 0.0], max: [-1.9, 5.1, 2.0]}
     limits: {velocity: [1.0, 0.7, 1.0], acceleration: [1.0, 0.7, 1.0]}
@@ -75,6 +78,7 @@ vehicles:
   - id: uav2
     url: udpin://127.0.0.1:14541
     autopilot: px4
+    drag_feedforward: 1.0
     start: [2.5, 4.5, 1.0]
     home: {min: [1.9, 3.9, 0.0], max: [3.1, 5.1, 2.0]}
     limits: {velocity: [1.0, 0.7, 1.0], acceleration: [1.0, 0.7, 1.0]}
@@ -85,6 +89,7 @@ vehicles:
   - id: uav3
     url: udpin://127.0.0.1:14542
     autopilot: px4
+    drag_feedforward: 1.0
     start: [0.0, -6.0, 1.0]
     home: {min: [-0.6, -6.6, 0.0], max: [0.6, -5.4, 2.0]}
     limits: {velocity: [1.0, 0.7, 1.0], acceleration: [1.0, 0.7, 1.0]}
