@@ -225,7 +225,9 @@ def test_start_on_the_floor_message_says_what_to_change(raw: dict) -> None:
 
 
 def test_new_vehicle_fields_default_and_round_trip(raw: dict) -> None:
-    m = mission_from_dict(raw)
+    # the built-in scenario sets drag_feedforward; the defaults are those of an entry without it
+    m = mission_from_dict(_broken(raw, lambda d: [v.pop("drag_feedforward", None)
+                                                  for v in d["vehicles"]]))
     v = m.vehicles[0]
     assert (v.signing_key, v.drag_feedforward, v.home_tolerance) == (None, None, 0.5)
     data = _broken(raw, lambda d: d["vehicles"][0].update(
