@@ -87,7 +87,7 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Collection, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -303,25 +303,37 @@ class SpliceTiming:
 
 class LatencyModel:
     """The measured distribution of replan latencies (wall s) per kind ("single", "attrition"),
-    and the splice time it implies.
+    and the splice time it implies: the one latency model of the flight side (the monitor
+    records into it and takes its splice times from it; ``bench/replan_bench.py`` too).
 
-    The monitor records every replan's latency (trigger → result in hand) with
-    :meth:`observe`; :meth:`splice` puts the splice at now + speedup · (the ``quantile`` of the
-    last ``window`` latencies + ``margin``) + 2 Ts (not the median: a p95 splice is late one
-    time in twenty at most, and never when the replanner honours the deadline it returns).
-    Until ``min_samples`` are measured the prior is used. A latency that ended at its deadline
-    is censored (the replanner had more to do): it is recorded 1.5x so the lead grows.
+    The monitor records every replan's latency (the splice timing taken → the result spliced)
+    with :meth:`observe`; :meth:`splice` puts the splice at
+
+        t_s = now + K·(min(q_0.95, cap) + margin) + 2 Ts        (K the clock's speedup)
+
+    with q_0.95 the ``q``-quantile of the last ``window`` latencies of that kind — not the
+    median: a median splice is late half the time. Until ``min_samples`` are measured the
+    largest of the prior and the measurements is used (a slow first replan counts at once). A
+    latency that ended at its deadline is censored (the replanner had more to do): it is
+    recorded 1.5x so the lead grows. The lead is capped (``cap``): the replanner returns by the
+    deadline whatever it costs (it hands over the checked minimum-jerk correction, or a hold,
+    when the solver is not done), so a longer lead would only start the correction later from
+    a state predicted further ahead. The deadline is 1.5 Ts before the splice, so the result is
+    in the flight loop before the tick that first uses it (``Flight.splice`` refuses a splice
+    at or before the next tick: that is a late splice).
     """
 
     def __init__(self, prior: Mapping[str, float] | None = None, window: int = 50,
-                 min_samples: int = 5) -> None:
+                 min_samples: int = 5, cap: Mapping[str, float] | None = None) -> None:
         self.prior = {"single": 0.15, "attrition": 1.0, **(prior or {})}
+        self.cap = {"single": 0.5, "attrition": 2.0, **(cap or {})}
         self.window = int(window)
         self.min_samples = int(min_samples)
         self._samples: dict[str, list[float]] = {}
         self._lock = threading.Lock()
 
     def observe(self, kind: str, seconds: float, hit_deadline: bool = False) -> None:
+        """Record one latency (wall s) of ``kind``; ``hit_deadline``: censored (x1.5)."""
         if not math.isfinite(seconds) or seconds < 0:
             return
         with self._lock:
@@ -341,14 +353,28 @@ class LatencyModel:
             return max(prior, max(values, default=0.0))
         return float(np.quantile(values, q))
 
+    def expected(self, kind: str, q: float = 0.95) -> float:
+        """The latency the next splice of ``kind`` is timed for: min(quantile, cap)."""
+        return min(self.quantile(kind, q), self.cap.get(kind, math.inf))
+
+    def summary(self, kind: str) -> dict[str, float]:
+        """{n, median, p95, max, expected} of the recorded latencies of ``kind`` (wall s)."""
+        values = self.samples(kind)
+        out: dict[str, float] = {"n": float(len(values)), "expected": self.expected(kind)}
+        if values:
+            arr = np.asarray(values)
+            out.update(median=float(np.median(arr)), p95=float(np.quantile(arr, 0.95)),
+                       max=float(arr.max()))
+        return out
+
     def splice(self, kind: str, now: float, ts: float, speedup: float = 1.0,
                q: float = 0.95, margin: float = 0.05,
                wall_now: float | None = None) -> SpliceTiming:
-        """Splice step / time for a replan triggered at mission time ``now`` (wall time
+        """Splice step / time for a replan triggered at mission time ``now`` (read at wall time
         ``wall_now``, default now) and the hand-over deadline: 1.5 Ts of mission time before
         the splice, so the result is in the flight loop before its tick."""
         wall_now = time.perf_counter() if wall_now is None else wall_now
-        lead = speedup * (self.quantile(kind, q) + margin) + 2 * ts
+        lead = speedup * (self.expected(kind, q) + margin) + 2 * ts
         k_s = int(math.ceil((now + lead) / ts - 1e-9))
         t_s = k_s * ts
         deadline = wall_now + max(0.0, (t_s - 1.5 * ts - now)) / max(speedup, 1e-9)
@@ -382,6 +408,7 @@ class ReplanSettings:
     search_budget: float | None = 0.08  # wall s of the rejoin search given a deadline
     attrition_budget: float = 2.0  # wall s of a reassignment given no deadline
     guard: float = 0.015  # wall s kept before a deadline to check and hand the result over
+    solve_grace: float = 0.005  # wall s a solve stopped at its deadline may take to return
     fallback_windows: int = 8  # rejoin times tried for the minimum-jerk fallback
     # a state that already violates a safety spec at the splice (pushed too close to another
     # drone, a face or an obstacle) cannot pass "ρ > 0 over the window": a correction is
@@ -512,6 +539,9 @@ class AttritionResult:
     status: str
     message: str
     hit_deadline: bool = False
+    # "optimised" (eq. 5/6 on the reassignment solver) or "route" (the MILP's routes flown
+    # with the primitives, checked: the solver had nothing checked by the deadline)
+    method: str = "optimised"
 
 
 # ---- the replanner ------------------------------------------------------------------------------
@@ -633,6 +663,25 @@ class Replanner:
                     entry.build_time = time.perf_counter() - t0
         return entry
 
+    def _lazy(self, vehicle_ids: Sequence[str], steps: int, fixed_ids: Sequence[str],
+              tasks: Sequence[str] = (), home: bool = False,
+              options: OptimizerOptions | None = None) -> Callable[[], _Solver]:
+        """:meth:`solver` for this shape, called when the solve runs (on its worker)."""
+        def get() -> _Solver:
+            return self.solver(vehicle_ids, steps, fixed_ids, tasks, home=home, options=options)
+        return get
+
+    def ready(self, vehicle_ids: Sequence[str], steps: int, fixed_ids: Sequence[str],
+              tasks: Sequence[str] = (), home: bool = False,
+              options: OptimizerOptions | None = None) -> bool:
+        """Whether the solver of this shape is built (by :meth:`prepare` or an earlier use)."""
+        opts = options or self.settings.options
+        key = (tuple(vehicle_ids), int(steps), tuple(sorted(fixed_ids)), tuple(tasks), home,
+               id(opts))
+        with self._lock:
+            entry = self._solvers.get(key)
+        return entry is not None and entry.opt is not None
+
     def bucket(self, steps: int) -> int | None:
         """The smallest bucket length >= ``steps`` (None beyond the largest)."""
         for b in sorted(self.settings.buckets):
@@ -720,7 +769,7 @@ class Replanner:
                 log.debug("warm-up solve failed: %s", exc)
             entry.warm = True
 
-    def _solve(self, entry: _Solver, guess: Mapping[str, StateGuess],
+    def _solve(self, entry: _Solver | Callable[[], _Solver], guess: Mapping[str, StateGuess],
                initial: Mapping[str, tuple[np.ndarray, np.ndarray]],
                limits: Mapping[str, Limits], fixed: Mapping[str, np.ndarray],
                final: Mapping[str, tuple[Any, Any]] | None,
@@ -730,20 +779,38 @@ class Replanner:
                recover: Mapping[str, float] | None = None, grace_steps: int = 0
                ) -> NLPSolution | None:
         """``TrajectoryOptimizer.solve`` with pinned samples (k, p, v, a; None = free), the
-        ``active`` units and the ``deadline``; None if the solver is not free before it."""
-        opt = entry.opt
-        assert opt is not None
-        timeout = -1.0 if deadline is None else max(0.0, deadline - time.perf_counter())
-        if not entry.lock.acquire(timeout=timeout):
+        ``active`` units and the ``deadline``; None if there is no result by the deadline.
+
+        ``entry`` is the solver or a function that gets (builds) it. With a deadline the whole
+        call — building the solver if it is not ready (e.g. still being built by
+        :meth:`prepare`), waiting for it if another call uses it, solving — runs on a worker
+        thread and this call waits for it until the deadline (+ ``solve_grace``) only: IPOPT
+        stops itself at the deadline (its iteration callback), but a first iteration, a
+        factorisation, a solver being built or a solver that does not keep its deadline cannot
+        make the replan late. Whatever comes back later is dropped (the solver stays locked
+        until it is done, so later calls skip it)."""
+
+        def run(until: float | None) -> NLPSolution | None:
+            ent = entry() if callable(entry) else entry
+            opt = ent.opt
+            assert opt is not None
+            timeout = -1.0 if until is None else max(0.0, until - time.perf_counter())
+            if not ent.lock.acquire(timeout=timeout):
+                return None
+            try:
+                return opt.solve(guess, initial=initial, limits=limits, fixed_positions=fixed,
+                                 fixed_start_step=0, final=final, pins=pins, deadline=until,
+                                 active=active, first_start=first_start,
+                                 stop_at_exact=stop_at_exact, recover=recover,
+                                 grace_steps=grace_steps)
+            finally:
+                ent.lock.release()
+
+        if deadline is None:
+            return run(None)
+        if time.perf_counter() >= deadline:
             return None
-        try:
-            return opt.solve(guess, initial=initial, limits=limits, fixed_positions=fixed,
-                             fixed_start_step=0, final=final, pins=pins, deadline=deadline,
-                             active=active, first_start=first_start,
-                             stop_at_exact=stop_at_exact, recover=recover,
-                             grace_steps=grace_steps)
-        finally:
-            entry.lock.release()
+        return _call_by(deadline + self.settings.solve_grace, run, deadline)
 
     # ---- checks ------------------------------------------------------------------------------
     def window_spec(self, vehicle_ids: Sequence[str], start_step: int, steps: int,
@@ -864,7 +931,8 @@ class Replanner:
         home_k = min(m.timing.steps - self.n_home, len(ref.t) - 1)
         return served, home_k
 
-    def windows(self, req: ReplanRequest) -> list[_Window]:
+    def windows(self, req: ReplanRequest, state: DroneState | None = None,
+                limits: Limits | None = None) -> list[_Window]:
         """Rejoin candidates k_e and W, the units the window itself must serve.
 
         The reference serves unit u in [s_u, e_u] (its longest run inside, >= n_u + 1 samples,
@@ -872,8 +940,14 @@ class Replanner:
         e_u − max(k_e, s_u) >= n_u, i.e. k_e <= L_u = e_u − n_u. Every k_e in [k_min, L],
         L = min(min_u L_u, home-hold start), therefore rejoins with W = ∅: the first candidate is
         t̂ = the next task's start clamped into [k_min, L] (paper §4.3), the second L (more time
-        to catch up). Past L the window must serve the units with L_u < k_e itself: the third
-        candidate is the next task start (or the home-hold start) after L.
+        to catch up). Past L the window must serve the units with L_u < k_e itself: the next
+        candidates are the next task starts (or the home-hold start) after L.
+
+        Given the (clipped) ``state`` and the ``limits``, a rejoin the dynamics cannot reach
+        within the limits (:func:`rejoin_reachable`, exact per axis) is not tried: the first
+        candidate moves to the earliest reachable rejoin up to L, and the later ones are
+        skipped until one is reachable — IPOPT takes its whole budget to find an infeasible
+        window infeasible (measured: 24–130 ms for a 1.2 m push 1.3 s before a task).
         """
         ts = self.mission.ts
         k_s = int(req.splice_step)
@@ -881,26 +955,41 @@ class Replanner:
         n_max = max(self.settings.buckets)
         served, home_k = self._served(req)
         limit = min([e - n for _s, e, n, _u in served] + [home_k])
+        ref = req.references[req.vehicle_id]
 
         def inside(k_e: int) -> tuple[str, ...]:
             return tuple(u for s, e, n, u in served if e - max(k_e, s) < n)
+
+        def reachable(k_e: int) -> bool:
+            if state is None or limits is None:
+                return True
+            target = reference_state(ref, k_e)
+            return rejoin_reachable(state, target.p, target.v, k_e - k_s, ts, limits)
 
         out: list[_Window] = []
         if limit >= k_min:
             starts = [s for s, _e, _n, _u in served if s >= k_min]
             first = min(max(min(starts + [limit]), k_min), limit, k_s + n_max)
-            out.append(_Window(first, (), "next task" if starts and first == starts[0]
-                               else f"rejoin at t={first * ts:.2f} s"))
             latest = min(limit, k_s + n_max)
-            if latest != first:
-                out.append(_Window(latest, (), "latest rejoin without a task in the window"))
+            note = ("next task" if starts and first == starts[0]
+                    else f"rejoin at t={first * ts:.2f} s")
+            if not reachable(first):
+                ahead = [k for k in sorted({int(round(x)) for x in np.linspace(
+                    first, latest, max(2, self.settings.fallback_windows))}) if k > first]
+                first = next((k for k in ahead if reachable(k)), -1)
+                note = f"earliest reachable rejoin t={first * ts:.2f} s"
+            if first >= 0:
+                out.append(_Window(first, (), note))
+                if latest != first:
+                    out.append(_Window(latest, (), "latest rejoin without a task in the window"))
         later = sorted({s for s, _e, _n, _u in served if s > limit and s >= k_min}
                        | ({home_k} if home_k >= k_min else set()))
         for k_e in later:
             units = inside(k_e)
-            if units:
+            if units and k_e - k_s <= n_max * 2 and reachable(k_e):
                 out.append(_Window(k_e, units, f"serving {', '.join(units)} on the way"))
-                break
+                if len([w for w in out if w.units]) >= 2:
+                    break
         return out[: self.settings.max_anchors]
 
     def replan(self, req: ReplanRequest) -> ReplanResult:
@@ -914,10 +1003,6 @@ class Replanner:
         lim = self.limits(vid, req.caps)
         deadline = (req.deadline if req.deadline is not None
                     else t0 + self.settings.single_budget) - self.settings.guard
-        # in flight (a deadline given) the rejoin search is capped: past ~0.1 s the checked
-        # minimum-jerk rejoin (or a hold, replanned again from rest) beats a later optimum
-        search = deadline if req.deadline is None or self.settings.search_budget is None \
-            else min(deadline, t0 + self.settings.search_budget)
         state = req.state.clipped(lim, m.ts)
         others = self._others(req)
         attempts: list[str] = []
@@ -932,16 +1017,23 @@ class Replanner:
         if k_s >= m.timing.steps - 1:
             return done(self._hold(req, state, others, t0, 0.0, ["too late in the mission"],
                                    "the mission is over", lim))
-        windows = self.windows(req)
+        windows = self.windows(req, state, lim)
         violated = self.violated_at_start(vid, state.p, k_s, others)
         if violated:
             attempts.append("the state at the splice violates " + ", ".join(
                 f"{k} (ρ {r:+.2f})" for k, r in violated.items()) + ": recovering")
-        fallback = (self._min_jerk(req, state, others, lim, attempts)
+        fallback = (self._min_jerk(req, state, others, lim, attempts, windows)
                     if self.settings.max_anchors > 0 else None)
         if fallback is not None and fallback.robustness >= m.planner.margin:
             # the optimiser starts from this very correction and stops at exact ρ >= ζ
             return done(fallback)
+        # in flight (a deadline given) the search for a better correction than the checked
+        # minimum-jerk one in hand is capped: past ~0.1 s that one beats a later optimum.
+        # Without one in hand the search goes on to the deadline: the alternative is a hold
+        search = deadline
+        if (fallback is not None and req.deadline is not None
+                and self.settings.search_budget is not None):
+            search = min(deadline, t0 + self.settings.search_budget)
         for w in windows:
             if time.perf_counter() >= search:
                 hit = True
@@ -988,11 +1080,12 @@ class Replanner:
 
     def _min_jerk(self, req: ReplanRequest, state: DroneState,
                   others: Mapping[str, np.ndarray], lim: Limits,
-                  attempts: list[str]) -> ReplanResult | None:
+                  attempts: list[str], windows: Sequence[_Window] = ()) -> ReplanResult | None:
         """The minimum-jerk rejoin (:func:`correction`) at the earliest rejoin time that keeps
         ``lim`` and the exact ws/obs/dis specs, trying up to ``fallback_windows`` rejoin times
-        from the first candidate to the latest that leaves every task to the reference; None
-        if there is none (e.g. the drone is in the middle of a task)."""
+        from the first candidate to the latest that leaves every task to the reference, then
+        the ``windows`` that serve tasks on the way (accepted only if the exact ρ of each of
+        those tasks is > 0 on the corrected samples); None if there is none."""
         m = self.mission
         ts = m.ts
         vid = req.vehicle_id
@@ -1001,41 +1094,54 @@ class Replanner:
         k_min = k_s + max(1, to_steps(self.settings.min_window, ts))
         served, home_k = self._served(req)
         limit = min([e - n for _s, e, n, _u in served] + [home_k, len(ref.t) - 1])
-        if limit < k_min:
+        candidates: list[tuple[int, tuple[str, ...]]] = []
+        if limit >= k_min:
+            starts = [s for s, _e, _n, _u in served if s >= k_min]
+            first = min(max(min(starts + [limit]), k_min), limit)
+            count = max(1, self.settings.fallback_windows)
+            candidates += [(k, ()) for k in sorted({int(round(x))
+                                                    for x in np.linspace(first, limit, count)})]
+        else:
             attempts.append("minimum-jerk rejoin: none leaves the tasks to the plan")
+        candidates += [(w.k_end, tuple(w.units)) for w in windows
+                       if w.units and w.k_end < len(ref.t)]
+        if not candidates:
             return None
-        starts = [s for s, _e, _n, _u in served if s >= k_min]
-        first = min(max(min(starts + [limit]), k_min), limit)
-        count = max(1, self.settings.fallback_windows)
-        candidates = sorted({int(round(x)) for x in np.linspace(first, limit, count)})
-        # earliest first, but a rejoin before the first candidate only if it is the limit
-        for k_e in candidates:
+        tried = 0
+        for k_e, units in candidates:
             n = k_e - k_s
             g = self._guess_window(ref, k_s, n, state)
             p, v, a = g.p, g.v, g.a
             if not self.within(v, a, lim):
                 continue
-            spec = self.window_spec([vid], k_s, n, others)
+            tried += 1
+            spec = self.window_spec([vid], k_s, n, others, units)
             by_spec = spec.robustness_by_spec({vid: p})
-            safety, _ = self.split(by_spec)
+            safety, task_rho = self.split(by_spec)
+            where = f"minimum-jerk rejoin at t={k_e * ts:.2f} s" + (
+                f" serving {', '.join(units)}" if units else "")
+            if units and (not task_rho or min(task_rho.values()) <= 0):
+                attempts.append(f"{where}: tasks not met {_worst(task_rho)}")
+                continue
             ok, recovering = self.recovery(vid, p, spec, safety)
             if not ok:
-                attempts.append(f"minimum-jerk rejoin at t={k_e * ts:.2f} s: unsafe "
-                                f"{_worst(safety)}")
+                attempts.append(f"{where}: unsafe {_worst(safety)}")
                 continue
             traj = _splice_samples(ref, k_s, p[:-1], v[:-1], a[:-1])
-            rho = min(recovering.get(k, r) for k, r in safety.items())
-            attempts.append(f"minimum-jerk rejoin at t={k_e * ts:.2f} s: ok (ρ {rho:+.3f}"
+            rho = min([recovering.get(k, r) for k, r in safety.items()]
+                      + list(task_rho.values()))
+            attempts.append(f"{where}: ok (ρ {rho:+.3f}"
                             + (f", recovering {', '.join(recovering)}" if recovering else "")
                             + ")")
             return ReplanResult(
-                vid, "rejoined", traj, k_s, k_s * ts, k_e * ts, (), rho, safety, by_spec, 0.0,
-                0.0, "min_jerk",
+                vid, "rejoined", traj, k_s, k_s * ts, k_e * ts, units, rho, safety, by_spec,
+                0.0, 0.0, "min_jerk",
                 f"{vid}: rejoins its plan at t={k_e * ts:.2f} s (minimum-jerk correction"
+                + (f" serving {', '.join(units)}" if units else "")
                 + (f", restoring {', '.join(recovering)}" if recovering else "") + ")",
                 method="min_jerk", recovering=recovering)
-        attempts.append(f"minimum-jerk rejoin: none of {len(candidates)} rejoin times within "
-                        f"the limits and safe")
+        attempts.append(f"minimum-jerk rejoin: none of {len(candidates)} rejoin times safe "
+                        f"({len(candidates) - tried} outside the limits)")
         return None
 
     def _rejoin(self, req: ReplanRequest, w: _Window, state: DroneState,
@@ -1056,10 +1162,7 @@ class Replanner:
             if b is None:
                 return None, 0.0, f"{w.note}: window of {n} steps beyond the buckets", False
             n_b, pad = b, b - n
-        try:
-            entry = self.solver([vid], n_b, list(others), tasks)
-        except ValueError as exc:  # e.g. no capable drone in scope
-            return None, 0.0, f"{w.note}: {exc}", False
+        entry = self._lazy([vid], n_b, list(others), tasks)
         initial, pins, g = _pad_prefix(state, self._guess_window(ref, k_s, n, state), pad, ts)
         fixed = {o: _window_positions(arr, k_s, n, pad) for o, arr in others.items()}
         target = reference_state(ref, k_e)
@@ -1124,11 +1227,8 @@ class Replanner:
         units = tuple(u.id for u in left)
         n_b = self.mission_bucket(n)
         pad = n_b - n
-        try:
-            entry = self.solver([vid], n_b, list(others), self.servable([vid]), home=True,
-                                options=self.settings.mission_options)
-        except ValueError as exc:
-            return None, 0.0, f"rest of mission: {exc}", False
+        entry = self._lazy([vid], n_b, list(others), self.servable([vid]), home=True,
+                           options=self.settings.mission_options)
         scoped, relaxed = self.scoped(_sides(left))
         visits = _unit_visits(scoped, unit_tasks(left))
         g = route_guess(relaxed, relaxed.vehicle(vid), visits, n, origin=state.p,
@@ -1148,7 +1248,7 @@ class Replanner:
         stopped = sol.status == "Stopped_At_Deadline"
         p, v, a = sol.p[vid][pad:], sol.v[vid][pad:], sol.a[vid][pad:]
         note = (f"rest of mission: {n} steps, tasks {list(units)}, {sol.status}, "
-                f"{sol.solve_time * 1000:.0f} ms (build {entry.build_time * 1000:.0f} ms)")
+                f"{sol.solve_time * 1000:.0f} ms")
         if not np.all(np.isfinite(p)):
             return None, sol.solve_time, note + ", no solution", stopped
         if not self.within(v, a, lim):
@@ -1274,13 +1374,9 @@ class Replanner:
             return fail("milp_failed", f"reassignment MILP failed: {exc}")
         n_b = self.mission_bucket(n)
         pad = n_b - n
-        t2 = time.perf_counter()
-        try:
-            entry = self.solver(survivors, n_b, list(lost_fixed), self.servable(survivors),
-                                home=True, options=self.settings.mission_options)
-        except ValueError as exc:
-            return fail("spec_failed", f"cannot build the reassignment problem: {exc}")
-        times["build"] += time.perf_counter() - t2
+        shape = (survivors, n_b, list(lost_fixed), self.servable(survivors))
+        was_ready = self.ready(*shape, home=True, options=self.settings.mission_options)
+        entry = self._lazy(*shape, home=True, options=self.settings.mission_options)
         scoped, relaxed = self.scoped(_sides([self.units[u] for u in kept]))
         guess: dict[str, StateGuess] = {}
         initial: dict[str, tuple[np.ndarray, np.ndarray]] = {}
@@ -1325,8 +1421,17 @@ class Replanner:
                               f"left (ρ = {violated[worst]:.2f})")
             log.info("reassign: dropping %s (ρ %.3f) and solving again", worst, violated[worst])
             guess = {s: StateGuess(sol.p[s], sol.v[s], sol.a[s]) for s in survivors}
-        if best is None:
-            return fail("deadline", "the reassignment solver was busy until the deadline", hit)
+        method = "optimised"
+        if best is None or not best[-1]:
+            # the NLP gave nothing checked by the deadline: the MILP's routes flown with the
+            # primitives (the NLP's own starting point), through the exact checks
+            fallback = self._route_fallback(survivors, states, guess, pad, lims, k_s, n,
+                                            lost_fixed, kept)
+            if fallback is not None:
+                best, method = fallback, "route"
+            elif best is None:
+                return fail("deadline", "the reassignment solver was busy until the deadline "
+                                        "and the MILP's routes failed the checks", hit)
         sol, kept, spec, by_spec, safety, task_rho, ok = best
         positions = {s: sol.p[s][pad:] for s in survivors}
         visits_new = visits_from_solution(m, spec, positions, k_s * ts)
@@ -1345,13 +1450,57 @@ class Replanner:
         if not ok:
             for u in kept:
                 dropped.setdefault(u, "the reassigned trajectories failed the safety check")
+        if not was_ready and self.ready(*shape, home=True,
+                                        options=self.settings.mission_options):
+            times["build"] = entry().build_time
         total = time.perf_counter() - t0
-        log.info("reassign: %s; MILP %.2f s, build %.2f s, NLP %.2f s, total %.2f s", message,
-                 times["milp"], times["build"], times["solve"], total)
+        log.info("reassign: %s (%s); MILP %.2f s, build %.2f s, NLP %.2f s, total %.2f s",
+                 message, method, times["milp"], times["build"], times["solve"], total)
         return AttritionResult(ok, trajectories if ok else {}, routes, kept, dropped, at_risk,
                                spec.robustness(positions), safety, by_spec, k_s, times["milp"],
                                times["build"], times["solve"], total,
-                               sol.status if ok else "unsafe", message, hit)
+                               sol.status if ok else "unsafe", message, hit, method)
+
+    def _route_fallback(self, survivors: Sequence[str], states: Mapping[str, DroneState],
+                        guess: Mapping[str, StateGuess], pad: int,
+                        lims: Mapping[str, Limits], k_s: int, n: int,
+                        lost_fixed: Mapping[str, np.ndarray], kept: Sequence[str]
+                        ) -> tuple[Any, ...] | None:
+        """The reassignment's starting point as a plan of its own: each survivor flies its
+        MILP route with the primitives (``guess``, past the ``pad`` virtual samples), its
+        accelerations integrated with the dynamics of eq. 5 from its state at the splice (a₀
+        kept: no jump). Accepted (the same tuple the NLP loop keeps) when every sample is
+        within the limits and every ws/obs/dis/hm sub-spec is > 0 (exact); its task
+        robustness is reported as it is (at risk where <= 0). None otherwise."""
+        ts = self.mission.ts
+        p_out: dict[str, np.ndarray] = {}
+        v_out: dict[str, np.ndarray] = {}
+        a_out: dict[str, np.ndarray] = {}
+        for s in survivors:
+            a = np.array(guess[s].a[pad:], float, copy=True)
+            if len(a) != n + 1:
+                return None
+            a[0] = states[s].a
+            p, v = _rollout_samples(states[s].p, states[s].v, a[:-1], ts)
+            if not self.within(v, a, lims[s]):
+                log.info("reassign: route fallback of %s outside its limits", s)
+                return None
+            p_out[s], v_out[s], a_out[s] = p, v, a
+        spec = self.window_spec(survivors, k_s, n, lost_fixed, kept, home=True)
+        by_spec = spec.robustness_by_spec(p_out)
+        safety, task_rho = self.split(by_spec)
+        homes = [r for k, r in by_spec.items() if k.startswith("hm.")]
+        if not safety or min(safety.values()) <= 0 or (homes and min(homes) <= 0):
+            log.info("reassign: route fallback unsafe (%s)", _worst({**safety, **{
+                k: r for k, r in by_spec.items() if k.startswith("hm.")}}))
+            return None
+        sol = NLPSolution(p=p_out, v=v_out, a=a_out, smooth_robustness=math.nan, iterations=0,
+                          solve_time=0.0, status="route", success=True)
+        # pad = 0 for the caller's slicing: these samples start at the splice
+        sol.p = {s: np.vstack([np.repeat(p_out[s][:1], pad, 0), p_out[s]]) for s in survivors}
+        sol.v = {s: np.vstack([np.zeros((pad, 3)), v_out[s]]) for s in survivors}
+        sol.a = {s: np.vstack([np.zeros((pad, 3)), a_out[s]]) for s in survivors}
+        return (sol, list(kept), spec, by_spec, safety, task_rho, True)
 
     def _weight(self, unit: str) -> float:
         """The wSTL category weight of a unit (tr or bla; 1 without weights)."""
@@ -1410,6 +1559,79 @@ class Replanner:
 # ---- helpers ------------------------------------------------------------------------------------
 
 
+def rejoin_reachable(state: DroneState, p1: np.ndarray, v1: np.ndarray, n: int, ts: float,
+                     limits: Limits, tol: float = 1e-9) -> bool:
+    """Whether the dynamics of eq. 5 can take ``state`` (a₀ pinned: acceleration continuity)
+    to (p1, v1) in ``n`` steps within ``limits`` — exact, per axis (box limits decouple).
+
+    v_1 = v₀ + Ts a₀ is fixed; forward, v_k ∈ F_k = [v_1 + (k−1)Ts ǎ, v_1 + (k−1)Ts â] and
+    backward from v_n = v1, v_k ∈ B_k = [v1 − (n−k)Ts â, v1 − (n−k)Ts ǎ], both within [v̌, v̂].
+    A feasible velocity profile exists iff L_k = max(F_k.lo, B_k.lo, v̌) <= U_k = min(F_k.hi,
+    B_k.hi, v̂) for every k; U (and L) is itself feasible (its steps lie in [Ts ǎ, Ts â]) and
+    is the pointwise largest (smallest) feasible profile. Since p_n = p₀ + Ts Σ (v_k + v_{k+1})/2
+    grows with every v_k and the feasible set is convex, p1 is reachable iff it lies between
+    the positions of L and U."""
+    if n < 1:
+        return False
+    p0, v0, a0 = state.p, state.v, state.a
+    vlo, vhi = np.asarray(limits.velocity.lo, float), np.asarray(limits.velocity.hi, float)
+    alo = np.asarray(limits.acceleration.lo, float)
+    ahi = np.asarray(limits.acceleration.hi, float)
+    p1, v1 = np.asarray(p1, float), np.asarray(v1, float)
+    if np.any(v1 < vlo - tol) or np.any(v1 > vhi + tol):
+        return False
+    k = np.arange(n + 1, dtype=float)[:, None]
+    v_first = v0 + ts * np.asarray(a0, float)
+    back = (n - k) * ts
+    upper = np.minimum(np.minimum(vhi, v_first + (k - 1) * ts * ahi), v1 - back * alo)
+    lower = np.maximum(np.maximum(vlo, v_first + (k - 1) * ts * alo), v1 - back * ahi)
+    upper[0], lower[0] = v0, v0
+    if n >= 1:
+        upper[1] = np.minimum(upper[1], v_first)
+        lower[1] = np.maximum(lower[1], v_first)
+    if np.any(lower > upper + 1e-7):
+        return False
+    reach_hi = p0 + ts * 0.5 * (upper[:-1] + upper[1:]).sum(axis=0)
+    reach_lo = p0 + ts * 0.5 * (lower[:-1] + lower[1:]).sum(axis=0)
+    return bool(np.all(p1 <= reach_hi + 1e-6) and np.all(p1 >= reach_lo - 1e-6))
+
+
+def _rollout_samples(p0: np.ndarray, v0: np.ndarray, a: np.ndarray, ts: float
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """p, v (K, 3) from (p₀, v₀) and a_0..a_{K-2}: p_{k+1} = p_k + Ts v_k + Ts²/2 a_k,
+    v_{k+1} = v_k + Ts a_k (eq. 5)."""
+    a = np.asarray(a, float).reshape(-1, 3)
+    k = len(a)
+    v = np.vstack([np.asarray(v0, float)[None], np.asarray(v0, float) + ts * np.cumsum(a, 0)])
+    dp = ts * v[:k] + 0.5 * ts * ts * a
+    p = np.vstack([np.asarray(p0, float)[None], np.asarray(p0, float) + np.cumsum(dp, 0)])
+    return p, v
+
+
+def _call_by(wait_until: float, fn: Callable[..., Any], *args: Any) -> Any:
+    """``fn(*args)`` on a daemon worker thread, waited for until ``wait_until``
+    (``time.perf_counter()``): its value, or None if it is not back by then (it goes on and its
+    value is dropped); its exception is raised here."""
+    box: dict[str, Any] = {}
+    done = threading.Event()
+
+    def work() -> None:
+        try:
+            box["value"] = fn(*args)
+        except BaseException as exc:  # noqa: BLE001 - handed to the caller
+            box["error"] = exc
+        finally:
+            done.set()
+
+    threading.Thread(target=work, name="replan-solve", daemon=True).start()
+    if not done.wait(max(0.0, wait_until - time.perf_counter())):
+        log.info("replan: a solve was not back by its deadline: dropped")
+        return None
+    if "error" in box:
+        raise box["error"]
+    return box.get("value")
+
+
 def _with_stop(options: OptimizerOptions, target: float) -> OptimizerOptions:
     """``options`` stopping at exact ρ >= ``target`` (unless they already stop somewhere)."""
     if not hasattr(options, "stop_at_exact") or options.stop_at_exact is not None:
@@ -1434,32 +1656,34 @@ def correction(ts: float, n: int, dp0: np.ndarray, dv0: np.ndarray,
     du = np.zeros((n + 1, 3))
     if n < 2:
         u = np.vstack([da0[None], np.zeros((max(n - 1, 0), 3))])[:max(n, 1)]
+    elif m == 1:  # n = 2: the best the one free acceleration can do (least squares)
+        c = np.array([ts * ts * 0.5, ts])  # A^0 B for u_1
+        rhs_end = -np.column_stack([dp0 + n * ts * dv0, dv0]).T \
+            - np.array([ts * ts * 1.5, ts])[:, None] * da0[None, :]
+        u1 = (c @ rhs_end) / (c @ c)
+        u = np.vstack([da0[None, :], u1[None, :]])
     else:
+        # objective Σ_k (u_{k+1} − u_k)² over the free x = u_1..u_m = ‖D x + e‖², e_0 = −u_0:
+        # DᵀD = tridiag(−1, 2, −1) =: H (SPD); constraints C x = r (the end conditions).
+        # KKT: x = −H⁻¹(Dᵀe + Cᵀμ), μ = −(C H⁻¹ Cᵀ)⁻¹ (r + C H⁻¹ Dᵀe): banded solves, O(n)
+        from scipy.linalg import solve_banded
+
         j = n - 1 - np.arange(n)  # A^{n-1-k} B for k = 0..n-1
-        c = np.vstack([ts * ts * (j + 0.5), np.full(n, ts)])  # (2, n)
-        # D: differences u_{k+1} − u_k, k = 0..n-1 with u_n = 0, acting on u_1..u_{n-1}
-        d = np.zeros((n, m))
-        for k in range(n):
-            if 1 <= k <= m:
-                d[k, k - 1] -= 1.0
-            if k + 1 <= m:
-                d[k, k] += 1.0
-        kkt = np.zeros((m + 2, m + 2))
-        kkt[:m, :m] = 2.0 * d.T @ d
-        kkt[:m, m:] = c[:, 1:].T
-        kkt[m:, :m] = c[:, 1:]
-        # one KKT matrix for the three axes: one solve with three right-hand sides
-        rhs = np.zeros((m + 2, 3))
-        for axis in range(3):
-            e = np.zeros(n)
-            e[0] = -da0[axis]  # the fixed u_0 enters the first difference as −u_0
-            rhs_end = -np.array([dp0[axis] + n * ts * dv0[axis], dv0[axis]]) - c[:, 0] * da0[axis]
-            rhs[:, axis] = np.concatenate([-2.0 * d.T @ e, rhs_end])
-        if m >= 2:  # two end conditions, at least two free accelerations: a regular KKT
-            sol = np.linalg.solve(kkt, rhs)
-        else:  # n = 2: the best the one free acceleration can do
-            sol = np.linalg.lstsq(kkt, rhs, rcond=None)[0]
-        u = np.vstack([da0[None, :], sol[:m]])
+        c_all = np.vstack([ts * ts * (j + 0.5), np.full(n, ts)])  # (2, n)
+        c = c_all[:, 1:]  # (2, m)
+        r = -np.column_stack([dp0 + n * ts * dv0, dv0]).T - c_all[:, :1] * da0[None, :]
+        band = np.zeros((3, m))
+        band[0, 1:] = -1.0
+        band[1, :] = 2.0
+        band[2, :-1] = -1.0
+        dte = np.zeros((m, 3))
+        dte[0] = -da0  # Dᵀe: only the first difference u_1 − u_0 holds u_0 (e_0 = −u_0)
+        sol = solve_banded((1, 1), band, np.hstack([dte, c.T]), check_finite=False)
+        h_dte, h_ct = sol[:, :3], sol[:, 3:]
+        s_mat = c @ h_ct  # (2, 2)
+        mu = -np.linalg.solve(s_mat, r + c @ h_dte)  # (2, 3)
+        x = -(h_dte + h_ct @ mu)
+        u = np.vstack([da0[None, :], x])
     dp[0], dv[0] = dp0, dv0
     for k in range(n):
         dp[k + 1] = dp[k] + ts * dv[k] + 0.5 * ts * ts * u[k]
