@@ -32,14 +32,19 @@ What it does
   logged (event ``bus_status_rejected``, once per vehicle until they agree again) and ignored.
 * **Trigger** (paper §4.3): ‖p̃_d(t_k) − p*_d(t_k)‖ > η (``mission.safety.replan_threshold``),
   p̃ the bus position at its sample time t_k, p* the drone's current reference. A replan of d
-  runs on a worker thread (never on the tick thread, never two for one drone) from d's state
-  predicted at t_s = now + K·(expected latency) + margin + 2 Ts (K the speedup; the expected
-  latency jumps to a slower measurement at once and decays slowly), is spliced at t_s
-  (:meth:`executor.flight.Flight.splice`), published and logged (flight-log event ``replan``
-  with ``deviation``, ``latency``, ``result``, ``robustness``, ``trigger``, ...). While the
-  condition holds it replans again once the splice has taken effect. A result that fails the
-  exact safety check is never flown: the drone holds (brakes and hovers) and retries every
-  ``hold_retry`` s.
+  runs on a worker thread (never on the tick thread, never two for one drone), in the order
+  :mod:`planning.replan` documents: ``timing = replanner.latency.splice("single", now, Ts, K)``
+  (the splice step t_s and the wall deadline by which the result must be in hand), d's state
+  predicted at t_s, ``replanner.replan(ReplanRequest(..., splice_step=timing.splice_step,
+  deadline=timing.deadline))`` (it returns by the deadline: the optimised correction, else the
+  checked minimum-jerk one, else a hold), spliced at t_s (:meth:`executor.flight.Flight.splice`),
+  ``replanner.latency.observe("single", latency, res.hit_deadline)``; published and logged
+  (flight-log event ``replan`` with ``deviation``, ``latency``, ``result``, ``method``
+  (optimised / min_jerk / hold), ``hit_deadline``, ``recovering``, ``limits``,
+  ``deadline_slack`` (wall s the result was in hand before its deadline), ``robustness``,
+  ``trigger``, ...). While the condition holds it replans again once the splice has taken
+  effect. A result that fails the exact safety check is never flown: the drone holds (brakes
+  and hovers) and retries every ``hold_retry`` s.
 * **Forecast trigger** (issue 15 §3): besides ‖p̃ − p*‖ > η, every ``forecast_every`` s the
   drone's best-fit lag behind its reference is measured and its remaining sub-specifications
   (tasks of its route not done yet, its home hold) are evaluated on the flown samples followed
@@ -47,9 +52,14 @@ What it does
   ρ <= 0 while the reference satisfies it triggers a single-drone replan now (trigger text
   ``forecast: …``, event fields ``predicted`` and ``lag``), at most once per sub-specification
   per ``forecast_cooldown`` s.
-* **Splice time** t_s = now + K·L + margin + 2 Ts with L a high quantile (``latency_quantile``)
-  of the measured replan latencies (:class:`executor.prediction.LatencyModel`), not the median,
-  so that a splice is not late.
+* **Splice time** t_s = now + K·(min(L, cap) + margin) + 2 Ts with L a high quantile
+  (``latency_quantile``) of the measured replan latencies of that kind (the replanner's one
+  :class:`planning.replan.LatencyModel`, ``replanner.latency``), not the median; the replanner
+  is given the deadline 1.5 Ts before t_s and keeps it, so a splice is never late.
+* **At flight start** (``prebuild``) :meth:`planning.replan.Replanner.prepare` builds every
+  window, rest-of-mission and reassignment (loss of any one drone) solver on a background
+  thread; a replan or a loss before it is done waits for a solver by its deadline only (the
+  replanner falls back to the checked minimum-jerk / MILP-route correction).
 * **Only while the executor flies the mission**: the flight's own expectation of each vehicle
   (:meth:`executor.flight.Flight.expectation`) is the source of truth. A vehicle the executor
   holds or lands (Ctrl-C, abort, the final landing) is never "out of offboard control", never
@@ -62,8 +72,10 @@ What it does
   ``vehicle_lost``; the flight stops streaming to it) and the survivors get the remaining tasks
   (:meth:`planning.replan.Replanner.reassign`) from their references' states at one t_s, so
   they switch without stopping or jumping; dropped tasks are reported (event ``tasks_dropped``
-  with ``tasks`` and ``reasons``). A reassignment that comes back late is still spliced later if
-  the new plans are within ``late_tolerance`` of the old references there, else redone once.
+  with ``tasks`` and ``reasons``). The reassignment gets ``latency.splice("attrition", ...)``'s
+  deadline too (:class:`planning.replan.AttritionRequest` ``deadline=``); should it still come
+  back late it is spliced later if the new plans are within ``late_tolerance`` of the old
+  references there, else redone once.
 """
 
 from __future__ import annotations
@@ -84,16 +96,18 @@ import numpy as np
 
 from executor.bus import Bus, BusError, status_contradicts, status_from_state, validate_endpoint
 from executor.bus_messages import BusEvent, Progress, TrajectoryMessage, VehicleStatus
-from executor.prediction import LatencyModel, best_lag, forecast_specs
+from executor.prediction import best_lag, forecast_specs
 from planning.mission import Mission
 from planning.replan import (
     AttritionRequest,
     AttritionResult,
     DroneState,
+    LatencyModel,
     Replanner,
     ReplanRequest,
     ReplanResult,
     ReplanSettings,
+    SpliceTiming,
     reference_state,
     route_units,
     service_window,
@@ -129,9 +143,9 @@ class MonitorOptions:
     threshold: float | None = None  # η (m), default mission.safety.replan_threshold
     status_every: int = 1  # publish every n-th streamer tick
     replan_latency: float = 0.3  # first guess of a single-drone replan (wall s)
-    attrition_latency: float = 2.0  # first guess of a reassignment (wall s)
+    attrition_latency: float = 1.0  # first guess of a reassignment (wall s)
     late_tolerance: float = 0.2  # m: a late reassignment is spliced later if it is this close
-    latency_margin: float = 0.1  # s added to the expected latency
+    latency_margin: float = 0.05  # wall s added to the expected latency
     settle: float = 0.1  # s after a splice before the trigger is evaluated again
     hold_retry: float = 1.0  # s between replans of a holding drone
     prebuild: bool = True  # build the one-drone solvers in the background at attach
@@ -205,7 +219,11 @@ class Monitor:
         self.speedup = float(getattr(getattr(flight, "clock", None), "speedup", 1.0))
         self.threshold = (self.options.threshold if self.options.threshold is not None
                           else m.safety.replan_threshold)
-        self.replanner = Replanner(m, self.options.settings)
+        # the one latency model of the flight side: the replanner's (splice times, deadlines)
+        self.replanner = Replanner(m, self.options.settings, latency=LatencyModel(
+            prior={"single": self.options.replan_latency,
+                   "attrition": self.options.attrition_latency}))
+        self.latency = self.replanner.latency
         self.tracker = ServiceTracker(m, on_done=self._task_done)
         k_end = m.timing.steps
         self.references: dict[str, VehicleTrajectory] = {
@@ -229,9 +247,6 @@ class Monitor:
         self._quiet_until: dict[str, float] = dict.fromkeys(m.vehicle_ids, -math.inf)
         self._resume: dict[str, VehicleTrajectory] = {}  # holding drones: the plan to rejoin
         self._fleet_pending = 0
-        q = self.options.latency_quantile
-        self._lat_single = LatencyModel(self.options.replan_latency, quantile=q)
-        self._lat_attrition = LatencyModel(self.options.attrition_latency, quantile=q)
         n_grid = k_end + 1
         self._flown: dict[str, np.ndarray] = {vid: np.full((n_grid, 3), np.nan)
                                               for vid in m.vehicle_ids}
@@ -251,6 +266,10 @@ class Monitor:
         self._offboard = {vid: getattr(getattr(d, "autopilot", None), "offboard_mode", None)
                           for vid, d in getattr(flight, "drivers", {}).items()}
         self.prepared = threading.Event()
+        self.prepare_time: float | None = None  # wall s Replanner.prepare took
+        # (start, end) of Replanner.prepare in time.monotonic() (the clock the mocks'
+        # --setpoint-log stamps receptions with: the stream's gaps meanwhile can be measured)
+        self.prepare_window: tuple[float, float] | None = None
         self._started = False
 
     # ---- life cycle ----------------------------------------------------------------------------
@@ -297,13 +316,25 @@ class Monitor:
         self.close()
 
     def _prepare(self) -> None:
+        """Build every solver a replan or a reassignment needs (``Replanner.prepare`` with the
+        attrition solvers for the loss of any one drone), then log the setpoint stream's tick
+        gaps while it ran (event ``replan_prepared``)."""
+        m0 = time.monotonic()
         try:
-            t = self.replanner.prepare(self.mission.vehicle_ids)
-            log.info("monitor: one-drone replanning solvers ready in %.2f s", t)
+            t = self.replanner.prepare(self.mission.vehicle_ids, attrition=True)
+            self.prepare_time = t
+            self.prepare_window = (m0, time.monotonic())
+            log.info("monitor: replanning and reassignment solvers ready in %.2f s", t)
         except Exception:  # noqa: BLE001 - replanning still works, solvers build on demand
             log.exception("monitor: pre-building the replanning solvers failed")
         finally:
             self.prepared.set()
+        if self.prepare_time is not None and not self._stop.is_set():
+            try:
+                self._event("replan_prepared", f"replanning and reassignment solvers ready in "
+                            f"{self.prepare_time:.2f} s", prepare_time=self.prepare_time)
+            except Exception:  # noqa: BLE001 - a log problem must not stop the monitor
+                log.debug("monitor: replan_prepared event", exc_info=True)
 
     # ---- bus output ----------------------------------------------------------------------------
     def _writer(self) -> None:
@@ -701,18 +732,24 @@ class Monitor:
                 self._busy.discard(vid)
             log.debug("replan %s: %s", vid, result)
 
+    def _timing(self, kind: str) -> SpliceTiming:
+        """``replanner.latency.splice(kind, now, Ts, speedup)`` with the monitor's quantile and
+        margin: the splice step and the wall deadline of the replan started now."""
+        return self.latency.splice(kind, self._now(), self.ts, self.speedup,
+                                   q=self.options.latency_quantile,
+                                   margin=self.options.latency_margin)
+
     def _single_inner(self, trig: _Trigger) -> str:
         vid = trig.vehicle
-        ts = self.ts
-        now = self._now()
-        lat = self.speedup * self._lat_single.expected() + self.options.latency_margin + 2 * ts
-        k_s = int(math.ceil((now + lat) / ts - 1e-9))
+        timing = self._timing("single")
+        wall0 = time.perf_counter()
+        k_s = timing.splice_step
         meas = self._measured(vid)
         if meas is None:
             return "no_state"
         with self._lock:
             flown_ref = self.references[vid]
-        state = self._predict(meas[0], flown_ref, k_s * ts)
+        state = self._predict(meas[0], flown_ref, timing.splice_time)
         with self._lock:
             refs = dict(self.references)
             if trig.resume and vid in self._resume:
@@ -723,9 +760,11 @@ class Monitor:
             obstacles = dict(self.lost_positions)
         done = set(self.tracker.done())
         req = ReplanRequest(vid, state, k_s, refs, route, done, others=others,
-                            obstacles=obstacles)
+                            obstacles=obstacles, deadline=timing.deadline)
         res = self.replanner.replan(req)
-        self._lat_single.add(time.perf_counter() - trig.wall)
+        in_hand = time.perf_counter()
+        self.latency.observe("single", in_hand - wall0, res.hit_deadline)
+        trig.fields.update(deadline_slack=timing.deadline - in_hand, lead=timing.lead)
         return self._commit_single(trig, res, versions)
 
     def _predict(self, st: DroneState, ref: VehicleTrajectory, t_s: float) -> DroneState:
@@ -820,13 +859,18 @@ class Monitor:
         fields: dict[str, Any] = {
             "deviation": trig.deviation, "latency": lat, "result": result, "robustness": rho,
             "trigger": trig.reason, "t_trigger": trig.t_mission, "plan_version": version,
-            "expected_latency": self._lat_single.expected(), **trig.fields,
+            "expected_latency": self.latency.expected("single",
+                                                      self.options.latency_quantile),
+            **trig.fields,
         }
         if res is not None:
             fields.update(solve_time=res.solve_time, replan_time=res.total_time,
                           splice_time=res.splice_time, rejoin_time=res.rejoin_time,
                           window_tasks=list(res.tasks), attempts=list(res.attempts),
-                          safety_min=min(res.safety.values()) if res.safety else None)
+                          safety_min=min(res.safety.values()) if res.safety else None,
+                          method=res.method, hit_deadline=res.hit_deadline,
+                          recovering=dict(res.recovering),
+                          limits=res.limits.model_dump() if res.limits is not None else None)
         text = f"{trig.vehicle}: replan ({trig.reason}): {result}" + (
             f" — {message}" if message else "")
         self._event("replan", text, level=level, vehicle=trig.vehicle, **fields)
@@ -887,7 +931,6 @@ class Monitor:
                 self._fleet_pending -= 1
 
     def _reassign_inner(self, vid: str, reason: str, wall0: float, t_lost: float) -> None:
-        ts = self.ts
         deadline = time.perf_counter() + 2.0
         while time.perf_counter() < deadline:  # let running single-drone replans finish
             with self._lock:
@@ -896,10 +939,9 @@ class Monitor:
             time.sleep(0.005)
         trig = _Trigger(vid, math.nan, t_lost, wall0, f"vehicle_lost {vid}: {reason}")
         for _attempt in range(2):
-            now = self._now()
-            lat = (self.speedup * self._lat_attrition.expected() + self.options.latency_margin
-                   + 2 * ts)
-            k_s = int(math.ceil((now + lat) / ts - 1e-9))
+            timing = self._timing("attrition")
+            wall0 = time.perf_counter()
+            k_s = timing.splice_step
             with self._lock:
                 survivors = [v for v in self.mission.vehicle_ids if v not in self.lost]
                 refs = {v: self.references[v] for v in survivors}
@@ -912,10 +954,11 @@ class Monitor:
                 return
             states = {s: reference_state(refs[s], k_s) for s in survivors}
             done = set(self.tracker.done())
-            t1 = time.perf_counter()
             res = self.replanner.reassign(AttritionRequest(lost, survivors, states, k_s, refs,
-                                                           done))
-            self._lat_attrition.add(time.perf_counter() - t1)
+                                                           done, deadline=timing.deadline))
+            in_hand = time.perf_counter()
+            self.latency.observe("attrition", in_hand - wall0, res.hit_deadline)
+            trig.fields.update(deadline_slack=timing.deadline - in_hand, lead=timing.lead)
             if not res.accepted:
                 self._record_attrition(trig, res, None, "failed")
                 self._report_dropped(vid, res, accepted=False)
@@ -984,7 +1027,10 @@ class Monitor:
                 build_time=res.build_time, solve_time=res.solve_time,
                 replan_time=res.total_time, tasks=sorted(res.remaining),
                 route=list(res.routes.get(vehicle, [])) if s else None,
-                at_risk=res.at_risk)
+                at_risk=res.at_risk, method=res.method, hit_deadline=res.hit_deadline,
+                expected_latency=self.latency.expected("attrition",
+                                                       self.options.latency_quantile),
+                **trig.fields)
 
     def _report_dropped(self, vid: str, res: AttritionResult, accepted: bool) -> None:
         if accepted:

@@ -1,5 +1,5 @@
 """Forecasts for the monitor: will a drone's remaining sub-specifications still hold at its
-current lag, and how long will a replan take (issue 15 §3, issue 13 §3).
+current lag (issue 15 §3).
 
 Lag. Multirotors fly the plan late: drag no setpoint pays for leaves a steady along-track error
 of about speed × τ (real PX4: τ ≈ 0.5 s). The best-fit lag of the flown samples (t_i, p_i) of
@@ -22,15 +22,14 @@ with r(p) the signed margin of the region (box: min_axis min(p − lo, hi − p)
 min(d − (Γ − ε), (Γ + ε) − d), d = n·(p − s)). A replan is worth it when ρ < 0 for the forecast
 while the reference itself has ρ > 0.
 
-Latency. :class:`LatencyModel` keeps the recent measured latencies and expects a high quantile
-of them (not the median: a splice time from the median is late half of the time).
+(How long a replan takes — the splice time and deadline — is the replanner's one latency model,
+:class:`planning.replan.LatencyModel`.)
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -139,33 +138,3 @@ def forecast_specs(ref: VehicleTrajectory, flown: np.ndarray, k_now: int, lag: f
     predicted = float(box_margin(lo, hi, p_hat[n_total - 1 - hold:]).min())
     out.append(SpecForecast(f"hm.{vehicle_id}", planned, predicted))
     return out
-
-
-class LatencyModel:
-    """Expected latency (s): before ``min_samples`` measurements the largest of the prior and
-    them; then the ``quantile`` of the last ``window`` measurements (at least the prior's
-    floor ``floor``)."""
-
-    def __init__(self, prior: float, *, quantile: float = 0.95, window: int = 40,
-                 min_samples: int = 5, floor: float = 0.0) -> None:
-        self.prior = float(prior)
-        self.quantile = quantile
-        self.min_samples = min_samples
-        self.floor = floor
-        self.samples: deque[float] = deque(maxlen=window)
-
-    def add(self, seconds: float) -> None:
-        if math.isfinite(seconds) and seconds >= 0:
-            self.samples.append(float(seconds))
-
-    def expected(self) -> float:
-        if len(self.samples) < self.min_samples:
-            return max([self.prior, *self.samples])
-        return max(self.floor, float(np.quantile(np.array(self.samples), self.quantile)))
-
-    def summary(self) -> Mapping[str, float]:
-        if not self.samples:
-            return {"n": 0}
-        arr = np.array(self.samples)
-        return {"n": len(arr), "median": float(np.median(arr)), "max": float(arr.max()),
-                "expected": self.expected()}

@@ -1426,7 +1426,7 @@ class Replanner:
             # the NLP gave nothing checked by the deadline: the MILP's routes flown with the
             # primitives (the NLP's own starting point), through the exact checks
             fallback = self._route_fallback(survivors, states, guess, pad, lims, k_s, n,
-                                            lost_fixed, kept)
+                                            lost_fixed, kept, visits, relaxed)
             if fallback is not None:
                 best, method = fallback, "route"
             elif best is None:
@@ -1464,28 +1464,41 @@ class Replanner:
     def _route_fallback(self, survivors: Sequence[str], states: Mapping[str, DroneState],
                         guess: Mapping[str, StateGuess], pad: int,
                         lims: Mapping[str, Limits], k_s: int, n: int,
-                        lost_fixed: Mapping[str, np.ndarray], kept: Sequence[str]
-                        ) -> tuple[Any, ...] | None:
+                        lost_fixed: Mapping[str, np.ndarray], kept: Sequence[str],
+                        visits: Mapping[str, Sequence[TaskVisit]] | None = None,
+                        relaxed: Mission | None = None) -> tuple[Any, ...] | None:
         """The reassignment's starting point as a plan of its own: each survivor flies its
-        MILP route with the primitives (``guess``, past the ``pad`` virtual samples), its
-        accelerations integrated with the dynamics of eq. 5 from its state at the splice (a₀
-        kept: no jump). Accepted (the same tuple the NLP loop keeps) when every sample is
-        within the limits and every ws/obs/dis/hm sub-spec is > 0 (exact); its task
-        robustness is reported as it is (at risk where <= 0). None otherwise."""
+        MILP route with the primitives at its limits (``visits`` on the ``relaxed`` mission; or
+        ``guess`` past the ``pad`` virtual samples, which is time-scaled to end by the home
+        hold and so may exceed them), its accelerations integrated with the dynamics of eq. 5
+        from its state at the splice (a₀ kept: no jump). Accepted (the same tuple the NLP loop
+        keeps) when every sample is within the limits and every ws/obs/dis/hm sub-spec is > 0
+        (exact); its task robustness is reported as it is (at risk where <= 0). None
+        otherwise."""
         ts = self.mission.ts
         p_out: dict[str, np.ndarray] = {}
         v_out: dict[str, np.ndarray] = {}
         a_out: dict[str, np.ndarray] = {}
         for s in survivors:
-            a = np.array(guess[s].a[pad:], float, copy=True)
-            if len(a) != n + 1:
-                return None
-            a[0] = states[s].a
-            p, v = _rollout_samples(states[s].p, states[s].v, a[:-1], ts)
-            if not self.within(v, a, lims[s]):
+            options = []
+            if visits is not None and relaxed is not None:
+                # the primitives at 80 % of the limits: their samples on the grid (mean
+                # accelerations, sweeps) overshoot the limits they were planned at slightly
+                for scale in (0.8, 0.6):
+                    options.append(route_guess(relaxed, relaxed.vehicle(s), visits.get(s, []),
+                                               n, origin=states[s].p, v_origin=states[s].v,
+                                               limits=_scaled(lims[s], scale)))
+            options.append(StateGuess(guess[s].p[pad:], guess[s].v[pad:], guess[s].a[pad:]))
+            for g in options:
+                if len(g.a) != n + 1:
+                    continue
+                p, v, a = _track(states[s], g, ts)
+                if self.within(v, a, lims[s]):
+                    p_out[s], v_out[s], a_out[s] = p, v, a
+                    break
+            if s not in p_out:
                 log.info("reassign: route fallback of %s outside its limits", s)
                 return None
-            p_out[s], v_out[s], a_out[s] = p, v, a
         spec = self.window_spec(survivors, k_s, n, lost_fixed, kept, home=True)
         by_spec = spec.robustness_by_spec(p_out)
         safety, task_rho = self.split(by_spec)
@@ -1596,16 +1609,32 @@ def rejoin_reachable(state: DroneState, p1: np.ndarray, v1: np.ndarray, n: int, 
     return bool(np.all(p1 <= reach_hi + 1e-6) and np.all(p1 >= reach_lo - 1e-6))
 
 
-def _rollout_samples(p0: np.ndarray, v0: np.ndarray, a: np.ndarray, ts: float
-                     ) -> tuple[np.ndarray, np.ndarray]:
-    """p, v (K, 3) from (p₀, v₀) and a_0..a_{K-2}: p_{k+1} = p_k + Ts v_k + Ts²/2 a_k,
-    v_{k+1} = v_k + Ts a_k (eq. 5)."""
-    a = np.asarray(a, float).reshape(-1, 3)
-    k = len(a)
-    v = np.vstack([np.asarray(v0, float)[None], np.asarray(v0, float) + ts * np.cumsum(a, 0)])
-    dp = ts * v[:k] + 0.5 * ts * ts * a
-    p = np.vstack([np.asarray(p0, float)[None], np.asarray(p0, float) + np.cumsum(dp, 0)])
-    return p, v
+def _track(state: DroneState, guess: StateGuess, ts: float, omega: float = 2.0
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Samples of eq. 5 from ``state`` (a₀ kept) that follow ``guess``: a_k = a*_k +
+    ω²(p*_k − p_k) + 2ω(v*_k − v_k) (critically damped), so that the primitives'
+    sub-sample switches do not drift the rollout away from the route."""
+    n = len(guess.a) - 1
+    p = np.zeros((n + 1, 3))
+    v = np.zeros((n + 1, 3))
+    a = np.zeros((n + 1, 3))
+    p[0], v[0], a[0] = state.p, state.v, state.a
+    gp, gv, ga = (np.asarray(x, float) for x in (guess.p, guess.v, guess.a))
+    for k in range(n):
+        if k > 0:
+            a[k] = ga[k] + omega * omega * (gp[k] - p[k]) + 2 * omega * (gv[k] - v[k])
+        p[k + 1] = p[k] + ts * v[k] + 0.5 * ts * ts * a[k]
+        v[k + 1] = v[k] + ts * a[k]
+    a[n] = ga[n] + omega * omega * (gp[n] - p[n]) + 2 * omega * (gv[n] - v[n])
+    return p, v, a
+
+
+def _scaled(limits: Limits, factor: float) -> Limits:
+    """``limits`` with every bound times ``factor`` (0 < factor <= 1)."""
+    def axis(ax: Any) -> dict[str, list[float]]:
+        return {"min": [factor * x for x in ax.min], "max": [factor * x for x in ax.max]}
+    return Limits.model_validate({"velocity": axis(limits.velocity),
+                                  "acceleration": axis(limits.acceleration)})
 
 
 def _call_by(wait_until: float, fn: Callable[..., Any], *args: Any) -> Any:

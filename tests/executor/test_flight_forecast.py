@@ -11,7 +11,7 @@ from fly_support import fly_with_mocks, mission_on_ports, out_and_back, quintic,
 
 from executor.bus import Bus
 from executor.monitor import MonitorOptions, attach
-from executor.prediction import LatencyModel, best_lag, forecast_specs, stay_robustness
+from executor.prediction import best_lag, forecast_specs, stay_robustness
 from planning.replan import task_units
 from planning.trajectory import Plan, TaskVisit, VehicleTrajectory
 
@@ -95,17 +95,21 @@ def test_forecast_of_a_dwell_cut_short() -> None:
 
 
 def test_latency_model_expects_a_high_quantile() -> None:
-    model = LatencyModel(0.3, quantile=0.95)
-    assert model.expected() == 0.3
-    model.add(0.5)
-    assert model.expected() == 0.5  # the prior until a few measurements, or a slower one
+    """The monitor's one latency model (the replanner's): the prior (or a slower first
+    measurement) until a few are in, then a high quantile, not the median."""
+    from planning.replan import LatencyModel
+
+    model = LatencyModel(prior={"single": 0.3}, cap={"single": 10.0})
+    assert model.expected("single") == 0.3
+    model.observe("single", 0.5)
+    assert model.expected("single") == 0.5  # the prior until a few measurements, or a slower one
     rng = np.random.default_rng(1)
     samples = np.concatenate([rng.uniform(0.05, 0.1, 37), [0.4, 0.45, 0.5]])
-    model = LatencyModel(0.3, quantile=0.95)
+    model = LatencyModel(prior={"single": 0.3}, cap={"single": 10.0})
     for x in samples:
-        model.add(float(x))
-    assert model.expected() > float(np.median(samples)) * 3
-    assert (samples <= model.expected()).mean() >= 0.94
+        model.observe("single", float(x))
+    assert model.expected("single") > float(np.median(samples)) * 3
+    assert (samples <= model.expected("single")).mean() >= 0.94
 
 
 @pytest.mark.slow
