@@ -21,6 +21,20 @@ measured latency):
   median and p95 of the total and its parts, the tasks dropped (a loss at t = 2 s should drop
   nothing the others can serve).
 
+* ``--jitter SCENARIO...``: the setpoint stream while the monitor prepares the solvers at
+  flight start (``Replanner.prepare`` with the reassignment solvers, on its background thread):
+  the plan of each scenario flown on ``sitl_mock`` vehicles (dry run, no fault) with the
+  monitor ON; every mock logs the wall time of each setpoint it accepts (``--setpoint-log``);
+  the gaps between them while ``prepare`` ran (``Monitor.prepare_window``) against the gaps
+  after it, per drone count.
+
+* ``--forecast FLIGHT.mcap...``: the monitor's forecast trigger (issue 15 §3) replayed on a
+  recorded flight (``executor demo --no-gust --out DIR``: DIR/flight.mcap): every
+  ``forecast_every`` s per drone, the lag fit and the forecast of its remaining
+  sub-specifications on the flown samples, as :meth:`executor.monitor.Monitor._forecast` does
+  (the tasks' done state from the flown log); how often it would fire, and the closest a
+  sub-specification the plan satisfies came to being forecast to fail (min predicted ρ).
+
 Goals on the 2-core machine: single-drone p95 <= 100 ms with no late splice; attrition median
 <= 0.5 s, p95 <= 1 s. The machine is shared: quote medians.
 """
@@ -117,7 +131,9 @@ def bench_single(plan, cases, prepared: bool) -> dict[str, list[float]]:
                                       deadline=timing.deadline))
         elapsed = time.perf_counter() - wall0
         rp.latency.observe("single", elapsed, res.hit_deadline)
-        if t + elapsed > timing.splice_time - ts:  # the tick before the splice has passed
+        # late as the flight would refuse it: the result after the tick before the splice
+        # (mission clock at real time), or after the deadline the replanner was given
+        if t + elapsed > timing.splice_time - ts or time.perf_counter() > timing.deadline:
             late += 1
         out["all"].append(elapsed)
         out.setdefault(res.result, []).append(elapsed)
@@ -170,6 +186,136 @@ def bench_attrition(plan, loss_times: list[float]) -> dict[str, list[float]]:
     return out
 
 
+def bench_jitter(scenario: str, speedup: float, base_port: int, out_dir: str) -> None:
+    """Fly ``scenario``'s plan on mocks with the monitor on; print the setpoint gaps during
+    and after ``prepare`` (see the module docstring)."""
+    import tempfile
+    from dataclasses import replace
+    from pathlib import Path
+
+    from executor.bus import Bus
+    from executor.commands.dry_run import MockFleetProcesses, mock_specs
+    from executor.flight import Flight, FlightOptions
+    from executor.monitor import MonitorOptions, attach
+
+    mission = load_mission(builtin_scenario(scenario))
+    plan = plan_mission(mission)
+    vehicles = tuple(v.model_copy(update={"url": f"udpin://127.0.0.1:{base_port + i}",
+                                          "autopilot": "px4", "sysid": i + 1,
+                                          "drag_feedforward": 1.0})
+                     for i, v in enumerate(mission.vehicles))
+    plan = replace(plan, mission=mission.model_copy(update={"vehicles": vehicles}))
+    tmp = Path(tempfile.mkdtemp(prefix=f"jitter-{scenario}-", dir=out_dir))
+    specs = mock_specs(plan, speedup)
+    for sp in specs:
+        sp.setpoint_log = str(tmp / f"setpoints-{sp.vehicle_id}.txt")
+    fleet = MockFleetProcesses([replace(sp) for sp in specs]).start()
+    bus = Bus.open(plan.mission.name, listen=[f"tcp/127.0.0.1:{base_port + 50}"])
+    monitors = []
+    try:
+        flight = Flight(plan, options=FlightOptions(speedup=speedup),
+                        log_path=tmp / "flight.mcap")
+        monitors.append(attach(flight, plan, bus, MonitorOptions()))
+        result = flight.run()
+    finally:
+        for mon in monitors:
+            mon.close()
+        bus.close()
+        fleet.stop()
+    mon = monitors[0]
+    window = mon.prepare_window
+    period = mission.ts / speedup
+    print(f"  {scenario}: {len(vehicles)} drones, flight {result.stage} ok={result.ok}, "
+          f"prepare {mon.prepare_time or float('nan'):.2f} s, setpoint period "
+          f"{period * 1000:.0f} ms")
+    if window is None:
+        print("    prepare did not finish")
+        return
+    during: list[float] = []
+    after: list[float] = []
+    for sp in specs:
+        rows = [ln.split() for ln in Path(sp.setpoint_log).read_text().splitlines()
+                if not ln.startswith("#")]
+        wall = np.array([float(r[0]) for r in rows if len(r) >= 4 and r[3] == "1"])
+        if len(wall) < 2:
+            continue
+        gaps = np.diff(wall)
+        mid = wall[1:]
+        during += gaps[(mid >= window[0]) & (mid <= window[1])].tolist()
+        after += gaps[mid > window[1] + 1.0].tolist()
+    for name, gaps in (("during prepare", during), ("after prepare", after)):
+        if gaps:
+            arr = np.asarray(gaps) * 1000.0
+            print(f"    {name:15s} n={len(arr):5d}  median {np.median(arr):6.1f} ms  p99 "
+                  f"{np.percentile(arr, 99):6.1f} ms  max {arr.max():6.1f} ms")
+        else:
+            print(f"    {name:15s} no setpoints (the stream had not started / had ended)")
+
+
+def bench_forecast(path: str) -> None:
+    """Replay the monitor's forecast trigger on the flight log ``path``."""
+    from executor.flightlog import read_flight_log
+    from executor.monitor import MonitorOptions
+    from executor.prediction import best_lag, forecast_specs
+    from planning.task_service import ServiceTracker
+
+    log = read_flight_log(path)
+    plan = log.plan
+    m = plan.mission
+    ts = m.ts
+    opts = MonitorOptions()
+    n_grid = m.timing.steps + 1
+    units = task_units(m)
+    tracker = ServiceTracker(m)
+    flown = {v: np.full((n_grid, 3), np.nan) for v in m.vehicle_ids}
+    samples = sorted((float(t), vid, i) for vid, vl in log.vehicles.items() if vid in flown
+                     for i, t in enumerate(vl.t) if 0.0 <= t <= m.horizon)
+    next_at = dict.fromkeys(m.vehicle_ids, 0.0)
+    quiet: dict[tuple[str, str], float] = {}
+    fired: list[tuple[float, str, str, float]] = []
+    closest: dict[str, float] = {}
+    evaluations = 0
+    n_win = int(round(opts.forecast_window / ts))
+    home_steps = int(round(m.timing.home_hold / ts))
+    for t, vid, i in samples:
+        p = log.vehicles[vid].position[i]
+        tracker.update(vid, t, p)
+        k = int(round(t / ts))
+        if k < n_grid:
+            flown[vid][k] = p
+        if t < next_at[vid] or t > m.horizon - m.timing.home_hold:
+            continue
+        next_at[vid] = t + opts.forecast_every
+        if k < max(n_win // 2, 4):
+            continue
+        ks = np.arange(max(0, k - n_win), min(k, n_grid - 1) + 1)
+        good = np.all(np.isfinite(flown[vid][ks]), axis=1)
+        if good.sum() < max(4, n_win // 3):
+            continue
+        ref = plan.trajectories[vid]
+        lag, _ = best_lag(ks[good] * ts, flown[vid][ks][good], ref,
+                          max_lag=opts.forecast_max_lag)
+        done = tracker.done()
+        left = [units[u] for u in route_units(plan.assignment[vid]) if u not in done]
+        v = m.vehicle(vid)
+        specs = forecast_specs(ref, flown[vid], min(k, n_grid - 1), lag, left,
+                               (v.home.lo, v.home.hi), home_steps, ts, vid)
+        evaluations += 1
+        for f in specs:
+            if f.planned > 0:
+                closest[f.name] = min(closest.get(f.name, np.inf), f.predicted)
+            if f.at_risk and t >= quiet.get((vid, f.name), -np.inf):
+                quiet[(vid, f.name)] = t + opts.forecast_cooldown
+                fired.append((t, vid, f.name, f.predicted))
+    print(f"forecast trigger replayed on {path}: {evaluations} forecasts, fired "
+          f"{len(fired)} time(s)")
+    for t, vid, name, rho in fired:
+        print(f"  t={t:5.2f} s {vid}: {name} forecast ρ {rho:+.3f} m")
+    worst = sorted(closest.items(), key=lambda kv: kv[1])[:5]
+    print("  closest calls (min forecast ρ of a sub-spec the plan satisfies): "
+          + ", ".join(f"{k} {r:+.3f} m" for k, r in worst))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--mission", default=str(builtin_scenario("wind_turbine")))
@@ -180,8 +326,25 @@ def main() -> int:
     ap.add_argument("--loss-times", type=float, nargs="+", default=[2.0, 4.0, 6.0])
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--jitter", nargs="+", metavar="SCENARIO",
+                    help="only measure the setpoint stream during prepare, e.g. "
+                         "wind_turbine wind_turbine_6")
+    ap.add_argument("--speedup", type=float, default=2.0, help="--jitter flights' speedup")
+    ap.add_argument("--base-port", type=int, default=19400, help="--jitter mocks' ports")
+    ap.add_argument("--out", default="/tmp", help="--jitter flight logs' parent directory")
+    ap.add_argument("--forecast", nargs="+", metavar="FLIGHT_MCAP",
+                    help="only replay the monitor's forecast trigger on recorded flights")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
+    if args.forecast:
+        for path in args.forecast:
+            bench_forecast(path)
+        return 0
+    if args.jitter:
+        print(f"setpoint stream during Replanner.prepare (speedup {args.speedup:g})")
+        for i, scenario in enumerate(args.jitter):
+            bench_jitter(scenario, args.speedup, args.base_port + 100 * i, args.out)
+        return 0
     if args.quick:
         args.every, args.directions, args.loss_times = 2.0, 2, [2.0]
     mission = load_mission(args.mission)

@@ -246,6 +246,7 @@ class Flown:
     statuses: dict[str, list[tuple[float | None, float, int]]]
     events: Any
     plans: Any
+    end_states: dict[str, Any]  # vehicle -> executor.endstate.EndState after the flight
 
 
 def fly_monitored(plan: Plan, speedup: float, tmp: Path, base: int,
@@ -269,9 +270,10 @@ def fly_monitored(plan: Plan, speedup: float, tmp: Path, base: int,
     extra = {vid: ["--realism-off=wander"] for vid in plan.mission.vehicle_ids}
     for vid, path in (faults or {}).items():
         extra[vid] += ["--faults", path]
+    states: dict[str, Any] = {}
     try:
         result, flight, log = fly_with_mocks(
-            plan, speedup, tmp, options=flight_options, extra=extra,
+            plan, speedup, tmp, options=flight_options, extra=extra, probe=states,
             setup=lambda f: monitors.append(attach(f, plan, bus, options)))
     finally:
         for mon in monitors:
@@ -280,7 +282,14 @@ def fly_monitored(plan: Plan, speedup: float, tmp: Path, base: int,
         watcher.close()
         bus.close()
     return Flown(result, flight, log, monitors[0], analyze_file(tmp / "flight.mcap"), statuses,
-                 events, plans)
+                 events, plans, states)
+
+
+def _landed(f: Flown, skip: tuple[str, ...] = ()) -> None:
+    """Every vehicle (but ``skip``) reports itself on the ground and disarmed after the
+    flight (asked on a fresh link)."""
+    bad = [st.describe() for vid, st in f.end_states.items() if vid not in skip and not st.safe]
+    assert not bad, bad
 
 
 def _status_rate(samples: list[tuple[float | None, float, int]], t0: float, t1: float) -> float:
@@ -347,6 +356,12 @@ def test_gust_replans_that_drone_only_and_the_mission_holds(tmp_path, turbine_pl
         assert _status_rate(f.statuses[o], 0.5, m.horizon - 0.5) >= 5.0, o
     assert f.plans.get(vid).plan_version > plan.version
     assert any(r.event.kind == "replan" and r.event.vehicle == vid for r in f.events.recent())
+    # one design: the replanner's deadline was kept, the method is in the event, no late splice
+    for e in replans:
+        assert e.fields["method"] in ("optimised", "min_jerk", "hold"), e.fields
+        assert "hit_deadline" in e.fields and "limits" in e.fields
+    assert "late" not in results and all("deadline_slack" in e.fields for e in replans)
+    _landed(f)
 
 
 @pytest.mark.slow
@@ -384,6 +399,9 @@ def test_link_cut_for_good_the_others_take_over(tmp_path, spare_plan):
         if (t.side_id or t.task_id) in taken_over:
             assert t.vehicle != vid, t
     _safety_ok(f.analysis)
+    assert not [e for e in f.log.events_of("replan") if e.fields["result"] == "late"]
+    assert all("deadline_slack" in e.fields and "method" in e.fields for e in reassigned)
+    _landed(f, skip=(vid,))  # its link is cut for good: it cannot be asked
 
 
 @pytest.mark.slow
@@ -404,3 +422,4 @@ def test_twenty_percent_packet_loss_on_every_link(tmp_path, turbine_plan):
     _safety_ok(f.analysis)
     for o in m.vehicle_ids:
         assert _status_rate(f.statuses[o], 0.5, m.horizon - 0.5) >= 5.0, o
+    _landed(f)

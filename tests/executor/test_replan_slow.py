@@ -126,3 +126,40 @@ def replace_mission(plan, mission):
     from dataclasses import replace
 
     return replace(plan, mission=mission)
+
+
+# ---- in flight ---------------------------------------------------------------------------------
+
+
+@pytest.mark.slow
+def test_a_gust_with_a_slow_solver_is_still_corrected_in_time(tmp_path, turbine_plan,
+                                                              slow_solver):
+    """The monitor's replanner with a solver that misses every deadline (solvers built on
+    demand, on the replanner's worker): the gust is still corrected by a checked correction
+    spliced in time — no ``late`` replan, no hold — and the mission is flown to its end."""
+    from fly_support import ARMING_TO_MISSION_NO_WANDER
+    from test_monitor import GUST_MAGNITUDE, _faults, _landed, _safety_ok, fly_monitored, pick_gust
+
+    from executor.monitor import MonitorOptions
+
+    plan = turbine_plan
+    duration = 1.5
+    vid, t_gust, bearing = pick_gust(plan, duration)
+    faults = {vid: _faults(tmp_path, "gust", [
+        f"{{at: {ARMING_TO_MISSION_NO_WANDER + t_gust:.2f}, kind: gust, "
+        f"bearing_deg: {bearing:.1f}, magnitude: {GUST_MAGNITUDE}, duration: {duration}}}"])}
+    f = fly_monitored(plan, 2.0, tmp_path, 18030, faults, MonitorOptions(prebuild=False))
+    assert f.result.stage == "done" and f.result.ok, (f.result.problems, f.result.lost)
+    replans = f.log.events_of("replan")
+    assert replans, f"no replan ({vid} gust at t={t_gust:.2f} s)"
+    results = [e.fields["result"] for e in replans]
+    assert "late" not in results and "hold" not in results, [e.fields for e in replans]
+    assert "rejoined" in results, results
+    # what was spliced is a checked correction, whatever the solver did
+    for e in replans:
+        if e.fields["result"] == "rejoined":
+            assert e.fields["method"] in ("min_jerk", "optimised")
+            assert e.fields["safety_min"] is None or e.fields["safety_min"] > 0 \
+                or e.fields["recovering"], e.fields
+    _safety_ok(f.analysis)
+    _landed(f)
