@@ -131,12 +131,28 @@ def replace_mission(plan, mission):
 # ---- in flight ---------------------------------------------------------------------------------
 
 
+@pytest.fixture
+def min_jerk_not_enough(monkeypatch):
+    """The minimum-jerk correction reported below the margin ζ, so that every replan asks the
+    solver for a better one (instead of returning the correction at once)."""
+    original = Replanner._min_jerk
+
+    def lowered(self, *args, **kwargs):
+        res = original(self, *args, **kwargs)
+        if res is not None:
+            res.robustness = min(res.robustness, 0.5 * self.mission.planner.margin)
+        return res
+
+    monkeypatch.setattr(Replanner, "_min_jerk", lowered)
+
+
 @pytest.mark.slow
 def test_a_gust_with_a_slow_solver_is_still_corrected_in_time(tmp_path, turbine_plan,
-                                                              slow_solver):
+                                                              slow_solver, min_jerk_not_enough):
     """The monitor's replanner with a solver that misses every deadline (solvers built on
-    demand, on the replanner's worker): the gust is still corrected by a checked correction
-    spliced in time — no ``late`` replan, no hold — and the mission is flown to its end."""
+    demand, on the replanner's worker), asked for every correction: the gust is still
+    corrected by the checked minimum-jerk correction, spliced in time — no ``late`` replan, no
+    hold — and the mission is flown to its end, every vehicle landed."""
     from fly_support import ARMING_TO_MISSION_NO_WANDER
     from test_monitor import GUST_MAGNITUDE, _faults, _landed, _safety_ok, fly_monitored, pick_gust
 
@@ -155,6 +171,11 @@ def test_a_gust_with_a_slow_solver_is_still_corrected_in_time(tmp_path, turbine_
     results = [e.fields["result"] for e in replans]
     assert "late" not in results and "hold" not in results, [e.fields for e in replans]
     assert "rejoined" in results, results
+    # the solver was asked and did not answer by the deadline: the checked correction was flown
+    slow = [e for e in replans if e.fields["hit_deadline"]
+            and any("busy until the deadline" in a for a in e.fields["attempts"])]
+    assert slow and slow_solver, [e.fields["attempts"] for e in replans]
+    assert {e.fields["method"] for e in slow} == {"min_jerk"}
     # what was spliced is a checked correction, whatever the solver did
     for e in replans:
         if e.fields["result"] == "rejoined":
