@@ -229,8 +229,9 @@ def bench_jitter(scenario: str, speedup: float, base_port: int, out_dir: str) ->
           f"prepare {mon.prepare_time or float('nan'):.2f} s, setpoint period "
           f"{period * 1000:.0f} ms")
     if window is None:
-        print("    prepare did not finish")
-        return
+        # still preparing when the flight ended: the whole stream ran alongside it
+        print("    prepare had not finished when the flight ended: every gap is 'during'")
+        window = (-np.inf, np.inf)
     during: list[float] = []
     after: list[float] = []
     for sp in specs:
