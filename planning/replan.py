@@ -70,9 +70,12 @@ and the specs take side ids as tasks directly.
 
 Flight side (the monitor), in order:
 
-1. at flight start: ``Replanner(mission, settings)``; ``set_caps(vid, AutopilotLimits(...))``
-   per vehicle from its autopilot parameters; ``prepare(vehicle_ids)`` in a thread (every
-   window, rest-of-mission and reassignment solver built and warmed once);
+1. at flight start: ``Replanner(mission, settings, latency=LatencyModel(prior=...))``;
+   ``set_caps(vid, AutopilotLimits(...))`` per vehicle from its autopilot parameters;
+   ``prepare(vehicle_ids, attrition=True)`` in a thread (every window and rest-of-mission
+   solver built and warmed once, the reassignment solver of each single loss built; a call
+   that needs a solver not built yet builds it on its worker, waited for by its deadline only;
+   measured on the mocks: the setpoint stream's gaps stay at the tick period meanwhile);
 2. on a deviation: ``timing = replanner.latency.splice("single", now, Ts, speedup)``;
    predict the state to ``timing.splice_step``; ``res = replanner.replan(ReplanRequest(...,
    splice_step=timing.splice_step, deadline=timing.deadline))``; splice ``res.trajectory`` at
