@@ -710,38 +710,30 @@ class Replanner:
     def prepare(self, vehicle_ids: Sequence[str], fixed: Mapping[str, Sequence[str]] | None = None,
                 warm: bool = True, attrition: bool | None = None) -> float:
         """Build (and, with ``warm``, solve once: IPOPT's first call allocates) every solver a
-        replan needs, at flight start: each drone's window buckets and rest-of-mission
-        buckets (others: ``fixed[vid]``, default the other vehicles), and — unless
-        ``attrition`` is False — the reassignment solvers for the loss of any one drone
-        (survivors, all their units with activation parameters, each horizon bucket); then a
-        one-task MILP. Returns the seconds spent."""
+        replan needs, at flight start, most needed first: each drone's window buckets (others:
+        ``fixed[vid]``, default the other vehicles); a one-task MILP; unless ``attrition`` is
+        False, the reassignment solvers for the loss of any one drone (survivors, all their
+        units with activation parameters), the longest horizon of every loss first (a loss
+        early in the flight needs it; measured with 6 drones: 14.6 s of the 20.7 s); then the
+        rest-of-mission buckets. A call that needs a solver not built yet builds it itself
+        (waited for by its deadline only). Returns the seconds spent."""
         t0 = time.perf_counter()
         m = self.mission
         attrition = self.settings.prebuild_attrition if attrition is None else attrition
-        for vid in vehicle_ids:
+        horizons = sorted({self.mission_bucket(int(math.ceil(f * m.timing.steps)))
+                           for f in self.settings.mission_buckets}, reverse=True)
+
+        def around(vid: str) -> tuple[list[str], np.ndarray, dict[str, np.ndarray]]:
             others = list(fixed[vid]) if fixed and vid in fixed else [
                 v for v in vehicle_ids if v != vid]
             start = np.asarray(m.vehicle(vid).start, float)
             held = {o: np.asarray(m.vehicle(o).start, float)[None] for o in others}
+            return others, start, held
+
+        for vid in vehicle_ids:
+            others, start, held = around(vid)
             for n in sorted(self.settings.buckets):
                 self._warm(self.solver([vid], n, others), {vid: start}, held, warm)
-            if self.settings.rest_of_mission:
-                mine = self.servable([vid])
-                for n in sorted({self.mission_bucket(int(math.ceil(f * m.timing.steps)))
-                                 for f in self.settings.mission_buckets}):
-                    entry = self.solver([vid], n, others, mine, home=True,
-                                        options=self.settings.mission_options)
-                    self._warm(entry, {vid: start}, held, warm)
-        if attrition and len(vehicle_ids) > 1:
-            for lost in vehicle_ids:
-                survivors = [v for v in vehicle_ids if v != lost]
-                tasks = self.servable(survivors)
-                for n in sorted({self.mission_bucket(int(math.ceil(f * m.timing.steps)))
-                                 for f in self.settings.mission_buckets}):
-                    # built, not warmed: a first solve costs ~0.07 s more, the warm-up
-                    # of every loss x bucket more than that at flight start
-                    self.solver(survivors, n, [lost], tasks, home=True,
-                                options=self.settings.mission_options)
         if warm and self.units and vehicle_ids:
             unit = next(iter(self.units.values()))
             capable = [v for v in vehicle_ids if m.vehicle(v).can_serve(unit.requires)]
@@ -751,6 +743,22 @@ class Replanner:
                                  limits=self.settings.milp_limits)
                 except AssignmentError as exc:
                     log.debug("MILP warm-up: %s", exc)
+        if attrition and len(vehicle_ids) > 1:
+            for n in horizons:
+                for lost in vehicle_ids:
+                    survivors = [v for v in vehicle_ids if v != lost]
+                    # built, not warmed: a first solve costs ~0.07 s more, the warm-up
+                    # of every loss x bucket more than that at flight start
+                    self.solver(survivors, n, [lost], self.servable(survivors), home=True,
+                                options=self.settings.mission_options)
+        if self.settings.rest_of_mission:
+            for vid in vehicle_ids:
+                others, start, held = around(vid)
+                mine = self.servable([vid])
+                for n in sorted(horizons):
+                    entry = self.solver([vid], n, others, mine, home=True,
+                                        options=self.settings.mission_options)
+                    self._warm(entry, {vid: start}, held, warm)
         return time.perf_counter() - t0
 
     def _warm(self, entry: _Solver, starts: Mapping[str, np.ndarray],
