@@ -16,9 +16,14 @@ the mission's smoothing) is reported, flown and planned.
 Tracking is measured against the plan (what the formula was planned on): error ||p̃ − p*||
 (median, max), the best-fit time lag of the flown path behind it and the heading error; and
 against the reference actually streamed (the mission-phase setpoints of the log: the plan with
-any splices or time lead), shown when it left the plan. Velocity and
+any splices or time lead), shown when it left the plan. Next to the best-fit lag stands the
+flight's own drag feed-forward estimate (``/vehicles/<id>/drag``, :class:`DragSummary`): the
+final k and the residual lag the flight measured while flying. Velocity and
 acceleration are compared per axis with the drone's asymmetric bounds, within a tolerance
 derived from the tracking error (:func:`executor.analysis_metrics.limit_use`).
+
+An operator interrupt during the mission (Ctrl-C) ends the evaluation at its time:
+INTERRUPTED (:attr:`Analysis.verdict`), neither SATISFIED nor VIOLATED.
 
 A log whose executor clock runs backwards (a state or setpoint ``t`` more than
 ``BACKWARDS_TOLERANCE_S`` before the previous one of the same vehicle, in file order) is refused
@@ -55,7 +60,8 @@ LOST_AFTER_S = 1.0  # a track ending this much before the longest is a lost dron
 # from their times by a few milliseconds of wall time, times the speedup (<= ~20)
 BACKWARDS_TOLERANCE_S = 0.25
 
-__all__ = ["Analysis", "AnalysisError", "SpecResult", "TaskService", "analyze_file",
+__all__ = ["Analysis", "AnalysisError", "DragSummary", "SpecResult", "TaskService",
+           "VehicleSummary", "analyze_file", "drag_summaries",
            "analyze_plan", "analyze_tracks", "flown_tracks", "reference_tracks", "task_service",
            "smooth_robustness"]
 
@@ -97,6 +103,43 @@ class LinkSummary:
 
 
 @dataclass
+class DragSummary:
+    """The flight's own drag feed-forward estimate of one vehicle (``/vehicles/<id>/drag``,
+    :mod:`vehicles.drag`), over the mission evaluated (0 ≤ t ≤ its end): ``k_initial`` (1/s)
+    k as the mission started, ``k_final`` the last k, ``lag_final`` (s) the last finite
+    residual lag the estimator measured (τ = S_ev / S_vv over its sliding window of motion),
+    ``lag_median`` the median of its finite values (None: no motion measured), ``samples``
+    the updates of k, ``records`` how many records were evaluated. The analysis's own
+    best-fit lag (over the whole mission, :func:`executor.analysis_metrics.best_fit_lag`) is
+    in the tracking rows."""
+
+    vehicle_id: str
+    k_initial: float
+    k_final: float
+    lag_final: float | None
+    lag_median: float | None
+    samples: int
+    records: int
+
+
+@dataclass
+class VehicleSummary:
+    """One vehicle's figures side by side (``executor analyze``, per vehicle): tracking against
+    the plan (median, max [m]), the best-fit lag of the flown path behind the plan [s], the
+    heading error (median, max [°]) and the flight's drag estimate (k, residual lag)."""
+
+    vehicle_id: str
+    tracking_median: float | None
+    tracking_max: float | None
+    lag_best_fit: float | None
+    heading_median_deg: float | None
+    heading_max_deg: float | None
+    drag_k: float | None
+    drag_lag: float | None
+    drag_lag_median: float | None
+
+
+@dataclass
 class Analysis:
     """The report of one flight (or one plan)."""
 
@@ -125,10 +168,43 @@ class Analysis:
     # the mission: the mission is evaluated up to it (what came after is the landing the
     # interrupt asked for, not the plan): INTERRUPTED, neither SATISFIED nor VIOLATED
     interrupted_at: float | None = None
+    drag: list[DragSummary] = field(default_factory=list)  # per vehicle with a drag topic
 
     @property
     def satisfied(self) -> bool:
         return (not self.truncated) and self.robustness > 0 and all(t.done for t in self.tasks)
+
+    @property
+    def verdict(self) -> str:
+        """INTERRUPTED (an operator interrupt during the mission: evaluated up to it),
+        TRUNCATED (the log ends before the horizon), SATISFIED or VIOLATED."""
+        if self.interrupted_at is not None:
+            return "INTERRUPTED"
+        if self.truncated:
+            return "TRUNCATED"
+        return "SATISFIED" if self.satisfied else "VIOLATED"
+
+    def vehicle_summaries(self) -> list[VehicleSummary]:
+        """Per vehicle of the mission (flown or in a tracking / drag row): tracking, best-fit
+        lag and heading against the plan next to the flight's drag estimate."""
+        tracking = {t.vehicle_id: t for t in self.safety.tracking}
+        drag = {d.vehicle_id: d for d in self.drag}
+        out = []
+        for vid in self.mission.vehicle_ids:
+            tr, dr = tracking.get(vid), drag.get(vid)
+            if tr is None and dr is None:
+                continue
+            out.append(VehicleSummary(
+                vid,
+                None if tr is None else _finite(tr.median),
+                None if tr is None else _finite(tr.maximum),
+                None if tr is None else _finite(tr.lag),
+                None if tr is None else _finite(tr.heading_median_deg),
+                None if tr is None else _finite(tr.heading_max_deg),
+                None if dr is None else _finite(dr.k_final),
+                None if dr is None else _finite(dr.lag_final),
+                None if dr is None else _finite(dr.lag_median)))
+        return out
 
     def to_json(self) -> dict[str, Any]:
         """Machine-readable report (``executor analyze --json``)."""
@@ -136,6 +212,7 @@ class Analysis:
             "source": self.source,
             "kind": self.kind,
             "mission": self.mission.name,
+            "verdict": self.verdict,
             "truncated": self.truncated,
             "interrupted_at_s": self.interrupted_at,
             "horizon_flown_s": self.horizon_flown,
@@ -164,6 +241,10 @@ class Analysis:
                 "tracking_setpoints": [asdict(t) for t in self.safety.tracking_setpoints],
                 "setpoints_differ_from_plan": self.setpoints_differ,
             },
+            "vehicles": {v.vehicle_id: {k: val for k, val in asdict(v).items()
+                                        if k != "vehicle_id"}
+                         for v in self.vehicle_summaries()},
+            "drag": [asdict(d) for d in self.drag],
             "replans": [asdict(r) for r in self.replans],
             "losses": self.losses,
             "failsafes": self.failsafes,
@@ -422,6 +503,37 @@ def _events_summary(log: Any) -> tuple[list[Replan], list[dict[str, Any]], list[
     return replans, losses, failsafes
 
 
+def drag_summaries(log: Any, t_end: float) -> list[DragSummary]:
+    """Each vehicle's ``/vehicles/<id>/drag`` records with mission time 0 ≤ t ≤ ``t_end`` (the
+    end of the mission evaluated: the horizon, or the interrupt) summarised (see
+    :class:`DragSummary`); vehicles without records in it are left out. A log without a
+    mission start has no mission times: nothing."""
+    if getattr(log, "mission_start", None) is None:
+        return []
+    out = []
+    for vid, vlog in sorted(log.vehicles.items()):
+        t = np.asarray(getattr(vlog, "drag_t", ()), dtype=float)
+        if len(t) == 0:
+            continue
+        k = np.asarray(vlog.drag_k, dtype=float)
+        lag = np.asarray(vlog.drag_lag, dtype=float)
+        samples = np.asarray(vlog.drag_samples)
+        ok = np.isfinite(t) & np.isfinite(k)
+        sel = ok & (t >= -1e-9) & (t <= t_end + 1e-9)
+        if not sel.any():
+            continue
+        before = np.flatnonzero(ok & (t < -1e-9))  # k at the start: the last record before it
+        k_initial = float(k[before[-1]]) if len(before) else float(k[sel][0])
+        k, lag, samples = k[sel], lag[sel], samples[sel]
+        finite = lag[np.isfinite(lag)]
+        out.append(DragSummary(
+            vid, k_initial, float(k[-1]),
+            float(finite[-1]) if len(finite) else None,
+            float(np.median(finite)) if len(finite) else None,
+            int(samples[-1]), int(sel.sum())))
+    return out
+
+
 def _link_summary(log: Any) -> list[LinkSummary]:
     out = []
     for vid, vlog in sorted(log.vehicles.items()):
@@ -479,6 +591,7 @@ def analyze_file(path: str | Path) -> Analysis:
                               truncated=log.truncated or t_int is not None,
                               reference=reference or None)
     analysis.interrupted_at = t_int
+    analysis.drag = drag_summaries(log, plan.mission.horizon if t_int is None else t_int)
     analysis.replans, analysis.losses, analysis.failsafes = _events_summary(log)
     analysis.links = _link_summary(log)
     return analysis

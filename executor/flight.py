@@ -431,9 +431,8 @@ class Streamer:
                     self.first_sent[vid] = c
                 sent[vid] = enu
                 if logw is not None:
-                    # ENU: the reference (plan); NED: as sent (drag term included), without ψ̇
-                    # (the log's setpoint record has ten NED values)
-                    logw.setpoint(vid, j, c, seg.phase, enu, ned[:10])
+                    # ENU: the reference (plan); NED: the row as sent (drag term, ψ̇)
+                    logw.setpoint(vid, j, c, seg.phase, enu, ned)
             if gated:
                 gate.release()
             done = time.monotonic()

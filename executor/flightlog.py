@@ -31,9 +31,18 @@ topic                               encoding    content
 ``/vehicles/<id>/pose``             protobuf    ``foxglove.PoseInFrame`` (frame ``world``: mission
                                                 ENU, the frame of the plan's scene)
 ``/vehicles/<id>/fix``              protobuf    ``foxglove.LocationFix`` (GLOBAL_POSITION_INT)
-``/vehicles/<id>/setpoint``         json        every setpoint sent: tick, t, phase, p, v, a, yaw
-                                                (mission ENU) and ``ned`` [x y z vx vy vz ax ay
-                                                az yaw] as sent in SET_POSITION_TARGET_LOCAL_NED
+``/vehicles/<id>/setpoint``         json        every setpoint sent: tick, t, phase, p, v, a, yaw,
+                                                yaw_rate (mission ENU: the reference, without
+                                                the drag term) and ``ned`` [x y z vx vy vz ax
+                                                ay az yaw yaw_rate] as sent in
+                                                SET_POSITION_TARGET_LOCAL_NED (acceleration
+                                                with the drag feed-forward a + k·v); logs
+                                                written before the yaw rate was sent have ten
+                                                NED values and no yaw_rate
+``/vehicles/<id>/drag``             json        1 Hz: the online drag feed-forward estimate
+                                                (:mod:`vehicles.drag`): t, k (1/s), lag (s,
+                                                the residual lag of the recent motion, null
+                                                without), samples (updates of k so far)
 ``/vehicles/<id>/command``          json        every command: name, params, result, attempts,
                                                 statustext
 ``/vehicles/<id>/link``             json        link statistics at 1 Hz (heartbeat age, loss,
@@ -101,6 +110,7 @@ JSON_SCHEMAS = {
     "/vehicles/<id>/setpoint": "stlfleet.Setpoint",
     "/vehicles/<id>/command": "stlfleet.Command",
     "/vehicles/<id>/link": "stlfleet.LinkHealth",
+    "/vehicles/<id>/drag": "stlfleet.DragEstimate",
     "/flight/events": "stlfleet.Event",
     "/operator": "stlfleet.OperatorAction",
     "/flight/stats": "stlfleet.StreamStats",
@@ -129,10 +139,20 @@ def state_payload(state: Any, t: float) -> dict[str, Any]:
 
 def setpoint_payload(tick: int, t: float, phase: str, enu: np.ndarray,
                      ned: np.ndarray | None) -> dict[str, Any]:
-    """``/vehicles/<id>/setpoint`` body; ``enu`` = [p(3), v(3), a(3), yaw], ``ned`` as sent."""
+    """``/vehicles/<id>/setpoint`` body; ``enu`` = [p(3), v(3), a(3), ψ(, ψ̇)] mission ENU,
+    ``ned`` the row as sent (11 values: with ψ̇; 10 in older logs)."""
     e = np.asarray(enu, dtype=float).tolist()
     return {"tick": tick, "t": t, "phase": phase, "p": e[0:3], "v": e[3:6], "a": e[6:9],
-            "yaw": e[9], "ned": None if ned is None else np.asarray(ned, float).tolist()}
+            "yaw": e[9], "yaw_rate": e[10] if len(e) > 10 else None,
+            "ned": None if ned is None else np.asarray(ned, float).tolist()}
+
+
+def drag_payload(t: float, estimate: Any) -> dict[str, Any]:
+    """``/vehicles/<id>/drag`` body: a :class:`vehicles.drag.DragEstimate` (k 1/s, residual
+    lag s — null when nan —, samples) at executor time ``t``."""
+    lag = float(estimate.lag)
+    return {"t": t, "k": float(estimate.k), "lag": lag if math.isfinite(lag) else None,
+            "samples": int(estimate.samples)}
 
 
 def event_payload(kind: str, text: str, level: str, vehicle: str | None, t: float,
@@ -421,7 +441,8 @@ class FlightLogWriter:
 
     def setpoint(self, vehicle_id: str, tick: int, t_mission: float, phase: str,
                  enu: np.ndarray, ned: np.ndarray) -> None:
-        """``enu`` = [p(3), v(3), a(3), yaw] mission ENU; ``ned`` = the same as sent."""
+        """``enu`` = [p(3), v(3), a(3), ψ, ψ̇] mission ENU (the reference); ``ned`` = the row
+        as sent (11 values, acceleration with the drag term)."""
         self._put(("setpoint", vehicle_id, tick, t_mission, phase, enu, ned, time.time_ns()))
 
     def command(self, vehicle_id: str, result: Any, t_mission: float) -> None:
@@ -725,11 +746,20 @@ class VehicleLog:
     setpoint_v: np.ndarray  # (S, 3)
     setpoint_a: np.ndarray  # (S, 3)
     setpoint_yaw: np.ndarray  # (S,)
-    setpoint_ned: np.ndarray  # (S, 10)
+    # (S, W) as sent: W = 11 (x y z vx vy vz ax ay az ψ ψ̇), 10 in logs written before the yaw
+    # rate was sent; a row shorter than the widest (or missing) is padded with nan
+    setpoint_ned: np.ndarray
     commands: list[dict[str, Any]]
     link: list[dict[str, Any]]
     telemetry_counts: dict[str, int]
     telemetry_span: dict[str, tuple[float, float]]  # first and last t per MAVLink message
+    setpoint_yaw_rate: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (S,) ENU
+    # /vehicles/<id>/drag (1 Hz): the drag feed-forward estimate k (1/s), its residual lag
+    # (s, nan without recent motion) and the updates of k so far; empty without the topic
+    drag_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    drag_k: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    drag_lag: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    drag_samples: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
 
 
 @dataclass
@@ -752,9 +782,25 @@ class FlightLog:
 
 def _arr(rows: list[Any], width: int | None = None) -> np.ndarray:
     if width is None:
-        return np.asarray(rows, dtype=float).reshape(-1)
+        return np.asarray([math.nan if r is None else r for r in rows],
+                          dtype=float).reshape(-1)
     return np.asarray([[math.nan if c is None else c for c in r] for r in rows],
                       dtype=float).reshape(-1, width)
+
+
+NED_WIDTH = 11  # x y z vx vy vz ax ay az ψ ψ̇ (SET_POSITION_TARGET_LOCAL_NED as sent)
+NED_WIDTH_V1 = 10  # before the yaw rate was sent: no ψ̇
+
+
+def _rows(rows: list[Any], default_width: int) -> np.ndarray:
+    """(S, W) of rows of any width (the widest; ``default_width`` when there is none): shorter
+    rows and missing (None) ones padded with nan, None values nan."""
+    width = max((len(r) for r in rows if isinstance(r, list | tuple)), default=default_width)
+    out = np.full((len(rows), width), math.nan)
+    for i, r in enumerate(rows):
+        if isinstance(r, list | tuple) and r:
+            out[i, :len(r)] = [math.nan if c is None else c for c in r]
+    return out
 
 
 _MESSAGE_HEADER = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
@@ -847,7 +893,8 @@ def _messages_in_file_order(stream: Any) -> Iterator[tuple[str, str, bytes]]:
             yield from records(head + body)
 
 
-_DECODED = frozenset(("state", "setpoint", "command", "link"))  # per-vehicle topics read
+# per-vehicle topics read
+_DECODED = frozenset(("state", "setpoint", "command", "link", "drag"))
 _BATCHED = frozenset(("state", "setpoint"))  # most of them: one json.loads for all (40 % less)
 
 
@@ -962,6 +1009,8 @@ def read_flight_log(path: str | Path) -> FlightLog:
     for vid in sorted(set(raw) | set(counts)):
         states = [s for s in raw[vid]["state"] if s.get("position") is not None]
         sps = raw[vid]["setpoint"]
+        drags = [d for d in raw[vid]["drag"] if isinstance(d.get("t"), int | float)
+                 and isinstance(d.get("k"), int | float)]
         vehicles[vid] = VehicleLog(
             vehicle_id=vid,
             t=_arr([s["t"] for s in states]),
@@ -977,11 +1026,16 @@ def read_flight_log(path: str | Path) -> FlightLog:
             setpoint_v=_arr([s["v"] for s in sps], 3),
             setpoint_a=_arr([s["a"] for s in sps], 3),
             setpoint_yaw=_arr([s["yaw"] for s in sps]),
-            setpoint_ned=_arr([s["ned"] for s in sps], 10),
+            setpoint_ned=_rows([s.get("ned") for s in sps], NED_WIDTH_V1),
             commands=raw[vid]["command"],
             link=raw[vid]["link"],
             telemetry_counts=dict(counts[vid]),
             telemetry_span={k: (v[0], v[1]) for k, v in spans[vid].items()},
+            setpoint_yaw_rate=_arr([s.get("yaw_rate") for s in sps]),
+            drag_t=_arr([d.get("t") for d in drags]),
+            drag_k=_arr([d.get("k") for d in drags]),
+            drag_lag=_arr([d.get("lag") for d in drags]),
+            drag_samples=np.asarray([int(d.get("samples") or 0) for d in drags], dtype=int),
         )
     return FlightLog(path=path, version=meta.get("version"), meta=meta, vehicles=vehicles,
                      events=events, operator=operator, plan=plan, truncated=truncated,

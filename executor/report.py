@@ -29,10 +29,22 @@ def _title(text: str) -> str:
 
 
 def _verdict(analysis: Analysis) -> str:
+    """The verdict line's head, as :mod:`executor.verdict` words it after a flight."""
+    horizon = analysis.mission.horizon
+    if analysis.interrupted_at is not None:
+        return (f"INTERRUPTED at t = {analysis.interrupted_at:.2f} s of {horizon:.2f} s: "
+                f"evaluated up to t = {analysis.horizon_flown:.2f} s (the rest was the "
+                f"landing the interrupt asked for)")
     if analysis.truncated:
-        return (f"TRUNCATED after {analysis.horizon_flown:.2f} s of "
-                f"{analysis.mission.horizon:.2f} s: verdict on the part flown")
+        return (f"TRUNCATED after {analysis.horizon_flown:.2f} s of {horizon:.2f} s: "
+                f"verdict on the part flown")
     return "SATISFIED" if analysis.satisfied else "VIOLATED"
+
+
+def _verdict_color(analysis: Analysis) -> str:
+    if analysis.truncated or analysis.interrupted_at is not None:
+        return "yellow"
+    return "green" if analysis.satisfied else "red"
 
 
 def tables(analysis: Analysis) -> list[Table]:
@@ -97,6 +109,8 @@ def tables(analysis: Analysis) -> list[Table]:
                                  _fmt(tr.heading_median_deg, 1), _fmt(tr.heading_max_deg, 1),
                                  _fmt(tr.heading_time_of_max, 2))
             out.append(tracking)
+        if analysis.drag:
+            out.append(_drag_table(analysis))
 
     limits = Table(title=_title("Limits per axis: min..max against the bounds (v [m/s], a [m/s²]; "
                          "ok within a tolerance for catching up the tracking error, see --json)"))
@@ -141,6 +155,23 @@ def tables(analysis: Analysis) -> list[Table]:
     return out
 
 
+def _drag_table(analysis: Analysis) -> Table:
+    """The flight's drag feed-forward estimate per drone (k, the residual lag it measured)
+    next to the best-fit lag of the flown path behind the plan (this analysis's own)."""
+    fit = {t.vehicle_id: t.lag for t in analysis.safety.tracking}
+    table = Table(title=_title(
+        "Drag feed-forward a + k·v: the flight's k [1/s] and residual lag [s], next to the "
+        "best-fit lag behind the plan [s]"))
+    for col in ("drone", "k start", "k final", "updates", "lag last", "lag median",
+                "best-fit lag"):
+        table.add_column(escape(col), justify="right" if col != "drone" else "left")
+    for d in analysis.drag:
+        table.add_row(d.vehicle_id, _fmt(d.k_initial, 2), _fmt(d.k_final, 2), str(d.samples),
+                      _fmt(d.lag_final, 2), _fmt(d.lag_median, 2),
+                      _fmt(fit.get(d.vehicle_id), 2))
+    return table
+
+
 def _ok(flag: bool) -> str:
     return "[green]ok[/]" if flag else "[red]VIOLATED[/]"
 
@@ -148,10 +179,11 @@ def _ok(flag: bool) -> str:
 def print_report(analysis: Analysis, console: Console | None = None) -> None:
     console = console or Console()
     verdict = _verdict(analysis)
-    color = "yellow" if analysis.truncated else ("green" if analysis.satisfied else "red")
+    color = _verdict_color(analysis)
     console.print(f"[bold]{analysis.kind} {analysis.source}[/] — mission "
                   f"[bold]{analysis.mission.name}[/]: [bold {color}]{verdict}[/]")
-    line = f"robustness ρ = {_fmt(analysis.robustness)} m"
+    so_far = " so far" if analysis.interrupted_at is not None else ""
+    line = f"robustness{so_far} ρ = {_fmt(analysis.robustness)} m"
     if analysis.planned_robustness is not None and analysis.kind == "flight":
         line += f" (planned {_fmt(analysis.planned_robustness)})"
     line += f", smooth ρ̃ = {_fmt(analysis.smooth_robustness)}"

@@ -1,9 +1,17 @@
 """``executor analyze FLIGHT.mcap``: the STL verdict of a flown (or planned) mission.
 
-Exit codes (README): 0 satisfied, 1 not satisfied (or truncated), 2 bad input — a file that is
-not a flight log or plan, a log whose time runs backwards, or an output path that cannot be
-written (checked before any work: ``--plots`` must be a folder that exists or can be created,
-``--html`` a file in an existing folder).
+The verdict (first line, and ``"verdict"`` in ``--json``) is SATISFIED, VIOLATED, TRUNCATED
+(the log ends before the mission's horizon: judged on the part flown) or INTERRUPTED (the
+operator interrupted the mission at t = …: evaluated up to that time; what came after is the
+landing the interrupt asked for), worded as :mod:`executor.verdict` words it after a flight.
+
+Exit codes (README, contract K6): 0 satisfied; 1 not satisfied — violated, truncated or
+interrupted (as :func:`executor.verdict.exit_code` treats a flight with no satisfied verdict;
+``fly`` itself exits 130 after an interrupt, but the log of an interrupted flight is a mission
+not flown to its end); 2 bad input — a file that is not a flight log or plan, a log whose time
+runs backwards, or an output path that cannot be written (checked before any work:
+``--plots`` must be a folder that exists or can be created, ``--html`` a file in an existing
+folder); 130 when ``analyze`` itself is interrupted (Ctrl-C).
 """
 
 from __future__ import annotations

@@ -15,7 +15,8 @@ see :mod:`executor.live.view`) into the flight log, so a recorded flight plays b
 shipped layout (``docs/foxglove-layout.json``); with ``--foxglove`` it also starts the
 foxglove-sdk WebSocket server (:mod:`executor.live.server`) and publishes live the same
 channels, schemas and bodies as the flight log, plus those the log records itself (state,
-pose, setpoint, fix, link, events as ``foxglove.Log``, the plan channels and its scene).
+pose, setpoint, fix, link, the drag feed-forward estimate, events as ``foxglove.Log``, the
+plan channels and its scene).
 
 Everything runs on the flight's hook thread (:meth:`executor.flight.Flight.add_tick_callback`)
 and event thread (:meth:`~executor.flight.Flight.add_event_callback`), never on the streamer's:
@@ -34,6 +35,7 @@ from collections.abc import Callable
 from typing import Any
 
 from executor.live.view import (
+    DRAG_SCHEMA,
     ROBUSTNESS_SCHEMA,
     ROBUSTNESS_TOPIC,
     SCENE_TOPIC,
@@ -122,9 +124,10 @@ class LiveView:
             server.close()
 
 
-def advertised_records(mission: Any) -> list[Record]:
+def advertised_records(mission: Any, drag: bool = True) -> list[Record]:
     """One empty record per topic the live server publishes (to advertise the channels at
-    once, with their schemas)."""
+    once, with their schemas); ``drag``: the flight estimates the drag feed-forward
+    (``/vehicles/<id>/drag``)."""
     from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
     from foxglove_schemas_protobuf.Log_pb2 import Log
     from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
@@ -150,6 +153,8 @@ def advertised_records(mission: Any) -> list[Record]:
                  Record(f"/vehicles/{vid}/fix", LocationFix(), 0, None, True),
                  Record(f"/vehicles/{vid}/link", {}, 0, "stlfleet.LinkHealth", True),
                  Record(tracking_topic(vid), {}, 0, TRACKING_SCHEMA)]
+        if drag:
+            recs.append(Record(f"/vehicles/{vid}/drag", {}, 0, DRAG_SCHEMA, True))
     return recs
 
 
@@ -169,12 +174,15 @@ def attach(flight: Any, plan: Any, *, server: Any | None = None,
         if getattr(writer, "on_error", "absent") is None:  # the log's failure: one event
             writer.on_error = lambda text: flight.event("log_error", text, level="error")
     segments = getattr(flight, "mission_segments", None)
+    drag_of = getattr(flight, "drag_estimates", None)
+    drag = bool(getattr(flight, "drag", None)) and callable(drag_of)
     view = FlightView(plan, sinks,
                       wants=server.wants if server is not None else None,
                       segment_of=(lambda vid: segments.get(vid)) if segments is not None
-                      else None)
+                      else None,
+                      drag_of=drag_of if drag else None)
     if server is not None:
-        server.advertise(advertised_records(plan.mission))
+        server.advertise(advertised_records(plan.mission, drag=drag))
         server.latched = view.latched
         view.sinks.append(server)
         clock = getattr(flight, "clock", None)

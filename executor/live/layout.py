@@ -4,7 +4,8 @@ of the foxglove-sdk, so the panel configuration keys are the SDK's own).
 Panels: a 3D panel (frame ``world``: the plan's scene ``/stlfleet/scene`` — workspace,
 obstacles, targets, blade bands, homes, planned paths — the flown trails and replanned segments
 ``/flight/scene`` and each drone's pose), plots of the tracking error, the heading error, the
-robustness so far per category and altitude setpoint vs flown, the mode / armed state
+robustness so far per category, the drag feed-forward estimate k and its residual lag per
+drone (``/vehicles/<id>/drag``) and altitude setpoint vs flown, the mode / armed state
 transitions, the task table and the event log (``/events``). Every topic it uses is published
 live by :mod:`executor.live` and written into every flight log (tested).
 
@@ -51,13 +52,19 @@ def build_layout(vehicle_ids: Sequence[str] = DEFAULT_VEHICLES) -> Any:
             divisions=40.0)},
         topics=topics))
 
-    def plot(title: str, series: list[tuple[str, str, str]], y_label: str) -> Any:
+    def plot(title: str, series: list[tuple[str, str, str]], y_label: str,
+             right: set[str] | None = None, right_label: str | None = None) -> Any:
+        """A plot panel; series whose value is in ``right`` go dashed on the right axis."""
+        right = right or set()
         return fl.PlotPanel(title=title, config=fl.PlotConfig(
             paths=[fl.PlotSeries(value=value, label=label, color=c,
-                                 timestamp_method="receiveTime")
+                                 timestamp_method="receiveTime",
+                                 **({"use_right_y_axis": True, "line_style": "dashed"}
+                                    if value in right else {}))
                    for value, label, c in series],
             show_legend=True, legend_display="floating", y_axis_label=y_label,
-            is_synced=True))
+            is_synced=True,
+            **({"right_y_axis": fl.PlotRightAxis(label=right_label)} if right else {})))
 
     tracking = plot("tracking error ||p - p*|| [m]",
                     [(f"/vehicles/{vid}/tracking.error", vid, color(i))
@@ -75,6 +82,12 @@ def build_layout(vehicle_ids: Sequence[str] = DEFAULT_VEHICLES) -> Any:
                         (f"/vehicles/{vid}/setpoint.p[2]", f"{vid} setpoint", color(i)),
                         (f"/vehicles/{vid}/state.position[2]", f"{vid} flown", color(i)))],
                     "m")
+    drag = plot("drag feed-forward: k [1/s] (solid), residual lag [s] (dashed, right)",
+                [s for i, vid in enumerate(vehicle_ids) for s in (
+                    (f"/vehicles/{vid}/drag.k", f"{vid} k", color(i)),
+                    (f"/vehicles/{vid}/drag.lag", f"{vid} lag", color(i)))],
+                "1/s", right={f"/vehicles/{vid}/drag.lag" for vid in vehicle_ids},
+                right_label="s")
     states = fl.StateTransitionsPanel(title="mode and arming", config=fl.StateTransitionsConfig(
         paths=[s for vid in vehicle_ids for s in (
             fl.StateTransitionsSeries(value=f"/vehicles/{vid}/state.mode", label=f"{vid} mode",
@@ -91,7 +104,8 @@ def build_layout(vehicle_ids: Sequence[str] = DEFAULT_VEHICLES) -> Any:
         return fl.SplitContainer(direction=direction, items=[
             fl.SplitItem(proportion=p, content=c) for p, c in items])
 
-    right = split("column", (1, tracking), (1, robustness), (1, heading), (1, altitude))
+    right = split("column", (1, tracking), (1, robustness), (1, heading), (1, drag),
+                  (1, altitude))
     bottom = split("row", (2, states), (1, tasks), (2, events))
     return fl.Layout(content=split("column", (3, split("row", (3, scene), (2, right))),
                                    (1, bottom)))

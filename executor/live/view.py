@@ -7,7 +7,8 @@
 *Mirrors* (``mirror=True``) of what the flight log already records itself, with the same topics,
 schemas and bodies (:mod:`executor.flightlog` builds them): ``/vehicles/<id>/state``
 (10 Hz), ``/vehicles/<id>/pose`` and ``/vehicles/<id>/setpoint`` (every tick),
-``/vehicles/<id>/fix`` (2 Hz), ``/vehicles/<id>/link`` (1 Hz), ``/flight/events`` and
+``/vehicles/<id>/fix`` (2 Hz), ``/vehicles/<id>/link`` and ``/vehicles/<id>/drag`` (the
+drag feed-forward estimate: k, residual lag; 1 Hz), ``/flight/events`` and
 ``/events`` (foxglove.Log), the plan channels (``/stlfleet/mission``, ``/stlfleet/plan``,
 ``/stlfleet/trajectory/<id>``, ``/stlfleet/scene``) and ``/flight/meta``. Only the live server
 publishes these.
@@ -52,6 +53,7 @@ import numpy as np
 
 from executor.flightlog import (
     MISSION_FRAME,
+    drag_payload,
     event_log_message,
     event_payload,
     fix_message,
@@ -80,6 +82,8 @@ TRAIL_KEYFRAME = 30.0  # s between re-sends of the whole trail
 STATE_PERIOD = 0.1  # s between live state records
 FIX_PERIOD = 0.5
 LINK_PERIOD = 1.0
+DRAG_PERIOD = 1.0  # s between live drag records (the flight log's rate)
+DRAG_SCHEMA = "stlfleet.DragEstimate"
 ROBUSTNESS_PERIOD = 0.5  # s between /flight/robustness records
 ROBUSTNESS_SPECS_PER_TICK = 3  # sub-specifications advanced per tick at most (bounded work)
 ROBUSTNESS_BLOCK = 1.0  # s of new samples a sub-specification is advanced by (at least)
@@ -123,13 +127,16 @@ class FlightView:
     ``wants(topic)`` says whether any sink will use a mirror record (none without it: mirrors
     are skipped, with their encoding, when nobody listens); ``segment_of(vid)`` gives the
     vehicle's current mission segment (ENU rows per mission tick) for the replanned path after
-    a splice. The work per tick is bounded: task regions are tested on blocks of grid samples
-    every ``TASKS_PERIOD``, and the robustness so far advances a few sub-specifications per
-    tick."""
+    a splice; ``drag_of()`` the flight's drag feed-forward estimates now (vehicle id ->
+    :class:`vehicles.drag.DragEstimate`, :meth:`executor.flight.Flight.drag_estimates`) for
+    the ``/vehicles/<id>/drag`` mirror. The work per tick is bounded: task regions are tested
+    on blocks of grid samples every ``TASKS_PERIOD``, and the robustness so far advances a few
+    sub-specifications per tick."""
 
     def __init__(self, plan: Plan, sinks: list[Sink] | None = None,
                  wants: Callable[[str], bool] | None = None,
-                 segment_of: Callable[[str], Any] | None = None) -> None:
+                 segment_of: Callable[[str], Any] | None = None,
+                 drag_of: Callable[[], dict[str, Any]] | None = None) -> None:
         self.plan = plan
         self.mission = plan.mission
         self.ts = self.mission.ts
@@ -137,6 +144,7 @@ class FlightView:
         self.sinks: list[Sink] = list(sinks or [])
         self._wants = wants
         self._segment_of = segment_of
+        self._drag_of = drag_of
         self._lock = threading.Lock()
         self._trails = {vid: _Trail(PATH_PALETTE[i % len(PATH_PALETTE)])
                         for i, vid in enumerate(self.vehicle_ids)}
@@ -269,6 +277,7 @@ class FlightView:
                 self._vehicle(out, vid, state, tick, ns, clock, offset)
             self._grid_and_robustness(out, tick, clock, offset, ns)
             self._trail_scene(out, clock, ns)
+            self._drag(out, clock, ns)
         self._send(out)
         if self.record_timing:
             self.tick_seconds.append(time.thread_time() - started)
@@ -321,6 +330,19 @@ class FlightView:
         if clock - trail.last_clock >= TRAIL_PERIOD - 1e-9:
             trail.last_clock = clock
             trail.points.append((float(p[0]), float(p[1]), float(p[2])))
+
+    def _drag(self, out: list[Record], clock: float, ns: int) -> None:
+        """``/vehicles/<id>/drag`` mirrors (the body the flight log gets), every
+        ``DRAG_PERIOD`` s, only when a client listens."""
+        if self._drag_of is None or not self._due(("*", "drag"), clock, DRAG_PERIOD):
+            return
+        topics = {vid: f"/vehicles/{vid}/drag" for vid in self.vehicle_ids}
+        if not any(self._want(t) for t in topics.values()):
+            return
+        for vid, est in sorted(self._drag_of().items()):
+            topic = topics.get(vid)
+            if topic is not None and self._want(topic):
+                out.append(Record(topic, drag_payload(clock, est), ns, DRAG_SCHEMA, True))
 
     def _reference(self, vid: str, t: float) -> np.ndarray | None:
         """The setpoint row streamed for executor time ``t`` (interpolated between ticks)."""
@@ -512,7 +534,7 @@ def _line(eid: str, pts: list[tuple[float, float, float]], color: tuple[float, f
 
 
 __all__ = ["FlightView", "Record", "SCENE_TOPIC", "ROBUSTNESS_TOPIC", "TASKS_TOPIC",
-           "tracking_topic"]
+           "DRAG_SCHEMA", "tracking_topic"]
 
 
 def json_schema_data(topic: str, name: str) -> bytes:
