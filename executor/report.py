@@ -180,8 +180,10 @@ def print_report(analysis: Analysis, console: Console | None = None) -> None:
     console = console or Console()
     verdict = _verdict(analysis)
     color = _verdict_color(analysis)
-    console.print(f"[bold]{analysis.kind} {analysis.source}[/] — mission "
-                  f"[bold]{analysis.mission.name}[/]: [bold {color}]{verdict}[/]")
+    # one line, never wrapped (scripts grep it), the path shown as written (not markup)
+    console.print(f"[bold]{analysis.kind} {escape(analysis.source)}[/] — mission "
+                  f"[bold]{escape(analysis.mission.name)}[/]: [bold {color}]{verdict}[/]",
+                  soft_wrap=True)
     so_far = " so far" if analysis.interrupted_at is not None else ""
     line = f"robustness{so_far} ρ = {_fmt(analysis.robustness)} m"
     if analysis.planned_robustness is not None and analysis.kind == "flight":

@@ -216,3 +216,117 @@ def test_tracking_against_plan_and_setpoints_when_they_differ(tmp_path: Path,
         assert sp_tr.lag == pytest.approx(0.0, abs=0.02) and sp_tr.maximum < 1e-6
     proc = _analyze(str(path))
     assert "against the plan" in proc.stdout and "against the setpoints" in proc.stdout
+
+
+def _drag_k(t: float, horizon: float) -> float:
+    """The synthetic flight's drag estimate: 0.5 /s until the mission starts, then rising to
+    1.0 /s at the horizon; 9.9 after it (records the analysis must not use)."""
+    if t < 0:
+        return 0.5
+    return 0.5 + 0.5 * t / horizon if t <= horizon + 1e-9 else 9.9
+
+
+def _lagging_flight(path: Path, plan, lag: float, interrupt_at: float | None = None) -> Path:
+    """A flight log of ``plan`` flown exactly, ``lag`` s behind it (setpoints: the plan, with
+    ψ̇), with 1 Hz drag records from 2 s before the mission to 3 s after it (residual lag
+    falling from 0.3 s to 0.1 s; null, as the flight logs nan, before the start), and an
+    operator interrupt at ``interrupt_at``."""
+    from executor.flightlog import FlightLogWriter, drag_payload
+    from vehicles.drag import DragEstimate
+    from vehicles.state import VehicleState
+
+    mission = plan.mission
+    ts, n, horizon = mission.ts, mission.timing.steps, mission.horizon
+    with FlightLogWriter(path) as w:
+        w.meta(mission=mission.name, vehicles=mission.vehicle_ids)
+        w.plan(plan)
+        w.event("mission_start", "go", t_mission=0.0, clock_offset=0.0)
+        drag_times = np.arange(-2.0, horizon + 3.0 + 1e-9, 1.0)
+        j = 0
+        for k in range(n + 1):
+            t = k * ts
+            for vid, tr in plan.trajectories.items():
+                p = np.array([np.interp(t - lag, tr.t, tr.p[:, i]) for i in range(3)])
+                v = np.array([np.interp(t - lag, tr.t, tr.v[:, i]) for i in range(3)])
+                enu = np.concatenate([tr.p[k], tr.v[k], tr.a[k], [tr.yaw[k], 0.0]])
+                w.setpoint(vid, k, t, "mission", enu, enu)
+                w.state(vid, VehicleState(vid, position=p, velocity=v, mode="OFFBOARD",
+                                          armed=True), t)
+            while j < len(drag_times) and (drag_times[j] <= t or k == n):
+                td = float(drag_times[j])
+                residual = float("nan") if td < 0 else 0.3 - 0.2 * min(td / horizon, 1.0)
+                for vid in plan.trajectories:
+                    w.write_json(f"/vehicles/{vid}/drag", "stlfleet.DragEstimate",
+                                 drag_payload(td, DragEstimate(_drag_k(td, horizon), residual,
+                                                               max(0, int(td / ts)))))
+                j += 1
+            if interrupt_at is not None and abs(t - interrupt_at) < ts / 2:
+                w.event("interrupt", "interrupt 1: hold, then land", level="warning",
+                        t_mission=t)
+    return path
+
+
+def test_drag_estimate_reported_next_to_best_fit_lag(tmp_path: Path, turbine_plan) -> None:
+    """Per vehicle: the flight's final drag k and the residual lag it measured (records within
+    the mission only), next to the analysis's own best-fit lag, tracking and heading — in the
+    analysis, --json, the text report and the HTML page."""
+    mission = turbine_plan.mission
+    horizon = mission.horizon
+    path = _lagging_flight(tmp_path / "lag.mcap", turbine_plan, lag=0.2)
+    analysis = analyze_file(path)
+    assert [d.vehicle_id for d in analysis.drag] == sorted(mission.vehicle_ids)
+    last = float(np.floor(horizon))  # the last record at or before the horizon
+    lags = [0.3 - 0.2 * min(t / horizon, 1.0) for t in np.arange(0.0, last + 1e-9, 1.0)]
+    for d in analysis.drag:
+        assert d.k_initial == pytest.approx(0.5)  # as the mission started
+        assert d.k_final == pytest.approx(_drag_k(last, horizon))  # not the 9.9 after it
+        assert d.lag_final == pytest.approx(lags[-1])
+        assert d.lag_median == pytest.approx(float(np.median(lags)))
+        assert d.records == len(lags) and d.samples == int(last / mission.ts)
+    for tr in analysis.safety.tracking:
+        assert tr.lag == pytest.approx(0.2, abs=0.02)
+    report = analysis.to_json()
+    assert report["verdict"] in ("SATISFIED", "VIOLATED")
+    row = report["vehicles"]["uav2"]
+    assert row["drag_k"] == pytest.approx(_drag_k(last, horizon))
+    assert row["drag_lag"] == pytest.approx(lags[-1])
+    assert row["lag_best_fit"] == pytest.approx(0.2, abs=0.02)
+    assert row["tracking_median"] is not None and row["tracking_max"] >= row["tracking_median"]
+    assert 0 <= row["heading_median_deg"] <= row["heading_max_deg"]
+    assert {d["vehicle_id"] for d in report["drag"]} == set(mission.vehicle_ids)
+    json.dumps(report, allow_nan=False)
+    proc = _analyze(str(path), "--html", str(tmp_path / "report.html"))
+    assert proc.returncode in (0, 1), proc.stderr
+    assert "Drag feed-forward" in proc.stdout and "best-fit lag" in proc.stdout
+    page = (tmp_path / "report.html").read_text()
+    assert "Drag feed-forward" in page and f"{_drag_k(last, horizon):.2f}" in page
+
+
+def test_interrupted_flight_is_reported_interrupted(tmp_path: Path, turbine_plan) -> None:
+    """An operator interrupt at t = 5 s: evaluated up to it, INTERRUPTED (not TRUNCATED) in the
+    report's first line, in --json and the HTML page, exit 1 (a mission not flown to its end:
+    no satisfied verdict, as executor.verdict treats it); the drag summary ends there too."""
+    mission = turbine_plan.mission
+    path = _lagging_flight(tmp_path / "int.mcap", turbine_plan, lag=0.0, interrupt_at=5.0)
+    analysis = analyze_file(path)
+    assert analysis.interrupted_at == pytest.approx(5.0)
+    assert analysis.horizon_flown == pytest.approx(5.0)
+    assert analysis.verdict == "INTERRUPTED" and not analysis.satisfied
+    assert all(d.k_final == pytest.approx(_drag_k(5.0, mission.horizon)) for d in analysis.drag)
+    proc = _analyze(str(path), "--html", str(tmp_path / "int.html"))
+    assert proc.returncode == 1, proc.stderr
+    first = proc.stdout.splitlines()[0]
+    assert "INTERRUPTED at t = 5.00 s of" in first and "TRUNCATED" not in proc.stdout
+    assert "evaluated up to t = 5.00 s" in proc.stdout
+    assert "robustness so far" in proc.stdout
+    assert "INTERRUPTED at t = 5.00 s" in (tmp_path / "int.html").read_text()
+    proc = _analyze(str(path), "--json")
+    assert proc.returncode == 1
+    report = json.loads(proc.stdout)
+    assert report["verdict"] == "INTERRUPTED" and report["interrupted_at_s"] == pytest.approx(5.0)
+    assert report["satisfied"] is False
+    # the verdict line after a flight says the same
+    from executor.verdict import flight_verdict
+
+    verdict = flight_verdict(path)
+    assert verdict.satisfied is None and "INTERRUPTED at t = 5.00 s" in verdict.line

@@ -213,3 +213,63 @@ def test_plan_channels_are_stamped_at_the_flights_start(tmp_path: Path) -> None:
     assert all(before <= lt <= after and before <= pt <= after for _t, lt, pt in stamps)
     # and the plan still reads back from the log
     assert read_flight_log(path).plan.trajectories.keys() == plan.trajectories.keys()
+
+
+def test_setpoint_rows_carry_the_yaw_rate_and_ten_value_logs_still_read(tmp_path: Path) -> None:
+    """Setpoints are logged as sent: 11 NED values (x y z vx vy vz ax ay az ψ ψ̇) and the ENU
+    yaw rate; a log written before the yaw rate was sent (10 NED values, no yaw_rate) reads
+    with its own width."""
+    new, old = tmp_path / "new.mcap", tmp_path / "old.mcap"
+    with FlightLogWriter(new) as w:
+        w.event("mission_start", "go", t_mission=0.0, clock_offset=0.0)
+        for i in range(20):
+            enu = np.array([0.1 * i, 1, 2, 0.5, 0, 0, 0, 0, 0, 0.3, 0.25])  # ψ̇ ENU 0.25
+            ned = np.array([1, 0.1 * i, -2, 0, 0.5, 0, 0, 0.4, 0, 1.27, -0.25])  # ψ̇ NED
+            w.setpoint("uav1", i, 0.05 * i, "mission", enu, ned)
+    with FlightLogWriter(old) as w:
+        w.event("mission_start", "go", t_mission=0.0, clock_offset=0.0)
+        for i in range(20):  # the round-2 record: no yaw_rate key, ten NED values
+            w.write_json("/vehicles/uav1/setpoint", "stlfleet.Setpoint", {
+                "tick": i, "t": 0.05 * i, "phase": "mission", "p": [0.1 * i, 1, 2],
+                "v": [0.5, 0, 0], "a": [0, 0, 0], "yaw": 0.3,
+                "ned": [1, 0.1 * i, -2, 0, 0.5, 0, 0, 0.4, 0, 1.27]})
+    v = read_flight_log(new).vehicles["uav1"]
+    assert v.setpoint_ned.shape == (20, 11)
+    assert np.allclose(v.setpoint_ned[:, 10], -0.25) and np.allclose(v.setpoint_yaw_rate, 0.25)
+    assert np.allclose(v.setpoint_ned[:, 1], 0.1 * np.arange(20))
+    o = read_flight_log(old).vehicles["uav1"]
+    assert o.setpoint_ned.shape == (20, 10)
+    assert np.allclose(o.setpoint_ned[:, 7], 0.4) and np.all(np.isnan(o.setpoint_yaw_rate))
+    assert np.allclose(o.setpoint_p[:, 0], v.setpoint_p[:, 0])
+
+
+def test_setpoint_rows_of_mixed_width_are_padded() -> None:
+    from executor.flightlog import _rows
+
+    rows = _rows([[1.0] * 10, [2.0] * 11, None, [3.0, None] + [0.0] * 9], 10)
+    assert rows.shape == (4, 11)
+    assert np.isnan(rows[0, 10]) and rows[1, 10] == 2.0 and np.all(np.isnan(rows[2]))
+    assert rows[3, 0] == 3.0 and np.isnan(rows[3, 1])
+    assert _rows([], 10).shape == (0, 10)
+
+
+def test_drag_records_read_in_mission_time(tmp_path: Path) -> None:
+    """``/vehicles/<id>/drag`` ({t, k, lag, samples} at 1 Hz, t on the executor clock) reads
+    as arrays in mission time; a lag logged as null (no recent motion) is nan."""
+    from executor.flightlog import drag_payload
+    from vehicles.drag import DragEstimate
+
+    path = tmp_path / "f.mcap"
+    with FlightLogWriter(path) as w:
+        w.event("mission_start", "go", t_mission=10.0, clock_offset=10.0)
+        for i, (k, lag) in enumerate([(1.0, float("nan")), (1.0, float("nan")),
+                                      (1.05, 0.2), (1.1, 0.1)]):
+            w.write_json("/vehicles/uav2/drag", "stlfleet.DragEstimate",
+                         drag_payload(9.0 + i, DragEstimate(k, lag, 10 * i)))
+    log = read_flight_log(path)
+    v = log.vehicles["uav2"]
+    assert np.allclose(v.drag_t, [-1.0, 0.0, 1.0, 2.0])
+    assert np.allclose(v.drag_k, [1.0, 1.0, 1.05, 1.1])
+    assert np.isnan(v.drag_lag[:2]).all() and np.allclose(v.drag_lag[2:], [0.2, 0.1])
+    assert v.drag_samples.tolist() == [0, 10, 20, 30]
+    assert log.vehicles["uav2"].setpoint_ned.shape == (0, 10)  # no setpoints: empty, 10 wide

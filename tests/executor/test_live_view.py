@@ -162,3 +162,39 @@ def test_shipped_layout_is_current_and_published(turbine_plan) -> None:
     assert topics <= live_topics(turbine_plan.mission)
     assert len(advertised_records(turbine_plan.mission)) == len(
         live_topics(turbine_plan.mission))
+
+
+def test_drag_estimate_is_mirrored_live_at_one_hertz(turbine_plan) -> None:
+    """/vehicles/<id>/drag: the flight log records it itself (executor.flight, 1 Hz); the view
+    mirrors the same body (flightlog.drag_payload of Flight.drag_estimates()) to the live
+    server only, once per second of the executor clock, and only with a drag estimator."""
+    from executor.flightlog import drag_payload
+    from vehicles.drag import DragEstimate
+
+    estimates = {vid: DragEstimate(1.0 + 0.1 * i, 0.05 if i else float("nan"), 7)
+                 for i, vid in enumerate(turbine_plan.mission.vehicle_ids)}
+    writes: list[str] = []
+    writer = SimpleNamespace(write_json=lambda *a: writes.append(a[0]),
+                             write_proto=lambda *a: writes.append(a[0]))
+    live = _Collect()
+    view = FlightView(turbine_plan, [LogSink(writer), live], wants=lambda topic: True,
+                      drag_of=lambda: estimates)
+    ticks = list(_ticks(turbine_plan))[:81]  # 4 s of executor clock at Ts = 0.05 s
+    for tick in ticks:
+        view.on_tick(tick)
+    got = live.of("/vehicles/uav2/drag")
+    assert len(got) == 5  # t = 0, 1, 2, 3, 4 s after the first tick
+    assert all(r.mirror and r.schema == "stlfleet.DragEstimate" for r in got)
+    assert got[0].payload == drag_payload(ticks[0].clock, estimates["uav2"])
+    assert got[0].payload["k"] == pytest.approx(1.1) and got[0].payload["lag"] == 0.05
+    assert live.of("/vehicles/uav1/drag")[0].payload["lag"] is None  # nan: null, as logged
+    assert not any(topic.endswith("/drag") for topic in writes)  # the flight logs its own
+    topics = {r.topic for r in advertised_records(turbine_plan.mission)}
+    assert {f"/vehicles/{vid}/drag" for vid in turbine_plan.mission.vehicle_ids} <= topics
+    assert not any(r.topic.endswith("/drag")
+                   for r in advertised_records(turbine_plan.mission, drag=False))
+    quiet = _Collect()  # no drag estimator (drag feed-forward off): no drag records
+    view = FlightView(turbine_plan, [quiet], wants=lambda topic: True)
+    for tick in ticks:
+        view.on_tick(tick)
+    assert not any(r.topic.endswith("/drag") for r in quiet.records)
