@@ -7,7 +7,8 @@ Analyze (issue #7 goals): median wall time of ``analyze_file`` (plots excluded) 
 
 The logs are synthesised with the real :class:`executor.flightlog.FlightLogWriter` at the
 rates the mock autopilot streams (LOCAL_POSITION_NED + state at 30 Hz, ATTITUDE at 30 Hz,
-HEARTBEAT at 1 Hz per vehicle) plus the setpoints at 1/Ts, from the real plan file format, so
+HEARTBEAT at 1 Hz per vehicle) plus the setpoints at 1/Ts (11 NED values, with the yaw rate)
+and the drag feed-forward estimate at 1 Hz, from the real plan file format, so
 the reader, the resampling, the exact and smooth STL evaluation, the tracking / lag / heading
 metrics do the same work as on a flown log.
 
@@ -37,9 +38,10 @@ import numpy as np  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from executor.analysis import analyze_file  # noqa: E402
-from executor.flightlog import FlightLogWriter  # noqa: E402
+from executor.flightlog import FlightLogWriter, drag_payload  # noqa: E402
 from planning.mission import builtin_scenario, load_mission, mission_from_dict, mission_to_dict  # noqa: E402,E501
 from planning.trajectory import Plan, VehicleTrajectory  # noqa: E402
+from vehicles.drag import DragEstimate  # noqa: E402
 from vehicles.state import VehicleState  # noqa: E402
 
 TELEMETRY_HZ = 30.0
@@ -99,6 +101,7 @@ def write_log(plan: Plan, path: Path, seed: int = 0) -> int:
         p = np.column_stack([np.interp(times, traj.t, traj.p[:, j]) for j in range(3)])
         v = np.column_stack([np.interp(times, traj.t, traj.v[:, j]) for j in range(3)])
         p += rng.normal(0.0, 0.05, p.shape)
+        yaw_rate = np.gradient(np.unwrap(traj.yaw), mission.ts)
         for k, t in enumerate(times):
             x, y, z = p[k]
             vx, vy, vz = v[k]
@@ -113,12 +116,15 @@ def write_log(plan: Plan, path: Path, seed: int = 0) -> int:
             if k % 3 == 0:  # setpoints at 1/Ts = 20 Hz (telemetry at 30 Hz)
                 tk = round(t / mission.ts) * mission.ts
                 j = min(int(round(tk / mission.ts)), len(traj.t) - 1)
-                enu = np.concatenate([traj.p[j], traj.v[j], traj.a[j], [traj.yaw[j]]])
+                enu = np.concatenate([traj.p[j], traj.v[j], traj.a[j], [traj.yaw[j]],
+                                      [yaw_rate[j]]])
                 writer.setpoint(vid, j, tk, "mission", enu, enu)
                 count += 1
             if k % int(TELEMETRY_HZ) == 0:
                 writer.telemetry(vid, mav.heartbeat_encode(2, 12, 157, 6 << 16, 4), t)
-                count += 1
+                writer.write_json(f"/vehicles/{vid}/drag", "stlfleet.DragEstimate",
+                                  drag_payload(t, DragEstimate(1.0, 0.02, k)))
+                count += 2
     writer.close()
     return count
 
@@ -180,7 +186,9 @@ def bench_view(name: str, plan: Plan) -> None:
 
         json_bytes(rec.payload) if rec.is_json else rec.payload.SerializeToString()
 
-    view = FlightView(plan, [LogSink(Discard()), encode], wants=lambda topic: True)
+    drag = {vid: DragEstimate(1.0, 0.02, 10) for vid in plan.trajectories}
+    view = FlightView(plan, [LogSink(Discard()), encode], wants=lambda topic: True,
+                      drag_of=lambda: drag)
     view.record_timing = True
     for tick in synthetic_ticks(plan):
         view.on_tick(tick)

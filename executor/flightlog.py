@@ -239,8 +239,11 @@ def json_bytes(payload: Any) -> bytes:
 # Mean encoded size (bytes, uncompressed) of each record, measured on dry-run logs of the
 # wind-turbine mission (3 vehicles, sitl_mock PX4 and ArduPilot flavours, Ts = 0.05 s): the JSON
 # of each MAVLink message as logged, the state / setpoint JSON and the protobuf pose / fix.
+# Re-measured in round 3 on the PX4 flavour: state 607 (the state grew), setpoint 499 (455
+# before: +44 for the yaw rate in ENU and as the 11th NED value; 474 + 44 kept for both
+# flavours), drag 80 at 1 Hz (within OTHER_BYTES_PER_S).
 RECORD_BYTES = {
-    "state": 561, "pose": 74, "setpoint": 474, "fix": 70,
+    "state": 607, "pose": 74, "setpoint": 518, "fix": 70,
     "HEARTBEAT": 166, "LOCAL_POSITION_NED": 227, "ATTITUDE": 239, "EXTENDED_SYS_STATE": 100,
     "GLOBAL_POSITION_INT": 202, "SYS_STATUS": 541, "BATTERY_STATUS": 410,
     "HOME_POSITION": 262, "ESTIMATOR_STATUS": 366, "POSITION_TARGET_LOCAL_NED": 400,
