@@ -218,6 +218,12 @@ class Segment:
 # Events and ticks
 # --------------------------------------------------------------------------------------------
 
+def _vehicle_problem(vid: str, exc: BaseException, consequence: str) -> str:
+    """One preflight problem line: the vehicle, what went wrong, what it means."""
+    text = str(exc) if str(exc).startswith(vid) else f"{vid}: {exc}"
+    return f"{text} ({consequence})"
+
+
 @dataclass(frozen=True)
 class FlightEvent:
     """Something the operator (and the monitor) should know."""
@@ -1072,11 +1078,8 @@ class Flight:
         out: dict[str, Any] = {}
         problems: list[str] = []
         for vid, r in self._parallel(one, self.drivers).items():
-            if isinstance(r, Interrupted):
-                raise r
             if isinstance(r, Exception):
-                text = str(r) if str(r).startswith(vid) else f"{vid}: {r}"
-                problems.append(f"{text} (cannot read its limits)")
+                problems.append(_vehicle_problem(vid, r, "cannot read its limits"))
             else:
                 out[vid] = r
                 self._event("limits", f"{vid}: autopilot limits {r.describe()}", vehicle=vid,
@@ -1117,11 +1120,9 @@ class Flight:
 
         problems = []
         for vid, r in self._parallel(one, self.drivers).items():
-            if isinstance(r, Interrupted):
-                raise r
             if isinstance(r, Exception):
-                text = str(r) if str(r).startswith(vid) else f"{vid}: {r}"
-                problems.append(f"{text} (geofence not set; --no-fence flies without)")
+                problems.append(_vehicle_problem(vid, r,
+                                                 "geofence not set; --no-fence flies without"))
             else:
                 self.fence_reports[vid] = r
                 self._event("fence", f"{vid}: {r.describe()}", vehicle=vid,
@@ -1181,12 +1182,9 @@ class Flight:
 
         problems = []
         for vid, r in self._parallel(one, self.drivers).items():
-            if isinstance(r, Interrupted):
-                raise r
             if isinstance(r, Exception):
-                text = str(r) if str(r).startswith(vid) else f"{vid}: {r}"
-                problems.append(f"{text} (GCS-loss failsafe not set; --gcs-loss-action none "
-                                "flies without)")
+                problems.append(_vehicle_problem(vid, r, "GCS-loss failsafe not set; "
+                                                 "--gcs-loss-action none flies without"))
             else:
                 self._event("gcs_failsafe", r, vehicle=vid)
         return problems

@@ -118,6 +118,17 @@ def input_file(path: str | os.PathLike[str], what: str = "input",
     return p
 
 
+def _check_parent_folder(p: Path, what: str) -> None:
+    """The folder ``p`` would be created in exists, is a folder and is writable."""
+    parent = p.parent if str(p.parent) else Path(".")
+    if parent.exists() and not parent.is_dir():
+        raise InputError(f"{p}: {what}: {parent} is not a folder")
+    if not parent.is_dir():
+        raise InputError(f"{p}: {what}: folder {parent} does not exist")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"{p}: {what}: folder {parent} is not writable")
+
+
 @_path_errors
 def output_file(path: str | os.PathLike[str], what: str = "output",
                 overwrite: bool = True) -> Path:
@@ -135,13 +146,7 @@ def output_file(path: str | os.PathLike[str], what: str = "output",
         if not os.access(p, os.W_OK):
             raise InputError(f"{p}: {what}: not writable")
         return p
-    parent = p.parent if str(p.parent) else Path(".")
-    if parent.exists() and not parent.is_dir():
-        raise InputError(f"{p}: {what}: {parent} is not a folder")
-    if not parent.is_dir():
-        raise InputError(f"{p}: {what}: folder {parent} does not exist")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise InputError(f"{p}: {what}: folder {parent} is not writable")
+    _check_parent_folder(p, what)
     return p
 
 
@@ -156,13 +161,7 @@ def output_dir(path: str | os.PathLike[str], what: str = "output folder") -> Pat
         if not os.access(p, os.W_OK | os.X_OK):
             raise InputError(f"{p}: {what}: not writable")
         return p
-    parent = p.parent if str(p.parent) else Path(".")
-    if parent.exists() and not parent.is_dir():
-        raise InputError(f"{p}: {what}: {parent} is not a folder")
-    if not parent.is_dir():
-        raise InputError(f"{p}: {what}: folder {parent} does not exist")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise InputError(f"{p}: {what}: folder {parent} is not writable")
+    _check_parent_folder(p, what)
     return p
 
 

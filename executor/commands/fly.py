@@ -225,11 +225,7 @@ def signing_from_args(items: list[Any], plan: Any, source: str) -> tuple[
     naming the option or the mission field and the file."""
     from vehicles.signing import KeyFileError, SigningConfig
 
-    pairs = [per_vehicle(i) if isinstance(i, str) else i for i in items]
-    try:
-        keys = vehicle_options(pairs, plan.mission.vehicle_ids, "--signing-key")
-    except InputError as exc:
-        raise BadInput(str(exc)) from None
+    keys = _per_vehicle_values(items, plan, "--signing-key")
     read: dict[str, Any] = {}
     configs: dict[str, Any] = {}
     paths: dict[str, str] = {}
@@ -254,6 +250,16 @@ def signing_from_args(items: list[Any], plan: Any, source: str) -> tuple[
     return configs, paths
 
 
+def _per_vehicle_values(items: list[Any], plan: Any, option: str) -> dict[str, Any]:
+    """``[ID=]VALUE`` option items as {vehicle id or "*": value}; :class:`BadInput` naming
+    ``option`` for an unknown vehicle or a repeated one."""
+    pairs = [per_vehicle(i) if isinstance(i, str) else i for i in items]
+    try:
+        return vehicle_options(pairs, plan.mission.vehicle_ids, option)
+    except InputError as exc:
+        raise BadInput(str(exc)) from None
+
+
 def drag_from_args(items: list[Any], plan: Any) -> Any:
     """``--drag-feedforward [ID=]K``: the plan with each vehicle's starting drag coefficient
     (``ID=K`` over the mission's value, ``K`` where the mission has none); raises
@@ -264,11 +270,7 @@ def drag_from_args(items: list[Any], plan: Any) -> Any:
 
     from planning.mission import MAX_DRAG_FEEDFORWARD
 
-    pairs = [per_vehicle(i) if isinstance(i, str) else i for i in items]
-    try:
-        values = vehicle_options(pairs, plan.mission.vehicle_ids, "--drag-feedforward")
-    except InputError as exc:
-        raise BadInput(str(exc)) from None
+    values = _per_vehicle_values(items, plan, "--drag-feedforward")
     ks: dict[str, float] = {}
     for key, text in values.items():
         try:
