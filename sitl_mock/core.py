@@ -261,7 +261,7 @@ class Autopilot(ABC):
         self.conditions.expire(t)
         if not self.ready and t >= self.cfg.ready_delay:
             self._become_ready()
-        if self.mission.upload is not None:
+        if self.mission.busy:
             self.mission.update(t)
         if self.armed:
             self.failsafes(t)
@@ -720,24 +720,26 @@ class Autopilot(ABC):
 
     def _on_mission_request_list(self, msg) -> None:
         if self.for_me(msg.target_system, msg.target_component):
-            self.mission.handle_request_list(self._mission_src(msg), self._mission_type(msg))
+            self.mission.handle_request_list(self._mission_src(msg), self._mission_type(msg),
+                                             self.sim_time)
 
     def _on_mission_request_int(self, msg) -> None:
         if self.for_me(msg.target_system, msg.target_component):
             self.mission.handle_request(self._mission_src(msg), msg.seq,
-                                        self._mission_type(msg), True)
+                                        self._mission_type(msg), True, self.sim_time)
 
     def _on_mission_request(self, msg) -> None:
         if self.for_me(msg.target_system, msg.target_component):
             self.mission.handle_request(self._mission_src(msg), msg.seq,
-                                        self._mission_type(msg), False)
+                                        self._mission_type(msg), False, self.sim_time)
 
     def _on_mission_clear_all(self, msg) -> None:
         if self.for_me(msg.target_system, msg.target_component):
             self.mission.handle_clear_all(self._mission_src(msg), self._mission_type(msg))
 
     def _on_mission_ack(self, msg) -> None:
-        return None  # end of a download: nothing to do
+        if self.for_me(msg.target_system, msg.target_component):  # the end of a download
+            self.mission.handle_ack(self._mission_src(msg), self._mission_type(msg))
 
     def _mission_send(self, kind: str, **kw) -> None:
         m = self.mav

@@ -8,18 +8,29 @@ a timeout. Download: MISSION_REQUEST_LIST → MISSION_COUNT, then MISSION_REQUES
 MISSION_ITEM_INT per item, closed by the ground station's MISSION_ACK. MISSION_CLEAR_ALL
 empties a list (ack ACCEPTED). Each ``mission_type`` (MISSION, FENCE, RALLY) is its own list.
 
-Per flavour (what each autopilot does):
+Per flavour (what each autopilot does; repeats matter on a slow link, where both ends ask
+again before the answer arrived):
 
-* PX4 ``mavlink_mission.cpp``: item re-requested after 250 ms (MAVLINK_MISSION_RETRY_TIMEOUT),
-  transfer dropped after 5 s without progress (MAVLINK_MISSION_PROTOCOL_TIMEOUT) with the
-  STATUSTEXT "Operation timeout" and no ack; a repeated previous item is ignored, any other
-  wrong ``seq`` is answered MAV_MISSION_INVALID_SEQUENCE; after the upload completed, its last
-  item sent again (the ground station lost the ack) is acknowledged again.
-* ArduPilot ``MissionItemProtocol.cpp``: re-request after 1 s, upload abandoned after 8 s with
-  MISSION_ACK MAV_MISSION_OPERATION_CANCELLED; a wrong ``seq`` is MAV_MISSION_INVALID_SEQUENCE,
-  an upload from another system while one is running is MAV_MISSION_DENIED, as is a download
-  during an upload; an item after the upload completed is ignored (no ack: a ground station
-  that lost the final ack must read the list back to know).
+* PX4 ``src/modules/mavlink/mavlink_mission.cpp`` (states IDLE, GETLIST = receiving an upload,
+  SENDLIST = sending a download): the item it waits for is re-requested every 250 ms
+  (MAVLINK_MISSION_RETRY_TIMEOUT_DEFAULT) and a transfer is dropped after 5 s without a
+  message from its partner (MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT) with the STATUSTEXT
+  "Operation timeout" and no ack. Receiving, an item with another ``seq`` than the one it
+  waits for is ignored silently; a MISSION_COUNT from another system, or again once items
+  came, is MAV_MISSION_ERROR; MISSION_REQUEST_LIST is ignored ("Mission download request
+  ignored, already active", no ack). Idle, the item before ``_transfer_seq`` (the last item of
+  the transfer just done: the ground station lost the ack) is acknowledged ACCEPTED again,
+  any other item is MAV_MISSION_ERROR ("IGN MISSION_ITEM: No transfer"), a
+  MISSION_REQUEST_INT is ignored. Sending a download, MISSION_REQUEST_INT must ask for the
+  next item or the one before it (else MAV_MISSION_ERROR and the download ends), an item or a
+  MISSION_COUNT is MAV_MISSION_ERROR ("Busy"), and the partner's MISSION_ACK ends it.
+* ArduPilot ``MissionItemProtocol.cpp`` / ``GCS_Common.cpp`` (stateless downloads): re-request
+  after 1 s, upload abandoned after 8 s with MISSION_ACK MAV_MISSION_OPERATION_CANCELLED; any
+  item with another ``seq`` than the one it asked for (a repeat too) is answered
+  MAV_MISSION_INVALID_SEQUENCE and the upload goes on; an upload from another system while
+  one is running is MAV_MISSION_DENIED, as are MISSION_REQUEST_LIST and MISSION_REQUEST_INT
+  during an upload; an item while no upload runs is MAV_MISSION_ERROR (a ground station that
+  lost the final ack must read the list back to know).
 
 Fence items (MAV_MISSION_TYPE_FENCE): MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION/EXCLUSION
 (param1 = vertex count of its polygon, consecutive items), MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION/
@@ -78,21 +89,26 @@ class MissionItem:
 
 @dataclass(frozen=True)
 class ProtocolTiming:
-    """Retry interval and transfer timeout of a flavour's mission protocol (simulated s)."""
+    """Retry interval, transfer timeout and answers of a flavour's mission protocol
+    (simulated s)."""
 
     retry_s: float
     timeout_s: float
     ack_on_timeout: bool  # ArduPilot: MISSION_ACK OPERATION_CANCELLED; PX4: a STATUSTEXT only
     bad_polygon_result: int
     max_items: int = 500
-    #: after a completed upload, the last item sent again (its MISSION_ACK was lost): PX4
-    #: answers MISSION_ACK ACCEPTED again (and any other item MAV_MISSION_ERROR, "IGN
-    #: MISSION_ITEM: No transfer"); ArduPilot ignores it (its protocol has no link any more)
-    reack_last_item: bool = False
+    #: PX4's state machine (GETLIST / SENDLIST / IDLE, the answers in the module docstring);
+    #: False: ArduPilot's (uploads only, downloads stateless, refusals DENIED)
+    px4: bool = False
+
+    @property
+    def reack_last_item(self) -> bool:
+        """After a completed upload, its last item sent again is acknowledged again (PX4)."""
+        return self.px4
 
 
 PX4_TIMING = ProtocolTiming(retry_s=0.25, timeout_s=5.0, ack_on_timeout=False,
-                            bad_polygon_result=INVALID_PARAM1, reack_last_item=True)
+                            bad_polygon_result=INVALID_PARAM1, px4=True)
 ARDUPILOT_TIMING = ProtocolTiming(retry_s=1.0, timeout_s=8.0, ack_on_timeout=True,
                                   bad_polygon_result=INVALID, max_items=255)
 
@@ -106,6 +122,17 @@ class _Upload:
     items: list[MissionItem] = field(default_factory=list)
     last_progress: float = 0.0
     last_request: float = 0.0
+
+
+@dataclass
+class _Download:
+    """PX4's SENDLIST state: the partner's download, ``seq`` the next item it may ask for."""
+
+    src: tuple[int, int]
+    mission_type: int
+    count: int
+    seq: int = 0
+    last_recv: float = 0.0
 
 
 class MissionProtocol:
@@ -123,20 +150,44 @@ class MissionProtocol:
         self.on_change = on_change
         self.lists: dict[int, list[MissionItem]] = {MISSION: [], FENCE: [], RALLY: []}
         self.upload: _Upload | None = None
+        self.download: _Download | None = None  # PX4 only (SENDLIST)
         self.uploads_completed = 0
-        #: the last completed upload: (partner, mission_type, count, result) for a lost ack
-        self._last_upload: tuple[tuple[int, int], int, int, int] | None = None
+        #: PX4 ``_transfer_seq`` after the last transfer, with its partner and type: an item
+        #: ``seq == transfer_seq - 1`` while idle is a repeat whose ack was lost
+        self._last_transfer: tuple[tuple[int, int], int, int] | None = None
+
+    @property
+    def busy(self) -> bool:
+        """A transfer is running (the autopilot calls :meth:`update` while it is)."""
+        return self.upload is not None or self.download is not None
 
     # ------------------------------------------------------------------ incoming
     def handle_count(self, src: tuple[int, int], count: int, mission_type: int,
                      now: float) -> None:
+        px4 = self.timing.px4
         if mission_type not in self.lists:
             self.send("ack", target=src, result=UNSUPPORTED, mission_type=mission_type)
             return
-        up = self.upload
-        if up is not None and (up.sysid, up.compid) != src:
-            self.send("ack", target=src, result=DENIED, mission_type=mission_type)
+        if self.download is not None:  # PX4 SENDLIST: "WPM: IGN MISSION_COUNT: Busy"
+            self.send("text", severity=2, text="WPM: IGN MISSION_COUNT: Busy")
+            self.send("ack", target=src, result=ERROR, mission_type=mission_type)
             return
+        up = self.upload
+        if up is not None:
+            if (up.sysid, up.compid) != src:  # another system uploading meanwhile
+                self.send("ack", target=src, result=ERROR if px4 else DENIED,
+                          mission_type=mission_type)
+                return
+            if px4:
+                up.last_progress = now
+                if up.items:  # PX4: "WPM: REJ. CMD: Busy", the transfer goes on
+                    self.send("text", severity=2, text="WPM: REJ. CMD: Busy")
+                    self.send("ack", target=src, result=ERROR, mission_type=up.mission_type)
+                else:  # "our MISSION_REQUEST was lost, try again"
+                    up.last_request = now
+                    self._request(0)
+                return
+            # ArduPilot: the same system may restart its upload
         if count > self.timing.max_items:
             self.upload = None
             self.send("ack", target=src, result=NO_SPACE, mission_type=mission_type)
@@ -146,27 +197,38 @@ class MissionProtocol:
         if count == 0:
             self.upload = None
             self._replace(mission_type, [])
+            self._last_transfer = (src, mission_type, 0)
             self.send("ack", target=src, result=ACCEPTED, mission_type=mission_type)
             return
         self.upload = _Upload(src[0], src[1], mission_type, count, [], now, now)
         self._request(0)
 
     def handle_item(self, src: tuple[int, int], item: MissionItem, now: float) -> None:
+        px4 = self.timing.px4
+        if self.download is not None:  # PX4 SENDLIST
+            self.send("text", severity=2, text="IGN MISSION_ITEM: Busy")
+            self.send("ack", target=src, result=ERROR, mission_type=item.mission_type)
+            return
         up = self.upload
         if up is None:
             self._stray_item(src, item)
             return
         if (up.sysid, up.compid) != src:
-            self.send("ack", target=src, result=DENIED, mission_type=item.mission_type)
+            if px4:
+                self.send("text", severity=2, text="REJ. MIS ITEM: partner id mismatch")
+            else:
+                self.send("ack", target=src, result=DENIED, mission_type=item.mission_type)
             return
         if item.mission_type != up.mission_type:
-            self.send("ack", target=src, result=INVALID, mission_type=item.mission_type)
+            self.send("ack", target=src, result=ERROR, mission_type=item.mission_type)
             return
         expected = len(up.items)
         if item.seq != expected:
-            if item.seq == expected - 1:
-                return  # a duplicate of the item just stored (our request crossed it)
-            self.send("ack", target=src, result=INVALID_SEQUENCE, mission_type=up.mission_type)
+            if px4:  # "Item sequence not expected, ignore item" (it asks again itself)
+                up.last_progress = now
+            else:  # ArduPilot: INVALID_SEQUENCE, its upload goes on
+                self.send("ack", target=src, result=INVALID_SEQUENCE,
+                          mission_type=up.mission_type)
             return
         result = self._check_item(item)
         if result != ACCEPTED:
@@ -175,6 +237,7 @@ class MissionProtocol:
             return
         up.items.append(item)
         up.last_progress = now
+        self._last_transfer = (src, up.mission_type, len(up.items))
         if len(up.items) < up.count:
             up.last_request = now
             self._request(len(up.items))
@@ -184,37 +247,53 @@ class MissionProtocol:
         if result == ACCEPTED:
             self._replace(up.mission_type, up.items)
             self.uploads_completed += 1
-        self._last_upload = (src, up.mission_type, up.count, result)
         self.send("ack", target=src, result=result, mission_type=up.mission_type)
 
     def _stray_item(self, src: tuple[int, int], item: MissionItem) -> None:
-        """An item while no upload runs (PX4 ``handle_mission_item_both`` in IDLE: the last
-        item of the transfer just completed is a GCS that lost the ack, which is sent again;
-        anything else is MAV_MISSION_ERROR). ArduPilot ignores it."""
-        if not self.timing.reack_last_item:
+        """An item while no upload runs. PX4 ``handle_mission_item_both`` in IDLE: the item
+        before ``_transfer_seq`` is a ground station that lost the final ack, acknowledged
+        ACCEPTED again; anything else MAV_MISSION_ERROR. ArduPilot (``GCS_Common.cpp``: not
+        receiving): MAV_MISSION_ERROR."""
+        last = self._last_transfer
+        if self.timing.reack_last_item and last is not None and last[0] == src and \
+                last[1] == item.mission_type and item.seq == last[2] - 1:
+            self.send("ack", target=src, result=ACCEPTED, mission_type=item.mission_type)
             return
-        last = self._last_upload
-        if last is not None and last[0] == src and last[1] == item.mission_type and \
-                item.seq == last[2] - 1:
-            self.send("ack", target=src, result=last[3], mission_type=item.mission_type)
-            return
-        self.send("text", severity=2, text="IGN MISSION_ITEM: No transfer")
+        if self.timing.px4:
+            self.send("text", severity=2, text="IGN MISSION_ITEM: No transfer")
         self.send("ack", target=src, result=ERROR, mission_type=item.mission_type)
 
-    def handle_request_list(self, src: tuple[int, int], mission_type: int) -> None:
+    def handle_request_list(self, src: tuple[int, int], mission_type: int,
+                            now: float = 0.0) -> None:
+        px4 = self.timing.px4
         if mission_type not in self.lists:
             self.send("ack", target=src, result=UNSUPPORTED, mission_type=mission_type)
             return
         if self.upload is not None:
-            self.send("ack", target=src, result=DENIED, mission_type=mission_type)
+            if px4:  # no ack
+                self.send("text", severity=6,
+                          text="Mission download request ignored, already active")
+            else:
+                self.send("ack", target=src, result=DENIED, mission_type=mission_type)
             return
-        self.send("count", target=src, count=len(self.lists[mission_type]),
-                  mission_type=mission_type)
+        count = len(self.lists[mission_type])
+        if px4:
+            dl = self.download
+            if dl is not None and (dl.src, dl.mission_type) != (src, mission_type) and \
+                    dl.seq != dl.count:  # another partner's download not yet through
+                self.send("text", severity=6,
+                          text="Mission download request ignored, already active")
+                return
+            self.download = _Download(src, mission_type, count, 0, now)
+        self.send("count", target=src, count=count, mission_type=mission_type)
 
     def handle_request(self, src: tuple[int, int], seq: int, mission_type: int,
-                       as_int: bool) -> None:
+                       as_int: bool, now: float = 0.0) -> None:
         if mission_type not in self.lists:
             self.send("ack", target=src, result=UNSUPPORTED, mission_type=mission_type)
+            return
+        if self.timing.px4:
+            self._px4_request(src, seq, mission_type, as_int, now)
             return
         if self.upload is not None:
             self.send("ack", target=src, result=DENIED, mission_type=mission_type)
@@ -225,13 +304,54 @@ class MissionProtocol:
             return
         self.send("item_int" if as_int else "item", target=src, item=items[seq])
 
+    def _px4_request(self, src: tuple[int, int], seq: int, mission_type: int, as_int: bool,
+                     now: float) -> None:
+        """PX4 ``handle_mission_request_both``: only in SENDLIST, the next item or the one
+        before it again."""
+        if self.upload is not None:
+            self.send("text", severity=2, text="WPM: REJ. CMD: Busy")
+            return
+        dl = self.download
+        if dl is None:
+            return  # "Silently ignore this as some OSDs have buggy mission protocol ..."
+        if dl.src != src:
+            self.send("text", severity=2, text="WPM: REJ. CMD: partner id mismatch")
+            return
+        if mission_type != dl.mission_type:
+            return  # "WPM: Unexpected mission type"
+        dl.last_recv = now
+        if seq == dl.seq and dl.seq < dl.count:
+            dl.seq += 1
+        elif seq != dl.seq - 1:
+            self.download = None
+            self.send("ack", target=src, result=ERROR, mission_type=mission_type)
+            self.send("text", severity=2, text="WPM: REJ. CMD: Req. WP was unexpected")
+            return
+        items = self.lists[mission_type]
+        if not 0 <= seq < len(items):  # the list changed meanwhile
+            self.download = None
+            self.send("ack", target=src, result=ERROR, mission_type=mission_type)
+            self.send("text", severity=2, text="WPM: REJ. CMD: Req. WP was unexpected")
+            return
+        self._last_transfer = (src, mission_type, dl.seq)
+        self.send("item_int" if as_int else "item", target=src, item=items[seq])
+
+    def handle_ack(self, src: tuple[int, int], mission_type: int) -> None:
+        """The ground station's MISSION_ACK: ends a PX4 download (SENDLIST → IDLE)."""
+        dl = self.download
+        if dl is not None and dl.src == src and dl.mission_type == mission_type:
+            self.download = None
+
     def handle_clear_all(self, src: tuple[int, int], mission_type: int) -> None:
         types = list(self.lists) if mission_type == 255 else [mission_type]  # 255: ALL
         if any(t not in self.lists for t in types):
             self.send("ack", target=src, result=UNSUPPORTED, mission_type=mission_type)
             return
-        if self.upload is not None:
-            self.send("ack", target=src, result=ERROR, mission_type=mission_type)
+        if self.busy:
+            if self.timing.px4:  # "WPM: IGN CLEAR CMD: Busy", no ack
+                self.send("text", severity=2, text="WPM: IGN CLEAR CMD: Busy")
+            else:
+                self.send("ack", target=src, result=ERROR, mission_type=mission_type)
             return
         for t in types:
             self._replace(t, [])
@@ -240,6 +360,10 @@ class MissionProtocol:
     # ------------------------------------------------------------------ time
     def update(self, now: float) -> None:
         """Re-request a missing item after the retry interval; give up after the timeout."""
+        dl = self.download
+        if dl is not None and now - dl.last_recv > self.timing.timeout_s:
+            self.download = None  # PX4: the partner's MISSION_ACK never came
+            self.send("text", severity=2, text="Operation timeout")
         up = self.upload
         if up is None:
             return

@@ -10,12 +10,14 @@ autopilot's altitude ceiling, a parameter in metres above the vehicle's home (PX
 Mission protocol (mavlink.io/en/services/mission.html), ``mission_type = MAV_MISSION_TYPE_FENCE``:
 
 * upload: ``MISSION_COUNT`` → the vehicle asks for each item (``MISSION_REQUEST_INT``, or the
-  deprecated ``MISSION_REQUEST``) → ``MISSION_ITEM_INT`` → … → ``MISSION_ACK`` (result);
-  a missing request is answered by re-sending the count (before the first) or the last item;
-  a final ack that never comes (ArduPilot does not answer a re-sent last item) leaves the
-  read-back to decide;
+  deprecated ``MISSION_REQUEST``) → ``MISSION_ITEM_INT`` → … → ``MISSION_ACK`` (result),
+  taken once every item was sent at least once; a missing request is answered by re-sending
+  the count (before the first) or the item asked for last; a final ack that never comes
+  (lost on the way back) leaves the read-back to decide;
 * download: ``MISSION_REQUEST_LIST`` → ``MISSION_COUNT`` → ``MISSION_REQUEST_INT(seq)`` →
-  ``MISSION_ITEM_INT`` for each → our ``MISSION_ACK``.
+  ``MISSION_ITEM_INT`` for each → our ``MISSION_ACK``; late answers to the upload (its ack
+  repeated, errors for repeated items) are not taken for the vehicle's answer
+  (:class:`MissionClient` says what PX4 and ArduPilot answer to repeats).
 
 Every step waits ``timeout`` s (link clock) and is tried ``retries`` times; failures raise
 :class:`FenceError` with one line naming the vehicle and the step.
@@ -131,7 +133,38 @@ def _mission_type(msg: Any) -> int:
 
 
 class MissionClient:
-    """The mission protocol for one ``mission_type`` on one link (one transfer at a time)."""
+    """The mission protocol for one ``mission_type`` on one link (one transfer at a time).
+
+    A slow or lossy link makes both ends repeat themselves, and the repeats arrive late, after
+    the step they belonged to (PX4 re-requests an item every 250 ms, ArduPilot every 1 s, we
+    re-send after ``timeout``). What each autopilot answers to such a repeat (PX4
+    ``src/modules/mavlink/mavlink_mission.cpp``, ArduPilot ``GCS_Common.cpp`` /
+    ``MissionItemProtocol.cpp``):
+
+    * a request for an item: we answer every one, also one for an earlier item that crossed
+      the later one (the vehicle asks again for the item it still expects, so a request for
+      an earlier one is one it sent before our item arrived);
+    * an item the vehicle already stored: PX4 ignores it during the transfer, and once the
+      transfer is complete answers the last one with ``MISSION_ACK`` ACCEPTED again (the
+      ground station may have lost the first) and any other with MAV_MISSION_ERROR;
+      ArduPilot answers MAV_MISSION_INVALID_SEQUENCE during the transfer (which goes on) and
+      MAV_MISSION_ERROR after it;
+    * ``MISSION_REQUEST_LIST``: PX4 answers only ``MISSION_COUNT`` (it ignores a request while
+      an upload runs); ArduPilot answers ``MISSION_COUNT``, or MAV_MISSION_DENIED while
+      another upload runs, or MAV_MISSION_UNSUPPORTED for a list type it does not have.
+
+    So the upload is acknowledged once every item was sent at least once, whatever order the
+    requests came in, and the download takes a ``MISSION_ACK`` as its answer only when it is
+    one of the refusals ``MISSION_REQUEST_LIST`` can get: a late repeat of the upload's
+    ACCEPTED, or an ERROR / INVALID_SEQUENCE for a late item, is left behind.
+    """
+
+    #: MISSION_ACK results that refuse a download (the only ones ArduPilot answers a
+    #: MISSION_REQUEST_LIST with; PX4 answers none); any other ack during a download is a late
+    #: answer to an item of the upload before it
+    DOWNLOAD_REFUSALS = frozenset({mavlink.MAV_MISSION_DENIED, mavlink.MAV_MISSION_UNSUPPORTED})
+    #: of those, the ones that will not change by asking again
+    FINAL_REFUSALS = frozenset({mavlink.MAV_MISSION_UNSUPPORTED})
 
     def __init__(self, link: MavLink, name: str = "", mission_type: int = FENCE,
                  timeout: float = 1.5, retries: int = 10) -> None:
@@ -145,84 +178,128 @@ class MissionClient:
         return self.link.target_system or 1, self.link.target_component
 
     def upload(self, items: Sequence[FenceItem]) -> bool:
-        """Upload ``items``; True when the vehicle acknowledged it, False when every item was
-        sent and asked for but the final MISSION_ACK never came (lost on the way back:
-        PX4 acknowledges a re-sent last item again, ArduPilot does not answer it at all), so
-        the caller must read the list back to know (:func:`compare`). Raises
+        """Upload ``items``; True when the vehicle acknowledged it (``MISSION_ACK`` ACCEPTED
+        after every item was sent at least once), False when every item was sent and asked
+        for but the final MISSION_ACK never came (lost on the way back), or came only as
+        ArduPilot's / PX4's MAV_MISSION_ERROR to a last item we sent again after the transfer
+        had closed: the caller must read the list back to know (:func:`compare`). Raises
         :class:`FenceError` for a refusal or a vehicle that stops asking."""
         link = self.link
         ts, tc = self._ids()
         mt = self.mission_type
+        n = len(items)
         kinds = {"MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"}
         with Subscription(link, kinds) as sub:
             def send_count() -> None:
-                link.send(link.mav.mission_count_encode(ts, tc, len(items), mt))
+                link.send(link.mav.mission_count_encode(ts, tc, n, mt))
 
             def send_item(seq: int) -> None:
                 it = items[seq]
                 link.send(link.mav.mission_item_int_encode(
                     ts, tc, seq, it.frame, it.command, 0, 0, it.param1, 0.0, 0.0, 0.0,
                     it.lat_e7, it.lon_e7, 0.0, mt))
+                sends[seq] += 1
 
+            sends = [0] * n  # how often each item went out
+            asked: int | None = None  # the highest item the vehicle asked for
+            refusal: int | None = None  # a transient refusal of the count (busy vehicle)
             send_count()
-            last_sent: int | None = None
             misses = 0
             while True:
                 msg = sub.get_until(link.clock.now() + self.timeout,
                                     lambda m: _mission_type(m) == mt)
+                all_sent = all(sends)
                 if msg is None:
                     misses += 1
-                    if len(items) and last_sent == len(items) - 1 and \
-                            misses >= FINAL_ACK_TRIES:
+                    if n and all_sent and asked == n - 1 and misses >= FINAL_ACK_TRIES:
                         log.info("%s: no MISSION_ACK after the last fence item; reading it "
                                  "back", self.name)
                         return False
                     if misses >= self.retries:
-                        step = "the first item request" if last_sent is None else (
-                            f"the request after item {last_sent}")
+                        if refusal is not None and asked is None:
+                            raise FenceError(f"{self.name}: fence upload refused: "
+                                             f"{_result_name(refusal)} (after {self.retries} "
+                                             f"tries)")
+                        step = "the first item request" if asked is None else (
+                            f"the request after item {asked}")
                         raise FenceError(f"{self.name}: fence upload: no answer ({step}) after "
                                          f"{self.retries} tries")
-                    if last_sent is None:
+                    if asked is None:
                         send_count()
                     else:
-                        send_item(last_sent)
+                        send_item(asked)  # the item it is waiting for (or the last one)
                     continue
-                misses = 0
                 if msg.get_type() == "MISSION_ACK":
-                    if msg.type != mavlink.MAV_MISSION_ACCEPTED:
-                        raise FenceError(f"{self.name}: fence upload refused: "
-                                         f"{_result_name(msg.type)}")
-                    if len(items) and last_sent != len(items) - 1:
-                        raise FenceError(f"{self.name}: fence upload acknowledged before all "
-                                         f"{len(items)} items were sent")
-                    return True
+                    result = int(msg.type)
+                    if result == mavlink.MAV_MISSION_ACCEPTED:
+                        if all_sent:
+                            return True
+                        # items not sent yet: an ack of an earlier transfer arriving late
+                        log.debug("%s: fence upload: a late MISSION_ACK ACCEPTED before all "
+                                  "items were sent: ignored", self.name)
+                        continue
+                    if result == mavlink.MAV_MISSION_INVALID_SEQUENCE:
+                        # ArduPilot's answer to a repeated item that crossed its next request;
+                        # its transfer goes on
+                        continue
+                    if result == mavlink.MAV_MISSION_ERROR and n and all_sent and \
+                            sends[n - 1] > 1:
+                        # the last item sent again after the transfer closed (its ack lost):
+                        # PX4 re-acknowledges, ArduPilot answers ERROR ("no transfer")
+                        log.info("%s: MAV_MISSION_ERROR to a repeated last fence item; "
+                                 "reading it back", self.name)
+                        return False
+                    if asked is None and result in (mavlink.MAV_MISSION_ERROR,
+                                                    mavlink.MAV_MISSION_DENIED):
+                        # busy with another transfer (PX4 ERROR, ArduPilot DENIED) or a late
+                        # answer to an earlier one: ask again after the timeout
+                        refusal = result
+                        continue
+                    raise FenceError(f"{self.name}: fence upload refused: "
+                                     f"{_result_name(result)}")
+                misses = 0
                 seq = int(msg.seq)
-                if not 0 <= seq < len(items):
+                if not 0 <= seq < n:
                     raise FenceError(f"{self.name}: fence upload: the vehicle asked for item "
-                                     f"{seq} of {len(items)}")
+                                     f"{seq} of {n}")
                 send_item(seq)
-                last_sent = seq
+                asked = seq if asked is None else max(asked, seq)
 
     def download(self) -> list[FenceItem]:
+        """Read the list back: ``MISSION_REQUEST_LIST`` → ``MISSION_COUNT``, then each item with
+        ``MISSION_REQUEST_INT``, closed by our ``MISSION_ACK``. Raises :class:`FenceError`."""
         link = self.link
         ts, tc = self._ids()
         mt = self.mission_type
         kinds = {"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_ACK"}
         with Subscription(link, kinds) as sub:
             count = None
+            refusal: int | None = None
             for _ in range(self.retries):
                 link.send(link.mav.mission_request_list_encode(ts, tc, mt))
-                msg = sub.get_until(link.clock.now() + self.timeout,
-                                    lambda m: m.get_type() in ("MISSION_COUNT", "MISSION_ACK")
-                                    and _mission_type(m) == mt)
-                if msg is None:
-                    continue
-                if msg.get_type() == "MISSION_ACK":
-                    raise FenceError(f"{self.name}: fence download refused: "
-                                     f"{_result_name(msg.type)}")
-                count = int(msg.count)
-                break
+                deadline = link.clock.now() + self.timeout
+                while count is None:
+                    msg = sub.get_until(deadline, lambda m: m.get_type() in (
+                        "MISSION_COUNT", "MISSION_ACK") and _mission_type(m) == mt)
+                    if msg is None:
+                        break
+                    if msg.get_type() == "MISSION_COUNT":
+                        count = int(msg.count)
+                    elif int(msg.type) in self.DOWNLOAD_REFUSALS:
+                        refusal = int(msg.type)
+                        if refusal in self.FINAL_REFUSALS:
+                            raise FenceError(f"{self.name}: fence download refused: "
+                                             f"{_result_name(refusal)}")
+                    else:  # a late answer to the upload's items: not ours
+                        log.debug("%s: fence download: a late MISSION_ACK %s ignored",
+                                  self.name, _result_name(int(msg.type)))
+                if count is not None:
+                    break
             if count is None:
+                if refusal is not None:
+                    raise FenceError(f"{self.name}: fence download refused: "
+                                     f"{_result_name(refusal)} (after {self.retries} "
+                                     f"requests)")
                 raise FenceError(f"{self.name}: fence download: no MISSION_COUNT after "
                                  f"{self.retries} requests")
             out: list[FenceItem] = []

@@ -88,3 +88,25 @@ def test_ardupilot_fence_refuses_outside_targets_and_brakes_on_a_breach():
 def _speed(drv) -> float:
     v = drv.state().velocity_ned
     return float((v[0] ** 2 + v[1] ** 2) ** 0.5) if v is not None else 99.0
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+@pytest.mark.parametrize("link", [("--latency", "400"),
+                                  ("--latency", "400", "--packet-loss", "20,both")],
+                         ids=["latency400", "latency400-loss20"])
+def test_fence_upload_on_a_slow_and_lossy_link(autopilot, link):
+    """Regression (flight2): with 400 ms one-way latency both ends repeat themselves (PX4
+    re-requests every 250 ms) and the repeats arrive late: the upload is taken once every item
+    went out, the read-back leaves the late acks behind. Twice in a row, as a flight that
+    retries would (before the fix: "fence download refused: MAV_MISSION_ACCEPTED", then
+    "acknowledged before all 4 items were sent" from the first upload's late acks)."""
+    with fleet(specs(1, autopilot, extra=link)) as f:
+        drv = connect(f.urls[0], autopilot)
+        try:
+            fence = drv.workspace_fence(mission_origin(), WS_MIN, WS_MAX)
+            for _ in range(2):
+                report = drv.upload_fence(fence, action="hold")
+                assert report.vertices == 4
+            compare(fence.items(), MissionClient(drv.link, "uav1").download(), "uav1")
+        finally:
+            drv.close()

@@ -94,18 +94,24 @@ def test_fence_upload_errors(autopilot, bad_polygon):
         M.MAV_MISSION_UNSUPPORTED
     assert upload(sim, box_items(sim, frame=M.MAV_FRAME_LOCAL_NED)) == \
         M.MAV_MISSION_UNSUPPORTED_FRAME
-    # a wrong sequence number is refused, the right one continues
+    # a wrong sequence number: ArduPilot answers INVALID_SEQUENCE (MissionItemProtocol::
+    # handle_mission_item), PX4 ignores it ("Item sequence not expected, ignore item"); the
+    # upload goes on either way
     items = box_items(sim)
     n = len(sim.history["MISSION_ACK"])
     sim.send(sim.tx.mission_count_encode(1, 1, 4, FENCE))
     sim.send(items[2])
-    assert sim.history["MISSION_ACK"][n:][-1][1].type == M.MAV_MISSION_INVALID_SEQUENCE
-    # another system may not upload meanwhile
+    if autopilot == "ardupilot":
+        assert sim.history["MISSION_ACK"][n:][-1][1].type == M.MAV_MISSION_INVALID_SEQUENCE
+    else:
+        assert sim.history["MISSION_ACK"][n:] == []
+    # another system may not upload meanwhile (PX4: MAV_MISSION_ERROR, ArduPilot: DENIED)
     other = M.MAVLink(None, srcSystem=77, srcComponent=190)
     n = len(sim.history["MISSION_ACK"])
     sim.send_raw(other.mission_count_encode(1, 1, 4, FENCE).pack(other))
     ack = sim.history["MISSION_ACK"][n:][-1][1]
-    assert ack.type == M.MAV_MISSION_DENIED and ack.target_system == 77
+    assert ack.type == (M.MAV_MISSION_ERROR if autopilot == "px4" else M.MAV_MISSION_DENIED)
+    assert ack.target_system == 77
     for it in items:
         sim.send(it)
     assert sim.history["MISSION_ACK"][-1][1].type == ACCEPTED
@@ -133,6 +139,101 @@ def test_fence_upload_retries_and_times_out(autopilot, retry, timeout):
         assert ack[1].type == M.MAV_MISSION_OPERATION_CANCELLED
         assert ack[0] - t0 == pytest.approx(timeout, abs=0.05)
     assert sim.ap.mission.upload is None
+
+
+def _acks(sim: InProcessSim, since: int) -> list[int]:
+    return [m.type for _, m in sim.history["MISSION_ACK"][since:]]
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_repeated_items_after_the_upload(autopilot):
+    """What a slow link's late repeats get once the upload is through: PX4 acknowledges its
+    last item again (the ack may have been lost) and answers an earlier one MAV_MISSION_ERROR
+    ("IGN MISSION_ITEM: No transfer"); ArduPilot answers any item MAV_MISSION_ERROR (GCS_Common
+    ``handle_mission_item``: no upload receiving)."""
+    sim = InProcessSim(autopilot)
+    sim.run(1.2)
+    items = box_items(sim)
+    assert upload(sim, items) == ACCEPTED
+    n = len(sim.history["MISSION_ACK"])
+    sim.send(items[3])
+    sim.send(items[1])
+    if autopilot == "px4":
+        assert _acks(sim, n) == [ACCEPTED, M.MAV_MISSION_ERROR]
+        assert "IGN MISSION_ITEM: No transfer" in sim.statustexts
+    else:
+        assert _acks(sim, n) == [M.MAV_MISSION_ERROR, M.MAV_MISSION_ERROR]
+    assert len(sim.ap.fence.polygons) == 1  # the fence stays
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_repeated_item_during_the_upload(autopilot):
+    """A repeat of the item just stored (our request crossed it): PX4 ignores it, ArduPilot
+    answers MAV_MISSION_INVALID_SEQUENCE; both go on asking for the next item."""
+    sim = InProcessSim(autopilot)
+    sim.run(1.2)
+    items = box_items(sim)
+    n, r = len(sim.history["MISSION_ACK"]), len(sim.history["MISSION_REQUEST_INT"])
+    sim.send(sim.tx.mission_count_encode(1, 1, 4, FENCE))
+    sim.send(items[0])
+    sim.send(items[0])
+    assert _acks(sim, n) == ([] if autopilot == "px4" else [M.MAV_MISSION_INVALID_SEQUENCE])
+    assert [m.seq for _, m in sim.history["MISSION_REQUEST_INT"][r:]] == [0, 1]
+    for it in items[1:]:
+        sim.send(it)
+    assert _acks(sim, n)[-1] == ACCEPTED and len(sim.ap.fence.polygons) == 1
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_download_request_during_an_upload(autopilot):
+    """MISSION_REQUEST_LIST while an upload runs: PX4 ignores it with a STATUSTEXT, no ack
+    (``handle_mission_request_list``: "already active"); ArduPilot: MAV_MISSION_DENIED."""
+    sim = InProcessSim(autopilot)
+    sim.run(1.2)
+    n, c = len(sim.history["MISSION_ACK"]), len(sim.history["MISSION_COUNT"])
+    sim.send(sim.tx.mission_count_encode(1, 1, 4, FENCE))
+    sim.send(sim.tx.mission_request_list_encode(1, 1, FENCE))
+    assert len(sim.history["MISSION_COUNT"]) == c
+    if autopilot == "px4":
+        assert _acks(sim, n) == []
+        assert "Mission download request ignored, already active" in sim.statustexts
+    else:
+        assert _acks(sim, n) == [M.MAV_MISSION_DENIED]
+
+
+def test_px4_download_state():
+    """PX4's SENDLIST: item requests only after MISSION_REQUEST_LIST, the next item or the one
+    before it again; an item or a count meanwhile is MAV_MISSION_ERROR ("Busy"); our ack
+    ends it, or the 5 s protocol timeout."""
+    sim = InProcessSim("px4")
+    sim.run(1.2)
+    items = box_items(sim)
+    assert upload(sim, items) == ACCEPTED
+    k = len(sim.history["MISSION_ITEM_INT"])
+    sim.send(sim.tx.mission_request_int_encode(1, 1, 0, FENCE))  # no REQUEST_LIST first
+    assert len(sim.history["MISSION_ITEM_INT"]) == k  # silently ignored
+    sim.send(sim.tx.mission_request_list_encode(1, 1, FENCE))
+    for seq in (0, 0, 1):  # the next one, or the one before again
+        sim.send(sim.tx.mission_request_int_encode(1, 1, seq, FENCE))
+    assert [m.seq for _, m in sim.history["MISSION_ITEM_INT"][k:]] == [0, 0, 1]
+    n = len(sim.history["MISSION_ACK"])
+    sim.send(items[3])  # a late item of the upload: busy
+    sim.send(sim.tx.mission_count_encode(1, 1, 4, FENCE))  # an upload: busy
+    assert _acks(sim, n) == [M.MAV_MISSION_ERROR, M.MAV_MISSION_ERROR]
+    assert "IGN MISSION_ITEM: Busy" in sim.statustexts
+    sim.send(sim.tx.mission_ack_encode(1, 1, ACCEPTED, FENCE))  # our ack: idle again
+    assert sim.ap.mission.download is None
+    assert upload(sim, items) == ACCEPTED
+    # an unexpected request ends the download with MAV_MISSION_ERROR
+    sim.send(sim.tx.mission_request_list_encode(1, 1, FENCE))
+    n = len(sim.history["MISSION_ACK"])
+    sim.send(sim.tx.mission_request_int_encode(1, 1, 2, FENCE))
+    assert _acks(sim, n) == [M.MAV_MISSION_ERROR] and sim.ap.mission.download is None
+    # a download whose ack never comes is dropped after 5 s
+    sim.send(sim.tx.mission_request_list_encode(1, 1, FENCE))
+    assert sim.ap.mission.download is not None
+    sim.run(5.2)
+    assert sim.ap.mission.download is None and "Operation timeout" in sim.statustexts
 
 
 def _fly_px4_out(sim: InProcessSim, setpoint, seconds: float = 25.0):

@@ -74,6 +74,12 @@ class FakeVehicle:
     fence_ack: int = mavlink.MAV_MISSION_ACCEPTED
     fence_drop_requests: int = 0  # items whose request is not sent the first time
     fence_corrupt: bool = False  # store the fence with its first vertex moved
+    #: late MISSION_ACKs (results) sent before the MISSION_COUNT of a download: PX4's answers
+    #: to repeats of the upload's items arriving after its ack, on a slow link
+    fence_late_acks: tuple[int, ...] = ()
+    #: before the final ack, a late repeat of the request for the item before the last (it
+    #: crossed our answer on a slow link: PX4 re-requests every 250 ms)
+    fence_late_request: bool = False
     position: tuple[float, float, float] = (0.0, 0.0, -1.0)
     dialect: Any = None
     bind_port: int | None = None
@@ -269,6 +275,14 @@ class FakeVehicle:
             self._fence_upload[seq] = msg
             if seq + 1 < len(self._fence_upload):
                 self._request_item(seq + 1, src)
+            elif self.fence_late_request and seq >= 1 and self._fence_upload[seq - 1] is not None:
+                self.fence_late_request = False
+                self._request_item(seq - 1, src)  # answered with item seq-1 again, then:
+                if self.fence_ack == mavlink.MAV_MISSION_ACCEPTED:
+                    self.fence = list(self._fence_upload)
+                self._fence_upload = None
+                self.send(self.mav.mission_ack_encode(src[0], src[1], self.fence_ack,
+                                                      fence_type))
             else:
                 if self.fence_ack == mavlink.MAV_MISSION_ACCEPTED:
                     self.fence = list(self._fence_upload)
@@ -276,6 +290,9 @@ class FakeVehicle:
                 self.send(self.mav.mission_ack_encode(src[0], src[1], self.fence_ack,
                                                       fence_type))
         elif kind == "MISSION_REQUEST_LIST":
+            for result in self.fence_late_acks:
+                self.send(self.mav.mission_ack_encode(src[0], src[1], result, fence_type))
+            self.fence_late_acks = ()
             self.send(self.mav.mission_count_encode(src[0], src[1], len(self.fence),
                                                     fence_type))
         elif kind == "MISSION_REQUEST_INT":

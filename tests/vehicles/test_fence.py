@@ -126,3 +126,36 @@ def test_driver_places_the_ceiling_above_its_own_home() -> None:
     empty = _driver(16517, "px4")
     with pytest.raises(FenceError, match="uav1: no home position"):
         empty.workspace_fence(ORIGIN, WS_MIN, WS_MAX)
+
+
+def test_download_leaves_late_acks_of_the_upload_behind() -> None:
+    """Regression (flight2, 400 ms link): the upload's MISSION_ACK repeated by PX4 for each
+    repeat of the last item, and MAV_MISSION_ERROR for a late earlier item, arrive after the
+    read-back's MISSION_REQUEST_LIST: they are not its answer ("fence download refused:
+    MAV_MISSION_ACCEPTED" before the fix)."""
+    late = (mavlink.MAV_MISSION_ACCEPTED, mavlink.MAV_MISSION_ACCEPTED,
+            mavlink.MAV_MISSION_ERROR, mavlink.MAV_MISSION_INVALID_SEQUENCE)
+    with FakeVehicle(16518, params=_copy(PX4_DEFAULTS), fence_late_acks=late) as fake:
+        report = _upload(fake, "px4")
+        assert report.vertices == 4 and fake.fence_late_acks == ()
+
+
+def test_download_refusal_is_named() -> None:
+    """A MISSION_REQUEST_LIST refused (ArduPilot: MAV_MISSION_UNSUPPORTED, a list it does not
+    have) is still a refusal, said at once."""
+    late = (mavlink.MAV_MISSION_UNSUPPORTED,)
+    with FakeVehicle(16520, params=_copy(PX4_DEFAULTS), fence_late_acks=late) as fake:
+        with pytest.raises(FenceError, match="uav1: fence download refused: "
+                                             "MAV_MISSION_UNSUPPORTED"):
+            _upload(fake, "px4")
+
+
+def test_upload_acknowledged_after_a_late_request_for_an_earlier_item() -> None:
+    """Regression (flight2): PX4 re-requests an item every 250 ms; on a slow link a repeat of
+    the request for item 2 reaches us after the request for item 3, just before the final
+    ack. Every item went out at least once: the ack is taken ("acknowledged before all 4
+    items were sent" before the fix)."""
+    with FakeVehicle(16522, params=_copy(PX4_DEFAULTS), fence_late_request=True) as fake:
+        report = _upload(fake, "px4")
+        assert report.vertices == 4 and not fake.fence_late_request
+        assert len(fake.fence) == 4
