@@ -1,13 +1,14 @@
-# A 1-cosine gust w(t) = A/2 (1 - cos(2 pi t / T)), A = 22 m/s towards the west (bearing 265°,
-# clockwise from north), T = 1.5 s, 7.95 s after arming. For the wind-turbine plan of
-# `executor plan scenarios/wind_turbine.yaml` (arming is ~2.7 s before mission time 0) that is
-# t ~ 5.25 s, while uav3 crosses in front of the blade from its east side to its west side: it is
-# pushed along its path > 1 m (η) off its plan, replans alone and rejoins it for the west sweep.
-# The times depend on the plan and on how long before t = 0 the vehicles arm (the flight's
-# transit gate: the time between "all vehicles armed" and "mission clock started" that a dry
-# run prints, in simulated seconds); `at` = that interval + the mission time of the crossing.
-# tests/executor/test_monitor.py places its gust from the plan.
-#   executor dry-run plan.mcap --faults uav3=scenarios/faults/gust.yaml --speedup 2
+# A 1-cosine gust w(t) = A/2 (1 - cos(2 pi t / T)) on uav3, A = 8 m/s towards the west (bearing
+# 269°, clockwise from north: along its path), T = 1.5 s, 12.12 s after arming. For the plan of
+# `executor plan scenarios/wind_turbine.yaml` that is mission time ~5.5 s (arming is ~6.6 s
+# before mission time 0 on the PX4 mock), in the middle of uav3's flight between its two tasks
+# (t 4.15 -> 8.4 s): on the mock's PX4 SIH-like airframe (linear drag 1 /s, so the push is
+# drag x wind) it is pushed > 1 m (η) off its plan, replanned alone and rejoins its plan for its
+# second task; the flight is still SATISFIED (8 m/s: a margin over the 7 m/s of the demo's own
+# gust). Placed as `executor demo` places its gust (executor/commands/demo.py gust_time); for
+# another plan, place it from that plan:
+# `at` = the dry run's arming-to-mission-start interval + the mission time of the gust.
+#   executor dry-run plan.mcap --speedup 2 --faults uav3=scenarios/faults/gust.yaml
 clock: arming
 events:
-  - {at: 7.95, kind: gust, bearing_deg: 265, magnitude: 22.0, duration: 1.5}
+  - {at: 12.12, kind: gust, bearing_deg: 269, magnitude: 8.0, duration: 1.5}

@@ -396,3 +396,45 @@ def test_ardupilot_fence_off_by_default_and_do_fence_enable():
     assert sim.pos()[0] == pytest.approx(8.0, abs=0.15) and sim.mode() == "GUIDED"
     assert sim.command(M.MAV_CMD_DO_FENCE_ENABLE, 1) == M.MAV_RESULT_ACCEPTED
     assert sim.run(1.0, lambda: sim.mode() == "RTL")
+
+
+def test_ardupilot_breach_is_on_the_vehicle_not_on_its_target():
+    """ArduCopter (``AC_Fence::check_fence_polygon``): the polygon breach is the vehicle's own
+    position outside the polygon, with no FENCE_MARGIN (the margin is for the circle and
+    altitude fences and margin notices); a GUIDED position target outside the fence is refused
+    (``ModeGuided::set_destination_posvelaccel`` → ``check_destination_within_fence``, false)
+    and the last accepted target is carried on with its velocity (``posvelaccel_control_run``:
+    the position target advanced by the velocity target until GUIDED_POSVEL_TIMEOUT), so the
+    vehicle reaches the fence itself and breaches there: "Polygon fence breached", BRAKE.
+    BRAKE (``ModeBrake``: ``input_vel_accel_xy(0)`` at BRAKE_MODE_DECEL_RATE 7.5 m/s² and
+    PSC_JERK_XY 5 m/s³) decays the velocity with the time constant 7.5 / 5 = 1.5 s of
+    ``shape_vel_accel`` (KPa = jerk / accel): from 0.9 m/s it stops ~1.4 m on and holds."""
+    sim = InProcessSim("ardupilot", params={**AP_FENCE, "FENCE_ACTION": 4})
+    sim.run(1.0)
+    assert upload(sim, box_items(sim, 3.5)) == ACCEPTED  # the north face at x = 3.5 m
+    ap_guided_hover(sim)
+    v, t0 = 0.9, sim.t
+    pos_vel = 64 | 128 | 256 | 1024 | 2048  # position and velocity
+
+    def target():
+        return sim.setpoint(x=v * (sim.t - t0), y=0.0, z=-5.0, vx=v, mask=pos_vel)
+
+    sim.stream = target
+    inside = []  # (target x, vehicle x, refused so far) while no breach
+    assert sim.run(20.0, lambda: sim.mode() != "GUIDED" or inside.append(
+        (v * (sim.t - t0), sim.ap.est.x, sim.ap.setpoints_refused)) and False)
+    assert sim.mode() == "BRAKE" and "Polygon fence breached" in sim.statustexts
+    x_breach = sim.ap.est.x
+    # no breach inside the polygon, also within FENCE_MARGIN (2 m) of it: it flew in GUIDED
+    # up to the face and breached at its own crossing (the fence is checked at 10 Hz)
+    assert max(x for _, x, _ in inside) > 3.4
+    assert 3.5 <= x_breach < 3.5 + v / 10.0 + 0.05
+    # targets beyond the face were refused before the vehicle got there
+    refused_at = [x for tx, x, n in inside if n > 0]
+    assert refused_at and min(refused_at) < 3.5
+    sim.stream = None
+    sim.run(8.0)
+    x_stop = sim.ap.est.x
+    assert 0.8 < x_stop - x_breach < 2.0 and abs(sim.ap.quad.state.vx) < 0.05
+    sim.run(5.0)
+    assert sim.mode() == "BRAKE" and abs(sim.ap.est.x - x_stop) < 0.05  # and holds
