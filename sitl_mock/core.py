@@ -275,7 +275,11 @@ class Autopilot(ABC):
 
     def _control_and_physics(self, t: float) -> None:
         s = self.quad.state
-        self.est_err.step(self.dt, not self.landed)
+        # the estimator error grows only while the airframe flies: on the ground (touched down
+        # before the land detector has said so, or spooling up for a takeoff) the EKF sees the
+        # vehicle at rest, so a wandering estimate does not make the controller chase it over
+        # the ground (flight2: AUTO.LAND at 0.14 m, the estimate flew 1.4 m to the fence)
+        self.est_err.step(self.dt, not self.landed, at_rest=s.on_ground)
         est = self.est.update(s, self.est_err if self.est_err.active else None)
         sp = self.behaviour_setpoint(t) if self.armed else None
         self.active_sp = sp

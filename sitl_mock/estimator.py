@@ -19,8 +19,12 @@ The heading estimate carries a small error of its own (Ornstein–Uhlenbeck, ``s
 ``tau_yaw``): real PX4 tracked a turning plan with yaw-rate feed-forward to 0.4° (median), not
 to zero.
 The estimate reported and used by the controller is p + e_p, v + e_v. The landing drift is a
-bias that, once landed, moves towards a random offset (|vertical| in [0.4, 1.2] m, |horizontal|
-<= 0.3 m) with time constant ``drift_tau`` and decays again in the air.
+bias that, once the land detector says landed, moves towards a random offset (|vertical| in
+[0.4, 1.2] m, |horizontal| <= 0.3 m) with time constant ``drift_tau`` and decays again in the
+air. The autopilot steps the error as airborne only while the airframe flies (off the ground
+and not landed): on the ground the velocity error settles, so a vehicle that touched down
+before its land detector fired, or is spooling up, does not chase a wandering estimate; and
+PX4's takeoff check leaves the drift out (it moves the estimate, never the vehicle).
 Deterministic for a given seed.
 """
 
@@ -79,14 +83,20 @@ class EstimatorError:
     def on_takeoff(self) -> None:
         self._bias_target = None
 
-    def step(self, dt: float, airborne: bool) -> None:
+    def step(self, dt: float, airborne: bool, at_rest: bool = False) -> None:
+        """``airborne``: not landed (the land detector's view); ``at_rest``: the airframe sits
+        on the ground (touched down before the land detector fired, or spooling up): the
+        velocity error settles as on the ground (the random stream is drawn all the same, so
+        a seed flies the same wander)."""
         p = self.p
         if self.wander and airborne:
             a = math.exp(-dt / p.tau_v)
             k = p.sigma_v * math.sqrt(1.0 - a * a)
+            rest = math.exp(-dt / 0.5)
             for i in range(3):
                 scale = p.vertical_scale if i == 2 else 1.0
-                self.ev[i] = a * self.ev[i] + k * scale * self.rng.gauss(0.0, 1.0)
+                g = self.rng.gauss(0.0, 1.0)
+                self.ev[i] = self.ev[i] * rest if at_rest else a * self.ev[i] + k * scale * g
                 self.ep[i] += (self.ev[i] - self.ep[i] / p.tau_p) * dt
             ay = math.exp(-dt / p.tau_yaw)
             self.eyaw = ay * self.eyaw + p.sigma_yaw * math.sqrt(1.0 - ay * ay) * \

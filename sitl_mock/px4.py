@@ -346,7 +346,11 @@ class PX4Autopilot(Autopilot):
             return True
         e = self.est
         if sp.z == sp.z:
-            return sp.z < e.z - 0.2
+            # FlightTask::_checkTakeoff: a position setpoint 0.2 m above the estimate. The
+            # post-landing drift (a landed EKF's height wandering off) is left out: it moves
+            # the estimate, never the vehicle, so it does not lift a landed vehicle off to
+            # a setpoint on the ground (it did, and then flew it back to its setpoint)
+            return sp.z < e.z - self.est_err.bias[2] - 0.2
         if sp.vz == sp.vz:
             return sp.vz < -0.1
         if sp.afz == sp.afz:

@@ -178,3 +178,30 @@ def test_px4_ready_to_arm_after_7_s_by_default():
     assert sim.command(ARM, 1) == M.MAV_RESULT_TEMPORARILY_REJECTED
     sim.run(0.3)
     assert sim.command(ARM, 1) == M.MAV_RESULT_ACCEPTED
+
+
+@pytest.mark.parametrize("seed", [4, 5, 10])
+def test_px4_landing_drift_never_moves_the_vehicle(seed):
+    """Regression (flight2: "AUTO.LAND at 0.14 m rose to 0.5 m and flew 1.4 m north"): the
+    estimate's error grows only while the airframe flies (on the ground, touched down before
+    the land detector says so or spooling up, the EKF sees it at rest), and the post-landing
+    drift, which starts once the land detector says landed, moves the estimate only: a landed
+    PX4 left armed in Offboard with its setpoint on the ground is not lifted off by an estimate
+    that drifts below the setpoint (FlightTask::_checkTakeoff's 0.2 m), and does not move.
+    Before: seeds 4 and 5 took off again from their drifted estimate and flew 2.3 m / 1.0 m
+    back towards their setpoint; with the wander alone still (no takeoff check fix) seed 10
+    did so too (2.4 m)."""
+    sim = InProcessSim("px4", ideal=False, seed=seed, params={"COM_DISARM_LAND": -1})
+    sim.takeoff_px4(alt=2.0)
+    sim.offboard_px4(0.0, 0.0, -2.0)
+    sim.run(3.0)
+    sim.stream = lambda: sim.setpoint(0.0, 0.0, 0.0)  # down to the ground and stay there
+    assert sim.run(40.0, lambda: sim.ap.landed)
+    assert sim.ap.est_err._bias_target is not None  # the drift begins with the landing
+    touchdown = sim.pos()
+    heights = []
+    sim.run(30.0, lambda: heights.append(-sim.pos()[2]) and False)
+    assert sim.ap.armed and sim.ap.landed and sim.mode() == "OFFBOARD"
+    assert max(heights) < 0.01 and sim.pos() == touchdown  # it never left the ground
+    est = sim.ap.estimated_position_ned()
+    assert abs(est[2] - touchdown[2]) > 0.2  # while the estimate drifted (below and above)
