@@ -261,7 +261,7 @@ class Autopilot(ABC):
         self.conditions.expire(t)
         if not self.ready and t >= self.cfg.ready_delay:
             self._become_ready()
-        if self.mission.upload is not None:
+        if self.mission.busy:
             self.mission.update(t)
         if self.armed:
             self.failsafes(t)
@@ -275,7 +275,11 @@ class Autopilot(ABC):
 
     def _control_and_physics(self, t: float) -> None:
         s = self.quad.state
-        self.est_err.step(self.dt, not self.landed)
+        # the estimator error grows only while the airframe flies: on the ground (touched down
+        # before the land detector has said so, or spooling up for a takeoff) the EKF sees the
+        # vehicle at rest, so a wandering estimate does not make the controller chase it over
+        # the ground (flight2: AUTO.LAND at 0.14 m, the estimate flew 1.4 m to the fence)
+        self.est_err.step(self.dt, not self.landed, at_rest=s.on_ground)
         est = self.est.update(s, self.est_err if self.est_err.active else None)
         sp = self.behaviour_setpoint(t) if self.armed else None
         self.active_sp = sp
@@ -720,24 +724,26 @@ class Autopilot(ABC):
 
     def _on_mission_request_list(self, msg) -> None:
         if self.for_me(msg.target_system, msg.target_component):
-            self.mission.handle_request_list(self._mission_src(msg), self._mission_type(msg))
+            self.mission.handle_request_list(self._mission_src(msg), self._mission_type(msg),
+                                             self.sim_time)
 
     def _on_mission_request_int(self, msg) -> None:
         if self.for_me(msg.target_system, msg.target_component):
             self.mission.handle_request(self._mission_src(msg), msg.seq,
-                                        self._mission_type(msg), True)
+                                        self._mission_type(msg), True, self.sim_time)
 
     def _on_mission_request(self, msg) -> None:
         if self.for_me(msg.target_system, msg.target_component):
             self.mission.handle_request(self._mission_src(msg), msg.seq,
-                                        self._mission_type(msg), False)
+                                        self._mission_type(msg), False, self.sim_time)
 
     def _on_mission_clear_all(self, msg) -> None:
         if self.for_me(msg.target_system, msg.target_component):
             self.mission.handle_clear_all(self._mission_src(msg), self._mission_type(msg))
 
     def _on_mission_ack(self, msg) -> None:
-        return None  # end of a download: nothing to do
+        if self.for_me(msg.target_system, msg.target_component):  # the end of a download
+            self.mission.handle_ack(self._mission_src(msg), self._mission_type(msg))
 
     def _mission_send(self, kind: str, **kw) -> None:
         m = self.mav
