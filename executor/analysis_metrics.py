@@ -16,11 +16,13 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from planning.mission import Box, Mission
+from planning.task_service import TaskService, task_service
 from planning.trajectory import TaskVisit, VehicleTrajectory
 
 
@@ -93,6 +95,9 @@ class SweepStandoff:
     minimum: float
     maximum: float
     band: tuple[float, float]
+    #: "planned": over the plan's sweep window; "flown": over the sweep the drone actually
+    #: flew (the task service's run: after a replan the sweep moves in time)
+    window: str = "planned"
 
     @property
     def ok(self) -> bool:
@@ -248,9 +253,16 @@ def sweep_standoffs(
     mission: Mission,
     tracks: dict[str, VehicleTrajectory],
     assignment: dict[str, list[TaskVisit]],
+    service: Sequence[TaskService] = (),
 ) -> list[SweepStandoff]:
-    """Stand-off n·(p − s) of each drone over each of its sweep windows (eq. 3f band)."""
+    """Stand-off n·(p − s) of each drone over each of its sweep windows (eq. 3f band).
+
+    The window is the sweep that drone flew when ``service`` (:func:`task_service` of the same
+    tracks) says it served that side (a replan moves the sweep in time: the plan's window
+    would then measure the drone elsewhere), else the plan's window."""
     sides = {(b.id, s.id): (b, s) for b in mission.blades for s in b.sides}
+    flown = {(u.task_id, u.side_id, u.vehicle): u for u in service
+             if u.side_id is not None and u.done and u.start is not None}
     out = []
     for vid, visits in sorted(assignment.items()):
         track = tracks.get(vid)
@@ -260,12 +272,16 @@ def sweep_standoffs(
             if visit.kind != "blade" or visit.side_id is None:
                 continue
             blade, side = sides[(visit.task_id, visit.side_id)]
-            sel = (track.t >= visit.start - 1e-9) & (track.t <= visit.end + 1e-9)
+            run = flown.get((visit.task_id, visit.side_id, vid))
+            start, end, window = visit.start, visit.end, "planned"
+            if run is not None and run.start is not None:
+                start, end, window = run.start, run.start + run.duration, "flown"
+            sel = (track.t >= start - 1e-9) & (track.t <= end + 1e-9)
             if not np.any(sel):
                 continue
             d = (track.p[sel] - np.asarray(side.surface_point)) @ np.asarray(side.normal)
-            out.append(SweepStandoff(vid, blade.id, side.id, visit.start, visit.end,
-                                     float(d.min()), float(d.max()), blade.band))
+            out.append(SweepStandoff(vid, blade.id, side.id, start, end,
+                                     float(d.min()), float(d.max()), blade.band, window))
     return out
 
 
@@ -414,7 +430,7 @@ def safety_metrics(
     return SafetyMetrics(
         pairs=mutual_distances(mission, tracks),
         clearances=obstacle_clearances(mission, tracks),
-        sweeps=sweep_standoffs(mission, tracks, assignment),
+        sweeps=sweep_standoffs(mission, tracks, assignment, task_service(mission, tracks)),
         limits=limit_use(mission, tracks, {t.vehicle_id: t for t in chased}),
         tracking=tracking,
         tracking_setpoints=streamed,

@@ -1101,17 +1101,12 @@ class Flight:
         def one(vid: str) -> Any:
             drv = self.drivers[vid]
             fence = drv.workspace_fence(origin, ws.lo, ws.hi)
-            for attempt in (1, 2, 3):  # a transfer that went wrong half-way is done again
+            for attempt in (1, 2, 3):  # a transfer or parameter set that failed is done again
                 try:
                     return drv.upload_fence(fence, action=o.fence_action,
                                             timeout=max(1.5, o.param_timeout),
                                             retries=o.param_retries)
-                except FenceError as exc:
-                    if "download refused: MAV_MISSION_ACCEPTED" in str(exc):
-                        # the upload went through; a late repeat of its MISSION_ACK (a slow
-                        # link: PX4 re-acknowledges re-sent items) was read as the answer to
-                        # the read-back: read it back again once those are gone
-                        return self._fence_read_back(drv, fence)
+                except (FenceError, ParamError) as exc:
                     if attempt == 3:
                         raise
                     log.info("%s: fence upload failed (%s): again", vid, exc)
@@ -1129,30 +1124,6 @@ class Flight:
                             vertices=r.vertices, max_altitude=r.max_altitude,
                             parameters=r.parameters, action=r.action)
         return problems
-
-    def _fence_read_back(self, drv: VehicleDriver, fence: Any) -> Any:
-        """The tail of :meth:`vehicles.driver.VehicleDriver.upload_fence` after an upload whose
-        read-back met a stale MISSION_ACK: wait 2 s for the late answers, download and compare,
-        set and read back the breach parameters. (Until vehicles.fence.MissionClient.download
-        ignores an ACCEPTED ack — a request to the vehicles engineer.)"""
-        from vehicles.fence import FenceReport, MissionClient, compare
-
-        o = self.options
-        self.clock.sleep(2.0)
-        items = fence.items()
-        client = MissionClient(drv.link, drv.vehicle_id, timeout=max(1.5, o.param_timeout),
-                               retries=o.param_retries)
-        compare(items, client.download(), drv.vehicle_id)
-        wanted = drv.autopilot.fence_parameters(fence.max_altitude, o.fence_action)
-        for name, value in wanted.items():
-            drv.set_param(name, value, timeout=o.param_timeout, retries=o.param_retries)
-        held = drv.read_params(list(wanted), timeout=o.param_timeout, retries=o.param_retries)
-        for name, value in wanted.items():
-            if abs(float(held[name]) - value) > 1e-3 * max(1.0, abs(value)):
-                raise FenceError(f"{drv.vehicle_id}: {name} reads {held[name]:g} after "
-                                 f"setting {value:g}")
-        return FenceReport(len(items), fence.max_altitude,
-                           {k: float(v) for k, v in held.items()}, o.fence_action)
 
     def set_gcs_failsafes(self) -> list[str]:
         """The GCS-loss failsafe for the flight (docs/safety.md), with the vehicles' own API

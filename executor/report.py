@@ -86,7 +86,8 @@ def tables(analysis: Analysis) -> list[Table]:
                        "> 0", _ok(minimum > 0))
     for s in analysis.safety.sweeps:
         safety.add_row("blade stand-off", f"{s.vehicle_id} {s.side_id}",
-                       f"{_fmt(s.minimum)}…{_fmt(s.maximum)}", f"{s.start:.2f}–{s.end:.2f}",
+                       f"{_fmt(s.minimum)}…{_fmt(s.maximum)}",
+                       f"{s.start:.2f}–{s.end:.2f}" + (" flown" if s.window == "flown" else ""),
                        f"({s.band[0]}, {s.band[1]})", _ok(s.ok))
     out.append(safety)
 

@@ -88,6 +88,10 @@ def mission_on_ports(base_port: int, autopilot: str | list[str] = "px4",
         ap = autopilot if isinstance(autopilot, str) else autopilot[i]
         changes: dict = {"url": f"udpin://127.0.0.1:{base_port + i}", "autopilot": ap,
                          "sysid": i + 1}
+        if ap != v.autopilot:  # the scenario's drag feed-forward is PX4 SIH's: use the mock
+            from sitl_mock.config import default_quad  # airframe's own for another flavour
+
+            changes["drag_feedforward"] = default_quad(ap).drag_xy
         if starts is not None:
             changes["start"] = starts[i]
         vehicles.append(v.model_copy(update=changes))

@@ -77,6 +77,36 @@ def test_sweep_standoff_band(mission) -> None:
     assert sweep.maximum == pytest.approx(4.0) and not sweep.ok
 
 
+
+def test_sweep_standoff_over_the_sweep_flown_after_a_replan(mission) -> None:
+    """Regression (demo, round 3): uav3 was replanned before its B1_west sweep and swept it
+    1.5 s earlier than planned; the stand-off row measured the plan's window, where uav3 had
+    already left the band, and said VIOLATED next to bla.B1_west = +0.56 (satisfied). The row
+    now measures the sweep the drone flew (the task service's run), else the plan's window."""
+    from planning.task_service import TaskService
+
+    blade = mission.blades[0]
+    side = blade.sides[0]
+    n = np.asarray(side.normal)
+    base = np.asarray(side.surface_point)
+    # in the band (2.5 m) for samples 0..3 (0.00-0.15 s), then 5 m out (outside the band)
+    p = np.array([base + n * d for d in (2.5, 2.5, 2.5, 2.5, 5.0, 5.0, 5.0)])
+    planned = TaskVisit(blade.id, "blade", 0.2, 0.2, 0.3, side_id=side.id)
+    tracks = {"uav3": _track("uav3", p)}
+    (sweep,) = sweep_standoffs(mission, tracks, {"uav3": [planned]})
+    assert sweep.window == "planned" and not sweep.ok  # the plan's window: out of the band
+    served = TaskService(blade.id, side.id, 0.15, "uav3", 0.0, 0.15, done_at=0.15)
+    (sweep,) = sweep_standoffs(mission, tracks, {"uav3": [planned]}, [served])
+    assert sweep.window == "flown" and sweep.ok
+    assert (sweep.start, sweep.end) == pytest.approx((0.0, 0.15))
+    assert (sweep.minimum, sweep.maximum) == pytest.approx((2.5, 2.5))
+    # served by another drone, or not served: the plan's window
+    other = TaskService(blade.id, side.id, 0.15, "uav2", 0.0, 0.15, done_at=0.15)
+    not_done = TaskService(blade.id, side.id, 0.15, "uav3", 0.0, 0.15)
+    for service in ([other], [not_done]):
+        (sweep,) = sweep_standoffs(mission, tracks, {"uav3": [planned]}, service)
+        assert sweep.window == "planned" and not sweep.ok
+
 def test_limits_and_tracking(mission) -> None:
     ts = 0.05
     t = np.arange(21) * ts

@@ -80,7 +80,12 @@ def test_a_setpoint_outside_the_fence_is_stopped_by_the_vehicle(tmp_path, autopi
         assert arm and e.t < arm[0]["t"], vid
     v1 = log.vehicles["uav1"]
     assert away.p[:, 1].max() > ws.hi[1] + 1.5  # the test sends it well outside
-    assert v1.setpoint_p[:, 1].max() > ws.hi[1]  # and setpoints beyond the fence were sent
+    if autopilot == "px4":
+        assert v1.setpoint_p[:, 1].max() > ws.hi[1]  # and setpoints beyond the fence were sent
+    else:  # ArduCopter breaches on its own position (AC_Fence, no margin) and tracks GUIDED
+        # targets with ~0 lag, so it may breach before a target beyond the fence went out
+        assert v1.setpoint_p[:, 1].max() > ws.hi[1] - 0.2, v1.setpoint_p[:, 1].max()
+        assert v1.position[:, 1].max() > ws.hi[1], v1.position[:, 1].max()
     hold = flight.drivers["uav1"].autopilot.hold_mode
     assert result.lost == ["uav1"], result.lost
     assert hold in v1.mode, set(v1.mode)
