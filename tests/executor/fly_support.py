@@ -17,7 +17,9 @@ SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "wind_turbine.yam
 # takeoff ramp MPC_TKO_RAMP_T, the transit to the first sample, the 1 s averaged arrival gate):
 # where a faults file on the mock's arming clock finds mission time 0 (checked by
 # check_arming_offset in the tests that rely on it)
-ARMING_TO_MISSION = 6.65
+# (6.65 until round 3; 6.31-6.36 measured since the PX4 mock's estimate no longer wanders
+# while it sits on the ground: the averaged arrival gate passes sooner)
+ARMING_TO_MISSION = 6.35
 #: the same with the estimator's hover wander off (--realism-off=wander): the averaged arrival
 #: gate passes sooner
 ARMING_TO_MISSION_NO_WANDER = 5.55
