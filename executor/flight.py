@@ -541,6 +541,7 @@ class Flight:
         self._land_seen: set[str] = set()  # reported their land mode since it was commanded
         self.phase = "init"
         self.interrupt_level = 0
+        self._interrupt_asked = 0  # the highest level asked for (see interrupt)
         self.streamer: Streamer | None = None
         self.mission_end_k = 0
         self.vehicle_limits: dict[str, Any] = {}  # autopilot limits read at preflight
@@ -659,16 +660,20 @@ class Flight:
     def interrupt(self, level: int | None = None) -> None:
         """As SIGINT: the 1st holds then lands everything, the 2nd lands at once, the 3rd
         stops waiting for the landing (see the module docstring). Safe in a signal handler."""
-        new = min(3, level if level is not None else self.interrupt_level + 1)
-        if new <= self.interrupt_level:
+        # a second signal can run this handler again before the first returns: the level
+        # asked for is taken at once (one event per level), the level acted on only rises
+        new = min(3, level if level is not None else self._interrupt_asked + 1)
+        if new <= self._interrupt_asked:
             return
+        self._interrupt_asked = new
         what = {1: "holding, then landing" if not self._aborting else "landing",
                 2: "landing now", 3: "exiting: the vehicles' own modes and failsafes take over"}
         if self.log is not None:
             self.log.operator("interrupt", level=new)
         self._event("interrupt", f"operator interrupt {new}: {what[new]}", level="warning",
                     interrupt=new)
-        self.interrupt_level = new  # after the event: the main thread reacts to the level
+        # after the event: the main thread reacts to the level
+        self.interrupt_level = max(self.interrupt_level, new)
 
     def event(self, kind: str, text: str, *, level: str = "info", vehicle: str | None = None,
               **fields: Any) -> FlightEvent:

@@ -225,6 +225,9 @@ class Monitor:
                    "attrition": self.options.attrition_latency}))
         self.latency = self.replanner.latency
         self.tracker = ServiceTracker(m, on_done=self._task_done)
+        # mission time of the operator's first interrupt: no task is served after it (the
+        # drones hold and land; the analysis evaluates up to it too)
+        self._interrupted_at: float | None = None
         k_end = m.timing.steps
         self.references: dict[str, VehicleTrajectory] = {
             vid: _on_grid(plan.trajectories[vid], self.ts, k_end) for vid in m.vehicle_ids}
@@ -376,6 +379,9 @@ class Monitor:
             return
         if ev.kind == "preflight" and ev.text.startswith("preflight passed"):
             self._apply_vehicle_limits()
+        if ev.kind == "interrupt" and self._interrupted_at is None:
+            t_int = self._now_or_none()
+            self._interrupted_at = t_int if t_int is not None else -math.inf
         kind = _BUS_KIND.get(ev.kind, ev.kind)
         data = dict(ev.fields)
         if ev.kind == "mode":
@@ -432,7 +438,7 @@ class Monitor:
         if hist and t <= hist[-1][0]:
             return
         hist.append((t, np.where(np.isfinite(v), v, 0.0)))
-        if t >= 0.0:
+        if t >= 0.0 and (self._interrupted_at is None or t < self._interrupted_at):
             self.tracker.update(status.vehicle, t, p)
             k = int(round(t / self.ts))
             flown = self._flown[status.vehicle]

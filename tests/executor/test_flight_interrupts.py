@@ -18,6 +18,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -43,11 +44,11 @@ SPEEDUP = 5.0
 
 def _fly(tmp: Path, base: int, *, autopilot: str = "px4", flight_class=None, setup=None,
          options: FlightOptions | None = None, monitor_options: MonitorOptions | None = None,
-         extra=None, before_probe=None, mission=None):
-    """Fly the hover plans on mocks at base.. with a monitor; returns (result, flight, log,
-    monitor, end states asked of the mocks)."""
+         extra=None, before_probe=None, mission=None, plan=None):
+    """Fly the hover plans (or ``plan``, moved to these ports) on mocks at base.. with a
+    monitor; returns (result, flight, log, monitor, end states asked of the mocks)."""
     mission = mission or mission_on_ports(base, autopilot)
-    plan = out_and_back_plan(mission)
+    plan = replace(plan, mission=mission) if plan is not None else out_and_back_plan(mission)
     endpoint = f"tcp/127.0.0.1:{base + BUS_OFFSET}"
     bus = Bus.open(plan.mission.name, listen=[endpoint])
     monitors = []
@@ -226,6 +227,21 @@ def test_interrupt_mid_mission_holds_lands_and_reports_heights(tmp_path, autopil
         heights = [e.fields["heights"][vid] for e in progress if vid in e.fields["heights"]]
         assert heights[0] > 0.5 and heights[-1] < heights[0], (vid, heights)
 
+
+
+def test_no_task_is_served_after_the_interrupt(tmp_path, turbine_plan) -> None:
+    """Regression (round 3): the paper plan interrupted 0.3 s into the mission; uav2, holding
+    and landing next to T3, was reported "T3 done at t=2.30 s" by the monitor while it came
+    down. Tasks are served by the mission, not by the landing: nothing after the interrupt."""
+    setup = _interrupt_when(lambda f, t: t.k is not None and t.k >= 6)
+    result, flight, log, monitor, states = _fly(tmp_path, 20610, setup=setup, plan=turbine_plan)
+    assert result.stage == "mission"
+    _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids)
+    t_int = log.events_of("interrupt")[0].t
+    late = [e.text for e in log.events_of("task_done") if e.t >= t_int]
+    assert not late, late
+    assert all(u.done_at is None or u.done_at < 0.5 for u in monitor.tracker.results()), \
+        [(u.unit, u.done_at) for u in monitor.tracker.results()]
 
 def test_interrupt_during_a_replan_is_not_spliced(tmp_path) -> None:
     """A push of 1.6 m makes the monitor replan uav2; the operator interrupts while the
@@ -429,3 +445,31 @@ def test_ctrl_c_in_a_dry_run_lands_every_mock(tmp_path, signed, base) -> None:
     assert "verdict: INTERRUPTED at t = " in " ".join(text.split())  # evaluated up to it
     if signed:
         assert "signed" in text
+
+
+def test_a_signal_arriving_while_the_first_is_handled_counts_once_each() -> None:
+    """Regression (round 3): two SIGINTs close together (``timeout`` forwarding one, the
+    terminal another) ran the handler again before the first returned: "operator interrupt 1"
+    twice, and the second left the level at 1. Each signal now raises the level by one, one
+    event per level, and the level acted on never goes down."""
+    plan = out_and_back_plan(taskless(mission_on_ports(20990)))
+    flight = Flight(plan)
+    seen: list[int] = []
+    record = flight._event
+
+    def event(kind, text, **kw):  # the 2nd signal's handler runs inside the 1st's event
+        ev = record(kind, text, **kw)
+        if kind == "interrupt":
+            seen.append(kw["interrupt"])
+            if len(seen) == 1:
+                flight.interrupt()
+        return ev
+
+    flight._event = event
+    flight.interrupt()
+    assert seen == [1, 2], seen
+    assert flight.interrupt_level == 2
+    flight.interrupt()
+    assert seen == [1, 2, 3] and flight.interrupt_level == 3
+    flight.interrupt()  # a 4th changes nothing
+    assert seen == [1, 2, 3] and flight.interrupt_level == 3
