@@ -19,6 +19,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from executor.options import int_in
+
 NAME = "keys"
 HELP = "MAVLink signing keys (new, fingerprint, provision a vehicle) and bus credentials"
 
@@ -39,7 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--connect", required=True, metavar="URL",
                    help="the vehicle, e.g. udpin://127.0.0.1:14540 or serial:///dev/ttyACM0")
     p.add_argument("--key", required=True, metavar="FILE", help="the key file to provision")
-    p.add_argument("--sysid", type=_sysid, default=None, metavar="N",
+    p.add_argument("--sysid", type=int_in(1, 254), default=None, metavar="N",
                    help="the vehicle's system id (default: the first vehicle heard)")
     p.add_argument("--timeout", type=_seconds, default=10.0, metavar="S",
                    help="seconds to wait for the heartbeat and for signed messages "
@@ -52,37 +54,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="ground-station certificate name, repeatable (default: station)")
     p.add_argument("--client", action="append", default=None, metavar="NAME",
                    help="client (watch) certificate name, repeatable (default: watch)")
-    p.add_argument("--days", type=_days, default=365, metavar="N",
+    p.add_argument("--days", type=int_in(1, 36500), default=365, metavar="N",
                    help="validity of the certificates in days (default 365)")
     p.add_argument("--host", action="append", default=[], metavar="HOST",
                    help="extra host name or IP address for the certificates' SANs (a router "
                         "on another machine), repeatable; loopback is always included")
 
 
-def _sysid(text: str) -> int:
-    try:
-        value = int(text, 10)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a system id") from None
-    if not 1 <= value <= 254:
-        raise argparse.ArgumentTypeError(f"{text} is not a system id (1-254)")
-    return value
-
-
 def _seconds(text: str) -> float:
     from executor.options import float_in
 
     return float_in(0.0, 3600.0, lo_open=True)(text)
-
-
-def _days(text: str) -> int:
-    try:
-        value = int(text, 10)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number of days") from None
-    if not 1 <= value <= 36500:
-        raise argparse.ArgumentTypeError(f"{text} days is out of range (1-36500)")
-    return value
 
 
 def _error(text: str) -> int:
