@@ -25,15 +25,14 @@ import numpy as np
 import pytest
 from fly_support import (
     ARMING_TO_MISSION,
-    fly_with_mocks,
+    fly_watched,
     mission_on_ports,
     out_and_back_plan,
     taskless,
 )
 
-from executor.bus import Bus
 from executor.flight import Flight, FlightOptions
-from executor.monitor import MonitorOptions, attach
+from executor.monitor import MonitorOptions
 from planning.plan_io import write_plan
 from vehicles.autopilots import CommandError, CommandResult
 
@@ -49,28 +48,11 @@ def _fly(tmp: Path, base: int, *, autopilot: str = "px4", flight_class=None, set
     monitor; returns (result, flight, log, monitor, end states asked of the mocks)."""
     mission = mission or mission_on_ports(base, autopilot)
     plan = replace(plan, mission=mission) if plan is not None else out_and_back_plan(mission)
-    endpoint = f"tcp/127.0.0.1:{base + BUS_OFFSET}"
-    bus = Bus.open(plan.mission.name, listen=[endpoint])
-    monitors = []
-    states: dict = {}
-    # lost after 5 s of vehicle time (1 s wall at x5): a loaded shared machine must not make a
-    # vehicle look lost; what is tested is the executor's own hold and land
-    mopts = monitor_options or MonitorOptions(prebuild=False, lost_timeout=5.0)
-
-    def prepare(flight) -> None:
-        monitors.append(attach(flight, plan, bus, mopts))
-        if setup is not None:
-            setup(flight, monitors[0])
-
-    try:
-        result, flight, log = fly_with_mocks(plan, SPEEDUP, tmp, options=options, extra=extra,
-                                             setup=prepare, flight_class=flight_class,
-                                             probe=states, before_probe=before_probe)
-    finally:
-        for m in monitors:
-            m.close()
-        bus.close()
-    return result, flight, log, monitors[0], states
+    # the monitor's default here: lost after 5 s of vehicle time; what is tested is the
+    # executor's own hold and land
+    return fly_watched(plan, SPEEDUP, tmp, base + BUS_OFFSET, monitor_options=monitor_options,
+                       options=options, extra=extra, setup=setup, flight_class=flight_class,
+                       before_probe=before_probe)
 
 
 def _check_down(result, flight, log, states, armed: list[str], level: int = 1) -> None:
