@@ -5,7 +5,7 @@ Analyze (issue #7 goals): median wall time of ``analyze_file`` (plots excluded) 
 - the wind-turbine mission: 3 drones, 13 s  (goal: well under 2 s);
 - a long mission: 10 drones, 30 minutes    (goal: under 30 s).
 
-The logs are synthesised with the real :class:`executor.flightlog.FlightLogWriter` at the
+The logs are synthesised with the real :class:`executor.log.flightlog.FlightLogWriter` at the
 rates the mock autopilot streams (LOCAL_POSITION_NED + state at 30 Hz, ATTITUDE at 30 Hz,
 HEARTBEAT at 1 Hz per vehicle) plus the setpoints at 1/Ts (11 NED values, with the yaw rate)
 and the drag feed-forward estimate at 1 Hz, from the real plan file format, so
@@ -37,8 +37,8 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from executor.analysis import analyze_file  # noqa: E402
-from executor.flightlog import FlightLogWriter, drag_payload  # noqa: E402
+from executor.analysis.analysis import analyze_file  # noqa: E402
+from executor.log.flightlog import FlightLogWriter, drag_payload  # noqa: E402
 from planning.mission import builtin_scenario, load_mission, mission_from_dict, mission_to_dict  # noqa: E402,E501
 from planning.trajectory import Plan, VehicleTrajectory  # noqa: E402
 from vehicles.drag import DragEstimate  # noqa: E402
@@ -150,7 +150,7 @@ def bench(name: str, mission, runs: int) -> None:
 
 def synthetic_ticks(plan: Plan, noise: float = 0.05, seed: int = 1):
     """Ticks of a flight of ``plan`` (states 0.1 s behind the setpoints, 5 cm noise)."""
-    from executor.flight import Tick
+    from executor.flight.flight import Tick
     from vehicles.state import Attitude
 
     rng = np.random.default_rng(seed)
@@ -182,7 +182,7 @@ def bench_view(name: str, plan: Plan) -> None:
         def write_proto(self, *a: object) -> None: ...
 
     def encode(rec) -> None:  # what the server does for a subscribed channel
-        from executor.flightlog import json_bytes
+        from executor.log.flightlog import json_bytes
 
         json_bytes(rec.payload) if rec.is_json else rec.payload.SerializeToString()
 
@@ -202,8 +202,8 @@ def bench_live_flight(base_port: int = 17400) -> None:
     """The streamer's wake-up lateness on a real mock flight, without and with the live view."""
     import dataclasses
 
-    from executor.commands.dry_run import MockFleetProcesses, mock_specs
-    from executor.flight import Flight, FlightOptions
+    from executor.cli.commands.dry_run import MockFleetProcesses, mock_specs
+    from executor.flight.flight import Flight, FlightOptions
     from executor.live import attach
     from executor.live.server import FoxgloveServer
     from planning.optimizer import plan_mission

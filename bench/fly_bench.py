@@ -35,8 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
-from executor.commands.dry_run import MockFleetProcesses, mock_specs
-from executor.flight import Flight, FlightOptions
+from executor.cli.commands.dry_run import MockFleetProcesses, mock_specs
+from executor.flight.flight import Flight, FlightOptions
 from planning.mission import Mission, mission_from_dict
 from planning.trajectory import Plan, VehicleTrajectory
 
@@ -133,7 +133,7 @@ def run_size(n: int, horizon: float, base_port: int, log: bool = True,
         specs = mock_specs(plan, 1.0)
         signing = None
         if variant == "signed":
-            from executor.flight import signing_configs
+            from executor.flight.flight import signing_configs
             from vehicles.signing import write_key
 
             key = tmpdir / "fleet.key"

@@ -31,7 +31,8 @@ measured latency):
 * ``--forecast FLIGHT.mcap...``: the monitor's forecast trigger (issue 15 §3) replayed on a
   recorded flight (``executor demo --no-gust --out DIR``: DIR/flight.mcap): every
   ``forecast_every`` s per drone, the lag fit and the forecast of its remaining
-  sub-specifications on the flown samples, as :meth:`executor.monitor.Monitor._forecast` does
+  sub-specifications on the flown samples, as :meth:`executor.monitor.monitor.Monitor._forecast`
+  does
   (the tasks' done state from the flown log); how often it would fire, and the closest a
   sub-specification the plan satisfies came to being forecast to fail (min predicted ρ).
 
@@ -193,10 +194,10 @@ def bench_jitter(scenario: str, speedup: float, base_port: int, out_dir: str) ->
     from dataclasses import replace
     from pathlib import Path
 
-    from executor.bus import Bus
-    from executor.commands.dry_run import MockFleetProcesses, mock_specs
-    from executor.flight import Flight, FlightOptions
-    from executor.monitor import MonitorOptions, attach
+    from executor.bus.bus import Bus
+    from executor.cli.commands.dry_run import MockFleetProcesses, mock_specs
+    from executor.flight.flight import Flight, FlightOptions
+    from executor.monitor.monitor import MonitorOptions, attach
 
     mission = load_mission(builtin_scenario(scenario))
     plan = plan_mission(mission)
@@ -255,9 +256,9 @@ def bench_jitter(scenario: str, speedup: float, base_port: int, out_dir: str) ->
 
 def bench_forecast(path: str) -> None:
     """Replay the monitor's forecast trigger on the flight log ``path``."""
-    from executor.flightlog import read_flight_log
-    from executor.monitor import MonitorOptions
-    from executor.prediction import best_lag, forecast_specs
+    from executor.log.flightlog import read_flight_log
+    from executor.monitor.monitor import MonitorOptions
+    from executor.monitor.prediction import best_lag, forecast_specs
     from planning.task_service import ServiceTracker
 
     log = read_flight_log(path)

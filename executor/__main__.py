@@ -1,5 +1,5 @@
 import sys
 
-from executor.cli import main
+from executor.cli.main import main
 
 sys.exit(main())

@@ -368,7 +368,7 @@ def _finite(x: float) -> float | None:
 
 
 class SystemClock:
-    """The default clock: monotonic seconds, at speedup 1 (see ``executor.flight.Clock``)."""
+    """The default clock: monotonic seconds, at speedup 1 (see ``executor.flight.flight.Clock``)."""
 
     speedup = 1.0
 

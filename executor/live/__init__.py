@@ -18,8 +18,10 @@ channels, schemas and bodies as the flight log, plus those the log records itsel
 pose, setpoint, fix, link, the drag feed-forward estimate, events as ``foxglove.Log``, the
 plan channels and its scene).
 
-Everything runs on the flight's hook thread (:meth:`executor.flight.Flight.add_tick_callback`)
-and event thread (:meth:`~executor.flight.Flight.add_event_callback`), never on the streamer's:
+Everything runs on the flight's hook thread
+(:meth:`executor.flight.flight.Flight.add_tick_callback`)
+and event thread (:meth:`~executor.flight.flight.Flight.add_event_callback`), never on the
+streamer's:
 publishing never delays a setpoint (``bench/analyze_bench.py --live`` measures the per-tick
 cost). A client connecting mid-flight is sent the latched records (plan, scene, trails) at
 once.
@@ -201,10 +203,10 @@ def attach_from_args(flight: Any, plan: Any, args: argparse.Namespace,
                      say: Callable[[str], None] | None = None) -> LiveView:
     """:func:`attach` with ``--foxglove`` from ``args`` (absent: no server, the log still gets
     the derived topics). A server that cannot listen raises
-    :class:`executor.options.InputError` (one line naming ``--foxglove``: exit 2). ``say``
+    :class:`executor.cli.options.InputError` (one line naming ``--foxglove``: exit 2). ``say``
     prints the URL (default: ``print``)."""
+    from executor.cli.options import InputError
     from executor.live.server import FoxgloveServer, LiveServerError
-    from executor.options import InputError
 
     endpoint = getattr(args, "foxglove", None)
     server = None

@@ -19,8 +19,8 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
-from executor.flightlog import json_bytes
 from executor.live.view import Record, json_schema_data
+from executor.log.flightlog import json_bytes
 
 log = logging.getLogger(__name__)
 

@@ -1,11 +1,12 @@
 """What the live view shows, computed from the flight's ticks and events (no I/O here).
 
-:class:`FlightView` turns each :class:`executor.flight.Tick` (hook thread) and each
-:class:`executor.flight.FlightEvent` (event thread) into :class:`Record` s, handed to its sinks
+:class:`FlightView` turns each :class:`executor.flight.flight.Tick` (hook thread) and each
+:class:`executor.flight.flight.FlightEvent` (event thread) into :class:`Record` s, handed to its
+sinks
 (the Foxglove WebSocket server, the flight log). Two kinds of records:
 
 *Mirrors* (``mirror=True``) of what the flight log already records itself, with the same topics,
-schemas and bodies (:mod:`executor.flightlog` builds them): ``/vehicles/<id>/state``
+schemas and bodies (:mod:`executor.log.flightlog` builds them): ``/vehicles/<id>/state``
 (10 Hz), ``/vehicles/<id>/pose`` and ``/vehicles/<id>/setpoint`` (every tick),
 ``/vehicles/<id>/fix`` (2 Hz), ``/vehicles/<id>/link`` and ``/vehicles/<id>/drag`` (the
 drag feed-forward estimate: k, residual lag; 1 Hz), ``/flight/events`` and
@@ -51,7 +52,7 @@ from typing import Any
 
 import numpy as np
 
-from executor.flightlog import (
+from executor.log.flightlog import (
     MISSION_FRAME,
     drag_payload,
     event_log_message,
@@ -128,7 +129,7 @@ class FlightView:
     are skipped, with their encoding, when nobody listens); ``segment_of(vid)`` gives the
     vehicle's current mission segment (ENU rows per mission tick) for the replanned path after
     a splice; ``drag_of()`` the flight's drag feed-forward estimates now (vehicle id ->
-    :class:`vehicles.drag.DragEstimate`, :meth:`executor.flight.Flight.drag_estimates`) for
+    :class:`vehicles.drag.DragEstimate`, :meth:`executor.flight.flight.Flight.drag_estimates`) for
     the ``/vehicles/<id>/drag`` mirror. The work per tick is bounded: task regions are tested
     on blocks of grid samples every ``TASKS_PERIOD``, and the robustness so far advances a few
     sub-specifications per tick."""
@@ -539,10 +540,10 @@ __all__ = ["FlightView", "Record", "SCENE_TOPIC", "ROBUSTNESS_TOPIC", "TASKS_TOP
 
 def json_schema_data(topic: str, name: str) -> bytes:
     """The JSON schema bytes the flight log registers for ``topic`` (plan channels: plan_io's
-    own schemas; every other JSON topic: :func:`executor.flightlog.json_schema`)."""
+    own schemas; every other JSON topic: :func:`executor.log.flightlog.json_schema`)."""
     import json
 
-    from executor.flightlog import json_schema
+    from executor.log.flightlog import json_schema
     from planning.plan_io import JSON_SCHEMAS, TRAJECTORY_PREFIX
 
     key = TRAJECTORY_PREFIX if topic.startswith(TRAJECTORY_PREFIX) else topic

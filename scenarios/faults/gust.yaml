@@ -5,7 +5,7 @@
 # (t 4.15 -> 8.4 s): on the mock's PX4 SIH-like airframe (linear drag 1 /s, so the push is
 # drag x wind) it is pushed > 1 m (η) off its plan, replanned alone and rejoins its plan for its
 # second task; the flight is still SATISFIED (8 m/s: a margin over the 7 m/s of the demo's own
-# gust). Placed as `executor demo` places its gust (executor/commands/demo.py gust_time); for
+# gust). Placed as `executor demo` places its gust (executor/cli/commands/demo.py gust_time); for
 # another plan, place it from that plan:
 # `at` = the dry run's arming-to-mission-start interval + the mission time of the gust.
 #   executor dry-run plan.mcap --speedup 2 --faults uav3=scenarios/faults/gust.yaml

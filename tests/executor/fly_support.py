@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from executor.commands.dry_run import MockFleetProcesses, MockSpec, mock_specs
+from executor.cli.commands.dry_run import MockFleetProcesses, MockSpec, mock_specs
 from planning.mission import Mission, load_mission
 from planning.trajectory import Plan, TaskVisit, VehicleTrajectory
 
@@ -108,7 +108,7 @@ def taskless(mission: Mission) -> Mission:
 def end_states(plan: Plan, urls: dict[str, str] | None = None,
                signing_keys: dict | None = None) -> dict:
     """Ask every mock of ``plan`` how it is now (armed? on the ground?), on a fresh link."""
-    from executor.endstate import probe_all
+    from executor.flight.endstate import probe_all
 
     urls = urls or {}
     return probe_all([(v.id, urls.get(v.id, v.url), v.autopilot, v.sysid)
@@ -154,14 +154,15 @@ def fly_with_mocks(plan: Plan, speedup: float, tmp: Path, *, options=None,
     """Start one mock per vehicle, fly ``plan`` in-process, stop the mocks.
 
     ``setup(flight)`` runs before the flight (to add hooks); ``flight_class`` replaces
-    :class:`executor.flight.Flight` (a subclass that interrupts in a phase). With ``probe`` (a
+    :class:`executor.flight.flight.Flight` (a subclass that interrupts in a phase). With ``probe``
+    (a
     dict) every mock is asked for its end state before it is stopped (``probe`` gets them by
     vehicle id; ``before_probe()`` runs first). ``flight_kwargs``: more keywords for the
     flight (``signing``, ``gcs_urls``...); ``signing_keys``: K1 key file per vehicle id for the
     mocks (and the probe). Returns (result, flight, log).
     """
-    from executor.flight import Flight, FlightOptions
-    from executor.flightlog import read_flight_log
+    from executor.flight.flight import Flight, FlightOptions
+    from executor.log.flightlog import read_flight_log
 
     opts = options or FlightOptions()
     opts.speedup = speedup
@@ -194,8 +195,8 @@ def fly_watched(plan: Plan, speedup: float, tmp: Path, bus_port: int, *,
     ``bus_port``) and every mock asked for its end state afterwards; returns (result, flight,
     log, monitor, end states). ``kwargs`` go to :func:`fly_with_mocks` (its ``setup`` gets
     (flight, monitor))."""
-    from executor.bus import Bus
-    from executor.monitor import MonitorOptions, attach
+    from executor.bus.bus import Bus
+    from executor.monitor.monitor import MonitorOptions, attach
 
     bus = Bus.open(plan.mission.name, listen=[f"tcp/127.0.0.1:{bus_port}"])
     monitors = []

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from executor.analysis import task_service
-from executor.analysis_metrics import (
+from executor.analysis.analysis import task_service
+from executor.analysis.metrics import (
     acceleration_from_velocity,
     best_fit_lag,
     box_signed_distance,

@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from executor.analysis import AnalysisError, analyze_file, analyze_plan, analyze_tracks
-from executor.report import write_html, write_plots
+from executor.analysis.analysis import AnalysisError, analyze_file, analyze_plan, analyze_tracks
+from executor.analysis.report import write_html, write_plots
 from planning.plan_io import write_plan
 from planning.specs import MissionSpec
 from planning.trajectory import VehicleTrajectory
@@ -149,7 +149,7 @@ def test_smooth_robustness_next_to_exact(turbine_plan) -> None:
 
 
 def _log_with_states(path: Path, plan, times: list[float]) -> Path:
-    from executor.flightlog import FlightLogWriter
+    from executor.log.flightlog import FlightLogWriter
     from vehicles.state import VehicleState
 
     with FlightLogWriter(path) as w:
@@ -189,7 +189,7 @@ def test_tracking_against_plan_and_setpoints_when_they_differ(tmp_path: Path,
                                                               turbine_plan) -> None:
     """A flight streamed 0.3 s ahead of the plan (a time lead) and flown exactly as streamed:
     against the plan it is 0.3 s ahead (lag -0.3 s), against the setpoints it has no lag."""
-    from executor.flightlog import FlightLogWriter
+    from executor.log.flightlog import FlightLogWriter
     from vehicles.state import VehicleState
 
     mission = turbine_plan.mission
@@ -231,7 +231,7 @@ def _lagging_flight(path: Path, plan, lag: float, interrupt_at: float | None = N
     ψ̇), with 1 Hz drag records from 2 s before the mission to 3 s after it (residual lag
     falling from 0.3 s to 0.1 s; null, as the flight logs nan, before the start), and an
     operator interrupt at ``interrupt_at``."""
-    from executor.flightlog import FlightLogWriter, drag_payload
+    from executor.log.flightlog import FlightLogWriter, drag_payload
     from vehicles.drag import DragEstimate
     from vehicles.state import VehicleState
 
@@ -305,7 +305,8 @@ def test_drag_estimate_reported_next_to_best_fit_lag(tmp_path: Path, turbine_pla
 def test_interrupted_flight_is_reported_interrupted(tmp_path: Path, turbine_plan) -> None:
     """An operator interrupt at t = 5 s: evaluated up to it, INTERRUPTED (not TRUNCATED) in the
     report's first line, in --json and the HTML page, exit 1 (a mission not flown to its end:
-    no satisfied verdict, as executor.verdict treats it); the drag summary ends there too."""
+    no satisfied verdict, as executor.analysis.verdict treats it); the drag summary ends there
+    too."""
     mission = turbine_plan.mission
     path = _lagging_flight(tmp_path / "int.mcap", turbine_plan, lag=0.0, interrupt_at=5.0)
     analysis = analyze_file(path)
@@ -326,7 +327,7 @@ def test_interrupted_flight_is_reported_interrupted(tmp_path: Path, turbine_plan
     assert report["verdict"] == "INTERRUPTED" and report["interrupted_at_s"] == pytest.approx(5.0)
     assert report["satisfied"] is False
     # the verdict line after a flight says the same
-    from executor.verdict import flight_verdict
+    from executor.analysis.verdict import flight_verdict
 
     verdict = flight_verdict(path)
     assert verdict.satisfied is None and "INTERRUPTED at t = 5.00 s" in verdict.line

@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from executor.analysis import analyze_file, flown_tracks
-from executor.cli import main
-from executor.flightlog import read_flight_log
+from executor.analysis.analysis import analyze_file, flown_tracks
+from executor.cli.main import main
+from executor.log.flightlog import read_flight_log
 from planning.plan_io import write_plan
 from planning.specs import MissionSpec
 

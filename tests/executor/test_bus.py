@@ -19,7 +19,7 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
-from executor.bus import (
+from executor.bus.bus import (
     DEFAULT_ENDPOINT,
     Bus,
     EventLog,
@@ -32,7 +32,7 @@ from executor.bus import (
     zenoh_config,
     zenoh_config_dict,
 )
-from executor.bus_messages import (
+from executor.bus.messages import (
     Battery,
     BusEvent,
     BusMessageError,
@@ -229,7 +229,7 @@ def test_watch_render_shows_vehicles_and_events() -> None:
 
     from rich.console import Console
 
-    from executor.commands.watch import render
+    from executor.cli.commands.watch import render
 
     cache, events = StatusCache(), EventLog()
     for k, v in enumerate(VEHICLES):
@@ -245,7 +245,7 @@ def test_watch_render_shows_vehicles_and_events() -> None:
 
 
 def test_cli_bad_input_exits_2(capsys: pytest.CaptureFixture[str]) -> None:
-    from executor.cli import main
+    from executor.cli.main import main
 
     assert main(["watch", "--bus", "nonsense", "--once"]) == 2
     assert main(["watch", "--mission", "a/b", "--once"]) == 2
@@ -258,7 +258,7 @@ def test_cli_bad_input_exits_2(capsys: pytest.CaptureFixture[str]) -> None:
 
 SUBSCRIBER = r"""
 import json, sys, threading, time
-from executor.bus import Bus
+from executor.bus.bus import Bus
 
 lock = threading.Lock()
 times, seqs, latency = {}, {}, []

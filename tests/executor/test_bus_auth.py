@@ -25,8 +25,7 @@ from pathlib import Path
 
 import pytest
 
-from executor.bus import Bus, BusError, key_expr, zenoh_config_dict
-from executor.bus_auth import (
+from executor.bus.auth import (
     CA_CERT,
     MANIFEST,
     BusCredentialsError,
@@ -38,8 +37,9 @@ from executor.bus_auth import (
     create_bus_credentials,
     key_path,
 )
-from executor.bus_messages import VehicleStatus
-from executor.options import InputError
+from executor.bus.bus import Bus, BusError, key_expr, zenoh_config_dict
+from executor.bus.messages import VehicleStatus
+from executor.cli.options import InputError
 
 PORT_ROUTER = 17410
 PORT_PEER = 17411
@@ -412,7 +412,7 @@ def _lines(stream) -> queue.Queue[str]:
 
 def test_secure_cli_bad_input_exits_2(creds: Path, tmp_path: Path,
                                       capsys: pytest.CaptureFixture[str]) -> None:
-    from executor.cli import main
+    from executor.cli.main import main
 
     cases = [
         (["bus", "--bus-credentials", str(tmp_path / "none")], "--bus-credentials"),
@@ -495,7 +495,7 @@ def test_executor_bus_and_watch_with_credentials(creds: Path) -> None:
 
 def test_contradiction_math_is_finite() -> None:
     # guard for the helper used by the monitor: NaN positions never count as contradictions
-    from executor.bus import status_contradicts
+    from executor.bus.bus import status_contradicts
 
     s = _status("d1", math.nan)
     assert status_contradicts(s, type("S", (), {"position": (0.0, 0.0, 2.0)})()) is None

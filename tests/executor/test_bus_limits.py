@@ -15,7 +15,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from executor.bus import (
+from executor.bus.bus import (
     DEFAULT_ENDPOINT,
     Bus,
     StatusCache,
@@ -25,7 +25,7 @@ from executor.bus import (
     status_contradicts,
     zenoh_config_dict,
 )
-from executor.bus_messages import (
+from executor.bus.messages import (
     MAX_JSON_DEPTH,
     MAX_PAYLOAD_BYTES,
     BusEvent,
@@ -116,7 +116,7 @@ def test_depth_check_counts_brackets_outside_strings_only() -> None:
 
 def test_depth_check_of_large_payloads_is_vectorised_and_agrees() -> None:
     """Above 256 KiB the scan runs vectorised (numpy); it must agree with the plain one."""
-    from executor.bus_messages import _depth_numpy
+    from executor.bus.messages import _depth_numpy
 
     n = 5000
     plan = TrajectoryMessage("d1", 1, 'a "quoted" [reason] \\', [0.05 * k for k in range(n)],
@@ -179,7 +179,7 @@ def test_bombs_on_the_bus_are_dropped_counted_and_reported_once(
         "utf8": b'{"schema":"stlfleet.status/1","vehicle":"\xff"}',
         "huge": b"{" + b" " * (MAX_PAYLOAD_BYTES["plan"] + 100) + b"}",
     }
-    caplog.set_level(logging.DEBUG, logger="executor.bus")
+    caplog.set_level(logging.DEBUG, logger="executor.bus.bus")
     with Bus.open("bombs", listen=[ep], connect=[]) as attacker, \
             Bus.open("bombs", connect=[ep], listen=[]) as victim:
         statuses: list[VehicleStatus] = []
@@ -380,8 +380,8 @@ def test_loopback_default_needs_no_configuration() -> None:
 def test_watch_shows_station_session_and_no_terminal_escapes() -> None:
     from rich.console import Console
 
-    from executor.bus import EventLog
-    from executor.commands.watch import render
+    from executor.bus.bus import EventLog
+    from executor.cli.commands.watch import render
 
     cache = StatusCache()
     s = _status("d1")

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from fly_support import fly_with_mocks, mission_on_ports, out_and_back, quintic, taskless
 
-from executor.bus import Bus
-from executor.monitor import MonitorOptions, attach
-from executor.prediction import best_lag, forecast_specs, stay_robustness
+from executor.bus.bus import Bus
+from executor.monitor.monitor import MonitorOptions, attach
+from executor.monitor.prediction import best_lag, forecast_specs, stay_robustness
 from planning.replan import task_units
 from planning.trajectory import Plan, TaskVisit, VehicleTrajectory
 

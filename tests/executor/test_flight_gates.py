@@ -17,8 +17,8 @@ from fly_support import (
     out_and_back_plan,
 )
 
-from executor.flight import FlightOptions
-from executor.gates import ArrivalGate, SettleGate, home_gap, wrap
+from executor.flight.flight import FlightOptions
+from executor.flight.gates import ArrivalGate, SettleGate, home_gap, wrap
 from vehicles.frames import enu_to_geodetic
 
 # ---- the gates alone ---------------------------------------------------------------------------

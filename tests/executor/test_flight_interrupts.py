@@ -31,8 +31,8 @@ from fly_support import (
     taskless,
 )
 
-from executor.flight import Flight, FlightOptions
-from executor.monitor import MonitorOptions
+from executor.flight.flight import Flight, FlightOptions
+from executor.monitor.monitor import MonitorOptions
 from planning.plan_io import write_plan
 from vehicles.autopilots import CommandError, CommandResult
 

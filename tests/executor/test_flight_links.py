@@ -22,9 +22,9 @@ import pytest
 from fly_support import fly_watched, mission_on_ports, out_and_back_plan, taskless
 from pymavlink import mavutil
 
-from executor.cli import main
-from executor.flight import FlightOptions, signing_configs
-from executor.flightlog import read_flight_log
+from executor.cli.main import main
+from executor.flight.flight import FlightOptions, signing_configs
+from executor.log.flightlog import read_flight_log
 from vehicles.signing import write_key
 
 pytestmark = pytest.mark.slow

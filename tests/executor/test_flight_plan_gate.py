@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from fly_support import mission_on_ports, out_and_back, out_and_back_plan
 
-from executor.cli import main
-from executor.plan_gate import (
+from executor.cli.main import main
+from executor.flight.plan_gate import (
     AutopilotLimits,
     cap_limits,
     check_plan,

@@ -25,9 +25,9 @@ from fly_support import (
     taskless,
 )
 
-from executor.flight import Flight, FlightOptions
-from executor.flightlog import read_flight_log
-from executor.monitor import MonitorOptions, attach
+from executor.flight.flight import Flight, FlightOptions
+from executor.log.flightlog import read_flight_log
+from executor.monitor.monitor import MonitorOptions, attach
 from vehicles.driver import VehicleDriver
 
 pytestmark = pytest.mark.slow
@@ -217,7 +217,7 @@ def test_a_px4_left_in_offboard_by_its_last_flight_holds_before_it_is_armed(tmp_
         v.model_copy(update={"home_tolerance": 1.5}) for v in mission.vehicles)})
     plan = out_and_back_plan(mission)
     fleet, _specs = start_mocks(plan, SPEEDUP, tmp_path)
-    from executor.bus import Bus
+    from executor.bus.bus import Bus
 
     bus = Bus.open(plan.mission.name, listen=[f"tcp/127.0.0.1:{base + BUS_OFFSET}"])
     try:

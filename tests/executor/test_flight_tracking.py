@@ -20,11 +20,11 @@ import pytest
 from fly_support import fly_watched, mission_on_ports, out_and_back_plan, taskless
 from pymavlink.dialects.v20 import common as mavlink
 
-from executor.analysis import analyze_file
-from executor.bus import Bus
-from executor.bus_messages import VehicleStatus
-from executor.flight import FlightOptions, line_rows, sample_rows
-from executor.monitor import Monitor, MonitorOptions
+from executor.analysis.analysis import analyze_file
+from executor.bus.bus import Bus
+from executor.bus.messages import VehicleStatus
+from executor.flight.flight import FlightOptions, line_rows, sample_rows
+from executor.monitor.monitor import Monitor, MonitorOptions
 from planning.trajectory import VehicleTrajectory
 from vehicles.driver import VehicleDriver
 from vehicles.frames import Geodetic, LocalFrame

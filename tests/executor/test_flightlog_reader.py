@@ -10,7 +10,7 @@ import pytest
 from mcap.reader import NonSeekingReader
 from mcap.writer import CompressionType, Writer
 
-from executor.flightlog import TruncatedLog, _messages_in_file_order
+from executor.log.flightlog import TruncatedLog, _messages_in_file_order
 from planning.plan_io import write_plan
 
 

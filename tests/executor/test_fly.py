@@ -28,8 +28,8 @@ from fly_support import (
     start_mocks,
 )
 
-from executor.flight import FlightOptions
-from executor.flightlog import read_flight_log
+from executor.flight.flight import FlightOptions
+from executor.log.flightlog import read_flight_log
 from vehicles.frames import LocalFrame, enu_to_geodetic
 
 pytestmark = pytest.mark.slow
@@ -292,7 +292,7 @@ KILL_SCRIPT = textwrap.dedent("""
     import sys
     sys.path.insert(0, {support!r})
     from fly_support import mission_on_ports, out_and_back_plan
-    from executor.flight import Flight, FlightOptions
+    from executor.flight.flight import Flight, FlightOptions
     plan = out_and_back_plan(mission_on_ports({port}, "px4"))
     Flight(plan, options=FlightOptions(speedup={k}), log_path={log!r}).run()
 """)

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from fly_support import mission_on_ports, out_and_back_plan, taskless
 
-from executor.cli import main
+from executor.cli.main import main
 from planning.plan_io import write_plan
 
 
@@ -104,7 +104,7 @@ def test_option_ranges(plan_file: Path, capsys, command, argv, option) -> None:
         main([command, str(plan_file), *argv])
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
-    # the contract (executor.options.ArgumentParser): one line `executor fly: OPTION: why`
+    # the contract (executor.cli.options.ArgumentParser): one line `executor fly: OPTION: why`
     assert len(err) == 1 and err[0].startswith(f"executor {command}: {option}: "), err
 
 
@@ -210,7 +210,7 @@ def test_dry_run_base_port_in_use_is_bad_input(plan_file: Path, capsys) -> None:
 
 
 def test_mock_ports_for_tcp_missions_and_taken_ports() -> None:
-    from executor.commands.dry_run import choose_ports, mission_ports, mock_specs
+    from executor.cli.commands.dry_run import choose_ports, mission_ports, mock_specs
 
     m = mission_on_ports(16710, "ardupilot")
     vehicles = tuple(v.model_copy(update={"url": f"tcp://127.0.0.1:{5760 + 10 * i}"})
@@ -234,7 +234,7 @@ def test_dry_run_of_an_ardupilot_tcp_mission_on_taken_ports(tmp_path: Path, caps
     """ArduPilot SITL missions use tcp:// URLs: the dry run maps them onto mock UDP ports, picks
     free ones when the default ones are taken, says so; --allow-infeasible flies a plan not
     marked feasible with one warning (printed once, logged as an event)."""
-    from executor.flightlog import read_flight_log
+    from executor.log.flightlog import read_flight_log
 
     m = taskless(mission_on_ports(16730, "ardupilot"))
     vehicles = tuple(v.model_copy(update={"url": f"tcp://127.0.0.1:{5760 + 10 * i}"})

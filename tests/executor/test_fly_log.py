@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from fly_support import mission_on_ports, out_and_back_plan
 
-from executor.flightlog import FlightLogWriter, read_flight_log
+from executor.log.flightlog import FlightLogWriter, read_flight_log
 from planning.trajectory import Plan
 from vehicles.state import VehicleState
 
@@ -140,7 +140,7 @@ def test_unwritable_log_is_refused_at_preflight(target: str, tmp_path: Path) -> 
 
 
 def test_free_space_check_gives_the_figures(tmp_path: Path, monkeypatch) -> None:
-    from executor import flightlog
+    from executor.log import flightlog
 
     plan = out_and_back_plan(mission_on_ports(16292))
     estimate = flightlog.estimate_log_bytes(plan.mission)
@@ -159,7 +159,7 @@ def test_free_space_check_gives_the_figures(tmp_path: Path, monkeypatch) -> None
 def test_estimate_covers_a_measured_log(tmp_path: Path) -> None:
     """The estimate (rates x measured record sizes) is not below what a flight writes: a log
     synthesised at the driver's rates for the mission's whole horizon, plus the overhead."""
-    from executor import flightlog
+    from executor.log import flightlog
     from vehicles.driver import MSG, telemetry_rates
 
     plan = out_and_back_plan(mission_on_ports(16293))
@@ -244,7 +244,7 @@ def test_setpoint_rows_carry_the_yaw_rate_and_ten_value_logs_still_read(tmp_path
 
 
 def test_setpoint_rows_of_mixed_width_are_padded() -> None:
-    from executor.flightlog import _rows
+    from executor.log.flightlog import _rows
 
     rows = _rows([[1.0] * 10, [2.0] * 11, None, [3.0, None] + [0.0] * 9], 10)
     assert rows.shape == (4, 11)
@@ -256,7 +256,7 @@ def test_setpoint_rows_of_mixed_width_are_padded() -> None:
 def test_drag_records_read_in_mission_time(tmp_path: Path) -> None:
     """``/vehicles/<id>/drag`` ({t, k, lag, samples} at 1 Hz, t on the executor clock) reads
     as arrays in mission time; a lag logged as null (no recent motion) is nan."""
-    from executor.flightlog import drag_payload
+    from executor.log.flightlog import drag_payload
     from vehicles.drag import DragEstimate
 
     path = tmp_path / "f.mcap"

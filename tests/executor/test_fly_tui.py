@@ -7,8 +7,8 @@ import io
 from fly_support import mission_on_ports, out_and_back_plan
 from rich.console import Console
 
-from executor.flight import Flight, FlightEvent
-from executor.tui import FlightView, PlainReporter, next_task
+from executor.flight.flight import Flight, FlightEvent
+from executor.live.tui import FlightView, PlainReporter, next_task
 
 
 def test_view_renders_without_vehicles_connected() -> None:

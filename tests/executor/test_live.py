@@ -21,11 +21,11 @@ import numpy as np
 import pytest
 from fly_support import fly_with_mocks, mission_on_ports
 
-from executor.analysis import analyze_file
+from executor.analysis.analysis import analyze_file
+from executor.cli.options import InputError
 from executor.live import add_live_arguments, attach, attach_from_args, foxglove_endpoint
 from executor.live.layout import LAYOUT_PATH, layout_topics
 from executor.live.server import FoxgloveServer
-from executor.options import InputError
 
 BASE_PORT = 16860
 PROTO = {

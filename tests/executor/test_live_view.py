@@ -8,7 +8,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from executor.flight import FlightEvent, Tick
+from executor.flight.flight import FlightEvent, Tick
 from executor.live import LogSink, advertised_records, live_topics
 from executor.live.layout import LAYOUT_PATH, layout_json, layout_topics
 from executor.live.robustness import PrefixRobustness
@@ -165,10 +165,11 @@ def test_shipped_layout_is_current_and_published(turbine_plan) -> None:
 
 
 def test_drag_estimate_is_mirrored_live_at_one_hertz(turbine_plan) -> None:
-    """/vehicles/<id>/drag: the flight log records it itself (executor.flight, 1 Hz); the view
+    """/vehicles/<id>/drag: the flight log records it itself (executor.flight.flight, 1 Hz); the
+    view
     mirrors the same body (flightlog.drag_payload of Flight.drag_estimates()) to the live
     server only, once per second of the executor clock, and only with a drag estimator."""
-    from executor.flightlog import drag_payload
+    from executor.log.flightlog import drag_payload
     from vehicles.drag import DragEstimate
 
     estimates = {vid: DragEstimate(1.0 + 0.1 * i, 0.05 if i else float("nan"), 7)

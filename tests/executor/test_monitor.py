@@ -21,10 +21,10 @@ import numpy as np
 import pytest
 from fly_support import ARMING_TO_MISSION_NO_WANDER, check_arming_offset, fly_with_mocks
 
-from executor.analysis import analyze_file
-from executor.bus import Bus
-from executor.flight import FlightOptions
-from executor.monitor import (
+from executor.analysis.analysis import analyze_file
+from executor.bus.bus import Bus
+from executor.flight.flight import FlightOptions
+from executor.monitor.monitor import (
     MonitorArgumentError,
     MonitorOptions,
     TaskTracker,
@@ -246,7 +246,7 @@ class Flown:
     statuses: dict[str, list[tuple[float | None, float, int]]]
     events: Any
     plans: Any
-    end_states: dict[str, Any]  # vehicle -> executor.endstate.EndState after the flight
+    end_states: dict[str, Any]  # vehicle -> executor.flight.endstate.EndState after the flight
 
 
 def fly_monitored(plan: Plan, speedup: float, tmp: Path, base: int,

@@ -156,7 +156,7 @@ def test_a_gust_with_a_slow_solver_is_still_corrected_in_time(tmp_path, turbine_
     from fly_support import ARMING_TO_MISSION_NO_WANDER
     from test_monitor import GUST_MAGNITUDE, _faults, _landed, _safety_ok, fly_monitored, pick_gust
 
-    from executor.monitor import MonitorOptions
+    from executor.monitor.monitor import MonitorOptions
 
     plan = turbine_plan
     duration = 1.5

@@ -233,9 +233,9 @@ def write_json_mcap(path: Path, messages: dict[str, Any], raw: dict[str, bytes] 
 
 def write_flight_log(path: Path, plan: Any, *, backwards: bool = False,
                      nan_position: bool = False) -> Path:
-    """A flight log (executor/flightlog.py format) in which every drone flew its plan exactly;
+    """A flight log (executor/log/flightlog.py format) in which every drone flew its plan exactly;
     ``backwards``: the executor clock of the states runs backwards half way through."""
-    from executor.flightlog import FlightLogWriter
+    from executor.log.flightlog import FlightLogWriter
 
     log = FlightLogWriter(path)
     try:
@@ -533,7 +533,7 @@ def analyze_controls(inp: Inputs) -> list[Case]:
 
 
 def flight_option_cases(inp: Inputs, command: str) -> list[Case]:
-    """Options shared by fly and dry-run (executor/commands/fly.py add_flight_arguments)."""
+    """Options shared by fly and dry-run (executor/cli/commands/fly.py add_flight_arguments)."""
     p = str(inp.plan)
 
     # a case accepted by mistake must not fly for long: fly gives up connecting after 1 s,

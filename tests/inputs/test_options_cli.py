@@ -1,5 +1,5 @@
-"""executor/options.py (checked argparse types, paths, KEY=VALUE, vehicle options) and the CLI
-plumbing of executor/cli.py (one-line argument errors, --verbose anywhere, logging once)."""
+"""executor/cli/options.py (checked argparse types, paths, KEY=VALUE, vehicle options) and the CLI
+plumbing of executor/cli/main.py (one-line argument errors, --verbose anywhere, logging once)."""
 
 from __future__ import annotations
 
@@ -12,8 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from executor import cli, options
-from executor.options import InputError
+from executor.cli import options
+from executor.cli import main as cli
+from executor.cli.options import InputError
 
 
 def _type_error(check, text: str) -> str:
@@ -242,17 +243,17 @@ def test_logging_is_set_up_once_and_each_warning_printed_once(clean_root_logger,
     cli.setup_logging(0)
     cli.setup_logging(0)  # demo runs main() three times
     assert [h.get_name() for h in clean_root_logger.handlers].count(cli.HANDLER_NAME) == 1
-    log = logging.getLogger("executor.monitor")
+    log = logging.getLogger("executor.monitor.monitor")
     for _ in range(3):
         log.warning("monitor: cannot publish status: %s", "closed")
     log.warning("monitor: uav2 lost")
     # the flight mirrors each warning event into logging; the reporter already printed it
-    logging.getLogger("executor.flight").warning("%s", "uav1: offboard lost")
+    logging.getLogger("executor.flight.flight").warning("%s", "uav1: offboard lost")
     logging.getLogger("executor.x").warning("shown", extra={cli.FLIGHT_EVENT_ATTR: True})
-    logging.getLogger("executor.flight").info("not shown at the default level")
+    logging.getLogger("executor.flight.flight").info("not shown at the default level")
     lines = stream.getvalue().splitlines()
-    assert lines == ["WARNING executor.monitor: monitor: cannot publish status: closed",
-                     "WARNING executor.monitor: monitor: uav2 lost"]
+    assert lines == ["WARNING executor.monitor.monitor: monitor: cannot publish status: closed",
+                     "WARNING executor.monitor.monitor: monitor: uav2 lost"]
 
 
 def test_verbose_shows_the_mirrored_events(clean_root_logger, monkeypatch) -> None:
@@ -261,7 +262,7 @@ def test_verbose_shows_the_mirrored_events(clean_root_logger, monkeypatch) -> No
     stream = io.StringIO()
     monkeypatch.setattr(sys, "stderr", stream)
     cli.setup_logging(1)
-    logging.getLogger("executor.flight").warning("%s", "uav1: offboard lost")
+    logging.getLogger("executor.flight.flight").warning("%s", "uav1: offboard lost")
     assert "uav1: offboard lost" in stream.getvalue()
 
 

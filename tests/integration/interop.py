@@ -37,7 +37,7 @@ _counter = itertools.count()
 
 
 class ScaledClock:
-    """The link clock of a flight at ``speedup`` (as ``executor.flight.Clock``): link-clock
+    """The link clock of a flight at ``speedup`` (as ``executor.flight.flight.Clock``): link-clock
     seconds are the mock's simulated seconds."""
 
     def __init__(self, speedup: float = SPEEDUP) -> None:

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from executor.commands.demo import ARMING_TO_MISSION, GUST_DURATION, gust_time
+from executor.cli.commands.demo import ARMING_TO_MISSION, GUST_DURATION, gust_time
 from planning.plan_io import read_plan
 from sitl_mock.faults import FaultSchedule
 

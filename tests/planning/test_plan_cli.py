@@ -9,7 +9,7 @@ import sys
 import pytest
 import yaml
 
-from executor.cli import build_parser, main
+from executor.cli.main import build_parser, main
 from planning.mission import builtin_scenario, load_mission, mission_to_dict
 
 

@@ -12,7 +12,7 @@ from vehicles.link import LinkAddress, LinkError, MavLink, mavlink, parse_url
 
 
 class FastClock:
-    """Vehicle time at a speedup (like executor.flight.Clock)."""
+    """Vehicle time at a speedup (like executor.flight.flight.Clock)."""
 
     def __init__(self, speedup: float) -> None:
         self.speedup = speedup

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from fake_vehicle import FakeVehicle, signing_now
 
-from executor.cli import main as executor_main
+from executor.cli.main import main as executor_main
 from vehicles.driver import VehicleDriver
 from vehicles.frames import Geodetic
 from vehicles.link import LinkError, MavLink, mavlink
@@ -358,7 +358,7 @@ def test_signing_timestamp_epoch() -> None:
 
 def test_keys_bus_writes_the_bus_credentials(tmp_path: Path,
                                               capsys: pytest.CaptureFixture[str]) -> None:
-    """``executor keys bus DIR`` writes contract K4's CA and certificates (executor.bus_auth),
+    """``executor keys bus DIR`` writes contract K4's CA and certificates (executor.bus.auth),
     with --host as an extra SAN, and never overwrites."""
     from cryptography import x509
 

@@ -8,7 +8,7 @@
   provisioned), then check that the vehicle now signs with it. The vehicle must be disarmed
   and must not hold another key (changing one needs a message signed with the old key).
 * ``executor keys bus DIR`` — a CA and per-name certificates for the Zenoh bus
-  (:func:`executor.bus_auth.create_bus_credentials`); prints the files written.
+  (:func:`executor.bus.auth.create_bus_credentials`); prints the files written.
 
 Exit codes: 0 done (the vehicle signs), 1 the vehicle refused or did not start signing, 2 bad
 input (a key file, URL or folder that cannot be used), one line on stderr.
@@ -19,7 +19,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from executor.options import int_in
+from executor.cli.options import int_in
 
 NAME = "keys"
 HELP = "MAVLink signing keys (new, fingerprint, provision a vehicle) and bus credentials"
@@ -62,13 +62,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _seconds(text: str) -> float:
-    from executor.options import float_in
+    from executor.cli.options import float_in
 
     return float_in(0.0, 3600.0, lo_open=True)(text)
 
 
 def _error(text: str) -> int:
-    from executor.options import EXIT_BAD_INPUT
+    from executor.cli.options import EXIT_BAD_INPUT
 
     print(f"executor keys: {text}", file=sys.stderr)
     return EXIT_BAD_INPUT
@@ -77,7 +77,7 @@ def _error(text: str) -> int:
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from executor.options import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK
+    from executor.cli.options import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK
 
     console = Console(highlight=False)
     action = getattr(args, "keys_command", None)
@@ -128,14 +128,14 @@ def run(args: argparse.Namespace) -> int:
     if action == "bus":
         from pathlib import Path
 
-        from executor.options import InputError, output_dir
+        from executor.cli.options import InputError, output_dir
 
         try:
             directory = output_dir(args.directory, "bus credentials folder")
         except InputError as exc:
             return _error(str(exc))
         try:
-            from executor.bus_auth import create_bus_credentials
+            from executor.bus.auth import create_bus_credentials
         except ImportError as exc:
             return _error(f"bus credentials are not available ({exc})")
         directory = Path(directory)

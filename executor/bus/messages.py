@@ -233,7 +233,7 @@ def _finite(c: Any) -> float | None:
 
 class PayloadRejected(BusMessageError):
     """A payload refused before it was decoded; ``reason`` is ``size``, ``depth``, ``utf8``
-    or ``json`` (the names :attr:`executor.bus.Bus.dropped` counts under)."""
+    or ``json`` (the names :attr:`executor.bus.bus.Bus.dropped` counts under)."""
 
     def __init__(self, reason: str, text: str) -> None:
         super().__init__(text)
@@ -524,7 +524,7 @@ class VehicleStatus(_Message):
     ``landed`` is the MAVLink landed state name (``ON_GROUND``, ``IN_AIR``, ``TAKEOFF``,
     ``LANDING``, ``UNDEFINED``) or ``None``. ``mission``, ``seq`` (per-stream counter from
     0), ``station`` (the publishing ground station's id) and ``session`` (its per-flight
-    session id) are stamped by :class:`executor.bus.Bus`.
+    session id) are stamped by :class:`executor.bus.bus.Bus`.
     """
 
     SCHEMA: ClassVar[str] = STATUS_SCHEMA

@@ -20,7 +20,7 @@ any splices or time lead), shown when it left the plan. Next to the best-fit lag
 flight's own drag feed-forward estimate (``/vehicles/<id>/drag``, :class:`DragSummary`): the
 final k and the residual lag the flight measured while flying. Velocity and
 acceleration are compared per axis with the drone's asymmetric bounds, within a tolerance
-derived from the tracking error (:func:`executor.analysis_metrics.limit_use`).
+derived from the tracking error (:func:`executor.analysis.metrics.limit_use`).
 
 An operator interrupt during the mission (Ctrl-C) ends the evaluation at its time:
 INTERRUPTED (:attr:`Analysis.verdict`), neither SATISFIED nor VIOLATED.
@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from executor.analysis_metrics import (
+from executor.analysis.metrics import (
     SafetyMetrics,
     acceleration_from_velocity,
     resample,
@@ -110,7 +110,7 @@ class DragSummary:
     residual lag the estimator measured (τ = S_ev / S_vv over its sliding window of motion),
     ``lag_median`` the median of its finite values (None: no motion measured), ``samples``
     the updates of k, ``records`` how many records were evaluated. The analysis's own
-    best-fit lag (over the whole mission, :func:`executor.analysis_metrics.best_fit_lag`) is
+    best-fit lag (over the whole mission, :func:`executor.analysis.metrics.best_fit_lag`) is
     in the tracking rows."""
 
     vehicle_id: str
@@ -555,8 +555,8 @@ def _link_summary(log: Any) -> list[LinkSummary]:
 
 def analyze_file(path: str | Path) -> Analysis:
     """Analyse a flight log or a plan file (``executor analyze``)."""
-    from executor.flightlog import read_flight_log
-    from executor.options import InputError, input_file
+    from executor.cli.options import InputError, input_file
+    from executor.log.flightlog import read_flight_log
     from planning.plan_io import PlanFileError, read_plan
 
     try:

@@ -27,7 +27,7 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from executor.bus_auth import add_bus_security_arguments
+    from executor.bus.auth import add_bus_security_arguments
 
     parser.add_argument(
         "--listen", action="append", metavar="ENDPOINT", default=None,
@@ -43,7 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from executor.bus import (
+    from executor.bus.auth import bus_security_from_args
+    from executor.bus.bus import (
         BusError,
         check_endpoints,
         default_endpoint,
@@ -51,8 +52,7 @@ def run(args: argparse.Namespace) -> int:
         is_loopback_endpoint,
         open_session,
     )
-    from executor.bus_auth import bus_security_from_args
-    from executor.options import EXIT_BAD_INPUT, InputError
+    from executor.cli.options import EXIT_BAD_INPUT, InputError
 
     try:
         security = bus_security_from_args(args, default_name="station")

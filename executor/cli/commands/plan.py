@@ -32,7 +32,7 @@ HELP = "plan trajectories for every drone that satisfy the mission's STL formula
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from executor.options import nonnegative_float
+    from executor.cli.options import nonnegative_float
 
     parser.add_argument("mission", type=Path, help="mission YAML file")
     parser.add_argument("-o", "--output", type=Path, default=Path("plan.mcap"),
@@ -236,7 +236,7 @@ class _ProgressLine:
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from executor.options import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, InputError, output_file
+    from executor.cli.options import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, InputError, output_file
     from planning.assignment import AssignmentError
     from planning.mission import MissionError, load_mission
 
@@ -257,12 +257,12 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     if weighted is None and mission.weights is None:
         weighted = False
-    from executor.options import verbosity
+    from executor.cli.options import verbosity
     from planning.assignment import MilpLimits
     from planning.optimizer import OptimizerOptions, plan_mission
     from planning.plan_io import write_plan
 
-    verbose = verbosity(args) > 0  # -v/--verbose (executor/cli.py): the solvers' own output
+    verbose = verbosity(args) > 0  # -v/--verbose (executor/cli/main.py): the solvers' own output
     options = OptimizerOptions(stop_at_exact=args.stop_at, print_level=5 if verbose else 0)
     console = Console(stderr=True) if args.json else Console()
     quiet = bool(getattr(args, "quiet", False))

@@ -72,8 +72,8 @@ def write_gust(plan_path: Path, path: Path) -> tuple[Path, float] | None:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from executor.commands.fly import MAX_SPEEDUP, speedup_type
-    from executor.options import port
+    from executor.cli.commands.fly import MAX_SPEEDUP, speedup_type
+    from executor.cli.options import port
 
     parser.add_argument("--out", type=Path, default=Path("stlfleet-demo"),
                         help="output directory (default: ./stlfleet-demo)")
@@ -88,7 +88,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "those are taken)")
     parser.add_argument("--no-tui", action="store_true",
                         help="events as lines (the default when stdout is not a terminal)")
-    from executor.commands.fly import _foxglove_type, _gcs_url
+    from executor.cli.commands.fly import _foxglove_type, _gcs_url
 
     parser.add_argument("--foxglove", metavar="[HOST:]PORT", type=_foxglove_type,
                         default=None,
@@ -105,7 +105,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from executor.cli import main
+    from executor.cli.main import main
     from planning.mission import MissionError, builtin_scenario
 
     console = Console(highlight=False)
@@ -124,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
         except KeyFileError as exc:
             print(f"executor demo: error: --signing-key: {exc}", file=sys.stderr)
             return 2
-    from executor.options import InputError, output_dir
+    from executor.cli.options import InputError, output_dir
 
     out: Path = args.out
     try:

@@ -14,7 +14,7 @@ Before any mock starts, the plan gate, the options, ``--log`` and every ``--faul
 At ``--speedup K`` the mocks' simulated time and the executor's clock both run K times faster
 than the wall clock: the same flight, K times faster, same verdict. The mocks do not receive
 the terminal's Ctrl-C (SIGINT is blocked in them): it is the executor's, which lands them. After
-the flight every mock is asked for its end state (:mod:`executor.endstate`) before it is
+the flight every mock is asked for its end state (:mod:`executor.flight.endstate`) before it is
 stopped: one still armed or in the air fails the dry run.
 """
 
@@ -27,7 +27,7 @@ import sys
 from dataclasses import dataclass, field
 from typing import Any
 
-from executor.commands.fly import (
+from executor.cli.commands.fly import (
     EXIT_BAD_INPUT,
     BadInput,
     GateRefused,
@@ -41,7 +41,7 @@ from executor.commands.fly import (
     resolve_log_path,
     signing_from_args,
 )
-from executor.options import port as port_type
+from executor.cli.options import port as port_type
 
 NAME = "dry-run"
 HELP = "fly a plan against simulated vehicles (one sitl_mock per vehicle)"
@@ -168,7 +168,7 @@ def choose_ports(plan: Any, base_port: int | None) -> tuple[dict[str, int], str 
     """The mocks' ground-station ports, and a note when taken ones were replaced; raises
     :class:`BadInput` when ``--base-port``'s ports are taken or overlap."""
     if base_port is not None:
-        from executor.options import InputError, check_port_block
+        from executor.cli.options import InputError, check_port_block
 
         try:
             check_port_block(base_port, len(plan.mission.vehicles) + LOCAL_PORT_OFFSET)
@@ -241,8 +241,8 @@ class MockFleetProcesses:
         self.fleet.stop(timeout)
 
     def end_states(self, timeout: float = 5.0) -> dict[str, Any]:
-        """Ask every mock how it is now (:func:`executor.endstate.probe_all`)."""
-        from executor.endstate import probe_all
+        """Ask every mock how it is now (:func:`executor.flight.endstate.probe_all`)."""
+        from executor.flight.endstate import probe_all
 
         keys = {s.vehicle_id: s.signing_key for s in self.specs}
         return probe_all([(s.vehicle_id, s.url, s.autopilot, s.sysid) for s in self.specs],
@@ -257,7 +257,7 @@ class MockFleetProcesses:
 
 def check_faults(items: list[str], plan: Any) -> dict[str, str]:
     """``--faults [ID=]FILE``: each file read and validated now (one line, the file and field)."""
-    from executor.options import InputError, input_file
+    from executor.cli.options import InputError, input_file
     from sitl_mock.faults import FaultError, FaultSchedule
 
     out: dict[str, str] = {}
@@ -280,7 +280,7 @@ def check_faults(items: list[str], plan: Any) -> dict[str, str]:
 def check_mock_args(items: list[str]) -> None:
     """``--mock-arg`` values parsed with the mock's own parser now (one line naming
     ``--mock-arg``), not reported once per mock after they started."""
-    from executor.options import one_line
+    from executor.cli.options import one_line
     from sitl_mock.cli import build_parser
 
     parser = build_parser()

@@ -1,6 +1,7 @@
 """The verdict of the flight just flown, and the exit code of ``fly`` / ``dry-run`` (contract K6).
 
-After every flight the log just written is analysed (:func:`executor.analysis.analyze_file`:
+After every flight the log just written is analysed
+(:func:`executor.analysis.analysis.analyze_file`:
 exact STL robustness of the flown tracks) and one line says SATISFIED / VIOLATED / TRUNCATED
 with ρ and what failed. Exit codes (README): 0 a satisfied flight; 1 a flight that does not
 satisfy its specification, a vehicle lost, a task dropped, a flight that stopped (preflight,
@@ -15,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from executor.options import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
+from executor.cli.options import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
 
 
 @dataclass
@@ -36,7 +37,7 @@ def flight_verdict(log_path: str | Path | None) -> Verdict:
     """Analyse the flight log at ``log_path``; the verdict line and the analysis."""
     if log_path is None:
         return Verdict("verdict: none (no flight log was written)", None)
-    from executor.analysis import AnalysisError, analyze_file
+    from executor.analysis.analysis import AnalysisError, analyze_file
 
     try:
         a = analyze_file(log_path)

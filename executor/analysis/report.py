@@ -1,4 +1,5 @@
-"""Rendering of an :class:`executor.analysis.Analysis`: terminal (rich), PNG figures, HTML page."""
+"""Rendering of an :class:`executor.analysis.analysis.Analysis`: terminal (rich), PNG figures,
+HTML page."""
 
 from __future__ import annotations
 
@@ -12,8 +13,8 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from executor import plots
-from executor.analysis import Analysis
+from executor.analysis import plots
+from executor.analysis.analysis import Analysis
 from planning.specs import MissionSpec
 
 
@@ -29,7 +30,7 @@ def _title(text: str) -> str:
 
 
 def _verdict(analysis: Analysis) -> str:
-    """The verdict line's head, as :mod:`executor.verdict` words it after a flight."""
+    """The verdict line's head, as :mod:`executor.analysis.verdict` words it after a flight."""
     horizon = analysis.mission.horizon
     if analysis.interrupted_at is not None:
         return (f"INTERRUPTED at t = {analysis.interrupted_at:.2f} s of {horizon:.2f} s: "
@@ -200,7 +201,7 @@ def print_report(analysis: Analysis, console: Console | None = None) -> None:
 
 
 def write_plots(analysis: Analysis, directory: Path) -> list[Path]:
-    """Every figure of :mod:`executor.plots` for this analysis."""
+    """Every figure of :mod:`executor.analysis.plots` for this analysis."""
     mission = analysis.mission
     directory.mkdir(parents=True, exist_ok=True)
     is_plan = analysis.kind == "plan"

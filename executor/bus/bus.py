@@ -1,7 +1,7 @@
 """The stlfleet status bus on Eclipse Zenoh (issue #6; message format in ``docs/bus.md``).
 
 Every vehicle's state goes out at >= 5 Hz on ``stlfleet/<mission>/<vehicle>/status``, its events on
-``.../events`` and each new trajectory on ``.../plan`` (:mod:`executor.bus_messages`). The monitor,
+``.../events`` and each new trajectory on ``.../plan`` (:mod:`executor.bus.messages`). The monitor,
 the replanner, ``executor watch`` and any second ground station read vehicle states from the bus
 (through :class:`StatusCache`), never from in-process objects, so they all see the same thing.
 
@@ -17,14 +17,14 @@ directly; a node that reaches the rest of the fleet only through a router on ano
 must open the bus with ``mode="client"`` (peer <-> router <-> client and client <-> router <->
 client are routed).
 
-Security (issue #11): with a :class:`executor.bus_auth.BusSecurity` the bus runs on TLS only,
+Security (issue #11): with a :class:`executor.bus.auth.BusSecurity` the bus runs on TLS only,
 with mutual certificate authentication and Zenoh's access control (only station certificates may
 publish). Every message carries the publishing ``station`` and its per-flight ``session`` id;
 subscribers can filter on them, and ``own=True`` accepts only messages this very :class:`Bus`
 published: they carry an HMAC tag under a key that never leaves the process, and their ``seq``
 must increase, so a forged or replayed message is refused even on the unauthenticated loopback
 bus. Every payload is size- and depth-limited before it is decoded
-(:func:`executor.bus_messages.check_payload`); refused ones are dropped, counted
+(:func:`executor.bus.messages.check_payload`); refused ones are dropped, counted
 (:attr:`Bus.dropped`) and reported once per key and reason.
 """
 
@@ -45,7 +45,7 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal
 
-from executor.bus_messages import (
+from executor.bus.messages import (
     MAX_ANY_PAYLOAD_BYTES,
     MAX_PAYLOAD_BYTES,
     Battery,
@@ -62,7 +62,7 @@ from executor.bus_messages import (
 if TYPE_CHECKING:
     import zenoh
 
-    from executor.bus_auth import BusSecurity
+    from executor.bus.auth import BusSecurity
 
 log = logging.getLogger(__name__)
 
@@ -201,7 +201,7 @@ def zenoh_config_dict(
 
     With ``security``: TLS links only (``transport/link/protocols: ["tls"]``), mutual
     certificate authentication, and the access-control list of
-    :func:`executor.bus_auth.bus_access_control` (stations publish, clients subscribe).
+    :func:`executor.bus.auth.bus_access_control` (stations publish, clients subscribe).
     """
     check_endpoints((*listen, *connect), security)
     if mode not in ("peer", "client", "router"):
@@ -615,7 +615,7 @@ class Bus:
         ``mode="client"`` needs ``connect`` and fails at once if it is unreachable; peers
         retry unreachable ``connect`` endpoints in the background.
 
-        ``security`` (:class:`executor.bus_auth.BusSecurity`): TLS with mutual certificate
+        ``security`` (:class:`executor.bus.auth.BusSecurity`): TLS with mutual certificate
         authentication and access control; every endpoint must then be ``tls/``.
         ``station`` defaults to the certificate name (with ``security``) or the host name;
         ``session_id`` to a fresh random id (:func:`new_session_id`): pass the flight's own.

@@ -1,6 +1,6 @@
 """``executor watch``: the live status bus as a table of vehicles and recent events.
 
-Reads exactly what the monitor and the replanner read (:class:`executor.bus.StatusCache`).
+Reads exactly what the monitor and the replanner read (:class:`executor.bus.bus.StatusCache`).
 It connects as a Zenoh *client* to ``--bus`` (default the local rendezvous
 ``tcp/127.0.0.1:7447``, held by the first ``executor fly`` or by ``executor bus``), so it works
 through a router on another machine too. With ``--bus-credentials DIR`` it joins the
@@ -26,8 +26,8 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     from rich.console import RenderableType
 
-    from executor.bus import Bus, CachedStatus, EventLog, StatusCache
-    from executor.bus_auth import BusSecurity
+    from executor.bus.auth import BusSecurity
+    from executor.bus.bus import Bus, CachedStatus, EventLog, StatusCache
 
 NAME = "watch"
 HELP = "Show the live status bus: vehicles, link, progress, plan version, rates, events."
@@ -58,7 +58,7 @@ def _positive(text: str) -> float:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from executor.bus_auth import add_bus_security_arguments
+    from executor.bus.auth import add_bus_security_arguments
 
     parser.add_argument("--bus", action="append", metavar="ENDPOINT", default=None,
                         help="Zenoh endpoint to connect to, repeatable "
@@ -191,7 +191,7 @@ def snapshot_json(cache: StatusCache, events: EventLog | None) -> list[str]:
 def _open_client(mission: str, endpoints: list[str], deadline: float | None,
                  security: BusSecurity | None = None) -> Bus:
     """Connect as a client, retrying while nothing answers (until ``deadline``)."""
-    from executor.bus import Bus, BusError
+    from executor.bus.bus import Bus, BusError
 
     warned = False
     while True:
@@ -208,8 +208,8 @@ def _open_client(mission: str, endpoints: list[str], deadline: float | None,
 
 
 def run(args: argparse.Namespace) -> int:
-    from executor.bus import BusError, check_endpoints, default_endpoint, validate_name
-    from executor.bus_auth import bus_security_from_args
+    from executor.bus.auth import bus_security_from_args
+    from executor.bus.bus import BusError, check_endpoints, default_endpoint, validate_name
 
     try:  # InputError is a ValueError
         security = bus_security_from_args(args, default_name="watch")

@@ -3,10 +3,12 @@
 The verdict (first line, and ``"verdict"`` in ``--json``) is SATISFIED, VIOLATED, TRUNCATED
 (the log ends before the mission's horizon: judged on the part flown) or INTERRUPTED (the
 operator interrupted the mission at t = …: evaluated up to that time; what came after is the
-landing the interrupt asked for), worded as :mod:`executor.verdict` words it after a flight.
+landing the interrupt asked for), worded as :mod:`executor.analysis.verdict` words it after a
+flight.
 
 Exit codes (README, contract K6): 0 satisfied; 1 not satisfied — violated, truncated or
-interrupted (as :func:`executor.verdict.exit_code` treats a flight with no satisfied verdict;
+interrupted (as :func:`executor.analysis.verdict.exit_code` treats a flight with no satisfied
+verdict;
 ``fly`` itself exits 130 after an interrupt, but the log of an interrupted flight is a mission
 not flown to its end); 2 bad input — a file that is not a flight log or plan, a log whose time
 runs backwards, or an output path that cannot be written (checked before any work:
@@ -38,10 +40,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from executor.analysis import AnalysisError, analyze_file
-    from executor.options import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, InputError, output_dir
-    from executor.options import output_file as check_output_file
-    from executor.report import print_report, write_html, write_plots
+    from executor.analysis.analysis import AnalysisError, analyze_file
+    from executor.analysis.report import print_report, write_html, write_plots
+    from executor.cli.options import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, InputError, output_dir
+    from executor.cli.options import output_file as check_output_file
 
     err = Console(stderr=True)
 

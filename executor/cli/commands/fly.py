@@ -1,11 +1,13 @@
 """``executor fly plan.mcap``: fly a plan with real (or simulated) PX4/ArduPilot vehicles.
 
 Before anything is opened: the plan file, ``--connect`` overrides, every option's range, the
-signing keys and the ``--log`` path are checked, and the plan gate (:mod:`executor.plan_gate`)
+signing keys and the ``--log`` path are checked, and the plan gate
+(:mod:`executor.flight.plan_gate`)
 refuses a plan that is not feasible, not finite, not increasing in time, outside the workspace
 or faster than the mission's limits (one line per reason, exit 2). Then every vehicle's link is
 opened (a port in use, an unresolvable host: one line, exit 2), every vehicle checked
-(:meth:`executor.flight.Flight.preflight`: link, signing, estimator, position in its home box,
+(:meth:`executor.flight.flight.Flight.preflight`: link, signing, estimator, position in its home
+box,
 battery, its own limits against the plan, the geofence uploaded and read back, the GCS-loss
 failsafe), taken to the plan's first samples, flown on one mission clock, settled at home,
 landed and confirmed disarmed. ``--dry-run`` stops after the checks.
@@ -14,7 +16,7 @@ Live viewing: ``--foxglove [HOST:]PORT`` (Foxglove WebSocket, :mod:`executor.liv
 ``--gcs URL`` (MAVLink forwarding to QGroundControl / MAVProxy, read-only unless
 ``--gcs-control``). Authenticated links: ``--signing-key FILE`` (every vehicle) or
 ``--signing-key ID=FILE`` (one), and the mission vehicle's ``signing_key``; the bus:
-``--bus-credentials DIR`` (:mod:`executor.bus_auth`).
+``--bus-credentials DIR`` (:mod:`executor.bus.auth`).
 
 Ctrl-C: hold then land; twice: land now; three times: exit, naming what is still airborne.
 The flight ends with the analysis verdict of the log just written; the exit code is the README's
@@ -28,7 +30,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from executor.options import (
+from executor.cli.options import (
     EXIT_BAD_INPUT,
     EXIT_FAILED,
     EXIT_INTERRUPTED,
@@ -52,7 +54,7 @@ __all__ = ["EXIT_BAD_INPUT", "EXIT_FAILED", "EXIT_INTERRUPTED", "EXIT_OK", "BadI
 
 MAX_SPEEDUP = 100.0
 speedup_type = float_in(0.0, MAX_SPEEDUP, lo_open=True)
-LOST_TIMEOUT = 1.5  # s of vehicle time (executor.monitor.MonitorOptions.lost_timeout)
+LOST_TIMEOUT = 1.5  # s of vehicle time (executor.monitor.monitor.MonitorOptions.lost_timeout)
 
 
 class BadInput(ValueError):
@@ -70,7 +72,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def connect_type(text: str) -> tuple[str, str]:
-    """``--connect ID=URL``: :func:`executor.options.vehicle_link`, naming the vehicle in the
+    """``--connect ID=URL``: :func:`executor.cli.options.vehicle_link`, naming the vehicle in the
     error (``--connect: uav1: 'udpin://[::1:1': not a URL``)."""
     try:
         return vehicle_link(text)
@@ -161,9 +163,9 @@ def add_flight_arguments(p: argparse.ArgumentParser) -> None:
 
 def add_monitor_arguments(parser: argparse.ArgumentParser) -> None:
     """``--bus ENDPOINT``, ``--no-replan``, ``--lost-timeout S`` and the bus credentials
-    (:func:`executor.bus_auth.add_bus_security_arguments`); light to import (the monitor
+    (:func:`executor.bus.auth.add_bus_security_arguments`); light to import (the monitor
     itself is imported only to fly)."""
-    from executor.bus_auth import add_bus_security_arguments
+    from executor.bus.auth import add_bus_security_arguments
 
     g = parser.add_argument_group("status bus and replanning")
     g.add_argument("--bus", metavar="ENDPOINT",
@@ -180,7 +182,7 @@ def add_monitor_arguments(parser: argparse.ArgumentParser) -> None:
 
 def load_plan(path: str) -> Any:
     """Read and validate a plan file; raises :class:`BadInput` (one line) on bad input."""
-    from executor.options import input_file
+    from executor.cli.options import input_file
 
     try:
         input_file(path, "plan")
@@ -308,7 +310,7 @@ def check_plan(plan: Any, source: str, urls: dict[str, str]) -> None:
 
 def gate_plan(plan: Any, source: str, allow_infeasible: bool) -> list[str]:
     """The plan gate; raises :class:`GateRefused` with one line per reason."""
-    from executor.plan_gate import check_plan as gate
+    from executor.flight.plan_gate import check_plan as gate
 
     result = gate(plan, allow_infeasible=allow_infeasible)
     if result.problems:
@@ -341,16 +343,16 @@ class GateRefused(ValueError):
 def resolve_log_path(option: str | None, plan: Any = None) -> Path:
     """``--log``: the flight log file to write (checked, not created; a directory is refused:
     give a file name); without it ``./flight-<time>.mcap``. With ``plan``, its file system must
-    hold twice the log this mission writes (:func:`executor.flightlog.estimate_log_bytes`).
+    hold twice the log this mission writes (:func:`executor.log.flightlog.estimate_log_bytes`).
     Raises :class:`BadInput` before anything is connected."""
-    from executor.flightlog import default_log_path
+    from executor.log.flightlog import default_log_path
 
     path = default_log_path() if option is None else Path(option)
     try:
         path = output_file(path, "--log")
         if plan is not None:
-            from executor.flightlog import estimate_log_bytes
-            from executor.options import check_free_space
+            from executor.cli.options import check_free_space
+            from executor.log.flightlog import estimate_log_bytes
 
             check_free_space(path, estimate_log_bytes(plan.mission).total, "--log")
     except InputError as exc:
@@ -366,8 +368,8 @@ def _url_source(plan: Any, urls: dict[str, str], vid: str) -> str:
 
 
 def flight_options(args: argparse.Namespace, preflight_only: bool = False) -> Any:
-    """:class:`executor.flight.FlightOptions` from the shared flight flags."""
-    from executor.flight import FlightOptions
+    """:class:`executor.flight.flight.FlightOptions` from the shared flight flags."""
+    from executor.flight.flight import FlightOptions
 
     action = getattr(args, "gcs_loss_action", "land")
     return FlightOptions(speedup=args.speedup, min_battery=args.min_battery / 100.0,
@@ -390,9 +392,9 @@ def fly(plan: Any, args: argparse.Namespace, urls: dict[str, str] | None = None,
     """
     from rich.console import Console
 
-    from executor.flight import Flight, FlightAborted
-    from executor.tui import FlightView, PlainReporter
-    from executor.verdict import dropped_tasks, exit_code, flight_verdict
+    from executor.analysis.verdict import dropped_tasks, exit_code, flight_verdict
+    from executor.flight.flight import Flight, FlightAborted
+    from executor.live.tui import FlightView, PlainReporter
     from vehicles.link import LinkError
 
     urls = dict(urls or {})
@@ -432,7 +434,7 @@ def fly(plan: Any, args: argparse.Namespace, urls: dict[str, str] | None = None,
     live = None
     try:
         if not preflight_only and not getattr(args, "no_monitor", False):
-            from executor.monitor import MonitorArgumentError, attach_from_args
+            from executor.monitor.monitor import MonitorArgumentError, attach_from_args
 
             try:
                 monitor = attach_from_args(flight, plan, args)
@@ -506,7 +508,7 @@ def check_monitor_options(args: argparse.Namespace) -> None:
     """The monitor's options and the bus credentials, checked before anything is opened."""
     if getattr(args, "no_monitor", False):
         return
-    from executor.bus_auth import bus_security_from_args
+    from executor.bus.auth import bus_security_from_args
 
     try:
         bus_security_from_args(args)
@@ -514,7 +516,7 @@ def check_monitor_options(args: argparse.Namespace) -> None:
         raise BadInput(str(exc)) from None
     endpoint = getattr(args, "bus", None)
     if endpoint:
-        from executor.bus import validate_endpoint
+        from executor.bus.bus import validate_endpoint
 
         try:
             validate_endpoint(endpoint)

@@ -1,4 +1,4 @@
-"""The ``executor`` command line: one subcommand per module in :mod:`executor.commands`.
+"""The ``executor`` command line: one subcommand per module in :mod:`executor.cli.commands`.
 
 Each command module defines ``NAME``, ``HELP``, ``add_arguments(parser)`` and
 ``run(args) -> int``. Modules are discovered, so adding a command never edits this file.
@@ -6,16 +6,16 @@ Heavy imports (CasADi, pymavlink, zenoh) happen inside ``run`` so ``executor --h
 
 What every command gets from here:
 
-* one-line argument errors and exit 2 (:class:`executor.options.ArgumentParser`):
+* one-line argument errors and exit 2 (:class:`executor.cli.options.ArgumentParser`):
   ``executor plan: --stop-at: 'x' is not a number`` — no usage block;
 * ``-v``/``--verbose`` before or after the subcommand (``executor -v plan …`` and
   ``executor plan -v …`` add up); commands read ``args.verbose`` (an int, see
-  :func:`executor.options.verbosity`): 0 keeps solver banners and info logging off;
+  :func:`executor.cli.options.verbosity`): 0 keeps solver banners and info logging off;
 * logging configured once (:func:`setup_logging`): one handler on the root logger writing to
   the *current* ``sys.stderr`` (so a rich ``Live`` view, which redirects it, stays intact),
   each distinct warning printed once, and the flight's events — which the live view or the
   plain reporter already shows — not echoed a second time through logging unless ``-v``;
-* :class:`executor.options.InputError` escaping a command becomes one line and exit 2; a
+* :class:`executor.cli.options.InputError` escaping a command becomes one line and exit 2; a
   closed stdout (``| head``) ends quietly; Ctrl-C exits 130.
 """
 
@@ -29,8 +29,8 @@ import pkgutil
 import sys
 from collections.abc import Sequence
 
-from executor import commands
-from executor.options import (
+from executor.cli import commands
+from executor.cli.options import (
     EXIT_BAD_INPUT,
     EXIT_FAILED,
     EXIT_INTERRUPTED,
@@ -51,7 +51,7 @@ def _command_modules() -> list:
     for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda i: i.name):
         if info.name.startswith("_"):
             continue
-        module = importlib.import_module(f"executor.commands.{info.name}")
+        module = importlib.import_module(f"executor.cli.commands.{info.name}")
         if hasattr(module, "NAME") and hasattr(module, "run"):
             modules.append(module)
     return modules
@@ -131,12 +131,12 @@ class _OncePerMessage(logging.Filter):
 class _NotAFlightEvent(logging.Filter):
     """Drop records that only mirror a flight event (the TUI or the plain reporter prints the
     event itself, and the flight log stores it): records marked ``extra={"stlfleet_event":
-    True}``, and ``executor.flight``'s ``log.warning("%s", event_text)`` mirror."""
+    True}``, and ``executor.flight.flight``'s ``log.warning("%s", event_text)`` mirror."""
 
     def filter(self, record: logging.LogRecord) -> bool:
         if getattr(record, FLIGHT_EVENT_ATTR, False):
             return False
-        return not (record.name == "executor.flight" and record.msg == "%s")
+        return not (record.name == "executor.flight.flight" and record.msg == "%s")
 
 
 def setup_logging(verbose: int = 0) -> logging.Handler:

@@ -34,7 +34,7 @@ _LOOPBACK = ("127.0.0.1", "localhost")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from executor import options
+    from executor.cli import options
     from sitl_mock.cli import DEFAULT_HOME, HOME_SPACING_M, add_fleet_arguments, parse_home
 
     parser.add_argument("--count", type=int, default=None,
@@ -89,7 +89,7 @@ def _quick_fault_args(args: argparse.Namespace) -> list[str]:
 
 def load_mission_of(path: str) -> Any:
     """The mission of a mission YAML or a plan.mcap; raises SitlInputError (one line)."""
-    from executor.options import InputError, input_file
+    from executor.cli.options import InputError, input_file
 
     try:
         p = input_file(path, "--mission")  # a FIFO would block, a directory is no mission

@@ -24,10 +24,11 @@ Hooks for the monitor (replanning)
   an event in the log and tell the operator; :meth:`Flight.mission_time`.
 
 * :meth:`Flight.expectation` / :meth:`Flight.expected_mode` — what the executor expects of a
-  vehicle now (:mod:`executor.control`: offboard, hold, land, ...), the one source of truth the
+  vehicle now (:mod:`executor.flight.control`: offboard, hold, land, ...), the one source of truth
+  the
   monitor and the flight's own mode watch both read; :attr:`Flight.aborting`.
 
-Gates (:mod:`executor.gates`): the transit ends when every drone's position *averaged over a
+Gates (:mod:`executor.flight.gates`): the transit ends when every drone's position *averaged over a
 window* is at its first sample and its heading at the first sample's yaw; the final LAND waits
 until every drone has settled in its home box; the preflight accepts a drone on the ground up to
 its mission ``home_tolerance`` outside its home box (estimate drift).
@@ -42,7 +43,7 @@ landed state), with its height reported every ``progress_period`` (events ``land
 once, no hold. 3rd: stop waiting and return, naming the vehicles still airborne (event
 ``exit``): their own modes (LAND goes on) and failsafes act. A vehicle refusing LAND is retried
 ``land_attempts`` times, then reported by name. The executor's own hold or land is never "lost
-offboard control" (:mod:`executor.control`).
+offboard control" (:mod:`executor.flight.control`).
 """
 
 from __future__ import annotations
@@ -64,9 +65,9 @@ from typing import Any
 
 import numpy as np
 
-from executor.control import ControlTable, Expectation
-from executor.flightlog import FlightLogWriter
-from executor.gates import ArrivalGate, SettleGate, home_gap
+from executor.flight.control import ControlTable, Expectation
+from executor.flight.gates import ArrivalGate, SettleGate, home_gap
+from executor.log.flightlog import FlightLogWriter
 from planning.mission import Mission
 from planning.trajectory import Plan, VehicleTrajectory
 from vehicles.autopilots import CommandError, CommandResult
@@ -573,7 +574,7 @@ class Flight:
         return self.clock.now() - s.clock_of(s.mission_start)
 
     def expectation(self, vehicle_id: str) -> Expectation:
-        """What the executor expects of ``vehicle_id`` now (:mod:`executor.control`)."""
+        """What the executor expects of ``vehicle_id`` now (:mod:`executor.flight.control`)."""
         return self.control.get(vehicle_id)
 
     def expected_mode(self, vehicle_id: str) -> str | None:
@@ -698,7 +699,7 @@ class Flight:
         ev = FlightEvent(self.clock.now(), kind, text, level, vehicle, fields)
         self.events.append(ev)
         # the operator sees events through ``notify``; the log record mirrors it, marked so
-        # that the CLI's handler does not print it a second time (executor.cli)
+        # that the CLI's handler does not print it a second time (executor.cli.main)
         py_level = logging.WARNING if level == "warning" else (
             logging.ERROR if level in ("error", "critical") else logging.INFO)
         if self._notify is not None:
@@ -1068,10 +1069,10 @@ class Flight:
         return [f"{v.id}: already armed on the ground"] if s.armed and s.on_ground else []
 
     def read_autopilot_limits(self) -> tuple[dict[str, Any], list[str]]:
-        """Each vehicle's own limits (:class:`executor.plan_gate.AutopilotLimits`), read with
+        """Each vehicle's own limits (:class:`executor.flight.plan_gate.AutopilotLimits`), read with
         ``PARAM_REQUEST_READ`` (:meth:`vehicles.driver.VehicleDriver.read_limits`), and the
         vehicles whose limits could not be read (one line each: refused)."""
-        from executor.plan_gate import autopilot_limits
+        from executor.flight.plan_gate import autopilot_limits
 
         timeout = self.options.param_timeout
         retries = self.options.param_retries
@@ -1204,7 +1205,7 @@ class Flight:
             self._check_interrupt()
             self.vehicle_limits, problems = self.read_autopilot_limits()
         if not problems and self.vehicle_limits:
-            from executor.plan_gate import check_vehicle_limits
+            from executor.flight.plan_gate import check_vehicle_limits
 
             refused = [str(p) for p in check_vehicle_limits(self.plan, self.vehicle_limits)]
             for p in refused:

@@ -14,11 +14,11 @@ or, with a bus of your own, ``attach(flight, plan, bus, MonitorOptions(...))``.
 What it does
 ------------
 * **Publishes** (flight tick callback, every tick: 1/Ts in vehicle time, >= 5 Hz) each
-  vehicle's status (:func:`executor.bus.status_from_state`, ``t_mission`` = the time of the
+  vehicle's status (:func:`executor.bus.bus.status_from_state`, ``t_mission`` = the time of the
   position sample, progress from the route and the flown positions, plan version), every flight
   event (mode changes, failsafes, link, replans, losses, task completions) and every new
   trajectory (``publish_plan``; the initial ones at attach).
-* **Reads vehicle states from the bus** (:class:`executor.bus.StatusCache` and a status
+* **Reads vehicle states from the bus** (:class:`executor.bus.bus.StatusCache` and a status
   subscription), never from in-process objects, like any other ground station would.
 * **Tasks done** are decided from the flown positions with the definition ``executor analyze``
   uses (:class:`planning.task_service.ServiceTracker`): a target when the first drone stayed
@@ -28,7 +28,7 @@ What it does
 * **Only its own statuses, checked against MAVLink** (issue 11): the monitor reads the statuses
   its own bus published (``own=True``: the bus's HMAC tag, which no other process can forge or
   replay), and before acting on one cross-checks it against the flight's own MAVLink state of
-  that vehicle (:func:`executor.bus.status_contradicts`); a status that contradicts the link is
+  that vehicle (:func:`executor.bus.bus.status_contradicts`); a status that contradicts the link is
   logged (event ``bus_status_rejected``, once per vehicle until they agree again) and ignored.
 * **Trigger** (paper §4.3): ‖p̃_d(t_k) − p*_d(t_k)‖ > η (``mission.safety.replan_threshold``),
   p̃ the bus position at its sample time t_k, p* the drone's current reference. A replan of d
@@ -37,7 +37,8 @@ What it does
   (the splice step t_s and the wall deadline by which the result must be in hand), d's state
   predicted at t_s, ``replanner.replan(ReplanRequest(..., splice_step=timing.splice_step,
   deadline=timing.deadline))`` (it returns by the deadline: the optimised correction, else the
-  checked minimum-jerk one, else a hold), spliced at t_s (:meth:`executor.flight.Flight.splice`),
+  checked minimum-jerk one, else a hold), spliced at t_s
+  (:meth:`executor.flight.flight.Flight.splice`),
   ``replanner.latency.observe("single", latency, res.hit_deadline)``; published and logged
   (flight-log event ``replan`` with ``deviation``, ``latency``, ``result``, ``method``
   (optimised / min_jerk / hold), ``hit_deadline``, ``recovering``, ``limits``,
@@ -48,7 +49,8 @@ What it does
 * **Forecast trigger** (issue 15 §3): besides ‖p̃ − p*‖ > η, every ``forecast_every`` s the
   drone's best-fit lag behind its reference is measured and its remaining sub-specifications
   (tasks of its route not done yet, its home hold) are evaluated on the flown samples followed
-  by the reference delayed by that lag (:mod:`executor.prediction`); one predicted to fall to
+  by the reference delayed by that lag (:mod:`executor.monitor.prediction`); one predicted to fall
+  to
   ρ <= 0 while the reference satisfies it triggers a single-drone replan now (trigger text
   ``forecast: …``, event fields ``predicted`` and ``lag``), at most once per sub-specification
   per ``forecast_cooldown`` s.
@@ -61,7 +63,7 @@ What it does
   thread; a replan or a loss before it is done waits for a solver by its deadline only (the
   replanner falls back to the checked minimum-jerk / MILP-route correction).
 * **Only while the executor flies the mission**: the flight's own expectation of each vehicle
-  (:meth:`executor.flight.Flight.expectation`) is the source of truth. A vehicle the executor
+  (:meth:`executor.flight.flight.Flight.expectation`) is the source of truth. A vehicle the executor
   holds or lands (Ctrl-C, abort, the final landing) is never "out of offboard control", never
   lost, never replanned; once the flight is ``aborting`` nothing is replanned or reassigned.
 * **Attrition**: a vehicle is lost when its position on the bus is older than
@@ -94,9 +96,9 @@ from typing import Any
 
 import numpy as np
 
-from executor.bus import Bus, BusError, status_contradicts, status_from_state, validate_endpoint
-from executor.bus_messages import BusEvent, Progress, TrajectoryMessage, VehicleStatus
-from executor.prediction import best_lag, forecast_specs
+from executor.bus.bus import Bus, BusError, status_contradicts, status_from_state, validate_endpoint
+from executor.bus.messages import BusEvent, Progress, TrajectoryMessage, VehicleStatus
+from executor.monitor.prediction import best_lag, forecast_specs
 from planning.mission import Mission
 from planning.replan import (
     AttritionRequest,
@@ -600,7 +602,7 @@ class Monitor:
 
     def _contradicted(self, vid: str, st: VehicleStatus, now: float) -> bool:
         """Whether the bus status ``st`` contradicts the flight's own MAVLink telemetry of
-        ``vid`` (:func:`executor.bus.status_contradicts`: armed, landed, position within
+        ``vid`` (:func:`executor.bus.bus.status_contradicts`: armed, landed, position within
         max(1 m, η/2) + speed × the sample times' difference); then it is logged and ignored
         (event ``bus_status_rejected``, once until they agree again)."""
         drv = getattr(self.flight, "drivers", {}).get(vid)
@@ -1059,7 +1061,7 @@ class Monitor:
 
 def replan_caps(limits: Any) -> AutopilotCaps | None:
     """:class:`planning.replan.AutopilotLimits` from the flight's
-    :class:`executor.plan_gate.AutopilotLimits` (a limit the vehicle did not report does not
+    :class:`executor.flight.plan_gate.AutopilotLimits` (a limit the vehicle did not report does not
     cap anything); None when none is known."""
     fields = ("horizontal_speed", "up_speed", "down_speed", "horizontal_accel", "up_accel",
               "down_accel")
@@ -1097,8 +1099,8 @@ def attach(flight: Any, plan: Plan, bus: Bus,
 
 def add_monitor_arguments(parser: argparse.ArgumentParser) -> None:
     """``--bus ENDPOINT``, ``--no-replan``, ``--lost-timeout S``, ``--bus-credentials DIR``,
-    ``--bus-name NAME`` (defined in the light :mod:`executor.commands.fly`)."""
-    from executor.commands.fly import add_monitor_arguments as add
+    ``--bus-name NAME`` (defined in the light :mod:`executor.cli.commands.fly`)."""
+    from executor.cli.commands.fly import add_monitor_arguments as add
 
     add(parser)
 
@@ -1115,7 +1117,7 @@ def options_from_args(args: argparse.Namespace) -> MonitorOptions:
 def open_bus(mission_name: str, endpoint: str | None, security: Any = None,
              session_id: str | None = None) -> Bus:
     """``--bus ENDPOINT``: a client of that router; none: the default loopback peer setup.
-    ``security`` (:class:`executor.bus_auth.BusSecurity`): the authenticated bus;
+    ``security`` (:class:`executor.bus.auth.BusSecurity`): the authenticated bus;
     ``session_id``: the flight's id (stamped on every message)."""
     if endpoint:
         try:
@@ -1135,10 +1137,10 @@ def open_bus(mission_name: str, endpoint: str | None, security: Any = None,
 
 def attach_from_args(flight: Any, plan: Plan, args: argparse.Namespace) -> Monitor:
     """Open the bus as the flags say (``--bus``, ``--bus-credentials``: an
-    :class:`executor.options.InputError` for bad credentials) with the flight's id as its
+    :class:`executor.cli.options.InputError` for bad credentials) with the flight's id as its
     session id, record station and session in the flight log, and attach a monitor that owns
     (and closes) the bus."""
-    from executor.bus_auth import bus_security_from_args
+    from executor.bus.auth import bus_security_from_args
 
     options = options_from_args(args)
     security = bus_security_from_args(args)

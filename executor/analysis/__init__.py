@@ -1,0 +1,1 @@
+"""Offline analysis of flight logs and plans: STL verdict, metrics, report, plots."""

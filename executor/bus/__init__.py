@@ -1,0 +1,1 @@
+"""The status bus (Eclipse Zenoh): sessions and routers, message schemas, authentication."""

@@ -1,0 +1,1 @@
+"""The ``executor`` command line: options, one module per subcommand."""

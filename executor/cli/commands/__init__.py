@@ -1,0 +1,1 @@
+"""Subcommands of ``executor``; each module is one command (see :mod:`executor.cli.main`)."""

@@ -1,1 +1,0 @@
-"""Subcommands of ``executor``; each module is one command (see :mod:`executor.cli`)."""

@@ -1,0 +1,1 @@
+"""The flight log (MCAP): incremental writer and reader."""
