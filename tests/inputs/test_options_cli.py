@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from executor.cli import options
 from executor.cli import main as cli
+from executor.cli import options
 from executor.cli.options import InputError
 
 
