@@ -54,10 +54,12 @@ def _answer(a):
 
 @pytest.mark.parametrize("vehicles", [None, ["uav1", "uav2"], ["uav1", "uav3"]])
 def test_answer_does_not_depend_on_the_time_budget(turbine, vehicles):
-    """Regression (issue 13 §2): a 0.2 s wall-clock limit cut the MILP short under load (12 %
-    gap, another route). The gap target and the node limit stop it now, counted by HiGHS: a
-    budget 100x smaller gives the same assignment, bound and work as a generous one."""
-    tight = assign_tasks(turbine, vehicle_ids=vehicles, limits=MilpLimits(time_limit=0.3))
+    """Regression: a 0.2 s wall-clock limit cut the MILP short under load (12 % gap, another
+    route). The gap target and the node limit stop it now, counted by HiGHS: the in-flight
+    budget (2 s, ``ReplanSettings.milp_time_limit``) gives the same assignment, bound and work
+    as a generous one. (0.3 s was asserted here before: on a 2-core machine at load 12 HiGHS
+    alone takes 0.2–0.5 s wall, so that was a wall-clock assertion, not a property.)"""
+    tight = assign_tasks(turbine, vehicle_ids=vehicles, limits=MilpLimits(time_limit=2.0))
     loose = assign_tasks(turbine, vehicle_ids=vehicles, limits=MilpLimits(time_limit=30.0))
     assert _answer(tight) == _answer(loose)
     assert tight.status == "optimal" and tight.mip_gap <= MilpLimits().mip_rel_gap
