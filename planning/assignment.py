@@ -65,7 +65,7 @@ from typing import Any
 
 import numpy as np
 
-from planning.assignment_milp import Eq4Result, Shape, model
+from planning.assignment_milp import Eq4Data, Eq4Result, Shape, model
 from planning.assignment_search import local_search_routes, route_cost
 from planning.mission import Blade, Mission, Target, Vehicle
 from planning.primitives import flight_time
@@ -237,52 +237,99 @@ class MilpLimits:
 
 @dataclass
 class _Graph:
-    """Eq. 4's graph for one call: per drone its local vertices [o_d, h_d, tasks…], the weight
-    matrix w_ij|d over them and the service times s_j|d of its tasks."""
+    """Eq. 4's graph: per drone its local vertices [o_d, h_d, tasks…], the weight matrix w_ij|d
+    over them and the service times s_j|d of its tasks. Built over the mission's whole fleet
+    and task list; ``active`` drones and ``needed`` tasks are the ones this call assigns."""
 
     vehicles: list[Vehicle]
     nodes: list[TaskNode]
     local_tasks: list[list[int]]  # drone → global task index of local vertex 2, 3, …
     matrices: list[np.ndarray]
     service: list[list[float]]
+    active: list[bool]
+    needed: list[bool]
 
     def shape(self, integer: bool) -> Shape:
         return Shape(len(self.nodes), tuple(tuple(m) for m in self.local_tasks), integer)
 
+    def mine(self, d: int) -> list[int]:
+        """Local vertices (>= 2) of the needed tasks of active drone d."""
+        if not self.active[d]:
+            return []
+        return [2 + i for i, q in enumerate(self.local_tasks[d]) if self.needed[q]]
+
     def weights(self, edges: Sequence[tuple[int, int, int]]) -> np.ndarray:
-        return np.array([self.matrices[d][i, k] for d, i, k in edges])
+        """w_ij|d (0 for a drone not assigned in this call: its route o_d → h_d costs nothing)."""
+        return np.array([self.matrices[d][i, k] if self.active[d] else 0.0 for d, i, k in edges])
 
     def services(self) -> np.ndarray:
         """s_j|d in the order of :meth:`Shape.x_pairs`."""
         return np.array([s for d in range(len(self.vehicles)) for s in self.service[d]])
 
+    def allowed(self) -> np.ndarray:
+        """Upper bound of x_j|d: 1 if drone d is assigned in this call and task j is needed."""
+        return np.array([1.0 if self.active[d] and self.needed[q] else 0.0
+                         for d, mine in enumerate(self.local_tasks) for q in mine])
+
     def makespan_bound(self) -> float:
-        """M_lo = max_j min_d (w_{o_d j} + s_j|d + w_{j h_d}): every task costs its cheapest
-        capable drone at least that round trip (a valid bound that tightens the weak LP)."""
+        """M_lo = max_j min_d (w_{o_d j} + s_j|d + w_{j h_d}) over the needed tasks and active
+        drones: every task costs its cheapest capable drone at least that round trip (a valid
+        bound that tightens the weak LP)."""
         best = [min(self.matrices[d][0, 2 + i] + self.service[d][i] + self.matrices[d][2 + i, 1]
-                    for d in range(len(self.vehicles)) for i, qq in
-                    enumerate(self.local_tasks[d]) if qq == q)
-                for q in range(len(self.nodes))]
+                    for d in range(len(self.vehicles)) if self.active[d]
+                    for i, qq in enumerate(self.local_tasks[d]) if qq == q)
+                for q in range(len(self.nodes)) if self.needed[q]]
         return max(best, default=0.0)
 
+    def n_edges(self) -> int:
+        """Edge binaries of the assigned part (what HiGHS' root node works on after presolve)."""
+        sizes = [len(self.mine(d)) for d in range(len(self.vehicles)) if self.active[d]]
+        return sum(n * (n + 1) + 1 for n in sizes)
 
-def _graph(vehicles: Sequence[Vehicle], nodes: Sequence[TaskNode],
+
+def _graph(mission: Mission, vehicle_ids: Sequence[str], task_ids: Sequence[str] | None,
            origins: Mapping[str, Sequence[float]]) -> _Graph:
+    """The graph of the whole fleet and task list; ``vehicle_ids`` / ``task_ids`` are active."""
+    nodes = task_nodes(mission)
+    wanted = set(n.id for n in task_nodes(mission, task_ids))
+    active_ids = set(vehicle_ids)
     local_tasks, matrices, services = [], [], []
-    for veh in vehicles:
+    for veh in mission.vehicles:
         src = np.asarray(origins.get(veh.id, veh.start), dtype=float)
         home = np.asarray(veh.start, dtype=float)
         mine = [q for q, node in enumerate(nodes) if veh.can_serve(node.requires)]
         verts: list[TaskNode | np.ndarray] = [src, home] + [nodes[q] for q in mine]
         mat = np.zeros((len(verts), len(verts)))
-        for i, a in enumerate(verts):
-            for k, b in enumerate(verts):
-                if i != k and i != 1 and k != 0:  # nothing leaves the sink or enters the source
-                    mat[i, k] = _edge_time(veh, a, b)
+        if veh.id in active_ids:
+            for i, a in enumerate(verts):
+                for k, b in enumerate(verts):
+                    if i != k and i != 1 and k != 0:  # nothing leaves h_d or enters o_d
+                        if i < 2 or k < 2 or (nodes[mine[i - 2]].id in wanted
+                                              and nodes[mine[k - 2]].id in wanted):
+                            mat[i, k] = _edge_time(veh, a, b)
         local_tasks.append(mine)
         matrices.append(mat)
         services.append([service_time(nodes[q], veh) for q in mine])
-    return _Graph(list(vehicles), list(nodes), local_tasks, matrices, services)
+    return _Graph(list(mission.vehicles), nodes, local_tasks, matrices, services,
+                  active=[v.id in active_ids for v in mission.vehicles],
+                  needed=[n.id in wanted for n in nodes])
+
+
+def _local_search(graph: _Graph, total_weight: float) -> list[list[int]]:
+    """Local-search tours of the assigned part, as local vertices of the whole graph."""
+    drones = [d for d in range(len(graph.vehicles)) if graph.active[d]]
+    keep = {d: [0, 1, *graph.mine(d)] for d in drones}
+    needed = [q for q in range(len(graph.nodes)) if graph.needed[q]]
+    index = {q: n for n, q in enumerate(needed)}
+    tours = local_search_routes(
+        [graph.matrices[d][np.ix_(keep[d], keep[d])] for d in drones],
+        [[graph.service[d][i - 2] for i in keep[d][2:]] for d in drones],
+        [[index[graph.local_tasks[d][i - 2]] for i in keep[d][2:]] for d in drones],
+        len(needed), total_weight)
+    out: list[list[int]] = [[] for _ in graph.vehicles]
+    for d, tour in zip(drones, tours, strict=True):
+        out[d] = [keep[d][i] for i in tour]
+    return out
 
 
 def _mip_start(graph: _Graph, shape: Shape, tours: Sequence[Sequence[int]],
@@ -301,7 +348,8 @@ def _mip_start(graph: _Graph, shape: Shape, tours: Sequence[Sequence[int]],
             if k >= 2:
                 x[x_of[(d, graph.local_tasks[d][k - 2])]] = 1.0
                 remaining -= 1
-        routes.append(route_cost(graph.matrices[d], tour, graph.service[d]))
+        if graph.active[d]:
+            routes.append(route_cost(graph.matrices[d], tour, graph.service[d]))
     makespan = max(max(routes, default=0.0), graph.makespan_bound())
     value = makespan + total_weight * sum(routes)
     return {"z": z, "f": f, "x": x, "M": np.array([makespan])}, value
@@ -342,6 +390,10 @@ def assign_tasks(
     ``limits`` (or the ``time_limit`` / ``mip_rel_gap`` shorthands) say when HiGHS stops;
     ``verbose`` shows HiGHS' log (otherwise HiGHS is silent, banner included).
     Raises :class:`AssignmentError` if a task has no capable drone or HiGHS finds no solution.
+
+    The cvxpy model is the one of the whole fleet and task list (cached): drones and tasks left
+    out of this call are switched off by its parameters (x_j|d <= 0, Σ_d x_j|d >= 0, zero
+    weights), so every subset — an attrition reassignment in flight — reuses one compilation.
     """
     lim = limits or MilpLimits()
     if time_limit is not None or mip_rel_gap is not None:
@@ -356,29 +408,28 @@ def assign_tasks(
             raise AssignmentError(
                 f"task {node.id!r} requires {list(node.requires)} and no drone of "
                 f"{[v.id for v in vehicles]} has it")
-    graph = _graph(vehicles, nodes, origins)
+    graph = _graph(mission, [v.id for v in vehicles], [n.id for n in nodes], origins)
     # MIP start: greedy insertion + local search (a feasible, usually near-optimal tour)
-    tours = local_search_routes(graph.matrices, graph.service, graph.local_tasks, len(nodes),
-                                total_weight)
-    integer = len(graph.shape(True).edges()) <= lim.max_binaries
+    tours = _local_search(graph, total_weight)
+    integer = graph.n_edges() <= lim.max_binaries
     shape = graph.shape(integer)
-    start, heuristic_value = _mip_start(graph, shape, tours, total_weight)
     t_prep = time.perf_counter() - t0
     eq4 = model(shape)  # cached per shape; the first use imports cvxpy and builds the problem
     t_model = time.perf_counter() - t0 - t_prep
-    res = eq4.solve(graph.weights(eq4.edges), graph.services(), graph.makespan_bound(),
+    start, heuristic_value = _mip_start(graph, shape, tours, total_weight)
+    res = eq4.solve(Eq4Data(graph.weights(eq4.edges), graph.services(), graph.allowed(),
+                            np.array(graph.needed, dtype=float), graph.makespan_bound()),
                     total_weight, start if integer else None,
                     _highs_options(lim, integer, verbose), verbose)
     res.compile_time += t_model
     t_build = t_prep + res.compile_time
-    orders = [[graph.local_tasks[d][i - 2] for i in tour] for d, tour in enumerate(tours)]
     if not integer:  # too large for HiGHS' root node: the tours, certified by the LP bound
         bound = res.objective if res.status == "optimal" else float("nan")
         gap = (heuristic_value - bound) / heuristic_value if heuristic_value > 0 and \
             np.isfinite(bound) else float("nan")
         log.info("assignment model has %d edge binaries (> %d): local-search tours, gap %.1f%% "
-                 "to the LP bound", len(eq4.edges), lim.max_binaries, 100 * gap)
-        return _make_assignment(mission, graph, orders, origins, t_start, heuristic_value,
+                 "to the LP bound", graph.n_edges(), lim.max_binaries, 100 * gap)
+        return _make_assignment(mission, graph, tours, origins, t_start, heuristic_value,
                                 bound, gap, "heuristic", 0, lim, heuristic_value, t_build,
                                 res, [])
     objective, gap = res.objective, res.gap
@@ -389,7 +440,7 @@ def assign_tasks(
     else:  # stopped before HiGHS took the MIP start on: the start is a feasible assignment
         used = np.round(start["z"]).astype(int)
         objective, gap = heuristic_value, float("nan")
-    found, cycles = _extract_tours(eq4.edges, used, len(vehicles))
+    found, cycles = _extract_tours(eq4.edges, used, len(graph.vehicles))
     if cycles:  # cannot happen with the flow constraints; say so rather than fly a subtour
         raise AssignmentError("subtour elimination failed: cycles "
                               f"{[[graph.local_tasks[d][i - 2] for i in c] for d, c in cycles]}")
@@ -399,27 +450,34 @@ def assign_tasks(
                         f"{gap:.1%}): this assignment depends on the machine's speed")
         log.warning("assignment MILP hit the %g s wall-clock limit (gap %.1f%%): the result "
                     "depends on the machine's load", lim.time_limit, 100 * gap)
-    orders = [[graph.local_tasks[d][i - 2] for i in found[d]] for d in range(len(vehicles))]
-    return _make_assignment(mission, graph, orders, origins, t_start, objective, res.bound, gap,
+    tours = [found[d] for d in range(len(graph.vehicles))]
+    return _make_assignment(mission, graph, tours, origins, t_start, objective, res.bound, gap,
                             res.status, res.nodes, lim, heuristic_value, t_build, res, warnings)
 
 
 def _make_assignment(
-    mission: Mission, graph: _Graph, orders: Sequence[Sequence[int]],
+    mission: Mission, graph: _Graph, tours: Sequence[Sequence[int]],
     origins: Mapping[str, Sequence[float]], t_start: float, objective: float, bound: float,
     gap: float, status: str, nodes_explored: int, lim: MilpLimits, heuristic_value: float,
     t_build: float, res: Eq4Result, warnings: list[str],
 ) -> Assignment:
-    """Timed routes of the chosen tours and the solver's figures."""
+    """Timed routes of the chosen tours (local vertices of ``graph``) and the solver's
+    figures."""
     routes: dict[str, list[TaskVisit]] = {}
     returns: dict[str, float] = {}
     for d, veh in enumerate(graph.vehicles):
+        if not graph.active[d]:
+            continue
+        if any(i >= 2 and not graph.needed[graph.local_tasks[d][i - 2]] for i in tours[d]):
+            raise AssignmentError(f"{veh.id}: the MILP routed a task that was not asked for")
         src = np.asarray(origins.get(veh.id, veh.start), dtype=float)
-        visits, back = time_route(veh, [graph.nodes[q] for q in orders[d]], src, t_start)
+        route = [graph.nodes[graph.local_tasks[d][i - 2]] for i in tours[d]]
+        visits, back = time_route(veh, route, src, t_start)
         routes[veh.id] = visits
         returns[veh.id] = back
-    for node in graph.nodes:
-        if not any(v.task_id == node.id for vs in routes.values() for v in vs):
+    for q, node in enumerate(graph.nodes):
+        if graph.needed[q] and not any(v.task_id == node.id for vs in routes.values()
+                                       for v in vs):
             raise AssignmentError(f"task {node.id!r} not assigned")
     horizon = mission.horizon - mission.timing.home_hold
     for vid, back in returns.items():

@@ -7,7 +7,7 @@ the flow f_ij|d >= 0; per (drone, capable task): x_j|d; and the makespan M.
 
     minimise   M + γ Σ_d R_d,  R_d = Σ w_ij|d z_ij|d + Σ_j s_j|d x_j|d            (4a, balanced)
     s.t.       Σ_i z_ij|d = x_j|d,  Σ_k z_jk|d = x_j|d,  x_j|d ∈ [0, 1]          (4b)
-               Σ_d x_j|d >= 1                                                     (4c)
+               Σ_d x_j|d >= n_j,  x_j|d <= a_j|d                                  (4c)
                Σ_j z_{o_d j}|d = 1                                                (4d)
                Σ_j z_{j h_d}|d = 1                                                (4e)
                R_d <= M;  M >= M_lo                                               (makespan)
@@ -17,11 +17,16 @@ the flow f_ij|d >= 0; per (drone, capable task): x_j|d; and the makespan M.
 c_ij|d = τ_d − [i ∈ T] (τ_d: the tasks drone d can serve) and 0 into the sink: the flow counts
 the tasks still to serve, so every route is one tour o_d → … → h_d (no subtours).
 
+n_j = 1 for the tasks of this call (eq. 4c as the paper writes it) and a_j|d = 1 for its
+drones; with n_j = 0, a_j|d = 0 a task or a drone is switched off, so one model of the
+mission's whole fleet and task list serves every subset (a lost drone's survivors, the tasks
+left).
+
 One :class:`Eq4` is built per *shape* (which drone can serve which task, whether z is binary)
-and cached: the weights w, the service times s and the bound M_lo are cvxpy ``Parameter``\\ s
-(the problem is DPP), so a second solve of the same shape — attrition reassignment in flight,
-a replan, the planner run twice — skips cvxpy's compilation and only maps the parameters onto
-the cached matrices. The MIP start (the local-search tours) is handed to HiGHS through the
+and cached: w, s, a, n and the bound M_lo are cvxpy Parameters (the problem is DPP),
+so every later solve of the mission — attrition reassignment in flight, a replan, the planner
+run twice — skips cvxpy's compilation and only maps the parameters onto the cached matrices.
+The MIP start (the local-search tours) is handed to HiGHS through the
 warm-start path of cvxpy's HIGHS interface (``solver_cache``, which calls
 ``Highs.setSolution``); the HiGHS options (gap, node limit, threads, seed) are passed through
 cvxpy unchanged.
@@ -64,6 +69,19 @@ class Shape:
     def x_pairs(self) -> list[tuple[int, int]]:
         """(d, q): drone d may serve global task q (the x_j|d variables, in order)."""
         return [(d, q) for d, mine in enumerate(self.local_tasks) for q in mine]
+
+
+@dataclass
+class Eq4Data:
+    """The parameters of one solve: w_ij|d and s_j|d (s), the bound a_j|d of x_j|d (0 switches
+    a drone or a task off), the demand n_j of eq. 4c (1: task j must be served, 0: not part of
+    this call) and M_lo (s)."""
+
+    w: np.ndarray
+    s: np.ndarray
+    allow: np.ndarray
+    need: np.ndarray
+    m_lo: float
 
 
 @dataclass
@@ -130,12 +148,15 @@ class Eq4:
         self.gw = cp.Parameter(n_e, nonneg=True, name="gamma_w")  # γ w (DPP: no Parameter²)
         self.gs = cp.Parameter(n_x, nonneg=True, name="gamma_s")  # γ s
         self.m_lo = cp.Parameter(nonneg=True, name="M_lo")  # max_j min_d round trip
+        self.allow = cp.Parameter(n_x, nonneg=True, name="a")  # x_j|d <= a_j|d ∈ {0, 1}
+        self.need = cp.Parameter(shape.n_tasks, nonneg=True, name="n")  # Σ_d x_j|d >= n_j
         z, f, x, M = self.z, self.f, self.x, self.M
         route = drone_of_edge @ cp.multiply(self.w, z) + drone_of_x @ cp.multiply(self.s, x)
         self.constraints = {
             "4b in": enters @ z == x,
             "4b out": leaves @ z == x,
-            "4c": task_of_x @ x >= 1,
+            "4b x<=a": x <= self.allow,
+            "4c": task_of_x @ x >= self.need,
             "4d": from_source @ z == 1,
             "4e": into_sink @ z == 1,
             "makespan": route <= M,
@@ -150,9 +171,8 @@ class Eq4:
         self.lock = threading.Lock()
         self.build_time = time.perf_counter() - t0
 
-    def solve(self, w: np.ndarray, s: np.ndarray, m_lo: float, gamma: float,
-              start: Mapping[str, np.ndarray] | None, options: Mapping[str, Any],
-              verbose: bool = False) -> Eq4Result:
+    def solve(self, data: Eq4Data, gamma: float, start: Mapping[str, np.ndarray] | None,
+              options: Mapping[str, Any], verbose: bool = False) -> Eq4Result:
         """Set the parameters, hand ``start`` (values of z, f, x, M) to HiGHS as its MIP start
         and solve with ``options`` (HiGHS option names) through cvxpy's HIGHS interface."""
         import cvxpy as cp
@@ -160,12 +180,14 @@ class Eq4:
 
         with self.lock:
             t0 = time.perf_counter()
-            self.w.value, self.s.value = np.asarray(w, float), np.asarray(s, float)
+            self.w.value, self.s.value = np.asarray(data.w, float), np.asarray(data.s, float)
             self.gw.value, self.gs.value = gamma * self.w.value, gamma * self.s.value
-            self.m_lo.value = float(m_lo)
-            data, chain, _inverse = self.problem.get_problem_data(cp.HIGHS)
-            columns = data["param_prob"].var_id_to_col
-            n_col = data["c"].shape[0]
+            self.allow.value = np.asarray(data.allow, float)
+            self.need.value = np.asarray(data.need, float)
+            self.m_lo.value = float(data.m_lo)
+            problem, chain, _inverse = self.problem.get_problem_data(cp.HIGHS)
+            columns = problem["param_prob"].var_id_to_col
+            n_col = problem["c"].shape[0]
             cache: dict[str, Any] = {}
             if start is not None:
                 values = np.zeros(n_col)
@@ -180,7 +202,7 @@ class Eq4:
                                                            "solution": sol})
             compile_time = time.perf_counter() - t0
             t1 = time.perf_counter()
-            raw = chain.solver.solve_via_data(data, start is not None, verbose, dict(options),
+            raw = chain.solver.solve_via_data(problem, start is not None, verbose, dict(options),
                                               solver_cache=cache)
             solve_time = time.perf_counter() - t1
         name = str(raw["model_status"])

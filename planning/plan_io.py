@@ -18,8 +18,12 @@ topic                                 encoding    content (one message unless sa
 ``/stlfleet/pose/<vehicle>``          protobuf    foxglove.PoseInFrame per sample, log time t_k
 ====================================  ==========  =============================================
 
-Log times are t (mission clock) in nanoseconds from 0. :func:`write_plan` writes atomically
-(temporary file in the same folder, then ``os.replace``): on any error nothing is left at the
+Log times: a plan file is stamped at the plan's creation (wall clock, ``stats["created_unix_ns"]``,
+set when it is first written and kept when a plan read back is written again) plus the mission
+time t of each sample, so Foxglove shows the plan on the day it was made and its poses 0…T_N
+later, like a flight log (which embeds the plan at the flight's start wall time). The mission
+time itself is the ``t`` of ``/stlfleet/trajectory/<vehicle>`` (from 0). :func:`write_plan`
+writes atomically (:func:`planning.files.atomic_open`): on any error nothing is left at the
 target path. :func:`write_plan_channels` writes the same channels into an already open
 ``mcap.writer.Writer`` (the flight log embeds the plan this way); :func:`plan_from_mcap_reader`
 reads them back from an ``mcap`` reader. :func:`read_plan` raises :class:`PlanFileError` with one
@@ -30,14 +34,14 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
+import time
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from planning.files import atomic_open
 from planning.mission import MissionError, mission_from_dict, mission_to_dict
 from planning.trajectory import Plan, TaskVisit, VehicleTrajectory
 
@@ -69,8 +73,21 @@ class PlanFileError(ValueError):
     """A file that is not a readable plan; ``str()`` is one line naming the file."""
 
 
+CREATED_KEY = "created_unix_ns"  # Plan.stats key: wall time the plan was first written, ns
+
+
 def _ns(t: float) -> int:
     return max(0, int(round(t * 1e9)))
+
+
+def plan_stamp_ns(plan: Plan) -> int:
+    """The plan's creation wall time (ns since the Unix epoch), recorded in ``plan.stats`` the
+    first time it is asked for (so writing the same plan twice gives the same stamps)."""
+    value = plan.stats.get(CREATED_KEY)
+    if not isinstance(value, int) or value <= 0:
+        value = time.time_ns()
+        plan.stats[CREATED_KEY] = value
+    return value
 
 
 def _finite(value: Any) -> Any:
@@ -206,9 +223,9 @@ def write_plan_channels(writer: Any, plan: Plan, poses: bool = True,
                         log_time_offset_ns: int = 0) -> None:
     """Write the plan's channels (see module docstring) into an open ``mcap.writer.Writer``.
 
-    Every log_time / publish_time (and header stamp) is shifted by ``log_time_offset_ns``: 0 in
-    a plan file (mission time from 0), the flight's start wall time in a flight log, so that the
-    plan lies inside the flight's timeline (contract K5).
+    Every log_time / publish_time (and header stamp) is shifted by ``log_time_offset_ns``: the
+    plan's creation time in a plan file (:func:`plan_stamp_ns`), the flight's start wall time
+    in a flight log, so that the plan lies inside the flight's timeline.
     """
     from mcap_protobuf.schema import register_schema
 
@@ -253,24 +270,11 @@ def write_plan(plan: Plan, path: str | Path) -> Path:
     from mcap.writer import CompressionType, Writer
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as stream:
-            writer = Writer(stream, compression=CompressionType.ZSTD)
-            writer.start(profile="", library="stlfleet")
-            write_plan_channels(writer, plan)
-            writer.finish()
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    with atomic_open(path, "wb", mkdir=True) as stream:
+        writer = Writer(stream, compression=CompressionType.ZSTD)
+        writer.start(profile="", library="stlfleet")
+        write_plan_channels(writer, plan, log_time_offset_ns=plan_stamp_ns(plan))
+        writer.finish()
     return path
 
 

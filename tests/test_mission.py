@@ -21,7 +21,7 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import planning.mission as mission_module
+import planning.mission.loading as mission_loading
 from planning.mission import (
     MAX_MISSION_BYTES,
     MAX_VEHICLE_SAMPLES,
@@ -293,7 +293,7 @@ def _scenario_text() -> str:
 def test_deep_nesting_is_refused_without_recursion(tmp_path: Path, monkeypatch,
                                                    python_loader: bool) -> None:
     if python_loader:
-        monkeypatch.setattr(mission_module, "_loader_class", lambda: yaml.SafeLoader)
+        monkeypatch.setattr(mission_loading, "_loader_class", lambda: yaml.SafeLoader)
     for name, text in (("flow", "name: x\nworld: " + "[" * 100_000 + "]" * 100_000 + "\n"),
                        ("block", "".join("  " * i + "k:\n" for i in range(200))),
                        ("mapping", "a: " + "{b: " * 500 + "1" + "}" * 500 + "\n")):

@@ -17,18 +17,18 @@ GAMMA = 0.1
 def _brute_force(mission, vehicle_ids, task_ids, origins) -> float:
     """min over every split of the tasks to capable drones and every order of
     max(M_lo, max_d R_d) + γ Σ_d R_d: the objective (4a) by enumeration."""
-    vehicles = [mission.vehicle(v) for v in vehicle_ids]
-    nodes = task_nodes(mission, task_ids)
-    graph = assignment._graph(vehicles, nodes, origins)
+    graph = assignment._graph(mission, vehicle_ids, task_ids, origins)
     m_lo = graph.makespan_bound()
     best = float("inf")
-    choices = [[d for d in range(len(vehicles)) if q in graph.local_tasks[d]]
-               for q in range(len(nodes))]
+    drones = [d for d, v in enumerate(mission.vehicles) if v.id in vehicle_ids]
+    tasks = [q for q, node in enumerate(task_nodes(mission)) if node.id in task_ids]
+    choices = [[d for d in drones if q in graph.local_tasks[d]] for q in tasks]
     for owner in itertools.product(*choices):
-        per_drone = [[2 + graph.local_tasks[d].index(q) for q in range(len(nodes))
-                      if owner[q] == d] for d in range(len(vehicles))]
+        per_drone = [[2 + graph.local_tasks[d].index(q) for q, o in zip(tasks, owner,
+                                                                         strict=True) if o == d]
+                     for d in drones]
         routes = []
-        for d, mine in enumerate(per_drone):
+        for d, mine in zip(drones, per_drone, strict=True):
             routes.append(min(route_cost(graph.matrices[d], list(p), graph.service[d])
                               for p in itertools.permutations(mine)))
         best = min(best, max(max(routes), m_lo) + GAMMA * sum(routes))
@@ -50,21 +50,19 @@ def test_the_milp_is_optimal_against_brute_force(turbine, vehicle_ids, task_ids)
     assert a.heuristic_objective >= a.objective - 1e-9  # HiGHS started from the local search
 
 
-def test_the_model_names_the_papers_equations_and_is_cached_per_shape(turbine):
+def test_the_model_names_the_papers_equations_and_is_cached_per_mission(turbine):
     assign_tasks(turbine)
-    nodes = task_nodes(turbine)
-    graph = assignment._graph(list(turbine.vehicles), nodes, {})
-    shape = graph.shape(True)
+    shape = assignment._graph(turbine, turbine.vehicle_ids, None, {}).shape(True)
     eq4 = assignment_milp.model(shape)
     assert assignment_milp.model(shape) is eq4  # compiled once, reused
     assert {"4b in", "4b out", "4c", "4d", "4e", "makespan"} <= set(eq4.constraints)
     assert eq4.problem.is_dpp()
-    # another origin (attrition: the survivors where they are) is the same shape
-    moved = assignment._graph(list(turbine.vehicles), nodes, {"uav2": [1.0, 1.0, 3.0]})
-    assert assignment_milp.model(moved.shape(True)) is eq4
-    # a subset of drones is another shape
-    fewer = assignment._graph(list(turbine.vehicles)[:2], task_nodes(turbine, ["T1", "T2"]), {})
-    assert assignment_milp.model(fewer.shape(True)) is not eq4
+    # attrition: the survivors, where they are, with the tasks left, are the same shape (the
+    # lost drone and the served tasks are switched off by parameters)
+    later = assignment._graph(turbine, ["uav1", "uav3"], ["T1", "T2", "B1"],
+                              {"uav3": [1.0, 1.0, 3.0]})
+    assert assignment_milp.model(later.shape(True)) is eq4
+    assert later.allowed().sum() < len(later.shape(True).x_pairs())
 
 
 def test_a_cached_shape_gives_the_answer_of_a_fresh_compile(turbine):

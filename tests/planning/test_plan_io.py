@@ -82,7 +82,7 @@ def test_not_a_plan(tmp_path):
 def test_write_is_atomic(tmp_path, turbine_plan, monkeypatch):
     target = tmp_path / "plan.mcap"
 
-    def boom(writer, plan, poses=True):
+    def boom(writer, plan, poses=True, log_time_offset_ns=0):
         raise RuntimeError("disk on fire")
 
     monkeypatch.setattr(plan_io, "write_plan_channels", boom)
