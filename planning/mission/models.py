@@ -43,6 +43,10 @@ VEHICLE_ID_PATTERN = r"^[A-Za-z0-9_-]{1,32}$"
 ID_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
 VEHICLE_URL_SCHEMES = ("udpin", "udp", "udpout", "tcp", "tcpin", "serial")
 HEADING_MIN, HEADING_MAX = -math.pi, 2.0 * math.pi  # [−π, 2π): [−π, π] ∪ [0, 2π)
+DEFAULT_YAW_RATE = math.radians(45.0)  # rad/s (PX4 MPC_YAWRAUTO_MAX, ATC_SLEW_YAW: 60°/s)
+DEFAULT_YAW_ACCELERATION = math.radians(270.0)  # rad/s² (ArduCopter ATC_ACCEL_Y_MAX default)
+MAX_YAW_RATE = 2.0 * math.pi  # rad/s: 360°/s (PX4's MPC_YAWRAUTO_MAX range ends there)
+MAX_YAW_ACCELERATION = 4.0 * math.pi  # rad/s²: 720°/s² (ATC_ACCEL_Y_MAX's range)
 
 # ---- the planner's memory, measured (tests/inputs/planner_memory.py, peak RSS of `plan`) ------
 # Least-squares fit over 9 sizes of the wind-turbine scenario (131–1041 samples, 3–6 drones,
@@ -279,11 +283,38 @@ class AxisLimits(_Model):
         return np.asarray(self.max, dtype=float)
 
 
+def _yaw_bound(value: float | None, what: str, most: float, unit: str) -> float | None:
+    if value is not None and value > most:
+        hint = (f"; {value:g}°{unit[3:]} would be {math.radians(value):.4f} {unit}"
+                if value <= math.degrees(most) else "")
+        raise ValueError(f"{value:g} {unit} is above the {most:.4f} {unit} a {what} may have "
+                         f"({math.degrees(most):.0f}°{unit[3:]}): give radians{hint}")
+    return value
+
+
 class Limits(_Model):
-    """Velocity (m/s) and acceleration (m/s²) bounds of a drone (eq. 5 constraints)."""
+    """Velocity (m/s) and acceleration (m/s²) bounds of a drone (eq. 5 constraints), and the
+    bounds of its heading profile: yaw rate |ψ̇| (rad/s) and yaw acceleration |ψ̈| (rad/s²).
+
+    The yaw defaults fit stock autopilots with a margin: PX4 (main) limits the yaw setpoint's
+    rate to ``MPC_YAWRAUTO_MAX`` = 60°/s in autonomous modes, ArduCopter slews its yaw target
+    at ``ATC_SLEW_YAW`` = 6000 cdeg/s (60°/s) and accelerates it at ``ATC_ACCEL_Y_MAX`` =
+    27000 cdeg/s² (270°/s²); the planner asks for at most 45°/s and 270°/s² by default."""
 
     velocity: AxisLimits
     acceleration: AxisLimits
+    yaw_rate: PositiveFloat = DEFAULT_YAW_RATE
+    yaw_acceleration: PositiveFloat | None = DEFAULT_YAW_ACCELERATION
+
+    @field_validator("yaw_rate")
+    @classmethod
+    def _yaw_rate(cls, value: float) -> float:
+        return _yaw_bound(value, "yaw rate", MAX_YAW_RATE, "rad/s")  # type: ignore[return-value]
+
+    @field_validator("yaw_acceleration")
+    @classmethod
+    def _yaw_acceleration(cls, value: float | None) -> float | None:
+        return _yaw_bound(value, "yaw acceleration", MAX_YAW_ACCELERATION, "rad/s²")
 
 
 def _host_problem(host: str) -> str | None:

@@ -5,6 +5,7 @@ inside it, links distinct, separation) and the planner's memory estimate; the on
 from __future__ import annotations
 
 import itertools
+import math
 import os
 from collections.abc import Iterable
 from pathlib import Path
@@ -127,6 +128,11 @@ def _geometry_errors(m: Mission) -> Iterable[tuple[str, str]]:
                         f"vehicles[{i}].relaxed_limits.{kind}",
                         "relaxed limits must not be tighter than the nominal limits",
                     )
+            for kind in ("yaw_rate", "yaw_acceleration"):
+                base_yaw, relaxed_yaw = getattr(v.limits, kind), getattr(v.relaxed_limits, kind)
+                if base_yaw is not None and (relaxed_yaw or math.inf) < base_yaw:
+                    yield (f"vehicles[{i}].relaxed_limits.{kind}",
+                           f"{relaxed_yaw:g} is tighter than the nominal {base_yaw:g}")
         url = v.url.lower().replace("udp://", "udpin://")
         if url in links:
             other = m.vehicles[links[url]]

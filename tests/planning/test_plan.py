@@ -39,7 +39,10 @@ def test_limits_at_every_sample(turbine, turbine_plan):
                            atol=1e-9)
         assert np.allclose(tr.v[1:], tr.v[:-1] + ts * tr.a[:-1], atol=1e-9)
         assert np.all(np.isfinite(tr.yaw))
-        assert np.max(np.abs(np.diff(tr.yaw))) <= np.pi / 2 * ts + 1e-9
+        # the heading obeys the vehicle's yaw-rate and yaw-acceleration bounds
+        yaw = np.unwrap(tr.yaw)
+        assert np.max(np.abs(np.diff(yaw))) <= lim.yaw_rate * ts + 1e-9
+        assert np.max(np.abs(np.diff(yaw, 2))) <= lim.yaw_acceleration * ts**2 + 1e-9
 
 
 def test_separation_and_blade_band(turbine, turbine_plan):
