@@ -282,18 +282,6 @@ def flight_time(start: Sequence[float], goal: Sequence[float], limits: Limits) -
     )
 
 
-def flight_time_matrix(points: np.ndarray, limits: Limits) -> np.ndarray:
-    """W[i, k] = flight_time(points[i], points[k]) for an (n, 3) array of points."""
-    points = np.asarray(points, dtype=float)
-    n = len(points)
-    out = np.zeros((n, n))
-    for i in range(n):
-        for k in range(n):
-            if i != k:
-                out[i, k] = flight_time(points[i], points[k], limits)
-    return out
-
-
 def rest_to_rest_time(distance: float, v_max: float, a_up: float, a_down: float) -> float:
     """Closed form of a rest-to-rest transfer over ``distance`` >= 0 (trapezoid or triangle)."""
     c = 0.5 * (1.0 / a_up + 1.0 / a_down)

@@ -424,11 +424,6 @@ def _home_specs(mission: Mission, scope: Sequence[str], n: int) -> list[SubSpec]
     return out
 
 
-def mission_spec(mission: Mission, **kwargs: Any) -> MissionSpec:
-    """Shorthand for :meth:`MissionSpec.build`."""
-    return MissionSpec.build(mission, **kwargs)
-
-
 def smooth_robustness_of(
     mission: Mission, positions: Mapping[str, Any], weighted: bool = False
 ) -> float:

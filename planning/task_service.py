@@ -166,10 +166,6 @@ class ServiceTracker:
         self._notify(vehicle, newly)
         return newly
 
-    def add_grid(self, vehicle: str, k: int, p: Any) -> list[str]:
-        """Add the grid sample p_vehicle(t_k) directly (k consecutive per vehicle)."""
-        return self.add_block(vehicle, k, np.asarray(p, dtype=float).reshape(1, 3))
-
     def add_block(self, vehicle: str, k0: int, p: Any) -> list[str]:
         """Add the grid samples p_vehicle(t_k), k = k0, k0 + 1, … (consecutive with what came
         before; one region test per unit for the whole block); returns the units that became

@@ -1,6 +1,6 @@
 """Mission files: the built-in scenarios load; bad files fail with one line naming the field.
 
-One regression test per case of issue 12 (mission files): inf/NaN, huge horizons, tiny ts, deep
+One regression test per case of a bad mission file: inf/NaN, huge horizons, tiny ts, deep
 nesting, undecodable bytes, FIFOs and devices, the size limit, duplicate keys, bad ids, bad URL
 schemes, headings in degrees, a start on the workspace floor; and the new vehicle fields of
 contract K2. The same cases run through the CLI in ``tests/inputs/``.
@@ -105,7 +105,7 @@ CASES = [
      "vehicles[2].start", "not inside the home box"),
     ("horizon not multiple", lambda d: d["timing"].update(horizon=13.01),
      "timing", "whole number"),
-    # issue 12: numbers
+    # numbers
     ("horizon inf", lambda d: d["timing"].update(horizon=math.inf),
      "timing.horizon", "not a finite number"),
     ("horizon 1e308", lambda d: d["timing"].update(horizon=1e308),

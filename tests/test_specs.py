@@ -369,7 +369,7 @@ def test_shipped_scenario_builds_the_full_formula():
         t.contains(v.start) for v in mission.vehicles) for t in mission.targets)
 
 
-# ---- λ per level, whole specs, task activation, blade sides as tasks (issue 13) -------------
+# ---- λ per level, whole specs, task activation, blade sides as tasks ---------------------------
 
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402

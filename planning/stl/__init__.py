@@ -3,10 +3,11 @@
 * :mod:`planning.stl.formula`  — the syntax tree and fluent builder (predicates, ¬ ∧ ∨ ⇒ □ ◇ ○ U)
 * :mod:`planning.stl.exact`    — exact robustness ρ (paper §4.2), numpy, signal at every t_k
 * :mod:`planning.stl.smooth`   — smooth robustness ρ̃ (paper §4.3), numpy or CasADi
-* :mod:`planning.stl.weighted` — wSTL robustness ^wρ, ^wρ̃ (paper §4.4, §5.4)
+* :mod:`planning.stl.weighted` — the wSTL scales (paper §4.4, §5.4)
+* :mod:`planning.stl.weighted_semantics` — wSTL robustness ^wρ, ^wρ̃ (exact and smooth, weighted)
 * :mod:`planning.stl.signals`  — signals, intervals in steps, finite-trace clipping
 
-See ``planning/stl/API.md`` for a summary.
+See ``docs/stl_api.md`` for a summary of the API.
 """
 
 from planning.stl.exact import Witness, binding_sample, robustness, robustness_signal
@@ -35,7 +36,7 @@ from planning.stl.formula import (
 )
 from planning.stl.signals import Interval, Signals, steps
 from planning.stl.smooth import smooth_robustness, smooth_robustness_signal
-from planning.stl.weighted import (
+from planning.stl.weighted_semantics import (
     weighted_robustness,
     weighted_robustness_signal,
     weighted_smooth_robustness,

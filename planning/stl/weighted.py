@@ -24,18 +24,18 @@ Smooth version: sign(ρ) is replaced by tanh(k ρ) with gain k (default k = λ):
 
 then the soft-min / soft-max of :mod:`planning.stl.smooth` combine the scaled arguments.
 With equal weights s̃ ≡ 1, so the weighted smooth robustness equals the smooth robustness.
+
+This module holds the scales only (used by :mod:`planning.stl.exact` and
+:mod:`planning.stl.smooth`); the weighted semantics themselves are in
+:mod:`planning.stl.weighted_semantics`.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
-
-if TYPE_CHECKING:
-    from planning.stl.formula import Formula
-    from planning.stl.signals import Signals
 
 
 def conjunction_scales(weights: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
@@ -81,32 +81,3 @@ def smooth_scaled_vector(
     mid = ops.constant((positive + negative) / 2)
     half = ops.constant((positive - negative) / 2)
     return (mid + half * ops.tanh(gain * rho)) * rho
-
-
-def weighted_robustness(formula: Formula, signals: Signals, t: int = 0) -> float:
-    """Exact weighted robustness ^wρ_φ(x, t_k) at step ``t``."""
-    from planning.stl.exact import robustness
-
-    return robustness(formula, signals, t, weighted=True)
-
-
-def weighted_robustness_signal(formula: Formula, signals: Signals) -> np.ndarray:
-    """Exact weighted robustness at every t_k."""
-    from planning.stl.exact import robustness_signal
-
-    return robustness_signal(formula, signals, weighted=True)
-
-
-def weighted_smooth_robustness(
-    formula: Formula,
-    signals: Signals,
-    smoothing: float,
-    t: int = 0,
-    tanh_gain: float | None = None,
-) -> Any:
-    """Smooth weighted robustness ^wρ̃_φ at step ``t``: float (numpy) or CasADi expression."""
-    from planning.stl.smooth import smooth_robustness
-
-    return smooth_robustness(
-        formula, signals, smoothing, t, weighted=True, tanh_gain=tanh_gain
-    )

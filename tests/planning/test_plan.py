@@ -98,7 +98,7 @@ def test_unreachable_target_is_reported(turbine):
 
 
 def test_eq5_margin_met_with_the_smooth_robustness_reported(turbine, turbine_plan):
-    """Issue 13 §1: the default scenario meets eq. 5 (ρ̃ >= ζ) on the plan's own samples, with
+    """The default scenario meets eq. 5 (ρ̃ >= ζ) on the plan's own samples, with
     ρ̃ <= ρ (sound), and the report's ρ̃ is the mission's ρ̃ recomputed independently."""
     from planning.specs import smooth_robustness_of
 

@@ -34,7 +34,7 @@ def test_plan_json(tmp_path, capfd, turbine_plan):
 
 
 def test_solver_banners_stay_off_without_verbose(tmp_path):
-    """Regression (issue 12): the HiGHS banner appeared in the middle of the plan output. A
+    """Regression: the HiGHS banner appeared in the middle of the plan output. A
     fresh process (the banner is printed once per process) shows neither solver's banner."""
     out = tmp_path / "plan.mcap"
     res = subprocess.run([sys.executable, "-m", "executor", "plan",
@@ -59,7 +59,7 @@ def test_bad_mission_exit_2(tmp_path, capfd):
 
 @pytest.mark.parametrize("target", ["dir", "/proc/nope/plan.mcap"])
 def test_output_path_checked_before_planning(tmp_path, capfd, target):
-    """Regression (issue 12): `-o DIR` and `-o /proc/nope/x` were tracebacks after seconds of
+    """Regression: `-o DIR` and `-o /proc/nope/x` were tracebacks after seconds of
     planning; now exit 2 and one line naming --output, before any planning."""
     out = str(tmp_path) if target == "dir" else target
     rc = main(["plan", str(builtin_scenario("wind_turbine")), "-o", out])
@@ -79,7 +79,7 @@ def test_help_says_which_weighting_is_the_default(capsys):
 
 
 def test_infeasible_json_says_what_is_assigned_and_what_is_served(tmp_path, capfd, turbine):
-    """Regression (issue 12): the JSON of an infeasible plan listed every target as assigned;
+    """Regression: the JSON of an infeasible plan listed every target as assigned;
     it now also says which tasks are served (exact ρ > 0) and which are not, with their ρ."""
     data = mission_to_dict(turbine)
     near = next(t for t in data["targets"] if t["id"] == "T2")

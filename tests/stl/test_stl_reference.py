@@ -304,7 +304,7 @@ def test_binding_sample_carries_the_robustness(phi, x, t):
     assert robustness_signal(w.predicate, x)[w.step] == pytest.approx(w.value, abs=1e-12)
 
 
-# ---- λ per level (issue 13 §1) --------------------------------------------------------------
+# ---- λ per level --------------------------------------------------------------------------
 
 LEVEL_LAMBDAS = st.sampled_from([0.5, 3.0, 10.0, 40.0, 100.0])
 smoothings = st.builds(Smoothing, LEVEL_LAMBDAS, LEVEL_LAMBDAS, LEVEL_LAMBDAS, LEVEL_LAMBDAS)
