@@ -2,8 +2,8 @@
 
 One regression test per case of a bad mission file: inf/NaN, huge horizons, tiny ts, deep
 nesting, undecodable bytes, FIFOs and devices, the size limit, duplicate keys, bad ids, bad URL
-schemes, headings in degrees, a start on the workspace floor; and the new vehicle fields of
-contract K2. The same cases run through the CLI in ``tests/inputs/``.
+schemes, headings in degrees, a start on the workspace floor; and the vehicle fields (signing
+key, drag feed-forward, home tolerance). The same cases run through the CLI in ``tests/inputs/``.
 """
 
 from __future__ import annotations
@@ -158,7 +158,7 @@ CASES = [
         d["world"]["workspace"].update(max=[1.2, 3.5, 6.0]),
         d["blades"].clear(), d["targets"].clear()),
      "vehicles[1].start", "x = 1.2 is on the workspace east face"),
-    # contract K2 fields
+    # vehicle fields: signing key, drag feed-forward, home tolerance
     ("signing key is a secret", lambda d: d["vehicles"][0].update(signing_key="ab" * 32),
      "vehicles[0].signing_key", "secret key, not the path"),
     ("signing key empty", lambda d: d["vehicles"][0].update(signing_key=" "),
@@ -221,7 +221,7 @@ def test_start_on_the_floor_message_says_what_to_change(raw: dict) -> None:
     assert "ws.uav2" in msg and "give a start z above 0" in msg
 
 
-# ---- the vehicle fields of contract K2 ----------------------------------------------------------
+# ---- the vehicle fields -------------------------------------------------------------------------
 
 
 def test_new_vehicle_fields_default_and_round_trip(raw: dict) -> None:

@@ -34,14 +34,18 @@ Vehicles (at most :data:`MAX_VEHICLES`)
   ``udpin``), PORT 1–65535, HOST an IPv4 address or a host name (pymavlink cannot use IPv6), no
   path, query or user; or ``serial:///dev/ttyUSB0:57600`` (``?baud=N`` also accepted). Two
   vehicles on the same URL need distinct explicit ``sysid``.
-  ``signing_key`` (optional): path of the vehicle's MAVLink 2 signing key file (contract K1: 64
-  hex characters); ``~`` is expanded and a relative path is taken from the mission file's folder
+  ``signing_key`` (optional): path of the vehicle's MAVLink 2 signing key file (64 hex
+  characters); ``~`` is expanded and a relative path is taken from the mission file's folder
   (:func:`load_mission` stores it absolute). The file is read only when a link is opened; a value
   that *is* 64 hex characters is refused (the secret itself does not belong in a mission).
   ``drag_feedforward`` (optional): the initial linear drag coefficient k (1/s, 0 ≤ k ≤
   :data:`MAX_DRAG_FEEDFORWARD`): the acceleration setpoint becomes a + k·v; the online
   estimator starts from it. ``home_tolerance`` (default 0.5 m, 0–:data:`MAX_HOME_TOLERANCE`):
   how far outside its home box the preflight still accepts a vehicle on the ground.
+  ``limits.yaw_rate`` / ``limits.yaw_acceleration`` bound the planned heading (rad/s at most
+  2π, rad/s² at most 4π; defaults 45°/s and 270°/s², within stock PX4 and ArduCopter); a value
+  in degrees is refused with its radian value. ``relaxed_limits`` are never tighter than
+  ``limits``.
   ``start``: the point the drone takes off to and where its plan begins (t = 0). It must be
   inside its home box and *strictly* inside the workspace: on a workspace face (e.g. z = 0 on
   the floor) the workspace specification ws.<id> would be exactly 0 at t = 0 and no plan could

@@ -98,6 +98,15 @@ def _thing_id(value: str) -> str:
 ThingId = Annotated[str, AfterValidator(_thing_id)]
 
 
+def _doc(text: str, unit: str | None = None, schema: dict[str, Any] | None = None,
+         **kwargs: Any) -> Any:
+    """A pydantic Field with its description and unit (docs/mission.md and the JSON Schema are
+    generated from them: :mod:`planning.mission.doc`); ``schema``: JSON Schema keywords of a
+    rule a validator checks (so editors see it too)."""
+    extra = ({"unit": unit} if unit else {}) | (schema or {})
+    return Field(description=text, json_schema_extra=extra or None, **kwargs)
+
+
 class _Model(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
@@ -105,8 +114,8 @@ class _Model(BaseModel):
 class Box(_Model):
     """Axis-aligned box {p : min <= p <= max} (ENU, metres)."""
 
-    min: Vec3
-    max: Vec3
+    min: Vec3 = _doc("lowest corner [x, y, z] (ENU)", "m")
+    max: Vec3 = _doc("highest corner [x, y, z] (ENU); above min on every axis", "m")
 
     @model_validator(mode="after")
     def _ordered(self) -> Box:
@@ -151,28 +160,31 @@ class Box(_Model):
 class GeodeticOrigin(_Model):
     """WGS-84 origin of the mission's ENU frame (degrees, metres above the ellipsoid)."""
 
-    lat: float = Field(ge=-90, le=90)
-    lon: float = Field(ge=-180, le=180)
-    alt: float = Field(ge=-1000, le=20000)
+    lat: float = _doc("latitude (WGS-84)", "deg", ge=-90, le=90)
+    lon: float = _doc("longitude (WGS-84)", "deg", ge=-180, le=180)
+    alt: float = _doc("altitude above the WGS-84 ellipsoid", "m", ge=-1000, le=20000)
 
 
 class World(_Model):
-    origin: GeodeticOrigin
-    workspace: Box
+    origin: GeodeticOrigin = _doc("geodetic origin of the ENU frame (where x = y = z = 0)")
+    workspace: Box = _doc("the box every drone must stay in (specification ws.<vehicle>)")
 
 
 class Obstacle(Box):
-    id: ThingId
-    kind: Literal["tower", "nacelle", "hub", "blade", "other"] = "other"
+    id: ThingId = _doc("obstacle id (unique in the mission; names obs.<vehicle> terms)")
+    kind: Literal["tower", "nacelle", "hub", "blade", "other"] = _doc(
+        "what the box stands for (drawing only)", default="other")
 
 
 class Target(Box):
     """A pylon target area (eq. 3e): stay inside for ``dwell`` seconds (T_ins)."""
 
-    id: ThingId
-    dwell: PositiveFloat = 1.0
-    heading: float | None = None
-    requires: tuple[str, ...] = ()
+    id: ThingId = _doc("target id (unique; names the specification tr.<id>)")
+    dwell: PositiveFloat = _doc("time T_ins to stay inside the box (eq. 3e); shorter than the "
+                                "horizon", "s", default=1.0)
+    heading: float | None = _doc("ENU yaw to face during the dwell, in [-π, 2π); none: free",
+                                 "rad", default=None)
+    requires: tuple[str, ...] = _doc("capabilities a drone needs to serve it", default=())
 
     @field_validator("heading")
     @classmethod
@@ -194,12 +206,13 @@ class BladeSide(_Model):
     during the sweep; ``leading_edge`` and ``rotor_shaft`` are the extreme points of the sweep.
     """
 
-    id: ThingId
-    surface_point: Vec3
-    normal: Vec3
-    coverage: Box
-    leading_edge: Vec3
-    rotor_shaft: Vec3
+    id: ThingId = _doc("side id (unique; names the specification bla.<id>)")
+    surface_point: Vec3 = _doc("a point of the side's surface plane", "m")
+    normal: Vec3 = _doc("outward normal of the surface (normalised on reading)")
+    coverage: Box = _doc("box the drone stays in during the sweep")
+    leading_edge: Vec3 = _doc("one extreme point of the sweep, inside the coverage box", "m")
+    rotor_shaft: Vec3 = _doc("the other extreme point of the sweep, inside the coverage box",
+                             "m")
 
     @field_validator("normal")
     @classmethod
@@ -223,12 +236,16 @@ class BladeSide(_Model):
 class Blade(_Model):
     """A blade whose sides are swept between leading edge and rotor shaft (eq. 3f)."""
 
-    id: ThingId
-    standoff: PositiveFloat = 2.5  # Γ_bla
-    margin: PositiveFloat = 1.0  # ε
-    sweep_time: PositiveFloat = 1.5  # T_bla
-    requires: tuple[str, ...] = ()
-    sides: tuple[BladeSide, ...] = Field(min_length=1, max_length=MAX_SIDES)
+    id: ThingId = _doc("blade id (unique; one task: every side by one drone)")
+    standoff: PositiveFloat = _doc("stand-off Γ_bla from the surface during a sweep", "m",
+                                   default=2.5)
+    margin: PositiveFloat = _doc("half-width ε of the stand-off band (Γ_bla ± ε)", "m",
+                                 default=1.0)
+    sweep_time: PositiveFloat = _doc("least duration T_bla of one side's sweep; shorter than the "
+                                     "horizon", "s", default=1.5)
+    requires: tuple[str, ...] = _doc("capabilities a drone needs to serve it", default=())
+    sides: tuple[BladeSide, ...] = _doc("the sides swept (1 to 16)", min_length=1,
+                                        max_length=MAX_SIDES)
 
     @property
     def band(self) -> tuple[float, float]:
@@ -239,8 +256,18 @@ class Blade(_Model):
 class AxisLimits(_Model):
     """Per-axis bounds: ``min`` < 0 < ``max`` on each ENU axis (asymmetric allowed)."""
 
-    min: Vec3
-    max: Vec3
+    min: Vec3 = _doc("lower bound per ENU axis, negative")
+    max: Vec3 = _doc("upper bound per ENU axis, positive")
+
+    @classmethod
+    def __get_pydantic_json_schema__(cls, core_schema: Any, handler: Any) -> dict[str, Any]:
+        """The object, or the shorthands the validator accepts: one magnitude or three."""
+        magnitude = {"type": "number", "exclusiveMinimum": 0, "maximum": MAX_LIMIT}
+        return {"anyOf": [
+            handler(core_schema),
+            dict(magnitude, description="one magnitude: ±value on every axis"),
+            {"type": "array", "items": magnitude, "minItems": 3, "maxItems": 3,
+             "description": "three magnitudes: ±value per axis"}]}
 
     @model_validator(mode="before")
     @classmethod
@@ -301,10 +328,13 @@ class Limits(_Model):
     at ``ATC_SLEW_YAW`` = 6000 cdeg/s (60°/s) and accelerates it at ``ATC_ACCEL_Y_MAX`` =
     27000 cdeg/s² (270°/s²); the planner asks for at most 45°/s and 270°/s² by default."""
 
-    velocity: AxisLimits
-    acceleration: AxisLimits
-    yaw_rate: PositiveFloat = DEFAULT_YAW_RATE
-    yaw_acceleration: PositiveFloat | None = DEFAULT_YAW_ACCELERATION
+    velocity: AxisLimits = _doc("velocity bounds per ENU axis (at most 100)", "m/s")
+    acceleration: AxisLimits = _doc("acceleration bounds per ENU axis (at most 100)", "m/s²")
+    yaw_rate: PositiveFloat = _doc("largest |ψ̇| of the planned heading (at most 2π); default "
+                                   "45°/s", "rad/s", default=DEFAULT_YAW_RATE)
+    yaw_acceleration: PositiveFloat | None = _doc(
+        "largest |ψ̈| of the planned heading (at most 4π; none: not bounded); default 270°/s²",
+        "rad/s²", default=DEFAULT_YAW_ACCELERATION)
 
     @field_validator("yaw_rate")
     @classmethod
@@ -393,21 +423,34 @@ def _vehicle_url(value: str) -> str:
 
 
 class Vehicle(_Model):
-    """A multirotor of the fleet and how to reach it over MAVLink (see the module docstring for
-    ``url``, ``signing_key``, ``drag_feedforward`` and ``home_tolerance``)."""
+    """A multirotor of the fleet and how to reach it over MAVLink (the rules for ``url``,
+    ``signing_key``, ``drag_feedforward`` and ``home_tolerance``: :mod:`planning.mission`)."""
 
-    id: str
-    url: Annotated[str, AfterValidator(_vehicle_url)] = "udpin://127.0.0.1:14540"
-    sysid: int | None = Field(default=None, ge=1, le=255)
-    autopilot: Literal["px4", "ardupilot"] = "px4"
-    start: Vec3
-    home: Box
-    limits: Limits
-    relaxed_limits: Limits | None = None
-    capabilities: tuple[str, ...] = ()
-    signing_key: str | None = None
-    drag_feedforward: float | None = Field(default=None, ge=0, le=MAX_DRAG_FEEDFORWARD)
-    home_tolerance: float = Field(default=0.5, ge=0, le=MAX_HOME_TOLERANCE)
+    id: str = _doc("vehicle id: 1-32 letters, digits, '_' or '-' (a key on the status bus)",
+                   schema={"pattern": VEHICLE_ID_PATTERN})
+    url: Annotated[str, AfterValidator(_vehicle_url)] = _doc(
+        "MAVLink link: SCHEME://HOST:PORT (udpin, udp, udpout, tcp, tcpin) or "
+        "serial:///dev/ttyUSB0:57600", default="udpin://127.0.0.1:14540")
+    sysid: int | None = _doc("MAVLink system id; needed when two vehicles share a link",
+                             default=None, ge=1, le=255)
+    autopilot: Literal["px4", "ardupilot"] = _doc("the autopilot's flavour", default="px4")
+    start: Vec3 = _doc("where the plan begins (t = 0): inside the home box, strictly inside "
+                       "the workspace", "m")
+    home: Box = _doc("home box: takeoff and landing area, held for T_hm at the end")
+    limits: Limits = _doc("nominal limits (eq. 5)")
+    relaxed_limits: Limits | None = _doc("limits for event-triggered replanning (paper §4.3), "
+                                         "not tighter than ``limits``; none: ``limits``",
+                                         default=None)
+    capabilities: tuple[str, ...] = _doc("what it carries (matched against ``requires``)",
+                                         default=())
+    signing_key: str | None = _doc("path of its MAVLink 2 signing key file (64 hex "
+                                   "characters); relative to the mission file", default=None)
+    drag_feedforward: float | None = _doc("initial linear drag coefficient k: the acceleration "
+                                          "setpoint becomes a + k·v", "1/s", default=None,
+                                          ge=0, le=MAX_DRAG_FEEDFORWARD)
+    home_tolerance: float = _doc("how far outside its home box the preflight still accepts "
+                                 "it on the ground", "m", default=0.5, ge=0,
+                                 le=MAX_HOME_TOLERANCE)
 
     @field_validator("id")
     @classmethod
@@ -437,9 +480,10 @@ class Vehicle(_Model):
 
 
 class Timing(_Model):
-    ts: PositiveFloat = 0.05  # Ts, s
-    horizon: PositiveFloat = 13.0  # T_N, s
-    home_hold: PositiveFloat = 1.0  # T_hm: time in the home box at the end (see planning/specs)
+    ts: PositiveFloat = _doc("sample and setpoint period Ts, in [0.01, 0.5)", "s", default=0.05)
+    horizon: PositiveFloat = _doc("mission horizon T_N, a whole number of ts", "s", default=13.0)
+    home_hold: PositiveFloat = _doc("time T_hm in the home box at the end, shorter than the "
+                                    "horizon", "s", default=1.0)
 
     @field_validator("ts")
     @classmethod
@@ -473,8 +517,10 @@ class Timing(_Model):
 
 
 class Safety(_Model):
-    separation: PositiveFloat = 1.0  # Γ_dis, m
-    replan_threshold: PositiveFloat = 1.0  # η, m
+    separation: PositiveFloat = _doc("least distance Γ_dis between two drones", "m",
+                                     default=1.0)
+    replan_threshold: PositiveFloat = _doc("tracking error η that triggers a replan", "m",
+                                           default=1.0)
 
 
 class PlannerSettings(_Model):
@@ -490,10 +536,13 @@ class PlannerSettings(_Model):
     Every choice is sound (ρ̃ <= ρ). ``None`` for a level means "the same as ``smoothing``".
     """
 
-    smoothing: PositiveFloat = 10.0  # λ of predicates and ⋀/⋁ inside a sub-spec (Table 2)
-    temporal_smoothing: PositiveFloat | None = 40.0  # λ of □/◇ windows
-    top_smoothing: PositiveFloat | None = 30.0  # λ of the ⋀ over the sub-specifications
-    margin: float = Field(default=0.2, ge=0)  # ζ: eq. 5 asks ρ̃ >= ζ
+    smoothing: PositiveFloat = _doc("λ of predicates and ⋀/⋁ inside a sub-specification "
+                                    "(paper Table 2)", "1/m", default=10.0)
+    temporal_smoothing: PositiveFloat | None = _doc("λ of □/◇ windows; none: ``smoothing``",
+                                                    "1/m", default=40.0)
+    top_smoothing: PositiveFloat | None = _doc("λ of the ⋀ over the sub-specifications; none: "
+                                               "``smoothing``", "1/m", default=30.0)
+    margin: float = _doc("ζ: eq. 5 asks ρ̃ >= ζ", "m", default=0.2, ge=0)
 
     @field_validator("smoothing", "temporal_smoothing", "top_smoothing")
     @classmethod
@@ -519,28 +568,32 @@ class PlannerSettings(_Model):
 class Weights(_Model):
     """wSTL weights per specification (paper Table 2, eq. 6)."""
 
-    ws: PositiveFloat = 1.0
-    obs: PositiveFloat = 1.0
-    dis: PositiveFloat = 1.0
-    tr: PositiveFloat = 1.0
-    bla: PositiveFloat = 1.0
-    hm: PositiveFloat = 1.0
+    ws: PositiveFloat = _doc("weight of the workspace specifications", default=1.0)
+    obs: PositiveFloat = _doc("weight of the obstacle avoidance specifications", default=1.0)
+    dis: PositiveFloat = _doc("weight of the separation specifications", default=1.0)
+    tr: PositiveFloat = _doc("weight of the target specifications", default=1.0)
+    bla: PositiveFloat = _doc("weight of the blade specifications", default=1.0)
+    hm: PositiveFloat = _doc("weight of the home-hold specifications", default=1.0)
 
 
 class Mission(_Model):
     """The whole inspection mission (paper §3, §5.1)."""
 
-    name: str = Field(pattern=r"^[A-Za-z0-9_\-]{1,64}$")
-    description: str = Field(default="", max_length=MAX_DESCRIPTION)
-    world: World
-    obstacles: tuple[Obstacle, ...] = Field(default=(), max_length=MAX_ITEMS)
-    targets: tuple[Target, ...] = Field(default=(), max_length=MAX_ITEMS)
-    blades: tuple[Blade, ...] = Field(default=(), max_length=MAX_ITEMS)
-    vehicles: tuple[Vehicle, ...] = Field(min_length=1, max_length=MAX_VEHICLES)
-    timing: Timing = Timing()
-    safety: Safety = Safety()
-    planner: PlannerSettings = PlannerSettings()
-    weights: Weights | None = None
+    name: str = _doc("mission name: 1-64 letters, digits, '_' or '-'",
+                     pattern=r"^[A-Za-z0-9_\-]{1,64}$")
+    description: str = _doc("free text", default="", max_length=MAX_DESCRIPTION)
+    world: World = _doc("the ENU frame and the workspace")
+    obstacles: tuple[Obstacle, ...] = _doc("boxes to avoid", default=(), max_length=MAX_ITEMS)
+    targets: tuple[Target, ...] = _doc("areas to inspect (eq. 3e)", default=(),
+                                       max_length=MAX_ITEMS)
+    blades: tuple[Blade, ...] = _doc("blades to sweep (eq. 3f)", default=(),
+                                     max_length=MAX_ITEMS)
+    vehicles: tuple[Vehicle, ...] = _doc("the fleet (1 to 100)", min_length=1,
+                                         max_length=MAX_VEHICLES)
+    timing: Timing = _doc("Ts, T_N, T_hm", default=Timing())
+    safety: Safety = _doc("Γ_dis, η", default=Safety())
+    planner: PlannerSettings = _doc("λ per level, ζ", default=PlannerSettings())
+    weights: Weights | None = _doc("wSTL weights (eq. 6); none: plain STL", default=None)
 
     @property
     def ts(self) -> float:
