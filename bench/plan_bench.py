@@ -10,6 +10,10 @@ Prints, for ``scenarios/wind_turbine.yaml``:
   process wall time including imports;
 * solver reused (one process, the NLP built once per mission shape): MILP, solve, total medians,
   iterations, exact robustness ρ and smooth robustness ρ̃ (eq. 5 asks ρ̃ >= ζ);
+* the assignment MILP (eq. 4, cvxpy + HiGHS) in a fresh process: cvxpy's import, the first
+  solve (compiling the mission's model), a second solve (the cached model: parameters only);
+* attrition reassignment: ``assign_tasks`` for the survivors of each single loss, from moved
+  positions, in a loop (what the replanner calls in flight after its warm-up), median and max;
 * peak memory (ru_maxrss);
 * the shipped larger scenarios (6 drones / 24 targets / 2 blades / T_N 30 s, and the paper's
   full-scale turbine), each planned in a fresh process;
@@ -25,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import statistics
 import subprocess
@@ -48,6 +53,45 @@ out["smooth"] = plan.stats["smooth_robustness"]; out["feasible"] = plan.feasible
 out["milp_status"] = plan.stats["milp"]["status"]; out["milp_gap"] = plan.stats["milp"]["gap"]
 print(json.dumps(out))
 """
+
+
+MILP = r"""
+import json, statistics, sys, time
+import numpy as np
+t0 = time.perf_counter()
+import cvxpy  # noqa: F401
+t_import = time.perf_counter() - t0
+from planning.assignment import MilpLimits, assign_tasks
+from planning.mission import builtin_scenario, load_mission
+m = load_mission(builtin_scenario(sys.argv[1]))
+t1 = time.perf_counter(); first = assign_tasks(m); t_first = time.perf_counter() - t1
+t1 = time.perf_counter(); again = assign_tasks(m); t_again = time.perf_counter() - t1
+req = {t.id: t.requires for t in m.targets} | {b.id: b.requires for b in m.blades}
+rows = []
+for rep in range(int(sys.argv[2])):
+    for lost in m.vehicle_ids:
+        surv = [v for v in m.vehicle_ids if v != lost]
+        tasks = [t for t in m.task_ids() if any(m.vehicle(v).can_serve(req[t]) for v in surv)]
+        origins = {v: np.asarray(m.vehicle(v).start) + [0.5, -0.3, 1.0 + 0.1 * rep] for v in surv}
+        t1 = time.perf_counter()
+        a = assign_tasks(m, vehicle_ids=surv, task_ids=tasks, origins=origins, t_start=4.0,
+                         limits=MilpLimits(time_limit=2.0))
+        rows.append((time.perf_counter() - t1, a.compile_time, a.solve_time, a.status))
+print(json.dumps({"import": t_import, "first": t_first, "first_compile": first.compile_time,
+                  "again": t_again, "again_compile": again.compile_time,
+                  "attrition_median": statistics.median(r[0] for r in rows),
+                  "attrition_max": max(r[0] for r in rows),
+                  "attrition_compile": statistics.median(r[1] for r in rows),
+                  "attrition_solve": statistics.median(r[2] for r in rows),
+                  "statuses": sorted({r[3] for r in rows}), "calls": len(rows)}))
+"""
+
+
+def milp_run(name: str, reps: int) -> dict[str, Any]:
+    """The MILP figures of a fresh process (see the module docstring)."""
+    res = subprocess.run([sys.executable, "-c", MILP, name, str(reps)], capture_output=True,
+                         text=True, cwd=ROOT, check=True)
+    return json.loads(res.stdout.strip().splitlines()[-1])
 
 
 def fresh_runs(name: str, runs: int) -> list[dict[str, Any]]:
@@ -147,6 +191,9 @@ def main() -> int:
     from planning.mission import builtin_scenario, load_mission
 
     mission = load_mission(builtin_scenario(args.scenario))
+    load = os.getloadavg()
+    print(f"machine: {os.cpu_count()} cores, load average {load[0]:.1f} / {load[1]:.1f} / "
+          f"{load[2]:.1f} (1 / 5 / 15 min) at the start")
     print(f"scenario {args.scenario}: {len(mission.vehicles)} drones, "
           f"{len(mission.targets)} targets, {len(mission.blades)} blades, "
           f"N = {mission.timing.steps}")
@@ -163,6 +210,13 @@ def main() -> int:
           f"{med(reused, 'iterations'):.0f}, exact ρ {med(reused, 'robustness'):+.3f}, ρ̃ "
           f"{med(reused, 'smooth'):+.3f} (ζ = {mission.planner.margin}), feasible "
           f"{all(r['feasible'] for r in reused)}")
+    milp = milp_run(args.scenario, 2 if args.quick else 5)
+    print(f"assignment MILP (fresh process): import cvxpy {milp['import']:.2f} s, first solve "
+          f"{milp['first']:.3f} s (cvxpy compile {milp['first_compile']:.3f} s), again "
+          f"{milp['again']:.3f} s (cvxpy {milp['again_compile']:.3f} s); attrition "
+          f"reassignment ({milp['calls']} calls): median {milp['attrition_median']:.3f} s, max "
+          f"{milp['attrition_max']:.3f} s (cvxpy {milp['attrition_compile']:.3f} s, HiGHS "
+          f"{milp['attrition_solve']:.3f} s), {', '.join(milp['statuses'])}", flush=True)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak memory (this process) {peak:.0f} MB")
     for name in ("wind_turbine_6", "wind_turbine_full"):
@@ -176,6 +230,8 @@ def main() -> int:
               f"{med(rows, 'iterations'):.0f} it.), exact ρ {med(rows, 'robustness'):+.3f}, ρ̃ "
               f"{med(rows, 'smooth'):+.3f}, feasible {all(r['feasible'] for r in rows)}",
               flush=True)
+    load = os.getloadavg()
+    print(f"load average at the end {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f}")
     if not args.no_scaling:
         print("scaling (synthetic missions, one run each):")
         scaling(mission, args.quick)
