@@ -432,15 +432,26 @@ def assign_tasks(
         return _make_assignment(mission, graph, tours, origins, t_start, heuristic_value,
                                 bound, gap, "heuristic", 0, lim, heuristic_value, t_build,
                                 res, [])
+    tours, objective, gap, warnings = _incumbent(graph, eq4.edges, res, start["z"],
+                                                 heuristic_value, lim)
+    return _make_assignment(mission, graph, tours, origins, t_start, objective, res.bound, gap,
+                            res.status, res.nodes, lim, heuristic_value, t_build, res, warnings)
+
+
+def _incumbent(graph: _Graph, edges: Sequence[tuple[int, int, int]], res: Eq4Result,
+               start_z: np.ndarray, heuristic_value: float, lim: MilpLimits
+               ) -> tuple[list[list[int]], float, float, list[str]]:
+    """HiGHS' answer as tours (or the MIP start when HiGHS stopped before taking it), with its
+    objective, gap and warnings."""
     objective, gap = res.objective, res.gap
     if res.z is not None:
         used = np.round(res.z).astype(int)
     elif res.status == "infeasible":
         raise AssignmentError(f"assignment MILP is {res.status}")
     else:  # stopped before HiGHS took the MIP start on: the start is a feasible assignment
-        used = np.round(start["z"]).astype(int)
+        used = np.round(start_z).astype(int)
         objective, gap = heuristic_value, float("nan")
-    found, cycles = _extract_tours(eq4.edges, used, len(graph.vehicles))
+    found, cycles = _extract_tours(edges, used, len(graph.vehicles))
     if cycles:  # cannot happen with the flow constraints; say so rather than fly a subtour
         raise AssignmentError("subtour elimination failed: cycles "
                               f"{[[graph.local_tasks[d][i - 2] for i in c] for d, c in cycles]}")
@@ -450,9 +461,7 @@ def assign_tasks(
                         f"{gap:.1%}): this assignment depends on the machine's speed")
         log.warning("assignment MILP hit the %g s wall-clock limit (gap %.1f%%): the result "
                     "depends on the machine's load", lim.time_limit, 100 * gap)
-    tours = [found[d] for d in range(len(graph.vehicles))]
-    return _make_assignment(mission, graph, tours, origins, t_start, objective, res.bound, gap,
-                            res.status, res.nodes, lim, heuristic_value, t_build, res, warnings)
+    return [found[d] for d in range(len(graph.vehicles))], objective, gap, warnings
 
 
 def _make_assignment(

@@ -80,6 +80,12 @@ def _geometry_errors(m: Mission) -> Iterable[tuple[str, str]]:
                 yield (f"blades[{i}].sides[{j}].id",
                        f"duplicate id {side.id!r} (also in {ids[side.id]})")
             ids[side.id] = f"blades[{i}].sides"
+    yield from _task_errors(m)
+    yield from _vehicle_errors(m)
+
+
+def _task_errors(m: Mission) -> Iterable[tuple[str, str]]:
+    """Targets and blades: inside the workspace, servable, fitting the horizon."""
     ws = m.world.workspace
     for i, t in enumerate(m.targets):
         if not ws.contains_box(t):
@@ -109,6 +115,11 @@ def _geometry_errors(m: Mission) -> Iterable[tuple[str, str]]:
                 point = getattr(side, name)
                 if not side.coverage.contains(point):
                     yield f"{where}.{name}", f"{list(point)} is not inside the coverage box"
+
+
+def _vehicle_errors(m: Mission) -> Iterable[tuple[str, str]]:
+    """Vehicles: start in the home box and strictly in the workspace, limits, links, spacing."""
+    ws = m.world.workspace
     links: dict[str, int] = {}
     for i, v in enumerate(m.vehicles):
         if not v.home.contains(v.start):
