@@ -2,9 +2,16 @@
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import pytest
 
-from planning.mission import builtin_scenario, load_mission
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # tests/ helpers: signal_guard, ports
+
+from planning.mission import builtin_scenario, load_mission  # noqa: E402
+
+pytest_plugins = ["signal_guard"]
 
 
 @pytest.fixture(scope="session")
