@@ -30,8 +30,9 @@ def _free(port: int) -> bool:
     return True
 
 
-def free_block(n: int, span: int = 1, lo: int = 20000, hi: int = 60000) -> int:
-    """A base port b with b … b + n·span − 1 all free (UDP and TCP)."""
+def free_block(n: int, span: int = 1, lo: int = 20000, hi: int = 32000) -> int:
+    """A base port b with b … b + n·span − 1 all free (UDP and TCP), below the kernel's
+    ephemeral range (32768–60999) so that no port the kernel hands out later collides."""
     rng = random.Random()
     for _ in range(500):
         base = rng.randrange(lo, hi - n * span)
