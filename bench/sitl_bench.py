@@ -3,7 +3,7 @@ simulated-time / wall-time ratio and sustained telemetry rate.
 
     python bench/sitl_bench.py [--quick] [--figures-only | --speed-only] [--seeds N]
 
-0. figures (sitl_mock.figures, in process, medians over seeds for PX4 with its realism on):
+0. figures (tests/sitl/mock_figures.py, in process, medians over seeds, PX4 realism on):
    3 m step and 3 m climb, the "Why PX4 lags" table (8 m line at 1 m/s, per kind of setpoint),
    circle tracking, hover wander, timings; for ArduPilot the 3 m step and tracking. Each line
    shows the reference measured on real PX4 SIH / ArduCopter SITL (issue 15).
@@ -200,7 +200,9 @@ def _median(fn, seeds: int) -> dict[str, float]:
 def print_figures(seeds: int) -> None:
     import logging
 
-    from sitl_mock import figures as F
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests",
+                                    "sitl"))
+    import mock_figures as F
 
     logging.getLogger("sitl_mock").setLevel(logging.ERROR)
     print(f"figures (PX4: medians over {seeds} seeds, realism on; reference = real PX4 SIH / "

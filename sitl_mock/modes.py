@@ -37,27 +37,7 @@ def px4_custom_mode(name: str) -> int:
     return (main << 16) | (sub << 24)
 
 
-def px4_mode_from_custom(custom_mode: int) -> str | None:
-    main = (custom_mode >> 16) & 0xFF
-    sub = (custom_mode >> 24) & 0xFF
-    if main != 4:
-        sub = 0
-    return _PX4_BY_CODE.get((main, sub))
-
-
 def px4_mode_from_main_sub(main: int, sub: int) -> str | None:
     if main != 4:
         sub = 0
     return _PX4_BY_CODE.get((main, sub))
-
-
-def ap_mode_from_number(number: int) -> str | None:
-    return _AP_BY_NUMBER.get(number)
-
-
-def custom_mode(autopilot: str, name: str) -> int:
-    return px4_custom_mode(name) if autopilot == "px4" else AP_MODES[name]
-
-
-def mode_from_custom(autopilot: str, value: int) -> str | None:
-    return px4_mode_from_custom(value) if autopilot == "px4" else ap_mode_from_number(value)

@@ -8,7 +8,8 @@ The vehicle, once it has a key (ArduPilot ``GCS_Signing.cpp``):
 
 * accepts a signed frame only if its signature is right and its timestamp is newer than the
   last one accepted on the same stream (link id, system id, component id); a new stream may
-  be at most one minute older than the vehicle's own timestamp (replay protection);
+  be at most one minute older than the vehicle's own timestamp (replay protection); both are
+  checked by pymavlink (``MAVLink.check_signature``) against the vehicle's ``mav.signing``;
 * accepts unsigned frames only for RADIO_STATUS and RADIO (the ``accept_list``; ArduPilot also
   trusts USB channel 0, which the mock does not have);
 * signs everything it sends, link id = its channel;
@@ -109,7 +110,6 @@ class SigningState:
     secret: bytes | None = None
     timestamp: int = 0
     link_id: int = 0
-    streams: dict[tuple[int, int, int], int] = field(default_factory=dict)
     counters: SigningCounters = field(default_factory=SigningCounters)
     _last_save: float = field(default=0.0, repr=False)
     _warned: set = field(default_factory=set, repr=False)
@@ -180,12 +180,18 @@ class SigningState:
         else:
             self.secret = bytes(secret)
             self.timestamp = max(int(initial_timestamp), now_timestamp())
-        self.streams.clear()
         self.save()
 
     # ------------------------------------------------------------------ incoming
-    def check(self, frame: bytes, msg_id: int, src: tuple[int, int]) -> str | None:
-        """None if the frame is acceptable, else the reason it is refused."""
+    def check(self, mav, frame: bytes, msg_id: int, src: tuple[int, int]) -> str | None:
+        """None if the frame is acceptable, else the reason it is refused.
+
+        The signature and the timestamps are checked by pymavlink (``mav.check_signature``
+        with the vehicle's own ``mav.signing``: secret key, link id, timestamp and the
+        per-stream timestamps). pymavlink checks the timestamp before the signature and records
+        the stream's timestamp first; the MAVLink C library that ArduPilot runs checks the
+        signature first, so a frame refused for its signature does not move its stream on here
+        either (a forged frame must not make the real ground station's frames "replayed")."""
         if self.secret is None:
             return None
         signed = len(frame) > 13 and frame[0] == 0xFD and frame[2] & 0x01
@@ -195,27 +201,28 @@ class SigningState:
                 return None
             self.counters.refused_unsigned += 1
             return "unsigned"
-        # verify the signature first, then the timestamp (mavlink_signature_check)
-        digest = hashlib.sha256(self.secret + bytes(frame[:-6])).digest()[:6]
-        if digest != bytes(frame[-6:]):
-            self.counters.refused_bad_signature += 1
-            return "bad signature"
-        link_id = frame[-13]
+        sg = mav.signing
         lo, hi = struct.unpack("<IH", bytes(frame[-12:-6]))
         ts = lo | (hi << 32)
-        key = (link_id, src[0], src[1])
-        last = self.streams.get(key)
-        if last is not None:
-            if ts <= last:
-                self.counters.refused_replay += 1
-                return "replayed (old timestamp)"
-        elif ts + ONE_MINUTE < self.timestamp:
+        key = (frame[-13], src[0], src[1])
+        last = sg.stream_timestamps.get(key)
+        before = sg.timestamp
+        if mav.check_signature(bytearray(frame), src[0], src[1]):
+            self.counters.accepted_signed += 1
+            self.timestamp = max(self.timestamp, sg.timestamp)
+            return None
+        if last is not None and ts <= last:
+            self.counters.refused_replay += 1
+            return "replayed (old timestamp)"
+        if last is None and ts + ONE_MINUTE < before:
             self.counters.refused_old_stream += 1
             return "new stream more than a minute old"
-        self.streams[key] = ts
-        self.timestamp = max(self.timestamp, ts)
-        self.counters.accepted_signed += 1
-        return None
+        if last is None:
+            sg.stream_timestamps.pop(key, None)
+        else:
+            sg.stream_timestamps[key] = last
+        self.counters.refused_bad_signature += 1
+        return "bad signature"
 
     def warn_once(self, source: object, reason: str) -> bool:
         """True the first time ``(source, reason)`` is seen (to log refusals once)."""

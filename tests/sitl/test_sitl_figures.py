@@ -10,9 +10,8 @@ from __future__ import annotations
 
 import statistics
 
+import mock_figures as F
 import pytest
-
-from sitl_mock import figures as F
 
 
 def median_of(fn, seeds, field):

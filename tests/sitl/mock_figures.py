@@ -174,22 +174,6 @@ class Driver:
 
 
 # ------------------------------------------------------------------------------ helpers
-def _interp(ts: list[float], xs: list[float], t: float) -> float:
-    if t <= ts[0]:
-        return xs[0]
-    if t >= ts[-1]:
-        return xs[-1]
-    lo, hi = 0, len(ts) - 1
-    while hi - lo > 1:
-        mid = (lo + hi) // 2
-        if ts[mid] <= t:
-            lo = mid
-        else:
-            hi = mid
-    f = (t - ts[lo]) / (ts[hi] - ts[lo])
-    return xs[lo] + f * (xs[hi] - xs[lo])
-
-
 def best_fit_lag(tr: Track, plan: Callable[[float], tuple], t0: float, t1: float,
                  lags: tuple[float, float] = (-1.0, 2.5), step: float = 0.01) -> float:
     """The time shift tau minimising the mean squared distance |p(t) - p_plan(t - tau)|."""
