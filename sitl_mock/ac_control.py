@@ -15,9 +15,16 @@ with velocity (and acceleration) is dead-reckoned between updates, as ArduCopter
               a_t,z = PSC_VELZ_P (v_t,z - v_z) + a_d,z
 
 and turned into lean angles and thrust (``accel_to_lean_angles``, thrust = hover (g - a_z) /
-(g cos tilt)). Yaw: rate = ATC_ANG_YAW_P wrap(psi_t - psi) + r_t, the target heading moving
-with the target's yaw rate (0 when the target has none: ArduCopter then holds the yaw rate at 0,
-which is why a plan's yaw rate must be sent).
+(g cos tilt)). Yaw, as GUIDED's auto-yaw and ``input_thrust_vector_heading``: the target heading
+psi_t moves with the target's yaw rate r_t (ANGLE_RATE: a yaw with its rate is dead-reckoned; a
+yaw without a rate holds still); the attitude target psi_a follows it, shaped:
+
+    r_h   = clip(r_t, +-S)                 S = ATC_SLEW_YAW (or ATC_RATE_Y_MAX if smaller)
+    w_d   = clip(r_h + sqrt_controller(wrap(psi_t - psi_a), 1/ATC_INPUT_TC, A), +-S)
+    w_a  += clip(w_d - w_a, +-A dt),  psi_a += w_a dt            A = ATC_ACCEL_Y_MAX
+    rate  = ATC_ANG_YAW_P wrap(psi_a - psi) + w_a,  |rate| <= ATC_RATE_Y_MAX (0: none)
+
+So no heading turns faster than 60 deg/s by default, whatever the plan asks.
 
 So a GUIDED vehicle flies a target within WPNAV_ACCEL: a replanned trajectory that asks for
 5 m/s² is smoothed to 2.5 m/s² by default (issue 10).
@@ -57,7 +64,10 @@ class ACParams:
     vel_z_i: float = 0.0
     angle_max: float = math.radians(30.0)  # ANGLE_MAX
     yaw_p: float = 4.5  # ATC_ANG_YAW_P
-    yaw_rate_max: float = math.radians(200.0)
+    yaw_rate_max: float = 0.0  # ATC_RATE_Y_MAX (0: no limit)
+    slew_yaw: float = math.radians(60.0)  # ATC_SLEW_YAW 6000 cdeg/s
+    accel_yaw: float = math.radians(270.0)  # ATC_ACCEL_Y_MAX 27000 cdeg/s^2
+    input_tc: float = 0.15  # ATC_INPUT_TC
     hover_thrust: float = 0.5
     thr_min: float = 0.05
 
@@ -73,6 +83,8 @@ class ACPosControl:
         self._prev_ex = self._prev_ey = 0.0
         self._dfx = self._dfy = 0.0
         self.yaw_target = math.nan
+        self.att_yaw = math.nan  # the shaped attitude target heading and its rate
+        self.att_rate = 0.0
         self.initialised = False
         # the current input (target), dead-reckoned with its own velocity / acceleration
         self._in: Setpoint | None = None
@@ -90,6 +102,8 @@ class ACPosControl:
         self._prev_ex = self._prev_ey = 0.0
         self._dfx = self._dfy = 0.0
         self.yaw_target = s.yaw
+        self.att_yaw = s.yaw
+        self.att_rate = 0.0
         self._in = None
         self._last_given = None
         self.initialised = True
@@ -198,9 +212,31 @@ class ACPosControl:
         # roll/pitch in the frame of the current heading: the attitude controller achieves the
         # thrust direction first (reduced attitude), whatever the heading error
         att = thrust_to_attitude(atx * thr, aty * thr, tz, s.yaw)
-        # --- yaw ------------------------------------------------------------------------------
-        yt = self.yaw_target if _fin(self.yaw_target) else s.yaw
-        ff = sp.yaw_rate if sp is not None and _fin(sp.yaw_rate) else 0.0
-        rate = p.yaw_p * wrap_pi(yt - s.yaw) + ff
-        att.yaw_rate = max(-p.yaw_rate_max, min(p.yaw_rate_max, rate))
+        att.yaw_rate = self._yaw_rate(sp, s, dt)
         return att
+
+    def _yaw_rate(self, sp: Setpoint | None, s, dt: float) -> float:
+        """The yaw-rate command: the heading target shaped as described in the module."""
+        p = self.p
+        if not _fin(self.att_yaw):
+            self.att_yaw, self.att_rate = s.yaw, 0.0
+        ff = sp.yaw_rate if sp is not None and _fin(sp.yaw_rate) else 0.0
+        rate_only = sp is not None and _fin(sp.yaw_rate) and not _fin(sp.yaw)
+        yt = self.yaw_target if _fin(self.yaw_target) else s.yaw
+        if rate_only:
+            yt = self.att_yaw  # RATE: no heading to reach, only the rate
+        slew = p.slew_yaw if p.slew_yaw > 0 else math.inf
+        heading_rate = max(-slew, min(slew, ff))
+        err = wrap_pi(yt - self.att_yaw)
+        desired = heading_rate + sqrt_controller(err, 1.0 / max(p.input_tc, 0.01), p.accel_yaw,
+                                                 dt)
+        desired = max(-slew, min(slew, desired))
+        if p.accel_yaw > 0:
+            step = p.accel_yaw * dt
+            desired = max(self.att_rate - step, min(self.att_rate + step, desired))
+        self.att_rate = desired
+        self.att_yaw = wrap_pi(self.att_yaw + self.att_rate * dt)
+        rate = p.yaw_p * wrap_pi(self.att_yaw - s.yaw) + self.att_rate
+        if p.yaw_rate_max > 0:
+            rate = max(-p.yaw_rate_max, min(p.yaw_rate_max, rate))
+        return rate

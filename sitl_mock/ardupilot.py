@@ -37,6 +37,7 @@ from sitl_mock.controller import AttitudeCommand, Setpoint
 from sitl_mock.core import Autopilot
 from sitl_mock.estimator import EstimatedState
 from sitl_mock.fence import ARDUPILOT_TIMING
+from sitl_mock.health import ardupilot_sys_status
 from sitl_mock.modes import AP_MODES
 from sitl_mock.params import ParamSpec, ardupilot_specs
 
@@ -110,7 +111,11 @@ class ArduPilotAutopilot(Autopilot):
         a.angle_max = math.radians(p("ANGLE_MAX") / 100.0)
         a.yaw_p = p("ATC_ANG_YAW_P")
         rmax = p("ATC_RATE_Y_MAX")
-        a.yaw_rate_max = math.radians(rmax) if rmax > 0 else math.radians(360.0)
+        slew = p("ATC_SLEW_YAW") / 100.0  # get_slew_yaw_max_degs
+        a.slew_yaw = math.radians(min(rmax, slew) if rmax > 0 else slew)
+        a.accel_yaw = math.radians(p("ATC_ACCEL_Y_MAX") / 100.0)
+        a.input_tc = p("ATC_INPUT_TC")
+        a.yaw_rate_max = math.radians(rmax) if rmax > 0 else 0.0
         assert self.cfg.quad is not None
         a.hover_thrust = self.cfg.quad.hover_thrust
         self._set_limits(self.mode)
@@ -157,6 +162,14 @@ class ArduPilotAutopilot(Autopilot):
 
     def on_ready(self) -> None:
         self.statustext(6, "EKF3 IMU0 is using GPS")
+
+    def sys_status_bits(self) -> tuple[int, int, int]:
+        return ardupilot_sys_status(self)
+
+    def prearm_ok(self) -> bool:
+        """The periodic pre-arm checks (position estimate, battery, fence), not the mode."""
+        return self.ready and not self.estimate_bad and self.battery > 0.05 and \
+            not (self.fence_limits()[0] and self.fence_breaches)
 
     def estimator_flags(self) -> int:
         if self.sim_time < 1.0:
@@ -446,7 +459,7 @@ class ArduPilotAutopilot(Autopilot):
 
     def _gcs_failsafe_check(self, t: float) -> None:
         """``Copter::failsafe_gcs_check``: FS_GCS_TIMEOUT without a heartbeat from the GCS
-        (SYSID_MYGCS) starts the failsafe once; a heartbeat again clears it."""
+        (MAV_GCS_SYSID) starts the failsafe once; a heartbeat again clears it."""
         if not int(self.p("FS_GCS_ENABLE")) or self.gcs_last_heartbeat is None:
             return
         lost = t - self.gcs_last_heartbeat > self.p("FS_GCS_TIMEOUT")
@@ -482,9 +495,9 @@ class ArduPilotAutopilot(Autopilot):
         self._failsafe(reason, mode, "GCS Failsafe")
 
     def accepts_gcs_heartbeat(self, sysid: int) -> bool:
-        # the GCS failsafe follows the heartbeat of SYSID_MYGCS only (GCS_MAVLINK
-        # sysid_myggcs_seen)
-        return sysid == int(self.p("SYSID_MYGCS"))
+        # the GCS failsafe follows the heartbeat of MAV_GCS_SYSID only (GCS_MAVLINK
+        # sysid_mygcs_seen)
+        return sysid == int(self.p("MAV_GCS_SYSID"))
 
     # ------------------------------------------------------------------ geofence
     def fence_limits(self) -> tuple[bool, float | None, float | None]:

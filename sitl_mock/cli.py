@@ -139,6 +139,9 @@ def add_fleet_arguments(p: argparse.ArgumentParser, max_speedup: float = MAX_SPE
                         "ArduPilot 0.3)")
     p.add_argument("--bad-estimate", action="store_true",
                    help="the estimator reports a bad position solution from boot")
+    p.add_argument("--keep-state", action="store_true",
+                   help="keep signing keys across restarts in a per-user temporary directory "
+                        "(default: every start has fresh storage, as a new SITL instance dir)")
     add_fault_flags(p)
 
 
@@ -181,8 +184,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", action="append", default=[], metavar="MSG=HZ",
                    help="default stream rate, e.g. LOCAL_POSITION_NED=50 (repeatable)")
     p.add_argument("--state-file", metavar="PATH",
-                   help="where the vehicle keeps its signing key and timestamp (default a "
-                        "per-user temp dir; 'none': not kept)")
+                   help="where the vehicle keeps its signing key and timestamp (default: "
+                        "nothing kept, fresh storage each start; with --keep-state a per-user "
+                        "temp dir; 'none': not kept)")
     p.add_argument("--pin-timeout", type=positive_float, default=3.0, metavar="S",
                    help="silence of the pinned ground station before another may take over")
     p.add_argument("--battery-percent", type=nonneg_float, default=100.0)
@@ -190,6 +194,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=positive_float, help="exit after this much sim time")
     p.add_argument("-v", "--verbose", action="count", default=0)
     return p
+
+
+def setup_logging(verbose: int) -> None:
+    """The vehicle's own log on stderr (a ground station's console, usually): warnings only, as
+    ``sitl_mock: <message>`` without timestamps; ``-v`` adds info, ``-vv`` debug, both with the
+    time and the logger's name."""
+    level = logging.WARNING - 10 * min(verbose, 2)
+    fmt = "%(asctime)s %(name)s %(levelname)s: %(message)s" if verbose else \
+        "sitl_mock: %(message)s"
+    logging.basicConfig(level=level, stream=sys.stderr, format=fmt)
 
 
 def _key_values(p: argparse.ArgumentParser, items: Sequence[str], flag: str) -> dict:
@@ -217,9 +231,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     p = build_parser()
     a = p.parse_args(argv)
-    level = logging.WARNING - 10 * min(a.verbose, 2)
-    logging.basicConfig(level=level, stream=sys.stderr,
-                        format="%(asctime)s %(name)s %(levelname)s: %(message)s")
+    setup_logging(a.verbose)
     if a.instance < 0:
         p.error("--instance: must be >= 0")
     sysid = a.sysid if a.sysid is not None else a.instance + 1
@@ -250,7 +262,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     state = None if a.state_file == "none" else (
         Path(a.state_file) if a.state_file else default_state_file(
-            sysid, a.tcp if a.tcp is not None else local_port))
+            sysid, a.tcp if a.tcp is not None else local_port) if a.keep_state else None)
     quad = default_quad(a.autopilot)
     if a.drag is not None:
         quad.drag_xy = quad.drag_z = a.drag
@@ -277,11 +289,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{p.prog}: error: cannot bind 127.0.0.1:{port}: {exc.strerror}",
               file=sys.stderr)
         return 1
-    if key is not None:
-        from sitl_mock.signing import fingerprint
+    from sitl_mock.signing import fingerprint
 
+    sg = runner.ap.signing if runner.ap is not None else None
+    if key is not None:
         logging.getLogger("sitl_mock").info("sys %d signing with key %s", sysid,
                                             fingerprint(key))
+    elif sg is not None and sg.active and sg.secret is not None:
+        logging.getLogger("sitl_mock").warning(
+            "sys %d comes up signed with the stored key %s from %s (unsigned clients are "
+            "ignored); to clear it delete that file, or start without --keep-state/--state-file",
+            sysid, fingerprint(sg.secret), state)
     install_signal_handlers(runner)
     announce_ready(runner)
     return runner.run()

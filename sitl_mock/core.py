@@ -115,6 +115,7 @@ class Autopilot(SimulationMixin, CommanderMixin, MessageMixin, TelemetryMixin, A
         self.armed_at = 0.0
         self.flew_since_arming = False
         self.landed_since = 0.0
+        self.moved_at = -math.inf  # the last time the airframe moved (at rest from boot)
         self._near_ground_time = 0.0
         self.battery = max(0.0, min(1.0, cfg.battery_percent / 100.0))
         self.consumed_mah = 0.0
@@ -226,6 +227,14 @@ class Autopilot(SimulationMixin, CommanderMixin, MessageMixin, TelemetryMixin, A
 
     def estimator_flags(self) -> int:
         return 0
+
+    @abstractmethod
+    def sys_status_bits(self) -> tuple[int, int, int]:
+        """SYS_STATUS (present, enabled, health) sensor bits (:mod:`sitl_mock.health`)."""
+
+    @abstractmethod
+    def prearm_ok(self) -> bool:
+        """Whether the pre-arm checks pass now (MAV_SYS_STATUS_PREARM_CHECK healthy)."""
 
     # ================================================================== introspection
     def position_ned(self) -> tuple[float, float, float]:

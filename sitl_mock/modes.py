@@ -29,7 +29,6 @@ AP_MODES: dict[str, int] = {
     "CIRCLE": 7, "LAND": 9, "DRIFT": 11, "SPORT": 13, "FLIP": 14, "AUTOTUNE": 15,
     "POSHOLD": 16, "BRAKE": 17, "THROW": 18, "SMART_RTL": 21,
 }
-_AP_BY_NUMBER = {v: k for k, v in AP_MODES.items()}
 
 
 def px4_custom_mode(name: str) -> int:

@@ -100,7 +100,10 @@ def px4_specs(sysid: int) -> list[ParamSpec]:
         _f("MPC_JERK_AUTO", 4.0, "m/s^3", 0.0),
         _f("MPC_JERK_MAX", 8.0, "m/s^3", 0.0),
         _f("MPC_TILTMAX_AIR", 45.0, "deg", 0.0, 89.0),
-        _f("MPC_YAWRAUTO_MAX", 45.0, "deg/s", 0.0),
+        # heading in the automatic modes (FlightTaskAuto heading smoothing, GotoControl); not
+        # applied to offboard setpoints (those reach the position controller unshaped)
+        _f("MPC_YAWRAUTO_MAX", 60.0, "deg/s", 5.0, 360.0),
+        _f("MPC_YAWRAUTO_ACC", 20.0, "deg/s^2", 5.0, 360.0),
         # gains (multicopter_position_control_gain_params.yaml)
         _f("MPC_XY_P", 0.95, "1/s", 0.0),
         _f("MPC_XY_VEL_P_ACC", 1.8, "1/s", 0.0),
@@ -146,7 +149,9 @@ def px4_specs(sysid: int) -> list[ParamSpec]:
 def ardupilot_specs(sysid: int) -> list[ParamSpec]:
     """ArduCopter (4.5) parameters the mock honours, with ArduCopter's defaults and units."""
     return [
-        _i("SYSID_THISMAV", sysid, INT16, lo=1, hi=255),
+        # ArduPilot master: MAV_SYSID and MAV_GCS_SYSID (GCS.cpp) replace SYSID_THISMAV and
+        # SYSID_MYGCS (ArduCopter Parameters.cpp converts the old values once)
+        _i("MAV_SYSID", sysid, INT16, lo=1, hi=255),
         # GUIDED and auto navigation limits (AC_WPNav): cm/s and cm/s^2
         _f("WPNAV_SPEED", 1000.0, "cm/s", 20.0, 2000.0),
         _f("WPNAV_SPEED_UP", 250.0, "cm/s", 10.0, 1000.0),
@@ -167,8 +172,12 @@ def ardupilot_specs(sysid: int) -> list[ParamSpec]:
         _f("PSC_VELZ_I", 0.0, "1/s^2", 0.0, 10.0),
         _i("ANGLE_MAX", 3000, INT16, "cdeg", 1000, 8000),
         _f("ATC_ANG_YAW_P", 4.5, "1/s", 0.0, 10.0),
+        # yaw (AC_AttitudeControl): the heading target's rate is limited to ATC_SLEW_YAW (and
+        # ATC_RATE_Y_MAX if set), its acceleration to ATC_ACCEL_Y_MAX, shaped with ATC_INPUT_TC
+        _f("ATC_SLEW_YAW", 6000.0, "cdeg/s", 500.0, 18000.0),
         _f("ATC_RATE_Y_MAX", 0.0, "deg/s", 0.0, 1080.0),  # 0: no limit
-        _f("ATC_ACCEL_Y_MAX", 27000.0, "cdeg/s^2", 0.0, 72000.0),
+        _f("ATC_ACCEL_Y_MAX", 27000.0, "cdeg/s^2", 0.0, 72000.0),  # 0: no limit
+        _f("ATC_INPUT_TC", 0.15, "s", 0.0, 1.0),
         _f("GUID_TIMEOUT", 3.0, "s", 0.1, 5.0),
         # RTL, landing, takeoff
         _i("RTL_ALT", 1500, INT32, "cm", 200, 300000),
@@ -187,7 +196,7 @@ def ardupilot_specs(sysid: int) -> list[ParamSpec]:
         # failsafe, 3 landing on any failsafe, 4 pilot controlled modes on GCS failsafe (the
         # default since 4.1: GCS_CONTINUE_IF_PILOT_CONTROL), 5 release gripper
         _i("FS_OPTIONS", 16, INT32, lo=0, hi=63),
-        _i("SYSID_MYGCS", 255, INT16, lo=1, hi=255),  # the GCS whose heartbeat counts
+        _i("MAV_GCS_SYSID", 255, INT16, lo=1, hi=255),  # the GCS whose heartbeat counts
         _i("FS_EKF_ACTION", 1, INT8, lo=0, hi=3),  # 1 Land
         _f("FS_EKF_THRESH", 0.8, "", 0.0, 1.0),
         _i("DISARM_DELAY", 10, INT8, "s", 0, 127),

@@ -39,9 +39,11 @@ from sitl_mock.controller import NAN, AttitudeCommand, PositionController, Setpo
 from sitl_mock.core import Autopilot
 from sitl_mock.estimator import EstimatedState
 from sitl_mock.fence import PX4_TIMING
+from sitl_mock.health import px4_estimator_flags, px4_sys_status
 from sitl_mock.modes import px4_custom_mode, px4_mode_from_main_sub
 from sitl_mock.params import ParamSpec, px4_specs
-from sitl_mock.shaping import Shaper1D, Shaper2D
+from sitl_mock.physics import wrap_pi
+from sitl_mock.shaping import Shaper1D, Shaper2D, sqrt_controller
 
 log = logging.getLogger("sitl_mock.px4")
 
@@ -75,10 +77,30 @@ class AutoTrajectory:
     def __init__(self) -> None:
         self.xy = Shaper2D()
         self.z = Shaper1D()
+        self.yaw = NAN
+        self.yaw_rate = 0.0
 
     def reset(self, e: EstimatedState) -> None:
         self.xy.reset(e.x, e.y, e.vx, e.vy)
         self.z.reset(e.z, e.vz)
+        self.yaw, self.yaw_rate = e.yaw, 0.0
+
+    def heading(self, ap: PX4Autopilot, yaw: float) -> float:
+        """The heading setpoint moved towards ``yaw`` within MPC_YAWRAUTO_MAX and
+        MPC_YAWRAUTO_ACC (FlightTaskAuto's heading smoothing, approximated by an
+        acceleration-limited square-root controller); ``self.yaw_rate`` is its rate."""
+        if yaw != yaw:
+            return yaw
+        if self.yaw != self.yaw:
+            self.yaw = yaw
+        dt = ap.dt
+        r_max = math.radians(ap.p("MPC_YAWRAUTO_MAX"))
+        acc = math.radians(ap.p("MPC_YAWRAUTO_ACC"))
+        want = sqrt_controller(wrap_pi(yaw - self.yaw), 2.0, acc, dt)
+        want = max(-r_max, min(r_max, want))
+        self.yaw_rate = max(self.yaw_rate - acc * dt, min(self.yaw_rate + acc * dt, want))
+        self.yaw = wrap_pi(self.yaw + self.yaw_rate * dt)
+        return self.yaw
 
     def step(self, ap: PX4Autopilot, x: float, y: float, z: float, vz: float, yaw: float,
              v_xy: float | None = None, v_up: float | None = None) -> Setpoint:
@@ -92,13 +114,15 @@ class AutoTrajectory:
         self.xy.shape_pos(x, y, 0.0, 0.0, 0.0, 0.0, v_xy or p("MPC_XY_CRUISE"), a_xy, jerk, dt)
         a_up, a_dn = max(p("MPC_ACC_UP_MAX"), 0.1), max(p("MPC_ACC_DOWN_MAX"), 0.1)
         up = v_up if v_up is not None else p("MPC_Z_V_AUTO_UP")
+        yaw = self.heading(ap, yaw)
+        yr = self.yaw_rate if yaw == yaw else NAN
         if z == z:
             self.z.shape_pos(z, 0.0, 0.0, up, p("MPC_Z_V_AUTO_DN"), a_up, a_dn, jerk, dt)
             return Setpoint(self.xy.px, self.xy.py, self.z.p, self.xy.vx, self.xy.vy, self.z.v,
-                            self.xy.ax, self.xy.ay, self.z.a, yaw)
+                            self.xy.ax, self.xy.ay, self.z.a, yaw, yr)
         self.z.shape_vel(vz, 0.0, a_up, a_dn, jerk, dt)
         return Setpoint(self.xy.px, self.xy.py, NAN, self.xy.vx, self.xy.vy, self.z.v,
-                        self.xy.ax, self.xy.ay, NAN, yaw)
+                        self.xy.ax, self.xy.ay, NAN, yaw, yr)
 
 
 class PX4Autopilot(Autopilot):
@@ -162,20 +186,23 @@ class PX4Autopilot(Autopilot):
                 0.5, 0.8))
 
     def estimator_flags(self) -> int:
-        # ESTIMATOR_STATUS_FLAGS: attitude 1, velocity horiz 2 / vert 4, pos horiz rel 8 /
-        # abs 16, pos vert abs 32, agl 64, const pos mode 128, pred pos horiz rel 256 / abs 512
-        if not self.ready or self.estimate_bad:
-            return 1 | 4 | 32 | 128
-        return 1 | 2 | 4 | 8 | 16 | 32 | 64 | 256 | 512
+        return px4_estimator_flags(self)  # const-pos mode at rest, as EKF2
+
+    def sys_status_bits(self) -> tuple[int, int, int]:
+        return px4_sys_status(self)
+
+    def prearm_ok(self) -> bool:
+        """Arming possible in the current mode (PX4 ``can_arm_mode_flags``); while armed the
+        same checks without the ones about being on the ground."""
+        if self.armed:
+            return self.ready and not self.estimate_bad and \
+                self.battery > self.p("BAT_EMERGEN_THR") and not self.fence_breaches
+        return self.arm_refusal() is None
 
     def on_ready(self) -> None:
         self.statustext(6, "[ekf2] position estimate valid, home set")
         self.send_named("HOME_POSITION")
         self.send_named("GPS_GLOBAL_ORIGIN")
-
-    def setup_signing_refusal(self) -> str | None:
-        # PX4: "Signing key changes ... are rejected while the vehicle is armed"
-        return "vehicle is armed" if self.armed else None
 
     def battery_thresholds(self) -> tuple[float, float]:
         return self.p("BAT_LOW_THR"), self.p("BAT_EMERGEN_THR")
@@ -529,4 +556,5 @@ class PX4Autopilot(Autopilot):
             self._failsafe("geofence breach", action)
 
 
-PX4Autopilot._HANDLERS = dict(Autopilot._HANDLERS)
+# PX4 main has no MAVLink signing: SETUP_SIGNING is not handled (dropped, the link stays unsigned)
+PX4Autopilot._HANDLERS = {k: v for k, v in Autopilot._HANDLERS.items() if k != "SETUP_SIGNING"}

@@ -4,7 +4,14 @@ paced by a select loop.
 Simulated time advances at ``speedup`` x wall time in physics steps of 1/250 s, stepped in
 batches of at most ``BATCH_STEPS`` between socket polls. If the process cannot keep up, the
 backlog beyond ``MAX_LAG_WALL_S`` is dropped (simulated time slips, it never jumps), so a
-starved vehicle runs slower than asked but stays continuous. Link faults (loss, latency, cut,
+starved vehicle runs slower than asked but stays continuous. A slip is reported, machine-readably,
+with the prefix ``SIM_SLIP`` (:data:`SLIP_PREFIX`) at most every 5 s of wall time:
+
+* a STATUSTEXT (severity WARNING) ``SIM_SLIP speedup K behind S s`` from the vehicle, S the
+  simulated seconds its clock is behind K x wall time since start (cumulative);
+* a NAMED_VALUE_FLOAT ``SIM_SLIP`` = S (the same figure) with the vehicle's time_boot_ms;
+* on stderr ``sitl_mock: SIM_SLIP sys N: cannot keep up with speedup K; S s of simulated time
+  behind (W s wall)``, and the stop line says ``slipped S s``. Link faults (loss, latency, cut,
 crash) are applied in the transport, in simulated time; the ground station's address is pinned
 (:class:`sitl_mock.transport.PeerGate`) unless the link is signed.
 """
@@ -32,6 +39,8 @@ log = logging.getLogger("sitl_mock.runner")
 
 BATCH_STEPS = 5
 MAX_LAG_WALL_S = 0.25
+SLIP_PREFIX = "SIM_SLIP"
+SLIP_REPORT_S = 5.0
 MAX_SPEEDUP = 1000.0
 
 
@@ -178,6 +187,26 @@ class Runner:
                 except Exception:
                     log.exception("error handling %s", msg.get_type())
 
+    @property
+    def slipped_sim(self) -> float:
+        """Simulated seconds the vehicle's clock is behind speedup x wall time (cumulative)."""
+        return self.slipped_wall * self.cfg.speedup
+
+    def report_slip(self) -> None:
+        """Say that the vehicle slipped: STATUSTEXT, NAMED_VALUE_FLOAT and stderr, all with
+        the :data:`SLIP_PREFIX`."""
+        ap = self.ap
+        assert ap is not None
+        k, behind = self.cfg.speedup, self.slipped_sim
+        log.warning("%s sys %d: cannot keep up with speedup %g; %.2f s of simulated time "
+                    "behind (%.2f s wall)", SLIP_PREFIX, ap.cfg.sysid, k, behind,
+                    self.slipped_wall)
+        ap.statustext(4, f"{SLIP_PREFIX} speedup {k:g} behind {behind:.2f} s")
+        tb = int(ap.sim_time * 1000.0) & 0xFFFFFFFF
+        ap.send(ap.mav.named_value_float_encode(tb, SLIP_PREFIX.encode(), behind))
+        if self.link.out_q:
+            self.link.flush()
+
     def run(self) -> int:
         cfg = self.cfg
         ap = self.ap
@@ -196,9 +225,8 @@ class Runner:
                 wall0 += slip
                 self.slipped_wall += slip
                 target = (now - wall0) * k
-                if now - last_lag_warn > 5.0:
-                    log.warning("sys %d cannot keep up with speedup %.1f; slipping",
-                                ap.cfg.sysid, k)
+                if now - last_lag_warn > SLIP_REPORT_S:
+                    self.report_slip()
                     last_lag_warn = now
             n = int((target - ap.sim_time) / dt)
             if n > 0:
@@ -227,10 +255,11 @@ class Runner:
                     break
         wall = time.monotonic() - wall0 + self.slipped_wall
         sg = ap.signing.counters
-        log.info("sys %d stopped: sim %.1f s in wall %.1f s (x%.1f), sent %d, dropped %d/%d; "
-                 "refused: %d from other addresses, %d by signing (unsigned %d, bad signature "
-                 "%d, replay %d, old %d)", ap.cfg.sysid, ap.sim_time, wall,
-                 ap.sim_time / max(wall, 1e-9), self.link.sent, self.link.dropped_out,
+        log.info("sys %d stopped: sim %.1f s in wall %.1f s (x%.1f, slipped %.2f s), sent %d, "
+                 "dropped %d/%d; refused: %d from other addresses, %d by signing (unsigned %d, "
+                 "bad signature %d, replay %d, old %d)", ap.cfg.sysid, ap.sim_time, wall,
+                 ap.sim_time / max(wall, 1e-9), self.slipped_sim, self.link.sent,
+                 self.link.dropped_out,
                  self.link.dropped_in, self.gate.dropped_total, sg.refused,
                  sg.refused_unsigned, sg.refused_bad_signature, sg.refused_replay,
                  sg.refused_old_stream)

@@ -11,6 +11,7 @@ from sitl_mock.controller import Setpoint
 from sitl_mock.estimator import EstimatedState
 from sitl_mock.faults import FaultEvent
 from sitl_mock.fence import FENCE, LocalFence, polygons_from_items
+from sitl_mock.health import AT_REST_AFTER_S
 
 log = logging.getLogger("sitl_mock.autopilot")
 
@@ -75,6 +76,8 @@ class SimulationMixin:
         else:
             wn = we = wd = 0.0
         self.quad.step(cmd[0], cmd[1], cmd[2], cmd[3], wn, we, wd)
+        if not (self.landed and s.on_ground):
+            self.moved_at = t
         # land detector: near the ground, slow, not trying to climb, for 0.5 s
         if not self.landed:
             slow = abs(s.vz) < 0.25 and s.vx * s.vx + s.vy * s.vy < 0.09
@@ -84,6 +87,10 @@ class SimulationMixin:
                     self._on_landed(t)
             else:
                 self._near_ground_time = 0.0
+
+    def at_rest(self) -> bool:
+        """PX4's land detector ``at_rest``: landed and not moved for 1 s (from boot)."""
+        return self.landed and self.sim_time - self.moved_at > AT_REST_AFTER_S
 
     def _on_landed(self, t: float) -> None:
         self.landed = True
@@ -111,7 +118,7 @@ class SimulationMixin:
 
     def _apply_fault(self, ev: FaultEvent) -> None:
         t = self.sim_time
-        log.warning("sys %d fault at %.2f: %s", self.cfg.sysid, t, ev.kind)
+        log.info("sys %d fault at %.2f: %s", self.cfg.sysid, t, ev.kind)
         s = self.quad.state
         if ev.kind == "wind":
             self.wind.set_steady(ev, t)

@@ -9,11 +9,6 @@ import math
 
 log = logging.getLogger("sitl_mock.autopilot")
 
-# MAV_SYS_STATUS_SENSOR bits
-_S_GYRO, _S_ACC, _S_MAG, _S_BARO, _S_GPS = 1, 2, 4, 8, 32
-_S_RATE, _S_ATT, _S_YAW, _S_ALT, _S_XY, _S_MOT = 1024, 2048, 4096, 8192, 16384, 32768
-_S_GEOFENCE, _S_AHRS, _S_BATT, _S_PREARM = 1 << 20, 1 << 21, 1 << 25, 1 << 28
-
 
 def _i16(v: float) -> int:
     return max(-32768, min(32767, int(round(v))))
@@ -211,26 +206,7 @@ class TelemetryMixin:
         return 0.15, 0.05
 
     def _send_sys_status(self) -> None:
-        sensors = _S_GYRO | _S_ACC | _S_MAG | _S_BARO | _S_GPS | _S_AHRS | _S_BATT
-        ctrl = _S_RATE | _S_ATT | _S_YAW | _S_ALT | _S_XY
-        present = sensors | ctrl | _S_MOT | _S_PREARM | _S_GEOFENCE
-        fence_on = self.fence_limits()[0]
-        enabled = sensors | ctrl | _S_PREARM | (_S_MOT if self.armed else 0) | \
-            (_S_GEOFENCE if fence_on else 0)
-        health = _S_GYRO | _S_ACC | _S_MAG | _S_BARO | _S_RATE | _S_ATT | _S_YAW \
-            | _S_ALT | _S_MOT
-        if not self.estimate_bad:
-            health |= _S_AHRS
-        if self.ready and not self.estimate_bad:
-            health |= _S_GPS | _S_XY
-        if not self.fence_breaches:
-            health |= _S_GEOFENCE
-        low, _ = self.battery_thresholds()
-        if self.battery > low:
-            health |= _S_BATT
-        if self.ready and (self.armed or self.landed) and self.battery > low \
-                and self.arm_refusal() is None:
-            health |= _S_PREARM
+        present, enabled, health = self.sys_status_bits()
         self.send(self.mav.sys_status_encode(
             present, enabled, health, 250, int(self._voltage() * 1000),
             int(self.current_a * 100), int(round(self.battery * 100)), 0, 0, 0, 0, 0, 0))

@@ -66,7 +66,7 @@ def test_ardupilot_gcs_failsafe_exceptions_from_fs_options():
 
 
 def test_ardupilot_gcs_failsafe_follows_sysid_mygcs_only():
-    sim = InProcessSim("ardupilot", params={"FS_GCS_ENABLE": 5, "SYSID_MYGCS": 250})
+    sim = InProcessSim("ardupilot", params={"FS_GCS_ENABLE": 5, "MAV_GCS_SYSID": 250})
     _guided_hover(sim)
     sim.run(8)  # our heartbeats come from system 255: never the GCS the failsafe watches
     assert sim.mode() == "GUIDED" and sim.ap.gcs_last_heartbeat is None
