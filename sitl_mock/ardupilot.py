@@ -33,6 +33,7 @@ import math
 from collections.abc import Callable
 
 from sitl_mock.ac_control import ACParams, ACPosControl
+from sitl_mock.ap_safety import BRAKE_DECEL, BRAKE_SPEED_Z, ArduPilotSafetyMixin
 from sitl_mock.controller import AttitudeCommand, Setpoint
 from sitl_mock.core import Autopilot
 from sitl_mock.estimator import EstimatedState
@@ -61,18 +62,11 @@ STREAM_GROUPS: dict[int, tuple[str, ...]] = {
 EKF_HEALTHY = 0x033F
 EKF_NO_POSITION = 0x00A7
 EKF_UNINITIALIZED = 0x0400
-BRAKE_DECEL = 7.5  # m/s^2, BRAKE_MODE_DECEL_RATE 750 cm/s/s
-FENCE_GIVE_UP_M = 100.0
-#: FS_OPTIONS bits the GCS failsafe looks at (ArduCopter Copter::FailsafeOption)
-FS_OPTION_CONTINUE_LANDING = 8
-FS_OPTION_PILOT_CONTROL = 16
-#: modes whose is_autopilot() is false: "pilot controlled" for FS_OPTIONS bit 4 (mode.h)
-PILOT_CONTROLLED_MODES = ("STABILIZE", "ALT_HOLD", "LOITER", "POSHOLD", "BRAKE")
 _ACCEPTED_MODES = ("STABILIZE", "ALT_HOLD", "GUIDED", "LOITER", "RTL", "LAND", "POSHOLD",
                    "BRAKE")
 
 
-class ArduPilotAutopilot(Autopilot):
+class ArduPilotAutopilot(ArduPilotSafetyMixin, Autopilot):
     """An ArduCopter-like multicopter."""
 
     flavour = "ardupilot"
@@ -123,7 +117,8 @@ class ArduPilotAutopilot(Autopilot):
     def _set_limits(self, mode: str) -> None:
         a = self.ac.p
         if mode == "BRAKE":
-            self.ac.limits = (a.speed_xy, BRAKE_DECEL, a.speed_up, a.speed_dn, a.accel_z)
+            # ModeBrake::init: BRAKE_MODE_DECEL_RATE 750 cm/s/s, BRAKE_MODE_SPEED_Z 250 cm/s
+            self.ac.limits = (a.speed_xy, BRAKE_DECEL, BRAKE_SPEED_Z, BRAKE_SPEED_Z, BRAKE_DECEL)
         elif mode == "RTL":
             rtl = self.p("RTL_SPEED") / 100.0
             self.ac.limits = (rtl if rtl > 0 else a.speed_xy, a.accel_xy, a.speed_up,
@@ -227,6 +222,7 @@ class ArduPilotAutopilot(Autopilot):
             self.guided_takeoff = False
         if new == "GUIDED" and old != "GUIDED":
             self.ext_sp = None
+        self.fence_mode_changed()
         self._set_limits(new)
         if not self.landed:
             self.ac.reset(self.est)  # the desired trajectory starts where the vehicle is
@@ -345,14 +341,6 @@ class ArduPilotAutopilot(Autopilot):
     def extra_commands(self) -> dict[int, Callable]:
         return {self.dialect.MAV_CMD_DO_FENCE_ENABLE: self._cmd_fence_enable}
 
-    def _cmd_fence_enable(self, p: tuple, frame):
-        v = int(round(p[0]))
-        if v not in (0, 1, 2):
-            return self.dialect.MAV_RESULT_DENIED, None
-        if v != 2:
-            self._fence_enabled_cmd = bool(v)
-        return self.dialect.MAV_RESULT_ACCEPTED, None
-
     def arm_refusal(self) -> str | None:
         if not self.ready or self.estimate_bad:
             return "Need Position Estimate"
@@ -415,133 +403,6 @@ class ArduPilotAutopilot(Autopilot):
         if p[1] > 0:
             self.params.set("WPNAV_SPEED", max(20.0, min(2000.0, float(p[1]) * 100.0)))
         return self.dialect.MAV_RESULT_ACCEPTED, None
-
-    # ------------------------------------------------------------------ failsafes
-    def _failsafe(self, reason: str, mode: str, text: str) -> None:
-        self.failsafe = reason
-        log.warning("sys %d failsafe: %s -> %s", self.cfg.sysid, reason, mode)
-        self.statustext(2, text)
-        self.set_mode(mode, reason)
-
-    def failsafes(self, t: float) -> None:
-        if self.landed:
-            limit = 1.0 if self.mode in ("LAND", "RTL") and self.flew_since_arming \
-                else float(self.p("DISARM_DELAY"))
-            since = max(self.landed_since, self.armed_at)
-            if limit > 0 and t - since >= limit and not self.takeoff_pending():
-                self.disarm("auto disarm: landed")
-                return
-        self._gcs_failsafe_check(t)
-        # EKF failsafe (FS_EKF_ACTION 1: Land) after a second of bad estimate in the air
-        if self.estimate_bad and not self.landed and not self._ekf_fs_done:
-            if self._ekf_bad_since is None:
-                self._ekf_bad_since = t
-            elif t - self._ekf_bad_since >= 1.0 and int(self.p("FS_EKF_ACTION")) != 0:
-                self._ekf_fs_done = True
-                self._failsafe("EKF failure", "LAND", "EKF Failsafe: changed to LAND Mode")
-        elif not self.estimate_bad:
-            self._ekf_bad_since = None
-        # battery failsafe on remaining capacity (BATT_LOW_MAH / BATT_CRT_MAH)
-        if not self.landed:
-            remaining = self.battery * self.p("BATT_CAPACITY")
-            crt, low = self.p("BATT_CRT_MAH"), self.p("BATT_LOW_MAH")
-            acts = {1: "LAND", 2: "RTL", 3: "RTL", 4: "RTL", 5: "LAND"}
-            if not self._bat_crit_done and crt > 0 and remaining <= crt:
-                self._bat_crit_done = self._bat_low_done = True
-                act = acts.get(int(self.p("BATT_FS_CRT_ACT")))
-                if act and self.mode != "LAND":
-                    self._failsafe("battery critical", act, "Battery 1 is critical")
-            elif not self._bat_low_done and low > 0 and remaining <= low:
-                self._bat_low_done = True
-                act = acts.get(int(self.p("BATT_FS_LOW_ACT")))
-                if act and self.mode not in ("LAND", "RTL"):
-                    self._failsafe("low battery", act, "Battery 1 is low")
-
-    def _gcs_failsafe_check(self, t: float) -> None:
-        """``Copter::failsafe_gcs_check``: FS_GCS_TIMEOUT without a heartbeat from the GCS
-        (MAV_GCS_SYSID) starts the failsafe once; a heartbeat again clears it."""
-        if not int(self.p("FS_GCS_ENABLE")) or self.gcs_last_heartbeat is None:
-            return
-        lost = t - self.gcs_last_heartbeat > self.p("FS_GCS_TIMEOUT")
-        if lost and not self._gcs_loss_done:
-            self._gcs_loss_done = True
-            self._gcs_failsafe_on()
-        elif not lost and self._gcs_loss_done:
-            self._gcs_loss_done = False
-            self.statustext(4, "GCS Failsafe Cleared")
-
-    def _gcs_failsafe_on(self) -> None:
-        """``Copter::failsafe_gcs_on_event``: the FS_GCS_ENABLE action, unless landed (disarm)
-        or FS_OPTIONS says to continue (bit 3 landing, bit 4 pilot controlled modes)."""
-        enable = int(self.p("FS_GCS_ENABLE"))
-        options = int(self.p("FS_OPTIONS"))
-        reason = "no connection to ground station"
-        if self.landed:
-            self.statustext(4, "GCS Failsafe - Disarming")
-            self.disarm("failsafe: " + reason)
-            return
-        landing = self.mode == "LAND" or (self.mode == "RTL" and self.rtl_stage == "descend")
-        if landing and options & FS_OPTION_CONTINUE_LANDING:
-            self.statustext(4, "GCS Failsafe - Continuing Landing")
-            return
-        if options & FS_OPTION_PILOT_CONTROL and self.mode in PILOT_CONTROLLED_MODES:
-            self.statustext(4, "GCS Failsafe - Continuing Pilot Control")
-            return
-        # 1, 2 RTL; 3 SmartRTL or RTL; 4 SmartRTL or Land; 5 Land; 6 DO_LAND_START or RTL;
-        # 7 Brake or Land; anything else RTL (no SmartRTL path or mission here)
-        mode = {4: "LAND", 5: "LAND", 7: "BRAKE"}.get(enable, "RTL")
-        if mode == self.mode:
-            return
-        self._failsafe(reason, mode, "GCS Failsafe")
-
-    def accepts_gcs_heartbeat(self, sysid: int) -> bool:
-        # the GCS failsafe follows the heartbeat of MAV_GCS_SYSID only (GCS_MAVLINK
-        # sysid_mygcs_seen)
-        return sysid == int(self.p("MAV_GCS_SYSID"))
-
-    # ------------------------------------------------------------------ geofence
-    def fence_limits(self) -> tuple[bool, float | None, float | None]:
-        enabled = bool(int(self.p("FENCE_ENABLE")))
-        if self._fence_enabled_cmd is not None:
-            enabled = self._fence_enabled_cmd
-        if not enabled:
-            return False, None, None
-        types = int(self.p("FENCE_TYPE"))
-        alt = self.p("FENCE_ALT_MAX") if types & 1 else None
-        hor = self.p("FENCE_RADIUS") if types & 2 else None
-        return True, alt, hor
-
-    def fence_breached_at(self, n: float, e: float, z: float) -> set[str]:
-        on, alt_max, radius = self.fence_limits()
-        out: set[str] = set()
-        if not on:
-            return out
-        if int(self.p("FENCE_TYPE")) & 4 and not self.fence.empty and self.fence.breached(n, e):
-            out.add("polygon")
-        if alt_max is not None and -z > alt_max:
-            out.add("alt")
-        if radius is not None and math.hypot(n, e) > radius:
-            out.add("circle")
-        return out
-
-    def on_fence_breach(self, new: set[str]) -> None:
-        names = [n for k, n in (("alt", "Max Alt"), ("circle", "Circle"),
-                                ("polygon", "Polygon")) if k in new]
-        text = names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
-        self.statustext(5, f"{text} fence{'s' if len(names) > 1 else ''} breached")
-        act = int(self.p("FENCE_ACTION"))
-        if act == 0:
-            return
-        self.failsafe = "fence breach"
-        e = self.est
-        far = self.fence.distance_outside(e.x, e.y) > FENCE_GIVE_UP_M
-        if far or act in (2, 5):
-            self.set_mode("LAND", "fence breach")
-        elif act == 4:
-            self.set_mode("BRAKE", "fence breach")
-        else:
-            self.set_mode("RTL", "fence breach")
-
 
 ArduPilotAutopilot._HANDLERS = dict(Autopilot._HANDLERS)
 ArduPilotAutopilot._HANDLERS["REQUEST_DATA_STREAM"] = ArduPilotAutopilot._on_request_data_stream

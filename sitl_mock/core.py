@@ -116,6 +116,8 @@ class Autopilot(SimulationMixin, CommanderMixin, MessageMixin, TelemetryMixin, A
         self.flew_since_arming = False
         self.landed_since = 0.0
         self.moved_at = -math.inf  # the last time the airframe moved (at rest from boot)
+        # external accelerations: (until, accel, body frame?)
+        self.shoves: list[tuple[float, tuple[float, float, float], bool]] = []
         self._near_ground_time = 0.0
         self.battery = max(0.0, min(1.0, cfg.battery_percent / 100.0))
         self.consumed_mah = 0.0

@@ -12,6 +12,9 @@ gust           discrete 1-cosine gust w(t) = A/2 (1 - cos(2 pi t / T)), ``bearin
                (towards, clockwise from north), ``magnitude`` A (m/s), ``duration`` T (s),
                optional ``vertical`` (m/s peak, down positive)
 push           instantaneous position offset ``ned``/``enu`` (m) of the airframe
+shove          an external acceleration ``ned``/``enu`` (m/s², world frame) on the airframe for
+               ``duration`` s (ArduPilot SITL's SIM_SHOVE_X/Y/Z for SIM_SHOVE_TIME, which the
+               ArduPilot flavour also takes as parameters, in the body frame)
 packet_loss    ``percent`` 0..100, ``direction`` up (ground->vehicle) | down | both,
                ``duration`` (s, default forever)
 latency        ``ms`` added one-way delay in both directions (simulated time), ``duration``
@@ -32,7 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-KINDS = ("wind", "gust", "push", "packet_loss", "latency", "link_cut", "crash", "battery",
+KINDS = ("wind", "gust", "push", "shove", "packet_loss", "latency", "link_cut", "crash", "battery",
          "estimator_fail")
 FOREVER = math.inf
 MAX_FILE_BYTES = 1 << 20
@@ -201,6 +204,11 @@ def _parse_event(e: Any, where: str, clock: str) -> FaultEvent:
         if vec is None:
             raise FaultError(f"{where}.ned: required (or enu)")
         kw.update(vector_ned=vec)
+    elif kind == "shove":
+        vec = _vector(e, where)
+        if vec is None:
+            raise FaultError(f"{where}.ned: required (or enu), m/s^2")
+        kw.update(vector_ned=vec, duration=_num(e, "duration", where, lo=1e-3, hi=60.0))
     elif kind == "packet_loss":
         direction = e.get("direction", "both")
         if direction not in ("up", "down", "both"):

@@ -219,6 +219,12 @@ def ardupilot_specs(sysid: int) -> list[ParamSpec]:
         _i("FENCE_AUTOENABLE", 0, INT8, lo=0, hi=3),
         _i("FENCE_OPTIONS", 0, INT16, lo=0),
         _i("AVOID_ENABLE", 3, INT8, lo=0, hi=7),  # bits: 0 fence, 1 proximity, 2 beacon fence
+        # SITL (SIM_Aircraft add_shove_forces): a body-frame acceleration for SIM_SHOVE_TIME ms,
+        # started by setting SIM_SHOVE_TIME, which returns to 0 when the shove is over
+        _f("SIM_SHOVE_X", 0.0, "m/s^2"),
+        _f("SIM_SHOVE_Y", 0.0, "m/s^2"),
+        _f("SIM_SHOVE_Z", 0.0, "m/s^2"),
+        _i("SIM_SHOVE_TIME", 0, INT32, "ms", 0, 60000),
     ]
 
 

@@ -96,6 +96,7 @@ class Quadrotor:
         self._a_att = 1.0 - math.exp(-dt / p.tau_att)
         self._a_yaw = 1.0 - math.exp(-dt / p.tau_yaw_rate)
         self._thrust_gain = GRAVITY / p.hover_thrust
+        self.ext_accel = (0.0, 0.0, 0.0)  # external acceleration (NED, m/s^2): a shove
 
     def step(
         self,
@@ -142,9 +143,10 @@ class Quadrotor:
         b3y = sy * sp * cr - cy * sr
         b3z = cp * cr
         t = s.thrust * self._thrust_gain
-        ax = -t * b3x - p.drag_xy * (s.vx - wind_n)
-        ay = -t * b3y - p.drag_xy * (s.vy - wind_e)
-        az = GRAVITY - t * b3z - p.drag_z * (s.vz - wind_d)
+        en, ee, ed = self.ext_accel
+        ax = -t * b3x - p.drag_xy * (s.vx - wind_n) + en
+        ay = -t * b3y - p.drag_xy * (s.vy - wind_e) + ee
+        az = GRAVITY - t * b3z - p.drag_z * (s.vz - wind_d) + ed
 
         vx = s.vx + ax * dt
         vy = s.vy + ay * dt

@@ -71,6 +71,7 @@ class SimulationMixin:
         else:
             c = self.control(sp, est)
             cmd = (c.roll, c.pitch, c.yaw_rate, c.thrust)
+        self.quad.ext_accel = self._shove_accel(t)
         if self.wind.active:
             wn, we, wd = self.wind.update(t, self.dt)
         else:
@@ -87,6 +88,37 @@ class SimulationMixin:
                     self._on_landed(t)
             else:
                 self._near_ground_time = 0.0
+
+    def start_shove(self, accel: tuple[float, float, float], duration: float,
+                    body: bool = False) -> None:
+        """An external acceleration (m/s²; NED, or body frame x fwd y right z down) on the
+        airframe for ``duration`` s from now."""
+        self.shoves.append((self.sim_time + duration, accel, body))
+
+    def _shove_accel(self, t: float) -> tuple[float, float, float]:
+        if not self.shoves:
+            return 0.0, 0.0, 0.0
+        self.shoves = [sh for sh in self.shoves if sh[0] > t]
+        if not self.shoves:
+            self.on_shove_end()
+        n = e = d = 0.0
+        yaw = self.quad.state.yaw
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        for _until, (a, b, c), body in self.shoves:
+            if body:  # body frame, turned by the heading (level flight)
+                a, b = cy * a - sy * b, sy * a + cy * b
+            n, e, d = n + a, e + b, d + c
+        return n, e, d
+
+    def on_shove_end(self) -> None:
+        return None
+
+    def fence_breach_suppressed(self) -> bool:
+        """Whether new breaches are ignored now (ArduPilot's manual recovery)."""
+        return False
+
+    def on_fence_clear(self) -> None:
+        return None
 
     def at_rest(self) -> bool:
         """PX4's land detector ``at_rest``: landed and not moved for 1 s (from boot)."""
@@ -130,6 +162,8 @@ class SimulationMixin:
             s.z = min(0.0, s.z + ev.vector_ned[2])
             if s.z < 0.0:
                 s.on_ground = False
+        elif ev.kind == "shove":
+            self.start_shove(ev.vector_ned, ev.duration)
         elif ev.kind in ("packet_loss", "latency", "link_cut"):
             self.conditions.apply(ev, t)
         elif ev.kind == "crash":
@@ -181,8 +215,11 @@ class SimulationMixin:
         e = self.est
         now = self.fence_breached_at(e.x, e.y, e.z) if self.ready else set()
         new = now - self.fence_breaches
+        cleared = bool(self.fence_breaches) and not now
         self.fence_breaches = now
-        if new and self.armed and not self.landed:
+        if cleared and self.armed:
+            self.on_fence_clear()
+        if new and self.armed and not self.landed and not self.fence_breach_suppressed():
             self.fence_breach_count += 1
             self.fence_breach_time = self.sim_time
             log.warning("sys %d fence breach: %s", self.cfg.sysid, ", ".join(sorted(new)))
