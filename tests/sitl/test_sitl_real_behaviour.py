@@ -318,3 +318,32 @@ def test_a_slipping_vehicle_says_so_machine_readably(monkeypatch):
     gcs.close()
     assert any(t.startswith("SIM_SLIP speedup 1 behind ") for t in texts), texts
     assert values and all(n == "SIM_SLIP" and v > 0 for n, v in values)
+
+
+def _executor_sitl_first_line(tmp_path: Path, base: int, *args: str) -> str:
+    import signal
+
+    env = {**os.environ, "TMPDIR": str(tmp_path)}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "executor", "sitl", "--count", "1", "--base-port", str(base),
+         "--ready-delay", "0.2", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True, env=env)
+    try:
+        line = proc.stdout.readline()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=20)
+        proc.stdout.close()
+        proc.stderr.close()
+    return line
+
+
+def test_executor_sitl_starts_fresh_unless_asked_to_keep_state(tmp_path):
+    key = tmp_path / "k.key"
+    key.write_text(KEY.hex() + "\n")
+    key.chmod(0o600)
+    base = free_base_port(1)
+    assert "signed" in _executor_sitl_first_line(tmp_path, base, "--keep-state",
+                                                 "--signing-key", str(key))
+    assert "signed" not in _executor_sitl_first_line(tmp_path, base)
+    assert "signed" in _executor_sitl_first_line(tmp_path, base, "--keep-state")

@@ -13,7 +13,8 @@ binds P+40), ``udpout://127.0.0.1:P`` (the mock binds P and answers whoever talk
 (``tcpin``, ``serial``, hosts other than loopback) are refused in one line naming the vehicle.
 Signing: a vehicle's ``signing_key`` in the mission, else ``--signing-key`` for all. As
 ArduPilot keeps its key in storage, a vehicle keeps a key it was given (or provisioned with
-SETUP_SIGNING) in its state file under ``--state-dir``: the listing says ``signed
+SETUP_SIGNING) in its state file under ``--state-dir`` (or, with ``--keep-state``, a per-user
+temporary directory; by default every start has fresh storage): the listing says ``signed
 <fingerprint>`` for every vehicle that signs, whichever way it got its key.
 
 Every input is checked before any vehicle starts (one line on stderr, exit 2). Runs until
@@ -53,7 +54,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_fleet_arguments(parser, max_speedup=options.MAX_SPEEDUP)
     parser.add_argument("--state-dir", metavar="DIR",
                         help="where the vehicles keep their signing keys across restarts "
-                             "(default a per-user temporary directory)")
+                             "(default: fresh storage each start; --keep-state: a per-user "
+                             "temporary directory)")
     parser.add_argument("--mock-arg", action="append", default=[], metavar="ARG",
                         help="extra argument for every mock (e.g. --mock-arg=--realism-off=all)")
     parser.add_argument("--setpoint-log-dir", metavar="DIR",
@@ -196,7 +198,8 @@ def run(args: argparse.Namespace) -> int:
         params = parse_assignments(args.param)
         if args.mission and args.faults:
             specs = [replace(s, faults=args.faults) for s in specs]
-        state_dir = args.state_dir or str(default_state_file(1, 1).parent)
+        state_dir = args.state_dir or (
+            str(default_state_file(1, 1).parent) if args.keep_state else None)
         fleet = MockFleet(specs, speedup=args.speedup, seed=args.seed,
                           ready_delay=args.ready_delay, base_port=args.base_port,
                           setpoint_log_dir=args.setpoint_log_dir, log_dir=args.log_dir,
