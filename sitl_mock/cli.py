@@ -223,6 +223,8 @@ def _key_values(p: argparse.ArgumentParser, items: Sequence[str], flag: str) -> 
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m sitl_mock``: parse, check every input (one line, exit 2), start the runner.
+    Long because it is the one place that turns the options into an AutopilotConfig."""
     from sitl_mock.autopilot import streamable
     from sitl_mock.config import REALISM_FEATURES, AutopilotConfig, default_quad
     from sitl_mock.params import ParamError, check_assignments

@@ -139,6 +139,9 @@ class PositionController:
         p.yaw_rate_max = math.radians(get("MC_YAWRATE_MAX"))
 
     def update(self, sp: Setpoint, s: QuadState, dt: float) -> AttitudeCommand:
+        """One control step (the module's equations). Long because it is PX4's
+        ``PositionControl::update`` in one piece: position, velocity and acceleration stages
+        share their NaN handling and anti-windup state, and splitting them would scatter it."""
         p = self.params
         # --- position P + velocity feed-forward -------------------------------------------
         vpx = p.xy_p * (sp.x - s.x) if _finite(sp.x) else NAN

@@ -60,6 +60,8 @@ class Autopilot(SimulationMixin, CommanderMixin, MessageMixin, TelemetryMixin, A
     def __init__(self, cfg: AutopilotConfig, transmit: Callable[[bytes], None],
                  conditions: LinkConditions | None = None,
                  setpoint_hook: Callable[[int, bool], None] | None = None) -> None:
+        """Every piece of the vehicle's state, in one place (the mixins read it); long because
+        it is the list of that state, grouped by concern."""
         self.cfg = cfg
         self.dialect = load_dialect(self.flavour)
         d = self.dialect
