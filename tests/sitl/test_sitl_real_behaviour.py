@@ -347,3 +347,31 @@ def test_executor_sitl_starts_fresh_unless_asked_to_keep_state(tmp_path):
                                                  "--signing-key", str(key))
     assert "signed" not in _executor_sitl_first_line(tmp_path, base)
     assert "signed" in _executor_sitl_first_line(tmp_path, base, "--keep-state")
+
+
+def test_a_forged_frame_with_a_future_timestamp_does_not_lock_out_the_ground_station(tmp_path):
+    """Signatures are checked by pymavlink, which records a stream's timestamp before it
+    checks the signature; the vehicle undoes that for a refused frame (the MAVLink C library
+    checks the signature first), so a forgery stamped ten minutes ahead does not make the real
+    ground station's next frames look replayed."""
+    sim = InProcessSim("ardupilot", heartbeat=False, signing_key=KEY,
+                       state_file=tmp_path / "s.json")
+    sim.run(1.5)
+
+    def signer(key: bytes, ahead: float = 0.0) -> M.MAVLink:
+        mav = M.MAVLink(None, srcSystem=255, srcComponent=190)
+        mav.signing.secret_key, mav.signing.link_id = key, 0
+        mav.signing.timestamp = now_timestamp() + int(ahead * 100_000)
+        mav.signing.sign_outgoing = True
+        return mav
+
+    def arm(mav: M.MAVLink) -> bytes:
+        return mav.command_long_encode(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0,
+                                       0, 0).pack(mav)
+
+    sim.send_raw(arm(signer(bytes(range(101, 133)), ahead=600.0)))
+    assert not sim.ap.armed and sim.ap.signing.counters.refused_bad_signature == 1
+    sim.send_raw(sim.tx.command_long_encode(1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, 4, 0, 0, 0, 0,
+                                            0).pack(signer(KEY)))
+    sim.send_raw(arm(signer(KEY)))
+    assert sim.ap.armed and sim.ap.signing.counters.refused_replay == 0
