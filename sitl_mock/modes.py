@@ -29,7 +29,6 @@ AP_MODES: dict[str, int] = {
     "CIRCLE": 7, "LAND": 9, "DRIFT": 11, "SPORT": 13, "FLIP": 14, "AUTOTUNE": 15,
     "POSHOLD": 16, "BRAKE": 17, "THROW": 18, "SMART_RTL": 21,
 }
-_AP_BY_NUMBER = {v: k for k, v in AP_MODES.items()}
 
 
 def px4_custom_mode(name: str) -> int:
@@ -37,27 +36,7 @@ def px4_custom_mode(name: str) -> int:
     return (main << 16) | (sub << 24)
 
 
-def px4_mode_from_custom(custom_mode: int) -> str | None:
-    main = (custom_mode >> 16) & 0xFF
-    sub = (custom_mode >> 24) & 0xFF
-    if main != 4:
-        sub = 0
-    return _PX4_BY_CODE.get((main, sub))
-
-
 def px4_mode_from_main_sub(main: int, sub: int) -> str | None:
     if main != 4:
         sub = 0
     return _PX4_BY_CODE.get((main, sub))
-
-
-def ap_mode_from_number(number: int) -> str | None:
-    return _AP_BY_NUMBER.get(number)
-
-
-def custom_mode(autopilot: str, name: str) -> int:
-    return px4_custom_mode(name) if autopilot == "px4" else AP_MODES[name]
-
-
-def mode_from_custom(autopilot: str, value: int) -> str | None:
-    return px4_mode_from_custom(value) if autopilot == "px4" else ap_mode_from_number(value)

@@ -39,9 +39,12 @@ from sitl_mock.controller import NAN, AttitudeCommand, PositionController, Setpo
 from sitl_mock.core import Autopilot
 from sitl_mock.estimator import EstimatedState
 from sitl_mock.fence import PX4_TIMING
+from sitl_mock.health import px4_estimator_flags, px4_sys_status
 from sitl_mock.modes import px4_custom_mode, px4_mode_from_main_sub
 from sitl_mock.params import ParamSpec, px4_specs
-from sitl_mock.shaping import Shaper1D, Shaper2D
+from sitl_mock.physics import wrap_pi
+from sitl_mock.px4_safety import PX4SafetyMixin
+from sitl_mock.shaping import Shaper1D, Shaper2D, sqrt_controller
 
 log = logging.getLogger("sitl_mock.px4")
 
@@ -64,7 +67,6 @@ DEFAULT_RATES_PX4: dict[str, float] = {
     "ESTIMATOR_STATUS": 1.0,
     "HEARTBEAT": 1.0,
 }
-OFFBOARD_LOSS_LATENCY = 0.3  # s, detection and failsafe-selection delay of PX4's commander
 _AUTO_MODES = ("HOLD", "TAKEOFF", "LAND", "RTL", "MISSION")
 _FALLBACK_DESCEND = ("POSCTL", "ALTCTL", "MANUAL", "STABILIZED")
 
@@ -75,10 +77,30 @@ class AutoTrajectory:
     def __init__(self) -> None:
         self.xy = Shaper2D()
         self.z = Shaper1D()
+        self.yaw = NAN
+        self.yaw_rate = 0.0
 
     def reset(self, e: EstimatedState) -> None:
         self.xy.reset(e.x, e.y, e.vx, e.vy)
         self.z.reset(e.z, e.vz)
+        self.yaw, self.yaw_rate = e.yaw, 0.0
+
+    def heading(self, ap: PX4Autopilot, yaw: float) -> float:
+        """The heading setpoint moved towards ``yaw`` within MPC_YAWRAUTO_MAX and
+        MPC_YAWRAUTO_ACC (FlightTaskAuto's heading smoothing, approximated by an
+        acceleration-limited square-root controller); ``self.yaw_rate`` is its rate."""
+        if yaw != yaw:
+            return yaw
+        if self.yaw != self.yaw:
+            self.yaw = yaw
+        dt = ap.dt
+        r_max = math.radians(ap.p("MPC_YAWRAUTO_MAX"))
+        acc = math.radians(ap.p("MPC_YAWRAUTO_ACC"))
+        want = sqrt_controller(wrap_pi(yaw - self.yaw), 2.0, acc, dt)
+        want = max(-r_max, min(r_max, want))
+        self.yaw_rate = max(self.yaw_rate - acc * dt, min(self.yaw_rate + acc * dt, want))
+        self.yaw = wrap_pi(self.yaw + self.yaw_rate * dt)
+        return self.yaw
 
     def step(self, ap: PX4Autopilot, x: float, y: float, z: float, vz: float, yaw: float,
              v_xy: float | None = None, v_up: float | None = None) -> Setpoint:
@@ -92,16 +114,18 @@ class AutoTrajectory:
         self.xy.shape_pos(x, y, 0.0, 0.0, 0.0, 0.0, v_xy or p("MPC_XY_CRUISE"), a_xy, jerk, dt)
         a_up, a_dn = max(p("MPC_ACC_UP_MAX"), 0.1), max(p("MPC_ACC_DOWN_MAX"), 0.1)
         up = v_up if v_up is not None else p("MPC_Z_V_AUTO_UP")
+        yaw = self.heading(ap, yaw)
+        yr = self.yaw_rate if yaw == yaw else NAN
         if z == z:
             self.z.shape_pos(z, 0.0, 0.0, up, p("MPC_Z_V_AUTO_DN"), a_up, a_dn, jerk, dt)
             return Setpoint(self.xy.px, self.xy.py, self.z.p, self.xy.vx, self.xy.vy, self.z.v,
-                            self.xy.ax, self.xy.ay, self.z.a, yaw)
+                            self.xy.ax, self.xy.ay, self.z.a, yaw, yr)
         self.z.shape_vel(vz, 0.0, a_up, a_dn, jerk, dt)
         return Setpoint(self.xy.px, self.xy.py, NAN, self.xy.vx, self.xy.vy, self.z.v,
-                        self.xy.ax, self.xy.ay, NAN, yaw)
+                        self.xy.ax, self.xy.ay, NAN, yaw, yr)
 
 
-class PX4Autopilot(Autopilot):
+class PX4Autopilot(PX4SafetyMixin, Autopilot):
     """A PX4-like multicopter."""
 
     flavour = "px4"
@@ -162,20 +186,23 @@ class PX4Autopilot(Autopilot):
                 0.5, 0.8))
 
     def estimator_flags(self) -> int:
-        # ESTIMATOR_STATUS_FLAGS: attitude 1, velocity horiz 2 / vert 4, pos horiz rel 8 /
-        # abs 16, pos vert abs 32, agl 64, const pos mode 128, pred pos horiz rel 256 / abs 512
-        if not self.ready or self.estimate_bad:
-            return 1 | 4 | 32 | 128
-        return 1 | 2 | 4 | 8 | 16 | 32 | 64 | 256 | 512
+        return px4_estimator_flags(self)  # const-pos mode at rest, as EKF2
+
+    def sys_status_bits(self) -> tuple[int, int, int]:
+        return px4_sys_status(self)
+
+    def prearm_ok(self) -> bool:
+        """Arming possible in the current mode (PX4 ``can_arm_mode_flags``); while armed the
+        same checks without the ones about being on the ground."""
+        if self.armed:
+            return self.ready and not self.estimate_bad and \
+                self.battery > self.p("BAT_EMERGEN_THR") and not self.fence_breaches
+        return self.arm_refusal() is None
 
     def on_ready(self) -> None:
         self.statustext(6, "[ekf2] position estimate valid, home set")
         self.send_named("HOME_POSITION")
         self.send_named("GPS_GLOBAL_ORIGIN")
-
-    def setup_signing_refusal(self) -> str | None:
-        # PX4: "Signing key changes ... are rejected while the vehicle is armed"
-        return "vehicle is armed" if self.armed else None
 
     def battery_thresholds(self) -> tuple[float, float]:
         return self.p("BAT_LOW_THR"), self.p("BAT_EMERGEN_THR")
@@ -437,96 +464,5 @@ class PX4Autopilot(Autopilot):
             self.params.set("MPC_XY_CRUISE", float(p[1]))
         return self.dialect.MAV_RESULT_ACCEPTED, None
 
-    # ------------------------------------------------------------------ failsafes
-    def _failsafe(self, reason: str, action: str) -> None:
-        """Apply a failsafe action: a mode, or 'terminate' / 'disarm' (motors off)."""
-        self.failsafe = reason
-        log.warning("sys %d failsafe: %s -> %s", self.cfg.sysid, reason, action)
-        self.statustext(2, "Failsafe activated")
-        if action in ("TERMINATE", "DISARM"):
-            self.disarm("failsafe: " + reason)
-            return
-        if action == "HOLD":
-            self._enter_hold(reason)
-        else:
-            self.set_mode(action, reason)
-
-    def failsafes(self, t: float) -> None:
-        # auto disarm: landed (preflight or after landing)
-        if self.landed:
-            limit = self.p("COM_DISARM_LAND") if self.flew_since_arming \
-                else self.p("COM_DISARM_PRFLT")
-            since = self.landed_since if self.flew_since_arming else self.armed_at
-            if limit > 0 and t - since >= limit and not self.takeoff_pending():
-                self.disarm("auto disarm: landed")
-                return
-        # offboard loss: the COM_OBL_RC_ACT mode fallback (cannot be deferred). Real PX4
-        # switched 1.2-1.5 s after the last setpoint with COM_OF_LOSS_T 1.0 (issue 15): the
-        # loss flag and the failsafe state machine add ~0.3 s (OFFBOARD_LOSS_LATENCY).
-        if self.mode == "OFFBOARD" and \
-                t - self.sp_last > self.p("COM_OF_LOSS_T") + OFFBOARD_LOSS_LATENCY:
-            # failsafe.cpp fromOffboardLossActParam: 2 is Stabilized
-            action = {0: "POSCTL", 1: "ALTCTL", 2: "STABILIZED", 3: "RTL", 4: "LAND", 5: "HOLD",
-                      6: "TERMINATE", 7: "DISARM"}.get(int(self.p("COM_OBL_RC_ACT")), "POSCTL")
-            self._failsafe("offboard signal lost", action)
-        # GCS link loss: deferred by COM_FAIL_ACT_T (Hold meanwhile)
-        act = int(self.p("NAV_DLL_ACT"))
-        if self.gcs_last_heartbeat is not None and not self._gcs_loss_done and not self.landed \
-                and act != 0 and self.mode != "LAND":
-            if t - self.gcs_last_heartbeat > self.p("COM_DL_LOSS_T"):
-                self._gcs_loss_done = True
-                action = {1: "HOLD", 2: "RTL", 3: "LAND", 5: "TERMINATE", 6: "DISARM"}.get(
-                    act, "RTL")
-                delay = self.p("COM_FAIL_ACT_T")
-                if action != "HOLD" and delay > 0:
-                    self.failsafe = "no connection to ground station"
-                    self.statustext(2, f"Failsafe activated: entering Hold for {delay:.0f} "
-                                       "seconds")
-                    self._enter_hold("gcs")
-                    self._dll_hold_since = t
-                    self._dll_action = action
-                else:
-                    self._failsafe("no connection to ground station", action)
-        if self._dll_hold_since is not None:
-            if self.mode != "HOLD":
-                self._dll_hold_since = None
-            elif t - self._dll_hold_since >= self.p("COM_FAIL_ACT_T"):
-                self._dll_hold_since = None
-                self._failsafe("no connection to ground station", self._dll_action)
-        # battery
-        if not self.landed:
-            act = int(self.p("COM_LOW_BAT_ACT"))
-            if not self._bat_emerg_done and self.battery <= self.p("BAT_EMERGEN_THR"):
-                self._bat_emerg_done = self._bat_crit_done = self._bat_low_done = True
-                self.statustext(0, "Emergency battery level, land immediately")
-                if act in (2, 3) and self.mode != "LAND":
-                    self._failsafe("battery emergency", "LAND")
-            elif not self._bat_crit_done and self.battery <= self.p("BAT_CRIT_THR"):
-                self._bat_crit_done = self._bat_low_done = True
-                self.statustext(2, "Critical battery level, land now")
-                if act == 3 and self.mode not in ("LAND", "RTL"):
-                    self._failsafe("battery critical", "RTL")
-                elif act == 2 and self.mode != "LAND":
-                    self._failsafe("battery critical", "LAND")
-            elif not self._bat_low_done and self.battery <= self.p("BAT_LOW_THR"):
-                self._bat_low_done = True
-                self.statustext(4, "Low battery level, return advised")
-
-    # ------------------------------------------------------------------ geofence
-    def fence_limits(self) -> tuple[bool, float | None, float | None]:
-        alt = self.p("GF_MAX_VER_DIST")
-        hor = self.p("GF_MAX_HOR_DIST")
-        on = int(self.p("GF_ACTION")) != 0 and (not self.fence.empty or alt > 0 or hor > 0)
-        return on, (alt if alt > 0 else None), (hor if hor > 0 else None)
-
-    def on_fence_breach(self, new: set[str]) -> None:
-        act = int(self.p("GF_ACTION"))
-        if act == 1:
-            self.statustext(4, "Failsafe warning: geofence breach")
-            return
-        action = {2: "HOLD", 3: "RTL", 4: "TERMINATE", 5: "LAND"}.get(act)
-        if action is not None:
-            self._failsafe("geofence breach", action)
-
-
-PX4Autopilot._HANDLERS = dict(Autopilot._HANDLERS)
+# PX4 main has no MAVLink signing: SETUP_SIGNING is not handled (dropped, the link stays unsigned)
+PX4Autopilot._HANDLERS = {k: v for k, v in Autopilot._HANDLERS.items() if k != "SETUP_SIGNING"}
