@@ -45,12 +45,12 @@ from vehicles.link import (
     LinkHub,
     MavLink,
     SystemClock,
-    _UdpTransport,
     dialect_module,
     format_address,
     mavlink,
     parse_url,
 )
+from vehicles.link.transports import _UdpTransport
 from vehicles.signing import MSG_ID_SETUP_SIGNING, SIGNATURE_OK, SignatureVerifier
 
 log = logging.getLogger(__name__)

@@ -1,4 +1,4 @@
-"""MAVLink 2 message signing, ground-station side: key files, verification, provisioning.
+"""MAVLink 2 message signing, ground-station side: key files, link configuration, verification.
 
 Wire format (mavlink.io/en/guide/message_signing.html): a signed MAVLink 2 frame has
 ``incompat_flags & 0x01`` set and ends with a 13-byte block
@@ -10,39 +10,38 @@ The timestamp counts 10 µs units since 2015-01-01 00:00 UTC (Unix 1420070400). 
 the last timestamp of each *stream* (link_id, system id, component id) and accepts a frame only
 when its signature verifies **and** its timestamp is greater than that stream's last one; a new
 stream is accepted when its timestamp is at most one minute (6 000 000 units) behind the
-receiver's own timestamp. The signature is checked *before* the stream's timestamp is updated
-(as the C library's ``mavlink_signature_check`` does): pymavlink's own ``check_signature``
-records the timestamp of a frame whose signature then fails, so one forged frame with a huge
-timestamp would lock the real stream out. :class:`SignatureVerifier` does it in the safe order.
+receiver's own timestamp. A frame whose signature fails must not move the stream's
+timestamp (the C library's ``mavlink_signature_check`` checks the signature first):
+pymavlink's own ``check_signature`` records the timestamp before it compares, so one forged
+frame with a huge timestamp would lock the real stream out; :class:`SignatureVerifier` undoes
+that.
 
 Key file (contract K1): the 32-byte secret as 64 hex characters and a newline, mode 0600;
 readers strip surrounding whitespace and refuse anything else. Fingerprint: the first 16 hex
 characters of SHA-256(secret).
 
-Provisioning (:func:`provision`): ``SETUP_SIGNING`` (message 256: target, secret key, initial
-timestamp; no acknowledgement exists) is how PX4 and ArduPilot receive a key. PX4 (main, 2026:
-docs/en/mavlink/message_signing.md) accepts it on any link while no key is provisioned, needs it
-signed with the current key to change or clear a key, refuses it while armed, stores the key on
-the SD card and then signs everything it sends. ArduPilot (GCS_Signing.cpp) stores it in
-FRAM/flash, refuses it while armed ("ERROR: Won't setup signing when armed"), signs every
-channel's output and accepts unsigned only RADIO_STATUS/RADIO (and anything on SERIAL0/USB).
-So the check that provisioning worked is that the vehicle's own messages now verify with the key.
+Verification is pymavlink's (``MAVLink.check_signature``), wrapped by :class:`SignatureVerifier`
+so that a frame whose signature fails leaves the stream's timestamp alone; signing what we send
+is pymavlink's too (``mav.signing``: ``secret_key``, ``link_id``, ``timestamp``,
+``sign_outgoing``; :func:`configure_signing`). Giving a vehicle a key and taking it away:
+:mod:`vehicles.provision`.
 """
 
 from __future__ import annotations
 
 import hashlib
-import hmac
 import logging
 import os
 import secrets
 import stat
 import struct
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from pymavlink.dialects.v20 import common as _common
 
 log = logging.getLogger(__name__)
 
@@ -220,46 +219,63 @@ STALE = "stale"  # a new stream more than one minute behind our clock
 
 
 class SignatureVerifier:
-    """Verifies signed MAVLink 2 frames with one secret and keeps the per-stream timestamps.
+    """Verifies signed MAVLink 2 frames with one secret: pymavlink's own check
+    (``MAVLink.check_signature``: SHA-256 signature, per-stream timestamps in
+    ``signing.stream_timestamps``, a new stream at most one minute behind
+    ``signing.timestamp``), in the safe order.
 
     :meth:`check` returns :data:`SIGNATURE_OK`, :data:`BAD_SIGNATURE`, :data:`REPLAYED` or
-    :data:`STALE`. The stream's timestamp is updated only after the signature verified.
-    Not thread-safe: one receiver thread per verifier.
+    :data:`STALE`. pymavlink records a stream's timestamp *before* it compares the signature,
+    so one forged frame with a huge timestamp would lock the real stream out; here a frame
+    whose signature fails leaves the stream's timestamp (and our own) as they were. Our
+    timestamp is the wall clock's, or the newest verified one if that is later. Not
+    thread-safe: one receiver thread per verifier.
     """
 
     _TS = struct.Struct("<IH")
 
     def __init__(self, secret_key: bytes, clock: Callable[[], float] = time.time) -> None:
-        self._secret = bytes(secret_key)
         self._clock = clock
-        self.streams: dict[tuple[int, int, int], int] = {}
-        self.last_timestamp = 0
+        self._mav = _common.MAVLink(None)
+        self._mav.signing.secret_key = bytes(secret_key)
+        self._missing = object()
+
+    @property
+    def streams(self) -> dict[tuple[int, int, int], int]:
+        """(link id, system, component) -> the last verified timestamp (pymavlink's table)."""
+        return self._mav.signing.stream_timestamps
+
+    @property
+    def last_timestamp(self) -> int:
+        return self._mav.signing.timestamp
 
     def local_timestamp(self) -> int:
         """Our timestamp: the wall clock's, or the newest verified one if that is later."""
-        return max(signing_timestamp(self._clock()), self.last_timestamp)
+        return max(signing_timestamp(self._clock()), self._mav.signing.timestamp)
 
     def check(self, frame: bytes | bytearray | memoryview, sysid: int, compid: int) -> str:
         if len(frame) < 12 + SIGNATURE_BLOCK_LEN:
             return BAD_SIGNATURE
-        h = hashlib.sha256(self._secret)
-        h.update(frame[:-6])
-        if not hmac.compare_digest(h.digest()[:6], bytes(frame[-6:])):
-            return BAD_SIGNATURE
+        signing = self._mav.signing
         link_id = frame[-13]
         lo, hi = self._TS.unpack_from(frame, len(frame) - 12)
         timestamp = lo | (hi << 32)
         key = (link_id, sysid, compid)
-        last = self.streams.get(key)
-        if last is not None:
-            if timestamp <= last:
-                return REPLAYED
-        elif timestamp + NEW_STREAM_MAX_AGE < self.local_timestamp():
+        before = signing.stream_timestamps.get(key, self._missing)
+        our = signing.timestamp = self.local_timestamp()
+        if self._mav.check_signature(bytearray(frame), sysid, compid):
+            return SIGNATURE_OK
+        if before is not self._missing and timestamp <= before:  # type: ignore[operator]
+            return REPLAYED
+        if before is self._missing and timestamp + NEW_STREAM_MAX_AGE < our:
             return STALE
-        self.streams[key] = timestamp
-        if timestamp > self.last_timestamp:
-            self.last_timestamp = timestamp
-        return SIGNATURE_OK
+        # the signature failed after pymavlink took the timestamp: undo it
+        if before is self._missing:
+            signing.stream_timestamps.pop(key, None)
+        else:
+            signing.stream_timestamps[key] = before
+        signing.timestamp = our
+        return BAD_SIGNATURE
 
 
 def configure_signing(mav: Any, config: SigningConfig | None) -> None:
@@ -276,113 +292,3 @@ def configure_signing(mav: Any, config: SigningConfig | None) -> None:
     s.timestamp = max(s.timestamp, signing_timestamp())
     s.sign_outgoing = True
     s.allow_unsigned_callback = None
-
-
-# --------------------------------------------------------------------------------------------
-# Provisioning
-# --------------------------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class ProvisionResult:
-    """The outcome of :func:`provision`: ``ok`` only when the vehicle now signs with the key."""
-
-    ok: bool
-    message: str
-    sysid: int | None = None
-    already: bool = False
-
-
-def provision(url: str, secret: bytes, *, dialect: str = "common", timeout: float = 10.0,
-              sysid: int | None = None, attempts: int = 3,
-              progress: Callable[[str], None] | None = None) -> ProvisionResult:
-    """Send ``SETUP_SIGNING`` with ``secret`` to the vehicle at ``url`` and check that it signs.
-
-    Steps: open the link unsigned (it then accepts signed and unsigned frames without checking
-    them), wait for the vehicle's heartbeat; refuse when it is armed (both autopilots refuse
-    key changes in the air) or when it already signs with another key (a change would have to
-    be signed with that key); send ``SETUP_SIGNING`` (initial timestamp: now) up to
-    ``attempts`` times, then sign our own link with the key and wait for a heartbeat that
-    verifies with it. Raises :class:`vehicles.link.LinkError` when the URL cannot be opened.
-    """
-    from vehicles.link import MavLink  # noqa: PLC0415 - link imports this module
-
-    say = progress or (lambda text: None)
-    config = SigningConfig(secret, source="provision")
-    link = MavLink(url, sysid=sysid, dialect=dialect, name="provision").open()
-    try:
-        say(f"waiting for a heartbeat on {url}")
-        if not link.wait_heartbeat(timeout):
-            return ProvisionResult(False, f"{url}: no vehicle heartbeat within {timeout:g} s")
-        target = link.target_system
-        hb = link.last_heartbeat
-        if hb is not None and hb.base_mode & 128:
-            return ProvisionResult(False, f"system {target} is armed: disarm it before "
-                                          f"changing its signing key", target)
-        observed = link.observed_signing()
-        if observed.signed:
-            if _verifies(link, config, timeout=min(timeout, 3.0)):
-                return ProvisionResult(True, f"system {target} already signs with key "
-                                             f"{config.fingerprint}", target, already=True)
-            return ProvisionResult(False, f"system {target} already signs with another key; "
-                                          f"changing it needs a SETUP_SIGNING signed with "
-                                          f"that key", target)
-        texts: list[str] = []
-        link.add_listener(lambda m, t: texts.append(_text(m)) if m.get_type() == "STATUSTEXT"
-                          else None)
-        for attempt in range(attempts):
-            say(f"sending SETUP_SIGNING (key {config.fingerprint}) to system {target}"
-                + (f", attempt {attempt + 1}" if attempt else ""))
-            msg = link.mav.setup_signing_encode(target, link.target_component, secret,
-                                                signing_timestamp())
-            before = link.observed_signing().signed
-            link.send(msg)
-            # wait until the vehicle's frames come signed (our link checks nothing yet): one
-            # SETUP_SIGNING that arrived is enough, and a second one sent unsigned to a
-            # vehicle that now signs would only be refused by it
-            deadline = time.monotonic() + 1.0 / link.clock.speedup
-            while time.monotonic() < deadline and link.observed_signing().signed <= before:
-                time.sleep(0.02)
-            refusal = next((t for t in texts if "signing" in t.lower()
-                            and ("won't" in t.lower() or "fail" in t.lower())), None)
-            if refusal:
-                return ProvisionResult(False, f"system {target} refused the key: {refusal}",
-                                       target)
-            if link.observed_signing().signed > before:
-                break
-        say("checking that the vehicle now signs")
-        link.set_signing(config)
-        if _verifies(link, config, timeout=timeout):
-            return ProvisionResult(True, f"system {target} now signs with key "
-                                         f"{config.fingerprint}", target)
-        seen = link.observed_signing()
-        why = ("it still sends unsigned messages" if seen.unsigned_dropped
-               else "its messages do not verify with this key" if seen.bad_signature_dropped
-               else "nothing arrived from it")
-        return ProvisionResult(False, f"system {target} did not start signing: {why}", target)
-    finally:
-        link.close()
-
-
-def _verifies(link: Any, config: SigningConfig, timeout: float) -> bool:
-    """True when a heartbeat that verifies with ``config`` arrives within ``timeout``."""
-    if link.signing is None:
-        link.set_signing(config)
-    before = link.observed_signing().verified_heartbeats
-    deadline = time.monotonic() + timeout / link.clock.speedup
-    while time.monotonic() < deadline:
-        if link.observed_signing().verified_heartbeats > before:
-            return True
-        time.sleep(0.02)
-    return False
-
-
-def _text(msg: Any) -> str:
-    text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
-    return text.rstrip("\x00")
-
-
-def unsigned_allowed(ids: Iterable[int]) -> frozenset[int]:
-    """Helper for :attr:`SigningConfig.allow_unsigned`, e.g. ``unsigned_allowed([109])`` to
-    accept a SiK radio's RADIO_STATUS (it comes from the radio's own system id, which the
-    link ignores anyway)."""
-    return frozenset(int(i) for i in ids)

@@ -18,6 +18,7 @@ from executor.cli.main import main as executor_main
 from vehicles.driver import VehicleDriver
 from vehicles.frames import Geodetic
 from vehicles.link import LinkError, MavLink, mavlink
+from vehicles.provision import provision
 from vehicles.signing import (
     BAD_SIGNATURE,
     REPLAYED,
@@ -28,7 +29,6 @@ from vehicles.signing import (
     SigningConfig,
     fingerprint,
     parse_key_text,
-    provision,
     read_key,
     signing_timestamp,
     write_key,

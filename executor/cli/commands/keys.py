@@ -103,7 +103,8 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_OK
     if action == "provision":
         from vehicles.link import LinkError, parse_url
-        from vehicles.signing import KeyFileError, fingerprint, provision, read_key
+        from vehicles.provision import provision
+        from vehicles.signing import KeyFileError, fingerprint, read_key
 
         try:
             parse_url(args.connect)
