@@ -247,12 +247,15 @@ class VehicleDriver:
     def read_limits(self, *, timeout: float = 1.0,
                     retries: int = PROTOCOL_RETRIES) -> VehicleLimits:
         """The vehicle's own limits (:class:`~vehicles.limits.VehicleLimits`), read from its
-        parameters; raises ParamError naming a parameter that is missing or not positive."""
-        values = self.read_params(self.autopilot.limit_parameters, timeout=timeout,
-                                  retries=retries)
+        parameters (the optional ones once: a firmware without them leaves them unknown);
+        raises ParamError naming a parameter that is missing or not positive."""
+        ap = self.autopilot
+        values = dict(self.read_params(ap.limit_parameters, timeout=timeout, retries=retries))
+        if ap.optional_limit_parameters:
+            values.update(self.params.read_available(ap.optional_limit_parameters,
+                                                     timeout=timeout, retries=1))
         try:
-            return self.autopilot.limits_from_parameters({k: float(v) for k, v in
-                                                          values.items()})
+            return ap.limits_from_parameters({k: float(v) for k, v in values.items()})
         except ValueError as exc:
             raise ParamError(f"{self.vehicle_id}: {exc}") from None
 

@@ -102,7 +102,6 @@ def yaw_rate_enu_to_ned(rate_enu: float | np.ndarray) -> float | np.ndarray:
     return float(out) if out.ndim == 0 else out
 
 
-yaw_rate_ned_to_enu = yaw_rate_enu_to_ned
 
 
 # --------------------------------------------------------------------------------------------
@@ -229,9 +228,6 @@ class LocalFrame:
     def yaw_rate_to_vehicle(self, rate_enu: float | np.ndarray) -> float | np.ndarray:
         """ψ̇_ned = −ψ̇_m (the heading offset is constant)."""
         return yaw_rate_enu_to_ned(rate_enu)
-
-    def yaw_rate_to_mission(self, rate_ned: float | np.ndarray) -> float | np.ndarray:
-        return yaw_rate_ned_to_enu(rate_ned)
 
     def rows_to_vehicle(self, enu: np.ndarray) -> np.ndarray:
         """Setpoint rows in the mission frame -> the vehicle's local NED rows.

@@ -150,6 +150,17 @@ class ParamClient:
              retries: int = 3) -> dict[str, float | int]:
         """Read ``names``; raises :class:`ParamError` naming those that never arrived."""
         wanted = list(dict.fromkeys(names))
+        got = self.read_available(wanted, timeout=timeout, retries=retries)
+        missing = [n for n in wanted if n not in got]
+        if missing:
+            raise ParamError(f"{self.name}: no PARAM_VALUE for {', '.join(missing)} after "
+                             f"{max(1, retries)} requests (unknown parameter, or no answer)")
+        return got
+
+    def read_available(self, names: Sequence[str] | Iterable[str], *, timeout: float = 1.0,
+                       retries: int = 3) -> dict[str, float | int]:
+        """Read ``names``; those that never arrived (an unknown parameter) are left out."""
+        wanted = list(dict.fromkeys(names))
         for n in wanted:
             _check_name(n)
         got: dict[str, ParamValue] = {}
@@ -168,14 +179,7 @@ class ParamClient:
                     self._collect(got, set(missing), timeout)
             finally:
                 self._queue = None
-        missing = [n for n in wanted if n not in got]
-        if missing:
-            raise ParamError(f"{self.name}: no PARAM_VALUE for {', '.join(missing)} after "
-                             f"{max(1, retries)} requests (unknown parameter, or no answer)")
-        return {n: got[n].value for n in wanted}
-
-    def read_one(self, name: str, **kwargs: Any) -> float | int:
-        return self.read([name], **kwargs)[name]
+        return {n: got[n].value for n in wanted if n in got}
 
     def _request(self, name: str) -> None:
         link = self.link

@@ -1,4 +1,4 @@
-"""The plan gate: what a plan must be before any vehicle is armed (issue 10 §2, §3).
+"""The plan gate: what a plan must be before any vehicle is armed.
 
 :func:`check_plan` refuses, with one line per reason naming the vehicle, the sample time and the
 figure, a plan that
@@ -17,22 +17,19 @@ figure, a plan that
 each with a relative tolerance :data:`REL_TOL` and an absolute one :data:`ABS_TOL` (the solver
 meets its bounds to ~1e-8, not exactly).
 
-:func:`check_vehicle_limits` compares the plan with each vehicle's own autopilot limits (PX4
-``MPC_*``, ArduPilot ``WPNAV_*``, read from the vehicle at preflight): horizontal speed
-‖(v_x, v_y)‖ and acceleration ‖(a_x, a_y)‖ (the autopilots bound the horizontal norm), climb and
-descent separately. :func:`limits_from_parameters` turns the parameter values into
-:class:`AutopilotLimits`; :func:`cap_limits` caps a mission's relaxed (replanning) limits at them.
-
-Units and defaults (parameter references): PX4 MPC_XY_VEL_MAX 12 m/s, MPC_Z_VEL_MAX_UP 3 m/s,
-MPC_Z_VEL_MAX_DN 1.5 m/s, MPC_ACC_HOR_MAX 5 m/s², MPC_ACC_UP_MAX 4 m/s², MPC_ACC_DOWN_MAX 3 m/s²;
-ArduCopter (AC_WPNav) WPNAV_SPEED 1000 cm/s, WPNAV_SPEED_UP 250 cm/s, WPNAV_SPEED_DN 150 cm/s,
-WPNAV_ACCEL 250 cm/s², WPNAV_ACCEL_Z 100 cm/s² (one vertical acceleration both ways).
+:func:`check_vehicle_limits` compares the plan with each vehicle's own limits
+(:class:`vehicles.limits.VehicleLimits`, read from the vehicle at preflight; the parameter
+behind each bound comes with it): horizontal speed ‖(v_x, v_y)‖ and acceleration ‖(a_x, a_y)‖
+(the autopilots bound the horizontal norm), climb and descent separately, and the yaw rate the
+setpoints carry, ψ̇_k = central difference of the unwrapped ψ (what the streamer sends),
+against the heading rate the vehicle follows in offboard/guided. :func:`replan_caps` gives the
+replanner's caps (``planning.replan.AutopilotLimits``) as plain numbers.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -46,6 +43,7 @@ from planning.mission import (
     mission_to_dict,
 )
 from planning.trajectory import Plan, VehicleTrajectory
+from vehicles.limits import FIELDS, VehicleLimits
 
 REL_TOL = 1e-3  # relative tolerance on the limits
 ABS_TOL = 1e-4  # m, m/s, m/s²
@@ -79,102 +77,20 @@ class GateResult:
         return [p.text for p in self.problems]
 
 
-@dataclass(frozen=True)
-class AutopilotLimits:
-    """What one vehicle's autopilot will fly (m/s, m/s²; None: unknown). ``names`` maps each
-    field to the parameter it came from and ``raw`` each parameter to its value in the
-    autopilot's own units (for the messages: ``WPNAV_SPEED_DN = 150 (1.50 m/s)``)."""
-
-    horizontal_speed: float | None = None
-    up_speed: float | None = None
-    down_speed: float | None = None
-    horizontal_accel: float | None = None
-    up_accel: float | None = None
-    down_accel: float | None = None
-    names: Mapping[str, str] = field(default_factory=dict)
-    raw: Mapping[str, float] = field(default_factory=dict)
-    offboard_timeout: float | None = None
-
-    def describe(self) -> str:
-        """``MPC_XY_VEL_MAX 12 (12.00 m/s), ...`` — every limit known."""
-        parts = []
-        for f, unit in _FIELD_UNITS.items():
-            value = getattr(self, f)
-            if value is None:
-                continue
-            name = self.names.get(f, f)
-            raw = self.raw.get(name)
-            parts.append(f"{name} {raw:g} ({value:.2f} {unit})" if raw is not None
-                         else f"{name} {value:.2f} {unit}")
-        return ", ".join(dict.fromkeys(parts)) or "none"
-
-    def as_dict(self) -> dict[str, object]:
-        return {**{f: getattr(self, f) for f in _FIELD_UNITS}, "names": dict(self.names),
-                "raw": dict(self.raw)}
+def autopilot_limits(limits: VehicleLimits) -> VehicleLimits:
+    """The limits the gate and the monitor take: the driver's :class:`VehicleLimits` (read by
+    :meth:`vehicles.driver.VehicleDriver.read_limits`); TypeError for anything else."""
+    if not isinstance(limits, VehicleLimits):
+        raise TypeError(f"vehicle limits must be vehicles.limits.VehicleLimits, not "
+                        f"{type(limits).__name__}")
+    return limits
 
 
-_FIELD_UNITS = {"horizontal_speed": "m/s", "up_speed": "m/s", "down_speed": "m/s",
-                "horizontal_accel": "m/s²", "up_accel": "m/s²", "down_accel": "m/s²",
-                "offboard_timeout": "s"}
-# vehicles.limits.VehicleLimits field -> AutopilotLimits field
-_VEHICLE_FIELDS = {"horizontal_speed": "horizontal_speed", "climb_speed": "up_speed",
-                   "descent_speed": "down_speed", "horizontal_acceleration": "horizontal_accel",
-                   "up_acceleration": "up_accel", "down_acceleration": "down_accel",
-                   "offboard_timeout": "offboard_timeout"}
-
-
-def autopilot_limits(limits: object) -> AutopilotLimits:
-    """:class:`AutopilotLimits` from a :class:`vehicles.limits.VehicleLimits` (duck-typed:
-    what :meth:`vehicles.driver.VehicleDriver.read_limits` returns, SI units, the parameters
-    read and which one bounds each field)."""
-    fields: dict[str, float] = {}
-    names: dict[str, str] = {}
-    for src, dst in _VEHICLE_FIELDS.items():
-        value = getattr(limits, src, None)
-        if value is None or not math.isfinite(float(value)) or float(value) <= 0:
-            continue
-        fields[dst] = float(value)
-        source_of = getattr(limits, "source_of", None)
-        names[dst] = source_of(src) if source_of is not None else src
-    raw = {str(k): float(v) for k, v in (getattr(limits, "parameters", None) or {}).items()}
-    return AutopilotLimits(**fields, names=names, raw=raw)
-
-
-# parameter -> (field, scale to SI)
-_PX4_PARAMS = {
-    "MPC_XY_VEL_MAX": ("horizontal_speed", 1.0),
-    "MPC_Z_VEL_MAX_UP": ("up_speed", 1.0),
-    "MPC_Z_VEL_MAX_DN": ("down_speed", 1.0),
-    "MPC_ACC_HOR_MAX": ("horizontal_accel", 1.0),
-    "MPC_ACC_UP_MAX": ("up_accel", 1.0),
-    "MPC_ACC_DOWN_MAX": ("down_accel", 1.0),
-}
-_ARDUPILOT_PARAMS = {
-    "WPNAV_SPEED": ("horizontal_speed", 0.01),
-    "WPNAV_SPEED_UP": ("up_speed", 0.01),
-    "WPNAV_SPEED_DN": ("down_speed", 0.01),
-    "WPNAV_ACCEL": ("horizontal_accel", 0.01),
-    "WPNAV_ACCEL_Z": (("up_accel", "down_accel"), 0.01),
-}
-LIMIT_PARAMETERS = {"px4": tuple(_PX4_PARAMS), "ardupilot": tuple(_ARDUPILOT_PARAMS)}
-
-
-def limits_from_parameters(autopilot: str, values: Mapping[str, float]) -> AutopilotLimits:
-    """:class:`AutopilotLimits` from parameter values as the autopilot reports them (its own
-    units); parameters missing (or non-finite, ≤ 0) are unknown."""
-    table = _PX4_PARAMS if autopilot == "px4" else _ARDUPILOT_PARAMS
-    fields: dict[str, float] = {}
-    names: dict[str, str] = {}
-    raw: dict[str, float] = {}
-    for name, (targets, scale) in table.items():
-        value = values.get(name)
-        if value is None or not math.isfinite(float(value)) or float(value) <= 0:
-            continue
-        raw[name] = float(value)
-        for target in (targets,) if isinstance(targets, str) else targets:
-            fields[target] = float(value) * scale
-            names[target] = name
-    return AutopilotLimits(**fields, names=names, raw=raw)
+def replan_caps(limits: VehicleLimits) -> dict[str, float]:
+    """The replanner's caps from a vehicle's limits: ``horizontal_speed``, ``up_speed``,
+    ``down_speed``, ``horizontal_accel``, ``up_accel``, ``down_accel`` (m/s, m/s²), the
+    keywords of ``planning.replan.AutopilotLimits`` (``Replanner.set_caps``)."""
+    return limits.caps()
 
 
 def _tol(bound: float) -> float:
@@ -298,7 +214,7 @@ def _limit_problems(vid: str, index: int, traj: VehicleTrajectory,
 
 
 def check_plan(plan: Plan, *, allow_infeasible: bool = False,
-               vehicle_limits: Mapping[str, AutopilotLimits] | None = None) -> GateResult:
+               vehicle_limits: Mapping[str, VehicleLimits] | None = None) -> GateResult:
     """Everything that stops this plan from being flown, one :class:`GateProblem` per reason
     (see the module docstring); ``vehicle_limits`` optionally adds
     :func:`check_vehicle_limits`."""
@@ -358,82 +274,56 @@ def check_plan(plan: Plan, *, allow_infeasible: bool = False,
     return result
 
 
-def _norm_problem(vid: str, traj: VehicleTrajectory, values: np.ndarray, bound: float | None,
-                  name: str | None, what: str, unit: str,
-                  raw: Mapping[str, float] | None = None) -> list[GateProblem]:
+def _norm_problem(vid: str, traj: VehicleTrajectory, values: np.ndarray,
+                  lim: VehicleLimits, field_name: str, times: np.ndarray | None = None
+                  ) -> list[GateProblem]:
+    """The worst sample of ``values`` (in the unit of ``field_name``'s messages) above the
+    vehicle's bound: vehicle, parameter, its value (autopilot units, then SI) and the plan's
+    figure, with its time."""
+    bound = getattr(lim, field_name)
     if bound is None or len(values) == 0:
         return []
-    excess = values - (bound + _tol(bound))
+    shown = lim.display(field_name)
+    excess = values - (shown + _tol(shown))
     if not (excess > 0).any():
         return []
     k = int(np.argmax(excess))
-    value = (raw or {}).get(name or "")
-    limit = f"{name} = {value:g} ({bound:.2f} {unit})" if name and value is not None and \
-        not math.isclose(value, bound) else f"{name or what} = {bound:g} {unit}"
+    unit, what = FIELDS[field_name]
+    name = lim.source_of(field_name)
+    raw = lim.parameters.get(name)
+    limit = f"{name} = {raw:g} ({shown:.2f} {unit})" if raw is not None and \
+        not math.isclose(raw, shown) else f"{name} = {shown:g} {unit}"
+    t = traj.t if times is None else times
     return [GateProblem(vid, "autopilot",
                         f"{vid}: {limit}: the plan's {what} is "
-                        f"{values[k]:.2f} {unit} at {_fmt_t(traj, k)}", float(traj.t[k]))]
+                        f"{values[k]:.2f} {unit} at t={float(t[k]):.2f} s", float(t[k]))]
+
+
+def plan_yaw_rates(traj: VehicleTrajectory) -> np.ndarray:
+    """ψ̇ (rad/s) at each sample: central differences of the unwrapped yaw (the rate the
+    setpoint streamer sends beside ψ)."""
+    if len(traj.t) < 2:
+        return np.zeros(len(traj.t))
+    return np.gradient(np.unwrap(np.asarray(traj.yaw, float)), np.asarray(traj.t, float))
 
 
 def check_vehicle_limits(plan: Plan,
-                         vehicle_limits: Mapping[str, AutopilotLimits]) -> list[GateProblem]:
-    """The plan against each vehicle's autopilot limits: vehicle, parameter, its value, the
-    plan's figure and when."""
+                         vehicle_limits: Mapping[str, VehicleLimits]) -> list[GateProblem]:
+    """The plan against each vehicle's own limits: vehicle, parameter, its value, the plan's
+    figure and when."""
     out: list[GateProblem] = []
     for vid, lim in vehicle_limits.items():
         traj = plan.trajectories.get(vid)
         if traj is None or len(traj.t) == 0:
             continue
-        n = lim.names
-        r = lim.raw
         h_speed = np.linalg.norm(traj.v[:, :2], axis=1)
         h_acc = np.linalg.norm(traj.a[:, :2], axis=1)
-        out += _norm_problem(vid, traj, h_speed, lim.horizontal_speed,
-                             n.get("horizontal_speed"), "horizontal speed", "m/s", r)
-        out += _norm_problem(vid, traj, traj.v[:, 2], lim.up_speed, n.get("up_speed"),
-                             "climb rate", "m/s", r)
-        out += _norm_problem(vid, traj, -traj.v[:, 2], lim.down_speed, n.get("down_speed"),
-                             "descent rate", "m/s", r)
-        out += _norm_problem(vid, traj, h_acc, lim.horizontal_accel, n.get("horizontal_accel"),
-                             "horizontal acceleration", "m/s²", r)
-        out += _norm_problem(vid, traj, traj.a[:, 2], lim.up_accel, n.get("up_accel"),
-                             "upward acceleration", "m/s²", r)
-        out += _norm_problem(vid, traj, -traj.a[:, 2], lim.down_accel, n.get("down_accel"),
-                             "downward acceleration", "m/s²", r)
+        out += _norm_problem(vid, traj, h_speed, lim, "horizontal_speed")
+        out += _norm_problem(vid, traj, traj.v[:, 2], lim, "up_speed")
+        out += _norm_problem(vid, traj, -traj.v[:, 2], lim, "down_speed")
+        out += _norm_problem(vid, traj, h_acc, lim, "horizontal_accel")
+        out += _norm_problem(vid, traj, traj.a[:, 2], lim, "up_accel")
+        out += _norm_problem(vid, traj, -traj.a[:, 2], lim, "down_accel")
+        out += _norm_problem(vid, traj, np.degrees(np.abs(plan_yaw_rates(traj))), lim,
+                             "yaw_rate")
     return out
-
-
-def _cap_axis(limits: AxisLimits, horizontal: float | None, up: float | None,
-              down: float | None) -> AxisLimits:
-    lo, hi = limits.lo.copy(), limits.hi.copy()
-    if horizontal is not None:
-        # a per-axis box inside the disc of radius `horizontal`: |x|, |y| <= horizontal/√2
-        per_axis = horizontal / math.sqrt(2.0)
-        hi[:2] = np.minimum(hi[:2], per_axis)
-        lo[:2] = np.maximum(lo[:2], -per_axis)
-    if up is not None:
-        hi[2] = min(hi[2], up)
-    if down is not None:
-        lo[2] = max(lo[2], -down)
-    return AxisLimits(min=tuple(float(x) for x in lo), max=tuple(float(x) for x in hi))
-
-
-def cap_limits(mission: Mission, vehicle_limits: Mapping[str, AutopilotLimits],
-               vehicles: Iterable[str] | None = None) -> Mission:
-    """The mission with each vehicle's relaxed (replanning) limits capped at its autopilot's
-    limits, so the replanner never asks for more than the vehicle flies (issue 10 §3)."""
-    wanted = set(vehicles) if vehicles is not None else set(vehicle_limits)
-    out = []
-    for v in mission.vehicles:
-        lim = vehicle_limits.get(v.id)
-        if lim is None or v.id not in wanted:
-            out.append(v)
-            continue
-        relaxed = v.replan_limits
-        capped = Limits(
-            velocity=_cap_axis(relaxed.velocity, lim.horizontal_speed, lim.up_speed,
-                               lim.down_speed),
-            acceleration=_cap_axis(relaxed.acceleration, lim.horizontal_accel, lim.up_accel,
-                                   lim.down_accel))
-        out.append(v.model_copy(update={"relaxed_limits": capped}))
-    return mission.model_copy(update={"vehicles": tuple(out)})

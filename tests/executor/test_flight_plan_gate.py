@@ -13,15 +13,23 @@ from fly_support import mission_on_ports, out_and_back, out_and_back_plan
 
 from executor.cli.main import main
 from executor.flight.plan_gate import (
-    AutopilotLimits,
-    cap_limits,
     check_plan,
     check_vehicle_limits,
-    limits_from_parameters,
+    plan_yaw_rates,
+    replan_caps,
 )
 from planning.mission import Limits
 from planning.plan_io import write_plan
+from planning.replan import AutopilotLimits as ReplanCaps
 from planning.trajectory import Plan, VehicleTrajectory
+from vehicles.autopilots import PX4, ArduPilot
+
+PX4_PARAMS = {"MPC_XY_VEL_MAX": 12.0, "MPC_Z_VEL_MAX_UP": 3.0, "MPC_Z_VEL_MAX_DN": 1.5,
+              "MPC_ACC_HOR_MAX": 5.0, "MPC_ACC_UP_MAX": 4.0, "MPC_ACC_DOWN_MAX": 3.0,
+              "COM_OF_LOSS_T": 1.0, "MC_YAWRATE_MAX": 200.0, "MPC_YAWRAUTO_MAX": 60.0}
+AP_PARAMS = {"WPNAV_SPEED": 500, "WPNAV_SPEED_UP": 250, "WPNAV_SPEED_DN": 150,
+             "WPNAV_ACCEL": 250, "WPNAV_ACCEL_Z": 100, "GUID_TIMEOUT": 3,
+             "ATC_RATE_Y_MAX": 0.0, "ATC_ACCEL_Y_MAX": 27000.0, "ATC_SLEW_YAW": 6000.0}
 
 
 @pytest.fixture
@@ -174,9 +182,7 @@ def test_trajectories_missing_or_unknown(plan) -> None:
 
 def test_the_vehicles_own_limits(plan) -> None:
     """PX4 MPC_Z_VEL_MAX_DN 1.5 m/s against a plan descending at 2.0 m/s (issue 10)."""
-    px4 = limits_from_parameters("px4", {"MPC_XY_VEL_MAX": 12.0, "MPC_Z_VEL_MAX_UP": 3.0,
-                                         "MPC_Z_VEL_MAX_DN": 1.5, "MPC_ACC_HOR_MAX": 5.0,
-                                         "MPC_ACC_UP_MAX": 4.0, "MPC_ACC_DOWN_MAX": 3.0})
+    px4 = PX4().limits_from_parameters(PX4_PARAMS)
     assert px4.down_speed == 1.5 and px4.names["down_speed"] == "MPC_Z_VEL_MAX_DN"
     v = np.array(plan.trajectories["uav1"].v)
     v[60, 2] = -2.0
@@ -186,9 +192,7 @@ def test_the_vehicles_own_limits(plan) -> None:
                    "at t=3.00 s"
     assert not check_vehicle_limits(plan, {"uav1": px4})
     # ArduPilot reports cm/s and cm/s²; WPNAV_ACCEL_Z bounds both ways
-    ap = limits_from_parameters("ardupilot", {"WPNAV_SPEED": 500, "WPNAV_SPEED_UP": 250,
-                                              "WPNAV_SPEED_DN": 150, "WPNAV_ACCEL": 250,
-                                              "WPNAV_ACCEL_Z": 100, "GUID_TIMEOUT": 3})
+    ap = ArduPilot().limits_from_parameters(AP_PARAMS)
     assert (ap.horizontal_speed, ap.up_speed, ap.down_speed) == (5.0, 2.5, 1.5)
     assert ap.up_accel == ap.down_accel == 1.0 and ap.names["up_accel"] == "WPNAV_ACCEL_Z"
     a = np.array(plan.trajectories["uav2"].a)
@@ -202,16 +206,61 @@ def test_the_vehicles_own_limits(plan) -> None:
                for p in check_plan(fast, vehicle_limits={"uav1": px4}).problems)
 
 
-def test_relaxed_limits_capped_at_the_autopilots() -> None:
+def _spinning(plan: Plan, vid: str, deg_per_s: float, t0: float, t1: float) -> Plan:
+    """``vid``'s plan with its heading turning at ``deg_per_s`` between t0 and t1."""
+    traj = plan.trajectories[vid]
+    t = np.asarray(traj.t)
+    turned = np.radians(deg_per_s) * (np.clip(t, t0, t1) - t0)
+    return _with(plan, vid, yaw=np.asarray(traj.yaw) + turned)
+
+
+def test_a_yaw_rate_above_the_vehicles_is_refused_naming_parameter_and_figure(plan) -> None:
+    """PX4 bounds an offboard heading with MC_YAWRATE_MAX (the rate controller); lowered to
+    60 deg/s it refuses a plan turning at 90 deg/s, naming vehicle, parameter, value and the
+    plan's figure; the default 200 deg/s passes it."""
+    px4 = PX4().limits_from_parameters({**PX4_PARAMS, "MC_YAWRATE_MAX": 60.0})
+    spin = _spinning(plan, "uav1", 90.0, 2.0, 4.0)
+    assert np.degrees(np.abs(plan_yaw_rates(spin.trajectories["uav1"]))).max() == \
+        pytest.approx(90.0, rel=1e-6)
+    (line,) = [str(p) for p in check_vehicle_limits(spin, {"uav1": px4})]
+    assert line.startswith("uav1: MC_YAWRATE_MAX = 60 °/s: the plan's yaw rate is 90.00 °/s "
+                           "at t="), line
+    assert not check_vehicle_limits(spin, {"uav1": PX4().limits_from_parameters(PX4_PARAMS)})
+    # MPC_YAWRAUTO_MAX (60 deg/s) slews PX4's automatic modes only: it does not refuse
+    assert "MPC_YAWRAUTO_MAX" not in line
+    # ArduCopter ATC_RATE_Y_MAX 0 sets no bound; a bound set is named in deg/s
+    ap = ArduPilot().limits_from_parameters(AP_PARAMS)
+    assert ap.yaw_rate is None and not check_vehicle_limits(spin, {"uav1": ap})
+    ap45 = ArduPilot().limits_from_parameters({**AP_PARAMS, "ATC_RATE_Y_MAX": 45.0})
+    (line,) = [str(p) for p in check_vehicle_limits(spin, {"uav1": ap45})]
+    assert line.startswith("uav1: ATC_RATE_Y_MAX = 45 °/s: the plan's yaw rate is 90.00 °/s")
+
+
+def test_a_heading_across_pi_is_not_a_fast_turn(plan) -> None:
+    """ψ wrapping from +179° to −179° is a 2° step, not a 358° one (unwrapped differences)."""
+    traj = plan.trajectories["uav1"]
+    t = np.asarray(traj.t)
+    yaw = np.radians(179.0) + np.radians(1.0) * t  # 1 deg/s through ±180°
+    yaw = (yaw + np.pi) % (2 * np.pi) - np.pi
+    px4 = PX4().limits_from_parameters({**PX4_PARAMS, "MC_YAWRATE_MAX": 5.0})
+    assert not check_vehicle_limits(_with(plan, "uav1", yaw=yaw), {"uav1": px4})
+
+
+def test_the_replanners_caps_come_from_the_vehicles_limits() -> None:
+    """The monitor's path: the vehicle's limits -> plain numbers -> the replanner's caps, which
+    bring a mission's relaxed limits within the autopilot's (per axis: horizontal / √2)."""
     m = mission_on_ports(16510)
-    capped = cap_limits(m, {"uav2": AutopilotLimits(horizontal_speed=2.0, down_speed=1.5,
-                                                    up_accel=1.5, down_accel=3.0)})
-    r = capped.vehicle("uav2").relaxed_limits
-    assert r is not None
-    assert r.velocity.max[0] == pytest.approx(2.0 / math.sqrt(2))
-    assert r.velocity.min[2] == -1.5 and r.velocity.max[2] == 2.0
-    assert r.acceleration.max[2] == 1.5 and r.acceleration.min[2] == -3.0
-    assert capped.vehicle("uav1").relaxed_limits == m.vehicle("uav1").relaxed_limits
+    lim = ArduPilot().limits_from_parameters(
+        {**AP_PARAMS, "WPNAV_SPEED": 200, "WPNAV_SPEED_DN": 150, "WPNAV_ACCEL_Z": 150})
+    caps = replan_caps(lim)
+    assert caps == pytest.approx({"horizontal_speed": 2.0, "up_speed": 2.5, "down_speed": 1.5,
+                                  "horizontal_accel": 2.5, "up_accel": 1.5, "down_accel": 1.5})
+    relaxed = m.vehicle("uav2").replan_limits
+    r = ReplanCaps(**caps).cap(relaxed)
+    assert r.velocity.max[0] == pytest.approx(min(relaxed.velocity.max[0], 2.0 / math.sqrt(2)))
+    assert r.velocity.min[2] == pytest.approx(max(relaxed.velocity.min[2], -1.5))
+    assert r.acceleration.max[2] == pytest.approx(min(relaxed.acceleration.max[2], 1.5))
+    assert r.acceleration.min[2] == pytest.approx(max(relaxed.acceleration.min[2], -1.5))
 
 
 # ---- through the command line: exit 2 before connecting ------------------------------------------

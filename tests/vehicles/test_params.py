@@ -32,14 +32,17 @@ PX4_DEFAULTS = {"MPC_XY_VEL_MAX": Param(F, 12.0), "MPC_Z_VEL_MAX_UP": Param(F, 3
                 "MPC_Z_VEL_MAX_DN": Param(F, 1.5), "MPC_ACC_HOR_MAX": Param(F, 5.0),
                 "MPC_ACC_UP_MAX": Param(F, 4.0), "MPC_ACC_DOWN_MAX": Param(F, 3.0),
                 "COM_OF_LOSS_T": Param(F, 1.0), "GF_ACTION": Param(I32, 1, 0, 5),
-                "GF_MAX_VER_DIST": Param(F, 0.0, 0, 10000)}
+                "GF_MAX_VER_DIST": Param(F, 0.0, 0, 10000),
+                "MC_YAWRATE_MAX": Param(F, 200.0), "MPC_YAWRAUTO_MAX": Param(F, 60.0)}
 AP_DEFAULTS = {"WPNAV_SPEED": Param(F, 1000.0), "WPNAV_SPEED_UP": Param(F, 250.0),
                "WPNAV_SPEED_DN": Param(F, 150.0), "WPNAV_ACCEL": Param(F, 250.0),
                "WPNAV_ACCEL_Z": Param(F, 100.0), "GUID_TIMEOUT": Param(F, 3.0),
                "FENCE_ENABLE": Param(mavlink.MAV_PARAM_TYPE_INT8, 0, 0, 1),
                "FENCE_TYPE": Param(mavlink.MAV_PARAM_TYPE_INT8, 7, 0, 15),
                "FENCE_ACTION": Param(mavlink.MAV_PARAM_TYPE_INT8, 1, 0, 5),
-               "FENCE_ALT_MAX": Param(F, 100.0, 10, 1000)}
+               "FENCE_ALT_MAX": Param(F, 100.0, 10, 1000),
+               "ATC_RATE_Y_MAX": Param(F, 0.0), "ATC_ACCEL_Y_MAX": Param(F, 27000.0),
+               "ATC_SLEW_YAW": Param(F, 6000.0)}
 
 
 def _copy(params: dict[str, Param]) -> dict[str, Param]:
@@ -90,11 +93,15 @@ def test_px4_limits_bytewise_from_autopilot_version() -> None:
         finally:
             drv.close()
     assert isinstance(limits, VehicleLimits)
-    assert (limits.horizontal_speed, limits.climb_speed, limits.descent_speed) == (12, 3, 1.5)
-    assert (limits.horizontal_acceleration, limits.up_acceleration,
-            limits.down_acceleration, limits.offboard_timeout) == (5, 4, 3, 1)
-    assert limits.source_of("descent_speed") == "MPC_Z_VEL_MAX_DN"
-    assert limits.describe("descent_speed") == "MPC_Z_VEL_MAX_DN = 1.5 (1.50 m/s)"
+    assert (limits.horizontal_speed, limits.up_speed, limits.down_speed) == (12, 3, 1.5)
+    assert (limits.horizontal_accel, limits.up_accel,
+            limits.down_accel, limits.offboard_timeout) == (5, 4, 3, 1)
+    assert limits.source_of("down_speed") == "MPC_Z_VEL_MAX_DN"
+    assert limits.describe("down_speed") == "MPC_Z_VEL_MAX_DN = 1.5 (1.50 m/s)"
+    # offboard headings are bounded by the rate controller; the auto modes' slew is shown
+    assert limits.yaw_rate == pytest.approx(math.radians(200.0)) and limits.yaw_accel is None
+    assert limits.auto_yaw_rate == pytest.approx(math.radians(60.0))
+    assert limits.describe("yaw_rate") == "MC_YAWRATE_MAX = 200 (200.00 °/s)"
 
 
 def test_ardupilot_limits_c_cast_in_centimetres() -> None:
@@ -110,11 +117,16 @@ def test_ardupilot_limits_c_cast_in_centimetres() -> None:
         finally:
             drv.close()
     assert limits.horizontal_speed == pytest.approx(10.0)
-    assert limits.climb_speed == pytest.approx(2.5) and limits.descent_speed == pytest.approx(1.5)
-    assert limits.horizontal_acceleration == pytest.approx(2.5)
-    assert limits.up_acceleration == limits.down_acceleration == pytest.approx(1.0)
-    assert limits.offboard_timeout == 3.0 and limits.describe("climb_speed").startswith(
+    assert limits.up_speed == pytest.approx(2.5) and limits.down_speed == pytest.approx(1.5)
+    assert limits.horizontal_accel == pytest.approx(2.5)
+    assert limits.up_accel == limits.down_accel == pytest.approx(1.0)
+    assert limits.offboard_timeout == 3.0 and limits.describe("up_speed").startswith(
         "WPNAV_SPEED_UP = 250")
+    # ATC_RATE_Y_MAX 0 is "no limit"; ATC_ACCEL_Y_MAX and ATC_SLEW_YAW are in cdeg/s(²)
+    assert limits.yaw_rate is None and limits.describe("yaw_rate") == \
+        "ATC_RATE_Y_MAX = 0 (no limit)"
+    assert limits.yaw_accel == pytest.approx(math.radians(270.0))
+    assert limits.auto_yaw_rate == pytest.approx(math.radians(60.0))
 
 
 def test_without_autopilot_version_the_flavour_decides() -> None:

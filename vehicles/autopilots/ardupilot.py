@@ -22,16 +22,23 @@ import math
 
 from vehicles.autopilots.base import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, Autopilot, Commander
 from vehicles.failsafe import LinkLossFailsafe
-from vehicles.limits import VehicleLimits
 from vehicles.link import mavlink
 
-#: field -> (parameter, factor to SI)
-LIMIT_SOURCES = {"horizontal_speed": ("WPNAV_SPEED", 0.01), "climb_speed": ("WPNAV_SPEED_UP", 0.01),
-                 "descent_speed": ("WPNAV_SPEED_DN", 0.01),
-                 "horizontal_acceleration": ("WPNAV_ACCEL", 0.01),
-                 "up_acceleration": ("WPNAV_ACCEL_Z", 0.01),
-                 "down_acceleration": ("WPNAV_ACCEL_Z", 0.01),
-                 "offboard_timeout": ("GUID_TIMEOUT", 1.0)}
+DEG = math.pi / 180.0
+#: field -> (parameter, factor to SI): WPNAV_* in cm/s and cm/s² (WPNAV_ACCEL_Z both ways),
+#: GUID_TIMEOUT in s. Heading (AC_AttitudeControl): GUIDED given a yaw and a yaw rate
+#: (SET_POSITION_TARGET_LOCAL_NED with neither ignored) runs AutoYaw ANGLE_RATE — the target
+#: heading integrates the rate between setpoints, without the ATC_SLEW_YAW slew (6000 cdeg/s,
+#: for Auto/RTL headings) — and the attitude controller shapes it with ATC_ACCEL_Y_MAX
+#: (27000 cdeg/s²; 0 disables the shaping) and caps the rate at ATC_RATE_Y_MAX (deg/s, 0 = no
+#: limit, the default)
+LIMIT_SOURCES = {"horizontal_speed": ("WPNAV_SPEED", 0.01), "up_speed": ("WPNAV_SPEED_UP", 0.01),
+                 "down_speed": ("WPNAV_SPEED_DN", 0.01),
+                 "horizontal_accel": ("WPNAV_ACCEL", 0.01),
+                 "up_accel": ("WPNAV_ACCEL_Z", 0.01), "down_accel": ("WPNAV_ACCEL_Z", 0.01),
+                 "offboard_timeout": ("GUID_TIMEOUT", 1.0),
+                 "yaw_rate": ("ATC_RATE_Y_MAX", DEG), "yaw_accel": ("ATC_ACCEL_Y_MAX", DEG / 100)}
+OPTIONAL_LIMIT_SOURCES = {"auto_yaw_rate": ("ATC_SLEW_YAW", DEG / 100)}
 FENCE_TYPE_ALT_MAX = 1
 FENCE_TYPE_POLYGON = 4
 MSG_ID_ESTIMATOR_STATUS = 230
@@ -86,7 +93,9 @@ class ArduPilot(Autopilot):
     stream_before_offboard = 0.0
     takeoff_by_setpoints = False
     param_encoding = "c_cast"
-    limit_parameters = tuple(dict.fromkeys(p for p, _ in LIMIT_SOURCES.values()))
+    limit_sources = LIMIT_SOURCES
+    optional_limit_sources = OPTIONAL_LIMIT_SOURCES
+    zero_is_unlimited = frozenset({"yaw_rate", "yaw_accel"})
     fence_actions = {"report": 0, "rtl": 1, "land": 2, "hold": 4}
 
     def decode_mode(self, base_mode: int, custom_mode: int) -> tuple[str, bool]:
@@ -104,13 +113,6 @@ class ArduPilot(Autopilot):
                     what="takeoff", timeout=2.0,
                     confirm=cmd.confirm_state(lambda st: int(st.landed) in (2, 3),
                                               stamp="landed_time"))
-
-    def limits_from_parameters(self, params: dict[str, float]) -> VehicleLimits:
-        """cm/s and cm/s² -> m/s and m/s²; ``WPNAV_ACCEL_Z`` bounds both up and down."""
-        values = {f: float(params[p]) * k for f, (p, k) in LIMIT_SOURCES.items()}
-        return VehicleLimits(**values, autopilot=self.name,
-                             parameters={p: float(params[p]) for p in self.limit_parameters},
-                             sources={f: p for f, (p, _) in LIMIT_SOURCES.items()})
 
     def fence_parameters(self, max_altitude: float, action: str) -> dict[str, float]:
         return {"FENCE_TYPE": float(FENCE_TYPE_ALT_MAX | FENCE_TYPE_POLYGON),
@@ -164,9 +166,6 @@ class ArduPilot(Autopilot):
             out["FS_GCS_TIMEOUT"] = float(gcs_timeout)
         out["FS_GCS_ENABLE"] = float(enable)  # last: the options are in place when it acts
         return out
-
-    def estimator_message(self) -> str:
-        return "EKF_STATUS_REPORT"
 
     def telemetry_rates(self, rates_hz: dict[int, float]) -> dict[int, float]:
         """EKF_STATUS_REPORT instead of ESTIMATOR_STATUS (which ArduPilot does not send)."""

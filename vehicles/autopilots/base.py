@@ -291,8 +291,12 @@ class Autopilot(ABC):
     takeoff_by_setpoints: ClassVar[bool] = False
     #: parameter value encoding when AUTOPILOT_VERSION does not say (see vehicles.params)
     param_encoding: ClassVar[str] = "bytewise"
-    #: the parameters :meth:`limits_from_parameters` needs
-    limit_parameters: ClassVar[tuple[str, ...]] = ()
+    #: limits field -> (parameter, factor to SI); :meth:`limits_from_parameters` needs them all
+    limit_sources: ClassVar[dict[str, tuple[str, float]]] = {}
+    #: limits fields whose parameter may be missing on some versions (then unknown)
+    optional_limit_sources: ClassVar[dict[str, tuple[str, float]]] = {}
+    #: fields whose parameter value 0 means "no limit" (ArduCopter ATC_RATE_Y_MAX 0)
+    zero_is_unlimited: ClassVar[frozenset[str]] = frozenset()
     #: fence breach action name -> the flavour's parameter value (see :meth:`fence_parameters`)
     fence_actions: ClassVar[dict[str, int]] = {}
 
@@ -308,9 +312,34 @@ class Autopilot(ABC):
     def takeoff(self, cmd: Commander, altitude_above_home: float, home_amsl: float) -> None:
         """Command a takeoff to ``altitude_above_home`` metres."""
 
-    @abstractmethod
+    @property
+    def limit_parameters(self) -> tuple[str, ...]:
+        """The parameters every limit needs (read at preflight; one missing refuses)."""
+        return tuple(dict.fromkeys(p for p, _ in self.limit_sources.values()))
+
+    @property
+    def optional_limit_parameters(self) -> tuple[str, ...]:
+        """Parameters read when present (an older firmware may not have them)."""
+        return tuple(dict.fromkeys(p for p, _ in self.optional_limit_sources.values()))
+
     def limits_from_parameters(self, params: dict[str, float]) -> VehicleLimits:
-        """The vehicle's limits in SI from the values of :attr:`limit_parameters`."""
+        """The vehicle's limits in SI: each field's parameter times its factor
+        (:attr:`limit_sources`, then :attr:`optional_limit_sources` where reported); a field in
+        :attr:`zero_is_unlimited` whose parameter is 0 is None (no limit). KeyError names a
+        required parameter missing from ``params``; ValueError one that is not positive."""
+        values: dict[str, float | None] = {}
+        sources: dict[str, str] = {}
+        raw: dict[str, float] = {}
+        table = {**self.limit_sources, **{f: s for f, s in self.optional_limit_sources.items()
+                                          if s[0] in params}}
+        for fname, (pname, factor) in table.items():
+            value = float(params[pname])
+            raw[pname] = value
+            sources[fname] = pname
+            values[fname] = None if (value == 0 and fname in self.zero_is_unlimited) \
+                else value * factor
+        return VehicleLimits(**values, autopilot=self.name, parameters=raw,  # type: ignore[arg-type]
+                             sources=sources)
 
     @abstractmethod
     def fence_parameters(self, max_altitude: float, action: str) -> dict[str, float]:
@@ -331,10 +360,6 @@ class Autopilot(ABC):
         s (None: keep the vehicle's), given the ``current`` values; ValueError for an action
         or time-out the autopilot cannot take."""
         raise NotImplementedError(f"{self.name}: no link-loss failsafe model")
-
-    def estimator_message(self) -> str:
-        """The estimator report this flavour sends (ESTIMATOR_STATUS / EKF_STATUS_REPORT)."""
-        return "ESTIMATOR_STATUS"
 
     def telemetry_rates(self, rates_hz: dict[int, float]) -> dict[int, float]:
         """The flavour's version of the generic telemetry request (message id -> Hz)."""

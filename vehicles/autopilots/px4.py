@@ -8,7 +8,8 @@ Hold is AUTO.LOITER (main 4, sub 3). ``MAV_CMD_NAV_TAKEOFF`` takes an AMSL altit
 but in offboard a landed, armed PX4 simply climbs along the setpoints.
 
 Parameters are encoded byte-wise (``MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE``). Limits:
-``MPC_*`` (m/s, m/s²) and ``COM_OF_LOSS_T`` (s), see :mod:`vehicles.limits`. Geofence
+``MPC_*`` (m/s, m/s²), ``COM_OF_LOSS_T`` (s), ``MC_YAWRATE_MAX`` (deg/s), see
+:mod:`vehicles.limits`. Geofence
 (navigator/geofence_params.c): the uploaded polygon is used as it is, ``GF_MAX_VER_DIST`` (m
 above home, 0 = off) caps the altitude and ``GF_ACTION`` says what a breach does (0 none,
 1 warning, 2 Hold mode — the default, 3 Return, 4 Terminate, 5 Land). Link-loss failsafe
@@ -22,13 +23,21 @@ import math
 
 from vehicles.autopilots.base import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, Autopilot, Commander
 from vehicles.failsafe import LinkLossFailsafe
-from vehicles.limits import VehicleLimits
 from vehicles.link import mavlink
 
-LIMIT_SOURCES = {"horizontal_speed": "MPC_XY_VEL_MAX", "climb_speed": "MPC_Z_VEL_MAX_UP",
-                 "descent_speed": "MPC_Z_VEL_MAX_DN", "horizontal_acceleration": "MPC_ACC_HOR_MAX",
-                 "up_acceleration": "MPC_ACC_UP_MAX", "down_acceleration": "MPC_ACC_DOWN_MAX",
-                 "offboard_timeout": "COM_OF_LOSS_T"}
+DEG = math.pi / 180.0
+#: limits field -> (parameter, factor to SI); MPC_* in m/s and m/s², COM_OF_LOSS_T in s, the
+#: yaw rates in deg/s. Offboard setpoints go straight to the position controller (no flight
+#: task), so their heading is bounded only by the rate controller's MC_YAWRATE_MAX (200 deg/s;
+#: AttitudeControl's rate limit); MPC_YAWRAUTO_MAX (60 deg/s) slews the heading of the
+#: automatic modes (FlightTaskAuto, GotoControl), not of an offboard plan
+LIMIT_SOURCES = {"horizontal_speed": ("MPC_XY_VEL_MAX", 1.0),
+                 "up_speed": ("MPC_Z_VEL_MAX_UP", 1.0), "down_speed": ("MPC_Z_VEL_MAX_DN", 1.0),
+                 "horizontal_accel": ("MPC_ACC_HOR_MAX", 1.0),
+                 "up_accel": ("MPC_ACC_UP_MAX", 1.0), "down_accel": ("MPC_ACC_DOWN_MAX", 1.0),
+                 "offboard_timeout": ("COM_OF_LOSS_T", 1.0),
+                 "yaw_rate": ("MC_YAWRATE_MAX", DEG)}
+OPTIONAL_LIMIT_SOURCES = {"auto_yaw_rate": ("MPC_YAWRAUTO_MAX", DEG)}
 
 # ---- link-loss failsafe (PX4 commander: Failsafe::fromNavDllOrRclActParam and
 # fromOffboardLossActParam in failsafe.cpp, parameter definitions in commander_params) ----
@@ -87,7 +96,8 @@ class PX4(Autopilot):
     stream_before_offboard = 1.0
     takeoff_by_setpoints = True
     param_encoding = "bytewise"
-    limit_parameters = tuple(LIMIT_SOURCES.values())
+    limit_sources = LIMIT_SOURCES
+    optional_limit_sources = OPTIONAL_LIMIT_SOURCES
     fence_actions = {"report": 1, "hold": 2, "rtl": 3, "land": 5}
     text_mode_aliases = {"HOLD": "AUTO.LOITER", "LOITER": "AUTO.LOITER", "LAND": "AUTO.LAND",
                          "RTL": "AUTO.RTL", "TAKEOFF": "AUTO.TAKEOFF", "MISSION": "AUTO.MISSION",
@@ -111,13 +121,6 @@ class PX4(Autopilot):
                     (-1, 0, 0, math.nan, math.nan, math.nan, home_amsl + altitude_above_home),
                     what="takeoff",
                     confirm=cmd.confirm_state(lambda st: st.mode == "AUTO.TAKEOFF"))
-
-    def limits_from_parameters(self, params: dict[str, float]) -> VehicleLimits:
-        """All PX4 limits are already SI (m/s, m/s², s)."""
-        values = {f: float(params[p]) for f, p in LIMIT_SOURCES.items()}
-        return VehicleLimits(**values, autopilot=self.name,
-                             parameters={p: float(params[p]) for p in LIMIT_SOURCES.values()},
-                             sources=dict(LIMIT_SOURCES))
 
     def fence_parameters(self, max_altitude: float, action: str) -> dict[str, float]:
         return {"GF_MAX_VER_DIST": float(max_altitude),
