@@ -14,7 +14,21 @@ The two reports share the low flag bits (attitude 1, horizontal velocity 2, vert
 relative horizontal position 8, absolute horizontal position 16, absolute vertical position 32,
 …, constant-position mode 128) but not the high ones: bit 1024 is PX4's ``ESTIMATOR_GPS_GLITCH``
 and ArduPilot's ``EKF_UNINITIALIZED``; ArduPilot's GPS glitch is 32768, PX4's accelerometer
-error 2048. Good ⇔ the six "needed" bits are set and no "bad" bit is.
+error 2048. Good ⇔ the six "needed" bits are set and no "bad" bit is — except PX4's
+constant-position mode while the vehicle is on the ground: PX4's EKF sets it whenever the
+vehicle is at rest (ekf_helper.cpp ``get_ekf_soln_status``: const_pos_mode = fake_pos ||
+valid_fake_pos || vehicle_at_rest, with GNSS in use), so at rest it is not a fault (in the air it
+is). ArduPilot's EKF3 sets it only without any position aiding (AP_NavEKF3_Control.cpp:
+PV_AidingMode == AID_NONE), a fault on the ground too.
+
+Arming readiness as the autopilot itself says it: ``SYS_STATUS`` bit
+``MAV_SYS_STATUS_PREARM_CHECK`` (:data:`PREARM_CHECK`) in ``onboard_control_sensors_health`` —
+PX4 (mavlink streams/SYS_STATUS.hpp) sets it when its health and arming checks allow arming in
+the current mode (``can_arm_mode_flags``), and never marks it present or enabled; ArduPilot
+(GCS.cpp) marks it present, enabled when any ARMING_CHECK is on, healthy when armed or its
+pre-arm checks pass. :attr:`VehicleState.sensors_present` / ``sensors_enabled`` /
+``sensors_health`` keep the three masks; the flavours read them
+(:meth:`vehicles.autopilots.base.Autopilot.preflight_problems`).
 """
 
 from __future__ import annotations
@@ -34,7 +48,9 @@ from vehicles.link import LinkHealth
 # estimator flag bits shared by ESTIMATOR_STATUS (PX4) and EKF_STATUS_REPORT (ArduPilot)
 POS_HORIZ_ABS = 16
 POS_VERT_ABS = 32
+CONST_POS_MODE = 128
 MAV_MODE_FLAG_SAFETY_ARMED = 128
+PREARM_CHECK = 1 << 28  # MAV_SYS_STATUS_PREARM_CHECK
 
 _NEEDED = ((1, "ATTITUDE"), (2, "VELOCITY_HORIZ"), (4, "VELOCITY_VERT"), (8, "POS_HORIZ_REL"),
            (16, "POS_HORIZ_ABS"), (32, "POS_VERT_ABS"))
@@ -56,6 +72,8 @@ class EstimatorStatus:
     flags: int
     missing: tuple[str, ...]
     bad: tuple[str, ...]
+    #: PX4's constant-position mode reported while on the ground (at rest: not a fault)
+    held_at_rest: bool = False
 
     @property
     def ok(self) -> bool:
@@ -68,16 +86,21 @@ class EstimatorStatus:
         return bool(self.flags & POS_HORIZ_ABS) and bool(self.flags & POS_VERT_ABS)
 
     @classmethod
-    def decode(cls, source: str, flags: int) -> EstimatorStatus:
+    def decode(cls, source: str, flags: int, on_ground: bool = False) -> EstimatorStatus:
+        """The report's flags; ``on_ground``: the vehicle is on the ground, where PX4's
+        ``ESTIMATOR_STATUS`` constant-position mode means "at rest", not a fault."""
         prefix, bad_bits = _ESTIMATOR_REPORTS[source]
         missing = tuple(prefix + n for bit, n in _NEEDED if not flags & bit)
-        bad = tuple(prefix + n for bit, n in bad_bits if flags & bit)
-        return cls(source, int(flags), missing, bad)
+        held = source == "ESTIMATOR_STATUS" and on_ground and bool(flags & CONST_POS_MODE)
+        bad = tuple(prefix + n for bit, n in bad_bits if flags & bit
+                    and not (held and bit == CONST_POS_MODE))
+        return cls(source, int(flags), missing, bad, held)
 
     def describe(self) -> str:
         """``"EKF_STATUS_REPORT: EKF_POS_HORIZ_ABS not set; EKF_GPS_GLITCHING set"``."""
         if self.ok:
-            return f"{self.source}: ok (flags {self.flags:#x})"
+            rest = ", constant-position mode at rest" if self.held_at_rest else ""
+            return f"{self.source}: ok (flags {self.flags:#x}{rest})"
         parts = []
         if self.missing:
             parts.append(", ".join(self.missing) + " not set")
@@ -136,6 +159,11 @@ class VehicleState:
     estimator: EstimatorStatus | None = None  # the last report, decoded
     estimator_time: float = math.nan
     capabilities: int | None = None  # AUTOPILOT_VERSION.capabilities
+    #: SYS_STATUS onboard_control_sensors_present / _enabled / _health (None: not received)
+    sensors_present: int | None = None
+    sensors_enabled: int | None = None
+    sensors_health: int | None = None
+    sys_status_time: float = math.nan
     statustext: str = ""
     statustext_time: float = math.nan
     link: LinkHealth | None = None
@@ -290,7 +318,10 @@ class StateTracker:
             return {}
 
     def _sys_status(self, msg: Any, now: float) -> dict[str, Any]:
-        out: dict[str, Any] = {}
+        out: dict[str, Any] = {"sensors_present": int(msg.onboard_control_sensors_present),
+                               "sensors_enabled": int(msg.onboard_control_sensors_enabled),
+                               "sensors_health": int(msg.onboard_control_sensors_health),
+                               "sys_status_time": now}
         if msg.voltage_battery not in (0, 0xFFFF):
             out["battery_voltage"] = msg.voltage_battery / 1000.0
         if msg.battery_remaining >= 0:
@@ -307,7 +338,8 @@ class StateTracker:
         return out
 
     def _estimator(self, msg: Any, now: float) -> dict[str, Any]:
-        status = EstimatorStatus.decode(msg.get_type(), int(msg.flags))
+        status = EstimatorStatus.decode(msg.get_type(), int(msg.flags),
+                                        on_ground=self._state.on_ground)
         return {"estimator_ok": status.ok, "estimator": status, "estimator_time": now}
 
     def _autopilot_version(self, msg: Any, now: float) -> dict[str, Any]:

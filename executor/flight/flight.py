@@ -1030,10 +1030,9 @@ class Flight:
     def _check_estimator(self, v: Any, drv: VehicleDriver, s: VehicleState,
                          now: float) -> list[str]:
         """Refuse a bad estimate, naming the flags (PX4 ESTIMATOR_STATUS, ArduPilot
-        EKF_STATUS_REPORT)."""
-        if s.estimator is not None and not s.estimator.ok:
-            return [f"{v.id}: estimator not healthy ({s.estimator.describe()})"]
-        return []
+        EKF_STATUS_REPORT), and a vehicle whose autopilot says it cannot arm (SYS_STATUS
+        pre-arm check): :meth:`vehicles.autopilots.base.Autopilot.preflight_problems`."""
+        return drv.autopilot.preflight_problems(v.id, s)
 
     def _check_position(self, v: Any, drv: VehicleDriver, s: VehicleState,
                         now: float) -> list[str]:

@@ -19,10 +19,12 @@ after ``FS_GCS_TIMEOUT``, with the exceptions of ``FS_OPTIONS``.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from vehicles.autopilots.base import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, Autopilot, Commander
 from vehicles.failsafe import LinkLossFailsafe
 from vehicles.link import mavlink
+from vehicles.state import PREARM_CHECK
 
 DEG = math.pi / 180.0
 #: field -> (parameter, factor to SI): WPNAV_* in cm/s and cm/s² (WPNAV_ACCEL_Z both ways),
@@ -166,6 +168,18 @@ class ArduPilot(Autopilot):
             out["FS_GCS_TIMEOUT"] = float(gcs_timeout)
         out["FS_GCS_ENABLE"] = float(enable)  # last: the options are in place when it acts
         return out
+
+    def prearm_problem(self, vehicle_id: str, state: Any) -> str | None:
+        """ArduPilot (GCS.cpp) marks ``MAV_SYS_STATUS_PREARM_CHECK`` present, enabled when any
+        ARMING_CHECK is on, and healthy when armed or its pre-arm checks pass (run at 1 Hz,
+        reasons as "PreArm: ..." STATUSTEXTs); not enabled: it does not check."""
+        enabled, health = state.sensors_enabled, state.sensors_health
+        if enabled is None or health is None or not enabled & PREARM_CHECK or \
+                health & PREARM_CHECK:
+            return None
+        why = self._recent_text(state, "PreArm", "Arm:")
+        return (f"{vehicle_id}: ArduPilot's pre-arm checks fail (SYS_STATUS"
+                + (f": {why}" if why else "; its PreArm: messages say why") + ")")
 
     def telemetry_rates(self, rates_hz: dict[int, float]) -> dict[int, float]:
         """EKF_STATUS_REPORT instead of ESTIMATOR_STATUS (which ArduPilot does not send)."""

@@ -365,6 +365,31 @@ class Autopilot(ABC):
         """The flavour's version of the generic telemetry request (message id -> Hz)."""
         return dict(rates_hz)
 
+    # ---- arming readiness (the preflight) --------------------------------------------------
+    def preflight_problems(self, vehicle_id: str, state: Any) -> list[str]:
+        """What the vehicle's own reports say against arming, one line each: the estimator
+        (its report decoded with the flavour's semantics, :class:`vehicles.state.EstimatorStatus`)
+        and the autopilot's pre-arm verdict (:meth:`prearm_problem`)."""
+        out = []
+        est = state.estimator
+        if est is not None and not est.ok:
+            out.append(f"{vehicle_id}: estimator not healthy ({est.describe()})")
+        problem = self.prearm_problem(vehicle_id, state)
+        if problem:
+            out.append(problem)
+        return out
+
+    def prearm_problem(self, vehicle_id: str, state: Any) -> str | None:
+        """One line when the autopilot says it cannot arm (SYS_STATUS
+        ``MAV_SYS_STATUS_PREARM_CHECK``); None when it can or does not say."""
+        return None
+
+    @staticmethod
+    def _recent_text(state: Any, *prefixes: str) -> str:
+        """The last STATUSTEXT when it starts with one of ``prefixes`` (its reason), else ""."""
+        text = (getattr(state, "statustext", "") or "").strip()
+        return text if any(text.lower().startswith(p.lower()) for p in prefixes) else ""
+
     def _fence_action(self, action: str) -> int:
         try:
             return self.fence_actions[action]

@@ -20,10 +20,12 @@ above home, 0 = off) caps the altitude and ``GF_ACTION`` says what a breach does
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from vehicles.autopilots.base import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, Autopilot, Commander
 from vehicles.failsafe import LinkLossFailsafe
 from vehicles.link import mavlink
+from vehicles.state import PREARM_CHECK
 
 DEG = math.pi / 180.0
 #: limits field -> (parameter, factor to SI); MPC_* in m/s and m/s², COM_OF_LOSS_T in s, the
@@ -125,6 +127,18 @@ class PX4(Autopilot):
     def fence_parameters(self, max_altitude: float, action: str) -> dict[str, float]:
         return {"GF_MAX_VER_DIST": float(max_altitude),
                 "GF_ACTION": float(self._fence_action(action))}
+
+    def prearm_problem(self, vehicle_id: str, state: Any) -> str | None:
+        """PX4 sets ``MAV_SYS_STATUS_PREARM_CHECK`` in SYS_STATUS's health mask when its
+        health and arming checks let it arm in the current mode (``can_arm_mode_flags`` of
+        the nav state; it never sets the present/enabled bits), so a clear bit is PX4's own
+        "cannot arm" (the reason is in its events / STATUSTEXT)."""
+        health = state.sensors_health
+        if health is None or health & PREARM_CHECK:
+            return None
+        why = self._recent_text(state, "Preflight", "Arming denied", "Prearm", "Pre-arm")
+        return (f"{vehicle_id}: PX4 reports it cannot arm in {state.mode} (SYS_STATUS "
+                f"pre-arm check not passed" + (f": {why}" if why else "") + ")")
 
     failsafe_parameters = ("NAV_DLL_ACT", "COM_DL_LOSS_T", "COM_FAIL_ACT_T", "COM_OBL_RC_ACT",
                            "COM_OF_LOSS_T")
