@@ -119,7 +119,7 @@ class VehicleDriver:
         requests (it would drop them): :meth:`signing_problem` names it."""
         if self.link.mav is None:
             self.open()
-        if not self.link.wait_heartbeat(timeout):
+        if not self._wait_heartbeat(timeout):
             problem = self.link.signing_problem()
             if problem:
                 raise LinkError(problem)
@@ -150,6 +150,23 @@ class VehicleDriver:
                         message_name(self.link.dialect, msg_id))
         self.autopilot.request_message(self.commander, MSG["AUTOPILOT_VERSION"])
         self.request_origin()
+
+    def _wait_heartbeat(self, timeout: float) -> bool:
+        """:meth:`MavLink.wait_heartbeat`, ending early (False) once a link meant to be signed
+        has dropped one of the vehicle's own unsigned heartbeats: it does not sign, and
+        waiting out ``timeout`` would not change that."""
+        link = self.link
+        if link.signing is None:
+            return link.wait_heartbeat(timeout)
+        deadline = link.clock.now() + timeout
+        while True:
+            remaining = deadline - link.clock.now()
+            if remaining <= 0:
+                return link.connected
+            if link.wait_heartbeat(min(remaining, 0.05)):
+                return True
+            if link.observed_signing().unsigned_heartbeats:
+                return False
 
     def signing_problem(self) -> str | None:
         """One line when this vehicle is meant to be signed but answers unsigned or with

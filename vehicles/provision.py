@@ -28,12 +28,14 @@ from dataclasses import dataclass
 from typing import Any
 
 from vehicles.link import MavLink, mavlink
-from vehicles.signing import SECRET_LEN, SigningConfig, signing_timestamp
+from vehicles.signing import (
+    NO_SIGNING_ADVICE,
+    NO_SIGNING_SUPPORT,
+    SECRET_LEN,
+    SigningConfig,
+    signing_timestamp,
+)
 
-#: what to do with a vehicle whose autopilot cannot sign (for refusals and ``keys provision``)
-NO_SIGNING_SUPPORT = "this autopilot has no MAVLink signing support"
-NO_SIGNING_ADVICE = ("fly it unsigned over a link only you can reach (a cable, or a radio with "
-                     "its own encryption), or update it to PX4 v1.18 or later, which signs")
 ZERO_KEY = bytes(SECRET_LEN)
 
 

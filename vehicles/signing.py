@@ -57,6 +57,20 @@ KEY_FILE_MAX_BYTES = 4096
 DEFAULT_LINK_ID = 201
 MSG_ID_SETUP_SIGNING = 256
 MSG_ID_RADIO_STATUS = 109
+MAV_AUTOPILOT_PX4 = 12
+#: what to say of a vehicle whose autopilot cannot sign (PX4 up to v1.17: no SETUP_SIGNING
+#: handler in its mavlink module), and what to do instead
+NO_SIGNING_SUPPORT = "this autopilot has no MAVLink signing support"
+NO_SIGNING_ADVICE = ("fly it without a signing key, over a link only you can reach (a cable, or "
+                     "a radio with its own encryption), or update it to PX4 v1.18 or later, "
+                     "which signs")
+
+
+def px4_unsigned_hint() -> str:
+    """For a PX4 that answers unsigned: PX4 signs only from v1.18 (main since 2026)."""
+    return ("a PX4 before v1.18 has no MAVLink signing support: fly it without a signing key "
+            "over a link only you can reach; a PX4 v1.18 or later takes the key with "
+            "`executor keys provision`")
 
 
 class KeyFileError(ValueError):

@@ -3,7 +3,8 @@
 It binds 127.0.0.1:(gcs_port + 40) and talks to the ground station at 127.0.0.1:gcs_port, as
 PX4's multi-vehicle SITL does. Besides heartbeats, TIMESYNC and the command protocol it can:
 stream LOCAL_POSITION_NED (``position_hz``), sign with a key and accept only signed frames
-(``key``; SETUP_SIGNING provisions one, refused while armed, as PX4 and ArduPilot do), answer
+(``key``; SETUP_SIGNING provisions one, refused while armed, and an all-zero one
+signed with the current key clears it, as PX4 v1.18+ and ArduPilot do), answer
 the parameter protocol in either value encoding (``params``, ``encoding``), answer
 REQUEST_MESSAGE(AUTOPILOT_VERSION) with its ``capabilities``, and store a fence with the
 mission protocol (``fence``), each with knobs that make it misbehave for the failure tests.
@@ -117,6 +118,13 @@ class FakeVehicle:
         self.mav.signing.sign_outgoing = True
         self.parser.signing.sign_outgoing = False
 
+    def _clear_key(self) -> None:
+        with self._lock:
+            self.key = None
+            for m in (self.mav, self.parser):
+                m.signing.secret_key = None
+                m.signing.sign_outgoing = False
+
     def __enter__(self) -> FakeVehicle:
         self._thread.start()
         return self
@@ -184,7 +192,11 @@ class FakeVehicle:
                 self.send(self.mav.statustext_encode(
                     mavlink.MAV_SEVERITY_WARNING, b"ERROR: Won't setup signing when armed"))
                 return
-            self._set_key(bytes(msg.secret_key), int(msg.initial_timestamp))
+            key, ts = bytes(msg.secret_key), int(msg.initial_timestamp)
+            if not any(key) and ts == 0:  # all zero: signing off (GCS_Signing.cpp)
+                self._clear_key()
+            else:
+                self._set_key(key, ts)
         elif kind == "PARAM_REQUEST_READ" and msg.target_system == self.sysid:
             if self.param_drop > 0:
                 self.param_drop -= 1

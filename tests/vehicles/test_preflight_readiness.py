@@ -71,8 +71,8 @@ def test_ardupilot_constant_position_mode_is_a_fault_on_the_ground() -> None:
 
 def test_px4_prearm_bit_in_health_only() -> None:
     """PX4 never marks the pre-arm bit present or enabled; its health bit is "can arm in the
-    current mode". Clear: refused with the mode and PX4's reason; set: passes; no SYS_STATUS
-    yet: nothing to say."""
+    current mode". Clear in Hold: refused with PX4's reason; set: passes; no SYS_STATUS
+    yet, or another mode: nothing to say."""
     px4 = PX4()
     tr = _tracker(px4)
     assert px4.prearm_problem("uav1", tr.snapshot()) is None
@@ -85,6 +85,11 @@ def test_px4_prearm_bit_in_health_only() -> None:
     (line,) = px4.preflight_problems("uav1", tr.snapshot())
     assert line == ("uav1: PX4 reports it cannot arm in AUTO.LOITER (SYS_STATUS pre-arm check "
                     "not passed: Preflight Fail: ekf2 missing data)"), line
+    # in OFFBOARD without a stream (PX4 after an offboard flight's auto-disarm) the bit is
+    # about a mode the flight does not arm in: no verdict
+    tr(_msg(MAV.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 1,
+                                 6 << 16, mavlink.MAV_STATE_STANDBY)), 0.3)
+    assert tr.snapshot().mode == "OFFBOARD" and px4.prearm_problem("uav1", tr.snapshot()) is None
 
 
 def test_ardupilot_prearm_bit_present_enabled_health() -> None:

@@ -200,7 +200,7 @@ def test_unsigned_vehicle_is_refused_once_per_source_and_named() -> None:
         finally:
             drv.close()
     assert "executor keys provision" in str(err.value) and "127.0.0.1:16242" in str(err.value)
-    assert h.unsigned_dropped > 20 and h.received == 0 and not h.connected
+    assert h.unsigned_dropped >= 1 and h.received == 0 and not h.connected
     assert state.position_ned is None and state.mode == "UNKNOWN"
     unsigned = [ev for _, ev in events if ev.kind == "unsigned"]
     assert len(unsigned) == 1 and unsigned[0].source == "127.0.0.1:16242"

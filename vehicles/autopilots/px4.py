@@ -131,10 +131,15 @@ class PX4(Autopilot):
     def prearm_problem(self, vehicle_id: str, state: Any) -> str | None:
         """PX4 sets ``MAV_SYS_STATUS_PREARM_CHECK`` in SYS_STATUS's health mask when its
         health and arming checks let it arm in the current mode (``can_arm_mode_flags`` of
-        the nav state; it never sets the present/enabled bits), so a clear bit is PX4's own
-        "cannot arm" (the reason is in its events / STATUSTEXT)."""
+        the nav state; it never sets the present/enabled bits). The verdict is for the mode
+        it is in: in Hold (AUTO.LOITER, where PX4 boots and returns after a landing, and which
+        needs what an offboard flight needs: a global position and home) a clear bit is PX4's
+        own "cannot arm" (the reason is in its events / STATUSTEXT); in another mode
+        (OFFBOARD without a setpoint stream, as PX4 reports after an offboard flight's
+        auto-disarm; a manual mode without RC) it says nothing about the flight, which enters
+        Hold or OFFBOARD with its stream before it arms."""
         health = state.sensors_health
-        if health is None or health & PREARM_CHECK:
+        if health is None or health & PREARM_CHECK or state.mode != self.hold_mode:
             return None
         why = self._recent_text(state, "Preflight", "Arming denied", "Prearm", "Pre-arm")
         return (f"{vehicle_id}: PX4 reports it cannot arm in {state.mode} (SYS_STATUS "

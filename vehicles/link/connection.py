@@ -96,6 +96,8 @@ class MavLink(FrameReceiver):
         self._seen_signed = 0
         self._seen_unsigned = 0
         self._unsigned_sources: dict[str, None] = {}
+        self._unsigned_hb = 0
+        self._unsigned_autopilot: int | None = None
         self._last_heartbeat: float | None = None
         self._last_message: float | None = None
         self._hb_intervals: deque[float] = deque(maxlen=9)
@@ -175,7 +177,9 @@ class MavLink(FrameReceiver):
                 verified_heartbeats=self._verified_hb, unsigned_dropped=self._unsigned_dropped,
                 bad_signature_dropped=self._bad_sig_dropped,
                 replay_dropped=self._replay_dropped,
-                unsigned_sources=tuple(list(self._unsigned_sources)[:3]))
+                unsigned_sources=tuple(list(self._unsigned_sources)[:3]),
+                unsigned_heartbeats=self._unsigned_hb,
+                unsigned_autopilot=self._unsigned_autopilot)
 
     def signing_problem(self) -> str | None:
         """One line when the link is meant to be signed but the vehicle answers unsigned or

@@ -15,6 +15,8 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from vehicles.signing import MAV_AUTOPILOT_PX4, px4_unsigned_hint
+
 
 @dataclass(frozen=True)
 class LinkEvent:
@@ -60,6 +62,10 @@ class SigningObservation:
     bad_signature_dropped: int = 0
     replay_dropped: int = 0
     unsigned_sources: tuple[str, ...] = ()
+    #: unsigned HEARTBEATs of the vehicle itself (an autopilot, not a GCS), dropped by a
+    #: keyed link: the vehicle does not sign; ``unsigned_autopilot`` its MAV_AUTOPILOT
+    unsigned_heartbeats: int = 0
+    unsigned_autopilot: int | None = None
 
     def problem(self, name: str) -> str | None:
         """One line when a link meant to be signed hears the vehicle only unsigned (or
@@ -76,8 +82,11 @@ class SigningObservation:
             return None
         if self.unsigned_dropped:
             where = f" from {', '.join(self.unsigned_sources)}" if self.unsigned_sources else ""
-            return (f"{name}: answers unsigned ({self.unsigned_dropped} unsigned messages"
-                    f"{where} dropped); give it the key with `executor keys provision`")
+            text = (f"{name}: answers unsigned ({self.unsigned_dropped} unsigned messages"
+                    f"{where} dropped)")
+            if self.unsigned_autopilot == MAV_AUTOPILOT_PX4:
+                return f"{text}; it is a PX4: {px4_unsigned_hint()}"
+            return f"{text}; give it the key with `executor keys provision`"
         if self.bad_signature_dropped or self.replay_dropped:
             return (f"{name}: answers with signatures that do not verify with this key "
                     f"({self.bad_signature_dropped + self.replay_dropped} messages dropped); "

@@ -121,7 +121,7 @@ class FrameReceiver:
             config, verifier = signing
             if not h.signed:
                 if h.msgid not in config.allow_unsigned:
-                    self._drop_unsigned(addr, h)
+                    self._drop_unsigned(addr, h, frame)
                     return False
             else:
                 if self._framer is None and wire.crc_ok(frame, self._extras) is False:
@@ -206,15 +206,31 @@ class FrameReceiver:
                 log.exception("%s: listener failed on %s", self.name, kind)
         return True
 
-    def _drop_unsigned(self, addr: Any, h: wire.FrameHeader) -> None:
+    def _drop_unsigned(self, addr: Any, h: wire.FrameHeader, frame: bytes) -> None:
         where = format_address(addr)
+        autopilot = self._unsigned_vehicle_heartbeat(h, frame)
         with self._stats_lock:
             self._unsigned_dropped += 1
             if where and len(self._unsigned_sources) < 8:
                 self._unsigned_sources[where] = None
+            if autopilot is not None:
+                self._unsigned_hb += 1
+                self._unsigned_autopilot = autopilot
         self._report("unsigned", addr, h.sysid, h.compid,
                      f"{self.name}: unsigned message(s) from system {h.sysid} component "
                      f"{h.compid}" + (f" at {where}" if where else "") + " dropped")
+
+    def _unsigned_vehicle_heartbeat(self, h: wire.FrameHeader, frame: bytes) -> int | None:
+        """The MAV_AUTOPILOT of an unsigned frame that is the vehicle's own HEARTBEAT (an
+        autopilot's, of the wanted system), else None: a keyed link then knows at once that
+        the vehicle does not sign, instead of waiting out the connect time-out."""
+        if h.msgid != 0 or (self.target_system is not None and h.sysid != self.target_system):
+            return None
+        try:
+            msg = self._rx.decode(bytearray(frame))
+        except Exception:  # noqa: BLE001 - a bad frame is no heartbeat
+            return None
+        return int(msg.autopilot) if _is_vehicle(msg) else None
 
     def _drop_signed(self, verdict: str, addr: Any, h: wire.FrameHeader) -> None:
         with self._stats_lock:

@@ -7,22 +7,30 @@
   ``SETUP_SIGNING`` (over a link you trust: USB, or a cable; as PX4 and ArduPilot are
   provisioned), then check that the vehicle now signs with it. The vehicle must be disarmed
   and must not hold another key (changing one needs a message signed with the old key).
+  A PX4 that stays unsigned after the key is told apart ("this autopilot has no MAVLink
+  signing support": PX4 before v1.18 has no SETUP_SIGNING handler).
+* ``executor keys clear --connect URL --key FILE`` — remove signing from a vehicle that signs
+  with the key in FILE: ``SETUP_SIGNING`` with an all-zero key and timestamp, signed with that
+  key (ArduPilot, PX4 v1.18+), then check that the vehicle's messages come unsigned.
 * ``executor keys bus DIR`` — a CA and per-name certificates for the Zenoh bus
   (:func:`executor.bus.auth.create_bus_credentials`); prints the files written.
 
-Exit codes: 0 done (the vehicle signs), 1 the vehicle refused or did not start signing, 2 bad
-input (a key file, URL or folder that cannot be used), one line on stderr.
+Exit codes: 0 done (the vehicle signs / no longer signs), 1 the vehicle refused, did not start
+(or stop) signing, or cannot sign, 2 bad input (a key file, URL or folder that cannot be used),
+one line on stderr.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from typing import Any
 
 from executor.cli.options import int_in
 
 NAME = "keys"
-HELP = "MAVLink signing keys (new, fingerprint, provision a vehicle) and bus credentials"
+HELP = ("MAVLink signing keys (new, fingerprint, provision or clear a vehicle) and bus "
+        "credentials")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -45,6 +53,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="the vehicle's system id (default: the first vehicle heard)")
     p.add_argument("--timeout", type=_seconds, default=10.0, metavar="S",
                    help="seconds to wait for the heartbeat and for signed messages "
+                        "(default 10)")
+    p = sub.add_parser("clear", help="remove signing from a vehicle (zero-key SETUP_SIGNING "
+                                     "signed with its key) and check that it is unsigned",
+                       description="Remove signing from the vehicle at URL, which signs with "
+                                   "the key in FILE: a SETUP_SIGNING with an all-zero key, "
+                                   "signed with that key, then a check that its messages come "
+                                   "unsigned. Exit 0 when they do, 1 when not.")
+    p.add_argument("--connect", required=True, metavar="URL",
+                   help="the vehicle, e.g. udpin://127.0.0.1:14540 or serial:///dev/ttyACM0")
+    p.add_argument("--key", required=True, metavar="FILE",
+                   help="the key file the vehicle signs with now")
+    p.add_argument("--sysid", type=int_in(1, 254), default=None, metavar="N",
+                   help="the vehicle's system id (default: the first vehicle heard)")
+    p.add_argument("--timeout", type=_seconds, default=10.0, metavar="S",
+                   help="seconds to wait for the heartbeat and for unsigned messages "
                         "(default 10)")
     p = sub.add_parser("bus", help="create a CA and certificates for the Zenoh bus",
                        description="Create a CA and per-name certificates and keys for the "
@@ -77,12 +100,12 @@ def _error(text: str) -> int:
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from executor.cli.options import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK
+    from executor.cli.options import EXIT_BAD_INPUT, EXIT_OK
 
     console = Console(highlight=False)
     action = getattr(args, "keys_command", None)
     if action is None:
-        return _error("give an action: new, fingerprint, provision or bus")
+        return _error("give an action: new, fingerprint, provision, clear or bus")
     if action == "new":
         from vehicles.signing import KeyFileError, fingerprint, write_key
 
@@ -101,31 +124,8 @@ def run(args: argparse.Namespace) -> int:
             return _error(str(exc))
         console.print(fingerprint(secret))
         return EXIT_OK
-    if action == "provision":
-        from vehicles.link import LinkError, parse_url
-        from vehicles.provision import provision
-        from vehicles.signing import KeyFileError, fingerprint, read_key
-
-        try:
-            parse_url(args.connect)
-        except LinkError as exc:
-            return _error(f"--connect: {exc}")
-        try:
-            secret = read_key(args.key)
-        except KeyFileError as exc:
-            return _error(str(exc))
-        try:
-            with console.status(f"provisioning key {fingerprint(secret)}") as status:
-                result = provision(args.connect, secret, dialect="ardupilotmega",
-                                   timeout=args.timeout, sysid=args.sysid,
-                                   progress=lambda text: status.update(text))
-        except LinkError as exc:
-            return _error(f"--connect: {exc}")
-        if result.ok:
-            console.print(f"[green]✓[/] {result.message}")
-            return EXIT_OK
-        console.print(f"[red]✗[/] {result.message}")
-        return EXIT_FAILED
+    if action in ("provision", "clear"):
+        return _vehicle_action(action, args, console)
     if action == "bus":
         from pathlib import Path
 
@@ -152,3 +152,34 @@ def run(args: argparse.Namespace) -> int:
             console.print(str(path))
         return EXIT_OK
     return EXIT_BAD_INPUT
+
+
+def _vehicle_action(action: str, args: argparse.Namespace, console: Any) -> int:
+    """``provision`` / ``clear``: one vehicle, one key; exit 0 / 1 / 2 (see the module)."""
+    from executor.cli.options import EXIT_FAILED, EXIT_OK
+    from vehicles.link import LinkError, parse_url
+    from vehicles.provision import clear_signing, provision
+    from vehicles.signing import KeyFileError, fingerprint, read_key
+
+    try:
+        parse_url(args.connect)
+    except LinkError as exc:
+        return _error(f"--connect: {exc}")
+    try:
+        secret = read_key(args.key)
+    except KeyFileError as exc:
+        return _error(str(exc))
+    run_one = provision if action == "provision" else clear_signing
+    what = "provisioning" if action == "provision" else "clearing"
+    try:
+        with console.status(f"{what} key {fingerprint(secret)}") as status:
+            result = run_one(args.connect, secret, dialect="ardupilotmega",
+                             timeout=args.timeout, sysid=args.sysid,
+                             progress=lambda text: status.update(text))
+    except LinkError as exc:
+        return _error(f"--connect: {exc}")
+    if result.ok:
+        console.print(f"[green]✓[/] {result.message}")
+        return EXIT_OK
+    console.print(f"[red]✗[/] {result.message}")
+    return EXIT_FAILED
