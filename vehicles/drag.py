@@ -28,19 +28,38 @@ and the law is slow (γ = 0.25 /s² by default: a time constant of several secon
 so that noise moves k little. Linear in ``v``, so it works in any frame (mission ENU or the
 vehicle's NED) as long as ``update`` and ``apply`` use the same one.
 
+Bounds. k is a drag coefficient per unit mass, k = c/m (1/s): PX4 SIH's airframe has
+``SIH_KDV`` 1.0 N/(m/s) on ``SIH_MASS`` 1.0 kg, k = 1.0 /s; real multirotors' rotor drag is a
+few tenths per second (blade flapping and induced drag, roughly 0.2–0.6 /s for 0.5–2 kg
+quadrotors). So k stays in [:data:`PHYSICAL_K_MIN`, :data:`PHYSICAL_K_MAX`] = [0.1, 2.0] /s —
+twice SIH at the top, below any airframe at the bottom: a collapse to 0.0004 /s (seen after a
+shove pulled a vehicle back along its track) is no airframe. A vehicle started below the floor
+(the mission sets no feed-forward: k0 = 0) may stay there; k is never adapted below
+min(k0, floor).
+
+Freezing. While the vehicle is pushed off its plan, replanned or recovered, its track error is
+the disturbance's, not drag: :meth:`DragEstimator.freeze` stops the adaptation (k is held, no
+sample is used) and keeps the reason (:attr:`DragEstimator.frozen_reason`, in
+:class:`DragEstimate` for the log); :meth:`DragEstimator.thaw` resumes with a fresh window.
+
 Cost: :meth:`DragEstimator.update` ~10 µs (once per telemetry sample), :meth:`apply_row` one
 multiply-add on three numbers (once per setpoint tick).
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 from dataclasses import dataclass
 
 import numpy as np
 
-DEFAULT_K_MAX = 3.0  # 1/s; SIH's k_d is 1.0, real airframes have less
+log = logging.getLogger(__name__)
+
+PHYSICAL_K_MIN = 0.1  # 1/s: below any multirotor's rotor drag
+PHYSICAL_K_MAX = 2.0  # 1/s: twice PX4 SIH's SIH_KDV / SIH_MASS = 1.0; real airframes have less
+DEFAULT_K_MAX = PHYSICAL_K_MAX
 
 
 @dataclass(frozen=True)
@@ -51,21 +70,25 @@ class DragEstimate:
     k: float
     lag: float
     samples: int
+    frozen: str | None = None  # why the adaptation is held (None: adapting)
 
 
 class DragEstimator:
     """Per-vehicle online estimate of the drag feed-forward coefficient (see module docstring).
 
     ``k0``: the starting value (the mission's ``drag_feedforward``, K2; 0 when None).
-    Thread-safe: ``update`` may run in the telemetry thread while ``apply_row`` runs in the
-    setpoint streamer.
+    ``k_min`` (default: min(k0, :data:`PHYSICAL_K_MIN`)) and ``k_max`` bound k. Thread-safe:
+    ``update`` may run in the telemetry thread while ``apply_row`` runs in the setpoint
+    streamer, ``freeze``/``thaw`` in the monitor's.
     """
 
-    def __init__(self, k0: float | None = None, *, k_min: float = 0.0,
+    def __init__(self, k0: float | None = None, *, k_min: float | None = None,
                  k_max: float = DEFAULT_K_MAX, gain: float = 0.25, window: float = 2.0,
                  min_speed: float = 0.3, max_rate: float = 0.25, max_error: float = 0.75,
                  adapt: bool = True) -> None:
         k_start = 0.0 if k0 is None else float(k0)
+        if k_min is None:
+            k_min = min(k_start, PHYSICAL_K_MIN) if math.isfinite(k_start) else 0.0
         if not (math.isfinite(k_min) and math.isfinite(k_max) and 0 <= k_min <= k_max):
             raise ValueError(f"drag bounds {k_min}..{k_max} are not 0 <= k_min <= k_max")
         if not math.isfinite(k_start) or k_start < 0:
@@ -84,6 +107,7 @@ class DragEstimator:
         self._s_vv = 0.0
         self._t: float | None = None
         self._samples = 0
+        self._frozen: str | None = None
         self._lock = threading.Lock()
 
     # ---- reading -------------------------------------------------------------------------
@@ -105,7 +129,32 @@ class DragEstimator:
 
     def estimate(self) -> DragEstimate:
         with self._lock:
-            return DragEstimate(self._k, self._lag(), self._samples)
+            return DragEstimate(self._k, self._lag(), self._samples, self._frozen)
+
+    @property
+    def frozen_reason(self) -> str | None:
+        """Why the adaptation is held (:meth:`freeze`), None while it adapts."""
+        return self._frozen
+
+    def freeze(self, reason: str) -> None:
+        """Hold k: no sample moves it until :meth:`thaw` (a disturbance, a replan, a recovery:
+        the track error then is not drag). A second freeze replaces the reason."""
+        text = str(reason).strip() or "frozen"
+        with self._lock:
+            was, self._frozen = self._frozen, text
+            self._s_ev = self._s_vv = 0.0
+            self._t = None
+        if was != text:
+            log.info("drag estimate frozen at k=%.3f /s: %s", self._k, text)
+
+    def thaw(self) -> None:
+        """Resume the adaptation with a fresh window (nothing from the frozen time counts)."""
+        with self._lock:
+            was, self._frozen = self._frozen, None
+            self._s_ev = self._s_vv = 0.0
+            self._t = None
+        if was is not None:
+            log.info("drag estimate thawed at k=%.3f /s (was frozen: %s)", self._k, was)
 
     def reset(self, k: float | None = None) -> None:
         """Forget the window (e.g. after a replan); optionally restart from ``k``."""
@@ -123,6 +172,8 @@ class DragEstimator:
         vr = np.asarray(v_ref, dtype=float)
         pf = np.asarray(p, dtype=float)
         with self._lock:
+            if self._frozen is not None:
+                return self._k
             last, self._t = self._t, float(t)
             if last is None:
                 return self._k
