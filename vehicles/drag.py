@@ -34,8 +34,8 @@ few tenths per second (blade flapping and induced drag, roughly 0.2–0.6 /s for
 quadrotors). So k stays in [:data:`PHYSICAL_K_MIN`, :data:`PHYSICAL_K_MAX`] = [0.1, 2.0] /s —
 twice SIH at the top, below any airframe at the bottom: a collapse to 0.0004 /s (seen after a
 shove pulled a vehicle back along its track) is no airframe. A vehicle started below the floor
-(the mission sets no feed-forward: k0 = 0) may stay there; k is never adapted below
-min(k0, floor).
+(the mission sets no feed-forward: k0 = 0) may stay there, and one started above the top (the
+mission knows a draggier airframe) may too: k stays in [min(k0, 0.1), max(k0, 2.0)].
 
 Freezing. While the vehicle is pushed off its plan, replanned or recovered, its track error is
 the disturbance's, not drag: :meth:`DragEstimator.freeze` stops the adaptation (k is held, no
@@ -77,18 +77,22 @@ class DragEstimator:
     """Per-vehicle online estimate of the drag feed-forward coefficient (see module docstring).
 
     ``k0``: the starting value (the mission's ``drag_feedforward``, K2; 0 when None).
-    ``k_min`` (default: min(k0, :data:`PHYSICAL_K_MIN`)) and ``k_max`` bound k. Thread-safe:
+    ``k_min`` (default: min(k0, :data:`PHYSICAL_K_MIN`)) and ``k_max`` (default:
+    max(k0, :data:`PHYSICAL_K_MAX`): a mission that says its airframe drags more is believed)
+    bound k. Thread-safe:
     ``update`` may run in the telemetry thread while ``apply_row`` runs in the setpoint
     streamer, ``freeze``/``thaw`` in the monitor's.
     """
 
     def __init__(self, k0: float | None = None, *, k_min: float | None = None,
-                 k_max: float = DEFAULT_K_MAX, gain: float = 0.25, window: float = 2.0,
+                 k_max: float | None = None, gain: float = 0.25, window: float = 2.0,
                  min_speed: float = 0.3, max_rate: float = 0.25, max_error: float = 0.75,
                  adapt: bool = True) -> None:
         k_start = 0.0 if k0 is None else float(k0)
         if k_min is None:
             k_min = min(k_start, PHYSICAL_K_MIN) if math.isfinite(k_start) else 0.0
+        if k_max is None:
+            k_max = max(k_start, PHYSICAL_K_MAX) if math.isfinite(k_start) else PHYSICAL_K_MAX
         if not (math.isfinite(k_min) and math.isfinite(k_max) and 0 <= k_min <= k_max):
             raise ValueError(f"drag bounds {k_min}..{k_max} are not 0 <= k_min <= k_max")
         if not math.isfinite(k_start) or k_start < 0:
