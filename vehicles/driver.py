@@ -261,6 +261,38 @@ class VehicleDriver:
         """``PARAM_SET`` confirmed by ``PARAM_VALUE``; raises ParamError."""
         return self.params.set(name, value, timeout=timeout, retries=retries)
 
+    def read_system_id(self, *, timeout: float = 1.0,
+                       retries: int = PROTOCOL_RETRIES) -> tuple[str, int]:
+        """(parameter, value) of the vehicle's own system id: the first of the flavour's
+        :attr:`~vehicles.autopilots.base.Autopilot.sysid_parameters` it reports (ArduPilot
+        master ``MAV_SYSID``, older ``SYSID_THISMAV``; PX4 ``MAV_SYS_ID``). All names are
+        asked at once, ``retries`` times; ParamError when none answers."""
+        names = self.autopilot.sysid_parameters
+        if not names:
+            raise ParamError(f"{self.vehicle_id}: {self.autopilot.name} has no system-id "
+                             f"parameter")
+        for _ in range(max(1, retries)):
+            got = self.params.read_available(names, timeout=timeout, retries=1)
+            for name in names:
+                if name in got:
+                    return name, int(got[name])
+        raise ParamError(f"{self.vehicle_id}: no PARAM_VALUE for {' or '.join(names)} after "
+                         f"{max(1, retries)} requests")
+
+    def set_system_id(self, sysid: int, *, timeout: float = 1.0,
+                      retries: int = PROTOCOL_RETRIES) -> str:
+        """Set the vehicle's own system id in the parameter it has (:meth:`read_system_id`),
+        confirmed by ``PARAM_VALUE``; returns that parameter's name. The autopilots use the
+        new id from their next boot. ValueError for an id outside the flavour's range."""
+        lo, hi = self.autopilot.sysid_range
+        if not (isinstance(sysid, int) and lo <= sysid <= hi):
+            raise ValueError(f"{self.vehicle_id}: system id {sysid!r} is outside "
+                             f"{self.autopilot.name}'s {lo}..{hi}")
+        name, current = self.read_system_id(timeout=timeout, retries=retries)
+        if current != sysid:
+            self.set_param(name, sysid, timeout=timeout, retries=retries)
+        return name
+
     def read_limits(self, *, timeout: float = 1.0,
                     retries: int = PROTOCOL_RETRIES) -> VehicleLimits:
         """The vehicle's own limits (:class:`~vehicles.limits.VehicleLimits`), read from its

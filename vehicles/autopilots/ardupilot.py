@@ -96,6 +96,11 @@ class ArduPilot(Autopilot):
     takeoff_by_setpoints = False
     param_encoding = "c_cast"
     limit_sources = LIMIT_SOURCES
+    #: ArduPilot master renamed SYSID_THISMAV to MAV_SYSID (GCS.cpp "_SYSID" in the MAV_
+    #: group; Parameters.cpp converts the old value once): a vehicle reports one or the other,
+    #: and ignores the name it does not have. 1..255; used from the next boot
+    sysid_parameters = ("MAV_SYSID", "SYSID_THISMAV")
+    sysid_range = (1, 255)
     optional_limit_sources = OPTIONAL_LIMIT_SOURCES
     zero_is_unlimited = frozenset({"yaw_rate", "yaw_accel"})
     fence_actions = {"report": 0, "rtl": 1, "land": 2, "hold": 4}

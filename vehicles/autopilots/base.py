@@ -297,6 +297,10 @@ class Autopilot(ABC):
     optional_limit_sources: ClassVar[dict[str, tuple[str, float]]] = {}
     #: fields whose parameter value 0 means "no limit" (ArduCopter ATC_RATE_Y_MAX 0)
     zero_is_unlimited: ClassVar[frozenset[str]] = frozenset()
+    #: the parameter holding the vehicle's own MAVLink system id, newest name first (the first
+    #: one the vehicle reports is used), and the ids it takes
+    sysid_parameters: ClassVar[tuple[str, ...]] = ()
+    sysid_range: ClassVar[tuple[int, int]] = (1, 254)
     #: fence breach action name -> the flavour's parameter value (see :meth:`fence_parameters`)
     fence_actions: ClassVar[dict[str, int]] = {}
 

@@ -99,6 +99,9 @@ class PX4(Autopilot):
     takeoff_by_setpoints = True
     param_encoding = "bytewise"
     limit_sources = LIMIT_SOURCES
+    #: MAV_SYS_ID (mavlink_params.c, 1..250; read at boot: a change needs a reboot)
+    sysid_parameters = ("MAV_SYS_ID",)
+    sysid_range = (1, 250)
     optional_limit_sources = OPTIONAL_LIMIT_SOURCES
     fence_actions = {"report": 1, "hold": 2, "rtl": 3, "land": 5}
     text_mode_aliases = {"HOLD": "AUTO.LOITER", "LOITER": "AUTO.LOITER", "LAND": "AUTO.LAND",
