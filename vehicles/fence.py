@@ -183,7 +183,10 @@ class MissionClient:
         for but the final MISSION_ACK never came (lost on the way back), or came only as
         ArduPilot's / PX4's MAV_MISSION_ERROR to a last item we sent again after the transfer
         had closed: the caller must read the list back to know (:func:`compare`). Raises
-        :class:`FenceError` for a refusal or a vehicle that stops asking."""
+        :class:`FenceError` for a refusal or a vehicle that stops asking.
+
+        One function because the mission protocol is one exchange whose state (what was
+        asked, what was sent again, which late acks to ignore) every branch reads."""
         link = self.link
         ts, tc = self._ids()
         mt = self.mission_type

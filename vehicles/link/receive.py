@@ -108,6 +108,11 @@ class FrameReceiver:
                     log.exception("%s: raw listener failed", self.name)
 
     def _on_frame(self, frame: bytes, addr: Any, now: float) -> bool:
+        """One frame through the filter (module docstring, steps 2-4); True when accepted.
+
+        One function, not one per step, because every frame of every vehicle passes here in
+        the hub thread (~16-19 µs a message with decoding, ``bench/signing_bench.py``): the
+        cheap tests come first and nothing is looked up twice."""
         h = wire.header(frame)
         sysid = h.sysid
         if sysid == self._source[0]:
