@@ -270,25 +270,29 @@ class SignatureVerifier:
     def check(self, frame: bytes | bytearray | memoryview, sysid: int, compid: int) -> str:
         if len(frame) < 12 + SIGNATURE_BLOCK_LEN:
             return BAD_SIGNATURE
+        buf = frame if isinstance(frame, bytes | bytearray) else bytes(frame)
         signing = self._mav.signing
-        link_id = frame[-13]
-        lo, hi = self._TS.unpack_from(frame, len(frame) - 12)
-        timestamp = lo | (hi << 32)
-        key = (link_id, sysid, compid)
-        before = signing.stream_timestamps.get(key, self._missing)
-        our = signing.timestamp = self.local_timestamp()
-        if self._mav.check_signature(bytearray(frame), sysid, compid):
+        key = (buf[-13], sysid, compid)
+        streams = signing.stream_timestamps
+        before = streams.get(key, self._missing)
+        if before is self._missing:
+            # only a new stream is compared with our own clock (pymavlink's rule)
+            signing.timestamp = self.local_timestamp()
+        mark = signing.timestamp
+        if self._mav.check_signature(buf, sysid, compid):  # type: ignore[arg-type]
             return SIGNATURE_OK
+        lo, hi = self._TS.unpack_from(buf, len(buf) - 12)
+        timestamp = lo | (hi << 32)
         if before is not self._missing and timestamp <= before:  # type: ignore[operator]
             return REPLAYED
-        if before is self._missing and timestamp + NEW_STREAM_MAX_AGE < our:
+        if before is self._missing and timestamp + NEW_STREAM_MAX_AGE < mark:
             return STALE
         # the signature failed after pymavlink took the timestamp: undo it
         if before is self._missing:
-            signing.stream_timestamps.pop(key, None)
+            streams.pop(key, None)
         else:
-            signing.stream_timestamps[key] = before
-        signing.timestamp = our
+            streams[key] = before
+        signing.timestamp = mark
         return BAD_SIGNATURE
 
 
