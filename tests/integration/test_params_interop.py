@@ -22,12 +22,12 @@ def test_px4_limits_are_its_defaults_and_follow_lowered_parameters():
             default.close()
             low.close()
     # PX4 mc_pos_control defaults (m/s, m/s², s)
-    assert (a.horizontal_speed, a.climb_speed, a.descent_speed) == (12.0, 3.0, 1.5)
-    assert (a.horizontal_acceleration, a.up_acceleration, a.down_acceleration) == (5.0, 4.0, 3.0)
+    assert (a.horizontal_speed, a.up_speed, a.down_speed) == (12.0, 3.0, 1.5)
+    assert (a.horizontal_accel, a.up_accel, a.down_accel) == (5.0, 4.0, 3.0)
     assert a.offboard_timeout == 1.0 and a.autopilot == "px4"
-    assert (b.horizontal_speed, b.descent_speed, b.horizontal_acceleration) == (4.0, 0.8, 2.0)
-    assert b.climb_speed == 3.0
-    assert b.describe("descent_speed") == "MPC_Z_VEL_MAX_DN = 0.8 (0.80 m/s)"
+    assert (b.horizontal_speed, b.down_speed, b.horizontal_accel) == (4.0, 0.8, 2.0)
+    assert b.up_speed == 3.0
+    assert b.describe("down_speed") == "MPC_Z_VEL_MAX_DN = 0.8 (0.80 m/s)"
 
 
 def test_ardupilot_limits_are_converted_from_centimetres():
@@ -43,11 +43,11 @@ def test_ardupilot_limits_are_converted_from_centimetres():
             default.close()
             low.close()
     # AC_WPNav defaults: 1000 / 250 / 150 cm/s, 250 / 100 cm/s², GUID_TIMEOUT 3 s
-    assert (a.horizontal_speed, a.climb_speed, a.descent_speed) == (10.0, 2.5, 1.5)
-    assert (a.horizontal_acceleration, a.up_acceleration, a.down_acceleration) == (2.5, 1.0, 1.0)
+    assert (a.horizontal_speed, a.up_speed, a.down_speed) == (10.0, 2.5, 1.5)
+    assert (a.horizontal_accel, a.up_accel, a.down_accel) == (2.5, 1.0, 1.0)
     assert a.offboard_timeout == 3.0
-    assert (b.horizontal_speed, b.descent_speed) == (3.0, 0.6)
-    assert b.up_acceleration == b.down_acceleration == 0.8
+    assert (b.horizontal_speed, b.down_speed) == (3.0, 0.6)
+    assert b.up_accel == b.down_accel == 0.8
     assert b.parameters["WPNAV_SPEED"] == 300.0
     assert b.describe("horizontal_speed") == "WPNAV_SPEED = 300 (3.00 m/s)"
 
