@@ -82,7 +82,8 @@ class VehicleLimits:
         """``"MPC_Z_VEL_MAX_DN = 1.5 (1.50 m/s)"`` for one field (refusals), or every known
         limit, comma-separated (the preflight's event)."""
         if field_name is None:
-            parts = [self.describe(f) for f in FIELDS if getattr(self, f) is not None]
+            parts = [self.describe(f) for f in FIELDS
+                     if getattr(self, f) is not None or f in self.sources]
             return ", ".join(dict.fromkeys(parts)) or "none"
         src = self.source_of(field_name)
         raw = self.parameters.get(src)
