@@ -50,6 +50,9 @@ TELEMETRY_REQUEST_ROUNDS = 3
 #: fails 36 % of the time, so 6 tries lose one of 7 limit parameters in 1.5 % of the reads and
 #: 10 tries in 0.03 %
 PROTOCOL_RETRIES = 10
+#: link-clock s a keyed link waits after the vehicle's first unsigned heartbeat for anything
+#: that verifies, before it names the vehicle unsigned (two heartbeats at PX4's 1 Hz)
+UNSIGNED_GRACE = 2.0
 MSG = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in (
     "HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT", "SYS_STATUS",
     "BATTERY_STATUS", "EXTENDED_SYS_STATE", "ESTIMATOR_STATUS", "GPS_GLOBAL_ORIGIN",
@@ -151,21 +154,28 @@ class VehicleDriver:
         self.autopilot.request_message(self.commander, MSG["AUTOPILOT_VERSION"])
         self.request_origin()
 
-    def _wait_heartbeat(self, timeout: float) -> bool:
-        """:meth:`MavLink.wait_heartbeat`, ending early (False) once a link meant to be signed
-        has dropped one of the vehicle's own unsigned heartbeats: it does not sign, and
-        waiting out ``timeout`` would not change that."""
+    def _wait_heartbeat(self, timeout: float, grace: float = UNSIGNED_GRACE) -> bool:
+        """:meth:`MavLink.wait_heartbeat`, ending early (False) when a link meant to be signed
+        dropped an unsigned vehicle heartbeat ``grace`` s ago (link clock) and nothing from
+        the vehicle has verified since: it does not sign, and waiting out ``timeout`` would
+        not change that. The grace (two heartbeats at PX4's 1 Hz) keeps a spoofer's unsigned
+        heartbeats from cutting short the connection to a vehicle that does sign."""
         link = self.link
         if link.signing is None:
             return link.wait_heartbeat(timeout)
         deadline = link.clock.now() + timeout
+        first_unsigned: float | None = None
         while True:
-            remaining = deadline - link.clock.now()
-            if remaining <= 0:
+            now = link.clock.now()
+            if now >= deadline:
                 return link.connected
-            if link.wait_heartbeat(min(remaining, 0.05)):
+            if link.wait_heartbeat(min(deadline - now, 0.05)):
                 return True
-            if link.observed_signing().unsigned_heartbeats:
+            seen = link.observed_signing()
+            if seen.unsigned_heartbeats and first_unsigned is None:
+                first_unsigned = link.clock.now()
+            if first_unsigned is not None and not seen.verified and \
+                    link.clock.now() - first_unsigned >= grace:
                 return False
 
     def signing_problem(self) -> str | None:

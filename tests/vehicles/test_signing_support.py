@@ -6,6 +6,7 @@ order. Every port comes from the OS (bind to port 0)."""
 from __future__ import annotations
 
 import socket
+import threading
 from pathlib import Path
 
 import pytest
@@ -76,10 +77,11 @@ def test_keys_provision_says_so_for_a_px4_without_signing(tmp_path: Path,
     assert NO_SIGNING_SUPPORT in " ".join(capsys.readouterr().out.split())
 
 
-def test_a_vehicle_that_answers_unsigned_is_named_at_its_first_heartbeat() -> None:
-    """A keyed link drops the vehicle's unsigned heartbeats; connect names the vehicle after
-    the first one instead of waiting out its time-out (60 s here: the fake at 2 Hz would have
-    sent ~120 heartbeats), and says what a PX4 can and cannot do."""
+def test_a_vehicle_that_answers_unsigned_is_named_at_its_first_heartbeats() -> None:
+    """A keyed link drops the vehicle's unsigned heartbeats; connect names the vehicle once
+    nothing verified within the grace after the first one (2 s: ~5 heartbeats of the fake at
+    2 Hz) instead of waiting out its time-out (60 s here: ~120 heartbeats), and says what a
+    PX4 can and cannot do."""
     fake, url = _fake(heartbeat_hz=2.0)
     with fake:
         drv = VehicleDriver("uav1", url, "px4", ORIGIN, signing=SigningConfig(KEY))
@@ -95,7 +97,36 @@ def test_a_vehicle_that_answers_unsigned_is_named_at_its_first_heartbeat() -> No
     assert "before v1.18 has no MAVLink signing support" in text
     assert "executor keys provision" in text
     assert seen.unsigned_heartbeats >= 1 and seen.unsigned_autopilot == 12
-    assert sent <= 4, sent
+    assert sent <= 12, sent
+
+
+def test_a_spoofers_unsigned_heartbeats_do_not_cut_a_signed_vehicle_off() -> None:
+    """Unsigned heartbeats with the vehicle's system id from another address, before and
+    while the signed vehicle talks: the keyed link connects to the vehicle."""
+    fake, url = _fake(heartbeat_hz=1.0, key=KEY)
+    spoof = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    gcs = ("127.0.0.1", int(url.rsplit(":", 1)[1]))
+    stop = threading.Event()
+
+    def spam() -> None:
+        while not stop.is_set():
+            spoof.sendto(mav.heartbeat_encode(2, 12, 0, 0, 3).pack(mav), gcs)
+            stop.wait(0.05)
+
+    drv = VehicleDriver("uav1", url, "px4", ORIGIN, signing=SigningConfig(KEY))
+    drv.open()
+    spammer = threading.Thread(target=spam, daemon=True)
+    spammer.start()
+    try:
+        with fake:
+            drv.connect(10.0)
+            assert drv.signed and drv.link.observed_signing().unsigned_heartbeats > 0
+    finally:
+        stop.set()
+        spammer.join(1.0)
+        spoof.close()
+        drv.close()
 
 
 def test_an_unsigned_ardupilot_is_told_to_take_the_key() -> None:
