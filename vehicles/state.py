@@ -28,7 +28,10 @@ the current mode (``can_arm_mode_flags``), and never marks it present or enabled
 (GCS.cpp) marks it present, enabled when any ARMING_CHECK is on, healthy when armed or its
 pre-arm checks pass. :attr:`VehicleState.sensors_present` / ``sensors_enabled`` /
 ``sensors_health`` keep the three masks; the flavours read them
-(:meth:`vehicles.autopilots.base.Autopilot.preflight_problems`).
+(:meth:`vehicles.autopilots.base.Autopilot.preflight_problems`) — only a report received
+:data:`PREARM_SETTLE` s after the estimator turned good (:attr:`VehicleState.estimator_ok_since`):
+the autopilot's arming checks follow its estimate at their own rate, and a SYS_STATUS sent just
+before the position became valid still says "cannot arm".
 """
 
 from __future__ import annotations
@@ -51,6 +54,14 @@ POS_VERT_ABS = 32
 CONST_POS_MODE = 128
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 PREARM_CHECK = 1 << 28  # MAV_SYS_STATUS_PREARM_CHECK
+PREARM_SETTLE = 2.0  # s after the estimator turned good before a pre-arm verdict counts
+
+
+def prearm_verdict_due(state: Any) -> bool:
+    """The last SYS_STATUS came :data:`PREARM_SETTLE` s or more after the estimator turned
+    good (a verdict the autopilot reached with its estimate good)."""
+    since = state.estimator_ok_since
+    return math.isfinite(since) and state.sys_status_time - since >= PREARM_SETTLE
 
 _NEEDED = ((1, "ATTITUDE"), (2, "VELOCITY_HORIZ"), (4, "VELOCITY_VERT"), (8, "POS_HORIZ_REL"),
            (16, "POS_HORIZ_ABS"), (32, "POS_VERT_ABS"))
@@ -158,6 +169,8 @@ class VehicleState:
     estimator_ok: bool | None = None  # None: the autopilot does not report it
     estimator: EstimatorStatus | None = None  # the last report, decoded
     estimator_time: float = math.nan
+    #: since when the estimator report has been good (nan: it is not, or never came)
+    estimator_ok_since: float = math.nan
     capabilities: int | None = None  # AUTOPILOT_VERSION.capabilities
     #: SYS_STATUS onboard_control_sensors_present / _enabled / _health (None: not received)
     sensors_present: int | None = None
@@ -340,7 +353,13 @@ class StateTracker:
     def _estimator(self, msg: Any, now: float) -> dict[str, Any]:
         status = EstimatorStatus.decode(msg.get_type(), int(msg.flags),
                                         on_ground=self._state.on_ground)
-        return {"estimator_ok": status.ok, "estimator": status, "estimator_time": now}
+        out: dict[str, Any] = {"estimator_ok": status.ok, "estimator": status,
+                               "estimator_time": now}
+        if not status.ok:
+            out["estimator_ok_since"] = math.nan
+        elif self._state.estimator_ok is not True:
+            out["estimator_ok_since"] = now
+        return out
 
     def _autopilot_version(self, msg: Any, now: float) -> dict[str, Any]:
         return {"capabilities": int(msg.capabilities)}

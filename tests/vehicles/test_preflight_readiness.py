@@ -78,18 +78,41 @@ def test_px4_prearm_bit_in_health_only() -> None:
     assert px4.prearm_problem("uav1", tr.snapshot()) is None
     tr(_msg(MAV.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 1,
                                  4 << 16 | 3 << 24, mavlink.MAV_STATE_STANDBY)), 0.0)
-    _sys_status(tr, 0, 0, PREARM_CHECK, 0.1)
+    _landed(tr, LANDED, 0.0)
+    _estimator(tr, GOOD | CONST_POS, 0.0)  # good (at rest) from t = 0
+    _sys_status(tr, 0, 0, PREARM_CHECK, 2.1)
     assert px4.preflight_problems("uav1", tr.snapshot()) == []
-    tr(_msg(MAV.statustext_encode(3, b"Preflight Fail: ekf2 missing data")), 0.15)
-    _sys_status(tr, 0, 0, 0, 0.2)
+    tr(_msg(MAV.statustext_encode(3, b"Preflight Fail: ekf2 missing data")), 2.15)
+    _sys_status(tr, 0, 0, 0, 2.2)
     (line,) = px4.preflight_problems("uav1", tr.snapshot())
     assert line == ("uav1: PX4 reports it cannot arm in AUTO.LOITER (SYS_STATUS pre-arm check "
                     "not passed: Preflight Fail: ekf2 missing data)"), line
     # in OFFBOARD without a stream (PX4 after an offboard flight's auto-disarm) the bit is
     # about a mode the flight does not arm in: no verdict
     tr(_msg(MAV.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 1,
-                                 6 << 16, mavlink.MAV_STATE_STANDBY)), 0.3)
+                                 6 << 16, mavlink.MAV_STATE_STANDBY)), 2.3)
     assert tr.snapshot().mode == "OFFBOARD" and px4.prearm_problem("uav1", tr.snapshot()) is None
+
+
+def test_a_prearm_report_from_before_the_estimate_was_good_is_no_verdict() -> None:
+    """The autopilot's arming checks follow its estimate at their own rate: a clear bit in a
+    SYS_STATUS less than 2 s after the estimator turned good (or while it is bad: the
+    estimator line says so) is not refused; 2 s on, it is."""
+    px4 = PX4()
+    tr = _tracker(px4)
+    tr(_msg(MAV.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 1,
+                                 4 << 16 | 3 << 24, mavlink.MAV_STATE_STANDBY)), 0.0)
+    _landed(tr, LANDED, 0.0)
+    _estimator(tr, 1 | 4 | 32, 0.0)  # booting: no horizontal position yet
+    _sys_status(tr, 0, 0, 0, 0.5)
+    assert px4.prearm_problem("uav1", tr.snapshot()) is None
+    _estimator(tr, GOOD, 10.0)  # ready at t = 10
+    _estimator(tr, GOOD, 10.5)
+    _sys_status(tr, 0, 0, 0, 10.9)  # sent before PX4's checks caught up
+    s = tr.snapshot()
+    assert s.estimator_ok_since == 10.0 and px4.preflight_problems("uav1", s) == []
+    _sys_status(tr, 0, 0, 0, 12.5)
+    assert px4.prearm_problem("uav1", tr.snapshot()) is not None
 
 
 def test_ardupilot_prearm_bit_present_enabled_health() -> None:
@@ -97,12 +120,13 @@ def test_ardupilot_prearm_bit_present_enabled_health() -> None:
     (ARMING_CHECK 0) says nothing; healthy passes."""
     ap = ArduPilot()
     tr = _tracker(ap)
-    _sys_status(tr, PREARM_CHECK, PREARM_CHECK, PREARM_CHECK, 0.0)
+    _estimator(tr, GOOD, 0.0)  # the estimate good from t = 0 (any estimator report)
+    _sys_status(tr, PREARM_CHECK, PREARM_CHECK, PREARM_CHECK, 2.0)
     assert ap.preflight_problems("uav1", tr.snapshot()) == []
-    tr(_msg(MAV.statustext_encode(2, b"PreArm: Need Position Estimate")), 0.05)
-    _sys_status(tr, PREARM_CHECK, PREARM_CHECK, 0, 0.1)
+    tr(_msg(MAV.statustext_encode(2, b"PreArm: Need Position Estimate")), 2.05)
+    _sys_status(tr, PREARM_CHECK, PREARM_CHECK, 0, 2.1)
     (line,) = ap.preflight_problems("uav1", tr.snapshot())
     assert line == "uav1: ArduPilot's pre-arm checks fail (SYS_STATUS: PreArm: Need Position " \
                    "Estimate)", line
-    _sys_status(tr, PREARM_CHECK, 0, 0, 0.2)
+    _sys_status(tr, PREARM_CHECK, 0, 0, 2.2)
     assert ap.prearm_problem("uav1", tr.snapshot()) is None

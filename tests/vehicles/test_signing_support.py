@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import socket
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -119,9 +120,15 @@ def test_a_spoofers_unsigned_heartbeats_do_not_cut_a_signed_vehicle_off() -> Non
     spammer = threading.Thread(target=spam, daemon=True)
     spammer.start()
     try:
+        # the spoofer is heard first (before the vehicle pins the link)
+        for _ in range(400):
+            if drv.link.observed_signing().unsigned_heartbeats:
+                break
+            time.sleep(0.01)
+        assert drv.link.observed_signing().unsigned_heartbeats > 0
         with fake:
             drv.connect(10.0)
-            assert drv.signed and drv.link.observed_signing().unsigned_heartbeats > 0
+            assert drv.signed and drv.signing_problem() is None
     finally:
         stop.set()
         spammer.join(1.0)

@@ -24,7 +24,7 @@ from typing import Any
 from vehicles.autopilots.base import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, Autopilot, Commander
 from vehicles.failsafe import LinkLossFailsafe
 from vehicles.link import mavlink
-from vehicles.state import PREARM_CHECK
+from vehicles.state import PREARM_CHECK, prearm_verdict_due
 
 DEG = math.pi / 180.0
 #: field -> (parameter, factor to SI): WPNAV_* in cm/s and cm/s² (WPNAV_ACCEL_Z both ways),
@@ -182,6 +182,8 @@ class ArduPilot(Autopilot):
         if enabled is None or health is None or not enabled & PREARM_CHECK or \
                 health & PREARM_CHECK:
             return None
+        if not prearm_verdict_due(state):
+            return None  # a report from before the estimate was good
         why = self._recent_text(state, "PreArm", "Arm:")
         return (f"{vehicle_id}: ArduPilot's pre-arm checks fail (SYS_STATUS"
                 + (f": {why}" if why else "; its PreArm: messages say why") + ")")

@@ -25,7 +25,7 @@ from typing import Any
 from vehicles.autopilots.base import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, Autopilot, Commander
 from vehicles.failsafe import LinkLossFailsafe
 from vehicles.link import mavlink
-from vehicles.state import PREARM_CHECK
+from vehicles.state import PREARM_CHECK, prearm_verdict_due
 
 DEG = math.pi / 180.0
 #: limits field -> (parameter, factor to SI); MPC_* in m/s and m/s², COM_OF_LOSS_T in s, the
@@ -144,6 +144,8 @@ class PX4(Autopilot):
         health = state.sensors_health
         if health is None or health & PREARM_CHECK or state.mode != self.hold_mode:
             return None
+        if not prearm_verdict_due(state):
+            return None  # a report from before the estimate was good
         why = self._recent_text(state, "Preflight", "Arming denied", "Prearm", "Pre-arm")
         return (f"{vehicle_id}: PX4 reports it cannot arm in {state.mode} (SYS_STATUS "
                 f"pre-arm check not passed" + (f": {why}" if why else "") + ")")
