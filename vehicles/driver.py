@@ -50,6 +50,9 @@ TELEMETRY_REQUEST_ROUNDS = 3
 #: fails 36 % of the time, so 6 tries lose one of 7 limit parameters in 1.5 % of the reads and
 #: 10 tries in 0.03 %
 PROTOCOL_RETRIES = 10
+#: link-clock s a keyed link waits after the vehicle's first unsigned heartbeat for anything
+#: that verifies, before it names the vehicle unsigned (two heartbeats at PX4's 1 Hz)
+UNSIGNED_GRACE = 2.0
 MSG = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in (
     "HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT", "SYS_STATUS",
     "BATTERY_STATUS", "EXTENDED_SYS_STATE", "ESTIMATOR_STATUS", "GPS_GLOBAL_ORIGIN",
@@ -119,7 +122,7 @@ class VehicleDriver:
         requests (it would drop them): :meth:`signing_problem` names it."""
         if self.link.mav is None:
             self.open()
-        if not self.link.wait_heartbeat(timeout):
+        if not self._wait_heartbeat(timeout):
             problem = self.link.signing_problem()
             if problem:
                 raise LinkError(problem)
@@ -150,6 +153,30 @@ class VehicleDriver:
                         message_name(self.link.dialect, msg_id))
         self.autopilot.request_message(self.commander, MSG["AUTOPILOT_VERSION"])
         self.request_origin()
+
+    def _wait_heartbeat(self, timeout: float, grace: float = UNSIGNED_GRACE) -> bool:
+        """:meth:`MavLink.wait_heartbeat`, ending early (False) when a link meant to be signed
+        dropped an unsigned vehicle heartbeat ``grace`` s ago (link clock) and nothing from
+        the vehicle has verified since: it does not sign, and waiting out ``timeout`` would
+        not change that. The grace (two heartbeats at PX4's 1 Hz) keeps a spoofer's unsigned
+        heartbeats from cutting short the connection to a vehicle that does sign."""
+        link = self.link
+        if link.signing is None:
+            return link.wait_heartbeat(timeout)
+        deadline = link.clock.now() + timeout
+        first_unsigned: float | None = None
+        while True:
+            now = link.clock.now()
+            if now >= deadline:
+                return link.connected
+            if link.wait_heartbeat(min(deadline - now, 0.05)):
+                return True
+            seen = link.observed_signing()
+            if seen.unsigned_heartbeats and first_unsigned is None:
+                first_unsigned = link.clock.now()
+            if first_unsigned is not None and not seen.verified and \
+                    link.clock.now() - first_unsigned >= grace:
+                return False
 
     def signing_problem(self) -> str | None:
         """One line when this vehicle is meant to be signed but answers unsigned or with
@@ -244,15 +271,50 @@ class VehicleDriver:
         """``PARAM_SET`` confirmed by ``PARAM_VALUE``; raises ParamError."""
         return self.params.set(name, value, timeout=timeout, retries=retries)
 
+    def read_system_id(self, *, timeout: float = 1.0,
+                       retries: int = PROTOCOL_RETRIES) -> tuple[str, int]:
+        """(parameter, value) of the vehicle's own system id: the first of the flavour's
+        :attr:`~vehicles.autopilots.base.Autopilot.sysid_parameters` it reports (ArduPilot
+        master ``MAV_SYSID``, older ``SYSID_THISMAV``; PX4 ``MAV_SYS_ID``). All names are
+        asked at once, ``retries`` times; ParamError when none answers."""
+        names = self.autopilot.sysid_parameters
+        if not names:
+            raise ParamError(f"{self.vehicle_id}: {self.autopilot.name} has no system-id "
+                             f"parameter")
+        for _ in range(max(1, retries)):
+            got = self.params.read_available(names, timeout=timeout, retries=1)
+            for name in names:
+                if name in got:
+                    return name, int(got[name])
+        raise ParamError(f"{self.vehicle_id}: no PARAM_VALUE for {' or '.join(names)} after "
+                         f"{max(1, retries)} requests")
+
+    def set_system_id(self, sysid: int, *, timeout: float = 1.0,
+                      retries: int = PROTOCOL_RETRIES) -> str:
+        """Set the vehicle's own system id in the parameter it has (:meth:`read_system_id`),
+        confirmed by ``PARAM_VALUE``; returns that parameter's name. The autopilots use the
+        new id from their next boot. ValueError for an id outside the flavour's range."""
+        lo, hi = self.autopilot.sysid_range
+        if not (isinstance(sysid, int) and lo <= sysid <= hi):
+            raise ValueError(f"{self.vehicle_id}: system id {sysid!r} is outside "
+                             f"{self.autopilot.name}'s {lo}..{hi}")
+        name, current = self.read_system_id(timeout=timeout, retries=retries)
+        if current != sysid:
+            self.set_param(name, sysid, timeout=timeout, retries=retries)
+        return name
+
     def read_limits(self, *, timeout: float = 1.0,
                     retries: int = PROTOCOL_RETRIES) -> VehicleLimits:
         """The vehicle's own limits (:class:`~vehicles.limits.VehicleLimits`), read from its
-        parameters; raises ParamError naming a parameter that is missing or not positive."""
-        values = self.read_params(self.autopilot.limit_parameters, timeout=timeout,
-                                  retries=retries)
+        parameters (the optional ones once: a firmware without them leaves them unknown);
+        raises ParamError naming a parameter that is missing or not positive."""
+        ap = self.autopilot
+        values = dict(self.read_params(ap.limit_parameters, timeout=timeout, retries=retries))
+        if ap.optional_limit_parameters:
+            values.update(self.params.read_available(ap.optional_limit_parameters,
+                                                     timeout=timeout, retries=1))
         try:
-            return self.autopilot.limits_from_parameters({k: float(v) for k, v in
-                                                          values.items()})
+            return ap.limits_from_parameters({k: float(v) for k, v in values.items()})
         except ValueError as exc:
             raise ParamError(f"{self.vehicle_id}: {exc}") from None
 

@@ -18,6 +18,7 @@ from executor.cli.main import main as executor_main
 from vehicles.driver import VehicleDriver
 from vehicles.frames import Geodetic
 from vehicles.link import LinkError, MavLink, mavlink
+from vehicles.provision import provision
 from vehicles.signing import (
     BAD_SIGNATURE,
     REPLAYED,
@@ -28,7 +29,6 @@ from vehicles.signing import (
     SigningConfig,
     fingerprint,
     parse_key_text,
-    provision,
     read_key,
     signing_timestamp,
     write_key,
@@ -200,7 +200,7 @@ def test_unsigned_vehicle_is_refused_once_per_source_and_named() -> None:
         finally:
             drv.close()
     assert "executor keys provision" in str(err.value) and "127.0.0.1:16242" in str(err.value)
-    assert h.unsigned_dropped > 20 and h.received == 0 and not h.connected
+    assert h.unsigned_dropped >= 1 and h.received == 0 and not h.connected
     assert state.position_ned is None and state.mode == "UNKNOWN"
     unsigned = [ev for _, ev in events if ev.kind == "unsigned"]
     assert len(unsigned) == 1 and unsigned[0].source == "127.0.0.1:16242"

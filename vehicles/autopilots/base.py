@@ -291,8 +291,16 @@ class Autopilot(ABC):
     takeoff_by_setpoints: ClassVar[bool] = False
     #: parameter value encoding when AUTOPILOT_VERSION does not say (see vehicles.params)
     param_encoding: ClassVar[str] = "bytewise"
-    #: the parameters :meth:`limits_from_parameters` needs
-    limit_parameters: ClassVar[tuple[str, ...]] = ()
+    #: limits field -> (parameter, factor to SI); :meth:`limits_from_parameters` needs them all
+    limit_sources: ClassVar[dict[str, tuple[str, float]]] = {}
+    #: limits fields whose parameter may be missing on some versions (then unknown)
+    optional_limit_sources: ClassVar[dict[str, tuple[str, float]]] = {}
+    #: fields whose parameter value 0 means "no limit" (ArduCopter ATC_RATE_Y_MAX 0)
+    zero_is_unlimited: ClassVar[frozenset[str]] = frozenset()
+    #: the parameter holding the vehicle's own MAVLink system id, newest name first (the first
+    #: one the vehicle reports is used), and the ids it takes
+    sysid_parameters: ClassVar[tuple[str, ...]] = ()
+    sysid_range: ClassVar[tuple[int, int]] = (1, 254)
     #: fence breach action name -> the flavour's parameter value (see :meth:`fence_parameters`)
     fence_actions: ClassVar[dict[str, int]] = {}
 
@@ -308,9 +316,34 @@ class Autopilot(ABC):
     def takeoff(self, cmd: Commander, altitude_above_home: float, home_amsl: float) -> None:
         """Command a takeoff to ``altitude_above_home`` metres."""
 
-    @abstractmethod
+    @property
+    def limit_parameters(self) -> tuple[str, ...]:
+        """The parameters every limit needs (read at preflight; one missing refuses)."""
+        return tuple(dict.fromkeys(p for p, _ in self.limit_sources.values()))
+
+    @property
+    def optional_limit_parameters(self) -> tuple[str, ...]:
+        """Parameters read when present (an older firmware may not have them)."""
+        return tuple(dict.fromkeys(p for p, _ in self.optional_limit_sources.values()))
+
     def limits_from_parameters(self, params: dict[str, float]) -> VehicleLimits:
-        """The vehicle's limits in SI from the values of :attr:`limit_parameters`."""
+        """The vehicle's limits in SI: each field's parameter times its factor
+        (:attr:`limit_sources`, then :attr:`optional_limit_sources` where reported); a field in
+        :attr:`zero_is_unlimited` whose parameter is 0 is None (no limit). KeyError names a
+        required parameter missing from ``params``; ValueError one that is not positive."""
+        values: dict[str, float | None] = {}
+        sources: dict[str, str] = {}
+        raw: dict[str, float] = {}
+        table = {**self.limit_sources, **{f: s for f, s in self.optional_limit_sources.items()
+                                          if s[0] in params}}
+        for fname, (pname, factor) in table.items():
+            value = float(params[pname])
+            raw[pname] = value
+            sources[fname] = pname
+            values[fname] = None if (value == 0 and fname in self.zero_is_unlimited) \
+                else value * factor
+        return VehicleLimits(**values, autopilot=self.name, parameters=raw,  # type: ignore[arg-type]
+                             sources=sources)
 
     @abstractmethod
     def fence_parameters(self, max_altitude: float, action: str) -> dict[str, float]:
@@ -332,13 +365,34 @@ class Autopilot(ABC):
         or time-out the autopilot cannot take."""
         raise NotImplementedError(f"{self.name}: no link-loss failsafe model")
 
-    def estimator_message(self) -> str:
-        """The estimator report this flavour sends (ESTIMATOR_STATUS / EKF_STATUS_REPORT)."""
-        return "ESTIMATOR_STATUS"
-
     def telemetry_rates(self, rates_hz: dict[int, float]) -> dict[int, float]:
         """The flavour's version of the generic telemetry request (message id -> Hz)."""
         return dict(rates_hz)
+
+    # ---- arming readiness (the preflight) --------------------------------------------------
+    def preflight_problems(self, vehicle_id: str, state: Any) -> list[str]:
+        """What the vehicle's own reports say against arming, one line each: the estimator
+        (its report decoded with the flavour's semantics, :class:`vehicles.state.EstimatorStatus`)
+        and the autopilot's pre-arm verdict (:meth:`prearm_problem`)."""
+        out = []
+        est = state.estimator
+        if est is not None and not est.ok:
+            out.append(f"{vehicle_id}: estimator not healthy ({est.describe()})")
+        problem = self.prearm_problem(vehicle_id, state)
+        if problem:
+            out.append(problem)
+        return out
+
+    def prearm_problem(self, vehicle_id: str, state: Any) -> str | None:
+        """One line when the autopilot says it cannot arm (SYS_STATUS
+        ``MAV_SYS_STATUS_PREARM_CHECK``); None when it can or does not say."""
+        return None
+
+    @staticmethod
+    def _recent_text(state: Any, *prefixes: str) -> str:
+        """The last STATUSTEXT when it starts with one of ``prefixes`` (its reason), else ""."""
+        text = (getattr(state, "statustext", "") or "").strip()
+        return text if any(text.lower().startswith(p.lower()) for p in prefixes) else ""
 
     def _fence_action(self, action: str) -> int:
         try:

@@ -8,7 +8,8 @@ Hold is AUTO.LOITER (main 4, sub 3). ``MAV_CMD_NAV_TAKEOFF`` takes an AMSL altit
 but in offboard a landed, armed PX4 simply climbs along the setpoints.
 
 Parameters are encoded byte-wise (``MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE``). Limits:
-``MPC_*`` (m/s, m/s²) and ``COM_OF_LOSS_T`` (s), see :mod:`vehicles.limits`. Geofence
+``MPC_*`` (m/s, m/s²), ``COM_OF_LOSS_T`` (s), ``MC_YAWRATE_MAX`` (deg/s), see
+:mod:`vehicles.limits`. Geofence
 (navigator/geofence_params.c): the uploaded polygon is used as it is, ``GF_MAX_VER_DIST`` (m
 above home, 0 = off) caps the altitude and ``GF_ACTION`` says what a breach does (0 none,
 1 warning, 2 Hold mode — the default, 3 Return, 4 Terminate, 5 Land). Link-loss failsafe
@@ -19,16 +20,26 @@ above home, 0 = off) caps the altitude and ``GF_ACTION`` says what a breach does
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from vehicles.autopilots.base import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, Autopilot, Commander
 from vehicles.failsafe import LinkLossFailsafe
-from vehicles.limits import VehicleLimits
 from vehicles.link import mavlink
+from vehicles.state import PREARM_CHECK, prearm_verdict_due
 
-LIMIT_SOURCES = {"horizontal_speed": "MPC_XY_VEL_MAX", "climb_speed": "MPC_Z_VEL_MAX_UP",
-                 "descent_speed": "MPC_Z_VEL_MAX_DN", "horizontal_acceleration": "MPC_ACC_HOR_MAX",
-                 "up_acceleration": "MPC_ACC_UP_MAX", "down_acceleration": "MPC_ACC_DOWN_MAX",
-                 "offboard_timeout": "COM_OF_LOSS_T"}
+DEG = math.pi / 180.0
+#: limits field -> (parameter, factor to SI); MPC_* in m/s and m/s², COM_OF_LOSS_T in s, the
+#: yaw rates in deg/s. Offboard setpoints go straight to the position controller (no flight
+#: task), so their heading is bounded only by the rate controller's MC_YAWRATE_MAX (200 deg/s;
+#: AttitudeControl's rate limit); MPC_YAWRAUTO_MAX (60 deg/s) slews the heading of the
+#: automatic modes (FlightTaskAuto, GotoControl), not of an offboard plan
+LIMIT_SOURCES = {"horizontal_speed": ("MPC_XY_VEL_MAX", 1.0),
+                 "up_speed": ("MPC_Z_VEL_MAX_UP", 1.0), "down_speed": ("MPC_Z_VEL_MAX_DN", 1.0),
+                 "horizontal_accel": ("MPC_ACC_HOR_MAX", 1.0),
+                 "up_accel": ("MPC_ACC_UP_MAX", 1.0), "down_accel": ("MPC_ACC_DOWN_MAX", 1.0),
+                 "offboard_timeout": ("COM_OF_LOSS_T", 1.0),
+                 "yaw_rate": ("MC_YAWRATE_MAX", DEG)}
+OPTIONAL_LIMIT_SOURCES = {"auto_yaw_rate": ("MPC_YAWRAUTO_MAX", DEG)}
 
 # ---- link-loss failsafe (PX4 commander: Failsafe::fromNavDllOrRclActParam and
 # fromOffboardLossActParam in failsafe.cpp, parameter definitions in commander_params) ----
@@ -87,7 +98,11 @@ class PX4(Autopilot):
     stream_before_offboard = 1.0
     takeoff_by_setpoints = True
     param_encoding = "bytewise"
-    limit_parameters = tuple(LIMIT_SOURCES.values())
+    limit_sources = LIMIT_SOURCES
+    #: MAV_SYS_ID (mavlink_params.c, 1..250; read at boot: a change needs a reboot)
+    sysid_parameters = ("MAV_SYS_ID",)
+    sysid_range = (1, 250)
+    optional_limit_sources = OPTIONAL_LIMIT_SOURCES
     fence_actions = {"report": 1, "hold": 2, "rtl": 3, "land": 5}
     text_mode_aliases = {"HOLD": "AUTO.LOITER", "LOITER": "AUTO.LOITER", "LAND": "AUTO.LAND",
                          "RTL": "AUTO.RTL", "TAKEOFF": "AUTO.TAKEOFF", "MISSION": "AUTO.MISSION",
@@ -112,16 +127,28 @@ class PX4(Autopilot):
                     what="takeoff",
                     confirm=cmd.confirm_state(lambda st: st.mode == "AUTO.TAKEOFF"))
 
-    def limits_from_parameters(self, params: dict[str, float]) -> VehicleLimits:
-        """All PX4 limits are already SI (m/s, m/s², s)."""
-        values = {f: float(params[p]) for f, p in LIMIT_SOURCES.items()}
-        return VehicleLimits(**values, autopilot=self.name,
-                             parameters={p: float(params[p]) for p in LIMIT_SOURCES.values()},
-                             sources=dict(LIMIT_SOURCES))
-
     def fence_parameters(self, max_altitude: float, action: str) -> dict[str, float]:
         return {"GF_MAX_VER_DIST": float(max_altitude),
                 "GF_ACTION": float(self._fence_action(action))}
+
+    def prearm_problem(self, vehicle_id: str, state: Any) -> str | None:
+        """PX4 sets ``MAV_SYS_STATUS_PREARM_CHECK`` in SYS_STATUS's health mask when its
+        health and arming checks let it arm in the current mode (``can_arm_mode_flags`` of
+        the nav state; it never sets the present/enabled bits). The verdict is for the mode
+        it is in: in Hold (AUTO.LOITER, where PX4 boots and returns after a landing, and which
+        needs what an offboard flight needs: a global position and home) a clear bit is PX4's
+        own "cannot arm" (the reason is in its events / STATUSTEXT); in another mode
+        (OFFBOARD without a setpoint stream, as PX4 reports after an offboard flight's
+        auto-disarm; a manual mode without RC) it says nothing about the flight, which enters
+        Hold or OFFBOARD with its stream before it arms."""
+        health = state.sensors_health
+        if health is None or health & PREARM_CHECK or state.mode != self.hold_mode:
+            return None
+        if not prearm_verdict_due(state):
+            return None  # a report from before the estimate was good
+        why = self._recent_text(state, "Preflight", "Arming denied", "Prearm", "Pre-arm")
+        return (f"{vehicle_id}: PX4 reports it cannot arm in {state.mode} (SYS_STATUS "
+                f"pre-arm check not passed" + (f": {why}" if why else "") + ")")
 
     failsafe_parameters = ("NAV_DLL_ACT", "COM_DL_LOSS_T", "COM_FAIL_ACT_T", "COM_OBL_RC_ACT",
                            "COM_OF_LOSS_T")
