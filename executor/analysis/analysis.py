@@ -555,7 +555,8 @@ def _link_summary(log: Any) -> list[LinkSummary]:
 
 def analyze_file(path: str | Path) -> Analysis:
     """Analyse a flight log or a plan file (``executor analyze``)."""
-    from executor.cli.options import InputError, input_file
+    from executor.errors import InputError
+    from executor.files import input_file
     from executor.log.flightlog import read_flight_log
     from planning.plan_io import PlanFileError, read_plan
 

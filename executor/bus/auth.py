@@ -468,9 +468,9 @@ def bus_security_from_args(args: argparse.Namespace,
                            default_name: str = "station") -> BusSecurity | None:
     """The :class:`BusSecurity` the flags ask for, ``None`` for the plain loopback bus.
 
-    Raises :class:`executor.cli.options.InputError` (one line naming the option and file).
+    Raises :class:`executor.errors.InputError` (one line naming the option and file).
     """
-    from executor.cli.options import InputError
+    from executor.errors import InputError
 
     directory = getattr(args, "bus_credentials", None)
     name = getattr(args, "bus_name", None)

@@ -3,8 +3,9 @@
 The README's contract for bad input: exit 2 and one line naming the option (or file) and the
 problem, *before* any long work starts. The ``argparse`` types here (``type=finite_float`` …)
 raise :class:`argparse.ArgumentTypeError`, which argparse reports as one line naming the option;
-the path checks raise :class:`InputError` (one line, ``str()`` names the path and the option),
-which a command turns into ``stderr`` + exit 2 (:data:`EXIT_BAD_INPUT`).
+the path checks (:mod:`executor.files`) raise :class:`executor.errors.InputError` (one line,
+``str()`` names the path and the option), which a command turns into ``stderr`` + exit 2
+(:data:`EXIT_BAD_INPUT`). Both are re-exported here for the commands.
 """
 
 from __future__ import annotations
@@ -13,19 +14,26 @@ import argparse
 import contextlib
 import math
 import os
-import stat
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-EXIT_OK = 0
-EXIT_FAILED = 1
-EXIT_BAD_INPUT = 2
-EXIT_INTERRUPTED = 130
-
-
-class InputError(ValueError):
-    """Bad input; ``str()`` is one line naming the file or option and the problem."""
+from executor.errors import (  # noqa: F401 - re-exported for the commands
+    EXIT_BAD_INPUT,
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    InputError,
+    one_line,
+)
+from executor.files import (  # noqa: F401 - re-exported for the commands
+    atomic_output,
+    check_free_space,
+    input_file,
+    output_dir,
+    output_file,
+    read_input_file,
+)
 
 
 def _parse_float(text: str) -> float:
@@ -73,104 +81,7 @@ def port(text: str) -> int:
     return value
 
 
-def _path_errors(check: Callable[..., Any]) -> Callable[..., Any]:
-    """Turn what the OS says about a strange path (a NUL byte, a name too long, a loop of
-    symlinks) into :class:`InputError` naming it, instead of a traceback."""
-    import functools
-
-    @functools.wraps(check)
-    def wrapper(path: Any, what: str = "input", *args: Any, **kwargs: Any) -> Any:
-        text = os.fspath(path) if isinstance(path, str | os.PathLike) else str(path)
-        shown = repr(text) if any(ord(c) < 32 for c in str(text)) else str(text)
-        if "\0" in str(text):
-            raise InputError(f"{shown}: {what}: a path cannot contain a NUL byte")
-        try:
-            return check(path, what, *args, **kwargs)
-        except InputError:
-            raise
-        except (OSError, ValueError) as exc:
-            problem = getattr(exc, "strerror", None) or one_line(exc)
-            raise InputError(f"{shown}: {what}: {problem}") from None
-
-    return wrapper
-
-
-@_path_errors
-def input_file(path: str | os.PathLike[str], what: str = "input",
-               max_bytes: int | None = None) -> Path:
-    """``path`` as a readable *regular* file (not a directory, FIFO or device), at most
-    ``max_bytes`` long; raises :class:`InputError` otherwise, without reading it."""
-    p = Path(path)
-    try:
-        st = p.stat()
-    except FileNotFoundError:
-        raise InputError(f"{p}: {what}: no such file") from None
-    except OSError as exc:
-        raise InputError(f"{p}: {what}: {exc.strerror or exc}") from None
-    if stat.S_ISDIR(st.st_mode):
-        raise InputError(f"{p}: {what}: is a directory, not a file")
-    if not stat.S_ISREG(st.st_mode):
-        raise InputError(f"{p}: {what}: not a regular file")
-    if not os.access(p, os.R_OK):
-        raise InputError(f"{p}: {what}: not readable")
-    if max_bytes is not None and st.st_size > max_bytes:
-        raise InputError(f"{p}: {what}: {st.st_size} bytes, more than the {max_bytes} allowed")
-    return p
-
-
-def _check_parent_folder(p: Path, what: str) -> None:
-    """The folder ``p`` would be created in exists, is a folder and is writable."""
-    parent = p.parent if str(p.parent) else Path(".")
-    if parent.exists() and not parent.is_dir():
-        raise InputError(f"{p}: {what}: {parent} is not a folder")
-    if not parent.is_dir():
-        raise InputError(f"{p}: {what}: folder {parent} does not exist")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise InputError(f"{p}: {what}: folder {parent} is not writable")
-
-
-@_path_errors
-def output_file(path: str | os.PathLike[str], what: str = "output",
-                overwrite: bool = True) -> Path:
-    """Check, before any work, that ``path`` can be written as a file: its folder exists and is
-    writable, it is not a directory (nor, unless ``overwrite``, an existing file). Creates
-    nothing; raises :class:`InputError`."""
-    p = Path(path)
-    if p.is_dir():
-        raise InputError(f"{p}: {what}: is a directory, give a file name")
-    if p.exists():
-        if not p.is_file():
-            raise InputError(f"{p}: {what}: exists and is not a regular file")
-        if not overwrite:
-            raise InputError(f"{p}: {what}: already exists")
-        if not os.access(p, os.W_OK):
-            raise InputError(f"{p}: {what}: not writable")
-        return p
-    _check_parent_folder(p, what)
-    return p
-
-
-@_path_errors
-def output_dir(path: str | os.PathLike[str], what: str = "output folder") -> Path:
-    """Check that ``path`` is a writable directory or can be created as one (its parent exists
-    and is writable). Creates nothing; raises :class:`InputError`."""
-    p = Path(path)
-    if p.exists():
-        if not p.is_dir():
-            raise InputError(f"{p}: {what}: exists and is not a directory")
-        if not os.access(p, os.W_OK | os.X_OK):
-            raise InputError(f"{p}: {what}: not writable")
-        return p
-    _check_parent_folder(p, what)
-    return p
-
-
 # ---- one line per message -----------------------------------------------------------------------
-
-
-def one_line(text: object) -> str:
-    """``text`` (an exception, a message) on one line: whitespace runs become one space."""
-    return " ".join(str(text).split()) or type(text).__name__
 
 
 def report_bad_input(message: object, prog: str | None = None) -> int:
@@ -348,37 +259,6 @@ def vehicle_options(items: list[tuple[str | None, Any]], known: list[str] | tupl
 # ---- files -----------------------------------------------------------------------------------
 
 
-def read_input_file(path: str | os.PathLike[str], what: str = "input",
-                    max_bytes: int | None = None) -> bytes:
-    """The bytes of a regular file, checked as :func:`input_file` does *before* opening it, then
-    opened non-blocking and checked again on the descriptor (so a FIFO or device swapped in
-    meanwhile never blocks), at most ``max_bytes``; raises :class:`InputError`."""
-    p = input_file(path, what, max_bytes)
-    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0)
-    try:
-        fd = os.open(p, flags | getattr(os, "O_CLOEXEC", 0))
-    except OSError as exc:
-        raise InputError(f"{p}: {what}: {exc.strerror or exc}") from None
-    try:
-        if not stat.S_ISREG(os.fstat(fd).st_mode):
-            raise InputError(f"{p}: {what}: not a regular file")
-        chunks: list[bytes] = []
-        size = 0
-        while True:
-            chunk = os.read(fd, 1 << 20)
-            if not chunk:
-                break
-            chunks.append(chunk)
-            size += len(chunk)
-            if max_bytes is not None and size > max_bytes:
-                raise InputError(f"{p}: {what}: more than the {max_bytes} bytes allowed")
-    except OSError as exc:
-        raise InputError(f"{p}: {what}: {exc.strerror or exc}") from None
-    finally:
-        os.close(fd)
-    return b"".join(chunks)
-
-
 def _as_type(check: Callable[..., Path], *extra: Any) -> Callable[[str], Path]:
     def convert(text: str) -> Path:
         try:
@@ -403,57 +283,6 @@ new_file = _as_type(lambda text: output_file(text, "option", overwrite=False))
 """An argparse type: :func:`output_file` that must not exist yet."""
 writable_dir = _as_type(lambda text: output_dir(text, "option"))
 """An argparse type: :func:`output_dir` checked at parse time."""
-
-
-def check_free_space(path: str | os.PathLike[str], needed_bytes: int, what: str = "output",
-                     factor: float = 2.0) -> int:
-    """Refuse to start writing ``path`` (a file, or a folder to write into) when its file
-    system has less than ``factor`` × ``needed_bytes`` free; returns the free bytes. Raises
-    :class:`InputError` ``flight.mcap: --log: 12.0 MiB free, less than 2 × the 40.0 MiB this
-    needs``."""
-    p = Path(path)
-    folder = p if p.is_dir() else (p.parent if str(p.parent) else Path("."))
-    try:
-        st = os.statvfs(folder)
-    except OSError as exc:
-        raise InputError(f"{p}: {what}: cannot check free space: {exc.strerror or exc}") from None
-    free = st.f_bavail * st.f_frsize
-    if free < factor * needed_bytes:
-        raise InputError(f"{p}: {what}: {_size(free)} free on its file system, less than "
-                         f"{factor:g} × the {_size(needed_bytes)} this needs")
-    return free
-
-
-def _size(n: float) -> str:
-    for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
-        if n < 1024 or unit == "TiB":
-            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
-        n /= 1024
-    return f"{n:.1f} TiB"
-
-
-@contextlib.contextmanager
-def atomic_output(path: str | os.PathLike[str], what: str = "output") -> Iterator[Path]:
-    """``with atomic_output(path) as tmp: write(tmp)``: write a temporary file in the same
-    folder, renamed over ``path`` only when the block succeeds; on any error (or Ctrl-C) the
-    temporary file is removed and ``path`` is untouched: nothing half-written. Checks
-    :func:`output_file` first."""
-    import tempfile
-
-    target = output_file(path, what)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp",
-                               dir=target.parent if str(target.parent) else ".")
-    os.close(fd)
-    try:
-        yield Path(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
 
 
 @contextlib.contextmanager

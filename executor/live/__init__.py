@@ -203,9 +203,9 @@ def attach_from_args(flight: Any, plan: Any, args: argparse.Namespace,
                      say: Callable[[str], None] | None = None) -> LiveView:
     """:func:`attach` with ``--foxglove`` from ``args`` (absent: no server, the log still gets
     the derived topics). A server that cannot listen raises
-    :class:`executor.cli.options.InputError` (one line naming ``--foxglove``: exit 2). ``say``
+    :class:`executor.errors.InputError` (one line naming ``--foxglove``: exit 2). ``say``
     prints the URL (default: ``print``)."""
-    from executor.cli.options import InputError
+    from executor.errors import InputError
     from executor.live.server import FoxgloveServer, LiveServerError
 
     endpoint = getattr(args, "foxglove", None)
