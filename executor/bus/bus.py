@@ -30,499 +30,74 @@ bus. Every payload is size- and depth-limited before it is decoded
 
 from __future__ import annotations
 
-import collections
 import hashlib
 import hmac
 import json
 import logging
-import math
-import re
 import secrets
-import socket
 import threading
 import time
-from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Literal
+from collections.abc import Iterable, Sequence
+from typing import TYPE_CHECKING, Any
 
+from executor.bus.caches import (  # noqa: F401
+    CachedStatus,
+    EventLog,
+    PlanCache,
+    ReceivedEvent,
+    StatusCache,
+)
 from executor.bus.messages import (
-    MAX_ANY_PAYLOAD_BYTES,
     MAX_PAYLOAD_BYTES,
-    Battery,
     BusEvent,
-    BusMessageError,
-    LinkHealth,
-    PayloadRejected,
-    Progress,
     TrajectoryMessage,
     VehicleStatus,
-    check_payload,
 )
+from executor.bus.names import (  # noqa: F401 - the names other rooms import from here
+    DEFAULT_ENDPOINT,
+    DEFAULT_PORT,
+    DEFAULT_TLS_ENDPOINT,
+    EPHEMERAL_LOOPBACK,
+    EPHEMERAL_TLS_LOOPBACK,
+    KEY_ROOT,
+    MAX_CACHE_ENTRIES,
+    MAX_REPORTED_KEYS,
+    STATUS_QUEUE_BATCHES,
+    STREAMS,
+    WILDCARD,
+    ZENOH_MAX_MESSAGE_BYTES,
+    BusError,
+    Mode,
+    Stream,
+    _short,
+    _short_zerror,
+    check_endpoints,
+    default_endpoint,
+    default_station_id,
+    endpoint_port,
+    is_loopback_endpoint,
+    key_expr,
+    new_session_id,
+    open_session,
+    parse_key,
+    validate_endpoint,
+    validate_name,
+    zenoh_config,
+    zenoh_config_dict,
+)
+from executor.bus.producers import status_contradicts, status_from_state  # noqa: F401
+from executor.bus.subscribe import DROP_REASONS, Receiver, Subscription  # noqa: F401
 
 if TYPE_CHECKING:
     import zenoh
 
     from executor.bus.auth import BusSecurity
 
+
 log = logging.getLogger(__name__)
-
-KEY_ROOT = "stlfleet"
-STREAMS = ("status", "events", "plan")
-Stream = Literal["status", "events", "plan"]
-Mode = Literal["peer", "client", "router"]
-DEFAULT_PORT = 7447
-DEFAULT_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
-EPHEMERAL_LOOPBACK = "tcp/127.0.0.1:0"
-DEFAULT_TLS_ENDPOINT = f"tls/127.0.0.1:{DEFAULT_PORT}"
-EPHEMERAL_TLS_LOOPBACK = "tls/127.0.0.1:0"
-WILDCARD = "*"
-# zenoh drops (reassembled) messages larger than this before they reach Python at all
-ZENOH_MAX_MESSAGE_BYTES = MAX_ANY_PAYLOAD_BYTES + 64 * 1024
-# bounded bookkeeping, whatever keys a flood invents
-STATUS_QUEUE_BATCHES = 16  # zenoh tx queue batches of the DATA priority (statuses), max 16
-MAX_CACHE_ENTRIES = 1024
-MAX_REPORTED_KEYS = 1024
-
-_NAME_RE = re.compile(r"^[A-Za-z0-9_.\-]+$")
-_ENDPOINT_RE = re.compile(r"^(?P<proto>[a-z][a-z0-9\-]*)/(?P<addr>[^#?\s]+)(?P<rest>[#?]\S*)?$")
-_HOSTPORT_RE = re.compile(r"^(?P<host>\[[0-9A-Fa-f:.]+\]|[^:\[\]]+):(?P<port>\d{1,5})$")
-_IP_PROTOCOLS = {"tcp", "udp", "tls", "quic", "ws"}
-
-
-class BusError(RuntimeError):
-    """The bus could not be opened or used; ``str()`` is one line."""
-
-
-# --------------------------------------------------------------------------- names and endpoints
-
-
-def validate_name(name: str, what: str = "name", *, wildcard: bool = False) -> str:
-    """A mission or vehicle name usable as one key-expression chunk: ``[A-Za-z0-9_.-]+``."""
-    if wildcard and name == WILDCARD:
-        return name
-    if not isinstance(name, str) or not _NAME_RE.match(name):
-        raise ValueError(f"{what} {name!r}: use letters, digits, '_', '-' or '.' only")
-    return name
-
-
-def new_session_id() -> str:
-    """A fresh per-flight session id: 16 random lowercase hex characters."""
-    return secrets.token_hex(8)
-
-
-def default_station_id() -> str:
-    """This machine's station id: its host name cut to a valid name, or ``station``."""
-    name = re.sub(r"[^A-Za-z0-9_.\-]+", "-", socket.gethostname()).strip("-.")[:32]
-    return name or "station"
-
-
-def key_expr(mission: str, vehicle: str, stream: str) -> str:
-    """``stlfleet/<mission>/<vehicle>/<stream>``; ``*`` is allowed for mission and vehicle."""
-    if stream not in STREAMS:
-        raise ValueError(f"stream {stream!r}: expected one of {STREAMS}")
-    validate_name(mission, "mission", wildcard=True)
-    validate_name(vehicle, "vehicle", wildcard=True)
-    return f"{KEY_ROOT}/{mission}/{vehicle}/{stream}"
-
-
-def parse_key(key: str) -> tuple[str, str, str] | None:
-    """``(mission, vehicle, stream)`` of a bus key expression, ``None`` if it is not one."""
-    parts = str(key).split("/")
-    if len(parts) != 4 or parts[0] != KEY_ROOT or parts[3] not in STREAMS:
-        return None
-    return parts[1], parts[2], parts[3]
-
-
-def validate_endpoint(endpoint: str) -> str:
-    """Check a Zenoh endpoint such as ``tcp/127.0.0.1:7447``; raises ValueError (one line)."""
-    m = _ENDPOINT_RE.match(endpoint or "")
-    if not m:
-        raise ValueError(f"endpoint {endpoint!r}: expected <protocol>/<address>, "
-                         "e.g. tcp/127.0.0.1:7447")
-    if m["proto"] in _IP_PROTOCOLS:
-        hp = _HOSTPORT_RE.match(m["addr"])
-        if not hp or not 0 <= int(hp["port"]) <= 65535:
-            raise ValueError(f"endpoint {endpoint!r}: expected {m['proto']}/<host>:<port>")
-    return endpoint
-
-
-def is_loopback_endpoint(endpoint: str) -> bool:
-    """True if the endpoint names a loopback address (127.0.0.0/8, ::1, localhost)."""
-    m = _ENDPOINT_RE.match(endpoint or "")
-    if not m:
-        return False
-    if m["proto"] not in _IP_PROTOCOLS:
-        return m["proto"].startswith("unix")
-    hp = _HOSTPORT_RE.match(m["addr"])
-    if not hp:
-        return False
-    host = hp["host"].strip("[]").lower()
-    return host.startswith("127.") or host in ("::1", "localhost")
-
-
-def endpoint_port(endpoint: str) -> int | None:
-    """The port of an IP endpoint, ``None`` otherwise."""
-    m = _ENDPOINT_RE.match(endpoint or "")
-    hp = _HOSTPORT_RE.match(m["addr"]) if m else None
-    return int(hp["port"]) if hp else None
-
-
-# --------------------------------------------------------------------------- zenoh config
-
-
-def default_endpoint(security: BusSecurity | None = None) -> str:
-    """The loopback rendezvous: ``tcp/127.0.0.1:7447``, or ``tls/...`` on the secure bus."""
-    return DEFAULT_TLS_ENDPOINT if security is not None else DEFAULT_ENDPOINT
-
-
-def check_endpoints(endpoints: Iterable[str], security: BusSecurity | None) -> None:
-    """Validate endpoints; the authenticated bus accepts ``tls/`` ones only (ValueError)."""
-    for ep in endpoints:
-        validate_endpoint(ep)
-        if security is not None and not ep.startswith("tls/"):
-            raise ValueError(f"endpoint {ep!r}: the authenticated bus uses tls/ endpoints "
-                             f"(e.g. {DEFAULT_TLS_ENDPOINT})")
-
-
-def zenoh_config_dict(
-    mode: Mode = "peer",
-    listen: Sequence[str] = (),
-    connect: Sequence[str] = (),
-    *,
-    gossip: bool = True,
-    security: BusSecurity | None = None,
-) -> dict[str, Any]:
-    """The stlfleet Zenoh configuration as a plain dict (JSON5-compatible).
-
-    Multicast scouting is off and only the given endpoints are used, so nothing but what the
-    caller names is ever bound or dialled. Gossip lets peers that share a node find each other.
-    A failed ``connect`` does not abort a peer or router: it keeps retrying in the background.
-    Zenoh itself drops messages above :data:`ZENOH_MAX_MESSAGE_BYTES`.
-
-    With ``security``: TLS links only (``transport/link/protocols: ["tls"]``), mutual
-    certificate authentication, and the access-control list of
-    :func:`executor.bus.auth.bus_access_control` (stations publish, clients subscribe).
-    """
-    check_endpoints((*listen, *connect), security)
-    if mode not in ("peer", "client", "router"):
-        raise ValueError(f"mode {mode!r}: expected peer, client or router")
-    link: dict[str, Any] = {
-        "rx": {"max_message_size": ZENOH_MAX_MESSAGE_BYTES},
-        # statuses are DROP-on-congestion: zenoh drops one when no batch of its priority is
-        # free within 1 ms. The default 2 DATA batches are used up by a single fleet tick when
-        # the TX thread is starved of CPU (measured: 1-3 statuses of 60 lost in half the runs at
-        # load 5-7 on 2 cores; 0 in 6 runs with 16);
-        # 16 batches (lazily allocated) absorb that without ever blocking the flight loop
-        "tx": {"queue": {"size": {"data": STATUS_QUEUE_BATCHES}}},
-    }
-    config: dict[str, Any] = {
-        "mode": mode,
-        "listen": {"endpoints": list(listen)},
-        "connect": {"endpoints": list(connect), "exit_on_failure": mode == "client"},
-        "scouting": {
-            "multicast": {"enabled": False},
-            "gossip": {"enabled": bool(gossip) and mode != "client", "multihop": False},
-        },
-        "transport": {"shared_memory": {"enabled": False}, "link": link},
-        "adminspace": {"enabled": False},
-    }
-    if security is not None:
-        link.update(security.tls_config())
-        config["access_control"] = security.access_control()
-    return config
-
-
-def zenoh_config(
-    mode: Mode = "peer",
-    listen: Sequence[str] = (),
-    connect: Sequence[str] = (),
-    *,
-    gossip: bool = True,
-    security: BusSecurity | None = None,
-) -> zenoh.Config:
-    """:func:`zenoh_config_dict` as a :class:`zenoh.Config` (via ``Config.from_json5``)."""
-    import zenoh
-
-    return zenoh.Config.from_json5(
-        json.dumps(zenoh_config_dict(mode, listen, connect, gossip=gossip, security=security))
-    )
-
-
-def _short(text: str, limit: int = 40) -> str:
-    text = repr(text)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
-
-
-def _short_zerror(exc: BaseException) -> str:
-    """First clause of a ZError message, without the Rust source locations."""
-    text = str(exc).replace("\n", " ")
-    text = re.sub(r"\s+at /\S+", "", text)
-    return text.strip()
-
-
-def open_session(
-    mode: Mode = "peer",
-    listen: Sequence[str] = (),
-    connect: Sequence[str] = (),
-    *,
-    gossip: bool = True,
-    security: BusSecurity | None = None,
-) -> zenoh.Session:
-    """Open a Zenoh session with :func:`zenoh_config`; failures raise :class:`BusError`."""
-    import zenoh
-
-    config = zenoh_config(mode, listen, connect, gossip=gossip, security=security)
-    try:
-        return zenoh.open(config)
-    except zenoh.ZError as exc:
-        secure = f" as {security.name!r} (TLS)" if security is not None else ""
-        raise BusError(f"cannot open zenoh {mode}{secure} (listen {list(listen)}, connect "
-                       f"{list(connect)}): {_short_zerror(exc)}") from exc
-
-
-# --------------------------------------------------------------------------- caches
-
-
-@dataclass(frozen=True)
-class CachedStatus:
-    """The latest status of one vehicle as received, with reception statistics.
-
-    ``received_wall`` [s, Unix] and ``received_mono`` [s, ``time.monotonic``] are when it
-    arrived, ``rate_hz`` the arrival rate over the cache window, ``count`` the messages received,
-    ``missed`` the gaps in ``seq``, ``latency_s`` = ``received_wall - status.wall_time`` (needs
-    synchronised clocks across machines).
-    """
-
-    status: VehicleStatus
-    received_wall: float
-    received_mono: float
-    count: int
-    missed: int
-    rate_hz: float
-    latency_s: float | None
-
-    @property
-    def vehicle(self) -> str:
-        return self.status.vehicle
-
-    @property
-    def mission(self) -> str:
-        return self.status.mission
-
-    @property
-    def station(self) -> str:
-        return self.status.station
-
-    @property
-    def session(self) -> str:
-        return self.status.session
-
-    def age(self, now_mono: float | None = None) -> float:
-        """Seconds since this status arrived."""
-        return (time.monotonic() if now_mono is None else now_mono) - self.received_mono
-
-
-class _Entry:
-    __slots__ = ("status", "received_wall", "received_mono", "count", "missed", "times",
-                 "latency_s")
-
-    def __init__(self) -> None:
-        self.status: VehicleStatus | None = None
-        self.received_wall = 0.0
-        self.received_mono = 0.0
-        self.count = 0
-        self.missed = 0
-        self.times: collections.deque[float] = collections.deque()
-        self.latency_s: float | None = None
-
-
-class StatusCache:
-    """Latest :class:`VehicleStatus` per (mission, vehicle, session), fed by a subscription.
-
-    Thread-safe: zenoh calls :meth:`update` from its own threads while the monitor reads.
-    The rate estimate over the last ``window_s`` seconds is
-    ``(n - 1) / max(t_now - t_first, t_last - t_first)`` for the ``n`` arrivals in the window,
-    so it decays to 0 when a vehicle goes silent. Two sessions publishing the same vehicle
-    (two ground stations, or a forger) are kept apart; at most ``max_entries`` are kept, later
-    newcomers are counted in :attr:`overflow` and dropped.
-    """
-
-    def __init__(self, window_s: float = 2.0,
-                 clock: Callable[[], float] = time.monotonic,
-                 wall_clock: Callable[[], float] = time.time,
-                 max_entries: int = MAX_CACHE_ENTRIES) -> None:
-        if window_s <= 0:
-            raise ValueError("window_s must be positive")
-        self.window_s = float(window_s)
-        self._clock = clock
-        self._wall = wall_clock
-        self._lock = threading.Lock()
-        self._entries: dict[tuple[str, str, str], _Entry] = {}
-        self.max_entries = int(max_entries)
-        self.overflow = 0
-
-    def update(self, status: VehicleStatus, *, received_mono: float | None = None,
-               received_wall: float | None = None) -> None:
-        """Record a received status (the subscription callback)."""
-        mono = self._clock() if received_mono is None else received_mono
-        wall = self._wall() if received_wall is None else received_wall
-        key = (status.mission, status.vehicle, status.session)
-        with self._lock:
-            e = self._entries.get(key)
-            if e is None:
-                if len(self._entries) >= self.max_entries:
-                    self.overflow += 1
-                    return
-                e = self._entries[key] = _Entry()
-            prev = e.status
-            if prev is not None:
-                gap = status.seq - prev.seq
-                if gap > 1:
-                    e.missed += gap - 1
-                elif gap <= 0:  # publisher restarted: a new sequence
-                    log.debug("status %s/%s (session %s): seq %d after %d, publisher "
-                              "restarted", *key, status.seq, prev.seq)
-            e.status = status
-            e.received_mono = mono
-            e.received_wall = wall
-            e.count += 1
-            e.times.append(mono)
-            while e.times and e.times[0] < mono - self.window_s:
-                e.times.popleft()
-            e.latency_s = (wall - status.wall_time) if status.wall_time is not None else None
-
-    __call__ = update
-
-    def _rate(self, e: _Entry, now: float) -> float:
-        times = [t for t in e.times if t >= now - self.window_s]
-        if len(times) < 2:
-            return 0.0
-        span = max(now - times[0], times[-1] - times[0])
-        return (len(times) - 1) / span if span > 0 else 0.0
-
-    def _cached(self, e: _Entry, now: float) -> CachedStatus:
-        assert e.status is not None
-        return CachedStatus(e.status, e.received_wall, e.received_mono, e.count, e.missed,
-                            self._rate(e, now), e.latency_s)
-
-    def get(self, vehicle: str, mission: str | None = None,
-            session: str | None = None) -> CachedStatus | None:
-        """Latest status of ``vehicle`` (in ``mission`` and ``session`` if given, else the most
-        recent of any)."""
-        now = self._clock()
-        with self._lock:
-            found = [e for (m, v, s), e in self._entries.items()
-                     if v == vehicle and (mission is None or m == mission)
-                     and (session is None or s == session)]
-            if not found:
-                return None
-            return self._cached(max(found, key=lambda e: e.received_mono), now)
-
-    def snapshot(self) -> list[CachedStatus]:
-        """All vehicles' latest statuses, sorted by (mission, vehicle, session)."""
-        now = self._clock()
-        with self._lock:
-            return [self._cached(self._entries[k], now) for k in sorted(self._entries)]
-
-    def vehicles(self) -> list[str]:
-        """Vehicle names seen so far (sorted, de-duplicated across missions)."""
-        with self._lock:
-            return sorted({v for _, v, _s in self._entries})
-
-    def rate(self, vehicle: str, mission: str | None = None,
-             session: str | None = None) -> float:
-        """Arrival rate [Hz] of ``vehicle``'s status over the window (0 if unknown)."""
-        c = self.get(vehicle, mission, session)
-        return c.rate_hz if c else 0.0
-
-    def __len__(self) -> int:
-        with self._lock:
-            return len(self._entries)
-
-
-@dataclass(frozen=True)
-class ReceivedEvent:
-    """A :class:`BusEvent` and its arrival time [s, Unix]."""
-
-    event: BusEvent
-    received_wall: float
-
-
-class EventLog:
-    """The last ``maxlen`` events received, oldest first (thread-safe)."""
-
-    def __init__(self, maxlen: int = 100, wall_clock: Callable[[], float] = time.time) -> None:
-        self._events: collections.deque[ReceivedEvent] = collections.deque(maxlen=maxlen)
-        self._lock = threading.Lock()
-        self._wall = wall_clock
-        self.total = 0
-
-    def append(self, event: BusEvent) -> None:
-        with self._lock:
-            self._events.append(ReceivedEvent(event, self._wall()))
-            self.total += 1
-
-    __call__ = append
-
-    def recent(self, n: int | None = None) -> list[ReceivedEvent]:
-        with self._lock:
-            items = list(self._events)
-        return items if n is None else items[-n:] if n > 0 else []
-
-
-class PlanCache:
-    """Latest :class:`TrajectoryMessage` per (mission, vehicle), highest ``plan_version`` wins
-    (at most ``max_entries`` vehicles; later newcomers are counted in :attr:`overflow`)."""
-
-    def __init__(self, max_entries: int = MAX_CACHE_ENTRIES) -> None:
-        self._plans: dict[tuple[str, str], TrajectoryMessage] = {}
-        self._lock = threading.Lock()
-        self.max_entries = int(max_entries)
-        self.overflow = 0
-
-    def update(self, plan: TrajectoryMessage) -> None:
-        key = (plan.mission, plan.vehicle)
-        with self._lock:
-            old = self._plans.get(key)
-            if old is None and len(self._plans) >= self.max_entries:
-                self.overflow += 1
-                return
-            if old is None or plan.plan_version >= old.plan_version:
-                self._plans[key] = plan
-
-    __call__ = update
-
-    def get(self, vehicle: str, mission: str | None = None) -> TrajectoryMessage | None:
-        with self._lock:
-            found = [p for (m, v), p in self._plans.items()
-                     if v == vehicle and (mission is None or m == mission)]
-        return max(found, key=lambda p: p.plan_version) if found else None
 
 
 # --------------------------------------------------------------------------- the bus
-
-
-class Subscription:
-    """A declared subscriber; :meth:`close` undeclares it (idempotent)."""
-
-    def __init__(self, bus: Bus, subscriber: Any, key: str) -> None:
-        self._bus = bus
-        self._subscriber = subscriber
-        self.key = key
-
-    def close(self) -> None:
-        sub, self._subscriber = self._subscriber, None
-        if sub is None:
-            return
-        self._bus._forget(self)
-        try:
-            sub.undeclare()
-        except Exception as exc:  # session already closed
-            log.debug("undeclare %s: %s", self.key, exc)
-
-    @property
-    def closed(self) -> bool:
-        return self._subscriber is None
 
 
 _QOS = {
@@ -538,12 +113,7 @@ _AUTH_HEX = 32  # 128-bit HMAC-SHA256 tag, hex
 _AUTH_PREFIX = b',"auth":"'
 _AUTH_SUFFIX_LEN = len(_AUTH_PREFIX) + _AUTH_HEX + 2  # ,"auth":"<hex>"}
 
-# reasons a received message is dropped (keys of Bus.dropped)
-DROP_REASONS = ("size", "utf8", "depth", "json", "invalid", "key", "foreign", "replay",
-                "session", "station")
-
-
-class Bus:
+class Bus(Receiver):
     """A Zenoh session speaking the stlfleet bus protocol for one mission.
 
     Publishing uses one declared publisher per (vehicle, stream), created on first use. Every
@@ -554,9 +124,11 @@ class Bus:
     Subscriptions check each payload's size before copying it out of zenoh, its UTF-8 and
     nesting depth before decoding it, then decode, filter and hand it to the callback on
     zenoh's threads. Refused payloads are dropped, counted in :attr:`dropped` (by reason, see
-    :data:`DROP_REASONS`) and reported once per (key, reason): a log warning and the reject
-    listeners (:meth:`add_reject_listener`). Callback exceptions are logged and never reach
-    zenoh. A bus opened on mission ``"*"`` listens to every mission and cannot publish.
+    :data:`DROP_REASONS`) and reported once per (key, reason) — other ground stations'
+    messages once per reason — with a log line and the reject listeners
+    (:meth:`add_reject_listener`); :meth:`close` logs the count of those. Callback
+    exceptions are logged and never reach zenoh. A bus opened on mission ``"*"`` listens to
+    every mission and cannot publish.
     """
 
     def __init__(self, session: zenoh.Session, mission: str, *, mode: Mode = "peer",
@@ -581,10 +153,7 @@ class Bus:
         # one lock per (vehicle, stream): seq is stamped and put in order, so the own filter's
         # "seq must increase" never drops a genuine message published from two threads
         self._put_locks: dict[tuple[str, str], threading.Lock] = {}
-        self._subscriptions: list[Subscription] = []
-        self._reported: set[tuple[str, str]] = set()
-        self._reject_listeners: list[Callable[[str, str, str], None]] = []
-        self.dropped: collections.Counter[str] = collections.Counter()
+        self._init_receiver()
         self._closed = False
 
     # ------------------------------------------------------------------ opening and closing
@@ -717,6 +286,9 @@ class Bus:
                 self.session.close()
             except Exception as exc:
                 log.debug("close session: %s", exc)
+        summary = self.drop_summary()
+        if summary:
+            log.warning("%s", summary)
         log.info("bus closed")
 
     def __enter__(self) -> Bus:
@@ -843,329 +415,3 @@ class Bus:
                 return False
             time.sleep(0.01)
         return True
-
-    # ------------------------------------------------------------------ subscribing
-
-    def _forget(self, sub: Subscription) -> None:
-        with self._lock:
-            if sub in self._subscriptions:
-                self._subscriptions.remove(sub)
-
-    def _declare(self, key: str, on_sample: Callable[[Any], None]) -> Subscription:
-        with self._lock:
-            if self._closed:
-                raise BusError("bus is closed")
-        subscriber = self.session.declare_subscriber(key, on_sample)
-        sub = Subscription(self, subscriber, key)
-        with self._lock:
-            self._subscriptions.append(sub)
-        log.debug("subscribed to %s", key)
-        return sub
-
-    def add_reject_listener(self, listener: Callable[[str, str, str], None]) -> None:
-        """Call ``listener(key, reason, text)`` the first time a (key, reason) is dropped.
-
-        ``reason`` is one of :data:`DROP_REASONS`; ``text`` one line. Runs on zenoh's thread:
-        keep it short (e.g. queue a flight-log event).
-        """
-        with self._lock:
-            self._reject_listeners.append(listener)
-
-    def drop_counts(self) -> dict[str, int]:
-        """Messages dropped so far, by reason (a copy of :attr:`dropped`)."""
-        with self._lock:
-            return dict(self.dropped)
-
-    def _drop(self, key: str, reason: str, text: str) -> None:
-        """Count a dropped message; report it once per (key, reason)."""
-        with self._lock:
-            self.dropped[reason] += 1
-            first = (key, reason) not in self._reported and \
-                len(self._reported) < MAX_REPORTED_KEYS
-            if first:
-                self._reported.add((key, reason))
-            listeners = list(self._reject_listeners) if first else []
-        if not first:
-            log.debug("bus: dropping message on %s (%s): %s", key, reason, text)
-            return
-        log.warning("bus: dropping message on %s (%s): %s%s", key[:120], reason, text,
-                    "" if reason in ("session", "station") else
-                    " (further drops of this kind on this key are counted, not logged)")
-        for listener in listeners:
-            try:
-                listener(key, reason, text)
-            except Exception:
-                log.exception("bus: reject listener failed")
-
-    def _read_sample(self, sample: Any, stream: str) -> tuple[str, bytes] | None:
-        """``(key, payload bytes)`` if the payload is within the size limit, else drop."""
-        key = str(sample.key_expr)
-        payload = sample.payload
-        limit = MAX_PAYLOAD_BYTES.get(stream, MAX_ANY_PAYLOAD_BYTES)
-        size = len(payload)
-        if size > limit:  # checked before copying it out of zenoh
-            self._drop(key, "size", f"{size} bytes, more than the {limit} allowed")
-            return None
-        return key, payload.to_bytes()
-
-    def _subscribe_typed(self, stream: Stream, cls: type, callback: Callable[[Any], None],
-                         vehicle: str, *, session: str | None = None,
-                         station: str | None = None, own: bool = False) -> Subscription:
-        key = key_expr(self.mission, vehicle, stream)
-        if session is not None:
-            validate_name(session, "session id")
-        if station is not None:
-            validate_name(station, "station")
-        last_seq: dict[str, int] = {}  # own: per vehicle, the last seq accepted
-
-        def on_sample(sample: Any) -> None:
-            try:
-                read = self._read_sample(sample, stream)
-                if read is None:
-                    return
-                k, raw = read
-                if own and not self.is_own(raw):
-                    self._drop(k, "foreign", "not published by this bus session "
-                                             f"({self.session_id})")
-                    return
-                try:
-                    msg = cls.from_json(raw)
-                except PayloadRejected as exc:
-                    self._drop(k, exc.reason, str(exc))
-                    return
-                except BusMessageError as exc:
-                    self._drop(k, "invalid", str(exc))
-                    return
-                parts = parse_key(k)
-                if parts is None or parts[0] != msg.mission or parts[1] != msg.vehicle:
-                    self._drop(k, "key", f"message of {_short(msg.mission)}/"
-                                         f"{_short(msg.vehicle)} on another key")
-                    return
-                if session is not None and msg.session != session:
-                    self._drop(k, "session", f"session {msg.session!r} from station "
-                                             f"{msg.station!r}, not {session!r}")
-                    return
-                if station is not None and msg.station != station:
-                    self._drop(k, "station", f"station {msg.station!r}, not {station!r}")
-                    return
-                if own:
-                    prev = last_seq.get(msg.vehicle)
-                    if prev is not None and msg.seq <= prev:
-                        self._drop(k, "replay", f"seq {msg.seq} after {prev}")
-                        return
-                    last_seq[msg.vehicle] = msg.seq
-            except Exception:  # never let a payload raise into zenoh
-                log.exception("bus: unexpected error reading %s", stream)
-                with self._lock:
-                    self.dropped["invalid"] += 1
-                return
-            try:
-                callback(msg)
-            except Exception:
-                log.exception("bus: %s callback failed on %s", stream, k)
-
-        return self._declare(key, on_sample)
-
-    def subscribe_status(self, callback: Callable[[VehicleStatus], None],
-                         vehicle: str = WILDCARD, *, session: str | None = None,
-                         station: str | None = None, own: bool = False) -> Subscription:
-        """Call ``callback(VehicleStatus)`` for every status of ``vehicle`` (default all).
-
-        Filters: ``session`` / ``station``: only messages stamped with that session id /
-        station id (self-declared, so this separates flights, it does not authenticate);
-        ``own=True``: only messages this very bus published (``auth`` tag checked, ``seq``
-        increasing), which no other process can forge or replay. A monitor acting on its own
-        flight's statuses uses ``own=True``.
-        """
-        return self._subscribe_typed("status", VehicleStatus, callback, vehicle,
-                                     session=session, station=station, own=own)
-
-    def subscribe_events(self, callback: Callable[[BusEvent], None],
-                         vehicle: str = WILDCARD, *, session: str | None = None,
-                         station: str | None = None, own: bool = False) -> Subscription:
-        """Call ``callback(BusEvent)`` for every event of ``vehicle`` (filters as for status)."""
-        return self._subscribe_typed("events", BusEvent, callback, vehicle,
-                                     session=session, station=station, own=own)
-
-    def subscribe_plans(self, callback: Callable[[TrajectoryMessage], None],
-                        vehicle: str = WILDCARD, *, session: str | None = None,
-                        station: str | None = None, own: bool = False) -> Subscription:
-        """Call ``callback(TrajectoryMessage)`` for every new plan of ``vehicle``."""
-        return self._subscribe_typed("plan", TrajectoryMessage, callback, vehicle,
-                                     session=session, station=station, own=own)
-
-    def subscribe_raw(self, callback: Callable[[str, str], None],
-                      streams: Sequence[str] = STREAMS,
-                      vehicle: str = WILDCARD) -> list[Subscription]:
-        """Call ``callback(key, payload_text)`` with the undecoded messages of ``streams``.
-
-        Payloads still pass the size, UTF-8 and depth checks (others are dropped and counted);
-        they are not decoded, so filters do not apply.
-        """
-        subs = []
-        for stream in streams:
-            def on_sample(sample: Any, stream: str = stream) -> None:
-                try:
-                    read = self._read_sample(sample, stream)
-                    if read is None:
-                        return
-                    k, raw = read
-                    text = check_payload(raw, max_bytes=MAX_PAYLOAD_BYTES[stream])
-                except PayloadRejected as exc:
-                    self._drop(str(sample.key_expr), exc.reason, str(exc))
-                    return
-                except Exception:
-                    log.exception("bus: unexpected error reading raw %s", stream)
-                    return
-                try:
-                    callback(k, text)
-                except Exception:
-                    log.exception("bus: raw callback failed on %s", k)
-
-            subs.append(self._declare(key_expr(self.mission, vehicle, stream), on_sample))
-        return subs
-
-    def status_cache(self, window_s: float = 2.0, *, session: str | None = None,
-                     station: str | None = None, own: bool = False) -> StatusCache:
-        """A :class:`StatusCache` fed by a status subscription that lives as long as the bus
-        (filters as in :meth:`subscribe_status`)."""
-        cache = StatusCache(window_s)
-        self.subscribe_status(cache.update, session=session, station=station, own=own)
-        return cache
-
-    def event_log(self, maxlen: int = 100, *, session: str | None = None,
-                  station: str | None = None, own: bool = False) -> EventLog:
-        """An :class:`EventLog` fed by an events subscription that lives as long as the bus."""
-        events = EventLog(maxlen)
-        self.subscribe_events(events.append, session=session, station=station, own=own)
-        return events
-
-    def plan_cache(self, *, session: str | None = None, station: str | None = None,
-                   own: bool = False) -> PlanCache:
-        """A :class:`PlanCache` fed by a plan subscription that lives as long as the bus."""
-        plans = PlanCache()
-        self.subscribe_plans(plans.update, session=session, station=station, own=own)
-        return plans
-
-
-# --------------------------------------------------------------------------- producers
-
-
-def _num(x: Any) -> float | None:
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
-
-
-def status_from_state(
-    state: Any,
-    *,
-    t_mission: float | None,
-    progress: Progress | None = None,
-    plan_version: int = 0,
-    wall_time: float | None = None,
-) -> VehicleStatus:
-    """A :class:`VehicleStatus` from a :class:`vehicles.state.VehicleState` (duck-typed).
-
-    Converts the vehicle layer's units to the bus's: battery 0..1 -> %, link loss fraction ->
-    %, TIMESYNC round trip ms -> s, infinite heartbeat age -> ``None``; an unknown position or
-    velocity (frame origin not yet known) becomes ``[null, null, null]``.
-    """
-    nan3 = (math.nan, math.nan, math.nan)
-
-    def vec(v: Any) -> tuple[float, float, float]:
-        if v is None:
-            return nan3
-        x, y, z = (float(c) for c in v)
-        return (x, y, z)
-
-    remaining = _num(getattr(state, "battery_remaining", None))
-    link = getattr(state, "link", None)
-    if link is not None:
-        loss = _num(getattr(link, "loss", None))
-        latency_ms = _num(getattr(link, "latency_ms", None))
-        bus_link = LinkHealth(
-            heartbeat_age_s=_num(getattr(link, "heartbeat_age", None)),
-            loss_pct=None if loss is None else 100.0 * loss,
-            latency_s=None if latency_ms is None else latency_ms / 1000.0,
-            connected=getattr(link, "connected", None),
-        )
-    else:
-        bus_link = LinkHealth()
-    attitude = getattr(state, "attitude", None)
-    landed = getattr(state, "landed", None)
-    return VehicleStatus(
-        vehicle=state.vehicle_id,
-        t_mission=t_mission,
-        position=vec(getattr(state, "position", None)),
-        velocity=vec(getattr(state, "velocity", None)),
-        mode=str(getattr(state, "mode", "") or ""),
-        armed=bool(getattr(state, "armed", False)),
-        yaw=_num(getattr(attitude, "yaw", None)) if attitude is not None else None,
-        battery=Battery(
-            voltage_v=_num(getattr(state, "battery_voltage", None)),
-            remaining_pct=None if remaining is None else 100.0 * remaining,
-        ),
-        link=bus_link,
-        progress=progress or Progress(),
-        plan_version=int(plan_version),
-        landed=getattr(landed, "name", None if landed is None else str(landed)),
-        wall_time=wall_time,
-    )
-
-
-def status_contradicts(
-    status: VehicleStatus,
-    state: Any,
-    *,
-    tolerance_m: float = 1.0,
-    dt_s: float = 0.0,
-    check_mode: bool = False,
-) -> str | None:
-    """Why a bus ``status`` cannot describe ``state`` (this station's own MAVLink telemetry of
-    the vehicle, a :class:`vehicles.state.VehicleState`, duck-typed), or ``None``.
-
-    Checked, where both sides know the value: the vehicle id; ``armed``; the landed state
-    (``ON_GROUND`` vs ``IN_AIR`` only: the transitions are legitimately racy); the position:
-    ``|p_bus - p_link| > tolerance_m + v_max·|dt_s|`` with ``v_max`` the larger of the two
-    speeds and ``dt_s`` the difference of their sample times [s]; with ``check_mode`` the
-    flight mode name. A monitor logs and ignores a status for which this returns a reason.
-    """
-    vid = getattr(state, "vehicle_id", None)
-    if vid is not None and vid != status.vehicle:
-        return f"vehicle: bus {status.vehicle!r}, link {vid!r}"
-    armed = getattr(state, "armed", None)
-    if isinstance(armed, bool) and armed != status.armed:
-        return f"armed: bus {status.armed}, link {armed}"
-    landed = getattr(state, "landed", None)
-    landed = getattr(landed, "name", None if landed is None else str(landed))
-    firm = ("ON_GROUND", "IN_AIR")
-    if landed in firm and status.landed in firm and landed != status.landed:
-        return f"landed: bus {status.landed}, link {landed}"
-    if check_mode:
-        mode = getattr(state, "mode", None)
-        if mode and status.mode and str(mode) != status.mode:
-            return f"mode: bus {status.mode}, link {mode}"
-    p_link = getattr(state, "position", None)
-    if p_link is not None:
-        try:
-            pl = [float(c) for c in p_link]
-        except (TypeError, ValueError):
-            pl = []
-        pb = list(status.position)
-        if len(pl) == 3 and all(map(math.isfinite, pl + pb)):
-            v_link = getattr(state, "velocity", None)
-            speeds = [status.speed] if math.isfinite(status.speed) else []
-            if v_link is not None:
-                try:
-                    s_link = math.sqrt(sum(float(c) ** 2 for c in v_link))
-                    if math.isfinite(s_link):
-                        speeds.append(s_link)
-                except (TypeError, ValueError):
-                    pass
-            allowed = tolerance_m + (max(speeds) if speeds else 0.0) * abs(dt_s)
-            err = math.dist(pb, pl)
-            if err > allowed:
-                return f"position: bus {err:.2f} m from the link (allowed {allowed:.2f} m)"
-    return None
