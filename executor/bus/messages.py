@@ -25,14 +25,15 @@ This module is pure Python (no zenoh, no numpy at import) so other programs can 
 
 from __future__ import annotations
 
-import itertools
+import functools
 import json
 import math
-import re
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import TYPE_CHECKING, Any, ClassVar, Self
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Self
+
+from pydantic import BeforeValidator, PlainValidator
 
 if TYPE_CHECKING:
     from planning.trajectory import VehicleTrajectory
@@ -45,8 +46,18 @@ PLAN_SCHEMA = "stlfleet.plan/1"
 Vec3 = tuple[float, float, float]
 
 
-class BusMessageError(ValueError):
-    """Not a valid stlfleet bus message; ``str()`` is one line naming the field."""
+from executor.bus.payload import (  # noqa: E402,F401 - the checks, re-exported
+    _NUMPY_DEPTH_BYTES,
+    MAX_ANY_PAYLOAD_BYTES,
+    MAX_JSON_DEPTH,
+    MAX_PAYLOAD_BYTES,
+    BusMessageError,
+    PayloadRejected,
+    _depth_numpy,
+    _parse_payload,
+    check_payload,
+    json_depth_exceeds,
+)
 
 
 class EventKind(StrEnum):
@@ -102,261 +113,189 @@ def _short(value: Any, limit: int = 60) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
-class _Reader:
-    """Typed, field-naming access to a decoded JSON object."""
-
-    def __init__(self, data: Mapping[str, Any], where: str) -> None:
-        if not isinstance(data, Mapping):
-            raise BusMessageError(f"{where}: expected a JSON object, got {type(data).__name__}")
-        self.data = data
-        self.where = where
-
-    def _fail(self, key: str, problem: str) -> BusMessageError:
-        return BusMessageError(f"{self.where}: field '{key}': {problem}")
-
-    def _get(self, key: str, required: bool) -> Any:
-        if key not in self.data or self.data[key] is None:
-            if required:
-                raise self._fail(key, "missing")
-            return None
-        return self.data[key]
-
-    def text(self, key: str, *, required: bool = True, default: str | None = None) -> Any:
-        value = self._get(key, required)
-        if value is None:
-            return default
-        if not isinstance(value, str):
-            raise self._fail(key, f"expected a string, got {_short(value)}")
-        return value
-
-    def integer(self, key: str, *, required: bool = True, default: int | None = None) -> Any:
-        value = self._get(key, required)
-        if value is None:
-            return default
-        if isinstance(value, bool) or not isinstance(value, int):
-            if isinstance(value, float) and value.is_integer():
-                value = int(value)
-            else:
-                raise self._fail(key, f"expected an integer, got {_short(value)}")
-        if not -_INT_LIMIT <= value <= _INT_LIMIT:
-            raise self._fail(key, "integer out of range (|x| > 2^63)")
-        return value
-
-    def boolean(self, key: str, *, required: bool = True, default: bool = False) -> bool:
-        value = self._get(key, required)
-        if value is None:
-            return default
-        if not isinstance(value, bool):
-            raise self._fail(key, f"expected true/false, got {_short(value)}")
-        return value
-
-    def number(self, key: str, *, required: bool = False) -> float | None:
-        """A float; ``null`` (or absent, if optional) is ``None``."""
-        if key not in self.data and required:
-            raise self._fail(key, "missing")
-        value = self.data.get(key)
-        if value is None:
-            return None
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise self._fail(key, f"expected a number, got {_short(value)}")
-        try:
-            x = float(value)
-        except OverflowError:  # an integer beyond float range
-            return None
-        return x if math.isfinite(x) else None
-
-    def vec3(self, key: str) -> Vec3:
-        value = self._get(key, True)
-        if not isinstance(value, list | tuple) or len(value) != 3:
-            raise self._fail(key, f"expected [x, y, z], got {_short(value)}")
-        out = []
-        for c in value:
-            if c is None:
-                out.append(math.nan)
-            elif isinstance(c, bool) or not isinstance(c, int | float):
-                raise self._fail(key, f"expected numbers, got {_short(value)}")
-            else:
-                f = _finite(c)
-                out.append(math.nan if f is None else f)
-        return (out[0], out[1], out[2])
-
-    def child(self, key: str) -> _Reader:
-        value = self.data.get(key)
-        if value is None:
-            value = {}
-        if not isinstance(value, Mapping):
-            raise self._fail(key, f"expected an object, got {_short(value)}")
-        return _Reader(value, f"{self.where}: {key}")
-
-    def mapping(self, key: str) -> dict[str, Any]:
-        value = self.data.get(key)
-        if value is None:
-            return {}
-        if not isinstance(value, Mapping):
-            raise self._fail(key, f"expected an object, got {_short(value)}")
-        return dict(value)
-
-    def floats(self, key: str) -> list[float]:
-        value = self._get(key, True)
-        if not isinstance(value, list):
-            raise self._fail(key, "expected an array of numbers")
-        out = [_finite(c) for c in value]
-        if any(c is None for c in out):
-            raise self._fail(key, "expected an array of finite numbers")
-        return out  # type: ignore[return-value]
-
-    def vec3s(self, key: str) -> list[Vec3]:
-        value = self._get(key, True)
-        if not isinstance(value, list):
-            raise self._fail(key, "expected an array of [x, y, z]")
-        out: list[Vec3] = []
-        for row in value:
-            if not isinstance(row, list) or len(row) != 3:
-                raise self._fail(key, f"expected an array of [x, y, z], got element {_short(row)}")
-            x, y, z = (_finite(c) for c in row)
-            if x is None or y is None or z is None:
-                raise self._fail(key, f"expected finite numbers, got element {_short(row)}")
-            out.append((x, y, z))
-        return out
+# --------------------------------------------------------------------------- field types
+# The fields are validated by pydantic (a TypeAdapter over each dataclass, built on first use):
+# strict JSON types (no "1" for 1, no "yes" for true), ``null`` or absent optional fields as
+# unknown, non-finite or out-of-float-range numbers as unknown (``None``; ``NaN`` inside a
+# vector), integers within ±2^63. Measured by ``bench/bus_decode_bench.py``: cheaper than
+# the hand-written reader it replaced (see docs/bus.md).
 
 
-def _finite(c: Any) -> float | None:
-    """``float(c)`` if ``c`` is a finite JSON number, else ``None``."""
-    if isinstance(c, bool) or not isinstance(c, int | float):
+def _in_number(v: Any) -> float | None:
+    if v is None:
         return None
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise ValueError(f"expected a number, got {_short(v)}")
     try:
-        c = float(c)
-    except OverflowError:
+        x = float(v)
+    except OverflowError:  # an integer beyond float range
         return None
-    return c if math.isfinite(c) else None
+    return x if math.isfinite(x) else None
 
 
-class PayloadRejected(BusMessageError):
-    """A payload refused before it was decoded; ``reason`` is ``size``, ``depth``, ``utf8``
-    or ``json`` (the names :attr:`executor.bus.bus.Bus.dropped` counts under)."""
-
-    def __init__(self, reason: str, text: str) -> None:
-        super().__init__(text)
-        self.reason = reason
+def _in_coord(v: Any) -> float:
+    x = _in_number(v)
+    return math.nan if x is None else x
 
 
-# Limits applied to every payload BEFORE it is decoded (issue #11 §2). A status is ~0.5 kB and
-# a 261-sample plan ~45 kB; the plan limit allows ~45 000 samples (37 min at Ts = 0.05 s).
-MAX_PAYLOAD_BYTES: dict[str, int] = {
-    "status": 64 * 1024,
-    "events": 64 * 1024,
-    "plan": 8 * 1024 * 1024,
-}
-MAX_ANY_PAYLOAD_BYTES = max(MAX_PAYLOAD_BYTES.values())
-# Deepest nesting of arrays/objects accepted; our schemas need 3 (plan rows), events' free-form
-# ``data`` gets the rest. json.loads recurses once per level: 200 000 levels raise RecursionError.
-MAX_JSON_DEPTH = 32
-
-_JSON_STRING_RE = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*"')
-_NOT_BRACKET_RE = re.compile(r"[^\[\]{}]+")
-_BRACKET_STEP = {"[": 1, "{": 1, "]": -1, "}": -1}
+def _in_finite(v: Any) -> float:
+    x = _in_number(v) if v is not None else None
+    if x is None:
+        raise ValueError(f"expected a finite number, got {_short(v)}")
+    return x
 
 
-def json_depth_exceeds(text: str | bytes, limit: int = MAX_JSON_DEPTH) -> bool:
-    """Whether JSON ``text`` nests arrays/objects deeper than ``limit`` (without parsing it).
+def _in_int(v: Any) -> int:
+    if isinstance(v, bool) or not isinstance(v, int | float) or (
+            isinstance(v, float) and not v.is_integer()):
+        raise ValueError(f"expected an integer, got {_short(v)}")
+    v = int(v)
+    if not -_INT_LIMIT <= v <= _INT_LIMIT:
+        raise ValueError("integer out of range (|x| > 2^63)")
+    return v
 
-    Brackets inside strings do not count. Linear time, no recursion: a cheap count first (no
-    more opening brackets than ``limit``: cannot be deeper), else strings are cut out and the
-    running sum of +1 per ``[``/``{`` and -1 per ``]``/``}`` is compared with ``limit``. For
-    any text ``json.loads`` accepts this is its exact nesting depth; for text it refuses, it is
-    at least the depth ``json.loads`` reaches before it fails.
-    """
-    if isinstance(text, str):
-        if text.count("[") + text.count("{") <= limit:
-            return False
-        if len(text) > _NUMPY_DEPTH_BYTES:
-            depth = _depth_numpy(text.encode("utf-8", "surrogatepass"))
-            if depth is not None:
-                return depth > limit
-    else:
-        if text.count(b"[") + text.count(b"{") <= limit:
-            return False
-        if len(text) > _NUMPY_DEPTH_BYTES:
-            depth = _depth_numpy(bytes(text))
-            if depth is not None:
-                return depth > limit
-        text = bytes(text).decode("utf-8", "replace")
-    if '"' in text:
-        text = _JSON_STRING_RE.sub("", text)
-    brackets = _NOT_BRACKET_RE.sub("", text)
-    if len(brackets) <= limit:
+
+def _in_bool(v: Any) -> bool:
+    if v is None:
         return False
-    return max(itertools.accumulate(map(_BRACKET_STEP.__getitem__, brackets))) > limit
+    if not isinstance(v, bool):
+        raise ValueError(f"expected true/false, got {_short(v)}")
+    return v
 
 
-_NUMPY_DEPTH_BYTES = 256 * 1024  # above this, the vectorised scan (numpy, imported lazily)
-_STEP_TABLE = bytes(1 if c in b"[{" else 255 if c in b"]}" else 0 for c in range(256))
+def _in_opt_bool(v: Any) -> bool | None:
+    if v is not None and not isinstance(v, bool):
+        raise ValueError(f"expected true/false/null, got {_short(v)}")
+    return v
 
 
-def _depth_numpy(raw: bytes) -> int | None:
-    """Maximum bracket nesting of UTF-8 JSON ``raw`` outside strings, vectorised (None if
-    numpy is missing). Escaped backslashes and quotes are removed first, so the quote parity
-    says exactly which bytes lie inside strings (UTF-8 never encodes ``"[]{}\\`` inside a
-    multi-byte character)."""
+def _in_text(v: Any) -> str:
+    if v is None:
+        return ""
+    if not isinstance(v, str):
+        raise ValueError(f"expected a string, got {_short(v)}")
+    return v
+
+
+def _in_opt_text(v: Any) -> str | None:
+    return None if v is None else _in_text(v)
+
+
+def _in_required_text(v: Any) -> str:
+    if v is None:
+        raise ValueError("missing")
+    return _in_text(v)
+
+
+def _in_vec3(v: Any) -> Vec3:
+    if not isinstance(v, list | tuple) or len(v) != 3:
+        raise ValueError(f"expected [x, y, z], got {_short(v)}")
+    return (_in_coord(v[0]), _in_coord(v[1]), _in_coord(v[2]))
+
+
+def _in_required_vec3(v: Any) -> Vec3:
+    if v is None:
+        raise ValueError("missing")
+    return _in_vec3(v)
+
+
+def _in_floats(v: Any) -> list[float]:
+    if not isinstance(v, list | tuple):
+        raise ValueError("expected an array of numbers")
     try:
-        import numpy as np
-    except ImportError:  # pragma: no cover - numpy is a project dependency
-        return None
-    raw = raw.replace(b"\\\\", b"").replace(b'\\"', b"")
-    if not raw:
-        return 0
-    steps = np.frombuffer(raw.translate(_STEP_TABLE), dtype=np.int8)
-    if b'"' in raw:  # zero the steps inside strings (odd running count of quotes)
-        quotes = (np.frombuffer(raw, dtype=np.uint8) == ord('"')).view(np.uint8)
-        inside = np.bitwise_xor.accumulate(quotes)
-        steps = steps * (1 - inside).view(np.int8)
-    return int(np.cumsum(steps, dtype=np.int32).max())
+        return [_in_finite(c) for c in v]
+    except ValueError:
+        raise ValueError("expected an array of finite numbers") from None
 
 
-def _refuse_constant(name: str) -> None:
-    raise ValueError(f"{name} is not JSON")
-
-
-def check_payload(payload: str | bytes | bytearray | memoryview, *,
-                  max_bytes: int = MAX_ANY_PAYLOAD_BYTES,
-                  max_depth: int = MAX_JSON_DEPTH) -> str:
-    """The payload as text if it may be decoded: at most ``max_bytes`` (UTF-8), valid UTF-8,
-    nested at most ``max_depth`` deep; else :class:`PayloadRejected` naming the reason."""
-    size = len(payload.encode("utf-8", "surrogatepass")) if isinstance(payload, str) \
-        else len(payload)
-    if size > max_bytes:
-        raise PayloadRejected("size", f"bus message: {size} bytes, more than the {max_bytes} "
-                                      "allowed")
-    if isinstance(payload, str):
-        text = payload
-    else:
+def _in_vec3s(v: Any) -> list[Vec3]:
+    if not isinstance(v, list | tuple):
+        raise ValueError("expected an array of [x, y, z]")
+    out: list[Vec3] = []
+    for row in v:
+        if not isinstance(row, list | tuple) or len(row) != 3:
+            raise ValueError(f"expected an array of [x, y, z], got element {_short(row)}")
         try:
-            text = bytes(payload).decode("utf-8")
-        except UnicodeDecodeError as exc:
-            raise PayloadRejected("utf8", f"bus message: not UTF-8 ({exc.reason} at byte "
-                                          f"{exc.start})") from None
-    big = not isinstance(payload, str) and size > _NUMPY_DEPTH_BYTES
-    if json_depth_exceeds(bytes(payload) if big else text, max_depth):
-        raise PayloadRejected("depth", f"bus message: JSON nested deeper than {max_depth} "
-                                       "levels")
-    return text
+            out.append((_in_finite(row[0]), _in_finite(row[1]), _in_finite(row[2])))
+        except ValueError:
+            raise ValueError(f"expected finite numbers, got element {_short(row)}") from None
+    return out
 
 
-def _parse_payload(payload: str | bytes | bytearray | Mapping[str, Any], *,
-                   max_bytes: int = MAX_ANY_PAYLOAD_BYTES) -> Mapping[str, Any]:
-    if isinstance(payload, Mapping):
-        return payload
-    text = check_payload(payload, max_bytes=max_bytes)
+def _in_object(v: Any) -> Any:
+    if v is None:
+        return {}
+    if not isinstance(v, Mapping):
+        raise ValueError(f"expected an object, got {_short(v)}")
+    return v
+
+
+def _in_mapping(v: Any) -> dict[str, Any]:
+    return dict(_in_object(v))
+
+
+def _typed(fn: Any, t: Any) -> Any:
+    """``t`` whose value is checked and converted by ``fn`` alone (pydantic adds nothing)."""
+    return Annotated[t, PlainValidator(fn)]
+
+
+Number = _typed(_in_number, float | None)
+Coordinate = _typed(_in_coord, float)
+Integer = _typed(_in_int, int)
+Flag = _typed(_in_bool, bool)
+OptFlag = _typed(_in_opt_bool, bool | None)
+Text = _typed(_in_text, str)
+OptText = _typed(_in_opt_text, str | None)
+RequiredText = _typed(_in_required_text, str)
+Vec3In = _typed(_in_required_vec3, Vec3)
+Floats = _typed(_in_floats, list[float])
+Vec3s = _typed(_in_vec3s, list[Vec3])
+Data = _typed(_in_mapping, dict[str, Any])
+
+
+def _child(cls: type) -> Any:
+    """A nested message part: ``null`` or absent is the part's defaults."""
+    return Annotated[cls, BeforeValidator(_in_object)]
+
+
+@functools.cache
+def _adapter(cls: type) -> Any:
+    from pydantic import TypeAdapter
+
+    return TypeAdapter(cls)
+
+
+def _where(loc: tuple[Any, ...]) -> str:
+    names = [str(x) for x in loc if isinstance(x, str)]
+    index = "".join(f"[{x}]" for x in loc if isinstance(x, int))
+    return ".".join(names) + (f" element {index}" if index else "")
+
+
+# fields a constructor needs but a message may leave out (read as unknown / default)
+_STATUS_OPTIONAL = {"t_mission": None, "mode": None, "armed": None}
+_PLAN_OPTIONAL = {"reason": None}
+
+
+def _validate(cls: type, data: Mapping[str, Any], schema: str,
+              optional: Mapping[str, Any] | None = None) -> Any:
+    """``cls`` from the JSON object ``data``; :class:`BusMessageError` naming the first bad
+    field: ``stlfleet.status/1: field 'battery.voltage_v': expected a number, got 'x'``.
+    ``optional``: values for the fields a message may omit."""
+    from pydantic import ValidationError
+
+    if not isinstance(data, Mapping):
+        raise BusMessageError(f"{schema}: expected a JSON object, got {type(data).__name__}")
+    if optional and not optional.keys() <= data.keys():
+        data = {**optional, **data}
     try:
-        data = json.loads(text, parse_constant=_refuse_constant)
-    except RecursionError:  # pragma: no cover - check_payload bounds the depth
-        raise PayloadRejected("depth", "bus message: JSON nested too deep") from None
-    except ValueError as exc:  # JSONDecodeError, NaN/Infinity, integers of > 4300 digits
-        text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise PayloadRejected("json", f"bus message: not JSON ({text})") from None
-    if not isinstance(data, dict):
-        raise BusMessageError(f"bus message: expected a JSON object, got {type(data).__name__}")
-    return data
+        return _adapter(cls).validate_python(data)
+    except ValidationError as exc:
+        err = exc.errors(include_url=False)[0]
+        problem = "missing" if err["type"] == "missing" else str(err["msg"])
+        problem = problem.removeprefix("Value error, ")
+        if problem.startswith(schema):  # a BusMessageError from __post_init__
+            raise BusMessageError(problem) from None
+        raise BusMessageError(f"{schema}: field '{_where(err['loc'])}': {problem}") from None
 
 
 def schema_major(schema: str) -> tuple[str, int]:
@@ -439,9 +378,9 @@ class _Message:
 class Battery:
     """Battery: ``voltage_v`` [V], ``current_a`` [A, > 0 discharging], ``remaining_pct`` [%]."""
 
-    voltage_v: float | None = None
-    current_a: float | None = None
-    remaining_pct: float | None = None
+    voltage_v: Number = None
+    current_a: Number = None
+    remaining_pct: Number = None
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -450,9 +389,6 @@ class Battery:
             "remaining_pct": _out_float(self.remaining_pct),
         }
 
-    @classmethod
-    def _read(cls, r: _Reader) -> Battery:
-        return cls(r.number("voltage_v"), r.number("current_a"), r.number("remaining_pct"))
 
 
 @dataclass
@@ -464,10 +400,10 @@ class LinkHealth:
     round-trip time measured with TIMESYNC.
     """
 
-    heartbeat_age_s: float | None = None
-    loss_pct: float | None = None
-    latency_s: float | None = None
-    connected: bool | None = None
+    heartbeat_age_s: Number = None
+    loss_pct: Number = None
+    latency_s: Number = None
+    connected: OptFlag = None
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -477,23 +413,16 @@ class LinkHealth:
             "latency_s": _out_float(self.latency_s),
         }
 
-    @classmethod
-    def _read(cls, r: _Reader) -> LinkHealth:
-        connected = r.data.get("connected")
-        if connected is not None and not isinstance(connected, bool):
-            raise r._fail("connected", f"expected true/false/null, got {_short(connected)}")
-        return cls(r.number("heartbeat_age_s"), r.number("loss_pct"), r.number("latency_s"),
-                   connected)
 
 
 @dataclass
 class Progress:
     """Mission progress: tasks completed out of assigned, the one under way and the next."""
 
-    tasks_done: int = 0
-    tasks_total: int = 0
-    current_task: str | None = None
-    next_task: str | None = None
+    tasks_done: Integer = 0
+    tasks_total: Integer = 0
+    current_task: OptText = None
+    next_task: OptText = None
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -503,14 +432,6 @@ class Progress:
             "next_task": self.next_task,
         }
 
-    @classmethod
-    def _read(cls, r: _Reader) -> Progress:
-        return cls(
-            r.integer("tasks_done", required=False, default=0),
-            r.integer("tasks_total", required=False, default=0),
-            r.text("current_task", required=False),
-            r.text("next_task", required=False),
-        )
 
 
 @dataclass
@@ -530,23 +451,23 @@ class VehicleStatus(_Message):
     SCHEMA: ClassVar[str] = STATUS_SCHEMA
     STREAM: ClassVar[str] = "status"
 
-    vehicle: str
-    t_mission: float | None
-    position: Vec3
-    velocity: Vec3
-    mode: str
-    armed: bool
-    yaw: float | None = None
-    battery: Battery = field(default_factory=Battery)
-    link: LinkHealth = field(default_factory=LinkHealth)
-    progress: Progress = field(default_factory=Progress)
-    plan_version: int = 0
-    landed: str | None = None
-    wall_time: float | None = None
-    mission: str = ""
-    seq: int = 0
-    station: str = ""
-    session: str = ""
+    vehicle: RequiredText
+    t_mission: Number
+    position: Vec3In
+    velocity: Vec3In
+    mode: Text
+    armed: Flag
+    yaw: Number = None
+    battery: _child(Battery) = field(default_factory=Battery)
+    link: _child(LinkHealth) = field(default_factory=LinkHealth)
+    progress: _child(Progress) = field(default_factory=Progress)
+    plan_version: Integer = 0
+    landed: OptText = None
+    wall_time: Number = None
+    mission: Text = ""
+    seq: Integer = 0
+    station: Text = ""
+    session: Text = ""
 
     @property
     def speed(self) -> float:
@@ -577,26 +498,7 @@ class VehicleStatus(_Message):
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> VehicleStatus:
-        r = _Reader(data, STATUS_SCHEMA)
-        return cls(
-            vehicle=r.text("vehicle"),
-            t_mission=r.number("t_mission"),
-            position=r.vec3("position"),
-            velocity=r.vec3("velocity"),
-            mode=r.text("mode", required=False, default=""),
-            armed=r.boolean("armed", required=False),
-            yaw=r.number("yaw"),
-            battery=Battery._read(r.child("battery")),
-            link=LinkHealth._read(r.child("link")),
-            progress=Progress._read(r.child("progress")),
-            plan_version=r.integer("plan_version", required=False, default=0),
-            landed=r.text("landed", required=False),
-            wall_time=r.number("wall_time"),
-            mission=r.text("mission", required=False, default=""),
-            seq=r.integer("seq", required=False, default=0),
-            station=r.text("station", required=False, default=""),
-            session=r.text("session", required=False, default=""),
-        )
+        return _validate(cls, data, STATUS_SCHEMA, _STATUS_OPTIONAL)
 
 
 # --------------------------------------------------------------------------- events
@@ -615,17 +517,17 @@ class BusEvent(_Message):
     SCHEMA: ClassVar[str] = EVENT_SCHEMA
     STREAM: ClassVar[str] = "events"
 
-    vehicle: str
-    kind: str
-    message: str = ""
-    severity: str = Severity.INFO
-    t_mission: float | None = None
-    data: dict[str, Any] = field(default_factory=dict)
-    wall_time: float | None = None
-    mission: str = ""
-    seq: int = 0
-    station: str = ""
-    session: str = ""
+    vehicle: RequiredText
+    kind: RequiredText
+    message: Text = ""
+    severity: Text = Severity.INFO
+    t_mission: Number = None
+    data: Data = field(default_factory=dict)
+    wall_time: Number = None
+    mission: Text = ""
+    seq: Integer = 0
+    station: Text = ""
+    session: Text = ""
 
     def __post_init__(self) -> None:
         self.kind = str(self.kind)
@@ -654,20 +556,7 @@ class BusEvent(_Message):
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> BusEvent:
-        r = _Reader(data, EVENT_SCHEMA)
-        return cls(
-            vehicle=r.text("vehicle"),
-            kind=r.text("kind"),
-            message=r.text("message", required=False, default=""),
-            severity=r.text("severity", required=False, default=Severity.INFO.value),
-            t_mission=r.number("t_mission"),
-            data=r.mapping("data"),
-            wall_time=r.number("wall_time"),
-            mission=r.text("mission", required=False, default=""),
-            seq=r.integer("seq", required=False, default=0),
-            station=r.text("station", required=False, default=""),
-            session=r.text("session", required=False, default=""),
-        )
+        return _validate(cls, data, EVENT_SCHEMA)
 
 
 # --------------------------------------------------------------------------- plans
@@ -686,20 +575,20 @@ class TrajectoryMessage(_Message):
     SCHEMA: ClassVar[str] = PLAN_SCHEMA
     STREAM: ClassVar[str] = "plan"
 
-    vehicle: str
-    plan_version: int
-    reason: str
-    t: list[float]
-    p: list[Vec3]
-    v: list[Vec3]
-    a: list[Vec3]
-    yaw: list[float]
-    t_mission: float | None = None
-    wall_time: float | None = None
-    mission: str = ""
-    seq: int = 0
-    station: str = ""
-    session: str = ""
+    vehicle: RequiredText
+    plan_version: Integer
+    reason: Text
+    t: Floats
+    p: Vec3s
+    v: Vec3s
+    a: Vec3s
+    yaw: Floats
+    t_mission: Number = None
+    wall_time: Number = None
+    mission: Text = ""
+    seq: Integer = 0
+    station: Text = ""
+    session: Text = ""
 
     def __post_init__(self) -> None:
         k = len(self.t)
@@ -746,23 +635,7 @@ class TrajectoryMessage(_Message):
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> TrajectoryMessage:
-        r = _Reader(data, PLAN_SCHEMA)
-        return cls(
-            vehicle=r.text("vehicle"),
-            plan_version=r.integer("plan_version"),
-            reason=r.text("reason", required=False, default=""),
-            t=r.floats("t"),
-            p=r.vec3s("p"),
-            v=r.vec3s("v"),
-            a=r.vec3s("a"),
-            yaw=r.floats("yaw"),
-            t_mission=r.number("t_mission"),
-            wall_time=r.number("wall_time"),
-            mission=r.text("mission", required=False, default=""),
-            seq=r.integer("seq", required=False, default=0),
-            station=r.text("station", required=False, default=""),
-            session=r.text("session", required=False, default=""),
-        )
+        return _validate(cls, data, PLAN_SCHEMA, _PLAN_OPTIONAL)
 
     @classmethod
     def from_trajectory(
