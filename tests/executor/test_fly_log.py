@@ -140,15 +140,15 @@ def test_unwritable_log_is_refused_at_preflight(target: str, tmp_path: Path) -> 
 
 
 def test_free_space_check_gives_the_figures(tmp_path: Path, monkeypatch) -> None:
-    from executor.log import flightlog
+    from executor.log import flightlog, size
 
     plan = out_and_back_plan(mission_on_ports(16292))
     estimate = flightlog.estimate_log_bytes(plan.mission)
-    monkeypatch.setattr(flightlog, "free_bytes", lambda path: int(1.5 * estimate.total))
+    monkeypatch.setattr(size, "free_bytes", lambda path: int(1.5 * estimate.total))
     problem = flightlog.log_space_problem(tmp_path / "f.mcap", plan.mission)
     assert problem is not None and "less than 2 x" in problem
     assert f"{len(plan.mission.vehicles)} vehicles" in problem and "MB free" in problem
-    monkeypatch.setattr(flightlog, "free_bytes", lambda path: int(2.1 * estimate.total))
+    monkeypatch.setattr(size, "free_bytes", lambda path: int(2.1 * estimate.total))
     assert flightlog.log_space_problem(tmp_path / "f.mcap", plan.mission) is None
     with FlightLogWriter(tmp_path / "g.mcap") as w:  # a normal disk: no problem
         w.plan(plan)
