@@ -7,7 +7,8 @@ Heavy imports (CasADi, pymavlink, zenoh) happen inside ``run`` so ``executor --h
 What every command gets from here:
 
 * one-line argument errors and exit 2 (:class:`executor.cli.options.ArgumentParser`):
-  ``executor plan: --stop-at: 'x' is not a number`` — no usage block;
+  ``executor plan: error: --stop-at: 'x' is not a number`` — no usage block; every error
+  line of every command has that one form (:func:`executor.cli.options.error_line`);
 * ``-v``/``--verbose`` before or after the subcommand (``executor -v plan …`` and
   ``executor plan -v …`` add up); commands read ``args.verbose`` (an int, see
   :func:`executor.cli.options.verbosity`): 0 keeps solver banners and info logging off;
@@ -168,7 +169,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args, extra = parser.parse_known_args(argv)  # bad arguments: one line, SystemExit(2)
     if extra:  # name the subcommand whose arguments they were meant to be
         prog = f"{parser.prog} {args.command}" if getattr(args, "command", None) else parser.prog
-        parser.exit(EXIT_BAD_INPUT, f"{prog}: unrecognized arguments: {' '.join(extra)}\n")
+        parser.exit(EXIT_BAD_INPUT, f"{prog}: error: unrecognized arguments: {' '.join(extra)}\n")
     args.verbose = int(getattr(args, "verbose", 0) or 0) + int(
         getattr(args, "_sub_verbose", 0) or 0)
     setup_logging(args.verbose)
@@ -180,7 +181,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED
     except InputError as exc:
-        return report_bad_input(exc)
+        return report_bad_input(exc, f"executor {args.command}")
     except BrokenPipeError:  # stdout closed by the reader (e.g. `| head`): stop quietly
         try:
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

@@ -84,13 +84,19 @@ def port(text: str) -> int:
 # ---- one line per message -----------------------------------------------------------------------
 
 
+def error_line(prog: str | None, message: object) -> str:
+    """The one form of every error line of the CLI: ``executor fly: error: --connect: …``
+    (without ``prog``: ``error: …``)."""
+    text = one_line(message)
+    return f"{prog}: error: {text}" if prog else f"error: {text}"
+
+
 def report_bad_input(message: object, prog: str | None = None) -> int:
-    """Print ``message`` as one line on stderr (``PROG: message`` when ``prog`` is given) and
-    return :data:`EXIT_BAD_INPUT`: ``return report_bad_input(exc, "executor fly")``."""
+    """Print ``message`` as one line on stderr (``PROG: error: message``) and return
+    :data:`EXIT_BAD_INPUT`: ``return report_bad_input(exc, "executor fly")``."""
     import sys
 
-    text = one_line(message)
-    print(f"{prog}: {text}" if prog else text, file=sys.stderr, flush=True)
+    print(error_line(prog, message), file=sys.stderr, flush=True)
     return EXIT_BAD_INPUT
 
 
@@ -111,7 +117,7 @@ class ArgumentParser(argparse.ArgumentParser):
             text = text[len("argument "):]
         if text.endswith("expected one argument"):
             text += " (for a value that starts with '-', write OPTION=VALUE)"
-        self.exit(EXIT_BAD_INPUT, f"{self.prog}: {text}\n")
+        self.exit(EXIT_BAD_INPUT, error_line(self.prog, text) + "\n")
 
 
 # ---- numbers ------------------------------------------------------------------------------------

@@ -44,7 +44,8 @@ def test_bad_url_in_connect(plan_file: Path, capsys) -> None:
         main(["fly", str(plan_file), "--connect", "uav1=http://x:1"])
     assert exc.value.code == 2
     line = _err(capsys)
-    assert line.startswith("executor fly: --connect: uav1: 'http://x:1': scheme 'http' "), line
+    assert line.startswith("executor fly: error: --connect: uav1: 'http://x:1': "
+                           "scheme 'http' "), line
 
 
 def test_dry_run_faults_file_missing(plan_file: Path, capsys) -> None:
@@ -104,8 +105,9 @@ def test_option_ranges(plan_file: Path, capsys, command, argv, option) -> None:
         main([command, str(plan_file), *argv])
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
-    # the contract (executor.cli.options.ArgumentParser): one line `executor fly: OPTION: why`
-    assert len(err) == 1 and err[0].startswith(f"executor {command}: {option}: "), err
+    # the contract (executor.cli.options.ArgumentParser): one line
+    # `executor fly: error: OPTION: why`
+    assert len(err) == 1 and err[0].startswith(f"executor {command}: error: {option}: "), err
 
 
 def test_connect_timeout_has_help(capsys) -> None:
@@ -166,7 +168,8 @@ def test_bad_ipv6_url_in_connect(plan_file: Path, capsys) -> None:
         main(["fly", str(plan_file), "--connect", "uav1=udpin://[::1:1"])
     assert exc.value.code == 2
     line = _err(capsys)
-    assert line.startswith("executor fly: --connect: uav1: 'udpin://[::1:1': not a URL"), line
+    assert line.startswith("executor fly: error: --connect: uav1: 'udpin://[::1:1': "
+                           "not a URL"), line
 
 
 def test_a_port_in_use_is_bad_input(tmp_path: Path, capsys) -> None:
@@ -186,7 +189,8 @@ def test_an_unresolvable_host_is_bad_input(plan_file: Path, tmp_path: Path, caps
                  "uav3=udpout://nonexistent.invalid:14550", "--log", str(tmp_path / "f.mcap")])
     assert code == 2
     line = _err(capsys)
-    assert line.startswith("executor fly: error: --connect uav3: uav3: "), line
+    assert line.startswith("executor fly: error: --connect uav3: ") \
+        and "uav3: uav3" not in line, line
 
 
 def test_an_address_that_cannot_be_is_refused_when_parsed(plan_file: Path, capsys) -> None:
@@ -195,7 +199,7 @@ def test_an_address_that_cannot_be_is_refused_when_parsed(plan_file: Path, capsy
         main(["fly", str(plan_file), "--connect", "uav3=udpout://256.0.0.1:14550"])
     assert exc.value.code == 2
     line = _err(capsys)
-    assert line.startswith("executor fly: --connect: uav3: ") and "256.0.0.1" in line, line
+    assert line.startswith("executor fly: error: --connect: uav3: ") and "256.0.0.1" in line, line
 
 
 def test_dry_run_base_port_in_use_is_bad_input(plan_file: Path, capsys) -> None:

@@ -184,12 +184,12 @@ def _parse_error(argv: list[str], capsys) -> str:
 
 def test_argument_errors_are_one_line(capsys) -> None:
     assert _parse_error(["plan"], capsys) == (
-        "executor plan: the following arguments are required: mission")
+        "executor plan: error: the following arguments are required: mission")
     assert _parse_error(["plan", "m.yaml", "--weighted", "--unweighted"], capsys) == (
-        "executor plan: --unweighted: not allowed with argument --weighted")
+        "executor plan: error: --unweighted: not allowed with argument --weighted")
     assert _parse_error(["plan", "m.yaml", "--bogus"], capsys) == (
-        "executor plan: unrecognized arguments: --bogus")
-    assert _parse_error(["nope"], capsys).startswith("executor: COMMAND: invalid choice")
+        "executor plan: error: unrecognized arguments: --bogus")
+    assert _parse_error(["nope"], capsys).startswith("executor: error: COMMAND: invalid choice")
     assert "write OPTION=VALUE" in _parse_error(["sitl", "--home", "-35.3,149.1,0"], capsys)
 
 
@@ -216,7 +216,7 @@ def test_input_error_from_a_command_is_one_line(monkeypatch, capsys) -> None:
     sub.choices["plan"].set_defaults(_run=run)
     assert cli.main(["plan", "m.yaml"]) == 2
     assert capsys.readouterr().err == (
-        "/proc/nope/plan.mcap: -o: folder /proc/nope does not exist\n")
+        "executor plan: error: /proc/nope/plan.mcap: -o: folder /proc/nope does not exist\n")
 
 
 @pytest.fixture

@@ -42,13 +42,21 @@ def run(args: argparse.Namespace) -> int:
 
     from executor.analysis.analysis import AnalysisError, analyze_file
     from executor.analysis.report import print_report, write_html, write_plots
-    from executor.cli.options import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, InputError, output_dir
+    from executor.cli.options import (
+        EXIT_BAD_INPUT,
+        EXIT_FAILED,
+        EXIT_OK,
+        InputError,
+        error_line,
+        output_dir,
+    )
     from executor.cli.options import output_file as check_output_file
 
     err = Console(stderr=True)
 
     def fail(message: str) -> int:
-        err.print(f"error: {message}", soft_wrap=True, highlight=False, markup=False)
+        err.print(error_line("executor analyze", message), soft_wrap=True, highlight=False,
+                  markup=False)
         return EXIT_BAD_INPUT
 
     try:  # every output path before any work

@@ -124,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
         except KeyFileError as exc:
             print(f"executor demo: error: --signing-key: {exc}", file=sys.stderr)
             return 2
-    from executor.cli.options import InputError, output_dir
+    from executor.cli.options import InputError, error_line, output_dir
 
     out: Path = args.out
     try:
@@ -132,9 +132,21 @@ def run(args: argparse.Namespace) -> int:
     except InputError as exc:
         print(f"executor demo: error: {exc}", file=sys.stderr)
         return 2
-    out.mkdir(parents=True, exist_ok=True)
     plan_path, log_path = out / "plan.mcap", out / "flight.mcap"
     plots_dir, html_path = out / "plots", out / "report.html"
+    previous = [p.name for p in (plan_path, log_path, plots_dir, html_path) if p.exists()]
+    try:  # /sys, /proc and the like pass the folder checks and refuse the write itself
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".stlfleet-demo-probe"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        print(error_line("executor demo", f"{out}: --out: cannot write there: "
+                                          f"{exc.strerror or exc}"), file=sys.stderr)
+        return 2
+    if previous:
+        console.print(f"[yellow]{out}/ holds a previous demo: its {', '.join(previous)} will "
+                      "be overwritten[/] (--out DIR for another folder)")
 
     console.rule("[bold]1/3 plan")
     rc = main([*verbose, "plan", str(scenario), "-o", str(plan_path)])

@@ -429,7 +429,9 @@ def fly(plan: Any, args: argparse.Namespace, urls: dict[str, str] | None = None,
             raise BadInput(text) from None
         where = url_source or (_url_source(plan, urls, vid) if vid in plan.mission.vehicle_ids
                                else "url")
-        raise BadInput(f"{where}: {exc}") from None
+        if where.startswith("--connect ") and text.startswith(f"{vid}: "):
+            text = text[len(vid) + 2:]  # "--connect uav3: …" names the vehicle once
+        raise BadInput(f"{where}: {text}") from None
     monitor = None
     live = None
     try:

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 NAME = "plan"
+PROG = f"executor {NAME}"
 HELP = "plan trajectories for every drone that satisfy the mission's STL formula"
 
 
@@ -236,7 +237,8 @@ class _ProgressLine:
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from executor.cli.options import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, InputError, output_file
+    from executor.cli.options import EXIT_FAILED, EXIT_OK, InputError, output_file
+    from executor.cli.options import report_bad_input as bad
     from planning.assignment import AssignmentError
     from planning.mission import MissionError, load_mission
 
@@ -244,17 +246,14 @@ def run(args: argparse.Namespace) -> int:
     try:
         mission = load_mission(args.mission)
     except MissionError as exc:
-        print(str(exc), file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return bad(exc, PROG)
     try:
         output_file(args.output, "--output")
     except InputError as exc:
-        print(str(exc), file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return bad(exc, PROG)
     weighted = args.weighted
     if weighted is True and mission.weights is None:
-        print(f"{args.mission}: weights: --weighted needs a 'weights' section", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return bad(f"{args.mission}: weights: --weighted needs a 'weights' section", PROG)
     if weighted is None and mission.weights is None:
         weighted = False
     from executor.cli.options import verbosity
@@ -283,16 +282,13 @@ def run(args: argparse.Namespace) -> int:
                     os.dup2(saved_stdout, 1)
                     os.close(saved_stdout)
     except (AssignmentError, ValueError) as exc:
-        print(f"{args.mission}: {exc}".splitlines()[0], file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return bad(f"{args.mission}: {exc}".splitlines()[0], PROG)
     written = None
     if plan.feasible or args.force:
         try:
             written = write_plan(plan, args.output)
         except OSError as exc:
-            print(f"{args.output}: --output: cannot write: {exc.strerror or exc}",
-                  file=sys.stderr)
-            return EXIT_BAD_INPUT
+            return bad(f"{args.output}: --output: cannot write: {exc.strerror or exc}", PROG)
     summary = _summary(plan)
     summary["output"] = str(written) if written else None
     if args.json:

@@ -16,6 +16,10 @@ ArduPilot keeps its key in storage, a vehicle keeps a key it was given (or provi
 SETUP_SIGNING) in its state file under ``--state-dir``: the listing says ``signed
 <fingerprint>`` for every vehicle that signs, whichever way it got its key.
 
+Ports: when the default ports (or a mission's) are taken by another program, the vehicles
+get free ones instead and the listing says so, with the ``--connect ID=URL`` options that make
+``executor fly`` reach them; ports named by ``--base-port`` that are taken are refused (exit 2).
+
 Every input is checked before any vehicle starts (one line on stderr, exit 2). Runs until
 Ctrl-C or SIGTERM, then stops them all.
 """
@@ -59,6 +63,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--setpoint-log-dir", metavar="DIR",
                         help="write setpoints_sys<N>.log per vehicle into DIR")
     parser.add_argument("--log-dir", metavar="DIR", help="per-vehicle stderr logs")
+    helps = {
+        "seed": "seed of the simulated noise, wind and packet loss (default 0: every run "
+                "flies the same)",
+        "autopilot": "flavour of the vehicles without --mission (default px4; with --mission "
+                     "each vehicle's own)",
+        "base_port": "PX4 multi-instance base: vehicle i binds base+40+i, sends to base+i "
+                     "(default 14540, free ones if those are taken)",
+    }
+    for action in parser._actions:  # the shared fleet options (sitl_mock.cli) without help
+        if action.dest in helps:
+            action.help = helps[action.dest]
+    parser.set_defaults(base_port=None)  # None: 14540, or free ports if those are taken
 
 
 class SitlInputError(ValueError):
@@ -158,6 +174,74 @@ def mission_vehicle_specs(mission: Any, default_key: str | None = None,
     return specs
 
 
+def _udp_free(port: int) -> bool:
+    from executor.cli.commands.dry_run import port_free
+
+    return port_free(port)
+
+
+def _tcp_free(port: int) -> bool:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def _free_tcp_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def spec_ports(spec: Any, base_port: int) -> list[tuple[str, int]]:
+    """The (protocol, port) pairs vehicle ``spec`` binds or sends to on loopback."""
+    if spec.tcp_port is not None:
+        return [("tcp", spec.tcp_port)]
+    gcs = spec.gcs_port if spec.gcs_port is not None else base_port + spec.instance
+    local = spec.local_port if spec.local_port is not None else \
+        base_port + LOCAL_PORT_OFFSET + spec.instance
+    return [("udp", p) for p in (gcs, local) if p]
+
+
+def taken_ports(specs: list, base_port: int) -> list[int]:
+    """The ports of ``specs`` another program holds now (or two vehicles would share)."""
+    pairs = [pp for s in specs for pp in spec_ports(s, base_port)]
+    ports = [p for _proto, p in pairs]
+    out = {p for p in ports if ports.count(p) > 1}
+    out |= {p for proto, p in pairs if not (_tcp_free(p) if proto == "tcp" else _udp_free(p))}
+    return sorted(out)
+
+
+def move_to_free_ports(specs: list, base_port: int) -> list:
+    """``specs`` with every vehicle that uses a taken port moved to free ones (the OS's
+    choice, +40 free too for UDP), the others unchanged."""
+    from dataclasses import replace
+
+    from executor.cli.commands.dry_run import free_ports
+
+    taken = set(taken_ports(specs, base_port))
+    moving = [s for s in specs if any(p in taken for _q, p in spec_ports(s, base_port))]
+    fresh = iter(free_ports(len(moving)))
+    out = []
+    for s in specs:
+        if s not in moving:
+            out.append(s)
+        elif s.tcp_port is not None:
+            out.append(replace(s, tcp_port=_free_tcp_port()))
+        elif s.gcs_port == 0:  # udpout: the vehicle binds one port and answers whoever talks
+            out.append(replace(s, local_port=next(fresh)))
+        else:
+            p = next(fresh)
+            out.append(replace(s, gcs_port=p, local_port=p + LOCAL_PORT_OFFSET))
+    return out
+
+
 def build_specs(args: argparse.Namespace) -> list:
     """The fleet to start; raises SitlInputError (one line) for bad input."""
     from sitl_mock.cli import default_home
@@ -173,6 +257,11 @@ def build_specs(args: argparse.Namespace) -> list:
     count = 1 if args.count is None else args.count
     if not 1 <= count <= 200:
         raise SitlInputError(f"--count: must be in 1..200, not {count}")
+    if args.base_port is None:
+        return [VehicleSpec(i, i + 1, default_home(i, args.home, args.spacing),
+                            autopilot=args.autopilot, faults=args.faults,
+                            signing_key=args.signing_key)
+                for i in range(count)]
     if not 1024 <= args.base_port <= 65535 - LOCAL_PORT_OFFSET - count:
         raise SitlInputError(f"--base-port: {args.base_port} out of range (1024.."
                              f"{65535 - LOCAL_PORT_OFFSET - count} for {count} vehicle(s))")
@@ -187,18 +276,28 @@ def run(args: argparse.Namespace) -> int:
     import threading
     from dataclasses import replace
 
+    from executor.cli.commands.dry_run import DEFAULT_BASE_PORT
     from sitl_mock.launcher import FleetConfigError, MockFleet
     from sitl_mock.params import ParamError, parse_assignments
     from sitl_mock.signing import default_state_file
 
+    moved = False
     try:
         specs = build_specs(args)
+        base_port = DEFAULT_BASE_PORT if args.base_port is None else args.base_port
+        taken = taken_ports(specs, base_port)
+        if taken and args.base_port is not None:
+            raise SitlInputError(f"--base-port {args.base_port}: port {taken[0]} is in use on "
+                                 "127.0.0.1 (leave --base-port out for free ports)")
+        if taken:
+            specs = move_to_free_ports(specs, base_port)
+            moved = True
         params = parse_assignments(args.param)
         if args.mission and args.faults:
             specs = [replace(s, faults=args.faults) for s in specs]
         state_dir = args.state_dir or str(default_state_file(1, 1).parent)
         fleet = MockFleet(specs, speedup=args.speedup, seed=args.seed,
-                          ready_delay=args.ready_delay, base_port=args.base_port,
+                          ready_delay=args.ready_delay, base_port=base_port,
                           setpoint_log_dir=args.setpoint_log_dir, log_dir=args.log_dir,
                           extra_args=_quick_fault_args(args) + list(args.mock_arg),
                           state_dir=state_dir, params=params)
@@ -216,9 +315,17 @@ def run(args: argparse.Namespace) -> int:
     try:
         fleet.start()
     except (RuntimeError, TimeoutError) as exc:
-        print(f"executor sitl: {exc}", file=sys.stderr)
+        print(f"executor sitl: error: {exc}", file=sys.stderr)
         return 1
     try:
+        if moved:
+            where = f"{args.mission}'s" if args.mission else "the default"
+            print(f"ports {', '.join(map(str, taken))} ({where}) are in use: the vehicles "
+                  "listen on free ports instead", flush=True)
+            if args.mission:
+                print("fly them with: executor fly PLAN " + " ".join(
+                    f"--connect {s.name}={u}" for s, u in zip(specs, fleet.urls, strict=True)),
+                    flush=True)
         for i, (spec, url) in enumerate(zip(specs, fleet.urls, strict=True)):
             lat, lon, alt = spec.home
             fp = fleet.signing_fingerprint(i)
@@ -229,7 +336,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"{len(specs)} vehicle(s) up at x{args.speedup:g}; Ctrl-C to stop", flush=True)
         while not stop.wait(0.5):
             if not any(fleet.alive()):
-                print("executor sitl: every vehicle exited", file=sys.stderr)
+                print("executor sitl: error: every vehicle exited", file=sys.stderr)
                 return 1
     finally:
         fleet.stop()
