@@ -4,7 +4,8 @@ The flown tracks of a flight log (mission ENU, telemetry times) are resampled on
 grid t_k = k·Ts, k = 0..N' (N' = N, or the last sample flown when the log is truncated), and the
 mission's formula φ (eq. 2, :mod:`planning.specs`) is evaluated on them with the EXACT robustness
 semantics, overall and per sub-specification, next to the plan's values. Acceleration, which
-telemetry does not carry, is dv/dt by central differences.
+telemetry does not carry, is the derivative of the estimated velocity through a Savitzky-Golay
+filter matched to the vehicles' bandwidth (:data:`executor.analysis.metrics.ACCEL_METHOD`).
 
 Task service is :mod:`planning.task_service` (the one definition the monitor uses too): a unit
 is served by the first drone whose run of samples inside it reaches its dwell / sweep time on
@@ -325,7 +326,8 @@ def analyze_tracks(
         weighted_robustness=weighted,
         specs=_spec_results(spec, flown_p, planned_p),
         tasks=task_service(mission, flown_all),
-        safety=safety_metrics(mission, flown_all, assignment, planned or None, reference or None),
+        safety=safety_metrics(mission, flown_all, assignment, planned or None, reference or None,
+                              flown=kind == "flight"),
         flown=flown_all,
         planned=planned,
         assignment=assignment,

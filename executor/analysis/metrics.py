@@ -35,20 +35,70 @@ def resample(track: VehicleTrajectory, grid: np.ndarray) -> VehicleTrajectory:
     return VehicleTrajectory(track.vehicle_id, grid.copy(), p, v, a, yaw)
 
 
-def acceleration_from_velocity(t: np.ndarray, v: np.ndarray, window_s: float = 0.15) -> np.ndarray:
-    """a ≈ dv/dt by central differences over ±window_s/2 (telemetry has no acceleration)."""
-    if len(t) < 3:
-        return np.zeros_like(v)
+# Flown acceleration: telemetry carries the estimator's velocity, not an acceleration the
+# autopilot controls to (LOCAL_POSITION_NED has none), so a is the derivative of that velocity
+# through a Savitzky-Golay filter (local quadratic fit) over ACCEL_WINDOW_S. The window is
+# matched to the vehicles' bandwidth: their velocity loops (VELOCITY_GAIN, 2-5 /s) cannot
+# change the velocity faster than over 0.2-0.5 s, so what varies faster in the estimate is
+# estimation noise (the wander and resets of a PX4 estimate), which a two-sample difference
+# amplifies into spikes of 5-16x the bound. The residual noise of that derivative is measured
+# on the flight itself (acceleration_noise) and ACCEL_NOISE_SIGMAS of it are added to the
+# acceleration tolerance.
+ACCEL_WINDOW_S = 0.5
+ACCEL_POLYORDER = 2
+ACCEL_NOISE_SIGMAS = 4.0
+ACCEL_METHOD = (f"derivative of the estimated velocity, Savitzky-Golay order {ACCEL_POLYORDER} "
+                f"over {ACCEL_WINDOW_S:g} s; tolerance + {ACCEL_NOISE_SIGMAS:g} sigma of its "
+                "measured noise")
+
+
+def _uniform(t: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     dt = float(np.median(np.diff(t)))
-    half = max(1, int(round(window_s / (2 * dt))))
-    a = np.zeros_like(v)
-    idx = np.arange(len(t))
-    lo = np.clip(idx - half, 0, len(t) - 1)
-    hi = np.clip(idx + half, 0, len(t) - 1)
-    span = t[hi] - t[lo]
-    span[span <= 0] = np.inf
-    a = (v[hi] - v[lo]) / span[:, None]
-    return a
+    grid = t[0] + dt * np.arange(int(math.floor((t[-1] - t[0]) / dt + 1e-9)) + 1)
+    return grid, np.column_stack([np.interp(grid, t, v[:, j]) for j in range(v.shape[1])]), dt
+
+
+def _window(n: int, dt: float, window_s: float) -> int:
+    w = max(ACCEL_POLYORDER + 1, int(round(window_s / dt)) | 1)  # odd, > polyorder
+    return min(w, n if n % 2 else n - 1)
+
+
+def acceleration_from_velocity(t: np.ndarray, v: np.ndarray,
+                               window_s: float = ACCEL_WINDOW_S) -> np.ndarray:
+    """a ≈ dv/dt of sampled velocities ``v`` (K, 3) at times ``t``: the derivative of a local
+    quadratic fit over ``window_s`` (Savitzky-Golay, on a uniform grid at the median sample
+    interval, interpolated back to ``t``). Exact for a velocity linear (or quadratic) in
+    time; see :data:`ACCEL_WINDOW_S` for the choice of the window."""
+    from scipy.signal import savgol_filter
+
+    if len(t) < ACCEL_POLYORDER + 2:
+        return np.zeros_like(v)
+    grid, vu, dt = _uniform(t, v)
+    w = _window(len(grid), dt, window_s)
+    if w <= ACCEL_POLYORDER:
+        return np.zeros_like(v)
+    au = savgol_filter(vu, w, ACCEL_POLYORDER, deriv=1, delta=dt, axis=0, mode="interp")
+    return np.column_stack([np.interp(t, grid, au[:, j]) for j in range(v.shape[1])])
+
+
+def acceleration_noise(t: np.ndarray, v: np.ndarray,
+                       window_s: float = ACCEL_WINDOW_S) -> np.ndarray:
+    """Per axis, the standard deviation of the noise that :func:`acceleration_from_velocity`
+    leaves in its result: σ_a = σ_v·||c||₂, with σ_v the robust spread (1.4826·MAD) of the
+    velocity's residual from its own Savitzky-Golay smoothing and c the derivative filter's
+    coefficients (white noise through a linear filter)."""
+    from scipy.signal import savgol_coeffs, savgol_filter
+
+    if len(t) < ACCEL_POLYORDER + 2:
+        return np.zeros(v.shape[1])
+    grid, vu, dt = _uniform(t, v)
+    w = _window(len(grid), dt, window_s)
+    if w <= ACCEL_POLYORDER:
+        return np.zeros(v.shape[1])
+    resid = vu - savgol_filter(vu, w, ACCEL_POLYORDER, axis=0, mode="interp")
+    sigma_v = 1.4826 * np.median(np.abs(resid - np.median(resid, axis=0)), axis=0)
+    gain = float(np.linalg.norm(savgol_coeffs(w, ACCEL_POLYORDER, deriv=1, delta=dt)))
+    return sigma_v * gain
 
 
 def box_signed_distance(points: np.ndarray, box: Box) -> np.ndarray:
@@ -137,6 +187,7 @@ class LimitUse:
     accel_hi: Triple
     speed_tolerance: Triple = (NUMERIC_TOLERANCE,) * 3
     accel_tolerance: Triple = (NUMERIC_TOLERANCE,) * 3
+    accel_method: str = "planned"
 
     @property
     def max_speed(self) -> Triple:
@@ -289,6 +340,8 @@ def limit_use(
     mission: Mission,
     tracks: dict[str, VehicleTrajectory],
     tracking: dict[str, Tracking] | None = None,
+    *,
+    flown: bool = False,
 ) -> list[LimitUse]:
     """Velocity and acceleration per axis against each drone's asymmetric bounds.
 
@@ -298,7 +351,11 @@ def limit_use(
     tracking error e_j seen on that axis: the position loop asks for K_P·e_j more speed
     (K_P = ``POSITION_GAIN``) and the velocity loop K_V,j·K_P·e_j more acceleration
     (K_V = ``VELOCITY_GAIN``). A flown speed beyond bound + K_P·e_max is not explained by
-    catching up and is reported as a violation.
+    catching up and is reported as a violation. For ``flown`` tracks (accelerations derived
+    from the estimated velocity, :func:`acceleration_from_velocity`) the acceleration
+    tolerance also holds :data:`ACCEL_NOISE_SIGMAS` × the derivative's noise measured on the
+    track (:func:`acceleration_noise`); a real excess (a vehicle accelerating at 2 m/s² for a
+    second against a 1 m/s² bound) stays far outside it.
     """
     out = []
     tracking = tracking or {}
@@ -314,6 +371,8 @@ def limit_use(
         err = np.asarray(tr.axis_max if tr is not None else (0.0, 0.0, 0.0), dtype=float)
         speed_tol = NUMERIC_TOLERANCE + POSITION_GAIN * err
         accel_tol = NUMERIC_TOLERANCE + np.asarray(VELOCITY_GAIN) * POSITION_GAIN * err
+        if flown and len(track.t) > ACCEL_POLYORDER + 1:
+            accel_tol = accel_tol + ACCEL_NOISE_SIGMAS * acceleration_noise(track.t, track.v)
 
         def t3(x: np.ndarray) -> Triple:
             return tuple(float(c) for c in x)  # type: ignore[return-value]
@@ -321,7 +380,8 @@ def limit_use(
         out.append(LimitUse(vid, t3(v_lo), t3(v_hi), t3(a_lo), t3(a_hi),
                             t3(np.asarray(vel.lo)), t3(np.asarray(vel.hi)),
                             t3(np.asarray(acc.lo)), t3(np.asarray(acc.hi)),
-                            t3(speed_tol), t3(accel_tol)))
+                            t3(speed_tol), t3(accel_tol),
+                            ACCEL_METHOD if flown else "planned"))
     return out
 
 
@@ -418,6 +478,8 @@ def safety_metrics(
     assignment: dict[str, list[TaskVisit]],
     planned: dict[str, VehicleTrajectory] | None = None,
     setpoints: dict[str, VehicleTrajectory] | None = None,
+    *,
+    flown: bool = False,
 ) -> SafetyMetrics:
     """Every metric of this module. Tracking is measured against ``planned`` (the plan: what
     the formula was planned on) and, when given, against ``setpoints`` (the reference streamed:
@@ -431,7 +493,7 @@ def safety_metrics(
         pairs=mutual_distances(mission, tracks),
         clearances=obstacle_clearances(mission, tracks),
         sweeps=sweep_standoffs(mission, tracks, assignment, task_service(mission, tracks)),
-        limits=limit_use(mission, tracks, {t.vehicle_id: t for t in chased}),
+        limits=limit_use(mission, tracks, {t.vehicle_id: t for t in chased}, flown=flown),
         tracking=tracking,
         tracking_setpoints=streamed,
     )

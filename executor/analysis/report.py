@@ -114,8 +114,12 @@ def tables(analysis: Analysis) -> list[Table]:
         if analysis.drag:
             out.append(_drag_table(analysis))
 
-    limits = Table(title=_title("Limits per axis: min..max against the bounds (v [m/s], a [m/s²]; "
-                         "ok within a tolerance for catching up the tracking error, see --json)"))
+    method = next((u.accel_method for u in analysis.safety.limits
+                   if u.accel_method != "planned"), None)
+    limits = Table(title=_title(
+        "Limits per axis: min..max against the bounds (v [m/s], a [m/s²]; ok within a tolerance "
+        "for catching up the tracking error, see --json)"
+        + (f"; flown a: {method}" if method else "")))
     for col in ("drone", "", "x", "y", "z", "bounds x / y / z", "use", "ok"):
         limits.add_column(escape(col), justify="left" if col in ("drone", "") else "right")
     for u in analysis.safety.limits:
