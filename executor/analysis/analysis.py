@@ -170,10 +170,29 @@ class Analysis:
     # interrupt asked for, not the plan): INTERRUPTED, neither SATISFIED nor VIOLATED
     interrupted_at: float | None = None
     drag: list[DragSummary] = field(default_factory=list)  # per vehicle with a drag topic
+    # vehicles whose simulation could not keep its speed-up (a mock that slipped): what it
+    # said. The flight then did not run as commanded in time: the verdict is no measurement
+    slipped: dict[str, str] = field(default_factory=dict)
+    # a plan: every reason ``fly`` would refuse to fly it (the plan gate), empty if none
+    refusals: list[str] = field(default_factory=list)
+
+    @property
+    def measured(self) -> bool:
+        """False when a simulated vehicle slipped: the figures are not a measurement."""
+        return not self.slipped
+
+    def slip_note(self) -> str | None:
+        """``not a measurement: the simulation slipped (uav3: …)``, or None."""
+        if not self.slipped:
+            return None
+        what = "; ".join(f"{vid}: {text}" for vid, text in sorted(self.slipped.items()))
+        return (f"not a measurement: the simulation slipped ({what}); fly again at a lower "
+                "--speedup")
 
     @property
     def satisfied(self) -> bool:
-        return (not self.truncated) and self.robustness > 0 and all(t.done for t in self.tasks)
+        return ((not self.truncated) and self.robustness > 0 and all(t.done for t in self.tasks)
+                and not self.refusals)
 
     @property
     def verdict(self) -> str:
@@ -216,6 +235,8 @@ class Analysis:
             "verdict": self.verdict,
             "truncated": self.truncated,
             "interrupted_at_s": self.interrupted_at,
+            "slipped": dict(self.slipped),
+            "refusals": list(self.refusals),
             "horizon_flown_s": self.horizon_flown,
             "satisfied": self.satisfied,
             "robustness": _finite(self.robustness),
@@ -371,10 +392,30 @@ def _head(track: VehicleTrajectory, n: int) -> VehicleTrajectory:
                              track.a[:n], track.yaw[:n])
 
 
+# plan gate checks whose failure means the file is not a usable plan at all (bad input, as
+# ``fly`` refuses it): a trajectory missing, empty, non-finite or whose time does not increase
+MALFORMED_PLAN_CHECKS = ("vehicles", "finite", "time", "mission")
+
+
 def analyze_plan(plan: Plan, source: str) -> Analysis:
-    """A plan analysed as if flown perfectly (flown = planned)."""
-    return analyze_tracks(plan.mission, dict(plan.trajectories), dict(plan.trajectories),
-                          plan.assignment, source=source, kind="plan")
+    """A plan analysed as if flown perfectly (flown = planned), after the checks ``fly``
+    applies before flying it (:func:`executor.flight.plan_gate.check_plan`): a malformed plan
+    (:data:`MALFORMED_PLAN_CHECKS`) raises :class:`AnalysisError` (bad input), any other
+    reason ``fly`` would refuse it for (marked infeasible, outside the workspace or its home
+    box, faster than the mission's limits) is in :attr:`Analysis.refusals` and the plan is
+    not satisfied."""
+    from executor.flight.plan_gate import check_plan
+
+    gate = check_plan(plan)
+    malformed = [p.text for p in gate.problems if p.check in MALFORMED_PLAN_CHECKS]
+    if malformed:
+        more = f" (and {len(malformed) - 1} more)" if len(malformed) > 1 else ""
+        raise AnalysisError(f"{source}: trajectories: {malformed[0]}{more}; not a plan "
+                            "that can be analysed or flown")
+    analysis = analyze_tracks(plan.mission, dict(plan.trajectories), dict(plan.trajectories),
+                              plan.assignment, source=source, kind="plan")
+    analysis.refusals = [p.text for p in gate.problems]
+    return analysis
 
 
 def check_time_order(source: str, topic: str, t: np.ndarray) -> None:
@@ -488,6 +529,21 @@ def reference_tracks(mission: Mission, log: Any) -> dict[str, VehicleTrajectory]
     return out
 
 
+# what a simulated vehicle says when it cannot keep its speed-up: sitl_mock's STATUSTEXT
+# "SIM_SLIP speedup K behind S s" (and its older console line "cannot keep up with speedup")
+SLIP_MARKERS = ("SIM_SLIP", "cannot keep up with speedup")
+
+
+def simulation_slips(log: Any) -> dict[str, str]:
+    """{vehicle: the last slip report} from the log's STATUSTEXT events (:data:`SLIP_MARKERS`)."""
+    out: dict[str, str] = {}
+    for e in log.events:
+        if e.kind == "statustext" and e.vehicle and any(m in e.text for m in SLIP_MARKERS):
+            text = e.text.split(": ", 1)[1] if e.text.startswith(f"{e.vehicle}: ") else e.text
+            out[e.vehicle] = text
+    return out
+
+
 def _events_summary(log: Any) -> tuple[list[Replan], list[dict[str, Any]], list[dict[str, Any]]]:
     replans: list[Replan] = []
     losses: list[dict[str, Any]] = []
@@ -597,4 +653,5 @@ def analyze_file(path: str | Path) -> Analysis:
     analysis.drag = drag_summaries(log, plan.mission.horizon if t_int is None else t_int)
     analysis.replans, analysis.losses, analysis.failsafes = _events_summary(log)
     analysis.links = _link_summary(log)
+    analysis.slipped = simulation_slips(log)
     return analysis

@@ -200,6 +200,14 @@ def print_report(analysis: Analysis, console: Console | None = None) -> None:
     if analysis.weighted_robustness is not None:
         line += f", weighted ^wρ = {_fmt(analysis.weighted_robustness)}"
     console.print(line)
+    note = analysis.slip_note()
+    if analysis.refusals:
+        shown = "; ".join(analysis.refusals[:4]) + (
+            f" and {len(analysis.refusals) - 4} more" if len(analysis.refusals) > 4 else "")
+        console.print(f"[bold red]fly would refuse this plan[/]: {escape(shown)}",
+                      soft_wrap=True)
+    if note:
+        console.print(f"[bold red]{escape(note)}[/]", soft_wrap=True)
     for table in tables(analysis):
         console.print(table)
 

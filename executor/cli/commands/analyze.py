@@ -97,4 +97,4 @@ def run(args: argparse.Namespace) -> int:
             console.print(f"figures: {figures[0].parent}/ ({len(figures)} PNG)")
         if args.html:
             console.print(f"report: {args.html}")
-    return EXIT_OK if analysis.satisfied else EXIT_FAILED
+    return EXIT_OK if analysis.satisfied and analysis.measured else EXIT_FAILED

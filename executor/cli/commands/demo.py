@@ -72,14 +72,14 @@ def write_gust(plan_path: Path, path: Path) -> tuple[Path, float] | None:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from executor.cli.commands.fly import MAX_SPEEDUP, speedup_type
+    from executor.cli.commands.fly import MAX_SPEEDUP, SUSTAINED, speedup_type
     from executor.cli.options import port
 
     parser.add_argument("--out", type=Path, default=Path("stlfleet-demo"),
                         help="output directory (default: ./stlfleet-demo)")
     parser.add_argument("--speedup", type=speedup_type, default=2.0,
                         help="simulated time per wall second for the dry run (default 2, at "
-                             f"most {MAX_SPEEDUP:g})")
+                             f"most {MAX_SPEEDUP:g}; {SUSTAINED})")
     parser.add_argument("--scenario", default="wind_turbine",
                         help="built-in scenario name (default wind_turbine)")
     parser.add_argument("--no-gust", action="store_true", help="fly without the gust")

@@ -51,8 +51,13 @@ LOOPBACK = "127.0.0.1"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from executor.cli.commands.fly import SPEEDUP_HELP_DRY_RUN
+
     p.add_argument("plan", help="plan file (plan.mcap)")
     add_flight_arguments(p)
+    for action in p._actions:  # dry-run starts the mocks itself, at its own K
+        if action.dest == "speedup":
+            action.help = SPEEDUP_HELP_DRY_RUN
     add_mock_arguments(p)
 
 
@@ -204,7 +209,7 @@ class MockFleetProcesses:
     terminal reaches the executor (which lands them), not the simulated vehicles."""
 
     def __init__(self, specs: list[MockSpec], ready_timeout: float = 15.0,
-                 stderr: Any = None) -> None:
+                 stderr: Any = None, log_dir: str | None = None) -> None:
         from sitl_mock.launcher import MockFleet, VehicleSpec
 
         speedups = {s.speedup for s in specs}
@@ -219,7 +224,35 @@ class MockFleetProcesses:
                         signing_key=s.signing_key, name=s.vehicle_id)
             for s in specs
         ]
-        self.fleet = MockFleet(vehicles, speedup=speedups.pop(), startup_timeout=ready_timeout)
+        self.log_dir = log_dir
+        self.fleet = MockFleet(vehicles, speedup=speedups.pop(), startup_timeout=ready_timeout,
+                               log_dir=log_dir)
+
+    def console_lines(self) -> dict[str, list[str]]:
+        """What each mock wrote on its console (with ``log_dir``), each distinct message once,
+        without the logging date and logger name: {vehicle: lines}."""
+        import re
+        from pathlib import Path
+
+        if self.log_dir is None:
+            return {}
+        out: dict[str, list[str]] = {}
+        for s in self.specs:
+            path = Path(self.log_dir) / f"sitl_sys{s.sysid}.log"
+            try:
+                text = path.read_text(errors="replace")
+            except OSError:
+                continue
+            seen: list[str] = []
+            for line in text.splitlines():
+                line = re.sub(r"^\d{4}-\d\d-\d\d [\d:,.]+ ", "", line.strip())
+                line = re.sub(r"^(sitl_mock(\.\w+)*:? ?)(WARNING|INFO|ERROR|DEBUG)?:? ?", "",
+                              line)
+                if line and line not in seen:
+                    seen.append(line)
+            if seen:
+                out[s.vehicle_id] = seen
+        return out
 
     def validate(self) -> None:
         """Every mock's inputs (speed-up, faults, keys, parameters, ports), before any starts:
@@ -296,7 +329,9 @@ def check_mock_args(items: list[str]) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
+    from rich.markup import escape
 
+    from executor.analysis.analysis import SLIP_MARKERS
     from sitl_mock.launcher import FleetConfigError
 
     console = Console(highlight=False)
@@ -315,7 +350,10 @@ def run(args: argparse.Namespace) -> int:
         for s in specs:
             s.extra = list(args.mock_arg)
             s.signing_key = key_paths.get(s.vehicle_id)
-        fleet = MockFleetProcesses(specs)
+        import tempfile
+
+        mock_logs = tempfile.TemporaryDirectory(prefix="stlfleet-mocks-")
+        fleet = MockFleetProcesses(specs, log_dir=mock_logs.name)
         fleet.validate()
     except FleetConfigError as exc:
         print(f"executor dry-run: error: {exc}", file=sys.stderr)
@@ -334,6 +372,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         fleet.start()
     except RuntimeError as exc:
+        for vid, lines in fleet.console_lines().items():
+            for line in lines[-3:]:
+                print(f"  mock {vid}: {line}", file=sys.stderr)
         print(f"executor dry-run: error: {exc}", file=sys.stderr)
         # a mock that refused its own arguments is bad input, not a failed flight
         return EXIT_BAD_INPUT if "exited with code 2" in str(exc) else 1
@@ -346,8 +387,19 @@ def run(args: argparse.Namespace) -> int:
         for s in states.values():
             style = "green" if s.safe else "bold red"
             console.print(f"[{style}]mock end state: {s.describe()}[/]")
+        slipped = []
+        for vid, lines in fleet.console_lines().items():
+            for line in lines:
+                console.print(f"[dim]mock {vid}: {escape(line)}[/]")
+            if any(m in line for line in lines for m in SLIP_MARKERS):
+                slipped.append(vid)
         bad = [vid for vid, s in states.items() if not s.safe]
-        return f"mocks not disarmed on the ground: {', '.join(bad)}" if bad else None
+        problems = [f"mocks not disarmed on the ground: {', '.join(bad)}"] if bad else []
+        if slipped:
+            problems.append(f"the simulation slipped ({', '.join(slipped)} could not keep up "
+                            f"with speedup {args.speedup:g}): the verdict is not a "
+                            "measurement; fly again at a lower --speedup")
+        return "; ".join(problems) or None
 
     try:
         return fly(plan, args, urls, log_path=log_path, warnings=warnings,
@@ -357,3 +409,4 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     finally:
         fleet.stop()
+        mock_logs.cleanup()

@@ -66,7 +66,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_flight_arguments(p)
     p.add_argument("--connect", action="append", default=[], metavar="ID=URL",
                    type=connect_type,
-                   help="override a vehicle's URL (udpin://, udpout://, tcp://, serial://)")
+                   help="override a vehicle's URL: udpin://HOST:PORT (listen), udp:// (the "
+                        "same), udpout://HOST:PORT (send first), tcp://HOST:PORT (connect), "
+                        "tcpin://HOST:PORT (listen), serial:///dev/ttyX:BAUD")
     p.add_argument("--dry-run", action="store_true",
                    help="connect and run the preflight checks, stop before arming")
 
@@ -103,15 +105,24 @@ def _gcs_url(text: str) -> str:
     return text
 
 
+# measured on this project's shared 2-core machine: three mocks and the executor hold x2 under
+# load (the demo); at x4 under load a mock slipped (sys 3, "cannot keep up with speedup 4")
+SUSTAINED = ("a 2-core machine under load sustains about x2 with three vehicles; a mock that "
+             "cannot keep up slips, and the verdict then says it is not a measurement")
+SPEEDUP_HELP_FLY = ("simulation only: run the executor's clock K times faster; the vehicles' "
+                    f"simulated time must run at the same K (0 < K <= {MAX_SPEEDUP:g}; "
+                    f"{SUSTAINED})")
+SPEEDUP_HELP_DRY_RUN = (f"run the mocks and the executor's clock K times faster than the wall "
+                        f"clock (default 1; 0 < K <= {MAX_SPEEDUP:g}; {SUSTAINED})")
+
+
 def add_flight_arguments(p: argparse.ArgumentParser) -> None:
     """Options shared with ``executor dry-run`` (cheap to build: nothing heavy is imported)."""
     p.add_argument("--log", metavar="FILE",
                    help="flight log file (MCAP; default ./flight-<time>.mcap)")
     p.add_argument("--no-tui", action="store_true", help="no live view, events as lines")
     p.add_argument("--speedup", type=speedup_type, default=1.0, metavar="K",
-                   help="simulation only: run the executor's clock K times faster (the "
-                        f"vehicles' simulated time must run at the same K; 0 < K <= "
-                        f"{MAX_SPEEDUP:g})")
+                   help=SPEEDUP_HELP_FLY)
     p.add_argument("--min-battery", type=percent, default=30.0, metavar="PERCENT",
                    help="refuse to start below this remaining charge, 0-100 (default 30)")
     p.add_argument("--connect-timeout", type=positive_float, default=15.0, metavar="S",
@@ -495,6 +506,11 @@ def fly(plan: Any, args: argparse.Namespace, urls: dict[str, str] | None = None,
                 verdict = flight_verdict(log_path)
             style = {True: "green", False: "red", None: "yellow"}[verdict.satisfied]
             line = verdict.line
+            note = verdict.analysis.slip_note() if verdict.analysis is not None else None
+            if note:
+                line += f" — {note}"
+                style = "red"
+                extra = extra or "the simulation slipped"
             if log_error:
                 line += f" — the flight log could not be written completely ({log_error})"
             console.print(f"[{style}]{line}[/]")
