@@ -14,7 +14,8 @@ What every command gets from here:
   :func:`executor.cli.options.verbosity`): 0 keeps solver banners and info logging off;
 * logging configured once (:func:`setup_logging`): one handler on the root logger writing to
   the *current* ``sys.stderr`` (so a rich ``Live`` view, which redirects it, stays intact),
-  each distinct warning printed once, and the flight's events — which the live view or the
+  each distinct warning printed once as ``warning: text`` (no date, logger or source
+  location: those come with ``-v``), and the flight's events — which the live view or the
   plain reporter already shows — not echoed a second time through logging unless ``-v``;
 * :class:`executor.cli.options.InputError` escaping a command becomes one line and exit 2; a
   closed stdout (``| head``) ends quietly; Ctrl-C exits 130.
@@ -140,6 +141,27 @@ class _NotAFlightEvent(logging.Filter):
         return not (record.name == "executor.flight.flight" and record.msg == "%s")
 
 
+class _UserFormatter(logging.Formatter):
+    """What a user reads (no ``-v``): ``warning: bus: …`` — no date, no logger name, no
+    source location, an exception as one line (its traceback with ``-v``)."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        text = " ".join(record.getMessage().split())
+        if record.exc_info and record.exc_info[1] is not None:
+            exc = record.exc_info[1]
+            text += f" ({type(exc).__name__}: {' '.join(str(exc).split())})"
+        return f"{record.levelname.lower()}: {text}"
+
+
+class _NotLibraryChatter(logging.Filter):
+    """Without ``-v``, the Foxglove server's own log (a client that fails the WebSocket
+    handshake, a client leaving) stays out of the flight's output; the live view reports
+    what matters itself."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not (record.name == "foxglove" or record.name.startswith("foxglove."))
+
+
 def setup_logging(verbose: int = 0) -> logging.Handler:
     """Configure logging once per process (calling it again only updates the level): warnings
     by default, info with ``-v``, debug with ``-vv``. Returns the handler."""
@@ -153,12 +175,14 @@ def setup_logging(verbose: int = 0) -> logging.Handler:
         root.addHandler(handler)
         logging.captureWarnings(True)  # warnings.warn → logging, through the same filters
     for f in list(handler.filters):
-        if isinstance(f, _NotAFlightEvent):
+        if isinstance(f, _NotAFlightEvent | _NotLibraryChatter):
             handler.removeFilter(f)
     if verbose <= 0:
         handler.addFilter(_NotAFlightEvent())
-    fmt = "%(levelname)s %(name)s: %(message)s"
-    handler.setFormatter(logging.Formatter(f"%(asctime)s {fmt}" if verbose > 0 else fmt))
+        handler.addFilter(_NotLibraryChatter())
+        handler.setFormatter(_UserFormatter())
+    else:
+        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
     root.setLevel(level)
     return handler
 

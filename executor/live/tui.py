@@ -34,15 +34,41 @@ def next_task(plan: Any, vid: str, t: float) -> str:
     return "home" if visits else "-"
 
 
+# said while the links come up: the silence between "connecting to" and the first vehicle
+# line (heartbeats, the position origin, parameters: several seconds on PX4)
+CONNECT_WAIT = ("waiting for each vehicle's heartbeat, position origin and parameters "
+                "(up to --connect-timeout)…")
+
+
 class PlainReporter:
-    """Events as one line each (non-TTY output)."""
+    """Events as one line each (``--no-tui`` or non-TTY output). While the links come up (the
+    ``connect`` event until the next one) a progress line says what is awaited: a transient
+    spinner on a terminal, one line otherwise."""
 
     def __init__(self, console: Console | None = None) -> None:
         self.console = console or Console(highlight=False)
+        self._status: Any = None
+
+    def _stop_status(self) -> None:
+        if self._status is not None:
+            self._status.stop()
+            self._status = None
 
     def __call__(self, event: Any) -> None:
+        self._stop_status()
         style = LEVEL_STYLE.get(event.level, "")
         self.console.print(Text(f"[{event.t:8.2f}] {event.text}", style=style))
+        if getattr(event, "kind", None) == "connect" and str(event.text).startswith(
+                "connecting to"):
+            if self.console.is_terminal:
+                self._status = self.console.status(CONNECT_WAIT)
+                self._status.start()
+            else:
+                self.console.print(Text(f"{'':11}{CONNECT_WAIT}", style="dim"))
+
+    def close(self) -> None:
+        """Stop a progress line still shown (the flight ended while connecting)."""
+        self._stop_status()
 
 
 class FlightView:

@@ -104,3 +104,42 @@ def test_sitl_on_busy_ports_prints_urls_that_fly_flies(tmp_path: Path) -> None:
             proc.wait(30)
         except subprocess.TimeoutExpired:
             proc.kill()
+
+
+def test_no_console_line_starts_with_a_date_or_ends_with_a_source_location(monkeypatch) -> None:
+    """Log records (ours, a library's, one with an exception) as a user sees them, and the
+    Foxglove server's handshake chatter kept out of the flight output."""
+    import io
+    import logging
+    import re
+
+    from executor.cli import main as cli
+
+    root = logging.getLogger()
+    saved = list(root.handlers)
+    for h in saved:
+        root.removeHandler(h)
+    stream = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", stream)
+    try:
+        cli.setup_logging(0)
+        logging.getLogger("executor.bus.bus").warning("bus: dropping message on %s", "k")
+        logging.getLogger("sitl_mock.autopilot").warning("sys 3 fault at 21.66: gust")
+        try:
+            raise OSError("disk full")
+        except OSError:
+            logging.getLogger("executor.log.writer").exception("flight log: write failed")
+        logging.getLogger("foxglove.websocket.server").error(
+            "Dropping client 127.0.0.1:5: handshake failed")
+    finally:
+        for h in list(root.handlers):
+            if h.get_name() == cli.HANDLER_NAME:
+                root.removeHandler(h)
+        for h in saved:
+            root.addHandler(h)
+    lines = stream.getvalue().splitlines()
+    assert lines == ["warning: bus: dropping message on k", "warning: sys 3 fault at 21.66: gust",
+                     "error: flight log: write failed (OSError: disk full)"], lines
+    for line in lines:
+        assert not re.match(r"^\d{4}-\d\d-\d\d", line)
+        assert not re.search(r"\b\w+\.py:\d+\s*$", line)

@@ -252,8 +252,9 @@ def test_logging_is_set_up_once_and_each_warning_printed_once(clean_root_logger,
     logging.getLogger("executor.x").warning("shown", extra={cli.FLIGHT_EVENT_ATTR: True})
     logging.getLogger("executor.flight.flight").info("not shown at the default level")
     lines = stream.getvalue().splitlines()
-    assert lines == ["WARNING executor.monitor.monitor: monitor: cannot publish status: closed",
-                     "WARNING executor.monitor.monitor: monitor: uav2 lost"]
+    # what a user reads: no date, no logger name, no source location
+    assert lines == ["warning: monitor: cannot publish status: closed",
+                     "warning: monitor: uav2 lost"]
 
 
 def test_verbose_shows_the_mirrored_events(clean_root_logger, monkeypatch) -> None:

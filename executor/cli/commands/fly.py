@@ -471,7 +471,10 @@ def fly(plan: Any, args: argparse.Namespace, urls: dict[str, str] | None = None,
             with view:
                 result = flight.run()
         else:
-            result = flight.run()
+            try:
+                result = flight.run()
+            finally:
+                reporter.close()
     finally:
         if live is not None:
             live.close()

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -55,7 +56,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stop IPOPT once the exact robustness reaches RHO (m)")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.add_argument("-q", "--quiet", action="store_true",
-                        help="no progress line while planning")
+                        help="no progress line and no tables: only the verdict line and the "
+                             "file written")
 
 
 def _served(plan: Any) -> tuple[dict[str, list[str]], dict[str, float]]:
@@ -124,10 +126,27 @@ def _fmt(value: Any, spec: str = "+.3f") -> str:
         return "—"
 
 
-def _print_tables(console: Any, plan: Any, summary: dict[str, Any], output: Path | None) -> None:
+def makespan_note(makespan: float | None, horizon: float) -> str:
+    """The MILP's makespan, and why it may exceed the horizon: its route times fly every leg
+    from rest to rest (motion primitives, eq. 4's w_ij), an upper bound on what the NLP's
+    trajectories, which fly through the tasks without stopping, need."""
+    if makespan is None or not math.isfinite(makespan):
+        return ""
+    text = f"makespan {makespan:.1f} s"
+    if makespan > horizon + 1e-6:
+        text += (f", every leg from rest to rest: an upper bound; the optimised trajectories "
+                 f"fly through without stopping and must fit the {horizon:g} s horizon")
+    return text
+
+
+def _print_tables(console: Any, plan: Any, summary: dict[str, Any], output: Path | None,
+                  quiet: bool = False) -> None:
     from rich.table import Table
 
     mission = plan.mission
+    if quiet:
+        _print_verdict(console, plan, summary, output)
+        return
     routes = Table(title="Assignment (from the optimised trajectories)")
     for col in ("drone", "tasks (dwell/sweep start s)", "max |v| x,y,z", "max |a| x,y,z"):
         routes.add_column(col)
@@ -160,16 +179,23 @@ def _print_tables(console: Any, plan: Any, summary: dict[str, Any], output: Path
             f"MILP {milp.get('status')}: objective {_fmt(milp.get('objective'), '.2f')}, bound "
             f"{_fmt(milp.get('bound'), '.2f')}, gap {_fmt(100 * (milp.get('gap') or 0), '.1f')} %"
             f" (target {_fmt(100 * (milp.get('gap_target') or 0), '.0f')} %), "
-            f"{milp.get('nodes')} nodes, {_fmt(milp.get('solve_time'), '.3f')} s"
+            f"{milp.get('nodes')} nodes, {times.get('milp', 0):.2f} s"
+            + (f"; {makespan_note(milp.get('makespan'), mission.horizon)}"
+               if milp.get("makespan") is not None else "")
             + (" (model too large for branch and bound: local-search tours, gap to the LP "
                "bound)" if milp.get("status") == "heuristic" else ""))
         if not plan.feasible:  # the rest-to-rest route times explain a missed deadline
             for warning in milp.get("warnings") or []:
                 console.print(f"[yellow]MILP: {warning}[/]")
     console.print(
-        f"MILP {times.get('milp', 0):.2f} s · build {times.get('build', 0):.2f} s · solve "
+        f"times: MILP {times.get('milp', 0):.2f} s · build {times.get('build', 0):.2f} s · solve "
         f"{times.get('solve', 0):.2f} s ({summary['iterations']} it., {summary['ipopt_status']})"
         f" · total {times.get('total', 0):.2f} s")
+    _print_verdict(console, plan, summary, output)
+
+
+def _print_verdict(console: Any, plan: Any, summary: dict[str, Any], output: Path | None) -> None:
+    mission = plan.mission
     verdict = "[bold green]SATISFIED[/]" if plan.feasible else "[bold red]INFEASIBLE[/]"
     eq5 = summary.get("eq5") or {}
     margin = mission.planner.margin
@@ -221,11 +247,12 @@ class _ProgressLine:
             self._say("MILP task assignment (HiGHS)…")
         elif stage == "milp_done" and self.progress is not None:
             a = info["assignment"]
-            self.progress.console.log(
+            # print, not log: no time stamp, no source location in the user's output
+            self.progress.console.print(
                 f"MILP {a.status} in {info['time']:.2f} s (gap {100 * a.mip_gap:.1f} %): "
                 + "; ".join(f"{vid}: {' '.join(ids) or '—'}"
                             for vid, ids in a.task_order().items())
-                + f" (makespan {a.makespan:.1f} s)")
+                + f" (makespan {a.makespan:.1f} s)", highlight=False)
         elif stage == "build":
             self._say("building the NLP (CasADi)…")
         elif stage == "solve":
@@ -294,7 +321,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(_json_safe(summary)))
     else:
-        _print_tables(console, plan, summary, written)
+        _print_tables(console, plan, summary, written, quiet=quiet)
         if not plan.feasible and not args.force:
             err.print("plan is infeasible; not written (use --force to write it anyway)")
     return EXIT_OK if plan.feasible else EXIT_FAILED
