@@ -62,6 +62,16 @@ def _command_modules() -> list:
 VERBOSE_HELP = "more output: solver banners and info logging (twice: debug)"
 
 
+def _version() -> str:
+    """The installed stlfleet's version (pyproject), or ``unknown`` from a bare checkout."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("stlfleet")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def _chosen_command(argv: Sequence[str], names: set[str]) -> str | None:
     """The subcommand named in ``argv`` (the first word that is not a top-level option)."""
     for word in argv:
@@ -79,6 +89,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
         description="stlfleet: plan, fly, monitor and replan multi-drone inspection missions.",
     )
     parser.add_argument("-v", "--verbose", action="count", default=0, help=VERBOSE_HELP)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     modules = _command_modules()
     chosen = None if argv is None else _chosen_command(argv, {m.NAME for m in modules})

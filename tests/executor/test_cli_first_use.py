@@ -41,6 +41,8 @@ def test_demo_out_where_nothing_can_be_written_is_one_line_exit_2(out: str, caps
     (["plan", "/nonexistent/m.yaml"], "executor plan: error: /nonexistent/m.yaml"),
     (["analyze", "/nonexistent/f.mcap"], "executor analyze: error: /nonexistent/f.mcap"),
     (["fly", "/nonexistent/plan.mcap"], "executor fly: error: "),
+    (["sitl", "--home=-95,10,0"], "executor sitl: error: --home: out of range: '-95,10,0'"),
+    (["fly", "p.mcap", "--connect", "uav1=http://x:1"], "executor fly: error: --connect: uav1: "),
 ])
 def test_every_error_line_has_one_form(argv: list[str], prefix: str, capsys) -> None:
     try:
@@ -50,6 +52,8 @@ def test_every_error_line_has_one_form(argv: list[str], prefix: str, capsys) -> 
     assert code == 2
     lines = _err_lines(capsys.readouterr())
     assert len(lines) == 1 and lines[0].startswith(prefix), lines
+    words = lines[0].split(": ")
+    assert all(a != b for a, b in zip(words, words[1:], strict=False)), lines  # named once
 
 
 def _free_block(n: int) -> int:
@@ -143,3 +147,40 @@ def test_no_console_line_starts_with_a_date_or_ends_with_a_source_location(monke
     for line in lines:
         assert not re.match(r"^\d{4}-\d\d-\d\d", line)
         assert not re.search(r"\b\w+\.py:\d+\s*$", line)
+
+
+def test_version(capsys) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0
+    assert capsys.readouterr().out.startswith("executor ")
+
+
+@pytest.mark.parametrize("command, needles", [
+    ("sitl", ["--seed", "seed of the simulated", "--autopilot", "flavour"]),
+    ("fly", ["udpin://", "udp://", "udpout://", "tcp://", "tcpin://", "serial://"]),
+    ("dry-run", ["run the mocks and the executor's clock", "sustains"]),
+])
+def test_help_texts(command: str, needles: list[str], capsys) -> None:
+    with pytest.raises(SystemExit):
+        main([command, "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    for needle in needles:
+        assert needle in out, (needle, out)
+    assert "must run at the same K" not in out or command == "fly"
+
+
+def test_the_readme_outputs_are_git_ignored() -> None:
+    text = (ROOT / ".gitignore").read_text()
+    for entry in ("/stlfleet-demo/", "/plots/", "/report.html", "*.mcap"):
+        assert entry in text.splitlines()
+
+
+def test_watch_without_a_bus_says_nothing_runs_there(capsys) -> None:
+    from executor.cli.commands.dry_run import free_ports
+
+    (port,) = free_ports(1)
+    code = main(["watch", "--once", "--duration", "1", "--bus", f"tcp/127.0.0.1:{port}"])
+    assert code == 1
+    err = capsys.readouterr().err
+    assert "no flight" in err and "executor bus" in err, err

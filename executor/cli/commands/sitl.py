@@ -46,7 +46,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mission", metavar="FILE",
                         help="a mission YAML or a plan.mcap: one vehicle per mission vehicle "
                              "at its start point, flavour and URL")
-    parser.add_argument("--home", type=parse_home, default=DEFAULT_HOME, metavar="LAT,LON,ALT",
+    def home(text: str) -> tuple[float, float, float]:
+        try:
+            return parse_home(text)
+        except argparse.ArgumentTypeError as exc:  # argparse names the option itself
+            raise argparse.ArgumentTypeError(str(exc).removeprefix("--home: ")) from None
+
+    home.__name__ = "home"
+    parser.add_argument("--home", type=home, default=DEFAULT_HOME, metavar="LAT,LON,ALT",
                         help="home of vehicle 0 (default PX4's SITL home); write "
                              "--home=LAT,LON,ALT for a negative latitude")
     parser.add_argument("--spacing", type=options.float_in(0.0, MAX_SPACING_M),

@@ -188,6 +188,10 @@ def snapshot_json(cache: StatusCache, events: EventLog | None) -> list[str]:
 # --------------------------------------------------------------------------- running
 
 
+NO_BUS_HINT = ("nothing answers there: no flight (executor fly / dry-run / demo) and no router "
+               "(executor bus) is running on it; start one, or give --bus ENDPOINT")
+
+
 def _open_client(mission: str, endpoints: list[str], deadline: float | None,
                  security: BusSecurity | None = None) -> Bus:
     """Connect as a client, retrying while nothing answers (until ``deadline``)."""
@@ -197,12 +201,12 @@ def _open_client(mission: str, endpoints: list[str], deadline: float | None,
     while True:
         try:
             return Bus.open(mission, connect=endpoints, mode="client", security=security)
-        except BusError as exc:
+        except BusError:
             if deadline is not None and time.monotonic() >= deadline:
                 raise
             if not warned:
-                print(f"executor watch: waiting for the bus at {', '.join(endpoints)} "
-                      f"({exc})", file=sys.stderr)
+                print(f"executor watch: waiting for the bus at {', '.join(endpoints)}: "
+                      f"{NO_BUS_HINT}", file=sys.stderr)
                 warned = True
             time.sleep(0.5)
 
@@ -228,7 +232,7 @@ def run(args: argparse.Namespace) -> int:
         if args.events < 0:
             raise ValueError(f"--events {args.events}: must be >= 0")
     except ValueError as exc:
-        print(f"executor watch: {exc}", file=sys.stderr)
+        print(f"executor watch: error: {exc}", file=sys.stderr)
         return 2
 
     duration = args.duration if args.duration is not None else (
@@ -238,7 +242,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         bus = _open_client(args.mission, endpoints, deadline, security)
     except BusError as exc:
-        print(f"executor watch: {exc}", file=sys.stderr)
+        hint = f" — {NO_BUS_HINT}" if "nable to connect" in str(exc) else ""
+        print(f"executor watch: error: {exc}{hint}", file=sys.stderr)
         return 1
     try:
         cache = bus.status_cache(session=session, station=station)
