@@ -385,8 +385,10 @@ class FlightView:
         feed.update(max_specs=ROBUSTNESS_SPECS_PER_TICK,
                     min_block=max(1, int(round(ROBUSTNESS_BLOCK / self.ts))))
         final = feed.prefix.evaluated == self.mission.timing.steps + 1
-        if feed.count > 0 and ((final and not self._robustness_final)
-                               or self._due(("*", "robustness"), clock, ROBUSTNESS_PERIOD)):
+        # nothing evaluated yet (k = -1): no robustness message
+        if feed.count > 0 and feed.prefix.evaluated > 0 and (
+                (final and not self._robustness_final)
+                or self._due(("*", "robustness"), clock, ROBUSTNESS_PERIOD)):
             self._robustness_final = final
             body = feed.summary()
             if body != self._robustness_body:

@@ -27,7 +27,7 @@ topic                               encoding    content
                                                 LOCAL_POSITION_NED): t, position, velocity,
                                                 position_ned, velocity_ned, roll, pitch, yaw,
                                                 mode, armed, offboard, landed, battery_voltage,
-                                                battery_remaining, estimator_ok
+                                                battery_remaining_pct (0-100), estimator_ok
 ``/vehicles/<id>/pose``             protobuf    ``foxglove.PoseInFrame`` (frame ``world``: mission
                                                 ENU, the frame of the plan's scene)
 ``/vehicles/<id>/fix``              protobuf    ``foxglove.LocationFix`` (GLOBAL_POSITION_INT)

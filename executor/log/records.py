@@ -45,8 +45,11 @@ def default_log_path(directory: str | Path = ".") -> Path:
 
 
 def json_schema(name: str) -> bytes:
-    """The (permissive) JSON schema written for a JSON channel named ``name``."""
-    return json.dumps({"type": "object", "title": name}).encode()
+    """The JSON Schema written for a JSON channel named ``name`` (:mod:`executor.log.schemas`:
+    generated from the topic's model)."""
+    from executor.log.schemas import json_schema as from_model
+
+    return from_model(name)
 
 
 # ---- message bodies shared by the flight log and the live view --------------------------------
@@ -55,6 +58,8 @@ def state_payload(state: Any, t: float) -> dict[str, Any]:
     """``/vehicles/<id>/state`` body: the vehicle state (mission ENU) at executor time ``t``."""
     payload = state.as_dict()
     payload.pop("link", None)  # on /vehicles/<id>/link at 1 Hz
+    remaining = payload.pop("battery_remaining", None)  # a fraction in the vehicle layer
+    payload["battery_remaining_pct"] = None if remaining is None else 100.0 * float(remaining)
     payload["t"] = t
     return payload
 
