@@ -31,6 +31,9 @@ EPHEMERAL_LOOPBACK = "tcp/127.0.0.1:0"
 DEFAULT_TLS_ENDPOINT = f"tls/127.0.0.1:{DEFAULT_PORT}"
 EPHEMERAL_TLS_LOOPBACK = "tls/127.0.0.1:0"
 WILDCARD = "*"
+# the key chunk of fleet-wide events (stlfleet/<mission>/fleet.all/events): vehicle ids have no
+# "." (planning.mission.VEHICLE_ID_PATTERN), so this is never a vehicle's
+FLEET = "fleet.all"
 # zenoh drops (reassembled) messages larger than this before they reach Python at all
 ZENOH_MAX_MESSAGE_BYTES = MAX_ANY_PAYLOAD_BYTES + 64 * 1024
 # bounded bookkeeping, whatever keys a flood invents
