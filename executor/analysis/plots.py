@@ -6,8 +6,8 @@
   drone's bounds;
 - ``mutual_distance.png``: ||p_d − p_m|| per pair with Γ_dis;
 - ``blade_distance.png``: stand-off n·(p − s) during each sweep with the band Γ_bla ± ε;
-- ``robustness.png``: robustness signals of the obstacle and distance specifications over time
-  (basic and, when the mission has weights, weighted).
+- ``robustness.png``: the robustness signal of every sub-specification category over time
+  (basic and, when the mission has weights, weighted on a second axis of its own).
 """
 
 from __future__ import annotations
@@ -54,18 +54,31 @@ def plot_scene(
     for obstacle in mission.obstacles:
         ax.add_collection3d(Poly3DCollection(_box_faces(obstacle), facecolor="0.6", alpha=0.35,
                                              edgecolor="0.3", linewidth=0.4))
+    from matplotlib.patches import Patch
+
+    legend_extra = []
+    if mission.obstacles:
+        legend_extra.append(Patch(facecolor="0.6", alpha=0.35, edgecolor="0.3",
+                                  label="obstacle"))
     for target in mission.targets:
         ax.add_collection3d(Poly3DCollection(_box_faces(target), facecolor="tab:blue",
                                              alpha=0.08, edgecolor="tab:blue", linewidth=0.4))
         ax.text(*target.center, target.id, color="tab:blue", fontsize=7)
+    if mission.targets:
+        legend_extra.append(Patch(facecolor="tab:blue", alpha=0.15, edgecolor="tab:blue",
+                                  label="target area"))
+    first_side = True
     for blade in mission.blades:
         for side in blade.sides:
             pts = np.array([side.leading_edge, side.rotor_shaft])
-            ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], color="tab:green", s=25, marker="D")
+            ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], color="tab:green", s=25, marker="D",
+                       label="blade extreme points" if first_side else None)
+            first_side = False
     for i, vid in enumerate(mission.vehicle_ids):
         color = _color(i)
         home = mission.vehicle(vid).home
-        ax.scatter(*home.center, color="magenta", s=30, marker="s")
+        ax.scatter(*home.center, color="magenta", s=30, marker="s",
+                   label="home" if i == 0 else None)
         if vid in planned:
             p = planned[vid].p
             ax.plot(p[:, 0], p[:, 1], p[:, 2], "--", color=color, linewidth=1, alpha=0.8,
@@ -83,7 +96,8 @@ def plot_scene(
     ax.set_ylabel("y north [m]")
     ax.set_zlabel("z up [m]")
     ax.set_title(f"{mission.name}: {'planned and ' if planned else ''}{flown_label} paths")
-    ax.legend(loc="upper left", fontsize=7)
+    handles, _labels = ax.get_legend_handles_labels()
+    ax.legend(handles=handles + legend_extra, loc="upper left", fontsize=7)
     return _save(fig, path)
 
 
@@ -171,15 +185,25 @@ def plot_blade_distance(
 def plot_robustness_profiles(
     times: np.ndarray, profiles: Mapping[str, np.ndarray], path: Path, title: str
 ) -> Path:
-    fig, ax = plt.subplots(figsize=(8, 4))
-    for i, (name, rho) in enumerate(profiles.items()):
-        ax.plot(times[: len(rho)], rho, color=_color(i), label=name)
-    ax.axhline(0.0, color="k", linewidth=0.8)
-    ax.set_xlabel("mission time [s]")
-    ax.set_ylabel("robustness [m]")
-    ax.set_title(title)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    """One curve per category; the weighted ones (``"… (weighted)"``) on a second axis below,
+    since weight × metres is not metres (same colour per category on both)."""
+    basic = {k: v for k, v in profiles.items() if not k.endswith(" (weighted)")}
+    weighted = {k: v for k, v in profiles.items() if k.endswith(" (weighted)")}
+    rows = 2 if weighted else 1
+    fig, axes = plt.subplots(rows, 1, figsize=(8, 4 * rows), sharex=True, squeeze=False)
+    colors = {name: _color(i) for i, name in enumerate(basic)}
+    for ax, group, unit in ((axes[0, 0], basic, "robustness [m]"),
+                            *(((axes[1, 0], weighted, "weighted robustness [weight·m]"),)
+                              if weighted else ())):
+        for i, (name, rho) in enumerate(group.items()):
+            base = name.removesuffix(" (weighted)")
+            ax.plot(times[: len(rho)], rho, color=colors.get(base, _color(i)), label=name)
+        ax.axhline(0.0, color="k", linewidth=0.8)
+        ax.set_ylabel(unit)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, ncol=3)
+    axes[-1, 0].set_xlabel("mission time [s]")
+    axes[0, 0].set_title(title)
     return _save(fig, path)
 
 

@@ -234,13 +234,16 @@ def write_plots(analysis: Analysis, directory: Path) -> list[Path]:
     if profiles:
         written.append(plots.plot_robustness_profiles(
             times, profiles, directory / "robustness.png",
-            "robustness of the obstacle and distance specifications over time"))
+            "robustness of every specification over time (inside its temporal operator)"))
     return written
 
 
 def robustness_profiles(analysis: Analysis) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """ρ(t_k) of the obstacle and mutual-distance specs (inside their □), per category; with
-    mission weights, the weighted signals too (the paper's Fig. 9 basic vs weighted)."""
+    """ρ(t_k) of every sub-specification's body (inside its □ or ◇), the minimum per category
+    (``ws``, ``obs``, ``dis``, ``tr``, ``bla``, ``hm``: a failing home hold is on it too); with
+    mission weights, the weighted signals too, keyed ``"<cat> (weighted)"`` (the paper's Fig. 9
+    basic vs weighted; plotted on their own axis, their unit is the weight's times metres)."""
+    from planning.specs import CATEGORIES
     from planning.stl.exact import ExactEvaluator
 
     mission = analysis.mission
@@ -257,14 +260,14 @@ def robustness_profiles(analysis: Analysis) -> tuple[np.ndarray, dict[str, np.nd
         weight_sets.append((True, " (weighted)"))
     for weighted, suffix in weight_sets:
         evaluator = ExactEvaluator(signals, weighted)
-        for category in ("obs", "dis"):
+        for category in CATEGORIES:
             members = spec.category(category)
             if not members:
                 continue
             inner = [getattr(s.formula, "child", s.formula) for s in members]
             values = np.min([evaluator.values(f, 0, n - 1) for f in inner], axis=0)
             if weighted:
-                values = values * getattr(mission.weights, category)
+                values = values * getattr(mission.weights, category, 1.0)
             profiles[f"{category}{suffix}"] = values
     return np.arange(n) * mission.ts, profiles
 
