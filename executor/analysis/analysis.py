@@ -173,6 +173,10 @@ class Analysis:
     # vehicles whose simulation could not keep its speed-up (a mock that slipped): what it
     # said. The flight then did not run as commanded in time: the verdict is no measurement
     slipped: dict[str, str] = field(default_factory=dict)
+    # the flight's bring-down: the least distance between any two vehicles while they held
+    # and landed (the flight's ``landing_separation`` event: separation Γ_dis m, min_m, ok,
+    # pairs), None when the log has none
+    landing_separation: dict[str, Any] | None = None
     # a plan: every reason ``fly`` would refuse to fly it (the plan gate), empty if none
     refusals: list[str] = field(default_factory=list)
 
@@ -237,6 +241,7 @@ class Analysis:
             "interrupted_at_s": self.interrupted_at,
             "slipped": dict(self.slipped),
             "refusals": list(self.refusals),
+            "landing_separation": self.landing_separation,
             "horizon_flown_s": self.horizon_flown,
             "satisfied": self.satisfied,
             "robustness": _finite(self.robustness),
@@ -544,6 +549,18 @@ def simulation_slips(log: Any) -> dict[str, str]:
     return out
 
 
+def landing_separation(log: Any) -> dict[str, Any] | None:
+    """The fields of the log's last ``landing_separation`` event (the bring-down's least
+    pairwise distance against Γ_dis), or None."""
+    events = [e for e in log.events if e.kind == "landing_separation"]
+    if not events:
+        return None
+    e = events[-1]
+    out = {k: e.fields.get(k) for k in ("separation", "min_m", "ok", "pairs")}
+    out["text"] = e.text
+    return out
+
+
 def _events_summary(log: Any) -> tuple[list[Replan], list[dict[str, Any]], list[dict[str, Any]]]:
     replans: list[Replan] = []
     losses: list[dict[str, Any]] = []
@@ -654,4 +671,5 @@ def analyze_file(path: str | Path) -> Analysis:
     analysis.replans, analysis.losses, analysis.failsafes = _events_summary(log)
     analysis.links = _link_summary(log)
     analysis.slipped = simulation_slips(log)
+    analysis.landing_separation = landing_separation(log)
     return analysis

@@ -208,6 +208,16 @@ def print_report(analysis: Analysis, console: Console | None = None) -> None:
                       soft_wrap=True)
     if note:
         console.print(f"[bold red]{escape(note)}[/]", soft_wrap=True)
+    sep = analysis.landing_separation
+    if sep is not None and sep.get("min_m") is not None:
+        closest = min(sep.get("pairs") or [{}], key=lambda r: r.get("min_m", float("inf")))
+        where = (f" ({closest.get('a')}–{closest.get('b')}"
+                 + (f" at t = {closest['t']:.2f} s" if closest.get("t") is not None else "")
+                 + ")") if closest.get("a") else ""
+        style = "green" if sep.get("ok") else "bold red"
+        console.print(f"landing: least separation [{style}]{sep['min_m']:.2f} m[/]{where} "
+                      f"against Γ_dis {sep.get('separation'):g} m: "
+                      f"[{style}]{'ok' if sep.get('ok') else 'closer than Γ_dis'}[/]")
     for table in tables(analysis):
         console.print(table)
 

@@ -105,3 +105,36 @@ def test_a_slipping_simulation_is_named_in_the_verdict(tmp_path: Path, turbine_p
 def test_a_flight_that_kept_its_speedup_is_a_measurement(tmp_path: Path, turbine_plan) -> None:
     a = analyze_file(_flight_with_slip(tmp_path / "flight.mcap", turbine_plan, None))
     assert a.measured and a.slipped == {} and a.satisfied
+
+
+def test_the_landing_separation_event_is_shown(tmp_path: Path, turbine_plan, capsys) -> None:
+    # the flight's event at the end of the bring-down (executor.flight.separated)
+    path2 = _flight_with_separation(tmp_path / "sep2.mcap", turbine_plan)
+    a = analyze_file(path2)
+    assert a.landing_separation is not None and a.landing_separation["min_m"] == 0.8
+    assert a.landing_separation["ok"] is False
+    assert main(["analyze", str(path2)]) in (0, 1)
+    out = capsys.readouterr().out
+    assert "landing: least separation 0.80 m (uav1–uav2 at t = 14.20 s)" in out
+    assert "closer than Γ_dis" in out
+
+
+def _flight_with_separation(path: Path, plan) -> Path:
+    from executor.log.flightlog import FlightLogWriter
+    from vehicles.state import VehicleState
+
+    mission = plan.mission
+    with FlightLogWriter(path) as w:
+        w.meta(mission=mission.name, vehicles=mission.vehicle_ids)
+        w.plan(plan)
+        w.event("mission_start", "go", t_mission=0.0, clock_offset=0.0)
+        for k in range(mission.timing.steps + 1):
+            for vid, tr in plan.trajectories.items():
+                w.state(vid, VehicleState(vid, position=tr.p[k], velocity=tr.v[k],
+                                          mode="OFFBOARD", armed=True), k * mission.ts)
+        w.event("landing_separation", "landing separation: least 0.80 m (uav1–uav2 at t = "
+                "14.20 s); Γ_dis 1 m: closer than Γ_dis", level="error", separation=1.0,
+                min_m=0.8, ok=False, vehicles=list(mission.vehicle_ids),
+                pairs=[{"a": "uav1", "b": "uav2", "min_m": 0.8, "clock": 20.2, "t": 14.2},
+                       {"a": "uav1", "b": "uav3", "min_m": 2.1, "clock": 19.0, "t": 13.0}])
+    return path
