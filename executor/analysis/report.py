@@ -49,7 +49,8 @@ def _verdict_color(analysis: Analysis) -> str:
 
 
 def tables(analysis: Analysis) -> list[Table]:
-    """The report as rich tables (also used for the HTML page)."""
+    """The report as rich tables (also used for the HTML page). One function that reads as
+    the report does, table after table, so that the order on screen is the order here."""
     out: list[Table] = []
     specs = Table(title=_title("STL robustness per sub-specification (exact, metres)"))
     for col in ("spec", "flown" if analysis.kind == "flight" else "plan", "worst at [s]",

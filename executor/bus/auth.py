@@ -133,6 +133,8 @@ def create_bus_credentials(
     for ``days`` from now, CN = the name, SANs ``localhost``/``127.0.0.1``/``::1``, the name and
     ``hosts``. Refuses (``ValueError``, one line) to overwrite any existing file; nothing is
     written then. Returns the written paths.
+
+    One function: the CA key exists only inside it and is discarded when it returns.
     """
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes, serialization

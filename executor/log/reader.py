@@ -204,7 +204,9 @@ _BATCHED = frozenset(("state", "setpoint"))  # most of them: one json.loads for 
 
 
 def read_flight_log(path: str | Path) -> FlightLog:
-    """Read a flight log with a non-seeking reader (works on a truncated file)."""
+    """Read a flight log with a non-seeking reader (works on a truncated file). One pass over
+    the records in file order, kept in one function: splitting the per-topic branches would
+    add a call per record to the hot loop (tens of thousands per flight)."""
     path = Path(path)
     raw: dict[str, dict[str, list[Any]]] = defaultdict(lambda: defaultdict(list))
     counts: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))

@@ -43,6 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Run the router until Ctrl-C. One function, read top to bottom as the command runs:
+    every option checked (one line, exit 2) before the router opens, then the wait."""
     from executor.bus.auth import bus_security_from_args
     from executor.bus.bus import (
         BusError,

@@ -103,6 +103,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Plan, dry-run and analyse in sequence. One function, since it is the demo's script:
+    each stage is the same ``main([...])`` a user would type, in the order they run."""
     from rich.console import Console
 
     from executor.cli.main import main

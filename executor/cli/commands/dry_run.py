@@ -328,6 +328,9 @@ def check_mock_args(items: list[str]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Start the plan's mocks and fly it. One function so that every input is visibly
+    checked (one line, exit 2) before the first mock starts, and the mocks stop on every
+    path out (the ``finally``)."""
     from rich.console import Console
     from rich.markup import escape
 

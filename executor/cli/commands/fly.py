@@ -400,6 +400,8 @@ def fly(plan: Any, args: argparse.Namespace, urls: dict[str, str] | None = None,
     ``after(result, flight)`` runs after the flight, before the verdict (the dry run asks its
     mocks for their end state there) and may return an extra problem line. ``signing``: each
     vehicle's :class:`vehicles.signing.SigningConfig` (:func:`signing_from_args`).
+    One function, the flight's script in order (open, attach, fly, report, verdict), so that
+    every resource it opens is visibly closed on every path out.
     """
     from rich.console import Console
 
