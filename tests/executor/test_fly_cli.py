@@ -56,14 +56,17 @@ def test_dry_run_faults_file_missing(plan_file: Path, capsys) -> None:
 def test_dry_run_flies_the_plan_file_and_exits_0_when_satisfied(tmp_path: Path,
                                                                  capsys) -> None:
     """The zero-setup path: mocks from the plan, fly, stop them; a flight that satisfies its
-    specification (a mission without tasks, flown by hover plans) ends SATISFIED, exit 0."""
+    specification (a mission without tasks, flown by hover plans) ends SATISFIED, exit 0 —
+    unless the machine could not keep the mocks at x5: then the output says the simulation
+    slipped and the exit code is 1 (the verdict is not a measurement)."""
     plan = out_and_back_plan(taskless(mission_on_ports(16296)))
     path = write_plan(plan, tmp_path / "plan.mcap")
     log = tmp_path / "flight.mcap"
     code = main(["dry-run", str(path), "--speedup", "5", "--no-tui", "--log", str(log),
                  "--lost-timeout", "5"])
     out = capsys.readouterr().out
-    assert code == 0, out
+    slipped = "the simulation slipped" in " ".join(out.split())
+    assert code == (1 if slipped else 0), out
     assert "OK (done)" in out and log.exists()
     assert "verdict: SATISFIED" in out
     assert out.count("mock end state:") == 3 and "armed," not in out.replace("disarmed,", "")

@@ -144,7 +144,8 @@ def _print_tables(console: Any, plan: Any, summary: dict[str, Any], output: Path
     from rich.table import Table
 
     mission = plan.mission
-    if quiet:
+    if quiet:  # no tables: the MILP's one line and the verdict
+        _print_milp_line(console, plan, summary)
         _print_verdict(console, plan, summary, output)
         return
     routes = Table(title="Assignment (from the optimised trajectories)")
@@ -172,6 +173,18 @@ def _print_tables(console: Any, plan: Any, summary: dict[str, Any], output: Path
         style = "green" if value > 0 else "bold red"
         specs.add_row(name, f"[{style}]{value:+.3f}[/]")
     console.print(specs)
+    _print_milp_line(console, plan, summary)
+    times = summary["times_s"]
+    console.print(
+        f"times: MILP {times.get('milp', 0):.2f} s · build {times.get('build', 0):.2f} s · solve "
+        f"{times.get('solve', 0):.2f} s ({summary['iterations']} it., {summary['ipopt_status']})"
+        f" · total {times.get('total', 0):.2f} s")
+    _print_verdict(console, plan, summary, output)
+
+
+def _print_milp_line(console: Any, plan: Any, summary: dict[str, Any]) -> None:
+    """The MILP's status, objective, bound, gap, nodes, time and makespan on one line."""
+    mission = plan.mission
     times = summary["times_s"]
     milp = summary.get("milp")
     if milp:
@@ -187,11 +200,6 @@ def _print_tables(console: Any, plan: Any, summary: dict[str, Any], output: Path
         if not plan.feasible:  # the rest-to-rest route times explain a missed deadline
             for warning in milp.get("warnings") or []:
                 console.print(f"[yellow]MILP: {warning}[/]")
-    console.print(
-        f"times: MILP {times.get('milp', 0):.2f} s · build {times.get('build', 0):.2f} s · solve "
-        f"{times.get('solve', 0):.2f} s ({summary['iterations']} it., {summary['ipopt_status']})"
-        f" · total {times.get('total', 0):.2f} s")
-    _print_verdict(console, plan, summary, output)
 
 
 def _print_verdict(console: Any, plan: Any, summary: dict[str, Any], output: Path | None) -> None:
