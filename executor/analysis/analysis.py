@@ -539,10 +539,15 @@ def reference_tracks(mission: Mission, log: Any) -> dict[str, VehicleTrajectory]
 SLIP_MARKERS = ("SIM_SLIP", "cannot keep up with speedup")
 
 
-def simulation_slips(log: Any) -> dict[str, str]:
-    """{vehicle: the last slip report} from the log's STATUSTEXT events (:data:`SLIP_MARKERS`)."""
+def simulation_slips(log: Any, horizon: float | None = None) -> dict[str, str]:
+    """{vehicle: the last slip report} from the log's STATUSTEXT events (:data:`SLIP_MARKERS`)
+    sent during the mission (mission time 0 … ``horizon`` + 1 s; a slip while booting, arming
+    or landing does not touch the verdict, which judges the mission); every one without
+    ``horizon``."""
     out: dict[str, str] = {}
     for e in log.events:
+        if horizon is not None and not (0.0 <= e.t <= horizon + 1.0):
+            continue
         if e.kind == "statustext" and e.vehicle and any(m in e.text for m in SLIP_MARKERS):
             text = e.text.split(": ", 1)[1] if e.text.startswith(f"{e.vehicle}: ") else e.text
             out[e.vehicle] = text
@@ -670,6 +675,6 @@ def analyze_file(path: str | Path) -> Analysis:
     analysis.drag = drag_summaries(log, plan.mission.horizon if t_int is None else t_int)
     analysis.replans, analysis.losses, analysis.failsafes = _events_summary(log)
     analysis.links = _link_summary(log)
-    analysis.slipped = simulation_slips(log)
+    analysis.slipped = simulation_slips(log, plan.mission.horizon)
     analysis.landing_separation = landing_separation(log)
     return analysis

@@ -138,3 +138,18 @@ def _flight_with_separation(path: Path, plan) -> Path:
                 pairs=[{"a": "uav1", "b": "uav2", "min_m": 0.8, "clock": 20.2, "t": 14.2},
                        {"a": "uav1", "b": "uav3", "min_m": 2.1, "clock": 19.0, "t": 13.0}])
     return path
+
+
+def test_a_slip_before_the_mission_does_not_touch_the_verdict(tmp_path: Path,
+                                                              turbine_plan) -> None:
+    from executor.analysis.analysis import simulation_slips
+    from executor.log.flightlog import read_flight_log
+
+    path = _flight_with_slip(tmp_path / "flight.mcap", turbine_plan, None)
+    log = read_flight_log(path)
+    from executor.log.flightlog import FlightEvent
+
+    log.events.append(FlightEvent(-3.0, "statustext", "warning", "uav2",
+                                  "uav2: SIM_SLIP speedup 4 behind 0.80 s"))
+    assert simulation_slips(log, turbine_plan.mission.horizon) == {}
+    assert simulation_slips(log) == {"uav2": "SIM_SLIP speedup 4 behind 0.80 s"}

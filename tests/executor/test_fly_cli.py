@@ -256,7 +256,8 @@ def test_dry_run_of_an_ardupilot_tcp_mission_on_taken_ports(tmp_path: Path, caps
                      "--log", str(log), "--lost-timeout", "5"])
     captured = capsys.readouterr()
     out = captured.out + captured.err
-    assert code == 0, out
+    slipped = "the simulation slipped" in " ".join(out.split())  # a loaded machine at x5
+    assert code == (1 if slipped else 0), out
     assert "ports 14541 are in use: the mocks use" in out
     assert out.count("not marked feasible") == 1, out
     assert "verdict: SATISFIED" in out

@@ -394,7 +394,9 @@ def run(args: argparse.Namespace) -> int:
         for vid, lines in fleet.console_lines().items():
             for line in lines:
                 console.print(f"[dim]mock {vid}: {escape(line)}[/]")
-            if any(m in line for line in lines for m in SLIP_MARKERS):
+            # the mock's console line without a time (older mocks); one that reports SIM_SLIP
+            # also sends it as a STATUSTEXT, which the verdict judges by its mission time
+            if any("cannot keep up" in line and SLIP_MARKERS[0] not in line for line in lines):
                 slipped.append(vid)
         bad = [vid for vid, s in states.items() if not s.safe]
         problems = [f"mocks not disarmed on the ground: {', '.join(bad)}"] if bad else []
