@@ -4,7 +4,8 @@ The flown tracks of a flight log (mission ENU, telemetry times) are resampled on
 grid t_k = k·Ts, k = 0..N' (N' = N, or the last sample flown when the log is truncated), and the
 mission's formula φ (eq. 2, :mod:`planning.specs`) is evaluated on them with the EXACT robustness
 semantics, overall and per sub-specification, next to the plan's values. Acceleration, which
-telemetry does not carry, is dv/dt by central differences.
+telemetry does not carry, is the derivative of the estimated velocity through a Savitzky-Golay
+filter matched to the vehicles' bandwidth (:data:`executor.analysis.metrics.ACCEL_METHOD`).
 
 Task service is :mod:`planning.task_service` (the one definition the monitor uses too): a unit
 is served by the first drone whose run of samples inside it reaches its dwell / sweep time on
@@ -169,10 +170,33 @@ class Analysis:
     # interrupt asked for, not the plan): INTERRUPTED, neither SATISFIED nor VIOLATED
     interrupted_at: float | None = None
     drag: list[DragSummary] = field(default_factory=list)  # per vehicle with a drag topic
+    # vehicles whose simulation could not keep its speed-up (a mock that slipped): what it
+    # said. The flight then did not run as commanded in time: the verdict is no measurement
+    slipped: dict[str, str] = field(default_factory=dict)
+    # the flight's bring-down: the least distance between any two vehicles while they held
+    # and landed (the flight's ``landing_separation`` event: separation Γ_dis m, min_m, ok,
+    # pairs), None when the log has none
+    landing_separation: dict[str, Any] | None = None
+    # a plan: every reason ``fly`` would refuse to fly it (the plan gate), empty if none
+    refusals: list[str] = field(default_factory=list)
+
+    @property
+    def measured(self) -> bool:
+        """False when a simulated vehicle slipped: the figures are not a measurement."""
+        return not self.slipped
+
+    def slip_note(self) -> str | None:
+        """``not a measurement: the simulation slipped (uav3: …)``, or None."""
+        if not self.slipped:
+            return None
+        what = "; ".join(f"{vid}: {text}" for vid, text in sorted(self.slipped.items()))
+        return (f"not a measurement: the simulation slipped ({what}); fly again at a lower "
+                "--speedup")
 
     @property
     def satisfied(self) -> bool:
-        return (not self.truncated) and self.robustness > 0 and all(t.done for t in self.tasks)
+        return ((not self.truncated) and self.robustness > 0 and all(t.done for t in self.tasks)
+                and not self.refusals)
 
     @property
     def verdict(self) -> str:
@@ -215,6 +239,9 @@ class Analysis:
             "verdict": self.verdict,
             "truncated": self.truncated,
             "interrupted_at_s": self.interrupted_at,
+            "slipped": dict(self.slipped),
+            "refusals": list(self.refusals),
+            "landing_separation": self.landing_separation,
             "horizon_flown_s": self.horizon_flown,
             "satisfied": self.satisfied,
             "robustness": _finite(self.robustness),
@@ -325,7 +352,8 @@ def analyze_tracks(
         weighted_robustness=weighted,
         specs=_spec_results(spec, flown_p, planned_p),
         tasks=task_service(mission, flown_all),
-        safety=safety_metrics(mission, flown_all, assignment, planned or None, reference or None),
+        safety=safety_metrics(mission, flown_all, assignment, planned or None, reference or None,
+                              flown=kind == "flight"),
         flown=flown_all,
         planned=planned,
         assignment=assignment,
@@ -369,10 +397,30 @@ def _head(track: VehicleTrajectory, n: int) -> VehicleTrajectory:
                              track.a[:n], track.yaw[:n])
 
 
+# plan gate checks whose failure means the file is not a usable plan at all (bad input, as
+# ``fly`` refuses it): a trajectory missing, empty, non-finite or whose time does not increase
+MALFORMED_PLAN_CHECKS = ("vehicles", "finite", "time", "mission")
+
+
 def analyze_plan(plan: Plan, source: str) -> Analysis:
-    """A plan analysed as if flown perfectly (flown = planned)."""
-    return analyze_tracks(plan.mission, dict(plan.trajectories), dict(plan.trajectories),
-                          plan.assignment, source=source, kind="plan")
+    """A plan analysed as if flown perfectly (flown = planned), after the checks ``fly``
+    applies before flying it (:func:`executor.flight.plan_gate.check_plan`): a malformed plan
+    (:data:`MALFORMED_PLAN_CHECKS`) raises :class:`AnalysisError` (bad input), any other
+    reason ``fly`` would refuse it for (marked infeasible, outside the workspace or its home
+    box, faster than the mission's limits) is in :attr:`Analysis.refusals` and the plan is
+    not satisfied."""
+    from executor.flight.plan_gate import check_plan
+
+    gate = check_plan(plan)
+    malformed = [p.text for p in gate.problems if p.check in MALFORMED_PLAN_CHECKS]
+    if malformed:
+        more = f" (and {len(malformed) - 1} more)" if len(malformed) > 1 else ""
+        raise AnalysisError(f"{source}: trajectories: {malformed[0]}{more}; not a plan "
+                            "that can be analysed or flown")
+    analysis = analyze_tracks(plan.mission, dict(plan.trajectories), dict(plan.trajectories),
+                              plan.assignment, source=source, kind="plan")
+    analysis.refusals = [p.text for p in gate.problems]
+    return analysis
 
 
 def check_time_order(source: str, topic: str, t: np.ndarray) -> None:
@@ -486,6 +534,38 @@ def reference_tracks(mission: Mission, log: Any) -> dict[str, VehicleTrajectory]
     return out
 
 
+# what a simulated vehicle says when it cannot keep its speed-up: sitl_mock's STATUSTEXT
+# "SIM_SLIP speedup K behind S s" (and its older console line "cannot keep up with speedup")
+SLIP_MARKERS = ("SIM_SLIP", "cannot keep up with speedup")
+
+
+def simulation_slips(log: Any, horizon: float | None = None) -> dict[str, str]:
+    """{vehicle: the last slip report} from the log's STATUSTEXT events (:data:`SLIP_MARKERS`)
+    sent during the mission (mission time 0 … ``horizon`` + 1 s; a slip while booting, arming
+    or landing does not touch the verdict, which judges the mission); every one without
+    ``horizon``."""
+    out: dict[str, str] = {}
+    for e in log.events:
+        if horizon is not None and not (0.0 <= e.t <= horizon + 1.0):
+            continue
+        if e.kind == "statustext" and e.vehicle and any(m in e.text for m in SLIP_MARKERS):
+            text = e.text.split(": ", 1)[1] if e.text.startswith(f"{e.vehicle}: ") else e.text
+            out[e.vehicle] = text
+    return out
+
+
+def landing_separation(log: Any) -> dict[str, Any] | None:
+    """The fields of the log's last ``landing_separation`` event (the bring-down's least
+    pairwise distance against Γ_dis), or None."""
+    events = [e for e in log.events if e.kind == "landing_separation"]
+    if not events:
+        return None
+    e = events[-1]
+    out = {k: e.fields.get(k) for k in ("separation", "min_m", "ok", "pairs")}
+    out["text"] = e.text
+    return out
+
+
 def _events_summary(log: Any) -> tuple[list[Replan], list[dict[str, Any]], list[dict[str, Any]]]:
     replans: list[Replan] = []
     losses: list[dict[str, Any]] = []
@@ -555,7 +635,8 @@ def _link_summary(log: Any) -> list[LinkSummary]:
 
 def analyze_file(path: str | Path) -> Analysis:
     """Analyse a flight log or a plan file (``executor analyze``)."""
-    from executor.cli.options import InputError, input_file
+    from executor.errors import InputError
+    from executor.files import input_file
     from executor.log.flightlog import read_flight_log
     from planning.plan_io import PlanFileError, read_plan
 
@@ -594,4 +675,6 @@ def analyze_file(path: str | Path) -> Analysis:
     analysis.drag = drag_summaries(log, plan.mission.horizon if t_int is None else t_int)
     analysis.replans, analysis.losses, analysis.failsafes = _events_summary(log)
     analysis.links = _link_summary(log)
+    analysis.slipped = simulation_slips(log, plan.mission.horizon)
+    analysis.landing_separation = landing_separation(log)
     return analysis

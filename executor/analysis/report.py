@@ -49,7 +49,8 @@ def _verdict_color(analysis: Analysis) -> str:
 
 
 def tables(analysis: Analysis) -> list[Table]:
-    """The report as rich tables (also used for the HTML page)."""
+    """The report as rich tables (also used for the HTML page). One function that reads as
+    the report does, table after table, so that the order on screen is the order here."""
     out: list[Table] = []
     specs = Table(title=_title("STL robustness per sub-specification (exact, metres)"))
     for col in ("spec", "flown" if analysis.kind == "flight" else "plan", "worst at [s]",
@@ -114,8 +115,12 @@ def tables(analysis: Analysis) -> list[Table]:
         if analysis.drag:
             out.append(_drag_table(analysis))
 
-    limits = Table(title=_title("Limits per axis: min..max against the bounds (v [m/s], a [m/s²]; "
-                         "ok within a tolerance for catching up the tracking error, see --json)"))
+    method = next((u.accel_method for u in analysis.safety.limits
+                   if u.accel_method != "planned"), None)
+    limits = Table(title=_title(
+        "Limits per axis: min..max against the bounds (v [m/s], a [m/s²]; ok within a tolerance "
+        "for catching up the tracking error, see --json)"
+        + (f"; flown a: {method}" if method else "")))
     for col in ("drone", "", "x", "y", "z", "bounds x / y / z", "use", "ok"):
         limits.add_column(escape(col), justify="left" if col in ("drone", "") else "right")
     for u in analysis.safety.limits:
@@ -196,6 +201,24 @@ def print_report(analysis: Analysis, console: Console | None = None) -> None:
     if analysis.weighted_robustness is not None:
         line += f", weighted ^wρ = {_fmt(analysis.weighted_robustness)}"
     console.print(line)
+    note = analysis.slip_note()
+    if analysis.refusals:
+        shown = "; ".join(analysis.refusals[:4]) + (
+            f" and {len(analysis.refusals) - 4} more" if len(analysis.refusals) > 4 else "")
+        console.print(f"[bold red]fly would refuse this plan[/]: {escape(shown)}",
+                      soft_wrap=True)
+    if note:
+        console.print(f"[bold red]{escape(note)}[/]", soft_wrap=True)
+    sep = analysis.landing_separation
+    if sep is not None and sep.get("min_m") is not None:
+        closest = min(sep.get("pairs") or [{}], key=lambda r: r.get("min_m", float("inf")))
+        where = (f" ({closest.get('a')}–{closest.get('b')}"
+                 + (f" at t = {closest['t']:.2f} s" if closest.get("t") is not None else "")
+                 + ")") if closest.get("a") else ""
+        style = "green" if sep.get("ok") else "bold red"
+        console.print(f"landing: least separation [{style}]{sep['min_m']:.2f} m[/]{where} "
+                      f"against Γ_dis {sep.get('separation'):g} m: "
+                      f"[{style}]{'ok' if sep.get('ok') else 'closer than Γ_dis'}[/]")
     for table in tables(analysis):
         console.print(table)
 
@@ -222,13 +245,16 @@ def write_plots(analysis: Analysis, directory: Path) -> list[Path]:
     if profiles:
         written.append(plots.plot_robustness_profiles(
             times, profiles, directory / "robustness.png",
-            "robustness of the obstacle and distance specifications over time"))
+            "robustness of every specification over time (inside its temporal operator)"))
     return written
 
 
 def robustness_profiles(analysis: Analysis) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """ρ(t_k) of the obstacle and mutual-distance specs (inside their □), per category; with
-    mission weights, the weighted signals too (the paper's Fig. 9 basic vs weighted)."""
+    """ρ(t_k) of every sub-specification's body (inside its □ or ◇), the minimum per category
+    (``ws``, ``obs``, ``dis``, ``tr``, ``bla``, ``hm``: a failing home hold is on it too); with
+    mission weights, the weighted signals too, keyed ``"<cat> (weighted)"`` (the paper's Fig. 9
+    basic vs weighted; plotted on their own axis, their unit is the weight's times metres)."""
+    from planning.specs import CATEGORIES
     from planning.stl.exact import ExactEvaluator
 
     mission = analysis.mission
@@ -245,14 +271,14 @@ def robustness_profiles(analysis: Analysis) -> tuple[np.ndarray, dict[str, np.nd
         weight_sets.append((True, " (weighted)"))
     for weighted, suffix in weight_sets:
         evaluator = ExactEvaluator(signals, weighted)
-        for category in ("obs", "dis"):
+        for category in CATEGORIES:
             members = spec.category(category)
             if not members:
                 continue
             inner = [getattr(s.formula, "child", s.formula) for s in members]
             values = np.min([evaluator.values(f, 0, n - 1) for f in inner], axis=0)
             if weighted:
-                values = values * getattr(mission.weights, category)
+                values = values * getattr(mission.weights, category, 1.0)
             profiles[f"{category}{suffix}"] = values
     return np.arange(n) * mission.ts, profiles
 

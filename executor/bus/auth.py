@@ -133,6 +133,8 @@ def create_bus_credentials(
     for ``days`` from now, CN = the name, SANs ``localhost``/``127.0.0.1``/``::1``, the name and
     ``hosts``. Refuses (``ValueError``, one line) to overwrite any existing file; nothing is
     written then. Returns the written paths.
+
+    One function: the CA key exists only inside it and is discarded when it returns.
     """
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes, serialization
@@ -468,9 +470,9 @@ def bus_security_from_args(args: argparse.Namespace,
                            default_name: str = "station") -> BusSecurity | None:
     """The :class:`BusSecurity` the flags ask for, ``None`` for the plain loopback bus.
 
-    Raises :class:`executor.cli.options.InputError` (one line naming the option and file).
+    Raises :class:`executor.errors.InputError` (one line naming the option and file).
     """
-    from executor.cli.options import InputError
+    from executor.errors import InputError
 
     directory = getattr(args, "bus_credentials", None)
     name = getattr(args, "bus_name", None)

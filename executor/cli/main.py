@@ -7,13 +7,15 @@ Heavy imports (CasADi, pymavlink, zenoh) happen inside ``run`` so ``executor --h
 What every command gets from here:
 
 * one-line argument errors and exit 2 (:class:`executor.cli.options.ArgumentParser`):
-  ``executor plan: --stop-at: 'x' is not a number`` — no usage block;
+  ``executor plan: error: --stop-at: 'x' is not a number`` — no usage block; every error
+  line of every command has that one form (:func:`executor.cli.options.error_line`);
 * ``-v``/``--verbose`` before or after the subcommand (``executor -v plan …`` and
   ``executor plan -v …`` add up); commands read ``args.verbose`` (an int, see
   :func:`executor.cli.options.verbosity`): 0 keeps solver banners and info logging off;
 * logging configured once (:func:`setup_logging`): one handler on the root logger writing to
   the *current* ``sys.stderr`` (so a rich ``Live`` view, which redirects it, stays intact),
-  each distinct warning printed once, and the flight's events — which the live view or the
+  each distinct warning printed once as ``warning: text`` (no date, logger or source
+  location: those come with ``-v``), and the flight's events — which the live view or the
   plain reporter already shows — not echoed a second time through logging unless ``-v``;
 * :class:`executor.cli.options.InputError` escaping a command becomes one line and exit 2; a
   closed stdout (``| head``) ends quietly; Ctrl-C exits 130.
@@ -60,6 +62,16 @@ def _command_modules() -> list:
 VERBOSE_HELP = "more output: solver banners and info logging (twice: debug)"
 
 
+def _version() -> str:
+    """The installed stlfleet's version (pyproject), or ``unknown`` from a bare checkout."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("stlfleet")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def _chosen_command(argv: Sequence[str], names: set[str]) -> str | None:
     """The subcommand named in ``argv`` (the first word that is not a top-level option)."""
     for word in argv:
@@ -77,6 +89,7 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
         description="stlfleet: plan, fly, monitor and replan multi-drone inspection missions.",
     )
     parser.add_argument("-v", "--verbose", action="count", default=0, help=VERBOSE_HELP)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     modules = _command_modules()
     chosen = None if argv is None else _chosen_command(argv, {m.NAME for m in modules})
@@ -139,6 +152,27 @@ class _NotAFlightEvent(logging.Filter):
         return not (record.name == "executor.flight.flight" and record.msg == "%s")
 
 
+class _UserFormatter(logging.Formatter):
+    """What a user reads (no ``-v``): ``warning: bus: …`` — no date, no logger name, no
+    source location, an exception as one line (its traceback with ``-v``)."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        text = " ".join(record.getMessage().split())
+        if record.exc_info and record.exc_info[1] is not None:
+            exc = record.exc_info[1]
+            text += f" ({type(exc).__name__}: {' '.join(str(exc).split())})"
+        return f"{record.levelname.lower()}: {text}"
+
+
+class _NotLibraryChatter(logging.Filter):
+    """Without ``-v``, the Foxglove server's own log (a client that fails the WebSocket
+    handshake, a client leaving) stays out of the flight's output; the live view reports
+    what matters itself."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not (record.name == "foxglove" or record.name.startswith("foxglove."))
+
+
 def setup_logging(verbose: int = 0) -> logging.Handler:
     """Configure logging once per process (calling it again only updates the level): warnings
     by default, info with ``-v``, debug with ``-vv``. Returns the handler."""
@@ -152,12 +186,14 @@ def setup_logging(verbose: int = 0) -> logging.Handler:
         root.addHandler(handler)
         logging.captureWarnings(True)  # warnings.warn → logging, through the same filters
     for f in list(handler.filters):
-        if isinstance(f, _NotAFlightEvent):
+        if isinstance(f, _NotAFlightEvent | _NotLibraryChatter):
             handler.removeFilter(f)
     if verbose <= 0:
         handler.addFilter(_NotAFlightEvent())
-    fmt = "%(levelname)s %(name)s: %(message)s"
-    handler.setFormatter(logging.Formatter(f"%(asctime)s {fmt}" if verbose > 0 else fmt))
+        handler.addFilter(_NotLibraryChatter())
+        handler.setFormatter(_UserFormatter())
+    else:
+        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
     root.setLevel(level)
     return handler
 
@@ -168,7 +204,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args, extra = parser.parse_known_args(argv)  # bad arguments: one line, SystemExit(2)
     if extra:  # name the subcommand whose arguments they were meant to be
         prog = f"{parser.prog} {args.command}" if getattr(args, "command", None) else parser.prog
-        parser.exit(EXIT_BAD_INPUT, f"{prog}: unrecognized arguments: {' '.join(extra)}\n")
+        parser.exit(EXIT_BAD_INPUT, f"{prog}: error: unrecognized arguments: {' '.join(extra)}\n")
     args.verbose = int(getattr(args, "verbose", 0) or 0) + int(
         getattr(args, "_sub_verbose", 0) or 0)
     setup_logging(args.verbose)
@@ -180,7 +216,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED
     except InputError as exc:
-        return report_bad_input(exc)
+        return report_bad_input(exc, f"executor {args.command}")
     except BrokenPipeError:  # stdout closed by the reader (e.g. `| head`): stop quietly
         try:
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

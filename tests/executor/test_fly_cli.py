@@ -44,7 +44,8 @@ def test_bad_url_in_connect(plan_file: Path, capsys) -> None:
         main(["fly", str(plan_file), "--connect", "uav1=http://x:1"])
     assert exc.value.code == 2
     line = _err(capsys)
-    assert line.startswith("executor fly: --connect: uav1: 'http://x:1': scheme 'http' "), line
+    assert line.startswith("executor fly: error: --connect: uav1: 'http://x:1': "
+                           "scheme 'http' "), line
 
 
 def test_dry_run_faults_file_missing(plan_file: Path, capsys) -> None:
@@ -55,14 +56,17 @@ def test_dry_run_faults_file_missing(plan_file: Path, capsys) -> None:
 def test_dry_run_flies_the_plan_file_and_exits_0_when_satisfied(tmp_path: Path,
                                                                  capsys) -> None:
     """The zero-setup path: mocks from the plan, fly, stop them; a flight that satisfies its
-    specification (a mission without tasks, flown by hover plans) ends SATISFIED, exit 0."""
+    specification (a mission without tasks, flown by hover plans) ends SATISFIED, exit 0 —
+    unless the machine could not keep the mocks at x5: then the output says the simulation
+    slipped and the exit code is 1 (the verdict is not a measurement)."""
     plan = out_and_back_plan(taskless(mission_on_ports(16296)))
     path = write_plan(plan, tmp_path / "plan.mcap")
     log = tmp_path / "flight.mcap"
     code = main(["dry-run", str(path), "--speedup", "5", "--no-tui", "--log", str(log),
                  "--lost-timeout", "5"])
     out = capsys.readouterr().out
-    assert code == 0, out
+    slipped = "the simulation slipped" in " ".join(out.split())
+    assert code == (1 if slipped else 0), out
     assert "OK (done)" in out and log.exists()
     assert "verdict: SATISFIED" in out
     assert out.count("mock end state:") == 3 and "armed," not in out.replace("disarmed,", "")
@@ -104,8 +108,9 @@ def test_option_ranges(plan_file: Path, capsys, command, argv, option) -> None:
         main([command, str(plan_file), *argv])
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
-    # the contract (executor.cli.options.ArgumentParser): one line `executor fly: OPTION: why`
-    assert len(err) == 1 and err[0].startswith(f"executor {command}: {option}: "), err
+    # the contract (executor.cli.options.ArgumentParser): one line
+    # `executor fly: error: OPTION: why`
+    assert len(err) == 1 and err[0].startswith(f"executor {command}: error: {option}: "), err
 
 
 def test_connect_timeout_has_help(capsys) -> None:
@@ -166,7 +171,8 @@ def test_bad_ipv6_url_in_connect(plan_file: Path, capsys) -> None:
         main(["fly", str(plan_file), "--connect", "uav1=udpin://[::1:1"])
     assert exc.value.code == 2
     line = _err(capsys)
-    assert line.startswith("executor fly: --connect: uav1: 'udpin://[::1:1': not a URL"), line
+    assert line.startswith("executor fly: error: --connect: uav1: 'udpin://[::1:1': "
+                           "not a URL"), line
 
 
 def test_a_port_in_use_is_bad_input(tmp_path: Path, capsys) -> None:
@@ -186,7 +192,8 @@ def test_an_unresolvable_host_is_bad_input(plan_file: Path, tmp_path: Path, caps
                  "uav3=udpout://nonexistent.invalid:14550", "--log", str(tmp_path / "f.mcap")])
     assert code == 2
     line = _err(capsys)
-    assert line.startswith("executor fly: error: --connect uav3: uav3: "), line
+    assert line.startswith("executor fly: error: --connect uav3: ") \
+        and "uav3: uav3" not in line, line
 
 
 def test_an_address_that_cannot_be_is_refused_when_parsed(plan_file: Path, capsys) -> None:
@@ -195,7 +202,7 @@ def test_an_address_that_cannot_be_is_refused_when_parsed(plan_file: Path, capsy
         main(["fly", str(plan_file), "--connect", "uav3=udpout://256.0.0.1:14550"])
     assert exc.value.code == 2
     line = _err(capsys)
-    assert line.startswith("executor fly: --connect: uav3: ") and "256.0.0.1" in line, line
+    assert line.startswith("executor fly: error: --connect: uav3: ") and "256.0.0.1" in line, line
 
 
 def test_dry_run_base_port_in_use_is_bad_input(plan_file: Path, capsys) -> None:
@@ -249,7 +256,8 @@ def test_dry_run_of_an_ardupilot_tcp_mission_on_taken_ports(tmp_path: Path, caps
                      "--log", str(log), "--lost-timeout", "5"])
     captured = capsys.readouterr()
     out = captured.out + captured.err
-    assert code == 0, out
+    slipped = "the simulation slipped" in " ".join(out.split())  # a loaded machine at x5
+    assert code == (1 if slipped else 0), out
     assert "ports 14541 are in use: the mocks use" in out
     assert out.count("not marked feasible") == 1, out
     assert "verdict: SATISFIED" in out

@@ -72,14 +72,14 @@ def write_gust(plan_path: Path, path: Path) -> tuple[Path, float] | None:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from executor.cli.commands.fly import MAX_SPEEDUP, speedup_type
+    from executor.cli.commands.fly import MAX_SPEEDUP, SUSTAINED, speedup_type
     from executor.cli.options import port
 
     parser.add_argument("--out", type=Path, default=Path("stlfleet-demo"),
                         help="output directory (default: ./stlfleet-demo)")
     parser.add_argument("--speedup", type=speedup_type, default=2.0,
                         help="simulated time per wall second for the dry run (default 2, at "
-                             f"most {MAX_SPEEDUP:g})")
+                             f"most {MAX_SPEEDUP:g}; {SUSTAINED})")
     parser.add_argument("--scenario", default="wind_turbine",
                         help="built-in scenario name (default wind_turbine)")
     parser.add_argument("--no-gust", action="store_true", help="fly without the gust")
@@ -103,6 +103,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Plan, dry-run and analyse in sequence. One function, since it is the demo's script:
+    each stage is the same ``main([...])`` a user would type, in the order they run."""
     from rich.console import Console
 
     from executor.cli.main import main
@@ -124,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
         except KeyFileError as exc:
             print(f"executor demo: error: --signing-key: {exc}", file=sys.stderr)
             return 2
-    from executor.cli.options import InputError, output_dir
+    from executor.cli.options import InputError, error_line, output_dir
 
     out: Path = args.out
     try:
@@ -132,9 +134,21 @@ def run(args: argparse.Namespace) -> int:
     except InputError as exc:
         print(f"executor demo: error: {exc}", file=sys.stderr)
         return 2
-    out.mkdir(parents=True, exist_ok=True)
     plan_path, log_path = out / "plan.mcap", out / "flight.mcap"
     plots_dir, html_path = out / "plots", out / "report.html"
+    previous = [p.name for p in (plan_path, log_path, plots_dir, html_path) if p.exists()]
+    try:  # /sys, /proc and the like pass the folder checks and refuse the write itself
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".stlfleet-demo-probe"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        print(error_line("executor demo", f"{out}: --out: cannot write there: "
+                                          f"{exc.strerror or exc}"), file=sys.stderr)
+        return 2
+    if previous:
+        console.print(f"[yellow]{out}/ holds a previous demo: its {', '.join(previous)} will "
+                      "be overwritten[/] (--out DIR for another folder)")
 
     console.rule("[bold]1/3 plan")
     rc = main([*verbose, "plan", str(scenario), "-o", str(plan_path)])

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -28,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 NAME = "plan"
+PROG = f"executor {NAME}"
 HELP = "plan trajectories for every drone that satisfy the mission's STL formula"
 
 
@@ -54,7 +56,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stop IPOPT once the exact robustness reaches RHO (m)")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.add_argument("-q", "--quiet", action="store_true",
-                        help="no progress line while planning")
+                        help="no progress line and no tables: only the verdict line and the "
+                             "file written")
 
 
 def _served(plan: Any) -> tuple[dict[str, list[str]], dict[str, float]]:
@@ -123,10 +126,28 @@ def _fmt(value: Any, spec: str = "+.3f") -> str:
         return "—"
 
 
-def _print_tables(console: Any, plan: Any, summary: dict[str, Any], output: Path | None) -> None:
+def makespan_note(makespan: float | None, horizon: float) -> str:
+    """The MILP's makespan, and why it may exceed the horizon: its route times fly every leg
+    from rest to rest (motion primitives, eq. 4's w_ij), an upper bound on what the NLP's
+    trajectories, which fly through the tasks without stopping, need."""
+    if makespan is None or not math.isfinite(makespan):
+        return ""
+    text = f"makespan {makespan:.1f} s"
+    if makespan > horizon + 1e-6:
+        text += (f", every leg from rest to rest: an upper bound; the optimised trajectories "
+                 f"fly through without stopping and must fit the {horizon:g} s horizon")
+    return text
+
+
+def _print_tables(console: Any, plan: Any, summary: dict[str, Any], output: Path | None,
+                  quiet: bool = False) -> None:
     from rich.table import Table
 
     mission = plan.mission
+    if quiet:  # no tables: the MILP's one line and the verdict
+        _print_milp_line(console, plan, summary)
+        _print_verdict(console, plan, summary, output)
+        return
     routes = Table(title="Assignment (from the optimised trajectories)")
     for col in ("drone", "tasks (dwell/sweep start s)", "max |v| x,y,z", "max |a| x,y,z"):
         routes.add_column(col)
@@ -152,6 +173,18 @@ def _print_tables(console: Any, plan: Any, summary: dict[str, Any], output: Path
         style = "green" if value > 0 else "bold red"
         specs.add_row(name, f"[{style}]{value:+.3f}[/]")
     console.print(specs)
+    _print_milp_line(console, plan, summary)
+    times = summary["times_s"]
+    console.print(
+        f"times: MILP {times.get('milp', 0):.2f} s · build {times.get('build', 0):.2f} s · solve "
+        f"{times.get('solve', 0):.2f} s ({summary['iterations']} it., {summary['ipopt_status']})"
+        f" · total {times.get('total', 0):.2f} s")
+    _print_verdict(console, plan, summary, output)
+
+
+def _print_milp_line(console: Any, plan: Any, summary: dict[str, Any]) -> None:
+    """The MILP's status, objective, bound, gap, nodes, time and makespan on one line."""
+    mission = plan.mission
     times = summary["times_s"]
     milp = summary.get("milp")
     if milp:
@@ -159,16 +192,18 @@ def _print_tables(console: Any, plan: Any, summary: dict[str, Any], output: Path
             f"MILP {milp.get('status')}: objective {_fmt(milp.get('objective'), '.2f')}, bound "
             f"{_fmt(milp.get('bound'), '.2f')}, gap {_fmt(100 * (milp.get('gap') or 0), '.1f')} %"
             f" (target {_fmt(100 * (milp.get('gap_target') or 0), '.0f')} %), "
-            f"{milp.get('nodes')} nodes, {_fmt(milp.get('solve_time'), '.3f')} s"
+            f"{milp.get('nodes')} nodes, {times.get('milp', 0):.2f} s"
+            + (f"; {makespan_note(milp.get('makespan'), mission.horizon)}"
+               if milp.get("makespan") is not None else "")
             + (" (model too large for branch and bound: local-search tours, gap to the LP "
                "bound)" if milp.get("status") == "heuristic" else ""))
         if not plan.feasible:  # the rest-to-rest route times explain a missed deadline
             for warning in milp.get("warnings") or []:
                 console.print(f"[yellow]MILP: {warning}[/]")
-    console.print(
-        f"MILP {times.get('milp', 0):.2f} s · build {times.get('build', 0):.2f} s · solve "
-        f"{times.get('solve', 0):.2f} s ({summary['iterations']} it., {summary['ipopt_status']})"
-        f" · total {times.get('total', 0):.2f} s")
+
+
+def _print_verdict(console: Any, plan: Any, summary: dict[str, Any], output: Path | None) -> None:
+    mission = plan.mission
     verdict = "[bold green]SATISFIED[/]" if plan.feasible else "[bold red]INFEASIBLE[/]"
     eq5 = summary.get("eq5") or {}
     margin = mission.planner.margin
@@ -220,11 +255,12 @@ class _ProgressLine:
             self._say("MILP task assignment (HiGHS)…")
         elif stage == "milp_done" and self.progress is not None:
             a = info["assignment"]
-            self.progress.console.log(
+            # print, not log: no time stamp, no source location in the user's output
+            self.progress.console.print(
                 f"MILP {a.status} in {info['time']:.2f} s (gap {100 * a.mip_gap:.1f} %): "
                 + "; ".join(f"{vid}: {' '.join(ids) or '—'}"
                             for vid, ids in a.task_order().items())
-                + f" (makespan {a.makespan:.1f} s)")
+                + f" (makespan {a.makespan:.1f} s)", highlight=False)
         elif stage == "build":
             self._say("building the NLP (CasADi)…")
         elif stage == "solve":
@@ -236,7 +272,8 @@ class _ProgressLine:
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from executor.cli.options import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK, InputError, output_file
+    from executor.cli.options import EXIT_FAILED, EXIT_OK, InputError, output_file
+    from executor.cli.options import report_bad_input as bad
     from planning.assignment import AssignmentError
     from planning.mission import MissionError, load_mission
 
@@ -244,17 +281,14 @@ def run(args: argparse.Namespace) -> int:
     try:
         mission = load_mission(args.mission)
     except MissionError as exc:
-        print(str(exc), file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return bad(exc, PROG)
     try:
         output_file(args.output, "--output")
     except InputError as exc:
-        print(str(exc), file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return bad(exc, PROG)
     weighted = args.weighted
     if weighted is True and mission.weights is None:
-        print(f"{args.mission}: weights: --weighted needs a 'weights' section", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return bad(f"{args.mission}: weights: --weighted needs a 'weights' section", PROG)
     if weighted is None and mission.weights is None:
         weighted = False
     from executor.cli.options import verbosity
@@ -283,22 +317,19 @@ def run(args: argparse.Namespace) -> int:
                     os.dup2(saved_stdout, 1)
                     os.close(saved_stdout)
     except (AssignmentError, ValueError) as exc:
-        print(f"{args.mission}: {exc}".splitlines()[0], file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return bad(f"{args.mission}: {exc}".splitlines()[0], PROG)
     written = None
     if plan.feasible or args.force:
         try:
             written = write_plan(plan, args.output)
         except OSError as exc:
-            print(f"{args.output}: --output: cannot write: {exc.strerror or exc}",
-                  file=sys.stderr)
-            return EXIT_BAD_INPUT
+            return bad(f"{args.output}: --output: cannot write: {exc.strerror or exc}", PROG)
     summary = _summary(plan)
     summary["output"] = str(written) if written else None
     if args.json:
         print(json.dumps(_json_safe(summary)))
     else:
-        _print_tables(console, plan, summary, written)
+        _print_tables(console, plan, summary, written, quiet=quiet)
         if not plan.feasible and not args.force:
             err.print("plan is infeasible; not written (use --force to write it anyway)")
     return EXIT_OK if plan.feasible else EXIT_FAILED
