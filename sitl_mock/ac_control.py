@@ -27,7 +27,7 @@ yaw without a rate holds still); the attitude target psi_a follows it, shaped:
 So no heading turns faster than 60 deg/s by default, whatever the plan asks.
 
 So a GUIDED vehicle flies a target within WPNAV_ACCEL: a replanned trajectory that asks for
-5 m/s² is smoothed to 2.5 m/s² by default (issue 10).
+5 m/s² is smoothed to 2.5 m/s² by default.
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 Real PX4 (EKF2 on GPS) does not know where it is to better than a few decimetres: hovering at
 a fixed setpoint, its reported LOCAL_POSITION_NED wanders 0.3–0.4 m (median) from the setpoint
-at 0.25–0.33 m/s (measured on PX4 SIH, issue 15), and the controller follows the *estimate*,
+at 0.25–0.33 m/s (measured on PX4 SIH), and the controller follows the *estimate*,
 so the airframe wanders too. After touchdown the estimate drifts up to 1.2 m vertically and
 0.3 m sideways while the vehicle sits still.
 

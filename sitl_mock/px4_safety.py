@@ -38,7 +38,7 @@ class PX4SafetyMixin:
                 self.disarm("auto disarm: landed")
                 return
         # offboard loss: the COM_OBL_RC_ACT mode fallback (cannot be deferred). Real PX4
-        # switched 1.2-1.5 s after the last setpoint with COM_OF_LOSS_T 1.0 (issue 15): the
+        # switched 1.2-1.5 s after the last setpoint with COM_OF_LOSS_T 1.0: the
         # loss flag and the failsafe state machine add ~0.3 s (OFFBOARD_LOSS_LATENCY).
         if self.mode == "OFFBOARD" and \
                 t - self.sp_last > self.p("COM_OF_LOSS_T") + OFFBOARD_LOSS_LATENCY:

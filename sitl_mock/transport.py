@@ -1,7 +1,7 @@
 """The vehicle's MAVLink endpoints on loopback (UDP as PX4 SITL, TCP server as ArduPilot SITL's
 5760), link impairments, and the pinning of the ground station's address.
 
-Pinning (issue 11 §2), when the link is not signed: the vehicle answers whoever talks to it
+Pinning, when the link is not signed: the vehicle answers whoever talks to it
 until the first HEARTBEAT from another system arrives; from then on it is pinned to that
 source address: datagrams (or TCP connections) from any other address are dropped before they
 are parsed, counted and logged once per address, and nothing is sent to them (telemetry goes

@@ -1,7 +1,7 @@
 """Online drag feed-forward: estimate k (1/s) so that the acceleration setpoint ``a + k·v``
 pays for the airframe's drag, per vehicle.
 
-Why (issue 15, measured on PX4 SIH): a multirotor with linear drag ``v̇ = u − k_d·v`` under
+Why (measured on PX4 SIH): a multirotor with linear drag ``v̇ = u − k_d·v`` under
 PX4's cascade (position P ``K_p`` → velocity PID ``K_v``, ``K_i`` with acceleration
 feed-forward) must make the acceleration ``k_d·v`` out of tracking errors when the setpoint
 does not ask for it: at cruise the position error settles near ``k_d·v/(K_p·K_v)``, a lag of

@@ -6,7 +6,7 @@ station dies then does only this:
 
 * PX4: the setpoints stop, and after ``COM_OF_LOSS_T`` (1 s) the offboard-loss fallback
   ``COM_OBL_RC_ACT`` takes over — 0 Position mode by default, which without an RC holds and
-  slowly descends (measured on PX4 SIH, issue 15) — and nothing else happens; with
+  slowly descends (measured on PX4 SIH) — and nothing else happens; with
   ``NAV_DLL_ACT`` set, ``COM_DL_LOSS_T`` (10 s) without a GCS heartbeat starts that action too
   (after ``COM_FAIL_ACT_T`` in Hold), except while landing (PX4 ``Failsafe::checkStateAndMode``
   ignores GCS loss in AUTO_LAND).

@@ -18,7 +18,7 @@ disarm     the executor disarms it on the ground          nothing
 =========  =============================================  ==========================================
 
 A hold or land the executor commanded is therefore never "lost offboard control", never starts
-attrition or a replan (issue 10 §1).
+attrition or a replan.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Gates that fit a hovering multirotor (issue 15 §4): averaged over a window, not one instant.
+"""Gates that fit a hovering multirotor: averaged over a window, not one instant.
 
 A multirotor hovering at a fixed setpoint does not stand still in its own estimate: real PX4
 wanders 0.3–0.4 m (median) at 0.25–0.33 m/s in hover. A gate that needs every drone within

@@ -17,7 +17,7 @@ log = logging.getLogger(__name__)
 # Mean encoded size (bytes, uncompressed) of each record, measured on dry-run logs of the
 # wind-turbine mission (3 vehicles, sitl_mock PX4 and ArduPilot flavours, Ts = 0.05 s): the JSON
 # of each MAVLink message as logged, the state / setpoint JSON and the protobuf pose / fix.
-# Re-measured in round 3 on the PX4 flavour: state 607 (the state grew), setpoint 499 (455
+# Re-measured on the PX4 flavour: state 607 (the state grew), setpoint 499 (455
 # before: +44 for the yaw rate in ENU and as the 11th NED value; 474 + 44 kept for both
 # flavours), drag 80 at 1 Hz (within OTHER_BYTES_PER_S).
 RECORD_BYTES = {
