@@ -23,12 +23,12 @@ from fly_support import ARMING_TO_MISSION_NO_WANDER, check_arming_offset, fly_wi
 
 from executor.analysis.analysis import analyze_file
 from executor.bus.bus import Bus
+from executor.cli.commands.fly import add_monitor_arguments
 from executor.flight.flight import FlightOptions
 from executor.monitor.monitor import (
     MonitorArgumentError,
     MonitorOptions,
     TaskTracker,
-    add_monitor_arguments,
     attach,
     options_from_args,
 )
