@@ -88,7 +88,6 @@ import logging
 import math
 import queue
 import threading
-import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
@@ -107,6 +106,7 @@ from executor.monitor.options import (
     options_from_args,
     replan_caps,
 )
+from executor.monitor.preparation import _Preparation
 from executor.monitor.publishing import _Publishing
 from executor.monitor.reassign import _Reassignment
 from executor.monitor.triggers import _Triggers
@@ -128,7 +128,7 @@ __all__ = ["Monitor", "MonitorArgumentError", "MonitorOptions", "ReplanRecord", 
 # ---- the monitor --------------------------------------------------------------------------------
 
 
-class Monitor(_Publishing, _Triggers, _SingleReplans, _Reassignment):
+class Monitor(_Publishing, _Triggers, _SingleReplans, _Reassignment, _Preparation):
     """Publishes, watches and replans one flight (see the module docstring)."""
 
     def __init__(self, flight: Any, plan: Plan, bus: Bus,
@@ -201,6 +201,7 @@ class Monitor(_Publishing, _Triggers, _SingleReplans, _Reassignment):
         # --setpoint-log stamps receptions with: the stream's gaps meanwhile can be measured)
         self.prepare_window: tuple[float, float] | None = None
         self._started = False
+        self._drag_frozen: dict[str, float] = {}  # vehicle -> k when its estimate was frozen
 
     # ---- life cycle ----------------------------------------------------------------------------
     def start(self) -> Monitor:
@@ -215,12 +216,7 @@ class Monitor(_Publishing, _Triggers, _SingleReplans, _Reassignment):
             th = threading.Thread(target=target, name=name, daemon=True)
             th.start()
             self._threads.append(th)
-        if self.options.replan and self.options.prebuild:
-            th = threading.Thread(target=self._prepare, name="replan-prebuild", daemon=True)
-            th.start()
-            self._threads.append(th)
-        else:
-            self.prepared.set()
+        self._start_preparation()
         for vid in self.mission.vehicle_ids:
             self._publish_plan(vid, self.references[vid], self.plan_version, "initial")
         return self
@@ -233,8 +229,9 @@ class Monitor(_Publishing, _Triggers, _SingleReplans, _Reassignment):
         self._pool.shutdown(wait=True, cancel_futures=True)
         self._fleet.shutdown(wait=True, cancel_futures=True)
         self._out.put(None)
+        self.replanner.close()  # the worker process is ended and joined
         for th in self._threads:
-            if th.name != "replan-prebuild":
+            if th.name not in ("replan-prebuild", "replan-warm-here"):
                 th.join(timeout=5.0)
         if self._owns_bus and self.bus is not None:
             self.bus.close()
@@ -244,28 +241,6 @@ class Monitor(_Publishing, _Triggers, _SingleReplans, _Reassignment):
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-    def _prepare(self) -> None:
-        """Build every solver a replan or a reassignment needs (``Replanner.prepare`` with the
-        attrition solvers for the loss of any one drone), then log the setpoint stream's tick
-        gaps while it ran (event ``replan_prepared``)."""
-        m0 = time.monotonic()
-        try:
-            t = self.replanner.prepare(self.mission.vehicle_ids, attrition=True)
-            self.prepare_time = t
-            self.prepare_window = (m0, time.monotonic())
-            log.info("monitor: replanning and reassignment solvers ready in %.2f s", t)
-        except Exception:  # noqa: BLE001 - replanning still works, solvers build on demand
-            log.exception("monitor: pre-building the replanning solvers failed")
-        finally:
-            self.prepared.set()
-        if self.prepare_time is not None and not self._stop.is_set():
-            try:
-                self._event("replan_prepared", f"replanning and reassignment solvers ready in "
-                            f"{self.prepare_time:.2f} s", prepare_time=self.prepare_time)
-            except Exception:  # noqa: BLE001 - a log problem must not stop the monitor
-                log.debug("monitor: replan_prepared event", exc_info=True)
-
 
 
 def attach(flight: Any, plan: Plan, bus: Bus,

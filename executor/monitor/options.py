@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -51,7 +52,11 @@ class MonitorOptions:
     latency_margin: float = 0.05  # wall s added to the expected latency
     settle: float = 0.1  # s after a splice before the trigger is evaluated again
     hold_retry: float = 1.0  # s between replans of a holding drone
-    prebuild: bool = True  # build the one-drone solvers in the background at attach
+    prebuild: bool = True  # build the flight's solvers at attach; the clock waits for them
+    worker: bool = True  # builds and solves in a worker process (planning.replan.worker)
+    worker_nice: int = 0  # added to the worker's niceness
+    worker_initializer: Callable[[], None] | None = None  # run first in the worker (tests)
+    freeze_drag: bool = True  # freeze the drag estimate of a vehicle being corrected
     latency_quantile: float = 0.95  # of the measured latencies, for the splice time
     forecast: bool = True  # replan when a sub-specification is forecast to fail
     forecast_every: float = 0.25  # s of mission time between forecasts of one drone

@@ -171,9 +171,11 @@ class _Triggers:
         else:
             risk = self._forecast(vid, t)
             if risk is None:
+                self._thaw_drag(vid, dev)
                 return
             reason, extra = risk
         trigger = _Trigger(vid, dev, t, time.perf_counter(), reason, resume is not None, extra)
+        self._freeze_drag(vid, f"being replanned: {reason}")
         with self._lock:
             if vid in self._busy:
                 return

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from planning.mission import Limits, Mission
+from planning.optimizer import disk_cache
 from planning.optimizer.guesses import (
     StateGuess,
 )
@@ -39,6 +40,9 @@ class TrajectoryOptimizer(_Solve):
     (tr.q, bla.s) has an activation parameter: ``solve(active=...)`` switches tasks off without
     rebuilding (ρ̃_q + (1 − a_q)·10³ leaves every soft-min above it), so one solver serves any
     subset of its tasks (attrition solvers are built at flight start).
+
+    ``cache``: take the NLP's graph from the on-disk cache (:mod:`planning.optimizer.disk_cache`)
+    and store it there once built; ``cached`` says whether it came from there.
     """
 
     def __init__(
@@ -52,10 +56,9 @@ class TrajectoryOptimizer(_Solve):
         safety: bool = True,
         home: bool = True,
         options: OptimizerOptions | None = None,
+        cache: bool = True,
     ) -> None:
         import casadi as ca
-
-        from planning.stl.smooth import SmoothEvaluator
 
         t0 = time.perf_counter()
         self.mission = mission
@@ -81,16 +84,73 @@ class TrajectoryOptimizer(_Solve):
 
         # decision vector: per drone [p (K×3), v (K×3), a (K×3)], column-major per block
         self._block = 9 * k_len
-        x = ca.MX.sym("x", self._block * len(self.vehicle_ids))
-        positions: dict[str, Any] = {}
-        constraints = []
-        smooth_acc = 0
-        ts = self.ts
         self._slices: dict[str, tuple[slice, slice, slice]] = {}
         for i, vid in enumerate(self.vehicle_ids):
             base = i * self._block
             sl = tuple(slice(base + j * 3 * k_len, base + (j + 1) * 3 * k_len) for j in range(3))
             self._slices[vid] = sl  # type: ignore[assignment]
+        self._safety_subs = [s for s in self.spec.subspecs if s.category in ("ws", "obs", "dis")]
+        entry = disk_cache.key(mission.model_dump_json(), repr((
+            self.vehicle_ids, self.task_ids, self.steps, self.fixed_ids, weighted, safety, home,
+            self.options.accel_change_weight, self.options.margin_constraint)))
+        cached = disk_cache.load(entry) if cache else None
+        self.cached = cached is not None
+        if cached is not None:
+            nlp_fn = ca.Function.deserialize(cached["nlp"])
+            self._rho_fn = ca.Function.deserialize(cached["rho"])
+        else:
+            nlp_fn, self._rho_fn = self._graph()
+            if cache:
+                disk_cache.store(entry, {"nlp": nlp_fn.serialize(),
+                                         "rho": self._rho_fn.serialize()})
+        t_graph = time.perf_counter() - t0
+        opts = self.options
+        ipopt = {
+            "hessian_approximation": opts.hessian,
+            "mu_strategy": opts.mu_strategy,
+            "mu_linear_decrease_factor": opts.mu_linear_decrease,
+            "tol": opts.tol,
+            "acceptable_tol": opts.acceptable_tol,
+            "acceptable_iter": opts.acceptable_iter,
+            "max_iter": opts.max_iter,
+            "max_cpu_time": opts.max_cpu_time,
+            "print_level": opts.print_level,
+            "linear_solver": "mumps",
+            "sb": "yes",
+        }
+        ipopt.update(opts.extra)
+        n_x, n_g, n_p = (int(nlp_fn.size1_in(0)), int(nlp_fn.size1_out(1)),
+                         int(nlp_fn.size1_in(1)))
+        self._callback = _IterationRecorder(n_x, n_g, n_p)
+        self.solver = ca.nlpsol(
+            "stl_nlp", "ipopt", nlp_fn,
+            {"ipopt": ipopt, "print_time": False,
+             "iteration_callback": self._callback, "error_on_fail": False},
+        )
+        self.last_solution_x: np.ndarray | None = None
+        self.n_x, self.n_g, self.n_p = n_x, n_g, n_p
+        self.graph_time = t_graph
+        self.build_time = time.perf_counter() - t0
+        log.info("NLP built: %d variables, %d constraints, graph %.2f s (%s), nlpsol %.2f s",
+                 self.n_x, self.n_g, t_graph, "cached" if self.cached else "built",
+                 self.build_time - t_graph)
+
+    def _graph(self) -> tuple[Any, Any]:
+        """The NLP's graph: (``nlp(x, p) -> (f, g)``, ``rho(x, p)``), f = −(ρ̃ − μ Σ‖Δa‖²)
+        (eq. 5/6) and g the dynamics (and ρ̃ with ``margin_constraint``)."""
+        import casadi as ca
+
+        from planning.stl.smooth import SmoothEvaluator
+
+        mission = self.mission
+        k_len = self.steps + 1
+        ts = self.ts
+        x = ca.MX.sym("x", self._block * len(self.vehicle_ids))
+        positions: dict[str, Any] = {}
+        constraints = []
+        smooth_acc = 0
+        for vid in self.vehicle_ids:
+            sl = self._slices[vid]
             p = ca.reshape(x[sl[0]], k_len, 3)
             v = ca.reshape(x[sl[1]], k_len, 3)
             a = ca.reshape(x[sl[2]], k_len, 3)
@@ -121,7 +181,6 @@ class TrajectoryOptimizer(_Solve):
         # (grace_k = 1) the predicate of safety sub-spec i is lifted by excuse_i = slack − ρ_i(0),
         # so "never worse than now by more than slack" counts as satisfied there and the
         # other specs keep their weight in the soft-min (0 everywhere by default)
-        self._safety_subs = [s for s in self.spec.subspecs if s.category in ("ws", "obs", "dis")]
         grace = ca.MX.sym("grace", k_len)
         excuse = ca.MX.sym("excuse", len(self._safety_subs))
         params += [grace, excuse]
@@ -130,47 +189,16 @@ class TrajectoryOptimizer(_Solve):
             offsets[child] = (lambda lo, hi, g=grace, e=excuse[i]: g[lo:hi + 1] * e)
         # one MX graph of whole-vector operations (a few thousand nodes whatever N is): built
         # in ~0.1 s, and its gradient costs ~1.5 ms (an expanded SX graph: 1.4 s, 6.7 ms)
-        evaluator = SmoothEvaluator(positions, mission.planner.lambdas, weighted,
+        evaluator = SmoothEvaluator(positions, mission.planner.lambdas, self.weighted,
                                     stable_windows=_stable_windows(mission), offsets=offsets)
         rho = evaluator.evaluate(self.spec.formula, 0, 0)[0]
-        self._n_dyn = sum(c.shape[0] for c in constraints)
         g = ca.vertcat(*constraints)
         if self.options.margin_constraint:
             g = ca.vertcat(g, rho)
         p_sym = ca.vertcat(*params)
         objective = rho - self.options.accel_change_weight * smooth_acc
-        t_graph = time.perf_counter() - t0
-        self._rho_fn = ca.Function("rho", [x, p_sym], [rho])
-        opts = self.options
-        ipopt = {
-            "hessian_approximation": opts.hessian,
-            "mu_strategy": opts.mu_strategy,
-            "mu_linear_decrease_factor": opts.mu_linear_decrease,
-            "tol": opts.tol,
-            "acceptable_tol": opts.acceptable_tol,
-            "acceptable_iter": opts.acceptable_iter,
-            "max_iter": opts.max_iter,
-            "max_cpu_time": opts.max_cpu_time,
-            "print_level": opts.print_level,
-            "linear_solver": "mumps",
-            "sb": "yes",
-        }
-        ipopt.update(opts.extra)
-        self._callback = _IterationRecorder(x.shape[0], g.shape[0], p_sym.shape[0])
-        nlp = {"x": x, "f": -objective, "g": g, "p": p_sym}
-        self.solver = ca.nlpsol(
-            "stl_nlp", "ipopt", nlp,
-            {"ipopt": ipopt, "print_time": False,
-             "iteration_callback": self._callback, "error_on_fail": False},
-        )
-        self.last_solution_x: np.ndarray | None = None
-        self.n_x = int(x.shape[0])
-        self.n_g = int(g.shape[0])
-        self.n_p = int(p_sym.shape[0])
-        self.graph_time = t_graph
-        self.build_time = time.perf_counter() - t0
-        log.info("NLP built: %d variables, %d constraints, graph %.2f s, nlpsol %.2f s",
-                 self.n_x, self.n_g, t_graph, self.build_time - t_graph)
+        nlp = ca.Function("nlp", [x, p_sym], [-objective, g], ["x", "p"], ["f", "g"])
+        return nlp, ca.Function("rho", [x, p_sym], [rho])
 
     # ---- helpers -----------------------------------------------------------------------------
     def pack(self, guess: Mapping[str, StateGuess]) -> np.ndarray:

@@ -55,6 +55,26 @@ class _Attrition:
         return [u for u in self.units if u not in done]
 
     def reassign(self, req: AttritionRequest) -> AttritionResult:
+        """Reassign the tasks left to the survivors (:meth:`reassign_here`), in the worker
+        process when there is one (:attr:`remote`), waited for until the deadline plus
+        ``attrition_grace``; a reassignment not back by then is refused (status
+        ``deadline``): the survivors fly their own checked plans on."""
+        remote = getattr(self, "remote", None)
+        if remote is None:
+            return self.reassign_here(req)
+        t0 = time.perf_counter()
+        deadline = (req.deadline if req.deadline is not None
+                    else t0 + self.settings.attrition_budget)
+        res = remote.reassign(req, deadline + self.settings.attrition_grace)
+        if res is not None:
+            return res
+        remaining = self.remaining_units(req.done)
+        why = "the reassignment was not back from the worker by its deadline"
+        return AttritionResult(False, {}, {}, remaining, dict.fromkeys(remaining, why), {},
+                               math.nan, {}, {}, int(req.splice_step), 0.0, 0.0, 0.0,
+                               time.perf_counter() - t0, "deadline", why, True)
+
+    def reassign_here(self, req: AttritionRequest) -> AttritionResult:
         """Reassign the tasks left to the survivors (see the module docstring).
 
         MILP (eq. 4) for the warm start → eq. 5/6 for the survivors over [t_s, T_N] on the
@@ -106,9 +126,9 @@ class _Attrition:
             return fail("milp_failed", f"reassignment MILP failed: {exc}")
         n_b = self.mission_bucket(n)
         pad = n_b - n
-        shape = (survivors, n_b, list(lost_fixed), self.servable(survivors))
-        was_ready = self.ready(*shape, home=True, options=self.settings.mission_options)
-        entry = self._lazy(*shape, home=True, options=self.settings.mission_options)
+        entry = self._lazy(survivors, n_b, list(lost_fixed), self.servable(survivors),
+                           home=True, options=self.settings.mission_options)
+        was_ready = self.ready(entry)
         scoped, relaxed = self.scoped(_sides([self.units[u] for u in kept]))
         guess: dict[str, StateGuess] = {}
         initial: dict[str, tuple[np.ndarray, np.ndarray]] = {}
@@ -182,9 +202,8 @@ class _Attrition:
         if not ok:
             for u in kept:
                 dropped.setdefault(u, "the reassigned trajectories failed the safety check")
-        if not was_ready and self.ready(*shape, home=True,
-                                        options=self.settings.mission_options):
-            times["build"] = entry().build_time
+        if not was_ready and self.ready(entry):
+            times["build"] = self.solver(entry).build_time
         total = time.perf_counter() - t0
         log.info("reassign: %s (%s); MILP %.2f s, build %.2f s, NLP %.2f s, total %.2f s",
                  message, method, times["milp"], times["build"], times["solve"], total)

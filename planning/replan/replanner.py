@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import threading
+from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
@@ -22,6 +23,7 @@ from planning.replan.units import (
     task_units,
 )
 from planning.replan.windows import _Windows
+from planning.replan.worker import ProgressCallback, ReplanWorker
 from planning.stl.signals import steps as to_steps
 
 log = logging.getLogger(__name__)
@@ -63,6 +65,30 @@ class Replanner(_Solvers, _Checks, _Windows, _SingleDrone, _Attrition):
                                                                              self.relaxed)}
         self._caps: dict[str, AutopilotLimits] = {}
         self.n_home = min(to_steps(mission.timing.home_hold, mission.ts), mission.timing.steps)
+        #: the worker process that builds and solves (None: this process does)
+        self.remote: ReplanWorker | None = None
+
+    # ---- worker process ----------------------------------------------------------------------
+    def start_worker(self, on_progress: ProgressCallback | None = None,
+                     initializer: Callable[[], None] | None = None,
+                     nice: int = 0) -> ReplanWorker:
+        """Move the heavy work (solver builds, NLP solves, reassignments) to a worker process
+        of its own (:mod:`planning.replan.worker`); this replanner keeps the cheap part (the
+        minimum-jerk correction, the exact checks, the hold). :meth:`close` ends it."""
+        if self.remote is None:
+            self.remote = ReplanWorker(self.mission, self.settings, on_progress=on_progress,
+                                       initializer=initializer, nice=nice)
+            with self._lock:
+                caps = dict(self._caps)
+            for vid, cap in caps.items():
+                self.remote.set_caps(vid, cap)
+        return self.remote
+
+    def close(self) -> None:
+        """End the worker process, if any (joined; idempotent)."""
+        remote, self.remote = self.remote, None
+        if remote is not None:
+            remote.close()
 
     # ---- limits ------------------------------------------------------------------------------
     def set_caps(self, vehicle_id: str, caps: AutopilotLimits | None) -> None:
@@ -73,6 +99,8 @@ class Replanner(_Solvers, _Checks, _Windows, _SingleDrone, _Attrition):
                 self._caps.pop(vehicle_id, None)
             else:
                 self._caps[vehicle_id] = caps
+        if self.remote is not None:
+            self.remote.set_caps(vehicle_id, caps)
 
     def limits(self, vehicle_id: str, caps: AutopilotLimits | None = None) -> Limits:
         """The limits a replan of ``vehicle_id`` keeps: its relaxed limits (paper §4.3: v^, a^)

@@ -126,6 +126,7 @@ class ReplanSettings:
     attrition_budget: float = 2.0  # wall s of a reassignment given no deadline
     guard: float = 0.015  # wall s kept before a deadline to check and hand the result over
     solve_grace: float = 0.005  # wall s a solve stopped at its deadline may take to return
+    attrition_grace: float = 0.3  # wall s a reassignment in the worker may take past it
     fallback_windows: int = 8  # rejoin times tried for the minimum-jerk fallback
     # a state that already violates a safety spec at the splice (pushed too close to another
     # drone, a face or an obstacle) cannot pass "ρ > 0 over the window": a correction is

@@ -7,7 +7,7 @@ import math
 import threading
 import time
 from collections.abc import Callable, Collection, Mapping, Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -38,6 +38,29 @@ class _Solver:
         self.warm = False
 
 
+@dataclass(frozen=True)
+class SolverShape:
+    """What a solver is built for: planned drones, N, fixed drones (sorted), unit ids, the
+    home spec, and which option set (``"window"``: ``ReplanSettings.options``, ``"mission"``:
+    ``mission_options``). Picklable: it names a solver in another process too."""
+
+    vehicle_ids: tuple[str, ...]
+    steps: int
+    fixed_ids: tuple[str, ...]
+    tasks: tuple[str, ...] = ()
+    home: bool = False
+    kind: str = "window"
+
+
+@dataclass(frozen=True)
+class PrepareStep:
+    """One step of :meth:`Replanner.prepare`: ``group`` is ``"vehicle <id>"`` (its replanning
+    solvers), ``"loss <id>"`` (the reassignment after losing it) or ``"later"`` (built after
+    the rest: the shorter horizons, used later in the mission, and the warm-ups)."""
+
+    group: str
+    label: str
+    run: Callable[[], Any]
 
 
 class _Solvers:
@@ -63,48 +86,75 @@ class _Solvers:
             self._scopes[key] = out
         return out
 
-    def solver(self, vehicle_ids: Sequence[str], steps: int, fixed_ids: Sequence[str],
-               tasks: Sequence[str] = (), home: bool = False,
-               options: OptimizerOptions | None = None, sides: Sequence[str] = ()) -> _Solver:
-        """The optimiser for this shape (built on first use, via ``get_optimizer``'s cache).
-        ``tasks``: unit ids (targets, blade sides); every one has an activation parameter, so
-        a solver built with all of a drone's units serves any subset of them. ``sides`` is
-        accepted for compatibility (side ids may be given in ``tasks``)."""
-        opts = options or self.settings.options
-        task_ids = tuple(tasks) + tuple(s for s in sides if s not in tasks)
-        key = (tuple(vehicle_ids), int(steps), tuple(sorted(fixed_ids)), task_ids, home, id(opts))
+    def shape(self, vehicle_ids: Sequence[str], steps: int, fixed_ids: Sequence[str],
+              tasks: Sequence[str] = (), home: bool = False,
+              options: OptimizerOptions | None = None) -> SolverShape:
+        """The :class:`SolverShape` of these arguments (``options``: the settings' ``options``
+        or ``mission_options``, by identity)."""
+        kind = "mission" if options is self.settings.mission_options else "window"
+        return SolverShape(tuple(vehicle_ids), int(steps), tuple(sorted(fixed_ids)),
+                           tuple(tasks), bool(home), kind)
+
+    def canonical(self, shape: SolverShape) -> tuple[SolverShape, dict[str, str]]:
+        """(the shape whose solver serves ``shape``, real → canonical vehicle ids).
+
+        A one-drone window without tasks or home (the rejoin buckets) has only ws, obs and dis
+        sub-specs, which are the same for every drone (one workspace, one obstacle set, one
+        Γ_dis; limits and states are arguments of the solve): one solver per bucket serves
+        every drone, the drone in the first slot and the fixed drones in the next, in order."""
+        if len(shape.vehicle_ids) != 1 or shape.tasks or shape.home:
+            return shape, {}
+        ids = list(self.mission.vehicle_ids)
+        planned = ids[0]
+        fixed = tuple(sorted(ids[1:1 + len(shape.fixed_ids)]))
+        if len(fixed) != len(shape.fixed_ids):
+            return shape, {}
+        rename = {shape.vehicle_ids[0]: planned, **dict(zip(shape.fixed_ids, fixed,
+                                                              strict=True))}
+        return replace(shape, vehicle_ids=(planned,), fixed_ids=fixed), rename
+
+    def solver(self, vehicle_ids: Sequence[str] | SolverShape, steps: int = 0,
+               fixed_ids: Sequence[str] = (), tasks: Sequence[str] = (), home: bool = False,
+               options: OptimizerOptions | None = None) -> _Solver:
+        """The optimiser for this shape (built on first use, via ``get_optimizer``'s cache;
+        a shared one for the window buckets, see :meth:`canonical`). ``tasks``: unit ids
+        (targets, blade sides); every one has an activation parameter, so a solver built with
+        all of a drone's units serves any subset of them. The first argument may be a
+        :class:`SolverShape`."""
+        shape = vehicle_ids if isinstance(vehicle_ids, SolverShape) else self.shape(
+            vehicle_ids, steps, fixed_ids, tasks, home, options)
+        shape, _ = self.canonical(shape)
         with self._lock:
-            entry = self._solvers.get(key)
+            entry = self._solvers.get(shape)
             if entry is None:
-                entry = self._solvers[key] = _Solver()
+                entry = self._solvers[shape] = _Solver()
         if entry.opt is None:
             with entry.lock:
                 if entry.opt is None:
                     t0 = time.perf_counter()
+                    opts = (self.settings.mission_options if shape.kind == "mission"
+                            else self.settings.options)
                     entry.opt = get_optimizer(
-                        self.mission, vehicle_ids=tuple(vehicle_ids), task_ids=task_ids,
-                        steps=int(steps), fixed_ids=tuple(sorted(fixed_ids)),
-                        weighted=self.weighted, safety=True, home=home, options=opts)
+                        self.mission, vehicle_ids=shape.vehicle_ids, task_ids=shape.tasks,
+                        steps=shape.steps, fixed_ids=shape.fixed_ids, weighted=self.weighted,
+                        safety=True, home=shape.home, options=opts)
                     entry.build_time = time.perf_counter() - t0
         return entry
 
     def _lazy(self, vehicle_ids: Sequence[str], steps: int, fixed_ids: Sequence[str],
               tasks: Sequence[str] = (), home: bool = False,
-              options: OptimizerOptions | None = None) -> Callable[[], _Solver]:
-        """:meth:`solver` for this shape, called when the solve runs (on its worker)."""
-        def get() -> _Solver:
-            return self.solver(vehicle_ids, steps, fixed_ids, tasks, home=home, options=options)
-        return get
+              options: OptimizerOptions | None = None) -> SolverShape:
+        """The shape to solve on (its solver is got, or built, when the solve runs)."""
+        return self.shape(vehicle_ids, steps, fixed_ids, tasks, home, options)
 
-    def ready(self, vehicle_ids: Sequence[str], steps: int, fixed_ids: Sequence[str],
-              tasks: Sequence[str] = (), home: bool = False,
+    def ready(self, vehicle_ids: Sequence[str] | SolverShape, steps: int = 0,
+              fixed_ids: Sequence[str] = (), tasks: Sequence[str] = (), home: bool = False,
               options: OptimizerOptions | None = None) -> bool:
         """Whether the solver of this shape is built (by :meth:`prepare` or an earlier use)."""
-        opts = options or self.settings.options
-        key = (tuple(vehicle_ids), int(steps), tuple(sorted(fixed_ids)), tuple(tasks), home,
-               id(opts))
+        shape = vehicle_ids if isinstance(vehicle_ids, SolverShape) else self.shape(
+            vehicle_ids, steps, fixed_ids, tasks, home, options)
         with self._lock:
-            entry = self._solvers.get(key)
+            entry = self._solvers.get(self.canonical(shape)[0])
         return entry is not None and entry.opt is not None
 
     def bucket(self, steps: int) -> int | None:
@@ -132,18 +182,29 @@ class _Solvers:
     def prepare(self, vehicle_ids: Sequence[str], fixed: Mapping[str, Sequence[str]] | None = None,
                 warm: bool = True, attrition: bool | None = None) -> float:
         """Build (and, with ``warm``, solve once: IPOPT's first call allocates) every solver a
-        replan needs, at flight start, most needed first: each drone's window buckets (others:
-        ``fixed[vid]``, default the other vehicles); a one-task MILP; unless ``attrition`` is
-        False, the reassignment solvers for the loss of any one drone (survivors, all their
-        units with activation parameters), the longest horizon of every loss first (a loss
-        early in the flight needs it; measured with 6 drones: 14.6 s of the 20.7 s); then the
-        rest-of-mission buckets. A call that needs a solver not built yet builds it itself
-        (waited for by its deadline only). Returns the seconds spent."""
+        replan needs (:meth:`prepare_steps`, in order). A call that needs a solver not built
+        yet builds it itself (waited for by its deadline only). Returns the seconds spent."""
         t0 = time.perf_counter()
+        for step in self.prepare_steps(vehicle_ids, fixed, warm, attrition):
+            step.run()
+        return time.perf_counter() - t0
+
+    def prepare_steps(self, vehicle_ids: Sequence[str],
+                      fixed: Mapping[str, Sequence[str]] | None = None, warm: bool = True,
+                      attrition: bool | None = None) -> list[PrepareStep]:
+        """The solvers a flight needs, most needed first: per drone (group ``vehicle <id>``)
+        the window buckets (others: ``fixed[vid]``, default the other vehicles; shared by
+        every drone, :meth:`canonical`) and its rest-of-mission solver over the longest
+        horizon; unless ``attrition`` is False, per loss (``loss <id>``) the reassignment
+        solver of the survivors (all their units with activation parameters) over the longest
+        horizon — what a replan or a loss at the start of the mission uses. Then (``later``)
+        the shorter horizons, which only a replan or a loss later in the mission uses, a
+        one-task MILP and, with ``warm``, a first solve of each window and rest solver."""
         m = self.mission
         attrition = self.settings.prebuild_attrition if attrition is None else attrition
         horizons = sorted({self.mission_bucket(int(math.ceil(f * m.timing.steps)))
                            for f in self.settings.mission_buckets}, reverse=True)
+        mission_opts = self.settings.mission_options
 
         def around(vid: str) -> tuple[list[str], np.ndarray, dict[str, np.ndarray]]:
             others = list(fixed[vid]) if fixed and vid in fixed else [
@@ -152,36 +213,59 @@ class _Solvers:
             held = {o: np.asarray(m.vehicle(o).start, float)[None] for o in others}
             return others, start, held
 
+        def build(shape: SolverShape, starts: Mapping[str, np.ndarray] | None = None,
+                  held: Mapping[str, np.ndarray] | None = None) -> Callable[[], Any]:
+            if starts is None or held is None:
+                return lambda: self.solver(shape)
+            return lambda: self._warm(self.solver(shape), starts, held, True)
+
+        first: list[PrepareStep] = []
+        later: list[PrepareStep] = []
         for vid in vehicle_ids:
             others, start, held = around(vid)
+            group = f"vehicle {vid}"
             for n in sorted(self.settings.buckets):
-                self._warm(self.solver([vid], n, others), {vid: start}, held, warm)
-        if warm and self.units and vehicle_ids:
-            unit = next(iter(self.units.values()))
-            capable = [v for v in vehicle_ids if m.vehicle(v).can_serve(unit.requires)]
-            if capable:
-                try:
-                    assign_tasks(self.relaxed, vehicle_ids=capable[:1], task_ids=[unit.task],
-                                 limits=self.settings.milp_limits)
-                except AssignmentError as exc:
-                    log.debug("MILP warm-up: %s", exc)
+                shape = self.shape([vid], n, others)
+                first.append(PrepareStep(group, f"window {n}", build(shape)))
+                if warm:
+                    later.append(PrepareStep("later", f"warm {vid} window {n}",
+                                             build(shape, {vid: start}, held)))
+            if self.settings.rest_of_mission:
+                mine = self.servable([vid])
+                for i, n in enumerate(horizons):
+                    shape = self.shape([vid], n, others, mine, True, mission_opts)
+                    (first if i == 0 else later).append(
+                        PrepareStep(group if i == 0 else "later", f"rest of mission {n}",
+                                    build(shape)))
+                    if warm:
+                        later.append(PrepareStep("later", f"warm {vid} rest {n}",
+                                                 build(shape, {vid: start}, held)))
         if attrition and len(vehicle_ids) > 1:
-            for n in horizons:
+            for i, n in enumerate(horizons):
                 for lost in vehicle_ids:
                     survivors = [v for v in vehicle_ids if v != lost]
                     # built, not warmed: a first solve costs ~0.07 s more, the warm-up
                     # of every loss x bucket more than that at flight start
-                    self.solver(survivors, n, [lost], self.servable(survivors), home=True,
-                                options=self.settings.mission_options)
-        if self.settings.rest_of_mission:
-            for vid in vehicle_ids:
-                others, start, held = around(vid)
-                mine = self.servable([vid])
-                for n in sorted(horizons):
-                    entry = self.solver([vid], n, others, mine, home=True,
-                                        options=self.settings.mission_options)
-                    self._warm(entry, {vid: start}, held, warm)
-        return time.perf_counter() - t0
+                    shape = self.shape(survivors, n, [lost], self.servable(survivors), True,
+                                       mission_opts)
+                    (first if i == 0 else later).append(PrepareStep(
+                        f"loss {lost}" if i == 0 else "later", f"reassignment {n}",
+                        build(shape)))
+        if warm and self.units and vehicle_ids:
+            later.insert(0, PrepareStep("later", "MILP", lambda: self._warm_milp(vehicle_ids)))
+        return first + later
+
+    def _warm_milp(self, vehicle_ids: Sequence[str]) -> None:
+        """A one-task MILP (HiGHS's first call loads it)."""
+        m = self.mission
+        unit = next(iter(self.units.values()))
+        capable = [v for v in vehicle_ids if m.vehicle(v).can_serve(unit.requires)]
+        if capable:
+            try:
+                assign_tasks(self.relaxed, vehicle_ids=capable[:1], task_ids=[unit.task],
+                             limits=self.settings.milp_limits)
+            except AssignmentError as exc:
+                log.debug("MILP warm-up: %s", exc)
 
     def _warm(self, entry: _Solver, starts: Mapping[str, np.ndarray],
               fixed: Mapping[str, np.ndarray], warm: bool) -> None:
@@ -192,17 +276,20 @@ class _Solvers:
             opt = entry.opt
             assert opt is not None
             k_len = opt.steps + 1
+            # a shared window solver: the drone in its first slot, the others in order
+            starts = dict(zip(opt.vehicle_ids, starts.values(), strict=False))
+            held = dict(zip(opt.fixed_ids, (fixed[o] for o in sorted(fixed)), strict=False))
             guess = {v: StateGuess(np.repeat(np.asarray(p, float)[None], k_len, 0),
                                    np.zeros((k_len, 3)), np.zeros((k_len, 3)))
-                     for v, p in starts.items() if v in opt.vehicle_ids}
+                     for v, p in starts.items()}
             try:
-                opt.solve(guess, fixed_positions={o: fixed[o] for o in opt.fixed_ids},
+                opt.solve(guess, fixed_positions=held,
                           deadline=time.perf_counter() + 0.2)
             except Exception as exc:  # noqa: BLE001 - a warm-up failure only costs latency
                 log.debug("warm-up solve failed: %s", exc)
             entry.warm = True
 
-    def _solve(self, entry: _Solver | Callable[[], _Solver], guess: Mapping[str, StateGuess],
+    def _solve(self, shape: SolverShape, guess: Mapping[str, StateGuess],
                initial: Mapping[str, tuple[np.ndarray, np.ndarray]],
                limits: Mapping[str, Limits], fixed: Mapping[str, np.ndarray],
                final: Mapping[str, tuple[Any, Any]] | None,
@@ -211,40 +298,78 @@ class _Solvers:
                first_start: int = 0, stop_at_exact: float | None = None,
                recover: Mapping[str, float] | None = None, grace_steps: int = 0
                ) -> NLPSolution | None:
-        """``TrajectoryOptimizer.solve`` with pinned samples (k, p, v, a; None = free), the
-        ``active`` units and the ``deadline``; None if there is no result by the deadline.
+        """``TrajectoryOptimizer.solve`` on the solver of ``shape`` with pinned samples (k, p,
+        v, a; None = free), the ``active`` units and the ``deadline``; None if there is no
+        result by the deadline. With a worker process (:attr:`remote`) the solve runs there
+        (its own interpreter: this one is never held by it) and is waited for by the deadline
+        (+ ``solve_grace``) only; else :meth:`solve_here`."""
+        kwargs = dict(guess=guess, initial=initial, limits=limits, fixed=fixed, final=final,
+                      pins=pins, deadline=deadline, active=active, first_start=first_start,
+                      stop_at_exact=stop_at_exact, recover=recover, grace_steps=grace_steps)
+        remote = getattr(self, "remote", None)
+        if remote is not None:
+            if deadline is not None and time.perf_counter() >= deadline:
+                return None
+            wait = None if deadline is None else deadline + self.settings.solve_grace
+            return remote.solve(shape, kwargs, wait)
+        return self.solve_here(shape, **kwargs)
 
-        ``entry`` is the solver or a function that gets (builds) it. With a deadline the whole
-        call — building the solver if it is not ready (e.g. still being built by
-        :meth:`prepare`), waiting for it if another call uses it, solving — runs on a worker
-        thread and this call waits for it until the deadline (+ ``solve_grace``) only: IPOPT
-        stops itself at the deadline (its iteration callback), but a first iteration, a
-        factorisation, a solver being built or a solver that does not keep its deadline cannot
-        make the replan late. Whatever comes back later is dropped (the solver stays locked
-        until it is done, so later calls skip it)."""
+    def solve_here(self, shape: SolverShape, guess: Mapping[str, StateGuess],
+                   initial: Mapping[str, tuple[np.ndarray, np.ndarray]],
+                   limits: Mapping[str, Limits], fixed: Mapping[str, np.ndarray],
+                   final: Mapping[str, tuple[Any, Any]] | None,
+                   pins: Mapping[str, list[tuple[int, Any, Any, Any]]],
+                   deadline: float | None = None, active: Collection[str] | None = None,
+                   first_start: int = 0, stop_at_exact: float | None = None,
+                   recover: Mapping[str, float] | None = None, grace_steps: int = 0
+                   ) -> NLPSolution | None:
+        """:meth:`_solve` in this process. With a deadline the whole call — building the
+        solver if it is not ready (e.g. still being built by :meth:`prepare`), waiting for it
+        if another call uses it, solving — runs on a thread and this call waits for it until
+        the deadline (+ ``solve_grace``) only: IPOPT stops itself at the deadline (its
+        iteration callback), but a first iteration, a factorisation, a solver being built or a
+        solver that does not keep its deadline cannot make the replan late. Whatever comes
+        back later is dropped (the solver stays locked until it is done, so later calls skip
+        it). A shared window solver (:meth:`canonical`) gets the drones renamed in and out."""
+        canon, rename = self.canonical(shape)
+        back = {c: r for r, c in rename.items()}
+
+        def ren(d: Mapping[str, Any] | None) -> Any:
+            return None if d is None else {rename.get(k, k): v for k, v in d.items()}
+
+        def ren_spec(name: str) -> str:
+            return ".".join(rename.get(part, part) for part in name.split("."))
+
+        if rename:
+            guess, initial, limits, fixed = ren(guess), ren(initial), ren(limits), ren(fixed)
+            final, pins = ren(final), ren(pins)
+            recover = {ren_spec(k): v for k, v in (recover or {}).items()}
 
         def run(until: float | None) -> NLPSolution | None:
-            ent = entry() if callable(entry) else entry
+            ent = self.solver(canon)
             opt = ent.opt
             assert opt is not None
             timeout = -1.0 if until is None else max(0.0, until - time.perf_counter())
             if not ent.lock.acquire(timeout=timeout):
                 return None
             try:
-                return opt.solve(guess, initial=initial, limits=limits, fixed_positions=fixed,
-                                 fixed_start_step=0, final=final, pins=pins, deadline=until,
-                                 active=active, first_start=first_start,
-                                 stop_at_exact=stop_at_exact, recover=recover,
-                                 grace_steps=grace_steps)
+                sol = opt.solve(guess, initial=initial, limits=limits, fixed_positions=fixed,
+                                fixed_start_step=0, final=final, pins=pins, deadline=until,
+                                active=active, first_start=first_start,
+                                stop_at_exact=stop_at_exact, recover=recover,
+                                grace_steps=grace_steps)
             finally:
                 ent.lock.release()
+            if back:
+                sol.p, sol.v, sol.a = ({back.get(k, k): x for k, x in d.items()}
+                                       for d in (sol.p, sol.v, sol.a))
+            return sol
 
         if deadline is None:
             return run(None)
         if time.perf_counter() >= deadline:
             return None
         return _call_by(deadline + self.settings.solve_grace, run, deadline)
-
 
 
 def _call_by(wait_until: float, fn: Callable[..., Any], *args: Any) -> Any:
