@@ -138,8 +138,9 @@ class _Reassignment:
                          now - k_splice * ts, k_late * ts, gap)
                 k_splice = k_late
             versions: dict[str, int] = {}
+            chosen = self._changed_survivors(res, k_splice)
             for s, traj in res.trajectories.items():
-                if s in self.lost:
+                if s in self.lost or s not in chosen:
                     continue
                 try:
                     self.flight.splice(s, traj, k_splice * ts)
@@ -155,8 +156,46 @@ class _Reassignment:
             self.routes[trig.vehicle] = []
         for s, version in versions.items():
             self._publish_plan(s, res.trajectories[s], version, f"replan: {trig.reason}")
+        if not versions:
+            # nobody's tasks changed: every survivor flies on its own reference
+            self._record_attrition(trig, res, None, "unchanged")
+            return True
         self._record_attrition(trig, res, versions, "reassigned")
         return True
+
+    def _changed_survivors(self, res: AttritionResult, k_splice: int) -> set[str]:
+        """The survivors whose trajectory the reassignment replaces: those whose tasks left
+        changed (a task given to them or taken from them), none when nobody's did. The others
+        keep their references, so each changed one's new samples are checked (exact ws/obs/dis)
+        against the references kept, the other new ones and the lost drones' last positions;
+        if one fails, every survivor takes its new trajectory (they were planned together).
+        Called with the lock held."""
+        done = set(self.tracker.done())
+        changed = set()
+        for s in res.trajectories:
+            if s in self.lost:
+                continue
+            before = {u for u in self.routes.get(s, []) if u not in done}
+            after = {u for u in res.routes.get(s, []) if u not in done}
+            if before != after:
+                changed.add(s)
+        if not changed:
+            return set()
+        kept = [s for s in res.trajectories if s not in changed and s not in self.lost]
+        if not kept:
+            return changed
+        for s in sorted(changed):
+            others: dict[str, np.ndarray] = {o: self.references[o].p for o in kept}
+            others.update({o: res.trajectories[o].p for o in changed if o != s})
+            others.update({o: p[None] for o, p in self.lost_positions.items()})
+            traj = res.trajectories[s]
+            ok, safety = self.replanner.check_safety(s, traj.p[k_splice:], k_splice, others)
+            if not ok:
+                log.info("reassignment: %s's new trajectory is unsafe against the kept ones "
+                         "(%s): every survivor takes its new trajectory", s,
+                         min(safety.items(), key=lambda kv: kv[1]) if safety else "no specs")
+                return {s for s in res.trajectories if s not in self.lost}
+        return changed
 
     def _record_attrition(self, trig: _Trigger, res: AttritionResult,
                           versions: Mapping[str, int] | None, result: str) -> None:
@@ -171,7 +210,8 @@ class _Reassignment:
                 self.records.append(rec)
             self._event(
                 "replan", f"{vehicle}: replan ({trig.reason}): {result} — {res.message}",
-                level="info" if result == "reassigned" else "warning", vehicle=vehicle,
+                level="info" if result in ("reassigned", "unchanged") else "warning",
+                vehicle=vehicle,
                 deviation=None, latency=lat, result=result, robustness=rho,
                 trigger=trig.reason, t_trigger=trig.t_mission, plan_version=version,
                 splice_time=res.splice_step * self.ts, milp_time=res.milp_time,
