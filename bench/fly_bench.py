@@ -20,6 +20,7 @@ Goal: 30 vehicles at 20 Hz with p99 jitter < 10 ms and under one core. The mocks
 machine, so on a small machine their CPU (physics at 250 Hz each) competes with the executor.
 
     python bench/fly_bench.py [--sizes 3 10 30] [--horizon 20] [--variants plain foxglove signed]
+                              [--load N]
 """
 
 from __future__ import annotations
@@ -215,8 +216,21 @@ def main() -> None:
     p.add_argument("--variants", nargs="+", default=["plain"],
                    choices=("plain", "foxglove", "signed"),
                    help="plain, with the Foxglove live view (and a client), signed links")
+    p.add_argument("--load", type=int, default=0, metavar="N",
+                   help="N busy processes (pure-Python spin loops) beside the measurement")
     args = p.parse_args()
     logging.basicConfig(level=logging.WARNING)
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from busy import busy
+
+    print(f"load: {args.load} busy process(es)")
+    with busy(args.load):
+        _run(args)
+
+
+def _run(args: argparse.Namespace) -> None:
     rows = []
     runs = [(n, v) for n in args.sizes for v in args.variants]
     for i, (n, variant) in enumerate(runs):

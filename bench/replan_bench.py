@@ -45,6 +45,7 @@ from __future__ import annotations
 import argparse
 import logging
 import statistics
+import sys
 import time
 
 import numpy as np
@@ -109,13 +110,28 @@ def single_cases(plan, every: float, offset: float, dv: float, directions: int,
     return cases
 
 
-def bench_single(plan, cases, prepared: bool) -> dict[str, list[float]]:
+def _replanner(m, worker: bool) -> Replanner:
+    rp = Replanner(m)
+    if worker:
+        rp.start_worker()
+    return rp
+
+
+def _prepare(rp: Replanner, vehicle_ids) -> None:
+    if rp.remote is not None:
+        pending = rp.remote.prepare(vehicle_ids)
+        pending.event.wait()
+    else:
+        rp.prepare(vehicle_ids)
+
+
+def bench_single(plan, cases, prepared: bool, worker: bool = True) -> dict[str, list[float]]:
     m = plan.mission
     ts = m.ts
-    rp = Replanner(m)
+    rp = _replanner(m, worker)
     if prepared:
         t0 = time.perf_counter()
-        rp.prepare(m.vehicle_ids)
+        _prepare(rp, m.vehicle_ids)
         print(f"  prepare (build + warm: {len(rp.settings.buckets)} window buckets, rest-of-"
               f"mission and reassignment solvers, {len(m.vehicle_ids)} drones): "
               f"{time.perf_counter() - t0:.2f} s")
@@ -127,9 +143,19 @@ def bench_single(plan, cases, prepared: bool) -> dict[str, list[float]]:
         timing = rp.latency.splice("single", t, ts, wall_now=wall0)
         ref = reference_state(refs[vid], timing.splice_step)
         state = DroneState(ref.p + dp, ref.v + dv, np.zeros(3), timing.splice_time)
-        res = rp.replan(ReplanRequest(vid, state, timing.splice_step, refs, route,
-                                      _done_at(plan, timing.splice_step),
-                                      deadline=timing.deadline))
+        req = ReplanRequest(vid, state, timing.splice_step, refs, route,
+                            _done_at(plan, timing.splice_step), deadline=timing.deadline)
+        # the checked minimum-jerk correction alone (what the flight falls back to), timed
+        # in this process whatever the worker does
+        t_mj = time.perf_counter()
+        lim = rp.limits(vid)
+        clipped = state.clipped(lim, ts)
+        rp._min_jerk(req, clipped, rp._others(req), lim, [], rp.windows(req, clipped, lim))
+        out.setdefault("min-jerk (checked)", []).append(time.perf_counter() - t_mj)
+        wall0 = time.perf_counter()
+        timing = rp.latency.splice("single", t, ts, wall_now=wall0)
+        req.splice_step, req.deadline = timing.splice_step, timing.deadline
+        res = rp.replan(req)
         elapsed = time.perf_counter() - wall0
         rp.latency.observe("single", elapsed, res.hit_deadline)
         # late as the flight would refuse it: the result after the tick before the splice
@@ -141,16 +167,18 @@ def bench_single(plan, cases, prepared: bool) -> dict[str, list[float]]:
         out.setdefault(f"method {res.method}", []).append(elapsed)
         out.setdefault("lead", []).append(timing.lead)
     out["late"] = [float(late)]
+    rp.close()
     return out
 
 
-def bench_attrition(plan, loss_times: list[float]) -> dict[str, list[float]]:
+def bench_attrition(plan, loss_times: list[float], worker: bool = True
+                    ) -> dict[str, list[float]]:
     m = plan.mission
     ts = m.ts
     out: dict[str, list[float]] = {"total": [], "milp": [], "build": [], "solve": []}
-    rp = Replanner(m)
+    rp = _replanner(m, worker)
     t0 = time.perf_counter()
-    rp.prepare(m.vehicle_ids)
+    _prepare(rp, m.vehicle_ids)
     print(f"  prepare (as at flight start): {time.perf_counter() - t0:.2f} s")
     refs = dict(plan.trajectories)
     late = 0
@@ -184,7 +212,29 @@ def bench_attrition(plan, loss_times: list[float]) -> dict[str, list[float]]:
                   f"dropped {sorted(res.dropped) or '-'}")
     out["late"] = [float(late)]
     out["dropped_early"] = [float(len(dropped_early))]
+    rp.close()
     return out
+
+
+def bench_ready(scenario: str, cache: str) -> None:
+    """A fresh process (as ``executor fly`` starts): the time from its start to the solvers a
+    flight waits for (every vehicle's and every loss's group), through the worker process,
+    with the solver cache in ``cache`` (an empty directory: the first flight of a plan)."""
+    import os
+    import subprocess
+
+    env = {**os.environ, "STLFLEET_SOLVER_CACHE": cache}
+    for label in ("empty cache", "cache filled"):
+        t0 = time.perf_counter()
+        res = subprocess.run([sys.executable, __file__, "--ready-child", scenario],
+                             capture_output=True, text=True, env=env, timeout=1800)
+        wall = time.perf_counter() - t0
+        if res.returncode != 0:
+            print(f"  {scenario}: {label}: failed: {res.stderr.strip().splitlines()[-1:]}")
+            continue
+        ready, vehicles = (float(x) - t0 for x in res.stdout.split()[:2])
+        print(f"  {scenario:16s} {label:12s}: ready {ready:6.2f} s after the process started "
+              f"(every vehicle's solvers {vehicles:6.2f} s; process {wall:.1f} s)")
 
 
 def bench_jitter(scenario: str, speedup: float, base_port: int, out_dir: str) -> None:
@@ -318,7 +368,30 @@ def bench_forecast(path: str) -> None:
           + ", ".join(f"{k} {r:+.3f} m" for k, r in worst))
 
 
+def ready_child(scenario: str) -> int:
+    """``--ready-child``: when (``time.perf_counter()``, the same clock in every process) every
+    vehicle group and every loss group is ready."""
+    m = load_mission(builtin_scenario(scenario))
+    done: dict[str, float] = {}
+    groups = {f"vehicle {v}" for v in m.vehicle_ids} | {f"loss {v}" for v in m.vehicle_ids}
+
+    def progress(d: dict) -> None:
+        if d["last_of_group"]:
+            done[d["group"]] = time.perf_counter()
+
+    rp = Replanner(m)
+    rp.start_worker(on_progress=progress).prepare(m.vehicle_ids)
+    while not groups <= set(done):
+        time.sleep(0.02)
+    vehicles = max(v for k, v in done.items() if k.startswith("vehicle"))
+    print(f"{max(done.values()):.3f} {vehicles:.3f}")
+    rp.close()
+    return 0
+
+
 def main() -> int:
+    if len(sys.argv) == 3 and sys.argv[1] == "--ready-child":
+        return ready_child(sys.argv[2])
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--mission", default=str(builtin_scenario("wind_turbine")))
     ap.add_argument("--every", type=float, default=1.0, help="s between replan times")
@@ -336,8 +409,34 @@ def main() -> int:
     ap.add_argument("--out", default="/tmp", help="--jitter flight logs' parent directory")
     ap.add_argument("--forecast", nargs="+", metavar="FLIGHT_MCAP",
                     help="only replay the monitor's forecast trigger on recorded flights")
+    ap.add_argument("--load", type=int, default=0, metavar="N",
+                    help="N busy processes (pure-Python spin loops) beside the measurement")
+    ap.add_argument("--no-worker", action="store_true",
+                    help="solve in this process (as before the worker process)")
+    ap.add_argument("--ready", nargs="+", metavar="SCENARIO",
+                    help="only the solver ready time of a fresh process, e.g. wind_turbine "
+                         "wind_turbine_6 (empty cache, then filled)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from busy import busy
+
+    print(f"load: {args.load} busy process(es); solver work "
+          f"{'in this process' if args.no_worker else 'in a worker process'}")
+    with busy(args.load):
+        return _main(args)
+
+
+def _main(args) -> int:
+    if args.ready:
+        import tempfile
+
+        print("solver ready time (fresh process, worker, the flight's first groups)")
+        for scenario in args.ready:
+            bench_ready(scenario, tempfile.mkdtemp(prefix="stlfleet-solvers-"))
+        return 0
     if args.forecast:
         for path in args.forecast:
             bench_forecast(path)
@@ -357,24 +456,29 @@ def main() -> int:
     cases = single_cases(plan, args.every, args.offset, args.dv, args.directions, args.seed)
     print(f"\nsingle-drone replans ({len(cases)} cases: {args.offset} m and {args.dv} m/s off "
           f"the plan, every {args.every} s, {args.directions} directions)")
-    warm = bench_single(plan, cases, prepared=True)
+    worker = not args.no_worker
+    warm = bench_single(plan, cases, prepared=True, worker=worker)
     for key in sorted(k for k in warm if k not in ("late", "lead")):
         print(f"  {key:22s} {_stats(warm[key])}")
     print(f"  splice lead (mission s)  median {statistics.median(warm['lead']):.3f} s, "
           f"late splices {int(warm['late'][0])}")
     clear_cache()
     print("\n  without pre-built solvers (fresh optimiser cache, first replans build them):")
-    cold = bench_single(plan, cases[: max(3, len(cases) // 4)], prepared=False)
+    cold = bench_single(plan, cases[: max(3, len(cases) // 4)], prepared=False,
+                        worker=worker)
     print(f"  {'all':22s} {_stats(cold['all'])}, late splices {int(cold['late'][0])}")
     clear_cache()
     print(f"\nattrition replans (each drone lost at t = {args.loss_times} s)")
-    att = bench_attrition(plan, args.loss_times)
+    att = bench_attrition(plan, args.loss_times, worker=worker)
     for part in ("total", "milp", "build", "solve"):
         print(f"  {part:22s} {_stats(att[part])}")
     p95 = float(np.percentile(warm["all"], 95)) * 1000.0
     att_med = statistics.median(att["total"])
     att_p95 = float(np.percentile(att["total"], 95))
-    print(f"\ngoals: single-drone p95 {p95:.0f} ms (<= 100 ms: "
+    mj = float(np.percentile(warm["min-jerk (checked)"], 99)) * 1000.0
+    print(f"\nminimum-jerk correction (checked) p99 {mj:.1f} ms (<= 10 ms: "
+          f"{'met' if mj <= 10 else 'NOT met'})")
+    print(f"goals: single-drone p95 {p95:.0f} ms (<= 100 ms: "
           f"{'met' if p95 <= 100 else 'NOT met'}), late splices {int(warm['late'][0])} "
           f"(0: {'met' if warm['late'][0] == 0 else 'NOT met'}); attrition median "
           f"{att_med:.2f} s (<= 0.5 s: {'met' if att_med <= 0.5 else 'NOT met'}), p95 "
