@@ -1,0 +1,58 @@
+"""A gust on the mock: the pushed vehicle's drag estimate is frozen while it is being
+corrected and its k is back within 10 % of its value before the gust afterwards."""
+
+from __future__ import annotations
+
+import pytest
+
+from vehicles.drag import DragEstimator
+
+pytestmark = pytest.mark.skipif(not hasattr(DragEstimator, "freeze"),
+                                reason="DragEstimator.freeze/thaw not in this tree")
+
+
+def _free_block(n: int) -> int:
+    """A base port b with b..b+n free for UDP and TCP on 127.0.0.1 (asked of the OS)."""
+    import random
+    import socket
+
+    for _ in range(200):
+        base = random.randrange(20000, 30000 - n)
+        socks = []
+        try:
+            for port in range(base, base + n):
+                for kind in (socket.SOCK_DGRAM, socket.SOCK_STREAM):
+                    s = socket.socket(socket.AF_INET, kind)
+                    socks.append(s)
+                    s.bind(("127.0.0.1", port))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free block of ports")
+
+
+@pytest.mark.slow
+def test_a_gust_freezes_the_drag_estimate_during_the_recovery(tmp_path, turbine_plan):
+    from fly_support import ARMING_TO_MISSION_NO_WANDER
+    from test_monitor import GUST_MAGNITUDE, _faults, fly_monitored, pick_gust
+
+    plan = turbine_plan
+    duration = 1.5
+    vid, t_gust, bearing = pick_gust(plan, duration)
+    faults = {vid: _faults(tmp_path, "gust", [
+        f"{{at: {ARMING_TO_MISSION_NO_WANDER + t_gust:.2f}, kind: gust, "
+        f"bearing_deg: {bearing:.1f}, magnitude: {GUST_MAGNITUDE}, duration: {duration}}}"])}
+    f = fly_monitored(plan, 2.0, tmp_path, _free_block(60), faults)
+    frozen = [e for e in f.log.events_of("drag_frozen") if e.vehicle == vid]
+    thawed = [e for e in f.log.events_of("drag_thawed") if e.vehicle == vid]
+    assert frozen, f"{vid}: no drag freeze (gust at t={t_gust:.2f} s)"
+    k_before = frozen[0].fields["k"]
+    assert frozen[0].t >= t_gust - 0.5
+    if thawed:
+        assert thawed[0].t > frozen[0].t
+        assert abs(thawed[0].fields["k"] - k_before) <= 0.1 * k_before
+    k_end = f.flight.drag_estimates()[vid].k
+    assert abs(k_end - k_before) <= 0.1 * k_before, (k_before, k_end)
