@@ -28,7 +28,7 @@ measured latency):
   the gaps between them while ``prepare`` ran (``Monitor.prepare_window``) against the gaps
   after it, per drone count.
 
-* ``--forecast FLIGHT.mcap...``: the monitor's forecast trigger (issue 15 §3) replayed on a
+* ``--forecast FLIGHT.mcap...``: the monitor's forecast trigger replayed on a
   recorded flight (``executor demo --no-gust --out DIR``: DIR/flight.mcap): every
   ``forecast_every`` s per drone, the lag fit and the forecast of its remaining
   sub-specifications on the flown samples, as :meth:`executor.monitor.monitor.Monitor._forecast`

@@ -1,4 +1,4 @@
-"""The mission monitor: vehicle status on the bus, event-triggered replanning, attrition (#6).
+"""The mission monitor: vehicle status on the bus, event-triggered replanning, attrition.
 
 Wiring (``executor fly`` / ``executor dry-run``)::
 
@@ -25,14 +25,14 @@ What it does
   strictly inside its box for the dwell T_ins on the mission grid (eq. 3e), a blade side when it
   stayed in the coverage box at stand-off Γ_bla ± ε for T_bla (eq. 3f); so the monitor and the
   analysis agree on who served what.
-* **Only its own statuses, checked against MAVLink** (issue 11): the monitor reads the statuses
+* **Only its own statuses, checked against MAVLink**: the monitor reads the statuses
   its own bus published (``own=True``: the bus's HMAC tag, which no other process can forge or
   replay), and before acting on one cross-checks it against the flight's own MAVLink state of
   that vehicle (:func:`executor.bus.bus.status_contradicts`); a status that contradicts the link is
   logged (event ``bus_status_rejected``, once per vehicle until they agree again) and ignored.
 * **Trigger** (paper §4.3): ‖p̃_d(t_k) − p*_d(t_k)‖ > η (``mission.safety.replan_threshold``),
   p̃ the bus position at its sample time t_k, p* the drone's current reference. A replan of d
-  runs on a worker thread (never on the tick thread, never two for one drone), in the order
+  runs on a monitor thread (never on the tick thread, never two for one drone), in the order
   :mod:`planning.replan` documents: ``timing = replanner.latency.splice("single", now, Ts, K)``
   (the splice step t_s and the wall deadline by which the result must be in hand), d's state
   predicted at t_s, ``replanner.replan(ReplanRequest(..., splice_step=timing.splice_step,
@@ -46,7 +46,7 @@ What it does
   ``trigger``, ...). While the condition holds it replans again once the splice has taken
   effect. A result that fails the exact safety check is never flown: the drone holds (brakes
   and hovers) and retries every ``hold_retry`` s.
-* **Forecast trigger** (issue 15 §3): besides ‖p̃ − p*‖ > η, every ``forecast_every`` s the
+* **Forecast trigger**: besides ‖p̃ − p*‖ > η, every ``forecast_every`` s the
   drone's best-fit lag behind its reference is measured and its remaining sub-specifications
   (tasks of its route not done yet, its home hold) are evaluated on the flown samples followed
   by the reference delayed by that lag (:mod:`executor.monitor.prediction`); one predicted to fall
@@ -58,10 +58,14 @@ What it does
   (``latency_quantile``) of the measured replan latencies of that kind (the replanner's one
   :class:`planning.replan.LatencyModel`, ``replanner.latency``), not the median; the replanner
   is given the deadline 1.5 Ts before t_s and keeps it, so a splice is never late.
-* **At flight start** (``prebuild``) :meth:`planning.replan.Replanner.prepare` builds every
-  window, rest-of-mission and reassignment (loss of any one drone) solver on a background
-  thread; a replan or a loss before it is done waits for a solver by its deadline only (the
-  replanner falls back to the checked minimum-jerk / MILP-route correction).
+* **Before the mission clock** (``prebuild``, :mod:`executor.monitor.preparation`): at attach
+  the replanner's worker process (:mod:`planning.replan.worker`) starts building every
+  vehicle's replanning solvers and every single loss's reassignment solver (the NLP graphs
+  from the on-disk cache, :mod:`planning.optimizer.disk_cache`); the flight's start condition
+  ``replanner`` holds the fleet at its first samples until they are ready (event
+  ``replan_prepared`` per vehicle). Solves, reassignments and builds run in that process: the
+  streamer, the deviation check and the minimum-jerk correction here never wait on them; a
+  result not back by its deadline is done without (the checked minimum-jerk / hold).
 * **Only while the executor flies the mission**: the flight's own expectation of each vehicle
   (:meth:`executor.flight.flight.Flight.expectation`) is the source of truth. A vehicle the executor
   holds or lands (Ctrl-C, abort, the final landing) is never "out of offboard control", never

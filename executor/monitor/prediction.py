@@ -1,5 +1,5 @@
 """Forecasts for the monitor: will a drone's remaining sub-specifications still hold at its
-current lag (issue 15 §3).
+current lag.
 
 Lag. Multirotors fly the plan late: drag no setpoint pays for leaves a steady along-track error
 of about speed × τ (real PX4: τ ≈ 0.5 s). The best-fit lag of the flown samples (t_i, p_i) of

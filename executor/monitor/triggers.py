@@ -231,7 +231,7 @@ class _Triggers:
     def _apply_vehicle_limits(self) -> None:
         """Cap the replanner's relaxed limits at the autopilots' own (read at preflight):
         :meth:`planning.replan.Replanner.set_caps` per vehicle, so a replan never asks for
-        more than the vehicle flies (issue 10 §3)."""
+        more than the vehicle flies."""
         limits = getattr(self.flight, "vehicle_limits", None)
         if not limits or self._limits_applied:
             return

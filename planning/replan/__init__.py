@@ -72,10 +72,11 @@ Flight side (the monitor), in order:
 
 1. at flight start: ``Replanner(mission, settings, latency=LatencyModel(prior=...))``;
    ``set_caps(vid, AutopilotLimits(...))`` per vehicle from its autopilot parameters;
-   ``prepare(vehicle_ids, attrition=True)`` in a thread (every window and rest-of-mission
-   solver built and warmed once, the reassignment solver of each single loss built; a call
-   that needs a solver not built yet builds it on its worker, waited for by its deadline only;
-   measured on the mocks: the setpoint stream's gaps stay at the tick period meanwhile);
+   ``start_worker()`` (builds and solves move to a worker process, :mod:`planning.replan.worker`)
+   and its ``prepare(vehicle_ids)`` (:meth:`Replanner.prepare_steps`: every vehicle's window
+   and rest-of-mission solvers, every single loss's reassignment solver, then the rest; the
+   NLP graphs from the on-disk cache, :mod:`planning.optimizer.disk_cache`); a call that needs
+   a solver not built yet builds it in the worker, waited for by its deadline only;
 2. on a deviation: ``timing = replanner.latency.splice("single", now, Ts, speedup)``;
    predict the state to ``timing.splice_step``; ``res = replanner.replan(ReplanRequest(...,
    splice_step=timing.splice_step, deadline=timing.deadline))``; splice ``res.trajectory`` at
