@@ -232,9 +232,11 @@ def bench_ready(scenario: str, cache: str) -> None:
         if res.returncode != 0:
             print(f"  {scenario}: {label}: failed: {res.stderr.strip().splitlines()[-1:]}")
             continue
-        ready, vehicles = (float(x) - t0 for x in res.stdout.split()[:2])
+        fields = res.stdout.split()
+        ready, vehicles = (float(x) - t0 for x in fields[:2])
         print(f"  {scenario:16s} {label:12s}: ready {ready:6.2f} s after the process started "
-              f"(every vehicle's solvers {vehicles:6.2f} s; process {wall:.1f} s)")
+              f"(every vehicle's solvers {vehicles:6.2f} s; the worker's CPU until ready "
+              f"{float(fields[2]):5.2f} s, imports included; process {wall:.1f} s)")
 
 
 def bench_jitter(scenario: str, speedup: float, base_port: int, out_dir: str) -> None:
@@ -373,18 +375,20 @@ def ready_child(scenario: str) -> int:
     vehicle group and every loss group is ready."""
     m = load_mission(builtin_scenario(scenario))
     done: dict[str, float] = {}
+    cpu: dict[str, float] = {}
     groups = {f"vehicle {v}" for v in m.vehicle_ids} | {f"loss {v}" for v in m.vehicle_ids}
 
     def progress(d: dict) -> None:
         if d["last_of_group"]:
             done[d["group"]] = time.perf_counter()
+            cpu[d["group"]] = d["cpu"]
 
     rp = Replanner(m)
     rp.start_worker(on_progress=progress).prepare(m.vehicle_ids)
     while not groups <= set(done):
         time.sleep(0.02)
     vehicles = max(v for k, v in done.items() if k.startswith("vehicle"))
-    print(f"{max(done.values()):.3f} {vehicles:.3f}")
+    print(f"{max(done.values()):.3f} {vehicles:.3f} {max(cpu.values()):.3f}")
     rp.close()
     return 0
 

@@ -275,6 +275,7 @@ def _dispatch(replanner: Any, op: str, args: tuple[Any, ...],
             send(("progress", {"group": step.group, "label": step.label,
                                "seconds": time.perf_counter() - t1,
                                "elapsed": time.perf_counter() - t0, "index": i + 1,
+                               "cpu": time.process_time(),  # the worker's CPU s so far
                                "total": len(steps), "error": error,
                                "last_of_group": i + 1 == len(steps)
                                or steps[i + 1].group != step.group}))

@@ -164,7 +164,9 @@ def test_a_gust_with_a_slow_solver_is_still_corrected_in_time(tmp_path, turbine_
     faults = {vid: _faults(tmp_path, "gust", [
         f"{{at: {ARMING_TO_MISSION_NO_WANDER + t_gust:.2f}, kind: gust, "
         f"bearing_deg: {bearing:.1f}, magnitude: {GUST_MAGNITUDE}, duration: {duration}}}"])}
-    f = fly_monitored(plan, 2.0, tmp_path, 18030, faults, MonitorOptions(prebuild=False))
+    # the solver slowed in this process (the fixture): the monitor's solves run here
+    f = fly_monitored(plan, 2.0, tmp_path, 18030, faults,
+                      MonitorOptions(prebuild=False, worker=False))
     assert f.result.stage == "done" and f.result.ok, (f.result.problems, f.result.lost)
     replans = f.log.events_of("replan")
     assert replans, f"no replan ({vid} gust at t={t_gust:.2f} s)"
@@ -184,3 +186,35 @@ def test_a_gust_with_a_slow_solver_is_still_corrected_in_time(tmp_path, turbine_
                 or e.fields["recovering"], e.fields
     _safety_ok(f.analysis)
     _landed(f)
+
+
+def slow_solves_in_the_worker() -> None:
+    """Worker initializer: every ``TrajectoryOptimizer.solve`` there sleeps SLEEP s first."""
+    original = TrajectoryOptimizer.solve
+
+    def slow(self, *args, **kwargs):
+        time.sleep(SLEEP)
+        return original(self, *args, **kwargs)
+
+    TrajectoryOptimizer.solve = slow
+
+
+def test_a_worker_whose_solves_miss_every_deadline_cannot_make_a_replan_late(turbine_plan):
+    """The worker process's solver sleeping far past every deadline: the replan still comes
+    back by its deadline, with the checked minimum-jerk rejoin computed in this process."""
+    plan = turbine_plan
+    m = plan.mission
+    strict = m.model_copy(update={"planner": m.planner.model_copy(update={"margin": 5.0})})
+    replanner = Replanner(strict)
+    worker = replanner.start_worker(initializer=slow_solves_in_the_worker)
+    try:
+        worker.prepare(m.vehicle_ids, attrition=False, warm=False).event.wait(600)
+        t0 = time.perf_counter()
+        res = replanner.replan(_pushed_request(replace_mission(plan, strict), 1.0, t0 + 0.3))
+        back = time.perf_counter()
+        assert back - t0 < SLEEP / 2, back - t0
+        assert res.accepted and res.method == "min_jerk", res.attempts
+        assert res.hit_deadline
+        assert any("busy until the deadline" in a for a in res.attempts), res.attempts
+    finally:
+        replanner.close()
