@@ -58,6 +58,9 @@ class TrajectoryOptimizer(_Solve):
         options: OptimizerOptions | None = None,
         cache: bool = True,
     ) -> None:
+        """Spec, decision-vector layout, graph (built or from the cache) and the IPOPT
+        instance, in that order (long because the layout and the IPOPT options are one list
+        each: split, they would be read in three places)."""
         import casadi as ca
 
         t0 = time.perf_counter()
@@ -90,7 +93,7 @@ class TrajectoryOptimizer(_Solve):
             sl = tuple(slice(base + j * 3 * k_len, base + (j + 1) * 3 * k_len) for j in range(3))
             self._slices[vid] = sl  # type: ignore[assignment]
         self._safety_subs = [s for s in self.spec.subspecs if s.category in ("ws", "obs", "dis")]
-        entry = disk_cache.key(mission.model_dump_json(), repr((
+        entry = disk_cache.key(disk_cache.mission_key(mission), repr((
             self.vehicle_ids, self.task_ids, self.steps, self.fixed_ids, weighted, safety, home,
             self.options.accel_change_weight, self.options.margin_constraint)))
         cached = disk_cache.load(entry) if cache else None

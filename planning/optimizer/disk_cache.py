@@ -60,6 +60,23 @@ def code_version() -> str:
     return h.hexdigest()
 
 
+#: vehicle fields the NLP's graph does not depend on (links, identities, the autopilot, the
+#: executor's feed-forward): a dry run on other ports reuses the graphs of the plan
+LINK_FIELDS = ("url", "sysid", "autopilot", "signing_key", "drag_feedforward",
+               "home_tolerance")
+
+
+def mission_key(mission: Any) -> str:
+    """The mission as the graph sees it (JSON, without :data:`LINK_FIELDS`)."""
+    import json
+
+    data = mission.model_dump(mode="json")
+    for v in data.get("vehicles", []):
+        for name in LINK_FIELDS:
+            v.pop(name, None)
+    return json.dumps(data, sort_keys=True)
+
+
 def key(*parts: str) -> str:
     """The entry key of a graph: SHA-256 of ``parts`` and :func:`code_version`."""
     h = hashlib.sha256(code_version().encode())

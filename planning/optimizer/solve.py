@@ -141,6 +141,9 @@ class _Solve:
 
 
 def _iteration_recorder_class() -> type:
+    """The IPOPT iteration callback class (a ``casadi.Callback`` subclass, defined on first use
+    so that importing this module does not import CasADi; long because CasADi asks for its
+    whole signature, method by method)."""
     import casadi as ca
 
     class Recorder(ca.Callback):

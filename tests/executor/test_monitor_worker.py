@@ -197,6 +197,12 @@ def test_a_corrupt_solver_cache_is_rebuilt_not_trusted(turbine_plan, tmp_path):
     again = build()
     assert not again.cached  # rebuilt, and stored again
     assert build().cached
+    # the same mission flown on other ports (a dry run): the same graph, from the cache
+    moved = m.model_copy(update={"vehicles": tuple(
+        v.model_copy(update={"url": f"udpin://127.0.0.1:{30000 + i}", "sysid": 40 + i})
+        for i, v in enumerate(m.vehicles))})
+    assert TrajectoryOptimizer(moved, vehicle_ids=["uav1"], task_ids=(), steps=10,
+                               fixed_ids=["uav2"], home=False, options=opts).cached
     ref = turbine_plan.trajectories["uav1"]
     g = {"uav1": StateGuess(ref.p[:11], ref.v[:11], ref.a[:11])}
     fixed = {"uav2": turbine_plan.trajectories["uav2"].p}
