@@ -20,6 +20,7 @@ from planning.replan import (
     DroneState,
     Replanner,
     ReplanRequest,
+    ReplanSettings,
     reference_state,
     route_units,
     service_window,
@@ -205,14 +206,15 @@ def test_a_worker_whose_solves_miss_every_deadline_cannot_make_a_replan_late(tur
     plan = turbine_plan
     m = plan.mission
     strict = m.model_copy(update={"planner": m.planner.model_copy(update={"margin": 5.0})})
-    replanner = Replanner(strict)
+    # the search goes on to the deadline (no 80 ms cap): the solver is asked whatever the load
+    replanner = Replanner(strict, ReplanSettings(search_budget=None))
     worker = replanner.start_worker(initializer=slow_solves_in_the_worker)
     try:
         worker.prepare(m.vehicle_ids, attrition=False, warm=False).event.wait(600)
         t0 = time.perf_counter()
-        res = replanner.replan(_pushed_request(replace_mission(plan, strict), 1.0, t0 + 0.3))
+        res = replanner.replan(_pushed_request(replace_mission(plan, strict), 1.0, t0 + 1.0))
         back = time.perf_counter()
-        assert back - t0 < SLEEP / 2, back - t0
+        assert back - t0 < SLEEP - 1.0, back - t0  # back long before the solver
         assert res.accepted and res.method == "min_jerk", res.attempts
         assert res.hit_deadline
         assert any("busy until the deadline" in a for a in res.attempts), res.attempts
