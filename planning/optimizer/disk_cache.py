@@ -32,9 +32,9 @@ log = logging.getLogger(__name__)
 
 MAGIC = b"STLFLEET-NLP-1\n"
 ENV = "STLFLEET_SOLVER_CACHE"
-#: modules whose source defines the cached graph (a change in any invalidates every entry)
-GRAPH_MODULES = ("planning.optimizer.builder", "planning.optimizer.options", "planning.specs",
-                 "planning.stl.smooth", "planning.stl.formula", "planning.stl.signals")
+#: modules or packages whose source defines the cached graph (a change in any file of them
+#: invalidates every entry; a package counts with all its files, so a split changes nothing)
+GRAPH_MODULES = ("planning.optimizer", "planning.specs", "planning.stl", "planning.mission")
 
 
 def cache_dir() -> Path | None:
@@ -48,15 +48,24 @@ def cache_dir() -> Path | None:
 
 @cache
 def code_version() -> str:
-    """SHA-256 of the source of :data:`GRAPH_MODULES` and the CasADi version."""
-    import importlib
+    """SHA-256 of the source files of :data:`GRAPH_MODULES` and the CasADi version."""
+    import importlib.util
 
     import casadi as ca
 
     h = hashlib.sha256(ca.__version__.encode())
     for name in GRAPH_MODULES:
-        mod = importlib.import_module(name)
-        h.update(Path(mod.__file__ or "").read_bytes())
+        spec = importlib.util.find_spec(name)
+        if spec is None:
+            continue
+        if spec.submodule_search_locations:
+            files = sorted(f for d in spec.submodule_search_locations
+                           for f in Path(d).rglob("*.py"))
+        else:
+            files = [Path(spec.origin or "")]
+        for f in files:
+            h.update(str(f.name).encode())
+            h.update(f.read_bytes())
     return h.hexdigest()
 
 
