@@ -207,7 +207,9 @@ def test_a_worker_whose_solves_miss_every_deadline_cannot_make_a_replan_late(tur
     m = plan.mission
     strict = m.model_copy(update={"planner": m.planner.model_copy(update={"margin": 5.0})})
     # the search goes on to the deadline (no 80 ms cap): the solver is asked whatever the load
-    replanner = Replanner(strict, ReplanSettings(search_budget=None))
+    # (one window bucket, no rest of mission: a single solver to build first)
+    replanner = Replanner(strict, ReplanSettings(search_budget=None, buckets=(160,),
+                                                 rest_of_mission=False))
     worker = replanner.start_worker(initializer=slow_solves_in_the_worker)
     try:
         worker.prepare(m.vehicle_ids, attrition=False, warm=False).event.wait(600)
