@@ -135,11 +135,12 @@ def correction(ts: float, n: int, dp0: np.ndarray, dv0: np.ndarray,
         mu = -np.linalg.solve(s_mat, r + c @ h_dte)  # (2, 3)
         x = -(h_dte + h_ct @ mu)
         u = np.vstack([da0[None, :], x])
-    dp[0], dv[0] = dp0, dv0
-    for k in range(n):
-        dp[k + 1] = dp[k] + ts * dv[k] + 0.5 * ts * ts * u[k]
-        dv[k + 1] = dv[k] + ts * u[k]
-        du[k] = u[k]
+    # the rollout, as running sums (δv_{k+1} = δv_k + Ts u_k, δp_{k+1} = δp_k + Ts δv_k +
+    # Ts²/2 u_k): a Python loop over the samples cost ~10 ms of a correction's ~15
+    u = np.asarray(u, float)[:n]
+    dv = np.add.accumulate(np.vstack([dv0[None], ts * u]), axis=0)
+    dp = np.add.accumulate(np.vstack([dp0[None], ts * dv[:-1] + 0.5 * ts * ts * u]), axis=0)
+    du[:n] = u
     return dp, dv, du
 
 

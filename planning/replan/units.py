@@ -88,16 +88,14 @@ def unit_tasks(units: Sequence[TaskUnit]) -> tuple[str, ...]:
 
 def longest_run(mask: np.ndarray) -> tuple[int, int]:
     """(start, length) of the longest run of True in ``mask`` (first one on ties)."""
-    best = (0, 0)
-    start = -1
-    for i, flag in enumerate(np.append(np.asarray(mask, bool), False)):
-        if flag and start < 0:
-            start = i
-        elif not flag and start >= 0:
-            if i - start > best[1]:
-                best = (start, i - start)
-            start = -1
-    return best
+    m = np.asarray(mask, bool).reshape(-1)
+    if not m.any():
+        return (0, 0)
+    edges = np.diff(np.concatenate(([0], m.astype(np.int8), [0])))
+    starts = np.flatnonzero(edges == 1)
+    lengths = np.flatnonzero(edges == -1) - starts
+    i = int(np.argmax(lengths))  # the first of the longest
+    return int(starts[i]), int(lengths[i])
 
 
 def service_window(unit: TaskUnit, p: np.ndarray, ts: float) -> tuple[int, int] | None:

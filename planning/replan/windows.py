@@ -48,7 +48,10 @@ class _Windows:
 
     def _served(self, req: ReplanRequest) -> tuple[list[tuple[int, int, int, str]], int]:
         """The reference's service windows (s_u, e_u, n_u, u) of the drone's units not done,
-        sorted, and the home-hold start."""
+        sorted, and the home-hold start (computed once per request)."""
+        cached = req.__dict__.get("_served")
+        if cached is not None:
+            return cached
         m = self.mission
         ts = m.ts
         ref = req.references[req.vehicle_id]
@@ -62,6 +65,7 @@ class _Windows:
             served.append((w[0], w[1], to_steps(self.units[uid].duration, ts), uid))
         served.sort()
         home_k = min(m.timing.steps - self.n_home, len(ref.t) - 1)
+        req.__dict__["_served"] = (served, home_k)
         return served, home_k
 
     def windows(self, req: ReplanRequest, state: DroneState | None = None,
