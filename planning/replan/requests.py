@@ -126,7 +126,9 @@ class ReplanSettings:
     attrition_budget: float = 2.0  # wall s of a reassignment given no deadline
     guard: float = 0.015  # wall s kept before a deadline to check and hand the result over
     solve_grace: float = 0.005  # wall s a solve stopped at its deadline may take to return
-    attrition_grace: float = 0.3  # wall s a reassignment in the worker may take past it
+    # wall s a reassignment in the worker may take past its deadline: a late one is still
+    # spliced by the monitor if the new plans are next to the old references there
+    attrition_grace: float = 1.0
     fallback_windows: int = 8  # rejoin times tried for the minimum-jerk fallback
     # a state that already violates a safety spec at the splice (pushed too close to another
     # drone, a face or an obstacle) cannot pass "ρ > 0 over the window": a correction is
