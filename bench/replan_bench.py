@@ -147,11 +147,12 @@ def bench_single(plan, cases, prepared: bool, worker: bool = True) -> dict[str, 
                             _done_at(plan, timing.splice_step), deadline=timing.deadline)
         # the checked minimum-jerk correction alone (what the flight falls back to), timed
         # in this process whatever the worker does
-        t_mj = time.perf_counter()
+        t_mj, c_mj = time.perf_counter(), time.thread_time()
         lim = rp.limits(vid)
         clipped = state.clipped(lim, ts)
         rp._min_jerk(req, clipped, rp._others(req), lim, [], rp.windows(req, clipped, lim))
         out.setdefault("min-jerk (checked)", []).append(time.perf_counter() - t_mj)
+        out.setdefault("min-jerk CPU", []).append(time.thread_time() - c_mj)
         wall0 = time.perf_counter()
         timing = rp.latency.splice("single", t, ts, wall_now=wall0)
         req.splice_step, req.deadline = timing.splice_step, timing.deadline
@@ -480,8 +481,9 @@ def _main(args) -> int:
     att_med = statistics.median(att["total"])
     att_p95 = float(np.percentile(att["total"], 95))
     mj = float(np.percentile(warm["min-jerk (checked)"], 99)) * 1000.0
-    print(f"\nminimum-jerk correction (checked) p99 {mj:.1f} ms (<= 10 ms: "
-          f"{'met' if mj <= 10 else 'NOT met'})")
+    mj_cpu = float(np.percentile(warm["min-jerk CPU"], 99)) * 1000.0
+    print(f"\nminimum-jerk correction (checked) p99 {mj:.1f} ms wall, {mj_cpu:.1f} ms CPU "
+          f"(<= 10 ms: {'met' if mj <= 10 else 'NOT met'})")
     print(f"goals: single-drone p95 {p95:.0f} ms (<= 100 ms: "
           f"{'met' if p95 <= 100 else 'NOT met'}), late splices {int(warm['late'][0])} "
           f"(0: {'met' if warm['late'][0] == 0 else 'NOT met'}); attrition median "
