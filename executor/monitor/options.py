@@ -55,6 +55,9 @@ class MonitorOptions:
     prebuild: bool = True  # build the flight's solvers at attach; the clock waits for them
     worker: bool = True  # builds and solves in a worker process (planning.replan.worker)
     worker_nice: int = 0  # added to the worker's niceness
+    # added again once the mission clock runs: the flight loop (and, in a dry run, the mocks)
+    # win the cores over the worker's remaining builds and its solves (deadline-bound anyway)
+    worker_nice_in_flight: int = 5
     worker_initializer: Callable[[], None] | None = None  # run first in the worker (tests)
     freeze_drag: bool = True  # freeze the drag estimate of a vehicle being corrected
     latency_quantile: float = 0.95  # of the measured latencies, for the splice time

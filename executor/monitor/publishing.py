@@ -67,6 +67,8 @@ class _Publishing:
             return
         if ev.kind == "preflight" and ev.text.startswith("preflight passed"):
             self._apply_vehicle_limits()
+        if ev.kind == "mission_start" and self.replanner.remote is not None:
+            self.replanner.remote.renice(self.options.worker_nice_in_flight)
         if ev.kind == "interrupt" and self._interrupted_at is None:
             t_int = self._now_or_none()
             self._interrupted_at = t_int if t_int is not None else -math.inf

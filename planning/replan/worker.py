@@ -132,6 +132,18 @@ class ReplanWorker:
         """Start building the flight's solvers (progress through ``on_progress``)."""
         return self.submit("prepare", tuple(vehicle_ids), attrition, warm)
 
+    def renice(self, increment: int) -> None:
+        """Lower the worker's priority by ``increment`` (its niceness + increment): once the
+        mission flies, the flight loop and the vehicles' processes win the cores over it."""
+        if increment <= 0 or not self.alive:
+            return
+        try:
+            pid = int(self._proc.pid or 0)
+            now = os.getpriority(os.PRIO_PROCESS, pid)
+            os.setpriority(os.PRIO_PROCESS, pid, min(19, now + increment))
+        except (OSError, ValueError) as exc:
+            log.info("replan worker: cannot lower its priority: %s", exc)
+
     # ---- life cycle --------------------------------------------------------------------------
     def close(self, timeout: float = 3.0) -> None:
         """Stop the worker and wait for it (then terminate, then kill); idempotent."""
