@@ -9,6 +9,10 @@ from typing import Any
 
 import numpy as np
 
+# imported here, not on the first correction: its import costs ~1 s (measured), a replan's
+# whole budget
+from scipy.linalg import solve_banded
+
 from planning.mission import Limits
 from planning.optimizer import (
     StateGuess,
@@ -117,8 +121,6 @@ def correction(ts: float, n: int, dp0: np.ndarray, dv0: np.ndarray,
         # objective Σ_k (u_{k+1} − u_k)² over the free x = u_1..u_m = ‖D x + e‖², e_0 = −u_0:
         # DᵀD = tridiag(−1, 2, −1) =: H (SPD); constraints C x = r (the end conditions).
         # KKT: x = −H⁻¹(Dᵀe + Cᵀμ), μ = −(C H⁻¹ Cᵀ)⁻¹ (r + C H⁻¹ Dᵀe): banded solves, O(n)
-        from scipy.linalg import solve_banded
-
         j = n - 1 - np.arange(n)  # A^{n-1-k} B for k = 0..n-1
         c_all = np.vstack([ts * ts * (j + 0.5), np.full(n, ts)])  # (2, n)
         c = c_all[:, 1:]  # (2, m)
