@@ -1,0 +1,128 @@
+"""What the vehicles are set up with for the flight, and put back after it: the workspace as
+each vehicle's geofence, and a GCS-loss failsafe for a vehicle that has none (docs/safety.md).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any
+
+from executor.flight.events import vehicle_problem
+from executor.flight.waits import parallel
+from vehicles.fence import FenceError
+from vehicles.link import LinkError
+from vehicles.params import ParamError
+
+if TYPE_CHECKING:
+    from executor.flight.flight import Flight
+
+log = logging.getLogger("executor.flight.flight")
+
+
+def params_text(values: Mapping[str, float]) -> str:
+    """``NAV_DLL_ACT 0, COM_OBL_RC_ACT 0``."""
+    return ", ".join(f"{k} {float(v):g}" for k, v in values.items())
+
+
+class Safeguards:
+    """Fence upload, GCS-loss failsafes and their restoration."""
+
+    def __init__(self, flight: Flight) -> None:
+        self.f = flight
+        self.fence_reports: dict[str, Any] = {}
+        self.gcs_failsafe: dict[str, dict[str, float]] = {}  # vid -> parameters to put back
+
+    def upload_fences(self) -> list[str]:
+        """K3: the workspace as each vehicle's geofence, uploaded, read back and compared,
+        the breach action and ceiling set; the problems (one line each)."""
+        f = self.f
+        ws = f.mission.world.workspace
+        origin = f.mission.world.origin
+        o = f.options
+        if not o.fence:
+            f._event("fence", "--no-fence: no geofence uploaded: nothing on the vehicles "
+                     "stops them at the workspace if the ground station fails or sends a "
+                     "wrong setpoint", level="warning")
+            return []
+
+        def one(vid: str) -> Any:
+            drv = f.drivers[vid]
+            fence = drv.workspace_fence(origin, ws.lo, ws.hi)
+            for attempt in (1, 2, 3):  # a transfer or parameter set that failed is done again
+                try:
+                    return drv.upload_fence(fence, action=o.fence_action,
+                                            timeout=max(1.5, o.param_timeout),
+                                            retries=o.param_retries)
+                except (FenceError, ParamError) as exc:
+                    if attempt == 3:
+                        raise
+                    log.info("%s: fence upload failed (%s): again", vid, exc)
+                    f.clock.sleep(1.0)  # the last transfer's late answers die out
+            raise AssertionError("unreachable")
+
+        problems = []
+        for vid, r in parallel(f, one, f.drivers).items():
+            if isinstance(r, Exception):
+                problems.append(vehicle_problem(vid, r,
+                                                "geofence not set; --no-fence flies without"))
+            else:
+                self.fence_reports[vid] = r
+                f._event("fence", f"{vid}: {r.describe()}", vehicle=vid,
+                         vertices=r.vertices, max_altitude=r.max_altitude,
+                         parameters=r.parameters, action=r.action)
+        return problems
+
+    def set_gcs_failsafes(self) -> list[str]:
+        """The GCS-loss failsafe for the flight (docs/safety.md), with the vehicles' own API
+        (:meth:`vehicles.driver.VehicleDriver.read_link_failsafe` / ``set_link_failsafe``):
+        a vehicle that has one configured (PX4 ``NAV_DLL_ACT``, ArduPilot ``FS_GCS_ENABLE``
+        non-zero) keeps it, and the flight says which; one that has none (their defaults) gets
+        ``options.gcs_loss_action`` until it is disarmed again (the previous values are put
+        back by :meth:`restore`). Problems (one line each) refuse the flight."""
+        f = self.f
+        action = f.options.gcs_loss_action
+        if action is None:
+            f._event("gcs_failsafe", "GCS-loss failsafe left as configured on the "
+                     "vehicles (--gcs-loss-action none)", level="warning")
+            return []
+        timeout = f.options.param_timeout
+        retries = f.options.param_retries
+
+        def one(vid: str) -> str:
+            drv = f.drivers[vid]
+            current = drv.read_link_failsafe(timeout=timeout, retries=retries)
+            if current.gcs_loss_enabled:
+                return (f"{vid}: GCS-loss failsafe as configured on the vehicle: "
+                        f"{current.describe()}")
+            change = drv.set_link_failsafe(action, timeout=timeout, retries=retries)
+            self.gcs_failsafe[vid] = dict(change.previous)
+            return (f"{vid}: no GCS-loss failsafe was configured: set for this flight, "
+                    f"restored once disarmed — {change.now.describe()}")
+
+        problems = []
+        for vid, r in parallel(f, one, f.drivers).items():
+            if isinstance(r, Exception):
+                problems.append(vehicle_problem(vid, r, "GCS-loss failsafe not set; "
+                                                "--gcs-loss-action none flies without"))
+            else:
+                f._event("gcs_failsafe", r, vehicle=vid)
+        return problems
+
+    def restore(self) -> None:
+        """Put back the failsafe parameters changed for the flight (vehicles that are
+        disarmed; an armed one keeps the flight's failsafe)."""
+        f = self.f
+        for vid, previous in list(self.gcs_failsafe.items()):
+            drv = f.drivers[vid]
+            if drv.state().armed or drv.link.mav is None:
+                continue
+            try:
+                drv.restore_parameters(previous, timeout=f.options.param_timeout,
+                                       retries=f.options.param_retries)
+            except (ParamError, LinkError) as exc:
+                f._event("gcs_failsafe", f"{vid}: could not restore "
+                         f"{params_text(previous)}: {exc}", level="warning", vehicle=vid)
+                continue
+            del self.gcs_failsafe[vid]
+            f._event("gcs_failsafe", f"{vid}: restored {params_text(previous)}", vehicle=vid)

@@ -1,0 +1,103 @@
+"""The mission: every trajectory started on one mission clock (t_k = k·Ts for all drones,
+paper §3.1), flown to its last sample; a vehicle's trajectory replaced from a future sample
+on (:meth:`MissionPhase.splice`, the monitor's replans).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from executor.flight.streamer import Segment, sample_rows, to_ned
+from executor.flight.waits import wait
+from planning.trajectory import VehicleTrajectory
+
+if TYPE_CHECKING:
+    from executor.flight.flight import Flight
+
+class MissionPhase:
+    """The mission segments of one flight and the mission clock's start."""
+
+    def __init__(self, flight: Flight) -> None:
+        self.f = flight
+        self.segments: dict[str, Segment] = {}
+        self.end_k = 0
+        self.lock = threading.Lock()  # a splice is never half-done when the flight aborts
+
+    def fly(self) -> None:
+        """Start all trajectories on one mission clock; wait until the last sample is sent."""
+        f = self.f
+        f.phase = "mission"
+        s = f.streamer
+        assert s is not None
+        horizon_k = 0
+        for vid, traj in f.plan.trajectories.items():
+            if vid not in f.drivers:
+                continue
+            horizon_k = max(horizon_k, int(math.ceil(traj.t[-1] / f.ts - 1e-9)))
+        j0 = s.next_tick() + 2
+        with self.lock:
+            for vid in f.drivers:
+                times = np.arange(horizon_k + 1) * f.ts
+                rows = sample_rows(f.plan.trajectories[vid], times)
+                self.segments[vid] = f.segment(vid, j0, rows, "mission")
+            self.end_k = horizon_k
+            for vid, seg in self.segments.items():
+                if vid in f.controlled and vid not in f.lost:
+                    s.set_segment(vid, seg)
+            s.mission_start = j0
+        f._event("mission_start", f"mission clock started: T = {horizon_k * f.ts:.2f} s",
+                 clock_offset=s.clock_of(j0), ts=f.ts, start_tick=j0, realtime=s.realtime)
+        wait(f, lambda: s.j >= j0 + self.end_k or not f.controlled,
+             (self.end_k + 2) * f.ts * 3 + 10.0, "the end of the mission")
+        f._event("mission_end", "trajectories done" + (
+            f" ({len(f.lost)} vehicle(s) lost: {', '.join(f.lost)})" if f.lost else ""))
+
+    def splice(self, vehicle_id: str, trajectory: VehicleTrajectory, from_time: float) -> int:
+        """Fly ``trajectory`` instead of the plan's from mission time ``from_time`` on.
+
+        Samples t_k = k·Ts with t_k ≥ from_time come from ``trajectory`` (sampled at t_k; held
+        at its end), earlier ones stay. ``from_time`` must not be before the next tick not yet
+        sent, and the vehicle must be under offboard control (ValueError otherwise: a replan
+        never resumes the stream to a vehicle the executor holds or lands). Returns the first
+        mission tick k that uses the new trajectory.
+        """
+        f = self.f
+        s = f.streamer
+        if s is None or s.mission_start is None:
+            raise ValueError("the mission clock has not started")
+        if vehicle_id not in self.segments:
+            raise KeyError(vehicle_id)
+        frame = f.drivers[vehicle_id].frame
+        assert frame is not None
+        with self.lock:
+            exp = f.control.get(vehicle_id)
+            if f.aborting or not exp.offboard:
+                raise ValueError(f"{vehicle_id} is not under offboard control "
+                                 f"({exp.intent}{': ' + exp.reason if exp.reason else ''})")
+            k_s = int(math.ceil(from_time / f.ts - 1e-9))
+            next_k = s.next_tick() + 1 - s.mission_start
+            if k_s < next_k:
+                raise ValueError(f"splice at t={from_time:.3f} s is in the past "
+                                 f"(next tick t={next_k * f.ts:.3f} s)")
+            old = self.segments[vehicle_id]
+            k_end = max(int(math.ceil(trajectory.t[-1] / f.ts - 1e-9)), k_s)
+            times = np.arange(k_s, k_end + 1) * f.ts
+            new_rows = sample_rows(trajectory, times)
+            keep = old.enu[:k_s] if k_s <= len(old.enu) else np.vstack(
+                [old.enu, np.repeat(old.enu[-1:], k_s - len(old.enu), axis=0)])
+            enu = np.vstack([keep, new_rows])
+            seg = Segment(old.start, enu, to_ned(frame, enu), "mission")
+            self.segments[vehicle_id] = seg
+            self.end_k = max(self.end_k, len(enu) - 1)
+            if vehicle_id in f.controlled and vehicle_id not in f.lost:
+                s.set_segment(vehicle_id, seg)
+        est = f.drag.get(vehicle_id)
+        if est is not None:
+            est.reset()  # what pushed it off its plan (a gust) is not drag: a fresh window
+        f._event("splice", f"{vehicle_id}: trajectory replaced from t={k_s * f.ts:.2f} s",
+                 vehicle=vehicle_id, from_k=k_s)
+        return k_s

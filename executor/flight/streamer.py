@@ -1,0 +1,261 @@
+"""The setpoint streamer and its segments.
+
+One streamer thread sends every vehicle's ``SET_POSITION_TARGET_LOCAL_NED`` for tick j at the
+absolute deadline ``w₀ + j·Ts/K`` (wall clock, K the speedup), never ``sleep(Ts)``, so the
+stream does not drift; a late tick is sent at once and missed ones are skipped, not bunched.
+The mission starts at tick j₀ for all drones at once: at tick j every drone d is sent
+p_d(t_k), t_k = (j − j₀)·Ts (paper §3.1: all trajectories share the grid t_k = k·Ts), with
+velocity and acceleration feed-forward and yaw, converted to each vehicle's local NED by its
+:class:`~vehicles.frames.LocalFrame`. The NED rows are computed once per segment (and per
+splice), so a tick costs one pack and one non-blocking ``sendto`` per vehicle.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from planning.trajectory import VehicleTrajectory
+from vehicles.frames import wrap_pi
+from vehicles.link import realtime_thread
+from vehicles.state import VehicleState
+
+if TYPE_CHECKING:
+    from executor.flight.flight import Flight
+
+
+ROW = 11  # setpoint row: p(3), v(3), a(3), ψ, ψ̇
+
+
+def yaw_rates(t: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """ψ̇ (rad/s) of the samples ``yaw`` at times ``t``: central differences of the unwrapped
+    heading (one-sided at the ends), the feed-forward the autopilots take next to ψ."""
+    if len(t) < 2:
+        return np.zeros(len(t))
+    return np.gradient(np.unwrap(np.asarray(yaw, float)), np.asarray(t, float))
+
+
+def sample_rows(traj: VehicleTrajectory, times: np.ndarray) -> np.ndarray:
+    """ENU rows [p(3), v(3), a(3), ψ, ψ̇] of ``traj`` at ``times`` (linear, held at the ends:
+    v, a and ψ̇ are the plan's own there, the plan ends at rest)."""
+    tt = np.clip(times, traj.t[0], traj.t[-1])
+    cols = [np.interp(tt, traj.t, traj.p[:, j]) for j in range(3)]
+    cols += [np.interp(tt, traj.t, traj.v[:, j]) for j in range(3)]
+    cols += [np.interp(tt, traj.t, traj.a[:, j]) for j in range(3)]
+    yaw = np.interp(tt, traj.t, np.unwrap(traj.yaw))
+    cols.append(np.asarray(wrap_pi(yaw)).reshape(-1))
+    rate = np.interp(tt, traj.t, yaw_rates(traj.t, traj.yaw))
+    outside = (np.asarray(times) < traj.t[0]) | (np.asarray(times) > traj.t[-1])
+    cols.append(np.where(outside, 0.0, rate))
+    return np.column_stack(cols)
+
+
+def line_rows(p0: np.ndarray, p1: np.ndarray, yaw0: float, yaw1: float, vmax: float,
+              amax: float, ts: float) -> np.ndarray:
+    """A rest-to-rest straight line p0 → p1 with a trapezoidal speed profile (|v| ≤ vmax,
+    |a| ≤ amax), sampled every ``ts``; yaw turns linearly (shortest way) over the same time,
+    at the constant rate Δψ/T (sent as ψ̇).
+
+    s(t) = ½ a t² (t < t₁), v (t − t₁/2) (cruise), d − ½ a (T − t)² (t > T − t₁);
+    triangular when d < v²/a: t₁ = √(d/a), T = 2 t₁.
+    """
+    d_vec = np.asarray(p1, float) - np.asarray(p0, float)
+    d = float(np.linalg.norm(d_vec))
+    dyaw = float(wrap_pi(yaw1 - yaw0))
+    u = d_vec / d if d > 1e-9 else np.zeros(3)
+    if d * amax < vmax * vmax:
+        t1 = math.sqrt(d / amax) if d > 0 else 0.0
+        vpk = amax * t1
+        total = 2 * t1
+    else:
+        t1 = vmax / amax
+        vpk = vmax
+        total = d / vmax + t1
+    total = max(total, abs(dyaw) / 0.8, ts)  # ≤ 0.8 rad/s of yaw
+    n = int(math.ceil(total / ts))
+    t = np.arange(n + 1) * ts
+    s = np.empty_like(t)
+    v = np.empty_like(t)
+    a = np.empty_like(t)
+    if vpk <= 0:
+        s[:], v[:], a[:] = 0.0, 0.0, 0.0
+    else:
+        t_move = 2 * t1 + (d - vpk * t1) / vpk if d * amax >= vmax * vmax else 2 * t1
+        for i, ti in enumerate(t):
+            if ti < t1:
+                s[i], v[i], a[i] = 0.5 * amax * ti * ti, amax * ti, amax
+            elif ti < t_move - t1:
+                s[i], v[i], a[i] = 0.5 * amax * t1 * t1 + vpk * (ti - t1), vpk, 0.0
+            elif ti < t_move:
+                r = t_move - ti
+                s[i], v[i], a[i] = d - 0.5 * amax * r * r, amax * r, -amax
+            else:
+                s[i], v[i], a[i] = d, 0.0, 0.0
+    frac = np.clip(t / total, 0.0, 1.0) if total > 0 else np.ones_like(t)
+    rows = np.zeros((len(t), ROW))
+    rows[:, 0:3] = np.asarray(p0, float) + np.outer(s, u)
+    rows[:, 3:6] = np.outer(v, u)
+    rows[:, 6:9] = np.outer(a, u)
+    rows[:, 9] = np.asarray(wrap_pi(yaw0 + dyaw * frac))
+    rows[:, 10] = np.where(t < total, dyaw / total if total > 0 else 0.0, 0.0)
+    rows[-1, 0:3] = p1
+    rows[-1, 3:9] = 0.0
+    rows[-1, 10] = 0.0
+    return rows
+
+
+@dataclass
+class Segment:
+    """Setpoints from tick ``start`` on: ENU rows and the NED rows sent (held after the end)."""
+
+    start: int
+    enu: np.ndarray  # (K, 11): p, v, a, ψ, ψ̇ in the mission ENU frame
+    ned: np.ndarray  # (K, 11): the same in the vehicle's local NED (before drag feed-forward)
+    phase: str
+
+    def row(self, j: int) -> tuple[np.ndarray, np.ndarray]:
+        i = min(max(j - self.start, 0), len(self.enu) - 1)
+        return self.enu[i], self.ned[i]
+
+    @property
+    def end(self) -> int:
+        return self.start + len(self.enu) - 1
+
+
+
+class Streamer:
+    """One thread sending every vehicle's setpoint at absolute deadlines ``w₀ + j·Ts/K``."""
+
+    def __init__(self, flight: Flight, ts: float) -> None:
+        self.flight = flight
+        self.ts = ts
+        self.segments: dict[str, Segment | None] = {vid: None for vid in flight.drivers}
+        self.first_sent: dict[str, float] = {}  # clock time of the first setpoint per vehicle
+        self.j = -1
+        self.mission_start: int | None = None  # streamer tick of mission tick 0
+        self.late = 0
+        self.skipped = 0
+        self.realtime = False
+        self.record_timing = flight.options.record_timing
+        self.cpu = 0.0  # s of CPU this thread used (set when it ends)
+        self.timing: list[tuple[float, float]] = []  # per tick: (start, end) − deadline, s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="setpoint-streamer",
+                                        daemon=True)
+        self._boot = flight.clock.now()
+        self.w0 = 0.0
+        self.tick_listeners: list[Callable[[int, float, dict[str, np.ndarray]], None]] = []
+
+    def start(self) -> None:
+        clock = self.flight.clock
+        if self.flight.log is not None:
+            # the log writer works in the 60 % of each period after a tick's sends
+            self.flight.log.pace(0.6 * self.ts / clock.speedup)
+        self.w0 = time.monotonic() + 0.01
+        self._c0 = clock.now() + 0.01 * clock.speedup
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+        if self.flight.log is not None:
+            self.flight.log.pace(None)
+
+    def clock_of(self, j: int) -> float:
+        """Executor clock time of streamer tick j."""
+        return self._c0 + j * self.ts
+
+    def next_tick(self) -> int:
+        return self.j + 1
+
+    def set_segment(self, vid: str, seg: Segment | None) -> None:
+        self.segments[vid] = seg
+        if seg is None:
+            self.first_sent.pop(vid, None)
+
+    def stream_age(self, vid: str) -> float:
+        first = self.first_sent.get(vid)
+        return 0.0 if first is None else self.flight.clock.now() - first
+
+    def _run(self) -> None:
+        flight = self.flight
+        if flight.options.realtime:
+            self.realtime = realtime_thread(10)
+        period = self.ts / flight.clock.speedup
+        drivers = flight.drivers
+        logw = flight.log
+        gate = flight.hub.gate
+        drag = flight.drag
+        j = 0
+        while not self._stop.is_set():
+            deadline = self.w0 + j * period
+            delay = deadline - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            elif delay < -period:
+                missed = int(-delay // period)
+                self.skipped += missed
+                j += missed
+                continue
+            if self._stop.is_set():
+                break
+            started = time.monotonic()
+            self.j = j
+            c = self.clock_of(j)
+            boot_ms = int((c - self._boot) * 1000.0)
+            ms = self.mission_start
+            k = None if ms is None else j - ms
+            t_mission = math.nan if k is None else k * self.ts
+            sent: dict[str, np.ndarray] = {}
+            # the receiver waits until this tick is out (but never holds a tick up > 2 ms)
+            gated = gate.acquire(timeout=0.002)
+            for vid, seg in self.segments.items():
+                if seg is None:
+                    continue
+                enu, ned = seg.row(j)
+                est = drag.get(vid)
+                if est is not None and est.k != 0.0:
+                    ned = est.apply_row(ned)  # a + k·v: pays for the airframe's drag
+                drv = drivers[vid]
+                drv.send_bytes(drv.encode_setpoint(boot_ms, ned))
+                if vid not in self.first_sent:
+                    self.first_sent[vid] = c
+                sent[vid] = enu
+                if logw is not None:
+                    # ENU: the reference (plan); NED: the row as sent (drag term, ψ̇)
+                    logw.setpoint(vid, j, c, seg.phase, enu, ned)
+            if gated:
+                gate.release()
+            done = time.monotonic()
+            if done - deadline > 0.5 * period:
+                self.late += 1
+            if self.record_timing:
+                self.timing.append((started - deadline, done - deadline))
+            if logw is not None:
+                logw.open_window()
+            for listener in self.tick_listeners:
+                listener(j, t_mission, sent)
+            j += 1
+        self.cpu = time.thread_time()
+
+
+
+def to_ned(frame: Any, enu: np.ndarray) -> np.ndarray:
+    """ENU rows [p, v, a, ψ, ψ̇] -> the vehicle's local NED rows (vehicles.frames does the
+    maths: :meth:`~vehicles.frames.LocalFrame.rows_to_vehicle`)."""
+    return frame.rows_to_vehicle(enu)
+
+
+def hold_rows(state: VehicleState) -> np.ndarray:
+    """One row holding ``state``'s position and heading (at rest)."""
+    row = np.zeros((1, ROW))
+    row[0, 0:3] = state.position
+    row[0, 9] = state.attitude.yaw
+    return row
