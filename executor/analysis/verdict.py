@@ -5,8 +5,9 @@ After every flight the log just written is analysed
 exact STL robustness of the flown tracks) and one line says SATISFIED / VIOLATED / TRUNCATED
 with ρ and what failed. Exit codes (README): 0 a satisfied flight; 1 a flight that does not
 satisfy its specification, a vehicle lost, a task dropped, a flight that stopped (preflight,
-abort) or a vehicle not confirmed on the ground; 2 bad input (the plan gate, a link that cannot
-be opened); 130 after an interrupt.
+abort) or a vehicle not confirmed disarmed on the ground (after an interrupt too); 2 bad input
+(the plan gate, a link that cannot be opened); 130 after an interrupt, only when every vehicle
+was confirmed disarmed on the ground.
 """
 
 from __future__ import annotations
@@ -83,11 +84,12 @@ def dropped_tasks(events: list[Any]) -> list[str]:
 
 def exit_code(result: Any, verdict: Verdict | None, *, preflight_only: bool = False,
               dropped: list[str] | None = None) -> int:
-    """K6: 2 bad input, 130 interrupted, 0 only for a satisfied flight, else 1."""
+    """K6: 2 bad input; 130 interrupted with every vehicle confirmed disarmed on the ground
+    (1 when one was not); 0 only for a satisfied flight; else 1."""
     if getattr(result, "bad_input", False):
         return EXIT_BAD_INPUT
     if getattr(result, "interrupted", 0):
-        return EXIT_INTERRUPTED
+        return EXIT_FAILED if getattr(result, "airborne", None) else EXIT_INTERRUPTED
     if preflight_only:
         return EXIT_OK if result.ok else EXIT_FAILED
     if not result.ok or result.lost or getattr(result, "airborne", None) or dropped:
@@ -95,3 +97,11 @@ def exit_code(result: Any, verdict: Verdict | None, *, preflight_only: bool = Fa
     if verdict is None or verdict.satisfied is not True:
         return EXIT_FAILED
     return EXIT_OK
+
+
+def status_line(result: Any, code: int, log_path: Any, log_error: str | None = None) -> str:
+    """The line above the verdict: OK only for exit 0 (never above a violation)."""
+    status = "[green]OK[/]" if code == EXIT_OK else (
+        "[yellow]INTERRUPTED[/]" if getattr(result, "interrupted", 0) else "[red]FAILED[/]")
+    return (f"{status} ({result.stage}); log: {log_path}"
+            + (" (incomplete: it could not be written)" if log_error else ""))

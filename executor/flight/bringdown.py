@@ -1,7 +1,8 @@
 """Bringing the vehicles down: the settled home hold after the mission, and every way a
 flight ends (mission complete, interrupt, abort) — disarm the ones on the ground, hold then
-land the others, recover the ones a failsafe of their own autopilot left hovering, confirm
-each disarmed on the ground, and say which are not."""
+land the others — apart, keeping Γ_dis (:mod:`executor.flight.separated`) —, recover the ones
+a failsafe of their own autopilot left hovering, confirm each disarmed on the ground, and say
+which are not."""
 
 from __future__ import annotations
 
@@ -92,10 +93,12 @@ class BringDown:
                      f"autopilot ({f.lost[vid]}), nobody flying it: landing it too",
                      level="warning", vehicle=vid)
         vids = sorted(set(vids) | set(orphans))
+        f.separated.start_meter()
         try:
             vids = self._land_all(vids, orphans, reason, hold_first)
         except Interrupted:
             pass  # level 3: stop waiting
+        f.separated.stop_meter(vids)
         self.report_end(vids, reason)
         try:
             f.safeguards.restore()
@@ -114,7 +117,7 @@ class BringDown:
             air = lander.hold(air, reason)
         air = sorted(set(air) | set(orphans))
         if air:
-            lander.land(air, reason if f.interrupt_level < 2 else "landing now")
+            f.separated.land(air, reason)
         lander.wait_down(vids)
         for _round in range(2):  # one a failsafe took while it came down: land it again
             more = self.orphans()
@@ -125,7 +128,7 @@ class BringDown:
                 f._event("recover", f"{vid}: left in {f.drivers[vid].state().mode} "
                          f"by its autopilot while landing ({f.lost[vid]}): landing "
                          "it again", level="warning", vehicle=vid)
-            lander.land(more, "again, after its autopilot's failsafe")
+            f.separated.land(more, "again, after its autopilot's failsafe")
             lander.wait_down(more)
             vids = sorted(set(vids) | set(more))
         return vids

@@ -14,6 +14,8 @@ mission clock, hold at home, land, disarm.
 :mod:`executor.flight.mission`    the mission clock, splices
 :mod:`executor.flight.bringdown`  the home hold and every end of a flight
 :mod:`executor.flight.land`       hold, land, confirmed disarmed on the ground
+:mod:`executor.flight.separated`  holds and landings that keep Γ_dis (geometry:
+                                  :mod:`executor.flight.landing`)
 :mod:`executor.flight.interrupts` SIGINT/SIGTERM levels
 :mod:`executor.flight.watch`      telemetry, mode changes, takeovers and failsafes
 :mod:`executor.flight.events`     events and ticks, dispatched on threads of their own
@@ -84,6 +86,7 @@ from executor.flight.land import Lander
 from executor.flight.mission import MissionPhase
 from executor.flight.options import FlightOptions, FlightResult
 from executor.flight.preflight import Preflight
+from executor.flight.separated import SeparatedLanding
 from executor.flight.streamer import (
     ROW,
     Segment,
@@ -170,6 +173,7 @@ class Flight:
         self.takeoff = Takeoff(self)
         self.mission_phase = MissionPhase(self)
         self.lander = Lander(self)
+        self.separated = SeparatedLanding(self)
         self.bringdown = BringDown(self)
         if signing is None:
             signing = signing_configs(self.mission)
@@ -204,6 +208,13 @@ class Flight:
 
     def add_event_callback(self, cb: Callable[[FlightEvent], None]) -> None:
         self.bus.callbacks.append(cb)
+
+    def add_start_condition(self, name: str, check: Callable[[], tuple[bool, str]]) -> None:
+        """The mission clock does not start until ``check()`` returns ``(True, detail)``; the
+        fleet holds at its first samples meanwhile, showing ``waiting for <name>: <detail>``
+        (:mod:`executor.flight.mission`). ``check`` runs on the flight's main thread, often:
+        keep it cheap."""
+        self.mission_phase.add_start_condition(name, check)
 
     def mission_time(self) -> float:
         """Mission time now (nan before the mission clock starts)."""
@@ -454,6 +465,7 @@ class Flight:
         if self.streamer is not None:
             self.streamer.stop()
         self.watch.stop()
+        self.separated.stop()
         self.hooks.close()
         self.bus.close()
         if self.gcs is not None and self.gcs_open:

@@ -1,7 +1,8 @@
-"""Holding and landing vehicles, and confirming each one disarmed on the ground from its own
-telemetry (HEARTBEAT armed flag, EXTENDED_SYS_STATE landed state), with its height reported
-every ``progress_period`` (events ``landing_progress``, ``touchdown``, ``disarmed``). A vehicle
-refusing LAND is retried ``land_attempts`` times, then reported by name."""
+"""Holding and landing vehicles (apart: :mod:`executor.flight.separated`), and confirming each
+one disarmed on the ground from its own telemetry (HEARTBEAT armed flag, EXTENDED_SYS_STATE
+landed state), with its height reported every ``progress_period`` (events
+``landing_progress``, ``touchdown``, ``disarmed``). A vehicle refusing LAND is retried
+``land_attempts`` times, then reported by name."""
 
 from __future__ import annotations
 
@@ -22,6 +23,7 @@ class Lander:
 
     def __init__(self, flight: Flight) -> None:
         self.f = flight
+        self.confirmed: set[str] = set()  # confirmed disarmed on the ground (once each)
 
     def hold(self, vids: list[str], reason: str) -> list[str]:
         """Hold mode for each (offboard brakes first); waits ``interrupt_hold`` unless a 2nd
@@ -29,9 +31,14 @@ class Lander:
         f = self.f
         f.phase = "hold"
         f._event("hold", f"holding {', '.join(vids)}: {reason}", level="warning")
+        modes = f.separated.hold_modes(vids)
 
         def one(vid: str) -> None:
             drv = f.drivers[vid]
+            if not modes.get(vid, True):
+                f.separated.brake(vid, f"its {drv.autopilot.hold_mode} would drift within "
+                                       f"Γ_dis {f.separated.separation:g} m of another vehicle")
+                return
             s = drv.state()
             if f.streamer is not None and s.position is not None:
                 # brake under offboard control until the hold mode takes over
@@ -106,7 +113,7 @@ class Lander:
         disarming one that stays armed on the ground; progress every ``progress_period``."""
         f = self.f
         o = f.options
-        pending = [v for v in vids if f.watch.ours(v)]
+        pending = [v for v in vids if f.watch.ours(v) and v not in self.confirmed]
         touched: dict[str, float] = {}
         disarm_sent: set[str] = set()
         deadline = f.clock.now() + o.land_timeout
@@ -123,10 +130,12 @@ class Lander:
                 is_down = down(f, vid, s)
                 if is_down and vid not in touched:
                     touched[vid] = now
+                    f.separated.touched_down(vid)
                     f._event("touchdown", f"{vid}: on the ground", vehicle=vid,
                              landed=s.landed.name, height=height(f, vid, s))
                 if not s.armed and (is_down or s.on_ground):
                     pending.remove(vid)
+                    self.confirmed.add(vid)
                     f.controlled.discard(vid)
                     f.control.set(vid, "none", None, now, "disarmed on the ground")
                     f._event("disarmed", f"{vid}: disarmed on the ground", vehicle=vid,

@@ -17,8 +17,9 @@ eq. 3's ``dis`` term, ‖p_i − p_j‖ ≥ Γ_dis) between vehicles, from their
   position (vertical columns that far apart never come closer than that, whatever the heights
   while descending; straight down, a vehicle above does not count: descending goes away from
   it, and that one's own site must then keep clear of this one's); the straight move there,
-  at the vehicle's own height, keeps Γ_dis + margin in 3-D from every other vehicle where it
-  is then (the moves are flown one after the other, in ``order``), or, from a pair already
+  at the vehicle's own height, keeps Γ_dis + margin in 3-D from every other vehicle's column
+  (from where it is then down to the ground: the ones landing straight down descend while the
+  moves are flown one after the other, in ``order``), or, from a pair already
   closer than that, only opens the gap. A vehicle with no clear point is refused: it holds,
   and the plan says why.
 * **Descent.** :func:`column_blocker` tells whether another vehicle is within Γ_dis
@@ -80,6 +81,21 @@ OFFBOARD_BRAKE = DriftModel(reaction=0.1, decel=2.0)
 
 def hold_drift(autopilot: str) -> DriftModel:
     return HOLD_DRIFT.get(autopilot, HOLD_DRIFT["ardupilot"])
+
+
+#: how far a hovering or landing vehicle wanders from its setpoint (m): PX4 0.3–0.4 m (its
+#: estimate wanders in hover and its controller follows it), ArduCopter ~0.15 m
+HOVER_WANDER: dict[str, float] = {"px4": 0.4, "ardupilot": 0.15}
+
+
+def hover_wander(autopilot: str) -> float:
+    return HOVER_WANDER.get(autopilot, max(HOVER_WANDER.values()))
+
+
+def wander_margin(autopilots: Sequence[str], base: float = 0.1) -> float:
+    """Margin over Γ_dis for a landing: ``base`` plus what two of the wanderiest vehicles
+    landing side by side can wander towards each other."""
+    return base + 2.0 * max([hover_wander(a) for a in autopilots] or [0.0])
 
 
 def min_distance(a: np.ndarray, b: np.ndarray) -> float:
@@ -185,6 +201,16 @@ def point_segment_distance(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> float
     return float(np.linalg.norm(q - (a + s * d)))
 
 
+def segment_distance(a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray,
+                     step: float = 0.05) -> float:
+    """Least 3-D distance between segments a0a1 and b0b1 (a sampled every ``step`` m, each
+    sample's exact distance to b: within ``step``/2 of the true least distance, never above
+    it by more)."""
+    a0, a1 = np.asarray(a0, float), np.asarray(a1, float)
+    n = max(2, int(math.ceil(float(np.linalg.norm(a1 - a0)) / step)) + 1)
+    return min(point_segment_distance(q, b0, b1) for q in np.linspace(a0, a1, n))
+
+
 def _in_box_xy(p: np.ndarray, box: Box, pad: float) -> bool:
     lo, hi = box
     return bool(lo[0] - pad <= p[0] <= hi[0] + pad and lo[1] - pad <= p[1] <= hi[1] + pad)
@@ -243,13 +269,16 @@ def _plan_in_order(positions: Mapping[str, np.ndarray], ground: Mapping[str, flo
                    workspace: Box | None, obstacles: Sequence[Box],
                    fixed: Sequence[np.ndarray], margin: float, obstacle_pad: float,
                    max_radius: float) -> LandingPlan:
+    """:func:`plan_landing` for one order. One function: the checks (``site_ok``,
+    ``path_ok``) read the plan as it is built and the vehicles' places as they change, and
+    would take seven arguments each apart."""
     want = separation + margin
     plan = LandingPlan(order=list(order))
     where: dict[str, np.ndarray] = {v: np.asarray(p, float) for v, p in positions.items()}
     fixed = [np.asarray(q, float) for q in fixed]
 
     def site_ok(vid: str, xy: np.ndarray, straight: bool = False) -> str | None:
-        if workspace is not None:
+        if workspace is not None and not straight:  # (a vehicle outside comes down there)
             lo, hi = workspace
             if not (lo[0] + 0.3 <= xy[0] <= hi[0] - 0.3 and lo[1] + 0.3 <= xy[1] <= hi[1] - 0.3):
                 return "outside the workspace"
@@ -271,16 +300,26 @@ def _plan_in_order(positions: Mapping[str, np.ndarray], ground: Mapping[str, flo
                 return f"{_h(xy, q):.2f} m beside a vehicle on the ground or not ours"
         return None
 
-    def too_close(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> bool:
-        # Γ + margin, or (already closer than that) never closer than it is now
-        return point_segment_distance(q, a, b) < min(want, float(np.linalg.norm(q - a))) - 1e-6
+    def too_close(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> float | None:
+        """The least distance from the way a→b to the column below q, when it is under
+        Γ + margin and (for a pair already closer than that) under the distance now."""
+        col_lo = np.array([q[0], q[1], min(float(q[2]), ground_of(q))])
+        d = segment_distance(a, b, col_lo, q)
+        now = point_segment_distance(a, col_lo, q)
+        return d if d < min(want, now) - 1e-6 else None
+
+    def ground_of(q: np.ndarray) -> float:
+        return min([float(g) for g in ground.values()] + [float(q[2])])
 
     def path_ok(vid: str, a: np.ndarray, b: np.ndarray) -> str | None:
+        # every other vehicle is its column from where it hovers down to the ground: the
+        # ones landing straight down descend while the moves are flown
         for other, p in where.items():
-            if other != vid and too_close(p, a, b):
-                return f"its way passes {point_segment_distance(p, a, b):.2f} m from {other}"
+            d = too_close(p, a, b) if other != vid else None
+            if d is not None:
+                return f"its way passes {d:.2f} m from {other}"
         for q in fixed:
-            if too_close(q, a, b):
+            if too_close(q, a, b) is not None:
                 return "its way passes a vehicle on the ground or not ours"
         for box in obstacles:
             if _segment_hits_box(a, b, box, obstacle_pad):
@@ -323,12 +362,13 @@ def _plan_in_order(positions: Mapping[str, np.ndarray], ground: Mapping[str, flo
 
 
 def column_blocker(vid: str, position: np.ndarray, others: Mapping[str, np.ndarray],
-                   separation: float) -> tuple[str, float] | None:
-    """Another vehicle within Γ_dis horizontally of ``vid``'s column below it (or beside it at
-    any height): descending would bring them closer than Γ_dis. (id, horizontal distance)."""
+                   separation: float, above: float = 0.1) -> tuple[str, float] | None:
+    """Another vehicle within Γ_dis horizontally of ``vid``'s column below it (up to
+    ``above`` m higher: beside it): descending would bring them closer than Γ_dis; one
+    higher up does not count (descending goes away from it). (id, horizontal distance)."""
     worst: tuple[str, float] | None = None
     for other, q in others.items():
-        if other == vid or q is None:
+        if other == vid or q is None or float(q[2]) > float(position[2]) + above:
             continue
         d = _h(position, q)
         if d < separation and (worst is None or d < worst[1]):

@@ -1,22 +1,38 @@
 """The mission: every trajectory started on one mission clock (t_k = k·Ts for all drones,
 paper §3.1), flown to its last sample; a vehicle's trajectory replaced from a future sample
 on (:meth:`MissionPhase.splice`, the monitor's replans).
+
+Start conditions (:meth:`MissionPhase.add_start_condition`): the mission clock starts only
+once every registered ``check()`` returns ``(True, detail)`` — e.g. the replanner's solvers
+ready. Takeoff and transit do not wait for them; at the first samples the fleet holds there
+(the transit's last row, the first sample, goes on being streamed) with ``waiting for <name>:
+<detail>`` on screen (events ``start_wait`` once per condition, ``start_progress`` when the
+detail changes), ``start_condition_met`` (name, seconds waited) for each; after
+``start_wait_timeout`` the flight is aborted and everyone lands (exit 1).
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
+import time
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from executor.flight.events import FlightAborted
 from executor.flight.streamer import Segment, sample_rows, to_ned
 from executor.flight.waits import wait
 from planning.trajectory import VehicleTrajectory
 
 if TYPE_CHECKING:
     from executor.flight.flight import Flight
+
+log = logging.getLogger("executor.flight.flight")
+
+StartCheck = Callable[[], tuple[bool, str]]
 
 class MissionPhase:
     """The mission segments of one flight and the mission clock's start."""
@@ -26,10 +42,69 @@ class MissionPhase:
         self.segments: dict[str, Segment] = {}
         self.end_k = 0
         self.lock = threading.Lock()  # a splice is never half-done when the flight aborts
+        self.start_conditions: dict[str, StartCheck] = {}
+
+    def add_start_condition(self, name: str, check: StartCheck) -> None:
+        """The mission clock waits for ``check()`` to return ``(True, detail)``."""
+        if not name:
+            raise ValueError("a start condition needs a name")
+        self.start_conditions[name] = check
+
+    def _ask(self, name: str, check: StartCheck) -> tuple[bool, str]:
+        try:
+            ok, detail = check()
+        except Exception as exc:  # noqa: BLE001 - a broken check is "not ready", said
+            log.exception("start condition %s failed", name)
+            return False, f"its check failed: {type(exc).__name__}: {exc}"
+        return bool(ok), str(detail)
+
+    def wait_for_start(self) -> None:
+        """Hold at the first samples until every start condition is met (module docstring);
+        FlightAborted after ``start_wait_timeout``, Interrupted on an interrupt."""
+        f = self.f
+        pending = dict(self.start_conditions)
+        if not pending:
+            return
+        t0 = f.clock.now()
+        timeout = f.options.start_wait_timeout
+        waiting: set[str] = set()
+        shown: dict[str, tuple[str, float]] = {}
+        while pending:
+            f.interrupts.check()
+            now = f.clock.now()
+            for name, check in list(pending.items()):
+                ok, detail = self._ask(name, check)
+                if ok:
+                    del pending[name]
+                    f._event("start_condition_met",
+                             f"{name}: {detail} (waited {now - t0:.1f} s)" if name in waiting
+                             else f"{name}: {detail}", name=name, waited=now - t0,
+                             detail=detail)
+                    continue
+                if name not in waiting:
+                    waiting.add(name)
+                    f.phase = "start wait"
+                    shown[name] = (detail, now)
+                    f._event("start_wait", f"waiting for {name}: {detail}", level="warning",
+                             name=name, detail=detail)
+                elif detail != shown[name][0] and now - shown[name][1] >= \
+                        f.options.progress_period:
+                    shown[name] = (detail, now)
+                    f._event("start_progress", f"waiting for {name}: {detail}", name=name,
+                             detail=detail, waited=now - t0)
+                if now - t0 > timeout:
+                    raise FlightAborted(f"the mission clock did not start: {name} not ready "
+                                        f"after {timeout:.0f} s ({detail})")
+            if not pending:
+                break
+            if not f.controlled or all(v in f.lost for v in f.controlled):
+                raise FlightAborted("no vehicle left under control")
+            time.sleep(0.02)
 
     def fly(self) -> None:
         """Start all trajectories on one mission clock; wait until the last sample is sent."""
         f = self.f
+        self.wait_for_start()
         f.phase = "mission"
         s = f.streamer
         assert s is not None

@@ -26,6 +26,9 @@ class FlightOptions:
     # the gate also takes the means over this long window once the transit has lasted its
     # own duration plus this long (wind, turbulence: a windy hover averages out over seconds)
     arrive_long_window: float = 3.0  # s
+    # s the fleet holds at its first samples for the start conditions (the replanner ready)
+    # before the flight is aborted and everyone lands
+    start_wait_timeout: float = 120.0
     home_hold: float = 1.0  # least hold at the last sample before landing
     settle_window: float = 1.0  # s: the final landing waits for a settled mean position
     settle_max_speed: float = 0.4  # m/s (PX4 wanders at 0.25–0.33 m/s in hover)

@@ -110,6 +110,28 @@ def line_rows(p0: np.ndarray, p1: np.ndarray, yaw0: float, yaw1: float, vmax: fl
     return rows
 
 
+def brake_rows(p0: np.ndarray, v0: np.ndarray, yaw: float, decel: float,
+               ts: float) -> np.ndarray:
+    """From ``p0`` at velocity ``v0`` to rest at a constant deceleration ``decel`` along the
+    velocity, heading held: s(t) = v t − ½ a t², t ≤ v/a (stops at v²/(2a)); sampled every
+    ``ts``, the last row at rest."""
+    p0 = np.asarray(p0, float)
+    v0 = np.asarray(v0, float) if v0 is not None else np.zeros(3)
+    speed = float(np.linalg.norm(v0))
+    t_stop = speed / decel if decel > 0 else 0.0
+    n = max(1, int(math.ceil(t_stop / ts)) + 1)
+    t = np.minimum(np.arange(n) * ts, t_stop)
+    rows = np.zeros((n, ROW))
+    u = v0 / speed if speed > 1e-9 else np.zeros(3)
+    s = speed * t - 0.5 * decel * t * t
+    rows[:, 0:3] = p0 + np.outer(s, u)
+    rows[:, 3:6] = np.outer(speed - decel * t, u)
+    rows[:, 6:9] = np.where((t < t_stop)[:, None], -decel * u, 0.0)
+    rows[:, 9] = yaw
+    rows[-1, 3:9] = 0.0
+    return rows
+
+
 @dataclass
 class Segment:
     """Setpoints from tick ``start`` on: ENU rows and the NED rows sent (held after the end)."""

@@ -34,10 +34,12 @@ def _check_plan(plan, positions, sep=SEP, margin=0.2):
     for vid in plan.moves:
         s = sites[vid]
         for other, q in where.items():
-            if other != vid:
-                now = np.linalg.norm(q - where[vid])  # a pair already closer only opens up
-                assert point_segment_distance(q, where[vid], s.via) >= \
-                    min(sep + margin, now) - 1e-6
+            if other != vid:  # its column: it may be descending meanwhile
+                col = np.array([q[0], q[1], 0.0])
+                now = point_segment_distance(where[vid], col, q)  # closer already: opens up
+                way = np.linspace(where[vid], s.via, 200)
+                least = min(point_segment_distance(w, col, q) for w in way)
+                assert least >= min(sep + margin, now) - 0.03, (vid, other, least, now)
         where[vid] = s.via
 
 
@@ -143,6 +145,9 @@ def test_column_blocker_and_the_meter() -> None:
     others = {"b": np.array([0.5, 0.0, 0.0]), "c": np.array([3.0, 0.0, 0.0])}
     assert column_blocker("a", np.array([0.0, 0.0, 2.0]), others, SEP) == ("b", 0.5)
     assert column_blocker("a", np.array([-2.0, 0.0, 2.0]), others, SEP) is None
+    # one above it does not stop it descending (it goes away from it)
+    assert column_blocker("a", np.array([0.0, 0.0, 1.0]), {"b": np.array([0.5, 0.0, 2.5])},
+                          SEP) is None
     m = SeparationMeter()
     m.add(1.0, {"a": np.array([0.0, 0.0, 0.0]), "b": np.array([2.0, 0.0, 0.0]), "c": None})
     m.add(2.0, {"a": np.array([0.0, 0.0, 0.0]), "b": np.array([1.5, 0.0, 0.0])})

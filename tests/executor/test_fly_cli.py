@@ -79,8 +79,11 @@ def test_dry_run_of_a_violated_flight_exits_1(tmp_path: Path, capsys) -> None:
                  "--lost-timeout", "5"])
     out = " ".join(capsys.readouterr().out.split())  # rich wraps long lines
     assert code == 1, out
-    assert "OK (done)" in out  # the flight itself went fine
+    # the flight itself went fine, but no "OK" above a violation; the verdict is the last line
+    assert "FAILED (done)" in out and "OK (done)" not in out
     assert "verdict: VIOLATED" in out
+    assert out.rstrip().splitlines()[-1].startswith("verdict: VIOLATED") or \
+        out.rindex("verdict: VIOLATED") > out.rindex("FAILED (done)")
     done = re.search(r"(\d+)/11 tasks done", out)
     assert done and int(done.group(1)) < 11, out
 

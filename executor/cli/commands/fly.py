@@ -392,7 +392,7 @@ def fly(plan: Any, args: argparse.Namespace, urls: dict[str, str] | None = None,
     """
     from rich.console import Console
 
-    from executor.analysis.verdict import dropped_tasks, exit_code, flight_verdict
+    from executor.analysis.verdict import dropped_tasks, exit_code, flight_verdict, status_line
     from executor.flight.flight import Flight, FlightAborted
     from executor.live.tui import FlightView, PlainReporter
     from vehicles.link import LinkError
@@ -481,16 +481,18 @@ def fly(plan: Any, args: argparse.Namespace, urls: dict[str, str] | None = None,
     dropped = dropped_tasks(flight.events)
     if dropped:
         console.print(f"[bold red]✗[/] tasks dropped: {', '.join(dropped)}")
-    status = "[green]OK[/]" if result.ok else (
-        "[yellow]INTERRUPTED[/]" if result.interrupted else "[red]FAILED[/]")
     log_error = getattr(flight.log, "error", None) if flight.log is not None else None
-    console.print(f"{status} ({result.stage}); log: {log_path}"
-                  + (" (incomplete: it could not be written)" if log_error else ""))
     verdict = None
+    if not preflight_only and result.mission_started:
+        with console.status("analysing the flight log…"):
+            verdict = flight_verdict(log_path)
+    code = exit_code(result, verdict, preflight_only=preflight_only, dropped=dropped)
+    if extra and code == EXIT_OK:
+        code = EXIT_FAILED
+    # the status (OK only for exit 0), then the verdict: the last line printed
+    console.print(status_line(result, code, log_path, log_error))
     if not preflight_only:
-        if result.mission_started:
-            with console.status("analysing the flight log…"):
-                verdict = flight_verdict(log_path)
+        if verdict is not None:
             style = {True: "green", False: "red", None: "yellow"}[verdict.satisfied]
             line = verdict.line
             if log_error:
@@ -498,9 +500,6 @@ def fly(plan: Any, args: argparse.Namespace, urls: dict[str, str] | None = None,
             console.print(f"[{style}]{line}[/]")
         else:
             console.print("[yellow]verdict: none (the mission was not flown)[/]")
-    code = exit_code(result, verdict, preflight_only=preflight_only, dropped=dropped)
-    if extra and code == EXIT_OK:
-        code = EXIT_FAILED
     return code
 
 
