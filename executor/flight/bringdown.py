@@ -82,10 +82,16 @@ class BringDown:
             return
         self.done = True
         f.set_aborting()
-        vids = self.targets()
+        f.recovery.stop_watch()
+        vids = sorted(set(self.targets()) | set(f.recovery.recovering()))
         orphans = self.orphans()
         if not vids and not orphans:
+            try:
+                f.recovery.wait_released()
+            except Interrupted:
+                pass
             self.report_end([], reason)
+            f.safeguards.restore()
             return
         for vid in orphans:
             f.watch.recovered.add(vid)
@@ -96,6 +102,7 @@ class BringDown:
         f.separated.start_meter()
         try:
             vids = self._land_all(vids, orphans, reason, hold_first)
+            f.recovery.wait_released()
         except Interrupted:
             pass  # level 3: stop waiting
         f.separated.stop_meter(vids)
@@ -140,19 +147,7 @@ class BringDown:
         command, a mode of the pilot's): at the end of the flight the executor lands them, as
         their operator would, rather than leave them hovering. A mode change without a
         failsafe report is a pilot's: left alone."""
-        f = self.f
-        w = f.watch
-        out = []
-        for vid in sorted(f.lost):
-            if vid in w.pilot or vid in w.recovered or vid not in w.failsafed:
-                continue
-            drv = f.drivers[vid]
-            s = drv.state()
-            if s.link is None or not s.link.connected or s.link.vehicle_lost:
-                continue
-            if s.armed and s.mode == drv.autopilot.hold_mode and not down(f, vid, s):
-                out.append(vid)
-        return out
+        return self.f.recovery.candidates()
 
     def split_ground(self, vids: list[str]) -> tuple[list[str], list[str]]:
         """On the ground by the autopilot's landed state (EXTENDED_SYS_STATE ON_GROUND: the

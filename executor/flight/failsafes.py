@@ -1,5 +1,11 @@
 """What the vehicles are set up with for the flight, and put back after it: the workspace as
 each vehicle's geofence, and a GCS-loss failsafe for a vehicle that has none (docs/safety.md).
+
+Every parameter changed for the flight (the fence's enable, type, ceiling and breach action,
+read before they are set; the GCS-loss failsafe's) is put back once the vehicle is disarmed —
+on every exit path, for released and recovered vehicles too — and the log says, per vehicle,
+what was restored (``gcs_failsafe`` / ``fence_restored`` events ``restored ...``) or why
+not (still armed: the flight's settings stay, the safer state; no link).
 """
 
 from __future__ import annotations
@@ -32,6 +38,8 @@ class Safeguards:
         self.f = flight
         self.fence_reports: dict[str, Any] = {}
         self.gcs_failsafe: dict[str, dict[str, float]] = {}  # vid -> parameters to put back
+        self.fence_previous: dict[str, dict[str, float]] = {}  # the same for the fence
+        self._said_armed: set[str] = set()
 
     def upload_fences(self) -> list[str]:
         """K3: the workspace as each vehicle's geofence, uploaded, read back and compared,
@@ -49,6 +57,7 @@ class Safeguards:
         def one(vid: str) -> Any:
             drv = f.drivers[vid]
             fence = drv.workspace_fence(origin, ws.lo, ws.hi)
+            self._remember_fence(vid, fence.max_altitude, o.fence_action)
             for attempt in (1, 2, 3):  # a transfer or parameter set that failed is done again
                 try:
                     return drv.upload_fence(fence, action=o.fence_action,
@@ -72,6 +81,22 @@ class Safeguards:
                          vertices=r.vertices, max_altitude=r.max_altitude,
                          parameters=r.parameters, action=r.action)
         return problems
+
+    def _remember_fence(self, vid: str, max_altitude: float, action: str) -> None:
+        """The fence parameters' values before the flight sets them (those it changes)."""
+        f = self.f
+        drv = f.drivers[vid]
+        try:
+            wanted = drv.autopilot.fence_parameters(max_altitude, action)
+            before = drv.read_params(list(wanted), timeout=f.options.param_timeout,
+                                     retries=f.options.param_retries)
+        except (ValueError, ParamError, LinkError) as exc:
+            log.info("%s: fence parameters not read before the flight (%s)", vid, exc)
+            return
+        changed = {k: float(before[k]) for k, v in wanted.items()
+                   if abs(float(before[k]) - float(v)) > 1e-6}
+        if changed:
+            self.fence_previous[vid] = changed
 
     def set_gcs_failsafes(self) -> list[str]:
         """The GCS-loss failsafe for the flight (docs/safety.md), with the vehicles' own API
@@ -109,20 +134,33 @@ class Safeguards:
                 f._event("gcs_failsafe", r, vehicle=vid)
         return problems
 
+    def pending(self) -> bool:
+        return bool(self.gcs_failsafe or self.fence_previous)
+
     def restore(self) -> None:
-        """Put back the failsafe parameters changed for the flight (vehicles that are
-        disarmed; an armed one keeps the flight's failsafe)."""
+        """Put back the parameters changed for the flight (vehicles that are disarmed; an
+        armed one keeps the flight's settings, and the log says so once)."""
         f = self.f
-        for vid, previous in list(self.gcs_failsafe.items()):
-            drv = f.drivers[vid]
-            if drv.state().armed or drv.link.mav is None:
-                continue
-            try:
-                drv.restore_parameters(previous, timeout=f.options.param_timeout,
-                                       retries=f.options.param_retries)
-            except (ParamError, LinkError) as exc:
-                f._event("gcs_failsafe", f"{vid}: could not restore "
-                         f"{params_text(previous)}: {exc}", level="warning", vehicle=vid)
-                continue
-            del self.gcs_failsafe[vid]
-            f._event("gcs_failsafe", f"{vid}: restored {params_text(previous)}", vehicle=vid)
+        for kind, table in (("gcs_failsafe", self.gcs_failsafe),
+                           ("fence_restored", self.fence_previous)):
+            for vid, previous in list(table.items()):
+                drv = f.drivers[vid]
+                if drv.link.mav is None:
+                    continue
+                if drv.state().armed:
+                    if vid not in self._said_armed:
+                        self._said_armed.add(vid)
+                        f._event(kind, f"{vid}: still armed: {params_text(previous)} not "
+                                 "restored yet (the flight's settings stay)", level="warning",
+                                 vehicle=vid)
+                    continue
+                try:
+                    drv.restore_parameters(previous, timeout=f.options.param_timeout,
+                                           retries=f.options.param_retries)
+                except (ParamError, LinkError) as exc:
+                    f._event(kind, f"{vid}: could not restore {params_text(previous)}: {exc}",
+                             level="warning", vehicle=vid)
+                    continue
+                del table[vid]
+                f._event(kind, f"{vid}: restored {params_text(previous)}", vehicle=vid,
+                         restored=dict(previous))

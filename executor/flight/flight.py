@@ -16,6 +16,7 @@ mission clock, hold at home, land, disarm.
 :mod:`executor.flight.land`       hold, land, confirmed disarmed on the ground
 :mod:`executor.flight.separated`  holds and landings that keep Γ_dis (geometry:
                                   :mod:`executor.flight.landing`)
+:mod:`executor.flight.recovery`   vehicles their autopilot stopped, landed once it is over
 :mod:`executor.flight.interrupts` SIGINT/SIGTERM levels
 :mod:`executor.flight.watch`      telemetry, mode changes, takeovers and failsafes
 :mod:`executor.flight.events`     events and ticks, dispatched on threads of their own
@@ -86,6 +87,7 @@ from executor.flight.land import Lander
 from executor.flight.mission import MissionPhase
 from executor.flight.options import FlightOptions, FlightResult
 from executor.flight.preflight import Preflight
+from executor.flight.recovery import Recovery
 from executor.flight.separated import SeparatedLanding
 from executor.flight.streamer import (
     ROW,
@@ -174,6 +176,7 @@ class Flight:
         self.mission_phase = MissionPhase(self)
         self.lander = Lander(self)
         self.separated = SeparatedLanding(self)
+        self.recovery = Recovery(self)
         self.bringdown = BringDown(self)
         if signing is None:
             signing = signing_configs(self.mission)
@@ -391,7 +394,7 @@ class Flight:
             self._event("abort", f"flight aborted by an internal error: {exc}", level="error")
             self.bringdown.safe("internal error")
         finally:
-            if self.gcs_failsafe:  # a preflight-only run, an abort before arming
+            if self.safeguards.pending():  # a preflight-only run, an abort before arming
                 try:
                     self.safeguards.restore()
                 except Exception:  # noqa: BLE001 - closing must go on
@@ -442,6 +445,7 @@ class Flight:
         gc.freeze()
         gc.set_threshold(20000, 50, 50)
         self.start_streamer()
+        self.recovery.start()
         self.interrupts.check()
         result.stage = "arming"
         self.take_control()
@@ -465,6 +469,7 @@ class Flight:
         if self.streamer is not None:
             self.streamer.stop()
         self.watch.stop()
+        self.recovery.stop()
         self.separated.stop()
         self.hooks.close()
         self.bus.close()

@@ -66,9 +66,10 @@ class Lander:
         f = self.f
         f.phase = "landing"
         f._event("land", f"landing {', '.join(vids)}: {reason}")
-        parallel(f, lambda vid: self._land_one(vid, reason), vids)
+        parallel(f, lambda vid: self.land_one(vid, reason), vids)
 
-    def _land_one(self, vid: str, reason: str) -> None:
+    def land_one(self, vid: str, reason: str) -> None:
+        """LAND ``vid``, confirmed by its heartbeat, ``land_attempts`` times at most."""
         f = self.f
         o = f.options
         drv = f.drivers[vid]

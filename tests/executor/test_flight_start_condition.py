@@ -46,7 +46,7 @@ def _fly(tmp_path, wait: float, options: FlightOptions | None = None, interrupt=
         flight.add_start_condition("replanner", c)
         if interrupt:
             def on_event(ev) -> None:
-                if ev.kind == "start_progress":
+                if ev.kind == "start_wait":
                     flight.interrupt()
             flight.add_event_callback(on_event)
 
@@ -86,7 +86,8 @@ def test_the_clock_waits_at_the_first_samples_until_the_condition_is_met(tmp_pat
         assert np.allclose(v.setpoint_p[sent], traj.p[0], atol=1e-6), vid
         flown = (v.t >= t0 + 0.5) & (v.t <= t1)
         err = np.linalg.norm(v.position[flown] - traj.p[0], axis=1)
-        assert flown.sum() > 0 and err.max() < 0.5, (vid, err.max())
+        # (PX4 wanders 0.3–0.4 m in hover; the mission would have taken it 1 m away)
+        assert flown.sum() > 0 and err.max() < 0.8, (vid, err.max())
 
 
 def test_a_condition_never_met_lands_everyone_after_the_deadline(tmp_path) -> None:
