@@ -216,13 +216,18 @@ def _in_box_xy(p: np.ndarray, box: Box, pad: float) -> bool:
     return bool(lo[0] - pad <= p[0] <= hi[0] + pad and lo[1] - pad <= p[1] <= hi[1] + pad)
 
 
+def _box_distance(pts: np.ndarray, box: Box) -> np.ndarray:
+    lo, hi = np.asarray(box[0], float), np.asarray(box[1], float)
+    gap = np.maximum(np.maximum(lo - pts, pts - hi), 0.0)
+    return np.linalg.norm(gap, axis=-1)
+
+
 def _segment_hits_box(a: np.ndarray, b: np.ndarray, box: Box, pad: float,
                       step: float = 0.05) -> bool:
-    lo, hi = np.asarray(box[0], float) - pad, np.asarray(box[1], float) + pad
+    """The way a→b comes within ``pad`` of the box (or, starting closer, closer still)."""
     n = max(2, int(math.ceil(float(np.linalg.norm(b - a)) / step)) + 1)
-    pts = np.linspace(a, b, n)
-    inside = np.all((pts >= lo) & (pts <= hi), axis=1)
-    return bool(np.any(inside))
+    d = _box_distance(np.linspace(a, b, n), box)
+    return bool(np.min(d) < min(pad, float(d[0])) - 1e-6)
 
 
 def _ring_candidates(center: np.ndarray, max_radius: float, step: float = 0.25,
@@ -282,8 +287,9 @@ def _plan_in_order(positions: Mapping[str, np.ndarray], ground: Mapping[str, flo
             lo, hi = workspace
             if not (lo[0] + 0.3 <= xy[0] <= hi[0] - 0.3 and lo[1] + 0.3 <= xy[1] <= hi[1] - 0.3):
                 return "outside the workspace"
-        for box in obstacles:
-            if _in_box_xy(xy, box, obstacle_pad):
+        z = float(where[vid][2])
+        for box in obstacles:  # (one wholly above it does not stand in its way down)
+            if _in_box_xy(xy, box, obstacle_pad) and float(box[0][2]) < z:
                 return "over an obstacle"
         for other, s in plan.sites.items():
             if _h(xy, s.point) < want:

@@ -112,6 +112,16 @@ def test_home_box_is_preferred_when_clear_and_obstacles_are_avoided() -> None:
     assert plan.sites["b"].how == "straight down"
 
 
+def test_an_obstacle_above_does_not_stop_a_landing_straight_down() -> None:
+    blade = (np.array([-0.05, -1.05, 1.6]), np.array([0.05, -0.65, 3.0]))
+    pos = {"a": np.array([0.0, -1.2, 0.9])}  # under the blade's tip
+    plan = plan_landing(pos, {"a": 0.0}, SEP, workspace=WS, obstacles=[blade])
+    assert plan.sites["a"].how == "straight down"
+    pos = {"a": np.array([0.0, -1.2, 3.4])}  # above it: not down onto it
+    plan = plan_landing(pos, {"a": 0.0}, SEP, workspace=WS, obstacles=[blade])
+    assert plan.sites["a"].move
+
+
 def test_no_clear_site_is_refused_and_said() -> None:
     ws = (np.array([-0.6, -0.6, 0.0]), np.array([0.6, 0.6, 3.0]))  # room for one only
     pos = {"a": np.array([0.0, 0.0, 1.0]), "b": np.array([0.2, 0.0, 2.5])}
