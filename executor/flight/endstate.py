@@ -47,10 +47,16 @@ class EndState:
     def describe(self) -> str:
         if not self.reachable:
             return f"{self.vehicle_id}: did not answer"
-        h = "?" if self.height is None else f"{self.height:.2f} m"
+        if self.height is None:
+            h = "height ?"
+        elif self.landed == LandedState.ON_GROUND.name:
+            # on the ground the height is 0 above where it stands; what the estimate reads
+            # (above its local origin) is the estimate's drift after touchdown
+            h = f"height estimate {self.height:+.2f} m (drift on the ground)"
+        else:
+            h = f"height {self.height:.2f} m"
         return (f"{self.vehicle_id}: {'armed' if self.armed else 'disarmed'}, "
-                f"{(self.landed or 'UNDEFINED').lower().replace('_', ' ')}, {self.mode}, "
-                f"height {h}")
+                f"{(self.landed or 'UNDEFINED').lower().replace('_', ' ')}, {self.mode}, {h}")
 
 
 def probe(vehicle_id: str, url: str, autopilot: str, *, sysid: int | None = None,

@@ -10,7 +10,8 @@ import math
 import time
 from typing import TYPE_CHECKING
 
-from executor.flight.streamer import hold_rows
+from executor.flight.landing import OFFBOARD_BRAKE
+from executor.flight.streamer import brake_rows
 from executor.flight.waits import down, height, parallel, sleep_unless
 from vehicles.autopilots import CommandError
 
@@ -31,23 +32,25 @@ class Lander:
         f = self.f
         f.phase = "hold"
         f._event("hold", f"holding {', '.join(vids)}: {reason}", level="warning")
+        for vid in vids:  # brake under offboard control at once (the mission stops here)
+            s = f.drivers[vid].state()
+            if f.streamer is not None and s.position is not None:
+                f.streamer.set_segment(vid, f.segment(vid, f.streamer.next_tick(), brake_rows(
+                    s.position, s.velocity, s.attitude.yaw, OFFBOARD_BRAKE.decel, f.ts),
+                    "hold"))
         modes = f.separated.hold_modes(vids)
 
         def one(vid: str) -> None:
             drv = f.drivers[vid]
             if not modes.get(vid, True):
                 f.separated.brake(vid, f"its {drv.autopilot.hold_mode} would drift within "
-                                       f"Γ_dis {f.separated.separation:g} m of another vehicle")
+                                       f"Γ_dis {f.separated.separation:g} m of another vehicle",
+                                  restart=False)
                 return
-            s = drv.state()
-            if f.streamer is not None and s.position is not None:
-                # brake under offboard control until the hold mode takes over
-                f.streamer.set_segment(vid, f.segment(
-                    vid, f.streamer.next_tick(), hold_rows(s), "hold"))
             f.expect(vid, "hold", reason)
             f.watch.held.add(vid)
             try:
-                drv.hold()
+                drv.hold()  # the braking stream goes on until the hold mode takes over
             finally:
                 if f.streamer is not None:
                     f.streamer.set_segment(vid, None)
@@ -139,8 +142,12 @@ class Lander:
                     self.confirmed.add(vid)
                     f.controlled.discard(vid)
                     f.control.set(vid, "none", None, now, "disarmed on the ground")
-                    f._event("disarmed", f"{vid}: disarmed on the ground", vehicle=vid,
-                             landed=s.landed.name, height=height(f, vid, s))
+                    h = height(f, vid, s)
+                    drift = "" if not math.isfinite(h) or abs(h) < 0.15 else (
+                        f" (its height estimate reads {h:+.2f} m above its takeoff ground: "
+                        "the estimate's drift, it stands on the ground)")
+                    f._event("disarmed", f"{vid}: disarmed on the ground{drift}", vehicle=vid,
+                             landed=s.landed.name, height=h)
                 elif is_down and s.armed and vid not in disarm_sent \
                         and now - touched[vid] > o.disarm_wait:
                     disarm_sent.add(vid)
@@ -155,9 +162,10 @@ class Lander:
                 next_progress = now + o.progress_period
                 heights = {v: height(f, v) for v in pending}
                 f._event("landing_progress", "landing: " + ", ".join(
-                    f"{v} {h:.1f} m" if math.isfinite(h) else f"{v} ?" for v, h in
-                    heights.items()), heights={v: (h if math.isfinite(h) else None)
-                                               for v, h in heights.items()})
+                    f"{v} on the ground" if v in touched else
+                    f"{v} {max(h, 0.0):.1f} m" if math.isfinite(h) else f"{v} ?"
+                    for v, h in heights.items()),
+                    heights={v: (h if math.isfinite(h) else None) for v, h in heights.items()})
             if now > deadline:
                 f._event("land_timeout", "not confirmed disarmed on the ground after "
                          f"{o.land_timeout:.0f} s: " + ", ".join(pending), level="error")

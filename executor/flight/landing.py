@@ -92,10 +92,10 @@ def hover_wander(autopilot: str) -> float:
     return HOVER_WANDER.get(autopilot, max(HOVER_WANDER.values()))
 
 
-def wander_margin(autopilots: Sequence[str], base: float = 0.1) -> float:
-    """Margin over Γ_dis for a landing: ``base`` plus what two of the wanderiest vehicles
-    landing side by side can wander towards each other."""
-    return base + 2.0 * max([hover_wander(a) for a in autopilots] or [0.0])
+def wander_margin(autopilots: Sequence[str], base: float = 0.1, pairs: int = 2) -> float:
+    """Margin over Γ_dis: ``base`` plus what ``pairs`` (two: side by side) of the wanderiest
+    vehicles can wander towards each other."""
+    return base + pairs * max([hover_wander(a) for a in autopilots] or [0.0])
 
 
 def min_distance(a: np.ndarray, b: np.ndarray) -> float:

@@ -33,10 +33,10 @@ class FlightOptions:
     settle_window: float = 1.0  # s: the final landing waits for a settled mean position
     settle_max_speed: float = 0.4  # m/s (PX4 wanders at 0.25–0.33 m/s in hover)
     settle_timeout: float = 10.0  # s: then LAND anyway (with a warning naming the drone)
-    # a vehicle its autopilot stopped (fence breach, failsafe) is landed once it has been
-    # slower than recover_speed for recover_settle s (executor.flight.recovery)
-    recover_speed: float = 0.3  # m/s
-    recover_settle: float = 1.0  # s
+    # a vehicle its autopilot stopped (fence breach, failsafe) is landed once it has held for
+    # recover_settle s at a mean speed under recover_speed (executor.flight.recovery)
+    recover_speed: float = 0.4  # m/s
+    recover_settle: float = 2.0  # s
     interrupt_hold: float = 2.0  # hold before landing after Ctrl-C
     land_timeout: float = 60.0
     land_attempts: int = 3  # LAND commands before a vehicle is reported as refusing

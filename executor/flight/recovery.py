@@ -3,8 +3,9 @@ the end of the flight and landed by the executor once the autopilot's own action
 
 A vehicle released with a "failsafe"/"fence" report of its own autopilot
 (:mod:`executor.flight.watch`), armed, heard, in its autopilot's hold (ArduCopter BRAKE after a
-breach, PX4's fence action Hold), is *at rest* once its speed has stayed under
-``recover_speed`` for ``recover_settle`` s: its autopilot's action is over and nobody flies it.
+breach, PX4's fence action Hold), is *at rest* once it has held for ``recover_settle`` s with
+a mean speed under ``recover_speed`` over them: its autopilot's action is over and nobody flies
+it.
 During the mission it is then landed where it is (event ``recover``) if that column is clear —
 at least Γ_dis + the landing margin horizontally from every other vehicle's position and from
 every sample still to be flown of the others' trajectories — else once the flight brings the
@@ -18,6 +19,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+from collections import deque
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -37,7 +39,8 @@ class Recovery:
 
     def __init__(self, flight: Flight) -> None:
         self.f = flight
-        self._rest_since: dict[str, float] = {}
+        self._rest_since: dict[str, float] = {}  # vehicle -> clock it was first seen held
+        self._speeds: dict[str, deque[tuple[float, float]]] = {}
         self._waiting: set[str] = set()  # said "landing it once its column is clear"
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -79,15 +82,20 @@ class Recovery:
         return out
 
     def at_rest(self, vid: str, now: float) -> bool:
-        """Its speed under ``recover_speed`` for ``recover_settle`` s (the action is over)."""
+        """In its hold for ``recover_settle`` s, its mean speed over that window under
+        ``recover_speed`` (the action is over: PX4 wanders 0.25–0.33 m/s in a hover, an
+        ArduCopter BRAKE still carrying on is faster)."""
         o = self.f.options
         s = self.f.drivers[vid].state()
         speed = math.inf if s.velocity is None else float(np.linalg.norm(s.velocity))
-        if speed >= o.recover_speed:
-            self._rest_since.pop(vid, None)
-            return False
         since = self._rest_since.setdefault(vid, now)
-        return now - since >= o.recover_settle
+        window = self._speeds.setdefault(vid, deque())
+        window.append((now, speed))
+        while window and window[0][0] < now - o.recover_settle:
+            window.popleft()
+        if now - since < o.recover_settle:
+            return False
+        return float(np.mean([v for _t, v in window])) < o.recover_speed
 
     def column_clear(self, vid: str) -> str | None:
         """None when ``vid`` may land where it is now; else why not."""

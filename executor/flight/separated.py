@@ -90,7 +90,13 @@ class SeparatedLanding:
         return hold_drift(self.f.mission.vehicle(vid).autopilot)
 
     def _margin(self, vids: list[str]) -> float:
+        """Landing sites: what two vehicles side by side can wander towards each other."""
         return wander_margin([self.f.mission.vehicle(v).autopilot for v in vids])
+
+    def _hold_margin(self, vids: list[str]) -> float:
+        """Holds: the prediction's own error, one vehicle's wander."""
+        return wander_margin([self.f.mission.vehicle(v).autopilot for v in vids], base=0.1,
+                             pairs=1)
 
     # ---- holds -------------------------------------------------------------------------------
     def hold_modes(self, vids: list[str]) -> dict[str, bool]:
@@ -105,18 +111,21 @@ class SeparatedLanding:
             models[vid] = self._model(vid)
         modes = choose_holds(pos, vel, models, self.separation,
                              fixed=list(self._others(vids).values()),
-                             margin=self._margin(vids))
+                             margin=self._hold_margin(vids))
         return {vid: modes.get(vid, True) for vid in vids}
 
-    def brake(self, vid: str, reason: str) -> None:
-        """Hold ``vid`` under offboard control: a braking setpoint stream to rest."""
+    def brake(self, vid: str, reason: str, restart: bool = True) -> None:
+        """Hold ``vid`` under offboard control: a braking setpoint stream to rest (already
+        streamed unless ``restart``)."""
         f = self.f
         s = f.drivers[vid].state()
         if f.streamer is None or s.position is None:
             return
-        rows = brake_rows(s.position, s.velocity, s.attitude.yaw, OFFBOARD_BRAKE.decel, f.ts)
         f.expect(vid, "offboard", "separated hold")
-        f.streamer.set_segment(vid, f.segment(vid, f.streamer.next_tick(), rows, "hold"))
+        if restart or f.streamer.segments.get(vid) is None:
+            rows = brake_rows(s.position, s.velocity, s.attitude.yaw, OFFBOARD_BRAKE.decel,
+                              f.ts)
+            f.streamer.set_segment(vid, f.segment(vid, f.streamer.next_tick(), rows, "hold"))
         f._event("hold_offboard", f"{vid}: holding under offboard control: {reason}",
                  level="warning", vehicle=vid, reason=reason)
 
