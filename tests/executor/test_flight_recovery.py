@@ -32,13 +32,14 @@ def test_a_vehicle_stopped_at_the_fence_is_recovered_and_its_parameters_restored
     restored: dict[str, dict[str, float]] = {}  # vehicle -> values the flight put back
     held: dict[str, dict[str, float]] = {}  # vehicle -> what its mock holds afterwards
     flights = []
+    spliced: list[int] = []
 
     def setup(flight, monitor) -> None:
         flights.append(flight)
 
-        def tick(t) -> None:
-            if t.k == 20 and "uav1" in flight.mission_segments:  # at 1 s: north from 3 s
-                flight.splice("uav1", away, t0)
+        def tick(t) -> None:  # (the hook sees the latest tick: one may be skipped)
+            if t.k is not None and t.k >= 20 and not spliced:  # at 1 s: north from 3 s
+                spliced.append(flight.splice("uav1", away, t0))
         flight.add_tick_callback(tick)
 
     def read_back() -> None:  # after the flight, before the mocks stop, on a fresh link
@@ -59,6 +60,7 @@ def test_a_vehicle_stopped_at_the_fence_is_recovered_and_its_parameters_restored
     result, flight, log, monitor, states = fly_watched(
         plan, SPEEDUP, tmp_path, free_tcp_port(), setup=setup, before_probe=read_back,
         monitor_options=MonitorOptions(prebuild=False, lost_timeout=5.0, replan=False))
+    assert spliced, "uav1 was not sent away"
     assert result.lost == ["uav1"], result.lost
     (rec,) = log.events_of("recover", "uav1")
     (end,) = log.events_of("mission_end")
