@@ -59,10 +59,13 @@ def test_a_setpoint_outside_the_fence_is_stopped_by_the_vehicle(tmp_path, autopi
                         hover=0.0, move=6.0)
     away = replace(away, t=away.t + t0)
 
+    spliced: list[int] = []
+
     def setup(flight, monitor) -> None:
-        def tick(t) -> None:
-            if t.k == 20 and "uav1" in flight.mission_segments:  # t = 1 s: splice at 3 s
-                flight.splice("uav1", away, t0)
+        def tick(t) -> None:  # t = 1 s: splice at 3 s (the hook sees the latest tick only)
+            if t.k is not None and t.k >= 20 and not spliced and \
+                    "uav1" in flight.mission_segments:
+                spliced.append(flight.splice("uav1", away, t0))
         flight.add_tick_callback(tick)
 
     # the monitor watches and publishes, but does not replan the test's own splice away

@@ -54,13 +54,13 @@ def _least_separation(log, t0: float) -> tuple[float, str]:
     return least, which
 
 
-def _interrupt_at(t_mission: float):
+def _interrupt_at(t_mission: float, level: int | None = None):
     def setup(flight, monitor) -> None:
         k = int(round(t_mission / flight.ts))
 
         def tick(t) -> None:
             if t.k is not None and t.k >= k and flight.interrupt_level == 0:
-                flight.interrupt()
+                flight.interrupt(level)
         flight.add_tick_callback(tick)
     return setup
 
@@ -116,11 +116,13 @@ def _go_and_back(vid: str, start, goal, ts: float, horizon: float, yaw: float = 
     return VehicleTrajectory(vid, t, p, v, a, np.full(n + 1, yaw))
 
 
-@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
-def test_a_vehicle_above_another_moves_aside_before_it_descends(tmp_path, autopilot) -> None:
+@pytest.mark.parametrize("autopilot, level", [("px4", 1), ("ardupilot", 1), ("px4", 2)])
+def test_a_vehicle_above_another_moves_aside_before_it_descends(tmp_path, autopilot,
+                                                               level) -> None:
     """The issue's geometry: uav1 1.6 m above uav2 and 0.8 m beside it when the operator
     interrupts; straight down they would end 0.8 m apart. uav2 lands where it is, uav1 flies
-    to a clear site first (event ``landing_move``), and they end at least Γ_dis apart."""
+    to a clear site first (event ``landing_move``), and they end at least Γ_dis apart; at
+    level 2 (land now) the same, without the hold: uav2 lands at once, uav1 shifts first."""
     from fly_support import taskless
 
     from planning.trajectory import Plan
@@ -132,8 +134,9 @@ def test_a_vehicle_above_another_moves_aside_before_it_descends(tmp_path, autopi
                                 mission.horizon) for v in mission.vehicles}
     plan = Plan(mission=mission, trajectories=trajs, assignment={}, feasible=True)
     result, flight, log, monitor, states = fly_watched(
-        plan, SPEEDUP, tmp_path, free_tcp_port(), setup=_interrupt_at(6.5))
-    assert result.interrupted == 1 and not result.lost and not result.airborne, result
+        plan, SPEEDUP, tmp_path, free_tcp_port(), setup=_interrupt_at(6.5, level))
+    assert result.interrupted == level and not result.lost and not result.airborne, result
+    assert bool(log.events_of("hold")) == (level == 1)
     for s in states.values():
         assert s.safe, s.describe()
     (ev,) = log.events_of("interrupt")
