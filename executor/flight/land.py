@@ -25,6 +25,24 @@ class Lander:
     def __init__(self, flight: Flight) -> None:
         self.f = flight
         self.confirmed: set[str] = set()  # confirmed disarmed on the ground (once each)
+        self.touched: set[str] = set()  # touched down (its landed state)
+        self.landing: set[str] = set()  # LAND commanded
+        self._next_progress = -math.inf
+
+    def progress(self, vids: list[str], force: bool = False) -> None:
+        """``landing_progress`` (each vehicle's height, or "on the ground") at most every
+        ``progress_period``."""
+        f = self.f
+        now = f.clock.now()
+        if not vids or (now < self._next_progress and not force):
+            return
+        self._next_progress = now + f.options.progress_period
+        heights = {v: height(f, v) for v in vids}
+        f._event("landing_progress", "landing: " + ", ".join(
+            f"{v} on the ground" if v in self.touched else
+            f"{v} {max(h, 0.0):.1f} m" if math.isfinite(h) else f"{v} ?"
+            for v, h in heights.items()),
+            heights={v: (h if math.isfinite(h) else None) for v, h in heights.items()})
 
     def hold(self, vids: list[str], reason: str) -> list[str]:
         """Hold mode for each (offboard brakes first); waits ``interrupt_hold`` unless a 2nd
@@ -69,6 +87,8 @@ class Lander:
         f = self.f
         f.phase = "landing"
         f._event("land", f"landing {', '.join(vids)}: {reason}")
+        self.landing.update(vids)
+        self.progress(sorted(self.landing - self.confirmed), force=True)
         parallel(f, lambda vid: self.land_one(vid, reason), vids)
 
     def land_one(self, vid: str, reason: str) -> None:
@@ -121,7 +141,6 @@ class Lander:
         touched: dict[str, float] = {}
         disarm_sent: set[str] = set()
         deadline = f.clock.now() + o.land_timeout
-        next_progress = f.clock.now()
         while pending:
             f.interrupts.check(3)
             now = f.clock.now()
@@ -134,6 +153,7 @@ class Lander:
                 is_down = down(f, vid, s)
                 if is_down and vid not in touched:
                     touched[vid] = now
+                    self.touched.add(vid)
                     f.separated.touched_down(vid)
                     f._event("touchdown", f"{vid}: on the ground", vehicle=vid,
                              landed=s.landed.name, height=height(f, vid, s))
@@ -158,14 +178,7 @@ class Lander:
                         f._event("disarm_failed", str(exc), level="error", vehicle=vid)
             if not pending:
                 break
-            if now >= next_progress:
-                next_progress = now + o.progress_period
-                heights = {v: height(f, v) for v in pending}
-                f._event("landing_progress", "landing: " + ", ".join(
-                    f"{v} on the ground" if v in touched else
-                    f"{v} {max(h, 0.0):.1f} m" if math.isfinite(h) else f"{v} ?"
-                    for v, h in heights.items()),
-                    heights={v: (h if math.isfinite(h) else None) for v, h in heights.items()})
+            self.progress(pending)
             if now > deadline:
                 f._event("land_timeout", "not confirmed disarmed on the ground after "
                          f"{o.land_timeout:.0f} s: " + ", ".join(pending), level="error")

@@ -34,8 +34,9 @@ class FlightOptions:
     settle_max_speed: float = 0.4  # m/s (PX4 wanders at 0.25–0.33 m/s in hover)
     settle_timeout: float = 10.0  # s: then LAND anyway (with a warning naming the drone)
     # a vehicle its autopilot stopped (fence breach, failsafe) is landed once it has held for
-    # recover_settle s at a mean speed under recover_speed (executor.flight.recovery)
-    recover_speed: float = 0.4  # m/s
+    # recover_settle s, its mean position moving slower than recover_speed
+    # (executor.flight.recovery)
+    recover_speed: float = 0.1  # m/s
     recover_settle: float = 2.0  # s
     interrupt_hold: float = 2.0  # hold before landing after Ctrl-C
     land_timeout: float = 60.0

@@ -3,9 +3,9 @@ the end of the flight and landed by the executor once the autopilot's own action
 
 A vehicle released with a "failsafe"/"fence" report of its own autopilot
 (:mod:`executor.flight.watch`), armed, heard, in its autopilot's hold (ArduCopter BRAKE after a
-breach, PX4's fence action Hold), is *at rest* once it has held for ``recover_settle`` s with
-a mean speed under ``recover_speed`` over them: its autopilot's action is over and nobody flies
-it.
+breach, PX4's fence action Hold), is *at rest* once it has held for ``recover_settle`` s and
+no longer goes anywhere (its mean position moves slower than ``recover_speed``): its
+autopilot's action is over and nobody flies it.
 During the mission it is then landed where it is (event ``recover``) if that column is clear —
 at least Γ_dis + the landing margin horizontally from every other vehicle's position and from
 every sample still to be flown of the others' trajectories — else once the flight brings the
@@ -40,7 +40,7 @@ class Recovery:
     def __init__(self, flight: Flight) -> None:
         self.f = flight
         self._rest_since: dict[str, float] = {}  # vehicle -> clock it was first seen held
-        self._speeds: dict[str, deque[tuple[float, float]]] = {}
+        self._track: dict[str, deque[tuple[float, np.ndarray]]] = {}
         self._waiting: set[str] = set()  # said "landing it once its column is clear"
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -82,20 +82,25 @@ class Recovery:
         return out
 
     def at_rest(self, vid: str, now: float) -> bool:
-        """In its hold for ``recover_settle`` s, its mean speed over that window under
-        ``recover_speed`` (the action is over: PX4 wanders 0.25–0.33 m/s in a hover, an
-        ArduCopter BRAKE still carrying on is faster)."""
+        """In its hold for ``recover_settle`` s and no longer going anywhere: the mean position
+        of the window's last quarter within ``recover_speed`` × window of its first quarter's
+        (PX4 wanders 0.3–0.4 m in a hover, which averages out; its return from an overshoot
+        beyond the fence, or a BRAKE still carrying on, does not)."""
         o = self.f.options
         s = self.f.drivers[vid].state()
-        speed = math.inf if s.velocity is None else float(np.linalg.norm(s.velocity))
         since = self._rest_since.setdefault(vid, now)
-        window = self._speeds.setdefault(vid, deque())
-        window.append((now, speed))
+        window = self._track.setdefault(vid, deque())
+        if s.position is not None:
+            window.append((now, np.asarray(s.position, float)))
         while window and window[0][0] < now - o.recover_settle:
             window.popleft()
-        if now - since < o.recover_settle:
+        if now - since < o.recover_settle or len(window) < 8:
             return False
-        return float(np.mean([v for _t, v in window])) < o.recover_speed
+        pts = np.array([p for _t, p in window])
+        q = max(1, len(pts) // 4)
+        drift = float(np.linalg.norm(pts[-q:].mean(axis=0) - pts[:q].mean(axis=0)))
+        span = window[-1][0] - window[0][0]
+        return span > 0.5 * o.recover_settle and drift < o.recover_speed * span
 
     def column_clear(self, vid: str) -> str | None:
         """None when ``vid`` may land where it is now; else why not."""

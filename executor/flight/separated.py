@@ -264,10 +264,16 @@ class SeparatedLanding:
             f.streamer.set_segment(vid, f.segment(vid, f.streamer.next_tick() + 1, rows,
                                                   "landing"))
         duration = len(rows) * f.ts
-        arrived = wait_state(f, vid, lambda st: st.position is not None and float(
-            np.linalg.norm(np.asarray(st.position) - via)) < ARRIVE and (
-            st.velocity is None or float(np.linalg.norm(st.velocity)) < ARRIVE)
-            or not f.watch.ours(vid), duration + 10.0)
+        lander = f.lander
+
+        def there(st) -> bool:
+            lander.progress(sorted(lander.landing - lander.confirmed))  # the others' descent
+            return st.position is not None and float(
+                np.linalg.norm(np.asarray(st.position) - via)) < ARRIVE and (
+                st.velocity is None or float(np.linalg.norm(st.velocity)) < ARRIVE) \
+                or not f.watch.ours(vid)
+
+        arrived = wait_state(f, vid, there, duration + 10.0)
         if not arrived:
             f._event("landing_move", f"{vid}: not at its landing site after "
                      f"{duration + 10.0:.0f} s", level="warning", vehicle=vid)
