@@ -247,13 +247,13 @@ def plan_landing(positions: Mapping[str, np.ndarray], ground: Mapping[str, float
                  workspace: Box | None = None, obstacles: Sequence[Box] = (),
                  fixed: Sequence[np.ndarray] = (), margin: float = 0.2,
                  obstacle_pad: float = 0.4, max_radius: float = 6.0,
-                 order: Sequence[str] | None = None) -> LandingPlan:
+                 order: Sequence[str] | None = None, edge: float = 0.3) -> LandingPlan:
     """A landing site for every vehicle of ``positions`` (module docstring): straight down,
     else its home box's centre (``homes``), else the nearest clear point; ``fixed`` are
     positions of vehicles the executor does not land (on the ground, lost, a pilot's): they are
-    kept clear of, as the others. ``order`` (default: lowest first, then by id) is the order
-    the moves are flown; both orders are tried and the plan with fewer refusals, then fewer
-    moves, is kept."""
+    kept clear of, as the others; a moved site keeps ``edge`` m inside the workspace (the
+    fence). ``order`` (default: lowest first, then by id) is the order the moves are flown;
+    both orders are tried and the plan with fewer refusals, then fewer moves, is kept."""
     orders = [list(order)] if order is not None else [
         sorted(positions, key=lambda v: (float(positions[v][2]) - ground.get(v, 0.0), v)),
         sorted(positions, key=lambda v: (-(float(positions[v][2]) - ground.get(v, 0.0)), v)),
@@ -261,7 +261,7 @@ def plan_landing(positions: Mapping[str, np.ndarray], ground: Mapping[str, float
     best: LandingPlan | None = None
     for o in orders:
         plan = _plan_in_order(positions, ground, separation, o, homes or {}, workspace,
-                              obstacles, fixed, margin, obstacle_pad, max_radius)
+                              obstacles, fixed, margin, obstacle_pad, max_radius, edge)
         key = (len(plan.refused), len(plan.moves))
         if best is None or key < (len(best.refused), len(best.moves)):
             best = plan
@@ -273,7 +273,7 @@ def _plan_in_order(positions: Mapping[str, np.ndarray], ground: Mapping[str, flo
                    separation: float, order: list[str], homes: Mapping[str, Box],
                    workspace: Box | None, obstacles: Sequence[Box],
                    fixed: Sequence[np.ndarray], margin: float, obstacle_pad: float,
-                   max_radius: float) -> LandingPlan:
+                   max_radius: float, edge: float) -> LandingPlan:
     """:func:`plan_landing` for one order. One function: the checks (``site_ok``,
     ``path_ok``) read the plan as it is built and the vehicles' places as they change, and
     would take seven arguments each apart."""
@@ -285,7 +285,8 @@ def _plan_in_order(positions: Mapping[str, np.ndarray], ground: Mapping[str, flo
     def site_ok(vid: str, xy: np.ndarray, straight: bool = False) -> str | None:
         if workspace is not None and not straight:  # (a vehicle outside comes down there)
             lo, hi = workspace
-            if not (lo[0] + 0.3 <= xy[0] <= hi[0] - 0.3 and lo[1] + 0.3 <= xy[1] <= hi[1] - 0.3):
+            if not (lo[0] + edge <= xy[0] <= hi[0] - edge
+                    and lo[1] + edge <= xy[1] <= hi[1] - edge):
                 return "outside the workspace"
         z = float(where[vid][2])
         for box in obstacles:  # (one wholly above it does not stand in its way down)

@@ -50,7 +50,7 @@ if TYPE_CHECKING:
 log = logging.getLogger("executor.flight.flight")
 
 ROUNDS = 3
-ARRIVE = 0.3  # m and m/s: at a landing site's point above it
+ARRIVE = 0.5  # m and m/s: at a landing site's point above it (PX4 wanders 0.3–0.4 m)
 
 
 class SeparatedLanding:
@@ -192,7 +192,7 @@ class SeparatedLanding:
                             workspace=(m.world.workspace.lo, m.world.workspace.hi),
                             obstacles=[(o.lo, o.hi) for o in m.obstacles],
                             fixed=list(self._others(vids).values()),
-                            margin=self._margin(vids))
+                            margin=self._margin(vids), edge=self._hold_margin(vids) + 0.2)
         for vid in vids:
             if vid not in pos:
                 plan.refused[vid] = "no position"
