@@ -59,7 +59,11 @@ class Preflight:
     def check_estimator(self, v: Any, drv: VehicleDriver, s: VehicleState,
                         now: float) -> list[str]:
         """Refuse a bad estimate, naming the flags (PX4 ESTIMATOR_STATUS, ArduPilot
-        EKF_STATUS_REPORT)."""
+        EKF_STATUS_REPORT), and a vehicle whose autopilot says it cannot arm (SYS_STATUS
+        pre-arm check): :meth:`vehicles.autopilots.base.Autopilot.preflight_problems`."""
+        ask = getattr(drv.autopilot, "preflight_problems", None)
+        if ask is not None:  # (main since 7f15efc; the estimator test below is its fallback)
+            return ask(v.id, s)
         if s.estimator is not None and not s.estimator.ok:
             return [f"{v.id}: estimator not healthy ({s.estimator.describe()})"]
         return []
