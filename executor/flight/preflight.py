@@ -62,7 +62,7 @@ class Preflight:
         EKF_STATUS_REPORT), and a vehicle whose autopilot says it cannot arm (SYS_STATUS
         pre-arm check): :meth:`vehicles.autopilots.base.Autopilot.preflight_problems`."""
         ask = getattr(drv.autopilot, "preflight_problems", None)
-        if ask is not None:  # (main since 7f15efc; the estimator test below is its fallback)
+        if ask is not None:  # the autopilot's own view; else the estimator flags alone
             return ask(v.id, s)
         if s.estimator is not None and not s.estimator.ok:
             return [f"{v.id}: estimator not healthy ({s.estimator.describe()})"]
