@@ -257,21 +257,30 @@ class SeparatedLanding:
                 f._event("landing_move", f"{vid}: cannot fly to its landing site ({exc}): "
                          "landing where it is", level="warning", vehicle=vid)
                 return False
+            # its heartbeat shows the offboard mode before anything else is commanded (a
+            # LAND sent before it would see that mode change as somebody else's)
+            if not wait_state(f, vid, lambda st: st.offboard, 2.5 + f.options.land_confirm):
+                f._event("landing_move", f"{vid}: does not show {drv.autopilot.offboard_mode}"
+                         ": landing where it is", level="warning", vehicle=vid)
+                return False
             # the stream restarts from the hold row at where it is now
             s = drv.state()
             rows = np.vstack([hold_rows(s), line_rows(s.position, via, yaw, yaw, v_h, a_h,
                                                       f.ts)])
-            f.streamer.set_segment(vid, f.segment(vid, f.streamer.next_tick() + 1, rows,
-                                                  "landing"))
+            start = f.streamer.next_tick() + 1
+            f.streamer.set_segment(vid, f.segment(vid, start, rows, "landing"))
         duration = len(rows) * f.ts
+        end = start + len(rows) - 1
         lander = f.lander
 
         def there(st) -> bool:
             lander.progress(sorted(lander.landing - lander.confirmed))  # the others' descent
-            return st.position is not None and float(
+            if not f.watch.ours(vid):
+                return True
+            streamed = f.streamer is not None and f.streamer.j >= end  # the whole way sent
+            return streamed and st.position is not None and float(
                 np.linalg.norm(np.asarray(st.position) - via)) < ARRIVE and (
-                st.velocity is None or float(np.linalg.norm(st.velocity)) < ARRIVE) \
-                or not f.watch.ours(vid)
+                st.velocity is None or float(np.linalg.norm(st.velocity)) < ARRIVE)
 
         arrived = wait_state(f, vid, there, duration + 10.0)
         if not arrived:
