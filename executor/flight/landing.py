@@ -247,12 +247,15 @@ def plan_landing(positions: Mapping[str, np.ndarray], ground: Mapping[str, float
                  workspace: Box | None = None, obstacles: Sequence[Box] = (),
                  fixed: Sequence[np.ndarray] = (), margin: float = 0.2,
                  obstacle_pad: float = 0.4, max_radius: float = 6.0,
-                 order: Sequence[str] | None = None, edge: float = 0.3) -> LandingPlan:
+                 order: Sequence[str] | None = None, edge: float = 0.3,
+                 straight_margin: float | None = None) -> LandingPlan:
     """A landing site for every vehicle of ``positions`` (module docstring): straight down,
     else its home box's centre (``homes``), else the nearest clear point; ``fixed`` are
     positions of vehicles the executor does not land (on the ground, lost, a pilot's): they are
     kept clear of, as the others; a moved site keeps ``edge`` m inside the workspace (the
-    fence). ``order`` (default: lowest first, then by id) is the order the moves are flown;
+    fence); straight down is accepted with ``straight_margin`` (default ``margin``) over
+    Γ_dis, a site it must fly to gets the full ``margin``. ``order`` (default: lowest first,
+    then by id) is the order the moves are flown;
     both orders are tried and the plan with fewer refusals, then fewer moves, is kept."""
     orders = [list(order)] if order is not None else [
         sorted(positions, key=lambda v: (float(positions[v][2]) - ground.get(v, 0.0), v)),
@@ -261,7 +264,8 @@ def plan_landing(positions: Mapping[str, np.ndarray], ground: Mapping[str, float
     best: LandingPlan | None = None
     for o in orders:
         plan = _plan_in_order(positions, ground, separation, o, homes or {}, workspace,
-                              obstacles, fixed, margin, obstacle_pad, max_radius, edge)
+                              obstacles, fixed, margin, obstacle_pad, max_radius, edge,
+                              margin if straight_margin is None else straight_margin)
         key = (len(plan.refused), len(plan.moves))
         if best is None or key < (len(best.refused), len(best.moves)):
             best = plan
@@ -273,7 +277,7 @@ def _plan_in_order(positions: Mapping[str, np.ndarray], ground: Mapping[str, flo
                    separation: float, order: list[str], homes: Mapping[str, Box],
                    workspace: Box | None, obstacles: Sequence[Box],
                    fixed: Sequence[np.ndarray], margin: float, obstacle_pad: float,
-                   max_radius: float, edge: float) -> LandingPlan:
+                   max_radius: float, edge: float, straight_margin: float) -> LandingPlan:
     """:func:`plan_landing` for one order. One function: the checks (``site_ok``,
     ``path_ok``) read the plan as it is built and the vehicles' places as they change, and
     would take seven arguments each apart."""
@@ -283,6 +287,7 @@ def _plan_in_order(positions: Mapping[str, np.ndarray], ground: Mapping[str, flo
     fixed = [np.asarray(q, float) for q in fixed]
 
     def site_ok(vid: str, xy: np.ndarray, straight: bool = False) -> str | None:
+        want = separation + (straight_margin if straight else margin)
         if workspace is not None and not straight:  # (a vehicle outside comes down there)
             lo, hi = workspace
             if not (lo[0] + edge <= xy[0] <= hi[0] - edge

@@ -3,8 +3,9 @@
 * Before a hold: each vehicle's stopping path in its autopilot's hold is predicted from its
   real position and velocity; one whose path would come within Γ_dis of another's brakes under
   offboard control instead (event ``hold_offboard``).
-* Landing sites keep Γ_dis plus a margin for what two vehicles wander in hover and while
-  landing (:func:`executor.flight.landing.wander_margin`: 0.9 m for PX4, 0.4 m ArduCopter).
+* A vehicle lands straight down when its column is at least Γ_dis + 0.3 m from the others';
+  a site it must fly to keeps Γ_dis plus what two vehicles wander in hover and while landing
+  (:func:`executor.flight.landing.wander_margin`: 0.9 m for PX4, 0.4 m ArduCopter).
 * Landing, in rounds (at most three): landing sites from the vehicles' real positions (at
   level 2 and while moving, from where their hold would stop them); each vehicle with a move
   flies there at its height, one at a time, under offboard control (a position setpoint
@@ -50,6 +51,9 @@ if TYPE_CHECKING:
 log = logging.getLogger("executor.flight.flight")
 
 ROUNDS = 3
+#: over Γ_dis, a vehicle lands straight down (its column is apart from the others'); one that
+#: must move gets a site with the full wander margin
+STRAIGHT_MARGIN = 0.3
 ARRIVE = 0.5  # m and m/s: at a landing site's point above it (PX4 wanders 0.3–0.4 m)
 
 
@@ -192,7 +196,8 @@ class SeparatedLanding:
                             workspace=(m.world.workspace.lo, m.world.workspace.hi),
                             obstacles=[(o.lo, o.hi) for o in m.obstacles],
                             fixed=list(self._others(vids).values()),
-                            margin=self._margin(vids), edge=self._hold_margin(vids) + 0.2)
+                            margin=self._margin(vids), edge=self._hold_margin(vids) + 0.2,
+                            straight_margin=STRAIGHT_MARGIN)
         for vid in vids:
             if vid not in pos:
                 plan.refused[vid] = "no position"
