@@ -37,7 +37,7 @@ class FlightOptions:
     # recover_settle s, its mean position moving slower than recover_speed
     # (executor.flight.recovery)
     recover_speed: float = 0.1  # m/s
-    recover_settle: float = 2.0  # s
+    recover_settle: float = 4.0  # s
     interrupt_hold: float = 2.0  # hold before landing after Ctrl-C
     land_timeout: float = 60.0
     land_attempts: int = 3  # LAND commands before a vehicle is reported as refusing

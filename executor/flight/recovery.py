@@ -33,6 +33,8 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("executor.flight.flight")
 
+WINDOW = 2.0  # s of positions whose mean must have stopped moving
+
 
 class Recovery:
     """The recovery watch of one flight (a thread while the mission is flown)."""
@@ -82,8 +84,9 @@ class Recovery:
         return out
 
     def at_rest(self, vid: str, now: float) -> bool:
-        """In its hold for ``recover_settle`` s and no longer going anywhere: the mean position
-        of the window's last quarter within ``recover_speed`` × window of its first quarter's
+        """In its hold for ``recover_settle`` s (PX4 overshoots a fence and comes back within
+        a few seconds) and no longer going anywhere: over the last :data:`WINDOW` s the mean
+        position of the last quarter within ``recover_speed`` × window of the first quarter's
         (PX4 wanders 0.3–0.4 m in a hover, which averages out; its return from an overshoot
         beyond the fence, or a BRAKE still carrying on, does not)."""
         o = self.f.options
@@ -92,7 +95,7 @@ class Recovery:
         window = self._track.setdefault(vid, deque())
         if s.position is not None:
             window.append((now, np.asarray(s.position, float)))
-        while window and window[0][0] < now - o.recover_settle:
+        while window and window[0][0] < now - WINDOW:
             window.popleft()
         if now - since < o.recover_settle or len(window) < 8:
             return False
@@ -100,7 +103,7 @@ class Recovery:
         q = max(1, len(pts) // 4)
         drift = float(np.linalg.norm(pts[-q:].mean(axis=0) - pts[:q].mean(axis=0)))
         span = window[-1][0] - window[0][0]
-        return span > 0.5 * o.recover_settle and drift < o.recover_speed * span
+        return span > 0.5 * WINDOW and drift < o.recover_speed * span
 
     def column_clear(self, vid: str) -> str | None:
         """None when ``vid`` may land where it is now; else why not."""
