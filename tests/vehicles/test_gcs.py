@@ -9,6 +9,7 @@ import time
 
 import pytest
 from fake_vehicle import FakeVehicle
+from ports import free_block, free_port
 
 from vehicles.gcs import GcsForwarder
 from vehicles.link import LinkError, LinkHub, MavLink, mavlink
@@ -71,6 +72,7 @@ def _wait(pred, timeout: float = 5.0) -> bool:
 
 
 def _fleet(base: int, hub: LinkHub, keys=(None, None)):
+    """Two fakes: the links listen on base, base + 1; the fakes bind base + 40, base + 41."""
     fakes = [FakeVehicle(base + i, sysid=i + 1, heartbeat_hz=10.0, position_hz=10.0,
                          key=keys[i]) for i in range(2)]
     for f in fakes:
@@ -95,10 +97,11 @@ def _close(fakes, links, hub, fw, gcs) -> None:
 
 def test_every_vehicle_reaches_the_gcs_unchanged_and_read_only_drops() -> None:
     hub = LinkHub()
-    gcs = Gcs(16790)
-    fakes, links = _fleet(16700, hub, keys=(KEY, None))
+    port = free_port()
+    gcs = Gcs(port)
+    fakes, links = _fleet(free_block(42), hub, keys=(KEY, None))
     events = []
-    fw = GcsForwarder(["udpout://127.0.0.1:16790"], hub=hub, on_event=events.append).open()
+    fw = GcsForwarder([f"udpout://127.0.0.1:{port}"], hub=hub, on_event=events.append).open()
     try:
         captured: list[bytes] = []
         links[0].add_raw_listener(captured.append)
@@ -112,29 +115,34 @@ def test_every_vehicle_reaches_the_gcs_unchanged_and_read_only_drops() -> None:
         signed = [d for d in gcs.datagrams if d[5] == 1]
         assert signed and all(d[2] & 1 for d in signed)
         assert set(signed) <= set(captured)
-        # read-only: a mode change from the GCS is dropped and reported once
+        # read-only: a mode change from the GCS is dropped, reported, and denied to the GCS
         gcs.heartbeat()
         for _ in range(3):
             gcs.send(gcs.mav.command_long_encode(2, 1, mavlink.MAV_CMD_DO_SET_MODE, 0,
                                                  1, 4, 3, 0, 0, 0, 0))
-        time.sleep(0.3)
+        gcs.pump(0.3)
         stats = fw.stats()[0]
     finally:
         _close(fakes, links, hub, fw, gcs)
     assert not [m for _, m in fakes[1].commands if m.command == mavlink.MAV_CMD_DO_SET_MODE]
     assert stats.dropped == {"COMMAND_LONG": 3} and stats.heartbeats == 1
     assert stats.forwarded > 10 and stats.routed == 0
-    dropped = [e for e in events if e.kind == "dropped"]
-    assert len(dropped) == 1 and "MAV_CMD_DO_SET_MODE" in dropped[0].text
-    assert "--gcs-control" in dropped[0].text
+    # once at first (the repeats within the rate limit are counted for a later event)
+    refused = [e for e in events if e.kind == "refused"]
+    assert len(refused) == 1 and "COMMAND_LONG MAV_CMD_DO_SET_MODE dropped" in refused[0].text
+    assert "--gcs-control" in refused[0].text and refused[0].vehicle_id == "uav2"
+    acks = [m for m in gcs.messages if m.get_type() == "COMMAND_ACK"]
+    assert len(acks) == 3 and stats.denied == 3
+    assert all(a.get_srcSystem() == 2 and a.result == mavlink.MAV_RESULT_DENIED for a in acks)
 
 
 def test_control_routes_commands_and_reports_takeover() -> None:
     hub = LinkHub()
-    gcs = Gcs(16791)
-    fakes, links = _fleet(16710, hub)
+    port = free_port()
+    gcs = Gcs(port)
+    fakes, links = _fleet(free_block(42), hub)
     events = []
-    fw = GcsForwarder(["udpout://127.0.0.1:16791"], hub=hub, control=True,
+    fw = GcsForwarder([f"udpout://127.0.0.1:{port}"], hub=hub, control=True,
                       on_event=events.append).open()
     try:
         fw.attach("uav1", links[0])
@@ -157,6 +165,10 @@ def test_control_routes_commands_and_reports_takeover() -> None:
     acks = [m for m in gcs.messages if m.get_type() == "COMMAND_ACK"
             and m.command == mavlink.MAV_CMD_DO_SET_MODE]
     assert acks and acks[0].get_srcSystem() == 2  # the vehicle's answer came back
+    denied = [m for m in gcs.messages if m.get_type() == "COMMAND_ACK"
+              and m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL]
+    assert len(denied) == 1 and denied[0].result == mavlink.MAV_RESULT_DENIED
+    assert denied[0].get_srcSystem() == 1 and denied[0].target_system == 255
     routed = [e for e in events if e.kind == "routed"]
     assert len(routed) == 1 and routed[0].vehicle_id == "uav2" and routed[0].takeover
     assert routed[0].mode == (1.0, 4.0, 3.0)
@@ -168,10 +180,11 @@ def test_control_routes_commands_and_reports_takeover() -> None:
 
 def test_control_never_bypasses_signing() -> None:
     hub = LinkHub()
-    gcs = Gcs(16792, key=KEY)
-    fakes, links = _fleet(16720, hub, keys=(KEY, None))
+    port = free_port()
+    gcs = Gcs(port, key=KEY)
+    fakes, links = _fleet(free_block(42), hub, keys=(KEY, None))
     events = []
-    fw = GcsForwarder(["udpout://127.0.0.1:16792"], hub=hub, control=True,
+    fw = GcsForwarder([f"udpout://127.0.0.1:{port}"], hub=hub, control=True,
                       on_event=events.append).open()
     try:
         fw.attach("uav1", links[0])
@@ -179,9 +192,12 @@ def test_control_never_bypasses_signing() -> None:
         gcs.heartbeat()
         arm = gcs.mav.command_long_encode(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
                                           1, 0, 0, 0, 0, 0, 0)
-        gcs.send(arm)  # unsigned: refused
-        time.sleep(0.3)
+        gcs.send(arm)  # unsigned: refused, and denied in uav1's name, signed with its key
+        gcs.pump(0.3)
         assert not fakes[0].armed
+        (ack,) = [m for m in gcs.messages if m.get_type() == "COMMAND_ACK"]
+        assert ack.result == mavlink.MAV_RESULT_DENIED and ack.get_srcSystem() == 1
+        assert ack.get_signed()  # verified by the GCS's parser, which holds the key
         gcs.send(arm, signed=True)  # signed with the vehicle's key: routed
         assert _wait(lambda: fakes[0].armed)
     finally:
