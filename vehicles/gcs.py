@@ -48,6 +48,7 @@ link is pinned to the first address that sends a GCS heartbeat).
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -352,22 +353,24 @@ class _GcsEndpoint:
                               fw.clock.now(), vehicle_id=vehicle_id, message=kind,
                               command=command))
 
-    def _flush(self, now: float) -> None:
-        """Hand out the counts of the rate-limited repeats and the routine summary."""
+    def _flush(self, now: float, final: bool = False) -> None:
+        """Hand out the counts of the rate-limited repeats and the routine summary whose
+        interval is over (``final``: all of them, at close)."""
         fw = self.forwarder
-        for key, n, (what, vid) in self._refusals.due(now):
+        horizon = math.inf if final else now
+        for key, n, (what, vid) in self._refusals.due(horizon):
             verb = "dropped (read-only)" if key[0] == "dropped" else f"not passed: {key[4]}"
             to = f" for {key[3]}" if key[0] == "dropped" else ""
             fw._emit(GcsEvent("refused", self.url, f"GCS {self.url}: {what}{to} {verb}, "
                               f"{n} more time{'s' if n > 1 else ''} in the last "
                               f"{self._refusals.interval:g} s", now, vehicle_id=vid,
                               message=key[1], command=key[2], count=n))
-        for key, n, (what, vid) in self._routed.due(now):
+        for key, n, (what, vid) in self._routed.due(horizon):
             fw._emit(GcsEvent("routed", self.url, f"GCS {self.url}: {what} passed to {vid} "
                               f"{n} more time{'s' if n > 1 else ''} in the last "
                               f"{self._routed.interval:g} s", now, vehicle_id=vid,
                               message=key[1], command=key[2], count=n))
-        if self._routine_until is not None and now >= self._routine_until:
+        if self._routine_until is not None and horizon >= self._routine_until:
             counts, self._routine, self._routine_until = self._routine, {}, None
             total = sum(counts.values())
             detail = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
@@ -492,7 +495,8 @@ class GcsForwarder:
                 self.hub.remove(e)
             if self._own_hub:
                 self.hub.close()
-        for e in self._endpoints:
+        for e in self._endpoints:  # no longer served: the counts still pending are reported
+            e._flush(self.clock.now(), final=True)
             e.close()
         self._endpoints = []
 

@@ -127,10 +127,12 @@ def test_every_vehicle_reaches_the_gcs_unchanged_and_read_only_drops() -> None:
     assert not [m for _, m in fakes[1].commands if m.command == mavlink.MAV_CMD_DO_SET_MODE]
     assert stats.dropped == {"COMMAND_LONG": 3} and stats.heartbeats == 1
     assert stats.forwarded > 10 and stats.routed == 0
-    # once at first (the repeats within the rate limit are counted for a later event)
+    # once at first; the repeats within the rate limit counted, reported at close
     refused = [e for e in events if e.kind == "refused"]
-    assert len(refused) == 1 and "COMMAND_LONG MAV_CMD_DO_SET_MODE dropped" in refused[0].text
+    assert [e.count for e in refused] == [1, 2]
+    assert "COMMAND_LONG MAV_CMD_DO_SET_MODE dropped" in refused[0].text
     assert "--gcs-control" in refused[0].text and refused[0].vehicle_id == "uav2"
+    assert "2 more times" in refused[1].text and refused[1].vehicle_id == "uav2"
     acks = [m for m in gcs.messages if m.get_type() == "COMMAND_ACK"]
     assert len(acks) == 3 and stats.denied == 3
     assert all(a.get_srcSystem() == 2 and a.result == mavlink.MAV_RESULT_DENIED for a in acks)

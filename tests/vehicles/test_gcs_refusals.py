@@ -225,3 +225,18 @@ def test_routed_traffic_is_summarised_per_type() -> None:
     takeover = routed[2]
     assert takeover.takeover and takeover.mode == (1.0, 4.0, 3.0) and takeover.count == 1
     assert len(routed) == 3  # nothing repeated: no further summary
+
+
+def test_repeats_still_counted_at_close_are_reported() -> None:
+    s = Setup(control=False)
+    try:
+        for _ in range(3):
+            s.gcs.command(2, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 10)
+        _wait(lambda: len(s.gcs.seen("COMMAND_ACK")) == 3, "three denied acks")
+        assert len(s.of("refused")) == 1
+    finally:
+        s.close()
+    first, repeats = s.of("refused")
+    assert first.vehicle_id == repeats.vehicle_id == "uav2"
+    assert first.command == repeats.command == mavlink.MAV_CMD_NAV_TAKEOFF
+    assert (first.count, repeats.count) == (1, 2)
