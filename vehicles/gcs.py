@@ -21,7 +21,8 @@ What the GCS sends back:
 * every ``COMMAND_LONG``/``COMMAND_INT`` that is not passed on is answered with a
   ``COMMAND_ACK`` (``MAV_RESULT_DENIED``) from the addressed vehicle's system and component id
   to the GCS's (signed with the vehicle's key when its link signs), so the GCS shows "denied"
-  instead of timing out.
+  instead of timing out; a mission upload or clear (``MISSION_COUNT``, ``MISSION_CLEAR_ALL``,
+  ``MISSION_WRITE_PARTIAL_LIST``) with ``MISSION_ACK`` (``MAV_MISSION_DENIED``).
 * **control** (``control=True``): a message addressed to a vehicle's system id is passed to
   that vehicle's link unchanged (``routed``), and reported; commands that take the vehicle
   away from the executor — mode changes (``SET_MODE``, ``MAV_CMD_DO_SET_MODE``), land, RTL,
@@ -106,6 +107,8 @@ OPERATOR_MESSAGES = TAKEOVER_MESSAGES | {
     "SET_GPS_GLOBAL_ORIGIN", "FENCE_POINT", "RALLY_POINT", "SETUP_SIGNING",
 }
 COMMANDS = ("COMMAND_LONG", "COMMAND_INT")
+#: the first message of a mission upload or clear (answered with MISSION_ACK when refused)
+MISSION_WRITES = frozenset({"MISSION_COUNT", "MISSION_CLEAR_ALL", "MISSION_WRITE_PARTIAL_LIST"})
 #: signing link id of the COMMAND_ACKs sent to a GCS in a vehicle's name (a stream of its own)
 ACK_LINK_ID = 251
 #: streaming messages (their routed reports are rate-limited like every routed message)
@@ -295,8 +298,9 @@ class _GcsEndpoint:
         return (f"system {target}" if target else "every vehicle"), None
 
     def _deny(self, h: wire.FrameHeader, msg: Any, link: MavLink | None) -> None:
-        """Answer a command that is not passed on with COMMAND_ACK(DENIED), sent as the
-        addressed vehicle to the GCS's system and component."""
+        """Answer a command that is not passed on with COMMAND_ACK(DENIED) (a mission upload
+        with MISSION_ACK(DENIED)), sent as the addressed vehicle to the GCS's system and
+        component."""
         if link is None or link.target_system is None:
             return
         compid = int(getattr(msg, "target_component", 0) or link.target_component)
@@ -311,8 +315,12 @@ class _GcsEndpoint:
                 mav.signing.sign_outgoing = True
         if mav.signing.sign_outgoing:
             mav.signing.timestamp = max(mav.signing.timestamp, signing_timestamp())
-        ack = mav.command_ack_encode(int(msg.command), _C.MAV_RESULT_DENIED, 0, 0,
-                                     h.sysid, h.compid)
+        if msg.get_type() in COMMANDS:
+            ack = mav.command_ack_encode(int(msg.command), _C.MAV_RESULT_DENIED, 0, 0,
+                                         h.sysid, h.compid)
+        else:  # a mission upload or clear: the mission protocol's refusal
+            ack = mav.mission_ack_encode(h.sysid, h.compid, _C.MAV_MISSION_DENIED,
+                                         int(getattr(msg, "mission_type", 0)))
         if self.transport.write(ack.pack(mav)):
             self.stats.denied += 1
 
@@ -322,7 +330,7 @@ class _GcsEndpoint:
         fw = self.forwarder
         command = getattr(msg, "command", None) if kind in COMMANDS else None
         vname, link = self._target(msg)
-        if command is not None:
+        if command is not None or kind in MISSION_WRITES:
             self._deny(h, msg, link)
         operator = kind in OPERATOR_MESSAGES if command is None else command not in READ_COMMANDS
         now = fw.clock.now()
@@ -345,7 +353,7 @@ class _GcsEndpoint:
         fw = self.forwarder
         self.stats.refused[kind] = self.stats.refused.get(kind, 0) + 1
         command = getattr(msg, "command", None) if kind in COMMANDS else None
-        if command is not None and h is not None:
+        if (command is not None or kind in MISSION_WRITES) and h is not None:
             self._deny(h, msg, self._target(msg)[1])
         key = ("refused", kind, command, vehicle_id, why)
         if self._refusals.hit(key, fw.clock.now(), (kind, vehicle_id)):

@@ -240,3 +240,21 @@ def test_repeats_still_counted_at_close_are_reported() -> None:
     assert first.vehicle_id == repeats.vehicle_id == "uav2"
     assert first.command == repeats.command == mavlink.MAV_CMD_NAV_TAKEOFF
     assert (first.count, repeats.count) == (1, 2)
+
+
+def test_a_mission_upload_is_refused_with_a_mission_ack() -> None:
+    s = Setup(control=False)
+    try:
+        s.gcs.conn.mav.mission_count_send(1, 1, 3, mavlink.MAV_MISSION_TYPE_FENCE)
+        _wait(lambda: s.gcs.seen("MISSION_ACK"), "the mission ack")
+        _wait(lambda: s.of("refused"), "the refused upload reported")
+    finally:
+        s.close()
+    (ack,) = s.gcs.seen("MISSION_ACK")
+    assert ack.type == mavlink.MAV_MISSION_DENIED and ack.get_srcSystem() == 1
+    assert (ack.target_system, ack.target_component) == (255, 190)
+    (refused,) = s.of("refused")
+    assert refused.message == "MISSION_COUNT" and refused.vehicle_id == "uav1"
+    assert ack.mission_type == mavlink.MAV_MISSION_TYPE_FENCE
+    assert s.fakes[0]._fence_upload is None  # nothing reached the vehicle (it would ask
+    assert not s.gcs.seen("MISSION_REQUEST_INT")  # for the first item)
