@@ -16,9 +16,8 @@ What the GCS sends back:
   reads of :data:`READ_COMMANDS`) is reported every time as ``refused``, rate-limited per
   (message, command, vehicle): the first at once, the repeats of the next ``refusal_interval``
   seconds in one event with their ``count`` (at the latest when the forward closes). Routine
-  reads a GCS sends by itself
-  (``GET_HOME_POSITION``, parameter and mission list requests, stream rates) are counted and
-  reported as one ``dropped`` summary per ``summary_interval``.
+  reads a GCS sends by itself (``GET_HOME_POSITION``, parameter and mission list requests,
+  stream rates) are counted and reported as one ``dropped`` summary per ``summary_interval``.
 * every ``COMMAND_LONG``/``COMMAND_INT`` that is not passed on is answered with a
   ``COMMAND_ACK`` (``MAV_RESULT_DENIED``) from the addressed vehicle's system and component id
   to the GCS's (signed with the vehicle's key when its link signs), so the GCS shows "denied"
