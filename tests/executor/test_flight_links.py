@@ -116,7 +116,7 @@ def test_a_gcs_sees_every_vehicle_and_commands_only_with_gcs_control(tmp_path, c
     assert spoofed.level == "warning"
     v2 = log.vehicles["uav2"]
     if not control:
-        (dropped,) = log.events_of("gcs_dropped")
+        (dropped,) = log.events_of("gcs_refused")
         assert "COMMAND_LONG MAV_CMD_DO_SET_MODE dropped" in dropped.text
         assert result.ok and not result.lost, (result.problems, result.lost)
         during = [m for t, m in zip(v2.t, v2.mode, strict=True) if 0.0 <= t <= 12.0]

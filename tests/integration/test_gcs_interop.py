@@ -102,9 +102,9 @@ def _session(drivers, hub, clock, control: bool) -> None:
         # the pilot clicks "Land" (PX4 AUTO.LAND: main 4, sub 6) on uav1
         qgc.set_mode(1, 4, 6)
         if not control:
-            wait_for(lambda: any(e.kind == "dropped" for e in events),
+            wait_for(lambda: any(e.kind == "refused" for e in events),
                      "the dropped command reported")
-            drop = next(e for e in events if e.kind == "dropped")
+            drop = next(e for e in events if e.kind == "refused")
             assert "DO_SET_MODE" in drop.text and "--gcs-control" in drop.text
             time.sleep(1.0)  # (no mode change may follow)
             assert drivers[0].state().mode == "AUTO.LOITER"
