@@ -99,7 +99,7 @@ class VehicleWatch:
         f = self.f
         level = "warning" if ev.kind in ("refused", "ambiguous") or ev.takeover else "info"
         f._event(f"gcs_{ev.kind}", ev.text, level=level, vehicle=ev.vehicle_id,
-                 gcs=ev.gcs, message=ev.message, command=ev.command)
+                 gcs=ev.gcs, message=ev.message, command=ev.command, count=ev.count)
         vid = ev.vehicle_id
         if ev.takeover and vid in f.drivers and vid not in f.lost:
             self.pilot.add(vid)
