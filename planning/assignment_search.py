@@ -32,7 +32,10 @@ def local_search_routes(
     """A MIP start: greedy regret insertion of the tasks (fewest capable drones first), then
     local search while J = max_d R_d + γ Σ_d R_d decreases: relocate a task (any drone, any
     place), swap two tasks of different drones, move a segment of 2–3 tasks within a tour
-    (or-opt) and 2-opt. Deterministic; tours in local vertex indices."""
+    (or-opt) and 2-opt. Deterministic; tours in local vertex indices.
+
+    One function: the moves share the tours and the objective's running sums, which apart
+    they would pass on every call."""
     n_drones = len(matrices)
     local_of = [{q: 2 + i for i, q in enumerate(tasks)} for tasks in local_tasks]
     tours: list[list[int]] = [[] for _ in range(n_drones)]

@@ -135,7 +135,9 @@ def create_bus_credentials(
     written then. Returns the written paths.
 
     One function: the CA key exists only inside it and is discarded when it returns.
-    """
+
+    One function: the files are written in one sequence (CA, then each role) and the CA's
+    key never leaves it."""
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes, serialization
     from cryptography.hazmat.primitives.asymmetric import ec

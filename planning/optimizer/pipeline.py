@@ -56,7 +56,8 @@ def plan_mission(
     the built NLP from the per-shape cache. ``milp_limits``: when the MILP stops (default
     :class:`planning.assignment.MilpLimits`); ``verbose``: the solvers' own logs. The plan's
     ``feasible`` is exact ρ > 0 and every limit kept — never the solver's say-so.
-    """
+
+    One function: the pipeline of the paper's §4, step after step in the order they run."""
     if init not in INIT_MODES:
         raise ValueError(f"init must be one of {INIT_MODES}, not {init!r}")
     emit = progress or (lambda stage, info: None)

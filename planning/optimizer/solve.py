@@ -61,7 +61,9 @@ class _Solve:
         prefix of virtual samples must not count as dwell or sweep time). ``recover``:
         {safety sub-spec name: lift} applied on samples < ``grace_steps`` (a state that already
         violates it: the lift is slack − its ρ at the start, see planning/replan.py).
-        """
+
+        One function: the solver's parameters are assembled in the order the NLP declares them,
+        so that the two read side by side."""
         initial = dict(initial or {})
         for vid in self.vehicle_ids:
             if vid not in initial:

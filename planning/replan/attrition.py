@@ -82,7 +82,9 @@ class _Attrition:
         unit is still violated (exact ρ <= 0) and the deadline allows another solve, the worst
         one (lowest category weight, then lowest ρ) is switched off and the solve repeated from
         the last solution. Returns before ``req.deadline``.
-        """
+
+        One function: the steps share one deadline budget and the partial result, and each
+        step's fall-back depends on the one before."""
         t0 = time.perf_counter()
         m = self.mission
         ts = m.ts

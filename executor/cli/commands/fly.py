@@ -402,7 +402,9 @@ def fly(plan: Any, args: argparse.Namespace, urls: dict[str, str] | None = None,
     vehicle's :class:`vehicles.signing.SigningConfig` (:func:`signing_from_args`).
     One function, the flight's script in order (open, attach, fly, report, verdict), so that
     every resource it opens is visibly closed on every path out.
-    """
+
+    One function, read top to bottom as a flight runs from the command line (options,
+    flight, hooks, run, verdict), so that every path out visibly closes what it opened."""
     from rich.console import Console
 
     from executor.analysis.verdict import dropped_tasks, exit_code, flight_verdict, status_line
