@@ -5,15 +5,14 @@ from __future__ import annotations
 import socket
 
 from fly_support import SCENARIO
+from ports import free_port
 
 from executor.cli.commands.dry_run import free_ports
 from planning.mission import Mission, load_mission
 
 
 def free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    return free_port(socket.SOCK_STREAM)
 
 
 def mission_on_free_ports(autopilot: str | list[str] = "px4",
