@@ -28,6 +28,7 @@ import argparse
 import math
 import os
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -44,7 +45,12 @@ from planning.trajectory import Plan, VehicleTrajectory  # noqa: E402
 from vehicles.drag import DragEstimate  # noqa: E402
 from vehicles.state import VehicleState  # noqa: E402
 
+sys.path.append(str(Path(__file__).resolve().parents[1] / "tests"))
+from ports import free_block  # noqa: E402  (the tests' one free-port helper)
+
 TELEMETRY_HZ = 30.0
+#: the mock's PX4 port layout: vehicle i sends to ``base + i`` and binds ``base + PX4_BANK + i``
+PX4_BANK = 40
 
 
 def long_mission(drones: int, horizon: float):
@@ -198,7 +204,7 @@ def bench_view(name: str, plan: Plan) -> None:
           f"{us.max():.0f} µs (Ts = {plan.mission.ts * 1e3:.0f} ms)")
 
 
-def bench_live_flight(base_port: int = 17400) -> None:
+def bench_live_flight() -> None:
     """The streamer's wake-up lateness on a real mock flight, without and with the live view."""
     import dataclasses
 
@@ -211,7 +217,7 @@ def bench_live_flight(base_port: int = 17400) -> None:
     turbine = load_mission(builtin_scenario("wind_turbine"))
     base = plan_mission(turbine)
     for with_live in (False, True):
-        port = base_port + (10 if with_live else 0)
+        port = free_block(2, PX4_BANK)
         vehicles = tuple(v.model_copy(update={"url": f"udpin://127.0.0.1:{port + i}"})
                          for i, v in enumerate(turbine.vehicles))
         plan = dataclasses.replace(base, mission=turbine.model_copy(

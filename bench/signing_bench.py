@@ -27,6 +27,7 @@ import sys
 import textwrap
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -38,9 +39,11 @@ from vehicles.link import LinkHub, MavLink, mavlink  # noqa: E402
 from vehicles.signing import SignatureVerifier, SigningConfig, signing_timestamp  # noqa: E402
 from vehicles.state import StateTracker  # noqa: E402
 
+sys.path.append(str(Path(__file__).resolve().parents[1] / "tests"))
+from ports import free_block, free_port  # noqa: E402  (the tests' one free-port helper)
+
 KEY = bytes(range(1, 33))
 ORIGIN = Geodetic(47.397742, 8.545594, 488.0)
-BASE_PORT = 17400
 
 _SINKS = textwrap.dedent("""
     import selectors, socket, sys
@@ -78,7 +81,7 @@ def per_message(batches: int) -> dict[str, float]:
     out: dict[str, float] = {}
     row = np.array([1.0, 2.0, -3.0, 0.5, 0.1, 0.0, 0.01, 0.02, 0.0, 1.2, 0.1])
     for signed in (False, True):
-        drv = VehicleDriver("uav1", "udpin://127.0.0.1:17390", "px4", ORIGIN, sysid=1,
+        drv = VehicleDriver("uav1", f"udpin://127.0.0.1:{free_port()}", "px4", ORIGIN, sysid=1,
                             signing=SigningConfig(KEY) if signed else None)
         drv.link.open()
         try:
@@ -101,7 +104,7 @@ def per_message(batches: int) -> dict[str, float]:
     assert set(verdicts) == {"ok"}, set(verdicts)
     # the whole receive path of one message, into a state tracker
     for signed in (False, True):
-        link = MavLink("udpin://127.0.0.1:17391", sysid=1,
+        link = MavLink(f"udpin://127.0.0.1:{free_port()}", sysid=1,
                        signing=SigningConfig(KEY) if signed else None)
         link.open()
         try:
@@ -112,7 +115,7 @@ def per_message(batches: int) -> dict[str, float]:
                 tx.signing.secret_key = KEY
                 tx.signing.sign_outgoing = True
                 tx.signing.timestamp = signing_timestamp()
-            addr = ("127.0.0.1", 17392)
+            addr = ("127.0.0.1", free_port())  # the peer's address (never bound)
             link._on_bytes(tx.heartbeat_encode(2, 12, 1, 0, 3).pack(tx), addr)  # pin
             data = [tx.local_position_ned_encode(i, 1, 2, 3, 0, 0, 0).pack(tx)
                     for i in range(2000 * batches)]
@@ -128,9 +131,10 @@ def per_message(batches: int) -> dict[str, float]:
     return out
 
 
-def stream(n: int, rate: float, seconds: float, signed: bool) -> dict[str, float]:
+def stream(n: int, rate: float, seconds: float, signed: bool,
+           base_port: int) -> dict[str, float]:
     hub = LinkHub()
-    drivers = [VehicleDriver(f"uav{i + 1}", f"udpout://127.0.0.1:{BASE_PORT + i}", "px4",
+    drivers = [VehicleDriver(f"uav{i + 1}", f"udpout://127.0.0.1:{base_port + i}", "px4",
                              ORIGIN, sysid=i + 1, hub=hub,
                              signing=SigningConfig(KEY) if signed else None)
                for i in range(n)]
@@ -186,14 +190,16 @@ def main() -> None:
     pm = per_message(args.batches)
     for k, v in pm.items():
         print(f"  {k:28s} {v:8.2f}")
-    sinks = subprocess.Popen([sys.executable, "-c", _SINKS, str(BASE_PORT), str(args.vehicles)],
+    base_port = free_block(args.vehicles)  # the sinks bind base_port + i
+    sinks = subprocess.Popen([sys.executable, "-c", _SINKS, str(base_port), str(args.vehicles)],
                              stdout=subprocess.PIPE, stdin=subprocess.PIPE, text=True)
     assert sinks.stdout is not None and sinks.stdout.readline().strip() == "ready"
     runs: dict[bool, list[dict[str, float]]] = {False: [], True: []}
     try:
         for _ in range(args.repeats):
             for signed in (False, True):
-                runs[signed].append(stream(args.vehicles, args.rate, args.seconds, signed))
+                runs[signed].append(stream(args.vehicles, args.rate, args.seconds, signed,
+                                           base_port))
     finally:
         sinks.kill()
         sinks.wait()

@@ -1,7 +1,8 @@
 """Benchmark of sitl_mock: its flight figures next to the real autopilots', then the
 simulated-time / wall-time ratio and sustained telemetry rate.
 
-    python bench/sitl_bench.py [--quick] [--figures-only | --speed-only] [--seeds N]
+    python bench/sitl_bench.py [--quick] [--figures-only | --speed-only | --lossy-only |
+                                --wire-only] [--seeds N]
 
 0. figures (tests/sitl/mock_figures.py, in process, medians over seeds, PX4 realism on):
    3 m step and 3 m climb, the "Why PX4 lags" table (8 m line at 1 m/s, per kind of setpoint),
@@ -19,6 +20,15 @@ simulated-time / wall-time ratio and sustained telemetry rate.
    proof) and ``VehicleDriver.set_mode`` (five sends, a heartbeat showing the mode proves it
    too): the share that succeeds and the time it takes (link-clock seconds, medians, p95).
 
+5. (``--wire-only``) the wall-clock figures of tests/sitl/test_sitl_wire.py, which the tests
+   check in simulated time only (they depend on this machine's load): at x4 the sim/wall
+   ratio seen by a ground station and LOCAL_POSITION_NED per wall second (nominal x4 and
+   120/s); a 40 Hz setpoint stream as the mock logs it (wall period 25 ms, sim/wall x4); with
+   50 % downlink loss, LOCAL_POSITION_NED per wall second (60/s); with 400 ms one-way latency
+   (simulated), a command's wall round trip (>= 200 ms at x4).
+
+Ports come from tests/ports.py (the kernel's or a random free block), never fixed numbers.
+
 Vehicles fly during the measurement (takeoff, then DO_REPOSITION legs of 40 m), so the
 position controller runs. The ground station here decodes only LOCAL_POSITION_NED headers
 (time_boot_ms), so that the client does not eat the CPU it measures. Figures are medians.
@@ -28,18 +38,26 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import socket
 import statistics
 import struct
 import sys
+import tempfile
 import threading
 import time
+from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from sitl_mock.launcher import MockFleet, VehicleSpec, default_home  # noqa: E402
+
+TESTS = Path(__file__).resolve().parents[1] / "tests"
+sys.path.append(str(TESTS))
+sys.path.append(str(TESTS / "sitl"))
+from ports import free_block  # noqa: E402  (the tests' one free-port helper)
 
 LPN = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 NAN = float("nan")
@@ -130,28 +148,20 @@ class Watcher:
             s.close()
 
 
-def free_base(n: int, start: int) -> int:
-    """First base port from ``start`` (steps of 100) whose 2 n ports are all free."""
-    for base in range(start, 60000, 100):
-        ok = True
-        for p in [base + i for i in range(n)] + [base + 40 + i for i in range(n)]:
-            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-                try:
-                    s.bind(("127.0.0.1", p))
-                except OSError:
-                    ok = False
-                    break
-        if ok:
-            return base
-    raise RuntimeError("no free port range")
+#: the mock's PX4 port layout: vehicle i sends to ``base + i`` and binds ``base + PX4_BANK + i``
+PX4_BANK = 40
 
 
-def fleet_run(n: int, speedup: float, base: int, window: float, repeats: int):
+def free_base(n: int) -> int:
+    """A free base port for ``n`` <= 40 vehicles in the mock's PX4 layout."""
+    assert n <= PX4_BANK
+    return free_block(2, PX4_BANK)
+
+
+def fleet_run(n: int, speedup: float, window: float, repeats: int):
     """Fly n vehicles at ``speedup``; per window: sim/wall ratio and LPN rate per vehicle."""
-    base = free_base(n, base)
+    base = free_base(n)
     specs = [VehicleSpec(i, i + 1, default_home(i)) for i in range(n)]
-    import tempfile
-
     logs = tempfile.mkdtemp(prefix="sitl_bench_")  # the vehicles' stderr (slip warnings)
     fleet = MockFleet(specs, speedup=speedup, ready_delay=0.5, base_port=base, log_dir=logs)
     w = Watcher([fleet.gcs_port(s) for s in specs])
@@ -200,8 +210,6 @@ def _median(fn, seeds: int) -> dict[str, float]:
 def print_figures(seeds: int) -> None:
     import logging
 
-    sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests",
-                                    "sitl"))
     import mock_figures as F
 
     logging.getLogger("sitl_mock").setLevel(logging.ERROR)
@@ -259,13 +267,13 @@ class _ScaledClock:
         return (time.monotonic() - self._t0) * self.speedup
 
 
-def lossy_commands(base: int, n: int, speedup: float = 5.0, loss: int = 20) -> None:
+def lossy_commands(n: int, speedup: float = 5.0, loss: int = 20) -> None:
     """Mode changes over a lossy link: round-1 (ack only, 3 sends) against set_mode."""
     from vehicles.driver import VehicleDriver
     from vehicles.frames import Geodetic
 
     spec = VehicleSpec(0, 1, default_home(0), extra_args=("--packet-loss", f"{loss},both"))
-    with MockFleet([spec], speedup=speedup, ready_delay=1.0, base_port=free_base(1, base)) \
+    with MockFleet([spec], speedup=speedup, ready_delay=1.0, base_port=free_base(1)) \
             as fleet:
         clock = _ScaledClock(speedup)
         drv = VehicleDriver("uav1", fleet.urls[0], "px4", Geodetic(*default_home(0)),
@@ -303,22 +311,106 @@ def lossy_commands(base: int, n: int, speedup: float = 5.0, loss: int = 20) -> N
               f"time median {statistics.median(times):.3f} s, p95 {p95:.2f} s (link clock)")
 
 
+def _wire_fleet(extra: tuple[str, ...] = (), **kw):
+    spec = VehicleSpec(0, 1, default_home(0), extra_args=extra)
+    return MockFleet([spec], speedup=4.0, ready_delay=1.0, base_port=free_base(1), **kw)
+
+
+def wire_figures(window: float) -> None:
+    """The wall-clock figures tests/sitl/test_sitl_wire.py no longer asserts (printed)."""
+    from sitl_gcs import Gcs, M
+
+    def lpn_window(g) -> tuple[float, float]:
+        """(sim/wall ratio, LOCAL_POSITION_NED per wall s) over ``window`` wall seconds."""
+        g.wait_msg("LOCAL_POSITION_NED", 20)
+        time.sleep(0.3)
+        with g.lock:
+            t0, m0 = g.history["LOCAL_POSITION_NED"][-1]
+            n0 = len(g.history["LOCAL_POSITION_NED"])
+        time.sleep(window)
+        with g.lock:
+            t1, m1 = g.history["LOCAL_POSITION_NED"][-1]
+            n1 = len(g.history["LOCAL_POSITION_NED"])
+        return (m1.time_boot_ms - m0.time_boot_ms) / 1000.0 / (t1 - t0), (n1 - n0) / (t1 - t0)
+
+    print(f"wire figures at x4 (one vehicle, {window:g} s wall windows; load-dependent):")
+    with _wire_fleet() as fleet:
+        g = Gcs(fleet.gcs_port(fleet.specs[0]))
+        try:
+            g.wait_connected(20)
+            ratio, rate = lpn_window(g)
+        finally:
+            g.close()
+    print(f"  speedup: sim/wall x{ratio:.2f} (asked x4), LOCAL_POSITION_NED {rate:.0f}/s wall "
+          "(nominal 120)")
+    logs = Path(tempfile.mkdtemp(prefix="sitl_bench_sp_"))
+    try:
+        with _wire_fleet(setpoint_log_dir=logs) as fleet:
+            g = Gcs(fleet.gcs_port(fleet.specs[0]))
+            try:
+                g.wait_connected(20)
+                g.wait_msg("LOCAL_POSITION_NED", 20)
+                g.stream_hz = 40.0
+                g.stream = lambda: g.position_setpoint(1, 2.0, 1.0, -4.0)
+                time.sleep(window)
+                g.stream = None
+            finally:
+                g.close()
+            fleet.stop()
+            rows = [tuple(float(v) for v in ln.split())
+                    for ln in (logs / "setpoints_sys1.log").read_text().splitlines()[1:]]
+    finally:
+        shutil.rmtree(logs, ignore_errors=True)
+    walls, sims = [r[0] for r in rows], [r[1] for r in rows]
+    wall_p = (walls[-1] - walls[0]) / max(1, len(walls) - 1)
+    sim_p = (sims[-1] - sims[0]) / max(1, len(sims) - 1)
+    print(f"  setpoints streamed at 40 Hz wall: {len(rows)} logged, wall period "
+          f"{wall_p * 1e3:.1f} ms (nominal 25), sim/wall x{sim_p / wall_p:.2f} (nominal 4)")
+    with _wire_fleet(("--packet-loss", "50,down")) as fleet:
+        g = Gcs(fleet.gcs_port(fleet.specs[0]))
+        try:
+            g.wait_connected(20)
+            _, rate = lpn_window(g)
+        finally:
+            g.close()
+    print(f"  50 % downlink loss: LOCAL_POSITION_NED {rate:.0f}/s wall (nominal 60)")
+    with _wire_fleet(("--latency", "400")) as fleet:
+        g = Gcs(fleet.gcs_port(fleet.specs[0]))
+        try:
+            g.wait_connected(20)
+            trips = []
+            for _ in range(5):
+                t0 = time.monotonic()
+                g.command(1, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                          timeout=15)
+                trips.append(time.monotonic() - t0)
+        finally:
+            g.close()
+    print(f"  400 ms one-way latency (simulated): command round trip median "
+          f"{statistics.median(trips) * 1e3:.0f} ms wall, min {min(trips) * 1e3:.0f} ms "
+          "(nominal >= 200 at x4)")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="shorter windows")
-    ap.add_argument("--base-port", type=int, default=17000)
     ap.add_argument("--seeds", type=int, default=3, help="seeds per PX4 figure")
     g = ap.add_mutually_exclusive_group()
     g.add_argument("--figures-only", action="store_true")
     g.add_argument("--speed-only", action="store_true")
     g.add_argument("--lossy-only", action="store_true",
                    help="only the mode changes over a 20 %% lossy link")
+    g.add_argument("--wire-only", action="store_true",
+                   help="only the wall-clock figures of the wire conformance tests")
     ap.add_argument("--commands", type=int, default=100, help="mode changes per style (lossy)")
     a = ap.parse_args()
-    if a.lossy_only:
-        lossy_commands(a.base_port + 300, a.commands)
-        return 0
     window, repeats = (1.5, 2) if a.quick else (3.0, 3)
+    if a.lossy_only:
+        lossy_commands(a.commands)
+        return 0
+    if a.wire_only:
+        wire_figures(window)
+        return 0
     print(f"sitl_mock benchmark on {os.cpu_count()} cores (python {sys.version.split()[0]})")
     if not a.speed_only:
         print_figures(a.seeds)
@@ -326,16 +418,17 @@ def main() -> int:
         return 0
     r = [in_process_ratio(60.0 if a.quick else 120.0) for _ in range(3)]
     print(f"in-process, 1 flying vehicle, 1 core:      sim/wall x{statistics.median(r):7.1f}")
-    med, rate, _ = fleet_run(1, 1000.0, a.base_port, window, repeats)
+    med, rate, _ = fleet_run(1, 1000.0, window, repeats)
     print(f"UDP, 1 vehicle, free running:             sim/wall x{med:7.1f}   "
           f"LOCAL_POSITION_NED {rate:5.1f} Hz (sim)")
-    med, rate, worst = fleet_run(10, 10.0, a.base_port + 100, window, repeats)
+    med, rate, worst = fleet_run(10, 10.0, window, repeats)
     print(f"UDP, 10 vehicles at x10:                  sim/wall x{med:7.1f} (worst x{worst:.1f})"
           f"   LOCAL_POSITION_NED {rate:5.1f} Hz (sim) = {rate * med:6.0f} msg/s wall each")
-    med, rate, worst = fleet_run(10, 1000.0, a.base_port + 200, window, repeats)
+    med, rate, worst = fleet_run(10, 1000.0, window, repeats)
     print(f"UDP, 10 vehicles, free running:           sim/wall x{med:7.1f} each "
           f"(worst x{worst:.1f}, total x{10 * med:.0f})   LOCAL_POSITION_NED {rate:5.1f} Hz")
-    lossy_commands(a.base_port + 300, 30 if a.quick else a.commands)
+    lossy_commands(30 if a.quick else a.commands)
+    wire_figures(window)
     return 0
 
 

@@ -8,10 +8,8 @@ conditions with generous time-outs (a loaded 2-core machine), never asserts on t
 from __future__ import annotations
 
 import contextlib
-import itertools
 import math
 import os
-import socket
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -21,6 +19,7 @@ from typing import Any
 os.environ.setdefault("MAVLINK20", "1")
 
 import numpy as np  # noqa: E402
+from ports import free_block  # noqa: E402
 
 from sitl_mock.launcher import MockFleet, VehicleSpec, default_home  # noqa: E402
 from vehicles.driver import VehicleDriver  # noqa: E402
@@ -32,9 +31,8 @@ from vehicles.signing import SigningConfig  # noqa: E402
 #: for a loaded 2-core machine (MockFleet slips rather than jumps when it cannot keep up)
 SPEEDUP = 3.0
 WAIT = 30.0  # wall seconds any single condition may take before a test fails
-
-_counter = itertools.count()
-
+#: the mock's PX4 port layout: vehicle i sends to ``base + i`` and binds ``base + PX4_BANK + i``
+PX4_BANK = 40
 
 class ScaledClock:
     """The link clock of a flight at ``speedup`` (as ``executor.flight.flight.Clock``): link-clock
@@ -46,36 +44,6 @@ class ScaledClock:
 
     def now(self) -> float:
         return (time.monotonic() - self._t0) * self.speedup
-
-
-def _free(port: int, kind: int = socket.SOCK_DGRAM) -> bool:
-    s = socket.socket(socket.AF_INET, kind)
-    try:
-        s.bind(("127.0.0.1", port))
-        return True
-    except OSError:
-        return False
-    finally:
-        s.close()
-
-
-def free_base_port(count: int = 1) -> int:
-    """A base port (PX4 layout: base+i and base+40+i) with every port free."""
-    offset = (os.getpid() % 50) * 80
-    for _ in range(400):
-        base = 24000 + (offset + 80 * next(_counter)) % 30000
-        ports = [base + i for i in range(count)] + [base + 40 + i for i in range(count)]
-        if all(_free(p) for p in ports):
-            return base
-    raise RuntimeError("no free port range")
-
-
-def free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 def wait_for(predicate: Callable[[], Any], what: str, timeout: float = WAIT,
@@ -112,9 +80,8 @@ def fleet(vehicle_specs: Sequence[VehicleSpec], *, speedup: float = SPEEDUP,
           ready_delay: float | None = 1.0, base_port: int | None = None,
           **kw: Any) -> Iterator[MockFleet]:
     """Started mocks on free ports (or ``base_port``: a restart); always stopped."""
-    n = max(s.instance for s in vehicle_specs) + 1
     f = MockFleet(list(vehicle_specs), speedup=speedup, ready_delay=ready_delay,
-                  base_port=base_port or free_base_port(n), **kw)
+                  base_port=base_port or free_block(2, PX4_BANK), **kw)
     f.start()
     try:
         yield f

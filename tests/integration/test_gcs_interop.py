@@ -8,7 +8,8 @@ import threading
 import time
 from collections import defaultdict
 
-from interop import ScaledClock, connect, fleet, free_port, specs, wait_for
+from interop import ScaledClock, connect, fleet, specs, wait_for
+from ports import free_port
 
 from vehicles.gcs import GcsForwarder
 from vehicles.link import LinkHub, mavlink

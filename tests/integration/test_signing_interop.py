@@ -8,7 +8,8 @@ import subprocess
 import sys
 
 import pytest
-from interop import WAIT, connect, fleet, free_base_port, specs, wait_for
+from interop import PX4_BANK, WAIT, connect, fleet, specs, wait_for
+from ports import free_block
 
 from vehicles.autopilots import CommandError
 from vehicles.signing import SigningConfig, fingerprint, read_key
@@ -25,7 +26,7 @@ def test_signed_fleet_flies_signed_commands_and_refuses_an_unsigned_driver(tmp_p
     assert r.returncode == 0, r.stderr
     fp = fingerprint(read_key(key))
     assert fp in r.stdout and oct(key.stat().st_mode & 0o777) == "0o600"
-    base = free_base_port(2)
+    base = free_block(2, PX4_BANK)
     proc = subprocess.Popen(
         [sys.executable, "-m", "executor", "sitl", "--count", "2", "--signing-key", str(key),
          "--base-port", str(base), "--speedup", "3", "--ready-delay", "1",

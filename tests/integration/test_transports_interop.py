@@ -7,23 +7,16 @@ import socket
 
 import pytest
 from interop import connect, fleet, home_of, wait_for, write_key
+from ports import free_port
 
 from sitl_mock.launcher import VehicleSpec
-
-
-def _free_tcp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
 
 
 @pytest.mark.parametrize("scheme, autopilot", [("tcp", "ardupilot"), ("udpout", "px4")])
 def test_tcp_and_udpout_vehicles_connect_configure_and_obey_signed(scheme, autopilot, tmp_path):
     key = write_key(tmp_path / "k.key")
-    kw = {"tcp_port": _free_tcp_port()} if scheme == "tcp" else \
-        {"gcs_port": 0, "local_port": _free_tcp_port()}
+    kw = {"tcp_port": free_port(socket.SOCK_STREAM)} if scheme == "tcp" else \
+        {"gcs_port": 0, "local_port": free_port()}
     spec = VehicleSpec(0, 7, home_of(0), autopilot=autopilot, signing_key=tmp_path / "k.key",
                        **kw)
     with fleet([spec]) as f:

@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import pytest
-from sitl_gcs import free_base_port
+from ports import free_block
+from sitl_gcs import PX4_BANK
 
 from sitl_mock.launcher import MockFleet, VehicleSpec, default_home
 
 
 @pytest.fixture
 def base_port():
-    return free_base_port
+    """A free base port for ``n`` vehicles in the mock's PX4 layout (tests/ports.py)."""
+    return lambda n=1: free_block(2, PX4_BANK)
 
 
 @pytest.fixture
@@ -19,7 +21,7 @@ def fleet_factory():
 
     def make(n: int = 1, autopilot: str = "px4", speedup: float = 4.0,
              ready_delay: float = 1.0, extra_args=(), faults=None, **kw) -> MockFleet:
-        base = free_base_port(n)
+        base = free_block(2, PX4_BANK)
         specs = [VehicleSpec(i, i + 1, default_home(i), autopilot=autopilot, faults=faults)
                  for i in range(n)]
         fleet = MockFleet(specs, speedup=speedup, ready_delay=ready_delay, base_port=base,

@@ -7,7 +7,6 @@ all from one background thread; tests read what arrived and wait on conditions.
 
 from __future__ import annotations
 
-import itertools
 import math
 import os
 import socket
@@ -27,30 +26,9 @@ TYPE_MASK_POS = 8 | 16 | 32 | 64 | 128 | 256 | 2048  # position + yaw
 TYPE_MASK_VEL = 1 | 2 | 4 | 64 | 128 | 256 | 2048  # velocity + yaw
 
 
-_counter = itertools.count()
-
-
-def _free(port: int) -> bool:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        s.bind(("127.0.0.1", port))
-        return True
-    except OSError:
-        return False
-    finally:
-        s.close()
-
-
-def free_base_port(count: int = 1) -> int:
-    """A base port >= 15000 whose ground-station and vehicle ports for ``count`` vehicles are
-    free; spread by pid so parallel pytest processes do not race for the same range."""
-    offset = (os.getpid() % 40) * 100
-    for _ in range(400):
-        base = 15000 + (offset + 100 * next(_counter)) % 40000
-        ports = [base + i for i in range(count)] + [base + 40 + i for i in range(count)]
-        if all(_free(p) for p in ports):
-            return base
-    raise RuntimeError("no free port range")
+#: the mock's PX4 port layout: vehicle i sends to ``base + i`` and binds ``base + PX4_BANK + i``,
+#: so ``free_block(2, PX4_BANK)`` is a free base for up to 40 vehicles
+PX4_BANK = 40
 
 
 class Gcs:
@@ -195,9 +173,9 @@ class Gcs:
             return self.latest.get("LOCAL_POSITION_NED")
 
     # --------------------------------------------------------------- PX4 helpers
-    def set_mode_px4(self, target: int, main: int, sub: int = 0) -> int:
+    def set_mode_px4(self, target: int, main: int, sub: int = 0, timeout: float = 5.0) -> int:
         return self.command(target, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                            main, sub)
+                            main, sub, timeout=timeout)
 
     def position_setpoint(self, target: int, x: float, y: float, z: float, yaw: float = 0.0,
                           vx: float = 0.0, vy: float = 0.0, vz: float = 0.0, ax: float = 0.0,

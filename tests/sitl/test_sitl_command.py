@@ -8,11 +8,12 @@ import subprocess
 import sys
 import time
 
-from sitl_gcs import Gcs, free_base_port
+from ports import free_block
+from sitl_gcs import PX4_BANK, Gcs
 
 
 def test_executor_sitl_starts_prints_and_stops():
-    base = free_base_port(3)
+    base = free_block(2, PX4_BANK)
     proc = subprocess.Popen(
         [sys.executable, "-m", "executor", "sitl", "--count", "3", "--base-port", str(base),
          "--speedup", "2", "--ready-delay", "0.5"],

@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from sitl_gcs import Gcs, M, free_base_port
+from ports import free_block, free_port
+from sitl_gcs import PX4_BANK, Gcs, M
 
 from sitl_mock.geo import MapProjection
 from sitl_mock.launcher import FleetConfigError, MockFleet, VehicleSpec
@@ -26,7 +27,7 @@ SOUTH = (-35.363262, 149.165237, 584.0)  # ArduPilot's SITL home (Canberra)
 
 
 def test_mocks_start_in_the_southern_hemisphere(fleet_factory):
-    base = free_base_port(2)
+    base = free_block(2, PX4_BANK)
     specs = [VehicleSpec(i, i + 1, (SOUTH[0], SOUTH[1] + 1e-4 * i, SOUTH[2]),
                          autopilot="ardupilot" if i else "px4") for i in range(2)]
     fleet = MockFleet(specs, speedup=2.0, ready_delay=0.5, base_port=base)
@@ -46,7 +47,8 @@ def test_mocks_start_in_the_southern_hemisphere(fleet_factory):
 
 @pytest.mark.parametrize("speedup", [math.inf, 1e308, 0.0, -2.0, math.nan, 5000.0])
 def test_a_bad_speedup_is_refused_before_anything_starts(speedup):
-    fleet = MockFleet([VehicleSpec(0, 1, SOUTH)], speedup=speedup, base_port=15990)
+    fleet = MockFleet([VehicleSpec(0, 1, SOUTH)], speedup=speedup,
+                      base_port=free_block(2, PX4_BANK))
     with pytest.raises(FleetConfigError, match="--speedup") as exc:
         fleet.start()
     assert "\n" not in str(exc.value) and fleet.procs == []
@@ -56,20 +58,23 @@ def test_a_bad_faults_file_is_reported_once(tmp_path):
     bad = tmp_path / "f.yaml"
     bad.write_text("- {at: 1, kind: packet_loss, percent: 300}\n")
     specs = [VehicleSpec(i, i + 1, SOUTH, faults=bad) for i in range(3)]
-    fleet = MockFleet(specs, base_port=15990)
+    base = free_block(2, PX4_BANK)  # refused before anything binds, yet a free one
+    fleet = MockFleet(specs, base_port=base)
     with pytest.raises(FleetConfigError) as exc:
         fleet.start()
     msg = str(exc.value)
     assert msg.startswith(str(bad)) and "percent" in msg and "\n" not in msg
     assert fleet.procs == []
     # unknown parameter, bad key file, clashing ports: all one line, nothing started
+    gcs = free_port()
     for fleet, needle in (
-            (MockFleet([VehicleSpec(0, 1, SOUTH, params={"NOPE": 1})], base_port=15990),
+            (MockFleet([VehicleSpec(0, 1, SOUTH, params={"NOPE": 1})], base_port=base),
              "NOPE"),
-            (MockFleet([VehicleSpec(0, 1, SOUTH, signing_key=bad)], base_port=15990),
+            (MockFleet([VehicleSpec(0, 1, SOUTH, signing_key=bad)], base_port=base),
              "signing key"),
-            (MockFleet([VehicleSpec(0, 1, SOUTH, gcs_port=16000),
-                        VehicleSpec(1, 2, SOUTH, gcs_port=16000)]), "already used")):
+            (MockFleet([VehicleSpec(0, 1, SOUTH, gcs_port=gcs),
+                        VehicleSpec(1, 2, SOUTH, gcs_port=gcs)], base_port=base),
+             "already used")):
         with pytest.raises(FleetConfigError, match=needle):
             fleet.start()
         assert fleet.procs == []
@@ -136,7 +141,7 @@ def _expected_home(doc: dict, i: int) -> tuple[float, float]:
 
 
 def test_executor_sitl_mission_starts_each_vehicle_at_its_start_and_url(tmp_path):
-    base = free_base_port(3)
+    base = free_block(2, PX4_BANK)
     path, doc = _mission_yaml(tmp_path, base)
     proc, lines = _start(["--mission", str(path), "--speedup", "2", "--ready-delay", "0.5",
                           "--state-dir", str(tmp_path)], 3)
@@ -200,7 +205,7 @@ def test_executor_sitl_mission_from_a_plan_file(tmp_path):
     from planning.plan_io import write_plan
     from planning.trajectory import Plan, VehicleTrajectory
 
-    base = free_base_port(3)
+    base = free_block(2, PX4_BANK)
     path, doc = _mission_yaml(tmp_path, base)
     mission = load_mission(path)
     t = np.linspace(0, 2, 21)
@@ -222,7 +227,7 @@ def test_executor_sitl_mission_from_a_plan_file(tmp_path):
 
 
 def test_executor_sitl_mission_refuses_urls_it_cannot_serve(tmp_path):
-    base = free_base_port(3)
+    base = free_block(2, PX4_BANK)
     path, doc = _mission_yaml(tmp_path, base)
     for url, needle in (("tcpin://127.0.0.1:5760", "tcpin"),
                         ("udpin://10.0.0.7:14540", "loopback"),
@@ -257,7 +262,7 @@ def test_a_terminal_ctrl_c_reaches_the_ground_station_not_the_vehicles():
     """MockFleet children run in their own session (round-1 request of the flight helper):
     SIGINT to the ground station's process group, as a terminal's Ctrl-C, leaves them flying
     so that the ground station can land them; they stop with the fleet."""
-    base = free_base_port(2)
+    base = free_block(2, PX4_BANK)
     proc = subprocess.Popen([sys.executable, "-c", CTRL_C_PARENT, str(base)],
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
                             start_new_session=True)

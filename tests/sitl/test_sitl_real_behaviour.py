@@ -13,7 +13,8 @@ import sys
 from pathlib import Path
 
 import pytest
-from sitl_gcs import InProcessSim, M, free_base_port
+from ports import free_block, free_port
+from sitl_gcs import PX4_BANK, InProcessSim, M
 from test_sitl_fence import ACCEPTED, AP_FENCE, ap_guided_hover, box_items, upload
 
 from sitl_mock.health import EST_CONST_POS, EST_POS_ABS, EST_POS_REL, PREARM, RC
@@ -268,7 +269,8 @@ def test_fresh_storage_unless_kept_and_a_stored_key_is_named_in_one_line(tmp_pat
     key = tmp_path / "k.key"
     key.write_text(KEY.hex() + "\n")
     key.chmod(0o600)
-    base = free_base_port(1)  # the same instance (its state file is named by port) each time
+    # the same instance (its state file is named by port) each time
+    base = free_block(2, PX4_BANK)
     r = _mock(tmp_path, base, "--keep-state", key=key)
     assert r.returncode == 0 and "signing=" in r.stdout
     r = _mock(tmp_path, base)  # fresh storage: the key given before is not remembered
@@ -291,7 +293,7 @@ def test_a_slipping_vehicle_says_so_machine_readably(monkeypatch):
     gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     gcs.bind(("127.0.0.1", 0))
     gcs.settimeout(0.0)
-    port = free_base_port(1) + 40
+    port = free_port()
     r = R.Runner(R.RunnerConfig(AutopilotConfig(ready_delay=0.1, state_file=None), port,
                                 gcs.getsockname()[1], speedup=1.0, duration=1.0))
     clock = [100.0]
@@ -342,7 +344,7 @@ def test_executor_sitl_starts_fresh_unless_asked_to_keep_state(tmp_path):
     key = tmp_path / "k.key"
     key.write_text(KEY.hex() + "\n")
     key.chmod(0o600)
-    base = free_base_port(1)
+    base = free_block(2, PX4_BANK)
     assert "signed" in _executor_sitl_first_line(tmp_path, base, "--keep-state",
                                                  "--signing-key", str(key))
     assert "signed" not in _executor_sitl_first_line(tmp_path, base)

@@ -16,7 +16,8 @@ import time
 from pathlib import Path
 
 import pytest
-from sitl_gcs import InProcessSim, M, free_base_port
+from ports import free_block
+from sitl_gcs import PX4_BANK, InProcessSim, M
 
 from sitl_mock.signing import SigningError, fingerprint, now_timestamp, read_key_file
 
@@ -188,7 +189,7 @@ def test_executor_sitl_with_a_signing_key_refuses_unsigned_arming(tmp_path):
     unsigned COMPONENT_ARM_DISARM (even with force 21196) is not accepted and the vehicle
     stays disarmed; the same command signed with the key arms it."""
     key = write_key(tmp_path / "fleet.key")
-    base = free_base_port(2)
+    base = free_block(2, PX4_BANK)
     proc = subprocess.Popen(
         [sys.executable, "-m", "executor", "sitl", "--count", "2", "--base-port", str(base),
          "--signing-key", str(key), "--ready-delay", "0.5", "--state-dir", str(tmp_path)],
