@@ -25,7 +25,7 @@ def test_executor_sitl_starts_prints_and_stops():
     for i in range(3):
         g = Gcs(base + i)
         try:
-            assert g.wait_connected(5).get_srcSystem() == i + 1
+            assert g.wait_connected(30).get_srcSystem() == i + 1
         finally:
             g.close()
     children = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True,

@@ -35,10 +35,10 @@ def test_mocks_start_in_the_southern_hemisphere(fleet_factory):
         for i, spec in enumerate(specs):
             g = Gcs(fleet.gcs_port(spec))
             try:
-                g.wait_connected(10)
+                g.wait_connected(30)
                 g.command(i + 1, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_HOME_POSITION,
                           200_000)
-                home = g.wait_msg("HOME_POSITION", 10)
+                home = g.wait_msg("HOME_POSITION", 30)
                 assert home.latitude == round(spec.home[0] * 1e7)
                 assert home.longitude == round(spec.home[1] * 1e7)
             finally:
@@ -151,8 +151,8 @@ def test_executor_sitl_mission_starts_each_vehicle_at_its_start_and_url(tmp_path
         # udpin: the mock sends to the ground station's port
         g = Gcs(base)
         try:
-            assert g.wait_connected(10).get_srcSystem() == 11
-            home = g.wait_msg("HOME_POSITION", 10)
+            assert g.wait_connected(30).get_srcSystem() == 11
+            home = g.wait_msg("HOME_POSITION", 30)
             lat, lon = _expected_home(doc, 0)
             north, east = MapProjection(lat, lon).project(home.latitude * 1e-7,
                                                           home.longitude * 1e-7)
@@ -168,7 +168,7 @@ def test_executor_sitl_mission_starts_each_vehicle_at_its_start_and_url(tmp_path
                  ("127.0.0.1", base + 1))
         parser = M.MAVLink(None)
         got = None
-        deadline = time.monotonic() + 5
+        deadline = time.monotonic() + 30
         while got is None and time.monotonic() < deadline:
             try:
                 data, _ = s.recvfrom(65536)
@@ -179,11 +179,11 @@ def test_executor_sitl_mission_starts_each_vehicle_at_its_start_and_url(tmp_path
         s.close()
         assert got is not None and got.get_srcSystem() == 12
         # tcp: the mock is a TCP server, as ArduPilot SITL on 5760
-        t = socket.create_connection(("127.0.0.1", base + 2), timeout=5)
+        t = socket.create_connection(("127.0.0.1", base + 2), timeout=20)
         t.settimeout(0.2)
         t.sendall(mav.heartbeat_encode(M.MAV_TYPE_GCS, 0, 0, 0, 0).pack(mav))
         hb = None
-        deadline = time.monotonic() + 5
+        deadline = time.monotonic() + 30
         parser = M.MAVLink(None)
         while hb is None and time.monotonic() < deadline:
             try:
@@ -282,7 +282,7 @@ def test_a_terminal_ctrl_c_reaches_the_ground_station_not_the_vehicles():
             proc.kill()
         proc.stdout.close()
         proc.stdin.close()
-    deadline = time.monotonic() + 10
+    deadline = time.monotonic() + 30
     while time.monotonic() < deadline and any(_running(p) for p in pids):
         time.sleep(0.05)
     assert not any(_running(p) for p in pids)

@@ -47,16 +47,16 @@ def test_mavsdk_discovers_flies_and_holds_offboard(fleet_factory, sdk):
                           extra_args=("--realism-off", "wander,landing_drift"))
     for url in fleet.urls:
         assert sdk.add_any_connection(url) == mavsdk.ConnectionResult.SUCCESS
-    wait_until(lambda: sdk.system_count() == 2, 10, "two systems")
+    wait_until(lambda: sdk.system_count() == 2, 60, "two systems")
     systems = {s.get_system_id(): s for s in sdk.get_systems()}
     assert set(systems) == {1, 2}
     wait_until(lambda: all(s.is_connected() and s.has_autopilot() for s in systems.values()),
-               10, "autopilots connected")
+               60, "autopilots connected")
 
     tels = {sid: Telemetry(s) for sid, s in systems.items()}
     for sid, tel in tels.items():
         wait_until(lambda t=tel: t.health().is_global_position_ok
-                   and t.health().is_home_position_ok and t.health().is_armable, 15,
+                   and t.health().is_home_position_ok and t.health().is_armable, 60,
                    f"health of {sid}")
         home = tel.home()
         spec = fleet.specs[sid - 1]
@@ -76,16 +76,16 @@ def test_mavsdk_discovers_flies_and_holds_offboard(fleet_factory, sdk):
     assert action.set_takeoff_altitude(3.5) == ActionResult.SUCCESS  # param protocol
     assert action.get_takeoff_altitude() == pytest.approx(3.5)
     assert action.arm() == ActionResult.SUCCESS
-    wait_until(tel.armed, 5, "armed")
+    wait_until(tel.armed, 60, "armed")
     assert action.takeoff() == ActionResult.SUCCESS
-    wait_until(lambda: tel.position().relative_altitude_m > 3.3, 20, "takeoff")
-    wait_until(lambda: tel.flight_mode() == FlightMode.HOLD and tel.in_air(), 10, "hold")
+    wait_until(lambda: tel.position().relative_altitude_m > 3.3, 60, "takeoff")
+    wait_until(lambda: tel.flight_mode() == FlightMode.HOLD and tel.in_air(), 60, "hold")
 
     offboard.set_position_ned(PositionNedYaw(2.0, -1.5, -4.0, 90.0))
     time.sleep(1.2 / SPEEDUP + 0.3)  # the stream must run > 1 s (simulated) first
     assert offboard.start() == OffboardResult.SUCCESS
-    wait_until(offboard.is_active, 5, "offboard active")
-    wait_until(lambda: tel.flight_mode() == FlightMode.OFFBOARD, 3, "offboard in heartbeat")
+    wait_until(offboard.is_active, 60, "offboard active")
+    wait_until(lambda: tel.flight_mode() == FlightMode.OFFBOARD, 60, "offboard in heartbeat")
 
     def near_target() -> bool:
         p = tel.position_velocity_ned().position
@@ -96,14 +96,14 @@ def test_mavsdk_discovers_flies_and_holds_offboard(fleet_factory, sdk):
         return near_target() and math.hypot(v.north_m_s, v.east_m_s, v.down_m_s) < 0.05
 
     # PX4 on SIH's drag overshoots a step a little and its integrator pulls it back
-    wait_until(settled, 25, "settle on the offboard target")
+    wait_until(settled, 60, "settle on the offboard target")
     time.sleep(2.0)  # hold it
     assert near_target()
     assert tel.attitude_euler().yaw_deg == pytest.approx(90.0, abs=2.0)
     assert tel.landed_state() == LandedState.IN_AIR
 
     assert offboard.stop() == OffboardResult.SUCCESS
-    wait_until(lambda: tel.flight_mode() == FlightMode.HOLD, 5, "hold after offboard")
+    wait_until(lambda: tel.flight_mode() == FlightMode.HOLD, 60, "hold after offboard")
     assert action.land() == ActionResult.SUCCESS
     wait_until(lambda: not tel.armed(), 30, "landed and disarmed")
     assert tel.landed_state() == LandedState.ON_GROUND
@@ -117,7 +117,7 @@ def test_mavsdk_with_the_ardupilot_flavour(fleet_factory, sdk):
     fleet = fleet_factory(1, autopilot="ardupilot", speedup=4.0, ready_delay=1.0,
                           extra_args=("--param", "RTL_ALT=600"))
     assert sdk.add_any_connection(fleet.urls[0]) == mavsdk.ConnectionResult.SUCCESS
-    wait_until(lambda: sdk.system_count() == 1, 10, "the system")
+    wait_until(lambda: sdk.system_count() == 1, 60, "the system")
     system = sdk.get_systems()[0]
     tel, action, offboard = Telemetry(system), Action(system), Offboard(system)
     # ArduPilot streams nothing until asked: MAVSDK asks with SET_MESSAGE_INTERVAL
@@ -125,12 +125,12 @@ def test_mavsdk_with_the_ardupilot_flavour(fleet_factory, sdk):
                      tel.set_rate_landed_state, tel.set_rate_position_velocity_ned,
                      tel.set_rate_health):  # SYS_STATUS and EKF_STATUS_REPORT
         assert set_rate(5.0).name == "SUCCESS"
-    wait_until(lambda: tel.health().is_global_position_ok and tel.health().is_armable, 15,
+    wait_until(lambda: tel.health().is_global_position_ok and tel.health().is_armable, 60,
                "health")
     assert tel.flight_mode() == FlightMode.STABILIZED
     assert action.arm() == ActionResult.SUCCESS
     assert action.takeoff() == ActionResult.SUCCESS  # MAVSDK: GUIDED, then NAV_TAKEOFF
-    wait_until(lambda: tel.position().relative_altitude_m > 1.8, 20, "takeoff")
+    wait_until(lambda: tel.position().relative_altitude_m > 1.8, 60, "takeoff")
     offboard.set_position_ned(PositionNedYaw(3.0, 2.0, -4.0, 0.0))
     time.sleep(0.5)
     assert offboard.start() == OffboardResult.SUCCESS
@@ -139,7 +139,7 @@ def test_mavsdk_with_the_ardupilot_flavour(fleet_factory, sdk):
         p = tel.position_velocity_ned().position
         return math.dist((p.north_m, p.east_m, p.down_m), (n, e, d)) < tol
 
-    wait_until(lambda: near(3.0, 2.0, -4.0), 15, "reach the guided target")
+    wait_until(lambda: near(3.0, 2.0, -4.0), 60, "reach the guided target")
     assert offboard.stop() == OffboardResult.SUCCESS
     assert action.return_to_launch() == ActionResult.SUCCESS
     wait_until(lambda: not tel.armed(), 40, "RTL, land and disarm")

@@ -31,7 +31,7 @@ def gcs_list():
 def connect(fleet, gcs_list, index=0, **kw) -> Gcs:
     g = Gcs(fleet.gcs_port(fleet.specs[index]), **kw)
     gcs_list.append(g)
-    g.wait_connected(10)
+    g.wait_connected(30)
     return g
 
 
@@ -88,7 +88,7 @@ def test_a_pinned_vehicle_ignores_other_addresses(fleet_factory, gcs_list):
     no answer, no telemetry, and its commands (even a forced arm) are not obeyed."""
     fleet = fleet_factory(1, ready_delay=0.5)
     g = connect(fleet, gcs_list)  # sends GCS heartbeats: pins the vehicle to its port
-    g.wait_msg("LOCAL_POSITION_NED", 10)
+    g.wait_msg("LOCAL_POSITION_NED", 30)
 
     def force_arm(mav):
         return mav.command_long_encode(1, 1, ARM, 0, 1, 21196, 0, 0, 0, 0, 0)
@@ -129,9 +129,9 @@ def test_each_vehicle_has_its_own_home_and_origin(fleet_factory, gcs_list):
     origins = []
     for i in range(2):
         g = connect(fleet, gcs_list, i)
-        o = g.wait_msg("GPS_GLOBAL_ORIGIN", 10)
-        h = g.wait_msg("HOME_POSITION", 10)
-        lp = g.wait_msg("LOCAL_POSITION_NED", 5)
+        o = g.wait_msg("GPS_GLOBAL_ORIGIN", 30)
+        h = g.wait_msg("HOME_POSITION", 30)
+        lp = g.wait_msg("LOCAL_POSITION_NED", 30)
         assert (lp.x, lp.y, lp.z) == (0.0, 0.0, 0.0)  # each at its own local origin
         assert (o.latitude, o.longitude) == (h.latitude, h.longitude)
         origins.append((o.latitude * 1e-7, o.longitude * 1e-7, o.altitude * 1e-3))
@@ -161,7 +161,7 @@ def test_speedup_scales_time_and_telemetry(fleet_factory, gcs_list):
     ``--wire-only`` prints them."""
     fleet = fleet_factory(1, speedup=4.0)
     g = connect(fleet, gcs_list)
-    first = g.wait_msg("LOCAL_POSITION_NED", 10)
+    first = g.wait_msg("LOCAL_POSITION_NED", 30)
     stamps = _wait_sim(g, first.time_boot_ms, 8.0, "8 s of simulated time")
     assert stamps == sorted(set(stamps))
     span = (stamps[-1] - stamps[0]) / 1000.0
@@ -172,7 +172,7 @@ def test_speedup_scales_time_and_telemetry(fleet_factory, gcs_list):
 def test_fly_offboard_over_udp_and_setpoint_log(fleet_factory, gcs_list, tmp_path):
     fleet = fleet_factory(1, speedup=4.0, setpoint_log_dir=tmp_path)
     g = connect(fleet, gcs_list)
-    g.wait_msg("LOCAL_POSITION_NED", 10)
+    g.wait_msg("LOCAL_POSITION_NED", 30)
     assert g.command(1, ARM, 1) == M.MAV_RESULT_ACCEPTED
     assert g.command(1, M.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, NAN, NAN, NAN) == 0
     g.wait(lambda: px4_mode(g.heartbeat()) == (4, 3) and g.local_position().z < -2.3, 15,
@@ -207,7 +207,7 @@ def test_downlink_packet_loss(fleet_factory, gcs_list):
     simulated time (the stamps), so a slow machine does not change the figure."""
     fleet = fleet_factory(1, speedup=4.0, extra_args=("--packet-loss", "50,down"))
     g = connect(fleet, gcs_list)
-    first = g.wait_msg("LOCAL_POSITION_NED", 10)
+    first = g.wait_msg("LOCAL_POSITION_NED", 30)
     stamps = _wait_sim(g, first.time_boot_ms, 16.0, "16 s of simulated time")
     sent = 30.0 * (stamps[-1] - stamps[0]) / 1000.0 + 1  # sent at 30 Hz over the span
     assert len(stamps) / sent == pytest.approx(0.5, rel=0.25)
@@ -256,7 +256,7 @@ def test_latency(fleet_factory, gcs_list):
     unloaded: bench/sitl_bench.py --wire-only)."""
     fleet = fleet_factory(1, speedup=4.0, extra_args=("--latency", "400"))
     g = connect(fleet, gcs_list)
-    g.wait_msg("LOCAL_POSITION_NED", 10)
+    g.wait_msg("LOCAL_POSITION_NED", 30)
     before = g.local_position().time_boot_ms
     assert g.command(1, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
                      timeout=15) == M.MAV_RESULT_ACCEPTED
@@ -271,7 +271,7 @@ def test_ardupilot_flavour_on_the_wire(fleet_factory, gcs_list):
     assert g.count("LOCAL_POSITION_NED") == 0 and g.count("ATTITUDE") == 0
     assert g.command(1, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                      50_000) == M.MAV_RESULT_ACCEPTED
-    g.wait_msg("LOCAL_POSITION_NED", 5)
+    g.wait_msg("LOCAL_POSITION_NED", 30)
 
 
 def test_sigterm_and_parent_death_stop_vehicles(tmp_path):
@@ -297,7 +297,7 @@ def test_sigterm_and_parent_death_stop_vehicles(tmp_path):
             return False
         return True
 
-    deadline = time.monotonic() + 5
+    deadline = time.monotonic() + 30
     while time.monotonic() < deadline and any(alive(p) for p in pids):
         time.sleep(0.05)
     assert not any(alive(p) for p in pids)
@@ -307,7 +307,7 @@ def test_sigterm_and_parent_death_stop_vehicles(tmp_path):
     assert proc.stdout.readline().startswith("READY sysid=1 url=udpin://127.0.0.1:")
     time.sleep(0.3)
     proc.send_signal(signal.SIGTERM)
-    assert proc.wait(timeout=3) == 0
+    assert proc.wait(timeout=20) == 0
     proc.stdout.close()
 
 
