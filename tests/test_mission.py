@@ -366,7 +366,7 @@ def test_non_regular_files_are_refused_without_blocking(tmp_path: Path) -> None:
     result: list[str] = []
     worker = threading.Thread(target=lambda: result.append(_load_error(fifo)), daemon=True)
     worker.start()
-    worker.join(timeout=10)
+    worker.join(timeout=60)  # a blocked open never returns; 60 s is only the give-up
     assert not worker.is_alive(), "load_mission blocked on a FIFO"
     assert "not a regular file" in result[0]
     assert "is a directory" in _load_error(tmp_path)
