@@ -59,8 +59,7 @@ def test_foreign_disarm_and_setpoints_to_a_flying_vehicle_are_refused(signed, tm
                 vehicle_port = f.local_port(f.specs[0])
                 bad = Attacker(("127.0.0.1", vehicle_port))
                 try:
-                    end = time.monotonic() + 2.0  # 200 messages at 100 Hz
-                    while time.monotonic() < end:
+                    for _ in range(200):  # 200 of each, at most 100 Hz (counted, not timed)
                         bad.send(bad.mav.command_long_encode(
                             1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, FORCE_DISARM,
                             0, 0, 0, 0, 0))
@@ -96,8 +95,7 @@ def test_spoofed_telemetry_to_the_ground_station_is_dropped_and_reported_once():
             spoof = Attacker(("127.0.0.1", gs_port), sysid=1)  # the vehicle's own system id
             spoof.mav.srcComponent = 1
             try:
-                end = time.monotonic() + 2.0
-                while time.monotonic() < end:
+                for _ in range(200):  # 200 of each, at most 100 Hz (counted, not timed)
                     spoof.send(spoof.mav.heartbeat_encode(
                         mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
                         mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4 << 16 | 6 << 24,
@@ -119,20 +117,18 @@ def test_spoofed_telemetry_to_the_ground_station_is_dropped_and_reported_once():
     assert h.spoofed_dropped >= 300 and not h.vehicle_lost
 
 
+FLOOD_N = 300_000  # junk datagrams, ~3 s unloaded (a count: the same flood on any machine)
 FLOOD = textwrap.dedent("""
     import os, socket, sys, time
-    port, seconds = int(sys.argv[1]), float(sys.argv[2])
+    port, count = int(sys.argv[1]), int(sys.argv[2])
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     junk = [os.urandom(n) for n in (20, 280, 1400, 16000)]
-    end = time.monotonic() + seconds
-    n = 0
-    while time.monotonic() < end:
+    for n in range(count):
         try:
             s.sendto(junk[n % 4], ("127.0.0.1", port))
         except OSError:
             pass
-        n += 1
-    print(n)
+    print(count)
 """)
 
 
@@ -155,14 +151,14 @@ def test_a_junk_flood_does_not_make_the_vehicle_lost():
 
             watcher = threading.Thread(target=watch, daemon=True)
             watcher.start()
-            r = subprocess.run([sys.executable, "-c", FLOOD, str(gs_port), "3"],
+            r = subprocess.run([sys.executable, "-c", FLOOD, str(gs_port), str(FLOOD_N)],
                                capture_output=True, text=True, timeout=60)
             done.set()
             watcher.join()
             h = drv.state().link
         finally:
             drv.close()
-    assert int(r.stdout) > 10_000, r.stdout + r.stderr
+    assert int(r.stdout) == FLOOD_N, r.stdout + r.stderr
     assert not lost_seen, lost_seen[:3]
     assert h.received > before + 20  # its telemetry kept coming during the flood
     assert h.spoofed_dropped > 10_000
