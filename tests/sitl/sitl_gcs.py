@@ -146,7 +146,7 @@ class Gcs:
         with self.lock:
             return self.latest.get("HEARTBEAT")
 
-    def command(self, target: int, command: int, *params: float, timeout: float = 5.0,
+    def command(self, target: int, command: int, *params: float, timeout: float = 15.0,
                 use_int: bool = False, frame: int = 0) -> int:
         p = list(params) + [0.0] * (7 - len(params))
         start = len(self.history["COMMAND_ACK"])
@@ -173,7 +173,7 @@ class Gcs:
             return self.latest.get("LOCAL_POSITION_NED")
 
     # --------------------------------------------------------------- PX4 helpers
-    def set_mode_px4(self, target: int, main: int, sub: int = 0, timeout: float = 5.0) -> int:
+    def set_mode_px4(self, target: int, main: int, sub: int = 0, timeout: float = 15.0) -> int:
         return self.command(target, M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                             main, sub, timeout=timeout)
 

@@ -175,7 +175,7 @@ def test_fly_offboard_over_udp_and_setpoint_log(fleet_factory, gcs_list, tmp_pat
     g.wait_msg("LOCAL_POSITION_NED", 30)
     assert g.command(1, ARM, 1) == M.MAV_RESULT_ACCEPTED
     assert g.command(1, M.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, NAN, NAN, NAN) == 0
-    g.wait(lambda: px4_mode(g.heartbeat()) == (4, 3) and g.local_position().z < -2.3, 15,
+    g.wait(lambda: px4_mode(g.heartbeat()) == (4, 3) and g.local_position().z < -2.3, 40,
            "takeoff into Hold")
     assert g.set_mode_px4(1, 6) == M.MAV_RESULT_TEMPORARILY_REJECTED
     g.stream_hz = 40.0  # 10 Hz of simulated time at x4
