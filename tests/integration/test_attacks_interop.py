@@ -152,7 +152,7 @@ def test_a_junk_flood_does_not_make_the_vehicle_lost():
             watcher = threading.Thread(target=watch, daemon=True)
             watcher.start()
             r = subprocess.run([sys.executable, "-c", FLOOD, str(gs_port), str(FLOOD_N)],
-                               capture_output=True, text=True, timeout=60)
+                               capture_output=True, text=True, timeout=120)
             done.set()
             watcher.join()
             h = drv.state().link

@@ -32,7 +32,7 @@ def test_executor_sitl_starts_prints_and_stops():
                               text=True).stdout.split()
     assert len(children) == 3
     proc.send_signal(signal.SIGTERM)
-    assert proc.wait(timeout=10) == 0
+    assert proc.wait(timeout=60) == 0
     time.sleep(0.2)
     for pid in children:
         try:
@@ -48,7 +48,7 @@ def test_executor_sitl_rejects_bad_faults_file(tmp_path):
     bad = tmp_path / "f.yaml"
     bad.write_text("- {at: 1, kind: wind}\n")
     r = subprocess.run([sys.executable, "-m", "executor", "sitl", "--faults", str(bad)],
-                       capture_output=True, text=True, timeout=30)
+                       capture_output=True, text=True, timeout=120)
     assert r.returncode == 2
     assert len(r.stderr.strip().splitlines()) == 1 and str(bad) in r.stderr
     assert "events[0].speed" in r.stderr

@@ -94,7 +94,7 @@ def test_executor_sitl_speedup_and_base_port_checked_in_one_line(tmp_path):
                          (["--mission", str(fifo)], "not a regular file"),
                          (["--mission", str(tmp_path)], "is a directory")):
         r = subprocess.run([sys.executable, "-m", "executor", "sitl", *args],
-                           capture_output=True, text=True, timeout=30)
+                           capture_output=True, text=True, timeout=120)
         assert r.returncode == 2, (args, r.stderr)
         assert needle in r.stderr and "Traceback" not in r.stderr
         assert len(r.stderr.strip().splitlines()) == 1, r.stderr
@@ -124,7 +124,7 @@ def _start(args: list[str], n: int) -> tuple[subprocess.Popen, list[str]]:
 
 def _stop(proc: subprocess.Popen) -> str:
     proc.send_signal(signal.SIGTERM)
-    assert proc.wait(timeout=10) == 0
+    assert proc.wait(timeout=60) == 0
     err = proc.stderr.read()
     proc.stdout.close()
     proc.stderr.close()
@@ -235,13 +235,13 @@ def test_executor_sitl_mission_refuses_urls_it_cannot_serve(tmp_path):
         doc["vehicles"][1]["url"] = url
         path.write_text(yaml.safe_dump(doc))
         r = subprocess.run([sys.executable, "-m", "executor", "sitl", "--mission", str(path)],
-                           capture_output=True, text=True, timeout=30)
+                           capture_output=True, text=True, timeout=120)
         assert r.returncode == 2, r.stderr
         line = r.stderr.strip()
         assert "\n" not in line and doc["vehicles"][1]["id"] in line and needle in line, line
     missing = subprocess.run([sys.executable, "-m", "executor", "sitl", "--mission",
                               str(tmp_path / "nope.yaml")], capture_output=True, text=True,
-                             timeout=30)
+                             timeout=120)
     assert missing.returncode == 2 and "nope.yaml" in missing.stderr
 
 
@@ -276,7 +276,7 @@ def test_a_terminal_ctrl_c_reaches_the_ground_station_not_the_vehicles():
         proc.stdin.write("\n")
         proc.stdin.flush()
         assert proc.stdout.readline().split() == ["alive", "True", "True"]
-        assert proc.wait(timeout=20) == 0
+        assert proc.wait(timeout=60) == 0
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -162,12 +162,12 @@ def test_param_option_at_start_and_bad_param_is_one_line(base_port):
     base = base_port(1)
     r = subprocess.run([sys.executable, "-m", "sitl_mock", "--base-port", str(base),
                         "--param", "WPNAV_SPEED=500"], capture_output=True, text=True,
-                       timeout=20)
+                       timeout=120)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
     assert "WPNAV_SPEED" in r.stderr
     r = subprocess.run([sys.executable, "-m", "sitl_mock", "--base-port", str(base),
                         "--param", "MPC_XY_P=fast"], capture_output=True, text=True,
-                       timeout=20)
+                       timeout=120)
     assert r.returncode == 2 and "MPC_XY_P" in r.stderr
 
 

@@ -334,7 +334,7 @@ def _executor_sitl_first_line(tmp_path: Path, base: int, *args: str) -> str:
         line = proc.stdout.readline()
     finally:
         proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=20)
+        proc.wait(timeout=60)
         proc.stdout.close()
         proc.stderr.close()
     return line

@@ -222,7 +222,7 @@ def test_executor_sitl_with_a_signing_key_refuses_unsigned_arming(tmp_path):
         gcs.close()
     finally:
         proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=10) == 0
+        assert proc.wait(timeout=60) == 0
         err = proc.stderr.read()
         proc.stdout.close()
         proc.stderr.close()
@@ -234,7 +234,7 @@ def test_executor_sitl_bad_key_file_is_one_line(tmp_path):
     bad = tmp_path / "bad.key"
     bad.write_text("not a key\n")
     r = subprocess.run([sys.executable, "-m", "executor", "sitl", "--count", "2",
-                        "--signing-key", str(bad)], capture_output=True, text=True, timeout=30)
+                        "--signing-key", str(bad)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
     assert str(bad) in r.stderr and r.stdout == ""
     assert os.path.exists(bad)

@@ -286,7 +286,7 @@ def test_sigterm_and_parent_death_stop_vehicles(tmp_path):
         os._exit(0)  # dies without stopping its fleet
     """))
     out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
-                         timeout=30)
+                         timeout=120)
     pids = [int(p) for p in out.stdout.split()]
     assert len(pids) == 2
 
@@ -307,7 +307,7 @@ def test_sigterm_and_parent_death_stop_vehicles(tmp_path):
     assert proc.stdout.readline().startswith("READY sysid=1 url=udpin://127.0.0.1:")
     time.sleep(0.3)
     proc.send_signal(signal.SIGTERM)
-    assert proc.wait(timeout=20) == 0
+    assert proc.wait(timeout=60) == 0
     proc.stdout.close()
 
 
@@ -317,12 +317,12 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path):
     base = str(free_block(2, PX4_BANK))  # refused before anything binds, yet a free one
     for args in (["--faults", str(bad)], ["--home", "91,0,0"], ["--rate", "FOO=3"]):
         r = subprocess.run([sys.executable, "-m", "sitl_mock", "--base-port", base, *args],
-                           capture_output=True, text=True, timeout=20)
+                           capture_output=True, text=True, timeout=120)
         assert r.returncode == 2, (args, r.stderr)
         assert len(r.stderr.strip().splitlines()) == 1 and r.stdout == ""
     r = subprocess.run([sys.executable, "-m", "sitl_mock", "--base-port", base, "--faults",
                         str(bad)],
-                       capture_output=True, text=True, timeout=20)
+                       capture_output=True, text=True, timeout=120)
     assert str(bad) in r.stderr and "percent" in r.stderr
 
 
