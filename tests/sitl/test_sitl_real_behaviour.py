@@ -265,6 +265,13 @@ def _mock(tmp_path: Path, base: int, *args: str,
     return subprocess.run(cmd, capture_output=True, text=True, timeout=60, env=env)
 
 
+def _said(r: subprocess.CompletedProcess) -> list[str]:
+    """The mock's stderr lines less its slip reports (``SIM_SLIP``: this machine's load)."""
+    from sitl_mock.runner import SLIP_PREFIX
+
+    return [ln for ln in r.stderr.splitlines() if SLIP_PREFIX not in ln]
+
+
 def test_fresh_storage_unless_kept_and_a_stored_key_is_named_in_one_line(tmp_path):
     key = tmp_path / "k.key"
     key.write_text(KEY.hex() + "\n")
@@ -274,7 +281,8 @@ def test_fresh_storage_unless_kept_and_a_stored_key_is_named_in_one_line(tmp_pat
     r = _mock(tmp_path, base, "--keep-state", key=key)
     assert r.returncode == 0 and "signing=" in r.stdout
     r = _mock(tmp_path, base)  # fresh storage: the key given before is not remembered
-    assert r.returncode == 0 and "signing=" not in r.stdout and r.stderr == ""
+    assert r.returncode == 0 and "signing=" not in r.stdout
+    assert _said(r) == [], r.stderr  # nothing on stderr but what the machine's load causes
     r = _mock(tmp_path, base, "--keep-state")  # kept: it comes up signed, and says so
     assert "signing=" in r.stdout
     lines = [ln for ln in r.stderr.splitlines() if "stored key" in ln]
