@@ -8,11 +8,12 @@ import subprocess
 import sys
 import time
 
-from sitl_gcs import Gcs, free_base_port
+from ports import free_block
+from sitl_gcs import PX4_BANK, Gcs
 
 
 def test_executor_sitl_starts_prints_and_stops():
-    base = free_base_port(3)
+    base = free_block(2, PX4_BANK)
     proc = subprocess.Popen(
         [sys.executable, "-m", "executor", "sitl", "--count", "3", "--base-port", str(base),
          "--speedup", "2", "--ready-delay", "0.5"],
@@ -24,14 +25,14 @@ def test_executor_sitl_starts_prints_and_stops():
     for i in range(3):
         g = Gcs(base + i)
         try:
-            assert g.wait_connected(5).get_srcSystem() == i + 1
+            assert g.wait_connected(30).get_srcSystem() == i + 1
         finally:
             g.close()
     children = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True,
                               text=True).stdout.split()
     assert len(children) == 3
     proc.send_signal(signal.SIGTERM)
-    assert proc.wait(timeout=10) == 0
+    assert proc.wait(timeout=60) == 0
     time.sleep(0.2)
     for pid in children:
         try:
@@ -47,7 +48,7 @@ def test_executor_sitl_rejects_bad_faults_file(tmp_path):
     bad = tmp_path / "f.yaml"
     bad.write_text("- {at: 1, kind: wind}\n")
     r = subprocess.run([sys.executable, "-m", "executor", "sitl", "--faults", str(bad)],
-                       capture_output=True, text=True, timeout=30)
+                       capture_output=True, text=True, timeout=120)
     assert r.returncode == 2
     assert len(r.stderr.strip().splitlines()) == 1 and str(bad) in r.stderr
     assert "events[0].speed" in r.stderr

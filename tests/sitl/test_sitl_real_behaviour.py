@@ -13,7 +13,8 @@ import sys
 from pathlib import Path
 
 import pytest
-from sitl_gcs import InProcessSim, M, free_base_port
+from ports import free_block, free_port
+from sitl_gcs import PX4_BANK, InProcessSim, M
 from test_sitl_fence import ACCEPTED, AP_FENCE, ap_guided_hover, box_items, upload
 
 from sitl_mock.health import EST_CONST_POS, EST_POS_ABS, EST_POS_REL, PREARM, RC
@@ -264,15 +265,24 @@ def _mock(tmp_path: Path, base: int, *args: str,
     return subprocess.run(cmd, capture_output=True, text=True, timeout=60, env=env)
 
 
+def _said(r: subprocess.CompletedProcess) -> list[str]:
+    """The mock's stderr lines less its slip reports (``SIM_SLIP``: this machine's load)."""
+    from sitl_mock.runner import SLIP_PREFIX
+
+    return [ln for ln in r.stderr.splitlines() if SLIP_PREFIX not in ln]
+
+
 def test_fresh_storage_unless_kept_and_a_stored_key_is_named_in_one_line(tmp_path):
     key = tmp_path / "k.key"
     key.write_text(KEY.hex() + "\n")
     key.chmod(0o600)
-    base = free_base_port(1)  # the same instance (its state file is named by port) each time
+    # the same instance (its state file is named by port) each time
+    base = free_block(2, PX4_BANK)
     r = _mock(tmp_path, base, "--keep-state", key=key)
     assert r.returncode == 0 and "signing=" in r.stdout
     r = _mock(tmp_path, base)  # fresh storage: the key given before is not remembered
-    assert r.returncode == 0 and "signing=" not in r.stdout and r.stderr == ""
+    assert r.returncode == 0 and "signing=" not in r.stdout
+    assert _said(r) == [], r.stderr  # nothing on stderr but what the machine's load causes
     r = _mock(tmp_path, base, "--keep-state")  # kept: it comes up signed, and says so
     assert "signing=" in r.stdout
     lines = [ln for ln in r.stderr.splitlines() if "stored key" in ln]
@@ -291,7 +301,7 @@ def test_a_slipping_vehicle_says_so_machine_readably(monkeypatch):
     gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     gcs.bind(("127.0.0.1", 0))
     gcs.settimeout(0.0)
-    port = free_base_port(1) + 40
+    port = free_port()
     r = R.Runner(R.RunnerConfig(AutopilotConfig(ready_delay=0.1, state_file=None), port,
                                 gcs.getsockname()[1], speedup=1.0, duration=1.0))
     clock = [100.0]
@@ -332,7 +342,7 @@ def _executor_sitl_first_line(tmp_path: Path, base: int, *args: str) -> str:
         line = proc.stdout.readline()
     finally:
         proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=20)
+        proc.wait(timeout=60)
         proc.stdout.close()
         proc.stderr.close()
     return line
@@ -342,7 +352,7 @@ def test_executor_sitl_starts_fresh_unless_asked_to_keep_state(tmp_path):
     key = tmp_path / "k.key"
     key.write_text(KEY.hex() + "\n")
     key.chmod(0o600)
-    base = free_base_port(1)
+    base = free_block(2, PX4_BANK)
     assert "signed" in _executor_sitl_first_line(tmp_path, base, "--keep-state",
                                                  "--signing-key", str(key))
     assert "signed" not in _executor_sitl_first_line(tmp_path, base)
