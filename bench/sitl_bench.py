@@ -7,7 +7,7 @@ simulated-time / wall-time ratio and sustained telemetry rate.
 0. figures (tests/sitl/mock_figures.py, in process, medians over seeds, PX4 realism on):
    3 m step and 3 m climb, the "Why PX4 lags" table (8 m line at 1 m/s, per kind of setpoint),
    circle tracking, hover wander, timings; for ArduPilot the 3 m step and tracking. Each line
-   shows the reference measured on real PX4 SIH / ArduCopter SITL (issue 15).
+   shows the reference measured on real PX4 SIH / ArduCopter SITL.
 
 1. in-process: one flying vehicle (physics 250 Hz, controller, default telemetry encoded)
    on one core, no sockets: the ratio is the per-vehicle capacity.
@@ -214,7 +214,7 @@ def print_figures(seeds: int) -> None:
 
     logging.getLogger("sitl_mock").setLevel(logging.ERROR)
     print(f"figures (PX4: medians over {seeds} seeds, realism on; reference = real PX4 SIH / "
-          "ArduCopter SITL, issue 15)")
+          "ArduCopter SITL)")
     st = _median(lambda s: F.step_response("px4", "x", seed=s), max(seeds, 5))
     print(f"  PX4 3 m step:   first within 0.3 m {st['first_within']:.2f} s (real 2.4-3.4), "
           f"overshoot {st['overshoot']:.2f} m (0.28-0.48), peak {st['peak_speed']:.2f} m/s "
