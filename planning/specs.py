@@ -138,13 +138,17 @@ class MissionSpec:
         fixed_positions: Mapping[str, Any] | None = None,
         start_step: int = 0,
         safety: bool = True,
-        home: bool = True,
+        home: bool | str = True,
         weights: Weights | None = None,
     ) -> MissionSpec:
         """The spec for ``vehicles`` (default all not fixed), ``tasks`` (target ids, blade ids
         meaning every side of the blade, or blade side ids meaning that side alone; default
         all), over ``horizon`` seconds (default T_N); ``fixed_positions`` are the other drones'
-        (K', 3) positions, used from ``start_step`` on (held at their last sample)."""
+        (K', 3) positions, used from ``start_step`` on (held at their last sample).
+        ``home="settle"``: the planner's home specs, □_[N−n_hm−n_st, N] with n_st =
+        round(T_st/Ts), T_st = ``mission.timing.home_settle``: the plan is home that much
+        earlier, so that a drone trailing it is inside its box for the mission's own
+        □_[N−n_hm, N] (the specs every flight is judged by)."""
         fixed_in = dict(fixed_positions or {})
         known = set(mission.vehicle_ids)
         for vid in fixed_in:
@@ -177,7 +181,7 @@ class MissionSpec:
             subs += _safety_specs(mission, scope, tuple(fixed), n)
         subs += _task_specs(mission, scope, task_ids, n)
         if home:
-            subs += _home_specs(mission, scope, n)
+            subs += _home_specs(mission, scope, n, settle=home == "settle")
         return cls(
             mission,
             scope,
@@ -415,8 +419,10 @@ def _task_specs(
     return out
 
 
-def _home_specs(mission: Mission, scope: Sequence[str], n: int) -> list[SubSpec]:
-    hold = min(steps(mission.timing.home_hold, mission.ts), n)
+def _home_specs(mission: Mission, scope: Sequence[str], n: int,
+                settle: bool = False) -> list[SubSpec]:
+    t_hold = mission.timing.home_hold + (mission.timing.home_settle if settle else 0.0)
+    hold = min(steps(t_hold, mission.ts), n)
     out = []
     for d in scope:
         phi = Always(_box_in(d, mission.vehicle(d).home), Interval(n - hold, n), label=f"hm.{d}")

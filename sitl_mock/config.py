@@ -16,6 +16,7 @@ REALISM_FEATURES = (
     "landing_drift",  # after touchdown the estimate drifts (up to 1.2 m vertical, 0.3 m side)
     "fixed_heartbeat",  # HEARTBEAT stays at 1 Hz: SET_MESSAGE_INTERVAL for it is FAILED
     "mode_after_disarm",  # after an auto-disarm following an offboard flight: OFFBOARD again
+    "yaw_torque",  # SIH's yaw: a slow rate loop (0.49 s) and a torque bound (6.7 rad/s²)
 )
 DEFAULT_REALISM = {"px4": frozenset(REALISM_FEATURES), "ardupilot": frozenset()}
 #: seconds from boot until the position estimate is valid and the vehicle can arm

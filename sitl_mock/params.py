@@ -121,6 +121,12 @@ def px4_specs(sysid: int) -> list[ParamSpec]:
         _f("MC_YAW_P", 2.8, "1/s", 0.0),
         _f("MC_YAW_WEIGHT", 0.4, "", 0.0, 1.0),
         _f("MC_YAWRATE_MAX", 200.0, "deg/s", 0.0),
+        # yaw-rate loop (mc_rate_control) and SIH's yaw moment and inertia (simulator_sih):
+        # they bound how fast the heading can follow (sitl_mock.physics)
+        _f("MC_YAWRATE_P", 0.2, "", 0.0, 0.6),
+        _f("MC_YAWRATE_K", 1.0, "", 0.0, 5.0),
+        _f("SIH_Q_MAX", 0.1, "Nm", 0.0),
+        _f("SIH_IZZ", 0.03, "kgm^2", 0.0),
         # commander: offboard loss, failsafes, disarm
         _f("COM_OF_LOSS_T", 1.0, "s", 0.0, 60.0),
         # 0 Position, 1 Altitude, 2 Manual, 3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm

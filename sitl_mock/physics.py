@@ -15,6 +15,14 @@ Actuation is a first-order response to the commands (time constants ``tau_att`` 
 and pitch angles, ``tau_yaw_rate`` for the yaw *rate*, limited to ``yaw_rate_max``,
 ``tau_thrust`` for the motors), each discretised exactly: x <- x + (1 - exp(-dt / tau))
 (x_cmd - x). Commanded tilt is limited to ``tilt_max`` and thrust to [0, ``thrust_max``].
+The yaw rate's change per step is also bounded by the yaw torque the rotors have,
+|Δr| <= ``yaw_accel_max``·dt (None: unbounded). PX4 SIH (``sih.cpp``: yaw moment
+M_z = SIH_Q_MAX·(u0 + u1 − u2 − u3), inertia SIH_IZZ): each rotor can move at most
+min(u_h, 1 − u_h) from the hover command u_h, so |ψ̈| <= 4·SIH_Q_MAX·min(u_h, 1 − u_h)/SIH_IZZ
+= 6.7 rad/s² at u_h = 0.5; and the yaw-rate loop (rate P, gain K; the allocation spreads a
+normalised yaw torque τ_n over the rotors as u_i = ±τ_n/(4·CT·KM)) gives
+ψ̈ = K·P·SIH_Q_MAX/(SIH_IZZ·CT·KM)·(r_sp − r), a time constant
+τ_r = SIH_IZZ·CT·KM/(K·P·SIH_Q_MAX) = 0.49 s with PX4's defaults (``sitl_mock.px4``).
 
 Drag is linear in the air-relative velocity, per unit mass (1/s). The PX4 preset is PX4's
 simulator-in-hardware quadrotor SIH: mass 1 kg, first-order drag SIH_KDV = 1.0 N/(m/s) on all
@@ -53,6 +61,7 @@ class QuadParams:
     tau_att: float = 0.08  # s, closed attitude loop, roll and pitch
     tau_yaw_rate: float = 0.06  # s, closed yaw-rate loop
     yaw_rate_max: float = math.radians(200.0)  # rad/s (PX4 MC_YAWRATE_MAX)
+    yaw_accel_max: float | None = None  # rad/s², yaw torque / inertia (None: unbounded)
     tilt_max: float = math.radians(50.0)  # rad, physical limit of the attitude loop
     drag_xy: float = 1.0  # 1/s, linear drag per unit mass, horizontal (SIH_KDV / mass)
     drag_z: float = 1.0  # 1/s, vertical
@@ -94,9 +103,14 @@ class Quadrotor:
         p = self.params
         self._a_thr = 1.0 - math.exp(-dt / p.tau_thrust)
         self._a_att = 1.0 - math.exp(-dt / p.tau_att)
-        self._a_yaw = 1.0 - math.exp(-dt / p.tau_yaw_rate)
+        self.set_yaw_loop(p.tau_yaw_rate, p.yaw_accel_max)
         self._thrust_gain = GRAVITY / p.hover_thrust
         self.ext_accel = (0.0, 0.0, 0.0)  # external acceleration (NED, m/s^2): a shove
+
+    def set_yaw_loop(self, tau: float, accel_max: float | None) -> None:
+        """The yaw-rate loop's time constant (s) and the yaw acceleration bound (rad/s²)."""
+        self.params.tau_yaw_rate, self.params.yaw_accel_max = tau, accel_max
+        self._a_yaw = 1.0 - math.exp(-self.dt / tau)
 
     def step(
         self,
@@ -128,7 +142,11 @@ class Quadrotor:
         yr_cmd = -lim if yaw_rate_cmd < -lim else (lim if yaw_rate_cmd > lim else yaw_rate_cmd)
         if yr_cmd != yr_cmd:
             yr_cmd = 0.0
-        s.yaw_rate += self._a_yaw * (yr_cmd - s.yaw_rate)
+        d_yaw_rate = self._a_yaw * (yr_cmd - s.yaw_rate)
+        if p.yaw_accel_max is not None:
+            top = p.yaw_accel_max * dt
+            d_yaw_rate = -top if d_yaw_rate < -top else (top if d_yaw_rate > top else d_yaw_rate)
+        s.yaw_rate += d_yaw_rate
         s.roll += d_roll
         s.pitch += d_pitch
         s.yaw = wrap_pi(s.yaw + s.yaw_rate * dt)

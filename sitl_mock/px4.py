@@ -154,6 +154,9 @@ class PX4Autopilot(PX4SafetyMixin, Autopilot):
 
     def apply_params(self) -> None:
         self.ctrl.apply_px4_params(self.p)
+        if self.cfg.feature("yaw_torque"):
+            self.quad.set_yaw_loop(*sih_yaw_loop(self.p, self.quad.params.hover_thrust))
+
 
     # ------------------------------------------------------------------ wire
     def heartbeat_custom_mode(self) -> int:
@@ -466,3 +469,16 @@ class PX4Autopilot(PX4SafetyMixin, Autopilot):
 
 # PX4 main has no MAVLink signing: SETUP_SIGNING is not handled (dropped, the link stays unsigned)
 PX4Autopilot._HANDLERS = {k: v for k, v in Autopilot._HANDLERS.items() if k != "SETUP_SIGNING"}
+
+
+def sih_yaw_loop(get: Callable[[str], float], hover: float) -> tuple[float, float]:
+    """(τ_r, ψ̈_max) of SIH's yaw (see :mod:`sitl_mock.physics`): τ_r =
+    SIH_IZZ·CT·KM/(MC_YAWRATE_K·MC_YAWRATE_P·SIH_Q_MAX), ψ̈_max = 4·SIH_Q_MAX·min(u_h, 1 −
+    u_h)/SIH_IZZ, with the SIH airframe's CA_ROTOR_CT·|CA_ROTORi_KM| = 6.5·0.05."""
+    izz, q_max = max(get("SIH_IZZ"), 1e-6), get("SIH_Q_MAX")
+    gain = get("MC_YAWRATE_K") * get("MC_YAWRATE_P") * q_max
+    tau = izz * SIH_CT_KM / gain if gain > 0 else 1e3
+    return min(max(tau, 0.01), 1e3), 4.0 * q_max * min(hover, 1.0 - hover) / izz
+
+
+SIH_CT_KM = 6.5 * 0.05  # the SIH quad airframe's CA_ROTOR_CT · |CA_ROTORi_KM|

@@ -43,9 +43,9 @@ Vehicles (at most :data:`MAX_VEHICLES`)
   estimator starts from it. ``home_tolerance`` (default 0.5 m, 0–:data:`MAX_HOME_TOLERANCE`):
   how far outside its home box the preflight still accepts a vehicle on the ground.
   ``limits.yaw_rate`` / ``limits.yaw_acceleration`` bound the planned heading (rad/s at most
-  2π, rad/s² at most 4π; defaults 45°/s and 270°/s², within stock PX4 and ArduCopter); a value
-  in degrees is refused with its radian value. ``relaxed_limits`` are never tighter than
-  ``limits``.
+  2π, rad/s² at most 4π; defaults 60°/s and 60°/s², what stock PX4 SIH and ArduCopter
+  follow); a value in degrees is refused with its radian value. ``relaxed_limits`` are
+  never tighter than ``limits``.
   ``start``: the point the drone takes off to and where its plan begins (t = 0). It must be
   inside its home box and *strictly* inside the workspace: on a workspace face (e.g. z = 0 on
   the floor) the workspace specification ws.<id> would be exactly 0 at t = 0 and no plan could

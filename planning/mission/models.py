@@ -43,8 +43,8 @@ VEHICLE_ID_PATTERN = r"^[A-Za-z0-9_-]{1,32}$"
 ID_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
 VEHICLE_URL_SCHEMES = ("udpin", "udp", "udpout", "tcp", "tcpin", "serial")
 HEADING_MIN, HEADING_MAX = -math.pi, 2.0 * math.pi  # [−π, 2π): [−π, π] ∪ [0, 2π)
-DEFAULT_YAW_RATE = math.radians(45.0)  # rad/s (PX4 MPC_YAWRAUTO_MAX, ATC_SLEW_YAW: 60°/s)
-DEFAULT_YAW_ACCELERATION = math.radians(270.0)  # rad/s² (ArduCopter ATC_ACCEL_Y_MAX default)
+DEFAULT_YAW_RATE = math.radians(60.0)  # rad/s (measured on PX4 SIH: see Limits)
+DEFAULT_YAW_ACCELERATION = math.radians(60.0)  # rad/s² (measured on PX4 SIH: see Limits)
 MAX_YAW_RATE = 2.0 * math.pi  # rad/s: 360°/s (PX4's MPC_YAWRAUTO_MAX range ends there)
 MAX_YAW_ACCELERATION = 4.0 * math.pi  # rad/s²: 720°/s² (ATC_ACCEL_Y_MAX's range)
 
@@ -323,17 +323,20 @@ class Limits(_Model):
     """Velocity (m/s) and acceleration (m/s²) bounds of a drone (eq. 5 constraints), and the
     bounds of its heading profile: yaw rate |ψ̇| (rad/s) and yaw acceleration |ψ̈| (rad/s²).
 
-    The yaw defaults fit stock autopilots with a margin: PX4 (main) limits the yaw setpoint's
-    rate to ``MPC_YAWRAUTO_MAX`` = 60°/s in autonomous modes, ArduCopter slews its yaw target
-    at ``ATC_SLEW_YAW`` = 6000 cdeg/s (60°/s) and accelerates it at ``ATC_ACCEL_Y_MAX`` =
-    27000 cdeg/s² (270°/s²); the planner asks for at most 45°/s and 270°/s² by default."""
+    The yaw defaults, 60°/s and 60°/s², are what stock PX4 SIH follows within a few degrees:
+    in offboard PX4 takes the yaw rate as feed-forward (``MPC_YAWRAUTO_*`` do not apply), but
+    its yaw-rate loop is slow and its yaw torque small (SIH: τ ≈ 0.49 s, |ψ̈| <= 6.7 rad/s²,
+    see ``sitl_mock.physics``), so the heading lags by about τ·ψ̈ / (MC_YAW_P·MC_YAW_WEIGHT):
+    measured, 90°/s with 720°/s² lags 19° (median, 64° max), 45°/s with 180°/s² 9° (32°),
+    30°/s with 80°/s² 3° (16°). The rate stays within ``MPC_YAWRAUTO_MAX`` and ArduCopter's
+    ``ATC_SLEW_YAW`` (60°/s) and the acceleration well below ``ATC_ACCEL_Y_MAX`` (270°/s²)."""
 
     velocity: AxisLimits = _doc("velocity bounds per ENU axis (at most 100)", "m/s")
     acceleration: AxisLimits = _doc("acceleration bounds per ENU axis (at most 100)", "m/s²")
     yaw_rate: PositiveFloat = _doc("largest |ψ̇| of the planned heading (at most 2π); default "
-                                   "45°/s", "rad/s", default=DEFAULT_YAW_RATE)
+                                   "60°/s", "rad/s", default=DEFAULT_YAW_RATE)
     yaw_acceleration: PositiveFloat | None = _doc(
-        "largest |ψ̈| of the planned heading (at most 4π; none: not bounded); default 270°/s²",
+        "largest |ψ̈| of the planned heading (at most 4π; none: not bounded); default 60°/s²",
         "rad/s²", default=DEFAULT_YAW_ACCELERATION)
 
     @field_validator("yaw_rate")
@@ -484,6 +487,10 @@ class Timing(_Model):
     horizon: PositiveFloat = _doc("mission horizon T_N, a whole number of ts", "s", default=13.0)
     home_hold: PositiveFloat = _doc("time T_hm in the home box at the end, shorter than the "
                                     "horizon", "s", default=1.0)
+    home_settle: Annotated[float, Field(ge=0)] = _doc(
+        "time T_st the planner brings a drone home before the hold: the plan is in the home "
+        "box for the last T_hm + T_st (a real autopilot trails the plan by up to ~1 m and needs "
+        "that time to catch up); the mission's hm specs still ask for T_hm", "s", default=1.0)
 
     @field_validator("ts")
     @classmethod
@@ -508,6 +515,9 @@ class Timing(_Model):
             raise ValueError(f"horizon {self.horizon} s is not a whole number of ts {self.ts} s")
         if self.home_hold >= self.horizon:
             raise ValueError(f"home_hold {self.home_hold} s must be shorter than the horizon")
+        if self.home_hold + self.home_settle >= self.horizon:
+            raise ValueError(f"home_hold + home_settle {self.home_hold + self.home_settle:g} s "
+                             "must be shorter than the horizon")
         return self
 
     @property
