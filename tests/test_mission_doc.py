@@ -51,7 +51,7 @@ def test_every_field_is_documented_with_its_unit_and_default():
         unit = (info.json_schema_extra or {}).get("unit")
         if unit:
             assert f"| {unit} |" in row
-    assert "| `yaw_rate` | number | rad/s | `0.785398` | > 0 |" in text
+    assert "| `yaw_rate` | number | rad/s | `1.0472` | > 0 |" in text  # 60°/s
     assert "```yaml" in text and "vehicles:" in text  # the example
 
 
