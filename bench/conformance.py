@@ -37,6 +37,7 @@ which the bench checks::
 from __future__ import annotations
 
 import argparse
+import codecs
 import json
 import os
 import shutil
@@ -391,14 +392,24 @@ def fly(fleet: Fleet, plan: Path, log: Path, kind: str, *, extra: tuple[str, ...
     t0 = time.monotonic()
     with open(out, "w") as sink:
         proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                text=True, bufsize=1, start_new_session=True)
+                                start_new_session=True)
         started: float | None = None
         interrupted = False
         assert proc.stdout is not None
-        os.set_blocking(proc.stdout.fileno(), False)
+        fd = proc.stdout.fileno()
+        os.set_blocking(fd, False)  # a text stream cannot be read non-blocking: bytes, decoded
+        decoder = codecs.getincrementaldecoder("utf-8")(errors="replace")
+
+        def read_some() -> str:
+            try:
+                data = os.read(fd, 65536)
+            except BlockingIOError:
+                return ""
+            return decoder.decode(data)
+
         buf = ""
         while proc.poll() is None:
-            chunk = proc.stdout.read()
+            chunk = read_some()
             if chunk:
                 sink.write(chunk)
                 buf = (buf + chunk)[-4096:]
@@ -415,10 +426,11 @@ def fly(fleet: Fleet, plan: Path, log: Path, kind: str, *, extra: tuple[str, ...
                 os.killpg(proc.pid, signal.SIGKILL)
                 break
             time.sleep(0.05)
-        rest = proc.stdout.read()
+        code = proc.wait()
+        os.set_blocking(fd, True)
+        rest = decoder.decode(proc.stdout.read(), final=True)
         if rest:
             sink.write(rest)
-        code = proc.wait()
     run = Run(kind, code, time.monotonic() - t0)
     if log.exists():
         a = subprocess.run(executor("analyze", str(log), "--json"), cwd=REPO,
