@@ -63,7 +63,7 @@ from planning.mission import Mission, load_mission  # noqa: E402
 from vehicles.frames import enu_to_geodetic  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-console = Console()
+console = Console(width=None if sys.stdout.isatty() else 200)
 MISSION_START = "mission clock started"
 
 
@@ -81,6 +81,7 @@ class Instance:
     side: str
     workdir: Path
     proc: subprocess.Popen[bytes] | None = None
+    link: Any = None  # the bench's side link, kept for the instance's life (see side_link)
 
 
 def loopback_only() -> bool:
@@ -200,6 +201,8 @@ class Fleet:
 
     def stop(self) -> None:
         for inst in self.instances:
+            close_link(inst)
+        for inst in self.instances:
             if inst.proc is not None and inst.proc.poll() is None:
                 os.killpg(inst.proc.pid, signal.SIGTERM)
         for inst in self.instances:
@@ -219,6 +222,13 @@ class Fleet:
 # ---- the bench's own MAVLink link (independent of stlfleet's vehicles/) ----------------------
 
 def side_link(inst: Instance, timeout: float = 20.0) -> mavutil.mavfile:
+    """The bench's own link to ``inst``, opened once per instance start and kept: PX4's UDP
+    MAVLink instance answers the first partner address it heard (a second socket of the bench,
+    on another source port, would be heard but never answered)."""
+    if inst.link is not None:
+        while inst.link.recv_msg() is not None:  # drop what queued up since the last use
+            pass
+        return inst.link
     url = inst.side
     if url.startswith("tcp://"):
         conn = mavutil.mavlink_connection("tcp:" + url[len("tcp://"):], source_system=250,
@@ -233,58 +243,59 @@ def side_link(inst: Instance, timeout: float = 20.0) -> mavutil.mavfile:
                                     mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=1.0)
         if hb is not None and hb.get_srcComponent() == 1:
+            inst.link = conn
             return conn
     conn.close()
     raise TimeoutError(f"{inst.vehicle_id}: no heartbeat on {url}")
 
 
+def close_link(inst: Instance) -> None:
+    if inst.link is not None:
+        inst.link.close()
+        inst.link = None
+
+
 def wait_ready(inst: Instance, timeout: float = 90.0) -> None:
     """Heartbeat, a 3-D GPS fix and a home position: the autopilot has booted."""
     conn = side_link(inst, timeout)
-    try:
-        deadline = time.monotonic() + timeout
-        fix = home = False
-        while time.monotonic() < deadline and not (fix and home):
-            conn.mav.command_long_send(inst.sysid, 1, mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE,
-                                       0, mavutil.mavlink.MAVLINK_MSG_ID_HOME_POSITION,
-                                       0, 0, 0, 0, 0, 0)
-            end = time.monotonic() + 1.0
-            while time.monotonic() < end:
-                m = conn.recv_match(type=["GPS_RAW_INT", "HOME_POSITION"], blocking=True,
-                                    timeout=0.2)
-                if m is None:
-                    continue
-                if m.get_type() == "GPS_RAW_INT" and m.fix_type >= 3:
-                    fix = True
-                elif m.get_type() == "HOME_POSITION":
-                    home = True
-        if not (fix and home):
-            raise TimeoutError(f"{inst.vehicle_id}: no GPS fix / home after {timeout:.0f} s")
-    finally:
-        conn.close()
+    deadline = time.monotonic() + timeout
+    fix = home = False
+    while time.monotonic() < deadline and not (fix and home):
+        conn.mav.command_long_send(inst.sysid, 1, mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE,
+                                   0, mavutil.mavlink.MAVLINK_MSG_ID_HOME_POSITION,
+                                   0, 0, 0, 0, 0, 0)
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            m = conn.recv_match(type=["GPS_RAW_INT", "HOME_POSITION"], blocking=True,
+                                timeout=0.2)
+            if m is None:
+                continue
+            if m.get_type() == "GPS_RAW_INT" and m.fix_type >= 3:
+                fix = True
+            elif m.get_type() == "HOME_POSITION":
+                home = True
+    if not (fix and home):
+        raise TimeoutError(f"{inst.vehicle_id}: no GPS fix / home after {timeout:.0f} s")
 
 
 def set_param(inst: Instance, name: str, value: float, timeout: float = 10.0) -> float | None:
     """PARAM_SET, confirmed by PARAM_VALUE; returns the value before (None if unknown)."""
     conn = side_link(inst)
-    try:
-        before = None
-        conn.mav.param_request_read_send(inst.sysid, 1, name.encode(), -1)
-        m = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=3.0,
+    before = None
+    conn.mav.param_request_read_send(inst.sysid, 1, name.encode(), -1)
+    m = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=3.0,
+                        condition=f"PARAM_VALUE.param_id=='{name}'")
+    if m is not None:
+        before = float(m.param_value)
+    ptype = m.param_type if m is not None else mavutil.mavlink.MAV_PARAM_TYPE_REAL32
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        conn.mav.param_set_send(inst.sysid, 1, name.encode(), float(value), ptype)
+        m = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=1.0,
                             condition=f"PARAM_VALUE.param_id=='{name}'")
-        if m is not None:
-            before = float(m.param_value)
-        ptype = m.param_type if m is not None else mavutil.mavlink.MAV_PARAM_TYPE_REAL32
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            conn.mav.param_set_send(inst.sysid, 1, name.encode(), float(value), ptype)
-            m = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=1.0,
-                                condition=f"PARAM_VALUE.param_id=='{name}'")
-            if m is not None and abs(float(m.param_value) - value) < 1e-4 * max(1, abs(value)):
-                return before
-        raise TimeoutError(f"{inst.vehicle_id}: {name} = {value} not confirmed")
-    finally:
-        conn.close()
+        if m is not None and abs(float(m.param_value) - value) < 1e-4 * max(1, abs(value)):
+            return before
+    raise TimeoutError(f"{inst.vehicle_id}: {name} = {value} not confirmed")
 
 
 @dataclass
@@ -310,54 +321,48 @@ def end_state(inst: Instance, timeout: float = 8.0) -> End:
         conn = side_link(inst, timeout)
     except TimeoutError:
         return End(False)
-    try:
-        armed = landed = mode = None
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and (armed is None or landed is None):
-            conn.mav.command_long_send(inst.sysid, 1, mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE,
-                                       0, mavutil.mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
-                                       0, 0, 0, 0, 0, 0)
-            end = time.monotonic() + 0.5
-            while time.monotonic() < end:
-                m = conn.recv_match(type=["HEARTBEAT", "EXTENDED_SYS_STATE"], blocking=True,
-                                    timeout=0.1)
-                if m is None or m.get_srcComponent() != 1:
-                    continue
-                if m.get_type() == "HEARTBEAT":
-                    armed = bool(m.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-                    mode = int(m.custom_mode)
-                else:
-                    landed = mavutil.mavlink.enums["MAV_LANDED_STATE"][m.landed_state].name
-                    landed = landed.replace("MAV_LANDED_STATE_", "")
-        return End(armed is not None, armed, landed, mode)
-    finally:
-        conn.close()
+    armed = landed = mode = None
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and (armed is None or landed is None):
+        conn.mav.command_long_send(inst.sysid, 1, mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE,
+                                   0, mavutil.mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+                                   0, 0, 0, 0, 0, 0)
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            m = conn.recv_match(type=["HEARTBEAT", "EXTENDED_SYS_STATE"], blocking=True,
+                                timeout=0.1)
+            if m is None or m.get_srcComponent() != 1:
+                continue
+            if m.get_type() == "HEARTBEAT":
+                armed = bool(m.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                mode = int(m.custom_mode)
+            else:
+                landed = mavutil.mavlink.enums["MAV_LANDED_STATE"][m.landed_state].name
+                landed = landed.replace("MAV_LANDED_STATE_", "")
+    return End(armed is not None, armed, landed, mode)
 
 
 def download_fence(inst: Instance, timeout: float = 10.0) -> list[tuple[int, float, float]]:
     """The fence items the vehicle holds (command, lat, lon), by the mission protocol."""
     conn = side_link(inst)
     fence_type = mavutil.mavlink.MAV_MISSION_TYPE_FENCE
-    try:
-        conn.mav.mission_request_list_send(inst.sysid, 1, fence_type)
-        m = conn.recv_match(type="MISSION_COUNT", blocking=True, timeout=timeout)
-        if m is None:
-            raise TimeoutError(f"{inst.vehicle_id}: no MISSION_COUNT for the fence")
-        items = []
-        for seq in range(m.count):
-            for _ in range(5):
-                conn.mav.mission_request_int_send(inst.sysid, 1, seq, fence_type)
-                it = conn.recv_match(type="MISSION_ITEM_INT", blocking=True, timeout=1.0)
-                if it is not None and it.seq == seq:
-                    items.append((int(it.command), it.x / 1e7, it.y / 1e7))
-                    break
-            else:
-                raise TimeoutError(f"{inst.vehicle_id}: fence item {seq} not received")
-        conn.mav.mission_ack_send(inst.sysid, 1, mavutil.mavlink.MAV_MISSION_ACCEPTED,
-                                  fence_type)
-        return items
-    finally:
-        conn.close()
+    conn.mav.mission_request_list_send(inst.sysid, 1, fence_type)
+    m = conn.recv_match(type="MISSION_COUNT", blocking=True, timeout=timeout)
+    if m is None:
+        raise TimeoutError(f"{inst.vehicle_id}: no MISSION_COUNT for the fence")
+    items = []
+    for seq in range(m.count):
+        for _ in range(5):
+            conn.mav.mission_request_int_send(inst.sysid, 1, seq, fence_type)
+            it = conn.recv_match(type="MISSION_ITEM_INT", blocking=True, timeout=1.0)
+            if it is not None and it.seq == seq:
+                items.append((int(it.command), it.x / 1e7, it.y / 1e7))
+                break
+        else:
+            raise TimeoutError(f"{inst.vehicle_id}: fence item {seq} not received")
+    conn.mav.mission_ack_send(inst.sysid, 1, mavutil.mavlink.MAV_MISSION_ACCEPTED,
+                              fence_type)
+    return items
 
 
 # ---- runs -----------------------------------------------------------------------------------

@@ -66,7 +66,9 @@ blades:
         leading_edge: [-1.9, -0.85, 1.9]
         rotor_shaft: [-1.9, -0.85, 2.4]
 vehicles:
-  # PX4 multi-instance SITL ports 14540+i. Start hovering at 1 m inside 1.2 m home boxes;
+  # PX4 multi-instance SITL ports 14540+i. Start hovering at 1 m inside 1.8 x 1.6 m home boxes
+  # (PX4 SIH holds a hover within 0.4-0.6 m of its setpoint by its own GPS estimate: a 1.2 m box
+  # left it no margin);
   # uav1/uav2 behind the targets, uav3 in front of the blade between its two sides. The MILP
   # gives the whole blade to one lidar drone (paper §4.2); the STL optimiser may split the two
   # sides between uav2 and uav3 (it usually does: §5.2, the STL may reassign tasks).
@@ -85,7 +87,7 @@ vehicles:
     # autopilot need not pay drag from tracking error (PX4 SIH: SIH_KDV 1.0 on 1 kg)
     drag_feedforward: 1.0
     start: [-1.2, 2.2, 1.0]
-    home: {min: [-1.8, 1.6, 0.0], max: [-0.6, 2.8, 2.0]}
+    home: {min: [-2.1, 1.4, 0.0], max: [-0.3, 3.0, 2.0]}
     limits: {velocity: [1.0, 0.7, 1.0], acceleration: [1.0, 0.7, 1.0]}
     relaxed_limits:
       velocity: {min: [-2.0, -2.0, -1.5], max: [2.0, 2.0, 2.0]}
@@ -96,7 +98,7 @@ vehicles:
     autopilot: px4
     drag_feedforward: 1.0
     start: [1.2, 2.2, 1.0]
-    home: {min: [0.6, 1.6, 0.0], max: [1.8, 2.8, 2.0]}
+    home: {min: [0.3, 1.4, 0.0], max: [2.1, 3.0, 2.0]}
     limits: {velocity: [1.0, 0.7, 1.0], acceleration: [1.0, 0.7, 1.0]}
     relaxed_limits:
       velocity: {min: [-2.0, -2.0, -1.5], max: [2.0, 2.0, 2.0]}
@@ -107,13 +109,14 @@ vehicles:
     autopilot: px4
     drag_feedforward: 1.0
     start: [0.0, -2.0, 1.0]
-    home: {min: [-0.6, -2.6, 0.0], max: [0.6, -1.4, 2.0]}
+    home: {min: [-0.9, -2.8, 0.0], max: [0.9, -1.2, 2.0]}
     limits: {velocity: [1.0, 0.7, 1.0], acceleration: [1.0, 0.7, 1.0]}
     relaxed_limits:
       velocity: {min: [-2.0, -2.0, -1.5], max: [2.0, 2.0, 2.0]}
       acceleration: {min: [-5.0, -5.0, -3.0], max: [5.0, 5.0, 5.0]}
     capabilities: [lidar]
-timing: {ts: 0.05, horizon: 13.0, home_hold: 1.0}   # Ts, T_N, T_hm (last second at home)
+# Ts, T_N, T_hm (last second at home), T_st (the plan is home 0.5 s before that)
+timing: {ts: 0.05, horizon: 13.0, home_hold: 1.0, home_settle: 0.5}
 safety: {separation: 1.0, replan_threshold: 1.0}      # Γ_dis, η
 # λ of Table 2 for the predicates; the □/◇ windows and the top conjunction get their own
 # (planning/mission.py PlannerSettings: at λ = 10 everywhere eq. 5's ρ̃ >= ζ has no solution)

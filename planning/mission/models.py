@@ -489,8 +489,8 @@ class Timing(_Model):
                                     "horizon", "s", default=1.0)
     home_settle: Annotated[float, Field(ge=0)] = _doc(
         "time T_st the planner brings a drone home before the hold: the plan is in the home "
-        "box for the last T_hm + T_st (a real autopilot trails the plan by up to ~1 m and needs "
-        "that time to catch up); the mission's hm specs still ask for T_hm", "s", default=1.0)
+        "box for the last T_hm + T_st (a real autopilot trails the plan by 0.3-0.5 m and needs "
+        "that time to catch up); the mission's hm specs still ask for T_hm", "s", default=0.5)
 
     @field_validator("ts")
     @classmethod
