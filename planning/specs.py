@@ -126,6 +126,10 @@ class MissionSpec:
         self.start_step = start_step
         self._by_name = {s.name: s for s in subspecs}
         self.formula = self._top_formula()
+        #: built with ``home="settle"``: the same spec with the mission's own home window, by
+        #: which every exact robustness of this spec is computed (the planner optimises the
+        #: smooth robustness of the settle window, a plan is judged as a flight is)
+        self.judged: MissionSpec | None = None
 
     # ---- construction ------------------------------------------------------------------------
     @classmethod
@@ -148,7 +152,8 @@ class MissionSpec:
         ``home="settle"``: the planner's home specs, □_[N−n_hm−n_st, N] with n_st =
         round(T_st/Ts), T_st = ``mission.timing.home_settle``: the plan is home that much
         earlier, so that a drone trailing it is inside its box for the mission's own
-        □_[N−n_hm, N] (the specs every flight is judged by)."""
+        □_[N−n_hm, N] (the specs every flight is judged by); the exact robustness of such a
+        spec is the mission's own (``judged``), its smooth robustness the settle window's."""
         fixed_in = dict(fixed_positions or {})
         known = set(mission.vehicle_ids)
         for vid in fixed_in:
@@ -182,7 +187,7 @@ class MissionSpec:
         subs += _task_specs(mission, scope, task_ids, n)
         if home:
             subs += _home_specs(mission, scope, n, settle=home == "settle")
-        return cls(
+        spec = cls(
             mission,
             scope,
             task_ids,
@@ -192,6 +197,10 @@ class MissionSpec:
             weights if weights is not None else mission.weights,
             start_step,
         )
+        if home == "settle":
+            spec.judged = cls.build(mission, scope, task_ids, n * ts, fixed_in, start_step,
+                                    safety, True, weights)
+        return spec
 
     def _top_formula(self) -> Formula:
         groups = []
@@ -241,6 +250,8 @@ class MissionSpec:
     # ---- exact -------------------------------------------------------------------------------
     def robustness(self, positions: Mapping[str, Any], weighted: bool = False) -> float:
         """ρ_φ(x, t_0) (exact; ^wρ_φ if ``weighted``)."""
+        if self.judged is not None:
+            return self.judged.robustness(positions, weighted)
         ev = ExactEvaluator(self.signals(positions), weighted)
         return float(ev.values(self.formula, 0, 0)[0])
 
@@ -250,6 +261,8 @@ class MissionSpec:
 
     def breakdown(self, positions: Mapping[str, Any]) -> list[SubSpecRobustness]:
         """Exact robustness of every sub-specification with the time of its binding sample."""
+        if self.judged is not None:
+            return self.judged.breakdown(positions)
         ev = ExactEvaluator(self.signals(positions))
         out = []
         for s in self.subspecs:
@@ -270,6 +283,8 @@ class MissionSpec:
 
     def robustness_by_spec(self, positions: Mapping[str, Any]) -> dict[str, float]:
         """{sub-spec name: exact robustness at t_0}."""
+        if self.judged is not None:
+            return self.judged.robustness_by_spec(positions)
         ev = ExactEvaluator(self.signals(positions))
         return {s.name: float(ev.values(s.formula, 0, 0)[0]) for s in self.subspecs}
 

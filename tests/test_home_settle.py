@@ -41,3 +41,14 @@ def test_hold_and_settle_must_fit_in_the_horizon(turbine):
     data["timing"]["home_settle"] = data["timing"]["horizon"]
     with pytest.raises(MissionError, match="home_hold \\+ home_settle"):
         mission_from_dict(data)
+
+
+def test_a_plan_is_judged_by_the_missions_own_window(turbine, turbine_plan):
+    positions = {vid: tr.p for vid, tr in turbine_plan.trajectories.items()}
+    judged = MissionSpec.build(turbine)
+    planned = MissionSpec.build(turbine, home="settle")
+    assert planned.robustness(positions) == judged.robustness(positions)
+    assert planned.robustness_by_spec(positions) == judged.robustness_by_spec(positions)
+    assert turbine_plan.robustness == pytest.approx(judged.robustness(positions))
+    # what the planner optimises: the settle window (more of the approach is inside the box)
+    assert planned.smooth_robustness(positions) != judged.smooth_robustness(positions)
