@@ -126,6 +126,10 @@ class MissionSpec:
         self.start_step = start_step
         self._by_name = {s.name: s for s in subspecs}
         self.formula = self._top_formula()
+        #: built with ``home="settle"``: the same spec with the mission's own home window, by
+        #: which every exact robustness of this spec is computed (the planner optimises the
+        #: smooth robustness of the settle window, a plan is judged as a flight is)
+        self.judged: MissionSpec | None = None
 
     # ---- construction ------------------------------------------------------------------------
     @classmethod
@@ -138,13 +142,18 @@ class MissionSpec:
         fixed_positions: Mapping[str, Any] | None = None,
         start_step: int = 0,
         safety: bool = True,
-        home: bool = True,
+        home: bool | str = True,
         weights: Weights | None = None,
     ) -> MissionSpec:
         """The spec for ``vehicles`` (default all not fixed), ``tasks`` (target ids, blade ids
         meaning every side of the blade, or blade side ids meaning that side alone; default
         all), over ``horizon`` seconds (default T_N); ``fixed_positions`` are the other drones'
-        (K', 3) positions, used from ``start_step`` on (held at their last sample)."""
+        (K', 3) positions, used from ``start_step`` on (held at their last sample).
+        ``home="settle"``: the planner's home specs, □_[N−n_hm−n_st, N] with n_st =
+        round(T_st/Ts), T_st = ``mission.timing.home_settle``: the plan is home that much
+        earlier, so that a drone trailing it is inside its box for the mission's own
+        □_[N−n_hm, N] (the specs every flight is judged by); the exact robustness of such a
+        spec is the mission's own (``judged``), its smooth robustness the settle window's."""
         fixed_in = dict(fixed_positions or {})
         known = set(mission.vehicle_ids)
         for vid in fixed_in:
@@ -177,8 +186,8 @@ class MissionSpec:
             subs += _safety_specs(mission, scope, tuple(fixed), n)
         subs += _task_specs(mission, scope, task_ids, n)
         if home:
-            subs += _home_specs(mission, scope, n)
-        return cls(
+            subs += _home_specs(mission, scope, n, settle=home == "settle")
+        spec = cls(
             mission,
             scope,
             task_ids,
@@ -188,6 +197,10 @@ class MissionSpec:
             weights if weights is not None else mission.weights,
             start_step,
         )
+        if home == "settle":
+            spec.judged = cls.build(mission, scope, task_ids, n * ts, fixed_in, start_step,
+                                    safety, True, weights)
+        return spec
 
     def _top_formula(self) -> Formula:
         groups = []
@@ -237,6 +250,8 @@ class MissionSpec:
     # ---- exact -------------------------------------------------------------------------------
     def robustness(self, positions: Mapping[str, Any], weighted: bool = False) -> float:
         """ρ_φ(x, t_0) (exact; ^wρ_φ if ``weighted``)."""
+        if self.judged is not None:
+            return self.judged.robustness(positions, weighted)
         ev = ExactEvaluator(self.signals(positions), weighted)
         return float(ev.values(self.formula, 0, 0)[0])
 
@@ -246,6 +261,8 @@ class MissionSpec:
 
     def breakdown(self, positions: Mapping[str, Any]) -> list[SubSpecRobustness]:
         """Exact robustness of every sub-specification with the time of its binding sample."""
+        if self.judged is not None:
+            return self.judged.breakdown(positions)
         ev = ExactEvaluator(self.signals(positions))
         out = []
         for s in self.subspecs:
@@ -266,6 +283,8 @@ class MissionSpec:
 
     def robustness_by_spec(self, positions: Mapping[str, Any]) -> dict[str, float]:
         """{sub-spec name: exact robustness at t_0}."""
+        if self.judged is not None:
+            return self.judged.robustness_by_spec(positions)
         ev = ExactEvaluator(self.signals(positions))
         return {s.name: float(ev.values(s.formula, 0, 0)[0]) for s in self.subspecs}
 
@@ -415,8 +434,10 @@ def _task_specs(
     return out
 
 
-def _home_specs(mission: Mission, scope: Sequence[str], n: int) -> list[SubSpec]:
-    hold = min(steps(mission.timing.home_hold, mission.ts), n)
+def _home_specs(mission: Mission, scope: Sequence[str], n: int,
+                settle: bool = False) -> list[SubSpec]:
+    t_hold = mission.timing.home_hold + (mission.timing.home_settle if settle else 0.0)
+    hold = min(steps(t_hold, mission.ts), n)
     out = []
     for d in scope:
         phi = Always(_box_in(d, mission.vehicle(d).home), Interval(n - hold, n), label=f"hm.{d}")
