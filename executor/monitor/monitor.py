@@ -235,8 +235,9 @@ class Monitor(_Publishing, _Triggers, _SingleReplans, _Reassignment, _Preparatio
         self._out.put(None)
         self.replanner.close()  # the worker process is ended and joined
         for th in self._threads:
-            if th.name not in ("replan-prebuild", "replan-warm-here"):
-                th.join(timeout=5.0)
+            # the preparation threads stop at their next step (``_stop``); a step in native
+            # code is waited for, never left to be unwound at interpreter exit
+            th.join(timeout=60.0 if th.name in ("replan-prebuild", "replan-warm-here") else 5.0)
         if self._owns_bus and self.bus is not None:
             self.bus.close()
 

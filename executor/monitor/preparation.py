@@ -56,7 +56,11 @@ class _Preparation:
         add = getattr(self.flight, "add_start_condition", None)
         if opts.prebuild and add is not None:
             add("replanner", self._ready_check)
-        th = threading.Thread(target=self._warm_here, name="replan-warm-here", daemon=True)
+        # not daemons: a thread still in native code (first-call imports, solver builds) when
+        # the interpreter finalizes is unwound by force, which aborts the process (exit 134,
+        # "FATAL: exception not rethrown"); the monitor joins them on close, and the
+        # interpreter waits for them on any other way out
+        th = threading.Thread(target=self._warm_here, name="replan-warm-here", daemon=False)
         th.start()
         self._threads.append(th)
         if opts.worker:
@@ -75,7 +79,7 @@ class _Preparation:
                 return
         if opts.prebuild:
             th = threading.Thread(target=self._prepare_here, name="replan-prebuild",
-                                  daemon=True)
+                                  daemon=False)
             th.start()
             self._threads.append(th)
         else:

@@ -77,7 +77,7 @@ class TrajectoryOptimizer(_Solve):
         dummy = {vid: np.zeros((k_len, 3)) for vid in self.fixed_ids}
         self.spec = MissionSpec.build(
             mission, vehicles=self.vehicle_ids, tasks=task_ids,
-            horizon=n * self.ts, fixed_positions=dummy, safety=safety, home=home,
+            horizon=n * self.ts, fixed_positions=dummy, safety=safety, home=home and "settle",
         )
         self.task_ids = self.spec.tasks
         self._safety, self._home = safety, home
