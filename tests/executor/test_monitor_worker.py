@@ -300,3 +300,18 @@ def test_the_drag_estimate_is_frozen_while_a_vehicle_is_corrected(turbine_plan):
     assert est.calls == ["freeze", "thaw"] and est.frozen_reason is None
     assert flight.kinds("drag_thawed")
 
+
+
+def test_preparation_threads_are_joined_on_close_and_never_daemons(turbine_plan):
+    """Regression: the in-process warm-up (and, without a worker, the solver build) ran on
+    daemon threads that close() did not join; a flight refused right after attach (the plan
+    gate) could exit while one was in native code, which the interpreter unwinds by force at
+    finalization: exit 134, 'FATAL: exception not rethrown'."""
+    flight = FakeFlight()
+    mon = Monitor(flight, turbine_plan, FakeBus(),
+                  MonitorOptions(settings=SMALL, worker=False)).start()
+    prep = [th for th in mon._threads if th.name in ("replan-warm-here", "replan-prebuild")]
+    assert {th.name for th in prep} == {"replan-warm-here", "replan-prebuild"}
+    assert not any(th.daemon for th in prep)
+    mon.close()
+    assert not any(th.is_alive() for th in prep)
