@@ -89,7 +89,9 @@ class VehicleWatch:
         """A link's spoofing / signing / pinning report (once per source, receiver thread):
         attacks are warning events, the rest info."""
         level = "warning" if ev.is_attack else "info"
-        self.f._event(f"link_{ev.kind}", f"{vid}: {ev.message}", level=level, vehicle=vid,
+        # the link names its vehicle itself: name it once
+        text = ev.message if ev.message.startswith(f"{vid}: ") else f"{vid}: {ev.message}"
+        self.f._event(f"link_{ev.kind}", text, level=level, vehicle=vid,
                       source=ev.source, link_event=ev.kind, sysid=ev.sysid)
 
     def on_gcs_event(self, ev: GcsEvent) -> None:
