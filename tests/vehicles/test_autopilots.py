@@ -132,13 +132,13 @@ def test_ardupilot_enters_guided_at_once() -> None:
     port = 16122
     with FakeVehicle(port) as fake:
         link, cmd = _commander(port)
+        slept: list[float] = []  # ArduPilot needs no setpoint stream first: no wait at all
         try:
-            t0 = time.monotonic()
-            ArduPilot().enter_offboard(cmd, lambda: 0.0, time.sleep)
+            ArduPilot().enter_offboard(cmd, lambda: 0.0, slept.append)
         finally:
             link.close()
-    (t_cmd, msg), = fake.commands
-    assert (msg.param1, msg.param2) == (CUSTOM, 4) and t_cmd - t0 < 0.5
+    (_t_cmd, msg), = fake.commands
+    assert (msg.param1, msg.param2) == (CUSTOM, 4) and slept == []
 
 
 def test_temporarily_rejected_mode_is_retried() -> None:

@@ -85,7 +85,7 @@ def test_loss_from_sequence_numbers_and_latency() -> None:
     assert h.received > 100
     # one number skipped before every 5th message: 1 missing per 5 received, loss = 1/6
     assert h.loss == pytest.approx(1 / 6, abs=0.02)
-    assert h.latency_ms is not None and 0 <= h.latency_ms < 50
+    assert h.latency_ms is not None and h.latency_ms >= 0  # the figure: bench/sitl_bench.py
     assert h.heartbeat_age < 0.5 and h.healthy(max_loss=0.2) and not h.healthy(max_loss=0.1)
 
 
@@ -97,21 +97,26 @@ def test_receiver_never_blocks_the_sender() -> None:
         try:
             assert link.wait_heartbeat(5.0)
 
+            release, returned = threading.Event(), threading.Event()
+
             def busy(msg: object, t: float) -> None:
                 slow.set()
-                time.sleep(0.3)  # a slow listener in the receiver thread
+                release.wait(30.0)  # a listener stuck in the receiver thread until released
+                returned.set()
 
             link.add_listener(busy)
             assert slow.wait(2.0)
-            t0 = time.perf_counter()
             for i in range(100):
                 link.send(link.mav.named_value_int_encode(i, b"probe", i))
-            elapsed = time.perf_counter() - t0
+            # every send went out while the listener was still stuck: sends never wait on it
+            sent_while_stuck = not returned.is_set()
+            release.set()
             link.remove_listener(busy)
             time.sleep(0.5)
         finally:
+            release.set()
             link.close()
-        assert elapsed < 0.1
+        assert sent_while_stuck
         probes = [m for m in fake.received if m.get_type() == "NAMED_VALUE_INT"]
         assert len(probes) == 100
         seqs = [m.get_seq() for m in probes]
