@@ -1,5 +1,5 @@
-"""Replanning before a specification fails (issue 15 §3) and splice times from a high quantile
-of the measured latencies (issue 13 §3, monitor side). Ports 21100–21150 (16600: no mocks)."""
+"""Replanning before a specification fails and splice times from a high quantile of the
+measured latencies (monitor side). Port 16600 is data only (no mocks)."""
 
 from __future__ import annotations
 
@@ -59,8 +59,24 @@ def test_best_lag_recovers_a_delay() -> None:
     assert lag == pytest.approx(0.6, abs=0.05) and rms < 0.05
 
 
+def _with_narrow_home(mission, vid: str = "uav2", half: float = 0.6):
+    """``vid``'s home box ±``half`` m around its start in x and y (the 1.2 m box the late
+    return plan is built against; the shipped scenario's boxes are wider)."""
+    from planning.mission import Box
+
+    vehicles = []
+    for v in mission.vehicles:
+        if v.id == vid:
+            x, y = v.start[0], v.start[1]
+            box = Box(min=[x - half, y - half, v.home.lo[2]], max=[x + half, y + half,
+                                                                   v.home.hi[2]])
+            v = v.model_copy(update={"home": box})
+        vehicles.append(v)
+    return mission.model_copy(update={"vehicles": tuple(vehicles)})
+
+
 def test_forecast_flags_the_home_hold_missed_at_the_current_lag() -> None:
-    m = taskless(mission_on_ports(16600))
+    m = _with_narrow_home(taskless(mission_on_ports(16600)))
     plan = _late_return_plan(m)
     ref = plan.trajectories["uav2"]
     v = m.vehicle("uav2")
