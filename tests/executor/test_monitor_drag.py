@@ -4,34 +4,7 @@ corrected and its k is back within 10 % of its value before the gust afterwards.
 from __future__ import annotations
 
 import pytest
-
-from vehicles.drag import DragEstimator
-
-pytestmark = pytest.mark.skipif(not hasattr(DragEstimator, "freeze"),
-                                reason="DragEstimator.freeze/thaw not in this tree")
-
-
-def _free_block(n: int) -> int:
-    """A base port b with b..b+n free for UDP and TCP on 127.0.0.1 (asked of the OS)."""
-    import random
-    import socket
-
-    for _ in range(200):
-        base = random.randrange(20000, 30000 - n)
-        socks = []
-        try:
-            for port in range(base, base + n):
-                for kind in (socket.SOCK_DGRAM, socket.SOCK_STREAM):
-                    s = socket.socket(socket.AF_INET, kind)
-                    socks.append(s)
-                    s.bind(("127.0.0.1", port))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free block of ports")
+from ports import free_block
 
 
 @pytest.mark.slow
@@ -45,14 +18,16 @@ def test_a_gust_freezes_the_drag_estimate_during_the_recovery(tmp_path, turbine_
     faults = {vid: _faults(tmp_path, "gust", [
         f"{{at: {ARMING_TO_MISSION_NO_WANDER + t_gust:.2f}, kind: gust, "
         f"bearing_deg: {bearing:.1f}, magnitude: {GUST_MAGNITUDE}, duration: {duration}}}"])}
-    f = fly_monitored(plan, 2.0, tmp_path, _free_block(60), faults)
+    f = fly_monitored(plan, 2.0, tmp_path, free_block(60), faults)
     frozen = [e for e in f.log.events_of("drag_frozen") if e.vehicle == vid]
     thawed = [e for e in f.log.events_of("drag_thawed") if e.vehicle == vid]
     assert frozen, f"{vid}: no drag freeze (gust at t={t_gust:.2f} s)"
     k_before = frozen[0].fields["k"]
     assert frozen[0].t >= t_gust - 0.5
-    if thawed:
-        assert thawed[0].t > frozen[0].t
-        assert abs(thawed[0].fields["k"] - k_before) <= 0.1 * k_before
+    # back within 10 % of its value before once the recovery is over (the thaw)
+    assert thawed and thawed[0].t > frozen[0].t, f"{vid}: never thawed"
+    assert abs(thawed[0].fields["k"] - k_before) <= 0.1 * k_before
+    # and the disturbance did not drag it down afterwards (the failure: 1.0 -> 0.44 under
+    # this gust); after the thaw it adapts as in any flight, towards the airframe's drag
     k_end = f.flight.drag_estimates()[vid].k
-    assert abs(k_end - k_before) <= 0.1 * k_before, (k_before, k_end)
+    assert k_end >= 0.9 * k_before, (k_before, k_end)
