@@ -230,6 +230,9 @@ def spare_plan(turbine) -> Plan:
         "timing": turbine.timing.model_copy(update={"horizon": 20.0})})
     plan = plan_mission(m)
     assert plan.feasible, plan.stats.get("failing_specs")
+    from conftest import warm_solver_cache
+
+    warm_solver_cache(plan.mission)
     return plan
 
 
@@ -388,7 +391,8 @@ def test_link_cut_for_good_the_others_take_over(tmp_path, spare_plan):
     # its tasks left were reassigned, nothing was dropped, and the others flew them
     assert not f.log.events_of("tasks_dropped")
     reassigned = [e for e in f.log.events_of("replan") if e.fields["result"] == "reassigned"]
-    assert reassigned and {e.vehicle for e in reassigned} == set(m.vehicle_ids) - {vid}
+    # only the survivors whose tasks changed get a new trajectory
+    assert reassigned and {e.vehicle for e in reassigned} <= set(m.vehicle_ids) - {vid}
     done_by_lost = {t.side_id or t.task_id for t in f.analysis.tasks if t.vehicle == vid
                     and t.done and t.start is not None and t.start + t.required <= last_seen}
     route = route_units(plan.assignment[vid])
