@@ -1,6 +1,7 @@
-"""Removing signing end to end: ``executor keys provision`` then ``executor keys clear`` on a
-mock (a zero-key SETUP_SIGNING signed with the current key, as ArduPilot's GCS_Signing.cpp and
-PX4 v1.18+ take it), after which an unkeyed ground station talks to the vehicle."""
+"""Removing signing end to end: ``executor keys provision`` then ``executor keys clear`` on an
+ArduPilot mock (a zero-key SETUP_SIGNING signed with the current key, as ArduPilot's
+GCS_Signing.cpp takes it), after which an unkeyed ground station talks to the vehicle; a PX4
+mock (as PX4 main: no SETUP_SIGNING handler) is told apart as one that cannot sign."""
 
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ def executor(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
                           text=True, timeout=timeout)
 
 
-@pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
+@pytest.mark.parametrize("flavour", ["ardupilot"])
 def test_keys_clear_removes_signing_from_a_mock(tmp_path, flavour: str) -> None:
     key = tmp_path / "uav1.key"
     assert executor("keys", "new", str(key)).returncode == 0
@@ -39,3 +40,13 @@ def test_keys_clear_removes_signing_from_a_mock(tmp_path, flavour: str) -> None:
         # clearing again: nothing to clear
         r = executor("keys", "clear", "--connect", url, "--key", str(key), "--timeout", "10")
         assert r.returncode == 0 and "nothing to clear" in r.stdout, r.stdout + r.stderr
+
+
+def test_provisioning_a_px4_says_it_has_no_signing_support(tmp_path) -> None:
+    key = tmp_path / "uav1.key"
+    assert executor("keys", "new", str(key)).returncode == 0
+    with fleet(specs(1, "px4"), state_dir=tmp_path / "state") as f:
+        r = executor("keys", "provision", "--connect", f.urls[0], "--key", str(key),
+                     "--timeout", "20")
+    out = r.stdout + r.stderr
+    assert r.returncode != 0 and "no MAVLink signing support" in out, out
