@@ -9,29 +9,27 @@ import sys
 import textwrap
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import signal_guard
 
-from executor.flight.flight import Flight
+from executor.flight.interrupts import Interrupts
 
 TESTS = Path(__file__).resolve().parent
 
 
 def test_product_code_cannot_replace_the_run_s_handlers() -> None:
     before = signal.getsignal(signal.SIGTERM)
-    flight = Flight.__new__(Flight)  # only the signal plumbing is exercised
-
-    class _Opts:
-        install_signal_handlers = True
-
-    flight.options = _Opts()  # type: ignore[assignment]
-    old = flight._install_signals()
+    # only the signal plumbing of a flight is exercised
+    flight = SimpleNamespace(options=SimpleNamespace(install_signal_handlers=True))
+    interrupts = Interrupts(flight)  # type: ignore[arg-type]
+    old = interrupts.install()
     try:
         assert signal.getsignal(signal.SIGTERM) is before
         assert signal.getsignal(signal.SIGINT) is not None
         assert any(m.startswith("executor.flight") for m, _ in signal_guard.refused)
     finally:
-        flight._restore_signals(old)
+        Interrupts.restore(old)
     assert signal.getsignal(signal.SIGTERM) is before
 
 
@@ -39,15 +37,15 @@ def test_sigterm_to_pytest_ends_the_run_while_a_flight_holds_handlers(tmp_path: 
     """Regression: a SIGTERM delivered to pytest became an operator interrupt of the flight
     under test and pytest carried on to the next test."""
     (tmp_path / "test_victim.py").write_text(textwrap.dedent('''
-        import signal, time
-        from executor.flight.flight import Flight
+        import time
+        from types import SimpleNamespace
+        from executor.flight.interrupts import Interrupts
 
         def test_a_flight_is_running():
-            f = Flight.__new__(Flight)
-            f.interrupt = lambda: print("operator interrupt", flush=True)
-            class O: install_signal_handlers = True
-            f.options = O()
-            f._install_signals()
+            f = SimpleNamespace(options=SimpleNamespace(install_signal_handlers=True))
+            i = Interrupts(f)
+            i.interrupt = lambda level=None: print("operator interrupt", flush=True)
+            i.install()
             print("flying", flush=True)
             time.sleep(60)
 
