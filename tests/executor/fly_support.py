@@ -22,9 +22,11 @@ SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "wind_turbine.yam
 ARMING_TO_MISSION = 6.35
 #: the same with the estimator's hover wander off (--realism-off=wander): the averaged arrival
 #: gate passes sooner
-ARMING_TO_MISSION_NO_WANDER = 6.7  # 5.55 before the heading was planned from rest at the
-# first prescribed heading and the PX4 mock got SIH's yaw dynamics (the 10° arrival heading
-# gate passes later); 6.72–6.79 measured with the replanner ready during the takeoff
+ARMING_TO_MISSION_NO_WANDER = 5.55
+#: the same when the monitor prepares the replanner before the mission clock starts (its
+#: start condition: the fleet waits at the first samples until every vehicle's and every
+#: single loss's solvers are ready): 6.72–6.79 measured with the solver cache filled
+ARMING_TO_MISSION_MONITORED = 6.7
 
 
 def check_arming_offset(log, tolerance: float = 0.6, expected: float = ARMING_TO_MISSION) -> None:

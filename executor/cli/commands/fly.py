@@ -506,6 +506,11 @@ def fly(plan: Any, args: argparse.Namespace, urls: dict[str, str] | None = None,
     if not preflight_only and result.mission_started:
         with console.status("analysing the flight log…"):
             verdict = flight_verdict(log_path)
+    # a simulation that slipped is not a measurement: never exit 0 on it
+    note = verdict.analysis.slip_note() if verdict is not None and \
+        verdict.analysis is not None else None
+    if note:
+        extra = extra or "the simulation slipped"
     code = exit_code(result, verdict, preflight_only=preflight_only, dropped=dropped)
     if extra and code == EXIT_OK:
         code = EXIT_FAILED
@@ -515,11 +520,9 @@ def fly(plan: Any, args: argparse.Namespace, urls: dict[str, str] | None = None,
         if verdict is not None:
             style = {True: "green", False: "red", None: "yellow"}[verdict.satisfied]
             line = verdict.line
-            note = verdict.analysis.slip_note() if verdict.analysis is not None else None
             if note:
                 line += f" — {note}"
                 style = "red"
-                extra = extra or "the simulation slipped"
             if log_error:
                 line += f" — the flight log could not be written completely ({log_error})"
             console.print(f"[{style}]{line}[/]")
