@@ -53,6 +53,9 @@ class MonitorOptions:
     settle: float = 0.1  # s after a splice before the trigger is evaluated again
     hold_retry: float = 1.0  # s between replans of a holding drone
     prebuild: bool = True  # build the flight's solvers at attach; the clock waits for them
+    # with ``prebuild``: the mission clock waits for the solvers (the "replanner" start
+    # condition); False starts it regardless (solvers still built at attach, used once ready)
+    wait_for_solvers: bool = True
     worker: bool = True  # builds and solves in a worker process (planning.replan.worker)
     worker_nice: int = 0  # added to the worker's niceness
     # added again once the mission clock runs: the flight loop (and, in a dry run, the mocks)

@@ -54,7 +54,7 @@ class _Preparation:
                         "and losses are reported, never corrected", level="warning")
             return
         add = getattr(self.flight, "add_start_condition", None)
-        if opts.prebuild and add is not None:
+        if opts.prebuild and opts.wait_for_solvers and add is not None:
             add("replanner", self._ready_check)
         # not daemons: a thread still in native code (first-call imports, solver builds) when
         # the interpreter finalizes is unwound by force, which aborts the process (exit 134,

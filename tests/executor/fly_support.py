@@ -23,10 +23,13 @@ ARMING_TO_MISSION = 6.35
 #: the same with the estimator's hover wander off (--realism-off=wander): the averaged arrival
 #: gate passes sooner
 ARMING_TO_MISSION_NO_WANDER = 5.55
-#: the same when the monitor prepares the replanner before the mission clock starts (its
-#: start condition: the fleet waits at the first samples until every vehicle's and every
-#: single loss's solvers are ready): 6.72–6.79 measured with the solver cache filled
-ARMING_TO_MISSION_MONITORED = 6.7
+# (flights whose monitor makes the mission clock wait for the replanner start later, by as
+# long as the solvers take: tests that place faults on this clock fly with
+# MonitorOptions(wait_for_solvers=False))
+#: the built-in plan, wander off: its first samples face the first target, a turn from the
+#: takeoff heading the vehicle makes within its yaw limits before the 10° arrival gate passes
+#: (6.72–6.79 measured)
+ARMING_TO_MISSION_TURBINE_NO_WANDER = 6.7
 
 
 def check_arming_offset(log, tolerance: float = 0.6, expected: float = ARMING_TO_MISSION) -> None:

@@ -19,7 +19,12 @@ from typing import Any
 
 import numpy as np
 import pytest
-from fly_support import ARMING_TO_MISSION_MONITORED, check_arming_offset, fly_with_mocks
+from fly_support import (
+    ARMING_TO_MISSION_NO_WANDER,
+    ARMING_TO_MISSION_TURBINE_NO_WANDER,
+    check_arming_offset,
+    fly_with_mocks,
+)
 
 from executor.analysis.analysis import analyze_file
 from executor.bus.bus import Bus
@@ -303,7 +308,7 @@ def _status_rate(samples: list[tuple[float | None, float, int]], t0: float, t1: 
 
 def _check_offset(log) -> None:
     """The faults were placed with ARMING_TO_MISSION: check the flight kept to it."""
-    check_arming_offset(log, expected=ARMING_TO_MISSION_MONITORED)
+    check_arming_offset(log, expected=ARMING_TO_MISSION_NO_WANDER)
 
 
 def _safety_ok(analysis) -> None:
@@ -320,12 +325,15 @@ def test_gust_replans_that_drone_only_and_the_mission_holds(tmp_path, turbine_pl
     duration = 1.5
     vid, t_gust, bearing = pick_gust(plan, duration)
     faults = {vid: _faults(tmp_path, "gust", [
-        f"{{at: {ARMING_TO_MISSION_MONITORED + t_gust:.2f}, kind: gust, "
+        f"{{at: {ARMING_TO_MISSION_TURBINE_NO_WANDER + t_gust:.2f}, kind: gust, "
         f"bearing_deg: {bearing:.1f}, "
         f"magnitude: {GUST_MAGNITUDE}, duration: {duration}}}"])}
-    f = fly_monitored(plan, 2.0, tmp_path, 18000, faults)
+    # faults sit on the mock's arming clock: the mission clock must not wait for the solvers
+    # (they are still built at attach and ready long before the gust)
+    f = fly_monitored(plan, 2.0, tmp_path, 18000, faults,
+                      MonitorOptions(wait_for_solvers=False))
     assert f.result.stage == "done" and f.result.ok, (f.result.problems, f.result.lost)
-    _check_offset(f.log)
+    check_arming_offset(f.log, expected=ARMING_TO_MISSION_TURBINE_NO_WANDER)
     replans = f.log.events_of("replan")
     assert replans, f"no replan ({vid} gust at t={t_gust:.2f} s)"
     # exactly that drone replanned, because it was pushed beyond η
@@ -374,9 +382,9 @@ def test_link_cut_for_good_the_others_take_over(tmp_path, spare_plan):
     timeout = 1.5
     vid, t_cut = pick_cut(plan, timeout)
     faults = {vid: _faults(tmp_path, "cut", [
-        f"{{at: {ARMING_TO_MISSION_MONITORED + t_cut:.2f}, kind: link_cut, duration: forever}}"])}
+        f"{{at: {ARMING_TO_MISSION_NO_WANDER + t_cut:.2f}, kind: link_cut, duration: forever}}"])}
     f = fly_monitored(plan, 1.0, tmp_path, 18010, faults,
-                      MonitorOptions(lost_timeout=timeout))
+                      MonitorOptions(lost_timeout=timeout, wait_for_solvers=False))
     assert f.result.stage == "done" and f.result.lost == [vid], (f.result.problems,
                                                                   f.result.lost)
     _check_offset(f.log)
