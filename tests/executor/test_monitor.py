@@ -235,7 +235,7 @@ def spare_plan(turbine) -> Plan:
         "timing": turbine.timing.model_copy(update={"horizon": 20.0})})
     plan = plan_mission(m)
     assert plan.feasible, plan.stats.get("failing_specs")
-    from conftest import warm_solver_cache
+    from solver_cache import warm_solver_cache
 
     warm_solver_cache(plan.mission)
     return plan
