@@ -190,10 +190,12 @@ def fly_with_mocks(plan: Plan, speedup: float, tmp: Path, *, options=None,
     return result, flight, read_flight_log(tmp / "flight.mcap")
 
 
-def read_setpoint_log(path: Path) -> np.ndarray:
-    """Wall receive times (s) of the accepted setpoints in a mock's --setpoint-log."""
+def read_setpoint_log(path: Path, accepted_only: bool = True) -> np.ndarray:
+    """Wall receive times (s) of the accepted (or, ``accepted_only=False``, of all received)
+    setpoints in a mock's --setpoint-log."""
     rows = [line.split() for line in path.read_text().splitlines() if not line.startswith("#")]
-    return np.array([float(r[0]) for r in rows if len(r) >= 4 and r[3] == "1"])
+    return np.array([float(r[0]) for r in rows
+                     if len(r) >= 4 and (r[3] == "1" or not accepted_only)])
 
 
 def fly_watched(plan: Plan, speedup: float, tmp: Path, bus_port: int, *,

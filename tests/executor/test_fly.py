@@ -271,21 +271,27 @@ def test_takeover_is_noticed_the_others_continue_and_splice(tmp_path: Path) -> N
     assert "uav1" not in mission_ticks[-1].active
 
 
-def test_setpoint_stream_timing(tmp_path: Path) -> None:
-    """At speedup 1: one continuous stream whose mean period is within 1 % of Ts (absolute
-    deadlines: no drift). The jitter figures (p50/p99/max) are measured by bench/fly_bench.py,
-    not asserted here: on a shared 2-core machine they depend on the other processes."""
+def test_setpoint_stream_keeps_absolute_deadlines(tmp_path: Path) -> None:
+    """One continuous stream on the absolute grid w₀ + j·Ts/K: each vehicle's setpoints carry
+    consecutive streamer ticks j whose clock times are c₀ + j·Ts exactly (no drift), every tick
+    from a vehicle's first setpoint to its last was sent or counted skipped (never bunched), and
+    the mock received every one sent. The cadence's jitter (p50/p99/max against the wall clock)
+    depends on the other processes of a shared machine: bench/fly_bench.py measures it."""
     plan = out_and_back_plan(mission_on_ports(16260, "px4"))
-    result, _flight, _log = fly_with_mocks(plan, 1.0, tmp_path, setpoint_logs=True)
+    result, flight, log = fly_with_mocks(plan, 5.0, tmp_path, setpoint_logs=True)
     assert result.ok, result.problems
     ts = plan.mission.ts
+    skipped = flight.streamer.skipped
     for vid in plan.trajectories:
-        times = read_setpoint_log(tmp_path / f"setpoints-{vid}.txt")
-        dt = np.diff(times)
-        assert len(dt) > 13.0 / ts  # at least the whole mission
-        assert dt.max() < 0.5  # one continuous stream
-        mean = (times[-1] - times[0]) / len(dt)
-        assert abs(mean - ts) / ts < 0.01, (vid, mean)
+        v = log.vehicles[vid]
+        ticks, t = v.setpoint_tick, v.setpoint_t
+        assert len(ticks) > 13.0 / ts, vid  # at least the whole mission
+        assert np.all(np.diff(ticks) >= 1), vid  # each tick once, in order
+        assert int(np.sum(np.diff(ticks) - 1)) <= skipped, (vid, skipped)  # gaps = skipped
+        # the clock time of tick j is c0 + j·Ts: no drift over the flight
+        assert np.ptp(t - ticks * ts) < 1e-6, vid
+        received = read_setpoint_log(tmp_path / f"setpoints-{vid}.txt", accepted_only=False)
+        assert len(received) >= len(ticks), (vid, len(received), len(ticks))
 
 
 KILL_SCRIPT = textwrap.dedent("""

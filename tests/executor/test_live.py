@@ -231,7 +231,13 @@ def test_late_client_gets_the_scene_at_once(live_flight) -> None:
     assert live_flight["b_joined_mission_time"] >= 2.0
     scene = b.wait_for("/stlfleet/scene")
     trail = b.wait_for("/flight/scene")
-    assert scene.wall - b.connected_at < 5.0 and trail.wall - b.connected_at < 5.0
+    # at once: latched on subscription, not waiting for a later publication (ordering on the
+    # server's one send thread, so it holds however loaded the machine is)
+    with b._lock:
+        order = [m.topic for m in b.messages]
+    poses_before = order[:order.index("/stlfleet/scene")].count("/vehicles/uav1/pose")
+    assert poses_before <= 5, poses_before
+    assert order[:order.index("/flight/scene")].count("/vehicles/uav1/pose") <= 5
     assert "path/uav1" in {e.id for e in scene.data.entities}
     # the trail flown before it joined, not only what came after
     first = {e.id: e for e in trail.data.entities}
