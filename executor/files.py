@@ -171,23 +171,10 @@ def _size(n: float) -> str:
 
 @contextlib.contextmanager
 def atomic_output(path: str | os.PathLike[str], what: str = "output") -> Iterator[Path]:
-    """``with atomic_output(path) as tmp: write(tmp)``: write a temporary file in the same
-    folder, renamed over ``path`` only when the block succeeds; on any error (or Ctrl-C) the
-    temporary file is removed and ``path`` is untouched: nothing half-written. Checks
-    :func:`output_file` first."""
-    import tempfile
+    """``with atomic_output(path) as tmp: write(tmp)``: :func:`planning.files.atomic_path` (the
+    project's one atomic write: nothing half-written, on any error or Ctrl-C ``path`` is
+    untouched) after the checks of :func:`output_file`."""
+    from planning.files import atomic_path
 
-    target = output_file(path, what)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp",
-                               dir=target.parent if str(target.parent) else ".")
-    os.close(fd)
-    try:
-        yield Path(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    with atomic_path(output_file(path, what)) as tmp:
+        yield tmp
