@@ -22,6 +22,13 @@ from vehicles.state import VehicleState
 if TYPE_CHECKING:
     from executor.flight.flight import Flight
 
+#: arming commands sent when the autopilot answers MAV_RESULT_TEMPORARILY_REJECTED (a transient
+#: pre-arm condition), ARM_RETRY_PAUSE vehicle seconds apart: more than the second of continuous
+#: stream PX4 wants before it counts the offboard signal as back
+ARM_ATTEMPTS = 3
+ARM_RETRY_PAUSE = 1.5
+MAV_RESULT_TEMPORARILY_REJECTED = 1  # MAVLink common MAV_RESULT
+
 
 class Takeoff:
     """Offboard entry, arming, takeoff and transit of one flight."""
@@ -68,14 +75,27 @@ class Takeoff:
             if drv.state().armed:
                 return None
             self.arm_sent.add(vid)
-            try:
-                res: CommandResult | None = drv.arm()
-            except CommandError as exc:
-                if exc.result.result is not None:
-                    raise  # refused, with the autopilot's reason
-                # no ack at all (a lossy link): its heartbeat says whether it armed; if not,
-                # one more try
-                res = None if wait_state(f, vid, lambda s: s.armed, 1.0) else drv.arm()
+            for attempt in range(ARM_ATTEMPTS):
+                try:
+                    res: CommandResult | None = drv.arm()
+                    break
+                except CommandError as exc:
+                    if exc.result.result == MAV_RESULT_TEMPORARILY_REJECTED \
+                            and attempt + 1 < ARM_ATTEMPTS:
+                        # PX4 refuses arming "temporarily" while a pre-arm condition is
+                        # transient — "Offboard signal lost" after a gap in our stream (a
+                        # loaded ground station): the stream runs on, so try again once it
+                        # has been heard for a while
+                        f._event("arm_retry", f"{vid}: {exc}: trying again", level="warning",
+                                 vehicle=vid)
+                        time.sleep(ARM_RETRY_PAUSE / f.clock.speedup)
+                        continue
+                    if exc.result.result is not None:
+                        raise  # refused, with the autopilot's reason
+                    # no ack at all (a lossy link): its heartbeat says whether it armed; if
+                    # not, one more try
+                    res = None if wait_state(f, vid, lambda s: s.armed, 1.0) else drv.arm()
+                    break
             f.controlled.add(vid)
             return res
 
