@@ -74,9 +74,15 @@ def _safety(mission, vid: str, p: np.ndarray, k_s: int, others: dict[str, np.nda
             if k.split(".")[0] in ("ws", "obs", "dis")}
 
 
+#: wall budgets no loaded machine exhausts: these tests check what a replan returns, not how
+#: fast (the budgets and deadlines are tested with explicit deadlines below; the speed is
+#: measured by bench/replan_bench.py)
+UNHURRIED = {"single_budget": 60.0, "attrition_budget": 120.0, "milp_time_limit": 60.0}
+
+
 @pytest.fixture(scope="module")
 def replanner(turbine_plan) -> Replanner:
-    r = Replanner(turbine_plan.mission)
+    r = Replanner(turbine_plan.mission, ReplanSettings(**UNHURRIED))
     r.prepare(turbine_plan.mission.vehicle_ids)
     return r
 
@@ -145,7 +151,7 @@ def test_a_replan_that_would_endanger_another_drone_is_refused(turbine_plan):
     refs[other] = VehicleTrajectory(other, o.t, p, o.v, o.a, o.yaw)
     out = _outward(ref.p[k_s])
     state = DroneState(ref.p[k_s] + 1.3 * out, ref.v[k_s] + 0.4 * out, np.zeros(3), k_s * ts)
-    strict = Replanner(m, ReplanSettings(rest_of_mission=False))
+    strict = Replanner(m, ReplanSettings(rest_of_mission=False, **UNHURRIED))
     res = strict.replan(_request(plan, vid, k_s, state, refs))
     assert res.result == "hold" and not res.accepted
     # a rejoin the optimiser did find (converged, the final state met) was refused by the exact
@@ -174,7 +180,7 @@ def test_rest_of_mission_when_no_rejoin_is_tried(turbine_plan):
     ref = plan.trajectories[vid]
     out = _outward(ref.p[k_s])
     state = DroneState(ref.p[k_s] + 1.0 * out, ref.v[k_s], np.zeros(3), k_s * ts)
-    rp = Replanner(m, ReplanSettings(max_anchors=0))
+    rp = Replanner(m, ReplanSettings(max_anchors=0, **UNHURRIED))
     req = _request(plan, vid, k_s, state)
     res = rp.replan(req)
     assert res.result == "rest_of_mission" and res.accepted and res.rejoin_time is None
