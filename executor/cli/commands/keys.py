@@ -102,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
 
     from executor.cli.options import EXIT_BAD_INPUT, EXIT_OK
 
-    console = Console(highlight=False)
+    console = Console(highlight=False, soft_wrap=True)  # paths and fingerprints on one line each
     action = getattr(args, "keys_command", None)
     if action is None:
         return _error("give an action: new, fingerprint, provision, clear or bus")
