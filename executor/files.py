@@ -169,6 +169,24 @@ def _size(n: float) -> str:
     return f"{n:.1f} TiB"
 
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def mcap_input(path: str | os.PathLike[str], what: str = "flight log or plan") -> Path:
+    """``path`` as a readable regular file that starts with the MCAP magic (the check
+    ``executor analyze`` makes before it imports anything heavy); :class:`InputError` with one
+    line naming the file otherwise."""
+    p = input_file(path, what)
+    try:
+        with p.open("rb") as stream:
+            magic = stream.read(len(MCAP_MAGIC))
+    except OSError as exc:
+        raise InputError(f"{p}: {what}: cannot read ({exc.strerror or exc})") from None
+    if magic != MCAP_MAGIC:
+        raise InputError(f"{p}: not a {what} file (not MCAP)")
+    return p
+
+
 @contextlib.contextmanager
 def atomic_output(path: str | os.PathLike[str], what: str = "output") -> Iterator[Path]:
     """``with atomic_output(path) as tmp: write(tmp)``: :func:`planning.files.atomic_path` (the

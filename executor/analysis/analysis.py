@@ -636,17 +636,14 @@ def _link_summary(log: Any) -> list[LinkSummary]:
 def analyze_file(path: str | Path) -> Analysis:
     """Analyse a flight log or a plan file (``executor analyze``)."""
     from executor.errors import InputError
-    from executor.files import input_file
+    from executor.files import mcap_input
     from executor.log.flightlog import read_flight_log
     from planning.plan_io import PlanFileError, read_plan
 
     try:
-        path = input_file(path, "flight log or plan")
+        path = mcap_input(path, "flight log or plan")
     except InputError as exc:
         raise AnalysisError(str(exc)) from None
-    with path.open("rb") as stream:
-        if stream.read(8) != b"\x89MCAP0\r\n":
-            raise AnalysisError(f"{path}: not a flight log or plan file (not MCAP)")
     try:
         log = read_flight_log(path)
     except Exception as exc:  # noqa: BLE001 - any reader failure means "not a flight log"

@@ -40,8 +40,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from executor.analysis.analysis import AnalysisError, analyze_file
-    from executor.analysis.report import print_report, write_html, write_plots
     from executor.cli.options import (
         EXIT_BAD_INPUT,
         EXIT_FAILED,
@@ -66,6 +64,15 @@ def run(args: argparse.Namespace) -> int:
             check_output_file(args.html, "--html")
     except InputError as exc:
         return fail(str(exc))
+    from executor.files import mcap_input
+
+    try:  # the input, before the analysis and its plotting libraries are imported
+        mcap_input(args.file, "flight log or plan")
+    except InputError as exc:
+        return fail(str(exc))
+    from executor.analysis.analysis import AnalysisError, analyze_file
+    from executor.analysis.report import print_report, write_html, write_plots
+
     try:
         analysis = analyze_file(args.file)
     except AnalysisError as exc:
