@@ -7,6 +7,7 @@ import time
 
 import pytest
 from fake_vehicle import FakeVehicle, Reply
+from ports import free_block
 
 from vehicles.autopilots import PX4, ArduPilot, Commander, CommandError, autopilot_for
 from vehicles.autopilots.px4 import decode_custom_mode, encode_custom_mode
@@ -48,7 +49,7 @@ def _commander(port: int) -> tuple[MavLink, Commander]:
 
 
 def test_command_accepted() -> None:
-    port = 16110
+    port = free_block(41)
     with FakeVehicle(port) as fake:
         link, cmd = _commander(port)
         try:
@@ -61,7 +62,7 @@ def test_command_accepted() -> None:
 
 
 def test_refusal_is_reported_in_words() -> None:
-    port = 16112
+    port = free_block(41)
     replies = {mavlink.MAV_CMD_COMPONENT_ARM_DISARM: Reply(
         [mavlink.MAV_RESULT_DENIED], text="Arming denied: Battery too low")}
     with FakeVehicle(port, replies=replies):
@@ -77,7 +78,7 @@ def test_refusal_is_reported_in_words() -> None:
 
 
 def test_no_ack_retries_with_increasing_confirmation() -> None:
-    port = 16114
+    port = free_block(41)
     replies = {mavlink.MAV_CMD_NAV_LAND: Reply([None, None, mavlink.MAV_RESULT_ACCEPTED])}
     with FakeVehicle(port, replies=replies) as fake:
         link, cmd = _commander(port)
@@ -90,7 +91,7 @@ def test_no_ack_retries_with_increasing_confirmation() -> None:
 
 
 def test_no_ack_at_all() -> None:
-    port = 16116
+    port = free_block(41)
     replies = {mavlink.MAV_CMD_NAV_LAND: Reply([None])}
     with FakeVehicle(port, replies=replies):
         link, cmd = _commander(port)
@@ -102,7 +103,7 @@ def test_no_ack_at_all() -> None:
 
 
 def test_in_progress_then_accepted() -> None:
-    port = 16118
+    port = free_block(41)
     replies = {mavlink.MAV_CMD_NAV_TAKEOFF: Reply([mavlink.MAV_RESULT_IN_PROGRESS])}
     with FakeVehicle(port, replies=replies) as fake:
         link, cmd = _commander(port)
@@ -115,7 +116,7 @@ def test_in_progress_then_accepted() -> None:
 
 def test_px4_offboard_entry_waits_for_the_stream() -> None:
     """DO_SET_MODE(OFFBOARD) goes out only once setpoints have streamed for >= 1 s."""
-    port = 16120
+    port = free_block(41)
     with FakeVehicle(port) as fake:
         link, cmd = _commander(port)
         try:
@@ -129,7 +130,7 @@ def test_px4_offboard_entry_waits_for_the_stream() -> None:
 
 
 def test_ardupilot_enters_guided_at_once() -> None:
-    port = 16122
+    port = free_block(41)
     with FakeVehicle(port) as fake:
         link, cmd = _commander(port)
         slept: list[float] = []  # ArduPilot needs no setpoint stream first: no wait at all
@@ -142,7 +143,7 @@ def test_ardupilot_enters_guided_at_once() -> None:
 
 
 def test_temporarily_rejected_mode_is_retried() -> None:
-    port = 16124
+    port = free_block(41)
     replies = {mavlink.MAV_CMD_DO_SET_MODE: Reply(
         [mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_ACCEPTED])}
     with FakeVehicle(port, replies=replies) as fake:

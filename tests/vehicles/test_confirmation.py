@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import pytest
 from fake_vehicle import FakeVehicle, Reply
+from ports import free_block
 
 from vehicles.autopilots import CommandError
 from vehicles.autopilots.px4 import encode_custom_mode
@@ -24,7 +25,7 @@ def _driver(port: int, autopilot: str = "px4", name: str = "uav1") -> VehicleDri
 
 
 def test_lost_mode_ack_is_confirmed_by_the_heartbeat() -> None:
-    port = 16800
+    port = free_block(41)
     fake = FakeVehicle(port, replies={mavlink.MAV_CMD_DO_SET_MODE: Reply([None])})
 
     def on(msg) -> None:  # the vehicle switches, its ack is lost
@@ -44,7 +45,7 @@ def test_lost_mode_ack_is_confirmed_by_the_heartbeat() -> None:
 
 
 def test_lost_arm_ack_is_confirmed_by_the_armed_flag() -> None:
-    port = 16802
+    port = free_block(41)
     fake = FakeVehicle(port, replies={mavlink.MAV_CMD_COMPONENT_ARM_DISARM: Reply([None])})
 
     def on(msg) -> None:
@@ -65,7 +66,7 @@ def test_lost_arm_ack_is_confirmed_by_the_armed_flag() -> None:
 
 
 def test_a_command_with_no_effect_and_no_ack_fails_after_five_sends() -> None:
-    port = 16804
+    port = free_block(41)
     with FakeVehicle(port, replies={mavlink.MAV_CMD_DO_SET_MODE: Reply([None])}) as fake:
         drv = _driver(port)
         try:
@@ -81,7 +82,7 @@ def test_a_command_with_no_effect_and_no_ack_fails_after_five_sends() -> None:
 def test_a_resent_takeoff_refused_after_the_first_worked_is_accepted() -> None:
     """ArduPilot refuses NAV_TAKEOFF once it is climbing: the first ack lost, the re-sent one
     FAILED, the landed state TAKEOFF says the first one worked."""
-    port = 16806
+    port = free_block(41)
     fake = FakeVehicle(port, autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
                        replies={mavlink.MAV_CMD_NAV_TAKEOFF: Reply(
                            [None, mavlink.MAV_RESULT_FAILED], text="Takeoff failed")})
@@ -107,7 +108,7 @@ def test_a_resent_takeoff_refused_after_the_first_worked_is_accepted() -> None:
 
 
 def test_an_unkeyed_link_to_a_signing_vehicle_is_named() -> None:
-    port = 16808
+    port = free_block(41)
     with FakeVehicle(port, key=bytes(range(1, 33))):
         drv = _driver(port, name="uav7")
         try:

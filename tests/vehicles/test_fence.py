@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from fake_vehicle import FakeVehicle, Param, ardupilot_dialect
+from ports import free_block, free_port
 from test_params import AP_DEFAULTS, PX4_DEFAULTS, _copy
 
 from vehicles.driver import VehicleDriver
@@ -49,7 +50,7 @@ def _upload(fake: FakeVehicle, flavour: str, **kwargs):
 
 
 def test_px4_fence_upload_read_back_and_parameters() -> None:
-    with FakeVehicle(16500, params=_copy(PX4_DEFAULTS)) as fake:
+    with FakeVehicle(free_block(41), params=_copy(PX4_DEFAULTS)) as fake:
         report = _upload(fake, "px4")
         stored = fake.fence
         params = {k: p.value for k, p in fake.params.items()}
@@ -63,7 +64,7 @@ def test_px4_fence_upload_read_back_and_parameters() -> None:
 
 
 def test_ardupilot_fence_parameters() -> None:
-    with FakeVehicle(16502, params=_copy(AP_DEFAULTS), encoding="c_cast",
+    with FakeVehicle(free_block(41), params=_copy(AP_DEFAULTS), encoding="c_cast",
                      autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
                      dialect=ardupilot_dialect()) as fake:
         _upload(fake, "ardupilot", action="land")
@@ -73,26 +74,26 @@ def test_ardupilot_fence_parameters() -> None:
 
 
 def test_lost_item_requests_are_recovered() -> None:
-    with FakeVehicle(16504, params=_copy(PX4_DEFAULTS), fence_drop_requests=2) as fake:
+    with FakeVehicle(free_block(41), params=_copy(PX4_DEFAULTS), fence_drop_requests=2) as fake:
         _upload(fake, "px4")
         assert len(fake.fence) == 4 and all(m is not None for m in fake.fence)
 
 
 def test_refused_upload_is_named() -> None:
-    with FakeVehicle(16506, params=_copy(PX4_DEFAULTS),
+    with FakeVehicle(free_block(41), params=_copy(PX4_DEFAULTS),
                      fence_ack=mavlink.MAV_MISSION_NO_SPACE) as fake:
         with pytest.raises(FenceError, match="uav1: fence upload refused: MAV_MISSION_NO_SPACE"):
             _upload(fake, "px4")
 
 
 def test_read_back_difference_is_named() -> None:
-    with FakeVehicle(16508, params=_copy(PX4_DEFAULTS), fence_corrupt=True) as fake:
+    with FakeVehicle(free_block(41), params=_copy(PX4_DEFAULTS), fence_corrupt=True) as fake:
         with pytest.raises(FenceError, match="uav1: fence item 0 read back as vertex"):
             _upload(fake, "px4")
 
 
 def test_vehicle_that_does_not_answer_the_mission_protocol() -> None:
-    with FakeVehicle(16510, params=_copy(PX4_DEFAULTS), fence_drop_requests=100) as fake:
+    with FakeVehicle(free_block(41), params=_copy(PX4_DEFAULTS), fence_drop_requests=100) as fake:
         with pytest.raises(FenceError, match="no answer .the first item request. after 4"):
             _upload(fake, "px4")
 
@@ -100,7 +101,7 @@ def test_vehicle_that_does_not_answer_the_mission_protocol() -> None:
 def test_fence_parameter_out_of_range_is_named() -> None:
     params = _copy(PX4_DEFAULTS)
     params["GF_MAX_VER_DIST"] = Param(mavlink.MAV_PARAM_TYPE_REAL32, 0.0, 0.0, 5.0)
-    with FakeVehicle(16512, params=params) as fake:
+    with FakeVehicle(free_block(41), params=params) as fake:
         from vehicles.params import ParamError
 
         with pytest.raises(ParamError, match="GF_MAX_VER_DIST: set 12, the vehicle keeps 0"):
@@ -108,14 +109,14 @@ def test_fence_parameter_out_of_range_is_named() -> None:
 
 
 def test_unknown_action_is_refused() -> None:
-    with FakeVehicle(16514, params=_copy(PX4_DEFAULTS)) as fake:
+    with FakeVehicle(free_block(41), params=_copy(PX4_DEFAULTS)) as fake:
         with pytest.raises(FenceError, match="fence action 'explode'"):
             _upload(fake, "px4", action="explode")
 
 
 def test_driver_places_the_ceiling_above_its_own_home() -> None:
     """The ceiling is the workspace top measured above *this* vehicle's HOME_POSITION."""
-    drv = _driver(16516, "px4")
+    drv = _driver(free_port(), "px4")
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     home = enu_to_geodetic(ORIGIN, (5.0, 5.0, 2.0))
     msg = mav.home_position_encode(int(home.lat * 1e7), int(home.lon * 1e7),
@@ -123,7 +124,7 @@ def test_driver_places_the_ceiling_above_its_own_home() -> None:
     drv.tracker(mav.decode(bytearray(msg.pack(mav))), 0.0)
     spec = drv.workspace_fence(ORIGIN, WS_MIN, WS_MAX)
     assert spec.max_altitude == pytest.approx(10.0, abs=0.01)
-    empty = _driver(16517, "px4")
+    empty = _driver(free_port(), "px4")
     with pytest.raises(FenceError, match="uav1: no home position"):
         empty.workspace_fence(ORIGIN, WS_MIN, WS_MAX)
 
@@ -135,7 +136,7 @@ def test_download_leaves_late_acks_of_the_upload_behind() -> None:
     MAV_MISSION_ACCEPTED" before the fix)."""
     late = (mavlink.MAV_MISSION_ACCEPTED, mavlink.MAV_MISSION_ACCEPTED,
             mavlink.MAV_MISSION_ERROR, mavlink.MAV_MISSION_INVALID_SEQUENCE)
-    with FakeVehicle(16518, params=_copy(PX4_DEFAULTS), fence_late_acks=late) as fake:
+    with FakeVehicle(free_block(41), params=_copy(PX4_DEFAULTS), fence_late_acks=late) as fake:
         report = _upload(fake, "px4")
         assert report.vertices == 4 and fake.fence_late_acks == ()
 
@@ -144,7 +145,7 @@ def test_download_refusal_is_named() -> None:
     """A MISSION_REQUEST_LIST refused (ArduPilot: MAV_MISSION_UNSUPPORTED, a list it does not
     have) is still a refusal, said at once."""
     late = (mavlink.MAV_MISSION_UNSUPPORTED,)
-    with FakeVehicle(16520, params=_copy(PX4_DEFAULTS), fence_late_acks=late) as fake:
+    with FakeVehicle(free_block(41), params=_copy(PX4_DEFAULTS), fence_late_acks=late) as fake:
         with pytest.raises(FenceError, match="uav1: fence download refused: "
                                              "MAV_MISSION_UNSUPPORTED"):
             _upload(fake, "px4")
@@ -155,7 +156,7 @@ def test_upload_acknowledged_after_a_late_request_for_an_earlier_item() -> None:
     the request for item 2 reaches us after the request for item 3, just before the final
     ack. Every item went out at least once: the ack is taken ("acknowledged before all 4
     items were sent" before the fix)."""
-    with FakeVehicle(16522, params=_copy(PX4_DEFAULTS), fence_late_request=True) as fake:
+    with FakeVehicle(free_block(41), params=_copy(PX4_DEFAULTS), fence_late_request=True) as fake:
         report = _upload(fake, "px4")
         assert report.vertices == 4 and not fake.fence_late_request
         assert len(fake.fence) == 4

@@ -7,6 +7,7 @@ import time
 
 import pytest
 from fake_vehicle import FakeVehicle
+from ports import free_block, free_port
 
 from vehicles.link import LinkAddress, LinkError, MavLink, mavlink, parse_url
 
@@ -46,7 +47,7 @@ def test_parse_url_errors(url: str, words: str) -> None:
 
 
 def test_sysid_discovered_and_gcs_heartbeat() -> None:
-    port = 16100
+    port = free_block(41)
     with FakeVehicle(port, sysid=7) as fake:
         link = MavLink(f"udpin://127.0.0.1:{port}", clock=FastClock(10.0)).open()
         try:
@@ -62,7 +63,7 @@ def test_sysid_discovered_and_gcs_heartbeat() -> None:
 
 
 def test_given_sysid_ignores_others() -> None:
-    port = 16102
+    port = free_block(41)
     with FakeVehicle(port, sysid=3):
         link = MavLink(f"udpin://127.0.0.1:{port}", sysid=4).open()
         try:
@@ -73,7 +74,7 @@ def test_given_sysid_ignores_others() -> None:
 
 
 def test_loss_from_sequence_numbers_and_latency() -> None:
-    port = 16104
+    port = free_block(41)
     with FakeVehicle(port, heartbeat_hz=200.0, skip_every=5):
         link = MavLink(f"udpin://127.0.0.1:{port}", clock=FastClock(5.0)).open()
         try:
@@ -90,7 +91,7 @@ def test_loss_from_sequence_numbers_and_latency() -> None:
 
 
 def test_receiver_never_blocks_the_sender() -> None:
-    port = 16106
+    port = free_block(41)
     slow = threading.Event()
     with FakeVehicle(port, heartbeat_hz=50.0) as fake:
         link = MavLink(f"udpin://127.0.0.1:{port}").open()
@@ -171,11 +172,12 @@ def test_open_errors_are_one_line_link_errors() -> None:
     import socket as socket_mod
 
     holder = socket_mod.socket(socket_mod.AF_INET, socket_mod.SOCK_DGRAM)
-    holder.bind(("127.0.0.1", 16150))
+    held = free_port()
+    holder.bind(("127.0.0.1", held))
     try:
         with pytest.raises(LinkError, match="Address already in use") as err:
-            MavLink("udpin://127.0.0.1:16150").open()
-        assert "16150" in str(err.value) and "\n" not in str(err.value)
+            MavLink(f"udpin://127.0.0.1:{held}").open()
+        assert str(held) in str(err.value) and "\n" not in str(err.value)
     finally:
         holder.close()
     with pytest.raises(LinkError, match="cannot resolve host 'no-such-host.invalid'"):
@@ -185,9 +187,9 @@ def test_open_errors_are_one_line_link_errors() -> None:
     with pytest.raises(LinkError, match="pyserial|cannot open"):
         MavLink("serial:///dev/ttyNOPE0:57600").open()
     with pytest.raises(LinkError, match="cannot connect"):
-        MavLink("tcp://127.0.0.1:16151").open()  # nobody listens
+        MavLink(f"tcp://127.0.0.1:{free_port(socket_mod.SOCK_STREAM)}").open()  # nobody listens
     with pytest.raises(LinkError, match="cannot bind"):
-        MavLink("udpin://192.0.2.1:16152").open()  # not one of this machine's addresses
+        MavLink(f"udpin://192.0.2.1:{free_port()}").open()  # not one of this machine's addresses
 
 
 def test_tcp_links_both_ways() -> None:
@@ -198,9 +200,10 @@ def test_tcp_links_both_ways() -> None:
     vehicle = mavlink.MAVLink(None, srcSystem=4, srcComponent=1)
     hb = vehicle.heartbeat_encode(2, 3, 1, 0, 3).pack(vehicle)
     server = socket_mod.socket(socket_mod.AF_INET, socket_mod.SOCK_STREAM)
-    server.bind(("127.0.0.1", 16160))
+    server_port = free_port(socket_mod.SOCK_STREAM)
+    server.bind(("127.0.0.1", server_port))
     server.listen(1)
-    link = MavLink("tcp://127.0.0.1:16160").open()
+    link = MavLink(f"tcp://127.0.0.1:{server_port}").open()
     try:
         conn, _ = server.accept()
         conn.sendall(b"\x00junk" + hb[:5])  # junk, then a frame split over two writes
@@ -220,12 +223,13 @@ def test_tcp_links_both_ways() -> None:
     finally:
         link.close()
         server.close()
-    link = MavLink("tcpin://127.0.0.1:16161").open()
+    listen_port = free_port(socket_mod.SOCK_STREAM)
+    link = MavLink(f"tcpin://127.0.0.1:{listen_port}").open()
     try:
-        c1 = socket_mod.create_connection(("127.0.0.1", 16161))
+        c1 = socket_mod.create_connection(("127.0.0.1", listen_port))
         c1.sendall(hb)
         assert link.wait_heartbeat(3.0)
-        c2 = socket_mod.create_connection(("127.0.0.1", 16161))
+        c2 = socket_mod.create_connection(("127.0.0.1", listen_port))
         time.sleep(0.3)
         assert [e.kind for e in link.events()].count("extra_client") == 1
         c1.close()

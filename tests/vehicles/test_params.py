@@ -8,6 +8,7 @@ import struct
 
 import pytest
 from fake_vehicle import FakeVehicle, Param, ardupilot_dialect
+from ports import free_block
 
 from vehicles.driver import VehicleDriver
 from vehicles.frames import Geodetic
@@ -79,7 +80,7 @@ def test_encoding_from_capabilities() -> None:
 
 
 def test_px4_limits_bytewise_from_autopilot_version() -> None:
-    port = 16400
+    port = free_block(41)
     with FakeVehicle(port, params=_copy(PX4_DEFAULTS), encoding="bytewise",
                      capabilities=CAP_BYTEWISE | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2):
         drv = VehicleDriver("uav1", f"udpin://127.0.0.1:{port}", "px4", ORIGIN)
@@ -105,7 +106,7 @@ def test_px4_limits_bytewise_from_autopilot_version() -> None:
 
 
 def test_ardupilot_limits_c_cast_in_centimetres() -> None:
-    port = 16402
+    port = free_block(41)
     with FakeVehicle(port, params=_copy(AP_DEFAULTS), encoding="c_cast",
                      autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, dialect=ardupilot_dialect(),
                      capabilities=CAP_C_CAST):
@@ -130,7 +131,7 @@ def test_ardupilot_limits_c_cast_in_centimetres() -> None:
 
 
 def test_without_autopilot_version_the_flavour_decides() -> None:
-    port = 16404
+    port = free_block(41)
     with FakeVehicle(port, params=_copy(AP_DEFAULTS), encoding="c_cast",
                      autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, dialect=ardupilot_dialect()):
         drv = VehicleDriver("uav1", f"udpin://127.0.0.1:{port}", "ardupilot", ORIGIN)
@@ -143,7 +144,7 @@ def test_without_autopilot_version_the_flavour_decides() -> None:
 
 
 def test_lost_answers_are_requested_again() -> None:
-    port = 16406
+    port = free_block(41)
     with FakeVehicle(port, params=_copy(PX4_DEFAULTS), param_drop=4) as fake:
         link = MavLink(f"udpin://127.0.0.1:{port}").open()
         try:
@@ -158,7 +159,7 @@ def test_lost_answers_are_requested_again() -> None:
 
 
 def test_unknown_parameter_and_refused_value_are_named() -> None:
-    port = 16408
+    port = free_block(41)
     with FakeVehicle(port, params=_copy(PX4_DEFAULTS)):
         link = MavLink(f"udpin://127.0.0.1:{port}").open()
         try:

@@ -13,6 +13,7 @@ import time
 
 import pytest
 from fake_vehicle import FakeVehicle
+from ports import free_block
 
 from vehicles.driver import VehicleDriver
 from vehicles.frames import Geodetic
@@ -38,7 +39,7 @@ def _spoofer(port: int, gcs_port: int, sysid: int = 1) -> tuple[socket.socket, o
 
 
 def test_spoofed_telemetry_from_another_address_is_dropped_and_reported_once() -> None:
-    port = 16300
+    port = free_block(62)
     with FakeVehicle(port, heartbeat_hz=20.0, position_hz=20.0, position=(1.0, 2.0, -3.0)):
         events = []
         drv = VehicleDriver("uav1", f"udpin://127.0.0.1:{port}", "px4", ORIGIN,
@@ -77,7 +78,7 @@ def test_spoofed_telemetry_from_another_address_is_dropped_and_reported_once() -
 def test_nothing_is_accepted_from_an_unpinned_address_before_the_first_heartbeat() -> None:
     """With the system id given, a spoofer that speaks first cannot pin the link with
     telemetry; the first *heartbeat* pins it."""
-    port = 16302
+    port = free_block(61)
     link = MavLink(f"udpin://127.0.0.1:{port}", sysid=1).open()
     seen: list[str] = []
     link.add_listener(lambda m, t: seen.append(m.get_type()))
@@ -97,7 +98,7 @@ def test_nothing_is_accepted_from_an_unpinned_address_before_the_first_heartbeat
 
 
 def test_udpout_is_pinned_to_its_destination() -> None:
-    port = 16304
+    port = free_block(63)
     link = MavLink(f"udpout://127.0.0.1:{port}").open()
     try:
         assert link.pinned_address == f"127.0.0.1:{port}"
@@ -142,7 +143,7 @@ def test_a_flood_of_junk_does_not_starve_a_pinned_vehicle() -> None:
     """The attack of issue 11: 40 000 junk datagrams (~670 MB) in 3 s on the ground station's
     vehicle port while the vehicle streams. The vehicle must never look lost, and its
     telemetry must keep arriving."""
-    port = 16306
+    port = free_block(41)
     hub = LinkHub()
     with FakeVehicle(port, heartbeat_hz=10.0, position_hz=20.0):
         link = MavLink(f"udpin://127.0.0.1:{port}", hub=hub).open()
@@ -180,7 +181,7 @@ def test_a_flood_of_junk_does_not_starve_a_pinned_vehicle() -> None:
 def test_empty_and_junk_datagrams_before_the_pin_are_counted_not_raised(caplog) -> None:
     """Regression: a zero-length datagram made the receiver raise IndexError (logged with a
     traceback, the rest of that read batch lost)."""
-    port = 16308
+    port = free_block(61)
     link = MavLink(f"udpin://127.0.0.1:{port}").open()
     try:
         sock, _ = _spoofer(port + 60, port)

@@ -10,6 +10,7 @@ import time
 import numpy as np
 import pytest
 from fake_vehicle import FakeVehicle, ardupilot_dialect
+from ports import free_block, free_port
 
 from vehicles.driver import (
     TYPE_MASK_PVA_YAW,
@@ -30,7 +31,8 @@ def _decode(buf: bytes):
     return DECODER.decode(bytearray(buf))
 
 
-def _driver(url: str = "udpin://127.0.0.1:16600", **kw) -> VehicleDriver:
+def _driver(url: str | None = None, **kw) -> VehicleDriver:
+    url = url or f"udpin://127.0.0.1:{free_port()}"
     drv = VehicleDriver("uav1", url, "px4", ORIGIN, sysid=3, **kw)
     drv.link.open()
     return drv
@@ -48,7 +50,7 @@ def test_ten_columns_leave_the_yaw_rate_out() -> None:
 
 
 def test_eleven_columns_send_the_yaw_rate() -> None:
-    drv = _driver("udpin://127.0.0.1:16601")
+    drv = _driver()
     try:
         row = np.r_[np.arange(10.0), -0.75]
         msg = _decode(drv.encode_setpoint(1, row))
@@ -63,7 +65,7 @@ def test_eleven_columns_send_the_yaw_rate() -> None:
 
 
 def test_setpoints_are_signed_on_a_signed_link() -> None:
-    drv = _driver("udpin://127.0.0.1:16602", signing=SigningConfig(bytes(range(32))))
+    drv = _driver(signing=SigningConfig(bytes(range(32))))
     try:
         buf = drv.encode_setpoint(1, np.zeros(11))
     finally:
@@ -124,7 +126,7 @@ def test_tracker_keeps_the_decoded_ekf_report() -> None:
 
 
 def test_ardupilot_is_asked_for_ekf_status_report_not_estimator_status() -> None:
-    port = 16604
+    port = free_block(41)
     with FakeVehicle(port, heartbeat_hz=20.0, autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
                      dialect=ardupilot_dialect()) as fake:
         drv = VehicleDriver("uav1", f"udpin://127.0.0.1:{port}", "ardupilot", ORIGIN)
@@ -135,7 +137,7 @@ def test_ardupilot_is_asked_for_ekf_status_report_not_estimator_status() -> None
     asked = {int(m.param1) for _, m in fake.commands
              if m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL}
     assert 193 in asked and 230 not in asked  # EKF_STATUS_REPORT, not ESTIMATOR_STATUS
-    px4 = VehicleDriver("uav2", "udpin://127.0.0.1:16605", "px4", ORIGIN)
+    px4 = VehicleDriver("uav2", f"udpin://127.0.0.1:{free_port()}", "px4", ORIGIN)
     assert 230 in px4.autopilot.telemetry_rates(telemetry_rates(0.05))
 
 
@@ -144,7 +146,7 @@ def test_ardupilot_is_asked_for_ekf_status_report_not_estimator_status() -> None
 def test_loss_timeout_follows_the_granted_heartbeat_rate() -> None:
     """PX4 keeps HEARTBEAT at 1 Hz: a message-age criterion with a timeout of 2.5 heartbeat
     intervals; the vehicle is lost only when nothing at all arrives."""
-    port = 16606
+    port = free_block(41)
     with FakeVehicle(port, heartbeat_hz=1.0, position_hz=20.0):
         link = MavLink(f"udpin://127.0.0.1:{port}").open()
         try:
@@ -166,7 +168,7 @@ def test_loss_timeout_follows_the_granted_heartbeat_rate() -> None:
 
 
 def test_fast_heartbeats_keep_the_floor_and_silence_is_loss() -> None:
-    port = 16608
+    port = free_block(41)
     link = MavLink(f"udpin://127.0.0.1:{port}", min_loss_timeout=0.6).open()
     try:
         with FakeVehicle(port, heartbeat_hz=20.0):

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 from fake_vehicle import FakeVehicle, signing_now
+from ports import free_block
 
 from executor.cli.main import main as executor_main
 from vehicles.driver import VehicleDriver
@@ -151,7 +152,7 @@ def test_forged_future_timestamp_does_not_lock_out_the_stream() -> None:
 # ---- a signed link -----------------------------------------------------------------------------
 
 def test_signed_link_talks_to_a_signing_vehicle() -> None:
-    port = 16200
+    port = free_block(41)
     with FakeVehicle(port, key=KEY, heartbeat_hz=20.0) as fake:
         link = MavLink(f"udpin://127.0.0.1:{port}", signing=SigningConfig(KEY)).open()
         try:
@@ -174,7 +175,7 @@ def test_vehicle_with_an_old_signing_clock_catches_up() -> None:
     one): its first frames are a stale new stream; our heartbeat, sent to the address they
     came from, moves its clock up (the receiver adopts a newer verified timestamp) and the
     link then pins it."""
-    port = 16218
+    port = free_block(41)
     with FakeVehicle(port, key=KEY, heartbeat_hz=20.0, stale_clock_s=3600.0):
         link = MavLink(f"udpin://127.0.0.1:{port}", signing=SigningConfig(KEY)).open()
         try:
@@ -186,7 +187,7 @@ def test_vehicle_with_an_old_signing_clock_catches_up() -> None:
 
 
 def test_unsigned_vehicle_is_refused_once_per_source_and_named() -> None:
-    port = 16202
+    port = free_block(41)
     with FakeVehicle(port, heartbeat_hz=50.0, position_hz=20.0):
         events = []
         drv = VehicleDriver("uav1", f"udpin://127.0.0.1:{port}", "px4", ORIGIN,
@@ -199,16 +200,17 @@ def test_unsigned_vehicle_is_refused_once_per_source_and_named() -> None:
             state = drv.state()
         finally:
             drv.close()
-    assert "executor keys provision" in str(err.value) and "127.0.0.1:16242" in str(err.value)
+    assert ("executor keys provision" in str(err.value)
+            and f"127.0.0.1:{port + 40}" in str(err.value))
     assert h.unsigned_dropped >= 1 and h.received == 0 and not h.connected
     assert state.position_ned is None and state.mode == "UNKNOWN"
     unsigned = [ev for _, ev in events if ev.kind == "unsigned"]
-    assert len(unsigned) == 1 and unsigned[0].source == "127.0.0.1:16242"
+    assert len(unsigned) == 1 and unsigned[0].source == f"127.0.0.1:{port + 40}"
     assert unsigned[0].sysid == 1 and unsigned[0].is_attack
 
 
 def test_wrongly_signed_vehicle_is_refused() -> None:
-    port = 16204
+    port = free_block(41)
     with FakeVehicle(port, key=OTHER_KEY, heartbeat_hz=50.0):
         link = MavLink(f"udpin://127.0.0.1:{port}", name="uav2",
                        signing=SigningConfig(KEY)).open()
@@ -226,7 +228,7 @@ def test_unsigned_and_replayed_frames_at_the_vehicle_address_never_reach_the_sta
     """Spoofing that fakes the vehicle's own address (simulated by injecting datagrams as if
     they came from it): with signing, unsigned frames and replays of real signed frames are
     dropped; the vehicle's own signed telemetry keeps flowing."""
-    port = 16206
+    port = free_block(41)
     with FakeVehicle(port, key=KEY, heartbeat_hz=20.0, position_hz=20.0,
                      position=(1.0, 2.0, -3.0)):
         drv = VehicleDriver("uav1", f"udpin://127.0.0.1:{port}", "px4", ORIGIN,
@@ -261,7 +263,7 @@ def test_unsigned_and_replayed_frames_at_the_vehicle_address_never_reach_the_sta
 def test_signed_vehicle_may_move_to_a_new_address_after_silence() -> None:
     """With signing the pin follows a *verified* heartbeat from a new address once the old
     one fell silent (a vehicle that rebooted onto another port); without a key it never does."""
-    port = 16208
+    port = free_block(78)
     link = MavLink(f"udpin://127.0.0.1:{port}", signing=SigningConfig(KEY),
                    repin_after=0.5).open()
     try:
@@ -279,7 +281,7 @@ def test_signed_vehicle_may_move_to_a_new_address_after_silence() -> None:
 # ---- provisioning ------------------------------------------------------------------------------
 
 def test_provision_a_vehicle_then_it_signs() -> None:
-    port = 16210
+    port = free_block(41)
     with FakeVehicle(port, heartbeat_hz=20.0) as fake:
         result = provision(f"udpin://127.0.0.1:{port}", KEY, timeout=5.0)
         assert result.ok and result.sysid == 1 and not result.already, result.message
@@ -291,7 +293,7 @@ def test_provision_a_vehicle_then_it_signs() -> None:
 
 
 def test_provision_refuses_armed_and_other_keyed_vehicles() -> None:
-    port = 16212
+    port = free_block(42)
     with FakeVehicle(port, heartbeat_hz=20.0, base_mode=1 | 128) as fake:
         armed = provision(f"udpin://127.0.0.1:{port}", KEY, timeout=3.0)
         assert not armed.ok and "armed" in armed.message and fake.key is None
@@ -301,7 +303,7 @@ def test_provision_refuses_armed_and_other_keyed_vehicles() -> None:
 
 
 def test_provision_reports_a_vehicle_that_ignores_setup_signing() -> None:
-    port = 16214
+    port = free_block(41)
     with FakeVehicle(port, heartbeat_hz=20.0, accept_setup_signing=False):
         result = provision(f"udpin://127.0.0.1:{port}", KEY, timeout=1.5, attempts=2)
     assert not result.ok and "still sends unsigned" in result.message
@@ -327,7 +329,7 @@ def test_keys_new_and_fingerprint(tmp_path: Path, capsys: pytest.CaptureFixture[
 def test_keys_provision_exit_codes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     key = tmp_path / "k"
     write_key(key, KEY)
-    port = 16216
+    port = free_block(42)
     with FakeVehicle(port, heartbeat_hz=20.0) as fake:
         code = executor_main(["keys", "provision", "--connect", f"udpin://127.0.0.1:{port}",
                               "--key", str(key), "--timeout", "5"])
