@@ -1,6 +1,7 @@
 """The Zenoh status bus: message format, caches, pub/sub across processes and via a router.
 
-Networking is loopback only, on ports 17400-17409 (one per test, so tests never share a bus).
+Networking is loopback only, on ports from tests/ports.py (one per test, so tests never share a
+bus).
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ import math
 import os
 import queue
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -18,6 +20,7 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
+from ports import free_port
 
 from executor.bus.bus import (
     DEFAULT_ENDPOINT,
@@ -45,11 +48,6 @@ from executor.bus.messages import (
     decode,
 )
 from planning.trajectory import VehicleTrajectory
-
-PORT_PROCESS = 17400
-PORT_INPROC = 17401
-PORT_ROUTER = 17402
-PORT_RENDEZVOUS = 17403
 
 VEHICLES = ("d1", "d2", "d3")
 
@@ -296,7 +294,7 @@ print(json.dumps(out), flush=True)
 @pytest.mark.timeout(60)
 def test_separate_process_sees_every_vehicle_at_rate() -> None:
     """3 vehicles at 10 Hz for 2 s; a subscriber in another process gets all of them."""
-    endpoint = f"tcp/127.0.0.1:{PORT_PROCESS}"
+    endpoint = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
     rounds, period = 20, 0.1
     with Bus.open("fleettest", listen=[endpoint], connect=[]) as bus:
         proc = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, "fleettest", endpoint],
@@ -325,7 +323,7 @@ def test_separate_process_sees_every_vehicle_at_rate() -> None:
 
 @pytest.mark.timeout(60)
 def test_events_plans_and_bad_payloads_in_process() -> None:
-    endpoint = f"tcp/127.0.0.1:{PORT_INPROC}"
+    endpoint = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
     with Bus.open("inproc", listen=[endpoint], connect=[]) as pub, \
             Bus.open("inproc", connect=[endpoint], listen=[]) as sub:
         events: list[BusEvent] = []
@@ -369,7 +367,7 @@ def test_events_plans_and_bad_payloads_in_process() -> None:
 
 @pytest.mark.timeout(60)
 def test_default_open_meshes_through_the_rendezvous() -> None:
-    rendezvous = f"tcp/127.0.0.1:{PORT_RENDEZVOUS}"
+    rendezvous = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
     with Bus.open("auto", rendezvous=rendezvous) as host, \
             Bus.open("auto", rendezvous=rendezvous) as joiner, \
             Bus.open("*", connect=[rendezvous], mode="client") as watcher:
@@ -397,7 +395,7 @@ def _lines(stream) -> queue.Queue[str]:
 
 @pytest.fixture
 def router() -> Iterator[tuple[str, subprocess.Popen[str], queue.Queue[str]]]:
-    endpoint = f"tcp/127.0.0.1:{PORT_ROUTER}"
+    endpoint = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
     proc = subprocess.Popen([sys.executable, "-m", "executor", "bus", "--listen", endpoint],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env=_env())

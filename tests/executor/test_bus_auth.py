@@ -1,6 +1,6 @@
 """The authenticated bus (issue #11 §3-4): credentials, TLS with client certificates, ACL.
 
-Live tests run on loopback TLS, ports 17410-17419 (test_bus.py uses 17400-17409). Every
+Live tests run on loopback TLS, on ports from tests/ports.py (one per test). Every
 "nothing arrives" check is ordered behind a marker from a legitimate station that must arrive,
 and the ACL test has a negative control (the same attack with the ACL off gets through), so
 none of them can pass by being too early or by testing nothing.
@@ -16,6 +16,7 @@ import math
 import os
 import queue
 import signal
+import socket
 import stat
 import subprocess
 import sys
@@ -24,6 +25,7 @@ import time
 from pathlib import Path
 
 import pytest
+from ports import free_port
 
 from executor.bus.auth import (
     CA_CERT,
@@ -40,12 +42,6 @@ from executor.bus.auth import (
 from executor.bus.bus import Bus, BusError, key_expr, zenoh_config_dict
 from executor.bus.messages import VehicleStatus
 from executor.cli.options import InputError
-
-PORT_ROUTER = 17410
-PORT_PEER = 17411
-PORT_NOCERT = 17412
-PORT_CLI = 17413
-PORT_ACL_OFF = 17414
 
 
 def _status(vehicle: str, x: float, mode: str = "OFFBOARD") -> VehicleStatus:
@@ -202,7 +198,8 @@ def test_secure_config_is_tls_only_with_mtls_and_default_deny(creds: Path) -> No
     with pytest.raises(ValueError, match="tls/"):
         zenoh_config_dict("peer", ["tcp/127.0.0.1:0"], [], security=sec)
     with pytest.raises(ValueError, match="tls/"):
-        Bus.open("m", connect=["tcp/127.0.0.1:7447"], mode="client", security=sec)
+        Bus.open("m", connect=[f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"],
+                 mode="client", security=sec)
     assert bus_access_control(["s"], ["w"], enabled=False)["enabled"] is False
     # zenoh accepts the whole configuration
     import zenoh
@@ -265,7 +262,7 @@ def _forge_then_mark(forger: Bus | None, station: Bus, inboxes: list[_Inbox],
 def test_tls_router_stations_publish_clients_only_subscribe(creds: Path) -> None:
     """Through a TLS router: a station's statuses reach a client; a client certificate holder
     (allowed to join, not to publish) has its forged statuses dropped by the ACL."""
-    ep = f"tls/127.0.0.1:{PORT_ROUTER}"
+    ep = f"tls/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
     sec = {n: BusSecurity.from_directory(creds, n) for n in ("station", "gs2", "watch")}
     with Bus.open("acl", listen=[ep], mode="router", security=sec["station"]) as router, \
             Bus.open("acl", connect=[ep], mode="client", security=sec["gs2"]) as station, \
@@ -299,7 +296,7 @@ def test_tls_router_stations_publish_clients_only_subscribe(creds: Path) -> None
 @pytest.mark.timeout(120)
 def test_acl_is_what_stops_a_client_certificate_from_publishing(creds: Path) -> None:
     """Negative control of the test above: the same attack with the ACL off gets through."""
-    ep = f"tls/127.0.0.1:{PORT_ACL_OFF}"
+    ep = f"tls/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
     open_acl = {n: dataclasses.replace(BusSecurity.from_directory(creds, n), acl=False)
                 for n in ("station", "gs2", "watch")}
     with Bus.open("acl", listen=[ep], mode="router", security=open_acl["station"]), \
@@ -319,7 +316,7 @@ def test_acl_is_what_stops_a_client_certificate_from_publishing(creds: Path) -> 
 @pytest.mark.timeout(120)
 def test_secure_peer_rendezvous_drops_client_publications(creds: Path) -> None:
     """`executor fly` without --bus on the secure bus: a TLS peer rendezvous with the ACL."""
-    rendezvous = f"tls/127.0.0.1:{PORT_PEER}"
+    rendezvous = f"tls/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
     station = BusSecurity.from_directory(creds, "station")
     watch = BusSecurity.from_directory(creds, "watch")
     with Bus.open("peer", rendezvous=rendezvous, security=station) as fly, \
@@ -348,7 +345,8 @@ def test_secure_peer_rendezvous_drops_client_publications(creds: Path) -> None:
 def test_client_without_certificate_cannot_join_or_publish(creds: Path, other_ca: Path) -> None:
     import zenoh
 
-    ep = f"tls/127.0.0.1:{PORT_NOCERT}"
+    port = free_port(socket.SOCK_STREAM)
+    ep = f"tls/127.0.0.1:{port}"
     sec = BusSecurity.from_directory(creds, "station")
     base = {"scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
             "connect": {"endpoints": [ep]}}
@@ -369,7 +367,7 @@ def test_client_without_certificate_cannot_join_or_publish(creds: Path, other_ca
         # plain TCP to the TLS port
         with pytest.raises(zenoh.ZError):
             zenoh.open(config(mode="client", connect={"endpoints": [
-                f"tcp/127.0.0.1:{PORT_NOCERT}"]}))
+                f"tcp/127.0.0.1:{port}"]}))
         # a certificate of another fleet's CA (same names): refused as well
         other = BusSecurity.from_directory(other_ca, "station")
         with pytest.raises(BusError):
@@ -417,7 +415,8 @@ def test_secure_cli_bad_input_exits_2(creds: Path, tmp_path: Path,
     cases = [
         (["bus", "--bus-credentials", str(tmp_path / "none")], "--bus-credentials"),
         (["bus", "--bus-credentials", str(creds), "--bus-name", "watch"], "station"),
-        (["bus", "--bus-credentials", str(creds), "--listen", "tcp/127.0.0.1:7447"], "tls/"),
+        (["bus", "--bus-credentials", str(creds), "--listen",
+          f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"], "tls/"),
         (["watch", "--bus-name", "watch", "--once"], "--bus-credentials"),
         (["watch", "--bus-credentials", str(creds), "--bus", "tcp/127.0.0.1:1", "--once"],
          "tls/"),
@@ -434,7 +433,7 @@ def test_executor_bus_and_watch_with_credentials(creds: Path) -> None:
     """`executor bus --bus-credentials` routes; `executor watch --bus-credentials` (the
     `watch` certificate) sees a station's fleet with station/session; without credentials
     watch cannot join."""
-    ep = f"tls/127.0.0.1:{PORT_CLI}"
+    ep = f"tls/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
     proc = subprocess.Popen([sys.executable, "-m", "executor", "bus", "--listen", ep,
                              "--bus-credentials", str(creds)],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,

@@ -1,6 +1,6 @@
 """Bus payload limits, origin (station/session) and the own-session filter (issue #11 §2-4).
 
-Live tests use the unauthenticated loopback bus on ports 17420-17429.
+Live tests use the unauthenticated loopback bus on ports from tests/ports.py (one per test).
 """
 
 from __future__ import annotations
@@ -8,12 +8,14 @@ from __future__ import annotations
 import json
 import logging
 import math
+import socket
 import time
 from types import SimpleNamespace
 
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from ports import free_port
 
 from executor.bus.bus import (
     DEFAULT_ENDPOINT,
@@ -37,10 +39,6 @@ from executor.bus.messages import (
     decode,
     json_depth_exceeds,
 )
-
-PORT_BOMBS = 17420
-PORT_SESSIONS = 17421
-PORT_DEFAULT = 17422
 
 DEEP = b"[" * 200_000
 DEEP_OBJECT = b'{"schema":"stlfleet.status/1","vehicle":"d1","battery":' + b'{"a":' * 200_000
@@ -169,7 +167,7 @@ def test_fuzz_decoders_raise_only_bus_message_error(payload: bytes) -> None:
 @pytest.mark.timeout(120)
 def test_bombs_on_the_bus_are_dropped_counted_and_reported_once(
         caplog: pytest.LogCaptureFixture) -> None:
-    ep = f"tcp/127.0.0.1:{PORT_BOMBS}"
+    ep = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
     import zenoh
 
     bombs = {
@@ -261,7 +259,7 @@ def test_forged_status_from_another_session_is_ignored_by_the_filters() -> None:
     """The issue's attack: a status saying the vehicle is disarmed, 5 m off. The session
     filter ignores another session; the own filter also ignores a forger who copies the
     session id, and a replay of a genuine message."""
-    ep = f"tcp/127.0.0.1:{PORT_SESSIONS}"
+    ep = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
     with Bus.open("sess", listen=[ep], connect=[], station="gs1",
                   session_id="flight1") as ground, \
             Bus.open("sess", connect=[ep], listen=[], station="evil") as forger:
@@ -361,7 +359,7 @@ def test_loopback_default_needs_no_configuration() -> None:
     assert cfg["scouting"]["multicast"]["enabled"] is False and cfg["mode"] == "peer"
     assert cfg["transport"]["link"]["rx"]["max_message_size"] > MAX_PAYLOAD_BYTES["plan"]
     assert DEFAULT_ENDPOINT == "tcp/127.0.0.1:7447"
-    rendezvous = f"tcp/127.0.0.1:{PORT_DEFAULT}"
+    rendezvous = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
     with Bus.open("plain", rendezvous=rendezvous) as fly, \
             Bus.open("*", connect=[rendezvous], mode="client") as watch:
         assert not fly.secure and fly.station == default_station_id()
