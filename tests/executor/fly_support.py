@@ -1,4 +1,8 @@
-"""Helpers for the fly tests: simple plans within the limits, mocks on distinct ports."""
+"""Helpers for the fly tests: simple plans within the limits, mocks on distinct ports.
+
+Each test takes its base from tests/ports.py: ``free_block(70)`` spans the vehicles' ports
+base + i, the mocks' own base + 40 + i (dry_run.LOCAL_PORT_OFFSET), the test's bus at base + 50
+and a GCS at base + 60."""
 
 from __future__ import annotations
 

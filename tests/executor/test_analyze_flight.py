@@ -10,15 +10,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from ports import free_block
 
 from executor.analysis.analysis import analyze_file, flown_tracks
 from executor.cli.main import main
 from executor.log.flightlog import read_flight_log
 from planning.plan_io import write_plan
 from planning.specs import MissionSpec
-
-BASE_PORT = 16420
-
 
 # The mock's PX4 position estimate wanders 0.3-0.4 m (median) in hover, as real PX4's does
 # (issue 15), and the airframe follows it: with it on, the flown path is the plan plus a random
@@ -38,7 +36,8 @@ def flight_log(tmp_path_factory, turbine_plan) -> Path:
     estimator wander, drag feed-forward from k = 1 /s)."""
     tmp = tmp_path_factory.mktemp("flight")
     mission = turbine_plan.mission
-    vehicles = tuple(v.model_copy(update={"url": f"udpin://127.0.0.1:{BASE_PORT + i}"})
+    base = free_block(70)
+    vehicles = tuple(v.model_copy(update={"url": f"udpin://127.0.0.1:{base + i}"})
                      for i, v in enumerate(mission.vehicles))
     plan = dataclasses.replace(turbine_plan,
                                mission=mission.model_copy(update={"vehicles": vehicles}))

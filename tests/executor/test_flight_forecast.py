@@ -1,5 +1,5 @@
 """Replanning before a specification fails and splice times from a high quantile of the
-measured latencies (monitor side). Port 16600 is data only (no mocks)."""
+measured latencies (monitor side). Ports from tests/ports.py (only the slow flight binds them)."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import time
 import numpy as np
 import pytest
 from fly_support import fly_with_mocks, mission_on_ports, out_and_back, quintic, taskless
+from ports import free_block
 
 from executor.bus.bus import Bus
 from executor.monitor.monitor import MonitorOptions, attach
@@ -49,7 +50,7 @@ def _late_return_plan(mission) -> Plan:
 
 
 def test_best_lag_recovers_a_delay() -> None:
-    m = taskless(mission_on_ports(16600))
+    m = taskless(mission_on_ports(free_block(70)))
     ref = _late_return_plan(m).trajectories["uav2"]
     rng = np.random.default_rng(0)
     t = np.arange(7.5, 9.5, m.ts)
@@ -76,7 +77,7 @@ def _with_narrow_home(mission, vid: str = "uav2", half: float = 0.6):
 
 
 def test_forecast_flags_the_home_hold_missed_at_the_current_lag() -> None:
-    m = _with_narrow_home(taskless(mission_on_ports(16600)))
+    m = _with_narrow_home(taskless(mission_on_ports(free_block(70))))
     plan = _late_return_plan(m)
     ref = plan.trajectories["uav2"]
     v = m.vehicle("uav2")
@@ -98,7 +99,7 @@ def test_forecast_flags_the_home_hold_missed_at_the_current_lag() -> None:
 def test_forecast_of_a_dwell_cut_short() -> None:
     """A target the reference stays in for exactly its dwell + 0.3 s: at 0.5 s of lag the
     stay is still whole (just later), but a forecast that leaves early by a push is not."""
-    m = mission_on_ports(16600)
+    m = mission_on_ports(free_block(70))
     unit = task_units(m)["T2"]
     n_dwell = int(round(unit.duration / m.ts))
     inside = 0.5 * (unit.lo + unit.hi)
@@ -133,7 +134,7 @@ def test_a_drone_lagging_its_home_hold_is_replanned_before_it_fails(tmp_path) ->
     """400 ms of latency each way on uav2's link: it flies (and is seen) ~0.9 s behind its
     plan, within η the whole time, but would reach its home box after the home hold starts.
     The monitor replans it from a forecast, saying so in the event."""
-    base = 21100
+    base = free_block(70)
     mission = taskless(mission_on_ports(base))
     plan = _late_return_plan(mission)
     endpoint = f"tcp/127.0.0.1:{base + 50}"

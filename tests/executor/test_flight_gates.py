@@ -1,6 +1,6 @@
 """Gates that fit a hovering multirotor (issue 15 §4): the averaged transit gate (position and
 heading), its timeout naming the drone and how far, the settled home hold before LAND, and the
-preflight's home tolerance. Ports 20800–16599."""
+preflight's home tolerance. Ports from tests/ports.py."""
 
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ from fly_support import (
     mission_on_ports,
     out_and_back_plan,
 )
+from ports import free_block
 
 from executor.flight.flight import FlightOptions
 from executor.flight.gates import ArrivalGate, SettleGate, home_gap, wrap
@@ -106,7 +107,7 @@ pytestmark_slow = pytest.mark.slow
 def test_mission_starts_at_the_first_samples_heading_after_the_whole_transit(tmp_path) -> None:
     """The mocks boot facing north (ENU π/2); the plans start at yaw 0.3, 0.7, 1.1 rad. The
     mission clock starts only after the whole transit, with each heading within 10°."""
-    plan = out_and_back_plan(mission_on_ports(20800))
+    plan = out_and_back_plan(mission_on_ports(free_block(70)))
     result, flight, log = fly_with_mocks(plan, 5.0, tmp_path)
     assert result.ok, result.problems
     (transit,) = log.events_of("transit")
@@ -130,7 +131,7 @@ def test_transit_with_turbulence_completes(tmp_path) -> None:
     faults = tmp_path / "turbulence.yaml"
     faults.write_text("clock: boot\nevents:\n  - {at: 0, kind: wind, speed: 0.45, "
                       "bearing_deg: 45, turbulence: 0.3}\n")
-    plan = out_and_back_plan(mission_on_ports(20850))
+    plan = out_and_back_plan(mission_on_ports(free_block(70)))
     result, _flight, log = fly_with_mocks(plan, 5.0, tmp_path,
                                           extra={"*": ["--faults", str(faults)]})
     assert result.stage == "done" and not result.lost, result.problems
@@ -148,7 +149,7 @@ def test_transit_with_turbulence_completes(tmp_path) -> None:
 @pytestmark_slow
 def test_transit_timeout_names_the_drone_and_how_far_and_lands(tmp_path) -> None:
     opts = FlightOptions(arrive_tolerance=0.001, arrive_timeout=2.0)
-    plan = out_and_back_plan(mission_on_ports(20900))
+    plan = out_and_back_plan(mission_on_ports(free_block(70)))
     states: dict = {}
     result, _flight, log = fly_with_mocks(plan, 5.0, tmp_path, options=opts, probe=states)
     assert not result.ok and result.stage == "takeoff"
@@ -165,7 +166,7 @@ def test_transit_timeout_names_the_drone_and_how_far_and_lands(tmp_path) -> None
 def test_final_landing_waits_until_settled_in_the_home_box(tmp_path) -> None:
     """A push of 1.5 m at the very end of the mission: LAND waits until uav1 is back inside its
     home box (mean position), then lands it there."""
-    plan = out_and_back_plan(mission_on_ports(20950))
+    plan = out_and_back_plan(mission_on_ports(free_block(70)))
     # arming clock: mission time 0 is ARMING_TO_MISSION after arming; push 0.2 s before the end
     push = f"--push={ARMING_TO_MISSION + plan.mission.horizon - 0.2:.2f},0,-1.5,0"  # 1.5 m W
     states: dict = {}
@@ -193,7 +194,7 @@ def test_final_landing_waits_until_settled_in_the_home_box(tmp_path) -> None:
 
 @pytestmark_slow
 def test_preflight_tolerates_ground_drift_up_to_home_tolerance(tmp_path) -> None:
-    mission = mission_on_ports(21000)
+    mission = mission_on_ports(free_block(70))
     plan = out_and_back_plan(mission)
     box = mission.vehicle("uav2").home
     tol = float(getattr(mission.vehicle("uav2"), "home_tolerance", 0.5))

@@ -7,7 +7,7 @@ EXTENDED_SYS_STATE landed state) and reads the flight log: each vehicle the exec
 landed (or disarmed on the ground) and reported ``disarmed``, nothing was declared lost, no
 attrition or replan was started by the executor's own hold or land.
 
-Ports: mocks 20000–16499, ten per test; the test's bus at base + 50.
+Ports: a block per test from tests/ports.py: mocks at base + i, the test's bus at base + 50.
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ from fly_support import (
     out_and_back_plan,
     taskless,
 )
+from ports import free_block
 
 from executor.flight.flight import Flight, FlightOptions
 from executor.monitor.monitor import MonitorOptions
@@ -114,12 +115,13 @@ class InterruptAfterArming(Flight):
         self.interrupt()
 
 
-@pytest.mark.parametrize("phase, flight_class, base", [
-    ("connect", InterruptInConnect, 20000),
-    ("preflight", InterruptInPreflight, 20050),
+@pytest.mark.parametrize("phase, flight_class", [
+    ("connect", InterruptInConnect),
+    ("preflight", InterruptInPreflight),
 ])
-def test_interrupt_before_arming_arms_nothing(tmp_path, phase, flight_class, base) -> None:
-    result, _flight, log, _monitor, states = _fly(tmp_path, base, flight_class=flight_class)
+def test_interrupt_before_arming_arms_nothing(tmp_path, phase, flight_class) -> None:
+    result, _flight, log, _monitor, states = _fly(tmp_path, free_block(70),
+                                                  flight_class=flight_class)
     _check_down(result, _flight, log, states, armed=[])
     assert result.stage in ("connect", "preflight"), result.stage
     for vid, v in log.vehicles.items():
@@ -128,7 +130,7 @@ def test_interrupt_before_arming_arms_nothing(tmp_path, phase, flight_class, bas
 
 
 def test_interrupt_when_armed_on_the_ground_disarms(tmp_path) -> None:
-    result, flight, log, _monitor, states = _fly(tmp_path, 20100,
+    result, flight, log, _monitor, states = _fly(tmp_path, free_block(70),
                                                  flight_class=InterruptAfterArming)
     vids = flight.mission.vehicle_ids
     _check_down(result, flight, log, states, armed=vids)
@@ -157,7 +159,7 @@ def _height(flight, tick) -> float:
 
 def test_interrupt_during_ardupilot_takeoff_brakes_and_lands(tmp_path) -> None:
     setup = _interrupt_when(lambda f, t: f.phase == "takeoff" and _height(f, t) > 0.4)
-    result, flight, log, _m, states = _fly(tmp_path, 20150, autopilot="ardupilot",
+    result, flight, log, _m, states = _fly(tmp_path, free_block(70), autopilot="ardupilot",
                                            setup=setup)
     assert result.stage == "takeoff", result.stage
     _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids)
@@ -169,7 +171,7 @@ def test_interrupt_during_ardupilot_takeoff_brakes_and_lands(tmp_path) -> None:
 
 def test_interrupt_during_transit_holds_and_lands(tmp_path) -> None:
     setup = _interrupt_when(lambda f, t: f.phase == "transit" and _height(f, t) > 0.5)
-    result, flight, log, _m, states = _fly(tmp_path, 20200, setup=setup)
+    result, flight, log, _m, states = _fly(tmp_path, free_block(70), setup=setup)
     assert result.stage == "takeoff", result.stage
     _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids)
     t_int = log.events_of("interrupt")[0].t
@@ -178,16 +180,16 @@ def test_interrupt_during_transit_holds_and_lands(tmp_path) -> None:
     assert log.mission_start is None
 
 
-@pytest.mark.parametrize("autopilot, base, modes", [
-    ("px4", 20250, [PX4_LOITER, PX4_LAND]),
-    ("ardupilot", 20700, [[17.0, 0.0], [9.0, 0.0]]),  # BRAKE, LAND
+@pytest.mark.parametrize("autopilot, modes", [
+    ("px4", [PX4_LOITER, PX4_LAND]),
+    ("ardupilot", [[17.0, 0.0], [9.0, 0.0]]),  # BRAKE, LAND
 ])
-def test_interrupt_mid_mission_holds_lands_and_reports_heights(tmp_path, autopilot, base,
+def test_interrupt_mid_mission_holds_lands_and_reports_heights(tmp_path, autopilot,
                                                                modes) -> None:
     """The issue's case: the monitor watched the mission; the executor's own hold (PX4
     AUTO.LOITER, ArduPilot BRAKE) is not "out of offboard control"."""
     setup = _interrupt_when(lambda f, t: t.k is not None and t.k >= 60)  # t = 3 s
-    result, flight, log, monitor, states = _fly(tmp_path, base, setup=setup,
+    result, flight, log, monitor, states = _fly(tmp_path, free_block(70), setup=setup,
                                                 autopilot=autopilot)
     assert result.stage == "mission"
     _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids)
@@ -216,7 +218,8 @@ def test_no_task_is_served_after_the_interrupt(tmp_path, turbine_plan) -> None:
     and landing next to T3, was reported "T3 done at t=2.30 s" by the monitor while it came
     down. Tasks are served by the mission, not by the landing: nothing after the interrupt."""
     setup = _interrupt_when(lambda f, t: t.k is not None and t.k >= 6)
-    result, flight, log, monitor, states = _fly(tmp_path, 20610, setup=setup, plan=turbine_plan)
+    result, flight, log, monitor, states = _fly(tmp_path, free_block(70), setup=setup,
+                                                plan=turbine_plan)
     assert result.stage == "mission"
     _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids)
     t_int = log.events_of("interrupt")[0].t
@@ -247,9 +250,10 @@ def test_interrupt_during_a_replan_is_not_spliced(tmp_path) -> None:
 
         monitor.replanner.replan = replan
 
+    base = free_block(70)
     result, flight, log, monitor, states = _fly(
-        tmp_path, 20300, setup=setup, extra={"uav2": [push]},
-        mission=taskless(mission_on_ports(20300)))
+        tmp_path, base, setup=setup, extra={"uav2": [push]},
+        mission=taskless(mission_on_ports(base)))
     assert "t" in started, "no replan was triggered"
     _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids)
     assert [r.result for r in monitor.records] in ([], ["aborted"]), monitor.records
@@ -257,7 +261,7 @@ def test_interrupt_during_a_replan_is_not_spliced(tmp_path) -> None:
 
 def test_interrupt_during_the_final_landing_goes_on_landing(tmp_path) -> None:
     setup = _interrupt_when(lambda f, t: f.phase == "landing" and _height(f, t) < 0.8)
-    result, flight, log, _m, states = _fly(tmp_path, 20350, setup=setup)
+    result, flight, log, _m, states = _fly(tmp_path, free_block(70), setup=setup)
     _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids)
     t_int = log.events_of("interrupt")[0].t
     for vid in flight.mission.vehicle_ids:
@@ -276,7 +280,7 @@ def test_second_interrupt_before_the_hold_lands_without_holding(tmp_path) -> Non
                 flight.interrupt(2)
         flight.add_tick_callback(tick)
 
-    result, flight, log, _m, states = _fly(tmp_path, 20400, setup=setup)
+    result, flight, log, _m, states = _fly(tmp_path, free_block(70), setup=setup)
     _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids, level=2)
     t_int = log.events_of("interrupt")[0].t
     assert not log.events_of("hold")
@@ -298,7 +302,7 @@ def test_second_interrupt_during_the_hold_lands_now(tmp_path) -> None:
         flight.add_tick_callback(tick)
         flight.add_event_callback(event)
 
-    result, flight, log, _m, states = _fly(tmp_path, 20450, setup=setup, options=opts)
+    result, flight, log, _m, states = _fly(tmp_path, free_block(70), setup=setup, options=opts)
     _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids, level=2)
     t_hold = log.events_of("hold")[0].t
     t_land = log.events_of("land")[0].t
@@ -320,7 +324,7 @@ def test_third_interrupt_exits_naming_the_airborne_and_their_own_land_goes_on(tm
     def wait_for_their_landing() -> None:
         time.sleep(8.0 / SPEEDUP + 4.0 / SPEEDUP)  # 1 m at 0.7 m/s, then COM_DISARM_LAND
 
-    result, flight, log, _m, states = _fly(tmp_path, 20500, setup=setup,
+    result, flight, log, _m, states = _fly(tmp_path, free_block(70), setup=setup,
                                            before_probe=wait_for_their_landing)
     assert result.interrupted == 3
     assert sorted(result.airborne) == flight.mission.vehicle_ids
@@ -357,7 +361,8 @@ def _refusing(times: int | None):
 
 def test_a_vehicle_refusing_land_is_retried(tmp_path) -> None:
     opts = FlightOptions(land_retry=0.5)
-    result, flight, log, _m, states = _fly(tmp_path, 20550, setup=_refusing(2), options=opts)
+    result, flight, log, _m, states = _fly(tmp_path, free_block(70), setup=_refusing(2),
+                                           options=opts)
     _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids)
     retries = log.events_of("land_retry", "uav2")
     assert len(retries) == 2 and "LAND denied" in retries[0].text
@@ -366,7 +371,7 @@ def test_a_vehicle_refusing_land_is_retried(tmp_path) -> None:
 
 def test_a_vehicle_that_never_lands_is_reported_by_name(tmp_path) -> None:
     opts = FlightOptions(land_retry=0.5, land_timeout=10.0)
-    result, flight, log, _m, states = _fly(tmp_path, 20600, setup=_refusing(None),
+    result, flight, log, _m, states = _fly(tmp_path, free_block(70), setup=_refusing(None),
                                            options=opts)
     assert result.interrupted == 1
     assert result.airborne == ["uav2"]
@@ -381,12 +386,12 @@ def test_a_vehicle_that_never_lands_is_reported_by_name(tmp_path) -> None:
 # ---- the real signal path ---------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("signed, base", [(False, 20650), (True, 20660)])
-def test_ctrl_c_in_a_dry_run_lands_every_mock(tmp_path, signed, base) -> None:
+@pytest.mark.parametrize("signed", [False, True])
+def test_ctrl_c_in_a_dry_run_lands_every_mock(tmp_path, signed) -> None:
     """``executor dry-run`` in its own session, SIGINT to the whole process group (as a
     terminal's Ctrl-C) mid-mission: exit 130, every mock disarmed on the ground; unsigned and
     with every link signed (the mocks keyed too)."""
-    plan = out_and_back_plan(mission_on_ports(base))
+    plan = out_and_back_plan(mission_on_ports(free_block(70)))
     path = write_plan(plan, tmp_path / "plan.mcap")
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     key_args: list[str] = []
@@ -434,7 +439,7 @@ def test_a_signal_arriving_while_the_first_is_handled_counts_once_each() -> None
     terminal another) ran the handler again before the first returned: "operator interrupt 1"
     twice, and the second left the level at 1. Each signal now raises the level by one, one
     event per level, and the level acted on never goes down."""
-    plan = out_and_back_plan(taskless(mission_on_ports(20990)))
+    plan = out_and_back_plan(taskless(mission_on_ports(free_block(70))))
     flight = Flight(plan)
     seen: list[int] = []
     record = flight._event

@@ -4,7 +4,8 @@ are dropped without ``--gcs-control`` and obeyed with it (a pilot takeover the e
 alone); a datagram from another address claiming a vehicle is one warning event; a fleet meant
 to be signed is refused when a vehicle answers unsigned; the demo flies signed.
 
-Ports: mocks 21400-21599, ten per test; the test's bus at base + 50, its GCS at base + 60.
+Ports: a block per test from tests/ports.py: mocks at base + i, the test's bus at base + 50,
+its GCS at base + 60.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 import pytest
 from fly_support import fly_watched, mission_on_ports, out_and_back_plan, taskless
+from ports import free_block
 from pymavlink import mavutil
 
 from executor.cli.main import main
@@ -76,9 +78,9 @@ class Gcs:
         self.conn.close()
 
 
-@pytest.mark.parametrize("control, base", [(False, 21400), (True, 21410)])
-def test_a_gcs_sees_every_vehicle_and_commands_only_with_gcs_control(tmp_path, control,
-                                                                     base) -> None:
+@pytest.mark.parametrize("control", [False, True])
+def test_a_gcs_sees_every_vehicle_and_commands_only_with_gcs_control(tmp_path, control) -> None:
+    base = free_block(70)
     plan = out_and_back_plan(taskless(mission_on_ports(base)))
     gcs = Gcs(base + GCS_OFFSET)
     sent: dict[str, float] = {}
@@ -136,7 +138,7 @@ def test_a_gcs_sees_every_vehicle_and_commands_only_with_gcs_control(tmp_path, c
 
 def test_a_fleet_meant_to_be_signed_is_refused_when_a_vehicle_answers_unsigned(
         tmp_path) -> None:
-    base = 21420
+    base = free_block(70)
     key = tmp_path / "fleet.key"
     write_key(key)
     plan = out_and_back_plan(mission_on_ports(base))
@@ -162,7 +164,7 @@ def test_the_demo_flies_with_signing_on(tmp_path: Path, capsys) -> None:
     write_key(key)
     out = tmp_path / "demo"
     code = main(["demo", "--out", str(out), "--signing-key", str(key), "--speedup", "4",
-                 "--no-tui", "--no-gust", "--base-port", "21440"])
+                 "--no-tui", "--no-gust", "--base-port", str(free_block(70))])
     text = " ".join(capsys.readouterr().out.split())
     assert code == 0, text
     assert "signed" in text and "verdict: SATISFIED" in text

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fly_support import mission_on_ports, out_and_back, out_and_back_plan
+from ports import free_block
 
 from executor.cli.main import main
 from executor.flight.plan_gate import (
@@ -34,7 +35,7 @@ AP_PARAMS = {"WPNAV_SPEED": 500, "WPNAV_SPEED_UP": 250, "WPNAV_SPEED_DN": 150,
 
 @pytest.fixture
 def plan() -> Plan:
-    return out_and_back_plan(mission_on_ports(16500))
+    return out_and_back_plan(mission_on_ports(free_block(70)))
 
 
 def _with(plan: Plan, vid: str, **arrays) -> Plan:
@@ -249,7 +250,7 @@ def test_a_heading_across_pi_is_not_a_fast_turn(plan) -> None:
 def test_the_replanners_caps_come_from_the_vehicles_limits() -> None:
     """The monitor's path: the vehicle's limits -> plain numbers -> the replanner's caps, which
     bring a mission's relaxed limits within the autopilot's (per axis: horizontal / √2)."""
-    m = mission_on_ports(16510)
+    m = mission_on_ports(free_block(70))
     lim = ArduPilot().limits_from_parameters(
         {**AP_PARAMS, "WPNAV_SPEED": 200, "WPNAV_SPEED_DN": 150, "WPNAV_ACCEL_Z": 150})
     caps = replan_caps(lim)

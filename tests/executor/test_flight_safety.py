@@ -5,7 +5,7 @@ refused, lowered parameters lower the replanner's limits, the GCS-loss failsafe 
 flight and put back, a bad estimate is refused naming its flags, and a PX4 left in OFFBOARD by
 its last flight is put in Hold before it is armed again.
 
-Ports: mocks 21100-21399, ten per test; the test's bus at base + 50.
+Ports: a block per test from tests/ports.py: mocks at base + i, the test's bus at base + 50.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from fly_support import (
     start_mocks,
     taskless,
 )
+from ports import free_block
 
 from executor.flight.flight import Flight, FlightOptions
 from executor.log.flightlog import read_flight_log
@@ -40,15 +41,15 @@ def _set_mode_commands(v, params: list[float]) -> list[dict]:
             and c["params"][1:1 + len(params)] == params]
 
 
-@pytest.mark.parametrize("autopilot, base", [("px4", 21100), ("ardupilot", 21110)])
-def test_a_setpoint_outside_the_fence_is_stopped_by_the_vehicle(tmp_path, autopilot,
-                                                                base) -> None:
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_a_setpoint_outside_the_fence_is_stopped_by_the_vehicle(tmp_path, autopilot) -> None:
     """uav1 is sent 3 m north from t = 3 s, through the workspace's north face (y = 3.5 m):
     the fence uploaded at preflight stops it. PX4 (GF_ACTION 2): "Failsafe activated", Hold at
     its stopping point just beyond the fence (it overshoots and comes back, as PX4's position
     controller does); ArduPilot (FENCE_ACTION 4): refuses the targets outside the fence,
     "Polygon fence breached", BRAKE. Either way the executor releases it (its autopilot took
     it), and lands it at the end of the flight: nobody flies it."""
+    base = free_block(70)
     mission = taskless(mission_on_ports(base, autopilot))
     plan = out_and_back_plan(mission)
     ws = mission.world.workspace
@@ -113,7 +114,7 @@ def test_a_plan_faster_than_a_vehicles_own_parameters_is_refused(tmp_path) -> No
     """uav2's MPC_XY_VEL_MAX is lowered to 0.4 m/s; the plan moves it at 0.62 m/s: refused at
     preflight naming the vehicle, the parameter, its value and the plan's figure; bad input
     (exit 2); nothing armed."""
-    base = 21200
+    base = free_block(70)
     plan = out_and_back_plan(mission_on_ports(base))
     result, _flight, log, _m, states = fly_watched(
         plan, SPEEDUP, tmp_path, base + BUS_OFFSET,
@@ -131,7 +132,7 @@ def test_lowered_parameters_lower_the_replanners_limits(tmp_path) -> None:
     """uav1's MPC_XY_VEL_MAX 0.8 m/s and MPC_ACC_HOR_MAX 0.9 m/s²: the plan still fits, and
     the monitor's replanner never plans uav1 beyond them (per axis: 0.8/√2, 0.9/√2); uav2 is
     capped at its own (PX4 defaults: 12 m/s leaves the relaxed 2 m/s, 5 m/s² gives 5/√2)."""
-    base = 21210
+    base = free_block(70)
     plan = out_and_back_plan(mission_on_ports(base))
     result, flight, _log, monitor, _states = fly_watched(
         plan, SPEEDUP, tmp_path, base + BUS_OFFSET,
@@ -155,7 +156,7 @@ def test_the_gcs_loss_failsafe_is_set_for_the_flight_and_put_back(tmp_path) -> N
     """Where a vehicle has no ground-station-loss failsafe (PX4 NAV_DLL_ACT 0, ArduPilot
     FS_GCS_ENABLE 0: their defaults) the flight sets Land (3, 5) and puts 0 back afterwards;
     a vehicle with its own (uav3: NAV_DLL_ACT 2, Return) keeps it."""
-    base = 21220
+    base = free_block(70)
     mission = mission_on_ports(base, ["px4", "ardupilot", "px4"])
     plan = out_and_back_plan(mission)
     after: dict = {}
@@ -194,7 +195,7 @@ def test_the_gcs_loss_failsafe_is_set_for_the_flight_and_put_back(tmp_path) -> N
 def test_a_bad_estimate_is_refused_naming_the_flags(tmp_path) -> None:
     """ArduPilot's EKF_STATUS_REPORT (requested: ArduPilot refuses ESTIMATOR_STATUS) with a bad
     estimate: preflight refuses uav2 saying which flags; nothing is armed."""
-    base = 21230
+    base = free_block(70)
     plan = out_and_back_plan(mission_on_ports(base, "ardupilot"))
     result, _flight, log, _m, states = fly_watched(
         plan, SPEEDUP, tmp_path, base + BUS_OFFSET, extra={"uav2": ["--bad-estimate"]})
@@ -212,7 +213,7 @@ def test_a_px4_left_in_offboard_by_its_last_flight_holds_before_it_is_armed(tmp_
     """Real PX4 reports OFFBOARD again after the auto-disarm that ends an offboard flight. The
     next flight on the same vehicles commands Hold (AUTO.LOITER) first, then enters OFFBOARD
     with its stream running, then arms; both flights end disarmed on the ground."""
-    base = 21240
+    base = free_block(70)
     mission = mission_on_ports(base)
     # the first flight lands where its Ctrl-C found it (and the estimate drifts on the ground):
     # the second accepts that much, as an operator would write in the mission file

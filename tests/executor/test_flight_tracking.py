@@ -4,13 +4,14 @@ mock (its airframe has SIH's linear drag of 1 /s) the drag feed-forward removes 
 lag the cascade otherwise leaves (≈ 0.5 s). Also: the monitor ignores a bus status that
 contradicts the flight's own MAVLink telemetry (issue 11 §3).
 
-Ports: 21600-21699.
+Ports: from tests/ports.py.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import socket
 import types
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -18,6 +19,7 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np
 import pytest
 from fly_support import fly_watched, mission_on_ports, out_and_back_plan, taskless
+from ports import free_block, free_port
 from pymavlink.dialects.v20 import common as mavlink
 
 from executor.analysis.analysis import analyze_file
@@ -49,7 +51,7 @@ def test_setpoints_carry_the_plans_yaw_rate_to_the_autopilot() -> None:
     frame = LocalFrame.between(origin, origin)
     ned = frame.rows_to_vehicle(rows)
     assert np.allclose(ned[1:4, 10], -0.5)  # NED: clockwise positive
-    drv = VehicleDriver("d", "udpin://127.0.0.1:21600", "px4", origin, sysid=1)
+    drv = VehicleDriver("d", f"udpin://127.0.0.1:{free_port()}", "px4", origin, sysid=1)
     drv.open()
     try:
         buf = drv.encode_setpoint(1000, ned[2])
@@ -69,8 +71,9 @@ def test_drag_feedforward_removes_the_lag(tmp_path) -> None:
     airframe's 1 /s and the best-fit lag drops to what the attitude and thrust response leaves
     on this jerky profile (0.10 s measured; the demo plan's is within ±0.05 s): within 0.15 s."""
     lags: dict[str, list[float]] = {}
-    for case, base, options, k0 in (("off", 21610, FlightOptions(drag_feedforward=False), None),
-                                    ("on", 21620, FlightOptions(), 1.0)):
+    for case, options, k0 in (("off", FlightOptions(drag_feedforward=False), None),
+                              ("on", FlightOptions(), 1.0)):
+        base = free_block(70)
         mission = taskless(mission_on_ports(base))
         if k0 is not None:
             mission = mission.model_copy(update={"vehicles": tuple(
@@ -108,7 +111,7 @@ def test_the_monitor_ignores_a_status_that_contradicts_the_link(turbine) -> None
         v.id: VehicleTrajectory(v.id, np.array([0.0, 13.0]), np.zeros((2, 3)),
                                 np.zeros((2, 3)), np.zeros((2, 3)), np.zeros(2))
         for v in turbine.vehicles}, assignment={}, feasible=True)
-    bus = Bus.open(turbine.name, listen=["tcp/127.0.0.1:21690"])
+    bus = Bus.open(turbine.name, listen=[f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"])
     try:
         monitor = Monitor(flight, plan, bus, MonitorOptions(prebuild=False, replan=False))
 

@@ -1,6 +1,6 @@
 """``executor fly`` against sitl_mock on loopback: whole flights, refusals, failsafes, timing.
 
-Ports: 16200–16299, a block of ten per test. Speedups where they do not weaken the check
+Ports: a block per test from tests/ports.py. Speedups where they do not weaken the check
 (never for the stream-timing test).
 """
 
@@ -27,6 +27,7 @@ from fly_support import (
     read_setpoint_log,
     start_mocks,
 )
+from ports import free_block
 
 from executor.flight.flight import FlightOptions
 from executor.log.flightlog import read_flight_log
@@ -101,7 +102,7 @@ def _drag_records(path: Path) -> dict[str, list[dict]]:
 
 
 def test_px4_fleet_flies_the_plan(tmp_path: Path) -> None:
-    plan = out_and_back_plan(mission_on_ports(16200, "px4"))
+    plan = out_and_back_plan(mission_on_ports(free_block(70), "px4"))
     result, flight, log = fly_with_mocks(plan, 5.0, tmp_path, extra=NO_WANDER)
     _check_complete_flight(result, flight, log, plan)
     # the drag estimate of every vehicle is in the log (1 Hz), and it moved off its start
@@ -121,7 +122,7 @@ def test_px4_fleet_flies_the_plan(tmp_path: Path) -> None:
 
 
 def test_ardupilot_fleet_with_different_homes(tmp_path: Path) -> None:
-    mission = mission_on_ports(16210, "ardupilot")
+    mission = mission_on_ports(free_block(70), "ardupilot")
     plan = out_and_back_plan(mission)
     origin = mission.world.origin
     # homes away from the starts' ground projections, on different ground heights
@@ -146,7 +147,7 @@ def test_ardupilot_fleet_with_different_homes(tmp_path: Path) -> None:
 
 
 def test_refuses_a_vehicle_outside_its_home_box(tmp_path: Path) -> None:
-    mission = mission_on_ports(16220, "px4")
+    mission = mission_on_ports(free_block(70), "px4")
     plan = out_and_back_plan(mission)
     box = mission.vehicle("uav2").home
     # uav2 boots 0.8 m east of its home box (on the ground: the box's z range does not count)
@@ -162,7 +163,7 @@ def test_refuses_a_vehicle_outside_its_home_box(tmp_path: Path) -> None:
 
 
 def test_a_vehicle_refusing_to_arm_is_reported_and_nothing_takes_off(tmp_path: Path) -> None:
-    plan = out_and_back_plan(mission_on_ports(16230, "px4"))
+    plan = out_and_back_plan(mission_on_ports(free_block(70), "px4"))
     opts = FlightOptions(min_battery=0.0)  # let it reach arming; the autopilot refuses
     result, _flight, log = fly_with_mocks(plan, 5.0, tmp_path, options=opts,
                                           extra={"uav3": ["--battery-percent", "4"]})
@@ -179,7 +180,7 @@ def test_a_vehicle_refusing_to_arm_is_reported_and_nothing_takes_off(tmp_path: P
 
 
 def test_interrupt_holds_then_lands(tmp_path: Path) -> None:
-    plan = out_and_back_plan(mission_on_ports(16240, "px4"))
+    plan = out_and_back_plan(mission_on_ports(free_block(70), "px4"))
 
     def setup(flight) -> None:
         def tick(t) -> None:
@@ -209,7 +210,7 @@ def test_interrupt_holds_then_lands(tmp_path: Path) -> None:
 
 def test_takeover_is_noticed_the_others_continue_and_splice(tmp_path: Path) -> None:
     """uav1's pilot switches to Hold mid-mission; uav3 is re-routed by a splice."""
-    mission = mission_on_ports(16250, "px4")
+    mission = mission_on_ports(free_block(70), "px4")
     plan = out_and_back_plan(mission)
     ts = mission.ts
     sent: dict[str, float] = {}
@@ -277,7 +278,7 @@ def test_setpoint_stream_keeps_absolute_deadlines(tmp_path: Path) -> None:
     from a vehicle's first setpoint to its last was sent or counted skipped (never bunched), and
     the mock received every one sent. The cadence's jitter (p50/p99/max against the wall clock)
     depends on the other processes of a shared machine: bench/fly_bench.py measures it."""
-    plan = out_and_back_plan(mission_on_ports(16260, "px4"))
+    plan = out_and_back_plan(mission_on_ports(free_block(70), "px4"))
     result, flight, log = fly_with_mocks(plan, 5.0, tmp_path, setpoint_logs=True)
     assert result.ok, result.problems
     ts = plan.mission.ts
@@ -305,7 +306,7 @@ KILL_SCRIPT = textwrap.dedent("""
 
 
 def test_sigkill_mid_flight_log_readable_and_failsafe(tmp_path: Path) -> None:
-    port, k = 16270, 5.0
+    port, k = free_block(70), 5.0
     plan = out_and_back_plan(mission_on_ports(port, "px4"))
     log_path = tmp_path / "killed.mcap"
     fleet, _ = start_mocks(plan, k, tmp_path)
@@ -378,7 +379,7 @@ def test_sigkill_mid_flight_log_readable_and_failsafe(tmp_path: Path) -> None:
 
 def test_frames_of_mock_vehicles_match_their_homes(tmp_path: Path) -> None:
     """The origin each mock reports is its home: the frame offset is the home in ENU."""
-    mission = mission_on_ports(16280, "px4")
+    mission = mission_on_ports(free_block(70), "px4")
     plan = out_and_back_plan(mission)
     result, flight, _log = fly_with_mocks(plan, 5.0, tmp_path,
                                           options=FlightOptions(preflight_only=True))
@@ -391,7 +392,7 @@ def test_frames_of_mock_vehicles_match_their_homes(tmp_path: Path) -> None:
 
 def test_sigterm_holds_lands_and_closes_the_log(tmp_path: Path) -> None:
     """The real signal path: SIGTERM to the executor mid-mission."""
-    port, k = 16285, 5.0
+    port, k = free_block(70), 5.0
     plan = out_and_back_plan(mission_on_ports(port, "px4"))
     log_path = tmp_path / "term.mcap"
     fleet, _ = start_mocks(plan, k, tmp_path)

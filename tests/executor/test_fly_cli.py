@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 from fly_support import mission_on_ports, out_and_back_plan, taskless
+from ports import free_block
 
 from executor.cli.main import main
 from planning.plan_io import write_plan
@@ -15,7 +16,7 @@ from planning.plan_io import write_plan
 
 @pytest.fixture
 def plan_file(tmp_path: Path) -> Path:
-    return write_plan(out_and_back_plan(mission_on_ports(16295)), tmp_path / "plan.mcap")
+    return write_plan(out_and_back_plan(mission_on_ports(free_block(70))), tmp_path / "plan.mcap")
 
 
 def _err(capsys) -> str:
@@ -59,7 +60,7 @@ def test_dry_run_flies_the_plan_file_and_exits_0_when_satisfied(tmp_path: Path,
     specification (a mission without tasks, flown by hover plans) ends SATISFIED, exit 0 —
     unless the machine could not keep the mocks at x5: then the output says the simulation
     slipped and the exit code is 1 (the verdict is not a measurement)."""
-    plan = out_and_back_plan(taskless(mission_on_ports(16296)))
+    plan = out_and_back_plan(taskless(mission_on_ports(free_block(70))))
     path = write_plan(plan, tmp_path / "plan.mcap")
     log = tmp_path / "flight.mcap"
     code = main(["dry-run", str(path), "--speedup", "5", "--no-tui", "--log", str(log),
@@ -76,7 +77,7 @@ def test_dry_run_of_a_violated_flight_exits_1(tmp_path: Path, capsys) -> None:
     """The same hover plans on the wind-turbine mission serve almost none of its tasks (a
     start next to a target may count): the flight is flown and landed fine, but VIOLATES its
     specification: exit 1 (README, K6)."""
-    plan = out_and_back_plan(mission_on_ports(16296))
+    plan = out_and_back_plan(mission_on_ports(free_block(70)))
     path = write_plan(plan, tmp_path / "plan.mcap")
     log = tmp_path / "flight.mcap"
     code = main(["dry-run", str(path), "--speedup", "5", "--no-tui", "--log", str(log),
@@ -179,15 +180,16 @@ def test_bad_ipv6_url_in_connect(plan_file: Path, capsys) -> None:
 
 
 def test_a_port_in_use_is_bad_input(tmp_path: Path, capsys) -> None:
-    plan = out_and_back_plan(mission_on_ports(16700))
+    base = free_block(70)
+    plan = out_and_back_plan(mission_on_ports(base))
     path = write_plan(plan, tmp_path / "plan.mcap")
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 16701))
+        s.bind(("127.0.0.1", base + 1))
         code = main(["fly", str(path), "--no-tui", "--log", str(tmp_path / "f.mcap")])
     assert code == 2
     line = _err(capsys)
     assert line.startswith("executor fly: error: mission.vehicles[1].url: uav2: ") \
-        and "16701" in line and "in use" in line.lower(), line
+        and str(base + 1) in line and "in use" in line.lower(), line
 
 
 def test_an_unresolvable_host_is_bad_input(plan_file: Path, tmp_path: Path, capsys) -> None:
@@ -209,20 +211,21 @@ def test_an_address_that_cannot_be_is_refused_when_parsed(plan_file: Path, capsy
 
 
 def test_dry_run_base_port_in_use_is_bad_input(plan_file: Path, capsys) -> None:
+    base = free_block(70)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 16742))  # base + 40 + 2: the third mock's own port
-        assert main(["dry-run", str(plan_file), "--base-port", "16700"]) == 2
+        s.bind(("127.0.0.1", base + 42))  # base + 40 + 2: the third mock's own port
+        assert main(["dry-run", str(plan_file), "--base-port", str(base)]) == 2
     captured = capsys.readouterr()
     line = _err_of(captured)
-    assert line == "executor dry-run: error: --base-port 16700: port 16742 is in use on " \
-                   "127.0.0.1", line
+    assert line == f"executor dry-run: error: --base-port {base}: port {base + 42} is in use " \
+                   "on 127.0.0.1", line
     assert "starting" not in captured.out
 
 
 def test_mock_ports_for_tcp_missions_and_taken_ports() -> None:
     from executor.cli.commands.dry_run import choose_ports, mission_ports, mock_specs
 
-    m = mission_on_ports(16710, "ardupilot")
+    m = mission_on_ports(free_block(70), "ardupilot")
     vehicles = tuple(v.model_copy(update={"url": f"tcp://127.0.0.1:{5760 + 10 * i}"})
                      for i, v in enumerate(m.vehicles))
     plan = out_and_back_plan(m.model_copy(update={"vehicles": vehicles}))
@@ -236,7 +239,8 @@ def test_mock_ports_for_tcp_missions_and_taken_ports() -> None:
         ports, note = choose_ports(plan, None)
     assert note is not None and note.startswith("ports 14581 are in use: the mocks use")
     assert len(set(ports.values())) == 3 and 14541 not in ports.values()
-    assert choose_ports(plan, 16720) == ({"uav1": 16720, "uav2": 16721, "uav3": 16722}, None)
+    base = free_block(70)
+    assert choose_ports(plan, base) == ({"uav1": base, "uav2": base + 1, "uav3": base + 2}, None)
 
 
 @pytest.mark.slow
@@ -246,7 +250,7 @@ def test_dry_run_of_an_ardupilot_tcp_mission_on_taken_ports(tmp_path: Path, caps
     marked feasible with one warning (printed once, logged as an event)."""
     from executor.log.flightlog import read_flight_log
 
-    m = taskless(mission_on_ports(16730, "ardupilot"))
+    m = taskless(mission_on_ports(free_block(70), "ardupilot"))
     vehicles = tuple(v.model_copy(update={"url": f"tcp://127.0.0.1:{5760 + 10 * i}"})
                      for i, v in enumerate(m.vehicles))
     plan = out_and_back_plan(m.model_copy(update={"vehicles": vehicles}))

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fly_support import mission_on_ports, out_and_back_plan
+from ports import free_block
 
 from executor.log.flightlog import FlightLogWriter, read_flight_log
 from planning.trajectory import Plan
@@ -29,7 +30,7 @@ def _fill(w: FlightLogWriter, n: int, t0: float = 0.0) -> None:
 
 
 def test_complete_log_reads_back(tmp_path: Path) -> None:
-    plan = out_and_back_plan(mission_on_ports(16290))
+    plan = out_and_back_plan(mission_on_ports(free_block(70)))
     path = tmp_path / "f.mcap"
     with FlightLogWriter(path) as w:
         w.meta(mission="wind_turbine")
@@ -122,7 +123,7 @@ def test_write_error_is_one_event_and_close_never_raises(tmp_path: Path, caplog)
 def test_unwritable_log_is_refused_at_preflight(target: str, tmp_path: Path) -> None:
     """What is queued at preflight (meta, plan) is written and fsync'ed first: a log that
     cannot be written stops the takeoff with one line naming the file."""
-    plan = out_and_back_plan(mission_on_ports(16291))
+    plan = out_and_back_plan(mission_on_ports(free_block(70)))
     if target == "/dev/full":
         if not (os.path.exists("/dev/full") and stat.S_ISCHR(os.stat("/dev/full").st_mode)):
             pytest.skip("no /dev/full device here (the full-disk case covers the same path)")
@@ -142,7 +143,7 @@ def test_unwritable_log_is_refused_at_preflight(target: str, tmp_path: Path) -> 
 def test_free_space_check_gives_the_figures(tmp_path: Path, monkeypatch) -> None:
     from executor.log import flightlog, size
 
-    plan = out_and_back_plan(mission_on_ports(16292))
+    plan = out_and_back_plan(mission_on_ports(free_block(70)))
     estimate = flightlog.estimate_log_bytes(plan.mission)
     monkeypatch.setattr(size, "free_bytes", lambda path: int(1.5 * estimate.total))
     problem = flightlog.log_space_problem(tmp_path / "f.mcap", plan.mission)
@@ -162,7 +163,7 @@ def test_estimate_covers_a_measured_log(tmp_path: Path) -> None:
     from executor.log import flightlog
     from vehicles.driver import MSG, telemetry_rates
 
-    plan = out_and_back_plan(mission_on_ports(16293))
+    plan = out_and_back_plan(mission_on_ports(free_block(70)))
     mission = plan.mission
     estimate = flightlog.estimate_log_bytes(mission)
     path = tmp_path / "f.mcap"
@@ -197,7 +198,7 @@ def test_plan_channels_are_stamped_at_the_flights_start(tmp_path: Path) -> None:
     """Plan channels used to be written at log time 0: a log spanning 1970 to now."""
     from mcap.reader import make_reader
 
-    plan = out_and_back_plan(mission_on_ports(16294))
+    plan = out_and_back_plan(mission_on_ports(free_block(70)))
     path = tmp_path / "f.mcap"
     before = time.time_ns()
     with FlightLogWriter(path) as w:

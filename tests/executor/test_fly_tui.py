@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 
 from fly_support import mission_on_ports, out_and_back_plan
+from ports import free_block
 from rich.console import Console
 
 from executor.flight.flight import Flight, FlightEvent
@@ -12,7 +13,7 @@ from executor.live.tui import FlightView, PlainReporter, next_task
 
 
 def test_view_renders_without_vehicles_connected() -> None:
-    plan = out_and_back_plan(mission_on_ports(16297))
+    plan = out_and_back_plan(mission_on_ports(free_block(70)))
     flight = Flight(plan)
     try:
         out = io.StringIO()
@@ -30,7 +31,7 @@ def test_view_renders_without_vehicles_connected() -> None:
 
 
 def test_next_task_and_plain_reporter() -> None:
-    plan = out_and_back_plan(mission_on_ports(16298))
+    plan = out_and_back_plan(mission_on_ports(free_block(70)))
     assert next_task(plan, "uav1", 3.0).startswith("out")
     assert next_task(plan, "uav1", 8.0) == "home"
     out = io.StringIO()

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import pytest
 from fly_support import fly_with_mocks, mission_on_ports
+from ports import free_block
 
 from executor.analysis.analysis import analyze_file
 from executor.cli.options import InputError
@@ -27,7 +28,6 @@ from executor.live import add_live_arguments, attach, attach_from_args, foxglove
 from executor.live.layout import LAYOUT_PATH, layout_topics
 from executor.live.server import FoxgloveServer
 
-BASE_PORT = 16860
 PROTO = {
     "foxglove.SceneUpdate": ("foxglove_schemas_protobuf.SceneUpdate_pb2", "SceneUpdate"),
     "foxglove.PoseInFrame": ("foxglove_schemas_protobuf.PoseInFrame_pb2", "PoseInFrame"),
@@ -156,7 +156,7 @@ def live_flight(tmp_path_factory, turbine_plan):
     """The wind-turbine plan flown by three mock PX4s (x2) with the live view on: client A
     connected from the start, client B joining two seconds into the mission."""
     tmp = tmp_path_factory.mktemp("live")
-    mission = mission_on_ports(BASE_PORT)
+    mission = mission_on_ports(free_block(70))
     plan = dataclasses.replace(turbine_plan, mission=turbine_plan.mission.model_copy(
         update={"vehicles": mission.vehicles}))
     got: dict[str, Any] = {}

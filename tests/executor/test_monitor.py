@@ -1,10 +1,10 @@
 """The monitor against sitl_mock with injected faults: gust → replan, link cut → attrition,
 packet loss; plus its task tracking and options without MAVLink.
 
-Ports: mocks 18000–18099 (ten per test), the test's bus at base + 50. The disturbances are placed
-from the plan itself (which drone, when, which way), so the tests do not depend on the details of
-the optimiser's current plan; their times are converted to the mocks' arming clock with
-ARMING_TO_MISSION (PX4 mock: arm, climb 1 m, settle at the first sample).
+Ports: a block per test from tests/ports.py: mocks at base + i, the test's bus at base + 50.
+The disturbances are placed from the plan itself (which drone, when, which way), so the tests
+do not depend on the details of the optimiser's current plan; their times are converted to the
+mocks' arming clock with ARMING_TO_MISSION (PX4 mock: arm, climb 1 m, settle at the first sample).
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from fly_support import (
     check_arming_offset,
     fly_with_mocks,
 )
+from ports import free_block
 
 from executor.analysis.analysis import analyze_file
 from executor.bus.bus import Bus
@@ -330,7 +331,7 @@ def test_gust_replans_that_drone_only_and_the_mission_holds(tmp_path, turbine_pl
         f"magnitude: {GUST_MAGNITUDE}, duration: {duration}}}"])}
     # faults sit on the mock's arming clock: the mission clock must not wait for the solvers
     # (they are still built at attach and ready long before the gust)
-    f = fly_monitored(plan, 2.0, tmp_path, 18000, faults,
+    f = fly_monitored(plan, 2.0, tmp_path, free_block(70), faults,
                       MonitorOptions(wait_for_solvers=False))
     assert f.result.stage == "done" and f.result.ok, (f.result.problems, f.result.lost)
     check_arming_offset(f.log, expected=ARMING_TO_MISSION_TURBINE_NO_WANDER)
@@ -383,7 +384,7 @@ def test_link_cut_for_good_the_others_take_over(tmp_path, spare_plan):
     vid, t_cut = pick_cut(plan, timeout)
     faults = {vid: _faults(tmp_path, "cut", [
         f"{{at: {ARMING_TO_MISSION_NO_WANDER + t_cut:.2f}, kind: link_cut, duration: forever}}"])}
-    f = fly_monitored(plan, 1.0, tmp_path, 18010, faults,
+    f = fly_monitored(plan, 1.0, tmp_path, free_block(70), faults,
                       MonitorOptions(lost_timeout=timeout, wait_for_solvers=False))
     assert f.result.stage == "done" and f.result.lost == [vid], (f.result.problems,
                                                                   f.result.lost)
@@ -423,7 +424,7 @@ def test_twenty_percent_packet_loss_on_every_link(tmp_path, turbine_plan):
     path = tmp_path / "loss.yaml"
     path.write_text("clock: boot\nevents:\n  - {at: 0, kind: packet_loss, percent: 20, "
                     "direction: both}\n")
-    f = fly_monitored(plan, 2.0, tmp_path, 18020, dict.fromkeys(m.vehicle_ids, str(path)),
+    f = fly_monitored(plan, 2.0, tmp_path, free_block(70), dict.fromkeys(m.vehicle_ids, str(path)),
                       flight_options=FlightOptions(max_loss=0.35))
     assert f.result.stage == "done" and f.result.ok, (f.result.problems, f.result.lost)
     assert not f.log.events_of("vehicle_lost")
