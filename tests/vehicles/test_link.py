@@ -79,8 +79,14 @@ def test_loss_from_sequence_numbers_and_latency() -> None:
         link = MavLink(f"udpin://127.0.0.1:{port}", clock=FastClock(5.0)).open()
         try:
             assert link.wait_heartbeat(10.0)
-            time.sleep(1.0)
-            h = link.health()
+            # enough messages for the loss figure, read while the stream is fresh (a loaded
+            # machine may pause this process: wait for both, never a fixed second)
+            deadline = time.monotonic() + 30.0
+            while True:
+                h = link.health()
+                if (h.received > 100 and h.heartbeat_age < 0.5) or time.monotonic() > deadline:
+                    break
+                time.sleep(0.02)
         finally:
             link.close()
     assert h.received > 100
