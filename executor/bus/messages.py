@@ -273,7 +273,7 @@ def _where(loc: tuple[Any, ...]) -> str:
 
 # fields a constructor needs but a message may leave out (read as unknown / default)
 _STATUS_OPTIONAL = {"t_mission": None, "mode": None, "armed": None}
-_PLAN_OPTIONAL = {"reason": None}
+_PLAN_OPTIONAL = {"reason": None, "splice_from": None, "mission_digest": None}
 
 
 def _validate(cls: type, data: Mapping[str, Any], schema: str,
@@ -589,6 +589,12 @@ class TrajectoryMessage(_Message):
     seq: Integer = 0
     station: Text = ""
     session: Text = ""
+    #: to an onboard agent: fly these samples from this mission time on (a splice); ``None``:
+    #: the whole trajectory (the initial plan)
+    splice_from: Number = None
+    #: to an onboard agent: :func:`executor.agent.protocol.mission_digest` of the mission the
+    #: trajectory was planned for (an agent refuses a plan for another mission file)
+    mission_digest: OptText = None
 
     def __post_init__(self) -> None:
         k = len(self.t)
@@ -631,6 +637,8 @@ class TrajectoryMessage(_Message):
             "v": rows("v", self.v),
             "a": rows("a", self.a),
             "yaw": flat("yaw", self.yaw),
+            "splice_from": _out_float(self.splice_from),
+            "mission_digest": self.mission_digest,
         }
 
     @classmethod
@@ -660,6 +668,65 @@ class TrajectoryMessage(_Message):
         from planning.trajectory import VehicleTrajectory
 
         return VehicleTrajectory(self.vehicle, self.t, self.p, self.v, self.a, self.yaw)
+
+
+# --------------------------------------------------------------------------- onboard agents
+# carried as the ``data`` of events (kinds below) between a ground station and its onboard
+# agents (``executor agent``, docs/agents.md), validated like the messages themselves
+
+GROUND_HEARTBEAT = "ground_heartbeat"
+PLAN_ACK = "plan_ack"
+
+
+@dataclass
+class GroundHeartbeat:
+    """``data`` of a ``ground_heartbeat`` event on ``stlfleet/<mission>/fleet.all/events``,
+    sent by the ground station a few times a second: ``sent_wall`` [s, Unix] when it was
+    sent (the agent's clock skew is its receive time minus this), ``mission_start_wall`` [s,
+    Unix] the wall time of mission time 0 (``None`` until the fleet is ready), ``speedup`` K
+    (mission seconds per wall second), ``plan_versions`` the plan version each vehicle is
+    meant to fly, ``boot`` a random id per ground-station process (a new one: the station
+    was restarted)."""
+
+    sent_wall: _typed(_in_finite, float)
+    speedup: _typed(_in_finite, float) = 1.0
+    mission_start_wall: Number = None
+    plan_versions: Data = field(default_factory=dict)
+    boot: Text = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"sent_wall": float(self.sent_wall), "speedup": float(self.speedup),
+                "mission_start_wall": _out_float(self.mission_start_wall),
+                "plan_versions": {str(k): int(v) for k, v in self.plan_versions.items()},
+                "boot": self.boot}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> GroundHeartbeat:
+        hb = _validate(cls, data, f"{EVENT_SCHEMA} {GROUND_HEARTBEAT}")
+        if not hb.speedup > 0:
+            raise BusMessageError(f"{EVENT_SCHEMA} {GROUND_HEARTBEAT}: field 'speedup': "
+                                  "must be positive")
+        return hb
+
+
+@dataclass
+class PlanAck:
+    """``data`` of a ``plan_ack`` event on ``stlfleet/<mission>/<vehicle>/events``: the agent
+    of ``vehicle`` took (``accepted``) or refused plan ``plan_version`` (``reason``), to fly
+    from mission time ``from_k``·Ts on (``None``: not flown)."""
+
+    plan_version: Integer
+    accepted: Flag
+    reason: Text = ""
+    from_k: _typed(lambda v: None if v is None else _in_int(v), int | None) = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"plan_version": int(self.plan_version), "accepted": bool(self.accepted),
+                "reason": self.reason, "from_k": self.from_k}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> PlanAck:
+        return _validate(cls, data, f"{EVENT_SCHEMA} {PLAN_ACK}")
 
 
 BusMessage = VehicleStatus | BusEvent | TrajectoryMessage

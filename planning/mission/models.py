@@ -531,6 +531,15 @@ class Safety(_Model):
                                      default=1.0)
     replan_threshold: PositiveFloat = _doc("tracking error η that triggers a replan", "m",
                                            default=1.0)
+    on_ground_link_loss: Literal["finish", "hold", "land"] = _doc(
+        "what an onboard agent (``executor agent``) does when no plan heartbeat has come from "
+        "its ground station for ``ground_link_timeout``: ``finish`` flies its trajectory to "
+        "the end and lands in its home box, ``hold`` holds where it is (landing there when the "
+        "trajectory's time is over), ``land`` lands at once; a returning ground station takes "
+        "it back (``finish``, ``hold``)", default="finish")
+    ground_link_timeout: PositiveFloat = _doc(
+        "vehicle seconds without a plan heartbeat after which an onboard agent applies "
+        "``on_ground_link_loss``", "s", default=2.0)
 
 
 class PlannerSettings(_Model):

@@ -406,6 +406,15 @@ def run(args: argparse.Namespace) -> int:
                             "measurement; fly again at a lower --speedup")
         return "; ".join(problems) or None
 
+    if getattr(args, "agents", False):
+        from executor.agent.station import dry_run_agents
+
+        try:
+            return dry_run_agents(plan, args, specs, fleet, log_path=log_path,
+                                  plan_path=args.plan)
+        finally:
+            fleet.stop()
+            mock_logs.cleanup()
     try:
         return fly(plan, args, urls, log_path=log_path, warnings=warnings,
                    url_source="mock port", after=after, signing=signing)

@@ -170,6 +170,14 @@ def add_flight_arguments(p: argparse.ArgumentParser) -> None:
                            "that takes a vehicle away from the executor is a pilot takeover "
                            "(the executor stops flying it)")
     add_monitor_arguments(p)
+    agents = p.add_argument_group("onboard agents (docs/agents.md)")
+    agents.add_argument("--agents", action="store_true",
+                        help="the vehicles' onboard agents (executor agent) fly: send them "
+                             "their trajectories and splices over the bus, stream nothing; "
+                             "--bus is then the agents' rendezvous")
+    agents.add_argument("--session", metavar="ID",
+                        help="with --agents: the session id the agents were started with "
+                             "(default a fresh one)")
 
 
 def add_monitor_arguments(parser: argparse.ArgumentParser) -> None:
@@ -560,6 +568,14 @@ def run(args: argparse.Namespace) -> int:
         signing, _paths = signing_from_args(args.signing_key, plan, args.plan)
         check_monitor_options(args)
         log_path = resolve_log_path(args.log, plan)
+        if getattr(args, "agents", False):
+            from executor.agent.station import fly_agents
+            from executor.bus.auth import bus_security_from_args
+            from executor.bus.names import new_session_id
+
+            return fly_agents(plan, args, log_path=log_path,
+                              session=args.session or new_session_id(), endpoint=args.bus,
+                              security=bus_security_from_args(args))
         return fly(plan, args, urls, preflight_only=args.dry_run, log_path=log_path,
                    warnings=warnings, signing=signing)
     except GateRefused as exc:
