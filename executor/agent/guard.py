@@ -217,6 +217,7 @@ class Guard:
         """Thread: watch the ground station's heartbeats; act on a loss (module docstring)."""
         a = self.a
         timeout = float(a.mission.safety.ground_link_timeout)
+        self._link_since = time.monotonic()  # the flight starts now: a silence counts from here
         while not a.stopping:
             time.sleep(0.02)
             last = a.heartbeat_wall if math.isfinite(a.heartbeat_wall) else self._link_since

@@ -127,6 +127,8 @@ def run(args: argparse.Namespace) -> int:
         console.print(f"[red]agent {args.vehicle}: no plan from the ground station[/]")
         return 1
     on_ground = agent._on_ground()
+    for problem in result.problems:
+        console.print(f"[red]agent {args.vehicle}: {problem}[/]")
     console.print(f"agent {args.vehicle}: {result.stage}, "
                   + ("disarmed on the ground" if on_ground else "NOT confirmed on the ground")
                   + f"; log {log_path}")
