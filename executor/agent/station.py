@@ -147,7 +147,12 @@ def dry_run_agents(plan: Any, args: argparse.Namespace, specs: list[Any], fleet:
             console.print(f"[{'green' if s.safe else 'bold red'}]mock end state: "
                           f"{s.describe()}[/]")
         bad = [vid for vid, s in states.items() if not s.safe]
-        return f"mocks not disarmed on the ground: {', '.join(bad)}" if bad else None
+        problems = [f"mocks not disarmed on the ground: {', '.join(bad)}"] if bad else []
+        slipped = slipped_agents(agent_specs)
+        if slipped:
+            problems.append(f"the simulation slipped ({'; '.join(slipped)}): the verdict is "
+                            "not a measurement; fly again at a lower --speedup")
+        return "; ".join(problems) or None
 
     agents.start()
     console.print("started agents: " + ", ".join(f"{s.vehicle} ({s.autopilot})"
@@ -162,3 +167,18 @@ def dry_run_agents(plan: Any, args: argparse.Namespace, specs: list[Any], fleet:
 def agent_log_path(log_path: Path, vehicle: str) -> Path:
     """``flight.mcap`` → ``flight-agent-<vehicle>.mcap``."""
     return log_path.with_name(f"{log_path.stem}-agent-{vehicle}{log_path.suffix}")
+
+
+def slipped_agents(specs: list[Any]) -> list[str]:
+    """The agents whose own log says their simulator slipped behind its speed-up (the mock's
+    SIM_SLIP STATUSTEXT, in the agent's MAVLink log): ``"uav2: …"`` each."""
+    from executor.analysis.analysis import AnalysisError, analyze_file
+
+    out = []
+    for spec in specs:
+        try:
+            a = analyze_file(spec.log)
+        except (AnalysisError, OSError, ValueError):
+            continue
+        out += [f"{vid}: {text}" for vid, text in sorted(a.slipped.items())]
+    return out
