@@ -87,10 +87,11 @@ def rejoin_trajectory(vehicle: str, at: np.ndarray, yaw: float, plan: VehicleTra
                       t_s: float, vmax: float, amax: float, ts: float) -> VehicleTrajectory:
     """From rest at ``at`` (heading ``yaw``) at ``t_s`` along a straight line back onto
     ``plan``: to p*(t_r), t_r = t_s + T the line's own duration (found by fixed-point
-    iteration, three rounds), then the plan's samples after t_r."""
+    iteration, which converges while ``vmax`` exceeds the plan's speed; ten rounds), then the
+    plan's samples after t_r."""
     t_r = t_s
     line = np.zeros((1, ROW))
-    for _ in range(3):
+    for _ in range(10):
         goal = sample_rows(plan, np.array([t_r]))[0]
         line = line_rows(np.asarray(at, float), goal[0:3], yaw, float(goal[9]), vmax, amax, ts)
         t_r = t_s + (len(line) - 1) * ts
