@@ -230,9 +230,11 @@ class Agent:
             self._stop.wait(max(0.0, delay))
 
     def _skew_loop(self) -> None:
+        logged = math.nan
         while not self._stop.wait(self.options.skew_period / self.options.speedup):
             summary = self.skew.summary()
-            if summary is not None:
+            if summary is not None and self.heartbeat_wall != logged:  # new heartbeats only
+                logged = self.heartbeat_wall
                 self.event("clock_skew", f"{self.vid}: clock skew against the ground station "
                            f"{1e3 * summary['min_s']:+.1f} ms (min), "
                            f"{1e3 * summary['median_s']:+.1f} ms (median)", **summary)

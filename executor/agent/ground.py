@@ -206,6 +206,9 @@ class GroundStation:
         with self._lock:
             self.statuses[st.vehicle] = st
             self.status_count += 1
+            if st.plan_version > self.version:  # a restarted station: go on counting
+                self.version = st.plan_version
+                self.versions[st.vehicle] = st.plan_version
         if st.t_mission is not None and not math.isfinite(self.mission_offset) and \
                 st.wall_time is not None:
             # a restarted station: mission time 0 from the agent's sample
@@ -357,10 +360,13 @@ class GroundStation:
     def _fly(self, result: FlightResult) -> None:
         o = self.options
         t_start = time.monotonic()
+        def adopted() -> bool:  # the agents fly a mission already: take it over
+            return self.mission_start_wall is not None
+
         if not o.resume:
             result.stage = "plans"
             last_sent = -math.inf
-            while not all(self.acked.get(v, 0) >= 1 for v in self.vids):
+            while not all(self.acked.get(v, 0) >= 1 for v in self.vids) and not adopted():
                 if self._stop.is_set():
                     return
                 if time.monotonic() - last_sent > o.resend:
@@ -373,14 +379,18 @@ class GroundStation:
                         v for v in self.vids if self.acked.get(v, 0) < 1))
                     return
                 time.sleep(0.02)
-            self.event("plans_acked", "every agent has its plan")
+            if not adopted():
+                self.event("plans_acked", "every agent has its plan")
             result.stage = "ready"
-            if not self._wait(self._start_ready, o.ready_timeout,
+            if not self._wait(lambda: adopted() or self._start_ready(), o.ready_timeout,
                               "every agent at its first sample"):
                 result.problems.append("not ready: " + ", ".join(
                     sorted(set(self.vids) - self.ready)))
                 return
-            self._set_start(time.time() + o.start_lead)
+            self._set_start(time.time() + o.start_lead)  # (no-op once adopted)
+        elif not self._wait(adopted, o.ready_timeout, "a status of the mission under way"):
+            result.problems.append("no agent flies a mission of this session")
+            return
         result.stage = "mission"
         end = self.mission.horizon
         self._wait(lambda: math.isfinite(self.mission_time()) and self.mission_time() > end,

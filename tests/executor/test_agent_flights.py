@@ -203,3 +203,59 @@ def test_dry_run_with_agents_flies_the_demo_plan_with_the_same_verdict(
         assert agent_log.events_of("mission_start") and not agent_log.truncated
         assert agent_log.events_of("clock_skew")
     assert "mock end state" in out and "not disarmed" not in out
+
+
+@pytest.mark.slow
+def test_restarted_ground_station_takes_the_holding_agents_back(tmp_path: Path) -> None:
+    """on_ground_link_loss = hold: the ground station SIGKILLed 1.5 s into a 25 s mission,
+    every agent holds where it is; a new ground station with the same session takes the mission
+    over from the agents' statuses (no agent restarted), they rejoin their plans, fly them to
+    the end and land in their home boxes."""
+    m = taskless(mission_on_ports(free_block(3)))
+    m = m.model_copy(update={"timing": m.timing.model_copy(update={"horizon": 25.0})})
+    plan = _policy(out_and_back_plan(m), "hold")
+    plan_path = write_plan(plan, tmp_path / "plan.mcap")
+    fleet, specs = start_mocks(plan, SPEEDUP, tmp_path)
+    session = new_session_id()
+    endpoint = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
+    agent_specs = [AgentSpec(s.vehicle_id, s.url, tmp_path / f"agent-{s.vehicle_id}.mcap")
+                   for s in specs]
+    agents = AgentProcesses(agent_specs, plan_path, session, endpoint, SPEEDUP,
+                            output_dir=tmp_path)
+    first = second = None
+    try:
+        first = ground_station(plan_path, session, endpoint, tmp_path / "ground1.mcap")
+        out1 = Lines(first)
+        agents.start()
+        assert out1.wait_for("mission clock announced", 120.0), out1.text
+        time.sleep(1.5)
+        first.send_signal(signal.SIGKILL)
+        first.wait(timeout=10.0)
+        time.sleep(1.5)  # > ground_link_timeout / K: every agent holds
+        second = ground_station(plan_path, session, endpoint, tmp_path / "ground2.mcap")
+        out2 = Lines(second)
+        codes = agents.wait(150.0)
+        second.wait(timeout=60.0)
+        states = end_states(plan, urls={s.vehicle_id: s.url for s in specs})
+    finally:
+        for p in (first, second):
+            if p is not None and p.poll() is None:
+                p.kill()
+        agents.stop()
+        fleet.stop()
+    text = out2.text
+    assert "taken over from the agents" in text, text[-3000:]
+    for vid, state in states.items():
+        assert state.safe, f"{vid}: {state.describe()}"
+    for spec in agent_specs:
+        log = read_flight_log(spec.log)
+        kinds = [e.kind for e in log.events]
+        lost = log.events_of("ground_link_lost")
+        assert lost and lost[0].fields["policy"] == "hold", kinds
+        assert log.events_of("separation_hold"), kinds  # held for the lost link
+        back = log.events_of("ground_link_restored")
+        assert back and back[0].t > lost[0].t, kinds
+        resumed = [e for e in log.events_of("separation_resume") if e.t >= back[0].t]
+        assert resumed, kinds
+        assert log.events_of("mission_end") and not log.events_of("interrupt"), kinds
+    assert all(code == 0 for code in codes.values()), (codes, text[-2000:])
