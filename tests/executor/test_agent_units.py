@@ -166,6 +166,16 @@ def test_agent_takes_its_plan_only_from_its_session_and_for_its_mission() -> Non
         time.sleep(0.2)
         assert all(a.plan_version != 7 for a in acks)  # the other session's: never taken
         assert mine.drop_counts().get("session", 0) >= 1
+        # the agent-mode ground station's splice: sent, acknowledged, a refusal raised as
+        # Flight.splice raises it (here: the agent's mission clock has not started)
+        from executor.agent.ground import GroundOptions, GroundStation
+
+        gs = GroundStation(plan, ground, options=GroundOptions(ack_timeout=10.0))
+        ground.subscribe_events(gs._on_event, session="s1")
+        time.sleep(0.2)
+        with pytest.raises(ValueError, match="mission clock has not started"):
+            gs.splice("uav1", plan.trajectories["uav1"], 1.0)
+        assert gs.versions["uav1"] == 2 and gs.acks[("uav1", 2)].accepted is False
     finally:
         for b in buses:
             b.close()
