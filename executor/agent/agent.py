@@ -233,6 +233,12 @@ class Agent:
         logged = math.nan
         while not self._stop.wait(self.options.skew_period / self.options.speedup):
             summary = self.skew.summary()
+            lat = sorted(self.guard.take_latencies())
+            if lat:
+                p50, p99 = lat[len(lat) // 2], lat[min(len(lat) - 1, int(0.99 * len(lat)))]
+                self.event("status_latency", f"{self.vid}: neighbours' statuses "
+                           f"p50 {p50 * 1e3:.1f} ms, p99 {p99 * 1e3:.1f} ms ({len(lat)})",
+                           p50_s=p50, p99_s=p99, samples=len(lat), max_s=lat[-1])
             if summary is not None and self.heartbeat_wall != logged:  # new heartbeats only
                 logged = self.heartbeat_wall
                 self.event("clock_skew", f"{self.vid}: clock skew against the ground station "

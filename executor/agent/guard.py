@@ -75,6 +75,7 @@ class Guard:
         self.link_lost = False
         self.policy = agent.mission.safety.on_ground_link_loss
         self.closest = math.inf  # the least predicted distance seen in the mission [m]
+        self.latencies: list[float] = []
         self._lock = threading.Lock()
         lim = agent.vehicle.limits
         acc = float(min(lim.acceleration.hi.min(), -lim.acceleration.lo.max()))
@@ -94,6 +95,15 @@ class Guard:
             return
         with self._lock:
             self.neighbours[st.vehicle] = Neighbour(st.vehicle, float(st.t_mission), p, v)
+            if st.wall_time is not None and len(self.latencies) < 100_000:
+                # sent (stamped by the neighbour's bus) to here
+                self.latencies.append(time.time() - st.wall_time)
+
+    def take_latencies(self) -> list[float]:
+        """The neighbours' status latencies [wall s] since the last call."""
+        with self._lock:
+            out, self.latencies = self.latencies, []
+        return out
 
     def on_heartbeat(self, hb: GroundHeartbeat) -> None:
         if self.link_lost:
