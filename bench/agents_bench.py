@@ -123,7 +123,8 @@ def run_one(n: int, speedup: float, monitor: bool, tmp: Path) -> dict:
                             output_dir=tmp)
     load0 = os.getloadavg()[0]
     bus = Bus.open(plan.mission.name, rendezvous=endpoint, session_id=session)
-    observer = Observer(Bus.open(plan.mission.name, rendezvous=endpoint, session_id="observer"))
+    observer_bus = Bus.open(plan.mission.name, rendezvous=endpoint, session_id="observer")
+    observer = Observer(observer_bus)
     gs = GroundStation(plan, bus, log_path=tmp / f"ground-{n}.mcap",
                        options=GroundOptions(speedup=speedup))
     mon = None
@@ -135,9 +136,12 @@ def run_one(n: int, speedup: float, monitor: bool, tmp: Path) -> dict:
     agents.start()
     window: dict[str, float] = {}
 
+    stop = threading.Event()
+
     def watch() -> None:  # the counting window: the mission
         while not np.isfinite(gs.mission_time()) or gs.mission_time() < 0:
-            time.sleep(0.01)
+            if stop.wait(0.01):
+                return
         observer.counting = True
         window["t0"] = time.monotonic()
         c = {"mocks": sum(cpu_seconds(p.pid) for p in fleet.fleet.procs),
@@ -145,7 +149,8 @@ def run_one(n: int, speedup: float, monitor: bool, tmp: Path) -> dict:
              "ground": time.process_time()}
         window.update({f"cpu0_{k}": v for k, v in c.items()})
         while gs.mission_time() < plan.mission.horizon:
-            time.sleep(0.01)
+            if stop.wait(0.01):
+                return
         observer.counting = False
         window["t1"] = time.monotonic()
         c = {"mocks": sum(cpu_seconds(p.pid) for p in fleet.fleet.procs),
@@ -165,6 +170,8 @@ def run_one(n: int, speedup: float, monitor: bool, tmp: Path) -> dict:
         agents.stop()
         fleet.stop()
         bus.close()
+        observer_bus.close()
+        stop.set()
     load1 = os.getloadavg()[0]
     th.join(timeout=1.0)
     span = window.get("t1", np.nan) - window.get("t0", np.nan)
