@@ -289,7 +289,11 @@ class Agent:
     def make_flight(self) -> Flight:
         """The flight of this one vehicle over its local link, with the agent's hooks."""
         assert self.reference is not None
-        one = self.mission.model_copy(update={"vehicles": (self.vehicle,)})
+        # its own part of the mission: its vehicle, the workspace, the obstacles; the tasks are
+        # the fleet's (judged in the ground station's log), so its log is judged on its
+        # workspace, obstacle and home-hold specifications and its tracking
+        one = self.mission.model_copy(update={"vehicles": (self.vehicle,), "targets": (),
+                                              "blades": ()})
         plan = Plan(mission=one, trajectories={self.vid: self.reference}, feasible=True)
         fo = self.options.flight or FlightOptions()
         fo.speedup = self.options.speedup

@@ -25,6 +25,7 @@ from __future__ import annotations
 import logging
 import math
 import secrets
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -52,6 +53,7 @@ from executor.flight.events import FlightEvent, Tick
 from executor.flight.options import FlightResult
 from executor.log.flightlog import FlightLogWriter
 from planning.trajectory import Plan, VehicleTrajectory
+from vehicles.link import realtime_thread
 from vehicles.state import Attitude, LandedState, VehicleState
 
 log = logging.getLogger(__name__)
@@ -256,6 +258,9 @@ class GroundStation:
                                              if k not in ("kind", "text", "level", "vehicle")})
 
     def _heartbeats(self) -> None:
+        """The agents' link: a short burst every ``heartbeat`` s, on a real-time thread where
+        the system allows it (the monitor's solver preparation shares this process)."""
+        realtime_thread(8)
         period = self.options.heartbeat
         while not self._stop.wait(period):
             hb = GroundHeartbeat(sent_wall=time.time(), speedup=self.options.speedup,
@@ -348,9 +353,12 @@ class GroundStation:
             self._threads.append(th)
         self.event("bus", f"agent mode: station {b.station}, session {b.session_id}",
                    station=b.station, session_id=b.session_id)
+        old_switch = sys.getswitchinterval()
+        sys.setswitchinterval(0.005)  # as the flight does: no thread waits long for the GIL
         try:
             self._fly(result)
         finally:
+            sys.setswitchinterval(old_switch)
             self._aborting = True
             result.lost = sorted(self.lost)
             result.mission_started = math.isfinite(self.mission_offset)

@@ -17,9 +17,10 @@ is a lost link (``ground_link_lost``); the mission's ``safety.on_ground_link_los
   lands it there;
 * ``land``: land now (the flight's second interrupt level: land at once, confirmed disarmed).
 
-Before the mission start is known every policy lands (nothing to fly to). Heartbeats coming
-back (``ground_link_restored``) take the agent back: a ``hold`` rejoins its plan, and the
-station's plans and splices are flown again.
+Before the mission start is known the silence may last ``pre_start_grace`` (10 s) — the
+station may be busy building its solvers — and then every policy lands (nothing to fly to).
+Heartbeats coming back (``ground_link_restored``) take the agent back: a ``hold`` rejoins
+its plan, and the station's plans and splices are flown again.
 """
 
 from __future__ import annotations
@@ -59,6 +60,7 @@ class GuardOptions:
     clear_margin: float = 0.2  # m above Γ_dis to call it clear
     decel_fraction: float = 0.8  # of the vehicle's acceleration limit, braking to a hold
     rejoin_fraction: float = 0.6  # of its velocity/acceleration limits, back onto the plan
+    pre_start_grace: float = 10.0  # s of silence tolerated before the mission start is known
 
 
 class Guard:
@@ -232,7 +234,12 @@ class Guard:
             time.sleep(0.02)
             last = a.heartbeat_wall if math.isfinite(a.heartbeat_wall) else self._link_since
             silent = (time.monotonic() - last) * a.options.speedup
-            if not self.link_lost and silent > timeout:
+            hb = a.heartbeat
+            waiting = not a._mission_started() and (hb is None or hb.mission_start_wall is None)
+            # waiting at its first sample for a start nobody announced yet: a station that
+            # is slow (building its solvers) is given pre_start_grace before the agent lands
+            limit = max(timeout, self.o.pre_start_grace) if waiting else timeout
+            if not self.link_lost and silent > limit:
                 self.link_lost = True
                 self._link_lost(silent)
 

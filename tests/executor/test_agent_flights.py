@@ -187,6 +187,7 @@ def test_dry_run_with_agents_flies_the_demo_plan_with_the_same_verdict(
     tests/executor/test_fly_cli.py flies it): one mock and one agent per vehicle, the
     monitor on the ground station; the same verdict, SATISFIED, unless the loaded machine
     made the mocks slip (then the output says so and the verdict is not a measurement)."""
+    from executor.analysis.analysis import analyze_file
     from executor.cli.main import main
 
     path = write_plan(turbine_plan, tmp_path / "plan.mcap")
@@ -202,6 +203,7 @@ def test_dry_run_with_agents_flies_the_demo_plan_with_the_same_verdict(
         agent_log = read_flight_log(tmp_path / f"flight-agent-{vid}.mcap")
         assert agent_log.events_of("mission_start") and not agent_log.truncated
         assert agent_log.events_of("clock_skew")
+        analyze_file(tmp_path / f"flight-agent-{vid}.mcap")  # judged on its own part
     assert "mock end state" in out and "not disarmed" not in out
 
 
