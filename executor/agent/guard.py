@@ -112,8 +112,7 @@ class Guard:
             self.link_lost = False
             self.a.event(proto.LINK_RESTORED, f"{self.a.vid}: ground station back "
                          f"(boot {hb.boot}): following its plans again")
-            if self.hold_reason == "ground link":
-                self._resume("the ground station is back")
+            # a ``hold`` for the link is resumed by the watch thread (:meth:`run`)
 
     def on_splice(self) -> None:
         """The ground station's splice replaces any hold."""
@@ -175,7 +174,7 @@ class Guard:
             s = f.streamer
             if s is None or s.mission_start is None:
                 return
-            k = s.next_tick() - s.mission_start
+            k = s.next_tick() - s.mission_start + 2  # off the tick thread: a margin
         t_s = (k + 2) * a.ts
         traj = hold_trajectory(a.vid, self.flown or a.reference, t_s, self.decel, a.ts)
         try:
@@ -206,7 +205,7 @@ class Guard:
         if s is None or s.mission_start is None:
             return
         if k is None:
-            k = s.next_tick() - s.mission_start
+            k = s.next_tick() - s.mission_start + 2  # off the tick thread: a margin
         t_s = (k + 2) * a.ts
         end = hold.p[-1]
         traj = rejoin_trajectory(a.vid, end, float(hold.yaw[-1]), a.reference, t_s,
@@ -242,6 +241,22 @@ class Guard:
             if not self.link_lost and silent > limit:
                 self.link_lost = True
                 self._link_lost(silent)
+            self._keep_link_hold()
+
+    def _keep_link_hold(self) -> None:
+        """``hold``: held while the link is lost, resumed once it is back (retried until the
+        splice is taken: one refused as too late is tried again on the next round)."""
+        a = self.a
+        f = a.flight
+        if f is None or f.aborting or not a._mission_started() or self.policy != "hold":
+            return
+        t = a.mission_time()
+        if not math.isfinite(t) or t >= a.mission.horizon:
+            return
+        if self.link_lost and self.hold_reason is None:
+            self._hold("ground link", None)
+        elif not self.link_lost and self.hold_reason == "ground link":
+            self._resume("the ground station is back")
 
     def _link_lost(self, silent: float) -> None:
         a = self.a
@@ -258,11 +273,8 @@ class Guard:
             return
         if policy == "land":
             f.interrupt(2)
-        elif policy == "hold":
-            if started and self.hold_reason is None:
-                self._hold("ground link", None)
-            elif not started:
-                f.interrupt(1)
+        elif policy == "hold" and not started:
+            f.interrupt(1)  # (once started, :meth:`_keep_link_hold` holds)
 
 
 def _line_time(traj: VehicleTrajectory, plan: VehicleTrajectory) -> float:

@@ -209,12 +209,12 @@ def test_dry_run_with_agents_flies_the_demo_plan_with_the_same_verdict(
 
 @pytest.mark.slow
 def test_restarted_ground_station_takes_the_holding_agents_back(tmp_path: Path) -> None:
-    """on_ground_link_loss = hold: the ground station SIGKILLed 1.5 s into a 25 s mission,
+    """on_ground_link_loss = hold: the ground station SIGKILLed 1.5 s into a 40 s mission,
     every agent holds where it is; a new ground station with the same session takes the mission
     over from the agents' statuses (no agent restarted), they rejoin their plans, fly them to
     the end and land in their home boxes."""
     m = taskless(mission_on_ports(free_block(3)))
-    m = m.model_copy(update={"timing": m.timing.model_copy(update={"horizon": 25.0})})
+    m = m.model_copy(update={"timing": m.timing.model_copy(update={"horizon": 40.0})})
     plan = _policy(out_and_back_plan(m), "hold")
     plan_path = write_plan(plan, tmp_path / "plan.mcap")
     fleet, specs = start_mocks(plan, SPEEDUP, tmp_path)
@@ -233,7 +233,8 @@ def test_restarted_ground_station_takes_the_holding_agents_back(tmp_path: Path) 
         time.sleep(1.5)
         first.send_signal(signal.SIGKILL)
         first.wait(timeout=10.0)
-        time.sleep(1.5)  # > ground_link_timeout / K: every agent holds
+        # started at once: its start-up (seconds on a loaded machine) is longer than the
+        # agents' ground_link_timeout / K, so every agent holds before it is back
         second = ground_station(plan_path, session, endpoint, tmp_path / "ground2.mcap")
         out2 = Lines(second)
         codes = agents.wait(150.0)
@@ -254,10 +255,12 @@ def test_restarted_ground_station_takes_the_holding_agents_back(tmp_path: Path) 
         kinds = [e.kind for e in log.events]
         lost = log.events_of("ground_link_lost")
         assert lost and lost[0].fields["policy"] == "hold", kinds
-        assert log.events_of("separation_hold"), kinds  # held for the lost link
+        held = [e for e in log.events_of("separation_hold") if e.fields.get("reason")]
+        assert held and held[0].fields["reason"] == "ground link", kinds
         back = log.events_of("ground_link_restored")
         assert back and back[0].t > lost[0].t, kinds
-        resumed = [e for e in log.events_of("separation_resume") if e.t >= back[0].t]
+        resumed = [e for e in log.events_of("separation_resume")
+                   if e.t >= back[0].t and e.fields.get("held_for") == "ground link"]
         assert resumed, kinds
         assert log.events_of("mission_end") and not log.events_of("interrupt"), kinds
     assert all(code == 0 for code in codes.values()), (codes, text[-2000:])
