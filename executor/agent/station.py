@@ -50,15 +50,23 @@ def fly_agents(plan: Any, args: argparse.Namespace, *, log_path: Path, session: 
     """Fly ``plan`` through its agents; prints events, statuses and the verdict; the exit
     code (README). One function, read in the order a flight runs, so that every path out
     closes what it opened."""
+    import sys
+
     from rich.console import Console
     from rich.markup import escape
 
     from executor.analysis.verdict import exit_code, flight_verdict
     from executor.analysis.verdict import status_line as result_line
-    from executor.errors import EXIT_FAILED, EXIT_OK
+    from executor.bus.names import BusError
+    from executor.errors import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK
 
     console = Console(highlight=False)
-    bus = open_agent_bus(plan.mission.name, endpoint, session, security)
+    try:
+        bus = open_agent_bus(plan.mission.name, endpoint, session, security)
+    except (BusError, ValueError) as exc:
+        what = "--session" if "session" in str(exc) else "--bus"
+        print(f"executor fly: error: {what}: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     o = options or GroundOptions(speedup=args.speedup)
 
     def notify(ev: Any) -> None:
