@@ -111,6 +111,7 @@ class GroundStation:
         self.mission_start_wall: float | None = None
         self.mission_offset = math.nan  # this clock at mission time 0
         self._aborting = False
+        self.land_requested = False  # every agent is asked to land (heartbeat ``land``)
         self._threads: list[threading.Thread] = []
 
     # ---- the flight interface the monitor uses ----------------------------------------------
@@ -265,7 +266,8 @@ class GroundStation:
         while not self._stop.wait(period):
             hb = GroundHeartbeat(sent_wall=time.time(), speedup=self.options.speedup,
                                  mission_start_wall=self.mission_start_wall,
-                                 plan_versions=dict(self.versions), boot=self.boot)
+                                 plan_versions=dict(self.versions), boot=self.boot,
+                                 land=self.land_requested)
             try:
                 self.bus.publish_event(BusEvent(vehicle=proto.FLEET_KEY, kind=GROUND_HEARTBEAT,
                                                 data=hb.to_dict()))
@@ -357,6 +359,9 @@ class GroundStation:
         sys.setswitchinterval(0.005)  # as the flight does: no thread waits long for the GIL
         try:
             self._fly(result)
+        except KeyboardInterrupt:  # Ctrl-C: every agent lands (a second one: exit now)
+            result.interrupted = 1
+            self.land_all("operator interrupt")
         finally:
             sys.setswitchinterval(old_switch)
             self._aborting = True
@@ -390,10 +395,14 @@ class GroundStation:
             if not adopted():
                 self.event("plans_acked", "every agent has its plan")
             result.stage = "ready"
-            if not self._wait(lambda: adopted() or self._start_ready(), o.ready_timeout,
-                              "every agent at its first sample"):
-                result.problems.append("not ready: " + ", ".join(
-                    sorted(set(self.vids) - self.ready)))
+            if not self._wait(lambda: adopted() or self._start_ready() or bool(self.done),
+                              o.ready_timeout, "every agent at its first sample") \
+                    or (self.done and not adopted()):
+                ended = sorted(self.done)
+                result.problems.append("the mission cannot start: " + (
+                    f"{', '.join(ended)} ended before it" if ended else "not ready: " + ", ".join(
+                        sorted(set(self.vids) - self.ready))))
+                self.land_all("the mission cannot start")
                 return
             self._set_start(time.time() + o.start_lead)  # (no-op once adopted)
         elif not self._wait(adopted, o.ready_timeout, "a status of the mission under way"):
@@ -409,6 +418,14 @@ class GroundStation:
                    "every agent's end")
         result.stage = "done"
         result.ok = not self.lost and all(self.done.get(v, False) for v in self.vids)
+
+    def land_all(self, why: str) -> None:
+        """Ask every agent to land now (heartbeat ``land``) and wait up to ``end_timeout``
+        for their ends."""
+        self.land_requested = True
+        self.event("land_all", f"asking every agent to land: {why}", level="warning")
+        self._wait(lambda: set(self.done) >= set(self.vids) - set(self.lost),
+                   self.options.end_timeout / self.options.speedup, "every agent's end")
 
     def close(self) -> None:
         self._stop.set()

@@ -78,6 +78,7 @@ class Guard:
         self.policy = agent.mission.safety.on_ground_link_loss
         self.closest = math.inf  # the least predicted distance seen in the mission [m]
         self.latencies: list[float] = []
+        self.land_asked = False
         self._lock = threading.Lock()
         lim = agent.vehicle.limits
         acc = float(min(lim.acceleration.hi.min(), -lim.acceleration.lo.max()))
@@ -108,6 +109,12 @@ class Guard:
         return out
 
     def on_heartbeat(self, hb: GroundHeartbeat) -> None:
+        f = self.a.flight
+        if hb.land and not self.land_asked and f is not None:
+            self.land_asked = True
+            self.a.event("ground_land", f"{self.a.vid}: the ground station asks to land now",
+                         level="warning")
+            f.interrupt(1)  # hold, then land; confirmed disarmed on the ground
         if self.link_lost:
             self.link_lost = False
             self.a.event(proto.LINK_RESTORED, f"{self.a.vid}: ground station back "

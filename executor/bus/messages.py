@@ -686,19 +686,21 @@ class GroundHeartbeat:
     Unix] the wall time of mission time 0 (``None`` until the fleet is ready), ``speedup`` K
     (mission seconds per wall second), ``plan_versions`` the plan version each vehicle is
     meant to fly, ``boot`` a random id per ground-station process (a new one: the station
-    was restarted)."""
+    was restarted), ``land`` the station asks every agent to land now (a fleet that cannot
+    start, the operator's interrupt)."""
 
     sent_wall: _typed(_in_finite, float)
     speedup: _typed(_in_finite, float) = 1.0
     mission_start_wall: Number = None
     plan_versions: Data = field(default_factory=dict)
     boot: Text = ""
+    land: Flag = False
 
     def to_dict(self) -> dict[str, Any]:
         return {"sent_wall": float(self.sent_wall), "speedup": float(self.speedup),
                 "mission_start_wall": _out_float(self.mission_start_wall),
                 "plan_versions": {str(k): int(v) for k, v in self.plan_versions.items()},
-                "boot": self.boot}
+                "boot": self.boot, "land": bool(self.land)}
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> GroundHeartbeat:

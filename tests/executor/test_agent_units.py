@@ -47,7 +47,8 @@ def test_plan_message_carries_splice_and_digest_and_old_ones_still_read() -> Non
 def test_heartbeat_and_ack_are_validated_naming_the_field() -> None:
     hb = GroundHeartbeat.from_dict({"sent_wall": 10.0, "speedup": 2, "mission_start_wall": None,
                                     "plan_versions": {"d1": 2}, "boot": "x"})
-    assert hb.speedup == 2.0 and hb.mission_start_wall is None
+    assert hb.speedup == 2.0 and hb.mission_start_wall is None and hb.land is False
+    assert GroundHeartbeat.from_dict(GroundHeartbeat(1.0, land=True).to_dict()).land is True
     with pytest.raises(BusMessageError, match="speedup"):
         GroundHeartbeat.from_dict({"sent_wall": 1.0, "speedup": 0})
     with pytest.raises(BusMessageError, match="'sent_wall'"):
