@@ -377,14 +377,16 @@ def ready_child(scenario: str) -> int:
     m = load_mission(builtin_scenario(scenario))
     done: dict[str, float] = {}
     cpu: dict[str, float] = {}
-    groups = {f"vehicle {v}" for v in m.vehicle_ids} | {f"loss {v}" for v in m.vehicle_ids}
+    rp = Replanner(m)
+    groups = {f"vehicle {v}" for v in m.vehicle_ids} | (
+        {"reassignment"} if rp.settings.presence_reassignment
+        else {f"loss {v}" for v in m.vehicle_ids})
 
     def progress(d: dict) -> None:
         if d["last_of_group"]:
             done[d["group"]] = time.perf_counter()
             cpu[d["group"]] = d["cpu"]
 
-    rp = Replanner(m)
     rp.start_worker(on_progress=progress).prepare(m.vehicle_ids)
     while not groups <= set(done):
         time.sleep(0.02)

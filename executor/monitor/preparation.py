@@ -4,14 +4,14 @@ while a vehicle is being corrected.
 At attach (before the vehicles are even connected) the monitor starts the replanner's worker
 process (:mod:`planning.replan.worker`) and asks it for the flight's solvers in the order they
 are needed (:meth:`planning.replan.Replanner.prepare_steps`): per vehicle its replanning
-solvers, per loss the survivors' reassignment solver, then the rest. Connect, preflight,
-arming and the transit to the first samples overlap the build; the flight's start condition
-``replanner`` (``Flight.add_start_condition``) holds the fleet at its first samples until the
-vehicle and loss groups are done, with the progress as its detail ("solvers 2/3 vehicles,
-1/3 loss cases"). Each vehicle's group done is an event ``replan_prepared`` (vehicle, seconds
-since attach), all of them one more (no vehicle). Meanwhile this process imports and runs the
-cheap part once (a minimum-jerk correction with its exact checks), so that the first
-correction in flight costs what the others do.
+solvers, the reassignment solver (one for every loss: presence parameters), then the rest.
+Connect, preflight, arming and the transit to the first samples overlap the build; the
+flight's start condition ``replanner`` (``Flight.add_start_condition``) holds the fleet at its
+first samples until the vehicle groups and the reassignment group are done, with the progress
+as its detail ("solvers 2/3 vehicles, reassignment building"). Each vehicle's group done is an
+event ``replan_prepared`` (vehicle, seconds since attach), all of them one more (no vehicle).
+Meanwhile this process imports and runs the cheap part once (a minimum-jerk correction with
+its exact checks), so that the first correction in flight costs what the others do.
 
 Drag (:class:`vehicles.drag.DragEstimator`): a vehicle pushed off its reference by a gust or
 a shove is not lagging because of drag; adapting k then drives it to a bound. From the moment
@@ -46,8 +46,12 @@ class _Preparation:
         self._prep_done: dict[str, float] = {}
         self._prep_failed: str | None = None
         vids = list(self.mission.vehicle_ids)
+        # the groups the clock waits for: every vehicle's, and the reassignment solver (one
+        # with presence parameters for every loss, or one per loss without them)
+        presence = getattr(self.replanner.settings, "presence_reassignment", False)
         self._prep_groups = [f"vehicle {v}" for v in vids] + (
-            [f"loss {v}" for v in vids] if len(vids) > 1 else [])
+            (["reassignment"] if presence else [f"loss {v}" for v in vids])
+            if len(vids) > 1 else [])
         if not opts.replan:
             self.prepared.set()
             self._event("replan_off", "flying without a replanner (--no-replan): deviations "
@@ -122,6 +126,8 @@ class _Preparation:
             elif kind == "loss":
                 log.info("monitor: reassignment solver for the loss of %s ready in %.2f s",
                          vid, took)
+            elif kind == "reassignment":
+                log.info("monitor: reassignment solver (every loss) ready in %.2f s", took)
             if all_done and not self.prepared.is_set():
                 self.prepare_time = took
                 self.prepare_window = (getattr(self, "prepare_started", time.monotonic()
@@ -154,6 +160,9 @@ class _Preparation:
         detail = f"solvers {n_v}/{len(vehicles)} vehicles"
         if losses:
             detail += f", {n_l}/{len(losses)} loss cases"
+        if "reassignment" in self._prep_groups:
+            detail += (", reassignment ready" if "reassignment" in done
+                       else ", reassignment building")
         return self.prepared.is_set(), detail
 
     def _warm_here(self) -> None:

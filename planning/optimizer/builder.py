@@ -24,6 +24,7 @@ from planning.optimizer.options import (
 )
 from planning.optimizer.solve import _IterationRecorder, _Solve
 from planning.specs import MissionSpec
+from planning.stl.formula import Or
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +44,15 @@ class TrajectoryOptimizer(_Solve):
 
     ``cache``: take the NLP's graph from the on-disk cache (:mod:`planning.optimizer.disk_cache`)
     and store it there once built; ``cached`` says whether it came from there.
+
+    ``presence``: each planned drone d also has a presence parameter π_d and an obstacle
+    parameter o_d (``solve(absent=...)``), so that one solver serves every loss set of its
+    drones (a reassignment after any loss): an absent drone (π_d = 0) has its samples pinned
+    at its last position through the bounds, its ws/obs/hm sub-specs and its disjuncts of the
+    task sub-specs switched off (ρ̃ + (1 − π_d)·10³ resp. − (1 − π_d)·10³), and its
+    separation from drone m kept only while m is present and d is an obstacle (o_d = 1: the
+    survivors keep Γ_dis from it): dis.d.m is on iff e_d e_m (1 − (1 − π_d)(1 − π_m)) = 1,
+    e = π + o. With every drone present the graph's value is the plain one's.
     """
 
     def __init__(
@@ -57,6 +67,7 @@ class TrajectoryOptimizer(_Solve):
         home: bool = True,
         options: OptimizerOptions | None = None,
         cache: bool = True,
+        presence: bool = False,
     ) -> None:
         """Spec, decision-vector layout, graph (built or from the cache) and the IPOPT
         instance, in that order (long because the layout and the IPOPT options are one list
@@ -71,6 +82,7 @@ class TrajectoryOptimizer(_Solve):
                                                  if v not in self.fixed_ids])
         self.steps = mission.timing.steps if steps is None else int(steps)
         self.weighted = weighted
+        self.presence = bool(presence)
         self.ts = mission.ts
         self._lock = threading.Lock()
         n, k_len = self.steps, self.steps + 1
@@ -95,7 +107,7 @@ class TrajectoryOptimizer(_Solve):
         self._safety_subs = [s for s in self.spec.subspecs if s.category in ("ws", "obs", "dis")]
         entry = disk_cache.key(disk_cache.mission_key(mission), repr((
             self.vehicle_ids, self.task_ids, self.steps, self.fixed_ids, weighted, safety, home,
-            self.options.accel_change_weight, self.options.margin_constraint)))
+            self.options.accel_change_weight, self.options.margin_constraint, self.presence)))
         cached = disk_cache.load(entry) if cache else None
         self.cached = cached is not None
         if cached is not None:
@@ -122,13 +134,16 @@ class TrajectoryOptimizer(_Solve):
             "sb": "yes",
         }
         ipopt.update(opts.extra)
+        # no multipliers are used: without them nlpsol does not build the gradient of the
+        # Lagrangian w.r.t. x and p (measured: 1.15 s -> 0.39 s for a 5-drone reassignment)
         n_x, n_g, n_p = (int(nlp_fn.size1_in(0)), int(nlp_fn.size1_out(1)),
                          int(nlp_fn.size1_in(1)))
         self._callback = _IterationRecorder(n_x, n_g, n_p)
         self.solver = ca.nlpsol(
             "stl_nlp", "ipopt", nlp_fn,
-            {"ipopt": ipopt, "print_time": False,
-             "iteration_callback": self._callback, "error_on_fail": False},
+            {"ipopt": ipopt, "print_time": False, "calc_lam_p": False, "calc_lam_x": False,
+             "no_nlp_grad": True, "iteration_callback": self._callback,
+             "error_on_fail": False},
         )
         self.last_solution_x: np.ndarray | None = None
         self.n_x, self.n_g, self.n_p = n_x, n_g, n_p
@@ -175,8 +190,11 @@ class TrajectoryOptimizer(_Solve):
         may_start = ca.MX.sym("may_start", k_len)
         params.append(may_start)
         offsets: dict[Any, Any] = {}
+        # with presence parameters a task no present drone may serve has every disjunct
+        # at −10³ (see _presence_offsets): its switch-off lifts it by 2·10³
+        off_scale = 2.0 if self.presence else 1.0
         for i, s in enumerate(self._task_subs):
-            offsets[s.formula] = (1 - active[i]) * ACTIVATION_OFFSET
+            offsets[s.formula] = (1 - active[i]) * (off_scale * ACTIVATION_OFFSET)
             child = s.formula.child  # type: ignore[attr-defined]
             offsets[child] = (lambda lo, hi, m=may_start:
                               (m[lo:hi + 1] - 1) * ACTIVATION_OFFSET)
@@ -190,6 +208,8 @@ class TrajectoryOptimizer(_Solve):
         for i, s in enumerate(self._safety_subs):
             child = s.formula.child  # type: ignore[attr-defined]
             offsets[child] = (lambda lo, hi, g=grace, e=excuse[i]: g[lo:hi + 1] * e)
+        if self.presence:
+            params += self._presence_offsets(offsets)
         # one MX graph of whole-vector operations (a few thousand nodes whatever N is): built
         # in ~0.1 s, and its gradient costs ~1.5 ms (an expanded SX graph: 1.4 s, 6.7 ms)
         evaluator = SmoothEvaluator(positions, mission.planner.lambdas, self.weighted,
@@ -202,6 +222,42 @@ class TrajectoryOptimizer(_Solve):
         objective = rho - self.options.accel_change_weight * smooth_acc
         nlp = ca.Function("nlp", [x, p_sym], [-objective, g], ["x", "p"], ["f", "g"])
         return nlp, ca.Function("rho", [x, p_sym], [rho])
+
+    def _presence_offsets(self, offsets: dict[Any, Any]) -> list[Any]:
+        """The presence and obstacle parameters (π, o) and their offsets (see the class
+        docstring); returns the parameters, in the order :meth:`_params` appends them."""
+        import casadi as ca
+
+        ids = self.vehicle_ids
+        present = ca.MX.sym("present", len(ids))
+        obstacle = ca.MX.sym("obstacle", len(ids))
+        pi = {v: present[i] for i, v in enumerate(ids)}
+        exists = {v: present[i] + obstacle[i] for i, v in enumerate(ids)}
+        big = ACTIVATION_OFFSET
+
+        def add(node: Any, value: Any) -> None:
+            old = offsets.get(node)
+            if old is None:
+                offsets[node] = value
+            elif callable(old):
+                offsets[node] = (lambda lo, hi, f=old, c=value: f(lo, hi) + c)
+            else:
+                offsets[node] = old + value
+
+        for s in self.spec.subspecs:
+            if s.category in ("ws", "obs", "hm"):
+                add(s.formula, (1 - pi[s.vehicles[0]]) * big)
+            elif s.category == "dis" and all(v in pi for v in s.vehicles):
+                d, m = s.vehicles
+                on = exists[d] * exists[m] * (1 - (1 - pi[d]) * (1 - pi[m]))
+                add(s.formula, (1 - on) * big)
+            elif s.category in ("tr", "bla"):
+                child = s.formula.child  # type: ignore[attr-defined]
+                # the disjuncts in the order of s.vehicles (one drone: the child itself)
+                branches = child.args if isinstance(child, Or) else (child,)
+                for vid, branch in zip(s.vehicles, branches, strict=True):
+                    add(branch, -(1 - pi[vid]) * big)
+        return [present, obstacle]
 
     # ---- helpers -----------------------------------------------------------------------------
     def pack(self, guess: Mapping[str, StateGuess]) -> np.ndarray:
@@ -239,8 +295,8 @@ class TrajectoryOptimizer(_Solve):
 
     def _params(self, fixed_positions: Mapping[str, np.ndarray] | None, start_step: int,
                 active: set[str], first_start: int = 0,
-                recover: Mapping[str, float] | None = None, grace_steps: int = 0
-                ) -> np.ndarray:
+                recover: Mapping[str, float] | None = None, grace_steps: int = 0,
+                absent: Mapping[str, Any] | None = None) -> np.ndarray:
         k_len = self.steps + 1
         parts = []
         for vid in self.fixed_ids:
@@ -255,6 +311,11 @@ class TrajectoryOptimizer(_Solve):
         parts.append((np.arange(k_len) < grace_steps).astype(float) if recover
                      else np.zeros(k_len))
         parts.append(np.array([float(recover.get(s.name, 0.0)) for s in self._safety_subs]))
+        if self.presence:
+            absent = absent or {}
+            parts.append(np.array([0.0 if v in absent else 1.0 for v in self.vehicle_ids]))
+            parts.append(np.array([1.0 if v in absent and absent[v] is not None else 0.0
+                                   for v in self.vehicle_ids]))
         return np.concatenate(parts)
 
     def _bounds(
@@ -330,16 +391,17 @@ def get_optimizer(
     safety: bool = True,
     home: bool = True,
     options: OptimizerOptions | None = None,
+    presence: bool = False,
 ) -> TrajectoryOptimizer:
     """A :class:`TrajectoryOptimizer` for this mission shape, built on first use and cached."""
     opts = options or OptimizerOptions()
     key = _shape_key(mission, vehicle_ids=tuple(vehicle_ids or ()), task_ids=tuple(
         task_ids or ()), steps=steps, fixed_ids=tuple(fixed_ids), weighted=weighted,
-        safety=safety, home=home, options=opts)
+        safety=safety, home=home, options=opts, presence=bool(presence))
     opt = _CACHE.get(key)
     if opt is None:
         opt = TrajectoryOptimizer(mission, vehicle_ids, task_ids, steps, fixed_ids, weighted,
-                                  safety, home, opts)
+                                  safety, home, opts, presence=presence)
         _CACHE[key] = opt
     return opt
 

@@ -44,6 +44,7 @@ class _Solve:
         first_start: int = 0,
         recover: Mapping[str, float] | None = None,
         grace_steps: int = 0,
+        absent: Mapping[str, Sequence[float] | None] | None = None,
     ) -> NLPSolution:
         """Solve from ``guess`` (per drone p, v, a on the K samples).
 
@@ -61,10 +62,32 @@ class _Solve:
         prefix of virtual samples must not count as dwell or sweep time). ``recover``:
         {safety sub-spec name: lift} applied on samples < ``grace_steps`` (a state that already
         violates it: the lift is slack − its ρ at the start, see planning/replan.py).
+        ``absent`` (a solver built with ``presence``): planned drones that are not there,
+        {id: last position (an obstacle the others keep Γ_dis from) or None (gone)}; their
+        accelerations are pinned at 0 from rest there (at their start if None), they need no
+        guess, and the result has only the present drones.
 
         One function: the solver's parameters are assembled in the order the NLP declares them,
         so that the two read side by side."""
-        initial = dict(initial or {})
+        absent = dict(absent or {})
+        if absent and not getattr(self, "presence", False):
+            raise ValueError("absent drones need a solver built with presence parameters")
+        guess, initial, pins = dict(guess), dict(initial or {}), dict(pins or {})
+        for vid, where in absent.items():
+            if vid not in self.vehicle_ids:
+                raise ValueError(f"absent drone {vid!r} is not planned by this solver")
+            p_hold = np.asarray(self.mission.vehicle(vid).start if where is None else where,
+                                float).reshape(3)
+            k_len = self.steps + 1
+            zero = np.zeros(3)
+            guess[vid] = StateGuess(np.repeat(p_hold[None], k_len, 0), np.zeros((k_len, 3)),
+                                    np.zeros((k_len, 3)))
+            initial[vid] = (p_hold, zero)
+            # a = 0 throughout, from rest at p_hold: the dynamics hold p there (pinning p and
+            # v too would leave IPOPT equalities without free variables)
+            pins[vid] = [(k, None, None, zero) for k in range(k_len)]
+            final = {**(final or {}), vid: (None, None)}
+        present = tuple(v for v in self.vehicle_ids if v not in absent)
         for vid in self.vehicle_ids:
             if vid not in initial:
                 initial[vid] = (guess[vid].p[0], guess[vid].v[0])
@@ -74,7 +97,7 @@ class _Solve:
         x0 = np.clip(self.pack(guess), lbx, ubx)
         units = self.active_units(active)
         params = self._params(fixed_positions, fixed_start_step, units, first_start, recover,
-                              grace_steps)
+                              grace_steps, absent)
         lbg = np.zeros(self.n_g)
         ubg = np.zeros(self.n_g)
         if self.options.margin_constraint:
@@ -90,15 +113,18 @@ class _Solve:
                 idx = np.minimum(np.arange(fixed_start_step, fixed_start_step + k_len),
                                  len(arr) - 1)
                 fixed_now[vid] = arr[idx][first_start:]
+            for vid, where in absent.items():
+                if where is not None:
+                    fixed_now[vid] = np.asarray(where, float).reshape(1, 3)
             tasks = tuple(u for u in self.task_units if u in units)
             spec = MissionSpec.build(
-                self.mission, vehicles=self.vehicle_ids, tasks=tasks,
+                self.mission, vehicles=present, tasks=tasks,
                 horizon=(self.steps - first_start) * self.ts, fixed_positions=fixed_now,
                 safety=self._safety, home=self._home)
 
             def exact_fn(xk: np.ndarray) -> float:
                 st = self.unpack(xk)
-                return spec.robustness({vid: g.p[first_start:] for vid, g in st.items()})
+                return spec.robustness({vid: st[vid].p[first_start:] for vid in present})
 
         with self._lock:
             self._callback.reset(on_iteration, stop_at_smooth if stop_at_smooth is not None
@@ -118,7 +144,8 @@ class _Solve:
         x = np.clip(x, lbx, ubx)
         states = self.unpack(x)
         p_out, v_out, a_out = {}, {}, {}
-        for vid, st in states.items():
+        for vid in present:
+            st = states[vid]
             # re-integrate so p, v obey the discrete dynamics exactly from the initial state
             p, v = _rollout(st.p[0], st.v[0], st.a[:-1], self.ts)
             p_out[vid], v_out[vid], a_out[vid] = p, v, st.a
@@ -127,8 +154,9 @@ class _Solve:
             status = "Stopped_At_Deadline" if reason == "deadline" else \
                 "Stopped_At_Target_Robustness"
         self.last_solution_x = x
-        packed = self.pack({vid: StateGuess(p_out[vid], v_out[vid], a_out[vid])
-                            for vid in self.vehicle_ids})
+        packed = self.pack({**{vid: guess[vid] for vid in absent},
+                            **{vid: StateGuess(p_out[vid], v_out[vid], a_out[vid])
+                               for vid in present}})
         rho = float(self._rho_fn(packed, params))
         return NLPSolution(
             p=p_out, v=v_out, a=a_out,

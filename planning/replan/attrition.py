@@ -128,8 +128,13 @@ class _Attrition:
             return fail("milp_failed", f"reassignment MILP failed: {exc}")
         n_b = self.mission_bucket(n)
         pad = n_b - n
-        entry = self._lazy(survivors, n_b, list(lost_fixed), self.servable(survivors),
-                           home=True, options=self.settings.mission_options)
+        entry = self.reassignment_shape(survivors, list(lost_fixed), n_b)
+        # with presence parameters every drone not surviving is absent: the lost ones at their
+        # last positions (obstacles), any other (lost earlier, position unknown) gone
+        absent: dict[str, Any] = {}
+        if entry.presence:
+            absent = {v: (lost_fixed[v][0] if v in lost_fixed else None)
+                      for v in m.vehicle_ids if v not in survivors}
         was_ready = self.ready(entry)
         scoped, relaxed = self.scoped(_sides([self.units[u] for u in kept]))
         guess: dict[str, StateGuess] = {}
@@ -140,7 +145,8 @@ class _Attrition:
                             origin=states[s].p, v_origin=states[s].v, limits=lims[s],
                             fit_within=n * ts - m.timing.home_hold)
             initial[s], pins[s], guess[s] = _pad_prefix(states[s], g, pad, ts)
-        fixed = {o: _window_positions(arr, k_s, n, pad) for o, arr in lost_fixed.items()}
+        fixed = {} if entry.presence else {
+            o: _window_positions(arr, k_s, n, pad) for o, arr in lost_fixed.items()}
         best: tuple[Any, ...] | None = None
         hit = False
         target = min(m.planner.margin, self.settings.attrition_target) \
@@ -148,7 +154,8 @@ class _Attrition:
         while True:
             try:
                 sol = self._solve(entry, guess, initial, lims, fixed, None, pins, deadline,
-                                  active=kept, first_start=pad, stop_at_exact=target)
+                                  active=kept, first_start=pad, stop_at_exact=target,
+                                  absent=absent)
             except Exception as exc:  # noqa: BLE001 - a solver failure
                 return fail("solver_failed", f"reassignment NLP failed: {exc}")
             if sol is None:

@@ -136,6 +136,9 @@ class ReplanSettings:
     recovery_time: float = 1.0
     recovery_slack: float = 0.1  # m the violation may deepen while the correction takes hold
     prebuild_attrition: bool = True  # prepare(): reassignment solvers for every single loss
+    # one reassignment solver of every drone with presence parameters (any loss set) instead
+    # of one per loss: one NLP to build per horizon, not one per drone
+    presence_reassignment: bool = True
     # a reassignment stops at this exact ρ (not ζ): after a loss a satisfying plan now beats a
     # better one later; deviations from it are replanned drone by drone with the margin ζ
     attrition_target: float = 0.05

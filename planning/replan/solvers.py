@@ -41,8 +41,10 @@ class _Solver:
 @dataclass(frozen=True)
 class SolverShape:
     """What a solver is built for: planned drones, N, fixed drones (sorted), unit ids, the
-    home spec, and which option set (``"window"``: ``ReplanSettings.options``, ``"mission"``:
-    ``mission_options``). Picklable: it names a solver in another process too."""
+    home spec, which option set (``"window"``: ``ReplanSettings.options``, ``"mission"``:
+    ``mission_options``) and whether its drones have presence parameters (``presence``: one
+    solver for every loss set, see :class:`~planning.optimizer.TrajectoryOptimizer`).
+    Picklable: it names a solver in another process too."""
 
     vehicle_ids: tuple[str, ...]
     steps: int
@@ -50,13 +52,16 @@ class SolverShape:
     tasks: tuple[str, ...] = ()
     home: bool = False
     kind: str = "window"
+    presence: bool = False
 
 
 @dataclass(frozen=True)
 class PrepareStep:
     """One step of :meth:`Replanner.prepare`: ``group`` is ``"vehicle <id>"`` (its replanning
-    solvers), ``"loss <id>"`` (the reassignment after losing it) or ``"later"`` (built after
-    the rest: the shorter horizons, used later in the mission, and the warm-ups)."""
+    solvers), ``"reassignment"`` (the one reassignment solver, with presence parameters, that
+    serves every loss), ``"loss <id>"`` (without presence parameters: the reassignment after
+    losing it) or ``"later"`` (built after the rest: the shorter horizons, used later in the
+    mission, and the warm-ups)."""
 
     group: str
     label: str
@@ -88,12 +93,24 @@ class _Solvers:
 
     def shape(self, vehicle_ids: Sequence[str], steps: int, fixed_ids: Sequence[str],
               tasks: Sequence[str] = (), home: bool = False,
-              options: OptimizerOptions | None = None) -> SolverShape:
+              options: OptimizerOptions | None = None, presence: bool = False
+              ) -> SolverShape:
         """The :class:`SolverShape` of these arguments (``options``: the settings' ``options``
         or ``mission_options``, by identity)."""
         kind = "mission" if options is self.settings.mission_options else "window"
         return SolverShape(tuple(vehicle_ids), int(steps), tuple(sorted(fixed_ids)),
-                           tuple(tasks), bool(home), kind)
+                           tuple(tasks), bool(home), kind, bool(presence))
+
+    def reassignment_shape(self, survivors: Sequence[str], lost: Sequence[str],
+                           steps: int) -> SolverShape:
+        """The solver of a reassignment over ``steps``: with ``presence_reassignment`` the
+        one solver of every drone with presence parameters (any loss set), else the
+        survivors' own with the lost drones fixed."""
+        opts = self.settings.mission_options
+        if self.settings.presence_reassignment:
+            every = list(self.mission.vehicle_ids)
+            return self.shape(every, steps, [], self.servable(every), True, opts, True)
+        return self.shape(survivors, steps, lost, self.servable(survivors), True, opts)
 
     def canonical(self, shape: SolverShape) -> tuple[SolverShape, dict[str, str]]:
         """(the shape whose solver serves ``shape``, real → canonical vehicle ids).
@@ -137,7 +154,7 @@ class _Solvers:
                     entry.opt = get_optimizer(
                         self.mission, vehicle_ids=shape.vehicle_ids, task_ids=shape.tasks,
                         steps=shape.steps, fixed_ids=shape.fixed_ids, weighted=self.weighted,
-                        safety=True, home=shape.home, options=opts)
+                        safety=True, home=shape.home, options=opts, presence=shape.presence)
                     entry.build_time = time.perf_counter() - t0
         return entry
 
@@ -195,9 +212,10 @@ class _Solvers:
         """The solvers a flight needs, most needed first: per drone (group ``vehicle <id>``)
         the window buckets (others: ``fixed[vid]``, default the other vehicles; shared by
         every drone, :meth:`canonical`) and its rest-of-mission solver over the longest
-        horizon; unless ``attrition`` is False, per loss (``loss <id>``) the reassignment
-        solver of the survivors (all their units with activation parameters) over the longest
-        horizon — what a replan or a loss at the start of the mission uses. Then (``later``)
+        horizon; unless ``attrition`` is False, the reassignment solver over the longest
+        horizon (all units with activation parameters): one with presence parameters for
+        every loss (``reassignment``), or without them one per loss (``loss <id>``) — what a
+        replan or a loss at the start of the mission uses. Then (``later``)
         the shorter horizons, which only a replan or a loss later in the mission uses, a
         one-task MILP and, with ``warm``, a first solve of each window and rest solver."""
         m = self.mission
@@ -240,7 +258,12 @@ class _Solvers:
                     if warm:
                         later.append(PrepareStep("later", f"warm {vid} rest {n}",
                                                  build(shape, {vid: start}, held)))
-        if attrition and len(vehicle_ids) > 1:
+        if attrition and len(vehicle_ids) > 1 and self.settings.presence_reassignment:
+            for i, n in enumerate(horizons):
+                shape = self.reassignment_shape(vehicle_ids, (), n)
+                (first if i == 0 else later).append(PrepareStep(
+                    "reassignment" if i == 0 else "later", f"reassignment {n}", build(shape)))
+        elif attrition and len(vehicle_ids) > 1:
             for i, n in enumerate(horizons):
                 for lost in vehicle_ids:
                     survivors = [v for v in vehicle_ids if v != lost]
@@ -296,8 +319,8 @@ class _Solvers:
                pins: Mapping[str, list[tuple[int, Any, Any, Any]]],
                deadline: float | None = None, active: Collection[str] | None = None,
                first_start: int = 0, stop_at_exact: float | None = None,
-               recover: Mapping[str, float] | None = None, grace_steps: int = 0
-               ) -> NLPSolution | None:
+               recover: Mapping[str, float] | None = None, grace_steps: int = 0,
+               absent: Mapping[str, Any] | None = None) -> NLPSolution | None:
         """``TrajectoryOptimizer.solve`` on the solver of ``shape`` with pinned samples (k, p,
         v, a; None = free), the ``active`` units and the ``deadline``; None if there is no
         result by the deadline. With a worker process (:attr:`remote`) the solve runs there
@@ -306,6 +329,8 @@ class _Solvers:
         kwargs = dict(guess=guess, initial=initial, limits=limits, fixed=fixed, final=final,
                       pins=pins, deadline=deadline, active=active, first_start=first_start,
                       stop_at_exact=stop_at_exact, recover=recover, grace_steps=grace_steps)
+        if absent:
+            kwargs["absent"] = dict(absent)
         remote = getattr(self, "remote", None)
         if remote is not None:
             if deadline is not None and time.perf_counter() >= deadline:
@@ -321,8 +346,8 @@ class _Solvers:
                    pins: Mapping[str, list[tuple[int, Any, Any, Any]]],
                    deadline: float | None = None, active: Collection[str] | None = None,
                    first_start: int = 0, stop_at_exact: float | None = None,
-                   recover: Mapping[str, float] | None = None, grace_steps: int = 0
-                   ) -> NLPSolution | None:
+                   recover: Mapping[str, float] | None = None, grace_steps: int = 0,
+                   absent: Mapping[str, Any] | None = None) -> NLPSolution | None:
         """:meth:`_solve` in this process. With a deadline the whole call — building the
         solver if it is not ready (e.g. still being built by :meth:`prepare`), waiting for it
         if another call uses it, solving — runs on a thread and this call waits for it until
@@ -357,7 +382,7 @@ class _Solvers:
                                 fixed_start_step=0, final=final, pins=pins, deadline=until,
                                 active=active, first_start=first_start,
                                 stop_at_exact=stop_at_exact, recover=recover,
-                                grace_steps=grace_steps)
+                                grace_steps=grace_steps, absent=absent)
             finally:
                 ent.lock.release()
             if back:

@@ -93,12 +93,12 @@ def test_the_clock_waits_for_the_replanner_and_the_worker_is_ended(turbine_plan)
     try:
         check = flight.conditions["replanner"]
         ready, detail = check()
-        assert not ready and detail == "solvers 0/3 vehicles, 0/3 loss cases", detail
+        assert not ready and detail == "solvers 0/3 vehicles, reassignment building", detail
         end = time.monotonic() + 600
         while not ready and time.monotonic() < end:
             time.sleep(0.2)
             ready, detail = check()
-        assert ready and detail == "solvers 3/3 vehicles, 3/3 loss cases", detail
+        assert ready and detail == "solvers 3/3 vehicles, reassignment ready", detail
         per_vehicle = [e for e in flight.kinds("replan_prepared") if e[2]["vehicle"]]
         assert sorted(e[2]["vehicle"] for e in per_vehicle) == ["uav1", "uav2", "uav3"]
         assert all(e[2]["prepare_time"] > 0 for e in per_vehicle)
