@@ -139,6 +139,8 @@ class ReplanSettings:
     # one reassignment solver of every drone with presence parameters (any loss set) instead
     # of one per loss: one NLP to build per horizon, not one per drone
     presence_reassignment: bool = True
+    # prepare(): per drone the window buckets with its tasks too (built after the rest)
+    task_windows: bool = True
     # a reassignment stops at this exact ρ (not ζ): after a loss a satisfying plan now beats a
     # better one later; deviations from it are replanned drone by drone with the margin ζ
     attrition_target: float = 0.05

@@ -209,14 +209,18 @@ class _SingleDrone:
         k_s, k_e = int(req.splice_step), int(w.k_end)
         n = k_e - k_s
         tasks = tuple(w.units)
+        b = self.bucket(n)
         if tasks:
-            n_b, pad = n, 0
+            # a window serving tasks: the drone's bucket solver with all its units (each
+            # switched on or off by its activation parameter, task windows starting after the
+            # pinned prefix), built ahead; beyond the buckets one of this very length
+            n_b, pad, built_for = (n, 0, tasks) if b is None else (b, b - n,
+                                                                    self.servable([vid]))
         else:
-            b = self.bucket(n)
             if b is None:
                 return None, 0.0, f"{w.note}: window of {n} steps beyond the buckets", False
-            n_b, pad = b, b - n
-        entry = self._lazy([vid], n_b, list(others), tasks)
+            n_b, pad, built_for = b, b - n, ()
+        entry = self._lazy([vid], n_b, list(others), built_for)
         initial, pins, g = _pad_prefix(state, self._guess_window(ref, k_s, n, state), pad, ts)
         fixed = {o: _window_positions(arr, k_s, n, pad) for o, arr in others.items()}
         target = reference_state(ref, k_e)
@@ -224,6 +228,7 @@ class _SingleDrone:
             recover, grace = self._recover_params(violated, pad)
             sol = self._solve(entry, {vid: g}, {vid: initial}, {vid: lim}, fixed,
                               {vid: (target.p, target.v)}, {vid: pins}, deadline,
+                              active=tasks if tasks else None, first_start=pad if tasks else 0,
                               recover=recover, grace_steps=grace)
         except Exception as exc:  # noqa: BLE001 - a solver failure is an infeasible window
             log.warning("replan %s: solver failed: %s", vid, exc)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import atexit
 import logging
 import math
 import threading
@@ -216,8 +217,10 @@ class _Solvers:
         horizon (all units with activation parameters): one with presence parameters for
         every loss (``reassignment``), or without them one per loss (``loss <id>``) — what a
         replan or a loss at the start of the mission uses. Then (``later``)
-        the shorter horizons, which only a replan or a loss later in the mission uses, a
-        one-task MILP and, with ``warm``, a first solve of each window and rest solver."""
+        the shorter horizons, which only a replan or a loss later in the mission uses, each
+        drone's window buckets with its tasks (``task_windows``: a replan in the middle of a
+        task), a one-task MILP and, with ``warm``, a first solve of each window and rest
+        solver."""
         m = self.mission
         attrition = self.settings.prebuild_attrition if attrition is None else attrition
         horizons = sorted({self.mission_bucket(int(math.ceil(f * m.timing.steps)))
@@ -242,14 +245,18 @@ class _Solvers:
         for vid in vehicle_ids:
             others, start, held = around(vid)
             group = f"vehicle {vid}"
+            mine = self.servable([vid])
             for n in sorted(self.settings.buckets):
                 shape = self.shape([vid], n, others)
                 first.append(PrepareStep(group, f"window {n}", build(shape)))
                 if warm:
                     later.append(PrepareStep("later", f"warm {vid} window {n}",
                                              build(shape, {vid: start}, held)))
+                if mine and self.settings.task_windows:
+                    # the windows that serve tasks on the way (a push in the middle of one)
+                    later.append(PrepareStep("later", f"{vid} task window {n}",
+                                             build(self.shape([vid], n, others, mine))))
             if self.settings.rest_of_mission:
-                mine = self.servable([vid])
                 for i, n in enumerate(horizons):
                     shape = self.shape([vid], n, others, mine, True, mission_opts)
                     (first if i == 0 else later).append(
@@ -397,10 +404,30 @@ class _Solvers:
         return _call_by(deadline + self.settings.solve_grace, run, deadline)
 
 
+#: solve threads still running (:func:`_call_by`): joined at exit (see :func:`_join_solves`)
+_LIVE: set[threading.Thread] = set()
+_LIVE_LOCK = threading.Lock()
+
+
+def _join_solves(timeout: float = 10.0) -> None:
+    """Wait (at most ``timeout`` s in all) for the solve threads still running: a thread
+    still in IPOPT when the interpreter finalizes is unwound by force, which aborts the
+    process (exit 134, ``FATAL: exception not rethrown``). Each solve stops itself at its
+    deadline or IPOPT's ``max_cpu_time``, so this wait is short."""
+    end = time.monotonic() + timeout
+    with _LIVE_LOCK:
+        live = list(_LIVE)
+    for th in live:
+        th.join(max(0.0, end - time.monotonic()))
+
+
+atexit.register(_join_solves)
+
+
 def _call_by(wait_until: float, fn: Callable[..., Any], *args: Any) -> Any:
     """``fn(*args)`` on a daemon worker thread, waited for until ``wait_until``
     (``time.perf_counter()``): its value, or None if it is not back by then (it goes on and its
-    value is dropped); its exception is raised here."""
+    value is dropped; the thread is joined at exit); its exception is raised here."""
     box: dict[str, Any] = {}
     done = threading.Event()
 
@@ -411,8 +438,13 @@ def _call_by(wait_until: float, fn: Callable[..., Any], *args: Any) -> Any:
             box["error"] = exc
         finally:
             done.set()
+            with _LIVE_LOCK:
+                _LIVE.discard(threading.current_thread())
 
-    threading.Thread(target=work, name="replan-solve", daemon=True).start()
+    th = threading.Thread(target=work, name="replan-solve", daemon=True)
+    with _LIVE_LOCK:
+        _LIVE.add(th)
+    th.start()
     if not done.wait(max(0.0, wait_until - time.perf_counter())):
         log.info("replan: a solve was not back by its deadline: dropped")
         return None
