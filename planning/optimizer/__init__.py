@@ -51,7 +51,12 @@ Entry points:
 * :func:`unreachable_specs` — task sub-specs no plan can meet (a lower bound on their time).
 """
 
-from planning.optimizer.builder import TrajectoryOptimizer, clear_cache, get_optimizer
+from planning.optimizer.builder import (
+    TrajectoryOptimizer,
+    cache_graph,
+    clear_cache,
+    get_optimizer,
+)
 from planning.optimizer.evaluation import (
     LIMIT_TOLERANCE,
     LimitCheck,
@@ -78,6 +83,6 @@ from planning.optimizer.pipeline import plan_mission
 
 __all__ = ["ACTIVATION_OFFSET", "INIT_MODES", "LIMIT_TOLERANCE", "IterationCallback",
            "LimitCheck", "NLPSolution", "OptimizerOptions", "Pin", "StateGuess",
-           "TrajectoryOptimizer", "check_limits", "clear_cache", "get_optimizer",
+           "TrajectoryOptimizer", "cache_graph", "check_limits", "clear_cache", "get_optimizer",
            "hover_guess", "plan_mission", "route_guess", "straight_guess",
            "unreachable_specs", "visits_from_solution", "warm_start"]

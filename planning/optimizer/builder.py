@@ -68,6 +68,7 @@ class TrajectoryOptimizer(_Solve):
         options: OptimizerOptions | None = None,
         cache: bool = True,
         presence: bool = False,
+        graph_only: bool = False,
     ) -> None:
         """Spec, decision-vector layout, graph (built or from the cache) and the IPOPT
         instance, in that order (long because the layout and the IPOPT options are one list
@@ -108,6 +109,15 @@ class TrajectoryOptimizer(_Solve):
         entry = disk_cache.key(disk_cache.mission_key(mission), repr((
             self.vehicle_ids, self.task_ids, self.steps, self.fixed_ids, weighted, safety, home,
             self.options.accel_change_weight, self.options.margin_constraint, self.presence)))
+        if graph_only:
+            # only the graph, into the on-disk cache unless it is there (:func:`cache_graph`)
+            self.cached = disk_cache.contains(entry)
+            if not self.cached:
+                nlp_fn, self._rho_fn = self._graph()
+                disk_cache.store(entry, {"nlp": nlp_fn.serialize(),
+                                         "rho": self._rho_fn.serialize()})
+            self.graph_time = self.build_time = time.perf_counter() - t0
+            return
         cached = disk_cache.load(entry) if cache else None
         self.cached = cached is not None
         if cached is not None:
@@ -404,6 +414,27 @@ def get_optimizer(
                                   safety, home, opts, presence=presence)
         _CACHE[key] = opt
     return opt
+
+
+def cache_graph(
+    mission: Mission,
+    vehicle_ids: Sequence[str] | None = None,
+    task_ids: Sequence[str] | None = None,
+    steps: int | None = None,
+    fixed_ids: Sequence[str] = (),
+    weighted: bool = False,
+    safety: bool = True,
+    home: bool = True,
+    options: OptimizerOptions | None = None,
+    presence: bool = False,
+) -> bool:
+    """Put the NLP graph of this shape into the on-disk cache (:mod:`disk_cache`) unless it
+    is there, without making the IPOPT instance (what a plan leaves for its flights); True
+    if it was built now."""
+    opt = TrajectoryOptimizer(mission, vehicle_ids, task_ids, steps, fixed_ids, weighted,
+                              safety, home, options or OptimizerOptions(), presence=presence,
+                              graph_only=True)
+    return not opt.cached
 
 
 def clear_cache() -> None:

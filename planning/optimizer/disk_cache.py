@@ -120,6 +120,12 @@ def load(entry: str, directory: Path | None = None) -> dict[str, Any] | None:
     return value if isinstance(value, dict) else None
 
 
+def contains(entry: str, directory: Path | None = None) -> bool:
+    """Whether a file is stored under ``entry`` (its digest is checked when it is loaded)."""
+    directory = directory if directory is not None else cache_dir()
+    return directory is not None and (directory / f"{entry}.nlp").is_file()
+
+
 def store(entry: str, payload: dict[str, Any], directory: Path | None = None) -> Path | None:
     """Write ``payload`` under ``entry`` atomically; None if caching is off or it failed."""
     directory = directory if directory is not None else cache_dir()

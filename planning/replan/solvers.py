@@ -20,6 +20,7 @@ from planning.optimizer import (
     OptimizerOptions,
     StateGuess,
     TrajectoryOptimizer,
+    cache_graph,
     get_optimizer,
 )
 from planning.replan.units import (
@@ -67,6 +68,7 @@ class PrepareStep:
     group: str
     label: str
     run: Callable[[], Any]
+    shape: SolverShape | None = None  # the solver it builds (None: a warm-up, the MILP)
 
 
 class _Solvers:
@@ -248,20 +250,21 @@ class _Solvers:
             mine = self.servable([vid])
             for n in sorted(self.settings.buckets):
                 shape = self.shape([vid], n, others)
-                first.append(PrepareStep(group, f"window {n}", build(shape)))
+                first.append(PrepareStep(group, f"window {n}", build(shape), shape))
                 if warm:
                     later.append(PrepareStep("later", f"warm {vid} window {n}",
                                              build(shape, {vid: start}, held)))
                 if mine and self.settings.task_windows:
                     # the windows that serve tasks on the way (a push in the middle of one)
-                    later.append(PrepareStep("later", f"{vid} task window {n}",
-                                             build(self.shape([vid], n, others, mine))))
+                    tw = self.shape([vid], n, others, mine)
+                    later.append(PrepareStep("later", f"{vid} task window {n}", build(tw),
+                                             tw))
             if self.settings.rest_of_mission:
                 for i, n in enumerate(horizons):
                     shape = self.shape([vid], n, others, mine, True, mission_opts)
                     (first if i == 0 else later).append(
                         PrepareStep(group if i == 0 else "later", f"rest of mission {n}",
-                                    build(shape)))
+                                    build(shape), shape))
                     if warm:
                         later.append(PrepareStep("later", f"warm {vid} rest {n}",
                                                  build(shape, {vid: start}, held)))
@@ -269,7 +272,8 @@ class _Solvers:
             for i, n in enumerate(horizons):
                 shape = self.reassignment_shape(vehicle_ids, (), n)
                 (first if i == 0 else later).append(PrepareStep(
-                    "reassignment" if i == 0 else "later", f"reassignment {n}", build(shape)))
+                    "reassignment" if i == 0 else "later", f"reassignment {n}", build(shape),
+                    shape))
         elif attrition and len(vehicle_ids) > 1:
             for i, n in enumerate(horizons):
                 for lost in vehicle_ids:
@@ -280,10 +284,38 @@ class _Solvers:
                                        mission_opts)
                     (first if i == 0 else later).append(PrepareStep(
                         f"loss {lost}" if i == 0 else "later", f"reassignment {n}",
-                        build(shape)))
+                        build(shape), shape))
         if warm and self.units and vehicle_ids:
             later.insert(0, PrepareStep("later", "MILP", lambda: self._warm_milp(vehicle_ids)))
         return first + later
+
+    def cache_graphs(self, vehicle_ids: Sequence[str] | None = None,
+                     on_step: Callable[[int, int, PrepareStep, bool], None] | None = None
+                     ) -> int:
+        """Put the NLP graph of every solver :meth:`prepare_steps` builds into the on-disk
+        cache (:func:`planning.optimizer.cache_graph`, no IPOPT instance), so that a flight of
+        this mission loads them (what ``executor plan`` leaves beside the plan). ``on_step``:
+        (index, total, step, built now) after each. Returns how many were built now."""
+        ids = list(vehicle_ids or self.mission.vehicle_ids)
+        steps = [s for s in self.prepare_steps(ids, warm=False) if s.shape is not None]
+        built = 0
+        seen: set[SolverShape] = set()
+        for i, step in enumerate(steps):
+            shape = self.canonical(step.shape)[0]  # type: ignore[arg-type]
+            now = False
+            if shape not in seen:
+                seen.add(shape)
+                opts = (self.settings.mission_options if shape.kind == "mission"
+                        else self.settings.options)
+                now = cache_graph(self.mission, vehicle_ids=shape.vehicle_ids,
+                                  task_ids=shape.tasks, steps=shape.steps,
+                                  fixed_ids=shape.fixed_ids, weighted=self.weighted,
+                                  safety=True, home=shape.home, options=opts,
+                                  presence=shape.presence)
+                built += int(now)
+            if on_step is not None:
+                on_step(i + 1, len(steps), step, now)
+        return built
 
     def _warm_milp(self, vehicle_ids: Sequence[str]) -> None:
         """A one-task MILP (HiGHS's first call loads it)."""

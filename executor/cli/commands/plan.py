@@ -15,6 +15,11 @@ Output: a transient progress line while planning (MILP, NLP build, IPOPT iterati
 current ρ̃ and the elapsed time; none with ``--quiet``), then the assignment, the exact ρ of
 every sub-specification, the MILP's status / gap / bound and the verdict with ρ̃ next to ρ.
 The solvers' own output (HiGHS log, IPOPT iterations) only with ``-v``/``--verbose``.
+
+Solver cache: once the plan is written, the graphs of the replanning and reassignment solvers
+its flights prepare are built into the on-disk solver cache (a progress line, then one line),
+so that the first flight loads them instead of holding the fleet while it builds them
+(``--no-solver-cache``: not).
 """
 
 from __future__ import annotations
@@ -55,6 +60,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stop-at", type=nonnegative_float, default=None, metavar="RHO",
                         help="stop IPOPT once the exact robustness reaches RHO (m)")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    parser.add_argument("--no-solver-cache", dest="solver_cache", action="store_false",
+                        help="do not build the replanning solvers' graphs into the solver "
+                             "cache for the plan written (the first flight of it then builds "
+                             "them while it prepares)")
     parser.add_argument("-q", "--quiet", action="store_true",
                         help="no progress line and no tables: only the verdict line and the "
                              "file written")
@@ -326,13 +335,44 @@ def run(args: argparse.Namespace) -> int:
             return bad(f"{args.output}: --output: cannot write: {exc.strerror or exc}", PROG)
     summary = _summary(plan)
     summary["output"] = str(written) if written else None
+    fill = written is not None and getattr(args, "solver_cache", True)
     if args.json:
+        if fill:
+            summary["solver_cache"] = _fill_solver_cache(plan, console, show=False)
         print(json.dumps(_json_safe(summary)))
     else:
         _print_tables(console, plan, summary, written, quiet=quiet)
         if not plan.feasible and not args.force:
             err.print("plan is infeasible; not written (use --force to write it anyway)")
+        if fill:
+            _fill_solver_cache(plan, console, show=not quiet)
     return EXIT_OK if plan.feasible else EXIT_FAILED
+
+
+def _fill_solver_cache(plan: Any, console: Any, show: bool) -> dict[str, Any]:
+    """Build the graphs of the replanning and reassignment solvers a flight of ``plan``
+    prepares into the on-disk solver cache (:meth:`planning.replan.Replanner.cache_graphs`),
+    so that its first flight loads them instead of building them while the fleet waits; a
+    transient progress line while it runs and one line after. Nothing when the cache is off
+    (``STLFLEET_SOLVER_CACHE=off``)."""
+    from planning.optimizer.disk_cache import cache_dir
+    from planning.replan import Replanner
+
+    directory = cache_dir()
+    if directory is None:
+        return {"directory": None, "built": 0, "seconds": 0.0}
+    t0 = time.perf_counter()
+    with _ProgressLine(console, enabled=show) as line:
+        def on_step(i: int, total: int, step: Any, built: bool) -> None:
+            line._say(f"replanning solvers for the flight: {i}/{total} "
+                      f"({step.group}: {step.label})…")
+
+        built = Replanner(plan.mission).cache_graphs(on_step=on_step)
+    seconds = time.perf_counter() - t0
+    if show:
+        console.print(f"replanning solvers cached for this plan in {seconds:.1f} s ({built} "
+                      f"built now) in {directory}: its flights load them", highlight=False)
+    return {"directory": str(directory), "built": built, "seconds": seconds}
 
 
 def _json_safe(value: Any) -> Any:
