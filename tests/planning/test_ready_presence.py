@@ -12,44 +12,43 @@ from planning.replan import Replanner, ReplanSettings
 SMALL = ReplanSettings(buckets=(20,), mission_buckets=(1.0,))
 
 
-@pytest.fixture(autouse=True)
-def _cache(tmp_path, monkeypatch):
-    monkeypatch.setenv("STLFLEET_SOLVER_CACHE", str(tmp_path / "solvers"))
-
-
-def _x(opt: TrajectoryOptimizer, plan, ids) -> np.ndarray:
-    """The plan's first samples of ``ids`` packed as the decision vector of ``opt``."""
+def _x(opt: TrajectoryOptimizer, m, ids) -> np.ndarray:
+    """Samples of ``ids`` (each circling its start, 0.5 m, out of phase) packed as the
+    decision vector of ``opt``."""
     from planning.optimizer import StateGuess
 
     k = opt.steps + 1
-    guess = {v: StateGuess(plan.trajectories[v].p[:k], plan.trajectories[v].v[:k],
-                           plan.trajectories[v].a[:k]) for v in ids}
+    guess = {}
+    for i, v in enumerate(ids):
+        phase = np.linspace(0.0, np.pi, k)[:, None] + i
+        p = np.asarray(m.vehicle(v).start, float)[None] + 0.5 * np.hstack(
+            [np.cos(phase), np.sin(phase), 0.2 + 0.0 * phase])
+        guess[v] = StateGuess(p, np.zeros((k, 3)), np.zeros((k, 3)))
     return opt.pack(guess)
 
 
-def test_every_drone_present_is_the_plain_graph(turbine_plan):
-    m = turbine_plan.mission
+def test_every_drone_present_is_the_plain_graph(turbine):
+    m = turbine
     opts = OptimizerOptions()
     plain = TrajectoryOptimizer(m, steps=40, options=opts, cache=False)
     both = TrajectoryOptimizer(m, steps=40, options=opts, cache=False, presence=True)
     ids = list(m.vehicle_ids)
     units = set(plain.task_units)
-    rho = plain.smooth_robustness(_x(plain, turbine_plan, ids),
-                                  plain._params({}, 0, units))
-    rho_p = both.smooth_robustness(_x(both, turbine_plan, ids), both._params({}, 0, units))
+    rho = plain.smooth_robustness(_x(plain, m, ids), plain._params({}, 0, units))
+    rho_p = both.smooth_robustness(_x(both, m, ids), both._params({}, 0, units))
     assert rho_p == pytest.approx(rho, abs=1e-9)
 
 
-def test_an_absent_drone_is_the_survivors_graph_with_it_fixed(turbine_plan):
-    """Drone uav2 absent 50 m above its position at sample 0: the presence graph's ρ̃ is the one of
+def test_an_absent_drone_is_the_survivors_graph_with_it_fixed(turbine):
+    """Drone uav2 absent 50 m above its start: the presence graph's ρ̃ is the one of
     the survivors' own solver with uav2 fixed there (its ws/obs/hm and task disjuncts
     switched off, the survivors' separation from it kept), for any set of active units the
     survivors may serve."""
-    m = turbine_plan.mission
+    m = turbine
     lost = "uav2"
     survivors = [v for v in m.vehicle_ids if v != lost]
     # far above everything: outside the workspace (uav2's ws spec, were it present, fails)
-    here = turbine_plan.trajectories[lost].p[0] + np.array([0.0, 0.0, 50.0])
+    here = np.asarray(m.vehicle(lost).start, float) + np.array([0.0, 0.0, 50.0])
     rp = Replanner(m, SMALL)
     units = rp.servable(survivors)
     opts = OptimizerOptions()
@@ -58,9 +57,9 @@ def test_an_absent_drone_is_the_survivors_graph_with_it_fixed(turbine_plan):
     every = TrajectoryOptimizer(m, task_ids=rp.servable(m.vehicle_ids), steps=40,
                                 options=opts, cache=False, presence=True)
     for active in (set(units), set(units[:2])):
-        rho = own.smooth_robustness(_x(own, turbine_plan, survivors), own._params(
+        rho = own.smooth_robustness(_x(own, m, survivors), own._params(
             {lost: here[None]}, 0, {u for u in own.task_units if u in active}))
-        x = _x(every, turbine_plan, m.vehicle_ids)
+        x = _x(every, m, m.vehicle_ids)
         k = every.steps + 1
         sl = every._slices[lost]
         x[sl[0]] = np.repeat(here[None], k, 0).reshape(-1, order="F")
@@ -96,9 +95,10 @@ def test_absent_needs_a_presence_solver(turbine):
         opt.solve({}, absent={"uav1": None})
 
 
-def test_the_graphs_a_plan_leaves_are_what_the_flight_loads(turbine, tmp_path):
+def test_the_graphs_a_plan_leaves_are_what_the_flight_loads(turbine, tmp_path, monkeypatch):
     """``cache_graphs`` (what ``executor plan`` runs) stores every solver graph the flight's
     preparation builds: the flight's replanner then loads each (none is built again)."""
+    monkeypatch.setenv("STLFLEET_SOLVER_CACHE", str(tmp_path / "solvers"))
     rp = Replanner(turbine, SMALL)
     seen: list[tuple[int, int]] = []
     built = rp.cache_graphs(on_step=lambda i, n, step, now: seen.append((i, n)))
