@@ -76,7 +76,7 @@ class _SingleDrone:
         if violated:
             attempts.append("the state at the splice violates " + ", ".join(
                 f"{k} (ρ {r:+.2f})" for k, r in violated.items()) + ": recovering")
-        fallback = (self._min_jerk(req, state, others, lim, attempts, windows, deadline)
+        fallback = (self._min_jerk(req, state, others, lim, attempts, windows)
                     if self.settings.max_anchors > 0 else None)
         if fallback is not None and fallback.robustness >= m.planner.margin:
             # the optimiser starts from this very correction and stops at exact ρ >= ζ
@@ -134,15 +134,12 @@ class _SingleDrone:
 
     def _min_jerk(self, req: ReplanRequest, state: DroneState,
                   others: Mapping[str, np.ndarray], lim: Limits,
-                  attempts: list[str], windows: Sequence[_Window] = (),
-                  deadline: float | None = None) -> ReplanResult | None:
+                  attempts: list[str], windows: Sequence[_Window] = ()) -> ReplanResult | None:
         """The minimum-jerk rejoin (:func:`correction`) at the earliest rejoin time that keeps
         ``lim`` and the exact ws/obs/dis specs, trying up to ``fallback_windows`` rejoin times
         from the first candidate to the latest that leaves every task to the reference, then
         the ``windows`` that serve tasks on the way (accepted only if the exact ρ of each of
-        those tasks is > 0 on the corrected samples); None if there is none, or none was
-        found by ``deadline`` (``time.perf_counter()``: on a starved machine each exact check
-        costs many times its CPU time, and the caller still has to hand over a hold)."""
+        those tasks is > 0 on the corrected samples); None if there is none."""
         m = self.mission
         ts = m.ts
         vid = req.vehicle_id
@@ -166,9 +163,6 @@ class _SingleDrone:
             return None
         tried = 0
         for k_e, units in candidates:
-            if deadline is not None and time.perf_counter() >= deadline:
-                attempts.append(f"minimum-jerk rejoin: deadline after {tried} rejoin times")
-                return None
             n = k_e - k_s
             g = self._guess_window(ref, k_s, n, state)
             p, v, a = g.p, g.v, g.a

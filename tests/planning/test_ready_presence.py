@@ -19,8 +19,8 @@ def _x(opt: TrajectoryOptimizer, m, ids) -> np.ndarray:
 
     k = opt.steps + 1
     guess = {}
-    for i, v in enumerate(ids):
-        phase = np.linspace(0.0, np.pi, k)[:, None] + i
+    for v in ids:
+        phase = np.linspace(0.0, np.pi, k)[:, None] + list(m.vehicle_ids).index(v)
         p = np.asarray(m.vehicle(v).start, float)[None] + 0.5 * np.hstack(
             [np.cos(phase), np.sin(phase), 0.2 + 0.0 * phase])
         guess[v] = StateGuess(p, np.zeros((k, 3)), np.zeros((k, 3)))
