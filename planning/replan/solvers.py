@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import atexit
 import logging
 import math
 import threading
@@ -19,6 +20,7 @@ from planning.optimizer import (
     OptimizerOptions,
     StateGuess,
     TrajectoryOptimizer,
+    cache_graph,
     get_optimizer,
 )
 from planning.replan.units import (
@@ -41,8 +43,10 @@ class _Solver:
 @dataclass(frozen=True)
 class SolverShape:
     """What a solver is built for: planned drones, N, fixed drones (sorted), unit ids, the
-    home spec, and which option set (``"window"``: ``ReplanSettings.options``, ``"mission"``:
-    ``mission_options``). Picklable: it names a solver in another process too."""
+    home spec, which option set (``"window"``: ``ReplanSettings.options``, ``"mission"``:
+    ``mission_options``) and whether its drones have presence parameters (``presence``: one
+    solver for every loss set, see :class:`~planning.optimizer.TrajectoryOptimizer`).
+    Picklable: it names a solver in another process too."""
 
     vehicle_ids: tuple[str, ...]
     steps: int
@@ -50,17 +54,21 @@ class SolverShape:
     tasks: tuple[str, ...] = ()
     home: bool = False
     kind: str = "window"
+    presence: bool = False
 
 
 @dataclass(frozen=True)
 class PrepareStep:
     """One step of :meth:`Replanner.prepare`: ``group`` is ``"vehicle <id>"`` (its replanning
-    solvers), ``"loss <id>"`` (the reassignment after losing it) or ``"later"`` (built after
-    the rest: the shorter horizons, used later in the mission, and the warm-ups)."""
+    solvers), ``"reassignment"`` (the one reassignment solver, with presence parameters, that
+    serves every loss), ``"loss <id>"`` (without presence parameters: the reassignment after
+    losing it) or ``"later"`` (built after the rest: the shorter horizons, used later in the
+    mission, and the warm-ups)."""
 
     group: str
     label: str
     run: Callable[[], Any]
+    shape: SolverShape | None = None  # the solver it builds (None: a warm-up, the MILP)
 
 
 class _Solvers:
@@ -88,12 +96,24 @@ class _Solvers:
 
     def shape(self, vehicle_ids: Sequence[str], steps: int, fixed_ids: Sequence[str],
               tasks: Sequence[str] = (), home: bool = False,
-              options: OptimizerOptions | None = None) -> SolverShape:
+              options: OptimizerOptions | None = None, presence: bool = False
+              ) -> SolverShape:
         """The :class:`SolverShape` of these arguments (``options``: the settings' ``options``
         or ``mission_options``, by identity)."""
         kind = "mission" if options is self.settings.mission_options else "window"
         return SolverShape(tuple(vehicle_ids), int(steps), tuple(sorted(fixed_ids)),
-                           tuple(tasks), bool(home), kind)
+                           tuple(tasks), bool(home), kind, bool(presence))
+
+    def reassignment_shape(self, survivors: Sequence[str], lost: Sequence[str],
+                           steps: int) -> SolverShape:
+        """The solver of a reassignment over ``steps``: with ``presence_reassignment`` the
+        one solver of every drone with presence parameters (any loss set), else the
+        survivors' own with the lost drones fixed."""
+        opts = self.settings.mission_options
+        if self.settings.presence_reassignment:
+            every = list(self.mission.vehicle_ids)
+            return self.shape(every, steps, [], self.servable(every), True, opts, True)
+        return self.shape(survivors, steps, lost, self.servable(survivors), True, opts)
 
     def canonical(self, shape: SolverShape) -> tuple[SolverShape, dict[str, str]]:
         """(the shape whose solver serves ``shape``, real → canonical vehicle ids).
@@ -137,7 +157,7 @@ class _Solvers:
                     entry.opt = get_optimizer(
                         self.mission, vehicle_ids=shape.vehicle_ids, task_ids=shape.tasks,
                         steps=shape.steps, fixed_ids=shape.fixed_ids, weighted=self.weighted,
-                        safety=True, home=shape.home, options=opts)
+                        safety=True, home=shape.home, options=opts, presence=shape.presence)
                     entry.build_time = time.perf_counter() - t0
         return entry
 
@@ -195,11 +215,14 @@ class _Solvers:
         """The solvers a flight needs, most needed first: per drone (group ``vehicle <id>``)
         the window buckets (others: ``fixed[vid]``, default the other vehicles; shared by
         every drone, :meth:`canonical`) and its rest-of-mission solver over the longest
-        horizon; unless ``attrition`` is False, per loss (``loss <id>``) the reassignment
-        solver of the survivors (all their units with activation parameters) over the longest
-        horizon — what a replan or a loss at the start of the mission uses. Then (``later``)
-        the shorter horizons, which only a replan or a loss later in the mission uses, a
-        one-task MILP and, with ``warm``, a first solve of each window and rest solver."""
+        horizon; unless ``attrition`` is False, the reassignment solver over the longest
+        horizon (all units with activation parameters): one with presence parameters for
+        every loss (``reassignment``), or without them one per loss (``loss <id>``) — what a
+        replan or a loss at the start of the mission uses. Then (``later``)
+        the shorter horizons, which only a replan or a loss later in the mission uses, each
+        drone's window buckets with its tasks (``task_windows``: a replan in the middle of a
+        task), a one-task MILP and, with ``warm``, a first solve of each window and rest
+        solver."""
         m = self.mission
         attrition = self.settings.prebuild_attrition if attrition is None else attrition
         horizons = sorted({self.mission_bucket(int(math.ceil(f * m.timing.steps)))
@@ -224,23 +247,34 @@ class _Solvers:
         for vid in vehicle_ids:
             others, start, held = around(vid)
             group = f"vehicle {vid}"
+            mine = self.servable([vid])
             for n in sorted(self.settings.buckets):
                 shape = self.shape([vid], n, others)
-                first.append(PrepareStep(group, f"window {n}", build(shape)))
+                first.append(PrepareStep(group, f"window {n}", build(shape), shape))
                 if warm:
                     later.append(PrepareStep("later", f"warm {vid} window {n}",
                                              build(shape, {vid: start}, held)))
+                if mine and self.settings.task_windows:
+                    # the windows that serve tasks on the way (a push in the middle of one)
+                    tw = self.shape([vid], n, others, mine)
+                    later.append(PrepareStep("later", f"{vid} task window {n}", build(tw),
+                                             tw))
             if self.settings.rest_of_mission:
-                mine = self.servable([vid])
                 for i, n in enumerate(horizons):
                     shape = self.shape([vid], n, others, mine, True, mission_opts)
                     (first if i == 0 else later).append(
                         PrepareStep(group if i == 0 else "later", f"rest of mission {n}",
-                                    build(shape)))
+                                    build(shape), shape))
                     if warm:
                         later.append(PrepareStep("later", f"warm {vid} rest {n}",
                                                  build(shape, {vid: start}, held)))
-        if attrition and len(vehicle_ids) > 1:
+        if attrition and len(vehicle_ids) > 1 and self.settings.presence_reassignment:
+            for i, n in enumerate(horizons):
+                shape = self.reassignment_shape(vehicle_ids, (), n)
+                (first if i == 0 else later).append(PrepareStep(
+                    "reassignment" if i == 0 else "later", f"reassignment {n}", build(shape),
+                    shape))
+        elif attrition and len(vehicle_ids) > 1:
             for i, n in enumerate(horizons):
                 for lost in vehicle_ids:
                     survivors = [v for v in vehicle_ids if v != lost]
@@ -250,10 +284,38 @@ class _Solvers:
                                        mission_opts)
                     (first if i == 0 else later).append(PrepareStep(
                         f"loss {lost}" if i == 0 else "later", f"reassignment {n}",
-                        build(shape)))
+                        build(shape), shape))
         if warm and self.units and vehicle_ids:
             later.insert(0, PrepareStep("later", "MILP", lambda: self._warm_milp(vehicle_ids)))
         return first + later
+
+    def cache_graphs(self, vehicle_ids: Sequence[str] | None = None,
+                     on_step: Callable[[int, int, PrepareStep, bool], None] | None = None
+                     ) -> int:
+        """Put the NLP graph of every solver :meth:`prepare_steps` builds into the on-disk
+        cache (:func:`planning.optimizer.cache_graph`, no IPOPT instance), so that a flight of
+        this mission loads them (what ``executor plan`` leaves beside the plan). ``on_step``:
+        (index, total, step, built now) after each. Returns how many were built now."""
+        ids = list(vehicle_ids or self.mission.vehicle_ids)
+        steps = [s for s in self.prepare_steps(ids, warm=False) if s.shape is not None]
+        built = 0
+        seen: set[SolverShape] = set()
+        for i, step in enumerate(steps):
+            shape = self.canonical(step.shape)[0]  # type: ignore[arg-type]
+            now = False
+            if shape not in seen:
+                seen.add(shape)
+                opts = (self.settings.mission_options if shape.kind == "mission"
+                        else self.settings.options)
+                now = cache_graph(self.mission, vehicle_ids=shape.vehicle_ids,
+                                  task_ids=shape.tasks, steps=shape.steps,
+                                  fixed_ids=shape.fixed_ids, weighted=self.weighted,
+                                  safety=True, home=shape.home, options=opts,
+                                  presence=shape.presence)
+                built += int(now)
+            if on_step is not None:
+                on_step(i + 1, len(steps), step, now)
+        return built
 
     def _warm_milp(self, vehicle_ids: Sequence[str]) -> None:
         """A one-task MILP (HiGHS's first call loads it)."""
@@ -296,8 +358,8 @@ class _Solvers:
                pins: Mapping[str, list[tuple[int, Any, Any, Any]]],
                deadline: float | None = None, active: Collection[str] | None = None,
                first_start: int = 0, stop_at_exact: float | None = None,
-               recover: Mapping[str, float] | None = None, grace_steps: int = 0
-               ) -> NLPSolution | None:
+               recover: Mapping[str, float] | None = None, grace_steps: int = 0,
+               absent: Mapping[str, Any] | None = None) -> NLPSolution | None:
         """``TrajectoryOptimizer.solve`` on the solver of ``shape`` with pinned samples (k, p,
         v, a; None = free), the ``active`` units and the ``deadline``; None if there is no
         result by the deadline. With a worker process (:attr:`remote`) the solve runs there
@@ -306,6 +368,8 @@ class _Solvers:
         kwargs = dict(guess=guess, initial=initial, limits=limits, fixed=fixed, final=final,
                       pins=pins, deadline=deadline, active=active, first_start=first_start,
                       stop_at_exact=stop_at_exact, recover=recover, grace_steps=grace_steps)
+        if absent:
+            kwargs["absent"] = dict(absent)
         remote = getattr(self, "remote", None)
         if remote is not None:
             if deadline is not None and time.perf_counter() >= deadline:
@@ -321,8 +385,8 @@ class _Solvers:
                    pins: Mapping[str, list[tuple[int, Any, Any, Any]]],
                    deadline: float | None = None, active: Collection[str] | None = None,
                    first_start: int = 0, stop_at_exact: float | None = None,
-                   recover: Mapping[str, float] | None = None, grace_steps: int = 0
-                   ) -> NLPSolution | None:
+                   recover: Mapping[str, float] | None = None, grace_steps: int = 0,
+                   absent: Mapping[str, Any] | None = None) -> NLPSolution | None:
         """:meth:`_solve` in this process. With a deadline the whole call — building the
         solver if it is not ready (e.g. still being built by :meth:`prepare`), waiting for it
         if another call uses it, solving — runs on a thread and this call waits for it until
@@ -357,7 +421,7 @@ class _Solvers:
                                 fixed_start_step=0, final=final, pins=pins, deadline=until,
                                 active=active, first_start=first_start,
                                 stop_at_exact=stop_at_exact, recover=recover,
-                                grace_steps=grace_steps)
+                                grace_steps=grace_steps, absent=absent)
             finally:
                 ent.lock.release()
             if back:
@@ -372,10 +436,30 @@ class _Solvers:
         return _call_by(deadline + self.settings.solve_grace, run, deadline)
 
 
+#: solve threads still running (:func:`_call_by`): joined at exit (see :func:`_join_solves`)
+_LIVE: set[threading.Thread] = set()
+_LIVE_LOCK = threading.Lock()
+
+
+def _join_solves(timeout: float = 10.0) -> None:
+    """Wait (at most ``timeout`` s in all) for the solve threads still running: a thread
+    still in IPOPT when the interpreter finalizes is unwound by force, which aborts the
+    process (exit 134, ``FATAL: exception not rethrown``). Each solve stops itself at its
+    deadline or IPOPT's ``max_cpu_time``, so this wait is short."""
+    end = time.monotonic() + timeout
+    with _LIVE_LOCK:
+        live = list(_LIVE)
+    for th in live:
+        th.join(max(0.0, end - time.monotonic()))
+
+
+atexit.register(_join_solves)
+
+
 def _call_by(wait_until: float, fn: Callable[..., Any], *args: Any) -> Any:
     """``fn(*args)`` on a daemon worker thread, waited for until ``wait_until``
     (``time.perf_counter()``): its value, or None if it is not back by then (it goes on and its
-    value is dropped); its exception is raised here."""
+    value is dropped; the thread is joined at exit); its exception is raised here."""
     box: dict[str, Any] = {}
     done = threading.Event()
 
@@ -386,8 +470,13 @@ def _call_by(wait_until: float, fn: Callable[..., Any], *args: Any) -> Any:
             box["error"] = exc
         finally:
             done.set()
+            with _LIVE_LOCK:
+                _LIVE.discard(threading.current_thread())
 
-    threading.Thread(target=work, name="replan-solve", daemon=True).start()
+    th = threading.Thread(target=work, name="replan-solve", daemon=True)
+    with _LIVE_LOCK:
+        _LIVE.add(th)
+    th.start()
     if not done.wait(max(0.0, wait_until - time.perf_counter())):
         log.info("replan: a solve was not back by its deadline: dropped")
         return None
