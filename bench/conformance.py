@@ -189,9 +189,12 @@ class Fleet:
                 ids.write_text(f"MAV_SYSID {inst.sysid}\nSYSID_THISMAV {inst.sysid}\n")
                 defaults = ",".join(str(p) for p in [*self.ap_defaults, ids])
                 env = dict(os.environ)
-                cmd = [str(self.ap_bin), "-S", "--model", "+", "--speedup", "1",
-                       "-I", str(inst.index), "--home", f"{lat:.8f},{lon:.8f},{alt:.2f},0",
-                       "--defaults", defaults]
+                # SERIAL0 is "tcp:0:wait" by default: SITL would not boot until a client
+                # connects to it; "tcp:0" listens on the same port without waiting
+                cmd = [str(self.ap_bin), "--model", "+", "--speedup", "1",
+                       "-I", str(inst.index), "--sysid", str(inst.sysid),
+                       "--serial0", "tcp:0",
+                       "--home", f"{lat:.8f},{lon:.8f},{alt:.2f},0", "--defaults", defaults]
             inst.proc = subprocess.Popen(cmd, cwd=inst.workdir, env=env, stdout=log,
                                          stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                          start_new_session=True)
@@ -261,9 +264,11 @@ def wait_ready(inst: Instance, timeout: float = 90.0) -> None:
     deadline = time.monotonic() + timeout
     fix = home = False
     while time.monotonic() < deadline and not (fix and home):
-        conn.mav.command_long_send(inst.sysid, 1, mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE,
-                                   0, mavutil.mavlink.MAVLINK_MSG_ID_HOME_POSITION,
-                                   0, 0, 0, 0, 0, 0)
+        # ArduPilot streams nothing on SERIAL1 unless asked (SR1_* 0): ask for both
+        for msg_id in (mavutil.mavlink.MAVLINK_MSG_ID_HOME_POSITION,
+                       mavutil.mavlink.MAVLINK_MSG_ID_GPS_RAW_INT):
+            conn.mav.command_long_send(inst.sysid, 1, mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE,
+                                       0, msg_id, 0, 0, 0, 0, 0, 0)
         end = time.monotonic() + 1.0
         while time.monotonic() < end:
             m = conn.recv_match(type=["GPS_RAW_INT", "HOME_POSITION"], blocking=True,
@@ -276,6 +281,31 @@ def wait_ready(inst: Instance, timeout: float = 90.0) -> None:
                 home = True
     if not (fix and home):
         raise TimeoutError(f"{inst.vehicle_id}: no GPS fix / home after {timeout:.0f} s")
+    wait_prearm(inst, conn, max(10.0, deadline - time.monotonic()))
+
+
+PREARM_CHECK = 1 << 28  # MAV_SYS_STATUS_PREARM_CHECK
+
+
+def wait_prearm(inst: Instance, conn: mavutil.mavfile, timeout: float) -> None:
+    """Until the autopilot itself says it could arm: SYS_STATUS health bit
+    MAV_SYS_STATUS_PREARM_CHECK (PX4: its arming checks pass in the current mode; ArduPilot:
+    its pre-arm checks, which include the EKF using GPS — a fix and a home come > 10 s
+    before that on ArduCopter), held for two reports in a row. A user flying a freshly started
+    SITL waits for the same; warns (and goes on) when it never comes."""
+    deadline = time.monotonic() + timeout
+    good = 0
+    while time.monotonic() < deadline and good < 2:
+        conn.mav.command_long_send(inst.sysid, 1, mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE,
+                                   0, mavutil.mavlink.MAVLINK_MSG_ID_SYS_STATUS,
+                                   0, 0, 0, 0, 0, 0)
+        m = conn.recv_match(type="SYS_STATUS", blocking=True, timeout=1.0)
+        if m is not None and m.get_srcComponent() == 1:
+            good = good + 1 if m.onboard_control_sensors_health & PREARM_CHECK else 0
+            time.sleep(0.5)
+    if good < 2:
+        console.print(f"[yellow]{inst.vehicle_id}: the autopilot's pre-arm check did not pass "
+                      f"within {timeout:.0f} s[/]")
 
 
 def set_param(inst: Instance, name: str, value: float, timeout: float = 10.0) -> float | None:
@@ -608,8 +638,8 @@ def run_flavour(flavour: str, args: argparse.Namespace, out: Path) -> dict[str, 
         raise SystemExit(f"conformance: planning failed: {p.stderr.strip() or p.stdout}")
     runs: list[Run] = []
     console.print(f"[bold]{flavour}[/]: starting {len(fleet.instances)} instances")
-    fleet.start()
     try:
+        fleet.start()
         for k in range(args.flights):
             r = fly(fleet, plan, out / f"{flavour}-flight{k + 1}.mcap", f"flight {k + 1}")
             runs.append(r)
