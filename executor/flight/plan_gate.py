@@ -22,7 +22,9 @@ meets its bounds to ~1e-8, not exactly).
 behind each bound comes with it): horizontal speed ‖(v_x, v_y)‖ and acceleration ‖(a_x, a_y)‖
 (the autopilots bound the horizontal norm), climb and descent separately, and the yaw rate the
 setpoints carry, ψ̇_k = central difference of the unwrapped ψ (what the streamer sends),
-against the heading rate the vehicle follows in offboard/guided. :func:`replan_caps` gives the
+against the heading rate the vehicle follows in offboard/guided (ArduCopter: the smaller of
+ATC_SLEW_YAW and ATC_RATE_Y_MAX), and ψ̈_k, the central difference of ψ̇_k, against its yaw
+acceleration (ArduCopter ATC_ACCEL_Y_MAX). :func:`replan_caps` gives the
 replanner's caps (``planning.replan.AutopilotLimits``) as plain numbers.
 """
 
@@ -324,6 +326,16 @@ def check_vehicle_limits(plan: Plan,
         out += _norm_problem(vid, traj, h_acc, lim, "horizontal_accel")
         out += _norm_problem(vid, traj, traj.a[:, 2], lim, "up_accel")
         out += _norm_problem(vid, traj, -traj.a[:, 2], lim, "down_accel")
-        out += _norm_problem(vid, traj, np.degrees(np.abs(plan_yaw_rates(traj))), lim,
-                             "yaw_rate")
+        rates = plan_yaw_rates(traj)
+        out += _norm_problem(vid, traj, np.degrees(np.abs(rates)), lim, "yaw_rate")
+        out += _norm_problem(vid, traj, np.degrees(np.abs(plan_yaw_accelerations(traj))),
+                             lim, "yaw_accel")
     return out
+
+
+def plan_yaw_accelerations(traj: VehicleTrajectory) -> np.ndarray:
+    """ψ̈ (rad/s²) at each sample: central differences of :func:`plan_yaw_rates` (the change
+    of the rate feed-forward the vehicle is asked to follow)."""
+    if len(traj.t) < 3:
+        return np.zeros(len(traj.t))
+    return np.gradient(plan_yaw_rates(traj), np.asarray(traj.t, float))

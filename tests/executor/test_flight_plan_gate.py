@@ -228,11 +228,15 @@ def test_a_yaw_rate_above_the_vehicles_is_refused_naming_parameter_and_figure(pl
     assert not check_vehicle_limits(spin, {"uav1": PX4().limits_from_parameters(PX4_PARAMS)})
     # MPC_YAWRAUTO_MAX (60 deg/s) slews PX4's automatic modes only: it does not refuse
     assert "MPC_YAWRAUTO_MAX" not in line
-    # ArduCopter ATC_RATE_Y_MAX 0 sets no bound; a bound set is named in deg/s
+    # ArduCopter GUIDED clamps the heading rate at ATC_SLEW_YAW (6000 cdeg/s) when
+    # ATC_RATE_Y_MAX is 0 (input_thrust_vector_heading_rad); a smaller ATC_RATE_Y_MAX binds
     ap = ArduPilot().limits_from_parameters(AP_PARAMS)
-    assert ap.yaw_rate is None and not check_vehicle_limits(spin, {"uav1": ap})
+    (line,) = [str(p) for p in check_vehicle_limits(spin, {"uav1": ap}) if "yaw rate" in str(p)]
+    assert line.startswith("uav1: ATC_SLEW_YAW = 6000 (60.00 °/s): the plan's yaw rate is "
+                           "90.00 °/s"), line
     ap45 = ArduPilot().limits_from_parameters({**AP_PARAMS, "ATC_RATE_Y_MAX": 45.0})
-    (line,) = [str(p) for p in check_vehicle_limits(spin, {"uav1": ap45})]
+    (line,) = [str(p) for p in check_vehicle_limits(spin, {"uav1": ap45})
+               if "yaw rate" in str(p)]
     assert line.startswith("uav1: ATC_RATE_Y_MAX = 45 °/s: the plan's yaw rate is 90.00 °/s")
 
 

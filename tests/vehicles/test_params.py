@@ -122,9 +122,10 @@ def test_ardupilot_limits_c_cast_in_centimetres() -> None:
     assert limits.up_accel == limits.down_accel == pytest.approx(1.0)
     assert limits.offboard_timeout == 3.0 and limits.describe("up_speed").startswith(
         "WPNAV_SPEED_UP = 250")
-    # ATC_RATE_Y_MAX 0 is "no limit"; ATC_ACCEL_Y_MAX and ATC_SLEW_YAW are in cdeg/s(²)
-    assert limits.yaw_rate is None and limits.describe("yaw_rate") == \
-        "ATC_RATE_Y_MAX = 0 (no limit)"
+    # ATC_RATE_Y_MAX 0 is "no limit", so GUIDED's heading rate is ATC_SLEW_YAW's;
+    # ATC_ACCEL_Y_MAX and ATC_SLEW_YAW are in cdeg/s(²)
+    assert limits.yaw_rate == pytest.approx(math.radians(60.0))
+    assert limits.describe("yaw_rate") == "ATC_SLEW_YAW = 6000 (60.00 °/s)"
     assert limits.yaw_accel == pytest.approx(math.radians(270.0))
     assert limits.auto_yaw_rate == pytest.approx(math.radians(60.0))
 

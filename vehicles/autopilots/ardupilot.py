@@ -19,10 +19,12 @@ after ``FS_GCS_TIMEOUT``, with the exceptions of ``FS_OPTIONS``.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any
 
 from vehicles.autopilots.base import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, Autopilot, Commander
 from vehicles.failsafe import LinkLossFailsafe
+from vehicles.limits import VehicleLimits
 from vehicles.link import mavlink
 from vehicles.state import PREARM_CHECK, prearm_verdict_due
 
@@ -30,10 +32,12 @@ DEG = math.pi / 180.0
 #: field -> (parameter, factor to SI): WPNAV_* in cm/s and cm/s² (WPNAV_ACCEL_Z both ways),
 #: GUID_TIMEOUT in s. Heading (AC_AttitudeControl): GUIDED given a yaw and a yaw rate
 #: (SET_POSITION_TARGET_LOCAL_NED with neither ignored) runs AutoYaw ANGLE_RATE — the target
-#: heading integrates the rate between setpoints, without the ATC_SLEW_YAW slew (6000 cdeg/s,
-#: for Auto/RTL headings) — and the attitude controller shapes it with ATC_ACCEL_Y_MAX
-#: (27000 cdeg/s²; 0 disables the shaping) and caps the rate at ATC_RATE_Y_MAX (deg/s, 0 = no
-#: limit, the default)
+#: heading integrates the rate between setpoints — and input_thrust_vector_heading_rad clamps
+#: the rate feed-forward and the shaped angular velocity to get_slew_yaw_max_degs() =
+#: min(ATC_SLEW_YAW / 100, ATC_RATE_Y_MAX if > 0) deg/s (6000 cdeg/s, 0 by default: 60°/s),
+#: shapes it with ATC_ACCEL_Y_MAX (27000 cdeg/s²; 0 disables the shaping) and closes the
+#: heading error with the time constant ATC_INPUT_TC (0.15 s). The yaw-rate bound is
+#: therefore the smaller of the two (:meth:`ArduPilot.limits_from_parameters`)
 LIMIT_SOURCES = {"horizontal_speed": ("WPNAV_SPEED", 0.01), "up_speed": ("WPNAV_SPEED_UP", 0.01),
                  "down_speed": ("WPNAV_SPEED_DN", 0.01),
                  "horizontal_accel": ("WPNAV_ACCEL", 0.01),
@@ -104,6 +108,21 @@ class ArduPilot(Autopilot):
     optional_limit_sources = OPTIONAL_LIMIT_SOURCES
     zero_is_unlimited = frozenset({"yaw_rate", "yaw_accel"})
     fence_actions = {"report": 0, "rtl": 1, "land": 2, "hold": 4}
+
+    def limits_from_parameters(self, params: dict[str, float]) -> VehicleLimits:
+        """As :meth:`Autopilot.limits_from_parameters`, with the yaw-rate bound GUIDED really
+        applies: min(ATC_SLEW_YAW / 100, ATC_RATE_Y_MAX if > 0) deg/s, named after the
+        parameter that binds (ATC_SLEW_YAW when ATC_RATE_Y_MAX is 0, the default)."""
+        lim = super().limits_from_parameters(params)
+        slew_name, factor = OPTIONAL_LIMIT_SOURCES["auto_yaw_rate"]
+        slew = params.get(slew_name)
+        if slew is None or not float(slew) > 0:
+            return lim
+        slew_si = float(slew) * factor
+        if lim.yaw_rate is not None and lim.yaw_rate <= slew_si:
+            return lim
+        return replace(lim, yaw_rate=slew_si, sources={**lim.sources, "yaw_rate": slew_name},
+                       parameters={**lim.parameters, slew_name: float(slew)})
 
     def decode_mode(self, base_mode: int, custom_mode: int) -> tuple[str, bool]:
         if not base_mode & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
