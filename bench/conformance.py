@@ -405,6 +405,7 @@ class Run:
     report: dict[str, Any] | None = None
     ends: dict[str, End] = field(default_factory=dict)
     note: str = ""
+    slips: int = 0  # splices flown from the next tick, a few ticks after their time
 
     @property
     def all_safe(self) -> bool:
@@ -467,6 +468,7 @@ def fly(fleet: Fleet, plan: Path, log: Path, kind: str, *, extra: tuple[str, ...
         if rest:
             sink.write(rest)
     run = Run(kind, code, time.monotonic() - t0)
+    run.slips = " ".join(out.read_text().split()).count("s after its splice time")
     if log.exists():
         a = subprocess.run(executor("analyze", str(log), "--json"), cwd=REPO,
                            capture_output=True, text=True, timeout=300)
@@ -581,7 +583,8 @@ def table(flavour: str, runs: list[Run]) -> Table:
         reps = rep.get("replans", [])
         late = sum(1 for x in reps if "late" in str(x.get("result", "")))
         results = sorted({str(x.get("result", "?")).split(" ")[0] for x in reps})
-        replans = f"{len(reps)} ({','.join(results)}; {late} late)" if reps else "0"
+        slipped = f", {r.slips} slipped" if r.slips else ""
+        replans = f"{len(reps)} ({','.join(results)}; {late} late{slipped})" if reps else "0"
         ends = " ".join(f"{vid}:{e.short()}" for vid, e in r.ends.items())
         t.add_row(r.kind, rep.get("verdict", r.note[:40] or "–"), _f(rep.get("robustness")),
                   failing, track, lag, head, replans, str(r.code), ends, f"{r.seconds:.0f}")

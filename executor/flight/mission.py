@@ -33,6 +33,9 @@ if TYPE_CHECKING:
 log = logging.getLogger("executor.flight.flight")
 
 StartCheck = Callable[[], tuple[bool, str]]
+#: s: a splice whose time has just passed (a replan back a few ticks after its deadline: the
+#: replanner starved of CPU) is flown from the next tick instead of being thrown away
+SPLICE_SLIP = 0.15
 
 class MissionPhase:
     """The mission segments of one flight and the mission clock's start."""
@@ -131,14 +134,19 @@ class MissionPhase:
         f._event("mission_end", "trajectories done" + (
             f" ({len(f.lost)} vehicle(s) lost: {', '.join(f.lost)})" if f.lost else ""))
 
-    def splice(self, vehicle_id: str, trajectory: VehicleTrajectory, from_time: float) -> int:
+    def splice(self, vehicle_id: str, trajectory: VehicleTrajectory, from_time: float,
+               max_slip: float = SPLICE_SLIP) -> int:
         """Fly ``trajectory`` instead of the plan's from mission time ``from_time`` on.
 
         Samples t_k = k·Ts with t_k ≥ from_time come from ``trajectory`` (sampled at t_k; held
         at its end), earlier ones stay. ``from_time`` must not be before the next tick not yet
-        sent, and the vehicle must be under offboard control (ValueError otherwise: a replan
-        never resumes the stream to a vehicle the executor holds or lands). Returns the first
-        mission tick k that uses the new trajectory.
+        sent by more than ``max_slip`` s: within it the trajectory is flown from the next tick
+        k_n (its samples t_k, k ≥ k_n: a suffix of what was checked from ``from_time``; the
+        ticks in between keep the old setpoints, which the replan's start prediction assumed
+        anyway); the event ``splice`` carries the ``slip`` (s). Beyond it, or when the vehicle
+        is not under offboard control, ValueError (a replan never resumes the stream to a
+        vehicle the executor holds or lands). Returns the first mission tick k that uses the
+        new trajectory.
         """
         f = self.f
         s = f.streamer
@@ -155,9 +163,12 @@ class MissionPhase:
                                  f"({exp.intent}{': ' + exp.reason if exp.reason else ''})")
             k_s = int(math.ceil(from_time / f.ts - 1e-9))
             next_k = s.next_tick() + 1 - s.mission_start
-            if k_s < next_k:
+            slip = max(0, next_k - k_s) * f.ts
+            if k_s < next_k and (slip > max_slip + 1e-9
+                                 or next_k * f.ts > float(trajectory.t[-1]) + 1e-9):
                 raise ValueError(f"splice at t={from_time:.3f} s is in the past "
                                  f"(next tick t={next_k * f.ts:.3f} s)")
+            k_s = max(k_s, next_k)
             old = self.segments[vehicle_id]
             k_end = max(int(math.ceil(trajectory.t[-1] / f.ts - 1e-9)), k_s)
             times = np.arange(k_s, k_end + 1) * f.ts
@@ -173,6 +184,7 @@ class MissionPhase:
         est = f.drag.get(vehicle_id)
         if est is not None:
             est.reset()  # what pushed it off its plan (a gust) is not drag: a fresh window
-        f._event("splice", f"{vehicle_id}: trajectory replaced from t={k_s * f.ts:.2f} s",
-                 vehicle=vehicle_id, from_k=k_s)
+        late = f" ({slip:.2f} s after its splice time t={from_time:.2f} s)" if slip else ""
+        f._event("splice", f"{vehicle_id}: trajectory replaced from t={k_s * f.ts:.2f} s{late}",
+                 vehicle=vehicle_id, from_k=k_s, slip=slip)
         return k_s
