@@ -144,6 +144,18 @@ def vehicle_homes(mission: Mission) -> dict[str, tuple[float, float, float]]:
     return out
 
 
+def ardupilot_command(binary: Path, inst: Instance, home: tuple[float, float, float],
+                      defaults: str) -> list[str]:
+    """The ``arducopter`` command line of one instance. SERIAL0 is ``tcp:0:wait`` by default
+    (SITL would not boot until a client connects to it): ``tcp:0`` listens on the same port
+    without waiting. ``--sysid`` sets MAV_SYSID (master; the defaults file also names the old
+    SYSID_THISMAV for older releases)."""
+    lat, lon, alt = home
+    return [str(binary), "--model", "+", "--speedup", "1", "-I", str(inst.index),
+            "--sysid", str(inst.sysid), "--serial0", "tcp:0",
+            "--home", f"{lat:.8f},{lon:.8f},{alt:.2f},0", "--defaults", defaults]
+
+
 class Fleet:
     """Start, stop and restart one flavour's instances."""
 
@@ -189,12 +201,7 @@ class Fleet:
                 ids.write_text(f"MAV_SYSID {inst.sysid}\nSYSID_THISMAV {inst.sysid}\n")
                 defaults = ",".join(str(p) for p in [*self.ap_defaults, ids])
                 env = dict(os.environ)
-                # SERIAL0 is "tcp:0:wait" by default: SITL would not boot until a client
-                # connects to it; "tcp:0" listens on the same port without waiting
-                cmd = [str(self.ap_bin), "--model", "+", "--speedup", "1",
-                       "-I", str(inst.index), "--sysid", str(inst.sysid),
-                       "--serial0", "tcp:0",
-                       "--home", f"{lat:.8f},{lon:.8f},{alt:.2f},0", "--defaults", defaults]
+                cmd = ardupilot_command(self.ap_bin, inst, (lat, lon, alt), defaults)
             inst.proc = subprocess.Popen(cmd, cwd=inst.workdir, env=env, stdout=log,
                                          stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                          start_new_session=True)
@@ -604,6 +611,10 @@ def summary(flavour: str, runs: list[Run]) -> dict[str, Any]:
             "runs": [{"kind": r.kind, "exit": r.code, "seconds": r.seconds, "note": r.note,
                       "verdict": (r.report or {}).get("verdict"),
                       "robustness": (r.report or {}).get("robustness"),
+                      "replans": len((r.report or {}).get("replans", [])),
+                      "late": sum(1 for x in (r.report or {}).get("replans", [])
+                                  if "late" in str(x.get("result", ""))),
+                      "slipped": r.slips,
                       "ends": {k: e.short() for k, e in r.ends.items()}} for r in runs]}
 
 

@@ -41,6 +41,7 @@ def _check(summary: dict) -> None:
     assert summary["all_end_states_safe"], summary
     assert runs["ctrl-c 4 s"]["exit"] == 130
     assert all(e == "disarmed/on_ground" for e in runs["ctrl-c 4 s"]["ends"].values())
+    assert runs["disturbance"]["replans"] >= 1 and runs["disturbance"]["late"] == 0, runs
     assert runs["fence"]["note"].startswith("fence read back = workspace")
     assert runs["gate"]["exit"] == 2 and runs["gate"]["note"].startswith("refused naming")
 
