@@ -429,6 +429,7 @@ def fly(fleet: Fleet, plan: Path, log: Path, kind: str, *, extra: tuple[str, ...
     """``executor fly``; ``during(mission_t)`` is called while the mission flies (disturbances),
     ``interrupt_at``: SIGINT that many seconds after the mission clock started."""
     out = log.with_suffix(".out")
+    fresh_batteries(fleet)
     connects = [a for inst in fleet.instances
                 for a in ("--connect", f"{inst.vehicle_id}={inst.url}")]
     cmd = executor("fly", str(plan), *connects, "--log", str(log), "--no-tui", *extra)
@@ -488,6 +489,27 @@ def fly(fleet: Fleet, plan: Path, log: Path, kind: str, *, extra: tuple[str, ...
         tail = out.read_text().strip().splitlines()
         run.note = tail[-1] if tail else "no output"
     return run
+
+
+def fresh_batteries(fleet: Fleet) -> None:
+    """A charged battery before each ArduCopter flight, as a crew swaps packs: SITL's battery
+    model (BATT_MONITOR 4) empties after ~10 min of flying, and the preflight refuses below
+    30 %. MAV_CMD_BATTERY_RESET (param1 battery mask 0xff, param2 100 %); PX4 SIH's battery
+    refills itself on the ground, nothing to do."""
+    if fleet.flavour != "ardupilot":
+        return
+    for inst in fleet.instances:
+        conn = side_link(inst)
+        for _ in range(3):
+            conn.mav.command_long_send(inst.sysid, 1, mavutil.mavlink.MAV_CMD_BATTERY_RESET,
+                                       0, 0xff, 100, 0, 0, 0, 0, 0)
+            ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=2.0,
+                                  condition="COMMAND_ACK.command == "
+                                            f"{mavutil.mavlink.MAV_CMD_BATTERY_RESET}")
+            if ack is not None:
+                break
+        else:
+            console.print(f"[yellow]{inst.vehicle_id}: MAV_CMD_BATTERY_RESET not acknowledged[/]")
 
 
 def needs_restart(fleet: Fleet, run: Run) -> bool:
