@@ -39,6 +39,7 @@ from __future__ import annotations
 import argparse
 import codecs
 import json
+import math
 import os
 import shutil
 import signal
@@ -65,6 +66,7 @@ from vehicles.frames import enu_to_geodetic  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 console = Console(width=None if sys.stdout.isatty() else 200)
 MISSION_START = "mission clock started"
+AP_PLAN_YAW_RATE = 0.75 * math.radians(60.0)  # rad/s: 3/4 of stock ATC_SLEW_YAW 6000 cdeg/s
 
 
 # ---- instances ------------------------------------------------------------------------------
@@ -651,6 +653,11 @@ def flavour_mission(base: Path, flavour: str, fleet_urls: dict[str, tuple[str, i
         v["url"], v["sysid"], v["autopilot"] = url, sysid, flavour
         if flavour == "ardupilot":
             v["drag_feedforward"] = 0.3  # ArduCopter's GUIDED controller leaves little lag
+            # GUIDED clamps the rate feed-forward *and* its own heading correction together at
+            # ATC_SLEW_YAW (60°/s stock, input_thrust_vector_heading_rad): a plan turning at
+            # that rate leaves no room to win back a lag (measured: 26° behind). Plan at 3/4
+            # of it, as a user of stock ArduCopter should.
+            v.setdefault("limits", {})["yaw_rate"] = AP_PLAN_YAW_RATE
     path = out / f"mission-{flavour}.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path
