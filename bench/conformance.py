@@ -39,6 +39,7 @@ from __future__ import annotations
 import argparse
 import codecs
 import json
+import math
 import os
 import shutil
 import signal
@@ -65,6 +66,7 @@ from vehicles.frames import enu_to_geodetic  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 console = Console(width=None if sys.stdout.isatty() else 200)
 MISSION_START = "mission clock started"
+AP_PLAN_YAW_RATE = 0.75 * math.radians(60.0)  # rad/s: 3/4 of stock ATC_SLEW_YAW 6000 cdeg/s
 
 
 # ---- instances ------------------------------------------------------------------------------
@@ -144,6 +146,18 @@ def vehicle_homes(mission: Mission) -> dict[str, tuple[float, float, float]]:
     return out
 
 
+def ardupilot_command(binary: Path, inst: Instance, home: tuple[float, float, float],
+                      defaults: str) -> list[str]:
+    """The ``arducopter`` command line of one instance. SERIAL0 is ``tcp:0:wait`` by default
+    (SITL would not boot until a client connects to it): ``tcp:0`` listens on the same port
+    without waiting. ``--sysid`` sets MAV_SYSID (master; the defaults file also names the old
+    SYSID_THISMAV for older releases)."""
+    lat, lon, alt = home
+    return [str(binary), "--model", "+", "--speedup", "1", "-I", str(inst.index),
+            "--sysid", str(inst.sysid), "--serial0", "tcp:0",
+            "--home", f"{lat:.8f},{lon:.8f},{alt:.2f},0", "--defaults", defaults]
+
+
 class Fleet:
     """Start, stop and restart one flavour's instances."""
 
@@ -189,9 +203,7 @@ class Fleet:
                 ids.write_text(f"MAV_SYSID {inst.sysid}\nSYSID_THISMAV {inst.sysid}\n")
                 defaults = ",".join(str(p) for p in [*self.ap_defaults, ids])
                 env = dict(os.environ)
-                cmd = [str(self.ap_bin), "-S", "--model", "+", "--speedup", "1",
-                       "-I", str(inst.index), "--home", f"{lat:.8f},{lon:.8f},{alt:.2f},0",
-                       "--defaults", defaults]
+                cmd = ardupilot_command(self.ap_bin, inst, (lat, lon, alt), defaults)
             inst.proc = subprocess.Popen(cmd, cwd=inst.workdir, env=env, stdout=log,
                                          stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                          start_new_session=True)
@@ -261,9 +273,11 @@ def wait_ready(inst: Instance, timeout: float = 90.0) -> None:
     deadline = time.monotonic() + timeout
     fix = home = False
     while time.monotonic() < deadline and not (fix and home):
-        conn.mav.command_long_send(inst.sysid, 1, mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE,
-                                   0, mavutil.mavlink.MAVLINK_MSG_ID_HOME_POSITION,
-                                   0, 0, 0, 0, 0, 0)
+        # ArduPilot streams nothing on SERIAL1 unless asked (SR1_* 0): ask for both
+        for msg_id in (mavutil.mavlink.MAVLINK_MSG_ID_HOME_POSITION,
+                       mavutil.mavlink.MAVLINK_MSG_ID_GPS_RAW_INT):
+            conn.mav.command_long_send(inst.sysid, 1, mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE,
+                                       0, msg_id, 0, 0, 0, 0, 0, 0)
         end = time.monotonic() + 1.0
         while time.monotonic() < end:
             m = conn.recv_match(type=["GPS_RAW_INT", "HOME_POSITION"], blocking=True,
@@ -276,6 +290,31 @@ def wait_ready(inst: Instance, timeout: float = 90.0) -> None:
                 home = True
     if not (fix and home):
         raise TimeoutError(f"{inst.vehicle_id}: no GPS fix / home after {timeout:.0f} s")
+    wait_prearm(inst, conn, max(10.0, deadline - time.monotonic()))
+
+
+PREARM_CHECK = 1 << 28  # MAV_SYS_STATUS_PREARM_CHECK
+
+
+def wait_prearm(inst: Instance, conn: mavutil.mavfile, timeout: float) -> None:
+    """Until the autopilot itself says it could arm: SYS_STATUS health bit
+    MAV_SYS_STATUS_PREARM_CHECK (PX4: its arming checks pass in the current mode; ArduPilot:
+    its pre-arm checks, which include the EKF using GPS — a fix and a home come > 10 s
+    before that on ArduCopter), held for two reports in a row. A user flying a freshly started
+    SITL waits for the same; warns (and goes on) when it never comes."""
+    deadline = time.monotonic() + timeout
+    good = 0
+    while time.monotonic() < deadline and good < 2:
+        conn.mav.command_long_send(inst.sysid, 1, mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE,
+                                   0, mavutil.mavlink.MAVLINK_MSG_ID_SYS_STATUS,
+                                   0, 0, 0, 0, 0, 0)
+        m = conn.recv_match(type="SYS_STATUS", blocking=True, timeout=1.0)
+        if m is not None and m.get_srcComponent() == 1:
+            good = good + 1 if m.onboard_control_sensors_health & PREARM_CHECK else 0
+            time.sleep(0.5)
+    if good < 2:
+        console.print(f"[yellow]{inst.vehicle_id}: the autopilot's pre-arm check did not pass "
+                      f"within {timeout:.0f} s[/]")
 
 
 def set_param(inst: Instance, name: str, value: float, timeout: float = 10.0) -> float | None:
@@ -375,6 +414,7 @@ class Run:
     report: dict[str, Any] | None = None
     ends: dict[str, End] = field(default_factory=dict)
     note: str = ""
+    slips: int = 0  # splices flown from the next tick, a few ticks after their time
 
     @property
     def all_safe(self) -> bool:
@@ -391,6 +431,7 @@ def fly(fleet: Fleet, plan: Path, log: Path, kind: str, *, extra: tuple[str, ...
     """``executor fly``; ``during(mission_t)`` is called while the mission flies (disturbances),
     ``interrupt_at``: SIGINT that many seconds after the mission clock started."""
     out = log.with_suffix(".out")
+    fresh_batteries(fleet)
     connects = [a for inst in fleet.instances
                 for a in ("--connect", f"{inst.vehicle_id}={inst.url}")]
     cmd = executor("fly", str(plan), *connects, "--log", str(log), "--no-tui", *extra)
@@ -437,6 +478,7 @@ def fly(fleet: Fleet, plan: Path, log: Path, kind: str, *, extra: tuple[str, ...
         if rest:
             sink.write(rest)
     run = Run(kind, code, time.monotonic() - t0)
+    run.slips = " ".join(out.read_text().split()).count("s after its splice time")
     if log.exists():
         a = subprocess.run(executor("analyze", str(log), "--json"), cwd=REPO,
                            capture_output=True, text=True, timeout=300)
@@ -449,6 +491,27 @@ def fly(fleet: Fleet, plan: Path, log: Path, kind: str, *, extra: tuple[str, ...
         tail = out.read_text().strip().splitlines()
         run.note = tail[-1] if tail else "no output"
     return run
+
+
+def fresh_batteries(fleet: Fleet) -> None:
+    """A charged battery before each ArduCopter flight, as a crew swaps packs: SITL's battery
+    model (BATT_MONITOR 4) empties after ~10 min of flying, and the preflight refuses below
+    30 %. MAV_CMD_BATTERY_RESET (param1 battery mask 0xff, param2 100 %); PX4 SIH's battery
+    refills itself on the ground, nothing to do."""
+    if fleet.flavour != "ardupilot":
+        return
+    for inst in fleet.instances:
+        conn = side_link(inst)
+        for _ in range(3):
+            conn.mav.command_long_send(inst.sysid, 1, mavutil.mavlink.MAV_CMD_BATTERY_RESET,
+                                       0, 0xff, 100, 0, 0, 0, 0, 0)
+            ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=2.0,
+                                  condition="COMMAND_ACK.command == "
+                                            f"{mavutil.mavlink.MAV_CMD_BATTERY_RESET}")
+            if ack is not None:
+                break
+        else:
+            console.print(f"[yellow]{inst.vehicle_id}: MAV_CMD_BATTERY_RESET not acknowledged[/]")
 
 
 def needs_restart(fleet: Fleet, run: Run) -> bool:
@@ -551,7 +614,8 @@ def table(flavour: str, runs: list[Run]) -> Table:
         reps = rep.get("replans", [])
         late = sum(1 for x in reps if "late" in str(x.get("result", "")))
         results = sorted({str(x.get("result", "?")).split(" ")[0] for x in reps})
-        replans = f"{len(reps)} ({','.join(results)}; {late} late)" if reps else "0"
+        slipped = f", {r.slips} slipped" if r.slips else ""
+        replans = f"{len(reps)} ({','.join(results)}; {late} late{slipped})" if reps else "0"
         ends = " ".join(f"{vid}:{e.short()}" for vid, e in r.ends.items())
         t.add_row(r.kind, rep.get("verdict", r.note[:40] or "–"), _f(rep.get("robustness")),
                   failing, track, lag, head, replans, str(r.code), ends, f"{r.seconds:.0f}")
@@ -571,6 +635,10 @@ def summary(flavour: str, runs: list[Run]) -> dict[str, Any]:
             "runs": [{"kind": r.kind, "exit": r.code, "seconds": r.seconds, "note": r.note,
                       "verdict": (r.report or {}).get("verdict"),
                       "robustness": (r.report or {}).get("robustness"),
+                      "replans": len((r.report or {}).get("replans", [])),
+                      "late": sum(1 for x in (r.report or {}).get("replans", [])
+                                  if "late" in str(x.get("result", ""))),
+                      "slipped": r.slips,
                       "ends": {k: e.short() for k, e in r.ends.items()}} for r in runs]}
 
 
@@ -585,6 +653,11 @@ def flavour_mission(base: Path, flavour: str, fleet_urls: dict[str, tuple[str, i
         v["url"], v["sysid"], v["autopilot"] = url, sysid, flavour
         if flavour == "ardupilot":
             v["drag_feedforward"] = 0.3  # ArduCopter's GUIDED controller leaves little lag
+            # GUIDED clamps the rate feed-forward *and* its own heading correction together at
+            # ATC_SLEW_YAW (60°/s stock, input_thrust_vector_heading_rad): a plan turning at
+            # that rate leaves no room to win back a lag (measured: 26° behind). Plan at 3/4
+            # of it, as a user of stock ArduCopter should.
+            v.setdefault("limits", {})["yaw_rate"] = AP_PLAN_YAW_RATE
     path = out / f"mission-{flavour}.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path
@@ -608,8 +681,8 @@ def run_flavour(flavour: str, args: argparse.Namespace, out: Path) -> dict[str, 
         raise SystemExit(f"conformance: planning failed: {p.stderr.strip() or p.stdout}")
     runs: list[Run] = []
     console.print(f"[bold]{flavour}[/]: starting {len(fleet.instances)} instances")
-    fleet.start()
     try:
+        fleet.start()
         for k in range(args.flights):
             r = fly(fleet, plan, out / f"{flavour}-flight{k + 1}.mcap", f"flight {k + 1}")
             runs.append(r)
