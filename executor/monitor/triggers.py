@@ -66,7 +66,7 @@ class _Triggers:
                 continue
             c = self.cache.get(vid, self.mission.name)
             if c is None:
-                if now > opts.lost_timeout:
+                if now > opts.lost_timeout and not self._link_alive(vid):
                     self._lose(vid, f"no status on the bus for {now:.1f} s")
                 continue
             st = c.status
@@ -75,8 +75,9 @@ class _Triggers:
             sample_age = now - st.t_mission if st.t_mission is not None else 0.0
             hb = st.link.heartbeat_age_s
             if age > opts.lost_timeout:
-                self._lose(vid, f"no status on the bus for {age:.1f} s")
-                continue
+                if not self._link_alive(vid):
+                    self._lose(vid, f"no status on the bus for {age:.1f} s")
+                continue  # a stale status is no measurement: nothing else judged on it
             if self._contradicted(vid, st, now):
                 continue
             if sample_age > opts.lost_timeout:
@@ -102,6 +103,15 @@ class _Triggers:
                 continue
             if opts.replan:
                 self._check_deviation(vid, st, now)
+
+    def _link_alive(self, vid: str) -> bool:
+        """The flight's own MAVLink link still hears ``vid`` (within its loss timeout): a bus
+        status gone stale is then our bus's hiccup (its publisher starved on a loaded machine,
+        a router restarting), not a lost vehicle. Without the flight's link (the station of
+        onboard agents) the bus is the only witness, and a stale status means lost."""
+        silent, limit = self._link_silence(vid, None)
+        return silent is not None and silent <= limit and getattr(self.flight, "drivers", None) \
+            is not None and vid in self.flight.drivers
 
     def _link_silence(self, vid: str, heartbeat_age: float | None) -> tuple[float | None,
                                                                            float]:
