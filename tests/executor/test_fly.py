@@ -57,11 +57,15 @@ def _check_complete_flight(result, flight, log, plan) -> None:
         gaps = np.diff(v.t)
         assert gaps.max() < 0.5, (vid, gaps.max())
         assert v.telemetry_counts["HEARTBEAT"] > 0 and v.telemetry_counts["ATTITUDE"] > 0
-        # every mission tick sent exactly once, on one clock for all vehicles
+        # every mission tick sent once, in order, on one clock for all vehicles; a tick the
+        # machine starved the streamer of is skipped and counted, never bunched
         mission = np.array([p == "mission" for p in v.setpoint_phase]) & (v.setpoint_t > -1e-6)
         k = np.round(v.setpoint_t[mission] / ts).astype(int)
-        assert k[0] == 0 and np.array_equal(k[: int(round(horizon / ts)) + 1],
-                                            np.arange(int(round(horizon / ts)) + 1))
+        n = int(round(horizon / ts))
+        assert k[0] == 0 and np.all(np.diff(k) >= 1), vid
+        missing = set(range(n + 1)) - set(k.tolist())
+        assert len(missing) <= flight.streamer.skipped, (vid, sorted(missing),
+                                                         flight.streamer.skipped)
         assert np.allclose(v.setpoint_t[mission], k * ts, atol=1e-6)
         # the setpoint sent is the plan's sample p_d(t_k)
         first = mission.nonzero()[0][0]

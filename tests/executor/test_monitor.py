@@ -382,13 +382,21 @@ def test_link_cut_for_good_the_others_take_over(tmp_path, spare_plan):
     m = plan.mission
     timeout = 1.5
     vid, t_cut = pick_cut(plan, timeout)
+    # the cut is placed on the mock's arming clock; this plan's arming-to-mission offset was
+    # measured at 5.56 s and at 6.79 s in two runs of the same code (whether the turn from the
+    # takeoff heading to the first target's comes before the arrival gate), so what is checked
+    # is what the test needs: the link went silent mid-mission with tasks left to hand over
     faults = {vid: _faults(tmp_path, "cut", [
-        f"{{at: {ARMING_TO_MISSION_NO_WANDER + t_cut:.2f}, kind: link_cut, duration: forever}}"])}
+        f"{{at: {ARMING_TO_MISSION_NO_WANDER + t_cut:.2f}, kind: link_cut, "
+        f"duration: forever}}"])}
     f = fly_monitored(plan, 1.0, tmp_path, free_block(70), faults,
                       MonitorOptions(lost_timeout=timeout, wait_for_solvers=False))
     assert f.result.stage == "done" and f.result.lost == [vid], (f.result.problems,
                                                                   f.result.lost)
-    _check_offset(f.log)
+    offset = -f.log.events_of("armed")[0].t
+    assert abs(offset - ARMING_TO_MISSION_NO_WANDER) < 0.6 \
+        or abs(offset - ARMING_TO_MISSION_TURBINE_NO_WANDER) < 0.6, offset
+    assert 0.0 < float(f.log.vehicles[vid].t[-1]) < m.horizon - 2.0
     lost = f.log.events_of("vehicle_lost")
     assert [e.vehicle for e in lost] == [vid]
     # marked lost within the timeout of its last position
