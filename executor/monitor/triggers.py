@@ -21,6 +21,9 @@ from executor.monitor.prediction import best_lag, forecast_specs
 
 log = logging.getLogger(__name__)
 
+#: wall seconds: the least time without a status or position before a vehicle is lost
+MIN_LOST_WALL = 1.0
+
 
 class _Triggers:
     """The watch loop and the replan triggers (a part of :class:`Monitor`)."""
@@ -52,8 +55,17 @@ class _Triggers:
         expected_mode = getattr(self.flight, "expected_mode", None)
         return expected_mode(vid) if expected_mode is not None else self._offboard.get(vid)
 
+    def _lost_after(self) -> float:
+        """Vehicle seconds without a status or a position before a vehicle is lost:
+        ``lost_timeout``, but never less than :data:`MIN_LOST_WALL` of wall time — in a
+        simulation at ×K the ground station's own pauses on a loaded machine are wall time,
+        and 1.5 vehicle s at ×4 would be 0.375 s of it (the vehicle's own offboard-loss
+        failsafe still judges in vehicle time)."""
+        return max(self.options.lost_timeout, MIN_LOST_WALL * self.speedup)
+
     def _watch(self, now: float) -> None:
         opts = self.options
+        lost_after = self._lost_after()
         for vid in self.mission.vehicle_ids:
             with self._lock:
                 if vid in self.lost:
@@ -66,7 +78,7 @@ class _Triggers:
                 continue
             c = self.cache.get(vid, self.mission.name)
             if c is None:
-                if now > opts.lost_timeout and not self._link_alive(vid):
+                if now > lost_after and not self._link_alive(vid):
                     self._lose(vid, f"no status on the bus for {now:.1f} s")
                 continue
             st = c.status
@@ -74,13 +86,13 @@ class _Triggers:
             # (a status from just before t = 0 has no mission time: its age says enough)
             sample_age = now - st.t_mission if st.t_mission is not None else 0.0
             hb = st.link.heartbeat_age_s
-            if age > opts.lost_timeout:
+            if age > lost_after:
                 if not self._link_alive(vid):
                     self._lose(vid, f"no status on the bus for {age:.1f} s")
                 continue  # a stale status is no measurement: nothing else judged on it
             if self._contradicted(vid, st, now):
                 continue
-            if sample_age > opts.lost_timeout:
+            if sample_age > lost_after:
                 self._lose(vid, f"no position from the vehicle for {sample_age:.1f} s "
                                 f"(link lost or crashed)")
                 continue
@@ -118,7 +130,7 @@ class _Triggers:
         """(seconds since anything arrived from ``vid`` on the flight's own link, the loss
         timeout: max(``lost_timeout``, 2.5 of its heartbeat intervals, vehicles.link)).
         Without a link (a stand-in flight) the bus status's heartbeat age stands in for it."""
-        limit = self.options.lost_timeout
+        limit = self._lost_after()
         drv = getattr(self.flight, "drivers", {}).get(vid)
         link = getattr(drv, "link", None)
         health = getattr(link, "health", None)
