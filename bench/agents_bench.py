@@ -138,25 +138,25 @@ def run_one(n: int, speedup: float, monitor: bool, tmp: Path) -> dict:
 
     stop = threading.Event()
 
+    def cpu_now() -> dict[str, float]:
+        """CPU seconds so far of the mocks, the agents and this process (the station)."""
+        return {"mocks": sum(cpu_seconds(p.pid) for p in fleet.fleet.procs),
+                "agents": sum(cpu_seconds(p) for p in agents.pids().values()),
+                "ground": time.process_time()}
+
     def watch() -> None:  # the counting window: the mission
         while not np.isfinite(gs.mission_time()) or gs.mission_time() < 0:
             if stop.wait(0.01):
                 return
         observer.counting = True
         window["t0"] = time.monotonic()
-        c = {"mocks": sum(cpu_seconds(p.pid) for p in fleet.fleet.procs),
-             "agents": sum(cpu_seconds(p) for p in agents.pids().values()),
-             "ground": time.process_time()}
-        window.update({f"cpu0_{k}": v for k, v in c.items()})
+        window.update({f"cpu0_{k}": v for k, v in cpu_now().items()})
         while gs.mission_time() < plan.mission.horizon:
             if stop.wait(0.01):
                 return
         observer.counting = False
         window["t1"] = time.monotonic()
-        c = {"mocks": sum(cpu_seconds(p.pid) for p in fleet.fleet.procs),
-             "agents": sum(cpu_seconds(p) for p in agents.pids().values()),
-             "ground": time.process_time()}
-        window.update({f"cpu1_{k}": v for k, v in c.items()})
+        window.update({f"cpu1_{k}": v for k, v in cpu_now().items()})
 
     th = threading.Thread(target=watch, daemon=True)
     th.start()
