@@ -121,9 +121,8 @@ class _Triggers:
         status gone stale is then our bus's hiccup (its publisher starved on a loaded machine,
         a router restarting), not a lost vehicle. Without the flight's link (the station of
         onboard agents) the bus is the only witness, and a stale status means lost."""
-        silent, limit = self._link_silence(vid, None)
-        return silent is not None and silent <= limit and getattr(self.flight, "drivers", None) \
-            is not None and vid in self.flight.drivers
+        silent, limit = self._link_silence(vid, None)  # None without the flight's link
+        return silent is not None and silent <= limit
 
     def _link_silence(self, vid: str, heartbeat_age: float | None) -> tuple[float | None,
                                                                            float]:
