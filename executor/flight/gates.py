@@ -6,11 +6,14 @@ wanders 0.3–0.4 m (median) at 0.25–0.33 m/s in hover. A gate that needs ever
 average each drone's samples over the last ``window`` seconds (vehicle time):
 
     p̄ = mean{p(t_i) : t_i ∈ [t − W, t]},   v̄ = (p(t_last) − p(t_first)) / (t_last − t_first),
-    ψ̄ = atan2(mean sin ψ_i, mean cos ψ_i)
+    ψ̄ = atan2(mean sin ψ_i, mean cos ψ_i),   ψ̇̄ = (ψ(t_last) − ψ(t_first)) / (t_last − t_first)
+    (ψ unwrapped)
 
-and pass when ‖p̄ − p_goal‖ ≤ tol, |wrap(ψ̄ − ψ_goal)| ≤ tol_ψ and ‖v̄‖ ≤ v_max, once samples
-cover at least 80 % of the window. :class:`ArrivalGate`: transit to the plan's first sample
-(position and heading). :class:`SettleGate`: in the home box before LAND at the end.
+and pass when ‖p̄ − p_goal‖ ≤ tol, |wrap(ψ̄ − ψ_goal)| ≤ tol_ψ, ‖v̄‖ ≤ v_max and (arrival)
+|ψ̇̄| ≤ ψ̇_max, once samples cover at least 80 % of the window: a drone still turning through
+its goal heading has a mean heading near the goal, but it has not arrived.
+:class:`ArrivalGate`: transit to the plan's first sample (position and heading).
+:class:`SettleGate`: in the home box before LAND at the end.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ class WindowMean:
     speed: float
     yaw: float | None
     span: float  # s covered by the samples
+    yaw_rate: float = math.inf  # rad/s, |mean turn rate| over the window
 
 
 class _Window:
@@ -68,7 +72,12 @@ class _Window:
         finite = np.isfinite(yaw)
         y = float(math.atan2(np.sin(yaw[finite]).mean(), np.cos(yaw[finite]).mean())) \
             if finite.any() else None
-        return WindowMean(p.mean(axis=0), speed, y, span)
+        rate = math.inf
+        if finite.sum() > 1:
+            ty, turned = t[finite], np.unwrap(yaw[finite])
+            if ty[-1] > ty[0]:
+                rate = abs(float(turned[-1] - turned[0])) / float(ty[-1] - ty[0])
+        return WindowMean(p.mean(axis=0), speed, y, span, rate)
 
 
 class ArrivalGate:
@@ -81,8 +90,10 @@ class ArrivalGate:
 
     def __init__(self, goals: Mapping[str, tuple[np.ndarray, float]], *, window: float = 1.0,
                  tolerance: float = 0.3, yaw_tolerance: float = math.radians(10.0),
-                 max_speed: float = 0.3, long_window: float | None = None) -> None:
+                 max_speed: float = 0.3, long_window: float | None = None,
+                 max_yaw_rate: float = math.radians(10.0)) -> None:
         self.goals = {vid: (np.asarray(p, float), float(y)) for vid, (p, y) in goals.items()}
+        self.max_yaw_rate = max_yaw_rate
         self.window = window
         self.tolerance = tolerance
         self.yaw_tolerance = yaw_tolerance
@@ -111,10 +122,15 @@ class ArrivalGate:
         dyaw = abs(wrap(m.yaw - goal_yaw)) if m.yaw is not None else math.inf
         return dist, dyaw, m.speed, m.span
 
+    def turn_rate(self, vid: str, window: float | None = None) -> float:
+        """|mean turn rate| (rad/s) of ``vid`` over the last ``window`` s."""
+        return self._windows[vid].mean(window).yaw_rate
+
     def _passes(self, vid: str, window: float) -> bool:
         dist, dyaw, speed, span = self.miss(vid, window)
         return (span >= COVERAGE * window and dist <= self.tolerance
-                and dyaw <= self.yaw_tolerance and speed <= self.max_speed)
+                and dyaw <= self.yaw_tolerance and speed <= self.max_speed
+                and self.turn_rate(vid, window) <= self.max_yaw_rate)
 
     def arrived(self, vid: str) -> bool:
         if self._passes(vid, self.window):
@@ -136,6 +152,10 @@ class ArrivalGate:
                  f"{math.degrees(self.yaw_tolerance):.0f}°)" if math.isfinite(dyaw)
                  else "heading unknown",
                  f"moving {speed:.2f} m/s (limit {self.max_speed:.2f})"]
+        rate = self.turn_rate(vid, window)
+        if rate > self.max_yaw_rate:
+            parts.append(f"turning {math.degrees(rate):.0f}°/s (limit "
+                         f"{math.degrees(self.max_yaw_rate):.0f}°/s)")
         return f"{vid}: " + ", ".join(parts) + f", mean over {window:.1f} s"
 
 

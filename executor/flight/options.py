@@ -22,6 +22,7 @@ class FlightOptions:
     arrive_yaw_tolerance: float = math.radians(10.0)  # rad: mean heading within this of ψ(0)
     arrive_window: float = 1.0  # s
     arrive_max_speed: float = 0.4  # m/s: mean speed over the window
+    arrive_max_yaw_rate: float = math.radians(10.0)  # rad/s: mean turn rate over the window
     arrive_timeout: float = 30.0  # beyond the transit's own duration
     # the gate also takes the means over this long window once the transit has lasted its
     # own duration plus this long (wind, turbulence: a windy hover averages out over seconds)

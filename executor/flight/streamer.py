@@ -56,56 +56,77 @@ def sample_rows(traj: VehicleTrajectory, times: np.ndarray) -> np.ndarray:
     return np.column_stack(cols)
 
 
-def line_rows(p0: np.ndarray, p1: np.ndarray, yaw0: float, yaw1: float, vmax: float,
-              amax: float, ts: float) -> np.ndarray:
-    """A rest-to-rest straight line p0 → p1 with a trapezoidal speed profile (|v| ≤ vmax,
-    |a| ≤ amax), sampled every ``ts``; yaw turns linearly (shortest way) over the same time,
-    at the constant rate Δψ/T (sent as ψ̇).
+#: the transit's and the separated moves' heading profile: at most this yaw rate (rad/s) and
+#: yaw acceleration (rad/s²). PX4's yaw-rate loop lags by τ_r ≈ 0.5 s on SIH (sitl_mock.physics
+#: states the figure): a heading profile with ψ̈ = 1.6 rad/s² is flown 14° past its end, with
+#: 0.3 rad/s² < 7°, inside the arrival gate's 10° (ArduCopter follows it more closely still)
+LINE_YAW_RATE = 0.5
+LINE_YAW_ACCEL = 0.3
 
-    s(t) = ½ a t² (t < t₁), v (t − t₁/2) (cruise), d − ½ a (T − t)² (t > T − t₁);
+
+def trapezoid(d: float, vmax: float, amax: float,
+              t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Rest-to-rest 0 → d ≥ 0 with |v| ≤ vmax, |a| ≤ amax, sampled at ``t`` ≥ 0:
+    (s, v, a, duration T).
+
+    s(t) = ½ a t² (t < t₁), v (t − t₁/2) (cruise), d − ½ a (T − t)² (t > T − t₁), d after T;
     triangular when d < v²/a: t₁ = √(d/a), T = 2 t₁.
     """
-    d_vec = np.asarray(p1, float) - np.asarray(p0, float)
-    d = float(np.linalg.norm(d_vec))
-    dyaw = float(wrap_pi(yaw1 - yaw0))
-    u = d_vec / d if d > 1e-9 else np.zeros(3)
+    s = np.full(len(t), d, float)
+    v = np.zeros(len(t))
+    a = np.zeros(len(t))
+    if d <= 0 or vmax <= 0 or amax <= 0:
+        return np.zeros(len(t)), v, a, 0.0
     if d * amax < vmax * vmax:
-        t1 = math.sqrt(d / amax) if d > 0 else 0.0
+        t1 = math.sqrt(d / amax)
         vpk = amax * t1
         total = 2 * t1
     else:
         t1 = vmax / amax
         vpk = vmax
         total = d / vmax + t1
-    total = max(total, abs(dyaw) / 0.8, ts)  # ≤ 0.8 rad/s of yaw
-    n = int(math.ceil(total / ts))
+    up = t < t1
+    cruise = (t >= t1) & (t < total - t1)
+    down = (t >= total - t1) & (t < total)
+    s[up], v[up], a[up] = 0.5 * amax * t[up] ** 2, amax * t[up], amax
+    s[cruise], v[cruise] = 0.5 * amax * t1 * t1 + vpk * (t[cruise] - t1), vpk
+    r = total - t[down]
+    s[down], v[down], a[down] = d - 0.5 * amax * r * r, amax * r, -amax
+    return s, v, a, total
+
+
+def line_rows(p0: np.ndarray, p1: np.ndarray, yaw0: float, yaw1: float, vmax: float,
+              amax: float, ts: float, yaw_rate: float = LINE_YAW_RATE,
+              yaw_accel: float = LINE_YAW_ACCEL) -> np.ndarray:
+    """A rest-to-rest straight line p0 → p1 with a trapezoidal speed profile (|v| ≤ vmax,
+    |a| ≤ amax), sampled every ``ts``; the heading turns the shortest way ψ0 → ψ1 with its own
+    trapezoidal profile (|ψ̇| ≤ ``yaw_rate``, |ψ̈| ≤ ``yaw_accel``, ψ̇ sent as the
+    feed-forward), both starting at once; the rows end when the later of the two is at rest.
+
+    A heading that turns at a constant rate from a standstill (a step of ψ̇ at both ends) is
+    flown with an overshoot once the feed-forward drops to zero; the bounded ψ̈ does not.
+    """
+    d_vec = np.asarray(p1, float) - np.asarray(p0, float)
+    d = float(np.linalg.norm(d_vec))
+    dyaw = float(wrap_pi(yaw1 - yaw0))
+    u = d_vec / d if d > 1e-9 else np.zeros(3)
+    _, _, _, t_move = trapezoid(d, vmax, amax, np.zeros(0))
+    _, _, _, t_turn = trapezoid(abs(dyaw), yaw_rate, yaw_accel, np.zeros(0))
+    total = max(t_move, t_turn, ts)
+    n = int(math.ceil(total / ts - 1e-9))
     t = np.arange(n + 1) * ts
-    s = np.empty_like(t)
-    v = np.empty_like(t)
-    a = np.empty_like(t)
-    if vpk <= 0:
-        s[:], v[:], a[:] = 0.0, 0.0, 0.0
-    else:
-        t_move = 2 * t1 + (d - vpk * t1) / vpk if d * amax >= vmax * vmax else 2 * t1
-        for i, ti in enumerate(t):
-            if ti < t1:
-                s[i], v[i], a[i] = 0.5 * amax * ti * ti, amax * ti, amax
-            elif ti < t_move - t1:
-                s[i], v[i], a[i] = 0.5 * amax * t1 * t1 + vpk * (ti - t1), vpk, 0.0
-            elif ti < t_move:
-                r = t_move - ti
-                s[i], v[i], a[i] = d - 0.5 * amax * r * r, amax * r, -amax
-            else:
-                s[i], v[i], a[i] = d, 0.0, 0.0
-    frac = np.clip(t / total, 0.0, 1.0) if total > 0 else np.ones_like(t)
+    s, v, a, _ = trapezoid(d, vmax, amax, t)
+    psi, rate, _, _ = trapezoid(abs(dyaw), yaw_rate, yaw_accel, t)
+    sign = 1.0 if dyaw >= 0 else -1.0
     rows = np.zeros((len(t), ROW))
     rows[:, 0:3] = np.asarray(p0, float) + np.outer(s, u)
     rows[:, 3:6] = np.outer(v, u)
     rows[:, 6:9] = np.outer(a, u)
-    rows[:, 9] = np.asarray(wrap_pi(yaw0 + dyaw * frac))
-    rows[:, 10] = np.where(t < total, dyaw / total if total > 0 else 0.0, 0.0)
+    rows[:, 9] = np.asarray(wrap_pi(yaw0 + sign * psi))
+    rows[:, 10] = sign * rate
     rows[-1, 0:3] = p1
     rows[-1, 3:9] = 0.0
+    rows[-1, 9] = wrap_pi(yaw0 + dyaw)
     rows[-1, 10] = 0.0
     return rows
 

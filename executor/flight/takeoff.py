@@ -186,7 +186,8 @@ class Takeoff:
                             for vid in f.drivers},
                            window=o.arrive_window, tolerance=o.arrive_tolerance,
                            yaw_tolerance=o.arrive_yaw_tolerance, max_speed=o.arrive_max_speed,
-                           long_window=o.arrive_long_window)
+                           long_window=o.arrive_long_window,
+                           max_yaw_rate=o.arrive_max_yaw_rate)
         started = f.clock.now()
         deadline = started + longest + o.arrive_timeout
         while True:
@@ -213,7 +214,14 @@ class Takeoff:
     def transit_rows(self, vid: str, s: VehicleState, target: np.ndarray) -> np.ndarray:
         """From where ``vid`` is to ``target``: climb (or descend) first when the height
         differs by more than 0.3 m, then straight across, at ``transit_speed`` of its
-        limits."""
+        limits.
+
+        The climb keeps the current heading and the turn to the first sample's yaw comes after
+        it, in the air: a multicopter on the ground does not yaw (PX4 holds the heading until
+        the land detector says airborne; its takeoff ramp MPC_TKO_RAMP_T holds it there for
+        the first seconds of the climb), so a turn planned during the climb is flown late,
+        all at once, overshooting, and the arrival gate's heading check then passes by luck
+        a second earlier or later."""
         f = self.f
         lim = f.mission.vehicle(vid).limits
         frac = f.options.transit_speed
@@ -226,7 +234,7 @@ class Takeoff:
         goal, goal_yaw = target[0:3], float(target[9])
         if s.on_ground or abs(goal[2] - p[2]) > 0.3:
             up = np.array([p[0], p[1], goal[2]])
-            climb = line_rows(p, up, yaw, goal_yaw, v_z, a_z, f.ts)
-            move = line_rows(up, goal, goal_yaw, goal_yaw, v_h, a_h, f.ts)
+            climb = line_rows(p, up, yaw, yaw, v_z, a_z, f.ts)
+            move = line_rows(up, goal, yaw, goal_yaw, v_h, a_h, f.ts)
             return np.vstack([climb, move[1:]])
         return line_rows(p, goal, yaw, goal_yaw, min(v_h, v_z), min(a_h, a_z), f.ts)

@@ -17,33 +17,35 @@ from planning.mission import Mission, load_mission
 from planning.trajectory import Plan, TaskVisit, VehicleTrajectory
 
 SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "wind_turbine.yaml"
-# s of vehicle time from arming to mission time 0 on the PX4 mock (offboard entry, PX4's
-# takeoff ramp MPC_TKO_RAMP_T, the transit to the first sample, the 1 s averaged arrival gate):
-# where a faults file on the mock's arming clock finds mission time 0 (checked by
-# check_arming_offset in the tests that rely on it)
-# (6.65 until round 3; 6.31-6.36 measured since the PX4 mock's estimate no longer wanders
-# while it sits on the ground: the averaged arrival gate passes sooner)
-ARMING_TO_MISSION = 6.35
-#: the same with the estimator's hover wander off (--realism-off=wander): the averaged arrival
-#: gate passes sooner
-ARMING_TO_MISSION_NO_WANDER = 5.55
+# s of vehicle time from arming to mission time 0 on the PX4 mock, the estimator's hover wander
+# off (--realism-off=wander), for the hover plans (out_and_back_plan): offboard entry, PX4's
+# takeoff ramp MPC_TKO_RAMP_T, the climb holding the takeoff heading, the turn to the first
+# sample's yaw in the air, the 1 s averaged arrival gate — where a faults file on the mock's
+# arming clock finds mission time 0 (checked by check_arming_offset in the tests that rely on
+# it); 7.42–7.43 measured (5.55 while the turn was flown during the climb). With the wander on
+# the gate passes whenever the wandering estimate happens to be within its tolerance (7.5–8.3 s
+# measured): a test that places a fault on this clock flies with the wander off
+ARMING_TO_MISSION_NO_WANDER = 7.43
 # (flights whose monitor makes the mission clock wait for the replanner start later, by as
 # long as the solvers take: tests that place faults on this clock fly with
 # MonitorOptions(wait_for_solvers=False))
-#: the built-in plan, wander off: its first samples face the first target, a turn from the
-#: takeoff heading the vehicle makes within its yaw limits before the 10° arrival gate passes
-#: (6.72–6.79 measured)
-ARMING_TO_MISSION_TURBINE_NO_WANDER = 6.7
+#: the built-in plan, wander off: its first samples face the first targets, a turn of up to
+#: 180° from the takeoff heading, made in the air after the climb (transit_rows) at the
+#: transit's bounded yaw rate and acceleration, before the arrival gate (heading within 10°,
+#: turning < 10°/s) passes (11.13–11.18 measured; 5.55 or 6.7 before the turn was taken out
+#: of the climb, by whether the heading gate passed during an overshoot)
+ARMING_TO_MISSION_TURBINE_NO_WANDER = 11.15
 
 
-def check_arming_offset(log, tolerance: float = 0.6, expected: float = ARMING_TO_MISSION) -> None:
-    """The faults were placed with ``expected`` (ARMING_TO_MISSION): check the flight kept to
-    it."""
+def check_arming_offset(log, tolerance: float = 0.6,
+                        expected: float = ARMING_TO_MISSION_NO_WANDER) -> None:
+    """The faults were placed with ``expected`` (ARMING_TO_MISSION_NO_WANDER): check the flight
+    kept to it."""
     armed = log.events_of("armed")
     assert armed, "no armed event"
     offset = -armed[0].t
     assert abs(offset - expected) < tolerance, (
-        f"arming is now {offset:.2f} s before mission time 0: update ARMING_TO_MISSION")
+        f"arming is now {offset:.2f} s before mission time 0: update ARMING_TO_MISSION_*")
 
 
 def quintic(s0: float, s1: float, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

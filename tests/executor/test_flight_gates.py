@@ -10,7 +10,7 @@ import re
 import numpy as np
 import pytest
 from fly_support import (
-    ARMING_TO_MISSION,
+    ARMING_TO_MISSION_NO_WANDER,
     check_arming_offset,
     fly_with_mocks,
     mission_on_ports,
@@ -167,13 +167,18 @@ def test_final_landing_waits_until_settled_in_the_home_box(tmp_path) -> None:
     """A push of 1.5 m at the very end of the mission: LAND waits until uav1 is back inside its
     home box (mean position), then lands it there."""
     plan = out_and_back_plan(mission_on_ports(free_block(70)))
-    # arming clock: mission time 0 is ARMING_TO_MISSION after arming; push 0.2 s before the end
-    push = f"--push={ARMING_TO_MISSION + plan.mission.horizon - 0.2:.2f},0,-1.5,0"  # 1.5 m W
+    # arming clock: mission time 0 is ARMING_TO_MISSION_NO_WANDER after arming; push 0.2 s
+    # before the end
+    # (the estimator's hover wander off: with it the arrival gate passes whenever the wandering
+    # estimate happens to be within its tolerance, moving mission time 0 on the push's arming
+    # clock by up to a second, 7.5-8.3 s measured; the settle gate's averaging of the wander is
+    # test_transit_with_turbulence_completes's subject)
+    push = f"--push={ARMING_TO_MISSION_NO_WANDER + plan.mission.horizon - 0.2:.2f},0,-1.5,0"
     states: dict = {}
-    result, _flight, log = fly_with_mocks(plan, 5.0, tmp_path, extra={"uav1": [push]},
-                                          probe=states)
+    result, _flight, log = fly_with_mocks(plan, 5.0, tmp_path, probe=states, extra={
+        "uav1": [push], "*": ["--realism-off=wander"]})
     assert result.ok, result.problems
-    check_arming_offset(log, tolerance=0.15)
+    check_arming_offset(log, tolerance=0.15, expected=ARMING_TO_MISSION_NO_WANDER)
     v = log.vehicles["uav1"]
     box = plan.mission.vehicle("uav1").home
     land = [c for c in v.commands if c["command"] == "MAV_CMD_DO_SET_MODE"
@@ -206,3 +211,17 @@ def test_preflight_tolerates_ground_drift_up_to_home_tolerance(tmp_path) -> None
     notes = [e for e in log.events_of("preflight") if e.vehicle == "uav2"]
     assert notes and f"within home_tolerance {tol:g} m" in notes[0].text
     assert notes[0].fields["home_gap"] == pytest.approx(0.6 * tol, abs=0.02)
+
+
+def test_arrival_gate_waits_for_a_drone_turning_through_its_heading() -> None:
+    """A drone sweeping through its goal heading at 40°/s has a mean heading within the
+    tolerance over the window but has not arrived (it overshoots); once it holds, it has."""
+    goal = np.array([0.0, 0.0, 1.0])
+    t = np.arange(0, 1.5, 0.02)
+    p = np.repeat(goal[None], len(t), 0)
+    sweep = math.radians(40.0) * (t - 1.0)  # through 0 at t = 1 s, ≤ 10° mean over [0.5, 1.5]
+    gate = ArrivalGate({"d": (goal, 0.0)}, window=1.0, yaw_tolerance=math.radians(10))
+    assert _feed(gate, "d", t, p, sweep) is None
+    assert "turning 40°/s" in gate.describe("d")
+    still = ArrivalGate({"d": (goal, 0.0)}, window=1.0, yaw_tolerance=math.radians(10))
+    assert _feed(still, "d", t, p, np.full(len(t), math.radians(5))) is not None

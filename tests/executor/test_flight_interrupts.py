@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fly_support import (
-    ARMING_TO_MISSION,
+    ARMING_TO_MISSION_NO_WANDER,
     fly_watched,
     mission_on_ports,
     out_and_back_plan,
@@ -40,6 +40,9 @@ from vehicles.autopilots import CommandError, CommandResult
 pytestmark = pytest.mark.slow
 BUS_OFFSET = 50
 SPEEDUP = 5.0
+
+
+NO_WANDER = ["--realism-off=wander"]
 
 
 def _fly(tmp: Path, base: int, *, autopilot: str = "px4", flight_class=None, setup=None,
@@ -231,7 +234,10 @@ def test_no_task_is_served_after_the_interrupt(tmp_path, turbine_plan) -> None:
 def test_interrupt_during_a_replan_is_not_spliced(tmp_path) -> None:
     """A push of 1.6 m makes the monitor replan uav2; the operator interrupts while the
     replanner computes: the result is not spliced, uav2 holds and lands with the others."""
-    push = f"--push={ARMING_TO_MISSION + 0.5:.2f},0,1.6,0"  # arming clock (s), NED m: 1.6 m
+    # the estimator's hover wander off: with it the arrival gate passes whenever the wandering
+    # estimate happens to be within its tolerance, which moves mission time 0 on the push's
+    # arming clock by up to a second (measured 7.5-8.3 s); without, it is fixed
+    push = f"--push={ARMING_TO_MISSION_NO_WANDER + 0.5:.2f},0,1.6,0"  # arming clock (s), NED: 1.6 m
     # east 0.5 s into the mission
     started: dict[str, float] = {}
 
@@ -252,7 +258,7 @@ def test_interrupt_during_a_replan_is_not_spliced(tmp_path) -> None:
 
     base = free_block(70)
     result, flight, log, monitor, states = _fly(
-        tmp_path, base, setup=setup, extra={"uav2": [push]},
+        tmp_path, base, setup=setup, extra={"uav2": [push], "*": NO_WANDER},
         mission=taskless(mission_on_ports(base)))
     assert "t" in started, "no replan was triggered"
     _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids)

@@ -44,9 +44,15 @@ def test_setpoints_carry_the_plans_yaw_rate_to_the_autopilot() -> None:
     rows = sample_rows(traj, np.array([-0.1, 0.0, 1.0, 2.0, 2.5]))
     assert rows.shape == (5, 11)
     assert np.allclose(rows[1:4, 10], 0.5) and rows[0, 10] == 0.0 and rows[4, 10] == 0.0
-    turn = line_rows(np.zeros(3), np.array([1.0, 0, 0]), 0.0, 1.0, 1.0, 1.0, 0.05)
-    assert np.allclose(turn[:-1, 10], 1.0 / (len(turn) - 1) / 0.05, rtol=0.05)
-    assert turn[-1, 10] == 0.0
+    # the transit's turn: ψ̇ (the feed-forward) is the derivative of the ψ sent, bounded in
+    # rate and acceleration, from rest to rest
+    turn = line_rows(np.zeros(3), np.array([1.0, 0, 0]), 0.0, 1.0, 1.0, 1.0, 0.05,
+                     yaw_rate=0.8, yaw_accel=1.6)
+    assert turn[0, 9] == 0.0 and turn[-1, 9] == pytest.approx(1.0)
+    assert turn[0, 10] == 0.0 and turn[-1, 10] == 0.0
+    assert np.all(np.abs(turn[:, 10]) <= 0.8 + 1e-9) and turn[:, 10].max() == pytest.approx(0.8)
+    assert np.all(np.abs(np.diff(turn[:, 10])) <= 1.6 * 0.05 + 1e-9)
+    assert np.allclose(np.gradient(turn[:, 9], 0.05)[1:-1], turn[1:-1, 10], atol=0.05)
     origin = Geodetic(47.0, 8.0, 400.0)
     frame = LocalFrame.between(origin, origin)
     ned = frame.rows_to_vehicle(rows)

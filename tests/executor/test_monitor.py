@@ -4,7 +4,8 @@ packet loss; plus its task tracking and options without MAVLink.
 Ports: a block per test from tests/ports.py: mocks at base + i, the test's bus at base + 50.
 The disturbances are placed from the plan itself (which drone, when, which way), so the tests
 do not depend on the details of the optimiser's current plan; their times are converted to the
-mocks' arming clock with ARMING_TO_MISSION (PX4 mock: arm, climb 1 m, settle at the first sample).
+mocks' arming clock with fly_support's ARMING_TO_MISSION_* (PX4 mock: arm, climb 1 m, turn,
+settle at the first sample).
 """
 
 from __future__ import annotations
@@ -20,7 +21,6 @@ from typing import Any
 import numpy as np
 import pytest
 from fly_support import (
-    ARMING_TO_MISSION_NO_WANDER,
     ARMING_TO_MISSION_TURBINE_NO_WANDER,
     check_arming_offset,
     fly_with_mocks,
@@ -307,11 +307,6 @@ def _status_rate(samples: list[tuple[float | None, float, int]], t0: float, t1: 
     return (len(wall) - 1) / (wall[-1] - wall[0]) if len(wall) > 1 else 0.0
 
 
-def _check_offset(log) -> None:
-    """The faults were placed with ARMING_TO_MISSION: check the flight kept to it."""
-    check_arming_offset(log, expected=ARMING_TO_MISSION_NO_WANDER)
-
-
 def _safety_ok(analysis) -> None:
     bad = {s.name: s.flown for s in analysis.specs if s.category in ("ws", "obs", "dis")
            and not s.flown > 0}
@@ -382,20 +377,16 @@ def test_link_cut_for_good_the_others_take_over(tmp_path, spare_plan):
     m = plan.mission
     timeout = 1.5
     vid, t_cut = pick_cut(plan, timeout)
-    # the cut is placed on the mock's arming clock; this plan's arming-to-mission offset was
-    # measured at 5.56 s and at 6.79 s in two runs of the same code (whether the turn from the
-    # takeoff heading to the first target's comes before the arrival gate), so what is checked
-    # is what the test needs: the link went silent mid-mission with tasks left to hand over
+    # the cut is placed on the mock's arming clock (this plan starts as the built-in one: the
+    # same first samples, the same turn)
     faults = {vid: _faults(tmp_path, "cut", [
-        f"{{at: {ARMING_TO_MISSION_NO_WANDER + t_cut:.2f}, kind: link_cut, "
+        f"{{at: {ARMING_TO_MISSION_TURBINE_NO_WANDER + t_cut:.2f}, kind: link_cut, "
         f"duration: forever}}"])}
     f = fly_monitored(plan, 1.0, tmp_path, free_block(70), faults,
                       MonitorOptions(lost_timeout=timeout, wait_for_solvers=False))
     assert f.result.stage == "done" and f.result.lost == [vid], (f.result.problems,
                                                                   f.result.lost)
-    offset = -f.log.events_of("armed")[0].t
-    assert abs(offset - ARMING_TO_MISSION_NO_WANDER) < 0.6 \
-        or abs(offset - ARMING_TO_MISSION_TURBINE_NO_WANDER) < 0.6, offset
+    check_arming_offset(f.log, expected=ARMING_TO_MISSION_TURBINE_NO_WANDER)
     assert 0.0 < float(f.log.vehicles[vid].t[-1]) < m.horizon - 2.0
     lost = f.log.events_of("vehicle_lost")
     assert [e.vehicle for e in lost] == [vid]

@@ -24,7 +24,7 @@ GUST_VEHICLE = "uav3"
 # s of simulated time from arming to mission time 0 on the PX4 mock (offboard entry, the
 # PX4 takeoff ramp, the transit, the averaged arrival gate): where the gust's arming clock
 # puts mission time 0
-ARMING_TO_MISSION = 6.6
+ARMING_TO_MISSION = 11.3
 GUST_MAGNITUDE = 7.0  # m/s: pushes a PX4-like airframe (drag 1 /s) > η = 1 m off its plan
 # the mocks fly PX4 SIH's quadrotor (linear drag SIH_KDV 1.0 /s): the drag feed-forward's
 # starting value for a vehicle whose mission entry gives none (estimated on in flight)
