@@ -1,7 +1,7 @@
-"""``executor fly plan.mcap --agents`` / ``executor dry-run plan.mcap --agents``: the
-ground station of :mod:`executor.agent.ground` with the monitor attached (replanning and
-attrition as without agents, splices sent to the agents), a status line per vehicle every
-``show_every`` wall seconds, the verdict of its flight log and the flight's exit code.
+"""The agent-mode ground station's parts that need no command line: its side of the agents'
+bus, the status line of every vehicle, a free rendezvous endpoint, the agents' log paths and
+their slip reports. ``executor fly --agents`` / ``executor dry-run --agents`` themselves (the
+flight, its printing and exit code) are :mod:`executor.cli.agent_mode`.
 
 In agent mode ``--bus ENDPOINT`` is the rendezvous of the ground station and its agents
 (peer mode: listened on if free, else joined; default ``tcp/127.0.0.1:7447``), and
@@ -10,14 +10,11 @@ In agent mode ``--bus ENDPOINT`` is the rendezvous of the ground station and its
 
 from __future__ import annotations
 
-import argparse
 import math
-import threading
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from executor.agent.ground import GroundOptions, GroundStation
+from executor.agent.ground import GroundStation
 from executor.bus.bus import Bus
 
 
@@ -43,81 +40,6 @@ def status_line(gs: GroundStation) -> str:
     return when + " | ".join(parts)
 
 
-def fly_agents(plan: Any, args: argparse.Namespace, *, log_path: Path, session: str,
-               endpoint: str | None, security: Any = None,
-               after: Callable[[Any, Any], str | None] | None = None,
-               options: GroundOptions | None = None, show_every: float = 2.0) -> int:
-    """Fly ``plan`` through its agents; prints events, statuses and the verdict; the exit
-    code (README). One function, read in the order a flight runs, so that every path out
-    closes what it opened."""
-    import sys
-
-    from rich.console import Console
-    from rich.markup import escape
-
-    from executor.analysis.verdict import exit_code, flight_verdict
-    from executor.analysis.verdict import status_line as result_line
-    from executor.bus.names import BusError
-    from executor.errors import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK
-
-    console = Console(highlight=False)
-    try:
-        bus = open_agent_bus(plan.mission.name, endpoint, session, security)
-    except (BusError, ValueError) as exc:
-        what = "--session" if "session" in str(exc) else "--bus"
-        print(f"executor fly: error: {what}: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    o = options or GroundOptions(speedup=args.speedup)
-
-    def notify(ev: Any) -> None:
-        style = {"warning": "yellow", "error": "bold red"}.get(ev.level, "")
-        text = escape(ev.text)
-        console.print(f"[{style}]{text}[/]" if style else text)
-
-    gs = GroundStation(plan, bus, log_path=log_path, options=o, notify=notify)
-    monitor = None
-    stop_show = threading.Event()
-    try:
-        if not getattr(args, "no_monitor", False):
-            from executor.monitor.monitor import attach
-            from executor.monitor.options import options_from_args
-
-            monitor = attach(gs, plan, bus, options_from_args(args))
-
-        def show() -> None:
-            while not stop_show.wait(show_every):
-                console.print(f"[dim]{escape(status_line(gs))}[/]")
-
-        threading.Thread(target=show, name="ground-show", daemon=True).start()
-        console.print(f"agent mode: session {session}, bus {endpoint or 'default rendezvous'}")
-        result = gs.run()
-    finally:
-        stop_show.set()
-        if monitor is not None:
-            monitor.close()
-        gs.close()
-        bus.close()
-    for p in result.problems:
-        console.print(f"[bold red]✗[/] {p}")
-    extra = after(result, gs) if after is not None else None
-    if extra:
-        console.print(f"[bold red]✗[/] {extra}")
-    if result.airborne:
-        console.print("[bold red]✗[/] no agent reported its vehicle on the ground: "
-                      + ", ".join(result.airborne))
-    verdict = flight_verdict(log_path) if result.mission_started else None
-    code = exit_code(result, verdict)
-    if extra and code == EXIT_OK:
-        code = EXIT_FAILED
-    console.print(result_line(result, code, log_path))
-    if verdict is not None:
-        style = {True: "green", False: "red", None: "yellow"}[verdict.satisfied]
-        console.print(f"[{style}]{verdict.line}[/]")
-    else:
-        console.print("[yellow]verdict: none (the mission was not flown)[/]")
-    return code
-
-
 def free_endpoint() -> str:
     """A loopback TCP endpoint free now (the kernel picks the port)."""
     import socket
@@ -125,51 +47,6 @@ def free_endpoint() -> str:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
-
-
-def dry_run_agents(plan: Any, args: argparse.Namespace, specs: list[Any], fleet: Any, *,
-                   log_path: Path, plan_path: str) -> int:
-    """``executor dry-run --agents``: one agent per mock (its log beside the ground
-    station's: ``<log>-agent-<id>.mcap``), then :func:`fly_agents`; after the flight the
-    agents are waited for (they end once their vehicle is down) and every mock is asked for
-    its own end state."""
-    from rich.console import Console
-
-    from executor.agent.launch import AgentProcesses, AgentSpec
-    from executor.bus.names import new_session_id
-
-    console = Console(highlight=False)
-    session = getattr(args, "session", None) or new_session_id()
-    endpoint = getattr(args, "bus", None) or free_endpoint()
-    agent_specs = [AgentSpec(s.vehicle_id, s.url, agent_log_path(log_path, s.vehicle_id))
-                   for s in specs]
-    agents = AgentProcesses(agent_specs, plan_path, session, endpoint, args.speedup,
-                            output_dir=log_path.parent)
-
-    def after(result: Any, gs: Any) -> str | None:
-        codes = agents.wait(30.0)
-        for vid, code in codes.items():
-            console.print(f"agent {vid}: exit {code}; log {agent_log_path(log_path, vid)}")
-        states = fleet.end_states()
-        for s in states.values():
-            console.print(f"[{'green' if s.safe else 'bold red'}]mock end state: "
-                          f"{s.describe()}[/]")
-        bad = [vid for vid, s in states.items() if not s.safe]
-        problems = [f"mocks not disarmed on the ground: {', '.join(bad)}"] if bad else []
-        slipped = slipped_agents(agent_specs)
-        if slipped:
-            problems.append(f"the simulation slipped ({'; '.join(slipped)}): the verdict is "
-                            "not a measurement; fly again at a lower --speedup")
-        return "; ".join(problems) or None
-
-    agents.start()
-    console.print("started agents: " + ", ".join(f"{s.vehicle} ({s.autopilot})"
-                                                  for s in agent_specs))
-    try:
-        return fly_agents(plan, args, log_path=log_path, session=session, endpoint=endpoint,
-                          after=after)
-    finally:
-        agents.stop()
 
 
 def agent_log_path(log_path: Path, vehicle: str) -> Path:

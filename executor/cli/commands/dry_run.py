@@ -407,7 +407,7 @@ def run(args: argparse.Namespace) -> int:
         return "; ".join(problems) or None
 
     if getattr(args, "agents", False):
-        from executor.agent.station import dry_run_agents
+        from executor.cli.agent_mode import dry_run_agents
 
         try:
             return dry_run_agents(plan, args, specs, fleet, log_path=log_path,

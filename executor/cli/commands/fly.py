@@ -415,7 +415,8 @@ def fly(plan: Any, args: argparse.Namespace, urls: dict[str, str] | None = None,
     flight, hooks, run, verdict), so that every path out visibly closes what it opened."""
     from rich.console import Console
 
-    from executor.analysis.verdict import dropped_tasks, exit_code, flight_verdict, status_line
+    from executor.analysis.verdict import dropped_tasks
+    from executor.cli.flight_report import report_flight
     from executor.flight.flight import Flight, FlightAborted
     from executor.live.tui import FlightView, PlainReporter
     from vehicles.link import LinkError
@@ -492,51 +493,12 @@ def fly(plan: Any, args: argparse.Namespace, urls: dict[str, str] | None = None,
             live.close()
         if monitor is not None:
             monitor.close()
-    if result.bad_input:
-        for p in result.problems:
-            print(f"executor {NAME}: refused: {p}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    for p in result.problems:
-        console.print(f"[bold red]✗[/] {p}")
-    for vid in result.lost:
-        console.print(f"[bold red]✗[/] {vid}: {flight.lost[vid]}")
-    extra = after(result, flight) if after is not None else None
-    if extra:
-        console.print(f"[bold red]✗[/] {extra}")
-    if result.airborne:
-        console.print(f"[bold red]✗[/] not confirmed disarmed on the ground: "
-                      f"{', '.join(result.airborne)}")
-    dropped = dropped_tasks(flight.events)
-    if dropped:
-        console.print(f"[bold red]✗[/] tasks dropped: {', '.join(dropped)}")
     log_error = getattr(flight.log, "error", None) if flight.log is not None else None
-    verdict = None
-    if not preflight_only and result.mission_started:
-        with console.status("analysing the flight log…"):
-            verdict = flight_verdict(log_path)
-    # a simulation that slipped is not a measurement: never exit 0 on it
-    note = verdict.analysis.slip_note() if verdict is not None and \
-        verdict.analysis is not None else None
-    if note:
-        extra = extra or "the simulation slipped"
-    code = exit_code(result, verdict, preflight_only=preflight_only, dropped=dropped)
-    if extra and code == EXIT_OK:
-        code = EXIT_FAILED
-    # the status (OK only for exit 0), then the verdict: the last line printed
-    console.print(status_line(result, code, log_path, log_error))
-    if not preflight_only:
-        if verdict is not None:
-            style = {True: "green", False: "red", None: "yellow"}[verdict.satisfied]
-            line = verdict.line
-            if note:
-                line += f" — {note}"
-                style = "red"
-            if log_error:
-                line += f" — the flight log could not be written completely ({log_error})"
-            console.print(f"[{style}]{line}[/]")
-        else:
-            console.print("[yellow]verdict: none (the mission was not flown)[/]")
-    return code
+    return report_flight(console, result, log_path, command=NAME,
+                         lost={vid: flight.lost[vid] for vid in result.lost},
+                         after=(lambda: after(result, flight)) if after is not None else None,
+                         dropped=dropped_tasks(flight.events), log_error=log_error,
+                         preflight_only=preflight_only)
 
 
 def check_monitor_options(args: argparse.Namespace) -> None:
@@ -569,9 +531,9 @@ def run(args: argparse.Namespace) -> int:
         check_monitor_options(args)
         log_path = resolve_log_path(args.log, plan)
         if getattr(args, "agents", False):
-            from executor.agent.station import fly_agents
             from executor.bus.auth import bus_security_from_args
             from executor.bus.names import new_session_id
+            from executor.cli.agent_mode import fly_agents
 
             return fly_agents(plan, args, log_path=log_path,
                               session=args.session or new_session_id(), endpoint=args.bus,
