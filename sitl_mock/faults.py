@@ -2,7 +2,8 @@
 
 Times (``at``) are simulated seconds since the vehicle was first armed (``clock: arming``, the
 default) or since boot (``clock: boot``), set for the whole file or per event. Vectors are given
-either as ``ned: [n, e, d]`` or ``enu: [e, n, u]`` (metres or m/s). Kinds:
+either as ``ned: [n, e, d]`` or ``enu: [e, n, u]`` (metres or m/s); the file's schema, checked
+field by field in one-line errors, is :mod:`sitl_mock.fault_schema`. Kinds:
 
 =============  ==============================================================================
 wind           steady air velocity (the direction the air moves *towards*), ``ned``/``enu`` or
