@@ -2,7 +2,8 @@
 
 Times (``at``) are simulated seconds since the vehicle was first armed (``clock: arming``, the
 default) or since boot (``clock: boot``), set for the whole file or per event. Vectors are given
-either as ``ned: [n, e, d]`` or ``enu: [e, n, u]`` (metres or m/s). Kinds:
+either as ``ned: [n, e, d]`` or ``enu: [e, n, u]`` (metres or m/s); the file's schema, checked
+field by field in one-line errors, is :mod:`sitl_mock.fault_schema`. Kinds:
 
 =============  ==============================================================================
 wind           steady air velocity (the direction the air moves *towards*), ``ned``/``enu`` or
@@ -112,121 +113,11 @@ class FaultSchedule:
 
     @classmethod
     def from_document(cls, doc: Any, name: str = "faults") -> FaultSchedule:
-        clock = "arming"
-        if doc is None:
-            return cls([])
-        if isinstance(doc, dict):
-            clock = doc.get("clock", "arming")
-            if clock not in ("arming", "boot"):
-                raise FaultError(f"{name}: clock: must be 'arming' or 'boot', not {clock!r}")
-            unknown = set(doc) - {"clock", "events"}
-            if unknown:
-                raise FaultError(f"{name}: {sorted(unknown)[0]}: unknown key")
-            doc = doc.get("events") or []
-        if not isinstance(doc, list):
-            raise FaultError(f"{name}: events: must be a list of events")
-        return cls([_parse_event(e, f"{name}: events[{i}]", clock) for i, e in enumerate(doc)])
+        """The schedule of a parsed YAML document (the schema: :mod:`sitl_mock.fault_schema`,
+        loaded only now); :class:`FaultError` names ``name`` and the first bad field."""
+        from sitl_mock.fault_schema import parse_document
 
-
-_EVENT_KEYS = {
-    "at", "kind", "clock", "ned", "enu", "speed", "bearing_deg", "magnitude", "vertical",
-    "duration", "percent", "direction", "ms", "turbulence",
-}
-
-
-def _num(d: dict, key: str, where: str, default: float | None = None, lo: float | None = None,
-         hi: float | None = None) -> float:
-    if key not in d:
-        if default is None:
-            raise FaultError(f"{where}.{key}: required")
-        return default
-    v = d[key]
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-        raise FaultError(f"{where}.{key}: must be a finite number, not {v!r}")
-    if (lo is not None and v < lo) or (hi is not None and v > hi):
-        raise FaultError(f"{where}.{key}: must be in [{lo}, {hi}], not {v}")
-    return float(v)
-
-
-def _vector(d: dict, where: str) -> tuple[float, float, float] | None:
-    if "ned" in d and "enu" in d:
-        raise FaultError(f"{where}: give either ned or enu, not both")
-    for key in ("ned", "enu"):
-        if key in d:
-            v = d[key]
-            if (not isinstance(v, list | tuple) or len(v) != 3
-                    or not all(isinstance(c, int | float) and not isinstance(c, bool)
-                               and math.isfinite(c) for c in v)):
-                raise FaultError(f"{where}.{key}: must be a list of 3 numbers")
-            a, b, c = (float(x) for x in v)
-            return (a, b, c) if key == "ned" else (b, a, -c)
-    return None
-
-
-def _duration(d: dict, where: str) -> float:
-    if "duration" not in d:
-        return FOREVER
-    v = d["duration"]
-    if v in ("forever", "inf", None):
-        return FOREVER
-    return _num(d, "duration", where, lo=0.0)
-
-
-def _parse_event(e: Any, where: str, clock: str) -> FaultEvent:
-    if not isinstance(e, dict):
-        raise FaultError(f"{where}: must be a mapping with 'at' and 'kind'")
-    unknown = set(e) - _EVENT_KEYS
-    if unknown:
-        raise FaultError(f"{where}.{sorted(unknown)[0]}: unknown key")
-    kind = e.get("kind")
-    if kind not in KINDS:
-        raise FaultError(f"{where}.kind: must be one of {', '.join(KINDS)}, not {kind!r}")
-    at = _num(e, "at", where, lo=0.0)
-    clk = e.get("clock", clock)
-    if clk not in ("arming", "boot"):
-        raise FaultError(f"{where}.clock: must be 'arming' or 'boot', not {clk!r}")
-    kw: dict[str, Any] = {"at": at, "kind": kind, "clock": clk}
-    if kind == "wind":
-        vec = _vector(e, where)
-        if vec is None:
-            speed = _num(e, "speed", where, lo=0.0)
-            brg = math.radians(_num(e, "bearing_deg", where))
-            vec = (speed * math.cos(brg), speed * math.sin(brg), 0.0)
-        kw.update(vector_ned=vec, turbulence=_num(e, "turbulence", where, 0.0, lo=0.0),
-                  duration=_duration(e, where))
-    elif kind == "gust":
-        kw.update(bearing_deg=_num(e, "bearing_deg", where),
-                  magnitude=_num(e, "magnitude", where, lo=0.0),
-                  vertical=_num(e, "vertical", where, 0.0),
-                  duration=_num(e, "duration", where, lo=1e-3))
-    elif kind == "push":
-        vec = _vector(e, where)
-        if vec is None:
-            raise FaultError(f"{where}.ned: required (or enu)")
-        kw.update(vector_ned=vec)
-    elif kind == "shove":
-        vec = _vector(e, where)
-        if vec is None:
-            raise FaultError(f"{where}.ned: required (or enu), m/s^2")
-        kw.update(vector_ned=vec, duration=_num(e, "duration", where, lo=1e-3, hi=60.0))
-    elif kind == "packet_loss":
-        direction = e.get("direction", "both")
-        if direction not in ("up", "down", "both"):
-            raise FaultError(f"{where}.direction: must be up, down or both, not {direction!r}")
-        kw.update(percent=_num(e, "percent", where, lo=0.0, hi=100.0), direction=direction,
-                  duration=_duration(e, where))
-    elif kind == "latency":
-        kw.update(latency_ms=_num(e, "ms", where, lo=0.0, hi=60_000.0),
-                  duration=_duration(e, where))
-    elif kind == "link_cut":
-        if "duration" not in e:
-            raise FaultError(f"{where}.duration: required (seconds or 'forever')")
-        kw.update(duration=_duration(e, where))
-    elif kind == "battery":
-        kw.update(percent=_num(e, "percent", where, lo=0.0, hi=100.0))
-    elif kind == "estimator_fail":
-        kw.update(duration=_duration(e, where))
-    return FaultEvent(**kw)
+        return cls(list(parse_document(doc, name)))
 
 
 def events_from_cli(args: Any) -> list[FaultEvent]:
