@@ -68,7 +68,8 @@ def test_dry_run_flies_the_plan_file_and_exits_0_when_satisfied(tmp_path: Path,
     out = capsys.readouterr().out
     slipped = "the simulation slipped" in " ".join(out.split())
     assert code == (1 if slipped else 0), out
-    assert "OK (done)" in out and log.exists()
+    # the status line follows the exit code: a slipped simulation is not an OK flight
+    assert ("FAILED (done)" if slipped else "OK (done)") in out and log.exists()
     assert "verdict: SATISFIED" in out
     assert out.count("mock end state:") == 3 and "armed," not in out.replace("disarmed,", "")
 
