@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from executor.agent import protocol as proto
+from executor.agent.auth import HEARTBEAT, PLAN, REASONS, SessionKey, Verifier, event_fields
 from executor.agent.guard import Guard, GuardOptions
 from executor.bus.bus import Bus, status_from_state
 from executor.bus.messages import (
@@ -57,6 +58,8 @@ class AgentOptions:
     speedup: float = 1.0
     plan_timeout: float = 120.0  # wall s to wait for the first plan
     skew_period: float = 5.0  # s between clock_skew events
+    auth_max_age: float = 30.0  # wall s: a signed message older (or newer) is refused
+    auth_report_every: float = 5.0  # wall s between auth_refused events of one reason
     guard: GuardOptions | None = None
     flight: FlightOptions | None = None
 
@@ -66,7 +69,8 @@ class Agent:
 
     def __init__(self, mission: Mission, vehicle_id: str, autopilot_url: str, bus: Bus, *,
                  ground_station: str | None = None, log_path: str | Path | None = None,
-                 options: AgentOptions | None = None, signing: Any = None) -> None:
+                 options: AgentOptions | None = None, signing: Any = None,
+                 session_key: SessionKey | None = None) -> None:
         self.mission = mission
         self.vid = vehicle_id
         self.vehicle = mission.vehicle(vehicle_id)
@@ -92,6 +96,9 @@ class Agent:
         self._ready_at = -math.inf
         self._start_target: float | None = None
         self.signing = signing
+        # with a session key: only what the ground station signed (executor.agent.auth)
+        self.verifier = Verifier(session_key, max_age=o.auth_max_age)
+        self._auth_reported: dict[str, float] = {}
         self.guard = Guard(self, o.guard or GuardOptions())
 
     # ---- bus input -------------------------------------------------------------------------
@@ -109,6 +116,9 @@ class Agent:
 
     def _on_fleet_event(self, ev: BusEvent) -> None:
         if ev.kind != GROUND_HEARTBEAT:
+            return
+        if not self._authentic(HEARTBEAT, HEARTBEAT, event_fields(ev),
+                               ev.data.get("signature"), ev):
             return
         try:
             hb = GroundHeartbeat.from_dict(ev.data)
@@ -131,6 +141,8 @@ class Agent:
     def _on_plan(self, msg: TrajectoryMessage) -> None:
         if msg.mission_digest is None:
             return  # a plan published for dashboards (the monitor's), not one to fly
+        if not self._authentic(f"plan/{self.vid}", PLAN, msg.to_dict(), msg.signature, msg):
+            return
         if msg.mission_digest != self.digest:
             self._ack(msg.plan_version, False, f"planned for another mission (digest "
                       f"{msg.mission_digest}, this vehicle's {self.digest})")
@@ -156,6 +168,27 @@ class Agent:
                 return
         self.splice(msg)
 
+    def _authentic(self, stream: str, kind: str, fields: dict[str, Any],
+                   signature: Any, msg: Any) -> bool:
+        """Whether a plan or heartbeat passes the session key (always without one); a refusal
+        is logged and counted, and reported (``auth_refused``) at most every
+        ``auth_report_every`` s per reason, with the counts so far."""
+        reason = self.verifier.check(stream, kind, fields,
+                                     signature if isinstance(signature, str) else None)
+        if reason is None:
+            return True
+        why = reason.split(":")[0]
+        log.warning("agent %s: refused a %s from %s (seq %s): %s", self.vid, kind,
+                    getattr(msg, "station", "?"), getattr(msg, "seq", "?"), reason)
+        now = time.monotonic()
+        if now - self._auth_reported.get(why, -math.inf) >= self.options.auth_report_every:
+            self._auth_reported[why] = now
+            self.event("auth_refused", f"{self.vid}: refused a {kind} "
+                       f"(station {getattr(msg, 'station', '?')!r}): {reason}",
+                       level="warning", what=kind, reason=why, detail=reason,
+                       counts=self.verifier.summary())
+        return False
+
     def _mission_started(self) -> bool:
         f = self.flight
         return f is not None and f.streamer is not None and f.streamer.mission_start is not None
@@ -174,6 +207,10 @@ class Agent:
             self.reference = merge(self.reference, traj, k * self.ts)
             self.plan_version = msg.plan_version
         self.guard.on_splice()
+        f.event("agent_splice", f"{self.vid}: flying plan {msg.plan_version} from "
+                f"t={k * self.ts:.2f} s ({msg.reason})", vehicle=self.vid,
+                plan_version=msg.plan_version, from_k=k, splice_from=float(msg.splice_from),
+                reason=msg.reason)
         self._ack(msg.plan_version, True, from_k=k)
 
     # ---- bus output ------------------------------------------------------------------------
@@ -279,10 +316,14 @@ class Agent:
 
     # ---- the whole agent --------------------------------------------------------------------
     def wait_for_plan(self) -> bool:
-        """Block until the initial plan came (False: ``plan_timeout`` or stopped)."""
-        deadline = time.monotonic() + self.options.plan_timeout
+        """Block until the initial plan came (False: stopped, or ``plan_timeout`` wall s
+        without a plan since the start or the ground station's last heartbeat: a station
+        that heartbeats is alive, preparing its solvers before it sends the plans)."""
+        t0 = time.monotonic()
         while not self._initial.wait(0.1):
-            if self._stop.is_set() or time.monotonic() > deadline:
+            last = self.heartbeat_wall if math.isfinite(self.heartbeat_wall) else t0
+            if self._stop.is_set() or time.monotonic() - max(t0, last) > \
+                    self.options.plan_timeout:
                 return False
         return True
 
@@ -327,6 +368,11 @@ class Agent:
         try:
             result = f.run()
         finally:
+            if self.verifier.key is not None:
+                counts = self.verifier.summary()
+                self.event("auth_summary", f"{self.vid}: session key {self.verifier.key.key_id}:"
+                           f" {counts['accepted']} signed messages accepted, "
+                           f"{sum(counts[r] for r in REASONS)} refused", **counts)
             on_ground = self._on_ground()
             self.publish_event(proto.DONE, f"{self.vid}: flight over"
                                + (", on the ground" if on_ground else ", NOT on the ground"),

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from executor.agent import protocol as proto
+from executor.agent.auth import HEARTBEAT, PLAN, SIGNATURE_FIELD, SessionKey, Signer, event_fields
 from executor.bus.bus import Bus
 from executor.bus.messages import (
     GROUND_HEARTBEAT,
@@ -69,6 +70,10 @@ class GroundOptions:
     ready_timeout: float = 180.0  # wall s for every agent to be ready
     end_timeout: float = 60.0  # vehicle s after the mission's end for the agents' done
     resume: bool = False  # take over a mission under way (a restarted station)
+    # send the plans only once every start condition holds (the replanner's solvers): the
+    # vehicles take off when the ground can supervise them, and the time from arming to
+    # mission time 0 is the vehicles' own (takeoff, transit, the slowest arrival, start_lead)
+    plans_after_start_conditions: bool = True
 
 
 class GroundStation:
@@ -76,7 +81,8 @@ class GroundStation:
 
     def __init__(self, plan: Plan, bus: Bus, *, log_path: str | Path | None = None,
                  options: GroundOptions | None = None,
-                 notify: Callable[[FlightEvent], None] | None = None) -> None:
+                 notify: Callable[[FlightEvent], None] | None = None,
+                 session_key: SessionKey | None = None) -> None:
         self.plan = plan
         self.mission = plan.mission
         self.bus = bus
@@ -113,6 +119,10 @@ class GroundStation:
         self._aborting = False
         self.land_requested = False  # every agent is asked to land (heartbeat ``land``)
         self._threads: list[threading.Thread] = []
+        # with a session key every plan, splice and heartbeat is signed (executor.agent.auth);
+        # signed and published under one lock per stream: the counters go out in order
+        self.signer = Signer(session_key) if session_key is not None else None
+        self._plan_lock = threading.Lock()
 
     # ---- the flight interface the monitor uses ----------------------------------------------
     def add_tick_callback(self, cb: Callable[[Tick], None]) -> None:
@@ -163,6 +173,13 @@ class GroundStation:
 
     _event = event
 
+    def _log_only(self, kind: str, text: str, *, vehicle: str | None = None,
+                  **fields: Any) -> None:
+        """An event in the flight log only (no operator line, no callbacks)."""
+        if self.log is not None:
+            self.log.event(kind, text, level="info", vehicle=vehicle,
+                           t_mission=self.clock.now(), **fields)
+
     def release(self, vid: str, why: str, kind: str = "vehicle_lost") -> None:
         if vid not in self.lost:
             self.lost[vid] = why
@@ -201,7 +218,12 @@ class GroundStation:
                                                 t_mission=_finite(self.mission_time()))
         msg.splice_from = splice_from
         msg.mission_digest = self.digest
-        self.bus.publish_plan(msg)
+        b = self.bus
+        msg.mission, msg.station, msg.session = b.mission, b.station, b.session_id
+        with self._plan_lock:
+            if self.signer is not None:
+                msg.signature = self.signer.sign(PLAN, msg.to_dict())
+            b.publish_plan(msg)
 
     def _on_status(self, st: VehicleStatus) -> None:
         if st.vehicle not in self.versions or st.station != proto.agent_station(st.vehicle):
@@ -242,6 +264,10 @@ class GroundStation:
             if not ack.accepted:
                 self.event("plan_refused", ev.message, level="warning", vehicle=vid,
                            plan_version=ack.plan_version, reason=ack.reason)
+            else:  # (logged, not shown: the replan event says it to the operator)
+                self._log_only("plan_acked", ev.message, vehicle=vid,
+                               plan_version=ack.plan_version, from_k=ack.from_k,
+                               reason=ack.reason, agent_t=ev.t_mission)
             return
         if ev.kind == proto.READY:
             with self._lock:
@@ -264,15 +290,23 @@ class GroundStation:
         realtime_thread(8)
         period = self.options.heartbeat
         while not self._stop.wait(period):
-            hb = GroundHeartbeat(sent_wall=time.time(), speedup=self.options.speedup,
-                                 mission_start_wall=self.mission_start_wall,
-                                 plan_versions=dict(self.versions), boot=self.boot,
-                                 land=self.land_requested)
             try:
-                self.bus.publish_event(BusEvent(vehicle=proto.FLEET_KEY, kind=GROUND_HEARTBEAT,
-                                                data=hb.to_dict()))
+                self.bus.publish_event(self.heartbeat_event())
             except Exception as exc:  # noqa: BLE001
                 log.debug("ground: heartbeat: %s", exc)
+
+    def heartbeat_event(self) -> BusEvent:
+        """The ``ground_heartbeat`` to send now (signed with a session key)."""
+        hb = GroundHeartbeat(sent_wall=time.time(), speedup=self.options.speedup,
+                             mission_start_wall=self.mission_start_wall,
+                             plan_versions=dict(self.versions), boot=self.boot,
+                             land=self.land_requested)
+        b = self.bus
+        ev = BusEvent(vehicle=proto.FLEET_KEY, kind=GROUND_HEARTBEAT, data=hb.to_dict(),
+                      mission=b.mission, station=b.station, session=b.session_id)
+        if self.signer is not None:
+            ev.data[SIGNATURE_FIELD] = self.signer.sign(HEARTBEAT, event_fields(ev))
+        return ev
 
     def _ticks(self) -> None:
         """1/Ts (vehicle time): the vehicles' states from the bus to the tick callbacks."""
@@ -323,7 +357,8 @@ class GroundStation:
             time.sleep(0.02)
         return True
 
-    def _start_ready(self) -> bool:
+    def _conditions_hold(self) -> bool:
+        """Every start condition (the monitor's solvers) holds."""
         for name, check in self._start_conditions.items():
             try:
                 ok, _detail = check()
@@ -332,7 +367,10 @@ class GroundStation:
                 ok = False
             if not ok:
                 return False
-        return self.ready >= set(self.vids) - set(self.lost)
+        return True
+
+    def _start_ready(self) -> bool:
+        return self._conditions_hold() and self.ready >= set(self.vids) - set(self.lost)
 
     def run(self) -> FlightResult:
         """Fly the plan through the agents (module docstring); the result as a flight's."""
@@ -353,8 +391,10 @@ class GroundStation:
             th = threading.Thread(target=target, name=name, daemon=True)
             th.start()
             self._threads.append(th)
-        self.event("bus", f"agent mode: station {b.station}, session {b.session_id}",
-                   station=b.station, session_id=b.session_id)
+        key = self.signer.key.key_id if self.signer is not None else None
+        self.event("bus", f"agent mode: station {b.station}, session {b.session_id}, "
+                   + (f"plans signed with session key {key}" if key else "plans unsigned"),
+                   station=b.station, session_id=b.session_id, session_key=key)
         old_switch = sys.getswitchinterval()
         sys.setswitchinterval(0.005)  # as the flight does: no thread waits long for the GIL
         try:
@@ -373,11 +413,20 @@ class GroundStation:
     def _fly(self, result: FlightResult) -> None:
         o = self.options
         t_start = time.monotonic()
+
         def adopted() -> bool:  # the agents fly a mission already: take it over
             return self.mission_start_wall is not None
 
         if not o.resume:
+            result.stage = "start conditions"
+            if o.plans_after_start_conditions and self._start_conditions and not self._wait(
+                    lambda: adopted() or self._conditions_hold(), o.ready_timeout,
+                    "the start conditions (" + ", ".join(self._start_conditions) + ")"):
+                result.problems.append("the ground station is not ready to supervise: "
+                                       + ", ".join(self._start_conditions))
+                return
             result.stage = "plans"
+            t_start = time.monotonic()
             last_sent = -math.inf
             while not all(self.acked.get(v, 0) >= 1 for v in self.vids) and not adopted():
                 if self._stop.is_set():

@@ -273,7 +273,8 @@ def _where(loc: tuple[Any, ...]) -> str:
 
 # fields a constructor needs but a message may leave out (read as unknown / default)
 _STATUS_OPTIONAL = {"t_mission": None, "mode": None, "armed": None}
-_PLAN_OPTIONAL = {"reason": None, "splice_from": None, "mission_digest": None}
+_PLAN_OPTIONAL = {"reason": None, "splice_from": None, "mission_digest": None,
+                  "signature": None}
 
 
 def _validate(cls: type, data: Mapping[str, Any], schema: str,
@@ -595,6 +596,9 @@ class TrajectoryMessage(_Message):
     #: to an onboard agent: :func:`executor.agent.protocol.mission_digest` of the mission the
     #: trajectory was planned for (an agent refuses a plan for another mission file)
     mission_digest: OptText = None
+    #: to an onboard agent: the ground station's session-key signature
+    #: (:mod:`executor.agent.auth`); ``None``: unsigned
+    signature: OptText = None
 
     def __post_init__(self) -> None:
         k = len(self.t)
@@ -639,6 +643,7 @@ class TrajectoryMessage(_Message):
             "yaw": flat("yaw", self.yaw),
             "splice_from": _out_float(self.splice_from),
             "mission_digest": self.mission_digest,
+            "signature": self.signature,
         }
 
     @classmethod
