@@ -266,9 +266,24 @@ class Agent:
                 next_at = time.monotonic()
             self._stop.wait(max(0.0, delay))
 
+    def _auth_summary(self, bus_only: bool = False) -> None:
+        """``auth_summary``: the session key's counts (accepted, refused by reason), in the
+        flight log and on the bus (``bus_only``: on the bus, the flight's log being closed)."""
+        key = self.verifier.key
+        if key is None:
+            return
+        counts = self.verifier.summary()
+        text = (f"{self.vid}: session key {key.key_id}: {counts['accepted']} signed messages "
+                f"accepted, {sum(counts[r] for r in REASONS)} refused")
+        if bus_only:
+            self.publish_event("auth_summary", text, dict(counts))
+        else:
+            self.event("auth_summary", text, **counts)
+
     def _skew_loop(self) -> None:
         logged = math.nan
         while not self._stop.wait(self.options.skew_period / self.options.speedup):
+            self._auth_summary()
             summary = self.skew.summary()
             lat = sorted(self.guard.take_latencies())
             if lat:
@@ -368,11 +383,7 @@ class Agent:
         try:
             result = f.run()
         finally:
-            if self.verifier.key is not None:
-                counts = self.verifier.summary()
-                self.event("auth_summary", f"{self.vid}: session key {self.verifier.key.key_id}:"
-                           f" {counts['accepted']} signed messages accepted, "
-                           f"{sum(counts[r] for r in REASONS)} refused", **counts)
+            self._auth_summary(bus_only=True)
             on_ground = self._on_ground()
             self.publish_event(proto.DONE, f"{self.vid}: flight over"
                                + (", on the ground" if on_ground else ", NOT on the ground"),

@@ -23,7 +23,8 @@ class AgentSpec:
 
 
 def agent_command(spec: AgentSpec, mission: str | Path, session: str, bus: str | None,
-                  speedup: float, station: str | None = None) -> list[str]:
+                  speedup: float, station: str | None = None,
+                  session_key: str | Path | None = None) -> list[str]:
     """The ``executor agent`` command line of ``spec``."""
     cmd = [sys.executable, "-m", "executor", "agent", "--vehicle", spec.vehicle,
            "--autopilot", spec.autopilot, "--mission", str(mission), "--session", session,
@@ -32,6 +33,8 @@ def agent_command(spec: AgentSpec, mission: str | Path, session: str, bus: str |
         cmd += ["--bus", bus]
     if station:
         cmd += ["--station", station]
+    if session_key:
+        cmd += ["--session-key", str(session_key)]
     return cmd + list(spec.extra)
 
 
@@ -41,9 +44,10 @@ class AgentProcesses:
 
     def __init__(self, specs: Sequence[AgentSpec], mission: str | Path, session: str,
                  bus: str | None, speedup: float, *, station: str | None = None,
-                 output_dir: str | Path | None = None) -> None:
+                 output_dir: str | Path | None = None,
+                 session_key: str | Path | None = None) -> None:
         self.specs = list(specs)
-        self.commands = [agent_command(s, mission, session, bus, speedup, station)
+        self.commands = [agent_command(s, mission, session, bus, speedup, station, session_key)
                          for s in self.specs]
         self.output_dir = Path(output_dir) if output_dir else None
         self.procs: dict[str, subprocess.Popen[bytes]] = {}

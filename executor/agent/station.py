@@ -46,7 +46,8 @@ def status_line(gs: GroundStation) -> str:
 def fly_agents(plan: Any, args: argparse.Namespace, *, log_path: Path, session: str,
                endpoint: str | None, security: Any = None,
                after: Callable[[Any, Any], str | None] | None = None,
-               options: GroundOptions | None = None, show_every: float = 2.0) -> int:
+               options: GroundOptions | None = None, show_every: float = 2.0,
+               session_key_file: str | Path | None = None) -> int:
     """Fly ``plan`` through its agents; prints events, statuses and the verdict; the exit
     code (README). One function, read in the order a flight runs, so that every path out
     closes what it opened."""
@@ -61,6 +62,14 @@ def fly_agents(plan: Any, args: argparse.Namespace, *, log_path: Path, session: 
     from executor.errors import EXIT_BAD_INPUT, EXIT_FAILED, EXIT_OK
 
     console = Console(highlight=False)
+    key_file = session_key_file or getattr(args, "session_key", None)
+    try:
+        from executor.agent.auth import SessionKey
+
+        key = SessionKey.from_file(key_file, session) if key_file else None
+    except ValueError as exc:
+        print(f"executor fly: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     try:
         bus = open_agent_bus(plan.mission.name, endpoint, session, security)
     except (BusError, ValueError) as exc:
@@ -74,7 +83,8 @@ def fly_agents(plan: Any, args: argparse.Namespace, *, log_path: Path, session: 
         text = escape(ev.text)
         console.print(f"[{style}]{text}[/]" if style else text)
 
-    gs = GroundStation(plan, bus, log_path=log_path, options=o, notify=notify)
+    gs = GroundStation(plan, bus, log_path=log_path, options=o, notify=notify,
+                       session_key=key)
     monitor = None
     stop_show = threading.Event()
     try:
@@ -130,7 +140,8 @@ def free_endpoint() -> str:
 def dry_run_agents(plan: Any, args: argparse.Namespace, specs: list[Any], fleet: Any, *,
                    log_path: Path, plan_path: str) -> int:
     """``executor dry-run --agents``: one agent per mock (its log beside the ground
-    station's: ``<log>-agent-<id>.mcap``), then :func:`fly_agents`; after the flight the
+    station's: ``<log>-agent-<id>.mcap``; plans signed with ``--session-key``, or a fresh
+    session key in a temporary folder), then :func:`fly_agents`; after the flight the
     agents are waited for (they end once their vehicle is down) and every mock is asked for
     its own end state."""
     from rich.console import Console
@@ -143,8 +154,17 @@ def dry_run_agents(plan: Any, args: argparse.Namespace, specs: list[Any], fleet:
     endpoint = getattr(args, "bus", None) or free_endpoint()
     agent_specs = [AgentSpec(s.vehicle_id, s.url, agent_log_path(log_path, s.vehicle_id))
                    for s in specs]
+    import tempfile
+
+    from vehicles.signing import write_key
+
+    keys = tempfile.TemporaryDirectory(prefix="stlfleet-session-")
+    key_file = getattr(args, "session_key", None)
+    if not key_file:
+        key_file = Path(keys.name) / "session.key"
+        write_key(key_file)
     agents = AgentProcesses(agent_specs, plan_path, session, endpoint, args.speedup,
-                            output_dir=log_path.parent)
+                            output_dir=log_path.parent, session_key=key_file)
 
     def after(result: Any, gs: Any) -> str | None:
         codes = agents.wait(30.0)
@@ -167,9 +187,10 @@ def dry_run_agents(plan: Any, args: argparse.Namespace, specs: list[Any], fleet:
                                                   for s in agent_specs))
     try:
         return fly_agents(plan, args, log_path=log_path, session=session, endpoint=endpoint,
-                          after=after)
+                          after=after, session_key_file=key_file)
     finally:
         agents.stop()
+        keys.cleanup()
 
 
 def agent_log_path(log_path: Path, vehicle: str) -> Path:

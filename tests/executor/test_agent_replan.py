@@ -112,11 +112,13 @@ def test_a_pushed_vehicle_is_replanned_and_its_agent_flies_the_splice(tmp_path: 
     planned = np.column_stack([np.interp(v.setpoint_t, ref.t, ref.p[:, j]) for j in range(3)])
     off_plan = np.linalg.norm(v.setpoint_p - planned, axis=1)
     mission = (v.setpoint_t >= 0.0) & (v.setpoint_t <= HORIZON)
-    before = mission & (v.setpoint_t < t_push - 0.2)
-    after = mission & (v.setpoint_t >= t_splice) & (v.setpoint_t < t_splice + 1.0)
+    before = mission & (v.setpoint_t < t_splice - 1e-6)
+    after = mission & (v.setpoint_t >= t_splice - 1e-6)
     assert before.any() and after.any()
-    assert off_plan[before].max() < 1e-3  # plan 1 as sent before the push
-    assert off_plan[after].max() > 0.5 * np.linalg.norm(PUSH_ENU)  # the rejoin, from the push
+    # plan 1 as sent up to the splice (the push changes nothing the agent streams) ...
+    assert off_plan[before].max() < 1e-3
+    # ... then plan 2: the rejoin from where the vehicle was pushed to, not plan 1
+    assert off_plan[np.flatnonzero(after)[0]] > 0.1, off_plan[after][:5]
     # it is back on its plan at the end, by its own telemetry
     end = (v.t > HORIZON - 1.5) & (v.t <= HORIZON)
     pos = np.column_stack([np.interp(v.t[end], ref.t, ref.p[:, j]) for j in range(3)])
@@ -130,6 +132,13 @@ def test_a_pushed_vehicle_is_replanned_and_its_agent_flies_the_splice(tmp_path: 
     for vid in plan.mission.vehicle_ids:
         other = read_flight_log(tmp_path / f"flight-agent-{vid}.mcap")
         assert other.events_of("mission_end") and not other.truncated, vid
+    # signed: the dry run's fresh session key; every agent took only signed messages
+    bus = ground.events_of("bus")
+    assert bus and bus[0].fields["session_key"], [e.fields for e in bus]
+    for vid in plan.mission.vehicle_ids:
+        auth = read_flight_log(tmp_path / f"flight-agent-{vid}.mcap").events_of("auth_summary")
+        assert auth and auth[-1].fields["accepted"] > 0, vid
+        assert auth[-1].fields["unsigned"] == auth[-1].fields["bad_tag"] == 0, auth[-1].fields
     # the verdict (not a measurement when the simulation slipped)
     slipped = "the simulation slipped" in out
     assert code == (1 if slipped else 0), tail

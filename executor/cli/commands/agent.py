@@ -6,7 +6,9 @@ It connects to its autopilot over the local MAVLink link (``udpin://``, ``udpout
 (``--bus ENDPOINT``: the rendezvous, default ``tcp/127.0.0.1:7447``; peer mode, multicast
 scouting off; ``--bus-credentials DIR`` for the authenticated bus), takes plans and splices
 only from the ground station of ``--session`` (and ``--station``, if given), and writes its own
-flight log (``--log``). Exit 0: its flight went to the end and the vehicle is disarmed on the
+flight log (``--log``). With ``--session-key FILE`` it flies only plans, splices and
+heartbeats the ground station signed with that key (:mod:`executor.agent.auth`). Exit 0: its
+flight went to the end and the vehicle is disarmed on the
 ground; 1 otherwise (no plan came, interrupted, not on the ground); 2: bad input.
 """
 
@@ -52,7 +54,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-separation", action="store_true",
                    help="do not hold on the neighbours' predicted distances")
     p.add_argument("--plan-timeout", type=positive_float, default=120.0, metavar="S",
-                   help="wall seconds to wait for the plan (default 120)")
+                   help="wall seconds without a plan or a heartbeat of the ground station "
+                        "before giving up (default 120)")
+    p.add_argument("--session-key", metavar="FILE",
+                   help="fly only plans, splices and heartbeats signed with this key file "
+                        "(executor keys new FILE; the ground station's --session-key)")
 
 
 def load_mission(path: str) -> Any:
@@ -78,6 +84,7 @@ def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
     from executor.agent.agent import Agent, AgentOptions
+    from executor.agent.auth import SessionKey, SessionKeyError
     from executor.agent.guard import GuardOptions
     from executor.agent.protocol import agent_station
     from executor.bus.auth import bus_security_from_args
@@ -98,9 +105,11 @@ def run(args: argparse.Namespace) -> int:
             validate_endpoint(args.bus)
         security = bus_security_from_args(args, default_name=agent_station(args.vehicle))
         signing = SigningConfig.from_file(args.signing_key) if args.signing_key else None
+        session_key = SessionKey.from_file(args.session_key, args.session) \
+            if args.session_key else None
         log_path = Path(args.log) if args.log else Path(time.strftime(
             f"agent-{args.vehicle}-%Y%m%d-%H%M%S.mcap"))
-    except (InputError, KeyFileError) as exc:
+    except (InputError, KeyFileError, SessionKeyError) as exc:
         print(f"executor agent: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except ValueError as exc:
@@ -117,12 +126,18 @@ def run(args: argparse.Namespace) -> int:
                                               horizon=args.horizon))
     try:
         agent = Agent(mission, args.vehicle, args.autopilot, bus, ground_station=args.station,
-                      log_path=log_path, options=options, signing=signing)
+                      log_path=log_path, options=options, signing=signing,
+                      session_key=session_key)
         console.print(f"agent {args.vehicle}: autopilot {args.autopilot}, session "
                       f"{args.session}, waiting for its plan")
         result = agent.run()
     finally:
         bus.close()
+    refused = {k: n for k, n in agent.verifier.summary().items()
+               if n and k not in ("accepted", "unchecked")}
+    if refused:
+        console.print(f"[yellow]agent {args.vehicle}: refused (session key): "
+                      + ", ".join(f"{n} {k}" for k, n in refused.items()) + "[/]")
     if result is None:
         console.print(f"[red]agent {args.vehicle}: no plan from the ground station[/]")
         return 1

@@ -178,6 +178,9 @@ def add_flight_arguments(p: argparse.ArgumentParser) -> None:
     agents.add_argument("--session", metavar="ID",
                         help="with --agents: the session id the agents were started with "
                              "(default a fresh one)")
+    agents.add_argument("--session-key", metavar="FILE",
+                        help="with --agents: sign plans, splices and heartbeats with this key "
+                             "file (executor keys new FILE), the agents' --session-key")
 
 
 def add_monitor_arguments(parser: argparse.ArgumentParser) -> None:
