@@ -34,6 +34,7 @@ import hashlib
 import hmac
 import json
 import os
+import re
 import threading
 import time
 from collections import Counter
@@ -48,6 +49,7 @@ _TAG_PREFIX = SIGNATURE_VERSION.encode() + b"\x00"
 _UNSIGNED_FIELDS = ("seq", "wall_time", SIGNATURE_FIELD)  # stamped by the bus / the signature
 REASONS = ("unsigned", "malformed", "wrong_key", "bad_tag", "replay", "stale")
 PLAN, HEARTBEAT = "plan", "heartbeat"
+_SIGNATURE_RE = re.compile(r"\Astlfleet\.agent-hmac/1;([0-9a-f]{8});([0-9]{1,20});([0-9a-f]{64})\Z")
 
 
 class SessionKeyError(ValueError):
@@ -159,11 +161,10 @@ class Verifier:
         assert self.key is not None
         if not signature:
             return "unsigned: no signature (the ground station has no --session-key?)"
-        parts = signature.split(";") if isinstance(signature, str) else []
-        if len(parts) != 4 or parts[0] != SIGNATURE_VERSION or not parts[2].isdigit() or \
-                len(parts[2]) > 20 or len(parts[3]) != 64:
+        m = _SIGNATURE_RE.match(signature) if isinstance(signature, str) else None
+        if m is None:
             return f"malformed: signature not {SIGNATURE_VERSION};<key id>;<counter>;<tag>"
-        _, key_id, counter_text, tag = parts
+        key_id, counter_text, tag = m.groups()
         if key_id != self.key.key_id:
             return (f"wrong_key: signed with key {key_id[:8]!r}, this agent's is "
                     f"{self.key.key_id} (another --session-key file or --session)")
@@ -172,7 +173,7 @@ class Verifier:
             text = canonical(kind, fields)
         except (TypeError, ValueError):
             return "malformed: fields not canonical JSON"
-        if not hmac.compare_digest(_tag(self.key.key, counter, text), tag.lower()):
+        if not hmac.compare_digest(_tag(self.key.key, counter, text), tag):
             return "bad_tag: the tag does not match the message (altered on the way?)"
         age = self._clock() - counter / 1e6
         if abs(age) > self.max_age:

@@ -133,9 +133,12 @@ def test_unsigned_and_malformed_are_refused_and_no_key_takes_everything(key_file
     assert verifier.check("plan/uav1", PLAN, fields, None).startswith("unsigned")
     for sig in ("x", f"{SIGNATURE_VERSION};{key.key_id};12;abc",
                 f"stlfleet.agent-hmac/9;{key.key_id};12;{'0' * 64}",
-                f"{SIGNATURE_VERSION};{key.key_id};-1;{'0' * 64}"):
+                f"{SIGNATURE_VERSION};{key.key_id};-1;{'0' * 64}",
+                f"{SIGNATURE_VERSION};{key.key_id};1\u00b2;{'0' * 64}",  # a Unicode digit
+                f"{SIGNATURE_VERSION};{key.key_id};12;" + "\u00e9" * 64,  # not ASCII
+                f"{SIGNATURE_VERSION};{key.key_id};12;{'0' * 64};x"):
         assert verifier.check("plan/uav1", PLAN, fields, sig).startswith("malformed"), sig
-    assert verifier.summary()["unsigned"] == 1 and verifier.summary()["malformed"] == 4
+    assert verifier.summary()["unsigned"] == 1 and verifier.summary()["malformed"] == 7
     # without a key: as on a bus without session keys, signed or not, counted as unchecked
     none = Verifier(None)
     assert none.check("plan/uav1", PLAN, fields, None) is None
