@@ -297,16 +297,10 @@ class GroundStation:
 
     def heartbeat_event(self) -> BusEvent:
         """The ``ground_heartbeat`` to send now (signed with a session key)."""
-        hb = GroundHeartbeat(sent_wall=time.time(), speedup=self.options.speedup,
-                             mission_start_wall=self.mission_start_wall,
-                             plan_versions=dict(self.versions), boot=self.boot,
-                             land=self.land_requested)
-        b = self.bus
-        ev = BusEvent(vehicle=proto.FLEET_KEY, kind=GROUND_HEARTBEAT, data=hb.to_dict(),
-                      mission=b.mission, station=b.station, session=b.session_id)
-        if self.signer is not None:
-            ev.data[SIGNATURE_FIELD] = self.signer.sign(HEARTBEAT, event_fields(ev))
-        return ev
+        return heartbeat_event(self.bus, GroundHeartbeat(
+            sent_wall=time.time(), speedup=self.options.speedup,
+            mission_start_wall=self.mission_start_wall, plan_versions=dict(self.versions),
+            boot=self.boot, land=self.land_requested), self.signer)
 
     def _ticks(self) -> None:
         """1/Ts (vehicle time): the vehicles' states from the bus to the tick callbacks."""
@@ -358,16 +352,7 @@ class GroundStation:
         return True
 
     def _conditions_hold(self) -> bool:
-        """Every start condition (the monitor's solvers) holds."""
-        for name, check in self._start_conditions.items():
-            try:
-                ok, _detail = check()
-            except Exception:  # noqa: BLE001
-                log.exception("start condition %s", name)
-                ok = False
-            if not ok:
-                return False
-        return True
+        return conditions_hold(self._start_conditions)
 
     def _start_ready(self) -> bool:
         return self._conditions_hold() and self.ready >= set(self.vids) - set(self.lost)
@@ -482,6 +467,28 @@ class GroundStation:
             th.join(timeout=2.0)
         if self.log is not None:
             self.log.close()
+
+
+def conditions_hold(conditions: dict[str, Callable[[], tuple[bool, str]]]) -> bool:
+    """Every start condition (the monitor's solvers) holds."""
+    for name, check in conditions.items():
+        try:
+            ok, _detail = check()
+        except Exception:  # noqa: BLE001
+            log.exception("start condition %s", name)
+            ok = False
+        if not ok:
+            return False
+    return True
+
+
+def heartbeat_event(bus: Bus, hb: GroundHeartbeat, signer: Signer | None) -> BusEvent:
+    """``hb`` as the event sent on the fleet's events key, signed with ``signer``'s key."""
+    ev = BusEvent(vehicle=proto.FLEET_KEY, kind=GROUND_HEARTBEAT, data=hb.to_dict(),
+                  mission=bus.mission, station=bus.station, session=bus.session_id)
+    if signer is not None:
+        ev.data[SIGNATURE_FIELD] = signer.sign(HEARTBEAT, event_fields(ev))
+    return ev
 
 
 def _finite(x: float) -> float | None:
