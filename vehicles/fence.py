@@ -132,6 +132,10 @@ def _mission_type(msg: Any) -> int:
     return int(getattr(msg, "mission_type", 0) or 0)
 
 
+class _ItemStalled(Exception):
+    """A download that got its count but no answer for an item: worth starting again."""
+
+
 class MissionClient:
     """The mission protocol for one ``mission_type`` on one link (one transfer at a time).
 
@@ -268,9 +272,26 @@ class MissionClient:
                 send_item(seq)
                 asked = seq if asked is None else max(asked, seq)
 
+    #: whole downloads tried when one stalls on an item: PX4 ends its SENDLIST on a request it
+    #: did not expect (a late repeat that crossed a later one: MISSION_ACK ERROR, "Req. WP was
+    #: unexpected") and then ignores every request silently; a new MISSION_REQUEST_LIST starts
+    #: it again (``handle_mission_request_list`` in IDLE or SENDLIST)
+    DOWNLOAD_ATTEMPTS = 3
+
     def download(self) -> list[FenceItem]:
         """Read the list back: ``MISSION_REQUEST_LIST`` → ``MISSION_COUNT``, then each item with
-        ``MISSION_REQUEST_INT``, closed by our ``MISSION_ACK``. Raises :class:`FenceError`."""
+        ``MISSION_REQUEST_INT``, closed by our ``MISSION_ACK``; a download that stalls on an
+        item is started again, ``DOWNLOAD_ATTEMPTS`` in all. Raises :class:`FenceError`."""
+        for attempt in range(1, self.DOWNLOAD_ATTEMPTS + 1):
+            try:
+                return self._download_once()
+            except _ItemStalled as exc:
+                if attempt == self.DOWNLOAD_ATTEMPTS:
+                    raise FenceError(str(exc)) from None
+                log.info("%s; starting the download again", exc)
+        raise AssertionError("unreachable")
+
+    def _download_once(self) -> list[FenceItem]:
         link = self.link
         ts, tc = self._ids()
         mt = self.mission_type
@@ -317,8 +338,8 @@ class MissionClient:
                     if item is not None:
                         break
                 if item is None:
-                    raise FenceError(f"{self.name}: fence download: no item {seq} of {count} "
-                                     f"after {self.retries} requests")
+                    raise _ItemStalled(f"{self.name}: fence download: no item {seq} of {count} "
+                                       f"after {self.retries} requests")
                 if item.get_type() == "MISSION_ITEM":  # float degrees
                     lat, lon = int(round(item.x * 1e7)), int(round(item.y * 1e7))
                 else:
