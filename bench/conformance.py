@@ -20,8 +20,10 @@ After every flight each vehicle is asked on its own second link (PX4: the GCS po
 SERIAL1) for its HEARTBEAT (armed flag, mode) and EXTENDED_SYS_STATE (landed state): the end
 state comes from the autopilot, not from the executor's exit code. Instances are restarted
 between flights when the previous flight left one armed, off the ground or outside its home box.
-One table per flavour: verdict, ρ, tracking median/max, best-fit lag, heading median/max,
-replans (method, late), exit code, end states.
+One table per flavour: verdict, ρ, tracking median/max, best-fit lag, heading median/max (as
+the executor received it) and by the vehicle's own clock (:mod:`vehicle_clock`: without the
+ground station's receive delay), replans (method, late), exit code, end states. PX4's ULogs
+are kept across restarts (``<out>/px4/ulogs``).
 
 Every socket is on 127.0.0.1. The autopilots themselves may address other hosts (PX4's GCS link
 broadcasts when configured to): run the bench in a network namespace that has only loopback,
@@ -59,6 +61,7 @@ import yaml  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
+from vehicle_clock import heading_by_vehicle_clock  # noqa: E402
 
 from planning.mission import Mission, load_mission  # noqa: E402
 from vehicles.frames import enu_to_geodetic  # noqa: E402
@@ -158,6 +161,17 @@ def ardupilot_command(binary: Path, inst: Instance, home: tuple[float, float, fl
             "--home", f"{lat:.8f},{lon:.8f},{alt:.2f},0", "--defaults", defaults]
 
 
+def keep_logs(inst: Instance, dest: Path) -> None:
+    """Move the autopilot's own logs (PX4: the ULogs under ``log/``, every topic from boot) out
+    of a working directory about to be wiped, to ``dest/<vehicle>``: the heading, estimator
+    and controller state of every flight stay readable after a restart."""
+    src = inst.workdir / "log"
+    if src.is_dir() and any(src.rglob("*.ulg")):
+        target = dest / inst.vehicle_id
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.move(str(src), str(target))
+
+
 class Fleet:
     """Start, stop and restart one flavour's instances."""
 
@@ -183,6 +197,7 @@ class Fleet:
     def start(self) -> None:
         for inst in self.instances:
             if inst.workdir.exists():
+                keep_logs(inst, self.out / self.flavour / "ulogs" / f"start{self.starts}")
                 shutil.rmtree(inst.workdir)  # fresh parameters and storage: stock defaults
             inst.workdir.mkdir(parents=True)
             log = open(inst.workdir / "autopilot.log", "wb")  # noqa: SIM115 (owned by Popen)
@@ -415,6 +430,7 @@ class Run:
     ends: dict[str, End] = field(default_factory=dict)
     note: str = ""
     slips: int = 0  # splices flown from the next tick, a few ticks after their time
+    clock: dict[str, dict[str, Any]] = field(default_factory=dict)  # heading, vehicle clock
 
     @property
     def all_safe(self) -> bool:
@@ -486,6 +502,7 @@ def fly(fleet: Fleet, plan: Path, log: Path, kind: str, *, extra: tuple[str, ...
             run.report = json.loads(a.stdout)
         except json.JSONDecodeError:
             run.note = (a.stderr.strip().splitlines() or ["analyze failed"])[-1]
+        run.clock = heading_by_vehicle_clock(log)
     run.ends = {inst.vehicle_id: end_state(inst) for inst in fleet.instances}
     if run.report is None and not run.note:
         tail = out.read_text().strip().splitlines()
@@ -598,7 +615,7 @@ def _f(v: Any, fmt: str = "{:+.3f}") -> str:
 def table(flavour: str, runs: list[Run]) -> Table:
     t = Table(title=f"{flavour}: the built-in plan on real SITL", show_lines=False)
     for col in ("run", "verdict", "ρ", "failing", "track med/max m", "lag s", "heading med/max °",
-                "replans", "exit", "end states", "s"):
+                "by vehicle clock °", "replans", "exit", "end states", "s"):
         t.add_column(col)
     for r in runs:
         rep = r.report or {}
@@ -609,6 +626,8 @@ def table(flavour: str, runs: list[Run]) -> Table:
         lag = f"{min(lags):+.2f}…{max(lags):+.2f}" if lags else "–"
         head = "/".join(_f(max((v.get(k) or 0) for v in vehicles.values()), "{:.0f}")
                         for k in ("heading_median_deg", "heading_max_deg")) if vehicles else "–"
+        clock = "/".join(_f(max(v[k] for v in r.clock.values()), "{:.0f}") for k in
+                         ("heading_median_deg", "heading_max_deg")) if r.clock else "–"
         failing = ", ".join(n for n, s in rep.get("specs", {}).items()
                             if s.get("flown") is not None and s["flown"] <= 0) or "–"
         reps = rep.get("replans", [])
@@ -618,7 +637,8 @@ def table(flavour: str, runs: list[Run]) -> Table:
         replans = f"{len(reps)} ({','.join(results)}; {late} late{slipped})" if reps else "0"
         ends = " ".join(f"{vid}:{e.short()}" for vid, e in r.ends.items())
         t.add_row(r.kind, rep.get("verdict", r.note[:40] or "–"), _f(rep.get("robustness")),
-                  failing, track, lag, head, replans, str(r.code), ends, f"{r.seconds:.0f}")
+                  failing, track, lag, head, clock, replans, str(r.code), ends,
+                  f"{r.seconds:.0f}")
     return t
 
 
@@ -628,9 +648,13 @@ def summary(flavour: str, runs: list[Run]) -> dict[str, Any]:
     heads = [v for r in normal for v in (r.report or {}).get("vehicles", {}).values()]
     med = [h["heading_median_deg"] for h in heads if h.get("heading_median_deg") is not None]
     mx = [h["heading_max_deg"] for h in heads if h.get("heading_max_deg") is not None]
+    clock = [v for r in normal for v in r.clock.values()]
     return {"flavour": flavour, "satisfied": sat, "flights": len(normal),
             "heading_median_deg_max": max(med) if med else None,
             "heading_max_deg_max": max(mx) if mx else None,
+            "clock_heading_median_deg_max": max((c["heading_median_deg"] for c in clock),
+                                                default=None),
+            "clock_heading_max_deg_max": max((c["heading_max_deg"] for c in clock), default=None),
             "all_end_states_safe": all(r.all_safe for r in runs if r.kind != "gate"),
             "runs": [{"kind": r.kind, "exit": r.code, "seconds": r.seconds, "note": r.note,
                       "verdict": (r.report or {}).get("verdict"),
@@ -748,7 +772,9 @@ def main(argv: list[str] | None = None) -> int:
     for s in results:
         console.print(f"{s['flavour']}: {s['satisfied']}/{s['flights']} SATISFIED, heading "
                       f"median ≤ {_f(s['heading_median_deg_max'], '{:.1f}')}°, max ≤ "
-                      f"{_f(s['heading_max_deg_max'], '{:.1f}')}°, end states "
+                      f"{_f(s['heading_max_deg_max'], '{:.1f}')}° (by the vehicle's clock ≤ "
+                      f"{_f(s['clock_heading_median_deg_max'], '{:.1f}')}° / "
+                      f"{_f(s['clock_heading_max_deg_max'], '{:.1f}')}°), end states "
                       f"{'all disarmed on the ground' if s['all_end_states_safe'] else 'NOT SAFE'}")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))

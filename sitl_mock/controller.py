@@ -24,12 +24,16 @@ it unshaped and only the velocity setpoint is limited (MPC_XY_VEL_MAX, MPC_Z_VEL
 ``MulticopterPositionControl::Run``): PX4 does not limit offboard accelerations to MPC_ACC_*
 (those shape its automatic modes), only tilt and thrust bound them.
 
-Yaw (PX4 ``mc_att_control`` ``AttitudeControl``): the yaw error enters the attitude loop
-weighted by MC_YAW_WEIGHT, and the yaw-rate setpoint of the trajectory is fed forward:
+Yaw (PX4 ``mc_att_control`` ``AttitudeControl::update``): the heading error Δ = wrap(ψ_sp − ψ)
+is scaled by MC_YAW_WEIGHT w inside the attitude error (the delta-yaw quaternion's angle times
+w, error 2·sin(w·Δ/2)) and ``setProportionalGain`` divides the yaw gain by w to compensate,
+so the rate setpoint is, for a level vehicle,
 
-    r_sp = MC_YAW_P * MC_YAW_WEIGHT * wrap(psi_sp - psi) + r_ff,   |r_sp| <= MC_YAWRATE_MAX
+    r_sp = (MC_YAW_P / w) * 2 sin(w * Δ / 2) + r_ff  ≈  MC_YAW_P * Δ + r_ff,
+    |r_sp| <= MC_YAWRATE_MAX
 
-With yaw only (r_ff = 0) the heading lags a turning plan by r / (2.8 * 0.4) = r / 1.12 s.
+(fitted on real PX4 SIH ULogs: r_sp = 2.7–2.8·Δ + 0.95–0.98·r_ff). With yaw only (r_ff = 0)
+the heading lags a turning plan by r / MC_YAW_P = r / 2.8 s, plus the rate loop's lag.
 """
 
 from __future__ import annotations
@@ -87,7 +91,8 @@ class ControllerParams:
     z_vel_max_up: float = 3.0  # MPC_Z_VEL_MAX_UP
     z_vel_max_dn: float = 1.5  # MPC_Z_VEL_MAX_DN
     tilt_max: float = math.radians(45.0)  # MPC_TILTMAX_AIR
-    yaw_gain: float = 2.8 * 0.4  # MC_YAW_P * MC_YAW_WEIGHT
+    yaw_gain: float = 2.8  # MC_YAW_P (the weight is compensated, see the module docstring)
+    yaw_weight: float = 0.4  # MC_YAW_WEIGHT
     yaw_rate_max: float = math.radians(200.0)  # MC_YAWRATE_MAX
     thr_hover: float = 0.5  # MPC_THR_HOVER
     thr_min: float = 0.12  # MPC_THR_MIN
@@ -135,7 +140,8 @@ class PositionController:
         p.thr_hover = get("MPC_THR_HOVER")
         p.thr_min, p.thr_max = get("MPC_THR_MIN"), get("MPC_THR_MAX")
         p.thr_xy_margin = get("MPC_THR_XY_MARG")
-        p.yaw_gain = get("MC_YAW_P") * get("MC_YAW_WEIGHT")
+        p.yaw_gain = get("MC_YAW_P")
+        p.yaw_weight = min(max(get("MC_YAW_WEIGHT"), 0.0), 1.0)
         p.yaw_rate_max = math.radians(get("MC_YAWRATE_MAX"))
 
     def update(self, sp: Setpoint, s: QuadState, dt: float) -> AttitudeCommand:
@@ -228,13 +234,22 @@ class PositionController:
         elif not _finite(self.yaw_sp):
             self.yaw_sp = s.yaw
         ff = sp.yaw_rate if _finite(sp.yaw_rate) else 0.0
-        rate = p.yaw_gain * wrap_pi(self.yaw_sp - s.yaw) + ff
+        rate = yaw_rate_setpoint(wrap_pi(self.yaw_sp - s.yaw), ff, p.yaw_gain, p.yaw_weight)
         rate = max(-p.yaw_rate_max, min(p.yaw_rate_max, rate))
         # roll and pitch in the frame of the current heading: PX4's attitude controller gives
         # the thrust direction priority over the heading (reduced attitude, MC_YAW_WEIGHT)
         att = thrust_to_attitude(tx, ty, tz, s.yaw)
         att.yaw_rate = rate
         return att
+
+
+def yaw_rate_setpoint(error: float, ff: float, gain: float, weight: float) -> float:
+    """PX4's yaw-rate setpoint for a heading error (rad) and a feed-forward (rad/s), level:
+    (P / w)·2·sin(w·Δ/2) + r_ff, before the MC_YAWRATE_MAX limit; w = 0: r_ff alone (PX4 then
+    leaves the heading uncontrolled and does not divide P)."""
+    if weight <= 1e-4:
+        return ff
+    return gain / weight * 2.0 * math.sin(weight * error / 2.0) + ff
 
 
 def thrust_to_attitude(tx: float, ty: float, tz: float, yaw: float) -> AttitudeCommand:

@@ -28,11 +28,15 @@ PX4_CLIMB = {  # 3 m climb from the ground in OFFBOARD, motors spooled up
     "first_within": (4.2, 5.4, (4.0, 5.8)),
     "peak_speed": (1.4, 1.7, (1.3, 1.85)),
 }
-# "Why PX4 lags" (issue 15): along-track median (m), best-fit lag (s), heading median (deg)
+# "Why PX4 lags": along-track median (m), best-fit lag (s), heading median (deg). The yaw-only
+# heading (no yaw rate sent) is re-measured on PX4 752ecd3 SIH with ATTITUDE at 50 Hz: 0.9 and
+# 1.3° for p, v, a + yaw (the steady r / MC_YAW_P = 2.5 / 2.8 = 0.9°: PX4 compensates
+# MC_YAW_WEIGHT in the yaw gain); the 2.1–2.2° once listed matched only a mock whose gain was
+# MC_YAW_P·MC_YAW_WEIGHT. The heading loop does not depend on the translational feed-forward.
 PX4_LINE = {
-    "position+yaw": ((1.12, 1.26, 2.1), ((0.85, 1.45), (1.0, 1.55), (1.5, 2.8))),
-    "+velocity": ((0.39, 0.51, 2.1), ((0.2, 0.6), (0.2, 0.7), (1.5, 2.8))),
-    "+acceleration": ((0.40, 0.56, 2.2), ((0.2, 0.6), (0.2, 0.7), (1.5, 2.8))),
+    "position+yaw": ((1.12, 1.26, 1.1), ((0.85, 1.45), (1.0, 1.55), (0.6, 1.8))),
+    "+velocity": ((0.39, 0.51, 1.1), ((0.2, 0.6), (0.2, 0.7), (0.6, 1.8))),
+    "+acceleration": ((0.40, 0.56, 1.1), ((0.2, 0.6), (0.2, 0.7), (0.6, 1.8))),
     "+yaw rate": ((0.29, 0.31, 0.4), ((0.15, 0.45), (0.15, 0.5), (0.15, 0.8))),
     "+drag 1.0": ((0.19, -0.02, 0.4), ((0.0, 0.3), (-0.15, 0.15), (0.15, 0.8))),
 }
