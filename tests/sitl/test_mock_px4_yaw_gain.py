@@ -33,7 +33,8 @@ def test_the_yaw_gain_is_mc_yaw_p_with_the_weight_compensated():
 
 def test_large_errors_follow_the_scaled_quaternion_error_and_the_feed_forward_adds():
     # Δ = 180°: (2.8 / 0.4)·2·sin(0.4·π/2) = 8.23 rad/s, not 2.8·π = 8.80
-    assert yaw_rate_setpoint(math.pi, 0.0, 2.8, 0.4) == pytest.approx(14.0 * math.sin(0.2 * math.pi))
+    assert yaw_rate_setpoint(math.pi, 0.0, 2.8, 0.4) == pytest.approx(
+        14.0 * math.sin(0.2 * math.pi))
     assert yaw_rate_setpoint(0.1, 0.5, 2.8, 0.4) == pytest.approx(
         2.8 / 0.4 * 2 * math.sin(0.02) + 0.5)
     # weight 0: PX4 leaves the heading alone, only the feed-forward turns the vehicle

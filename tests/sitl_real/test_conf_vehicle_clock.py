@@ -22,10 +22,11 @@ RATE = math.radians(60.0)  # a 60°/s turn
 
 
 def _log(path: Path, flown_offset_deg: float = 0.0) -> None:
-    """A 6 s turn at 60°/s, flown exactly (plus ``flown_offset_deg`` from t = 3 s); ATTITUDE at
-    1/Ts by a vehicle clock 0.7 % slow, received with 2 ms of delay (loopback) except one 0.4 s stall
-    at t = 2 s, after which the held samples arrive in a burst; the state samples hold the last
-    record received, stamped when it was processed (as the executor logs them)."""
+    """A 6 s turn at 60°/s, flown exactly (plus ``flown_offset_deg`` from t = 3 s); ATTITUDE
+    at 1/Ts by a vehicle clock 0.7 % slow, received with 2 ms of delay (loopback) except for a
+    0.4 s stall at t = 2 s, after which the held samples arrive in a burst; the state samples
+    hold the last record received, stamped when it was processed (as the executor logs them).
+    Times are the executor's clock, as in a flight log (mission time 0 at ``START``)."""
     with FlightLogWriter(path) as w:
         w.meta(mission="clock")
         w.event("mission_start", "mission clock started", t_mission=START,
@@ -40,7 +41,7 @@ def _log(path: Path, flown_offset_deg: float = 0.0) -> None:
             w.setpoint("uav1", i, START + t, "mission", enu, enu)
         recv = [t + 0.002 if not 2.0 <= t < 2.4 else 2.42 + 0.001 * k
                 for k, (t, _, _) in enumerate(sent)]
-        for (t, boot, psi), r in zip(sent, recv, strict=True):
+        for (_t, boot, psi), r in zip(sent, recv, strict=True):
             w.write_json("/vehicles/uav1/mavlink/ATTITUDE", "mavlink.ATTITUDE",
                          {"mavpackettype": "ATTITUDE", "time_boot_ms": round(boot * 1000),
                           "roll": 0.0, "pitch": 0.0, "yaw": math.pi / 2 - psi,
