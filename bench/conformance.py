@@ -540,6 +540,12 @@ def needs_restart(fleet: Fleet, run: Run) -> bool:
                for name, v in specs.items())
 
 
+def refused_off_home(run: Run, out: Path) -> bool:
+    """The preflight refused because a vehicle stands outside its home box (the previous
+    landing drifted after the home-hold spec's window): a restart puts it home again."""
+    return run.report is None and out.exists() and "outside its home box" in out.read_text()
+
+
 def disturbance(fleet: Fleet) -> Callable[[float], None]:
     """A push that forces a replan on the last vehicle, once, 6 s into the mission."""
     inst = fleet.instances[-1]
@@ -709,6 +715,9 @@ def run_flavour(flavour: str, args: argparse.Namespace, out: Path) -> dict[str, 
         fleet.start()
         for k in range(args.flights):
             r = fly(fleet, plan, out / f"{flavour}-flight{k + 1}.mcap", f"flight {k + 1}")
+            if refused_off_home(r, out / f"{flavour}-flight{k + 1}.out"):
+                fleet.restart()  # the last landing drifted off home within its hold spec
+                r = fly(fleet, plan, out / f"{flavour}-flight{k + 1}.mcap", f"flight {k + 1}")
             runs.append(r)
             console.print(table(flavour, [r]))
             if needs_restart(fleet, r):
