@@ -32,7 +32,11 @@ DEG = math.pi / 180.0
 #: yaw rates in deg/s. Offboard setpoints go straight to the position controller (no flight
 #: task), so their heading is bounded only by the rate controller's MC_YAWRATE_MAX (200 deg/s;
 #: AttitudeControl's rate limit); MPC_YAWRAUTO_MAX (60 deg/s) slews the heading of the
-#: automatic modes (FlightTaskAuto, GotoControl), not of an offboard plan
+#: automatic modes (FlightTaskAuto, GotoControl), not of an offboard plan. PX4 takes both yaw
+#: and yaw_rate of SET_POSITION_TARGET_LOCAL_NED (mavlink_receiver, type-mask bits 1024/2048)
+#: as trajectory_setpoint yaw / yawspeed: rate_sp = MC_YAW_P·Δψ + yawspeed (MC_YAW_WEIGHT is
+#: compensated in the gain). No parameter bounds ψ̈: the heading lags by about
+#: τ_r·ψ̈ / MC_YAW_P, τ_r the airframe's yaw-rate response (SIH: 0.4 s, so 60°/s² lags ~9°)
 LIMIT_SOURCES = {"horizontal_speed": ("MPC_XY_VEL_MAX", 1.0),
                  "up_speed": ("MPC_Z_VEL_MAX_UP", 1.0), "down_speed": ("MPC_Z_VEL_MAX_DN", 1.0),
                  "horizontal_accel": ("MPC_ACC_HOR_MAX", 1.0),
