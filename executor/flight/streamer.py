@@ -57,9 +57,10 @@ def sample_rows(traj: VehicleTrajectory, times: np.ndarray) -> np.ndarray:
 
 
 #: the transit's and the separated moves' heading profile: at most this yaw rate (rad/s) and
-#: yaw acceleration (rad/s²). PX4's yaw-rate loop lags by τ_r ≈ 0.5 s on SIH (sitl_mock.physics
-#: states the figure): a heading profile with ψ̈ = 1.6 rad/s² is flown 14° past its end, with
-#: 0.3 rad/s² < 7°, inside the arrival gate's 10° (ArduCopter follows it more closely still)
+#: yaw acceleration (rad/s²). PX4's yaw-rate loop lags by τ_r ≈ 0.4–0.5 s on SIH (sitl_mock.physics
+#: states the figure; its heading loop ψ̇_sp = MC_YAW_P·Δψ + ψ̇_ff): a heading profile with
+#: ψ̈ = 1.6 rad/s² is flown ~10° past its end, with 0.3 rad/s² < 4°, well inside the arrival
+#: gate's 10° (ArduCopter follows it more closely still)
 LINE_YAW_RATE = 0.5
 LINE_YAW_ACCEL = 0.3
 

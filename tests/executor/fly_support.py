@@ -22,19 +22,19 @@ SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "wind_turbine.yam
 # takeoff ramp MPC_TKO_RAMP_T, the climb holding the takeoff heading, the turn to the first
 # sample's yaw in the air, the 1 s averaged arrival gate — where a faults file on the mock's
 # arming clock finds mission time 0 (checked by check_arming_offset in the tests that rely on
-# it); 7.42–7.43 measured (5.55 while the turn was flown during the climb). With the wander on
+# it); 7.21–7.22 measured (5.55 while the turn was flown during the climb). With the wander on
 # the gate passes whenever the wandering estimate happens to be within its tolerance (7.5–8.3 s
 # measured): a test that places a fault on this clock flies with the wander off
-ARMING_TO_MISSION_NO_WANDER = 7.43
+ARMING_TO_MISSION_NO_WANDER = 7.22
 # (flights whose monitor makes the mission clock wait for the replanner start later, by as
 # long as the solvers take: tests that place faults on this clock fly with
 # MonitorOptions(wait_for_solvers=False))
 #: the built-in plan, wander off: its first samples face the first targets, a turn of up to
 #: 180° from the takeoff heading, made in the air after the climb (transit_rows) at the
 #: transit's bounded yaw rate and acceleration, before the arrival gate (heading within 10°,
-#: turning < 10°/s) passes (11.13–11.18 measured; 5.55 or 6.7 before the turn was taken out
+#: turning < 10°/s) passes (10.96–10.99 measured; 5.55 or 6.7 before the turn was taken out
 #: of the climb, by whether the heading gate passed during an overshoot)
-ARMING_TO_MISSION_TURBINE_NO_WANDER = 11.15
+ARMING_TO_MISSION_TURBINE_NO_WANDER = 10.97
 
 
 def check_arming_offset(log, tolerance: float = 0.6,
