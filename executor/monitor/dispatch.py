@@ -131,6 +131,16 @@ class _SingleReplans:
                 self._record(trig, "aborted", None, res, None,
                              "the executor is holding or landing the vehicle")
                 return "aborted"
+            if res.result == "hold" and not trig.resume and \
+                    math.isfinite(trig.deviation) and trig.deviation <= self.threshold:
+                # a forecast trigger: the drone follows its plan within η. Its plan (checked
+                # safe against the others') flown late beats a hold, which gives up the
+                # drone's tasks and its home hold for good
+                self._quiet_until[vid] = trig.t_mission + self.options.forecast_cooldown
+                self._record(trig, "kept", None, res, None,
+                             f"{vid}: keeps its plan ({trig.deviation:.2f} m off it, within η "
+                             f"= {self.threshold:.2f} m; no correction passed the checks)")
+                return "kept"
             try:
                 self.flight.splice(vid, res.trajectory, res.splice_time)
             except ValueError as exc:

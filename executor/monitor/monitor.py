@@ -53,7 +53,9 @@ What it does
   to
   ρ <= 0 while the reference satisfies it triggers a single-drone replan now (trigger text
   ``forecast: …``, event fields ``predicted`` and ``lag``), at most once per sub-specification
-  per ``forecast_cooldown`` s.
+  per ``forecast_cooldown`` s. Such a replan that finds nothing better than a hold keeps the
+  plan (result ``kept``, no plan version; ``method`` still says what the replanner found): the
+  drone is within η of it, and a hold would give up its tasks and its home hold.
 * **Splice time** t_s = now + K·(min(L, cap) + margin) + 2 Ts with L a high quantile
   (``latency_quantile``) of the measured replan latencies of that kind (the replanner's one
   :class:`planning.replan.LatencyModel`, ``replanner.latency``), not the median; the replanner

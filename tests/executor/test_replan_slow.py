@@ -176,7 +176,10 @@ def test_a_gust_with_a_slow_solver_is_still_corrected_in_time(tmp_path, turbine_
     assert "late" not in results and "hold" not in results, [e.fields for e in replans]
     assert "rejoined" in results, results
     # the solver was asked and did not answer by the deadline: the checked correction was flown
+    # (of the replans spliced: one that kept its plan, a forecast that found only a hold, has
+    # no plan version and flew nothing new)
     slow = [e for e in replans if e.fields["hit_deadline"]
+            and e.fields["plan_version"] is not None
             and any("busy until the deadline" in a for a in e.fields["attempts"])]
     assert slow and slow_solver, [e.fields["attempts"] for e in replans]
     assert {e.fields["method"] for e in slow} == {"min_jerk"}
