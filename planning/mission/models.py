@@ -326,7 +326,8 @@ class Limits(_Model):
     The yaw defaults, 60°/s and 60°/s², are what stock PX4 SIH follows within a few degrees:
     in offboard PX4 takes the yaw rate as feed-forward (``MPC_YAWRAUTO_*`` do not apply), but
     its yaw-rate loop is slow and its yaw torque small (SIH: τ ≈ 0.49 s, |ψ̈| <= 6.7 rad/s²,
-    see ``sitl_mock.physics``), so the heading lags by about τ·ψ̈ / (MC_YAW_P·MC_YAW_WEIGHT):
+    see ``sitl_mock.physics``), so the heading lags by about τ·ψ̈ / MC_YAW_P (PX4 divides the
+    gain by MC_YAW_WEIGHT before weighting the yaw error by it):
     measured, 90°/s with 720°/s² lags 19° (median, 64° max), 45°/s with 180°/s² 9° (32°),
     30°/s with 80°/s² 3° (16°). The rate stays within ``MPC_YAWRAUTO_MAX`` and ArduCopter's
     ``ATC_SLEW_YAW`` (60°/s) and the acceleration well below ``ATC_ACCEL_Y_MAX`` (270°/s²)."""
