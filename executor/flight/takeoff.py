@@ -179,7 +179,7 @@ class Takeoff:
 
     def _arrive(self, targets: dict[str, np.ndarray], longest: float) -> None:
         """Wait for the arrival gate (every vehicle still under control at its first sample),
-        at most the transit's duration plus ``arrive_timeout``."""
+        at least the transit's duration ``longest`` and at most that plus ``arrive_timeout``."""
         f = self.f
         o = f.options
         gate = ArrivalGate({vid: (targets[vid][0:3], float(targets[vid][9]))
@@ -200,7 +200,9 @@ class Takeoff:
             for vid in active:
                 s = f.drivers[vid].state()
                 gate.add(vid, s.position_time, s.position, s.attitude.yaw)
-            if gate.all_arrived(active):
+            # never before the transit's own rows are flown: their tail (the end of the turn)
+            # may already be inside the gate's tolerances
+            if f.clock.now() >= started + longest and gate.all_arrived(active):
                 break
             if f.clock.now() > deadline:
                 late = [gate.describe(v) for v in active if not gate.arrived(v)]
