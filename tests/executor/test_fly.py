@@ -67,20 +67,24 @@ def _check_complete_flight(result, flight, log, plan) -> None:
         assert len(missing) <= flight.streamer.skipped, (vid, sorted(missing),
                                                          flight.streamer.skipped)
         assert np.allclose(v.setpoint_t[mission], k * ts, atol=1e-6)
-        # the setpoint sent is the plan's sample p_d(t_k)
-        first = mission.nonzero()[0][0]
+        # the setpoint sent at tick k is the plan's sample p_d(t_k), matched by tick (a skipped
+        # tick leaves a gap in the rows sent, it does not shift the later ones)
+        rows = mission.nonzero()[0]
         n = int(round(horizon / ts)) + 1
-        assert np.allclose(v.setpoint_p[first:first + n], traj.p[:n], atol=1e-9)
+        inside = k < min(n, len(traj.p))
+        rows, kk = rows[inside], k[inside]
+        assert len(rows) >= n - flight.streamer.skipped, (vid, len(rows), n)
+        assert np.allclose(v.setpoint_p[rows], traj.p[kk], atol=1e-9)
         # and its NED form is the vehicle-frame image of the ENU one
         frame = flight.drivers[vid].frame
-        assert np.allclose(v.setpoint_ned[first:first + n, 0:3],
-                           frame.position_to_vehicle(traj.p[:n]), atol=1e-6)
-        assert np.allclose(v.setpoint_ned[first:first + n, 3:6],
-                           frame.vector_to_vehicle(traj.v[:n]), atol=1e-6)
+        assert np.allclose(v.setpoint_ned[rows, 0:3],
+                           frame.position_to_vehicle(traj.p[kk]), atol=1e-6)
+        assert np.allclose(v.setpoint_ned[rows, 3:6],
+                           frame.vector_to_vehicle(traj.v[kk]), atol=1e-6)
         # the acceleration sent is a + k·v (drag feed-forward, k >= 0 per tick)
-        a_ned = v.setpoint_ned[first:first + n, 6:9]
-        ra = frame.vector_to_vehicle(traj.a[:n])
-        rv = frame.vector_to_vehicle(traj.v[:n])
+        a_ned = v.setpoint_ned[rows, 6:9]
+        ra = frame.vector_to_vehicle(traj.a[kk])
+        rv = frame.vector_to_vehicle(traj.v[kk])
         moving = np.linalg.norm(rv, axis=1) > 0.05
         k = np.sum((a_ned - ra) * rv, axis=1)[moving] / np.sum(rv * rv, axis=1)[moving]
         assert np.all(k >= -1e-9) and np.all(k <= 3.0), (vid, k.min(), k.max())
