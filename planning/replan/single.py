@@ -7,6 +7,7 @@ import logging
 import math
 import time
 from collections.abc import Mapping, Sequence
+from dataclasses import replace
 
 import numpy as np
 
@@ -56,7 +57,7 @@ class _SingleDrone:
         k_s = int(req.splice_step)
         lim = self.limits(vid, req.caps)
         deadline = (req.deadline if req.deadline is not None
-                    else t0 + self.settings.single_budget) - self.settings.guard
+                    else t0 + self.settings.single_budget) - self._guard()
         state = req.state.clipped(lim, m.ts)
         others = self._others(req)
         attempts: list[str] = []
@@ -81,6 +82,11 @@ class _SingleDrone:
         if fallback is not None and fallback.robustness >= m.planner.margin:
             # the optimiser starts from this very correction and stops at exact ρ >= ζ
             return done(fallback)
+        # without a checked correction in hand the answer at the deadline may be a hold: it is
+        # made (braking trajectory, exact safety check) before the search, so handing it over
+        # at the deadline costs nothing (made after it, it made a loaded machine's hold late)
+        hold = (self._hold(req, state, others, t0, 0.0, [], "", lim)
+                if fallback is None else None)
         # in flight (a deadline given) the search for a better correction than the checked
         # minimum-jerk one in hand is capped: past ~0.1 s that one beats a later optimum.
         # Without one in hand the search goes on to the deadline: the alternative is a hold
@@ -118,8 +124,11 @@ class _SingleDrone:
             else:
                 hit = True
                 attempts.append("rest of mission: skipped, deadline")
-        return done(self._hold(req, state, others, t0, solve_time, attempts,
-                               "no replanned trajectory passed the checks", lim))
+        why = "no replanned trajectory passed the checks"
+        if hold is None:
+            return done(self._hold(req, state, others, t0, solve_time, attempts, why, lim))
+        return done(replace(hold, solve_time=solve_time, attempts=attempts,
+                            message=f"{vid}: holds position ({why})"))
 
     def _guess_window(self, ref: VehicleTrajectory, k_s: int, n: int,
                       state: DroneState) -> StateGuess:
@@ -235,6 +244,35 @@ class _SingleDrone:
             return None, 0.0, f"{w.note}: solver error {exc}", False
         if sol is None:
             return None, 0.0, f"{w.note}: solver busy until the deadline", True
+        t_check = time.perf_counter()
+        try:
+            return self._checked_rejoin(req, w, sol, pad, others, lim, target)
+        finally:
+            self._note_check(time.perf_counter() - t_check)
+
+    def _guard(self) -> float:
+        """Wall s kept before a deadline to check a result and hand it over: the settings'
+        guard, or 1.5x the slowest of the last checks of a solved window when that is longer
+        (a loaded machine slows the exact checks down), at most 0.1 s."""
+        recent = getattr(self, "_check_walls", ())
+        return min(max(self.settings.guard, 1.5 * max(recent, default=0.0)), 0.1)
+
+    def _note_check(self, seconds: float) -> None:
+        walls = self.__dict__.setdefault("_check_walls", [])
+        walls.append(float(seconds))
+        del walls[:-20]
+
+    def _checked_rejoin(self, req: ReplanRequest, w: _Window, sol, pad: int,
+                        others: Mapping[str, np.ndarray], lim: Limits, target: DroneState
+                        ) -> tuple[ReplanResult | None, float, str, bool]:
+        """The exact checks of a solved rejoin window (gap, limits, tasks, safety)."""
+        m = self.mission
+        ts = m.ts
+        vid = req.vehicle_id
+        ref = req.references[vid]
+        k_s, k_e = int(req.splice_step), int(w.k_end)
+        n = k_e - k_s
+        tasks = tuple(w.units)
         stopped = sol.status == "Stopped_At_Deadline"
         p, v, a = sol.p[vid][pad:], sol.v[vid][pad:], sol.a[vid][pad:]
         gap_p = float(np.abs(p[-1] - target.p).max())
