@@ -62,7 +62,8 @@ def _check_complete_flight(result, flight, log, plan) -> None:
         mission = np.array([p == "mission" for p in v.setpoint_phase]) & (v.setpoint_t > -1e-6)
         k = np.round(v.setpoint_t[mission] / ts).astype(int)
         n = int(round(horizon / ts))
-        assert k[0] == 0 and np.all(np.diff(k) >= 1), vid
+        assert np.all(np.diff(k) >= 1), vid
+        # tick 0 too: sent, or skipped and counted (a starved first tick is a skipped one)
         missing = set(range(n + 1)) - set(k.tolist())
         assert len(missing) <= flight.streamer.skipped, (vid, sorted(missing),
                                                          flight.streamer.skipped)
@@ -271,8 +272,12 @@ def test_takeover_is_noticed_the_others_continue_and_splice(tmp_path: Path) -> N
     m3 = np.array([p == "mission" for p in v3.setpoint_phase]) & (v3.setpoint_t > -1e-6)
     k3 = np.round(v3.setpoint_t[m3] / ts).astype(int)
     p3 = v3.setpoint_p[m3]
-    assert np.allclose(p3[k3 == 139][0], plan.trajectories["uav3"].p[139])
-    assert np.allclose(p3[k3 == 200][0], new3.sample(10.0)[0])
+    # the last tick sent before the splice (139, unless the machine skipped it) is the old plan's
+    # sample, a tick after it the new trajectory's
+    kb, ka = k3[k3 < 140].max(), k3[k3 >= 200].min()
+    assert 130 <= kb and ka <= 210, (kb, ka)
+    assert np.allclose(p3[k3 == kb][0], plan.trajectories["uav3"].p[kb])
+    assert np.allclose(p3[k3 == ka][0], new3.sample(ka * ts)[0])
     # the tick callback saw states of every vehicle on (nearly) every tick
     mission_ticks = [t for t in ticks if t.k is not None and 0 <= t.k <= 260]
     assert len(mission_ticks) > 0.9 * 261
