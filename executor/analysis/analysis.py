@@ -42,12 +42,14 @@ from typing import Any
 
 import numpy as np
 
+from executor.analysis.estimator import Cause, EstimatorReport, causes, estimator_report
 from executor.analysis.metrics import (
     SafetyMetrics,
     acceleration_from_velocity,
     resample,
     safety_metrics,
 )
+from executor.analysis.vehicle_clock import HEADING_RESET_LEAD_S, retime_headings, vehicle_heading
 from planning.mission import Mission
 from planning.specs import MissionSpec, SubSpecRobustness
 from planning.task_service import TaskService, task_service
@@ -127,7 +129,8 @@ class DragSummary:
 class VehicleSummary:
     """One vehicle's figures side by side (``executor analyze``, per vehicle): tracking against
     the plan (median, max [m]), the best-fit lag of the flown path behind the plan [s], the
-    heading error (median, max [°]) and the flight's drag estimate (k, residual lag)."""
+    heading error (median, max [°]; ``heading_clock``: timed by the vehicle's clock or by
+    arrival) and the flight's drag estimate (k, residual lag)."""
 
     vehicle_id: str
     tracking_median: float | None
@@ -138,6 +141,7 @@ class VehicleSummary:
     drag_k: float | None
     drag_lag: float | None
     drag_lag_median: float | None
+    heading_clock: str = "arrival"
 
 
 @dataclass
@@ -179,6 +183,10 @@ class Analysis:
     landing_separation: dict[str, Any] | None = None
     # a plan: every reason ``fly`` would refuse to fly it (the plan gate), empty if none
     refusals: list[str] = field(default_factory=list)
+    # the vehicles' estimators (resets, height against the rangefinder, ground contacts) and
+    # the figures they explain (:mod:`executor.analysis.estimator`); None for a plan
+    estimator: EstimatorReport | None = None
+    causes: list[Cause] = field(default_factory=list)
 
     @property
     def measured(self) -> bool:
@@ -227,7 +235,8 @@ class Analysis:
                 None if tr is None else _finite(tr.heading_max_deg),
                 None if dr is None else _finite(dr.k_final),
                 None if dr is None else _finite(dr.lag_final),
-                None if dr is None else _finite(dr.lag_median)))
+                None if dr is None else _finite(dr.lag_median),
+                "arrival" if tr is None else tr.heading_clock))
         return out
 
     def to_json(self) -> dict[str, Any]:
@@ -276,6 +285,8 @@ class Analysis:
             "losses": self.losses,
             "failsafes": self.failsafes,
             "links": [asdict(link) for link in self.links],
+            "estimator": self.estimator.to_json() if self.estimator is not None else None,
+            "causes": [asdict(c) for c in self.causes],
         }
 
 
@@ -674,4 +685,19 @@ def analyze_file(path: str | Path) -> Analysis:
     analysis.links = _link_summary(log)
     analysis.slipped = simulation_slips(log, plan.mission.horizon)
     analysis.landing_separation = landing_separation(log)
+    judge_on_vehicle_clock(analysis, log, reference)
     return analysis
+
+
+def judge_on_vehicle_clock(analysis: Analysis, log: Any,
+                           reference: dict[str, VehicleTrajectory]) -> None:
+    """Heading on each vehicle's own clock where its ATTITUDE is logged
+    (:func:`executor.analysis.vehicle_clock.retime_headings`), then the estimator's resets,
+    height checks and ground contacts over the mission evaluated and the causes they name."""
+    headings = {vid: vh for vid, vlog in log.vehicles.items()
+                if (vh := vehicle_heading(vlog)) is not None}
+    t_end = analysis.horizon_flown
+    retime_headings(analysis.safety.tracking, analysis.planned, headings, t_end)
+    retime_headings(analysis.safety.tracking_setpoints, reference, headings, t_end)
+    analysis.estimator = estimator_report(log, headings, -HEADING_RESET_LEAD_S, t_end)
+    analysis.causes = causes(analysis, analysis.estimator)

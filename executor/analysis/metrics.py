@@ -259,6 +259,15 @@ class Tracking:
     heading_max_deg: float | None = None
     heading_time_of_max: float | None = None
     axis_max: Triple = (0.0, 0.0, 0.0)  # max |p̃_j − p*_j| per axis
+    # whose clock timed the heading: "arrival" (the state samples, stamped as received) or
+    # "vehicle" (ATTITUDE time_boot_ms, :mod:`executor.analysis.vehicle_clock`); with the
+    # vehicle's clock the figures by arrival stay here, and the receive delays it removed
+    heading_clock: str = "arrival"
+    heading_arrival_median_deg: float | None = None
+    heading_arrival_max_deg: float | None = None
+    heading_arrival_time_of_max: float | None = None
+    heading_delay_median: float | None = None
+    heading_delay_max: float | None = None
 
 
 @dataclass

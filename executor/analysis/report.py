@@ -15,6 +15,7 @@ from rich.table import Table
 
 from executor.analysis import plots
 from executor.analysis.analysis import Analysis
+from executor.analysis.estimator import describe_reset, grouped
 from planning.specs import MissionSpec
 
 
@@ -101,17 +102,24 @@ def tables(analysis: Analysis) -> list[Table]:
         for what, rows in sets:
             if not rows:
                 continue
-            tracking = Table(title=_title(f"Tracking: flown against {what} — error [m], "
-                                          "best-fit lag [s], heading error ψ [°], times [s]"))
+            tracking = Table(title=_title(
+                f"Tracking: flown against {what} — error [m], best-fit lag [s], heading error "
+                "ψ [°] (ψ by veh.: timed by the vehicle's clock, ATTITUDE time_boot_ms; arr.: "
+                "by arrival; by arrival in brackets), times [s]"))
             for col in ("drone", "median", "max", "at", "RMS", "lag", "ψ median", "ψ max",
-                        "at"):
+                        "at", "ψ by"):
                 tracking.add_column(escape(col), justify="right" if col != "drone" else "left")
             for tr in rows:
                 tracking.add_row(tr.vehicle_id, _fmt(tr.median, 2), _fmt(tr.maximum, 2),
                                  _fmt(tr.time_of_max, 2), _fmt(tr.rms, 2), _fmt(tr.lag, 2),
-                                 _fmt(tr.heading_median_deg, 1), _fmt(tr.heading_max_deg, 1),
-                                 _fmt(tr.heading_time_of_max, 2))
+                                 _heading(tr.heading_median_deg, tr.heading_arrival_median_deg),
+                                 _heading(tr.heading_max_deg, tr.heading_arrival_max_deg),
+                                 _fmt(tr.heading_time_of_max, 2),
+                                 "veh." if tr.heading_clock == "vehicle" else "arr.")
             out.append(tracking)
+        estimator = _estimator_table(analysis)
+        if estimator is not None:
+            out.append(estimator)
         if analysis.drag:
             out.append(_drag_table(analysis))
 
@@ -160,6 +168,32 @@ def tables(analysis: Analysis) -> list[Table]:
                            f"{_fmt(link.max_heartbeat_age, 2)} s")
         out.append(events)
     return out
+
+
+def _heading(value: float | None, by_arrival: float | None) -> str:
+    return _fmt(value, 1) + ("" if by_arrival is None else f" ({_fmt(by_arrival, 1)})")
+
+
+def _estimator_table(analysis: Analysis) -> Table | None:
+    """Estimator resets, the height estimate against the rangefinder, ground contacts and
+    the figures they explain (:mod:`executor.analysis.estimator`); None when there are none."""
+    est = analysis.estimator
+    if est is None or not (est.resets or est.heights or est.contacts or analysis.causes):
+        return None
+    table = Table(title=_title("The vehicles' estimators: resets, height estimate − "
+                               "rangefinder [m], ground contacts, and what they explain"))
+    for col in ("t [s]", "drone", "what", "details"):
+        table.add_column(escape(col))
+    for r in est.resets:
+        table.add_row(_fmt(r.t, 2), r.vehicle_id, "reset", escape(describe_reset(r)))
+    for h in est.heights:
+        table.add_row("–", h.vehicle_id, "height",
+                      f"estimate − range {h.error_min:+.2f}…{h.error_max:+.2f} m "
+                      f"({h.samples} readings)")
+    for c, figures in grouped(analysis.causes):
+        table.add_row(_fmt(c.cause_t, 2), c.vehicle_id, f"[bold]{escape(c.cause)}[/]",
+                      escape(f"{c.text}; explains: {', '.join(figures)}"))
+    return table
 
 
 def _drag_table(analysis: Analysis) -> Table:

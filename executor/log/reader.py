@@ -65,6 +65,13 @@ class VehicleLog:
     drag_k: np.ndarray = field(default_factory=lambda: np.zeros(0))
     drag_lag: np.ndarray = field(default_factory=lambda: np.zeros(0))
     drag_samples: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    # the raw MAVLink the analysis reads on the vehicle's own clock (mission s; boot s):
+    # ATTITUDE (N, 4) [t, time_boot_ms/1000, ψ_ned, yawspeed]; ODOMETRY (N, 3)
+    # [t, time_usec/1e6, reset_counter]; DISTANCE_SENSOR (N, 3) [t, time_boot_ms/1000,
+    # current_distance m] (readings within the sensor's range only)
+    attitude: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    odometry: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    rangefinder: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
 
 @dataclass
@@ -201,6 +208,39 @@ def _messages_in_file_order(stream: Any) -> Iterator[tuple[str, str, bytes]]:
 # per-vehicle topics read
 _DECODED = frozenset(("state", "setpoint", "command", "link", "drag"))
 _BATCHED = frozenset(("state", "setpoint"))  # most of them: one json.loads for all (40 % less)
+# raw MAVLink decoded whole (the rest: first and last only): the vehicle's clock and estimator
+_KEPT_MAVLINK = frozenset(("ATTITUDE", "ODOMETRY", "DISTANCE_SENSOR"))
+
+
+def _mavlink_rows(payloads: list[bytes], name: str, offset: float) -> np.ndarray:
+    """The rows of :class:`VehicleLog` ``attitude`` / ``odometry`` / ``rangefinder``."""
+    try:
+        data = json.loads(b"[" + b",".join(payloads) + b"]")
+    except ValueError:
+        data = []
+        for p in payloads:
+            try:
+                data.append(json.loads(p))
+            except ValueError:
+                continue
+    rows: list[tuple[float, ...]] = []
+    for d in data:
+        t = d.get("t")
+        if not isinstance(t, int | float):
+            continue
+        try:
+            if name == "ATTITUDE":
+                rows.append((t - offset, d["time_boot_ms"] / 1e3, float(d["yaw"]),
+                             float(d.get("yawspeed") or 0.0)))
+            elif name == "ODOMETRY":
+                rows.append((t - offset, d["time_usec"] / 1e6, float(d["reset_counter"])))
+            elif 0 <= d["current_distance"] <= d["max_distance"] and d["max_distance"] > 0:
+                rows.append((t - offset, d["time_boot_ms"] / 1e3,
+                             d["current_distance"] / 100.0))
+        except (KeyError, TypeError, ValueError):
+            continue
+    width = {"ATTITUDE": 4}.get(name, 3)
+    return np.asarray(rows, dtype=float).reshape(-1, width)
 
 
 def read_flight_log(path: str | Path) -> FlightLog:
@@ -213,6 +253,7 @@ def read_flight_log(path: str | Path) -> FlightLog:
     spans: dict[str, dict[str, list[float]]] = defaultdict(dict)
     mavlink_ends: dict[str, dict[str, list[bytes]]] = defaultdict(dict)
     batched: dict[str, dict[str, list[bytes]]] = defaultdict(lambda: defaultdict(list))
+    kept: dict[str, dict[str, list[bytes]]] = defaultdict(lambda: defaultdict(list))
     events: list[FlightEvent] = []
     operator: list[dict[str, Any]] = []
     meta: dict[str, Any] = {}
@@ -239,6 +280,8 @@ def read_flight_log(path: str | Path) -> FlightLog:
                 parts = topic.split("/")
                 vid, name = parts[2], parts[4]
                 counts[vid][name] += 1
+                if name in _KEPT_MAVLINK:
+                    kept[vid][name].append(payload)
                 first_last = mavlink_ends[vid].get(name)
                 if first_last is None:
                     mavlink_ends[vid][name] = [payload, payload]
@@ -343,6 +386,9 @@ def read_flight_log(path: str | Path) -> FlightLog:
             drag_k=_arr([d.get("k") for d in drags]),
             drag_lag=_arr([d.get("lag") for d in drags]),
             drag_samples=np.asarray([int(d.get("samples") or 0) for d in drags], dtype=int),
+            attitude=_mavlink_rows(kept[vid]["ATTITUDE"], "ATTITUDE", offset),
+            odometry=_mavlink_rows(kept[vid]["ODOMETRY"], "ODOMETRY", offset),
+            rangefinder=_mavlink_rows(kept[vid]["DISTANCE_SENSOR"], "DISTANCE_SENSOR", offset),
         )
     return FlightLog(path=path, version=meta.get("version"), meta=meta, vehicles=vehicles,
                      events=events, operator=operator, plan=plan, truncated=truncated,

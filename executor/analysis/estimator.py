@@ -1,0 +1,231 @@
+"""What the vehicle's own estimator did during the mission, and the flight's figures it explains.
+
+**Estimator resets.** PX4 counts every reset of its EKF2 states in ODOMETRY ``reset_counter``
+(EKF2 ``PublishOdometry``: the sum of the quaternion, NE/D velocity and NE/D position reset
+counts); one that follows takeoff is the in-flight heading realignment to the magnetometer
+(``Ekf::checkHaglYawResetReq``: once in the air and first above 1.5 m above the ground) or a
+position reset. A reset is timed on the vehicle's clock (ODOMETRY ``time_usec`` through the
+ATTITUDE clock line, :mod:`executor.analysis.vehicle_clock`); its heading jump is what the
+ATTITUDE heading moved beyond what its yaw rate explains across the reset:
+
+    Δψ = Σ_i wrap(ψ_{i+1} − ψ_i − ½(ψ̇_i + ψ̇_{i+1})(b_{i+1} − b_i))   over the samples spanning it
+
+**Ground contact and the height estimate.** PX4 SIH's downward rangefinder (DISTANCE_SENSOR)
+reads the true height above its flat ground, −z_true / cos(tilt) (``Sih::send_dist_snsr``),
+and SIH's ground stops a vehicle that reaches it in one step. Its height estimate error is
+e_z = z_est − range; a reading ≤ :data:`GROUND_M` while the estimate says the vehicle is more
+than :data:`AIRBORNE_M` up is a ground contact the autopilot did not see.
+
+**Causes.** A heading maximum within :data:`HEADING_AFTER_RESET_S` after a heading reset of at
+least :data:`MIN_JUMP_DEG` is named as following it; a failing specification of a vehicle (or a
+pair) that touched the ground during the mission, and its replans after the contact, are named
+as following the contact.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from executor.analysis.vehicle_clock import (
+    VehicleHeading,
+    boot_to_mission,
+    receive_delays,
+    wrap,
+)
+
+GROUND_M = 0.05  # m: a rangefinder reading this low is the ground
+AIRBORNE_M = 0.3  # m: an estimate this far above the ground says "flying"
+MIN_CONTACT_S = 0.1  # s: a shorter run of ground readings is noise
+MIN_JUMP_DEG = 2.0  # °: a smaller heading jump explains no heading figure
+HEADING_AFTER_RESET_S = 3.0  # s: the heading controller (τ ≈ 0.4 s) has long recovered after
+
+
+@dataclass
+class EstimatorReset:
+    """An estimator reset of one vehicle (mission s on its clock), its heading jump (°, None
+    without ATTITUDE across it) and the counter it was read from."""
+
+    vehicle_id: str
+    t: float
+    heading_jump_deg: float | None
+    counter: int
+    source: str = "ODOMETRY reset_counter"
+
+
+@dataclass
+class GroundContact:
+    """A run of rangefinder ground readings while the estimate said airborne: start and end
+    (mission s), the estimate's height at the start (m) and the least range read (m)."""
+
+    vehicle_id: str
+    start: float
+    end: float
+    estimate_height: float
+    range_min: float
+
+
+@dataclass
+class HeightCheck:
+    """One vehicle's height estimate against its rangefinder over the mission: e_z = z_est −
+    range (m), least and greatest, and how many readings."""
+
+    vehicle_id: str
+    error_min: float
+    error_max: float
+    samples: int
+
+
+@dataclass
+class Cause:
+    """A figure of the flight and what the log says caused it."""
+
+    vehicle_id: str
+    t: float
+    what: str  # the figure explained: "heading max", "hm.uav2", "replan", ...
+    cause: str  # "estimator heading reset" | "ground contact"
+    text: str  # the cause, as it happened
+    cause_t: float = math.nan  # mission s of the reset or the contact's start
+
+
+@dataclass
+class EstimatorReport:
+    resets: list[EstimatorReset] = field(default_factory=list)
+    contacts: list[GroundContact] = field(default_factory=list)
+    heights: list[HeightCheck] = field(default_factory=list)
+
+    def to_json(self) -> dict[str, Any]:
+        from dataclasses import asdict
+
+        return {"resets": [asdict(r) for r in self.resets],
+                "ground_contacts": [asdict(c) for c in self.contacts],
+                "height_estimate": [asdict(h) for h in self.heights]}
+
+
+def heading_jump(vh: VehicleHeading, b0: float, b1: float) -> float | None:
+    """Δψ (°) across boot times [b0, b1] (module docstring), None without samples around it."""
+    i0 = int(np.searchsorted(vh.boot, b0, side="right")) - 1
+    i1 = int(np.searchsorted(vh.boot, b1, side="left"))
+    if i0 < 0 or i1 >= len(vh.boot) or i1 <= i0:
+        return None
+    psi, rate, b = vh.psi[i0:i1 + 1], vh.yawspeed[i0:i1 + 1], vh.boot[i0:i1 + 1]
+    resid = wrap(np.diff(psi) - 0.5 * (rate[1:] + rate[:-1]) * np.diff(b))
+    return float(np.degrees(np.sum(resid)))
+
+
+def resets_of(vid: str, vlog: Any, vh: VehicleHeading | None, t0: float,
+              t1: float) -> list[EstimatorReset]:
+    """The increments of ODOMETRY ``reset_counter`` in mission time [t0, t1]."""
+    odo = np.asarray(getattr(vlog, "odometry", np.zeros((0, 3))), float)
+    if odo.ndim != 2 or len(odo) < 2:
+        return []
+    odo = odo[np.argsort(odo[:, 0], kind="stable")]
+    line = vh.line if vh is not None else None
+    when = (boot_to_mission(odo[:, 1], line) if line is not None
+            else odo[:, 0] - receive_delays(odo[:, 0], odo[:, 1]))
+    out = []
+    for i in np.flatnonzero(np.diff(odo[:, 2]) != 0) + 1:
+        if not t0 <= when[i] <= t1:
+            continue
+        jump = heading_jump(vh, odo[i - 1, 1], odo[i, 1]) if vh is not None else None
+        out.append(EstimatorReset(vid, float(when[i]), jump, int(odo[i, 2])))
+    return out
+
+
+def heights_of(vid: str, vlog: Any, vh: VehicleHeading | None, t0: float,
+               t1: float) -> tuple[HeightCheck | None, list[GroundContact]]:
+    """e_z over [t0, t1] and the ground contacts in it (module docstring)."""
+    rng = np.asarray(getattr(vlog, "rangefinder", np.zeros((0, 3))), float)
+    t = np.asarray(getattr(vlog, "t", ()), float)
+    if rng.ndim != 2 or len(rng) < 2 or len(t) < 2:
+        return None, []
+    rng = rng[np.argsort(rng[:, 0], kind="stable")]
+    when = boot_to_mission(rng[:, 1], vh.line) if vh is not None else rng[:, 0]
+    m = (when >= t0) & (when <= t1)
+    if not m.any():
+        return None, []
+    when, dist = when[m], rng[m, 2]
+    z = np.interp(when, t, np.asarray(vlog.position, float)[:, 2])
+    err = z - dist
+    check = HeightCheck(vid, float(err.min()), float(err.max()), int(m.sum()))
+    ground = (dist <= GROUND_M) & (z > AIRBORNE_M)
+    contacts = []
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], ground.astype(int), [0]])))
+    for a, b in zip(edges[::2], edges[1::2], strict=True):
+        if when[b - 1] - when[a] >= MIN_CONTACT_S:
+            contacts.append(GroundContact(vid, float(when[a]), float(when[b - 1]),
+                                          float(z[a]), float(dist[a:b].min())))
+    return check, contacts
+
+
+def estimator_report(log: Any, headings: dict[str, VehicleHeading], t0: float,
+                     t1: float) -> EstimatorReport:
+    """Resets, height checks and ground contacts of every vehicle in mission time [t0, t1]."""
+    report = EstimatorReport()
+    for vid, vlog in sorted(getattr(log, "vehicles", {}).items()):
+        vh = headings.get(vid)
+        report.resets += resets_of(vid, vlog, vh, t0, t1)
+        check, contacts = heights_of(vid, vlog, vh, t0, t1)
+        if check is not None:
+            report.heights.append(check)
+        report.contacts += contacts
+    return report
+
+
+def _involves(spec_name: str, spec_vehicle: str | None, vid: str) -> bool:
+    return spec_vehicle == vid or vid in spec_name.split(".")
+
+
+def causes(analysis: Any, report: EstimatorReport) -> list[Cause]:
+    """The figures of ``analysis`` the estimator report explains (module docstring)."""
+    out: list[Cause] = []
+    for tr in analysis.safety.tracking:
+        t_max = tr.heading_time_of_max
+        if t_max is None or tr.heading_max_deg is None:
+            continue
+        before = [r for r in report.resets if r.vehicle_id == tr.vehicle_id
+                  and r.heading_jump_deg is not None and abs(r.heading_jump_deg) >= MIN_JUMP_DEG
+                  and r.t - 0.1 <= t_max <= r.t + HEADING_AFTER_RESET_S]
+        if before:
+            r = before[-1]
+            out.append(Cause(tr.vehicle_id, t_max,
+                             f"heading max {tr.heading_max_deg:.1f}° at {t_max:.2f} s",
+                             "estimator heading reset",
+                             f"estimator heading reset at t = {r.t:.2f} s (jump "
+                             f"{r.heading_jump_deg:+.1f}°, {r.source})", r.t))
+    failing = [s for s in analysis.specs if not s.satisfied]
+    for c in report.contacts:
+        what = (f"on the ground t = {c.start:.2f}–{c.end:.2f} s by its rangefinder (reading "
+                f"{c.range_min:.2f} m) while its height estimate read "
+                f"{c.estimate_height:.2f} m")
+        found = []
+        for tr in analysis.safety.tracking:
+            t_max = tr.heading_time_of_max
+            if (tr.vehicle_id == c.vehicle_id and t_max is not None
+                    and c.start <= t_max <= c.end + HEADING_AFTER_RESET_S):
+                found.append((t_max, f"heading max {tr.heading_max_deg:.1f}° at {t_max:.2f} s"))
+        found += [(c.start, s.name) for s in failing
+                  if _involves(s.name, s.vehicle, c.vehicle_id)]
+        found += [(rp.t, f"replan at {rp.t:.2f} s") for rp in analysis.replans
+                  if rp.vehicle == c.vehicle_id and rp.t >= c.start]
+        for t, name in found or [(c.start, "ground contact")]:
+            out.append(Cause(c.vehicle_id, t, name, "ground contact", what, c.start))
+    return out
+
+
+def grouped(found: list[Cause]) -> list[tuple[Cause, list[str]]]:
+    """One entry per cause (vehicle, kind, time) with the figures it explains, in order."""
+    groups: dict[tuple[str, str, float], tuple[Cause, list[str]]] = {}
+    for c in found:
+        key = (c.vehicle_id, c.cause, round(c.cause_t, 3))
+        groups.setdefault(key, (c, []))[1].append(c.what)
+    return sorted(groups.values(), key=lambda g: (g[0].cause_t, g[0].vehicle_id))
+
+
+def describe_reset(r: EstimatorReset) -> str:
+    jump = "" if r.heading_jump_deg is None or not math.isfinite(r.heading_jump_deg) else \
+        f", heading jump {r.heading_jump_deg:+.1f}°"
+    return f"estimator reset ({r.source} → {r.counter}){jump}"
