@@ -65,6 +65,8 @@ DEFAULT_RATES_PX4: dict[str, float] = {
     "ALTITUDE": 0.0,
     "SYSTEM_TIME": 0.0,
     "ESTIMATOR_STATUS": 1.0,
+    # SIH's downward rangefinder (Sih::send_dist_snsr): the true height, ~10 Hz on the link
+    "DISTANCE_SENSOR": 10.0,
     "HEARTBEAT": 1.0,
 }
 _AUTO_MODES = ("HOLD", "TAKEOFF", "LAND", "RTL", "MISSION")
@@ -181,7 +183,15 @@ class PX4Autopilot(PX4SafetyMixin, Autopilot):
         return super().interval_refusal(name, msg_id)
 
     def send_flavour_message(self, name: str, tb: int, tus: int) -> None:
-        if name == "ESTIMATOR_STATUS":
+        if name == "DISTANCE_SENSOR":
+            # SIH: current_distance = −z_true / cos(tilt) (its flat ground at the origin's
+            # altitude), UINT16_MAX beyond the 100 m maximum; cm on the link
+            s = self.quad.state
+            tilt = max(math.cos(s.roll) * math.cos(s.pitch), 1e-3)
+            cm = -s.z / tilt * 100.0
+            cm = 65535 if cm > 10000 else int(round(max(cm, 0.0)))
+            self.send(self.mav.distance_sensor_encode(tb, 0, 10000, cm, 0, 0, 25, 0))
+        elif name == "ESTIMATOR_STATUS":
             flags = self.estimator_flags()
             bad = self.estimate_bad
             self.send(self.mav.estimator_status_encode(

@@ -25,6 +25,7 @@ as following the contact.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -52,7 +53,7 @@ class EstimatorReset:
     vehicle_id: str
     t: float
     heading_jump_deg: float | None
-    counter: int
+    counter: int  # the counter's new value (−1: announced in a STATUSTEXT)
     source: str = "ODOMETRY reset_counter"
 
 
@@ -135,6 +136,30 @@ def resets_of(vid: str, vlog: Any, vh: VehicleHeading | None, t0: float,
     return out
 
 
+# what ArduPilot's EKF3 says when it resets its heading in flight ("EKF3 IMU0 MAG0 in-flight
+# yaw alignment complete", "EKF3 IMU0 yaw aligned", "... emergency yaw reset")
+_YAW_TEXT = re.compile(r"\byaw\b.*\b(align|reset)", re.IGNORECASE)
+
+
+def text_resets(vid: str, log: Any, vh: VehicleHeading | None, t0: float,
+                t1: float) -> list[EstimatorReset]:
+    """Heading resets an autopilot announced in a STATUSTEXT (ArduPilot's EKF3, which sends
+    no ODOMETRY), timed by arrival; the jump over the 0.5 s of ATTITUDE before the text."""
+    out = []
+    for e in getattr(log, "events", ()):
+        if (e.kind != "statustext" or e.vehicle != vid or not _YAW_TEXT.search(e.text)
+                or not t0 <= e.t <= t1):
+            continue
+        jump = None
+        if vh is not None:
+            slope, icpt = vh.line
+            b1 = e.t - (icpt + slope * e.t)  # the boot time of a sample received then
+            jump = heading_jump(vh, b1 - 0.5, b1)
+        text = e.text.split(": ", 1)[1] if e.text.startswith(f"{vid}: ") else e.text
+        out.append(EstimatorReset(vid, float(e.t), jump, -1, f"STATUSTEXT '{text.strip()}'"))
+    return out
+
+
 def heights_of(vid: str, vlog: Any, vh: VehicleHeading | None, t0: float,
                t1: float) -> tuple[HeightCheck | None, list[GroundContact]]:
     """e_z over [t0, t1] and the ground contacts in it (module docstring)."""
@@ -167,7 +192,7 @@ def estimator_report(log: Any, headings: dict[str, VehicleHeading], t0: float,
     report = EstimatorReport()
     for vid, vlog in sorted(getattr(log, "vehicles", {}).items()):
         vh = headings.get(vid)
-        report.resets += resets_of(vid, vlog, vh, t0, t1)
+        report.resets += resets_of(vid, vlog, vh, t0, t1) or text_resets(vid, log, vh, t0, t1)
         check, contacts = heights_of(vid, vlog, vh, t0, t1)
         if check is not None:
             report.heights.append(check)
@@ -228,4 +253,5 @@ def grouped(found: list[Cause]) -> list[tuple[Cause, list[str]]]:
 def describe_reset(r: EstimatorReset) -> str:
     jump = "" if r.heading_jump_deg is None or not math.isfinite(r.heading_jump_deg) else \
         f", heading jump {r.heading_jump_deg:+.1f}°"
-    return f"estimator reset ({r.source} → {r.counter}){jump}"
+    counter = f" → {r.counter}" if r.counter >= 0 else ""
+    return f"estimator reset ({r.source}{counter}){jump}"

@@ -203,3 +203,19 @@ def test_the_reader_keeps_attitude_odometry_and_range(tmp_path: Path) -> None:
     assert v.rangefinder.shape == (4, 3)  # the out-of-range reading is left out
     assert np.allclose(v.rangefinder[:, 2], [0.81, 0.82, 0.83, 0.84])
     assert v.telemetry_counts["HIGHRES_IMU"] == 5
+
+
+def test_an_announced_yaw_alignment_is_a_reset_too() -> None:
+    """ArduPilot's EKF3 sends no ODOMETRY; it says so in a STATUSTEXT."""
+    from executor.analysis.estimator import estimator_report
+
+    v = _turning_vehicle(late=False, step_at=4.0, step=math.radians(6.0))
+    v.odometry = np.zeros((0, 3))
+    text = "uav1: EKF3 IMU0 MAG0 in-flight yaw alignment complete"
+    log = SimpleNamespace(vehicles={"uav1": v}, events=[
+        SimpleNamespace(kind="statustext", vehicle="uav1", t=4.1, text=text),
+        SimpleNamespace(kind="statustext", vehicle="uav1", t=5.0, text="uav1: EKF3 lane switch")])
+    report = estimator_report(log, {"uav1": vehicle_heading(v)}, 0.0, 10.0)
+    (r,) = report.resets
+    assert r.t == 4.1 and r.counter == -1 and "in-flight yaw alignment" in r.source
+    assert r.heading_jump_deg == pytest.approx(6.0, abs=0.5)
