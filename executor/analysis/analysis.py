@@ -142,6 +142,8 @@ class VehicleSummary:
     drag_lag: float | None
     drag_lag_median: float | None
     heading_clock: str = "arrival"
+    heading_arrival_median_deg: float | None = None  # by arrival, when timed by the vehicle
+    heading_arrival_max_deg: float | None = None
 
 
 @dataclass
@@ -236,7 +238,9 @@ class Analysis:
                 None if dr is None else _finite(dr.k_final),
                 None if dr is None else _finite(dr.lag_final),
                 None if dr is None else _finite(dr.lag_median),
-                "arrival" if tr is None else tr.heading_clock))
+                "arrival" if tr is None else tr.heading_clock,
+                None if tr is None else _finite(tr.heading_arrival_median_deg),
+                None if tr is None else _finite(tr.heading_arrival_max_deg)))
         return out
 
     def to_json(self) -> dict[str, Any]:

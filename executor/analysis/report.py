@@ -243,6 +243,12 @@ def print_report(analysis: Analysis, console: Console | None = None) -> None:
                       soft_wrap=True)
     if note:
         console.print(f"[bold red]{escape(note)}[/]", soft_wrap=True)
+    failing = {sp.name for sp in analysis.specs if not sp.satisfied}
+    for c, figures in grouped(analysis.causes):
+        if failing.intersection(figures):
+            console.print(f"[bold]cause[/]: {escape(c.vehicle_id)} {escape(c.cause)} — "
+                          f"{escape(c.text)}; explains {escape(', '.join(figures))}",
+                          soft_wrap=True)
     sep = analysis.landing_separation
     if sep is not None and sep.get("min_m") is not None:
         closest = min(sep.get("pairs") or [{}], key=lambda r: r.get("min_m", float("inf")))
