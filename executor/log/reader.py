@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import re
 import struct
 from collections import defaultdict
 from collections.abc import Iterator
@@ -212,8 +213,25 @@ _BATCHED = frozenset(("state", "setpoint"))  # most of them: one json.loads for 
 _KEPT_MAVLINK = frozenset(("ATTITUDE", "ODOMETRY", "DISTANCE_SENSOR"))
 
 
+# ODOMETRY is ~1 kB of JSON (two covariance arrays) for three numbers: read them directly
+_ODOMETRY_FIELDS = (re.compile(rb'"t": (-?[0-9.eE+-]+)'), re.compile(rb'"time_usec": (\d+)'),
+                    re.compile(rb'"reset_counter": (\d+)'))
+
+
+def _odometry_rows(payloads: list[bytes], offset: float) -> np.ndarray:
+    rows = []
+    for p in payloads:
+        found = [rx.search(p) for rx in _ODOMETRY_FIELDS]
+        if all(found):
+            t, usec, counter = (float(m.group(1)) for m in found)  # type: ignore[union-attr]
+            rows.append((t - offset, usec / 1e6, counter))
+    return np.asarray(rows, dtype=float).reshape(-1, 3)
+
+
 def _mavlink_rows(payloads: list[bytes], name: str, offset: float) -> np.ndarray:
     """The rows of :class:`VehicleLog` ``attitude`` / ``odometry`` / ``rangefinder``."""
+    if name == "ODOMETRY":
+        return _odometry_rows(payloads, offset)
     try:
         data = json.loads(b"[" + b",".join(payloads) + b"]")
     except ValueError:
