@@ -49,7 +49,12 @@ from executor.analysis.metrics import (
     resample,
     safety_metrics,
 )
-from executor.analysis.vehicle_clock import HEADING_RESET_LEAD_S, retime_headings, vehicle_heading
+from executor.analysis.vehicle_clock import (
+    HEADING_RESET_LEAD_S,
+    retime_headings,
+    retime_tracking,
+    vehicle_heading,
+)
 from planning.mission import Mission
 from planning.specs import MissionSpec, SubSpecRobustness
 from planning.task_service import TaskService, task_service
@@ -695,13 +700,16 @@ def analyze_file(path: str | Path) -> Analysis:
 
 def judge_on_vehicle_clock(analysis: Analysis, log: Any,
                            reference: dict[str, VehicleTrajectory]) -> None:
-    """Heading on each vehicle's own clock where its ATTITUDE is logged
-    (:func:`executor.analysis.vehicle_clock.retime_headings`), then the estimator's resets,
-    height checks and ground contacts over the mission evaluated and the causes they name."""
+    """Heading and position error on each vehicle's own clock where its ATTITUDE is logged
+    (:func:`executor.analysis.vehicle_clock.retime_headings`, ``retime_tracking``), then the
+    estimator's resets, height checks and ground contacts over the mission evaluated and the
+    causes they name."""
     headings = {vid: vh for vid, vlog in log.vehicles.items()
                 if (vh := vehicle_heading(vlog)) is not None}
     t_end = analysis.horizon_flown
     retime_headings(analysis.safety.tracking, analysis.planned, headings, t_end)
     retime_headings(analysis.safety.tracking_setpoints, reference, headings, t_end)
+    retime_tracking(analysis.safety.tracking, analysis.planned, log.vehicles, headings, t_end)
+    retime_tracking(analysis.safety.tracking_setpoints, reference, log.vehicles, headings, t_end)
     analysis.estimator = estimator_report(log, headings, -HEADING_RESET_LEAD_S, t_end)
     analysis.causes = causes(analysis, analysis.estimator)

@@ -268,6 +268,11 @@ class Tracking:
     heading_arrival_time_of_max: float | None = None
     heading_delay_median: float | None = None
     heading_delay_max: float | None = None
+    # the same for the position error (median, max, its time, RMS; the best-fit lag stays by
+    # arrival): "vehicle" when each state sample is timed by its vehicle's clock
+    tracking_clock: str = "arrival"
+    arrival_median: float | None = None
+    arrival_maximum: float | None = None
 
 
 @dataclass

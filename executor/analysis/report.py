@@ -103,7 +103,8 @@ def tables(analysis: Analysis) -> list[Table]:
             if not rows:
                 continue
             tracking = Table(title=_title(
-                f"Tracking: flown against {what} — error [m], best-fit lag [s], heading error "
+                f"Tracking: flown against {what} — error [m] (on the vehicle's clock where the log "
+                "has its ATTITUDE), best-fit lag [s] (by arrival), heading error "
                 "ψ [°] (ψ by veh.: timed by the vehicle's clock, ATTITUDE time_boot_ms; arr.: "
                 "by arrival; by arrival in brackets), times [s]"))
             for col in ("drone", "median", "max", "at", "RMS", "lag", "ψ median", "ψ max",

@@ -159,6 +159,44 @@ def retime_headings(rows: list, references: dict, headings: dict[str, VehicleHea
         row.heading_clock = "vehicle"
 
 
+def state_times(vh: VehicleHeading, t: np.ndarray) -> np.ndarray:
+    """When each state sample (received at ``t``) was measured: its receive time less the
+    delay of the last ATTITUDE received with it (one link, one burst)."""
+    recv = vh.when + vh.delay
+    k = np.clip(np.searchsorted(recv, t, side="right") - 1, 0, len(recv) - 1)
+    return np.asarray(t, float) - vh.delay[k]
+
+
+def retime_tracking(rows: list, references: dict, logs: dict, headings: dict[str, VehicleHeading],
+                    t1: float) -> None:
+    """Position error ||p_i − p*(w_i)|| with each state sample at the time its vehicle measured
+    it (:func:`state_times`): median, max, its time and RMS replace the row's figures
+    (``tracking_clock = "vehicle"``; by arrival kept in ``arrival_median`` / ``arrival_maximum``).
+    ``references``: vehicle -> the reference of the row (``t``, ``p``); ``logs``: the vehicles'
+    :class:`executor.log.reader.VehicleLog`."""
+    for row in rows:
+        vh, ref, vlog = (headings.get(row.vehicle_id), references.get(row.vehicle_id),
+                         logs.get(row.vehicle_id))
+        if vh is None or ref is None or vlog is None or len(ref.t) < 2:
+            continue
+        t = np.asarray(vlog.t, float)
+        p = np.asarray(vlog.position, float)
+        ok = np.isfinite(t) & np.all(np.isfinite(p), axis=1)
+        when = state_times(vh, t[ok])
+        p = p[ok]
+        m = (when >= max(0.0, ref.t[0])) & (when <= min(t1, ref.t[-1]))
+        if m.sum() < MIN_SAMPLES:
+            continue
+        rp = np.column_stack([np.interp(when[m], ref.t, np.asarray(ref.p)[:, j])
+                              for j in range(3)])
+        err = np.linalg.norm(p[m] - rp, axis=1)
+        i = int(np.argmax(err))
+        row.arrival_median, row.arrival_maximum = row.median, row.maximum
+        row.median, row.maximum = float(np.median(err)), float(err[i])
+        row.time_of_max, row.rms = float(when[m][i]), float(np.sqrt(np.mean(err ** 2)))
+        row.tracking_clock = "vehicle"
+
+
 # s: an estimator reset this long before the mission clock starts may still explain a heading
 # figure in it (the mission is judged from t = 0)
 HEADING_RESET_LEAD_S = 3.0

@@ -219,3 +219,25 @@ def test_an_announced_yaw_alignment_is_a_reset_too() -> None:
     (r,) = report.resets
     assert r.t == 4.1 and r.counter == -1 and "in-flight yaw alignment" in r.source
     assert r.heading_jump_deg == pytest.approx(6.0, abs=0.5)
+
+
+def test_position_error_on_the_vehicle_clock_removes_a_late_burst() -> None:
+    """A vehicle flying its reference at 1 m/s exactly, the states of a 0.4 s burst received
+    late: by arrival they read 0.4 m off, on the vehicle's clock ~0."""
+    from executor.analysis.vehicle_clock import retime_tracking
+
+    v = _turning_vehicle(late=True)
+    recv = v.attitude[:, 0]
+    t = recv.copy()  # one state per ATTITUDE, received with it
+    boot = v.attitude[:, 1] - 50.0
+    v.t, v.position = t, np.column_stack([boot, 0 * boot, np.full_like(boot, 0.9)])
+    ref = SimpleNamespace(t=np.arange(0.0, 10.0, 0.05),
+                          p=np.column_stack([np.arange(0.0, 10.0, 0.05), np.zeros(200),
+                                             np.full(200, 0.9)]))
+    arrival = np.abs(v.position[:, 0] - np.interp(t, ref.t, ref.p[:, 0]))
+    assert arrival.max() > 0.35
+    row = Tracking("uav1", float(np.sqrt(np.mean(arrival ** 2))), float(arrival.max()), 4.5,
+                   median=float(np.median(arrival)))
+    retime_tracking([row], {"uav1": ref}, {"uav1": v}, {"uav1": vehicle_heading(v)}, 10.0)
+    assert row.tracking_clock == "vehicle" and row.maximum < 0.02
+    assert row.arrival_maximum == pytest.approx(arrival.max())

@@ -33,7 +33,8 @@ def test_a_mock_flight_is_judged_on_the_vehicle_clock(tmp_path: Path, turbine_pl
     a = analyze_file(log_path)
     assert {t.vehicle_id for t in a.safety.tracking} == set(mission.vehicle_ids)
     for tr in a.safety.tracking:
-        assert tr.heading_clock == "vehicle", tr
+        assert tr.heading_clock == "vehicle" and tr.tracking_clock == "vehicle", tr
+        assert tr.arrival_maximum is not None and 0.0 <= tr.median <= tr.maximum
         assert tr.heading_arrival_max_deg is not None and tr.heading_delay_max is not None
         assert 0.0 <= tr.heading_median_deg <= tr.heading_max_deg
         assert 0.0 <= tr.heading_time_of_max <= a.horizon_flown + 1e-9
