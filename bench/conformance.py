@@ -756,7 +756,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--mission", default=str(REPO / "scenarios" / "wind_turbine.yaml"))
     ap.add_argument("--flights", type=int, default=10, help="normal flights per flavour")
     ap.add_argument("--skip", nargs="*", default=[],
-                    choices=("ctrlc", "disturbance", "fence", "gate"))
+                    choices=("ctrlc", "disturbance", "fence", "gate", "kill"))
+    ap.add_argument("--agents", action="store_true", help="pairs with/without onboard agents")
+    ap.add_argument("--kill-station-at", type=float, default=8.0, metavar="S",
+                    help="--agents: SIGKILL the ground station S s into the mission")
     ap.add_argument("--out", default=None, help="folder for logs (default: a new temp folder)")
     ap.add_argument("--json", metavar="FILE", help="write the summary as JSON")
     ap.add_argument("--allow-network", action="store_true",
@@ -774,6 +777,8 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="conformance-"))
     out.mkdir(parents=True, exist_ok=True)
     console.print(f"logs in {out}")
+    if args.agents:  # the agents mode: bench/conformance_agents.py
+        return __import__("conformance_agents").main_agents(args, out)
     results = []
     for flavour, given in (("px4", args.px4), ("ardupilot", args.ardupilot)):
         if given:

@@ -31,7 +31,20 @@ from pathlib import Path
 from typing import Any
 
 from executor.agent import protocol as proto
-from executor.agent.auth import HEARTBEAT, PLAN, REASONS, SessionKey, Verifier, event_fields
+from executor.agent.auth import (
+    AGENT_EVENT,
+    HEARTBEAT,
+    PLAN,
+    REASONS,
+    SIGNATURE_FIELD,
+    STATUS,
+    SessionKey,
+    Signer,
+    Verifier,
+    event_fields,
+    status_fields,
+    status_stream,
+)
 from executor.agent.guard import Guard, GuardOptions
 from executor.bus.bus import Bus, status_from_state
 from executor.bus.messages import (
@@ -96,8 +109,12 @@ class Agent:
         self._ready_at = -math.inf
         self._start_target: float | None = None
         self.signing = signing
-        # with a session key: only what the ground station signed (executor.agent.auth)
+        # with a session key: only what the ground station signed (executor.agent.auth), and
+        # neighbours' statuses only as their agents signed them; its own statuses and events
+        # (the plan acks among them) signed, each stream signed and published under one lock
         self.verifier = Verifier(session_key, max_age=o.auth_max_age)
+        self.signer = Signer(session_key) if session_key is not None else None
+        self._event_lock = threading.Lock()
         self._auth_reported: dict[str, float] = {}
         self.guard = Guard(self, o.guard or GuardOptions())
 
@@ -111,7 +128,9 @@ class Agent:
         b.subscribe_status(self._on_status, session=self.session)
 
     def _on_status(self, st: VehicleStatus) -> None:
-        if st.vehicle != self.vid and st.station == proto.agent_station(st.vehicle):
+        if st.vehicle != self.vid and st.station == proto.agent_station(st.vehicle) and \
+                self._authentic(status_stream(st.vehicle), STATUS, status_fields(st),
+                                st.signature, st):
             self.guard.on_neighbour(st)
 
     def _on_fleet_event(self, ev: BusEvent) -> None:
@@ -217,10 +236,15 @@ class Agent:
     def publish_event(self, kind: str, message: str, data: dict[str, Any] | None = None, *,
                       severity: str = "info") -> None:
         t = self.mission_time()
+        b = self.bus
+        ev = BusEvent(vehicle=self.vid, kind=kind, message=message, severity=severity,
+                      data=dict(data or {}), t_mission=t if math.isfinite(t) else None,
+                      mission=b.mission, station=b.station, session=b.session_id)
         try:
-            self.bus.publish_event(BusEvent(vehicle=self.vid, kind=kind, message=message,
-                                            severity=severity, data=data or {},
-                                            t_mission=t if math.isfinite(t) else None))
+            with self._event_lock:
+                if self.signer is not None:
+                    ev.data[SIGNATURE_FIELD] = self.signer.sign(AGENT_EVENT, event_fields(ev))
+                b.publish_event(ev)
         except Exception as exc:  # noqa: BLE001 - the bus never stops the flight
             log.debug("agent %s: cannot publish %s: %s", self.vid, kind, exc)
 
@@ -256,8 +280,8 @@ class Agent:
                         math.isfinite(st.position_time):
                     t_sample = st.position_time - s.clock_of(s.mission_start)
                 try:
-                    self.bus.publish_status(status_from_state(
-                        st, t_mission=t_sample, plan_version=self.plan_version))
+                    self.bus.publish_status(self._signed(status_from_state(
+                        st, t_mission=t_sample, plan_version=self.plan_version)))
                 except Exception as exc:  # noqa: BLE001
                     log.debug("agent %s: status: %s", self.vid, exc)
             next_at += period
@@ -265,6 +289,18 @@ class Agent:
             if delay < -period:
                 next_at = time.monotonic()
             self._stop.wait(max(0.0, delay))
+
+    def _signed(self, status: VehicleStatus) -> VehicleStatus:
+        """``status`` stamped as the bus will (mission, station, session, wall time) and
+        signed with the session key (as it is without one)."""
+        if self.signer is None:
+            return status
+        b = self.bus
+        status.mission, status.station, status.session = b.mission, b.station, b.session_id
+        if status.wall_time is None:
+            status.wall_time = time.time()
+        status.signature = self.signer.sign(STATUS, status_fields(status))
+        return status
 
     def _auth_summary(self, bus_only: bool = False) -> None:
         """``auth_summary``: the session key's counts (accepted, refused by reason), in the

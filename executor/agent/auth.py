@@ -49,6 +49,7 @@ _TAG_PREFIX = SIGNATURE_VERSION.encode() + b"\x00"
 _UNSIGNED_FIELDS = ("seq", "wall_time", SIGNATURE_FIELD)  # stamped by the bus / the signature
 REASONS = ("unsigned", "malformed", "wrong_key", "bad_tag", "replay", "stale")
 PLAN, HEARTBEAT = "plan", "heartbeat"
+STATUS, AGENT_EVENT = "status", "agent_event"  # what the agents sign
 _SIGNATURE_RE = re.compile(r"\Astlfleet\.agent-hmac/1;([0-9a-f]{8});([0-9]{1,20});([0-9a-f]{64})\Z")
 
 
@@ -102,6 +103,25 @@ def event_fields(ev: Any) -> dict[str, Any]:
     d = ev.to_dict()
     d["data"] = {k: v for k, v in d["data"].items() if k != SIGNATURE_FIELD}
     return d
+
+
+def status_fields(st: Any) -> dict[str, Any]:
+    """The signed fields of an agent's :class:`executor.bus.messages.VehicleStatus`: its
+    fields, the sample's wall time included (``sampled_wall``: the ground station adopts a
+    mission clock from it, the neighbours measure their latency with it)."""
+    d = st.to_dict()
+    d["sampled_wall"] = d.get("wall_time")
+    return d
+
+
+def status_stream(vehicle: str) -> str:
+    """The replay window of one agent's statuses."""
+    return f"status/{vehicle}"
+
+
+def events_stream(vehicle: str) -> str:
+    """The replay window of one agent's events (its plan acks among them)."""
+    return f"events/{vehicle}"
 
 
 class Signer:
@@ -160,13 +180,13 @@ class Verifier:
                signature: str | None) -> str | None:
         assert self.key is not None
         if not signature:
-            return "unsigned: no signature (the ground station has no --session-key?)"
+            return "unsigned: no signature (the sender has no --session-key?)"
         m = _SIGNATURE_RE.match(signature) if isinstance(signature, str) else None
         if m is None:
             return f"malformed: signature not {SIGNATURE_VERSION};<key id>;<counter>;<tag>"
         key_id, counter_text, tag = m.groups()
         if key_id != self.key.key_id:
-            return (f"wrong_key: signed with key {key_id[:8]!r}, this agent's is "
+            return (f"wrong_key: signed with key {key_id[:8]!r}, this receiver's is "
                     f"{self.key.key_id} (another --session-key file or --session)")
         counter = int(counter_text)
         try:
@@ -190,3 +210,32 @@ class Verifier:
         with self._lock:
             return {"accepted": self.accepted, "unchecked": self.unchecked,
                     **{r: self.refused.get(r, 0) for r in REASONS}}
+
+
+class Refusals:
+    """A receiver's :class:`Verifier` whose refusals are reported through ``report(kind,
+    reason, detail, counts)`` at most every ``every`` wall seconds per reason (each is counted
+    all the same); the ground station's check of its agents' statuses and events."""
+
+    def __init__(self, key: SessionKey | None, report: Callable[[str, str, str, dict[str, int]],
+                                                                  None], *,
+                 max_age: float = 30.0, every: float = 5.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.verifier = Verifier(key, max_age=max_age)
+        self._report = report
+        self._every = every
+        self._clock = clock
+        self._last: dict[str, float] = {}
+
+    def passes(self, stream: str, kind: str, fields: Mapping[str, Any],
+               signature: Any) -> bool:
+        reason = self.verifier.check(stream, kind, fields,
+                                     signature if isinstance(signature, str) else None)
+        if reason is None:
+            return True
+        why = reason.split(":")[0]
+        now = self._clock()
+        if now - self._last.get(why, -float("inf")) >= self._every:
+            self._last[why] = now
+            self._report(kind, why, reason, self.verifier.summary())
+        return False

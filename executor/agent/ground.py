@@ -36,7 +36,21 @@ from typing import Any
 import numpy as np
 
 from executor.agent import protocol as proto
-from executor.agent.auth import HEARTBEAT, PLAN, SIGNATURE_FIELD, SessionKey, Signer, event_fields
+from executor.agent.auth import (
+    AGENT_EVENT,
+    HEARTBEAT,
+    PLAN,
+    REASONS,
+    SIGNATURE_FIELD,
+    STATUS,
+    Refusals,
+    SessionKey,
+    Signer,
+    event_fields,
+    events_stream,
+    status_fields,
+    status_stream,
+)
 from executor.bus.bus import Bus
 from executor.bus.messages import (
     GROUND_HEARTBEAT,
@@ -123,6 +137,10 @@ class GroundStation:
         # signed and published under one lock per stream: the counters go out in order
         self.signer = Signer(session_key) if session_key is not None else None
         self._plan_lock = threading.Lock()
+        # and the agents' statuses and events (plan acks) are taken only as they signed them
+        self.refusals = Refusals(session_key, lambda kind, why, detail, counts: self.event(
+            "auth_refused", f"refused a {kind} on the bus: {detail}", level="warning",
+            what=kind, reason=why, detail=detail, counts=counts))
 
     # ---- the flight interface the monitor uses ----------------------------------------------
     def add_tick_callback(self, cb: Callable[[Tick], None]) -> None:
@@ -226,7 +244,9 @@ class GroundStation:
             b.publish_plan(msg)
 
     def _on_status(self, st: VehicleStatus) -> None:
-        if st.vehicle not in self.versions or st.station != proto.agent_station(st.vehicle):
+        if st.vehicle not in self.versions or st.station != proto.agent_station(st.vehicle) \
+                or not self.refusals.passes(status_stream(st.vehicle), STATUS,
+                                            status_fields(st), st.signature):
             return
         with self._lock:
             self.statuses[st.vehicle] = st
@@ -248,7 +268,9 @@ class GroundStation:
 
     def _on_event(self, ev: BusEvent) -> None:
         vid = ev.vehicle
-        if vid not in self.versions or ev.station != proto.agent_station(vid):
+        if vid not in self.versions or ev.station != proto.agent_station(vid) or \
+                not self.refusals.passes(events_stream(vid), AGENT_EVENT, event_fields(ev),
+                                         ev.data.get(SIGNATURE_FIELD)):
             return
         if ev.kind == PLAN_ACK:
             try:
@@ -390,6 +412,7 @@ class GroundStation:
         finally:
             sys.setswitchinterval(old_switch)
             self._aborting = True
+            auth_summary(self)
             result.lost = sorted(self.lost)
             result.mission_started = math.isfinite(self.mission_offset)
             result.airborne = [v for v in self.vids if not self.done.get(v, False)]
@@ -467,6 +490,16 @@ class GroundStation:
             th.join(timeout=2.0)
         if self.log is not None:
             self.log.close()
+
+
+def auth_summary(gs: GroundStation) -> None:
+    """``auth_summary``: the agents' signed statuses and events accepted and refused."""
+    v = gs.refusals.verifier
+    if v.key is None:
+        return
+    counts = v.summary()
+    gs.event("auth_summary", f"session key {v.key.key_id}: {counts['accepted']} signed agent "
+             f"messages accepted, {sum(counts[r] for r in REASONS)} refused", **counts)
 
 
 def conditions_hold(conditions: dict[str, Callable[[], tuple[bool, str]]]) -> bool:

@@ -272,7 +272,7 @@ def _where(loc: tuple[Any, ...]) -> str:
 
 
 # fields a constructor needs but a message may leave out (read as unknown / default)
-_STATUS_OPTIONAL = {"t_mission": None, "mode": None, "armed": None}
+_STATUS_OPTIONAL = {"t_mission": None, "mode": None, "armed": None, "signature": None}
 _PLAN_OPTIONAL = {"reason": None, "splice_from": None, "mission_digest": None,
                   "signature": None}
 
@@ -469,6 +469,8 @@ class VehicleStatus(_Message):
     seq: Integer = 0
     station: Text = ""
     session: Text = ""
+    #: from an onboard agent: its session-key signature (written only when set)
+    signature: OptText = None
 
     @property
     def speed(self) -> float:
@@ -495,6 +497,7 @@ class VehicleStatus(_Message):
             "link": self.link.to_dict(),
             "progress": self.progress.to_dict(),
             "plan_version": int(self.plan_version),
+            **({"signature": self.signature} if self.signature is not None else {}),
         }
 
     @classmethod
