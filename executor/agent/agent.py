@@ -75,6 +75,10 @@ class AgentOptions:
     auth_report_every: float = 5.0  # wall s between auth_refused events of one reason
     guard: GuardOptions | None = None
     flight: FlightOptions | None = None
+    # the vehicle's MAVLink stream forwarded to ground control stations (vehicles.gcs), as a
+    # companion computer's router does; a GCS may command it only with gcs_control
+    gcs_urls: tuple[str, ...] = ()
+    gcs_control: bool = False
 
 
 class Agent:
@@ -390,7 +394,8 @@ class Agent:
         fo = self.options.flight or FlightOptions()
         fo.speedup = self.options.speedup
         f = Flight(plan, urls={self.vid: self.url}, options=fo, log_path=self.log_path,
-                   signing={self.vid: self.signing})
+                   signing={self.vid: self.signing}, gcs_urls=self.options.gcs_urls,
+                   gcs_control=self.options.gcs_control)
         f.add_start_condition("ground station", self._start_check)
         f.add_event_callback(self._on_flight_event)
         f.add_event_callback(self._on_mission_start)

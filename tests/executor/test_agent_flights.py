@@ -81,22 +81,28 @@ def ground_station(plan_path: Path, session: str, endpoint: str, log: Path) -> s
 
 
 def fly_agents(tmp: Path, plan, *, kill_after: float | None = None,
-               extra: dict | None = None, timeout: float = 150.0) -> dict:
+               extra: dict | None = None, timeout: float = 150.0,
+               agent_extra: dict | None = None, watch=None) -> dict:
     """Mocks, agents and a ground-station process for ``plan``; with ``kill_after`` the
-    ground station is SIGKILLed that many wall seconds after it announced the mission start.
+    ground station is SIGKILLed that many wall seconds after it announced the mission start;
+    ``agent_extra``: more ``executor agent`` arguments per vehicle; ``watch(endpoint,
+    session)`` is started once the agents are (it returns what stops it).
     Returns the agents' exit codes, logs, the mocks' end states and the station's output."""
     plan_path = write_plan(plan, tmp / "plan.mcap")
     fleet, specs = start_mocks(plan, SPEEDUP, tmp, extra=extra)
     session = new_session_id()
     endpoint = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
-    agent_specs = [AgentSpec(s.vehicle_id, s.url, tmp / f"agent-{s.vehicle_id}.mcap")
-                   for s in specs]
+    agent_specs = [AgentSpec(s.vehicle_id, s.url, tmp / f"agent-{s.vehicle_id}.mcap",
+                             list((agent_extra or {}).get(s.vehicle_id, []))) for s in specs]
     agents = AgentProcesses(agent_specs, plan_path, session, endpoint, SPEEDUP, output_dir=tmp)
     gs = None
+    stop_watch = None
     try:
         gs = ground_station(plan_path, session, endpoint, tmp / "ground.mcap")
         out = Lines(gs)
         agents.start()
+        if watch is not None:
+            stop_watch = watch(endpoint, session)
         if kill_after is not None:
             assert out.wait_for("mission clock announced", 120.0), out.text
             time.sleep(kill_after)
@@ -105,6 +111,8 @@ def fly_agents(tmp: Path, plan, *, kill_after: float | None = None,
         gs_code = gs.wait(timeout=30.0)
         states = end_states(plan, urls={s.vehicle_id: s.url for s in specs})
     finally:
+        if stop_watch is not None:
+            stop_watch()
         if gs is not None and gs.poll() is None:
             gs.kill()
         agents.stop()
@@ -149,32 +157,115 @@ def _distance(logs: dict, a: str, b: str) -> tuple[np.ndarray, np.ndarray]:
     return t, np.linalg.norm(pa - pb, axis=1)
 
 
+class Shove:
+    """A shove placed by the pushed vehicle's own telemetry: its agent's status on the bus
+    (mission time of its own position sample) says when the mission is ``at`` s in; then
+    ArduPilot SITL's own shove (``SIM_SHOVE_X/Y`` in the body frame, turned by the heading
+    the same status gives, for ``SIM_SHOVE_TIME``) is set through the agent's GCS forwarder
+    (``--gcs udpout://… --gcs-control``: the parameter sets are routed to the vehicle).
+    Placed this way it cannot miss the mission on a loaded machine, as a shove on the
+    mock's arming clock could."""
+
+    def __init__(self, mission, vehicle: str, at: float, enu: tuple[float, float],
+                 duration: float) -> None:
+        from pymavlink import mavutil
+
+        self.mission, self.vehicle, self.at = mission, vehicle, at
+        self.enu, self.duration = enu, duration
+        self.port = free_port(socket.SOCK_DGRAM)
+        self.gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.port}",
+                                              source_system=250)
+        self.sysid = mission.vehicle(vehicle).sysid
+        self.sent_at: float | None = None  # the status's mission time when it was set
+        self.confirmed = False
+        self._fire = threading.Event()
+        self._yaw = 0.0
+        self._stop = threading.Event()
+
+    def agent_args(self) -> list[str]:
+        return ["--gcs", f"udpout://127.0.0.1:{self.port}", "--gcs-control"]
+
+    def __call__(self, endpoint: str, session: str):
+        from executor.bus.bus import Bus
+
+        bus = Bus.open(self.mission.name, rendezvous=endpoint, session_id=session,
+                       station="test-shove")
+
+        def on_status(st) -> None:
+            if st.t_mission is not None and st.t_mission >= self.at and self.sent_at is None:
+                self.sent_at, self._yaw = float(st.t_mission), float(st.yaw or 0.0)
+                self._fire.set()
+
+        bus.subscribe_status(on_status, vehicle=self.vehicle, session=session)
+        th = threading.Thread(target=self._run, daemon=True)
+        th.start()
+
+        def stop() -> None:
+            self._stop.set()
+            self._fire.set()
+            th.join(timeout=10.0)
+            bus.close()
+            self.gcs.close()
+        return stop
+
+    def _run(self) -> None:
+        """The GCS: heartbeats (the forwarder takes a GCS that says who it is), then the shove."""
+        from pymavlink import mavutil
+
+        mav = self.gcs.mav
+        while not self._fire.wait(0.5):
+            mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS,
+                               mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            while self.gcs.recv_msg() is not None:  # the forwarded stream: drained
+                pass
+        if self._stop.is_set():
+            return
+        # NED heading ψ = π/2 − yaw (ENU); body (x, y) so that R(ψ)·(x, y) = (north, east)
+        psi = math.pi / 2 - self._yaw
+        east, north = self.enu
+        x = north * math.cos(psi) + east * math.sin(psi)
+        y = -north * math.sin(psi) + east * math.cos(psi)
+        real32 = mavutil.mavlink.MAV_PARAM_TYPE_REAL32
+        for name, value in (("SIM_SHOVE_X", x), ("SIM_SHOVE_Y", y),
+                            ("SIM_SHOVE_TIME", 1000.0 * self.duration)):
+            mav.param_set_send(self.sysid, 1, name.encode(), float(value), real32)
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and not self.confirmed:
+            m = self.gcs.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.2)
+            if m is not None and m.param_id == "SIM_SHOVE_TIME":
+                self.confirmed = True
+
+
 @pytest.mark.slow
 def test_forced_conflict_makes_the_threatened_agent_hold_before_separation_is_broken(
         tmp_path: Path) -> None:
-    """uav1 hovers 1.8 m west of uav2; a mock fault shoves uav1 east, towards uav2. uav2's
-    agent, predicting uav1 at constant velocity, holds (event ``separation_hold``, also on the
-    bus) while the distance is still above Γ_dis, and resumes when the conflict clears."""
+    """uav1 hovers 1.8 m west of uav2; a shove pushes uav1 east, towards uav2, 3 s into the
+    mission by uav1's own telemetry (:class:`Shove`). uav2's agent, predicting uav1 at
+    constant velocity, holds (event ``separation_hold``, also on the bus) while the distance
+    is still above Γ_dis, and resumes when the conflict clears."""
     starts = [(-0.9, 2.2, 1.0), (0.9, 2.2, 1.0), (0.0, -2.0, 1.0)]
-    mission = taskless(mission_on_ports(free_block(3), starts=starts))
+    mission = taskless(mission_on_ports(free_block(3), ["ardupilot", "px4", "px4"],
+                                        starts=starts))
     plan = out_and_back_plan(mission, dx=0.0)
-    faults = tmp_path / "shove.yaml"
-    # on the arming clock: mission time 0 is ~7-9 s after arming in agent mode (the transit
-    # and the station's start announcement): 11 s is inside the 13 s hover
-    faults.write_text("clock: arming\nevents:\n"
-                      "  - {at: 11.0, kind: shove, enu: [9.0, 0.0, 0.0], duration: 1.5}\n")
-    run = fly_agents(tmp_path, plan, extra={"uav1": ["--faults", str(faults)]})
+    shove = Shove(mission, "uav1", at=3.0, enu=(9.0, 0.0), duration=1.5)
+    run = fly_agents(tmp_path, plan, agent_extra={"uav1": shove.agent_args()}, watch=shove)
+    assert shove.sent_at is not None and shove.confirmed, (shove.sent_at, _describe(run))
     logs = run["logs"]
     gamma = plan.mission.safety.separation
     holds = logs["uav2"].events_of("separation_hold")
     assert holds, _describe(run)
     hold = holds[0]
     assert hold.fields["neighbour"] == "uav1"
+    assert hold.t >= shove.sent_at  # the shove, not something before it, made it hold
     assert hold.fields["distance"] >= gamma  # the distance when it decided: not yet broken
     t, d = _distance(logs, "uav1", "uav2")
     broken = t[d < gamma]
     assert len(broken) == 0 or hold.t < broken[0], (hold.t, broken[:3])
     assert logs["uav2"].events_of("separation_resume"), [e.kind for e in logs["uav2"].events]
+    # the parameter sets went through uav1's agent (its GCS forwarder), not around it
+    routed = [e for e in logs["uav1"].events_of("gcs_routed")
+              if e.fields.get("message") == "PARAM_SET"]
+    assert routed, [e.text for e in logs["uav1"].events if e.kind.startswith("gcs")][:10]
     for vid, state in run["states"].items():
         assert state.safe, f"{vid}: {state.describe()}"
     assert math.isfinite(hold.t)

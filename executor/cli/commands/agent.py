@@ -25,6 +25,7 @@ HELP = "fly one vehicle's trajectory from the ground station on its companion co
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from executor.cli.commands.fly import _gcs_url as gcs_url
     from executor.cli.options import float_in
 
     positive_float = float_in(0.0, lo_open=True)
@@ -56,6 +57,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plan-timeout", type=positive_float, default=120.0, metavar="S",
                    help="wall seconds without a plan or a heartbeat of the ground station "
                         "before giving up (default 120)")
+    p.add_argument("--gcs", action="append", default=[], metavar="URL", type=gcs_url,
+                   help="forward the vehicle's MAVLink stream to a GCS (udpout://HOST:PORT or "
+                        "udpin://HOST:PORT), repeatable; read-only unless --gcs-control")
+    p.add_argument("--gcs-control", action="store_true",
+                   help="let a --gcs station command the vehicle (a mode change or flight "
+                        "command is a pilot takeover)")
     p.add_argument("--session-key", metavar="FILE",
                    help="fly only plans, splices and heartbeats signed with this key file "
                         "(executor keys new FILE; the ground station's --session-key)")
@@ -123,7 +130,8 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     options = AgentOptions(speedup=args.speedup, plan_timeout=args.plan_timeout,
                            guard=GuardOptions(separation=not args.no_separation,
-                                              horizon=args.horizon))
+                                              horizon=args.horizon),
+                           gcs_urls=tuple(args.gcs), gcs_control=args.gcs_control)
     try:
         agent = Agent(mission, args.vehicle, args.autopilot, bus, ground_station=args.station,
                       log_path=log_path, options=options, signing=signing,
