@@ -757,9 +757,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--flights", type=int, default=10, help="normal flights per flavour")
     ap.add_argument("--skip", nargs="*", default=[],
                     choices=("ctrlc", "disturbance", "fence", "gate", "kill"))
-    ap.add_argument("--agents", action="store_true", help="pairs with/without onboard agents")
-    ap.add_argument("--kill-station-at", type=float, default=8.0, metavar="S",
-                    help="--agents: SIGKILL the ground station S s into the mission")
+    ap.add_argument("--agents", action="store_true", help="see bench/conformance_agents.py")
+    ap.add_argument("--kill-station-at", type=float, default=8.0, metavar="S")
+    ap.add_argument("--kill-policies", nargs="*", choices=("finish", "hold", "land"))
     ap.add_argument("--out", default=None, help="folder for logs (default: a new temp folder)")
     ap.add_argument("--json", metavar="FILE", help="write the summary as JSON")
     ap.add_argument("--allow-network", action="store_true",

@@ -8,11 +8,12 @@ Per flavour, on the same instances (started as the normal mode starts them):
   link to its autopilot (the URL the normal flight uses), and the station
   ``executor fly plan.mcap --agents`` on a loopback bus rendezvous, plans, splices and
   heartbeats signed with a fresh session key;
-* one agents flight whose ground station is SIGKILLed ``--kill-station-at`` s into the
-  mission (``--skip kill`` leaves it out): each agent must apply the mission's
-  ``on_ground_link_loss`` policy (read from its own flight log: ``ground_link_lost``), every
-  vehicle must end disarmed on the ground (read from the autopilot), and each agent's flight
-  log must be readable (``executor analyze`` of it).
+* one agents flight per ``--kill-policies`` (default: the mission's own) whose ground
+  station is SIGKILLed ``--kill-station-at`` s into the mission (``--skip kill`` leaves them
+  out), the plan's mission given that ``on_ground_link_loss`` policy: each agent must apply it
+  (read from its own flight log: ``ground_link_lost``), every vehicle must end disarmed on
+  the ground (read from the autopilot), and each agent's flight log must be readable
+  (``executor analyze`` of it).
 
 End states come from the autopilots' own telemetry on the bench's side link, as in the normal
 mode: HEARTBEAT armed flag and mode, EXTENDED_SYS_STATE landed state. One table per flavour:
@@ -55,6 +56,7 @@ class AgentRun:
     link_policies: dict[str, list[str]] = field(default_factory=dict)
     modes: dict[str, str] = field(default_factory=dict)
     killed_at: float | None = None
+    policy: str | None = None  # the on_ground_link_loss policy of a killed station's flight
 
 
 def mode_name(flavour: str, custom_mode: int | None) -> str:
@@ -65,8 +67,7 @@ def mode_name(flavour: str, custom_mode: int | None) -> str:
     if flavour == "px4":
         return mavutil.interpret_px4_mode(mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                                           custom_mode)
-    names = {v: k for k, v in mavutil.mode_mapping_acm.items()}
-    return names.get(custom_mode, str(custom_mode))
+    return mavutil.mode_mapping_acm.get(custom_mode, str(custom_mode))  # number → name
 
 
 def agent_log(log: Path, vid: str) -> Path:
@@ -169,6 +170,19 @@ def fly_agents(fleet: C.Fleet, plan: Path, log: Path, kind: str, key: Path, *,
     return ar
 
 
+def with_policy(plan: Path, policy: str) -> Path:
+    """A copy of ``plan`` whose mission says ``on_ground_link_loss: policy`` (the same
+    trajectories; the agents and the station read the mission from it)."""
+    from planning.plan_io import read_plan, write_plan
+
+    p = read_plan(plan)
+    if p.mission.safety.on_ground_link_loss == policy:
+        return plan
+    safety = p.mission.safety.model_copy(update={"on_ground_link_loss": policy})
+    p.mission = p.mission.model_copy(update={"safety": safety})
+    return write_plan(p, plan.with_name(f"{plan.stem}-{policy}{plan.suffix}"))
+
+
 def normal_run(fleet: C.Fleet, plan: Path, log: Path, kind: str) -> AgentRun:
     r = C.fly(fleet, plan, log, kind)
     if C.refused_off_home(r, log.with_suffix(".out")):
@@ -208,7 +222,7 @@ def table(flavour: str, runs: list[AgentRun]) -> Table:
     return t
 
 
-def summary(flavour: str, runs: list[AgentRun], policy: str) -> dict[str, Any]:
+def summary(flavour: str, runs: list[AgentRun]) -> dict[str, Any]:
     def row(ar: AgentRun) -> dict[str, Any]:
         rep = ar.run.report or {}
         vs = rep.get("vehicles", {})
@@ -224,7 +238,7 @@ def summary(flavour: str, runs: list[AgentRun], policy: str) -> dict[str, Any]:
                 "agent_verdicts": {k: (a or {}).get("verdict") for k, a in
                                    ar.agent_reports.items()},
                 "ends": {k: e.short() for k, e in ar.run.ends.items()},
-                "modes": ar.modes, "all_safe": ar.run.all_safe}
+                "modes": ar.modes, "all_safe": ar.run.all_safe, "policy": ar.policy}
     rows = [row(ar) for ar in runs]
     plain = [r for r in rows if r["kind"].startswith("flight")]
     agents = [r for r in rows if r["kind"].startswith("agents flight")]
@@ -232,8 +246,9 @@ def summary(flavour: str, runs: list[AgentRun], policy: str) -> dict[str, Any]:
     same = len(plain) == len(agents) and all(
         a["verdict"] == b["verdict"] for a, b in zip(plain, agents, strict=True))
     kill_ok = all(r["all_safe"] and all(v is not None for v in r["agent_verdicts"].values())
-                  and all(p == [policy] for p in r["link_policies"].values()) for r in kill)
-    return {"flavour": flavour, "policy": policy, "same_verdicts": same,
+                  and all(p == [r["policy"]] for p in r["link_policies"].values())
+                  for r in kill)
+    return {"flavour": flavour, "policies": [r["policy"] for r in kill], "same_verdicts": same,
             "kill_ok": kill_ok if kill else None,
             "all_end_states_safe": all(r["all_safe"] for r in rows), "runs": rows}
 
@@ -272,14 +287,20 @@ def run_flavour(flavour: str, args: argparse.Namespace, out: Path) -> dict[str, 
                 C.console.print(table(flavour, [ar]))
                 if C.needs_restart(fleet, ar.run):
                     fleet.restart()
-        if "kill" not in args.skip:
-            ar = fly_agents(fleet, plan, out / f"{flavour}-station-killed.mcap",
-                            "station killed", key, kill_at=args.kill_station_at)
+        for policy in ([] if "kill" in args.skip else
+                       args.kill_policies or [base.safety.on_ground_link_loss]):
+            ar = fly_agents(fleet, with_policy(plan, policy),
+                            out / f"{flavour}-station-killed-{policy}.mcap",
+                            f"station killed ({policy})", key, kill_at=args.kill_station_at)
+            ar.policy = policy
             runs.append(ar)
+            C.console.print(table(flavour, [ar]))
+            if C.needs_restart(fleet, ar.run):
+                fleet.restart()
     finally:
         fleet.stop()
     C.console.print(table(flavour, runs))
-    s = summary(flavour, runs, base.safety.on_ground_link_loss)
+    s = summary(flavour, runs)
     s["instance_starts"] = fleet.starts
     return s
 
@@ -290,7 +311,8 @@ def main_agents(args: argparse.Namespace, out: Path) -> int:
     results = [run_flavour(f, args, out) for f, given in
                (("px4", args.px4), ("ardupilot", args.ardupilot)) if given]
     for s in results:
-        kill = {None: "not run", True: f"every vehicle landed per policy {s['policy']}",
+        kill = {None: "not run", True: "every vehicle landed per policy "
+                + ", ".join(s["policies"]),
                 False: "NOT as the policy says"}[s["kill_ok"]]
         safe = "all disarmed on the ground" if s["all_end_states_safe"] else "NOT SAFE"
         same = "the same" if s["same_verdicts"] else "DIFFER"
