@@ -253,8 +253,11 @@ def summary(flavour: str, runs: list[AgentRun]) -> dict[str, Any]:
             "all_end_states_safe": all(r["all_safe"] for r in rows), "runs": rows}
 
 
-def run_flavour(flavour: str, args: argparse.Namespace, out: Path) -> dict[str, Any]:
-    """``--flights`` pairs (normal, agents), then the SIGKILLed station (module docstring)."""
+def run_flavour(flavour: str, args: argparse.Namespace, out: Path,
+                done: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+    """``--flights`` pairs (normal, agents), then the SIGKILLed station (module docstring);
+    the summary so far is written to ``--json`` after every flight (with ``done``, the
+    flavours before), so that a run cut short keeps what it measured."""
     base = load_mission(args.mission)
     defaults = [Path(p) for p in args.ardupilot_defaults] if args.ardupilot_defaults else []
     if flavour == "ardupilot" and not defaults:
@@ -285,6 +288,7 @@ def run_flavour(flavour: str, args: argparse.Namespace, out: Path) -> dict[str, 
                     fly_agents(fleet, plan, log, kind, key)
                 runs.append(ar)
                 C.console.print(table(flavour, [ar]))
+                _partial(args, done, flavour, runs)
                 if C.needs_restart(fleet, ar.run):
                     fleet.restart()
         for policy in ([] if "kill" in args.skip else
@@ -295,6 +299,7 @@ def run_flavour(flavour: str, args: argparse.Namespace, out: Path) -> dict[str, 
             ar.policy = policy
             runs.append(ar)
             C.console.print(table(flavour, [ar]))
+            _partial(args, done, flavour, runs)
             if C.needs_restart(fleet, ar.run):
                 fleet.restart()
     finally:
@@ -305,11 +310,21 @@ def run_flavour(flavour: str, args: argparse.Namespace, out: Path) -> dict[str, 
     return s
 
 
+def _partial(args: argparse.Namespace, done: list[dict[str, Any]] | None, flavour: str,
+             runs: list[AgentRun]) -> None:
+    if args.json:
+        s = summary(flavour, runs)
+        s["partial"] = True
+        Path(args.json).write_text(json.dumps([*(done or []), s], indent=2))
+
+
 def main_agents(args: argparse.Namespace, out: Path) -> int:
     """Every flavour given; exit 0 when the verdicts with and without agents are the same and
     every vehicle ended disarmed on the ground (after the kill too)."""
-    results = [run_flavour(f, args, out) for f, given in
-               (("px4", args.px4), ("ardupilot", args.ardupilot)) if given]
+    results: list[dict[str, Any]] = []
+    for f, given in (("px4", args.px4), ("ardupilot", args.ardupilot)):
+        if given:
+            results.append(run_flavour(f, args, out, results))
     for s in results:
         kill = {None: "not run", True: "every vehicle landed per policy "
                 + ", ".join(s["policies"]),

@@ -1,31 +1,40 @@
-"""Authenticity of the ground station's plans, splices and heartbeats on the plain bus.
+"""Authenticity of the ground station's plans, splices and heartbeats, and of the agents'
+statuses and events, on the plain bus.
 
 Without the authenticated bus (mutual TLS) the session and station ids are self-declared: any
-process on the bus can send an agent a plan under them. With a **session key** the ground
-station signs what it sends its agents and an agent flies only what verifies:
+process on the bus can send an agent a plan under them, or publish a vehicle's status under its
+agent's station id. With a **session key** the ground station signs what it sends its agents
+and an agent flies only what verifies; each agent signs its own statuses and events (its plan
+acknowledgements among them), and the ground station — and every neighbouring agent, for the
+statuses its separation uses — takes only what verifies:
 
 * the key file is a 32-byte secret, 64 hex characters, mode 0600 (``executor keys new FILE``,
   the format of the MAVLink signing keys); the station and its agents read the same file
   (``--session-key FILE``). The key used is derived per session and for this use alone,
   k = HMAC-SHA256(secret, ``"stlfleet agent session key/1" 0x00`` ‖ session id), so the same
   file never gives the same key to two sessions nor to MAVLink signing;
-* the signature of a message m of kind κ (``plan`` for plans and splices, ``heartbeat``) is
+* the signature of a message m of kind κ (``plan`` for plans and splices, ``heartbeat``;
+  from an agent ``status`` and ``agent_event``) is
   ``stlfleet.agent-hmac/1;<key id>;<counter>;<tag>``, with
   tag = HMAC-SHA256(k, ``"stlfleet.agent-hmac/1" 0x00`` ‖ counter ‖ 0x00 ‖ C(κ, m)) (hex),
   C the canonical JSON (sorted keys, no blanks, ASCII) of κ and of the message's fields as
   :meth:`to_dict` writes them, without the bus's own stamps ``seq`` and ``wall_time`` and
   without the signature; so mission, vehicle, station and session ids, the plan version and
-  ``splice_from`` and every sample are covered. The key id is the first 8 hex characters of
-  SHA-256(k): it tells a wrong key from a tampered message, and reveals nothing of k;
+  ``splice_from`` and every sample are covered (a status also covers its sample's wall time,
+  as ``sampled_wall``: the station adopts a mission clock from it). The key id is the first
+  8 hex characters of SHA-256(k): it tells a wrong key from a tampered message, and reveals
+  nothing of k;
 * the counter is the sender's Unix time in microseconds, strictly increasing per sender
   (max(last + 1, now)): a receiver takes on each stream (the heartbeats; the plans of its
-  vehicle) only counters above the last one it accepted — a replay is refused — and only
+  vehicle; each agent's statuses, each agent's events) only counters above the last one it
+  accepted — a replay is refused — and only
   within ``max_age`` wall seconds of its own clock (30 s by default), which bounds what an
   agent started again would take from a recording. A ground station started again counts on
   from its clock, above its predecessor.
 
 :class:`Verifier` counts what it refuses by reason: ``unsigned``, ``malformed``,
-``wrong_key``, ``bad_tag``, ``replay``, ``stale``.
+``wrong_key``, ``bad_tag``, ``replay``, ``stale``; :class:`Refusals` also says them
+(``auth_refused``, at most every few seconds per reason).
 """
 
 from __future__ import annotations
