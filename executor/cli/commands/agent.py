@@ -7,9 +7,10 @@ It connects to its autopilot over the local MAVLink link (``udpin://``, ``udpout
 scouting off; ``--bus-credentials DIR`` for the authenticated bus), takes plans and splices
 only from the ground station of ``--session`` (and ``--station``, if given), and writes its own
 flight log (``--log``). With ``--session-key FILE`` it flies only plans, splices and
-heartbeats the ground station signed with that key (:mod:`executor.agent.auth`). Exit 0: its
-flight went to the end and the vehicle is disarmed on the
-ground; 1 otherwise (no plan came, interrupted, not on the ground); 2: bad input.
+heartbeats the ground station signed with that key, signs its own statuses and events with it
+and takes only neighbours' statuses so signed (:mod:`executor.agent.auth`); ``--gcs URL``
+forwards its vehicle's MAVLink stream to a GCS (``--gcs-control``: the GCS may command it).
+Exit 0: its flight went to the end and the vehicle is disarmed on the ground; 1 otherwise (no plan came, interrupted, not on the ground); 2: bad input.
 """
 
 from __future__ import annotations
@@ -65,7 +66,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "command is a pilot takeover)")
     p.add_argument("--session-key", metavar="FILE",
                    help="fly only plans, splices and heartbeats signed with this key file "
-                        "(executor keys new FILE; the ground station's --session-key)")
+                        "(executor keys new FILE; the ground station's --session-key); sign "
+                        "this agent's statuses and events with it, take only signed "
+                        "neighbours' statuses")
 
 
 def load_mission(path: str) -> Any:
