@@ -10,7 +10,8 @@ flight log (``--log``). With ``--session-key FILE`` it flies only plans, splices
 heartbeats the ground station signed with that key, signs its own statuses and events with it
 and takes only neighbours' statuses so signed (:mod:`executor.agent.auth`); ``--gcs URL``
 forwards its vehicle's MAVLink stream to a GCS (``--gcs-control``: the GCS may command it).
-Exit 0: its flight went to the end and the vehicle is disarmed on the ground; 1 otherwise (no plan came, interrupted, not on the ground); 2: bad input.
+Exit 0: its flight went to the end and the vehicle is disarmed on the ground; 1 otherwise
+(no plan came, interrupted, not on the ground); 2: bad input.
 """
 
 from __future__ import annotations
