@@ -248,7 +248,11 @@ def summary(flavour: str, runs: list[AgentRun]) -> dict[str, Any]:
     kill_ok = all(r["all_safe"] and all(v is not None for v in r["agent_verdicts"].values())
                   and all(p == [r["policy"]] for p in r["link_policies"].values())
                   for r in kill)
+    def sat(rows: list[dict[str, Any]]) -> str:
+        return f"{sum(r['verdict'] == 'SATISFIED' for r in rows)}/{len(rows)}"
+
     return {"flavour": flavour, "policies": [r["policy"] for r in kill], "same_verdicts": same,
+            "satisfied_without": sat(plain), "satisfied_with": sat(agents),
             "kill_ok": kill_ok if kill else None,
             "all_end_states_safe": all(r["all_safe"] for r in rows), "runs": rows}
 
@@ -331,8 +335,9 @@ def main_agents(args: argparse.Namespace, out: Path) -> int:
                 False: "NOT as the policy says"}[s["kill_ok"]]
         safe = "all disarmed on the ground" if s["all_end_states_safe"] else "NOT SAFE"
         same = "the same" if s["same_verdicts"] else "DIFFER"
-        C.console.print(f"{s['flavour']}: verdicts with and without agents {same}; station "
-                        f"killed: {kill}; end states {safe}")
+        C.console.print(f"{s['flavour']}: verdicts with and without agents {same} "
+                        f"(SATISFIED {s['satisfied_with']} with, {s['satisfied_without']} "
+                        f"without); station killed: {kill}; end states {safe}")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2))
     ok = all(s["same_verdicts"] and s["kill_ok"] is not False and s["all_end_states_safe"]

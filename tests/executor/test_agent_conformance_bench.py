@@ -54,6 +54,7 @@ def test_summary_compares_the_pairs_and_checks_the_killed_station() -> None:
     s = A.summary("px4", [*pairs, kill])
     assert s["same_verdicts"] and s["kill_ok"] and s["all_end_states_safe"]
     assert s["policies"] == ["land"]
+    assert s["satisfied_with"] == s["satisfied_without"] == "1/2"
     differ = [pairs[0], _run("agents flight 1", "VIOLATED")]
     assert not A.summary("px4", differ)["same_verdicts"]
     # the kill fails on a vehicle left armed, a policy not applied, an unreadable agent log
