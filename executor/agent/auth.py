@@ -1,31 +1,40 @@
-"""Authenticity of the ground station's plans, splices and heartbeats on the plain bus.
+"""Authenticity of the ground station's plans, splices and heartbeats, and of the agents'
+statuses and events, on the plain bus.
 
 Without the authenticated bus (mutual TLS) the session and station ids are self-declared: any
-process on the bus can send an agent a plan under them. With a **session key** the ground
-station signs what it sends its agents and an agent flies only what verifies:
+process on the bus can send an agent a plan under them, or publish a vehicle's status under its
+agent's station id. With a **session key** the ground station signs what it sends its agents
+and an agent flies only what verifies; each agent signs its own statuses and events (its plan
+acknowledgements among them), and the ground station — and every neighbouring agent, for the
+statuses its separation uses — takes only what verifies:
 
 * the key file is a 32-byte secret, 64 hex characters, mode 0600 (``executor keys new FILE``,
   the format of the MAVLink signing keys); the station and its agents read the same file
   (``--session-key FILE``). The key used is derived per session and for this use alone,
   k = HMAC-SHA256(secret, ``"stlfleet agent session key/1" 0x00`` ‖ session id), so the same
   file never gives the same key to two sessions nor to MAVLink signing;
-* the signature of a message m of kind κ (``plan`` for plans and splices, ``heartbeat``) is
+* the signature of a message m of kind κ (``plan`` for plans and splices, ``heartbeat``;
+  from an agent ``status`` and ``agent_event``) is
   ``stlfleet.agent-hmac/1;<key id>;<counter>;<tag>``, with
   tag = HMAC-SHA256(k, ``"stlfleet.agent-hmac/1" 0x00`` ‖ counter ‖ 0x00 ‖ C(κ, m)) (hex),
   C the canonical JSON (sorted keys, no blanks, ASCII) of κ and of the message's fields as
   :meth:`to_dict` writes them, without the bus's own stamps ``seq`` and ``wall_time`` and
   without the signature; so mission, vehicle, station and session ids, the plan version and
-  ``splice_from`` and every sample are covered. The key id is the first 8 hex characters of
-  SHA-256(k): it tells a wrong key from a tampered message, and reveals nothing of k;
+  ``splice_from`` and every sample are covered (a status also covers its sample's wall time,
+  as ``sampled_wall``: the station adopts a mission clock from it). The key id is the first
+  8 hex characters of SHA-256(k): it tells a wrong key from a tampered message, and reveals
+  nothing of k;
 * the counter is the sender's Unix time in microseconds, strictly increasing per sender
   (max(last + 1, now)): a receiver takes on each stream (the heartbeats; the plans of its
-  vehicle) only counters above the last one it accepted — a replay is refused — and only
+  vehicle; each agent's statuses, each agent's events) only counters above the last one it
+  accepted — a replay is refused — and only
   within ``max_age`` wall seconds of its own clock (30 s by default), which bounds what an
   agent started again would take from a recording. A ground station started again counts on
   from its clock, above its predecessor.
 
 :class:`Verifier` counts what it refuses by reason: ``unsigned``, ``malformed``,
-``wrong_key``, ``bad_tag``, ``replay``, ``stale``.
+``wrong_key``, ``bad_tag``, ``replay``, ``stale``; :class:`Refusals` also says them
+(``auth_refused``, at most every few seconds per reason).
 """
 
 from __future__ import annotations
@@ -49,6 +58,7 @@ _TAG_PREFIX = SIGNATURE_VERSION.encode() + b"\x00"
 _UNSIGNED_FIELDS = ("seq", "wall_time", SIGNATURE_FIELD)  # stamped by the bus / the signature
 REASONS = ("unsigned", "malformed", "wrong_key", "bad_tag", "replay", "stale")
 PLAN, HEARTBEAT = "plan", "heartbeat"
+STATUS, AGENT_EVENT = "status", "agent_event"  # what the agents sign
 _SIGNATURE_RE = re.compile(r"\Astlfleet\.agent-hmac/1;([0-9a-f]{8});([0-9]{1,20});([0-9a-f]{64})\Z")
 
 
@@ -102,6 +112,25 @@ def event_fields(ev: Any) -> dict[str, Any]:
     d = ev.to_dict()
     d["data"] = {k: v for k, v in d["data"].items() if k != SIGNATURE_FIELD}
     return d
+
+
+def status_fields(st: Any) -> dict[str, Any]:
+    """The signed fields of an agent's :class:`executor.bus.messages.VehicleStatus`: its
+    fields, the sample's wall time included (``sampled_wall``: the ground station adopts a
+    mission clock from it, the neighbours measure their latency with it)."""
+    d = st.to_dict()
+    d["sampled_wall"] = d.get("wall_time")
+    return d
+
+
+def status_stream(vehicle: str) -> str:
+    """The replay window of one agent's statuses."""
+    return f"status/{vehicle}"
+
+
+def events_stream(vehicle: str) -> str:
+    """The replay window of one agent's events (its plan acks among them)."""
+    return f"events/{vehicle}"
 
 
 class Signer:
@@ -160,13 +189,13 @@ class Verifier:
                signature: str | None) -> str | None:
         assert self.key is not None
         if not signature:
-            return "unsigned: no signature (the ground station has no --session-key?)"
+            return "unsigned: no signature (the sender has no --session-key?)"
         m = _SIGNATURE_RE.match(signature) if isinstance(signature, str) else None
         if m is None:
             return f"malformed: signature not {SIGNATURE_VERSION};<key id>;<counter>;<tag>"
         key_id, counter_text, tag = m.groups()
         if key_id != self.key.key_id:
-            return (f"wrong_key: signed with key {key_id[:8]!r}, this agent's is "
+            return (f"wrong_key: signed with key {key_id[:8]!r}, this receiver's is "
                     f"{self.key.key_id} (another --session-key file or --session)")
         counter = int(counter_text)
         try:
@@ -190,3 +219,32 @@ class Verifier:
         with self._lock:
             return {"accepted": self.accepted, "unchecked": self.unchecked,
                     **{r: self.refused.get(r, 0) for r in REASONS}}
+
+
+class Refusals:
+    """A receiver's :class:`Verifier` whose refusals are reported through ``report(kind,
+    reason, detail, counts)`` at most every ``every`` wall seconds per reason (each is counted
+    all the same); the ground station's check of its agents' statuses and events."""
+
+    def __init__(self, key: SessionKey | None, report: Callable[[str, str, str, dict[str, int]],
+                                                                  None], *,
+                 max_age: float = 30.0, every: float = 5.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.verifier = Verifier(key, max_age=max_age)
+        self._report = report
+        self._every = every
+        self._clock = clock
+        self._last: dict[str, float] = {}
+
+    def passes(self, stream: str, kind: str, fields: Mapping[str, Any],
+               signature: Any) -> bool:
+        reason = self.verifier.check(stream, kind, fields,
+                                     signature if isinstance(signature, str) else None)
+        if reason is None:
+            return True
+        why = reason.split(":")[0]
+        now = self._clock()
+        if now - self._last.get(why, -float("inf")) >= self._every:
+            self._last[why] = now
+            self._report(kind, why, reason, self.verifier.summary())
+        return False

@@ -7,9 +7,11 @@ It connects to its autopilot over the local MAVLink link (``udpin://``, ``udpout
 scouting off; ``--bus-credentials DIR`` for the authenticated bus), takes plans and splices
 only from the ground station of ``--session`` (and ``--station``, if given), and writes its own
 flight log (``--log``). With ``--session-key FILE`` it flies only plans, splices and
-heartbeats the ground station signed with that key (:mod:`executor.agent.auth`). Exit 0: its
-flight went to the end and the vehicle is disarmed on the
-ground; 1 otherwise (no plan came, interrupted, not on the ground); 2: bad input.
+heartbeats the ground station signed with that key, signs its own statuses and events with it
+and takes only neighbours' statuses so signed (:mod:`executor.agent.auth`); ``--gcs URL``
+forwards its vehicle's MAVLink stream to a GCS (``--gcs-control``: the GCS may command it).
+Exit 0: its flight went to the end and the vehicle is disarmed on the ground; 1 otherwise
+(no plan came, interrupted, not on the ground); 2: bad input.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ HELP = "fly one vehicle's trajectory from the ground station on its companion co
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from executor.cli.commands.fly import _gcs_url as gcs_url
     from executor.cli.options import float_in
 
     positive_float = float_in(0.0, lo_open=True)
@@ -56,9 +59,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plan-timeout", type=positive_float, default=120.0, metavar="S",
                    help="wall seconds without a plan or a heartbeat of the ground station "
                         "before giving up (default 120)")
+    p.add_argument("--gcs", action="append", default=[], metavar="URL", type=gcs_url,
+                   help="forward the vehicle's MAVLink stream to a GCS (udpout://HOST:PORT or "
+                        "udpin://HOST:PORT), repeatable; read-only unless --gcs-control")
+    p.add_argument("--gcs-control", action="store_true",
+                   help="let a --gcs station command the vehicle (a mode change or flight "
+                        "command is a pilot takeover)")
     p.add_argument("--session-key", metavar="FILE",
                    help="fly only plans, splices and heartbeats signed with this key file "
-                        "(executor keys new FILE; the ground station's --session-key)")
+                        "(executor keys new FILE; the ground station's --session-key); sign "
+                        "this agent's statuses and events with it, take only signed "
+                        "neighbours' statuses")
 
 
 def load_mission(path: str) -> Any:
@@ -123,7 +134,8 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     options = AgentOptions(speedup=args.speedup, plan_timeout=args.plan_timeout,
                            guard=GuardOptions(separation=not args.no_separation,
-                                              horizon=args.horizon))
+                                              horizon=args.horizon),
+                           gcs_urls=tuple(args.gcs), gcs_control=args.gcs_control)
     try:
         agent = Agent(mission, args.vehicle, args.autopilot, bus, ground_station=args.station,
                       log_path=log_path, options=options, signing=signing,
