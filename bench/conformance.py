@@ -61,7 +61,7 @@ import yaml  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
-from vehicle_clock import heading_by_vehicle_clock  # noqa: E402
+from vehicle_clock import arrival_heading, heading_by_vehicle_clock  # noqa: E402
 
 from planning.mission import Mission, load_mission  # noqa: E402
 from vehicles.frames import enu_to_geodetic  # noqa: E402
@@ -630,7 +630,7 @@ def table(flavour: str, runs: list[Run]) -> Table:
                          for k in ("tracking_median", "tracking_max")) if vehicles else "–"
         lags = [v["lag_best_fit"] for v in vehicles.values() if v.get("lag_best_fit") is not None]
         lag = f"{min(lags):+.2f}…{max(lags):+.2f}" if lags else "–"
-        head = "/".join(_f(max((v.get(k) or 0) for v in vehicles.values()), "{:.0f}")
+        head = "/".join(_f(max((arrival_heading(v, k) or 0) for v in vehicles.values()), "{:.0f}")
                         for k in ("heading_median_deg", "heading_max_deg")) if vehicles else "–"
         clock = "/".join(_f(max(v[k] for v in r.clock.values()), "{:.0f}") for k in
                          ("heading_median_deg", "heading_max_deg")) if r.clock else "–"
@@ -652,8 +652,8 @@ def summary(flavour: str, runs: list[Run]) -> dict[str, Any]:
     normal = [r for r in runs if r.kind.startswith("flight")]
     sat = sum(1 for r in normal if (r.report or {}).get("verdict") == "SATISFIED")
     heads = [v for r in normal for v in (r.report or {}).get("vehicles", {}).values()]
-    med = [h["heading_median_deg"] for h in heads if h.get("heading_median_deg") is not None]
-    mx = [h["heading_max_deg"] for h in heads if h.get("heading_max_deg") is not None]
+    med = [x for h in heads if (x := arrival_heading(h, "heading_median_deg")) is not None]
+    mx = [x for h in heads if (x := arrival_heading(h, "heading_max_deg")) is not None]
     clock = [v for r in normal for v in r.clock.values()]
     return {"flavour": flavour, "satisfied": sat, "flights": len(normal),
             "heading_median_deg_max": max(med) if med else None,

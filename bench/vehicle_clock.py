@@ -36,3 +36,12 @@ def heading_by_vehicle_clock(path: str | Path, log: FlightLog | None = None
                     "heading_time_of_max": e.time_of_max, "delay_median": e.delay_median,
                     "delay_max": e.delay_max, "heading_offset_deg": math.degrees(vh.offset)}
     return out
+
+
+def arrival_heading(summary: dict, key: str) -> float | None:
+    """A vehicle summary's heading figure ``key`` (``heading_median_deg`` / ``heading_max_deg``)
+    by arrival time: the analysis's own figure is on the vehicle's clock when the log has it
+    (``heading_clock`` "vehicle"), with the arrival one beside it."""
+    if summary.get("heading_clock") == "vehicle":
+        return summary.get(key.replace("heading_", "heading_arrival_"))
+    return summary.get(key)
