@@ -1,9 +1,10 @@
 """``executor fly plan.mcap --agents`` / ``executor dry-run plan.mcap --agents``: the
 ground station of :mod:`executor.agent.ground` with the monitor attached (replanning and
 attrition as without agents, splices sent to the agents), a status line per vehicle every
-``show_every`` wall seconds, then the flight's report (:mod:`executor.cli.flight_report`: the
-verdict of its flight log and the exit code). The bus, endpoint and log-path helpers are
-:mod:`executor.agent.station`'s.
+``show_every`` wall seconds, then the flight's report (:mod:`executor.cli.flight_report`, as
+``fly`` reports: each lost vehicle with why, the tasks dropped in flight, a flight log that could
+not be written completely, the verdict of its flight log and the exit code). The bus, endpoint
+and log-path helpers are :mod:`executor.agent.station`'s.
 """
 
 from __future__ import annotations
@@ -89,9 +90,14 @@ def fly_agents(plan: Any, args: argparse.Namespace, *, log_path: Path, session: 
             monitor.close()
         gs.close()
         bus.close()
+    from executor.analysis.verdict import dropped_tasks
+
+    log_error = getattr(gs.log, "error", None) if gs.log is not None else None
     return report_flight(console, result, log_path,
+                         lost={vid: gs.lost.get(vid, "lost") for vid in result.lost},
                          after=(lambda: after(result, gs)) if after is not None else None,
-                         airborne="no agent reported its vehicle on the ground")
+                         airborne="no agent reported its vehicle on the ground",
+                         dropped=dropped_tasks(list(gs.events)), log_error=log_error)
 
 
 def dry_run_agents(plan: Any, args: argparse.Namespace, specs: list[Any], fleet: Any, *,
