@@ -33,6 +33,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from sitl_mock import fleet_lock
 from sitl_mock.cli import DEFAULT_BASE_PORT, MAX_SPEEDUP, default_home
 
 log = logging.getLogger("sitl_mock.launcher")
@@ -117,6 +118,7 @@ class MockFleet:
         self._logs: list = []
         self._tmp_state: str | None = None
         self._validated = False
+        self._slot = False  # holds a fleet_lock slot (parallel test workers)
 
     # ------------------------------------------------------------------ addressing
     def gcs_port(self, spec: VehicleSpec) -> int:
@@ -254,6 +256,7 @@ class MockFleet:
             self.setpoint_log_dir.mkdir(parents=True, exist_ok=True)
         if self.log_dir is not None:
             self.log_dir.mkdir(parents=True, exist_ok=True)
+        self._slot = fleet_lock.acquire()
         try:
             for spec in self.specs:
                 stderr = None
@@ -341,6 +344,9 @@ class MockFleet:
         if self._tmp_state is not None:
             shutil.rmtree(self._tmp_state, ignore_errors=True)
             self._tmp_state = None
+        if self._slot:
+            self._slot = False
+            fleet_lock.release()
 
     def __enter__(self) -> MockFleet:
         return self.start()

@@ -1,8 +1,15 @@
-"""Shared fixtures: the wind-turbine mission, and its plan computed once per test session."""
+"""Shared fixtures: the wind-turbine mission, and its plan computed once per test session.
+
+Under pytest-xdist (``-n 2``) the workers share the machine: each mock fleet runs in real
+time, so the workers take turns to fly (at most ``SITL_MOCK_FLEET_SLOTS`` fleets at once,
+default 1; :mod:`sitl_mock.fleet_lock`) while the other workers run the tests that fly nothing.
+"""
 
 from __future__ import annotations
 
+import os
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -14,6 +21,16 @@ from solver_cache import warm_solver_cache  # noqa: E402
 from planning.mission import builtin_scenario, load_mission  # noqa: E402
 
 pytest_plugins = ["signal_guard"]
+
+
+def pytest_configure(config) -> None:
+    """An xdist worker flies its mock fleets under the run's shared fleet lock."""
+    from sitl_mock.fleet_lock import ENV_LOCK
+
+    workerinput = getattr(config, "workerinput", None)
+    if workerinput is not None and not os.environ.get(ENV_LOCK):
+        os.environ[ENV_LOCK] = os.path.join(
+            tempfile.gettempdir(), f"stlfleet-fleets-{workerinput['testrunuid']}")
 
 
 @pytest.fixture(scope="session")
