@@ -8,6 +8,7 @@ default 1; :mod:`sitl_mock.fleet_lock`) while the other workers run the tests th
 from __future__ import annotations
 
 import os
+import re
 import sys
 import tempfile
 from pathlib import Path
@@ -31,6 +32,30 @@ def pytest_configure(config) -> None:
     if workerinput is not None and not os.environ.get(ENV_LOCK):
         os.environ[ENV_LOCK] = os.path.join(
             tempfile.gettempdir(), f"stlfleet-fleets-{workerinput['testrunuid']}")
+
+
+#: what a test module that flies real-time mock fleets says (itself or through the helpers
+#: it imports): fly_support, test_monitor, interop, the sitl fixtures, the CLI's dry run
+FLIES = re.compile(r"fly_with_mocks|fly_watched|fly_monitored|start_mocks|MockFleet|"
+                   r"fleet_factory|from interop|import interop|dry.run|\"demo\"|"
+                   r"\"fly\"|sitl_gcs import|Gcs\(")
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    """Under ``--dist loadgroup`` the modules that fly go to one worker, in turn, and the
+    others run beside them; the fleet lock keeps the flights apart whatever the grouping."""
+    if not config.pluginmanager.hasplugin("xdist"):
+        return
+    flies: dict[str, bool] = {}
+    for item in items:
+        path = str(item.path)
+        if path not in flies:
+            try:
+                flies[path] = bool(FLIES.search(item.path.read_text(errors="replace")))
+            except OSError:
+                flies[path] = False
+        if flies[path]:
+            item.add_marker(pytest.mark.xdist_group("flights"))
 
 
 @pytest.fixture(scope="session")
