@@ -23,6 +23,14 @@ from planning.mission import builtin_scenario, load_mission  # noqa: E402
 
 pytest_plugins = ["signal_guard"]
 
+# The suite starts some hundred Python processes (mock vehicles, ``executor`` commands): with
+# PYTHONDONTWRITEBYTECODE set each would compile its sources again (0.4 s of CPU for an
+# ``executor`` command). They keep their bytecode outside the source tree instead.
+if os.environ.get("PYTHONDONTWRITEBYTECODE") and not os.environ.get("PYTHONPYCACHEPREFIX"):
+    del os.environ["PYTHONDONTWRITEBYTECODE"]
+    os.environ["PYTHONPYCACHEPREFIX"] = os.path.join(tempfile.gettempdir(),
+                                                     f"stlfleet-pycache-{os.getuid()}")
+
 
 def pytest_configure(config) -> None:
     """An xdist worker flies its mock fleets under the run's shared fleet lock."""
