@@ -1,11 +1,13 @@
-"""At most N real-time mock fleets at once across processes (parallel test workers).
+"""At most B simulated vehicles at once across processes (parallel test workers).
 
 A mock fleet runs in real time at its speed-up K: it needs its share of the CPU when it needs
 it, or its simulated clock slips behind K x wall time. Parallel test workers on a small
 machine would otherwise fly several fleets at once and starve them. With the environment
-variable :data:`ENV_LOCK` set to a path prefix, :class:`sitl_mock.launcher.MockFleet` holds one
-of :data:`ENV_SLOTS` (default 1) exclusive ``flock`` slots, ``PREFIX.0`` … ``PREFIX.N-1``,
-from :meth:`start` until :meth:`stop`; unset, nothing is locked.
+variable :data:`ENV_LOCK` set to a path prefix, :class:`sitl_mock.launcher.MockFleet` of n
+vehicles holds min(n, B) of the B = :data:`ENV_SLOTS` exclusive ``flock`` slots ``PREFIX.0`` …
+``PREFIX.B-1`` (all or none: never a partial hold that could deadlock) from :meth:`start`
+until :meth:`stop`; unset, nothing is locked. B = 3 (the default) lets one three-vehicle
+flight fly alone and small fleets (tests of one vehicle) side by side.
 
 * Re-entrant per process (a test that starts a second fleet while the first runs does not
   wait for itself), and a holder's child processes inherit :data:`ENV_HELD`, so a command-line
@@ -30,21 +32,43 @@ ENV_HELD = "SITL_MOCK_FLEET_LOCK_HELD"
 WAIT_S = 240.0
 POLL_S = 0.05
 
+DEFAULT_SLOTS = 3
+
 _mutex = threading.Lock()
 _depth = 0
-_fd: int | None = None
+_fds: list[int] = []
 
 
 def _slots() -> int:
     try:
-        return max(1, int(os.environ.get(ENV_SLOTS, "1")))
+        return max(1, int(os.environ.get(ENV_SLOTS, str(DEFAULT_SLOTS))))
     except ValueError:
-        return 1
+        return DEFAULT_SLOTS
 
 
-def acquire() -> bool:
-    """Take a fleet slot (or join this process's); returns whether :func:`release` is due."""
-    global _depth, _fd
+def _try_take(prefix: str, need: int, budget: int) -> list[int] | None:
+    """``need`` free slots of ``budget``, all locked, or None (nothing kept)."""
+    got: list[int] = []
+    for i in range(budget):
+        f = os.open(f"{prefix}.{i}", os.O_RDWR | os.O_CREAT, 0o600)
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(f)
+            continue
+        got.append(f)
+        if len(got) == need:
+            return got
+    for f in got:
+        fcntl.flock(f, fcntl.LOCK_UN)
+        os.close(f)
+    return None
+
+
+def acquire(vehicles: int = 1) -> bool:
+    """Take the slots of a fleet of ``vehicles`` (or join this process's hold); returns
+    whether :func:`release` is due."""
+    global _depth, _fds
     prefix = os.environ.get(ENV_LOCK)
     if not prefix:
         return False
@@ -52,27 +76,21 @@ def acquire() -> bool:
         if _depth > 0:
             _depth += 1
             return True
-        if os.environ.get(ENV_HELD):  # a parent process holds the slot for us
+        if os.environ.get(ENV_HELD):  # a parent process holds the slots for us
             return False
+        budget = _slots()
+        need = min(max(1, int(vehicles)), budget)
         deadline = time.monotonic() + WAIT_S
-        fd = None
-        while fd is None:
-            for i in range(_slots()):
-                f = os.open(f"{prefix}.{i}", os.O_RDWR | os.O_CREAT, 0o600)
-                try:
-                    fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                except OSError:
-                    os.close(f)
-                    continue
-                fd = f
+        fds = _try_take(prefix, need, budget)
+        while fds is None:
+            if time.monotonic() > deadline:
+                log.warning("no %d mock-vehicle slot(s) free after %.0f s (%s): starting anyway",
+                            need, WAIT_S, prefix)
+                fds = []
                 break
-            if fd is None:
-                if time.monotonic() > deadline:
-                    log.warning("no mock-fleet slot free after %.0f s (%s): starting anyway",
-                                WAIT_S, prefix)
-                    break
-                time.sleep(POLL_S)
-        _fd = fd
+            time.sleep(POLL_S)
+            fds = _try_take(prefix, need, budget)
+        _fds = fds
         _depth = 1
         os.environ[ENV_HELD] = "1"
         return True
@@ -80,7 +98,7 @@ def acquire() -> bool:
 
 def release() -> None:
     """Give back what :func:`acquire` took (when it returned True)."""
-    global _depth, _fd
+    global _depth, _fds
     with _mutex:
         if _depth == 0:
             return
@@ -88,9 +106,9 @@ def release() -> None:
         if _depth:
             return
         os.environ.pop(ENV_HELD, None)
-        if _fd is not None:
+        fds, _fds = _fds, []
+        for f in fds:
             try:
-                fcntl.flock(_fd, fcntl.LOCK_UN)
+                fcntl.flock(f, fcntl.LOCK_UN)
             finally:
-                os.close(_fd)
-            _fd = None
+                os.close(f)

@@ -256,7 +256,7 @@ class MockFleet:
             self.setpoint_log_dir.mkdir(parents=True, exist_ok=True)
         if self.log_dir is not None:
             self.log_dir.mkdir(parents=True, exist_ok=True)
-        self._slot = fleet_lock.acquire()
+        self._slot = fleet_lock.acquire(len(self.specs))
         try:
             for spec in self.specs:
                 stderr = None

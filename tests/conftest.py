@@ -1,8 +1,9 @@
 """Shared fixtures: the wind-turbine mission, and its plan computed once per test session.
 
 Under pytest-xdist (``-n 2``) the workers share the machine: each mock fleet runs in real
-time, so the workers take turns to fly (at most ``SITL_MOCK_FLEET_SLOTS`` fleets at once,
-default 1; :mod:`sitl_mock.fleet_lock`) while the other workers run the tests that fly nothing.
+time, so the workers share a budget of simulated vehicles (``SITL_MOCK_FLEET_SLOTS``, default
+3: a three-vehicle flight flies alone, small fleets side by side; :mod:`sitl_mock.fleet_lock`)
+while the other workers run the tests that fly nothing.
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""sitl_mock.fleet_lock: parallel test workers take turns to fly their real-time mock fleets."""
+"""sitl_mock.fleet_lock: parallel test workers share a budget of simulated vehicles (a
+three-vehicle flight flies alone, small fleets side by side)."""
 
 from __future__ import annotations
 
@@ -12,8 +13,9 @@ import pytest
 from sitl_mock import fleet_lock
 from sitl_mock.fleet_lock import ENV_HELD, ENV_LOCK, ENV_SLOTS
 
-CHILD = ("from sitl_mock import fleet_lock\n"
-         "took = fleet_lock.acquire()\n"
+CHILD = ("import sys\n"
+         "from sitl_mock import fleet_lock\n"
+         "took = fleet_lock.acquire(int(sys.argv[1]))\n"
          "print('got', took, flush=True)\n"
          "fleet_lock.release() if took else None\n")
 
@@ -39,11 +41,15 @@ def _slot_busy(path) -> bool:
     return False
 
 
-def _child(env: dict) -> subprocess.Popen:
+def _child(env: dict, vehicles: int = 3) -> subprocess.Popen:
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     env = dict(env, PYTHONPATH=root + os.pathsep + env.get("PYTHONPATH", ""))
-    return subprocess.Popen([sys.executable, "-c", CHILD], env=env, stdout=subprocess.PIPE,
-                            text=True)
+    return subprocess.Popen([sys.executable, "-c", CHILD, str(vehicles)], env=env,
+                            stdout=subprocess.PIPE, text=True)
+
+
+def _other_worker() -> dict:
+    return {k: v for k, v in os.environ.items() if k != ENV_HELD}
 
 
 def test_unset_locks_nothing(monkeypatch) -> None:
@@ -51,20 +57,19 @@ def test_unset_locks_nothing(monkeypatch) -> None:
     assert fleet_lock.acquire() is False
 
 
-def test_the_slot_is_held_reentrantly_until_the_last_release(prefix) -> None:
-    assert fleet_lock.acquire() and fleet_lock.acquire()
-    slot = f"{prefix}.0"
-    assert _slot_busy(slot) and os.environ.get(ENV_HELD)
+def test_the_slots_are_held_reentrantly_until_the_last_release(prefix) -> None:
+    assert fleet_lock.acquire(3) and fleet_lock.acquire(3)
+    slots = [f"{prefix}.{i}" for i in range(3)]
+    assert all(_slot_busy(s) for s in slots) and os.environ.get(ENV_HELD)
     fleet_lock.release()
-    assert _slot_busy(slot)
+    assert all(_slot_busy(s) for s in slots)
     fleet_lock.release()
-    assert not _slot_busy(slot) and not os.environ.get(ENV_HELD)
+    assert not any(_slot_busy(s) for s in slots) and not os.environ.get(ENV_HELD)
 
 
-def test_another_worker_waits_until_the_slot_is_given_back(prefix) -> None:
-    assert fleet_lock.acquire()
-    other = {k: v for k, v in os.environ.items() if k != ENV_HELD}  # another worker's env
-    child = _child(other)
+def test_another_worker_waits_until_the_slots_are_given_back(prefix) -> None:
+    assert fleet_lock.acquire(3)
+    child = _child(_other_worker(), 1)  # even one vehicle waits for a three-vehicle flight
     try:
         with pytest.raises(subprocess.TimeoutExpired):
             child.communicate(timeout=1.0)  # it waits while we fly
@@ -74,28 +79,43 @@ def test_another_worker_waits_until_the_slot_is_given_back(prefix) -> None:
     assert out.strip() == "got True"
 
 
-def test_a_second_slot_lets_two_fleets_fly_at_once(prefix, monkeypatch) -> None:
-    monkeypatch.setenv(ENV_SLOTS, "2")
-    assert fleet_lock.acquire()
-    other = {k: v for k, v in os.environ.items() if k != ENV_HELD}
-    out, _ = _child(other).communicate(timeout=60)
+def test_small_fleets_fly_side_by_side_a_big_one_waits(prefix) -> None:
+    assert fleet_lock.acquire(1)
+    out, _ = _child(_other_worker(), 2).communicate(timeout=60)  # 1 + 2 <= 3
+    assert out.strip() == "got True"
+    child = _child(_other_worker(), 3)  # 1 + 3 > 3: waits, holding none of the slots
+    try:
+        with pytest.raises(subprocess.TimeoutExpired):
+            child.communicate(timeout=1.0)
+        assert not _slot_busy(f"{prefix}.2")
+    finally:
+        fleet_lock.release()
+    out, _ = child.communicate(timeout=60)
+    assert out.strip() == "got True"
+
+
+def test_the_budget_is_set_in_vehicles(prefix, monkeypatch) -> None:
+    monkeypatch.setenv(ENV_SLOTS, "6")
+    assert fleet_lock.acquire(3)
+    out, _ = _child(_other_worker(), 3).communicate(timeout=60)
     assert out.strip() == "got True"
     fleet_lock.release()
 
 
 def test_a_child_of_the_holder_does_not_wait_for_its_parent(prefix) -> None:
-    assert fleet_lock.acquire()
+    assert fleet_lock.acquire(3)
     out, _ = _child(dict(os.environ)).communicate(timeout=60)  # inherits ENV_HELD
     assert out.strip() == "got False"
     fleet_lock.release()
 
 
-def test_a_slot_never_given_back_delays_but_does_not_hang(prefix, monkeypatch) -> None:
+def test_slots_never_given_back_delay_but_do_not_hang(prefix, monkeypatch) -> None:
     fd = os.open(f"{prefix}.0", os.O_RDWR | os.O_CREAT)
     fcntl.flock(fd, fcntl.LOCK_EX)  # a leaked fleet of another worker
     monkeypatch.setattr(fleet_lock, "WAIT_S", 0.2)
     try:
-        assert fleet_lock.acquire()  # gave up waiting: flies anyway
+        assert fleet_lock.acquire(3)  # gave up waiting: flies anyway
         fleet_lock.release()
+        assert not _slot_busy(f"{prefix}.1")  # and kept none of the others
     finally:
         os.close(fd)
