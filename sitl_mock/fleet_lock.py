@@ -6,8 +6,8 @@ machine would otherwise fly several fleets at once and starve them. With the env
 variable :data:`ENV_LOCK` set to a path prefix, :class:`sitl_mock.launcher.MockFleet` of n
 vehicles holds min(n, B) of the B = :data:`ENV_SLOTS` exclusive ``flock`` slots ``PREFIX.0`` …
 ``PREFIX.B-1`` (all or none: never a partial hold that could deadlock) from :meth:`start`
-until :meth:`stop`; unset, nothing is locked. B = 3 (the default) lets one three-vehicle
-flight fly alone and small fleets (tests of one vehicle) side by side.
+until :meth:`stop`; unset, nothing is locked. B = 4 (the default) never lets two
+three-vehicle flights fly at once, but lets a test of one vehicle fly beside one.
 
 * Re-entrant per process (a test that starts a second fleet while the first runs does not
   wait for itself), and a holder's child processes inherit :data:`ENV_HELD`, so a command-line
@@ -32,7 +32,7 @@ ENV_HELD = "SITL_MOCK_FLEET_LOCK_HELD"
 WAIT_S = 240.0
 POLL_S = 0.05
 
-DEFAULT_SLOTS = 3
+DEFAULT_SLOTS = 4
 
 _mutex = threading.Lock()
 _depth = 0

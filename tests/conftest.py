@@ -2,8 +2,8 @@
 
 Under pytest-xdist (``-n 2``) the workers share the machine: each mock fleet runs in real
 time, so the workers share a budget of simulated vehicles (``SITL_MOCK_FLEET_SLOTS``, default
-3: a three-vehicle flight flies alone, small fleets side by side; :mod:`sitl_mock.fleet_lock`)
-while the other workers run the tests that fly nothing.
+4: never two three-vehicle flights at once; :mod:`sitl_mock.fleet_lock`) while the other
+workers run the tests that fly nothing.
 """
 
 from __future__ import annotations
@@ -50,9 +50,15 @@ FLIES = re.compile(r"fly_with_mocks|fly_watched|fly_monitored|start_mocks|MockFl
                    r"\"fly\"|sitl_gcs import|Gcs\(")
 
 
+#: modules of small fleets (one or two vehicles): their own group, beside the flights
+SMALL_FLEETS = ("sitl", "integration")
+
+
 def pytest_collection_modifyitems(config, items) -> None:
-    """Under ``--dist loadgroup`` the modules that fly go to one worker, in turn, and the
-    others run beside them; the fleet lock keeps the flights apart whatever the grouping."""
+    """Under ``--dist loadgroup`` the modules that fly three-vehicle flights go to one worker,
+    those of small fleets to another (one vehicle may fly beside a flight), and the modules
+    that fly nothing run beside them; the fleet lock keeps the flights apart whatever the
+    grouping."""
     if not config.pluginmanager.hasplugin("xdist"):
         return
     flies: dict[str, bool] = {}
@@ -64,7 +70,8 @@ def pytest_collection_modifyitems(config, items) -> None:
             except OSError:
                 flies[path] = False
         if flies[path]:
-            item.add_marker(pytest.mark.xdist_group("flights"))
+            small = item.path.parent.name in SMALL_FLEETS
+            item.add_marker(pytest.mark.xdist_group("fleets" if small else "flights"))
 
 
 @pytest.fixture(scope="session")

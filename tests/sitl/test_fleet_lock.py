@@ -1,5 +1,5 @@
-"""sitl_mock.fleet_lock: parallel test workers share a budget of simulated vehicles (a
-three-vehicle flight flies alone, small fleets side by side)."""
+"""sitl_mock.fleet_lock: parallel test workers share a budget of simulated vehicles (4: never
+two three-vehicle flights at once, a test of one vehicle beside one)."""
 
 from __future__ import annotations
 
@@ -60,6 +60,7 @@ def test_unset_locks_nothing(monkeypatch) -> None:
 def test_the_slots_are_held_reentrantly_until_the_last_release(prefix) -> None:
     assert fleet_lock.acquire(3) and fleet_lock.acquire(3)
     slots = [f"{prefix}.{i}" for i in range(3)]
+    assert not _slot_busy(f"{prefix}.3")
     assert all(_slot_busy(s) for s in slots) and os.environ.get(ENV_HELD)
     fleet_lock.release()
     assert all(_slot_busy(s) for s in slots)
@@ -69,7 +70,7 @@ def test_the_slots_are_held_reentrantly_until_the_last_release(prefix) -> None:
 
 def test_another_worker_waits_until_the_slots_are_given_back(prefix) -> None:
     assert fleet_lock.acquire(3)
-    child = _child(_other_worker(), 1)  # even one vehicle waits for a three-vehicle flight
+    child = _child(_other_worker(), 3)  # a second three-vehicle flight waits for ours
     try:
         with pytest.raises(subprocess.TimeoutExpired):
             child.communicate(timeout=1.0)  # it waits while we fly
@@ -81,13 +82,16 @@ def test_another_worker_waits_until_the_slots_are_given_back(prefix) -> None:
 
 def test_small_fleets_fly_side_by_side_a_big_one_waits(prefix) -> None:
     assert fleet_lock.acquire(1)
-    out, _ = _child(_other_worker(), 2).communicate(timeout=60)  # 1 + 2 <= 3
+    out, _ = _child(_other_worker(), 3).communicate(timeout=60)  # 1 + 3 <= 4
     assert out.strip() == "got True"
-    child = _child(_other_worker(), 3)  # 1 + 3 > 3: waits, holding none of the slots
+    child = _child(_other_worker(), 4)  # 1 + 4 > 4: waits, holding none of the slots
     try:
         with pytest.raises(subprocess.TimeoutExpired):
             child.communicate(timeout=1.0)
-        assert not _slot_busy(f"{prefix}.2")
+        # so the three others are still there for a three-vehicle flight
+        out, _ = _child(_other_worker(), 3).communicate(timeout=60)
+        assert out.strip() == "got True"
+        assert child.poll() is None
     finally:
         fleet_lock.release()
     out, _ = child.communicate(timeout=60)
@@ -95,7 +99,7 @@ def test_small_fleets_fly_side_by_side_a_big_one_waits(prefix) -> None:
 
 
 def test_the_budget_is_set_in_vehicles(prefix, monkeypatch) -> None:
-    monkeypatch.setenv(ENV_SLOTS, "6")
+    monkeypatch.setenv(ENV_SLOTS, "6")  # two three-vehicle flights at once
     assert fleet_lock.acquire(3)
     out, _ = _child(_other_worker(), 3).communicate(timeout=60)
     assert out.strip() == "got True"
