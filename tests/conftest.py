@@ -34,13 +34,30 @@ if os.environ.get("PYTHONDONTWRITEBYTECODE") and not os.environ.get("PYTHONPYCAC
 
 
 def pytest_configure(config) -> None:
-    """An xdist worker flies its mock fleets under the run's shared fleet lock."""
+    """The xdist workers fly their mock fleets under the run's shared fleet lock: its slots
+    live in a directory the controller makes (its workers inherit the variable) and removes
+    at the end."""
     from sitl_mock.fleet_lock import ENV_LOCK
 
     workerinput = getattr(config, "workerinput", None)
-    if workerinput is not None and not os.environ.get(ENV_LOCK):
+    if workerinput is None:
+        if config.getoption("numprocesses", None) and not os.environ.get(ENV_LOCK):
+            config._stlfleet_fleet_dir = tempfile.mkdtemp(prefix="stlfleet-fleets-")
+            os.environ[ENV_LOCK] = os.path.join(config._stlfleet_fleet_dir, "slot")
+    elif not os.environ.get(ENV_LOCK):  # a worker started without the controller's variable
         os.environ[ENV_LOCK] = os.path.join(
             tempfile.gettempdir(), f"stlfleet-fleets-{workerinput['testrunuid']}")
+
+
+def pytest_unconfigure(config) -> None:
+    directory = getattr(config, "_stlfleet_fleet_dir", None)
+    if directory is not None:
+        import shutil
+
+        from sitl_mock.fleet_lock import ENV_LOCK
+
+        os.environ.pop(ENV_LOCK, None)
+        shutil.rmtree(directory, ignore_errors=True)
 
 
 #: what a test module that flies real-time mock fleets says (itself or through the helpers
