@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import gc
+
 import pytest
 from ports import free_block
 from sitl_gcs import PX4_BANK
@@ -17,7 +19,13 @@ def base_port():
 
 @pytest.fixture
 def fleet_factory():
+    """Mock fleets started on free ports, stopped at the end. While one flies, the suite's
+    long-lived objects are frozen out of the collector's way (as ``Flight`` does in flight):
+    the test's setpoint stream runs on a thread of the pytest process, and late in the suite a
+    full collection of that heap can hold it past PX4's offboard-loss timeout (1.3 s simulated
+    = 0.33 s of wall time at x4); once, 27 min into a quiet run, the mock failsafed so."""
     fleets: list[MockFleet] = []
+    gc.freeze()
 
     def make(n: int = 1, autopilot: str = "px4", speedup: float = 4.0,
              ready_delay: float = 1.0, extra_args=(), faults=None, **kw) -> MockFleet:
@@ -29,6 +37,9 @@ def fleet_factory():
         fleets.append(fleet)
         return fleet.start()
 
-    yield make
-    for f in fleets:
-        f.stop()
+    try:
+        yield make
+    finally:
+        for f in fleets:
+            f.stop()
+        gc.unfreeze()
