@@ -4,13 +4,15 @@ A launcher, not a builder: it is given a built PX4 SITL tree (``--px4 DIR``, wit
 ``build/px4_sitl_default/bin/px4``) and/or a built ``arducopter`` binary (``--ardupilot BIN``),
 starts one autopilot instance per vehicle of the mission on free loopback ports with its home at
 the vehicle's first sample (PX4: SIH ``sihsim_quadx``, each instance in its own fresh working
-directory; ArduPilot: its own ``--home`` and a distinct ``MAV_SYSID``), and runs, per flavour,
+directory, with the barometer as its height reference unless ``--px4-stock``:
+:mod:`conformance_px4`; ArduPilot: its own ``--home`` and a distinct ``MAV_SYSID``), and runs,
+per flavour,
 through the ``executor`` command line exactly as a user would:
 
 * ``--flights K`` normal flights of the plan (``executor fly``, monitor on);
 * one Ctrl-C (SIGINT to the executor's process group) 4 s into the mission;
 * one disturbance that forces a replan (ArduPilot: ``SIM_SHOVE_X``/``SIM_SHOVE_TIME``;
-  PX4: ``MPC_XY_VEL_MAX`` lowered for 3 s, restored after);
+  PX4: SIH's drag ``SIH_KDV`` stepped up for 3 s, restored after: :mod:`conformance_px4`);
 * a fence read-back: the fence each vehicle holds after ``executor fly --dry-run``, downloaded
   with the mission protocol independently of stlfleet's own client and compared with the
   workspace;
@@ -58,10 +60,19 @@ from typing import Any
 os.environ.setdefault("MAVLINK20", "1")
 
 import yaml  # noqa: E402
+from conformance_px4 import (  # noqa: E402
+    Disturbance,
+    deviation_after,
+    parse_params,
+    px4_config,
+    px4_param_env,
+    read_log,
+    replans_of,
+)
+from conformance_table import _f, summary, table  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 from rich.console import Console  # noqa: E402
-from rich.table import Table  # noqa: E402
-from vehicle_clock import arrival_heading, heading_by_vehicle_clock  # noqa: E402
+from vehicle_clock import heading_by_vehicle_clock  # noqa: E402
 
 from planning.mission import Mission, load_mission  # noqa: E402
 from vehicles.frames import enu_to_geodetic  # noqa: E402
@@ -176,8 +187,10 @@ class Fleet:
     """Start, stop and restart one flavour's instances."""
 
     def __init__(self, flavour: str, mission: Mission, out: Path, px4_dir: Path | None,
-                 ardupilot_bin: Path | None, ardupilot_defaults: list[Path]) -> None:
+                 ardupilot_bin: Path | None, ardupilot_defaults: list[Path],
+                 px4_params: dict[str, float] | None = None) -> None:
         self.flavour, self.mission, self.out = flavour, mission, out
+        self.px4_params = dict(px4_params or {})
         self.px4_dir, self.ap_bin, self.ap_defaults = px4_dir, ardupilot_bin, ardupilot_defaults
         self.homes = vehicle_homes(mission)
         ports = px4_ports if flavour == "px4" else ardupilot_ports
@@ -207,7 +220,7 @@ class Fleet:
                 build = self.px4_dir / "build" / "px4_sitl_default"
                 env = {**os.environ, "PX4_SIM_MODEL": "sihsim_quadx",
                        "PX4_HOME_LAT": f"{lat:.8f}", "PX4_HOME_LON": f"{lon:.8f}",
-                       "PX4_HOME_ALT": f"{alt:.2f}"}
+                       "PX4_HOME_ALT": f"{alt:.2f}", **px4_param_env(self.px4_params)}
                 cmd = [str(build / "bin" / "px4"), "-i", str(inst.index), "-d",
                        str(build / "etc")]
             else:
@@ -431,6 +444,7 @@ class Run:
     note: str = ""
     slips: int = 0  # splices flown from the next tick, a few ticks after their time
     clock: dict[str, dict[str, Any]] = field(default_factory=dict)  # heading, vehicle clock
+    replans: list[Any] = field(default_factory=list)  # conformance_px4.ReplanRecord, from the log
 
     @property
     def all_safe(self) -> bool:
@@ -502,7 +516,10 @@ def fly(fleet: Fleet, plan: Path, log: Path, kind: str, *, extra: tuple[str, ...
             run.report = json.loads(a.stdout)
         except json.JSONDecodeError:
             run.note = (a.stderr.strip().splitlines() or ["analyze failed"])[-1]
-        run.clock = heading_by_vehicle_clock(log)
+        flight_log = read_log(log)
+        if flight_log is not None:
+            run.clock = heading_by_vehicle_clock(log, flight_log)
+            run.replans = replans_of(flight_log)
     run.ends = {inst.vehicle_id: end_state(inst) for inst in fleet.instances}
     if run.report is None and not run.note:
         tail = out.read_text().strip().splitlines()
@@ -546,24 +563,11 @@ def refused_off_home(run: Run, out: Path) -> bool:
     return run.report is None and out.exists() and "outside its home box" in out.read_text()
 
 
-def disturbance(fleet: Fleet) -> Callable[[float], None]:
-    """A push that forces a replan on the last vehicle, once, 6 s into the mission."""
+def disturbance(fleet: Fleet) -> Disturbance:
+    """The push that forces a replan on the last vehicle (:class:`conformance_px4.Disturbance`)."""
     inst = fleet.instances[-1]
-    state = {"done": False, "restore_at": None, "before": None}
-
-    def hook(mt: float) -> None:
-        if not state["done"] and mt >= 6.0:
-            state["done"] = True
-            if fleet.flavour == "ardupilot":
-                set_param(inst, "SIM_SHOVE_TIME", 600)  # ms
-                set_param(inst, "SIM_SHOVE_X", 10.0)  # m/s², body... SITL: NED x
-            else:
-                state["before"] = set_param(inst, "MPC_XY_VEL_MAX", 0.3)
-                state["restore_at"] = mt + 3.0
-        if state["restore_at"] is not None and mt >= state["restore_at"]:
-            set_param(inst, "MPC_XY_VEL_MAX", state["before"] or 12.0)
-            state["restore_at"] = None
-    return hook
+    return Disturbance(inst.vehicle_id, fleet.flavour,
+                       lambda name, value: set_param(inst, name, value))
 
 
 def fence_check(fleet: Fleet, plan: Path, log: Path) -> Run:
@@ -612,66 +616,6 @@ def gate_check(fleet: Fleet, plan: Path, log: Path) -> Run:
     return run
 
 
-# ---- the table ------------------------------------------------------------------------------
-
-def _f(v: Any, fmt: str = "{:+.3f}") -> str:
-    return "–" if v is None else fmt.format(v)
-
-
-def table(flavour: str, runs: list[Run]) -> Table:
-    t = Table(title=f"{flavour}: the built-in plan on real SITL", show_lines=False)
-    for col in ("run", "verdict", "ρ", "failing", "track med/max m", "lag s", "heading med/max °",
-                "by vehicle clock °", "replans", "exit", "end states", "s"):
-        t.add_column(col)
-    for r in runs:
-        rep = r.report or {}
-        vehicles = rep.get("vehicles", {})
-        track = "/".join(_f(max((v.get(k) or 0) for v in vehicles.values()), "{:.2f}")
-                         for k in ("tracking_median", "tracking_max")) if vehicles else "–"
-        lags = [v["lag_best_fit"] for v in vehicles.values() if v.get("lag_best_fit") is not None]
-        lag = f"{min(lags):+.2f}…{max(lags):+.2f}" if lags else "–"
-        head = "/".join(_f(max((arrival_heading(v, k) or 0) for v in vehicles.values()), "{:.0f}")
-                        for k in ("heading_median_deg", "heading_max_deg")) if vehicles else "–"
-        clock = "/".join(_f(max(v[k] for v in r.clock.values()), "{:.0f}") for k in
-                         ("heading_median_deg", "heading_max_deg")) if r.clock else "–"
-        failing = ", ".join(n for n, s in rep.get("specs", {}).items()
-                            if s.get("flown") is not None and s["flown"] <= 0) or "–"
-        reps = rep.get("replans", [])
-        late = sum(1 for x in reps if "late" in str(x.get("result", "")))
-        results = sorted({str(x.get("result", "?")).split(" ")[0] for x in reps})
-        slipped = f", {r.slips} slipped" if r.slips else ""
-        replans = f"{len(reps)} ({','.join(results)}; {late} late{slipped})" if reps else "0"
-        ends = " ".join(f"{vid}:{e.short()}" for vid, e in r.ends.items())
-        t.add_row(r.kind, rep.get("verdict", r.note[:40] or "–"), _f(rep.get("robustness")),
-                  failing, track, lag, head, clock, replans, str(r.code), ends,
-                  f"{r.seconds:.0f}")
-    return t
-
-
-def summary(flavour: str, runs: list[Run]) -> dict[str, Any]:
-    normal = [r for r in runs if r.kind.startswith("flight")]
-    sat = sum(1 for r in normal if (r.report or {}).get("verdict") == "SATISFIED")
-    heads = [v for r in normal for v in (r.report or {}).get("vehicles", {}).values()]
-    med = [x for h in heads if (x := arrival_heading(h, "heading_median_deg")) is not None]
-    mx = [x for h in heads if (x := arrival_heading(h, "heading_max_deg")) is not None]
-    clock = [v for r in normal for v in r.clock.values()]
-    return {"flavour": flavour, "satisfied": sat, "flights": len(normal),
-            "heading_median_deg_max": max(med) if med else None,
-            "heading_max_deg_max": max(mx) if mx else None,
-            "clock_heading_median_deg_max": max((c["heading_median_deg"] for c in clock),
-                                                default=None),
-            "clock_heading_max_deg_max": max((c["heading_max_deg"] for c in clock), default=None),
-            "all_end_states_safe": all(r.all_safe for r in runs if r.kind != "gate"),
-            "runs": [{"kind": r.kind, "exit": r.code, "seconds": r.seconds, "note": r.note,
-                      "verdict": (r.report or {}).get("verdict"),
-                      "robustness": (r.report or {}).get("robustness"),
-                      "replans": len((r.report or {}).get("replans", [])),
-                      "late": sum(1 for x in (r.report or {}).get("replans", [])
-                                  if "late" in str(x.get("result", ""))),
-                      "slipped": r.slips,
-                      "ends": {k: e.short() for k, e in r.ends.items()}} for r in runs]}
-
-
 # ---- main -----------------------------------------------------------------------------------
 
 def flavour_mission(base: Path, flavour: str, fleet_urls: dict[str, tuple[str, int]],
@@ -699,8 +643,10 @@ def run_flavour(flavour: str, args: argparse.Namespace, out: Path) -> dict[str, 
     if flavour == "ardupilot" and not defaults:
         tree = Path(args.ardupilot).resolve().parents[3]
         defaults = [tree / "Tools" / "autotest" / "default_params" / "copter.parm"]
+    px4_params = px4_config(getattr(args, "px4_stock", False),
+                            parse_params(getattr(args, "px4_param", None)))
     fleet = Fleet(flavour, base, out, Path(args.px4) if args.px4 else None,
-                  Path(args.ardupilot) if args.ardupilot else None, defaults)
+                  Path(args.ardupilot) if args.ardupilot else None, defaults, px4_params)
     mission_file = flavour_mission(Path(args.mission), flavour,
                                    {i.vehicle_id: (i.url, i.sysid) for i in fleet.instances},
                                    out)
@@ -710,7 +656,9 @@ def run_flavour(flavour: str, args: argparse.Namespace, out: Path) -> dict[str, 
     if p.returncode != 0:
         raise SystemExit(f"conformance: planning failed: {p.stderr.strip() or p.stdout}")
     runs: list[Run] = []
-    console.print(f"[bold]{flavour}[/]: starting {len(fleet.instances)} instances")
+    config = (", ".join(f"{k} {v:g}" for k, v in px4_params.items()) or "stock parameters"
+              if flavour == "px4" else "copter defaults")
+    console.print(f"[bold]{flavour}[/]: starting {len(fleet.instances)} instances ({config})")
     try:
         fleet.start()
         for k in range(args.flights):
@@ -728,8 +676,16 @@ def run_flavour(flavour: str, args: argparse.Namespace, out: Path) -> dict[str, 
             if needs_restart(fleet, r):
                 fleet.restart()
         if "disturbance" not in args.skip:
-            r = fly(fleet, plan, out / f"{flavour}-disturbance.mcap", "disturbance",
-                    during=disturbance(fleet))
+            push = disturbance(fleet)
+            log = out / f"{flavour}-disturbance.mcap"
+            try:
+                r = fly(fleet, plan, log, "disturbance", during=push)
+            finally:
+                push.restore()
+            dev = None if push.applied_at is None else deviation_after(read_log(log),
+                                                                       push.vehicle_id,
+                                                                       push.applied_at)
+            r.note = push.describe() + ("" if dev is None else f"; deviation ≤ {dev:.2f} m")
             runs.append(r)
             fleet.restart()  # the push leaves parameters and positions changed
         if "fence" not in args.skip:
@@ -744,6 +700,7 @@ def run_flavour(flavour: str, args: argparse.Namespace, out: Path) -> dict[str, 
             console.print(f"  {r.kind}: {r.note}")
     s = summary(flavour, runs)
     s["instance_starts"] = fleet.starts
+    s["px4_params"] = px4_params if flavour == "px4" else {}
     return s
 
 
@@ -751,6 +708,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="conformance", description=__doc__.splitlines()[0])
     ap.add_argument("--px4", metavar="DIR", help="built PX4 SITL tree (build/px4_sitl_default)")
     ap.add_argument("--ardupilot", metavar="BIN", help="built arducopter binary")
+    ap.add_argument("--px4-param", action="append", metavar="NAME=VALUE",
+                    help="a PX4 parameter every instance starts with (repeatable)")
+    ap.add_argument("--px4-stock", action="store_true",
+                    help="no bench configuration of PX4 (its GPS height reference)")
     ap.add_argument("--ardupilot-defaults", action="append", metavar="FILE",
                     help="defaults file(s) (default: the tree's copter.parm)")
     ap.add_argument("--mission", default=str(REPO / "scenarios" / "wind_turbine.yaml"))
@@ -769,6 +730,10 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("give --px4 DIR and/or --ardupilot BIN")
     if args.px4 and not (Path(args.px4) / "build/px4_sitl_default/bin/px4").exists():
         ap.error(f"--px4: {args.px4}/build/px4_sitl_default/bin/px4 does not exist")
+    try:
+        parse_params(args.px4_param)
+    except ValueError as e:
+        ap.error(str(e))
     if args.ardupilot and not Path(args.ardupilot).is_file():
         ap.error(f"--ardupilot: {args.ardupilot} is not a file")
     if not args.allow_network and not loopback_only():
