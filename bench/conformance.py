@@ -488,6 +488,8 @@ def fly(fleet: Fleet, plan: Path, log: Path, kind: str, *, extra: tuple[str, ...
             chunk = read_some()
             if chunk:
                 sink.write(chunk)
+                if during is not None and hasattr(during, "output"):
+                    during.output(" ".join((buf[-200:] + chunk).split()))  # wrapped lines
                 buf = (buf + chunk)[-4096:]
                 if started is None and MISSION_START in buf:
                     started = time.monotonic()

@@ -2,24 +2,36 @@
 read back from a flight log.
 
 **Height reference.** Stock PX4 main takes GPS as its height reference (``EKF2_HGT_REF`` 1,
-barometer and rangefinder fused beside it with estimated biases). SIH's simulated GPS altitude
-is white noise of σ 0.5 m at 8 Hz (``SensorGpsSim``: ``gpos.alt + generate_wgn() * 0.5``), its
-barometer 1 Pa RMS (≈ 0.08 m) without drift (``SensorBaroSim``, ``SIM_BARO_OFF_P`` 0), both
-on SIH's ground truth. Against SIH's downward rangefinder (the true height,
-``Sih::send_dist_snsr``) the GPS-referenced estimate erred −0.94…+0.79 m within single
-flights, and vehicles planned at 0.8–1 m sat on their ground while their estimates read 0.72–0.77 m
-(:mod:`executor.analysis.estimator`, ground contacts). A PX4 user flying a few metres off the
-ground takes the barometer as the height reference (``EKF2_HGT_REF`` 0: the default of PX4
-v1.13 and earlier, ``EKF2_HGT_MODE`` 0); the bench's instances are given it
-(:data:`PX4_CONFIG`, through PX4's own ``PX4_PARAM_<NAME>`` start-up variables, set before
-EKF2 starts since the parameter needs a reboot). ``--px4-stock`` flies without.
+barometer and rangefinder fused beside it with estimated biases), recalibrates the barometer
+to the GNSS altitude once after boot (``SENS_BAR_AUTOCAL`` 1,
+``VehicleAirData::BaroGNSSAltitudeOffset``), and sets its origin altitude (GPS_GLOBAL_ORIGIN,
+through which stlfleet maps the estimate into the mission frame) from its first height. SIH's
+simulated GPS altitude is white noise of σ 0.5 m at 8 Hz (``SensorGpsSim``: ``gpos.alt +
+generate_wgn() * 0.5``), its barometer 1 Pa RMS (≈ 0.08 m) without drift (``SensorBaroSim``,
+ISA at 1013.25 hPa, PX4's ``SENS_BARO_QNH``), both on SIH's ground truth. Against SIH's
+downward rangefinder (the true height, ``Sih::send_dist_snsr``) the stock estimate erred
+−0.94…+0.79 m within single flights, and vehicles planned at 0.8–1 m sat on their ground
+while their estimates read 0.72–0.77 m (:mod:`executor.analysis.estimator`, ground
+contacts). With the barometer as the reference but still recalibrated to GNSS, every vehicle
+stood 0.2–0.7 m below z = 0 on its own ground (the recalibration moved its baro height by
+up to 0.9 m on the ground, after the origin was set). A PX4 user flying a few metres off the
+ground, relative to the takeoff point, takes the barometer as the height reference without
+GNSS recalibration (``EKF2_HGT_REF`` 0, the default of PX4 v1.13 and earlier;
+``SENS_BAR_AUTOCAL`` 0); the bench's instances are given that (:data:`PX4_CONFIG`, through
+PX4's own ``PX4_PARAM_<NAME>`` start-up variables, set before EKF2 starts since
+``EKF2_HGT_REF`` needs a reboot). ``--px4-stock`` flies without.
 
 **Disturbance.** PX4 SIH has no wind and no push. Its drag is ``F = −SIH_KDV · v``
 (``Sih::generate_force_and_torques``, re-read on every parameter update): the bench steps
-``SIH_KDV`` from 1 to :data:`KDV_STEP` for :data:`KDV_SECONDS` on the last vehicle, 6 s into
-the mission (it then moves at about 1 m/s), and restores it. At 1 m/s that is 9 N more drag
-on the 1 kg airframe; PX4's velocity loop (``MPC_XY_VEL_P_ACC`` 1.8, integral 0.4) lets it fall
-behind by more than η = 1 m within about 1.6 s. A lowered ``MPC_XY_VEL_MAX`` does not: the
+``SIH_KDV`` from 1 to :data:`KDV_STEP` on the last vehicle 6 s into the mission (it then
+moves at about 1 m/s) and restores it as soon as the executor reports that vehicle's first
+replan, or after :data:`KDV_SECONDS` (a gust that lasts until the vehicle is off its plan; the
+replan is then flown in still air). At 1 m/s that is 14 N more drag on the 1 kg airframe;
+PX4's velocity loop (``MPC_XY_VEL_P_ACC`` 1.8, integral 0.4) lets it fall behind by more than
+η = 1 m within about 1.4 s. Held for the whole 3 s at 10 N/(m/s) (measured), the vehicle stayed
+about 1.1 m off every replan made inside the gust, and its PX4 velocity integral, wound up
+against the drag, carried it past the rejoin afterwards. A lowered ``MPC_XY_VEL_MAX`` does not
+push it off at all: the
 acceleration feed-forward stlfleet sends is added after the velocity limit
 (``PositionControl::_velocityControl``), and the vehicle fell only 0.67 m behind.
 ArduPilot: ``SIM_SHOVE_X`` / ``SIM_SHOVE_TIME`` (a 10 m/s² push for 0.6 s).
@@ -36,9 +48,9 @@ from typing import Any
 import numpy as np
 
 #: the PX4 parameters every bench instance starts with (module docstring)
-PX4_CONFIG: dict[str, float] = {"EKF2_HGT_REF": 0}
-KDV_STEP = 10.0  # N/(m/s): SIH drag during the disturbance (stock SIH_KDV 1.0)
-KDV_SECONDS = 3.0  # s of mission time
+PX4_CONFIG: dict[str, float] = {"EKF2_HGT_REF": 0, "SENS_BAR_AUTOCAL": 0}
+KDV_STEP = 15.0  # N/(m/s): SIH drag during the disturbance (stock SIH_KDV 1.0)
+KDV_SECONDS = 3.0  # s of mission time at most
 DISTURB_AT = 6.0  # s of mission time
 
 
@@ -86,8 +98,11 @@ class Disturbance:
     applied_at: float | None = None
     restored_at: float | None = None
     before: float | None = None
+    last_t: float = math.nan  # the latest mission time seen
+    released_by: str = ""  # what ended the step: "replan" | "time" | "" (the flight)
 
     def __call__(self, mt: float) -> None:
+        self.last_t = mt
         if self.applied_at is None and mt >= self.at:
             self.applied_at = mt
             if self.flavour == "ardupilot":
@@ -98,7 +113,16 @@ class Disturbance:
                 self.before = self.set_param("SIH_KDV", self.kdv)
         if (self.applied_at is not None and self.restored_at is None
                 and mt >= self.applied_at + self.seconds):
+            self.released_by = "time"
             self.restore(mt)
+
+    def output(self, text: str) -> None:
+        """The executor's output since the last call: its first replan of the disturbed
+        vehicle (``<id>: replan (...``) ends the step."""
+        if (self.applied_at is not None and self.restored_at is None
+                and f"{self.vehicle_id}: replan (" in text):
+            self.released_by = "replan"
+            self.restore(self.last_t)
 
     def restore(self, mt: float | None = None) -> None:
         if self.applied_at is None or self.restored_at is not None:
@@ -119,7 +143,8 @@ class Disturbance:
         if self.flavour == "ardupilot":
             return (f"{self.vehicle_id}: SIM_SHOVE_X 10 m/s² for 0.6 s at t = "
                     f"{self.applied_at:.1f} s")
-        end = (f"restored at t = {self.restored_at:.1f} s"
+        why = {"replan": " at its replan", "time": " after its time"}.get(self.released_by, "")
+        end = (f"restored at t = {self.restored_at:.1f} s{why}"
                if self.restored_at is not None and math.isfinite(self.restored_at)
                else "restored after the flight")
         return (f"{self.vehicle_id}: SIH_KDV {self.before if self.before is not None else '?'}"

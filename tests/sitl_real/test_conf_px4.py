@@ -29,9 +29,10 @@ def test_params_parse_and_become_px4_start_up_variables():
     for bad in ("EKF2_HGT_REF", "=1", "EKF2_HGT_REF=baro"):
         with pytest.raises(ValueError, match="NAME=VALUE"):
             P.parse_params([bad])
-    assert P.px4_config(False, {}) == {"EKF2_HGT_REF": 0}
+    assert P.px4_config(False, {}) == {"EKF2_HGT_REF": 0, "SENS_BAR_AUTOCAL": 0}
     assert P.px4_config(True, {}) == {}
-    assert P.px4_config(False, {"EKF2_HGT_REF": 2.0}) == {"EKF2_HGT_REF": 2.0}
+    assert P.px4_config(False, {"EKF2_HGT_REF": 2.0}) == {"EKF2_HGT_REF": 2.0,
+                                                         "SENS_BAR_AUTOCAL": 0}
     # an INT32 parameter is written as an integer, a float as itself
     assert P.px4_param_env({"EKF2_HGT_REF": 0.0, "MPC_XY_P": 0.95}) == {
         "PX4_PARAM_EKF2_HGT_REF": "0", "PX4_PARAM_MPC_XY_P": "0.95"}
@@ -63,7 +64,8 @@ def test_px4_instances_start_with_the_bench_configuration(tmp_path, monkeypatch)
                              if "=" in line))
     finally:
         fleet.stop()
-    assert all(e["PX4_PARAM_EKF2_HGT_REF"] == "0" and e["PX4_SIM_MODEL"] == "sihsim_quadx"
+    assert all(e["PX4_PARAM_EKF2_HGT_REF"] == "0" and e["PX4_PARAM_SENS_BAR_AUTOCAL"] == "0"
+               and e["PX4_SIM_MODEL"] == "sihsim_quadx"
                for e in envs)
     assert len({e["PX4_HOME_LAT"] + e["PX4_HOME_LON"] for e in envs}) == 3
 
@@ -82,8 +84,27 @@ def test_px4_disturbance_steps_sih_drag_and_restores_it():
     start, end = d.window()
     assert start == pytest.approx(P.DISTURB_AT, abs=0.06)
     assert end - start == pytest.approx(P.KDV_SECONDS, abs=0.06)
-    assert "SIH_KDV 1.0 → 10" in d.describe()
+    assert "SIH_KDV 1.0 → 15 at t = 6.0 s" in d.describe() and "after its time" in d.describe()
     d.restore()  # once restored, never again
+    assert len(calls) == 2
+
+
+def test_px4_disturbance_ends_at_the_first_replan_of_its_vehicle():
+    """The drag step lasts until the executor reports the disturbed vehicle's replan (the
+    replan is flown in still air), a line wrapped in the output included."""
+    calls: list[tuple[str, float]] = []
+    d = P.Disturbance("uav3", "px4", lambda n, v: calls.append((n, v)) or 1.0)
+    d.output("[ 1.0] uav3: replan (deviation 1.2 m > η = 1.00 m)")  # before the step: nothing
+    d(6.0)
+    d(6.5)
+    d.output("[ 12.1] uav2: replan (deviation 1.04 m > η = 1.00 m): rejoined")
+    assert calls == [("SIH_KDV", P.KDV_STEP)]
+    d(7.3)
+    d.output("[ 13.4] uav3: replan (deviation 1.09 m > η = 1.00 m): rejoined")
+    assert calls == [("SIH_KDV", P.KDV_STEP), ("SIH_KDV", 1.0)]
+    assert d.window() == (6.0, 7.3) and "at its replan" in d.describe()
+    d(9.5)
+    d.restore()
     assert len(calls) == 2
 
 
