@@ -14,10 +14,16 @@ downward rangefinder (the true height, ``Sih::send_dist_snsr``) the stock estima
 while their estimates read 0.72–0.77 m (:mod:`executor.analysis.estimator`, ground
 contacts). With the barometer as the reference but still recalibrated to GNSS, every vehicle
 stood 0.2–0.7 m below z = 0 on its own ground (the recalibration moved its baro height by
-up to 0.9 m on the ground, after the origin was set). A PX4 user flying a few metres off the
-ground, relative to the takeoff point, takes the barometer as the height reference without
-GNSS recalibration (``EKF2_HGT_REF`` 0, the default of PX4 v1.13 and earlier;
-``SENS_BAR_AUTOCAL`` 0); the bench's instances are given that (:data:`PX4_CONFIG`, through
+up to 0.9 m on the ground, after the origin was set); without the recalibration, the
+GNSS height still fused beside it (with an estimated bias, against a barometer PX4 assumes
+3.5 m noisy, ``EKF2_BARO_NOISE``) drew the estimate 0.8 m off the barometer, a vehicle sat
+on its ground at a plan height of 1 m. A PX4 user flying a few metres off the ground,
+relative to the takeoff point, flies on the barometer alone: the barometer as the height
+reference without GNSS recalibration and without GNSS altitude fusion (``EKF2_HGT_REF`` 0,
+the default of PX4 v1.13 and earlier; ``SENS_BAR_AUTOCAL`` 0; ``EKF2_GPS_CTRL`` 5 =
+lon/lat and 3-D velocity, PX4's "GPS altitude is still used to initialise the bias of the
+other height sensors" only), the rangefinder aiding as stock (``EKF2_RNG_CTRL`` 1,
+conditional). The bench's instances are given that (:data:`PX4_CONFIG`, through
 PX4's own ``PX4_PARAM_<NAME>`` start-up variables, set before EKF2 starts since
 ``EKF2_HGT_REF`` needs a reboot). ``--px4-stock`` flies without.
 
@@ -48,7 +54,8 @@ from typing import Any
 import numpy as np
 
 #: the PX4 parameters every bench instance starts with (module docstring)
-PX4_CONFIG: dict[str, float] = {"EKF2_HGT_REF": 0, "SENS_BAR_AUTOCAL": 0}
+PX4_CONFIG: dict[str, float] = {"EKF2_HGT_REF": 0, "SENS_BAR_AUTOCAL": 0,
+                                 "EKF2_GPS_CTRL": 5}
 KDV_STEP = 15.0  # N/(m/s): SIH drag during the disturbance (stock SIH_KDV 1.0)
 KDV_SECONDS = 3.0  # s of mission time at most
 DISTURB_AT = 6.0  # s of mission time

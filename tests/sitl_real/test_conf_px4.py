@@ -29,10 +29,10 @@ def test_params_parse_and_become_px4_start_up_variables():
     for bad in ("EKF2_HGT_REF", "=1", "EKF2_HGT_REF=baro"):
         with pytest.raises(ValueError, match="NAME=VALUE"):
             P.parse_params([bad])
-    assert P.px4_config(False, {}) == {"EKF2_HGT_REF": 0, "SENS_BAR_AUTOCAL": 0}
+    assert P.px4_config(False, {}) == {"EKF2_HGT_REF": 0, "SENS_BAR_AUTOCAL": 0,
+                                       "EKF2_GPS_CTRL": 5}
     assert P.px4_config(True, {}) == {}
-    assert P.px4_config(False, {"EKF2_HGT_REF": 2.0}) == {"EKF2_HGT_REF": 2.0,
-                                                         "SENS_BAR_AUTOCAL": 0}
+    assert P.px4_config(False, {"EKF2_GPS_CTRL": 7.0})["EKF2_GPS_CTRL"] == 7.0
     # an INT32 parameter is written as an integer, a float as itself
     assert P.px4_param_env({"EKF2_HGT_REF": 0.0, "MPC_XY_P": 0.95}) == {
         "PX4_PARAM_EKF2_HGT_REF": "0", "PX4_PARAM_MPC_XY_P": "0.95"}
@@ -65,6 +65,7 @@ def test_px4_instances_start_with_the_bench_configuration(tmp_path, monkeypatch)
     finally:
         fleet.stop()
     assert all(e["PX4_PARAM_EKF2_HGT_REF"] == "0" and e["PX4_PARAM_SENS_BAR_AUTOCAL"] == "0"
+               and e["PX4_PARAM_EKF2_GPS_CTRL"] == "5"
                and e["PX4_SIM_MODEL"] == "sihsim_quadx"
                for e in envs)
     assert len({e["PX4_HOME_LAT"] + e["PX4_HOME_LON"] for e in envs}) == 3
