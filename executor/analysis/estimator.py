@@ -72,12 +72,16 @@ class GroundContact:
 @dataclass
 class HeightCheck:
     """One vehicle's height estimate against its rangefinder over the mission: e_z = z_est −
-    range (m), least and greatest, and how many readings."""
+    range (m), least, greatest and median, and how many readings. A median far from 0 with
+    a narrow spread is an offset of the estimate's vertical origin (PX4: an origin altitude
+    or a barometer calibration taken from a GNSS height); a wide spread is the estimate
+    wandering in flight."""
 
     vehicle_id: str
     error_min: float
     error_max: float
     samples: int
+    error_median: float = math.nan
 
 
 @dataclass
@@ -175,7 +179,8 @@ def heights_of(vid: str, vlog: Any, vh: VehicleHeading | None, t0: float,
     when, dist = when[m], rng[m, 2]
     z = np.interp(when, t, np.asarray(vlog.position, float)[:, 2])
     err = z - dist
-    check = HeightCheck(vid, float(err.min()), float(err.max()), int(m.sum()))
+    check = HeightCheck(vid, float(err.min()), float(err.max()), int(m.sum()),
+                        float(np.median(err)))
     ground = (dist <= GROUND_M) & (z > AIRBORNE_M)
     contacts = []
     edges = np.flatnonzero(np.diff(np.concatenate([[0], ground.astype(int), [0]])))
