@@ -621,12 +621,16 @@ def gate_check(fleet: Fleet, plan: Path, log: Path) -> Run:
 # ---- main -----------------------------------------------------------------------------------
 
 def flavour_mission(base: Path, flavour: str, fleet_urls: dict[str, tuple[str, int]],
-                    out: Path) -> Path:
-    """A copy of the mission for this flavour: autopilot, url and system id per vehicle."""
+                    out: Path, start_z: float | None = None) -> Path:
+    """A copy of the mission for this flavour: autopilot, url and system id per vehicle;
+    ``start_z``: every vehicle's first (and last) hover that high (m) instead
+    (``--px4-start-z``, :mod:`conformance_px4`)."""
     data = yaml.safe_load(base.read_text())
     for v in data["vehicles"]:
         url, sysid = fleet_urls[v["id"]]
         v["url"], v["sysid"], v["autopilot"] = url, sysid, flavour
+        if start_z is not None:
+            v["start"] = [v["start"][0], v["start"][1], float(start_z)]
         if flavour == "ardupilot":
             v["drag_feedforward"] = 0.3  # ArduCopter's GUIDED controller leaves little lag
             # GUIDED clamps the rate feed-forward *and* its own heading correction together at
@@ -651,7 +655,8 @@ def run_flavour(flavour: str, args: argparse.Namespace, out: Path) -> dict[str, 
                   Path(args.ardupilot) if args.ardupilot else None, defaults, px4_params)
     mission_file = flavour_mission(Path(args.mission), flavour,
                                    {i.vehicle_id: (i.url, i.sysid) for i in fleet.instances},
-                                   out)
+                                   out, getattr(args, "px4_start_z", None)
+                                   if flavour == "px4" else None)
     plan = out / f"plan-{flavour}.mcap"
     p = subprocess.run(executor("plan", str(mission_file), "-o", str(plan), "--quiet"),
                        cwd=REPO, capture_output=True, text=True)
@@ -714,6 +719,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="a PX4 parameter every instance starts with (repeatable)")
     ap.add_argument("--px4-stock", action="store_true",
                     help="no bench configuration of PX4 (its GPS height reference)")
+    ap.add_argument("--px4-start-z", type=float, metavar="M",
+                    help="PX4 vehicles start and end their mission hovering this high")
     ap.add_argument("--ardupilot-defaults", action="append", metavar="FILE",
                     help="defaults file(s) (default: the tree's copter.parm)")
     ap.add_argument("--mission", default=str(REPO / "scenarios" / "wind_turbine.yaml"))

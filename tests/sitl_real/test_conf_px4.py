@@ -173,3 +173,22 @@ def test_deviation_after_the_step_is_measured_against_the_setpoints():
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(pytest.main([__file__, "-q"]))
+
+
+def test_the_px4_mission_copy_can_hover_higher(tmp_path):
+    """``--px4-start-z``: every vehicle's first and last hover at that height (home boxes,
+    urls and the rest as the mission has them)."""
+    import yaml
+
+    base = conformance.REPO / "scenarios" / "wind_turbine.yaml"
+    urls = {"uav1": ("udpin://127.0.0.1:1", 1), "uav2": ("udpin://127.0.0.1:2", 2),
+            "uav3": ("udpin://127.0.0.1:3", 3)}
+    copy = yaml.safe_load(conformance.flavour_mission(base, "px4", urls, tmp_path, 1.5)
+                          .read_text())
+    shipped = yaml.safe_load(base.read_text())
+    for v, s in zip(copy["vehicles"], shipped["vehicles"], strict=True):
+        assert v["start"] == [s["start"][0], s["start"][1], 1.5] and v["home"] == s["home"]
+        assert v["url"] == urls[v["id"]][0] and v["autopilot"] == "px4"
+    load_mission(tmp_path / "mission-px4.yaml")  # still a valid mission
+    same = yaml.safe_load(conformance.flavour_mission(base, "px4", urls, tmp_path).read_text())
+    assert [v["start"] for v in same["vehicles"]] == [s["start"] for s in shipped["vehicles"]]
