@@ -4,10 +4,9 @@ A launcher, not a builder: it is given a built PX4 SITL tree (``--px4 DIR``, wit
 ``build/px4_sitl_default/bin/px4``) and/or a built ``arducopter`` binary (``--ardupilot BIN``),
 starts one autopilot instance per vehicle of the mission on free loopback ports with its home at
 the vehicle's first sample (PX4: SIH ``sihsim_quadx``, each instance in its own fresh working
-directory, with the barometer as its height reference unless ``--px4-stock``:
-:mod:`conformance_px4`; ArduPilot: its own ``--home`` and a distinct ``MAV_SYSID``), and runs,
-per flavour,
-through the ``executor`` command line exactly as a user would:
+directory; ``--px4-param`` and ``--px4-start-z``: :mod:`conformance_px4`; ArduPilot: its
+own ``--home`` and a distinct ``MAV_SYSID``), and runs, per flavour, through the ``executor``
+command line exactly as a user would:
 
 * ``--flights K`` normal flights of the plan (``executor fly``, monitor on);
 * one Ctrl-C (SIGINT to the executor's process group) 4 s into the mission;
@@ -64,7 +63,6 @@ from conformance_px4 import (  # noqa: E402
     Disturbance,
     deviation_after,
     parse_params,
-    px4_config,
     px4_param_env,
     read_log,
     replans_of,
@@ -649,8 +647,7 @@ def run_flavour(flavour: str, args: argparse.Namespace, out: Path) -> dict[str, 
     if flavour == "ardupilot" and not defaults:
         tree = Path(args.ardupilot).resolve().parents[3]
         defaults = [tree / "Tools" / "autotest" / "default_params" / "copter.parm"]
-    px4_params = px4_config(getattr(args, "px4_stock", False),
-                            parse_params(getattr(args, "px4_param", None)))
+    px4_params = parse_params(getattr(args, "px4_param", None))
     fleet = Fleet(flavour, base, out, Path(args.px4) if args.px4 else None,
                   Path(args.ardupilot) if args.ardupilot else None, defaults, px4_params)
     mission_file = flavour_mission(Path(args.mission), flavour,
@@ -663,7 +660,9 @@ def run_flavour(flavour: str, args: argparse.Namespace, out: Path) -> dict[str, 
     if p.returncode != 0:
         raise SystemExit(f"conformance: planning failed: {p.stderr.strip() or p.stdout}")
     runs: list[Run] = []
-    config = (", ".join(f"{k} {v:g}" for k, v in px4_params.items()) or "stock parameters"
+    z = getattr(args, "px4_start_z", None)
+    config = ((", ".join(f"{k} {v:g}" for k, v in px4_params.items()) or "stock parameters")
+              + ("" if z is None else f"; start and end hover at {z:g} m")
               if flavour == "px4" else "copter defaults")
     console.print(f"[bold]{flavour}[/]: starting {len(fleet.instances)} instances ({config})")
     try:
@@ -708,6 +707,7 @@ def run_flavour(flavour: str, args: argparse.Namespace, out: Path) -> dict[str, 
     s = summary(flavour, runs)
     s["instance_starts"] = fleet.starts
     s["px4_params"] = px4_params if flavour == "px4" else {}
+    s["px4_start_z"] = getattr(args, "px4_start_z", None) if flavour == "px4" else None
     return s
 
 
@@ -717,8 +717,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ardupilot", metavar="BIN", help="built arducopter binary")
     ap.add_argument("--px4-param", action="append", metavar="NAME=VALUE",
                     help="a PX4 parameter every instance starts with (repeatable)")
-    ap.add_argument("--px4-stock", action="store_true",
-                    help="no bench configuration of PX4 (its GPS height reference)")
     ap.add_argument("--px4-start-z", type=float, metavar="M",
                     help="PX4 vehicles start and end their mission hovering this high")
     ap.add_argument("--ardupilot-defaults", action="append", metavar="FILE",

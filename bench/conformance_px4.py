@@ -1,31 +1,30 @@
 """The conformance bench's PX4 SIH configuration, its mid-flight disturbance and the replans
 read back from a flight log.
 
-**Height reference.** Stock PX4 main takes GPS as its height reference (``EKF2_HGT_REF`` 1,
-barometer and rangefinder fused beside it with estimated biases), recalibrates the barometer
-to the GNSS altitude once after boot (``SENS_BAR_AUTOCAL`` 1,
-``VehicleAirData::BaroGNSSAltitudeOffset``), and sets its origin altitude (GPS_GLOBAL_ORIGIN,
-through which stlfleet maps the estimate into the mission frame) from its first height. SIH's
-simulated GPS altitude is white noise of σ 0.5 m at 8 Hz (``SensorGpsSim``: ``gpos.alt +
-generate_wgn() * 0.5``), its barometer 1 Pa RMS (≈ 0.08 m) without drift (``SensorBaroSim``,
-ISA at 1013.25 hPa, PX4's ``SENS_BARO_QNH``), both on SIH's ground truth. Against SIH's
-downward rangefinder (the true height, ``Sih::send_dist_snsr``) the stock estimate erred
-−0.94…+0.79 m within single flights, and vehicles planned at 0.8–1 m sat on their ground
-while their estimates read 0.72–0.77 m (:mod:`executor.analysis.estimator`, ground
-contacts). With the barometer as the reference but still recalibrated to GNSS, every vehicle
-stood 0.2–0.7 m below z = 0 on its own ground (the recalibration moved its baro height by
-up to 0.9 m on the ground, after the origin was set); without the recalibration, the
-GNSS height still fused beside it (with an estimated bias, against a barometer PX4 assumes
-3.5 m noisy, ``EKF2_BARO_NOISE``) drew the estimate 0.8 m off the barometer, a vehicle sat
-on its ground at a plan height of 1 m. A PX4 user flying a few metres off the ground,
-relative to the takeoff point, flies on the barometer alone: the barometer as the height
-reference without GNSS recalibration and without GNSS altitude fusion (``EKF2_HGT_REF`` 0,
-the default of PX4 v1.13 and earlier; ``SENS_BAR_AUTOCAL`` 0; ``EKF2_GPS_CTRL`` 5 =
-lon/lat and 3-D velocity, PX4's "GPS altitude is still used to initialise the bias of the
-other height sensors" only), the rangefinder aiding as stock (``EKF2_RNG_CTRL`` 1,
-conditional). The bench's instances are given that (:data:`PX4_CONFIG`, through
-PX4's own ``PX4_PARAM_<NAME>`` start-up variables, set before EKF2 starts since
-``EKF2_HGT_REF`` needs a reboot). ``--px4-stock`` flies without.
+**Height estimate.** Stock PX4 main takes GPS as its height reference (``EKF2_HGT_REF`` 1,
+barometer and rangefinder fused beside it with estimated biases). SIH's simulated GPS altitude
+is white noise of σ 0.5 m at 8 Hz (``SensorGpsSim``), its barometer 1 Pa RMS (≈ 0.08 m)
+without drift (``SensorBaroSim``), both on SIH's ground truth; its downward rangefinder reads
+the true height (``Sih::send_dist_snsr``). Measured against that rangefinder
+(:mod:`executor.analysis.estimator`: e_z = z_est − range), over 2–10 flights each:
+
+* stock: e_z −0.94…+0.79 m; 3 ground contacts in 10 flights, two at the first samples' 1 m
+  hover, one mid-mission (the estimate read 0.72–0.77 m while the vehicle sat on the ground);
+* ``EKF2_HGT_REF`` 0 (barometer): each vehicle stood 0.2–0.7 m below z = 0 on its own ground
+  — ``SENS_BAR_AUTOCAL`` 1 recalibrates the barometer to the GNSS altitude after the origin
+  altitude was set, moving its height by up to 0.9 m;
+* and ``SENS_BAR_AUTOCAL`` 0: e_z up to +1.09 m, a contact in 1 of 2 flights;
+* and ``EKF2_GPS_CTRL`` 5 (no GNSS altitude at all): e_z up to +1.18 m, contacts in 2 of 3
+  flights; the estimate rose about 1 m above an exact barometer within a flight (PX4 weighs
+  the barometer as 3.5 m noisy, ``EKF2_BARO_NOISE``);
+* ``EKF2_HGT_REF`` 2 with ``EKF2_RNG_CTRL`` 2 (rangefinder): no arming ("height estimate
+  not stable": SIH's rangefinder reads 0 m on the ground, below ``EKF2_MIN_RNG``).
+
+No height configuration of PX4 takes the ±1 m error out on SIH, so the bench flies PX4 as it
+is (``--px4-param NAME=VALUE`` sets a parameter at start-up through PX4's own
+``PX4_PARAM_<NAME>`` variables, before EKF2 starts). What keeps a vehicle off its ground is
+the mission's clearance: ``--px4-start-z 1.5`` flies the mission's first and last hover at
+1.5 m instead of 1 m (home boxes as they are): no contact in 3 flights, e_z −0.99…+0.57 m.
 
 **Disturbance.** PX4 SIH has no wind and no push. Its drag is ``F = −SIH_KDV · v``
 (``Sih::generate_force_and_torques``, re-read on every parameter update): the bench steps
@@ -53,9 +52,6 @@ from typing import Any
 
 import numpy as np
 
-#: the PX4 parameters every bench instance starts with (module docstring)
-PX4_CONFIG: dict[str, float] = {"EKF2_HGT_REF": 0, "SENS_BAR_AUTOCAL": 0,
-                                 "EKF2_GPS_CTRL": 5}
 KDV_STEP = 15.0  # N/(m/s): SIH drag during the disturbance (stock SIH_KDV 1.0)
 KDV_SECONDS = 3.0  # s of mission time at most
 DISTURB_AT = 6.0  # s of mission time
@@ -74,12 +70,6 @@ def parse_params(items: list[str] | None) -> dict[str, float]:
         except ValueError:
             raise ValueError(f"--px4-param {item!r}: expected NAME=VALUE (a number)") from None
     return out
-
-
-def px4_config(stock: bool, extra: dict[str, float]) -> dict[str, float]:
-    """The parameters the bench's PX4 instances start with: :data:`PX4_CONFIG` unless
-    ``stock``, then ``extra`` over it."""
-    return {**({} if stock else PX4_CONFIG), **extra}
 
 
 def px4_param_env(params: dict[str, float]) -> dict[str, str]:

@@ -1,5 +1,5 @@
-"""The conformance bench's PX4 configuration, its disturbance and the replans it reads back
-(no real SITL needed): the instances start with the barometer as their height reference, the
+"""The conformance bench's PX4 start-up parameters, its disturbance and the replans it reads
+back (no real SITL needed): ``--px4-param`` reaches every instance before EKF2 starts, the
 PX4 disturbance is a SIH drag step that is always restored, and every replan of a log is shown
 with its method and its slack before the splice deadline."""
 
@@ -29,18 +29,14 @@ def test_params_parse_and_become_px4_start_up_variables():
     for bad in ("EKF2_HGT_REF", "=1", "EKF2_HGT_REF=baro"):
         with pytest.raises(ValueError, match="NAME=VALUE"):
             P.parse_params([bad])
-    assert P.px4_config(False, {}) == {"EKF2_HGT_REF": 0, "SENS_BAR_AUTOCAL": 0,
-                                       "EKF2_GPS_CTRL": 5}
-    assert P.px4_config(True, {}) == {}
-    assert P.px4_config(False, {"EKF2_GPS_CTRL": 7.0})["EKF2_GPS_CTRL"] == 7.0
     # an INT32 parameter is written as an integer, a float as itself
     assert P.px4_param_env({"EKF2_HGT_REF": 0.0, "MPC_XY_P": 0.95}) == {
         "PX4_PARAM_EKF2_HGT_REF": "0", "PX4_PARAM_MPC_XY_P": "0.95"}
 
 
 def test_px4_instances_start_with_the_bench_configuration(tmp_path, monkeypatch):
-    """Fleet.start gives every PX4 process the configuration as PX4_PARAM_ variables (rcS
-    sets them before EKF2 starts), beside SIH's model and home."""
+    """Fleet.start gives every PX4 process the ``--px4-param`` parameters as PX4_PARAM_
+    variables (rcS sets them before EKF2 starts), beside SIH's model and home."""
     build = tmp_path / "px4" / "build" / "px4_sitl_default"
     (build / "bin").mkdir(parents=True)
     (build / "etc").mkdir()
@@ -50,7 +46,7 @@ def test_px4_instances_start_with_the_bench_configuration(tmp_path, monkeypatch)
     monkeypatch.setattr(conformance, "wait_ready", lambda inst: None)
     mission = load_mission(conformance.REPO / "scenarios" / "wind_turbine.yaml")
     fleet = conformance.Fleet("px4", mission, tmp_path / "out", tmp_path / "px4", None, [],
-                              P.px4_config(False, {}))
+                              P.parse_params(["EKF2_HGT_REF=0", "SENS_BAR_AUTOCAL=0"]))
     fleet.start()
     try:
         envs = []
@@ -65,7 +61,6 @@ def test_px4_instances_start_with_the_bench_configuration(tmp_path, monkeypatch)
     finally:
         fleet.stop()
     assert all(e["PX4_PARAM_EKF2_HGT_REF"] == "0" and e["PX4_PARAM_SENS_BAR_AUTOCAL"] == "0"
-               and e["PX4_PARAM_EKF2_GPS_CTRL"] == "5"
                and e["PX4_SIM_MODEL"] == "sihsim_quadx"
                for e in envs)
     assert len({e["PX4_HOME_LAT"] + e["PX4_HOME_LON"] for e in envs}) == 3
