@@ -24,7 +24,15 @@ No height configuration of PX4 takes the ±1 m error out on SIH, so the bench fl
 is (``--px4-param NAME=VALUE`` sets a parameter at start-up through PX4's own
 ``PX4_PARAM_<NAME>`` variables, before EKF2 starts). What keeps a vehicle off its ground is
 the mission's clearance: ``--px4-start-z 1.5`` flies the mission's first and last hover at
-1.5 m instead of 1 m (home boxes as they are): no contact in 3 flights, e_z −0.99…+0.57 m.
+1.5 m instead of 1 m (home boxes as they are): one contact of 0.1 s in 13 flights (vs 3 in
+10 at 1 m), e_z −0.99…+0.90 m.
+
+**Home altitude.** For 120 s after takeoff PX4 corrects its home altitude whenever the
+barometer and the integrated GNSS velocity agree better with each other than with the GNSS
+altitude (``HomePosition::update``, ``kHomePositionCorrectionTimeWindow``), from one GNSS
+sample at a time: on SIH's white GNSS altitude noise it moved home 30–60 times a flight,
+over 2.5–3.7 m. ``GF_MAX_VER_DIST`` is a height above that home, so PX4's altitude fence
+moves with it (a vehicle at 3.4 m breached a 4.8 m ceiling and was landed by its failsafe).
 
 **Disturbance.** PX4 SIH has no wind and no push. Its drag is ``F = −SIH_KDV · v``
 (``Sih::generate_force_and_torques``, re-read on every parameter update): the bench steps
