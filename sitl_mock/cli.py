@@ -11,6 +11,7 @@ from pathlib import Path
 
 from sitl_mock.faults import FaultError, FaultSchedule, events_from_cli
 from sitl_mock.geo import MapProjection
+from sitl_mock.lockstep import LockstepError
 
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home (Zurich)
 DEFAULT_BASE_PORT = 14540
@@ -191,6 +192,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="silence of the pinned ground station before another may take over")
     p.add_argument("--battery-percent", type=nonneg_float, default=100.0)
     p.add_argument("--parent-pid", type=int, help="exit when this parent process dies")
+    p.add_argument("--lockstep", metavar="PATH",
+                   help="a fleet's lockstep file (sitl_mock.lockstep): the vehicle's clock "
+                        "never runs more than the lead ahead of the ground station's")
     p.add_argument("--duration", type=positive_float, help="exit after this much sim time")
     p.add_argument("-v", "--verbose", action="count", default=0)
     return p
@@ -282,8 +286,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             bad_estimate=a.bad_estimate, signing_key=key, state_file=state)
         runner = Runner(RunnerConfig(acfg, local_port, gcs_port or None, a.speedup,
                                      a.setpoint_log, a.parent_pid, a.duration, a.tcp,
-                                     a.pin_timeout))
-    except (ValueError, SigningError) as exc:
+                                     a.pin_timeout, a.lockstep))
+    except (ValueError, SigningError, LockstepError) as exc:
         print(f"{p.prog}: error: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:

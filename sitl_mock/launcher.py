@@ -95,6 +95,7 @@ class MockFleet:
         signing_key: str | os.PathLike | None = None,
         state_dir: str | os.PathLike | None = None,
         params: Mapping[str, float] | None = None,
+        lockstep: bool = False,
     ) -> None:
         if not specs:
             raise FleetConfigError("MockFleet needs at least one VehicleSpec")
@@ -119,6 +120,11 @@ class MockFleet:
         self._tmp_state: str | None = None
         self._validated = False
         self._slot = False  # holds a fleet_lock slot (parallel test workers)
+        #: with ``lockstep``: the fleet's lockstep file (sitl_mock.lockstep) from start() to
+        #: stop(); a ground station that joins it (FlightOptions.lockstep) and the vehicles
+        #: hold for each other instead of failing safe when one of them is descheduled
+        self.lockstep = lockstep
+        self.lockstep_path: Path | None = None
 
     # ------------------------------------------------------------------ addressing
     def gcs_port(self, spec: VehicleSpec) -> int:
@@ -186,6 +192,8 @@ class MockFleet:
         sp = self.setpoint_log(spec)
         if sp is not None:
             cmd += ["--setpoint-log", str(sp)]
+        if self.lockstep_path is not None:
+            cmd += ["--lockstep", str(self.lockstep_path)]
         return cmd + list(self.extra_args) + list(spec.extra_args)
 
     # ------------------------------------------------------------------ validation
@@ -258,6 +266,10 @@ class MockFleet:
             self.log_dir.mkdir(parents=True, exist_ok=True)
         self._slot = fleet_lock.acquire(len(self.specs))
         try:
+            if self.lockstep and self.lockstep_path is None:
+                from sitl_mock.lockstep import create_file
+
+                self.lockstep_path = create_file(self.speedup)
             for spec in self.specs:
                 stderr = None
                 if self.log_dir is not None:
@@ -344,6 +356,9 @@ class MockFleet:
         if self._tmp_state is not None:
             shutil.rmtree(self._tmp_state, ignore_errors=True)
             self._tmp_state = None
+        if self.lockstep_path is not None:
+            self.lockstep_path.unlink(missing_ok=True)
+            self.lockstep_path = None
         if self._slot:
             self._slot = False
             fleet_lock.release()

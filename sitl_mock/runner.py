@@ -33,6 +33,7 @@ from sitl_mock.autopilot import create_autopilot
 from sitl_mock.config import AutopilotConfig
 from sitl_mock.core import Autopilot
 from sitl_mock.faults import LinkConditions
+from sitl_mock.lockstep import VEHICLE, Lockstep
 from sitl_mock.transport import LOOPBACK, PeerGate, TcpLink, UdpLink
 
 log = logging.getLogger("sitl_mock.runner")
@@ -55,6 +56,7 @@ class RunnerConfig:
     duration: float | None = None  # simulated seconds, then exit (benchmarks)
     tcp_port: int | None = None  # serve MAVLink on TCP (ArduPilot SITL style) instead of UDP
     pin_timeout: float = 3.0  # s of silence before another ground station may take over
+    lockstep: str | None = None  # a fleet's lockstep file (sitl_mock.lockstep)
 
 
 class SetpointLog:
@@ -131,6 +133,14 @@ class Runner:
         except BaseException:
             self.link.close()
             raise
+        self.lockstep: Lockstep | None = None
+        if cfg.lockstep is not None:
+            try:
+                self.lockstep = Lockstep(cfg.lockstep, VEHICLE)
+            except BaseException:
+                self.link.close()
+                raise
+        self.held_wall = 0.0  # wall s the lockstep held the vehicle for the ground station
         self.parser = self.ap.dialect.MAVLink(None)
         self.parser.robust_parsing = True
         self._parser_generation = 0
@@ -214,11 +224,23 @@ class Runner:
         k = cfg.speedup
         dt = ap.dt
         wall0 = time.monotonic()
+        base = wall0 - ap.sim_time / k  # schedule position b + t/K (sitl_mock.lockstep)
+        lock = self.lockstep
         next_housekeeping = wall0
         last_lag_warn = -math.inf
         while not self._stop:
             now = time.monotonic()
             target = (now - wall0) * k
+            held = False
+            if lock is not None:
+                lock.publish(base + ap.sim_time / k)
+                allowed = (lock.bound(now) - base) * k
+                if target > allowed:  # the ground station is behind: hold, as slip
+                    keep = max(allowed, ap.sim_time)
+                    wall0 += (target - keep) / k
+                    self.held_wall += (target - keep) / k
+                    target = keep
+                    held = True
             behind = target - ap.sim_time
             if behind > MAX_LAG_WALL_S * k:
                 slip = behind / k - MAX_LAG_WALL_S
@@ -239,6 +261,8 @@ class Runner:
                     break
             else:
                 timeout = max(0.0, (ap.sim_time + dt - target) / k)
+                if held:
+                    timeout = min(timeout, 0.001)  # look at the ground station again soon
                 try:
                     readable, _, _ = select.select(self.link.fileno_list(), [], [], timeout)
                 except InterruptedError:
@@ -253,8 +277,11 @@ class Runner:
                 if cfg.parent_pid is not None and os.getppid() != cfg.parent_pid:
                     log.warning("parent %d died; exiting", cfg.parent_pid)
                     break
-        wall = time.monotonic() - wall0 + self.slipped_wall
+        wall = time.monotonic() - wall0 + self.slipped_wall + self.held_wall
         sg = ap.signing.counters
+        if lock is not None:
+            log.info("sys %d: held %.2f s (wall) in lockstep with the ground station",
+                     ap.cfg.sysid, self.held_wall)
         log.info("sys %d stopped: sim %.1f s in wall %.1f s (x%.1f, slipped %.2f s), sent %d, "
                  "dropped %d/%d; refused: %d from other addresses, %d by signing (unsigned %d, "
                  "bad signature %d, replay %d, old %d)", ap.cfg.sysid, ap.sim_time, wall,
@@ -272,6 +299,9 @@ class Runner:
             self.splog = None
         if self.ap is not None:
             self.ap.close()
+        if self.lockstep is not None:
+            self.lockstep.close()
+            self.lockstep = None
         self.link.close()
 
 

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 from typing import TYPE_CHECKING
 
 from executor.flight.events import Interrupted
@@ -56,7 +55,7 @@ class BringDown:
                 f._event("settle_timeout", "landing without a settled home hold after "
                          f"{elapsed:.1f} s: " + "; ".join(late), level="warning")
                 break
-            time.sleep(0.01)
+            f.clock.poll()
         self.bring_down("mission complete", hold_first=False)
 
     def targets(self) -> list[str]:

@@ -4,7 +4,6 @@ the links' signing keys (contract K1 files)."""
 from __future__ import annotations
 
 import socket
-import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -75,7 +74,7 @@ def connect(f: Flight) -> None:
     deadline = f.clock.now() + 0.3
     while f.clock.now() < deadline:
         f.interrupts.check()
-        time.sleep(0.01)
+        f.clock.poll()
 
 
 def signing_configs(mission: Mission, fleet_key: str | Path | None = None,

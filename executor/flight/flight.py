@@ -138,7 +138,8 @@ class Flight:
         #: this flight's id (16 hex characters): the bus session id, in the log's meta
         self.flight_id = secrets.token_hex(8)
         self.options = o = options or FlightOptions()
-        self.clock = Clock(o.speedup)
+        self.clock = Clock.in_lockstep(o.speedup, o.lockstep) if o.lockstep else \
+            Clock(o.speedup)
         self.ts = self.mission.ts
         urls = urls or {}
         unknown = sorted(set(urls) - set(self.mission.vehicle_ids))
@@ -485,5 +486,10 @@ class Flight:
             if self.streamer is not None:
                 self.log.write_json("/flight/stats", "stlfleet.StreamStats",
                                     {"ticks": self.streamer.j + 1, "late": self.streamer.late,
-                                     "skipped": self.streamer.skipped})
+                                     "skipped": self.streamer.skipped,
+                                     "lockstep_held": self.clock.slip})
             self.log.close()
+        if self.clock.lockstep is not None:
+            log.info("lockstep: the clock was held %.2f s (wall) by the simulated vehicles",
+                     self.clock.slip)
+        self.clock.close()

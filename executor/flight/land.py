@@ -116,14 +116,14 @@ class Lander:
                         if f.streamer is not None:
                             f.streamer.set_segment(vid, None)
                         return
-                    time.sleep(0.01)
+                    f.clock.poll()
                 last = f"accepted, but the vehicle still reports {drv.state().mode}"
                 f._event("land_retry", f"{vid}: LAND {last} (attempt {attempt})",
                          level="warning", vehicle=vid)
             t_next = f.clock.now() + o.land_retry
             while f.clock.now() < t_next:
                 f.interrupts.check(3)
-                time.sleep(0.01)
+                f.clock.poll()
         if f.streamer is not None:
             f.streamer.set_segment(vid, None)
         s = drv.state()

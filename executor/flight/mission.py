@@ -116,12 +116,15 @@ class MissionPhase:
             if vid not in f.drivers:
                 continue
             horizon_k = max(horizon_k, int(math.ceil(traj.t[-1] / f.ts - 1e-9)))
-        j0 = s.next_tick() + 2
-        with self.lock:
+        times = np.arange(horizon_k + 1) * f.ts
+        rows = {vid: sample_rows(f.plan.trajectories[vid], times) for vid in f.drivers}
+        # tick j0 must not be sent from the transit's segment while this thread builds the
+        # mission's (a loaded machine can delay it by more than two ticks): in lockstep the
+        # clock waits here, and j0 is chosen only once the rows are sampled
+        with self.lock, f.clock.held():
+            j0 = s.next_tick() + 2
             for vid in f.drivers:
-                times = np.arange(horizon_k + 1) * f.ts
-                rows = sample_rows(f.plan.trajectories[vid], times)
-                self.segments[vid] = f.segment(vid, j0, rows, "mission")
+                self.segments[vid] = f.segment(vid, j0, rows[vid], "mission")
             self.end_k = horizon_k
             for vid, seg in self.segments.items():
                 if vid in f.controlled and vid not in f.lost:

@@ -12,6 +12,9 @@ class FlightOptions:
     """Knobs of a flight (times in vehicle seconds: they scale with the speedup)."""
 
     speedup: float = 1.0
+    # a fleet's lockstep file (sitl_mock.lockstep): simulated vehicles on this machine and
+    # the executor clock hold for each other instead of failing safe when one is descheduled
+    lockstep: str | None = None
     connect_timeout: float = 15.0
     min_battery: float = 0.3  # remaining fraction needed to start
     max_heartbeat_age: float = 2.0

@@ -1,8 +1,9 @@
 """The setpoint streamer and its segments.
 
-One streamer thread sends every vehicle's ``SET_POSITION_TARGET_LOCAL_NED`` for tick j at the
-absolute deadline ``w₀ + j·Ts/K`` (wall clock, K the speedup), never ``sleep(Ts)``, so the
-stream does not drift; a late tick is sent at once and missed ones are skipped, not bunched.
+One streamer thread sends every vehicle's ``SET_POSITION_TARGET_LOCAL_NED`` for tick j when the
+executor clock reads ``c₀ + j·Ts`` (an absolute deadline, the wall time ``w₀ + j·Ts/K`` with K the
+speedup unless the clock is held in lockstep with simulated vehicles), never ``sleep(Ts)``, so
+the stream does not drift; a late tick is sent at once and missed ones are skipped, not bunched.
 The mission starts at tick j₀ for all drones at once: at tick j every drone d is sent
 p_d(t_k), t_k = (j − j₀)·Ts (paper §3.1: all trajectories share the grid t_k = k·Ts), with
 velocity and acceleration feed-forward and yaw, converted to each vehicle's local NED by its
@@ -203,12 +204,17 @@ class Streamer:
             self.flight.log.pace(0.6 * self.ts / clock.speedup)
         self.w0 = time.monotonic() + 0.01
         self._c0 = clock.now() + 0.01 * clock.speedup
+        # in lockstep the clock (and so the vehicles) waits for the next tick to be sent
+        thread = self._thread
+        clock.progress_cap = lambda: (self._c0 + (self.j + 1) * self.ts if thread.is_alive()
+                                      else math.inf)
         self._thread.start()
 
     def stop(self) -> None:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=2.0)
+        self.flight.clock.progress_cap = None
         if self.flight.log is not None:
             self.flight.log.pace(None)
 
@@ -232,27 +238,25 @@ class Streamer:
         flight = self.flight
         if flight.options.realtime:
             self.realtime = realtime_thread(10)
-        period = self.ts / flight.clock.speedup
+        clock = flight.clock
+        k = clock.speedup
+        ts = self.ts
         drivers = flight.drivers
         logw = flight.log
         gate = flight.hub.gate
         drag = flight.drag
         j = 0
         while not self._stop.is_set():
-            deadline = self.w0 + j * period
-            delay = deadline - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            elif delay < -period:
-                missed = int(-delay // period)
+            c = self.clock_of(j)
+            if not clock.wait_until(c, self._stop):
+                break
+            started = clock.now()
+            if started - c > ts:
+                missed = int((started - c) // ts)
                 self.skipped += missed
                 j += missed
                 continue
-            if self._stop.is_set():
-                break
-            started = time.monotonic()
             self.j = j
-            c = self.clock_of(j)
             boot_ms = int((c - self._boot) * 1000.0)
             ms = self.mission_start
             k = None if ms is None else j - ms
@@ -277,11 +281,11 @@ class Streamer:
                     logw.setpoint(vid, j, c, seg.phase, enu, ned)
             if gated:
                 gate.release()
-            done = time.monotonic()
-            if done - deadline > 0.5 * period:
+            done = clock.now()
+            if done - c > 0.5 * ts:
                 self.late += 1
             if self.record_timing:
-                self.timing.append((started - deadline, done - deadline))
+                self.timing.append(((started - c) / k, (done - c) / k))
             if logw is not None:
                 logw.open_window()
             for listener in self.tick_listeners:

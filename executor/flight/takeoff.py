@@ -208,7 +208,7 @@ class Takeoff:
                 late = [gate.describe(v) for v in active if not gate.arrived(v)]
                 raise FlightAborted(f"transit: not at the first sample after "
                                     f"{longest + o.arrive_timeout:.0f} s: " + "; ".join(late))
-            time.sleep(0.01)
+            f.clock.poll()
         f._event("arrived", "at the first samples: " + ", ".join(
             f"{v} {gate.miss(v)[0]:.2f} m {math.degrees(gate.miss(v)[1]):.0f}°"
             for v in f.drivers if v not in f.lost))

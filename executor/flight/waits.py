@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import math
 import threading
-import time
 from collections.abc import Callable, Iterable
 from typing import TYPE_CHECKING, Any
 
@@ -25,7 +24,7 @@ def wait(f: Flight, cond: Callable[[], bool], timeout: float, what: str,
         f.interrupts.check(interruptible)
         if f.clock.now() > deadline:
             raise FlightAborted(f"timed out after {timeout:.0f} s waiting for {what}")
-        time.sleep(0.01)
+        f.clock.poll()
 
 
 def wait_state(f: Flight, vid: str, cond: Callable[[VehicleState], bool],
@@ -37,14 +36,14 @@ def wait_state(f: Flight, vid: str, cond: Callable[[VehicleState], bool],
             return True
         if f.clock.now() >= deadline:
             return False
-        time.sleep(0.01)
+        f.clock.poll()
 
 
 def sleep_unless(f: Flight, seconds: float, level: int) -> None:
     """Sleep ``seconds`` of clock time, or until interrupt level ``level`` is reached."""
     deadline = f.clock.now() + seconds
     while f.clock.now() < deadline and f.interrupt_level < level:
-        time.sleep(0.01)
+        f.clock.poll()
 
 
 def parallel(f: Flight, fn: Callable[[str], Any], vids: Iterable[str],

@@ -180,6 +180,7 @@ class _Preparation:
                                 deadline=time.perf_counter() + 5.0)
             self.replanner._min_jerk(req, state, self.replanner._others(req),
                                      self.replanner.limits(vid), [])
+            self.replanner.warm_corrections()
         except Exception:  # noqa: BLE001 - only a warm-up
             log.debug("monitor: warm-up correction", exc_info=True)
 

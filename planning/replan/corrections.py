@@ -3,6 +3,7 @@ dynamics of eq. 5), rejoin reachability, route tracking, padding and splicing.""
 
 from __future__ import annotations
 
+import functools
 import logging
 from collections.abc import Mapping
 from typing import Any
@@ -96,6 +97,31 @@ def _scaled(limits: Limits, factor: float) -> Limits:
 
 def correction(ts: float, n: int, dp0: np.ndarray, dv0: np.ndarray,
                da0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The minimum-jerk discrete correction δ of an offset, per axis (eq. 5 dynamics; see
+    :func:`_correction_solve`). The correction is linear in (δp₀, δv₀, δa₀) and the same on
+    every axis, so it is G_n (δp₀; δv₀; δa₀) with the (n + 1) x 3 responses G_n to each unit
+    offset, solved once per (Ts, n) and kept (a replan tries up to a dozen rejoin times; the
+    KKT solve was most of the minimum-jerk fallback's cost). Returns (δp, δv, δa), each
+    (n + 1, 3)."""
+    x = np.vstack([np.asarray(z, float).reshape(1, 3) for z in (dp0, dv0, da0)])
+    g_p, g_v, g_a = _correction_map(float(ts), int(n))
+    return g_p @ x, g_v @ x, g_a @ x
+
+
+@functools.lru_cache(maxsize=4096)
+def _correction_map(ts: float, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(G_p, G_v, G_a): column j the correction of a unit offset j (δp₀, δv₀, δa₀ = e_j).
+    Axes are independent, so one solve with the offsets (1, 0, 0), (0, 1, 0), (0, 0, 1)
+    gives all three columns at once."""
+    eye = np.eye(3)
+    out = _correction_solve(ts, n, eye[0], eye[1], eye[2])
+    for g in out:
+        g.setflags(write=False)
+    return out
+
+
+def _correction_solve(ts: float, n: int, dp0: np.ndarray, dv0: np.ndarray,
+                      da0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The minimum-jerk discrete correction δ of an offset, per axis (eq. 5 dynamics).
 
     δp_{k+1} = δp_k + Ts δv_k + Ts²/2 u_k,  δv_{k+1} = δv_k + Ts u_k,  from (δp₀, δv₀), u₀ = δa₀,
@@ -220,5 +246,3 @@ def _splice_samples(ref: VehicleTrajectory, k_s: int, p: np.ndarray, v: np.ndarr
         out_a[k_s + n:] = 0.0
         out_yaw[k_s + n:] = out_yaw[k_s + n - 1]
     return VehicleTrajectory(ref.vehicle_id, ref.t.copy(), out_p, out_v, out_a, out_yaw)
-
-

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
@@ -11,6 +12,7 @@ from typing import Any
 from planning.mission import Limits, Mission
 from planning.replan.attrition import _Attrition
 from planning.replan.checks import _Checks
+from planning.replan.corrections import _correction_map
 from planning.replan.latency import LatencyModel
 from planning.replan.requests import (
     AutopilotLimits,
@@ -90,6 +92,16 @@ class Replanner(_Solvers, _Checks, _Windows, _SingleDrone, _Attrition):
         if remote is not None:
             remote.close()
 
+    def warm_corrections(self) -> float:
+        """Solve the minimum-jerk correction's map G_n (:func:`correction`) for every window
+        length n = 1..N of the mission once, here (the flight side's process: the correction is
+        computed there), so that no correction in flight pays a first solve. Returns the
+        seconds spent (~0.1 s for N = 260)."""
+        t0 = time.perf_counter()
+        for n in range(1, self.mission.timing.steps + 1):
+            _correction_map(float(self.mission.ts), n)
+        return time.perf_counter() - t0
+
     # ---- limits ------------------------------------------------------------------------------
     def set_caps(self, vehicle_id: str, caps: AutopilotLimits | None) -> None:
         """The autopilot limits of ``vehicle_id`` (None: forget them)."""
@@ -108,4 +120,3 @@ class Replanner(_Solvers, _Checks, _Windows, _SingleDrone, _Attrition):
         lim = self.mission.vehicle(vehicle_id).replan_limits
         caps = caps or self._caps.get(vehicle_id)
         return caps.cap(lim) if caps is not None else lim
-

@@ -131,8 +131,8 @@ def end_states(plan: Plan, urls: dict[str, str] | None = None,
 def start_mocks(plan: Plan, speedup: float, tmp: Path | None = None,
                 extra: dict[str, list[str]] | None = None,
                 homes: dict[str, tuple[float, float, float]] | None = None,
-                setpoint_logs: bool = False, signing_keys: dict | None = None
-                ) -> tuple[MockFleetProcesses, list[MockSpec]]:
+                setpoint_logs: bool = False, signing_keys: dict | None = None,
+                lockstep: bool = True) -> tuple[MockFleetProcesses, list[MockSpec]]:
     specs = mock_specs(plan, speedup)
     for s in specs:
         if signing_keys:
@@ -143,7 +143,7 @@ def start_mocks(plan: Plan, speedup: float, tmp: Path | None = None,
             s.home = homes[s.vehicle_id]
         if setpoint_logs and tmp is not None:
             s.setpoint_log = str(tmp / f"setpoints-{s.vehicle_id}.txt")
-    fleet = MockFleetProcesses([replace(s) for s in specs]).start()
+    fleet = MockFleetProcesses([replace(s) for s in specs], lockstep=lockstep).start()
     return fleet, specs
 
 
@@ -163,7 +163,8 @@ def fly_with_mocks(plan: Plan, speedup: float, tmp: Path, *, options=None,
                    homes: dict[str, tuple[float, float, float]] | None = None,
                    setpoint_logs: bool = False, setup=None, flight_class=None,
                    probe: dict | None = None, before_probe=None,
-                   flight_kwargs: dict | None = None, signing_keys: dict | None = None):
+                   flight_kwargs: dict | None = None, signing_keys: dict | None = None,
+                   lockstep: bool = True):
     """Start one mock per vehicle, fly ``plan`` in-process, stop the mocks.
 
     ``setup(flight)`` runs before the flight (to add hooks); ``flight_class`` replaces
@@ -172,7 +173,8 @@ def fly_with_mocks(plan: Plan, speedup: float, tmp: Path, *, options=None,
     dict) every mock is asked for its end state before it is stopped (``probe`` gets them by
     vehicle id; ``before_probe()`` runs first). ``flight_kwargs``: more keywords for the
     flight (``signing``, ``gcs_urls``...); ``signing_keys``: K1 key file per vehicle id for the
-    mocks (and the probe). Returns (result, flight, log).
+    mocks (and the probe); ``lockstep``: the flight and the mocks hold for each other, as
+    ``executor dry-run`` flies them (sitl_mock.lockstep). Returns (result, flight, log).
     """
     from executor.flight.flight import Flight, FlightOptions
     from executor.log.flightlog import read_flight_log
@@ -180,7 +182,9 @@ def fly_with_mocks(plan: Plan, speedup: float, tmp: Path, *, options=None,
     opts = options or FlightOptions()
     opts.speedup = speedup
     fleet, _specs = start_mocks(plan, speedup, tmp, extra=extra, homes=homes,
-                                setpoint_logs=setpoint_logs, signing_keys=signing_keys)
+                                setpoint_logs=setpoint_logs, signing_keys=signing_keys,
+                                lockstep=lockstep)
+    opts.lockstep = fleet.lockstep_path  # as executor dry-run flies them
     try:
         flight = (flight_class or Flight)(plan, options=opts, log_path=tmp / "flight.mcap",
                                           **(flight_kwargs or {}))

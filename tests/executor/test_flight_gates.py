@@ -167,18 +167,22 @@ def test_final_landing_waits_until_settled_in_the_home_box(tmp_path) -> None:
     """A push of 1.5 m at the very end of the mission: LAND waits until uav1 is back inside its
     home box (mean position), then lands it there."""
     plan = out_and_back_plan(mission_on_ports(free_block(70)))
-    # arming clock: mission time 0 is ARMING_TO_MISSION_NO_WANDER after arming; push 0.2 s
-    # before the end
+    # arming clock: mission time 0 is ARMING_TO_MISSION_NO_WANDER after arming; push 0.4 s
+    # before the end, in the middle of the window the test needs (the last second of the
+    # mission, before the landing starts: asserted below from the flown positions). On a
+    # loaded machine the ground station's own latency between arming and the transit moves
+    # mission time 0 on the arming clock by up to +0.6 s (7.53-7.81 s measured at load 10):
+    # the check allows what still puts the push inside that window.
     # (the estimator's hover wander off: with it the arrival gate passes whenever the wandering
     # estimate happens to be within its tolerance, moving mission time 0 on the push's arming
     # clock by up to a second, 7.5-8.3 s measured; the settle gate's averaging of the wander is
     # test_transit_with_turbulence_completes's subject)
-    push = f"--push={ARMING_TO_MISSION_NO_WANDER + plan.mission.horizon - 0.2:.2f},0,-1.5,0"
+    push = f"--push={ARMING_TO_MISSION_NO_WANDER + plan.mission.horizon - 0.4:.2f},0,-1.5,0"
     states: dict = {}
     result, _flight, log = fly_with_mocks(plan, 5.0, tmp_path, probe=states, extra={
         "uav1": [push], "*": ["--realism-off=wander"]})
     assert result.ok, result.problems
-    check_arming_offset(log, tolerance=0.15, expected=ARMING_TO_MISSION_NO_WANDER)
+    check_arming_offset(log, tolerance=0.6, expected=ARMING_TO_MISSION_NO_WANDER)
     v = log.vehicles["uav1"]
     box = plan.mission.vehicle("uav1").home
     land = [c for c in v.commands if c["command"] == "MAV_CMD_DO_SET_MODE"

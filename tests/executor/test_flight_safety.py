@@ -226,7 +226,8 @@ def test_a_px4_left_in_offboard_by_its_last_flight_holds_before_it_is_armed(tmp_
     bus = Bus.open(plan.mission.name, listen=[f"tcp/127.0.0.1:{base + BUS_OFFSET}"])
     try:
         for n, level_at in ((1, 20), (2, None)):
-            flight = Flight(plan, options=FlightOptions(speedup=SPEEDUP),
+            flight = Flight(plan, options=FlightOptions(speedup=SPEEDUP,
+                                                        lockstep=fleet.lockstep_path),
                             log_path=tmp_path / f"flight{n}.mcap")
             monitor = attach(flight, plan, bus, MonitorOptions(prebuild=False,
                                                                lost_timeout=5.0))

@@ -59,6 +59,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         if action.dest == "speedup":
             action.help = SPEEDUP_HELP_DRY_RUN
     add_mock_arguments(p)
+    p.add_argument("--no-lockstep", action="store_true",
+                   help="let the mocks' clocks run free of the ground station's (by default "
+                        "they hold for each other, so a busy machine slows the simulation "
+                        "instead of failing it)")
 
 
 def add_mock_arguments(p: argparse.ArgumentParser) -> None:
@@ -209,7 +213,10 @@ class MockFleetProcesses:
     terminal reaches the executor (which lands them), not the simulated vehicles."""
 
     def __init__(self, specs: list[MockSpec], ready_timeout: float = 15.0,
-                 stderr: Any = None, log_dir: str | None = None) -> None:
+                 stderr: Any = None, log_dir: str | None = None, lockstep: bool = True
+                 ) -> None:
+        """``lockstep``: the mocks hold for a ground station that joins
+        :attr:`lockstep_path` (``FlightOptions.lockstep``), see :mod:`sitl_mock.lockstep`."""
         from sitl_mock.launcher import MockFleet, VehicleSpec
 
         speedups = {s.speedup for s in specs}
@@ -226,7 +233,13 @@ class MockFleetProcesses:
         ]
         self.log_dir = log_dir
         self.fleet = MockFleet(vehicles, speedup=speedups.pop(), startup_timeout=ready_timeout,
-                               log_dir=log_dir)
+                               log_dir=log_dir, lockstep=lockstep)
+
+    @property
+    def lockstep_path(self) -> str | None:
+        """The running fleet's lockstep file (None: not started, or no lockstep)."""
+        p = self.fleet.lockstep_path
+        return None if p is None else str(p)
 
     def console_lines(self) -> dict[str, list[str]]:
         """What each mock wrote on its console (with ``log_dir``), each distinct message once,
@@ -356,7 +369,8 @@ def run(args: argparse.Namespace) -> int:
         import tempfile
 
         mock_logs = tempfile.TemporaryDirectory(prefix="stlfleet-mocks-")
-        fleet = MockFleetProcesses(specs, log_dir=mock_logs.name)
+        fleet = MockFleetProcesses(specs, log_dir=mock_logs.name,
+                                   lockstep=not getattr(args, "no_lockstep", False))
         fleet.validate()
     except FleetConfigError as exc:
         print(f"executor dry-run: error: {exc}", file=sys.stderr)
@@ -415,6 +429,8 @@ def run(args: argparse.Namespace) -> int:
         finally:
             fleet.stop()
             mock_logs.cleanup()
+    # the executor joins the mocks' lockstep (the agents above fly on their own clocks)
+    args.lockstep_file = fleet.lockstep_path
     try:
         return fly(plan, args, urls, log_path=log_path, warnings=warnings,
                    url_source="mock port", after=after, signing=signing)

@@ -394,7 +394,8 @@ def flight_options(args: argparse.Namespace, preflight_only: bool = False) -> An
     from executor.flight.flight import FlightOptions
 
     action = getattr(args, "gcs_loss_action", "land")
-    return FlightOptions(speedup=args.speedup, min_battery=args.min_battery / 100.0,
+    return FlightOptions(speedup=args.speedup, lockstep=getattr(args, "lockstep_file", None),
+                         min_battery=args.min_battery / 100.0,
                          connect_timeout=args.connect_timeout,
                          max_loss=getattr(args, "max_loss", 10.0) / 100.0,
                          preflight_only=preflight_only,
