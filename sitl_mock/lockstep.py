@@ -95,13 +95,7 @@ def _process_running(pid: int) -> bool:
     except FileNotFoundError:
         return False
     except OSError:
-        try:
-            os.kill(pid, 0)
-        except ProcessLookupError:
-            return False
-        except PermissionError:
-            return True
-        return True
+        return _pid_exists(pid)
     state = stat[stat.rfind(b")") + 2:][:1]
     return state not in (b"T", b"t", b"Z", b"X")
 
