@@ -132,8 +132,8 @@ class Lockstep:
         self._others: list[int] = []  # slots of the other role seen live
         self._excluded: set[tuple[int, int]] = set()  # (slot, pid) seen stopped or stale
         self._checked = -math.inf
-        self.held = 0.0  # wall seconds this member was held (the slip lockstep caused)
         self.closed = False
+        self._mine = -math.inf  # the position this member published last
 
     # -- slots -------------------------------------------------------------------------------
     def _slot_offset(self, i: int) -> int:
@@ -178,7 +178,8 @@ class Lockstep:
         """This member has reached schedule position ``position`` (monotonic seconds)."""
         with self._lock:
             if not self.closed:
-                self._write(self.slot, self.pid, self.role, float(position), time.monotonic())
+                self._mine = float(position)
+                self._write(self.slot, self.pid, self.role, self._mine, time.monotonic())
 
     def bound(self, now: float | None = None) -> float:
         """The largest schedule position this member may reach now: the slowest live member of
@@ -212,10 +213,6 @@ class Lockstep:
                     self._excluded.discard(key)
                 lowest = min(lowest, s)
             return lowest + lead
-
-    @property
-    def _mine(self) -> float:
-        return self._read(self.slot)[2]
 
     def close(self) -> None:
         """Free the slot (the others stop waiting for this member at once)."""

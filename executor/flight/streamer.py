@@ -194,7 +194,6 @@ class Streamer:
         self._thread = threading.Thread(target=self._run, name="setpoint-streamer",
                                         daemon=True)
         self._boot = flight.clock.now()
-        self.w0 = 0.0
         self.tick_listeners: list[Callable[[int, float, dict[str, np.ndarray]], None]] = []
 
     def start(self) -> None:
@@ -202,7 +201,6 @@ class Streamer:
         if self.flight.log is not None:
             # the log writer works in the 60 % of each period after a tick's sends
             self.flight.log.pace(0.6 * self.ts / clock.speedup)
-        self.w0 = time.monotonic() + 0.01
         self._c0 = clock.now() + 0.01 * clock.speedup
         # in lockstep the clock (and so the vehicles) waits for the next tick to be sent
         thread = self._thread
