@@ -172,7 +172,7 @@ class ArduPilotSafetyMixin:
             return out
         if int(self.p("FENCE_TYPE")) & 4 and not self.fence.empty and self.fence.breached(n, e):
             out.add("polygon")
-        if alt_max is not None and -z > alt_max:
+        if alt_max is not None and -z - self.home_up > alt_max:  # above home, as now
             out.add("alt")
         if radius is not None and math.hypot(n, e) > radius:
             out.add("circle")

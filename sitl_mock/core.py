@@ -84,6 +84,9 @@ class Autopilot(SimulationMixin, CommanderMixin, MessageMixin, TelemetryMixin, A
                                       landing_drift=cfg.feature("landing_drift"))
         self.est = EstimatedState()
         self.estimate_bad = cfg.bad_estimate
+        #: m the autopilot moved its home altitude since boot (fault home_shift: PX4's
+        #: in-flight home correction); the local origin stays where it was
+        self.home_up = 0.0
 
         try:
             self.params = ParamTable(self.param_specs(cfg.sysid), self.bytewise_params,

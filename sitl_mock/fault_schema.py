@@ -222,16 +222,24 @@ class EstimatorFail(_Event):
         return FaultEvent(**self._base(), duration=_or_forever(self.duration))
 
 
+class HomeShift(_Event):
+    kind: Literal["home_shift"]
+    up: float = Field(ge=-50.0, le=50.0, description="m, home altitude change", **_FINITE)
+
+    def event(self) -> FaultEvent:
+        return FaultEvent(**self._base(), magnitude=self.up)
+
+
 MODELS: dict[str, type[_Event]] = {
     "wind": Wind, "gust": Gust, "push": Push, "shove": Shove, "packet_loss": PacketLoss,
     "latency": Latency, "link_cut": LinkCut, "crash": Crash, "battery": Battery,
-    "estimator_fail": EstimatorFail,
+    "estimator_fail": EstimatorFail, "home_shift": HomeShift,
 }
 assert tuple(MODELS) == KINDS
 _Event.KEYS = frozenset(k for m in MODELS.values() for k in m.model_fields)
 
 AnyEvent = Annotated[Wind | Gust | Push | Shove | PacketLoss | Latency | LinkCut | Crash
-                     | Battery | EstimatorFail, Field(discriminator="kind")]
+                     | Battery | EstimatorFail | HomeShift, Field(discriminator="kind")]
 
 
 def _or_forever(d: float | None) -> float:

@@ -25,6 +25,10 @@ battery        remaining charge set to ``percent`` (to exercise the low-battery 
 estimator_fail the position estimate goes bad for ``duration`` (default forever): ESTIMATOR_STATUS
                / EKF_STATUS_REPORT lose their position flags, arming and position modes are
                refused, ArduPilot's EKF failsafe lands a flying vehicle
+home_shift     the autopilot moves its home altitude by ``up`` (m) in flight, as PX4's
+               commander does for 120 s after takeoff when its GNSS altitude and baro disagree
+               (HomePosition::update, steps over 1 m): HOME_POSITION is sent again at once,
+               heights above home and the GF_MAX_VER_DIST / FENCE_ALT_MAX ceiling move with it
 =============  ==============================================================================
 """
 
@@ -37,7 +41,7 @@ from pathlib import Path
 from typing import Any
 
 KINDS = ("wind", "gust", "push", "shove", "packet_loss", "latency", "link_cut", "crash", "battery",
-         "estimator_fail")
+         "estimator_fail", "home_shift")
 FOREVER = math.inf
 MAX_FILE_BYTES = 1 << 20
 

@@ -175,6 +175,11 @@ class SimulationMixin:
         elif ev.kind == "estimator_fail":
             self.estimate_bad = True
             self._estimate_restore_at = t + ev.duration
+        elif ev.kind == "home_shift":
+            # PX4 commander HomePosition::update: home.alt -= offset, home.z += offset, and
+            # the new home is published (sent at once)
+            self.home_up += ev.magnitude
+            self.send_named("HOME_POSITION")
 
     def _battery(self) -> None:
         self.current_a = self.quad.current_a(self.armed)
@@ -205,7 +210,7 @@ class SimulationMixin:
             return out
         if not self.fence.empty and self.fence.breached(n, e):
             out.add("polygon")
-        if alt_max is not None and -z > alt_max:
+        if alt_max is not None and -z - self.home_up > alt_max:  # above the home, as now
             out.add("alt")
         if hor_max is not None and math.hypot(n, e) > hor_max:
             out.add("distance")

@@ -119,7 +119,7 @@ class TelemetryMixin:
                 hdg = int(math.degrees(s.yaw) % 360.0 * 100.0) % 36000
                 self.send(m.global_position_int_encode(
                     tb, int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
-                    int(round(-e.z * 1000)), _i16(e.vx * 100), _i16(e.vy * 100),
+                    int(round((-e.z - self.home_up) * 1000)), _i16(e.vx * 100), _i16(e.vy * 100),
                     _i16(e.vz * 100), hdg))
         elif name == "GPS_RAW_INT":
             if self.ready:
@@ -135,9 +135,11 @@ class TelemetryMixin:
         elif name == "HOME_POSITION":
             if self.ready:
                 lat0, lon0, alt0 = self.cfg.home
+                up = self.home_up  # local NED z of home: −up
                 self.send(m.home_position_encode(
-                    int(round(lat0 * 1e7)), int(round(lon0 * 1e7)), int(round(alt0 * 1000)),
-                    0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, tus))
+                    int(round(lat0 * 1e7)), int(round(lon0 * 1e7)),
+                    int(round((alt0 + up) * 1000)), 0.0, 0.0, -up, [1.0, 0.0, 0.0, 0.0],
+                    0.0, 0.0, 0.0, tus))
         elif name == "GPS_GLOBAL_ORIGIN":
             if self.ready:
                 lat0, lon0, alt0 = self.cfg.home

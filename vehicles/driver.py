@@ -19,6 +19,7 @@ packs one into bytes (signed when the link signs) so the streamer only does a no
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Callable
 from typing import Any
@@ -28,7 +29,14 @@ import numpy as np
 from vehicles.autopilots import Autopilot, Commander, CommandResult, autopilot_for
 from vehicles.autopilots.base import message_name
 from vehicles.failsafe import FailsafeChange, LinkLossFailsafe
-from vehicles.fence import FenceError, FenceReport, FenceSpec, MissionClient, compare
+from vehicles.fence import (
+    CEILING_TOLERANCE,
+    FenceError,
+    FenceReport,
+    FenceSpec,
+    MissionClient,
+    compare,
+)
 from vehicles.frames import GeodeticLike, LocalFrame
 from vehicles.limits import VehicleLimits
 from vehicles.link import LinkError, LinkEvent, LinkHub, MavLink, mavlink
@@ -359,7 +367,24 @@ class VehicleDriver:
                 raise FenceError(f"{self.vehicle_id}: {name} reads {held[name]:g} after "
                                  f"setting {value:g}")
         return FenceReport(len(items), fence.max_altitude,
-                           {k: float(v) for k, v in held.items()}, action)
+                           {k: float(v) for k, v in held.items()}, action, fence.top_amsl)
+
+    def keep_ceiling(self, top_amsl: float, current: float, *, timeout: float = 1.0,
+                     retries: int = 2) -> tuple[float, float] | None:
+        """Hold the fence ceiling at ``top_amsl`` (m AMSL) while the vehicle's home moves
+        (:meth:`FenceSpec.ceiling_above`): when the ceiling parameter, ``current`` m above
+        home, is more than :data:`~vehicles.fence.CEILING_TOLERANCE` from what the home it
+        reports now needs, it is set again. (new value, home altitude) when it was set; None
+        when nothing was to do. Raises ParamError."""
+        s = self.state()
+        name = self.autopilot.ceiling_parameter
+        if s.home is None or not name or not math.isfinite(top_amsl):
+            return None
+        wanted = FenceSpec.ceiling_above(top_amsl, s.home.alt)
+        if abs(wanted - current) <= CEILING_TOLERANCE:
+            return None
+        self.set_param(name, wanted, timeout=timeout, retries=retries)
+        return wanted, s.home.alt
 
     # ---- link-loss failsafe (vehicles.failsafe) -------------------------------------------
     def read_link_failsafe(self, *, timeout: float = 1.0,

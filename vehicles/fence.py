@@ -44,6 +44,11 @@ FRAME_GLOBAL = mavlink.MAV_FRAME_GLOBAL
 _GLOBAL_FRAMES = (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT)
 #: waits for the final MISSION_ACK (the last item re-sent after each) before reading back
 FINAL_ACK_TRIES = 3
+#: m the ceiling parameter may differ from "workspace top − home altitude" before it is set
+#: again (PX4 moves its home in steps over 1 m: :meth:`FenceSpec.ceiling_above`)
+CEILING_TOLERANCE = 0.2
+#: m: the least ceiling ever set (0 turns PX4's and ArduPilot's altitude fence off)
+CEILING_MIN = 0.5
 
 
 class FenceError(RuntimeError):
@@ -77,6 +82,8 @@ class FenceSpec:
 
     vertices: tuple[Geodetic, ...]
     max_altitude: float
+    #: the ceiling's altitude (m AMSL): ``max_altitude`` above the home it was placed for
+    top_amsl: float = math.nan
 
     def __post_init__(self) -> None:
         if len(self.vertices) < 3:
@@ -100,7 +107,19 @@ class FenceSpec:
         except ValueError as exc:
             raise FenceError(f"workspace: {exc}") from None
         ceiling = height_above(origin, float(np.asarray(ws_max, float)[2]), home)
-        return cls(tuple(vertices), ceiling)
+        return cls(tuple(vertices), ceiling, float(home.alt) + ceiling)
+
+    @staticmethod
+    def ceiling_above(top_amsl: float, home_alt: float) -> float:
+        """The ceiling parameter (m above home) that keeps the fence top at ``top_amsl`` for
+        a home at ``home_alt`` (m AMSL), at least :data:`CEILING_MIN`.
+
+        The autopilots measure the ceiling from their home: PX4 ``Geofence::
+        isBelowMaxAltitude`` is ``alt − home.alt < GF_MAX_VER_DIST``, and PX4's commander
+        moves home.alt in flight (``HomePosition::update``: for 120 s after takeoff, when its
+        GNSS altitude and its baro disagree by over 1 m; 2.5–3.7 m in all on SIH), so a
+        parameter set once before takeoff lets the fence top wander by as much."""
+        return max(CEILING_MIN, top_amsl - home_alt)
 
     def items(self) -> list[FenceItem]:
         n = len(self.vertices)
@@ -116,6 +135,7 @@ class FenceReport:
     max_altitude: float
     parameters: dict[str, float]
     action: str
+    top_amsl: float = math.nan  # the ceiling, m AMSL (FenceSpec.top_amsl)
 
     def describe(self) -> str:
         params = ", ".join(f"{k} {v:g}" for k, v in self.parameters.items())

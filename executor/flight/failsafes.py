@@ -11,6 +11,8 @@ not (still armed: the flight's settings stay, the safer state; no link).
 from __future__ import annotations
 
 import logging
+import math
+import threading
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
@@ -39,6 +41,11 @@ class Safeguards:
         self.fence_reports: dict[str, Any] = {}
         self.gcs_failsafe: dict[str, dict[str, float]] = {}  # vid -> parameters to put back
         self.fence_previous: dict[str, dict[str, float]] = {}  # the same for the fence
+        self._fence_before: dict[str, dict[str, float]] = {}  # every fence parameter's
+        #: vehicle -> [ceiling top (m AMSL), the ceiling parameter as set (m above home)]
+        self.ceilings: dict[str, list[float]] = {}
+        self._ceiling_failed: set[str] = set()
+        self._lock = threading.Lock()  # the ceiling keeper and the restore, one at a time
         self._said_armed: set[str] = set()
 
     def upload_fences(self) -> list[str]:
@@ -77,6 +84,8 @@ class Safeguards:
                                                 "geofence not set; --no-fence flies without"))
             else:
                 self.fence_reports[vid] = r
+                if math.isfinite(r.top_amsl):
+                    self.ceilings[vid] = [r.top_amsl, r.max_altitude]
                 f._event("fence", f"{vid}: {r.describe()}", vehicle=vid,
                          vertices=r.vertices, max_altitude=r.max_altitude,
                          parameters=r.parameters, action=r.action)
@@ -93,10 +102,51 @@ class Safeguards:
         except (ValueError, ParamError, LinkError) as exc:
             log.info("%s: fence parameters not read before the flight (%s)", vid, exc)
             return
+        self._fence_before[vid] = {k: float(v) for k, v in before.items()}
         changed = {k: float(before[k]) for k, v in wanted.items()
                    if abs(float(before[k]) - float(v)) > 1e-6}
         if changed:
             self.fence_previous[vid] = changed
+
+    def keep_ceilings(self) -> None:
+        """While a vehicle is armed, its fence ceiling stays at the workspace top when its
+        autopilot moves its home altitude in flight (PX4: ``HomePosition::update``;
+        :meth:`vehicles.driver.VehicleDriver.keep_ceiling`); event ``fence_ceiling``. Called
+        once a second (the link-statistics thread)."""
+        f = self.f
+        for vid, kept in list(self.ceilings.items()):
+            drv = f.drivers[vid]
+            s = drv.state()
+            if not s.armed or drv.link.mav is None or s.link is None or \
+                    s.link.vehicle_lost:
+                continue
+            with self._lock:
+                if not drv.state().armed:
+                    continue
+                top, current = kept
+                try:
+                    done = drv.keep_ceiling(top, current, timeout=f.options.param_timeout)
+                except (ParamError, LinkError) as exc:
+                    if vid not in self._ceiling_failed:
+                        self._ceiling_failed.add(vid)
+                        f._event("fence_ceiling", f"{vid}: its home moved but the fence "
+                                 f"ceiling could not be set again: {exc}", level="warning",
+                                 vehicle=vid)
+                    continue
+                if done is None:
+                    continue
+                new, home_alt = done
+                name = drv.autopilot.ceiling_parameter
+                before = self._fence_before.get(vid, {})
+                if name in before:  # put back after the flight even if the first set had
+                    self.fence_previous.setdefault(vid, {}).setdefault(name, before[name])
+                kept[1] = new
+                self._ceiling_failed.discard(vid)
+            f._event("fence_ceiling", f"{vid}: its autopilot moved its home to "
+                     f"{home_alt:.2f} m AMSL in flight: {name} {current:.2f} -> {new:.2f} m, "
+                     f"the fence ceiling stays at the workspace top ({top:.2f} m AMSL)",
+                     vehicle=vid, parameter=name, previous=current, value=new,
+                     home_alt=home_alt, top_amsl=top)
 
     def set_gcs_failsafes(self) -> list[str]:
         """The GCS-loss failsafe for the flight (docs/safety.md), with the vehicles' own API
@@ -140,6 +190,10 @@ class Safeguards:
     def restore(self) -> None:
         """Put back the parameters changed for the flight (vehicles that are disarmed; an
         armed one keeps the flight's settings, and the log says so once)."""
+        with self._lock:
+            self._restore()
+
+    def _restore(self) -> None:
         f = self.f
         for kind, table in (("gcs_failsafe", self.gcs_failsafe),
                            ("fence_restored", self.fence_previous)):

@@ -50,12 +50,8 @@ class Lander:
         f = self.f
         f.phase = "hold"
         f._event("hold", f"holding {', '.join(vids)}: {reason}", level="warning")
-        for vid in vids:  # brake under offboard control at once (the mission stops here)
-            s = f.drivers[vid].state()
-            if f.streamer is not None and s.position is not None:
-                f.streamer.set_segment(vid, f.segment(vid, f.streamer.next_tick(), brake_rows(
-                    s.position, s.velocity, s.attitude.yaw, OFFBOARD_BRAKE.decel, f.ts),
-                    "hold"))
+        if f.streamer is not None:  # brake under offboard control at once (the mission
+            self.brake(vids, f.streamer.next_tick())  # stops here)
         modes = f.separated.hold_modes(vids)
 
         def one(vid: str) -> None:
@@ -80,6 +76,17 @@ class Lander:
         sleep_unless(f, f.options.interrupt_hold, 2)
         f.interrupts.check(3)
         return [v for v in vids if v not in f.lost]
+
+    def brake(self, vids: list[str], start: int) -> None:
+        """From streamer tick ``start`` on, each of ``vids`` brakes to rest from where its
+        telemetry says it is (:func:`brake_rows`, heading held)."""
+        f = self.f
+        for vid in vids:
+            s = f.drivers[vid].state()
+            if f.streamer is not None and s.position is not None:
+                f.streamer.set_segment(vid, f.segment(vid, start, brake_rows(
+                    s.position, s.velocity, s.attitude.yaw, OFFBOARD_BRAKE.decel, f.ts),
+                    "hold"))
 
     def land(self, vids: list[str], reason: str) -> None:
         """LAND each of ``vids`` (in parallel), confirmed by its heartbeat's mode, retried

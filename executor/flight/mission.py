@@ -161,6 +161,8 @@ class MissionPhase:
         assert frame is not None
         with self.lock:
             exp = f.control.get(vehicle_id)
+            if f.interrupt_level >= 1:
+                raise ValueError(f"{vehicle_id} is being brought down: operator interrupt")
             if f.aborting or not exp.offboard:
                 raise ValueError(f"{vehicle_id} is not under offboard control "
                                  f"({exp.intent}{': ' + exp.reason if exp.reason else ''})")

@@ -32,6 +32,8 @@ if TYPE_CHECKING:
 
 
 ROW = 11  # setpoint row: p(3), v(3), a(3), ψ, ψ̇
+#: segment phases an operator interrupt stops at the next tick (holds and landings go on)
+MOVING_PHASES = ("mission", "transit")
 
 
 def yaw_rates(t: np.ndarray, yaw: np.ndarray) -> np.ndarray:
@@ -228,6 +230,16 @@ class Streamer:
         if seg is None:
             self.first_sent.pop(vid, None)
 
+    def _stop_moving(self, j: int) -> None:
+        """After an operator interrupt no vehicle flies on along the mission or the transit:
+        from tick ``j`` (the first sent after the interrupt was taken, whatever the main
+        thread is doing) each one streaming either brakes to rest where it is; the bring-down
+        then holds and lands it (:mod:`executor.flight.bringdown`)."""
+        moving = [vid for vid, seg in self.segments.items()
+                  if seg is not None and seg.phase in MOVING_PHASES]
+        if moving:
+            self.flight.lander.brake(moving, j)
+
     def stream_age(self, vid: str) -> float:
         first = self.first_sent.get(vid)
         return 0.0 if first is None else self.flight.clock.now() - first
@@ -255,6 +267,8 @@ class Streamer:
                 j += missed
                 continue
             self.j = j
+            if flight.interrupts.level >= 1:
+                self._stop_moving(j)
             boot_ms = int((c - self._boot) * 1000.0)
             ms = self.mission_start
             k = None if ms is None else j - ms

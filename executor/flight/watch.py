@@ -225,4 +225,8 @@ class VehicleWatch:
                     f._event("link_lost" if bad else "link_ok",
                              f"{vid}: link {'lost' if bad else 'back'} ({h.describe()})",
                              level="error" if bad else "info", vehicle=vid)
+            try:
+                f.safeguards.keep_ceilings()
+            except Exception:  # noqa: BLE001 - the link statistics must go on
+                log.exception("keeping the fence ceilings failed")
             self._stop.wait(1.0 / f.clock.speedup)

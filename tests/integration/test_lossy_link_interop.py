@@ -4,7 +4,8 @@ still go through, acks lost on the way back being confirmed by the vehicle's sta
 
 With three tries per command (round 1) one mode change in 21 failed (0.36³: the ack or the
 command lost each time); with five sends confirmed by the heartbeat, five lost commands in a
-row (0.2⁵ = 0.03 %)."""
+row (0.2⁵ = 0.03 % per command: this test, with its ~10 commands per autopilot, failed once in
+CI); with eight sends 0.2⁸ = 3·10⁻⁶."""
 
 from __future__ import annotations
 

@@ -39,9 +39,9 @@ ROOT = Path(__file__).resolve().parents[2]
     ("clock: boot\nevents:\n  - {at: 1, kind: crash, clock: null}",
      "events[0].clock: must be 'arming' or 'boot', not None"),
     ("- {at: 1, kind: hail}", "events[0].kind: must be one of wind, gust, push, shove, "
-     "packet_loss, latency, link_cut, crash, battery, estimator_fail, not 'hail'"),
+     "packet_loss, latency, link_cut, crash, battery, estimator_fail, home_shift, not 'hail'"),
     ("- {at: 1}", "events[0].kind: required, one of wind, gust, push, shove, packet_loss, "
-     "latency, link_cut, crash, battery, estimator_fail"),
+     "latency, link_cut, crash, battery, estimator_fail, home_shift"),
     # a vector
     ("- {at: 1, kind: push, ned: [1, 2]}", "events[0].ned: must be a list of 3 numbers"),
     ("- {at: 1, kind: push, enu: [1, x, 2]}", "events[0].enu: must be a list of 3 numbers"),
@@ -87,8 +87,10 @@ def test_accepted_forms_keep_their_meaning() -> None:
          "percent": "a key of another kind: ignored"},
         {"at": 4, "kind": "latency", "ms": 150},
         {"at": 5, "kind": "shove", "ned": [1, 2, 3], "duration": 60},
+        {"at": 6, "kind": "home_shift", "up": -2},
     ]}, "f.yaml")
-    wind_enu, wind_speed, cut, gust, latency, shove = sched.events
+    wind_enu, wind_speed, cut, gust, latency, shove, home = sched.events
+    assert home.magnitude == -2.0 and isinstance(home.magnitude, float)
     assert wind_enu.vector_ned == (1.0, 3.0, -0.5) and wind_enu.clock == "boot"
     assert wind_speed.vector_ned == pytest.approx((0.0, 2.0, 0.0), abs=1e-12)
     assert wind_speed.duration == FOREVER and cut.duration == FOREVER

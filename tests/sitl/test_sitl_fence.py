@@ -295,6 +295,25 @@ def test_px4_altitude_fence_gf_max_ver_dist():
     assert 8.0 < -sim.ap.estimated_position_ned()[2] < 9.5
 
 
+def test_px4_home_shift_moves_the_altitude_fence_and_home_position():
+    """PX4 measures GF_MAX_VER_DIST from its home, which its commander moves in flight
+    (HomePosition::update; the fault home_shift): home 3.5 m lower puts a vehicle hovering
+    5 m up 8.5 m above it, through an 8 m ceiling; HOME_POSITION says where home is now."""
+    from sitl_mock.faults import FaultEvent
+
+    sim = InProcessSim(params={"GF_MAX_VER_DIST": 8.0})
+    sim.run(1.2)
+    alt0 = sim.latest["HOME_POSITION"].altitude
+    track = _fly_px4_out(sim, lambda t: sim.setpoint(0.0, 0.0, -5.0), seconds=2.0)
+    assert "HOLD" not in [m for m, _ in track]
+    sim.ap._apply_fault(FaultEvent(0.0, "home_shift", magnitude=-3.5))
+    sim.run(0.5)
+    home = sim.latest["HOME_POSITION"]
+    assert home.altitude - alt0 == pytest.approx(-3500, abs=2) and home.z == pytest.approx(3.5)
+    assert sim.latest["GLOBAL_POSITION_INT"].relative_alt == pytest.approx(8500, abs=300)
+    assert sim.mode() == "HOLD" and "Failsafe activated" in sim.statustexts
+
+
 def test_px4_refuses_to_arm_outside_the_fence():
     sim = InProcessSim()
     sim.run(1.2)

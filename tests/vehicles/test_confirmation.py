@@ -9,6 +9,7 @@ from fake_vehicle import FakeVehicle, Reply
 from ports import free_block
 
 from vehicles.autopilots import CommandError
+from vehicles.autopilots.base import STATE_CONFIRMED_RETRIES
 from vehicles.autopilots.px4 import encode_custom_mode
 from vehicles.driver import VehicleDriver
 from vehicles.frames import Geodetic
@@ -65,7 +66,7 @@ def test_lost_arm_ack_is_confirmed_by_the_armed_flag() -> None:
     assert disarmed.accepted and disarmed.confirmed_by == "state"
 
 
-def test_a_command_with_no_effect_and_no_ack_fails_after_five_sends() -> None:
+def test_a_command_with_no_effect_and_no_ack_fails_after_every_send() -> None:
     port = free_block(41)
     with FakeVehicle(port, replies={mavlink.MAV_CMD_DO_SET_MODE: Reply([None])}) as fake:
         drv = _driver(port)
@@ -75,8 +76,9 @@ def test_a_command_with_no_effect_and_no_ack_fails_after_five_sends() -> None:
         finally:
             drv.close()
     sent = [m for _, m in fake.commands if m.command == mavlink.MAV_CMD_DO_SET_MODE]
-    assert [m.confirmation for m in sent] == [0, 1, 2, 3, 4]
-    assert "no COMMAND_ACK after 5 attempts" in str(err.value)
+    n = STATE_CONFIRMED_RETRIES
+    assert [m.confirmation for m in sent] == list(range(n))
+    assert f"no COMMAND_ACK after {n} attempts" in str(err.value)
 
 
 def test_a_resent_takeoff_refused_after_the_first_worked_is_accepted() -> None:

@@ -140,6 +140,8 @@ class ArduPilot(Autopilot):
                     confirm=cmd.confirm_state(lambda st: int(st.landed) in (2, 3),
                                               stamp="landed_time"))
 
+    ceiling_parameter = "FENCE_ALT_MAX"
+
     def fence_parameters(self, max_altitude: float, action: str) -> dict[str, float]:
         return {"FENCE_TYPE": float(FENCE_TYPE_ALT_MAX | FENCE_TYPE_POLYGON),
                 "FENCE_ALT_MAX": float(max_altitude),

@@ -36,8 +36,13 @@ FORCE_DISARM_MAGIC = 21196
 OFFBOARD_MARGIN = 0.2  # s of stream beyond the autopilot's minimum, for the one in flight
 #: sends of a mode change, arming or disarming without an ack before giving up: with 20 %
 #: loss each way one exchange fails 36 % of the time, three in a row 4.7 %; the vehicle's own
-#: state confirms a command whose ack was lost, so what fails is five lost uplinks (0.03 %)
-STATE_CONFIRMED_RETRIES = 5
+#: state confirms a command whose ack was lost, so what fails is every uplink lost: five in a
+#: row 0.03 % (a mission's two dozen commands: 0.8 %), eight 3·10⁻⁶
+STATE_CONFIRMED_RETRIES = 8
+#: link-clock seconds a mode change or disarm waits for its ack before it is sent again: eight
+#: sends in ~5.6 s, about the five-second budget of five 1-s sends (an ack that comes after the
+#: next send still counts: a link with more latency than this only sends more copies)
+STATE_CONFIRMED_TIMEOUT = 0.7
 _CONFIRMED = -1  # _wait_ack: the vehicle's state showed the effect before any ack
 _MODE_TEXT = re.compile(r"^(?:Mode|Flight mode)\s*(?:change)?\s*:\s*([A-Za-z_.]+)", re.I)
 
@@ -345,6 +350,9 @@ class Autopilot(ABC):
         return VehicleLimits(**values, autopilot=self.name, parameters=raw,  # type: ignore[arg-type]
                              sources=sources)
 
+    #: the parameter of :meth:`fence_parameters` that holds the ceiling (m above home)
+    ceiling_parameter: ClassVar[str] = ""
+
     @abstractmethod
     def fence_parameters(self, max_altitude: float, action: str) -> dict[str, float]:
         """Parameters (in the order to set them) that enable the uploaded inclusion polygon
@@ -417,7 +425,7 @@ class Autopilot(ABC):
         return None
 
     # ---- shared implementations ----------------------------------------------------------
-    def set_mode(self, cmd: Commander, mode: str, timeout: float = 1.0,
+    def set_mode(self, cmd: Commander, mode: str, timeout: float = STATE_CONFIRMED_TIMEOUT,
                  attempts: int = 3) -> CommandResult:
         """``MAV_CMD_DO_SET_MODE``, confirmed by the ack or by a heartbeat reporting ``mode``
         (an ack lost on a lossy link; up to :data:`STATE_CONFIRMED_RETRIES` sends); a
@@ -463,7 +471,7 @@ class Autopilot(ABC):
     def disarm(self, cmd: Commander, force: bool = False) -> CommandResult:
         return cmd.require(mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
                            (0, FORCE_DISARM_MAGIC if force else 0), what="disarming",
-                           retries=STATE_CONFIRMED_RETRIES,
+                           timeout=STATE_CONFIRMED_TIMEOUT, retries=STATE_CONFIRMED_RETRIES,
                            confirm=cmd.confirm_state(lambda st: not st.armed))
 
     def land(self, cmd: Commander) -> CommandResult:

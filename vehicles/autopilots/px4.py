@@ -131,6 +131,8 @@ class PX4(Autopilot):
                     what="takeoff",
                     confirm=cmd.confirm_state(lambda st: st.mode == "AUTO.TAKEOFF"))
 
+    ceiling_parameter = "GF_MAX_VER_DIST"
+
     def fence_parameters(self, max_altitude: float, action: str) -> dict[str, float]:
         return {"GF_MAX_VER_DIST": float(max_altitude),
                 "GF_ACTION": float(self._fence_action(action))}
