@@ -45,6 +45,7 @@ class Safeguards:
         #: vehicle -> [ceiling top (m AMSL), the ceiling parameter as set (m above home)]
         self.ceilings: dict[str, list[float]] = {}
         self._ceiling_failed: set[str] = set()
+        self._ceiling_said: set[str] = set()  # vehicles whose first move was shown
         self._lock = threading.Lock()  # the ceiling keeper and the restore, one at a time
         self._said_armed: set[str] = set()
 
@@ -142,9 +143,13 @@ class Safeguards:
                     self.fence_previous.setdefault(vid, {}).setdefault(name, before[name])
                 kept[1] = new
                 self._ceiling_failed.discard(vid)
+            first = vid not in self._ceiling_said
+            self._ceiling_said.add(vid)
             f._event("fence_ceiling", f"{vid}: its autopilot moved its home to "
                      f"{home_alt:.2f} m AMSL in flight: {name} {current:.2f} -> {new:.2f} m, "
-                     f"the fence ceiling stays at the workspace top ({top:.2f} m AMSL)",
+                     f"the fence ceiling stays at the workspace top ({top:.2f} m AMSL)"
+                     + (" (further moves: in the flight log)" if first else ""),
+                     level="info" if first else "debug",  # PX4 SIH: ~20 moves a flight
                      vehicle=vid, parameter=name, previous=current, value=new,
                      home_alt=home_alt, top_amsl=top)
 

@@ -245,8 +245,10 @@ class Flight:
     @property
     def aborting(self) -> bool:
         """True once the executor brings the vehicles down (interrupt, abort or the final
-        landing): no replanning, no attrition, no splices."""
-        return self._aborting
+        landing): no replanning, no attrition, no splices. An interrupt counts from the moment
+        it is taken, before the main thread gets to the bring-down (the streamer has braked
+        the vehicles already: :meth:`Streamer._stop_moving`)."""
+        return self._aborting or self.interrupts.level >= 1
 
     def set_aborting(self) -> None:
         """From now on no splice; one under way finishes first."""

@@ -55,6 +55,8 @@ class PlainReporter:
             self._status = None
 
     def __call__(self, event: Any) -> None:
+        if event.level == "debug":  # in the flight log only
+            return
         self._stop_status()
         style = LEVEL_STYLE.get(event.level, "")
         self.console.print(Text(f"[{event.t:8.2f}] {event.text}", style=style))
@@ -85,8 +87,10 @@ class FlightView:
         self._live: Live | None = None
 
     def __call__(self, event: Any) -> None:
-        """Use as the flight's ``notify``: keeps the last events for the pane."""
-        self.events.append(event)
+        """Use as the flight's ``notify``: keeps the last events for the pane (not the
+        ``debug`` ones: those are for the flight log)."""
+        if event.level != "debug":
+            self.events.append(event)
 
     def __enter__(self) -> FlightView:
         self._live = Live(self.render(), console=self.console, auto_refresh=False,

@@ -216,6 +216,42 @@ def test_interrupt_mid_mission_holds_lands_and_reports_heights(tmp_path, autopil
 
 
 
+def test_the_mission_stops_at_the_interrupt_while_the_bring_down_is_slow(tmp_path) -> None:
+    """Regression: on a loaded machine the main thread took its time to get from the
+    interrupt to the hold, and uav3 was sent mission setpoints more than 0.5 s after it. The
+    streamer itself stops every vehicle flying the mission at its next tick (brake rows); here
+    the bring-down starts 2 s (vehicle time) after the interrupt."""
+    interrupt = _interrupt_when(lambda f, t: t.k is not None and t.k >= 60)  # t = 3 s
+
+    def setup(flight, monitor) -> None:
+        interrupt(flight, monitor)
+        real = flight.bringdown.safe
+
+        def slow(reason: str) -> None:
+            flight.clock.sleep(2.0)
+            real(reason)
+
+        flight.bringdown.safe = slow
+
+    result, flight, log, _monitor, states = _fly(tmp_path, free_block(70), setup=setup)
+    _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids)
+    t_int = log.events_of("interrupt")[0].t
+    t_hold = log.events_of("hold")[0].t
+    assert t_hold > t_int + 1.5  # the bring-down was slow
+    for vid in flight.mission.vehicle_ids:
+        v = log.vehicles[vid]
+        mission = np.array([p == "mission" for p in v.setpoint_phase])
+        assert not np.any(v.setpoint_t[mission] > t_int + 0.5), vid
+        braking = np.array([p == "hold" for p in v.setpoint_phase]) & \
+            (v.setpoint_t > t_int) & (v.setpoint_t < t_hold)
+        assert np.any(braking & (v.setpoint_t < t_int + 0.5)), vid  # braked at once
+        # and stopped where it was until the hold, while the plan went on 0.7 m along x
+        plan_x = flight.plan.trajectories[vid].sample(t_hold)[0][0] - \
+            flight.plan.trajectories[vid].sample(t_int)[0][0]
+        assert plan_x > 0.5, plan_x
+        assert np.ptp(v.setpoint_p[braking][:, 0]) < 0.2, (vid, v.setpoint_p[braking][:, 0])
+
+
 def test_no_task_is_served_after_the_interrupt(tmp_path, turbine_plan) -> None:
     """Regression (round 3): the paper plan interrupted 0.3 s into the mission; uav2, holding
     and landing next to T3, was reported "T3 done at t=2.30 s" by the monitor while it came
