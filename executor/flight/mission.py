@@ -161,9 +161,9 @@ class MissionPhase:
         assert frame is not None
         with self.lock:
             exp = f.control.get(vehicle_id)
-            if f.interrupt_level >= 1:
-                raise ValueError(f"{vehicle_id} is being brought down: operator interrupt")
-            if f.aborting or not exp.offboard:
+            if f.aborting:  # an interrupt, from the moment it is taken, or an abort
+                raise ValueError(f"{vehicle_id} is being brought down with the others")
+            if not exp.offboard:
                 raise ValueError(f"{vehicle_id} is not under offboard control "
                                  f"({exp.intent}{': ' + exp.reason if exp.reason else ''})")
             k_s = int(math.ceil(from_time / f.ts - 1e-9))

@@ -460,10 +460,11 @@ class Autopilot(ABC):
                 sleep(0.05)
         return self.set_mode(cmd, self.offboard_mode)
 
-    def arm(self, cmd: Commander, timeout: float = 2.0) -> CommandResult:
+    def arm(self, cmd: Commander, timeout: float = 1.0) -> CommandResult:
         """Arm, confirmed by the ack or by a heartbeat with the armed flag (the same command
         re-sent with a new ``confirmation``, as the command protocol does; arming an armed
-        vehicle is accepted by PX4 and ArduPilot)."""
+        vehicle is accepted by PX4 and ArduPilot): up to 8 sends in 8 s (an ack later than
+        ``timeout`` still counts when it comes)."""
         return cmd.require(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1,), what="arming",
                            timeout=timeout, retries=STATE_CONFIRMED_RETRIES,
                            confirm=cmd.confirm_state(lambda st: st.armed))
