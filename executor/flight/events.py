@@ -85,11 +85,10 @@ class EventBus:
         # the operator sees events through ``notify``; the log record mirrors it, marked so
         # that the CLI's handler does not print it a second time (executor.cli.main)
         py_level = logging.WARNING if level == "warning" else (
-            logging.ERROR if level in ("error", "critical") else
-            logging.DEBUG if level == "debug" else logging.INFO)
+            logging.ERROR if level in ("error", "critical") else logging.INFO)
         if self.notify is not None:
             py_level = min(py_level, logging.INFO)
-        if level == "debug":
+        if level == "debug":  # the flight log's only (executor.live.tui skips them too)
             py_level = logging.DEBUG
         log.log(py_level, "%s", text, extra={"stlfleet_event": self.notify is not None})
         if f.log is not None:

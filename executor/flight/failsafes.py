@@ -41,7 +41,7 @@ class Safeguards:
         self.fence_reports: dict[str, Any] = {}
         self.gcs_failsafe: dict[str, dict[str, float]] = {}  # vid -> parameters to put back
         self.fence_previous: dict[str, dict[str, float]] = {}  # the same for the fence
-        self._fence_before: dict[str, dict[str, float]] = {}  # every fence parameter's
+        self._fence_before: dict[str, dict[str, float]] = {}  # all of them, as read before
         #: vehicle -> [ceiling top (m AMSL), the ceiling parameter as set (m above home)]
         self.ceilings: dict[str, list[float]] = {}
         self._ceiling_failed: set[str] = set()
@@ -139,7 +139,8 @@ class Safeguards:
                 new, home_alt = done
                 name = drv.autopilot.ceiling_parameter
                 before = self._fence_before.get(vid, {})
-                if name in before:  # put back after the flight even if the first set had
+                if name in before:  # put back after the flight, also when the preflight
+                    # set left it as it was (then fence_previous did not have it)
                     self.fence_previous.setdefault(vid, {}).setdefault(name, before[name])
                 kept[1] = new
                 self._ceiling_failed.discard(vid)
