@@ -127,6 +127,7 @@ class GroundStation:
         self.ready: set[str] = set()
         self.done: dict[str, bool] = {}
         self.statuses: dict[str, VehicleStatus] = {}
+        self._state_t: dict[str, float] = {}  # vehicle -> t of the last state logged
         self.status_count = 0
         self.mission_start_wall: float | None = None
         self.mission_offset = math.nan  # this clock at mission time 0
@@ -263,8 +264,15 @@ class GroundStation:
             off = self.mission_offset
             t = off + st.t_mission if st.t_mission is not None and math.isfinite(off) \
                 else self.clock.now()
-            self.log.write_json(f"/vehicles/{st.vehicle}/state", "stlfleet.VehicleState",
-                                _state_payload(st, t))
+            with self._lock:
+                # a status stamped before the last one logged (it came late, or was stamped on
+                # the station's clock just before the mission clock took over) is stale: a
+                # flight log's channel never runs backwards
+                if t < self._state_t.get(st.vehicle, -math.inf):
+                    return
+                self._state_t[st.vehicle] = t
+                self.log.write_json(f"/vehicles/{st.vehicle}/state", "stlfleet.VehicleState",
+                                    _state_payload(st, t))
 
     def _on_event(self, ev: BusEvent) -> None:
         vid = ev.vehicle

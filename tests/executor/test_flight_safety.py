@@ -69,9 +69,14 @@ def test_a_setpoint_outside_the_fence_is_stopped_by_the_vehicle(tmp_path, autopi
                 spliced.append(flight.splice("uav1", away, t0))
         flight.add_tick_callback(tick)
 
-    # the monitor watches and publishes, but does not replan the test's own splice away
+    # the monitor watches and publishes, but does not replan the test's own splice away;
+    # uav1's estimator hover wander off: with it the estimate (what PX4's fence judges) may
+    # cross the fence up to ~0.3 m early, before a setpoint beyond it has gone out (measured
+    # once under load: the breach at setpoint y 3.47), so the flight would not show what the
+    # test is about
     result, flight, log, monitor, states = fly_watched(
         plan, SPEEDUP, tmp_path, base + BUS_OFFSET, setup=setup,
+        extra={"uav1": ["--realism-off=wander"]},
         monitor_options=MonitorOptions(prebuild=False, lost_timeout=5.0, replan=False))
     # every vehicle got the workspace as its fence, read back, before arming
     fences = {e.vehicle: e for e in log.events_of("fence")}
