@@ -233,7 +233,10 @@ def test_the_mission_stops_at_the_interrupt_while_the_bring_down_is_slow(tmp_pat
 
         flight.bringdown.safe = slow
 
-    result, flight, log, _monitor, states = _fly(tmp_path, free_block(70), setup=setup)
+    # the estimator's hover wander off: the hold brakes again from the estimate, which wanders
+    # by up to ~0.3 m; what is checked here is where the streamer's own brake holds them
+    result, flight, log, _monitor, states = _fly(tmp_path, free_block(70), setup=setup,
+                                                 extra={"*": NO_WANDER})
     _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids)
     t_int = log.events_of("interrupt")[0].t
     t_hold = log.events_of("hold")[0].t
@@ -242,8 +245,10 @@ def test_the_mission_stops_at_the_interrupt_while_the_bring_down_is_slow(tmp_pat
         v = log.vehicles[vid]
         mission = np.array([p == "mission" for p in v.setpoint_phase])
         assert not np.any(v.setpoint_t[mission] > t_int + 0.5), vid
+        # (the hold's own brake rows start at the streamer's next tick, whose time may be
+        # up to a tick before the hold event's: the clock is capped at the next tick)
         braking = np.array([p == "hold" for p in v.setpoint_phase]) & \
-            (v.setpoint_t > t_int) & (v.setpoint_t < t_hold)
+            (v.setpoint_t > t_int) & (v.setpoint_t < t_hold - 2 * flight.ts)
         assert np.any(braking & (v.setpoint_t < t_int + 0.5)), vid  # braked at once
         # and stopped where it was until the hold, while the plan went on 0.7 m along x
         plan_x = flight.plan.trajectories[vid].sample(t_hold)[0][0] - \
