@@ -31,6 +31,8 @@ from ports import free_block
 
 from executor.flight.flight import FlightOptions
 from executor.log.flightlog import read_flight_log
+from vehicles.autopilots import PX4
+from vehicles.driver import VehicleDriver
 from vehicles.frames import LocalFrame, enu_to_geodetic
 
 pytestmark = pytest.mark.slow
@@ -340,37 +342,34 @@ def test_sigkill_mid_flight_log_readable_and_failsafe(tmp_path: Path) -> None:
                         break
             assert started is not None, "the mission never started"
             time.sleep(1.0)  # 5 s of mission
+            # the observers listen from the moment the ground station is gone: the failsafe
+            # comes 1.3 s of vehicle time after the last setpoint and the landing and its
+            # auto-disarm ~5 s later (0.3 s and 1 s of wall time at K = 5), after which PX4
+            # reports its user-intended mode (OFFBOARD) again, so a late observer on a busy
+            # machine would see nothing but that
+            modes: dict[str, list[str]] = {vid: [] for vid in plan.mission.vehicle_ids}
+            drivers = {}
+            for vid in plan.mission.vehicle_ids:  # all at once: each lands on its own clock
+                drv = drivers[vid] = VehicleDriver(vid, plan.mission.vehicle(vid).url, "px4",
+                                                   plan.mission.world.origin)
+
+                def on_heartbeat(m, t, seen=modes[vid]) -> None:
+                    if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1:
+                        seen.append(PX4().decode_mode(m.base_mode, m.custom_mode)[0])
+
+                drv.link.add_listener(on_heartbeat)
             os.kill(proc.pid, signal.SIGKILL)
             proc.wait(5)
+            for drv in drivers.values():  # the ports are free now
+                drv.open()
         finally:
             if proc.poll() is None:
                 proc.kill()
-        log = read_flight_log(log_path)
-        assert log.truncated
-        assert log.mission_start is not None
-        for vid, v in log.vehicles.items():
-            assert v.t.max() > 2.0, vid  # telemetry of the mission up to the last chunk
-            assert v.setpoint_t.max() > 2.0
         # the ground station died: the vehicles' own failsafes take over. PX4's offboard
         # loss (COM_OF_LOSS_T) goes to COM_OBL_RC_ACT 0 — Position mode, which without RC
         # holds and descends —, and the data-link-loss failsafe the executor set for the
         # flight (NAV_DLL_ACT was 0: set to 3, Land) stays set, as nobody restored it
-        from vehicles.autopilots import PX4
-        from vehicles.driver import VehicleDriver
-
         deadline = time.monotonic() + 40.0 / k  # 40 s of simulated time at most
-        modes: dict[str, list[str]] = {vid: [] for vid in plan.mission.vehicle_ids}
-        drivers = {}
-        for vid in plan.mission.vehicle_ids:  # all at once: each lands on its own clock
-            drv = drivers[vid] = VehicleDriver(vid, plan.mission.vehicle(vid).url, "px4",
-                                               plan.mission.world.origin)
-
-            def on_heartbeat(m, t, seen=modes[vid]) -> None:
-                if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1:
-                    seen.append(PX4().decode_mode(m.base_mode, m.custom_mode)[0])
-
-            drv.link.add_listener(on_heartbeat)
-            drv.open()
         try:
             for vid, drv in drivers.items():
                 assert drv.link.wait_heartbeat(5.0), vid
@@ -381,6 +380,12 @@ def test_sigkill_mid_flight_log_readable_and_failsafe(tmp_path: Path) -> None:
         finally:
             for drv in drivers.values():
                 drv.close()
+        log = read_flight_log(log_path)
+        assert log.truncated
+        assert log.mission_start is not None
+        for vid, v in log.vehicles.items():
+            assert v.t.max() > 2.0, vid  # telemetry of the mission up to the last chunk
+            assert v.setpoint_t.max() > 2.0
         for vid, seen in modes.items():
             flown = [m for m in seen if m != "OFFBOARD"]
             assert flown and flown[0] in ("POSCTL", "AUTO.LOITER", "AUTO.LAND"), (vid, seen)
