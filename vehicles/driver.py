@@ -73,13 +73,14 @@ def telemetry_rates(ts: float) -> dict[int, float]:
     position, heading and heartbeat (mode changes are noticed within one period) at 1/Ts, the
     rest slower, and what the flight does not use off (30 vehicles share one ground station).
     The heading is judged at every position sample: at half the rate a sample held up to 2·Ts
-    reads, in a 60°/s turn, 6° behind what the vehicle flies (measured on PX4 SIH)."""
+    reads, in a 60°/s turn, 6° behind what the vehicle flies (measured on PX4 SIH). The GNSS
+    fix at 5 Hz: the analysis checks the estimator's velocity against the receiver's."""
     fast = 1.0 / ts
     return {MSG["HEARTBEAT"]: fast, MSG["LOCAL_POSITION_NED"]: fast, MSG["ATTITUDE"]: fast,
             MSG["EXTENDED_SYS_STATE"]: 5.0, MSG["GLOBAL_POSITION_INT"]: 5.0,
             MSG["SYS_STATUS"]: 2.0, MSG["BATTERY_STATUS"]: 1.0, MSG["HOME_POSITION"]: 0.5,
             MSG["ESTIMATOR_STATUS"]: 2.0, MSG["POSITION_TARGET_LOCAL_NED"]: 2.0,
-            MSG["GPS_RAW_INT"]: 1.0, MSG["VFR_HUD"]: 0.0}
+            MSG["GPS_RAW_INT"]: 5.0, MSG["VFR_HUD"]: 0.0}
 
 
 class VehicleDriver:

@@ -16,10 +16,20 @@ and SIH's ground stops a vehicle that reaches it in one step. Its height estimat
 e_z = z_est − range; a reading ≤ :data:`GROUND_M` while the estimate says the vehicle is more
 than :data:`AIRBORNE_M` up is a ground contact the autopilot did not see.
 
+**Velocity against GNSS.** A vehicle's controller flies its estimator's velocity; the GNSS
+receiver measures velocity independently (GPS_RAW_INT ``vel`` along ``cog``; PX4 SIH's within
+0.08 m/s of the truth, median). The check is e_v = |v̂_NE − v_GNSS,NE| at each GNSS sample
+(PX4 stamps it on its boot clock, mapped through the ATTITUDE clock line; otherwise its arrival),
+the estimate interpolated there. On PX4 SIH the EKF2 velocity was 0.15–0.35 m/s off (median,
+max 0.95) while its own innovation test passed: the vehicle then flies that much off its
+setpoints however well it tracks its estimate.
+
 **Causes.** A heading maximum within :data:`HEADING_AFTER_RESET_S` after a heading reset of at
 least :data:`MIN_JUMP_DEG` is named as following it; a failing specification of a vehicle (or a
 pair) that touched the ground during the mission, and its replans after the contact, are named
-as following the contact.
+as following the contact; a failing specification of a vehicle whose median e_v over the
+:data:`VELOCITY_WINDOW_S` before the specification's worst time is at least
+:data:`VELOCITY_OFF_MS` is named as following its velocity estimate.
 """
 
 from __future__ import annotations
@@ -43,6 +53,10 @@ AIRBORNE_M = 0.3  # m: an estimate this far above the ground says "flying"
 MIN_CONTACT_S = 0.1  # s: a shorter run of ground readings is noise
 MIN_JUMP_DEG = 2.0  # °: a smaller heading jump explains no heading figure
 HEADING_AFTER_RESET_S = 3.0  # s: the heading controller (τ ≈ 0.4 s) has long recovered after
+VELOCITY_OFF_MS = 0.2  # m/s: a median e_v this large is the estimator's, not the receiver's
+VELOCITY_WINDOW_S = 3.0  # s before a spec's worst time: the position loop (P ≈ 1/s) forgets older
+MIN_GNSS_SAMPLES = 5  # fewer GNSS samples in the mission say nothing
+BOOT_CLOCK_MAX_S = 1e8  # s: a larger GPS_RAW_INT time_usec is UNIX time (ArduPilot), not boot
 
 
 @dataclass
@@ -85,6 +99,28 @@ class HeightCheck:
 
 
 @dataclass
+class VelocityCheck:
+    """One vehicle's velocity estimate against its GNSS velocity over the mission: e_v (m/s)
+    median and greatest, how many GNSS samples, and the samples (mission s, m/s)."""
+
+    vehicle_id: str
+    error_median: float
+    error_max: float
+    samples: int
+    when: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+    error: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+
+    def median_over(self, t0: float, t1: float) -> float:
+        """The median e_v of the samples in [t0, t1] (nan without any)."""
+        m = (self.when >= t0) & (self.when <= t1)
+        return float(np.median(self.error[m])) if m.any() else math.nan
+
+    def to_json(self) -> dict[str, Any]:
+        return {"vehicle_id": self.vehicle_id, "error_median": self.error_median,
+                "error_max": self.error_max, "samples": self.samples}
+
+
+@dataclass
 class Cause:
     """A figure of the flight and what the log says caused it."""
 
@@ -101,13 +137,15 @@ class EstimatorReport:
     resets: list[EstimatorReset] = field(default_factory=list)
     contacts: list[GroundContact] = field(default_factory=list)
     heights: list[HeightCheck] = field(default_factory=list)
+    velocities: list[VelocityCheck] = field(default_factory=list)
 
     def to_json(self) -> dict[str, Any]:
         from dataclasses import asdict
 
         return {"resets": [asdict(r) for r in self.resets],
                 "ground_contacts": [asdict(c) for c in self.contacts],
-                "height_estimate": [asdict(h) for h in self.heights]}
+                "height_estimate": [asdict(h) for h in self.heights],
+                "velocity_estimate": [v.to_json() for v in self.velocities]}
 
 
 def heading_jump(vh: VehicleHeading, b0: float, b1: float) -> float | None:
@@ -191,6 +229,30 @@ def heights_of(vid: str, vlog: Any, vh: VehicleHeading | None, t0: float,
     return check, contacts
 
 
+def velocity_of(vid: str, vlog: Any, vh: VehicleHeading | None, t0: float,
+                t1: float) -> VelocityCheck | None:
+    """e_v over mission time [t0, t1] (module docstring); None with too few GNSS samples."""
+    gnss = np.asarray(getattr(vlog, "gnss", np.zeros((0, 4))), float)
+    t = np.asarray(getattr(vlog, "t", ()), float)
+    vel = np.asarray(getattr(vlog, "velocity", np.zeros((0, 3))), float)
+    if gnss.ndim != 2 or len(gnss) < MIN_GNSS_SAMPLES or len(t) < 2 or vel.shape[0] != len(t):
+        return None
+    gnss = gnss[np.argsort(gnss[:, 0], kind="stable")]
+    boot = gnss[:, 1]
+    if vh is not None and np.all((boot > 0) & (boot < BOOT_CLOCK_MAX_S)):
+        when = boot_to_mission(boot, vh.line)
+    else:
+        when = gnss[:, 0]
+    m = (when >= max(t0, t[0])) & (when <= min(t1, t[-1]))
+    if m.sum() < MIN_GNSS_SAMPLES:
+        return None
+    east = np.interp(when[m], t, vel[:, 0])
+    north = np.interp(when[m], t, vel[:, 1])
+    err = np.hypot(north - gnss[m, 2], east - gnss[m, 3])
+    return VelocityCheck(vid, float(np.median(err)), float(err.max()), int(m.sum()),
+                         when[m], err)
+
+
 def estimator_report(log: Any, headings: dict[str, VehicleHeading], t0: float,
                      t1: float) -> EstimatorReport:
     """Resets, height checks and ground contacts of every vehicle in mission time [t0, t1]."""
@@ -202,6 +264,9 @@ def estimator_report(log: Any, headings: dict[str, VehicleHeading], t0: float,
         if check is not None:
             report.heights.append(check)
         report.contacts += contacts
+        velocity = velocity_of(vid, vlog, vh, max(t0, 0.0), t1)
+        if velocity is not None:
+            report.velocities.append(velocity)
     return report
 
 
@@ -243,16 +308,31 @@ def causes(analysis: Any, report: EstimatorReport) -> list[Cause]:
                   if rp.vehicle == c.vehicle_id and rp.t >= c.start]
         for t, name in found or [(c.start, "ground contact")]:
             out.append(Cause(c.vehicle_id, t, name, "ground contact", what, c.start))
+    for v in report.velocities:
+        for s in failing:
+            if not _involves(s.name, s.vehicle, v.vehicle_id) or not math.isfinite(
+                    s.worst_time):
+                continue
+            t0 = s.worst_time - VELOCITY_WINDOW_S
+            off = v.median_over(t0, s.worst_time)
+            if not off >= VELOCITY_OFF_MS:
+                continue
+            what = (f"velocity estimate off its GNSS velocity by {off:.2f} m/s (median) in the "
+                    f"{VELOCITY_WINDOW_S:.0f} s before t = {s.worst_time:.2f} s (the mission: "
+                    f"{v.error_median:.2f} m/s median, {v.error_max:.2f} max)")
+            out.append(Cause(v.vehicle_id, s.worst_time, s.name, "estimator velocity", what,
+                             t0))
     return out
 
 
 def grouped(found: list[Cause]) -> list[tuple[Cause, list[str]]]:
     """One entry per cause (vehicle, kind, time) with the figures it explains, in order."""
-    groups: dict[tuple[str, str, float], tuple[Cause, list[str]]] = {}
+    groups: dict[tuple[str, str, float | None], tuple[Cause, list[str]]] = {}
     for c in found:
-        key = (c.vehicle_id, c.cause, round(c.cause_t, 3))
+        key = (c.vehicle_id, c.cause, round(c.cause_t, 3) if math.isfinite(c.cause_t) else None)
         groups.setdefault(key, (c, []))[1].append(c.what)
-    return sorted(groups.values(), key=lambda g: (g[0].cause_t, g[0].vehicle_id))
+    return sorted(groups.values(), key=lambda g: (
+        g[0].cause_t if math.isfinite(g[0].cause_t) else -math.inf, g[0].vehicle_id))
 
 
 def describe_reset(r: EstimatorReset) -> str:

@@ -179,10 +179,12 @@ def _estimator_table(analysis: Analysis) -> Table | None:
     """Estimator resets, the height estimate against the rangefinder, ground contacts and
     the figures they explain (:mod:`executor.analysis.estimator`); None when there are none."""
     est = analysis.estimator
-    if est is None or not (est.resets or est.heights or est.contacts or analysis.causes):
+    if est is None or not (est.resets or est.heights or est.contacts or est.velocities
+                           or analysis.causes):
         return None
     table = Table(title=_title("The vehicles' estimators: resets, height estimate − "
-                               "rangefinder [m], ground contacts, and what they explain"))
+                               "rangefinder [m], velocity estimate − GNSS, ground contacts, "
+                               "and what they explain"))
     for col in ("t [s]", "drone", "what", "details"):
         table.add_column(escape(col))
     for r in est.resets:
@@ -191,6 +193,10 @@ def _estimator_table(analysis: Analysis) -> Table | None:
         table.add_row("–", h.vehicle_id, "height",
                       f"estimate − range {h.error_min:+.2f}…{h.error_max:+.2f} m "
                       f"({h.samples} readings)")
+    for v in est.velocities:
+        table.add_row("–", v.vehicle_id, "velocity",
+                      f"|estimate − GNSS| {v.error_median:.2f} m/s median, {v.error_max:.2f} max "
+                      f"({v.samples} samples)")
     for c, figures in grouped(analysis.causes):
         table.add_row(_fmt(c.cause_t, 2), c.vehicle_id, f"[bold]{escape(c.cause)}[/]",
                       escape(f"{c.text}; explains: {', '.join(figures)}"))

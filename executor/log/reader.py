@@ -69,10 +69,12 @@ class VehicleLog:
     # the raw MAVLink the analysis reads on the vehicle's own clock (mission s; boot s):
     # ATTITUDE (N, 4) [t, time_boot_ms/1000, ψ_ned, yawspeed]; ODOMETRY (N, 3)
     # [t, time_usec/1e6, reset_counter]; DISTANCE_SENSOR (N, 3) [t, time_boot_ms/1000,
-    # current_distance m] (readings within the sensor's range only)
+    # current_distance m] (readings within the sensor's range only); GPS_RAW_INT (N, 4)
+    # [t, time_usec/1e6, v_north, v_east] (m/s, from vel and cog; 3-D fixes with both known)
     attitude: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
     odometry: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     rangefinder: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    gnss: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
 
 
 @dataclass
@@ -210,7 +212,8 @@ def _messages_in_file_order(stream: Any) -> Iterator[tuple[str, str, bytes]]:
 _DECODED = frozenset(("state", "setpoint", "command", "link", "drag"))
 _BATCHED = frozenset(("state", "setpoint"))  # most of them: one json.loads for all (40 % less)
 # raw MAVLink decoded whole (the rest: first and last only): the vehicle's clock and estimator
-_KEPT_MAVLINK = frozenset(("ATTITUDE", "ODOMETRY", "DISTANCE_SENSOR"))
+_KEPT_MAVLINK = frozenset(("ATTITUDE", "ODOMETRY", "DISTANCE_SENSOR", "GPS_RAW_INT"))
+_UNKNOWN_U16 = 65535  # GPS_RAW_INT vel / cog: unknown
 
 
 # ODOMETRY is ~1 kB of JSON (two covariance arrays) for three numbers: read them directly
@@ -229,7 +232,8 @@ def _odometry_rows(payloads: list[bytes], offset: float) -> np.ndarray:
 
 
 def _mavlink_rows(payloads: list[bytes], name: str, offset: float) -> np.ndarray:
-    """The rows of :class:`VehicleLog` ``attitude`` / ``odometry`` / ``rangefinder``."""
+    """The rows of :class:`VehicleLog` ``attitude`` / ``odometry`` / ``rangefinder`` /
+    ``gnss``."""
     if name == "ODOMETRY":
         return _odometry_rows(payloads, offset)
     try:
@@ -252,12 +256,18 @@ def _mavlink_rows(payloads: list[bytes], name: str, offset: float) -> np.ndarray
                              float(d.get("yawspeed") or 0.0)))
             elif name == "ODOMETRY":
                 rows.append((t - offset, d["time_usec"] / 1e6, float(d["reset_counter"])))
+            elif name == "GPS_RAW_INT":
+                vel, cog = d["vel"], d["cog"]
+                if d["fix_type"] >= 3 and vel != _UNKNOWN_U16 and cog != _UNKNOWN_U16:
+                    course = math.radians(cog / 100.0)  # from north, clockwise
+                    rows.append((t - offset, d["time_usec"] / 1e6,
+                                 vel / 100.0 * math.cos(course), vel / 100.0 * math.sin(course)))
             elif 0 <= d["current_distance"] <= d["max_distance"] and d["max_distance"] > 0:
                 rows.append((t - offset, d["time_boot_ms"] / 1e3,
                              d["current_distance"] / 100.0))
         except (KeyError, TypeError, ValueError):
             continue
-    width = {"ATTITUDE": 4}.get(name, 3)
+    width = {"ATTITUDE": 4, "GPS_RAW_INT": 4}.get(name, 3)
     return np.asarray(rows, dtype=float).reshape(-1, width)
 
 
@@ -407,6 +417,7 @@ def read_flight_log(path: str | Path) -> FlightLog:
             attitude=_mavlink_rows(kept[vid]["ATTITUDE"], "ATTITUDE", offset),
             odometry=_mavlink_rows(kept[vid]["ODOMETRY"], "ODOMETRY", offset),
             rangefinder=_mavlink_rows(kept[vid]["DISTANCE_SENSOR"], "DISTANCE_SENSOR", offset),
+            gnss=_mavlink_rows(kept[vid]["GPS_RAW_INT"], "GPS_RAW_INT", offset),
         )
     return FlightLog(path=path, version=meta.get("version"), meta=meta, vehicles=vehicles,
                      events=events, operator=operator, plan=plan, truncated=truncated,
