@@ -255,7 +255,8 @@ def velocity_of(vid: str, vlog: Any, vh: VehicleHeading | None, t0: float,
 
 def estimator_report(log: Any, headings: dict[str, VehicleHeading], t0: float,
                      t1: float) -> EstimatorReport:
-    """Resets, height checks and ground contacts of every vehicle in mission time [t0, t1]."""
+    """Resets, height checks, ground contacts and velocity checks (from mission time 0) of
+    every vehicle in mission time [t0, t1]."""
     report = EstimatorReport()
     for vid, vlog in sorted(getattr(log, "vehicles", {}).items()):
         vh = headings.get(vid)
