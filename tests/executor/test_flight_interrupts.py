@@ -278,8 +278,11 @@ def test_interrupt_during_a_replan_is_not_spliced(tmp_path) -> None:
     # the estimator's hover wander off: with it the arrival gate passes whenever the wandering
     # estimate happens to be within its tolerance, which moves mission time 0 on the push's
     # arming clock by up to a second (measured 7.5-8.3 s); without, it is fixed
-    push = f"--push={ARMING_TO_MISSION_NO_WANDER + 0.5:.2f},0,1.6,0"  # arming clock (s), NED: 1.6 m
-    # east 0.5 s into the mission
+    # arming clock (s), NED: 1.6 m east about 1 s into the mission. Measured 7.56-7.71 s from
+    # arming to mission time 0 here, and later on a loaded machine (arming to the transit's
+    # start took 0.35-0.64 s): 0.5 s after ARMING_TO_MISSION_NO_WANDER pushed uav2 during the
+    # arrival gate once, which then waited for it, and the mission flew without a replan
+    push = f"--push={ARMING_TO_MISSION_NO_WANDER + 1.5:.2f},0,1.6,0"
     started: dict[str, float] = {}
 
     def setup(flight, monitor) -> None:
@@ -301,7 +304,9 @@ def test_interrupt_during_a_replan_is_not_spliced(tmp_path) -> None:
     result, flight, log, monitor, states = _fly(
         tmp_path, base, setup=setup, extra={"uav2": [push], "*": NO_WANDER},
         mission=taskless(mission_on_ports(base)))
-    assert "t" in started, "no replan was triggered"
+    armed = log.events_of("armed")
+    assert "t" in started, ("no replan was triggered; arming was "
+                            f"{-armed[0].t if armed else float('nan'):.2f} s before mission time 0")
     _check_down(result, flight, log, states, armed=flight.mission.vehicle_ids)
     assert [r.result for r in monitor.records] in ([], ["aborted"]), monitor.records
 
