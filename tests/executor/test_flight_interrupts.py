@@ -278,11 +278,13 @@ def test_interrupt_during_a_replan_is_not_spliced(tmp_path) -> None:
     # the estimator's hover wander off: with it the arrival gate passes whenever the wandering
     # estimate happens to be within its tolerance, which moves mission time 0 on the push's
     # arming clock by up to a second (measured 7.5-8.3 s); without, it is fixed
-    # arming clock (s), NED: 1.6 m east about 1 s into the mission. Measured 7.56-7.71 s from
+    # arming clock (s), NED: 1.6 m west about 1 s into the mission. Measured 7.33-7.71 s from
     # arming to mission time 0 here, and later on a loaded machine (arming to the transit's
     # start took 0.35-0.64 s): 0.5 s after ARMING_TO_MISSION_NO_WANDER pushed uav2 during the
-    # arrival gate once, which then waited for it, and the mission flew without a replan
-    push = f"--push={ARMING_TO_MISSION_NO_WANDER + 1.5:.2f},0,1.6,0"
+    # arrival gate once, which then waited for it, and the mission flew without a replan.
+    # West, against the plan's move east from t = 2.5 s: pushed east, the plan came to meet
+    # the drone and its deviation fell back below η before a replan was triggered
+    push = f"--push={ARMING_TO_MISSION_NO_WANDER + 1.5:.2f},0,-1.6,0"
     started: dict[str, float] = {}
 
     def setup(flight, monitor) -> None:
