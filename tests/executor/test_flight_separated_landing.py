@@ -40,8 +40,13 @@ def _least_separation(log, t0: float) -> tuple[float, str]:
     tracks = {}
     for v in vids:
         lv = log.vehicles[v]
+        # the land detector's ON_GROUND: the executor's touchdown event may come seconds
+        # later (at the disarm), with the estimate drifted off by then (measured: 0.6 m
+        # sideways, 0.3 m up in 4.6 s, which read as 0.97 m from a vehicle landing beside it)
+        grounded = [e.t for e in log.events_of("landed_state", v)
+                    if e.t > t0 and e.text.rstrip().endswith("ON_GROUND")]
         touch = log.events_of("touchdown", v)
-        t_touch = touch[0].t if touch else np.inf
+        t_touch = min(grounded + [touch[0].t if touch else np.inf])
         g = np.minimum(grid, t_touch)
         tracks[v] = np.column_stack([np.interp(g, lv.t, lv.position[:, j])
                                      for j in range(3)])
