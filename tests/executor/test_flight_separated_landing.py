@@ -44,7 +44,7 @@ def _least_separation(log, t0: float) -> tuple[float, str]:
         # later (at the disarm), with the estimate drifted off by then (measured: 0.6 m
         # sideways, 0.3 m up in 4.6 s, which read as 0.97 m from a vehicle landing beside it)
         grounded = [e.t for e in log.events_of("landed_state", v)
-                    if e.t > t0 and e.text.rstrip().endswith("ON_GROUND")]
+                    if e.t > t0 and e.fields.get("landed") == "ON_GROUND"]
         touch = log.events_of("touchdown", v)
         t_touch = min(grounded + [touch[0].t if touch else np.inf])
         g = np.minimum(grid, t_touch)
