@@ -134,7 +134,12 @@ def add_fleet_arguments(p: argparse.ArgumentParser, max_speedup: float = MAX_SPE
     p.add_argument("--realism-off", type=realism_list, default=frozenset(),
                    metavar="FEATURES",
                    help="turn off PX4 realism: 'all' or a comma list of wander, "
-                        "landing_drift, fixed_heartbeat, mode_after_disarm")
+                        "landing_drift, fixed_heartbeat, mode_after_disarm, yaw_torque")
+    p.add_argument("--realism-on", type=realism_list, default=frozenset(),
+                   metavar="FEATURES",
+                   help="turn on realism a flavour lacks by default: a comma list, e.g. "
+                        "velocity_bias (PX4 SIH's velocity estimate reading off its position "
+                        "estimate's motion)")
     p.add_argument("--drag", type=nonneg_float, metavar="PER_S",
                    help="airframe linear drag per unit mass, all axes (default: PX4 SIH 1.0, "
                         "ArduPilot 0.3)")
@@ -274,7 +279,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         quad.drag_xy = quad.drag_z = a.drag
     from sitl_mock.config import DEFAULT_REALISM
 
-    realism = DEFAULT_REALISM[a.autopilot] - a.realism_off
+    realism = (DEFAULT_REALISM[a.autopilot] | a.realism_on) - a.realism_off
     assert realism <= set(REALISM_FEATURES)
     try:
         acfg = AutopilotConfig(

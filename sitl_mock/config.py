@@ -17,8 +17,11 @@ REALISM_FEATURES = (
     "fixed_heartbeat",  # HEARTBEAT stays at 1 Hz: SET_MESSAGE_INTERVAL for it is FAILED
     "mode_after_disarm",  # after an auto-disarm following an offboard flight: OFFBOARD again
     "yaw_torque",  # SIH's yaw: a slow rate loop (0.49 s) and a torque bound (6.7 rad/s²)
+    "velocity_bias",  # the velocity estimate alone reads 0.3-0.45 m/s off (PX4 SIH's EKF2)
 )
-DEFAULT_REALISM = {"px4": frozenset(REALISM_FEATURES), "ardupilot": frozenset()}
+#: features a flavour has unless turned off; the others only when turned on (--realism-on)
+DEFAULT_REALISM = {"px4": frozenset(REALISM_FEATURES) - {"velocity_bias"},
+                   "ardupilot": frozenset()}
 #: seconds from boot until the position estimate is valid and the vehicle can arm
 DEFAULT_READY_DELAY = {"px4": 7.0, "ardupilot": 3.0}
 #: the offboard-loss choices of ``--offboard-loss-action`` -> PX4 COM_OBL_RC_ACT

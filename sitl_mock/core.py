@@ -81,7 +81,8 @@ class Autopilot(SimulationMixin, CommanderMixin, MessageMixin, TelemetryMixin, A
         self.faults = cfg.faults
         self.est_err = EstimatorError(cfg.seed * 1000 + cfg.sysid,
                                       wander=cfg.feature("wander"),
-                                      landing_drift=cfg.feature("landing_drift"))
+                                      landing_drift=cfg.feature("landing_drift"),
+                                      velocity_bias=cfg.feature("velocity_bias"))
         self.est = EstimatedState()
         self.estimate_bad = cfg.bad_estimate
         #: m the autopilot moved its home altitude since boot (fault home_shift: PX4's

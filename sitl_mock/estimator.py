@@ -18,7 +18,8 @@ so the estimate is consistent (its velocity is the derivative of its position) a
 The heading estimate carries a small error of its own (Ornstein–Uhlenbeck, ``sigma_yaw``,
 ``tau_yaw``): real PX4 tracked a turning plan with yaw-rate feed-forward to 0.4° (median), not
 to zero.
-The estimate reported and used by the controller is p + e_p, v + e_v. The landing drift is a
+The estimate reported and used by the controller is p + e_p, v + e_v (+ b, below). The
+landing drift is a
 bias that, once the land detector says landed, moves towards a random offset (|vertical| in
 [0.4, 1.2] m, |horizontal| <= 0.3 m) with time constant ``drift_tau`` and decays again in the
 air. The autopilot steps the error as airborne only while the airframe flies (off the ground
@@ -26,6 +27,14 @@ and not landed): on the ground the velocity error settles, so a vehicle that tou
 before its land detector fired, or is spooling up, does not chase a wandering estimate; and
 PX4's takeoff check leaves the drift out (it moves the estimate, never the vehicle).
 Deterministic for a given seed.
+
+Velocity bias (realism feature ``velocity_bias``, off by default): real PX4 SIH's estimate is
+*not* consistent. Its position estimate follows the truth (within a few cm/s of the GNSS
+velocity) while the velocity it reports and flies on reads 0.3–0.45 m/s off for seconds at
+a time; its position loop then holds the *estimate* b/K_p off the setpoint, where the wander
+above moves the airframe and leaves the estimate on the setpoint. With the feature, a
+horizontal bias b (Ornstein–Uhlenbeck, ``sigma_b``, ``tau_b``; airborne only, settling on
+the ground as the EKF sees the vehicle at rest) is added to the velocity estimate alone.
 """
 
 from __future__ import annotations
@@ -47,17 +56,22 @@ class WanderParams:
     drift_xy_max: float = 0.3  # m
     sigma_yaw: float = 0.01  # rad, heading estimate error (Ornstein-Uhlenbeck)
     tau_yaw: float = 0.3  # s
+    sigma_b: float = 0.35  # m/s, velocity-only bias (feature velocity_bias), horizontal
+    tau_b: float = 3.0  # s
 
 
 class EstimatorError:
     """Error of the estimate relative to the truth (NED), advanced by ``step``."""
 
     def __init__(self, seed: int, params: WanderParams | None = None, wander: bool = True,
-                 landing_drift: bool = True) -> None:
+                 landing_drift: bool = True, velocity_bias: bool = False) -> None:
         self.p = params or WanderParams()
         self.rng = random.Random(f"estimator-{seed}")
         self.wander = wander
         self.landing_drift = landing_drift
+        self.velocity_bias = velocity_bias
+        self.vb = [0.0, 0.0]
+        self._vb_rng = random.Random(f"velocity-bias-{seed}")  # the wander's stream unchanged
         self.ep = [0.0, 0.0, 0.0]
         self.ev = [0.0, 0.0, 0.0]
         self.bias = [0.0, 0.0, 0.0]
@@ -66,7 +80,7 @@ class EstimatorError:
 
     @property
     def active(self) -> bool:
-        return self.wander or self.landing_drift
+        return self.wander or self.landing_drift or self.velocity_bias
 
     def on_landed(self) -> None:
         """Choose the offset the estimate drifts to while the vehicle sits on the ground."""
@@ -106,6 +120,14 @@ class EstimatorError:
             for i in range(3):
                 self.ev[i] *= math.exp(-dt / 0.5)
                 self.ep[i] += (self.ev[i] - self.ep[i] / p.tau_p) * dt
+        if self.velocity_bias:
+            if airborne and not at_rest:
+                a = math.exp(-dt / p.tau_b)
+                k = p.sigma_b * math.sqrt(1.0 - a * a)
+                self.vb = [a * b + k * self._vb_rng.gauss(0.0, 1.0) for b in self.vb]
+            else:
+                rest = math.exp(-dt / 0.5)
+                self.vb = [b * rest for b in self.vb]
         if self.landing_drift:
             g = 1.0 - math.exp(-dt / p.drift_tau)
             target = self._bias_target if (self._bias_target is not None and not airborne) \
@@ -117,7 +139,7 @@ class EstimatorError:
         return (self.ep[0] + self.bias[0], self.ep[1] + self.bias[1], self.ep[2] + self.bias[2])
 
     def velocity(self) -> tuple[float, float, float]:
-        return (self.ev[0], self.ev[1], self.ev[2])
+        return (self.ev[0] + self.vb[0], self.ev[1] + self.vb[1], self.ev[2])
 
     def yaw(self) -> float:
         return self.eyaw

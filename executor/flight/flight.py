@@ -111,6 +111,7 @@ from vehicles.gcs import GcsForwarder
 from vehicles.link import LinkError, LinkHub
 from vehicles.signing import SigningConfig
 from vehicles.state import VehicleState
+from vehicles.velocity_bias import VelocityBiasEstimator
 
 __all__ = [
     "ROW", "Clock", "Flight", "FlightAborted", "FlightEvent", "FlightOptions", "FlightResult",
@@ -198,6 +199,9 @@ class Flight:
                 self.drag[v.id] = DragEstimator(
                     getattr(v, "drag_feedforward", None), gain=o.drag_gain,
                     max_rate=o.drag_max_rate, window=o.drag_window, adapt=o.drag_adapt)
+        self.velocity_bias: dict[str, VelocityBiasEstimator] = (
+            {v.id: VelocityBiasEstimator() for v in self.mission.vehicles}
+            if o.velocity_bias_feedforward else {})
         self.gcs: GcsForwarder | None = None
         if gcs_urls:
             self.gcs = GcsForwarder(list(gcs_urls), control=gcs_control, hub=self.hub,

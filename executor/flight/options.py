@@ -64,6 +64,9 @@ class FlightOptions:
     drag_gain: float = 0.25  # 1/s² per s of residual lag (vehicles.drag.DragEstimator)
     drag_max_rate: float = 0.25  # 1/s per s (slow: hover wander is not drag)
     drag_window: float = 2.0  # s
+    # velocity-estimate feed-forward: v + b̂ with b̂ what each vehicle's velocity estimate
+    # says beyond its own position estimate's motion (vehicles.velocity_bias)
+    velocity_bias_feedforward: bool = True
     # the geofence: uploaded before arming, read back; breach action
     fence: bool = True
     fence_action: str = "hold"

@@ -255,6 +255,7 @@ class Streamer:
         logw = flight.log
         gate = flight.hub.gate
         drag = flight.drag
+        vbias = flight.velocity_bias
         j = 0
         while not self._stop.is_set():
             c = self.clock_of(j)
@@ -283,13 +284,17 @@ class Streamer:
                 est = drag.get(vid)
                 if est is not None and est.k != 0.0:
                     ned = est.apply_row(ned)  # a + k·v: pays for the airframe's drag
+                vb = vbias.get(vid)
+                if vb is not None:
+                    ned = vb.apply_row(ned)  # v + b̂: the estimator's own inconsistency
                 drv = drivers[vid]
                 drv.send_bytes(drv.encode_setpoint(boot_ms, ned))
                 if vid not in self.first_sent:
                     self.first_sent[vid] = c
                 sent[vid] = enu
                 if logw is not None:
-                    # ENU: the reference (plan); NED: the row as sent (drag term, ψ̇)
+                    # ENU: the reference (plan); NED: the row as sent (drag and velocity-bias
+                    # terms, ψ̇)
                     logw.setpoint(vid, j, c, seg.phase, enu, ned)
             if gated:
                 gate.release()

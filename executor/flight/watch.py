@@ -59,6 +59,9 @@ class VehicleWatch:
             est = f.drag.get(vid)
             if est is not None and state.position is not None:
                 self._drag_sample(vid, est, state.position, t)
+            vb = f.velocity_bias.get(vid)
+            if vb is not None:  # the vehicle's own NED and clock (vehicles.velocity_bias)
+                vb.update(msg.time_boot_ms * 1e-3, msg.x, msg.y, msg.vx, msg.vy)
         if f.log is not None:
             f.log.telemetry(vid, msg, t)
         if kind == "STATUSTEXT":
@@ -200,8 +203,8 @@ class VehicleWatch:
             t.join(timeout=timeout)
 
     def _link_stats(self) -> None:
-        """Once a second: each link's health and drag estimate into the log; ``link_lost``
-        / ``link_ok`` when a vehicle goes silent or is heard again."""
+        """Once a second: each link's health, drag and velocity-bias estimates into the log;
+        ``link_lost`` / ``link_ok`` when a vehicle goes silent or is heard again."""
         f = self.f
         last_warned: dict[str, bool] = {}
         while not self._stop.is_set():
@@ -217,6 +220,13 @@ class VehicleWatch:
                             f"/vehicles/{vid}/drag", "stlfleet.DragEstimate",
                             {"t": now, "k": e.k, "lag": e.lag if math.isfinite(e.lag) else None,
                              "samples": e.samples})
+                    vb = f.velocity_bias.get(vid)
+                    if vb is not None:
+                        b = vb.estimate()
+                        f.log.write_json(
+                            f"/vehicles/{vid}/velocity_bias", "stlfleet.VelocityBias",
+                            {"t": now, "north": b.north, "east": b.east, "span": b.span,
+                             "resets": b.resets})
                 # lost: nothing at all (any message) for longer than the loss timeout the
                 # vehicle's own heartbeat rate sets (vehicles.link: 2.5 intervals, >= 1.5 s)
                 bad = h.vehicle_lost

@@ -36,13 +36,18 @@ topic                               encoding    content
                                                 the drag term) and ``ned`` [x y z vx vy vz ax
                                                 ay az yaw yaw_rate] as sent in
                                                 SET_POSITION_TARGET_LOCAL_NED (acceleration
-                                                with the drag feed-forward a + k·v); logs
+                                                with the drag feed-forward a + k·v, velocity
+                                                with the velocity-bias term v + b̂); logs
                                                 written before the yaw rate was sent have ten
                                                 NED values and no yaw_rate
 ``/vehicles/<id>/drag``             json        1 Hz: the online drag feed-forward estimate
                                                 (:mod:`vehicles.drag`): t, k (1/s), lag (s,
                                                 the residual lag of the recent motion, null
                                                 without), samples (updates of k so far)
+``/vehicles/<id>/velocity_bias``    json        1 Hz: the velocity-estimate feed-forward
+                                                (:mod:`vehicles.velocity_bias`): t, north,
+                                                east (m/s, added to the velocity sent), span
+                                                (s of samples), resets (estimator resets)
 ``/vehicles/<id>/command``          json        every command: name, params, result, attempts,
                                                 statustext
 ``/vehicles/<id>/link``             json        link statistics at 1 Hz (heartbeat age, loss,

@@ -9,6 +9,7 @@ Ports: from tests/ports.py.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import socket
@@ -19,6 +20,7 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np
 import pytest
 from fly_support import fly_watched, mission_on_ports, out_and_back_plan, taskless
+from mcap.reader import make_reader
 from ports import free_block, free_port
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -137,3 +139,37 @@ def test_the_monitor_ignores_a_status_that_contradicts_the_link(turbine) -> None
     finally:
         bus.close()
     assert math.isfinite(monitor.threshold)
+
+
+@pytest.mark.slow
+def test_velocity_bias_feedforward_holds_the_estimate_on_the_plan(tmp_path) -> None:
+    """The PX4-like mock with PX4 SIH's inconsistent estimate (``--realism-on=velocity_bias``:
+    the velocity estimate alone reads ~0.35 m/s off, the position estimate follows the truth)
+    holds its position estimate b/K_p off the setpoint when the ground station sends the
+    plan's velocity; with the velocity-estimate feed-forward v + b̂ (on by default) the
+    estimate tracks the plan again, and the log has the estimate at 1 Hz."""
+    extra = {"*": ["--realism-off=wander", "--realism-on=velocity_bias"]}
+    medians: dict[str, list[float]] = {}
+    for case, options in (("off", FlightOptions(velocity_bias_feedforward=False)),
+                          ("on", FlightOptions())):
+        base = free_block(70)
+        plan = out_and_back_plan(taskless(mission_on_ports(base)), dx=1.5)
+        tmp = tmp_path / case
+        tmp.mkdir()
+        result, flight, log, _m, states = fly_watched(plan, SPEEDUP, tmp, base + 50,
+                                                      options=options, extra=extra)
+        assert result.ok, (case, result.problems)
+        assert all(s.safe for s in states.values())
+        analysis = analyze_file(tmp / "flight.mcap")
+        medians[case] = [t.median for t in analysis.safety.tracking]
+        # the bias is there either way: the velocity estimate against the GNSS velocity
+        assert min(v.error_median for v in analysis.estimator.velocities) > 0.1, case
+        if case == "on":
+            for vid in plan.trajectories:
+                assert flight.velocity_bias[vid].estimate().resets == 0, vid
+            with open(tmp / "flight.mcap", "rb") as fh:
+                rows = [json.loads(m.data) for _s, _c, m in make_reader(fh).iter_messages(
+                    topics=["/vehicles/uav1/velocity_bias"])]
+            assert len(rows) >= 5 and max(math.hypot(r["north"], r["east"]) for r in rows) > 0.1
+    assert min(medians["off"]) > 0.15, medians
+    assert max(medians["on"]) < 0.6 * min(medians["off"]), medians
