@@ -350,7 +350,10 @@ def test_gust_replans_that_drone_only_and_the_mission_holds(tmp_path, turbine_pl
     after = flown.t >= t_back
     assert after.any()
     gap = np.linalg.norm(flown.p[after] - plan.trajectories[vid].p[:len(flown.t)][after], axis=1)
-    assert gap.max() < 0.5, gap.max()
+    assert gap.max() < 0.5, (  # what a failure needs to be read: the gap's time, the replans
+        float(gap.max()), float(flown.t[after][np.argmax(gap)]), -f.log.events_of("armed")[0].t,
+        [(round(e.t, 2), e.fields["method"], e.fields["result"], e.fields.get("rejoin_time"))
+         for e in replans])
     # the others kept their plans
     assert all(f.monitor.versions[o] == plan.version for o in m.vehicle_ids if o != vid)
     # every target and blade sweep is still satisfied, and nothing unsafe happened
