@@ -563,6 +563,19 @@ def refused_off_home(run: Run, out: Path) -> bool:
     return run.report is None and out.exists() and "outside its home box" in out.read_text()
 
 
+def simulated_sensor_lost(run: Run, out: Path) -> str | None:
+    """The autopilot's own words when the preflight refused because a simulated sensor
+    stopped (seen once on PX4 SIH after six flights: ``MAG #0 failed: TIMEOUT``, then
+    "Preflight Fail: No valid data from Compass 0" and no position estimate until the
+    instance restarted), None otherwise. Any other refusal stands: it is what is measured."""
+    if run.report is not None or not out.exists():
+        return None
+    for line in out.read_text().splitlines():
+        if "Preflight Fail: No valid data from" in line:
+            return line.split("]", 1)[-1].strip()
+    return None
+
+
 def disturbance(fleet: Fleet) -> Disturbance:
     """The push that forces a replan on the last vehicle (:class:`conformance_px4.Disturbance`)."""
     inst = fleet.instances[-1]
@@ -669,8 +682,14 @@ def run_flavour(flavour: str, args: argparse.Namespace, out: Path) -> dict[str, 
         fleet.start()
         for k in range(args.flights):
             r = fly(fleet, plan, out / f"{flavour}-flight{k + 1}.mcap", f"flight {k + 1}")
-            if refused_off_home(r, out / f"{flavour}-flight{k + 1}.out"):
-                fleet.restart()  # the last landing drifted off home within its hold spec
+            text = out / f"{flavour}-flight{k + 1}.out"
+            lost = simulated_sensor_lost(r, text)
+            if lost is not None:
+                console.print(f"[yellow]flight {k + 1}: {lost} (a simulated sensor stopped): "
+                              "restarting the instances and flying it again[/]")
+            if lost is not None or refused_off_home(r, text):
+                # the last landing drifted off home within its hold spec, or SITL lost a sensor
+                fleet.restart()
                 r = fly(fleet, plan, out / f"{flavour}-flight{k + 1}.mcap", f"flight {k + 1}")
             runs.append(r)
             console.print(table(flavour, [r]))

@@ -30,3 +30,19 @@ def test_px4_ulogs_survive_a_restart(tmp_path):
     conformance.keep_logs(inst, tmp_path / "ulogs" / "start1")
     assert (tmp_path / "ulogs" / "start1" / "uav2" / "2026-12-20" / "21_00_00.ulg").exists()
     assert not (inst.workdir / "log").exists()
+
+
+def test_a_simulated_sensor_that_stopped_asks_for_a_restart_other_refusals_stand(tmp_path):
+    out = tmp_path / "f.out"
+    out.write_text("[    1.02] uav1: Preflight Fail: No valid data from Compass 0\n"
+                   "✗ uav1: estimator not healthy (ESTIMATOR_STATUS: ...)\n"
+                   "FAILED (preflight); log: f.mcap\n")
+    refused = conformance.Run("flight 7", 2, 3.0)
+    assert conformance.simulated_sensor_lost(refused, out) == \
+        "uav1: Preflight Fail: No valid data from Compass 0"
+    flown = conformance.Run("flight 7", 0, 50.0, report={"verdict": "SATISFIED"})
+    assert conformance.simulated_sensor_lost(flown, out) is None
+    other = tmp_path / "g.out"
+    other.write_text("✗ uav1: estimator not healthy (ESTIMATOR_CONST_POS_MODE set)\n"
+                     "FAILED (preflight); log: g.mcap\n")
+    assert conformance.simulated_sensor_lost(refused, other) is None

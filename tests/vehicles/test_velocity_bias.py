@@ -40,11 +40,30 @@ def test_a_velocity_estimate_off_its_position_is_measured():
     est = VelocityBiasEstimator()
     bn, be = _feed(est, t, p, v)
     assert bn == pytest.approx(0.05, abs=1e-9) and be == pytest.approx(-0.35, abs=1e-9)
-    row = np.arange(11, dtype=float)
-    out = est.apply_row(row)
-    assert np.allclose(out[3:5], row[3:5] + [0.05, -0.35]) and np.array_equal(out[5:], row[5:])
-    assert np.array_equal(out[:3], row[:3])
+    hover = np.array([1.0, 2.0, -3.0, 0.1, 0.0, 0.05, 0.2, 0.1, 0.0, 0.5, 0.1])
+    out = est.apply_row(hover)
+    assert np.allclose(out[3:5], hover[3:5] + [0.05, -0.35])
+    assert np.array_equal(out[5:], hover[5:]) and np.array_equal(out[:3], hover[:3])
     assert est.estimate().span == pytest.approx(1.0, abs=0.06)
+
+
+def test_the_feed_forward_acts_where_the_plan_is_slow_and_not_turning():
+    """Full at hover, none in cruise (the drag feed-forward's) or in a fast turn, linear
+    between."""
+    est = VelocityBiasEstimator()
+    t = np.arange(0.0, 2.0, 0.05)
+    _feed(est, t, np.zeros((len(t), 2)), np.tile([0.4, 0.0], (len(t), 1)))
+    row = np.zeros(11)
+    assert est.weight(row) == 1.0
+    for v, w in ((0.2, 1.0), (0.35, 0.5), (0.5, 0.0), (1.0, 0.0)):
+        row[3:5] = [0.6 * v, 0.8 * v]
+        assert est.weight(row) == pytest.approx(w), v
+        assert est.apply_row(row)[3] == pytest.approx(0.6 * v + w * 0.4)
+    row[3:5] = 0.0
+    for rate, w in ((-0.1, 1.0), (0.35, 0.5), (-1.05, 0.0)):
+        row[10] = rate
+        assert est.weight(row) == pytest.approx(w), rate
+    assert est.weight(np.zeros(10)) == 1.0  # a row without ψ̇: the speed alone
 
 
 @settings(max_examples=50, deadline=None)
@@ -89,3 +108,5 @@ def test_bad_settings_are_refused():
         VelocityBiasEstimator(window=0.0)
     with pytest.raises(ValueError, match="min_span"):
         VelocityBiasEstimator(window=0.5, min_span=1.0)
+    with pytest.raises(ValueError, match="speed_on < speed_off"):
+        VelocityBiasEstimator(speed_on=0.5, speed_off=0.5)
