@@ -82,8 +82,16 @@ def _check_complete_flight(result, flight, log, plan) -> None:
         frame = flight.drivers[vid].frame
         assert np.allclose(v.setpoint_ned[rows, 0:3],
                            frame.position_to_vehicle(traj.p[kk]), atol=1e-6)
-        assert np.allclose(v.setpoint_ned[rows, 3:6],
-                           frame.vector_to_vehicle(traj.v[kk]), atol=1e-6)
+        # the velocity sent is v + w·b̂ (vehicles.velocity_bias): the plan's vertical
+        # velocity as it is, the horizontal one plus a term of at most 0.8 m/s, and none
+        # where the plan moves at 0.5 m/s or more
+        v_ned = v.setpoint_ned[rows, 3:6]
+        rv = frame.vector_to_vehicle(traj.v[kk])
+        assert np.allclose(v_ned[:, 2], rv[:, 2], atol=1e-6), vid
+        extra = np.linalg.norm(v_ned[:, :2] - rv[:, :2], axis=1)
+        assert extra.max() <= 0.8 + 1e-9, (vid, extra.max())
+        fast = np.linalg.norm(rv[:, :2], axis=1) >= 0.5
+        assert fast.any() and np.all(extra[fast] < 1e-6), vid
         # the acceleration sent is a + k·v (drag feed-forward, k >= 0 per tick)
         a_ned = v.setpoint_ned[rows, 6:9]
         ra = frame.vector_to_vehicle(traj.a[kk])
