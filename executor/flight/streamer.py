@@ -286,7 +286,7 @@ class Streamer:
                     ned = est.apply_row(ned)  # a + k·v: pays for the airframe's drag
                 vb = vbias.get(vid)
                 if vb is not None:
-                    ned = vb.apply_row(ned)  # v + b̂: the estimator's own inconsistency
+                    ned = vb.apply_row(ned)  # v + w·b̂: the estimator's own inconsistency
                 drv = drivers[vid]
                 drv.send_bytes(drv.encode_setpoint(boot_ms, ned))
                 if vid not in self.first_sent:
