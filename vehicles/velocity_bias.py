@@ -63,10 +63,6 @@ class VelocityBias:
     span: float
     resets: int
 
-    @property
-    def norm(self) -> float:
-        return math.hypot(self.north, self.east)
-
 
 class VelocityBiasEstimator:
     """Per-vehicle estimate of b = v̂ − dp̂/dt (see the module docstring). Thread-safe:
@@ -99,19 +95,10 @@ class VelocityBiasEstimator:
         self._resets = 0
         self._lock = threading.Lock()
 
-    @property
-    def bias(self) -> tuple[float, float]:
-        """(north, east) m/s, 0 until the window spans ``min_span``."""
-        return self._bias
-
     def estimate(self) -> VelocityBias:
+        """b̂ (north, east m/s; 0 until the window spans ``min_span``) and its window."""
         with self._lock:
             return VelocityBias(self._bias[0], self._bias[1], self._span, self._resets)
-
-    def reset(self) -> None:
-        """Forget the window (b̂ = 0 until it spans ``min_span`` again)."""
-        with self._lock:
-            self._restart()
 
     def _restart(self) -> None:
         self._samples.clear()

@@ -89,13 +89,13 @@ def test_an_estimator_reset_a_gap_or_a_reboot_starts_the_window_again():
     est = VelocityBiasEstimator()
     t = np.arange(0.0, 1.5, 0.05)
     _feed(est, t, np.zeros((len(t), 2)), np.tile([0.3, 0.0], (len(t), 1)))
-    assert est.bias[0] == pytest.approx(0.3)
+    assert est.estimate().north == pytest.approx(0.3)
     # the position estimate jumps 1 m (an EKF reset): not a velocity
     assert est.update(1.5, 1.0, 0.0, 0.3, 0.0) == (0.0, 0.0)
     assert est.estimate().resets == 1
     t = np.arange(1.55, 2.6, 0.05)
     _feed(est, t, np.tile([1.0, 0.0], (len(t), 1)), np.tile([0.3, 0.0], (len(t), 1)))
-    assert est.bias[0] == pytest.approx(0.3)
+    assert est.estimate().north == pytest.approx(0.3)
     assert est.update(3.5, 1.0, 0.0, 0.3, 0.0) == (0.0, 0.0)  # a 0.9 s gap
     est.update(3.55, 1.0, 0.0, 0.3, 0.0)
     assert est.update(0.1, 0.0, 0.0, 0.0, 0.0) == (0.0, 0.0)  # the vehicle rebooted
