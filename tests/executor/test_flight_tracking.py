@@ -71,6 +71,25 @@ def test_setpoints_carry_the_plans_yaw_rate_to_the_autopilot() -> None:
     assert msg.yaw_rate == pytest.approx(-0.5)
 
 
+def _fly_out_and_back(tmp_path, case: str, options: FlightOptions, extra: dict,
+                      k0: float | None = None):
+    """The taskless out-and-back plan (1.5 m legs) flown on three PX4-like mocks, monitor ON,
+    into ``tmp_path/case``; every vehicle safe at the end. Returns (flight, analysis)."""
+    base = free_block(70)
+    mission = taskless(mission_on_ports(base))
+    if k0 is not None:
+        mission = mission.model_copy(update={"vehicles": tuple(
+            v.model_copy(update={"drag_feedforward": k0}) for v in mission.vehicles)})
+    plan = out_and_back_plan(mission, dx=1.5)
+    tmp = tmp_path / case
+    tmp.mkdir()
+    result, flight, _log, _m, states = fly_watched(plan, SPEEDUP, tmp, base + 50,
+                                                   options=options, extra=extra)
+    assert result.ok, (case, result.problems)
+    assert all(s.safe for s in states.values())
+    return flight, analyze_file(tmp / "flight.mcap")
+
+
 @pytest.mark.slow
 def test_drag_feedforward_removes_the_lag(tmp_path) -> None:
     """Legs of 1.5 m at up to 0.94 m/s (minimum jerk). Without the feed-forward the PX4-like
@@ -81,19 +100,7 @@ def test_drag_feedforward_removes_the_lag(tmp_path) -> None:
     lags: dict[str, list[float]] = {}
     for case, options, k0 in (("off", FlightOptions(drag_feedforward=False), None),
                               ("on", FlightOptions(), 1.0)):
-        base = free_block(70)
-        mission = taskless(mission_on_ports(base))
-        if k0 is not None:
-            mission = mission.model_copy(update={"vehicles": tuple(
-                v.model_copy(update={"drag_feedforward": k0}) for v in mission.vehicles)})
-        plan = out_and_back_plan(mission, dx=1.5)
-        tmp = tmp_path / case
-        tmp.mkdir()
-        result, flight, _log, _m, states = fly_watched(plan, SPEEDUP, tmp, base + 50,
-                                                       options=options, extra=NO_WANDER)
-        assert result.ok, (case, result.problems)
-        assert all(s.safe for s in states.values())
-        analysis = analyze_file(tmp / "flight.mcap")
+        flight, analysis = _fly_out_and_back(tmp_path, case, options, NO_WANDER, k0)
         lags[case] = [t.lag for t in analysis.safety.tracking]
         if case == "on":
             for vid, est in flight.drag_estimates().items():
@@ -152,22 +159,14 @@ def test_velocity_bias_feedforward_holds_the_estimate_on_the_plan(tmp_path) -> N
     medians: dict[str, list[float]] = {}
     for case, options in (("off", FlightOptions(velocity_bias_feedforward=False)),
                           ("on", FlightOptions())):
-        base = free_block(70)
-        plan = out_and_back_plan(taskless(mission_on_ports(base)), dx=1.5)
-        tmp = tmp_path / case
-        tmp.mkdir()
-        result, flight, log, _m, states = fly_watched(plan, SPEEDUP, tmp, base + 50,
-                                                      options=options, extra=extra)
-        assert result.ok, (case, result.problems)
-        assert all(s.safe for s in states.values())
-        analysis = analyze_file(tmp / "flight.mcap")
+        flight, analysis = _fly_out_and_back(tmp_path, case, options, extra)
         medians[case] = [t.median for t in analysis.safety.tracking]
         # the bias is there either way: the velocity estimate against the GNSS velocity
         assert min(v.error_median for v in analysis.estimator.velocities) > 0.1, case
         if case == "on":
-            for vid in plan.trajectories:
-                assert flight.velocity_bias[vid].estimate().resets == 0, vid
-            with open(tmp / "flight.mcap", "rb") as fh:
+            for vid, est in flight.velocity_bias.items():
+                assert est.estimate().resets == 0, vid
+            with open(tmp_path / case / "flight.mcap", "rb") as fh:
                 rows = [json.loads(m.data) for _s, _c, m in make_reader(fh).iter_messages(
                     topics=["/vehicles/uav1/velocity_bias"])]
             assert len(rows) >= 5 and max(math.hypot(r["north"], r["east"]) for r in rows) > 0.1
