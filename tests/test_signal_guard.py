@@ -29,7 +29,7 @@ def test_product_code_cannot_replace_the_run_s_handlers() -> None:
         assert signal.getsignal(signal.SIGINT) is not None
         assert any(m.startswith("executor.flight") for m, _ in signal_guard.refused)
     finally:
-        Interrupts.restore(old)
+        interrupts.restore(old)
     assert signal.getsignal(signal.SIGTERM) is before
 
 

@@ -9,6 +9,8 @@ failsafes act. The phases poll :meth:`Interrupts.check`, which raises :class:`In
 
 from __future__ import annotations
 
+import logging
+import queue
 import signal
 import threading
 from typing import TYPE_CHECKING, Any
@@ -18,6 +20,8 @@ from executor.flight.events import Interrupted
 if TYPE_CHECKING:
     from executor.flight.flight import Flight
 
+log = logging.getLogger(__name__)
+
 
 class Interrupts:
     """The interrupt level of one flight and its signal handlers."""
@@ -26,6 +30,8 @@ class Interrupts:
         self.f = flight
         self.level = 0  # the level acted on (only rises)
         self._asked = 0  # the highest level asked for
+        self._signals: queue.SimpleQueue[int | None] | None = None
+        self._dispatcher: threading.Thread | None = None
 
     def interrupt(self, level: int | None = None) -> None:
         """As SIGINT: raise the level by one (or to ``level``). Safe in a signal handler."""
@@ -51,20 +57,44 @@ class Interrupts:
             raise Interrupted(str(self.level))
 
     def install(self) -> list[tuple[int, Any]]:
-        """SIGINT and SIGTERM interrupt the flight (main thread only); the old handlers."""
+        """SIGINT and SIGTERM interrupt the flight (main thread only); the old handlers.
+
+        The handler only queues the signal (``SimpleQueue.put`` is safe in a signal handler)
+        and a dispatcher thread calls :meth:`interrupt`. Python runs a handler in the main
+        thread between two of its bytecodes, possibly while that thread holds a lock the
+        interrupt takes (the lockstep clock's, the flight log's queue, an Event's): acting in
+        the handler itself would then wait for its own thread for ever."""
         if not self.f.options.install_signal_handlers or \
                 threading.current_thread() is not threading.main_thread():
             return []
-        old = []
+        signals: queue.SimpleQueue[int | None] = queue.SimpleQueue()
+
+        def dispatch() -> None:
+            while signals.get() is not None:
+                try:
+                    self.interrupt()
+                except Exception:  # noqa: BLE001 - the next signal must still be taken
+                    log.exception("operator interrupt failed")
+
+        self._signals = signals
+        self._dispatcher = threading.Thread(target=dispatch, name="interrupt-dispatch",
+                                            daemon=True)
+        self._dispatcher.start()
 
         def handler(signum: int, frame: Any) -> None:
-            self.interrupt()
+            signals.put(signum)
 
+        old = []
         for sig in (signal.SIGINT, signal.SIGTERM):
             old.append((sig, signal.signal(sig, handler)))
         return old
 
-    @staticmethod
-    def restore(old: list[tuple[int, Any]]) -> None:
+    def restore(self, old: list[tuple[int, Any]]) -> None:
+        """Put back the handlers ``install`` replaced and end its dispatcher (after the
+        signals queued before, which it still takes)."""
         for sig, h in old:
             signal.signal(sig, h)
+        if self._signals is not None and self._dispatcher is not None:
+            self._signals.put(None)
+            self._dispatcher.join(timeout=5.0)
+            self._signals = self._dispatcher = None

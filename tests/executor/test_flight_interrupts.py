@@ -17,6 +17,7 @@ import os
 import signal
 import subprocess
 import sys
+import textwrap
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -514,3 +515,43 @@ def test_a_signal_arriving_while_the_first_is_handled_counts_once_each() -> None
     assert seen == [1, 2, 3] and flight.interrupt_level == 3
     flight.interrupt()  # a 4th changes nothing
     assert seen == [1, 2, 3] and flight.interrupt_level == 3
+
+
+def test_a_signal_arriving_while_the_main_thread_holds_a_lock_the_interrupt_takes() -> None:
+    """Regression: the handler ran the interrupt itself, in the main thread between two of its
+    bytecodes; when that thread held a lock the interrupt takes (here the event's, in a flight
+    the lockstep clock's or the log queue's), the interrupt waited for its own thread for ever
+    (``executor sitl`` hung this way on SIGTERM, inside ``Event.wait``). The handler now only
+    queues the signal: the interrupt runs on a dispatcher thread once the lock is free."""
+    script = textwrap.dedent("""
+        import os, signal, threading, time
+        from types import SimpleNamespace
+        from executor.flight.interrupts import Interrupts
+
+        held = threading.Lock()
+        outcome = []
+
+        def event(kind, text, **fields):
+            if held.acquire(timeout=2.0):
+                held.release()
+                outcome.append(threading.current_thread().name)
+            else:
+                outcome.append("deadlocked")
+
+        f = SimpleNamespace(options=SimpleNamespace(install_signal_handlers=True), log=None,
+                            aborting=False, _event=event)
+        interrupts = Interrupts(f)
+        old = interrupts.install()
+        with held:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.5)
+        deadline = time.monotonic() + 10.0
+        while interrupts.level < 1 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        interrupts.restore(old)
+        print(interrupts.level, outcome)
+    """)
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=60, cwd=str(Path(__file__).resolve().parents[2]))
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "1 ['interrupt-dispatch']", out.stdout + out.stderr

@@ -17,7 +17,7 @@ import argparse
 import logging
 import signal
 import sys
-import threading
+import time
 from typing import Any
 
 NAME = "bus"
@@ -91,11 +91,12 @@ def run(args: argparse.Namespace) -> int:
         print(f"executor bus: {exc}", file=sys.stderr)
         return 1
 
-    stop = threading.Event()
+    # the signals received: appending is safe in a handler; setting an Event is not (the
+    # handler may run inside that Event's own wait, holding its lock) and neither is logging
+    stop: list[int] = []
 
     def on_signal(signum: int, _frame: Any) -> None:
-        log.info("signal %d: stopping", signum)
-        stop.set()
+        stop.append(signum)
 
     previous = signal.signal(signal.SIGTERM, on_signal)
 
@@ -124,8 +125,9 @@ def run(args: argparse.Namespace) -> int:
     print(f"stlfleet bus router {session.zid()} listening on {where}{extra}{auth} "
           "(Ctrl-C to stop)", flush=True)
     try:
-        while not stop.wait(0.5):
-            pass
+        while not stop:
+            time.sleep(0.1)
+        log.info("signal %d: stopping", stop[0])
     except KeyboardInterrupt:
         pass
     finally:

@@ -282,7 +282,7 @@ def build_specs(args: argparse.Namespace) -> list:
 
 def run(args: argparse.Namespace) -> int:
     import signal
-    import threading
+    import time
     from dataclasses import replace
 
     from executor.cli.commands.dry_run import DEFAULT_BASE_PORT
@@ -315,10 +315,12 @@ def run(args: argparse.Namespace) -> int:
     except (SitlInputError, FleetConfigError, ParamError) as exc:
         print(f"executor sitl: error: {exc}", file=sys.stderr)
         return 2
-    stop = threading.Event()
+    # the signals received: a list, because appending is safe in a handler and setting an
+    # Event is not (the handler may run inside that Event's own wait, holding its lock)
+    stop: list[int] = []
 
-    def on_signal(*_: object) -> None:
-        stop.set()
+    def on_signal(signum: int, _frame: object) -> None:
+        stop.append(signum)
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
@@ -344,8 +346,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"sysid {spec.sysid} {spec.autopilot} {url} home {lat:.7f},{lon:.7f},"
                   f"{alt:.1f}{signed}{name}", flush=True)
         print(f"{len(specs)} vehicle(s) up at x{args.speedup:g}; Ctrl-C to stop", flush=True)
-        while not stop.wait(0.5):
-            if not any(fleet.alive()):
+        while not stop:
+            time.sleep(0.1)
+            if not stop and not any(fleet.alive()):
                 print("executor sitl: error: every vehicle exited", file=sys.stderr)
                 return 1
     finally:
