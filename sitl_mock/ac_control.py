@@ -39,9 +39,8 @@ from sitl_mock.controller import AttitudeCommand, Setpoint, thrust_to_attitude
 from sitl_mock.physics import GRAVITY, wrap_pi
 from sitl_mock.shaping import Shaper1D, Shaper2D, sqrt_controller, sqrt_controller_2d
 
-
-def _fin(v: float) -> bool:
-    return v == v and v not in (math.inf, -math.inf)
+#: finite (neither NaN nor infinite): ``math.isfinite``, one C call for the float targets
+_fin = math.isfinite
 
 
 @dataclass

@@ -149,43 +149,43 @@ class PositionController:
         ``PositionControl::update`` in one piece: position, velocity and acceleration stages
         share their NaN handling and anti-windup state, and splitting them would scatter it."""
         p = self.params
+        fin = _finite
         # --- position P + velocity feed-forward -------------------------------------------
-        vpx = p.xy_p * (sp.x - s.x) if _finite(sp.x) else NAN
-        vpy = p.xy_p * (sp.y - s.y) if _finite(sp.y) else NAN
-        vpz = p.z_p * (sp.z - s.z) if _finite(sp.z) else NAN
+        vpx = p.xy_p * (sp.x - s.x) if fin(sp.x) else NAN
+        vpy = p.xy_p * (sp.y - s.y) if fin(sp.y) else NAN
+        vpz = p.z_p * (sp.z - s.z) if fin(sp.z) else NAN
         vsx = _add_nan(vpx, sp.vx)
         vsy = _add_nan(vpy, sp.vy)
         vsz = _add_nan(vpz, sp.vz)
         # horizontal limit, prioritising the position term over the feed-forward
-        if _finite(vsx) and _finite(vsy):
-            vsx, vsy = _constrain_xy(
-                vpx if _finite(vpx) else 0.0,
-                vpy if _finite(vpy) else 0.0,
-                vsx - (vpx if _finite(vpx) else 0.0),
-                vsy - (vpy if _finite(vpy) else 0.0),
-                p.xy_vel_max,
-            )
-        if _finite(vsz):
+        if fin(vsx) and fin(vsy):
+            pos_x = vpx if fin(vpx) else 0.0
+            pos_y = vpy if fin(vpy) else 0.0
+            vsx, vsy = _constrain_xy(pos_x, pos_y, vsx - pos_x, vsy - pos_y, p.xy_vel_max)
+        if fin(vsz):
             vsz = min(max(vsz, -p.z_vel_max_up), p.z_vel_max_dn)
         self.vel_sp = (vsx, vsy, vsz)
 
-        # --- velocity PID + acceleration feed-forward ---------------------------------------
+        # --- velocity PID + acceleration feed-forward (NaN or infinite: 0) ------------------
         self.int_z = min(max(self.int_z, -GRAVITY), GRAVITY)
-        ex = vsx - s.vx if _finite(vsx) else NAN
-        ey = vsy - s.vy if _finite(vsy) else NAN
-        ez = vsz - s.vz if _finite(vsz) else NAN
-        asx = sp.afx if _finite(sp.afx) else NAN
-        asy = sp.afy if _finite(sp.afy) else NAN
-        asz = sp.afz if _finite(sp.afz) else NAN
-        if _finite(ex):
-            asx = (asx if _finite(asx) else 0.0) + p.xy_vel_p * ex + self.int_x - p.xy_vel_d * s.ax
-        if _finite(ey):
-            asy = (asy if _finite(asy) else 0.0) + p.xy_vel_p * ey + self.int_y - p.xy_vel_d * s.ay
-        if _finite(ez):
-            asz = (asz if _finite(asz) else 0.0) + p.z_vel_p * ez + self.int_z - p.z_vel_d * s.az
-        asx = asx if _finite(asx) else 0.0
-        asy = asy if _finite(asy) else 0.0
-        asz = asz if _finite(asz) else 0.0
+        ex = vsx - s.vx if fin(vsx) else NAN
+        ey = vsy - s.vy if fin(vsy) else NAN
+        ez = vsz - s.vz if fin(vsz) else NAN
+        asx = sp.afx if fin(sp.afx) else 0.0
+        asy = sp.afy if fin(sp.afy) else 0.0
+        asz = sp.afz if fin(sp.afz) else 0.0
+        if fin(ex):
+            asx = asx + p.xy_vel_p * ex + self.int_x - p.xy_vel_d * s.ax
+            if not fin(asx):
+                asx = 0.0
+        if fin(ey):
+            asy = asy + p.xy_vel_p * ey + self.int_y - p.xy_vel_d * s.ay
+            if not fin(asy):
+                asy = 0.0
+        if fin(ez):
+            asz = asz + p.z_vel_p * ez + self.int_z - p.z_vel_d * s.az
+            if not fin(asz):
+                asz = 0.0
 
         # --- acceleration -> thrust vector ---------------------------------------------------
         bx, by, bz = -asx, -asy, GRAVITY
@@ -227,13 +227,14 @@ class PositionController:
             self.int_z += ez * p.z_vel_i * dt
 
         # --- yaw (PositionControl::update: NaN yaw -> current heading, NaN rate -> 0) --------
-        if _finite(sp.yaw):
+        yaw_rate_ok = fin(sp.yaw_rate)
+        if fin(sp.yaw):
             self.yaw_sp = sp.yaw
-        elif _finite(sp.yaw_rate):
+        elif yaw_rate_ok:
             self.yaw_sp = s.yaw  # rate control only: no heading error
-        elif not _finite(self.yaw_sp):
+        elif not fin(self.yaw_sp):
             self.yaw_sp = s.yaw
-        ff = sp.yaw_rate if _finite(sp.yaw_rate) else 0.0
+        ff = sp.yaw_rate if yaw_rate_ok else 0.0
         rate = yaw_rate_setpoint(wrap_pi(self.yaw_sp - s.yaw), ff, p.yaw_gain, p.yaw_weight)
         rate = max(-p.yaw_rate_max, min(p.yaw_rate_max, rate))
         # roll and pitch in the frame of the current heading: PX4's attitude controller gives

@@ -95,6 +95,8 @@ class Autopilot(SimulationMixin, CommanderMixin, MessageMixin, TelemetryMixin, A
         except ParamError as exc:
             raise ValueError(f"--param: {exc}") from None
         self.params.on_change(self._on_param_change)
+        #: a parameter's value by name (the dict's own lookup: the step calls it many times)
+        self.p: Callable[[str], float] = self.params.values.__getitem__
 
         # telemetry streams: name -> [interval_s (0 = off), next_due]
         rates = dict(self.default_rates)

@@ -60,6 +60,9 @@ class WanderParams:
     tau_b: float = 3.0  # s
 
 
+_ZERO3 = (0.0, 0.0, 0.0)
+
+
 class EstimatorError:
     """Error of the estimate relative to the truth (NED), advanced by ``step``."""
 
@@ -97,43 +100,56 @@ class EstimatorError:
     def on_takeoff(self) -> None:
         self._bias_target = None
 
+    def _coefficients(self, dt: float) -> tuple[float, ...]:
+        """The step's constant factors for ``dt`` (computed once: dt does not change), each
+        formed by the same operations as the step's expressions (``k * 1.0`` included)."""
+        p = self.p
+        a = math.exp(-dt / p.tau_v)
+        k = p.sigma_v * math.sqrt(1.0 - a * a)
+        ay = math.exp(-dt / p.tau_yaw)
+        ab = math.exp(-dt / p.tau_b)
+        self._coef_dt = dt
+        self._coef = (a, k * 1.0, k * p.vertical_scale, math.exp(-dt / 0.5), ay,
+                      p.sigma_yaw * math.sqrt(1.0 - ay * ay), ab,
+                      p.sigma_b * math.sqrt(1.0 - ab * ab), 1.0 - math.exp(-dt / p.drift_tau))
+        return self._coef
+
+    _coef_dt = math.nan
+    _coef: tuple[float, ...] = ()
+
     def step(self, dt: float, airborne: bool, at_rest: bool = False) -> None:
         """``airborne``: not landed (the land detector's view); ``at_rest``: the airframe sits
         on the ground (touched down before the land detector fired, or spooling up): the
         velocity error settles as on the ground (the random stream is drawn all the same, so
         a seed flies the same wander)."""
-        p = self.p
+        coef = self._coef if dt == self._coef_dt else self._coefficients(dt)
+        a, k_xy, k_z, rest, ay, k_yaw, ab, k_b, g_drift = coef
+        tau_p = self.p.tau_p
+        ev, ep = self.ev, self.ep
         if self.wander and airborne:
-            a = math.exp(-dt / p.tau_v)
-            k = p.sigma_v * math.sqrt(1.0 - a * a)
-            rest = math.exp(-dt / 0.5)
-            for i in range(3):
-                scale = p.vertical_scale if i == 2 else 1.0
-                g = self.rng.gauss(0.0, 1.0)
-                self.ev[i] = self.ev[i] * rest if at_rest else a * self.ev[i] + k * scale * g
-                self.ep[i] += (self.ev[i] - self.ep[i] / p.tau_p) * dt
-            ay = math.exp(-dt / p.tau_yaw)
-            self.eyaw = ay * self.eyaw + p.sigma_yaw * math.sqrt(1.0 - ay * ay) * \
-                self.rng.gauss(0.0, 1.0)
+            gauss = self.rng.gauss
+            for i, k in ((0, k_xy), (1, k_xy), (2, k_z)):
+                g = gauss(0.0, 1.0)
+                ev[i] = ev[i] * rest if at_rest else a * ev[i] + k * g
+                ep[i] += (ev[i] - ep[i] / tau_p) * dt
+            self.eyaw = ay * self.eyaw + k_yaw * gauss(0.0, 1.0)
         elif self.wander:
             # on the ground the velocity error settles (the EKF sees the vehicle at rest)
             for i in range(3):
-                self.ev[i] *= math.exp(-dt / 0.5)
-                self.ep[i] += (self.ev[i] - self.ep[i] / p.tau_p) * dt
+                ev[i] *= rest
+                ep[i] += (ev[i] - ep[i] / tau_p) * dt
         if self.velocity_bias:
             if airborne and not at_rest:
-                a = math.exp(-dt / p.tau_b)
-                k = p.sigma_b * math.sqrt(1.0 - a * a)
-                self.vb = [a * b + k * self._vb_rng.gauss(0.0, 1.0) for b in self.vb]
+                gauss = self._vb_rng.gauss
+                self.vb = [ab * b + k_b * gauss(0.0, 1.0) for b in self.vb]
             else:
-                rest = math.exp(-dt / 0.5)
                 self.vb = [b * rest for b in self.vb]
         if self.landing_drift:
-            g = 1.0 - math.exp(-dt / p.drift_tau)
             target = self._bias_target if (self._bias_target is not None and not airborne) \
-                else [0.0, 0.0, 0.0]
+                else _ZERO3
+            bias = self.bias
             for i in range(3):
-                self.bias[i] += g * (target[i] - self.bias[i])
+                bias[i] += g_drift * (target[i] - bias[i])
 
     def position(self) -> tuple[float, float, float]:
         return (self.ep[0] + self.bias[0], self.ep[1] + self.bias[1], self.ep[2] + self.bias[2])

@@ -252,9 +252,6 @@ class MessageMixin:
     def _apply_params_all(self) -> None:
         self.apply_params()
 
-    def p(self, name: str) -> float:
-        return self.params[name]
-
     def send_param(self, name: str) -> None:
         wire, ptype = self.params.encode(name)
         self.send(self.mav.param_value_encode(

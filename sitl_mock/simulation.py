@@ -16,10 +16,13 @@ from sitl_mock.health import AT_REST_AFTER_S
 log = logging.getLogger("sitl_mock.autopilot")
 
 FENCE_CHECK_HZ = 10.0
+_NO_ACCEL = (0.0, 0.0, 0.0)  # no external acceleration (no shove)
 
 
 class SimulationMixin:
     """Advances simulated time (part of :class:`sitl_mock.core.Autopilot`)."""
+
+    _estimate_restore_at: float | None = None  # when a fault's bad estimate ends
 
     # ================================================================== time / physics
     def step(self) -> None:
@@ -48,42 +51,47 @@ class SimulationMixin:
 
     def _control_and_physics(self, t: float) -> None:
         s = self.quad.state
+        dt = self.dt
+        err = self.est_err
         # the estimator error grows only while the airframe flies: on the ground (touched down
         # before the land detector has said so, or spooling up for a takeoff) the EKF sees the
         # vehicle at rest, so a wandering estimate does not make the controller chase it over
         # the ground (flight2: AUTO.LAND at 0.14 m, the estimate flew 1.4 m to the fence)
-        self.est_err.step(self.dt, not self.landed, at_rest=s.on_ground)
-        est = self.est.update(s, self.est_err if self.est_err.active else None)
+        err.step(dt, not self.landed, at_rest=s.on_ground)
+        est = self.est.update(s, err if err.active else None)
         sp = self.behaviour_setpoint(t) if self.armed else None
         self.active_sp = sp
         if self.armed and self.landed and sp is not None and self.wants_up(sp):
             self.landed = False
             self.flew_since_arming = True
             self._near_ground_time = 0.0
-            self.est_err.on_takeoff()
+            err.on_takeoff()
             log.debug("liftoff at %.2f", t)
         if not self.armed:
-            cmd = (0.0, 0.0, 0.0, 0.0)
+            roll = pitch = yaw_rate = thrust = 0.0
             self.reset_control()
         elif self.landed or sp is None:
-            cmd = (0.0, 0.0, 0.0, 0.08)  # spinning at idle
+            roll = pitch = yaw_rate = 0.0
+            thrust = 0.08  # spinning at idle
             self.reset_control()
         else:
             c = self.control(sp, est)
-            cmd = (c.roll, c.pitch, c.yaw_rate, c.thrust)
-        self.quad.ext_accel = self._shove_accel(t)
+            roll, pitch, yaw_rate, thrust = c.roll, c.pitch, c.yaw_rate, c.thrust
+        quad = self.quad
+        quad.ext_accel = self._shove_accel(t) if self.shoves else _NO_ACCEL
         if self.wind.active:
-            wn, we, wd = self.wind.update(t, self.dt)
+            wn, we, wd = self.wind.update(t, dt)
         else:
             wn = we = wd = 0.0
-        self.quad.step(cmd[0], cmd[1], cmd[2], cmd[3], wn, we, wd)
-        if not (self.landed and s.on_ground):
+        quad.step(roll, pitch, yaw_rate, thrust, wn, we, wd)
+        landed = self.landed
+        if not (landed and s.on_ground):
             self.moved_at = t
         # land detector: near the ground, slow, not trying to climb, for 0.5 s
-        if not self.landed:
+        if not landed:
             slow = abs(s.vz) < 0.25 and s.vx * s.vx + s.vy * s.vy < 0.09
             if s.z > -0.05 and slow and (sp is None or not self.wants_up(sp)):
-                self._near_ground_time += self.dt
+                self._near_ground_time += dt
                 if self._near_ground_time >= 0.5:
                     self._on_landed(t)
             else:
@@ -182,12 +190,13 @@ class SimulationMixin:
             self.send_named("HOME_POSITION")
 
     def _battery(self) -> None:
-        self.current_a = self.quad.current_a(self.armed)
-        mah = self.current_a * self.dt / 3.6
+        current = self.current_a = self.quad.current_a(self.armed)
+        mah = current * self.dt / 3.6
         self.consumed_mah += mah
-        assert self.cfg.quad is not None
-        self.battery = max(0.0, self.battery - mah / self.cfg.quad.battery_mah)
-        restore = getattr(self, "_estimate_restore_at", None)
+        quad = self.cfg.quad
+        assert quad is not None
+        self.battery = max(0.0, self.battery - mah / quad.battery_mah)
+        restore = self._estimate_restore_at
         if restore is not None and self.sim_time >= restore:
             self.estimate_bad = self.cfg.bad_estimate
             self._estimate_restore_at = None
