@@ -2,10 +2,14 @@
 paced by a select loop.
 
 Simulated time advances at ``speedup`` x wall time in physics steps of 1/250 s, stepped in
-batches of at most ``BATCH_STEPS`` between socket polls. If the process cannot keep up, the
-backlog beyond ``MAX_LAG_WALL_S`` is dropped (simulated time slips, it never jumps), so a
-starved vehicle runs slower than asked but stays continuous. A slip is reported, machine-readably,
-with the prefix ``SIM_SLIP`` (:data:`SLIP_PREFIX`) at most every 5 s of wall time:
+batches of at most ``BATCH_STEPS`` between socket polls. The loop wakes to step at most every
+``MIN_WAKE_WALL_S`` of wall time (at x4 two steps at a time, at x1 and x2 every step); a
+datagram still wakes it at once and is delivered before the next step is taken, so what it
+carries takes effect at the next step, never later: only idle wake-ups are saved. If the
+process cannot keep up, the backlog beyond ``MAX_LAG_WALL_S`` is dropped (simulated time slips,
+it never jumps), so a starved vehicle runs slower than asked but stays continuous. A slip is
+reported, machine-readably, with the prefix ``SIM_SLIP`` (:data:`SLIP_PREFIX`) at most every
+5 s of wall time:
 
 * a STATUSTEXT (severity WARNING) ``SIM_SLIP speedup K behind S s`` from the vehicle, S the
   simulated seconds its clock is behind K x wall time since start (cumulative);
@@ -39,6 +43,7 @@ from sitl_mock.transport import LOOPBACK, PeerGate, TcpLink, UdpLink
 log = logging.getLogger("sitl_mock.runner")
 
 BATCH_STEPS = 5
+MIN_WAKE_WALL_S = 0.002
 MAX_LAG_WALL_S = 0.25
 SLIP_PREFIX = "SIM_SLIP"
 SLIP_REPORT_S = 5.0
@@ -223,6 +228,8 @@ class Runner:
         assert ap is not None
         k = cfg.speedup
         dt = ap.dt
+        # steps due before the loop wakes to step them (1 at x1 and x2, 2 at x4, 5 from x10)
+        min_steps = min(BATCH_STEPS, max(1, int(MIN_WAKE_WALL_S * k / dt + 1e-9)))
         wall0 = time.monotonic()
         base = wall0 - ap.sim_time / k  # schedule position b + t/K (sitl_mock.lockstep)
         lock = self.lockstep
@@ -251,7 +258,7 @@ class Runner:
                     self.report_slip()
                     last_lag_warn = now
             n = int((target - ap.sim_time) / dt)
-            if n > 0:
+            if n >= (1 if held else min_steps):
                 for _ in range(min(n, BATCH_STEPS)):
                     ap.step()
                     if self.link.out_q:
@@ -260,7 +267,7 @@ class Runner:
                 if cfg.duration is not None and ap.sim_time >= cfg.duration:
                     break
             else:
-                timeout = max(0.0, (ap.sim_time + dt - target) / k)
+                timeout = max(0.0, (ap.sim_time + min_steps * dt - target) / k)
                 if held:
                     timeout = min(timeout, 0.001)  # look at the ground station again soon
                 try:
