@@ -16,7 +16,7 @@ from executor.monitor.monitor import MonitorOptions
 from vehicles.driver import VehicleDriver
 
 pytestmark = pytest.mark.slow
-SPEEDUP = 2.0
+SPEEDUP = 4.0
 
 
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])

@@ -15,7 +15,7 @@ from flight_free_ports import free_tcp_port, mission_on_free_ports
 from fly_support import fly_watched
 
 pytestmark = pytest.mark.slow
-SPEEDUP = 2.0
+SPEEDUP = 4.0
 
 
 def _closest(plan) -> tuple[float, float]:

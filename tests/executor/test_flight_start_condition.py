@@ -14,7 +14,7 @@ from executor.analysis.verdict import exit_code
 from executor.flight.flight import FlightOptions
 
 pytestmark = pytest.mark.slow
-SPEEDUP = 2.0
+SPEEDUP = 4.0
 
 
 class FakeCondition:

@@ -338,11 +338,18 @@ def _executor_sitl_first_line(tmp_path: Path, base: int, *args: str) -> str:
         [sys.executable, "-m", "executor", "sitl", "--count", "1", "--base-port", str(base),
          "--ready-delay", "0.2", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         text=True, env=env)
+    line = ""
     try:
         line = proc.stdout.readline()
     finally:
         proc.send_signal(signal.SIGTERM)
-        proc.wait(timeout=60)
+        try:
+            proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            _, err = proc.communicate(timeout=10)
+            raise AssertionError(f"executor sitl {' '.join(args)} did not stop within 60 s of "
+                                 f"SIGTERM (first line {line!r}); its stderr:\n{err}") from None
         proc.stdout.close()
         proc.stderr.close()
     return line
