@@ -6,8 +6,12 @@ machine would otherwise fly several fleets at once and starve them. With the env
 variable :data:`ENV_LOCK` set to a path prefix, :class:`sitl_mock.launcher.MockFleet` of n
 vehicles holds min(n, B) of the B = :data:`ENV_SLOTS` exclusive ``flock`` slots ``PREFIX.0`` …
 ``PREFIX.B-1`` (all or none: never a partial hold that could deadlock) from :meth:`start`
-until :meth:`stop`; unset, nothing is locked. B = 4 (the default) never lets two
-three-vehicle flights fly at once, but lets a test of one vehicle fly beside one.
+until :meth:`stop`; unset, nothing is locked. B = 6 (the default) lets the test suite's two
+workers fly a three-vehicle fleet each: a fleet in lockstep with its ground station
+(:mod:`sitl_mock.lockstep`) loses nothing when the cores are shared, it only runs slower (the
+onboard agents' fleets are not in lockstep: their tests fly at x2 to leave them room), and
+two flights keep both cores busy where one left the other idle. A smaller B makes them take
+turns (``SITL_MOCK_FLEET_SLOTS=3``: one three-vehicle fleet at a time).
 
 * Re-entrant per process (a test that starts a second fleet while the first runs does not
   wait for itself), and a holder's child processes inherit :data:`ENV_HELD`, so a command-line
@@ -32,7 +36,7 @@ ENV_HELD = "SITL_MOCK_FLEET_LOCK_HELD"
 WAIT_S = 240.0
 POLL_S = 0.05
 
-DEFAULT_SLOTS = 4
+DEFAULT_SLOTS = 6
 
 _mutex = threading.Lock()
 _depth = 0

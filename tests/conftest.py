@@ -1,15 +1,14 @@
 """Shared fixtures: the wind-turbine mission, and its plan computed once per test session.
 
-Under pytest-xdist (``-n 2``) the workers share the machine: each mock fleet runs in real
-time, so the workers share a budget of simulated vehicles (``SITL_MOCK_FLEET_SLOTS``, default
-4: never two three-vehicle flights at once; :mod:`sitl_mock.fleet_lock`) while the other
-workers run the tests that fly nothing.
+The suite runs on two pytest-xdist workers (``addopts`` in pyproject.toml). Each mock fleet
+runs at its speed-up in lockstep with its ground station, and the workers share a budget of
+simulated vehicles (``SITL_MOCK_FLEET_SLOTS``, default 6: a three-vehicle flight on each
+worker at most; :mod:`sitl_mock.fleet_lock`).
 """
 
 from __future__ import annotations
 
 import os
-import re
 import sys
 import tempfile
 from pathlib import Path
@@ -58,37 +57,6 @@ def pytest_unconfigure(config) -> None:
 
         os.environ.pop(ENV_LOCK, None)
         shutil.rmtree(directory, ignore_errors=True)
-
-
-#: what a test module that flies real-time mock fleets says (itself or through the helpers
-#: it imports): fly_support, test_monitor, interop, the sitl fixtures, the CLI's dry run
-FLIES = re.compile(r"fly_with_mocks|fly_watched|fly_monitored|start_mocks|MockFleet|"
-                   r"fleet_factory|from interop|import interop|dry.run|\"demo\"|"
-                   r"\"fly\"|sitl_gcs import|Gcs\(")
-
-
-#: modules of small fleets (one or two vehicles): their own group, beside the flights
-SMALL_FLEETS = ("sitl", "integration")
-
-
-def pytest_collection_modifyitems(config, items) -> None:
-    """Under ``--dist loadgroup`` the modules that fly three-vehicle flights go to one worker,
-    those of small fleets to another (one vehicle may fly beside a flight), and the modules
-    that fly nothing run beside them; the fleet lock keeps the flights apart whatever the
-    grouping."""
-    if not config.pluginmanager.hasplugin("xdist"):
-        return
-    flies: dict[str, bool] = {}
-    for item in items:
-        path = str(item.path)
-        if path not in flies:
-            try:
-                flies[path] = bool(FLIES.search(item.path.read_text(errors="replace")))
-            except OSError:
-                flies[path] = False
-        if flies[path]:
-            small = item.path.parent.name in SMALL_FLEETS
-            item.add_marker(pytest.mark.xdist_group("fleets" if small else "flights"))
 
 
 @pytest.fixture(scope="session")

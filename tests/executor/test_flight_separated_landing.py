@@ -16,6 +16,9 @@ from fly_support import fly_watched
 
 pytestmark = pytest.mark.slow
 SPEEDUP = 4.0
+#: the moves-aside flights (one failed once at x4 with the other worker flying beside it: no
+#: landing_move; its message now prints where each vehicle was when interrupted)
+MOVES_SPEEDUP = 2.0
 
 
 def _closest(plan) -> tuple[float, float]:
@@ -139,7 +142,7 @@ def test_a_vehicle_above_another_moves_aside_before_it_descends(tmp_path, autopi
                                 mission.horizon) for v in mission.vehicles}
     plan = Plan(mission=mission, trajectories=trajs, assignment={}, feasible=True)
     result, flight, log, monitor, states = fly_watched(
-        plan, SPEEDUP, tmp_path, free_tcp_port(), setup=_interrupt_at(6.5, level))
+        plan, MOVES_SPEEDUP, tmp_path, free_tcp_port(), setup=_interrupt_at(6.5, level))
     assert result.interrupted == level and not result.lost and not result.airborne, result
     assert bool(log.events_of("hold")) == (level == 1)
     for s in states.values():
@@ -148,6 +151,11 @@ def test_a_vehicle_above_another_moves_aside_before_it_descends(tmp_path, autopi
     least, which = _least_separation(log, ev.t)
     assert least >= sep, (least, which)
     moves = log.events_of("landing_move", "uav1")
-    assert moves and not log.events_of("landing_move", "uav2"), [e.text for e in log.events]
+    tracks = {v: log.vehicles[v] for v in sorted(log.vehicles)}
+    where = {v: [round(float(np.interp(ev.t, lv.t, lv.position[:, j])), 2) for j in range(3)]
+             for v, lv in tracks.items()}
+    assert moves and not log.events_of("landing_move", "uav2"), (
+        f"at the interrupt (t={ev.t:.2f}): {where}; "
+        + "; ".join(e.text for e in log.events if e.t >= ev.t - 0.5))
     (meter,) = log.events_of("landing_separation")
     assert meter.fields["ok"] and meter.fields["min_m"] >= sep

@@ -1,5 +1,6 @@
-"""sitl_mock.fleet_lock: parallel test workers share a budget of simulated vehicles (4: never
-two three-vehicle flights at once, a test of one vehicle beside one)."""
+"""sitl_mock.fleet_lock: parallel test workers share a budget of simulated vehicles (the
+default 6: a three-vehicle flight on each of two workers; the tests of waiting use a budget
+of 4: never two three-vehicle flights at once, a test of one vehicle beside one)."""
 
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ CHILD = ("import sys\n"
 def prefix(tmp_path, monkeypatch):
     monkeypatch.setenv(ENV_LOCK, str(tmp_path / "fleets"))
     monkeypatch.delenv(ENV_HELD, raising=False)
-    monkeypatch.delenv(ENV_SLOTS, raising=False)
+    monkeypatch.setenv(ENV_SLOTS, "4")
     yield tmp_path / "fleets"
     while fleet_lock._depth:
         fleet_lock.release()
@@ -66,6 +67,22 @@ def test_the_slots_are_held_reentrantly_until_the_last_release(prefix) -> None:
     assert all(_slot_busy(s) for s in slots)
     fleet_lock.release()
     assert not any(_slot_busy(s) for s in slots) and not os.environ.get(ENV_HELD)
+
+
+def test_by_default_two_three_vehicle_flights_fly_at_once_a_third_waits(prefix,
+                                                                       monkeypatch) -> None:
+    monkeypatch.delenv(ENV_SLOTS)
+    assert fleet_lock.acquire(3)
+    out, _ = _child(_other_worker(), 3).communicate(timeout=60)  # 3 + 3 <= 6
+    assert out.strip() == "got True"
+    child = _child(_other_worker(), 4)  # 3 + 4 > 6
+    try:
+        with pytest.raises(subprocess.TimeoutExpired):
+            child.communicate(timeout=1.0)
+    finally:
+        fleet_lock.release()
+    out, _ = child.communicate(timeout=60)
+    assert out.strip() == "got True"
 
 
 def test_another_worker_waits_until_the_slots_are_given_back(prefix) -> None:
