@@ -100,6 +100,9 @@ class EstimatorError:
     def on_takeoff(self) -> None:
         self._bias_target = None
 
+    _coef_dt = math.nan  # the dt of _coef (none yet)
+    _coef: tuple[float, ...] = ()
+
     def _coefficients(self, dt: float) -> tuple[float, ...]:
         """The step's constant factors for ``dt`` (computed once: dt does not change), each
         formed by the same operations as the step's expressions (``k * 1.0`` included)."""
@@ -113,9 +116,6 @@ class EstimatorError:
                       p.sigma_yaw * math.sqrt(1.0 - ay * ay), ab,
                       p.sigma_b * math.sqrt(1.0 - ab * ab), 1.0 - math.exp(-dt / p.drift_tau))
         return self._coef
-
-    _coef_dt = math.nan
-    _coef: tuple[float, ...] = ()
 
     def step(self, dt: float, airborne: bool, at_rest: bool = False) -> None:
         """``airborne``: not landed (the land detector's view); ``at_rest``: the airframe sits

@@ -34,7 +34,9 @@ class Interrupts:
         self._dispatcher: threading.Thread | None = None
 
     def interrupt(self, level: int | None = None) -> None:
-        """As SIGINT: raise the level by one (or to ``level``). Safe in a signal handler."""
+        """As SIGINT: raise the level by one (or to ``level``). Called by the signal
+        dispatcher (:meth:`install`) or directly, never from inside a signal handler: it
+        takes the log's and the event bus's locks."""
         f = self.f
         # a second signal can run this handler again before the first returns: the level
         # asked for is taken at once (one event per level), the level acted on only rises
