@@ -63,6 +63,12 @@ def prearm_verdict_due(state: Any) -> bool:
     since = state.estimator_ok_since
     return math.isfinite(since) and state.sys_status_time - since >= PREARM_SETTLE
 
+
+def prearm_verdict_pending(state: Any) -> bool:
+    """The estimator is good but no SYS_STATUS since counts yet (:func:`prearm_verdict_due`):
+    one that does comes within :data:`PREARM_SETTLE` s plus a report period."""
+    return math.isfinite(state.estimator_ok_since) and not prearm_verdict_due(state)
+
 _NEEDED = ((1, "ATTITUDE"), (2, "VELOCITY_HORIZ"), (4, "VELOCITY_VERT"), (8, "POS_HORIZ_REL"),
            (16, "POS_HORIZ_ABS"), (32, "POS_VERT_ABS"))
 #: message -> (flag name prefix, bad bits)

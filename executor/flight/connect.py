@@ -13,6 +13,11 @@ from executor.flight.waits import parallel, wait
 from planning.mission import Mission
 from vehicles.link import LinkError
 from vehicles.signing import SigningConfig
+from vehicles.state import PREARM_SETTLE
+
+#: clock s the connection waits, at most, for a pre-arm verdict that counts: the settle time
+#: and two SYS_STATUS periods (2 Hz)
+PREARM_WAIT = PREARM_SETTLE + 1.0
 
 if TYPE_CHECKING:
     from executor.flight.flight import Flight
@@ -70,6 +75,15 @@ def connect(f: Flight) -> None:
              timeout, "a valid position from every vehicle")
     except FlightAborted:
         pass  # preflight names the vehicles
+    # an autopilot that says it cannot arm in a report from before its verdict counts: wait
+    # for one that counts, so that the preflight decides on it however long the steps before
+    # took (a loaded machine) rather than letting the arming find it
+    try:
+        wait(f, lambda: not any(d.autopilot.prearm_awaited(d.state())
+                                for d in f.drivers.values()),
+             PREARM_WAIT, "a pre-arm verdict from every vehicle")
+    except FlightAborted:
+        pass  # preflight says what the autopilot reports
     # wait for the heartbeat that says landed / in air
     deadline = f.clock.now() + 0.3
     while f.clock.now() < deadline:

@@ -29,7 +29,7 @@ from fly_support import (
 )
 from ports import free_block
 
-from executor.flight.flight import FlightOptions
+from executor.flight.flight import Flight, FlightOptions
 from executor.log.flightlog import read_flight_log
 from vehicles.autopilots import PX4
 from vehicles.driver import VehicleDriver
@@ -181,12 +181,39 @@ def test_refuses_a_vehicle_outside_its_home_box(tmp_path: Path) -> None:
                    for v in log.vehicles.values() for c in v.commands)
 
 
+def test_a_vehicle_whose_autopilot_says_it_cannot_arm_is_refused_at_preflight(
+        tmp_path: Path) -> None:
+    """PX4's own pre-arm verdict (SYS_STATUS) decides at preflight, however long the steps
+    before it took: the connection waits for a verdict that counts, so nothing is armed."""
+    plan = out_and_back_plan(mission_on_ports(free_block(70), "px4"))
+    opts = FlightOptions(min_battery=0.0)  # not our threshold: the autopilot's
+    result, _flight, log = fly_with_mocks(plan, 5.0, tmp_path, options=opts,
+                                          extra={"uav3": ["--battery-percent", "4"]})
+    assert not result.ok and result.stage == "preflight", (result.stage, result.problems)
+    text = " ".join(result.problems)
+    assert "uav3: PX4 reports it cannot arm in AUTO.LOITER" in text, text
+    assert not any(p.startswith(("uav1", "uav2")) for p in result.problems), result.problems
+    for vid, v in log.vehicles.items():
+        assert not any(c["command"] == "MAV_CMD_COMPONENT_ARM_DISARM" for c in v.commands), vid
+        assert not np.any(v.armed), vid
+
+
+class BatteryThresholdRaisedBeforeArming(Flight):
+    """uav3's BAT_EMERGEN_THR is raised above its charge between the preflight and arming
+    (as another ground station could): PX4 then refuses the arm command itself."""
+
+    def take_control(self) -> None:
+        self.drivers["uav3"].set_param("BAT_EMERGEN_THR", 0.25)
+        super().take_control()
+
+
 def test_a_vehicle_refusing_to_arm_is_reported_and_nothing_takes_off(tmp_path: Path) -> None:
     plan = out_and_back_plan(mission_on_ports(free_block(70), "px4"))
     opts = FlightOptions(min_battery=0.0)  # let it reach arming; the autopilot refuses
     result, _flight, log = fly_with_mocks(plan, 5.0, tmp_path, options=opts,
-                                          extra={"uav3": ["--battery-percent", "4"]})
-    assert not result.ok and result.stage == "arming"
+                                          extra={"uav3": ["--battery-percent", "20"]},
+                                          flight_class=BatteryThresholdRaisedBeforeArming)
+    assert not result.ok and result.stage == "arming", (result.stage, result.problems)
     text = " ".join(result.problems)
     assert "uav3: arming refused" in text and "Battery too low" in text
     assert "MAV_RESULT_TEMPORARILY_REJECTED" in text

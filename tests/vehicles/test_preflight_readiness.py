@@ -115,6 +115,37 @@ def test_a_prearm_report_from_before_the_estimate_was_good_is_no_verdict() -> No
     assert px4.prearm_problem("uav1", tr.snapshot()) is not None
 
 
+def test_a_cannot_arm_report_before_the_verdict_counts_is_awaited() -> None:
+    """The connection waits while an autopilot says "cannot arm" in a report that does not
+    count yet; not while the estimate is bad (the estimator line refuses), nor once the bit
+    is set or the verdict counts."""
+    px4 = PX4()
+    tr = _tracker(px4)
+    tr(_msg(MAV.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 1,
+                                 4 << 16 | 3 << 24, mavlink.MAV_STATE_STANDBY)), 0.0)
+    _landed(tr, LANDED, 0.0)
+    _estimator(tr, 1 | 4 | 32, 0.0)  # booting
+    _sys_status(tr, 0, 0, 0, 0.5)
+    assert not px4.prearm_awaited(tr.snapshot())  # the estimate is bad: nothing to wait for
+    _estimator(tr, GOOD, 10.0)
+    _sys_status(tr, 0, 0, 0, 10.9)
+    assert px4.prearm_awaited(tr.snapshot())
+    _sys_status(tr, 0, 0, PREARM_CHECK, 11.4)  # it can arm: no wait
+    assert not px4.prearm_awaited(tr.snapshot())
+    _sys_status(tr, 0, 0, 0, 11.9)
+    assert px4.prearm_awaited(tr.snapshot())
+    _sys_status(tr, 0, 0, 0, 12.4)  # the verdict counts: the preflight refuses
+    s = tr.snapshot()
+    assert not px4.prearm_awaited(s) and px4.prearm_problem("uav1", s) is not None
+    ap = ArduPilot()
+    tr = _tracker(ap)
+    _estimator(tr, GOOD, 0.0)
+    _sys_status(tr, PREARM_CHECK, PREARM_CHECK, 0, 1.0)
+    assert ap.prearm_awaited(tr.snapshot())
+    _sys_status(tr, PREARM_CHECK, 0, 0, 1.5)  # ARMING_CHECK 0: it does not check
+    assert not ap.prearm_awaited(tr.snapshot())
+
+
 def test_ardupilot_prearm_bit_present_enabled_health() -> None:
     """ArduPilot: enabled and not healthy refuses (with its PreArm: text); not enabled
     (ARMING_CHECK 0) says nothing; healthy passes."""

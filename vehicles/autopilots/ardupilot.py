@@ -199,15 +199,16 @@ class ArduPilot(Autopilot):
         """ArduPilot (GCS.cpp) marks ``MAV_SYS_STATUS_PREARM_CHECK`` present, enabled when any
         ARMING_CHECK is on, and healthy when armed or its pre-arm checks pass (run at 1 Hz,
         reasons as "PreArm: ..." STATUSTEXTs); not enabled: it does not check."""
-        enabled, health = state.sensors_enabled, state.sensors_health
-        if enabled is None or health is None or not enabled & PREARM_CHECK or \
-                health & PREARM_CHECK:
-            return None
-        if not prearm_verdict_due(state):
-            return None  # a report from before the estimate was good
+        if not self.prearm_refused(state) or not prearm_verdict_due(state):
+            return None  # it can arm, does not check, or reported before the estimate was good
         why = self._recent_text(state, "PreArm", "Arm:")
         return (f"{vehicle_id}: ArduPilot's pre-arm checks fail (SYS_STATUS"
                 + (f": {why}" if why else "; its PreArm: messages say why") + ")")
+
+    def prearm_refused(self, state: Any) -> bool:
+        enabled, health = state.sensors_enabled, state.sensors_health
+        return enabled is not None and health is not None and bool(enabled & PREARM_CHECK) \
+            and not health & PREARM_CHECK
 
     def telemetry_rates(self, rates_hz: dict[int, float]) -> dict[int, float]:
         """EKF_STATUS_REPORT instead of ESTIMATOR_STATUS (which ArduPilot does not send)."""

@@ -26,6 +26,7 @@ from typing import Any, ClassVar
 from vehicles.failsafe import LinkLossFailsafe
 from vehicles.limits import VehicleLimits
 from vehicles.link import MavLink, dialect_module, mavlink
+from vehicles.state import prearm_verdict_pending
 
 log = logging.getLogger(__name__)
 
@@ -395,6 +396,17 @@ class Autopilot(ABC):
         """One line when the autopilot says it cannot arm (SYS_STATUS
         ``MAV_SYS_STATUS_PREARM_CHECK``); None when it can or does not say."""
         return None
+
+    def prearm_refused(self, state: Any) -> bool:
+        """The last SYS_STATUS says the vehicle cannot arm, whether or not that verdict
+        counts yet (:func:`vehicles.state.prearm_verdict_due`)."""
+        return False
+
+    def prearm_awaited(self, state: Any) -> bool:
+        """The autopilot says it cannot arm in a report from before its verdict counts: one
+        that counts comes within :data:`vehicles.state.PREARM_SETTLE` s (the preflight waits
+        for it, so that it decides on the autopilot's verdict whatever the machine's load)."""
+        return self.prearm_refused(state) and prearm_verdict_pending(state)
 
     @staticmethod
     def _recent_text(state: Any, *prefixes: str) -> str:

@@ -147,14 +147,15 @@ class PX4(Autopilot):
         (OFFBOARD without a setpoint stream, as PX4 reports after an offboard flight's
         auto-disarm; a manual mode without RC) it says nothing about the flight, which enters
         Hold or OFFBOARD with its stream before it arms."""
-        health = state.sensors_health
-        if health is None or health & PREARM_CHECK or state.mode != self.hold_mode:
-            return None
-        if not prearm_verdict_due(state):
-            return None  # a report from before the estimate was good
+        if not self.prearm_refused(state) or not prearm_verdict_due(state):
+            return None  # it can arm, says nothing, or reported before the estimate was good
         why = self._recent_text(state, "Preflight", "Arming denied", "Prearm", "Pre-arm")
         return (f"{vehicle_id}: PX4 reports it cannot arm in {state.mode} (SYS_STATUS "
                 f"pre-arm check not passed" + (f": {why}" if why else "") + ")")
+
+    def prearm_refused(self, state: Any) -> bool:
+        health = state.sensors_health
+        return health is not None and not health & PREARM_CHECK and state.mode == self.hold_mode
 
     failsafe_parameters = ("NAV_DLL_ACT", "COM_DL_LOSS_T", "COM_FAIL_ACT_T", "COM_OBL_RC_ACT",
                            "COM_OF_LOSS_T")
