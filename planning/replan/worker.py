@@ -3,7 +3,9 @@
 The flight loop (setpoint streamer, deviation check, minimum-jerk correction) runs in the
 executor's interpreter; a solver build or an IPOPT iteration holds the interpreter that runs
 it for hundreds of milliseconds, so those run here instead, in a process of their own
-(``spawn``: nothing of the flight's threads or sockets is inherited), which holds its own
+(forked by a ``forkserver``, a clean single-threaded process that imported the solver modules
+once, or ``spawn`` where there is none: nothing of the flight's threads or sockets is
+inherited), which holds its own
 :class:`~planning.replan.Replanner` and solvers. The executor's replanner keeps everything
 cheap (windows, the minimum-jerk correction, the exact checks, the hold) and asks the worker
 for
@@ -43,6 +45,27 @@ log = logging.getLogger(__name__)
 ProgressCallback = Callable[[dict[str, Any]], None]
 
 
+#: imported once by the forkserver, so that a worker starts without importing them again
+PRELOAD = ("planning.replan.worker", "planning.replan.replanner", "casadi", "cvxpy", "numpy")
+_context: Any = None
+
+
+def worker_context() -> Any:
+    """The multiprocessing context workers start in: ``forkserver`` preloaded with
+    :data:`PRELOAD` (a worker then starts in tens of milliseconds rather than the ~1 s its
+    imports take, from the second worker of a process on), ``spawn`` where the platform has
+    no forkserver. Neither inherits the flight's threads or sockets."""
+    global _context
+    if _context is None:
+        if "forkserver" in mp.get_all_start_methods():
+            ctx = mp.get_context("forkserver")
+            ctx.set_forkserver_preload(list(PRELOAD))
+        else:
+            ctx = mp.get_context("spawn")
+        _context = ctx
+    return _context
+
+
 class WorkerGone(RuntimeError):
     """The worker process is not running (closed, or it died)."""
 
@@ -63,7 +86,7 @@ class ReplanWorker:
     def __init__(self, mission: Mission, settings: Any = None,
                  on_progress: ProgressCallback | None = None,
                  initializer: Callable[[], None] | None = None, nice: int = 0) -> None:
-        ctx = mp.get_context("spawn")
+        ctx = worker_context()
         self._conn, child = ctx.Pipe()
         self._proc = ctx.Process(target=_serve, name="replan-worker", daemon=True,
                                  args=(child, mission, settings, initializer, nice))
