@@ -7,7 +7,6 @@ Nothing takes off unless every vehicle armed. The transit ends when every drone'
 from __future__ import annotations
 
 import math
-import time
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -88,7 +87,7 @@ class Takeoff:
                         # has been heard for a while
                         f._event("arm_retry", f"{vid}: {exc}: trying again", level="warning",
                                  vehicle=vid)
-                        time.sleep(ARM_RETRY_PAUSE / f.clock.speedup)
+                        f.clock.sleep(ARM_RETRY_PAUSE)  # vehicle s: in lockstep, heard
                         continue
                     if exc.result.result is not None:
                         raise  # refused, with the autopilot's reason

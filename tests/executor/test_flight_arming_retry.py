@@ -5,8 +5,6 @@ A regression test: such a gap used to abort the whole flight ("nothing took off"
 
 from __future__ import annotations
 
-import time
-
 import pytest
 from fly_support import fly_with_mocks, mission_on_ports, out_and_back_plan, taskless
 from ports import free_block
@@ -33,7 +31,9 @@ def test_arming_refused_for_a_lost_offboard_signal_is_tried_again(tmp_path) -> N
             segment = streamer.segments["uav2"]
             streamer.segments["uav2"] = None  # 1.6 vehicle s without setpoints (> COM_OF_LOSS_T)
             try:
-                time.sleep(1.6 / flight.clock.speedup)
+                # on the flight's clock, which the mocks follow in lockstep: a wall-time sleep
+                # on a loaded machine can pass with the vehicles held, and no gap seen
+                flight.clock.sleep(1.6)
                 return original()  # refused: the offboard signal is lost
             finally:
                 streamer.segments["uav2"] = segment
