@@ -15,6 +15,8 @@ from typing import Any, Protocol
 PACER_S = 0.004
 #: wall seconds within which a lockstep clock reuses the bound it read last
 BOUND_REUSE_S = 0.0005
+#: wall seconds between a waiting thread's looks at a clock the vehicles hold
+HELD_RECHECK_S = 0.0005
 #: wall seconds a clock held at a tick's time may pass it (floating-point rounding of b + t/K)
 EPS_S = 1e-7
 
@@ -121,7 +123,11 @@ class Clock:
         self.wait_until(self.now() + dt)
 
     def wait_until(self, t: float, stop: threading.Event | None = None) -> bool:
-        """Block until the clock reads ``t`` (True) or ``stop`` is set (False)."""
+        """Block until the clock reads ``t`` (True) or ``stop`` is set (False).
+
+        The wall time of ``t`` only moves later (the slip only grows), so sleeping until the
+        present estimate never oversleeps; a thread that wakes to find the clock held looks
+        again every :data:`HELD_RECHECK_S`."""
         while True:
             if stop is not None and stop.is_set():
                 return False
@@ -129,9 +135,7 @@ class Clock:
             if left <= 0:
                 if self.lockstep is None or self.now() >= t:
                     return True
-                left = 0.0005  # held by the vehicles: look again shortly
-            elif self.lockstep is not None:
-                left = min(left, 0.002)
+                left = HELD_RECHECK_S  # held by the vehicles: look again shortly
             if stop is not None:
                 if stop.wait(left):
                     return False

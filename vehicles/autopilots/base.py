@@ -453,7 +453,7 @@ class Autopilot(ABC):
             res = send()
             if res.result != mavlink.MAV_RESULT_TEMPORARILY_REJECTED:
                 break
-            time.sleep(0.3 / cmd.link.clock.speedup)
+            cmd.link.clock_sleep(0.3)
         else:
             res = send()
         if not res.accepted:

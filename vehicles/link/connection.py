@@ -256,8 +256,13 @@ class MavLink(FrameReceiver):
         return self._heartbeat_event.wait(timeout / self.clock.speedup)
 
     def clock_sleep(self, seconds: float) -> None:
-        """Sleep ``seconds`` of the link clock."""
-        time.sleep(max(0.0, seconds) / self.clock.speedup)
+        """Sleep ``seconds`` of the link clock (on the clock itself where it can: a lockstep
+        clock then passes them only as the vehicles do)."""
+        sleep = getattr(self.clock, "sleep", None)
+        if sleep is not None:
+            sleep(max(0.0, seconds))
+        else:
+            time.sleep(max(0.0, seconds) / self.clock.speedup)
 
     @property
     def connected(self) -> bool:
