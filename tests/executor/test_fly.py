@@ -345,14 +345,31 @@ def test_setpoint_stream_keeps_absolute_deadlines(tmp_path: Path) -> None:
         assert len(received) >= len(ticks), (vid, len(received), len(ticks))
 
 
+# the flight marks mission time `at` s with a file (its own tick callback), so that the test
+# signals it then, however late a loaded machine runs it (not a wall-time guess)
 KILL_SCRIPT = textwrap.dedent("""
-    import sys
+    import pathlib, sys
     sys.path.insert(0, {support!r})
     from fly_support import mission_on_ports, out_and_back_plan
     from executor.flight.flight import Flight, FlightOptions
     plan = out_and_back_plan(mission_on_ports({port}, "px4"))
-    Flight(plan, options=FlightOptions(speedup={k}), log_path={log!r}).run()
+    flight = Flight(plan, options=FlightOptions(speedup={k}), log_path={log!r})
+    marker = pathlib.Path({marker!r})
+    def tick(t):
+        if t.k is not None and t.t >= {at} and not marker.exists():
+            marker.touch()
+    flight.add_tick_callback(tick)
+    flight.run()
 """)
+
+
+def wait_for_marker(proc: subprocess.Popen, marker: Path, timeout: float = 60.0) -> None:
+    """Until the flight under test has marked its mission time (KILL_SCRIPT)."""
+    deadline = time.monotonic() + timeout
+    while not marker.exists():
+        assert proc.poll() is None, f"the flight ended (exit {proc.returncode}) before the mark"
+        assert time.monotonic() < deadline, "the mission never reached the mark"
+        time.sleep(0.01)
 
 
 def test_sigkill_mid_flight_log_readable_and_failsafe(tmp_path: Path) -> None:
@@ -361,22 +378,13 @@ def test_sigkill_mid_flight_log_readable_and_failsafe(tmp_path: Path) -> None:
     log_path = tmp_path / "killed.mcap"
     fleet, _ = start_mocks(plan, k, tmp_path)
     try:
+        marker = tmp_path / "at-5s"
         script = KILL_SCRIPT.format(support=str(Path(__file__).parent), port=port, k=k,
-                                    log=str(log_path))
+                                    log=str(log_path), marker=str(marker), at=5.0)
         proc = subprocess.Popen([sys.executable, "-c", script], cwd=str(tmp_path),
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
-            deadline = time.monotonic() + 30
-            started = None
-            while time.monotonic() < deadline and proc.poll() is None:
-                time.sleep(0.2)
-                if log_path.exists():
-                    partial = read_flight_log(log_path)
-                    if partial.mission_start is not None:
-                        started = partial
-                        break
-            assert started is not None, "the mission never started"
-            time.sleep(1.0)  # 5 s of mission
+            wait_for_marker(proc, marker)  # 5 s of mission
             # the observers listen from the moment the ground station is gone: the failsafe
             # comes 1.3 s of vehicle time after the last setpoint and the landing and its
             # auto-disarm ~5 s later (0.3 s and 1 s of wall time at K = 5), after which PX4
@@ -450,17 +458,13 @@ def test_sigterm_holds_lands_and_closes_the_log(tmp_path: Path) -> None:
     log_path = tmp_path / "term.mcap"
     fleet, _ = start_mocks(plan, k, tmp_path)
     try:
+        marker = tmp_path / "at-2s"
         script = KILL_SCRIPT.format(support=str(Path(__file__).parent), port=port, k=k,
-                                    log=str(log_path))
+                                    log=str(log_path), marker=str(marker), at=2.0)
         proc = subprocess.Popen([sys.executable, "-c", script], cwd=str(tmp_path),
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
-            deadline = time.monotonic() + 30
-            while time.monotonic() < deadline and proc.poll() is None:
-                time.sleep(0.2)
-                if log_path.exists() and read_flight_log(log_path).mission_start is not None:
-                    break
-            time.sleep(0.4)  # ~2 s into the mission
+            wait_for_marker(proc, marker)  # 2 s into the mission
             proc.send_signal(signal.SIGTERM)
             assert proc.wait(30) == 0
         finally:
