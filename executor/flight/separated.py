@@ -13,8 +13,9 @@
   one with another vehicle within Γ_dis of its column is not (``descent_refused``: it holds,
   and is tried again once the others are down).
 * Over the whole bring-down every pair's least 3-D distance is measured from the vehicles'
-  telemetry, 20 samples per vehicle second (a vehicle that touched down counts where it stood
-  then: on the ground it does not move, its estimate drifts); event ``landing_separation`` at
+  telemetry, 20 samples per vehicle second (a vehicle that touched down — disarmed on the
+  ground, or told to land and on the ground by its land detector — counts where it stood then:
+  on the ground it does not move, its estimate drifts); event ``landing_separation`` at
   the end:
   ``separation`` (Γ_dis, m), ``min_m`` (the least of all pairs, m, None with fewer than two
   vehicles), ``ok`` (min_m ≥ Γ_dis), ``pairs`` (a list of ``{"a", "b", "min_m", "clock",
@@ -310,6 +311,8 @@ class SeparatedLanding:
         assert meter is not None
         period = 0.05 / f.clock.speedup
         grounded: dict[str, np.ndarray] = {}  # where each stands since its touchdown
+        lander = getattr(f, "lander", None)
+        landing = lander.landing if lander is not None else set()  # LAND commanded
         while not self._meter_stop.is_set():
             positions = {}
             for vid, drv in f.drivers.items():
@@ -321,8 +324,12 @@ class SeparatedLanding:
                     continue
                 positions[vid] = p
                 s = drv.state()
-                if s.landed == LandedState.ON_GROUND and (not s.armed or vid in self._touched):
-                    # on the ground it does not move: its estimate drifts (PX4: up to 1.2 m)
+                if s.landed == LandedState.ON_GROUND and (
+                        not s.armed or vid in self._touched or vid in landing):
+                    # on the ground it does not move: its estimate drifts (PX4: up to 1.2 m).
+                    # Landing by our command, its land detector's ON_GROUND is its touchdown:
+                    # the disarm that confirms it may come seconds later, the estimate
+                    # drifted by then
                     grounded[vid] = p
             meter.add(f.clock.now(), positions)
             self._meter_stop.wait(period)
