@@ -46,14 +46,23 @@ class Clock:
     b + t/K would pass a bound the clock holds there and the excess becomes slip σ (it never
     jumps to catch up). It publishes how far it has got; a pacer thread publishes every
     :data:`PACER_S` so that the vehicles are held only while this process really cannot run.
+
+    With ``pace`` instead (vehicles that do not wait for the station: real autopilots, their
+    SITL) only the pace's bound holds the clock (:mod:`executor.flight.pace`: the vehicles' own
+    clocks); the station's own threads never do, as without lockstep.
     """
 
-    def __init__(self, speedup: float = 1.0, lockstep: LockstepMember | None = None) -> None:
+    def __init__(self, speedup: float = 1.0, lockstep: LockstepMember | None = None,
+                 pace: LockstepMember | None = None) -> None:
         if not speedup > 0:
             raise ValueError("speedup must be positive")
+        if lockstep is not None and pace is not None:
+            raise ValueError("a clock is in lockstep or paced, not both")
         self.speedup = float(speedup)
         self._t0 = time.monotonic()
         self.lockstep = lockstep
+        self.pace = pace
+        self._member = lockstep if lockstep is not None else pace
         #: clock time the clock may not pass until the station's work up to it is out (the
         #: streamer's next tick; None: no such bound)
         self.progress_cap: Callable[[], float] | None = None
@@ -83,7 +92,8 @@ class Clock:
         return self._slip
 
     def now(self) -> float:
-        if self.lockstep is None:
+        member = self._member
+        if member is None:
             return (time.monotonic() - self._t0) * self.speedup
         with self._mx:
             # read under the lock: a thread descheduled between reading the time and taking the
@@ -93,21 +103,22 @@ class Clock:
             fresh = m - self._bound_at > BOUND_REUSE_S
             if fresh:
                 self._bound_at = m
-                self._bound = self.lockstep.bound(m)
+                self._bound = member.bound(m)
             limit = self._bound
-            cap = self.progress_cap
-            held = min(self._pollers.values(), default=math.inf)
-            if cap is not None:
-                held = min(held, cap())
-            if held < math.inf:
-                # (+ EPS_S: the position must give back at least the cap's own clock time)
-                limit = min(limit, self._t0 + held / self.speedup + EPS_S)
+            if self.lockstep is not None:
+                cap = self.progress_cap
+                held = min(self._pollers.values(), default=math.inf)
+                if cap is not None:
+                    held = min(held, cap())
+                if held < math.inf:
+                    # (+ EPS_S: the position must give back at least the cap's own clock time)
+                    limit = min(limit, self._t0 + held / self.speedup + EPS_S)
             if pos > limit:
                 pos = max(limit, self._pos)
                 self._slip = m - pos
             self._pos = pos
             if fresh:
-                self.lockstep.publish(pos)
+                member.publish(pos)
             return (pos - self._t0) * self.speedup
 
     def wall(self, t: float) -> float:
@@ -117,7 +128,7 @@ class Clock:
     def sleep(self, dt: float) -> None:
         if dt <= 0:
             return
-        if self.lockstep is None:
+        if self._member is None:
             time.sleep(dt / self.speedup)
             return
         self.wait_until(self.now() + dt)
@@ -133,7 +144,7 @@ class Clock:
                 return False
             left = self.wall(t) - time.monotonic()
             if left <= 0:
-                if self.lockstep is None or self.now() >= t:
+                if self._member is None or self.now() >= t:
                     return True
                 left = HELD_RECHECK_S  # held by the vehicles: look again shortly
             if stop is not None:
@@ -185,5 +196,5 @@ class Clock:
         self._stop.set()
         if self._pacer is not None and self._pacer is not threading.current_thread():
             self._pacer.join(timeout=1.0)
-        if self.lockstep is not None:
-            self.lockstep.close()
+        if self._member is not None:
+            self._member.close()

@@ -86,6 +86,7 @@ from executor.flight.interrupts import Interrupts
 from executor.flight.land import Lander
 from executor.flight.mission import MissionPhase
 from executor.flight.options import FlightOptions, FlightResult
+from executor.flight.pace import VehicleClockPace
 from executor.flight.preflight import Preflight
 from executor.flight.recovery import Recovery
 from executor.flight.separated import SeparatedLanding
@@ -139,8 +140,12 @@ class Flight:
         #: this flight's id (16 hex characters): the bus session id, in the log's meta
         self.flight_id = secrets.token_hex(8)
         self.options = o = options or FlightOptions()
+        #: the vehicles' own clocks pace the mission clock (:mod:`executor.flight.pace`)
+        #: unless a lockstep file does or the options say not to
+        self.pace = VehicleClockPace(o.speedup) if o.follow_vehicle_clock and not o.lockstep \
+            else None
         self.clock = Clock.in_lockstep(o.speedup, o.lockstep) if o.lockstep else \
-            Clock(o.speedup)
+            Clock(o.speedup, pace=self.pace)
         self.ts = self.mission.ts
         urls = urls or {}
         unknown = sorted(set(urls) - set(self.mission.vehicle_ids))
@@ -495,7 +500,10 @@ class Flight:
                                      "skipped": self.streamer.skipped,
                                      "lockstep_held": self.clock.slip})
             self.log.close()
-        if self.clock.lockstep is not None:
+        if self.pace is not None:
+            log.info("the clock was held %.2f s (wall) by the vehicles' own clocks",
+                     self.clock.slip)
+        elif self.clock.lockstep is not None:
             log.info("lockstep: the clock was held %.2f s (wall) by the simulated vehicles",
                      self.clock.slip)
         self.clock.close()

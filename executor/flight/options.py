@@ -15,6 +15,10 @@ class FlightOptions:
     # a fleet's lockstep file (sitl_mock.lockstep): simulated vehicles on this machine and
     # the executor clock hold for each other instead of failing safe when one is descheduled
     lockstep: str | None = None
+    # without a lockstep file, the mission clock does not run ahead of the slowest vehicle's
+    # own clock (ATTITUDE time_boot_ms; executor.flight.pace): a SITL slower than wall time
+    # is flown its plan at the plan's own pace
+    follow_vehicle_clock: bool = True
     connect_timeout: float = 15.0
     min_battery: float = 0.3  # remaining fraction needed to start
     max_heartbeat_age: float = 2.0

@@ -62,6 +62,8 @@ class VehicleWatch:
             vb = f.velocity_bias.get(vid)
             if vb is not None:  # the vehicle's own NED and clock (vehicles.velocity_bias)
                 vb.update(msg.time_boot_ms * 1e-3, msg.x, msg.y, msg.vx, msg.vy)
+        elif kind == "ATTITUDE" and f.pace is not None:
+            f.pace.sample(vid, msg.time_boot_ms * 1e-3)
         if f.log is not None:
             f.log.telemetry(vid, msg, t)
         if kind == "STATUSTEXT":

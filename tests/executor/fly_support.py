@@ -164,7 +164,7 @@ def fly_with_mocks(plan: Plan, speedup: float, tmp: Path, *, options=None,
                    setpoint_logs: bool = False, setup=None, flight_class=None,
                    probe: dict | None = None, before_probe=None,
                    flight_kwargs: dict | None = None, signing_keys: dict | None = None,
-                   lockstep: bool = True):
+                   lockstep: bool = True, mock_speedup: float | None = None):
     """Start one mock per vehicle, fly ``plan`` in-process, stop the mocks.
 
     ``setup(flight)`` runs before the flight (to add hooks); ``flight_class`` replaces
@@ -174,14 +174,16 @@ def fly_with_mocks(plan: Plan, speedup: float, tmp: Path, *, options=None,
     vehicle id; ``before_probe()`` runs first). ``flight_kwargs``: more keywords for the
     flight (``signing``, ``gcs_urls``...); ``signing_keys``: K1 key file per vehicle id for the
     mocks (and the probe); ``lockstep``: the flight and the mocks hold for each other, as
-    ``executor dry-run`` flies them (sitl_mock.lockstep). Returns (result, flight, log).
+    ``executor dry-run`` flies them (sitl_mock.lockstep); ``mock_speedup``: the mocks' own
+    speed-up when it is not the flight's (without lockstep: vehicles slower or faster than
+    the station). Returns (result, flight, log).
     """
     from executor.flight.flight import Flight, FlightOptions
     from executor.log.flightlog import read_flight_log
 
     opts = options or FlightOptions()
     opts.speedup = speedup
-    fleet, _specs = start_mocks(plan, speedup, tmp, extra=extra, homes=homes,
+    fleet, _specs = start_mocks(plan, mock_speedup or speedup, tmp, extra=extra, homes=homes,
                                 setpoint_logs=setpoint_logs, signing_keys=signing_keys,
                                 lockstep=lockstep)
     opts.lockstep = fleet.lockstep_path  # as executor dry-run flies them

@@ -56,5 +56,8 @@ def test_the_same_stall_without_lockstep_fails_the_vehicles_safe(tmp_path) -> No
     result, flight, log, states = _fly(tmp_path, lockstep=False)
     assert not result.ok
     assert result.lost, result.problems
-    assert flight.clock.slip == 0.0
+    # the clock did not wait for the stalled tick: outside lockstep only the vehicles' own
+    # clocks pace it (executor.flight.pace), and theirs ran on
+    assert flight.clock.lockstep is None and flight.pace is not None
+    assert flight.clock.slip < 0.5 * STALL_WALL_S, flight.clock.slip
     assert all(s.safe for s in states.values()), [s.describe() for s in states.values()]

@@ -61,6 +61,9 @@ def test_a_setpoint_outside_the_fence_is_stopped_by_the_vehicle(tmp_path, autopi
     away = replace(away, t=away.t + t0)
 
     spliced: list[int] = []
+    # uav1's own reports, vehicle NED: (clock t, x north) of its position, of its position
+    # target (POSITION_TARGET_LOCAL_NED: in its hold, where the autopilot holds it)
+    own: dict[str, list[tuple[float, float]]] = {"position": [], "target": []}
 
     def setup(flight, monitor) -> None:
         def tick(t) -> None:  # t = 1 s: splice at 3 s (the hook sees the latest tick only)
@@ -68,6 +71,18 @@ def test_a_setpoint_outside_the_fence_is_stopped_by_the_vehicle(tmp_path, autopi
                     "uav1" in flight.mission_segments:
                 spliced.append(flight.splice("uav1", away, t0))
         flight.add_tick_callback(tick)
+
+        def reports(msg, t) -> None:
+            s = flight.streamer
+            if s is None or s.mission_start is None:
+                return
+            t -= s.clock_of(s.mission_start)  # mission time, as the log's
+            kind = msg.get_type()
+            if kind == "LOCAL_POSITION_NED":
+                own["position"].append((t, msg.x))
+            elif kind == "POSITION_TARGET_LOCAL_NED":
+                own["target"].append((t, msg.x))
+        flight.drivers["uav1"].link.add_listener(reports)
 
     # the monitor watches and publishes, but does not replan the test's own splice away;
     # uav1's estimator hover wander off: with it the estimate (what PX4's fence judges) may
@@ -104,12 +119,21 @@ def test_a_setpoint_outside_the_fence_is_stopped_by_the_vehicle(tmp_path, autopi
     assert "landing it too" in rec.text
     if autopilot == "px4":
         # stopped: at most PX4's overshoot beyond the fence, and back at its stopping point
-        # before it was landed (the setpoints went 1.7 m beyond)
+        # before it was landed (the setpoints went 1.7 m beyond): the mean position of its last
+        # second before the landing within 0.2 m of its autopilot's own hold target
+        # (POSITION_TARGET_LOCAL_NED, vehicle NED x = north), which is just beyond the fence
         assert v1.position[:, 1].max() < ws.hi[1] + 1.5, v1.position[:, 1].max()
         t_land = rec.t
         before = v1.position[(v1.t > t_land - 1.0) & (v1.t < t_land), 1]
-        assert before.size and before.mean() < min(ws.hi[1] + 1.0,
-                                                   v1.position[:, 1].max() - 0.2), before
+        pos = np.array(own["position"])
+        tgt = np.array(own["target"])
+        pos = pos[(pos[:, 0] > t_land - 1.0) & (pos[:, 0] < t_land), 1]
+        tgt = tgt[(tgt[:, 0] > t_land - 1.0) & (tgt[:, 0] < t_land), 1]
+        assert before.size and pos.size and tgt.size
+        assert abs(pos.mean() - tgt.mean()) < 0.2, (pos.mean(), tgt.mean())
+        north_of_ned = before.mean() - pos.mean()  # the vehicle's local origin, mission frame
+        assert ws.hi[1] < tgt.mean() + north_of_ned < ws.hi[1] + 1.0, tgt.mean() + north_of_ned
+        assert before.mean() < ws.hi[1] + 1.0, before
     for s in states.values():
         assert s.safe, s.describe()
     assert not result.airborne

@@ -123,6 +123,10 @@ def add_flight_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-tui", action="store_true", help="no live view, events as lines")
     p.add_argument("--speedup", type=speedup_type, default=1.0, metavar="K",
                    help=SPEEDUP_HELP_FLY)
+    p.add_argument("--wall-clock", action="store_true",
+                   help="stream the plan by the wall clock alone (by default the mission "
+                        "clock does not run ahead of the slowest vehicle's own clock: a "
+                        "simulator slower than wall time flies the plan at the plan's pace)")
     p.add_argument("--min-battery", type=percent, default=30.0, metavar="PERCENT",
                    help="refuse to start below this remaining charge, 0-100 (default 30)")
     p.add_argument("--connect-timeout", type=positive_float, default=15.0, metavar="S",
@@ -400,6 +404,7 @@ def flight_options(args: argparse.Namespace, preflight_only: bool = False) -> An
                          max_loss=getattr(args, "max_loss", 10.0) / 100.0,
                          preflight_only=preflight_only,
                          fence=not getattr(args, "no_fence", False),
+                         follow_vehicle_clock=not getattr(args, "wall_clock", False),
                          gcs_loss_action=None if action == "none" else action)
 
 
