@@ -13,16 +13,20 @@ with the truth, ``dp̂/dt = v̂ − b`` with ``b`` that inconsistency; at rest t
 the estimate shows on PX4, and a home-hold specification failed at the end of a flight.
 With the feed-forward ``v_ff = v* + b̂`` the position loop settles at ``(b − b̂)/K_p``.
 
-Where it acts: where the plan is slow and not turning, weighted by
+Where it acts: wherever the plan is not turning fast, weighted by
 
-    w = r(|v*_h|) · r(|ψ̇*|),   r(x) = clip((x_off − x)/(x_off − x_on), 0, 1)
+    w = r(|ψ̇*|),   r(x) = clip((x_off − x)/(x_off − x_on), 0, 1)
 
-(1 up to ``speed_on`` 0.2 m/s and ``yaw_rate_on`` 0.2 rad/s, 0 from ``speed_off`` 0.5 m/s and
-``yaw_rate_off`` 0.5 rad/s): the hovers, the dwells and the home hold, where the offset is
-what the specifications see. In motion the along-track error belongs to the drag
-feed-forward (:mod:`vehicles.drag`, which adapts only above 0.3 m/s), and on real PX4 SIH the
-feed-forward sent through the blade-tip turn (1 m/s at 60°/s) cost 20–75° of heading in 4
-flights of 11 (none without it).
+(1 up to ``yaw_rate_on`` 0.2 rad/s, 0 from ``yaw_rate_off`` 0.5 rad/s): the hovers, the dwells,
+the home hold and straight flight. On real PX4 SIH the feed-forward sent through the blade-tip
+turn (1 m/s at 60°/s) cost 20–75° of heading in 4 flights of 11 (none without it); and the
+bias is there in straight flight too: on the final approach of one flight the velocity
+estimate read −0.15 m/s north while the position estimate moved north at −0.92 m/s (its GNSS
+−0.81) and the plan at −0.5, so the vehicle reached its home box 0.3 m outside it and failed
+its home hold (the feed-forward then acted only below 0.5 m/s of plan speed). An optional
+speed band (``speed_on``, ``speed_off``) fades it out with the plan's horizontal speed as well,
+``w = r(|v*_h|) · r(|ψ̇*|)``. The drag feed-forward (:mod:`vehicles.drag`) owns what is left
+of the along-track error: with the estimate consistent, that is the airframe's drag.
 
 Estimate (model-free: no gains needed, in the vehicle's NED frame and on its own clock,
 ``time_boot_ms``, so link jitter does not enter): over the last ``window`` seconds of samples
@@ -69,13 +73,17 @@ class VelocityBiasEstimator:
     ``update`` runs in the receiver thread, ``apply_row`` in the setpoint streamer."""
 
     def __init__(self, *, window: float = 1.0, min_span: float = 0.5, max_bias: float = 0.8,
-                 max_step: float = 0.25, max_gap: float = 0.5, speed_on: float = 0.2,
-                 speed_off: float = 0.5, yaw_rate_on: float = 0.2,
+                 max_step: float = 0.25, max_gap: float = 0.5, speed_on: float | None = None,
+                 speed_off: float | None = None, yaw_rate_on: float = 0.2,
                  yaw_rate_off: float = 0.5) -> None:
+        if (speed_on is None) != (speed_off is None):
+            raise ValueError("velocity bias speed band needs both speed_on and speed_off")
         for name, value in (("window", window), ("min_span", min_span),
                             ("max_bias", max_bias), ("max_step", max_step),
                             ("max_gap", max_gap), ("speed_off", speed_off),
                             ("yaw_rate_off", yaw_rate_off)):
+            if value is None:
+                continue
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"velocity bias estimator {name} must be > 0, not {value!r}")
         if min_span > window:
@@ -83,10 +91,11 @@ class VelocityBiasEstimator:
                              f"{window}")
         self.window, self.min_span, self.max_bias = float(window), float(min_span), float(max_bias)
         self.max_step, self.max_gap = float(max_step), float(max_gap)
-        if not (0 <= speed_on < speed_off and 0 <= yaw_rate_on < yaw_rate_off):
-            raise ValueError("velocity bias weights need 0 <= speed_on < speed_off and "
-                             "0 <= yaw_rate_on < yaw_rate_off")
-        self.speed = (float(speed_on), float(speed_off))
+        if speed_on is not None and not 0 <= speed_on < speed_off:
+            raise ValueError("velocity bias weights need 0 <= speed_on < speed_off")
+        if not 0 <= yaw_rate_on < yaw_rate_off:
+            raise ValueError("velocity bias weights need 0 <= yaw_rate_on < yaw_rate_off")
+        self.speed = None if speed_on is None else (float(speed_on), float(speed_off))
         self.yaw_rate = (float(yaw_rate_on), float(yaw_rate_off))
         # (t, x, y, vx, vy) and the running trapezoid integral of v at each sample
         self._samples: deque[tuple[float, float, float, float, float, float, float]] = deque()
@@ -159,7 +168,8 @@ class VelocityBiasEstimator:
             on, off = band
             return min(max((off - x) / (off - on), 0.0), 1.0)
 
-        w = ramp(math.hypot(float(row[3]), float(row[4])), self.speed)
+        w = 1.0 if self.speed is None else ramp(math.hypot(float(row[3]), float(row[4])),
+                                                 self.speed)
         if len(row) > 10 and w > 0.0:
             w *= ramp(abs(float(row[10])), self.yaw_rate)
         return w

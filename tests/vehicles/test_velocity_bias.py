@@ -47,23 +47,33 @@ def test_a_velocity_estimate_off_its_position_is_measured():
     assert est.estimate().span == pytest.approx(1.0, abs=0.06)
 
 
-def test_the_feed_forward_acts_where_the_plan_is_slow_and_not_turning():
-    """Full at hover, none in cruise (the drag feed-forward's) or in a fast turn, linear
-    between."""
-    est = VelocityBiasEstimator()
+def test_the_feed_forward_acts_wherever_the_plan_is_not_turning_fast():
+    """Full at hover and in straight flight (PX4 SIH's estimate is off in motion too), none in
+    a fast turn, linear between; with a speed band it also fades with the plan's speed."""
     t = np.arange(0.0, 2.0, 0.05)
+    est = VelocityBiasEstimator()
     _feed(est, t, np.zeros((len(t), 2)), np.tile([0.4, 0.0], (len(t), 1)))
     row = np.zeros(11)
     assert est.weight(row) == 1.0
-    for v, w in ((0.2, 1.0), (0.35, 0.5), (0.5, 0.0), (1.0, 0.0)):
+    for v in (0.2, 0.5, 1.0, 3.0):
         row[3:5] = [0.6 * v, 0.8 * v]
-        assert est.weight(row) == pytest.approx(w), v
-        assert est.apply_row(row)[3] == pytest.approx(0.6 * v + w * 0.4)
-    row[3:5] = 0.0
+        assert est.weight(row) == 1.0, v
+        assert est.apply_row(row)[3] == pytest.approx(0.6 * v + 0.4)
     for rate, w in ((-0.1, 1.0), (0.35, 0.5), (-1.05, 0.0)):
         row[10] = rate
         assert est.weight(row) == pytest.approx(w), rate
-    assert est.weight(np.zeros(10)) == 1.0  # a row without ψ̇: the speed alone
+    banded = VelocityBiasEstimator(speed_on=0.2, speed_off=0.5)
+    _feed(banded, t, np.zeros((len(t), 2)), np.tile([0.4, 0.0], (len(t), 1)))
+    row = np.zeros(11)
+    for v, w in ((0.2, 1.0), (0.35, 0.5), (0.5, 0.0), (1.0, 0.0)):
+        row[3:5] = [0.6 * v, 0.8 * v]
+        assert banded.weight(row) == pytest.approx(w), v
+        assert banded.apply_row(row)[3] == pytest.approx(0.6 * v + w * 0.4)
+    row[3:5] = 0.0
+    for rate, w in ((-0.1, 1.0), (0.35, 0.5), (-1.05, 0.0)):
+        row[10] = rate
+        assert banded.weight(row) == pytest.approx(w), rate
+    assert banded.weight(np.zeros(10)) == 1.0  # a row without ψ̇: the speed alone
 
 
 @settings(max_examples=50, deadline=None)
@@ -110,3 +120,5 @@ def test_bad_settings_are_refused():
         VelocityBiasEstimator(window=0.5, min_span=1.0)
     with pytest.raises(ValueError, match="speed_on < speed_off"):
         VelocityBiasEstimator(speed_on=0.5, speed_off=0.5)
+    with pytest.raises(ValueError, match="both speed_on and speed_off"):
+        VelocityBiasEstimator(speed_on=0.5)
