@@ -393,6 +393,10 @@ class Agent:
         plan = Plan(mission=one, trajectories={self.vid: self.reference}, feasible=True)
         fo = self.options.flight or FlightOptions()
         fo.speedup = self.options.speedup
+        # the mission clock is the fleet's, started at the ground station's mission start:
+        # paced by this one vehicle's clock (executor.flight.pace) it would drift from the
+        # station's and the other agents', and the station's splices land off their tick
+        fo.follow_vehicle_clock = False
         f = Flight(plan, urls={self.vid: self.url}, options=fo, log_path=self.log_path,
                    signing={self.vid: self.signing}, gcs_urls=self.options.gcs_urls,
                    gcs_control=self.options.gcs_control)

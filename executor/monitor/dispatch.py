@@ -157,6 +157,10 @@ class _SingleReplans:
             else:
                 self._resume.pop(vid, None)
                 self._quiet_until[vid] = res.splice_time + self.options.settle
+            if res.result == "rejoined" and res.rejoin_time and self.options.settle_check > 0:
+                self._settle_at[vid] = res.rejoin_time + self.options.settle_check
+            else:
+                self._settle_at.pop(vid, None)
             self.references[vid] = res.trajectory
             if res.visits is not None:
                 self.routes[vid] = route_units(res.visits)

@@ -46,6 +46,12 @@ What it does
   ``trigger``, ...). While the condition holds it replans again once the splice has taken
   effect. A result that fails the exact safety check is never flown: the drone holds (brakes
   and hovers) and retries every ``hold_retry`` s.
+* **Settle check**: a drone rejoined to its plan that is still more than ``settle_fraction``
+  η off it ``settle_check`` s after the rejoin time is replanned once more from where it is
+  (trigger text ``not settled: …``). The splice-time prediction assumes the autopilot's loop
+  brings a pushed drone back as a damped second-order system; after a gust its velocity
+  integrator is wound up, so it overshoots the correction and flies the plan ~0.6 m off for
+  seconds, within η, unless replanned from its actual state.
 * **Forecast trigger**: besides ‖p̃ − p*‖ > η, every ``forecast_every`` s the
   drone's best-fit lag behind its reference is measured and its remaining sub-specifications
   (tasks of its route not done yet, its home hold) are evaluated on the flown samples followed
@@ -188,6 +194,8 @@ class Monitor(_Publishing, _Triggers, _SingleReplans, _Reassignment, _Preparatio
                                               for vid in m.vehicle_ids}
         self._flown_last: dict[str, int] = dict.fromkeys(m.vehicle_ids, -1)
         self._next_forecast: dict[str, float] = dict.fromkeys(m.vehicle_ids, -math.inf)
+        # vehicle -> mission time its last rejoin is checked for having settled (triggers)
+        self._settle_at: dict[str, float] = {}
         self._forecast_quiet: dict[tuple[str, str], float] = {}
         self._limits_applied = False
         self._windows: dict[tuple[str, int], list[tuple[int, int, str]]] = {}

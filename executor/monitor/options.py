@@ -70,6 +70,12 @@ class MonitorOptions:
     forecast_cooldown: float = 2.0  # s before the same sub-specification triggers again
     forecast_max_lag: float = 2.0  # s
     predict_omega: float = 1.3  # rad/s: closed-loop tracking of the streamed reference
+    # a drone still more than settle_fraction x η off its plan settle_check s after its
+    # rejoin is replanned once more from where it is (a gust winds up the autopilot's
+    # velocity integrator, which the splice-time prediction does not know: the drone then
+    # overshoots the correction and flies the plan 0.6 m off it for seconds, within η)
+    settle_check: float = 1.0  # s after a rejoin (0: never)
+    settle_fraction: float = 0.5
     settings: ReplanSettings = field(default_factory=ReplanSettings)
 
 

@@ -151,6 +151,7 @@ class _Reassignment:
                 self.routes[s] = list(res.routes.get(s, []))
                 self._resume.pop(s, None)
                 self._quiet_until[s] = k_splice * ts + self.options.settle
+                self._settle_at.pop(s, None)
                 self.plan_version += 1
                 versions[s] = self.versions[s] = self.plan_version
             self.routes[trig.vehicle] = []

@@ -189,6 +189,8 @@ class _Triggers:
             reason = f"holding {dev:.2f} m off its plan: retry"
         elif dev > self.threshold:
             reason = f"deviation {dev:.2f} m > η = {self.threshold:.2f} m"
+        elif (unsettled := self._unsettled(vid, t, dev)) is not None:
+            reason = unsettled
         else:
             risk = self._forecast(vid, t)
             if risk is None:
@@ -206,6 +208,19 @@ class _Triggers:
         except RuntimeError:  # shutting down
             with self._lock:
                 self._busy.discard(vid)
+
+    def _unsettled(self, vid: str, t: float, dev: float) -> str | None:
+        """The trigger text when ``vid``'s last rejoin is due its settle check (once) and the
+        drone is still more than ``settle_fraction`` η off its plan; else None."""
+        due = self._settle_at.get(vid)
+        if due is None or t < due:
+            return None
+        self._settle_at.pop(vid, None)
+        limit = self.options.settle_fraction * self.threshold
+        if dev <= limit:
+            return None
+        return (f"not settled: {dev:.2f} m off its plan {self.options.settle_check:.1f} s "
+                f"after its rejoin (> {limit:.2f} m)")
 
     def _forecast(self, vid: str, t: float) -> tuple[str, dict[str, Any]] | None:
         """A sub-specification of ``vid`` forecast to fail at its current lag, as (trigger

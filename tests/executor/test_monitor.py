@@ -374,6 +374,64 @@ def test_gust_replans_that_drone_only_and_the_mission_holds(tmp_path, turbine_pl
     _landed(f)
 
 
+def test_a_rejoin_is_checked_once_for_having_settled() -> None:
+    """The settle check: due settle_check s after the rejoin, once; a replan only when the
+    drone is still more than settle_fraction x η off its plan."""
+    from executor.monitor.triggers import _Triggers
+
+    class Probe(_Triggers):
+        def __init__(self) -> None:
+            self.options = MonitorOptions()
+            self.threshold = 1.0
+            self._settle_at = {"uav1": 9.8, "uav2": 9.8}
+
+    t = Probe()
+    assert t._unsettled("uav1", 9.7, 0.9) is None and "uav1" in t._settle_at  # not due yet
+    text = t._unsettled("uav1", 9.8, 0.6)
+    assert text is not None and text.startswith("not settled: 0.60 m") and "0.50 m" in text
+    assert t._unsettled("uav1", 9.85, 0.6) is None  # once
+    assert t._unsettled("uav2", 9.9, 0.4) is None and "uav2" not in t._settle_at  # settled
+    assert t._unsettled("uav3", 9.9, 5.0) is None  # never rejoined
+
+
+@pytest.mark.slow
+def test_a_drone_still_off_its_plan_after_its_rejoin_is_replanned_from_where_it_is(
+        tmp_path, turbine_plan):
+    """A gust winds up the autopilot's velocity integrator; the drone overshoots its rejoin
+    and flies its plan off it, within η (seen: 0.6 m for 2 s, no forecast trigger). With the
+    forecast off and a settle tolerance of 5 cm (so that the check is sure to act), the drone
+    is replanned once more from where it is 1 s after its rejoin, and the mission holds."""
+    plan = turbine_plan
+    duration = 1.5
+    vid, t_gust, bearing = pick_gust(plan, duration)
+    faults = {vid: _faults(tmp_path, "gust", [
+        f"{{at: {ARMING_TO_MISSION_TURBINE_NO_WANDER + t_gust:.2f}, kind: gust, "
+        f"bearing_deg: {bearing:.1f}, "
+        f"magnitude: {GUST_MAGNITUDE}, duration: {duration}}}"])}
+    f = fly_monitored(plan, 2.0, tmp_path, free_block(70), faults,
+                      MonitorOptions(wait_for_solvers=False, forecast=False,
+                                     settle_fraction=0.05))
+    assert f.result.stage == "done" and f.result.ok, (f.result.problems, f.result.lost)
+    replans = f.log.events_of("replan")
+    assert {e.vehicle for e in replans} == {vid}
+    first = replans[0]
+    assert first.fields["trigger"].startswith("deviation") and first.fields["result"] == \
+        "rejoined", first.fields
+    settled = [e for e in replans if str(e.fields["trigger"]).startswith("not settled")]
+    assert settled, [e.fields["trigger"] for e in replans]
+    due = first.fields["rejoin_time"] + MonitorOptions().settle_check
+    assert settled[0].fields["t_trigger"] >= due - 1e-6
+    assert settled[0].fields["deviation"] > 0.05 * m_threshold(plan)
+    assert not {"hold", "rest_of_mission", "late"} & {e.fields["result"] for e in replans}
+    assert all(t.done for t in f.analysis.tasks), [t for t in f.analysis.tasks if not t.done]
+    _safety_ok(f.analysis)
+    _landed(f)
+
+
+def m_threshold(plan: Plan) -> float:
+    return plan.mission.safety.replan_threshold
+
+
 @pytest.mark.slow
 def test_link_cut_for_good_the_others_take_over(tmp_path, spare_plan):
     plan = spare_plan
