@@ -83,15 +83,15 @@ def _check_complete_flight(result, flight, log, plan) -> None:
         assert np.allclose(v.setpoint_ned[rows, 0:3],
                            frame.position_to_vehicle(traj.p[kk]), atol=1e-6)
         # the velocity sent is v + w·b̂ (vehicles.velocity_bias): the plan's vertical
-        # velocity as it is, the horizontal one plus a term of at most 0.8 m/s, and none
-        # where the plan moves at 0.5 m/s or more
+        # velocity as it is, the horizontal one plus a term of at most 0.8 m/s
         v_ned = v.setpoint_ned[rows, 3:6]
         rv = frame.vector_to_vehicle(traj.v[kk])
         assert np.allclose(v_ned[:, 2], rv[:, 2], atol=1e-6), vid
         extra = np.linalg.norm(v_ned[:, :2] - rv[:, :2], axis=1)
-        assert extra.max() <= 0.8 + 1e-9, (vid, extra.max())
-        fast = np.linalg.norm(rv[:, :2], axis=1) >= 0.5
-        assert fast.any() and np.all(extra[fast] < 1e-6), vid
+        # weighted by w = clip((0.5 − |ψ̇|) / 0.3, 0, 1) of the ψ̇ sent: none in a fast turn
+        # (the weight itself: tests/vehicles/test_velocity_bias.py)
+        w = np.clip((0.5 - np.abs(v.setpoint_yaw_rate[rows])) / 0.3, 0.0, 1.0)
+        assert np.all(extra <= 0.8 * w + 1e-9), (vid, float((extra - 0.8 * w).max()))
         # the acceleration sent is a + k·v (drag feed-forward, k >= 0 per tick)
         a_ned = v.setpoint_ned[rows, 6:9]
         ra = frame.vector_to_vehicle(traj.a[kk])

@@ -23,6 +23,7 @@ def _monitor(splices: list, records: list) -> Monitor:
     mon.references = {"uav1": "plan"}
     mon._resume = {}
     mon._quiet_until = {"uav1": -math.inf}
+    mon._settle_at = {}
     mon.threshold = 1.0
     mon.options = MonitorOptions()
     mon.ts = 0.05
