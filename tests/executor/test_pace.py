@@ -102,14 +102,15 @@ def test_a_paced_clock_never_runs_ahead_of_a_slow_vehicle_by_more_than_the_lead(
     c_first = clock.now()
     th.start()
     try:
-        while not reports:
+        while "uav1" not in pace._vehicles:
             time.sleep(0.001)
-        c_anchor = clock.now()
+        # the clock time at which the pace anchored the vehicle (its first report)
+        c_anchor = (pace._vehicles["uav1"][0] - clock._t0) * clock.speedup
         checked = 0
         end = time.monotonic() + 0.6
         while time.monotonic() < end:
             c = clock.now()
-            w, tau = reports[-1]
+            w, tau = reports[-1]  # appended before the pace hears it: never older than its
             age = time.monotonic() - w
             if age < STALE_S:
                 assert c - c_anchor <= tau + LEAD_S + min(age, EXTRAPOLATE_S) + 0.02, (c, tau)
