@@ -258,6 +258,17 @@ class Flown:
     end_states: dict[str, Any]  # vehicle -> executor.flight.endstate.EndState after the flight
 
 
+def gust_faults(plan: Plan, tmp: Path, duration: float) -> tuple[str, float, dict[str, str]]:
+    """(drone, mission time, faults by drone) of a GUST_MAGNITUDE gust of ``duration`` s where
+    :func:`pick_gust` puts it, on the mock's arming clock of the built-in plan."""
+    vid, t_gust, bearing = pick_gust(plan, duration)
+    faults = {vid: _faults(tmp, "gust", [
+        f"{{at: {ARMING_TO_MISSION_TURBINE_NO_WANDER + t_gust:.2f}, kind: gust, "
+        f"bearing_deg: {bearing:.1f}, "
+        f"magnitude: {GUST_MAGNITUDE}, duration: {duration}}}"])}
+    return vid, t_gust, faults
+
+
 def fly_monitored(plan: Plan, speedup: float, tmp: Path, base: int,
                   faults: dict[str, str] | None = None, options: MonitorOptions | None = None,
                   flight_options: FlightOptions | None = None) -> Flown:
@@ -319,11 +330,7 @@ def test_gust_replans_that_drone_only_and_the_mission_holds(tmp_path, turbine_pl
     plan = turbine_plan
     m = plan.mission
     duration = 1.5
-    vid, t_gust, bearing = pick_gust(plan, duration)
-    faults = {vid: _faults(tmp_path, "gust", [
-        f"{{at: {ARMING_TO_MISSION_TURBINE_NO_WANDER + t_gust:.2f}, kind: gust, "
-        f"bearing_deg: {bearing:.1f}, "
-        f"magnitude: {GUST_MAGNITUDE}, duration: {duration}}}"])}
+    vid, t_gust, faults = gust_faults(plan, tmp_path, duration)
     # faults sit on the mock's arming clock: the mission clock must not wait for the solvers
     # (they are still built at attach and ready long before the gust)
     f = fly_monitored(plan, 2.0, tmp_path, free_block(70), faults,
@@ -403,11 +410,7 @@ def test_a_drone_still_off_its_plan_after_its_rejoin_is_replanned_from_where_it_
     is replanned once more from where it is 1 s after its rejoin, and the mission holds."""
     plan = turbine_plan
     duration = 1.5
-    vid, t_gust, bearing = pick_gust(plan, duration)
-    faults = {vid: _faults(tmp_path, "gust", [
-        f"{{at: {ARMING_TO_MISSION_TURBINE_NO_WANDER + t_gust:.2f}, kind: gust, "
-        f"bearing_deg: {bearing:.1f}, "
-        f"magnitude: {GUST_MAGNITUDE}, duration: {duration}}}"])}
+    vid, t_gust, faults = gust_faults(plan, tmp_path, duration)
     f = fly_monitored(plan, 2.0, tmp_path, free_block(70), faults,
                       MonitorOptions(wait_for_solvers=False, forecast=False,
                                      settle_fraction=0.05))
@@ -421,15 +424,11 @@ def test_a_drone_still_off_its_plan_after_its_rejoin_is_replanned_from_where_it_
     assert settled, [e.fields["trigger"] for e in replans]
     due = first.fields["rejoin_time"] + MonitorOptions().settle_check
     assert settled[0].fields["t_trigger"] >= due - 1e-6
-    assert settled[0].fields["deviation"] > 0.05 * m_threshold(plan)
+    assert settled[0].fields["deviation"] > 0.05 * plan.mission.safety.replan_threshold
     assert not {"hold", "rest_of_mission", "late"} & {e.fields["result"] for e in replans}
     assert all(t.done for t in f.analysis.tasks), [t for t in f.analysis.tasks if not t.done]
     _safety_ok(f.analysis)
     _landed(f)
-
-
-def m_threshold(plan: Plan) -> float:
-    return plan.mission.safety.replan_threshold
 
 
 @pytest.mark.slow

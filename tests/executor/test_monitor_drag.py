@@ -9,15 +9,11 @@ from ports import free_block
 
 @pytest.mark.slow
 def test_a_gust_freezes_the_drag_estimate_during_the_recovery(tmp_path, turbine_plan):
-    from fly_support import ARMING_TO_MISSION_TURBINE_NO_WANDER
-    from test_monitor import GUST_MAGNITUDE, _faults, fly_monitored, pick_gust
+    from test_monitor import fly_monitored, gust_faults
 
     plan = turbine_plan
     duration = 1.5
-    vid, t_gust, bearing = pick_gust(plan, duration)
-    faults = {vid: _faults(tmp_path, "gust", [
-        f"{{at: {ARMING_TO_MISSION_TURBINE_NO_WANDER + t_gust:.2f}, kind: gust, "
-        f"bearing_deg: {bearing:.1f}, magnitude: {GUST_MAGNITUDE}, duration: {duration}}}"])}
+    vid, t_gust, faults = gust_faults(plan, tmp_path, duration)
     from executor.monitor.monitor import MonitorOptions
 
     f = fly_monitored(plan, 2.0, tmp_path, free_block(60), faults,

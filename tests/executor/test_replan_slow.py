@@ -154,18 +154,14 @@ def test_a_gust_with_a_slow_solver_is_still_corrected_in_time(tmp_path, turbine_
     demand, on the replanner's worker), asked for every correction: the gust is still
     corrected by the checked minimum-jerk correction, spliced in time — no ``late`` replan, no
     hold — and the mission is flown to its end, every vehicle landed."""
-    from fly_support import ARMING_TO_MISSION_TURBINE_NO_WANDER
     from ports import free_block
-    from test_monitor import GUST_MAGNITUDE, _faults, _landed, _safety_ok, fly_monitored, pick_gust
+    from test_monitor import _landed, _safety_ok, fly_monitored, gust_faults
 
     from executor.monitor.monitor import MonitorOptions
 
     plan = turbine_plan
     duration = 1.5
-    vid, t_gust, bearing = pick_gust(plan, duration)
-    faults = {vid: _faults(tmp_path, "gust", [
-        f"{{at: {ARMING_TO_MISSION_TURBINE_NO_WANDER + t_gust:.2f}, kind: gust, "
-        f"bearing_deg: {bearing:.1f}, magnitude: {GUST_MAGNITUDE}, duration: {duration}}}"])}
+    vid, t_gust, faults = gust_faults(plan, tmp_path, duration)
     # the solver slowed in this process (the fixture): the monitor's solves run here
     f = fly_monitored(plan, 2.0, tmp_path, free_block(70), faults,
                       MonitorOptions(prebuild=False, worker=False))
